@@ -1,0 +1,1 @@
+"""Where data comes from: sensors, geodesy, orbit simulation, simulated campaigns."""
