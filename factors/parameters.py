@@ -1,0 +1,98 @@
+"""Parameter blocks: named parameters, each free, fixed or weighted.
+
+A block (platform trajectory, attitude, interior orientation, ...) is a vector of named
+parameters. Each parameter has one of three modes:
+
+- ``free``: estimated, no prior;
+- ``fixed``: absolute constraint, *not* a variable: its value is folded into the factors
+  as a constant;
+- ``weighted``: relative constraint: estimated, with a prior (value, sigma).
+
+The GTSAM variable of a block holds only its non-fixed parameters, in block order.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FREE, FIXED, WEIGHTED = "free", "fixed", "weighted"
+MODES = (FREE, FIXED, WEIGHTED)
+
+
+@dataclass
+class ParameterBlock:
+    """Named parameter vector with per-parameter modes.
+
+    names: parameter names in block order; values: current (or a-priori) values;
+    modes: one of MODES per parameter (default all free); sigmas: prior sigma per
+    parameter, used only where the mode is ``weighted``.
+    """
+
+    names: tuple
+    values: np.ndarray
+    modes: tuple = None
+    sigmas: np.ndarray = None
+    units: tuple = field(default=None, compare=False)
+
+    def __post_init__(self):
+        self.names = tuple(self.names)
+        self.values = np.array(self.values, dtype=float).reshape(-1)
+        n = len(self.names)
+        if self.values.shape != (n,):
+            raise ValueError(f"block {self.names}: {self.values.size} values for {n} names")
+        if not np.all(np.isfinite(self.values)):
+            bad = [nm for nm, v in zip(self.names, self.values) if not np.isfinite(v)]
+            raise ValueError(f"parameter(s) {', '.join(bad)} are not finite")
+        self.modes = tuple(self.modes) if self.modes is not None else (FREE,) * n
+        self.sigmas = (np.full(n, np.nan) if self.sigmas is None
+                       else np.array(self.sigmas, dtype=float).reshape(-1))
+        for nm, mode, s in zip(self.names, self.modes, self.sigmas):
+            if mode not in MODES:
+                raise ValueError(f"parameter {nm}: unknown mode {mode!r} (use one of {', '.join(MODES)})")
+            if mode == WEIGHTED and not (np.isfinite(s) and s > 0):
+                raise ValueError(f"parameter {nm} is weighted but has no positive sigma ({s})")
+
+    @property
+    def variable_index(self):
+        """Indices (into the block) of the parameters that are GTSAM variables."""
+        return np.array([i for i, m in enumerate(self.modes) if m != FIXED], dtype=int)
+
+    @property
+    def variable_names(self):
+        return tuple(self.names[i] for i in self.variable_index)
+
+    @property
+    def weighted_index(self):
+        """Indices *into the variable vector* of the weighted parameters."""
+        return np.array([k for k, i in enumerate(self.variable_index) if self.modes[i] == WEIGHTED], dtype=int)
+
+    @property
+    def n_variables(self):
+        return len(self.variable_index)
+
+    def variable_vector(self):
+        return self.values[self.variable_index].copy()
+
+    def full(self, variable_vector):
+        """Block vector with the fixed values in place and the variables filled in."""
+        p = self.values.copy()
+        p[self.variable_index] = variable_vector
+        return p
+
+    def with_mode(self, name, mode, value=None, sigma=None):
+        """A copy with one parameter's mode (and optionally value / prior sigma) changed."""
+        if name not in self.names:
+            raise KeyError(f"unknown parameter {name!r}; block has {', '.join(self.names)}")
+        i = self.names.index(name)
+        modes = list(self.modes)
+        modes[i] = mode
+        values = self.values.copy()
+        sigmas = self.sigmas.copy()
+        if value is not None:
+            values[i] = value
+        if sigma is not None:
+            sigmas[i] = sigma
+        return ParameterBlock(self.names, values, modes, sigmas, self.units)
+
+    def with_values(self, values):
+        return ParameterBlock(self.names, values, self.modes, self.sigmas, self.units)

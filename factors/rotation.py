@@ -1,0 +1,68 @@
+"""Rotation matrices R = R_Z(kappa) R_Y(phi) R_X(omega) (seed 2 Eq. 21) and their derivatives.
+
+Sense: the elementary rotations are *active* (right-handed, counter-clockwise for a
+positive angle when looking down the axis towards the origin):
+
+    R_X(w) = [[1, 0, 0], [0, cos w, -sin w], [0, sin w, cos w]]
+    R_Y(p) = [[cos p, 0, sin p], [0, 1, 0], [-sin p, 0, cos p]]
+    R_Z(k) = [[cos k, -sin k, 0], [sin k, cos k, 0], [0, 0, 1]]
+
+R maps vectors given in the camera frame into the object frame; R^T maps object-frame
+vectors into the camera frame, as in seed 2 Eq. 20: (x_c, y_c, -f) = lambda R^T (X - X_S).
+All functions are vectorised over leading dimensions of the angles.
+"""
+
+import numpy as np
+
+
+def _rx(c, s, z, o):
+    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+
+
+def _ry(c, s, z, o):
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def _rz(c, s, z, o):
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def rotation_zyx(omega, phi, kappa):
+    """R = R_Z(kappa) R_Y(phi) R_X(omega) (seed 2 Eq. 21). Angles broadcast; returns (..., 3, 3)."""
+    R, _ = rotation_zyx_with_derivatives(omega, phi, kappa)
+    return R
+
+
+def rotation_zyx_with_derivatives(omega, phi, kappa):
+    """R (..., 3, 3) and dR/d(omega, phi, kappa) stacked as (..., 3, 3, 3) (last axis: angle).
+
+    Derivatives of the elementary rotations are taken analytically:
+    dR_X/dw = R_X(w + pi/2) with the constant row/column zeroed, and likewise for Y, Z.
+    """
+    omega, phi, kappa = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (omega, phi, kappa)))
+    z = np.zeros_like(omega)
+    o = np.ones_like(omega)
+    cw, sw = np.cos(omega), np.sin(omega)
+    cp, sp = np.cos(phi), np.sin(phi)
+    ck, sk = np.cos(kappa), np.sin(kappa)
+    Rx, Ry, Rz = _rx(cw, sw, z, o), _ry(cp, sp, z, o), _rz(ck, sk, z, o)
+    dRx = _rx(-sw, cw, z, z)
+    dRy = _ry(-sp, cp, z, z)
+    dRz = _rz(-sk, ck, z, z)
+    RyRx = Ry @ Rx
+    R = Rz @ RyRx
+    dR = np.stack([Rz @ (Ry @ dRx), Rz @ (dRy @ Rx), dRz @ RyRx], -1)
+    return R, dR
+
+
+def angles_from_rotation(R):
+    """Inverse of rotation_zyx: (omega, phi, kappa) of R = R_Z R_Y R_X, phi in (-pi/2, pi/2).
+
+    R[2,0] = -sin(phi); R[2,1] = cos(phi) sin(omega); R[2,2] = cos(phi) cos(omega);
+    R[1,0] = sin(kappa) cos(phi); R[0,0] = cos(kappa) cos(phi).
+    """
+    R = np.asarray(R, dtype=float)
+    phi = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
+    omega = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    kappa = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return omega, phi, kappa
