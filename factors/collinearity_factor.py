@@ -1,0 +1,118 @@
+"""The pushbroom collinearity factor: one gtsam.CustomFactor per image observation.
+
+Residual (2,) = predicted - corrected measured focal-plane position [m] (see
+sensor_model), whitened by an isotropic sigma in metres of the focal plane (e.g. 1 pixel).
+The factor links the non-fixed parameters of the image's trajectory, attitude and interior
+blocks (a block with every parameter fixed is not a variable and has no key) and the
+ground point (Point3, in the model's object frame).
+
+Speed (DESIGN.md): the maths of all observations of an image is done in one vectorised
+pass per Values (``ImageObservations.evaluate``); each callback only hands back its slice.
+The batch knows the Values changed because the callback receives a different Values
+object: it keeps a reference to the object it evaluated (so its identity cannot be
+reused), and re-evaluates on the first callback that brings another one. Values must
+therefore not be mutated in place between evaluations (pbcal's optimizer never does).
+"""
+
+import gtsam
+import numpy as np
+
+from .sensor_model import ATTITUDE, INTERIOR, POINT, TRAJECTORY, ImageState
+
+BLOCK_ROLES = (TRAJECTORY, ATTITUDE, INTERIOR)
+
+
+class ImageObservations:
+    """All observations of one image, evaluated together.
+
+    model: ImageModel; blocks: {role: (ParameterBlock, key or None)} for TRAJECTORY,
+    ATTITUDE, INTERIOR (key None when the block has no free or weighted parameter);
+    ccd, C, L: (N,) observation coordinates (pbcal pixel convention); point_keys: (N,) keys
+    of the observed ground points; sigma: (N,) observation sigma [m in the focal plane].
+    """
+
+    def __init__(self, model, blocks, ccd, C, L, point_keys, sigma):
+        self.model = model
+        self.blocks = blocks
+        self.ccd = model.camera.layout.check_ccd(ccd)
+        self.C = np.asarray(C, dtype=float)
+        self.L = np.asarray(L, dtype=float)
+        self.point_keys = [int(k) for k in point_keys]
+        self.sigma = np.broadcast_to(np.asarray(sigma, dtype=float), self.C.shape).copy()
+        n = self.C.shape[0]
+        if not (self.ccd.shape == self.L.shape == (n,) and len(self.point_keys) == n):
+            raise ValueError("observation arrays (ccd, C, L, point keys) must have equal lengths")
+        for name, arr in (("column", self.C), ("line", self.L), ("sigma", self.sigma)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"observation {name} has non-finite values at rows {np.flatnonzero(~np.isfinite(arr))[:10].tolist()}")
+        if np.any(self.sigma <= 0):
+            raise ValueError("observation sigmas must be positive")
+        self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
+        self.variable_roles = [role for role in BLOCK_ROLES if blocks[role][1] is not None]
+        self._values = None
+        self._r = None
+        self._J = None
+
+    def state(self, values):
+        """ImageState (full block vectors) from `values` (fixed parameters folded in)."""
+        full = {}
+        for role in BLOCK_ROLES:
+            block, key = self.blocks[role]
+            full[role] = block.values if key is None else block.full(values.atVector(key))
+        return ImageState(full[TRAJECTORY], full[ATTITUDE], full[INTERIOR])
+
+    def points(self, values):
+        P = np.array([values.atPoint3(int(k)) for k in self.unique_keys]).reshape(-1, 3)
+        return P[self.point_index]
+
+    def evaluate(self, values):
+        """Residuals (N, 2) and Jacobians per variable (list of (N, 2, n_k)), cached per Values."""
+        if values is not self._values:
+            r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values))
+            Js = []
+            for role in self.variable_roles:
+                block, _ = self.blocks[role]
+                Js.append(np.ascontiguousarray(J[role][:, :, block.variable_index]))
+            Js.append(np.ascontiguousarray(J[POINT]))
+            self._r, self._J, self._values = r, Js, values
+        return self._r, self._J
+
+    def factors(self):
+        """One gtsam.CustomFactor per observation."""
+        keys_blocks = [self.blocks[role][1] for role in self.variable_roles]
+        out = []
+        for i, pkey in enumerate(self.point_keys):
+            noise = gtsam.noiseModel.Isotropic.Sigma(2, float(self.sigma[i]))
+            out.append(gtsam.CustomFactor(noise, keys_blocks + [pkey], self._callback(i)))
+        return out
+
+    def _callback(self, i):
+        def error(this, values, H):
+            r, Js = self.evaluate(values)
+            if H is not None:
+                for k, J in enumerate(Js):
+                    H[k] = J[i]
+            return r[i]
+        return error
+
+
+def parameter_prior(block, key):
+    """Relative constraints of a block: a prior on its weighted parameters, or None.
+
+    Residual = (x - x_prior) on the weighted entries of the variable vector, sigma per
+    parameter. The Jacobian is a row selection of the identity.
+    """
+    w = block.weighted_index
+    if w.size == 0:
+        return None
+    prior = block.variable_vector()[w]
+    sig = block.sigmas[block.variable_index][w]
+    H0 = np.eye(block.n_variables)[w]
+
+    def error(this, values, H):
+        x = values.atVector(key)
+        if H is not None:
+            H[0] = H0
+        return x[w] - prior
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(sig), [key], error)

@@ -1,0 +1,125 @@
+"""Image -> CCD -> camera frame (seed 2 Eq. 1-3) and the CCD layout of a linear-array camera.
+
+Pixel convention of pbcal (every reader converts to it): column C and line L are
+continuous, 0-based, with integer values at pixel *centres*: (C, L) = (0, 0) is the centre
+of the first pixel of the first image line. The image line L is exposed at
+t = t_first_line + L * dt.
+
+Column mapping (stated once, used everywhere): the image is a mosaic of CCDs lying side
+by side along y_s. CCD i supplies the image columns [first_column_i, first_column_i +
+n_columns_i); image column C on CCD i is detector column c = C - first_column_i +
+first_detector_i of a CCD with n_detectors detectors.
+
+CCD frame (Eq. 2): y_s = (c - (n_detectors - 1) / 2) * PS, the detector column relative to the
+CCD centre. Along track, seed 2 Eq. 1 takes x_s from the sub-line fraction of L while the
+time is that of the integer line; pbcal instead puts the whole of L, fraction included, into
+the time t(L) and sets x_s = 0 on the CCD line. Both describe the same along-track position
+(the line time dt equals one pixel of along-track motion), but the continuous form keeps
+the model smooth at line boundaries, which the ground-to-image Newton iteration needs.
+
+Camera frame (Eq. 3): (x_c, y_c, z_c) = (x_s + dx_i, y_s + dy_i, -f), with (dx_i, dy_i) the
+offset of CCD i's centre from the principal point. All lengths in metres.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CCDLayout:
+    """Linear-array focal plane: CCDs side by side, and which image columns each supplies."""
+
+    pixel_size: float          # PS [m], square pixels
+    n_detectors: int           # detectors (columns) per CCD
+    first_column: tuple        # first image column supplied by each CCD
+    n_columns: tuple           # number of image columns supplied by each CCD
+    first_detector: tuple      # detector column of each CCD at its first image column
+    dx: tuple                  # along-track offset of each CCD centre from the PP [m]
+    dy: tuple                  # across-track offset of each CCD centre from the PP [m]
+
+    def __post_init__(self):
+        n = len(self.first_column)
+        for name in ("n_columns", "first_detector", "dx", "dy"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"CCD layout: {name} has {len(getattr(self, name))} entries for {n} CCDs")
+        ends = np.add(self.first_column, self.n_columns)
+        if np.any(np.asarray(self.first_column[1:]) != ends[:-1]):
+            raise ValueError("CCD layout: image column ranges of the CCDs must be contiguous")
+
+    @classmethod
+    def mosaic(cls, n_ccd, n_detectors, overlap, pixel_size, n_image_columns=None, dx=None):
+        """CCDs butted with `overlap` shared detectors; the overlaps are split at their middle.
+
+        The CCD centres lie on one line (dy_i from the mosaic geometry, centred on the PP);
+        the image is the central `n_image_columns` of the mosaic (all of it by default).
+        """
+        pitch = n_detectors - overlap
+        total = n_ccd * n_detectors - (n_ccd - 1) * overlap
+        n_image_columns = total if n_image_columns is None else n_image_columns
+        if n_image_columns > total:
+            raise ValueError(f"{n_image_columns} image columns requested from a {total}-column mosaic")
+        trim = (total - n_image_columns) // 2
+        starts, counts, first_det, dys = [], [], [], []
+        for i in range(n_ccd):
+            lo = 0 if i == 0 else i * pitch + overlap // 2
+            hi = total if i == n_ccd - 1 else (i + 1) * pitch + overlap // 2
+            lo, hi = max(lo, trim), min(hi, trim + n_image_columns)
+            if hi <= lo:
+                continue
+            starts.append(lo - trim)
+            counts.append(hi - lo)
+            first_det.append(lo - i * pitch)
+            dys.append((i * pitch + (n_detectors - 1) / 2 - (total - 1) / 2) * pixel_size)
+        n_used = len(starts)
+        dx = (0.0,) * n_used if dx is None else tuple(dx)
+        return cls(pixel_size, n_detectors, tuple(starts), tuple(counts), tuple(first_det), dx, tuple(dys))
+
+    @property
+    def n_ccd(self):
+        return len(self.first_column)
+
+    @property
+    def n_image_columns(self):
+        return int(self.first_column[-1] + self.n_columns[-1])
+
+    def ccd_of_column(self, C):
+        """CCD index supplying image column C (pixel centre convention); columns outside the
+        image are assigned to the nearest edge CCD."""
+        C = np.asarray(C, dtype=float)
+        edges = np.asarray(self.first_column[1:], dtype=float) - 0.5
+        return np.searchsorted(edges, C, side="right")
+
+    def check_ccd(self, ccd):
+        ccd = np.asarray(ccd)
+        bad = (ccd < 0) | (ccd >= self.n_ccd) | (ccd != np.round(ccd))
+        if np.any(bad):
+            raise ValueError(f"unknown CCD index {np.asarray(ccd)[bad][0]} (layout has CCDs 0..{self.n_ccd - 1})")
+        return ccd.astype(int)
+
+    def ccd_coordinates(self, ccd, C):
+        """(x_s, y_s) in the frame of CCD `ccd` (seed 2 Eq. 1, 2; x_s = 0, see module doc)."""
+        ccd = np.asarray(ccd, dtype=int)
+        c = np.asarray(C, dtype=float) - np.take(self.first_column, ccd) + np.take(self.first_detector, ccd)
+        y_s = (c - (self.n_detectors - 1) / 2.0) * self.pixel_size
+        return np.zeros_like(y_s), y_s
+
+    def camera_coordinates(self, ccd, C):
+        """(x_c, y_c) before interior corrections: (x_s + dx_i, y_s + dy_i) (seed 2 Eq. 3)."""
+        x_s, y_s = self.ccd_coordinates(ccd, C)
+        return x_s + np.take(self.dx, ccd), y_s + np.take(self.dy, ccd)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One camera (view) of a pushbroom sensor: focal length, focal plane, line timing."""
+
+    name: str
+    focal_length: float        # f [m]
+    layout: CCDLayout
+    line_period: float         # dt [s]
+    n_lines: int               # lines of a nominal scene
+
+    @property
+    def pixel_size(self):
+        return self.layout.pixel_size

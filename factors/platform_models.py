@@ -1,0 +1,53 @@
+"""The eight position-rotation platform models of seed 1 (section 5.1, Table 2).
+
+| model      | trajectory                  | attitude                | object frame |
+|------------|-----------------------------|-------------------------|--------------|
+| K1, K2     | Kepler (two-body), ECEF     | omega, phi, kappa, d1(, d2) | ECEF     |
+| J2-1, J2-2 | Kepler + J2, ECEF           | omega, phi, kappa, d1(, d2) | ECEF     |
+| ON1, ON2   | 2nd-order polynomial        | kappa, a4(, b4); omega, phi fixed | local geodetic |
+| P1, P2     | 2nd-order polynomial        | omega, phi, kappa, a4(, b4) | local geodetic |
+
+ON1/ON2 fix omega and phi by absolute constraints at the nominal view (0 for nadir,
+the view tilt for an inclined camera). Local geodetic frame: topocentric E, N, U with
+origin at the mean of the GCPs (seed 1 section 5.1).
+"""
+
+from dataclasses import dataclass
+
+from .attitude import KappaPolynomialAttitude
+from .trajectory import KeplerTrajectory, PolynomialTrajectory
+
+ECEF, LOCAL = "ecef", "local"
+
+
+@dataclass(frozen=True)
+class PlatformModel:
+    name: str
+    trajectory: object
+    attitude: object
+    frame: str                      # ECEF or LOCAL
+    fixed_attitude: tuple = ()      # attitude parameters held at their nominal values
+
+
+def _pr(name, trajectory, degree, frame, rate_names, fixed=()):
+    return PlatformModel(name, trajectory, KappaPolynomialAttitude(degree, rate_names), frame, fixed)
+
+
+PLATFORM_MODELS = {
+    "K1": _pr("K1", KeplerTrajectory(j2=False), 1, ECEF, ("d1",)),
+    "K2": _pr("K2", KeplerTrajectory(j2=False), 2, ECEF, ("d1", "d2")),
+    "J2-1": _pr("J2-1", KeplerTrajectory(j2=True), 1, ECEF, ("d1",)),
+    "J2-2": _pr("J2-2", KeplerTrajectory(j2=True), 2, ECEF, ("d1", "d2")),
+    "ON1": _pr("ON1", PolynomialTrajectory(), 1, LOCAL, ("a4",), ("omega", "phi")),
+    "ON2": _pr("ON2", PolynomialTrajectory(), 2, LOCAL, ("a4", "b4"), ("omega", "phi")),
+    "P1": _pr("P1", PolynomialTrajectory(), 1, LOCAL, ("a4",)),
+    "P2": _pr("P2", PolynomialTrajectory(), 2, LOCAL, ("a4", "b4")),
+}
+
+
+def platform_model(name):
+    """The platform model called `name` (K1, K2, J2-1, J2-2, ON1, ON2, P1, P2)."""
+    try:
+        return PLATFORM_MODELS[name]
+    except KeyError:
+        raise ValueError(f"unknown platform model {name!r}; known models: {', '.join(PLATFORM_MODELS)}") from None

@@ -1,0 +1,69 @@
+"""Platform trajectory models X_S(tau), tau = t - t_first_line [s], with Jacobians.
+
+Each model has a parameter layout (``names``) and ``evaluate(p, tau)`` returning the
+position (N, 3), d position / d p (N, 3, n_p) and d position / d tau (N, 3).
+
+Kepler / J2 models (seed 1 Eq. 18, 19, 21; K1, K2, J2-1, J2-2), in ECEF. Uniformly
+accelerated motion with the acceleration evaluated once at the first line:
+    X_S(tau) = X0 + u tau + 1/2 a tau^2,
+    a = g(X0) - 2 Omega x u - Omega x (Omega x X0),  Omega = (0, 0, omega_E),
+with g two-body (K) or two-body + J2 (J2) gravity (factors.gravity). Differences from the
+printed equations, on purpose (DESIGN.md): seed 1 Eq. 19 applies the 1/2 only to the
+gravity term and Eq. 21 to none; Eq. 19/21 write +2 Omega u_x in the Y component (the
+Coriolis term is -2 Omega u_x); Eq. 21 uses (1 - 5 Z^2/r^2) in the Z component of J2
+(the exact form has 3 - 5 Z^2/r^2).
+
+Polynomial model (seed 1 Eq. 16-17; ON1, ON2, P1, P2), in the object frame of the model:
+    X_S = X0 + a1 tau + b1 tau^2,  Y_S = Y0 + a2 tau + b2 tau^2,  Z_S = Z0 + a3 tau + b3 tau^2.
+Seed 1 Eq. 17 writes the polynomial in the line L; pbcal uses tau = L dt (seconds), which
+is the same model with the coefficients scaled by dt and dt^2 (a_k per line = a_k dt) and
+keeps the normal equations well conditioned.
+"""
+
+import numpy as np
+
+from .gravity import FRAME_ACC_DV, FRAME_ACC_DX, frame_acceleration, gravity, gravity_gradient
+
+
+class KeplerTrajectory:
+    """Uniformly accelerated motion with two-body (j2=False) or two-body + J2 acceleration."""
+
+    names = ("X0", "Y0", "Z0", "ux", "uy", "uz")
+    units = ("m", "m", "m", "m/s", "m/s", "m/s")
+
+    def __init__(self, j2):
+        self.j2 = bool(j2)
+
+    def acceleration(self, p):
+        X0, u = p[:3], p[3:6]
+        return gravity(X0, self.j2) + frame_acceleration(X0, u)
+
+    def evaluate(self, p, tau):
+        tau = np.asarray(tau, dtype=float)
+        X0, u = p[:3], p[3:6]
+        a = self.acceleration(p)
+        h = 0.5 * tau[:, None, None] ** 2
+        X = X0 + tau[:, None] * u + 0.5 * tau[:, None] ** 2 * a
+        J = np.empty(tau.shape + (3, 6))
+        J[:, :, :3] = np.eye(3) + h * (gravity_gradient(X0, self.j2) + FRAME_ACC_DX)
+        J[:, :, 3:] = tau[:, None, None] * np.eye(3) + h * FRAME_ACC_DV
+        dX_dtau = u + tau[:, None] * a
+        return X, J, dX_dtau
+
+
+class PolynomialTrajectory:
+    """Second-order polynomial per coordinate, parameters ordered as in seed 1 Table 2."""
+
+    names = ("X0", "a1", "b1", "Y0", "a2", "b2", "Z0", "a3", "b3")
+    units = ("m", "m/s", "m/s2") * 3
+
+    def evaluate(self, p, tau):
+        tau = np.asarray(tau, dtype=float)
+        c = np.asarray(p, dtype=float).reshape(3, 3)        # rows: axis; cols: 1, tau, tau^2
+        basis = np.stack([np.ones_like(tau), tau, tau**2], -1)  # (N, 3)
+        X = basis @ c.T
+        J = np.zeros(tau.shape + (3, 9))
+        for k in range(3):
+            J[:, k, 3 * k:3 * k + 3] = basis
+        dX_dtau = c[:, 1] + 2.0 * tau[:, None] * c[:, 2]
+        return X, J, dX_dtau
