@@ -18,6 +18,10 @@ class KappaPolynomialAttitude:
         self.names = ("omega", "phi", "kappa") + tuple(rate_names)
         self.units = ("rad", "rad", "rad", "rad/s", "rad/s2")[: 3 + degree]
 
+    def initial(self, omega, phi, kappa):
+        """Parameters of a constant attitude (rates zero)."""
+        return np.concatenate([[omega, phi, kappa], np.zeros(self.degree)])
+
     def evaluate(self, p, tau):
         tau = np.asarray(tau, dtype=float)
         n = tau.shape[0]

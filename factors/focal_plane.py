@@ -119,6 +119,7 @@ class Camera:
     layout: CCDLayout
     line_period: float         # dt [s]
     n_lines: int               # lines of a nominal scene
+    view_tilt: float = 0.0     # nominal pitch of the line of sight from nadir [rad], active sense
 
     @property
     def pixel_size(self):

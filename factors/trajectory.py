@@ -34,6 +34,16 @@ class KeplerTrajectory:
     def __init__(self, j2):
         self.j2 = bool(j2)
 
+    def initial(self, X, V, A):
+        """Parameters from a state (X, V) at the first line (A unused: it follows from X, V)."""
+        return np.concatenate([X, V])
+
+    def translate(self, p, dX):
+        """Parameters of the same motion shifted by dX (initial-value helper)."""
+        q = np.array(p, dtype=float)
+        q[:3] += dX
+        return q
+
     def acceleration(self, p):
         X0, u = p[:3], p[3:6]
         return gravity(X0, self.j2) + frame_acceleration(X0, u)
@@ -56,6 +66,16 @@ class PolynomialTrajectory:
 
     names = ("X0", "a1", "b1", "Y0", "a2", "b2", "Z0", "a3", "b3")
     units = ("m", "m/s", "m/s2") * 3
+
+    def initial(self, X, V, A):
+        """Coefficients of the Taylor expansion X + V tau + A tau^2 / 2 at the first line."""
+        return np.stack([X, V, 0.5 * np.asarray(A)], -1).reshape(9)
+
+    def translate(self, p, dX):
+        """Coefficients of the same motion shifted by dX (initial-value helper)."""
+        q = np.array(p, dtype=float)
+        q[[0, 3, 6]] += dX
+        return q
 
     def evaluate(self, p, tau):
         tau = np.asarray(tau, dtype=float)

@@ -25,7 +25,7 @@ from pbcal.factors.rotation import rotation_zyx
 from pbcal.factors.sensor_model import ImageModel, ImageState
 
 from .orbit import alos_like_state, integrate_orbit
-from .sensors import VIEWS, prism_camera, view_tilt
+from .sensors import VIEWS, prism_camera
 from .truth import OrbitalFrameAttitude, OrbitTrajectory
 
 CENTRE_LAT, CENTRE_LON = -22.1, -51.4
@@ -82,7 +82,7 @@ def _truth_image(view, lat_s, lon_s):
     half = (camera.n_lines - 1) / 2.0 * camera.line_period
     arc = integrate_orbit(state0, 0.0, -half - 30.0, half + 30.0)
     roll, pitch, yaw, yaw_rate = TRUE_ATTITUDE[view]
-    tilt = view_tilt(view)
+    tilt = camera.view_tilt
     att = OrbitalFrameAttitude(arc, -half, roll, pitch, yaw, yaw_rate, tilt)
     nominal = OrbitalFrameAttitude(arc, -half, 0.0, 0.0, 0.0, 0.0, tilt).rotation(np.zeros(1))[0]
     platform = PlatformModel(f"truth-{view}", OrbitTrajectory(arc, -half), att, ECEF)

@@ -40,11 +40,6 @@ def prism_camera(view="nadir"):
         raise ValueError(f"unknown PRISM view {view!r}; known views: {', '.join(VIEWS)}")
     layout = CCDLayout.mosaic(n_ccd=4, n_detectors=4992, overlap=32, pixel_size=PRISM_PIXEL,
                               n_image_columns=PRISM_COLUMNS)
-    return Camera(f"PRISM-{view}", PRISM_FOCAL_LENGTH, layout, PRISM_LINE_PERIOD, PRISM_LINES)
+    return Camera(f"PRISM-{view}", PRISM_FOCAL_LENGTH, layout, PRISM_LINE_PERIOD, PRISM_LINES,
+                  np.radians(PRISM_TILT_DEG) if view == "backward" else 0.0)
 
-
-def view_tilt(view):
-    """Nominal pitch of the camera's line of sight from nadir [rad] (pbcal sense)."""
-    if view not in VIEWS:
-        raise ValueError(f"unknown PRISM view {view!r}; known views: {', '.join(VIEWS)}")
-    return np.radians(PRISM_TILT_DEG) if view == "backward" else 0.0

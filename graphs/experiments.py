@@ -1,0 +1,85 @@
+"""The experiment matrix of seed 1 on the simulated PRISM scene: 8 models x 2 distributions
+x 2 views (experiments 1-16 backward, 17-32 nadir, numbered as seed 1 Tables 3 and 7).
+
+For each seed the scene is simulated once (scenarios.prism) and the 32 orientations run on
+it; one row per experiment and seed. With several seeds a summary gives the mean and the
+standard deviation of each figure per experiment.
+"""
+
+import numpy as np
+
+from pbcal.factors.platform_models import PLATFORM_MODELS
+from pbcal.scenarios.prism import simulate_prism_scene
+
+from .orientation import GroundPoints, ImageMeasurements, Metadata, OrientationJob, orient_image
+
+MODELS = tuple(PLATFORM_MODELS)
+VIEW_ORDER = ("backward", "nadir")
+COLUMNS = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "n_check", "redundancy",
+           "sigma0_sq", "chi2", "chi2_critical", "chi2_lower", "chi2_pass", "rmse_xs_mm", "rmse_ys_mm",
+           "rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m", "t_XL", "t_YL", "t_critical",
+           "iterations", "condition")
+
+
+def experiment_number(view, distribution, model):
+    return VIEW_ORDER.index(view) * 16 + (distribution - 1) * 8 + MODELS.index(model) + 1
+
+
+def scene_job(scene, view, model, distribution):
+    """OrientationJob for one experiment on a simulated PRISM scene."""
+    img = scene.images[view]
+    obs = scene.observations[view]
+    n = len(scene.point_ids)
+    ground = GroundPoints(list(scene.point_ids), scene.X_survey, np.full((n, 3), scene.sigma_ground))
+    pid = [scene.point_ids[i] for i in obs["point"]]
+    meas = ImageMeasurements(pid, obs["ccd"], obs["C"], obs["L"], np.full(len(pid), scene.sigma_px))
+    s = img.ephemeris(np.zeros(1))[0]
+    meta = Metadata(s[:3], s[3:], img.nominal_rotation)
+    gcp, chk = scene.distributions[distribution]
+    return OrientationJob(img.camera, model, meas, ground, [scene.point_ids[i] for i in gcp],
+                          [scene.point_ids[i] for i in chk], meta)
+
+
+def experiment_row(result, view, distribution, model, seed):
+    px = result.pixel_size
+    cp = result.checkpoints
+    return dict(
+        experiment=experiment_number(view, distribution, model), view=view, distribution=distribution,
+        model=model, seed=seed, n_gcp=result.n_gcp, n_check=len(cp.ids), redundancy=result.redundancy,
+        sigma0_sq=result.sigma0_sq, chi2=result.chi2.vtpv, chi2_critical=result.chi2.upper,
+        chi2_lower=result.chi2.lower, chi2_pass=int(result.chi2.passed),
+        rmse_xs_mm=result.rmse_x * 1e3, rmse_ys_mm=result.rmse_y * 1e3,
+        rmse_xs_px=result.rmse_x / px, rmse_ys_px=result.rmse_y / px,
+        rmse_XL_m=cp.rmse_e, rmse_YL_m=cp.rmse_n, t_XL=cp.t_e, t_YL=cp.t_n, t_critical=cp.t_critical,
+        iterations=len(result.iterations), condition=result.condition)
+
+
+def run_experiments(seeds=(0,), models=MODELS, views=VIEW_ORDER, distributions=(1, 2), progress=None):
+    """Rows (dicts with COLUMNS) of the experiment matrix for every seed."""
+    rows = []
+    for seed in seeds:
+        scene = simulate_prism_scene(seed)
+        for view in views:
+            for d in distributions:
+                for model in models:
+                    res = orient_image(scene_job(scene, view, model, d))
+                    rows.append(experiment_row(res, view, d, model, seed))
+                    if progress:
+                        progress(rows[-1])
+    rows.sort(key=lambda r: (r["seed"], r["experiment"]))
+    return rows
+
+
+def summarize(rows):
+    """Mean and standard deviation over seeds of every numeric figure, per experiment."""
+    out = []
+    for e in sorted({r["experiment"] for r in rows}):
+        group = [r for r in rows if r["experiment"] == e]
+        s = {k: group[0][k] for k in ("experiment", "view", "distribution", "model")}
+        s["n_seeds"] = len(group)
+        for k in COLUMNS[5:]:
+            vals = np.array([r[k] for r in group], dtype=float)
+            s[f"{k}_mean"] = float(vals.mean())
+            s[f"{k}_std"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
+        out.append(s)
+    return out

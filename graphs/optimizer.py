@@ -1,0 +1,138 @@
+"""Levenberg-Marquardt driven from Python on Python-owned gtsam.Values.
+
+GTSAM's own optimizers hand each Python CustomFactor a copy of the whole Values, which
+makes their cost grow with the square of the problem size (DESIGN.md, "TRAP"). This loop
+calls only graph.linearize / graph.error (linear in the size) and eliminates the damped
+linear system with a fixed ordering computed once by the caller.
+
+Lambda rules and stopping criteria follow GTSAM's LevenbergMarquardtOptimizer with
+diagonal (Marquardt) damping: the damping rows are sqrt(lambda * clamp(diag(J'J))); a
+step is accepted when it lowers the nonlinear error (lambda /= factor), otherwise lambda
+*= factor and the step is retried. Stops when the relative or absolute decrease of the
+error falls below the tolerances, the error is below `error_tol`, or max_iterations.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+
+class OptimizationError(RuntimeError):
+    pass
+
+
+@dataclass
+class LMParams:
+    lambda_initial: float = 1e-5
+    lambda_factor: float = 10.0
+    lambda_upper: float = 1e10
+    lambda_lower: float = 0.0
+    min_diagonal: float = 1e-6
+    max_diagonal: float = 1e32
+    max_iterations: int = 100
+    relative_tol: float = 1e-10
+    absolute_tol: float = 1e-14
+    error_tol: float = 0.0
+    qr: bool = True                 # QR elimination (robust); False: GTSAM's Cholesky
+
+
+@dataclass
+class Iteration:
+    iteration: int
+    error: float                    # 0.5 * sum of squared whitened residuals after the step
+    lambda_: float
+    inner: int                      # damped solves tried
+    seconds: float
+
+
+@dataclass
+class LMResult:
+    values: gtsam.Values
+    linear: gtsam.GaussianFactorGraph   # linearization at the solution (undamped)
+    error: float
+    initial_error: float
+    iterations: list = field(default_factory=list)
+    converged: bool = False
+    reason: str = ""
+
+
+def hessian_diagonal(linear, dims):
+    """diag(J'J) per key of a linear graph, from its sparse Jacobian (columns in key order).
+
+    dims: {key: dimension}. Columns of sparseJacobian_ follow the sorted keys of the graph.
+    """
+    ijs = linear.sparseJacobian_()
+    cols = ijs[1].astype(int) - 1
+    keys = sorted(linear.keyVector())
+    n = sum(dims[k] for k in keys)
+    keep = cols < n                          # the last column is the right-hand side
+    d = np.bincount(cols[keep], weights=ijs[2][keep] ** 2, minlength=n)
+    out, start = {}, 0
+    for k in keys:
+        out[k] = d[start:start + dims[k]]
+        start += dims[k]
+    return out
+
+
+def key_dimensions(values):
+    z = values.zeroVectors()
+    return {k: z.at(k).size for k in values.keys()}
+
+
+def _solve(linear, ordering, qr):
+    bt = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR) if qr else linear.eliminateMultifrontal(ordering)
+    return bt.optimize()
+
+
+def levenberg_marquardt(graph, values, ordering, params=None, progress=None):
+    """Minimise graph.error from `values`. `progress(Iteration)` is called after each step."""
+    params = params or LMParams()
+    err = graph.error(values)
+    if not np.isfinite(err):
+        raise OptimizationError("the initial error is not finite (check the initial values)")
+    result = LMResult(values, None, err, err)
+    lam = params.lambda_initial
+    dims = key_dimensions(values)
+    t0 = time.perf_counter()
+    for it in range(1, params.max_iterations + 1):
+        linear = graph.linearize(values)
+        diag = hessian_diagonal(linear, dims)
+        inner = 0
+        while True:
+            inner += 1
+            damped = linear.clone()
+            for k, d in diag.items():
+                s = np.sqrt(lam * np.clip(d, params.min_diagonal, params.max_diagonal))
+                damped.add(gtsam.JacobianFactor(k, np.diag(s), np.zeros(d.size), gtsam.noiseModel.Unit.Create(d.size)))
+            try:
+                delta = _solve(damped, ordering, params.qr)
+            except RuntimeError as exc:
+                raise OptimizationError(f"elimination failed: {exc}") from None
+            new_values = values.retract(delta)
+            new_err = graph.error(new_values)
+            if np.isfinite(new_err) and new_err <= err:
+                lam = max(params.lambda_lower, lam / params.lambda_factor)
+                break
+            lam *= params.lambda_factor
+            if lam > params.lambda_upper:
+                result.values, result.error = values, err
+                result.linear = linear
+                result.reason = "lambda exceeded its upper bound (no further decrease possible)"
+                result.converged = True
+                return result
+        decrease = err - new_err
+        values, err_old, err = new_values, err, new_err
+        result.iterations.append(Iteration(it, err, lam, inner, time.perf_counter() - t0))
+        if progress:
+            progress(result.iterations[-1])
+        if err <= params.error_tol or decrease <= params.absolute_tol or decrease <= params.relative_tol * err_old:
+            result.converged = True
+            result.reason = "error below tolerance" if err <= params.error_tol else "error decrease below tolerance"
+            break
+    else:
+        result.reason = f"stopped after {params.max_iterations} iterations"
+    result.values, result.error = values, err
+    result.linear = graph.linearize(values)
+    return result

@@ -1,0 +1,375 @@
+"""Single-image orientation with ground control (seed 1, the first use case).
+
+A job names the camera, the platform model, the image measurements, the ground points with
+their roles (GCP / checkpoint) and the image's metadata (ephemeris state and nominal
+camera attitude at the first line, used for the initial values). ``orient_image`` builds
+the factor graph -- one collinearity factor per GCP observation, a Point3 per GCP with its
+survey prior, priors for weighted parameters -- checks the design, solves it with the
+Python-driven LM loop, and judges it: residual RMSE, sigma0^2 and the chi-square test,
+covariances and correlations (unscaled and sigma0^2-scaled), checkpoint errors in the
+local geodetic frame (E = X_L, N = Y_L, U) with RMSE and the Student t bias test.
+Checkpoints are not in the graph: each is intersected from its image measurement at its
+own height (ECEF models: its ellipsoidal height; local-frame models: its local Z).
+"""
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from pbcal.factors.collinearity_factor import ImageObservations, parameter_prior
+from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic
+from pbcal.factors.gravity import frame_acceleration, gravity
+from pbcal.factors.interior import interior_block
+from pbcal.factors.parameters import FIXED, ParameterBlock
+from pbcal.factors.platform_models import ECEF, platform_model
+from pbcal.factors.rotation import angles_from_rotation
+from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageModel, ImageState
+
+from .covariance import joint_covariance
+from .estimability import check_rank
+from .keys import attitude_key, interior_key, key_name, point_key, trajectory_key
+from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
+from .statistics import bias_t_test, chi_square_test, correlation, rmse
+
+OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
+
+
+@dataclass
+class GroundPoints:
+    """Surveyed ground points: ids, ECEF coordinates (N, 3), sigmas (N, 3) as E, N, U [m]."""
+
+    ids: list
+    X: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass
+class ImageMeasurements:
+    """Image observations: point id, CCD, column, line (pbcal pixel convention), sigma [px]."""
+
+    point_ids: list
+    ccd: np.ndarray
+    C: np.ndarray
+    L: np.ndarray
+    sigma_px: np.ndarray
+
+
+@dataclass
+class Metadata:
+    """Image metadata for the initial values: ECEF position, velocity and camera->ECEF
+    rotation at the first line."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    rotation: np.ndarray
+
+
+@dataclass
+class OrientationJob:
+    camera: object
+    model: str
+    measurements: ImageMeasurements
+    ground: GroundPoints
+    gcp_ids: list
+    check_ids: list
+    metadata: Metadata
+    modes: dict = field(default_factory=dict)      # name -> (mode, value or None, sigma or None)
+    interior: ParameterBlock = None
+
+
+@dataclass
+class Checkpoints:
+    ids: list
+    error_enu: np.ndarray            # (n, 3) estimated - surveyed [m], local geodetic frame
+    rmse_e: float
+    rmse_n: float
+    t_e: float
+    t_n: float
+    t_critical: float
+
+
+@dataclass
+class OrientationResult:
+    model: str
+    frame: object
+    blocks: dict                     # role -> ParameterBlock with the estimated values
+    parameter_names: list            # of the estimated (non-fixed) non-point parameters
+    covariance: np.ndarray           # unscaled (a-priori sigma0 = 1), same order
+    n_obs: int
+    n_gcp: int
+    redundancy: int
+    chi2: object                     # statistics.ChiSquareTest
+    residuals: np.ndarray            # (n_obs, 2) [m] predicted - measured
+    rmse_x: float                    # [m]
+    rmse_y: float
+    condition: float
+    iterations: list
+    converged: bool
+    checkpoints: Checkpoints = None
+    pixel_size: float = 0.0
+
+    @property
+    def sigma0_sq(self):
+        return self.chi2.sigma0_sq
+
+    @property
+    def covariance_scaled(self):
+        """Covariance scaled by the a-posteriori sigma0^2."""
+        return self.covariance * self.sigma0_sq
+
+    @property
+    def correlation(self):
+        return correlation(self.covariance)
+
+    def sigmas(self, scaled=False):
+        c = self.covariance_scaled if scaled else self.covariance
+        return dict(zip(self.parameter_names, np.sqrt(np.diag(c))))
+
+    def estimates(self):
+        out = {}
+        for role, block in self.blocks.items():
+            for n, v, m in zip(block.names, block.values, block.modes):
+                out[f"{role}.{n}"] = (float(v), m)
+        return out
+
+
+def _local_frame(points_ecef):
+    return TopocentricFrame(np.mean(points_ecef, axis=0))
+
+
+def _index(ids, wanted, what):
+    pos = {p: i for i, p in enumerate(ids)}
+    missing = [w for w in wanted if w not in pos]
+    if missing:
+        raise ValueError(f"{what}: unknown point id(s) {', '.join(map(str, missing[:10]))}")
+    return np.array([pos[w] for w in wanted], dtype=int)
+
+
+def validate_measurements(camera, m):
+    n = len(m.point_ids)
+    for name in ("ccd", "C", "L", "sigma_px"):
+        a = np.asarray(getattr(m, name))
+        if a.shape != (n,):
+            raise ValueError(f"measurements: {name} has shape {a.shape}, expected ({n},)")
+        bad = ~np.isfinite(a.astype(float))
+        if np.any(bad):
+            rows = np.flatnonzero(bad)[:10].tolist()
+            raise ValueError(f"measurements: {name} is NaN or infinite at row(s) {rows}")
+    ncol, nlin = camera.layout.n_image_columns, camera.n_lines
+    out = (m.C < -0.5) | (m.C > ncol - 0.5) | (m.L < -0.5) | (m.L > nlin - 0.5)
+    if np.any(out):
+        r = np.flatnonzero(out)[0]
+        raise ValueError(f"measurements: {int(out.sum())} observation(s) outside the image "
+                         f"({ncol} columns x {nlin} lines), first at row {r}: point {m.point_ids[r]} "
+                         f"column {m.C[r]:.2f} line {m.L[r]:.2f}")
+    camera.layout.check_ccd(m.ccd)
+    expected = camera.layout.ccd_of_column(m.C)
+    wrong = expected != np.asarray(m.ccd)
+    if np.any(wrong):
+        r = np.flatnonzero(wrong)[0]
+        raise ValueError(f"measurements: row {r} (point {m.point_ids[r]}) gives CCD {m.ccd[r]} "
+                         f"but column {m.C[r]:.2f} lies on CCD {expected[r]}")
+    if np.any(np.asarray(m.sigma_px) <= 0):
+        raise ValueError("measurements: sigmas must be positive")
+
+
+def initial_blocks(platform, camera, frame, metadata, modes):
+    """Trajectory and attitude blocks with initial values from the metadata and the job's
+    mode overrides (absolute constraints of the model itself: see constrain_attitude)."""
+    Rf = frame.rotation
+    X = frame.from_ecef(metadata.position)
+    V = Rf.T @ metadata.velocity
+    A = Rf.T @ (gravity(metadata.position) + frame_acceleration(metadata.position, metadata.velocity))
+    traj = ParameterBlock(platform.trajectory.names, platform.trajectory.initial(X, V, A),
+                          units=platform.trajectory.units)
+    angles = angles_from_rotation(Rf.T @ metadata.rotation)
+    att = ParameterBlock(platform.attitude.names, platform.attitude.initial(*angles),
+                         units=platform.attitude.units)
+    blocks = {TRAJECTORY: traj, ATTITUDE: att}
+    for name, spec in modes.items():
+        role = TRAJECTORY if name in traj.names else ATTITUDE if name in att.names else None
+        if role is None:
+            raise ValueError(f"model {platform.name} has no parameter {name!r}; it has "
+                             f"{', '.join(traj.names + att.names)}")
+        mode, value, sigma = (tuple(spec) + (None, None))[:3]
+        blocks[role] = blocks[role].with_mode(name, mode, value, sigma)
+    return blocks
+
+
+def constrain_attitude(model, blocks, ground_z):
+    """Apply the model's absolute constraints (ON: omega = 0, phi = view tilt) and move the
+    initial trajectory so that the image centre still sees the ground it saw with the
+    metadata attitude (at local height `ground_z`), keeping the initial values consistent."""
+    platform, camera = model.platform, model.camera
+    if not platform.fixed_attitude:
+        return blocks
+    nominal = {"omega": 0.0, "phi": camera.view_tilt}
+    att = blocks[ATTITUDE]
+    for name in platform.fixed_attitude:
+        att = att.with_mode(name, FIXED, value=nominal[name])
+    before = _state(blocks)
+    after_blocks = {**blocks, ATTITUDE: att}
+    after = _state(after_blocks)
+    C = np.array([(camera.layout.n_image_columns - 1) / 2.0])
+    L = np.array([(camera.n_lines - 1) / 2.0])
+    ccd = camera.layout.ccd_of_column(C)
+    G = model.image_to_ground(before, ccd, C, L, plane_z=ground_z)[0]
+    XS, R = model.exterior(before, L)[:2]
+    rho = np.linalg.norm(G - XS[0])
+    XS_new, R_new = model.exterior(after, L)[:2]
+    x_c, y_c, _ = model.interior.correct(after.interior, ccd, C)
+    d = R_new[0] @ np.array([x_c[0], y_c[0], -camera.focal_length])
+    shift = G - rho * d / np.linalg.norm(d) - XS_new[0]
+    traj = blocks[TRAJECTORY]
+    after_blocks[TRAJECTORY] = traj.with_values(platform.trajectory.translate(traj.values, shift))
+    return after_blocks
+
+
+def check_gcps_in_scene(model, state, X, ids):
+    """GCPs projected with the metadata geometry must fall in (or near) the image."""
+    camera = model.camera
+    _, C, L = model.ground_to_image(state, X)
+    far = ((C < -OUTSIDE_MARGIN_PX) | (C > camera.layout.n_image_columns + OUTSIDE_MARGIN_PX)
+           | (L < -OUTSIDE_MARGIN_PX) | (L > camera.n_lines + OUTSIDE_MARGIN_PX))
+    if np.any(far):
+        bad = [ids[i] for i in np.flatnonzero(far)]
+        raise ValueError(f"GCP(s) {', '.join(map(str, bad[:10]))} lie outside the scene "
+                         f"(projected with the metadata geometry)")
+
+
+def _names_by_key(blocks, keys, point_keys):
+    names = {keys[r]: [f"{r}.{n}" for n in blocks[r].variable_names] for r in keys}
+    for k in point_keys:
+        names[k] = [f"{key_name(k)}.{a}" for a in "XYZ"]
+    return names
+
+
+def _check_points(job):
+    """Index the job's points; refuse unknown ids, NaN control, unmeasured GCPs, stray points."""
+    m, g = job.measurements, job.ground
+    gcp_idx = _index(g.ids, job.gcp_ids, "GCPs")
+    chk_idx = _index(g.ids, job.check_ids, "checkpoints")
+    if not np.all(np.isfinite(g.X[gcp_idx])) or not np.all(np.isfinite(g.sigma[gcp_idx])):
+        raise ValueError("GCP coordinates or sigmas contain NaN")
+    if np.any(g.sigma[gcp_idx] <= 0):
+        raise ValueError("GCP sigmas must be positive")
+    obs_of = {}
+    for row, pid in enumerate(m.point_ids):
+        obs_of.setdefault(pid, []).append(row)
+    not_seen = [p for p in job.gcp_ids if p not in obs_of]
+    if not_seen:
+        raise ValueError(f"GCP(s) {', '.join(map(str, not_seen[:10]))} have no image measurement")
+    stray = [p for p in obs_of if p not in set(job.gcp_ids) | set(job.check_ids)]
+    if stray:
+        raise ValueError(f"measured point(s) {', '.join(map(str, stray[:10]))} are neither GCP nor "
+                         f"checkpoint; a single image cannot determine a point without coordinates")
+    return gcp_idx, chk_idx, obs_of
+
+
+def _gcp_priors(graph, values, job, gcp_idx, gcp_key, frame, local):
+    """Point3 variable and survey prior per GCP; sigmas are E, N, U in the local frame."""
+    g = job.ground
+    X = frame.from_ecef(g.X[gcp_idx])
+    Rfe = frame.rotation.T @ local.rotation                  # ENU -> model frame
+    for i, p in enumerate(job.gcp_ids):
+        cov = Rfe @ np.diag(g.sigma[gcp_idx[i]] ** 2) @ Rfe.T
+        graph.add(gtsam.PriorFactorPoint3(gcp_key[p], X[i], gtsam.noiseModel.Gaussian.Covariance(cov)))
+        values.insert(gcp_key[p], X[i])
+    return 3 * len(job.gcp_ids)
+
+
+def orient_image(job, lm=None, progress=None):
+    """Solve and judge a single-image orientation (see module docstring)."""
+    platform = platform_model(job.model)
+    camera, m = job.camera, job.measurements
+    validate_measurements(camera, m)
+    gcp_idx, chk_idx, obs_of = _check_points(job)
+
+    local = _local_frame(job.ground.X[gcp_idx])
+    frame = EcefFrame() if platform.frame == ECEF else local
+    model = ImageModel(camera, platform, frame)
+    blocks = initial_blocks(platform, camera, frame, job.metadata, job.modes)
+    blocks[INTERIOR] = job.interior if job.interior is not None else interior_block()
+    X_gcp = frame.from_ecef(job.ground.X[gcp_idx])
+    check_gcps_in_scene(model, _state(blocks), X_gcp, job.gcp_ids)
+    blocks = constrain_attitude(model, blocks, float(np.mean(X_gcp[:, 2])))
+
+    rows = np.array([r for p in job.gcp_ids for r in obs_of[p]], dtype=int)
+    n_free = sum(b.n_variables for b in blocks.values())
+    if 2 * len(rows) < n_free:
+        raise ValueError(f"model {job.model} has {n_free} free parameters and needs at least "
+                         f"{int(np.ceil(n_free / 2))} GCPs observed in the image; got {len(rows)}")
+
+    keys = {TRAJECTORY: trajectory_key(0), ATTITUDE: attitude_key(0), INTERIOR: interior_key(0)}
+    keys = {r: k for r, k in keys.items() if blocks[r].n_variables > 0}
+    gcp_key = {p: point_key(i) for i, p in enumerate(job.gcp_ids)}
+    batch = ImageObservations(
+        model, {r: (blocks[r], keys.get(r)) for r in (TRAJECTORY, ATTITUDE, INTERIOR)},
+        np.asarray(m.ccd)[rows], np.asarray(m.C)[rows], np.asarray(m.L)[rows],
+        [gcp_key[m.point_ids[r]] for r in rows], np.asarray(m.sigma_px)[rows] * camera.pixel_size)
+    graph = gtsam.NonlinearFactorGraph()
+    for f in batch.factors():
+        graph.add(f)
+    values = gtsam.Values()
+    n_prior_rows = _gcp_priors(graph, values, job, gcp_idx, gcp_key, frame, local)
+    block_keys = [keys[r] for r in (TRAJECTORY, ATTITUDE, INTERIOR) if r in keys]
+    for r, k in keys.items():
+        values.insert(k, blocks[r].variable_vector())
+        prior = parameter_prior(blocks[r], k)
+        if prior is not None:
+            graph.add(prior)
+            n_prior_rows += blocks[r].weighted_index.size
+    ordering = gtsam.Ordering()
+    for k in [gcp_key[p] for p in job.gcp_ids] + block_keys:
+        ordering.push_back(k)
+
+    dims = key_dimensions(values)
+    names_by_key = _names_by_key(blocks, keys, gcp_key.values())
+    condition = check_rank(graph.linearize(values), names_by_key, dims)
+    try:
+        res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress)
+        cov = joint_covariance(res.linear, ordering, block_keys)
+    except (RuntimeError, OptimizationError) as exc:
+        raise OptimizationError(f"orientation with model {job.model} failed: {exc}") from None
+
+    for r, k in keys.items():
+        blocks[r] = blocks[r].with_values(blocks[r].full(res.values.atVector(k)))
+    r_obs, _ = batch.evaluate(res.values)
+    redundancy = 2 * len(rows) + n_prior_rows - sum(dims.values())
+    chi2 = chi_square_test(2.0 * res.error, redundancy)
+    names = [n for k in block_keys for n in names_by_key[k]]
+    result = OrientationResult(job.model, frame, blocks, names, cov, len(rows), len(job.gcp_ids), redundancy,
+                               chi2, r_obs, float(rmse(r_obs[:, 0])), float(rmse(r_obs[:, 1])), condition,
+                               res.iterations, res.converged, pixel_size=camera.pixel_size)
+    if job.check_ids:
+        result.checkpoints = evaluate_checkpoints(model, _state(blocks), job, chk_idx, obs_of, local)
+    return result
+
+
+def _state(blocks):
+    return ImageState(blocks[TRAJECTORY].values, blocks[ATTITUDE].values, blocks[INTERIOR].values)
+
+
+def evaluate_checkpoints(model, state, job, chk_idx, obs_of, local):
+    """Intersect each checkpoint's measurement at its own height; errors in `local` (E, N, U)."""
+    m, g = job.measurements, job.ground
+    ids, est, ref = [], [], []
+    for i, p in zip(chk_idx, job.check_ids):
+        for r in obs_of.get(p, []):
+            ids.append(p)
+            ref.append(g.X[i])
+            ccd, C, L = (np.asarray([v[r]]) for v in (m.ccd, m.C, m.L))
+            if model.platform.frame == ECEF:
+                h = float(ecef_to_geodetic(g.X[i])[2])
+                est.append(model.image_to_ground(state, ccd, C, L, height=h)[0])
+            else:
+                z = model.frame.from_ecef(g.X[i])[2]
+                est.append(model.frame.to_ecef(model.image_to_ground(state, ccd, C, L, plane_z=z))[0])
+    if not ids:
+        raise ValueError("no checkpoint has an image measurement")
+    err = local.from_ecef(np.array(est)) - local.from_ecef(np.array(ref))
+    t_e, tc = bias_t_test(err[:, 0])
+    t_n, _ = bias_t_test(err[:, 1])
+    return Checkpoints(ids, err, float(rmse(err[:, 0])), float(rmse(err[:, 1])), t_e, t_n, tc)
+

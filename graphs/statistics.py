@@ -1,0 +1,57 @@
+"""Adjustment statistics: redundancy, sigma0^2, chi-square test, bias t-test, RMSE, correlations.
+
+- Redundancy r = observation rows + prior rows - free parameters (seed 1: parametric least
+  squares; a GCP's coordinates are parameters with a prior, so they add 3 rows and 3
+  unknowns each and leave r as with fixed control).
+- sigma0^2 = v'Pv / r; chi-square statistic v'Pv = r sigma0^2 / sigma0_apriori^2
+  (sigma0_apriori = 1), two-sided test at level alpha (seed 1 Tables 4, 8 quote the 97.5 %
+  quantile).
+- Student t test of the mean checkpoint error (seed 1 Eq. 24): t = (mu - 0) / s * sqrt(n),
+  critical t(n - 1; 1 - alpha/2).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+
+@dataclass
+class ChiSquareTest:
+    vtpv: float
+    redundancy: int
+    sigma0_sq: float
+    lower: float
+    upper: float
+    alpha: float
+
+    @property
+    def passed(self):
+        return self.lower <= self.vtpv <= self.upper
+
+
+def chi_square_test(vtpv, redundancy, alpha=0.05):
+    if redundancy <= 0:
+        raise ValueError(f"redundancy is {redundancy}: the adjustment has no degrees of freedom")
+    lo, hi = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], redundancy)
+    return ChiSquareTest(float(vtpv), int(redundancy), float(vtpv) / redundancy, float(lo), float(hi), alpha)
+
+
+def bias_t_test(errors, alpha=0.05):
+    """(t statistic, critical value) of H0: mean error = 0 (seed 1 Eq. 24)."""
+    e = np.asarray(errors, dtype=float)
+    n = e.size
+    if n < 2:
+        return float("nan"), float("nan")
+    t = abs(e.mean()) / e.std(ddof=1) * np.sqrt(n)
+    return float(t), float(stats.t.ppf(1 - alpha / 2, n - 1))
+
+
+def rmse(x, axis=0):
+    x = np.asarray(x, dtype=float)
+    return np.sqrt(np.mean(x * x, axis=axis))
+
+
+def correlation(cov):
+    s = np.sqrt(np.diag(cov))
+    return cov / np.outer(s, s)
