@@ -1,0 +1,111 @@
+"""Command line: ``pbcal experiments prism`` and ``pbcal orient prism``.
+
+Exit codes: 0 success, 2 bad input (the message names the problem), 3 the solve failed.
+"""
+
+import argparse
+import sys
+import time
+
+from pbcal import __version__
+from pbcal.factors.platform_models import PLATFORM_MODELS
+from pbcal.scenarios.prism import simulate_prism_scene
+from pbcal.scenarios.sensors import VIEWS
+
+from .experiments import VIEW_ORDER, run_experiments, scene_job, summarize
+from .optimizer import OptimizationError
+from .orientation import orient_image
+from .report import orientation_markdown, write_experiments, write_orientation
+
+EXIT_INPUT, EXIT_SOLVE = 2, 3
+
+
+def _scenario(name):
+    if name != "prism":
+        raise ValueError(f"unknown scenario {name!r}; built-in scenarios: prism")
+    return name
+
+
+def cmd_experiments(args):
+    _scenario(args.scenario)
+    if args.seeds < 1:
+        raise ValueError("--seeds must be at least 1")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    t0 = time.perf_counter()
+
+    def progress(row):
+        if not args.quiet:
+            print(f"seed {row['seed']} exp {row['experiment']:2d} {row['view']:8s} D{row['distribution']} "
+                  f"{row['model']:5s} chi2 {row['chi2']:7.3f}/{row['chi2_critical']:.2f} "
+                  f"RMSE X_L {row['rmse_XL_m']:.2f} m Y_L {row['rmse_YL_m']:.2f} m", file=sys.stderr)
+
+    rows = run_experiments(seeds=seeds, progress=progress)
+    write_experiments(args.out, rows, summarize(rows))
+    if not args.quiet:
+        print(f"{len(rows)} orientations in {time.perf_counter() - t0:.1f} s; wrote {args.out}/experiments.md "
+              f"and experiments.csv")
+    return 0
+
+
+def cmd_orient(args):
+    _scenario(args.scenario)
+    scene = simulate_prism_scene(args.seed)
+    job = scene_job(scene, args.view, args.model, args.distribution)
+
+    def progress(it):
+        if args.verbose:
+            print(f"iteration {it.iteration:3d} error {it.error:.6g} lambda {it.lambda_:.1e} "
+                  f"t {it.seconds:.3f} s", file=sys.stderr)
+
+    result = orient_image(job, progress=progress)
+    if args.out:
+        write_orientation(args.out, result)
+    if not args.quiet:
+        print(orientation_markdown(result))
+    return 0
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="pbcal", description="Pushbroom sensor orientation and calibration "
+                                "on GTSAM factor graphs.")
+    p.add_argument("--version", action="version", version=f"pbcal {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    e = sub.add_parser("experiments", help="run the experiment matrix of seed 1 (8 models x 2 GCP "
+                       "distributions x 2 views) on a built-in simulated scenario")
+    e.add_argument("scenario", help="built-in scenario: prism")
+    e.add_argument("--out", required=True, help="output folder (experiments.md, experiments.csv)")
+    e.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
+    e.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    e.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    e.set_defaults(func=cmd_experiments)
+
+    o = sub.add_parser("orient", help="orient one image of a built-in scenario and print its report")
+    o.add_argument("scenario", help="built-in scenario: prism")
+    o.add_argument("--view", choices=VIEWS, default="nadir")
+    o.add_argument("--model", choices=list(PLATFORM_MODELS), default="K1")
+    o.add_argument("--distribution", type=int, choices=(1, 2), default=1,
+                   help="1: 14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints")
+    o.add_argument("--seed", type=int, default=0)
+    o.add_argument("--out", help="folder for result.json and report.md")
+    g = o.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true")
+    g.add_argument("-v", "--verbose", action="store_true", help="print every LM iteration")
+    o.set_defaults(func=cmd_orient)
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, KeyError) as exc:
+        print(f"pbcal: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except OptimizationError as exc:
+        print(f"pbcal: solve failed: {exc}", file=sys.stderr)
+        return EXIT_SOLVE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

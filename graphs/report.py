@@ -1,0 +1,148 @@
+"""Reports: atomic file writing, CSV, markdown tables, orientation summaries (JSON-ready)."""
+
+import csv
+import io
+import json
+import os
+import tempfile
+
+import numpy as np
+
+from .experiments import COLUMNS
+
+
+def atomic_write_text(path, text):
+    """Write `text` to `path` through a temporary file in the same folder, then rename."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def csv_text(rows, columns):
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _fmt_csv(r[k]) for k in columns})
+    return buf.getvalue()
+
+
+def _fmt_csv(v):
+    return f"{v:.6g}" if isinstance(v, float) else v
+
+
+def markdown_table(rows, columns, formats=None):
+    formats = formats or {}
+    head = "| " + " | ".join(columns) + " |\n|" + "|".join("---" for _ in columns) + "|\n"
+    body = "".join("| " + " | ".join(_fmt(r[c], formats.get(c)) for c in columns) + " |\n" for r in rows)
+    return head + body
+
+
+def _fmt(v, f=None):
+    if f:
+        return format(v, f)
+    if isinstance(v, float):
+        return f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3e}"
+    return str(v)
+
+
+ADJUSTMENT = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "redundancy", "chi2",
+              "chi2_critical", "chi2_pass", "rmse_xs_mm", "rmse_ys_mm", "rmse_xs_px", "rmse_ys_px")
+ACCURACY = ("experiment", "view", "distribution", "model", "seed", "n_check", "rmse_XL_m", "rmse_YL_m",
+            "t_XL", "t_YL", "t_critical")
+
+
+def experiments_markdown(rows, summary=None):
+    """The experiment matrix in the shape of seed 1 Tables 4/8 (adjustment), 5/9 (checkpoint
+    RMSE) and 6/10 (t tests), plus mean/spread over seeds when there are several."""
+    fmts = {"rmse_xs_mm": ".4f", "rmse_ys_mm": ".4f", "chi2": ".3f", "chi2_critical": ".2f"}
+    out = ["# PRISM experiment matrix (simulated scene)\n",
+           "Experiments 1-16: backward view, 17-32: nadir (seed 1 Tables 3, 7). Distribution 1: "
+           "14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints. chi2 = v'Pv against the 97.5 % "
+           "quantile with the adjustment's redundancy (chi2_pass: inside the two-sided 95 % band). "
+           "Checkpoint errors in the local geodetic frame at the GCP centroid (X_L east, Y_L north); "
+           "t: Student bias test (seed 1 Eq. 24).\n",
+           "## Adjustment (Tables 4, 8)\n", markdown_table(rows, ADJUSTMENT, fmts),
+           "\n## Checkpoint accuracy and bias tests (Tables 5, 6, 9, 10)\n", markdown_table(rows, ACCURACY)]
+    if summary and summary[0]["n_seeds"] > 1:
+        cols = ["experiment", "view", "distribution", "model", "n_seeds"]
+        figs = ["chi2", "chi2_pass", "rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m", "t_XL", "t_YL"]
+        flat = []
+        for s in summary:
+            d = {c: s[c] for c in cols}
+            for f in figs:
+                d[f] = f"{s[f + '_mean']:.3f} ± {s[f + '_std']:.3f}"
+            flat.append(d)
+        out += ["\n## Mean ± standard deviation over seeds\n", markdown_table(flat, cols + figs)]
+    return "\n".join(out)
+
+
+def write_experiments(folder, rows, summary):
+    atomic_write_text(os.path.join(folder, "experiments.csv"), csv_text(rows, COLUMNS))
+    if summary and summary[0]["n_seeds"] > 1:
+        cols = list(summary[0].keys())
+        atomic_write_text(os.path.join(folder, "experiments_summary.csv"), csv_text(summary, cols))
+    atomic_write_text(os.path.join(folder, "experiments.md"), experiments_markdown(rows, summary))
+
+
+def orientation_dict(result):
+    """JSON-ready summary of an OrientationResult (SI units; covariances labelled)."""
+    cp = result.checkpoints
+    d = {
+        "model": result.model,
+        "object_frame": result.frame.name,
+        "estimates": {k: {"value": v, "mode": m} for k, (v, m) in result.estimates().items()},
+        "parameters": result.parameter_names,
+        "sigma_unscaled": dict(zip(result.parameter_names, np.sqrt(np.diag(result.covariance)).tolist())),
+        "sigma_scaled": dict(zip(result.parameter_names, np.sqrt(np.diag(result.covariance_scaled)).tolist())),
+        "covariance_unscaled": result.covariance.tolist(),
+        "covariance_scaled_by_sigma0_sq": result.covariance_scaled.tolist(),
+        "correlation": result.correlation.tolist(),
+        "n_obs": result.n_obs, "n_gcp": result.n_gcp, "redundancy": result.redundancy,
+        "vtpv": result.chi2.vtpv, "sigma0_sq": result.sigma0_sq,
+        "chi2_band_95": [result.chi2.lower, result.chi2.upper], "chi2_pass": result.chi2.passed,
+        "rmse_x_m": result.rmse_x, "rmse_y_m": result.rmse_y,
+        "rmse_x_px": result.rmse_x / result.pixel_size, "rmse_y_px": result.rmse_y / result.pixel_size,
+        "condition_number": result.condition, "iterations": len(result.iterations),
+        "converged": result.converged,
+    }
+    if cp is not None:
+        d["checkpoints"] = {"ids": cp.ids, "error_enu_m": cp.error_enu.tolist(), "rmse_XL_m": cp.rmse_e,
+                            "rmse_YL_m": cp.rmse_n, "t_XL": cp.t_e, "t_YL": cp.t_n, "t_critical": cp.t_critical}
+    return d
+
+
+def orientation_markdown(result):
+    d = orientation_dict(result)
+    lines = [f"# Orientation, model {result.model}\n", f"Object frame: {d['object_frame']}\n",
+             "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled by sigma0) |",
+             "|---|---|---|---|---|"]
+    for k, e in d["estimates"].items():
+        su = d["sigma_unscaled"].get(k)
+        ss = d["sigma_scaled"].get(k)
+        lines.append(f"| {k} | {e['mode']} | {e['value']:.10g} | "
+                     f"{'' if su is None else f'{su:.4g}'} | {'' if ss is None else f'{ss:.4g}'} |")
+    lines += ["", f"Observations {d['n_obs']}, GCPs {d['n_gcp']}, redundancy {d['redundancy']}.",
+              f"v'Pv = {d['vtpv']:.4f}, sigma0^2 = {d['sigma0_sq']:.4f}, chi-square 95 % band "
+              f"[{d['chi2_band_95'][0]:.3f}, {d['chi2_band_95'][1]:.3f}]: {'pass' if d['chi2_pass'] else 'FAIL'}.",
+              f"Residual RMSE x_s {d['rmse_x_m'] * 1e3:.4f} mm ({d['rmse_x_px']:.3f} px), "
+              f"y_s {d['rmse_y_m'] * 1e3:.4f} mm ({d['rmse_y_px']:.3f} px).",
+              f"Condition number (column-normalised Jacobian) {d['condition_number']:.3g}; "
+              f"{d['iterations']} iterations, converged: {d['converged']}."]
+    if "checkpoints" in d:
+        c = d["checkpoints"]
+        lines += ["", f"Checkpoints ({len(c['ids'])}): RMSE X_L {c['rmse_XL_m']:.3f} m, Y_L {c['rmse_YL_m']:.3f} m; "
+                  f"bias t X_L {c['t_XL']:.3f}, Y_L {c['t_YL']:.3f} (critical {c['t_critical']:.3f})."]
+    return "\n".join(lines) + "\n"
+
+
+def write_orientation(folder, result):
+    atomic_write_text(os.path.join(folder, "result.json"), json.dumps(orientation_dict(result), indent=2))
+    atomic_write_text(os.path.join(folder, "report.md"), orientation_markdown(result))

@@ -1,0 +1,5 @@
+import sys
+
+from pbcal.graphs.cli import main
+
+sys.exit(main())
