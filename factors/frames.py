@@ -56,8 +56,8 @@ class TopocentricFrame:
         lon, lat, h = ecef_to_geodetic(self.origin)
         self.name = f"topocentric(lat={float(lat):.6f}, lon={float(lon):.6f}, h={float(h):.1f})"
         # columns: the E, N, U unit vectors in ECEF
-        unit = self.to_ecef(np.vstack([np.zeros(3), 1000.0 * np.eye(3)]))
-        self.rotation = (unit[1:] - unit[0]).T / 1000.0
+        unit = self.to_ecef(np.vstack([np.zeros(3), 1.0e6 * np.eye(3)]))
+        self.rotation = (unit[1:] - unit[0]).T / 1.0e6
 
     def from_ecef(self, P):
         P = np.asarray(P, dtype=float)

@@ -1,0 +1,207 @@
+"""Every analytic Jacobian against central differences (relative 1e-6 or better).
+
+Steps are chosen per parameter so that the residual changes by ~1e-7 m of the focal plane
+(0.01 pixel): truncation and rounding errors are then both far below the tolerance.
+"""
+
+import gtsam
+import numpy as np
+import pytest
+
+from pbcal.factors.attitude import KappaPolynomialAttitude
+from pbcal.factors.collinearity import project
+from pbcal.factors.collinearity_factor import ImageObservations, parameter_prior
+from pbcal.factors.frames import EcefFrame, TopocentricFrame
+from pbcal.factors.gravity import frame_acceleration, gravity, gravity_gradient
+from pbcal.factors.interior import InteriorModel, interior_block
+from pbcal.factors.parameters import ParameterBlock
+from pbcal.factors.platform_models import ECEF, PLATFORM_MODELS, platform_model
+from pbcal.factors.rotation import rotation_zyx_with_derivatives
+from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, POINT, TRAJECTORY, ImageModel, ImageState
+from pbcal.factors.trajectory import KeplerTrajectory, PolynomialTrajectory
+from pbcal.graphs.orientation import Metadata, initial_blocks
+from pbcal.scenarios.prism import place_view
+
+REL = 1e-6
+
+
+def central(f, x, h):
+    x = np.array(x, dtype=float)
+    cols = []
+    for k in range(x.size):
+        a, b = x.copy(), x.copy()
+        a.flat[k] += h[k]
+        b.flat[k] -= h[k]
+        cols.append((f(a) - f(b)) / (2 * h[k]))
+    return np.stack(cols, -1)
+
+
+def assert_jac(J, Jn):
+    scale = np.max(np.abs(J), axis=tuple(range(J.ndim - 1)), keepdims=True)
+    scale = np.where(scale == 0, 1.0, scale)
+    err = np.max(np.abs(J - Jn) / scale)
+    assert err < REL, f"relative Jacobian error {err:.2e}"
+
+
+@pytest.mark.parametrize("j2", [False, True])
+def test_gravity_gradient(j2):
+    for X in ([3.69e6, -4.62e6, -2.38e6], [1e6, 2e6, 6.8e6], [7.0e6, 0.0, 1e5]):
+        assert_jac(gravity_gradient(np.array(X), j2), central(lambda x: gravity(x, j2), X, [1.0] * 3))
+
+
+def test_frame_acceleration_matrices():
+    from pbcal.factors.gravity import FRAME_ACC_DV, FRAME_ACC_DX
+    X, V = np.array([3.7e6, -4.6e6, -2.4e6]), np.array([-3000.0, 700.0, -6200.0])
+    np.testing.assert_allclose(central(lambda x: frame_acceleration(x, V), X, [1.0] * 3), FRAME_ACC_DX, atol=1e-15)
+    np.testing.assert_allclose(central(lambda v: frame_acceleration(X, v), V, [1.0] * 3), FRAME_ACC_DV, atol=1e-15)
+
+
+TAU = np.array([0.0, 1.3, 2.96, 5.92])
+
+
+@pytest.mark.parametrize("traj,p", [
+    (KeplerTrajectory(False), [3.69e6, -4.62e6, -2.38e6, -3006.5, 720.8, -6231.2]),
+    (KeplerTrajectory(True), [3.69e6, -4.62e6, -2.38e6, -3006.5, 720.8, -6231.2]),
+    (PolynomialTrajectory(), [-6e4, -1600.0, 31.0, -2.8e5, -6670.0, -7.2, 7.0e5, 72.0, -2.8]),
+])
+def test_trajectory_jacobians(traj, p):
+    p = np.array(p)
+    X, J, dtau = traj.evaluate(p, TAU)
+    h = np.where(np.abs(p) > 1e5, 1.0, 1e-3)
+    assert_jac(J, central(lambda q: traj.evaluate(q, TAU)[0], p, h))
+    num_tau = np.stack([(traj.evaluate(p, [t + 1e-4])[0][0] - traj.evaluate(p, [t - 1e-4])[0][0]) / 2e-4 for t in TAU])
+    assert_jac(dtau, num_tau)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_attitude_jacobians(degree):
+    att = KappaPolynomialAttitude(degree, ("d1", "d2")[:degree])
+    p = np.array([-2.6, 1.13, 2.77, -6.7e-4, 2e-6][: 3 + degree])
+    _, J, dtau = att.evaluate(p, TAU)
+    assert_jac(J, central(lambda q: att.evaluate(q, TAU)[0], p, [1e-6] * p.size))
+    num_tau = np.stack([(att.evaluate(p, [t + 1e-4])[0][0] - att.evaluate(p, [t - 1e-4])[0][0]) / 2e-4 for t in TAU])
+    assert_jac(dtau, num_tau)
+
+
+@pytest.fixture(scope="module")
+def nadir():
+    return place_view("nadir")
+
+
+def test_interior_jacobians(nadir):
+    model = InteriorModel(nadir.camera)
+    p = np.array([3e-5, -2e-5, 4e-5])
+    C = np.array([10.0, 3000.0, 9000.0, 14400.0])
+    ccd = nadir.camera.layout.ccd_of_column(C)
+
+    def xy(q):
+        x, y, _ = model.correct(q, ccd, C)
+        return np.stack([x, y], -1)
+
+    _, _, J = model.correct(p, ccd, C)
+    assert_jac(J, central(xy, p, [1e-7] * 3))
+    dC = model.column_derivative(p, ccd, C)
+    num = (np.stack(model.correct(p, ccd, C + 1e-3)[:2], -1) - np.stack(model.correct(p, ccd, C - 1e-3)[:2], -1)) / 2e-3
+    assert_jac(dC, num)
+
+
+def test_collinearity_jacobians():
+    rng = np.random.default_rng(1)
+    XS = np.array([[3.7e6, -4.6e6, -2.4e6]] * 4) * 1.1
+    X = XS / 1.1 + rng.normal(0, 1e4, (4, 3))
+    ang = np.array([[-2.6, 1.13, 2.77]] * 4)
+    R, dR = rotation_zyx_with_derivatives(ang[:, 0], ang[:, 1], ang[:, 2])
+    f = 1.939
+    xy, J_X, J_XS, J_ang, _ = project(X, XS, R, dR, f)
+    for i in range(4):
+        assert_jac(J_X[i], central(lambda x: project(x[None], XS[i:i + 1], R[i:i + 1], dR[i:i + 1], f)[0][0], X[i], [1.0] * 3))
+        assert_jac(J_XS[i], central(lambda x: project(X[i:i + 1], x[None], R[i:i + 1], dR[i:i + 1], f)[0][0], XS[i], [1.0] * 3))
+
+        def by_angle(a):
+            Ra, dRa = rotation_zyx_with_derivatives(*a)
+            return project(X[i:i + 1], XS[i:i + 1], Ra[None], dRa[None], f)[0][0]
+        assert_jac(J_ang[i], central(by_angle, ang[i], [1e-7] * 3))
+
+
+def model_state(name, nadir):
+    pm = platform_model(name)
+    s = nadir.ephemeris(np.zeros(1))[0]
+    frame = EcefFrame() if pm.frame == ECEF else TopocentricFrame(nadir.arc.state(0.0)[0, :3] * 0.8915)
+    b = initial_blocks(pm, nadir.camera, frame, Metadata(s[:3], s[3:], nadir.nominal_rotation), {})
+    rates = np.array([0, 0, 0, 3e-4, 2e-6])[: b[ATTITUDE].values.size]
+    state = ImageState(b[TRAJECTORY].values, b[ATTITUDE].values + rates, np.array([2e-5, -3e-5, 5e-5]))
+    return ImageModel(nadir.camera, pm, frame), state
+
+
+SCENE_POINTS = (np.array([5.0, 3000.0, 7300.0, 12000.0, 14490.0]), np.array([0.0, 15999.0, 8000.0, 4000.0, 11000.0]))
+
+
+@pytest.mark.parametrize("name", list(PLATFORM_MODELS))
+def test_image_model_jacobians(name, nadir):
+    model, st = model_state(name, nadir)
+    C, L = SCENE_POINTS
+    ccd = nadir.camera.layout.ccd_of_column(C)
+    if model.platform.frame == ECEF:
+        X = model.image_to_ground(st, ccd, C, L, height=400.0)
+    else:
+        X = model.image_to_ground(st, ccd, C, L, plane_z=-6.0e4)
+    X = X + np.array([20.0, -35.0, 12.0])          # residuals not zero
+    _, J = model.residuals(st, ccd, C, L, X)
+    for role in (TRAJECTORY, ATTITUDE, INTERIOR):
+        p = getattr(st, role)
+        h = 1e-7 / np.max(np.abs(J[role]), axis=(0, 1))
+
+        def r_of(q, role=role):
+            parts = {TRAJECTORY: st.trajectory, ATTITUDE: st.attitude, INTERIOR: st.interior, role: q}
+            return model.residuals(ImageState(parts[TRAJECTORY], parts[ATTITUDE], parts[INTERIOR]), ccd, C, L, X)[0]
+        assert_jac(J[role], central(r_of, p, h))
+    hp = 1e-7 / np.max(np.abs(J[POINT]))
+    for i in range(len(C)):
+        def r_point(x, i=i):
+            Xi = X.copy()
+            Xi[i] = x
+            return model.residuals(st, ccd, C, L, Xi)[0][i]
+        assert_jac(J[POINT][i], central(r_point, X[i], [hp] * 3))
+
+
+@pytest.mark.parametrize("name", ["K2", "ON1", "P2"])
+def test_gtsam_factor_jacobians(name, nadir):
+    """The CustomFactors hand GTSAM the batch's Jacobians of the *variables* (fixed
+    parameters removed): compare the linearised factor with differences of its error."""
+    model, st = model_state(name, nadir)
+    C, L = SCENE_POINTS
+    ccd = nadir.camera.layout.ccd_of_column(C)
+    X = (model.image_to_ground(st, ccd, C, L, height=400.0) if model.platform.frame == ECEF
+         else model.image_to_ground(st, ccd, C, L, plane_z=-6.0e4)) + 10.0
+    traj = ParameterBlock(model.platform.trajectory.names, st.trajectory)
+    att = ParameterBlock(model.platform.attitude.names, st.attitude)
+    for nm in model.platform.fixed_attitude:
+        att = att.with_mode(nm, "fixed")
+    iop = interior_block(st.interior, modes=("free", "fixed", "weighted"), sigmas=[np.nan, np.nan, 1e-5])
+    keys = {TRAJECTORY: 1, ATTITUDE: 2, INTERIOR: 3}
+    batch = ImageObservations(model, {r: (b, keys[r]) for r, b in ((TRAJECTORY, traj), (ATTITUDE, att), (INTERIOR, iop))},
+                              ccd, C, L, [100 + i for i in range(len(C))], 7.1e-6)
+    values = gtsam.Values()
+    for r, b in ((TRAJECTORY, traj), (ATTITUDE, att), (INTERIOR, iop)):
+        values.insert(keys[r], b.variable_vector())
+    for i in range(len(C)):
+        values.insert(100 + i, X[i])
+    factors = batch.factors()
+    for i, f in enumerate(factors):
+        lin = f.linearize(values)
+        A = lin.jacobian()[0] * 7.1e-6          # unwhiten
+        col = 0
+        for k in f.keys():
+            v = values.atVector(k) if k < 100 else values.atPoint3(k)
+            n = v.size
+            Ja = A[:, col:col + n]
+            h = 1e-7 / np.where(np.max(np.abs(Ja), axis=0) > 0, np.max(np.abs(Ja), axis=0), 1.0)
+
+            def err(x, k=k):
+                vv = gtsam.Values(values)
+                vv.update(k, x)
+                return f.unwhitenedError(vv)
+            assert_jac(Ja[None], central(err, v, h)[None])
+            col += n
+    prior = parameter_prior(iop, 3)
+    assert prior is not None and prior.dim() == 1
