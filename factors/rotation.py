@@ -15,16 +15,23 @@ All functions are vectorised over leading dimensions of the angles.
 import numpy as np
 
 
-def _rx(c, s, z, o):
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+def _elementary(axis, c, s):
+    """Active rotation about `axis` (0, 1, 2) with cos c and sin s, shape (..., 3, 3).
+    With (c, s) = (-sin, cos) and the axis entry 0 it is the derivative w.r.t. the angle."""
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    M = np.zeros(c.shape + (3, 3))
+    M[..., i, i] = c
+    M[..., j, j] = c
+    M[..., i, j] = -s
+    M[..., j, i] = s
+    return M
 
 
-def _ry(c, s, z, o):
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
-
-
-def _rz(c, s, z, o):
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+def _with_derivative(axis, angle):
+    c, s = np.cos(angle), np.sin(angle)
+    R = _elementary(axis, c, s)
+    R[..., axis, axis] = 1.0
+    return R, _elementary(axis, -s, c)
 
 
 def rotation_zyx(omega, phi, kappa):
@@ -37,18 +44,10 @@ def rotation_zyx_with_derivatives(omega, phi, kappa):
     """R (..., 3, 3) and dR/d(omega, phi, kappa) stacked as (..., 3, 3, 3) (last axis: angle).
 
     Derivatives of the elementary rotations are taken analytically:
-    dR_X/dw = R_X(w + pi/2) with the constant row/column zeroed, and likewise for Y, Z.
+    dR_X/dw = R_X(w + pi/2) with the constant row and column zeroed, and likewise for Y, Z.
     """
     omega, phi, kappa = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (omega, phi, kappa)))
-    z = np.zeros_like(omega)
-    o = np.ones_like(omega)
-    cw, sw = np.cos(omega), np.sin(omega)
-    cp, sp = np.cos(phi), np.sin(phi)
-    ck, sk = np.cos(kappa), np.sin(kappa)
-    Rx, Ry, Rz = _rx(cw, sw, z, o), _ry(cp, sp, z, o), _rz(ck, sk, z, o)
-    dRx = _rx(-sw, cw, z, z)
-    dRy = _ry(-sp, cp, z, z)
-    dRz = _rz(-sk, ck, z, z)
+    (Rx, dRx), (Ry, dRy), (Rz, dRz) = (_with_derivative(axis, a) for axis, a in enumerate((omega, phi, kappa)))
     RyRx = Ry @ Rx
     R = Rz @ RyRx
     dR = np.stack([Rz @ (Ry @ dRx), Rz @ (dRy @ Rx), dRz @ RyRx], -1)

@@ -6,10 +6,16 @@ calls only graph.linearize / graph.error (linear in the size) and eliminates the
 linear system with a fixed ordering computed once by the caller.
 
 Lambda rules and stopping criteria follow GTSAM's LevenbergMarquardtOptimizer with
-diagonal (Marquardt) damping: the damping rows are sqrt(lambda * clamp(diag(J'J))); a
-step is accepted when it lowers the nonlinear error (lambda /= factor), otherwise lambda
-*= factor and the step is retried. Stops when the relative or absolute decrease of the
-error falls below the tolerances, the error is below `error_tol`, or max_iterations.
+diagonal (Marquardt) damping: the damping rows are sqrt(lambda * clamp(diag(J'J))). A step
+is accepted when the model fidelity rho = (actual decrease) / (decrease predicted by the
+undamped linear model) exceeds min_model_fidelity. GTSAM's two lambda rules are offered:
+the fixed factor (lambda /= 10 on success, *= 10 on failure) and, the default here,
+GTSAM's `useFixedLambdaFactor = false` rule (Nielsen): on success lambda *= max(1/3,
+1 - (2 rho - 1)^3) and the failure factor resets to 2; on failure lambda *= factor and the
+factor doubles. The adaptive rule matters for the nearly collinear ECEF position-rotation
+designs, whose weak direction needs a very small lambda. Stops when the relative or
+absolute decrease of the error falls below the tolerances, the error is below
+`error_tol`, or after max_iterations.
 """
 
 import time
@@ -35,6 +41,8 @@ class LMParams:
     relative_tol: float = 1e-10
     absolute_tol: float = 1e-14
     error_tol: float = 0.0
+    min_model_fidelity: float = 1e-3
+    fixed_lambda_factor: bool = False
     qr: bool = True                 # QR elimination (robust); False: GTSAM's Cholesky
 
 
@@ -86,6 +94,16 @@ def _solve(linear, ordering, qr):
     return bt.optimize()
 
 
+def _damping_factors(diag, lam, params):
+    """One JacobianFactor sqrt(lambda * clamp(diag)) per key (keys stay separate so the
+    damping adds no fill-in)."""
+    out = []
+    for k, d in diag.items():
+        s = np.sqrt(lam * np.clip(d, params.min_diagonal, params.max_diagonal))
+        out.append(gtsam.JacobianFactor(k, np.diag(s), np.zeros(d.size), gtsam.noiseModel.Unit.Create(d.size)))
+    return out
+
+
 def levenberg_marquardt(graph, values, ordering, params=None, progress=None):
     """Minimise graph.error from `values`. `progress(Iteration)` is called after each step."""
     params = params or LMParams()
@@ -94,31 +112,40 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None):
         raise OptimizationError("the initial error is not finite (check the initial values)")
     result = LMResult(values, None, err, err)
     lam = params.lambda_initial
+    factor = 2.0 if not params.fixed_lambda_factor else params.lambda_factor
     dims = key_dimensions(values)
     t0 = time.perf_counter()
     for it in range(1, params.max_iterations + 1):
         linear = graph.linearize(values)
         diag = hessian_diagonal(linear, dims)
+        base = linear.error(values.zeroVectors())
         inner = 0
         while True:
             inner += 1
             damped = linear.clone()
-            for k, d in diag.items():
-                s = np.sqrt(lam * np.clip(d, params.min_diagonal, params.max_diagonal))
-                damped.add(gtsam.JacobianFactor(k, np.diag(s), np.zeros(d.size), gtsam.noiseModel.Unit.Create(d.size)))
+            for f in _damping_factors(diag, lam, params):
+                damped.add(f)
             try:
                 delta = _solve(damped, ordering, params.qr)
             except RuntimeError as exc:
                 raise OptimizationError(f"elimination failed: {exc}") from None
             new_values = values.retract(delta)
             new_err = graph.error(new_values)
-            if np.isfinite(new_err) and new_err <= err:
-                lam = max(params.lambda_lower, lam / params.lambda_factor)
+            predicted = base - linear.error(delta)
+            rho = (err - new_err) / predicted if predicted > 0 else -1.0
+            if np.isfinite(new_err) and new_err <= err and (rho > params.min_model_fidelity or err - new_err <= params.absolute_tol):
+                if params.fixed_lambda_factor:
+                    lam /= params.lambda_factor
+                else:
+                    lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                    factor = 2.0
+                lam = max(params.lambda_lower, lam)
                 break
-            lam *= params.lambda_factor
+            lam *= factor
+            if not params.fixed_lambda_factor:
+                factor *= 2.0
             if lam > params.lambda_upper:
-                result.values, result.error = values, err
-                result.linear = linear
+                result.values, result.error, result.linear = values, err, linear
                 result.reason = "lambda exceeded its upper bound (no further decrease possible)"
                 result.converged = True
                 return result

@@ -5,6 +5,8 @@ model fitted to the noise-free physical scene), exact observations of all 23 poi
 generated from it by ground-to-image, and a function that makes a noisy job from them.
 """
 
+import pbcal  # noqa: F401  (first: sets the BLAS thread default before numpy loads)
+
 import dataclasses
 
 import numpy as np
