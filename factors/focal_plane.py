@@ -48,14 +48,19 @@ class CCDLayout:
             raise ValueError("CCD layout: image column ranges of the CCDs must be contiguous")
 
     @classmethod
-    def mosaic(cls, n_ccd, n_detectors, overlap, pixel_size, n_image_columns=None, dx=None):
+    def mosaic(cls, n_ccd, n_detectors, overlap, pixel_size, n_image_columns=None, dx=None, dummy=0):
         """CCDs butted with `overlap` shared detectors; the overlaps are split at their middle.
 
-        The CCD centres lie on one line (dy_i from the mosaic geometry, centred on the PP);
-        the image is the central `n_image_columns` of the mosaic (all of it by default).
+        Each CCD has `dummy` non-imaging detectors at either end (they supply no image
+        columns); the overlap counts imaging detectors. The CCD centres lie on one line
+        (dy_i from the mosaic geometry, centred on the PP); the image is the central
+        `n_image_columns` of the mosaic (all of it by default).
         """
-        pitch = n_detectors - overlap
-        total = n_ccd * n_detectors - (n_ccd - 1) * overlap
+        active = n_detectors - 2 * dummy
+        if active <= overlap:
+            raise ValueError(f"CCD layout: {active} imaging detectors per CCD cannot overlap by {overlap}")
+        pitch = active - overlap
+        total = n_ccd * active - (n_ccd - 1) * overlap
         n_image_columns = total if n_image_columns is None else n_image_columns
         if n_image_columns > total:
             raise ValueError(f"{n_image_columns} image columns requested from a {total}-column mosaic")
@@ -69,8 +74,8 @@ class CCDLayout:
                 continue
             starts.append(lo - trim)
             counts.append(hi - lo)
-            first_det.append(lo - i * pitch)
-            dys.append((i * pitch + (n_detectors - 1) / 2 - (total - 1) / 2) * pixel_size)
+            first_det.append(lo - i * pitch + dummy)
+            dys.append((i * pitch + (active - 1) / 2 - (total - 1) / 2) * pixel_size)
         n_used = len(starts)
         dx = (0.0,) * n_used if dx is None else tuple(dx)
         return cls(pixel_size, n_detectors, tuple(starts), tuple(counts), tuple(first_det), dx, tuple(dys))

@@ -30,6 +30,16 @@ def test_prism_column_mapping():
     np.testing.assert_allclose(y1, y2)
 
 
+def test_mosaic_with_dummy_pixels():
+    lay = CCDLayout.mosaic(3, 1000, 20, 1e-5, dummy=8)
+    assert lay.n_image_columns == 3 * 984 - 2 * 20
+    assert lay.first_detector[0] == 8                  # the first imaging detector
+    C = np.arange(lay.n_image_columns, dtype=float)
+    _, y = lay.camera_coordinates(lay.ccd_of_column(C), C)
+    np.testing.assert_allclose(np.diff(y), 1e-5, rtol=1e-9)   # continuous across CCDs
+    np.testing.assert_allclose(y[0] + y[-1], 0.0, atol=1e-12)  # centred on the PP
+
+
 def test_mosaic_rejects_bad_layouts():
     with pytest.raises(ValueError, match="image columns"):
         CCDLayout.mosaic(2, 100, 10, 1e-5, n_image_columns=500)
