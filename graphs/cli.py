@@ -1,6 +1,7 @@
 """Command line: ``pbcal experiments prism`` and ``pbcal orient prism``.
 
-Exit codes: 0 success, 2 bad input (the message names the problem), 3 the solve failed.
+Exit codes: 0 success, 2 bad input or an unwritable --out (the message names the problem),
+3 the solve failed.
 """
 
 import argparse
@@ -29,7 +30,9 @@ def _scenario(name):
 def cmd_experiments(args):
     _scenario(args.scenario)
     if args.seeds < 1:
-        raise ValueError("--seeds must be at least 1")
+        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
+    if args.first_seed < 0:
+        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     t0 = time.perf_counter()
 
@@ -49,6 +52,8 @@ def cmd_experiments(args):
 
 def cmd_orient(args):
     _scenario(args.scenario)
+    if args.seed < 0:
+        raise ValueError(f"--seed must be non-negative, got {args.seed}")
     scene = simulate_prism_scene(args.seed)
     job = scene_job(scene, args.view, args.model, args.distribution)
 
@@ -101,6 +106,9 @@ def main(argv=None):
         return args.func(args)
     except (ValueError, KeyError) as exc:
         print(f"pbcal: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except OSError as exc:
+        print(f"pbcal: error: cannot write the output: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except OptimizationError as exc:
         print(f"pbcal: solve failed: {exc}", file=sys.stderr)

@@ -37,7 +37,7 @@ class LMParams:
     lambda_lower: float = 0.0
     min_diagonal: float = 1e-6
     max_diagonal: float = 1e32
-    max_iterations: int = 100
+    max_iterations: int = 200
     relative_tol: float = 1e-10
     absolute_tol: float = 1e-14
     error_tol: float = 0.0

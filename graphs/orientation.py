@@ -10,6 +10,8 @@ covariances and correlations (unscaled and sigma0^2-scaled), checkpoint errors i
 local geodetic frame (E = X_L, N = Y_L, U) with RMSE and the Student t bias test.
 Checkpoints are not in the graph: each is intersected from its image measurement at its
 own height (ECEF models: its ellipsoidal height; local-frame models: its local Z).
+The local geodetic frame has its origin at the mean of the GCPs (seed 1 section 5.1)
+unless the job gives one (``local_origin``); the ON/P models work in it.
 """
 
 from dataclasses import dataclass, field
@@ -76,6 +78,7 @@ class OrientationJob:
     metadata: Metadata
     modes: dict = field(default_factory=dict)      # name -> (mode, value or None, sigma or None)
     interior: ParameterBlock = None
+    local_origin: np.ndarray = None                 # ECEF origin of the local frame (default: GCP mean)
 
 
 @dataclass
@@ -134,16 +137,24 @@ class OrientationResult:
         return out
 
 
-def _local_frame(points_ecef):
-    return TopocentricFrame(np.mean(points_ecef, axis=0))
-
-
 def _index(ids, wanted, what):
     pos = {p: i for i, p in enumerate(ids)}
     missing = [w for w in wanted if w not in pos]
     if missing:
-        raise ValueError(f"{what}: unknown point id(s) {', '.join(map(str, missing[:10]))}")
+        raise ValueError(f"{what}: unknown point id(s) {_ids(missing)} (not among the ground points)")
     return np.array([pos[w] for w in wanted], dtype=int)
+
+
+def _ids(ids):
+    ids = list(ids)
+    return ", ".join(map(str, ids[:10])) + (f" (and {len(ids) - 10} more)" if len(ids) > 10 else "")
+
+
+def _first_bad(m, bad, what):
+    rows = np.flatnonzero(bad)
+    r = rows[0]
+    return (f"measurements: {len(rows)} row(s) {what}, first row {r} (point {m.point_ids[r]}: "
+            f"CCD {m.ccd[r]}, column {m.C[r]:.2f}, line {m.L[r]:.2f}, sigma {m.sigma_px[r]})")
 
 
 def validate_measurements(camera, m):
@@ -151,27 +162,28 @@ def validate_measurements(camera, m):
     for name in ("ccd", "C", "L", "sigma_px"):
         a = np.asarray(getattr(m, name))
         if a.shape != (n,):
-            raise ValueError(f"measurements: {name} has shape {a.shape}, expected ({n},)")
+            raise ValueError(f"measurements: {name} has shape {a.shape}, expected ({n},) like point_ids")
         bad = ~np.isfinite(a.astype(float))
         if np.any(bad):
-            rows = np.flatnonzero(bad)[:10].tolist()
-            raise ValueError(f"measurements: {name} is NaN or infinite at row(s) {rows}")
+            raise ValueError(_first_bad(m, bad, f"with {name} NaN or infinite"))
     ncol, nlin = camera.layout.n_image_columns, camera.n_lines
-    out = (m.C < -0.5) | (m.C > ncol - 0.5) | (m.L < -0.5) | (m.L > nlin - 0.5)
+    C, L, ccd = np.asarray(m.C, dtype=float), np.asarray(m.L, dtype=float), np.asarray(m.ccd, dtype=float)
+    out = (C < -0.5) | (C > ncol - 0.5) | (L < -0.5) | (L > nlin - 0.5)
     if np.any(out):
-        r = np.flatnonzero(out)[0]
-        raise ValueError(f"measurements: {int(out.sum())} observation(s) outside the image "
-                         f"({ncol} columns x {nlin} lines), first at row {r}: point {m.point_ids[r]} "
-                         f"column {m.C[r]:.2f} line {m.L[r]:.2f}")
-    camera.layout.check_ccd(m.ccd)
-    expected = camera.layout.ccd_of_column(m.C)
-    wrong = expected != np.asarray(m.ccd)
+        raise ValueError(_first_bad(m, out, f"outside the image ({ncol} columns x {nlin} lines)"))
+    n_ccd = camera.layout.n_ccd
+    unknown = (ccd < 0) | (ccd >= n_ccd) | (ccd != np.round(ccd))
+    if np.any(unknown):
+        raise ValueError(_first_bad(m, unknown, f"with an unknown CCD index (the camera has CCDs 0..{n_ccd - 1})"))
+    expected = camera.layout.ccd_of_column(C)
+    wrong = expected != ccd
     if np.any(wrong):
         r = np.flatnonzero(wrong)[0]
         raise ValueError(f"measurements: row {r} (point {m.point_ids[r]}) gives CCD {m.ccd[r]} "
-                         f"but column {m.C[r]:.2f} lies on CCD {expected[r]}")
-    if np.any(np.asarray(m.sigma_px) <= 0):
-        raise ValueError("measurements: sigmas must be positive")
+                         f"but column {C[r]:.2f} lies on CCD {expected[r]}")
+    not_positive = np.asarray(m.sigma_px, dtype=float) <= 0
+    if np.any(not_positive):
+        raise ValueError(_first_bad(m, not_positive, "with a sigma that is not positive"))
 
 
 def initial_blocks(platform, camera, frame, metadata, modes):
@@ -192,7 +204,8 @@ def initial_blocks(platform, camera, frame, metadata, modes):
         if role is None:
             raise ValueError(f"model {platform.name} has no parameter {name!r}; it has "
                              f"{', '.join(traj.names + att.names)}")
-        mode, value, sigma = (tuple(spec) + (None, None))[:3]
+        spec = (spec,) if isinstance(spec, str) else tuple(spec)
+        mode, value, sigma = (spec + (None, None))[:3]
         blocks[role] = blocks[role].with_mode(name, mode, value, sigma)
     return blocks
 
@@ -226,16 +239,25 @@ def constrain_attitude(model, blocks, ground_z):
     return after_blocks
 
 
-def check_gcps_in_scene(model, state, X, ids):
-    """GCPs projected with the metadata geometry must fall in (or near) the image."""
+def check_gcps_in_scene(model, state, X, ids, what="GCP"):
+    """Points projected with the metadata geometry must fall in (or near) the image; a point
+    that cannot be projected at all (behind the camera, no convergence) is outside too."""
     camera = model.camera
-    _, C, L = model.ground_to_image(state, X)
-    far = ((C < -OUTSIDE_MARGIN_PX) | (C > camera.layout.n_image_columns + OUTSIDE_MARGIN_PX)
-           | (L < -OUTSIDE_MARGIN_PX) | (L > camera.n_lines + OUTSIDE_MARGIN_PX))
-    if np.any(far):
-        bad = [ids[i] for i in np.flatnonzero(far)]
-        raise ValueError(f"GCP(s) {', '.join(map(str, bad[:10]))} lie outside the scene "
-                         f"(projected with the metadata geometry)")
+    try:
+        _, C, L = model.ground_to_image(state, X)
+    except (ValueError, RuntimeError):
+        C, L = np.full(len(X), np.nan), np.full(len(X), np.nan)
+        for i in range(len(X)):
+            try:
+                _, C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
+            except (ValueError, RuntimeError):
+                pass
+    m = OUTSIDE_MARGIN_PX
+    inside = (C >= -m) & (C <= camera.layout.n_image_columns + m) & (L >= -m) & (L <= camera.n_lines + m)
+    if not np.all(inside):
+        bad = [ids[i] for i in np.flatnonzero(~inside)]
+        raise ValueError(f"{what}(s) {_ids(bad)} lie outside the scene (projected with the metadata "
+                         f"geometry, margin {m:g} px); check their coordinates")
 
 
 def _names_by_key(blocks, keys, point_keys):
@@ -246,24 +268,42 @@ def _names_by_key(blocks, keys, point_keys):
 
 
 def _check_points(job):
-    """Index the job's points; refuse unknown ids, NaN control, unmeasured GCPs, stray points."""
+    """Index the job's points; refuse bad shapes, repeated or unknown ids, NaN coordinates,
+    GCPs that are also checkpoints, unmeasured GCPs and stray points."""
     m, g = job.measurements, job.ground
+    n = len(g.ids)
+    for name in ("X", "sigma"):
+        shape = np.shape(getattr(g, name))
+        if shape != (n, 3):
+            raise ValueError(f"ground points: {name} has shape {shape}, expected ({n}, 3) for {n} ids")
+    for what, ids in (("ground points", g.ids), ("GCPs", job.gcp_ids), ("checkpoints", job.check_ids)):
+        dup = sorted({p for p in ids if list(ids).count(p) > 1}, key=str)
+        if dup:
+            raise ValueError(f"{what}: repeated id(s) {_ids(dup)}")
+    both = [p for p in job.gcp_ids if p in set(job.check_ids)]
+    if both:
+        raise ValueError(f"point(s) {_ids(both)} are both GCP and checkpoint; a checkpoint must stay "
+                         f"out of the adjustment")
     gcp_idx = _index(g.ids, job.gcp_ids, "GCPs")
     chk_idx = _index(g.ids, job.check_ids, "checkpoints")
-    if not np.all(np.isfinite(g.X[gcp_idx])) or not np.all(np.isfinite(g.sigma[gcp_idx])):
-        raise ValueError("GCP coordinates or sigmas contain NaN")
-    if np.any(g.sigma[gcp_idx] <= 0):
-        raise ValueError("GCP sigmas must be positive")
+    X, sigma = np.asarray(g.X, dtype=float), np.asarray(g.sigma, dtype=float)
+    for what, ids, idx in (("GCP", job.gcp_ids, gcp_idx), ("checkpoint", job.check_ids, chk_idx)):
+        bad = [p for p, i in zip(ids, idx) if not np.all(np.isfinite(X[i]))]
+        if bad:
+            raise ValueError(f"{what}(s) {_ids(bad)} have NaN or infinite coordinates")
+    bad = [p for p, i in zip(job.gcp_ids, gcp_idx) if not np.all(np.isfinite(sigma[i]) & (sigma[i] > 0))]
+    if bad:
+        raise ValueError(f"GCP(s) {_ids(bad)} need finite positive sigmas (E, N, U)")
     obs_of = {}
     for row, pid in enumerate(m.point_ids):
         obs_of.setdefault(pid, []).append(row)
     not_seen = [p for p in job.gcp_ids if p not in obs_of]
     if not_seen:
-        raise ValueError(f"GCP(s) {', '.join(map(str, not_seen[:10]))} have no image measurement")
+        raise ValueError(f"GCP(s) {_ids(not_seen)} have no image measurement")
     stray = [p for p in obs_of if p not in set(job.gcp_ids) | set(job.check_ids)]
     if stray:
-        raise ValueError(f"measured point(s) {', '.join(map(str, stray[:10]))} are neither GCP nor "
-                         f"checkpoint; a single image cannot determine a point without coordinates")
+        raise ValueError(f"measured point(s) {_ids(stray)} are neither GCP nor checkpoint; "
+                         f"a single image cannot determine a point without coordinates")
     return gcp_idx, chk_idx, obs_of
 
 
@@ -286,20 +326,26 @@ def orient_image(job, lm=None, progress=None):
     validate_measurements(camera, m)
     gcp_idx, chk_idx, obs_of = _check_points(job)
 
-    local = _local_frame(job.ground.X[gcp_idx])
+    local = TopocentricFrame(np.mean(job.ground.X[gcp_idx], axis=0) if job.local_origin is None
+                             else np.asarray(job.local_origin, dtype=float))
     frame = EcefFrame() if platform.frame == ECEF else local
     model = ImageModel(camera, platform, frame)
     blocks = initial_blocks(platform, camera, frame, job.metadata, job.modes)
     blocks[INTERIOR] = job.interior if job.interior is not None else interior_block()
     X_gcp = frame.from_ecef(job.ground.X[gcp_idx])
     check_gcps_in_scene(model, _state(blocks), X_gcp, job.gcp_ids)
+    if job.check_ids:
+        check_gcps_in_scene(model, _state(blocks), frame.from_ecef(job.ground.X[chk_idx]), job.check_ids,
+                            "checkpoint")
     blocks = constrain_attitude(model, blocks, float(np.mean(X_gcp[:, 2])))
 
     rows = np.array([r for p in job.gcp_ids for r in obs_of[p]], dtype=int)
     n_free = sum(b.n_variables for b in blocks.values())
-    if 2 * len(rows) < n_free:
-        raise ValueError(f"model {job.model} has {n_free} free parameters and needs at least "
-                         f"{int(np.ceil(n_free / 2))} GCPs observed in the image; got {len(rows)}")
+    n_weighted = sum(b.weighted_index.size for b in blocks.values())
+    if 2 * len(rows) + n_weighted <= n_free:     # redundancy (GCP coordinates cancel out)
+        raise ValueError(f"model {job.model} has {n_free} free parameters ({n_weighted} weighted) and needs "
+                         f"at least {(n_free - n_weighted) // 2 + 1} GCPs observed in the image for a "
+                         f"positive redundancy; got {len(job.gcp_ids)} ({len(rows)} observations)")
 
     keys = {TRAJECTORY: trajectory_key(0), ATTITUDE: attitude_key(0), INTERIOR: interior_key(0)}
     keys = {r: k for r, k in keys.items() if blocks[r].n_variables > 0}
@@ -332,6 +378,9 @@ def orient_image(job, lm=None, progress=None):
         cov = joint_covariance(res.linear, ordering, block_keys)
     except (RuntimeError, OptimizationError) as exc:
         raise OptimizationError(f"orientation with model {job.model} failed: {exc}") from None
+    if not res.converged:
+        raise OptimizationError(f"orientation with model {job.model} did not converge: {res.reason} "
+                                f"(error {res.error:.6g}); the design may be too weak for its free parameters")
 
     for r, k in keys.items():
         blocks[r] = blocks[r].with_values(blocks[r].full(res.values.atVector(k)))
@@ -352,23 +401,22 @@ def _state(blocks):
 
 
 def evaluate_checkpoints(model, state, job, chk_idx, obs_of, local):
-    """Intersect each checkpoint's measurement at its own height; errors in `local` (E, N, U)."""
+    """Intersect every checkpoint measurement at the point's own height (ECEF models: its
+    ellipsoidal height; local-frame models: its local Z); errors in `local` (E, N, U)."""
     m, g = job.measurements, job.ground
-    ids, est, ref = [], [], []
-    for i, p in zip(chk_idx, job.check_ids):
-        for r in obs_of.get(p, []):
-            ids.append(p)
-            ref.append(g.X[i])
-            ccd, C, L = (np.asarray([v[r]]) for v in (m.ccd, m.C, m.L))
-            if model.platform.frame == ECEF:
-                h = float(ecef_to_geodetic(g.X[i])[2])
-                est.append(model.image_to_ground(state, ccd, C, L, height=h)[0])
-            else:
-                z = model.frame.from_ecef(g.X[i])[2]
-                est.append(model.frame.to_ecef(model.image_to_ground(state, ccd, C, L, plane_z=z))[0])
-    if not ids:
+    pairs = [(p, i, r) for i, p in zip(chk_idx, job.check_ids) for r in obs_of.get(p, [])]
+    if not pairs:
         raise ValueError("no checkpoint has an image measurement")
-    err = local.from_ecef(np.array(est)) - local.from_ecef(np.array(ref))
+    ids = [p for p, _, _ in pairs]
+    ref = g.X[[i for _, i, _ in pairs]]
+    rows = [r for _, _, r in pairs]
+    ccd, C, L = (np.asarray(v)[rows] for v in (m.ccd, m.C, m.L))
+    if model.platform.frame == ECEF:
+        est = model.image_to_ground(state, ccd, C, L, height=ecef_to_geodetic(ref)[2])
+    else:
+        local_z = model.frame.from_ecef(ref)[:, 2]
+        est = model.frame.to_ecef(model.image_to_ground(state, ccd, C, L, plane_z=local_z))
+    err = local.from_ecef(est) - local.from_ecef(ref)
     t_e, tc = bias_t_test(err[:, 0])
     t_n, _ = bias_t_test(err[:, 1])
     return Checkpoints(ids, err, float(rmse(err[:, 0])), float(rmse(err[:, 1])), t_e, t_n, tc)
