@@ -4,17 +4,17 @@
     u = R^T (X - X_S),  R = R_Z(kappa) R_Y(phi) R_X(omega).
 
 ``project`` is vectorised over N observations and returns the predicted focal-plane
-coordinates (N, 2) with their Jacobians w.r.t. the ground point X (N, 2, 3), the
-projection centre X_S (N, 2, 3) and the angles (omega, phi, kappa) (N, 2, 3).
+coordinates (N, 2), their Jacobian w.r.t. the ground point X (N, 2, 3) (the one w.r.t. X_S
+is its negative), and what ``through_rotation`` needs to chain a change of R:
+d xy / d u (N, 2, 3) and D = X - X_S.
 """
 
 import numpy as np
 
 
-def project(X, XS, R, dR, f):
+def project(X, XS, R, f):
     D = X - XS
     u = np.einsum("nji,nj->ni", R, D)                 # R^T D
-    du_dang = np.einsum("njik,nj->nik", dR, D)        # (N, 3, 3): d u / d angle_k
     inv = 1.0 / u[:, 2]
     xy = -f * u[:, :2] * inv[:, None]
     P = np.zeros((u.shape[0], 2, 3))                  # d xy / d u
@@ -22,7 +22,13 @@ def project(X, XS, R, dR, f):
     P[:, 1, 1] = -f * inv
     P[:, :, 2] = f * u[:, :2] * (inv * inv)[:, None]
     J_X = P @ np.swapaxes(R, 1, 2)
-    return xy, J_X, -J_X, P @ du_dang, u
+    return xy, J_X, P, D, u
+
+
+def through_rotation(P, D, dR):
+    """d xy / d p (N, 2, n) for a rotation derivative dR = dR/dp (N, 3, 3, n):
+    d u / d p_k = dR_k^T D."""
+    return P @ np.einsum("njik,nj->nik", dR, D)
 
 
 def ray_direction(R, x_c, y_c, f):

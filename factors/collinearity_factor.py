@@ -17,16 +17,15 @@ therefore not be mutated in place between evaluations (pbcal's optimizer never d
 import gtsam
 import numpy as np
 
-from .sensor_model import ATTITUDE, INTERIOR, POINT, TRAJECTORY, ImageState
-
-BLOCK_ROLES = (TRAJECTORY, ATTITUDE, INTERIOR)
+from .sensor_model import POINT
 
 
 class ImageObservations:
     """All observations of one image, evaluated together.
 
-    model: ImageModel; blocks: {role: (ParameterBlock, key or None)} for TRAJECTORY,
-    ATTITUDE, INTERIOR (key None when the block has no free or weighted parameter);
+    model: ImageModel; blocks: {role: (ParameterBlock, key or None)} for every block the
+    model reads (trajectory, attitude, interior, ...; key None when the block has no free
+    or weighted parameter);
     ccd, C, L: (N,) observation coordinates (pbcal pixel convention); point_keys: (N,) keys
     of the observed ground points; sigma: (N,) observation sigma [m in the focal plane].
     """
@@ -48,18 +47,15 @@ class ImageObservations:
         if np.any(self.sigma <= 0):
             raise ValueError("observation sigmas must be positive")
         self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
-        self.variable_roles = [role for role in BLOCK_ROLES if blocks[role][1] is not None]
+        self.variable_roles = [role for role, (_, key) in blocks.items() if key is not None]
         self._values = None
         self._r = None
         self._J = None
 
     def state(self, values):
-        """ImageState (full block vectors) from `values` (fixed parameters folded in)."""
-        full = {}
-        for role in BLOCK_ROLES:
-            block, key = self.blocks[role]
-            full[role] = block.values if key is None else block.full(values.atVector(key))
-        return ImageState(full[TRAJECTORY], full[ATTITUDE], full[INTERIOR])
+        """Full block vectors {role: vector} from `values` (fixed parameters folded in)."""
+        return {role: block.values if key is None else block.full(values.atVector(key))
+                for role, (block, key) in self.blocks.items()}
 
     def points(self, values):
         P = np.array([values.atPoint3(int(k)) for k in self.unique_keys]).reshape(-1, 3)

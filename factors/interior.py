@@ -17,6 +17,7 @@ import numpy as np
 
 from .parameters import ParameterBlock
 
+INTERIOR = "interior"
 NAMES = ("x0", "y0", "df")
 UNITS = ("m", "m", "m")
 
@@ -27,14 +28,21 @@ def interior_block(values=(0.0, 0.0, 0.0), modes=("fixed",) * 3, sigmas=None):
 
 
 class InteriorModel:
+    """Interior orientation of a focal-plane camera; its block has the role INTERIOR."""
+
     names = NAMES
 
     def __init__(self, camera):
         self.camera = camera
+        self.focal_length = camera.focal_length
 
-    def correct(self, p, ccd, C):
-        """Corrected (x_c, y_c) (N,), (N,) and their Jacobian w.r.t. p, (N, 2, 3)."""
-        x0, y0, df = p
+    @property
+    def blocks(self):
+        return {INTERIOR: self.names}
+
+    def correct(self, state, ccd, C):
+        """Corrected (x_c, y_c) (N,), (N,) and their Jacobians {INTERIOR: (N, 2, 3)}."""
+        x0, y0, df = state[INTERIOR]
         f = self.camera.focal_length
         x_cam, y_cam = self.camera.layout.camera_coordinates(ccd, C)
         xb, yb = x_cam - x0, y_cam - y0
@@ -44,11 +52,11 @@ class InteriorModel:
         J[:, 1, 1] = -s
         J[:, 0, 2] = -xb / f
         J[:, 1, 2] = -yb / f
-        return xb * s, yb * s, J
+        return xb * s, yb * s, {INTERIOR: J}
 
-    def column_derivative(self, p, ccd, C):
+    def column_derivative(self, state, ccd, C):
         """d(x_c, y_c)/dC (N, 2) at the measured column (for ground-to-image Newton steps)."""
-        s = 1.0 - p[2] / self.camera.focal_length
+        s = 1.0 - state[INTERIOR][2] / self.camera.focal_length
         d = np.zeros(np.shape(C) + (2,))
         d[:, 1] = self.camera.layout.pixel_size * s
         return d

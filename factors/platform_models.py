@@ -15,9 +15,11 @@ origin at the mean of the GCPs (seed 1 section 5.1).
 from dataclasses import dataclass
 
 from .attitude import KappaPolynomialAttitude
+from .exterior import position_rotation
 from .trajectory import KeplerTrajectory, PolynomialTrajectory
 
 ECEF, LOCAL = "ecef", "local"
+TRAJECTORY, ATTITUDE = "trajectory", "attitude"
 
 
 @dataclass(frozen=True)
@@ -27,6 +29,15 @@ class PlatformModel:
     attitude: object
     frame: str                      # ECEF or LOCAL
     fixed_attitude: tuple = ()      # attitude parameters held at their nominal values
+
+    @property
+    def blocks(self):
+        """Parameter layout of the platform: role -> parameter names."""
+        return {TRAJECTORY: self.trajectory.names, ATTITUDE: self.attitude.names}
+
+    def exterior(self, state, tau):
+        return position_rotation(self.trajectory, self.attitude, state[TRAJECTORY], state[ATTITUDE], tau,
+                                 TRAJECTORY, ATTITUDE)
 
 
 def _pr(name, trajectory, degree, frame, rate_names, fixed=()):

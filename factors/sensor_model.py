@@ -1,40 +1,31 @@
-"""The measurement model of one image: platform + attitude + interior + camera, composed.
+"""The measurement model of one image: platform + interior + camera, composed.
 
 For an observation (ccd, C, L) of ground point X (in the model's object frame):
-    tau = L dt;  X_S, (omega, phi, kappa) = platform(tau);  R = R_Z R_Y R_X
-    predicted (x, y) = collinearity(X, X_S, R, f)              (seed 2 Eq. 20, 36, 37)
-    measured  (x_c, y_c) = interior.correct(ccd, C)            (seed 2 Eq. 1-7, 34, 35)
+    tau = L dt;  X_S(tau), R(tau) = platform.exterior(state, tau)
+    predicted (x, y) = collinearity(X, X_S, R, f)              (seed 2 Eq. 20, 28, 36, 37)
+    measured  (x_c, y_c) = interior.correct(state, ccd, C)     (seed 2 Eq. 1-19, 34, 35)
     residual = predicted - measured   [m in the focal plane]
-Jacobians follow by the chain rule from the pieces' own Jacobians. The same model serves
-the factors, the simulator, ground-to-image and image-to-ground.
+The state is a dict role -> full parameter vector of that block (fixed parameters
+included). Jacobians follow by the chain rule from the pieces' own Jacobians. The same model
+serves the factors, the simulator, ground-to-image and image-to-ground.
 """
-
-from dataclasses import dataclass
 
 import numpy as np
 
-from .collinearity import project, ray_direction
+from .collinearity import project, ray_direction, through_rotation
 from .frames import EcefFrame, intersect_height, intersect_plane_z
-from .interior import InteriorModel
-from .platform_models import ECEF
-from .rotation import rotation_zyx_with_derivatives
+from .interior import INTERIOR, InteriorModel
+from .platform_models import ATTITUDE, ECEF, TRAJECTORY
 
-TRAJECTORY, ATTITUDE, INTERIOR, POINT = "trajectory", "attitude", "interior", "point"
-
-
-@dataclass
-class ImageState:
-    """Full parameter vectors of an image's blocks (fixed parameters included)."""
-
-    trajectory: np.ndarray
-    attitude: np.ndarray
-    interior: np.ndarray
+POINT = "point"
+__all__ = ["ImageModel", "TRAJECTORY", "ATTITUDE", "INTERIOR", "POINT"]
 
 
 class ImageModel:
-    """Sensor model of one image: `camera`, `platform` (a PlatformModel), object `frame`."""
+    """Sensor model of one image: `camera`, `platform` (exterior composer), object `frame`,
+    `interior` model (default: the focal-plane interior orientation of the camera)."""
 
-    def __init__(self, camera, platform, frame=None):
+    def __init__(self, camera, platform, frame=None, interior=None):
         if frame is None:
             if platform.frame != ECEF:
                 raise ValueError(f"model {platform.name} works in a local frame; give one")
@@ -42,36 +33,39 @@ class ImageModel:
         self.camera = camera
         self.platform = platform
         self.frame = frame
-        self.interior = InteriorModel(camera)
+        self.interior = interior if interior is not None else InteriorModel(camera)
 
     def tau(self, L):
         return np.asarray(L, dtype=float) * self.camera.line_period
 
     def exterior(self, state, L):
-        """X_S (N,3), R (N,3,3) and the pieces' Jacobians at image lines L."""
-        tau = self.tau(L)
-        XS, dXS_dp, dXS_dtau = self.platform.trajectory.evaluate(state.trajectory, tau)
-        ang, dang_dp, dang_dtau = self.platform.attitude.evaluate(state.attitude, tau)
-        R, dR = rotation_zyx_with_derivatives(ang[:, 0], ang[:, 1], ang[:, 2])
-        return XS, R, dR, dXS_dp, dang_dp, dXS_dtau, dang_dtau
+        return self.platform.exterior(state, self.tau(L))
 
     def residuals(self, state, ccd, C, L, X):
-        """Residuals (N, 2) [m] and Jacobians {TRAJECTORY, ATTITUDE, INTERIOR, POINT}."""
-        XS, R, dR, dXS_dp, dang_dp, _, _ = self.exterior(state, L)
-        xy, J_X, J_XS, J_ang, u = project(np.asarray(X, dtype=float), XS, R, dR, self.camera.focal_length)
+        """Residuals (N, 2) [m] and Jacobians {role: (N, 2, n_role)}, POINT included."""
+        ext = self.exterior(state, L)
+        xy, J_X, P, D, u = project(np.asarray(X, dtype=float), ext.XS, ext.R, self.interior.focal_length)
         if np.any(u[:, 2] >= 0):
             raise ValueError("ground point behind the camera (check the initial orientation)")
-        x_c, y_c, J_iop = self.interior.correct(state.interior, ccd, C)
-        r = xy - np.stack([x_c, y_c], -1)
-        J = {TRAJECTORY: J_XS @ dXS_dp, ATTITUDE: J_ang @ dang_dp, INTERIOR: -J_iop, POINT: J_X}
-        return r, J
+        x_c, y_c, J_int = self.interior.correct(state, ccd, C)
+        J = {POINT: J_X}
+        for role, (dXS, dR) in ext.jac.items():
+            Jr = 0.0
+            if dXS is not None:
+                Jr = Jr - J_X @ dXS
+            if dR is not None:
+                Jr = Jr + through_rotation(P, D, dR)
+            J[role] = J.get(role, 0.0) + Jr
+        for role, Ji in J_int.items():
+            J[role] = J.get(role, 0.0) - Ji
+        return xy - np.stack([x_c, y_c], -1), J
 
     def predicted_line_rate(self, state, L, X):
         """d predicted (x, y) / d L (N, 2), via the platform's time derivatives."""
-        XS, R, dR, _, _, dXS_dtau, dang_dtau = self.exterior(state, L)
-        _, _, J_XS, J_ang, _ = project(X, XS, R, dR, self.camera.focal_length)
-        dt = self.camera.line_period
-        return (np.einsum("nij,nj->ni", J_XS, dXS_dtau) + np.einsum("nij,nj->ni", J_ang, dang_dtau)) * dt
+        ext = self.exterior(state, L)
+        _, J_X, P, D, _ = project(X, ext.XS, ext.R, self.interior.focal_length)
+        rate = -np.einsum("nij,nj->ni", J_X, ext.dXS_dtau) + through_rotation(P, D, ext.dR_dtau[..., None])[..., 0]
+        return rate * self.camera.line_period
 
     def ground_to_image(self, state, X, tol=1e-8, max_iter=30):
         """(ccd, C, L) of ground points X (N, 3) (object frame): Newton on (C, L).
@@ -90,7 +84,7 @@ class ImageModel:
             ccd = layout.ccd_of_column(C)
             r, _ = self.residuals(state, ccd, C, L, X)
             dL = self.predicted_line_rate(state, L, X)
-            dC = -self.interior.column_derivative(state.interior, ccd, C)
+            dC = -self.interior.column_derivative(state, ccd, C)
             det = dC[:, 0] * dL[:, 1] - dC[:, 1] * dL[:, 0]
             stepC = -(r[:, 0] * dL[:, 1] - r[:, 1] * dL[:, 0]) / det
             stepL = -(dC[:, 0] * r[:, 1] - dC[:, 1] * r[:, 0]) / det
@@ -104,13 +98,12 @@ class ImageModel:
         (ECEF geometry, any frame) or the plane Z = `plane_z` of a local frame."""
         if (height is None) == (plane_z is None):
             raise ValueError("give exactly one of height (ellipsoidal, m) or plane_z (local frame Z, m)")
-        XS, R, _, _, _, _, _ = self.exterior(state, L)
-        x_c, y_c, _ = self.interior.correct(state.interior, ccd, C)
-        d = ray_direction(R, x_c, y_c, self.camera.focal_length)
+        ext = self.exterior(state, L)
+        x_c, y_c, _ = self.interior.correct(state, ccd, C)
+        d = ray_direction(ext.R, x_c, y_c, self.interior.focal_length)
         if plane_z is not None:
             if self.platform.frame == ECEF:
                 raise ValueError("plane_z intersection needs a model in a local frame")
-            return intersect_plane_z(XS, d, plane_z)
-        P = intersect_height(self.frame.to_ecef(XS), d @ self.frame.rotation.T, height)
+            return intersect_plane_z(ext.XS, d, plane_z)
+        P = intersect_height(self.frame.to_ecef(ext.XS), d @ self.frame.rotation.T, height)
         return self.frame.from_ecef(P)
-

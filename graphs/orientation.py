@@ -26,7 +26,7 @@ from pbcal.factors.interior import interior_block
 from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.platform_models import ECEF, platform_model
 from pbcal.factors.rotation import angles_from_rotation
-from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageModel, ImageState
+from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageModel
 
 from .covariance import joint_covariance
 from .estimability import check_rank
@@ -228,12 +228,11 @@ def constrain_attitude(model, blocks, ground_z):
     L = np.array([(camera.n_lines - 1) / 2.0])
     ccd = camera.layout.ccd_of_column(C)
     G = model.image_to_ground(before, ccd, C, L, plane_z=ground_z)[0]
-    XS, R = model.exterior(before, L)[:2]
-    rho = np.linalg.norm(G - XS[0])
-    XS_new, R_new = model.exterior(after, L)[:2]
-    x_c, y_c, _ = model.interior.correct(after.interior, ccd, C)
-    d = R_new[0] @ np.array([x_c[0], y_c[0], -camera.focal_length])
-    shift = G - rho * d / np.linalg.norm(d) - XS_new[0]
+    rho = np.linalg.norm(G - model.exterior(before, L).XS[0])
+    ext = model.exterior(after, L)
+    x_c, y_c, _ = model.interior.correct(after, ccd, C)
+    d = ext.R[0] @ np.array([x_c[0], y_c[0], -model.interior.focal_length])
+    shift = G - rho * d / np.linalg.norm(d) - ext.XS[0]
     traj = blocks[TRAJECTORY]
     after_blocks[TRAJECTORY] = traj.with_values(platform.trajectory.translate(traj.values, shift))
     return after_blocks
@@ -397,7 +396,7 @@ def orient_image(job, lm=None, progress=None):
 
 
 def _state(blocks):
-    return ImageState(blocks[TRAJECTORY].values, blocks[ATTITUDE].values, blocks[INTERIOR].values)
+    return {role: block.values for role, block in blocks.items()}
 
 
 def evaluate_checkpoints(model, state, job, chk_idx, obs_of, local):

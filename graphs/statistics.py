@@ -43,7 +43,8 @@ def bias_t_test(errors, alpha=0.05):
     n = e.size
     if n < 2:
         return float("nan"), float("nan")
-    t = abs(e.mean()) / e.std(ddof=1) * np.sqrt(n)
+    s = e.std(ddof=1)
+    t = abs(e.mean()) / s * np.sqrt(n) if s > 0 else (0.0 if e.mean() == 0 else float("inf"))
     return float(t), float(stats.t.ppf(1 - alpha / 2, n - 1))
 
 

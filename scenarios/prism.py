@@ -19,14 +19,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, geodetic_to_ecef
-from pbcal.factors.interior import interior_block
-from pbcal.factors.platform_models import ECEF, PlatformModel
-from pbcal.factors.rotation import rotation_zyx
-from pbcal.factors.sensor_model import ImageModel, ImageState
+from pbcal.factors.interior import INTERIOR, interior_block
+from pbcal.factors.sensor_model import ImageModel
 
 from .orbit import alos_like_state, integrate_orbit
 from .sensors import VIEWS, prism_camera
-from .truth import OrbitalFrameAttitude, OrbitTrajectory
+from .truth import OrbitalTruthPlatform
 
 CENTRE_LAT, CENTRE_LON = -22.1, -51.4
 ARCSEC = np.radians(1.0 / 3600.0)
@@ -53,7 +51,7 @@ class SimulatedImage:
     view: str
     camera: object
     truth_model: ImageModel        # physical truth (orbit arc + orbital-frame attitude)
-    truth_state: ImageState
+    truth_state: dict
     arc: object                    # OrbitArc of the view
     t_first: float                 # time of line 0 [s] on the arc's time scale
     nominal_rotation: np.ndarray   # camera->ECEF at line 0 without attitude offsets (metadata)
@@ -83,11 +81,10 @@ def _truth_image(view, lat_s, lon_s):
     arc = integrate_orbit(state0, 0.0, -half - 30.0, half + 30.0)
     roll, pitch, yaw, yaw_rate = TRUE_ATTITUDE[view]
     tilt = camera.view_tilt
-    att = OrbitalFrameAttitude(arc, -half, roll, pitch, yaw, yaw_rate, tilt)
-    nominal = OrbitalFrameAttitude(arc, -half, 0.0, 0.0, 0.0, 0.0, tilt).rotation(np.zeros(1))[0]
-    platform = PlatformModel(f"truth-{view}", OrbitTrajectory(arc, -half), att, ECEF)
+    platform = OrbitalTruthPlatform(f"truth-{view}", arc, -half, roll, pitch, yaw, yaw_rate, tilt)
+    nominal = OrbitalTruthPlatform("nominal", arc, -half, 0.0, 0.0, 0.0, 0.0, tilt).rotation(np.zeros(1))[0]
     model = ImageModel(camera, platform)
-    state = ImageState(np.zeros(0), np.zeros(0), interior_block().values)
+    state = {INTERIOR: interior_block().values}
     return SimulatedImage(view, camera, model, state, arc, -half, nominal)
 
 

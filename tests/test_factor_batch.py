@@ -19,13 +19,13 @@ def setup_batch():
     C, L = SCENE_POINTS
     ccd = nadir.camera.layout.ccd_of_column(C)
     X = model.image_to_ground(st, ccd, C, L, height=400.0) + 5.0
-    blocks = {TRAJECTORY: (ParameterBlock(model.platform.trajectory.names, st.trajectory), 1),
-              ATTITUDE: (ParameterBlock(model.platform.attitude.names, st.attitude), 2),
-              INTERIOR: (interior_block(st.interior), None)}
+    blocks = {TRAJECTORY: (ParameterBlock(model.platform.trajectory.names, st[TRAJECTORY]), 1),
+              ATTITUDE: (ParameterBlock(model.platform.attitude.names, st[ATTITUDE]), 2),
+              INTERIOR: (interior_block(st[INTERIOR]), None)}
     batch = ImageObservations(model, blocks, ccd, C, L, [10 + i for i in range(len(C))], 7.1e-6)
     values = gtsam.Values()
-    values.insert(1, st.trajectory)
-    values.insert(2, st.attitude)
+    values.insert(1, st[TRAJECTORY])
+    values.insert(2, st[ATTITUDE])
     for i in range(len(C)):
         values.insert(10 + i, X[i])
     graph = gtsam.NonlinearFactorGraph()
@@ -36,8 +36,7 @@ def setup_batch():
 
 def direct_error(model, st, obs, traj, X):
     ccd, C, L, _ = obs
-    from pbcal.factors.sensor_model import ImageState
-    r, _ = model.residuals(ImageState(traj, st.attitude, st.interior), ccd, C, L, X)
+    r, _ = model.residuals({**st, TRAJECTORY: traj}, ccd, C, L, X)
     return 0.5 * np.sum((r / 7.1e-6) ** 2)
 
 
@@ -55,10 +54,10 @@ def test_one_evaluation_per_values():
 def test_new_values_are_noticed():
     model, st, batch, graph, values, obs = setup_batch()
     other = gtsam.Values(values)                         # a copy with a changed trajectory
-    traj2 = st.trajectory + np.array([30.0, -20.0, 10.0, 0.5, 0.0, -0.3])
+    traj2 = st[TRAJECTORY] + np.array([30.0, -20.0, 10.0, 0.5, 0.0, -0.3])
     other.update(1, traj2)
     X = obs[3]
-    e1, e2 = direct_error(model, st, obs, st.trajectory, X), direct_error(model, st, obs, traj2, X)
+    e1, e2 = direct_error(model, st, obs, st[TRAJECTORY], X), direct_error(model, st, obs, traj2, X)
     assert abs(e1 - e2) > 1.0
     for _ in range(2):                                   # alternate: no stale cache either way
         np.testing.assert_allclose(graph.error(values), e1, rtol=1e-12)

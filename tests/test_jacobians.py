@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pbcal.factors.attitude import KappaPolynomialAttitude
-from pbcal.factors.collinearity import project
+from pbcal.factors.collinearity import project, through_rotation
 from pbcal.factors.collinearity_factor import ImageObservations, parameter_prior
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.gravity import frame_acceleration, gravity, gravity_gradient
@@ -17,7 +17,7 @@ from pbcal.factors.interior import InteriorModel, interior_block
 from pbcal.factors.parameters import ParameterBlock
 from pbcal.factors.platform_models import ECEF, PLATFORM_MODELS, platform_model
 from pbcal.factors.rotation import rotation_zyx_with_derivatives
-from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, POINT, TRAJECTORY, ImageModel, ImageState
+from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, POINT, TRAJECTORY, ImageModel
 from pbcal.factors.trajectory import KeplerTrajectory, PolynomialTrajectory
 from pbcal.graphs.orientation import Metadata, initial_blocks
 from pbcal.scenarios.prism import place_view
@@ -94,14 +94,14 @@ def test_interior_jacobians(nadir):
     C = np.array([10.0, 3000.0, 9000.0, 14400.0])
     ccd = nadir.camera.layout.ccd_of_column(C)
 
-    def xy(q):
-        x, y, _ = model.correct(q, ccd, C)
+    def xy(q, C=C):
+        x, y, _ = model.correct({INTERIOR: q}, ccd, C)
         return np.stack([x, y], -1)
 
-    _, _, J = model.correct(p, ccd, C)
-    assert_jac(J, central(xy, p, [1e-7] * 3))
-    dC = model.column_derivative(p, ccd, C)
-    num = (np.stack(model.correct(p, ccd, C + 1e-3)[:2], -1) - np.stack(model.correct(p, ccd, C - 1e-3)[:2], -1)) / 2e-3
+    _, _, J = model.correct({INTERIOR: p}, ccd, C)
+    assert_jac(J[INTERIOR], central(xy, p, [1e-7] * 3))
+    dC = model.column_derivative({INTERIOR: p}, ccd, C)
+    num = (xy(p, C + 1e-3) - xy(p, C - 1e-3)) / 2e-3
     assert_jac(dC, num)
 
 
@@ -112,14 +112,14 @@ def test_collinearity_jacobians():
     ang = np.array([[-2.6, 1.13, 2.77]] * 4)
     R, dR = rotation_zyx_with_derivatives(ang[:, 0], ang[:, 1], ang[:, 2])
     f = 1.939
-    xy, J_X, J_XS, J_ang, _ = project(X, XS, R, dR, f)
+    xy, J_X, P, D, _ = project(X, XS, R, f)
+    J_ang = through_rotation(P, D, dR)
     for i in range(4):
-        assert_jac(J_X[i], central(lambda x: project(x[None], XS[i:i + 1], R[i:i + 1], dR[i:i + 1], f)[0][0], X[i], [1.0] * 3))
-        assert_jac(J_XS[i], central(lambda x: project(X[i:i + 1], x[None], R[i:i + 1], dR[i:i + 1], f)[0][0], XS[i], [1.0] * 3))
+        assert_jac(J_X[i], central(lambda x: project(x[None], XS[i:i + 1], R[i:i + 1], f)[0][0], X[i], [1.0] * 3))
+        assert_jac(-J_X[i], central(lambda x: project(X[i:i + 1], x[None], R[i:i + 1], f)[0][0], XS[i], [1.0] * 3))
 
         def by_angle(a):
-            Ra, dRa = rotation_zyx_with_derivatives(*a)
-            return project(X[i:i + 1], XS[i:i + 1], Ra[None], dRa[None], f)[0][0]
+            return project(X[i:i + 1], XS[i:i + 1], rotation_zyx_with_derivatives(*a)[0][None], f)[0][0]
         assert_jac(J_ang[i], central(by_angle, ang[i], [1e-7] * 3))
 
 
@@ -129,7 +129,8 @@ def model_state(name, nadir):
     frame = EcefFrame() if pm.frame == ECEF else TopocentricFrame(nadir.arc.state(0.0)[0, :3] * 0.8915)
     b = initial_blocks(pm, nadir.camera, frame, Metadata(s[:3], s[3:], nadir.nominal_rotation), {})
     rates = np.array([0, 0, 0, 3e-4, 2e-6])[: b[ATTITUDE].values.size]
-    state = ImageState(b[TRAJECTORY].values, b[ATTITUDE].values + rates, np.array([2e-5, -3e-5, 5e-5]))
+    state = {TRAJECTORY: b[TRAJECTORY].values, ATTITUDE: b[ATTITUDE].values + rates,
+             INTERIOR: np.array([2e-5, -3e-5, 5e-5])}
     return ImageModel(nadir.camera, pm, frame), state
 
 
@@ -148,12 +149,11 @@ def test_image_model_jacobians(name, nadir):
     X = X + np.array([20.0, -35.0, 12.0])          # residuals not zero
     _, J = model.residuals(st, ccd, C, L, X)
     for role in (TRAJECTORY, ATTITUDE, INTERIOR):
-        p = getattr(st, role)
+        p = st[role]
         h = 1e-7 / np.max(np.abs(J[role]), axis=(0, 1))
 
         def r_of(q, role=role):
-            parts = {TRAJECTORY: st.trajectory, ATTITUDE: st.attitude, INTERIOR: st.interior, role: q}
-            return model.residuals(ImageState(parts[TRAJECTORY], parts[ATTITUDE], parts[INTERIOR]), ccd, C, L, X)[0]
+            return model.residuals({**st, role: q}, ccd, C, L, X)[0]
         assert_jac(J[role], central(r_of, p, h))
     hp = 1e-7 / np.max(np.abs(J[POINT]))
     for i in range(len(C)):
@@ -173,11 +173,11 @@ def test_gtsam_factor_jacobians(name, nadir):
     ccd = nadir.camera.layout.ccd_of_column(C)
     X = (model.image_to_ground(st, ccd, C, L, height=400.0) if model.platform.frame == ECEF
          else model.image_to_ground(st, ccd, C, L, plane_z=-6.0e4)) + 10.0
-    traj = ParameterBlock(model.platform.trajectory.names, st.trajectory)
-    att = ParameterBlock(model.platform.attitude.names, st.attitude)
+    traj = ParameterBlock(model.platform.trajectory.names, st[TRAJECTORY])
+    att = ParameterBlock(model.platform.attitude.names, st[ATTITUDE])
     for nm in model.platform.fixed_attitude:
         att = att.with_mode(nm, "fixed")
-    iop = interior_block(st.interior, modes=("free", "fixed", "weighted"), sigmas=[np.nan, np.nan, 1e-5])
+    iop = interior_block(st[INTERIOR], modes=("free", "fixed", "weighted"), sigmas=[np.nan, np.nan, 1e-5])
     keys = {TRAJECTORY: 1, ATTITUDE: 2, INTERIOR: 3}
     batch = ImageObservations(model, {r: (b, keys[r]) for r, b in ((TRAJECTORY, traj), (ATTITUDE, att), (INTERIOR, iop))},
                               ccd, C, L, [100 + i for i in range(len(C))], 7.1e-6)

@@ -1,0 +1,39 @@
+"""Exterior orientation of an image line: projection centre X_S and rotation R at time tau,
+with their Jacobians w.r.t. every parameter block that shapes them.
+
+Platform models compose their pieces into an ``Exterior``; the collinearity chain rule
+(sensor_model) needs nothing else, so position-rotation models, orbit-attitude models and
+parameter-free truth or metadata trajectories all plug in the same way.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .rotation import rotation_zyx_with_derivatives
+
+
+@dataclass
+class Exterior:
+    XS: np.ndarray                 # (N, 3) projection centre, object frame
+    R: np.ndarray                  # (N, 3, 3) camera -> object frame
+    dXS_dtau: np.ndarray           # (N, 3)
+    dR_dtau: np.ndarray            # (N, 3, 3)
+    jac: dict = field(default_factory=dict)   # role -> (dXS/dp (N,3,n) or None, dR/dp (N,3,3,n) or None)
+
+
+def angles_to_rotation(ang, dang_dp, dang_dtau):
+    """R = R_Z(kappa) R_Y(phi) R_X(omega) of angles (N, 3) and its derivatives w.r.t. the
+    attitude parameters (N, 3, 3, n) and time (N, 3, 3), by the chain rule."""
+    R, dR_dang = rotation_zyx_with_derivatives(ang[:, 0], ang[:, 1], ang[:, 2])
+    return (R, np.einsum("nijk,nkp->nijp", dR_dang, dang_dp),
+            np.einsum("nijk,nk->nij", dR_dang, dang_dtau))
+
+
+def position_rotation(trajectory, attitude, p_traj, p_att, tau, traj_role, att_role):
+    """Position-rotation model (seed 2 Eq. 20-22): X_S(tau) from the trajectory model,
+    R(tau) from the attitude angles."""
+    XS, dXS_dp, dXS_dtau = trajectory.evaluate(p_traj, tau)
+    ang, dang_dp, dang_dtau = attitude.evaluate(p_att, tau)
+    R, dR_dp, dR_dtau = angles_to_rotation(ang, dang_dp, dang_dtau)
+    return Exterior(XS, R, dXS_dtau, dR_dtau, {traj_role: (dXS_dp, None), att_role: (None, dR_dp)})
