@@ -2,9 +2,10 @@
 
 Residual (2,) = predicted - corrected measured focal-plane position [m] (see
 sensor_model), whitened by an isotropic sigma in metres of the focal plane (e.g. 1 pixel).
-The factor links the non-fixed parameters of the image's trajectory, attitude and interior
-blocks (a block with every parameter fixed is not a variable and has no key) and the
-ground point (Point3, in the model's object frame).
+The factor links the non-fixed parameters of the image's blocks (trajectory, attitude,
+mounting, global interior; a block with every parameter fixed is not a variable and has
+no key), the block of the observation's own CCD, and the ground point (Point3, in the
+model's object frame).
 
 Speed (DESIGN.md): the maths of all observations of an image is done in one vectorised
 pass per Values (``ImageObservations.evaluate``); each callback only hands back its slice.
@@ -17,22 +18,24 @@ therefore not be mutated in place between evaluations (pbcal's optimizer never d
 import gtsam
 import numpy as np
 
+from .interior import CCD
 from .sensor_model import POINT
 
 
 class ImageObservations:
     """All observations of one image, evaluated together.
 
-    model: ImageModel; blocks: {role: (ParameterBlock, key or None)} for every block the
-    model reads (trajectory, attitude, interior, ...; key None when the block has no free
-    or weighted parameter);
-    ccd, C, L: (N,) observation coordinates (pbcal pixel convention); point_keys: (N,) keys
-    of the observed ground points; sigma: (N,) observation sigma [m in the focal plane].
+    model: ImageModel; blocks: {role: (ParameterBlock, key or None)} for every image-level
+    block the model reads, and {CCD: [(ParameterBlock, key or None) per CCD]} (key None
+    when the block has no free or weighted parameter); ccd, C, L: (N,) observation
+    coordinates (pbcal pixel convention); point_keys: (N,) keys of the observed ground
+    points; sigma: (N,) observation sigma [m in the focal plane].
     """
 
     def __init__(self, model, blocks, ccd, C, L, point_keys, sigma):
         self.model = model
-        self.blocks = blocks
+        self.blocks = {r: v for r, v in blocks.items() if r != CCD}
+        self.ccd_blocks = list(blocks.get(CCD, []))
         self.ccd = model.camera.layout.check_ccd(ccd)
         self.C = np.asarray(C, dtype=float)
         self.L = np.asarray(L, dtype=float)
@@ -46,48 +49,68 @@ class ImageObservations:
                 raise ValueError(f"observation {name} has non-finite values at rows {np.flatnonzero(~np.isfinite(arr))[:10].tolist()}")
         if np.any(self.sigma <= 0):
             raise ValueError("observation sigmas must be positive")
+        if self.ccd_blocks and len(self.ccd_blocks) != model.camera.layout.n_ccd:
+            raise ValueError(f"{len(self.ccd_blocks)} CCD blocks for {model.camera.layout.n_ccd} CCDs")
         self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
-        self.variable_roles = [role for role, (_, key) in blocks.items() if key is not None]
+        self.variable_roles = [role for role, (_, key) in self.blocks.items() if key is not None]
         self._values = None
         self._r = None
         self._J = None
 
     def state(self, values):
-        """Full block vectors {role: vector} from `values` (fixed parameters folded in)."""
-        return {role: block.values if key is None else block.full(values.atVector(key))
-                for role, (block, key) in self.blocks.items()}
+        """Full block vectors {role: vector; CCD: (n_ccd, 7)} from `values` (fixed folded in)."""
+        s = {role: block.values if key is None else block.full(values.atVector(key))
+             for role, (block, key) in self.blocks.items()}
+        if self.ccd_blocks:
+            s[CCD] = np.stack([b.values if k is None else b.full(values.atVector(k)) for b, k in self.ccd_blocks])
+        return s
 
     def points(self, values):
         P = np.array([values.atPoint3(int(k)) for k in self.unique_keys]).reshape(-1, 3)
         return P[self.point_index]
 
     def evaluate(self, values):
-        """Residuals (N, 2) and Jacobians per variable (list of (N, 2, n_k)), cached per Values."""
+        """Residuals (N, 2) and, per observation, its Jacobian blocks in factor-key order;
+        cached per Values."""
         if values is not self._values:
             r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values))
-            Js = []
-            for role in self.variable_roles:
-                block, _ = self.blocks[role]
-                Js.append(np.ascontiguousarray(J[role][:, :, block.variable_index]))
-            Js.append(np.ascontiguousarray(J[POINT]))
-            self._r, self._J, self._values = r, Js, values
+            image = [np.ascontiguousarray(J[role][:, :, self.blocks[role][0].variable_index])
+                     for role in self.variable_roles]
+            per_ccd = None
+            if self.ccd_blocks and any(k is not None for _, k in self.ccd_blocks):
+                per_ccd = J[CCD]
+            self._r, self._J, self._values = r, (image, per_ccd, J[POINT]), values
         return self._r, self._J
+
+    def _ccd_key(self, i):
+        if not self.ccd_blocks:
+            return None
+        return self.ccd_blocks[self.ccd[i]][1]
 
     def factors(self):
         """One gtsam.CustomFactor per observation."""
-        keys_blocks = [self.blocks[role][1] for role in self.variable_roles]
+        keys_image = [self.blocks[role][1] for role in self.variable_roles]
         out = []
         for i, pkey in enumerate(self.point_keys):
             noise = gtsam.noiseModel.Isotropic.Sigma(2, float(self.sigma[i]))
-            out.append(gtsam.CustomFactor(noise, keys_blocks + [pkey], self._callback(i)))
+            ck = self._ccd_key(i)
+            keys = keys_image + ([ck] if ck is not None else []) + [pkey]
+            idx = self.ccd_blocks[self.ccd[i]][0].variable_index if ck is not None else None
+            out.append(gtsam.CustomFactor(noise, keys, self._callback(i, idx)))
         return out
 
-    def _callback(self, i):
+    def _callback(self, i, ccd_index):
         def error(this, values, H):
-            r, Js = self.evaluate(values)
+            r, (image, per_ccd, J_point) = self.evaluate(values)
             if H is not None:
-                for k, J in enumerate(Js):
+                k = 0
+                for J in image:
                     H[k] = J[i]
+                    k += 1
+                if ccd_index is not None:
+                    H[k] = per_ccd[i][:, ccd_index]
+                    k += 1
+                H[k] = J_point[i]
             return r[i]
         return error
 

@@ -46,6 +46,9 @@ class ParameterBlock:
         self.modes = tuple(self.modes) if self.modes is not None else (FREE,) * n
         self.sigmas = (np.full(n, np.nan) if self.sigmas is None
                        else np.array(self.sigmas, dtype=float).reshape(-1))
+        if len(self.modes) != n or self.sigmas.shape != (n,):
+            raise ValueError(f"block {self.names}: {len(self.modes)} modes and {self.sigmas.size} sigmas "
+                             f"for {n} parameters")
         for nm, mode, s in zip(self.names, self.modes, self.sigmas):
             if mode not in MODES:
                 raise ValueError(f"parameter {nm}: unknown mode {mode!r} (use one of {', '.join(MODES)})")

@@ -3,12 +3,14 @@
     T(j)  platform trajectory block of image j (Kepler/J2 state or polynomial coefficients)
     A(j)  attitude block of image j (omega, phi, kappa and its rates)
     I(c)  interior orientation block of camera c
+    C(i)  per-CCD interior block of CCD i (camera c: index c * 100 + i)
+    M(c)  mounting block (boresight, lever arm) of camera c
     P(n)  ground point n (Point3, in the object frame of the job)
 """
 
 import gtsam
 
-TRAJECTORY_KEY, ATTITUDE_KEY, INTERIOR_KEY, POINT_KEY = "T", "A", "I", "P"
+TRAJECTORY_KEY, ATTITUDE_KEY, INTERIOR_KEY, CCD_KEY, MOUNTING_KEY, POINT_KEY = "T", "A", "I", "C", "M", "P"
 
 
 def trajectory_key(j):
@@ -21,6 +23,14 @@ def attitude_key(j):
 
 def interior_key(c):
     return gtsam.symbol(INTERIOR_KEY, c)
+
+
+def ccd_key(i, camera=0):
+    return gtsam.symbol(CCD_KEY, camera * 100 + i)
+
+
+def mounting_key(c):
+    return gtsam.symbol(MOUNTING_KEY, c)
 
 
 def point_key(n):

@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from pbcal.factors.collinearity_factor import ImageObservations, parameter_prior
+from pbcal.factors.collinearity_factor import ImageObservations
 from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic
 from pbcal.factors.gravity import frame_acceleration, gravity
-from pbcal.factors.interior import interior_block
+from pbcal.factors.interior import CCD, ccd_blocks, interior_block
 from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.platform_models import ECEF, platform_model
 from pbcal.factors.rotation import angles_from_rotation
@@ -30,7 +30,8 @@ from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageMode
 
 from .covariance import joint_covariance
 from .estimability import check_rank
-from .keys import attitude_key, interior_key, key_name, point_key, trajectory_key
+from .assembly import Variables
+from .keys import attitude_key, ccd_key, interior_key, key_name, point_key, trajectory_key
 from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
 from .statistics import bias_t_test, chi_square_test, correlation, rmse
 
@@ -77,7 +78,8 @@ class OrientationJob:
     check_ids: list
     metadata: Metadata
     modes: dict = field(default_factory=dict)      # name -> (mode, value or None, sigma or None)
-    interior: ParameterBlock = None
+    interior: ParameterBlock = None                 # global interior block (default: nominal, fixed)
+    ccds: list = None                               # per-CCD blocks (default: nominal, fixed)
     local_origin: np.ndarray = None                 # ECEF origin of the local frame (default: GCP mean)
 
 
@@ -97,6 +99,7 @@ class OrientationResult:
     model: str
     frame: object
     blocks: dict                     # role -> ParameterBlock with the estimated values
+    ccds: list                       # per-CCD ParameterBlocks with the estimated values
     parameter_names: list            # of the estimated (non-fixed) non-point parameters
     covariance: np.ndarray           # unscaled (a-priori sigma0 = 1), same order
     n_obs: int
@@ -129,12 +132,19 @@ class OrientationResult:
         c = self.covariance_scaled if scaled else self.covariance
         return dict(zip(self.parameter_names, np.sqrt(np.diag(c))))
 
+    @property
+    def labelled_blocks(self):
+        """{label: block}: the image blocks by role, the CCD blocks as ccd0, ccd1, ..."""
+        return {**self.blocks, **{f"ccd{i}": b for i, b in enumerate(self.ccds)}}
+
     def estimates(self):
-        out = {}
-        for role, block in self.blocks.items():
-            for n, v, m in zip(block.names, block.values, block.modes):
-                out[f"{role}.{n}"] = (float(v), m)
-        return out
+        """{label.name: (value, mode)} of every parameter, fixed ones included."""
+        return {f"{label}.{n}": (float(v), m) for label, block in self.labelled_blocks.items()
+                for n, v, m in zip(block.names, block.values, block.modes)}
+
+    def state(self):
+        """The model state (full block vectors) at the solution."""
+        return _state(self.blocks, self.ccds)
 
 
 def _index(ids, wanted, what):
@@ -210,7 +220,7 @@ def initial_blocks(platform, camera, frame, metadata, modes):
     return blocks
 
 
-def constrain_attitude(model, blocks, ground_z):
+def constrain_attitude(model, blocks, ccds, ground_z):
     """Apply the model's absolute constraints (ON: omega = 0, phi = view tilt) and move the
     initial trajectory so that the image centre still sees the ground it saw with the
     metadata attitude (at local height `ground_z`), keeping the initial values consistent."""
@@ -221,9 +231,9 @@ def constrain_attitude(model, blocks, ground_z):
     att = blocks[ATTITUDE]
     for name in platform.fixed_attitude:
         att = att.with_mode(name, FIXED, value=nominal[name])
-    before = _state(blocks)
+    before = _state(blocks, ccds)
     after_blocks = {**blocks, ATTITUDE: att}
-    after = _state(after_blocks)
+    after = _state(after_blocks, ccds)
     C = np.array([(camera.layout.n_image_columns - 1) / 2.0])
     L = np.array([(camera.n_lines - 1) / 2.0])
     ccd = camera.layout.ccd_of_column(C)
@@ -257,13 +267,6 @@ def check_gcps_in_scene(model, state, X, ids, what="GCP"):
         bad = [ids[i] for i in np.flatnonzero(~inside)]
         raise ValueError(f"{what}(s) {_ids(bad)} lie outside the scene (projected with the metadata "
                          f"geometry, margin {m:g} px); check their coordinates")
-
-
-def _names_by_key(blocks, keys, point_keys):
-    names = {keys[r]: [f"{r}.{n}" for n in blocks[r].variable_names] for r in keys}
-    for k in point_keys:
-        names[k] = [f"{key_name(k)}.{a}" for a in "XYZ"]
-    return names
 
 
 def _check_points(job):
@@ -331,26 +334,32 @@ def orient_image(job, lm=None, progress=None):
     model = ImageModel(camera, platform, frame)
     blocks = initial_blocks(platform, camera, frame, job.metadata, job.modes)
     blocks[INTERIOR] = job.interior if job.interior is not None else interior_block()
+    ccds = job.ccds if job.ccds is not None else ccd_blocks(camera.layout)
+    if len(ccds) != camera.layout.n_ccd:
+        raise ValueError(f"{len(ccds)} CCD blocks given for a camera with {camera.layout.n_ccd} CCDs")
     X_gcp = frame.from_ecef(job.ground.X[gcp_idx])
-    check_gcps_in_scene(model, _state(blocks), X_gcp, job.gcp_ids)
+    check_gcps_in_scene(model, _state(blocks, ccds), X_gcp, job.gcp_ids)
     if job.check_ids:
-        check_gcps_in_scene(model, _state(blocks), frame.from_ecef(job.ground.X[chk_idx]), job.check_ids,
+        check_gcps_in_scene(model, _state(blocks, ccds), frame.from_ecef(job.ground.X[chk_idx]), job.check_ids,
                             "checkpoint")
-    blocks = constrain_attitude(model, blocks, float(np.mean(X_gcp[:, 2])))
+    blocks = constrain_attitude(model, blocks, ccds, float(np.mean(X_gcp[:, 2])))
 
     rows = np.array([r for p in job.gcp_ids for r in obs_of[p]], dtype=int)
-    n_free = sum(b.n_variables for b in blocks.values())
-    n_weighted = sum(b.weighted_index.size for b in blocks.values())
+    n_free = sum(b.n_variables for b in list(blocks.values()) + list(ccds))
+    n_weighted = sum(b.weighted_index.size for b in list(blocks.values()) + list(ccds))
     if 2 * len(rows) + n_weighted <= n_free:     # redundancy (GCP coordinates cancel out)
         raise ValueError(f"model {job.model} has {n_free} free parameters ({n_weighted} weighted) and needs "
                          f"at least {(n_free - n_weighted) // 2 + 1} GCPs observed in the image for a "
                          f"positive redundancy; got {len(job.gcp_ids)} ({len(rows)} observations)")
 
-    keys = {TRAJECTORY: trajectory_key(0), ATTITUDE: attitude_key(0), INTERIOR: interior_key(0)}
-    keys = {r: k for r, k in keys.items() if blocks[r].n_variables > 0}
+    var = Variables()
+    keys = {r: var.add(r, blocks[r], k) for r, k in
+            ((TRAJECTORY, trajectory_key(0)), (ATTITUDE, attitude_key(0)), (INTERIOR, interior_key(0)))}
+    ccds = job.ccds if job.ccds is not None else ccd_blocks(camera.layout)
+    ccd_keys = [var.add(f"ccd{i}", b, ccd_key(i)) for i, b in enumerate(ccds)]
     gcp_key = {p: point_key(i) for i, p in enumerate(job.gcp_ids)}
     batch = ImageObservations(
-        model, {r: (blocks[r], keys.get(r)) for r in (TRAJECTORY, ATTITUDE, INTERIOR)},
+        model, {**{r: (blocks[r], keys[r]) for r in keys}, CCD: list(zip(ccds, ccd_keys))},
         np.asarray(m.ccd)[rows], np.asarray(m.C)[rows], np.asarray(m.L)[rows],
         [gcp_key[m.point_ids[r]] for r in rows], np.asarray(m.sigma_px)[rows] * camera.pixel_size)
     graph = gtsam.NonlinearFactorGraph()
@@ -358,45 +367,42 @@ def orient_image(job, lm=None, progress=None):
         graph.add(f)
     values = gtsam.Values()
     n_prior_rows = _gcp_priors(graph, values, job, gcp_idx, gcp_key, frame, local)
-    block_keys = [keys[r] for r in (TRAJECTORY, ATTITUDE, INTERIOR) if r in keys]
-    for r, k in keys.items():
-        values.insert(k, blocks[r].variable_vector())
-        prior = parameter_prior(blocks[r], k)
-        if prior is not None:
-            graph.add(prior)
-            n_prior_rows += blocks[r].weighted_index.size
+    n_prior_rows += var.insert(graph, values)
     ordering = gtsam.Ordering()
-    for k in [gcp_key[p] for p in job.gcp_ids] + block_keys:
+    for k in [gcp_key[p] for p in job.gcp_ids] + var.keys:
         ordering.push_back(k)
 
     dims = key_dimensions(values)
-    names_by_key = _names_by_key(blocks, keys, gcp_key.values())
+    names_by_key = {k: var.names(k) for k in var.keys}
+    names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in gcp_key.values()})
     condition = check_rank(graph.linearize(values), names_by_key, dims)
     try:
         res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress)
-        cov = joint_covariance(res.linear, ordering, block_keys)
+        cov = joint_covariance(res.linear, ordering, var.keys)
     except (RuntimeError, OptimizationError) as exc:
         raise OptimizationError(f"orientation with model {job.model} failed: {exc}") from None
     if not res.converged:
         raise OptimizationError(f"orientation with model {job.model} did not converge: {res.reason} "
                                 f"(error {res.error:.6g}); the design may be too weak for its free parameters")
 
-    for r, k in keys.items():
-        blocks[r] = blocks[r].with_values(blocks[r].full(res.values.atVector(k)))
+    solved = var.estimated(res.values)
+    blocks = {r: solved.get(keys[r], b) for r, b in blocks.items()}
+    ccds = [solved.get(k, b) for b, k in zip(ccds, ccd_keys)]
     r_obs, _ = batch.evaluate(res.values)
     redundancy = 2 * len(rows) + n_prior_rows - sum(dims.values())
     chi2 = chi_square_test(2.0 * res.error, redundancy)
-    names = [n for k in block_keys for n in names_by_key[k]]
-    result = OrientationResult(job.model, frame, blocks, names, cov, len(rows), len(job.gcp_ids), redundancy,
+    names = [n for k in var.keys for n in names_by_key[k]]
+    result = OrientationResult(job.model, frame, blocks, ccds, names, cov, len(rows), len(job.gcp_ids), redundancy,
                                chi2, r_obs, float(rmse(r_obs[:, 0])), float(rmse(r_obs[:, 1])), condition,
                                res.iterations, res.converged, pixel_size=camera.pixel_size)
     if job.check_ids:
-        result.checkpoints = evaluate_checkpoints(model, _state(blocks), job, chk_idx, obs_of, local)
+        result.checkpoints = evaluate_checkpoints(model, _state(blocks, ccds), job, chk_idx, obs_of, local)
     return result
 
 
-def _state(blocks):
-    return {role: block.values for role, block in blocks.items()}
+def _state(blocks, ccds):
+    """Model state: full vectors of the image blocks and the stacked per-CCD blocks."""
+    return {**{role: block.values for role, block in blocks.items()}, CCD: np.stack([b.values for b in ccds])}
 
 
 def evaluate_checkpoints(model, state, job, chk_idx, obs_of, local):

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, geodetic_to_ecef
-from pbcal.factors.interior import INTERIOR, interior_block
+from pbcal.factors.interior import interior_state
 from pbcal.factors.sensor_model import ImageModel
 
 from .orbit import alos_like_state, integrate_orbit
@@ -84,7 +84,7 @@ def _truth_image(view, lat_s, lon_s):
     platform = OrbitalTruthPlatform(f"truth-{view}", arc, -half, roll, pitch, yaw, yaw_rate, tilt)
     nominal = OrbitalTruthPlatform("nominal", arc, -half, 0.0, 0.0, 0.0, 0.0, tilt).rotation(np.zeros(1))[0]
     model = ImageModel(camera, platform)
-    state = {INTERIOR: interior_block().values}
+    state = interior_state(camera.layout)
     return SimulatedImage(view, camera, model, state, arc, -half, nominal)
 
 

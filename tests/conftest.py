@@ -15,7 +15,7 @@ import pytest
 from pbcal.factors.platform_models import platform_model
 from pbcal.factors.sensor_model import ImageModel
 from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.orientation import ImageMeasurements, orient_image, _state
+from pbcal.graphs.orientation import ImageMeasurements, orient_image
 from pbcal.scenarios.prism import simulate_prism_scene
 
 
@@ -34,7 +34,7 @@ def exact_scene():
 @dataclasses.dataclass
 class ModelTruth:
     job: object            # noise-free job (exact observations from the model truth)
-    blocks: dict           # truth blocks of the model
+    estimates: dict        # truth: {label.name: (value, mode)} of the model
     model: ImageModel
     X_true: np.ndarray     # ECEF of all points
     C: np.ndarray
@@ -66,9 +66,9 @@ def model_truth(exact_scene):
             fit = orient_image(job)
             model_ = ImageModel(job.camera, platform_model(model), fit.frame)
             X = exact_scene.X_true
-            ccd, C, L = model_.ground_to_image(_state(fit.blocks), fit.frame.from_ecef(X))
+            ccd, C, L = model_.ground_to_image(fit.state(), fit.frame.from_ecef(X))
             meas = ImageMeasurements(job.measurements.point_ids, ccd, C, L, np.ones(C.shape))
             exact = dataclasses.replace(job, measurements=meas)
-            _cache[key] = ModelTruth(exact, fit.blocks, model_, X, C, L)
+            _cache[key] = ModelTruth(exact, fit.estimates(), model_, X, C, L)
         return _cache[key]
     return make

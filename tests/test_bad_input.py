@@ -74,7 +74,7 @@ def test_unknown_model_lists_known_models(job):
 @pytest.mark.parametrize("model", ["P1", "K1"])
 def test_free_interior_is_singular_and_names_parameters(jobs, model):
     job = copy.deepcopy(jobs[model])
-    job.interior = interior_block(modes=("free", "free", "free"))
+    job.interior = interior_block(modes={"x0": "free", "y0": "free", "df": "free"})
     with pytest.raises(SingularDesignError, match="singular") as exc:
         orient_image(job)
     # a principal-point shift along track is a pitch rotation of the line of sight
@@ -85,7 +85,7 @@ def test_weighted_interior_is_not_singular(jobs):
     """The same design with a prior on x0 is determined (the rank check is not over-eager)."""
     job = copy.deepcopy(jobs["P1"])
     ps = job.camera.pixel_size
-    job.interior = interior_block(modes=("weighted", "free", "fixed"), sigmas=(ps, np.nan, np.nan))
+    job.interior = interior_block(modes={"x0": "weighted", "y0": "free"}, sigmas={"x0": ps})
     res = orient_image(job)
     assert res.converged
     assert res.sigmas()["interior.x0"] == pytest.approx(ps, rel=1e-3)
@@ -99,7 +99,7 @@ def test_invalid_mode_string(job):
 
 def test_invalid_interior_mode_string(job):
     with pytest.raises(ValueError, match=r"x0: unknown mode 'loose'"):
-        job.interior = interior_block(modes=("loose", "fixed", "fixed"))
+        job.interior = interior_block(modes={"x0": "loose"})
         orient_image(job)
 
 
@@ -288,6 +288,6 @@ def test_weak_design_that_does_not_converge_is_refused(job):
     """A free focal-length change on one image trades against the height of the orbit: the
     design passes the rank check but LM cannot settle; the run stops with the reason."""
     from pbcal.graphs.optimizer import OptimizationError
-    job.interior = interior_block(modes=("fixed", "fixed", "free"))
+    job.interior = interior_block(modes={"df": "free"})
     with pytest.raises(OptimizationError, match="did not converge.*too weak"):
         orient_image(job)

@@ -5,7 +5,7 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.collinearity_factor import ImageObservations
-from pbcal.factors.interior import interior_block
+from pbcal.factors.interior import CCD, ccd_blocks, interior_block
 from pbcal.factors.parameters import ParameterBlock
 from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY
 from pbcal.scenarios.prism import place_view
@@ -21,7 +21,8 @@ def setup_batch():
     X = model.image_to_ground(st, ccd, C, L, height=400.0) + 5.0
     blocks = {TRAJECTORY: (ParameterBlock(model.platform.trajectory.names, st[TRAJECTORY]), 1),
               ATTITUDE: (ParameterBlock(model.platform.attitude.names, st[ATTITUDE]), 2),
-              INTERIOR: (interior_block(st[INTERIOR]), None)}
+              INTERIOR: (interior_block(st[INTERIOR]), None),
+              CCD: [(b.with_values(v), None) for b, v in zip(ccd_blocks(nadir.camera.layout), st[CCD])]}
     batch = ImageObservations(model, blocks, ccd, C, L, [10 + i for i in range(len(C))], 7.1e-6)
     values = gtsam.Values()
     values.insert(1, st[TRAJECTORY])

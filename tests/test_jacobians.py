@@ -13,7 +13,7 @@ from pbcal.factors.collinearity import project, through_rotation
 from pbcal.factors.collinearity_factor import ImageObservations, parameter_prior
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.gravity import frame_acceleration, gravity, gravity_gradient
-from pbcal.factors.interior import InteriorModel, interior_block
+from pbcal.factors.interior import CCD, InteriorModel, ccd_blocks, interior_block, interior_state
 from pbcal.factors.parameters import ParameterBlock
 from pbcal.factors.platform_models import ECEF, PLATFORM_MODELS, platform_model
 from pbcal.factors.rotation import rotation_zyx_with_derivatives
@@ -88,21 +88,54 @@ def nadir():
     return place_view("nadir")
 
 
+IOP = np.array([3e-5, -2e-5, 4e-5, 2.0, -300.0, 1e4, 1e-4, -2e-4, 1e-5, -2e-5])   # x0 .. sy
+
+
+def ccd_state(layout):
+    rng = np.random.default_rng(3)
+    q = interior_state(layout)[CCD].copy()
+    q[:, 0:2] += rng.normal(0, 1e-5, (layout.n_ccd, 2))       # a0, b0
+    q[:, 2] = rng.normal(0, 7e-11, layout.n_ccd)              # py
+    q[:, 3] = rng.normal(0, 1e-4, layout.n_ccd)               # theta
+    q[:, 4] = rng.normal(0, 5e-4, layout.n_ccd)               # delta
+    q[:, 5] += rng.normal(0, 1e-5, layout.n_ccd)              # dx
+    return q
+
+
 def test_interior_jacobians(nadir):
     model = InteriorModel(nadir.camera)
-    p = np.array([3e-5, -2e-5, 4e-5])
-    C = np.array([10.0, 3000.0, 9000.0, 14400.0])
+    C = np.array([10.0, 3000.0, 9000.0, 14400.0, 7300.0])
     ccd = nadir.camera.layout.ccd_of_column(C)
+    q = ccd_state(nadir.camera.layout)
 
-    def xy(q, C=C):
-        x, y, _ = model.correct({INTERIOR: q}, ccd, C)
+    def xy(p, C=C, q=q):
+        x, y, _ = model.correct({INTERIOR: p, CCD: q}, ccd, C)
         return np.stack([x, y], -1)
 
-    _, _, J = model.correct({INTERIOR: p}, ccd, C)
-    assert_jac(J[INTERIOR], central(xy, p, [1e-7] * 3))
-    dC = model.column_derivative({INTERIOR: p}, ccd, C)
-    num = (xy(p, C + 1e-3) - xy(p, C - 1e-3)) / 2e-3
-    assert_jac(dC, num)
+    _, _, J = model.correct({INTERIOR: IOP, CCD: q}, ccd, C)
+    h = 1e-9 / np.maximum(np.max(np.abs(J[INTERIOR]), axis=(0, 1)), 1e-300)
+    assert_jac(J[INTERIOR], central(xy, IOP, h))
+    for i in range(len(C)):           # each observation w.r.t. its own CCD block
+        def by_ccd(v, i=i):
+            qq = q.copy()
+            qq[ccd[i]] = v
+            return xy(IOP, q=qq)[i]
+        hc = 1e-9 / np.maximum(np.max(np.abs(J[CCD][i]), axis=0), 1e-300)
+        assert_jac(J[CCD][i], central(by_ccd, q[ccd[i]], hc))
+    dC = model.column_derivative({INTERIOR: IOP, CCD: q}, ccd, C)
+    assert_jac(dC, (xy(IOP, C + 1e-3) - xy(IOP, C - 1e-3)) / 2e-3)
+
+
+def test_bending_matches_printed_form_and_limits():
+    from pbcal.factors.interior import _bending
+    length, delta = 4992 * 7.1e-6, 8e-4
+    y = np.linspace(-length / 2, length / 2, 7)
+    r_b = length / (2 * np.sin(delta / 2))
+    printed = -r_b * (np.cos(y / r_b) - np.cos(delta / 2))             # seed 2 Eq. 18-19
+    g, _, _ = _bending(delta, y, length)
+    np.testing.assert_allclose(g, printed, atol=1e-14)
+    assert abs(g[0]) < 1e-12 and abs(g[-1]) < 1e-12                    # zero at the ends (to 1e-7 px)
+    np.testing.assert_allclose(g[3], -length * np.sin(delta / 2) / 4, rtol=1e-6)   # -l delta / 8
 
 
 def test_collinearity_jacobians():
@@ -130,7 +163,7 @@ def model_state(name, nadir):
     b = initial_blocks(pm, nadir.camera, frame, Metadata(s[:3], s[3:], nadir.nominal_rotation), {})
     rates = np.array([0, 0, 0, 3e-4, 2e-6])[: b[ATTITUDE].values.size]
     state = {TRAJECTORY: b[TRAJECTORY].values, ATTITUDE: b[ATTITUDE].values + rates,
-             INTERIOR: np.array([2e-5, -3e-5, 5e-5])}
+             INTERIOR: IOP, CCD: ccd_state(nadir.camera.layout)}
     return ImageModel(nadir.camera, pm, frame), state
 
 
@@ -157,6 +190,12 @@ def test_image_model_jacobians(name, nadir):
         assert_jac(J[role], central(r_of, p, h))
     hp = 1e-7 / np.max(np.abs(J[POINT]))
     for i in range(len(C)):
+        def r_ccd(v, i=i):
+            q = st[CCD].copy()
+            q[ccd[i]] = v
+            return model.residuals({**st, CCD: q}, ccd, C, L, X)[0][i]
+        hc = 1e-9 / np.maximum(np.max(np.abs(J[CCD][i]), axis=0), 1e-300)
+        assert_jac(J[CCD][i], central(r_ccd, st[CCD][ccd[i]], hc))
         def r_point(x, i=i):
             Xi = X.copy()
             Xi[i] = x
@@ -177,13 +216,20 @@ def test_gtsam_factor_jacobians(name, nadir):
     att = ParameterBlock(model.platform.attitude.names, st[ATTITUDE])
     for nm in model.platform.fixed_attitude:
         att = att.with_mode(nm, "fixed")
-    iop = interior_block(st[INTERIOR], modes=("free", "fixed", "weighted"), sigmas=[np.nan, np.nan, 1e-5])
+    iop = interior_block(st[INTERIOR], modes={"x0": "free", "df": "weighted", "K1": "free"}, sigmas={"df": 1e-5})
+    ccds = [b.with_values(v) for b, v in zip(ccd_blocks(nadir.camera.layout), st[CCD])]
+    ccds = [ccds[0]] + [b.with_mode("a0", "free").with_mode("theta", "free").with_mode("delta", "free")
+                        .with_mode("py", "free") for b in ccds[1:]]
     keys = {TRAJECTORY: 1, ATTITUDE: 2, INTERIOR: 3}
-    batch = ImageObservations(model, {r: (b, keys[r]) for r, b in ((TRAJECTORY, traj), (ATTITUDE, att), (INTERIOR, iop))},
+    ccd_keys = [None] + [50 + i for i in range(1, len(ccds))]
+    batch = ImageObservations(model, {**{r: (b, keys[r]) for r, b in ((TRAJECTORY, traj), (ATTITUDE, att), (INTERIOR, iop))},
+                                      CCD: list(zip(ccds, ccd_keys))},
                               ccd, C, L, [100 + i for i in range(len(C))], 7.1e-6)
     values = gtsam.Values()
     for r, b in ((TRAJECTORY, traj), (ATTITUDE, att), (INTERIOR, iop)):
         values.insert(keys[r], b.variable_vector())
+    for b, k in zip(ccds[1:], ccd_keys[1:]):
+        values.insert(k, b.variable_vector())
     for i in range(len(C)):
         values.insert(100 + i, X[i])
     factors = batch.factors()
@@ -195,7 +241,7 @@ def test_gtsam_factor_jacobians(name, nadir):
             v = values.atVector(k) if k < 100 else values.atPoint3(k)
             n = v.size
             Ja = A[:, col:col + n]
-            h = 1e-7 / np.where(np.max(np.abs(Ja), axis=0) > 0, np.max(np.abs(Ja), axis=0), 1.0)
+            h = 1e-8 / np.where(np.max(np.abs(Ja), axis=0) > 0, np.max(np.abs(Ja), axis=0), 1.0)
 
             def err(x, k=k):
                 vv = gtsam.Values(values)

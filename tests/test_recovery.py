@@ -13,12 +13,12 @@ from pbcal.graphs.orientation import orient_image
 
 def truth_vector(truth, result):
     """Truth values of the estimated parameters, in result.parameter_names order."""
-    vals = {f"{role}.{n}": v for role, b in truth.blocks.items() for n, v in zip(b.names, b.values)}
+    vals = {k: v for k, (v, _) in truth.estimates.items()}
     return np.array([vals[n] for n in result.parameter_names])
 
 
 def estimate_vector(result):
-    vals = {f"{role}.{n}": v for role, b in result.blocks.items() for n, v in zip(b.names, b.values)}
+    vals = {k: v for k, (v, _) in result.estimates().items()}
     return np.array([vals[n] for n in result.parameter_names])
 
 

@@ -1,0 +1,466 @@
+"""Orbit-arc trajectory: one ECEF state at an epoch, propagated numerically, shared by images.
+
+Images of a strip that share one orbit share one variable, the ECEF state
+p = (X0, Y0, Z0, VX0, VY0, VZ0) at an epoch t = 0 (seconds). The position at any arc time t
+follows from the equations of motion in the rotating Earth-fixed frame (DESIGN.md physics notes)
+
+    dX/dt = V,   dV/dt = a(X, V) = g(X) + FRAME_ACC_DX X + FRAME_ACC_DV V,
+
+g two-body + J2 (exact form, factors.gravity.gravity; two-body only with j2=False), optionally
++ J3 + J4 (zonal_gravity below). The frame term is factors.gravity.frame_acceleration, which is
+linear in (X, V) and therefore equal to FRAME_ACC_DX X + FRAME_ACC_DV V (tested). The
+Jacobian is the state-transition matrix Phi(t) = d state(t) / d p from the variational equations
+
+    dPhi/dt = [[0, I], [G(X) + FRAME_ACC_DX, FRAME_ACC_DV]] Phi,   Phi(0) = I,
+
+G = factors.gravity.gravity_gradient (+ the J3/J4 gradient); d position / d p = Phi[:3].
+
+Numerics (measured with bench/orbit_arc.py and tests/test_orbit_arc.py, ALOS-like orbit):
+- state and Phi (the 6 x 7 matrix [state | Phi], 42 equations) are integrated together with
+  fixed-step explicit Runge-Kutta of order 8 (the 12-stage Dormand-Prince 8(5,3) tableau of
+  DOP853, as in scipy.integrate, embedded below), steps <= max_step (30 s) on a grid from the
+  epoch to both ends of the arc. Fixed steps make the propagation a smooth function of p, and
+  since an explicit RK scheme commutes with differentiation, the Phi carried along is the
+  exact derivative of the computed positions (no step-size control to differ between p and
+  p + dp);
+- between grid nodes, each of the 21 values [X | Phi_X] is a quintic Hermite interpolant of
+  its value, rate ([V | Phi_V]) and second rate ([a | d a/d p], from the equations above) at the
+  two nodes. Interpolation is linear in the node data, so d X/d p stays the exact derivative
+  of the returned X, and d X/d tau is the derivative of the same interpolant (the velocity to
+  ~1e-8 m/s). Position error over a 120 s arc: ~2e-7 m (interpolation at 30 s nodes; the RK8
+  nodes themselves agree with an rtol 1e-13 DOP853 reference to its own ~1e-7 m level).
+
+Sharing: an OrbitArcPropagator covers the whole arc [t_start, t_end] and caches the
+integration of the last few p, keyed on the exact bytes of p (float64), so every image view
+(OrbitArcTrajectory, one per image, with its own offset = t_first_line - epoch) over the same
+variable triggers one integration per p, whichever view asks first:
+
+    arc = OrbitArcPropagator(t_start, t_end)                 # the strip's orbit variable
+    views = [arc.trajectory(offset=t0_k, t_start=t0_k - 1, t_end=t0_k + T_k + 1) for ...]
+    X, dX_dp, dX_dtau = views[k].evaluate(p, tau)             # tau from image k's first line
+
+A view validates tau against its own span [t_start, t_end] (arc time); pad it for the line
+searches of ground-to-image. Constructing OrbitArcTrajectory without `propagator` makes a
+private propagator for a single image.
+
+J3, J4 are not among the GRS80 constants of factors.constants; they are EGM96 values kept
+here (J3 about 0.1 m, J4 about 0.07 m over 120 s for ALOS). The simulator
+(scenarios.orbit) uses two-body + J2, hence j3_j4=False by default.
+"""
+
+from collections import OrderedDict
+
+import numpy as np
+from numpy.polynomial import legendre
+
+from .constants import A_E, GM
+from .gravity import FRAME_ACC_DV, FRAME_ACC_DX, gravity, gravity_gradient
+
+J3 = -2.53265648533e-6    # EGM96 unnormalised zonal harmonics (J_n = -C_n0)
+J4 = -1.61962159137e-6
+ZONALS_J3_J4 = {3: J3, 4: J4}
+
+
+# --------------------------------------------------------------------------- zonal terms
+def _zonal_terms(coefficients):
+    """Monomials c z^k q^(-m), q = |X|^2, of the zonal potential
+    U_n = -GM J_n a_e^n P_n(z / r) / r^(n + 1)  (sign of DESIGN.md: U = GM/r [1 - sum J_n ...])."""
+    terms = []
+    for n, Jn in sorted(coefficients.items()):
+        a = legendre.leg2poly([0.0] * n + [1.0])        # P_n(s) = sum_k a_k s^k
+        for k, ak in enumerate(a):
+            if ak != 0.0:
+                terms.append((-GM * Jn * A_E**n * ak, k, 0.5 * (n + 1 + k)))
+    return tuple(terms)
+
+
+def _zonal_partials(X, coefficients):
+    """U = F(q, z): F_q, F_z, F_qq, F_qz, F_zz at X (..., 3)."""
+    X = np.asarray(X, dtype=float)
+    q = np.sum(X * X, axis=-1)
+    z = X[..., 2]
+    Fq = Fz = Fqq = Fqz = Fzz = 0.0
+    for c, k, m in _zonal_terms(coefficients):
+        zk = c * z**k
+        qm = q ** (-m)
+        Fq = Fq - m * zk * qm / q
+        Fqq = Fqq + m * (m + 1) * zk * qm / (q * q)
+        if k >= 1:
+            zk1 = c * k * z ** (k - 1)
+            Fz = Fz + zk1 * qm
+            Fqz = Fqz - m * zk1 * qm / q
+        if k >= 2:
+            Fzz = Fzz + c * k * (k - 1) * z ** (k - 2) * qm
+    b = np.broadcast_to
+    shape = q.shape
+    return tuple(b(np.asarray(f, dtype=float), shape) for f in (Fq, Fz, Fqq, Fqz, Fzz))
+
+
+def zonal_gravity(X, coefficients=ZONALS_J3_J4):
+    """Acceleration (..., 3) of the zonal terms {n: J_n} at ECEF positions X (..., 3):
+    a = grad U = 2 F_q X + F_z e_z  for U = F(|X|^2, z)."""
+    X = np.asarray(X, dtype=float)
+    Fq, Fz, _, _, _ = _zonal_partials(X, coefficients)
+    a = 2.0 * Fq[..., None] * X
+    a[..., 2] += Fz
+    return a
+
+
+def zonal_gravity_gradient(X, coefficients=ZONALS_J3_J4):
+    """d zonal_gravity / d X (..., 3, 3) (symmetric):
+    2 F_q I + 4 F_qq X X^T + 2 F_qz (X e_z^T + e_z X^T) + F_zz e_z e_z^T."""
+    X = np.asarray(X, dtype=float)
+    Fq, _, Fqq, Fqz, Fzz = _zonal_partials(X, coefficients)
+    e = lambda f: np.asarray(f)[..., None, None]   # noqa: E731
+    G = 2.0 * e(Fq) * np.eye(3) + 4.0 * e(Fqq) * (X[..., :, None] * X[..., None, :])
+    cross = e(2.0 * Fqz) * X[..., :, None]
+    G[..., :, 2] += cross[..., :, 0]
+    G[..., 2, :] += cross[..., :, 0]
+    G[..., 2, 2] += Fzz
+    return G
+
+
+# --------------------------------------------------------------------------- RK8 tableau
+# Dormand & Prince (1980) 8th-order 12-stage weights of DOP853 (Hairer, Norsett, Wanner, Solving
+# ODE I), the values of scipy.integrate._ivp.dop853_coefficients (A[:12, :12], B), nonzeros only.
+# The equations of motion are autonomous in ECEF, so the nodes C are not needed.
+_DOP853_A_ROWS = (
+    (),
+    ((0, 0.05260015195876773),),
+    ((0, 0.0197250569845379), (1, 0.0591751709536137)),
+    ((0, 0.02958758547680685), (2, 0.08876275643042054)),
+    ((0, 0.2413651341592667), (2, -0.8845494793282861), (3, 0.924834003261792)),
+    ((0, 0.037037037037037035), (3, 0.17082860872947386), (4, 0.12546768756682242)),
+    ((0, 0.037109375), (3, 0.17025221101954405), (4, 0.06021653898045596), (5, -0.017578125)),
+    ((0, 0.03709200011850479), (3, 0.17038392571223998), (4, 0.10726203044637328),
+     (5, -0.015319437748624402), (6, 0.008273789163814023)),
+    ((0, 0.6241109587160757), (3, -3.3608926294469414), (4, -0.868219346841726),
+     (5, 27.59209969944671), (6, 20.154067550477894), (7, -43.48988418106996)),
+    ((0, 0.47766253643826434), (3, -2.4881146199716677), (4, -0.590290826836843),
+     (5, 21.230051448181193), (6, 15.279233632882423), (7, -33.28821096898486),
+     (8, -0.020331201708508627)),
+    ((0, -0.9371424300859873), (3, 5.186372428844064), (4, 1.0914373489967295),
+     (5, -8.149787010746927), (6, -18.52006565999696), (7, 22.739487099350505),
+     (8, 2.4936055526796523), (9, -3.0467644718982196)),
+    ((0, 2.273310147516538), (3, -10.53449546673725), (4, -2.0008720582248625),
+     (5, -17.9589318631188), (6, 27.94888452941996), (7, -2.8589982771350235),
+     (8, -8.87285693353063), (9, 12.360567175794303), (10, 0.6433927460157636)),
+)
+_DOP853_B = (0.054293734116568765, 0.0, 0.0, 0.0, 0.0, 4.450312892752409, 1.8915178993145003,
+             -5.801203960010585, 0.3111643669578199, -0.1521609496625161, 0.20136540080403034,
+             0.04471061572777259)
+
+
+def _finite_float(x, what):
+    x = float(x)
+    if not np.isfinite(x):
+        raise ValueError(f"{what} must be finite, got {x}")
+    return x
+
+
+# --------------------------------------------------------------------------- solution
+class _ArcSolution:
+    """State + STM of one p on the node grid, as quintic Hermite pieces per node interval.
+
+    coef[j] (6, 21): coefficients of s^0..s^5, s = (t - nodes[j]) / h[j] in [0, 1], of the 21
+    values [X | Phi_X] (3 x 7, row-major) on interval j."""
+
+    def __init__(self, nodes, Y, dY):
+        self.nodes = nodes                       # (K,)
+        self.h = np.diff(nodes)                  # (K-1,)
+        hh = self.h[:, None, None]
+        y0, y1 = Y[:-1, :3], Y[1:, :3]           # [X | Phi_X]
+        d0, d1 = hh * Y[:-1, 3:], hh * Y[1:, 3:]   # h [V | Phi_V]
+        q0, q1 = hh**2 * dY[:-1, 3:], hh**2 * dY[1:, 3:]   # h^2 [a | da/dp]
+        D = y1 - y0 - d0 - 0.5 * q0
+        E = d1 - d0 - q0
+        F = q1 - q0
+        c = np.stack([y0, d0, 0.5 * q0, 10 * D - 4 * E + 0.5 * F, -15 * D + 7 * E - F,
+                      6 * D - 3 * E + 0.5 * F], axis=1)
+        self.coef = c.reshape(len(self.h), 6, 21)
+        self.node_states = Y                     # (K, 6, 7) [state | Phi] at the nodes
+
+    def interpolate(self, t, n_deriv):
+        """[X | Phi_X] (N, 3, 7) and its first n_deriv time derivatives at times t (N,)."""
+        nodes, h = self.nodes, self.h
+        i = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, len(h) - 1)
+        s = (t - nodes[i]) / h[i]
+        k = np.arange(6.0)
+        S0 = np.empty((s.size, 6))
+        S0[:, 0] = 1.0
+        S0[:, 1] = s
+        for m in range(2, 6):
+            S0[:, m] = S0[:, m - 1] * s
+        S = [S0]
+        if n_deriv >= 1:
+            S.append(np.concatenate([np.zeros((s.size, 1)), k[1:] * S[0][:, :5]], axis=1))
+        if n_deriv >= 2:
+            S.append(np.concatenate([np.zeros((s.size, 2)), (k[2:] * k[1:5]) * S[0][:, :4]], axis=1))
+        out = [np.empty((s.size, 21)) for _ in S]
+        if len(h) == 1:
+            for o, Sd in zip(out, S):
+                o[:] = Sd @ self.coef[0]
+        else:
+            for j in np.unique(i):
+                rows = np.flatnonzero(i == j)
+                for o, Sd in zip(out, S):
+                    o[rows] = Sd[rows] @ self.coef[j]
+        if n_deriv >= 1:
+            scale = 1.0 / h[i]
+            out[1] *= scale[:, None]
+            if n_deriv >= 2:
+                out[2] *= (scale * scale)[:, None]
+        return [o.reshape(-1, 3, 7) for o in out]
+
+
+# --------------------------------------------------------------------------- propagator
+class OrbitArcPropagator:
+    """Propagation of the epoch state p over the arc [t_start, t_end] (s from the epoch), with
+    its state-transition matrix, cached for the last `cache_size` p (exact bytes of p).
+
+    `n_integrations` counts the integrations done (cache misses)."""
+
+    names = ("X0", "Y0", "Z0", "VX0", "VY0", "VZ0")
+    units = ("m",) * 3 + ("m/s",) * 3
+    _A_ROWS, _B = _DOP853_A_ROWS, _DOP853_B    # RK tableau (a subclass may swap it: bench)
+
+    def __init__(self, t_start, t_end, j2=True, j3_j4=False, max_step=30.0, cache_size=4):
+        self.t_start = _finite_float(t_start, "t_start")
+        self.t_end = _finite_float(t_end, "t_end")
+        if not self.t_start < self.t_end:
+            raise ValueError(f"empty orbit arc span [{self.t_start}, {self.t_end}] s")
+        self.max_step = _finite_float(max_step, "max_step")
+        if self.max_step <= 0:
+            raise ValueError(f"max_step must be positive, got {self.max_step}")
+        if int(cache_size) < 1:
+            raise ValueError(f"cache_size must be at least 1, got {cache_size}")
+        if j3_j4 and not j2:
+            raise ValueError("j3_j4 needs j2=True")
+        self.j2, self.j3_j4 = bool(j2), bool(j3_j4)
+        self.cache_size = int(cache_size)
+        self.n_integrations = 0
+        self._cache = OrderedDict()
+        self._nodes = self._grid(self.t_start, self.t_end, self.max_step)
+
+    @staticmethod
+    def _grid(t_start, t_end, max_step):
+        """Node times: uniform steps <= max_step from the epoch 0 to t_end and to t_start."""
+        def side(t):
+            if t == 0.0:
+                return np.zeros(1)
+            return np.linspace(0.0, t, int(np.ceil(abs(t) / max_step)) + 1)
+        back = side(min(t_start, 0.0))[::-1]
+        fwd = side(max(t_end, 0.0))
+        return np.concatenate([back[:-1], fwd])
+
+    def __repr__(self):
+        return (f"OrbitArcPropagator([{self.t_start}, {self.t_end}] s, j2={self.j2}, "
+                f"j3_j4={self.j3_j4}, max_step={self.max_step})")
+
+    # ---- equations of motion
+    def acceleration(self, X, V):
+        """Total acceleration in the rotating ECEF frame, X and V (..., 3)."""
+        X = np.asarray(X, dtype=float)
+        V = np.asarray(V, dtype=float)
+        a = gravity(X, self.j2) + X @ FRAME_ACC_DX.T + V @ FRAME_ACC_DV.T
+        if self.j3_j4:
+            a = a + zonal_gravity(X)
+        return a
+
+    def _rhs(self, Y):
+        """d/dt of Y = [state | Phi] (6, 7): the equations of motion and the variational ones."""
+        X = Y[:3, 0]
+        G = gravity_gradient(X, self.j2) + FRAME_ACC_DX
+        g = gravity(X, self.j2)
+        if self.j3_j4:
+            G = G + zonal_gravity_gradient(X)
+            g = g + zonal_gravity(X)
+        dY = np.empty((6, 7))
+        dY[:3] = Y[3:]
+        dY[3:] = FRAME_ACC_DV @ Y[3:]
+        dY[3:, 1:] += G @ Y[:3, 1:]
+        dY[3:, 0] += g + FRAME_ACC_DX @ X
+        return dY
+
+    def _rk_steps(self, Y, times):
+        """Fixed-step RK from times[0] through `times`; [state | Phi] and its rate at each."""
+        Ys, dYs = [Y], []
+        K = [None] * len(self._A_ROWS)
+        for h in np.diff(times):
+            for i, row in enumerate(self._A_ROWS):
+                Yi = Y
+                for j, a in row:
+                    Yi = Yi + (h * a) * K[j]
+                K[i] = self._rhs(Yi)
+            dYs.append(K[0])
+            step = 0.0
+            for b, k in zip(self._B, K):
+                if b != 0.0:
+                    step = step + b * k
+            Y = Y + h * step
+            Ys.append(Y)
+        dYs.append(self._rhs(Y))
+        return Ys, dYs
+
+    def _integrate(self, p):
+        Y0 = np.zeros((6, 7))
+        Y0[:, 0] = p
+        Y0[:, 1:] = np.eye(6)
+        nodes = self._nodes
+        i0 = int(np.flatnonzero(nodes == 0.0)[0])
+        Yf, dYf = self._rk_steps(Y0, nodes[i0:])
+        Yb, dYb = self._rk_steps(Y0, nodes[i0::-1])
+        Y = np.array(Yb[::-1][:-1] + Yf)
+        dY = np.array(dYb[::-1][:-1] + dYf)
+        if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(dY))):
+            raise ValueError(f"orbit propagation of state {p} gave non-finite values")
+        self.n_integrations += 1
+        return _ArcSolution(nodes, Y, dY)
+
+    def check_state(self, p):
+        """p as a float64 (6,) array; ValueError unless it is 6 finite numbers."""
+        q = np.array(p, dtype=float)
+        if q.shape != (6,):
+            raise ValueError(f"orbit arc state must have 6 elements {self.names}, got shape {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError(f"orbit arc state must be finite, got {q}")
+        return q
+
+    def solution(self, p):
+        """The integration for p: from the cache (exact bytes of p) or done now."""
+        q = self.check_state(p)
+        key = q.tobytes()
+        sol = self._cache.get(key)
+        if sol is None:
+            sol = self._integrate(q)
+            self._cache[key] = sol
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return sol
+
+    def clear_cache(self):
+        self._cache.clear()
+
+    def check_times(self, t, t_start=None, t_end=None, offset=0.0, name="t"):
+        """t (1-D float array, `name` = t - offset) within [t_start, t_end] (arc time);
+        ValueError naming the span otherwise."""
+        lo = self.t_start if t_start is None else t_start
+        hi = self.t_end if t_end is None else t_end
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if t.ndim != 1:
+            raise ValueError(f"{name} must be a scalar or 1-D, got shape {t.shape}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"{name} must be finite")
+        arc_t = t + offset if offset else t
+        if t.size and (arc_t.min() < lo or arc_t.max() > hi):
+            where = f"[{lo}, {hi}] s of arc time" + (
+                f" (tau in [{lo - offset}, {hi - offset}] s, offset {offset} s)" if name == "tau" else "")
+            raise ValueError(f"{name} outside the orbit arc span {where}: "
+                             f"got {name} in [{t.min()}, {t.max()}] s")
+        return arc_t
+
+    # ---- evaluation at arc times t
+    def position(self, p, t):
+        """X (N, 3), d X / d p (N, 3, 6) (STM position rows), d X / d t (N, 3) at arc times t."""
+        t = self.check_times(t)
+        P, dP = self.solution(p).interpolate(t, 1)
+        return P[:, :, 0], P[:, :, 1:], dP[:, :, 0]
+
+    def state(self, p, t):
+        """ECEF state (N, 6) at arc times t."""
+        t = self.check_times(t)
+        P, dP = self.solution(p).interpolate(t, 1)
+        return np.concatenate([P[:, :, 0], dP[:, :, 0]], axis=1)
+
+    def state_with_stm(self, p, t):
+        """state (N, 6), STM d state / d p (N, 6, 6), d state / d t (N, 6) at arc times t."""
+        t = self.check_times(t)
+        P, dP, ddP = self.solution(p).interpolate(t, 2)
+        s = np.concatenate([P[:, :, 0], dP[:, :, 0]], axis=1)
+        stm = np.concatenate([P[:, :, 1:], dP[:, :, 1:]], axis=1)
+        return s, stm, np.concatenate([dP[:, :, 0], ddP[:, :, 0]], axis=1)
+
+    def epoch_state(self, state, t):
+        """The epoch state p whose orbit passes through ECEF `state` (6,) at arc time t
+        (state only, fixed RK8 steps <= max_step from t back to 0): initial values from
+        an image's metadata at its first line."""
+        s = self.check_state(state)
+        t = _finite_float(t, "t")
+        if t == 0.0:
+            return s
+        Y = np.zeros((6, 7))
+        Y[:, 0] = s
+        times = np.linspace(t, 0.0, int(np.ceil(abs(t) / self.max_step)) + 1)
+        return self._rk_steps(Y, times)[0][-1][:, 0].copy()
+
+    def trajectory(self, offset=0.0, t_start=None, t_end=None):
+        """An image view on this arc: tau from the image's first line, t = offset + tau,
+        valid over [t_start, t_end] (default: the whole arc)."""
+        return OrbitArcTrajectory(self.t_start if t_start is None else t_start,
+                                  self.t_end if t_end is None else t_end,
+                                  offset, j2=self.j2, j3_j4=self.j3_j4, propagator=self)
+
+
+# --------------------------------------------------------------------------- image view
+class OrbitArcTrajectory:
+    """Trajectory model of one image on a shared orbit arc (same interface as
+    factors.trajectory.KeplerTrajectory): parameters = the arc's epoch state, tau = seconds
+    from the image's first line, arc time t = offset + tau, valid for t in [t_start, t_end].
+
+    With `propagator` (an OrbitArcPropagator covering [t_start, t_end] with the same force
+    model), the view shares its cached integrations; otherwise it makes its own with
+    j2, j3_j4, max_step."""
+
+    names = OrbitArcPropagator.names
+    units = OrbitArcPropagator.units
+
+    def __init__(self, t_start, t_end, offset=0.0, j2=True, j3_j4=False, max_step=30.0, propagator=None):
+        self.t_start = _finite_float(t_start, "t_start")
+        self.t_end = _finite_float(t_end, "t_end")
+        self.offset = _finite_float(offset, "offset")
+        if propagator is None:
+            propagator = OrbitArcPropagator(self.t_start, self.t_end, j2, j3_j4, max_step)
+        else:
+            if not self.t_start < self.t_end:
+                raise ValueError(f"empty orbit arc span [{self.t_start}, {self.t_end}] s")
+            if self.t_start < propagator.t_start or self.t_end > propagator.t_end:
+                raise ValueError(f"view span [{self.t_start}, {self.t_end}] s is not inside the "
+                                 f"propagator's arc [{propagator.t_start}, {propagator.t_end}] s")
+            if (bool(j2), bool(j3_j4)) != (propagator.j2, propagator.j3_j4):
+                raise ValueError(f"force model j2={j2}, j3_j4={j3_j4} differs from the propagator's "
+                                 f"j2={propagator.j2}, j3_j4={propagator.j3_j4}")
+        self.propagator = propagator
+        self.j2, self.j3_j4 = propagator.j2, propagator.j3_j4
+
+    def __repr__(self):
+        return (f"OrbitArcTrajectory(offset={self.offset} s, [{self.t_start}, {self.t_end}] s, "
+                f"{self.propagator!r})")
+
+    def initial(self, X, V, A):
+        """Parameters from a state (X, V) at the epoch (A unused: it follows from X, V).
+        For a state at this image's first line use propagator.epoch_state."""
+        return self.propagator.check_state(np.concatenate([np.ravel(X), np.ravel(V)]))
+
+    def translate(self, p, dX):
+        """Parameters of the same motion shifted by dX (initial-value helper)."""
+        q = np.array(p, dtype=float)
+        q[:3] += dX
+        return q
+
+    def evaluate(self, p, tau):
+        """X (N, 3), d X / d p (N, 3, 6) = STM position rows, d X / d tau (N, 3) = velocity."""
+        t = self.propagator.check_times(tau, self.t_start, self.t_end, self.offset, "tau")
+        P, dP = self.propagator.solution(p).interpolate(t, 1)
+        return P[:, :, 0], P[:, :, 1:], dP[:, :, 0]
+
+    def state(self, p, t):
+        """ECEF state (N, 6) at arc times t (seconds from the epoch, not tau)."""
+        t = self.propagator.check_times(t, self.t_start, self.t_end)
+        return self.propagator.state(p, t)
+
+    def state_with_stm(self, p, t):
+        """state (N, 6), d state / d p (N, 6, 6), d state / d t (N, 6) at arc times t."""
+        t = self.propagator.check_times(t, self.t_start, self.t_end)
+        return self.propagator.state_with_stm(p, t)

@@ -1,0 +1,46 @@
+"""Variables of a job: parameter blocks, their keys, initial values, priors and names.
+
+Every use case (single image, calibration run, strip) registers its blocks here; a block
+without free or weighted parameters gets no key (it is folded into the factors as
+constants). ``insert`` puts the initial values and the priors of the weighted parameters
+into a graph; ``estimated`` reads the solved blocks back.
+"""
+
+from pbcal.factors.collinearity_factor import parameter_prior
+
+
+class Variables:
+    def __init__(self):
+        self.labels = {}       # key -> label (e.g. "trajectory", "ccd2", "attitude[1]")
+        self.blocks = {}       # key -> ParameterBlock
+
+    def add(self, label, block, key):
+        """Register `block` under `key`; returns the key, or None if nothing is variable."""
+        if block.n_variables == 0:
+            return None
+        if key in self.blocks:
+            raise ValueError(f"key of {label} already used by {self.labels[key]}")
+        self.labels[key], self.blocks[key] = label, block
+        return key
+
+    @property
+    def keys(self):
+        return list(self.blocks)
+
+    def names(self, key):
+        return [f"{self.labels[key]}.{n}" for n in self.blocks[key].variable_names]
+
+    def insert(self, graph, values):
+        """Initial values and priors; returns the number of prior rows added."""
+        rows = 0
+        for key, block in self.blocks.items():
+            values.insert(key, block.variable_vector())
+            prior = parameter_prior(block, key)
+            if prior is not None:
+                graph.add(prior)
+                rows += block.weighted_index.size
+        return rows
+
+    def estimated(self, values):
+        """{key: block with the solved values}."""
+        return {k: b.with_values(b.full(values.atVector(k))) for k, b in self.blocks.items()}

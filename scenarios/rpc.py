@@ -1,0 +1,275 @@
+"""Rational polynomial coefficients (RPC00B): evaluation, inversion, reading.
+
+An RPC maps ground (lon, lat [deg], h [m, ellipsoidal]) to image (col, row) as ratios of
+cubic polynomials of normalised coordinates, v_n = (v - offset) / scale. The 20 monomials of
+(x, y, z) in RPC00B order (NITF STDI-0002; for ground-to-image x = lon, y = lat, z = h):
+
+    1, x, y, z, xy, xz, yz, x^2, y^2, z^2, xyz, x^3, xy^2, xz^2, x^2y, y^3, yz^2, x^2z, y^2z, z^3
+
+Some products (DIMAP v1 Global_RFM) also carry a fitted *direct* model, image-to-ground:
+lon, lat as ratios of the same monomials of (col_n, row_n, h_n) (x = col, y = row).
+
+Pixel convention: the vendor's (col, row) are turned into pbcal's (C, L) = (col, row) -
+``pixel_origin`` (1 for DIMAP's 1-based pixel centres, 0 for DigitalGlobe RPB, whose first
+pixel centre is (0, 0)). ``ground_to_image`` and ``image_to_ground`` take and give pbcal
+pixels; ``evaluate_inverse`` / ``evaluate_direct`` work in the vendor's.
+
+Inversion: ``image_to_ground(..., method="newton")`` solves the ground-to-image polynomials
+for (lon, lat) at a given height by Newton's method with their analytic derivatives (the
+default when the product has no direct model), ``ground_to_image(..., method="newton")``
+likewise solves the direct model for (col, row).
+"""
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["RPC", "monomials", "read_dimap_global_rfm", "read_rpb", "parse_rpb", "read_isd_rpb"]
+
+
+def monomials(x, y, z):
+    """RPC00B monomials (N, 20) of normalised (x, y, z) and their derivatives (N, 20, 3)."""
+    x, y, z = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (x, y, z))
+    x, y, z = np.broadcast_arrays(x, y, z)
+    o, zero = np.ones_like(x), np.zeros_like(x)
+    m = np.stack([o, x, y, z, x * y, x * z, y * z, x * x, y * y, z * z, x * y * z, x ** 3, x * y * y, x * z * z,
+                  x * x * y, y ** 3, y * z * z, x * x * z, y * y * z, z ** 3], -1)
+    dx = np.stack([zero, o, zero, zero, y, z, zero, 2 * x, zero, zero, y * z, 3 * x * x, y * y, z * z,
+                   2 * x * y, zero, zero, 2 * x * z, zero, zero], -1)
+    dy = np.stack([zero, zero, o, zero, x, zero, z, zero, 2 * y, zero, x * z, zero, 2 * x * y, zero,
+                   x * x, 3 * y * y, z * z, zero, 2 * y * z, zero], -1)
+    dz = np.stack([zero, zero, zero, o, zero, x, y, zero, zero, 2 * z, x * y, zero, zero, 2 * x * z,
+                   zero, zero, 2 * y * z, x * x, y * y, 3 * z * z], -1)
+    return m, np.stack([dx, dy, dz], -1)
+
+
+def _ratio(m, dm, num, den):
+    """Value (N,) and gradient (N, 3) of (m . num) / (m . den)."""
+    p, q = m @ num, m @ den
+    dp, dq = np.einsum("nkj,k->nj", dm, num), np.einsum("nkj,k->nj", dm, den)
+    return p / q, (dp * q[:, None] - p[:, None] * dq) / (q * q)[:, None]
+
+
+@dataclass
+class RPC:
+    """RPC00B model. Offsets/scales: lon, lat [deg], h [m], col, row [vendor pixels].
+    inverse: (col_num, col_den, row_num, row_den), each 20 coefficients (ground -> image);
+    direct: (lon_num, lon_den, lat_num, lat_den) of (col, row, h) or None."""
+
+    lon_off: float
+    lon_scale: float
+    lat_off: float
+    lat_scale: float
+    h_off: float
+    h_scale: float
+    col_off: float
+    col_scale: float
+    row_off: float
+    row_scale: float
+    inverse: tuple = None
+    direct: tuple = None
+    pixel_origin: float = 0.0
+    source: str = ""
+
+    def __post_init__(self):
+        for name in ("inverse", "direct"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            v = tuple(np.asarray(c, dtype=float) for c in v)
+            if len(v) != 4 or any(c.shape != (20,) for c in v):
+                raise ValueError(f"{self.source}: RPC {name} model needs 4 sets of 20 coefficients")
+            setattr(self, name, v)
+        if self.inverse is None and self.direct is None:
+            raise ValueError(f"{self.source}: RPC without coefficients")
+        for name in ("lon_scale", "lat_scale", "h_scale", "col_scale", "row_scale"):
+            if getattr(self, name) == 0:
+                raise ValueError(f"{self.source}: RPC {name} is zero")
+
+    # ---- normalisation
+    def _ground_n(self, lon, lat, h):
+        return ((np.asarray(lon, dtype=float) - self.lon_off) / self.lon_scale,
+                (np.asarray(lat, dtype=float) - self.lat_off) / self.lat_scale,
+                (np.asarray(h, dtype=float) - self.h_off) / self.h_scale)
+
+    def _image_n(self, col, row):
+        return ((np.asarray(col, dtype=float) - self.col_off) / self.col_scale,
+                (np.asarray(row, dtype=float) - self.row_off) / self.row_scale)
+
+    # ---- raw evaluation (vendor pixels)
+    def evaluate_inverse(self, lon, lat, h, jacobian=False):
+        """Vendor (col, row) of ground points; with `jacobian` also d(col, row)/d(lon, lat)
+        (N, 2, 2) [px/deg]."""
+        if self.inverse is None:
+            raise ValueError(f"{self.source}: RPC has no ground-to-image coefficients")
+        x, y, z = self._ground_n(lon, lat, h)
+        m, dm = monomials(x, y, z)
+        cn, cd, rn, rd = self.inverse
+        c, dc = _ratio(m, dm, cn, cd)
+        r, dr = _ratio(m, dm, rn, rd)
+        col, row = c * self.col_scale + self.col_off, r * self.row_scale + self.row_off
+        if not jacobian:
+            return col, row
+        J = np.stack([dc[:, :2] * self.col_scale, dr[:, :2] * self.row_scale], 1) / np.array([self.lon_scale, self.lat_scale])
+        return col, row, J
+
+    def evaluate_direct(self, col, row, h, jacobian=False):
+        """(lon, lat) of vendor pixels at height h from the direct model; with `jacobian`
+        also d(lon, lat)/d(col, row) (N, 2, 2)."""
+        if self.direct is None:
+            raise ValueError(f"{self.source}: RPC has no image-to-ground (direct) coefficients")
+        x, y = self._image_n(col, row)
+        z = (np.asarray(h, dtype=float) - self.h_off) / self.h_scale
+        m, dm = monomials(x, y, z)
+        ln, ld, an, ad = self.direct
+        a, da = _ratio(m, dm, ln, ld)
+        b, db = _ratio(m, dm, an, ad)
+        lon, lat = a * self.lon_scale + self.lon_off, b * self.lat_scale + self.lat_off
+        if not jacobian:
+            return lon, lat
+        J = np.stack([da[:, :2] * self.lon_scale, db[:, :2] * self.lat_scale], 1) / np.array([self.col_scale, self.row_scale])
+        return lon, lat, J
+
+    # ---- pbcal pixels
+    def ground_to_image(self, lon, lat, h, method=None, tol=1e-9, max_iter=30):
+        """pbcal (C, L) of ground points: the ground-to-image polynomials ("inverse", the
+        default when present) or Newton on the direct model ("newton")."""
+        method = method or ("inverse" if self.inverse is not None else "newton")
+        lon, lat, h = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (lon, lat, h)))
+        if method == "inverse":
+            col, row = self.evaluate_inverse(lon, lat, h)
+        elif method == "newton":
+            if self.inverse is not None:
+                col, row = self.evaluate_inverse(lon, lat, h)
+            else:
+                col, row = np.full(lon.shape, self.col_off), np.full(lon.shape, self.row_off)
+            for _ in range(max_iter):
+                lo, la, J = self.evaluate_direct(col, row, h, jacobian=True)
+                r = np.stack([lo - lon, la - lat], -1)
+                step = np.linalg.solve(J, -r[..., None])[..., 0]
+                col, row = col + step[:, 0], row + step[:, 1]
+                if np.max(np.abs(step)) < tol:
+                    break
+            else:
+                raise RuntimeError(f"{self.source}: RPC direct-model inversion did not converge")
+        else:
+            raise ValueError(f"unknown RPC ground-to-image method {method!r} (inverse, newton)")
+        return col - self.pixel_origin, row - self.pixel_origin
+
+    def image_to_ground(self, C, L, h, method=None, tol=1e-7, max_iter=30):
+        """(lon, lat) of pbcal pixels at height h: the direct polynomials ("direct", the
+        default when present) or Newton on the ground-to-image polynomials ("newton"; `tol`
+        in pixels)."""
+        method = method or ("direct" if self.direct is not None else "newton")
+        C, L, h = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (C, L, h)))
+        col, row = C + self.pixel_origin, L + self.pixel_origin
+        if method == "direct":
+            return self.evaluate_direct(col, row, h)
+        if method != "newton":
+            raise ValueError(f"unknown RPC image-to-ground method {method!r} (direct, newton)")
+        if self.direct is not None:
+            lon, lat = self.evaluate_direct(col, row, h)
+        else:
+            lon, lat = np.full(C.shape, self.lon_off), np.full(C.shape, self.lat_off)
+        for _ in range(max_iter):
+            c, r, J = self.evaluate_inverse(lon, lat, h, jacobian=True)
+            res = np.stack([c - col, r - row], -1)
+            step = np.linalg.solve(J, -res[..., None])[..., 0]
+            lon, lat = lon + step[:, 0], lat + step[:, 1]
+            if np.max(np.abs(res)) < tol:
+                return lon, lat
+        raise RuntimeError(f"{self.source}: RPC ground-to-image inversion did not converge to {tol} px")
+
+
+# ---------------------------------------------------------------- readers
+
+def read_dimap_global_rfm(doc, pixel_origin=1.0):
+    """RPC of a DIMAP v1 (Pleiades) document's Geoposition/Rational_Sensor_Model/Global_RFM.
+
+    `doc` is a ``pbcal.scenarios.readers.XmlDoc`` or a path. Direct_Model F_LON, F_LAT (40
+    numbers each: 20 numerator then 20 denominator coefficients of (col_n, row_n, h_n)),
+    Inverse_Model F_COL, F_ROW (of (lon_n, lat_n, h_n)); RFM_Validity Lon/Lat/Alt/Col/Row
+    give A = scale, B = offset. Rows and columns are 1-based pixel centres."""
+    from pbcal.scenarios.readers import XmlDoc
+    if not isinstance(doc, XmlDoc):
+        doc = XmlDoc(doc)
+    rfm = doc.find("Geoposition/Rational_Sensor_Model/Global_RFM")
+
+    def norm(name):
+        return doc.float(f"RFM_Validity/{name}/B", rfm), doc.float(f"RFM_Validity/{name}/A", rfm)
+
+    def pair(path):
+        v = doc.floats(path, rfm, n=40)
+        return v[:20], v[20:]
+
+    lon, lat, alt, col, row = (norm(n) for n in ("Lon", "Lat", "Alt", "Col", "Row"))
+    inverse = pair("Inverse_Model/F_COL") + pair("Inverse_Model/F_ROW")
+    direct = pair("Direct_Model/F_LON") + pair("Direct_Model/F_LAT")
+    return RPC(*lon, *lat, *alt, *col, *row, inverse=inverse, direct=direct,
+               pixel_origin=pixel_origin, source=doc.path)
+
+
+_RPB_SCALARS = {"lineOffset": "row_off", "sampOffset": "col_off", "latOffset": "lat_off",
+                "longOffset": "lon_off", "heightOffset": "h_off", "lineScale": "row_scale",
+                "sampScale": "col_scale", "latScale": "lat_scale", "longScale": "lon_scale",
+                "heightScale": "h_scale"}
+_RPB_LISTS = ("sampNumCoef", "sampDenCoef", "lineNumCoef", "lineDenCoef")
+
+
+def _rpc_from_fields(fields, source, pixel_origin):
+    missing = [k for k in (*_RPB_SCALARS, *_RPB_LISTS) if k not in fields]
+    if missing:
+        raise ValueError(f"{source}: RPC is missing {', '.join(missing)}")
+    kw = {v: float(fields[k]) for k, v in _RPB_SCALARS.items()}
+    inv = tuple(np.asarray(fields[k], dtype=float) for k in _RPB_LISTS)
+    for k, c in zip(_RPB_LISTS, inv):
+        if c.shape != (20,):
+            raise ValueError(f"{source}: RPC {k} has {c.size} coefficients, expected 20")
+    return RPC(**kw, inverse=inv, pixel_origin=pixel_origin, source=source)
+
+
+def parse_rpb(text, source="RPB", pixel_origin=0.0):
+    """RPC of DigitalGlobe RPB text ('key = value;' and 'key = (c1, ..., c20);')."""
+    fields = {}
+    for m in re.finditer(r"(\w+)\s*=\s*(\([^)]*\)|[^;]*);", text):
+        key, val = m.group(1), m.group(2).strip()
+        if val.startswith("("):
+            try:
+                fields[key] = [float(x) for x in val.strip("()").replace("\n", " ").split(",") if x.strip()]
+            except ValueError:
+                raise ValueError(f"{source}: RPB list {key} is not numeric") from None
+        else:
+            fields[key] = val.strip('"')
+    if "SpecId" in fields and fields["SpecId"] != "RPC00B":
+        raise ValueError(f"{source}: RPB SpecId {fields['SpecId']!r}, only RPC00B is supported")
+    try:
+        return _rpc_from_fields(fields, source, pixel_origin)
+    except (TypeError, ValueError) as e:
+        if "missing" in str(e) or "coefficients" in str(e):
+            raise
+        raise ValueError(f"{source}: malformed RPB ({e})") from None
+
+
+def read_rpb(path, pixel_origin=0.0):
+    try:
+        with open(path) as fh:
+            text = fh.read()
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read ({e})") from None
+    return parse_rpb(text, str(path), pixel_origin)
+
+
+def read_isd_rpb(doc, pixel_origin=0.0):
+    """RPC of the <RPB><IMAGE> element of a DigitalGlobe ISD XML (same fields as RPB text,
+    tag names upper case, coefficient lists as space-separated text)."""
+    from pbcal.scenarios.readers import XmlDoc
+    if not isinstance(doc, XmlDoc):
+        doc = XmlDoc(doc)
+    img = doc.find("RPB/IMAGE")
+    fields = {}
+    for k in _RPB_SCALARS:
+        fields[k] = doc.float(k.upper(), img)
+    for k in _RPB_LISTS:
+        fields[k] = doc.floats(f"{k.upper()}List/{k.upper()}", img, n=20)
+    return _rpc_from_fields(fields, doc.path, pixel_origin)
