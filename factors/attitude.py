@@ -38,3 +38,28 @@ class KappaPolynomialAttitude:
         d_tau = np.zeros((n, 3))
         d_tau[:, 2] = dk
         return ang, J, d_tau
+
+
+class RPYPolynomialAttitude:
+    """Platform attitude of the orbit-attitude models: roll, pitch, yaw (rotations about the
+    orbital x, y, z axes) as 2nd-order polynomials in tau (seed 2 Eq. 29: R0, a7, b7, P0, a8,
+    b8, Psi0, a9, b9). Eq. 32's attitude (R = R0, P = P0, Psi = Psi0 + d1 t + d2 t^2) is
+    this model with roll1, roll2, pitch1, pitch2 fixed at zero.
+    ``evaluate`` returns (roll, pitch, yaw) (N, 3), their Jacobian (N, 3, 9) and rate (N, 3).
+    """
+
+    names = ("roll0", "roll1", "roll2", "pitch0", "pitch1", "pitch2", "yaw0", "yaw1", "yaw2")
+    units = ("rad", "rad/s", "rad/s2") * 3
+
+    def initial(self, roll, pitch, yaw):
+        return np.array([roll, 0.0, 0.0, pitch, 0.0, 0.0, yaw, 0.0, 0.0])
+
+    def evaluate(self, p, tau):
+        tau = np.asarray(tau, dtype=float)
+        c = np.asarray(p, dtype=float).reshape(3, 3)
+        basis = np.stack([np.ones_like(tau), tau, tau**2], -1)
+        ang = basis @ c.T
+        J = np.zeros(tau.shape + (3, 9))
+        for k in range(3):
+            J[:, k, 3 * k:3 * k + 3] = basis
+        return ang, J, c[:, 1] + 2.0 * tau[:, None] * c[:, 2]

@@ -48,6 +48,18 @@ class KeplerTrajectory:
         X0, u = p[:3], p[3:6]
         return gravity(X0, self.j2) + frame_acceleration(X0, u)
 
+    def state(self, p, tau):
+        """Orbit-attitude form (seed 2 Eq. 32): X(tau) as evaluate, V(tau) = u + a tau.
+        Returns X, V, dX/dp, dV/dp (N, 3, 6), dX/dtau, dV/dtau (N, 3)."""
+        tau = np.asarray(tau, dtype=float)
+        X, JX, dX = self.evaluate(p, tau)
+        a = self.acceleration(p)
+        V = p[3:6] + tau[:, None] * a
+        JV = np.empty_like(JX)
+        JV[:, :, :3] = tau[:, None, None] * (gravity_gradient(p[:3], self.j2) + FRAME_ACC_DX)
+        JV[:, :, 3:] = np.eye(3) + tau[:, None, None] * FRAME_ACC_DV
+        return X, V, JX, JV, dX, np.broadcast_to(a, X.shape).copy()
+
     def evaluate(self, p, tau):
         tau = np.asarray(tau, dtype=float)
         X0, u = p[:3], p[3:6]
@@ -87,3 +99,32 @@ class PolynomialTrajectory:
             J[:, k, 3 * k:3 * k + 3] = basis
         dX_dtau = c[:, 1] + 2.0 * tau[:, None] * c[:, 2]
         return X, J, dX_dtau
+
+
+class OAPolynomialTrajectory:
+    """Orbit-attitude polynomial model of seed 2 Eq. 29: position and velocity, each a
+    2nd-order polynomial in tau per coordinate. Eq. 29's velocity coefficients are meant to
+    be computed from orbit data beforehand and held fixed (Marcato Junior et al. 2011)."""
+
+    names = PolynomialTrajectory.names + ("VX0", "a4", "b4", "VY0", "a5", "b5", "VZ0", "a6", "b6")
+    units = PolynomialTrajectory.units + ("m/s", "m/s2", "m/s3") * 3
+
+    def __init__(self):
+        self._poly = PolynomialTrajectory()
+
+    def initial(self, X, V, A):
+        """Taylor coefficients of position and velocity at the first line (no jerk)."""
+        return np.concatenate([self._poly.initial(X, V, A), self._poly.initial(V, A, np.zeros(3))])
+
+    def translate(self, p, dX):
+        q = np.array(p, dtype=float)
+        q[:9] = self._poly.translate(q[:9], dX)
+        return q
+
+    def state(self, p, tau):
+        X, JXp, dX = self._poly.evaluate(p[:9], tau)
+        V, JVp, dV = self._poly.evaluate(p[9:], tau)
+        n = X.shape[0]
+        JX = np.concatenate([JXp, np.zeros((n, 3, 9))], axis=2)
+        JV = np.concatenate([np.zeros((n, 3, 9)), JVp], axis=2)
+        return X, V, JX, JV, dX, dV

@@ -1,0 +1,25 @@
+"""Mounting of the camera on the platform (seed 2 Eq. 23 and the lever arm of Eq. 28).
+
+Block (role MOUNTING): boresight angles bX, bY, bZ and lever arm dX, dY, dZ (platform
+frame, from the platform origin to the camera's perspective centre).
+R_C^P = R_Z(bZ) R_Y(bY) R_X(bX) maps camera-frame vectors to the platform frame.
+"""
+
+import numpy as np
+
+from .parameters import FIXED, ParameterBlock
+from .rotation import rotation_zyx_with_derivatives
+
+MOUNTING = "mounting"
+NAMES = ("bX", "bY", "bZ", "dX", "dY", "dZ")
+UNITS = ("rad", "rad", "rad", "m", "m", "m")
+
+
+def mounting_block(values=(0.0,) * 6, modes=(FIXED,) * 6, sigmas=None):
+    return ParameterBlock(NAMES, values, modes, sigmas, UNITS)
+
+
+def boresight(p):
+    """R_C^P (3, 3) and dR_C^P / d(bX, bY, bZ) (3, 3, 3) of a mounting vector p."""
+    R, dR = rotation_zyx_with_derivatives(p[0], p[1], p[2])
+    return R, dR
