@@ -35,3 +35,16 @@ def ray_direction(R, x_c, y_c, f):
     """Object-frame direction R (x_c, y_c, -f) of the ray through a corrected image point."""
     d_cam = np.stack([x_c, y_c, np.full_like(x_c, -f)], -1)
     return np.einsum("nij,nj->ni", R, d_cam)
+
+
+def intersect_rays(origins, directions):
+    """Least-squares intersection of K rays (K, 3) origins and directions: the point with the
+    smallest sum of squared distances to the rays (multi-ray forward intersection)."""
+    o = np.asarray(origins, dtype=float)
+    d = np.asarray(directions, dtype=float)
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    P = np.eye(3) - d[:, :, None] * d[:, None, :]          # projectors orthogonal to each ray
+    A = P.sum(axis=0)
+    if np.linalg.cond(A) > 1e12:
+        raise ValueError("rays are (nearly) parallel: the point cannot be intersected")
+    return np.linalg.solve(A, np.einsum("kij,kj->i", P, o))

@@ -39,12 +39,14 @@ variable triggers one integration per p, whichever view asks first:
     views = [arc.trajectory(offset=t0_k, t_start=t0_k - 1, t_end=t0_k + T_k + 1) for ...]
     X, dX_dp, dX_dtau = views[k].evaluate(p, tau)             # tau from image k's first line
 
-A view validates tau against its own span [t_start, t_end] (arc time); pad it for the line
-searches of ground-to-image. Constructing OrbitArcTrajectory without `propagator` makes a
-private propagator for a single image.
+A view validates tau against its own span [t_start, t_end] (arc time, with TIME_SLACK = 1 ns
+for rounding in offset + tau); pad the span for the line searches of ground-to-image.
+Constructing OrbitArcTrajectory without `propagator` makes a private propagator for a single
+image.
 
 J3, J4 are not among the GRS80 constants of factors.constants; they are EGM96 values kept
-here (J3 about 0.1 m, J4 about 0.07 m over 120 s for ALOS). The simulator
+here (from the same ALOS-like state, 120 s later: J3 moves the position by 0.19 m, J4 by
+0.11 m, both together by 0.17 m). The simulator
 (scenarios.orbit) uses two-body + J2, hence j3_j4=False by default.
 """
 
@@ -59,14 +61,27 @@ from .gravity import FRAME_ACC_DV, FRAME_ACC_DX, gravity, gravity_gradient
 J3 = -2.53265648533e-6    # EGM96 unnormalised zonal harmonics (J_n = -C_n0)
 J4 = -1.61962159137e-6
 ZONALS_J3_J4 = {3: J3, 4: J4}
+TIME_SLACK = 1e-9         # [s] times this far outside a span are accepted (rounding of offset + tau)
 
 
 # --------------------------------------------------------------------------- zonal terms
+_ZONAL_TERMS = {}
+
+
 def _zonal_terms(coefficients):
+    """The monomials of the zonal terms {n: J_n}, built once per set of coefficients."""
+    key = tuple(sorted(coefficients.items()))
+    terms = _ZONAL_TERMS.get(key)
+    if terms is None:
+        terms = _ZONAL_TERMS[key] = _make_zonal_terms(key)
+    return terms
+
+
+def _make_zonal_terms(coefficients):
     """Monomials c z^k q^(-m), q = |X|^2, of the zonal potential
     U_n = -GM J_n a_e^n P_n(z / r) / r^(n + 1)  (sign of DESIGN.md: U = GM/r [1 - sum J_n ...])."""
     terms = []
-    for n, Jn in sorted(coefficients.items()):
+    for n, Jn in coefficients:
         a = legendre.leg2poly([0.0] * n + [1.0])        # P_n(s) = sum_k a_k s^k
         for k, ak in enumerate(a):
             if ak != 0.0:
@@ -96,28 +111,41 @@ def _zonal_partials(X, coefficients):
     return tuple(b(np.asarray(f, dtype=float), shape) for f in (Fq, Fz, Fqq, Fqz, Fzz))
 
 
+def _assemble(X, Fq, Fz, Fqq, Fqz, Fzz, acc, grad):
+    out = []
+    if acc:
+        a = 2.0 * Fq[..., None] * X
+        a[..., 2] += Fz
+        out.append(a)
+    if grad:
+        e = lambda f: np.asarray(f)[..., None, None]   # noqa: E731
+        G = 2.0 * e(Fq) * np.eye(3) + 4.0 * e(Fqq) * (X[..., :, None] * X[..., None, :])
+        cross = e(2.0 * Fqz) * X[..., :, None]
+        G[..., :, 2] += cross[..., :, 0]
+        G[..., 2, :] += cross[..., :, 0]
+        G[..., 2, 2] += Fzz
+        out.append(G)
+    return out
+
+
 def zonal_gravity(X, coefficients=ZONALS_J3_J4):
     """Acceleration (..., 3) of the zonal terms {n: J_n} at ECEF positions X (..., 3):
     a = grad U = 2 F_q X + F_z e_z  for U = F(|X|^2, z)."""
     X = np.asarray(X, dtype=float)
-    Fq, Fz, _, _, _ = _zonal_partials(X, coefficients)
-    a = 2.0 * Fq[..., None] * X
-    a[..., 2] += Fz
-    return a
+    return _assemble(X, *_zonal_partials(X, coefficients), acc=True, grad=False)[0]
 
 
 def zonal_gravity_gradient(X, coefficients=ZONALS_J3_J4):
     """d zonal_gravity / d X (..., 3, 3) (symmetric):
     2 F_q I + 4 F_qq X X^T + 2 F_qz (X e_z^T + e_z X^T) + F_zz e_z e_z^T."""
     X = np.asarray(X, dtype=float)
-    Fq, _, Fqq, Fqz, Fzz = _zonal_partials(X, coefficients)
-    e = lambda f: np.asarray(f)[..., None, None]   # noqa: E731
-    G = 2.0 * e(Fq) * np.eye(3) + 4.0 * e(Fqq) * (X[..., :, None] * X[..., None, :])
-    cross = e(2.0 * Fqz) * X[..., :, None]
-    G[..., :, 2] += cross[..., :, 0]
-    G[..., 2, :] += cross[..., :, 0]
-    G[..., 2, 2] += Fzz
-    return G
+    return _assemble(X, *_zonal_partials(X, coefficients), acc=False, grad=True)[0]
+
+
+def zonal_gravity_and_gradient(X, coefficients=ZONALS_J3_J4):
+    """(zonal_gravity, zonal_gravity_gradient) at X, sharing the work."""
+    X = np.asarray(X, dtype=float)
+    return tuple(_assemble(X, *_zonal_partials(X, coefficients), acc=True, grad=True))
 
 
 # --------------------------------------------------------------------------- RK8 tableau
@@ -165,6 +193,8 @@ class _ArcSolution:
     coef[j] (6, 21): coefficients of s^0..s^5, s = (t - nodes[j]) / h[j] in [0, 1], of the 21
     values [X | Phi_X] (3 x 7, row-major) on interval j."""
 
+    _X_COLUMNS = [0, 7, 14]                      # X, Y, Z among the 21 values
+
     def __init__(self, nodes, Y, dY):
         self.nodes = nodes                       # (K,)
         self.h = np.diff(nodes)                  # (K-1,)
@@ -178,39 +208,49 @@ class _ArcSolution:
         c = np.stack([y0, d0, 0.5 * q0, 10 * D - 4 * E + 0.5 * F, -15 * D + 7 * E - F,
                       6 * D - 3 * E + 0.5 * F], axis=1)
         self.coef = c.reshape(len(self.h), 6, 21)
+        k = np.arange(6.0)[:, None]
+        self.dcoef = np.ascontiguousarray(self.coef[:, 1:] * k[1:])               # d/ds
+        self.ddcoef_X = np.ascontiguousarray((self.coef[:, 2:] * (k[2:] * k[1:5]))[:, :, self._X_COLUMNS])
         self.node_states = Y                     # (K, 6, 7) [state | Phi] at the nodes
 
-    def interpolate(self, t, n_deriv):
-        """[X | Phi_X] (N, 3, 7) and its first n_deriv time derivatives at times t (N,)."""
+    def interpolate(self, t, n_deriv, stm_rates=True):
+        """[X | Phi_X] (N, 3, 7) and its first n_deriv (0-2) time derivatives at times t (N,):
+        the first (N, 3, 7), or (N, 3) (velocity only) with stm_rates=False; the second (N, 3)
+        (acceleration only).
+
+        Per node interval j, [powers of s] (n_j, 6) @ coef[j] (6, 21): one matrix product per
+        interval on contiguous rows (times grouped by interval, unless they come sorted)."""
         nodes, h = self.nodes, self.h
         i = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, len(h) - 1)
+        order = None
+        if i.size > 1 and np.any(i[1:] < i[:-1]):
+            order = np.argsort(i.astype(np.int32), kind="stable")
+            i, t = i[order], t[order]
         s = (t - nodes[i]) / h[i]
-        k = np.arange(6.0)
-        S0 = np.empty((s.size, 6))
-        S0[:, 0] = 1.0
-        S0[:, 1] = s
+        S = np.empty((s.size, 6))                 # powers s^0 .. s^5
+        S[:, 0] = 1.0
+        S[:, 1] = s
         for m in range(2, 6):
-            S0[:, m] = S0[:, m - 1] * s
-        S = [S0]
-        if n_deriv >= 1:
-            S.append(np.concatenate([np.zeros((s.size, 1)), k[1:] * S[0][:, :5]], axis=1))
-        if n_deriv >= 2:
-            S.append(np.concatenate([np.zeros((s.size, 2)), (k[2:] * k[1:5]) * S[0][:, :4]], axis=1))
-        out = [np.empty((s.size, 21)) for _ in S]
-        if len(h) == 1:
-            for o, Sd in zip(out, S):
-                o[:] = Sd @ self.coef[0]
-        else:
-            for j in np.unique(i):
-                rows = np.flatnonzero(i == j)
-                for o, Sd in zip(out, S):
-                    o[rows] = Sd[rows] @ self.coef[j]
+            S[:, m] = S[:, m - 1] * s
+        cols = slice(None) if stm_rates else self._X_COLUMNS
+        polys = [(self.coef, S), (self.dcoef[:, :, cols], S[:, :5]), (self.ddcoef_X, S[:, :4])]
+        polys = polys[:n_deriv + 1]
+        out = [np.empty((s.size, c.shape[2])) for c, _ in polys]
+        ends = np.cumsum(np.bincount(i, minlength=len(h)))
+        for j in np.flatnonzero(np.diff(ends, prepend=0)):
+            rows = slice(ends[j - 1] if j else 0, ends[j])
+            for o, (c, Sd) in zip(out, polys):
+                np.matmul(Sd[rows], c[j], out=o[rows])
         if n_deriv >= 1:
             scale = 1.0 / h[i]
             out[1] *= scale[:, None]
             if n_deriv >= 2:
                 out[2] *= (scale * scale)[:, None]
-        return [o.reshape(-1, 3, 7) for o in out]
+        if order is not None:
+            for k, o in enumerate(out):
+                out[k] = np.empty_like(o)
+                out[k][order] = o
+        return [o.reshape(s.size, 3, -1) if o.shape[1] == 21 else o for o in out]
 
 
 # --------------------------------------------------------------------------- propagator
@@ -273,8 +313,9 @@ class OrbitArcPropagator:
         G = gravity_gradient(X, self.j2) + FRAME_ACC_DX
         g = gravity(X, self.j2)
         if self.j3_j4:
-            G = G + zonal_gravity_gradient(X)
-            g = g + zonal_gravity(X)
+            g34, G34 = zonal_gravity_and_gradient(X)
+            G = G + G34
+            g = g + g34
         dY = np.empty((6, 7))
         dY[:3] = Y[3:]
         dY[3:] = FRAME_ACC_DV @ Y[3:]
@@ -308,8 +349,9 @@ class OrbitArcPropagator:
         Y0[:, 1:] = np.eye(6)
         nodes = self._nodes
         i0 = int(np.flatnonzero(nodes == 0.0)[0])
-        Yf, dYf = self._rk_steps(Y0, nodes[i0:])
-        Yb, dYb = self._rk_steps(Y0, nodes[i0::-1])
+        with np.errstate(all="ignore"):          # a hopeless p: reported below
+            Yf, dYf = self._rk_steps(Y0, nodes[i0:])
+            Yb, dYb = self._rk_steps(Y0, nodes[i0::-1])
         Y = np.array(Yb[::-1][:-1] + Yf)
         dY = np.array(dYb[::-1][:-1] + dYf)
         if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(dY))):
@@ -354,7 +396,7 @@ class OrbitArcPropagator:
         if not np.all(np.isfinite(t)):
             raise ValueError(f"{name} must be finite")
         arc_t = t + offset if offset else t
-        if t.size and (arc_t.min() < lo or arc_t.max() > hi):
+        if t.size and (arc_t.min() < lo - TIME_SLACK or arc_t.max() > hi + TIME_SLACK):
             where = f"[{lo}, {hi}] s of arc time" + (
                 f" (tau in [{lo - offset}, {hi - offset}] s, offset {offset} s)" if name == "tau" else "")
             raise ValueError(f"{name} outside the orbit arc span {where}: "
@@ -365,14 +407,14 @@ class OrbitArcPropagator:
     def position(self, p, t):
         """X (N, 3), d X / d p (N, 3, 6) (STM position rows), d X / d t (N, 3) at arc times t."""
         t = self.check_times(t)
-        P, dP = self.solution(p).interpolate(t, 1)
-        return P[:, :, 0], P[:, :, 1:], dP[:, :, 0]
+        P, dX = self.solution(p).interpolate(t, 1, stm_rates=False)
+        return P[:, :, 0], P[:, :, 1:], dX
 
     def state(self, p, t):
         """ECEF state (N, 6) at arc times t."""
         t = self.check_times(t)
-        P, dP = self.solution(p).interpolate(t, 1)
-        return np.concatenate([P[:, :, 0], dP[:, :, 0]], axis=1)
+        P, dX = self.solution(p).interpolate(t, 1, stm_rates=False)
+        return np.concatenate([P[:, :, 0], dX], axis=1)
 
     def state_with_stm(self, p, t):
         """state (N, 6), STM d state / d p (N, 6, 6), d state / d t (N, 6) at arc times t."""
@@ -380,7 +422,7 @@ class OrbitArcPropagator:
         P, dP, ddP = self.solution(p).interpolate(t, 2)
         s = np.concatenate([P[:, :, 0], dP[:, :, 0]], axis=1)
         stm = np.concatenate([P[:, :, 1:], dP[:, :, 1:]], axis=1)
-        return s, stm, np.concatenate([dP[:, :, 0], ddP[:, :, 0]], axis=1)
+        return s, stm, np.concatenate([dP[:, :, 0], ddP], axis=1)
 
     def epoch_state(self, state, t):
         """The epoch state p whose orbit passes through ECEF `state` (6,) at arc time t
@@ -452,8 +494,8 @@ class OrbitArcTrajectory:
     def evaluate(self, p, tau):
         """X (N, 3), d X / d p (N, 3, 6) = STM position rows, d X / d tau (N, 3) = velocity."""
         t = self.propagator.check_times(tau, self.t_start, self.t_end, self.offset, "tau")
-        P, dP = self.propagator.solution(p).interpolate(t, 1)
-        return P[:, :, 0], P[:, :, 1:], dP[:, :, 0]
+        P, dX = self.propagator.solution(p).interpolate(t, 1, stm_rates=False)
+        return P[:, :, 0], P[:, :, 1:], dX
 
     def state(self, p, t):
         """ECEF state (N, 6) at arc times t (seconds from the epoch, not tau)."""

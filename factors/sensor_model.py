@@ -68,20 +68,50 @@ class ImageModel:
         return rate * self.camera.line_period
 
     def ground_to_image(self, state, X, tol=1e-8, max_iter=30):
-        """(ccd, C, L) of ground points X (N, 3) (object frame): Newton on (C, L).
+        """(ccd, C, L) of ground points X (N, 3) (object frame).
 
-        Each step solves the 2x2 system d r/d(C, L) delta = -r with the analytic line rate of
-        the prediction and the column derivative of the measured coordinates; the CCD is
-        re-assigned from the current column. Converges in a few steps from the scene
-        centre for every line of a scene; raises if it does not reach `tol` pixels.
+        For a given CCD, Newton on (C, L): each step solves d r/d(C, L) delta = -r with the
+        analytic line rate of the prediction and the column derivative of the measured
+        coordinates; it converges in a few steps from the scene centre for every line.
+        The CCD is then chosen from the solved column: a point re-solved on the CCD its
+        column belongs to keeps that CCD when the new column stays in the CCD's range;
+        near a CCD junction, where the CCDs' own shifts can make the point fall in both
+        ranges or in neither, the solution whose column lies in (or nearest to) its own
+        CCD's range is kept.
         """
         X = np.atleast_2d(np.asarray(X, dtype=float))
-        n = X.shape[0]
         layout = self.camera.layout
+        n = X.shape[0]
         C = np.full(n, (layout.n_image_columns - 1) / 2.0)
         L = np.full(n, (self.camera.n_lines - 1) / 2.0)
+        ccd = layout.ccd_of_column(C)
+        C, L = self._newton_fixed_ccd(state, X, ccd, C, L, tol, max_iter)
+        best = (ccd, C, L, self._outside(ccd, C))
+        tried = [ccd]
+        for _ in range(layout.n_ccd):
+            new = layout.ccd_of_column(best[1])
+            redo = (new != best[0]) & np.all([new != t for t in tried], axis=0)
+            if not np.any(redo):
+                break
+            Cn, Ln = self._newton_fixed_ccd(state, X[redo], new[redo], best[1][redo], best[2][redo], tol, max_iter)
+            better = self._outside(new[redo], Cn) < best[3][redo]
+            idx = np.flatnonzero(redo)[better]
+            ccd_b, C_b, L_b, out_b = (a.copy() for a in best)
+            ccd_b[idx], C_b[idx], L_b[idx] = new[idx], Cn[better], Ln[better]
+            out_b[idx] = self._outside(new[idx], C_b[idx])
+            best = (ccd_b, C_b, L_b, out_b)
+            tried.append(new)
+        return best[0], best[1], best[2]
+
+    def _outside(self, ccd, C):
+        """How far (columns) C lies outside the image-column range of its CCD (0 inside)."""
+        lay = self.camera.layout
+        lo = np.take(lay.first_column, ccd) - 0.5
+        hi = lo + np.take(lay.n_columns, ccd)
+        return np.maximum(0.0, np.maximum(lo - C, C - hi))
+
+    def _newton_fixed_ccd(self, state, X, ccd, C, L, tol, max_iter):
         for _ in range(max_iter):
-            ccd = layout.ccd_of_column(C)
             r, _ = self.residuals(state, ccd, C, L, X)
             dL = self.predicted_line_rate(state, L, X)
             dC = -self.interior.column_derivative(state, ccd, C)
@@ -89,8 +119,8 @@ class ImageModel:
             stepC = -(r[:, 0] * dL[:, 1] - r[:, 1] * dL[:, 0]) / det
             stepL = -(dC[:, 0] * r[:, 1] - dC[:, 1] * r[:, 0]) / det
             C, L = C + stepC, L + stepL
-            if np.max(np.abs(stepC)) < tol and np.max(np.abs(stepL)) < tol and np.all(layout.ccd_of_column(C) == ccd):
-                return ccd, C, L
+            if np.max(np.abs(stepC)) < tol and np.max(np.abs(stepL)) < tol:
+                return C, L
         raise RuntimeError(f"ground-to-image did not converge to {tol} px in {max_iter} iterations")
 
     def image_to_ground(self, state, ccd, C, L, height=None, plane_z=None):

@@ -1,4 +1,4 @@
-"""Command line: ``pbcal experiments prism`` and ``pbcal orient prism``.
+"""Command line: ``pbcal experiments prism|calibration`` and ``pbcal orient prism``.
 
 Exit codes: 0 success, 2 bad input or an unwritable --out (the message names the problem),
 3 the solve failed.
@@ -13,22 +13,28 @@ from pbcal.factors.platform_models import PLATFORM_MODELS
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.sensors import VIEWS
 
+from pbcal.scenarios.calibration_field import simulate_calibration_field
+
+from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
 from .experiments import VIEW_ORDER, run_experiments, scene_job, summarize
 from .optimizer import OptimizationError
 from .orientation import orient_image
-from .report import orientation_markdown, write_experiments, write_orientation
+from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXIT_INPUT, EXIT_SOLVE = 2, 3
+EXPERIMENTS = ("prism", "calibration")
 
 
-def _scenario(name):
-    if name != "prism":
-        raise ValueError(f"unknown scenario {name!r}; built-in scenarios: prism")
+def _scenario(name, known=("prism",)):
+    if name not in known:
+        raise ValueError(f"unknown scenario {name!r}; built-in scenarios: {', '.join(known)}")
     return name
 
 
 def cmd_experiments(args):
-    _scenario(args.scenario)
+    _scenario(args.scenario, EXPERIMENTS)
+    if args.scenario == "calibration":
+        return cmd_calibration_experiments(args)
     if args.seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     if args.first_seed < 0:
@@ -47,6 +53,36 @@ def cmd_experiments(args):
     if not args.quiet:
         print(f"{len(rows)} orientations in {time.perf_counter() - t0:.1f} s; wrote {args.out}/experiments.md "
               f"and experiments.csv")
+    return 0
+
+
+def cmd_calibration_experiments(args):
+    """The simulated calibration field over seeds: calibration.csv (one row per camera
+    parameter), the report of the first seed's run and the transfer test."""
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
+    if args.first_seed < 0:
+        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
+    t0 = time.perf_counter()
+    first = {}
+
+    def progress(seed, res):
+        first.setdefault("result", (seed, res))
+        if not args.quiet:
+            print(f"seed {seed}: sigma0^2 {res.sigma0_sq:.4f} chi2 {'pass' if res.chi2.passed else 'FAIL'} "
+                  f"{len(res.iterations)} iterations", file=sys.stderr)
+
+    rows = run_calibration_seeds(range(args.first_seed, args.first_seed + args.seeds), progress=progress)
+    seed, res = first["result"]
+    fld = simulate_calibration_field(seed)
+    b = res.blocks
+    calibrated = (b["interior"].values, [b[f"ccd{i}"].values for i in range(fld.camera.layout.n_ccd)],
+                  b["mounting"].values)
+    transfer = transfer_test(fld, calibrated, seed)
+    write_calibration_experiments(args.out, rows, res, truth_of(fld), transfer)
+    if not args.quiet:
+        print(f"{args.seeds} calibration run(s) in {time.perf_counter() - t0:.1f} s; wrote {args.out}/calibration.csv, "
+              f"calibration.md and calibration_report.json/.md")
     return 0
 
 
@@ -76,10 +112,12 @@ def build_parser():
     p.add_argument("--version", action="version", version=f"pbcal {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    e = sub.add_parser("experiments", help="run the experiment matrix of seed 1 (8 models x 2 GCP "
-                       "distributions x 2 views) on a built-in simulated scenario")
-    e.add_argument("scenario", help="built-in scenario: prism")
-    e.add_argument("--out", required=True, help="output folder (experiments.md, experiments.csv)")
+    e = sub.add_parser("experiments", help="run a built-in simulated experiment: 'prism' (seed 1's matrix: "
+                       "8 models x 2 GCP distributions x 2 views) or 'calibration' (seed 2's calibration "
+                       "field over seeds)")
+    e.add_argument("scenario", help="prism or calibration")
+    e.add_argument("--out", required=True, help="output folder (prism: experiments.md, experiments.csv; "
+                   "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
     e.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
     e.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress output")

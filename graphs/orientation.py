@@ -248,7 +248,7 @@ def constrain_attitude(model, blocks, ccds, ground_z):
     return after_blocks
 
 
-def check_gcps_in_scene(model, state, X, ids, what="GCP"):
+def check_gcps_in_scene(model, state, X, ids, what="GCP", margin=OUTSIDE_MARGIN_PX):
     """Points projected with the metadata geometry must fall in (or near) the image; a point
     that cannot be projected at all (behind the camera, no convergence) is outside too."""
     camera = model.camera
@@ -261,7 +261,7 @@ def check_gcps_in_scene(model, state, X, ids, what="GCP"):
                 _, C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
             except (ValueError, RuntimeError):
                 pass
-    m = OUTSIDE_MARGIN_PX
+    m = margin
     inside = (C >= -m) & (C <= camera.layout.n_image_columns + m) & (L >= -m) & (L <= camera.n_lines + m)
     if not np.all(inside):
         bad = [ids[i] for i in np.flatnonzero(~inside)]
@@ -269,36 +269,48 @@ def check_gcps_in_scene(model, state, X, ids, what="GCP"):
                          f"geometry, margin {m:g} px); check their coordinates")
 
 
-def _check_points(job):
-    """Index the job's points; refuse bad shapes, repeated or unknown ids, NaN coordinates,
-    GCPs that are also checkpoints, unmeasured GCPs and stray points."""
-    m, g = job.measurements, job.ground
+def check_ground(g, gcp_ids, check_ids):
+    """Index the ground points of a job: refuse bad shapes, repeated or unknown ids, points
+    that are both GCP and checkpoint, NaN coordinates and missing GCP sigmas."""
     n = len(g.ids)
     for name in ("X", "sigma"):
         shape = np.shape(getattr(g, name))
         if shape != (n, 3):
             raise ValueError(f"ground points: {name} has shape {shape}, expected ({n}, 3) for {n} ids")
-    for what, ids in (("ground points", g.ids), ("GCPs", job.gcp_ids), ("checkpoints", job.check_ids)):
+    for what, ids in (("ground points", g.ids), ("GCPs", gcp_ids), ("checkpoints", check_ids)):
         dup = sorted({p for p in ids if list(ids).count(p) > 1}, key=str)
         if dup:
             raise ValueError(f"{what}: repeated id(s) {_ids(dup)}")
-    both = [p for p in job.gcp_ids if p in set(job.check_ids)]
+    both = [p for p in gcp_ids if p in set(check_ids)]
     if both:
         raise ValueError(f"point(s) {_ids(both)} are both GCP and checkpoint; a checkpoint must stay "
                          f"out of the adjustment")
-    gcp_idx = _index(g.ids, job.gcp_ids, "GCPs")
-    chk_idx = _index(g.ids, job.check_ids, "checkpoints")
+    gcp_idx = _index(g.ids, gcp_ids, "GCPs")
+    chk_idx = _index(g.ids, check_ids, "checkpoints")
     X, sigma = np.asarray(g.X, dtype=float), np.asarray(g.sigma, dtype=float)
-    for what, ids, idx in (("GCP", job.gcp_ids, gcp_idx), ("checkpoint", job.check_ids, chk_idx)):
+    for what, ids, idx in (("GCP", gcp_ids, gcp_idx), ("checkpoint", check_ids, chk_idx)):
         bad = [p for p, i in zip(ids, idx) if not np.all(np.isfinite(X[i]))]
         if bad:
             raise ValueError(f"{what}(s) {_ids(bad)} have NaN or infinite coordinates")
-    bad = [p for p, i in zip(job.gcp_ids, gcp_idx) if not np.all(np.isfinite(sigma[i]) & (sigma[i] > 0))]
+    bad = [p for p, i in zip(gcp_ids, gcp_idx) if not np.all(np.isfinite(sigma[i]) & (sigma[i] > 0))]
     if bad:
         raise ValueError(f"GCP(s) {_ids(bad)} need finite positive sigmas (E, N, U)")
-    obs_of = {}
+    return gcp_idx, chk_idx
+
+
+def rows_by_point(m):
+    """{point id: [rows of the measurements]}."""
+    out = {}
     for row, pid in enumerate(m.point_ids):
-        obs_of.setdefault(pid, []).append(row)
+        out.setdefault(pid, []).append(row)
+    return out
+
+
+def _check_points(job):
+    """Index the job's points (check_ground); refuse unmeasured GCPs and stray points."""
+    m = job.measurements
+    gcp_idx, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
+    obs_of = rows_by_point(m)
     not_seen = [p for p in job.gcp_ids if p not in obs_of]
     if not_seen:
         raise ValueError(f"GCP(s) {_ids(not_seen)} have no image measurement")
@@ -309,16 +321,17 @@ def _check_points(job):
     return gcp_idx, chk_idx, obs_of
 
 
-def _gcp_priors(graph, values, job, gcp_idx, gcp_key, frame, local):
-    """Point3 variable and survey prior per GCP; sigmas are E, N, U in the local frame."""
-    g = job.ground
+def add_gcp_priors(graph, values, ground, gcp_ids, gcp_idx, gcp_key, frame, local):
+    """Point3 variable and survey prior per GCP; sigmas are E, N, U in the local frame.
+    Returns the number of prior rows."""
+    g = ground
     X = frame.from_ecef(g.X[gcp_idx])
     Rfe = frame.rotation.T @ local.rotation                  # ENU -> model frame
-    for i, p in enumerate(job.gcp_ids):
+    for i, p in enumerate(gcp_ids):
         cov = Rfe @ np.diag(g.sigma[gcp_idx[i]] ** 2) @ Rfe.T
         graph.add(gtsam.PriorFactorPoint3(gcp_key[p], X[i], gtsam.noiseModel.Gaussian.Covariance(cov)))
         values.insert(gcp_key[p], X[i])
-    return 3 * len(job.gcp_ids)
+    return 3 * len(gcp_ids)
 
 
 def orient_image(job, lm=None, progress=None):
@@ -366,7 +379,7 @@ def orient_image(job, lm=None, progress=None):
     for f in batch.factors():
         graph.add(f)
     values = gtsam.Values()
-    n_prior_rows = _gcp_priors(graph, values, job, gcp_idx, gcp_key, frame, local)
+    n_prior_rows = add_gcp_priors(graph, values, job.ground, job.gcp_ids, gcp_idx, gcp_key, frame, local)
     n_prior_rows += var.insert(graph, values)
     ordering = gtsam.Ordering()
     for k in [gcp_key[p] for p in job.gcp_ids] + var.keys:
@@ -396,7 +409,8 @@ def orient_image(job, lm=None, progress=None):
                                chi2, r_obs, float(rmse(r_obs[:, 0])), float(rmse(r_obs[:, 1])), condition,
                                res.iterations, res.converged, pixel_size=camera.pixel_size)
     if job.check_ids:
-        result.checkpoints = evaluate_checkpoints(model, _state(blocks, ccds), job, chk_idx, obs_of, local)
+        result.checkpoints = evaluate_checkpoints(model, _state(blocks, ccds), m, job.ground, job.check_ids,
+                                                  chk_idx, obs_of, local)
     return result
 
 
@@ -405,11 +419,11 @@ def _state(blocks, ccds):
     return {**{role: block.values for role, block in blocks.items()}, CCD: np.stack([b.values for b in ccds])}
 
 
-def evaluate_checkpoints(model, state, job, chk_idx, obs_of, local):
-    """Intersect every checkpoint measurement at the point's own height (ECEF models: its
-    ellipsoidal height; local-frame models: its local Z); errors in `local` (E, N, U)."""
-    m, g = job.measurements, job.ground
-    pairs = [(p, i, r) for i, p in zip(chk_idx, job.check_ids) for r in obs_of.get(p, [])]
+def evaluate_checkpoints(model, state, m, g, check_ids, chk_idx, obs_of, local):
+    """Intersect every checkpoint measurement (m: ImageMeasurements) at the point's own
+    height (ECEF models: its ellipsoidal height; local-frame models: its local Z); errors
+    against the surveyed coordinates (g: GroundPoints) in `local` (E, N, U)."""
+    pairs = [(p, i, r) for i, p in zip(chk_idx, check_ids) for r in obs_of.get(p, [])]
     if not pairs:
         raise ValueError("no checkpoint has an image measurement")
     ids = [p for p, _, _ in pairs]

@@ -146,3 +146,81 @@ def orientation_markdown(result):
 def write_orientation(folder, result):
     atomic_write_text(os.path.join(folder, "result.json"), json.dumps(orientation_dict(result), indent=2))
     atomic_write_text(os.path.join(folder, "report.md"), orientation_markdown(result))
+
+
+def calibration_dict(result, truth=None):
+    """JSON-ready calibration report: estimates, sigmas (unscaled and scaled), correlations
+    above the threshold, flags, statistics, residuals per CCD, checkpoints."""
+    sig_u, sig_s = result.sigmas(), result.sigmas(scaled=True)
+    est = {k: {"value": v, "mode": m, "sigma_unscaled": sig_u.get(k), "sigma_scaled": sig_s.get(k),
+               **({"truth": truth[k]} if truth and k in truth else {})}
+           for k, (v, m) in result.estimates().items()}
+    return {
+        "estimates": est,
+        "parameters": result.parameter_names,
+        "covariance_unscaled": result.covariance.tolist(),
+        "covariance_scaled_by_sigma0_sq": result.covariance_scaled.tolist(),
+        "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
+        "condition_number_correlation_matrix": result.condition,
+        "flags": result.flags,
+        "n_obs": result.n_obs, "redundancy": result.redundancy, "vtpv": result.chi2.vtpv,
+        "sigma0_sq": result.sigma0_sq, "chi2_band_95": [result.chi2.lower, result.chi2.upper],
+        "chi2_pass": result.chi2.passed, "iterations": len(result.iterations),
+        "residuals_per_ccd": result.ccd_residuals,
+        "checkpoints": {k: {"ids": c.ids, "rmse_XL_m": c.rmse_e, "rmse_YL_m": c.rmse_n, "t_XL": c.t_e,
+                            "t_YL": c.t_n, "t_critical": c.t_critical} for k, c in result.checkpoints.items()},
+    }
+
+
+def calibration_markdown(result, truth=None):
+    d = calibration_dict(result, truth)
+    lines = ["# Calibration run\n",
+             f"Observations {d['n_obs']}, redundancy {d['redundancy']}, v'Pv {d['vtpv']:.3f}, "
+             f"sigma0^2 {d['sigma0_sq']:.4f}, chi-square 95 % band [{d['chi2_band_95'][0]:.1f}, "
+             f"{d['chi2_band_95'][1]:.1f}]: {'pass' if d['chi2_pass'] else 'FAIL'}; {d['iterations']} iterations; "
+             f"condition number of the correlation matrix {d['condition_number_correlation_matrix']:.3g}.\n",
+             "## Camera parameters\n",
+             "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled) |" + (" truth |" if truth else ""),
+             "|---|---|---|---|---|" + ("---|" if truth else "")]
+    for k, e in d["estimates"].items():
+        if k.startswith(("trajectory", "attitude")):
+            continue
+        su, ss = e["sigma_unscaled"], e["sigma_scaled"]
+        row = (f"| {k} | {e['mode']} | {e['value']:.6g} | {'' if su is None else f'{su:.3g}'} | "
+               f"{'' if ss is None else f'{ss:.3g}'} |")
+        if truth:
+            row += f" {e['truth']:.6g} |" if "truth" in e else " |"
+        lines.append(row)
+    lines += ["", "## Residuals per CCD (pixels)\n", markdown_table(d["residuals_per_ccd"],
+              ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px")),
+              "## Flags\n", *(f"- {f}" for f in d["flags"] or ["none"]),
+              "", f"## Correlations above the threshold ({len(d['correlations_above_threshold'])})\n"]
+    lines += [f"- {c['a']} ~ {c['b']}: {c['rho']:+.4f}" for c in d["correlations_above_threshold"][:40]]
+    lines += ["", "## Checkpoints (local geodetic frame at the GCP centroid)\n"]
+    lines += [f"- {k}: {len(c['ids'])} checkpoints, RMSE X_L {c['rmse_XL_m']:.3f} m, Y_L {c['rmse_YL_m']:.3f} m"
+              for k, c in d["checkpoints"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_calibration(folder, result, truth=None, prefix="calibration_report"):
+    atomic_write_text(os.path.join(folder, f"{prefix}.json"), json.dumps(calibration_dict(result, truth), indent=2))
+    atomic_write_text(os.path.join(folder, f"{prefix}.md"), calibration_markdown(result, truth))
+
+
+CALIBRATION_COLUMNS = ("name", "block", "truth", "mean_estimate", "mean_sigma", "mean_normalised_error",
+                       "std_normalised_error", "max_abs_normalised_error", "seeds")
+
+
+def write_calibration_experiments(folder, rows, result, truth, transfer):
+    """calibration.csv (per parameter over seeds), calibration.md (that table and the
+    transfer test) and the first run's calibration_report.json / .md."""
+    atomic_write_text(os.path.join(folder, "calibration.csv"), csv_text(rows, CALIBRATION_COLUMNS))
+    md = ["# Calibration field over seeds\n",
+          "Normalised error z = (estimate - truth) / sigma (unscaled covariance); over many seeds its mean "
+          "should be near 0 and its standard deviation near 1.\n",
+          markdown_table(rows, CALIBRATION_COLUMNS, {"truth": ".4g", "mean_estimate": ".4g", "mean_sigma": ".3g"}),
+          "\n## Transfer to an independent scene (9 GCPs, camera blocks fixed)\n",
+          "| camera blocks | checkpoint RMSE X_L (m) | checkpoint RMSE Y_L (m) |", "|---|---|---|"]
+    md += [f"| {k} | {e:.3f} | {n:.3f} |" for k, (e, n) in transfer.items()]
+    atomic_write_text(os.path.join(folder, "calibration.md"), "\n".join(md) + "\n")
+    write_calibration(folder, result, truth)
