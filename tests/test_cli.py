@@ -220,3 +220,20 @@ def test_help(runs, name):
     code, stdout, stderr, _ = runs.get(name)
     assert code == 0, stderr
     assert stdout.startswith("usage: pbcal") and HELP[name][1] in stdout
+
+
+def test_experiments_calibration_writes_per_parameter_table(tmp_path):
+    out = tmp_path / "cal"
+    r = subprocess.run([sys.executable, "-m", "pbcal", "experiments", "calibration", "--out", str(out),
+                        "--seeds", "2", "-q"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader((out / "calibration.csv").open()))
+    cols = {"name", "block", "truth", "mean_estimate", "mean_sigma", "mean_normalised_error",
+            "std_normalised_error", "seeds"}
+    assert cols <= set(rows[0]) and len(rows) == 24
+    df = next(r for r in rows if r["name"] == "interior.df")
+    assert float(df["truth"]) == 3e-05 and int(df["seeds"]) == 2
+    assert abs(float(df["mean_estimate"]) - 3e-05) < 4 * float(df["mean_sigma"])
+    md = (out / "calibration.md").read_text()
+    assert "Transfer to an independent scene" in md and "| calibrated |" in md
+    assert (out / "calibration_report.json").exists() and (out / "calibration_report.md").exists()
