@@ -1,9 +1,11 @@
 """Parameter-free platform pieces built from vendor metadata: interpolated ephemeris and
 attitude, composed into an ``Exterior`` (the same interface as the platform models).
 
-Times are float seconds on the product's own time scale (usually UTC) counted from an epoch
-the reader chooses (e.g. midnight of the acquisition day); ``MetadataPlatform`` turns pbcal's
-tau (seconds from the first image line) into that time: t = t_first + tau.
+Times are float seconds on the product's own time scale (usually UTC) counted from an origin
+the reader chooses; ``MetadataPlatform`` turns pbcal's tau (seconds from the first image
+line) into that time: t = t_first + tau. Put the origin at (or near) the first line: with
+seconds of the day (~1e5 s) the float resolution of t (~1e-11 s, ~0.1 um of orbit) shows as
+~5e-8 px jitter, more than ImageModel.ground_to_image's 1e-8 px tolerance.
 
 Pieces:
 - ``lagrange_weights`` / ``LagrangeEphemeris``: Lagrange interpolation of sampled positions
@@ -19,18 +21,22 @@ Pieces:
   composed by a caller-supplied rotation function of the angles.
 - ``OrbitalFrameAttitude``: body attitude given relative to the orbital frame built from the
   interpolated ECEF position and velocity (SPOT 1-5).
+- ``aberration_rotation`` / ``refraction_rotation``: per-line small rotations for velocity
+  aberration (with light time) and atmospheric refraction (DigitalGlobe products).
 - ``MetadataPlatform``: projection centre + camera rotation R (camera -> ECEF) =
-  R_body(t) @ camera_to_body, optionally with velocity aberration; ``blocks`` is empty.
+  R_body(t) @ camera_to_body, optionally with those corrections; ``blocks`` is empty.
 
 Every attitude piece has ``rotation(t) -> (R (N, 3, 3), dR/dt (N, 3, 3))``.
 """
 
 import numpy as np
 
+from .constants import C_LIGHT, COLUMN_HEIGHT, OMEGA_E, REFRACTIVITY
+from .quaternion import quaternion_to_rotation
 from .exterior import Exterior
+from .frames import ecef_to_geodetic, ellipsoid_normal, intersect_height
 
 ECEF = "ecef"              # same value as platform_models.ECEF
-C_LIGHT = 299792458.0      # speed of light [m/s] (belongs in constants.py; kept here, see report)
 
 
 def lagrange_weights(nodes, t, n_points=8):
@@ -88,9 +94,12 @@ def _check_times(times, what):
 
 class LagrangeEphemeris:
     """ECEF positions (and velocities) sampled at `times`, Lagrange-interpolated on
-    `n_points` samples. ``state(t)`` gives position (N, 3) and velocity (N, 3): the
-    interpolated velocity samples when given, else the derivative of the position
-    interpolant."""
+    `n_points` samples.
+
+    ``state(t)`` gives the position (N, 3) and its time derivative (the derivative of the
+    position interpolant: the Earth-fixed rate of the projection centre). ``velocity(t)``
+    gives the interpolated velocity *samples as given* (vendors differ: Pleiades' are
+    inertial velocities in ECEF axes, dX/dt + omega_E x X), or dX/dt when there are none."""
 
     def __init__(self, times, positions, velocities=None, n_points=8):
         self.times = _check_times(times, "ephemeris")
@@ -106,44 +115,12 @@ class LagrangeEphemeris:
         return float(self.times[0]), float(self.times[-1])
 
     def state(self, t):
-        X, dX = lagrange_interpolate(self.times, self.positions, t, self.n_points)
+        return lagrange_interpolate(self.times, self.positions, t, self.n_points)
+
+    def velocity(self, t):
         if self.velocities is None:
-            return X, dX
-        V, _ = lagrange_interpolate(self.times, self.velocities, t, self.n_points)
-        return X, V
-
-
-def quaternion_to_rotation(q, scalar_first=True):
-    """Rotation matrices (N, 3, 3) of quaternions q (N, 4) and dR/dq (N, 3, 3, 4).
-
-    Active sense: R v = q v q* for the unit quaternion q / |q| (so R = M(q) / |q|^2 with M the
-    homogeneous quadratic form, valid for any non-zero q). Components are (w, x, y, z) with
-    `scalar_first`, else (x, y, z, w); dR/dq is w.r.t. the components in the given order."""
-    q = np.atleast_2d(np.asarray(q, dtype=float))
-    w, x, y, z = q.T if scalar_first else q[:, [3, 0, 1, 2]].T
-    M = np.empty(q.shape[:1] + (3, 3))
-    M[:, 0, 0] = w * w + x * x - y * y - z * z
-    M[:, 0, 1] = 2 * (x * y - w * z)
-    M[:, 0, 2] = 2 * (x * z + w * y)
-    M[:, 1, 0] = 2 * (x * y + w * z)
-    M[:, 1, 1] = w * w - x * x + y * y - z * z
-    M[:, 1, 2] = 2 * (y * z - w * x)
-    M[:, 2, 0] = 2 * (x * z - w * y)
-    M[:, 2, 1] = 2 * (y * z + w * x)
-    M[:, 2, 2] = w * w - x * x - y * y + z * z
-    # dM / d(w, x, y, z)
-    dM = np.empty(q.shape[:1] + (3, 3, 4))
-    dM[:, :, :, 0] = 2 * np.stack([np.stack([w, -z, y], -1), np.stack([z, w, -x], -1), np.stack([-y, x, w], -1)], 1)
-    dM[:, :, :, 1] = 2 * np.stack([np.stack([x, y, z], -1), np.stack([y, -x, -w], -1), np.stack([z, w, -x], -1)], 1)
-    dM[:, :, :, 2] = 2 * np.stack([np.stack([-y, x, w], -1), np.stack([x, y, z], -1), np.stack([-w, z, -y], -1)], 1)
-    dM[:, :, :, 3] = 2 * np.stack([np.stack([-z, -w, x], -1), np.stack([w, -z, y], -1), np.stack([x, y, z], -1)], 1)
-    n2 = np.sum(q * q, axis=1)
-    if np.any(n2 <= 0):
-        raise ValueError("zero quaternion")
-    R = M / n2[:, None, None]
-    qc = np.stack([w, x, y, z], -1)                  # (w, x, y, z) order for the norm derivative
-    dR = dM / n2[:, None, None, None] - M[..., None] * (2 * qc / (n2 * n2)[:, None])[:, None, None, :]
-    return R, (dR if scalar_first else dR[..., [1, 2, 3, 0]])   # back to the components' order
+            return self.state(t)[1]
+        return lagrange_interpolate(self.times, self.velocities, t, self.n_points)[0]
 
 
 def _rotation_and_rate(q, dq_dt, scalar_first):
@@ -236,8 +213,8 @@ class OrbitalFrameAttitude:
         self.ephemeris, self.relative, self.h = ephemeris, relative, float(h)
 
     def frame(self, t):
-        X, V = self.ephemeris.state(t)
-        return orbital_frame(X, V)
+        X, _ = self.ephemeris.state(t)
+        return orbital_frame(X, self.ephemeris.velocity(t))
 
     def rotation(self, t):
         t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -247,27 +224,78 @@ class OrbitalFrameAttitude:
         return O @ A, dO @ A + O @ dA
 
 
-def aberration_rotation(R, V, f=1.0):
-    """Per-line correction for velocity aberration (first order in |V|/c), as a rotation
-    applied in the camera frame: R_true = R @ Q (N, 3, 3).
+def aberration_velocity(XS, V, R, radius=6371000.0, light_time=True):
+    """Effective velocity (N, 3) whose beta = v / c turns true rays into apparent ones:
+    V (ECEF) plus, with `light_time`, omega_E x (S - G) for the Earth's rotation while the
+    light travels from the ground point G to the camera S (G: the boresight -z_c meets a
+    sphere of `radius`; its error hardly matters: the term is ~1% of V)."""
+    if not light_time:
+        return V
+    d = -R[:, :, 2]                                   # boresight (camera -z) in ECEF
+    b = np.sum(XS * d, -1)
+    disc = b * b - (np.sum(XS * XS, -1) - radius * radius)
+    rng = -b - np.sqrt(np.maximum(disc, 0.0))
+    SG = -rng[:, None] * d
+    return V + np.cross(np.array([0.0, 0.0, OMEGA_E]), SG)
+
+
+def aberration_rotation(R, V):
+    """Per-line correction for velocity aberration (first order in |V|/c) as a rotation in
+    the camera frame: R_true = R @ Q (N, 3, 3).
 
     A camera moving with velocity V relative to the ground sees a ground point displaced
-    towards its motion: apparent direction ~ true + V/c (projected). In camera coordinates
-    the true ray is the apparent one minus f * beta_c (beta_c = R^T V / c), which is an image
-    shift (-f beta_x, -f beta_y) plus a scale 1 - beta_z; Q is the small rotation giving that
-    shift (rotation and shift differ only at O(beta * field angle^2)). The scale part is left
-    to the interior (``aberration_scale``)."""
+    towards its motion: apparent direction = true + beta_perp, beta = V / c. In camera
+    coordinates (beta_c = R^T V / c) the true ray is the apparent one (x, y, -f) minus
+    f beta_c: an image shift (-f beta_x, -f beta_y) and a scale 1 / (1 + beta_z). Q is the
+    small rotation giving that shift (a rotation and a shift differ at O(beta theta^2), theta
+    the field angle); the scale (O(beta_z theta)) is not in Q."""
     beta = np.einsum("nji,nj->ni", R, V) / C_LIGHT   # camera-frame beta
-    # the ray (x, y, -f) must become (x - f bx, y - f by, -f): a rotation by angles
-    # (about x: -by, about y: +bx) to first order
-    ax, ay = -beta[:, 1], beta[:, 0]
+    # Q = I + [w]x with w x (0, 0, -1) = -(beta_x, beta_y, 0): w = (-beta_y, beta_x, 0)
+    wx, wy = -beta[:, 1], beta[:, 0]
     Q = np.zeros(R.shape)
     Q[:, 0, 0] = Q[:, 1, 1] = Q[:, 2, 2] = 1.0
-    Q[:, 0, 2], Q[:, 2, 0] = ay, -ay
-    Q[:, 1, 2], Q[:, 2, 1] = -ax, ax
-    # orthonormalise (second order)
-    U, _, Vt = np.linalg.svd(Q)
+    Q[:, 0, 2], Q[:, 2, 0] = wy, -wy
+    Q[:, 1, 2], Q[:, 2, 1] = -wx, wx
+    U, _, Vt = np.linalg.svd(Q)                       # nearest rotation (second order)
     return U @ Vt
+
+
+def _small_rotation(a, b):
+    """Rotations (N, 3, 3) taking unit vectors a to unit vectors b about a x b (Rodrigues)."""
+    v = np.cross(a, b)
+    s = np.linalg.norm(v, axis=-1)
+    c = np.sum(a * b, -1)
+    k = v / np.maximum(s, 1e-300)[:, None]
+    K = np.zeros(a.shape[:1] + (3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    return np.eye(3) + s[:, None, None] * K + (1 - c)[:, None, None] * (K @ K)
+
+
+def refraction_rotation(XS, R, height, refractivity=REFRACTIVITY):
+    """Per-line correction for atmospheric refraction as a rotation in ECEF: R_true = Q @ R.
+
+    The boresight (-z_c) of each line is intersected with the ellipsoidal `height`; there, for
+    zenith angle z, a plane-layered atmosphere bends the ray so that it lands closer to the
+    nadir by  D = tan z sec^2 z * integral (n - 1) dh  (Snell: n sin z = const, to first order
+    in n - 1), the integral above the height being refractivity * COLUMN_HEIGHT * p(h) / p0
+    (hydrostatic, standard-atmosphere pressure). Q turns the straight ray onto that point.
+    The same rotation is used for the whole line: the field-angle variation of D is left out
+    (~4 % of D per degree), as is the height variation off `height` (~12 % per km)."""
+    d0 = -R[:, :, 2]
+    G = intersect_height(XS, d0, height)
+    lon, lat, _ = ecef_to_geodetic(G)
+    n = ellipsoid_normal(lon, lat)
+    cz = np.clip(np.sum(n * -d0, -1), 1e-3, 1.0)
+    tz = np.sqrt(1.0 - cz * cz) / cz
+    p_ratio = (1.0 - 2.25577e-5 * height) ** 5.25588
+    D = tz / (cz * cz) * refractivity * COLUMN_HEIGHT * p_ratio
+    SG = XS - G
+    t = SG - np.sum(SG * n, -1)[:, None] * n            # horizontal, towards the nadir
+    t /= np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-300)
+    d1 = G + D[:, None] * t - XS
+    d1 /= np.linalg.norm(d1, axis=-1, keepdims=True)
+    return _small_rotation(d0, d1)
 
 
 class MetadataPlatform:
@@ -276,33 +304,37 @@ class MetadataPlatform:
 
     `camera_to_body` (3, 3) maps pbcal's camera frame (ray along (x_c, y_c, -f)) to the
     vendor's sensor/body frame. With `aberration` the rotation also carries the per-line
-    velocity-aberration correction (``aberration_rotation``, velocity from the ephemeris)."""
+    velocity-aberration correction (``aberration_rotation`` with the Earth-fixed velocity
+    of the ephemeris, plus the light-time term of ``aberration_velocity`` if `light_time`);
+    with `refraction_height` (m) also the atmospheric refraction of rays reaching that
+    ellipsoidal height (``refraction_rotation``)."""
 
     frame = ECEF
     blocks = {}
 
-    def __init__(self, name, ephemeris, attitude, t_first, camera_to_body=None, aberration=False, h=1e-3):
+    def __init__(self, name, ephemeris, attitude, t_first, camera_to_body=None, aberration=False, light_time=True,
+                 refraction_height=None):
         self.name, self.ephemeris, self.attitude = name, ephemeris, attitude
         self.t_first = float(t_first)
         self.camera_to_body = np.eye(3) if camera_to_body is None else np.asarray(camera_to_body, dtype=float)
         if self.camera_to_body.shape != (3, 3) or not np.allclose(
                 self.camera_to_body @ self.camera_to_body.T, np.eye(3), atol=1e-9) or np.linalg.det(self.camera_to_body) < 0:
             raise ValueError(f"{name}: camera_to_body must be a proper rotation matrix")
-        self.aberration, self.h = bool(aberration), float(h)
+        self.aberration, self.light_time = bool(aberration), bool(light_time)
+        self.refraction_height = None if refraction_height is None else float(refraction_height)
 
     def time(self, tau):
         return self.t_first + np.atleast_1d(np.asarray(tau, dtype=float))
 
-    def _rotation(self, t, V=None):
-        Rb, dRb = self.attitude.rotation(t)
-        R, dR = Rb @ self.camera_to_body, dRb @ self.camera_to_body
-        if self.aberration:
-            Q = aberration_rotation(R, V)
-            R, dR = R @ Q, dR @ Q      # Q's own rate (~1e-8 of R's) is neglected
-        return R, dR
-
     def exterior(self, state, tau):
         t = self.time(tau)
         X, V = self.ephemeris.state(t)
-        R, dR = self._rotation(t, V)
+        Rb, dRb = self.attitude.rotation(t)
+        R, dR = Rb @ self.camera_to_body, dRb @ self.camera_to_body
+        if self.aberration:
+            Q = aberration_rotation(R, aberration_velocity(X, V, R, light_time=self.light_time))
+            R, dR = R @ Q, dR @ Q      # Q's own rate (~1e-8 of R's) is neglected
+        if self.refraction_height is not None:
+            Q = refraction_rotation(X, R, self.refraction_height)
+            R, dR = Q @ R, Q @ dR      # likewise
         return Exterior(X, R, V, dR)

@@ -44,8 +44,7 @@ for rounding in offset + tau); pad the span for the line searches of ground-to-i
 Constructing OrbitArcTrajectory without `propagator` makes a private propagator for a single
 image.
 
-J3, J4 are not among the GRS80 constants of factors.constants; they are EGM96 values kept
-here (from the same ALOS-like state, 120 s later: J3 moves the position by 0.19 m, J4 by
+J3, J4 are EGM96 values (factors.constants; from the same ALOS-like state, 120 s later: J3 moves the position by 0.19 m, J4 by
 0.11 m, both together by 0.17 m). The simulator
 (scenarios.orbit) uses two-body + J2, hence j3_j4=False by default.
 """
@@ -55,11 +54,9 @@ from collections import OrderedDict
 import numpy as np
 from numpy.polynomial import legendre
 
-from .constants import A_E, GM
+from .constants import A_E, GM, J3, J4
 from .gravity import FRAME_ACC_DV, FRAME_ACC_DX, gravity, gravity_gradient
 
-J3 = -2.53265648533e-6    # EGM96 unnormalised zonal harmonics (J_n = -C_n0)
-J4 = -1.61962159137e-6
 ZONALS_J3_J4 = {3: J3, 4: J4}
 TIME_SLACK = 1e-9         # [s] times this far outside a span are accepted (rounding of offset + tau)
 

@@ -205,7 +205,7 @@ def calibrate(job, lm=None, progress=None):
     dims = key_dimensions(values)
     names_by_key = {k: var.names(k) for k in var.keys}
     names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in pkey.values()})
-    check_rank(graph.linearize(values), names_by_key, dims)
+    check_rank(graph.linearize(values), names_by_key, dims, point_keys=pkey.values())
     try:
         res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress)
         keys = image_keys + camera_keys

@@ -388,7 +388,7 @@ def orient_image(job, lm=None, progress=None):
     dims = key_dimensions(values)
     names_by_key = {k: var.names(k) for k in var.keys}
     names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in gcp_key.values()})
-    condition = check_rank(graph.linearize(values), names_by_key, dims)
+    condition = check_rank(graph.linearize(values), names_by_key, dims, point_keys=gcp_key.values())
     try:
         res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress)
         cov = joint_covariance(res.linear, ordering, var.keys)

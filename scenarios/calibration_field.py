@@ -172,9 +172,10 @@ def observe(camera, p, X_true, sigma_px, rng):
     """Noisy image measurements of the points that fall in the image of pass `p`."""
     model = ImageModel(camera, p.platform)
     _, Ct, Lt = model.ground_to_image(p.truth, X_true)
-    inside = (Ct > 0) & (Ct < camera.layout.n_image_columns - 1) & (Lt > 0) & (Lt < camera.n_lines - 1)
     Cm = Ct + rng.normal(0.0, sigma_px, Ct.shape)
     Lm = Lt + rng.normal(0.0, sigma_px, Lt.shape)
+    inside = ((Cm >= -0.5) & (Cm <= camera.layout.n_image_columns - 0.5)
+              & (Lm >= -0.5) & (Lm <= camera.n_lines - 0.5))
     idx = np.flatnonzero(inside)
     p.observations = dict(point=idx, ccd=camera.layout.ccd_of_column(Cm[idx]), C=Cm[idx], L=Lm[idx])
 

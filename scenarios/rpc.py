@@ -132,9 +132,9 @@ class RPC:
         return lon, lat, J
 
     # ---- pbcal pixels
-    def ground_to_image(self, lon, lat, h, method=None, tol=1e-9, max_iter=30):
+    def ground_to_image(self, lon, lat, h, method=None, tol=1e-7, max_iter=30):
         """pbcal (C, L) of ground points: the ground-to-image polynomials ("inverse", the
-        default when present) or Newton on the direct model ("newton")."""
+        default when present) or Newton on the direct model ("newton"; `tol`: last step, px)."""
         method = method or ("inverse" if self.inverse is not None else "newton")
         lon, lat, h = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (lon, lat, h)))
         if method == "inverse":

@@ -22,7 +22,7 @@ import numpy as np
 from pbcal.factors.focal_plane import Camera, CCDLayout
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 
-__all__ = ["XmlDoc", "TimeScale", "MetadataImage", "single_array_camera", "read_product"]
+__all__ = ["XmlDoc", "TimeScale", "MetadataImage", "single_array_camera", "check_coverage", "read_product"]
 
 
 class XmlDoc:
@@ -87,16 +87,19 @@ _TIME = re.compile(r"^\s*(\d{4})-(\d{2})-(\d{2})[T ](\d{2}):(\d{2}):(\d{2}(?:\.\
 
 
 class TimeScale:
-    """ISO-8601 times ('2017-03-08T06:55:34.3242135Z') -> float seconds since `epoch`
-    (midnight of a day, same time scale as the strings: the reader states UTC or TAI)."""
+    """ISO-8601 times ('2017-03-08T06:55:34.3242135Z') -> float seconds since an origin
+    instant, on the time scale of the strings (the reader states UTC or TAI).
 
-    def __init__(self, epoch_date, source="time"):
-        self.epoch = _dt.datetime(epoch_date.year, epoch_date.month, epoch_date.day)
+    The origin is an instant of the image (readers use the first line), so the times the
+    platform evaluates are small numbers: seconds of the day (~1e5 s) would carry only
+    ~1e-11 s of resolution, 0.1 micrometre-scale noise that shows up as ~1e-7 px jitter in
+    ground-to-image. Differences are formed from the parsed integer and decimal parts, so no
+    digit of the strings is lost."""
+
+    def __init__(self, origin_text, source="time"):
         self.source = source
-
-    @classmethod
-    def from_string(cls, text, source="time"):
-        return cls(cls._parse(text, source)[0], source)
+        self.origin_text = origin_text
+        self._day, self._isec, self._frac = self._parse(origin_text, source)
 
     @staticmethod
     def _parse(text, source):
@@ -104,14 +107,34 @@ class TimeScale:
         if m is None:
             raise ValueError(f"{source}: not an ISO date-time: {text!r}")
         y, mo, d, h, mi = (int(g) for g in m.groups()[:5])
-        return _dt.date(y, mo, d), h * 3600 + mi * 60 + float(m.group(6))
+        sec = m.group(6)
+        isec, _, frac = sec.partition(".")
+        return _dt.date(y, mo, d), h * 3600 + mi * 60 + int(isec), float("0." + frac) if frac else 0.0
 
     def seconds(self, text):
-        day, sod = self._parse(text, self.source)
-        return (day - self.epoch.date()).days * 86400.0 + sod
+        """Seconds from the origin to the instant `text`."""
+        day, isec, frac = self._parse(text, self.source)
+        return float((day - self._day).days * 86400 + isec - self._isec) + (frac - self._frac)
+
+    def seconds_of_day(self, sod):
+        """Seconds from the origin to `sod` seconds after midnight of the origin's day."""
+        return (float(sod) - self._isec) - self._frac
+
+    @property
+    def origin(self):
+        """The origin as a datetime (microsecond resolution)."""
+        return _dt.datetime.combine(self._day, _dt.time()) + _dt.timedelta(seconds=self._isec + self._frac)
 
     def to_datetime(self, seconds):
-        return self.epoch + _dt.timedelta(seconds=float(seconds))
+        return self.origin + _dt.timedelta(seconds=float(seconds))
+
+
+def check_coverage(path, what, times, t_first, line_period, n_lines):
+    """ValueError unless the samples `times` span the image's line times (no extrapolation)."""
+    t_a, t_b = sorted((t_first, t_first + (n_lines - 1) * line_period))
+    if times[0] > t_a or times[-1] < t_b:
+        raise ValueError(f"{path}: {what} samples cover {times[0]:.3f} .. {times[-1]:.3f} s but the image "
+                         f"spans {t_a:.3f} .. {t_b:.3f} s (from its first line)")
 
 
 def single_array_camera(name, interior, n_columns, n_lines, line_period):
@@ -128,7 +151,8 @@ class MetadataImage:
     """A vendor product read into pbcal.
 
     pbcal pixel (C, L) = (col - pixel_origin, row - pixel_origin) for the vendor's
-    (col, row); the line L is exposed at `time_scale` seconds t_first + L * line_period.
+    (col, row); the line L is exposed at t_first + L * line_period seconds of `time_scale`
+    (whose origin is the instant of the first line, so t_first is 0 or nearly).
     `frame_points` are the vendor's own geolocated points: dicts with 'row', 'col' (vendor
     convention), 'lon', 'lat' [deg] and 'h' [m] (None when the file does not state it)."""
 

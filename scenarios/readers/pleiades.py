@@ -22,7 +22,7 @@ from pbcal.factors.look_angles import LookAngleInterior, PolynomialOfColumn
 from pbcal.factors.sensor_model import ImageModel
 
 from pbcal.scenarios.rpc import read_dimap_global_rfm
-from . import MetadataImage, TimeScale, XmlDoc, single_array_camera
+from . import MetadataImage, TimeScale, XmlDoc, check_coverage, single_array_camera
 
 SENSOR_TO_CAMERA = np.diag([1.0, -1.0, -1.0])     # camera -> sensor (its own inverse)
 SMC = "Geometric_Data/Sensor_Model_Characteristics"
@@ -42,7 +42,7 @@ def read_pleiades(path, n_points=8):
     doc = XmlDoc(path, root_tag="PHR_Dimap_Document")
     smc = doc.find(SMC)
     start = doc.text("UTC_Sensor_Model_Range/START", smc)
-    ts = TimeScale.from_string(start, doc.path)
+    ts = TimeScale(start, doc.path)           # origin: the first line
     t_first = ts.seconds(start)
     line_period = doc.float("SENSOR_LINE_PERIOD", smc) * 1e-3
     if not line_period > 0:
@@ -63,9 +63,10 @@ def read_pleiades(path, n_points=8):
     C = np.zeros((4, K))
     for i, c in enumerate(coeffs):
         C[i, :c.size] = c
-    offset, scale = doc.float("OFFSET", att), doc.float("SCALE", att)
-    if abs(offset - t_first) > 86400.0:
-        raise ValueError(f"{doc.path}: attitude OFFSET {offset} s is not a time of the acquisition day")
+    offset, scale = ts.seconds_of_day(doc.float("OFFSET", att)), doc.float("SCALE", att)
+    if abs(offset) > 3600.0:
+        raise ValueError(f"{doc.path}: attitude OFFSET is {offset:.1f} s from the first line "
+                         "(expected UTC seconds of the acquisition day)")
     attitude = QuaternionPolynomialAttitude(C, offset, scale, scalar_first=True)
 
     svm = doc.find("Sensor_Viewing_Model", smc)
@@ -76,6 +77,7 @@ def read_pleiades(path, n_points=8):
 
     name = "Pleiades-" + (doc.root.findtext("Data_Strip/Data_Strip_Identification/PLATFORM_SERIAL_NUMBER") or "?")
     camera = single_array_camera(name, interior, n_cols, n_lines, line_period)
+    check_coverage(doc.path, "ephemeris", ephemeris.times, t_first, line_period, n_lines)
     platform = MetadataPlatform(name, ephemeris, attitude, t_first, camera_to_body=SENSOR_TO_CAMERA)
     model = ImageModel(camera, platform, interior=interior)
 
