@@ -87,12 +87,16 @@ class ImageObservations:
             return None
         return self.ccd_blocks[self.ccd[i]][1]
 
-    def factors(self):
-        """One gtsam.CustomFactor per observation."""
+    def factors(self, robust=None):
+        """One gtsam.CustomFactor per observation. `robust`: an optional
+        gtsam.noiseModel.mEstimator (Huber, Cauchy, Tukey, ...) wrapped around each
+        observation's isotropic noise model (GTSAM reweights the whitened residual)."""
         keys_image = [self.blocks[role][1] for role in self.variable_roles]
         out = []
         for i, pkey in enumerate(self.point_keys):
             noise = gtsam.noiseModel.Isotropic.Sigma(2, float(self.sigma[i]))
+            if robust is not None:
+                noise = gtsam.noiseModel.Robust.Create(robust, noise)
             ck = self._ccd_key(i)
             keys = keys_image + ([ck] if ck is not None else []) + [pkey]
             idx = self.ccd_blocks[self.ccd[i]][0].variable_index if ck is not None else None

@@ -6,6 +6,8 @@ constants). ``insert`` puts the initial values and the priors of the weighted pa
 into a graph; ``estimated`` reads the solved blocks back.
 """
 
+from dataclasses import dataclass, field
+
 from pbcal.factors.collinearity_factor import parameter_prior
 
 
@@ -44,3 +46,19 @@ class Variables:
     def estimated(self, values):
         """{key: block with the solved values}."""
         return {k: b.with_values(b.full(values.atVector(k))) for k, b in self.blocks.items()}
+
+
+@dataclass
+class Solution:
+    """The solved factor graph of a job, for analyses after the solve (reliability,
+    covariance products, reports): the graph, the solution values, its linearization, the
+    elimination ordering, the variables, the point keys by point id, and the observation
+    batches (ImageObservations) with the rows of the job's measurements they hold."""
+
+    graph: object
+    values: object
+    linear: object
+    ordering: object
+    variables: Variables
+    point_keys: dict
+    batches: list = field(default_factory=list)      # (image name, ImageObservations, measurement rows)

@@ -32,7 +32,7 @@ from pbcal.factors.orbit_attitude import oa_platform
 from pbcal.factors.parameters import WEIGHTED
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 
-from .assembly import Variables
+from .assembly import Solution, Variables
 from .calibration_design import check_calibration_design
 from .covariance import joint_covariance
 from .estimability import check_rank
@@ -86,6 +86,7 @@ class CalibrationResult:
     flags: list
     checkpoints: dict               # image name -> orientation.Checkpoints
     iterations: list = field(default_factory=list)
+    solution: object = None          # assembly.Solution: the solved graph, for later analyses
 
     @property
     def sigma0_sq(self):
@@ -189,7 +190,7 @@ def calibrate(job, lm=None, progress=None):
             [pkey[m.point_ids[r]] for r in sel], np.asarray(m.sigma_px)[sel] * job.camera.pixel_size)
         for f in batch.factors():
             graph.add(f)
-        batches.append((img, batch))
+        batches.append((img.name, batch, sel))
         n_rows += 2 * sel.size
     seen_idx = [gcp_idx[job.gcp_ids.index(p)] for p in gcp_seen]
     n_prior = add_gcp_priors(graph, values, job.ground, gcp_seen, seen_idx, pkey, EcefFrame(), local)
@@ -231,7 +232,8 @@ def calibrate(job, lm=None, progress=None):
     ev = np.linalg.eigvalsh(corr)
     result = CalibrationResult(blocks, param_names, cov, n_rows // 2, redundancy, chi2,
                                _ccd_statistics(job, batches, res.values), strong, float(ev[-1] / ev[0]),
-                               flags, {}, res.iterations)
+                               flags, {}, res.iterations,
+                               Solution(graph, res.values, res.linear, ordering, var, pkey, batches))
     final = _final_job(job, solved, k_int, k_ccd, k_mnt, k_img)
     for img, model, rows in zip(final.images, models, obs):
         if any(p in rows for p in job.check_ids):
@@ -271,7 +273,7 @@ def _weak_parameters(var, keys, camera_keys, cov, names_by_key):
 
 def _ccd_statistics(job, batches, values):
     px = job.camera.pixel_size
-    res = [(batch.ccd, batch.evaluate(values)[0]) for _, batch in batches]
+    res = [(batch.ccd, batch.evaluate(values)[0]) for _, batch, _ in batches]
     ccd = np.concatenate([c for c, _ in res])
     r = np.concatenate([v for _, v in res]) / px
     out = []

@@ -30,7 +30,7 @@ from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageMode
 
 from .covariance import joint_covariance
 from .estimability import check_rank
-from .assembly import Variables
+from .assembly import Solution, Variables
 from .keys import attitude_key, ccd_key, interior_key, key_name, point_key, trajectory_key
 from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
 from .statistics import bias_t_test, chi_square_test, correlation, rmse
@@ -114,6 +114,7 @@ class OrientationResult:
     converged: bool
     checkpoints: Checkpoints = None
     pixel_size: float = 0.0
+    solution: object = None          # assembly.Solution: the solved graph, for later analyses
 
     @property
     def sigma0_sq(self):
@@ -407,7 +408,9 @@ def orient_image(job, lm=None, progress=None):
     names = [n for k in var.keys for n in names_by_key[k]]
     result = OrientationResult(job.model, frame, blocks, ccds, names, cov, len(rows), len(job.gcp_ids), redundancy,
                                chi2, r_obs, float(rmse(r_obs[:, 0])), float(rmse(r_obs[:, 1])), condition,
-                               res.iterations, res.converged, pixel_size=camera.pixel_size)
+                               res.iterations, res.converged, pixel_size=camera.pixel_size,
+                               solution=Solution(graph, res.values, res.linear, ordering, var, gcp_key,
+                                                 [(job.model, batch, rows)]))
     if job.check_ids:
         result.checkpoints = evaluate_checkpoints(model, _state(blocks, ccds), m, job.ground, job.check_ids,
                                                   chk_idx, obs_of, local)
