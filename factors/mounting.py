@@ -5,8 +5,6 @@ frame, from the platform origin to the camera's perspective centre).
 R_C^P = R_Z(bZ) R_Y(bY) R_X(bX) maps camera-frame vectors to the platform frame.
 """
 
-import numpy as np
-
 from .parameters import FIXED, ParameterBlock
 from .rotation import rotation_zyx_with_derivatives
 

@@ -40,7 +40,7 @@ from .keys import attitude_key, ccd_key, interior_key, key_name, mounting_key, p
 from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
 from .orientation import (add_gcp_priors, check_gcps_in_scene, check_ground, evaluate_checkpoints,
                           rows_by_point, validate_measurements)
-from .statistics import chi_square_test, correlation, rmse
+from .statistics import AdjustmentSummary, chi_square_test, correlation, rmse
 
 
 METADATA_MARGIN_PX = 3000.0   # laboratory mounting values may be off by minutes of arc
@@ -73,7 +73,7 @@ class CalibrationJob:
 
 
 @dataclass
-class CalibrationResult:
+class CalibrationResult(AdjustmentSummary):
     blocks: dict                    # label -> estimated ParameterBlock
     parameter_names: list
     covariance: np.ndarray          # unscaled (a-priori sigma0 = 1), parameter_names order
@@ -87,18 +87,6 @@ class CalibrationResult:
     checkpoints: dict               # image name -> orientation.Checkpoints
     iterations: list = field(default_factory=list)
     solution: object = None          # assembly.Solution: the solved graph, for later analyses
-
-    @property
-    def sigma0_sq(self):
-        return self.chi2.sigma0_sq
-
-    @property
-    def covariance_scaled(self):
-        return self.covariance * self.sigma0_sq
-
-    def sigmas(self, scaled=False):
-        c = self.covariance_scaled if scaled else self.covariance
-        return dict(zip(self.parameter_names, np.sqrt(np.diag(c))))
 
     def estimates(self):
         return {f"{label}.{n}": (float(v), m) for label, b in self.blocks.items()

@@ -33,7 +33,7 @@ from .estimability import check_rank
 from .assembly import Solution, Variables
 from .keys import attitude_key, ccd_key, interior_key, key_name, point_key, trajectory_key
 from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
-from .statistics import bias_t_test, chi_square_test, correlation, rmse
+from .statistics import AdjustmentSummary, bias_t_test, chi_square_test, rmse
 
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
 
@@ -95,7 +95,7 @@ class Checkpoints:
 
 
 @dataclass
-class OrientationResult:
+class OrientationResult(AdjustmentSummary):
     model: str
     frame: object
     blocks: dict                     # role -> ParameterBlock with the estimated values
@@ -115,23 +115,6 @@ class OrientationResult:
     checkpoints: Checkpoints = None
     pixel_size: float = 0.0
     solution: object = None          # assembly.Solution: the solved graph, for later analyses
-
-    @property
-    def sigma0_sq(self):
-        return self.chi2.sigma0_sq
-
-    @property
-    def covariance_scaled(self):
-        """Covariance scaled by the a-posteriori sigma0^2."""
-        return self.covariance * self.sigma0_sq
-
-    @property
-    def correlation(self):
-        return correlation(self.covariance)
-
-    def sigmas(self, scaled=False):
-        c = self.covariance_scaled if scaled else self.covariance
-        return dict(zip(self.parameter_names, np.sqrt(np.diag(c))))
 
     @property
     def labelled_blocks(self):

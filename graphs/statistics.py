@@ -56,3 +56,26 @@ def rmse(x, axis=0):
 def correlation(cov):
     s = np.sqrt(np.diag(cov))
     return cov / np.outer(s, s)
+
+
+class AdjustmentSummary:
+    """Shared read-outs of a solved adjustment; the class using it provides `chi2`
+    (ChiSquareTest), `covariance` (unscaled, a-priori sigma0 = 1) and `parameter_names`."""
+
+    @property
+    def sigma0_sq(self):
+        return self.chi2.sigma0_sq
+
+    @property
+    def covariance_scaled(self):
+        """Covariance scaled by the a-posteriori sigma0^2."""
+        return self.covariance * self.sigma0_sq
+
+    @property
+    def correlation(self):
+        return correlation(self.covariance)
+
+    def sigmas(self, scaled=False):
+        """{parameter name: sigma}, unscaled or scaled by the a-posteriori sigma0."""
+        c = self.covariance_scaled if scaled else self.covariance
+        return dict(zip(self.parameter_names, np.sqrt(np.diag(c))))

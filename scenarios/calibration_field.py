@@ -25,8 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
-from pbcal.factors.gravity import frame_acceleration, gravity
-from pbcal.factors.interior import CCD, INTERIOR, NAMES as IOP_NAMES, CCD_NAMES, interior_state
+from pbcal.factors.interior import CCD, INTERIOR, NAMES as IOP_NAMES, interior_state
 from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.orbit_attitude import oa_platform
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel

@@ -14,7 +14,7 @@ implements the physics, not the misprint.
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from pbcal.factors.constants import A_E, GM, OMEGA_E
+from pbcal.factors.constants import A_E, GM
 from pbcal.factors.gravity import OMEGA_VEC, frame_acceleration, gravity
 
 _RTOL = 1e-12

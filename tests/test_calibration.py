@@ -2,14 +2,13 @@
 interior / per-CCD / mounting errors within the reported covariance, transfer to an
 independent scene, reports."""
 
-import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from pbcal.graphs.calibration import calibrate
-from pbcal.graphs.calibration_runs import (CalibrationConfig, camera_blocks, field_job, run_calibration_seeds,
+from pbcal.graphs.calibration_runs import (CalibrationConfig, field_job, run_calibration_seeds,
                                            transfer_test, truth_of)
 from pbcal.graphs.estimability import SingularDesignError
 from pbcal.graphs.report import calibration_dict, write_calibration

@@ -6,7 +6,6 @@ the arc; a free 2nd-order polynomial fits to 0.016 m. Over 105 s: 1.7 km, 0.5 km
 """
 
 import numpy as np
-import pytest
 
 from pbcal.factors.trajectory import KeplerTrajectory, PolynomialTrajectory
 from pbcal.scenarios.orbit import alos_like_state, integrate_orbit
