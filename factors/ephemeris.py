@@ -25,6 +25,10 @@ Pieces:
   aberration (with light time) and atmospheric refraction (DigitalGlobe products).
 - ``MetadataPlatform``: projection centre + camera rotation R (camera -> ECEF) =
   R_body(t) @ camera_to_body, optionally with those corrections; ``blocks`` is empty.
+- ``CorrectedPlatform``: a reference platform (the vendor's) with estimable corrections:
+  attitude bias and drift about the camera axes and a line-time offset (blocks
+  ATTITUDE_CORRECTION, TIME_OFFSET), analytic Jacobians.
+- ``FrozenPlatform``: a platform held at a fixed state, parameter-free.
 
 Every attitude piece has ``rotation(t) -> (R (N, 3, 3), dR/dt (N, 3, 3))``.
 """
@@ -35,6 +39,7 @@ from .constants import C_LIGHT, COLUMN_HEIGHT, OMEGA_E, REFRACTIVITY
 from .quaternion import quaternion_to_rotation
 from .exterior import Exterior
 from .frames import ecef_to_geodetic, ellipsoid_normal, intersect_height
+from .rotation import rotation_zyx_with_derivatives
 
 ECEF = "ecef"              # same value as platform_models.ECEF
 
@@ -338,3 +343,72 @@ class MetadataPlatform:
             Q = refraction_rotation(X, R, self.refraction_height)
             R, dR = Q @ R, Q @ dR      # likewise
         return Exterior(X, R, V, dR)
+
+
+ATTITUDE_CORRECTION, TIME_OFFSET = "attitude_correction", "time_offset"
+ATTITUDE_CORRECTION_NAMES = ("roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate")
+
+
+class CorrectedPlatform:
+    """A vendor platform (the reference, e.g. ``MetadataPlatform``) with correction blocks:
+
+        t'      = t_first + tau + dt                                  (line-time offset)
+        a(tau)  = bias + rate * (tau - tau_ref)        a = (roll, pitch, yaw) [rad]
+        Q(tau)  = R_Z(yaw) R_Y(pitch) R_X(roll)         (active, about the camera axes
+                                                         x_c along track, y_c across, z_c)
+        X_S     = X_ref(tau + dt),   R = R_ref(tau + dt) @ Q(tau)     (camera -> object)
+
+    Blocks (``state[role]``): ATTITUDE_CORRECTION = (roll, pitch, yaw [rad], roll_rate,
+    pitch_rate, yaw_rate [rad/s]), TIME_OFFSET = (dt [s]). tau_ref (s from the first line,
+    default 0) is the epoch of the biases: put it at the scene centre to decorrelate bias
+    and rate. The drift acts on the nominal line time tau (not tau + dt), so dt enters only
+    through the reference: d X_S / d dt = dX_ref/dtau, d R / d dt = dR_ref/dtau Q. Both
+    Jacobians are analytic (exact when the reference's own rates are: the aberration and
+    refraction rotations' rates are neglected by ``MetadataPlatform``)."""
+
+    blocks = {ATTITUDE_CORRECTION: ATTITUDE_CORRECTION_NAMES, TIME_OFFSET: ("dt",)}
+
+    def __init__(self, reference, tau_ref=0.0):
+        self.reference, self.tau_ref = reference, float(tau_ref)
+        self.name = f"{reference.name}+corrections"
+        self.frame = reference.frame
+
+    def _block(self, state, role):
+        if role not in state:
+            raise ValueError(f"{self.name}: state has no {role} block (parameters {', '.join(self.blocks[role])})")
+        p = np.asarray(state[role], dtype=float).reshape(-1)
+        if p.size != len(self.blocks[role]):
+            raise ValueError(f"{self.name}: {role} block has {p.size} values, expected "
+                             f"{len(self.blocks[role])} ({', '.join(self.blocks[role])})")
+        return p
+
+    def exterior(self, state, tau):
+        tau = np.atleast_1d(np.asarray(tau, dtype=float))
+        p = self._block(state, ATTITUDE_CORRECTION)
+        dt = self._block(state, TIME_OFFSET)[0]
+        ref = self.reference.exterior({}, tau + dt)
+        s = tau - self.tau_ref
+        ang = p[None, :3] + s[:, None] * p[None, 3:]
+        Q, dQ = rotation_zyx_with_derivatives(ang[:, 0], ang[:, 1], ang[:, 2])   # dQ: (N, 3, 3, 3)
+        R = ref.R @ Q
+        RdQ = np.einsum("nij,njkl->nikl", ref.R, dQ)
+        dR_dp = np.concatenate([RdQ, RdQ * s[:, None, None, None]], axis=-1)
+        dRref_Q = ref.dR_dtau @ Q
+        dR_dtau = dRref_Q + np.einsum("nijk,k->nij", RdQ, p[3:])
+        jac = {ATTITUDE_CORRECTION: (None, dR_dp), TIME_OFFSET: (ref.dXS_dtau[..., None], dRref_Q[..., None])}
+        return Exterior(ref.XS, R, ref.dXS_dtau, dR_dtau, jac)
+
+
+class FrozenPlatform:
+    """A platform evaluated at a fixed `state`, seen as parameter-free (no blocks): e.g. a
+    vendor attitude deliberately perturbed by a known CorrectedPlatform state."""
+
+    blocks = {}
+
+    def __init__(self, platform, state):
+        self.platform, self.state = platform, dict(state)
+        self.name, self.frame = f"{platform.name}(frozen)", platform.frame
+
+    def exterior(self, state, tau):
+        ext = self.platform.exterior(self.state, tau)
+        return Exterior(ext.XS, ext.R, ext.dXS_dtau, ext.dR_dtau)

@@ -5,12 +5,14 @@
     I(c)  interior orientation block of camera c
     C(i)  per-CCD interior block of CCD i (camera c: index c * 100 + i)
     M(c)  mounting block (boresight, lever arm) of camera c
+    D(j)  line-time offset of image j (real-geometry adjustment)
     P(n)  ground point n (Point3, in the object frame of the job)
 """
 
 import gtsam
 
 TRAJECTORY_KEY, ATTITUDE_KEY, INTERIOR_KEY, CCD_KEY, MOUNTING_KEY, POINT_KEY = "T", "A", "I", "C", "M", "P"
+TIME_OFFSET_KEY = "D"
 
 
 def trajectory_key(j):
@@ -31,6 +33,10 @@ def ccd_key(i, camera=0):
 
 def mounting_key(c):
     return gtsam.symbol(MOUNTING_KEY, c)
+
+
+def time_offset_key(j):
+    return gtsam.symbol(TIME_OFFSET_KEY, j)
 
 
 def point_key(n):

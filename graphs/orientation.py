@@ -290,7 +290,7 @@ def rows_by_point(m):
     return out
 
 
-def _check_points(job):
+def check_points(job):
     """Index the job's points (check_ground); refuse unmeasured GCPs and stray points."""
     m = job.measurements
     gcp_idx, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
@@ -323,7 +323,7 @@ def orient_image(job, lm=None, progress=None):
     platform = platform_model(job.model)
     camera, m = job.camera, job.measurements
     validate_measurements(camera, m)
-    gcp_idx, chk_idx, obs_of = _check_points(job)
+    gcp_idx, chk_idx, obs_of = check_points(job)
 
     local = TopocentricFrame(np.mean(job.ground.X[gcp_idx], axis=0) if job.local_origin is None
                              else np.asarray(job.local_origin, dtype=float))

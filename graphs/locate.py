@@ -1,0 +1,155 @@
+"""``pbcal locate``: geolocation of image pixels of a real product, and its inverse.
+
+    locate(metadata, row, col, height)         -> (lon, lat)   ray of the pixel meets the
+                                                               ellipsoidal height
+    locate_inverse(metadata, lon, lat, height) -> (row, col)   the rigorous ground-to-image
+
+Ground coordinates are WGS84 / ITRF geodetic longitude and latitude [deg] and ellipsoidal
+height [m] (pbcal's GRS80 ellipsoid; GRS80 and WGS84 differ by < 0.1 mm in height).
+Pixels are in the product's own convention, with integers at pixel centres:
+
+    Pleiades DIMAP v1, SPOT 5 DIMAP, SPOT 6/7 DIMAP v2   1-based (first pixel centre (1, 1))
+    DigitalGlobe ISD XML (WorldView, QuickBird, GeoEye)  0-based (first pixel centre (0, 0))
+    RPB text (RPC00B only)                               0-based
+
+The product is recognised by content, not by name: XML goes to
+``pbcal.scenarios.readers.read_product`` (the rigorous physical model of the metadata);
+anything else must be RPB text and is evaluated through its RPC (Newton on the
+ground-to-image polynomials for ``locate``).
+"""
+
+import numpy as np
+
+from pbcal.scenarios.readers import read_product
+from pbcal.scenarios.rpc import read_rpb
+
+PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
+              "SPOT 6/7 (DIMAP) 1-based; DigitalGlobe ISD XML and RPB text 0-based")
+
+
+class _RpcProduct:
+    """An RPB file seen through the interface ``locate`` uses: 0-based pixels (pbcal's own
+    convention), the image extent taken as the RPC's normalisation domain
+    col_off +- col_scale, row_off +- row_scale (RPB text states no image size)."""
+
+    pixel_origin = 0.0
+
+    def __init__(self, path):
+        self.path = str(path)
+        self.rpc = read_rpb(path)
+
+    def extent(self):
+        r = self.rpc
+        return r.col_off - r.col_scale, r.col_off + r.col_scale, r.row_off - r.row_scale, r.row_off + r.row_scale
+
+    def to_pbcal(self, col, row):
+        return np.asarray(col, dtype=float), np.asarray(row, dtype=float)
+
+    to_vendor = to_pbcal
+
+    def image_to_lonlat(self, C, L, h):
+        return self.rpc.image_to_ground(C, L, h, method="newton")
+
+    def lonlat_to_image(self, lon, lat, h):
+        return self.rpc.ground_to_image(lon, lat, h)
+
+
+def open_product(path):
+    """The product of `path` by content: XML -> the reader's MetadataImage, else RPB text."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(512).lstrip()
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read ({e.strerror})") from None
+    if head.startswith(b"<"):
+        return read_product(path)
+    return _RpcProduct(path)
+
+
+def _floats(what, **values):
+    out = []
+    for name, v in values.items():
+        a = np.atleast_1d(np.asarray(v, dtype=float))
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{what}: {name} must be finite, got {v}")
+        out.append(a)
+    return np.broadcast_arrays(*out)
+
+
+def _scalar_or_array(like, *arrays):
+    if np.ndim(like) == 0:
+        return tuple(float(a[0]) for a in arrays)
+    return arrays
+
+
+def _extent(product):
+    """(C_min, C_max, L_min, L_max) of the image in pbcal pixels: its pixels' outer edges
+    (an RPB: its normalisation domain)."""
+    if isinstance(product, _RpcProduct):
+        return product.extent()
+    return -0.5, product.n_columns - 0.5, -0.5, product.n_lines - 0.5
+
+
+def _check_inside(product, C, L, what):
+    """ValueError unless pbcal pixels (C, L) lie on the image."""
+    c0, c1, l0, l1 = _extent(product)
+    out = (C < c0) | (C > c1) | (L < l0) | (L > l1)
+    if np.any(out):
+        i = int(np.flatnonzero(out)[0])
+        col, row = product.to_vendor(C[i], L[i])
+        (cv0, cv1), (rv0, rv1) = (np.r_[product.to_vendor([c0, c1], [l0, l1])].reshape(2, 2))
+        raise ValueError(f"{product.path}: {what} (row {float(row):.3f}, col {float(col):.3f}) is outside the "
+                         f"image (rows {rv0:g} .. {rv1:g}, columns {cv0:g} .. {cv1:g}, pixel edges)")
+
+
+def locate(metadata_path, row, col, height):
+    """(lon, lat) [deg] where the ray of pixel (row, col) (product convention) meets the
+    ellipsoidal `height` [m]. Scalars give floats, arrays give arrays."""
+    row_, col_, h = _floats("locate", row=row, col=col, height=height)
+    product = open_product(metadata_path)
+    C, L = product.to_pbcal(col_, row_)
+    _check_inside(product, C, L, "pixel")
+    lon, lat = product.image_to_lonlat(C, L, h)
+    return _scalar_or_array(row, np.asarray(lon, dtype=float), np.asarray(lat, dtype=float))
+
+
+def locate_inverse(metadata_path, lon, lat, height):
+    """(row, col) (product convention) of the ground point (lon, lat [deg], ellipsoidal
+    height [m]). Scalars give floats, arrays give arrays."""
+    lon_, lat_, h = _floats("locate --inverse", lon=lon, lat=lat, height=height)
+    if np.any(np.abs(lat_) > 90.0):
+        raise ValueError(f"locate --inverse: latitude must be within [-90, 90] deg, got {lat}")
+    product = open_product(metadata_path)
+    C, L = product.lonlat_to_image(lon_, lat_, h)
+    _check_inside(product, np.asarray(C), np.asarray(L), "the ground point projects to")
+    col, row = product.to_vendor(C, L)
+    return _scalar_or_array(lon, np.asarray(row, dtype=float), np.asarray(col, dtype=float))
+
+
+def cmd_locate(args):
+    a, b, h = args.values
+    if args.inverse:
+        row, col = locate_inverse(args.metadata, a, b, h)
+        print(f"{row:.6f} {col:.6f}")
+    else:
+        lon, lat = locate(args.metadata, a, b, h)
+        print(f"{lon:.10f} {lat:.10f}")
+    return 0
+
+
+def register(subparsers):
+    """Add ``locate`` to a ``parser.add_subparsers()`` object (sets ``func`` = cmd_locate)."""
+    p = subparsers.add_parser(
+        "locate", help="geolocate a pixel of a real product (or find the pixel of a ground point)",
+        description="Print 'lon lat' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal HEIGHT [m], or with "
+                    "--inverse 'row col' of ground point LON LAT HEIGHT, through the rigorous model of the "
+                    "product's metadata (RPB text: its RPC). The product is recognised by content. Pixel "
+                    "conventions: " + PIXEL_HELP + ".")
+    p.add_argument("metadata", metavar="METADATA", help="product metadata: Pleiades/SPOT DIMAP XML, DigitalGlobe "
+                   "ISD XML, or RPB text")
+    p.add_argument("values", metavar="VALUE", nargs=3, type=float,
+                   help="ROW COL HEIGHT, or with --inverse LON LAT HEIGHT (" + PIXEL_HELP + "; HEIGHT: "
+                   "ellipsoidal metres)")
+    p.add_argument("--inverse", action="store_true", help="ground to image: the values are LON LAT HEIGHT")
+    p.set_defaults(func=cmd_locate)
+    return p
