@@ -53,6 +53,9 @@ class Iteration:
     lambda_: float
     inner: int                      # damped solves tried
     seconds: float
+    linearize_s: float = 0.0        # time of this iteration's linearization (+ Hessian diagonal)
+    solve_s: float = 0.0            # damping + elimination + back-substitution (all inner tries)
+    error_s: float = 0.0            # error evaluations of the tried steps
 
 
 @dataclass
@@ -104,10 +107,13 @@ def _damping_factors(diag, lam, params):
     return out
 
 
-def levenberg_marquardt(graph, values, ordering, params=None, progress=None):
-    """Minimise graph.error from `values`. `progress(Iteration)` is called after each step."""
+def levenberg_marquardt(graph, values, ordering, params=None, progress=None, error=None):
+    """Minimise graph.error from `values`. `progress(Iteration)` is called after each step.
+    `error(values)`: an optional cheaper evaluation of graph.error (e.g. vectorised over the
+    observation batches without a callback per factor); it must equal graph.error."""
     params = params or LMParams()
-    err = graph.error(values)
+    error = error or graph.error
+    err = error(values)
     if not np.isfinite(err):
         raise OptimizationError("the initial error is not finite (check the initial values)")
     result = LMResult(values, None, err, err)
@@ -116,12 +122,16 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None):
     dims = key_dimensions(values)
     t0 = time.perf_counter()
     for it in range(1, params.max_iterations + 1):
+        t_lin = time.perf_counter()
         linear = graph.linearize(values)
         diag = hessian_diagonal(linear, dims)
         base = linear.error(values.zeroVectors())
+        t_lin = time.perf_counter() - t_lin
+        t_solve = t_err = 0.0
         inner = 0
         while True:
             inner += 1
+            t1 = time.perf_counter()
             damped = linear.clone()
             for f in _damping_factors(diag, lam, params):
                 damped.add(f)
@@ -130,7 +140,10 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None):
             except RuntimeError as exc:
                 raise OptimizationError(f"elimination failed: {exc}") from None
             new_values = values.retract(delta)
-            new_err = graph.error(new_values)
+            t2 = time.perf_counter()
+            new_err = error(new_values)
+            t_solve += t2 - t1
+            t_err += time.perf_counter() - t2
             predicted = base - linear.error(delta)
             rho = (err - new_err) / predicted if predicted > 0 else -1.0
             if np.isfinite(new_err) and new_err <= err and (rho > params.min_model_fidelity or err - new_err <= params.absolute_tol):
@@ -151,7 +164,7 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None):
                 return result
         decrease = err - new_err
         values, err_old, err = new_values, err, new_err
-        result.iterations.append(Iteration(it, err, lam, inner, time.perf_counter() - t0))
+        result.iterations.append(Iteration(it, err, lam, inner, time.perf_counter() - t0, t_lin, t_solve, t_err))
         if progress:
             progress(result.iterations[-1])
         if err <= params.error_tol or decrease <= params.absolute_tol or decrease <= params.relative_tol * err_old:

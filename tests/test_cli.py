@@ -237,3 +237,29 @@ def test_experiments_calibration_writes_per_parameter_table(tmp_path):
     md = (out / "calibration.md").read_text()
     assert "Transfer to an independent scene" in md and "| calibrated |" in md
     assert (out / "calibration_report.json").exists() and (out / "calibration_report.md").exists()
+
+
+@pytest.mark.parametrize("argv,word", [(("locate", "--help"), "--inverse"),
+                                       (("experiments", "blunders", "--help"), "--seeds"),
+                                       (("experiments", "consistency", "--help"), "--workers"),
+                                       (("experiments", "--help"), "blunders")])
+def test_wired_commands_help(capsys, argv, word):
+    """Commands of other modules wired into the command line (locate, experiments
+    blunders|consistency)."""
+    with pytest.raises(SystemExit) as exc:
+        main(list(argv))
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: pbcal") and word in out
+
+
+def test_locate_through_main(capsys):
+    from pathlib import Path
+    real = sorted((Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "pleiades").glob("PHRDIMAP_*.XML"))
+    if not real:
+        pytest.skip("real metadata not available")
+    assert main(["locate", str(real[0]), "100", "200", "180"]) == 0
+    lon, lat = map(float, capsys.readouterr().out.split())
+    assert -180 <= lon <= 180 and -90 <= lat <= 90
+    assert main(["locate", "/nonexistent.XML", "1", "1", "0"]) == 2
+    assert "/nonexistent.XML: cannot read" in capsys.readouterr().err

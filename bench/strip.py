@@ -1,0 +1,461 @@
+"""Strip triangulation benchmark: pbcal's LM loop vs scipy, pyceres and a numpy Schur "floor".
+
+Problem: the simulated PRISM triplet (scenarios.triplet) with 3 views and 10 images along one
+pass (nadir scenes 0-3, forward 0-2, backward 1-3, scenes 50 % apart), 10,000 tie points,
+~45,000 observations, the rich GCP set, one shared orbit arc, attitude weighted, interior
+x0, y0, df, K1 free per camera. Every solver uses the same vectorised residual code
+(ImageModel.residuals over the observations of an image, the batches that pbcal's factors
+read) and starts from the same initial values:
+- pbcal: build_strip + the project's LM loop (graphs.optimizer, vectorised error), then the
+  covariance of all non-point blocks (graphs.covariance);
+- scipy: optimize.least_squares, method 'trf', sparse Jacobian (tr_solver 'lsmr'), x_scale 'jac';
+- pyceres: one cost function per ground point (its 2k residuals; parameter blocks: the
+  point and the image/camera blocks its observations touch). The image-level half of
+  ImageModel.residuals (exterior, interior) runs vectorised per image whenever that image's
+  parameters change (one per evaluation pass); each cost function does the point-level half
+  (collinearity + chain rule, the same factors.collinearity functions) on its rows
+  (ImageModel.residuals on a point's 2-3 rows costs 1.6 ms a call: 40 s a pass);
+  SPARSE_SCHUR, Levenberg-Marquardt trust region, 1 thread (the GIL);
+- floor: Gauss-Newton with an explicit Schur complement in numpy (3x3 point blocks
+  inverted in one batch, reduced camera system dense), evaluation included.
+Prints time per phase, ratios and peak RSS; `--json FILE` writes the figures;
+`--table` prints the shared-orbit vs per-image checkpoint table (6 images, 3000 tie points).
+
+    /work/venv/bin/python bench/strip.py [--json FILE] [--table] [--skip-pyceres]
+"""
+
+import argparse
+import json
+import resource
+import sys
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from pbcal.factors.interior import CCD
+from pbcal.factors.sensor_model import POINT
+from pbcal.graphs.covariance import joint_covariance
+from pbcal.graphs.optimizer import LMParams, levenberg_marquardt
+from pbcal.graphs.strip import build_strip, solve_strip, triplet_job
+from pbcal.scenarios.triplet import simulate_triplet_strip
+
+BENCH_SCENES = {"nadir": 4, "forward": [0, 1, 2], "backward": [1, 2, 3]}
+
+
+def peak_rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# --------------------------------------------------------------------------- flat problem
+class FlatProblem:
+    """The strip's least-squares problem on one parameter vector x (all variables of the graph,
+    points first), whitened residuals and a sparse Jacobian from the batches' vectorised code,
+    plus the prior rows (GCP survey priors with their full covariance, weighted parameters)."""
+
+    def __init__(self, pb):
+        self.pb = pb
+        self.keys = list(pb.point_keys.values()) + list(pb.nonpoint_keys)
+        v = pb.values
+        self.dims = {k: (3 if k in set(pb.point_keys.values()) else v.atVector(k).size) for k in self.keys}
+        self.offset, o = {}, 0
+        for k in self.keys:
+            self.offset[k] = o
+            o += self.dims[k]
+        self.n = o
+        self.n_point = 3 * len(pb.point_keys)
+        x = np.empty(o)
+        for k in self.keys:
+            x[self.offset[k]:self.offset[k] + self.dims[k]] = (v.atPoint3(k) if self.dims[k] == 3 and k in pb.point_keys.values()
+                                                               else v.atVector(k))
+        self.x0 = x
+        self.batches = []
+        for _, b, _ in pb.batches:
+            if b.ccd_blocks and any(k is not None for _, k in b.ccd_blocks):
+                raise NotImplementedError("free CCD blocks in the flat benchmark problem")
+            pcols = np.array([self.offset[int(k)] for k in b.unique_keys])[b.point_index]
+            self.batches.append((b, pcols))
+        self._priors()
+        self.m = sum(2 * b.C.size for b, _ in self.batches) + self.prior_rows
+
+    def _priors(self):
+        """Prior rows: W (x_k - prior) for GCPs (W'W = cov^-1) and (x_w - prior_w) / sigma."""
+        pb = self.pb
+        job = pb.job
+        gidx = {p: i for i, p in enumerate(job.ground.ids)}
+        self.gcp = []
+        R = pb.local.rotation
+        for p in job.gcp_ids:
+            if p not in pb.point_keys:
+                continue
+            i = gidx[p]
+            cov = R @ np.diag(job.ground.sigma[i] ** 2) @ R.T
+            W = np.linalg.cholesky(np.linalg.inv(cov)).T
+            self.gcp.append((self.offset[pb.point_keys[p]], job.ground.X[i], W))
+        self.wprior = []
+        for k, block in pb.variables.blocks.items():
+            w = block.weighted_index
+            if w.size:
+                self.wprior.append((self.offset[k] + w, block.variable_vector()[w], block.sigmas[block.variable_index][w]))
+        self.prior_rows = 3 * len(self.gcp) + sum(c.size for c, _, _ in self.wprior)
+
+    def states(self, x):
+        out = []
+        for b, pcols in self.batches:
+            s = {}
+            for role, (block, key) in b.blocks.items():
+                s[role] = block.values if key is None else block.full(x[self.offset[key]:self.offset[key] + self.dims[key]])
+            if b.ccd_blocks:
+                s[CCD] = np.stack([bl.values for bl, _ in b.ccd_blocks])
+            X = x[pcols[:, None] + np.arange(3)]
+            out.append((s, X))
+        return out
+
+    def evaluate(self, x, jacobian=True):
+        """Whitened residuals (m,) and (optionally) the sparse Jacobian (m, n) at x."""
+        res, rows, cols, vals = [], [], [], []
+        r0 = 0
+        for (b, pcols), (s, X) in zip(self.batches, self.states(x)):
+            r, J = b.model.residuals(s, b.ccd, b.C, b.L, X)
+            w = 1.0 / b.sigma
+            res.append((r * w[:, None]).ravel())
+            N = b.C.size
+            if jacobian:
+                rr = r0 + np.arange(2 * N).reshape(N, 2)
+                blocks = [(J[POINT], pcols)]
+                for role in b.variable_roles:
+                    block, key = b.blocks[role]
+                    blocks.append((J[role][:, :, block.variable_index], np.full(N, self.offset[key])))
+                for Jb, c0 in blocks:
+                    nb = Jb.shape[2]
+                    rows.append(np.broadcast_to(rr[:, :, None], (N, 2, nb)).ravel())
+                    cols.append(np.broadcast_to((c0[:, None] + np.arange(nb))[:, None, :], (N, 2, nb)).ravel())
+                    vals.append((Jb * w[:, None, None]).ravel())
+            r0 += 2 * N
+        for c, X0, W in self.gcp:
+            res.append(W @ (x[c:c + 3] - X0))
+            if jacobian:
+                rows.append(np.repeat(r0 + np.arange(3), 3))
+                cols.append(np.tile(c + np.arange(3), 3))
+                vals.append(W.ravel())
+            r0 += 3
+        for c, p0, sig in self.wprior:
+            res.append((x[c] - p0) / sig)
+            if jacobian:
+                rows.append(r0 + np.arange(c.size))
+                cols.append(c)
+                vals.append(1.0 / sig)
+            r0 += c.size
+        r = np.concatenate(res)
+        if not jacobian:
+            return r, None
+        J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r0, self.n))
+        return r, J
+
+    def cost(self, x):
+        r, _ = self.evaluate(x, jacobian=False)
+        return 0.5 * float(r @ r)
+
+
+# --------------------------------------------------------------------------- peers
+def run_scipy(fp, cost_target):
+    from scipy.optimize import least_squares
+    cache = {}
+
+    def fun(x):
+        r, J = fp.evaluate(x)
+        cache["x"], cache["J"] = x.copy(), J
+        return r
+
+    def jac(x):
+        if "x" in cache and np.array_equal(cache["x"], x):
+            return cache["J"]
+        return fp.evaluate(x)[1]
+
+    t = time.perf_counter()
+    sol = least_squares(fun, fp.x0.copy(), jac=jac, method="trf", tr_solver="lsmr", x_scale="jac",
+                        ftol=1e-10, xtol=1e-12, gtol=1e-10, max_nfev=60)
+    return time.perf_counter() - t, float(sol.cost), int(sol.nfev)
+
+
+def run_floor(fp, cost_target, max_iter=20):
+    """Gauss-Newton, explicit Schur complement on the point blocks, evaluation included."""
+    t = time.perf_counter()
+    x = fp.x0.copy()
+    n_p = fp.n_point
+    np3 = n_p // 3
+    cost_old = np.inf
+    it = 0
+    for it in range(1, max_iter + 1):
+        r, J = fp.evaluate(x)
+        cost = 0.5 * float(r @ r)
+        if cost_old - cost <= 1e-10 * cost:
+            break
+        cost_old = cost
+        Jp, Jc = J[:, :n_p].tocsc(), J[:, n_p:].tocsc()
+        JpT = Jp.T.tocsr()
+        Vb = JpT @ Jp                                # block diagonal (3x3 per point)
+        Vd = Vb.tocoo()
+        blocks = np.zeros((np3, 3, 3))
+        blocks[Vd.row // 3, Vd.row % 3, Vd.col % 3] = Vd.data
+        Vinv = np.linalg.inv(blocks)
+        W = (JpT @ Jc).toarray()                     # (n_p, n_c)
+        U = (Jc.T @ Jc).toarray()
+        gp = JpT @ r
+        gc = Jc.T @ r
+        Wb = W.reshape(np3, 3, -1)
+        VinvW = np.einsum("nij,njk->nik", Vinv, Wb)  # (np3, 3, n_c)
+        S = U - np.einsum("nij,nik->jk", Wb, VinvW)
+        Vg = np.einsum("nij,nj->ni", Vinv, gp.reshape(np3, 3))
+        rhs = gc - np.einsum("nij,ni->j", Wb, Vg)
+        dc = np.linalg.solve(S, -rhs)
+        dp = -(Vg + np.einsum("nij,j->ni", VinvW, dc))
+        x = x + np.concatenate([dp.ravel(), dc])
+    cost = fp.cost(x)
+    return time.perf_counter() - t, cost, it
+
+
+def run_pyceres(fp, cost_target, max_iter=50):
+    import pyceres
+    pb = fp.pb
+    blocks = {k: fp.x0[fp.offset[k]:fp.offset[k] + fp.dims[k]].copy() for k in fp.keys}
+    rows_of = {}
+    for bi, (b, pcols) in enumerate(fp.batches):
+        for i, k in enumerate(b.point_keys):
+            rows_of.setdefault(k, []).append((bi, i))
+
+    from pbcal.factors.collinearity import project, through_rotation
+
+    class ImageCache:
+        """Image-level half of ImageModel.residuals for all observations of a batch (exterior
+        at every line, interior correction of every column), recomputed when the image-level
+        parameters change; a point's cost function then does the point-level half on its rows."""
+
+        def __init__(self, b):
+            self.b, self.key, self.data = b, None, None
+
+        def get(self, par):
+            b = self.b
+            s, kb = {}, []
+            for role, (block, key) in b.blocks.items():
+                if key is None:
+                    s[role] = block.values
+                else:
+                    v = np.asarray(par[key])
+                    s[role] = block.full(v)
+                    kb.append(v.tobytes())
+            kb = b"".join(kb)
+            if kb != self.key:
+                if b.ccd_blocks:
+                    s[CCD] = np.stack([bl.values for bl, _ in b.ccd_blocks])
+                ext = b.model.exterior(s, b.L)
+                x_c, y_c, J_int = b.model.interior.correct(s, b.ccd, b.C)
+                self.key, self.data = kb, (ext, np.stack([x_c, y_c], -1), J_int)
+            return self.data
+
+    caches = [ImageCache(b) for b, _ in fp.batches]
+
+    class PointCost(pyceres.CostFunction):
+        """Residuals of one point's observations: ImageModel.residuals' point-level half on its
+        rows (collinearity + chain rule), the image-level half from the batch's ImageCache."""
+
+        def __init__(self, pkey, obs):
+            super().__init__()
+            self.groups = {}
+            for bi, i in obs:
+                self.groups.setdefault(bi, []).append(i)
+            self.groups = {bi: np.asarray(ix) for bi, ix in self.groups.items()}
+            self.keys = [pkey]
+            for bi in self.groups:
+                b = fp.batches[bi][0]
+                for role in b.variable_roles:
+                    k = b.blocks[role][1]
+                    if k not in self.keys:
+                        self.keys.append(k)
+            self.n_res = 2 * len(obs)
+            self.set_num_residuals(self.n_res)
+            self.set_parameter_block_sizes([fp.dims[k] for k in self.keys])
+
+        def Evaluate(self, parameters, residuals, jacobians):
+            par = dict(zip(self.keys, parameters))
+            X = np.asarray(par[self.keys[0]])
+            row = 0
+            jac = None
+            if jacobians is not None:
+                jac = {k: np.zeros((self.n_res, fp.dims[k])) for k in self.keys}
+            for bi, idx in self.groups.items():
+                b = fp.batches[bi][0]
+                ext, xy_c, J_int = caches[bi].get(par)
+                n = idx.size
+                xy, J_X, P, D, u = project(np.broadcast_to(X, (n, 3)), ext.XS[idx], ext.R[idx],
+                                           b.model.interior.focal_length)
+                w = 1.0 / b.sigma[idx]
+                residuals[row:row + 2 * n] = ((xy - xy_c[idx]) * w[:, None]).ravel()
+                if jac is not None:
+                    jac[self.keys[0]][row:row + 2 * n] = (J_X * w[:, None, None]).reshape(2 * n, 3)
+                    for role in b.variable_roles:
+                        block, key = b.blocks[role]
+                        Jr = 0.0
+                        if role in ext.jac:
+                            dXS, dR = ext.jac[role]
+                            if dXS is not None:
+                                Jr = Jr - J_X @ dXS[idx]
+                            if dR is not None:
+                                Jr = Jr + through_rotation(P, D, dR[idx])
+                        if role in J_int:
+                            Jr = Jr - J_int[role][idx]
+                        jac[key][row:row + 2 * n] += (Jr[:, :, block.variable_index] * w[:, None, None]).reshape(2 * n, -1)
+                row += 2 * n
+            if jacobians is not None:
+                for j, k in enumerate(self.keys):
+                    if jacobians[j] is not None:
+                        jacobians[j][:] = jac[k].ravel()
+            return True
+
+    class PriorCost(pyceres.CostFunction):
+        def __init__(self, W, p0, dim):
+            super().__init__()
+            self.W, self.p0 = W, p0
+            self.set_num_residuals(W.shape[0])
+            self.set_parameter_block_sizes([dim])
+
+        def Evaluate(self, parameters, residuals, jacobians):
+            residuals[:] = self.W @ (np.asarray(parameters[0]) - self.p0)
+            if jacobians is not None and jacobians[0] is not None:
+                jacobians[0][:] = self.W.ravel()
+            return True
+
+    t = time.perf_counter()
+    problem = pyceres.Problem()
+    costs = []
+    for k, obs in rows_of.items():
+        c = PointCost(k, obs)
+        costs.append(c)
+        problem.add_residual_block(c, None, [blocks[kk] for kk in c.keys])
+    key_at = {fp.offset[k]: k for k in fp.keys}
+    for c, X0, W in fp.gcp:
+        pc = PriorCost(W, X0, 3)
+        costs.append(pc)
+        problem.add_residual_block(pc, None, [blocks[key_at[c]]])
+    for cidx, p0, sig in fp.wprior:
+        k = max(o for o in key_at if o <= cidx[0])
+        kk = key_at[k]
+        W = np.zeros((cidx.size, fp.dims[kk]))
+        W[np.arange(cidx.size), cidx - k] = 1.0 / sig
+        full0 = np.zeros(fp.dims[kk])
+        full0[cidx - k] = p0
+        pc = PriorCost(W, full0, fp.dims[kk])
+        costs.append(pc)
+        problem.add_residual_block(pc, None, [blocks[kk]])
+    opts = pyceres.SolverOptions()
+    opts.linear_solver_type = pyceres.LinearSolverType.SPARSE_SCHUR
+    opts.trust_region_strategy_type = pyceres.TrustRegionStrategyType.LEVENBERG_MARQUARDT
+    opts.max_num_iterations = max_iter
+    opts.function_tolerance = 1e-10
+    opts.parameter_tolerance = 1e-12
+    opts.gradient_tolerance = 1e-12
+    opts.num_threads = 1
+    opts.minimizer_progress_to_stdout = False
+    summary = pyceres.SolverSummary()
+    t_build = time.perf_counter() - t
+    t = time.perf_counter()
+    pyceres.solve(opts, problem, summary)
+    t_solve = time.perf_counter() - t
+    return t_solve, float(summary.final_cost), int(summary.num_successful_steps + summary.num_unsuccessful_steps), t_build
+
+
+# --------------------------------------------------------------------------- pbcal
+def run_pbcal(pb, lm):
+    t = time.perf_counter()
+    res = levenberg_marquardt(pb.graph, pb.values, pb.ordering, lm, error=pb.error)
+    t_solve = time.perf_counter() - t
+    t = time.perf_counter()
+    cov = joint_covariance(res.linear, pb.ordering, pb.nonpoint_keys)
+    t_cov = time.perf_counter() - t
+    return res, cov, t_solve, t_cov
+
+
+def table(n_points=3000, seed=0):
+    strip = simulate_triplet_strip(seed=seed, n_points=n_points)
+    print(f"\nShared orbit vs per-image trajectories: {len(strip.images)} images, {n_points} tie points, "
+          f"{len(strip.check_ids)} checkpoints (multi-image intersection, local ENU, m; single-image at own height)")
+    print(f"{'GCP set':8s} {'trajectories':22s} {'RMSE E':>7s} {'N':>6s} {'U':>6s} {'3D':>6s}  {'mean E':>7s} {'N':>6s} "
+          f"{'U':>6s}  {'1-img E':>7s} {'N':>6s}  {'s0^2':>5s}")
+    rows = []
+    for g in ("rich", "poor", "none"):
+        for label, kw in (("shared arc", dict(trajectories="shared")),
+                          ("per-image OA-J2", dict(trajectories="per-image")),
+                          ("per-image OA-J2 loose", dict(trajectories="per-image", orbit_sigma_scale=25.0))):
+            res = solve_strip(build_strip(triplet_job(strip, g, **kw)), covariance=False)
+            c = res.checkpoints
+            e1 = np.concatenate([ci.error_enu for ci in c.per_image.values()])
+            r1 = np.sqrt(np.mean(e1 ** 2, axis=0))
+            m = c.error_enu.mean(axis=0)
+            print(f"{g:8s} {label:22s} {c.rmse_enu[0]:7.2f} {c.rmse_enu[1]:6.2f} {c.rmse_enu[2]:6.2f} {c.rmse_3d:6.2f}  "
+                  f"{m[0]:7.2f} {m[1]:6.2f} {m[2]:6.2f}  {r1[0]:7.2f} {r1[1]:6.2f}  {res.sigma0_sq:5.3f}")
+            rows.append(dict(gcp=g, trajectories=label, rmse_enu=c.rmse_enu.tolist(), rmse_3d=c.rmse_3d,
+                             single_image_rmse_en=r1[:2].tolist()))
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", help="write the figures to this file")
+    ap.add_argument("--table", action="store_true", help="also print the shared-orbit vs per-image table")
+    ap.add_argument("--skip-pyceres", action="store_true")
+    ap.add_argument("--n-points", type=int, default=10000)
+    a = ap.parse_args(argv)
+    out = {}
+    t = time.perf_counter()
+    strip = simulate_triplet_strip(seed=0, n_points=a.n_points, spacing=0.5, scenes_of_view=BENCH_SCENES)
+    print(f"simulation: {time.perf_counter() - t:.2f} s ({len(strip.images)} images)")
+    t = time.perf_counter()
+    pb = build_strip(triplet_job(strip, "rich", "shared", interior="free"))
+    t_build = time.perf_counter() - t
+    dims = sum(pb.values.atVector(k).size for k in pb.nonpoint_keys) + 3 * len(pb.point_keys)
+    out.update(n_obs=pb.n_rows // 2, n_unknowns=int(dims), n_points=len(pb.point_keys), n_images=len(strip.images),
+               n_nonpoint_unknowns=int(dims - 3 * len(pb.point_keys)))
+    print(f"problem: {out['n_obs']} observations, {dims} unknowns ({out['n_points']} points, "
+          f"{out['n_nonpoint_unknowns']} non-point)")
+    print(f"pbcal build: {t_build:.3f} s")
+    lm = LMParams(relative_tol=1e-6, qr=False)
+    res, cov, t_solve, t_cov = run_pbcal(pb, lm)
+    for it in res.iterations:
+        print(f"  iteration {it.iteration}: linearize {it.linearize_s:.3f} s, solve {it.solve_s:.3f} s, "
+              f"error {it.error_s:.3f} s, inner {it.inner}, error {it.error:.6f}")
+    print(f"pbcal LM: {t_solve:.3f} s ({len(res.iterations)} iterations, final cost {res.error:.6f}); "
+          f"covariance of {cov.shape[0]} non-point parameters: {t_cov:.3f} s")
+    out.update(pbcal_build_s=t_build, pbcal_solve_s=t_solve, pbcal_marginals_s=t_cov,
+               pbcal_total_s=t_solve + t_cov, pbcal_cost=res.error, pbcal_iterations=len(res.iterations),
+               pbcal_phases=[dict(linearize_s=i.linearize_s, solve_s=i.solve_s, error_s=i.error_s)
+                             for i in res.iterations])
+    fp = FlatProblem(pb)
+    c0 = fp.cost(fp.x0)
+    print(f"flat problem: cost at start {c0:.6f} (pbcal graph {pb.error(pb.values):.6f})")
+    t_floor, c_floor, it_floor = run_floor(fp, res.error)
+    print(f"floor (numpy Schur Gauss-Newton): {t_floor:.3f} s, {it_floor} evaluations, final cost {c_floor:.6f}")
+    out.update(floor_s=t_floor, floor_cost=c_floor)
+    t_scipy, c_scipy, nfev = run_scipy(fp, res.error)
+    print(f"scipy least_squares (trf, lsmr, sparse): {t_scipy:.3f} s, {nfev} evaluations, final cost {c_scipy:.6f}")
+    out.update(scipy_s=t_scipy, scipy_cost=c_scipy)
+    if not a.skip_pyceres:
+        t_ceres, c_ceres, n_ceres, t_cb = run_pyceres(fp, res.error)
+        print(f"pyceres (SPARSE_SCHUR, LM): {t_ceres:.3f} s (+ {t_cb:.3f} s problem setup), {n_ceres} steps, "
+              f"final cost {c_ceres:.6f}")
+        out.update(pyceres_s=t_ceres, pyceres_cost=c_ceres, pyceres_setup_s=t_cb)
+    total = out["pbcal_total_s"]
+    print(f"ratios: scipy / pbcal solve = {t_scipy / t_solve:.2f}, "
+          + (f"pyceres / pbcal solve = {out['pyceres_s'] / t_solve:.2f}, " if "pyceres_s" in out else "")
+          + f"pbcal solve / floor = {t_solve / t_floor:.2f}, pbcal total (solve + covariance) = {total:.3f} s")
+    out["peak_rss_mb"] = peak_rss_mb()
+    print(f"peak RSS: {out['peak_rss_mb']:.0f} MB")
+    if a.table:
+        out["table"] = table()
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

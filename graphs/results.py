@@ -1,0 +1,274 @@
+"""The result folder of a job run: results.json, residuals.csv, checkpoints.csv, report.md and a
+self-contained report.html (plots embedded as base64 PNG, graphs.plots).
+
+The folder is written atomically: everything goes into a temporary sibling folder which is
+renamed to the result folder at the end; an existing result folder is replaced only with
+``overwrite`` (it is moved aside first and removed after the rename). The reports are
+rendered from the files alone (``render_reports``), so ``pbcal report DIR`` re-renders them.
+
+results.json: run metadata (pbcal version, job file, job hash, UTC date, kind, sensor),
+every parameter's estimate with its mode and sigmas (unscaled: a-priori sigma0 = 1; scaled
+by sigma0^2), the unscaled covariance and correlation of the non-point parameters, the
+statistics (observations, redundancy, v'Pv, sigma0^2, chi-square band), residual RMSE per
+CCD in pixels, checkpoint figures per image, the iterations (error, lambda, time).
+residuals.csv: image_id, point_id, ccd, column, line, vx_px, vy_px (focal-plane residual,
+predicted - measured, x along track, y across track, in pixels).
+checkpoints.csv: image_id, point_id, e_m, n_m (surveyed position in the local geodetic frame
+at the GCP centroid) and de_m, dn_m, du_m (estimated - surveyed).
+"""
+
+import csv
+import datetime
+import html
+import io
+import json
+import os
+import shutil
+import tempfile
+
+import numpy as np
+
+from pbcal import __version__
+from pbcal.factors.frames import TopocentricFrame
+
+from .report import _umask, markdown_table
+from .statistics import correlation, rmse
+
+RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
+CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m", "du_m")
+
+
+def _finite(x):
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def residual_rows(loaded, result):
+    """One row per observation in the adjustment (RESIDUAL_COLUMNS)."""
+    px = loaded.job.camera.pixel_size
+    sol = result.solution
+    images = ([loaded.image_ids[0]] if loaded.kind == "orientation" else [b[0] for b in sol.batches])
+    meas = ({loaded.image_ids[0]: loaded.job.measurements} if loaded.kind == "orientation"
+            else {im.name: im.measurements for im in loaded.job.images})
+    out = []
+    for iid, (_, batch, rows) in zip(images, sol.batches):
+        r, _ = batch.evaluate(sol.values)
+        m = meas[iid]
+        for k, row in enumerate(rows):
+            out.append(dict(image_id=iid, point_id=m.point_ids[row], ccd=int(m.ccd[row]), column=float(m.C[row]),
+                            line=float(m.L[row]), vx_px=float(r[k, 0] / px), vy_px=float(r[k, 1] / px)))
+    return out
+
+
+def checkpoint_rows(loaded, result):
+    cps = ({loaded.image_ids[0]: result.checkpoints} if loaded.kind == "orientation" else result.checkpoints)
+    gcp = [i for i, p in enumerate(loaded.ground_ids) if loaded.roles[p] == "gcp"]
+    local = TopocentricFrame(np.mean(loaded.ground_ecef[gcp], axis=0))
+    enu = dict(zip(loaded.ground_ids, local.from_ecef(loaded.ground_ecef)))
+    out = []
+    for iid, cp in (cps or {}).items():
+        if cp is None:
+            continue
+        for p, e in zip(cp.ids, cp.error_enu):
+            out.append(dict(image_id=iid, point_id=p, e_m=float(enu[p][0]), n_m=float(enu[p][1]),
+                            de_m=float(e[0]), dn_m=float(e[1]), du_m=float(e[2])))
+    return out
+
+
+def results_document(loaded, result, seconds=None):
+    """The JSON-ready results of a run (see module docstring)."""
+    sig_u, sig_s = result.sigmas(), result.sigmas(scaled=True)
+    est = {k: {"value": v, "mode": m, "sigma": _finite(sig_u.get(k)), "sigma_scaled": _finite(sig_s.get(k))}
+           for k, (v, m) in result.estimates().items()}
+    chi2 = result.chi2
+    cps = ({loaded.image_ids[0]: result.checkpoints} if loaded.kind == "orientation" else result.checkpoints)
+    doc = {
+        "run": {"pbcal_version": __version__, "job_file": os.path.abspath(loaded.path), "job_name": loaded.name,
+                "job_hash_sha256": loaded.job_hash, "kind": loaded.kind, "sensor": loaded.sensor,
+                "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "seconds": seconds, "images": loaded.image_ids,
+                "priors_from_history_run": loaded.priors["run"] if loaded.priors else None},
+        "estimates": est,
+        "parameters": result.parameter_names,
+        "covariance_unscaled": result.covariance.tolist(),
+        "correlation": correlation(result.covariance).tolist(),
+        "statistics": {"n_obs": result.n_obs, "redundancy": result.redundancy, "vtpv": chi2.vtpv,
+                       "sigma0_sq": chi2.sigma0_sq, "chi2_band_95": [chi2.lower, chi2.upper],
+                       "chi2_pass": bool(chi2.passed), "condition_number": float(result.condition)},
+        "checkpoints": {iid: {"n": len(c.ids), "rmse_e_m": c.rmse_e, "rmse_n_m": c.rmse_n, "t_e": _finite(c.t_e),
+                              "t_n": _finite(c.t_n), "t_critical": _finite(c.t_critical)}
+                        for iid, c in (cps or {}).items() if c is not None},
+        "iterations": [{"iteration": it.iteration, "error": it.error, "lambda": it.lambda_, "seconds": it.seconds}
+                       for it in result.iterations],
+    }
+    if loaded.kind == "orientation":
+        doc["model"] = result.model
+        doc["object_frame"] = result.frame.name
+    else:
+        doc["flags"] = list(result.flags)
+        doc["correlations_above_threshold"] = [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations]
+    return doc
+
+
+def _csv(rows, columns):
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
+def read_csv(path):
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k, v in r.items():
+            if k not in ("image_id", "point_id"):
+                r[k] = int(v) if k == "ccd" else float(v)
+    return rows
+
+
+def per_ccd(residuals):
+    out = []
+    for c in sorted({r["ccd"] for r in residuals}):
+        v = np.array([(r["vx_px"], r["vy_px"]) for r in residuals if r["ccd"] == c])
+        out.append(dict(ccd=c, n=len(v), rmse_x_px=float(rmse(v[:, 0])), rmse_y_px=float(rmse(v[:, 1])),
+                        mean_x_px=float(v[:, 0].mean()), mean_y_px=float(v[:, 1].mean())))
+    return out
+
+
+def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
+    """Write the result folder atomically (see module docstring); returns the results document."""
+    folder = os.path.abspath(folder)
+    if os.path.exists(folder) and not overwrite:
+        raise FileExistsError(f"result folder {folder} exists (use --force to replace it)")
+    parent = os.path.dirname(folder)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(folder)}.tmp-")
+    try:
+        doc = results_document(loaded, result, seconds)
+        res = residual_rows(loaded, result)
+        doc["residuals_per_ccd"] = per_ccd(res)
+        with open(os.path.join(tmp, "results.json"), "w", encoding="utf-8") as f:
+            json.dump(doc, f, indent=1)
+        for name, rows, cols in (("residuals.csv", res, RESIDUAL_COLUMNS),
+                                 ("checkpoints.csv", checkpoint_rows(loaded, result), CHECKPOINT_COLUMNS)):
+            with open(os.path.join(tmp, name), "w", encoding="utf-8", newline="") as f:
+                f.write(_csv(rows, cols))
+        render_reports(tmp)
+        os.chmod(tmp, 0o777 & ~_umask())
+        old = None
+        if os.path.exists(folder):
+            old = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(folder)}.old-")
+            os.rename(folder, os.path.join(old, "x"))
+        os.rename(tmp, folder)
+        if old:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return doc
+
+
+# ---------------------------------------------------------------------------- reports
+
+def load_result_folder(folder):
+    """(results document, residual rows, checkpoint rows) of a result folder."""
+    path = os.path.join(folder, "results.json")
+    if not os.path.isfile(path):
+        raise ValueError(f"{folder}: no results.json (not a pbcal result folder)")
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+        return doc, read_csv(os.path.join(folder, "residuals.csv")), read_csv(os.path.join(folder, "checkpoints.csv"))
+    except (json.JSONDecodeError, KeyError, ValueError) as exc:
+        raise ValueError(f"{folder}: damaged result files ({exc})") from None
+
+
+def _sections(doc):
+    """(title, markdown) sections shared by report.md and report.html."""
+    run, st = doc["run"], doc["statistics"]
+    head = (f"Job `{run['job_name']}` ({run['kind']}), sensor {run['sensor']}, images {', '.join(run['images'])}; "
+            f"pbcal {run['pbcal_version']}, {run['utc']}, job hash `{run['job_hash_sha256'][:16]}`"
+            + (f"; priors from history run {run['priors_from_history_run']}" if run.get("priors_from_history_run")
+               else "") + ".\n")
+    if "model" in doc:
+        head += f"\nPlatform model {doc['model']}, object frame {doc['object_frame']}.\n"
+    stats_md = (f"Observations {st['n_obs']}, redundancy {st['redundancy']}, v'Pv {st['vtpv']:.4f}, "
+                f"sigma0^2 {st['sigma0_sq']:.4f}; chi-square 95 % band [{st['chi2_band_95'][0]:.3f}, "
+                f"{st['chi2_band_95'][1]:.3f}]: {'pass' if st['chi2_pass'] else 'FAIL'}; condition number "
+                f"{st['condition_number']:.3g}; {len(doc['iterations'])} iterations.\n")
+    rows = [dict(parameter=k, mode=e["mode"], estimate=f"{e['value']:.10g}",
+                 sigma="" if e["sigma"] is None else f"{e['sigma']:.4g}",
+                 sigma_scaled="" if e["sigma_scaled"] is None else f"{e['sigma_scaled']:.4g}")
+            for k, e in doc["estimates"].items() if e["mode"] != "fixed"]
+    params_md = ("Estimated parameters (SI units: m, rad, s); sigma: a-priori sigma0 = 1; sigma_scaled: "
+                 "scaled by sigma0^2. Fixed parameters are listed in results.json.\n\n"
+                 + markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma_scaled")))
+    res_md = markdown_table(doc["residuals_per_ccd"], ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px"))
+    cp = [dict(image=k, **v) for k, v in doc["checkpoints"].items()]
+    cp_md = ("Errors estimated - surveyed in the local geodetic frame at the GCP centroid (E, N); t: Student "
+             "bias test.\n\n" + (markdown_table(cp, ("image", "n", "rmse_e_m", "rmse_n_m", "t_e", "t_n", "t_critical"))
+                                  if cp else "No checkpoints.\n"))
+    out = [("Summary", head + "\n" + stats_md), ("Parameters", params_md), ("Residuals per CCD (pixels)", res_md),
+           ("Checkpoints", cp_md)]
+    if doc.get("flags") is not None:
+        out.append(("Flags", "\n".join(f"- {f}" for f in doc["flags"] or ["none"]) + "\n"))
+    return out
+
+
+def report_markdown(doc):
+    parts = [f"# pbcal report: {doc['run']['job_name']}\n"]
+    for title, md in _sections(doc):
+        parts += [f"## {title}\n", md]
+    parts.append("Plots: see report.html.\n")
+    return "\n".join(parts)
+
+
+def _md_to_html(md):
+    """Tiny renderer for the markdown written here: tables, bullets, paragraphs."""
+    out, table = [], []
+
+    def flush():
+        if table:
+            cells = [[html.escape(c.strip()) for c in r.strip().strip("|").split("|")] for r in table]
+            head, body = cells[0], cells[2:]
+            out.append("<table><tr>" + "".join(f"<th>{c}</th>" for c in head) + "</tr>"
+                       + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in body) + "</table>")
+            table.clear()
+    for line in md.splitlines():
+        if line.startswith("|"):
+            table.append(line)
+            continue
+        flush()
+        if line.startswith("- "):
+            out.append(f"<li>{html.escape(line[2:])}</li>")
+        elif line.strip():
+            out.append(f"<p>{html.escape(line).replace('`', '')}</p>")
+    flush()
+    return "\n".join(out)
+
+
+def report_html(doc, residuals, checkpoints):
+    from .plots import figures
+    parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'>",
+             f"<title>pbcal report: {html.escape(doc['run']['job_name'])}</title>",
+             "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse;"
+             "font-size:90%}td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
+             "img{max-width:100%}</style></head><body>",
+             f"<h1>pbcal report: {html.escape(doc['run']['job_name'])}</h1>"]
+    for title, md in _sections(doc):
+        parts += [f"<h2>{html.escape(title)}</h2>", _md_to_html(md)]
+    parts.append("<h2>Plots</h2>")
+    for title, png in figures(doc, residuals, checkpoints):
+        parts += [f"<h3>{html.escape(title)}</h3>", f"<img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>"]
+    parts.append("</body></html>\n")
+    return "\n".join(parts)
+
+
+def render_reports(folder):
+    """(Re-)write report.md and report.html of a result folder from its files."""
+    doc, res, cps = load_result_folder(folder)
+    from .report import atomic_write_text
+    atomic_write_text(os.path.join(folder, "report.md"), report_markdown(doc))
+    atomic_write_text(os.path.join(folder, "report.html"), report_html(doc, res, cps))

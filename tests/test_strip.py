@@ -1,0 +1,152 @@
+"""Strip triangulation of a simulated PRISM triplet (two scenes, six images, one pass):
+shared orbit arc vs per-image trajectories, truth recovery within 4 sigma, tie-point errors
+consistent with their marginal covariances, and clear errors for bad jobs."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from pbcal.factors.collinearity import intersect_rays
+from pbcal.factors.sensor_model import ATTITUDE
+from pbcal.graphs.keys import attitude_key, interior_key, trajectory_key
+from pbcal.graphs.strip import (ARC_KEY0, StripImage, build_strip, ground_from_crs, intersect_ray_groups,
+                                point_covariances, solve_strip, triplet_job)
+from pbcal.scenarios.triplet import FREE_INTERIOR, simulate_triplet_strip
+from pbcal.factors.interior import NAMES as IOP_NAMES
+
+
+@pytest.fixture(scope="module")
+def strip():
+    return simulate_triplet_strip(seed=3, n_points=600)
+
+
+@pytest.fixture(scope="module")
+def rich_shared(strip):
+    pb = build_strip(triplet_job(strip, "rich", "shared"))
+    return pb, solve_strip(pb)
+
+
+def normalised(result, label, names, truth):
+    est = result.blocks[label]
+    sig = result.sigmas(scaled=True)
+    return np.array([(est.values[est.names.index(n)] - t) / sig[f"{label}.{n}"] for n, t in zip(names, truth)])
+
+
+def check_truth(strip, result, shared=True):
+    if shared:
+        z = normalised(result, "orbit[pass]", ("X0", "Y0", "Z0", "VX0", "VY0", "VZ0"), strip.p_true)
+        assert np.all(np.abs(z) < 4), z
+    for im in strip.images:
+        names = ("roll0", "roll1", "pitch0", "pitch1", "yaw0", "yaw1")
+        truth = im.truth_state[ATTITUDE][[0, 1, 3, 4, 6, 7]]
+        z = normalised(result, f"attitude[{im.name}]", names, truth)
+        assert np.all(np.abs(z) < 4), (im.name, z)
+    for view, iop in strip.interior_truth.items():
+        z = normalised(result, f"interior[{view}]", FREE_INTERIOR, [iop[IOP_NAMES.index(n)] for n in FREE_INTERIOR])
+        assert np.all(np.abs(z) < 4), (view, z)
+
+
+def test_scenario_geometry(strip):
+    assert [im.name for im in strip.images] == ["forward0", "forward1", "nadir0", "nadir1", "backward0", "backward1"]
+    t = {im.name: im.t_first for im in strip.images}
+    assert 40 < t["nadir0"] - t["forward0"] < 50 and 40 < t["backward0"] - t["nadir0"] < 50
+    counts = np.bincount(np.concatenate([im.observations["point"] for im in strip.images]))
+    assert np.all(counts[:600] >= 3)                   # every tie point in the three views of its scene
+    assert len(strip.gcp_sets["rich"]) >= 20 and len(strip.gcp_sets["poor"]) == 4
+
+
+def test_shared_orbit_is_one_variable(rich_shared):
+    pb, _ = rich_shared
+    keys = pb.variables.keys
+    assert trajectory_key(ARC_KEY0) in keys
+    assert not any(trajectory_key(j) in keys for j in range(6))
+    assert all(attitude_key(j) in keys for j in range(6))
+    assert all(interior_key(c) in keys for c in range(3))
+    assert len({id(b.model.platform.trajectory.view.propagator) for _, b, _ in pb.batches}) == 1
+
+
+def test_shared_orbit_recovers_truth(strip, rich_shared):
+    _, res = rich_shared
+    assert res.converged and res.chi2.passed, res.chi2
+    check_truth(strip, res)
+    c = res.checkpoints
+    assert len(c.ids) == len(strip.check_ids)
+    assert c.rmse_3d < 10.0 and set(c.per_image) == {im.name for im in strip.images}
+
+
+def test_tie_points_consistent_with_covariance(strip, rich_shared):
+    pb, res = rich_shared
+    ids = pb.tie_ids[:300]
+    cov = point_covariances(res, ids) * res.sigma0_sq
+    index = {p: i for i, p in enumerate(strip.point_ids)}
+    err = np.array([res.points[p] - strip.X_true[index[p]] for p in ids])
+    q = np.einsum("ni,nij,nj->n", err, np.linalg.inv(cov), err)
+    # chi-square with 3 dof per point: mean 3, few beyond the 99.9 % quantile
+    assert 2.5 < q.mean() < 3.6, q.mean()
+    assert np.mean(q > stats.chi2.ppf(0.999, 3)) < 0.02
+
+
+@pytest.mark.parametrize("gcp_set", ["poor", "none"])
+def test_poor_and_no_control(strip, gcp_set):
+    res = solve_strip(build_strip(triplet_job(strip, gcp_set, "shared")))
+    assert res.converged and res.chi2.passed
+    check_truth(strip, res)
+
+
+def test_per_image_and_mixed_models(strip):
+    res = solve_strip(build_strip(triplet_job(strip, "poor", "per-image")))
+    assert res.converged and res.chi2.passed
+    check_truth(strip, res, shared=False)
+    # mix: nadir images on the shared arc, forward/backward with their own OA-J2 trajectories
+    shared = triplet_job(strip, "poor", "shared")
+    own = triplet_job(strip, "poor", "per-image")
+    images = [s if s.camera == "nadir" else o for s, o in zip(shared.images, own.images)]
+    pb = build_strip(dataclasses.replace(shared, images=images))
+    assert trajectory_key(ARC_KEY0) in pb.variables.keys and trajectory_key(0) in pb.variables.keys
+    res = solve_strip(pb)
+    assert res.converged and res.chi2.passed
+    check_truth(strip, res)
+
+
+def test_ground_from_crs(strip):
+    ids = [strip.point_ids[i] for i in strip.surveyed]
+    g = ground_from_crs(ids, strip.survey_crs, strip.survey_xyz, 0.5)
+    err = np.linalg.norm(g.X - strip.X_true[strip.surveyed], axis=1)
+    assert np.all(err < 3.0) and g.sigma.shape == (len(ids), 3)
+    with pytest.raises(ValueError, match="must be"):
+        ground_from_crs(ids, strip.survey_crs, strip.survey_xyz[:, :2], 0.5)
+
+
+def test_batched_intersection_matches_intersect_rays():
+    rng = np.random.default_rng(0)
+    X = rng.normal(0, 100, (5, 3))
+    group = np.repeat(np.arange(5), 3)
+    o = X[group] + rng.normal(0, 1000, (15, 3))
+    d = X[group] - o + rng.normal(0, 0.5, (15, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    P, cond = intersect_ray_groups(group, o, d, 5)
+    for k in range(5):
+        np.testing.assert_allclose(P[k], intersect_rays(o[group == k], d[group == k]), atol=1e-8)
+    _, cond = intersect_ray_groups(np.array([0, 0, 1]), o[:3], d[:3], 2)
+    assert np.isinf(cond[1])
+
+
+def test_bad_jobs(strip):
+    job = triplet_job(strip, "rich", "shared")
+    img = job.images[0]
+    both = dataclasses.replace(img, platform="OA-J2")
+    with pytest.raises(ValueError, match="exactly one of arc"):
+        build_strip(dataclasses.replace(job, images=[both] + job.images[1:]))
+    with pytest.raises(ValueError, match="unknown camera"):
+        build_strip(dataclasses.replace(job, images=[dataclasses.replace(img, camera="side")] + job.images[1:]))
+    with pytest.raises(ValueError, match="unknown arc"):
+        build_strip(dataclasses.replace(job, images=[dataclasses.replace(img, arc="other")] + job.images[1:]))
+    with pytest.raises(ValueError, match="only one image"):
+        build_strip(dataclasses.replace(job, images=job.images[:1]))
+    with pytest.raises(ValueError, match="GCP or checkpoint|unknown point"):
+        build_strip(dataclasses.replace(job, gcp_ids=["nope"]))
+    with pytest.raises(ValueError, match="'shared' or 'per-image'"):
+        triplet_job(strip, "rich", "both")
+    assert isinstance(img, StripImage)
