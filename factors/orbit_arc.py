@@ -503,3 +503,30 @@ class OrbitArcTrajectory:
         """state (N, 6), d state / d p (N, 6, 6), d state / d t (N, 6) at arc times t."""
         t = self.propagator.check_times(t, self.t_start, self.t_end)
         return self.propagator.state_with_stm(p, t)
+
+
+class ArcOATrajectory:
+    """An OrbitArcTrajectory (one image's view of a shared orbit arc) with the `state`
+    interface of the orbit-attitude trajectories (factors.orbit_attitude):
+        state(p, tau) -> X, V (N, 3), dX/dp, dV/dp (N, 3, 6) (STM rows), dX/dtau = V, dV/dtau = a.
+    Parameters: the arc's epoch state p (X0, Y0, Z0, VX0, VY0, VZ0), tau from the image's first
+    line."""
+
+    def __init__(self, view):
+        self.view = view
+        self.names, self.units = view.names, view.units
+
+    def initial(self, X, V, A):
+        return self.view.initial(X, V, A)
+
+    def translate(self, p, dX):
+        return self.view.translate(p, dX)
+
+    def evaluate(self, p, tau):
+        return self.view.evaluate(p, tau)
+
+    def state(self, p, tau):
+        v = self.view
+        t = v.propagator.check_times(tau, v.t_start, v.t_end, v.offset, "tau")
+        s, stm, ds = v.propagator.state_with_stm(p, t)
+        return s[:, :3], s[:, 3:], stm[:, :3], stm[:, 3:], ds[:, :3], ds[:, 3:]

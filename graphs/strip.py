@@ -14,7 +14,7 @@ Blocks and keys (graphs.keys):
     P(n)              ground point n: GCPs (survey prior) and tie points, Point3 in ECEF
 Images on an arc use the orbit-attitude composition R = R_O(X, V) R_P^O(roll, pitch, yaw) R_C^P,
 X_C = X + R_O R_P^O d (factors.orbit_attitude) with X, V from the propagated arc
-(scenarios.triplet.ArcOATrajectory), so the attitude block must be RPYPolynomialAttitude's.
+(factors.orbit_arc.ArcOATrajectory), so the attitude block must be RPYPolynomialAttitude's.
 Each parameter is free, fixed or weighted (orbit data and star tracker values are priors).
 
 Tie points (measured, no coordinates) start at the least-squares multi-ray intersection of
@@ -49,15 +49,16 @@ from pbcal.factors.parameters import FIXED, WEIGHTED, ParameterBlock
 from pbcal.factors.platform_models import ECEF, platform_model
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 from pbcal.scenarios.geodesy import to_ecef
-from pbcal.scenarios.triplet import ArcOATrajectory, arc_platform
+from pbcal.factors.orbit_arc import OrbitArcPropagator
+from pbcal.scenarios.triplet import ATTITUDE_SIGMA, FREE_INTERIOR, ORBIT_SIGMA, arc_platform
 
 from .assembly import Solution, Variables
 from .covariance import joint_covariance
-from .keys import attitude_key, ccd_key, interior_key, key_name, mounting_key, point_key, trajectory_key
+from .keys import attitude_key, ccd_key, interior_key, mounting_key, point_key, trajectory_key
 from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
-from .orientation import GroundPoints, add_gcp_priors, check_ground, evaluate_checkpoints, rows_by_point, \
-    validate_measurements
-from .statistics import bias_t_test, chi_square_test, rmse
+from .orientation import (GroundPoints, ImageMeasurements, add_gcp_priors, check_ground, evaluate_checkpoints,
+                          rows_by_point, validate_measurements)
+from .statistics import chi_square_test, rmse
 
 ARC_KEY0 = 1000
 RAY_CONDITION_LIMIT = 1e12
@@ -496,9 +497,6 @@ def triplet_job(strip, gcp_set="rich", trajectories="shared", platform="OA-J2", 
     zero, INTERIOR_LAB_SIGMA) or 'free' (a free df / K1 has a datum defect without GCPs: a
     common focal change is matched by scaling the points across track); attitude: angles and rates weighted by the star
     tracker, 2nd-order terms fixed at zero; GCP coordinates given in the strip's survey CRS."""
-    from pbcal.factors.orbit_arc import OrbitArcPropagator
-    from pbcal.scenarios.triplet import ATTITUDE_SIGMA, FREE_INTERIOR, ORBIT_SIGMA
-    from .orientation import ImageMeasurements
     if gcp_set not in strip.gcp_sets:
         raise ValueError(f"unknown GCP set {gcp_set!r}; known: {', '.join(strip.gcp_sets)}")
     if trajectories not in ("shared", "per-image"):

@@ -35,7 +35,7 @@ from pbcal.factors.focal_plane import Camera
 from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, geodetic_to_ecef
 from pbcal.factors.interior import CCD, INTERIOR, NAMES as IOP_NAMES, ccd_blocks, interior_block
 from pbcal.factors.mounting import MOUNTING
-from pbcal.factors.orbit_arc import OrbitArcPropagator
+from pbcal.factors.orbit_arc import ArcOATrajectory, OrbitArcPropagator
 from pbcal.factors.orbit_attitude import OrbitAttitudePlatform
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 
@@ -67,34 +67,6 @@ def triplet_camera(view):
     if view not in TRIPLET_VIEWS:
         raise ValueError(f"unknown triplet view {view!r}; known views: {', '.join(TRIPLET_VIEWS)}")
     return prism_camera(view)
-
-
-class ArcOATrajectory:
-    """An OrbitArcTrajectory (one image's view of a shared orbit arc) with the `state`
-    interface of the orbit-attitude trajectories (factors.orbit_attitude):
-        state(p, tau) -> X, V (N, 3), dX/dp, dV/dp (N, 3, 6) (STM rows), dX/dtau = V, dV/dtau = a.
-    Parameters: the arc's epoch state p (X0, Y0, Z0, VX0, VY0, VZ0), tau from the image's first
-    line. (Belongs next to OrbitArcTrajectory in factors/orbit_arc.py; kept here because this
-    change may only add modules in scenarios/ and graphs/.)"""
-
-    def __init__(self, view):
-        self.view = view
-        self.names, self.units = view.names, view.units
-
-    def initial(self, X, V, A):
-        return self.view.initial(X, V, A)
-
-    def translate(self, p, dX):
-        return self.view.translate(p, dX)
-
-    def evaluate(self, p, tau):
-        return self.view.evaluate(p, tau)
-
-    def state(self, p, tau):
-        v = self.view
-        t = v.propagator.check_times(tau, v.t_start, v.t_end, v.offset, "tau")
-        s, stm, ds = v.propagator.state_with_stm(p, t)
-        return s[:, :3], s[:, 3:], stm[:, :3], stm[:, 3:], ds[:, :3], ds[:, 3:]
 
 
 def arc_platform(propagator, t_first, camera, pad=VIEW_PAD, name="arc"):
@@ -305,5 +277,5 @@ def simulate_triplet_strip(seed=0, n_scenes=2, views=TRIPLET_VIEWS, n_points=200
                         [p for p in ids if p.startswith("K")], interior)
 
 
-__all__ = ["simulate_triplet_strip", "TripletStrip", "TripletImage", "ArcOATrajectory", "arc_platform",
+__all__ = ["simulate_triplet_strip", "TripletStrip", "TripletImage", "arc_platform",
            "triplet_camera", "TRIPLET_VIEWS", "ORBIT_SIGMA", "ATTITUDE_SIGMA", "FREE_INTERIOR", "IOP_NAMES"]
