@@ -26,8 +26,10 @@ def angles_to_rotation(ang, dang_dp, dang_dtau):
     """R = R_Z(kappa) R_Y(phi) R_X(omega) of angles (N, 3) and its derivatives w.r.t. the
     attitude parameters (N, 3, 3, n) and time (N, 3, 3), by the chain rule."""
     R, dR_dang = rotation_zyx_with_derivatives(ang[:, 0], ang[:, 1], ang[:, 2])
-    return (R, np.einsum("nijk,nkp->nijp", dR_dang, dang_dp),
-            np.einsum("nijk,nk->nij", dR_dang, dang_dtau))
+    n = R.shape[0]
+    flat = dR_dang.reshape(n, 9, 3)
+    return (R, (flat @ dang_dp).reshape(n, 3, 3, dang_dp.shape[2]),
+            (flat @ dang_dtau[:, :, None]).reshape(n, 3, 3))
 
 
 def position_rotation(trajectory, attitude, p_traj, p_att, tau, traj_role, att_role):

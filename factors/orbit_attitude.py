@@ -54,22 +54,40 @@ class OrbitAttitudePlatform:
         R = A @ RCP
         XS = X + A @ d
         # trajectory: through X and through the orbital frame
-        dRO_dp = np.einsum("nijk,nkp->nijp", dRO_dX, JX) + np.einsum("nijk,nkp->nijp", dRO_dV, JV)
-        dR_T = np.einsum("nijp,njk->nikp", dRO_dp, B)
-        dXS_T = JX + np.einsum("nijp,nj->nip", dRO_dp, Pd)
+        dRO_dp = chain(dRO_dX, JX) + chain(dRO_dV, JV)                 # (N, 3, 3, n_T)
+        dR_T = right_multiply(dRO_dp, B)
+        dXS_T = JX + np.einsum("nijp,nj->nip", dRO_dp, Pd, optimize=False)
         # attitude
-        dR_A = np.einsum("nij,njkp,kl->nilp", RO, dRPO_dp, RCP)
-        dXS_A = np.einsum("nij,njkp,k->nip", RO, dRPO_dp, d)
+        dR_A = right_multiply(left_multiply(RO, dRPO_dp), RCP)
+        dXS_A = RO @ np.einsum("njkp,k->njp", dRPO_dp, d)
         # mounting: boresight rotates, lever arm shifts
         n = X.shape[0]
-        dR_M = np.concatenate([np.einsum("nij,jkp->nikp", A, dRCP_db), np.zeros((n, 3, 3, 3))], axis=3)
+        dR_M = np.concatenate([(A.reshape(n * 3, 3) @ dRCP_db.reshape(3, 9)).reshape(n, 3, 3, 3),
+                               np.zeros((n, 3, 3, 3))], axis=3)
         dXS_M = np.concatenate([np.zeros((n, 3, 3)), A], axis=2)
         # time
-        dRO_dtau = np.einsum("nijk,nk->nij", dRO_dX, dX) + np.einsum("nijk,nk->nij", dRO_dV, dV)
+        dRO_dtau = chain(dRO_dX, dX[:, :, None])[..., 0] + chain(dRO_dV, dV[:, :, None])[..., 0]
         dR_dtau = dRO_dtau @ B + RO @ dRPO_dtau @ RCP
-        dXS_dtau = dX + np.einsum("nij,nj->ni", dRO_dtau, Pd) + np.einsum("nij,njk,k->ni", RO, dRPO_dtau, d)
+        dXS_dtau = dX + np.einsum("nij,nj->ni", dRO_dtau, Pd) + np.einsum("nij,nj->ni", RO, dRPO_dtau @ d)
         return Exterior(XS, R, dXS_dtau, dR_dtau,
                         {TRAJECTORY: (dXS_T, dR_T), ATTITUDE: (dXS_A, dR_A), MOUNTING: (dXS_M, dR_M)})
+
+
+def chain(dT, J):
+    """(N, 3, 3, k) derivative chained with (N, k, p): (N, 3, 3, p), as batched matmul."""
+    n, k = dT.shape[0], dT.shape[3]
+    return (dT.reshape(n, 9, k) @ J).reshape(n, 3, 3, J.shape[2])
+
+
+def right_multiply(dT, M):
+    """(dT_p @ M) for every parameter p: dT (N, 3, 3, p), M (N, 3, 3) or (3, 3)."""
+    Mb = M[:, None] if M.ndim == 3 else M
+    return np.moveaxis(np.moveaxis(dT, 3, 1) @ Mb, 1, 3)
+
+
+def left_multiply(M, dT):
+    """(M @ dT_p) for every parameter p: M (N, 3, 3), dT (N, 3, 3, p)."""
+    return np.moveaxis(M[:, None] @ np.moveaxis(dT, 3, 1), 1, 3)
 
 
 OA_MODELS = {
