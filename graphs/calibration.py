@@ -132,8 +132,10 @@ def _tie_points(job, models, obs):
     return {p: intersect_rays(*map(np.array, zip(*r))) for p, r in rays.items()}
 
 
-def calibrate(job, lm=None, progress=None):
-    """Solve and judge a calibration run (see module docstring)."""
+def calibrate(job, lm=None, progress=None, robust=None):
+    """Solve and judge a calibration run (see module docstring). `robust`: an optional
+    gtsam.noiseModel.mEstimator on every observation; then v'Pv, sigma0^2 and the
+    covariance are those of the converged reweighted system (said in the flags)."""
     if not job.images:
         raise ValueError("a calibration run needs at least one image")
     if len(job.ccds) != job.camera.layout.n_ccd:
@@ -176,7 +178,7 @@ def calibrate(job, lm=None, progress=None):
                     INTERIOR: (job.interior, k_int), CCD: list(zip(job.ccds, k_ccd))},
             np.asarray(m.ccd)[sel], np.asarray(m.C)[sel], np.asarray(m.L)[sel],
             [pkey[m.point_ids[r]] for r in sel], np.asarray(m.sigma_px)[sel] * job.camera.pixel_size)
-        for f in batch.factors():
+        for f in batch.factors(robust=robust):
             graph.add(f)
         batches.append((img.name, batch, sel))
         n_rows += 2 * sel.size
@@ -211,6 +213,9 @@ def calibrate(job, lm=None, progress=None):
     chi2 = chi_square_test(2.0 * res.error, redundancy)
     corr = correlation(cov)
     flags += _weak_parameters(var, keys, camera_keys, cov, names_by_key)
+    if robust is not None:
+        flags.append(f"robust kernel {type(robust).__name__}: v'Pv, sigma0^2 and the covariance are those of "
+                     f"the converged reweighted system (sigma0^2 is not chi-square distributed)")
     strong = [(param_names[i], param_names[j], float(corr[i, j])) for i in range(len(corr))
               for j in range(i + 1, len(corr)) if abs(corr[i, j]) > job.correlation_threshold]
     strong.sort(key=lambda t: -abs(t[2]))

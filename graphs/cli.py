@@ -36,7 +36,7 @@ from .orientation import orient_image
 from .report import _umask, orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXIT_INPUT, EXIT_SOLVE = 2, 3
-EXPERIMENTS = ("prism", "calibration")
+EXPERIMENTS = ("prism", "calibration", "preanalysis")
 REGISTERED_EXPERIMENTS = ("blunders", "consistency")       # graphs.uncertainty_runs.register
 
 
@@ -50,6 +50,8 @@ def cmd_experiments(args):
     _scenario(args.scenario, EXPERIMENTS)
     if args.scenario == "calibration":
         return cmd_calibration_experiments(args)
+    if args.scenario == "preanalysis":
+        return cmd_preanalysis_studies(args)
     if args.seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     if args.first_seed < 0:
@@ -68,6 +70,34 @@ def cmd_experiments(args):
     if not args.quiet:
         print(f"{len(rows)} orientations in {time.perf_counter() - t0:.1f} s; wrote {args.out}/experiments.md "
               f"and experiments.csv")
+    return 0
+
+
+def cmd_preanalysis_studies(args):
+    """Pre-analysis studies (graphs.preanalysis): expected precision against the number and
+    layout of GCPs (PRISM, ON1 and K1) and the estimability of interior sets with one and two
+    view directions (calibration field); DIR/preanalysis_gcp.csv, preanalysis_interior.csv
+    and preanalysis.md."""
+    from .preanalysis import gcp_study, interior_study
+    from .report import atomic_write_text, csv_text, markdown_table
+    t0 = time.perf_counter()
+    gcp = [r for model in ("ON1", "K1") for r in gcp_study(model)]
+    gcp_cols = ("model", "layout", "n_gcp", "mean_ground_sigma_m", "max_ground_sigma_m")
+    gcp = [{c: r.get(c, "") for c in gcp_cols} for r in gcp]
+    inter = interior_study()
+    int_cols = ("passes", "interior", "estimable", "max_correlation", "between")
+    inter = [{c: r[c] for c in int_cols} for r in inter]
+    atomic_write_text(os.path.join(args.out, "preanalysis_gcp.csv"), csv_text(gcp, gcp_cols))
+    atomic_write_text(os.path.join(args.out, "preanalysis_interior.csv"), csv_text(inter, int_cols))
+    md = ["# Pre-analysis studies\n",
+          "Expected (unscaled) precision from the design alone, linearised at the nominal state.\n",
+          "## Horizontal ground sigma at all 23 PRISM points vs GCP number and layout\n",
+          markdown_table(gcp, gcp_cols),
+          "\n## Interior parameter sets on the calibration field (1 or 2 passes)\n",
+          markdown_table(inter, int_cols)]
+    atomic_write_text(os.path.join(args.out, "preanalysis.md"), "\n".join(md))
+    if not args.quiet:
+        print(f"pre-analysis studies in {time.perf_counter() - t0:.1f} s; wrote {args.out}/preanalysis.md")
     return 0
 
 
@@ -304,7 +334,7 @@ def build_parser():
     e = sub.add_parser("experiments", help="run a built-in simulated experiment: 'prism' (seed 1's matrix: "
                        "8 models x 2 GCP distributions x 2 views), 'calibration' (seed 2's calibration "
                        "field over seeds), 'blunders' or 'consistency' (see pbcal experiments blunders --help)")
-    e.add_argument("scenario", help="prism, calibration, blunders or consistency")
+    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders or consistency")
     e.add_argument("--out", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
     e.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")

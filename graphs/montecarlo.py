@@ -101,20 +101,37 @@ def weighted_bending_config():
 
 def field_trial(seed, config="weighted-bending"):
     """Trial of the calibration field for `seed`; config: a CalibrationConfig, None (the
-    default configuration) or "weighted-bending" (weighted_bending_config). A solve that
+    default configuration) or "weighted-bending" (weighted_bending_config; the bending
+    priors' values are drawn per seed as truth + N(0, 1e-3 rad)). A solve that
     fails (ValueError / OptimizationError) gives None; the tables count these."""
     from pbcal.scenarios.calibration_field import simulate_calibration_field
 
+    from pbcal.factors.interior import CCD_NAMES, ccd_blocks
+    from pbcal.factors.parameters import WEIGHTED
+
     from .calibration import calibrate
-    from .calibration_runs import field_job
+    from .calibration_runs import CalibrationConfig, camera_blocks, field_job
     from .optimizer import OptimizationError
     if isinstance(config, str):
         if config != "weighted-bending":
             raise ValueError(f"unknown field configuration {config!r}")
         config = weighted_bending_config()
+    config = config or CalibrationConfig()
     fld = simulate_calibration_field(seed)
+    blocks = None
+    if any(m == WEIGHTED for m in config.ccd.values()):
+        # a weighted CCD parameter's prior value is a measurement: draw it per seed
+        # (truth + N(0, sigma)), else the spread of the prior-dominated parameters is
+        # smaller than their covariance by construction
+        rng = np.random.default_rng(50_000 + seed)
+        vals = np.stack([b.values for b in ccd_blocks(fld.camera.layout)])
+        for n, m in config.ccd.items():
+            if m == WEIGHTED:
+                j = CCD_NAMES.index(n)
+                vals[:, j] = fld.truth_ccds[:, j] + rng.normal(0.0, config.ccd_sigma[n], len(vals))
+        blocks = camera_blocks(fld.camera, config, ccd_values=vals, mounting_values=fld.lab_mounting)
     try:
-        return trial_from(seed, calibrate(field_job(fld, config)), field_truth(fld))
+        return trial_from(seed, calibrate(field_job(fld, config, blocks=blocks)), field_truth(fld))
     except (ValueError, OptimizationError):
         return None
 

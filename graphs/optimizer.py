@@ -13,8 +13,9 @@ the fixed factor (lambda /= 10 on success, *= 10 on failure) and, the default he
 GTSAM's `useFixedLambdaFactor = false` rule (Nielsen): on success lambda *= max(1/3,
 1 - (2 rho - 1)^3) and the failure factor resets to 2; on failure lambda *= factor and the
 factor doubles. The adaptive rule matters for the nearly collinear ECEF position-rotation
-designs, whose weak direction needs a very small lambda. Stops when the relative or
-absolute decrease of the error falls below the tolerances, the error is below
+designs, whose weak direction needs a very small lambda. A trial step whose error
+cannot be evaluated (a model refuses the values with ValueError) counts as rejected. Stops
+when the relative or absolute decrease of the error falls below the tolerances, the error is below
 `error_tol`, or after max_iterations.
 """
 
@@ -141,7 +142,10 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
                 raise OptimizationError(f"elimination failed: {exc}") from None
             new_values = values.retract(delta)
             t2 = time.perf_counter()
-            new_err = error(new_values)
+            try:
+                new_err = error(new_values)
+            except ValueError:        # the step left a model's range (e.g. a bending angle): reject it
+                new_err = np.inf
             t_solve += t2 - t1
             t_err += time.perf_counter() - t2
             predicted = base - linear.error(delta)

@@ -115,6 +115,7 @@ class OrientationResult(AdjustmentSummary):
     checkpoints: Checkpoints = None
     pixel_size: float = 0.0
     solution: object = None          # assembly.Solution: the solved graph, for later analyses
+    robust: str = None               # robust kernel used (statistics of the reweighted system)
 
     @property
     def labelled_blocks(self):
@@ -318,8 +319,11 @@ def add_gcp_priors(graph, values, ground, gcp_ids, gcp_idx, gcp_key, frame, loca
     return 3 * len(gcp_ids)
 
 
-def orient_image(job, lm=None, progress=None):
-    """Solve and judge a single-image orientation (see module docstring)."""
+def orient_image(job, lm=None, progress=None, robust=None):
+    """Solve and judge a single-image orientation (see module docstring). `robust`: an
+    optional gtsam.noiseModel.mEstimator on every observation (reliability.kernel); then
+    v'Pv, sigma0^2 and the covariance are those of the converged reweighted system
+    (result.robust names the kernel)."""
     platform = platform_model(job.model)
     camera, m = job.camera, job.measurements
     validate_measurements(camera, m)
@@ -360,7 +364,7 @@ def orient_image(job, lm=None, progress=None):
         np.asarray(m.ccd)[rows], np.asarray(m.C)[rows], np.asarray(m.L)[rows],
         [gcp_key[m.point_ids[r]] for r in rows], np.asarray(m.sigma_px)[rows] * camera.pixel_size)
     graph = gtsam.NonlinearFactorGraph()
-    for f in batch.factors():
+    for f in batch.factors(robust=robust):
         graph.add(f)
     values = gtsam.Values()
     n_prior_rows = add_gcp_priors(graph, values, job.ground, job.gcp_ids, gcp_idx, gcp_key, frame, local)
@@ -393,7 +397,8 @@ def orient_image(job, lm=None, progress=None):
                                chi2, r_obs, float(rmse(r_obs[:, 0])), float(rmse(r_obs[:, 1])), condition,
                                res.iterations, res.converged, pixel_size=camera.pixel_size,
                                solution=Solution(graph, res.values, res.linear, ordering, var, gcp_key,
-                                                 [(job.model, batch, rows)]))
+                                                 [(job.model, batch, rows)]),
+                               robust=None if robust is None else type(robust).__name__)
     if job.check_ids:
         result.checkpoints = evaluate_checkpoints(model, _state(blocks, ccds), m, job.ground, job.check_ids,
                                                   chk_idx, obs_of, local)

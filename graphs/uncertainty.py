@@ -37,7 +37,6 @@ from scipy import stats
 
 from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, ellipsoid_normal
 from pbcal.factors.interior import CCD
-from pbcal.factors.platform_models import ECEF
 from pbcal.factors.sensor_model import POINT
 
 from .covariance import joint_covariance

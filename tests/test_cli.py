@@ -263,3 +263,17 @@ def test_locate_through_main(capsys):
     assert -180 <= lon <= 180 and -90 <= lat <= 90
     assert main(["locate", "/nonexistent.XML", "1", "1", "0"]) == 2
     assert "/nonexistent.XML: cannot read" in capsys.readouterr().err
+
+
+def test_experiments_preanalysis_writes_studies(tmp_path):
+    import csv
+    r = subprocess.run([sys.executable, "-m", "pbcal", "experiments", "preanalysis", "--out", str(tmp_path), "-q"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    gcp = list(csv.DictReader((tmp_path / "preanalysis_gcp.csv").open()))
+    spread = {int(g["n_gcp"]): float(g["mean_ground_sigma_m"]) for g in gcp if g["model"] == "ON1" and g["layout"] == "spread"}
+    assert spread[6] > spread[9] > spread[23] > 0          # more, well spread GCPs: better
+    inter = list(csv.DictReader((tmp_path / "preanalysis_interior.csv").open()))
+    x0 = [i for i in inter if i["interior"].startswith("x0")]
+    assert x0 and all(i["estimable"] == "False" for i in x0)   # principal point ~ boresight
+    assert "## Interior parameter sets" in (tmp_path / "preanalysis.md").read_text()
