@@ -33,11 +33,9 @@ from pbcal.factors.parameters import WEIGHTED
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 
 from .assembly import Solution, Variables
+from .solve import solve
 from .calibration_design import check_calibration_design
-from .covariance import joint_covariance
-from .estimability import check_rank
-from .keys import attitude_key, ccd_key, interior_key, key_name, mounting_key, point_key, trajectory_key
-from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
+from .keys import attitude_key, ccd_key, interior_key, mounting_key, point_key, trajectory_key
 from .orientation import (add_gcp_priors, check_gcps_in_scene, check_ground, evaluate_checkpoints,
                           rows_by_point, validate_measurements)
 from .statistics import AdjustmentSummary, chi_square_test, correlation, rmse
@@ -187,29 +185,15 @@ def calibrate(job, lm=None, progress=None, robust=None):
     for p, X in ties.items():
         values.insert(pkey[p], X)
     n_prior += var.insert(graph, values)
-    ordering = gtsam.Ordering()
     image_keys = [k for pair in k_img for k in pair if k is not None]
     camera_keys = [k for k in [k_mnt, k_int] + k_ccd if k is not None]
-    for k in list(pkey.values()) + image_keys + camera_keys:
-        ordering.push_back(k)
-
-    dims = key_dimensions(values)
-    names_by_key = {k: var.names(k) for k in var.keys}
-    names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in pkey.values()})
-    check_rank(graph.linearize(values), names_by_key, dims, point_keys=pkey.values())
-    try:
-        res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress)
-        keys = image_keys + camera_keys
-        cov = joint_covariance(res.linear, ordering, keys)
-    except (RuntimeError, OptimizationError) as exc:
-        raise OptimizationError(f"calibration run failed: {exc}") from None
-    if not res.converged:
-        raise OptimizationError(f"calibration run did not converge: {res.reason} (error {res.error:.6g})")
+    sv = solve(graph, values, var, list(pkey.values()), "calibration run", image_keys + camera_keys, lm, progress)
+    res, cov, keys, names_by_key = sv.result, sv.covariance, sv.keys, sv.names_by_key
 
     solved = var.estimated(res.values)
     blocks = {var.labels[k]: solved[k] for k in keys}
-    param_names = [n for k in keys for n in names_by_key[k]]
-    redundancy = n_rows + n_prior - sum(dims.values())
+    param_names = sv.parameter_names
+    redundancy = n_rows + n_prior - sv.n_unknowns
     chi2 = chi_square_test(2.0 * res.error, redundancy)
     corr = correlation(cov)
     flags += _weak_parameters(var, keys, camera_keys, cov, names_by_key)
@@ -226,7 +210,7 @@ def calibrate(job, lm=None, progress=None, robust=None):
     result = CalibrationResult(blocks, param_names, cov, n_rows // 2, redundancy, chi2,
                                _ccd_statistics(job, batches, res.values), strong, float(ev[-1] / ev[0]),
                                flags, {}, res.iterations,
-                               Solution(graph, res.values, res.linear, ordering, var, pkey, batches))
+                               Solution(graph, res.values, res.linear, sv.ordering, var, pkey, batches))
     final = _final_job(job, solved, k_int, k_ccd, k_mnt, k_img)
     for img, model, rows in zip(final.images, models, obs):
         if any(p in rows for p in job.check_ids):

@@ -28,11 +28,9 @@ from pbcal.factors.platform_models import ECEF, platform_model
 from pbcal.factors.rotation import angles_from_rotation
 from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageModel
 
-from .covariance import joint_covariance
-from .estimability import check_rank
 from .assembly import Solution, Variables
-from .keys import attitude_key, ccd_key, interior_key, key_name, point_key, trajectory_key
-from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
+from .solve import solve
+from .keys import attitude_key, ccd_key, interior_key, point_key, trajectory_key
 from .statistics import AdjustmentSummary, bias_t_test, chi_square_test, rmse
 
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
@@ -369,34 +367,20 @@ def orient_image(job, lm=None, progress=None, robust=None):
     values = gtsam.Values()
     n_prior_rows = add_gcp_priors(graph, values, job.ground, job.gcp_ids, gcp_idx, gcp_key, frame, local)
     n_prior_rows += var.insert(graph, values)
-    ordering = gtsam.Ordering()
-    for k in [gcp_key[p] for p in job.gcp_ids] + var.keys:
-        ordering.push_back(k)
-
-    dims = key_dimensions(values)
-    names_by_key = {k: var.names(k) for k in var.keys}
-    names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in gcp_key.values()})
-    condition = check_rank(graph.linearize(values), names_by_key, dims, point_keys=gcp_key.values())
-    try:
-        res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress)
-        cov = joint_covariance(res.linear, ordering, var.keys)
-    except (RuntimeError, OptimizationError) as exc:
-        raise OptimizationError(f"orientation with model {job.model} failed: {exc}") from None
-    if not res.converged:
-        raise OptimizationError(f"orientation with model {job.model} did not converge: {res.reason} "
-                                f"(error {res.error:.6g}); the design may be too weak for its free parameters")
+    sv = solve(graph, values, var, [gcp_key[p] for p in job.gcp_ids], f"orientation with model {job.model}",
+               lm=lm, progress=progress)
+    res, cov, names = sv.result, sv.covariance, sv.parameter_names
 
     solved = var.estimated(res.values)
     blocks = {r: solved.get(keys[r], b) for r, b in blocks.items()}
     ccds = [solved.get(k, b) for b, k in zip(ccds, ccd_keys)]
     r_obs, _ = batch.evaluate(res.values)
-    redundancy = 2 * len(rows) + n_prior_rows - sum(dims.values())
+    redundancy = 2 * len(rows) + n_prior_rows - sv.n_unknowns
     chi2 = chi_square_test(2.0 * res.error, redundancy)
-    names = [n for k in var.keys for n in names_by_key[k]]
     result = OrientationResult(job.model, frame, blocks, ccds, names, cov, len(rows), len(job.gcp_ids), redundancy,
-                               chi2, r_obs, float(rmse(r_obs[:, 0])), float(rmse(r_obs[:, 1])), condition,
+                               chi2, r_obs, float(rmse(r_obs[:, 0])), float(rmse(r_obs[:, 1])), sv.condition,
                                res.iterations, res.converged, pixel_size=camera.pixel_size,
-                               solution=Solution(graph, res.values, res.linear, ordering, var, gcp_key,
+                               solution=Solution(graph, res.values, res.linear, sv.ordering, var, gcp_key,
                                                  [(job.model, batch, rows)]),
                                robust=None if robust is None else type(robust).__name__)
     if job.check_ids:

@@ -33,13 +33,12 @@ from pbcal.factors.parameters import FIXED, WEIGHTED, ParameterBlock
 from pbcal.factors.sensor_model import ImageModel
 
 from .assembly import Solution, Variables
-from .covariance import joint_covariance
-from .estimability import check_rank
-from .keys import attitude_key, key_name, point_key, time_offset_key
-from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
+from .solve import solve
+from .keys import attitude_key, point_key, time_offset_key
+from .optimizer import key_dimensions
 from .orientation import (check_points, add_gcp_priors, check_gcps_in_scene, evaluate_checkpoints,
                           validate_measurements)
-from .statistics import chi_square_test, correlation, rmse
+from .statistics import AdjustmentSummary, chi_square_test, rmse
 
 ARCSEC = np.pi / 180.0 / 3600.0
 _DISPLAY = {"rad": (1 / ARCSEC, "arcsec"), "rad/s": (1 / ARCSEC, "arcsec/s"), "s": (1e6, "us")}
@@ -84,7 +83,7 @@ class RealImageJob:
 
 
 @dataclass
-class RealGeometryResult:
+class RealGeometryResult(AdjustmentSummary):
     blocks: dict                     # label -> estimated ParameterBlock
     parameter_names: list            # of the estimated correction parameters
     covariance: np.ndarray           # unscaled (a-priori sigma0 = 1), same order
@@ -99,22 +98,6 @@ class RealGeometryResult:
     checkpoints_before: object = None   # orientation.Checkpoints with the reference geometry
     checkpoints: object = None          # ... and with the adjusted one
     solution: object = None
-
-    @property
-    def sigma0_sq(self):
-        return self.chi2.sigma0_sq
-
-    @property
-    def covariance_scaled(self):
-        return self.covariance * self.sigma0_sq
-
-    @property
-    def correlation(self):
-        return correlation(self.covariance)
-
-    def sigmas(self, scaled=False):
-        c = self.covariance_scaled if scaled else self.covariance
-        return dict(zip(self.parameter_names, np.sqrt(np.diag(c))))
 
     def estimates(self):
         """{label.name: (value, mode)} of every correction parameter, fixed ones included."""
@@ -205,33 +188,22 @@ def adjust_real_image(job, lm=None, progress=None):
     values = gtsam.Values()
     n_prior = add_gcp_priors(graph, values, job.ground, job.gcp_ids, gcp_idx, gcp_key, EcefFrame(), local)
     n_prior += var.insert(graph, values)
-    ordering = gtsam.Ordering()
-    for k in list(gcp_key.values()) + var.keys:
-        ordering.push_back(k)
-    dims = key_dimensions(values)
-    redundancy = 2 * rows.size + n_prior - sum(dims.values())
+    redundancy = 2 * rows.size + n_prior - sum(key_dimensions(values).values())
     if redundancy <= 0:
         raise ValueError(f"redundancy {redundancy}: {rows.size} GCP observations cannot determine "
                          f"{sum(b.n_variables for b in var.blocks.values())} corrections; add GCPs or priors")
-    names_by_key = {k: var.names(k) for k in var.keys}
-    names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in gcp_key.values()})
-    condition = check_rank(graph.linearize(values), names_by_key, dims, point_keys=gcp_key.values())
-    try:
-        res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress)
-        cov = joint_covariance(res.linear, ordering, var.keys)
-    except (RuntimeError, OptimizationError) as exc:
-        raise OptimizationError(f"real-geometry adjustment of {image.path} failed: {exc}") from None
-    if not res.converged:
-        raise OptimizationError(f"real-geometry adjustment of {image.path} did not converge: {res.reason}")
+    sv = solve(graph, values, var, list(gcp_key.values()), f"real-geometry adjustment of {image.path}",
+               lm=lm, progress=progress)
+    res, cov = sv.result, sv.covariance
 
     solved = var.estimated(res.values)
     att_s, dt_s = solved.get(k_att, att), solved.get(k_dt, dtb)
     r_px = batch.evaluate(res.values)[0] / camera.pixel_size
     result = RealGeometryResult(
-        {"attitude_correction": att_s, "time_offset": dt_s}, [n for k in var.keys for n in names_by_key[k]], cov,
+        {"attitude_correction": att_s, "time_offset": dt_s}, sv.parameter_names, cov,
         int(rows.size), len(job.gcp_ids), redundancy, chi_square_test(2.0 * res.error, redundancy), r_px,
-        (float(rmse(r_px[:, 0])), float(rmse(r_px[:, 1]))), condition, res.iterations,
-        solution=Solution(graph, res.values, res.linear, ordering, var, gcp_key, [(image.path, batch, rows)]))
+        (float(rmse(r_px[:, 0])), float(rmse(r_px[:, 1]))), sv.condition, res.iterations,
+        solution=Solution(graph, res.values, res.linear, sv.ordering, var, gcp_key, [(image.path, batch, rows)]))
     if job.check_ids:
         state1 = {**image.state, ATTITUDE_CORRECTION: att_s.values, TIME_OFFSET: dt_s.values}
         zero = {**image.state, ATTITUDE_CORRECTION: np.zeros(6), TIME_OFFSET: np.zeros(1)}

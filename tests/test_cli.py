@@ -254,11 +254,8 @@ def test_wired_commands_help(capsys, argv, word):
 
 
 def test_locate_through_main(capsys):
-    from pathlib import Path
-    real = sorted((Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "pleiades").glob("PHRDIMAP_*.XML"))
-    if not real:
-        pytest.skip("real metadata not available")
-    assert main(["locate", str(real[0]), "100", "200", "180"]) == 0
+    from realdata import PLEIADES
+    assert main(["locate", str(PLEIADES[0]), "100", "200", "180"]) == 0
     lon, lat = map(float, capsys.readouterr().out.split())
     assert -180 <= lon <= 180 and -90 <= lat <= 90
     assert main(["locate", "/nonexistent.XML", "1", "1", "0"]) == 2

@@ -1,7 +1,6 @@
 """``pbcal locate``: pixel <-> ground for real products, in each product's pixel convention."""
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,10 +10,8 @@ from pbcal.scenarios.readers.pleiades import read_pleiades
 from pbcal.scenarios.readers.worldview import read_worldview
 from pbcal.scenarios.rpc import write_rpb
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-PLEIADES = sorted((REAL / "pleiades").glob("PHRDIMAP_*.XML"))
+from realdata import PLEIADES, REAL  # noqa: E402
 WV1 = REAL / "worldview" / "WV1.XML"
-needs_data = pytest.mark.skipif(not PLEIADES, reason="real metadata not available")
 
 
 def _run(argv, capsys):
@@ -30,7 +27,6 @@ def _run(argv, capsys):
     return code, capsys.readouterr().out.strip()
 
 
-@needs_data
 def test_pleiades_locate_matches_vendor_rpc_and_round_trips():
     path = PLEIADES[0]
     im = read_pleiades(path)
@@ -50,7 +46,6 @@ def test_pleiades_locate_matches_vendor_rpc_and_round_trips():
     assert isinstance(locate(path, 1.0, 1.0, 200.0)[0], float)
 
 
-@needs_data
 def test_worldview_and_rpb_are_zero_based(tmp_path):
     im = read_worldview(WV1)
     lon, lat = locate(WV1, 0.0, 0.0, im.rpc.h_off)                   # first pixel centre
@@ -64,7 +59,6 @@ def test_worldview_and_rpb_are_zero_based(tmp_path):
     assert abs(lon2 - lon) < 1e-9 and abs(lat2 - lat) < 1e-9
 
 
-@needs_data
 def test_cli_in_process(capsys):
     path = str(PLEIADES[0])
     code, out = _run(["locate", path, "100", "200", "180"], capsys)

@@ -30,7 +30,7 @@ def test_parallel_equals_serial(tmp_path):
 
 
 def test_dask_local_cluster_equals_serial():
-    distributed = pytest.importorskip("distributed")
+    import distributed          # a test dependency (pyproject [test])
     seeds = range(3)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:

@@ -8,7 +8,6 @@ errors on bad files.
 """
 
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,13 +22,11 @@ from pbcal.scenarios.readers.spot5 import read_spot5
 from pbcal.scenarios.readers.spot6 import extent_heights, read_spot6
 from pbcal.scenarios.readers.worldview import read_worldview
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-PLEIADES = sorted((REAL / "pleiades").glob("PHRDIMAP_*.XML"))
+from realdata import PLEIADES, REAL  # noqa: E402
 SPOT5 = REAL / "spot" / "SPOT5.DIM"
 SPOT6 = REAL / "spot" / "SPOT6.XML"
 WV1 = REAL / "worldview" / "WV1.XML"
 
-needs_data = pytest.mark.skipif(not REAL.is_dir(), reason="real metadata not available")
 
 
 # ------------------------------------------------------------------ platform pieces
@@ -123,7 +120,6 @@ def _grid(im, n=5):
     return C.ravel(), L.ravel()
 
 
-@needs_data
 @pytest.mark.parametrize("path", PLEIADES, ids=lambda p: p.name[15:30])
 def test_pleiades_matches_vendor_rpc(path):
     im = read_pleiades(path)
@@ -150,7 +146,6 @@ def test_pleiades_matches_vendor_rpc(path):
     assert worst_px < 0.02
 
 
-@needs_data
 def test_pleiades_conventions():
     im = read_pleiades(PLEIADES[0])
     assert im.pixel_origin == 1.0 and im.t_first == 0.0
@@ -178,7 +173,6 @@ def test_pleiades_conventions():
 
 # ------------------------------------------------------------------ SPOT 5
 
-@needs_data
 def test_spot5_frame_corners_on_ellipsoid():
     im = read_spot5(SPOT5)
     lines = []
@@ -195,7 +189,6 @@ def test_spot5_frame_corners_on_ellipsoid():
           + "\n  ".join(lines))
 
 
-@needs_data
 def test_spot5_conventions():
     im = read_spot5(SPOT5)
     assert im.n_columns == 12000 and im.n_lines == 12000
@@ -209,7 +202,6 @@ def test_spot5_conventions():
 
 # ------------------------------------------------------------------ SPOT 6
 
-@needs_data
 def test_spot6_extent_corners_consistent_at_one_height():
     im = read_spot6(SPOT6)
     assert im.n_columns == 25669 and im.n_lines == 25533
@@ -246,7 +238,6 @@ def _wv_residuals(im, heights):
     return out
 
 
-@needs_data
 def test_worldview_matches_rpb():
     im = read_worldview(WV1)
     rpc = im.rpc
@@ -286,7 +277,6 @@ def _strip(src, dst, tag):
     return dst
 
 
-@needs_data
 @pytest.mark.parametrize("reader,src,tag", [
     (read_pleiades, PLEIADES[0] if PLEIADES else None, "SENSOR_LINE_PERIOD"),
     (read_pleiades, PLEIADES[0] if PLEIADES else None, "Q2"),

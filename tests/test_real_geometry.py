@@ -8,7 +8,6 @@ correction undoes the perturbation within 4 sigma.
 """
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,9 +20,7 @@ from pbcal.graphs.real_geometry import (ARCSEC, RealImageJob, adjust_real_image,
                                         correction_blocks)
 from pbcal.scenarios.readers.pleiades import read_pleiades
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-PLEIADES = sorted((REAL / "pleiades").glob("PHRDIMAP_*.XML"))
-needs_data = pytest.mark.skipif(not PLEIADES, reason="real metadata not available")
+from realdata import PLEIADES
 
 STATE = {ATTITUDE_CORRECTION: np.array([2e-5, -3e-5, 1e-5, 2e-6, -1e-6, 3e-6]), TIME_OFFSET: np.array([1e-4])}
 
@@ -33,7 +30,6 @@ def pleiades():
     return read_pleiades(PLEIADES[0])
 
 
-@needs_data
 def test_corrected_platform_jacobians_central_differences(pleiades):
     model = corrected_model(pleiades)
     C = np.array([10.0, 20000.0, 39000.0])
@@ -75,7 +71,6 @@ def _control(im, rpc, n, heights, offset, rng, sigma_px, sigma_ground, prefix):
     return ids, C_m, L_m, X_m
 
 
-@needs_data
 def test_recovers_attitude_bias_and_drift_from_vendor_rpc_control(pleiades):
     im = pleiades
     truth = np.array([5.0, -5.0, 5.0, 0.5, -0.5, 0.5]) * ARCSEC          # bias [rad], drift [rad/s]
@@ -111,7 +106,6 @@ def test_recovers_attitude_bias_and_drift_from_vendor_rpc_control(pleiades):
     assert a.rmse_e < 0.2 and a.rmse_n < 0.2 and max(b.rmse_e, b.rmse_n) > 5.0
 
 
-@needs_data
 def test_bad_input(pleiades):
     att, dt = correction_blocks()
     m = ImageMeasurements(["A"], np.zeros(1, dtype=int), np.array([100.0]), np.array([100.0]), np.ones(1))

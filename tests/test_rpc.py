@@ -1,16 +1,13 @@
 """RPC00B: monomial order, derivatives, Newton inversions, DIMAP and RPB readers."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pbcal.scenarios.rpc import RPC, monomials, parse_rpb, read_dimap_global_rfm, read_isd_rpb
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-PLEIADES = sorted((REAL / "pleiades").glob("PHRDIMAP_*.XML"))
+from realdata import PLEIADES, REAL  # noqa: E402
 WV1 = REAL / "worldview" / "WV1.XML"
-needs_data = pytest.mark.skipif(not REAL.is_dir(), reason="real metadata not available")
 
 
 def test_monomial_order_rpc00b():
@@ -61,7 +58,6 @@ def test_newton_inverse_of_ground_to_image():
     np.testing.assert_allclose(J[:, 1, 0], (r1 - r0) / (2 * h), rtol=1e-5, atol=1e-3)
 
 
-@needs_data
 @pytest.mark.parametrize("path", PLEIADES, ids=lambda p: p.name[15:30])
 def test_dimap_global_rfm_direct_and_inverse(path):
     rpc = read_dimap_global_rfm(path)
@@ -108,7 +104,6 @@ END;
 """
 
 
-@needs_data
 def test_rpb_text_and_isd_xml_agree():
     isd = read_isd_rpb(WV1)
     vals = dict(lineOffset=isd.row_off, sampOffset=isd.col_off, latOffset=isd.lat_off, longOffset=isd.lon_off,

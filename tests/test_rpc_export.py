@@ -21,9 +21,7 @@ from pbcal.scenarios.readers.pleiades import read_pleiades
 from pbcal.scenarios.rpc import (fit_rpc, format_rpb, read_dimap_global_rfm, read_rpb, rpc_fit_error,
                                  write_dimap_rfm, write_rpb)
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-PLEIADES = sorted((REAL / "pleiades").glob("PHRDIMAP_*.XML"))
-needs_data = pytest.mark.skipif(not PLEIADES, reason="real metadata not available")
+from realdata import PLEIADES
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +51,6 @@ def _reference_rpb(path):
     return project
 
 
-@needs_data
 def test_pleiades_refit_within_a_hundredth_of_a_pixel(pleiades_fit):
     im, hr, rpc = pleiades_fit
     err = rpc_fit_error(rpc, im.model, im.state, hr)
@@ -66,7 +63,6 @@ def test_pleiades_refit_within_a_hundredth_of_a_pixel(pleiades_fit):
     assert rpc.col_scale == im.rpc.col_scale and rpc.h_off == im.rpc.h_off
 
 
-@needs_data
 def test_written_rpb_and_dimap_read_back(pleiades_fit, tmp_path):
     im, hr, rpc = pleiades_fit
     rpb, xml = tmp_path / "fit.RPB", tmp_path / "fit_RPC.XML"
@@ -95,7 +91,6 @@ def test_written_rpb_and_dimap_read_back(pleiades_fit, tmp_path):
     assert np.linalg.norm(geodetic_to_ecef(lo, la, h) - im.image_to_ground(C, L, h), axis=1).max() < 0.01
 
 
-@needs_data
 def test_vendor_rpc_rewritten_as_rpb_keeps_its_geometry(tmp_path):
     vendor = read_pleiades(PLEIADES[0]).rpc
     write_rpb(vendor, tmp_path / "vendor.RPB")
@@ -107,7 +102,6 @@ def test_vendor_rpc_rewritten_as_rpb_keeps_its_geometry(tmp_path):
     assert "SpecId = \"RPC00B\";" in format_rpb(vendor)
 
 
-@needs_data
 def test_fit_bad_input(pleiades_fit, tmp_path):
     im, _, rpc = pleiades_fit
     with pytest.raises(ValueError, match="height_range"):

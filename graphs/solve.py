@@ -1,0 +1,61 @@
+"""The solve step every builder shares: ordering, design check, LM, covariance.
+
+Ordering (DESIGN.md): the ground points first, then the non-point blocks in the order the
+builder gives (images before the camera blocks), so that the non-point blocks sit in the
+root of the Bayes tree. Before solving, the rank check (estimability.check_rank, points
+eliminated per point) refuses a singular design with the names of the parameters it cannot
+separate. Then the project's LM loop, and the joint covariance of all non-point blocks from
+the QR Bayes tree of the final linearization (unscaled, a-priori sigma0 = 1).
+"""
+
+from dataclasses import dataclass
+
+import gtsam
+
+from .covariance import joint_covariance
+from .estimability import check_rank
+from .keys import key_name
+from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
+
+
+@dataclass
+class Solved:
+    result: object                   # optimizer.LMResult
+    covariance: object               # (n, n) joint covariance of `keys`, unscaled
+    keys: list                       # the non-point keys, in covariance order
+    names_by_key: dict               # key -> parameter names (points: P<n>.X/Y/Z)
+    dims: dict                       # key -> dimension
+    ordering: object                 # gtsam.Ordering used
+    condition: float                 # of the column-normalised reduced Jacobian
+
+    @property
+    def parameter_names(self):
+        return [n for k in self.keys for n in self.names_by_key[k]]
+
+    @property
+    def n_unknowns(self):
+        return sum(self.dims.values())
+
+
+def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None):
+    """Solve `graph` from `values` (see module docstring). `var`: assembly.Variables;
+    `point_keys`: the ground-point keys; `what`: the job named in error messages;
+    `block_order`: the non-point keys in elimination order (default: var.keys)."""
+    keys = list(block_order) if block_order is not None else var.keys
+    point_keys = list(point_keys)
+    ordering = gtsam.Ordering()
+    for k in point_keys + keys:
+        ordering.push_back(k)
+    dims = key_dimensions(values)
+    names_by_key = {k: var.names(k) for k in keys}
+    names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in point_keys})
+    condition = check_rank(graph.linearize(values), names_by_key, dims, point_keys=point_keys)
+    try:
+        res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress)
+        cov = joint_covariance(res.linear, ordering, keys)
+    except (RuntimeError, OptimizationError) as exc:
+        raise OptimizationError(f"{what} failed: {exc}") from None
+    if not res.converged:
+        raise OptimizationError(f"{what} did not converge: {res.reason} (error {res.error:.6g}); "
+                                f"the design may be too weak for its free parameters")
+    return Solved(res, cov, keys, names_by_key, dims, ordering, condition)
