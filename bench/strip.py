@@ -217,7 +217,6 @@ def run_floor(fp, cost_target, max_iter=20):
 
 def run_pyceres(fp, cost_target, max_iter=50):
     import pyceres
-    pb = fp.pb
     blocks = {k: fp.x0[fp.offset[k]:fp.offset[k] + fp.dims[k]].copy() for k in fp.keys}
     rows_of = {}
     for bi, (b, pcols) in enumerate(fp.batches):

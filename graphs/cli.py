@@ -30,7 +30,7 @@ from pbcal.scenarios.calibration_field import simulate_calibration_field
 
 from . import locate, uncertainty_runs
 from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
-from .experiments import VIEW_ORDER, run_experiments, scene_job, summarize
+from .experiments import run_experiments, scene_job, summarize
 from .optimizer import OptimizationError
 from .orientation import orient_image
 from .report import _umask, orientation_markdown, write_calibration_experiments, write_experiments, write_orientation

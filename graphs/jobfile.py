@@ -63,8 +63,8 @@ from pyproj import CRS
 from pyproj.exceptions import CRSError
 
 from pbcal.factors.focal_plane import Camera, CCDLayout
-from pbcal.factors.interior import CCD_NAMES, NAMES as IOP_NAMES, ccd_blocks, interior_block
-from pbcal.factors.mounting import NAMES as MOUNTING_NAMES, mounting_block
+from pbcal.factors.interior import ccd_blocks, interior_block
+from pbcal.factors.mounting import mounting_block
 from pbcal.factors.orbit_attitude import OA_MODELS, oa_platform
 from pbcal.factors.parameters import FIXED, MODES, WEIGHTED, ParameterBlock
 from pbcal.factors.platform_models import PLATFORM_MODELS, platform_model
