@@ -113,7 +113,8 @@ def test_run_orientation_results(orientation):
     for name in ("job.toml", "observations.csv", "ground.csv"):
         h.update((job / name).read_bytes())
     assert r["job_hash_sha256"] == h.hexdigest()
-    assert datetime.datetime.fromisoformat(r["utc"]).utcoffset() == datetime.timedelta(0)
+    utc_offset = datetime.datetime.fromisoformat(r["utc"]).utcoffset()
+    assert utc_offset is not None and utc_offset.total_seconds() == 0
     # the same figures as the in-process solve of the built-in scenario (the CSV round trip
     # through UTM 22S is exact to well below a millimetre)
     ref = orient_image(scene_job(simulate_prism_scene(0), "nadir", "J2-1", 1))
