@@ -47,7 +47,8 @@ def _scenario(name, known=("prism",)):
 
 
 def cmd_experiments(args):
-    _scenario(args.scenario, EXPERIMENTS)
+    if args.scenario not in EXPERIMENTS:
+        _scenario(args.scenario, EXPERIMENTS + REGISTERED_EXPERIMENTS)
     if args.scenario == "calibration":
         return cmd_calibration_experiments(args)
     if args.scenario == "preanalysis":
@@ -333,7 +334,8 @@ def build_parser():
 
     e = sub.add_parser("experiments", help="run a built-in simulated experiment: 'prism' (seed 1's matrix: "
                        "8 models x 2 GCP distributions x 2 views), 'calibration' (seed 2's calibration "
-                       "field over seeds), 'blunders' or 'consistency' (see pbcal experiments blunders --help)")
+                       "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
+                       "'consistency' (see pbcal experiments blunders --help)")
     e.add_argument("scenario", help="prism, calibration, preanalysis, blunders or consistency")
     e.add_argument("--out", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
