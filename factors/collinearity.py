@@ -48,3 +48,26 @@ def intersect_rays(origins, directions):
     if np.linalg.cond(A) > 1e12:
         raise ValueError("rays are (nearly) parallel: the point cannot be intersected")
     return np.linalg.solve(A, np.einsum("kij,kj->i", P, o))
+
+
+RAY_CONDITION_LIMIT = 1e12   # sum of ray projectors worse than this: the point cannot be intersected
+
+
+def intersect_ray_groups(group, origins, directions, n_groups):
+    """Vectorised intersect_rays for many points: ray k belongs to point
+    group[k]; X_p = (sum_k P_k)^-1 sum_k P_k o_k with P_k = I - d_k d_k^T. Returns (n_groups, 3)
+    and the condition numbers of sum_k P_k (inf for fewer than two rays)."""
+    d = directions
+    P = np.eye(3) - d[:, :, None] * d[:, None, :]
+    A = np.zeros((n_groups, 3, 3))
+    b = np.zeros((n_groups, 3))
+    np.add.at(A, group, P)
+    np.add.at(b, group, np.einsum("kij,kj->ki", P, origins))
+    count = np.bincount(group, minlength=n_groups)
+    cond = np.full(n_groups, np.inf)
+    ok = count >= 2
+    cond[ok] = np.linalg.cond(A[ok])
+    good = cond < RAY_CONDITION_LIMIT
+    X = np.full((n_groups, 3), np.nan)
+    X[good] = np.linalg.solve(A[good], b[good][..., None])[..., 0]
+    return X, cond

@@ -123,17 +123,22 @@ class ImageModel:
                 return C, L
         raise RuntimeError(f"ground-to-image did not converge to {tol} px in {max_iter} iterations")
 
+    def rays(self, state, ccd, C, L):
+        """Origins (N, 3) and unit directions (N, 3), object frame, of the rays of (ccd, C, L)."""
+        ext = self.exterior(state, np.asarray(L, dtype=float))
+        x_c, y_c, _ = self.interior.correct(state, np.asarray(ccd), np.asarray(C, dtype=float))
+        d = ray_direction(ext.R, x_c, y_c, self.interior.focal_length)
+        return ext.XS, d / np.linalg.norm(d, axis=1, keepdims=True)
+
     def image_to_ground(self, state, ccd, C, L, height=None, plane_z=None):
         """Object-frame points where the rays of (ccd, C, L) reach the ellipsoidal `height`
         (ECEF geometry, any frame) or the plane Z = `plane_z` of a local frame."""
         if (height is None) == (plane_z is None):
             raise ValueError("give exactly one of height (ellipsoidal, m) or plane_z (local frame Z, m)")
-        ext = self.exterior(state, L)
-        x_c, y_c, _ = self.interior.correct(state, ccd, C)
-        d = ray_direction(ext.R, x_c, y_c, self.interior.focal_length)
+        XS, d = self.rays(state, ccd, C, L)
         if plane_z is not None:
             if self.platform.frame == ECEF:
                 raise ValueError("plane_z intersection needs a model in a local frame")
-            return intersect_plane_z(ext.XS, d, plane_z)
-        P = intersect_height(self.frame.to_ecef(ext.XS), d @ self.frame.rotation.T, height)
+            return intersect_plane_z(XS, d, plane_z)
+        P = intersect_height(self.frame.to_ecef(XS), d @ self.frame.rotation.T, height)
         return self.frame.from_ecef(P)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from pbcal.factors.collinearity import intersect_rays, ray_direction
+from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.collinearity_factor import ImageObservations
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.interior import CCD, INTERIOR
@@ -109,25 +109,32 @@ def _state(img, job):
 
 
 def _tie_points(job, models, obs):
-    """{id: initial ECEF} for measured points without coordinates, by multi-ray intersection."""
+    """{id: initial ECEF} for measured points without coordinates: multi-ray intersection
+    of their observation rays (one vectorised ray evaluation per image)."""
     known = set(job.gcp_ids) | set(job.check_ids)
-    rays = {}
+    ids, index, group, org, dirs = [], {}, [], [], []
     for img, model, rows in zip(job.images, models, obs):
         m = img.measurements
-        for pid, rr in rows.items():
-            if pid in known:
-                continue
-            r = rr[0]
-            ccd, C, L = (np.asarray([np.asarray(v)[r]]) for v in (m.ccd, m.C, m.L))
-            st = _state(img, job)
-            ext = model.exterior(st, L)
-            x_c, y_c, _ = model.interior.correct(st, ccd, C)
-            rays.setdefault(pid, []).append((ext.XS[0], ray_direction(ext.R, x_c, y_c, model.interior.focal_length)[0]))
-    single = [p for p, r in rays.items() if len(r) < 2]
-    if single:
-        raise ValueError(f"point(s) {', '.join(map(str, single[:10]))} have no coordinates and are measured in "
-                         f"only one image; a tie point needs two or more")
-    return {p: intersect_rays(*map(np.array, zip(*r))) for p, r in rays.items()}
+        sel = [(p, rr[0]) for p, rr in rows.items() if p not in known]
+        if not sel:
+            continue
+        r = np.array([row for _, row in sel])
+        o, d = model.rays(_state(img, job), np.asarray(m.ccd)[r], np.asarray(m.C)[r], np.asarray(m.L)[r])
+        for p, _ in sel:
+            if p not in index:
+                index[p] = len(ids)
+                ids.append(p)
+            group.append(index[p])
+        org.append(o)
+        dirs.append(d)
+    if not ids:
+        return {}
+    X, cond = intersect_ray_groups(np.array(group), np.concatenate(org), np.concatenate(dirs), len(ids))
+    bad = [p for p, c in zip(ids, cond) if not c < RAY_CONDITION_LIMIT]
+    if bad:
+        raise ValueError(f"point(s) {', '.join(map(str, bad[:10]))} have no coordinates and are not seen by two or "
+                         f"more well separated rays; a tie point needs two or more images")
+    return dict(zip(ids, X))
 
 
 def calibrate(job, lm=None, progress=None, robust=None):

@@ -16,9 +16,7 @@ cost, lambda, time) goes to stderr; -q silences it, -v adds details.
 import argparse
 import json
 import os
-import shutil
 import sys
-import tempfile
 import time
 
 from pbcal import __version__
@@ -26,6 +24,7 @@ from pbcal.factors.platform_models import PLATFORM_MODELS
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.sensors import VIEWS
 
+from pbcal.scenarios.atomic import atomic_folder
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
 from . import locate, uncertainty_runs
@@ -33,7 +32,7 @@ from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
 from .experiments import run_experiments, scene_job, summarize
 from .optimizer import OptimizationError
 from .orientation import orient_image
-from .report import _umask, orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
+from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXIT_INPUT, EXIT_SOLVE = 2, 3
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
@@ -214,10 +213,7 @@ def cmd_simulate(args):
     out = os.path.abspath(args.output)
     if os.path.exists(out) and (not os.path.isdir(out) or os.listdir(out)) and not args.force:
         raise ValueError(f"{out} exists and is not empty (use --force to replace it)")
-    parent = os.path.dirname(out)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(out)}.tmp-")
-    try:
+    with atomic_folder(out) as tmp:
         if args.scenario == "prism":
             scene = simulate_prism_scene(args.seed)
             job = scene_job(scene, args.view, args.model, args.distribution)
@@ -225,13 +221,6 @@ def cmd_simulate(args):
         else:
             fld = simulate_calibration_field(args.seed)
             write_calibration_job(tmp, field_job(fld), f"prism-calibration-seed{args.seed}")
-        os.chmod(tmp, 0o777 & ~_umask())
-        if os.path.exists(out):
-            shutil.rmtree(out)
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     _say(args, f"wrote {out}/job.toml, observations.csv, ground.csv; run it with: pbcal run {out}/job.toml")
     return 0
 

@@ -1,36 +1,16 @@
-"""Reports: atomic file writing, CSV, markdown tables, orientation summaries (JSON-ready)."""
+"""Reports: CSV, markdown tables, orientation and calibration summaries (JSON-ready),
+written atomically (scenarios.atomic)."""
 
 import csv
 import io
 import json
 import os
-import tempfile
 
 import numpy as np
 
+from pbcal.scenarios.atomic import atomic_write_text
+
 from .experiments import COLUMNS
-
-
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write_text(path, text):
-    """Write `text` to `path` through a temporary file in the same folder, then rename
-    (the file gets the usual permissions, 0666 less the umask)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
 
 
 def csv_text(rows, columns):
@@ -38,7 +18,7 @@ def csv_text(rows, columns):
     w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: _fmt_csv(r[k]) for k in columns})
+        w.writerow({k: _fmt_csv(r.get(k, "")) for k in columns})
     return buf.getvalue()
 
 

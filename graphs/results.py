@@ -23,15 +23,15 @@ import html
 import io
 import json
 import os
-import shutil
-import tempfile
 
 import numpy as np
 
 from pbcal import __version__
 from pbcal.factors.frames import TopocentricFrame
 
-from .report import _umask, markdown_table
+from pbcal.scenarios.atomic import atomic_folder, atomic_write_text
+
+from .report import markdown_table
 from .statistics import correlation, rmse
 
 RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
@@ -142,10 +142,7 @@ def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
     folder = os.path.abspath(folder)
     if os.path.exists(folder) and not overwrite:
         raise FileExistsError(f"result folder {folder} exists (use --force to replace it)")
-    parent = os.path.dirname(folder)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(folder)}.tmp-")
-    try:
+    with atomic_folder(folder) as tmp:
         doc = results_document(loaded, result, seconds)
         res = residual_rows(loaded, result)
         doc["residuals_per_ccd"] = per_ccd(res)
@@ -156,17 +153,6 @@ def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
             with open(os.path.join(tmp, name), "w", encoding="utf-8", newline="") as f:
                 f.write(_csv(rows, cols))
         render_reports(tmp)
-        os.chmod(tmp, 0o777 & ~_umask())
-        old = None
-        if os.path.exists(folder):
-            old = tempfile.mkdtemp(dir=parent, prefix=f".{os.path.basename(folder)}.old-")
-            os.rename(folder, os.path.join(old, "x"))
-        os.rename(tmp, folder)
-        if old:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return doc
 
 
@@ -269,6 +255,5 @@ def report_html(doc, residuals, checkpoints):
 def render_reports(folder):
     """(Re-)write report.md and report.html of a result folder from its files."""
     doc, res, cps = load_result_folder(folder)
-    from .report import atomic_write_text
     atomic_write_text(os.path.join(folder, "report.md"), report_markdown(doc))
     atomic_write_text(os.path.join(folder, "report.html"), report_html(doc, res, cps))

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from pbcal.factors.collinearity import ray_direction
+from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.collinearity_factor import ImageObservations
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.interior import CCD, INTERIOR, ccd_blocks, interior_block
@@ -58,10 +58,9 @@ from .keys import attitude_key, ccd_key, interior_key, mounting_key, point_key, 
 from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
 from .orientation import (GroundPoints, ImageMeasurements, add_gcp_priors, check_ground, evaluate_checkpoints,
                           rows_by_point, validate_measurements)
-from .statistics import chi_square_test, rmse
+from .statistics import AdjustmentSummary, chi_square_test, rmse
 
 ARC_KEY0 = 1000
-RAY_CONDITION_LIMIT = 1e12
 
 
 # --------------------------------------------------------------------------- job
@@ -165,34 +164,6 @@ def _state(img_blocks, cam):
     return s
 
 
-def image_rays(model, state, ccd, C, L):
-    """Origins (N, 3) and unit directions (N, 3) (object frame) of observation rays."""
-    ext = model.exterior(state, np.asarray(L, dtype=float))
-    x_c, y_c, _ = model.interior.correct(state, np.asarray(ccd), np.asarray(C, dtype=float))
-    d = ray_direction(ext.R, x_c, y_c, model.interior.focal_length)
-    return ext.XS, d / np.linalg.norm(d, axis=1, keepdims=True)
-
-
-def intersect_ray_groups(group, origins, directions, n_groups):
-    """Vectorised factors.collinearity.intersect_rays for many points: ray k belongs to point
-    group[k]; X_p = (sum_k P_k)^-1 sum_k P_k o_k with P_k = I - d_k d_k^T. Returns (n_groups, 3)
-    and the condition numbers of sum_k P_k (inf for fewer than two rays)."""
-    d = directions
-    P = np.eye(3) - d[:, :, None] * d[:, None, :]
-    A = np.zeros((n_groups, 3, 3))
-    b = np.zeros((n_groups, 3))
-    np.add.at(A, group, P)
-    np.add.at(b, group, np.einsum("kij,kj->ki", P, origins))
-    count = np.bincount(group, minlength=n_groups)
-    cond = np.full(n_groups, np.inf)
-    ok = count >= 2
-    cond[ok] = np.linalg.cond(A[ok])
-    good = cond < RAY_CONDITION_LIMIT
-    X = np.full((n_groups, 3), np.nan)
-    X[good] = np.linalg.solve(A[good], b[good][..., None])[..., 0]
-    return X, cond
-
-
 def _ids(ids):
     ids = list(ids)
     return ", ".join(map(str, ids[:10])) + (f" (and {len(ids) - 10} more)" if len(ids) > 10 else "")
@@ -287,7 +258,7 @@ def build_strip(job):
         if rows.size == 0:
             continue
         st = _state({TRAJECTORY: traj[img.name], ATTITUDE: img.attitude}, cams[img.camera])
-        o, d = image_rays(models[img.name], st, np.asarray(m.ccd)[rows], np.asarray(m.C)[rows],
+        o, d = models[img.name].rays(st, np.asarray(m.ccd)[rows], np.asarray(m.C)[rows],
                           np.asarray(m.L)[rows])
         group.append([index[m.point_ids[r]] - len(gcp_seen) for r in rows])
         org.append(o)
@@ -366,7 +337,7 @@ class StripCheckpoints:
 
 
 @dataclass
-class StripResult:
+class StripResult(AdjustmentSummary):
     blocks: dict                     # label -> estimated ParameterBlock (non-point blocks)
     parameter_names: list
     covariance: np.ndarray           # unscaled, parameter_names order
@@ -380,14 +351,6 @@ class StripResult:
     converged: bool
     solution: object                 # assembly.Solution
     timings: dict = field(default_factory=dict)
-
-    @property
-    def sigma0_sq(self):
-        return self.chi2.sigma0_sq
-
-    def sigmas(self, scaled=False):
-        c = self.covariance * (self.sigma0_sq if scaled else 1.0)
-        return dict(zip(self.parameter_names, np.sqrt(np.diag(c))))
 
     def estimates(self):
         return {f"{label}.{n}": float(v) for label, b in self.blocks.items() for n, v in zip(b.names, b.values)}
@@ -452,7 +415,7 @@ def strip_checkpoints(problem, solved):
         if rows.size == 0:
             continue
         model, st = problem.models[img.name], states[img.name]
-        o, d = image_rays(model, st, np.asarray(m.ccd)[rows], np.asarray(m.C)[rows], np.asarray(m.L)[rows])
+        o, d = model.rays(st, np.asarray(m.ccd)[rows], np.asarray(m.C)[rows], np.asarray(m.L)[rows])
         group.append([chk[m.point_ids[r]] for r in rows])
         org.append(o)
         dirs.append(d)

@@ -20,18 +20,19 @@ are plain functions; ``register(subparsers)`` adds both as ``experiments`` scena
 parser for the lead to wire into graphs/cli.py.
 """
 
-import csv
 import dataclasses
 import os
 
 import numpy as np
 
+from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
 from .calibration import calibrate
 from .calibration_runs import field_job
 from .optimizer import LMParams
 from .reliability import checkpoints_at, data_snooping, planimetric_rmse, robust_resolve
+from .report import csv_text
 
 SIZES_PX = (5.0, 10.0, 20.0, 30.0, 50.0)
 FRACTION = 0.05
@@ -153,12 +154,8 @@ def blunder_table(trials):
 
 
 def write_csv(path, rows, columns):
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items() if k in columns})
+    """Rows to a CSV file (atomically, floats to 6 significant digits)."""
+    atomic_write_text(path, csv_text(rows, columns))
     return path
 
 

@@ -21,14 +21,14 @@ default when the product has no direct model), ``ground_to_image(..., method="ne
 likewise solves the direct model for (col, row).
 """
 
-import os
 import re
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
 
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
+
+from .atomic import atomic_write_text
 
 __all__ = ["RPC", "monomials", "read_dimap_global_rfm", "read_rpb", "parse_rpb", "read_isd_rpb", "fit_rpc",
            "rpc_fit_error", "RPCFitError", "format_rpb", "write_rpb", "format_dimap_rfm", "write_dimap_rfm"]
@@ -438,22 +438,6 @@ def rpc_fit_error(rpc, model, state, height_range, grid=(20, 20, 6)):
 
 # ---------------------------------------------------------------- writers
 
-def _write_atomic(path, text):
-    """Write `text` to `path` through a temporary file in the same folder and os.replace
-    (readers never see a half-written file)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _offsets_in(rpc, origin):
     """The RPC's image offsets re-expressed for pixel origin `origin`."""
     return rpc.col_off - rpc.pixel_origin + origin, rpc.row_off - rpc.pixel_origin + origin
@@ -482,7 +466,7 @@ def format_rpb(rpc, sat_id="XXX", band_id="NA"):
 
 def write_rpb(rpc, path, sat_id="XXX", band_id="NA"):
     """Write ``format_rpb`` to `path` atomically."""
-    _write_atomic(path, format_rpb(rpc, sat_id, band_id))
+    atomic_write_text(path, format_rpb(rpc, sat_id, band_id), create_folder=False)
 
 
 def format_dimap_rfm(rpc):
@@ -531,4 +515,4 @@ def format_dimap_rfm(rpc):
 
 def write_dimap_rfm(rpc, path):
     """Write ``format_dimap_rfm`` to `path` atomically."""
-    _write_atomic(path, format_dimap_rfm(rpc))
+    atomic_write_text(path, format_dimap_rfm(rpc), create_folder=False)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from pbcal.factors.collinearity import intersect_rays
+from pbcal.factors.collinearity import intersect_ray_groups, intersect_rays
 from pbcal.factors.sensor_model import ATTITUDE
 from pbcal.graphs.keys import attitude_key, interior_key, trajectory_key
-from pbcal.graphs.strip import (ARC_KEY0, StripImage, build_strip, ground_from_crs, intersect_ray_groups,
+from pbcal.graphs.strip import (ARC_KEY0, StripImage, build_strip, ground_from_crs,
                                 point_covariances, solve_strip, triplet_job)
 from pbcal.scenarios.triplet import FREE_INTERIOR, simulate_triplet_strip
 from pbcal.factors.interior import NAMES as IOP_NAMES

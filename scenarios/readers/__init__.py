@@ -6,7 +6,7 @@ One module per product (``pleiades``, ``spot5``, ``spot6``, ``worldview``); each
 convention and pbcal's (0-based, integers at pixel centres), the time scale, and the
 independent truth the product carries (vendor RPC, frame corners).
 
-Shared helpers: ``XmlDoc`` (stdlib ElementTree with errors that name the file and the
+Shared helpers: ``sampled_ephemeris`` (Lagrange ephemeris of the sample list), ``XmlDoc`` (stdlib ElementTree with errors that name the file and the
 missing element), ``TimeScale`` (ISO times to float seconds from a midnight epoch, keeping
 the sub-microsecond digits) and ``single_array_camera`` (a one-CCD layout for look-angle
 cameras, f = 1, pixel size = the angular size of a column).
@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pbcal.factors.ephemeris import LagrangeEphemeris
 from pbcal.factors.focal_plane import Camera, CCDLayout
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 
@@ -127,6 +128,17 @@ class TimeScale:
 
     def to_datetime(self, seconds):
         return self.origin + _dt.timedelta(seconds=float(seconds))
+
+
+def sampled_ephemeris(doc, ts, points, time_tag, position, velocity, n_points):
+    """LagrangeEphemeris of the ephemeris sample elements `points`: time from `time_tag`
+    (ISO, through `ts`), position and velocity from the callables `position(el)`,
+    `velocity(el)` (each 3 floats); samples sorted by time."""
+    times = np.array([ts.seconds(doc.text(time_tag, p)) for p in points])
+    pos = np.array([position(p) for p in points])
+    vel = np.array([velocity(p) for p in points])
+    order = np.argsort(times)
+    return LagrangeEphemeris(times[order], pos[order], vel[order], n_points=n_points)
 
 
 def check_coverage(path, what, times, t_first, line_period, n_lines):

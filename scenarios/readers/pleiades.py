@@ -17,12 +17,12 @@ Conventions (checked against the embedded vendor RPC, see tests/test_readers.py)
 
 import numpy as np
 
-from pbcal.factors.ephemeris import LagrangeEphemeris, MetadataPlatform, QuaternionPolynomialAttitude
+from pbcal.factors.ephemeris import MetadataPlatform, QuaternionPolynomialAttitude
 from pbcal.factors.look_angles import LookAngleInterior, PolynomialOfColumn
 from pbcal.factors.sensor_model import ImageModel
 
 from pbcal.scenarios.rpc import read_dimap_global_rfm
-from . import MetadataImage, TimeScale, XmlDoc, check_coverage, single_array_camera
+from . import MetadataImage, TimeScale, XmlDoc, check_coverage, sampled_ephemeris, single_array_camera
 
 SENSOR_TO_CAMERA = np.diag([1.0, -1.0, -1.0])     # camera -> sensor (its own inverse)
 SMC = "Geometric_Data/Sensor_Model_Characteristics"
@@ -51,11 +51,8 @@ def read_pleiades(path, n_points=8):
     n_cols = doc.int("Raster_Dimensions/NCOLS")
 
     pts = doc.findall("Sensor_Ephemeris/Point_List/Point", smc, at_least=n_points)
-    times = np.array([ts.seconds(doc.text("UTC_TIME", p)) for p in pts])
-    pos = np.array([doc.floats("LOCATION_VALUES", p, n=3) for p in pts])
-    vel = np.array([doc.floats("VELOCITY_VALUES", p, n=3) for p in pts])
-    order = np.argsort(times)
-    ephemeris = LagrangeEphemeris(times[order], pos[order], vel[order], n_points=n_points)
+    ephemeris = sampled_ephemeris(doc, ts, pts, "UTC_TIME", lambda e: doc.floats("LOCATION_VALUES", e, n=3),
+                                  lambda e: doc.floats("VELOCITY_VALUES", e, n=3), n_points)
 
     att = doc.find("Sensor_Attitudes", smc)
     coeffs = [_polynomial(doc, att, f"Polynomial_Models/Q{i}") for i in range(4)]

@@ -22,13 +22,13 @@ Conventions (checked against the Dataset_Frame corners, see tests/test_readers.p
 
 import numpy as np
 
-from pbcal.factors.ephemeris import (AngleSampleAttitude, LagrangeEphemeris, MetadataPlatform,
+from pbcal.factors.ephemeris import (AngleSampleAttitude, MetadataPlatform,
                                      OrbitalFrameAttitude)
 from pbcal.factors.look_angles import LookAngleInterior, TableOfColumn
 from pbcal.factors.rotation import rotation_zyx_with_derivatives
 from pbcal.factors.sensor_model import ImageModel
 
-from . import MetadataImage, TimeScale, XmlDoc, check_coverage, single_array_camera
+from . import MetadataImage, TimeScale, XmlDoc, check_coverage, sampled_ephemeris, single_array_camera
 
 CAMERA_TO_NAV = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 DS = "Data_Strip"
@@ -65,11 +65,8 @@ def read_spot5(path, n_points=8):
     n_cols = doc.int("Raster_Dimensions/NCOLS")
 
     pts = doc.findall(f"{DS}/Ephemeris/Points/Point", at_least=n_points)
-    times = np.array([ts.seconds(doc.text("TIME", p)) for p in pts])
-    pos = np.array([[doc.float(f"Location/{k}", p) for k in "XYZ"] for p in pts])
-    vel = np.array([[doc.float(f"Velocity/{k}", p) for k in "XYZ"] for p in pts])
-    order = np.argsort(times)
-    ephemeris = LagrangeEphemeris(times[order], pos[order], vel[order], n_points=n_points)
+    ephemeris = sampled_ephemeris(doc, ts, pts, "TIME", lambda e: [doc.float(f"Location/{k}", e) for k in "XYZ"],
+                                  lambda e: [doc.float(f"Velocity/{k}", e) for k in "XYZ"], n_points)
 
     ang = doc.findall(f"{DS}/Satellite_Attitudes/Corrected_Attitudes/Corrected_Attitude/Angles", at_least=2)
     keep = [a for a in ang if (a.findtext("OUT_OF_RANGE") or "N").strip() != "Y"]

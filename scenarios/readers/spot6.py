@@ -20,12 +20,12 @@ Conventions (checked against the Dataset_Extent corners, see tests/test_readers.
 
 import numpy as np
 
-from pbcal.factors.ephemeris import LagrangeEphemeris, MetadataPlatform, QuaternionSampleAttitude
+from pbcal.factors.ephemeris import MetadataPlatform, QuaternionSampleAttitude
 from pbcal.factors.frames import geodetic_to_ecef
 from pbcal.factors.look_angles import LookAngleInterior, PolynomialOfColumn
 from pbcal.factors.sensor_model import ImageModel
 
-from . import MetadataImage, TimeScale, XmlDoc, check_coverage, single_array_camera
+from . import MetadataImage, TimeScale, XmlDoc, check_coverage, sampled_ephemeris, single_array_camera
 
 SENSOR_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
 RM = "Geometric_Data/Refined_Model"
@@ -54,11 +54,8 @@ def read_spot6(path, n_points=8, attitude_points=4, band="P"):
     n_cols = doc.int("Raster_Data/Raster_Dimensions/NCOLS")
 
     pts = doc.findall("Ephemeris/Point_List/Point", rm, at_least=n_points)
-    times = np.array([ts.seconds(doc.text("TIME", p)) for p in pts])
-    pos = np.array([doc.floats("LOCATION_XYZ", p, n=3) for p in pts])
-    vel = np.array([doc.floats("VELOCITY_XYZ", p, n=3) for p in pts])
-    order = np.argsort(times)
-    ephemeris = LagrangeEphemeris(times[order], pos[order], vel[order], n_points=n_points)
+    ephemeris = sampled_ephemeris(doc, ts, pts, "TIME", lambda e: doc.floats("LOCATION_XYZ", e, n=3),
+                                  lambda e: doc.floats("VELOCITY_XYZ", e, n=3), n_points)
 
     qs = doc.findall("Attitudes/Quaternion_List/Quaternion", rm, at_least=2)
     qt = np.array([ts.seconds(doc.text("TIME", q)) for q in qs])
