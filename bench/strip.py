@@ -81,7 +81,7 @@ class FlatProblem:
     def _priors(self):
         """Prior rows: W (x_k - prior) for GCPs (W'W = cov^-1) and (x_w - prior_w) / sigma."""
         pb = self.pb
-        job = pb.job
+        job = pb.adjustment
         gidx = {p: i for i, p in enumerate(job.ground.ids)}
         self.gcp = []
         R = pb.local.rotation
@@ -385,7 +385,7 @@ def table(n_points=3000, seed=0):
         for label, kw in (("shared arc", dict(trajectories="shared")),
                           ("per-image OA-J2", dict(trajectories="per-image")),
                           ("per-image OA-J2 loose", dict(trajectories="per-image", orbit_sigma_scale=25.0))):
-            res = solve_strip(build_strip(triplet_job(strip, g, **kw)), covariance=False)
+            res = solve_strip(build_strip(triplet_job(strip, g, **kw)))
             c = res.checkpoints
             e1 = np.concatenate([ci.error_enu for ci in c.per_image.values()])
             r1 = np.sqrt(np.mean(e1 ** 2, axis=0))

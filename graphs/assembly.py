@@ -10,27 +10,38 @@ from dataclasses import dataclass, field
 
 from pbcal.factors.collinearity_factor import parameter_prior
 
+from .keys import ParameterId
+
 
 class Variables:
     def __init__(self):
-        self.labels = {}       # key -> label (e.g. "trajectory", "ccd2", "attitude[1]")
+        self.ids = {}          # key -> keys.BlockId
+        self.labels = {}       # key -> label (e.g. "trajectory", "ccd2", "attitude[pass0]")
         self.blocks = {}       # key -> ParameterBlock
 
-    def add(self, label, block, key):
-        """Register `block` under `key`; returns the key, or None if nothing is variable."""
+    def add(self, block_id, block):
+        """Register `block` under its id (keys.BlockId); returns the key, or None if
+        nothing in it is variable."""
         if block.n_variables == 0:
             return None
+        key = block_id.key
         if key in self.blocks:
-            raise ValueError(f"key of {label} already used by {self.labels[key]}")
-        self.labels[key], self.blocks[key] = label, block
+            raise ValueError(f"key of {block_id.label} already used by {self.labels[key]}")
+        self.ids[key], self.labels[key], self.blocks[key] = block_id, block_id.label, block
         return key
+
+    def parameter_ids(self, key):
+        """keys.ParameterId of the variables of block `key`, in variable order."""
+        b = self.blocks[key]
+        units = b.units or ("",) * len(b.names)
+        return [ParameterId(self.ids[key], b.names[i], units[i]) for i in b.variable_index]
 
     @property
     def keys(self):
         return list(self.blocks)
 
     def names(self, key):
-        return [f"{self.labels[key]}.{n}" for n in self.blocks[key].variable_names]
+        return [p.label for p in self.parameter_ids(key)]
 
     def insert(self, graph, values):
         """Initial values and priors; returns the number of prior rows added."""

@@ -2,10 +2,13 @@
 
 The whitened Jacobian at the initial values is column-normalised and decomposed by SVD;
 singular values below `tol` (TOL) times the largest span the (numerical) null space, and
-each null vector is reported by the names of the parameters that carry it. Dense: meant for single images
-and other designs with up to a few thousand unknowns.
+each null vector is reported by the names of the parameters that carry it. The ground points
+are eliminated first (per point, in GTSAM), so the dense SVD covers only the non-point
+parameters: single images, calibration runs and strips alike (up to DENSE_LIMIT non-point
+unknowns).
 """
 
+import gtsam
 import numpy as np
 
 DENSE_LIMIT = 3000
@@ -19,60 +22,86 @@ class SingularDesignError(ValueError):
     pass
 
 
-def column_names(linear, names_by_key, dims):
+def column_names(keys, names_by_key, dims):
     names = []
-    for k in sorted(linear.keyVector()):
+    for k in keys:
         names.extend(names_by_key.get(k) or [f"{k}[{i}]" for i in range(dims[k])])
     return names
 
 
-def _reduce_points(A, names, point_cols, tol):
-    """Eliminate the point columns by a Householder QR per point (each row of a
-    collinearity factor or prior touches one point): returns the rows of the reduced
-    Jacobian of the other parameters (conditioning preserved: no normal equations) and
-    the names of points their own rows cannot determine."""
-    other = np.setdiff1d(np.arange(A.shape[1]), np.concatenate(point_cols) if point_cols else [])
-    touched = np.zeros(A.shape[0], dtype=bool)
-    reduced, bad = [], []
-    for cols in point_cols:
-        rows = np.flatnonzero(np.any(A[:, cols] != 0, axis=1))
-        touched[rows] = True
-        sub = np.hstack([A[np.ix_(rows, cols)], A[np.ix_(rows, other)]])
-        R = np.linalg.qr(sub, mode="r")
-        d = np.abs(np.diag(R[:3, :3])) if R.shape[0] >= 3 else np.zeros(3)
-        if d.min() <= tol * max(d.max(), 1e-300):
-            bad.append(names[cols[0]].rsplit(".", 1)[0])
-        reduced.append(R[3:, 3:])
-    reduced.append(A[np.ix_(~touched, other)])
-    return np.vstack(reduced), other, bad
+def _column_norms(linear, n):
+    """Column norms of the whitened Jacobian of `linear` (columns in sorted key order),
+    from its sparse form."""
+    _, j, v = linear.sparseJacobian_()
+    j = j.astype(int) - 1
+    keep = j < n                                 # the last column is the right-hand side
+    return np.sqrt(np.bincount(j[keep], weights=v[keep] ** 2, minlength=n))
+
+
+def _undetermined_points(linear, point_keys, dims, names_by_key, tol):
+    """Names of the points whose own rows cannot determine them: the smallest singular
+    value of the column-normalised (rows x 3) block of a point, from the eigenvalues of
+    its 3 x 3 Gram matrix (every row touches at most one point), below tol times the largest."""
+    keys = sorted(linear.keyVector())
+    offsets = dict(zip(keys, np.cumsum([0] + [dims[k] for k in keys])[:-1]))
+    i, j, v = linear.sparseJacobian_()
+    i, j = i.astype(int) - 1, j.astype(int) - 1
+    start = {offsets[k]: n for n, k in enumerate(point_keys)}
+    col_point = np.full(int(j.max()) + 1, -1)
+    for o, n in start.items():
+        col_point[o:o + 3] = n
+    p = col_point[j]
+    sel = p >= 0
+    i, j, v, p = i[sel], j[sel], v[sel], p[sel]
+    c = j - np.array([offsets[point_keys[n]] for n in range(len(point_keys))])[p]
+    G = np.zeros((len(point_keys), 3, 3))
+    # per row: the (up to 3) entries of its point; Gram = sum over rows of a a^T
+    rows = np.zeros((int(i.max()) + 1 if i.size else 0, 3))
+    rows[i, c] = v
+    owner = np.full(rows.shape[0], -1)
+    owner[i] = p
+    have = owner >= 0
+    np.add.at(G, owner[have], rows[have][:, :, None] * rows[have][:, None, :])
+    d = np.sqrt(np.clip(np.einsum("nii->ni", G), 1e-300, None))
+    ev = np.linalg.eigvalsh(G / d[:, :, None] / d[:, None, :])
+    s = np.sqrt(np.clip(ev, 0.0, None))
+    bad = np.flatnonzero(s[:, 0] <= tol * np.maximum(s[:, -1], 1e-300))
+    return [names_by_key[point_keys[n]][0].rsplit(".", 1)[0] for n in bad]
 
 
 def check_rank(linear, names_by_key, dims, tol=TOL, point_keys=()):
     """Raise SingularDesignError naming the undetermined parameters; return the condition
     number of the column-normalised (reduced) Jacobian otherwise.
 
-    With `point_keys`, the ground points are first eliminated (_reduce_points) and the SVD
-    runs on the reduced Jacobian of the other parameters: the same null space, far fewer
-    columns (the calibration run's 240 points: 0.7 s -> a few ms)."""
-    A, _ = linear.jacobian()
+    With `point_keys`, each ground point must be determined by its own rows
+    (_undetermined_points); the points are then eliminated by GTSAM's QR (a partial
+    multifrontal elimination, points first: per point, so it scales to strips) and the
+    SVD runs on the reduced Jacobian of the other parameters, column-normalised: the
+    same null space, far fewer columns. Scaling the non-point columns commutes with
+    eliminating the points, so the reduced Jacobian is normalised after the reduction."""
     keys = sorted(linear.keyVector())
-    names = np.array(column_names(linear, names_by_key, dims))
-    norms = np.linalg.norm(A, axis=0)
-    zero = norms == 0
+    n = sum(dims[k] for k in keys)
+    names = np.array(column_names(keys, names_by_key, dims))
+    zero = _column_norms(linear, n) == 0
     if np.any(zero):
         raise SingularDesignError("no observation constrains: " + ", ".join(names[zero][:12]))
-    A = A / norms
-    offsets = np.cumsum([0] + [dims[k] for k in keys])
-    point_set = set(point_keys)
-    point_cols = [np.arange(offsets[i], offsets[i + 1]) for i, k in enumerate(keys) if k in point_set]
-    cols = np.arange(A.shape[1])
-    if point_cols:
-        A, cols, bad = _reduce_points(A, names, point_cols, tol)
+    point_keys = [k for k in point_keys if k in set(keys)]
+    if point_keys:
+        bad = _undetermined_points(linear, point_keys, dims, names_by_key, tol)
         if bad:
             raise SingularDesignError(f"point(s) {', '.join(bad[:10])} are not determined by their observations")
-    if A.shape[1] > DENSE_LIMIT:
+        ordering = gtsam.Ordering()
+        for k in point_keys:
+            ordering.push_back(k)
+        _, linear = linear.eliminatePartialMultifrontal(ordering, gtsam.EliminateQR)
+        keys = sorted(linear.keyVector())
+    other = [k for k in keys if k not in set(point_keys)]
+    sub_names = np.array(column_names(other, names_by_key, dims))
+    if sum(dims[k] for k in other) > DENSE_LIMIT or not other:
         return float("nan")
-    sub_names = names[cols]
+    A, _ = linear.jacobian()
+    if A.shape[0] > A.shape[1]:
+        A = np.linalg.qr(A, mode="r")
     norms = np.linalg.norm(A, axis=0)
     if np.any(norms == 0):
         raise SingularDesignError("no observation constrains: " + ", ".join(sub_names[norms == 0][:12]))

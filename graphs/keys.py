@@ -1,18 +1,32 @@
-"""Variable keys (gtsam.symbol), one letter per block type.
+"""Parameter identity: one structured id per block, made once by the assembler.
 
-    T(j)  platform trajectory block of image j (Kepler/J2 state or polynomial coefficients)
-    A(j)  attitude block of image j (omega, phi, kappa and its rates)
-    I(c)  interior orientation block of camera c
-    C(i)  per-CCD interior block of CCD i (camera c: index c * 100 + i)
-    M(c)  mounting block (boresight, lever arm) of camera c
-    D(j)  line-time offset of image j (real-geometry adjustment)
-    P(n)  ground point n (Point3, in the object frame of the job)
+A ``BlockId`` names a parameter block by its kind (what it is), its owner (the image,
+camera or orbit arc it belongs to) and, for a per-CCD block, the CCD index. It gives
+
+    key     the GTSAM key (gtsam.symbol, one letter per kind, below)
+    label   the name used in reports, results.json, truth.json and the history:
+            kind[ccd index][ "[" owner "]" ], e.g. "interior", "ccd2", "attitude[pass0]",
+            "ccd1[nadir]", "orbit[pass]"; the owner is shown when the adjustment has more
+            than one owner of that class (images, cameras) and always for orbit arcs
+and a ``ParameterId`` (block, name, unit) gives the parameter label "label.name".
+
+Keys:
+    T(j)            trajectory block of image j;  T(ORBIT_KEY0 + a) epoch state of orbit arc a
+    A(j)            attitude block of image j, or the attitude correction of product image j
+    D(j)            line-time offset of product image j
+    F(j)            focal-plane correction of product image j
+    I(c), C(c*100+i), M(c)   interior, per-CCD and mounting blocks of camera c
+    P(n)            ground point n (Point3, object frame of the adjustment)
 """
+
+from dataclasses import dataclass
 
 import gtsam
 
 TRAJECTORY_KEY, ATTITUDE_KEY, INTERIOR_KEY, CCD_KEY, MOUNTING_KEY, POINT_KEY = "T", "A", "I", "C", "M", "P"
-TIME_OFFSET_KEY = "D"
+TIME_OFFSET_KEY, FOCAL_PLANE_KEY = "D", "F"
+ORBIT_KEY0 = 1000
+CCDS_PER_CAMERA = 100
 
 
 def trajectory_key(j):
@@ -28,7 +42,7 @@ def interior_key(c):
 
 
 def ccd_key(i, camera=0):
-    return gtsam.symbol(CCD_KEY, camera * 100 + i)
+    return gtsam.symbol(CCD_KEY, camera * CCDS_PER_CAMERA + i)
 
 
 def mounting_key(c):
@@ -39,6 +53,14 @@ def time_offset_key(j):
     return gtsam.symbol(TIME_OFFSET_KEY, j)
 
 
+def focal_plane_key(j):
+    return gtsam.symbol(FOCAL_PLANE_KEY, j)
+
+
+def orbit_key(a):
+    return trajectory_key(ORBIT_KEY0 + a)
+
+
 def point_key(n):
     return gtsam.symbol(POINT_KEY, n)
 
@@ -46,3 +68,29 @@ def point_key(n):
 def key_name(key):
     s = gtsam.Symbol(key)
     return f"{chr(s.chr())}{s.index()}"
+
+
+@dataclass(frozen=True)
+class BlockId:
+    kind: str                 # trajectory, attitude, interior, ccd, mounting, orbit, corrections ...
+    owner: str                # image id, camera name or arc name
+    key: int                  # GTSAM key
+    label: str                # report / results.json / history name of the block
+    ccd: int = None           # CCD index of a per-CCD block
+
+
+@dataclass(frozen=True)
+class ParameterId:
+    block: BlockId
+    name: str
+    unit: str
+
+    @property
+    def label(self):
+        return f"{self.block.label}.{self.name}"
+
+
+def block_label(kind, owner, show_owner, ccd=None):
+    """The label rule of the module docstring."""
+    base = f"{kind}{'' if ccd is None else ccd}"
+    return f"{base}[{owner}]" if show_owner else base

@@ -1,5 +1,8 @@
-"""Adjustment of one real image to ground control: the vendor geometry is the reference and
-small corrections to it are estimated (``pbcal.factors.ephemeris.CorrectedPlatform``).
+"""Adjustment of a real vendor product to ground control: the vendor geometry is the reference
+and small corrections to it are estimated (``pbcal.factors.ephemeris.CorrectedPlatform``,
+``pbcal.factors.interior_correction.CorrectedInterior``), as a configuration of the one
+assembler (graphs.adjustment). ``product_image`` turns a product into a camera and an
+image of an Adjustment, so products can be mixed with other images in one job.
 
     R(tau) = R_vendor(tau + dt) Q(bias + rate (tau - tau_ref)),  X_S = X_vendor(tau + dt)
 
@@ -9,8 +12,10 @@ Variables: the attitude-correction block A(0) (roll, pitch, yaw bias [rad] and r
 default weighted 0 +- 1e-4 s: along track, dt and the pitch bias move the image almost
 identically, so one of them needs a prior), and one Point3 per GCP with its survey prior.
 One collinearity factor per GCP observation (ImageObservations) with the product's own
-interior (look angles or focal plane, fixed); the vendor platform and interior carry no
-parameters. Solved with pbcal's LM loop; covariance of the correction blocks from the QR
+interior (look angles or focal plane); optionally a focal-plane correction block F(0)
+(across-track scale and offset of the array, CorrectedInterior), and for a focal-plane
+product (WorldView) its interior and per-CCD blocks as the camera's (fixed by default,
+so they can be calibrated). Solved with pbcal's LM loop; covariance of the correction blocks from the QR
 Bayes tree (joint_covariance); sigma0^2 = v'Pv / r with r = 2 n_obs + prior rows - unknowns,
 the chi-square test; checkpoints (not in the graph) intersected at their own ellipsoidal
 height with the reference geometry (before) and the adjusted one (after), errors E, N, U
@@ -22,27 +27,20 @@ product's); residuals are reported in pixels (focal-plane residual / angular pix
 
 from dataclasses import dataclass, field
 
-import gtsam
 import numpy as np
 
-from pbcal.factors.collinearity_factor import ImageObservations
 from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, ATTITUDE_CORRECTION_NAMES, TIME_OFFSET, CorrectedPlatform
-from pbcal.factors.frames import EcefFrame, TopocentricFrame
-from pbcal.factors.interior import CCD
+from pbcal.factors.interior import CCD, CCD_NAMES, CCD_UNITS, INTERIOR, NAMES as INTERIOR_NAMES, UNITS as INTERIOR_UNITS
+from pbcal.factors.interior_correction import FOCAL_PLANE_CORRECTION, FOCAL_PLANE_CORRECTION_NAMES, CorrectedInterior
 from pbcal.factors.parameters import FIXED, WEIGHTED, ParameterBlock
 from pbcal.factors.sensor_model import ImageModel
 
-from .assembly import Solution, Variables
-from .solve import solve
-from .keys import attitude_key, point_key, time_offset_key
-from .optimizer import key_dimensions
-from .orientation import (check_points, add_gcp_priors, check_gcps_in_scene, evaluate_checkpoints,
-                          validate_measurements)
-from .statistics import AdjustmentSummary, chi_square_test, rmse
+from .adjusted import AdjustmentResult, solve_adjustment
+from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
+from .orientation import check_points
 
 ARCSEC = np.pi / 180.0 / 3600.0
-_DISPLAY = {"rad": (1 / ARCSEC, "arcsec"), "rad/s": (1 / ARCSEC, "arcsec/s"), "s": (1e6, "us")}
-ATTITUDE_CORRECTION_KEY = attitude_key(0)
+_DISPLAY = {"rad": (1 / ARCSEC, "arcsec"), "rad/s": (1 / ARCSEC, "arcsec/s"), "s": (1e6, "us"), "-": (1e6, "ppm")}
 
 
 def correction_blocks(sigma_bias=10 * ARCSEC, sigma_rate=1 * ARCSEC, sigma_dt=1e-4, values=None):
@@ -65,12 +63,21 @@ def correction_blocks(sigma_bias=10 * ARCSEC, sigma_rate=1 * ARCSEC, sigma_dt=1e
     return att, dt
 
 
+def focal_plane_block(modes=FIXED, sigmas=None, values=(0.0, 0.0)):
+    """The focal-plane correction block (across_scale [-], across_offset [rad or m]);
+    `modes`: one mode for both or a pair; `sigmas`: prior sigmas of weighted ones."""
+    modes = (modes, modes) if isinstance(modes, str) else tuple(modes)
+    sig = (np.nan, np.nan) if sigmas is None else sigmas
+    return ParameterBlock(FOCAL_PLANE_CORRECTION_NAMES, values, modes, sig, ("-", "rad"))
+
+
 @dataclass
 class RealImageJob:
-    """image: a MetadataImage (reader output); measurements: orientation.ImageMeasurements
-    (pbcal pixels); ground: orientation.GroundPoints (ECEF, sigmas E, N, U); attitude /
-    time_offset: correction blocks (default ``correction_blocks()``); tau_ref: epoch of the
-    attitude biases [s from the first line] (default: the scene's centre line)."""
+    """image: a MetadataImage (reader output); measurements: ground.ImageMeasurements
+    (pbcal pixels); ground: ground.GroundPoints (ECEF, sigmas E, N, U); attitude /
+    time_offset: correction blocks (default ``correction_blocks()``); focal_plane: the
+    focal-plane correction block (default none); tau_ref: epoch of the attitude biases
+    [s from the first line] (default: the scene's centre line)."""
 
     image: object
     measurements: object
@@ -80,29 +87,28 @@ class RealImageJob:
     attitude: ParameterBlock = None
     time_offset: ParameterBlock = None
     tau_ref: float = None
+    focal_plane: ParameterBlock = None
 
 
 @dataclass
-class RealGeometryResult(AdjustmentSummary):
-    blocks: dict                     # label -> estimated ParameterBlock
-    parameter_names: list            # of the estimated correction parameters
-    covariance: np.ndarray           # unscaled (a-priori sigma0 = 1), same order
-    n_obs: int
-    n_gcp: int
-    redundancy: int
-    chi2: object                     # statistics.ChiSquareTest
-    residuals_px: np.ndarray         # (n_obs, 2) predicted - measured [px]
-    rmse_px: tuple                   # (along x_c, across y_c) [px]
-    condition: float
-    iterations: list
-    checkpoints_before: object = None   # orientation.Checkpoints with the reference geometry
-    checkpoints: object = None          # ... and with the adjusted one
-    solution: object = None
+class RealGeometryResult(AdjustmentResult):
+    """The adjustment result of one product image, with its read-outs."""
 
-    def estimates(self):
-        """{label.name: (value, mode)} of every correction parameter, fixed ones included."""
-        return {f"{label}.{n}": (float(v), m) for label, b in self.blocks.items()
-                for n, v, m in zip(b.names, b.values, b.modes)}
+    image: str = None
+    n_gcp: int = 0
+
+    @property
+    def checkpoints(self):
+        return self.image_checkpoints.get(self.image)
+
+    @property
+    def checkpoints_before(self):
+        return self.image_checkpoints_initial.get(self.image)
+
+    @property
+    def rmse_px(self):
+        r = self.residuals_px[self.image]
+        return float(np.sqrt(np.mean(r[:, 0] ** 2))), float(np.sqrt(np.mean(r[:, 1] ** 2)))
 
     def summary(self):
         """Text report: estimates with unscaled and sigma0-scaled sigmas (arcsec, arcsec/s,
@@ -125,19 +131,6 @@ class RealGeometryResult(AdjustmentSummary):
         return "\n".join(lines)
 
 
-def _fixed_blocks(state):
-    """The product's own (parameter-free) state as fixed blocks for ImageObservations."""
-    out = {}
-    for role, v in state.items():
-        if role == CCD:
-            out[CCD] = [(ParameterBlock([f"{role}{i}.{k}" for k in range(len(r))], r, [FIXED] * len(r)), None)
-                        for i, r in enumerate(np.atleast_2d(v))]
-        else:
-            v = np.asarray(v, dtype=float).reshape(-1)
-            out[role] = (ParameterBlock([f"{role}.{k}" for k in range(v.size)], v, [FIXED] * v.size), None)
-    return out
-
-
 def _check_blocks(att, dt):
     for block, names in ((att, ATTITUDE_CORRECTION_NAMES), (dt, ("dt",))):
         if tuple(block.names) != names:
@@ -154,61 +147,53 @@ def corrected_model(image, tau_ref=None):
     return ImageModel(camera, platform, frame=image.model.frame, interior=image.model.interior)
 
 
+def _camera_of(image, name, focal_plane):
+    """CameraBlocks of a product: its camera, its own interior model (with the focal-plane
+    correction when asked for) and, for a focal-plane interior, its interior and per-CCD
+    state as fixed blocks."""
+    st = image.state
+    interior = ccds = None
+    if INTERIOR in st:
+        interior = ParameterBlock(INTERIOR_NAMES, st[INTERIOR], [FIXED] * len(INTERIOR_NAMES), units=INTERIOR_UNITS)
+    if CCD in st:
+        ccds = [ParameterBlock(CCD_NAMES, r, [FIXED] * len(CCD_NAMES), units=CCD_UNITS) for r in np.atleast_2d(st[CCD])]
+    model = image.model.interior if focal_plane is None else CorrectedInterior(image.model.interior)
+    return CameraBlocks(name, image.model.camera, interior, ccds, interior_model=model)
+
+
+def product_image(name, image, measurements, attitude=None, time_offset=None, focal_plane=None, tau_ref=None):
+    """(CameraBlocks, ImageBlocks) of a vendor product (MetadataImage) with its correction
+    blocks (default ``correction_blocks()``; focal_plane: None for none)."""
+    default_att, default_dt = correction_blocks()
+    att = attitude if attitude is not None else default_att
+    dtb = time_offset if time_offset is not None else default_dt
+    _check_blocks(att, dtb)
+    model = corrected_model(image, tau_ref)
+    blocks = {ATTITUDE_CORRECTION: att, TIME_OFFSET: dtb}
+    if focal_plane is not None:
+        if tuple(focal_plane.names) != FOCAL_PLANE_CORRECTION_NAMES:
+            raise ValueError(f"focal-plane correction block {focal_plane.names} does not match "
+                             f"{FOCAL_PLANE_CORRECTION_NAMES}")
+        blocks[FOCAL_PLANE_CORRECTION] = focal_plane
+    fixed = {r: v for r, v in image.state.items() if r not in (INTERIOR, CCD)}
+    return (_camera_of(image, name, focal_plane),
+            ImageBlocks(name, name, model.platform, blocks, measurements, fixed=fixed))
+
+
 def adjust_real_image(job, lm=None, progress=None):
     """Solve and judge the adjustment of `job` (RealImageJob); see the module docstring."""
-    default_att, default_dt = correction_blocks()
-    att = job.attitude if job.attitude is not None else default_att
-    dtb = job.time_offset if job.time_offset is not None else default_dt
-    _check_blocks(att, dtb)
-    image, m = job.image, job.measurements
-    model = corrected_model(image, job.tau_ref)
-    camera = model.camera
-    validate_measurements(camera, m)
-    gcp_idx, chk_idx, obs_of = check_points(job)
-    fixed = _fixed_blocks(image.state)
-    state0 = {**image.state, ATTITUDE_CORRECTION: att.values, TIME_OFFSET: dtb.values}
-    X_gcp = np.asarray(job.ground.X, dtype=float)[gcp_idx]
-    check_gcps_in_scene(model, state0, X_gcp, job.gcp_ids)
-    local = TopocentricFrame(np.mean(X_gcp, axis=0))
-
-    var = Variables()
-    k_att = var.add("attitude_correction", att, ATTITUDE_CORRECTION_KEY)
-    k_dt = var.add("time_offset", dtb, time_offset_key(0))
-    if not var.keys:
+    gcp_idx, _, obs_of = check_points(job)
+    camera, image = product_image(job.image.path, job.image, job.measurements, job.attitude, job.time_offset,
+                                  job.focal_plane, job.tau_ref)
+    if not any(b.n_variables for b in image.blocks.values()):
         raise ValueError("every correction parameter is fixed: nothing to adjust")
-    rows = np.array([r for p in job.gcp_ids for r in obs_of[p]], dtype=int)
-    gcp_key = {p: point_key(i) for i, p in enumerate(job.gcp_ids)}
-    batch = ImageObservations(
-        model, {**fixed, ATTITUDE_CORRECTION: (att, k_att), TIME_OFFSET: (dtb, k_dt)},
-        np.asarray(m.ccd)[rows], np.asarray(m.C)[rows], np.asarray(m.L)[rows],
-        [gcp_key[m.point_ids[r]] for r in rows], np.asarray(m.sigma_px, dtype=float)[rows] * camera.pixel_size)
-    graph = gtsam.NonlinearFactorGraph()
-    for f in batch.factors():
-        graph.add(f)
-    values = gtsam.Values()
-    n_prior = add_gcp_priors(graph, values, job.ground, job.gcp_ids, gcp_idx, gcp_key, EcefFrame(), local)
-    n_prior += var.insert(graph, values)
-    redundancy = 2 * rows.size + n_prior - sum(key_dimensions(values).values())
-    if redundancy <= 0:
-        raise ValueError(f"redundancy {redundancy}: {rows.size} GCP observations cannot determine "
-                         f"{sum(b.n_variables for b in var.blocks.values())} corrections; add GCPs or priors")
-    sv = solve(graph, values, var, list(gcp_key.values()), f"real-geometry adjustment of {image.path}",
-               lm=lm, progress=progress)
-    res, cov = sv.result, sv.covariance
-
-    solved = var.estimated(res.values)
-    att_s, dt_s = solved.get(k_att, att), solved.get(k_dt, dtb)
-    r_px = batch.evaluate(res.values)[0] / camera.pixel_size
-    result = RealGeometryResult(
-        {"attitude_correction": att_s, "time_offset": dt_s}, sv.parameter_names, cov,
-        int(rows.size), len(job.gcp_ids), redundancy, chi_square_test(2.0 * res.error, redundancy), r_px,
-        (float(rmse(r_px[:, 0])), float(rmse(r_px[:, 1]))), sv.condition, res.iterations,
-        solution=Solution(graph, res.values, res.linear, sv.ordering, var, gcp_key, [(image.path, batch, rows)]))
-    if job.check_ids:
-        state1 = {**image.state, ATTITUDE_CORRECTION: att_s.values, TIME_OFFSET: dt_s.values}
-        zero = {**image.state, ATTITUDE_CORRECTION: np.zeros(6), TIME_OFFSET: np.zeros(1)}
-        result.checkpoints_before = evaluate_checkpoints(model, zero, m, job.ground, job.check_ids, chk_idx,
-                                                         obs_of, local)
-        result.checkpoints = evaluate_checkpoints(model, state1, m, job.ground, job.check_ids, chk_idx, obs_of,
-                                                  local)
-    return result
+    n_rows = 2 * sum(len(obs_of[p]) for p in job.gcp_ids)
+    n_var = sum(b.n_variables for b in image.blocks.values())
+    n_weighted = sum(b.weighted_index.size for b in image.blocks.values())
+    if n_rows + n_weighted <= n_var:
+        raise ValueError(f"redundancy {n_rows + n_weighted - n_var}: {n_rows // 2} GCP observations cannot determine "
+                         f"{n_var} corrections; add GCPs or priors")
+    adj = Adjustment([camera], [image], job.ground, job.gcp_ids, job.check_ids,
+                     what=f"real-geometry adjustment of {job.image.path}")
+    res = solve_adjustment(assemble(adj), lm, progress)
+    return RealGeometryResult(**vars(res), image=image.name, n_gcp=len(job.gcp_ids))

@@ -378,19 +378,14 @@ def robust_resolve(solution, name="huber", c=None, lm=None, start=None):
     (default: the least-squares solution, the usual start of iteratively reweighted least
     squares). This works on the graph of a finished solve because orient_image / calibrate
     take no `robust` argument yet (see the report for the change)."""
+    from .adjustment import robust_graph
     from .assembly import Solution
     from .optimizer import LMParams, OptimizationError, levenberg_marquardt
 
     k = kernel(name, c)
     obs = observation_factors(solution)
     n_obs = len(obs)
-    graph = gtsam.NonlinearFactorGraph()
-    for _, batch, _ in solution.batches:
-        for f in batch.factors(robust=k):
-            graph.add(f)
-    for i in range(n_obs, solution.graph.size()):
-        if solution.graph.at(i) is not None:
-            graph.add(solution.graph.at(i))
+    graph = robust_graph(solution, k, n_obs)
     res = levenberg_marquardt(graph, start or solution.values, solution.ordering, lm or LMParams())
     if not res.converged:
         raise OptimizationError(f"robust ({name}) solve did not converge: {res.reason}")
@@ -418,7 +413,8 @@ def checkpoints_at(job, solution, values):
     the local geodetic frame at the GCP centroid, or the job's local_origin)."""
     from pbcal.factors.frames import TopocentricFrame
 
-    from .orientation import check_ground, evaluate_checkpoints, rows_by_point
+    from .checkpoints import evaluate_checkpoints
+    from .ground import check_ground, rows_by_point
 
     gcp_idx, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
     origin = getattr(job, "local_origin", None)

@@ -149,7 +149,7 @@ def calibration_dict(result, truth=None):
         "covariance_unscaled": result.covariance.tolist(),
         "covariance_scaled_by_sigma0_sq": result.covariance_scaled.tolist(),
         "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
-        "condition_number_correlation_matrix": result.condition,
+        "condition_number_correlation_matrix": result.correlation_condition,
         "flags": result.flags,
         "n_obs": result.n_obs, "redundancy": result.redundancy, "vtpv": result.chi2.vtpv,
         "sigma0_sq": result.sigma0_sq, "chi2_band_95": [result.chi2.lower, result.chi2.upper],

@@ -37,10 +37,11 @@ class Solved:
         return sum(self.dims.values())
 
 
-def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None):
+def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None, error=None):
     """Solve `graph` from `values` (see module docstring). `var`: assembly.Variables;
     `point_keys`: the ground-point keys; `what`: the job named in error messages;
-    `block_order`: the non-point keys in elimination order (default: var.keys)."""
+    `block_order`: the non-point keys in elimination order (default: var.keys); `error`: an
+    optional vectorised graph.error (optimizer.levenberg_marquardt)."""
     keys = list(block_order) if block_order is not None else var.keys
     point_keys = list(point_keys)
     ordering = gtsam.Ordering()
@@ -51,7 +52,7 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in point_keys})
     condition = check_rank(graph.linearize(values), names_by_key, dims, point_keys=point_keys)
     try:
-        res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress)
+        res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress, error=error)
         cov = joint_covariance(res.linear, ordering, keys)
     except (RuntimeError, OptimizationError) as exc:
         raise OptimizationError(f"{what} failed: {exc}") from None

@@ -1,0 +1,399 @@
+"""The one assembler: every job (single-image orientation, calibration run, strip, vendor
+product adjustment) is an ``Adjustment`` made of cameras, images, orbit arcs, ground
+points and observations, and ``assemble`` is the only place that builds its factor graph.
+
+Parts:
+- ``CameraBlocks``: a camera (focal plane, line period) with its interior, per-CCD and
+  mounting blocks, shared by every image of that camera; optionally its own interior model
+  (a vendor product's look angles, possibly with a focal-plane correction).
+- ``ImageBlocks``: an image with its platform (any model following factors.platforms'
+  protocol: the position-rotation and orbit-attitude models, a view of a shared orbit arc,
+  a vendor ephemeris/attitude with correction blocks), its own blocks by role, the
+  parameter-free part of its state (`fixed`: e.g. a product's own interior state) and its
+  measurements (orientation.ImageMeasurements, pbcal pixel convention).
+- ``OrbitArc``: the epoch-state block of a propagated orbit shared by the images on it.
+- Ground points (orientation.GroundPoints, ECEF with E, N, U sigmas): GCPs enter as Point3
+  variables with their survey prior (covariance rotated from the local E, N, U frame to the
+  object frame), measured points without coordinates as tie points initialised by the
+  least-squares multi-ray intersection of their metadata rays, argmin_X sum_k
+  |(I - d_k d_k^T)(X - o_k)|^2; checkpoints stay out of the graph.
+
+Factors: one collinearity factor per observation of a GCP or tie point (ImageObservations,
+one vectorised evaluation per image and Values), the GCP priors, the priors of weighted
+parameters (assembly.Variables) and optional joint Gaussian priors over several parameters
+(`joint_priors`: labels, mean, covariance; e.g. a previous calibration run's estimates with
+their full covariance). Keys and labels come from keys.BlockId (made here, once).
+Ordering: ground points first, then the image blocks, the orbit arcs and the camera blocks
+(mounting, interior, CCDs), so that the non-point blocks sit in the root of the Bayes tree.
+``Assembled.error`` is graph.error evaluated from the batches' vectorised residuals.
+"""
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
+from pbcal.factors.collinearity_factor import ImageObservations
+from pbcal.factors.frames import EcefFrame, TopocentricFrame
+from pbcal.factors.interior import CCD, INTERIOR, InteriorModel
+from pbcal.factors.mounting import MOUNTING
+from pbcal.factors.parameters import FIXED, ParameterBlock
+from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
+
+from .assembly import Variables
+from .ground import add_gcp_priors, check_ground, check_in_scene, ids_text, rows_by_point, validate_measurements
+from .joint_prior import joint_prior_factor
+from .keys import (BlockId, attitude_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
+                   orbit_key, point_key, time_offset_key, trajectory_key)
+
+# image-level role -> (key function of the image index, label kind)
+IMAGE_KEYS = {TRAJECTORY: trajectory_key, "attitude": attitude_key, "attitude_correction": attitude_key,
+              "time_offset": time_offset_key, "focal_plane_correction": focal_plane_key}
+
+
+@dataclass
+class CameraBlocks:
+    name: str
+    camera: object                       # factors.focal_plane.Camera
+    interior: ParameterBlock = None      # global interior block (None: the model has none)
+    ccds: list = None                    # per-CCD blocks
+    mounting: ParameterBlock = None      # boresight and lever arm (OA platforms)
+    interior_model: object = None        # default InteriorModel(camera)
+
+
+@dataclass
+class ImageBlocks:
+    name: str
+    camera: str
+    platform: object
+    blocks: dict                         # role -> ParameterBlock (own blocks of the image)
+    measurements: object                 # orientation.ImageMeasurements
+    arc: str = None                      # orbit arc whose epoch state is this image's trajectory
+    fixed: dict = field(default_factory=dict)   # role -> vector: parameter-free state (a product's own)
+
+
+@dataclass
+class OrbitArc:
+    name: str
+    state: ParameterBlock
+
+
+@dataclass
+class Adjustment:
+    cameras: list
+    images: list
+    ground: object                       # orientation.GroundPoints (ECEF)
+    gcp_ids: list
+    check_ids: list
+    arcs: list = field(default_factory=list)
+    frame: object = None                 # object frame of the points (default ECEF)
+    local_origin: np.ndarray = None      # ECEF origin of the local geodetic frame (default: GCP centroid)
+    joint_priors: list = field(default_factory=list)   # (labels, mean (n,), covariance (n, n))
+    robust: object = None                # gtsam.noiseModel.mEstimator on every observation
+    scene_margin_px: float = 500.0       # how far outside an image its metadata may put a surveyed point
+    what: str = "adjustment"             # named in error messages
+    flags: list = field(default_factory=list)          # design remarks made by the configuration
+    correlation_threshold: float = 0.9
+
+
+@dataclass
+class Assembled:
+    adjustment: Adjustment
+    graph: object
+    values: object
+    priors: object                       # the prior factors alone (GCPs, parameters, joint priors)
+    variables: Variables
+    block_ids: list                      # (keys.BlockId, ParameterBlock) of every block, variable or not
+    point_keys: dict                     # point id -> key (GCPs seen, tie points)
+    tie_ids: list
+    batches: list                        # (image name, ImageObservations, measurement rows)
+    models: dict                         # image name -> ImageModel
+    image_keys: dict                     # image name -> {role: key or None}
+    camera_keys: dict                    # camera name -> {INTERIOR: key, CCD: [keys], MOUNTING: key}
+    nonpoint_keys: list                  # elimination (and covariance) order of the non-point blocks
+    n_rows: int                          # observation rows
+    n_prior: int                         # prior rows
+    local: object                        # TopocentricFrame (E, N, U) of sigmas and checkpoint errors
+    frame: object
+
+    def error(self, values):
+        """graph.error(values) without a callback per observation: 0.5 sum |r / sigma|^2 from
+        the batches' vectorised evaluation (cached per Values, so the linearization at an
+        accepted step reuses it) plus the prior factors' error. A robust kernel needs the
+        graph's own error (its loss is not the squared whitened residual)."""
+        if self.adjustment.robust is not None:
+            return self.graph.error(values)
+        e = self.priors.error(values)
+        for _, batch, _ in self.batches:
+            r = batch.evaluate(values)[0] / batch.sigma[:, None]
+            e += 0.5 * float(np.sum(r * r))
+        return e
+
+    @property
+    def ordering(self):
+        """Elimination ordering: the ground points, then nonpoint_keys."""
+        o = gtsam.Ordering()
+        for k in list(self.point_keys.values()) + self.nonpoint_keys:
+            o.push_back(k)
+        return o
+
+    def state(self, image, solved=None):
+        """Full model state of `image` (name) at the initial values, or at `solved`
+        ({key: block}, Variables.estimated)."""
+        img = next(i for i in self.adjustment.images if i.name == image)
+        return image_state(self.adjustment, img, solved or {}, self.image_keys[image],
+                           self.camera_keys[img.camera])
+
+
+def image_state(adj, img, solved, image_keys, camera_keys):
+    cam = next(c for c in adj.cameras if c.name == img.camera)
+    arcs = {a.name: a for a in adj.arcs}
+
+    def pick(key, block):
+        return (solved[key] if key in solved else block).values
+
+    s = {role: np.asarray(v, dtype=float) for role, v in img.fixed.items()}
+    for role, block in img.blocks.items():
+        s[role] = pick(image_keys.get(role), block)
+    if img.arc is not None:
+        s[TRAJECTORY] = pick(image_keys.get(TRAJECTORY), arcs[img.arc].state)
+    if cam.interior is not None:
+        s[INTERIOR] = pick(camera_keys[INTERIOR], cam.interior)
+    if cam.ccds is not None:
+        s[CCD] = np.stack([pick(k, b) for k, b in zip(camera_keys[CCD], cam.ccds)])
+    if cam.mounting is not None:
+        s[MOUNTING] = pick(camera_keys[MOUNTING], cam.mounting)
+    return s
+
+
+def _unique(what, names):
+    seen, dup = set(), set()
+    for n in names:
+        (dup if n in seen else seen).add(n)
+    if dup:
+        raise ValueError(f"repeated {what} name(s) {', '.join(sorted(map(str, dup)))}")
+
+
+def _models(adj, frame):
+    cams = {c.name: c for c in adj.cameras}
+    arcs = {a.name for a in adj.arcs}
+    models = {}
+    for img in adj.images:
+        if img.camera not in cams:
+            raise ValueError(f"image {img.name}: unknown camera {img.camera!r}; cameras: {', '.join(cams)}")
+        if img.arc is not None and img.arc not in arcs:
+            raise ValueError(f"image {img.name}: unknown arc {img.arc!r}; arcs: {', '.join(arcs) or 'none'}")
+        cam = cams[img.camera]
+        validate_measurements(cam.camera, img.measurements)
+        own = dict(img.blocks)
+        if img.arc is not None:
+            own[TRAJECTORY] = next(a.state for a in adj.arcs if a.name == img.arc)
+        for role, names in img.platform.blocks.items():
+            if role == MOUNTING:
+                if cam.mounting is None:
+                    raise ValueError(f"image {img.name}: model {img.platform.name} needs the camera's mounting block")
+                continue
+            block = own.get(role)
+            if block is None:
+                raise ValueError(f"image {img.name}: model {img.platform.name} needs a {role} block "
+                                 f"({', '.join(names)})")
+            if tuple(block.names) != tuple(names):
+                raise ValueError(f"image {img.name}: {role} block {block.names} does not match model "
+                                 f"{img.platform.name} {tuple(names)}")
+        models[img.name] = ImageModel(cam.camera, img.platform, frame, cam.interior_model or InteriorModel(cam.camera))
+    used = {img.arc for img in adj.images if img.arc is not None}
+    unused = [a for a in arcs if a not in used]
+    if unused:
+        raise ValueError(f"arc(s) {', '.join(sorted(unused))} have no image")
+    return models
+
+
+def _variables(adj, models):
+    """Register every block under its BlockId (keys module docstring)."""
+    var, block_ids = Variables(), []
+
+    def add(bid, block):
+        block_ids.append((bid, block))
+        return var.add(bid, block)
+
+    many_images, many_cameras = len(adj.images) > 1, len(adj.cameras) > 1
+    reads_mounting = {img.camera for img in adj.images if MOUNTING in models[img.name].platform.blocks}
+    camera_keys = {}
+    for c, cam in enumerate(adj.cameras):
+        def bid(kind, key, ccd=None):
+            return BlockId(kind, cam.name, key, block_label(kind, cam.name, many_cameras, ccd), ccd)
+        camera_keys[cam.name] = {
+            INTERIOR: None if cam.interior is None else add(bid("interior", interior_key(c)), cam.interior),
+            CCD: [add(bid("ccd", ccd_key(i, c), i), b) for i, b in enumerate(cam.ccds or [])],
+            MOUNTING: (add(bid("mounting", mounting_key(c)), cam.mounting)
+                       if cam.mounting is not None and cam.name in reads_mounting else None)}
+    arc_keys = {a.name: add(BlockId("orbit", a.name, orbit_key(n), block_label("orbit", a.name, True)), a.state)
+                for n, a in enumerate(adj.arcs)}
+    image_keys = {}
+    for j, img in enumerate(adj.images):
+        keys = {}
+        for role, block in img.blocks.items():
+            if role not in IMAGE_KEYS:
+                raise ValueError(f"image {img.name}: unknown block role {role!r}")
+            keys[role] = add(BlockId(role, img.name, IMAGE_KEYS[role](j), block_label(role, img.name, many_images)),
+                             block)
+        if img.arc is not None:
+            keys[TRAJECTORY] = arc_keys[img.arc]
+        image_keys[img.name] = keys
+    return var, block_ids, image_keys, camera_keys, arc_keys
+
+
+def _tie_points(adj, assembled_state, models, obs, known):
+    """{id: initial object-frame point} of measured points without coordinates."""
+    ids, index, group, org, dirs = [], {}, [], [], []
+    for img in adj.images:
+        m = img.measurements
+        rows = np.array([r for p, rr in obs[img.name].items() if p not in known for r in rr], dtype=int)
+        if rows.size == 0:
+            continue
+        o, d = models[img.name].rays(assembled_state(img), np.asarray(m.ccd)[rows], np.asarray(m.C)[rows],
+                                     np.asarray(m.L)[rows])
+        for r in rows:
+            p = m.point_ids[r]
+            if p not in index:
+                index[p] = len(ids)
+                ids.append(p)
+            group.append(index[p])
+        org.append(o)
+        dirs.append(d)
+    if not ids:
+        return {}
+    X, cond = intersect_ray_groups(np.array(group), np.concatenate(org), np.concatenate(dirs), len(ids))
+    single = [p for p, c in zip(ids, cond) if not np.isfinite(c)]
+    if single:
+        hint = (" (surveyed points: list them as GCPs or checkpoints)"
+                if any(p in set(adj.ground.ids) for p in single) else "")
+        raise ValueError(f"point(s) {ids_text(single)} have no coordinates and are measured in only one image; "
+                         f"a tie point needs two or more{hint}")
+    flat = [p for p, c in zip(ids, cond) if c >= RAY_CONDITION_LIMIT]
+    if flat:
+        raise ValueError(f"tie point(s) {ids_text(flat)}: rays are (nearly) parallel, cannot intersect")
+    return dict(zip(ids, X))
+
+
+def assemble(adj):
+    """Validate `adj` and build its factor graph (module docstring) -> Assembled."""
+    if not adj.images:
+        raise ValueError(f"{adj.what}: needs at least one image")
+    for what, names in (("camera", [c.name for c in adj.cameras]), ("arc", [a.name for a in adj.arcs]),
+                        ("image", [i.name for i in adj.images])):
+        _unique(what, names)
+    frame = adj.frame or EcefFrame()
+    gcp_idx, chk_idx = check_ground(adj.ground, adj.gcp_ids, adj.check_ids)
+    models = _models(adj, frame)
+    var, block_ids, image_keys, camera_keys, arc_keys = _variables(adj, models)
+
+    def state0(img):
+        return image_state(adj, img, {}, image_keys[img.name], camera_keys[img.camera])
+
+    obs = {img.name: rows_by_point(img.measurements) for img in adj.images}
+    known = set(adj.gcp_ids) | set(adj.check_ids)
+    if adj.gcp_ids and not any(p in o for o in obs.values() for p in adj.gcp_ids):
+        raise ValueError("no GCP is measured in any image")
+    gpos = {p: i for i, p in enumerate(adj.ground.ids)}
+    for img in adj.images:
+        for what, ids in (("GCP", adj.gcp_ids), ("checkpoint", adj.check_ids)):
+            seen = [p for p in ids if p in obs[img.name]]
+            if seen:
+                X = frame.from_ecef(adj.ground.X[[gpos[p] for p in seen]])
+                check_in_scene(models[img.name], state0(img), X, seen, what, adj.scene_margin_px)
+    ties = _tie_points(adj, state0, models, obs, known)
+    gcp_seen = [p for p in adj.gcp_ids if any(p in o for o in obs.values())]
+    tie_ids = sorted(ties, key=str)
+    pkey = {p: point_key(n) for n, p in enumerate(gcp_seen + tie_ids)}
+    if not gcp_seen and not any(b.weighted_index.size for b in var.blocks.values()) and not adj.joint_priors:
+        raise ValueError(f"{adj.what}: no GCP and no weighted parameter: the adjustment has no datum")
+
+    if adj.local_origin is not None:
+        origin = np.asarray(adj.local_origin, dtype=float)
+    elif len(gcp_idx):
+        origin = np.mean(adj.ground.X[gcp_idx], axis=0)
+    elif len(chk_idx):
+        origin = np.mean(adj.ground.X[chk_idx], axis=0)
+    else:
+        origin = np.mean(frame.to_ecef(np.array(list(ties.values()))), axis=0)
+    local = TopocentricFrame(origin)
+
+    graph, priors, values = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph(), gtsam.Values()
+    batches, n_rows = [], 0
+    cams = {c.name: c for c in adj.cameras}
+    for img in adj.images:
+        m, cam, keys, ck = img.measurements, cams[img.camera], image_keys[img.name], camera_keys[img.camera]
+        sel = np.array([r for p, rr in obs[img.name].items() if p in pkey for r in rr], dtype=int)
+        if sel.size == 0:
+            continue
+        blocks = {role: ([(b, None) for b in _fixed(role, v)] if role == CCD else (_fixed(role, v), None))
+                  for role, v in img.fixed.items()}
+        blocks.update({role: (b, keys.get(role)) for role, b in img.blocks.items()})
+        if img.arc is not None:
+            blocks[TRAJECTORY] = (next(a.state for a in adj.arcs if a.name == img.arc), keys[TRAJECTORY])
+        if cam.interior is not None:
+            blocks[INTERIOR] = (cam.interior, ck[INTERIOR])
+        if cam.ccds is not None:
+            blocks[CCD] = list(zip(cam.ccds, ck[CCD]))
+        if MOUNTING in img.platform.blocks:
+            blocks[MOUNTING] = (cam.mounting, ck[MOUNTING])
+        batch = ImageObservations(models[img.name], blocks, np.asarray(m.ccd)[sel], np.asarray(m.C)[sel],
+                                  np.asarray(m.L)[sel], [pkey[m.point_ids[r]] for r in sel],
+                                  np.asarray(m.sigma_px, dtype=float)[sel] * cam.camera.pixel_size)
+        for f in batch.factors(robust=adj.robust):
+            graph.add(f)
+        batches.append((img.name, batch, sel))
+        n_rows += 2 * sel.size
+    seen_idx = [gpos[p] for p in gcp_seen]
+    n_prior = add_gcp_priors(priors, values, adj.ground, gcp_seen, seen_idx, pkey, frame, local)
+    for p in tie_ids:
+        values.insert(pkey[p], ties[p])
+    n_prior += var.insert(priors, values)
+    n_prior += _joint_priors(adj, var, priors)
+    for i in range(priors.size()):
+        graph.add(priors.at(i))
+
+    nonpoint = [k for img in adj.images for role, k in image_keys[img.name].items()
+                if k is not None and not (role == TRAJECTORY and img.arc is not None)]
+    nonpoint += [k for k in arc_keys.values() if k is not None]
+    nonpoint += [k for c in adj.cameras for k in [camera_keys[c.name][MOUNTING], camera_keys[c.name][INTERIOR]]
+                 + camera_keys[c.name][CCD] if k is not None]
+    return Assembled(adj, graph, values, priors, var, block_ids, pkey, tie_ids, batches, models, image_keys, camera_keys,
+                     nonpoint, n_rows, n_prior, local, frame)
+
+
+def _fixed(role, v):
+    """A parameter-free state entry as a fixed block (one row per CCD for the CCD role)."""
+    if role == CCD:
+        return [ParameterBlock([f"{role}{i}.{k}" for k in range(len(r))], r, [FIXED] * len(r))
+                for i, r in enumerate(np.atleast_2d(v))]
+    v = np.asarray(v, dtype=float).reshape(-1)
+    return ParameterBlock([f"{role}.{k}" for k in range(v.size)], v, [FIXED] * v.size)
+
+
+def _joint_priors(adj, var, graph):
+    """Joint Gaussian priors over named parameters; returns their rows."""
+    where = {n: (k, i) for k in var.keys for i, n in enumerate(var.names(k))}
+    rows = 0
+    for labels, mean, cov in adj.joint_priors:
+        missing = [n for n in labels if n not in where]
+        if missing:
+            raise ValueError(f"joint prior: parameter(s) {', '.join(missing)} are not estimated in this job")
+        graph.add(joint_prior_factor([where[n] for n in labels], mean, cov))
+        rows += len(labels)
+    return rows
+
+
+def robust_graph(solution, kernel, n_obs):
+    """The graph of a solved job (assembly.Solution) with its `n_obs` observation factors
+    (the first ones) replaced by robust ones (batch.factors(robust=kernel)) and its priors kept."""
+    graph = gtsam.NonlinearFactorGraph()
+    for _, batch, _ in solution.batches:
+        for f in batch.factors(robust=kernel):
+            graph.add(f)
+    for i in range(n_obs, solution.graph.size()):
+        if solution.graph.at(i) is not None:
+            graph.add(solution.graph.at(i))
+    return graph

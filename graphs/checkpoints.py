@@ -1,0 +1,82 @@
+"""Checkpoint errors: surveyed points held out of the adjustment, intersected with the
+solved (or initial) orientation and compared with their surveyed coordinates in the local
+geodetic frame (E, N, U).
+
+- Single image (``evaluate_checkpoints``): each measurement intersected at the point's own
+  height (ECEF models: its ellipsoidal height; local-frame models: its local Z); RMSE E, N
+  and the Student t test of the mean error (Rodrigues, Mitishita & Ferreira, "Orientação
+  de imagens PRISM-ALOS utilizando diferentes modelos de plataforma", Eq. 24).
+- Several images (``multi_image_checkpoints``): the least-squares intersection of all rays
+  of a point, argmin_X sum_k |(I - d_k d_k^T)(X - o_k)|^2; 3D errors E, N, U.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
+from pbcal.factors.frames import ecef_to_geodetic
+from pbcal.factors.platform_models import ECEF
+
+from .statistics import bias_t_test, rmse
+
+
+@dataclass
+class Checkpoints:
+    ids: list
+    error_enu: np.ndarray            # (n, 3) estimated - surveyed [m], local geodetic frame
+    rmse_e: float
+    rmse_n: float
+    t_e: float
+    t_n: float
+    t_critical: float
+
+
+@dataclass
+class MultiImageCheckpoints:
+    ids: list                        # checkpoints intersected from two or more rays
+    n_rays: np.ndarray
+    error_enu: np.ndarray            # (n, 3) multi-image intersection - surveyed [m], local frame
+    rmse_enu: np.ndarray             # (3,)
+    rmse_3d: float                   # sqrt(mean |error|^2)
+    per_image: dict                  # image name -> Checkpoints (single-image, own height)
+
+
+def evaluate_checkpoints(model, state, m, g, check_ids, chk_idx, obs_of, local):
+    """Intersect every checkpoint measurement (m: ImageMeasurements) at the point's own
+    height; errors against the surveyed coordinates (g: GroundPoints) in `local` (E, N, U)."""
+    pairs = [(p, i, r) for i, p in zip(chk_idx, check_ids) for r in obs_of.get(p, [])]
+    if not pairs:
+        raise ValueError("no checkpoint has an image measurement")
+    ids = [p for p, _, _ in pairs]
+    ref = g.X[[i for _, i, _ in pairs]]
+    rows = [r for _, _, r in pairs]
+    ccd, C, L = (np.asarray(v)[rows] for v in (m.ccd, m.C, m.L))
+    if model.platform.frame == ECEF:
+        est = model.image_to_ground(state, ccd, C, L, height=ecef_to_geodetic(ref)[2])
+    else:
+        local_z = model.frame.from_ecef(ref)[:, 2]
+        est = model.frame.to_ecef(model.image_to_ground(state, ccd, C, L, plane_z=local_z))
+    err = local.from_ecef(est) - local.from_ecef(ref)
+    t_e, tc = bias_t_test(err[:, 0])
+    t_n, _ = bias_t_test(err[:, 1])
+    return Checkpoints(ids, err, float(rmse(err[:, 0])), float(rmse(err[:, 1])), t_e, t_n, tc)
+
+
+def multi_image_checkpoints(rays, ground, check_ids, local, per_image):
+    """`rays`: [(checkpoint index per ray (n,), origins (n, 3), directions (n, 3))] in ECEF;
+    None when no checkpoint is seen by two well separated rays."""
+    if not rays:
+        return None
+    g = np.concatenate([r[0] for r in rays])
+    X, cond = intersect_ray_groups(g, np.concatenate([r[1] for r in rays]), np.concatenate([r[2] for r in rays]),
+                                   len(check_ids))
+    ok = np.isfinite(cond) & (cond < RAY_CONDITION_LIMIT)
+    if not np.any(ok):
+        return None
+    gidx = {p: i for i, p in enumerate(ground.ids)}
+    chk_idx = np.array([gidx[p] for p in check_ids], dtype=int)
+    ids = [p for p, k in zip(check_ids, ok) if k]
+    err = local.from_ecef(X[ok]) - local.from_ecef(ground.X[chk_idx[ok]])
+    return MultiImageCheckpoints(ids, np.bincount(g, minlength=len(check_ids))[ok], err, rmse(err),
+                                 float(np.sqrt(np.mean(np.sum(err**2, axis=1)))), per_image)

@@ -1,0 +1,171 @@
+"""Ground points and image measurements of a job: their checks and the GCP priors.
+
+- ``validate_measurements``: shapes, finite values, pixels inside the image, CCD indices
+  consistent with the columns, positive sigmas.
+- ``check_ground``: the ground points indexed by role (GCP / checkpoint): no repeated or
+  unknown ids, no point in both roles, finite coordinates, positive GCP sigmas.
+- ``check_in_scene``: surveyed points projected with the metadata geometry fall in (or near)
+  the image.
+- ``add_gcp_priors``: one Point3 variable and one survey prior per GCP; the sigmas are E, N,
+  U in the local geodetic frame, the prior's covariance is R diag(sigma^2) R^T with R the
+  rotation from E, N, U to the object frame.
+"""
+
+from collections import Counter
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
+
+
+@dataclass
+class GroundPoints:
+    """Surveyed ground points: ids, ECEF coordinates (N, 3), sigmas (N, 3) as E, N, U [m]."""
+
+    ids: list
+    X: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass
+class ImageMeasurements:
+    """Image observations: point id, CCD, column, line (pbcal pixel convention), sigma [px]."""
+
+    point_ids: list
+    ccd: np.ndarray
+    C: np.ndarray
+    L: np.ndarray
+    sigma_px: np.ndarray
+
+
+def _index(ids, wanted, what):
+    pos = {p: i for i, p in enumerate(ids)}
+    missing = [w for w in wanted if w not in pos]
+    if missing:
+        raise ValueError(f"{what}: unknown point id(s) {ids_text(missing)} (not among the ground points)")
+    return np.array([pos[w] for w in wanted], dtype=int)
+
+
+
+def ids_text(ids):
+    """At most ten ids, comma-separated, with the count of the rest."""
+    ids = list(ids)
+    return ", ".join(map(str, ids[:10])) + (f" (and {len(ids) - 10} more)" if len(ids) > 10 else "")
+
+
+
+def _first_bad(m, bad, what):
+    rows = np.flatnonzero(bad)
+    r = rows[0]
+    return (f"measurements: {len(rows)} row(s) {what}, first row {r} (point {m.point_ids[r]}: "
+            f"CCD {m.ccd[r]}, column {m.C[r]:.2f}, line {m.L[r]:.2f}, sigma {m.sigma_px[r]})")
+
+
+
+def validate_measurements(camera, m):
+    n = len(m.point_ids)
+    for name in ("ccd", "C", "L", "sigma_px"):
+        a = np.asarray(getattr(m, name))
+        if a.shape != (n,):
+            raise ValueError(f"measurements: {name} has shape {a.shape}, expected ({n},) like point_ids")
+        bad = ~np.isfinite(a.astype(float))
+        if np.any(bad):
+            raise ValueError(_first_bad(m, bad, f"with {name} NaN or infinite"))
+    ncol, nlin = camera.layout.n_image_columns, camera.n_lines
+    C, L, ccd = np.asarray(m.C, dtype=float), np.asarray(m.L, dtype=float), np.asarray(m.ccd, dtype=float)
+    out = (C < -0.5) | (C > ncol - 0.5) | (L < -0.5) | (L > nlin - 0.5)
+    if np.any(out):
+        raise ValueError(_first_bad(m, out, f"outside the image ({ncol} columns x {nlin} lines)"))
+    n_ccd = camera.layout.n_ccd
+    unknown = (ccd < 0) | (ccd >= n_ccd) | (ccd != np.round(ccd))
+    if np.any(unknown):
+        raise ValueError(_first_bad(m, unknown, f"with an unknown CCD index (the camera has CCDs 0..{n_ccd - 1})"))
+    expected = camera.layout.ccd_of_column(C)
+    wrong = expected != ccd
+    if np.any(wrong):
+        r = np.flatnonzero(wrong)[0]
+        raise ValueError(f"measurements: row {r} (point {m.point_ids[r]}) gives CCD {m.ccd[r]} "
+                         f"but column {C[r]:.2f} lies on CCD {expected[r]}")
+    not_positive = np.asarray(m.sigma_px, dtype=float) <= 0
+    if np.any(not_positive):
+        raise ValueError(_first_bad(m, not_positive, "with a sigma that is not positive"))
+
+
+
+def check_in_scene(model, state, X, ids, what="GCP", margin=OUTSIDE_MARGIN_PX):
+    """Points projected with the metadata geometry must fall in (or near) the image; a point
+    that cannot be projected at all (behind the camera, no convergence) is outside too."""
+    camera = model.camera
+    try:
+        _, C, L = model.ground_to_image(state, X)
+    except (ValueError, RuntimeError):
+        C, L = np.full(len(X), np.nan), np.full(len(X), np.nan)
+        for i in range(len(X)):
+            try:
+                _, C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
+            except (ValueError, RuntimeError):
+                pass
+    m = margin
+    inside = (C >= -m) & (C <= camera.layout.n_image_columns + m) & (L >= -m) & (L <= camera.n_lines + m)
+    if not np.all(inside):
+        bad = [ids[i] for i in np.flatnonzero(~inside)]
+        raise ValueError(f"{what}(s) {ids_text(bad)} lie outside the scene (projected with the metadata "
+                         f"geometry, margin {m:g} px); check their coordinates")
+
+
+
+def check_ground(g, gcp_ids, check_ids):
+    """Index the ground points of a job: refuse bad shapes, repeated or unknown ids, points
+    that are both GCP and checkpoint, NaN coordinates and missing GCP sigmas."""
+    n = len(g.ids)
+    for name in ("X", "sigma"):
+        shape = np.shape(getattr(g, name))
+        if shape != (n, 3):
+            raise ValueError(f"ground points: {name} has shape {shape}, expected ({n}, 3) for {n} ids")
+    for what, ids in (("ground points", g.ids), ("GCPs", gcp_ids), ("checkpoints", check_ids)):
+        dup = sorted((p for p, n in Counter(ids).items() if n > 1), key=str)
+        if dup:
+            raise ValueError(f"{what}: repeated id(s) {ids_text(dup)}")
+    check_set = set(check_ids)
+    both = [p for p in gcp_ids if p in check_set]
+    if both:
+        raise ValueError(f"point(s) {ids_text(both)} are both GCP and checkpoint; a checkpoint must stay "
+                         f"out of the adjustment")
+    gcp_idx = _index(g.ids, gcp_ids, "GCPs")
+    chk_idx = _index(g.ids, check_ids, "checkpoints")
+    X, sigma = np.asarray(g.X, dtype=float), np.asarray(g.sigma, dtype=float)
+    for what, ids, idx in (("GCP", gcp_ids, gcp_idx), ("checkpoint", check_ids, chk_idx)):
+        bad = [p for p, i in zip(ids, idx) if not np.all(np.isfinite(X[i]))]
+        if bad:
+            raise ValueError(f"{what}(s) {ids_text(bad)} have NaN or infinite coordinates")
+    bad = [p for p, i in zip(gcp_ids, gcp_idx) if not np.all(np.isfinite(sigma[i]) & (sigma[i] > 0))]
+    if bad:
+        raise ValueError(f"GCP(s) {ids_text(bad)} need finite positive sigmas (E, N, U)")
+    return gcp_idx, chk_idx
+
+
+
+def rows_by_point(m):
+    """{point id: [rows of the measurements]}."""
+    out = {}
+    for row, pid in enumerate(m.point_ids):
+        out.setdefault(pid, []).append(row)
+    return out
+
+
+
+def add_gcp_priors(graph, values, ground, gcp_ids, gcp_idx, gcp_key, frame, local):
+    """Point3 variable and survey prior per GCP; sigmas are E, N, U in the local frame.
+    Returns the number of prior rows."""
+    g = ground
+    X = frame.from_ecef(g.X[gcp_idx])
+    Rfe = frame.rotation.T @ local.rotation                  # ENU -> model frame
+    for i, p in enumerate(gcp_ids):
+        cov = Rfe @ np.diag(g.sigma[gcp_idx[i]] ** 2) @ Rfe.T
+        graph.add(gtsam.PriorFactorPoint3(gcp_key[p], X[i], gtsam.noiseModel.Gaussian.Covariance(cov)))
+        values.insert(gcp_key[p], X[i])
+    return 3 * len(gcp_ids)
+
+
