@@ -54,6 +54,7 @@ class AdjustmentResult(AdjustmentSummary):
     points: dict                     # point id -> ECEF (GCPs and tie points)
     states: dict                     # image name -> model state at the solution
     models: dict                     # image name -> ImageModel
+    measurements: dict               # image name -> ground.ImageMeasurements
     local: object                    # TopocentricFrame of the E, N, U figures
     solution: Solution = None
     robust: str = None
@@ -103,7 +104,7 @@ def solve_adjustment(asm, lm=None, progress=None):
     result = AdjustmentResult(
         _all_blocks(asm, solved), ids, cov, asm.n_rows // 2, redundancy, chi2, sv.condition, res.iterations,
         res.converged, residuals, _ccd_statistics(asm, residuals), strong, float(ev[-1] / ev[0]), flags, {}, {},
-        None, points, states, asm.models, asm.local,
+        None, points, states, asm.models, {img.name: img.measurements for img in adj.images}, asm.local,
         Solution(asm.graph, res.values, res.linear, sv.ordering, var, asm.point_keys, asm.batches),
         None if adj.robust is None else type(adj.robust).__name__)
     if adj.check_ids:

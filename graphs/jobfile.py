@@ -488,7 +488,7 @@ def _orientation_job(doc, d, base, p):
             raise doc.err(f"{w}.parameters.{pname}", f"model {model} fixes {pname} itself (absolute constraint)")
         modes[pname] = _spec(doc, v, f"{w}.parameters.{pname}")
     job = OrientationJob(camera, model, measurements[ids[0]], ground, gcp_ids, check_ids,
-                         Metadata(pos, vel, R), modes, interior, ccds)
+                         Metadata(pos, vel, R), modes, interior, ccds, image=ids[0])
     return job, None
 
 

@@ -27,7 +27,6 @@ import os
 import numpy as np
 
 from pbcal import __version__
-from pbcal.factors.frames import TopocentricFrame
 
 from pbcal.scenarios.atomic import atomic_folder, atomic_write_text
 
@@ -42,70 +41,71 @@ def _finite(x):
     return None if x is None or not np.isfinite(x) else float(x)
 
 
-def residual_rows(loaded, result):
+def residual_rows(result):
     """One row per observation in the adjustment (RESIDUAL_COLUMNS)."""
-    px = loaded.job.camera.pixel_size
-    sol = result.solution
-    images = ([loaded.image_ids[0]] if loaded.kind == "orientation" else [b[0] for b in sol.batches])
-    meas = ({loaded.image_ids[0]: loaded.job.measurements} if loaded.kind == "orientation"
-            else {im.name: im.measurements for im in loaded.job.images})
     out = []
-    for iid, (_, batch, rows) in zip(images, sol.batches):
-        r, _ = batch.evaluate(sol.values)
-        m = meas[iid]
+    for iid, _, rows in result.solution.batches:
+        r, m = result.residuals_px[iid], result.measurements[iid]
         for k, row in enumerate(rows):
             out.append(dict(image_id=iid, point_id=m.point_ids[row], ccd=int(m.ccd[row]), column=float(m.C[row]),
-                            line=float(m.L[row]), vx_px=float(r[k, 0] / px), vy_px=float(r[k, 1] / px)))
+                            line=float(m.L[row]), vx_px=float(r[k, 0]), vy_px=float(r[k, 1])))
     return out
 
 
 def checkpoint_rows(loaded, result):
-    cps = ({loaded.image_ids[0]: result.checkpoints} if loaded.kind == "orientation" else result.checkpoints)
-    gcp = [i for i, p in enumerate(loaded.ground_ids) if loaded.roles[p] == "gcp"]
-    local = TopocentricFrame(np.mean(loaded.ground_ecef[gcp], axis=0))
-    enu = dict(zip(loaded.ground_ids, local.from_ecef(loaded.ground_ecef)))
+    """One row per checkpoint measurement (CHECKPOINT_COLUMNS), surveyed E, N in the
+    result's local geodetic frame."""
+    enu = dict(zip(loaded.ground_ids, result.local.from_ecef(loaded.ground_ecef)))
     out = []
-    for iid, cp in (cps or {}).items():
-        if cp is None:
-            continue
+    for iid, cp in result.image_checkpoints.items():
         for p, e in zip(cp.ids, cp.error_enu):
             out.append(dict(image_id=iid, point_id=p, e_m=float(enu[p][0]), n_m=float(enu[p][1]),
                             de_m=float(e[0]), dn_m=float(e[1]), du_m=float(e[2])))
     return out
 
 
+def _checkpoint_figures(c):
+    return {"n": len(c.ids), "rmse_e_m": c.rmse_e, "rmse_n_m": c.rmse_n, "t_e": _finite(c.t_e),
+            "t_n": _finite(c.t_n), "t_critical": _finite(c.t_critical)}
+
+
 def results_document(loaded, result, seconds=None):
     """The JSON-ready results of a run (see module docstring)."""
     sig_u, sig_s = result.sigmas(), result.sigmas(scaled=True)
-    est = {k: {"value": v, "mode": m, "sigma": _finite(sig_u.get(k)), "sigma_scaled": _finite(sig_s.get(k))}
+    units = result.units()
+    est = {k: {"value": v, "mode": m, "unit": units[k], "sigma": _finite(sig_u.get(k)),
+               "sigma_scaled": _finite(sig_s.get(k))}
            for k, (v, m) in result.estimates().items()}
     chi2 = result.chi2
-    cps = ({loaded.image_ids[0]: result.checkpoints} if loaded.kind == "orientation" else result.checkpoints)
+    multi = result.multi_checkpoints
     doc = {
         "run": {"pbcal_version": __version__, "job_file": os.path.abspath(loaded.path), "job_name": loaded.name,
                 "job_hash_sha256": loaded.job_hash, "kind": loaded.kind, "sensor": loaded.sensor,
                 "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                 "seconds": seconds, "images": loaded.image_ids,
                 "priors_from_history_run": loaded.priors["run"] if loaded.priors else None},
+        "images": {name: {"platform": m.platform.name, "object_frame": m.frame.name}
+                   for name, m in result.models.items()},
+        "local_frame": result.local.name,
         "estimates": est,
         "parameters": result.parameter_names,
         "covariance_unscaled": result.covariance.tolist(),
         "correlation": correlation(result.covariance).tolist(),
         "statistics": {"n_obs": result.n_obs, "redundancy": result.redundancy, "vtpv": chi2.vtpv,
                        "sigma0_sq": chi2.sigma0_sq, "chi2_band_95": [chi2.lower, chi2.upper],
-                       "chi2_pass": bool(chi2.passed), "condition_number": float(result.condition)},
-        "checkpoints": {iid: {"n": len(c.ids), "rmse_e_m": c.rmse_e, "rmse_n_m": c.rmse_n, "t_e": _finite(c.t_e),
-                              "t_n": _finite(c.t_n), "t_critical": _finite(c.t_critical)}
-                        for iid, c in (cps or {}).items() if c is not None},
+                       "chi2_pass": bool(chi2.passed), "condition_number": float(result.condition),
+                       "covariance": "unscaled (a-priori sigma0 = 1); sigma_scaled = sigma * sqrt(sigma0_sq)",
+                       "robust_kernel": result.robust},
+        "checkpoints": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints.items()},
+        "checkpoints_initial": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints_initial.items()},
+        "checkpoints_multi_image": None if multi is None else {
+            "n": len(multi.ids), "rmse_e_m": float(multi.rmse_enu[0]), "rmse_n_m": float(multi.rmse_enu[1]),
+            "rmse_u_m": float(multi.rmse_enu[2]), "rmse_3d_m": multi.rmse_3d},
         "iterations": [{"iteration": it.iteration, "error": it.error, "lambda": it.lambda_, "seconds": it.seconds}
                        for it in result.iterations],
+        "flags": list(result.flags),
+        "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
     }
-    if loaded.kind == "orientation":
-        doc["model"] = result.model
-        doc["object_frame"] = result.frame.name
-    else:
-        doc["flags"] = list(result.flags)
-        doc["correlations_above_threshold"] = [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations]
     return doc
 
 
@@ -144,7 +144,7 @@ def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
         raise FileExistsError(f"result folder {folder} exists (use --force to replace it)")
     with atomic_folder(folder) as tmp:
         doc = results_document(loaded, result, seconds)
-        res = residual_rows(loaded, result)
+        res = residual_rows(result)
         doc["residuals_per_ccd"] = per_ccd(res)
         with open(os.path.join(tmp, "results.json"), "w", encoding="utf-8") as f:
             json.dump(doc, f, indent=1)
@@ -178,8 +178,9 @@ def _sections(doc):
             f"pbcal {run['pbcal_version']}, {run['utc']}, job hash `{run['job_hash_sha256'][:16]}`"
             + (f"; priors from history run {run['priors_from_history_run']}" if run.get("priors_from_history_run")
                else "") + ".\n")
-    if "model" in doc:
-        head += f"\nPlatform model {doc['model']}, object frame {doc['object_frame']}.\n"
+    if doc.get("images"):
+        head += "\n" + "; ".join(f"image {k}: platform {v['platform']}, object frame {v['object_frame']}"
+                                for k, v in doc["images"].items()) + ".\n"
     stats_md = (f"Observations {st['n_obs']}, redundancy {st['redundancy']}, v'Pv {st['vtpv']:.4f}, "
                 f"sigma0^2 {st['sigma0_sq']:.4f}; chi-square 95 % band [{st['chi2_band_95'][0]:.3f}, "
                 f"{st['chi2_band_95'][1]:.3f}]: {'pass' if st['chi2_pass'] else 'FAIL'}; condition number "
@@ -192,10 +193,17 @@ def _sections(doc):
                  "scaled by sigma0^2. Fixed parameters are listed in results.json.\n\n"
                  + markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma_scaled")))
     res_md = markdown_table(doc["residuals_per_ccd"], ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px"))
-    cp = [dict(image=k, **v) for k, v in doc["checkpoints"].items()]
-    cp_md = ("Errors estimated - surveyed in the local geodetic frame at the GCP centroid (E, N); t: Student "
-             "bias test.\n\n" + (markdown_table(cp, ("image", "n", "rmse_e_m", "rmse_n_m", "t_e", "t_n", "t_critical"))
-                                  if cp else "No checkpoints.\n"))
+    cp = [dict(image=k, orientation="adjusted", **v) for k, v in doc["checkpoints"].items()]
+    cp += [dict(image=k, orientation="initial", **v) for k, v in (doc.get("checkpoints_initial") or {}).items()]
+    cp_md = (f"Errors estimated - surveyed in the local geodetic frame {doc.get('local_frame', '')} (E, N), each "
+             "measurement intersected at the point's own height with the adjusted and with the initial "
+             "orientation; t: Student bias test.\n\n"
+             + (markdown_table(cp, ("image", "orientation", "n", "rmse_e_m", "rmse_n_m", "t_e", "t_n", "t_critical"))
+                if cp else "No checkpoints.\n"))
+    multi = doc.get("checkpoints_multi_image")
+    if multi:
+        cp_md += ("\nMulti-image intersection of all rays of a checkpoint (adjusted orientation):\n\n"
+                  + markdown_table([multi], ("n", "rmse_e_m", "rmse_n_m", "rmse_u_m", "rmse_3d_m")))
     out = [("Summary", head + "\n" + stats_md), ("Parameters", params_md), ("Residuals per CCD (pixels)", res_md),
            ("Checkpoints", cp_md)]
     if doc.get("flags") is not None:
