@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+MAX_CCDS = 1000            # sanity bound of a mosaic (real focal planes have a few dozen CCDs)
+
 
 @dataclass(frozen=True)
 class CCDLayout:
@@ -56,6 +58,8 @@ class CCDLayout:
         (dy_i from the mosaic geometry, centred on the PP); the image is the central
         `n_image_columns` of the mosaic (all of it by default).
         """
+        if not 1 <= n_ccd <= MAX_CCDS:
+            raise ValueError(f"CCD layout: {n_ccd} CCDs is outside the sanity range 1 .. {MAX_CCDS}")
         active = n_detectors - 2 * dummy
         if active <= overlap:
             raise ValueError(f"CCD layout: {active} imaging detectors per CCD cannot overlap by {overlap}")

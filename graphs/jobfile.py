@@ -22,7 +22,10 @@ is a JobError naming the file, the key (or the file and line) and what is wrong.
 
     [[ground_control]]            # CSV: point_id,x,y,z,sigma_e,sigma_n,sigma_u,role
     file = "ground.csv"
-    crs = "EPSG:31982"            # EPSG code or PROJ string
+    crs = "EPSG:31982"            # EPSG code or PROJ string: geocentric, projected or geographic;
+                                  # z is the ellipsoidal height (vertical/compound CRSs refused)
+    axis_order = "xy"             # "xy" (default): x = easting/longitude, y = northing/latitude
+                                  # for every CRS; "crs": the CRS's own order (EPSG:4326: lat, lon)
 
     [[images]]
     id = "nadir"
@@ -47,6 +50,11 @@ is a JobError naming the file, the key (or the file and line) and what is wrong.
     [priors]                      # calibration: from_history = "latest" or a run id,
                                   # database, parameters = ["interior.df", ...] (default all)
 
+Geographic CRSs: with the default axis_order = "xy" an EPSG:4326 file gives x = longitude,
+y = latitude (degrees), although EPSG defines latitude first; give axis_order = "crs" for
+files in the official latitude, longitude order (graphs.job_inputs). Sigmas (sigma_px,
+sigma_e/n/u) and sensor sizes have sanity bounds (scenarios.files, SENSOR_BOUNDS).
+
 A parameter spec is a mode string ("free", "fixed", "weighted") or a table
 {mode, value, sigma}; "weighted" needs a positive sigma.
 """
@@ -59,8 +67,6 @@ import tomllib
 from dataclasses import dataclass, field
 
 import numpy as np
-from pyproj import CRS
-from pyproj.exceptions import CRSError
 
 from pbcal.factors.focal_plane import Camera, CCDLayout
 from pbcal.factors.interior import ccd_blocks, interior_block
@@ -68,11 +74,11 @@ from pbcal.factors.mounting import mounting_block
 from pbcal.factors.orbit_attitude import OA_MODELS, oa_platform
 from pbcal.factors.parameters import FIXED, MODES, WEIGHTED, ParameterBlock
 from pbcal.factors.platform_models import PLATFORM_MODELS, platform_model
-from pbcal.scenarios.files import FileError, read_ground, read_observations
-from pbcal.scenarios.geodesy import to_ecef
+from pbcal.scenarios.files import FileError
 from pbcal.scenarios.sensors import prism_camera
 
 from .calibration import CalibrationJob, OAImage
+from .job_inputs import check_ground_near, measurements_per_image, read_ground_files, read_observation_files
 from .optimizer import LMParams
 from .orientation import GroundPoints, ImageMeasurements, Metadata, OrientationJob
 
@@ -80,6 +86,10 @@ KINDS = ("orientation", "calibration")        # the keys of JOB_BUILDERS ("strip
 BUILTIN_SENSORS = {"prism-nadir": "nadir", "prism-backward": "backward"}
 TOP_KEYS = {"kind", "name", "sensor", "observations", "ground_control", "images", "camera", "solver", "output",
             "history", "priors"}
+# sanity bounds of a sensor definition and an ephemeris state: beyond them a number is a typo
+SENSOR_BOUNDS = {"lines": 10_000_000, "detectors": 1_000_000, "ccds": 1_000}
+ORBIT_RADIUS_M = (6.4e6, 5.0e7)         # geocentric distance of the satellite
+SPEED_M_S = (1.0e3, 1.2e4)
 SOLVER_KEYS = {"max_iterations": int, "relative_tol": float, "absolute_tol": float, "lambda_initial": float}
 
 
@@ -243,6 +253,10 @@ def _sensor(doc, d):
     overlap = doc.get(m, "overlap", "sensor.mosaic", int, required=False, default=0)
     cols = doc.positive(m, "image_columns", "sensor.mosaic", int, required=False)
     dummy = doc.get(m, "dummy", "sensor.mosaic", int, required=False, default=0)
+    for key, v, table in (("lines", lines, "sensor"), ("detectors", det, "sensor.mosaic"),
+                          ("ccds", n_ccd, "sensor.mosaic")):
+        if v > SENSOR_BOUNDS[key]:
+            raise doc.err(f"{table}.{key}", f"{v} is beyond the sanity bound {SENSOR_BOUNDS[key]}")
     try:
         layout = CCDLayout.mosaic(n_ccd, det, overlap, px, cols, dummy=dummy)
     except ValueError as exc:
@@ -299,31 +313,6 @@ def _camera_blocks(doc, d, camera, kind):
     return interior, ccds, mounting
 
 
-# ---------------------------------------------------------------------------- files
-
-def _file_list(doc, d, key, allowed, base):
-    items = doc.get(d, key, "", list)
-    if not items:
-        raise doc.err(key, "needs at least one file")
-    out = []
-    for i, t in enumerate(items):
-        w = f"{key}[{i}]"
-        doc.table(t, w, allowed)
-        f = doc.get(t, "file", w, str)
-        out.append((w, os.path.join(base, f), t))
-    return out
-
-
-def _crs(doc, where, text):
-    try:
-        crs = CRS.from_user_input(text)
-    except CRSError as exc:
-        raise doc.err(where, f"unknown CRS {text!r} ({str(exc).splitlines()[0]})") from None
-    if not (crs.is_geocentric or crs.is_projected or crs.is_geographic):
-        raise doc.err(where, f"CRS {text!r} is neither geocentric, geographic nor projected")
-    return crs
-
-
 # ---------------------------------------------------------------------------- the job
 
 def load_job(path, output=None):
@@ -356,73 +345,16 @@ def load_job(path, output=None):
             raise doc.err(f"{w}.id", f"duplicate image id {iid!r}")
         ids.append(iid)
 
-    # observation files
-    files = []
-    obs = []
-    for w, fpath, t in _file_list(doc, d, "observations", {"file", "pixel_origin"}, base):
-        origin = doc.get(t, "pixel_origin", w, int, required=False, default=0)
-        if origin not in (0, 1):
-            raise doc.err(f"{w}.pixel_origin", f"must be 0 or 1, got {origin}")
-        rows = _read(doc, w, read_observations, fpath, origin)
-        files.append(fpath)
-        obs.append(rows)
-    # ground control files
-    gids, gX, gsig, roles, gorigin = [], [], [], {}, {}
-    for w, fpath, t in _file_list(doc, d, "ground_control", {"file", "crs"}, base):
-        crs = _crs(doc, f"{w}.crs", doc.get(t, "crs", w, str))
-        g = _read(doc, w, read_ground, fpath)
-        files.append(fpath)
-        for p, where in zip(g.ids, g.origin):
-            if p in gorigin:
-                raise FileError(*where, f"duplicate point id {p} (also {gorigin[p][0]}, line {gorigin[p][1]})")
-            gorigin[p] = where
-        try:
-            X = to_ecef(crs, g.xyz[:, 0], g.xyz[:, 1], g.xyz[:, 2])
-        except Exception as exc:                       # pyproj raises several types
-            raise doc.err(f"{w}.crs", f"cannot transform the coordinates to ECEF: {exc}") from None
-        bad = np.flatnonzero(~np.all(np.isfinite(X), axis=1))
-        if bad.size:
-            raise FileError(*g.origin[bad[0]], f"coordinates of point {g.ids[bad[0]]} are not valid in {t['crs']}")
-        gids += g.ids
-        gX.append(X)
-        gsig.append(g.sigma)
-        roles.update(zip(g.ids, g.roles))
-    gX, gsig = np.concatenate(gX), np.concatenate(gsig)
+    # observation and ground control files (graphs.job_inputs), measurements checked against the sensor
+    obs, files = read_observation_files(doc, d, base)
+    gin, gfiles = read_ground_files(doc, d, base)
+    files += gfiles
+    gids, gX, gsig, roles = gin.ids, gin.X, gin.sigma, gin.roles
     for f in files:
         with open(f, "rb") as fh:
-            hasher.update(fh.read())
-
-    # measurements per image, checked against the sensor
-    per_image = {i: [] for i in ids}
-    for rows in obs:
-        for k, iid in enumerate(rows.image_ids):
-            if iid not in per_image:
-                raise FileError(*rows.origin[k], f"unknown image id {iid!r}; the job's images: {', '.join(ids)}")
-            per_image[iid].append((rows, k))
-    layout, ncol, nlin = camera.layout, camera.layout.n_image_columns, camera.n_lines
-    measurements = {}
-    for iid, items in per_image.items():
-        if not items:
-            raise doc.err("observations", f"image {iid!r} has no observation")
-        for rows, k in items:
-            where, c, C, L = rows.origin[k], rows.ccd[k], rows.C[k], rows.L[k]
-            if not 0 <= c < layout.n_ccd:
-                raise FileError(*where, f"unknown CCD {c}; sensor {sensor} has CCDs 0..{layout.n_ccd - 1}")
-            if not (-0.5 <= C <= ncol - 0.5 and -0.5 <= L <= nlin - 0.5):
-                raise FileError(*where, f"column {C:.2f}, line {L:.2f} lie outside the image "
-                                f"({ncol} columns x {nlin} lines, 0-based pixel centres)")
-            if layout.ccd_of_column(C) != c:
-                raise FileError(*where, f"CCD {c} given but column {C:.2f} lies on CCD {layout.ccd_of_column(C)}")
-        pid = [r.point_ids[k] for r, k in items]
-        measurements[iid] = ImageMeasurements(pid, np.array([r.ccd[k] for r, k in items]),
-                                              np.array([r.C[k] for r, k in items]),
-                                              np.array([r.L[k] for r, k in items]),
-                                              np.array([r.sigma_px[k] for r, k in items]))
-        if kind == "orientation":
-            for r, k in items:
-                if r.point_ids[k] not in roles:
-                    raise FileError(*r.origin[k], f"point {r.point_ids[k]} is not in any ground control file "
-                                    f"(a single image cannot determine a point without coordinates)")
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                hasher.update(block)
+    measurements = measurements_per_image(doc, obs, ids, camera, sensor, roles if kind == "orientation" else None)
     measured = {p for m in measurements.values() for p in m.point_ids}
     gcp_ids = [p for p in gids if roles[p] == "gcp"]
     check_ids = [p for p in gids if roles[p] == "checkpoint"]
@@ -430,7 +362,7 @@ def load_job(path, output=None):
         raise doc.err("ground_control", "no point has the role GCP")
     unseen = [p for p in gcp_ids if p not in measured]
     if kind == "orientation" and unseen:
-        raise FileError(*gorigin[unseen[0]], f"GCP {unseen[0]} has no image observation")
+        raise FileError(*gin.origin(unseen[0]), f"GCP {unseen[0]} has no image observation")
     ground = GroundPoints(list(gids), gX, gsig)
 
     interior, ccds, mounting = _camera_blocks(doc, d, camera, kind)
@@ -447,12 +379,22 @@ def load_job(path, output=None):
     hist = {"database": _rel(base, doc.get(history, "database", "history", str, required=False)),
             "record": doc.get(history, "record", "history", bool, required=False, default=True)}
 
-    parts = dict(camera=camera, images=images, ids=ids, measurements=measurements, ground=ground, gcp_ids=gcp_ids,
+    parts = dict(ground_input=gin, camera=camera, images=images, ids=ids, measurements=measurements, ground=ground, gcp_ids=gcp_ids,
                  check_ids=check_ids, interior=interior, ccds=ccds, mounting=mounting, threshold=threshold,
                  history=hist, sensor=sensor)
     job, priors = JOB_BUILDERS[kind](doc, d, base, parts)
     return LoadedJob(kind, path, name, sensor, job, lm, folder, ids, list(gids), gX, roles, hasher.hexdigest(),
                      files, hist, priors)
+
+
+def _state_bounds(doc, where, pos, vel):
+    r, v = np.linalg.norm(pos), np.linalg.norm(vel)
+    if not ORBIT_RADIUS_M[0] <= r <= ORBIT_RADIUS_M[1]:
+        raise doc.err(f"{where}.position_m", f"lies {r / 1e3:.0f} km from the Earth's centre, not on an orbit "
+                      f"({ORBIT_RADIUS_M[0] / 1e3:.0f} .. {ORBIT_RADIUS_M[1] / 1e3:.0f} km); ECEF metres expected")
+    if not SPEED_M_S[0] <= v <= SPEED_M_S[1]:
+        raise doc.err(f"{where}.velocity_m_s", f"speed {v:.4g} m/s is not an orbital speed ({SPEED_M_S[0]:g} .. "
+                      f"{SPEED_M_S[1]:g} m/s); ECEF m/s expected")
 
 
 def _orientation_job(doc, d, base, p):
@@ -470,6 +412,8 @@ def _orientation_job(doc, d, base, p):
     meta = doc.table(doc.get(im, "metadata", w, dict), f"{w}.metadata", {"position_m", "velocity_m_s", "rotation"})
     pos = doc.vector(meta, "position_m", f"{w}.metadata", 3)
     vel = doc.vector(meta, "velocity_m_s", f"{w}.metadata", 3)
+    _state_bounds(doc, f"{w}.metadata", pos, vel)
+    check_ground_near(doc, f"{w}.metadata", p["ground_input"], pos)
     rot_rows = doc.get(meta, "rotation", f"{w}.metadata", list)
     if len(rot_rows) != 3:
         raise doc.err(f"{w}.metadata.rotation", f"must be a 3 x 3 matrix, got {len(rot_rows)} rows")
@@ -540,15 +484,6 @@ def _value(v):
 
 def _rel(base, p):
     return None if p is None else os.path.join(base, os.path.expanduser(p))
-
-
-def _read(doc, where, reader, path, *args):
-    try:
-        return reader(path, *args)
-    except FileError as exc:
-        if exc.line is None and "not found" in str(exc):
-            raise doc.err(f"{where}.file", f"file not found: {path}") from None
-        raise
 
 
 def _solver(doc, d):

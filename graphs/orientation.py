@@ -27,6 +27,7 @@ from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.platform_models import ECEF, platform_model
 from pbcal.factors.rotation import angles_from_rotation
 from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageModel
+from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE
 
 from .assembly import Solution, Variables
 from .solve import solve
@@ -174,9 +175,14 @@ def validate_measurements(camera, m):
         r = np.flatnonzero(wrong)[0]
         raise ValueError(f"measurements: row {r} (point {m.point_ids[r]}) gives CCD {m.ccd[r]} "
                          f"but column {C[r]:.2f} lies on CCD {expected[r]}")
-    not_positive = np.asarray(m.sigma_px, dtype=float) <= 0
+    sig = np.asarray(m.sigma_px, dtype=float)
+    not_positive = sig <= 0
     if np.any(not_positive):
         raise ValueError(_first_bad(m, not_positive, "with a sigma that is not positive"))
+    lo, hi = SIGMA_PX_RANGE
+    implausible = (sig < lo) | (sig > hi)
+    if np.any(implausible):
+        raise ValueError(_first_bad(m, implausible, f"with a sigma outside the physical sanity range [{lo:g}, {hi:g}] px"))
 
 
 def initial_blocks(platform, camera, frame, metadata, modes):
@@ -261,10 +267,15 @@ def check_ground(g, gcp_ids, check_ids):
         if shape != (n, 3):
             raise ValueError(f"ground points: {name} has shape {shape}, expected ({n}, 3) for {n} ids")
     for what, ids in (("ground points", g.ids), ("GCPs", gcp_ids), ("checkpoints", check_ids)):
-        dup = sorted({p for p in ids if list(ids).count(p) > 1}, key=str)
+        seen, dup = set(), {}
+        for p in ids:
+            if p in seen:
+                dup[p] = None
+            seen.add(p)
         if dup:
-            raise ValueError(f"{what}: repeated id(s) {_ids(dup)}")
-    both = [p for p in gcp_ids if p in set(check_ids)]
+            raise ValueError(f"{what}: repeated id(s) {_ids(sorted(dup, key=str))}")
+    checks = set(check_ids)
+    both = [p for p in gcp_ids if p in checks]
     if both:
         raise ValueError(f"point(s) {_ids(both)} are both GCP and checkpoint; a checkpoint must stay "
                          f"out of the adjustment")
@@ -272,12 +283,18 @@ def check_ground(g, gcp_ids, check_ids):
     chk_idx = _index(g.ids, check_ids, "checkpoints")
     X, sigma = np.asarray(g.X, dtype=float), np.asarray(g.sigma, dtype=float)
     for what, ids, idx in (("GCP", gcp_ids, gcp_idx), ("checkpoint", check_ids, chk_idx)):
-        bad = [p for p, i in zip(ids, idx) if not np.all(np.isfinite(X[i]))]
-        if bad:
-            raise ValueError(f"{what}(s) {_ids(bad)} have NaN or infinite coordinates")
-    bad = [p for p, i in zip(gcp_ids, gcp_idx) if not np.all(np.isfinite(sigma[i]) & (sigma[i] > 0))]
-    if bad:
-        raise ValueError(f"GCP(s) {_ids(bad)} need finite positive sigmas (E, N, U)")
+        bad = np.flatnonzero(~np.all(np.isfinite(X[idx]), axis=1)) if len(idx) else []
+        if len(bad):
+            raise ValueError(f"{what}(s) {_ids(ids[i] for i in bad)} have NaN or infinite coordinates")
+    s = sigma[gcp_idx] if len(gcp_idx) else np.ones((0, 3))
+    bad = np.flatnonzero(~np.all(np.isfinite(s) & (s > 0), axis=1))
+    if len(bad):
+        raise ValueError(f"GCP(s) {_ids(gcp_ids[i] for i in bad)} need finite positive sigmas (E, N, U)")
+    lo, hi = SIGMA_GROUND_RANGE
+    bad = np.flatnonzero(np.any((s < lo) | (s > hi), axis=1))
+    if len(bad):
+        raise ValueError(f"GCP(s) {_ids(gcp_ids[i] for i in bad)} have sigmas outside the physical sanity range "
+                         f"[{lo:g}, {hi:g}] m")
     return gcp_idx, chk_idx
 
 
@@ -297,7 +314,8 @@ def check_points(job):
     not_seen = [p for p in job.gcp_ids if p not in obs_of]
     if not_seen:
         raise ValueError(f"GCP(s) {_ids(not_seen)} have no image measurement")
-    stray = [p for p in obs_of if p not in set(job.gcp_ids) | set(job.check_ids)]
+    known = set(job.gcp_ids) | set(job.check_ids)
+    stray = [p for p in obs_of if p not in known]
     if stray:
         raise ValueError(f"measured point(s) {_ids(stray)} are neither GCP nor checkpoint; "
                          f"a single image cannot determine a point without coordinates")

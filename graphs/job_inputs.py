@@ -1,0 +1,221 @@
+"""The input files of a job: observation and ground-control CSVs read, checked against the
+job and the sensor, and turned into per-image measurements and ECEF ground points.
+
+Used by graphs.jobfile.load_job. Every step is linear in the number of rows (vectorised
+checks, dictionaries; no per-row scans of lists), so that a job with millions of
+observations is read and validated in seconds (bench/read_observations.py).
+
+CRS of a ground-control file (``crs``: an EPSG code or a PROJ string):
+
+- geocentric (ECEF, e.g. EPSG:4978, EPSG:4988): x, y, z = X, Y, Z [m];
+- projected (e.g. EPSG:31982) or geographic 2D/3D (e.g. EPSG:4326, EPSG:4979): z is the
+  *ellipsoidal* height [m];
+- axis order (``axis_order``): ``"xy"`` (default) reads x = easting or longitude and y =
+  northing or latitude whatever the CRS defines (pyproj's always_xy); ``"crs"`` follows the
+  CRS's own axis order, so EPSG:4326 in its official latitude, longitude order is
+  ``crs = "EPSG:4326"`` with ``axis_order = "crs"`` (x = latitude, y = longitude);
+- compound and vertical CRSs (e.g. EPSG:31982+5720, orthometric heights) are refused:
+  their heights need a geoid model to become ellipsoidal, and pbcal does not download PROJ
+  grids. Convert the heights to ellipsoidal ones and give the horizontal CRS.
+"""
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+from pyproj import CRS
+from pyproj.exceptions import CRSError
+
+from pbcal.scenarios.files import FileError, read_ground, read_observations
+from pbcal.scenarios.geodesy import to_ecef
+
+from .orientation import ImageMeasurements
+
+AXIS_ORDERS = ("xy", "crs")
+MAX_GROUND_DISTANCE_M = 5.0e6     # orientation: ground control farther than this from the satellite is misplaced
+AXIS_HINT = ('pbcal reads x = easting/longitude, y = northing/latitude (axis_order = "xy"); for the CRS\'s own '
+             'axis order (e.g. EPSG:4326 as latitude, longitude) set axis_order = "crs"')
+
+
+@dataclass
+class GroundInput:
+    """Ground points of all ground-control files, in ECEF."""
+
+    ids: list
+    X: np.ndarray                 # (n, 3) ECEF
+    sigma: np.ndarray             # (n, 3) E, N, U [m]
+    roles: dict                   # id -> "gcp" | "checkpoint"
+    index: dict                   # id -> row
+    origins: list                 # (first row, Origins) per file
+    geographic: bool              # some file is in a geographic CRS
+
+    def origin(self, p):
+        """(path, line) of point `p`."""
+        return origins_of(self.origins, self.index[p])
+
+
+def file_list(doc, d, key, allowed, base):
+    """(where, path, table) of the file tables under `key` (at least one)."""
+    items = doc.get(d, key, "", list)
+    if not items:
+        raise doc.err(key, "needs at least one file")
+    out = []
+    for i, t in enumerate(items):
+        w = f"{key}[{i}]"
+        doc.table(t, w, allowed)
+        f = doc.get(t, "file", w, str)
+        out.append((w, os.path.join(base, f), t))
+    return out
+
+
+def read_file(doc, where, reader, path, *args):
+    try:
+        return reader(path, *args)
+    except FileError as exc:
+        if exc.line is None and "not found" in str(exc):
+            raise doc.err(f"{where}.file", f"file not found: {path}") from None
+        raise
+
+
+def crs_of(doc, where, text):
+    """The CRS of a ground-control file (see module docstring); vertical parts are refused."""
+    try:
+        crs = CRS.from_user_input(text)
+    except CRSError as exc:
+        raise doc.err(where, f"unknown CRS {text!r} ({str(exc).splitlines()[0]})") from None
+    vertical = [s.name for s in crs.sub_crs_list if s.is_vertical] if crs.is_compound else []
+    if crs.is_vertical or vertical:
+        raise doc.err(where, f"CRS {text!r} has a vertical part ({', '.join(vertical) or crs.name}): its heights "
+                      f"are not ellipsoidal, and converting them needs a geoid model (PROJ grid) that pbcal "
+                      f"does not download; convert z to ellipsoidal heights and give the horizontal CRS "
+                      f"({crs.sub_crs_list[0].to_string() if vertical else 'e.g. EPSG:4979'})")
+    if not (crs.is_geocentric or crs.is_projected or crs.is_geographic):
+        raise doc.err(where, f"CRS {text!r} is neither geocentric, geographic nor projected")
+    return crs
+
+
+def read_observation_files(doc, d, base):
+    """([ObservationRows] per file, [paths])."""
+    obs, files = [], []
+    for w, fpath, t in file_list(doc, d, "observations", {"file", "pixel_origin"}, base):
+        origin = doc.get(t, "pixel_origin", w, int, required=False, default=0)
+        if origin not in (0, 1):
+            raise doc.err(f"{w}.pixel_origin", f"must be 0 or 1, got {origin}")
+        obs.append(read_file(doc, w, read_observations, fpath, origin))
+        files.append(fpath)
+    return obs, files
+
+
+def read_ground_files(doc, d, base):
+    """(GroundInput, [paths]) of every ground-control file; ids unique over all files."""
+    ids, X, sig, roles, index, origins, files = [], [], [], {}, {}, [], []
+    geographic = False
+    for w, fpath, t in file_list(doc, d, "ground_control", {"file", "crs", "axis_order"}, base):
+        crs = crs_of(doc, f"{w}.crs", doc.get(t, "crs", w, str))
+        order = doc.get(t, "axis_order", w, str, required=False, default="xy")
+        if order not in AXIS_ORDERS:
+            raise doc.err(f"{w}.axis_order", f"must be \"xy\" (x = easting/longitude) or \"crs\" (the CRS's own "
+                          f"axis order), got {order!r}")
+        g = read_file(doc, w, read_ground, fpath)
+        files.append(fpath)
+        first = len(ids)
+        for k, p in enumerate(g.ids):
+            if p in index:
+                where = origins_of(origins, index[p])
+                raise FileError(*g.origin[k], f"duplicate point id {p} (also {where[0]}, line {where[1]})")
+            index[p] = first + k
+        origins.append((first, g.origin))
+        x, y, z = g.xyz[:, 0], g.xyz[:, 1], g.xyz[:, 2]
+        if order == "crs" and crs.axis_info and crs.axis_info[0].direction.lower() in ("north", "south"):
+            x, y = y, x
+        geographic |= bool(crs.is_geographic)
+        if crs.is_geographic:
+            bad = np.flatnonzero(np.abs(y) > 90.0)
+            if bad.size:
+                k = int(bad[0])
+                raise FileError(*g.origin[k], f"point {g.ids[k]}: latitude {y[k]:g} is outside [-90, 90] deg "
+                                f"in {t['crs']}; {AXIS_HINT}")
+        try:
+            P = to_ecef(crs, x, y, z)
+        except Exception as exc:                       # pyproj raises several types
+            raise doc.err(f"{w}.crs", f"cannot transform the coordinates to ECEF: {exc}") from None
+        bad = np.flatnonzero(~np.all(np.isfinite(P), axis=1))
+        if bad.size:
+            raise FileError(*g.origin[int(bad[0])], f"coordinates of point {g.ids[int(bad[0])]} are not valid "
+                            f"in {t['crs']}")
+        ids += g.ids
+        X.append(P)
+        sig.append(g.sigma)
+        roles.update(zip(g.ids, g.roles))
+    return GroundInput(ids, np.concatenate(X), np.concatenate(sig), roles, index, origins, geographic), files
+
+
+def origins_of(origins, i):
+    first, org = max((o for o in origins if o[0] <= i), key=lambda o: o[0])
+    return org[i - first]
+
+
+def _first(mask):
+    return int(np.flatnonzero(mask)[0])
+
+
+def measurements_per_image(doc, obs, ids, camera, sensor, roles=None):
+    """{image id: ImageMeasurements} of the observation files, every row checked against the
+    job's images and the sensor; with `roles` (orientation) every measured point must have
+    ground coordinates."""
+    layout, ncol, nlin = camera.layout, camera.layout.n_image_columns, camera.n_lines
+    code = {iid: i for i, iid in enumerate(ids)}
+    parts = []
+    for rows in obs:
+        img = np.fromiter((code.get(i, -1) for i in rows.image_ids), dtype=np.int64, count=len(rows.image_ids))
+        if np.any(img < 0):
+            k = _first(img < 0)
+            raise FileError(*rows.origin[k], f"unknown image id {rows.image_ids[k]!r}; the job's images: "
+                            f"{', '.join(ids)}")
+        c, C, L = rows.ccd, rows.C, rows.L
+        bad_ccd = (c < 0) | (c >= layout.n_ccd)
+        out = ~((C >= -0.5) & (C <= ncol - 0.5) & (L >= -0.5) & (L <= nlin - 0.5))
+        on = layout.ccd_of_column(C)
+        wrong = on != c
+        bad = bad_ccd | out | wrong
+        if np.any(bad):
+            k = _first(bad)
+            where = rows.origin[k]
+            if bad_ccd[k]:
+                raise FileError(*where, f"unknown CCD {c[k]}; sensor {sensor} has CCDs 0..{layout.n_ccd - 1}")
+            if out[k]:
+                raise FileError(*where, f"column {C[k]:.2f}, line {L[k]:.2f} lie outside the image "
+                                f"({ncol} columns x {nlin} lines, 0-based pixel centres)")
+            raise FileError(*where, f"CCD {c[k]} given but column {C[k]:.2f} lies on CCD {on[k]}")
+        if roles is not None:
+            k = next((k for k, p in enumerate(rows.point_ids) if p not in roles), None)
+            if k is not None:
+                raise FileError(*rows.origin[k], f"point {rows.point_ids[k]} is not in any ground control file "
+                                f"(a single image cannot determine a point without coordinates)")
+        parts.append((rows, img))
+    measurements = {}
+    for i, iid in enumerate(ids):
+        sel = [(rows, np.flatnonzero(img == i)) for rows, img in parts]
+        if not any(len(k) for _, k in sel):
+            raise doc.err("observations", f"image {iid!r} has no observation")
+        pid = [p for rows, k in sel for p in (rows.point_ids if len(k) == len(rows.point_ids)
+                                              else [rows.point_ids[j] for j in k])]
+        measurements[iid] = ImageMeasurements(pid, *(np.concatenate([getattr(r, a)[k] for r, k in sel])
+                                                     for a in ("ccd", "C", "L", "sigma_px")))
+    return measurements
+
+
+def check_ground_near(doc, where, ground, position):
+    """Orientation: the GCPs must lie within reach of the satellite (position_m, ECEF). A
+    gross misplacement is nearly always swapped axes or a wrong CRS; say so, not later
+    'outside the scene'."""
+    gcp = [ground.index[p] for p in ground.ids if ground.roles[p] == "gcp"]
+    if not gcp:
+        return
+    d = np.linalg.norm(ground.X[gcp] - np.asarray(position, dtype=float), axis=1)
+    if np.median(d) > MAX_GROUND_DISTANCE_M:
+        k = gcp[int(np.argmax(d))]
+        path, line = origins_of(ground.origins, k)
+        hint = f"; {AXIS_HINT}" if ground.geographic else "; check the coordinates and the CRS of the file"
+        raise FileError(path, line, f"the GCPs lie {np.median(d) / 1e3:.0f} km (median) from the satellite at "
+                        f"{where}.position_m, farther than any image reaches{hint}")
