@@ -362,6 +362,8 @@ def parse_args(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     if len(argv) >= 2 and argv[0] == "experiments" and argv[1] in REGISTERED_EXPERIMENTS:
         return experiments_parser().parse_args(argv[1:])
+    if argv and argv[0] == "locate":
+        argv = locate.negative_values(argv)
     return build_parser().parse_args(argv)
 
 

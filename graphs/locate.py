@@ -18,11 +18,14 @@ anything else must be RPB text and is evaluated through its RPC (Newton on the
 ground-to-image polynomials for ``locate``).
 """
 
+import re
+
 import numpy as np
 
 from pbcal.scenarios.readers import read_product
 from pbcal.scenarios.rpc import read_rpb
 
+HEIGHT_RANGE = (-12_000.0, 100_000.0)    # ellipsoidal height [m]: deepest geoid low/trench .. edge of space
 PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
               "SPOT 6/7 (DIMAP) 1-based; DigitalGlobe ISD XML and RPB text 0-based")
 
@@ -61,9 +64,14 @@ def open_product(path):
             head = fh.read(512).lstrip()
     except OSError as e:
         raise ValueError(f"{path}: cannot read ({e.strerror})") from None
-    if head.startswith(b"<"):
-        return read_product(path)
-    return _RpcProduct(path)
+    if b"\0" in head:
+        raise ValueError(f"{path}: is a binary file, not product metadata (DIMAP or ISD XML, or RPB text)")
+    try:
+        if head.startswith(b"<"):
+            return read_product(path)
+        return _RpcProduct(path)
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: is not text ({e.reason}); expected DIMAP or ISD XML, or RPB text") from None
 
 
 def _floats(what, **values):
@@ -73,7 +81,50 @@ def _floats(what, **values):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{what}: {name} must be finite, got {v}")
         out.append(a)
+    h = out[-1]
+    if np.any((h < HEIGHT_RANGE[0]) | (h > HEIGHT_RANGE[1])):
+        raise ValueError(f"{what}: height {v} m is outside the physical range {HEIGHT_RANGE[0]:g} .. "
+                         f"{HEIGHT_RANGE[1]:g} m (ellipsoidal height of a point on or above the ground)")
     return np.broadcast_arrays(*out)
+
+
+def _model_call(product, f, *args):
+    """A call into the sensor model; its numerical failures become a ValueError naming the product."""
+    try:
+        with np.errstate(all="ignore"):
+            return f(*args)
+    except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as e:
+        raise ValueError(f"{product.path}: {e}") from None
+
+
+def _distance_km(lon1, lat1, lon2, lat2):
+    p1, p2, dl = np.radians(lat1), np.radians(lat2), np.radians(np.asarray(lon2) - lon1)
+    c = np.sin(p1) * np.sin(p2) + np.cos(p1) * np.cos(p2) * np.cos(dl)
+    return 6371.0 * np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def _far_from_scene(product, lon, lat, h):
+    """A message if ground point (lon, lat) lies far from the scene's footprint (None if near
+    or unknown): the usual cause is longitude and latitude swapped."""
+    c0, c1, l0, l1 = _extent(product)
+    C = np.array([(c0 + c1) / 2, c0, c1, c0, c1])
+    L = np.array([(l0 + l1) / 2, l0, l0, l1, l1])
+    try:
+        with np.errstate(all="ignore"):
+            flon, flat = (np.asarray(v, dtype=float) for v in product.image_to_lonlat(C, L, np.full(5, h)))
+    except (ValueError, RuntimeError, ArithmeticError):
+        return None
+    if not np.all(np.isfinite(flon) & np.isfinite(flat)):
+        return None
+    radius = max(float(np.max(_distance_km(flon[0], flat[0], flon[1:], flat[1:]))), 1.0)
+    d = float(_distance_km(flon[0], flat[0], lon, lat))
+    if d <= 3 * radius + 20.0:
+        return None
+    msg = (f"{product.path}: ground point (lon {lon:g}, lat {lat:g}) lies {d:.0f} km from the scene (centre lon "
+           f"{flon[0]:.4f}, lat {flat[0]:.4f}, radius {radius:.0f} km), not in the image")
+    if abs(lon) <= 90 and float(_distance_km(flon[0], flat[0], lat, lon)) <= 3 * radius + 20.0:
+        msg += "; the values look swapped: --inverse takes LON LAT HEIGHT (longitude first)"
+    return msg
 
 
 def _scalar_or_array(like, *arrays):
@@ -109,7 +160,7 @@ def locate(metadata_path, row, col, height):
     product = open_product(metadata_path)
     C, L = product.to_pbcal(col_, row_)
     _check_inside(product, C, L, "pixel")
-    lon, lat = product.image_to_lonlat(C, L, h)
+    lon, lat = _model_call(product, product.image_to_lonlat, C, L, h)
     return _scalar_or_array(row, np.asarray(lon, dtype=float), np.asarray(lat, dtype=float))
 
 
@@ -118,10 +169,18 @@ def locate_inverse(metadata_path, lon, lat, height):
     height [m]). Scalars give floats, arrays give arrays."""
     lon_, lat_, h = _floats("locate --inverse", lon=lon, lat=lat, height=height)
     if np.any(np.abs(lat_) > 90.0):
-        raise ValueError(f"locate --inverse: latitude must be within [-90, 90] deg, got {lat}")
+        raise ValueError(f"locate --inverse: latitude must be within [-90, 90] deg, got {lat} (the values are "
+                         f"LON LAT HEIGHT, longitude first)")
     product = open_product(metadata_path)
-    C, L = product.lonlat_to_image(lon_, lat_, h)
-    _check_inside(product, np.asarray(C), np.asarray(L), "the ground point projects to")
+    try:
+        C, L = _model_call(product, product.lonlat_to_image, lon_, lat_, h)
+        _check_inside(product, np.asarray(C), np.asarray(L), "the ground point projects to")
+    except ValueError:
+        far = next((m for m in map(lambda i: _far_from_scene(product, lon_[i], lat_[i], h[i]), range(lon_.size))
+                    if m), None)
+        if far:
+            raise ValueError(far) from None
+        raise
     col, row = product.to_vendor(C, L)
     return _scalar_or_array(lon, np.asarray(row, dtype=float), np.asarray(col, dtype=float))
 
@@ -135,6 +194,25 @@ def cmd_locate(args):
         lon, lat = locate(args.metadata, a, b, h)
         print(f"{lon:.10f} {lat:.10f}")
     return 0
+
+
+NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
+OPTIONS = ("--inverse", "-h", "--help")
+
+
+def negative_values(argv):
+    """argv of ``pbcal locate ...`` with negative VALUEs (-1e3, -0.5) kept as values: argparse
+    takes '-1e3' for an option. The options go first, then '--', then the positionals."""
+    argv = list(argv)
+    rest = argv[1:]
+    if "--" in rest:
+        head, tail = rest[:rest.index("--")], rest[rest.index("--") + 1:]
+    else:
+        head, tail = rest, []
+    if not any(NUMBER.match(a) for a in head):
+        return argv
+    opts = [a for a in head if a in OPTIONS]
+    return argv[:1] + opts + ["--"] + [a for a in head if a not in OPTIONS] + tail
 
 
 def register(subparsers):

@@ -118,14 +118,40 @@ def _csv(rows, columns):
     return buf.getvalue()
 
 
-def read_csv(path):
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    for r in rows:
+def read_csv(path, columns=None, min_rows=0):
+    """Rows of a result CSV (ccd as int, other non-id columns as float). Every defect -- a
+    missing or unreadable file, a header without `columns`, a value that is not a number,
+    fewer than `min_rows` rows -- is a ValueError naming the file (and line)."""
+    name = os.path.basename(path)
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            reader = csv.DictReader(f)
+            header = reader.fieldnames or []
+            rows = [(reader.line_num, r) for r in reader]
+    except FileNotFoundError:
+        raise ValueError(f"{path}: missing (a result folder holds results.json, residuals.csv and "
+                         f"checkpoints.csv)") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{path}: cannot be read as a result CSV ({exc})") from None
+    missing = [c for c in (columns or ()) if c not in header]
+    if missing:
+        raise ValueError(f"{path}: not a pbcal {name}: the header lacks {', '.join(missing)}")
+    out = []
+    for line, r in rows:
+        if None in r or any(v is None for v in r.values()):
+            raise ValueError(f"{path}, line {line}: wrong number of fields")
         for k, v in r.items():
             if k not in ("image_id", "point_id"):
-                r[k] = int(v) if k == "ccd" else float(v)
-    return rows
+                try:
+                    r[k] = int(v) if k == "ccd" else float(v)
+                except ValueError:
+                    raise ValueError(f"{path}, line {line}: column {k!r}: {v!r} is not a number") from None
+                if k != "ccd" and not np.isfinite(r[k]):
+                    raise ValueError(f"{path}, line {line}: column {k!r} is {v}")
+        out.append(r)
+    if len(out) < min_rows:
+        raise ValueError(f"{path}: has no data rows")
+    return out
 
 
 def per_ccd(residuals):
@@ -159,16 +185,47 @@ def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
 # ---------------------------------------------------------------------------- reports
 
 def load_result_folder(folder):
-    """(results document, residual rows, checkpoint rows) of a result folder."""
+    """(results document, residual rows, checkpoint rows) of a result folder. A damaged or
+    incomplete folder is a ValueError naming the file and what is wrong (a read error)."""
     path = os.path.join(folder, "results.json")
     if not os.path.isfile(path):
         raise ValueError(f"{folder}: no results.json (not a pbcal result folder)")
     try:
         with open(path, encoding="utf-8") as f:
             doc = json.load(f)
-        return doc, read_csv(os.path.join(folder, "residuals.csv")), read_csv(os.path.join(folder, "checkpoints.csv"))
-    except (json.JSONDecodeError, KeyError, ValueError) as exc:
-        raise ValueError(f"{folder}: damaged result files ({exc})") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: damaged, not a results document ({exc})") from None
+    _check_results(path, doc)
+    return (doc, read_csv(os.path.join(folder, "residuals.csv"), RESIDUAL_COLUMNS, min_rows=1),
+            read_csv(os.path.join(folder, "checkpoints.csv"), CHECKPOINT_COLUMNS))
+
+
+# what the reports read from results.json: key -> type (a dict: the keys of that table)
+_RESULTS_SCHEMA = {
+    "run": {"job_name": str, "kind": str, "sensor": str, "images": list, "pbcal_version": str, "utc": str,
+            "job_hash_sha256": str},
+    "statistics": {"n_obs": (int, float), "redundancy": (int, float), "vtpv": (int, float),
+                   "sigma0_sq": (int, float), "chi2_band_95": list, "chi2_pass": bool,
+                   "condition_number": (int, float)},
+    "estimates": dict, "parameters": list, "correlation": list, "iterations": list, "residuals_per_ccd": list,
+    "checkpoints": dict,
+}
+
+
+def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: damaged: {where or 'the document'} is not a JSON object")
+    for key, kind in schema.items():
+        w = f"{where}.{key}" if where else key
+        if key not in doc:
+            raise ValueError(f"{path}: damaged: missing {w!r} (not a complete pbcal results document)")
+        if isinstance(kind, dict):
+            _check_results(path, doc[key], kind, w)
+        elif not isinstance(doc[key], kind) or (kind is not bool and isinstance(doc[key], bool)):
+            raise ValueError(f"{path}: damaged: {w!r} has the wrong type ({type(doc[key]).__name__})")
+    for k, e in doc.get("estimates", {}).items() if not where else ():
+        if not (isinstance(e, dict) and {"mode", "value", "sigma", "sigma_scaled"} <= set(e)):
+            raise ValueError(f"{path}: damaged: estimate {k!r} lacks mode, value, sigma or sigma_scaled")
 
 
 def _sections(doc):

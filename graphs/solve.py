@@ -56,6 +56,11 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     except (RuntimeError, OptimizationError) as exc:
         raise OptimizationError(f"{what} failed: {exc}") from None
     if not res.converged:
+        params = lm or LMParams()
+        if len(res.iterations) >= params.max_iterations:
+            raise OptimizationError(f"{what} did not converge within the iteration limit ([solver] max_iterations "
+                                    f"= {params.max_iterations}; error {res.error:.6g}): raise max_iterations, or "
+                                    f"check the initial values and the design")
         raise OptimizationError(f"{what} did not converge: {res.reason} (error {res.error:.6g}); "
                                 f"the design may be too weak for its free parameters")
     return Solved(res, cov, keys, names_by_key, dims, ordering, condition)
