@@ -59,8 +59,9 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
         params = lm or LMParams()
         if len(res.iterations) >= params.max_iterations:
             raise OptimizationError(f"{what} did not converge within the iteration limit ([solver] max_iterations "
-                                    f"= {params.max_iterations}; error {res.error:.6g}): raise max_iterations, or "
-                                    f"check the initial values and the design")
+                                    f"= {params.max_iterations}; error {res.error:.6g}): raise max_iterations if it "
+                                    f"was still improving; otherwise the design may be too weak for its free "
+                                    f"parameters")
         raise OptimizationError(f"{what} did not converge: {res.reason} (error {res.error:.6g}); "
                                 f"the design may be too weak for its free parameters")
     return Solved(res, cov, keys, names_by_key, dims, ordering, condition)
