@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE
+
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
 
 
@@ -88,9 +90,14 @@ def validate_measurements(camera, m):
         r = np.flatnonzero(wrong)[0]
         raise ValueError(f"measurements: row {r} (point {m.point_ids[r]}) gives CCD {m.ccd[r]} "
                          f"but column {C[r]:.2f} lies on CCD {expected[r]}")
-    not_positive = np.asarray(m.sigma_px, dtype=float) <= 0
+    sig = np.asarray(m.sigma_px, dtype=float)
+    not_positive = sig <= 0
     if np.any(not_positive):
         raise ValueError(_first_bad(m, not_positive, "with a sigma that is not positive"))
+    lo, hi = SIGMA_PX_RANGE
+    implausible = (sig < lo) | (sig > hi)
+    if np.any(implausible):
+        raise ValueError(_first_bad(m, implausible, f"with a sigma outside the physical sanity range [{lo:g}, {hi:g}] px"))
 
 
 
@@ -137,12 +144,18 @@ def check_ground(g, gcp_ids, check_ids):
     chk_idx = _index(g.ids, check_ids, "checkpoints")
     X, sigma = np.asarray(g.X, dtype=float), np.asarray(g.sigma, dtype=float)
     for what, ids, idx in (("GCP", gcp_ids, gcp_idx), ("checkpoint", check_ids, chk_idx)):
-        bad = [p for p, i in zip(ids, idx) if not np.all(np.isfinite(X[i]))]
-        if bad:
-            raise ValueError(f"{what}(s) {ids_text(bad)} have NaN or infinite coordinates")
-    bad = [p for p, i in zip(gcp_ids, gcp_idx) if not np.all(np.isfinite(sigma[i]) & (sigma[i] > 0))]
-    if bad:
-        raise ValueError(f"GCP(s) {ids_text(bad)} need finite positive sigmas (E, N, U)")
+        bad = np.flatnonzero(~np.all(np.isfinite(X[idx]), axis=1)) if len(idx) else []
+        if len(bad):
+            raise ValueError(f"{what}(s) {ids_text(ids[i] for i in bad)} have NaN or infinite coordinates")
+    s = sigma[gcp_idx] if len(gcp_idx) else np.ones((0, 3))
+    bad = np.flatnonzero(~np.all(np.isfinite(s) & (s > 0), axis=1))
+    if len(bad):
+        raise ValueError(f"GCP(s) {ids_text(gcp_ids[i] for i in bad)} need finite positive sigmas (E, N, U)")
+    lo, hi = SIGMA_GROUND_RANGE
+    bad = np.flatnonzero(np.any((s < lo) | (s > hi), axis=1))
+    if len(bad):
+        raise ValueError(f"GCP(s) {ids_text(gcp_ids[i] for i in bad)} have sigmas outside the physical sanity "
+                         f"range [{lo:g}, {hi:g}] m")
     return gcp_idx, chk_idx
 
 
