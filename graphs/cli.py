@@ -4,6 +4,7 @@
     pbcal simulate prism|prism-calibration -o DIR [--seed S] [--view V] [--model M] [--distribution D]
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
+    pbcal history [--list-sensors] [--history DB] [--json]
     pbcal experiments prism|calibration --out DIR ...
     pbcal orient prism ...
 
@@ -163,18 +164,19 @@ def cmd_run(args):
     """Validate the job file, solve it by its kind, write the result folder, record a
     calibration run in the history."""
     from .calibration import calibrate
-    from .history import History
+    from .history import priors_note, run_history, write_and_record
     from .jobfile import JobError, load_job
     from .results import write_result_folder
 
-    loaded = load_job(args.job, output=args.output)
+    loaded = load_job(args.job, output=args.output, history=args.history)
     if os.path.exists(loaded.output) and not args.force:
         raise ValueError(f"result folder {loaded.output} exists (use --force to replace it)")
     _say(args, f"job {loaded.path}: {loaded.kind}, sensor {loaded.sensor}, {len(loaded.image_ids)} image(s), "
          f"{len(loaded.ground_ids)} ground points; hash {loaded.job_hash[:12]}", verbose_only=True)
+    db = run_history(loaded, args.no_history)          # the history, checked before the solve
     if loaded.priors:
-        _say(args, f"priors from history run {loaded.priors['run']}: {', '.join(loaded.priors['used'])}",
-             verbose_only=True)
+        _say(args, priors_note(loaded.priors))
+        _say(args, f"prior parameters: {', '.join(loaded.priors['used'])}", verbose_only=True)
     t0 = time.perf_counter()
 
     def progress(it):
@@ -190,13 +192,15 @@ def cmd_run(args):
             raise
         raise ValueError(f"{loaded.path}: {exc.args[0] if exc.args else exc}") from None
     seconds = time.perf_counter() - t0
-    doc = write_result_folder(loaded.output, loaded, result, seconds, overwrite=args.force)
+    doc, rid = write_and_record(db, loaded.sensor, lambda: write_result_folder(
+        loaded.output, loaded, result, seconds, overwrite=args.force), loaded.output,
+        on_reserved=lambda r: loaded.history.update(run_id=r))
     st = doc["statistics"]
     _say(args, f"solved in {seconds:.2f} s, {len(result.iterations)} iterations: sigma0^2 {st['sigma0_sq']:.4f}, "
          f"chi-square {'pass' if st['chi2_pass'] else 'FAIL'}; wrote {loaded.output}")
-    if loaded.kind == "calibration" and loaded.history["record"] and not args.no_history:
-        db = History(args.history or loaded.history["database"])
-        rid = db.record(doc, os.path.abspath(loaded.output))
+    if db is not None:
+        for note in db.notes:
+            _say(args, f"history: {note}")
         _say(args, f"recorded as run {rid} of {loaded.sensor} in {db.path}")
     return 0
 
@@ -237,6 +241,8 @@ def cmd_history(args):
     if not 0 < args.alpha < 1:
         raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
     db = History(args.history)
+    if args.sensor is None or args.list_sensors:
+        return _list_sensors(args, db)
     runs = db.runs(args.sensor)
     if not runs:
         db.get_run(args.sensor)                     # raises with the sensors that exist
@@ -252,13 +258,30 @@ def cmd_history(args):
         names = [n for n in new["parameters"]]
         history_figure(runs, names, args.plot)
     if args.json:
-        print(json.dumps({"sensor": args.sensor, "database": db.path,
+        print(json.dumps({"sensor": args.sensor, "database": db.path, "pending": len(db.pending()),
                           "runs": [{k: r[k] for k in ("id", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq",
                                                       "n_obs", "redundancy", "parameters", "values")} for r in runs],
                           "latest": new["id"], "against": old["id"] if old else None, "alpha": args.alpha,
                           "comparison": rows}, indent=1))
     else:
-        print(history_text(args.sensor, runs, rows, old, new, args.alpha), end="")
+        print(history_text(args.sensor, runs, rows, old, new, args.alpha, database=db.path,
+                           pending=db.pending()), end="")
+    return 0
+
+
+def _list_sensors(args, db):
+    """`pbcal history` without a sensor, or with --list-sensors: the database and its sensors."""
+    sensors = db.sensors()
+    pending = db.pending()
+    if args.json:
+        print(json.dumps({"database": db.path, "sensors": sensors, "pending": len(pending)}, indent=1))
+        return 0
+    lines = [f"History database: {db.path}", f"{len(sensors)} sensor(s)" + (":" if sensors else "")]
+    lines += [f"  {name}: {n} run(s)" for name, n in sensors.items()]
+    if pending:
+        lines.append(f"{len(pending)} pending record(s) of runs in progress or interrupted (ids "
+                     f"{', '.join(str(p[0]) for p in pending)}); the next run recording here settles them")
+    print("\n".join(lines))
     return 0
 
 
@@ -306,7 +329,9 @@ def add_service_commands(sub):
                        description="List the recorded calibration runs of SENSOR and compare the latest with an "
                        "earlier run (default: the one before) parameter by parameter: z = difference / combined "
                        "sigma, significant at family-wise level alpha (Bonferroni).")
-    h.add_argument("sensor", help="sensor name, e.g. prism-nadir")
+    h.add_argument("sensor", nargs="?", help="sensor name, e.g. prism-nadir (without it: the database and "
+                   "its sensors)")
+    h.add_argument("--list-sensors", action="store_true", help="list the database path and its sensors")
     h.add_argument("--history", help="history database (default $PBCAL_HISTORY or $XDG_DATA_HOME/pbcal/history.sqlite)")
     h.add_argument("--against", type=int, help="run id to compare the latest run with (default: the previous run)")
     h.add_argument("--alpha", type=float, default=0.05, help="family-wise significance level (default 0.05)")

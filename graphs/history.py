@@ -1,12 +1,26 @@
 """Calibration history: every calibration run of a sensor in an SQLite database.
 
-The database path is, in order: the one given (--history / the job's [history] database),
-$PBCAL_HISTORY, $XDG_DATA_HOME/pbcal/history.sqlite, ~/.local/share/pbcal/history.sqlite.
-A run stores its camera parameters (interior, per-CCD, mounting: the blocks shared across
-campaigns; image blocks are not kept) with their estimates and the unscaled covariance
-of those that were estimated, sigma0^2, the job hash and the result folder. A run is
-written in one transaction after its result folder exists; a run that fails stores
-nothing.
+The database path is, in order: the one given (--history / the job's [history] or [priors]
+database), $PBCAL_HISTORY, $XDG_DATA_HOME/pbcal/history.sqlite,
+~/.local/share/pbcal/history.sqlite. A run stores its camera parameters (interior, per-CCD,
+mounting: the blocks shared across campaigns; image blocks are not kept) with their
+estimates and the unscaled covariance of those that were estimated, sigma0^2, the job hash
+and the result folder.
+
+Schema versions (table pbcal_meta, key schema_version): 1 is the layout before versioning
+(tables runs and estimates, no pbcal_meta), 2 adds the run's status (pending | complete) and
+the pid and host of the process that reserved it. A version-1 database is migrated in place
+on the first write; a newer version, a damaged file, a folder, or an SQLite database with
+other tables (a foreign `runs` table) is refused by name (HistoryError).
+
+Result folder and record cannot disagree (write_and_record): the run reserves a *pending*
+row (one transaction), writes its result folder atomically (results.json names the
+database and the run id), then completes the row with its estimates (one transaction).
+A failed folder write removes the pending row; a failed completion removes the folder just
+written; either way the run says which step failed. Only complete rows are runs. Pending
+rows of a killed run are found by the next run that records in the database: a row whose
+result folder exists and names it is completed from that folder's results.json, any other
+is removed; both are reported.
 
 Comparison of two runs, parameter by parameter, for the parameters estimated in both:
 d = x_new - x_old, sigma_d = sqrt(sigma_new^2 + sigma_old^2) (independent campaigns),
@@ -15,16 +29,26 @@ significant when p < alpha / m with m the number of parameters compared (Bonferr
 family-wise error rate over the comparison is at most alpha).
 """
 
+import datetime
 import json
 import os
+import pathlib
+import shutil
+import socket
 import sqlite3
 
 import numpy as np
 from scipy import stats
 
 CAMERA_PREFIXES = ("interior.", "ccd", "mounting.")
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS runs (
+SCHEMA_VERSION = 2
+PENDING, COMPLETE = "pending", "complete"
+RUN_COLUMNS_V1 = ("id", "sensor", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq", "n_obs", "redundancy",
+                  "parameters", "covariance", "fixed")
+RUN_COLUMNS = RUN_COLUMNS_V1 + ("status", "pid", "host")
+ESTIMATE_COLUMNS = ("run_id", "name", "mode", "value", "sigma")
+SCHEMA_V1 = """
+CREATE TABLE runs (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     sensor TEXT NOT NULL,
     utc TEXT NOT NULL,
@@ -34,12 +58,21 @@ CREATE TABLE IF NOT EXISTS runs (
     covariance TEXT NOT NULL,      -- JSON matrix (unscaled), order of parameters
     fixed TEXT NOT NULL            -- JSON {name: value} of the camera parameters held fixed
 );
-CREATE TABLE IF NOT EXISTS estimates (
+CREATE TABLE estimates (
     run_id INTEGER NOT NULL REFERENCES runs(id),
     name TEXT NOT NULL, mode TEXT NOT NULL, value REAL NOT NULL, sigma REAL,
     PRIMARY KEY (run_id, name)
 );
 """
+MIGRATIONS = {      # version -> SQL that turns it into version + 1
+    1: """
+CREATE TABLE pbcal_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+ALTER TABLE runs ADD COLUMN status TEXT NOT NULL DEFAULT 'complete';   -- pending | complete
+ALTER TABLE runs ADD COLUMN pid INTEGER;                               -- process that reserved the row
+ALTER TABLE runs ADD COLUMN host TEXT;
+""",
+}
+_ACTIVE = set()     # (database, run id) reserved by this process and not yet completed or discarded
 
 
 class HistoryError(ValueError):
@@ -57,67 +90,322 @@ def camera_parameter(name):
     return name.startswith(CAMERA_PREFIXES)
 
 
+def _utc_now():
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def _columns(con, table):
+    return tuple(r[1] for r in con.execute(f"PRAGMA table_info({table})"))
+
+
+def _script(con, sql):
+    """Run the statements of `sql` inside the open transaction (executescript would commit it)."""
+    for statement in sql.split(";"):
+        if statement.strip():
+            con.execute(statement)
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+class _Connection(sqlite3.Connection):
+    pbcal_version = SCHEMA_VERSION        # schema version found when it was opened
+
+
 class History:
     """The history database at `path` (default_database() when None)."""
 
     def __init__(self, path=None):
-        self.path = path or default_database()
+        self.path = os.path.abspath(os.path.expanduser(os.fspath(path or default_database())))
+        self.notes = []          # messages about pending rows cleaned up by the last reservation
 
-    def _connect(self, create=False):
-        if not create and not os.path.exists(self.path):
-            raise HistoryError(f"no calibration history at {self.path}")
-        if create:
-            os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+    # ------------------------------------------------------------------ opening and checking
+
+    def _fail(self, exc):
+        return HistoryError(f"history {self.path}: {exc}")
+
+    def _layout(self, con):
+        """The schema version of an open database: 0 for an empty one; HistoryError for a
+        damaged file or a database that is not a pbcal history."""
         try:
-            con = sqlite3.connect(self.path)
-            con.executescript(SCHEMA)
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            check = con.execute("PRAGMA quick_check").fetchall()
         except sqlite3.DatabaseError as exc:
-            raise HistoryError(f"{self.path}: not a pbcal history database ({exc})") from None
-        return con
+            raise HistoryError(f"{self.path} is not a pbcal history: not a readable SQLite database "
+                               f"(damaged, or another kind of file: {exc})") from None
+        if check != [("ok",)]:
+            raise HistoryError(f"{self.path} is damaged (SQLite integrity check: "
+                               f"{'; '.join(str(r[0]) for r in check[:3])})")
+        tables.discard("sqlite_sequence")
+        if not tables:
+            return 0
+        if "pbcal_meta" in tables:
+            row = con.execute("SELECT value FROM pbcal_meta WHERE key = 'schema_version'").fetchone()
+            try:
+                version = int(row[0])
+            except (TypeError, ValueError):
+                raise HistoryError(f"{self.path} is not a pbcal history (table pbcal_meta has no valid "
+                                   f"schema_version)") from None
+            if version > SCHEMA_VERSION:
+                raise HistoryError(f"{self.path} has history schema version {version}, written by a newer pbcal "
+                                   f"(this one reads versions up to {SCHEMA_VERSION})")
+        else:
+            version = 1
+        if "runs" not in tables:
+            raise HistoryError(f"{self.path} is not a pbcal history (it has no runs table; tables: "
+                               f"{', '.join(sorted(tables))})")
+        want = RUN_COLUMNS if version >= 2 else RUN_COLUMNS_V1
+        for table, cols in (("runs", want), ("estimates", ESTIMATE_COLUMNS)):
+            have = _columns(con, table)
+            if set(have) != set(cols):
+                raise HistoryError(f"{self.path} is not a pbcal history (table {table} has columns "
+                                   f"{', '.join(have) if have else 'none: it is missing'}; a pbcal history "
+                                   f"version {version} has {', '.join(cols)})")
+        extra = tables - {"runs", "estimates", "pbcal_meta"}
+        if extra:
+            raise HistoryError(f"{self.path} is not a pbcal history (foreign tables: {', '.join(sorted(extra))})")
+        return version
 
-    def record(self, doc, result_dir=None):
-        """Store the calibration run of a results document (results.results_document) in one
-        transaction; returns its run id."""
-        names = [n for n in doc["parameters"] if camera_parameter(n)]
-        idx = [doc["parameters"].index(n) for n in names]
-        cov = np.asarray(doc["covariance_unscaled"])[np.ix_(idx, idx)]
-        fixed = {k: e["value"] for k, e in doc["estimates"].items() if camera_parameter(k) and e["mode"] == "fixed"}
-        run, st = doc["run"], doc["statistics"]
-        con = self._connect(create=True)
+    def _check_creatable(self):
+        """A missing database file can be created: its nearest existing ancestor is a
+        writable folder."""
+        parent = os.path.dirname(self.path)
+        while not os.path.exists(parent):
+            up = os.path.dirname(parent)
+            if up == parent:
+                break
+            parent = up
+        if not os.path.isdir(parent):
+            raise HistoryError(f"cannot create the history {self.path}: {parent} is not a folder")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise HistoryError(f"cannot create the history {self.path}: folder {parent} is not writable")
+
+    def check(self, write=False):
+        """Open and check the database without changing it: HistoryError if it is a folder,
+        damaged, foreign, of a newer schema, or (write) cannot be created or written.
+        Returns its schema version (0: empty or not yet created)."""
+        if os.path.isdir(self.path):
+            raise HistoryError(f"history {self.path} is a folder, not a history database file")
+        if not os.path.exists(self.path):
+            if not write:
+                raise HistoryError(f"no calibration history at {self.path}")
+            self._check_creatable()
+            return 0
+        if not os.path.isfile(self.path):
+            raise HistoryError(f"history {self.path} is not a regular file")
+        if write and not (os.access(self.path, os.R_OK | os.W_OK)
+                          and os.access(os.path.dirname(self.path), os.W_OK | os.X_OK)):
+            raise HistoryError(f"history {self.path} is not writable (it and its folder must be)")
+        con = self._open(readonly=True)
         try:
-            with con:                                   # one transaction: all or nothing
-                cur = con.execute(
-                    "INSERT INTO runs (sensor, utc, job_name, job_hash, result_dir, sigma0_sq, n_obs, redundancy, "
-                    "parameters, covariance, fixed) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (run["sensor"], run["utc"], run["job_name"], run["job_hash_sha256"], result_dir, st["sigma0_sq"],
-                     st["n_obs"], st["redundancy"], json.dumps(names), json.dumps(cov.tolist()), json.dumps(fixed)))
-                rid = cur.lastrowid
-                con.executemany("INSERT INTO estimates (run_id, name, mode, value, sigma) VALUES (?, ?, ?, ?, ?)",
-                                [(rid, k, e["mode"], e["value"], e["sigma"]) for k, e in doc["estimates"].items()
-                                 if camera_parameter(k)])
+            return self._layout(con)
         finally:
             con.close()
+
+    def _open(self, readonly):
+        try:
+            if readonly:
+                return sqlite3.connect(pathlib.Path(self.path).as_uri() + "?mode=ro", uri=True, factory=_Connection)
+            return sqlite3.connect(self.path, isolation_level=None, factory=_Connection)
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+
+    def _connect(self, create=False):
+        """An open, checked connection; with `create` the database is created or migrated to
+        SCHEMA_VERSION (connection in autocommit mode, transactions explicit)."""
+        version = self.check(write=create)
+        if not create:
+            con = self._open(readonly=True)
+            con.pbcal_version = version
+            return con
+        os.makedirs(os.path.dirname(self.path), exist_ok=True)
+        con = self._open(readonly=False)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            version = self._layout(con)
+            if version == 0:
+                _script(con, SCHEMA_V1)
+                version = 1
+            while version < SCHEMA_VERSION:
+                _script(con, MIGRATIONS[version])
+                version += 1
+                con.execute("INSERT OR REPLACE INTO pbcal_meta (key, value) VALUES ('schema_version', ?)",
+                            (str(version),))
+            con.execute("COMMIT")
+        except HistoryError:
+            con.close()
+            raise
+        except sqlite3.Error as exc:
+            con.close()
+            raise self._fail(exc) from None
+        return con
+
+    # ------------------------------------------------------------------ writing
+
+    def reserve(self, sensor, job_name=None, job_hash=None, result_dir=None):
+        """A pending row for a run about to write its result folder (one transaction);
+        returns its run id. Pending rows of killed runs are settled first (self.notes)."""
+        con = self._connect(create=True)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            self.notes = self._settle(con)
+            cur = con.execute(
+                "INSERT INTO runs (sensor, utc, job_name, job_hash, result_dir, parameters, covariance, fixed, "
+                "status, pid, host) VALUES (?, ?, ?, ?, ?, '[]', '[]', '{}', ?, ?, ?)",
+                (sensor, _utc_now(), job_name, job_hash, result_dir, PENDING, os.getpid(), socket.gethostname()))
+            rid = cur.lastrowid
+            con.execute("COMMIT")
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+        finally:
+            con.close()
+        _ACTIVE.add((self.path, rid))
         return rid
 
-    def runs(self, sensor):
-        """Every run of `sensor`, oldest first, as dicts (see get_run)."""
+    def complete(self, run_id, doc):
+        """Store the calibration run of a results document (results.results_document) in the
+        pending row `run_id` (one transaction: all or nothing)."""
+        con = self._connect(create=True)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            self._complete(con, run_id, doc)
+            con.execute("COMMIT")
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+        finally:
+            con.close()
+        _ACTIVE.discard((self.path, run_id))
+
+    def _complete(self, con, rid, doc):
+        names = [n for n in doc["parameters"] if camera_parameter(n)]
+        idx = [doc["parameters"].index(n) for n in names]
+        cov = np.asarray(doc["covariance_unscaled"], dtype=float).reshape(len(doc["parameters"]), -1)[np.ix_(idx, idx)]
+        fixed = {k: e["value"] for k, e in doc["estimates"].items() if camera_parameter(k) and e["mode"] == "fixed"}
+        run, st = doc["run"], doc["statistics"]
+        cur = con.execute(
+            "UPDATE runs SET sensor = ?, utc = ?, job_name = ?, job_hash = ?, sigma0_sq = ?, n_obs = ?, "
+            "redundancy = ?, parameters = ?, covariance = ?, fixed = ?, status = ? WHERE id = ? AND status = ?",
+            (run["sensor"], run["utc"], run["job_name"], run["job_hash_sha256"], st["sigma0_sq"], st["n_obs"],
+             st["redundancy"], json.dumps(names), json.dumps(cov.tolist()), json.dumps(fixed), COMPLETE, rid, PENDING))
+        if cur.rowcount != 1:
+            raise HistoryError(f"history {self.path}: run {rid} is no longer pending (removed by another process?)")
+        con.executemany("INSERT INTO estimates (run_id, name, mode, value, sigma) VALUES (?, ?, ?, ?, ?)",
+                        [(rid, k, e["mode"], e["value"], e["sigma"]) for k, e in doc["estimates"].items()
+                         if camera_parameter(k)])
+
+    def discard(self, run_id):
+        """Remove the pending row `run_id` (its run failed before completing)."""
+        _ACTIVE.discard((self.path, run_id))
+        con = self._open(readonly=False)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            con.execute("DELETE FROM estimates WHERE run_id = ? AND run_id IN "
+                        "(SELECT id FROM runs WHERE status = ?)", (run_id, PENDING))
+            con.execute("DELETE FROM runs WHERE id = ? AND status = ?", (run_id, PENDING))
+            con.execute("COMMIT")
+        finally:
+            con.close()
+
+    def record(self, doc, result_dir=None):
+        """Store a complete calibration run of a results document; returns its run id."""
+        rid = self.reserve(doc["run"]["sensor"], doc["run"]["job_name"], doc["run"]["job_hash_sha256"], result_dir)
+        try:
+            self.complete(rid, doc)
+        except BaseException:
+            self.discard(rid)
+            raise
+        return rid
+
+    def _settle(self, con):
+        """Pending rows of runs that no longer run (dead process on this host, or older than a
+        day from another host): completed from their result folder when it was written and
+        names this row, else removed. Returns one message per row settled."""
+        host, now = socket.gethostname(), datetime.datetime.now(datetime.timezone.utc)
+        notes = []
+        for rid, utc, rdir, pid, rhost in con.execute(
+                "SELECT id, utc, result_dir, pid, host FROM runs WHERE status = ? ORDER BY id", (PENDING,)).fetchall():
+            if rhost == host:
+                if pid == os.getpid() and (self.path, rid) in _ACTIVE:
+                    continue
+                if pid != os.getpid() and pid is not None and _alive(pid):
+                    continue
+            else:
+                try:
+                    age = now - datetime.datetime.fromisoformat(utc)
+                except (TypeError, ValueError):
+                    age = datetime.timedelta(days=2)
+                if age < datetime.timedelta(days=1):
+                    continue
+            doc = _result_doc(rdir, self.path, rid)
+            if doc is not None:
+                con.execute("SAVEPOINT settle")
+                try:
+                    self._complete(con, rid, doc)
+                    con.execute("RELEASE settle")
+                    notes.append(f"run {rid} had been interrupted after writing {rdir}; recorded it from that "
+                                 f"folder's results.json")
+                    continue
+                except (sqlite3.Error, HistoryError, KeyError, TypeError, ValueError, IndexError):
+                    con.execute("ROLLBACK TO settle")
+                    con.execute("RELEASE settle")
+            con.execute("DELETE FROM estimates WHERE run_id = ?", (rid,))
+            con.execute("DELETE FROM runs WHERE id = ?", (rid,))
+            notes.append(f"removed the pending record {rid} of an interrupted run ({utc}, result folder "
+                         f"{rdir or '?'} {'exists but does not name it' if rdir and os.path.exists(rdir) else 'not written'})")
+        return notes
+
+    # ------------------------------------------------------------------ reading
+
+    def _query(self, sql, args=()):
         con = self._connect()
         try:
-            rows = con.execute("SELECT id, utc, job_name, job_hash, result_dir, sigma0_sq, n_obs, redundancy, "
-                               "parameters, covariance, fixed FROM runs WHERE sensor = ? ORDER BY id",
-                               (sensor,)).fetchall()
+            cond = "status = 'complete'" if con.pbcal_version >= 2 else "1"
+            return con.execute(sql.replace("{complete}", cond), args).fetchall(), con
+        except sqlite3.Error as exc:
+            con.close()
+            raise self._fail(exc) from None
+
+    def runs(self, sensor):
+        """Every complete run of `sensor`, oldest first, as dicts (see get_run)."""
+        rows, con = self._query("SELECT id, utc, job_name, job_hash, result_dir, sigma0_sq, n_obs, redundancy, "
+                                "parameters, covariance, fixed FROM runs WHERE sensor = ? AND {complete} "
+                                "ORDER BY id", (sensor,))
+        try:
             out = []
             for r in rows:
                 est = con.execute("SELECT name, mode, value, sigma FROM estimates WHERE run_id = ?", (r[0],)).fetchall()
                 out.append(_run(sensor, r, est))
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+        except (ValueError, TypeError, KeyError) as exc:
+            raise HistoryError(f"history {self.path}: damaged run record ({exc})") from None
         finally:
             con.close()
         return out
 
     def sensors(self):
+        """{sensor: number of complete runs}, by name."""
+        rows, con = self._query("SELECT sensor, COUNT(*) FROM runs WHERE {complete} GROUP BY sensor ORDER BY sensor")
+        con.close()
+        return dict(rows)
+
+    def pending(self):
+        """(id, utc, result folder) of the pending rows (runs in progress or interrupted)."""
         con = self._connect()
         try:
-            return [r[0] for r in con.execute("SELECT DISTINCT sensor FROM runs ORDER BY sensor")]
+            if con.pbcal_version < 2:
+                return []
+            return con.execute("SELECT id, utc, result_dir FROM runs WHERE status = ? ORDER BY id",
+                               (PENDING,)).fetchall()
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
         finally:
             con.close()
 
@@ -135,6 +423,76 @@ class History:
                 return r
         raise HistoryError(f"sensor {sensor!r} has no run {run_id} in {self.path} (runs: "
                            f"{', '.join(str(r['id']) for r in runs)})")
+
+
+def _result_doc(result_dir, database, run_id):
+    """The results document of a result folder when it names (database, run_id), else None."""
+    try:
+        with open(os.path.join(result_dir, "results.json"), encoding="utf-8") as f:
+            doc = json.load(f)
+        h = doc["run"]["history"]
+        if h["run_id"] == run_id and os.path.abspath(h["database"]) == database:
+            return doc
+    except (OSError, TypeError, ValueError, KeyError):
+        pass
+    return None
+
+
+def run_history(loaded, no_history=False):
+    """The History a run of `loaded` (jobfile.LoadedJob) records in, checked for writing
+    before the solve (HistoryError), or None when the run is not recorded."""
+    if loaded.kind != "calibration" or not loaded.history.get("record") or no_history:
+        loaded.history["record"] = False
+        return None
+    db = History(loaded.history["database"])
+    db.check(write=True)
+    return db
+
+
+def priors_note(priors):
+    """One line naming the history run the priors came from."""
+    return (f"priors from history run {priors['run']} ({priors['utc']}) in {priors['database']}: "
+            f"{len(priors.get('used') or [])} parameter(s), joint covariance")
+
+
+def write_and_record(history, sensor, write, result_dir, on_reserved=None):
+    """Write a run's result folder and record it in `history` so that they cannot disagree
+    (module docstring). `write()` writes the folder `result_dir` and returns its results
+    document; `on_reserved(run_id)` is called before it (so that results.json can name the
+    run). history None: only write(). Returns (document, run id or None). A failure says
+    which step failed (HistoryError) and leaves neither a pending row nor, when the record
+    failed, the folder just written."""
+    if history is None:
+        return write(), None
+    result_dir = os.path.abspath(result_dir)
+    try:
+        rid = history.reserve(sensor, result_dir=result_dir)
+    except HistoryError as exc:
+        raise HistoryError(f"the history record failed before the result folder was written ({exc}); "
+                           f"nothing was written") from None
+    try:
+        if on_reserved is not None:
+            on_reserved(rid)
+        doc = write()
+    except BaseException:
+        try:
+            history.discard(rid)
+        except (sqlite3.Error, OSError):
+            pass                              # left pending: the next run settles it
+        raise
+    try:
+        history.complete(rid, doc)
+    except (HistoryError, sqlite3.Error, OSError) as exc:
+        removed = _result_doc(result_dir, history.path, rid) is not None
+        if removed:
+            shutil.rmtree(result_dir, ignore_errors=True)
+        try:
+            history.discard(rid)
+        except (sqlite3.Error, OSError):
+            pass
+        raise HistoryError(f"the result folder {result_dir} was written but recording it in the history failed "
+                           f"({exc}); " + ("the result folder was removed" if removed else "")) from None
+    return doc, rid
 
 
 def _run(sensor, r, est):
@@ -169,9 +527,14 @@ def compare(old, new, alpha=0.05):
     return out
 
 
-def history_text(sensor, runs, rows, old, new, alpha):
-    """Terminal listing of the runs and the comparison."""
-    lines = [f"Calibration history of {sensor}: {len(runs)} run(s)", "",
+def history_text(sensor, runs, rows, old, new, alpha, database=None, pending=()):
+    """Terminal listing of the runs and the comparison (`database`: where they were read)."""
+    lines = ([f"History database: {database}"] if database else []) + [
+             f"Calibration history of {sensor}: {len(runs)} run(s)"]
+    if pending:
+        lines.append(f"({len(pending)} pending record(s) of runs in progress or interrupted not listed: ids "
+                     f"{', '.join(str(p[0]) for p in pending)})")
+    lines += ["",
              f"{'run':>4}  {'utc':25s}  {'job':24s}  {'sigma0^2':>8}  {'obs':>6}  parameters"]
     for r in runs:
         lines.append(f"{r['id']:>4}  {r['utc']:25s}  {str(r['job_name'])[:24]:24s}  {r['sigma0_sq']:8.4f}  "

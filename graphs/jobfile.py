@@ -47,6 +47,11 @@ is a JobError naming the file, the key (or the file and line) and what is wrong.
     [priors]                      # calibration: from_history = "latest" or a run id,
                                   # database, parameters = ["interior.df", ...] (default all)
 
+The history database of a calibration run (its priors and its record) is, in order: the
+--history given on the command line (load_job's `history`), the job's [priors] or [history]
+database (they must agree when both are given), $PBCAL_HISTORY, then the default
+(graphs.history.default_database).
+
 A parameter spec is a mode string ("free", "fixed", "weighted") or a table
 {mode, value, sigma}; "weighted" needs a positive sigma.
 """
@@ -108,8 +113,22 @@ class LoadedJob:
     roles: dict                     # point id -> "gcp" | "checkpoint"
     job_hash: str                   # sha256 of the job file and every file it reads
     files: list = field(default_factory=list)
-    history: dict = field(default_factory=dict)      # database, record
-    priors: dict = None             # {run id, database, parameters} when taken from the history
+    history: dict = field(default_factory=dict)      # database, record (, run_id once reserved)
+    priors: dict = None             # {run, database, utc, record, parameters, used, joint} from the history
+
+    def run_history(self):
+        """results.json run.history: the database of a calibration run (its priors and its
+        record) and the run id it is recorded as (None: not recorded)."""
+        if self.kind != "calibration":
+            return None
+        used = self.history.get("record") or self.priors
+        return {"database": self.history.get("database") if used else None, "run_id": self.history.get("run_id")}
+
+    def run_priors(self):
+        """results.json run.priors: the history run the priors came from, or None."""
+        if not self.priors:
+            return None
+        return {k: self.priors.get(k) for k in ("database", "run", "utc", "used")}
 
 
 class _Doc:
@@ -326,8 +345,10 @@ def _crs(doc, where, text):
 
 # ---------------------------------------------------------------------------- the job
 
-def load_job(path, output=None):
-    """Validate the job file at `path` and everything it references -> LoadedJob."""
+def load_job(path, output=None, history=None):
+    """Validate the job file at `path` and everything it references -> LoadedJob.
+    `output`: the result folder (default: the job's); `history`: the history database of the
+    run (command line --history; it wins over the job's, see the module docstring)."""
     path = str(path)
     d, raw = parse_document(path)
     doc = _Doc(path)
@@ -441,11 +462,13 @@ def load_job(path, output=None):
     threshold = doc.get(out, "correlation_threshold", "output", float, required=False, default=0.9)
     if not 0 < threshold < 1:
         raise doc.err("output.correlation_threshold", f"must lie in (0, 1), got {threshold}")
-    history = doc.table(d.get("history", {}), "history", {"database", "record"})
-    if kind != "calibration" and history:
+    htab = doc.table(d.get("history", {}), "history", {"database", "record"})
+    if kind != "calibration" and htab:
         raise doc.err("history", "only calibration runs are recorded in the history")
-    hist = {"database": _rel(base, doc.get(history, "database", "history", str, required=False)),
-            "record": doc.get(history, "record", "history", bool, required=False, default=True)}
+    hist = {"database": _rel(base, doc.get(htab, "database", "history", str, required=False)),
+            "record": doc.get(htab, "record", "history", bool, required=False, default=True)}
+    if kind == "calibration":
+        hist["database"] = _database(doc, d, base, hist["database"], history)
 
     parts = dict(camera=camera, images=images, ids=ids, measurements=measurements, ground=ground, gcp_ids=gcp_ids,
                  check_ids=check_ids, interior=interior, ccds=ccds, mounting=mounting, threshold=threshold,
@@ -524,7 +547,7 @@ def _calibration_job(doc, d, base, p):
         oa.append(OAImage(ids[i], model, blocks[0], blocks[1], measurements[ids[i]]))
     priors = _priors(doc, d, base, hist, sensor)
     if priors is not None:
-        interior, ccds, mounting = apply_priors(doc, priors, interior, ccds, mounting)
+        interior, ccds, mounting, _ = apply_priors(doc, priors, interior, ccds, mounting)
     job = CalibrationJob(camera, oa, ground, gcp_ids, check_ids, interior, ccds, mounting, threshold)
     return job, priors
 
@@ -562,6 +585,20 @@ def _solver(doc, d):
 
 # ---------------------------------------------------------------------------- priors from the history
 
+def _database(doc, d, base, job_db, given):
+    """The history database of a calibration run (module docstring), an absolute path."""
+    from .history import History
+    pri = d.get("priors")
+    pdb = (_rel(base, doc.get(pri, "database", "priors", str, required=False)) if isinstance(pri, dict)
+           else None)
+    if given:
+        return History(given).path
+    if pdb and job_db and os.path.abspath(pdb) != os.path.abspath(job_db):
+        raise doc.err("priors.database", f"{pdb} is not the run's history database {job_db} ([history] "
+                      f"database): priors come from the database the run is recorded in")
+    return History(pdb or job_db).path
+
+
 def _priors(doc, d, base, hist, sensor):
     if "priors" not in d:
         return None
@@ -572,7 +609,7 @@ def _priors(doc, d, base, hist, sensor):
     if not (run == "latest" or (isinstance(run, int) and not isinstance(run, bool))):
         raise doc.err("priors.from_history", f"must be \"latest\" or a run id, got {run!r}")
     from .history import History, HistoryError
-    db = _rel(base, doc.get(p, "database", "priors", str, required=False)) or hist["database"]
+    db = hist["database"]                     # the run's database (_database)
     try:
         rec = History(db).get_run(sensor, None if run == "latest" else run)
     except HistoryError as exc:
@@ -582,14 +619,24 @@ def _priors(doc, d, base, hist, sensor):
         unknown = [n for n in names if n not in rec["parameters"]]
         if unknown:
             raise doc.err("priors.parameters", f"{', '.join(map(str, unknown))} not estimated in run {rec['id']}")
-    return {"run": rec["id"], "database": db, "record": rec, "parameters": names}
+    return {"run": rec["id"], "database": db, "utc": rec["utc"], "record": rec, "parameters": names}
 
 
 def apply_priors(doc, priors, interior, ccds, mounting):
-    """Make the camera parameters weighted with a previous run's estimates and sigmas as
-    priors: those listed (default: every camera parameter that is not fixed in the job and
-    was estimated in that run). The priors are independent (the diagonal of the run's
-    covariance); the correlations between them are reported in that run's results."""
+    """Priors from a previous run -> (interior, ccds, mounting, joint).
+
+    The camera parameters listed (default: every camera parameter that is not fixed in the
+    job and was estimated in that run) become weighted with that run's estimate as value and
+    its marginal sigma (sqrt of the diagonal of the run's unscaled covariance) as sigma, so
+    that a graph built from the blocks alone has independent priors.
+
+    `joint` describes the full prior: {"names": [...], "mean": [...], "covariance": [[...]]},
+    the selected parameters (names as in results.json, e.g. "ccd2.b0"), the run's estimates and
+    the run's covariance submatrix of them. The graph assembler adds ONE joint factor instead
+    of the diagonal priors of these parameters: graphs.joint_prior.joint_prior_factor(
+    joint_prior_entries(joint["names"], labels, blocks), joint["mean"], joint["covariance"]),
+    and leaves those parameters out of the per-block diagonal priors (the same number of
+    prior rows, len(names)). Also stored as priors["joint"]; priors["used"] lists the names."""
     rec = priors["record"]
     est = dict(zip(rec["parameters"], zip(rec["values"], np.sqrt(np.diag(rec["covariance"])))))
     blocks = {"interior": interior, "mounting": mounting, **{f"ccd{i}": b for i, b in enumerate(ccds)}}
@@ -604,8 +651,15 @@ def apply_priors(doc, priors, interior, ccds, mounting):
         blocks[label] = b
     if not used:
         raise doc.err("priors", f"run {rec['id']} estimated none of the job's camera parameters")
-    priors["used"] = used
-    return blocks["interior"], [blocks[f"ccd{i}"] for i in range(len(ccds))], blocks["mounting"]
+    idx = [rec["parameters"].index(n) for n in used]
+    cov = np.asarray(rec["covariance"], dtype=float)[np.ix_(idx, idx)]
+    cov = 0.5 * (cov + cov.T)
+    if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov).min() <= 0:
+        raise doc.err("priors", f"run {rec['id']}'s covariance of the selected parameters is not positive "
+                      f"definite; select fewer parameters (priors.parameters)")
+    joint = {"names": used, "mean": [float(est[n][0]) for n in used], "covariance": cov.tolist()}
+    priors["used"], priors["joint"] = used, joint
+    return blocks["interior"], [blocks[f"ccd{i}"] for i in range(len(ccds))], blocks["mounting"], joint
 
 
 # ---------------------------------------------------------------------------- writing jobs
