@@ -242,6 +242,8 @@ def cmd_history(args):
         raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
     db = History(args.history)
     if args.sensor is None or args.list_sensors:
+        if args.against is not None or args.plot:
+            raise ValueError("--against and --plot need a SENSOR")
         return _list_sensors(args, db)
     runs = db.runs(args.sensor)
     if not runs:
