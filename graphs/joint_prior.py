@@ -1,44 +1,81 @@
-"""A joint Gaussian prior over parameters spread across several blocks.
+"""A multi-key Gaussian prior: selected entries of several vector variables, jointly.
 
-    e(x) = x_sel - mean,   x_sel = (x_{k_1}[i_1], ..., x_{k_n}[i_n]),   noise N(0, Sigma)
+Priors from a previous calibration run (graphs.jobfile.apply_priors) carry that run's full
+covariance of the selected camera parameters, which lie in several blocks (interior, per-CCD,
+mounting: one gtsam Vector variable each). One factor over the distinct keys holds them all:
 
-with (k, i) the key and the index into that key's variable vector of each selected
-parameter. Unlike one prior per parameter (the diagonal of Sigma), it keeps the
-correlations: e.g. a previous calibration run's estimates with their full covariance.
-The Jacobian with respect to each key is a row selection of the identity.
+    error = x_sel - mean,    x_sel[r] = values.atVector(key_r)[index_r]
+    noise = gtsam.noiseModel.Gaussian.Covariance(covariance)
+
+The Jacobian with respect to each key is a row selection: row r has a 1 in column index_r of
+the block of key_r and zeros elsewhere. Used alone on a graph, the factor reproduces the given
+covariance as the marginal covariance of the selected entries.
 """
 
 import gtsam
 import numpy as np
 
+from .keys import key_name
+
 
 def joint_prior_factor(entries, mean, covariance):
-    """gtsam.CustomFactor of the module docstring; entries: [(key, index)] (n), mean (n,),
-    covariance (n, n) symmetric positive definite."""
+    """gtsam.CustomFactor: Gaussian prior with `mean` and `covariance` (n x n, positive definite)
+    on the n entries [(gtsam key, index within that key's Vector variable), ...]."""
+    entries = [(int(k), int(i)) for k, i in entries]
     mean = np.asarray(mean, dtype=float).reshape(-1)
     cov = np.asarray(covariance, dtype=float)
     n = len(entries)
+    if n == 0:
+        raise ValueError("a joint prior needs at least one entry")
+    if len(set(entries)) != n:
+        raise ValueError("a joint prior names an entry twice")
     if mean.shape != (n,) or cov.shape != (n, n):
-        raise ValueError(f"joint prior: {n} parameters, mean {mean.shape}, covariance {cov.shape}")
-    if not (np.all(np.isfinite(cov)) and np.allclose(cov, cov.T, rtol=1e-10, atol=0.0)):
-        raise ValueError("joint prior: the covariance must be finite and symmetric")
-    if np.linalg.eigvalsh(cov).min() <= 0:
-        raise ValueError("joint prior: the covariance is not positive definite")
-    keys = list(dict.fromkeys(int(k) for k, _ in entries))
-    rows = {k: [(r, i) for r, (kk, i) in enumerate(entries) if int(kk) == k] for k in keys}
+        raise ValueError(f"a joint prior on {n} entries needs a mean of {n} and a {n} x {n} covariance, got "
+                         f"{mean.shape} and {cov.shape}")
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+        raise ValueError("the joint prior's mean and covariance must be finite")
+    if any(i < 0 for _, i in entries):
+        raise ValueError("a joint prior's entry index must be non-negative")
+    cov = 0.5 * (cov + cov.T)
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise ValueError("the joint prior's covariance is not positive definite") from None
+    keys = list(dict.fromkeys(k for k, _ in entries))             # distinct, in order of appearance
+    rows = {k: [(r, i) for r, (kk, i) in enumerate(entries) if kk == k] for k in keys}
 
     def error(this, values, H):
         x = np.empty(n)
+        dims = {}
         for k in keys:
             v = values.atVector(k)
+            dims[k] = v.size
             for r, i in rows[k]:
+                if i >= v.size:
+                    raise ValueError(f"joint prior entry {i} outside variable {key_name(k)} "
+                                     f"of size {v.size}")
                 x[r] = v[i]
         if H is not None:
             for j, k in enumerate(keys):
-                Hk = np.zeros((n, values.atVector(k).size))
+                J = np.zeros((n, dims[k]))
                 for r, i in rows[k]:
-                    Hk[r, i] = 1.0
-                H[j] = Hk
+                    J[r, i] = 1.0
+                H[j] = J
         return x - mean
 
     return gtsam.CustomFactor(gtsam.noiseModel.Gaussian.Covariance(cov), keys, error)
+
+
+def joint_prior_entries(names, labels, blocks):
+    """(gtsam key, variable index) of each parameter name "label.parameter", given the keys'
+    labels ({key: label}) and parameter blocks ({key: ParameterBlock}), e.g. those of
+    graphs.assembly.Variables. A name whose parameter is no variable is an error."""
+    by_label = {lab: k for k, lab in labels.items()}
+    out = []
+    for name in names:
+        label, _, pname = name.partition(".")
+        key = by_label.get(label)
+        if key is None or pname not in blocks[key].variable_names:
+            raise ValueError(f"joint prior parameter {name} is not a variable of the adjustment")
+        out.append((key, blocks[key].variable_names.index(pname)))
+    return out

@@ -83,7 +83,8 @@ def results_document(loaded, result, seconds=None):
                 "job_hash_sha256": loaded.job_hash, "kind": loaded.kind, "sensor": loaded.sensor,
                 "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                 "seconds": seconds, "images": loaded.image_ids,
-                "priors_from_history_run": loaded.priors["run"] if loaded.priors else None},
+                "priors_from_history_run": loaded.priors["run"] if loaded.priors else None,
+                "history": loaded.run_history(), "priors": loaded.run_priors()},
         "images": {name: {"platform": m.platform.name, "object_frame": m.frame.name}
                    for name, m in result.models.items()},
         "local_frame": result.local.name,
