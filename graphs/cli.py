@@ -4,16 +4,18 @@
     pbcal simulate prism|prism-calibration -o DIR [--seed S] [--view V] [--model M] [--distribution D]
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
-    pbcal experiments prism|calibration --out DIR ...
+    pbcal experiments prism|calibration|preanalysis|blunders|consistency --out DIR [--force] ...
     pbcal orient prism ...
 
-Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output; the
-message names the file, the key or line and the problem; nothing is written), 3 the solve
+Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
+output pbcal will not replace; the message names the file, the key or line and the problem;
+nothing is written), 3 the solve
 failed (nothing is written, nothing is stored in the history). Progress (LM iterations:
 cost, lambda, time) goes to stderr; -q silences it, -v adds details.
 """
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -24,7 +26,7 @@ from pbcal.factors.platform_models import PLATFORM_MODELS
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.sensors import VIEWS
 
-from pbcal.scenarios.atomic import atomic_folder
+from pbcal.scenarios.atomic import atomic_folder, hold_output
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
 from . import locate, uncertainty_runs
@@ -57,6 +59,7 @@ def cmd_experiments(args):
     if args.first_seed < 0:
         raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
+    hold_output(args, args.out)
     t0 = time.perf_counter()
 
     def progress(row):
@@ -66,7 +69,8 @@ def cmd_experiments(args):
                   f"RMSE X_L {row['rmse_XL_m']:.2f} m Y_L {row['rmse_YL_m']:.2f} m", file=sys.stderr)
 
     rows = run_experiments(seeds=seeds, progress=progress)
-    write_experiments(args.out, rows, summarize(rows))
+    with atomic_folder(args.out, args.force, writer=f"pbcal {__version__} experiments prism") as tmp:
+        write_experiments(tmp, rows, summarize(rows))
     if not args.quiet:
         print(f"{len(rows)} orientations in {time.perf_counter() - t0:.1f} s; wrote {args.out}/experiments.md "
               f"and experiments.csv")
@@ -80,6 +84,7 @@ def cmd_preanalysis_studies(args):
     and preanalysis.md."""
     from .preanalysis import gcp_study, interior_study
     from .report import atomic_write_text, csv_text, markdown_table
+    hold_output(args, args.out)
     t0 = time.perf_counter()
     gcp = [r for model in ("ON1", "K1") for r in gcp_study(model)]
     gcp_cols = ("model", "layout", "n_gcp", "mean_ground_sigma_m", "max_ground_sigma_m")
@@ -87,15 +92,16 @@ def cmd_preanalysis_studies(args):
     inter = interior_study()
     int_cols = ("passes", "interior", "estimable", "max_correlation", "between")
     inter = [{c: r[c] for c in int_cols} for r in inter]
-    atomic_write_text(os.path.join(args.out, "preanalysis_gcp.csv"), csv_text(gcp, gcp_cols))
-    atomic_write_text(os.path.join(args.out, "preanalysis_interior.csv"), csv_text(inter, int_cols))
     md = ["# Pre-analysis studies\n",
           "Expected (unscaled) precision from the design alone, linearised at the nominal state.\n",
           "## Horizontal ground sigma at all 23 PRISM points vs GCP number and layout\n",
           markdown_table(gcp, gcp_cols),
           "\n## Interior parameter sets on the calibration field (1 or 2 passes)\n",
           markdown_table(inter, int_cols)]
-    atomic_write_text(os.path.join(args.out, "preanalysis.md"), "\n".join(md))
+    with atomic_folder(args.out, args.force, writer=f"pbcal {__version__} experiments preanalysis") as tmp:
+        atomic_write_text(os.path.join(tmp, "preanalysis_gcp.csv"), csv_text(gcp, gcp_cols))
+        atomic_write_text(os.path.join(tmp, "preanalysis_interior.csv"), csv_text(inter, int_cols))
+        atomic_write_text(os.path.join(tmp, "preanalysis.md"), "\n".join(md))
     if not args.quiet:
         print(f"pre-analysis studies in {time.perf_counter() - t0:.1f} s; wrote {args.out}/preanalysis.md")
     return 0
@@ -108,6 +114,7 @@ def cmd_calibration_experiments(args):
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     if args.first_seed < 0:
         raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
+    hold_output(args, args.out)
     t0 = time.perf_counter()
     first = {}
 
@@ -124,7 +131,8 @@ def cmd_calibration_experiments(args):
     calibrated = (b["interior"].values, [b[f"ccd{i}"].values for i in range(fld.camera.layout.n_ccd)],
                   b["mounting"].values)
     transfer = transfer_test(fld, calibrated, seed)
-    write_calibration_experiments(args.out, rows, res, truth_of(fld), transfer)
+    with atomic_folder(args.out, args.force, writer=f"pbcal {__version__} experiments calibration") as tmp:
+        write_calibration_experiments(tmp, rows, res, truth_of(fld), transfer)
     if not args.quiet:
         print(f"{args.seeds} calibration run(s) in {time.perf_counter() - t0:.1f} s; wrote {args.out}/calibration.csv, "
               f"calibration.md and calibration_report.json/.md")
@@ -168,8 +176,8 @@ def cmd_run(args):
     from .results import write_result_folder
 
     loaded = load_job(args.job, output=args.output)
-    if os.path.exists(loaded.output) and not args.force:
-        raise ValueError(f"result folder {loaded.output} exists (use --force to replace it)")
+    hold_output(args, loaded.output, protect=[loaded.path, *loaded.files, args.history, loaded.history.get("database"),
+                                              (loaded.priors or {}).get("database")])   # lock held until return
     _say(args, f"job {loaded.path}: {loaded.kind}, sensor {loaded.sensor}, {len(loaded.image_ids)} image(s), "
          f"{len(loaded.ground_ids)} ground points; hash {loaded.job_hash[:12]}", verbose_only=True)
     if loaded.priors:
@@ -211,9 +219,8 @@ def cmd_simulate(args):
     if args.seed < 0:
         raise ValueError(f"--seed must be non-negative, got {args.seed}")
     out = os.path.abspath(args.output)
-    if os.path.exists(out) and (not os.path.isdir(out) or os.listdir(out)) and not args.force:
-        raise ValueError(f"{out} exists and is not empty (use --force to replace it)")
-    with atomic_folder(out) as tmp:
+    hold_output(args, out)
+    with atomic_folder(out, args.force, writer=f"pbcal {__version__} simulate {args.scenario}") as tmp:
         if args.scenario == "prism":
             scene = simulate_prism_scene(args.seed)
             job = scene_job(scene, args.view, args.model, args.distribution)
@@ -276,7 +283,7 @@ def add_service_commands(sub):
                        "checkpoints.csv, report.md, report.html) and record a calibration run in the history.")
     r.add_argument("job", help="job file (.toml or .json)")
     r.add_argument("-o", "--output", help="result folder (default: the job's [output] folder)")
-    r.add_argument("--force", action="store_true", help="replace an existing result folder")
+    r.add_argument("--force", action="store_true", help="replace an existing result folder that pbcal wrote")
     r.add_argument("--history", help="history database (default: the job's, $PBCAL_HISTORY or "
                    "$XDG_DATA_HOME/pbcal/history.sqlite)")
     r.add_argument("--no-history", action="store_true", help="do not record this calibration run")
@@ -293,7 +300,7 @@ def add_service_commands(sub):
     s.add_argument("--model", choices=list(PLATFORM_MODELS), default="K1", help="prism: platform model")
     s.add_argument("--distribution", type=int, choices=(1, 2), default=1,
                    help="prism: 1: 14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints")
-    s.add_argument("--force", action="store_true", help="replace a non-empty folder")
+    s.add_argument("--force", action="store_true", help="replace an existing job folder that pbcal wrote")
     _verbosity(s)
     s.set_defaults(func=cmd_simulate)
 
@@ -328,6 +335,7 @@ def build_parser():
     e.add_argument("scenario", help="prism, calibration, preanalysis, blunders or consistency")
     e.add_argument("--out", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
+    e.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
     e.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
     e.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress output")
@@ -368,7 +376,9 @@ def parse_args(argv=None):
 def main(argv=None):
     args = parse_args(argv)
     try:
-        return args.func(args)
+        with contextlib.ExitStack() as held:            # outputs reserved by the command (hold_output)
+            args.hold = held.enter_context
+            return args.func(args)
     except (ValueError, KeyError) as exc:
         print(f"pbcal: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

@@ -2,8 +2,9 @@
 self-contained report.html (plots embedded as base64 PNG, graphs.plots).
 
 The folder is written atomically: everything goes into a temporary sibling folder which is
-renamed to the result folder at the end; an existing result folder is replaced only with
-``overwrite`` (it is moved aside first and removed after the rename). The reports are
+renamed to the result folder at the end, with a manifest (.pbcal-manifest.json) listing
+every file; an existing result folder is replaced only with ``overwrite`` and only when pbcal
+wrote it (scenarios.atomic). The reports are
 rendered from the files alone (``render_reports``), so ``pbcal report DIR`` re-renders them.
 
 results.json: run metadata (pbcal version, job file, job hash, UTC date, kind, sensor),
@@ -29,7 +30,7 @@ import numpy as np
 from pbcal import __version__
 from pbcal.factors.frames import TopocentricFrame
 
-from pbcal.scenarios.atomic import atomic_folder, atomic_write_text
+from pbcal.scenarios.atomic import atomic_folder, atomic_write_text, refresh_manifest
 
 from .report import markdown_table
 from .statistics import correlation, rmse
@@ -138,11 +139,11 @@ def per_ccd(residuals):
 
 
 def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
-    """Write the result folder atomically (see module docstring); returns the results document."""
+    """Write the result folder atomically with its manifest (see module docstring and
+    scenarios.atomic: an existing folder is replaced only with ``overwrite`` and only when
+    pbcal wrote it; otherwise OutputRefused); returns the results document."""
     folder = os.path.abspath(folder)
-    if os.path.exists(folder) and not overwrite:
-        raise FileExistsError(f"result folder {folder} exists (use --force to replace it)")
-    with atomic_folder(folder) as tmp:
+    with atomic_folder(folder, overwrite, writer=f"pbcal {__version__} run") as tmp:
         doc = results_document(loaded, result, seconds)
         res = residual_rows(loaded, result)
         doc["residuals_per_ccd"] = per_ccd(res)
@@ -253,7 +254,9 @@ def report_html(doc, residuals, checkpoints):
 
 
 def render_reports(folder):
-    """(Re-)write report.md and report.html of a result folder from its files."""
+    """(Re-)write report.md and report.html of a result folder from its files (and their
+    entries in its manifest, when it has one)."""
     doc, res, cps = load_result_folder(folder)
     atomic_write_text(os.path.join(folder, "report.md"), report_markdown(doc))
     atomic_write_text(os.path.join(folder, "report.html"), report_html(doc, res, cps))
+    refresh_manifest(folder, ["report.md", "report.html"])

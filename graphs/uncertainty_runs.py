@@ -25,7 +25,7 @@ import os
 
 import numpy as np
 
-from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.atomic import atomic_folder, atomic_write_text, hold_output
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
 from .calibration import calibrate
@@ -176,6 +176,7 @@ def cmd_blunders(args):
     if args.seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
+    hold_output(args, args.out)
 
     def progress(t):
         if "failed" in t:
@@ -185,7 +186,9 @@ def cmd_blunders(args):
                   f"false alarms {t['false_alarms']}, RMSE clean {t['rmse_clean_m']:.3f} blunders "
                   f"{t['rmse_blunders_m']:.3f} after {t['rmse_after_m']:.3f} m", flush=True)
 
-    path = write_blunders(args.out, run_blunders(seeds, progress=progress))
+    trials = run_blunders(seeds, progress=progress)
+    with atomic_folder(args.out, args.force, writer="pbcal experiments blunders") as tmp:
+        path = os.path.join(args.out, os.path.basename(write_blunders(tmp, trials)))
     if not args.quiet:
         print(f"wrote {path}")
     return 0
@@ -195,9 +198,11 @@ def cmd_consistency(args):
     if args.seeds < 2:
         raise ValueError(f"--seeds must be at least 2, got {args.seeds}")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
+    hold_output(args, args.out)
     rows = run_consistency(seeds, workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None),
                            progress=not args.quiet)
-    path = write_consistency(args.out, rows)
+    with atomic_folder(args.out, args.force, writer="pbcal experiments consistency") as tmp:
+        path = os.path.join(args.out, os.path.basename(write_consistency(tmp, rows)))
     if not args.quiet:
         for r in rows:
             print(f"{r['block']:12s} dof {r['dof']:3d} mean NEES {r['mean_nees']:8.3f} "
@@ -211,12 +216,14 @@ def register(subparsers):
     (e.g. a sub-parser group under ``experiments``)."""
     b = subparsers.add_parser("blunders", help="blunder detection on the calibration field (DIR/blunders.csv)")
     b.add_argument("--out", required=True)
+    b.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
     b.add_argument("--seeds", type=int, default=1)
     b.add_argument("--first-seed", type=int, default=0)
     b.add_argument("-q", "--quiet", action="store_true")
     b.set_defaults(func=cmd_blunders)
     c = subparsers.add_parser("consistency", help="Monte-Carlo NEES per block (DIR/consistency.csv)")
     c.add_argument("--out", required=True)
+    c.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
     c.add_argument("--seeds", type=int, default=100)
     c.add_argument("--first-seed", type=int, default=0)
     c.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
