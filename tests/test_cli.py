@@ -97,7 +97,7 @@ def test_experiments_writes_the_matrix(runs):
     assert code == 0, stderr
     assert stdout == "" and stderr == ""                                  # -q: quiet
     out = folder / "out"
-    assert sorted(p.name for p in out.iterdir()) == ["experiments.csv", "experiments.md"]  # no temp files
+    assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "experiments.csv", "experiments.md"]  # no temp files
 
     rows = read_csv(out / "experiments.csv")
     assert len(rows) == 32
@@ -134,7 +134,7 @@ def test_experiments_several_seeds(runs):
     code, _, stderr, folder = runs.get("experiments2")
     assert code == 0, stderr
     out = folder / "out"
-    assert sorted(p.name for p in out.iterdir()) == ["experiments.csv", "experiments.md",
+    assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "experiments.csv", "experiments.md",
                                                      "experiments_summary.csv"]
     rows = read_csv(out / "experiments.csv")
     assert len(rows) == 64

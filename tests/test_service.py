@@ -93,7 +93,7 @@ def calibration(env):
 
 def test_simulate_writes_a_complete_job(orientation):
     job, sim, _ = orientation
-    assert sorted(p.name for p in job.iterdir()) == ["ground.csv", "job.toml", "observations.csv", "result"]
+    assert sorted(p.name for p in job.iterdir()) == [".pbcal-manifest.json", "ground.csv", "job.toml", "observations.csv", "result"]
     assert "pbcal run" in sim.stderr
     assert len(rows(job / "observations.csv")) == 23
     g = rows(job / "ground.csv")
@@ -103,8 +103,8 @@ def test_simulate_writes_a_complete_job(orientation):
 def test_run_orientation_results(orientation):
     job, _, run = orientation
     out = job / "result"
-    assert sorted(p.name for p in out.iterdir()) == ["checkpoints.csv", "report.html", "report.md", "residuals.csv",
-                                                     "results.json"]
+    assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "checkpoints.csv", "report.html",
+                                                     "report.md", "residuals.csv", "results.json"]
     assert "iteration   1  cost" in run.stderr and "solved in" in run.stderr and run.stdout == ""
     d = json.loads((out / "results.json").read_text())
     r = d["run"]
@@ -190,7 +190,7 @@ def test_existing_result_folder_needs_force(env, orientation, tmp_path, capsys):
     (job / "result" / "results.json").write_text("{}")
     assert main(["run", str(job / "job.toml"), "-q", "--force", "--no-history"]) == 0
     assert json.loads((job / "result" / "results.json").read_text())["statistics"]["redundancy"] == 18
-    assert [q.name for q in job.iterdir() if q.name.startswith(".")] == []
+    assert [q.name for q in job.iterdir() if q.name.startswith(".")] == [".pbcal-manifest.json"]
 
 
 def test_solve_failure_exit_3(orientation, tmp_path, capsys):
