@@ -326,21 +326,26 @@ class _Reservation:
         else:
             raise OutputBusy(self.path, f"could not take the lock {self.lock_path}")
         self.check()                # again, now that no other pbcal process can change it
-        self.clean_leftovers()
+        if self.clean_leftovers():
+            self.check()            # a folder was put back: the rules apply to it
 
     def clean_leftovers(self):
-        """Holding the lock: put back a folder a killed run moved aside, remove the rest."""
+        """Holding the lock: put back a folder a killed run moved aside (returns True then),
+        remove the rest."""
         pattern = re.compile(rf"^{re.escape('.' + self.name)}\.(tmp|old)-{_RANDOM}$")
         found = sorted((e for e in os.scandir(self.parent) if pattern.match(e.name) and e.is_dir(follow_symlinks=False)),
                        key=lambda e: e.stat(follow_symlinks=False).st_mtime)
+        restored = False
         for e in reversed(found):
             previous = os.path.join(e.path, "previous")
             if ".old-" in e.name and not os.path.lexists(self.path) and os.path.isdir(previous):
                 os.rename(previous, self.path)
+                restored = True
                 self.notice(f"note: restored {self.path} from {e.path}, left by an interrupted run")
         for e in found:
             shutil.rmtree(e.path, ignore_errors=True)
             self.notice(f"note: removed {e.path}, left by an interrupted run")
+        return restored
 
     def release(self, failed):
         if self.fd is not None:

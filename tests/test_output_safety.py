@@ -1,0 +1,347 @@
+"""Issue 11, data loss: pbcal replaces only folders it wrote itself, never the job, its inputs,
+the current or home folder; one writer per output; leftovers of killed runs are cleaned up.
+
+Each case starts as the issue's reproductions do, from `pbcal simulate prism -o X`, and
+calls the command line's main() in process; the user's files must survive byte for byte."""
+
+import fcntl
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from pbcal.graphs.cli import main
+from pbcal.scenarios import atomic
+from pbcal.scenarios.atomic import MANIFEST, OutputRefused, atomic_folder, verify_manifest
+
+
+def snapshot(folder):
+    """{relative path: bytes} of every file under `folder`."""
+    out = {}
+    for root, _, files in os.walk(folder):
+        for f in files:
+            p = os.path.join(root, f)
+            out[os.path.relpath(p, folder)] = open(p, "rb").read()
+    return out
+
+
+def pbcal(capsys, *argv):
+    code = main([str(a) for a in argv])
+    return code, capsys.readouterr().err
+
+
+@pytest.fixture
+def job(tmp_path, monkeypatch, capsys):
+    """X = `pbcal simulate prism -o X`, with the current folder X (as in the issue)."""
+    x = tmp_path / "X"
+    assert main(["simulate", "prism", "-o", str(x), "-q"]) == 0
+    capsys.readouterr()
+    monkeypatch.chdir(x)
+    return x
+
+
+def refused(code, err, path, reason):
+    assert code == 2, err
+    assert err.startswith(f"pbcal: error: {path}: ") and reason in err and err.count("\n") == 1, err
+
+
+# ---------------------------------------------------------------------------- the issue's cases
+
+def test_run_output_current_folder_with_force_is_refused(job, capsys):
+    """`pbcal run job.toml -o . --force` deleted job.toml and both CSVs."""
+    before = snapshot(job)
+    code, err = pbcal(capsys, "run", "job.toml", "-o", ".", "--force", "-q")
+    refused(code, err, job, "is the current folder")
+    assert snapshot(job) == before
+
+
+def test_run_output_job_file_with_force_is_refused(job, capsys):
+    """`-o job.toml --force` turned the job file into a folder."""
+    before = snapshot(job)
+    code, err = pbcal(capsys, "run", "job.toml", "-o", "job.toml", "--force", "-q")
+    refused(code, err, job / "job.toml", "is a file, not a folder")
+    assert (job / "job.toml").is_file() and snapshot(job) == before
+
+
+def test_run_output_input_csv_with_force_is_refused(job, capsys):
+    """`-o ground.csv --force` did the same to an input."""
+    before = snapshot(job)
+    code, err = pbcal(capsys, "run", "job.toml", "-o", "ground.csv", "--force", "-q")
+    refused(code, err, job / "ground.csv", "is a file, not a folder")
+    assert (job / "ground.csv").is_file() and snapshot(job) == before
+
+
+def test_user_file_inside_result_folder_survives_force(job, capsys):
+    """An extra user file inside an existing result/ was deleted."""
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    (job / "result" / "my_notes.txt").write_text("keep me")
+    before = snapshot(job)
+    code, err = pbcal(capsys, "run", "job.toml", "--force", "-q")
+    refused(code, err, job / "result", "holds 1 file(s) pbcal did not write (my_notes.txt)")
+    assert snapshot(job) == before
+
+
+def test_simulate_force_keeps_unrelated_file(tmp_path, capsys):
+    """`pbcal simulate prism -o dir --force` deleted an unrelated file in dir."""
+    d = tmp_path / "dir"
+    d.mkdir()
+    (d / "thesis.tex").write_text("years of work")
+    code, err = pbcal(capsys, "simulate", "prism", "-o", d, "--force", "-q")
+    refused(code, err, d, "was not written by pbcal")
+    assert snapshot(d) == {"thesis.tex": b"years of work"}
+
+
+# ---------------------------------------------------------------------------- what --force may replace
+
+def test_force_replaces_a_pbcal_result_folder(job, capsys):
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    first = json.loads((job / "result" / MANIFEST).read_text())
+    assert first["written_by"].startswith("pbcal ") and first["written_by"].endswith(" run")
+    assert set(first["files"]) == {"results.json", "residuals.csv", "checkpoints.csv", "report.md", "report.html"}
+    code, err = pbcal(capsys, "run", "job.toml", "-q")
+    refused(code, err, job / "result", "exists (use --force to replace it)")
+    (job / "result" / "report.md").write_text("edited")             # a listed file: pbcal's
+    assert pbcal(capsys, "run", "job.toml", "--force", "-q") == (0, "")
+    assert verify_manifest(job / "result") == []
+    assert sorted(p.name for p in job.iterdir()) == [MANIFEST, "ground.csv", "job.toml", "observations.csv", "result"]
+
+
+def test_simulate_force_replaces_its_job_folder_with_nested_result(job, capsys):
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    os.chdir(job.parent)
+    code, err = pbcal(capsys, "simulate", "prism", "-o", job, "-q")
+    refused(code, err, job, "exists (use --force to replace it)")
+    assert pbcal(capsys, "simulate", "prism", "-o", job, "--force", "--seed", "3", "-q") == (0, "")
+    assert verify_manifest(job) == [] and not (job / "result").exists()
+
+
+def test_folder_without_manifest_is_refused(job, capsys):
+    """A result folder written by hand (or by an older pbcal) has no manifest."""
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    (job / "result" / MANIFEST).unlink()
+    before = snapshot(job)
+    code, err = pbcal(capsys, "run", "job.toml", "--force", "-q")
+    refused(code, err, job / "result", f"no valid {MANIFEST}")
+    assert snapshot(job) == before
+
+
+def test_damaged_manifest_is_refused(job, capsys):
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    (job / "result" / MANIFEST).write_text("{not json")
+    code, err = pbcal(capsys, "run", "job.toml", "--force", "-q")
+    refused(code, err, job / "result", f"no valid {MANIFEST}")
+    assert (job / "result" / "results.json").exists()
+
+
+def test_folder_containing_the_job_is_refused(job, tmp_path, capsys):
+    """The job folder carries pbcal's manifest, but it holds the job and its inputs."""
+    os.chdir(tmp_path)
+    before = snapshot(job)
+    code, err = pbcal(capsys, "run", job / "job.toml", "-o", job, "--force", "-q")
+    refused(code, err, job, "which this run reads")
+    assert snapshot(job) == before
+
+
+def test_folder_holding_an_input_is_refused(job, tmp_path, capsys):
+    """A job elsewhere that reads X's CSVs: X is pbcal-written, but its inputs live there."""
+    other = tmp_path / "other"
+    other.mkdir()
+    text = (job / "job.toml").read_text()
+    (other / "job.toml").write_text(text.replace('"observations.csv"', f'"{job}/observations.csv"')
+                                    .replace('"ground.csv"', f'"{job}/ground.csv"'))
+    before = snapshot(job)
+    os.chdir(other)
+    code, err = pbcal(capsys, "run", "job.toml", "-o", job, "--force", "-q")
+    refused(code, err, job, "observations.csv, which this run reads")
+    assert snapshot(job) == before
+
+
+def test_parent_of_current_folder_is_refused(job, capsys):
+    before = snapshot(job.parent)
+    code, err = pbcal(capsys, "simulate", "prism", "-o", "..", "--force", "-q")
+    refused(code, err, job.parent, "contains the current folder")
+    assert snapshot(job.parent) == before
+
+
+def test_home_folder_is_refused(job, tmp_path, monkeypatch, capsys):
+    home = tmp_path / "home"
+    shutil.copytree(job, home)                       # even a home folder that looks pbcal-written
+    monkeypatch.setenv("HOME", str(home))
+    os.chdir(tmp_path)
+    code, err = pbcal(capsys, "simulate", "prism", "-o", home, "--force", "-q")
+    refused(code, err, home, "is the home folder")
+    code, err = pbcal(capsys, "simulate", "prism", "-o", tmp_path, "--force", "-q")
+    refused(code, err, tmp_path, "is the current folder")
+    assert (home / "job.toml").exists()
+
+
+def test_root_folder_is_refused(job, capsys):
+    code, err = pbcal(capsys, "simulate", "prism", "-o", "/", "--force", "-q")
+    refused(code, err, "/", "is the root folder")
+
+
+def test_symlink_output_is_refused(job, tmp_path, capsys):
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    (job / "link").symlink_to(job / "result")
+    code, err = pbcal(capsys, "run", "job.toml", "-o", "link", "--force", "-q")
+    refused(code, err, job / "link", "is a symbolic link")
+    assert (job / "link").is_symlink() and verify_manifest(job / "result") == []
+
+
+def test_file_put_in_during_the_work_stops_the_replacement(job, capsys):
+    """The rules are checked again just before the swap."""
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    before = snapshot(job / "result")
+    with pytest.raises(OutputRefused, match="did not write"):
+        with atomic_folder(job / "result", overwrite=True) as tmp:
+            (job / "result" / "late.txt").write_text("user")
+            open(os.path.join(tmp, "results.json"), "w").write("{}")
+    assert snapshot(job / "result") == {**before, "late.txt": b"user"}
+    assert [p.name for p in job.iterdir() if ".tmp-" in p.name or p.name.endswith(".lock")] == []
+
+
+def test_replacement_without_atomic_exchange(job, monkeypatch, capsys):
+    """Systems without renameat2 move the old folder aside first; nothing is left over."""
+    monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    assert pbcal(capsys, "run", "job.toml", "--force", "-q") == (0, "")
+    assert verify_manifest(job / "result") == []
+    assert sorted(p.name for p in job.iterdir() if p.name.startswith(".")) == [MANIFEST]
+
+
+def test_failed_solve_leaves_nothing(job, capsys):
+    text = (job / "job.toml").read_text().replace("max_iterations = 100", "max_iterations = 2")
+    (job / "weak.toml").write_text(text)
+    code, err = pbcal(capsys, "run", "weak.toml", "-o", "new/deep/result", "-q")
+    assert code == 3, err
+    assert not (job / "new").exists()
+    assert sorted(p.name for p in job.iterdir()) == [MANIFEST, "ground.csv", "job.toml", "observations.csv",
+                                                     "weak.toml"]
+
+
+def test_report_keeps_the_manifest_valid(job, capsys):
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    (job / "result" / "report.md").unlink()
+    assert pbcal(capsys, "report", "result", "-q") == (0, "")
+    assert verify_manifest(job / "result") == []
+
+
+# ---------------------------------------------------------------------------- one writer at a time
+
+def hold_lock(path):
+    fd = os.open(path, os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return fd
+
+
+def test_second_writer_of_the_same_output_fails(job, capsys):
+    """While another process holds result's lock, a run with that output fails at once."""
+    fd = hold_lock(job / ".result.lock")
+    try:
+        code, err = pbcal(capsys, "run", "job.toml", "-q")
+        refused(code, err, job / "result", "another pbcal process is writing it")
+        os.chdir(job.parent)
+        code, err = pbcal(capsys, "simulate", "prism", "-o", job, "--force", "-q")
+        os.chdir(job)
+        assert code == 2 and "another pbcal process is writing inside it" in err     # the job folder
+    finally:
+        os.close(fd)
+    assert not (job / "result").exists()
+    assert pbcal(capsys, "run", "job.toml", "-q") == (0, "")
+    assert not (job / ".result.lock").exists()                                       # removed after use
+
+
+def test_concurrent_runs_do_not_both_succeed(job):
+    cmd = [sys.executable, "-m", "pbcal", "run", "job.toml", "-q"]
+    procs = [subprocess.Popen(cmd, cwd=job, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
+    for p in procs:
+        p.stderr.close()
+    codes = sorted(c for c, _ in results)
+    assert codes == [0, 2], results
+    err = next(e for c, e in results if c == 2)
+    assert "another pbcal process is writing it" in err or "exists (use --force to replace it)" in err
+    assert verify_manifest(job / "result") == []
+
+
+# ---------------------------------------------------------------------------- leftovers of killed runs
+
+def test_leftovers_are_removed_and_reported(job, capsys):
+    tmp = job / ".result.tmp-ab12cd34"
+    old = job / ".result.old-zz99yy88"
+    (tmp / "sub").mkdir(parents=True)
+    (tmp / "sub" / "residuals.csv").write_text("partial")
+    old.mkdir()
+    (old / "half-removed.csv").write_text("x")
+    unrelated = job / ".results.tmp-ab12cd34"                 # another target's: not touched
+    unrelated.mkdir()
+    code, err = pbcal(capsys, "run", "job.toml", "-q")
+    assert code == 0, err
+    assert f"pbcal: note: removed {tmp}, left by an interrupted run" in err
+    assert f"pbcal: note: removed {old}, left by an interrupted run" in err
+    assert not tmp.exists() and not old.exists() and unrelated.exists()
+
+
+def test_folder_moved_aside_by_a_killed_run_is_restored(job, capsys):
+    """Killed between moving the old folder aside and renaming the new one in place."""
+    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    before = snapshot(job / "result")
+    old = job / ".result.old-ab12cd34"
+    old.mkdir()
+    (job / "result").rename(old / "previous")
+    code, err = pbcal(capsys, "run", "job.toml", "-q")
+    refused(code, err.splitlines()[-1] + "\n", job / "result", "exists (use --force to replace it)")
+    assert f"pbcal: note: restored {job / 'result'} from {old}" in err
+    assert snapshot(job / "result") == before and not old.exists()
+
+
+def test_leftovers_of_a_live_writer_are_left_alone(job, capsys):
+    tmp = job / ".result.tmp-ab12cd34"
+    tmp.mkdir()
+    fd = hold_lock(job / ".result.lock")
+    try:
+        code, err = pbcal(capsys, "run", "job.toml", "-q")
+        assert code == 2 and "another pbcal process is writing it" in err
+        assert tmp.exists()
+    finally:
+        os.close(fd)
+
+
+# ---------------------------------------------------------------------------- experiments --out
+
+def test_experiments_refuse_a_folder_pbcal_did_not_write(tmp_path, capsys):
+    d = tmp_path / "mine"
+    d.mkdir()
+    (d / "experiments.csv").write_text("my own table")
+    for scenario in ("prism", "calibration", "preanalysis", "blunders", "consistency"):
+        for force in ([], ["--force"]):
+            code, err = pbcal(capsys, "experiments", scenario, "--out", d, "-q", *force)
+            refused(code, err, d, "was not written by pbcal")
+    assert snapshot(d) == {"experiments.csv": b"my own table"}
+
+
+def test_experiments_out_is_a_file(tmp_path, capsys):
+    f = tmp_path / "notes.txt"
+    f.write_text("x")
+    code, err = pbcal(capsys, "experiments", "preanalysis", "--out", f, "-q")
+    refused(code, err, f, "is a file, not a folder")
+    assert f.read_text() == "x"
+
+
+def test_experiments_write_a_pbcal_folder_and_replace_it_with_force(tmp_path, monkeypatch, capsys):
+    from pbcal.graphs import preanalysis                  # the studies themselves: test_cli
+    monkeypatch.setattr(preanalysis, "gcp_study", lambda model: [dict(model=model, layout="spread", n_gcp=6)])
+    monkeypatch.setattr(preanalysis, "interior_study", lambda: [dict(passes=1, interior="f", estimable=True,
+                                                                    max_correlation=0.1, between="")])
+    d = tmp_path / "pre"
+    assert pbcal(capsys, "experiments", "preanalysis", "--out", d, "-q") == (0, "")
+    doc = json.loads((d / MANIFEST).read_text())
+    assert doc["written_by"].endswith("experiments preanalysis") and verify_manifest(d) == []
+    assert set(doc["files"]) == {"preanalysis.md", "preanalysis_gcp.csv", "preanalysis_interior.csv"}
+    code, err = pbcal(capsys, "experiments", "preanalysis", "--out", d, "-q")
+    refused(code, err, d, "exists (use --force to replace it)")
+    assert pbcal(capsys, "experiments", "preanalysis", "--out", d, "--force", "-q") == (0, "")
+    assert verify_manifest(d) == [] and sorted(os.listdir(tmp_path)) == ["pre"]
