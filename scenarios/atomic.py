@@ -43,13 +43,15 @@ import re
 import shutil
 import sys
 import tempfile
+import time
 
 MANIFEST = ".pbcal-manifest.json"
 MANIFEST_FORMAT = 1
 _RANDOM = r"[a-z0-9_]{8}"                       # tempfile's random part
-_LEFTOVER = re.compile(rf"^\..+\.(tmp|old)-{_RANDOM}$")          # a folder's temporary / old copy
-_TEMP_FILE = re.compile(rf"^\.tmp-{_RANDOM}.+$")                # atomic_write_text's temporary
-_LOCK = re.compile(r"^\..+\.lock$")
+_LEFTOVER = re.compile(rf"^\.(?P<name>.+)\.(?P<kind>tmp|old)-{_RANDOM}$")   # a folder's temporary / old copy
+_LOCK = re.compile(r"^\.(?P<name>.+)\.lock$")                                # a folder's lock file
+_TEMP_FILE = re.compile(rf"^\.tmp-{_RANDOM}.+$")                            # atomic_write_text's temporary
+_LOCK_TEXT = b"pbcal "                                                     # a lock file's content: pbcal PID
 _HELD = {}                                      # real target path -> its _Reservation (this process)
 
 
@@ -100,22 +102,13 @@ def _sha256(path):
     return h.hexdigest()
 
 
-def _walk_files(folder):
-    """Relative paths ('/'-separated) of the files under `folder`, the manifest excluded."""
-    out = []
-    for root, dirs, files in os.walk(folder):
-        dirs.sort()
-        rel = os.path.relpath(root, folder)
-        for name in sorted(files):
-            r = name if rel == "." else f"{rel}/{name}".replace(os.sep, "/")
-            if r != MANIFEST:
-                out.append(r)
-    return out
-
-
 def manifest_entries(folder, names=None):
-    """{relative path: {size, sha256}} of the files under `folder` (or of `names`)."""
-    names = _walk_files(folder) if names is None else names
+    """{relative path ('/'-separated): {size, sha256}} of the files under `folder` but its
+    manifest (or of `names`)."""
+    if names is None:
+        names = [os.path.relpath(os.path.join(root, f), folder).replace(os.sep, "/")
+                 for root, _, files in os.walk(folder) for f in files]
+        names = sorted(n for n in names if n != MANIFEST)
     return {n: {"size": os.path.getsize(os.path.join(folder, n)), "sha256": _sha256(os.path.join(folder, n))}
             for n in names}
 
@@ -126,6 +119,10 @@ def write_manifest(folder, writer):
     doc = {"pbcal_manifest": MANIFEST_FORMAT, "written_by": writer,
            "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
            "files": manifest_entries(folder)}
+    _dump_manifest(folder, doc)
+
+
+def _dump_manifest(folder, doc):
     atomic_write_text(os.path.join(folder, MANIFEST), json.dumps(doc, indent=1) + "\n")
 
 
@@ -165,27 +162,32 @@ def refresh_manifest(folder, names):
     """Record the new size and sha256 of `names` in `folder`'s manifest after pbcal rewrote
     them in place (pbcal report); a folder without a manifest is left as it is."""
     doc = read_manifest(folder)
-    if doc is None:
-        return
-    doc["files"].update(manifest_entries(folder, names))
-    atomic_write_text(os.path.join(folder, MANIFEST), json.dumps(doc, indent=1) + "\n")
+    if doc is not None:
+        doc["files"].update(manifest_entries(folder, names))
+        _dump_manifest(folder, doc)
 
 
 # ---------------------------------------------------------------------------- what may be replaced
 
+def _is_pbcal_lock(path):
+    """`path` is a lock file as pbcal writes it (empty if its writer was killed at once)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(_LOCK_TEXT)) in (b"", _LOCK_TEXT)
+    except OSError:
+        return False
+
+
 def _is_locked(path):
+    """A live process holds the lock file `path` (probed by taking and dropping it)."""
     try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return False
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return False
-    except OSError:
+        with open(path, "rb") as f:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
         return True
-    finally:
-        os.close(fd)
+    except OSError:
+        pass
+    return False
 
 
 def _foreign(folder, listed, prefix=""):
@@ -217,7 +219,7 @@ def _foreign(folder, listed, prefix=""):
                 f, b = [rel + "/"], []
             foreign += f
             busy += b
-        elif _LOCK.match(e.name) and e.is_file():
+        elif _LOCK.match(e.name) and e.is_file() and _is_pbcal_lock(e.path):
             if _is_locked(e.path):
                 busy.append(rel)
         elif not (_TEMP_FILE.match(e.name) and e.is_file()):
@@ -228,13 +230,6 @@ def _foreign(folder, listed, prefix=""):
 def _inside(path, folder):
     """`path` is `folder` or lies under it (both real paths)."""
     return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
-
-
-def _cwd():
-    try:
-        return os.getcwd()
-    except OSError:                 # the current folder was removed
-        return None
 
 
 def check_replaceable(folder, force=False, protect=()):
@@ -248,13 +243,14 @@ def check_replaceable(folder, force=False, protect=()):
         raise OutputRefused(path, "is the root folder; not replaced")
     if os.path.lexists(path) and not os.path.isdir(path):
         raise OutputRefused(path, "is a file, not a folder; not replaced (give a folder path)")
-    for what, p in (("current folder", _cwd()), ("home folder", os.path.expanduser("~"))):
-        if not p:
-            continue
-        p = os.path.realpath(p)
+    cwd = ""
+    with contextlib.suppress(OSError):          # the current folder may have been removed
+        cwd = os.getcwd()
+    for what, p in (("current folder", cwd), ("home folder", os.path.expanduser("~"))):
+        p = os.path.realpath(p) if p else ""
         if p == real:
             raise OutputRefused(path, f"is the {what}; not replaced (give a new folder path)")
-        if _inside(p, real):
+        if p and _inside(p, real):
             raise OutputRefused(path, f"contains the {what} {p}; not replaced")
     for p in protect:
         if p and _inside(os.path.realpath(p), real):
@@ -288,6 +284,90 @@ def _notice(text):
     print(f"pbcal: {text}", file=sys.stderr, flush=True)
 
 
+def _take_lock(lock_path, path, patience=10):
+    """The descriptor of `lock_path`, exclusively flock'ed; OutputBusy when another process
+    keeps it for `patience` tries 50 ms apart (brief probes by other pbcal processes, see
+    _is_locked, do not count as a writer)."""
+    for attempt in range(max(patience, 1) + 20):
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            if attempt + 1 >= patience:
+                raise OutputBusy(path, f"another pbcal process is writing it (lock {lock_path} is held); "
+                                 "wait for it to finish or choose another folder") from None
+            time.sleep(0.05)
+            continue
+        try:
+            same = os.stat(lock_path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same and not _is_pbcal_lock(lock_path):
+            os.close(fd)
+            raise OutputRefused(path, f"{lock_path} exists and is not a pbcal lock file; not touched")
+        if same:                    # not a lock file that its last holder unlinked meanwhile
+            os.ftruncate(fd, 0)
+            os.write(fd, _LOCK_TEXT + f"{os.getpid()}\n".encode())
+            return fd
+        os.close(fd)
+    raise OutputBusy(path, f"could not take the lock {lock_path}")
+
+
+def _drop_lock(lock_path, fd):
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(lock_path)        # while still locked: see the inode check in _take_lock
+    os.close(fd)
+
+
+def _clean_target(parent, name, notice):
+    """With the lock of target `name` held: put back a folder a killed run had moved aside
+    (True then), remove the other leftovers, reporting each."""
+    target = os.path.join(parent, name)
+    found = []
+    for e in os.scandir(parent):
+        m = _LEFTOVER.match(e.name)
+        if m and m["name"] == name and e.is_dir(follow_symlinks=False):
+            found.append((e.stat(follow_symlinks=False).st_mtime, e.path, m["kind"]))
+    restored = False
+    for _, path, kind in sorted(found, reverse=True):
+        previous = os.path.join(path, "previous")
+        if kind == "old" and not os.path.lexists(target) and os.path.isdir(previous):
+            os.rename(previous, target)
+            restored = True
+            notice(f"note: restored {target} from {path}, left by an interrupted run")
+    for _, path, _ in sorted(found):
+        shutil.rmtree(path, ignore_errors=True)
+        notice(f"note: removed {path}, left by an interrupted run")
+    return restored
+
+
+def clean_leftovers(parent, own=None, notice=_notice):
+    """Clean up after killed runs in `parent`: for the target `own` (whose lock the caller
+    holds) and for every other target whose lock no live process holds, see _clean_target;
+    stale lock files of other targets are removed too. Returns whether `own` was restored."""
+    names = set()
+    for e in os.scandir(parent):
+        m = _LEFTOVER.match(e.name) if e.is_dir(follow_symlinks=False) else _LOCK.match(e.name)
+        if m and (m.re is _LEFTOVER or _is_pbcal_lock(e.path)):
+            names.add(m["name"])
+    restored = False
+    for name in sorted(names):
+        if name == own:
+            restored = _clean_target(parent, name, notice)
+            continue
+        lock_path = os.path.join(parent, f".{name}.lock")
+        try:
+            fd = _take_lock(lock_path, os.path.join(parent, name), patience=1)
+        except OutputBusy:
+            continue                # a live writer: its temporary folder is not a leftover
+        try:
+            _clean_target(parent, name, notice)
+        finally:
+            _drop_lock(lock_path, fd)
+    return restored
+
+
 class _Reservation:
     def __init__(self, path, force, protect, notice):
         self.path, self.force, self.protect, self.notice = path, force, tuple(protect), notice
@@ -305,53 +385,14 @@ class _Reservation:
             self.created.append(p)
             p = os.path.dirname(p)
         os.makedirs(self.parent, exist_ok=True)
-        for _ in range(20):
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                os.close(fd)
-                raise OutputBusy(self.path, f"another pbcal process is writing it (lock {self.lock_path} is "
-                                 "held); wait for it to finish or choose another folder") from None
-            try:
-                same = os.stat(self.lock_path).st_ino == os.fstat(fd).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:                # not a lock file that its last holder unlinked meanwhile
-                os.ftruncate(fd, 0)
-                os.write(fd, f"{os.getpid()}\n".encode())
-                self.fd = fd
-                break
-            os.close(fd)
-        else:
-            raise OutputBusy(self.path, f"could not take the lock {self.lock_path}")
+        self.fd = _take_lock(self.lock_path, self.path)
         self.check()                # again, now that no other pbcal process can change it
-        if self.clean_leftovers():
+        if clean_leftovers(self.parent, self.name, self.notice):
             self.check()            # a folder was put back: the rules apply to it
-
-    def clean_leftovers(self):
-        """Holding the lock: put back a folder a killed run moved aside (returns True then),
-        remove the rest."""
-        pattern = re.compile(rf"^{re.escape('.' + self.name)}\.(tmp|old)-{_RANDOM}$")
-        found = sorted((e for e in os.scandir(self.parent) if pattern.match(e.name) and e.is_dir(follow_symlinks=False)),
-                       key=lambda e: e.stat(follow_symlinks=False).st_mtime)
-        restored = False
-        for e in reversed(found):
-            previous = os.path.join(e.path, "previous")
-            if ".old-" in e.name and not os.path.lexists(self.path) and os.path.isdir(previous):
-                os.rename(previous, self.path)
-                restored = True
-                self.notice(f"note: restored {self.path} from {e.path}, left by an interrupted run")
-        for e in found:
-            shutil.rmtree(e.path, ignore_errors=True)
-            self.notice(f"note: removed {e.path}, left by an interrupted run")
-        return restored
 
     def release(self, failed):
         if self.fd is not None:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(self.lock_path)          # unlinked while still locked (see acquire)
-            os.close(self.fd)
+            _drop_lock(self.lock_path, self.fd)
             self.fd = None
         if failed:
             for p in self.created:             # parents made for this output, innermost first

@@ -276,13 +276,30 @@ def test_leftovers_are_removed_and_reported(job, capsys):
     (tmp / "sub" / "residuals.csv").write_text("partial")
     old.mkdir()
     (old / "half-removed.csv").write_text("x")
-    unrelated = job / ".results.tmp-ab12cd34"                 # another target's: not touched
-    unrelated.mkdir()
-    code, err = pbcal(capsys, "run", "job.toml", "-q")
+    sibling = job / ".r2.tmp-ab12cd34"                        # another target's, its lock is free
+    sibling.mkdir()
+    (job / ".r2.lock").write_text("pbcal 12345\n")            # a killed writer's stale lock
+    live = job / ".r3.tmp-ab12cd34"                           # another target's, its writer alive
+    live.mkdir()
+    (job / ".tool.lock").write_text("another program's lock")
+    fd = hold_lock(job / ".r3.lock")
+    try:
+        code, err = pbcal(capsys, "run", "job.toml", "-q")
+    finally:
+        os.close(fd)
     assert code == 0, err
-    assert f"pbcal: note: removed {tmp}, left by an interrupted run" in err
-    assert f"pbcal: note: removed {old}, left by an interrupted run" in err
-    assert not tmp.exists() and not old.exists() and unrelated.exists()
+    for p in (tmp, old, sibling):
+        assert f"pbcal: note: removed {p}, left by an interrupted run" in err and not p.exists()
+    assert not (job / ".r2.lock").exists()
+    assert live.exists() and (job / ".r3.lock").exists() and str(live) not in err
+    assert (job / ".tool.lock").read_text() == "another program's lock"
+
+
+def test_foreign_lock_file_is_not_touched(job, capsys):
+    (job / ".result.lock").write_text("my notes, oddly named")
+    code, err = pbcal(capsys, "run", "job.toml", "-q")
+    refused(code, err, job / "result", ".result.lock exists and is not a pbcal lock file")
+    assert (job / ".result.lock").read_text() == "my notes, oddly named" and not (job / "result").exists()
 
 
 def test_folder_moved_aside_by_a_killed_run_is_restored(job, capsys):
