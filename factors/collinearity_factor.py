@@ -119,13 +119,14 @@ class ImageObservations:
         return error
 
 
-def parameter_prior(block, key):
+def parameter_prior(block, key, exclude=()):
     """Relative constraints of a block: a prior on its weighted parameters, or None.
 
     Residual = (x - x_prior) on the weighted entries of the variable vector, sigma per
-    parameter. The Jacobian is a row selection of the identity.
+    parameter. The Jacobian is a row selection of the identity. `exclude`: indices into the
+    variable vector left out (their prior is carried by a joint prior over several blocks).
     """
-    w = block.weighted_index
+    w = np.array([i for i in block.weighted_index if i not in set(exclude)], dtype=int)
     if w.size == 0:
         return None
     prior = block.variable_vector()[w]

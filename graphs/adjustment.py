@@ -350,7 +350,7 @@ def assemble(adj):
     n_prior = add_gcp_priors(priors, values, adj.ground, gcp_seen, seen_idx, pkey, frame, local)
     for p in tie_ids:
         values.insert(pkey[p], ties[p])
-    n_prior += var.insert(priors, values)
+    n_prior += var.insert(priors, values, joint={n for labels, _, _ in adj.joint_priors for n in labels})
     n_prior += _joint_priors(adj, var, priors)
     for i in range(priors.size()):
         graph.add(priors.at(i))

@@ -43,15 +43,17 @@ class Variables:
     def names(self, key):
         return [p.label for p in self.parameter_ids(key)]
 
-    def insert(self, graph, values):
-        """Initial values and priors; returns the number of prior rows added."""
+    def insert(self, graph, values, joint=()):
+        """Initial values and priors; returns the number of prior rows added. `joint`: labels
+        of weighted parameters whose prior is a joint prior (added by the caller)."""
         rows = 0
         for key, block in self.blocks.items():
             values.insert(key, block.variable_vector())
-            prior = parameter_prior(block, key)
+            exclude = [i for i, n in enumerate(self.names(key)) if n in set(joint)]
+            prior = parameter_prior(block, key, exclude)
             if prior is not None:
                 graph.add(prior)
-                rows += block.weighted_index.size
+                rows += block.weighted_index.size - len([i for i in exclude if i in set(block.weighted_index)])
         return rows
 
     def estimated(self, values):

@@ -1,7 +1,7 @@
 """Command line.
 
     pbcal run JOB [-o DIR] [--force] [--history DB | --no-history] [-q|-v]
-    pbcal simulate prism|prism-calibration -o DIR [--seed S] [--view V] [--model M] [--distribution D]
+    pbcal simulate prism|prism-calibration|strip|pleiades -o DIR [--seed S] [--view V] [--model M] [--distribution D]
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
     pbcal history [--list-sensors] [--history DB] [--json]
@@ -160,7 +160,6 @@ def cmd_orient(args):
     return 0
 
 
-SIMULATE_SCENARIOS = ("prism", "prism-calibration")
 
 
 def _say(args, text, verbose_only=False):
@@ -171,7 +170,8 @@ def _say(args, text, verbose_only=False):
 def cmd_run(args):
     """Validate the job file, solve it by its kind, write the result folder, record a
     calibration run in the history."""
-    from .calibration import calibrate
+    from .adjusted import solve_adjustment
+    from .adjustment import assemble
     from .history import priors_note, run_history, write_and_record
     from .jobfile import JobError, load_job
     from .results import write_result_folder
@@ -190,15 +190,14 @@ def cmd_run(args):
     def progress(it):
         _say(args, f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  {it.seconds:.2f} s")
 
-    solve = {"orientation": orient_image, "calibration": calibrate}[loaded.kind]     # kind -> solver
     try:
-        result = solve(loaded.job, lm=loaded.lm, progress=progress)
+        result = solve_adjustment(assemble(loaded.adjustment), loaded.lm, progress)
     except OptimizationError:
         raise
-    except (ValueError, KeyError) as exc:
+    except ValueError as exc:
         if isinstance(exc, JobError):
             raise
-        raise ValueError(f"{loaded.path}: {exc.args[0] if exc.args else exc}") from None
+        raise JobError(loaded.path, None, exc.args[0] if exc.args else str(exc)) from None
     seconds = time.perf_counter() - t0
     doc, rid = write_and_record(db, loaded.sensor, lambda: write_result_folder(
         loaded.output, loaded, result, seconds, overwrite=args.force), loaded.output,
@@ -214,25 +213,19 @@ def cmd_run(args):
 
 
 def cmd_simulate(args):
-    """Write a complete job (job.toml, observations.csv, ground.csv) of a built-in scenario."""
-    from .calibration_runs import field_job
-    from .jobfile import write_calibration_job, write_orientation_job
+    """Write a complete job (job.toml, its CSV files, truth.json) of a built-in scenario."""
+    from .jobfile import SIMULATED_JOBS
 
-    if args.scenario not in SIMULATE_SCENARIOS:
-        raise ValueError(f"unknown scenario {args.scenario!r}; scenarios: {', '.join(SIMULATE_SCENARIOS)}")
+    if args.scenario not in SIMULATED_JOBS:
+        raise ValueError(f"unknown scenario {args.scenario!r}; scenarios: {', '.join(SIMULATED_JOBS)}")
     if args.seed < 0:
         raise ValueError(f"--seed must be non-negative, got {args.seed}")
     out = os.path.abspath(args.output)
     hold_output(args, out)
     with atomic_folder(out, args.force, writer=f"pbcal {__version__} simulate {args.scenario}") as tmp:
-        if args.scenario == "prism":
-            scene = simulate_prism_scene(args.seed)
-            job = scene_job(scene, args.view, args.model, args.distribution)
-            write_orientation_job(tmp, job, args.view, f"prism-{args.view}-{args.model}-seed{args.seed}")
-        else:
-            fld = simulate_calibration_field(args.seed)
-            write_calibration_job(tmp, field_job(fld), f"prism-calibration-seed{args.seed}")
-    _say(args, f"wrote {out}/job.toml, observations.csv, ground.csv; run it with: pbcal run {out}/job.toml")
+        SIMULATED_JOBS[args.scenario](tmp, args.seed, view=args.view, model=args.model,
+                                      distribution=args.distribution)
+    _say(args, f"wrote {out}: job.toml, its files and truth.json; run it with: pbcal run {out}/job.toml")
     return 0
 
 
@@ -315,10 +308,13 @@ def add_service_commands(sub):
     _verbosity(r)
     r.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("simulate", help="write a complete job with its files from a built-in scenario",
+    s = sub.add_parser("simulate", help="write a complete job with its files and truth.json from a built-in scenario",
                        description="prism: a single-image orientation job on the simulated PRISM scene; "
-                       "prism-calibration: a calibration job on the simulated calibration field.")
-    s.add_argument("scenario", help="prism or prism-calibration")
+                       "prism-calibration: a calibration job on the simulated calibration field; strip: the "
+                       "PRISM triplet strip (six images, three cameras, one orbit arc, tie points); pleiades: "
+                       "the real Pleiades 2018 product with simulated control (attitude bias, drift and "
+                       "focal-plane scale injected). truth.json holds the true value of every parameter.")
+    s.add_argument("scenario", help="prism, prism-calibration, strip or pleiades")
     s.add_argument("-o", "--output", required=True, help="job folder to write")
     s.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     s.add_argument("--view", choices=VIEWS, default="nadir", help="prism: view (default nadir)")

@@ -159,12 +159,16 @@ def _first(mask):
     return int(np.flatnonzero(mask)[0])
 
 
-def measurements_per_image(doc, obs, ids, camera, sensor, roles=None):
+def measurements_per_image(doc, obs, ids, cameras, sensors, roles=None):
     """{image id: ImageMeasurements} of the observation files, every row checked against the
-    job's images and the sensor; with `roles` (orientation) every measured point must have
-    ground coordinates."""
-    layout, ncol, nlin = camera.layout, camera.layout.n_image_columns, camera.n_lines
+    job's images and the camera of its image (`cameras`, `sensors`: image id -> Camera,
+    sensor name); with `roles` (orientation) every measured point must have ground
+    coordinates."""
     code = {iid: i for i, iid in enumerate(ids)}
+    groups = {}                                  # id(camera) -> (camera, sensor, image codes)
+    for iid in ids:
+        cam = cameras[iid]
+        groups.setdefault(id(cam), (cam, sensors[iid], []))[2].append(code[iid])
     parts = []
     for rows in obs:
         img = np.fromiter((code.get(i, -1) for i in rows.image_ids), dtype=np.int64, count=len(rows.image_ids))
@@ -172,21 +176,8 @@ def measurements_per_image(doc, obs, ids, camera, sensor, roles=None):
             k = _first(img < 0)
             raise FileError(*rows.origin[k], f"unknown image id {rows.image_ids[k]!r}; the job's images: "
                             f"{', '.join(ids)}")
-        c, C, L = rows.ccd, rows.C, rows.L
-        bad_ccd = (c < 0) | (c >= layout.n_ccd)
-        out = ~((C >= -0.5) & (C <= ncol - 0.5) & (L >= -0.5) & (L <= nlin - 0.5))
-        on = layout.ccd_of_column(C)
-        wrong = on != c
-        bad = bad_ccd | out | wrong
-        if np.any(bad):
-            k = _first(bad)
-            where = rows.origin[k]
-            if bad_ccd[k]:
-                raise FileError(*where, f"unknown CCD {c[k]}; sensor {sensor} has CCDs 0..{layout.n_ccd - 1}")
-            if out[k]:
-                raise FileError(*where, f"column {C[k]:.2f}, line {L[k]:.2f} lie outside the image "
-                                f"({ncol} columns x {nlin} lines, 0-based pixel centres)")
-            raise FileError(*where, f"CCD {c[k]} given but column {C[k]:.2f} lies on CCD {on[k]}")
+        for camera, sensor, codes in groups.values():
+            _check_rows(rows, np.isin(img, codes), camera, sensor)
         if roles is not None:
             k = next((k for k, p in enumerate(rows.point_ids) if p not in roles), None)
             if k is not None:
@@ -203,6 +194,28 @@ def measurements_per_image(doc, obs, ids, camera, sensor, roles=None):
         measurements[iid] = ImageMeasurements(pid, *(np.concatenate([getattr(r, a)[k] for r, k in sel])
                                                      for a in ("ccd", "C", "L", "sigma_px")))
     return measurements
+
+
+def _check_rows(rows, mask, camera, sensor):
+    """The rows `mask` of an observation file lie in `camera`'s image, on the CCD they name."""
+    if not np.any(mask):
+        return
+    layout, ncol, nlin = camera.layout, camera.layout.n_image_columns, camera.n_lines
+    c, C, L = rows.ccd, rows.C, rows.L
+    bad_ccd = (c < 0) | (c >= layout.n_ccd)
+    out = ~((C >= -0.5) & (C <= ncol - 0.5) & (L >= -0.5) & (L <= nlin - 0.5))
+    on = layout.ccd_of_column(C)
+    wrong = on != c
+    bad = mask & (bad_ccd | out | wrong)
+    if np.any(bad):
+        k = _first(bad)
+        where = rows.origin[k]
+        if bad_ccd[k]:
+            raise FileError(*where, f"unknown CCD {c[k]}; sensor {sensor} has CCDs 0..{layout.n_ccd - 1}")
+        if out[k]:
+            raise FileError(*where, f"column {C[k]:.2f}, line {L[k]:.2f} lie outside the image "
+                            f"({ncol} columns x {nlin} lines, 0-based pixel centres)")
+        raise FileError(*where, f"CCD {c[k]} given but column {C[k]:.2f} lies on CCD {on[k]}")
 
 
 def check_ground_near(doc, where, ground, position):

@@ -175,11 +175,8 @@ def check_points(job):
     return gcp_idx, chk_idx, obs_of
 
 
-def orient_image(job, lm=None, progress=None, robust=None):
-    """Solve and judge a single-image orientation (see module docstring). `robust`: an
-    optional gtsam.noiseModel.mEstimator on every observation (reliability.kernel); then
-    v'Pv, sigma0^2 and the covariance are those of the converged reweighted system
-    (result.robust names the kernel)."""
+def orientation_adjustment(job, robust=None):
+    """The Adjustment of a single-image orientation: one camera, one image (module docstring)."""
     if family(job.model) != POSITION_ROTATION:
         raise ValueError(f"unknown platform model {job.model!r} for a single-image orientation; known models: "
                          f"K1, K2, J2-1, J2-2, ON1, ON2, P1, P2")
@@ -212,6 +209,15 @@ def orient_image(job, lm=None, progress=None, robust=None):
                                                                  ATTITUDE: blocks[ATTITUDE]}, m)],
                      job.ground, job.gcp_ids, job.check_ids, frame=frame, local_origin=local.origin,
                      robust=robust, what=f"orientation with model {job.model}")
+    return adj
+
+
+def orient_image(job, lm=None, progress=None, robust=None):
+    """Solve and judge a single-image orientation (see module docstring). `robust`: an
+    optional gtsam.noiseModel.mEstimator on every observation (reliability.kernel); then
+    v'Pv, sigma0^2 and the covariance are those of the converged reweighted system
+    (result.robust names the kernel)."""
+    adj = orientation_adjustment(job, robust)
     res = solve_adjustment(assemble(adj), lm, progress)
-    return OrientationResult(**vars(res), model=job.model, frame=frame, image=name, n_gcp=len(job.gcp_ids),
-                             pixel_size=camera.pixel_size)
+    return OrientationResult(**vars(res), model=job.model, frame=adj.frame, image=adj.images[0].name,
+                             n_gcp=len(job.gcp_ids), pixel_size=job.camera.pixel_size)

@@ -88,6 +88,7 @@ class RealImageJob:
     time_offset: ParameterBlock = None
     tau_ref: float = None
     focal_plane: ParameterBlock = None
+    name: str = None                 # image id (default: the product's path)
 
 
 @dataclass
@@ -180,11 +181,11 @@ def product_image(name, image, measurements, attitude=None, time_offset=None, fo
             ImageBlocks(name, name, model.platform, blocks, measurements, fixed=fixed))
 
 
-def adjust_real_image(job, lm=None, progress=None):
-    """Solve and judge the adjustment of `job` (RealImageJob); see the module docstring."""
+def product_adjustment(job, robust=None):
+    """The Adjustment of one product image (RealImageJob); see the module docstring."""
     gcp_idx, _, obs_of = check_points(job)
-    camera, image = product_image(job.image.path, job.image, job.measurements, job.attitude, job.time_offset,
-                                  job.focal_plane, job.tau_ref)
+    camera, image = product_image(job.name or job.image.path, job.image, job.measurements, job.attitude,
+                                  job.time_offset, job.focal_plane, job.tau_ref)
     if not any(b.n_variables for b in image.blocks.values()):
         raise ValueError("every correction parameter is fixed: nothing to adjust")
     n_rows = 2 * sum(len(obs_of[p]) for p in job.gcp_ids)
@@ -193,7 +194,12 @@ def adjust_real_image(job, lm=None, progress=None):
     if n_rows + n_weighted <= n_var:
         raise ValueError(f"redundancy {n_rows + n_weighted - n_var}: {n_rows // 2} GCP observations cannot determine "
                          f"{n_var} corrections; add GCPs or priors")
-    adj = Adjustment([camera], [image], job.ground, job.gcp_ids, job.check_ids,
-                     what=f"real-geometry adjustment of {job.image.path}")
+    return Adjustment([camera], [image], job.ground, job.gcp_ids, job.check_ids, robust=robust,
+                      what=f"real-geometry adjustment of {job.image.path}")
+
+
+def adjust_real_image(job, lm=None, progress=None):
+    """Solve and judge the adjustment of `job` (RealImageJob); see the module docstring."""
+    adj = product_adjustment(job)
     res = solve_adjustment(assemble(adj), lm, progress)
-    return RealGeometryResult(**vars(res), image=image.name, n_gcp=len(job.gcp_ids))
+    return RealGeometryResult(**vars(res), image=adj.images[0].name, n_gcp=len(job.gcp_ids))

@@ -5,5 +5,8 @@ the readers never depend on the checkout's surroundings and never skip."""
 from pathlib import Path
 
 REAL = Path(__file__).resolve().parent / "data" / "real"
-PLEIADES = sorted((REAL / "pleiades").glob("PHRDIMAP_*.XML"))
+# the 2018 Pleiades product ships with the package (pbcal simulate pleiades uses it)
+PACKAGED = Path(__file__).resolve().parent.parent / "scenarios" / "data"
+PLEIADES = sorted([*(REAL / "pleiades").glob("PHRDIMAP_*.XML"), *PACKAGED.glob("PHRDIMAP_*.XML")],
+                  key=lambda p: p.name)
 assert PLEIADES and (REAL / "spot" / "SPOT5.DIM").is_file(), f"real metadata missing under {REAL}"

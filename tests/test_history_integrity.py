@@ -19,7 +19,7 @@ import sys
 import numpy as np
 import pytest
 
-import pbcal.graphs.calibration as calibration_module
+import pbcal.graphs.adjusted as adjusted_module
 import pbcal.graphs.results as results_module
 from pbcal.graphs.cli import main
 from pbcal.graphs.history import SCHEMA_VERSION, History, HistoryError
@@ -67,12 +67,12 @@ def first(tmp_path_factory):
         mp.delenv("PBCAL_HISTORY", raising=False)
         assert main(["simulate", "prism-calibration", "-o", str(base / "job"), "-q"]) == 0
         solved = {}
-        real = calibration_module.calibrate
+        real = adjusted_module.solve_adjustment
 
         def keep(*a, **k):
             solved["result"] = real(*a, **k)
             return solved["result"]
-        mp.setattr(calibration_module, "calibrate", keep)
+        mp.setattr(adjusted_module, "solve_adjustment", keep)
         db = base / "a.sqlite"
         assert main(["run", str(base / "job" / "job.toml"), "-o", str(base / "r1"), "--history", str(db), "-q"]) == 0
     assert not (base / "xdg").exists()
@@ -82,8 +82,8 @@ def first(tmp_path_factory):
 
 @pytest.fixture
 def solved(first, monkeypatch):
-    """calibrate returns the first run's result: the CLI runs without solving again."""
-    monkeypatch.setattr(calibration_module, "calibrate", lambda job, lm=None, progress=None: first[4])
+    """The solve returns the first run's result: the CLI runs without solving again."""
+    monkeypatch.setattr(adjusted_module, "solve_adjustment", lambda asm, lm=None, progress=None: first[4])
     return first
 
 
@@ -92,7 +92,7 @@ def no_solve(monkeypatch):
     """The solve must not be reached."""
     def fail(*a, **k):
         raise AssertionError("the solve ran although the history is unusable")
-    monkeypatch.setattr(calibration_module, "calibrate", fail)
+    monkeypatch.setattr(adjusted_module, "solve_adjustment", fail)
 
 
 def with_priors(first, tmp_path, extra=""):

@@ -106,7 +106,8 @@ def test_force_replaces_a_pbcal_result_folder(job, capsys):
     (job / "result" / "report.md").write_text("edited")             # a listed file: pbcal's
     assert pbcal(capsys, "run", "job.toml", "--force", "-q") == (0, "")
     assert verify_manifest(job / "result") == []
-    assert sorted(p.name for p in job.iterdir()) == [MANIFEST, "ground.csv", "job.toml", "observations.csv", "result"]
+    assert sorted(p.name for p in job.iterdir()) == [MANIFEST, "ground.csv", "job.toml", "observations.csv", "result",
+                                                     "truth.json"]
 
 
 def test_simulate_force_replaces_its_job_folder_with_nested_result(job, capsys):
@@ -219,7 +220,7 @@ def test_failed_solve_leaves_nothing(job, capsys):
     assert code == 3, err
     assert not (job / "new").exists()
     assert sorted(p.name for p in job.iterdir()) == [MANIFEST, "ground.csv", "job.toml", "observations.csv",
-                                                     "weak.toml"]
+                                                     "truth.json", "weak.toml"]
 
 
 def test_report_keeps_the_manifest_valid(job, capsys):

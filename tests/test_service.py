@@ -93,7 +93,7 @@ def calibration(env):
 
 def test_simulate_writes_a_complete_job(orientation):
     job, sim, _ = orientation
-    assert sorted(p.name for p in job.iterdir()) == [".pbcal-manifest.json", "ground.csv", "job.toml", "observations.csv", "result"]
+    assert sorted(p.name for p in job.iterdir()) == [".pbcal-manifest.json", "ground.csv", "job.toml", "observations.csv", "result", "truth.json"]
     assert "pbcal run" in sim.stderr
     assert len(rows(job / "observations.csv")) == 23
     g = rows(job / "ground.csv")
@@ -207,7 +207,7 @@ def test_solve_failure_exit_3(orientation, tmp_path, capsys):
 def test_bad_input_subprocess(env):
     base, _, p = env
     r = p["bad-scenario"].result(2)
-    assert r.stderr == "pbcal: error: unknown scenario 'spot'; scenarios: prism, prism-calibration\n"
+    assert r.stderr == "pbcal: error: unknown scenario 'spot'; scenarios: prism, prism-calibration, strip, pleiades\n"
     assert not (base / "x").exists()
 
 

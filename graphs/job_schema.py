@@ -1,0 +1,281 @@
+"""The job-file schema: typed access to the document with key paths for the messages,
+sensors, parameter specs, camera blocks and solver options (graphs.jobfile documents the
+whole schema). Every check raises a JobError naming the file, the key and the problem.
+"""
+
+import json
+import math
+import os
+import tomllib
+
+import numpy as np
+
+from pbcal.factors.focal_plane import Camera, CCDLayout
+from pbcal.factors.interior import ccd_blocks, interior_block
+from pbcal.factors.mounting import mounting_block
+from pbcal.factors.parameters import MODES, WEIGHTED
+from pbcal.scenarios.triplet import triplet_camera
+
+from .optimizer import LMParams
+
+KINDS = ("orientation", "calibration", "strip")
+BUILTIN_SENSORS = ("prism-nadir", "prism-backward", "prism-forward")   # ALOS PRISM, its three views
+# sanity bounds of a sensor definition and an ephemeris state: beyond them a number is a typo
+SENSOR_BOUNDS = {"lines": 10_000_000, "detectors": 1_000_000, "ccds": 1_000}
+ORBIT_RADIUS_M = (6.4e6, 5.0e7)         # geocentric distance of the satellite
+SPEED_M_S = (1.0e3, 1.2e4)
+SOLVER_KEYS = {"max_iterations": int, "relative_tol": float, "absolute_tol": float, "lambda_initial": float}
+ROBUST_KERNELS = ("huber", "cauchy", "tukey")
+
+
+class JobError(ValueError):
+    """A defect in a job: the file, the key (or line) and what is wrong."""
+
+    def __init__(self, path, where, message):
+        self.path, self.where = str(path), where
+        super().__init__(f"{self.path}: {where + ': ' if where else ''}{message}")
+
+
+class Doc:
+    """Typed access to the job document with key paths for the messages."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def err(self, where, message):
+        return JobError(self.path, where, message)
+
+    def table(self, d, where, allowed=None):
+        if not isinstance(d, dict):
+            raise self.err(where, f"must be a table, got {_type(d)}")
+        if allowed is not None:
+            unknown = sorted(set(d) - set(allowed))
+            if unknown:
+                raise self.err(where, f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+        return d
+
+    def get(self, d, key, where, kind, required=True, default=None):
+        w = f"{where}.{key}" if where else key
+        if key not in d:
+            if required:
+                raise self.err(w, "missing key")
+            return default
+        v = d[key]
+        if kind is float:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise self.err(w, f"must be a number, got {_type(v)}")
+            if not math.isfinite(v):
+                raise self.err(w, f"must be finite, got {v}")
+            return float(v)
+        if kind is int:
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise self.err(w, f"must be an integer, got {_type(v)}")
+            return v
+        if kind is str:
+            if not isinstance(v, str) or not v:
+                raise self.err(w, f"must be a non-empty string, got {_type(v)}")
+            return v
+        if kind is bool:
+            if not isinstance(v, bool):
+                raise self.err(w, f"must be true or false, got {_type(v)}")
+            return v
+        if kind is list:
+            if not isinstance(v, list):
+                raise self.err(w, f"must be an array, got {_type(v)}")
+            return v
+        if kind is dict:
+            return self.table(v, w)
+        raise TypeError(kind)
+
+    def vector(self, d, key, where, n):
+        v = self.get(d, key, where, list)
+        w = f"{where}.{key}"
+        if len(v) != n:
+            raise self.err(w, f"must have {n} numbers, got {len(v)}")
+        return np.array([self.get({"x": x}, "x", None, float) if _num(x) else _bad(self, f"{w}[{i}]", x)
+                         for i, x in enumerate(v)])
+
+    def positive(self, d, key, where, kind=float, required=True, default=None):
+        v = self.get(d, key, where, kind, required, default)
+        if v is not None and v <= 0:
+            raise self.err(f"{where}.{key}" if where else key, f"must be positive, got {v}")
+        return v
+
+
+def _num(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _bad(doc, where, x):
+    raise doc.err(where, f"must be a finite number, got {x!r}")
+
+
+def _type(v):
+    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean", int: "an integer",
+            float: "a number"}.get(type(v), type(v).__name__) + (f" ({v!r})" if isinstance(v, (str, int, float)) else "")
+
+
+def parse_document(path):
+    """The job document (dict) of a TOML or JSON file; errors name the line."""
+    try:
+        raw = open(path, "rb").read()
+    except FileNotFoundError:
+        raise JobError(path, None, "job file not found") from None
+    except OSError as exc:
+        raise JobError(path, None, f"cannot read the job file ({exc})") from None
+    if str(path).endswith(".json"):
+        try:
+            doc = json.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            raise JobError(path, None, f"not UTF-8 text ({exc})") from None
+        except json.JSONDecodeError as exc:
+            raise JobError(path, f"line {exc.lineno}", f"not valid JSON: {exc.msg}") from None
+    else:
+        try:
+            doc = tomllib.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            raise JobError(path, None, f"not UTF-8 text ({exc})") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise JobError(path, None, f"not valid TOML: {exc}") from None
+    if not isinstance(doc, dict):
+        raise JobError(path, None, "the job must be a table (a JSON object)")
+    return doc, raw
+
+
+# ---------------------------------------------------------------------------- sensor
+
+def sensor_of(doc, s, where="sensor"):
+    """(sensor name, Camera) of a [sensor] table: a built-in sensor or a definition."""
+    s = doc.table(s, where)
+    if "builtin" in s:
+        doc.table(s, where, {"builtin"})
+        name = doc.get(s, "builtin", where, str)
+        if name not in BUILTIN_SENSORS:
+            raise doc.err(f"{where}.builtin", f"unknown sensor {name!r}; built-in sensors: {', '.join(BUILTIN_SENSORS)}")
+        return name, triplet_camera(name.split("-", 1)[1])
+    doc.table(s, where, {"name", "focal_length_m", "pixel_size_m", "line_period_s", "lines", "view_tilt_deg",
+                            "mosaic"})
+    name = doc.get(s, "name", where, str)
+    f = doc.positive(s, "focal_length_m", where)
+    px = doc.positive(s, "pixel_size_m", where)
+    dt = doc.positive(s, "line_period_s", where)
+    lines = doc.positive(s, "lines", where, int)
+    tilt = doc.get(s, "view_tilt_deg", where, float, required=False, default=0.0)
+    m = doc.table(doc.get(s, "mosaic", where, dict), f"{where}.mosaic",
+                  {"ccds", "detectors", "overlap", "image_columns", "dummy"})
+    n_ccd = doc.positive(m, "ccds", f"{where}.mosaic", int)
+    det = doc.positive(m, "detectors", f"{where}.mosaic", int)
+    overlap = doc.get(m, "overlap", f"{where}.mosaic", int, required=False, default=0)
+    cols = doc.positive(m, "image_columns", f"{where}.mosaic", int, required=False)
+    dummy = doc.get(m, "dummy", f"{where}.mosaic", int, required=False, default=0)
+    for key, v, table in (("lines", lines, where), ("detectors", det, f"{where}.mosaic"),
+                          ("ccds", n_ccd, f"{where}.mosaic")):
+        if v > SENSOR_BOUNDS[key]:
+            raise doc.err(f"{table}.{key}", f"{v} is beyond the sanity bound {SENSOR_BOUNDS[key]}")
+    try:
+        layout = CCDLayout.mosaic(n_ccd, det, overlap, px, cols, dummy=dummy)
+    except ValueError as exc:
+        raise doc.err(f"{where}.mosaic", str(exc)) from None
+    return name, Camera(name, f, layout, dt, lines, math.radians(tilt))
+
+
+# ---------------------------------------------------------------------------- parameter specs
+
+def spec(doc, v, where):
+    """(mode, value or None, sigma or None) of a parameter spec."""
+    if isinstance(v, str):
+        v = {"mode": v}
+    doc.table(v, where, {"mode", "value", "sigma"})
+    mode = doc.get(v, "mode", where, str)
+    if mode not in MODES:
+        raise doc.err(f"{where}.mode", f"unknown mode {mode!r}; use one of {', '.join(MODES)}")
+    value = doc.get(v, "value", where, float, required=False)
+    sigma = doc.get(v, "sigma", where, float, required=False)
+    if mode == WEIGHTED and sigma is None:
+        raise doc.err(where, "a weighted parameter needs a sigma")
+    if sigma is not None and sigma <= 0:
+        raise doc.err(f"{where}.sigma", f"must be positive, got {sigma}")
+    return mode, value, sigma
+
+
+def apply_specs(doc, block, specs, where):
+    """A copy of `block` with the specs {name: spec} applied."""
+    doc.table(specs, where)
+    for name, v in specs.items():
+        if name not in block.names:
+            raise doc.err(f"{where}.{name}", f"unknown parameter; known: {', '.join(block.names)}")
+        mode, value, sigma = spec(doc, v, f"{where}.{name}")
+        block = block.with_mode(name, mode, value, sigma)
+    return block
+
+
+def camera_blocks(doc, c, camera, where="camera", mounting=True):
+    """(interior, ccds, mounting) of a camera table: the nominal fixed blocks with its specs
+    applied (apply_camera_specs)."""
+    return apply_camera_specs(doc, c, interior_block(), ccd_blocks(camera.layout),
+                              mounting_block() if mounting else None, where)
+
+
+def apply_camera_specs(doc, c, interior, ccds, mounting, where):
+    """Copies of the blocks with the specs of a camera table applied: `interior`, `ccd`
+    (every CCD) then `ccd<i>` (CCD i), `mounting` (refused when `mounting` is None)."""
+    c = doc.table(c, where)
+    ccd_keys = {f"ccd{i}" for i in range(len(ccds))}
+    allowed = {"interior", "ccd", *ccd_keys} | ({"mounting"} if mounting is not None else set())
+    unknown = sorted(set(c) - allowed)
+    if unknown:
+        bad = unknown[0]
+        hint = (" (mounting is estimated in calibration jobs only)" if bad == "mounting" else
+                f" (the sensor has CCDs 0..{len(ccds) - 1})" if bad.startswith("ccd") else "")
+        raise doc.err(f"{where}.{bad}", f"unknown key{hint}; allowed: {', '.join(sorted(allowed))}")
+    interior = apply_specs(doc, interior, c.get("interior", {}), f"{where}.interior")
+    out = []
+    for i, b in enumerate(ccds):
+        b = apply_specs(doc, b, c.get("ccd", {}), f"{where}.ccd")
+        out.append(apply_specs(doc, b, c.get(f"ccd{i}", {}), f"{where}.ccd{i}"))
+    if mounting is not None:
+        mounting = apply_specs(doc, mounting, c.get("mounting", {}), f"{where}.mounting")
+    return interior, out, mounting
+
+
+def state_bounds(doc, where, pos, vel):
+    """An ECEF ephemeris state must be an orbit: radius and speed within their sanity bounds."""
+    r, v = np.linalg.norm(pos), np.linalg.norm(vel)
+    if not ORBIT_RADIUS_M[0] <= r <= ORBIT_RADIUS_M[1]:
+        raise doc.err(f"{where}.position_m", f"lies {r / 1e3:.0f} km from the Earth's centre, not on an orbit "
+                      f"({ORBIT_RADIUS_M[0] / 1e3:.0f} .. {ORBIT_RADIUS_M[1] / 1e3:.0f} km); ECEF metres expected")
+    if not SPEED_M_S[0] <= v <= SPEED_M_S[1]:
+        raise doc.err(f"{where}.velocity_m_s", f"speed {v:.4g} m/s is not an orbital speed ({SPEED_M_S[0]:g} .. "
+                      f"{SPEED_M_S[1]:g} m/s); ECEF m/s expected")
+
+
+def spec_value(v):
+    return v.get("value") if isinstance(v, dict) else None
+
+
+def rel_path(base, p):
+    return None if p is None else os.path.join(base, os.path.expanduser(p))
+
+
+def solver_of(doc, d):
+    """(LMParams, robust kernel or None) of the [solver] table; robust = "huber" or
+    {kernel = "huber", c = 1.345} (tuning constant in sigmas; graphs.reliability.kernel)."""
+    s = doc.table(d.get("solver", {}), "solver", set(SOLVER_KEYS) | {"robust"})
+    kw = {}
+    for k, t in SOLVER_KEYS.items():
+        if k in s:
+            kw[k] = doc.positive(s, k, "solver", t)
+    robust = None
+    if "robust" in s:
+        r = s["robust"]
+        r = {"kernel": r} if isinstance(r, str) else doc.table(r, "solver.robust", {"kernel", "c"})
+        name = doc.get(r, "kernel", "solver.robust", str)
+        if name not in ROBUST_KERNELS:
+            raise doc.err("solver.robust.kernel", f"unknown robust kernel {name!r}; use one of "
+                          f"{', '.join(ROBUST_KERNELS)}")
+        c = doc.positive(r, "c", "solver.robust", float, required=False)
+        from .reliability import kernel
+        robust = kernel(name, c)
+    return LMParams(**kw), robust
+
+
