@@ -1,0 +1,86 @@
+"""The solved model of an image, reloaded from a result folder.
+
+A result folder's results.json names the job file and the hash of the job and every file
+it read, and holds every parameter's estimate by its label (keys.BlockId). Reloading
+re-validates the job, refuses it if any of its files changed since the run (the estimates
+would not belong to them), assembles it (so that every block gets its label and key
+exactly as in the run) and sets every block to the estimates: the image's ImageModel and
+full state are then those of the run's solution, usable for ground-to-image,
+image-to-ground and RPC fitting.
+
+Pixels: pbcal's own convention is 0-based pixel centres; `pixel_origin` is the first pixel
+centre of the image's own convention (a vendor product's: 1 for DIMAP, 0 for ISD), so that
+vendor (col, row) = pbcal (C, L) + pixel_origin.
+"""
+
+import json
+import os
+from dataclasses import dataclass
+
+from .adjustment import assemble
+
+
+@dataclass
+class SolvedImage:
+    name: str
+    model: object                 # ImageModel
+    state: dict                   # full model state at the solution
+    pixel_origin: float           # first pixel centre of the image's own pixel convention
+    n_columns: int
+    n_lines: int
+    result_dir: str
+
+
+def read_results(result_dir):
+    """The results document of a result folder; errors name the folder."""
+    path = os.path.join(result_dir, "results.json")
+    if not os.path.isfile(path):
+        raise ValueError(f"{result_dir}: no results.json (not a pbcal result folder)")
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read the results ({exc})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("run"), dict) or not isinstance(doc.get("estimates"), dict):
+        raise ValueError(f"{path}: not a pbcal results document (no run or estimates)")
+    return doc
+
+
+def solved_images(result_dir):
+    """{image id: SolvedImage} of every image of the run in `result_dir`."""
+    from .jobfile import load_job
+    doc = read_results(result_dir)
+    job_file = doc["run"].get("job_file")
+    if not job_file or not os.path.isfile(job_file):
+        raise ValueError(f"{result_dir}: the run's job file {job_file} is not there any more")
+    loaded = load_job(job_file, output=os.path.join(result_dir, ".reload"))
+    if loaded.job_hash != doc["run"].get("job_hash_sha256"):
+        raise ValueError(f"{result_dir}: the job {job_file} or one of its files changed since the run "
+                         f"(hash {loaded.job_hash[:12]} vs {str(doc['run'].get('job_hash_sha256'))[:12]}); "
+                         f"rerun the job")
+    asm = assemble(loaded.adjustment)
+    est = doc["estimates"]
+    solved = {}
+    for bid, block in asm.block_ids:
+        names = [f"{bid.label}.{n}" for n in block.names]
+        missing = [n for n in names if n not in est]
+        if missing:
+            raise ValueError(f"{result_dir}: results.json lacks {', '.join(missing[:5])}")
+        solved[bid.key] = block.with_values([est[n]["value"] for n in names])
+    out = {}
+    for img in loaded.adjustment.images:
+        model = asm.models[img.name]
+        product = loaded.products.get(img.name)
+        out[img.name] = SolvedImage(img.name, model, asm.state(img.name, solved),
+                                    product.pixel_origin if product is not None else 0.0,
+                                    product.n_columns if product is not None else model.camera.layout.n_image_columns,
+                                    model.camera.n_lines, result_dir)
+    return out
+
+
+def solved_image(result_dir, image_id):
+    """The SolvedImage `image_id` of the run in `result_dir`."""
+    images = solved_images(result_dir)
+    if image_id not in images:
+        raise ValueError(f"{result_dir}: no image {image_id!r}; images: {', '.join(images)}")
+    return images[image_id]
