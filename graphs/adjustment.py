@@ -147,6 +147,8 @@ class Assembled:
 
 
 def image_state(adj, img, solved, image_keys, camera_keys):
+    """Full model state of `img`: its own blocks, its arc's epoch state, its camera's blocks
+    and its fixed state; a block whose key is in `solved` ({key: block}) at its solved values."""
     cam = next(c for c in adj.cameras if c.name == img.camera)
     arcs = {a.name: a for a in adj.arcs}
 
@@ -159,11 +161,11 @@ def image_state(adj, img, solved, image_keys, camera_keys):
     if img.arc is not None:
         s[TRAJECTORY] = pick(image_keys.get(TRAJECTORY), arcs[img.arc].state)
     if cam.interior is not None:
-        s[INTERIOR] = pick(camera_keys[INTERIOR], cam.interior)
+        s[INTERIOR] = pick(camera_keys.get(INTERIOR), cam.interior)
     if cam.ccds is not None:
-        s[CCD] = np.stack([pick(k, b) for k, b in zip(camera_keys[CCD], cam.ccds)])
+        s[CCD] = np.stack([pick(k, b) for k, b in zip(camera_keys.get(CCD) or [None] * len(cam.ccds), cam.ccds)])
     if cam.mounting is not None:
-        s[MOUNTING] = pick(camera_keys[MOUNTING], cam.mounting)
+        s[MOUNTING] = pick(camera_keys.get(MOUNTING), cam.mounting)
     return s
 
 
@@ -175,7 +177,13 @@ def _unique(what, names):
         raise ValueError(f"repeated {what} name(s) {', '.join(sorted(map(str, dup)))}")
 
 
-def _models(adj, frame):
+def image_models(adj, validate=True):
+    """{image name: ImageModel} of an Adjustment; `validate`: check the measurements and
+    the blocks against the models (assemble does)."""
+    return _models(adj, adj.frame or EcefFrame(), validate)
+
+
+def _models(adj, frame, validate=True):
     cams = {c.name: c for c in adj.cameras}
     arcs = {a.name for a in adj.arcs}
     models = {}
@@ -185,7 +193,8 @@ def _models(adj, frame):
         if img.arc is not None and img.arc not in arcs:
             raise ValueError(f"image {img.name}: unknown arc {img.arc!r}; arcs: {', '.join(arcs) or 'none'}")
         cam = cams[img.camera]
-        validate_measurements(cam.camera, img.measurements)
+        if validate:
+            validate_measurements(cam.camera, img.measurements)
         own = dict(img.blocks)
         if img.arc is not None:
             own[TRAJECTORY] = next(a.state for a in adj.arcs if a.name == img.arc)

@@ -2,6 +2,7 @@
 
     pbcal run JOB [-o DIR] [--force] [--history DB | --no-history] [-q|-v]
     pbcal simulate prism|prism-calibration|strip|pleiades -o DIR [--seed S] [--view V] [--model M] [--distribution D]
+    pbcal analyze JOB -o DIR [--sigma-px S] [--force]
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
     pbcal history [--list-sensors] [--history DB] [--json]
@@ -229,6 +230,33 @@ def cmd_simulate(args):
     return 0
 
 
+def cmd_analyze(args):
+    """Pre-analysis of a job (graphs.analysis): DIR/analysis.json and analysis.md."""
+    from .analysis import analyze, predicted_adjustment, write_analysis
+    from .jobfile import load_job
+
+    if args.sigma_px is not None and not 1e-3 <= args.sigma_px <= 100.0:
+        raise ValueError(f"--sigma-px must lie in [0.001, 100] px, got {args.sigma_px}")
+    loaded = load_job(args.job, plan=True)
+    out = os.path.abspath(args.output)
+    hold_output(args, out, protect=[loaded.path, *loaded.files])
+    if loaded.planned and args.sigma_px is None:
+        raise ValueError(f"{loaded.path}: the job has no [[observations]]: give the pixel sigma of the planned "
+                         f"measurements (--sigma-px)")
+    predicted = loaded.planned or args.predict
+    adj = (predicted_adjustment(loaded.adjustment, args.sigma_px, loaded.planned) if predicted
+           else loaded.adjustment)
+    doc = {"job_file": os.path.abspath(loaded.path), "job_hash_sha256": loaded.job_hash, "kind": loaded.kind,
+           "observations_from": ("planned: predicted from the metadata" if loaded.planned else
+                                 "the job's, surveyed points predicted from the metadata" if predicted else
+                                 "the job's, as measured"), **analyze(adj)}
+    with atomic_folder(out, args.force, writer=f"pbcal {__version__} analyze") as tmp:
+        write_analysis(tmp, doc, loaded.path)
+    _say(args, f"wrote {out}/analysis.json and analysis.md" + ("" if doc["estimable"] else
+                                                              f"; NOT ESTIMABLE: {doc['singular']}"))
+    return 0
+
+
 def cmd_report(args):
     from .results import render_reports
     render_reports(args.result_dir)
@@ -324,6 +352,24 @@ def add_service_commands(sub):
     s.add_argument("--force", action="store_true", help="replace an existing job folder that pbcal wrote")
     _verbosity(s)
     s.set_defaults(func=cmd_simulate)
+
+    a = sub.add_parser("analyze", help="pre-analysis of a job: expected sigmas, estimability, correlations, "
+                       "minimal detectable blunders",
+                       description="Assemble the job as `pbcal run` would, linearised at its initial (metadata) "
+                       "state, and write DIR/analysis.json and analysis.md: "
+                       "the expected (unscaled) sigma of every parameter and ground point, estimability, "
+                       "correlations and the minimal detectable blunder of every observation. Without "
+                       "[[observations]] every surveyed point predicted inside an image is observed there with "
+                       "--sigma-px; with them, their positions are used (--predict: predicted from the metadata).")
+    a.add_argument("job", help="job file (.toml or .json)")
+    a.add_argument("-o", "--output", required=True, help="folder for analysis.json and analysis.md")
+    a.add_argument("--sigma-px", type=float, help="pixel sigma of the planned measurements (needed by jobs "
+                   "without observation files)")
+    a.add_argument("--predict", action="store_true", help="with observation files: predict the surveyed points' "
+                   "image positions from the metadata instead of using the measured ones")
+    a.add_argument("--force", action="store_true", help="replace an existing analysis folder written by pbcal")
+    _verbosity(a)
+    a.set_defaults(func=cmd_analyze)
 
     rp = sub.add_parser("report", help="re-render report.md and report.html of a result folder from its files")
     rp.add_argument("result_dir")

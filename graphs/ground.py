@@ -101,19 +101,26 @@ def validate_measurements(camera, m):
 
 
 
+def project_points(model, state, X):
+    """(ccd, C, L) of object-frame points X (n, 3) with `model` at `state`; NaN columns and
+    lines (CCD 0) for points the model cannot project (behind the camera, no convergence)."""
+    try:
+        return model.ground_to_image(state, X)
+    except (ValueError, RuntimeError):
+        ccd, C, L = np.zeros(len(X), dtype=int), np.full(len(X), np.nan), np.full(len(X), np.nan)
+        for i in range(len(X)):
+            try:
+                ccd[i:i + 1], C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
+            except (ValueError, RuntimeError):
+                pass
+        return ccd, C, L
+
+
 def check_in_scene(model, state, X, ids, what="GCP", margin=OUTSIDE_MARGIN_PX):
     """Points projected with the metadata geometry must fall in (or near) the image; a point
     that cannot be projected at all (behind the camera, no convergence) is outside too."""
     camera = model.camera
-    try:
-        _, C, L = model.ground_to_image(state, X)
-    except (ValueError, RuntimeError):
-        C, L = np.full(len(X), np.nan), np.full(len(X), np.nan)
-        for i in range(len(X)):
-            try:
-                _, C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
-            except (ValueError, RuntimeError):
-                pass
+    _, C, L = project_points(model, state, X)
     m = margin
     inside = (C >= -m) & (C <= camera.layout.n_image_columns + m) & (L >= -m) & (L <= camera.n_lines + m)
     if not np.all(inside):

@@ -26,7 +26,7 @@ from pbcal.scenarios.files import FileError
 
 from .adjustment import Adjustment, ImageBlocks
 from .calibration import CalibrationJob, OAImage, calibration_adjustment
-from .ground import GroundPoints
+from .ground import GroundPoints, ImageMeasurements
 from .job_images import (IMAGE_KEYS, arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
                          source_of)
 from .job_inputs import check_ground_near, measurements_per_image, read_ground_files, read_observation_files
@@ -62,6 +62,7 @@ class LoadedJob:
     priors: dict = None             # {run, database, utc, record, parameters, used, joint} from the history
     adjustment: object = None       # adjustment.Adjustment
     products: dict = field(default_factory=dict)     # image id -> MetadataImage of product images
+    planned: bool = False           # no observations: placeholder measurements (load_job's plan)
 
     def run_history(self):
         """results.json run.history: the database of a calibration run (its priors and its
@@ -78,10 +79,12 @@ class LoadedJob:
         return {k: self.priors.get(k) for k in ("database", "run", "utc", "used")}
 
 
-def load_job(path, output=None, history=None):
+def load_job(path, output=None, history=None, plan=False):
     """Validate the job file at `path` and everything it references -> LoadedJob.
     `output`: the result folder (default: the job's); `history`: the history database of the
-    run (command line --history; it wins over the job's, see graphs.jobfile)."""
+    run (command line --history; it wins over the job's, see graphs.jobfile); `plan`: a
+    pre-analysis (graphs.analysis) may have no [[observations]]: every surveyed point is then
+    listed in every image, at its centre, until the analysis predicts where it falls."""
     path = str(path)
     d, raw = parse_document(path)
     doc = Doc(path)
@@ -119,7 +122,8 @@ def load_job(path, output=None, history=None):
             camera_of[iid] = _camera_name(doc, im, w, cameras)
     files = [p.path for p in products.values()]
 
-    obs, ofiles = read_observation_files(doc, d, base)
+    planned = plan and "observations" not in d
+    obs, ofiles = ([], []) if planned else read_observation_files(doc, d, base)
     gin, gfiles = read_ground_files(doc, d, base)
     files += ofiles + gfiles
     for f in files:
@@ -127,9 +131,12 @@ def load_job(path, output=None, history=None):
             for block in iter(lambda: fh.read(1 << 20), b""):
                 hasher.update(block)
     roles = gin.roles
-    measurements = measurements_per_image(doc, obs, ids, {i: c for i, (_, c) in camera_of.items()},
-                                          {i: s for i, (s, _) in camera_of.items()},
-                                          roles if kind == "orientation" else None)
+    if planned:
+        measurements = {i: _centre_measurements(c, gin.ids) for i, (_, c) in camera_of.items()}
+    else:
+        measurements = measurements_per_image(doc, obs, ids, {i: c for i, (_, c) in camera_of.items()},
+                                              {i: s for i, (s, _) in camera_of.items()},
+                                              roles if kind == "orientation" else None)
     measured = {p for m in measurements.values() for p in m.point_ids}
     gcp_ids = [p for p in gin.ids if roles[p] == "gcp"]
     check_ids = [p for p in gin.ids if roles[p] == "checkpoint"]
@@ -162,7 +169,14 @@ def load_job(path, output=None, history=None):
                  check_ids=check_ids, threshold=threshold, history=hist, sensor="+".join(sensors), robust=robust)
     job, adjustment, priors = BUILDERS[kind](doc, parts)
     return LoadedJob(kind, path, name, parts["sensor"], job, lm, folder, ids, list(gin.ids), gin.X, roles,
-                     hasher.hexdigest(), files, hist, priors, adjustment, products)
+                     hasher.hexdigest(), files, hist, priors, adjustment, products, planned)
+
+
+def _centre_measurements(camera, ids):
+    """Every point of `ids` at the image centre (a plan's placeholder measurements)."""
+    C = np.full(len(ids), (camera.layout.n_image_columns - 1) / 2.0)
+    L = np.full(len(ids), (camera.n_lines - 1) / 2.0)
+    return ImageMeasurements(list(ids), camera.layout.ccd_of_column(C), C, L, np.ones(len(ids)))
 
 
 def _camera_name(doc, im, w, cameras):
