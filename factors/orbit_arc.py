@@ -7,7 +7,7 @@ follows from the equations of motion in the rotating Earth-fixed frame (DESIGN.m
     dX/dt = V,   dV/dt = a(X, V) = g(X) + FRAME_ACC_DX X + FRAME_ACC_DV V,
 
 g two-body + J2 (exact form, factors.gravity.gravity; two-body only with j2=False), optionally
-+ J3 + J4 (zonal_gravity below). The frame term is factors.gravity.frame_acceleration, which is
++ J3 + J4 (factors.zonal_gravity). The frame term is factors.gravity.frame_acceleration, which is
 linear in (X, V) and therefore equal to FRAME_ACC_DX X + FRAME_ACC_DV V (tested). The
 Jacobian is the state-transition matrix Phi(t) = d state(t) / d p from the variational equations
 
@@ -52,97 +52,14 @@ J3, J4 are EGM96 values (factors.constants; from the same ALOS-like state, 120 s
 from collections import OrderedDict
 
 import numpy as np
-from numpy.polynomial import legendre
 
-from .constants import A_E, GM, J3, J4
+from .constants import J3, J4
 from .gravity import FRAME_ACC_DV, FRAME_ACC_DX, gravity, gravity_gradient
+from .zonal_gravity import ZONALS_J3_J4, zonal_gravity, zonal_gravity_and_gradient, zonal_gravity_gradient
 
-ZONALS_J3_J4 = {3: J3, 4: J4}
+__all__ = ["J3", "J4", "ZONALS_J3_J4", "OrbitArcPropagator", "OrbitArcTrajectory", "ArcOATrajectory",
+           "zonal_gravity", "zonal_gravity_gradient", "zonal_gravity_and_gradient"]
 TIME_SLACK = 1e-9         # [s] times this far outside a span are accepted (rounding of offset + tau)
-
-
-# --------------------------------------------------------------------------- zonal terms
-_ZONAL_TERMS = {}
-
-
-def _zonal_terms(coefficients):
-    """The monomials of the zonal terms {n: J_n}, built once per set of coefficients."""
-    key = tuple(sorted(coefficients.items()))
-    terms = _ZONAL_TERMS.get(key)
-    if terms is None:
-        terms = _ZONAL_TERMS[key] = _make_zonal_terms(key)
-    return terms
-
-
-def _make_zonal_terms(coefficients):
-    """Monomials c z^k q^(-m), q = |X|^2, of the zonal potential
-    U_n = -GM J_n a_e^n P_n(z / r) / r^(n + 1)  (sign of DESIGN.md: U = GM/r [1 - sum J_n ...])."""
-    terms = []
-    for n, Jn in coefficients:
-        a = legendre.leg2poly([0.0] * n + [1.0])        # P_n(s) = sum_k a_k s^k
-        for k, ak in enumerate(a):
-            if ak != 0.0:
-                terms.append((-GM * Jn * A_E**n * ak, k, 0.5 * (n + 1 + k)))
-    return tuple(terms)
-
-
-def _zonal_partials(X, coefficients):
-    """U = F(q, z): F_q, F_z, F_qq, F_qz, F_zz at X (..., 3)."""
-    X = np.asarray(X, dtype=float)
-    q = np.sum(X * X, axis=-1)
-    z = X[..., 2]
-    Fq = Fz = Fqq = Fqz = Fzz = 0.0
-    for c, k, m in _zonal_terms(coefficients):
-        zk = c * z**k
-        qm = q ** (-m)
-        Fq = Fq - m * zk * qm / q
-        Fqq = Fqq + m * (m + 1) * zk * qm / (q * q)
-        if k >= 1:
-            zk1 = c * k * z ** (k - 1)
-            Fz = Fz + zk1 * qm
-            Fqz = Fqz - m * zk1 * qm / q
-        if k >= 2:
-            Fzz = Fzz + c * k * (k - 1) * z ** (k - 2) * qm
-    b = np.broadcast_to
-    shape = q.shape
-    return tuple(b(np.asarray(f, dtype=float), shape) for f in (Fq, Fz, Fqq, Fqz, Fzz))
-
-
-def _assemble(X, Fq, Fz, Fqq, Fqz, Fzz, acc, grad):
-    out = []
-    if acc:
-        a = 2.0 * Fq[..., None] * X
-        a[..., 2] += Fz
-        out.append(a)
-    if grad:
-        e = lambda f: np.asarray(f)[..., None, None]   # noqa: E731
-        G = 2.0 * e(Fq) * np.eye(3) + 4.0 * e(Fqq) * (X[..., :, None] * X[..., None, :])
-        cross = e(2.0 * Fqz) * X[..., :, None]
-        G[..., :, 2] += cross[..., :, 0]
-        G[..., 2, :] += cross[..., :, 0]
-        G[..., 2, 2] += Fzz
-        out.append(G)
-    return out
-
-
-def zonal_gravity(X, coefficients=ZONALS_J3_J4):
-    """Acceleration (..., 3) of the zonal terms {n: J_n} at ECEF positions X (..., 3):
-    a = grad U = 2 F_q X + F_z e_z  for U = F(|X|^2, z)."""
-    X = np.asarray(X, dtype=float)
-    return _assemble(X, *_zonal_partials(X, coefficients), acc=True, grad=False)[0]
-
-
-def zonal_gravity_gradient(X, coefficients=ZONALS_J3_J4):
-    """d zonal_gravity / d X (..., 3, 3) (symmetric):
-    2 F_q I + 4 F_qq X X^T + 2 F_qz (X e_z^T + e_z X^T) + F_zz e_z e_z^T."""
-    X = np.asarray(X, dtype=float)
-    return _assemble(X, *_zonal_partials(X, coefficients), acc=False, grad=True)[0]
-
-
-def zonal_gravity_and_gradient(X, coefficients=ZONALS_J3_J4):
-    """(zonal_gravity, zonal_gravity_gradient) at X, sharing the work."""
-    X = np.asarray(X, dtype=float)
-    return tuple(_assemble(X, *_zonal_partials(X, coefficients), acc=True, grad=True))
 
 
 # --------------------------------------------------------------------------- RK8 tableau

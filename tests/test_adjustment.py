@@ -1,0 +1,145 @@
+"""The one assembler and the jobs it opens: strip and product jobs through `pbcal run`,
+truth.json recovery, pre-analysis against the run, joint priors, the strip rank check, and
+that no other module builds a factor graph."""
+
+import dataclasses
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pbcal.factors.parameters import FREE, WEIGHTED
+from pbcal.graphs.adjustment import assemble
+from pbcal.graphs.calibration import calibration_adjustment
+from pbcal.graphs.calibration_runs import field_job
+from pbcal.graphs.cli import main
+from pbcal.graphs.estimability import SingularDesignError
+from pbcal.graphs.strip import build_strip, triplet_job
+from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.triplet import simulate_triplet_strip
+
+GRAPHS = Path(__file__).resolve().parent.parent / "graphs"
+
+
+def run(*argv):
+    return main([*map(str, argv)])
+
+
+def z_scores(folder):
+    """(estimated parameter name, z = (estimate - truth) / sigma) against truth.json."""
+    r = json.loads((folder / "result" / "results.json").read_text())
+    t = json.loads((folder / "truth.json").read_text())
+    est = {k: e for k, e in r["estimates"].items() if e["mode"] != "fixed"}
+    assert set(est) <= set(t), f"parameters without truth: {sorted(set(est) - set(t))[:5]}"
+    return r, {k: (e["value"] - t[k]) / e["sigma"] for k, e in est.items()}
+
+
+@pytest.fixture(scope="module")
+def strip_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("strip") / "job"
+    assert run("simulate", "strip", "-o", d, "-q") == 0
+    assert run("run", d / "job.toml", "-q") == 0
+    return d
+
+
+def test_strip_job_recovers_truth(strip_run):
+    r, z = z_scores(strip_run)
+    assert r["run"]["kind"] == "strip" and len(r["run"]["images"]) == 6
+    assert r["statistics"]["chi2_pass"]
+    assert len(z) >= 50 and max(abs(v) for v in z.values()) < 4.0, sorted(z.items(), key=lambda kv: -abs(kv[1]))[:3]
+    assert {"orbit[pass].X0", "interior[nadir].df", "attitude[backward1].pitch0"} <= set(z)
+    multi = r["checkpoints_multi_image"]
+    assert multi["n"] == 30 and multi["rmse_3d_m"] < 10.0
+
+
+def test_pleiades_job_recovers_injected_corrections(tmp_path):
+    d = tmp_path / "pl"
+    assert run("simulate", "pleiades", "-o", d, "-q") == 0
+    assert run("run", d / "job.toml", "-q") == 0
+    r, z = z_scores(d)
+    wanted = [f"attitude_correction.{n}" for n in ("roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate")]
+    wanted.append("focal_plane_correction.across_scale")
+    assert set(wanted) <= set(z)
+    assert all(abs(z[k]) < 3.0 for k in wanted), {k: round(z[k], 2) for k in wanted}
+    before, after = r["checkpoints_initial"]["product"], r["checkpoints"]["product"]
+    assert before["rmse_e_m"] > 5.0 and before["rmse_n_m"] > 5.0
+    assert after["rmse_e_m"] < 0.5 and after["rmse_n_m"] < 0.5
+    assert r["statistics"]["chi2_pass"]
+
+
+def test_analyze_predicts_the_run_sigmas(tmp_path):
+    d = tmp_path / "cal"
+    assert run("simulate", "prism-calibration", "-o", d, "-q") == 0
+    assert run("analyze", d / "job.toml", "-o", d / "analysis", "-q") == 0
+    assert run("run", d / "job.toml", "-q", "--no-history") == 0
+    a = json.loads((d / "analysis" / "analysis.json").read_text())
+    r = json.loads((d / "result" / "results.json").read_text())
+    assert a["estimable"] and set(a["parameters"]) == set(r["parameters"])
+    ratio = {k: v["sigma"] / r["estimates"][k]["sigma"] for k, v in a["parameters"].items()}
+    assert all(abs(q - 1) < 0.10 for q in ratio.values()), {k: q for k, q in ratio.items() if abs(q - 1) >= 0.1}
+    obs = a["observations_reliability"]
+    assert len(obs) == r["statistics"]["n_obs"] and all(o["mdb_x_px"] > 0 and 0 < o["r_x"] < 1 for o in obs)
+    assert all(len(s["sigma_enu_m"]) == 3 for s in a["points"].values())
+
+
+def test_analyze_plans_a_job_without_observations(tmp_path):
+    d = tmp_path / "pr"
+    assert run("simulate", "prism", "-o", d, "-q") == 0
+    text = (d / "job.toml").read_text()
+    plan = re.sub(r"\[\[observations\]\]\nfile = \"observations.csv\"\npixel_origin = 0\n", "", text)
+    assert plan != text
+    (d / "plan.toml").write_text(plan)
+    assert run("analyze", d / "plan.toml", "-o", d / "a1", "-q") == 2 and not (d / "a1").exists()
+    assert run("analyze", d / "plan.toml", "-o", d / "a1", "--sigma-px", "0.5", "-q") == 0
+    a = json.loads((d / "a1" / "analysis.json").read_text())
+    assert a["observations_from"].startswith("planned") and a["observations"] == 14
+    assert set(a["checkpoints"]) and all(len(v["nadir"]) == 3 for v in a["checkpoints"].values())
+
+
+def test_singular_strip_refused_by_name():
+    strip = simulate_triplet_strip(0, n_points=300)
+    job = triplet_job(strip, "rich", "shared")
+    cams = [dataclasses.replace(c, mounting=c.mounting.with_mode("bX", FREE)) if c.name == "nadir" else c
+            for c in job.cameras]
+    imgs = [dataclasses.replace(i, attitude=i.attitude.with_mode("roll0", FREE)) if i.camera == "nadir" else i
+            for i in job.images]
+    from pbcal.graphs.strip import solve_strip
+    with pytest.raises(SingularDesignError, match=r"attitude\[nadir0\].roll0.*mounting\[nadir\].bX"):
+        solve_strip(build_strip(dataclasses.replace(job, cameras=cams, images=imgs)))
+
+
+def test_joint_prior_replaces_the_diagonal_priors():
+    fld = simulate_calibration_field(0)
+    job = field_job(fld)
+    k = next(i for i, b in enumerate(job.ccds) if b.modes[b.names.index("b0")] != "fixed")   # not the datum CCD
+    names = ["interior.df", f"ccd{k}.b0"]
+    interior = job.interior.with_mode("df", WEIGHTED, 0.0, 1e-5)
+    ccds = list(job.ccds)
+    ccds[k] = ccds[k].with_mode("b0", WEIGHTED, 0.0, 1e-6)
+    diag = assemble(calibration_adjustment(dataclasses.replace(job, interior=interior, ccds=ccds)))
+    cov = np.array([[1e-10, 0.5e-11], [0.5e-11, 1e-12]])
+    joint = assemble(calibration_adjustment(dataclasses.replace(job, interior=interior, ccds=ccds,
+                                                                joint_priors=[(names, [0.0, 0.0], cov)])))
+    assert joint.n_prior == diag.n_prior                      # the same prior rows, counted once
+    from pbcal.graphs.keys import ccd_key, interior_key
+    two = [joint.priors.at(i) for i in range(joint.priors.size()) if joint.priors.at(i).dim() == 2]
+    assert [sorted(f.keys()) for f in two] == [sorted([interior_key(0), ccd_key(k)])]   # one joint factor
+    assert sum(joint.priors.at(i).dim() for i in range(joint.priors.size())) == joint.n_prior
+    fixed = next(n for n, m in zip(job.interior.names, job.interior.modes) if m == "fixed")
+    with pytest.raises(ValueError, match=f"interior.{fixed} are not estimated in this job"):
+        assemble(calibration_adjustment(dataclasses.replace(
+            job, joint_priors=[([f"interior.{fixed}", names[1]], [0.0, 0.0], cov)])))
+
+
+def test_one_place_builds_graphs():
+    builders = [p.name for p in GRAPHS.glob("*.py") if "NonlinearFactorGraph(" in p.read_text()]
+    assert builders == ["adjustment.py"]
+
+
+def test_modules_stay_small():
+    root = GRAPHS.parent
+    long = {str(p.relative_to(root)): n for d in ("factors", "graphs", "scenarios") for p in (root / d).rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > 500}
+    assert not long, long
