@@ -438,3 +438,41 @@ def test_no_history_run_names_no_database(solved, tmp_path, capsys):
     assert code == 0, err
     res = json.loads((tmp_path / "r" / "results.json").read_text())
     assert res["run"]["history"] == {"database": None, "run_id": None}
+
+
+# ------------------------------------------------------------------ killed runs
+
+def test_killed_runs_leave_a_consistent_history(first, tmp_path, capsys):
+    """SIGKILL at pseudo-random times during `pbcal run` (separate processes): afterwards the
+    history passes PRAGMA integrity_check, has no complete record without its result folder,
+    and the next run settles every pending record (records or removes it, and says so)."""
+    db = copy_db(first, tmp_path)
+    env = {k: v for k, v in os.environ.items() if k != "PBCAL_HISTORY"}
+    env["XDG_DATA_HOME"] = str(tmp_path / "xdg-sub")
+    rng = np.random.default_rng(20261215)
+    for k, delay in enumerate(rng.uniform(1.0, 8.0, 5)):
+        p = subprocess.Popen([sys.executable, "-m", "pbcal.graphs.cli", "run", str(first[1]), "-o",
+                              str(tmp_path / f"r{k}"), "--history", str(db), "-q"], env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            p.wait(timeout=delay)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        with sqlite3.connect(db) as con:
+            assert con.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+        for r in History(db).runs(SENSOR):           # complete records only
+            assert os.path.isfile(os.path.join(r["result_dir"], "results.json")), r["id"]
+        for k2 in range(k + 1):                      # a result folder is complete or absent
+            folder = tmp_path / f"r{k2}"
+            assert not folder.exists() or (folder / "report.html").is_file()
+    pending = [r[0] for r in rows(db) if r[1] == "pending"]
+    code, _, err = run(["run", first[1], "-o", tmp_path / "final", "--history", db], capsys)
+    assert code == 0, err
+    for rid in pending:
+        assert f"run {rid} had been interrupted" in err or f"removed the pending record {rid} " in err
+    assert all(status == "complete" for _, status in rows(db))
+    for r in History(db).runs(SENSOR)[1:]:
+        res = json.loads(open(os.path.join(r["result_dir"], "results.json")).read())
+        assert res["run"]["history"] == {"database": str(db), "run_id": r["id"]}
+    shutil.rmtree(tmp_path / "xdg-sub", ignore_errors=True)
