@@ -210,8 +210,10 @@ class History:
             con.close()
 
     def _open(self, readonly):
+        """A connection; read-only unless a hot journal (a transaction of a killed process)
+        must be rolled back first, which SQLite does on the first read."""
         try:
-            if readonly:
+            if readonly and not os.path.exists(self.path + "-journal"):
                 return sqlite3.connect(pathlib.Path(self.path).as_uri() + "?mode=ro", uri=True, factory=_Connection)
             return sqlite3.connect(self.path, isolation_level=None, factory=_Connection)
         except sqlite3.Error as exc:
@@ -365,6 +367,8 @@ class History:
 
     def _query(self, sql, args=()):
         con = self._connect()
+        if con.pbcal_version == 0:                    # an empty database: no tables yet
+            return [], con
         try:
             cond = "status = 'complete'" if con.pbcal_version >= 2 else "1"
             return con.execute(sql.replace("{complete}", cond), args).fetchall(), con

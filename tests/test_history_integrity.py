@@ -476,3 +476,33 @@ def test_killed_runs_leave_a_consistent_history(first, tmp_path, capsys):
         res = json.loads(open(os.path.join(r["result_dir"], "results.json")).read())
         assert res["run"]["history"] == {"database": str(db), "run_id": r["id"]}
     shutil.rmtree(tmp_path / "xdg-sub", ignore_errors=True)
+
+
+def test_transaction_of_a_killed_process_is_rolled_back(first, tmp_path, capsys):
+    """A process killed inside a write transaction leaves a hot journal: the history is
+    still read and checked (SQLite rolls the transaction back), not refused as damaged."""
+    db = copy_db(first, tmp_path)
+    subprocess.run([sys.executable, "-c", f"""
+import os, sqlite3
+con = sqlite3.connect({str(db)!r}, isolation_level=None)
+con.execute("PRAGMA cache_size = 1")
+con.execute("BEGIN IMMEDIATE")
+con.executemany("INSERT INTO estimates VALUES (1, ?, 'free', 0.0, 1.0)", [(f"x{{i}}" * 50,) for i in range(3000)])
+os._exit(9)
+"""], check=False)
+    assert os.path.exists(f"{db}-journal")
+    code, out, err = run(["history", SENSOR, "--history", db], capsys)
+    assert code == 0, err
+    assert "Calibration history of prism-nadir: 1 run(s)" in out
+    with sqlite3.connect(db) as con:
+        assert con.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+        assert con.execute("SELECT COUNT(*) FROM estimates WHERE name LIKE 'x%'").fetchone() == (0,)
+
+
+def test_empty_database_file(first, tmp_path, capsys):
+    db = tmp_path / "empty.sqlite"
+    db.write_bytes(b"")
+    code, out, err = run(["history", "--history", db], capsys)
+    assert code == 0 and out == f"History database: {db}\n0 sensor(s)\n", err
+    code, _, err = run(["history", SENSOR, "--history", db], capsys)
+    assert code == 2 and f"no calibration run of sensor 'prism-nadir' in {db}" in err
