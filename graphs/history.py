@@ -288,7 +288,8 @@ class History:
     def _complete(self, con, rid, doc):
         names = [n for n in doc["parameters"] if camera_parameter(n)]
         idx = [doc["parameters"].index(n) for n in names]
-        cov = np.asarray(doc["covariance_unscaled"], dtype=float).reshape(len(doc["parameters"]), -1)[np.ix_(idx, idx)]
+        full = np.asarray(doc["covariance_unscaled"], dtype=float).reshape(len(doc["parameters"]), -1)
+        cov = full[np.ix_(idx, idx)] if idx else np.zeros((0, 0))
         fixed = {k: e["value"] for k, e in doc["estimates"].items() if camera_parameter(k) and e["mode"] == "fixed"}
         run, st = doc["run"], doc["statistics"]
         cur = con.execute(
