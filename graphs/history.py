@@ -457,7 +457,7 @@ def run_history(loaded, no_history=False):
 def priors_note(priors):
     """One line naming the history run the priors came from."""
     return (f"priors from history run {priors['run']} ({priors['utc']}) in {priors['database']}: "
-            f"{len(priors.get('used') or [])} parameter(s), joint covariance")
+            f"{len(priors.get('used') or [])} parameter(s)")
 
 
 def write_and_record(history, sensor, write, result_dir, on_reserved=None):
