@@ -360,8 +360,9 @@ class History:
                     con.execute("RELEASE settle")
             con.execute("DELETE FROM estimates WHERE run_id = ?", (rid,))
             con.execute("DELETE FROM runs WHERE id = ?", (rid,))
+            state = "exists but does not name it" if rdir and os.path.exists(rdir) else "not written"
             notes.append(f"removed the pending record {rid} of an interrupted run ({utc}, result folder "
-                         f"{rdir or '?'} {'exists but does not name it' if rdir and os.path.exists(rdir) else 'not written'})")
+                         f"{rdir or '?'} {state})")
         return notes
 
     # ------------------------------------------------------------------ reading

@@ -295,7 +295,8 @@ def test_foreign_tables_and_newer_schema_refused(first, tmp_path, capsys):
 
 def test_schema_version_is_recorded(first):
     with sqlite3.connect(first[2]) as con:
-        assert con.execute("SELECT value FROM pbcal_meta WHERE key = 'schema_version'").fetchone() == (str(SCHEMA_VERSION),)
+        version = con.execute("SELECT value FROM pbcal_meta WHERE key = 'schema_version'").fetchone()
+        assert version == (str(SCHEMA_VERSION),)
         assert con.execute("PRAGMA integrity_check").fetchone() == ("ok",)
 
 
