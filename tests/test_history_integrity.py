@@ -507,3 +507,45 @@ def test_empty_database_file(first, tmp_path, capsys):
     assert code == 0 and out == f"History database: {db}\n0 sensor(s)\n", err
     code, _, err = run(["history", SENSOR, "--history", db], capsys)
     assert code == 2 and f"no calibration run of sensor 'prism-nadir' in {db}" in err
+
+
+def test_joint_prior_description_builds_the_factor_on_the_variables(first, tmp_path):
+    """How the assembler consumes apply_priors' description: entries from the Variables'
+    labels and blocks, one factor with the run's covariance; at the prior mean its error is
+    zero and its whitened Jacobian reproduces the covariance (J^T J = C^-1)."""
+    import gtsam
+
+    from pbcal.graphs.assembly import Variables
+    from pbcal.graphs.joint_prior import joint_prior_entries, joint_prior_factor
+    from pbcal.graphs.keys import ccd_key, interior_key, mounting_key
+    db = copy_db(first, tmp_path)
+    loaded = load_job(with_priors(first, tmp_path), history=str(db))
+    job, joint = loaded.job, loaded.priors["joint"]
+    var = Variables()
+    var.add("interior", job.interior, interior_key(0))
+    for i, b in enumerate(job.ccds):
+        var.add(f"ccd{i}", b, ccd_key(i))
+    var.add("mounting", job.mounting, mounting_key(0))
+    entries = joint_prior_entries(joint["names"], var.labels, var.blocks)
+    f = joint_prior_factor(entries, joint["mean"], joint["covariance"])
+    values = gtsam.Values()
+    for k, b in var.blocks.items():
+        values.insert(k, b.variable_vector())        # the weighted values are the prior means
+    assert f.error(values) == pytest.approx(0.0, abs=1e-12)
+    J, _ = f.linearize(values).jacobian()
+    cols = np.flatnonzero(np.any(J != 0, axis=0))
+    assert len(cols) == len(joint["names"])
+    info = J[:, cols].T @ J[:, cols]
+    C = np.array(joint["covariance"])
+    # columns are ordered by key, then index: map them back to the description's order
+    order = []
+    offset = 0
+    for k in f.keys():
+        for r, (kk, i) in enumerate(entries):
+            if kk == k:
+                order.append((offset + i, r))
+        offset += var.blocks[k].n_variables
+    perm = [r for _, r in sorted(order)]
+    Cp = C[np.ix_(perm, perm)]
+    s = np.sqrt(np.diag(Cp))
+    assert np.allclose(np.linalg.inv(info) / np.outer(s, s), Cp / np.outer(s, s), rtol=0, atol=1e-6)
