@@ -273,12 +273,14 @@ def cmd_history(args):
 
 def _list_sensors(args, db):
     """`pbcal history` without a sensor, or with --list-sensors: the database and its sensors."""
-    sensors = db.sensors()
-    pending = db.pending()
+    exists = os.path.lexists(db.path)
+    sensors, pending = (db.sensors(), db.pending()) if exists else ({}, [])
     if args.json:
-        print(json.dumps({"database": db.path, "sensors": sensors, "pending": len(pending)}, indent=1))
+        print(json.dumps({"database": db.path, "exists": exists, "sensors": sensors, "pending": len(pending)},
+                         indent=1))
         return 0
-    lines = [f"History database: {db.path}", f"{len(sensors)} sensor(s)" + (":" if sensors else "")]
+    lines = [f"History database: {db.path}" + ("" if exists else " (does not exist yet: no run recorded there)"),
+             f"{len(sensors)} sensor(s)" + (":" if sensors else "")]
     lines += [f"  {name}: {n} run(s)" for name, n in sensors.items()]
     if pending:
         lines.append(f"{len(pending)} pending record(s) of runs in progress or interrupted (ids "

@@ -349,7 +349,7 @@ def test_history_names_its_database(first, tmp_path, capsys):
     code, out2, _ = run(["history", "--list-sensors", "--history", db], capsys)
     assert out2 == out
     code, out, _ = run(["history", "--json", "--history", db], capsys)
-    assert json.loads(out) == {"database": str(db), "sensors": {SENSOR: 1}, "pending": 0}
+    assert json.loads(out) == {"database": str(db), "exists": True, "sensors": {SENSOR: 1}, "pending": 0}
 
 
 def test_history_without_sensor_uses_the_environment(first, tmp_path, capsys, monkeypatch):
@@ -358,8 +358,12 @@ def test_history_without_sensor_uses_the_environment(first, tmp_path, capsys, mo
     code, out, _ = run(["history"], capsys)
     assert code == 0 and out.startswith(f"History database: {db}\n")
     monkeypatch.delenv("PBCAL_HISTORY")
-    code, _, err = run(["history"], capsys)
-    assert code == 2 and f"no calibration history at {tmp_path / 'xdg' / 'pbcal' / 'history.sqlite'}" in err
+    code, out, err = run(["history"], capsys)
+    default = tmp_path / "xdg" / "pbcal" / "history.sqlite"
+    assert code == 0 and out == f"History database: {default} (does not exist yet: no run recorded there)\n" \
+                                f"0 sensor(s)\n", err
+    code, _, err = run(["history", SENSOR], capsys)
+    assert code == 2 and f"no calibration history at {default}" in err
 
 
 # ------------------------------------------------------------------ result folder and record agree
