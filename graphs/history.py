@@ -7,11 +7,10 @@ mounting: the blocks shared across campaigns; image blocks are not kept) with th
 estimates and the unscaled covariance of those that were estimated, sigma0^2, the job hash
 and the result folder.
 
-Schema versions (table pbcal_meta, key schema_version): 1 is the layout before versioning
-(tables runs and estimates, no pbcal_meta), 2 adds the run's status (pending | complete) and
-the pid and host of the process that reserved it. A version-1 database is migrated in place
-on the first write; a newer version, a damaged file, a folder, or an SQLite database with
-other tables (a foreign `runs` table) is refused by name (HistoryError).
+The schema is versioned (graphs.history_schema: version 2; the unversioned layout before it
+is version 1). A version-1 database is read as it is and migrated in place on the first
+write; a newer version, a damaged file, a folder, or an SQLite database with other tables (a
+foreign `runs` table) is refused by name (HistoryError), before any solve (History.check).
 
 Result folder and record cannot disagree (write_and_record): the run reserves a *pending*
 row (one transaction), writes its result folder atomically (results.json names the
@@ -40,43 +39,11 @@ import sqlite3
 import numpy as np
 from scipy import stats
 
+from .history_schema import (COMPLETE, PENDING, SCHEMA_VERSION, HistoryError,  # noqa: F401 (re-exported)
+                             check_creatable, layout, migrate)
+
 CAMERA_PREFIXES = ("interior.", "ccd", "mounting.")
-SCHEMA_VERSION = 2
-PENDING, COMPLETE = "pending", "complete"
-RUN_COLUMNS_V1 = ("id", "sensor", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq", "n_obs", "redundancy",
-                  "parameters", "covariance", "fixed")
-RUN_COLUMNS = RUN_COLUMNS_V1 + ("status", "pid", "host")
-ESTIMATE_COLUMNS = ("run_id", "name", "mode", "value", "sigma")
-SCHEMA_V1 = """
-CREATE TABLE runs (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    sensor TEXT NOT NULL,
-    utc TEXT NOT NULL,
-    job_name TEXT, job_hash TEXT, result_dir TEXT,
-    sigma0_sq REAL, n_obs INTEGER, redundancy INTEGER,
-    parameters TEXT NOT NULL,      -- JSON list of the estimated camera parameters
-    covariance TEXT NOT NULL,      -- JSON matrix (unscaled), order of parameters
-    fixed TEXT NOT NULL            -- JSON {name: value} of the camera parameters held fixed
-);
-CREATE TABLE estimates (
-    run_id INTEGER NOT NULL REFERENCES runs(id),
-    name TEXT NOT NULL, mode TEXT NOT NULL, value REAL NOT NULL, sigma REAL,
-    PRIMARY KEY (run_id, name)
-);
-"""
-MIGRATIONS = {      # version -> SQL that turns it into version + 1
-    1: """
-CREATE TABLE pbcal_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-ALTER TABLE runs ADD COLUMN status TEXT NOT NULL DEFAULT 'complete';   -- pending | complete
-ALTER TABLE runs ADD COLUMN pid INTEGER;                               -- process that reserved the row
-ALTER TABLE runs ADD COLUMN host TEXT;
-""",
-}
 _ACTIVE = set()     # (database, run id) reserved by this process and not yet completed or discarded
-
-
-class HistoryError(ValueError):
-    pass
 
 
 def default_database():
@@ -92,17 +59,6 @@ def camera_parameter(name):
 
 def _utc_now():
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-
-
-def _columns(con, table):
-    return tuple(r[1] for r in con.execute(f"PRAGMA table_info({table})"))
-
-
-def _script(con, sql):
-    """Run the statements of `sql` inside the open transaction (executescript would commit it)."""
-    for statement in sql.split(";"):
-        if statement.strip():
-            con.execute(statement)
 
 
 def _alive(pid):
@@ -131,62 +87,6 @@ class History:
     def _fail(self, exc):
         return HistoryError(f"history {self.path}: {exc}")
 
-    def _layout(self, con):
-        """The schema version of an open database: 0 for an empty one; HistoryError for a
-        damaged file or a database that is not a pbcal history."""
-        try:
-            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-            check = con.execute("PRAGMA quick_check").fetchall()
-        except sqlite3.DatabaseError as exc:
-            raise HistoryError(f"{self.path} is not a pbcal history: not a readable SQLite database "
-                               f"(damaged, or another kind of file: {exc})") from None
-        if check != [("ok",)]:
-            raise HistoryError(f"{self.path} is damaged (SQLite integrity check: "
-                               f"{'; '.join(str(r[0]) for r in check[:3])})")
-        tables.discard("sqlite_sequence")
-        if not tables:
-            return 0
-        if "pbcal_meta" in tables:
-            row = con.execute("SELECT value FROM pbcal_meta WHERE key = 'schema_version'").fetchone()
-            try:
-                version = int(row[0])
-            except (TypeError, ValueError):
-                raise HistoryError(f"{self.path} is not a pbcal history (table pbcal_meta has no valid "
-                                   f"schema_version)") from None
-            if version > SCHEMA_VERSION:
-                raise HistoryError(f"{self.path} has history schema version {version}, written by a newer pbcal "
-                                   f"(this one reads versions up to {SCHEMA_VERSION})")
-        else:
-            version = 1
-        if "runs" not in tables:
-            raise HistoryError(f"{self.path} is not a pbcal history (it has no runs table; tables: "
-                               f"{', '.join(sorted(tables))})")
-        want = RUN_COLUMNS if version >= 2 else RUN_COLUMNS_V1
-        for table, cols in (("runs", want), ("estimates", ESTIMATE_COLUMNS)):
-            have = _columns(con, table)
-            if set(have) != set(cols):
-                raise HistoryError(f"{self.path} is not a pbcal history (table {table} has columns "
-                                   f"{', '.join(have) if have else 'none: it is missing'}; a pbcal history "
-                                   f"version {version} has {', '.join(cols)})")
-        extra = tables - {"runs", "estimates", "pbcal_meta"}
-        if extra:
-            raise HistoryError(f"{self.path} is not a pbcal history (foreign tables: {', '.join(sorted(extra))})")
-        return version
-
-    def _check_creatable(self):
-        """A missing database file can be created: its nearest existing ancestor is a
-        writable folder."""
-        parent = os.path.dirname(self.path)
-        while not os.path.exists(parent):
-            up = os.path.dirname(parent)
-            if up == parent:
-                break
-            parent = up
-        if not os.path.isdir(parent):
-            raise HistoryError(f"cannot create the history {self.path}: {parent} is not a folder")
-        if not os.access(parent, os.W_OK | os.X_OK):
-            raise HistoryError(f"cannot create the history {self.path}: folder {parent} is not writable")
-
     def check(self, write=False):
         """Open and check the database without changing it: HistoryError if it is a folder,
         damaged, foreign, of a newer schema, or (write) cannot be created or written.
@@ -196,7 +96,7 @@ class History:
         if not os.path.exists(self.path):
             if not write:
                 raise HistoryError(f"no calibration history at {self.path}")
-            self._check_creatable()
+            check_creatable(self.path)
             return 0
         if not os.path.isfile(self.path):
             raise HistoryError(f"history {self.path} is not a regular file")
@@ -205,7 +105,7 @@ class History:
             raise HistoryError(f"history {self.path} is not writable (it and its folder must be)")
         con = self._open(readonly=True)
         try:
-            return self._layout(con)
+            return layout(con, self.path)
         finally:
             con.close()
 
@@ -231,15 +131,7 @@ class History:
         con = self._open(readonly=False)
         try:
             con.execute("BEGIN IMMEDIATE")
-            version = self._layout(con)
-            if version == 0:
-                _script(con, SCHEMA_V1)
-                version = 1
-            while version < SCHEMA_VERSION:
-                _script(con, MIGRATIONS[version])
-                version += 1
-                con.execute("INSERT OR REPLACE INTO pbcal_meta (key, value) VALUES ('schema_version', ?)",
-                            (str(version),))
+            migrate(con, self.path)
             con.execute("COMMIT")
         except HistoryError:
             con.close()
