@@ -295,7 +295,8 @@ def test_foreign_tables_and_newer_schema_refused(first, tmp_path, capsys):
 
 def test_schema_version_is_recorded(first):
     with sqlite3.connect(first[2]) as con:
-        assert con.execute("SELECT value FROM pbcal_meta WHERE key = 'schema_version'").fetchone() == (str(SCHEMA_VERSION),)
+        version = con.execute("SELECT value FROM pbcal_meta WHERE key = 'schema_version'").fetchone()
+        assert version == (str(SCHEMA_VERSION),)
         assert con.execute("PRAGMA integrity_check").fetchone() == ("ok",)
 
 
@@ -348,7 +349,7 @@ def test_history_names_its_database(first, tmp_path, capsys):
     code, out2, _ = run(["history", "--list-sensors", "--history", db], capsys)
     assert out2 == out
     code, out, _ = run(["history", "--json", "--history", db], capsys)
-    assert json.loads(out) == {"database": str(db), "sensors": {SENSOR: 1}, "pending": 0}
+    assert json.loads(out) == {"database": str(db), "exists": True, "sensors": {SENSOR: 1}, "pending": 0}
 
 
 def test_history_without_sensor_uses_the_environment(first, tmp_path, capsys, monkeypatch):
@@ -357,8 +358,12 @@ def test_history_without_sensor_uses_the_environment(first, tmp_path, capsys, mo
     code, out, _ = run(["history"], capsys)
     assert code == 0 and out.startswith(f"History database: {db}\n")
     monkeypatch.delenv("PBCAL_HISTORY")
-    code, _, err = run(["history"], capsys)
-    assert code == 2 and f"no calibration history at {tmp_path / 'xdg' / 'pbcal' / 'history.sqlite'}" in err
+    code, out, err = run(["history"], capsys)
+    default = tmp_path / "xdg" / "pbcal" / "history.sqlite"
+    assert code == 0 and out == f"History database: {default} (does not exist yet: no run recorded there)\n" \
+                                f"0 sensor(s)\n", err
+    code, _, err = run(["history", SENSOR], capsys)
+    assert code == 2 and f"no calibration history at {default}" in err
 
 
 # ------------------------------------------------------------------ result folder and record agree
@@ -438,3 +443,113 @@ def test_no_history_run_names_no_database(solved, tmp_path, capsys):
     assert code == 0, err
     res = json.loads((tmp_path / "r" / "results.json").read_text())
     assert res["run"]["history"] == {"database": None, "run_id": None}
+
+
+# ------------------------------------------------------------------ killed runs
+
+def test_killed_runs_leave_a_consistent_history(first, tmp_path, capsys):
+    """SIGKILL at pseudo-random times during `pbcal run` (separate processes): afterwards the
+    history passes PRAGMA integrity_check, has no complete record without its result folder,
+    and the next run settles every pending record (records or removes it, and says so)."""
+    db = copy_db(first, tmp_path)
+    env = {k: v for k, v in os.environ.items() if k != "PBCAL_HISTORY"}
+    env["XDG_DATA_HOME"] = str(tmp_path / "xdg-sub")
+    rng = np.random.default_rng(20261215)
+    for k, delay in enumerate(rng.uniform(1.0, 8.0, 5)):
+        p = subprocess.Popen([sys.executable, "-m", "pbcal.graphs.cli", "run", str(first[1]), "-o",
+                              str(tmp_path / f"r{k}"), "--history", str(db), "-q"], env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            p.wait(timeout=delay)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        with sqlite3.connect(db) as con:
+            assert con.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+        for r in History(db).runs(SENSOR):           # complete records only
+            assert os.path.isfile(os.path.join(r["result_dir"], "results.json")), r["id"]
+        for k2 in range(k + 1):                      # a result folder is complete or absent
+            folder = tmp_path / f"r{k2}"
+            assert not folder.exists() or (folder / "report.html").is_file()
+    pending = [r[0] for r in rows(db) if r[1] == "pending"]
+    code, _, err = run(["run", first[1], "-o", tmp_path / "final", "--history", db], capsys)
+    assert code == 0, err
+    for rid in pending:
+        assert f"run {rid} had been interrupted" in err or f"removed the pending record {rid} " in err
+    assert all(status == "complete" for _, status in rows(db))
+    for r in History(db).runs(SENSOR)[1:]:
+        res = json.loads(open(os.path.join(r["result_dir"], "results.json")).read())
+        assert res["run"]["history"] == {"database": str(db), "run_id": r["id"]}
+    shutil.rmtree(tmp_path / "xdg-sub", ignore_errors=True)
+
+
+def test_transaction_of_a_killed_process_is_rolled_back(first, tmp_path, capsys):
+    """A process killed inside a write transaction leaves a hot journal: the history is
+    still read and checked (SQLite rolls the transaction back), not refused as damaged."""
+    db = copy_db(first, tmp_path)
+    subprocess.run([sys.executable, "-c", f"""
+import os, sqlite3
+con = sqlite3.connect({str(db)!r}, isolation_level=None)
+con.execute("PRAGMA cache_size = 1")
+con.execute("BEGIN IMMEDIATE")
+con.executemany("INSERT INTO estimates VALUES (1, ?, 'free', 0.0, 1.0)", [(f"x{{i}}" * 50,) for i in range(3000)])
+os._exit(9)
+"""], check=False)
+    assert os.path.exists(f"{db}-journal")
+    code, out, err = run(["history", SENSOR, "--history", db], capsys)
+    assert code == 0, err
+    assert "Calibration history of prism-nadir: 1 run(s)" in out
+    with sqlite3.connect(db) as con:
+        assert con.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+        assert con.execute("SELECT COUNT(*) FROM estimates WHERE name LIKE 'x%'").fetchone() == (0,)
+
+
+def test_empty_database_file(first, tmp_path, capsys):
+    db = tmp_path / "empty.sqlite"
+    db.write_bytes(b"")
+    code, out, err = run(["history", "--history", db], capsys)
+    assert code == 0 and out == f"History database: {db}\n0 sensor(s)\n", err
+    code, _, err = run(["history", SENSOR, "--history", db], capsys)
+    assert code == 2 and f"no calibration run of sensor 'prism-nadir' in {db}" in err
+
+
+def test_joint_prior_description_builds_the_factor_on_the_variables(first, tmp_path):
+    """How the assembler consumes apply_priors' description: entries from the Variables'
+    labels and blocks, one factor with the run's covariance; at the prior mean its error is
+    zero and its whitened Jacobian reproduces the covariance (J^T J = C^-1)."""
+    import gtsam
+
+    from pbcal.graphs.assembly import Variables
+    from pbcal.graphs.joint_prior import joint_prior_entries, joint_prior_factor
+    from pbcal.graphs.keys import ccd_key, interior_key, mounting_key
+    db = copy_db(first, tmp_path)
+    loaded = load_job(with_priors(first, tmp_path), history=str(db))
+    job, joint = loaded.job, loaded.priors["joint"]
+    var = Variables()
+    var.add("interior", job.interior, interior_key(0))
+    for i, b in enumerate(job.ccds):
+        var.add(f"ccd{i}", b, ccd_key(i))
+    var.add("mounting", job.mounting, mounting_key(0))
+    entries = joint_prior_entries(joint["names"], var.labels, var.blocks)
+    f = joint_prior_factor(entries, joint["mean"], joint["covariance"])
+    values = gtsam.Values()
+    for k, b in var.blocks.items():
+        values.insert(k, b.variable_vector())        # the weighted values are the prior means
+    assert f.error(values) == pytest.approx(0.0, abs=1e-12)
+    J, _ = f.linearize(values).jacobian()
+    cols = np.flatnonzero(np.any(J != 0, axis=0))
+    assert len(cols) == len(joint["names"])
+    info = J[:, cols].T @ J[:, cols]
+    C = np.array(joint["covariance"])
+    # columns are ordered by key, then index: map them back to the description's order
+    order = []
+    offset = 0
+    for k in f.keys():
+        for r, (kk, i) in enumerate(entries):
+            if kk == k:
+                order.append((offset + i, r))
+        offset += var.blocks[k].n_variables
+    perm = [r for _, r in sorted(order)]
+    Cp = C[np.ix_(perm, perm)]
+    s = np.sqrt(np.diag(Cp))
+    assert np.allclose(np.linalg.inv(info) / np.outer(s, s), Cp / np.outer(s, s), rtol=0, atol=1e-6)
