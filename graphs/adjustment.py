@@ -43,7 +43,7 @@ from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
 
 from .assembly import Variables
 from .ground import add_gcp_priors, check_ground, check_in_scene, ids_text, rows_by_point, validate_measurements
-from .joint_prior import joint_prior_factor
+from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
                    orbit_key, point_key, time_offset_key, trajectory_key)
 
@@ -383,14 +383,10 @@ def _fixed(role, v):
 
 
 def _joint_priors(adj, var, graph):
-    """Joint Gaussian priors over named parameters; returns their rows."""
-    where = {n: (k, i) for k in var.keys for i, n in enumerate(var.names(k))}
+    """Joint Gaussian priors over named parameters (joint_prior); returns their rows."""
     rows = 0
     for labels, mean, cov in adj.joint_priors:
-        missing = [n for n in labels if n not in where]
-        if missing:
-            raise ValueError(f"joint prior: parameter(s) {', '.join(missing)} are not estimated in this job")
-        graph.add(joint_prior_factor([where[n] for n in labels], mean, cov))
+        graph.add(joint_prior_factor(joint_prior_entries(labels, var.labels, var.blocks), mean, cov))
         rows += len(labels)
     return rows
 

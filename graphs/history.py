@@ -350,7 +350,7 @@ def run_history(loaded, no_history=False):
 def priors_note(priors):
     """One line naming the history run the priors came from."""
     return (f"priors from history run {priors['run']} ({priors['utc']}) in {priors['database']}: "
-            f"{len(priors.get('used') or [])} parameter(s)")
+            f"{len(priors.get('used') or [])} parameter(s) with their full covariance (one joint prior)")
 
 
 def write_and_record(history, sensor, write, result_dir, on_reserved=None):

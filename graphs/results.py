@@ -230,13 +230,26 @@ def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
             raise ValueError(f"{path}: damaged: estimate {k!r} lacks mode, value, sigma or sigma_scaled")
 
 
+def _history_clause(run):
+    """The report's words on the calibration history: where the priors came from, where the
+    run is recorded."""
+    pri, hist = run.get("priors"), run.get("history") or {}
+    out = ""
+    if pri:
+        out += f"; priors (full covariance) from history run {pri['run']} ({pri['utc']}) in `{pri['database']}`"
+    elif run.get("priors_from_history_run"):
+        out += f"; priors from history run {run['priors_from_history_run']}"
+    if hist.get("run_id") is not None:
+        out += f"; recorded as history run {hist['run_id']} in `{hist['database']}`"
+    return out
+
+
 def _sections(doc):
     """(title, markdown) sections shared by report.md and report.html."""
     run, st = doc["run"], doc["statistics"]
     head = (f"Job `{run['job_name']}` ({run['kind']}), sensor {run['sensor']}, images {', '.join(run['images'])}; "
             f"pbcal {run['pbcal_version']}, {run['utc']}, job hash `{run['job_hash_sha256'][:16]}`"
-            + (f"; priors from history run {run['priors_from_history_run']}" if run.get("priors_from_history_run")
-               else "") + ".\n")
+            + _history_clause(run) + ".\n")
     if doc.get("images"):
         head += "\n" + "; ".join(f"image {k}: platform {v['platform']}, object frame {v['object_frame']}"
                                 for k, v in doc["images"].items()) + ".\n"

@@ -128,7 +128,7 @@ def test_joint_prior_replaces_the_diagonal_priors():
     assert [sorted(f.keys()) for f in two] == [sorted([interior_key(0), ccd_key(k)])]   # one joint factor
     assert sum(joint.priors.at(i).dim() for i in range(joint.priors.size())) == joint.n_prior
     fixed = next(n for n, m in zip(job.interior.names, job.interior.modes) if m == "fixed")
-    with pytest.raises(ValueError, match=f"interior.{fixed} are not estimated in this job"):
+    with pytest.raises(ValueError, match=f"interior.{fixed} is not a variable of the adjustment"):
         assemble(calibration_adjustment(dataclasses.replace(
             job, joint_priors=[([f"interior.{fixed}", names[1]], [0.0, 0.0], cov)])))
 
@@ -143,3 +143,24 @@ def test_modules_stay_small():
     long = {str(p.relative_to(root)): n for d in ("factors", "graphs", "scenarios") for p in (root / d).rglob("*.py")
             if (n := len(p.read_text().splitlines())) > 500}
     assert not long, long
+
+
+def test_priors_from_history_enter_with_their_full_covariance(tmp_path):
+    from pbcal.graphs.history import History
+    from pbcal.graphs.jobfile import load_job
+    d, db = tmp_path / "cal", tmp_path / "h.sqlite"
+    assert run("simulate", "prism-calibration", "-o", d, "-q") == 0
+    assert run("run", d / "job.toml", "-q", "--history", db) == 0
+    (d / "again.toml").write_text((d / "job.toml").read_text().replace('folder = "result"', 'folder = "again"')
+                                  + '\n[priors]\nfrom_history = "latest"\n')
+    loaded = load_job(d / "again.toml", history=str(db))
+    (names, mean, cov), = loaded.adjustment.joint_priors
+    rec = History(str(db)).get_run(loaded.sensor)
+    idx = [rec["parameters"].index(n) for n in names]
+    np.testing.assert_allclose(cov, np.asarray(rec["covariance"])[np.ix_(idx, idx)], rtol=1e-12)
+    assert abs(np.asarray(cov)[0, 1]) > 0                    # correlations kept, not only the diagonal
+    asm = assemble(loaded.adjustment)
+    assert sorted(asm.priors.at(i).dim() for i in range(asm.priors.size()))[-1] == len(names)
+    assert run("run", d / "again.toml", "-q", "--history", db) == 0
+    doc = json.loads((d / "again" / "results.json").read_text())
+    assert doc["run"]["priors"]["run"] == rec["id"] and "full covariance" in (d / "again" / "report.md").read_text()
