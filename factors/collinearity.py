@@ -11,6 +11,8 @@ d xy / d u (N, 2, 3) and D = X - X_S.
 
 import numpy as np
 
+from .domain import ModelDomainError
+
 
 def project(X, XS, R, f):
     D = X - XS
@@ -39,14 +41,15 @@ def ray_direction(R, x_c, y_c, f):
 
 def intersect_rays(origins, directions):
     """Least-squares intersection of K rays (K, 3) origins and directions: the point with the
-    smallest sum of squared distances to the rays (multi-ray forward intersection)."""
+    smallest sum of squared distances to the rays (multi-ray forward intersection).
+    ModelDomainError when the rays are (nearly) parallel (condition above 1e12)."""
     o = np.asarray(origins, dtype=float)
     d = np.asarray(directions, dtype=float)
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
     P = np.eye(3) - d[:, :, None] * d[:, None, :]          # projectors orthogonal to each ray
     A = P.sum(axis=0)
     if np.linalg.cond(A) > 1e12:
-        raise ValueError("rays are (nearly) parallel: the point cannot be intersected")
+        raise ModelDomainError("rays are (nearly) parallel: the point cannot be intersected")
     return np.linalg.solve(A, np.einsum("kij,kj->i", P, o))
 
 

@@ -12,6 +12,8 @@ Geodetic heights are ellipsoidal heights above GRS80, computed by PROJ (``cart``
 import numpy as np
 from pyproj import Transformer
 
+from .domain import ModelDomainError
+
 ELLPS = "GRS80"
 _CART = Transformer.from_pipeline(f"+proj=cart +ellps={ELLPS}")
 
@@ -76,6 +78,8 @@ def intersect_height(origin, direction, height, tol=1e-6, max_iter=20):
 
     Start: the ray with the ellipsoid of semi-axes (a + h, b + h), then Newton steps on s
     with dh/ds = n . d (n the ellipsoid normal at the current point) until |dh| < tol metres.
+    ModelDomainError (factors.domain) when a ray misses the ellipsoid of that height or the
+    Newton steps do not reach `tol` in `max_iter`.
     """
     o = np.atleast_2d(np.asarray(origin, dtype=float))
     d = np.atleast_2d(np.asarray(direction, dtype=float))
@@ -89,7 +93,7 @@ def intersect_height(origin, direction, height, tol=1e-6, max_iter=20):
     qc = np.sum(w * o * o, -1) - 1.0
     disc = qb * qb - 4 * qa * qc
     if np.any(disc < 0):
-        raise ValueError(f"{int(np.sum(disc < 0))} ray(s) miss the ellipsoid at the requested height")
+        raise ModelDomainError(f"{int(np.sum(disc < 0))} ray(s) miss the ellipsoid at the requested height")
     s = (-qb - np.sqrt(disc)) / (2 * qa)
     for _ in range(max_iter):
         P = o + s[:, None] * d
@@ -98,7 +102,7 @@ def intersect_height(origin, direction, height, tol=1e-6, max_iter=20):
         if np.max(np.abs(dh)) < tol:
             return P
         s = s - dh / np.sum(ellipsoid_normal(lon, lat) * d, -1)
-    raise RuntimeError("ray/height intersection did not converge")
+    raise ModelDomainError("ray/height intersection did not converge")
 
 
 def intersect_plane_z(origin, direction, z):

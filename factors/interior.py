@@ -30,7 +30,8 @@ at its centre.
 
 import numpy as np
 
-from .parameters import FIXED, ParameterBlock
+from .domain import ModelDomainError
+from .parameters import FIXED, ParameterBlock, UnknownParameterError
 
 INTERIOR, CCD = "interior", "ccd"
 NAMES = ("x0", "y0", "df", "K1", "K2", "K3", "P1", "P2", "sx", "sy")
@@ -42,13 +43,15 @@ MAX_DELTA = 0.01
 
 def interior_block(values=None, modes=None, sigmas=None):
     """The global interior block; by default all fixed at zero (the nominal calibration).
-    `values`, `modes`, `sigmas` may be dicts by name or full sequences."""
+    `values`, `modes`, `sigmas` may be dicts by name or full sequences; a name the block does
+    not have raises parameters.UnknownParameterError (a ValueError)."""
     return _block(NAMES, UNITS, np.zeros(len(NAMES)), values, modes, sigmas)
 
 
 def ccd_blocks(layout, values=None, modes=None, sigmas=None):
     """One block per CCD, all fixed by default, dx_i and dy_i at the layout's values.
-    `values`, `modes`, `sigmas`: dicts by name applying to every CCD (or None)."""
+    `values`, `modes`, `sigmas`: dicts by name applying to every CCD (or None); an unknown
+    name raises parameters.UnknownParameterError (a ValueError)."""
     out = []
     for i in range(layout.n_ccd):
         base = np.zeros(len(CCD_NAMES))
@@ -64,7 +67,7 @@ def _block(names, units, base, values, modes, sigmas):
         if isinstance(spec, dict):
             unknown = set(spec) - set(names)
             if unknown:
-                raise KeyError(f"unknown interior parameter(s) {', '.join(sorted(unknown))}; "
+                raise UnknownParameterError(f"unknown interior parameter(s) {', '.join(sorted(unknown))}; "
                                f"known: {', '.join(names)}")
             return [spec.get(n, d) for n, d in zip(names, default)]
         return list(spec)
@@ -99,7 +102,7 @@ class InteriorModel:
         q = np.asarray(state[CCD])[np.asarray(ccd, dtype=int)]           # (N, 7)
         a0, b0, py, th, de, dxi, dyi = q.T
         if np.any(np.abs(de) > MAX_DELTA):
-            raise ValueError(f"CCD bending angle above {MAX_DELTA} rad: outside the model's range")
+            raise ModelDomainError(f"CCD bending angle above {MAX_DELTA} rad: outside the model's range")
         x_s, y_s = layout.ccd_coordinates(ccd, C)
         xb = x_s + dxi + a0 - x0
         yb = y_s + dyi + b0 - y0
@@ -122,7 +125,8 @@ class InteriorModel:
 
     def correct(self, state, ccd, C):
         """Corrected (x_c, y_c) (N,), (N,) and their Jacobians {INTERIOR: (N, 2, 10),
-        CCD: (N, 2, 7) w.r.t. each observation's own CCD block}."""
+        CCD: (N, 2, 7) w.r.t. each observation's own CCD block}. ModelDomainError when a
+        CCD bending angle |delta| exceeds MAX_DELTA (the bending series' range)."""
         t = self._terms(state, ccd, C)
         xb, yb, r2, y_s, f = t["xb"], t["yb"], t["r2"], t["y_s"], t["f"]
         n = xb.shape[0]

@@ -55,6 +55,7 @@ import numpy as np
 from numpy.polynomial import legendre
 
 from .constants import A_E, GM, J3, J4
+from .domain import ModelDomainError
 from .gravity import FRAME_ACC_DV, FRAME_ACC_DX, gravity, gravity_gradient
 
 ZONALS_J3_J4 = {3: J3, 4: J4}
@@ -352,7 +353,7 @@ class OrbitArcPropagator:
         Y = np.array(Yb[::-1][:-1] + Yf)
         dY = np.array(dYb[::-1][:-1] + dYf)
         if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(dY))):
-            raise ValueError(f"orbit propagation of state {p} gave non-finite values")
+            raise ModelDomainError(f"orbit propagation of state {p} gave non-finite values")
         self.n_integrations += 1
         return _ArcSolution(nodes, Y, dY)
 
@@ -366,7 +367,9 @@ class OrbitArcPropagator:
         return q
 
     def solution(self, p):
-        """The integration for p: from the cache (exact bytes of p) or done now."""
+        """The integration for p: from the cache (exact bytes of p) or done now.
+        ValueError unless p is 6 finite numbers; ModelDomainError when the propagation of
+        p gives non-finite values (e.g. a state inside the Earth)."""
         q = self.check_state(p)
         key = q.tobytes()
         sol = self._cache.get(key)
@@ -384,7 +387,8 @@ class OrbitArcPropagator:
 
     def check_times(self, t, t_start=None, t_end=None, offset=0.0, name="t"):
         """t (1-D float array, `name` = t - offset) within [t_start, t_end] (arc time);
-        ValueError naming the span otherwise."""
+        ModelDomainError (a ValueError) naming the span otherwise; ValueError if t is not
+        1-D or not finite."""
         lo = self.t_start if t_start is None else t_start
         hi = self.t_end if t_end is None else t_end
         t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -396,7 +400,7 @@ class OrbitArcPropagator:
         if t.size and (arc_t.min() < lo - TIME_SLACK or arc_t.max() > hi + TIME_SLACK):
             where = f"[{lo}, {hi}] s of arc time" + (
                 f" (tau in [{lo - offset}, {hi - offset}] s, offset {offset} s)" if name == "tau" else "")
-            raise ValueError(f"{name} outside the orbit arc span {where}: "
+            raise ModelDomainError(f"{name} outside the orbit arc span {where}: "
                              f"got {name} in [{t.min()}, {t.max()}] s")
         return arc_t
 

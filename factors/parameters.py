@@ -19,6 +19,11 @@ FREE, FIXED, WEIGHTED = "free", "fixed", "weighted"
 MODES = (FREE, FIXED, WEIGHTED)
 
 
+class UnknownParameterError(ValueError):
+    """A parameter name that the block does not have (bad input: the message lists the
+    names it has). A ValueError, not a KeyError, so callers treat it as bad input."""
+
+
 @dataclass
 class ParameterBlock:
     """Named parameter vector with per-parameter modes.
@@ -83,9 +88,10 @@ class ParameterBlock:
         return p
 
     def with_mode(self, name, mode, value=None, sigma=None):
-        """A copy with one parameter's mode (and optionally value / prior sigma) changed."""
+        """A copy with one parameter's mode (and optionally value / prior sigma) changed;
+        UnknownParameterError (a ValueError) naming the block's parameters if `name` is not one."""
         if name not in self.names:
-            raise KeyError(f"unknown parameter {name!r}; block has {', '.join(self.names)}")
+            raise UnknownParameterError(f"unknown parameter {name!r}; block has {', '.join(self.names)}")
         i = self.names.index(name)
         modes = list(self.modes)
         modes[i] = mode

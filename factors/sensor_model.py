@@ -13,6 +13,7 @@ serves the factors, the simulator, ground-to-image and image-to-ground.
 import numpy as np
 
 from .collinearity import project, ray_direction, through_rotation
+from .domain import ModelDomainError
 from .frames import EcefFrame, intersect_height, intersect_plane_z
 from .interior import INTERIOR, InteriorModel
 from .platform_models import ATTITUDE, ECEF, TRAJECTORY
@@ -42,11 +43,14 @@ class ImageModel:
         return self.platform.exterior(state, self.tau(L))
 
     def residuals(self, state, ccd, C, L, X):
-        """Residuals (N, 2) [m] and Jacobians {role: (N, 2, n_role)}, POINT included."""
+        """Residuals (N, 2) [m] and Jacobians {role: (N, 2, n_role)}, POINT included.
+
+        Raises ModelDomainError (factors.domain) when a point lies behind the camera or the
+        state is outside a piece's range (CCD bending angle, orbit arc span)."""
         ext = self.exterior(state, L)
         xy, J_X, P, D, u = project(np.asarray(X, dtype=float), ext.XS, ext.R, self.interior.focal_length)
         if np.any(u[:, 2] >= 0):
-            raise ValueError("ground point behind the camera (check the initial orientation)")
+            raise ModelDomainError("ground point behind the camera (check the initial orientation)")
         x_c, y_c, J_int = self.interior.correct(state, ccd, C)
         J = {POINT: J_X}
         for role, (dXS, dR) in ext.jac.items():
@@ -77,7 +81,8 @@ class ImageModel:
         column belongs to keeps that CCD when the new column stays in the CCD's range;
         near a CCD junction, where the CCDs' own shifts can make the point fall in both
         ranges or in neither, the solution whose column lies in (or nearest to) its own
-        CCD's range is kept.
+        CCD's range is kept. Raises ModelDomainError when Newton does not converge to `tol`
+        pixels in `max_iter` steps (or residuals refuses the point).
         """
         X = np.atleast_2d(np.asarray(X, dtype=float))
         layout = self.camera.layout
@@ -121,7 +126,7 @@ class ImageModel:
             C, L = C + stepC, L + stepL
             if np.max(np.abs(stepC)) < tol and np.max(np.abs(stepL)) < tol:
                 return C, L
-        raise RuntimeError(f"ground-to-image did not converge to {tol} px in {max_iter} iterations")
+        raise ModelDomainError(f"ground-to-image did not converge to {tol} px in {max_iter} iterations")
 
     def rays(self, state, ccd, C, L):
         """Origins (N, 3) and unit directions (N, 3), object frame, of the rays of (ccd, C, L)."""
@@ -132,7 +137,9 @@ class ImageModel:
 
     def image_to_ground(self, state, ccd, C, L, height=None, plane_z=None):
         """Object-frame points where the rays of (ccd, C, L) reach the ellipsoidal `height`
-        (ECEF geometry, any frame) or the plane Z = `plane_z` of a local frame."""
+        (ECEF geometry, any frame) or the plane Z = `plane_z` of a local frame.
+        ModelDomainError when a ray misses the height or the intersection does not converge
+        (frames.intersect_height); ValueError for a wrong choice of height / plane_z."""
         if (height is None) == (plane_z is None):
             raise ValueError("give exactly one of height (ellipsoidal, m) or plane_z (local frame Z, m)")
         XS, d = self.rays(state, ccd, C, L)
