@@ -13,10 +13,29 @@ the fixed factor (lambda /= 10 on success, *= 10 on failure) and, the default he
 GTSAM's `useFixedLambdaFactor = false` rule (Nielsen): on success lambda *= max(1/3,
 1 - (2 rho - 1)^3) and the failure factor resets to 2; on failure lambda *= factor and the
 factor doubles. The adaptive rule matters for the nearly collinear ECEF position-rotation
-designs, whose weak direction needs a very small lambda. A trial step whose error
-cannot be evaluated (a model refuses the values with ValueError) counts as rejected. Stops
-when the relative or absolute decrease of the error falls below the tolerances, the error is below
-`error_tol`, or after max_iterations.
+designs, whose weak direction needs a very small lambda.
+
+Failure modes (what each outcome guarantees):
+
+- A trial step whose error a model refuses with factors.domain.ModelDomainError (the
+  values left the model's domain: a bending angle above its limit, a point behind the
+  camera, ...) counts as rejected, like a step that increases the error. It is the ONLY
+  exception that rejects a step: any other exception raised by the error evaluation (a
+  KeyError, a shape ValueError, a TypeError: a bug in a model) propagates unchanged. A
+  ModelDomainError at the initial values, or in a linearization, propagates too.
+- Stops, converged, when the relative or absolute decrease of the error falls below the
+  tolerances or the error is below `error_tol`; not converged after max_iterations.
+- When lambda exceeds `lambda_upper` without an accepted step, the loop stops at the last
+  accepted values and decides by the stationarity criterion: the decrease predicted by
+  the UNDAMPED (Gauss-Newton) step of the current linearization,
+      predicted = 0.5 |b|^2 - 0.5 |A dx_GN - b|^2  (= 0.5 g' (A'A)^-1 g, g = A'b the whitened
+      gradient; invariant to the units of the parameters),
+  is compared with tolerance = max(absolute_tol, relative_tol * error), the same
+  scale the decrease test uses. predicted <= tolerance: the gradient is negligible, the
+  point is stationary to the tolerances (the steps failed on rounding) and the result is
+  converged, its reason saying so. Otherwise (or when the undamped system cannot be
+  eliminated) the result is NOT converged and its reason names the lambda bound, the
+  predicted decrease and how many trial steps a model refused.
 """
 
 import time
@@ -24,6 +43,8 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+
+from pbcal.factors.domain import ModelDomainError
 
 
 class OptimizationError(RuntimeError):
@@ -57,6 +78,7 @@ class Iteration:
     linearize_s: float = 0.0        # time of this iteration's linearization (+ Hessian diagonal)
     solve_s: float = 0.0            # damping + elimination + back-substitution (all inner tries)
     error_s: float = 0.0            # error evaluations of the tried steps
+    refused: int = 0                # tried steps whose error a model refused (ModelDomainError)
 
 
 @dataclass
@@ -68,6 +90,8 @@ class LMResult:
     iterations: list = field(default_factory=list)
     converged: bool = False
     reason: str = ""
+    refused: int = 0                    # trial steps refused by a model (ModelDomainError), all iterations
+    predicted_decrease: float = None    # undamped predicted decrease when lambda hit its bound (else None)
 
 
 def hessian_diagonal(linear, dims):
@@ -108,10 +132,25 @@ def _damping_factors(diag, lam, params):
     return out
 
 
+def undamped_decrease(linear, ordering, qr=True):
+    """The decrease of 0.5 |A dx - b|^2 predicted by the undamped (Gauss-Newton) step of the
+    linear graph `linear` (0.5 g' (A'A)^-1 g, g = A'b), or None when its undamped system
+    cannot be eliminated (rank deficient). Never negative beyond rounding."""
+    try:
+        delta = _solve(linear, ordering, qr)
+    except RuntimeError:
+        return None
+    return float(linear.error(gtsam.VectorValues.Zero(delta)) - linear.error(delta))
+
+
 def levenberg_marquardt(graph, values, ordering, params=None, progress=None, error=None):
     """Minimise graph.error from `values`. `progress(Iteration)` is called after each step.
     `error(values)`: an optional cheaper evaluation of graph.error (e.g. vectorised over the
-    observation batches without a callback per factor); it must equal graph.error."""
+    observation batches without a callback per factor); it must equal graph.error.
+
+    Returns an LMResult whose `converged` and `reason` follow the module docstring. Raises
+    OptimizationError when the initial error is not finite or an elimination fails;
+    re-raises any exception of a model other than a ModelDomainError in a trial step."""
     params = params or LMParams()
     error = error or graph.error
     err = error(values)
@@ -129,7 +168,8 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
         base = linear.error(values.zeroVectors())
         t_lin = time.perf_counter() - t_lin
         t_solve = t_err = 0.0
-        inner = 0
+        inner = refused = 0
+        refusal = None
         while True:
             inner += 1
             t1 = time.perf_counter()
@@ -144,8 +184,10 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
             t2 = time.perf_counter()
             try:
                 new_err = error(new_values)
-            except ValueError:        # the step left a model's range (e.g. a bending angle): reject it
+            except ModelDomainError as exc:   # the step left a model's domain: reject it (only this)
                 new_err = np.inf
+                refused += 1
+                refusal = str(exc)
             t_solve += t2 - t1
             t_err += time.perf_counter() - t2
             predicted = base - linear.error(delta)
@@ -162,13 +204,14 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
             if not params.fixed_lambda_factor:
                 factor *= 2.0
             if lam > params.lambda_upper:
-                result.values, result.error, result.linear = values, err, linear
-                result.reason = "lambda exceeded its upper bound (no further decrease possible)"
-                result.converged = True
+                result.refused += refused
+                _lambda_bound(result, values, err, linear, ordering, params, inner, refused, refusal)
                 return result
         decrease = err - new_err
         values, err_old, err = new_values, err, new_err
-        result.iterations.append(Iteration(it, err, lam, inner, time.perf_counter() - t0, t_lin, t_solve, t_err))
+        result.refused += refused
+        result.iterations.append(Iteration(it, err, lam, inner, time.perf_counter() - t0, t_lin, t_solve, t_err,
+                                           refused))
         if progress:
             progress(result.iterations[-1])
         if err <= params.error_tol or decrease <= params.absolute_tol or decrease <= params.relative_tol * err_old:
@@ -180,3 +223,25 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
     result.values, result.error = values, err
     result.linear = graph.linearize(values)
     return result
+
+
+def _lambda_bound(result, values, err, linear, ordering, params, inner, refused, refusal):
+    """Fill `result` at the last accepted `values` when lambda exceeded its upper bound:
+    converged iff the undamped predicted decrease is within max(absolute_tol, relative_tol *
+    err) (module docstring)."""
+    result.values, result.error, result.linear = values, err, linear
+    tol = max(params.absolute_tol, params.relative_tol * err)
+    predicted = undamped_decrease(linear, ordering, params.qr)
+    result.predicted_decrease = predicted
+    bound = f"lambda exceeded its upper bound {params.lambda_upper:g}"
+    if predicted is not None and predicted <= tol:
+        result.converged = True
+        result.reason = (f"{bound} at a stationary point: the undamped step predicts a decrease of "
+                         f"{predicted:.3g}, within the tolerance {tol:.3g} (no further decrease possible)")
+        return
+    result.converged = False
+    why = ("the undamped system cannot be eliminated" if predicted is None else
+           f"the undamped step still predicts a decrease of {predicted:.3g} (tolerance {tol:.3g})")
+    result.reason = f"{bound} after {inner} rejected trial steps while {why}"
+    if refused:
+        result.reason += f"; {refused} of them left a model's domain (last: {refusal})"
