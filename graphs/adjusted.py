@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pbcal.factors.domain import ModelDomainError
 from pbcal.factors.parameters import WEIGHTED
 
 from .adjustment import image_state
@@ -173,7 +174,7 @@ def _checkpoints(asm, result):
         try:
             result.image_checkpoints_initial[img.name] = evaluate_checkpoints(
                 model, asm.state(img.name), m, adj.ground, adj.check_ids, chk_idx, obs, asm.local)
-        except (ValueError, RuntimeError):
+        except ModelDomainError:
             pass                     # the initial geometry may not reach the ground: no "before" figures
         rows = np.array([r for p, rr in obs.items() if p in chk for r in rr], dtype=int)
         o, d = model.rays(result.states[img.name], np.asarray(m.ccd)[rows], np.asarray(m.C)[rows],

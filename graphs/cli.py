@@ -11,6 +11,14 @@ Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable ou
 message names the file, the key or line and the problem; nothing is written), 3 the solve
 failed (nothing is written, nothing is stored in the history). Progress (LM iterations:
 cost, lambda, time) goes to stderr; -q silences it, -v adds details.
+
+Exit code 2 is every ValueError (the validation errors JobError, FileError, HistoryError,
+SingularDesignError, UnknownParameterError, a ModelDomainError of the initial values, ...)
+and OSError; 3 is OptimizationError. Exit code 4 is an internal error: any other exception
+(KeyError, TypeError, IndexError, AttributeError, a plain RuntimeError, ...) is a bug, not
+the input's fault: one line `pbcal: internal error: <type>: <message> (please report this;
+rerun with PBCAL_DEBUG=1 for the traceback)`; with PBCAL_DEBUG set (not "" or "0") the
+traceback is printed before it. KeyboardInterrupt and SystemExit pass through.
 """
 
 import argparse
@@ -185,7 +193,7 @@ def cmd_run(args):
         result = solve(loaded.job, lm=loaded.lm, progress=progress)
     except OptimizationError:
         raise
-    except (ValueError, KeyError) as exc:
+    except ValueError as exc:
         if isinstance(exc, JobError):
             raise
         raise ValueError(f"{loaded.path}: {exc.args[0] if exc.args else exc}") from None
@@ -365,11 +373,16 @@ def parse_args(argv=None):
     return build_parser().parse_args(argv)
 
 
+EXIT_INTERNAL = 4
+
+
 def main(argv=None):
+    """Run the command of `argv`; its return code, or the exit code of the exception it
+    raised (module docstring: 2 bad input, 3 solve failed, 4 internal error)."""
     args = parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, KeyError) as exc:
+    except ValueError as exc:
         print(f"pbcal: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except OSError as exc:
@@ -378,6 +391,13 @@ def main(argv=None):
     except OptimizationError as exc:
         print(f"pbcal: solve failed: {exc}", file=sys.stderr)
         return EXIT_SOLVE
+    except Exception as exc:                       # a bug: not the user's fault
+        if os.environ.get("PBCAL_DEBUG", "") not in ("", "0"):
+            import traceback
+            traceback.print_exc()
+        print(f"pbcal: internal error: {type(exc).__name__}: {exc} (please report this; rerun with "
+              f"PBCAL_DEBUG=1 for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

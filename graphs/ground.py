@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from pbcal.factors.domain import ModelDomainError
+
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
 
 
@@ -96,16 +98,18 @@ def validate_measurements(camera, m):
 
 def check_in_scene(model, state, X, ids, what="GCP", margin=OUTSIDE_MARGIN_PX):
     """Points projected with the metadata geometry must fall in (or near) the image; a point
-    that cannot be projected at all (behind the camera, no convergence) is outside too."""
+    that cannot be projected at all (the model refuses it with ModelDomainError: behind the
+    camera, no convergence) is outside too. ValueError naming the points outside; any other
+    exception of the model propagates."""
     camera = model.camera
     try:
         _, C, L = model.ground_to_image(state, X)
-    except (ValueError, RuntimeError):
+    except ModelDomainError:
         C, L = np.full(len(X), np.nan), np.full(len(X), np.nan)
         for i in range(len(X)):
             try:
                 _, C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
-            except (ValueError, RuntimeError):
+            except ModelDomainError:
                 pass
     m = margin
     inside = (C >= -m) & (C <= camera.layout.n_image_columns + m) & (L >= -m) & (L <= camera.n_lines + m)

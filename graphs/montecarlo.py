@@ -102,15 +102,19 @@ def weighted_bending_config():
 def field_trial(seed, config="weighted-bending"):
     """Trial of the calibration field for `seed`; config: a CalibrationConfig, None (the
     default configuration) or "weighted-bending" (weighted_bending_config; the bending
-    priors' values are drawn per seed as truth + N(0, 1e-3 rad)). A solve that
-    fails (ValueError / OptimizationError) gives None; the tables count these."""
+    priors' values are drawn per seed as truth + N(0, 1e-3 rad)). A solve that fails
+    (the model refuses the values: ModelDomainError; a singular design: SingularDesignError;
+    no convergence: OptimizationError) gives None; the tables count these. Any other
+    exception (a bug, or a job the simulator built wrongly) propagates."""
     from pbcal.scenarios.calibration_field import simulate_calibration_field
 
+    from pbcal.factors.domain import ModelDomainError
     from pbcal.factors.interior import CCD_NAMES, ccd_blocks
     from pbcal.factors.parameters import WEIGHTED
 
     from .calibration import calibrate
     from .calibration_runs import CalibrationConfig, camera_blocks, field_job
+    from .estimability import SingularDesignError
     from .optimizer import OptimizationError
     if isinstance(config, str):
         if config != "weighted-bending":
@@ -132,7 +136,7 @@ def field_trial(seed, config="weighted-bending"):
         blocks = camera_blocks(fld.camera, config, ccd_values=vals, mounting_values=fld.lab_mounting)
     try:
         return trial_from(seed, calibrate(field_job(fld, config, blocks=blocks)), field_truth(fld))
-    except (ValueError, OptimizationError):
+    except (ModelDomainError, SingularDesignError, OptimizationError):
         return None
 
 

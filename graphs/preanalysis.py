@@ -32,6 +32,7 @@ from pbcal.factors.parameters import FREE
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
 from .estimability import SingularDesignError
+from .optimizer import OptimizationError
 from .uncertainty import Propagator, covariance_products
 
 RESIDUAL_TOL = 1e-8          # v'Pv of a noise-free plan
@@ -146,7 +147,9 @@ def gcp_study(model="ON1", counts=(6, 9, 14, 23), layouts=("spread", "central"))
     """Rows: model, layout, n_gcp, largest parameter sigma in units of the reported one
     at 23 GCPs is not meaningful across models, so the rows give the sigmas of every
     trajectory/attitude parameter and the mean / max expected horizontal ground sigma
-    sqrt(s_E^2 + s_N^2) over ALL 23 points (GCPs included, intersected from the image)."""
+    sqrt(s_E^2 + s_N^2) over ALL 23 points (GCPs included, intersected from the image).
+    A layout that cannot be analysed (ValueError: refused by validation, a singular design or
+    the model's domain; OptimizationError: no convergence) gives a row with `error`."""
     from .orientation import orient_image
     _, ids, X = planned_prism(model)
     rows = []
@@ -156,7 +159,9 @@ def gcp_study(model="ON1", counts=(6, 9, 14, 23), layouts=("spread", "central"))
             job, _, _ = planned_prism(model, gcp)
             try:
                 pa = preanalysis(job, orient_image, points=(ids, X))
-            except (ValueError, RuntimeError) as exc:
+            except (ValueError, OptimizationError) as exc:
+                # the layout refused (too few GCPs, a singular design, outside the model's
+                # domain: ValueError and its subclasses) or no convergence; a bug propagates
                 rows.append(dict(model=model, layout=layout, n_gcp=n, error=str(exc)))
                 continue
             s = next(iter(pa.ground_sigma_enu.values()))

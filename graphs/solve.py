@@ -41,7 +41,12 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     """Solve `graph` from `values` (see module docstring). `var`: assembly.Variables;
     `point_keys`: the ground-point keys; `what`: the job named in error messages;
     `block_order`: the non-point keys in elimination order (default: var.keys); `error`: an
-    optional vectorised graph.error (optimizer.levenberg_marquardt)."""
+    optional vectorised graph.error (optimizer.levenberg_marquardt).
+
+    Raises SingularDesignError (a ValueError) for a singular design, ModelDomainError when
+    a model refuses the initial values, OptimizationError when LM or the covariance fails or
+    LM does not converge (optimizer: lambda's bound is convergence only at a stationary
+    point); any other exception of a model propagates unchanged."""
     keys = list(block_order) if block_order is not None else var.keys
     point_keys = list(point_keys)
     ordering = gtsam.Ordering()
@@ -51,8 +56,11 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     names_by_key = {k: var.names(k) for k in keys}
     names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in point_keys})
     condition = check_rank(graph.linearize(values), names_by_key, dims, point_keys=point_keys)
-    try:
+    try:                             # a model's own exception (a bug) propagates unchanged
         res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress, error=error)
+    except OptimizationError as exc:
+        raise OptimizationError(f"{what} failed: {exc}") from None
+    try:
         cov = joint_covariance(res.linear, ordering, keys)
     except (RuntimeError, OptimizationError) as exc:
         raise OptimizationError(f"{what} failed: {exc}") from None

@@ -25,6 +25,7 @@ import os
 
 import numpy as np
 
+from pbcal.factors.domain import ModelDomainError
 from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
@@ -85,14 +86,13 @@ def inject_blunders(job, size_px, fraction=FRACTION, rng=None):
 
 
 def solve(job):
-    """calibrate(job); if an LM trial step leaves the interior model's validity range (a
-    ValueError raised inside graph.error: the optimizer does not treat it as a failed step),
-    retry with a larger initial damping (lambda 1.0: shorter first steps)."""
+    """calibrate(job); if a model refuses the values (ModelDomainError, e.g. a bending
+    angle outside the interior model's range, reached outside an LM trial step, where the
+    optimizer rejects it itself), retry once with a larger initial damping (lambda 1.0:
+    shorter first steps). Every other exception propagates."""
     try:
         return calibrate(job)
-    except ValueError as exc:
-        if "outside the model's range" not in str(exc):
-            raise
+    except ModelDomainError:
         return calibrate(job, lm=LMParams(lambda_initial=1.0))
 
 
@@ -115,7 +115,7 @@ def blunder_trial(fld, size_px, seed, alpha=0.001, kernels=()):
         for label, j, res in (("clean", job, clean), ("blunders", bad_job, bad)):
             try:
                 rob = robust_resolve(res.solution, k)
-            except ValueError:
+            except ModelDomainError:           # as solve: retry once with shorter first steps
                 rob = robust_resolve(res.solution, k, lm=LMParams(lambda_initial=1.0))
             out[f"rmse_{k}_{label}_m"] = planimetric_rmse(checkpoints_at(j, rob.solution, rob.values))
             out[f"sigma_{k}_{label}"] = rob.sigmas()
@@ -131,7 +131,7 @@ def run_blunders(seeds=(0,), sizes=SIZES_PX, alpha=0.001, kernels=(), progress=N
         for s in sizes:
             try:
                 trials.append(blunder_trial(fld, s, seed, alpha, kernels))
-            except ValueError as exc:          # a solve still outside the model's range
+            except ModelDomainError as exc:    # a solve still outside the model's range
                 trials.append(dict(size_px=s, seed=seed, failed=str(exc)))
             if progress:
                 progress(trials[-1])

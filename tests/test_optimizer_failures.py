@@ -1,0 +1,240 @@
+"""Optimizer failure modes (graphs.optimizer): only a ModelDomainError rejects a trial step,
+a bug in a model surfaces; lambda's upper bound is non-convergence unless the point is
+stationary; the command line tells an internal error (exit 4) from bad input (exit 2)."""
+
+import copy
+
+import gtsam
+import numpy as np
+import pytest
+
+from pbcal.factors.domain import ModelDomainError
+from pbcal.factors.parameters import ParameterBlock, UnknownParameterError
+from pbcal.graphs import cli
+from pbcal.graphs.experiments import scene_job
+from pbcal.graphs.optimizer import LMParams, OptimizationError, levenberg_marquardt
+from pbcal.graphs.orientation import orient_image
+
+INTERNAL = "(please report this; rerun with PBCAL_DEBUG=1 for the traceback)"
+
+
+# --- a synthetic one-variable graph: residuals (x - 3) and (x - 5), minimum x = 4, error 1
+
+def _graph(domain=None):
+    """Two unit factors on key 0; `domain(x)` is called before each evaluation (it may raise)."""
+    g = gtsam.NonlinearFactorGraph()
+    for target in (3.0, 5.0):
+        def f(this, values, H, target=target):
+            x = values.atVector(0)
+            if domain is not None:
+                domain(float(x[0]))
+            if H is not None:
+                H[0] = np.ones((1, 1))
+            return x - target
+        g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [0], f))
+    return g
+
+
+def _values(x):
+    v = gtsam.Values()
+    v.insert(0, np.array([x]))
+    return v
+
+
+def _ordering():
+    o = gtsam.Ordering()
+    o.push_back(0)
+    return o
+
+
+def test_synthetic_graph_converges():
+    res = levenberg_marquardt(_graph(), _values(0.0), _ordering())
+    assert res.converged and res.refused == 0
+    assert res.values.atVector(0)[0] == pytest.approx(4.0) and res.error == pytest.approx(1.0)
+
+
+def test_domain_error_in_a_trial_step_is_rejected_and_lm_continues():
+    refuse = [True]
+
+    def domain(x):                      # refuses the first trial step only
+        if x != 0.0 and refuse[0]:
+            refuse[0] = False
+            raise ModelDomainError("outside the model's range")
+
+    res = levenberg_marquardt(_graph(domain), _values(0.0), _ordering())
+    assert res.converged and res.refused == 1
+    first = res.iterations[0]
+    assert first.refused == 1 and first.inner == 2          # rejected, then a damped retry accepted
+    assert res.values.atVector(0)[0] == pytest.approx(4.0)
+
+
+@pytest.mark.parametrize("bug", [KeyError("block"), ValueError("operands could not be broadcast together"),
+                                 TypeError("unsupported operand"), IndexError("index 7 is out of bounds")])
+def test_a_model_bug_in_a_trial_step_surfaces(bug):
+    def domain(x):
+        if x != 0.0:
+            raise bug
+
+    with pytest.raises(type(bug), match=str(bug.args[0])):
+        levenberg_marquardt(_graph(domain), _values(0.0), _ordering())
+
+
+def test_lambda_bound_with_a_non_negligible_gradient_is_not_converged():
+    def domain(x):                      # every retracted value is outside the domain
+        if x != 0.0:
+            raise ModelDomainError("ground point behind the camera")
+
+    res = levenberg_marquardt(_graph(domain), _values(0.0), _ordering())
+    assert not res.converged
+    assert "lambda exceeded its upper bound 1e+10" in res.reason and "behind the camera" in res.reason
+    assert res.values.atVector(0)[0] == 0.0 and res.error == pytest.approx(17.0)
+    assert res.predicted_decrease == pytest.approx(16.0)   # the undamped step to x = 4
+    assert res.refused > 0 and res.iterations == []
+
+
+def test_lambda_bound_at_a_stationary_point_is_converged():
+    g = _graph()
+    calls = []
+
+    def error(values):                  # every trial step refused; the start is the minimum
+        calls.append(1)
+        if len(calls) > 1:
+            raise ModelDomainError("refused")
+        return g.error(values)
+
+    res = levenberg_marquardt(g, _values(4.0), _ordering(), error=error)
+    assert res.converged and "stationary" in res.reason and "lambda exceeded its upper bound" in res.reason
+    assert res.predicted_decrease <= 1e-14
+
+
+# --- a real single-image orientation
+
+@pytest.fixture(scope="module")
+def job():
+    from pbcal.scenarios.prism import simulate_prism_scene
+    return scene_job(simulate_prism_scene(0), "nadir", "K1", 1)
+
+
+@pytest.fixture(scope="module")
+def solved(job):
+    return orient_image(copy.deepcopy(job))
+
+
+def _in_trial_steps(monkeypatch, exc, times=None):
+    """The image batches (ImageObservations.evaluate) raise `exc` for every Values that the
+    solve's LM loop evaluates other than its start: in its trial steps. `times`: raise only
+    that many times. Returns the list of raises."""
+    import pbcal.graphs.solve as solve_module
+    from pbcal.factors.collinearity_factor import ImageObservations
+
+    lm, evaluate = solve_module.levenberg_marquardt, ImageObservations.evaluate
+    start, raised = [], []
+
+    def loop(graph, values, *a, **k):
+        start.append(values)
+        try:
+            return lm(graph, values, *a, **k)
+        finally:
+            start.clear()
+
+    def patched(self, values):
+        if start and values is not start[0] and (times is None or len(raised) < times):
+            raised.append(1)
+            raise exc
+        return evaluate(self, values)
+
+    monkeypatch.setattr(solve_module, "levenberg_marquardt", loop)
+    monkeypatch.setattr(ImageObservations, "evaluate", patched)
+    return raised
+
+
+@pytest.mark.parametrize("bug", [KeyError("trajectory"), ValueError("shapes (5,2) and (3,) not aligned")])
+def test_a_model_bug_in_a_real_trial_step_surfaces(job, monkeypatch, bug):
+    raised = _in_trial_steps(monkeypatch, bug)
+    with pytest.raises(type(bug), match=r"trajectory|not aligned"):
+        orient_image(copy.deepcopy(job))
+    assert raised == [1]
+
+
+def test_a_domain_error_in_a_real_trial_step_is_rejected(job, solved, monkeypatch):
+    raised = _in_trial_steps(monkeypatch, ModelDomainError("CCD bending angle above 0.01 rad"), times=1)
+    res = orient_image(copy.deepcopy(job))
+    assert raised == [1] and res.converged
+    assert res.iterations[0].refused == 1
+    np.testing.assert_allclose([v for v, _ in res.estimates().values()],
+                               [v for v, _ in solved.estimates().values()], rtol=1e-6, atol=1e-9)
+
+
+def test_lambda_bound_on_a_real_job_is_a_solve_failure(job):
+    # no step can satisfy a model fidelity of 2, and lambda may not grow: the first
+    # rejection ends the loop at the initial values, where the gradient is not negligible
+    lm = LMParams(lambda_initial=1e-5, lambda_upper=1e-5, min_model_fidelity=2.0)
+    with pytest.raises(OptimizationError, match="did not converge: lambda exceeded its upper bound 1e-05"):
+        orient_image(copy.deepcopy(job), lm=lm)
+
+
+# --- unknown parameter names are bad input (ValueError), not KeyError
+
+def test_unknown_parameter_is_a_value_error():
+    from pbcal.factors.interior import interior_block
+    b = ParameterBlock(("a", "b"), [0.0, 1.0])
+    with pytest.raises(UnknownParameterError, match="unknown parameter 'c'; block has a, b"):
+        b.with_mode("c", "fixed")
+    with pytest.raises(ValueError, match="unknown interior parameter"):
+        interior_block(modes={"nope": "free"})
+    assert not issubclass(UnknownParameterError, KeyError)
+
+
+# --- command line: internal error exit 4, bad input exit 2
+
+@pytest.fixture(scope="module")
+def job_folder(tmp_path_factory):
+    out = tmp_path_factory.mktemp("failures") / "prism"
+    assert cli.main(["simulate", "prism", "-o", str(out)]) == 0
+    return out
+
+
+@pytest.mark.parametrize("bug", [TypeError("unsupported operand type(s)"), KeyError("images"),
+                                 RuntimeError("gtsam: Requested variable 'x3' is not in this VectorValues")])
+def test_cli_internal_error_exit_4(job_folder, tmp_path, monkeypatch, capsys, bug):
+    def broken(*a, **k):
+        raise bug
+
+    monkeypatch.setattr(cli, "orient_image", broken)
+    monkeypatch.delenv("PBCAL_DEBUG", raising=False)
+    assert cli.main(["run", str(job_folder / "job.toml"), "-o", str(tmp_path / "out"), "-q", "--no-history"]) == 4
+    err = capsys.readouterr().err
+    assert err == f"pbcal: internal error: {type(bug).__name__}: {bug} {INTERNAL}\n"
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_internal_error_traceback_with_debug(job_folder, tmp_path, monkeypatch, capsys):
+    def broken(*a, **k):
+        raise TypeError("unsupported operand type(s)")
+
+    monkeypatch.setattr(cli, "orient_image", broken)
+    monkeypatch.setenv("PBCAL_DEBUG", "1")
+    assert cli.main(["run", str(job_folder / "job.toml"), "-o", str(tmp_path / "out"), "-q", "--no-history"]) == 4
+    err = capsys.readouterr().err
+    assert err.startswith("Traceback (most recent call last):") and "in broken" in err
+    assert err.endswith(f"pbcal: internal error: TypeError: unsupported operand type(s) {INTERNAL}\n")
+
+
+def test_cli_bad_input_still_exit_2(job_folder, tmp_path, monkeypatch, capsys):
+    text = (job_folder / "job.toml").read_text()
+    bad = tmp_path / "job.toml"
+    bad.write_text(text.replace('"observations.csv"', f'"{job_folder}/missing.csv"')
+                   .replace('"ground.csv"', f'"{job_folder}/ground.csv"'))
+    assert cli.main(["run", str(bad), "-q", "--no-history"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("pbcal: error:") and "missing.csv" in err and "internal" not in err
+
+
+def test_cli_domain_error_in_the_solve_is_bad_input(job_folder, tmp_path, monkeypatch, capsys):
+    def refused(*a, **k):
+        raise ModelDomainError("ground point behind the camera (check the initial orientation)")
+
+    monkeypatch.setattr(cli, "orient_image", refused)
+    assert cli.main(["run", str(job_folder / "job.toml"), "-o", str(tmp_path / "out"), "-q", "--no-history"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("pbcal: error:") and "behind the camera" in err
