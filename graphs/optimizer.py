@@ -32,8 +32,8 @@ Failure modes (what each outcome guarantees):
       gradient; invariant to the units of the parameters),
   is compared with tolerance = max(absolute_tol, relative_tol * error), the same
   scale the decrease test uses. predicted <= tolerance: the gradient is negligible, the
-  point is stationary to the tolerances (the steps failed on rounding) and the result is
-  converged, its reason saying so. Otherwise (or when the undamped system cannot be
+  point is stationary to the tolerances (the trial steps failed on rounding, or left a
+  model's domain at no loss) and the result is converged, its reason saying so. Otherwise (or when the undamped system cannot be
   eliminated) the result is NOT converged and its reason names the lambda bound, the
   predicted decrease and how many trial steps a model refused.
 """
@@ -48,7 +48,8 @@ from pbcal.factors.domain import ModelDomainError
 
 
 class OptimizationError(RuntimeError):
-    pass
+    """The optimization itself failed: a non-finite initial error or a failed elimination
+    (graphs.solve also raises it for non-convergence and a failed covariance)."""
 
 
 @dataclass
