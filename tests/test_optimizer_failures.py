@@ -238,3 +238,69 @@ def test_cli_domain_error_in_the_solve_is_bad_input(job_folder, tmp_path, monkey
     assert cli.main(["run", str(job_folder / "job.toml"), "-o", str(tmp_path / "out"), "-q", "--no-history"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("pbcal: error:") and "behind the camera" in err
+
+
+# --- the models raise ModelDomainError for domain conditions, ValueError for malformed input
+
+@pytest.fixture(scope="module")
+def image(solved, job):
+    from pbcal.factors.platform_models import platform_model
+    from pbcal.factors.sensor_model import ImageModel
+    return ImageModel(job.camera, platform_model("K1"), solved.frame), solved.state()
+
+
+def test_ground_to_image_domain_errors(image, job):
+    model, state = image
+    X = job.ground.X[:2]
+    model.ground_to_image(state, X)                                  # in the domain
+    with pytest.raises(ModelDomainError, match="did not converge"):
+        model.ground_to_image(state, X, max_iter=1)
+    XS = model.exterior(state, np.array([0.0])).XS[0]
+    with pytest.raises(ModelDomainError, match="behind the camera"):
+        model.ground_to_image(state, XS[None] * 1.1)                 # above the satellite
+
+
+def test_bending_angle_and_ellipsoid_domain_errors(image):
+    from pbcal.factors.frames import intersect_height
+    from pbcal.factors.interior import CCD
+    model, state = image
+    bent = dict(state)
+    bent[CCD] = np.array(state[CCD], dtype=float).copy()
+    bent[CCD][0, 4] = 0.02
+    with pytest.raises(ModelDomainError, match="bending angle"):
+        model.interior.correct(bent, np.array([0]), np.array([10.0]))
+    with pytest.raises(ModelDomainError, match="miss the ellipsoid"):
+        intersect_height(np.array([[7.0e6, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]), 0.0)
+
+
+def test_orbit_arc_span_is_domain_but_malformed_input_is_not():
+    from pbcal.factors.orbit_arc import OrbitArcPropagator
+    arc = OrbitArcPropagator(-5.0, 5.0)
+    with pytest.raises(ModelDomainError, match="outside the orbit arc span"):
+        arc.check_times([0.0, 6.0])
+    for call in (lambda: arc.check_times([[0.0]]), lambda: arc.check_times([np.nan]),
+                 lambda: arc.check_state([1.0, 2.0])):
+        with pytest.raises(ValueError) as info:
+            call()
+        assert not isinstance(info.value, ModelDomainError)
+
+
+def test_check_in_scene_marks_refused_points_and_lets_bugs_through(image, job, monkeypatch):
+    from pbcal.graphs.ground import check_in_scene
+    model, state = image
+    X, ids = job.ground.X[:3], list(job.ground.ids[:3])
+    check_in_scene(model, state, X, ids)
+
+    def refused(*a, **k):
+        raise ModelDomainError("ground point behind the camera")
+
+    monkeypatch.setattr(model, "ground_to_image", refused)
+    with pytest.raises(ValueError, match="lie outside the scene"):
+        check_in_scene(model, state, X, ids)
+
+    def bug(*a, **k):
+        raise KeyError("trajectory")
+
+    monkeypatch.setattr(model, "ground_to_image", bug)
+    with pytest.raises(KeyError):
+        check_in_scene(model, state, X, ids)
