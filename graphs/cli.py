@@ -7,18 +7,19 @@
     pbcal experiments prism|calibration --out DIR ...
     pbcal orient prism ...
 
+Errors are told apart by their type (main): every ValueError (the validation errors
+JobError, FileError, HistoryError, SingularDesignError, UnknownParameterError, a
+ModelDomainError of the initial values, ...) and OSError is bad input, exit code 2; an
+OptimizationError is a failed solve, 3; any other exception (KeyError, TypeError,
+IndexError, AttributeError, a plain RuntimeError, ...) is a bug, not the input's fault:
+exit code 4 with one line `pbcal: internal error: <type>: <message> (please report this;
+rerun with PBCAL_DEBUG=1 for the traceback)`; with PBCAL_DEBUG set (not "" or "0") the
+traceback is printed before it. KeyboardInterrupt and SystemExit pass through.
+
 Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output; the
 message names the file, the key or line and the problem; nothing is written), 3 the solve
 failed (nothing is written, nothing is stored in the history). Progress (LM iterations:
 cost, lambda, time) goes to stderr; -q silences it, -v adds details.
-
-Exit code 2 is every ValueError (the validation errors JobError, FileError, HistoryError,
-SingularDesignError, UnknownParameterError, a ModelDomainError of the initial values, ...)
-and OSError; 3 is OptimizationError. Exit code 4 is an internal error: any other exception
-(KeyError, TypeError, IndexError, AttributeError, a plain RuntimeError, ...) is a bug, not
-the input's fault: one line `pbcal: internal error: <type>: <message> (please report this;
-rerun with PBCAL_DEBUG=1 for the traceback)`; with PBCAL_DEBUG set (not "" or "0") the
-traceback is printed before it. KeyboardInterrupt and SystemExit pass through.
 """
 
 import argparse

@@ -25,9 +25,9 @@ import os
 
 import numpy as np
 
-from pbcal.factors.domain import ModelDomainError
 from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.factors.domain import ModelDomainError
 
 from .calibration import calibrate
 from .calibration_runs import field_job
