@@ -9,6 +9,15 @@
     pbcal experiments prism|calibration|preanalysis|blunders|consistency --out DIR [--force] ...
     pbcal orient prism ...
 
+Errors are told apart by their type (main): every ValueError (the validation errors
+JobError, FileError, HistoryError, SingularDesignError, UnknownParameterError, a
+ModelDomainError of the initial values, ...) and OSError is bad input, exit code 2; an
+OptimizationError is a failed solve, 3; any other exception (KeyError, TypeError,
+IndexError, AttributeError, a plain RuntimeError, ...) is a bug, not the input's fault:
+exit code 4 with one line `pbcal: internal error: <type>: <message> (please report this;
+rerun with PBCAL_DEBUG=1 for the traceback)`; with PBCAL_DEBUG set (not "" or "0") the
+traceback is printed before it. KeyboardInterrupt and SystemExit pass through.
+
 Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
 output pbcal will not replace; the message names the file, the key or line and the problem;
 nothing is written), 3 the solve
@@ -446,13 +455,18 @@ def parse_args(argv=None):
     return build_parser().parse_args(argv)
 
 
+EXIT_INTERNAL = 4
+
+
 def main(argv=None):
+    """Run the command of `argv`; its return code, or the exit code of the exception it
+    raised (module docstring: 2 bad input, 3 solve failed, 4 internal error)."""
     args = parse_args(argv)
     try:
         with contextlib.ExitStack() as held:            # outputs reserved by the command (hold_output)
             args.hold = held.enter_context
             return args.func(args)
-    except (ValueError, KeyError) as exc:
+    except ValueError as exc:
         print(f"pbcal: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except OSError as exc:
@@ -461,6 +475,13 @@ def main(argv=None):
     except OptimizationError as exc:
         print(f"pbcal: solve failed: {exc}", file=sys.stderr)
         return EXIT_SOLVE
+    except Exception as exc:                       # a bug: not the user's fault
+        if os.environ.get("PBCAL_DEBUG", "") not in ("", "0"):
+            import traceback
+            traceback.print_exc()
+        print(f"pbcal: internal error: {type(exc).__name__}: {exc} (please report this; rerun with "
+              f"PBCAL_DEBUG=1 for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from pbcal.factors.domain import ModelDomainError
 from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE
 
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
@@ -103,22 +104,25 @@ def validate_measurements(camera, m):
 
 def project_points(model, state, X):
     """(ccd, C, L) of object-frame points X (n, 3) with `model` at `state`; NaN columns and
-    lines (CCD 0) for points the model cannot project (behind the camera, no convergence)."""
+    lines (CCD 0) for points the model refuses (ModelDomainError: behind the camera, no
+    convergence); any other exception of the model propagates."""
     try:
         return model.ground_to_image(state, X)
-    except (ValueError, RuntimeError):
+    except ModelDomainError:
         ccd, C, L = np.zeros(len(X), dtype=int), np.full(len(X), np.nan), np.full(len(X), np.nan)
         for i in range(len(X)):
             try:
                 ccd[i:i + 1], C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
-            except (ValueError, RuntimeError):
+            except ModelDomainError:
                 pass
         return ccd, C, L
 
 
 def check_in_scene(model, state, X, ids, what="GCP", margin=OUTSIDE_MARGIN_PX):
     """Points projected with the metadata geometry must fall in (or near) the image; a point
-    that cannot be projected at all (behind the camera, no convergence) is outside too."""
+    that cannot be projected at all (the model refuses it with ModelDomainError: behind the
+    camera, no convergence) is outside too. ValueError naming the points outside; any other
+    exception of the model propagates."""
     camera = model.camera
     _, C, L = project_points(model, state, X)
     m = margin
