@@ -519,17 +519,12 @@ def test_joint_prior_description_builds_the_factor_on_the_variables(first, tmp_p
     zero and its whitened Jacobian reproduces the covariance (J^T J = C^-1)."""
     import gtsam
 
-    from pbcal.graphs.assembly import Variables
+    from pbcal.graphs.adjustment import assemble
     from pbcal.graphs.joint_prior import joint_prior_entries, joint_prior_factor
-    from pbcal.graphs.keys import ccd_key, interior_key, mounting_key
     db = copy_db(first, tmp_path)
     loaded = load_job(with_priors(first, tmp_path), history=str(db))
-    job, joint = loaded.job, loaded.priors["joint"]
-    var = Variables()
-    var.add("interior", job.interior, interior_key(0))
-    for i, b in enumerate(job.ccds):
-        var.add(f"ccd{i}", b, ccd_key(i))
-    var.add("mounting", job.mounting, mounting_key(0))
+    joint = loaded.priors["joint"]
+    var = assemble(loaded.adjustment).variables
     entries = joint_prior_entries(joint["names"], var.labels, var.blocks)
     f = joint_prior_factor(entries, joint["mean"], joint["covariance"])
     values = gtsam.Values()

@@ -14,6 +14,7 @@ from pbcal.graphs import cli
 from pbcal.graphs.experiments import scene_job
 from pbcal.graphs.optimizer import LMParams, OptimizationError, levenberg_marquardt
 from pbcal.graphs.orientation import orient_image
+import pbcal.graphs.adjusted as adjusted
 
 INTERNAL = "(please report this; rerun with PBCAL_DEBUG=1 for the traceback)"
 
@@ -200,7 +201,7 @@ def test_cli_internal_error_exit_4(job_folder, tmp_path, monkeypatch, capsys, bu
     def broken(*a, **k):
         raise bug
 
-    monkeypatch.setattr(cli, "orient_image", broken)
+    monkeypatch.setattr(adjusted, "solve_adjustment", broken)
     monkeypatch.delenv("PBCAL_DEBUG", raising=False)
     assert cli.main(["run", str(job_folder / "job.toml"), "-o", str(tmp_path / "out"), "-q", "--no-history"]) == 4
     err = capsys.readouterr().err
@@ -212,7 +213,7 @@ def test_cli_internal_error_traceback_with_debug(job_folder, tmp_path, monkeypat
     def broken(*a, **k):
         raise TypeError("unsupported operand type(s)")
 
-    monkeypatch.setattr(cli, "orient_image", broken)
+    monkeypatch.setattr(adjusted, "solve_adjustment", broken)
     monkeypatch.setenv("PBCAL_DEBUG", "1")
     assert cli.main(["run", str(job_folder / "job.toml"), "-o", str(tmp_path / "out"), "-q", "--no-history"]) == 4
     err = capsys.readouterr().err
@@ -234,7 +235,7 @@ def test_cli_domain_error_in_the_solve_is_bad_input(job_folder, tmp_path, monkey
     def refused(*a, **k):
         raise ModelDomainError("ground point behind the camera (check the initial orientation)")
 
-    monkeypatch.setattr(cli, "orient_image", refused)
+    monkeypatch.setattr(adjusted, "solve_adjustment", refused)
     assert cli.main(["run", str(job_folder / "job.toml"), "-o", str(tmp_path / "out"), "-q", "--no-history"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("pbcal: error:") and "behind the camera" in err

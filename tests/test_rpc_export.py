@@ -18,7 +18,8 @@ import pytest
 
 from pbcal.factors.frames import geodetic_to_ecef
 from pbcal.scenarios.readers.pleiades import read_pleiades
-from pbcal.scenarios.rpc import (fit_rpc, format_rpb, read_dimap_global_rfm, read_rpb, rpc_fit_error,
+from pbcal.scenarios.rpc_fit import fit_rpc, rpc_fit_error
+from pbcal.scenarios.rpc import (format_rpb, read_dimap_global_rfm, read_rpb,
                                  write_dimap_rfm, write_rpb)
 
 from realdata import PLEIADES
