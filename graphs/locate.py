@@ -16,12 +16,20 @@ The product is recognised by content, not by name: XML goes to
 ``pbcal.scenarios.readers.read_product`` (the rigorous physical model of the metadata);
 anything else must be RPB text and is evaluated through its RPC (Newton on the
 ground-to-image polynomials for ``locate``).
+
+A result folder of ``pbcal run`` with ``--image ID`` is the solved model of that image
+(``graphs.solved.solved_image``: the job reloaded, its hash checked, every block set to the
+run's estimates), in the image's own pixel convention: a vendor product's (as above), a
+simulated sensor's pbcal 0-based pixel centres. ``locate`` intersects the ray of the pixel
+with the ellipsoid of height h, ``--inverse`` is the rigorous ground-to-image (Newton).
 """
 
+import os
 import re
 
 import numpy as np
 
+from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 from pbcal.scenarios.readers import read_product
 from pbcal.scenarios.rpc import read_rpb
 
@@ -57,8 +65,53 @@ class _RpcProduct:
         return self.rpc.ground_to_image(lon, lat, h)
 
 
-def open_product(path):
-    """The product of `path` by content: XML -> the reader's MetadataImage, else RPB text."""
+class SolvedProduct:
+    """The solved model of one image of a result folder seen through the interface ``locate``
+    uses. Vendor (col, row) = pbcal (C, L) + pixel_origin; ground is ECEF via the model's
+    object frame (ECEF for products, a local frame for simulated scenes)."""
+
+    def __init__(self, solved):
+        self.solved = solved
+        self.path = f"{solved.result_dir} --image {solved.name}"
+        self.pixel_origin = float(solved.pixel_origin)
+        self.n_columns, self.n_lines = int(solved.n_columns), int(solved.n_lines)
+
+    def to_pbcal(self, col, row):
+        return np.asarray(col, dtype=float) - self.pixel_origin, np.asarray(row, dtype=float) - self.pixel_origin
+
+    def to_vendor(self, C, L):
+        return np.asarray(C, dtype=float) + self.pixel_origin, np.asarray(L, dtype=float) + self.pixel_origin
+
+    def image_to_lonlat(self, C, L, h):
+        m = self.solved.model
+        C, L, h = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (C, L, h)))
+        X = m.frame.to_ecef(m.image_to_ground(self.solved.state, m.camera.layout.ccd_of_column(C), C, L, height=h))
+        lon, lat, _ = ecef_to_geodetic(X)
+        return lon, lat
+
+    def lonlat_to_image(self, lon, lat, h):
+        m = self.solved.model
+        _, C, L = m.ground_to_image(self.solved.state, m.frame.from_ecef(geodetic_to_ecef(lon, lat, h)))
+        return C, L
+
+
+def open_solved(result_dir, image_id):
+    """SolvedProduct of image `image_id` of the result folder `result_dir`."""
+    from .solved import solved_image
+    if not os.path.isdir(result_dir):
+        raise ValueError(f"{result_dir}: no such result folder")
+    return SolvedProduct(solved_image(result_dir, image_id))
+
+
+def open_product(path, image=None):
+    """The product of `path` by content: XML -> the reader's MetadataImage, else RPB text;
+    a result folder with `image` -> that image's SolvedProduct."""
+    if image is not None or os.path.isdir(path):
+        if image is None:
+            raise ValueError(f"{path}: is a folder; a result folder needs --image ID (the image to locate in)")
+        if not os.path.isdir(path):
+            raise ValueError(f"{path}: --image needs a result folder of pbcal run, not a file")
+        return open_solved(path, image)
     try:
         with open(path, "rb") as fh:
             head = fh.read(512).lstrip()
@@ -153,25 +206,27 @@ def _check_inside(product, C, L, what):
                          f"image (rows {rv0:g} .. {rv1:g}, columns {cv0:g} .. {cv1:g}, pixel edges)")
 
 
-def locate(metadata_path, row, col, height):
+def locate(metadata_path, row, col, height, image=None):
     """(lon, lat) [deg] where the ray of pixel (row, col) (product convention) meets the
-    ellipsoidal `height` [m]. Scalars give floats, arrays give arrays."""
+    ellipsoidal `height` [m]; `image`: an image of the result folder `metadata_path`.
+    Scalars give floats, arrays give arrays."""
     row_, col_, h = _floats("locate", row=row, col=col, height=height)
-    product = open_product(metadata_path)
+    product = open_product(metadata_path, image)
     C, L = product.to_pbcal(col_, row_)
     _check_inside(product, C, L, "pixel")
     lon, lat = _model_call(product, product.image_to_lonlat, C, L, h)
     return _scalar_or_array(row, np.asarray(lon, dtype=float), np.asarray(lat, dtype=float))
 
 
-def locate_inverse(metadata_path, lon, lat, height):
+def locate_inverse(metadata_path, lon, lat, height, image=None):
     """(row, col) (product convention) of the ground point (lon, lat [deg], ellipsoidal
-    height [m]). Scalars give floats, arrays give arrays."""
+    height [m]); `image`: an image of the result folder `metadata_path`. Scalars give
+    floats, arrays give arrays."""
     lon_, lat_, h = _floats("locate --inverse", lon=lon, lat=lat, height=height)
     if np.any(np.abs(lat_) > 90.0):
         raise ValueError(f"locate --inverse: latitude must be within [-90, 90] deg, got {lat} (the values are "
                          f"LON LAT HEIGHT, longitude first)")
-    product = open_product(metadata_path)
+    product = open_product(metadata_path, image)
     try:
         C, L = _model_call(product, product.lonlat_to_image, lon_, lat_, h)
         _check_inside(product, np.asarray(C), np.asarray(L), "the ground point projects to")
@@ -188,16 +243,17 @@ def locate_inverse(metadata_path, lon, lat, height):
 def cmd_locate(args):
     a, b, h = args.values
     if args.inverse:
-        row, col = locate_inverse(args.metadata, a, b, h)
+        row, col = locate_inverse(args.metadata, a, b, h, args.image)
         print(f"{row:.6f} {col:.6f}")
     else:
-        lon, lat = locate(args.metadata, a, b, h)
+        lon, lat = locate(args.metadata, a, b, h, args.image)
         print(f"{lon:.10f} {lat:.10f}")
     return 0
 
 
 NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
 OPTIONS = ("--inverse", "-h", "--help")
+VALUED_OPTIONS = ("--image",)          # options followed by a value
 
 
 def negative_values(argv):
@@ -211,23 +267,38 @@ def negative_values(argv):
         head, tail = rest, []
     if not any(NUMBER.match(a) for a in head):
         return argv
-    opts = [a for a in head if a in OPTIONS]
-    return argv[:1] + opts + ["--"] + [a for a in head if a not in OPTIONS] + tail
+    opts, pos, i = [], [], 0
+    while i < len(head):
+        a = head[i]
+        if a in VALUED_OPTIONS and i + 1 < len(head):
+            opts += head[i:i + 2]
+            i += 2
+            continue
+        if a in OPTIONS or any(a.startswith(o + "=") for o in VALUED_OPTIONS):
+            opts.append(a)
+        else:
+            pos.append(a)
+        i += 1
+    return argv[:1] + opts + ["--"] + pos + tail
 
 
 def register(subparsers):
     """Add ``locate`` to a ``parser.add_subparsers()`` object (sets ``func`` = cmd_locate)."""
     p = subparsers.add_parser(
-        "locate", help="geolocate a pixel of a real product (or find the pixel of a ground point)",
+        "locate", help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
+                       "ground point)",
         description="Print 'lon lat' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal HEIGHT [m], or with "
                     "--inverse 'row col' of ground point LON LAT HEIGHT, through the rigorous model of the "
-                    "product's metadata (RPB text: its RPC). The product is recognised by content. Pixel "
-                    "conventions: " + PIXEL_HELP + ".")
+                    "product's metadata (RPB text: its RPC), or with a result folder and --image ID through the "
+                    "solved model of that image. The product is recognised by content. Pixel "
+                    "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "
+                    "0-based.")
     p.add_argument("metadata", metavar="METADATA", help="product metadata: Pleiades/SPOT DIMAP XML, DigitalGlobe "
-                   "ISD XML, or RPB text")
+                   "ISD XML, or RPB text; or a result folder of pbcal run (with --image)")
     p.add_argument("values", metavar="VALUE", nargs=3, type=float,
                    help="ROW COL HEIGHT, or with --inverse LON LAT HEIGHT (" + PIXEL_HELP + "; HEIGHT: "
                    "ellipsoidal metres)")
     p.add_argument("--inverse", action="store_true", help="ground to image: the values are LON LAT HEIGHT")
+    p.add_argument("--image", metavar="ID", help="with a result folder: the image whose solved model to use")
     p.set_defaults(func=cmd_locate)
     return p

@@ -29,6 +29,7 @@ class SolvedImage:
     n_columns: int
     n_lines: int
     result_dir: str
+    ground_ecef: object = None    # (N, 3) ECEF of the job's surveyed points observed in the image
 
 
 def read_results(result_dir):
@@ -68,13 +69,16 @@ def solved_images(result_dir):
             raise ValueError(f"{result_dir}: results.json lacks {', '.join(missing[:5])}")
         solved[bid.key] = block.with_values([est[n]["value"] for n in names])
     out = {}
+    ground = loaded.adjustment.ground
     for img in loaded.adjustment.images:
+        seen = set(img.measurements.point_ids)
+        rows = [i for i, p in enumerate(ground.ids) if p in seen] or list(range(len(ground.ids)))
         model = asm.models[img.name]
         product = loaded.products.get(img.name)
         out[img.name] = SolvedImage(img.name, model, asm.state(img.name, solved),
                                     product.pixel_origin if product is not None else 0.0,
                                     product.n_columns if product is not None else model.camera.layout.n_image_columns,
-                                    model.camera.n_lines, result_dir)
+                                    model.camera.n_lines, result_dir, ground.X[rows])
     return out
 
 
