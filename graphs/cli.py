@@ -7,6 +7,8 @@
     pbcal history [--list-sensors] [--history DB] [--json]
     pbcal experiments prism|calibration|preanalysis|blunders|consistency --out DIR [--force] ...
     pbcal orient prism ...
+    pbcal locate METADATA | RESULT_DIR --image ID  ROW COL HEIGHT [--inverse]
+    pbcal export RESULT_DIR --image ID --rpc PREFIX [--heights MIN MAX] [--force]
 
 Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
 output pbcal will not replace; the message names the file, the key or line and the problem;
@@ -378,6 +380,8 @@ def build_parser():
     o.set_defaults(func=cmd_orient)
     add_service_commands(sub)
     locate.register(sub)
+    from .export import register as register_export      # pbcal export (graphs/export.py)
+    register_export(sub)
     return p
 
 

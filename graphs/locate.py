@@ -109,6 +109,8 @@ def open_product(path, image=None):
     if image is not None or os.path.isdir(path):
         if image is None:
             raise ValueError(f"{path}: is a folder; a result folder needs --image ID (the image to locate in)")
+        if not os.path.exists(path):
+            raise ValueError(f"{path}: no such result folder")
         if not os.path.isdir(path):
             raise ValueError(f"{path}: --image needs a result folder of pbcal run, not a file")
         return open_solved(path, image)
