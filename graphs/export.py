@@ -32,11 +32,13 @@ image-to-ground minus the pixels; max |dC|, |dL| and RMS over both components, i
 
 Outputs: both texts are formed before anything is written; each file is written
 atomically (``scenarios.atomic.atomic_write_text``: a temporary file in the same folder
-renamed over the target). An existing PREFIX.RPB or PREFIX.XML is refused unless
+renamed over the target); if the second write fails, a first file this export created is
+removed again (one it replaced under --force stays replaced). An existing PREFIX.RPB or PREFIX.XML is refused unless
 ``--force`` (and never replaced if it is not a regular file); PREFIX's folder must exist.
 Every refusal is a ValueError naming the path (exit code 2) and nothing is written.
 """
 
+import contextlib
 import os
 import re
 from dataclasses import dataclass
@@ -160,8 +162,18 @@ def export_rpc(result_dir, image_id, prefix, heights=None, force=False):
                          f"{hr[0]:g} .. {hr[1]:g} m (rays that miss the ellipsoid?); give other --heights")
     texts = (format_rpb(rpc, sat_id=_sat_id(doc["run"].get("sensor")), band_id="P"), format_dimap_rfm(rpc))
     paths = output_paths(prefix, force)           # again, just before writing
-    for path, text in zip(paths, texts):
-        atomic_write_text(path, text, create_folder=False)
+    new = [not os.path.exists(p) for p in paths]
+    written = []
+    try:
+        for path, text in zip(paths, texts):
+            atomic_write_text(path, text, create_folder=False)
+            written.append(path)
+    except BaseException:
+        for path, was_new in zip(written, new):   # no half export: a file this call created goes again
+            if was_new:
+                with contextlib.suppress(OSError):
+                    os.remove(path)
+        raise
     n_h = 6                                        # rpc_fit_error's default check grid heights
     checks = tuple(hr[0] + (np.arange(n_h) + 0.5) * (hr[1] - hr[0]) / n_h)
     return Export(image_id, paths, rpc, tuple(hr), source, err, checks, float(solved.pixel_origin))

@@ -11,6 +11,9 @@ image-to-ground and RPC fitting.
 Pixels: pbcal's own convention is 0-based pixel centres; `pixel_origin` is the first pixel
 centre of the image's own convention (a vendor product's: 1 for DIMAP, 0 for ISD), so that
 vendor (col, row) = pbcal (C, L) + pixel_origin.
+
+`ground_ecef`: ECEF coordinates of the job's surveyed ground points observed in the image
+(all surveyed points if none is), e.g. for the height range of an RPC fitted to the model.
 """
 
 import json

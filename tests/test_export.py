@@ -187,12 +187,16 @@ def test_xml_is_dimap_and_reads_back(pleiades):
     np.testing.assert_allclose(np.r_[rpb.ground_to_image(lon, lat, h)], np.r_[K - 1, R - 1], atol=0.01)
 
 
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
 def _checkpoint_errors(result, image, ground_lonlat_h, capsys):
     """(pbcal locate of each checkpoint's observed pixel at its surveyed height) minus the
     surveyed point, east and north [m], against checkpoints.csv of the run."""
-    obs = {(r["image_id"], r["point_id"]): r for r in csv.DictReader(open(os.path.join(result, "..",
-                                                                                        "observations.csv")))}
-    rows = list(csv.DictReader(open(os.path.join(result, "checkpoints.csv"))))
+    obs = {(r["image_id"], r["point_id"]): r for r in _rows(os.path.join(result, "..", "observations.csv"))}
+    rows = _rows(os.path.join(result, "checkpoints.csv"))
     assert rows
     worst = 0.0
     for r in rows:
@@ -211,7 +215,7 @@ def test_locate_result_is_the_run_in_the_products_pixels(pleiades, capsys):
     """The observation file is 1-based (pixel_origin = 1): a checkpoint's observed pixel
     located at its surveyed height misses the point by the run's own checkpoint error."""
     d, _ = pleiades
-    ground = {r["point_id"]: (float(r["x"]), float(r["y"]), float(r["z"])) for r in csv.DictReader(open(d / "ground.csv"))}
+    ground = {r["point_id"]: (float(r["x"]), float(r["y"]), float(r["z"])) for r in _rows(d / "ground.csv")}
     assert _checkpoint_errors(str(d / "result"), "product", ground, capsys) < 0.01
 
 
@@ -220,7 +224,7 @@ def test_locate_result_of_a_simulated_sensor_is_zero_based(prism, tmp_path, caps
     result = str(prism / "result")
     t = Transformer.from_crs("EPSG:31982", "EPSG:4326", always_xy=True)     # the job's ground CRS
     ground = {}
-    for r in csv.DictReader(open(prism / "ground.csv")):
+    for r in _rows(prism / "ground.csv"):
         lon, lat = t.transform(float(r["x"]), float(r["y"]))
         ground[r["point_id"]] = (lon, lat, float(r["z"]))
     assert _checkpoint_errors(result, "nadir", ground, capsys) < 0.01
@@ -295,3 +299,25 @@ def test_export_help_and_console_script(pleiades, tmp_path):
     p = subprocess.run([sys.executable, "-m", "pbcal.graphs.cli", "export", str(d / "result"), "--image", "x",
                         "--rpc", str(tmp_path / "P")], capture_output=True, text=True)
     assert p.returncode == 2 and "no image 'x'" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_export_writes_both_files_or_neither(pleiades, tmp_path, capsys, monkeypatch):
+    d, _ = pleiades
+    import pbcal.graphs.export as export
+    real = export.atomic_write_text
+    calls = []
+
+    def failing(path, text, create_folder=True):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device", path)
+        return real(path, text, create_folder=create_folder)
+
+    monkeypatch.setattr(export, "atomic_write_text", failing)
+    rc, out, err = _run(["export", d / "result", "--image", "product", "--rpc", tmp_path / "P"], capsys)
+    assert rc == 2 and "No space left on device" in err
+    assert os.listdir(tmp_path) == []
+    monkeypatch.setattr(export, "atomic_write_text", real)
+    # --rpc PREFIX.RPB names the same prefix
+    rc, out, err = _run(["export", d / "result", "--image", "product", "--rpc", tmp_path / "P.RPB", "-q"], capsys)
+    assert rc == 0 and sorted(os.listdir(tmp_path)) == ["P.RPB", "P.XML"], err
