@@ -8,6 +8,8 @@
     pbcal history [--list-sensors] [--history DB] [--json]
     pbcal experiments prism|calibration|preanalysis|blunders|consistency --out DIR [--force] ...
     pbcal orient prism ...
+    pbcal locate METADATA | RESULT_DIR --image ID  ROW COL HEIGHT [--inverse]
+    pbcal export RESULT_DIR --image ID --rpc PREFIX [--heights MIN MAX] [--force]
 
 Errors are told apart by their type (main): every ValueError (the validation errors
 JobError, FileError, HistoryError, SingularDesignError, UnknownParameterError, a
@@ -435,6 +437,8 @@ def build_parser():
     o.set_defaults(func=cmd_orient)
     add_service_commands(sub)
     locate.register(sub)
+    from .export import register as register_export      # pbcal export (graphs/export.py)
+    register_export(sub)
     return p
 
 

@@ -11,6 +11,9 @@ image-to-ground and RPC fitting.
 Pixels: pbcal's own convention is 0-based pixel centres; `pixel_origin` is the first pixel
 centre of the image's own convention (a vendor product's: 1 for DIMAP, 0 for ISD), so that
 vendor (col, row) = pbcal (C, L) + pixel_origin.
+
+`ground_ecef`: ECEF coordinates of the job's surveyed ground points observed in the image
+(all surveyed points if none is), e.g. for the height range of an RPC fitted to the model.
 """
 
 import json
@@ -29,6 +32,7 @@ class SolvedImage:
     n_columns: int
     n_lines: int
     result_dir: str
+    ground_ecef: object = None    # (N, 3) ECEF of the job's surveyed points observed in the image
 
 
 def read_results(result_dir):
@@ -68,13 +72,16 @@ def solved_images(result_dir):
             raise ValueError(f"{result_dir}: results.json lacks {', '.join(missing[:5])}")
         solved[bid.key] = block.with_values([est[n]["value"] for n in names])
     out = {}
+    ground = loaded.adjustment.ground
     for img in loaded.adjustment.images:
+        seen = set(img.measurements.point_ids)
+        rows = [i for i, p in enumerate(ground.ids) if p in seen] or list(range(len(ground.ids)))
         model = asm.models[img.name]
         product = loaded.products.get(img.name)
         out[img.name] = SolvedImage(img.name, model, asm.state(img.name, solved),
                                     product.pixel_origin if product is not None else 0.0,
                                     product.n_columns if product is not None else model.camera.layout.n_image_columns,
-                                    model.camera.n_lines, result_dir)
+                                    model.camera.n_lines, result_dir, ground.X[rows])
     return out
 
 
