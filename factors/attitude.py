@@ -2,7 +2,9 @@
 
 Seed 1 Eq. 19-20 and Table 2: omega = omega_0, phi = phi_0,
 kappa = kappa_0 + d1 tau (+ d2 tau^2), tau = t - t_first_line [s]. The ON/P models name
-the kappa coefficients a4, b4 (seed 1 Eq. 17, 23); the model is the same.
+the kappa coefficients a4, b4 (the PRISM paper (Rodrigues, Mitishita & Ferreira, "Orientação de
+imagens PRISM-ALOS utilizando diferentes modelos de plataforma") Eq. 17, 23); the model is the
+same.
 ``evaluate(p, tau)`` returns the angles (N, 3) = (omega, phi, kappa) in radians,
 d angles / d p (N, 3, n_p) and d angles / d tau (N, 3).
 """
@@ -42,7 +44,9 @@ class KappaPolynomialAttitude:
 
 class RPYPolynomialAttitude:
     """Platform attitude of the orbit-attitude models: roll, pitch, yaw (rotations about the
-    orbital x, y, z axes) as 2nd-order polynomials in tau (seed 2 Eq. 29: R0, a7, b7, P0, a8,
+    orbital x, y, z axes) as 2nd-order polynomials in tau (the calibration paper (Rodrigues,
+    "Aspectos teóricos da calibração geométrica em órbita de sensores remotos imageadores
+    lineares do tipo pushbroom") Eq. 29: R0, a7, b7, P0, a8,
     b8, Psi0, a9, b9). Eq. 32's attitude (R = R0, P = P0, Psi = Psi0 + d1 t + d2 t^2) is
     this model with roll1, roll2, pitch1, pitch2 fixed at zero.
     ``evaluate`` returns (roll, pitch, yaw) (N, 3), their Jacobian (N, 3, 9) and rate (N, 3).

@@ -1,4 +1,6 @@
-"""Collinearity of a ground point, the projection centre and the image point (seed 2 Eq. 20).
+"""Collinearity of a ground point, the projection centre and the image point (the calibration
+paper (Rodrigues, "Aspectos teóricos da calibração geométrica em órbita de sensores remotos
+imageadores lineares do tipo pushbroom") Eq. 20).
 
     (x, y, -f) = lambda R^T (X - X_S)   =>   x = -f u_x / u_z,  y = -f u_y / u_z,
     u = R^T (X - X_S),  R = R_Z(kappa) R_Y(phi) R_X(omega).

@@ -7,7 +7,7 @@ mounting, global interior; a block with every parameter fixed is not a variable 
 no key), the block of the observation's own CCD, and the ground point (Point3, in the
 model's object frame).
 
-Speed (DESIGN.md): the maths of all observations of an image is done in one vectorised
+Speed (docs/architecture.md): the maths of all observations of an image is done in one vectorised
 pass per Values (``ImageObservations.evaluate``); each callback only hands back its slice.
 The batch knows the Values changed because the callback receives a different Values
 object: it keeps a reference to the object it evaluated (so its identity cannot be

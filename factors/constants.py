@@ -1,4 +1,6 @@
-"""Physical constants, GRS80 / ITRF97 (seed 1, after Eq. 22). SI units.
+"""Physical constants, GRS80 / ITRF97 (the PRISM paper (Rodrigues, Mitishita & Ferreira,
+"Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma"), after Eq. 22).
+SI units.
 
 Every module takes its constants from here; none are repeated elsewhere.
 """

@@ -33,7 +33,9 @@ def angles_to_rotation(ang, dang_dp, dang_dtau):
 
 
 def position_rotation(trajectory, attitude, p_traj, p_att, tau, traj_role, att_role):
-    """Position-rotation model (seed 2 Eq. 20-22): X_S(tau) from the trajectory model,
+    """Position-rotation model (the calibration paper (Rodrigues, "Aspectos teóricos da
+    calibração geométrica em órbita de sensores remotos imageadores lineares do tipo
+    pushbroom") Eq. 20-22): X_S(tau) from the trajectory model,
     R(tau) from the attitude angles."""
     XS, dXS_dp, dXS_dtau = trajectory.evaluate(p_traj, tau)
     ang, dang_dp, dang_dtau = attitude.evaluate(p_att, tau)

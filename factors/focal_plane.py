@@ -1,4 +1,6 @@
-"""Image -> CCD -> camera frame (seed 2 Eq. 1-3) and the CCD layout of a linear-array camera.
+"""Image -> CCD -> camera frame (the calibration paper (Rodrigues, "Aspectos teóricos da
+calibração geométrica em órbita de sensores remotos imageadores lineares do tipo pushbroom")
+Eq. 1-3) and the CCD layout of a linear-array camera.
 
 Pixel convention of pbcal (every reader converts to it): column C and line L are
 continuous, 0-based, with integer values at pixel *centres*: (C, L) = (0, 0) is the centre
@@ -11,7 +13,7 @@ n_columns_i); image column C on CCD i is detector column c = C - first_column_i 
 first_detector_i of a CCD with n_detectors detectors.
 
 CCD frame (Eq. 2): y_s = (c - (n_detectors - 1) / 2) * PS, the detector column relative to the
-CCD centre. Along track, seed 2 Eq. 1 takes x_s from the sub-line fraction of L while the
+CCD centre. Along track, the calibration paper Eq. 1 takes x_s from the sub-line fraction of L while the
 time is that of the integer line; pbcal instead puts the whole of L, fraction included, into
 the time t(L) and sets x_s = 0 on the CCD line. Both describe the same along-track position
 (the line time dt equals one pixel of along-track motion), but the continuous form keeps
@@ -107,14 +109,14 @@ class CCDLayout:
         return ccd.astype(int)
 
     def ccd_coordinates(self, ccd, C):
-        """(x_s, y_s) in the frame of CCD `ccd` (seed 2 Eq. 1, 2; x_s = 0, see module doc)."""
+        """(x_s, y_s) in the frame of CCD `ccd` (the calibration paper Eq. 1, 2; x_s = 0, see module doc)."""
         ccd = np.asarray(ccd, dtype=int)
         c = np.asarray(C, dtype=float) - np.take(self.first_column, ccd) + np.take(self.first_detector, ccd)
         y_s = (c - (self.n_detectors - 1) / 2.0) * self.pixel_size
         return np.zeros_like(y_s), y_s
 
     def camera_coordinates(self, ccd, C):
-        """(x_c, y_c) before interior corrections: (x_s + dx_i, y_s + dy_i) (seed 2 Eq. 3)."""
+        """(x_c, y_c) before interior corrections: (x_s + dx_i, y_s + dy_i) (the calibration paper Eq. 3)."""
         x_s, y_s = self.ccd_coordinates(ccd, C)
         return x_s + np.take(self.dx, ccd), y_s + np.take(self.dy, ccd)
 

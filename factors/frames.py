@@ -2,7 +2,9 @@
 
 - ``EcefFrame``: Earth-centred Earth-fixed Cartesian (ITRF ~ SIRGAS 2000, GRS80 ellipsoid).
 - ``TopocentricFrame``: local geodetic frame (E, N, U), origin on/near the ground
-  (seed 1 section 5.1: the mean of the GCPs). Conversions by PROJ's ``topocentric``
+  (the PRISM paper (Rodrigues, Mitishita & Ferreira, "Orientação de imagens PRISM-ALOS
+  utilizando diferentes modelos de plataforma") section 5.1: the mean of the GCPs). Conversions
+  by PROJ's ``topocentric``
   operation; the frame is a rigid transform, so its rotation matrix is read off PROJ by
   transforming the origin and unit offsets.
 

@@ -1,6 +1,6 @@
 """Earth gravity in the Earth-fixed frame: two-body + J2 (exact form), and its gradient.
 
-DESIGN.md physics notes (exact J2 form):
+docs/models.md (exact J2 form):
     a_x = -GM x / r^3 [1 + 1.5 J2 (a_e/r)^2 (1 - 5 z^2/r^2)],  a_y likewise,
     a_z = -GM z / r^3 [1 + 1.5 J2 (a_e/r)^2 (3 - 5 z^2/r^2)].
 Written as a = -GM X / r^3 - A (M X / r^5 - 5 z^2 X / r^7), A = 1.5 J2 GM a_e^2, M = diag(1, 1, 3).

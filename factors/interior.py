@@ -1,5 +1,7 @@
 """Interior orientation: corrected camera-frame coordinates of a measured pixel
-(seed 2 Eq. 4-19, 34-35), with a global block and one block per CCD.
+(the calibration paper (Rodrigues, "Aspectos teóricos da calibração geométrica em órbita de
+sensores remotos imageadores lineares do tipo pushbroom") Eq. 4-19, 34-35), with a global block
+and one block per CCD.
 
 Global block (role INTERIOR): x0, y0 principal point; df focal-length change; K1, K2, K3
 radial; P1, P2 decentring; sx, sy optical scale. Per-CCD block (role CCD, one per CCD):

@@ -1,4 +1,6 @@
-"""Mounting of the camera on the platform (seed 2 Eq. 23 and the lever arm of Eq. 28).
+"""Mounting of the camera on the platform (the calibration paper (Rodrigues, "Aspectos teóricos
+da calibração geométrica em órbita de sensores remotos imageadores lineares do tipo pushbroom")
+Eq. 23 and the lever arm of Eq. 28).
 
 Block (role MOUNTING): boresight angles bX, bY, bZ and lever arm dX, dY, dZ (platform
 frame, from the platform origin to the camera's perspective centre).

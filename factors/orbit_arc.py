@@ -2,7 +2,7 @@
 
 Images of a strip that share one orbit share one variable, the ECEF state
 p = (X0, Y0, Z0, VX0, VY0, VZ0) at an epoch t = 0 (seconds). The position at any arc time t
-follows from the equations of motion in the rotating Earth-fixed frame (DESIGN.md physics notes)
+follows from the equations of motion in the rotating Earth-fixed frame (docs/models.md)
 
     dX/dt = V,   dV/dt = a(X, V) = g(X) + FRAME_ACC_DX X + FRAME_ACC_DV V,
 

@@ -1,4 +1,6 @@
-"""Orbit-attitude (OA) platform models (seed 2 Eq. 23-33).
+"""Orbit-attitude (OA) platform models (the calibration paper (Rodrigues, "Aspectos teóricos da
+calibração geométrica em órbita de sensores remotos imageadores lineares do tipo pushbroom")
+Eq. 23-33).
 
 Camera to ECEF and perspective centre at time tau:
     R   = R_O(X, V) R_P^O(roll, pitch, yaw) R_C^P(bX, bY, bZ)
@@ -10,7 +12,7 @@ equation pairs roll with R_Z and yaw with R_X), R_C^P the boresight rotation (Eq
 
 Trajectories with position and velocity (``state``): the polynomial model of Eq. 29
 (OA-P; velocity terms to be fixed from orbit data) and the UCL Kepler OA model of Eq. 32
-with the physics of DESIGN.md (OA-K two-body, OA-J2 with J2; X = X0 + V0 t + a t^2 / 2,
+with the physics of docs/models.md (OA-K two-body, OA-J2 with J2; X = X0 + V0 t + a t^2 / 2,
 V = V0 + a t, a evaluated at the first line -- Eq. 32 applies the 1/2 to the gravity term
 only and writes +2 omega V_x in the Y component).
 Blocks: TRAJECTORY, ATTITUDE (RPYPolynomialAttitude), MOUNTING (factors.mounting).

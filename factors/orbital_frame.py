@@ -1,4 +1,6 @@
-"""Orbital reference frame from the state vector, with derivatives (seed 2 Eq. 25-27).
+"""Orbital reference frame from the state vector, with derivatives (the calibration paper
+(Rodrigues, "Aspectos teóricos da calibração geométrica em órbita de sensores remotos
+imageadores lineares do tipo pushbroom") Eq. 25-27).
 
 pbcal's orbital frame, in the object (ECEF) frame:
     z_o = X / |X|                 radial, away from the Earth
@@ -6,7 +8,7 @@ pbcal's orbital frame, in the object (ECEF) frame:
     x_o = y_o x z_o               along track (the direction of V for a circular orbit)
 R_O = [x_o y_o z_o] maps orbital-frame vectors to ECEF.
 
-Differences from the printed Eq. 25 (on purpose): seed 2 points z to the Earth's centre and
+Differences from the printed Eq. 25 (on purpose): the calibration paper points z to the Earth's centre and
 y against the orbit normal; pbcal's frame is that one turned 180 deg about x, so that a
 camera with zero attitude and boresight looks along -z as every pbcal camera does (roll is
 unchanged; pitch and yaw change sign). Eq. 25 normalises with L_P L_V, which is exact only

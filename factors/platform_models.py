@@ -1,4 +1,6 @@
-"""The eight position-rotation platform models of seed 1 (section 5.1, Table 2).
+"""The eight position-rotation platform models of the PRISM paper (Rodrigues, Mitishita &
+Ferreira, "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma")
+(section 5.1, Table 2).
 
 | model      | trajectory                  | attitude                | object frame |
 |------------|-----------------------------|-------------------------|--------------|
@@ -9,7 +11,7 @@
 
 ON1/ON2 fix omega and phi by absolute constraints at the nominal view (0 for nadir,
 the view tilt for an inclined camera). Local geodetic frame: topocentric E, N, U with
-origin at the mean of the GCPs (seed 1 section 5.1).
+origin at the mean of the GCPs (the PRISM paper section 5.1).
 """
 
 from dataclasses import dataclass

@@ -1,4 +1,6 @@
-"""Attitude given as quaternions (seed 2 Eq. 30-31).
+"""Attitude given as quaternions (the calibration paper (Rodrigues, "Aspectos teóricos da
+calibração geométrica em órbita de sensores remotos imageadores lineares do tipo pushbroom")
+Eq. 30-31).
 
 Eq. 31: Q(q0, q1, q2, q3) with q0 the scalar part. Eq. 30 gives roll, pitch, yaw from Q
 for the rotation R_Z(yaw) R_Y(pitch) R_X(roll); it is printed with indices that belong to

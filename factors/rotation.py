@@ -1,4 +1,6 @@
-"""Rotation matrices R = R_Z(kappa) R_Y(phi) R_X(omega) (seed 2 Eq. 21) and their derivatives.
+"""Rotation matrices R = R_Z(kappa) R_Y(phi) R_X(omega) (the calibration paper (Rodrigues,
+"Aspectos teóricos da calibração geométrica em órbita de sensores remotos imageadores lineares
+do tipo pushbroom") Eq. 21) and their derivatives.
 
 Sense: the elementary rotations are *active* (right-handed, counter-clockwise for a
 positive angle when looking down the axis towards the origin):
@@ -8,7 +10,7 @@ positive angle when looking down the axis towards the origin):
     R_Z(k) = [[cos k, -sin k, 0], [sin k, cos k, 0], [0, 0, 1]]
 
 R maps vectors given in the camera frame into the object frame; R^T maps object-frame
-vectors into the camera frame, as in seed 2 Eq. 20: (x_c, y_c, -f) = lambda R^T (X - X_S).
+vectors into the camera frame, as in the calibration paper Eq. 20: (x_c, y_c, -f) = lambda R^T (X - X_S).
 All functions are vectorised over leading dimensions of the angles.
 """
 
@@ -35,7 +37,7 @@ def _with_derivative(axis, angle):
 
 
 def rotation_zyx(omega, phi, kappa):
-    """R = R_Z(kappa) R_Y(phi) R_X(omega) (seed 2 Eq. 21). Angles broadcast; returns (..., 3, 3)."""
+    """R = R_Z(kappa) R_Y(phi) R_X(omega) (the calibration paper Eq. 21). Angles broadcast; returns (..., 3, 3)."""
     R, _ = rotation_zyx_with_derivatives(omega, phi, kappa)
     return R
 

@@ -2,8 +2,10 @@
 
 For an observation (ccd, C, L) of ground point X (in the model's object frame):
     tau = L dt;  X_S(tau), R(tau) = platform.exterior(state, tau)
-    predicted (x, y) = collinearity(X, X_S, R, f)              (seed 2 Eq. 20, 28, 36, 37)
-    measured  (x_c, y_c) = interior.correct(state, ccd, C)     (seed 2 Eq. 1-19, 34, 35)
+    predicted (x, y) = collinearity(X, X_S, R, f)              (the calibration paper
+    (Rodrigues, "Aspectos teóricos da calibração geométrica em órbita de sensores remotos
+    imageadores lineares do tipo pushbroom") Eq. 20, 28, 36, 37)
+    measured  (x_c, y_c) = interior.correct(state, ccd, C)     (the calibration paper Eq. 1-19, 34, 35)
     residual = predicted - measured   [m in the focal plane]
 The state is a dict role -> full parameter vector of that block (fixed parameters
 included). Jacobians follow by the chain rule from the pieces' own Jacobians. The same model

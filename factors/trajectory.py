@@ -3,17 +3,19 @@
 Each model has a parameter layout (``names``) and ``evaluate(p, tau)`` returning the
 position (N, 3), d position / d p (N, 3, n_p) and d position / d tau (N, 3).
 
-Kepler / J2 models (seed 1 Eq. 18, 19, 21; K1, K2, J2-1, J2-2), in ECEF. Uniformly
+Kepler / J2 models (the PRISM paper (Rodrigues, Mitishita & Ferreira, "Orientação de imagens
+PRISM-ALOS utilizando diferentes modelos de plataforma") Eq. 18, 19, 21; K1, K2, J2-1, J2-2),
+in ECEF. Uniformly
 accelerated motion with the acceleration evaluated once at the first line:
     X_S(tau) = X0 + u tau + 1/2 a tau^2,
     a = g(X0) - 2 Omega x u - Omega x (Omega x X0),  Omega = (0, 0, omega_E),
 with g two-body (K) or two-body + J2 (J2) gravity (factors.gravity). Differences from the
-printed equations, on purpose (DESIGN.md): seed 1 Eq. 19 applies the 1/2 only to the
+printed equations, on purpose (docs/models.md): the PRISM paper Eq. 19 applies the 1/2 only to the
 gravity term and Eq. 21 to none; Eq. 19/21 write +2 Omega u_x in the Y component (the
 Coriolis term is -2 Omega u_x); Eq. 21 uses (1 - 5 Z^2/r^2) in the Z component of J2
 (the exact form has 3 - 5 Z^2/r^2).
 
-Polynomial model (seed 1 Eq. 16-17; ON1, ON2, P1, P2), in the object frame of the model:
+Polynomial model (the PRISM paper Eq. 16-17; ON1, ON2, P1, P2), in the object frame of the model:
     X_S = X0 + a1 tau + b1 tau^2,  Y_S = Y0 + a2 tau + b2 tau^2,  Z_S = Z0 + a3 tau + b3 tau^2.
 Seed 1 Eq. 17 writes the polynomial in the line L; pbcal uses tau = L dt (seconds), which
 is the same model with the coefficients scaled by dt and dt^2 (a_k per line = a_k dt) and
@@ -49,7 +51,9 @@ class KeplerTrajectory:
         return gravity(X0, self.j2) + frame_acceleration(X0, u)
 
     def state(self, p, tau):
-        """Orbit-attitude form (seed 2 Eq. 32): X(tau) as evaluate, V(tau) = u + a tau.
+        """Orbit-attitude form (the calibration paper (Rodrigues, "Aspectos teóricos da
+        calibração geométrica em órbita de sensores remotos imageadores lineares do tipo
+        pushbroom") Eq. 32): X(tau) as evaluate, V(tau) = u + a tau.
         Returns X, V, dX/dp, dV/dp (N, 3, 6), dX/dtau, dV/dtau (N, 3)."""
         tau = np.asarray(tau, dtype=float)
         X, JX, dX = self.evaluate(p, tau)
@@ -74,7 +78,7 @@ class KeplerTrajectory:
 
 
 class PolynomialTrajectory:
-    """Second-order polynomial per coordinate, parameters ordered as in seed 1 Table 2."""
+    """Second-order polynomial per coordinate, parameters ordered as in the PRISM paper Table 2."""
 
     names = ("X0", "a1", "b1", "Y0", "a2", "b2", "Z0", "a3", "b3")
     units = ("m", "m/s", "m/s2") * 3
@@ -102,7 +106,7 @@ class PolynomialTrajectory:
 
 
 class OAPolynomialTrajectory:
-    """Orbit-attitude polynomial model of seed 2 Eq. 29: position and velocity, each a
+    """Orbit-attitude polynomial model of the calibration paper Eq. 29: position and velocity, each a
     2nd-order polynomial in tau per coordinate. Eq. 29's velocity coefficients are meant to
     be computed from orbit data beforehand and held fixed (Marcato Junior et al. 2011)."""
 

@@ -30,7 +30,7 @@ def _zonal_terms(coefficients):
 
 def _make_zonal_terms(coefficients):
     """Monomials c z^k q^(-m), q = |X|^2, of the zonal potential
-    U_n = -GM J_n a_e^n P_n(z / r) / r^(n + 1)  (sign of DESIGN.md: U = GM/r [1 - sum J_n ...])."""
+    U_n = -GM J_n a_e^n P_n(z / r) / r^(n + 1)  (sign of docs/models.md: U = GM/r [1 - sum J_n ...])."""
     terms = []
     for n, Jn in coefficients:
         a = legendre.leg2poly([0.0] * n + [1.0])        # P_n(s) = sum_k a_k s^k

@@ -5,7 +5,8 @@ eliminated, the project's LM loop with the vectorised error, covariance of all n
 blocks from the QR Bayes tree) and computes, for any job:
 
 - redundancy r = observation rows + prior rows - unknowns, v'Pv, sigma0^2 = v'Pv / r and
-  the two-sided chi-square test (statistics);
+  the two-sided chi-square test (statistics; with a robust kernel v'Pv is that of the
+  converged reweighted system, and sigma0^2 is not chi-square distributed: said in the flags);
 - estimates of every parameter (fixed ones included) by label, their unscaled sigmas
   (a-priori sigma0 = 1) and sigma0^2-scaled sigmas, the unscaled covariance and
   correlations of the non-point parameters, every correlation above the threshold and the
@@ -84,7 +85,7 @@ def solve_adjustment(asm, lm=None, progress=None):
     res, cov, var = sv.result, sv.covariance, asm.variables
     solved = var.estimated(res.values)
     redundancy = asm.n_rows + asm.n_prior - sv.n_unknowns
-    chi2 = chi_square_test(2.0 * res.error, redundancy)
+    chi2 = chi_square_test(_vtpv(asm, res), redundancy)
     ids = [p for k in sv.keys for p in var.parameter_ids(k)]
     names = [p.label for p in ids]
     corr = correlation(cov) if cov.size else cov
@@ -111,6 +112,20 @@ def solve_adjustment(asm, lm=None, progress=None):
     if adj.check_ids:
         _checkpoints(asm, result)
     return result
+
+
+def _vtpv(asm, res):
+    """v'Pv at the solution: 2 x the graph error for least squares; with a robust kernel, that
+    of the converged reweighted system, sum w(u) u^2 over the observations (u the norm of an
+    observation's whitened residual, w the kernel's weight) plus the priors' squares."""
+    kernel = asm.adjustment.robust
+    if kernel is None:
+        return 2.0 * res.error
+    v = 2.0 * asm.priors.error(res.values)
+    for _, batch, _ in asm.batches:
+        u = np.linalg.norm(batch.evaluate(res.values)[0] / batch.sigma[:, None], axis=1)
+        v += float(sum(kernel.weight(float(x)) * x * x for x in u))
+    return v
 
 
 def _all_blocks(asm, solved):

@@ -1,4 +1,6 @@
-"""Datum and estimability rules of a calibration run (seed 2 sections 4 and 7), checked
+"""Datum and estimability rules of a calibration run (the calibration paper (Rodrigues,
+"Aspectos teóricos da calibração geométrica em órbita de sensores remotos imageadores lineares
+do tipo pushbroom") sections 4 and 7), checked
 before solving. A configuration the rules call singular is refused with the reason
 (SingularDesignError); one they call weak is solved and flagged.
 
@@ -36,28 +38,28 @@ def check_calibration_design(interior, ccds):
     shape = ("a0", "b0", "py", "theta")
     if any(_used(b, n) for b in ccds for n in shape):
         if not any(all(not _used(b, n) for n in shape) for b in ccds):
-            raise SingularDesignError("no datum CCD: fix a0, b0, py and theta of one CCD (seed 2 section 7: "
+            raise SingularDesignError("no datum CCD: fix a0, b0, py and theta of one CCD (the calibration paper section 7: "
                                       "one CCD must stay fixed to define the focal-plane reference)")
     if _mode(interior, "df") == FREE:
         both = [n for n in ("sx", "sy") if _used(interior, n)]
         if both:
             raise SingularDesignError(f"df is free together with {', '.join(both)}: they model the same scale "
-                                      f"(seed 2 section 7); fix sx and sy, or weight df (a refined f)")
+                                      f"(the calibration paper section 7); fix sx and sy, or weight df (a refined f)")
     for p, s in (("x0", "a0"), ("y0", "b0")):
         if _mode(interior, p) == FREE:
             on = [i for i, b in enumerate(ccds) if _mode(b, s) == FREE]
             if on:
                 raise SingularDesignError(f"{p} is free together with {s} of CCD(s) {on}: the CCD shifts absorb "
-                                          f"the principal point (seed 2 section 4.2); fix or weight {p}")
+                                          f"the principal point (the calibration paper section 4.2); fix or weight {p}")
     for i, b in enumerate(ccds):
         for off, shift in (("dx", "a0"), ("dy", "b0")):
             if _used(b, off) and _used(b, shift):
                 raise SingularDesignError(f"CCD {i}: {off} and {shift} are both estimated; use either {shift} with "
-                                          f"{off} fixed or {off} weighted without {shift} (seed 2 section 7)")
+                                          f"{off} fixed or {off} weighted without {shift} (the calibration paper section 7)")
     if _used(interior, "sy") and any(_mode(b, "py") == FREE for b in ccds):
-        flags.append("sy is estimated with free per-CCD py: highly correlated (seed 2 section 7)")
+        flags.append("sy is estimated with free per-CCD py: highly correlated (the calibration paper section 7)")
     dec = [n for n in ("P1", "P2") if _used(interior, n)]
     if dec:
         flags.append(f"{', '.join(dec)} estimated: decentring is not estimable from a single view direction "
-                     f"without images rotated 90 deg about the optical axis (seed 2 section 4.1)")
+                     f"without images rotated 90 deg about the optical axis (the calibration paper section 4.1)")
     return flags

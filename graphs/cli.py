@@ -410,8 +410,8 @@ def build_parser():
     p.add_argument("--version", action="version", version=f"pbcal {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    e = sub.add_parser("experiments", help="run a built-in simulated experiment: 'prism' (seed 1's matrix: "
-                       "8 models x 2 GCP distributions x 2 views), 'calibration' (seed 2's calibration "
+    e = sub.add_parser("experiments", help="run a built-in simulated experiment: 'prism' (the PRISM paper's matrix: "
+                       "8 models x 2 GCP distributions x 2 views), 'calibration' (the calibration paper's calibration "
                        "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
                        "'consistency' (see pbcal experiments blunders --help)")
     e.add_argument("scenario", help="prism, calibration, preanalysis, blunders or consistency")

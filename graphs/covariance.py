@@ -2,7 +2,7 @@
 
 The linear graph is eliminated once with the job's ordering (points first, the image and
 interior blocks last, so they sit in the root clique) and QR factorisation, and the joint
-marginal covariance of the queried keys is read from the Bayes tree (DESIGN.md: this
+marginal covariance of the queried keys is read from the Bayes tree (docs/architecture.md: this
 avoids gtsam.Marginals' own COLAMD ordering and Cholesky, which fails on the nearly
 collinear position-rotation designs, e.g. omega with Y0 and phi with X0).
 The covariance is unscaled (a-priori sigma0 = 1): multiply by sigma0^2 for the scaled one.

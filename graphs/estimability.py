@@ -13,7 +13,7 @@ import numpy as np
 
 DENSE_LIMIT = 3000
 # Singular values below TOL times the largest count as null: a direction 1e7 times weaker
-# than the best determined one is not determined in practice (the PRISM designs of seed 1
+# than the best determined one is not determined in practice (the PRISM designs of the PRISM paper
 # have condition numbers up to ~1e5; a free principal point x0 against phi gives ~1e8).
 TOL = 1e-7
 

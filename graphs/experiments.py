@@ -1,5 +1,7 @@
-"""The experiment matrix of seed 1 on the simulated PRISM scene: 8 models x 2 distributions
-x 2 views (experiments 1-16 backward, 17-32 nadir, numbered as seed 1 Tables 3 and 7).
+"""The experiment matrix of the PRISM paper (Rodrigues, Mitishita & Ferreira, "Orientação de
+imagens PRISM-ALOS utilizando diferentes modelos de plataforma") on the simulated PRISM scene:
+8 models x 2 distributions
+x 2 views (experiments 1-16 backward, 17-32 nadir, numbered as the PRISM paper Tables 3 and 7).
 
 For each seed the scene is simulated once (scenarios.prism) and the 32 orientations run on
 it; one row per experiment and seed. With several seeds a summary gives the mean and the

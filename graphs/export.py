@@ -47,7 +47,8 @@ import numpy as np
 
 from pbcal.factors.frames import ecef_to_geodetic
 from pbcal.scenarios.atomic import atomic_write_text
-from pbcal.scenarios.rpc import fit_rpc, format_dimap_rfm, format_rpb, rpc_fit_error
+from pbcal.scenarios.rpc import format_dimap_rfm, format_rpb
+from pbcal.scenarios.rpc_fit import fit_rpc, rpc_fit_error
 
 from .locate import HEIGHT_RANGE
 

@@ -118,7 +118,8 @@ def _type(v):
 def parse_document(path):
     """The job document (dict) of a TOML or JSON file; errors name the line."""
     try:
-        raw = open(path, "rb").read()
+        with open(path, "rb") as fh:
+            raw = fh.read()
     except FileNotFoundError:
         raise JobError(path, None, "job file not found") from None
     except OSError as exc:

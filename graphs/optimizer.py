@@ -1,7 +1,7 @@
 """Levenberg-Marquardt driven from Python on Python-owned gtsam.Values.
 
 GTSAM's own optimizers hand each Python CustomFactor a copy of the whole Values, which
-makes their cost grow with the square of the problem size (DESIGN.md, "TRAP"). This loop
+makes their cost grow with the square of the problem size (docs/architecture.md, "TRAP"). This loop
 calls only graph.linearize / graph.error (linear in the size) and eliminates the damped
 linear system with a fixed ordering computed once by the caller.
 

@@ -46,7 +46,7 @@ def residual_vectors(residuals):
     ax.set_xlabel("column (px)")
     ax.set_ylabel("line (px)")
     ax.set_title(f"residuals (predicted - measured), arrows x{k:.3g}")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")      # a fixed place: "best" searches every point
     return _png(fig)
 
 

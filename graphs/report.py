@@ -48,15 +48,17 @@ ACCURACY = ("experiment", "view", "distribution", "model", "seed", "n_check", "r
 
 
 def experiments_markdown(rows, summary=None):
-    """The experiment matrix in the shape of seed 1 Tables 4/8 (adjustment), 5/9 (checkpoint
+    """The experiment matrix in the shape of the PRISM paper (Rodrigues, Mitishita & Ferreira,
+    "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma") Tables 4/8
+    (adjustment), 5/9 (checkpoint
     RMSE) and 6/10 (t tests), plus mean/spread over seeds when there are several."""
     fmts = {"rmse_xs_mm": ".4f", "rmse_ys_mm": ".4f", "chi2": ".3f", "chi2_critical": ".2f"}
     out = ["# PRISM experiment matrix (simulated scene)\n",
-           "Experiments 1-16: backward view, 17-32: nadir (seed 1 Tables 3, 7). Distribution 1: "
+           "Experiments 1-16: backward view, 17-32: nadir (the PRISM paper Tables 3, 7). Distribution 1: "
            "14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints. chi2 = v'Pv against the 97.5 % "
            "quantile with the adjustment's redundancy (chi2_pass: inside the two-sided 95 % band). "
            "Checkpoint errors in the local geodetic frame at the GCP centroid (X_L east, Y_L north); "
-           "t: Student bias test (seed 1 Eq. 24).\n",
+           "t: Student bias test (the PRISM paper Eq. 24).\n",
            "## Adjustment (Tables 4, 8)\n", markdown_table(rows, ADJUSTMENT, fmts),
            "\n## Checkpoint accuracy and bias tests (Tables 5, 6, 9, 10)\n", markdown_table(rows, ACCURACY)]
     if summary and summary[0]["n_seeds"] > 1:

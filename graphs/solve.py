@@ -1,6 +1,6 @@
 """The solve step every builder shares: ordering, design check, LM, covariance.
 
-Ordering (DESIGN.md): the ground points first, then the non-point blocks in the order the
+Ordering (docs/architecture.md): the ground points first, then the non-point blocks in the order the
 builder gives (images before the camera blocks), so that the non-point blocks sit in the
 root of the Bayes tree. Before solving, the rank check (estimability.check_rank, points
 eliminated per point) refuses a singular design with the names of the parameters it cannot

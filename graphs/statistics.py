@@ -1,12 +1,14 @@
 """Adjustment statistics: redundancy, sigma0^2, chi-square test, bias t-test, RMSE, correlations.
 
-- Redundancy r = observation rows + prior rows - free parameters (seed 1: parametric least
+- Redundancy r = observation rows + prior rows - free parameters (the PRISM paper (Rodrigues,
+Mitishita & Ferreira, "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de
+plataforma"): parametric least
   squares; a GCP's coordinates are parameters with a prior, so they add 3 rows and 3
   unknowns each and leave r as with fixed control).
 - sigma0^2 = v'Pv / r; chi-square statistic v'Pv = r sigma0^2 / sigma0_apriori^2
-  (sigma0_apriori = 1), two-sided test at level alpha (seed 1 Tables 4, 8 quote the 97.5 %
+  (sigma0_apriori = 1), two-sided test at level alpha (the PRISM paper Tables 4, 8 quote the 97.5 %
   quantile).
-- Student t test of the mean checkpoint error (seed 1 Eq. 24): t = (mu - 0) / s * sqrt(n),
+- Student t test of the mean checkpoint error (the PRISM paper Eq. 24): t = (mu - 0) / s * sqrt(n),
   critical t(n - 1; 1 - alpha/2).
 """
 
@@ -38,7 +40,7 @@ def chi_square_test(vtpv, redundancy, alpha=0.05):
 
 
 def bias_t_test(errors, alpha=0.05):
-    """(t statistic, critical value) of H0: mean error = 0 (seed 1 Eq. 24)."""
+    """(t statistic, critical value) of H0: mean error = 0 (the PRISM paper Eq. 24)."""
     e = np.asarray(errors, dtype=float)
     n = e.size
     if n < 2:

@@ -1,4 +1,6 @@
-"""Simulated on-orbit calibration field for the PRISM nadir camera (seed 2 section 6).
+"""Simulated on-orbit calibration field for the PRISM nadir camera (the calibration paper
+(Rodrigues, "Aspectos teóricos da calibração geométrica em órbita de sensores remotos
+imageadores lineares do tipo pushbroom") section 6).
 
 A dense, well distributed set of surveyed points over the scene (default 240: 200 GCPs and
 40 checkpoints on a jittered grid, GNSS sigma 0.1 m, targets measured to 0.3 px) seen by
@@ -10,7 +12,7 @@ principal-point-like CCD shifts a0, b0 of a few pixels, df of tens of micrometre
 size changes py of a relative 1e-5, CCD rotations theta of tens of arcsec, bendings that
 move the CCD centres by a fraction of a pixel, radial distortion K1 worth ~0.3 px at the
 field edge, boresight errors of tens of arcsec and a lever arm of decimetres. CCD 1 (a full
-central CCD) is the datum (a0, b0, py, theta zero), as seed 2 section 7 requires.
+central CCD) is the datum (a0, b0, py, theta zero), as the calibration paper section 7 requires.
 
 Metadata that a calibration run starts from: orbit data (the trajectory polynomial with
 noise of its stated sigmas on the position terms; velocity terms exact, as Eq. 29 fixes

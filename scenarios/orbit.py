@@ -2,7 +2,7 @@
 
 The state is ECEF [x, y, z, vx, vy, vz] (m, m/s); time is in seconds from an
 epoch of the caller's choosing.  The force model is two-body plus J2 (exact
-form, DESIGN.md physics notes) together with the Coriolis and centrifugal
+form, docs/models.md) together with the Coriolis and centrifugal
 terms of the frame rotating at OMEGA_E about z.
 
 Seed 1 Eq. 12 prints the rotation terms with sign errors: its Y equation has

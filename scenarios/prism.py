@@ -1,4 +1,6 @@
-"""Simulated ALOS PRISM scene over Presidente Prudente, SP, Brazil (seed 1 section 5.2).
+"""Simulated ALOS PRISM scene over Presidente Prudente, SP, Brazil (the PRISM paper (Rodrigues,
+Mitishita & Ferreira, "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de
+plataforma") section 5.2).
 
 Truth: an ALOS-like orbit (691.65 km, 98.16 deg, descending) integrated with J2 in ECEF
 (scenarios.orbit); a camera attitude in the orbital frame with offsets of hundredths of a
@@ -157,5 +159,5 @@ def simulate_prism_scene(seed=0, views=VIEWS, sigma_px=1.0, sigma_ground=0.5):
 
 
 def local_frame_at(points_ecef):
-    """Local geodetic frame with origin at the mean of the given points (seed 1 s. 5.1)."""
+    """Local geodetic frame with origin at the mean of the given points (the PRISM paper s. 5.1)."""
     return TopocentricFrame(np.mean(np.asarray(points_ecef, dtype=float), axis=0))

@@ -1,4 +1,6 @@
-"""Sensor definitions: ALOS PRISM nadir and backward cameras (seed 1 Table 1, section 2).
+"""Sensor definitions: ALOS PRISM nadir and backward cameras (the PRISM paper (Rodrigues,
+Mitishita & Ferreira, "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de
+plataforma") Table 1, section 2).
 
 PRISM (JAXA 2010): f = 1939 mm, pixel 7.1 um, line time 0.37 ms, 14496 image columns in
 triplet mode; a nominal scene has 16000 lines. The nadir radiometer has 6 CCDs of 4992

@@ -131,7 +131,7 @@ def test_bending_matches_printed_form_and_limits():
     length, delta = 4992 * 7.1e-6, 8e-4
     y = np.linspace(-length / 2, length / 2, 7)
     r_b = length / (2 * np.sin(delta / 2))
-    printed = -r_b * (np.cos(y / r_b) - np.cos(delta / 2))             # seed 2 Eq. 18-19
+    printed = -r_b * (np.cos(y / r_b) - np.cos(delta / 2))             # the calibration paper Eq. 18-19
     g, _, _ = _bending(delta, y, length)
     np.testing.assert_allclose(g, printed, atol=1e-14)
     assert abs(g[0]) < 1e-12 and abs(g[-1]) < 1e-12                    # zero at the ends (to 1e-7 px)

@@ -1,6 +1,6 @@
-"""K/J2 uniformly accelerated motion against the numerically integrated orbit (DESIGN.md).
+"""K/J2 uniformly accelerated motion against the numerically integrated orbit (docs/models.md).
 
-Measured (DESIGN.md) for an ALOS-like orbit: over 6 s the constant-acceleration model from
+Measured (docs/models.md) for an ALOS-like orbit: over 6 s the constant-acceleration model from
 the true first-line state is off by 0.32 m at the end, 0.10 m when X0 and V0 are fitted to
 the arc; a free 2nd-order polynomial fits to 0.016 m. Over 105 s: 1.7 km, 0.5 km, 85 m.
 """

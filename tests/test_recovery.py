@@ -69,7 +69,7 @@ def test_reported_sigmas_are_honest(model_truth, name, sigma_px, sigma_ground):
     """Every parameter's normalised error (estimate - truth) / sigma has unit variance.
 
     The position-rotation models in ECEF (K/J2) are nearly collinear (a rotation of the
-    camera about the scene trades against a shift of the position, seed 1 section 4): at
+    camera about the scene trades against a shift of the position, the PRISM paper section 4): at
     1 px noise the spread of Z0, omega, phi, kappa is about half the linearised variance
     (the valley is curved), so their honesty is checked in the linear regime (0.01 px);
     the well-conditioned ON1 is checked at the realistic 1 px / 0.5 m.
