@@ -138,7 +138,8 @@ def export_rpc(result_dir, image_id, prefix, heights=None, force=False):
     """Fit the RPC00B of image `image_id` of the result folder and write PREFIX.RPB and
     PREFIX.XML; returns an Export. `heights`: (h_min, h_max) [m] or None (from the ground
     points, see ground_height_range)."""
-    from .solved import read_results, solved_image
+    from .results import read_results
+    from .solved import solved_image
     paths = output_paths(prefix, force)           # refusals before any work
     hr = check_heights(heights) if heights is not None else None
     if not os.path.isdir(result_dir):

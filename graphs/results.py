@@ -186,9 +186,9 @@ def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
 
 # ---------------------------------------------------------------------------- reports
 
-def load_result_folder(folder):
-    """(results document, residual rows, checkpoint rows) of a result folder. A damaged or
-    incomplete folder is a ValueError naming the file and what is wrong (a read error)."""
+def read_results(folder):
+    """The results document (results.json) of a result folder, checked; a damaged or
+    incomplete one is a ValueError naming the file and what is wrong (a read error)."""
     path = os.path.join(folder, "results.json")
     if not os.path.isfile(path):
         raise ValueError(f"{folder}: no results.json (not a pbcal result folder)")
@@ -198,6 +198,13 @@ def load_result_folder(folder):
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: damaged, not a results document ({exc})") from None
     _check_results(path, doc)
+    return doc
+
+
+def load_result_folder(folder):
+    """(results document, residual rows, checkpoint rows) of a result folder (read_results;
+    the CSV files likewise checked)."""
+    doc = read_results(folder)
     return (doc, read_csv(os.path.join(folder, "residuals.csv"), RESIDUAL_COLUMNS, min_rows=1),
             read_csv(os.path.join(folder, "checkpoints.csv"), CHECKPOINT_COLUMNS))
 

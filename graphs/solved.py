@@ -16,11 +16,11 @@ vendor (col, row) = pbcal (C, L) + pixel_origin.
 (all surveyed points if none is), e.g. for the height range of an RPC fitted to the model.
 """
 
-import json
 import os
 from dataclasses import dataclass
 
 from .adjustment import assemble
+from .results import read_results
 
 
 @dataclass
@@ -33,21 +33,6 @@ class SolvedImage:
     n_lines: int
     result_dir: str
     ground_ecef: object = None    # (N, 3) ECEF of the job's surveyed points observed in the image
-
-
-def read_results(result_dir):
-    """The results document of a result folder; errors name the folder."""
-    path = os.path.join(result_dir, "results.json")
-    if not os.path.isfile(path):
-        raise ValueError(f"{result_dir}: no results.json (not a pbcal result folder)")
-    try:
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read the results ({exc})") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("run"), dict) or not isinstance(doc.get("estimates"), dict):
-        raise ValueError(f"{path}: not a pbcal results document (no run or estimates)")
-    return doc
 
 
 def solved_images(result_dir):

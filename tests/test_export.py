@@ -272,7 +272,7 @@ def test_export_refusals(pleiades, tmp_path, capsys):
     cases = [(argv(result, "nope"), "no image 'nope'; images: product"),
              (argv(tmp_path / "missing"), "no such result folder"),
              (argv(tmp_path), "no results.json (not a pbcal result folder)"),
-             (argv(damaged), "cannot read the results"),
+             (argv(damaged), "damaged, not a results document"),
              (argv(result, "product", prefix), f"{prefix}.RPB: exists; pass --force to replace it"),
              (argv(result, "product", tmp_path / "E"), f"{tmp_path / 'E.XML'}: exists; pass --force"),
              (argv(result, "product", tmp_path / "dir", "--force"), "exists and is not a regular file"),
