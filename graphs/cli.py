@@ -35,7 +35,7 @@ import sys
 import time
 
 from pbcal import __version__
-from pbcal.factors.platform_models import PLATFORM_MODELS
+from pbcal.factors.platforms import POSITION_ROTATION, models_of
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.sensors import VIEWS
 
@@ -359,7 +359,7 @@ def add_service_commands(sub):
     s.add_argument("-o", "--output", required=True, help="job folder to write")
     s.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     s.add_argument("--view", choices=VIEWS, default="nadir", help="prism: view (default nadir)")
-    s.add_argument("--model", choices=list(PLATFORM_MODELS), default="K1", help="prism: platform model")
+    s.add_argument("--model", choices=list(models_of(POSITION_ROTATION)), default="K1", help="prism: platform model")
     s.add_argument("--distribution", type=int, choices=(1, 2), default=1,
                    help="prism: 1: 14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints")
     s.add_argument("--force", action="store_true", help="replace an existing job folder that pbcal wrote")
@@ -426,7 +426,7 @@ def build_parser():
     o = sub.add_parser("orient", help="orient one image of a built-in scenario and print its report")
     o.add_argument("scenario", help="built-in scenario: prism")
     o.add_argument("--view", choices=VIEWS, default="nadir")
-    o.add_argument("--model", choices=list(PLATFORM_MODELS), default="K1")
+    o.add_argument("--model", choices=list(models_of(POSITION_ROTATION)), default="K1")
     o.add_argument("--distribution", type=int, choices=(1, 2), default=1,
                    help="1: 14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints")
     o.add_argument("--seed", type=int, default=0)

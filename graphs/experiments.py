@@ -10,12 +10,12 @@ standard deviation of each figure per experiment.
 
 import numpy as np
 
-from pbcal.factors.platform_models import PLATFORM_MODELS
+from pbcal.factors.platforms import POSITION_ROTATION, models_of
 from pbcal.scenarios.prism import simulate_prism_scene
 
 from .orientation import GroundPoints, ImageMeasurements, Metadata, OrientationJob, orient_image
 
-MODELS = tuple(PLATFORM_MODELS)
+MODELS = models_of(POSITION_ROTATION)
 VIEW_ORDER = ("backward", "nadir")
 COLUMNS = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "n_check", "redundancy",
            "sigma0_sq", "chi2", "chi2_critical", "chi2_lower", "chi2_pass", "rmse_xs_mm", "rmse_ys_mm",
