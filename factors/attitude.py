@@ -1,6 +1,6 @@
 """Attitude of the position-rotation models: omega, phi constant, kappa(tau) polynomial.
 
-Seed 1 Eq. 19-20 and Table 2: omega = omega_0, phi = phi_0,
+The PRISM paper, Eq. 19-20 and Table 2: omega = omega_0, phi = phi_0,
 kappa = kappa_0 + d1 tau (+ d2 tau^2), tau = t - t_first_line [s]. The ON/P models name
 the kappa coefficients a4, b4 (the PRISM paper (Rodrigues, Mitishita & Ferreira, "Orientação de
 imagens PRISM-ALOS utilizando diferentes modelos de plataforma") Eq. 17, 23); the model is the

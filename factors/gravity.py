@@ -4,7 +4,7 @@ docs/models.md (exact J2 form):
     a_x = -GM x / r^3 [1 + 1.5 J2 (a_e/r)^2 (1 - 5 z^2/r^2)],  a_y likewise,
     a_z = -GM z / r^3 [1 + 1.5 J2 (a_e/r)^2 (3 - 5 z^2/r^2)].
 Written as a = -GM X / r^3 - A (M X / r^5 - 5 z^2 X / r^7), A = 1.5 J2 GM a_e^2, M = diag(1, 1, 3).
-Seed 1 Eq. 10/12/21 print the Z component with (1 - 5 z^2/r^2); that is not the gradient of
+The PRISM paper Eq. 10/12/21 print the Z component with (1 - 5 z^2/r^2); that is not the gradient of
 the J2 potential, and we do not use it.
 """
 
@@ -53,7 +53,7 @@ def frame_acceleration(X, V):
     """Apparent accelerations of the rotating frame: -2 Omega x V - Omega x (Omega x X).
 
     With Omega = (0, 0, omega_E): (2 omega_E v_y + omega_E^2 x, -2 omega_E v_x + omega_E^2 y, 0).
-    (Seed 1 Eq. 12 and 19 print +2 Omega u_x in the Y component; the physics has -2 Omega u_x.)
+    (The PRISM paper's Eq. 12 and 19 print +2 Omega u_x in the Y component; the physics has -2 Omega u_x.)
     """
     X = np.asarray(X, dtype=float)
     V = np.asarray(V, dtype=float)

@@ -17,7 +17,7 @@ Coriolis term is -2 Omega u_x); Eq. 21 uses (1 - 5 Z^2/r^2) in the Z component o
 
 Polynomial model (the PRISM paper Eq. 16-17; ON1, ON2, P1, P2), in the object frame of the model:
     X_S = X0 + a1 tau + b1 tau^2,  Y_S = Y0 + a2 tau + b2 tau^2,  Z_S = Z0 + a3 tau + b3 tau^2.
-Seed 1 Eq. 17 writes the polynomial in the line L; pbcal uses tau = L dt (seconds), which
+The PRISM paper Eq. 17 writes the polynomial in the line L; pbcal uses tau = L dt (seconds), which
 is the same model with the coefficients scaled by dt and dt^2 (a_k per line = a_k dt) and
 keeps the normal equations well conditioned.
 """

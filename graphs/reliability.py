@@ -376,8 +376,8 @@ def robust_resolve(solution, name="huber", c=None, lm=None, start=None):
     least-squares factors by batch.factors(robust=kernel) (factors.collinearity_factor); the
     project's LM loop (optimizer.levenberg_marquardt, same ordering) iterates from `start`
     (default: the least-squares solution, the usual start of iteratively reweighted least
-    squares). This works on the graph of a finished solve because orient_image / calibrate
-    take no `robust` argument yet (see the report for the change)."""
+    squares), so that a least-squares solve and its robust re-solve can be compared; a job
+    can also be solved robustly from the start (Adjustment.robust, [solver] robust)."""
     from .adjustment import robust_graph
     from .assembly import Solution
     from .optimizer import LMParams, OptimizationError, levenberg_marquardt

@@ -1,10 +1,10 @@
 """Adjustment statistics: redundancy, sigma0^2, chi-square test, bias t-test, RMSE, correlations.
 
-- Redundancy r = observation rows + prior rows - free parameters (the PRISM paper (Rodrigues,
-Mitishita & Ferreira, "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de
-plataforma"): parametric least
-  squares; a GCP's coordinates are parameters with a prior, so they add 3 rows and 3
-  unknowns each and leave r as with fixed control).
+- Redundancy r = observation rows + prior rows - unknowns (parametric least squares, as in
+  the PRISM paper: Rodrigues, Mitishita & Ferreira, "Orientação de imagens PRISM-ALOS
+  utilizando diferentes modelos de plataforma"); the unknowns are every free and weighted
+  parameter and every point coordinate. A GCP's coordinates are parameters with a prior, so
+  they add 3 rows and 3 unknowns each and leave r as with fixed control.
 - sigma0^2 = v'Pv / r; chi-square statistic v'Pv = r sigma0^2 / sigma0_apriori^2
   (sigma0_apriori = 1), two-sided test at level alpha (the PRISM paper Tables 4, 8 quote the 97.5 %
   quantile).

@@ -5,7 +5,7 @@ epoch of the caller's choosing.  The force model is two-body plus J2 (exact
 form, docs/models.md) together with the Coriolis and centrifugal
 terms of the frame rotating at OMEGA_E about z.
 
-Seed 1 Eq. 12 prints the rotation terms with sign errors: its Y equation has
+The PRISM paper Eq. 12 prints the rotation terms with sign errors: its Y equation has
 +2 omega xdot where the physics has -2 omega xdot, and its Z J2 factor uses
 (1 - 5 z^2/r^2) where the exact form has (3 - 5 z^2/r^2).  This module
 implements the physics, not the misprint.

@@ -18,7 +18,7 @@ layout (a stated simplification), and is tilted by 23.8 deg about the camera y a
 that it looks behind nadir.
 
 View tilt sign: pbcal's rotations are active (factors.rotation); a backward-looking camera
-has phi = +23.8 deg in R = R_Z(kappa) R_Y(phi) R_X(omega) of a local frame. Seed 1 quotes
+has phi = +23.8 deg in R = R_Z(kappa) R_Y(phi) R_X(omega) of a local frame. The PRISM paper quotes
 -23.8 deg for the same physical tilt in its own angle sense.
 """
 
