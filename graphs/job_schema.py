@@ -16,12 +16,13 @@ from pbcal.factors.mounting import mounting_block
 from pbcal.factors.parameters import MODES, WEIGHTED
 from pbcal.scenarios.triplet import triplet_camera
 
+from .keys import CCDS_PER_CAMERA
 from .optimizer import LMParams
 
 KINDS = ("orientation", "calibration", "strip")
 BUILTIN_SENSORS = ("prism-nadir", "prism-backward", "prism-forward")   # ALOS PRISM, its three views
 # sanity bounds of a sensor definition and an ephemeris state: beyond them a number is a typo
-SENSOR_BOUNDS = {"lines": 10_000_000, "detectors": 1_000_000, "ccds": 1_000}
+SENSOR_BOUNDS = {"lines": 10_000_000, "detectors": 1_000_000, "ccds": CCDS_PER_CAMERA}   # CCD keys: graphs.keys
 ORBIT_RADIUS_M = (6.4e6, 5.0e7)         # geocentric distance of the satellite
 SPEED_M_S = (1.0e3, 1.2e4)
 SOLVER_KEYS = {"max_iterations": int, "relative_tol": float, "absolute_tol": float, "lambda_initial": float}
