@@ -1,0 +1,79 @@
+"""Issue 11, kill test: `pbcal run` of a calibration job is SIGKILLed at random moments, 20
+times. After every kill no result folder is partial (each is absent or complete with a valid
+manifest), the history passes PRAGMA integrity_check and every run it records has its
+complete result folder; the next run cleans up the leftovers and says so.
+
+Runs alternate between a new result folder per run and replacing one folder with --force,
+so both the first write and the replacement are interrupted. The kill moments are drawn
+from the duration of one uninterrupted run (nothing here asserts a duration)."""
+
+import os
+import random
+import re
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+from pbcal.graphs.cli import main
+from pbcal.scenarios.atomic import verify_manifest
+
+N_KILLS = 20
+LEFTOVER = re.compile(r"^\..+\.(tmp|old)-[a-z0-9_]{8}$")
+
+
+def command(job, out, history, force):
+    return [sys.executable, "-m", "pbcal", "run", str(job / "job.toml"), "-o", str(out), "--history", str(history),
+            "-q", *(["--force"] if force else [])]
+
+
+def recorded_result_dirs(history):
+    con = sqlite3.connect(history)
+    try:
+        assert con.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+        return [r[0] for r in con.execute("SELECT result_dir FROM runs")]
+    finally:
+        con.close()
+
+
+def check_after_kill(job, history):
+    for p in job.iterdir():
+        if p.is_dir() and not p.name.startswith("."):               # a result folder: complete
+            assert verify_manifest(p) == [], p
+    if history.exists():
+        for d in recorded_result_dirs(history):
+            assert os.path.isdir(d) and verify_manifest(d) == [], d
+
+
+def test_sigkill_during_calibration_runs(tmp_path, capsys):
+    job = tmp_path / "D"
+    assert main(["simulate", "prism-calibration", "-o", str(job), "-q"]) == 0
+    history = job / "h.sqlite"
+    t0 = time.monotonic()
+    first = subprocess.run(command(job, job / "result", history, False), capture_output=True, text=True)
+    duration = time.monotonic() - t0
+    assert first.returncode == 0, first.stderr
+    assert len(recorded_result_dirs(history)) == 1
+
+    rng = random.Random(11)
+    outcomes = []
+    for i in range(N_KILLS):
+        force = i % 2 == 1
+        out = job / "result" if force else job / f"r{i:02d}"
+        p = subprocess.Popen(command(job, out, history, force), stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(0.0, 1.1) * duration)
+        p.send_signal(signal.SIGKILL)
+        outcomes.append(p.wait())
+        check_after_kill(job, history)
+    assert set(outcomes) <= {0, -signal.SIGKILL} and -signal.SIGKILL in outcomes
+
+    leftovers = sorted(p for p in job.iterdir() if LEFTOVER.match(p.name))
+    last = subprocess.run(command(job, job / "result", history, True), capture_output=True, text=True)
+    assert last.returncode == 0, last.stderr
+    for p in leftovers:
+        assert not p.exists() and f"pbcal: note: removed {p}, left by an interrupted run" in last.stderr
+    assert [p.name for p in job.iterdir() if p.name.startswith(".")] == [".pbcal-manifest.json"]   # no locks
+    check_after_kill(job, history)
+    assert len(recorded_result_dirs(history)) >= 2
