@@ -9,9 +9,10 @@
 
 Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
 output pbcal will not replace; the message names the file, the key or line and the problem;
-nothing is written), 3 the solve
-failed (nothing is written, nothing is stored in the history). Progress (LM iterations:
-cost, lambda, time) goes to stderr; -q silences it, -v adds details.
+nothing is written), 3 the solve failed (nothing is written, nothing is stored in the
+history). Progress (LM iterations: cost, lambda, time) goes to stderr; -q silences it, -v
+adds details. Output folders follow scenarios.atomic: written whole with a manifest,
+replaced only with --force and only when pbcal wrote them, one writer at a time.
 """
 
 import argparse
