@@ -209,9 +209,8 @@ def _foreign(folder, listed, prefix=""):
         elif e.is_dir():
             if any(n.startswith(rel + "/") for n in listed):
                 f, b = _foreign(e.path, listed, rel + "/")
-            elif read_manifest(e.path) is not None:       # a pbcal folder nested inside
-                nested = set(read_manifest(e.path)["files"])
-                f, b = _foreign(e.path, nested, "")
+            elif (nested := read_manifest(e.path)) is not None:       # a pbcal folder nested inside
+                f, b = _foreign(e.path, set(nested["files"]), "")
                 f, b = [f"{rel}/{x}" for x in f], [f"{rel}/{x}" for x in b]
             elif _LEFTOVER.match(e.name):                  # a killed run's copy: pbcal's own
                 f, b = [], []
