@@ -60,7 +60,7 @@ def cmd_experiments(args):
     if args.first_seed < 0:
         raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    hold_output(args, args.out)
+    hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
     def progress(row):
@@ -70,7 +70,7 @@ def cmd_experiments(args):
                   f"RMSE X_L {row['rmse_XL_m']:.2f} m Y_L {row['rmse_YL_m']:.2f} m", file=sys.stderr)
 
     rows = run_experiments(seeds=seeds, progress=progress)
-    with atomic_folder(args.out, args.force, writer=f"pbcal {__version__} experiments prism") as tmp:
+    with atomic_folder(args.out, "experiments", args.force, detail="prism") as tmp:
         write_experiments(tmp, rows, summarize(rows))
     if not args.quiet:
         print(f"{len(rows)} orientations in {time.perf_counter() - t0:.1f} s; wrote {args.out}/experiments.md "
@@ -85,7 +85,7 @@ def cmd_preanalysis_studies(args):
     and preanalysis.md."""
     from .preanalysis import gcp_study, interior_study
     from .report import atomic_write_text, csv_text, markdown_table
-    hold_output(args, args.out)
+    hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     gcp = [r for model in ("ON1", "K1") for r in gcp_study(model)]
     gcp_cols = ("model", "layout", "n_gcp", "mean_ground_sigma_m", "max_ground_sigma_m")
@@ -99,7 +99,7 @@ def cmd_preanalysis_studies(args):
           markdown_table(gcp, gcp_cols),
           "\n## Interior parameter sets on the calibration field (1 or 2 passes)\n",
           markdown_table(inter, int_cols)]
-    with atomic_folder(args.out, args.force, writer=f"pbcal {__version__} experiments preanalysis") as tmp:
+    with atomic_folder(args.out, "experiments", args.force, detail="preanalysis") as tmp:
         atomic_write_text(os.path.join(tmp, "preanalysis_gcp.csv"), csv_text(gcp, gcp_cols))
         atomic_write_text(os.path.join(tmp, "preanalysis_interior.csv"), csv_text(inter, int_cols))
         atomic_write_text(os.path.join(tmp, "preanalysis.md"), "\n".join(md))
@@ -115,7 +115,7 @@ def cmd_calibration_experiments(args):
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     if args.first_seed < 0:
         raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
-    hold_output(args, args.out)
+    hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     first = {}
 
@@ -132,7 +132,7 @@ def cmd_calibration_experiments(args):
     calibrated = (b["interior"].values, [b[f"ccd{i}"].values for i in range(fld.camera.layout.n_ccd)],
                   b["mounting"].values)
     transfer = transfer_test(fld, calibrated, seed)
-    with atomic_folder(args.out, args.force, writer=f"pbcal {__version__} experiments calibration") as tmp:
+    with atomic_folder(args.out, "experiments", args.force, detail="calibration") as tmp:
         write_calibration_experiments(tmp, rows, res, truth_of(fld), transfer)
     if not args.quiet:
         print(f"{args.seeds} calibration run(s) in {time.perf_counter() - t0:.1f} s; wrote {args.out}/calibration.csv, "
@@ -177,8 +177,8 @@ def cmd_run(args):
     from .results import write_result_folder
 
     loaded = load_job(args.job, output=args.output)
-    hold_output(args, loaded.output, protect=[loaded.path, *loaded.files, args.history, loaded.history.get("database"),
-                                              (loaded.priors or {}).get("database")])   # lock held until return
+    hold_output(args, loaded.output, "run", protect=[loaded.path, *loaded.files, args.history,
+                                                     loaded.history.get("database"), (loaded.priors or {}).get("database")])
     _say(args, f"job {loaded.path}: {loaded.kind}, sensor {loaded.sensor}, {len(loaded.image_ids)} image(s), "
          f"{len(loaded.ground_ids)} ground points; hash {loaded.job_hash[:12]}", verbose_only=True)
     if loaded.priors:
@@ -220,8 +220,8 @@ def cmd_simulate(args):
     if args.seed < 0:
         raise ValueError(f"--seed must be non-negative, got {args.seed}")
     out = os.path.abspath(args.output)
-    hold_output(args, out)
-    with atomic_folder(out, args.force, writer=f"pbcal {__version__} simulate {args.scenario}") as tmp:
+    hold_output(args, out, "simulate")
+    with atomic_folder(out, "simulate", args.force, detail=args.scenario) as tmp:
         if args.scenario == "prism":
             scene = simulate_prism_scene(args.seed)
             job = scene_job(scene, args.view, args.model, args.distribution)

@@ -143,7 +143,7 @@ def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
     scenarios.atomic: an existing folder is replaced only with ``overwrite`` and only when
     pbcal wrote it; otherwise OutputRefused); returns the results document."""
     folder = os.path.abspath(folder)
-    with atomic_folder(folder, overwrite, writer=f"pbcal {__version__} run") as tmp:
+    with atomic_folder(folder, "run", overwrite) as tmp:
         doc = results_document(loaded, result, seconds)
         res = residual_rows(loaded, result)
         doc["residuals_per_ccd"] = per_ccd(res)

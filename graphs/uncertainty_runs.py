@@ -176,7 +176,7 @@ def cmd_blunders(args):
     if args.seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    hold_output(args, args.out)
+    hold_output(args, args.out, "experiments")
 
     def progress(t):
         if "failed" in t:
@@ -187,7 +187,7 @@ def cmd_blunders(args):
                   f"{t['rmse_blunders_m']:.3f} after {t['rmse_after_m']:.3f} m", flush=True)
 
     trials = run_blunders(seeds, progress=progress)
-    with atomic_folder(args.out, args.force, writer="pbcal experiments blunders") as tmp:
+    with atomic_folder(args.out, "experiments", args.force, detail="blunders") as tmp:
         path = os.path.join(args.out, os.path.basename(write_blunders(tmp, trials)))
     if not args.quiet:
         print(f"wrote {path}")
@@ -198,10 +198,10 @@ def cmd_consistency(args):
     if args.seeds < 2:
         raise ValueError(f"--seeds must be at least 2, got {args.seeds}")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    hold_output(args, args.out)
+    hold_output(args, args.out, "experiments")
     rows = run_consistency(seeds, workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None),
                            progress=not args.quiet)
-    with atomic_folder(args.out, args.force, writer="pbcal experiments consistency") as tmp:
+    with atomic_folder(args.out, "experiments", args.force, detail="consistency") as tmp:
         path = os.path.join(args.out, os.path.basename(write_consistency(tmp, rows)))
     if not args.quiet:
         for r in rows:

@@ -5,7 +5,8 @@ Files (`atomic_write_text`) are written to a temporary file in the same folder a
 over the target.
 
 Folders (`atomic_folder`) are filled under a temporary name next to the target
-(``.NAME.tmp-XXXXXXXX``), given a manifest (``.pbcal-manifest.json``: the writer, the UTC
+(``.NAME.tmp-XXXXXXXX``), given a manifest (``.pbcal-manifest.json``: the kind of folder,
+i.e. the command that wrote it, run, simulate or experiments; the pbcal version, the UTC
 date and every file with its size and sha256) and then swapped into place in one atomic
 step (Linux ``renameat2(RENAME_EXCHANGE)``; elsewhere the old folder is first moved into
 ``.NAME.old-XXXXXXXX``). A folder therefore either holds pbcal's complete output with its
@@ -15,13 +16,14 @@ What may be replaced (`check_replaceable`), checked before any work and again ju
 the swap; every refusal is an `OutputRefused` (a ValueError) naming the path and the reason,
 and nothing is touched:
 - a missing path or an empty folder: always;
-- a folder whose manifest accounts for every file in it (folders nested inside it that carry
-  their own manifest, and pbcal's own leftovers of interrupted runs, count as pbcal's): only
-  with ``force``; the content of the listed files does not matter;
-- never: a file, a symbolic link, a folder without a manifest or holding any other file, the
-  root folder, the home folder or the current folder or a folder containing them, a path
-  that is or contains one of the ``protect`` paths (a job file and its inputs), a folder in
-  which another pbcal process is writing.
+- a folder of the same kind whose manifest accounts for every file in it (pbcal's own
+  leftovers of interrupted runs count as listed): only with ``force``; the content of the
+  listed files does not matter;
+- never: a file, a symbolic link, a folder without a manifest, of another kind, or holding
+  any other file (a pbcal folder of its own nested inside included: `simulate --force` does
+  not delete the results of the job), the root folder, the home folder or the current
+  folder or a folder containing them, a path that is or contains one of the ``protect``
+  paths (a job file and its inputs), a folder in which another pbcal process is writing.
 
 One writer at a time (`reserve_output`): an exclusive ``flock`` on ``.NAME.lock`` next to
 the target is taken before the work starts and held until the new folder is in place; a
@@ -44,6 +46,8 @@ import shutil
 import sys
 import tempfile
 import time
+
+from pbcal import __version__
 
 MANIFEST = ".pbcal-manifest.json"
 MANIFEST_FORMAT = 1
@@ -113,10 +117,11 @@ def manifest_entries(folder, names=None):
             for n in names}
 
 
-def write_manifest(folder, writer):
-    """Write `folder`'s manifest listing every file now in it; `writer` says what wrote it
-    (e.g. 'pbcal 0.1.0 run')."""
-    doc = {"pbcal_manifest": MANIFEST_FORMAT, "written_by": writer,
+def write_manifest(folder, kind, detail=""):
+    """Write `folder`'s manifest listing every file now in it; `kind` is the command that
+    wrote it (run, simulate, experiments), `detail` e.g. the scenario."""
+    doc = {"pbcal_manifest": MANIFEST_FORMAT, "kind": kind,
+           "written_by": " ".join(filter(None, ("pbcal", __version__, kind, detail))),
            "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
            "files": manifest_entries(folder)}
     _dump_manifest(folder, doc)
@@ -209,9 +214,8 @@ def _foreign(folder, listed, prefix=""):
         elif e.is_dir():
             if any(n.startswith(rel + "/") for n in listed):
                 f, b = _foreign(e.path, listed, rel + "/")
-            elif (nested := read_manifest(e.path)) is not None:       # a pbcal folder nested inside
-                f, b = _foreign(e.path, set(nested["files"]), "")
-                f, b = [f"{rel}/{x}" for x in f], [f"{rel}/{x}" for x in b]
+            elif (nested := read_manifest(e.path)) is not None:       # pbcal's, but not this folder's
+                f, b = [f"{rel}/, a pbcal {nested.get('kind')} folder"], []
             elif _LEFTOVER.match(e.name):                  # a killed run's copy: pbcal's own
                 f, b = [], []
             else:
@@ -231,9 +235,9 @@ def _inside(path, folder):
     return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
 
 
-def check_replaceable(folder, force=False, protect=()):
-    """Raise OutputRefused unless pbcal may write a new folder at `folder` (see the module
-    docstring); reads only."""
+def check_replaceable(folder, kind, force=False, protect=()):
+    """Raise OutputRefused unless pbcal may write a new folder of `kind` at `folder` (see
+    the module docstring); reads only."""
     path = os.path.abspath(os.fspath(folder))
     if os.path.islink(path):
         raise OutputRefused(path, "is a symbolic link; give the folder itself")
@@ -266,12 +270,15 @@ def check_replaceable(folder, force=False, protect=()):
     if doc is None:
         raise OutputRefused(path, f"exists and was not written by pbcal (no valid {MANIFEST}); "
                             "not replaced: remove it yourself or choose another folder")
+    if doc.get("kind") != kind:
+        raise OutputRefused(path, f"is a pbcal {doc.get('kind')} folder, not a pbcal {kind} folder; "
+                            "not replaced: choose another folder")
     foreign, busy = _foreign(path, set(doc["files"]))
     if busy:
         raise OutputBusy(path, f"another pbcal process is writing inside it ({busy[0]} is locked)")
     if foreign:
         more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
-        raise OutputRefused(path, f"holds {len(foreign)} file(s) pbcal did not write ({', '.join(foreign[:3])}"
+        raise OutputRefused(path, f"holds {len(foreign)} item(s) pbcal did not write as part of it ({', '.join(foreign[:3])}"
                             f"{more}); not replaced: move them out or choose another folder")
     if not force:
         raise OutputRefused(path, "exists (use --force to replace it)")
@@ -368,14 +375,14 @@ def clean_leftovers(parent, own=None, notice=_notice):
 
 
 class _Reservation:
-    def __init__(self, path, force, protect, notice):
-        self.path, self.force, self.protect, self.notice = path, force, tuple(protect), notice
+    def __init__(self, path, kind, force, protect, notice):
+        self.path, self.kind, self.force, self.protect, self.notice = path, kind, force, tuple(protect), notice
         self.parent, self.name = os.path.dirname(path), os.path.basename(path)
         self.lock_path = os.path.join(self.parent, f".{self.name}.lock")
         self.fd, self.created = None, []
 
     def check(self):
-        check_replaceable(self.path, self.force, self.protect)
+        check_replaceable(self.path, self.kind, self.force, self.protect)
 
     def acquire(self):
         self.check()
@@ -400,9 +407,9 @@ class _Reservation:
 
 
 @contextlib.contextmanager
-def reserve_output(folder, force=False, protect=(), notice=_notice):
-    """Hold `folder` for this process until the block ends: check that it may be written
-    (OutputRefused otherwise, nothing touched), take its lock (OutputBusy when another live
+def reserve_output(folder, kind, force=False, protect=(), notice=_notice):
+    """Hold `folder` for this process until the block ends: check that a `kind` folder may
+    be written there (OutputRefused otherwise, nothing touched), take its lock (OutputBusy when another live
     process holds it), remove the leftovers of interrupted runs (reported through `notice`).
     Missing parent folders are created, and removed again if the block fails. Nested
     reservations of the same folder share the outermost one and its rules."""
@@ -411,7 +418,7 @@ def reserve_output(folder, force=False, protect=(), notice=_notice):
     if key in _HELD:
         yield _HELD[key]
         return
-    res = _Reservation(path, force, protect, notice)
+    res = _Reservation(path, kind, force, protect, notice)
     failed = True
     try:
         res.acquire()
@@ -423,17 +430,17 @@ def reserve_output(folder, force=False, protect=(), notice=_notice):
         res.release(failed)
 
 
-def hold_output(args, folder, protect=()):
-    """Reserve `folder` (reserve_output, with ``args.force``) until the command that got
+def hold_output(args, folder, kind, protect=()):
+    """Reserve `folder` for a `kind` folder (reserve_output, with ``args.force``) until the command that got
     the parsed command line `args` returns: pbcal's main sets ``args.hold`` to an ExitStack's
     enter_context. Without it (a command function called directly) `folder` is only checked;
     the writer's atomic_folder then takes the lock for the write."""
     force = getattr(args, "force", False)
     hold = getattr(args, "hold", None)
     if hold is None:
-        check_replaceable(folder, force, protect)
+        check_replaceable(folder, kind, force, protect)
     else:
-        hold(reserve_output(folder, force, protect))
+        hold(reserve_output(folder, kind, force, protect))
 
 
 _AT_FDCWD, _RENAME_EXCHANGE = -100, 2
@@ -469,17 +476,17 @@ def _replace(tmp, folder):
 
 
 @contextlib.contextmanager
-def atomic_folder(folder, overwrite=False, protect=(), writer="pbcal"):
+def atomic_folder(folder, kind, overwrite=False, protect=(), detail=""):
     """Context manager yielding an empty temporary folder whose content replaces `folder`
-    on success, with a manifest naming `writer`. `folder` is reserved for the block (see
-    reserve_output; `overwrite` is its force); on an error the temporary folder is removed
-    and `folder` is left as it was."""
-    with reserve_output(folder, overwrite, protect) as res:
+    on success, with a manifest of `kind` (and `detail`, see write_manifest). `folder` is
+    reserved for the block (see reserve_output; `overwrite` is its force); on an error the
+    temporary folder is removed and `folder` is left as it was."""
+    with reserve_output(folder, kind, overwrite, protect) as res:
         tmp = tempfile.mkdtemp(dir=res.parent, prefix=f".{res.name}.tmp-")
         try:
             yield tmp
             os.chmod(tmp, 0o777 & ~_umask())
-            write_manifest(tmp, writer)
+            write_manifest(tmp, res.kind, detail)
             res.check()             # the user may have put a file into it during the work
             _replace(tmp, res.path)
         except BaseException:

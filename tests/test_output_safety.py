@@ -80,7 +80,7 @@ def test_user_file_inside_result_folder_survives_force(job, capsys):
     (job / "result" / "my_notes.txt").write_text("keep me")
     before = snapshot(job)
     code, err = pbcal(capsys, "run", "job.toml", "--force", "-q")
-    refused(code, err, job / "result", "holds 1 file(s) pbcal did not write (my_notes.txt)")
+    refused(code, err, job / "result", "holds 1 item(s) pbcal did not write as part of it (my_notes.txt)")
     assert snapshot(job) == before
 
 
@@ -99,7 +99,7 @@ def test_simulate_force_keeps_unrelated_file(tmp_path, capsys):
 def test_force_replaces_a_pbcal_result_folder(job, capsys):
     assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
     first = json.loads((job / "result" / MANIFEST).read_text())
-    assert first["written_by"].startswith("pbcal ") and first["written_by"].endswith(" run")
+    assert first["kind"] == "run" and first["written_by"].startswith("pbcal ") and first["written_by"].endswith(" run")
     assert set(first["files"]) == {"results.json", "residuals.csv", "checkpoints.csv", "report.md", "report.html"}
     code, err = pbcal(capsys, "run", "job.toml", "-q")
     refused(code, err, job / "result", "exists (use --force to replace it)")
@@ -109,13 +109,30 @@ def test_force_replaces_a_pbcal_result_folder(job, capsys):
     assert sorted(p.name for p in job.iterdir()) == [MANIFEST, "ground.csv", "job.toml", "observations.csv", "result"]
 
 
-def test_simulate_force_replaces_its_job_folder_with_nested_result(job, capsys):
+def test_simulate_force_replaces_its_job_folder_but_not_the_results_in_it(job, capsys):
     assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
     os.chdir(job.parent)
-    code, err = pbcal(capsys, "simulate", "prism", "-o", job, "-q")
-    refused(code, err, job, "exists (use --force to replace it)")
+    before = snapshot(job)
+    for force in ([], ["--force"]):
+        code, err = pbcal(capsys, "simulate", "prism", "-o", job, "-q", *force)
+        refused(code, err, job, "holds 1 item(s) pbcal did not write as part of it (result/, a pbcal run folder)")
+    assert snapshot(job) == before
+    shutil.rmtree(job / "result")
+    (job / "job.toml").write_text("# edited by the user\n")      # a listed file: replaced with --force
     assert pbcal(capsys, "simulate", "prism", "-o", job, "--force", "--seed", "3", "-q") == (0, "")
-    assert verify_manifest(job) == [] and not (job / "result").exists()
+    assert verify_manifest(job) == [] and "edited" not in (job / "job.toml").read_text()
+
+
+def test_force_replaces_only_a_folder_of_the_same_kind(job, tmp_path, capsys):
+    """`experiments --out JOB --force` does not replace a job folder, nor `run -o` one."""
+    os.chdir(tmp_path)
+    before = snapshot(job)
+    code, err = pbcal(capsys, "experiments", "blunders", "--out", job, "--force", "-q")
+    refused(code, err, job, "is a pbcal simulate folder, not a pbcal experiments folder")
+    code, err = pbcal(capsys, "simulate", "prism", "-o", tmp_path / "Y", "-q")
+    code, err = pbcal(capsys, "run", job / "job.toml", "-o", tmp_path / "Y", "--force", "-q")
+    refused(code, err, tmp_path / "Y", "is a pbcal simulate folder, not a pbcal run folder")
+    assert snapshot(job) == before and (tmp_path / "Y" / "job.toml").exists()
 
 
 def test_folder_without_manifest_is_refused(job, capsys):
@@ -196,7 +213,7 @@ def test_file_put_in_during_the_work_stops_the_replacement(job, capsys):
     assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
     before = snapshot(job / "result")
     with pytest.raises(OutputRefused, match="did not write"):
-        with atomic_folder(job / "result", overwrite=True) as tmp:
+        with atomic_folder(job / "result", "run", overwrite=True) as tmp:
             (job / "result" / "late.txt").write_text("user")
             open(os.path.join(tmp, "results.json"), "w").write("{}")
     assert snapshot(job / "result") == {**before, "late.txt": b"user"}
@@ -356,7 +373,8 @@ def test_experiments_write_a_pbcal_folder_and_replace_it_with_force(tmp_path, mo
     d = tmp_path / "pre"
     assert pbcal(capsys, "experiments", "preanalysis", "--out", d, "-q") == (0, "")
     doc = json.loads((d / MANIFEST).read_text())
-    assert doc["written_by"].endswith("experiments preanalysis") and verify_manifest(d) == []
+    assert doc["kind"] == "experiments" and doc["written_by"].endswith("experiments preanalysis")
+    assert verify_manifest(d) == []
     assert set(doc["files"]) == {"preanalysis.md", "preanalysis_gcp.csv", "preanalysis_interior.csv"}
     code, err = pbcal(capsys, "experiments", "preanalysis", "--out", d, "-q")
     refused(code, err, d, "exists (use --force to replace it)")
