@@ -177,8 +177,9 @@ def cmd_run(args):
     from .results import write_result_folder
 
     loaded = load_job(args.job, output=args.output)
-    hold_output(args, loaded.output, "run", protect=[loaded.path, *loaded.files, args.history,
-                                                     loaded.history.get("database"), (loaded.priors or {}).get("database")])
+    inputs = [loaded.path, *loaded.files, args.history, loaded.history.get("database"),
+              (loaded.priors or {}).get("database")]
+    hold_output(args, loaded.output, "run", protect=inputs)        # refused or locked until the command returns
     _say(args, f"job {loaded.path}: {loaded.kind}, sensor {loaded.sensor}, {len(loaded.image_ids)} image(s), "
          f"{len(loaded.ground_ids)} ground points; hash {loaded.job_hash[:12]}", verbose_only=True)
     if loaded.priors:

@@ -142,9 +142,8 @@ def read_manifest(folder):
     if not isinstance(doc, dict) or doc.get("pbcal_manifest") != MANIFEST_FORMAT:
         return None
     files = doc.get("files")
-    if not isinstance(files, dict) or not all(isinstance(v, dict) for v in files.values()):
-        return None
-    return doc
+    ok = isinstance(doc.get("kind"), str) and isinstance(files, dict)
+    return doc if ok and all(isinstance(v, dict) for v in files.values()) else None
 
 
 def verify_manifest(folder):
@@ -278,8 +277,8 @@ def check_replaceable(folder, kind, force=False, protect=()):
         raise OutputBusy(path, f"another pbcal process is writing inside it ({busy[0]} is locked)")
     if foreign:
         more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
-        raise OutputRefused(path, f"holds {len(foreign)} item(s) pbcal did not write as part of it ({', '.join(foreign[:3])}"
-                            f"{more}); not replaced: move them out or choose another folder")
+        raise OutputRefused(path, f"holds {len(foreign)} item(s) pbcal did not write as part of it "
+                            f"({', '.join(foreign[:3])}{more}); not replaced: move them out or choose another folder")
     if not force:
         raise OutputRefused(path, "exists (use --force to replace it)")
 
