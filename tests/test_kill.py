@@ -1,7 +1,8 @@
 """Issue 11, kill test: `pbcal run` of a calibration job is SIGKILLed at random moments, 20
 times. After every kill no result folder is partial (each is absent or complete with a valid
 manifest), the history passes PRAGMA integrity_check and every run it records has its
-complete result folder; the next run cleans up the leftovers and says so.
+complete result folder; the next run (an uninterrupted one right after any kill that left
+something behind, and one at the end) cleans up the leftovers and says so.
 
 Runs alternate between a new result folder per run and replacing one folder with --force,
 so both the first write and the replacement are interrupted. The kill moments are drawn
@@ -46,7 +47,19 @@ def check_after_kill(job, history):
             assert os.path.isdir(d) and verify_manifest(d) == [], d
 
 
-def test_sigkill_during_calibration_runs(tmp_path, capsys):
+def run_cleans_up(job, out, history):
+    """An uninterrupted run after a kill: exit 0, every leftover removed and reported."""
+    leftovers = sorted(p for p in job.iterdir() if LEFTOVER.match(p.name))
+    r = subprocess.run(command(job, out, history, True), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    for p in leftovers:
+        assert not p.exists() and f"pbcal: note: removed {p}, left by an interrupted run" in r.stderr
+    assert [p.name for p in job.iterdir() if p.name.startswith(".")] == [".pbcal-manifest.json"]   # no locks
+    check_after_kill(job, history)
+    return leftovers
+
+
+def test_sigkill_during_calibration_runs(tmp_path):
     job = tmp_path / "D"
     assert main(["simulate", "prism-calibration", "-o", str(job), "-q"]) == 0
     history = job / "h.sqlite"
@@ -67,13 +80,8 @@ def test_sigkill_during_calibration_runs(tmp_path, capsys):
         p.send_signal(signal.SIGKILL)
         outcomes.append(p.wait())
         check_after_kill(job, history)
+        if any(LEFTOVER.match(q.name) for q in job.iterdir()):       # killed while writing
+            run_cleans_up(job, out, history)
     assert set(outcomes) <= {0, -signal.SIGKILL} and -signal.SIGKILL in outcomes
-
-    leftovers = sorted(p for p in job.iterdir() if LEFTOVER.match(p.name))
-    last = subprocess.run(command(job, job / "result", history, True), capture_output=True, text=True)
-    assert last.returncode == 0, last.stderr
-    for p in leftovers:
-        assert not p.exists() and f"pbcal: note: removed {p}, left by an interrupted run" in last.stderr
-    assert [p.name for p in job.iterdir() if p.name.startswith(".")] == [".pbcal-manifest.json"]   # no locks
-    check_after_kill(job, history)
+    run_cleans_up(job, job / "result", history)
     assert len(recorded_result_dirs(history)) >= 2
