@@ -215,7 +215,9 @@ def _foreign(folder, listed, prefix=""):
                 f, b = _foreign(e.path, listed, rel + "/")
             elif (nested := read_manifest(e.path)) is not None:       # pbcal's, but not this folder's
                 f, b = [f"{rel}/, a pbcal {nested.get('kind')} folder"], []
-            elif _LEFTOVER.match(e.name):                  # a killed run's copy: pbcal's own
+            elif (m := _LEFTOVER.match(e.name)) and m["kind"] == "old" and os.path.isdir(f"{e.path}/previous"):
+                f, b = [f"{rel}/, a folder an interrupted run moved aside"], []     # put back by a run of it
+            elif m:                                        # a killed run's partial copy: pbcal's own
                 f, b = [], []
             else:
                 f, b = [rel + "/"], []

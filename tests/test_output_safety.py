@@ -332,6 +332,15 @@ def test_folder_moved_aside_by_a_killed_run_is_restored(job, capsys):
     assert snapshot(job / "result") == before and not old.exists()
 
 
+def test_folder_moved_aside_blocks_replacing_its_parent(job, tmp_path, capsys):
+    """simulate --force on the job folder does not delete a result a killed run moved aside."""
+    (job / ".result.old-ab12cd34" / "previous").mkdir(parents=True)
+    os.chdir(tmp_path)
+    code, err = pbcal(capsys, "simulate", "prism", "-o", job, "--force", "-q")
+    refused(code, err, job, ".result.old-ab12cd34/, a folder an interrupted run moved aside")
+    assert (job / ".result.old-ab12cd34" / "previous").is_dir()
+
+
 def test_leftovers_of_a_live_writer_are_left_alone(job, capsys):
     tmp = job / ".result.tmp-ab12cd34"
     tmp.mkdir()
