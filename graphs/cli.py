@@ -22,9 +22,10 @@ traceback is printed before it. KeyboardInterrupt and SystemExit pass through.
 
 Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
 output pbcal will not replace; the message names the file, the key or line and the problem;
-nothing is written), 3 the solve
-failed (nothing is written, nothing is stored in the history). Progress (LM iterations:
-cost, lambda, time) goes to stderr; -q silences it, -v adds details.
+nothing is written), 3 the solve failed (nothing is written, nothing is stored in the
+history). Progress (LM iterations: cost, lambda, time) goes to stderr; -q silences it, -v
+adds details. Output folders follow scenarios.atomic: written whole with a manifest,
+replaced only with --force and only when pbcal wrote them, one writer at a time.
 """
 
 import argparse
@@ -72,7 +73,7 @@ def cmd_experiments(args):
     if args.first_seed < 0:
         raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    hold_output(args, args.out)
+    hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
     def progress(row):
@@ -82,7 +83,7 @@ def cmd_experiments(args):
                   f"RMSE X_L {row['rmse_XL_m']:.2f} m Y_L {row['rmse_YL_m']:.2f} m", file=sys.stderr)
 
     rows = run_experiments(seeds=seeds, progress=progress)
-    with atomic_folder(args.out, args.force, writer=f"pbcal {__version__} experiments prism") as tmp:
+    with atomic_folder(args.out, "experiments", args.force, detail="prism") as tmp:
         write_experiments(tmp, rows, summarize(rows))
     if not args.quiet:
         print(f"{len(rows)} orientations in {time.perf_counter() - t0:.1f} s; wrote {args.out}/experiments.md "
@@ -97,7 +98,7 @@ def cmd_preanalysis_studies(args):
     and preanalysis.md."""
     from .preanalysis import gcp_study, interior_study
     from .report import atomic_write_text, csv_text, markdown_table
-    hold_output(args, args.out)
+    hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     gcp = [r for model in ("ON1", "K1") for r in gcp_study(model)]
     gcp_cols = ("model", "layout", "n_gcp", "mean_ground_sigma_m", "max_ground_sigma_m")
@@ -111,7 +112,7 @@ def cmd_preanalysis_studies(args):
           markdown_table(gcp, gcp_cols),
           "\n## Interior parameter sets on the calibration field (1 or 2 passes)\n",
           markdown_table(inter, int_cols)]
-    with atomic_folder(args.out, args.force, writer=f"pbcal {__version__} experiments preanalysis") as tmp:
+    with atomic_folder(args.out, "experiments", args.force, detail="preanalysis") as tmp:
         atomic_write_text(os.path.join(tmp, "preanalysis_gcp.csv"), csv_text(gcp, gcp_cols))
         atomic_write_text(os.path.join(tmp, "preanalysis_interior.csv"), csv_text(inter, int_cols))
         atomic_write_text(os.path.join(tmp, "preanalysis.md"), "\n".join(md))
@@ -127,7 +128,7 @@ def cmd_calibration_experiments(args):
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     if args.first_seed < 0:
         raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
-    hold_output(args, args.out)
+    hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     first = {}
 
@@ -144,7 +145,7 @@ def cmd_calibration_experiments(args):
     calibrated = (b["interior"].values, [b[f"ccd{i}"].values for i in range(fld.camera.layout.n_ccd)],
                   b["mounting"].values)
     transfer = transfer_test(fld, calibrated, seed)
-    with atomic_folder(args.out, args.force, writer=f"pbcal {__version__} experiments calibration") as tmp:
+    with atomic_folder(args.out, "experiments", args.force, detail="calibration") as tmp:
         write_calibration_experiments(tmp, rows, res, truth_of(fld), transfer)
     if not args.quiet:
         print(f"{args.seeds} calibration run(s) in {time.perf_counter() - t0:.1f} s; wrote {args.out}/calibration.csv, "
@@ -189,8 +190,9 @@ def cmd_run(args):
     from .results import write_result_folder
 
     loaded = load_job(args.job, output=args.output, history=args.history)
-    hold_output(args, loaded.output, protect=[loaded.path, *loaded.files, args.history, loaded.history.get("database"),
-                                              (loaded.priors or {}).get("database")])   # lock held until return
+    inputs = [loaded.path, *loaded.files, args.history, loaded.history.get("database"),
+              (loaded.priors or {}).get("database")]
+    hold_output(args, loaded.output, "run", protect=inputs)        # refused or locked until the command returns
     _say(args, f"job {loaded.path}: {loaded.kind}, sensor {loaded.sensor}, {len(loaded.image_ids)} image(s), "
          f"{len(loaded.ground_ids)} ground points; hash {loaded.job_hash[:12]}", verbose_only=True)
     db = run_history(loaded, args.no_history)          # the history, checked before the solve
@@ -233,8 +235,8 @@ def cmd_simulate(args):
     if args.seed < 0:
         raise ValueError(f"--seed must be non-negative, got {args.seed}")
     out = os.path.abspath(args.output)
-    hold_output(args, out)
-    with atomic_folder(out, args.force, writer=f"pbcal {__version__} simulate {args.scenario}") as tmp:
+    hold_output(args, out, "simulate")
+    with atomic_folder(out, "simulate", args.force, detail=args.scenario) as tmp:
         SIMULATED_JOBS[args.scenario](tmp, args.seed, view=args.view, model=args.model,
                                       distribution=args.distribution)
     _say(args, f"wrote {out}: job.toml, its files and truth.json; run it with: pbcal run {out}/job.toml")
@@ -250,7 +252,7 @@ def cmd_analyze(args):
         raise ValueError(f"--sigma-px must lie in [0.001, 100] px, got {args.sigma_px}")
     loaded = load_job(args.job, plan=True)
     out = os.path.abspath(args.output)
-    hold_output(args, out, protect=[loaded.path, *loaded.files])
+    hold_output(args, out, "analyze", protect=[loaded.path, *loaded.files])
     if loaded.planned and args.sigma_px is None:
         raise ValueError(f"{loaded.path}: the job has no [[observations]]: give the pixel sigma of the planned "
                          f"measurements (--sigma-px)")
@@ -261,7 +263,7 @@ def cmd_analyze(args):
            "observations_from": ("planned: predicted from the metadata" if loaded.planned else
                                  "the job's, surveyed points predicted from the metadata" if predicted else
                                  "the job's, as measured"), **analyze(adj)}
-    with atomic_folder(out, args.force, writer=f"pbcal {__version__} analyze") as tmp:
+    with atomic_folder(out, "analyze", args.force, protect=[loaded.path, *loaded.files]) as tmp:
         write_analysis(tmp, doc, loaded.path)
     _say(args, f"wrote {out}/analysis.json and analysis.md" + ("" if doc["estimable"] else
                                                               f"; NOT ESTIMABLE: {doc['singular']}"))
