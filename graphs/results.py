@@ -4,7 +4,7 @@ self-contained report.html (plots embedded as base64 PNG, graphs.plots).
 The folder is written atomically: everything goes into a temporary sibling folder which is
 renamed to the result folder at the end, with a manifest (.pbcal-manifest.json) listing
 every file; an existing result folder is replaced only with ``overwrite`` and only when pbcal
-wrote it (scenarios.atomic). The reports are
+wrote it (scenarios.outputs). The reports are
 rendered from the files alone (``render_reports``), so ``pbcal report DIR`` re-renders them.
 
 results.json: run metadata (pbcal version, job file, job hash, UTC date, kind, sensor),
@@ -29,7 +29,9 @@ import numpy as np
 
 from pbcal import __version__
 
-from pbcal.scenarios.atomic import atomic_folder, atomic_write_text, refresh_manifest
+from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.manifest import refresh_manifest
+from pbcal.scenarios.outputs import atomic_folder
 
 from .report import markdown_table
 from .statistics import correlation, rmse
@@ -167,7 +169,7 @@ def per_ccd(residuals):
 
 def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
     """Write the result folder atomically with its manifest (see module docstring and
-    scenarios.atomic: an existing folder is replaced only with ``overwrite`` and only when
+    scenarios.outputs: an existing folder is replaced only with ``overwrite`` and only when
     pbcal wrote it; otherwise OutputRefused); returns the results document."""
     folder = os.path.abspath(folder)
     with atomic_folder(folder, "run", overwrite) as tmp:

@@ -25,7 +25,8 @@ import os
 
 import numpy as np
 
-from pbcal.scenarios.atomic import atomic_folder, atomic_write_text, hold_output
+from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.outputs import atomic_folder, hold_output
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.factors.domain import ModelDomainError
 

@@ -18,7 +18,7 @@ import sys
 import time
 
 from pbcal.graphs.cli import main
-from pbcal.scenarios.atomic import verify_manifest
+from pbcal.scenarios.manifest import verify_manifest
 
 N_KILLS = 20
 LEFTOVER = re.compile(r"^\..+\.(tmp|old)-[a-z0-9_]{8}$")
@@ -33,7 +33,7 @@ def recorded_result_dirs(history):
     con = sqlite3.connect(history)
     try:
         assert con.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
-        return [r[0] for r in con.execute("SELECT result_dir FROM runs")]
+        return [r[0] for r in con.execute("SELECT result_dir FROM runs WHERE status = 'complete'")]   # a run's record
     finally:
         con.close()
 

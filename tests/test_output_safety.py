@@ -14,8 +14,9 @@ import sys
 import pytest
 
 from pbcal.graphs.cli import main
-from pbcal.scenarios import atomic
-from pbcal.scenarios.atomic import MANIFEST, OutputRefused, atomic_folder, verify_manifest
+from pbcal.scenarios import outputs
+from pbcal.scenarios.manifest import MANIFEST, verify_manifest
+from pbcal.scenarios.outputs import OutputRefused, atomic_folder
 
 
 def snapshot(folder):
@@ -223,7 +224,7 @@ def test_file_put_in_during_the_work_stops_the_replacement(job, capsys):
 
 def test_replacement_without_atomic_exchange(job, monkeypatch, capsys):
     """Systems without renameat2 move the old folder aside first; nothing is left over."""
-    monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)
+    monkeypatch.setattr(outputs, "_exchange", lambda a, b: False)
     assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
     assert pbcal(capsys, "run", "job.toml", "--force", "-q") == (0, "")
     assert verify_manifest(job / "result") == []

@@ -1,0 +1,90 @@
+"""Manifests of the folders pbcal writes as a whole (``.pbcal-manifest.json``): the kind of
+folder (the command that wrote it: run, simulate, analyze, experiments), the pbcal version,
+the UTC date and every file with its size and sha256. scenarios.outputs replaces only a
+folder whose manifest accounts for every file in it.
+"""
+
+import datetime
+import hashlib
+import json
+import os
+
+from pbcal import __version__
+
+from .atomic import atomic_write_text
+
+MANIFEST = ".pbcal-manifest.json"
+MANIFEST_FORMAT = 1
+
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def manifest_entries(folder, names=None):
+    """{relative path ('/'-separated): {size, sha256}} of the files under `folder` but its
+    manifest (or of `names`)."""
+    if names is None:
+        names = [os.path.relpath(os.path.join(root, f), folder).replace(os.sep, "/")
+                 for root, _, files in os.walk(folder) for f in files]
+        names = sorted(n for n in names if n != MANIFEST)
+    return {n: {"size": os.path.getsize(os.path.join(folder, n)), "sha256": _sha256(os.path.join(folder, n))}
+            for n in names}
+
+
+def write_manifest(folder, kind, detail=""):
+    """Write `folder`'s manifest listing every file now in it; `kind` is the command that
+    wrote it (run, simulate, experiments), `detail` e.g. the scenario."""
+    doc = {"pbcal_manifest": MANIFEST_FORMAT, "kind": kind,
+           "written_by": " ".join(filter(None, ("pbcal", __version__, kind, detail))),
+           "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "files": manifest_entries(folder)}
+    _dump_manifest(folder, doc)
+
+
+def _dump_manifest(folder, doc):
+    atomic_write_text(os.path.join(folder, MANIFEST), json.dumps(doc, indent=1) + "\n")
+
+
+def read_manifest(folder):
+    """The manifest document of `folder`, or None when it has none or it is not a valid
+    pbcal manifest."""
+    try:
+        with open(os.path.join(folder, MANIFEST), encoding="utf-8") as f:
+            doc = json.load(f)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("pbcal_manifest") != MANIFEST_FORMAT:
+        return None
+    files = doc.get("files")
+    ok = isinstance(doc.get("kind"), str) and isinstance(files, dict)
+    return doc if ok and all(isinstance(v, dict) for v in files.values()) else None
+
+
+def verify_manifest(folder):
+    """Problems (list of text, empty when complete) of a pbcal folder: no valid manifest, a
+    listed file missing or with another size or sha256."""
+    doc = read_manifest(folder)
+    if doc is None:
+        return [f"no valid {MANIFEST}"]
+    problems = []
+    for name, e in doc["files"].items():
+        path = os.path.join(folder, name)
+        if not os.path.isfile(path):
+            problems.append(f"{name} missing")
+        elif os.path.getsize(path) != e.get("size") or _sha256(path) != e.get("sha256"):
+            problems.append(f"{name} differs from the manifest")
+    return problems
+
+
+def refresh_manifest(folder, names):
+    """Record the new size and sha256 of `names` in `folder`'s manifest after pbcal rewrote
+    them in place (pbcal report); a folder without a manifest is left as it is."""
+    doc = read_manifest(folder)
+    if doc is not None:
+        doc["files"].update(manifest_entries(folder, names))
+        _dump_manifest(folder, doc)
