@@ -26,7 +26,7 @@ import numpy as np
 from pyproj import CRS
 from pyproj.exceptions import CRSError
 
-from pbcal.scenarios.files import FileError, read_ground, read_observations
+from pbcal.scenarios.files import FileError, paused_gc, read_ground, read_observations
 from pbcal.scenarios.geodesy import to_ecef
 
 from .orientation import ImageMeasurements
@@ -48,6 +48,7 @@ class GroundInput:
     index: dict                   # id -> row
     origins: list                 # (first row, Origins) per file
     geographic: bool              # some file is in a geographic CRS
+    gcp: np.ndarray               # (n,) bool: the point is a GCP
 
     def origin(self, p):
         """(path, line) of point `p`."""
@@ -108,7 +109,7 @@ def read_observation_files(doc, d, base):
 
 def read_ground_files(doc, d, base):
     """(GroundInput, [paths]) of every ground-control file; ids unique over all files."""
-    ids, X, sig, roles, index, origins, files = [], [], [], {}, {}, [], []
+    ids, X, sig, gcp, roles, index, origins, files = [], [], [], [], {}, {}, [], []
     geographic = False
     for w, fpath, t in file_list(doc, d, "ground_control", {"file", "crs", "axis_order"}, base):
         crs = crs_of(doc, f"{w}.crs", doc.get(t, "crs", w, str))
@@ -119,11 +120,13 @@ def read_ground_files(doc, d, base):
         g = read_file(doc, w, read_ground, fpath)
         files.append(fpath)
         first = len(ids)
-        for k, p in enumerate(g.ids):
-            if p in index:
-                where = origins_of(origins, index[p])
-                raise FileError(*g.origin[k], f"duplicate point id {p} (also {where[0]}, line {where[1]})")
-            index[p] = first + k
+        with paused_gc():
+            index.update(zip(g.ids, range(first, first + len(g.ids))))
+            if len(index) != first + len(g.ids):
+                for k, p in enumerate(g.ids):
+                    if index[p] != first + k:
+                        where = origins_of(origins, index[p])
+                        raise FileError(*g.origin[k], f"duplicate point id {p} (also {where[0]}, line {where[1]})")
         origins.append((first, g.origin))
         x, y, z = g.xyz[:, 0], g.xyz[:, 1], g.xyz[:, 2]
         if order == "crs" and crs.axis_info and crs.axis_info[0].direction.lower() in ("north", "south"):
@@ -146,8 +149,11 @@ def read_ground_files(doc, d, base):
         ids += g.ids
         X.append(P)
         sig.append(g.sigma)
-        roles.update(zip(g.ids, g.roles))
-    return GroundInput(ids, np.concatenate(X), np.concatenate(sig), roles, index, origins, geographic), files
+        gcp.append(np.asarray(g.roles) == "gcp")
+        with paused_gc():
+            roles.update(zip(g.ids, g.roles))
+    return GroundInput(ids, np.concatenate(X), np.concatenate(sig), roles, index, origins, geographic,
+                       np.concatenate(gcp)), files
 
 
 def origins_of(origins, i):
@@ -163,11 +169,20 @@ def measurements_per_image(doc, obs, ids, camera, sensor, roles=None):
     """{image id: ImageMeasurements} of the observation files, every row checked against the
     job's images and the sensor; with `roles` (orientation) every measured point must have
     ground coordinates."""
+    with paused_gc():
+        return _measurements(doc, obs, ids, camera, sensor, roles)
+
+
+def _measurements(doc, obs, ids, camera, sensor, roles):
     layout, ncol, nlin = camera.layout, camera.layout.n_image_columns, camera.n_lines
     code = {iid: i for i, iid in enumerate(ids)}
     parts = []
     for rows in obs:
-        img = np.fromiter((code.get(i, -1) for i in rows.image_ids), dtype=np.int64, count=len(rows.image_ids))
+        names = set(rows.image_ids)
+        if len(names) == 1 and names <= code.keys():
+            img = np.full(len(rows.image_ids), code[rows.image_ids[0]], dtype=np.int64)
+        else:
+            img = np.array(list(map(lambda i: code.get(i, -1), rows.image_ids)), dtype=np.int64)
         if np.any(img < 0):
             k = _first(img < 0)
             raise FileError(*rows.origin[k], f"unknown image id {rows.image_ids[k]!r}; the job's images: "
@@ -187,7 +202,7 @@ def measurements_per_image(doc, obs, ids, camera, sensor, roles=None):
                 raise FileError(*where, f"column {C[k]:.2f}, line {L[k]:.2f} lie outside the image "
                                 f"({ncol} columns x {nlin} lines, 0-based pixel centres)")
             raise FileError(*where, f"CCD {c[k]} given but column {C[k]:.2f} lies on CCD {on[k]}")
-        if roles is not None:
+        if roles is not None and not set(rows.point_ids) <= roles.keys():
             k = next((k for k, p in enumerate(rows.point_ids) if p not in roles), None)
             if k is not None:
                 raise FileError(*rows.origin[k], f"point {rows.point_ids[k]} is not in any ground control file "
@@ -198,8 +213,9 @@ def measurements_per_image(doc, obs, ids, camera, sensor, roles=None):
         sel = [(rows, np.flatnonzero(img == i)) for rows, img in parts]
         if not any(len(k) for _, k in sel):
             raise doc.err("observations", f"image {iid!r} has no observation")
-        pid = [p for rows, k in sel for p in (rows.point_ids if len(k) == len(rows.point_ids)
-                                              else [rows.point_ids[j] for j in k])]
+        pid = []
+        for rows, k in sel:
+            pid.extend(rows.point_ids if len(k) == len(rows.point_ids) else map(rows.point_ids.__getitem__, k.tolist()))
         measurements[iid] = ImageMeasurements(pid, *(np.concatenate([getattr(r, a)[k] for r, k in sel])
                                                      for a in ("ccd", "C", "L", "sigma_px")))
     return measurements
@@ -209,8 +225,8 @@ def check_ground_near(doc, where, ground, position):
     """Orientation: the GCPs must lie within reach of the satellite (position_m, ECEF). A
     gross misplacement is nearly always swapped axes or a wrong CRS; say so, not later
     'outside the scene'."""
-    gcp = [ground.index[p] for p in ground.ids if ground.roles[p] == "gcp"]
-    if not gcp:
+    gcp = np.flatnonzero(ground.gcp)
+    if not gcp.size:
         return
     d = np.linalg.norm(ground.X[gcp] - np.asarray(position, dtype=float), axis=1)
     if np.median(d) > MAX_GROUND_DISTANCE_M:

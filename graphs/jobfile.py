@@ -64,6 +64,7 @@ import json
 import math
 import os
 import tomllib
+from itertools import compress
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -355,9 +356,8 @@ def load_job(path, output=None):
             for block in iter(lambda: fh.read(1 << 20), b""):
                 hasher.update(block)
     measurements = measurements_per_image(doc, obs, ids, camera, sensor, roles if kind == "orientation" else None)
-    measured = {p for m in measurements.values() for p in m.point_ids}
-    gcp_ids = [p for p in gids if roles[p] == "gcp"]
-    check_ids = [p for p in gids if roles[p] == "checkpoint"]
+    measured = set().union(*(m.point_ids for m in measurements.values()))
+    gcp_ids, check_ids = list(compress(gids, gin.gcp)), list(compress(gids, ~gin.gcp))
     if not gcp_ids:
         raise doc.err("ground_control", "no point has the role GCP")
     unseen = [p for p in gcp_ids if p not in measured]

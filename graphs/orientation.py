@@ -27,7 +27,7 @@ from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.platform_models import ECEF, platform_model
 from pbcal.factors.rotation import angles_from_rotation
 from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageModel
-from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE
+from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE, paused_gc
 
 from .assembly import Solution, Variables
 from .solve import solve
@@ -268,7 +268,7 @@ def check_ground(g, gcp_ids, check_ids):
             raise ValueError(f"ground points: {name} has shape {shape}, expected ({n}, 3) for {n} ids")
     for what, ids in (("ground points", g.ids), ("GCPs", gcp_ids), ("checkpoints", check_ids)):
         seen, dup = set(), {}
-        for p in ids:
+        for p in (ids if len(set(ids)) != len(ids) else ()):
             if p in seen:
                 dup[p] = None
             seen.add(p)
@@ -279,8 +279,10 @@ def check_ground(g, gcp_ids, check_ids):
     if both:
         raise ValueError(f"point(s) {_ids(both)} are both GCP and checkpoint; a checkpoint must stay "
                          f"out of the adjustment")
-    gcp_idx = _index(g.ids, gcp_ids, "GCPs")
-    chk_idx = _index(g.ids, check_ids, "checkpoints")
+    pos = dict(zip(g.ids, range(n)))
+    gcp_idx, chk_idx = (_index(g.ids, wanted, what) if not pos.keys() >= set(wanted) else
+                        np.fromiter(map(pos.__getitem__, wanted), dtype=int, count=len(wanted))
+                        for what, wanted in (("GCPs", gcp_ids), ("checkpoints", check_ids)))
     X, sigma = np.asarray(g.X, dtype=float), np.asarray(g.sigma, dtype=float)
     for what, ids, idx in (("GCP", gcp_ids, gcp_idx), ("checkpoint", check_ids, chk_idx)):
         bad = np.flatnonzero(~np.all(np.isfinite(X[idx]), axis=1)) if len(idx) else []
@@ -310,7 +312,8 @@ def check_points(job):
     """Index the job's points (check_ground); refuse unmeasured GCPs and stray points."""
     m = job.measurements
     gcp_idx, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
-    obs_of = rows_by_point(m)
+    with paused_gc():
+        obs_of = rows_by_point(m)
     not_seen = [p for p in job.gcp_ids if p not in obs_of]
     if not_seen:
         raise ValueError(f"GCP(s) {_ids(not_seen)} have no image measurement")

@@ -21,12 +21,16 @@ sigma of 1e-300 px or 1e308 m is a typo, not a measurement, and would break the 
 
 Files are UTF-8 text; a UTF-8 byte-order mark (as spreadsheet programs write it) is
 accepted. Reading is linear in the number of rows and keeps only the columns (numpy
-arrays, interned ids), so millions of rows read in seconds (bench/read_observations.py).
+arrays, shared ids), so millions of rows read in seconds (bench/read_observations.py).
 Every error is a FileError naming the file and the line (1-based, the header is line 1).
 """
 
+import contextlib
 import csv
+import gc
+import itertools
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,15 +108,91 @@ def _open(path):
         raise FileError(path, None, f"cannot be read ({exc.strerror or exc})") from None
 
 
-def _table(path, columns, names):
-    """Columns {name: tuple of stripped strings} of `names`, and the line of every data row.
-    Checks the header (extra columns are ignored) and the number of fields of every row."""
-    f = _open(path)
-    reader = csv.reader(f)
-    out = {n: [] for n in names}
-    lines = []
+class _NotContiguous(Exception):
+    """A quoted field spans lines: the row -> line map needs the row-by-row read."""
+
+
+@contextlib.contextmanager
+def paused_gc():
+    """The cyclic garbage collector paused: building millions of row objects otherwise
+    triggers full collections over them again and again (quadratic time)."""
+    was = gc.isenabled()
+    gc.disable()
     try:
-        with f:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def _table(path, columns, kinds):
+    """The data rows of a CSV by column: {name: list of stripped strings (kind "text") or numpy
+    array (kinds "float", "float?" (empty -> NaN), "int")}, and the line of every row.
+    Checks the header (extra columns are ignored) and the number of fields of every row;
+    blank rows are skipped. Rows are read and converted CHUNK at a time."""
+    with paused_gc():
+        fast = _plain_table(path, columns, kinds)
+        if fast is not None:
+            return fast
+        try:
+            return _read_table(path, columns, kinds, fast=True)
+        except _NotContiguous:
+            return _read_table(path, columns, kinds, fast=False)
+
+
+def _plain_table(path, columns, kinds):
+    """_table of a plain file by numpy's C parser (np.loadtxt), or None: plain means no quote
+    character, one row per line, no blank line, exactly the header's number of fields on
+    every line, and every value valid. Any other file (or defect) goes the row-by-row way,
+    which names the defect and its line."""
+    with _open(path) as f:
+        try:
+            header = [h.strip().lower() for h in next(csv.reader([f.readline()]))]
+        except (StopIteration, UnicodeDecodeError, csv.Error):
+            return None
+    if any(c not in header for c in columns) or len(header) < 2:
+        return None
+    nh, newlines, commas, last = len(header), 0, 0, b"\n"
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 24), b""):
+            if b'"' in block:
+                return None
+            newlines += block.count(b"\n")
+            commas += block.count(b",")
+            last = block[-1:]
+    n = newlines - 1 + (last != b"\n")            # data lines
+    if n < 1 or commas != (nh - 1) * (n + 1):
+        return None
+    text_cols = [n_ for n_, k in kinds.items() if k == "text"]
+    num_cols = [n_ for n_, k in kinds.items() if k != "text"]
+    use = [header.index(c) for c in text_cols]
+    if nh - 1 not in use:
+        use.append(nh - 1)                          # every line has all the fields
+    opts = dict(delimiter=",", skiprows=1, comments=None, ndmin=1, encoding="utf-8-sig")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            texts = np.loadtxt(path, usecols=use, dtype=str, ndmin=2, **{k: v for k, v in opts.items() if k != "ndmin"})
+            nums = np.loadtxt(path, usecols=[header.index(c) for c in num_cols],
+                              dtype=[(c, np.int64 if kinds[c] == "int" else float) for c in num_cols], **opts)
+    except (ValueError, UnicodeDecodeError, OverflowError):
+        return None
+    if len(texts) != n or len(nums) != n:
+        return None                                  # blank lines
+    out = {c: list(map(str.strip, texts[:, j].tolist())) for j, c in enumerate(text_cols)}
+    for c in num_cols:
+        a = np.ascontiguousarray(nums[c])
+        if kinds[c] != "int" and not np.all(np.isfinite(a)):
+            return None
+        out[c] = a
+    return out, np.arange(2, n + 2, dtype=np.int64)
+
+
+def _read_table(path, columns, kinds, fast):
+    parts, lines = {n: [] for n in kinds}, []
+    with _open(path) as f:
+        reader = csv.reader(f)
+        try:
             try:
                 header = [h.strip().lower() for h in next(reader)]
             except StopIteration:
@@ -120,35 +200,65 @@ def _table(path, columns, names):
             missing = [c for c in columns if c not in header]
             if missing:
                 raise FileError(path, 1, f"header lacks column(s) {', '.join(missing)}; expected {','.join(columns)}")
-            idx = [header.index(n) for n in names]
-            nh = len(header)
-            chunk = []
-            for row in reader:
-                if len(row) != nh or not row[0].strip():
-                    if not row or all(not c.strip() for c in row):
-                        continue                     # blank line (e.g. a spreadsheet's trailing line)
-                    if len(row) != nh:
-                        raise FileError(path, reader.line_num, f"{len(row)} fields, the header has {nh}")
-                lines.append(reader.line_num)
-                chunk.append(row)
-                if len(chunk) >= CHUNK:
-                    _flush(chunk, idx, names, out)
-            _flush(chunk, idx, names, out)
-    except UnicodeDecodeError as exc:
-        raise FileError(path, None, f"is not UTF-8 text ({exc.reason}); save it as UTF-8 CSV") from None
-    except csv.Error as exc:
-        raise FileError(path, reader.line_num, f"not valid CSV ({exc})") from None
+            idx = {n: header.index(n) for n in kinds}
+            while True:
+                start = reader.line_num
+                if fast:
+                    rows = list(itertools.islice(reader, CHUNK))
+                    if reader.line_num != start + len(rows):
+                        raise _NotContiguous
+                    ln = np.arange(start + 1, start + 1 + len(rows))
+                else:
+                    rows, ln = [], []
+                    for row in reader:
+                        rows.append(row)
+                        ln.append(reader.line_num)
+                        if len(rows) >= CHUNK:
+                            break
+                    ln = np.asarray(ln, dtype=np.int64)
+                if not rows:
+                    break
+                rows, ln = _checked_rows(path, rows, ln, len(header))
+                if rows:
+                    _convert(path, rows, ln, idx, kinds, parts)
+                    lines.append(ln)
+        except UnicodeDecodeError as exc:
+            raise FileError(path, None, f"is not UTF-8 text ({exc.reason}); save it as UTF-8 CSV") from None
+        except csv.Error as exc:
+            raise FileError(path, reader.line_num, f"not valid CSV ({exc})") from None
     if not lines:
         raise FileError(path, None, "no data rows")
-    return out, np.asarray(lines, dtype=np.int64)
+    out = {n: ([v for part in parts[n] for v in part] if k == "text" else np.concatenate(parts[n]))
+           for n, k in kinds.items()}
+    return out, np.concatenate(lines)
 
 
-def _flush(chunk, idx, names, out):
-    if chunk:
-        cols = list(zip(*chunk))
-        for n, i in zip(names, idx):
-            out[n] += [c.strip() for c in cols[i]]
-        chunk.clear()
+def _checked_rows(path, rows, ln, nh):
+    """Rows without blank ones; a row with the wrong number of fields is an error."""
+    odd = [k for k, r in enumerate(rows) if len(r) != nh or not r[0].strip()]
+    if not odd:
+        return rows, ln
+    drop = set()
+    for k in odd:
+        r = rows[k]
+        if not r or all(not c.strip() for c in r):
+            drop.add(k)                         # blank line (e.g. a spreadsheet's trailing line)
+        elif len(r) != nh:
+            raise FileError(path, int(ln[k]), f"{len(r)} fields, the header has {nh}")
+    if not drop:
+        return rows, ln
+    keep = [k for k in range(len(rows)) if k not in drop]
+    return [rows[k] for k in keep], ln[keep]
+
+
+def _convert(path, rows, ln, idx, kinds, parts):
+    cols = list(zip(*rows))
+    for n, kind in kinds.items():
+        texts = cols[idx[n]]
+        if kind == "text":
+            parts[n].append(list(map(str.strip, texts)))
+        else:
+            parts[n].append(_column(path, ln, texts, n, integer=(kind == "int"), required=(kind != "float?")))
 
 
 def _number(path, line, name, text, integer=False, required=True):
@@ -170,15 +280,15 @@ def _column(path, lines, texts, name, integer=False, required=True):
     try:
         a = np.asarray(texts, dtype=str).astype(np.int64 if integer else float)
     except (ValueError, OverflowError):
-        a = np.array([_number(path, int(n), name, t, integer, required) for n, t in zip(lines, texts)],
+        a = np.array([_number(path, int(n), name, t.strip(), integer, required) for n, t in zip(lines, texts)],
                      dtype=np.int64 if integer else float)
     if not integer:
         bad = ~np.isfinite(a)
-        if not required:
-            bad &= np.array([t != "" for t in texts], dtype=bool)
+        if not required and bad.any():
+            bad &= np.array([t.strip() != "" for t in texts], dtype=bool)
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
-            raise FileError(path, int(lines[k]), f"column {name!r} is {texts[k]} (NaN or infinite)")
+            raise FileError(path, int(lines[k]), f"column {name!r} is {texts[k].strip()} (NaN or infinite)")
     return a
 
 
@@ -197,71 +307,61 @@ def _bounds(path, lines, name, values, lo, hi, unit):
 def _shared(texts):
     """The strings with equal values shared (an image id is stored once, not once per row)."""
     table = {}
-    return [table.setdefault(t, t) for t in texts]
-
-
-def _first_duplicate(codes):
-    """Index of the first row repeating an earlier row's code, and that earlier row; or None."""
-    order = np.argsort(codes, kind="stable")
-    s = codes[order]
-    rep = np.flatnonzero(s[1:] == s[:-1])
-    if rep.size == 0:
-        return None
-    later = order[1:][rep]
-    r = int(later.min())
-    return r, int(np.flatnonzero(codes == codes[r])[0])
+    return list(map(table.setdefault, texts, texts))
 
 
 def read_observations(path, pixel_origin=0):
     """Observations of one file (see module docstring); C, L converted to pbcal's convention."""
     if pixel_origin not in (0, 1):
         raise ValueError(f"pixel_origin must be 0 or 1, got {pixel_origin!r}")
-    t, lines = _table(path, OBSERVATION_COLUMNS, OBSERVATION_COLUMNS)
-    pid, img = t["point_id"], _shared(t["image_id"])
-    empty = [k for k, (p, i) in enumerate(zip(pid, img)) if not p or not i]
-    if empty:
-        raise FileError(path, int(lines[empty[0]]), "point_id and image_id must not be empty")
-    sig = _column(path, lines, t["sigma_px"], "sigma_px")
-    _bounds(path, lines, "sigma_px", sig, *SIGMA_PX_RANGE, "px")
-    ccd = _column(path, lines, t["ccd"], "ccd", integer=True)
-    C = _column(path, lines, t["column"], "column") - pixel_origin
-    L = _column(path, lines, t["line"], "line") - pixel_origin
-    pcode, icode = {}, {}
-    pc = np.fromiter((pcode.setdefault(p, len(pcode)) for p in pid), dtype=np.int64, count=len(pid))
-    ic = np.fromiter((icode.setdefault(i, len(icode)) for i in img), dtype=np.int64, count=len(img))
-    dup = _first_duplicate(pc * len(icode) + ic)
-    if dup is not None:
-        r, first = dup
-        raise FileError(path, int(lines[r]), f"point {pid[r]} measured twice in image {img[r]} "
-                        f"(also line {int(lines[first])})")
-    return ObservationRows(pid, img, ccd.astype(int), C, L, sig, Origins(path, lines))
+    kinds = {"point_id": "text", "image_id": "text", "sigma_px": "float", "ccd": "int", "column": "float",
+             "line": "float"}
+    t, lines = _table(path, OBSERVATION_COLUMNS, kinds)
+    with paused_gc():
+        pid, img = t["point_id"], _shared(t["image_id"])
+        for ids in (pid, img):
+            if "" in ids:
+                raise FileError(path, int(lines[ids.index("")]), "point_id and image_id must not be empty")
+        sig = t["sigma_px"]
+        _bounds(path, lines, "sigma_px", sig, *SIGMA_PX_RANGE, "px")
+        one_image = len(set(img)) == 1
+        if len(set(pid) if one_image else set(zip(pid, img))) != len(pid):
+            seen = {}
+            for r, key in enumerate(zip(pid, img)):
+                first = seen.setdefault(key, r)
+                if first != r:
+                    raise FileError(path, int(lines[r]), f"point {pid[r]} measured twice in image {img[r]} "
+                                    f"(also line {int(lines[first])})")
+    return ObservationRows(pid, img, t["ccd"].astype(int), t["column"] - pixel_origin, t["line"] - pixel_origin,
+                           sig, Origins(path, lines))
 
 
 def read_ground(path):
     """Ground points of one file (see module docstring)."""
-    t, lines = _table(path, GROUND_COLUMNS, GROUND_COLUMNS)
+    kinds = {"point_id": "text", "role": "text", **{k: "float" for k in ("x", "y", "z")},
+             **{k: "float?" for k in ("sigma_e", "sigma_n", "sigma_u")}}
+    t, lines = _table(path, GROUND_COLUMNS, kinds)
     ids = t["point_id"]
-    seen = {}
-    for k, p in enumerate(ids):
-        if not p:
-            raise FileError(path, int(lines[k]), "point_id must not be empty")
-        first = seen.setdefault(p, k)
-        if first != k:
-            raise FileError(path, int(lines[k]), f"duplicate point id {p} (first on line {int(lines[first])})")
-    roles = _shared([r.lower() for r in t["role"]])
-    bad = [k for k, r in enumerate(roles) if r not in ROLES]
+    with paused_gc():
+        if "" in ids:
+            raise FileError(path, int(lines[ids.index("")]), "point_id must not be empty")
+        if len(set(ids)) != len(ids):
+            seen = {}
+            for k, p in enumerate(ids):
+                first = seen.setdefault(p, k)
+                if first != k:
+                    raise FileError(path, int(lines[k]), f"duplicate point id {p} (first on line {int(lines[first])})")
+        roles = _shared(list(map(str.lower, t["role"])))
+    bad = [k for k, r in enumerate(roles) if r not in ROLES] if set(roles) - set(ROLES) else []
     if bad:
         raise FileError(path, int(lines[bad[0]]), f"column 'role': {t['role'][bad[0]]!r} is not GCP or checkpoint")
-    gcp = np.array([r == "gcp" for r in roles], dtype=bool)
-    xyz = np.stack([_column(path, lines, t[k], k) for k in ("x", "y", "z")], -1)
-    sig = []
-    for k in ("sigma_e", "sigma_n", "sigma_u"):
-        texts = t[k]
-        empty = np.array([s == "" for s in texts], dtype=bool)
-        if np.any(empty & gcp):
-            raise FileError(path, int(lines[np.flatnonzero(empty & gcp)[0]]), f"column {k!r} is empty")
-        sig.append(_column(path, lines, texts, k, required=False))
-    sig = np.stack(sig, -1)
+    gcp = np.asarray(roles) == "gcp"
+    xyz = np.stack([t[k] for k in ("x", "y", "z")], -1)
+    sig = np.stack([t[k] for k in ("sigma_e", "sigma_n", "sigma_u")], -1)
+    empty = gcp[:, None] & np.isnan(sig)
+    if empty.any():
+        i, j = np.argwhere(empty)[0]
+        raise FileError(path, int(lines[i]), f"column {('sigma_e', 'sigma_n', 'sigma_u')[j]!r} is empty")
     notpos = gcp & ~np.all(sig > 0, axis=1)
     if notpos.any():
         i = int(np.flatnonzero(notpos)[0])
