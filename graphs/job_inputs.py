@@ -32,7 +32,6 @@ from pbcal.scenarios.geodesy import to_ecef
 from .orientation import ImageMeasurements
 
 AXIS_ORDERS = ("xy", "crs")
-MAX_GROUND_DISTANCE_M = 5.0e6     # orientation: ground control farther than this from the satellite is misplaced
 AXIS_HINT = ('pbcal reads x = easting/longitude, y = northing/latitude (axis_order = "xy"); for the CRS\'s own '
              'axis order (e.g. EPSG:4326 as latitude, longitude) set axis_order = "crs"')
 
@@ -222,16 +221,19 @@ def _measurements(doc, obs, ids, camera, sensor, roles):
 
 
 def check_ground_near(doc, where, ground, position):
-    """Orientation: the GCPs must lie within reach of the satellite (position_m, ECEF). A
-    gross misplacement is nearly always swapped axes or a wrong CRS; say so, not later
-    'outside the scene'."""
+    """Orientation: every GCP must see the satellite (position_m, ECEF) above its horizon, or
+    it cannot be in the image. A GCP beyond the horizon is nearly always swapped axes or a
+    wrong CRS; say so, rather than later 'outside the scene'."""
     gcp = np.flatnonzero(ground.gcp)
     if not gcp.size:
         return
-    d = np.linalg.norm(ground.X[gcp] - np.asarray(position, dtype=float), axis=1)
-    if np.median(d) > MAX_GROUND_DISTANCE_M:
-        k = gcp[int(np.argmax(d))]
+    P = ground.X[gcp]
+    up = P / np.linalg.norm(P, axis=1, keepdims=True)
+    elevation = np.einsum("ij,ij->i", np.asarray(position, dtype=float) - P, up)
+    below = np.flatnonzero(elevation <= 0)
+    if below.size:
+        k = int(gcp[below[0]])
         path, line = origins_of(ground.origins, k)
         hint = f"; {AXIS_HINT}" if ground.geographic else "; check the coordinates and the CRS of the file"
-        raise FileError(path, line, f"the GCPs lie {np.median(d) / 1e3:.0f} km (median) from the satellite at "
-                        f"{where}.position_m, farther than any image reaches{hint}")
+        raise FileError(path, line, f"GCP {ground.ids[k]} lies beyond the horizon of the satellite at "
+                        f"{where}.position_m ({below.size} of {gcp.size} GCPs do), so no image can show it{hint}")
