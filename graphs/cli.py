@@ -367,18 +367,23 @@ def parse_args(argv=None):
     return build_parser().parse_args(argv)
 
 
+def _one_line(exc):
+    """The message of an error on one line (a key or file name from the input may hold line breaks)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(exc))
+
+
 def main(argv=None):
     args = parse_args(argv)
     try:
         return args.func(args)
     except (ValueError, KeyError) as exc:
-        print(f"pbcal: error: {exc}", file=sys.stderr)
+        print(f"pbcal: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
     except OSError as exc:
-        print(f"pbcal: error: cannot write the output: {exc}", file=sys.stderr)
+        print(f"pbcal: error: cannot write the output: {_one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
     except OptimizationError as exc:
-        print(f"pbcal: solve failed: {exc}", file=sys.stderr)
+        print(f"pbcal: solve failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_SOLVE
 
 

@@ -209,10 +209,11 @@ def _read_table(path, columns, kinds, fast):
                         raise _NotContiguous
                     ln = np.arange(start + 1, start + 1 + len(rows))
                 else:
-                    rows, ln = [], []
+                    rows, ln, prev = [], [], reader.line_num
                     for row in reader:
                         rows.append(row)
-                        ln.append(reader.line_num)
+                        ln.append(prev + 1)                  # the line the row starts on
+                        prev = reader.line_num
                         if len(rows) >= CHUNK:
                             break
                     ln = np.asarray(ln, dtype=np.int64)
@@ -304,6 +305,15 @@ def _bounds(path, lines, name, values, lo, hi, unit):
                         f"sanity range [{lo:g}, {hi:g}] {unit}")
 
 
+def _printable(path, lines, ids, name):
+    """Ids are printable text: a line break, tab or other control character in an id is a
+    damaged file (and would break every message and output that names the id)."""
+    if not "".join(ids).isprintable():
+        k = next(k for k, p in enumerate(ids) if not p.isprintable())
+        raise FileError(path, int(lines[k]), f"column {name!r}: {ids[k]!r} contains a line break or another "
+                        f"control character")
+
+
 def _shared(texts):
     """The strings with equal values shared (an image id is stored once, not once per row)."""
     table = {}
@@ -319,9 +329,10 @@ def read_observations(path, pixel_origin=0):
     t, lines = _table(path, OBSERVATION_COLUMNS, kinds)
     with paused_gc():
         pid, img = t["point_id"], _shared(t["image_id"])
-        for ids in (pid, img):
+        for ids, name in ((pid, "point_id"), (img, "image_id")):
             if "" in ids:
                 raise FileError(path, int(lines[ids.index("")]), "point_id and image_id must not be empty")
+            _printable(path, lines, ids, name)
         sig = t["sigma_px"]
         _bounds(path, lines, "sigma_px", sig, *SIGMA_PX_RANGE, "px")
         one_image = len(set(img)) == 1
@@ -345,6 +356,7 @@ def read_ground(path):
     with paused_gc():
         if "" in ids:
             raise FileError(path, int(lines[ids.index("")]), "point_id must not be empty")
+        _printable(path, lines, ids, "point_id")
         if len(set(ids)) != len(ids):
             seen = {}
             for k, p in enumerate(ids):
