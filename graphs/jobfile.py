@@ -92,6 +92,7 @@ SENSOR_BOUNDS = {"lines": 10_000_000, "detectors": 1_000_000, "ccds": 1_000}
 ORBIT_RADIUS_M = (6.4e6, 5.0e7)         # geocentric distance of the satellite
 SPEED_M_S = (1.0e3, 1.2e4)
 SOLVER_KEYS = {"max_iterations": int, "relative_tol": float, "absolute_tol": float, "lambda_initial": float}
+SOLVER_BOUNDS = {"max_iterations": 100_000, "relative_tol": 1.0, "absolute_tol": 1e6, "lambda_initial": 1e8}
 
 
 class JobError(ValueError):
@@ -205,7 +206,8 @@ def _type(v):
 def parse_document(path):
     """The job document (dict) of a TOML or JSON file; errors name the line."""
     try:
-        raw = open(path, "rb").read()
+        with open(path, "rb") as f:
+            raw = f.read()
     except FileNotFoundError:
         raise JobError(path, None, "job file not found") from None
     except OSError as exc:
@@ -492,6 +494,8 @@ def _solver(doc, d):
     for k, t in SOLVER_KEYS.items():
         if k in s:
             kw[k] = doc.positive(s, k, "solver", t)
+            if kw[k] > SOLVER_BOUNDS[k]:
+                raise doc.err(f"solver.{k}", f"{kw[k]} is beyond the sanity bound {SOLVER_BOUNDS[k]:g}")
     return LMParams(**kw)
 
 

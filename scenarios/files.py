@@ -271,6 +271,8 @@ def _number(path, line, name, text, integer=False, required=True):
         v = int(text) if integer else float(text)
     except ValueError:
         raise FileError(path, line, f"column {name!r}: {text!r} is not {'an integer' if integer else 'a number'}") from None
+    if integer and not -2 ** 31 <= v < 2 ** 31:
+        raise FileError(path, line, f"column {name!r}: {text} is out of range")
     if not math.isfinite(v):
         raise FileError(path, line, f"column {name!r} is {text} (NaN or infinite)")
     return v

@@ -11,7 +11,6 @@ import pytest
 from pyproj import Transformer
 
 import pbcal.graphs.jobfile as jobfile
-import pbcal.graphs.job_inputs as job_inputs
 from pbcal.graphs.cli import main
 from pbcal.graphs.experiments import scene_job
 from pbcal.graphs.jobfile import load_job, write_orientation_job
@@ -137,6 +136,7 @@ def test_latitude_out_of_range_names_the_axis_order(job, capsys):
 
 
 def test_axis_order_is_documented():
+    import pbcal.graphs.job_inputs as job_inputs
     for text in (jobfile.__doc__, job_inputs.__doc__, README.read_text()):
         assert "axis_order" in text and "EPSG:4326" in text and "ellipsoidal" in text
 

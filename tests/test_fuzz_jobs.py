@@ -145,7 +145,38 @@ def csv_mutation(draw):
     return ("csv", name, data)
 
 
-MUTATIONS = st.one_of(doc_mutation(), csv_mutation(), text_mutation())
+# the hostile inputs of issue 11 (each once gave a traceback, a numpy warning or a wrong
+# message), combined with the random mutations above
+HOSTILE_CELLS = {"observations.csv": [(5, "1e-300"), (5, "1e308"), (3, "1e300"), (4, "-1e300"), (2, "-9223372036854775809")],
+                 "ground.csv": [(4, "1e308"), (5, "1e-300"), (1, "1e300"), (3, "-1e7"), (6, "1e308")]}
+HOSTILE_DOC = [("images", 0, "metadata", "position_m", [0, 0, 0]), ("images", 0, "metadata", "velocity_m_s", [0, 0, 0]),
+               ("images", 0, "metadata", "position_m", [1e30, 0, 0]), ("solver", "max_iterations", 1),
+               ("solver", "lambda_initial", 1e300), ("solver", "relative_tol", 1e-300),
+               ("ground_control", 0, "crs", "EPSG:31982+5720"), ("ground_control", 0, "crs", "EPSG:4326"),
+               ("images", 0, "parameters", {"kappa": {"mode": "weighted", "value": 1e300, "sigma": 1e-300}})]
+
+
+@st.composite
+def hostile_mutation(draw):
+    if draw(st.booleans()):
+        name = draw(st.sampled_from(sorted(HOSTILE_CELLS)))
+        col, value = draw(st.sampled_from(HOSTILE_CELLS[name]))
+        lines = template()["files"][name].decode().split("\n")
+        n = draw(st.integers(1, len(lines) - 2))
+        f = lines[n].split(",")
+        f[col] = value
+        lines[n] = ",".join(f)
+        return ("csv", name, "\n".join(lines).encode())
+    doc = copy.deepcopy(template()["doc"])
+    *path, value = draw(st.sampled_from(HOSTILE_DOC))
+    parent = doc
+    for k in path[:-1]:
+        parent = parent.setdefault(k, {}) if isinstance(parent, dict) else parent[k]
+    parent[path[-1]] = value
+    return ("doc", doc, "json")
+
+
+MUTATIONS = st.one_of(doc_mutation(), csv_mutation(), text_mutation(), hostile_mutation())
 
 
 # ---------------------------------------------------------------------------- the property
