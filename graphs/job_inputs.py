@@ -44,14 +44,19 @@ class GroundInput:
     X: np.ndarray                 # (n, 3) ECEF
     sigma: np.ndarray             # (n, 3) E, N, U [m]
     roles: dict                   # id -> "gcp" | "checkpoint"
-    index: dict                   # id -> row
+    index: dict                   # id -> row (built when first needed, see row())
     origins: list                 # (first row, Origins) per file
     geographic: bool              # some file is in a geographic CRS
     gcp: np.ndarray               # (n,) bool: the point is a GCP
 
     def origin(self, p):
         """(path, line) of point `p`."""
-        return origins_of(self.origins, self.index[p])
+        return origins_of(self.origins, self.row(p))
+
+    def row(self, p):
+        if not self.index:
+            self.index.update(zip(self.ids, range(len(self.ids))))
+        return self.index[p]
 
 
 def file_list(doc, d, key, allowed, base):
@@ -119,13 +124,16 @@ def read_ground_files(doc, d, base):
         g = read_file(doc, w, read_ground, fpath)
         files.append(fpath)
         first = len(ids)
-        with paused_gc():
-            index.update(zip(g.ids, range(first, first + len(g.ids))))
-            if len(index) != first + len(g.ids):
-                for k, p in enumerate(g.ids):
-                    if index[p] != first + k:
-                        where = origins_of(origins, index[p])
-                        raise FileError(*g.origin[k], f"duplicate point id {p} (also {where[0]}, line {where[1]})")
+        if first:                                   # ids are unique within a file (read_ground)
+            with paused_gc():
+                if not index:
+                    index.update(zip(ids, range(first)))
+                if index.keys() & g.ids:
+                    k = next(k for k, p in enumerate(g.ids) if p in index)
+                    where = origins_of(origins, index[g.ids[k]])
+                    raise FileError(*g.origin[k], f"duplicate point id {g.ids[k]} (also {where[0]}, line "
+                                    f"{where[1]})")
+                index.update(zip(g.ids, range(first, first + len(g.ids))))
         origins.append((first, g.origin))
         x, y, z = g.xyz[:, 0], g.xyz[:, 1], g.xyz[:, 2]
         if order == "crs" and crs.axis_info and crs.axis_info[0].direction.lower() in ("north", "south"):

@@ -163,3 +163,29 @@ def test_ground_reader_keeps_checkpoint_sigmas_optional(tmp_path):
     g = read_ground(p)
     assert g.ids == ["A", "B"] and g.roles == ["gcp", "checkpoint"]
     assert np.isnan(g.sigma[1]).all() and np.array_equal(g.xyz[1], [4, 5, 6])
+
+
+def test_duplicate_point_across_ground_files_names_both(template, tmp_path, capsys):
+    folder = tmp_path / "job"
+    shutil.copytree(template, folder)
+    (folder / "g2.csv").write_text("\n".join((folder / "ground.csv").read_text().split("\n")[:3]) + "\n")
+    text = (folder / "job.toml").read_text()
+    (folder / "job.toml").write_text(text.replace('crs = "EPSG:31982"\n', 'crs = "EPSG:31982"\n\n[[ground_control]]\n'
+                                                  'file = "g2.csv"\ncrs = "EPSG:31982"\n'))
+    assert main(["run", str(folder / "job.toml"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "g2.csv, line 2: duplicate point id P00 (also" in err and "ground.csv, line 2)" in err
+
+
+def test_two_ground_files_join(template, tmp_path):
+    folder = tmp_path / "job"
+    shutil.copytree(template, folder)
+    lines = (folder / "ground.csv").read_text().strip().split("\n")
+    (folder / "ground.csv").write_text("\n".join(lines[:12]) + "\n")
+    (folder / "g2.csv").write_text("\n".join(lines[:1] + lines[12:]) + "\n")
+    text = (folder / "job.toml").read_text()
+    (folder / "job.toml").write_text(text.replace('crs = "EPSG:31982"\n', 'crs = "EPSG:31982"\n\n[[ground_control]]\n'
+                                                  'file = "g2.csv"\ncrs = "EPSG:31982"\n'))
+    a, b = load_job(template / "job.toml"), load_job(folder / "job.toml")
+    assert a.ground_ids == b.ground_ids and np.array_equal(a.ground_ecef, b.ground_ecef)
+    assert a.job.gcp_ids == b.job.gcp_ids and a.job.check_ids == b.job.check_ids
