@@ -32,6 +32,7 @@ from pbcal.scenarios.geodesy import to_ecef
 from .orientation import ImageMeasurements
 
 AXIS_ORDERS = ("xy", "crs")
+EARTH_RADIUS_M = (6_344_000.0, 6_479_000.0)   # geocentric distance of a point with h in [-12 km, +100 km]
 AXIS_HINT = ('pbcal reads x = easting/longitude, y = northing/latitude (axis_order = "xy"); for the CRS\'s own '
              'axis order (e.g. EPSG:4326 as latitude, longitude) set axis_order = "crs"')
 
@@ -153,6 +154,14 @@ def read_ground_files(doc, d, base):
         if bad.size:
             raise FileError(*g.origin[int(bad[0])], f"coordinates of point {g.ids[int(bad[0])]} are not valid "
                             f"in {t['crs']}")
+        with np.errstate(all="ignore"):
+            r = np.sqrt(np.sum(P ** 2, axis=1))
+        off = np.flatnonzero((r < EARTH_RADIUS_M[0]) | (r > EARTH_RADIUS_M[1]))
+        if off.size:
+            k = int(off[0])
+            raise FileError(*g.origin[k], f"point {g.ids[k]} lies {r[k] / 1e3:.6g} km from the Earth's centre, not "
+                            f"on the Earth's surface ({EARTH_RADIUS_M[0] / 1e3:g} .. {EARTH_RADIUS_M[1] / 1e3:g} km; "
+                            f"ellipsoidal heights -12 .. +100 km); check z and the CRS {t['crs']}")
         ids += g.ids
         X.append(P)
         sig.append(g.sigma)

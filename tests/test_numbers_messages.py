@@ -235,3 +235,14 @@ def test_report_on_binary_results_json(damaged, capsys):
     (damaged / "results.json").write_bytes(b"\xff\xfe\x00garbage")
     code, _, err = run(["report", str(damaged), "-q"], capsys)
     assert code == 2 and "results.json" in err and "damaged" in err
+
+
+@pytest.mark.parametrize("z", ["1.3407807929942597e+154", "-1e7", "1e6"])
+def test_ground_height_off_the_earth_is_refused_by_file_and_line(job, capsys, z):
+    lines = (job / "ground.csv").read_text().split("\n")
+    f = lines[2].split(",")
+    f[3] = z
+    lines[2] = ",".join(f)
+    (job / "ground.csv").write_text("\n".join(lines))
+    code, _, err = run(["run", str(job / "job.toml"), "-q"], capsys)
+    assert code == 2 and "ground.csv, line 3: point P01" in err and "Earth's surface" in err
