@@ -64,8 +64,8 @@ import json
 import math
 import os
 import tomllib
-from itertools import compress
 from dataclasses import dataclass, field
+from itertools import compress
 
 import numpy as np
 

@@ -141,8 +141,8 @@ def _table(path, columns, kinds):
 
 
 def _plain_table(path, columns, kinds):
-    """_table of a plain file by numpy's C parser (np.loadtxt), or None: plain means no quote
-    character, one row per line, no blank line, exactly the header's number of fields on
+    """_table of a plain file by numpy's C parser (np.loadtxt), or None: plain means ASCII
+    text without quote characters, one row per line, no blank line, exactly the header's number of fields on
     every line, and every value valid. Any other file (or defect) goes the row-by-row way,
     which names the defect and its line."""
     with _open(path) as f:
@@ -155,7 +155,7 @@ def _plain_table(path, columns, kinds):
     nh, newlines, commas, last = len(header), 0, 0, b"\n"
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 24), b""):
-            if b'"' in block:
+            if b'"' in block or not block.isascii():    # (numpy 2.4 crashes on some non-ASCII integers)
                 return None
             newlines += block.count(b"\n")
             commas += block.count(b",")

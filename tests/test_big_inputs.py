@@ -189,3 +189,12 @@ def test_two_ground_files_join(template, tmp_path):
     a, b = load_job(template / "job.toml"), load_job(folder / "job.toml")
     assert a.ground_ids == b.ground_ids and np.array_equal(a.ground_ecef, b.ground_ecef)
     assert a.job.gcp_ids == b.job.gcp_ids and a.job.check_ids == b.job.check_ids
+
+
+def test_non_ascii_integer_cell_is_an_error_not_a_crash(tmp_path):
+    """numpy 2.4's loadtxt crashes (bus error) on some non-ASCII text in an integer column;
+    the fast reader takes ASCII files only (found by tests/test_fuzz_jobs.py)."""
+    p = tmp_path / "o.csv"
+    p.write_bytes(b"point_id,image_id,ccd,column,line,sigma_px\nA,img,\xf2\xa4\x84\xae,1.0,2.0,1.0\n")
+    with pytest.raises(ValueError, match="line 2: column 'ccd'"):
+        read_observations(p)
