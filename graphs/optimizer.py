@@ -139,7 +139,11 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
             try:
                 delta = _solve(damped, ordering, params.qr)
             except RuntimeError as exc:
-                raise OptimizationError(f"elimination failed: {exc}") from None
+                text = " ".join(str(exc).split())
+                if "Indeterminate linear system" in text:
+                    text = ("the damped linear system is indeterminate (a parameter or point is not determined by "
+                            "the observations, or the numbers are far outside their physical range)")
+                raise OptimizationError(f"elimination failed: {text}") from None
             new_values = values.retract(delta)
             t2 = time.perf_counter()
             try:
