@@ -129,10 +129,10 @@ def read_csv(path, columns=None, min_rows=0):
             header = reader.fieldnames or []
             rows = [(reader.line_num, r) for r in reader]
     except FileNotFoundError:
-        raise ValueError(f"{path}: missing (a result folder holds results.json, residuals.csv and "
-                         f"checkpoints.csv)") from None
+        raise ValueError(f"{path}: cannot read the result file: it is missing (a result folder holds "
+                         f"results.json, residuals.csv and checkpoints.csv)") from None
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise ValueError(f"{path}: cannot be read as a result CSV ({exc})") from None
+        raise ValueError(f"{path}: cannot read the result file ({exc})") from None
     missing = [c for c in (columns or ()) if c not in header]
     if missing:
         raise ValueError(f"{path}: not a pbcal {name}: the header lacks {', '.join(missing)}")
@@ -194,7 +194,7 @@ def load_result_folder(folder):
         with open(path, encoding="utf-8") as f:
             doc = json.load(f)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: damaged, not a results document ({exc})") from None
+        raise ValueError(f"{path}: cannot read the result file: damaged, not a results document ({exc})") from None
     _check_results(path, doc)
     return (doc, read_csv(os.path.join(folder, "residuals.csv"), RESIDUAL_COLUMNS, min_rows=1),
             read_csv(os.path.join(folder, "checkpoints.csv"), CHECKPOINT_COLUMNS))
