@@ -81,7 +81,7 @@ from pbcal.scenarios.sensors import prism_camera
 from .calibration import CalibrationJob, OAImage
 from .job_inputs import check_ground_near, measurements_per_image, read_ground_files, read_observation_files
 from .optimizer import LMParams
-from .orientation import GroundPoints, ImageMeasurements, Metadata, OrientationJob
+from .orientation import GroundPoints, Metadata, OrientationJob
 
 KINDS = ("orientation", "calibration")        # the keys of JOB_BUILDERS ("strip" will join them)
 BUILTIN_SENSORS = {"prism-nadir": "nadir", "prism-backward": "backward"}
