@@ -240,7 +240,8 @@ def test_every_input_ends_in_a_named_exit(capsys, mutation):
             assert err.startswith("pbcal: error: ") and err.count("\n") == 1, err
         elif code == 3:
             assert err.startswith("pbcal: solve failed: ") and err.count("\n") == 1, err
-        after = {k: v for k, v in _snapshot(root).items() if not k.startswith("out" + os.sep)}
+        after = {k: v for k, v in _snapshot(root).items()           # the output folder and the history
+                 if not k.startswith("out" + os.sep) and not k.startswith("h.sqlite")}   # given to the run
         assert after == before, "a file outside the output folder was touched"
         if code != 0:
             assert not out.exists(), "a failed run wrote its output folder"
