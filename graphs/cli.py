@@ -311,6 +311,11 @@ def parse_args(argv=None):
 EXIT_INTERNAL = 4
 
 
+def _one_line(exc):
+    """The message of an error on one line (a key or file name from the input may hold line breaks)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(exc))
+
+
 def main(argv=None):
     """Run the command of `argv`; its return code, or the exit code of the exception it
     raised (module docstring: 2 bad input, 3 solve failed, 4 internal error)."""
@@ -320,19 +325,19 @@ def main(argv=None):
             args.hold = held.enter_context
             return args.func(args)
     except ValueError as exc:
-        print(f"pbcal: error: {exc}", file=sys.stderr)
+        print(f"pbcal: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
     except OSError as exc:
-        print(f"pbcal: error: cannot write the output: {exc}", file=sys.stderr)
+        print(f"pbcal: error: cannot write the output: {_one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
     except OptimizationError as exc:
-        print(f"pbcal: solve failed: {exc}", file=sys.stderr)
+        print(f"pbcal: solve failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_SOLVE
     except Exception as exc:                       # a bug: not the user's fault
         if os.environ.get("PBCAL_DEBUG", "") not in ("", "0"):
             import traceback
             traceback.print_exc()
-        print(f"pbcal: internal error: {type(exc).__name__}: {exc} (please report this; rerun with "
+        print(f"pbcal: internal error: {type(exc).__name__}: {_one_line(exc)} (please report this; rerun with "
               f"PBCAL_DEBUG=1 for the traceback)", file=sys.stderr)
         return EXIT_INTERNAL
 

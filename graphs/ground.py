@@ -18,7 +18,7 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.domain import ModelDomainError
-from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE
+from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE, paused_gc
 
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
 
@@ -172,10 +172,12 @@ def check_ground(g, gcp_ids, check_ids):
 
 
 def rows_by_point(m):
-    """{point id: [rows of the measurements]}."""
+    """{point id: [rows of the measurements]} (linear; the garbage collector paused while the
+    lists are built, see scenarios.files.paused_gc)."""
     out = {}
-    for row, pid in enumerate(m.point_ids):
-        out.setdefault(pid, []).append(row)
+    with paused_gc():
+        for row, pid in enumerate(m.point_ids):
+            out.setdefault(pid, []).append(row)
     return out
 
 

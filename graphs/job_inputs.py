@@ -26,13 +26,13 @@ import numpy as np
 from pyproj import CRS
 from pyproj.exceptions import CRSError
 
-from pbcal.scenarios.files import FileError, read_ground, read_observations
+from pbcal.scenarios.files import FileError, paused_gc, read_ground, read_observations
 from pbcal.scenarios.geodesy import to_ecef
 
 from .orientation import ImageMeasurements
 
 AXIS_ORDERS = ("xy", "crs")
-MAX_GROUND_DISTANCE_M = 5.0e6     # orientation: ground control farther than this from the satellite is misplaced
+EARTH_RADIUS_M = (6_344_000.0, 6_479_000.0)   # geocentric distance of a point with h in [-12 km, +100 km]
 AXIS_HINT = ('pbcal reads x = easting/longitude, y = northing/latitude (axis_order = "xy"); for the CRS\'s own '
              'axis order (e.g. EPSG:4326 as latitude, longitude) set axis_order = "crs"')
 
@@ -45,13 +45,19 @@ class GroundInput:
     X: np.ndarray                 # (n, 3) ECEF
     sigma: np.ndarray             # (n, 3) E, N, U [m]
     roles: dict                   # id -> "gcp" | "checkpoint"
-    index: dict                   # id -> row
+    index: dict                   # id -> row (built when first needed, see row())
     origins: list                 # (first row, Origins) per file
     geographic: bool              # some file is in a geographic CRS
+    gcp: np.ndarray               # (n,) bool: the point is a GCP
 
     def origin(self, p):
         """(path, line) of point `p`."""
-        return origins_of(self.origins, self.index[p])
+        return origins_of(self.origins, self.row(p))
+
+    def row(self, p):
+        if not self.index:
+            self.index.update(zip(self.ids, range(len(self.ids))))
+        return self.index[p]
 
 
 def file_list(doc, d, key, allowed, base):
@@ -108,7 +114,7 @@ def read_observation_files(doc, d, base):
 
 def read_ground_files(doc, d, base):
     """(GroundInput, [paths]) of every ground-control file; ids unique over all files."""
-    ids, X, sig, roles, index, origins, files = [], [], [], {}, {}, [], []
+    ids, X, sig, gcp, roles, index, origins, files = [], [], [], [], {}, {}, [], []
     geographic = False
     for w, fpath, t in file_list(doc, d, "ground_control", {"file", "crs", "axis_order"}, base):
         crs = crs_of(doc, f"{w}.crs", doc.get(t, "crs", w, str))
@@ -119,11 +125,16 @@ def read_ground_files(doc, d, base):
         g = read_file(doc, w, read_ground, fpath)
         files.append(fpath)
         first = len(ids)
-        for k, p in enumerate(g.ids):
-            if p in index:
-                where = origins_of(origins, index[p])
-                raise FileError(*g.origin[k], f"duplicate point id {p} (also {where[0]}, line {where[1]})")
-            index[p] = first + k
+        if first:                                   # ids are unique within a file (read_ground)
+            with paused_gc():
+                if not index:
+                    index.update(zip(ids, range(first)))
+                if index.keys() & g.ids:
+                    k = next(k for k, p in enumerate(g.ids) if p in index)
+                    where = origins_of(origins, index[g.ids[k]])
+                    raise FileError(*g.origin[k], f"duplicate point id {g.ids[k]} (also {where[0]}, line "
+                                    f"{where[1]})")
+                index.update(zip(g.ids, range(first, first + len(g.ids))))
         origins.append((first, g.origin))
         x, y, z = g.xyz[:, 0], g.xyz[:, 1], g.xyz[:, 2]
         if order == "crs" and crs.axis_info and crs.axis_info[0].direction.lower() in ("north", "south"):
@@ -143,11 +154,22 @@ def read_ground_files(doc, d, base):
         if bad.size:
             raise FileError(*g.origin[int(bad[0])], f"coordinates of point {g.ids[int(bad[0])]} are not valid "
                             f"in {t['crs']}")
+        with np.errstate(all="ignore"):
+            r = np.sqrt(np.sum(P ** 2, axis=1))
+        off = np.flatnonzero((r < EARTH_RADIUS_M[0]) | (r > EARTH_RADIUS_M[1]))
+        if off.size:
+            k = int(off[0])
+            raise FileError(*g.origin[k], f"point {g.ids[k]} lies {r[k] / 1e3:.6g} km from the Earth's centre, not "
+                            f"on the Earth's surface ({EARTH_RADIUS_M[0] / 1e3:g} .. {EARTH_RADIUS_M[1] / 1e3:g} km; "
+                            f"ellipsoidal heights -12 .. +100 km); check z and the CRS {t['crs']}")
         ids += g.ids
         X.append(P)
         sig.append(g.sigma)
-        roles.update(zip(g.ids, g.roles))
-    return GroundInput(ids, np.concatenate(X), np.concatenate(sig), roles, index, origins, geographic), files
+        gcp.append(np.asarray(g.roles) == "gcp")
+        with paused_gc():
+            roles.update(zip(g.ids, g.roles))
+    return GroundInput(ids, np.concatenate(X), np.concatenate(sig), roles, index, origins, geographic,
+                       np.concatenate(gcp)), files
 
 
 def origins_of(origins, i):
@@ -164,6 +186,11 @@ def measurements_per_image(doc, obs, ids, cameras, sensors, roles=None):
     job's images and the camera of its image (`cameras`, `sensors`: image id -> Camera,
     sensor name); with `roles` (orientation) every measured point must have ground
     coordinates."""
+    with paused_gc():
+        return _measurements(doc, obs, ids, cameras, sensors, roles)
+
+
+def _measurements(doc, obs, ids, cameras, sensors, roles):
     code = {iid: i for i, iid in enumerate(ids)}
     groups = {}                                  # id(camera) -> (camera, sensor, image codes)
     for iid in ids:
@@ -171,14 +198,18 @@ def measurements_per_image(doc, obs, ids, cameras, sensors, roles=None):
         groups.setdefault(id(cam), (cam, sensors[iid], []))[2].append(code[iid])
     parts = []
     for rows in obs:
-        img = np.fromiter((code.get(i, -1) for i in rows.image_ids), dtype=np.int64, count=len(rows.image_ids))
+        names = set(rows.image_ids)
+        if len(names) == 1 and names <= code.keys():
+            img = np.full(len(rows.image_ids), code[rows.image_ids[0]], dtype=np.int64)
+        else:
+            img = np.array(list(map(lambda i: code.get(i, -1), rows.image_ids)), dtype=np.int64)
         if np.any(img < 0):
             k = _first(img < 0)
             raise FileError(*rows.origin[k], f"unknown image id {rows.image_ids[k]!r}; the job's images: "
                             f"{', '.join(ids)}")
         for camera, sensor, codes in groups.values():
             _check_rows(rows, np.isin(img, codes), camera, sensor)
-        if roles is not None:
+        if roles is not None and not set(rows.point_ids) <= roles.keys():
             k = next((k for k, p in enumerate(rows.point_ids) if p not in roles), None)
             if k is not None:
                 raise FileError(*rows.origin[k], f"point {rows.point_ids[k]} is not in any ground control file "
@@ -189,8 +220,9 @@ def measurements_per_image(doc, obs, ids, cameras, sensors, roles=None):
         sel = [(rows, np.flatnonzero(img == i)) for rows, img in parts]
         if not any(len(k) for _, k in sel):
             raise doc.err("observations", f"image {iid!r} has no observation")
-        pid = [p for rows, k in sel for p in (rows.point_ids if len(k) == len(rows.point_ids)
-                                              else [rows.point_ids[j] for j in k])]
+        pid = []
+        for rows, k in sel:
+            pid.extend(rows.point_ids if len(k) == len(rows.point_ids) else map(rows.point_ids.__getitem__, k.tolist()))
         measurements[iid] = ImageMeasurements(pid, *(np.concatenate([getattr(r, a)[k] for r, k in sel])
                                                      for a in ("ccd", "C", "L", "sigma_px")))
     return measurements
@@ -219,16 +251,19 @@ def _check_rows(rows, mask, camera, sensor):
 
 
 def check_ground_near(doc, where, ground, position):
-    """Orientation: the GCPs must lie within reach of the satellite (position_m, ECEF). A
-    gross misplacement is nearly always swapped axes or a wrong CRS; say so, not later
-    'outside the scene'."""
-    gcp = [ground.index[p] for p in ground.ids if ground.roles[p] == "gcp"]
-    if not gcp:
+    """Orientation: every GCP must see the satellite (position_m, ECEF) above its horizon, or
+    it cannot be in the image. A GCP beyond the horizon is nearly always swapped axes or a
+    wrong CRS; say so, rather than later 'outside the scene'."""
+    gcp = np.flatnonzero(ground.gcp)
+    if not gcp.size:
         return
-    d = np.linalg.norm(ground.X[gcp] - np.asarray(position, dtype=float), axis=1)
-    if np.median(d) > MAX_GROUND_DISTANCE_M:
-        k = gcp[int(np.argmax(d))]
+    P = ground.X[gcp]
+    up = P / np.linalg.norm(P, axis=1, keepdims=True)
+    elevation = np.einsum("ij,ij->i", np.asarray(position, dtype=float) - P, up)
+    below = np.flatnonzero(elevation <= 0)
+    if below.size:
+        k = int(gcp[below[0]])
         path, line = origins_of(ground.origins, k)
         hint = f"; {AXIS_HINT}" if ground.geographic else "; check the coordinates and the CRS of the file"
-        raise FileError(path, line, f"the GCPs lie {np.median(d) / 1e3:.0f} km (median) from the satellite at "
-                        f"{where}.position_m, farther than any image reaches{hint}")
+        raise FileError(path, line, f"GCP {ground.ids[k]} lies beyond the horizon of the satellite at "
+                        f"{where}.position_m ({below.size} of {gcp.size} GCPs do), so no image can show it{hint}")

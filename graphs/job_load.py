@@ -15,6 +15,7 @@ naming the job file, so that nothing runs on a job that cannot be adjusted.
 import hashlib
 import os
 from dataclasses import dataclass, field
+from itertools import compress
 
 import numpy as np
 
@@ -137,9 +138,8 @@ def load_job(path, output=None, history=None, plan=False):
         measurements = measurements_per_image(doc, obs, ids, {i: c for i, (_, c) in camera_of.items()},
                                               {i: s for i, (s, _) in camera_of.items()},
                                               roles if kind == "orientation" else None)
-    measured = {p for m in measurements.values() for p in m.point_ids}
-    gcp_ids = [p for p in gin.ids if roles[p] == "gcp"]
-    check_ids = [p for p in gin.ids if roles[p] == "checkpoint"]
+    measured = set().union(*(m.point_ids for m in measurements.values()))
+    gcp_ids, check_ids = list(compress(gin.ids, gin.gcp)), list(compress(gin.ids, ~gin.gcp))
     if not gcp_ids and kind != "strip":
         raise doc.err("ground_control", "no point has the role GCP")
     unseen = [p for p in gcp_ids if p not in measured]

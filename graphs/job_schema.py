@@ -26,6 +26,7 @@ SENSOR_BOUNDS = {"lines": 10_000_000, "detectors": 1_000_000, "ccds": CCDS_PER_C
 ORBIT_RADIUS_M = (6.4e6, 5.0e7)         # geocentric distance of the satellite
 SPEED_M_S = (1.0e3, 1.2e4)
 SOLVER_KEYS = {"max_iterations": int, "relative_tol": float, "absolute_tol": float, "lambda_initial": float}
+SOLVER_BOUNDS = {"max_iterations": 100_000, "relative_tol": 1.0, "absolute_tol": 1e6, "lambda_initial": 1e8}
 ROBUST_KERNELS = ("huber", "cauchy", "tukey")
 
 
@@ -267,6 +268,8 @@ def solver_of(doc, d):
     for k, t in SOLVER_KEYS.items():
         if k in s:
             kw[k] = doc.positive(s, k, "solver", t)
+            if kw[k] > SOLVER_BOUNDS[k]:
+                raise doc.err(f"solver.{k}", f"{kw[k]} is beyond the sanity bound {SOLVER_BOUNDS[k]:g}")
     robust = None
     if "robust" in s:
         r = s["robust"]
