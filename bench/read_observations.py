@@ -8,9 +8,8 @@ its observation file replaced by one of --rows observations (one per point, spre
 image, CCD consistent with the column) and its ground-control file by one of the same
 --rows points (100 GCPs, the rest checkpoints, EPSG:31982 around the scene), then reads and
 validates it through the code path of ``pbcal run``: graphs.jobfile.load_job (CSV readers,
-CRS transformation, checks against the sensor and the job) followed by the validation that
-orient_image does before building its graph (orientation.validate_measurements and
-check_points). Prints the wall time of each step and the peak RSS of the process
+CRS transformation, checks against the sensor and the job, and the orientation's own
+validation while building its Adjustment: orientation.validate_measurements, check_points). Prints the wall time of each step and the peak RSS of the process
 (resource.getrusage; the file generation is streamed in chunks and stays small).
 
 Targets (issue 11): <= 20 s and <= 2 GB for 2 million rows; the steps are linear, so the
@@ -30,7 +29,6 @@ import numpy as np
 
 from pbcal.graphs.experiments import scene_job                      # noqa: E402
 from pbcal.graphs.jobfile import load_job, write_orientation_job    # noqa: E402
-from pbcal.graphs.orientation import check_points, validate_measurements  # noqa: E402
 from pbcal.scenarios.prism import simulate_prism_scene              # noqa: E402
 from pbcal.scenarios.sensors import prism_camera                    # noqa: E402
 
@@ -78,20 +76,14 @@ def main(argv=None):
         rss0 = peak_rss_mb()
         t0 = time.perf_counter()
         loaded = load_job(path)
-        t_load = time.perf_counter() - t0
-        t1 = time.perf_counter()
-        validate_measurements(loaded.job.camera, loaded.job.measurements)
-        check_points(loaded.job)
-        t_check = time.perf_counter() - t1
-        total = time.perf_counter() - t0
+        t_load = total = time.perf_counter() - t0
     out = {"rows": args.rows, "generate_s": t_gen, "observations_mb": sizes["observations.csv"],
-           "ground_mb": sizes["ground.csv"], "load_job_s": t_load, "orient_checks_s": t_check,
+           "ground_mb": sizes["ground.csv"], "load_job_s": t_load,
            "read_and_validate_s": total, "peak_rss_mb_before": rss0, "peak_rss_mb": peak_rss_mb(),
            "n_measurements": len(loaded.job.measurements.point_ids), "n_ground": len(loaded.ground_ids)}
     print(f"{args.rows} observations ({out['observations_mb']:.0f} MB) + {args.rows} ground points "
           f"({out['ground_mb']:.0f} MB), generated in {t_gen:.1f} s")
-    print(f"load_job (read, transform, validate) {t_load:.2f} s; validate_measurements + check_points "
-          f"{t_check:.2f} s; total {total:.2f} s (target <= 20 s)")
+    print(f"load_job (read, transform, validate, build the Adjustment) {total:.2f} s (target <= 20 s)")
     print(f"peak RSS {out['peak_rss_mb']:.0f} MB (before reading {rss0:.0f} MB; target <= 2048 MB)")
     if args.json:
         with open(args.json, "w") as f:

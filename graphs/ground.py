@@ -43,13 +43,12 @@ class ImageMeasurements:
     sigma_px: np.ndarray
 
 
-def _index(ids, wanted, what):
-    pos = {p: i for i, p in enumerate(ids)}
-    missing = [w for w in wanted if w not in pos]
-    if missing:
+def _index(pos, wanted, what):
+    """Rows of the ids `wanted` in the ground points (`pos`: id -> row)."""
+    if not pos.keys() >= set(wanted):
+        missing = [w for w in wanted if w not in pos]
         raise ValueError(f"{what}: unknown point id(s) {ids_text(missing)} (not among the ground points)")
-    return np.array([pos[w] for w in wanted], dtype=int)
-
+    return np.fromiter(map(pos.__getitem__, wanted), dtype=int, count=len(wanted))
 
 
 def ids_text(ids):
@@ -142,17 +141,19 @@ def check_ground(g, gcp_ids, check_ids):
         shape = np.shape(getattr(g, name))
         if shape != (n, 3):
             raise ValueError(f"ground points: {name} has shape {shape}, expected ({n}, 3) for {n} ids")
-    for what, ids in (("ground points", g.ids), ("GCPs", gcp_ids), ("checkpoints", check_ids)):
-        dup = sorted((p for p, n in Counter(ids).items() if n > 1), key=str)
-        if dup:
+    pos = dict(zip(g.ids, range(n)))
+    for what, ids, unique in (("ground points", g.ids, len(pos)), ("GCPs", gcp_ids, None),
+                              ("checkpoints", check_ids, None)):
+        if (len(set(ids)) if unique is None else unique) != len(ids):
+            dup = sorted((p for p, k in Counter(ids).items() if k > 1), key=str)
             raise ValueError(f"{what}: repeated id(s) {ids_text(dup)}")
     check_set = set(check_ids)
     both = [p for p in gcp_ids if p in check_set]
     if both:
         raise ValueError(f"point(s) {ids_text(both)} are both GCP and checkpoint; a checkpoint must stay "
                          f"out of the adjustment")
-    gcp_idx = _index(g.ids, gcp_ids, "GCPs")
-    chk_idx = _index(g.ids, check_ids, "checkpoints")
+    gcp_idx = _index(pos, gcp_ids, "GCPs")
+    chk_idx = _index(pos, check_ids, "checkpoints")
     X, sigma = np.asarray(g.X, dtype=float), np.asarray(g.sigma, dtype=float)
     for what, ids, idx in (("GCP", gcp_ids, gcp_idx), ("checkpoint", check_ids, chk_idx)):
         bad = np.flatnonzero(~np.all(np.isfinite(X[idx]), axis=1)) if len(idx) else []
