@@ -80,7 +80,7 @@ class AdjustmentResult(AdjustmentSummary):
 def solve_adjustment(asm, lm=None, progress=None):
     """Solve `asm` (adjustment.Assembled) and judge it (module docstring)."""
     adj = asm.adjustment
-    sv = solve(asm.graph, asm.values, asm.variables, list(asm.point_keys.values()), adj.what,
+    sv = solve(asm.graph, asm.values, asm.variables, asm.point_keys, adj.what,
                asm.nonpoint_keys, lm, progress, error=asm.error)
     res, cov, var = sv.result, sv.covariance, asm.variables
     solved = var.estimated(res.values)

@@ -39,7 +39,8 @@ class Solved:
 
 def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None, error=None):
     """Solve `graph` from `values` (see module docstring). `var`: assembly.Variables;
-    `point_keys`: the ground-point keys; `what`: the job named in error messages;
+    `point_keys`: the ground-point keys, or {point id: key} (messages then name the points by
+    their ids); `what`: the job named in error messages;
     `block_order`: the non-point keys in elimination order (default: var.keys); `error`: an
     optional vectorised graph.error (optimizer.levenberg_marquardt).
 
@@ -48,13 +49,14 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     LM does not converge (optimizer: lambda's bound is convergence only at a stationary
     point); any other exception of a model propagates unchanged."""
     keys = list(block_order) if block_order is not None else var.keys
-    point_keys = list(point_keys)
+    point_names = {k: p for p, k in point_keys.items()} if isinstance(point_keys, dict) else {}
+    point_keys = list(point_names or point_keys)
     ordering = gtsam.Ordering()
     for k in point_keys + keys:
         ordering.push_back(k)
     dims = key_dimensions(values)
     names_by_key = {k: var.names(k) for k in keys}
-    names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in point_keys})
+    names_by_key.update({k: [f"{point_names.get(k, key_name(k))}.{a}" for a in "XYZ"] for k in point_keys})
     condition = check_rank(graph.linearize(values), names_by_key, dims, point_keys=point_keys)
     try:                             # a model's own exception (a bug) propagates unchanged
         res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress, error=error)
