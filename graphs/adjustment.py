@@ -25,7 +25,8 @@ parameters (assembly.Variables) and optional joint Gaussian priors over several 
 their full covariance). Keys and labels come from keys.BlockId (made here, once).
 Ordering: ground points first, then the image blocks, the orbit arcs and the camera blocks
 (mounting, interior, CCDs), so that the non-point blocks sit in the root of the Bayes tree.
-``Assembled.error`` is graph.error evaluated from the batches' vectorised residuals.
+``Assembled.error`` is graph.error evaluated from the batches' vectorised residuals, and
+``Assembled.linearize`` graph.linearize built from their vectorised Jacobians (bulk_linear).
 """
 
 from dataclasses import dataclass, field
@@ -42,6 +43,7 @@ from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
 
 from .assembly import Variables
+from .bulk_linear import BulkLinearization
 from .ground import add_gcp_priors, check_ground, check_in_scene, ids_text, rows_by_point, validate_measurements
 from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
@@ -116,6 +118,7 @@ class Assembled:
     n_prior: int                         # prior rows
     local: object                        # TopocentricFrame (E, N, U) of sigmas and checkpoint errors
     frame: object
+    bulk: object = field(default=None, repr=False)   # bulk_linear.BulkLinearization, made on first use
 
     def error(self, values):
         """graph.error(values) without a callback per observation: 0.5 sum |r / sigma|^2 from
@@ -129,6 +132,18 @@ class Assembled:
             r = batch.evaluate(values)[0] / batch.sigma[:, None]
             e += 0.5 * float(np.sum(r * r))
         return e
+
+    def linearize(self, values):
+        """graph.linearize(values) without a callback per observation (bulk_linear: one
+        JacobianFactor per ground point with A = J / sigma, b = -r / sigma from the batches'
+        vectorised evaluation, then the priors linearised by GTSAM); same error, Jacobian
+        (rows permuted) and normal equations. A robust kernel keeps GTSAM's per-factor
+        linearisation (its reweighting)."""
+        if self.adjustment.robust is not None:
+            return self.graph.linearize(values)
+        if self.bulk is None:
+            self.bulk = BulkLinearization(self.batches, self.priors)
+        return self.bulk.linearize(values)
 
     @property
     def ordering(self):

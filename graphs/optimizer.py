@@ -2,8 +2,9 @@
 
 GTSAM's own optimizers hand each Python CustomFactor a copy of the whole Values, which
 makes their cost grow with the square of the problem size (docs/architecture.md, "TRAP"). This loop
-calls only graph.linearize / graph.error (linear in the size) and eliminates the damped
-linear system with a fixed ordering computed once by the caller.
+calls only graph.linearize / graph.error, or the caller's bulk equivalents (linear in the
+size), and eliminates the damped linear system with a fixed ordering computed once by the
+caller.
 
 Lambda rules and stopping criteria follow GTSAM's LevenbergMarquardtOptimizer with
 diagonal (Marquardt) damping: the damping rows are sqrt(lambda * clamp(diag(J'J))). A step
@@ -144,16 +145,20 @@ def undamped_decrease(linear, ordering, qr=True):
     return float(linear.error(gtsam.VectorValues.Zero(delta)) - linear.error(delta))
 
 
-def levenberg_marquardt(graph, values, ordering, params=None, progress=None, error=None):
+def levenberg_marquardt(graph, values, ordering, params=None, progress=None, error=None, linearize=None):
     """Minimise graph.error from `values`. `progress(Iteration)` is called after each step.
     `error(values)`: an optional cheaper evaluation of graph.error (e.g. vectorised over the
     observation batches without a callback per factor); it must equal graph.error.
+    `linearize(values)`: an optional cheaper graph.linearize (e.g. adjustment.Assembled's bulk
+    linearisation), used for every linearization including the final one (LMResult.linear); it
+    must give the same linear least-squares problem (rows may be grouped differently).
 
     Returns an LMResult whose `converged` and `reason` follow the module docstring. Raises
     OptimizationError when the initial error is not finite or an elimination fails;
     re-raises any exception of a model other than a ModelDomainError in a trial step."""
     params = params or LMParams()
     error = error or graph.error
+    linearize = linearize or graph.linearize
     err = error(values)
     if not np.isfinite(err):
         raise OptimizationError("the initial error is not finite (check the initial values)")
@@ -164,7 +169,7 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
     t0 = time.perf_counter()
     for it in range(1, params.max_iterations + 1):
         t_lin = time.perf_counter()
-        linear = graph.linearize(values)
+        linear = linearize(values)
         diag = hessian_diagonal(linear, dims)
         base = linear.error(values.zeroVectors())
         t_lin = time.perf_counter() - t_lin
@@ -222,7 +227,7 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
     else:
         result.reason = f"stopped after {params.max_iterations} iterations"
     result.values, result.error = values, err
-    result.linear = graph.linearize(values)
+    result.linear = linearize(values)
     return result
 
 

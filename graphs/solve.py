@@ -37,11 +37,13 @@ class Solved:
         return sum(self.dims.values())
 
 
-def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None, error=None):
+def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None, error=None,
+          linearize=None):
     """Solve `graph` from `values` (see module docstring). `var`: assembly.Variables;
     `point_keys`: the ground-point keys; `what`: the job named in error messages;
-    `block_order`: the non-point keys in elimination order (default: var.keys); `error`: an
-    optional vectorised graph.error (optimizer.levenberg_marquardt).
+    `block_order`: the non-point keys in elimination order (default: var.keys); `error`, `linearize`:
+    optional vectorised graph.error and graph.linearize (optimizer.levenberg_marquardt), the
+    latter also for the rank check.
 
     Raises SingularDesignError (a ValueError) for a singular design, ModelDomainError when
     a model refuses the initial values, OptimizationError when LM or the covariance fails or
@@ -55,9 +57,11 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     dims = key_dimensions(values)
     names_by_key = {k: var.names(k) for k in keys}
     names_by_key.update({k: [f"{key_name(k)}.{a}" for a in "XYZ"] for k in point_keys})
-    condition = check_rank(graph.linearize(values), names_by_key, dims, point_keys=point_keys)
+    linearize = linearize or graph.linearize
+    condition = check_rank(linearize(values), names_by_key, dims, point_keys=point_keys)
     try:                             # a model's own exception (a bug) propagates unchanged
-        res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress, error=error)
+        res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress, error=error,
+                                  linearize=linearize)
     except OptimizationError as exc:
         raise OptimizationError(f"{what} failed: {exc}") from None
     try:

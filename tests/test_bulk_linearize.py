@@ -1,0 +1,135 @@
+"""The bulk linearisation (graphs.bulk_linear, Assembled.linearize) against the definition of
+the model, GTSAM's linearisation of one CustomFactor per observation (graph.linearize):
+the same error, dense Jacobian and rhs (rows permuted by row_order), covariance of the
+non-point blocks, and the same solution through the whole solve step."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from pbcal.graphs.adjustment import assemble
+from pbcal.graphs.calibration import calibration_adjustment
+from pbcal.graphs.calibration_runs import field_job
+from pbcal.graphs.covariance import joint_covariance
+from pbcal.graphs.experiments import scene_job
+from pbcal.graphs.orientation import orientation_adjustment
+from pbcal.graphs.solve import solve
+from pbcal.graphs.strip import build_strip, triplet_job
+from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.prism import simulate_prism_scene
+from pbcal.scenarios.triplet import simulate_triplet_strip
+
+REL = 1e-9
+
+
+def _single():
+    return assemble(orientation_adjustment(scene_job(simulate_prism_scene(0), "nadir", "K1", 1)))
+
+
+def _calibration(robust=None):
+    return assemble(calibration_adjustment(field_job(simulate_calibration_field(0)), robust))
+
+
+def _strip():
+    return build_strip(triplet_job(simulate_triplet_strip(0, n_points=300), "rich", "shared"))
+
+
+CASES = {"single image K1": _single, "calibration run": _calibration, "strip": _strip}
+
+
+@pytest.fixture(scope="module", params=list(CASES))
+def asm(request):
+    return CASES[request.param]()
+
+
+def _moved(asm, scale=1e-3, seed=1):
+    """Values away from the initial ones (non-zero residual slopes everywhere)."""
+    rng = np.random.default_rng(seed)
+    zero, delta = asm.values.zeroVectors(), gtsam.VectorValues()
+    for k in asm.values.keys():
+        delta.insert(k, scale * rng.standard_normal(zero.at(k).size))
+    return asm.values.retract(delta)
+
+
+def _close(a, b, rel=REL):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    scale = max(np.abs(b).max(), 1e-300)
+    assert np.abs(a - b).max() <= rel * scale, np.abs(a - b).max() / scale
+
+
+@pytest.mark.parametrize("moved", [False, True])
+def test_same_linear_system(asm, moved):
+    values = _moved(asm) if moved else asm.values
+    bulk, ref = asm.linearize(values), asm.graph.linearize(values)
+    assert sorted(bulk.keyVector()) == sorted(ref.keyVector())
+    zero = values.zeroVectors()
+    assert bulk.error(zero) == pytest.approx(ref.error(zero), rel=REL)
+    assert bulk.error(zero) == pytest.approx(asm.error(values), rel=REL)
+    A, b = bulk.jacobian()
+    A0, b0 = ref.jacobian()
+    n = asm.n_rows
+    order = asm.bulk.row_order
+    assert sorted(order) == list(range(n))
+    _close(A, np.vstack([A0[:n][order], A0[n:]]))
+    _close(b, np.concatenate([b0[:n][order], b0[n:]]))
+    _close(A.T @ A, A0.T @ A0)                       # the normal equations, rows in any order
+    _close(A.T @ b, A0.T @ b0)
+
+
+def test_same_covariance(asm):
+    values = _moved(asm)
+    C = joint_covariance(asm.linearize(values), asm.ordering, asm.nonpoint_keys)
+    C0 = joint_covariance(asm.graph.linearize(values), asm.ordering, asm.nonpoint_keys)
+    s = np.sqrt(np.diag(C0))
+    _close(C / np.outer(s, s), C0 / np.outer(s, s))   # relative to the sigmas of each pair
+
+
+def _solve(asm, fast):
+    adj = asm.adjustment
+    return solve(asm.graph, asm.values, asm.variables, list(asm.point_keys.values()), adj.what,
+                 asm.nonpoint_keys, error=asm.error if fast else None, linearize=asm.linearize if fast else None)
+
+
+def _polished(asm, values, linearize, steps=3):
+    """Undamped Gauss-Newton steps from LM's result on the path's own linearisation. LM stops
+    on the decrease of the error (relative_tol), which fixes the minimum only to about
+    sqrt(2 x the error tolerance) in sigma units (~1e-5 here, for either path); the
+    Gauss-Newton fixed point A'b = 0 is determined to rounding (~1e-10 sigma)."""
+    for _ in range(steps):
+        values = values.retract(linearize(values).eliminateMultifrontal(asm.ordering, gtsam.EliminateQR).optimize())
+    return values
+
+
+def test_same_solution(asm):
+    fast, ref = _solve(asm, True), _solve(asm, False)
+    assert fast.result.converged and ref.result.converged
+    assert fast.result.error == pytest.approx(ref.result.error, rel=REL)
+    assert fast.condition == pytest.approx(ref.condition, rel=1e-6)
+    assert fast.parameter_names == ref.parameter_names
+    v = _polished(asm, fast.result.values, asm.linearize)
+    v0 = _polished(asm, ref.result.values, asm.graph.linearize)
+    # the covariance at the solution (at the same values: for the near-singular K1 design, with
+    # correlations 1 - 8e-8, it moves by ~1e-7 between points 1e-10 sigma apart)
+    C = joint_covariance(asm.linearize(v), asm.ordering, asm.nonpoint_keys)
+    C0 = joint_covariance(asm.graph.linearize(v), asm.ordering, asm.nonpoint_keys)
+    sig = np.sqrt(np.diag(C0))
+    _close(C / np.outer(sig, sig), C0 / np.outer(sig, sig))
+    x = np.concatenate([v.atVector(k) for k in asm.nonpoint_keys])
+    x0 = np.concatenate([v0.atVector(k) for k in asm.nonpoint_keys])
+    assert np.all(np.abs(x - x0) <= REL * sig), np.max(np.abs(x - x0) / sig)      # stricter than relative to |x|
+    P = np.array([v.atPoint3(k) for k in asm.point_keys.values()])
+    P0 = np.array([v0.atPoint3(k) for k in asm.point_keys.values()])
+    _close(P, P0)
+    assert np.abs(P - P0).max() < 1e-6                # metres (object frame)
+
+
+def test_robust_kernel_keeps_gtsam_reweighting():
+    asm = _calibration(robust=gtsam.noiseModel.mEstimator.Huber.Create(1.345))
+    values = _moved(asm)
+    bulk, ref = asm.linearize(values), asm.graph.linearize(values)
+    assert bulk.size() == ref.size()                 # the per-factor (reweighted) path
+    A, b = bulk.jacobian()
+    A0, b0 = ref.jacobian()
+    _close(A, A0, 0.0)
+    _close(b, b0, 0.0)
