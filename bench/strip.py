@@ -366,7 +366,8 @@ def run_pyceres(fp, cost_target, max_iter=50):
 # --------------------------------------------------------------------------- pbcal
 def run_pbcal(pb, lm):
     t = time.perf_counter()
-    res = levenberg_marquardt(pb.graph, pb.values, pb.ordering, lm, error=pb.error, linearize=pb.linearize)
+    res = levenberg_marquardt(pb.graph, pb.values, pb.ordering, lm, error=pb.error, linearize=pb.linearize,
+                              diagonal=pb.hessian_diagonal)
     t_solve = time.perf_counter() - t
     t = time.perf_counter()
     cov = joint_covariance(res.linear, pb.ordering, pb.nonpoint_keys)

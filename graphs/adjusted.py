@@ -81,7 +81,8 @@ def solve_adjustment(asm, lm=None, progress=None):
     """Solve `asm` (adjustment.Assembled) and judge it (module docstring)."""
     adj = asm.adjustment
     sv = solve(asm.graph, asm.values, asm.variables, list(asm.point_keys.values()), adj.what,
-               asm.nonpoint_keys, lm, progress, error=asm.error, linearize=asm.linearize)
+               asm.nonpoint_keys, lm, progress, error=asm.error,
+               linearize=asm.linearize, diagonal=asm.hessian_diagonal)
     res, cov, var = sv.result, sv.covariance, asm.variables
     solved = var.estimated(res.values)
     redundancy = asm.n_rows + asm.n_prior - sv.n_unknowns

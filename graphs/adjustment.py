@@ -145,6 +145,11 @@ class Assembled:
             self.bulk = BulkLinearization(self.batches, self.priors)
         return self.bulk.linearize(values)
 
+    def hessian_diagonal(self, linear):
+        """diag(J'J) per key of `linear` when it is the last graph self.linearize built (from the
+        vectorised Jacobians), else None (optimizer.levenberg_marquardt's `diagonal`)."""
+        return None if self.bulk is None else self.bulk.diagonal(linear)
+
     @property
     def ordering(self):
         """Elimination ordering: the ground points, then nonpoint_keys."""

@@ -4,7 +4,7 @@ batches' vectorised residuals and Jacobians, without a Python callback per obser
 What gtsam.CustomFactor.linearize produces for one collinearity observation i
 (factors.collinearity_factor, isotropic sigma_i, no robust kernel) is the JacobianFactor
 
-    0.5 |A_i dx - b_i|^2,   A_i = J_i / sigma_i,   b_i = -r_i / sigma_i,
+    0.5 |A_i dx - b_i|^2,   A_i = J_i / sigma_i,   b_i = -r_i / sigma_i   (no noise model),
 
 with r_i (2,) the residual and J_i = dr_i/dx its Jacobian blocks (image blocks, the CCD
 block, the ground point). Here the rows of all observations of one ground point (over all
@@ -15,21 +15,35 @@ keys of those observations (zero blocks where an observation does not read a key
 
 so the linear graph has the same error, the same dense Jacobian up to a row permutation
 (`row_order`) and the same normal equations, hence the same elimination and covariance.
-One factor per point is the fastest construction measured (bench/strip.py: ~10,000
-factors instead of ~45,000; one per observation costs about 2.5x more). Every row of a
-factor touches one point, as estimability.check_rank expects. The factors carry a unit
-noise model (the rows are whitened already). The prior factors (GCP survey priors,
+One factor per point is the fastest construction measured on bench/strip.py (~10,000
+factors instead of ~45,000 for one per observation). Every row of a factor touches one
+point, as estimability.check_rank expects. The prior factors (GCP survey priors,
 parameter priors, joint priors) are linearised by GTSAM (priors.linearize) and follow.
+diag(A'A) per key (LM's damping) comes from the same whitened blocks.
 
-The structure (which buffer entry each Jacobian element goes to) is computed once per
-assembly; each linearisation scatters the whitened blocks into a preallocated buffer
-whose per-factor views are handed to the constructor (which copies them).
+The structure (which buffer entry each Jacobian element goes to) is computed once; each
+linearisation scatters the whitened blocks into a preallocated buffer holding every
+point's augmented matrix [A_p | b_p] (column-major), and hands each to GTSAM as a
+VerticalBlockMatrix (the constructor copies it). GaussianConditional is the one Python
+constructor of a JacobianFactor taking any number of keys; as a factor it is a
+JacobianFactor (its error, Jacobian and elimination are the factor's).
 """
 
 import gtsam
 import numpy as np
 
-from pbcal.factors.interior import CCD
+from .optimizer import hessian_diagonal, key_dimensions
+
+
+def _sources(batch):
+    """Jacobian sources of a batch: [(kind, slot, key, dim, rows or None (all))]."""
+    src = [("image", s, int(batch.blocks[role][1]), batch.blocks[role][0].n_variables, None)
+           for s, role in enumerate(batch.variable_roles)]
+    for c, (block, key) in enumerate(batch.ccd_blocks):
+        rows = np.flatnonzero(batch.ccd == c)
+        if key is not None and rows.size:
+            src.append(("ccd", c, int(key), block.n_variables, rows))
+    return src
 
 
 class BulkLinearization:
@@ -39,27 +53,13 @@ class BulkLinearization:
     def __init__(self, batches, priors):
         self.batches = [b for _, b, _ in batches]
         self.priors = priors
+        self.dims = None
         self._built = False
-
-    def _sources(self):
-        """Per batch, its Jacobian sources: [(kind, slot, key per observation (N,), dim)]."""
-        out = []
-        for b in self.batches:
-            n = len(b.point_keys)
-            src = []
-            for s, role in enumerate(b.variable_roles):
-                block, key = b.blocks[role]
-                src.append(("image", s, np.full(n, int(key), dtype=np.uint64), block.n_variables, None))
-            for c, (block, key) in enumerate(b.ccd_blocks):
-                rows = np.flatnonzero(b.ccd == c)
-                if key is not None and rows.size:
-                    src.append(("ccd", c, np.full(rows.size, int(key), dtype=np.uint64), block.n_variables, rows))
-            out.append(src)
-        return out
+        self._last = None
 
     def _build(self):
-        """Factor layout: per point, its rows sorted by observation, the point block then
-        the non-point blocks by key; each block stored column-major (d, 2m)."""
+        """Layout: per point, its rows in observation order; columns: the point block, then
+        the non-point blocks by first appearance, then b; stored column-major."""
         pkeys = np.concatenate([np.asarray(b.point_keys, dtype=np.uint64) for b in self.batches])
         n_obs = pkeys.size
         starts = np.cumsum([0] + [len(b.point_keys) for b in self.batches])
@@ -67,84 +67,113 @@ class BulkLinearization:
         order = np.argsort(pidx, kind="stable")
         m = np.bincount(pidx, minlength=points.size)              # observations per point
         first = np.concatenate([[0], np.cumsum(m)[:-1]])
-        j = np.empty(n_obs, dtype=np.int64)                        # row pair of an observation in its point
+        j = np.empty(n_obs, dtype=np.int64)                        # index of an observation in its point
         j[order] = np.arange(n_obs) - first[pidx[order]]
-        sources = self._sources()
-        # (point, key) blocks: the point's own block (code 0) and each non-point key (code 1 + index)
-        nonpoint, ent_p, ent_k, ent_d = {}, [pidx], [np.zeros(n_obs, dtype=np.int64)], [np.full(n_obs, 3)]
+        sources = [_sources(b) for b in self.batches]
+        # (point, block) entries: the point's own block has code 0, non-point key n code n + 1
+        code_of, dim_of = {}, [3]
+        ent_p, ent_k = [pidx], [np.zeros(n_obs, dtype=np.int64)]
         for bi, src in enumerate(sources):
-            for kind, slot, keys, d, rows in src:
-                o = starts[bi] + (np.arange(keys.size) if rows is None else rows)
-                code = nonpoint.setdefault(int(keys[0]), len(nonpoint) + 1)
+            for _, _, key, d, rows in src:
+                if key not in code_of:
+                    code_of[key] = len(code_of) + 1
+                    dim_of.append(d)
+                o = starts[bi] + (np.arange(len(self.batches[bi].point_keys)) if rows is None else rows)
                 ent_p.append(pidx[o])
-                ent_k.append(np.full(o.size, code))
-                ent_d.append(np.full(o.size, d))
-        ep, ek, ed = np.concatenate(ent_p), np.concatenate(ent_k), np.concatenate(ent_d)
-        ncode = len(nonpoint) + 1
-        codes, first_ent = np.unique(ep * ncode + ek, return_index=True)
-        bp, bk, bd = codes // ncode, codes % ncode, ed[first_ent]
-        size = 2 * m[bp] * bd
+                ent_k.append(np.full(o.size, code_of[key]))
+        ncode = len(code_of) + 1
+        codes = np.unique(np.concatenate(ent_p) * ncode + np.concatenate(ent_k))
+        bp, bk = codes // ncode, codes % ncode
+        bd = np.asarray(dim_of)[bk]
+        bounds = np.searchsorted(bp, np.arange(points.size + 1))
+        ends = np.cumsum(bd)
+        col0 = ends - bd - np.repeat(np.concatenate([[0], ends])[bounds[:-1]], np.diff(bounds))
+        ncols = np.add.reduceat(bd, bounds[:-1]) + 1               # + the b column
+        size = 2 * m * ncols
         base = np.concatenate([[0], np.cumsum(size)[:-1]])
         self.buf = np.zeros(int(size.sum()))
-        rstart = np.concatenate([[0], np.cumsum(2 * m)[:-1]])
-        self.bbuf = np.zeros(2 * n_obs)
-        key_of = np.zeros(ncode, dtype=np.uint64)
-        for k, c in nonpoint.items():
-            key_of[c] = k
 
         def dest(o, code, d):
-            """(n, 2 d) buffer indices of the (2, d) blocks of observations o (row-major a, c)."""
-            b0 = base[np.searchsorted(codes, pidx[o] * ncode + code)]
+            """(n, 2 d) buffer indices of the (2, d) blocks (row-major) of observations o."""
+            p = pidx[o]
+            c0 = col0[np.searchsorted(codes, p * ncode + code)]
             a, c = np.divmod(np.arange(2 * d), d)
-            return b0[:, None] + 2 * j[o][:, None] + a[None, :] + c[None, :] * (2 * m[pidx[o]])[:, None]
+            return base[p][:, None] + (c0[:, None] + c[None, :]) * (2 * m[p])[:, None] + 2 * j[o][:, None] + a
 
         self.scatter = []
         for bi, (b, src) in enumerate(zip(self.batches, sources)):
             o = starts[bi] + np.arange(len(b.point_keys))
-            image, ccd = [], []
-            for kind, slot, keys, d, rows in src:
-                oo = o if rows is None else o[rows]
-                (image if kind == "image" else ccd).append((slot, rows, dest(oo, nonpoint[int(keys[0])], d)))
-            bdest = rstart[pidx[o]][:, None] + 2 * j[o][:, None] + np.arange(2)[None, :]
-            self.scatter.append((image, ccd, dest(o, 0, 3), bdest))
+            p = pidx[o]
+            image = [(slot, key, dest(o, code_of[key], d)) for kind, slot, key, d, _ in src if kind == "image"]
+            ccd = [(slot, rows, key, dest(o[rows], code_of[key], d)) for kind, slot, key, d, rows in src
+                   if kind == "ccd"]
+            bdest = (base[p] + (ncols[p] - 1) * 2 * m[p] + 2 * j[o])[:, None] + np.arange(2)
+            self.scatter.append((image, ccd, dest(o, 0, 3), bdest, p))
         self.row_order = np.empty(2 * n_obs, dtype=np.int64)
         for a in range(2):
-            self.row_order[2 * (rstart[pidx] // 2 + j) + a] = 2 * np.arange(n_obs) + a
-        bounds = np.searchsorted(bp, np.arange(points.size + 1))
-        models, self.factors = {}, []
-        for p in range(points.size):
-            rows = 2 * int(m[p])
-            terms = []
-            for e in range(bounds[p], bounds[p + 1]):
-                key = int(points[p]) if bk[e] == 0 else int(key_of[bk[e]])
-                terms.append((key, self.buf[base[e]:base[e] + size[e]].reshape(int(bd[e]), rows).T))
-            model = models.get(rows) or models.setdefault(rows, gtsam.noiseModel.Unit.Create(rows))
-            self.factors.append((terms, self.bbuf[rstart[p]:rstart[p] + rows], model))
+            self.row_order[2 * (first[pidx] + j) + a] = 2 * np.arange(n_obs) + a
+        key_of = [0] * ncode
+        for k, c in code_of.items():
+            key_of[c] = k
+        self.points = points
+        self.factors = []
+        keys_all, dims_all = [key_of[c] for c in bk.tolist()], bd.tolist()
+        lo, hi = bounds[:-1].tolist(), bounds[1:].tolist()
+        for p, (pk, rows, cols, b0, e0, e1) in enumerate(zip(points.tolist(), (2 * m).tolist(), ncols.tolist(),
+                                                          base.tolist(), lo, hi)):
+            M = self.buf[b0:b0 + rows * cols].reshape(cols, rows).T
+            self.factors.append(([pk] + keys_all[e0 + 1:e1], dims_all[e0:e1], M))
         self._built = True
 
     def fill(self, values):
-        """Scatter the whitened Jacobians J_i / sigma_i and rhs -r_i / sigma_i of every
-        observation at `values` into the factor buffers."""
+        """Scatter A_i = J_i / sigma_i and b_i = -r_i / sigma_i of every observation at
+        `values` into the factor buffer; returns diag(A'A) of the observation rows per key
+        ({key: (d,)}, the column sums of squares)."""
         if not self._built:
             self._build()
-        for b, (image, ccd, pdest, bdest) in zip(self.batches, self.scatter):
+        diag = {}
+
+        def add(key, A):
+            d = np.einsum("nac,nac->c", A, A)
+            diag[key] = diag[key] + d if key in diag else d
+
+        P = np.zeros((self.points.size, 3))
+        for b, (image, ccd, pdest, bdest, pidx) in zip(self.batches, self.scatter):
             r, (Ji, per_ccd, Jp) = b.evaluate(values)
             w = 1.0 / b.sigma
-            n = w.size
-            for slot, _, d in image:
-                self.buf[d] = (Ji[slot] * w[:, None, None]).reshape(n, -1)
-            for c, rows, d in ccd:
-                idx = b.ccd_blocks[c][0].variable_index
-                self.buf[d] = (per_ccd[rows][:, :, idx] * w[rows, None, None]).reshape(rows.size, -1)
-            self.buf[pdest] = (Jp * w[:, None, None]).reshape(n, -1)
-            self.bbuf[bdest] = -r * w[:, None]
+            for slot, key, d in image:
+                A = Ji[slot] * w[:, None, None]
+                self.buf[d] = A.reshape(w.size, -1)
+                add(key, A)
+            for c, rows, key, d in ccd:
+                A = per_ccd[rows][:, :, b.ccd_blocks[c][0].variable_index] * w[rows, None, None]
+                self.buf[d] = A.reshape(rows.size, -1)
+                add(key, A)
+            A = Jp * w[:, None, None]
+            self.buf[pdest] = A.reshape(w.size, -1)
+            np.add.at(P, pidx, np.einsum("nac,nac->nc", A, A))
+            self.buf[bdest] = -r * w[:, None]
+        diag.update(zip((int(k) for k in self.points), P))
+        return diag
 
     def linearize(self, values):
-        """GaussianFactorGraph at `values`: one factor per ground point, then the priors."""
-        self.fill(values)
+        """GaussianFactorGraph at `values`: one factor per ground point, then the priors.
+        Keeps diag(A'A) per key of the graph it returns (`diagonal`)."""
+        diag = self.fill(values)
         graph = gtsam.GaussianFactorGraph()
-        make = gtsam.GaussianConditional     # the one Python constructor taking any number of keys
-        for terms, b, model in self.factors:
-            graph.add(make(terms, 1, b, model))   # add() copies it as a plain JacobianFactor
-        graph.push_back(self.priors.linearize(values))
+        make, block = gtsam.GaussianConditional, gtsam.VerticalBlockMatrix
+        for keys, dims, M in self.factors:
+            graph.push_back(make(keys, 1, block(dims, M, True)))
+        priors = self.priors.linearize(values)
+        graph.push_back(priors)
+        if priors.size():
+            if self.dims is None:
+                self.dims = key_dimensions(values)
+            for k, d in hessian_diagonal(priors, self.dims).items():
+                diag[k] = diag[k] + d if k in diag else d
+        self._last = (graph, diag)
         return graph
+
+    def diagonal(self, linear):
+        """diag(A'A) per key of `linear` when it is the last graph made here, else None."""
+        return self._last[1] if self._last is not None and self._last[0] is linear else None

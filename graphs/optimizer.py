@@ -145,13 +145,16 @@ def undamped_decrease(linear, ordering, qr=True):
     return float(linear.error(gtsam.VectorValues.Zero(delta)) - linear.error(delta))
 
 
-def levenberg_marquardt(graph, values, ordering, params=None, progress=None, error=None, linearize=None):
+def levenberg_marquardt(graph, values, ordering, params=None, progress=None, error=None, linearize=None,
+                        diagonal=None):
     """Minimise graph.error from `values`. `progress(Iteration)` is called after each step.
     `error(values)`: an optional cheaper evaluation of graph.error (e.g. vectorised over the
     observation batches without a callback per factor); it must equal graph.error.
     `linearize(values)`: an optional cheaper graph.linearize (e.g. adjustment.Assembled's bulk
     linearisation), used for every linearization including the final one (LMResult.linear); it
     must give the same linear least-squares problem (rows may be grouped differently).
+    `diagonal(linear)`: optionally diag(J'J) per key of a graph that `linearize` returned
+    (e.g. kept from its vectorised Jacobians), or None for hessian_diagonal's.
 
     Returns an LMResult whose `converged` and `reason` follow the module docstring. Raises
     OptimizationError when the initial error is not finite or an elimination fails;
@@ -170,7 +173,7 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
     for it in range(1, params.max_iterations + 1):
         t_lin = time.perf_counter()
         linear = linearize(values)
-        diag = hessian_diagonal(linear, dims)
+        diag = (diagonal and diagonal(linear)) or hessian_diagonal(linear, dims)
         base = linear.error(values.zeroVectors())
         t_lin = time.perf_counter() - t_lin
         t_solve = t_err = 0.0

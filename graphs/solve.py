@@ -38,12 +38,12 @@ class Solved:
 
 
 def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None, error=None,
-          linearize=None):
+          linearize=None, diagonal=None):
     """Solve `graph` from `values` (see module docstring). `var`: assembly.Variables;
     `point_keys`: the ground-point keys; `what`: the job named in error messages;
     `block_order`: the non-point keys in elimination order (default: var.keys); `error`, `linearize`:
     optional vectorised graph.error and graph.linearize (optimizer.levenberg_marquardt), the
-    latter also for the rank check.
+    latter also for the rank check; `diagonal`: its diag(J'J) (levenberg_marquardt).
 
     Raises SingularDesignError (a ValueError) for a singular design, ModelDomainError when
     a model refuses the initial values, OptimizationError when LM or the covariance fails or
@@ -61,7 +61,7 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     condition = check_rank(linearize(values), names_by_key, dims, point_keys=point_keys)
     try:                             # a model's own exception (a bug) propagates unchanged
         res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress, error=error,
-                                  linearize=linearize)
+                                  linearize=linearize, diagonal=diagonal)
     except OptimizationError as exc:
         raise OptimizationError(f"{what} failed: {exc}") from None
     try:

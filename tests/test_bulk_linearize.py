@@ -1,7 +1,7 @@
 """The bulk linearisation (graphs.bulk_linear, Assembled.linearize) against the definition of
 the model, GTSAM's linearisation of one CustomFactor per observation (graph.linearize):
-the same error, dense Jacobian and rhs (rows permuted by row_order), covariance of the
-non-point blocks, and the same solution through the whole solve step."""
+the same error, dense Jacobian and rhs (rows permuted by row_order), diag(J'J), covariance
+of the non-point blocks, and the same solution through the whole solve step."""
 
 import gtsam
 import numpy as np
@@ -12,6 +12,7 @@ from pbcal.graphs.calibration import calibration_adjustment
 from pbcal.graphs.calibration_runs import field_job
 from pbcal.graphs.covariance import joint_covariance
 from pbcal.graphs.experiments import scene_job
+from pbcal.graphs.optimizer import hessian_diagonal, key_dimensions
 from pbcal.graphs.orientation import orientation_adjustment
 from pbcal.graphs.solve import solve
 from pbcal.graphs.strip import build_strip, triplet_job
@@ -75,6 +76,11 @@ def test_same_linear_system(asm, moved):
     _close(b, np.concatenate([b0[:n][order], b0[n:]]))
     _close(A.T @ A, A0.T @ A0)                       # the normal equations, rows in any order
     _close(A.T @ b, A0.T @ b0)
+    diag, diag0 = asm.hessian_diagonal(bulk), hessian_diagonal(ref, key_dimensions(values))
+    assert sorted(diag) == sorted(diag0)
+    for k in diag0:
+        _close(diag[k], diag0[k])
+    assert asm.hessian_diagonal(ref) is None         # only for the graph it built
 
 
 def test_same_covariance(asm):
@@ -88,7 +94,8 @@ def test_same_covariance(asm):
 def _solve(asm, fast):
     adj = asm.adjustment
     return solve(asm.graph, asm.values, asm.variables, list(asm.point_keys.values()), adj.what,
-                 asm.nonpoint_keys, error=asm.error if fast else None, linearize=asm.linearize if fast else None)
+                 asm.nonpoint_keys, error=asm.error if fast else None, linearize=asm.linearize if fast else None,
+                 diagonal=asm.hessian_diagonal if fast else None)
 
 
 def _polished(asm, values, linearize, steps=3):
