@@ -6,8 +6,10 @@ pass (nadir scenes 0-3, forward 0-2, backward 1-3, scenes 50 % apart), 10,000 ti
 x0, y0, df, K1 free per camera. Every solver uses the same vectorised residual code
 (ImageModel.residuals over the observations of an image, the batches that pbcal's factors
 read) and starts from the same initial values:
-- pbcal: build_strip + the project's LM loop (graphs.optimizer, vectorised error), then the
-  covariance of all non-point blocks (graphs.covariance);
+- pbcal: build_strip + the project's LM loop (graphs.optimizer, vectorised error, bulk
+  linearisation: Assembled.linearize, one JacobianFactor per ground point), then the
+  covariance of all non-point blocks (graphs.covariance); `--per-factor` also runs it with
+  GTSAM's linearisation of one CustomFactor per observation (the phase table of both);
 - scipy: optimize.least_squares, method 'trf', sparse Jacobian (tr_solver 'lsmr'), x_scale 'jac';
 - pyceres: one cost function per ground point (its 2k residuals; parameter blocks: the
   point and the image/camera blocks its observations touch). The image-level half of
@@ -21,7 +23,7 @@ read) and starts from the same initial values:
 Prints time per phase, ratios and peak RSS; `--json FILE` writes the figures;
 `--table` prints the shared-orbit vs per-image checkpoint table (6 images, 3000 tie points).
 
-    /work/venv/bin/python bench/strip.py [--json FILE] [--table] [--skip-pyceres]
+    /work/venv/bin/python bench/strip.py [--json FILE] [--table] [--skip-pyceres] [--per-factor]
 """
 
 import argparse
@@ -364,10 +366,12 @@ def run_pyceres(fp, cost_target, max_iter=50):
 
 
 # --------------------------------------------------------------------------- pbcal
-def run_pbcal(pb, lm):
+def run_pbcal(pb, lm, per_factor=False):
+    """pbcal's LM loop with the bulk linearisation (Assembled.linearize), or with GTSAM's
+    linearisation of the CustomFactor per observation (`per_factor`), then the covariance."""
+    fast = {} if per_factor else dict(linearize=pb.linearize, diagonal=pb.hessian_diagonal)
     t = time.perf_counter()
-    res = levenberg_marquardt(pb.graph, pb.values, pb.ordering, lm, error=pb.error, linearize=pb.linearize,
-                              diagonal=pb.hessian_diagonal)
+    res = levenberg_marquardt(pb.graph, pb.values, pb.ordering, lm, error=pb.error, **fast)
     t_solve = time.perf_counter() - t
     t = time.perf_counter()
     cov = joint_covariance(res.linear, pb.ordering, pb.nonpoint_keys)
@@ -404,6 +408,8 @@ def main(argv=None):
     ap.add_argument("--table", action="store_true", help="also print the shared-orbit vs per-image table")
     ap.add_argument("--skip-pyceres", action="store_true")
     ap.add_argument("--n-points", type=int, default=10000)
+    ap.add_argument("--per-factor", action="store_true",
+                    help="also run pbcal's LM with the per-observation CustomFactor linearisation")
     a = ap.parse_args(argv)
     out = {}
     t = time.perf_counter()
@@ -429,6 +435,16 @@ def main(argv=None):
                pbcal_total_s=t_solve + t_cov, pbcal_cost=res.error, pbcal_iterations=len(res.iterations),
                pbcal_phases=[dict(linearize_s=i.linearize_s, solve_s=i.solve_s, error_s=i.error_s)
                              for i in res.iterations])
+    if a.per_factor:
+        res0, cov0, t0_solve, t0_cov = run_pbcal(pb, lm, per_factor=True)
+        for it in res0.iterations:
+            print(f"  per-factor iteration {it.iteration}: linearize {it.linearize_s:.3f} s, solve {it.solve_s:.3f} s, "
+                  f"error {it.error_s:.3f} s, inner {it.inner}, error {it.error:.6f}")
+        print(f"pbcal LM, per-factor linearisation: {t0_solve:.3f} s ({len(res0.iterations)} iterations, final cost "
+              f"{res0.error:.6f}); covariance: {t0_cov:.3f} s")
+        out.update(per_factor_solve_s=t0_solve, per_factor_total_s=t0_solve + t0_cov,
+                   per_factor_phases=[dict(linearize_s=i.linearize_s, solve_s=i.solve_s, error_s=i.error_s)
+                                      for i in res0.iterations])
     fp = FlatProblem(pb)
     c0 = fp.cost(fp.x0)
     print(f"flat problem: cost at start {c0:.6f} (pbcal graph {pb.error(pb.values):.6f})")
