@@ -22,6 +22,27 @@ from .interior import CCD
 from .sensor_model import POINT
 
 
+class PointTable:
+    """The ground points (Point3) of a set of keys at one Values, read once per Values and
+    shared by the batches that observe them (each point is seen in several images)."""
+
+    def __init__(self, keys):
+        self.keys = [int(k) for k in keys]
+        self.row = {k: i for i, k in enumerate(self.keys)}
+        self._values = None
+        self._P = None
+
+    def rows(self, keys):
+        return np.array([self.row[int(k)] for k in keys], dtype=int)
+
+    def at(self, values):
+        """(n, 3) points of `keys` at `values` (cached per Values object)."""
+        if values is not self._values:
+            self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
+            self._values = values
+        return self._P
+
+
 class ImageObservations:
     """All observations of one image, evaluated together.
 
@@ -29,10 +50,11 @@ class ImageObservations:
     block the model reads, and {CCD: [(ParameterBlock, key or None) per CCD]} (key None
     when the block has no free or weighted parameter); ccd, C, L: (N,) observation
     coordinates (pbcal pixel convention); point_keys: (N,) keys of the observed ground
-    points; sigma: (N,) observation sigma [m in the focal plane].
+    points; sigma: (N,) observation sigma [m in the focal plane]; points: an optional
+    PointTable holding these point keys, shared with other batches.
     """
 
-    def __init__(self, model, blocks, ccd, C, L, point_keys, sigma):
+    def __init__(self, model, blocks, ccd, C, L, point_keys, sigma, points=None):
         self.model = model
         self.blocks = {r: v for r, v in blocks.items() if r != CCD}
         self.ccd_blocks = list(blocks.get(CCD, []))
@@ -52,7 +74,11 @@ class ImageObservations:
         if self.ccd_blocks and len(self.ccd_blocks) != model.camera.layout.n_ccd:
             raise ValueError(f"{len(self.ccd_blocks)} CCD blocks for {model.camera.layout.n_ccd} CCDs")
         self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
+        self.table = points if points is not None else PointTable(self.unique_keys)
+        self.table_rows = self.table.rows(self.point_keys)
         self.variable_roles = [role for role, (_, key) in self.blocks.items() if key is not None]
+        self.need = {role: (block.variable_index if key is not None else np.zeros(0, dtype=int))
+                     for role, (block, key) in self.blocks.items()}
         self._values = None
         self._r = None
         self._J = None
@@ -66,16 +92,17 @@ class ImageObservations:
         return s
 
     def points(self, values):
-        P = np.array([values.atPoint3(int(k)) for k in self.unique_keys]).reshape(-1, 3)
-        return P[self.point_index]
+        """(N, 3) observed points at `values`."""
+        return self.table.at(values)[self.table_rows]
 
     def evaluate(self, values):
         """Residuals (N, 2) and, per observation, its Jacobian blocks in factor-key order;
-        cached per Values."""
+        cached per Values. Only the variable columns of the image-level blocks are
+        differentiated (ImageModel.residuals `need`); the CCD Jacobian comes whole."""
         if values is not self._values:
-            r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values))
-            image = [np.ascontiguousarray(J[role][:, :, self.blocks[role][0].variable_index])
-                     for role in self.variable_roles]
+            r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
+                                        self.need)
+            image = [np.ascontiguousarray(J[role]) for role in self.variable_roles]
             per_ccd = None
             if self.ccd_blocks and any(k is not None for _, k in self.ccd_blocks):
                 per_ccd = J[CCD]

@@ -19,7 +19,25 @@ class Exterior:
     R: np.ndarray                  # (N, 3, 3) camera -> object frame
     dXS_dtau: np.ndarray           # (N, 3)
     dR_dtau: np.ndarray            # (N, 3, 3)
-    jac: dict = field(default_factory=dict)   # role -> (dXS/dp (N,3,n) or None, dR/dp (N,3,3,n) or None)
+    jac: dict = field(default_factory=dict)   # role -> (dXS/dp (N,3,n) or None, dR/dp (N,3,3,n) or None), or Rates
+
+
+@dataclass
+class Rates:
+    """A block's Jacobian through intermediate variables s (sensor_model.residuals):
+    dX_S/dp = dXS ds_dp and dR/dp_k = R [omega ds_dp[:, :, k]]x (camera-frame rates)."""
+    dXS: np.ndarray                # (N, 3, k) or None (X_S does not depend on s)
+    omega: np.ndarray              # (N, 3, k)
+    ds_dp: np.ndarray = None       # (N, k, n); None: s are the parameters
+
+
+def skew(a):
+    """[a]x (..., 3, 3) of vectors a (..., 3): [a]x b = a x b."""
+    a = np.asarray(a, dtype=float)
+    S = np.zeros(a.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -a[..., 2], a[..., 1], -a[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = a[..., 2], -a[..., 1], a[..., 0]
+    return S
 
 
 def angles_to_rotation(ang, dang_dp, dang_dtau):

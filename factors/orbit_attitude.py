@@ -21,8 +21,9 @@ Blocks: TRAJECTORY, ATTITUDE (RPYPolynomialAttitude), MOUNTING (factors.mounting
 import numpy as np
 
 from .attitude import RPYPolynomialAttitude
-from .exterior import Exterior, angles_to_rotation
+from .exterior import Exterior, Rates, angles_to_rotation, skew
 from .mounting import MOUNTING, NAMES as MOUNTING_NAMES, boresight
+from .rotation import rotation_zyx
 from .orbital_frame import orbital_frame
 from .platform_models import ATTITUDE, ECEF, TRAJECTORY
 from .trajectory import KeplerTrajectory, OAPolynomialTrajectory
@@ -41,7 +42,65 @@ class OrbitAttitudePlatform:
     def blocks(self):
         return {TRAJECTORY: self.trajectory.names, ATTITUDE: self.attitude.names, MOUNTING: MOUNTING_NAMES}
 
-    def exterior(self, state, tau):
+    takes_need = True            # exterior(..., need=) restricts the Jacobians (sensor_model)
+
+    def exterior(self, state, tau, need=None):
+        """Exterior at times tau. `need`: optional {role: column indices} of the parameters
+        to differentiate (sensor_model.residuals); then a role with no column is skipped and
+        every role comes as exterior.Rates: camera-frame rotation rates omega (dR/ds =
+        R [omega_s]x) and dX_S/ds of a few intermediate variables s, times ds/dp:
+        - trajectory, s = the state (X, V): omega = B^T theta_s with B = R_P^O R_C^P and
+          theta_s = vee(R_O^T dR_O/ds) = (z . dy/ds, x . dz/ds, y . dx/ds) of the orbital
+          frame's columns (x, y, z); dX_S/ds = [I, 0] - R_O [R_P^O d]x theta_s; ds/dp = (JX; JV);
+        - attitude, s = (roll, pitch, yaw): omega = R_C^P^T eta with the body rates of
+          R_Z R_Y R_X, eta = (e_x, R_X^T e_y, R_X^T R_Y^T e_z); dX_S/ds = -A [d]x eta;
+        - mounting: omega = vee(R_C^P^T dR_C^P/db) for the boresight, dX_S/d(lever) = A.
+        The time derivatives are not computed then (None)."""
+        if need is None:
+            return self._exterior(state, tau)
+        tau = np.asarray(tau, dtype=float)
+        X, V, JX, JV, _, _ = self.trajectory.state(state[TRAJECTORY], tau)
+        RO, dRO_dX, dRO_dV = orbital_frame(X, V)
+        ang = self.attitude.evaluate(state[ATTITUDE], tau)
+        RPO = rotation_zyx(ang[0][:, 0], ang[0][:, 1], ang[0][:, 2])
+        n = X.shape[0]
+        pM = np.asarray(state[MOUNTING], dtype=float)
+        RCP, dRCP_db = boresight(pM)
+        d = pM[3:]
+        A = RO @ RPO
+        B = RPO @ RCP
+        lever = bool(np.any(d))
+        jac = {}
+
+        def cols(role, size):
+            idx = need.get(role)
+            return np.arange(size) if idx is None else np.asarray(idx, dtype=int)
+
+        it = cols(TRAJECTORY, JX.shape[2])
+        if it.size:
+            x, y, z = RO[:, :, 0], RO[:, :, 1], RO[:, :, 2]
+            dR = np.concatenate([dRO_dX, dRO_dV], axis=3)                      # (N, 3, 3, 6)
+            theta = np.stack([np.einsum("ni,nis->ns", z, dR[:, :, 1]), np.einsum("ni,nis->ns", x, dR[:, :, 2]),
+                              np.einsum("ni,nis->ns", y, dR[:, :, 0])], axis=1)   # (N, 3, 6)
+            dXS = np.zeros((n, 3, 6))
+            dXS[:, [0, 1, 2], [0, 1, 2]] = 1.0
+            if lever:
+                dXS -= RO @ skew(RPO @ d) @ theta
+            jac[TRAJECTORY] = Rates(dXS, np.swapaxes(B, 1, 2) @ theta, np.concatenate([JX, JV], axis=1)[:, :, it])
+        ia = cols(ATTITUDE, ang[1].shape[2])
+        if ia.size:
+            eta = _body_rates(ang[0])
+            jac[ATTITUDE] = Rates(-A @ skew(d) @ eta if lever else None, RCP.T @ eta, ang[1][:, :, ia])
+        im = cols(MOUNTING, 6)
+        if im.size:
+            w = np.zeros((n, 3, 6))
+            w[:, :, :3] = np.stack([_vee(RCP.T @ dRCP_db[:, :, k]) for k in range(3)], axis=1)
+            dXS = np.concatenate([np.zeros((n, 3, 3)), A], axis=2)
+            jac[MOUNTING] = Rates(dXS[:, :, im], w[:, :, im], None)
+        return Exterior(X + A @ d, A @ RCP, None, None, jac)
+
+    def _exterior(self, state, tau):
+        """Every Jacobian in full, per parameter (exterior with need=None)."""
         tau = np.asarray(tau, dtype=float)
         X, V, JX, JV, dX, dV = self.trajectory.state(state[TRAJECTORY], tau)
         RO, dRO_dX, dRO_dV = orbital_frame(X, V)
@@ -73,6 +132,22 @@ class OrbitAttitudePlatform:
         dXS_dtau = dX + np.einsum("nij,nj->ni", dRO_dtau, Pd) + np.einsum("nij,nj->ni", RO, dRPO_dtau @ d)
         return Exterior(XS, R, dXS_dtau, dR_dtau,
                         {TRAJECTORY: (dXS_T, dR_T), ATTITUDE: (dXS_A, dR_A), MOUNTING: (dXS_M, dR_M)})
+
+
+def _vee(S):
+    """The vector of a skew-symmetric matrix (inverse of _skew)."""
+    return np.array([S[2, 1], S[0, 2], S[1, 0]])
+
+
+def _body_rates(ang):
+    """eta (N, 3, 3): columns vee(R^T dR/d angle) of R = R_Z(a2) R_Y(a1) R_X(a0), i.e.
+    e_x, R_X^T e_y, R_X^T R_Y^T e_z."""
+    c0, s0, c1, s1 = np.cos(ang[:, 0]), np.sin(ang[:, 0]), np.cos(ang[:, 1]), np.sin(ang[:, 1])
+    eta = np.zeros((ang.shape[0], 3, 3))
+    eta[:, 0, 0] = 1.0
+    eta[:, 1, 1], eta[:, 2, 1] = c0, -s0
+    eta[:, 0, 2], eta[:, 1, 2], eta[:, 2, 2] = -s1, s0 * c1, c0 * c1
+    return eta
 
 
 def chain(dT, J):

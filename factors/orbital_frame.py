@@ -17,12 +17,7 @@ when X is perpendicular to V; pbcal normalises X x V itself, so R_O is always a 
 
 import numpy as np
 
-
-def _skew(a):
-    z = np.zeros(a.shape[:-1])
-    return np.stack([np.stack([z, -a[..., 2], a[..., 1]], -1),
-                     np.stack([a[..., 2], z, -a[..., 0]], -1),
-                     np.stack([-a[..., 1], a[..., 0], z], -1)], -2)
+from .exterior import skew
 
 
 def orbital_frame(X, V):
@@ -39,10 +34,10 @@ def orbital_frame(X, V):
     x = np.cross(y, z)
     dz_dX = (I - z[:, :, None] * z[:, None, :]) / rX
     dy_dn = (I - y[:, :, None] * y[:, None, :]) / rn
-    dy_dX = dy_dn @ (-_skew(V))
-    dy_dV = dy_dn @ _skew(X)
-    dx_dX = -_skew(z) @ dy_dX + _skew(y) @ dz_dX
-    dx_dV = -_skew(z) @ dy_dV
+    dy_dX = dy_dn @ (-skew(V))
+    dy_dV = dy_dn @ skew(X)
+    dx_dX = -skew(z) @ dy_dX + skew(y) @ dz_dX
+    dx_dV = -skew(z) @ dy_dV
     R = np.stack([x, y, z], axis=-1)
     dR_dX = np.stack([dx_dX, dy_dX, dz_dX], axis=2)        # (N, row, column, component)
     dR_dV = np.stack([dx_dV, dy_dV, np.zeros_like(dz_dX)], axis=2)

@@ -16,6 +16,7 @@ import numpy as np
 
 from .collinearity import project, ray_direction, through_rotation
 from .domain import ModelDomainError
+from .exterior import Rates, skew
 from .frames import EcefFrame, intersect_height, intersect_plane_z
 from .interior import INTERIOR, InteriorModel
 from .platform_models import ATTITUDE, ECEF, TRAJECTORY
@@ -44,18 +45,47 @@ class ImageModel:
     def exterior(self, state, L):
         return self.platform.exterior(state, self.tau(L))
 
-    def residuals(self, state, ccd, C, L, X):
+    def residuals(self, state, ccd, C, L, X, need=None):
         """Residuals (N, 2) [m] and Jacobians {role: (N, 2, n_role)}, POINT included.
+
+        `need`: optional {role: column indices of the role's parameters}: J[role] then holds
+        only those columns (in that order) and a role given no column is not differentiated
+        (absent from J); roles not named keep every column. The chain rule per role,
+            d r / d p = -J_X dX_S/dp + P (dR/dp)^T D - d(x_c, y_c)/dp,
+        runs on the restricted columns only. A platform may give a role as exterior.Rates
+        (camera-frame rates omega of intermediate variables s, dR/ds = R [omega]x, and
+        dX_S/ds, ds/dp); with u = R^T (X - X_S) and P = d xy / du:
+            d r / d p = P ([u]x omega - R^T dX_S/ds) ds/dp.
 
         Raises ModelDomainError (factors.domain) when a point lies behind the camera or the
         state is outside a piece's range (CCD bending angle, orbit arc span)."""
-        ext = self.exterior(state, L)
+        restricted = need is not None and getattr(self.platform, "takes_need", False)
+        ext = self.platform.exterior(state, self.tau(L), need=need) if restricted else self.exterior(state, L)
         xy, J_X, P, D, u = project(np.asarray(X, dtype=float), ext.XS, ext.R, self.interior.focal_length)
         if np.any(u[:, 2] >= 0):
             raise ModelDomainError("ground point behind the camera (check the initial orientation)")
         x_c, y_c, J_int = self.interior.correct(state, ccd, C)
         J = {POINT: J_X}
-        for role, (dXS, dR) in ext.jac.items():
+        Rt = Su = None
+        for role, entry in ext.jac.items():
+            idx = None if need is None else need.get(role)
+            if idx is not None and len(idx) == 0:
+                continue
+            if isinstance(entry, Rates):         # du/ds = [u]x omega - R^T dX_S/ds
+                if Su is None:
+                    Rt, Su = np.swapaxes(ext.R, 1, 2), skew(u)
+                du = Su @ entry.omega
+                if entry.dXS is not None:
+                    du = du - Rt @ entry.dXS
+                Jr = P @ du
+                if entry.ds_dp is not None:
+                    Jr = Jr @ entry.ds_dp
+                J[role] = J.get(role, 0.0) + Jr
+                continue
+            dXS, dR = entry[:2]
+            if idx is not None and not restricted:
+                dXS = None if dXS is None else dXS[..., idx]
+                dR = None if dR is None else dR[..., idx]
             Jr = 0.0
             if dXS is not None:
                 Jr = Jr - J_X @ dXS
@@ -63,6 +93,11 @@ class ImageModel:
                 Jr = Jr + through_rotation(P, D, dR)
             J[role] = J.get(role, 0.0) + Jr
         for role, Ji in J_int.items():
+            idx = None if need is None else need.get(role)
+            if idx is not None:
+                if len(idx) == 0:
+                    continue
+                Ji = Ji[:, :, idx]
             J[role] = J.get(role, 0.0) - Ji
         return xy - np.stack([x_c, y_c], -1), J
 

@@ -35,7 +35,7 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
-from pbcal.factors.collinearity_factor import ImageObservations
+from pbcal.factors.collinearity_factor import ImageObservations, PointTable
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.interior import CCD, INTERIOR, InteriorModel
 from pbcal.factors.mounting import MOUNTING
@@ -352,6 +352,7 @@ def assemble(adj):
     graph, priors, values = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph(), gtsam.Values()
     batches, n_rows = [], 0
     cams = {c.name: c for c in adj.cameras}
+    table = PointTable(pkey.values())          # the points, read once per Values for all batches
     for img in adj.images:
         m, cam, keys, ck = img.measurements, cams[img.camera], image_keys[img.name], camera_keys[img.camera]
         sel = np.array([r for p, rr in obs[img.name].items() if p in pkey for r in rr], dtype=int)
@@ -370,7 +371,7 @@ def assemble(adj):
             blocks[MOUNTING] = (cam.mounting, ck[MOUNTING])
         batch = ImageObservations(models[img.name], blocks, np.asarray(m.ccd)[sel], np.asarray(m.C)[sel],
                                   np.asarray(m.L)[sel], [pkey[m.point_ids[r]] for r in sel],
-                                  np.asarray(m.sigma_px, dtype=float)[sel] * cam.camera.pixel_size)
+                                  np.asarray(m.sigma_px, dtype=float)[sel] * cam.camera.pixel_size, table)
         for f in batch.factors(robust=adj.robust):
             graph.add(f)
         batches.append((img.name, batch, sel))

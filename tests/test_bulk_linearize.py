@@ -140,3 +140,40 @@ def test_robust_kernel_keeps_gtsam_reweighting():
     A0, b0 = ref.jacobian()
     _close(A, A0, 0.0)
     _close(b, b0, 0.0)
+
+
+def test_restricted_jacobians_equal_full(asm):
+    """ImageObservations differentiates only the variable columns (ImageModel.residuals
+    `need`, the orbit-attitude attitude factored through the angles): the same numbers as
+    the full Jacobians' variable columns; a block without variables is not differentiated."""
+    values = _moved(asm)
+    for _, batch, _ in asm.batches:
+        args = (batch.state(values), batch.ccd, batch.C, batch.L, batch.points(values))
+        r0, J0 = batch.model.residuals(*args)
+        r, J = batch.model.residuals(*args, need=batch.need)
+        _close(r, r0, 0.0)
+        for role, idx in batch.need.items():
+            if len(idx) == 0:
+                assert role not in J
+            else:
+                _close(J[role], J0[role][:, :, idx], 1e-12)
+        for role in set(J0) - set(batch.need):       # the CCD blocks and the point: whole
+            _close(J[role], J0[role], 1e-12)
+
+
+def test_orbit_attitude_rates_with_lever_arm_and_mounting():
+    """The rates form of the orbit-attitude exterior (every column of every block, a non-zero
+    boresight and lever arm) equals its full Jacobians."""
+    asm = _strip()
+    batch = asm.batches[0][1]
+    values = _moved(asm)
+    state = batch.state(values)
+    state["mounting"] = np.array([2e-3, -1e-3, 3e-3, 0.8, -0.5, 1.2])
+    args = (state, batch.ccd, batch.C, batch.L, batch.points(values))
+    r0, J0 = batch.model.residuals(*args)
+    need = {role: np.arange(np.size(state[role])) for role in batch.blocks}
+    r, J = batch.model.residuals(*args, need=need)
+    _close(r, r0, 0.0)
+    assert set(J) == set(J0)
+    for role in J0:
+        _close(J[role], J0[role], 1e-12)
