@@ -23,8 +23,7 @@ import numpy as np
 from .attitude import RPYPolynomialAttitude
 from .exterior import Exterior, Rates, angles_to_rotation, skew
 from .mounting import MOUNTING, NAMES as MOUNTING_NAMES, boresight
-from .rotation import rotation_zyx
-from .orbital_frame import orbital_frame
+from .orbital_frame import orbital_frame, orbital_frame_rates
 from .platform_models import ATTITUDE, ECEF, TRAJECTORY
 from .trajectory import KeplerTrajectory, OAPolynomialTrajectory
 
@@ -50,8 +49,8 @@ class OrbitAttitudePlatform:
         every role comes as exterior.Rates: camera-frame rotation rates omega (dR/ds =
         R [omega_s]x) and dX_S/ds of a few intermediate variables s, times ds/dp:
         - trajectory, s = the state (X, V): omega = B^T theta_s with B = R_P^O R_C^P and
-          theta_s = vee(R_O^T dR_O/ds) = (z . dy/ds, x . dz/ds, y . dx/ds) of the orbital
-          frame's columns (x, y, z); dX_S/ds = [I, 0] - R_O [R_P^O d]x theta_s; ds/dp = (JX; JV);
+          theta_s = vee(R_O^T dR_O/ds) (orbital_frame.orbital_frame_rates);
+          dX_S/ds = [I, 0] - R_O [R_P^O d]x theta_s; ds/dp = (JX; JV);
         - attitude, s = (roll, pitch, yaw): omega = R_C^P^T eta with the body rates of
           R_Z R_Y R_X, eta = (e_x, R_X^T e_y, R_X^T R_Y^T e_z); dX_S/ds = -A [d]x eta;
         - mounting: omega = vee(R_C^P^T dR_C^P/db) for the boresight, dX_S/d(lever) = A.
@@ -60,9 +59,9 @@ class OrbitAttitudePlatform:
             return self._exterior(state, tau)
         tau = np.asarray(tau, dtype=float)
         X, V, JX, JV, _, _ = self.trajectory.state(state[TRAJECTORY], tau)
-        RO, dRO_dX, dRO_dV = orbital_frame(X, V)
+        RO, theta = orbital_frame_rates(X, V)
         ang = self.attitude.evaluate(state[ATTITUDE], tau)
-        RPO = rotation_zyx(ang[0][:, 0], ang[0][:, 1], ang[0][:, 2])
+        RPO = _rotation_zyx(ang[0])
         n = X.shape[0]
         pM = np.asarray(state[MOUNTING], dtype=float)
         RCP, dRCP_db = boresight(pM)
@@ -78,10 +77,6 @@ class OrbitAttitudePlatform:
 
         it = cols(TRAJECTORY, JX.shape[2])
         if it.size:
-            x, y, z = RO[:, :, 0], RO[:, :, 1], RO[:, :, 2]
-            dR = np.concatenate([dRO_dX, dRO_dV], axis=3)                      # (N, 3, 3, 6)
-            theta = np.stack([np.einsum("ni,nis->ns", z, dR[:, :, 1]), np.einsum("ni,nis->ns", x, dR[:, :, 2]),
-                              np.einsum("ni,nis->ns", y, dR[:, :, 0])], axis=1)   # (N, 3, 6)
             dXS = np.zeros((n, 3, 6))
             dXS[:, [0, 1, 2], [0, 1, 2]] = 1.0
             if lever:
@@ -137,6 +132,16 @@ class OrbitAttitudePlatform:
 def _vee(S):
     """The vector of a skew-symmetric matrix (inverse of _skew)."""
     return np.array([S[2, 1], S[0, 2], S[1, 0]])
+
+
+def _rotation_zyx(ang):
+    """R_Z(a2) R_Y(a1) R_X(a0) (N, 3, 3) of angles (N, 3), in closed form."""
+    cw, sw, cp, sp, ck, sk = (f(ang[:, i]) for i in range(3) for f in (np.cos, np.sin))
+    R = np.empty((ang.shape[0], 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = ck * cp, ck * sp * sw - sk * cw, ck * sp * cw + sk * sw
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sk * cp, sk * sp * sw + ck * cw, sk * sp * cw - ck * sw
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sp, cp * sw, cp * cw
+    return R
 
 
 def _body_rates(ang):

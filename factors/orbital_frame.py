@@ -42,3 +42,25 @@ def orbital_frame(X, V):
     dR_dX = np.stack([dx_dX, dy_dX, dz_dX], axis=2)        # (N, row, column, component)
     dR_dV = np.stack([dx_dV, dy_dV, np.zeros_like(dz_dX)], axis=2)
     return R, dR_dX, dR_dV
+
+
+def orbital_frame_rates(X, V):
+    """R_O (N, 3, 3) and its rotation rates theta (N, 3, 6) w.r.t. the state s = (X, V):
+    dR_O/ds_k = R_O [theta_k]x, theta = vee(R_O^T dR_O/ds) = (z . dy/ds, x . dz/ds, y . dx/ds).
+    With n = X x V: dz/dX = (I - z z^T)/|X|, dy = (I - y y^T) dn/|n|, x = y x z, hence
+        z . dy/dX = -(z x V)/|n|,  z . dy/dV = 0,  x . dz/dX = x/|X|,  x . dz/dV = 0,
+        y . dx/ds = -x . dy/ds:  (x x V)/|n| for X,  -(x x X)/|n| for V."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    V = np.atleast_2d(np.asarray(V, dtype=float))
+    rX = np.linalg.norm(X, axis=-1)[:, None]
+    z = X / rX
+    n = np.cross(X, V)
+    rn = np.linalg.norm(n, axis=-1)[:, None]
+    y = n / rn
+    x = np.cross(y, z)
+    theta = np.zeros((X.shape[0], 3, 6))
+    theta[:, 0, :3] = -np.cross(z, V) / rn
+    theta[:, 1, :3] = x / rX
+    theta[:, 2, :3] = np.cross(x, V) / rn
+    theta[:, 2, 3:] = -np.cross(x, X) / rn
+    return np.stack([x, y, z], axis=-1), theta

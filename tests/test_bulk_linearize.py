@@ -151,7 +151,7 @@ def test_restricted_jacobians_equal_full(asm):
         args = (batch.state(values), batch.ccd, batch.C, batch.L, batch.points(values))
         r0, J0 = batch.model.residuals(*args)
         r, J = batch.model.residuals(*args, need=batch.need)
-        _close(r, r0, 0.0)
+        _close(r, r0, 1e-12)
         for role, idx in batch.need.items():
             if len(idx) == 0:
                 assert role not in J
@@ -173,7 +173,7 @@ def test_orbit_attitude_rates_with_lever_arm_and_mounting():
     r0, J0 = batch.model.residuals(*args)
     need = {role: np.arange(np.size(state[role])) for role in batch.blocks}
     r, J = batch.model.residuals(*args, need=need)
-    _close(r, r0, 0.0)
+    _close(r, r0, 1e-12)
     assert set(J) == set(J0)
     for role in J0:
         _close(J[role], J0[role], 1e-12)
