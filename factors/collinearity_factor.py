@@ -13,6 +13,7 @@ The batch knows the Values changed because the callback receives a different Val
 object: it keeps a reference to the object it evaluated (so its identity cannot be
 reused), and re-evaluates on the first callback that brings another one. Values must
 therefore not be mutated in place between evaluations (pbcal's optimizer never does).
+The ground points are read the same way, once per Values for all batches (PointTable).
 """
 
 import gtsam
