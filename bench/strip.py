@@ -5,7 +5,8 @@ pass (nadir scenes 0-3, forward 0-2, backward 1-3, scenes 50 % apart), 10,000 ti
 ~45,000 observations, the rich GCP set, one shared orbit arc, attitude weighted, interior
 x0, y0, df, K1 free per camera. Every solver uses the same vectorised residual code
 (ImageModel.residuals over the observations of an image, the batches that pbcal's factors
-read) and starts from the same initial values:
+read; pbcal, the floor and scipy differentiate only the variable columns, `need`) and
+starts from the same initial values:
 - pbcal: build_strip + the project's LM loop (graphs.optimizer, vectorised error, bulk
   linearisation: Assembled.linearize, one JacobianFactor per ground point), then the
   covariance of all non-point blocks (graphs.covariance); `--per-factor` also runs it with
@@ -118,7 +119,7 @@ class FlatProblem:
         res, rows, cols, vals = [], [], [], []
         r0 = 0
         for (b, pcols), (s, X) in zip(self.batches, self.states(x)):
-            r, J = b.model.residuals(s, b.ccd, b.C, b.L, X)
+            r, J = b.model.residuals(s, b.ccd, b.C, b.L, X, need=b.need)   # the variable columns only
             w = 1.0 / b.sigma
             res.append((r * w[:, None]).ravel())
             N = b.C.size
@@ -127,7 +128,7 @@ class FlatProblem:
                 blocks = [(J[POINT], pcols)]
                 for role in b.variable_roles:
                     block, key = b.blocks[role]
-                    blocks.append((J[role][:, :, block.variable_index], np.full(N, self.offset[key])))
+                    blocks.append((J[role], np.full(N, self.offset[key])))
                 for Jb, c0 in blocks:
                     nb = Jb.shape[2]
                     rows.append(np.broadcast_to(rr[:, :, None], (N, 2, nb)).ravel())
