@@ -123,26 +123,26 @@ class Assembled:
     def error(self, values):
         """graph.error(values) without a callback per observation: 0.5 sum |r / sigma|^2 from
         the batches' vectorised evaluation (cached per Values, so the linearization at an
-        accepted step reuses it) plus the prior factors' error. A robust kernel needs the
-        graph's own error (its loss is not the squared whitened residual)."""
-        if self.adjustment.robust is not None:
-            return self.graph.error(values)
+        accepted step reuses it) plus the prior factors' error; with a robust kernel rho,
+        sum rho(|r / sigma|) (GTSAM's robust loss of the whitened residual's norm)."""
+        kernel = self.adjustment.robust
         e = self.priors.error(values)
         for _, batch, _ in self.batches:
             r = batch.evaluate(values)[0] / batch.sigma[:, None]
-            e += 0.5 * float(np.sum(r * r))
+            if kernel is None:
+                e += 0.5 * float(np.sum(r * r))
+            else:
+                e += sum(kernel.loss(u) for u in np.sqrt(np.sum(r * r, axis=1)).tolist())
         return e
 
     def linearize(self, values):
         """graph.linearize(values) without a callback per observation (bulk_linear: one
         JacobianFactor per ground point with A = J / sigma, b = -r / sigma from the batches'
-        vectorised evaluation, then the priors linearised by GTSAM); same error, Jacobian
-        (rows permuted) and normal equations. A robust kernel keeps GTSAM's per-factor
-        linearisation (its reweighting)."""
-        if self.adjustment.robust is not None:
-            return self.graph.linearize(values)
+        vectorised evaluation, reweighted by sqrt(w(|r / sigma|)) under a robust kernel, then
+        the priors linearised by GTSAM); same error, Jacobian (rows permuted) and normal
+        equations."""
         if self.bulk is None:
-            self.bulk = BulkLinearization(self.batches, self.priors)
+            self.bulk = BulkLinearization(self.batches, self.priors, self.adjustment.robust)
         return self.bulk.linearize(values)
 
     def hessian_diagonal(self, linear):

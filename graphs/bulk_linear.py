@@ -2,12 +2,13 @@
 batches' vectorised residuals and Jacobians, without a Python callback per observation.
 
 What gtsam.CustomFactor.linearize produces for one collinearity observation i
-(factors.collinearity_factor, isotropic sigma_i, no robust kernel) is the JacobianFactor
+(factors.collinearity_factor, isotropic sigma_i) is the JacobianFactor
 
-    0.5 |A_i dx - b_i|^2,   A_i = J_i / sigma_i,   b_i = -r_i / sigma_i   (no noise model),
+    0.5 |A_i dx - b_i|^2,   A_i = s_i J_i / sigma_i,   b_i = -s_i r_i / sigma_i   (no noise model),
 
-with r_i (2,) the residual and J_i = dr_i/dx its Jacobian blocks (image blocks, the CCD
-block, the ground point). Here the rows of all observations of one ground point (over all
+with r_i (2,) the residual, J_i = dr_i/dx its Jacobian blocks (image blocks, the CCD
+block, the ground point), s_i = 1, or under a robust kernel (gtsam mEstimator, block
+reweighting) s_i = sqrt(w(|r_i| / sigma_i)) with w the kernel's weight function. Here the rows of all observations of one ground point (over all
 images) are stacked into ONE JacobianFactor over the point and the union of the non-point
 keys of those observations (zero blocks where an observation does not read a key):
 
@@ -50,9 +51,10 @@ class BulkLinearization:
     """Linear graph of `batches` [(name, ImageObservations, rows)] plus `priors` (a
     NonlinearFactorGraph) from the vectorised evaluation (module docstring)."""
 
-    def __init__(self, batches, priors):
+    def __init__(self, batches, priors, robust=None):
         self.batches = [b for _, b, _ in batches]
         self.priors = priors
+        self.robust = robust
         self.dims = None
         self._built = False
         self._last = None
@@ -141,6 +143,9 @@ class BulkLinearization:
         for b, (image, ccd, pdest, bdest, pidx) in zip(self.batches, self.scatter):
             r, (Ji, per_ccd, Jp) = b.evaluate(values)
             w = 1.0 / b.sigma
+            if self.robust is not None:        # GTSAM's block reweighting of the whitened rows
+                u = np.sqrt(np.sum((r * w[:, None]) ** 2, axis=1)).tolist()
+                w = w * np.sqrt([self.robust.weight(x) for x in u])
             for slot, key, d in image:
                 A = Ji[slot] * w[:, None, None]
                 self.buf[d] = A.reshape(w.size, -1)

@@ -131,15 +131,64 @@ def test_same_solution(asm):
     assert np.abs(P - P0).max() < 1e-6                # metres (object frame)
 
 
-def test_robust_kernel_keeps_gtsam_reweighting():
-    asm = _calibration(robust=gtsam.noiseModel.mEstimator.Huber.Create(1.345))
-    values = _moved(asm)
+@pytest.fixture(scope="module")
+def calibration_solution():
+    """Values of the solved least-squares calibration run (residuals of about one sigma)."""
+    asm = _calibration()
+    return _solve(asm, True).result.values
+
+
+KERNELS = {"Huber": 1.0, "Cauchy": 0.5, "Tukey": 2.0}
+
+
+@pytest.mark.parametrize("kernel", list(KERNELS))
+def test_robust_kernel_reweighting_equals_gtsam(kernel, calibration_solution):
+    """Under a robust kernel the bulk rows are GTSAM's reweighted ones and the vectorised
+    error GTSAM's robust loss, on both sides of the kernel's threshold."""
+    c = KERNELS[kernel]
+    asm = _calibration(robust=getattr(gtsam.noiseModel.mEstimator, kernel).Create(c))
+    values = calibration_solution
+    u = np.concatenate([np.linalg.norm(b.evaluate(values)[0] / b.sigma[:, None], axis=1) for _, b, _ in asm.batches])
+    assert np.any(u > c) and np.any(u < c)
+    assert asm.error(values) == pytest.approx(asm.graph.error(values), rel=REL)
     bulk, ref = asm.linearize(values), asm.graph.linearize(values)
-    assert bulk.size() == ref.size()                 # the per-factor (reweighted) path
+    zero = values.zeroVectors()
+    assert bulk.error(zero) == pytest.approx(ref.error(zero), rel=REL)
     A, b = bulk.jacobian()
     A0, b0 = ref.jacobian()
-    _close(A, A0, 0.0)
-    _close(b, b0, 0.0)
+    n, order = asm.n_rows, asm.bulk.row_order
+    _close(A, np.vstack([A0[:n][order], A0[n:]]))
+    _close(b, np.concatenate([b0[:n][order], b0[n:]]))
+    diag, diag0 = asm.hessian_diagonal(bulk), hessian_diagonal(ref, key_dimensions(values))
+    for key in diag0:
+        _close(diag[key], diag0[key])
+
+
+def test_robust_solve_equals_per_factor_path(calibration_solution):
+    """A robust solve (from the least-squares solution, as reliability.robust_resolve does)
+    through the bulk path reaches the per-factor path's solution."""
+    asm = _calibration(robust=gtsam.noiseModel.mEstimator.Huber.Create(1.0))
+    adj = asm.adjustment
+
+    def run(fast):
+        return solve(asm.graph, calibration_solution, asm.variables, list(asm.point_keys.values()), adj.what,
+                     asm.nonpoint_keys, error=asm.error if fast else None,
+                     linearize=asm.linearize if fast else None, diagonal=asm.hessian_diagonal if fast else None)
+
+    fast, ref = run(True), run(False)
+    assert fast.result.converged and ref.result.converged
+    assert len(fast.result.iterations) == len(ref.result.iterations)
+    assert fast.result.error == pytest.approx(ref.result.error, rel=REL)
+    # no Gauss-Newton polish here (the reweighted Gauss-Newton step is not a Newton step of
+    # the robust cost and leaves the CCD model's domain from either path): LM's stop fixes
+    # the minimum to about sqrt(2 x its error tolerance) in sigma units
+    sig = np.sqrt(np.diag(ref.covariance))
+    x = np.concatenate([fast.result.values.atVector(k) for k in asm.nonpoint_keys])
+    x0 = np.concatenate([ref.result.values.atVector(k) for k in asm.nonpoint_keys])
+    assert np.all(np.abs(x - x0) <= 1e-4 * sig), np.max(np.abs(x - x0) / sig)
+    C = joint_covariance(asm.linearize(fast.result.values), asm.ordering, asm.nonpoint_keys)
+    C0 = joint_covariance(asm.graph.linearize(fast.result.values), asm.ordering, asm.nonpoint_keys)
+    _close(C / np.outer(sig, sig), C0 / np.outer(sig, sig))
 
 
 def test_restricted_jacobians_equal_full(asm):
