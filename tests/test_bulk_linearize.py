@@ -180,12 +180,12 @@ def test_robust_solve_equals_per_factor_path(calibration_solution):
     assert len(fast.result.iterations) == len(ref.result.iterations)
     assert fast.result.error == pytest.approx(ref.result.error, rel=REL)
     # no Gauss-Newton polish here (the reweighted Gauss-Newton step is not a Newton step of
-    # the robust cost and leaves the CCD model's domain from either path): LM's stop fixes
-    # the minimum to about sqrt(2 x its error tolerance) in sigma units
+    # the robust cost and leaves the CCD model's domain from either path); the two LM runs
+    # take the same steps to rounding (~4e-11 sigma apart)
     sig = np.sqrt(np.diag(ref.covariance))
     x = np.concatenate([fast.result.values.atVector(k) for k in asm.nonpoint_keys])
     x0 = np.concatenate([ref.result.values.atVector(k) for k in asm.nonpoint_keys])
-    assert np.all(np.abs(x - x0) <= 1e-4 * sig), np.max(np.abs(x - x0) / sig)
+    assert np.all(np.abs(x - x0) <= REL * sig), np.max(np.abs(x - x0) / sig)
     C = joint_covariance(asm.linearize(fast.result.values), asm.ordering, asm.nonpoint_keys)
     C0 = joint_covariance(asm.graph.linearize(fast.result.values), asm.ordering, asm.nonpoint_keys)
     _close(C / np.outer(sig, sig), C0 / np.outer(sig, sig))
