@@ -17,12 +17,7 @@ when X is perpendicular to V; pbcal normalises X x V itself, so R_O is always a 
 
 import numpy as np
 
-
-def _skew(a):
-    z = np.zeros(a.shape[:-1])
-    return np.stack([np.stack([z, -a[..., 2], a[..., 1]], -1),
-                     np.stack([a[..., 2], z, -a[..., 0]], -1),
-                     np.stack([-a[..., 1], a[..., 0], z], -1)], -2)
+from .exterior import skew
 
 
 def orbital_frame(X, V):
@@ -39,11 +34,33 @@ def orbital_frame(X, V):
     x = np.cross(y, z)
     dz_dX = (I - z[:, :, None] * z[:, None, :]) / rX
     dy_dn = (I - y[:, :, None] * y[:, None, :]) / rn
-    dy_dX = dy_dn @ (-_skew(V))
-    dy_dV = dy_dn @ _skew(X)
-    dx_dX = -_skew(z) @ dy_dX + _skew(y) @ dz_dX
-    dx_dV = -_skew(z) @ dy_dV
+    dy_dX = dy_dn @ (-skew(V))
+    dy_dV = dy_dn @ skew(X)
+    dx_dX = -skew(z) @ dy_dX + skew(y) @ dz_dX
+    dx_dV = -skew(z) @ dy_dV
     R = np.stack([x, y, z], axis=-1)
     dR_dX = np.stack([dx_dX, dy_dX, dz_dX], axis=2)        # (N, row, column, component)
     dR_dV = np.stack([dx_dV, dy_dV, np.zeros_like(dz_dX)], axis=2)
     return R, dR_dX, dR_dV
+
+
+def orbital_frame_rates(X, V):
+    """R_O (N, 3, 3) and its rotation rates theta (N, 3, 6) w.r.t. the state s = (X, V):
+    dR_O/ds_k = R_O [theta_k]x, theta = vee(R_O^T dR_O/ds) = (z . dy/ds, x . dz/ds, y . dx/ds).
+    With n = X x V: dz/dX = (I - z z^T)/|X|, dy = (I - y y^T) dn/|n|, x = y x z, hence
+        z . dy/dX = -(z x V)/|n|,  z . dy/dV = 0,  x . dz/dX = x/|X|,  x . dz/dV = 0,
+        y . dx/ds = -x . dy/ds:  (x x V)/|n| for X,  -(x x X)/|n| for V."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    V = np.atleast_2d(np.asarray(V, dtype=float))
+    rX = np.linalg.norm(X, axis=-1)[:, None]
+    z = X / rX
+    n = np.cross(X, V)
+    rn = np.linalg.norm(n, axis=-1)[:, None]
+    y = n / rn
+    x = np.cross(y, z)
+    theta = np.zeros((X.shape[0], 3, 6))
+    theta[:, 0, :3] = -np.cross(z, V) / rn
+    theta[:, 1, :3] = x / rX
+    theta[:, 2, :3] = np.cross(x, V) / rn
+    theta[:, 2, 3:] = -np.cross(x, X) / rn
+    return np.stack([x, y, z], axis=-1), theta

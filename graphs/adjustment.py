@@ -25,7 +25,8 @@ parameters (assembly.Variables) and optional joint Gaussian priors over several 
 their full covariance). Keys and labels come from keys.BlockId (made here, once).
 Ordering: ground points first, then the image blocks, the orbit arcs and the camera blocks
 (mounting, interior, CCDs), so that the non-point blocks sit in the root of the Bayes tree.
-``Assembled.error`` is graph.error evaluated from the batches' vectorised residuals.
+``Assembled.error`` is graph.error evaluated from the batches' vectorised residuals, and
+``Assembled.linearize`` graph.linearize built from their vectorised Jacobians (bulk_linear).
 """
 
 from dataclasses import dataclass, field
@@ -34,7 +35,7 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
-from pbcal.factors.collinearity_factor import ImageObservations
+from pbcal.factors.collinearity_factor import ImageObservations, PointTable
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.interior import CCD, INTERIOR, InteriorModel
 from pbcal.factors.mounting import MOUNTING
@@ -42,6 +43,7 @@ from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
 
 from .assembly import Variables
+from .bulk_linear import BulkLinearization
 from .ground import add_gcp_priors, check_ground, check_in_scene, ids_text, rows_by_point, validate_measurements
 from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
@@ -116,19 +118,37 @@ class Assembled:
     n_prior: int                         # prior rows
     local: object                        # TopocentricFrame (E, N, U) of sigmas and checkpoint errors
     frame: object
+    bulk: object = field(default=None, repr=False)   # bulk_linear.BulkLinearization, made on first use
 
     def error(self, values):
         """graph.error(values) without a callback per observation: 0.5 sum |r / sigma|^2 from
         the batches' vectorised evaluation (cached per Values, so the linearization at an
-        accepted step reuses it) plus the prior factors' error. A robust kernel needs the
-        graph's own error (its loss is not the squared whitened residual)."""
-        if self.adjustment.robust is not None:
-            return self.graph.error(values)
+        accepted step reuses it) plus the prior factors' error; with a robust kernel rho,
+        sum rho(|r / sigma|) (GTSAM's robust loss of the whitened residual's norm)."""
+        kernel = self.adjustment.robust
         e = self.priors.error(values)
         for _, batch, _ in self.batches:
             r = batch.evaluate(values)[0] / batch.sigma[:, None]
-            e += 0.5 * float(np.sum(r * r))
+            if kernel is None:
+                e += 0.5 * float(np.sum(r * r))
+            else:
+                e += sum(kernel.loss(u) for u in np.sqrt(np.sum(r * r, axis=1)).tolist())
         return e
+
+    def linearize(self, values):
+        """graph.linearize(values) without a callback per observation (bulk_linear: one
+        JacobianFactor per ground point with A = J / sigma, b = -r / sigma from the batches'
+        vectorised evaluation, reweighted by sqrt(w(|r / sigma|)) under a robust kernel, then
+        the priors linearised by GTSAM); same error, Jacobian (rows permuted) and normal
+        equations."""
+        if self.bulk is None:
+            self.bulk = BulkLinearization(self.batches, self.priors, self.adjustment.robust)
+        return self.bulk.linearize(values)
+
+    def hessian_diagonal(self, linear):
+        """diag(J'J) per key of `linear` when it is the last graph self.linearize built (from the
+        vectorised Jacobians), else None (optimizer.levenberg_marquardt's `diagonal`)."""
+        return None if self.bulk is None else self.bulk.diagonal(linear)
 
     @property
     def ordering(self):
@@ -332,6 +352,7 @@ def assemble(adj):
     graph, priors, values = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph(), gtsam.Values()
     batches, n_rows = [], 0
     cams = {c.name: c for c in adj.cameras}
+    table = PointTable(pkey.values())          # the points, read once per Values for all batches
     for img in adj.images:
         m, cam, keys, ck = img.measurements, cams[img.camera], image_keys[img.name], camera_keys[img.camera]
         sel = np.array([r for p, rr in obs[img.name].items() if p in pkey for r in rr], dtype=int)
@@ -350,7 +371,7 @@ def assemble(adj):
             blocks[MOUNTING] = (cam.mounting, ck[MOUNTING])
         batch = ImageObservations(models[img.name], blocks, np.asarray(m.ccd)[sel], np.asarray(m.C)[sel],
                                   np.asarray(m.L)[sel], [pkey[m.point_ids[r]] for r in sel],
-                                  np.asarray(m.sigma_px, dtype=float)[sel] * cam.camera.pixel_size)
+                                  np.asarray(m.sigma_px, dtype=float)[sel] * cam.camera.pixel_size, table)
         for f in batch.factors(robust=adj.robust):
             graph.add(f)
         batches.append((img.name, batch, sel))

@@ -1,0 +1,184 @@
+"""Bulk linearisation: the GaussianFactorGraph of an assembled adjustment built from the
+batches' vectorised residuals and Jacobians, without a Python callback per observation.
+
+What gtsam.CustomFactor.linearize produces for one collinearity observation i
+(factors.collinearity_factor, isotropic sigma_i) is the JacobianFactor
+
+    0.5 |A_i dx - b_i|^2,   A_i = s_i J_i / sigma_i,   b_i = -s_i r_i / sigma_i   (no noise model),
+
+with r_i (2,) the residual, J_i = dr_i/dx its Jacobian blocks (image blocks, the CCD
+block, the ground point), s_i = 1, or under a robust kernel (gtsam mEstimator, block
+reweighting) s_i = sqrt(w(|r_i| / sigma_i)) with w the kernel's weight function. Here the rows of all observations of one ground point (over all
+images) are stacked into ONE JacobianFactor over the point and the union of the non-point
+keys of those observations (zero blocks where an observation does not read a key):
+
+    0.5 sum_i |A_i dx - b_i|^2 = 0.5 |A_p dx - b_p|^2,   A_p = [A_i]_i,  b_p = [b_i]_i,
+
+so the linear graph has the same error, the same dense Jacobian up to a row permutation
+(`row_order`) and the same normal equations, hence the same elimination and covariance.
+One factor per point is the fastest construction measured on bench/strip.py (~10,000
+factors instead of ~45,000 for one per observation). Every row of a factor touches one
+point, as estimability.check_rank expects. The prior factors (GCP survey priors,
+parameter priors, joint priors) are linearised by GTSAM (priors.linearize) and follow.
+diag(A'A) per key (LM's damping) comes from the same whitened blocks.
+
+The structure (which buffer entry each Jacobian element goes to) is computed once; each
+linearisation scatters the whitened blocks into a preallocated buffer holding every
+point's augmented matrix [A_p | b_p] (column-major), and hands each to GTSAM as a
+VerticalBlockMatrix (the constructor copies it). GaussianConditional is the one Python
+constructor of a JacobianFactor taking any number of keys; as a factor it is a
+JacobianFactor (its error, Jacobian and elimination are the factor's).
+"""
+
+import gtsam
+import numpy as np
+
+from .optimizer import hessian_diagonal, key_dimensions
+
+
+def _sources(batch):
+    """Jacobian sources of a batch: [(kind, slot, key, dim, rows or None (all))]."""
+    src = [("image", s, int(batch.blocks[role][1]), batch.blocks[role][0].n_variables, None)
+           for s, role in enumerate(batch.variable_roles)]
+    for c, (block, key) in enumerate(batch.ccd_blocks):
+        rows = np.flatnonzero(batch.ccd == c)
+        if key is not None and rows.size:
+            src.append(("ccd", c, int(key), block.n_variables, rows))
+    return src
+
+
+class BulkLinearization:
+    """Linear graph of `batches` [(name, ImageObservations, rows)] plus `priors` (a
+    NonlinearFactorGraph) from the vectorised evaluation (module docstring)."""
+
+    def __init__(self, batches, priors, robust=None):
+        self.batches = [b for _, b, _ in batches]
+        self.priors = priors
+        self.robust = robust
+        self.dims = None
+        self._built = False
+        self._last = None
+
+    def _build(self):
+        """Layout: per point, its rows in observation order; columns: the point block, then
+        the non-point blocks by first appearance, then b; stored column-major."""
+        pkeys = np.concatenate([np.asarray(b.point_keys, dtype=np.uint64) for b in self.batches])
+        n_obs = pkeys.size
+        starts = np.cumsum([0] + [len(b.point_keys) for b in self.batches])
+        points, pidx = np.unique(pkeys, return_inverse=True)
+        order = np.argsort(pidx, kind="stable")
+        m = np.bincount(pidx, minlength=points.size)              # observations per point
+        first = np.concatenate([[0], np.cumsum(m)[:-1]])
+        j = np.empty(n_obs, dtype=np.int64)                        # index of an observation in its point
+        j[order] = np.arange(n_obs) - first[pidx[order]]
+        sources = [_sources(b) for b in self.batches]
+        # (point, block) entries: the point's own block has code 0, non-point key n code n + 1
+        code_of, dim_of = {}, [3]
+        ent_p, ent_k = [pidx], [np.zeros(n_obs, dtype=np.int64)]
+        for bi, src in enumerate(sources):
+            for _, _, key, d, rows in src:
+                if key not in code_of:
+                    code_of[key] = len(code_of) + 1
+                    dim_of.append(d)
+                o = starts[bi] + (np.arange(len(self.batches[bi].point_keys)) if rows is None else rows)
+                ent_p.append(pidx[o])
+                ent_k.append(np.full(o.size, code_of[key]))
+        ncode = len(code_of) + 1
+        codes = np.unique(np.concatenate(ent_p) * ncode + np.concatenate(ent_k))
+        bp, bk = codes // ncode, codes % ncode
+        bd = np.asarray(dim_of)[bk]
+        bounds = np.searchsorted(bp, np.arange(points.size + 1))
+        ends = np.cumsum(bd)
+        col0 = ends - bd - np.repeat(np.concatenate([[0], ends])[bounds[:-1]], np.diff(bounds))
+        ncols = np.add.reduceat(bd, bounds[:-1]) + 1               # + the b column
+        size = 2 * m * ncols
+        base = np.concatenate([[0], np.cumsum(size)[:-1]])
+        self.buf = np.zeros(int(size.sum()))
+
+        def dest(o, code, d):
+            """(n, 2 d) buffer indices of the (2, d) blocks (row-major) of observations o."""
+            p = pidx[o]
+            c0 = col0[np.searchsorted(codes, p * ncode + code)]
+            a, c = np.divmod(np.arange(2 * d), d)
+            return base[p][:, None] + (c0[:, None] + c[None, :]) * (2 * m[p])[:, None] + 2 * j[o][:, None] + a
+
+        self.scatter = []
+        for bi, (b, src) in enumerate(zip(self.batches, sources)):
+            o = starts[bi] + np.arange(len(b.point_keys))
+            p = pidx[o]
+            image = [(slot, key, dest(o, code_of[key], d)) for kind, slot, key, d, _ in src if kind == "image"]
+            ccd = [(slot, rows, key, dest(o[rows], code_of[key], d)) for kind, slot, key, d, rows in src
+                   if kind == "ccd"]
+            bdest = (base[p] + (ncols[p] - 1) * 2 * m[p] + 2 * j[o])[:, None] + np.arange(2)
+            self.scatter.append((image, ccd, dest(o, 0, 3), bdest, p))
+        self.row_order = np.empty(2 * n_obs, dtype=np.int64)
+        for a in range(2):
+            self.row_order[2 * (first[pidx] + j) + a] = 2 * np.arange(n_obs) + a
+        key_of = [0] * ncode
+        for k, c in code_of.items():
+            key_of[c] = k
+        self.points = points
+        self.factors = []
+        keys_all, dims_all = [key_of[c] for c in bk.tolist()], bd.tolist()
+        lo, hi = bounds[:-1].tolist(), bounds[1:].tolist()
+        for p, (pk, rows, cols, b0, e0, e1) in enumerate(zip(points.tolist(), (2 * m).tolist(), ncols.tolist(),
+                                                          base.tolist(), lo, hi)):
+            M = self.buf[b0:b0 + rows * cols].reshape(cols, rows).T
+            self.factors.append(([pk] + keys_all[e0 + 1:e1], dims_all[e0:e1], M))
+        self._built = True
+
+    def fill(self, values):
+        """Scatter A_i = J_i / sigma_i and b_i = -r_i / sigma_i of every observation at
+        `values` into the factor buffer; returns diag(A'A) of the observation rows per key
+        ({key: (d,)}, the column sums of squares)."""
+        if not self._built:
+            self._build()
+        diag = {}
+
+        def add(key, A):
+            d = np.einsum("nac,nac->c", A, A)
+            diag[key] = diag[key] + d if key in diag else d
+
+        P = np.zeros((self.points.size, 3))
+        for b, (image, ccd, pdest, bdest, pidx) in zip(self.batches, self.scatter):
+            r, (Ji, per_ccd, Jp) = b.evaluate(values)
+            w = 1.0 / b.sigma
+            if self.robust is not None:        # GTSAM's block reweighting of the whitened rows
+                u = np.sqrt(np.sum((r * w[:, None]) ** 2, axis=1)).tolist()
+                w = w * np.sqrt([self.robust.weight(x) for x in u])
+            for slot, key, d in image:
+                A = Ji[slot] * w[:, None, None]
+                self.buf[d] = A.reshape(w.size, -1)
+                add(key, A)
+            for c, rows, key, d in ccd:
+                A = per_ccd[rows][:, :, b.ccd_blocks[c][0].variable_index] * w[rows, None, None]
+                self.buf[d] = A.reshape(rows.size, -1)
+                add(key, A)
+            A = Jp * w[:, None, None]
+            self.buf[pdest] = A.reshape(w.size, -1)
+            np.add.at(P, pidx, np.einsum("nac,nac->nc", A, A))
+            self.buf[bdest] = -r * w[:, None]
+        diag.update(zip((int(k) for k in self.points), P))
+        return diag
+
+    def linearize(self, values):
+        """GaussianFactorGraph at `values`: one factor per ground point, then the priors.
+        Keeps diag(A'A) per key of the graph it returns (`diagonal`)."""
+        diag = self.fill(values)
+        graph = gtsam.GaussianFactorGraph()
+        make, block = gtsam.GaussianConditional, gtsam.VerticalBlockMatrix
+        for keys, dims, M in self.factors:
+            graph.push_back(make(keys, 1, block(dims, M, True)))
+        priors = self.priors.linearize(values)
+        graph.push_back(priors)
+        if priors.size():
+            if self.dims is None:
+                self.dims = key_dimensions(values)
+            for k, d in hessian_diagonal(priors, self.dims).items():
+                diag[k] = diag[k] + d if k in diag else d
+        self._last = (graph, diag)
+        return graph
+
+    def diagonal(self, linear):
+        """diag(A'A) per key of `linear` when it is the last graph made here, else None."""
+        return self._last[1] if self._last is not None and self._last[0] is linear else None
