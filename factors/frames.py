@@ -37,6 +37,17 @@ def ellipsoid_normal(lon_deg, lat_deg):
     return np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], -1)
 
 
+def enu_axes(P):
+    """(N, 3, 3): the columns are the geodetic east, north and up unit vectors (ECEF) at the
+    points P (N, 3): e = (-sin lon, cos lon, 0), n = (-sin lat cos lon, -sin lat sin lon,
+    cos lat), u = ellipsoid_normal. A vector d (ECEF) has E, N, U components axes^T d."""
+    lon, lat, _ = ecef_to_geodetic(np.atleast_2d(np.asarray(P, dtype=float)))
+    lo, la = np.radians(lon), np.radians(lat)
+    e = np.stack([-np.sin(lo), np.cos(lo), np.zeros_like(lo)], -1)
+    n = np.stack([-np.sin(la) * np.cos(lo), -np.sin(la) * np.sin(lo), np.cos(la)], -1)
+    return np.stack([e, n, ellipsoid_normal(lon, lat)], -1)
+
+
 class EcefFrame:
     name = "ECEF"
     origin = np.zeros(3)

@@ -186,10 +186,10 @@ def _checkpoints(asm, result):
             continue
         model = asm.models[img.name]
         result.image_checkpoints[img.name] = evaluate_checkpoints(
-            model, result.states[img.name], m, adj.ground, adj.check_ids, chk_idx, obs, asm.local)
+            model, result.states[img.name], m, adj.ground, adj.check_ids, chk_idx, obs)
         try:
             result.image_checkpoints_initial[img.name] = evaluate_checkpoints(
-                model, asm.state(img.name), m, adj.ground, adj.check_ids, chk_idx, obs, asm.local)
+                model, asm.state(img.name), m, adj.ground, adj.check_ids, chk_idx, obs)
         except ModelDomainError:
             pass                     # the initial geometry may not reach the ground: no "before" figures
         rows = np.array([r for p, rr in obs.items() if p in chk for r in rr], dtype=int)
@@ -198,5 +198,4 @@ def _checkpoints(asm, result):
         rays.append((np.array([chk[m.point_ids[r]] for r in rows]), asm.frame.to_ecef(o),
                      asm.frame.to_ecef(o + d) - asm.frame.to_ecef(o)))
     if len(result.image_checkpoints) > 1:
-        result.multi_checkpoints = multi_image_checkpoints(rays, adj.ground, adj.check_ids, asm.local,
-                                                           result.image_checkpoints)
+        result.multi_checkpoints = multi_image_checkpoints(rays, adj.ground, adj.check_ids, result.image_checkpoints)

@@ -377,7 +377,7 @@ def assemble(adj):
         batches.append((img.name, batch, sel))
         n_rows += 2 * sel.size
     seen_idx = [gpos[p] for p in gcp_seen]
-    n_prior = add_gcp_priors(priors, values, adj.ground, gcp_seen, seen_idx, pkey, frame, local)
+    n_prior = add_gcp_priors(priors, values, adj.ground, gcp_seen, seen_idx, pkey, frame)
     for p in tie_ids:
         values.insert(pkey[p], ties[p])
     n_prior += var.insert(priors, values, joint={n for labels, _, _ in adj.joint_priors for n in labels})

@@ -1,6 +1,6 @@
 """Checkpoint errors: surveyed points held out of the adjustment, intersected with the
 solved (or initial) orientation and compared with their surveyed coordinates in the local
-geodetic frame (E, N, U).
+geodetic frame: E, N, U at each checkpoint.
 
 - Single image (``evaluate_checkpoints``): each measurement intersected at the point's own
   height (ECEF models: its ellipsoidal height; local-frame models: its local Z); RMSE E, N
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
-from pbcal.factors.frames import ecef_to_geodetic
+from pbcal.factors.frames import ecef_to_geodetic, enu_axes
 from pbcal.factors.platform_models import ECEF
 
 from .statistics import bias_t_test, rmse
@@ -24,7 +24,7 @@ from .statistics import bias_t_test, rmse
 @dataclass
 class Checkpoints:
     ids: list
-    error_enu: np.ndarray            # (n, 3) estimated - surveyed [m], local geodetic frame
+    error_enu: np.ndarray            # (n, 3) estimated - surveyed [m], E, N, U at the point
     rmse_e: float
     rmse_n: float
     t_e: float
@@ -36,15 +36,22 @@ class Checkpoints:
 class MultiImageCheckpoints:
     ids: list                        # checkpoints intersected from two or more rays
     n_rays: np.ndarray
-    error_enu: np.ndarray            # (n, 3) multi-image intersection - surveyed [m], local frame
+    error_enu: np.ndarray            # (n, 3) multi-image intersection - surveyed [m], E, N, U at the point
     rmse_enu: np.ndarray             # (3,)
     rmse_3d: float                   # sqrt(mean |error|^2)
     per_image: dict                  # image name -> Checkpoints (single-image, own height)
 
 
-def evaluate_checkpoints(model, state, m, g, check_ids, chk_idx, obs_of, local):
+def enu_errors(est, ref):
+    """(n, 3) estimated - surveyed (ECEF) in the geodetic E, N, U axes at each surveyed point
+    (factors.frames.enu_axes): the same as in a topocentric frame over one scene, and right for
+    points far apart (blocks of several scenes)."""
+    return np.einsum("nij,ni->nj", enu_axes(ref), np.asarray(est, dtype=float) - np.asarray(ref, dtype=float))
+
+
+def evaluate_checkpoints(model, state, m, g, check_ids, chk_idx, obs_of):
     """Intersect every checkpoint measurement (m: ImageMeasurements) at the point's own
-    height; errors against the surveyed coordinates (g: GroundPoints) in `local` (E, N, U)."""
+    height; errors against the surveyed coordinates (g: GroundPoints) in E, N, U at each point."""
     pairs = [(p, i, r) for i, p in zip(chk_idx, check_ids) for r in obs_of.get(p, [])]
     if not pairs:
         raise ValueError("no checkpoint has an image measurement")
@@ -57,13 +64,13 @@ def evaluate_checkpoints(model, state, m, g, check_ids, chk_idx, obs_of, local):
     else:
         local_z = model.frame.from_ecef(ref)[:, 2]
         est = model.frame.to_ecef(model.image_to_ground(state, ccd, C, L, plane_z=local_z))
-    err = local.from_ecef(est) - local.from_ecef(ref)
+    err = enu_errors(est, ref)
     t_e, tc = bias_t_test(err[:, 0])
     t_n, _ = bias_t_test(err[:, 1])
     return Checkpoints(ids, err, float(rmse(err[:, 0])), float(rmse(err[:, 1])), t_e, t_n, tc)
 
 
-def multi_image_checkpoints(rays, ground, check_ids, local, per_image):
+def multi_image_checkpoints(rays, ground, check_ids, per_image):
     """`rays`: [(checkpoint index per ray (n,), origins (n, 3), directions (n, 3))] in ECEF;
     None when no checkpoint is seen by two well separated rays."""
     if not rays:
@@ -77,6 +84,6 @@ def multi_image_checkpoints(rays, ground, check_ids, local, per_image):
     gidx = {p: i for i, p in enumerate(ground.ids)}
     chk_idx = np.array([gidx[p] for p in check_ids], dtype=int)
     ids = [p for p, k in zip(check_ids, ok) if k]
-    err = local.from_ecef(X[ok]) - local.from_ecef(ground.X[chk_idx[ok]])
+    err = enu_errors(X[ok], ground.X[chk_idx[ok]])
     return MultiImageCheckpoints(ids, np.bincount(g, minlength=len(check_ids))[ok], err, rmse(err),
                                  float(np.sqrt(np.mean(np.sum(err**2, axis=1)))), per_image)

@@ -58,7 +58,7 @@ def cmd_run(args):
     from .adjustment import assemble
     from .history import priors_note, run_history, write_and_record
     from .jobfile import JobError, load_job
-    from .results import write_result_folder
+    from .results import verdict, write_result_folder
 
     loaded = load_job(args.job, output=args.output, history=args.history)
     inputs = [loaded.path, *loaded.files, args.history, loaded.history.get("database"),
@@ -89,7 +89,7 @@ def cmd_run(args):
         on_reserved=lambda r: loaded.history.update(run_id=r))
     st = doc["statistics"]
     _say(args, f"solved in {seconds:.2f} s, {len(result.iterations)} iterations: sigma0^2 {st['sigma0_sq']:.4f}, "
-         f"chi-square {'pass' if st['chi2_pass'] else 'FAIL'}; wrote {loaded.output}")
+         f"chi-square {verdict(st['chi2_pass'])}; wrote {loaded.output}")
     if db is not None:
         for note in db.notes:
             _say(args, f"history: {note}")
@@ -105,11 +105,14 @@ def cmd_simulate(args):
         raise ValueError(f"unknown scenario {args.scenario!r}; scenarios: {', '.join(SIMULATED_JOBS)}")
     if args.seed < 0:
         raise ValueError(f"--seed must be non-negative, got {args.seed}")
+    given = [f"--{k}" for k in ("view", "model", "distribution") if getattr(args, k) is not None]
+    if given and args.scenario != "prism":
+        raise ValueError(f"{', '.join(given)} apply to the prism scenario only, not to {args.scenario}")
+    prism = {"view": args.view or "nadir", "model": args.model or "K1", "distribution": args.distribution or 1}
     out = os.path.abspath(args.output)
     hold_output(args, out, "simulate")
     with atomic_folder(out, "simulate", args.force, detail=args.scenario) as tmp:
-        SIMULATED_JOBS[args.scenario](tmp, args.seed, view=args.view, model=args.model,
-                                      distribution=args.distribution)
+        SIMULATED_JOBS[args.scenario](tmp, args.seed, **prism)
     _say(args, f"wrote {out}: job.toml, its files and truth.json; run it with: pbcal run {out}/job.toml")
     return 0
 
@@ -124,6 +127,9 @@ def cmd_analyze(args):
     loaded = load_job(args.job, plan=True)
     out = os.path.abspath(args.output)
     hold_output(args, out, "analyze", protect=[loaded.path, *loaded.files])
+    if args.sigma_px is not None and not loaded.planned:
+        raise ValueError(f"{loaded.path}: --sigma-px is the sigma of planned measurements; this job has "
+                         f"[[observations]], whose own sigmas are used")
     if loaded.planned and args.sigma_px is None:
         raise ValueError(f"{loaded.path}: the job has no [[observations]]: give the pixel sigma of the planned "
                          f"measurements (--sigma-px)")
@@ -231,10 +237,10 @@ def add_service_commands(sub):
     s.add_argument("scenario", help="prism, prism-calibration, strip or pleiades")
     s.add_argument("-o", "--output", required=True, help="job folder to write")
     s.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    s.add_argument("--view", choices=VIEWS, default="nadir", help="prism: view (default nadir)")
-    s.add_argument("--model", choices=list(models_of(POSITION_ROTATION)), default="K1", help="prism: platform model")
-    s.add_argument("--distribution", type=int, choices=(1, 2), default=1,
-                   help="prism: 1: 14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints")
+    s.add_argument("--view", choices=VIEWS, help="prism: view (default nadir)")
+    s.add_argument("--model", choices=list(models_of(POSITION_ROTATION)), help="prism: platform model (default K1)")
+    s.add_argument("--distribution", type=int, choices=(1, 2),
+                   help="prism: 1: 14 GCP + 9 checkpoints (default); 2: 9 GCP + 14 checkpoints")
     s.add_argument("--force", action="store_true", help="replace an existing job folder that pbcal wrote")
     _verbosity(s)
     s.set_defaults(func=cmd_simulate)

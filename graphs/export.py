@@ -164,6 +164,10 @@ def export_rpc(result_dir, image_id, prefix, heights=None, force=False):
                          f"{hr[0]:g} .. {hr[1]:g} m (rays that miss the ellipsoid?); give other --heights")
     texts = (format_rpb(rpc, sat_id=_sat_id(doc["run"].get("sensor")), band_id="P"), format_dimap_rfm(rpc))
     paths = output_paths(prefix, force)           # again, just before writing
+    inputs = {os.path.realpath(f) for f in solved.inputs or ()}
+    clash = [p for p in paths if os.path.realpath(p) in inputs]
+    if clash:
+        raise ValueError(f"{clash[0]}: is an input of the run's job; pbcal never replaces a job's inputs")
     new = [not os.path.exists(p) for p in paths]
     written = []
     try:

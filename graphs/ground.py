@@ -7,8 +7,8 @@
 - ``check_in_scene``: surveyed points projected with the metadata geometry fall in (or near)
   the image.
 - ``add_gcp_priors``: one Point3 variable and one survey prior per GCP; the sigmas are E, N,
-  U in the local geodetic frame, the prior's covariance is R diag(sigma^2) R^T with R the
-  rotation from E, N, U to the object frame.
+  U at the GCP, the prior's covariance is R diag(sigma^2) R^T with R the rotation from the
+  GCP's E, N, U axes to the object frame.
 """
 
 from collections import Counter
@@ -18,6 +18,7 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.domain import ModelDomainError
+from pbcal.factors.frames import enu_axes
 from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE, paused_gc
 
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
@@ -183,16 +184,15 @@ def rows_by_point(m):
 
 
 
-def add_gcp_priors(graph, values, ground, gcp_ids, gcp_idx, gcp_key, frame, local):
-    """Point3 variable and survey prior per GCP; sigmas are E, N, U in the local frame.
-    Returns the number of prior rows."""
+def add_gcp_priors(graph, values, ground, gcp_ids, gcp_idx, gcp_key, frame):
+    """Point3 variable and survey prior per GCP; sigmas are E, N, U at the GCP (geodetic axes,
+    factors.frames.enu_axes), rotated into the object frame. Returns the number of prior rows."""
     g = ground
     X = frame.from_ecef(g.X[gcp_idx])
-    Rfe = frame.rotation.T @ local.rotation                  # ENU -> model frame
+    Rfe = frame.rotation.T @ enu_axes(g.X[gcp_idx])          # (n, 3, 3): E, N, U -> model frame
     for i, p in enumerate(gcp_ids):
-        cov = Rfe @ np.diag(g.sigma[gcp_idx[i]] ** 2) @ Rfe.T
+        s2 = g.sigma[gcp_idx[i]] ** 2
+        cov = np.diag(s2) if np.all(s2 == s2[0]) else Rfe[i] @ np.diag(s2) @ Rfe[i].T     # isotropic: exact
         graph.add(gtsam.PriorFactorPoint3(gcp_key[p], X[i], gtsam.noiseModel.Gaussian.Covariance(cov)))
         values.insert(gcp_key[p], X[i])
     return 3 * len(gcp_ids)
-
-

@@ -42,6 +42,7 @@ IMAGE_KEYS = {"id", "camera", "platform", "metadata", "parameters", "product", "
 CORRECTION_KEYS = {"attitude", "time_offset", "focal_plane", "tau_ref_s"}
 ARC_KEYS = {"name", "epoch_state", "span_s", "j2", "parameters"}
 SOURCES = ("metadata", "parameters", "arc", "product")
+MAX_PRODUCT_BYTES = 64_000_000
 
 
 def cameras_of(doc, d, mounting_allowed=True):
@@ -184,8 +185,13 @@ def read_product_of(doc, im, w, base):
     """The MetadataImage of a product image (errors name the key)."""
     from pbcal.scenarios.readers import read_product
     path = os.path.join(base, os.path.expanduser(doc.get(im, "product", w, str)))
-    if not os.path.isfile(path):
+    if not os.path.exists(path):
         raise doc.err(f"{w}.product", f"file not found: {path}")
+    if not os.path.isfile(path):
+        raise doc.err(f"{w}.product", f"{path} is not a regular file (a folder or a device?)")
+    if os.path.getsize(path) > MAX_PRODUCT_BYTES:
+        raise doc.err(f"{w}.product", f"{path} is {os.path.getsize(path) / 1e6:.0f} MB; vendor metadata files are "
+                      f"far smaller (at most {MAX_PRODUCT_BYTES / 1e6:.0f} MB accepted)")
     try:
         return read_product(path)
     except (ValueError, OSError) as exc:

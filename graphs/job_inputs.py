@@ -65,12 +65,16 @@ def file_list(doc, d, key, allowed, base):
     items = doc.get(d, key, "", list)
     if not items:
         raise doc.err(key, "needs at least one file")
-    out = []
+    out, seen = [], {}
     for i, t in enumerate(items):
         w = f"{key}[{i}]"
         doc.table(t, w, allowed)
-        f = doc.get(t, "file", w, str)
-        out.append((w, os.path.join(base, f), t))
+        f = os.path.join(base, os.path.expanduser(doc.get(t, "file", w, str)))
+        real = os.path.realpath(f)
+        if real in seen:
+            raise doc.err(f"{w}.file", f"{f} is listed twice (also {seen[real]}): its rows would count twice")
+        seen[real] = w
+        out.append((w, f, t))
     return out
 
 

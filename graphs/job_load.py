@@ -149,8 +149,8 @@ def load_job(path, output=None, history=None, plan=False):
 
     lm, robust = solver_of(doc, d)
     out = doc.table(d.get("output", {}), "output", {"folder", "correlation_threshold"})
-    folder = output or os.path.join(base, doc.get(out, "folder", "output", str, required=False,
-                                                  default=f"{name}-result"))
+    folder = output or os.path.join(base, os.path.expanduser(doc.get(out, "folder", "output", str, required=False,
+                                                                      default=f"{name}-result")))
     threshold = doc.get(out, "correlation_threshold", "output", float, required=False, default=0.9)
     if not 0 < threshold < 1:
         raise doc.err("output.correlation_threshold", f"must lie in (0, 1), got {threshold}")
@@ -318,6 +318,9 @@ def _strip_job(doc, p):
             blocks = initial_blocks(platform, cam.camera, EcefFrame(), _metadata(doc, im, w, p["ground_input"]),
                                     _modes(doc, im, w, model))
             images.append(ImageBlocks(iid, cname, platform, blocks, m))
+    idle = [c for c in p["cameras"] if c not in cameras]
+    if idle:
+        raise doc.err("cameras", f"camera(s) {', '.join(idle)} have no image")
     used = {img.arc for img in images if img.arc is not None}
     unused = [a for a in arcs if a not in used]
     if unused:

@@ -28,6 +28,11 @@ SPEED_M_S = (1.0e3, 1.2e4)
 SOLVER_KEYS = {"max_iterations": int, "relative_tol": float, "absolute_tol": float, "lambda_initial": float}
 SOLVER_BOUNDS = {"max_iterations": 100_000, "relative_tol": 1.0, "absolute_tol": 1e6, "lambda_initial": 1e8}
 ROBUST_KERNELS = ("huber", "cauchy", "tukey")
+ROBUST_C = (0.5, 20.0)                  # tuning constants [sigmas] that keep a kernel meaningful
+MAX_JOB_BYTES = 16_000_000
+SIGMA_BOUNDS = (1e-15, 1e15)            # a prior sigma outside is a typo in any SI unit pbcal uses
+SENSOR_RANGES = {"focal_length_m": (1e-3, 100.0), "pixel_size_m": (1e-7, 1e-3), "line_period_s": (1e-6, 1.0),
+                 "view_tilt_deg": (-90.0, 90.0)}
 
 
 class JobError(ValueError):
@@ -117,9 +122,22 @@ def _type(v):
             float: "a number"}.get(type(v), type(v).__name__) + (f" ({v!r})" if isinstance(v, (str, int, float)) else "")
 
 
+def _no_duplicate_keys(pairs):
+    keys = [k for k, _ in pairs]
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    if dup:
+        raise ValueError(f"duplicate key(s) {', '.join(dup)}")
+    return dict(pairs)
+
+
 def parse_document(path):
     """The job document (dict) of a TOML or JSON file; errors name the line."""
+    if os.path.exists(path) and not os.path.isfile(path):
+        raise JobError(path, None, "is not a regular file (a folder or a device?); a job is a TOML or JSON file")
     try:
+        if os.path.getsize(path) > MAX_JOB_BYTES:
+            raise JobError(path, None, f"is {os.path.getsize(path) / 1e6:.0f} MB; a job file is at most "
+                           f"{MAX_JOB_BYTES / 1e6:.0f} MB (observations and ground control go in CSV files)")
         with open(path, "rb") as fh:
             raw = fh.read()
     except FileNotFoundError:
@@ -128,14 +146,16 @@ def parse_document(path):
         raise JobError(path, None, f"cannot read the job file ({exc})") from None
     if str(path).endswith(".json"):
         try:
-            doc = json.loads(raw.decode("utf-8"))
+            doc = json.loads(raw.decode("utf-8-sig"), object_pairs_hook=_no_duplicate_keys)
         except UnicodeDecodeError as exc:
             raise JobError(path, None, f"not UTF-8 text ({exc})") from None
         except json.JSONDecodeError as exc:
             raise JobError(path, f"line {exc.lineno}", f"not valid JSON: {exc.msg}") from None
+        except ValueError as exc:                       # _no_duplicate_keys
+            raise JobError(path, None, f"not valid JSON: {exc}") from None
     else:
         try:
-            doc = tomllib.loads(raw.decode("utf-8"))
+            doc = tomllib.loads(raw.decode("utf-8-sig"))
         except UnicodeDecodeError as exc:
             raise JobError(path, None, f"not UTF-8 text ({exc})") from None
         except tomllib.TOMLDecodeError as exc:
@@ -171,6 +191,10 @@ def sensor_of(doc, s, where="sensor"):
     overlap = doc.get(m, "overlap", f"{where}.mosaic", int, required=False, default=0)
     cols = doc.positive(m, "image_columns", f"{where}.mosaic", int, required=False)
     dummy = doc.get(m, "dummy", f"{where}.mosaic", int, required=False, default=0)
+    for key, v in (("focal_length_m", f), ("pixel_size_m", px), ("line_period_s", dt), ("view_tilt_deg", tilt)):
+        lo, hi = SENSOR_RANGES[key]
+        if not lo <= v <= hi:
+            raise doc.err(f"{where}.{key}", f"{v:g} is outside the sanity range [{lo:g}, {hi:g}]")
     for key, v, table in (("lines", lines, where), ("detectors", det, f"{where}.mosaic"),
                           ("ccds", n_ccd, f"{where}.mosaic")):
         if v > SENSOR_BOUNDS[key]:
@@ -198,6 +222,9 @@ def spec(doc, v, where):
         raise doc.err(where, "a weighted parameter needs a sigma")
     if sigma is not None and sigma <= 0:
         raise doc.err(f"{where}.sigma", f"must be positive, got {sigma}")
+    if sigma is not None and not SIGMA_BOUNDS[0] <= sigma <= SIGMA_BOUNDS[1]:
+        raise doc.err(f"{where}.sigma", f"{sigma:g} is outside the sanity range [{SIGMA_BOUNDS[0]:g}, "
+                      f"{SIGMA_BOUNDS[1]:g}]")
     return mode, value, sigma
 
 
@@ -279,6 +306,9 @@ def solver_of(doc, d):
             raise doc.err("solver.robust.kernel", f"unknown robust kernel {name!r}; use one of "
                           f"{', '.join(ROBUST_KERNELS)}")
         c = doc.positive(r, "c", "solver.robust", float, required=False)
+        if c is not None and not ROBUST_C[0] <= c <= ROBUST_C[1]:
+            raise doc.err("solver.robust.c", f"{c:g} is outside [{ROBUST_C[0]:g}, {ROBUST_C[1]:g}] (sigmas of the "
+                          f"whitened residual; e.g. huber 1.345, cauchy 2.385, tukey 4.685)")
         from .reliability import kernel
         robust = kernel(name, c)
     return LMParams(**kw), robust

@@ -10,6 +10,7 @@ Plots of a calibration history: parameters over time with 2-sigma bars (history_
 
 import base64
 import io
+import warnings
 
 import matplotlib
 
@@ -20,7 +21,9 @@ import numpy as np  # noqa: E402
 
 def _png(fig):
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    with warnings.catch_warnings():               # ids in scripts the font lacks are drawn as boxes
+        warnings.filterwarnings("ignore", message="Glyph .* missing from font")
+        fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
     plt.close(fig)
     return base64.b64encode(buf.getvalue()).decode("ascii")
 

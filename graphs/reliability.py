@@ -409,16 +409,12 @@ def robust_resolve(solution, name="huber", c=None, lm=None, start=None):
 def checkpoints_at(job, solution, values):
     """{image name: orientation.Checkpoints} of the job's checkpoints intersected with the
     image states held in `values` (e.g. a robust solve), the same evaluation as the
-    solvers' (orientation.evaluate_checkpoints: each point at its own height, errors in
-    the local geodetic frame at the GCP centroid, or the job's local_origin)."""
-    from pbcal.factors.frames import TopocentricFrame
-
+    solvers' (checkpoints.evaluate_checkpoints: each point at its own height, errors in E, N,
+    U at the point)."""
     from .checkpoints import evaluate_checkpoints
     from .ground import check_ground, rows_by_point
 
-    gcp_idx, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
-    origin = getattr(job, "local_origin", None)
-    local = TopocentricFrame(np.mean(job.ground.X[gcp_idx], axis=0) if origin is None else np.asarray(origin))
+    _, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
     meas = {img.name: img.measurements for img in job.images} if hasattr(job, "images") else None
     out = {}
     for name, batch, _ in solution.batches:
@@ -427,7 +423,7 @@ def checkpoints_at(job, solution, values):
         if not any(p in obs_of for p in job.check_ids):
             continue
         out[name] = evaluate_checkpoints(batch.model, batch.state(values), m, job.ground, job.check_ids,
-                                         chk_idx, obs_of, local)
+                                         chk_idx, obs_of)
     return out
 
 

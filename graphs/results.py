@@ -82,7 +82,9 @@ def results_document(loaded, result, seconds=None):
     chi2 = result.chi2
     multi = result.multi_checkpoints
     doc = {
-        "run": {"pbcal_version": __version__, "job_file": os.path.abspath(loaded.path), "job_name": loaded.name,
+        "run": {"pbcal_version": __version__, "job_file": os.path.abspath(loaded.path),
+                "job_file_from_result": os.path.relpath(os.path.abspath(loaded.path), os.path.abspath(loaded.output)),
+                "job_name": loaded.name,
                 "job_hash_sha256": loaded.job_hash, "kind": loaded.kind, "sensor": loaded.sensor,
                 "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                 "seconds": seconds, "images": loaded.image_ids,
@@ -97,7 +99,8 @@ def results_document(loaded, result, seconds=None):
         "correlation": correlation(result.covariance).tolist(),
         "statistics": {"n_obs": result.n_obs, "redundancy": result.redundancy, "vtpv": chi2.vtpv,
                        "sigma0_sq": chi2.sigma0_sq, "chi2_band_95": [chi2.lower, chi2.upper],
-                       "chi2_pass": bool(chi2.passed), "condition_number": float(result.condition),
+                       "chi2_pass": None if result.robust else bool(chi2.passed),      # robust: not chi-square
+                       "condition_number": float(result.condition),
                        "covariance": "unscaled (a-priori sigma0 = 1); sigma_scaled = sigma * sqrt(sigma0_sq)",
                        "robust_kernel": result.robust},
         "checkpoints": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints.items()},
@@ -216,7 +219,7 @@ _RESULTS_SCHEMA = {
     "run": {"job_name": str, "kind": str, "sensor": str, "images": list, "pbcal_version": str, "utc": str,
             "job_hash_sha256": str},
     "statistics": {"n_obs": (int, float), "redundancy": (int, float), "vtpv": (int, float),
-                   "sigma0_sq": (int, float), "chi2_band_95": list, "chi2_pass": bool,
+                   "sigma0_sq": (int, float), "chi2_band_95": list, "chi2_pass": (bool, type(None)),
                    "condition_number": (int, float)},
     "estimates": dict, "parameters": list, "correlation": list, "iterations": list, "residuals_per_ccd": list,
     "checkpoints": dict,
@@ -232,11 +235,20 @@ def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
             raise ValueError(f"{path}: damaged: missing {w!r} (not a complete pbcal results document)")
         if isinstance(kind, dict):
             _check_results(path, doc[key], kind, w)
-        elif not isinstance(doc[key], kind) or (kind is not bool and isinstance(doc[key], bool)):
+        elif not isinstance(doc[key], kind) or (isinstance(doc[key], bool) and not _allows_bool(kind)):
             raise ValueError(f"{path}: damaged: {w!r} has the wrong type ({type(doc[key]).__name__})")
     for k, e in doc.get("estimates", {}).items() if not where else ():
         if not (isinstance(e, dict) and {"mode", "value", "sigma", "sigma_scaled"} <= set(e)):
             raise ValueError(f"{path}: damaged: estimate {k!r} lacks mode, value, sigma or sigma_scaled")
+
+
+def _allows_bool(kind):
+    return kind is bool or (isinstance(kind, tuple) and bool in kind)
+
+
+def verdict(passed):
+    """The chi-square verdict; None (a robust solve: sigma0^2 is not chi-square distributed) is n/a."""
+    return "n/a (robust kernel)" if passed is None else "pass" if passed else "FAIL"
 
 
 def _history_clause(run):
@@ -264,7 +276,7 @@ def _sections(doc):
                                 for k, v in doc["images"].items()) + ".\n"
     stats_md = (f"Observations {st['n_obs']}, redundancy {st['redundancy']}, v'Pv {st['vtpv']:.4f}, "
                 f"sigma0^2 {st['sigma0_sq']:.4f}; chi-square 95 % band [{st['chi2_band_95'][0]:.3f}, "
-                f"{st['chi2_band_95'][1]:.3f}]: {'pass' if st['chi2_pass'] else 'FAIL'}; condition number "
+                f"{st['chi2_band_95'][1]:.3f}]: {verdict(st['chi2_pass'])}; condition number "
                 f"{st['condition_number']:.3g}; {len(doc['iterations'])} iterations.\n")
     rows = [dict(parameter=k, mode=e["mode"], estimate=f"{e['value']:.10g}",
                  sigma="" if e["sigma"] is None else f"{e['sigma']:.4g}",

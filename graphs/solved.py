@@ -33,15 +33,14 @@ class SolvedImage:
     n_lines: int
     result_dir: str
     ground_ecef: object = None    # (N, 3) ECEF of the job's surveyed points observed in the image
+    inputs: list = None           # the job file and every file it reads (never to be overwritten)
 
 
 def solved_images(result_dir):
     """{image id: SolvedImage} of every image of the run in `result_dir`."""
     from .jobfile import load_job
     doc = read_results(result_dir)
-    job_file = doc["run"].get("job_file")
-    if not job_file or not os.path.isfile(job_file):
-        raise ValueError(f"{result_dir}: the run's job file {job_file} is not there any more")
+    job_file = _job_file(result_dir, doc["run"])
     loaded = load_job(job_file, output=os.path.join(result_dir, ".reload"))
     if loaded.job_hash != doc["run"].get("job_hash_sha256"):
         raise ValueError(f"{result_dir}: the job {job_file} or one of its files changed since the run "
@@ -55,7 +54,11 @@ def solved_images(result_dir):
         missing = [n for n in names if n not in est]
         if missing:
             raise ValueError(f"{result_dir}: results.json lacks {', '.join(missing[:5])}")
-        solved[bid.key] = block.with_values([est[n]["value"] for n in names])
+        try:
+            solved[bid.key] = block.with_values([float(est[n]["value"]) for n in names])
+        except (TypeError, ValueError, KeyError):
+            raise ValueError(f"{result_dir}/results.json: the estimates of {bid.label} are not finite "
+                             f"numbers ({', '.join(names[:3])}, ...)") from None
     out = {}
     ground = loaded.adjustment.ground
     for img in loaded.adjustment.images:
@@ -66,8 +69,19 @@ def solved_images(result_dir):
         out[img.name] = SolvedImage(img.name, model, asm.state(img.name, solved),
                                     product.pixel_origin if product is not None else 0.0,
                                     product.n_columns if product is not None else model.camera.layout.n_image_columns,
-                                    model.camera.n_lines, result_dir, ground.X[rows])
+                                    model.camera.n_lines, result_dir, ground.X[rows], list(loaded.files) + [job_file])
     return out
+
+
+def _job_file(result_dir, run):
+    """The run's job file: its absolute path when it is there, else the same path relative to
+    the result folder (a job folder moved or copied with its result); the job hash then
+    checks it is the run's job."""
+    for path in (run.get("job_file"), os.path.join(result_dir, str(run.get("job_file_from_result", "")))):
+        if path and os.path.isfile(path):
+            return path
+    raise ValueError(f"{result_dir}: the run's job file {run.get('job_file')} is not there any more (nor at "
+                     f"{run.get('job_file_from_result')} from the result folder)")
 
 
 def solved_image(result_dir, image_id):

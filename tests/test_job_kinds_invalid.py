@@ -122,3 +122,51 @@ def test_strip_without_datum(jobs, capsys):
     folder, _ = jobs["strip"]
     checks = (folder / "ground.csv").read_text().replace(",GCP", ",checkpoint")
     refused(jobs, "strip", fix_all, "no GCP and no weighted parameter", capsys, {"checks.csv": checks})
+
+
+def test_observation_file_listed_twice(jobs, capsys):
+    refused(jobs, "strip", lambda d: d["observations"].append(dict(d["observations"][0])), "is listed twice",
+            capsys)
+
+
+def test_job_file_that_is_not_a_regular_file(tmp_path, capsys):
+    assert main(["run", "/dev/zero", "-o", str(tmp_path / "out"), "-q"]) == 2
+    assert "not a regular file" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_product_that_is_a_folder(jobs, capsys):
+    refused(jobs, "pleiades", lambda d: d["images"][0].update(product="."), "is not a regular file", capsys)
+
+
+def test_prior_sigma_outside_sanity_range(jobs, capsys):
+    refused(jobs, "strip", lambda d: d["images"][0]["parameters"]["roll0"].update(sigma=1e-300),
+            "roll0.sigma: 1e-300 is outside the sanity range", capsys)
+
+
+def test_sensor_definition_outside_sanity_range(jobs, capsys):
+    sensor = {"name": "CAM", "focal_length_m": 1e300, "pixel_size_m": 7.1e-6, "line_period_s": 3.7e-4, "lines": 16000,
+              "mosaic": {"ccds": 4, "detectors": 4992, "overlap": 32, "image_columns": 14496}}
+    refused(jobs, "strip", lambda d: d["cameras"][0].update(sensor=sensor),
+            "cameras[0].sensor.focal_length_m: 1e+300 is outside the sanity range", capsys)
+
+
+def test_robust_constant_outside_range(jobs, capsys):
+    refused(jobs, "strip", lambda d: d["solver"].update(robust={"kernel": "huber", "c": 1e-12}),
+            "solver.robust.c: 1e-12 is outside", capsys)
+
+
+def test_unused_camera(jobs, capsys):
+    refused(jobs, "strip", lambda d: d["cameras"].append({**d["cameras"][0], "name": "spare"}),
+            "camera(s) spare have no image", capsys)
+
+
+def test_export_never_replaces_a_job_input(jobs, capsys):
+    folder, _ = jobs["pleiades"]
+    assert main(["run", str(folder / "job.toml"), "-q", "--force"]) == 0
+    product = next(folder.glob("PHRDIMAP_*.XML"))
+    before = product.read_bytes()
+    capsys.readouterr()
+    code = main(["export", str(folder / "result"), "--image", "product", "--rpc", str(product.with_suffix("")),
+                 "--force", "-q"])
+    assert code == 2 and "never replaces a job's inputs" in capsys.readouterr().err
+    assert product.read_bytes() == before
