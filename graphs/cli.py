@@ -305,12 +305,29 @@ def experiments_parser():
     return p
 
 
+def _heights_values(argv):
+    """argv of ``pbcal export`` with the two values after --heights kept as values even when
+    they are negative numbers in exponent form (-1e3), which argparse takes for options: such
+    a value gets a leading space, which float() ignores."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--heights":
+            out += ["--heights", *(f" {v}" if locate.NUMBER.match(v) else v for v in argv[i + 1:i + 3])]
+            i += 3
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def parse_args(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     if len(argv) >= 2 and argv[0] == "experiments" and argv[1] in REGISTERED_EXPERIMENTS:
         return experiments_parser().parse_args(argv[1:])
     if argv and argv[0] == "locate":
         argv = locate.negative_values(argv)
+    if argv and argv[0] == "export":
+        argv = _heights_values(argv)
     return build_parser().parse_args(argv)
 
 

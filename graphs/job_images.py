@@ -93,7 +93,9 @@ def arcs_of(doc, d):
         prop = OrbitArcPropagator(span[0], span[1], j2=j2)
         n = len(OrbitArcPropagator.names)
         block = ParameterBlock(OrbitArcPropagator.names, state, [FIXED] * n, units=OrbitArcPropagator.units)
-        out[name] = (prop, OrbitArc(name, apply_specs(doc, block, t.get("parameters", {}), f"{w}.parameters")))
+        block = apply_specs(doc, block, t.get("parameters", {}), f"{w}.parameters")
+        state_bounds(doc, f"{w}.parameters", block.values[:3], block.values[3:])   # values the specs set
+        out[name] = (prop, OrbitArc(name, block))
     return out
 
 
@@ -156,6 +158,9 @@ def arc_image(doc, im, w, iid, camera, cam_blocks, arcs, measurements):
     if name not in arcs:
         raise doc.err(f"{w}.arc", f"unknown arc {name!r}; arcs: {', '.join(arcs) or 'none ([[arcs]])'}")
     t_first = doc.get(im, "t_first_s", w, float)
+    if not arcs[name][0].t_start <= t_first <= arcs[name][0].t_end:
+        raise doc.err(f"{w}.t_first_s", f"{t_first:g} s lies outside arc {name}'s span [{arcs[name][0].t_start:g}, "
+                      f"{arcs[name][0].t_end:g}] s")
     prop = arcs[name][0]
     try:
         platform = arc_platform(prop, t_first, cam_blocks.camera, name=f"arc-{name}")

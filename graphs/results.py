@@ -240,6 +240,9 @@ def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
     for k, e in doc.get("estimates", {}).items() if not where else ():
         if not (isinstance(e, dict) and {"mode", "value", "sigma", "sigma_scaled"} <= set(e)):
             raise ValueError(f"{path}: damaged: estimate {k!r} lacks mode, value, sigma or sigma_scaled")
+        numbers = [e["value"]] + [e[n] for n in ("sigma", "sigma_scaled") if e[n] is not None]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in numbers):
+            raise ValueError(f"{path}: damaged: estimate {k!r} holds a value or sigma that is not a number")
 
 
 def _allows_bool(kind):

@@ -48,7 +48,7 @@ CASES = {
     "image of unknown camera": ("strip", lambda d: _img(d).update(camera="side"), "unknown camera 'side'"),
     "arc and platform": ("strip", lambda d: _img(d).update(platform="OA-J2"), "takes its trajectory from the arc"),
     "unknown arc": ("strip", lambda d: _img(d).update(arc="other"), "unknown arc 'other'"),
-    "t_first outside the arc": ("strip", lambda d: _img(d).update(t_first_s=5000.0), "must cover the image"),
+    "t_first outside the arc": ("strip", lambda d: _img(d).update(t_first_s=5000.0), "lies outside arc pass's span"),
     "t_first missing": ("strip", lambda d: _img(d).pop("t_first_s"), "images[0].t_first_s: missing key"),
     "epoch state length": ("strip", lambda d: d["arcs"][0].update(epoch_state=[1.0, 2.0, 3.0]),
                            "arcs[0].epoch_state: must have 6 numbers"),
