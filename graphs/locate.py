@@ -31,7 +31,7 @@ import numpy as np
 
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 from pbcal.scenarios.readers import read_product
-from pbcal.scenarios.rpc import read_rpb
+from pbcal.scenarios.rpc import read_dimap_global_rfm, read_rpb
 
 HEIGHT_RANGE = (-12_000.0, 100_000.0)    # ellipsoidal height [m]: deepest geoid low/trench .. edge of space
 PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
@@ -39,24 +39,27 @@ PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres
 
 
 class _RpcProduct:
-    """An RPB file seen through the interface ``locate`` uses: 0-based pixels (pbcal's own
-    convention), the image extent taken as the RPC's normalisation domain
-    col_off +- col_scale, row_off +- row_scale (RPB text states no image size)."""
+    """An RPC-only file seen through the interface ``locate`` uses: RPB text (0-based pixels,
+    pbcal's own convention) or a DIMAP document with only its Global_RFM (1-based, as pbcal
+    export writes it); the image extent taken as the RPC's normalisation domain
+    col_off +- col_scale, row_off +- row_scale (neither states the image size)."""
 
-    pixel_origin = 0.0
-
-    def __init__(self, path):
+    def __init__(self, path, dimap=False):
         self.path = str(path)
-        self.rpc = read_rpb(path)
+        self.rpc = read_dimap_global_rfm(self.path) if dimap else read_rpb(path)
+        self.pixel_origin = 1.0 if dimap else 0.0
 
     def extent(self):
-        r = self.rpc
-        return r.col_off - r.col_scale, r.col_off + r.col_scale, r.row_off - r.row_scale, r.row_off + r.row_scale
+        """(C_min, C_max, L_min, L_max) in pbcal pixels: the RPC's normalisation domain."""
+        r, o = self.rpc, self.rpc.pixel_origin
+        return (r.col_off - r.col_scale - o, r.col_off + r.col_scale - o, r.row_off - r.row_scale - o,
+                r.row_off + r.row_scale - o)
 
     def to_pbcal(self, col, row):
-        return np.asarray(col, dtype=float), np.asarray(row, dtype=float)
+        return np.asarray(col, dtype=float) - self.pixel_origin, np.asarray(row, dtype=float) - self.pixel_origin
 
-    to_vendor = to_pbcal
+    def to_vendor(self, C, L):
+        return np.asarray(C, dtype=float) + self.pixel_origin, np.asarray(L, dtype=float) + self.pixel_origin
 
     def image_to_lonlat(self, C, L, h):
         return self.rpc.image_to_ground(C, L, h, method="newton")
@@ -103,6 +106,12 @@ def open_solved(result_dir, image_id):
     return SolvedProduct(solved_image(result_dir, image_id))
 
 
+def _head(path, limit=4_000_000):
+    """The first `limit` bytes of a file (enough to see what an XML document holds)."""
+    with open(path, "rb") as fh:
+        return fh.read(limit)
+
+
 def open_product(path, image=None):
     """The product of `path` by content: XML -> the reader's MetadataImage, else RPB text;
     a result folder with `image` -> that image's SolvedProduct."""
@@ -123,7 +132,13 @@ def open_product(path, image=None):
         raise ValueError(f"{path}: is a binary file, not product metadata (DIMAP or ISD XML, or RPB text)")
     try:
         if head.startswith(b"<"):
-            return read_product(path)
+            try:
+                return read_product(path)
+            except ValueError:
+                text = _head(path)
+                if b"Global_RFM" not in text or b"Sensor_Model_Characteristics" in text:
+                    raise
+                return _RpcProduct(path, dimap=True)            # a DIMAP RPC without a sensor model
         return _RpcProduct(path)
     except UnicodeDecodeError as e:
         raise ValueError(f"{path}: is not text ({e.reason}); expected DIMAP or ISD XML, or RPB text") from None

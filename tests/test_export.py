@@ -321,3 +321,23 @@ def test_export_writes_both_files_or_neither(pleiades, tmp_path, capsys, monkeyp
     # --rpc PREFIX.RPB names the same prefix
     rc, out, err = _run(["export", d / "result", "--image", "product", "--rpc", tmp_path / "P.RPB", "-q"], capsys)
     assert rc == 0 and sorted(os.listdir(tmp_path)) == ["P.RPB", "P.XML"], err
+
+
+def test_locate_reads_its_own_exported_dimap_rpc(tmp_path):
+    """pbcal locate on the DIMAP XML that pbcal export wrote (an RPC without a sensor model):
+    1-based pixels, the same ground as the RPB and the solved model to a centimetre."""
+    import subprocess
+    import sys
+    d = tmp_path / "pl"
+    exe = [sys.executable, "-m", "pbcal"]
+    for argv in (["simulate", "pleiades", "-o", str(d), "-q"], ["run", str(d / "job.toml"), "-q", "--no-history"],
+                 ["export", str(d / "result"), "--image", "product", "--rpc", str(tmp_path / "P"), "-q"]):
+        assert subprocess.run(exe + argv, capture_output=True).returncode == 0
+
+    def lonlat(*argv):
+        r = subprocess.run(exe + ["locate", *map(str, argv)], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        return np.array(r.stdout.split(), dtype=float)
+    xml, solved = lonlat(tmp_path / "P.XML", 1000, 2000, 500), lonlat(d / "result", "--image", "product", 1000, 2000, 500)
+    rpb = lonlat(tmp_path / "P.RPB", 999, 1999, 500)                  # RPB: 0-based
+    assert np.abs(xml - solved).max() < 1e-7 and np.abs(rpb - solved).max() < 1e-7   # deg: ~1 cm
