@@ -1,6 +1,7 @@
-"""Where the tests find the real vendor metadata: tests/data/real (verbatim copies of the
-public files of ../shared/data/real, see its README for provenance), so that the tests of
-the readers never depend on the checkout's surroundings and never skip."""
+"""Where the tests find the real vendor metadata: tests/data/real (verbatim copies of public
+files, see tests/data/real/README.md for provenance) and the Pleiades product shipped in
+scenarios/data, so that the tests of the readers never depend on the checkout's surroundings
+and never skip."""
 
 from pathlib import Path
 
