@@ -92,6 +92,11 @@ class ImageObservations:
             s[CCD] = np.stack([b.values if k is None else b.full(values.atVector(k)) for b, k in self.ccd_blocks])
         return s
 
+    def whitened_norms(self, values):
+        """u (N,): the norm of each observation's whitened residual |r / sigma| (evaluate's,
+        cached): what a robust kernel weighs."""
+        return np.sqrt(np.sum((self.evaluate(values)[0] / self.sigma[:, None]) ** 2, axis=1))
+
     def points(self, values):
         """(N, 3) observed points at `values`."""
         return self.table.at(values)[self.table_rows]

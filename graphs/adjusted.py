@@ -124,8 +124,7 @@ def _vtpv(asm, res):
         return 2.0 * res.error
     v = 2.0 * asm.priors.error(res.values)
     for _, batch, _ in asm.batches:
-        u = np.linalg.norm(batch.evaluate(res.values)[0] / batch.sigma[:, None], axis=1)
-        v += float(sum(kernel.weight(float(x)) * x * x for x in u))
+        v += sum(kernel.weight(x) * x * x for x in batch.whitened_norms(res.values).tolist())
     return v
 
 

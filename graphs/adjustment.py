@@ -72,7 +72,7 @@ class ImageBlocks:
     blocks: dict                         # role -> ParameterBlock (own blocks of the image)
     measurements: object                 # orientation.ImageMeasurements
     arc: str = None                      # orbit arc whose epoch state is this image's trajectory
-    fixed: dict = field(default_factory=dict)   # role -> vector: parameter-free state (a product's own)
+    fixed: dict = field(default_factory=dict)   # role -> vector: parameter-free platform state (a product's)
 
 
 @dataclass
@@ -128,11 +128,11 @@ class Assembled:
         kernel = self.adjustment.robust
         e = self.priors.error(values)
         for _, batch, _ in self.batches:
-            r = batch.evaluate(values)[0] / batch.sigma[:, None]
             if kernel is None:
+                r = batch.evaluate(values)[0] / batch.sigma[:, None]
                 e += 0.5 * float(np.sum(r * r))
             else:
-                e += sum(kernel.loss(u) for u in np.sqrt(np.sum(r * r, axis=1)).tolist())
+                e += sum(kernel.loss(x) for x in batch.whitened_norms(values).tolist())
         return e
 
     def linearize(self, values):
@@ -296,8 +296,8 @@ def _tie_points(adj, assembled_state, models, obs, known):
     X, cond = intersect_ray_groups(np.array(group), np.concatenate(org), np.concatenate(dirs), len(ids))
     single = [p for p, c in zip(ids, cond) if not np.isfinite(c)]
     if single:
-        hint = (" (surveyed points: list them as GCPs or checkpoints)"
-                if any(p in set(adj.ground.ids) for p in single) else "")
+        surveyed = set(adj.ground.ids)
+        hint = " (surveyed points: list them as GCPs or checkpoints)" if any(p in surveyed for p in single) else ""
         raise ValueError(f"point(s) {ids_text(single)} have no coordinates and are measured in only one image; "
                          f"a tie point needs two or more{hint}")
     flat = [p for p, c in zip(ids, cond) if c >= RAY_CONDITION_LIMIT]
@@ -358,8 +358,7 @@ def assemble(adj):
         sel = np.array([r for p, rr in obs[img.name].items() if p in pkey for r in rr], dtype=int)
         if sel.size == 0:
             continue
-        blocks = {role: ([(b, None) for b in _fixed(role, v)] if role == CCD else (_fixed(role, v), None))
-                  for role, v in img.fixed.items()}
+        blocks = {role: (_fixed(role, v), None) for role, v in img.fixed.items()}
         blocks.update({role: (b, keys.get(role)) for role, b in img.blocks.items()})
         if img.arc is not None:
             blocks[TRAJECTORY] = (next(a.state for a in adj.arcs if a.name == img.arc), keys[TRAJECTORY])
@@ -395,10 +394,7 @@ def assemble(adj):
 
 
 def _fixed(role, v):
-    """A parameter-free state entry as a fixed block (one row per CCD for the CCD role)."""
-    if role == CCD:
-        return [ParameterBlock([f"{role}{i}.{k}" for k in range(len(r))], r, [FIXED] * len(r))
-                for i, r in enumerate(np.atleast_2d(v))]
+    """A parameter-free state entry (a product's own platform state) as a fixed block."""
     v = np.asarray(v, dtype=float).reshape(-1)
     return ParameterBlock([f"{role}.{k}" for k in range(v.size)], v, [FIXED] * v.size)
 

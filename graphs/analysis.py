@@ -37,14 +37,13 @@ import dataclasses
 import json
 import os
 
-import gtsam
 import numpy as np
 
-from pbcal.factors.frames import EcefFrame, ecef_to_geodetic
+from pbcal.factors.frames import EcefFrame, ecef_to_geodetic, enu_axes
 
 from .adjustment import assemble, image_models, image_state
 from .assembly import Solution
-from .covariance import joint_covariance
+from .covariance import joint_covariance, point_covariances
 from .estimability import SingularDesignError, check_rank
 from .ground import ImageMeasurements, project_points
 from .optimizer import key_dimensions
@@ -120,14 +119,14 @@ def analyze(adj, correlation_threshold=None):
          for j in range(i + 1, len(ids)) if abs(corr[i, j]) > thr), key=lambda c: -abs(c["rho"]))
     ev = np.linalg.eigvalsh(corr) if corr.size else np.ones(1)
     doc["correlation_condition_number"] = float(ev[-1] / ev[0])
-    R, L = asm.frame.rotation, asm.local.rotation
-    doc["points"] = {}
-    bt = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR)
-    for p, k in asm.point_keys.items():
-        c = bt.jointMarginalCovariance(gtsam.KeyVector(keys + [k])).fullMatrix()[-3:, -3:]
-        c = L.T @ R @ c @ R.T @ L
-        doc["points"][p] = {"role": "gcp" if p in set(adj.gcp_ids) else "tie",
-                            "sigma_enu_m": np.sqrt(np.maximum(np.diag(c), 0.0)).tolist()}
+    ids = list(asm.point_keys)
+    P = point_covariances(linear, ordering, keys, [asm.point_keys[p] for p in ids])
+    R = np.swapaxes(enu_axes(asm.frame.to_ecef(np.array([asm.values.atPoint3(asm.point_keys[p]) for p in ids])
+                                               .reshape(-1, 3))), 1, 2) @ asm.frame.rotation   # frame -> E, N, U
+    enu = np.einsum("nij,njk,nlk->nil", R, P, R)
+    gcps = set(adj.gcp_ids)
+    doc["points"] = {p: {"role": "gcp" if p in gcps else "tie",
+                         "sigma_enu_m": np.sqrt(np.maximum(np.diagonal(c), 0.0)).tolist()} for p, c in zip(ids, enu)}
     sol = Solution(asm.graph, asm.values, linear, ordering, var, asm.point_keys, asm.batches)
     doc["checkpoints"] = _checkpoints(adj, asm, sol, Propagator)
     with np.errstate(all="ignore"):
@@ -159,14 +158,17 @@ def _checkpoints(adj, asm, sol, Propagator):
         if not rows or img.name not in names:
             continue
         pr = Propagator(sol, img.name)
+        rows = np.array(rows)
         X = adj.ground.X[[gpos[m.point_ids[r]] for r in rows]]
-        C, Ls = np.asarray(m.C)[rows], np.asarray(m.L)[rows]
-        for r, x, c, li in zip(rows, X, C, Ls):
-            at = ({"height": ecef_to_geodetic(x[None])[2]} if asm.frame.name == "ECEF"
-                  else {"plane_z": asm.frame.from_ecef(x[None])[:, 2]})
-            gu = pr.ground_of_pixel(np.array([c]), np.array([li]), sigma_px=float(m.sigma_px[r]), **at)
-            s = np.sqrt(np.maximum(np.diagonal(gu.cov_enu, axis1=1, axis2=2), 0.0))[0]
-            out.setdefault(m.point_ids[r], {})[img.name] = s.tolist()
+        C, Ls, sig = (np.asarray(a, dtype=float)[rows] for a in (m.C, m.L, m.sigma_px))
+        at = ({"height": ecef_to_geodetic(X)[2]} if asm.frame.name == "ECEF"
+              else {"plane_z": asm.frame.from_ecef(X)[:, 2]})
+        for s0 in np.unique(sig):                  # ground_of_pixel takes one pixel sigma
+            k = np.flatnonzero(sig == s0)
+            gu = pr.ground_of_pixel(C[k], Ls[k], sigma_px=float(s0), **{n: v[k] for n, v in at.items()})
+            enu = np.sqrt(np.maximum(np.diagonal(gu.cov_enu, axis1=1, axis2=2), 0.0))
+            for r, e in zip(rows[k], enu):
+                out.setdefault(m.point_ids[r], {})[img.name] = e.tolist()
     return out
 
 

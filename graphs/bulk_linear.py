@@ -144,8 +144,7 @@ class BulkLinearization:
             r, (Ji, per_ccd, Jp) = b.evaluate(values)
             w = 1.0 / b.sigma
             if self.robust is not None:        # GTSAM's block reweighting of the whitened rows
-                u = np.sqrt(np.sum((r * w[:, None]) ** 2, axis=1)).tolist()
-                w = w * np.sqrt([self.robust.weight(x) for x in u])
+                w = w * np.sqrt([self.robust.weight(x) for x in b.whitened_norms(values).tolist()])
             for slot, key, d in image:
                 A = Ji[slot] * w[:, None, None]
                 self.buf[d] = A.reshape(w.size, -1)

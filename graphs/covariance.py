@@ -18,3 +18,14 @@ def joint_covariance(linear, ordering, keys):
         return np.zeros((0, 0))
     bt = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR)
     return bt.jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix()
+
+
+def point_covariances(linear, ordering, nonpoint_keys, point_keys):
+    """(n, 3, 3) marginal covariances (object frame, unscaled) of the Point3 keys
+    `point_keys`, from one QR elimination. Each is read from the joint marginal with the
+    non-point keys: the marginal of a lone point key goes through a Cholesky-like path that
+    fails on the nearly collinear ECEF position-rotation designs."""
+    bt = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR)
+    keys = [int(k) for k in nonpoint_keys]
+    return np.array([bt.jointMarginalCovariance(gtsam.KeyVector(keys + [int(k)])).fullMatrix()[-3:, -3:]
+                     for k in point_keys]).reshape(-1, 3, 3)

@@ -120,7 +120,7 @@ def load_job(path, output=None, history=None, plan=False):
             products[iid] = read_product_of(doc, im, w, base)
             camera_of[iid] = (products[iid].sensor, products[iid].model.camera)
         else:
-            camera_of[iid] = _camera_name(doc, im, w, cameras)
+            camera_of[iid] = _sensor_camera(doc, im, w, cameras)
     files = [p.path for p in products.values()]
 
     planned = plan and "observations" not in d
@@ -179,7 +179,7 @@ def _centre_measurements(camera, ids):
     return ImageMeasurements(list(ids), camera.layout.ccd_of_column(C), C, L, np.ones(len(ids)))
 
 
-def _camera_name(doc, im, w, cameras):
+def _sensor_camera(doc, im, w, cameras):
     """(sensor name, Camera) of a non-product image: its `camera`, or the job's only camera."""
     if not cameras:
         raise doc.err(w, "the job has no [sensor] or [[cameras]]; only product images bring their own camera")
@@ -257,7 +257,7 @@ def _orientation_job(doc, p):
         blocks = img.blocks
         job = RealImageJob(p["products"][iid], m, ground, p["gcp_ids"], p["check_ids"], blocks["attitude_correction"],
                            blocks["time_offset"], img.platform.tau_ref, blocks.get("focal_plane_correction"), name=iid)
-        return job, _building(doc, lambda: product_adjustment(job, p["robust"])), None
+        return job, _building(doc, lambda: product_adjustment(job, p["robust"], (cam, img))), None
     if p["sources"][iid] != "metadata":
         raise doc.err(w, "an orientation image gives platform + metadata, or a product")
     model = _model(doc, im, w, POSITION_ROTATION, "orientation")

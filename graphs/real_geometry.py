@@ -181,16 +181,19 @@ def product_image(name, image, measurements, attitude=None, time_offset=None, fo
             ImageBlocks(name, name, model.platform, blocks, measurements, fixed=fixed))
 
 
-def product_adjustment(job, robust=None):
-    """The Adjustment of one product image (RealImageJob); see the module docstring."""
+def product_adjustment(job, robust=None, blocks=None):
+    """The Adjustment of one product image (RealImageJob); see the module docstring.
+    `blocks`: its (CameraBlocks, ImageBlocks) when already made (a job file's, with the
+    product camera's own specs), else product_image of the job's."""
     gcp_idx, _, obs_of = check_points(job)
-    camera, image = product_image(job.name or job.image.path, job.image, job.measurements, job.attitude,
-                                  job.time_offset, job.focal_plane, job.tau_ref)
-    if not any(b.n_variables for b in image.blocks.values()):
+    camera, image = blocks or product_image(job.name or job.image.path, job.image, job.measurements, job.attitude,
+                                            job.time_offset, job.focal_plane, job.tau_ref)
+    every = [*image.blocks.values(), *(b for b in [camera.interior, *(camera.ccds or [])] if b is not None)]
+    if not any(b.n_variables for b in every):
         raise ValueError("every correction parameter is fixed: nothing to adjust")
     n_rows = 2 * sum(len(obs_of[p]) for p in job.gcp_ids)
-    n_var = sum(b.n_variables for b in image.blocks.values())
-    n_weighted = sum(b.weighted_index.size for b in image.blocks.values())
+    n_var = sum(b.n_variables for b in every)
+    n_weighted = sum(b.weighted_index.size for b in every)
     if n_rows + n_weighted <= n_var:
         raise ValueError(f"redundancy {n_rows + n_weighted - n_var}: {n_rows // 2} GCP observations cannot determine "
                          f"{n_var} corrections; add GCPs or priors")

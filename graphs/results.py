@@ -34,7 +34,7 @@ from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
 from .report import markdown_table
-from .statistics import correlation, rmse
+from .statistics import correlation
 
 RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
 CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m", "du_m")
@@ -110,6 +110,7 @@ def results_document(loaded, result, seconds=None):
             "rmse_u_m": float(multi.rmse_enu[2]), "rmse_3d_m": multi.rmse_3d},
         "iterations": [{"iteration": it.iteration, "error": it.error, "lambda": it.lambda_, "seconds": it.seconds}
                        for it in result.iterations],
+        "residuals_per_ccd": result.ccd_residuals,
         "flags": list(result.flags),
         "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
     }
@@ -161,15 +162,6 @@ def read_csv(path, columns=None, min_rows=0):
     return out
 
 
-def per_ccd(residuals):
-    out = []
-    for c in sorted({r["ccd"] for r in residuals}):
-        v = np.array([(r["vx_px"], r["vy_px"]) for r in residuals if r["ccd"] == c])
-        out.append(dict(ccd=c, n=len(v), rmse_x_px=float(rmse(v[:, 0])), rmse_y_px=float(rmse(v[:, 1])),
-                        mean_x_px=float(v[:, 0].mean()), mean_y_px=float(v[:, 1].mean())))
-    return out
-
-
 def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
     """Write the result folder atomically with its manifest (see module docstring and
     scenarios.outputs: an existing folder is replaced only with ``overwrite`` and only when
@@ -178,7 +170,6 @@ def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
     with atomic_folder(folder, "run", overwrite) as tmp:
         doc = results_document(loaded, result, seconds)
         res = residual_rows(result)
-        doc["residuals_per_ccd"] = per_ccd(res)
         with open(os.path.join(tmp, "results.json"), "w", encoding="utf-8") as f:
             json.dump(doc, f, indent=1)
         for name, rows, cols in (("residuals.csv", res, RESIDUAL_COLUMNS),
@@ -288,7 +279,9 @@ def _sections(doc):
     params_md = ("Estimated parameters (SI units: m, rad, s); sigma: a-priori sigma0 = 1; sigma_scaled: "
                  "scaled by sigma0^2. Fixed parameters are listed in results.json.\n\n"
                  + markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma_scaled")))
-    res_md = markdown_table(doc["residuals_per_ccd"], ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px"))
+    per_ccd = doc["residuals_per_ccd"]
+    res_md = markdown_table(per_ccd, (("camera",) if per_ccd and "camera" in per_ccd[0] else ())
+                            + ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px"))
     cp = [dict(image=k, orientation="adjusted", **v) for k, v in doc["checkpoints"].items()]
     cp += [dict(image=k, orientation="initial", **v) for k, v in (doc.get("checkpoints_initial") or {}).items()]
     cp_md = (f"Errors estimated - surveyed in the local geodetic frame {doc.get('local_frame', '')} (E, N), each "

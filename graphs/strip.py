@@ -25,7 +25,6 @@ solve step's.
 
 from dataclasses import dataclass, field
 
-import gtsam
 import numpy as np
 
 from pbcal.factors.interior import ccd_blocks, interior_block
@@ -40,6 +39,7 @@ from pbcal.scenarios.triplet import ATTITUDE_SIGMA, FREE_INTERIOR, ORBIT_SIGMA, 
 
 from .adjusted import AdjustmentResult, solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, OrbitArc, assemble
+from . import covariance
 from .ground import GroundPoints, ImageMeasurements
 from .keys import ORBIT_KEY0
 
@@ -168,11 +168,10 @@ def solve_strip(problem, lm=None, progress=None):
 
 
 def point_covariances(result, ids):
-    """Marginal covariances (n, 3, 3) [m^2, ECEF, unscaled] of solved points `ids`, from one
-    QR elimination of the final linearization with the job's ordering."""
+    """Marginal covariances (n, 3, 3) [m^2, ECEF, unscaled] of solved points `ids`
+    (covariance.point_covariances of the final linearization)."""
     sol = result.solution
-    bt = sol.linear.eliminateMultifrontal(sol.ordering, gtsam.EliminateQR)
-    return np.array([bt.marginalCovariance(sol.point_keys[p]) for p in ids])
+    return covariance.point_covariances(sol.linear, sol.ordering, sol.variables.keys, [sol.point_keys[p] for p in ids])
 
 
 def orient_strip(job, lm=None, progress=None):

@@ -39,7 +39,7 @@ from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, ellipsoid_n
 from pbcal.factors.interior import CCD
 from pbcal.factors.sensor_model import POINT
 
-from .covariance import joint_covariance
+from .covariance import joint_covariance, point_covariances
 
 UNSCALED = "unscaled (a-priori sigma0 = 1)"
 
@@ -148,9 +148,7 @@ def point_covariance(result, point_id, scaled=False):
     if point_id not in sol.point_keys:
         raise ValueError(f"point {point_id!r} is not a variable of the graph (checkpoints are not)")
     key = sol.point_keys[point_id]
-    # queried with all non-point keys: the marginal of a lone point key is computed through
-    # a Cholesky-like path that fails on the nearly collinear ECEF position-rotation designs
-    S = joint_covariance(sol.linear, sol.ordering, [int(k) for k in sol.variables.keys] + [key])[-3:, -3:]
+    S = point_covariances(sol.linear, sol.ordering, sol.variables.keys, [key])[0]
     frame = _frame(sol)
     X = frame.to_ecef(sol.values.atPoint3(key))
     R = enu_rotation(frame, X)
