@@ -7,24 +7,21 @@ x0, y0, df, K1 free per camera. Every solver uses the same vectorised residual c
 (ImageModel.residuals over the observations of an image, the batches that pbcal's factors
 read; pbcal, the floor and scipy differentiate only the variable columns, `need`) and
 starts from the same initial values:
-- pbcal: build_strip + the project's LM loop (graphs.optimizer, vectorised error, bulk
-  linearisation: Assembled.linearize, one JacobianFactor per ground point), then the
-  covariance of all non-point blocks (graphs.covariance); `--per-factor` also runs it with
+- pbcal: build_strip + the project's LM loop (graphs.optimizer, vectorised error, the
+  structured system of graphs.schur: normal equations from the vectorised Jacobians, points
+  eliminated first as 3x3 blocks, Cholesky of the reduced system), then the covariance of all
+  non-point blocks (the inverse of the reduced system); `--per-factor` also runs it with
   GTSAM's linearisation of one CustomFactor per observation (the phase table of both);
 - scipy: optimize.least_squares, method 'trf', sparse Jacobian (tr_solver 'lsmr'), x_scale 'jac';
-- pyceres: one cost function per ground point (its 2k residuals; parameter blocks: the
-  point and the image/camera blocks its observations touch). The image-level half of
-  ImageModel.residuals (exterior, interior) runs vectorised per image whenever that image's
-  parameters change (one per evaluation pass); each cost function does the point-level half
-  (collinearity + chain rule, the same factors.collinearity functions) on its rows
-  (ImageModel.residuals on a point's 2-3 rows costs 1.6 ms a call: 40 s a pass);
-  SPARSE_SCHUR, Levenberg-Marquardt trust region, 1 thread (the GIL);
+- pyceres (bench/ceres_peer.py): one cost function per ground point, SPARSE_SCHUR, LM, 1
+  thread; the point-level half of the model (collinearity + chain rule) compiled with numba
+  (`pyceres_s`, the fair peer) and, as a second row, in numpy per call (`pyceres_python_s`);
 - floor: Gauss-Newton with an explicit Schur complement in numpy (3x3 point blocks
   inverted in one batch, reduced camera system dense), evaluation included.
 Prints time per phase, ratios and peak RSS; `--json FILE` writes the figures;
 `--table` prints the shared-orbit vs per-image checkpoint table (6 images, 3000 tie points).
 
-    /work/venv/bin/python bench/strip.py [--json FILE] [--table] [--skip-pyceres] [--per-factor]
+    python bench/strip.py [--json FILE] [--table] [--skip-pyceres] [--per-factor]
 """
 
 import argparse
@@ -38,10 +35,11 @@ import scipy.sparse as sp
 
 from pbcal.factors.interior import CCD
 from pbcal.factors.sensor_model import POINT
-from pbcal.graphs.covariance import joint_covariance
 from pbcal.graphs.optimizer import LMParams, levenberg_marquardt
 from pbcal.graphs.strip import build_strip, solve_strip, triplet_job
 from pbcal.scenarios.triplet import simulate_triplet_strip
+
+from ceres_peer import run_pyceres
 
 BENCH_SCENES = {"nadir": 4, "forward": [0, 1, 2], "backward": [1, 2, 3]}
 
@@ -218,164 +216,19 @@ def run_floor(fp, cost_target, max_iter=20):
     return time.perf_counter() - t, cost, it
 
 
-def run_pyceres(fp, cost_target, max_iter=50):
-    import pyceres
-    blocks = {k: fp.x0[fp.offset[k]:fp.offset[k] + fp.dims[k]].copy() for k in fp.keys}
-    rows_of = {}
-    for bi, (b, pcols) in enumerate(fp.batches):
-        for i, k in enumerate(b.point_keys):
-            rows_of.setdefault(k, []).append((bi, i))
-
-    from pbcal.factors.collinearity import project, through_rotation
-
-    class ImageCache:
-        """Image-level half of ImageModel.residuals for all observations of a batch (exterior
-        at every line, interior correction of every column), recomputed when the image-level
-        parameters change; a point's cost function then does the point-level half on its rows."""
-
-        def __init__(self, b):
-            self.b, self.key, self.data = b, None, None
-
-        def get(self, par):
-            b = self.b
-            s, kb = {}, []
-            for role, (block, key) in b.blocks.items():
-                if key is None:
-                    s[role] = block.values
-                else:
-                    v = np.asarray(par[key])
-                    s[role] = block.full(v)
-                    kb.append(v.tobytes())
-            kb = b"".join(kb)
-            if kb != self.key:
-                if b.ccd_blocks:
-                    s[CCD] = np.stack([bl.values for bl, _ in b.ccd_blocks])
-                ext = b.model.exterior(s, b.L)
-                x_c, y_c, J_int = b.model.interior.correct(s, b.ccd, b.C)
-                self.key, self.data = kb, (ext, np.stack([x_c, y_c], -1), J_int)
-            return self.data
-
-    caches = [ImageCache(b) for b, _ in fp.batches]
-
-    class PointCost(pyceres.CostFunction):
-        """Residuals of one point's observations: ImageModel.residuals' point-level half on its
-        rows (collinearity + chain rule), the image-level half from the batch's ImageCache."""
-
-        def __init__(self, pkey, obs):
-            super().__init__()
-            self.groups = {}
-            for bi, i in obs:
-                self.groups.setdefault(bi, []).append(i)
-            self.groups = {bi: np.asarray(ix) for bi, ix in self.groups.items()}
-            self.keys = [pkey]
-            for bi in self.groups:
-                b = fp.batches[bi][0]
-                for role in b.variable_roles:
-                    k = b.blocks[role][1]
-                    if k not in self.keys:
-                        self.keys.append(k)
-            self.n_res = 2 * len(obs)
-            self.set_num_residuals(self.n_res)
-            self.set_parameter_block_sizes([fp.dims[k] for k in self.keys])
-
-        def Evaluate(self, parameters, residuals, jacobians):
-            par = dict(zip(self.keys, parameters))
-            X = np.asarray(par[self.keys[0]])
-            row = 0
-            jac = None
-            if jacobians is not None:
-                jac = {k: np.zeros((self.n_res, fp.dims[k])) for k in self.keys}
-            for bi, idx in self.groups.items():
-                b = fp.batches[bi][0]
-                ext, xy_c, J_int = caches[bi].get(par)
-                n = idx.size
-                xy, J_X, P, D, u = project(np.broadcast_to(X, (n, 3)), ext.XS[idx], ext.R[idx],
-                                           b.model.interior.focal_length)
-                w = 1.0 / b.sigma[idx]
-                residuals[row:row + 2 * n] = ((xy - xy_c[idx]) * w[:, None]).ravel()
-                if jac is not None:
-                    jac[self.keys[0]][row:row + 2 * n] = (J_X * w[:, None, None]).reshape(2 * n, 3)
-                    for role in b.variable_roles:
-                        block, key = b.blocks[role]
-                        Jr = 0.0
-                        if role in ext.jac:
-                            dXS, dR = ext.jac[role]
-                            if dXS is not None:
-                                Jr = Jr - J_X @ dXS[idx]
-                            if dR is not None:
-                                Jr = Jr + through_rotation(P, D, dR[idx])
-                        if role in J_int:
-                            Jr = Jr - J_int[role][idx]
-                        jac[key][row:row + 2 * n] += (Jr[:, :, block.variable_index] * w[:, None, None]).reshape(2 * n, -1)
-                row += 2 * n
-            if jacobians is not None:
-                for j, k in enumerate(self.keys):
-                    if jacobians[j] is not None:
-                        jacobians[j][:] = jac[k].ravel()
-            return True
-
-    class PriorCost(pyceres.CostFunction):
-        def __init__(self, W, p0, dim):
-            super().__init__()
-            self.W, self.p0 = W, p0
-            self.set_num_residuals(W.shape[0])
-            self.set_parameter_block_sizes([dim])
-
-        def Evaluate(self, parameters, residuals, jacobians):
-            residuals[:] = self.W @ (np.asarray(parameters[0]) - self.p0)
-            if jacobians is not None and jacobians[0] is not None:
-                jacobians[0][:] = self.W.ravel()
-            return True
-
-    t = time.perf_counter()
-    problem = pyceres.Problem()
-    costs = []
-    for k, obs in rows_of.items():
-        c = PointCost(k, obs)
-        costs.append(c)
-        problem.add_residual_block(c, None, [blocks[kk] for kk in c.keys])
-    key_at = {fp.offset[k]: k for k in fp.keys}
-    for c, X0, W in fp.gcp:
-        pc = PriorCost(W, X0, 3)
-        costs.append(pc)
-        problem.add_residual_block(pc, None, [blocks[key_at[c]]])
-    for cidx, p0, sig in fp.wprior:
-        k = max(o for o in key_at if o <= cidx[0])
-        kk = key_at[k]
-        W = np.zeros((cidx.size, fp.dims[kk]))
-        W[np.arange(cidx.size), cidx - k] = 1.0 / sig
-        full0 = np.zeros(fp.dims[kk])
-        full0[cidx - k] = p0
-        pc = PriorCost(W, full0, fp.dims[kk])
-        costs.append(pc)
-        problem.add_residual_block(pc, None, [blocks[kk]])
-    opts = pyceres.SolverOptions()
-    opts.linear_solver_type = pyceres.LinearSolverType.SPARSE_SCHUR
-    opts.trust_region_strategy_type = pyceres.TrustRegionStrategyType.LEVENBERG_MARQUARDT
-    opts.max_num_iterations = max_iter
-    opts.function_tolerance = 1e-10
-    opts.parameter_tolerance = 1e-12
-    opts.gradient_tolerance = 1e-12
-    opts.num_threads = 1
-    opts.minimizer_progress_to_stdout = False
-    summary = pyceres.SolverSummary()
-    t_build = time.perf_counter() - t
-    t = time.perf_counter()
-    pyceres.solve(opts, problem, summary)
-    t_solve = time.perf_counter() - t
-    return t_solve, float(summary.final_cost), int(summary.num_successful_steps + summary.num_unsuccessful_steps), t_build
-
-
 # --------------------------------------------------------------------------- pbcal
 def run_pbcal(pb, lm, per_factor=False):
-    """pbcal's LM loop with the bulk linearisation (Assembled.linearize), or with GTSAM's
-    linearisation of the CustomFactor per observation (`per_factor`), then the covariance."""
-    fast = {} if per_factor else dict(linearize=pb.linearize, diagonal=pb.hessian_diagonal)
+    """pbcal's LM loop as the solve step runs it (the structured system, schur.PointSchur:
+    points eliminated first), or with GTSAM's linearisation of the CustomFactor per
+    observation and GTSAM's elimination (`per_factor`), then the covariance of the non-point
+    blocks."""
+    fast = {} if per_factor else dict(linearize=pb.linearize, diagonal=pb.hessian_diagonal,
+                                      system=pb.schur.linearize if pb.schur else None)
     t = time.perf_counter()
     res = levenberg_marquardt(pb.graph, pb.values, pb.ordering, lm, error=pb.error, **fast)
     t_solve = time.perf_counter() - t
     t = time.perf_counter()
-    cov = joint_covariance(res.linear, pb.ordering, pb.nonpoint_keys)
+    cov = res.system.covariance(pb.nonpoint_keys)
     t_cov = time.perf_counter() - t
     return res, cov, t_solve, t_cov
 
@@ -456,14 +309,16 @@ def main(argv=None):
     print(f"scipy least_squares (trf, lsmr, sparse): {t_scipy:.3f} s, {nfev} evaluations, final cost {c_scipy:.6f}")
     out.update(scipy_s=t_scipy, scipy_cost=c_scipy)
     if not a.skip_pyceres:
-        t_ceres, c_ceres, n_ceres, t_cb = run_pyceres(fp, res.error)
-        print(f"pyceres (SPARSE_SCHUR, LM): {t_ceres:.3f} s (+ {t_cb:.3f} s problem setup), {n_ceres} steps, "
-              f"final cost {c_ceres:.6f}")
-        out.update(pyceres_s=t_ceres, pyceres_cost=c_ceres, pyceres_setup_s=t_cb)
+        for label, compiled, field in (("numba-compiled point costs", True, "pyceres"),
+                                       ("Python point costs", False, "pyceres_python")):
+            t_ceres, c_ceres, n_ceres, t_cb = run_pyceres(fp, compiled=compiled)
+            print(f"pyceres (SPARSE_SCHUR, LM, {label}): {t_ceres:.3f} s (+ {t_cb:.3f} s problem setup), "
+                  f"{n_ceres} steps, final cost {c_ceres:.6f}")
+            out.update({f"{field}_s": t_ceres, f"{field}_cost": c_ceres, f"{field}_setup_s": t_cb})
     total = out["pbcal_total_s"]
-    print(f"ratios: scipy / pbcal solve = {t_scipy / t_solve:.2f}, "
-          + (f"pyceres / pbcal solve = {out['pyceres_s'] / t_solve:.2f}, " if "pyceres_s" in out else "")
-          + f"pbcal solve / floor = {t_solve / t_floor:.2f}, pbcal total (solve + covariance) = {total:.3f} s")
+    print(f"ratios: scipy / pbcal total = {t_scipy / total:.2f}, "
+          + (f"pyceres (numba) / pbcal total = {out['pyceres_s'] / total:.2f}, " if "pyceres_s" in out else "")
+          + f"pbcal total / floor = {total / t_floor:.2f}, pbcal total (solve + covariance) = {total:.3f} s")
     out["peak_rss_mb"] = peak_rss_mb()
     print(f"peak RSS: {out['peak_rss_mb']:.0f} MB")
     if a.table:

@@ -135,3 +135,10 @@ class Camera:
     @property
     def pixel_size(self):
         return self.layout.pixel_size
+
+
+def in_image(camera, C, L):
+    """Columns and lines (pbcal pixel convention) inside the image: -0.5 <= C <= n_columns - 0.5
+    and -0.5 <= L <= n_lines - 0.5 (the pixels' outer edges)."""
+    ncol, nlin = camera.layout.n_image_columns, camera.n_lines
+    return (C >= -0.5) & (C <= ncol - 0.5) & (L >= -0.5) & (L <= nlin - 0.5)

@@ -44,6 +44,8 @@ from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
 
 from .assembly import Variables
 from .bulk_linear import BulkLinearization
+from .optimizer import key_dimensions
+from .schur import PointSchur
 from .ground import add_gcp_priors, check_ground, check_in_scene, ids_text, rows_by_point, validate_measurements
 from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
@@ -119,6 +121,18 @@ class Assembled:
     local: object                        # TopocentricFrame (E, N, U) of sigmas and checkpoint errors
     frame: object
     bulk: object = field(default=None, repr=False)   # bulk_linear.BulkLinearization, made on first use
+    _schur: object = field(default=None, repr=False)
+
+    @property
+    def schur(self):
+        """schur.PointSchur of this graph (points eliminated first as 3x3 blocks) when its
+        structure applies (PointSchur.applies: tie points, every prior on one point or on
+        non-point keys only), else False: the LM loop then eliminates the bulk graph in GTSAM."""
+        if self._schur is None:
+            ok = PointSchur.applies(self.priors, self.point_keys.values(), [self.point_keys[p] for p in self.tie_ids])
+            self._schur = PointSchur(self.batches, self.priors, list(self.point_keys.values()), self.nonpoint_keys,
+                                     key_dimensions(self.values), self.adjustment.robust, self.linearize) if ok else False
+        return self._schur
 
     def error(self, values):
         """graph.error(values) without a callback per observation: 0.5 sum |r / sigma|^2 from

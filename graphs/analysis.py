@@ -46,7 +46,7 @@ from .assembly import Solution
 from .covariance import joint_covariance, point_covariances
 from .estimability import SingularDesignError, check_rank
 from .ground import ImageMeasurements, project_points
-from .optimizer import key_dimensions
+from .optimizer import GraphSystem, key_dimensions
 from .statistics import correlation
 
 
@@ -127,7 +127,8 @@ def analyze(adj, correlation_threshold=None):
     gcps = set(adj.gcp_ids)
     doc["points"] = {p: {"role": "gcp" if p in gcps else "tie",
                          "sigma_enu_m": np.sqrt(np.maximum(np.diagonal(c), 0.0)).tolist()} for p, c in zip(ids, enu)}
-    sol = Solution(asm.graph, asm.values, linear, ordering, var, asm.point_keys, asm.batches)
+    sol = Solution(asm.graph, asm.values, GraphSystem(linear, ordering, True, {}, asm.values.zeroVectors()), ordering, var,
+                   asm.point_keys, asm.batches)
     doc["checkpoints"] = _checkpoints(adj, asm, sol, Propagator)
     with np.errstate(all="ignore"):
         frs = factor_redundancies(sol)

@@ -70,8 +70,13 @@ class Solution:
 
     graph: object
     values: object
-    linear: object
+    system: object                   # linear system at `values` (optimizer.GraphSystem or schur.SchurSystem)
     ordering: object
     variables: Variables
     point_keys: dict
     batches: list = field(default_factory=list)      # (image name, ImageObservations, measurement rows)
+
+    @property
+    def linear(self):
+        """The GaussianFactorGraph of the linearization at `values`."""
+        return self.system.graph

@@ -47,6 +47,15 @@ def _sources(batch):
     return src
 
 
+def observation_weights(batch, values, robust=None):
+    """(N,) row weights of a batch's observations: 1 / sigma_i, times sqrt(w(|r_i / sigma_i|))
+    under a robust kernel (GTSAM's block reweighting of the whitened rows)."""
+    w = 1.0 / batch.sigma
+    if robust is not None:
+        w = w * np.sqrt([robust.weight(x) for x in batch.whitened_norms(values).tolist()])
+    return w
+
+
 class BulkLinearization:
     """Linear graph of `batches` [(name, ImageObservations, rows)] plus `priors` (a
     NonlinearFactorGraph) from the vectorised evaluation (module docstring)."""
@@ -142,9 +151,7 @@ class BulkLinearization:
         P = np.zeros((self.points.size, 3))
         for b, (image, ccd, pdest, bdest, pidx) in zip(self.batches, self.scatter):
             r, (Ji, per_ccd, Jp) = b.evaluate(values)
-            w = 1.0 / b.sigma
-            if self.robust is not None:        # GTSAM's block reweighting of the whitened rows
-                w = w * np.sqrt([self.robust.weight(x) for x in b.whitened_norms(values).tolist()])
+            w = observation_weights(b, values, self.robust)
             for slot, key, d in image:
                 A = Ji[slot] * w[:, None, None]
                 self.buf[d] = A.reshape(w.size, -1)

@@ -18,6 +18,7 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.domain import ModelDomainError
+from pbcal.factors.focal_plane import in_image
 from pbcal.factors.frames import enu_axes
 from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE, paused_gc
 
@@ -78,7 +79,7 @@ def validate_measurements(camera, m):
             raise ValueError(_first_bad(m, bad, f"with {name} NaN or infinite"))
     ncol, nlin = camera.layout.n_image_columns, camera.n_lines
     C, L, ccd = np.asarray(m.C, dtype=float), np.asarray(m.L, dtype=float), np.asarray(m.ccd, dtype=float)
-    out = (C < -0.5) | (C > ncol - 0.5) | (L < -0.5) | (L > nlin - 0.5)
+    out = ~in_image(camera, C, L)
     if np.any(out):
         raise ValueError(_first_bad(m, out, f"outside the image ({ncol} columns x {nlin} lines)"))
     n_ccd = camera.layout.n_ccd

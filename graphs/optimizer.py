@@ -47,6 +47,8 @@ import numpy as np
 
 from pbcal.factors.domain import ModelDomainError
 
+from .covariance import joint_covariance, point_covariances
+
 
 class OptimizationError(RuntimeError):
     """The optimization itself failed: a non-finite initial error or a failed elimination
@@ -86,7 +88,7 @@ class Iteration:
 @dataclass
 class LMResult:
     values: gtsam.Values
-    linear: gtsam.GaussianFactorGraph   # linearization at the solution (undamped)
+    system: object                      # linear system at the solution, undamped (GraphSystem, SchurSystem)
     error: float
     initial_error: float
     iterations: list = field(default_factory=list)
@@ -94,6 +96,11 @@ class LMResult:
     reason: str = ""
     refused: int = 0                    # trial steps refused by a model (ModelDomainError), all iterations
     predicted_decrease: float = None    # undamped predicted decrease when lambda hit its bound (else None)
+
+    @property
+    def linear(self):
+        """The GaussianFactorGraph of the linearization at the solution (undamped)."""
+        return self.system.graph
 
 
 def hessian_diagonal(linear, dims):
@@ -134,27 +141,60 @@ def _damping_factors(diag, lam, params):
     return out
 
 
-def undamped_decrease(linear, ordering, qr=True):
-    """The decrease of 0.5 |A dx - b|^2 predicted by the undamped (Gauss-Newton) step of the
-    linear graph `linear` (0.5 g' (A'A)^-1 g, g = A'b), or None when its undamped system
-    cannot be eliminated (rank deficient). Never negative beyond rounding."""
-    try:
-        delta = _solve(linear, ordering, qr)
-    except RuntimeError:
-        return None
-    return float(linear.error(gtsam.VectorValues.Zero(delta)) - linear.error(delta))
+class GraphSystem:
+    """A linearization as a GaussianFactorGraph, eliminated by GTSAM with the fixed ordering
+    (QR or Cholesky): the linear-system interface of levenberg_marquardt (the other is
+    schur.SchurSystem): base error, damped step, linear error at a step, retraction, the
+    undamped predicted decrease and the covariances. `diag`: diag(J'J) per key."""
+
+    def __init__(self, graph, ordering, qr, diag, zero):
+        self.graph, self.ordering, self.qr, self.diag = graph, ordering, qr, diag
+        self.base = graph.error(zero)           # 0.5 |b|^2
+
+    def step(self, lam, params):
+        damped = self.graph.clone()
+        for f in _damping_factors(self.diag, lam, params):
+            damped.add(f)
+        return _solve(damped, self.ordering, self.qr)
+
+    def error(self, step):
+        return self.base if step is None else self.graph.error(step)
+
+    def retract(self, values, step):
+        return values.retract(step)
+
+    def undamped_decrease(self):
+        """The decrease of 0.5 |A dx - b|^2 predicted by the undamped (Gauss-Newton) step
+        (0.5 g' (A'A)^-1 g, g = A'b), or None when the undamped system cannot be eliminated
+        (rank deficient). Never negative beyond rounding."""
+        try:
+            delta = _solve(self.graph, self.ordering, self.qr)
+        except RuntimeError:
+            return None
+        return float(self.graph.error(gtsam.VectorValues.Zero(delta)) - self.graph.error(delta))
+
+    def covariance(self, keys):
+        """Joint covariance of `keys` from the QR Bayes tree (covariance.joint_covariance)."""
+        return joint_covariance(self.graph, self.ordering, keys)
+
+    def point_covariances(self, point_keys, nonpoint_keys):
+        """(n, 3, 3) covariances of `point_keys`, each read jointly with `nonpoint_keys`
+        (covariance.point_covariances)."""
+        return point_covariances(self.graph, self.ordering, nonpoint_keys, point_keys)
 
 
 def levenberg_marquardt(graph, values, ordering, params=None, progress=None, error=None, linearize=None,
-                        diagonal=None):
+                        diagonal=None, system=None):
     """Minimise graph.error from `values`. `progress(Iteration)` is called after each step.
     `error(values)`: an optional cheaper evaluation of graph.error (e.g. vectorised over the
     observation batches without a callback per factor); it must equal graph.error.
     `linearize(values)`: an optional cheaper graph.linearize (e.g. adjustment.Assembled's bulk
-    linearisation), used for every linearization including the final one (LMResult.linear); it
-    must give the same linear least-squares problem (rows may be grouped differently).
-    `diagonal(linear)`: optionally diag(J'J) per key of a graph that `linearize` returned
-    (e.g. kept from its vectorised Jacobians), or None for hessian_diagonal's.
+    linearisation); it must give the same linear least-squares problem (rows may be grouped
+    differently). `diagonal(linear)`: optionally diag(J'J) per key of a graph that `linearize`
+    returned (e.g. kept from its vectorised Jacobians), or None for hessian_diagonal's.
+    `system(values)`: optionally the linear system at `values` with its own structured solve
+    (schur.SchurSystem: points eliminated first); default GraphSystem(linearize(values), ...).
+    Every linearization, including the final one (LMResult.system), is made the same way.
 
     Returns an LMResult whose `converged` and `reason` follow the module docstring. Raises
     OptimizationError when the initial error is not finite or an elimination fails;
@@ -162,19 +202,23 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
     params = params or LMParams()
     error = error or graph.error
     linearize = linearize or graph.linearize
+    dims = key_dimensions(values)
+    if system is None:
+        def system(v):
+            linear = linearize(v)
+            diag = (diagonal and diagonal(linear)) or hessian_diagonal(linear, dims)
+            return GraphSystem(linear, ordering, params.qr, diag, v.zeroVectors())
     err = error(values)
     if not np.isfinite(err):
         raise OptimizationError("the initial error is not finite (check the initial values)")
     result = LMResult(values, None, err, err)
     lam = params.lambda_initial
     factor = 2.0 if not params.fixed_lambda_factor else params.lambda_factor
-    dims = key_dimensions(values)
     t0 = time.perf_counter()
     for it in range(1, params.max_iterations + 1):
         t_lin = time.perf_counter()
-        linear = linearize(values)
-        diag = (diagonal and diagonal(linear)) or hessian_diagonal(linear, dims)
-        base = linear.error(values.zeroVectors())
+        linear = system(values)
+        base = linear.base
         t_lin = time.perf_counter() - t_lin
         t_solve = t_err = 0.0
         inner = refused = 0
@@ -182,18 +226,15 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
         while True:
             inner += 1
             t1 = time.perf_counter()
-            damped = linear.clone()
-            for f in _damping_factors(diag, lam, params):
-                damped.add(f)
             try:
-                delta = _solve(damped, ordering, params.qr)
+                delta = linear.step(lam, params)
             except RuntimeError as exc:
                 text = " ".join(str(exc).split())
                 if "Indeterminate linear system" in text:
                     text = ("the damped linear system is indeterminate (a parameter or point is not determined by "
                             "the observations, or the numbers are far outside their physical range)")
                 raise OptimizationError(f"elimination failed: {text}") from None
-            new_values = values.retract(delta)
+            new_values = linear.retract(values, delta)
             t2 = time.perf_counter()
             try:
                 new_err = error(new_values)
@@ -218,7 +259,7 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
                 factor *= 2.0
             if lam > params.lambda_upper:
                 result.refused += refused
-                _lambda_bound(result, values, err, linear, ordering, params, inner, refused, refusal)
+                _lambda_bound(result, values, err, linear, params, inner, refused, refusal)
                 return result
         decrease = err - new_err
         values, err_old, err = new_values, err, new_err
@@ -234,17 +275,17 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
     else:
         result.reason = f"stopped after {params.max_iterations} iterations"
     result.values, result.error = values, err
-    result.linear = linearize(values)
+    result.system = system(values)
     return result
 
 
-def _lambda_bound(result, values, err, linear, ordering, params, inner, refused, refusal):
+def _lambda_bound(result, values, err, system, params, inner, refused, refusal):
     """Fill `result` at the last accepted `values` when lambda exceeded its upper bound:
     converged iff the undamped predicted decrease is within max(absolute_tol, relative_tol *
     err) (module docstring)."""
-    result.values, result.error, result.linear = values, err, linear
+    result.values, result.error, result.system = values, err, system
     tol = max(params.absolute_tol, params.relative_tol * err)
-    predicted = undamped_decrease(linear, ordering, params.qr)
+    predicted = system.undamped_decrease()
     result.predicted_decrease = predicted
     bound = f"lambda exceeded its upper bound {params.lambda_upper:g}"
     if predicted is not None and predicted <= tol:

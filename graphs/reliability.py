@@ -397,7 +397,7 @@ def robust_resolve(solution, name="huber", c=None, lm=None, start=None):
         u.append(np.linalg.norm(r / batch.sigma[:, None], axis=1))
     u = np.concatenate(u)
     w = np.array([k.weight(float(x)) for x in u])
-    rsol = Solution(graph, res.values, res.linear, solution.ordering, solution.variables, solution.point_keys,
+    rsol = Solution(graph, res.values, res.system, solution.ordering, solution.variables, solution.point_keys,
                     solution.batches)
     red = total_redundancy(rsol)
     names = [n for key in keys for n in solution.variables.names(key)]

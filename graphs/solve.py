@@ -5,14 +5,14 @@ builder gives (images before the camera blocks), so that the non-point blocks si
 root of the Bayes tree. Before solving, the rank check (estimability.check_rank, points
 eliminated per point) refuses a singular design with the names of the parameters it cannot
 separate. Then the project's LM loop, and the joint covariance of all non-point blocks from
-the QR Bayes tree of the final linearization (unscaled, a-priori sigma0 = 1).
+the final linearization (unscaled, a-priori sigma0 = 1): from the QR Bayes tree, or from the
+reduced system of schur.PointSchur when the assembler's structure applies.
 """
 
 from dataclasses import dataclass
 
 import gtsam
 
-from .covariance import joint_covariance
 from .estimability import check_rank
 from .keys import key_name
 from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
@@ -38,13 +38,15 @@ class Solved:
 
 
 def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None, error=None,
-          linearize=None, diagonal=None):
+          linearize=None, diagonal=None, system=None):
     """Solve `graph` from `values` (see module docstring). `var`: assembly.Variables;
     `point_keys`: the ground-point keys, or {point id: key} (messages then name the points by
     their ids); `what`: the job named in error messages;
     `block_order`: the non-point keys in elimination order (default: var.keys); `error`, `linearize`:
     optional vectorised graph.error and graph.linearize (optimizer.levenberg_marquardt), the
-    latter also for the rank check; `diagonal`: its diag(J'J) (levenberg_marquardt).
+    latter also for the rank check; `diagonal`: its diag(J'J) (levenberg_marquardt); `system`: the
+    linear system with the points eliminated first (schur.PointSchur.linearize), used by LM and
+    for the covariance when given.
 
     Raises SingularDesignError (a ValueError) for a singular design, ModelDomainError when
     a model refuses the initial values, OptimizationError when LM or the covariance fails or
@@ -63,11 +65,11 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     condition = check_rank(linearize(values), names_by_key, dims, point_keys=point_keys)
     try:                             # a model's own exception (a bug) propagates unchanged
         res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress, error=error,
-                                  linearize=linearize, diagonal=diagonal)
+                                  linearize=linearize, diagonal=diagonal, system=system)
     except OptimizationError as exc:
         raise OptimizationError(f"{what} failed: {exc}") from None
     try:
-        cov = joint_covariance(res.linear, ordering, keys)
+        cov = res.system.covariance(keys)
     except (RuntimeError, OptimizationError) as exc:
         raise OptimizationError(f"{what} failed: {exc}") from None
     if not res.converged:

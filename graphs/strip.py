@@ -23,6 +23,7 @@ The rank check (points eliminated per point), the LM loop and the covariance are
 solve step's.
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,7 +40,6 @@ from pbcal.scenarios.triplet import ATTITUDE_SIGMA, FREE_INTERIOR, ORBIT_SIGMA, 
 
 from .adjusted import AdjustmentResult, solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, OrbitArc, assemble
-from . import covariance
 from .ground import GroundPoints, ImageMeasurements
 from .keys import ORBIT_KEY0
 
@@ -169,9 +169,9 @@ def solve_strip(problem, lm=None, progress=None):
 
 def point_covariances(result, ids):
     """Marginal covariances (n, 3, 3) [m^2, ECEF, unscaled] of solved points `ids`
-    (covariance.point_covariances of the final linearization)."""
+    (of the final linearization: schur.SchurSystem's, or covariance.point_covariances)."""
     sol = result.solution
-    return covariance.point_covariances(sol.linear, sol.ordering, sol.variables.keys, [sol.point_keys[p] for p in ids])
+    return sol.system.point_covariances([sol.point_keys[p] for p in ids], sol.variables.keys)
 
 
 def orient_strip(job, lm=None, progress=None):
@@ -235,3 +235,15 @@ def triplet_job(strip, gcp_set="rich", trajectories="shared", platform="OA-J2", 
     sids = [strip.point_ids[i] for i in strip.surveyed]
     ground = ground_from_crs(sids, strip.survey_crs, strip.survey_xyz, strip.sigma_ground)
     return StripJob(cams, images, ground, list(strip.gcp_sets[gcp_set]), list(strip.check_ids), arcs)
+
+
+def block_job(block, gcp_set="rich", interior="free"):
+    """A StripJob of a scenarios.block block of parallel passes: triplet_job of each pass (its
+    own shared arc), images and arcs named p<k>.<name>; the cameras and the pooled ground are
+    the passes' common ones."""
+    jobs = [triplet_job(s, gcp_set, "shared", interior=interior) for s in block.passes]
+    images, arcs = [], []
+    for k, j in enumerate(jobs):
+        arcs += [dataclasses.replace(a, name=f"p{k}.{a.name}") for a in j.arcs]
+        images += [dataclasses.replace(im, name=f"p{k}.{im.name}", arc=f"p{k}.{im.arc}") for im in j.images]
+    return StripJob(jobs[0].cameras, images, jobs[0].ground, jobs[0].gcp_ids, jobs[0].check_ids, arcs)

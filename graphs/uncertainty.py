@@ -39,7 +39,6 @@ from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, ellipsoid_n
 from pbcal.factors.interior import CCD
 from pbcal.factors.sensor_model import POINT
 
-from .covariance import joint_covariance, point_covariances
 
 UNSCALED = "unscaled (a-priori sigma0 = 1)"
 
@@ -148,7 +147,7 @@ def point_covariance(result, point_id, scaled=False):
     if point_id not in sol.point_keys:
         raise ValueError(f"point {point_id!r} is not a variable of the graph (checkpoints are not)")
     key = sol.point_keys[point_id]
-    S = point_covariances(sol.linear, sol.ordering, sol.variables.keys, [key])[0]
+    S = sol.system.point_covariances([key], sol.variables.keys)[0]
     frame = _frame(sol)
     X = frame.to_ecef(sol.values.atPoint3(key))
     R = enu_rotation(frame, X)
@@ -201,7 +200,7 @@ class Propagator:
         dims = [solution.variables.blocks[k].n_variables for k in self.keys]
         self.offset = dict(zip(self.keys, np.cumsum([0] + dims[:-1])))
         self.n = int(sum(dims))
-        self.cov = joint_covariance(solution.linear, solution.ordering, self.keys)
+        self.cov = solution.system.covariance(self.keys)
         self.scale = 1.0 if sigma0_sq is None else float(sigma0_sq)
         self.label = UNSCALED if sigma0_sq is None else scaled_label(sigma0_sq)
         self.state = self.batch.state(solution.values)

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pbcal.factors.focal_plane import Camera
+from pbcal.factors.focal_plane import Camera, in_image
 from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, geodetic_to_ecef
 from pbcal.factors.interior import CCD, INTERIOR, NAMES as IOP_NAMES, ccd_blocks, interior_block
 from pbcal.factors.mounting import MOUNTING
@@ -148,11 +148,36 @@ def _footprint_mask(model, state, X, margin_m=1500.0):
     return inside
 
 
+def observe(images, X_true, rng, sigma_px):
+    """Measure the points X_true (ECEF) in every image whose footprint holds them (sets each
+    image's `observations`): truth projection, noise of sigma_px pixels in the focal plane,
+    only measurements inside the image."""
+    for im in images:
+        inside = np.flatnonzero(_footprint_mask(im.truth_model, im.truth_state, X_true))
+        k, Ct, Lt = im.truth_model.ground_to_image(im.truth_state, X_true[inside])
+        ok = ((Ct >= 0.5) & (Ct <= im.camera.layout.n_image_columns - 1.5)
+              & (Lt >= 0.5) & (Lt <= im.camera.n_lines - 1.5))
+        pts = inside[ok]
+        # noise of sigma_px pixels in the focal plane (the factor's isotropic sigma): columns
+        # directly, lines through the along-track line rate of the view (a tilted view moves
+        # ~cos^2(tilt) pixel per line)
+        rate = im.truth_model.predicted_line_rate(im.truth_state, Lt[ok], X_true[pts])[:, 0]
+        Cm = Ct[ok] + rng.normal(0.0, sigma_px, pts.size)
+        Lm = Lt[ok] + rng.normal(0.0, sigma_px, pts.size) * im.camera.pixel_size / np.abs(rate)
+        # only measurements inside the image (the readers' rule, ground.validate_measurements):
+        # the noise can carry a point imaged near an edge outside it
+        keep = in_image(im.camera, Cm, Lm)
+        Cm, Lm = Cm[keep], Lm[keep]
+        im.observations = dict(point=pts[keep], ccd=im.camera.layout.ccd_of_column(Cm), C=Cm, L=Lm)
+
+
 def simulate_triplet_strip(seed=0, n_scenes=2, views=TRIPLET_VIEWS, n_points=2000, scenes_of_view=None,
-                           spacing=0.9, gcp_grid=(4, 3), n_check=30, sigma_px=1.0, sigma_ground=0.5):
+                           spacing=0.9, gcp_grid=(4, 3), n_check=30, sigma_px=1.0, sigma_ground=0.5,
+                           centre=(CENTRE_LAT, CENTRE_LON)):
     """The simulated strip (module docstring). `scenes_of_view` {view: number of scenes or list of
     scene indices} overrides n_scenes per view; the nadir view must have scenes 0..n-1 (bench:
-    nadir 4, forward [0, 1, 2], backward [1, 2, 3] = 10 images)."""
+    nadir 4, forward [0, 1, 2], backward [1, 2, 3] = 10 images); `centre` (lat, lon) [deg]: the
+    sub-satellite point of the orbit at arc time 0 (scenarios.block: parallel passes)."""
     for v in views:
         if v not in TRIPLET_VIEWS:
             raise ValueError(f"unknown triplet view {v!r}; known views: {', '.join(TRIPLET_VIEWS)}")
@@ -168,7 +193,7 @@ def simulate_triplet_strip(seed=0, n_scenes=2, views=TRIPLET_VIEWS, n_points=200
     cam_n = triplet_camera("nadir")
     T = cam_n.n_lines * cam_n.line_period
     half = (cam_n.n_lines - 1) / 2.0 * cam_n.line_period
-    p_true = alos_like_state(CENTRE_LAT, CENTRE_LON)
+    p_true = alos_like_state(*centre)
     prop = OrbitArcPropagator(-half - 60.0 - VIEW_PAD, (n_max - 1) * spacing * T + half + 60.0 + VIEW_PAD)
     interior = {}
     for v in TRIPLET_VIEWS:
@@ -248,19 +273,7 @@ def simulate_triplet_strip(seed=0, n_scenes=2, views=TRIPLET_VIEWS, n_points=200
     surveyed = np.arange(n_tie, len(ids))
 
     rng = np.random.default_rng(seed)
-    for im in images:
-        inside = np.flatnonzero(_footprint_mask(im.truth_model, im.truth_state, X_true))
-        k, Ct, Lt = im.truth_model.ground_to_image(im.truth_state, X_true[inside])
-        ok = ((Ct >= 0.5) & (Ct <= im.camera.layout.n_image_columns - 1.5)
-              & (Lt >= 0.5) & (Lt <= im.camera.n_lines - 1.5))
-        pts = inside[ok]
-        # noise of sigma_px pixels in the focal plane (the factor's isotropic sigma): columns
-        # directly, lines through the along-track line rate of the view (a tilted view moves
-        # ~cos^2(tilt) pixel per line)
-        rate = im.truth_model.predicted_line_rate(im.truth_state, Lt[ok], X_true[pts])[:, 0]
-        Cm = Ct[ok] + rng.normal(0.0, sigma_px, pts.size)
-        Lm = Lt[ok] + rng.normal(0.0, sigma_px, pts.size) * im.camera.pixel_size / np.abs(rate)
-        im.observations = dict(point=pts, ccd=im.camera.layout.ccd_of_column(Cm), C=Cm, L=Lm)
+    observe(images, X_true, rng, sigma_px)
     for im in images:
         noise = rng.normal(0.0, 1.0, 9) * np.array([ATTITUDE_SIGMA[0], ATTITUDE_SIGMA[1], 0.0] * 3)
         im.star_tracker = im.truth_state[ATTITUDE] + noise
@@ -277,5 +290,5 @@ def simulate_triplet_strip(seed=0, n_scenes=2, views=TRIPLET_VIEWS, n_points=200
                         [p for p in ids if p.startswith("K")], interior)
 
 
-__all__ = ["simulate_triplet_strip", "TripletStrip", "TripletImage", "arc_platform",
+__all__ = ["simulate_triplet_strip", "observe", "TripletStrip", "TripletImage", "arc_platform",
            "triplet_camera", "TRIPLET_VIEWS", "ORBIT_SIGMA", "ATTITUDE_SIGMA", "FREE_INTERIOR", "IOP_NAMES"]

@@ -150,3 +150,39 @@ def test_bad_jobs(strip):
     with pytest.raises(ValueError, match="'shared' or 'per-image'"):
         triplet_job(strip, "rich", "both")
     assert isinstance(img, StripImage)
+
+
+def test_simulated_observations_are_inside_the_image():
+    """simulate_triplet_strip emits only measurements inside the image (the readers' rule,
+    focal_plane.in_image), also where the noise carries a point imaged near an edge outside
+    (seed 1, 200 points: a line 15999.52 of a 16000-line image before the rule)."""
+    from pbcal.factors.focal_plane import in_image
+    strip = simulate_triplet_strip(1, n_points=200)
+    n = 0
+    for im in strip.images:
+        o = im.observations
+        assert np.all(in_image(im.camera, o["C"], o["L"]))
+        assert np.array_equal(o["ccd"], im.camera.layout.ccd_of_column(o["C"]))
+        n += o["C"].size
+    assert n > 400
+    build_strip(triplet_job(strip, "poor", "per-image"))            # the builder accepts every row
+
+
+def test_block_of_parallel_passes():
+    """scenarios.block: two parallel passes on their own arcs share the tie points of their side
+    overlap; the block job solves through the structured system (schur) with sigma0^2 ~ 1."""
+    from collections import defaultdict
+    from pbcal.graphs.strip import block_job
+    from pbcal.scenarios.block import simulate_block
+    job = block_job(simulate_block(0, n_passes=2, n_scenes=2, points_per_pass=300))
+    assert [a.name for a in job.arcs] == ["p0.pass", "p1.pass"]
+    passes = defaultdict(set)
+    for im in job.images:
+        for p in im.measurements.point_ids:
+            passes[p].add(im.arc)
+    assert sum(len(v) == 2 for v in passes.values()) > 50
+    asm = build_strip(job)
+    assert asm.schur
+    res = solve_strip(asm)
+    assert res.converged
+    assert stats.chi2.ppf(0.001, res.redundancy) < res.sigma0_sq * res.redundancy < stats.chi2.ppf(0.999, res.redundancy)

@@ -1,0 +1,312 @@
+"""Structured elimination: the ground points first, as batched 3x3 blocks (Schur complement),
+then a dense Cholesky factorisation of the reduced system of the non-point blocks.
+
+The linear least-squares problem of an assembled adjustment, 0.5 |A dx - b|^2 (A, b whitened:
+A_i = J_i / sigma_i, b_i = -r_i / sigma_i per observation, reweighted under a robust kernel as
+in bulk_linear, plus the priors linearised by GTSAM), is held as its normal equations,
+ordered points first:
+
+    [ U   W ] [dx_p]   [g_p]       U = A_p' A_p      block diagonal, one 3x3 block per point
+    [ W'  V ] [dx_c] = [g_c],      W = A_p' A_c,  V = A_c' A_c,  g = A' b.
+
+Every observation row touches one point, and a prior touches either one point (a GCP's
+survey prior) or only non-point blocks: that is the structure used (`PointSchur.applies`).
+LM damping adds lambda * clamp(diag(A'A)) to the diagonal (the same terms as the damping
+rows sqrt(lambda clamp(d)) of optimizer.GraphSystem). Elimination of the points gives the
+reduced (Schur complement) system
+
+    S dx_c = g_c - W' U^-1 g_p,   S = V - W' U^-1 W,   then   dx_p = U^-1 (g_p - W dx_c),
+
+with U^-1 in one batch and S factorised by Cholesky after scaling it to unit diagonal
+(a dense factorisation: S of a strip or block is small, n_c ~ 10-2000, and dense with the
+shared orbit arc; measured faster than scipy's sparse LU on the bench strip). W is kept per
+observation (3 x q, q the non-point columns of its image and CCD); W' U^-1 W is summed as one
+matrix product per pair of observation groups (image, CCD) that see common points.
+
+Covariance (unscaled, a-priori sigma0 = 1) from the undamped system at the solution: of the
+non-point blocks S^-1; of ground point p
+
+    C_pp = U_p^-1 + U_p^-1 W_p S^-1 W_p' U_p^-1      (batched over the points),
+
+never by inverting the whole system. The linear error at a step is
+0.5 |b|^2 - dx'g + 0.5 dx'(A'A)dx (the same quadratic as GTSAM's linear graph).
+"""
+
+import gtsam
+import numpy as np
+import scipy.linalg as sla
+
+from .bulk_linear import observation_weights
+
+
+class IndeterminateSystem(RuntimeError):
+    """A point block or the reduced system is not positive definite (the message starts like
+    GTSAM's, which optimizer.levenberg_marquardt explains)."""
+
+
+def _cumsum0(a):
+    return np.concatenate([[0], np.cumsum(a)[:-1]]).astype(np.int64)
+
+
+def _add_rows(out, index, values):
+    """out[index[n]] += values[n] for (n, ...) values, by np.bincount (faster than np.add.at)."""
+    flat = values.reshape(values.shape[0], -1)
+    w = flat.shape[1]
+    idx = (index[:, None] * w + np.arange(w)).ravel()
+    out.reshape(-1)[:] += np.bincount(idx, weights=flat.ravel(), minlength=out.size)
+
+
+class PointSchur:
+    """Normal equations of `batches` [(name, ImageObservations, rows)] plus `priors` with the
+    ground points `point_keys` eliminated first (module docstring); `nonpoint_keys` give the
+    order of the reduced system's columns, `dims` {key: dimension}; `graph_at(values)` the
+    GaussianFactorGraph of the same problem (bulk_linear), made only when one is asked for."""
+
+    def __init__(self, batches, priors, point_keys, nonpoint_keys, dims, robust=None, graph_at=None):
+        self.batches = [b for _, b, _ in batches]
+        self.priors = priors
+        self.point_keys = [int(k) for k in point_keys]
+        self.nonpoint_keys = [int(k) for k in nonpoint_keys]
+        self.dims = dims
+        self.robust = robust
+        self.graph_at = graph_at
+        self._groups = None
+
+    @staticmethod
+    def applies(priors, point_keys, tie_keys):
+        """The one rule: the structure applies when there are tie points (`tie_keys`: ground
+        points without a survey prior) and every prior touches either exactly one point or
+        only non-point keys (observation rows always touch one point). Without tie points the
+        graph is small (GCPs of one or a few images) and GTSAM's QR elimination keeps the
+        accuracy that the normal equations lose on the nearly collinear ECEF position-rotation
+        designs (correlations 1 - 1e-7: the reduced system's condition is squared)."""
+        points = set(int(k) for k in point_keys)
+        if not points or not any(int(k) in points for k in tie_keys):
+            return False
+        for i in range(priors.size()):
+            keys = set(int(k) for k in priors.at(i).keys())
+            if keys & points and len(keys) > 1:
+                return False
+        return True
+
+    def _build(self):
+        """Observation groups (batch, CCD): rows, point index per row, global non-point columns
+        and the Jacobian sources; pairs of groups seeing common points."""
+        self.pindex = {k: n for n, k in enumerate(self.point_keys)}
+        self.offset = dict(zip(self.nonpoint_keys, _cumsum0([self.dims[k] for k in self.nonpoint_keys]).tolist()))
+        self.nc = sum(self.dims[k] for k in self.nonpoint_keys)
+        groups = []
+        for bi, b in enumerate(self.batches):
+            image_cols = [self.offset[int(b.blocks[role][1])] + np.arange(b.blocks[role][0].n_variables)
+                          for role in b.variable_roles]
+            free_ccd = [c for c, (_, key) in enumerate(b.ccd_blocks) if key is not None]
+            splits = [(None, np.arange(len(b.point_keys)))] if not free_ccd else \
+                [(c if c in free_ccd else None, np.flatnonzero(b.ccd == c)) for c in range(len(b.ccd_blocks))]
+            p = np.array([self.pindex[k] for k in b.point_keys], dtype=np.int64)
+            for c, rows in splits:
+                if rows.size == 0:
+                    continue
+                cols = list(image_cols)
+                if c is not None:
+                    block, key = b.ccd_blocks[c]
+                    cols.append(self.offset[int(key)] + np.arange(block.n_variables))
+                cols = np.concatenate(cols).astype(np.int64) if cols else np.zeros(0, dtype=np.int64)
+                groups.append(dict(batch=bi, ccd=c, rows=rows, p=p[rows], cols=cols))
+        gid = np.concatenate([np.full(g["rows"].size, n) for n, g in enumerate(groups)])
+        lid = np.concatenate([np.arange(g["rows"].size) for g in groups])
+        pt = np.concatenate([g["p"] for g in groups])
+        order = np.argsort(pt, kind="stable")
+        m = np.bincount(pt, minlength=len(self.point_keys))
+        start = _cumsum0(m)
+        cnt = m[pt[order]]
+        I = np.repeat(order, cnt)
+        J = order[start[pt[I]] + np.arange(cnt.sum()) - np.repeat(_cumsum0(cnt), cnt)]
+        keep = gid[I] <= gid[J]                     # g < h once (and its transpose), g == h all
+        I, J = I[keep], J[keep]
+        code = gid[I] * len(groups) + gid[J]
+        srt = np.argsort(code, kind="stable")
+        I, J, code = I[srt], J[srt], code[srt]
+        cut = np.flatnonzero(np.diff(code)) + 1
+        self.pairs = [(int(gid[i[0]]), int(gid[j[0]]), lid[i], lid[j])
+                      for i, j in zip(np.split(I, cut), np.split(J, cut)) if i.size]
+        self._groups = groups
+
+    def linearize(self, values):
+        """The SchurSystem at `values`."""
+        if self._groups is None:
+            self._build()
+        n = len(self.point_keys)
+        U, gp = np.zeros((n, 3, 3)), np.zeros((n, 3))
+        V, gc = np.zeros((self.nc, self.nc)), np.zeros(self.nc)
+        base = 0.0
+        W = []
+        for bi, b in enumerate(self.batches):
+            r, (Ji, per_ccd, Jp) = b.evaluate(values)
+            w = observation_weights(b, values, self.robust)
+            for g in (g for g in self._groups if g["batch"] == bi):
+                rows = g["rows"]
+                wr = w[rows, None, None]
+                parts = [Ji[s][rows] for s in range(len(Ji))]
+                if g["ccd"] is not None:
+                    parts.append(per_ccd[rows][:, :, b.ccd_blocks[g["ccd"]][0].variable_index])
+                Ac = (np.concatenate(parts, axis=2) if parts else np.zeros((rows.size, 2, 0))) * wr
+                Ap = Jp[rows] * wr
+                bb = -r[rows] * w[rows, None]
+                base += 0.5 * float(np.sum(bb * bb))
+                cols = g["cols"]
+                V[np.ix_(cols, cols)] += np.einsum("nai,naj->ij", Ac, Ac)
+                gc[cols] += np.einsum("nai,na->i", Ac, bb)
+                _add_rows(U, g["p"], np.einsum("nai,naj->nij", Ap, Ap))
+                _add_rows(gp, g["p"], np.einsum("nai,na->ni", Ap, bb))
+                W.append(np.einsum("nak,nai->nki", Ap, Ac))
+        linear = self.priors.linearize(values)
+        for i in range(linear.size()):
+            f = linear.at(i)
+            A, bb = f.jacobian()
+            base += 0.5 * float(bb @ bb)
+            keys = [int(k) for k in f.keys()]
+            if len(keys) == 1 and keys[0] in self.pindex:
+                p = self.pindex[keys[0]]
+                U[p] += A.T @ A
+                gp[p] += A.T @ bb
+            else:
+                cols = np.concatenate([self.offset[k] + np.arange(self.dims[k]) for k in keys])
+                V[np.ix_(cols, cols)] += A.T @ A
+                gc[cols] += A.T @ bb
+        return SchurSystem(self, values, U, gp, V, gc, W, base)
+
+
+class SchurSystem:
+    """The normal equations at `values` with their structured solve (module docstring); the
+    linear-system interface of optimizer.levenberg_marquardt (like optimizer.GraphSystem)."""
+
+    def __init__(self, schur, values, U, gp, V, gc, W, base):
+        self.schur, self.values = schur, values
+        self.U, self.gp, self.V, self.gc, self.W = U, gp, V, gc, W
+        self.base = base
+        self.diag_p = np.einsum("nii->ni", U).copy()
+        self.diag_c = np.diag(V).copy()
+        self._graph = None
+        self._undamped = None
+
+    @property
+    def graph(self):
+        """The GaussianFactorGraph of the same problem (bulk_linear), made on first use."""
+        if self._graph is None:
+            self._graph = self.schur.graph_at(self.values)
+        return self._graph
+
+    def _factor(self, lam, params):
+        """(U^-1, Y = U^-1 W per group, scaled Cholesky of S, its scale) of the damped system."""
+        Ud, S = self.U.copy(), self.V.copy()
+        if lam:
+            idx = np.arange(3)
+            Ud[:, idx, idx] += lam * np.clip(self.diag_p, params.min_diagonal, params.max_diagonal)
+            S[np.diag_indices_from(S)] += lam * np.clip(self.diag_c, params.min_diagonal, params.max_diagonal)
+        try:
+            np.linalg.cholesky(Ud)
+        except np.linalg.LinAlgError:
+            raise IndeterminateSystem("Indeterminate linear system: a ground point block is not positive "
+                                      "definite") from None
+        Uinv = np.linalg.inv(Ud)
+        groups = self.schur._groups
+        Y = [np.einsum("nkl,nli->nki", Uinv[g["p"]], Wg) for g, Wg in zip(groups, self.W)]
+        for g, h, i, j in self.schur.pairs:
+            cg, ch = groups[g]["cols"], groups[h]["cols"]
+            qg, qh = cg.size, ch.size
+            B = self.W[g][i].reshape(-1, qg).T @ Y[h][j].reshape(-1, qh)
+            S[np.ix_(cg, ch)] -= B
+            if g != h:
+                S[np.ix_(ch, cg)] -= B.T
+        d = np.diag(S)
+        if np.any(~(d > 0)):
+            raise IndeterminateSystem("Indeterminate linear system: the reduced system of the non-point blocks "
+                                      "is singular")
+        s = 1.0 / np.sqrt(d)
+        try:
+            chol = sla.cho_factor(S * s[:, None] * s[None, :], lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            raise IndeterminateSystem("Indeterminate linear system: the reduced system of the non-point blocks "
+                                      "is not positive definite") from None
+        return Uinv, Y, chol, s
+
+    def _solve(self, factors):
+        Uinv, Y, chol, s = factors
+        groups = self.schur._groups
+        v = np.einsum("nij,nj->ni", Uinv, self.gp)
+        rhs = self.gc.copy()
+        for g, Wg in zip(groups, self.W):
+            rhs[g["cols"]] -= np.einsum("nki,nk->i", Wg, v[g["p"]])
+        dc = s * sla.cho_solve(chol, s * rhs, check_finite=False) if rhs.size else rhs
+        dp = v.copy()
+        for g, Yg in zip(groups, Y):
+            _add_rows(dp, g["p"], -np.einsum("nki,i->nk", Yg, dc[g["cols"]]))
+        return dp, dc
+
+    def step(self, lam, params):
+        """The damped step (dx_p (n, 3), dx_c (n_c,)); IndeterminateSystem when it cannot be made."""
+        return self._solve(self._factor(lam, params))
+
+    def error(self, step):
+        """0.5 |A dx - b|^2 at `step` (None: dx = 0)."""
+        if step is None:
+            return self.base
+        dp, dc = step
+        quad = float(np.einsum("ni,nij,nj->", dp, self.U, dp)) + float(dc @ self.V @ dc)
+        for g, Wg in zip(self.schur._groups, self.W):
+            quad += 2.0 * float(np.einsum("nk,nki,i->", dp[g["p"]], Wg, dc[g["cols"]]))
+        return self.base - float(dp.ravel() @ self.gp.ravel() + dc @ self.gc) + 0.5 * quad
+
+    def retract(self, values, step):
+        dp, dc = step
+        delta = gtsam.VectorValues()
+        for k, x in zip(self.schur.point_keys, dp):
+            delta.insert(k, x)
+        for k in self.schur.nonpoint_keys:
+            o = self.schur.offset[k]
+            delta.insert(k, dc[o:o + self.schur.dims[k]])
+        return values.retract(delta)
+
+    def undamped_decrease(self):
+        """0.5 g'(A'A)^-1 g, the Gauss-Newton step's predicted decrease, or None (singular)."""
+        try:
+            step = self._solve(self.undamped())
+        except IndeterminateSystem:
+            return None
+        return self.base - self.error(step)
+
+    def undamped(self):
+        if self._undamped is None:
+            self._undamped = self._factor(0.0, None)
+        return self._undamped
+
+    def _inverse(self):
+        _, _, chol, s = self.undamped()
+        if not hasattr(self, "_Sinv"):
+            self._Sinv = s[:, None] * sla.cho_solve(chol, np.eye(s.size), check_finite=False) * s[None, :]
+        return self._Sinv
+
+    def covariance(self, keys):
+        """Joint covariance of the non-point `keys` (in that order): rows and columns of S^-1."""
+        if not keys:
+            return np.zeros((0, 0))
+        idx = np.concatenate([self.schur.offset[int(k)] + np.arange(self.schur.dims[int(k)]) for k in keys])
+        return self._inverse()[np.ix_(idx, idx)]
+
+    def point_covariances(self, point_keys, nonpoint_keys=None):
+        """(n, 3, 3) covariances of the ground points `point_keys`: U^-1 + U^-1 W S^-1 W' U^-1
+        (S^-1 over all non-point blocks; `nonpoint_keys`, which optimizer.GraphSystem reads
+        each point jointly with, changes nothing here)."""
+        Uinv, Y, _, _ = self.undamped()
+        C = Uinv.copy()
+        if self.schur.nc:
+            Sinv, groups = self._inverse(), self.schur._groups
+            for g, h, i, j in self.schur.pairs:
+                cg, ch = groups[g]["cols"], groups[h]["cols"]
+                T = (Y[g][i].reshape(-1, cg.size) @ Sinv[np.ix_(cg, ch)]).reshape(i.size, 3, ch.size)
+                T = np.einsum("kaj,kbj->kab", T, Y[h][j])
+                if g != h:
+                    T = T + T.transpose(0, 2, 1)
+                _add_rows(C, groups[g]["p"][i], T)
+        idx = np.array([self.schur.pindex[int(k)] for k in point_keys], dtype=np.int64)
+        return C[idx]

@@ -1,0 +1,56 @@
+"""Simulated block of parallel PRISM triplet passes: several overlapping strips side by side,
+each on its own orbit (an ISIS-class network: bench/scale.py's isis-block).
+
+Pass k is scenarios.triplet's strip with the sub-satellite point at arc time 0 shifted by
+k * lon_step degrees of longitude (the PRISM swath is ~35 km, 0.34 deg at 22 deg S: the
+default step 0.24 deg gives neighbouring passes ~30 % side overlap), its own truth orbit,
+orbit data and star-tracker metadata. The ground points of all passes are pooled (tie points,
+GCPs and checkpoints renamed per pass, "p<k>.<id>") and every point is measured in every image
+of every pass whose footprint holds it (triplet.observe), so the tie points in the side
+overlaps join neighbouring passes.
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .geodesy import UTM_22S, from_ecef
+from .prism import CENTRE_LAT, CENTRE_LON
+from .triplet import observe, simulate_triplet_strip
+from pbcal.factors.frames import TopocentricFrame
+
+
+@dataclass
+class TripletBlock:
+    passes: list                   # triplet.TripletStrip per pass, with the pooled ground and observations
+
+
+def simulate_block(seed=0, n_passes=5, n_scenes=25, points_per_pass=5200, lon_step=0.24, spacing=0.8,
+                   gcp_grid=(2, 2), n_check=20, sigma_px=1.0, sigma_ground=0.5):
+    """The block (module docstring): n_passes passes of n_scenes nadir, forward and backward
+    scenes (3 n_scenes images each), `points_per_pass` tie points over each pass's nadir scenes."""
+    scenes = {"nadir": n_scenes, "forward": list(range(n_scenes)), "backward": list(range(n_scenes))}
+    strips = [simulate_triplet_strip(seed + k, n_points=points_per_pass, scenes_of_view=scenes, spacing=spacing,
+                                     gcp_grid=gcp_grid, n_check=n_check, sigma_px=sigma_px,
+                                     sigma_ground=sigma_ground, centre=(CENTRE_LAT, CENTRE_LON + k * lon_step))
+              for k in range(n_passes)]
+    ids, X, surveyed, gcp, check = [], [], [], {"rich": [], "poor": [], "none": []}, []
+    for k, s in enumerate(strips):
+        n0 = len(ids)
+        ids += [f"p{k}.{p}" for p in s.point_ids]
+        X.append(s.X_true)
+        surveyed.append(n0 + np.asarray(s.surveyed))
+        for name, members in s.gcp_sets.items():
+            gcp[name] += [f"p{k}.{p}" for p in members]
+        check += [f"p{k}.{p}" for p in s.check_ids]
+    X = np.concatenate(X)
+    surveyed = np.concatenate(surveyed)
+    rng = np.random.default_rng(seed)
+    images = [im for s in strips for im in s.images]
+    observe(images, X, rng, sigma_px)
+    Xs = X[surveyed]
+    lf = TopocentricFrame(Xs.mean(axis=0))
+    e, n, h = from_ecef(UTM_22S, lf.to_ecef(lf.from_ecef(Xs) + rng.normal(0.0, sigma_ground, Xs.shape)))
+    xyz = np.stack([e, n, h], -1)
+    return TripletBlock([replace(s, point_ids=ids, X_true=X, surveyed=surveyed, survey_xyz=xyz, gcp_sets=gcp,
+                                 check_ids=check) for s in strips])

@@ -1,0 +1,186 @@
+"""The structured elimination (graphs.schur: points first as 3x3 blocks, Cholesky of the
+reduced system) against GTSAM's linearisation of one CustomFactor per observation and its
+QR elimination: the same normal equations, error, damped step, linear error, undamped
+decrease, covariance of the non-point blocks and of the ground points, to 1e-9 relative;
+the rule that decides when the structure applies; the solve step through it."""
+
+import dataclasses
+
+import gtsam
+import numpy as np
+import pytest
+
+from pbcal.graphs.adjustment import assemble
+from pbcal.graphs.calibration import calibration_adjustment
+from pbcal.graphs.calibration_runs import field_job
+from pbcal.graphs.covariance import joint_covariance, point_covariances
+from pbcal.graphs.experiments import scene_job
+from pbcal.graphs.optimizer import GraphSystem, LMParams, hessian_diagonal, key_dimensions
+from pbcal.graphs.orientation import orientation_adjustment
+from pbcal.graphs.schur import PointSchur
+from pbcal.graphs.solve import solve
+from pbcal.graphs.strip import build_strip, strip_adjustment, triplet_job
+from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.prism import simulate_prism_scene
+from pbcal.scenarios.triplet import simulate_triplet_strip
+
+REL = 1e-9
+
+
+def _single():
+    return assemble(orientation_adjustment(scene_job(simulate_prism_scene(0), "nadir", "K1", 1)))
+
+
+def _strip():
+    return build_strip(triplet_job(simulate_triplet_strip(0, n_points=300), "rich", "shared", interior="free"))
+
+
+def _robust_strip():
+    """Per-image trajectories, a Huber kernel, and values where some residuals exceed it."""
+    adj = strip_adjustment(triplet_job(simulate_triplet_strip(0, n_points=200), "poor", "per-image"))
+    return assemble(dataclasses.replace(adj, robust=gtsam.noiseModel.mEstimator.Huber.Create(0.5)))
+
+
+CASES = {"strip": _strip, "robust strip, per-image trajectories": _robust_strip}
+
+
+@pytest.fixture(scope="module", params=list(CASES))
+def case(request):
+    asm = CASES[request.param]()
+    rng = np.random.default_rng(1)
+    zero, delta = asm.values.zeroVectors(), gtsam.VectorValues()
+    for k in asm.values.keys():
+        delta.insert(k, 1e-4 * rng.standard_normal(zero.at(k).size))
+    values = asm.values.retract(delta)
+    assert asm.schur
+    ref = asm.graph.linearize(values)
+    dims = key_dimensions(values)
+    return asm, values, asm.schur.linearize(values), GraphSystem(ref, asm.ordering, True, hessian_diagonal(ref, dims),
+                                                                 values.zeroVectors())
+
+
+def _close(a, b, rel=REL):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    scale = max(np.abs(b).max(), 1e-300)
+    assert np.abs(a - b).max() <= rel * scale, np.abs(a - b).max() / scale
+
+
+def _columns(asm, dims):
+    """Column offsets of every key in GaussianFactorGraph.jacobian()'s (sorted key) order."""
+    keys = sorted(dims)
+    return dict(zip(keys, np.cumsum([0] + [dims[k] for k in keys])[:-1].tolist()))
+
+
+def _dense(system, asm, dims):
+    """The Schur system's H = A'A and g = A'b as dense matrices in sorted key order."""
+    col = _columns(asm, dims)
+    n = sum(dims.values())
+    H, g = np.zeros((n, n)), np.zeros(n)
+    sc = system.schur
+    cidx = np.concatenate([col[k] + np.arange(dims[k]) for k in sc.nonpoint_keys])
+    pidx = np.array([col[k] + np.arange(3) for k in sc.point_keys])
+    for p, ix in enumerate(pidx):
+        H[np.ix_(ix, ix)] = system.U[p]
+        g[ix] = system.gp[p]
+    H[np.ix_(cidx, cidx)] = system.V
+    g[cidx] = system.gc
+    for grp, Wg in zip(sc._groups, system.W):
+        for p, Wi in zip(grp["p"], Wg):
+            H[np.ix_(pidx[p], cidx[grp["cols"]])] += Wi
+            H[np.ix_(cidx[grp["cols"]], pidx[p])] += Wi.T
+    return H, g
+
+
+def _as_vector_values(system, step):
+    dp, dc = step
+    out = gtsam.VectorValues()
+    for k, x in zip(system.schur.point_keys, dp):
+        out.insert(k, x)
+    for k in system.schur.nonpoint_keys:
+        o = system.schur.offset[k]
+        out.insert(k, dc[o:o + system.schur.dims[k]])
+    return out
+
+
+def test_same_normal_equations(case):
+    asm, values, fast, ref = case
+    A0, b0 = ref.graph.jacobian()
+    H, g = _dense(fast, asm, key_dimensions(values))
+    _close(H, A0.T @ A0)
+    _close(g, A0.T @ b0)
+    assert fast.base == pytest.approx(ref.base, rel=REL)
+
+
+@pytest.mark.parametrize("lam", [1e-3, 1e-6, 0.0])
+def test_same_step_and_linear_error(case, lam):
+    """The damped step to 1e-9; with lambda -> 0 to 1e-8: there the normal equations' squared
+    condition shows (the bench strip: 5e-9 from GTSAM's QR at lambda 1e-6 and 0)."""
+    asm, values, fast, ref = case
+    params = LMParams()
+    step = fast.step(lam, params)
+    delta = ref.step(lam, params)
+    got = _as_vector_values(fast, step)
+    for k in values.keys():
+        _close(got.at(k), delta.at(k), REL if lam >= 1e-3 else 1e-8)
+    assert fast.error(step) == pytest.approx(ref.error(delta), rel=REL)
+    v, v0 = fast.retract(values, step), ref.retract(values, delta)
+    for k in asm.point_keys.values():
+        _close(v.atPoint3(k), v0.atPoint3(k), 1e-12)
+
+
+def test_same_undamped_decrease(case):
+    _, _, fast, ref = case
+    assert fast.undamped_decrease() == pytest.approx(ref.undamped_decrease(), rel=1e-8)
+
+
+def test_same_covariances(case):
+    asm, values, fast, ref = case
+    keys = asm.nonpoint_keys
+    C, C0 = fast.covariance(keys), joint_covariance(ref.graph, asm.ordering, keys)
+    s = np.sqrt(np.diag(C0))
+    _close(C / np.outer(s, s), C0 / np.outer(s, s))
+    points = list(asm.point_keys.values())[:25] + list(asm.point_keys.values())[-5:]
+    P = fast.point_covariances(points, keys)
+    P0 = point_covariances(ref.graph, asm.ordering, keys, points)
+    for a, b in zip(P, P0):
+        s = np.sqrt(np.diag(b))
+        _close(a / np.outer(s, s), b / np.outer(s, s))
+
+
+def test_structure_rule():
+    """The structure applies to ground points with priors on one point or non-point keys only."""
+    pk, other = gtsam.symbol("P", 0), gtsam.symbol("T", 0)
+    priors = gtsam.NonlinearFactorGraph()
+    priors.add(gtsam.PriorFactorPoint3(pk, gtsam.Point3(1, 2, 3), gtsam.noiseModel.Isotropic.Sigma(3, 1.0)))
+    priors.add(gtsam.PriorFactorVector(other, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, 1.0)))
+    tie = gtsam.symbol("P", 1)
+    assert PointSchur.applies(priors, [pk, tie], [tie])
+    assert not PointSchur.applies(priors, [], [])                   # no ground points
+    assert not PointSchur.applies(priors, [pk], [])                 # GCPs only: GTSAM's QR
+    coupled = gtsam.NonlinearFactorGraph()
+    coupled.add(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(1, 1.0), [pk, other], lambda *a: np.zeros(1)))
+    assert not PointSchur.applies(coupled, [pk, tie], [tie])        # a prior couples a point and a block
+    assert not _single().schur                                      # single image (GCPs only): GTSAM
+    assert not assemble(calibration_adjustment(field_job(simulate_calibration_field(0)))).schur   # no tie points
+
+
+def test_solve_through_the_structure_equals_gtsam_elimination():
+    """The solve step with the structured system reaches GTSAM's solution and covariance."""
+    asm = _strip()
+    adj = asm.adjustment
+
+    def run(structured):
+        return solve(asm.graph, asm.values, asm.variables, list(asm.point_keys.values()), adj.what,
+                     asm.nonpoint_keys, error=asm.error, linearize=asm.linearize, diagonal=asm.hessian_diagonal,
+                     system=asm.schur.linearize if structured else None)
+
+    fast, ref = run(True), run(False)
+    assert fast.result.converged and ref.result.converged
+    assert fast.result.error == pytest.approx(ref.result.error, rel=1e-8)
+    sig = np.sqrt(np.diag(ref.covariance))
+    x = np.concatenate([fast.result.values.atVector(k) for k in asm.nonpoint_keys])
+    x0 = np.concatenate([ref.result.values.atVector(k) for k in asm.nonpoint_keys])
+    assert np.all(np.abs(x - x0) <= 1e-6 * sig), np.max(np.abs(x - x0) / sig)
+    _close(fast.covariance / np.outer(sig, sig), ref.covariance / np.outer(sig, sig), 1e-6)
+    assert fast.result.linear.size() == ref.result.linear.size()    # the graph is still there on demand
