@@ -24,6 +24,8 @@ Prints time per phase, ratios and peak RSS; `--json FILE` writes the figures;
     python bench/strip.py [--json FILE] [--table] [--skip-pyceres] [--per-factor]
 """
 
+import pbcal  # noqa: F401  (before numpy: one BLAS thread, pbcal/__init__.py)
+
 import argparse
 import json
 import resource

@@ -90,8 +90,9 @@ class PointSchur:
         return True
 
     def _build(self):
-        """Observation groups (batch, CCD): rows, point index per row, global non-point columns
-        and the Jacobian sources; pairs of groups seeing common points."""
+        """Observation groups (batch, CCD): rows, point index per row, global non-point columns;
+        `pairs` (g, h, rows of g, rows of h) of observations of a common point: each row with
+        itself (rows None), then the pairs of different rows, one of (g, h) and (h, g) for g != h."""
         self.pindex = {k: n for n, k in enumerate(self.point_keys)}
         self.offset = dict(zip(self.nonpoint_keys, _cumsum0([self.dims[k] for k in self.nonpoint_keys]).tolist()))
         self.nc = sum(self.dims[k] for k in self.nonpoint_keys)
@@ -121,14 +122,15 @@ class PointSchur:
         cnt = m[pt[order]]
         I = np.repeat(order, cnt)
         J = order[start[pt[I]] + np.arange(cnt.sum()) - np.repeat(_cumsum0(cnt), cnt)]
-        keep = gid[I] <= gid[J]                     # g < h once (and its transpose), g == h all
+        keep = (gid[I] < gid[J]) | ((gid[I] == gid[J]) & (I != J))   # g < h once (and its transpose)
         I, J = I[keep], J[keep]
         code = gid[I] * len(groups) + gid[J]
         srt = np.argsort(code, kind="stable")
         I, J, code = I[srt], J[srt], code[srt]
         cut = np.flatnonzero(np.diff(code)) + 1
-        self.pairs = [(int(gid[i[0]]), int(gid[j[0]]), lid[i], lid[j])
-                      for i, j in zip(np.split(I, cut), np.split(J, cut)) if i.size]
+        self.pairs = [(g, g, None, None) for g in range(len(groups))]      # each row with itself
+        self.pairs += [(int(gid[i[0]]), int(gid[j[0]]), lid[i], lid[j])
+                       for i, j in zip(np.split(I, cut), np.split(J, cut)) if i.size]
         self._groups = groups
 
     def linearize(self, values):
@@ -154,11 +156,13 @@ class PointSchur:
                 bb = -r[rows] * w[rows, None]
                 base += 0.5 * float(np.sum(bb * bb))
                 cols = g["cols"]
-                V[np.ix_(cols, cols)] += np.einsum("nai,naj->ij", Ac, Ac)
-                gc[cols] += np.einsum("nai,na->i", Ac, bb)
-                _add_rows(U, g["p"], np.einsum("nai,naj->nij", Ap, Ap))
-                _add_rows(gp, g["p"], np.einsum("nai,na->ni", Ap, bb))
-                W.append(np.einsum("nak,nai->nki", Ap, Ac))
+                A2 = Ac.reshape(-1, cols.size)
+                V[np.ix_(cols, cols)] += A2.T @ A2
+                gc[cols] += A2.T @ bb.ravel()
+                ApT = Ap.transpose(0, 2, 1)
+                _add_rows(U, g["p"], ApT @ Ap)
+                _add_rows(gp, g["p"], (ApT @ bb[:, :, None])[:, :, 0])
+                W.append(ApT @ Ac)
         linear = self.priors.linearize(values)
         for i in range(linear.size()):
             f = linear.at(i)
@@ -210,11 +214,12 @@ class SchurSystem:
                                       "definite") from None
         Uinv = np.linalg.inv(Ud)
         groups = self.schur._groups
-        Y = [np.einsum("nkl,nli->nki", Uinv[g["p"]], Wg) for g, Wg in zip(groups, self.W)]
+        Y = [Uinv[g["p"]] @ Wg for g, Wg in zip(groups, self.W)]
         for g, h, i, j in self.schur.pairs:
             cg, ch = groups[g]["cols"], groups[h]["cols"]
             qg, qh = cg.size, ch.size
-            B = self.W[g][i].reshape(-1, qg).T @ Y[h][j].reshape(-1, qh)
+            Wi, Yj = (self.W[g], Y[h]) if i is None else (self.W[g][i], Y[h][j])
+            B = Wi.reshape(-1, qg).T @ Yj.reshape(-1, qh)
             S[np.ix_(cg, ch)] -= B
             if g != h:
                 S[np.ix_(ch, cg)] -= B.T
@@ -233,14 +238,14 @@ class SchurSystem:
     def _solve(self, factors):
         Uinv, Y, chol, s = factors
         groups = self.schur._groups
-        v = np.einsum("nij,nj->ni", Uinv, self.gp)
+        v = (Uinv @ self.gp[:, :, None])[:, :, 0]
         rhs = self.gc.copy()
         for g, Wg in zip(groups, self.W):
-            rhs[g["cols"]] -= np.einsum("nki,nk->i", Wg, v[g["p"]])
+            rhs[g["cols"]] -= Wg.reshape(-1, g["cols"].size).T @ v[g["p"]].ravel()
         dc = s * sla.cho_solve(chol, s * rhs, check_finite=False) if rhs.size else rhs
         dp = v.copy()
         for g, Yg in zip(groups, Y):
-            _add_rows(dp, g["p"], -np.einsum("nki,i->nk", Yg, dc[g["cols"]]))
+            _add_rows(dp, g["p"], -(Yg.reshape(-1, g["cols"].size) @ dc[g["cols"]]).reshape(-1, 3))
         return dp, dc
 
     def step(self, lam, params):
@@ -252,9 +257,9 @@ class SchurSystem:
         if step is None:
             return self.base
         dp, dc = step
-        quad = float(np.einsum("ni,nij,nj->", dp, self.U, dp)) + float(dc @ self.V @ dc)
+        quad = float(dp.ravel() @ (self.U @ dp[:, :, None]).ravel()) + float(dc @ self.V @ dc)
         for g, Wg in zip(self.schur._groups, self.W):
-            quad += 2.0 * float(np.einsum("nk,nki,i->", dp[g["p"]], Wg, dc[g["cols"]]))
+            quad += 2.0 * float(dp[g["p"]].ravel() @ (Wg.reshape(-1, g["cols"].size) @ dc[g["cols"]]))
         return self.base - float(dp.ravel() @ self.gp.ravel() + dc @ self.gc) + 0.5 * quad
 
     def retract(self, values, step):
@@ -303,10 +308,10 @@ class SchurSystem:
             Sinv, groups = self._inverse(), self.schur._groups
             for g, h, i, j in self.schur.pairs:
                 cg, ch = groups[g]["cols"], groups[h]["cols"]
-                T = (Y[g][i].reshape(-1, cg.size) @ Sinv[np.ix_(cg, ch)]).reshape(i.size, 3, ch.size)
-                T = np.einsum("kaj,kbj->kab", T, Y[h][j])
+                Yi, Yj, p = (Y[g], Y[h], groups[g]["p"]) if i is None else (Y[g][i], Y[h][j], groups[g]["p"][i])
+                T = (Yi.reshape(-1, cg.size) @ Sinv[np.ix_(cg, ch)]).reshape(-1, 3, ch.size) @ Yj.transpose(0, 2, 1)
                 if g != h:
                     T = T + T.transpose(0, 2, 1)
-                _add_rows(C, groups[g]["p"][i], T)
+                _add_rows(C, p, T)
         idx = np.array([self.schur.pindex[int(k)] for k in point_keys], dtype=np.int64)
         return C[idx]
