@@ -62,6 +62,12 @@ def _undetermined_points(linear, point_keys, dims, names_by_key, tol):
     owner[i] = p
     have = owner >= 0
     np.add.at(G, owner[have], rows[have][:, :, None] * rows[have][:, None, :])
+    return _weak_grams(G, point_keys, names_by_key, tol)
+
+
+def _weak_grams(G, point_keys, names_by_key, tol):
+    """Names of the points whose 3x3 Gram matrix G (n, 3, 3) of their rows, column-normalised,
+    has a singular value sqrt(eigenvalue) below tol times its largest."""
     d = np.sqrt(np.clip(np.einsum("nii->ni", G), 1e-300, None))
     ev = np.linalg.eigvalsh(G / d[:, :, None] / d[:, None, :])
     s = np.sqrt(np.clip(ev, 0.0, None))
@@ -114,5 +120,44 @@ def check_rank(linear, names_by_key, dims, tol=TOL, point_keys=()):
             involved.append("{" + ", ".join(sub_names[big]) + "}")
         raise SingularDesignError(
             f"the design is singular ({A.shape[1] - rank} undetermined direction(s) at relative "
+            f"tolerance {tol:g}); these parameters cannot be separated: {'; '.join(involved[:5])}")
+    return float(s[0] / s[-1])
+
+
+def check_rank_structured(system, names_by_key, tol=TOL):
+    """check_rank from the normal equations of schur.SchurSystem (points first): zero columns
+    from diag(A'A); each point by its 3x3 block U_p (the Gram matrix of its rows); then the
+    reduced system S = V - W' U^-1 W (= R'R of the reduced Jacobian R that check_rank
+    decomposes): the singular values of the column-normalised R are the square roots of the
+    eigenvalues of S normalised to unit diagonal. Resolution: eigenvalues carry an absolute
+    error ~ 1e-16 |S|, so singular values below ~1e-8 of the largest are rounding (TOL 1e-7
+    stays above it: an exact defect is found; a direction 1e-7 weak is at the limit)."""
+    sc = system.schur
+    names_p = {k: names_by_key[k] for k in sc.point_keys}
+    zero_p = [names_p[k][a] for k, d in zip(sc.point_keys, system.diag_p) for a in np.flatnonzero(d == 0)]
+    names_c = np.array([n for k in sc.nonpoint_keys for n in names_by_key[k]])
+    zero = zero_p + list(names_c[system.diag_c == 0])
+    if zero:
+        raise SingularDesignError("no observation constrains: " + ", ".join(zero[:12]))
+    bad = _weak_grams(system.U, sc.point_keys, names_by_key, tol)
+    if bad:
+        raise SingularDesignError(f"point(s) {', '.join(bad[:10])} are not determined by their observations")
+    if not sc.nc or sc.nc > DENSE_LIMIT:
+        return float("nan")
+    S = system.reduced()[2]
+    norms = np.sqrt(np.clip(np.diag(S), 0.0, None))
+    if np.any(norms <= 1e-8 * np.sqrt(system.diag_c)):
+        raise SingularDesignError("no observation constrains: " + ", ".join(names_c[norms <= 1e-8 * np.sqrt(
+            system.diag_c)][:12]))
+    ev, vec = np.linalg.eigh(S / np.outer(norms, norms))
+    s = np.sqrt(np.clip(ev, 0.0, None))[::-1]
+    rank = int(np.sum(s >= tol * s[0]))
+    if rank < s.size:
+        involved = []
+        for v in vec[:, :s.size - rank].T:
+            big = np.abs(v) > 0.25 * np.abs(v).max()
+            involved.append("{" + ", ".join(names_c[big]) + "}")
+        raise SingularDesignError(
+            f"the design is singular ({s.size - rank} undetermined direction(s) at relative "
             f"tolerance {tol:g}); these parameters cannot be separated: {'; '.join(involved[:5])}")
     return float(s[0] / s[-1])

@@ -200,8 +200,8 @@ class SchurSystem:
             self._graph = self.schur.graph_at(self.values)
         return self._graph
 
-    def _factor(self, lam, params):
-        """(U^-1, Y = U^-1 W per group, scaled Cholesky of S, its scale) of the damped system."""
+    def reduced(self, lam=0.0, params=None):
+        """(U^-1, Y = U^-1 W per group, S) of the system damped by `lam` (0: undamped)."""
         Ud, S = self.U.copy(), self.V.copy()
         if lam:
             idx = np.arange(3)
@@ -223,6 +223,11 @@ class SchurSystem:
             S[np.ix_(cg, ch)] -= B
             if g != h:
                 S[np.ix_(ch, cg)] -= B.T
+        return Uinv, Y, S
+
+    def _factor(self, lam, params):
+        """(U^-1, Y = U^-1 W per group, scaled Cholesky of S, its scale) of the damped system."""
+        Uinv, Y, S = self.reduced(lam, params)
         d = np.diag(S)
         if np.any(~(d > 0)):
             raise IndeterminateSystem("Indeterminate linear system: the reduced system of the non-point blocks "

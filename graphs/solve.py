@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import gtsam
 
-from .estimability import check_rank
+from .estimability import check_rank, check_rank_structured
 from .keys import key_name
 from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
 
@@ -62,7 +62,10 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     names_by_key = {k: var.names(k) for k in keys}
     names_by_key.update({k: [f"{point_names.get(k, key_name(k))}.{a}" for a in "XYZ"] for k in point_keys})
     linearize = linearize or graph.linearize
-    condition = check_rank(linearize(values), names_by_key, dims, point_keys=point_keys)
+    if system is not None:
+        condition = check_rank_structured(system(values), names_by_key)
+    else:
+        condition = check_rank(linearize(values), names_by_key, dims, point_keys=point_keys)
     try:                             # a model's own exception (a bug) propagates unchanged
         res = levenberg_marquardt(graph, values, ordering, lm or LMParams(), progress, error=error,
                                   linearize=linearize, diagonal=diagonal, system=system)

@@ -15,6 +15,7 @@ from pbcal.graphs.calibration import calibration_adjustment
 from pbcal.graphs.calibration_runs import field_job
 from pbcal.graphs.covariance import joint_covariance, point_covariances
 from pbcal.graphs.experiments import scene_job
+from pbcal.graphs.estimability import SingularDesignError, check_rank, check_rank_structured
 from pbcal.graphs.optimizer import GraphSystem, LMParams, hessian_diagonal, key_dimensions
 from pbcal.graphs.orientation import orientation_adjustment
 from pbcal.graphs.schur import PointSchur
@@ -184,3 +185,32 @@ def test_solve_through_the_structure_equals_gtsam_elimination():
     assert np.all(np.abs(x - x0) <= 1e-6 * sig), np.max(np.abs(x - x0) / sig)
     _close(fast.covariance / np.outer(sig, sig), ref.covariance / np.outer(sig, sig), 1e-6)
     assert fast.result.linear.size() == ref.result.linear.size()    # the graph is still there on demand
+
+
+def test_structured_rank_check_equals_check_rank(case):
+    """estimability.check_rank_structured (from the normal equations) finds the condition
+    number of check_rank (QR of the reduced Jacobian in GTSAM)."""
+    asm, values, fast, ref = case
+    dims = key_dimensions(values)
+    names = {k: asm.variables.names(k) for k in asm.nonpoint_keys}
+    names.update({k: [f"{p}.{a}" for a in "XYZ"] for p, k in asm.point_keys.items()})
+    c0 = check_rank(ref.graph, names, dims, point_keys=list(asm.point_keys.values()))
+    assert check_rank_structured(fast, names) == pytest.approx(c0, rel=1e-6)
+
+
+def test_structured_rank_check_finds_the_defect():
+    """Per-image trajectories with priors 1e9 times looser and no GCP (the datum of the block
+    is left free): both checks refuse the design with the same number of undetermined
+    directions (each names a basis of the null space; the bases may differ)."""
+    asm = build_strip(triplet_job(simulate_triplet_strip(0, n_points=200), "none", "per-image", interior="free",
+                                  orbit_sigma_scale=1e9))
+    values = asm.values
+    dims = key_dimensions(values)
+    names = {k: asm.variables.names(k) for k in asm.nonpoint_keys}
+    names.update({k: [f"{p}.{a}" for a in "XYZ"] for p, k in asm.point_keys.items()})
+    with pytest.raises(SingularDesignError) as ref:
+        check_rank(asm.linearize(values), names, dims, point_keys=list(asm.point_keys.values()))
+    with pytest.raises(SingularDesignError) as fast:
+        check_rank_structured(asm.schur.linearize(values), names)
+    assert str(fast.value).split(";")[0].split(":")[0] == str(ref.value).split(";")[0].split(":")[0]
+    assert "the design is singular (4 undetermined" in str(fast.value)
