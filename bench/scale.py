@@ -56,7 +56,7 @@ def run(name):
     asm = assemble(strip_adjustment(job))
     t_build = time.perf_counter() - t
     t = time.perf_counter()
-    sv = solve(asm.graph, asm.values, asm.variables, asm.point_keys, asm.adjustment.what, asm.nonpoint_keys,
+    sv = solve(None, asm.values, asm.variables, asm.point_keys, asm.adjustment.what, asm.nonpoint_keys,
                error=asm.error, linearize=asm.linearize, diagonal=asm.hessian_diagonal,
                system=asm.schur.linearize if asm.schur else None)
     t_solve = time.perf_counter() - t

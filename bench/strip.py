@@ -227,7 +227,7 @@ def run_pbcal(pb, lm, per_factor=False):
     fast = {} if per_factor else dict(linearize=pb.linearize, diagonal=pb.hessian_diagonal,
                                       system=pb.schur.linearize if pb.schur else None)
     t = time.perf_counter()
-    res = levenberg_marquardt(pb.graph, pb.values, pb.ordering, lm, error=pb.error, **fast)
+    res = levenberg_marquardt(pb.graph if per_factor else None, pb.values, pb.ordering, lm, error=pb.error, **fast)
     t_solve = time.perf_counter() - t
     t = time.perf_counter()
     cov = res.system.covariance(pb.nonpoint_keys)

@@ -80,7 +80,7 @@ class AdjustmentResult(AdjustmentSummary):
 def solve_adjustment(asm, lm=None, progress=None):
     """Solve `asm` (adjustment.Assembled) and judge it (module docstring)."""
     adj = asm.adjustment
-    sv = solve(asm.graph, asm.values, asm.variables, asm.point_keys, adj.what,
+    sv = solve(None if asm.schur else asm.graph, asm.values, asm.variables, asm.point_keys, adj.what,
                asm.nonpoint_keys, lm, progress, error=asm.error,
                linearize=asm.linearize, diagonal=asm.hessian_diagonal,
                system=asm.schur.linearize if asm.schur else None)
@@ -109,7 +109,7 @@ def solve_adjustment(asm, lm=None, progress=None):
         _all_blocks(asm, solved), ids, cov, asm.n_rows // 2, redundancy, chi2, sv.condition, res.iterations,
         res.converged, residuals, _ccd_statistics(asm, residuals), strong, float(ev[-1] / ev[0]), flags, {}, {},
         None, points, states, asm.models, {img.name: img.measurements for img in adj.images}, asm.local,
-        Solution(asm.graph, res.values, res.system, sv.ordering, var, asm.point_keys, asm.batches),
+        Solution(lambda: asm.graph, res.values, res.system, sv.ordering, var, asm.point_keys, asm.batches),
         None if adj.robust is None else type(adj.robust).__name__)
     if adj.check_ids:
         _checkpoints(asm, result)

@@ -104,7 +104,6 @@ class Adjustment:
 @dataclass
 class Assembled:
     adjustment: Adjustment
-    graph: object
     values: object
     priors: object                       # the prior factors alone (GCPs, parameters, joint priors)
     variables: Variables
@@ -122,6 +121,22 @@ class Assembled:
     frame: object
     bulk: object = field(default=None, repr=False)   # bulk_linear.BulkLinearization, made on first use
     _schur: object = field(default=None, repr=False)
+    _graph: object = field(default=None, repr=False)
+
+    @property
+    def graph(self):
+        """The factor graph (the definition of the model): one CustomFactor per observation
+        (ImageObservations.factors), then the prior factors; built on first use (the solve
+        step itself works from the batches' vectorised evaluation and does not need it)."""
+        if self._graph is None:
+            graph = gtsam.NonlinearFactorGraph()
+            for _, batch, _ in self.batches:
+                for f in batch.factors(robust=self.adjustment.robust):
+                    graph.add(f)
+            for i in range(self.priors.size()):
+                graph.add(self.priors.at(i))
+            self._graph = graph
+        return self._graph
 
     @property
     def schur(self):
@@ -363,7 +378,7 @@ def assemble(adj):
         origin = np.mean(frame.to_ecef(np.array(list(ties.values()))), axis=0)
     local = TopocentricFrame(origin)
 
-    graph, priors, values = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph(), gtsam.Values()
+    priors, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     batches, n_rows = [], 0
     cams = {c.name: c for c in adj.cameras}
     table = PointTable(pkey.values())          # the points, read once per Values for all batches
@@ -385,8 +400,6 @@ def assemble(adj):
         batch = ImageObservations(models[img.name], blocks, np.asarray(m.ccd)[sel], np.asarray(m.C)[sel],
                                   np.asarray(m.L)[sel], [pkey[m.point_ids[r]] for r in sel],
                                   np.asarray(m.sigma_px, dtype=float)[sel] * cam.camera.pixel_size, table)
-        for f in batch.factors(robust=adj.robust):
-            graph.add(f)
         batches.append((img.name, batch, sel))
         n_rows += 2 * sel.size
     seen_idx = [gpos[p] for p in gcp_seen]
@@ -395,15 +408,13 @@ def assemble(adj):
         values.insert(pkey[p], ties[p])
     n_prior += var.insert(priors, values, joint={n for labels, _, _ in adj.joint_priors for n in labels})
     n_prior += _joint_priors(adj, var, priors)
-    for i in range(priors.size()):
-        graph.add(priors.at(i))
 
     nonpoint = [k for img in adj.images for role, k in image_keys[img.name].items()
                 if k is not None and not (role == TRAJECTORY and img.arc is not None)]
     nonpoint += [k for k in arc_keys.values() if k is not None]
     nonpoint += [k for c in adj.cameras for k in [camera_keys[c.name][MOUNTING], camera_keys[c.name][INTERIOR]]
                  + camera_keys[c.name][CCD] if k is not None]
-    return Assembled(adj, graph, values, priors, var, block_ids, pkey, tie_ids, batches, models, image_keys, camera_keys,
+    return Assembled(adj, values, priors, var, block_ids, pkey, tie_ids, batches, models, image_keys, camera_keys,
                      nonpoint, n_rows, n_prior, local, frame)
 
 

@@ -68,13 +68,20 @@ class Solution:
     elimination ordering, the variables, the point keys by point id, and the observation
     batches (ImageObservations) with the rows of the job's measurements they hold."""
 
-    graph: object
+    source: object                   # the NonlinearFactorGraph, or a function making it (on first use)
     values: object
     system: object                   # linear system at `values` (optimizer.GraphSystem or schur.SchurSystem)
     ordering: object
     variables: Variables
     point_keys: dict
     batches: list = field(default_factory=list)      # (image name, ImageObservations, measurement rows)
+
+    @property
+    def graph(self):
+        """The solved factor graph (made from `source` on first use)."""
+        if callable(self.source):
+            self.source = self.source()
+        return self.source
 
     @property
     def linear(self):

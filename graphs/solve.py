@@ -39,7 +39,8 @@ class Solved:
 
 def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None, error=None,
           linearize=None, diagonal=None, system=None):
-    """Solve `graph` from `values` (see module docstring). `var`: assembly.Variables;
+    """Solve `graph` from `values` (see module docstring; `graph` may be None when `error` and
+    `linearize` are given). `var`: assembly.Variables;
     `point_keys`: the ground-point keys, or {point id: key} (messages then name the points by
     their ids); `what`: the job named in error messages;
     `block_order`: the non-point keys in elimination order (default: var.keys); `error`, `linearize`:
