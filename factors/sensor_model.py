@@ -153,8 +153,9 @@ class ImageModel:
         return np.maximum(0.0, np.maximum(lo - C, C - hi))
 
     def _newton_fixed_ccd(self, state, X, ccd, C, L, tol, max_iter):
+        none = {role: () for role in self.platform.blocks}          # residuals only
         for _ in range(max_iter):
-            r, _ = self.residuals(state, ccd, C, L, X)
+            r, _ = self.residuals(state, ccd, C, L, X, need=none)
             dL = self.predicted_line_rate(state, L, X)
             dC = -self.interior.column_derivative(state, ccd, C)
             det = dC[:, 0] * dL[:, 1] - dC[:, 1] * dL[:, 0]
@@ -165,9 +166,16 @@ class ImageModel:
                 return C, L
         raise ModelDomainError(f"ground-to-image did not converge to {tol} px in {max_iter} iterations")
 
+    def pose(self, state, L):
+        """The exterior at lines L; without the parameter derivatives when the platform can
+        skip them (`takes_need`: exterior(..., need=) with no column of any block)."""
+        if getattr(self.platform, "takes_need", False):
+            return self.platform.exterior(state, self.tau(L), need={role: () for role in self.platform.blocks})
+        return self.exterior(state, L)
+
     def rays(self, state, ccd, C, L):
         """Origins (N, 3) and unit directions (N, 3), object frame, of the rays of (ccd, C, L)."""
-        ext = self.exterior(state, np.asarray(L, dtype=float))
+        ext = self.pose(state, np.asarray(L, dtype=float))
         x_c, y_c, _ = self.interior.correct(state, np.asarray(ccd), np.asarray(C, dtype=float))
         d = ray_direction(ext.R, x_c, y_c, self.interior.focal_length)
         return ext.XS, d / np.linalg.norm(d, axis=1, keepdims=True)

@@ -49,11 +49,13 @@ def _cumsum0(a):
 
 
 def _add_rows(out, index, values):
-    """out[index[n]] += values[n] for (n, ...) values, by np.bincount (faster than np.add.at)."""
+    """out[index[n]] += values[n] for (n, ...) values: summed per distinct index by np.bincount
+    (faster than np.add.at), work proportional to len(index), not to len(out)."""
+    rows, inv = np.unique(index, return_inverse=True)
     flat = values.reshape(values.shape[0], -1)
     w = flat.shape[1]
-    idx = (index[:, None] * w + np.arange(w)).ravel()
-    out.reshape(-1)[:] += np.bincount(idx, weights=flat.ravel(), minlength=out.size)
+    idx = (inv[:, None] * w + np.arange(w)).ravel()
+    out[rows] += np.bincount(idx, weights=flat.ravel(), minlength=rows.size * w).reshape((rows.size,) + out.shape[1:])
 
 
 class PointSchur:
