@@ -4,7 +4,7 @@ the covariance of all non-point blocks and of every ground point.
 Runs (each in its own subprocess, so that its peak RSS is its own):
 - strip-10, strip-40, strip-160: the simulated PRISM triplet (scenarios.triplet) along one
   pass, nadir scenes 0..n-1 50 % apart, forward scenes 0..n-2, backward 1..n-1 (10, 40, 160
-  images), 1000 tie points per image (about 45k, 180k, 720k observations), the rich GCP
+  images), 10,000, 32,000 and 128,000 tie points (about 45k, 180k, 720k observations), the rich GCP
   set, one shared orbit arc, attitude weighted, interior free (bench/strip.py's problem at
   three sizes);
 - isis-block: the size of the USGS ISIS jigsaw Kaguya TC network (375 images, 26,296 points,
@@ -27,6 +27,7 @@ import tempfile
 import time
 
 RUNS = ["strip-10", "strip-40", "strip-160", "isis-block"]
+TIE_POINTS = {10: 10000, 40: 32000, 160: 128000}     # ~2400 per nadir scene: 45k, 180k, 720k observations
 
 
 def _strip_job(n_images):
@@ -34,7 +35,7 @@ def _strip_job(n_images):
     from pbcal.scenarios.triplet import simulate_triplet_strip
     n = (n_images + 2) // 3                              # nadir scenes; forward and backward n - 1 each
     scenes = {"nadir": n, "forward": list(range(0, n - 1)), "backward": list(range(1, n))}
-    strip = simulate_triplet_strip(seed=0, n_points=1000 * n_images, spacing=0.5, scenes_of_view=scenes)
+    strip = simulate_triplet_strip(seed=0, n_points=TIE_POINTS[n_images], spacing=0.5, scenes_of_view=scenes)
     return triplet_job(strip, "rich", "shared", interior="free")
 
 

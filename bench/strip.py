@@ -235,6 +235,19 @@ def run_pbcal(pb, lm, per_factor=False):
     return res, cov, t_solve, t_cov
 
 
+def iteration_phases(iterations):
+    """Per LM iteration: linearise (the linear system at the accepted values), eliminate (the
+    damped solves and retractions), evaluate (the error of the tried steps: the model with its
+    Jacobians, cached for the next linearisation) and the rest of the iteration's wall time."""
+    out, last = [], 0.0
+    for i in iterations:
+        total = i.seconds - last
+        last = i.seconds
+        out.append(dict(linearize_s=i.linearize_s, solve_s=i.solve_s, error_s=i.error_s,
+                        rest_s=total - i.linearize_s - i.solve_s - i.error_s))
+    return out
+
+
 def table(n_points=3000, seed=0):
     strip = simulate_triplet_strip(seed=seed, n_points=n_points)
     print(f"\nShared orbit vs per-image trajectories: {len(strip.images)} images, {n_points} tie points, "
@@ -282,15 +295,16 @@ def main(argv=None):
     print(f"pbcal build: {t_build:.3f} s")
     lm = LMParams(relative_tol=1e-6, qr=False)
     res, cov, t_solve, t_cov = run_pbcal(pb, lm)
-    for it in res.iterations:
-        print(f"  iteration {it.iteration}: linearize {it.linearize_s:.3f} s, solve {it.solve_s:.3f} s, "
-              f"error {it.error_s:.3f} s, inner {it.inner}, error {it.error:.6f}")
+    phases = iteration_phases(res.iterations)
+    print("  iteration  linearise  eliminate  evaluate    rest   (s; eliminate includes the retraction)")
+    for it, p in zip(res.iterations, phases):
+        print(f"  {it.iteration:9d}  {p['linearize_s']:9.3f}  {p['solve_s']:9.3f}  {p['error_s']:8.3f}  {p['rest_s']:6.3f}"
+              f"   inner {it.inner}, error {it.error:.6f}")
     print(f"pbcal LM: {t_solve:.3f} s ({len(res.iterations)} iterations, final cost {res.error:.6f}); "
           f"covariance of {cov.shape[0]} non-point parameters: {t_cov:.3f} s")
     out.update(pbcal_build_s=t_build, pbcal_solve_s=t_solve, pbcal_marginals_s=t_cov,
                pbcal_total_s=t_solve + t_cov, pbcal_cost=res.error, pbcal_iterations=len(res.iterations),
-               pbcal_phases=[dict(linearize_s=i.linearize_s, solve_s=i.solve_s, error_s=i.error_s)
-                             for i in res.iterations])
+               pbcal_phases=phases)
     if a.per_factor:
         res0, cov0, t0_solve, t0_cov = run_pbcal(pb, lm, per_factor=True)
         for it in res0.iterations:
