@@ -69,7 +69,9 @@ class LMParams:
     error_tol: float = 0.0
     min_model_fidelity: float = 1e-3
     fixed_lambda_factor: bool = False
-    qr: bool = True                 # QR elimination (robust); False: GTSAM's Cholesky
+    # GraphSystem: QR elimination (robust); False: GTSAM's Cholesky (schur.SchurSystem always
+    # factorises its reduced normal equations by Cholesky)
+    qr: bool = True
 
 
 @dataclass
