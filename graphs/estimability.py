@@ -149,10 +149,11 @@ def check_rank_structured(system, names_by_key, tol=TOL):
     if np.any(norms <= 1e-8 * np.sqrt(system.diag_c)):
         raise SingularDesignError("no observation constrains: " + ", ".join(names_c[norms <= 1e-8 * np.sqrt(
             system.diag_c)][:12]))
-    ev, vec = np.linalg.eigh(S / np.outer(norms, norms))
-    s = np.sqrt(np.clip(ev, 0.0, None))[::-1]
+    Sn = S / np.outer(norms, norms)
+    s = np.sqrt(np.clip(np.linalg.eigvalsh(Sn), 0.0, None))[::-1]
     rank = int(np.sum(s >= tol * s[0]))
-    if rank < s.size:
+    if rank < s.size:                            # the null vectors only when there are some
+        vec = np.linalg.eigh(Sn)[1]
         involved = []
         for v in vec[:, :s.size - rank].T:
             big = np.abs(v) > 0.25 * np.abs(v).max()

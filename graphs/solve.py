@@ -64,7 +64,11 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     names_by_key.update({k: [f"{point_names.get(k, key_name(k))}.{a}" for a in "XYZ"] for k in point_keys})
     linearize = linearize or graph.linearize
     if system is not None:
-        condition = check_rank_structured(system(values), names_by_key)
+        first, linear_system = system(values), system
+        condition = check_rank_structured(first, names_by_key)
+
+        def system(v):               # LM's first linearization is the rank check's
+            return first if v is values else linear_system(v)
     else:
         condition = check_rank(linearize(values), names_by_key, dims, point_keys=point_keys)
     try:                             # a model's own exception (a bug) propagates unchanged
