@@ -20,6 +20,16 @@ import numpy as np
 from .exterior import skew
 
 
+def cross(a, b):
+    """a x b of (N, 3) arrays: np.cross's arithmetic without its axis handling (which costs
+    more than the products on the few thousand rows of an image)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def orbital_frame(X, V):
     """R_O (N, 3, 3) and its derivatives dR_O/dX, dR_O/dV (N, 3, 3, 3) (last axis: the
     component of X or V)."""
@@ -28,10 +38,10 @@ def orbital_frame(X, V):
     I = np.eye(3)
     rX = np.linalg.norm(X, axis=-1)[:, None, None]
     z = X / rX[:, :, 0]
-    n = np.cross(X, V)
+    n = cross(X, V)
     rn = np.linalg.norm(n, axis=-1)[:, None, None]
     y = n / rn[:, :, 0]
-    x = np.cross(y, z)
+    x = cross(y, z)
     dz_dX = (I - z[:, :, None] * z[:, None, :]) / rX
     dy_dn = (I - y[:, :, None] * y[:, None, :]) / rn
     dy_dX = dy_dn @ (-skew(V))
@@ -54,13 +64,13 @@ def orbital_frame_rates(X, V):
     V = np.atleast_2d(np.asarray(V, dtype=float))
     rX = np.linalg.norm(X, axis=-1)[:, None]
     z = X / rX
-    n = np.cross(X, V)
+    n = cross(X, V)
     rn = np.linalg.norm(n, axis=-1)[:, None]
     y = n / rn
-    x = np.cross(y, z)
+    x = cross(y, z)
     theta = np.zeros((X.shape[0], 3, 6))
-    theta[:, 0, :3] = -np.cross(z, V) / rn
+    theta[:, 0, :3] = -cross(z, V) / rn
     theta[:, 1, :3] = x / rX
-    theta[:, 2, :3] = np.cross(x, V) / rn
-    theta[:, 2, 3:] = -np.cross(x, X) / rn
+    theta[:, 2, :3] = cross(x, V) / rn
+    theta[:, 2, 3:] = -cross(x, X) / rn
     return np.stack([x, y, z], axis=-1), theta
