@@ -133,6 +133,11 @@ class PointSchur:
         self.pairs = [(g, g, None, None) for g in range(len(groups))]      # each row with itself
         self.pairs += [(int(gid[i[0]]), int(gid[j[0]]), lid[i], lid[j])
                        for i, j in zip(np.split(I, cut), np.split(J, cut)) if i.size]
+        for g in groups:                             # flat indices of the (cols x cols) block of V
+            g["block"] = (g["cols"][:, None] * self.nc + g["cols"][None, :]).ravel()
+        self.pair_blocks = [((groups[g]["cols"][:, None] * self.nc + groups[h]["cols"][None, :]).ravel(),
+                             (groups[h]["cols"][:, None] * self.nc + groups[g]["cols"][None, :]).ravel())
+                            for g, h, _, _ in self.pairs]          # flat indices of S's (g, h) and (h, g) blocks
         self._groups = groups
 
     def linearize(self, values):
@@ -159,7 +164,7 @@ class PointSchur:
                 base += 0.5 * float(np.sum(bb * bb))
                 cols = g["cols"]
                 A2 = Ac.reshape(-1, cols.size)
-                V[np.ix_(cols, cols)] += A2.T @ A2
+                V.reshape(-1)[g["block"]] += (A2.T @ A2).ravel()
                 gc[cols] += A2.T @ bb.ravel()
                 ApT = Ap.transpose(0, 2, 1)
                 _add_rows(U, g["p"], ApT @ Ap)
@@ -217,14 +222,14 @@ class SchurSystem:
         Uinv = np.linalg.inv(Ud)
         groups = self.schur._groups
         Y = [Uinv[g["p"]] @ Wg for g, Wg in zip(groups, self.W)]
-        for g, h, i, j in self.schur.pairs:
-            cg, ch = groups[g]["cols"], groups[h]["cols"]
-            qg, qh = cg.size, ch.size
+        flat = S.reshape(-1)                                  # a view (S is contiguous)
+        for (g, h, i, j), (block, block_t) in zip(self.schur.pairs, self.schur.pair_blocks):
+            qg, qh = groups[g]["cols"].size, groups[h]["cols"].size
             Wi, Yj = (self.W[g], Y[h]) if i is None else (self.W[g][i], Y[h][j])
             B = Wi.reshape(-1, qg).T @ Yj.reshape(-1, qh)
-            S[np.ix_(cg, ch)] -= B
+            flat[block] -= B.ravel()
             if g != h:
-                S[np.ix_(ch, cg)] -= B.T
+                flat[block_t] -= B.T.ravel()
         return Uinv, Y, S
 
     def _factor(self, lam, params):

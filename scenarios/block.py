@@ -3,7 +3,7 @@ each on its own orbit (an ISIS-class network: bench/scale.py's isis-block).
 
 Pass k is scenarios.triplet's strip with the sub-satellite point at arc time 0 shifted by
 k * lon_step degrees of longitude (the PRISM swath is ~35 km, 0.34 deg at 22 deg S: the
-default step 0.24 deg gives neighbouring passes ~30 % side overlap), its own truth orbit,
+default step 0.27 deg gives neighbouring passes ~20 % side overlap; scenes 0.9 T apart overlap by 10 %), its own truth orbit,
 orbit data and star-tracker metadata. The ground points of all passes are pooled (tie points,
 GCPs and checkpoints renamed per pass, "p<k>.<id>") and every point is measured in every image
 of every pass whose footprint holds it (triplet.observe), so the tie points in the side
@@ -25,7 +25,7 @@ class TripletBlock:
     passes: list                   # triplet.TripletStrip per pass, with the pooled ground and observations
 
 
-def simulate_block(seed=0, n_passes=5, n_scenes=25, points_per_pass=5200, lon_step=0.24, spacing=0.8,
+def simulate_block(seed=0, n_passes=5, n_scenes=25, points_per_pass=5200, lon_step=0.27, spacing=0.9,
                    gcp_grid=(2, 2), n_check=20, sigma_px=1.0, sigma_ground=0.5):
     """The block (module docstring): n_passes passes of n_scenes nadir, forward and backward
     scenes (3 n_scenes images each), `points_per_pass` tie points over each pass's nadir scenes."""
