@@ -129,7 +129,8 @@ def check_rank_structured(system, names_by_key, tol=TOL):
     from diag(A'A); each point by its 3x3 block U_p (the Gram matrix of its rows); then the
     reduced system S = V - W' U^-1 W (= R'R of the reduced Jacobian R that check_rank
     decomposes): the singular values of the column-normalised R are the square roots of the
-    eigenvalues of S normalised to unit diagonal. Resolution: eigenvalues carry an absolute
+    eigenvalues of S normalised to unit diagonal (the extreme two by Lanczos; the whole
+    spectrum, and the null vectors, only for a design found singular). Resolution: eigenvalues carry an absolute
     error ~ 1e-16 |S|, so singular values below ~1e-8 of the largest are rounding (TOL 1e-7
     stays above it: an exact defect is found; a direction 1e-7 weak is at the limit)."""
     sc = system.schur
@@ -150,10 +151,13 @@ def check_rank_structured(system, names_by_key, tol=TOL):
         raise SingularDesignError("no observation constrains: " + ", ".join(names_c[norms <= 1e-8 * np.sqrt(
             system.diag_c)][:12]))
     Sn = S / np.outer(norms, norms)
-    s = np.sqrt(np.clip(np.linalg.eigvalsh(Sn), 0.0, None))[::-1]
+    extremes = _extreme_eigenvalues(Sn)
+    if extremes is not None and np.sqrt(max(extremes[0], 0.0)) >= tol * np.sqrt(extremes[1]):
+        return float(np.sqrt(extremes[1] / extremes[0]))
+    ev, vec = np.linalg.eigh(Sn)                 # singular (or nearly): the whole spectrum, null vectors
+    s = np.sqrt(np.clip(ev, 0.0, None))[::-1]
     rank = int(np.sum(s >= tol * s[0]))
-    if rank < s.size:                            # the null vectors only when there are some
-        vec = np.linalg.eigh(Sn)[1]
+    if rank < s.size:
         involved = []
         for v in vec[:, :s.size - rank].T:
             big = np.abs(v) > 0.25 * np.abs(v).max()
@@ -162,3 +166,25 @@ def check_rank_structured(system, names_by_key, tol=TOL):
             f"the design is singular ({s.size - rank} undetermined direction(s) at relative "
             f"tolerance {tol:g}); these parameters cannot be separated: {'; '.join(involved[:5])}")
     return float(s[0] / s[-1])
+
+
+def _extreme_eigenvalues(Sn):
+    """(smallest, largest) eigenvalue of the symmetric positive (semi)definite Sn by Lanczos:
+    the largest directly, the smallest as 1 / the largest of Sn^-1 through its Cholesky factor
+    (far cheaper than the whole spectrum for the thousands of unknowns of a block); None when
+    Sn is not positive definite to the Cholesky factorisation."""
+    from scipy.linalg import cho_factor, cho_solve
+    from scipy.sparse.linalg import LinearOperator, eigsh
+    n = Sn.shape[0]
+    if n < 3:                                    # Lanczos needs k < n
+        ev = np.linalg.eigvalsh(Sn)
+        return float(ev[0]), float(ev[-1])
+    try:
+        chol = cho_factor(Sn, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
+    v0 = np.ones(n)
+    top = eigsh(Sn, k=1, which="LA", return_eigenvectors=False, tol=1e-13, v0=v0)[0]
+    inv = LinearOperator((n, n), matvec=lambda x: cho_solve(chol, x, check_finite=False), dtype=float)
+    mu = eigsh(inv, k=1, which="LA", return_eigenvectors=False, tol=1e-13, v0=v0)[0]
+    return float(1.0 / mu), float(top)
