@@ -74,7 +74,7 @@ class FlatProblem:
         self.x0 = x
         self.batches = []
         for _, b, _ in pb.batches:
-            if b.ccd_blocks and any(k is not None for _, k in b.ccd_blocks):
+            if any(k is not None for _, k in b.family_blocks.get(CCD, [])):
                 raise NotImplementedError("free CCD blocks in the flat benchmark problem")
             pcols = np.array([self.offset[int(k)] for k in b.unique_keys])[b.point_index]
             self.batches.append((b, pcols))
@@ -108,8 +108,8 @@ class FlatProblem:
             s = {}
             for role, (block, key) in b.blocks.items():
                 s[role] = block.values if key is None else block.full(x[self.offset[key]:self.offset[key] + self.dims[key]])
-            if b.ccd_blocks:
-                s[CCD] = np.stack([bl.values for bl, _ in b.ccd_blocks])
+            if CCD in b.family_blocks:
+                s[CCD] = np.stack([bl.values for bl, _ in b.family_blocks[CCD]])
             X = x[pcols[:, None] + np.arange(3)]
             out.append((s, X))
         return out
@@ -248,8 +248,8 @@ def run_pyceres(fp, cost_target, max_iter=50):
                     kb.append(v.tobytes())
             kb = b"".join(kb)
             if kb != self.key:
-                if b.ccd_blocks:
-                    s[CCD] = np.stack([bl.values for bl, _ in b.ccd_blocks])
+                if CCD in b.family_blocks:
+                    s[CCD] = np.stack([bl.values for bl, _ in b.family_blocks[CCD]])
                 ext = b.model.exterior(s, b.L)
                 x_c, y_c, J_int = b.model.interior.correct(s, b.ccd, b.C)
                 self.key, self.data = kb, (ext, np.stack([x_c, y_c], -1), J_int)

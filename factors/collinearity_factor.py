@@ -4,8 +4,9 @@ Residual (2,) = predicted - corrected measured focal-plane position [m] (see
 sensor_model), whitened by an isotropic sigma in metres of the focal plane (e.g. 1 pixel).
 The factor links the non-fixed parameters of the image's blocks (trajectory, attitude,
 mounting, global interior; a block with every parameter fixed is not a variable and has
-no key), the block of the observation's own CCD, and the ground point (Point3, in the
-model's object frame).
+no key), the blocks of the observation's own CCD and own band (band alignment of a
+multi-band camera, factors.band_alignment), and the ground point (Point3, in the model's
+object frame).
 
 Speed (docs/architecture.md): the maths of all observations of an image is done in one vectorised
 pass per Values (``ImageObservations.evaluate``); each callback only hands back its slice.
@@ -19,8 +20,12 @@ The ground points are read the same way, once per Values for all batches (PointT
 import gtsam
 import numpy as np
 
+from .band_alignment import BAND
 from .interior import CCD
 from .sensor_model import POINT
+
+
+FAMILIES = (CCD, BAND)      # per-observation block families, in factor-key order
 
 
 class PointTable:
@@ -48,22 +53,32 @@ class ImageObservations:
     """All observations of one image, evaluated together.
 
     model: ImageModel; blocks: {role: (ParameterBlock, key or None)} for every image-level
-    block the model reads, and {CCD: [(ParameterBlock, key or None) per CCD]} (key None
-    when the block has no free or weighted parameter); ccd, C, L: (N,) observation
-    coordinates (pbcal pixel convention); point_keys: (N,) keys of the observed ground
-    points; sigma: (N,) observation sigma [m in the focal plane]; points: an optional
-    PointTable holding these point keys, shared with other batches.
+    block the model reads, {CCD: [(ParameterBlock, key or None) per CCD]} and, for a
+    multi-band camera, {BAND: [(ParameterBlock, key or None) per band]} (key None when the
+    block has no free or weighted parameter): the per-observation families, of which each
+    observation reads the block of its own CCD (of the reference band) and of its own band;
+    ccd, C, L: (N,) observation coordinates (pbcal pixel convention); point_keys: (N,) keys
+    of the observed ground points; sigma: (N,) observation sigma [m in the focal plane];
+    points: an optional PointTable holding these point keys, shared with other batches;
+    band: (N,) band indices (None: all in the reference band).
     """
 
-    def __init__(self, model, blocks, ccd, C, L, point_keys, sigma, points=None):
+    def __init__(self, model, blocks, ccd, C, L, point_keys, sigma, points=None, band=None):
         self.model = model
-        self.blocks = {r: v for r, v in blocks.items() if r != CCD}
-        self.ccd_blocks = list(blocks.get(CCD, []))
-        self.ccd = model.camera.layout.check_ccd(ccd)
+        self.blocks = {r: v for r, v in blocks.items() if r not in FAMILIES}
+        self.family_blocks = {f: list(blocks[f]) for f in FAMILIES if f in blocks}
+        self.band = model.camera.check_band(band, np.shape(C)[0])
+        self.ccd = np.zeros(self.band.shape, dtype=int)
+        for b in np.unique(self.band):
+            rows = self.band == b
+            self.ccd[rows] = model.band_model(b).camera.layout.check_ccd(np.asarray(ccd)[rows])
+        self.selector = {CCD: self.ccd, BAND: self.band}
         self.C = np.asarray(C, dtype=float)
         self.L = np.asarray(L, dtype=float)
         self.point_keys = [int(k) for k in point_keys]
         self.sigma = np.broadcast_to(np.asarray(sigma, dtype=float), self.C.shape).copy()
+        sizes = np.array([model.band_model(b).camera.pixel_size for b in range(len(model.camera.bands) + 1)])
+        self.pixel_size = sizes[self.band]          # (N,) pixel size of each observation's band [m]
         n = self.C.shape[0]
         if not (self.ccd.shape == self.L.shape == (n,) and len(self.point_keys) == n):
             raise ValueError("observation arrays (ccd, C, L, point keys) must have equal lengths")
@@ -72,8 +87,14 @@ class ImageObservations:
                 raise ValueError(f"observation {name} has non-finite values at rows {np.flatnonzero(~np.isfinite(arr))[:10].tolist()}")
         if np.any(self.sigma <= 0):
             raise ValueError("observation sigmas must be positive")
-        if self.ccd_blocks and len(self.ccd_blocks) != model.camera.layout.n_ccd:
-            raise ValueError(f"{len(self.ccd_blocks)} CCD blocks for {model.camera.layout.n_ccd} CCDs")
+        for f, count in ((CCD, model.camera.layout.n_ccd), (BAND, len(model.camera.bands) + 1)):
+            if f in self.family_blocks and len(self.family_blocks[f]) != count:
+                raise ValueError(f"{len(self.family_blocks[f])} {f} blocks for {count} {f}s")
+        if BAND not in self.family_blocks and np.any(self.band > 0):
+            raise ValueError("observations in further bands need the camera's band-alignment blocks")
+        # a CCD block belongs to the reference band: observations of other bands do not read it
+        # and the reference band's own alignment is the identity (its datum)
+        self.reads = {CCD: self.band == 0, BAND: self.band > 0}
         self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
         self.table = points if points is not None else PointTable(self.unique_keys)
         self.table_rows = self.table.rows(self.point_keys)
@@ -85,12 +106,20 @@ class ImageObservations:
         self._J = None
 
     def state(self, values):
-        """Full block vectors {role: vector; CCD: (n_ccd, 7)} from `values` (fixed folded in)."""
+        """Full block vectors {role: vector; CCD: (n_ccd, 7); BAND: (n_bands, 4)} from
+        `values` (fixed folded in)."""
         s = {role: block.values if key is None else block.full(values.atVector(key))
              for role, (block, key) in self.blocks.items()}
-        if self.ccd_blocks:
-            s[CCD] = np.stack([b.values if k is None else b.full(values.atVector(k)) for b, k in self.ccd_blocks])
+        for f, fam in self.family_blocks.items():
+            s[f] = np.stack([b.values if k is None else b.full(values.atVector(k)) for b, k in fam])
         return s
+
+    def family_key(self, f, i):
+        """(block, key) of family f read by observation i, or None (no such block, not read, fixed)."""
+        if f not in self.family_blocks or not self.reads[f][i]:
+            return None
+        block, key = self.family_blocks[f][self.selector[f][i]]
+        return None if key is None else (block, key)
 
     def whitened_norms(self, values):
         """u (N,): the norm of each observation's whitened residual |r / sigma| (evaluate's,
@@ -103,22 +132,20 @@ class ImageObservations:
 
     def evaluate(self, values):
         """Residuals (N, 2) and, per observation, its Jacobian blocks in factor-key order;
-        cached per Values. Only the variable columns of the image-level blocks are
-        differentiated (ImageModel.residuals `need`); the CCD Jacobian comes whole."""
+        cached per Values: (r, (image, family, J_point)) with image the Jacobians of the
+        variable image-level roles and family {CCD, BAND: (N, 2, n) of each observation's own
+        block, or None when no block of the family is a variable}. Only the variable columns
+        of the image-level blocks are differentiated (ImageModel.residuals `need`); the
+        family Jacobians come whole."""
         if values is not self._values:
             r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
-                                        self.need)
+                                        self.need, self.band if self.model.camera.bands else None)
             image = [np.ascontiguousarray(J[role]) for role in self.variable_roles]
-            per_ccd = None
-            if self.ccd_blocks and any(k is not None for _, k in self.ccd_blocks):
-                per_ccd = J[CCD]
-            self._r, self._J, self._values = r, (image, per_ccd, J[POINT]), values
+            family = {f: (J.get(f, np.zeros((r.shape[0], 2, len(fam[0][0].names))))
+                          if any(k is not None for _, k in fam) else None)
+                      for f, fam in self.family_blocks.items()}
+            self._r, self._J, self._values = r, (image, family, J[POINT]), values
         return self._r, self._J
-
-    def _ccd_key(self, i):
-        if not self.ccd_blocks:
-            return None
-        return self.ccd_blocks[self.ccd[i]][1]
 
     def factors(self, robust=None):
         """One gtsam.CustomFactor per observation. `robust`: an optional
@@ -130,22 +157,23 @@ class ImageObservations:
             noise = gtsam.noiseModel.Isotropic.Sigma(2, float(self.sigma[i]))
             if robust is not None:
                 noise = gtsam.noiseModel.Robust.Create(robust, noise)
-            ck = self._ccd_key(i)
-            keys = keys_image + ([ck] if ck is not None else []) + [pkey]
-            idx = self.ccd_blocks[self.ccd[i]][0].variable_index if ck is not None else None
-            out.append(gtsam.CustomFactor(noise, keys, self._callback(i, idx)))
+            own = [(f, self.family_key(f, i)) for f in FAMILIES]
+            own = [(f, bk) for f, bk in own if bk is not None]
+            keys = keys_image + [key for _, (_, key) in own] + [pkey]
+            columns = [(f, block.variable_index) for f, (block, _) in own]
+            out.append(gtsam.CustomFactor(noise, keys, self._callback(i, columns)))
         return out
 
-    def _callback(self, i, ccd_index):
+    def _callback(self, i, columns):
         def error(this, values, H):
-            r, (image, per_ccd, J_point) = self.evaluate(values)
+            r, (image, family, J_point) = self.evaluate(values)
             if H is not None:
                 k = 0
                 for J in image:
                     H[k] = J[i]
                     k += 1
-                if ccd_index is not None:
-                    H[k] = per_ccd[i][:, ccd_index]
+                for f, idx in columns:
+                    H[k] = family[f][i][:, idx]
                     k += 1
                 H[k] = J_point[i]
             return r[i]

@@ -122,8 +122,29 @@ class CCDLayout:
 
 
 @dataclass(frozen=True)
+class Band:
+    """A spectral band of a multi-band camera: its own CCD set in the common focal plane
+    (`layout`: its CCDs' along-track offsets dx_i and across-track offsets dy_i from the
+    principal point, its pixel size) and its own line timing: band line L is exposed at
+    t = t_first_line + line_delay + L * line_period, with t_first_line the time of the
+    camera's (reference band's) first line. The along-track offset of the band in the focal
+    plane is why it sees a ground point later (or earlier) than the reference band; the line
+    delay is chosen so that the band's lines nominally cover the reference band's scene."""
+
+    name: str
+    layout: CCDLayout
+    line_period: float         # dt_b [s]
+    line_delay: float          # time of band line 0 after reference line 0 [s]
+
+
+@dataclass(frozen=True)
 class Camera:
-    """One camera (view) of a pushbroom sensor: focal length, focal plane, line timing."""
+    """One camera (view) of a pushbroom sensor: focal length, focal plane, line timing.
+
+    Multi-band camera: `layout`, `line_period` and `line_delay` are those of the reference
+    band (named `reference_band`, band index 0); `bands` the further bands (Band, indices
+    1..n); a single-band camera has no further bands. Image line L of a band is exposed at
+    tau = line_delay + L * line_period after the image's time origin."""
 
     name: str
     focal_length: float        # f [m]
@@ -131,7 +152,48 @@ class Camera:
     line_period: float         # dt [s]
     n_lines: int               # lines of a nominal scene
     view_tilt: float = 0.0     # nominal pitch of the line of sight from nadir [rad], active sense
+    line_delay: float = 0.0    # time of line 0 after the image's time origin [s]
+    bands: tuple = ()          # further spectral bands (Band), band indices 1..len(bands)
+    reference_band: str = "PAN"
+
+    def __post_init__(self):
+        names = self.band_names
+        if len(set(names)) != len(names):
+            raise ValueError(f"camera {self.name}: repeated band names in {', '.join(names)}")
 
     @property
     def pixel_size(self):
         return self.layout.pixel_size
+
+    @property
+    def band_names(self):
+        return (self.reference_band,) + tuple(b.name for b in self.bands)
+
+    def band_index(self, names):
+        """Band indices (N,) of band names (0: the reference band); ValueError naming an unknown band."""
+        index = {n: i for i, n in enumerate(self.band_names)}
+        unknown = sorted({str(n) for n in names if n not in index})
+        if unknown:
+            raise ValueError(f"camera {self.name}: unknown band(s) {', '.join(unknown)}; "
+                             f"bands: {', '.join(self.band_names)}")
+        return np.array([index[n] for n in names], dtype=int)
+
+    def check_band(self, band, n):
+        """Band indices (n,) as int (all 0 when `band` is None); ValueError for an unknown index."""
+        if band is None:
+            return np.zeros(n, dtype=int)
+        band = np.asarray(band)
+        bad = (band < 0) | (band > len(self.bands)) | (band != np.round(band))
+        if band.shape != (n,) or np.any(bad):
+            raise ValueError(f"camera {self.name}: band indices must be {n} integers in 0..{len(self.bands)}")
+        return band.astype(int)
+
+    def band_camera(self, b):
+        """The camera as seen by band b: the band's layout and line timing, the common optics
+        (b = 0: this camera)."""
+        if b == 0:
+            return self
+        band = self.bands[b - 1]
+        n_lines = max(1, int(round(self.n_lines * self.line_period / band.line_period)))
+        return Camera(f"{self.name}/{band.name}", self.focal_length, band.layout, band.line_period, n_lines,
+                      self.view_tilt, self.line_delay + band.line_delay, (), band.name)

@@ -8,12 +8,18 @@ For an observation (ccd, C, L) of ground point X (in the model's object frame):
     measured  (x_c, y_c) = interior.correct(state, ccd, C)     (the calibration paper Eq. 1-19, 34, 35)
     residual = predicted - measured   [m in the focal plane]
 The state is a dict role -> full parameter vector of that block (fixed parameters
-included). Jacobians follow by the chain rule from the pieces' own Jacobians. The same model
+included). tau = line_delay + L dt is the time of the line after the image's time origin
+(factors.focal_plane.Camera). A multi-band camera's observations carry a band index
+(`band`, 0 = reference band): band b is computed by the band's own model (`band_model(b)`:
+the band's layout and line timing, factors.band_alignment.BandInterior), so the same
+ground point seen in two bands is seen at two times and from two positions of the
+platform. Jacobians follow by the chain rule from the pieces' own Jacobians. The same model
 serves the factors, the simulator, ground-to-image and image-to-ground.
 """
 
 import numpy as np
 
+from .band_alignment import BandInterior
 from .collinearity import project, ray_direction, through_rotation
 from .domain import ModelDomainError
 from .exterior import Rates, skew
@@ -38,15 +44,53 @@ class ImageModel:
         self.platform = platform
         self.frame = frame
         self.interior = interior if interior is not None else InteriorModel(camera)
+        if camera.bands and not isinstance(self.interior, InteriorModel):
+            raise ValueError(f"camera {camera.name}: bands need the focal-plane interior orientation "
+                             f"(a vendor product's own interior has one band)")
+        self._band_models = {0: self}
+
+    def band_model(self, b):
+        """The ImageModel of band b of a multi-band camera (0: this model)."""
+        b = int(b)
+        if b not in self._band_models:
+            if not 0 < b <= len(self.camera.bands):
+                raise ValueError(f"camera {self.camera.name}: no band index {b}")
+            self._band_models[b] = ImageModel(self.camera.band_camera(b), self.platform, self.frame,
+                                              BandInterior(self.camera, b))
+        return self._band_models[b]
 
     def tau(self, L):
-        return np.asarray(L, dtype=float) * self.camera.line_period
+        return self.camera.line_delay + np.asarray(L, dtype=float) * self.camera.line_period
 
     def exterior(self, state, L):
         return self.platform.exterior(state, self.tau(L))
 
-    def residuals(self, state, ccd, C, L, X, need=None):
+    def residuals(self, state, ccd, C, L, X, need=None, band=None):
         """Residuals (N, 2) [m] and Jacobians {role: (N, 2, n_role)}, POINT included.
+
+        `band`: optional band indices (N,) of the observations: each band's rows are computed
+        by its band model and the Jacobians of a role are zero on rows that do not read it.
+        """
+        if band is None or not self.camera.bands:
+            return self._residuals(state, ccd, C, L, X, need)
+        band = self.camera.check_band(band, np.shape(C)[0])
+        groups = np.unique(band)
+        if groups.size == 1:
+            return self.band_model(groups[0])._residuals(state, ccd, C, L, X, need)
+        ccd, C, L, X = np.asarray(ccd), np.asarray(C, dtype=float), np.asarray(L, dtype=float), np.asarray(X, dtype=float)
+        r, J = np.empty((band.size, 2)), {}
+        for b in groups:
+            rows = band == b
+            rb, Jb = self.band_model(b)._residuals(state, ccd[rows], C[rows], L[rows], X[rows], need)
+            r[rows] = rb
+            for role, Jr in Jb.items():
+                if role not in J:
+                    J[role] = np.zeros((band.size, 2, Jr.shape[2]))
+                J[role][rows] = Jr
+        return r, J
+
+    def _residuals(self, state, ccd, C, L, X, need=None):
+        """residuals() of observations of this model's own band (its docstring).
 
         `need`: optional {role: column indices of the role's parameters}: J[role] then holds
         only those columns (in that order) and a role given no column is not differentiated

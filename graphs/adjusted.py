@@ -100,7 +100,7 @@ def solve_adjustment(asm, lm=None, progress=None):
         flags.append(f"{len(strong)} correlation(s) above {adj.correlation_threshold}; highest "
                      f"{strong[0][0]} ~ {strong[0][1]}: {strong[0][2]:+.4f}")
     ev = np.linalg.eigvalsh(corr) if corr.size else np.ones(1)
-    residuals = {name: batch.evaluate(res.values)[0] / batch.model.camera.pixel_size for name, batch, _ in asm.batches}
+    residuals = {name: batch.evaluate(res.values)[0] / batch.pixel_size[:, None] for name, batch, _ in asm.batches}
     states = {img.name: image_state(adj, img, solved, asm.image_keys[img.name], asm.camera_keys[img.camera])
               for img in adj.images}
     points = {p: asm.frame.to_ecef(np.asarray(res.values.atPoint3(k))[None])[0] for p, k in asm.point_keys.items()}
@@ -157,18 +157,22 @@ def _ccd_statistics(asm, residuals):
     cam_of = {img.name: img.camera for img in asm.adjustment.images}
     out = []
     for cam in asm.adjustment.cameras:
-        parts = [(batch.ccd, residuals[name]) for name, batch, _ in asm.batches if cam_of[name] == cam.name]
+        parts = [(batch.band, batch.ccd, residuals[name]) for name, batch, _ in asm.batches
+                 if cam_of[name] == cam.name]
         if not parts:
             continue
-        ccd = np.concatenate([c for c, _ in parts])
-        r = np.concatenate([v for _, v in parts])
-        for i in range(cam.camera.layout.n_ccd):
-            v = r[ccd == i]
-            if len(v):
-                row = dict(camera=cam.name) if many else {}
-                row.update(ccd=i, n=int(len(v)), rmse_x_px=float(rmse(v[:, 0])), rmse_y_px=float(rmse(v[:, 1])),
-                           mean_x_px=float(v[:, 0].mean()), mean_y_px=float(v[:, 1].mean()))
-                out.append(row)
+        band = np.concatenate([b for b, _, _ in parts])
+        ccd = np.concatenate([c for _, c, _ in parts])
+        r = np.concatenate([v for _, _, v in parts])
+        for b, band_name in enumerate(cam.camera.band_names):      # a multi-band camera: per band and CCD
+            for i in range(cam.camera.band_camera(b).layout.n_ccd):
+                v = r[(band == b) & (ccd == i)]
+                if len(v):
+                    row = dict(camera=cam.name) if many else {}
+                    row.update({"band": band_name} if cam.camera.bands else {})
+                    row.update(ccd=i, n=int(len(v)), rmse_x_px=float(rmse(v[:, 0])), rmse_y_px=float(rmse(v[:, 1])),
+                               mean_x_px=float(v[:, 0].mean()), mean_y_px=float(v[:, 1].mean()))
+                    out.append(row)
     return out
 
 
@@ -180,6 +184,8 @@ def _checkpoints(asm, result):
     rays = []
     for img in adj.images:
         m = img.measurements
+        if m.band is not None:               # checkpoints are intersected from their reference-band rows
+            m = m.rows(np.flatnonzero(np.asarray(m.band) == 0))
         obs = rows_by_point(m)
         if not any(p in obs for p in adj.check_ids):
             continue

@@ -5,7 +5,9 @@ points and observations, and ``assemble`` is the only place that builds its fact
 Parts:
 - ``CameraBlocks``: a camera (focal plane, line period) with its interior, per-CCD and
   mounting blocks, shared by every image of that camera; optionally its own interior model
-  (a vendor product's look angles, possibly with a focal-plane correction).
+  (a vendor product's look angles, possibly with a focal-plane correction); for a
+  multi-band camera one band-alignment block per band (factors.band_alignment; the
+  reference band's stays fixed, default all fixed at zero).
 - ``ImageBlocks``: an image with its platform (any model following factors.platforms'
   protocol: the position-rotation and orbit-attitude models, a view of a shared orbit arc,
   a vendor ephemeris/attitude with correction blocks), its own blocks by role, the
@@ -19,12 +21,14 @@ Parts:
   |(I - d_k d_k^T)(X - o_k)|^2; checkpoints stay out of the graph.
 
 Factors: one collinearity factor per observation of a GCP or tie point (ImageObservations,
-one vectorised evaluation per image and Values), the GCP priors, the priors of weighted
+one vectorised evaluation per image and Values; a multi-band image's observations carry
+their band, so a feature measured in several bands and no ground coordinates is a tie point
+across bands, intersected from its rays of all bands and images), the GCP priors, the priors of weighted
 parameters (assembly.Variables) and optional joint Gaussian priors over several parameters
 (`joint_priors`: labels, mean, covariance; e.g. a previous calibration run's estimates with
 their full covariance). Keys and labels come from keys.BlockId (made here, once).
 Ordering: ground points first, then the image blocks, the orbit arcs and the camera blocks
-(mounting, interior, CCDs), so that the non-point blocks sit in the root of the Bayes tree.
+(mounting, interior, CCDs, bands), so that the non-point blocks sit in the root of the Bayes tree.
 ``Assembled.error`` is graph.error evaluated from the batches' vectorised residuals, and
 ``Assembled.linearize`` graph.linearize built from their vectorised Jacobians (bulk_linear).
 """
@@ -34,6 +38,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from pbcal.factors.band_alignment import BAND, band_block
 from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.collinearity_factor import ImageObservations, PointTable
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
@@ -46,7 +51,7 @@ from .assembly import Variables
 from .bulk_linear import BulkLinearization
 from .ground import add_gcp_priors, check_ground, check_in_scene, ids_text, rows_by_point, validate_measurements
 from .joint_prior import joint_prior_entries, joint_prior_factor
-from .keys import (BlockId, attitude_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
+from .keys import (BlockId, attitude_key, band_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
                    orbit_key, point_key, time_offset_key, trajectory_key)
 
 # image-level role -> (key function of the image index, label kind)
@@ -62,6 +67,19 @@ class CameraBlocks:
     ccds: list = None                    # per-CCD blocks
     mounting: ParameterBlock = None      # boresight and lever arm (OA platforms)
     interior_model: object = None        # default InteriorModel(camera)
+    bands: list = None                   # band-alignment blocks, one per band (default fixed at zero)
+
+    def band_blocks(self):
+        """One band-alignment block per band of the camera ([] for a single-band camera)."""
+        if not self.camera.bands:
+            if self.bands:
+                raise ValueError(f"camera {self.name}: band-alignment blocks for a camera without bands")
+            return []
+        n = len(self.camera.band_names)
+        blocks = self.bands if self.bands is not None else [band_block() for _ in range(n)]
+        if len(blocks) != n:
+            raise ValueError(f"camera {self.name}: {len(blocks)} band-alignment blocks for {n} bands")
+        return blocks
 
 
 @dataclass
@@ -112,7 +130,7 @@ class Assembled:
     batches: list                        # (image name, ImageObservations, measurement rows)
     models: dict                         # image name -> ImageModel
     image_keys: dict                     # image name -> {role: key or None}
-    camera_keys: dict                    # camera name -> {INTERIOR: key, CCD: [keys], MOUNTING: key}
+    camera_keys: dict                    # camera name -> {INTERIOR: key, CCD: [keys], MOUNTING: key, BAND: [keys]}
     nonpoint_keys: list                  # elimination (and covariance) order of the non-point blocks
     n_rows: int                          # observation rows
     n_prior: int                         # prior rows
@@ -186,6 +204,9 @@ def image_state(adj, img, solved, image_keys, camera_keys):
         s[CCD] = np.stack([pick(k, b) for k, b in zip(camera_keys.get(CCD) or [None] * len(cam.ccds), cam.ccds)])
     if cam.mounting is not None:
         s[MOUNTING] = pick(camera_keys.get(MOUNTING), cam.mounting)
+    bands = cam.band_blocks()
+    if bands:
+        s[BAND] = np.stack([pick(k, b) for k, b in zip(camera_keys.get(BAND) or [None] * len(bands), bands)])
     return s
 
 
@@ -250,9 +271,11 @@ def _variables(adj, models):
     reads_mounting = {img.camera for img in adj.images if MOUNTING in models[img.name].platform.blocks}
     camera_keys = {}
     for c, cam in enumerate(adj.cameras):
-        def bid(kind, key, ccd=None):
-            return BlockId(kind, cam.name, key, block_label(kind, cam.name, many_cameras, ccd), ccd)
+        def bid(kind, key, ccd=None, band=None):
+            return BlockId(kind, cam.name, key, block_label(kind, cam.name, many_cameras, ccd, band), ccd, band)
         camera_keys[cam.name] = {
+            BAND: [add(bid(BAND, band_key(b, c), band=name), blk)
+                   for b, (name, blk) in enumerate(zip(cam.camera.band_names, cam.band_blocks()))],
             INTERIOR: None if cam.interior is None else add(bid("interior", interior_key(c)), cam.interior),
             CCD: [add(bid("ccd", ccd_key(i, c), i), b) for i, b in enumerate(cam.ccds or [])],
             MOUNTING: (add(bid("mounting", mounting_key(c)), cam.mounting)
@@ -281,16 +304,20 @@ def _tie_points(adj, assembled_state, models, obs, known):
         rows = np.array([r for p, rr in obs[img.name].items() if p not in known for r in rr], dtype=int)
         if rows.size == 0:
             continue
-        o, d = models[img.name].rays(assembled_state(img), np.asarray(m.ccd)[rows], np.asarray(m.C)[rows],
-                                     np.asarray(m.L)[rows])
+        band = np.zeros(len(m.point_ids), dtype=int) if m.band is None else np.asarray(m.band, dtype=int)
+        rows = rows[np.argsort(band[rows], kind="stable")]
+        for b in np.unique(band[rows]):
+            rb = rows[band[rows] == b]
+            o, d = models[img.name].band_model(b).rays(assembled_state(img), np.asarray(m.ccd)[rb],
+                                                       np.asarray(m.C)[rb], np.asarray(m.L)[rb])
+            org.append(o)
+            dirs.append(d)
         for r in rows:
             p = m.point_ids[r]
             if p not in index:
                 index[p] = len(ids)
                 ids.append(p)
             group.append(index[p])
-        org.append(o)
-        dirs.append(d)
     if not ids:
         return {}
     X, cond = intersect_ray_groups(np.array(group), np.concatenate(org), np.concatenate(dirs), len(ids))
@@ -368,9 +395,14 @@ def assemble(adj):
             blocks[CCD] = list(zip(cam.ccds, ck[CCD]))
         if MOUNTING in img.platform.blocks:
             blocks[MOUNTING] = (cam.mounting, ck[MOUNTING])
+        if ck[BAND]:
+            blocks[BAND] = list(zip(cam.band_blocks(), ck[BAND]))
+        band = np.zeros(sel.size, dtype=int) if m.band is None else np.asarray(m.band, dtype=int)[sel]
+        pixel = np.array([cam.camera.band_camera(b).pixel_size for b in range(len(cam.camera.band_names))])
         batch = ImageObservations(models[img.name], blocks, np.asarray(m.ccd)[sel], np.asarray(m.C)[sel],
                                   np.asarray(m.L)[sel], [pkey[m.point_ids[r]] for r in sel],
-                                  np.asarray(m.sigma_px, dtype=float)[sel] * cam.camera.pixel_size, table)
+                                  np.asarray(m.sigma_px, dtype=float)[sel] * pixel[band], table,
+                                  band if cam.camera.bands else None)
         for f in batch.factors(robust=adj.robust):
             graph.add(f)
         batches.append((img.name, batch, sel))
@@ -388,7 +420,7 @@ def assemble(adj):
                 if k is not None and not (role == TRAJECTORY and img.arc is not None)]
     nonpoint += [k for k in arc_keys.values() if k is not None]
     nonpoint += [k for c in adj.cameras for k in [camera_keys[c.name][MOUNTING], camera_keys[c.name][INTERIOR]]
-                 + camera_keys[c.name][CCD] if k is not None]
+                 + camera_keys[c.name][CCD] + camera_keys[c.name][BAND] if k is not None]
     return Assembled(adj, graph, values, priors, var, block_ids, pkey, tie_ids, batches, models, image_keys, camera_keys,
                      nonpoint, n_rows, n_prior, local, frame)
 

@@ -6,8 +6,8 @@ What gtsam.CustomFactor.linearize produces for one collinearity observation i
 
     0.5 |A_i dx - b_i|^2,   A_i = s_i J_i / sigma_i,   b_i = -s_i r_i / sigma_i   (no noise model),
 
-with r_i (2,) the residual, J_i = dr_i/dx its Jacobian blocks (image blocks, the CCD
-block, the ground point), s_i = 1, or under a robust kernel (gtsam mEstimator, block
+with r_i (2,) the residual, J_i = dr_i/dx its Jacobian blocks (image blocks, the blocks of
+its own CCD and own band (the per-observation families), the ground point), s_i = 1, or under a robust kernel (gtsam mEstimator, block
 reweighting) s_i = sqrt(w(|r_i| / sigma_i)) with w the kernel's weight function. Here the rows of all observations of one ground point (over all
 images) are stacked into ONE JacobianFactor over the point and the union of the non-point
 keys of those observations (zero blocks where an observation does not read a key):
@@ -37,13 +37,15 @@ from .optimizer import hessian_diagonal, key_dimensions
 
 
 def _sources(batch):
-    """Jacobian sources of a batch: [(kind, slot, key, dim, rows or None (all))]."""
+    """Jacobian sources of a batch: [(kind, slot, key, dim, rows or None (all))]; kind
+    "image" (slot: variable role) or a per-observation family (slot: (family, index))."""
     src = [("image", s, int(batch.blocks[role][1]), batch.blocks[role][0].n_variables, None)
            for s, role in enumerate(batch.variable_roles)]
-    for c, (block, key) in enumerate(batch.ccd_blocks):
-        rows = np.flatnonzero(batch.ccd == c)
-        if key is not None and rows.size:
-            src.append(("ccd", c, int(key), block.n_variables, rows))
+    for f, fam in batch.family_blocks.items():
+        for c, (block, key) in enumerate(fam):
+            rows = np.flatnonzero((batch.selector[f] == c) & batch.reads[f])
+            if key is not None and rows.size:
+                src.append(("family", (f, c), int(key), block.n_variables, rows))
     return src
 
 
@@ -107,10 +109,10 @@ class BulkLinearization:
             o = starts[bi] + np.arange(len(b.point_keys))
             p = pidx[o]
             image = [(slot, key, dest(o, code_of[key], d)) for kind, slot, key, d, _ in src if kind == "image"]
-            ccd = [(slot, rows, key, dest(o[rows], code_of[key], d)) for kind, slot, key, d, rows in src
-                   if kind == "ccd"]
+            fam = [(slot, rows, key, dest(o[rows], code_of[key], d)) for kind, slot, key, d, rows in src
+                   if kind == "family"]
             bdest = (base[p] + (ncols[p] - 1) * 2 * m[p] + 2 * j[o])[:, None] + np.arange(2)
-            self.scatter.append((image, ccd, dest(o, 0, 3), bdest, p))
+            self.scatter.append((image, fam, dest(o, 0, 3), bdest, p))
         self.row_order = np.empty(2 * n_obs, dtype=np.int64)
         for a in range(2):
             self.row_order[2 * (first[pidx] + j) + a] = 2 * np.arange(n_obs) + a
@@ -140,8 +142,8 @@ class BulkLinearization:
             diag[key] = diag[key] + d if key in diag else d
 
         P = np.zeros((self.points.size, 3))
-        for b, (image, ccd, pdest, bdest, pidx) in zip(self.batches, self.scatter):
-            r, (Ji, per_ccd, Jp) = b.evaluate(values)
+        for b, (image, fam, pdest, bdest, pidx) in zip(self.batches, self.scatter):
+            r, (Ji, family, Jp) = b.evaluate(values)
             w = 1.0 / b.sigma
             if self.robust is not None:        # GTSAM's block reweighting of the whitened rows
                 w = w * np.sqrt([self.robust.weight(x) for x in b.whitened_norms(values).tolist()])
@@ -149,8 +151,8 @@ class BulkLinearization:
                 A = Ji[slot] * w[:, None, None]
                 self.buf[d] = A.reshape(w.size, -1)
                 add(key, A)
-            for c, rows, key, d in ccd:
-                A = per_ccd[rows][:, :, b.ccd_blocks[c][0].variable_index] * w[rows, None, None]
+            for (f, c), rows, key, d in fam:
+                A = family[f][rows][:, :, b.family_blocks[f][c][0].variable_index] * w[rows, None, None]
                 self.buf[d] = A.reshape(rows.size, -1)
                 add(key, A)
             A = Jp * w[:, None, None]

@@ -4,7 +4,9 @@ configuration of the one assembler (graphs.adjustment).
 
 Each image has its own trajectory and attitude blocks (OA models; orbit data and star
 tracker values enter as priors of weighted parameters); the camera's global interior
-block, its per-CCD blocks and the mounting block are shared by all images. Points: GCPs
+block, its per-CCD blocks and the mounting block are shared by all images, and so are
+the band-alignment blocks of a multi-band camera (ABE, the paper's third kind of on-orbit
+calibration; calibration_design rules 7-9). Points: GCPs
 (Point3 with survey prior), tie points (measured in two or more images, no coordinates,
 initialised by multi-ray intersection); checkpoints stay out of the graph and are
 intersected at their own height from each image afterwards. The same function serves a
@@ -26,7 +28,7 @@ from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
 from .adjusted import AdjustmentResult, solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
-from .calibration_design import check_calibration_design
+from .calibration_design import check_band_design, check_calibration_design
 
 METADATA_MARGIN_PX = 3000.0   # laboratory mounting values may be off by minutes of arc
 
@@ -56,6 +58,7 @@ class CalibrationJob:
     mounting: object                # mounting block
     correlation_threshold: float = 0.9
     joint_priors: list = None       # (labels, mean, covariance): e.g. a previous run's estimates
+    bands: list = None              # band-alignment blocks of a multi-band camera (one per band)
 
 
 @dataclass
@@ -78,13 +81,15 @@ def calibration_adjustment(job, robust=None):
     if len(set(names)) != len(names):
         raise ValueError(f"repeated image names in {names}")
     flags = check_calibration_design(job.interior, job.ccds)
+    flags += check_band_design(job.camera, job.bands, [img.measurements for img in job.images], job.gcp_ids)
     images = []
     for img in job.images:
         if family(img.platform) != ORBIT_ATTITUDE:
             raise ValueError(f"image {img.name}: {img.platform} is not an orbit-attitude model (OA-P, OA-K, OA-J2)")
         images.append(ImageBlocks(img.name, job.camera.name, platform_of(img.platform),
                                   {TRAJECTORY: img.trajectory, ATTITUDE: img.attitude}, img.measurements))
-    return Adjustment([CameraBlocks(job.camera.name, job.camera, job.interior, job.ccds, job.mounting)], images,
+    return Adjustment([CameraBlocks(job.camera.name, job.camera, job.interior, job.ccds, job.mounting,
+                                    bands=job.bands)], images,
                       job.ground, job.gcp_ids, job.check_ids, joint_priors=list(job.joint_priors or []),
                       robust=robust, scene_margin_px=METADATA_MARGIN_PX, what="calibration run", flags=flags,
                       correlation_threshold=job.correlation_threshold)

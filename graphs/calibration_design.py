@@ -16,8 +16,29 @@ Rules (free = estimated without prior; "used" = free or weighted):
 5. sy used with py free on some CCD: highly correlated (flag).
 6. P1 or P2 used: decentring is estimable only with images rotated by 90 deg about the
    optical axis, which a pushbroom camera does not provide from a single view direction (flag).
+
+Band alignment (ABE, factors.band_alignment) of a multi-band camera, `check_band_design`:
+7. The reference band's alignment block must stay fixed: it is the datum of the band
+   alignment. A shift of every band including the reference is a boresight change (bX, bY)
+   and a rotation of every band a yaw (bZ), so with the reference fixed the band shifts and
+   rotations are relative and separable from the mounting and the per-CCD shifts of the
+   reference band (refuse otherwise). Likewise a band scale is relative to the reference
+   band's scale, which df carries: df and the band scales are separable.
+8. shift_x (along track) of a band is seen only through the band's along-track parallax:
+   the band sees a point at a different time, from a position displaced by the base B = v
+   (time separation), and a common height change dh of the points it measures moves them in
+   the band by B / H dh along track (B / H = |dx_b| / f, e.g. 1.5e-3). With neither a
+   surveyed point (GCP) measured in the band nor a point of the band measured in a second
+   image (which fixes the heights), shift_x is not separable from the heights of the band's
+   tie points (refuse); shift_y, rotation and scale are.
+9. shift_x of a band is indistinguishable from an error of the band's line delay (a time
+   shift of its lines): the delay is taken as known and shift_x absorbs its error (noted
+   whenever shift_x is estimated).
 """
 
+import numpy as np
+
+from pbcal.factors.band_alignment import BAND_NAMES
 from pbcal.factors.parameters import FIXED, FREE
 
 from .estimability import SingularDesignError
@@ -62,4 +83,39 @@ def check_calibration_design(interior, ccds):
     if dec:
         flags.append(f"{', '.join(dec)} estimated: decentring is not estimable from a single view direction "
                      f"without images rotated 90 deg about the optical axis (the calibration paper section 4.1)")
+    return flags
+
+
+def check_band_design(camera, bands, images, gcp_ids):
+    """Rules 7-9 for a camera's band-alignment blocks `bands` (one per band) with the
+    measurements (ground.ImageMeasurements) of its `images`; SingularDesignError for a
+    singular configuration, else the list of remarks (strings)."""
+    if not camera.bands or not bands:
+        return []
+    names = camera.band_names
+    used_ref = [n for n in BAND_NAMES if _used(bands[0], n)]
+    if used_ref:
+        raise SingularDesignError(f"band alignment of the reference band {names[0]} estimated ({', '.join(used_ref)}): "
+                                  f"it is the datum of the band alignment (a shift of every band is a boresight "
+                                  f"change); fix it")
+    gcps = set(gcp_ids)
+    images_of = {}                               # (band, point) -> images measuring it
+    for k, m in enumerate(images):
+        band = np.zeros(len(m.point_ids), dtype=int) if m.band is None else np.asarray(m.band, dtype=int)
+        for b, p in zip(band.tolist(), m.point_ids):
+            images_of.setdefault((b, p), set()).add(k)
+    flags = []
+    for b in range(1, len(names)):
+        if not _used(bands[b], "shift_x"):
+            continue
+        points = [p for (bb, p) in images_of if bb == b]
+        controlled = any(p in gcps for p in points) or any(len(images_of[(b, p)]) > 1 for p in points if p not in gcps)
+        if not controlled:
+            raise SingularDesignError(
+                f"band {names[b]}: shift_x is estimated but no GCP is measured in the band and none of its tie points "
+                f"is measured in a second image: the along-track shift equals a common height change of its tie "
+                f"points times the band's base-to-height ratio |dx_b| / f (the along-track parallax); measure GCPs "
+                f"in the band, use a second pass, or fix shift_x")
+        flags.append(f"band {names[b]}: shift_x also absorbs any error of the band's line delay (a time shift of "
+                     f"its lines is an along-track shift)")
     return flags

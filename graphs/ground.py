@@ -35,13 +35,24 @@ class GroundPoints:
 
 @dataclass
 class ImageMeasurements:
-    """Image observations: point id, CCD, column, line (pbcal pixel convention), sigma [px]."""
+    """Image observations: point id, CCD, column, line (pbcal pixel convention), sigma [px]
+    and, for a multi-band camera, the band index of each row (None: all in the reference
+    band; CCD, column, line and sigma are then those of the row's band image)."""
 
     point_ids: list
     ccd: np.ndarray
     C: np.ndarray
     L: np.ndarray
     sigma_px: np.ndarray
+    band: np.ndarray = None
+
+    def rows(self, keep):
+        """The measurements of rows `keep` (indices)."""
+        keep = np.asarray(keep, dtype=int)
+        return ImageMeasurements([self.point_ids[k] for k in keep], np.asarray(self.ccd)[keep],
+                                 np.asarray(self.C)[keep], np.asarray(self.L)[keep],
+                                 np.asarray(self.sigma_px)[keep],
+                                 None if self.band is None else np.asarray(self.band)[keep])
 
 
 def _index(pos, wanted, what):
@@ -68,6 +79,19 @@ def _first_bad(m, bad, what):
 
 
 def validate_measurements(camera, m):
+    """Refuse bad measurements (module docstring); the rows of each band are checked
+    against that band's image (factors.focal_plane.Camera.band_camera)."""
+    if m.band is None:
+        return _validate_band(camera, m)
+    band = np.asarray(m.band)
+    if band.shape != (len(m.point_ids),):
+        raise ValueError(f"measurements: band has shape {band.shape}, expected ({len(m.point_ids)},) like point_ids")
+    band = camera.check_band(band, len(m.point_ids))
+    for b in np.unique(band):
+        _validate_band(camera.band_camera(b), m.rows(np.flatnonzero(band == b)))
+
+
+def _validate_band(camera, m):
     n = len(m.point_ids)
     for name in ("ccd", "C", "L", "sigma_px"):
         a = np.asarray(getattr(m, name))

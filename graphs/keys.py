@@ -6,7 +6,7 @@ camera or orbit arc it belongs to) and, for a per-CCD block, the CCD index. It g
     key     the GTSAM key (gtsam.symbol, one letter per kind, below)
     label   the name used in reports, results.json, truth.json and the history:
             kind[ccd index][ "[" owner "]" ], e.g. "interior", "ccd2", "attitude[pass0]",
-            "ccd1[nadir]", "orbit[pass]"; the owner is shown when the adjustment has more
+            "ccd1[nadir]", "orbit[pass]", "band_NIR"; the owner is shown when the adjustment has more
             than one owner of that class (images, cameras) and always for orbit arcs
 and a ``ParameterId`` (block, name, unit) gives the parameter label "label.name".
 
@@ -16,6 +16,7 @@ Keys:
     D(j)            line-time offset of product image j
     F(j)            focal-plane correction of product image j
     I(c), C(c*100+i), M(c)   interior, per-CCD and mounting blocks of camera c
+    B(c*100+b)      band-alignment block of band b of camera c (b = 0: the reference band)
     P(n)            ground point n (Point3, object frame of the adjustment)
 """
 
@@ -24,9 +25,10 @@ from dataclasses import dataclass
 import gtsam
 
 TRAJECTORY_KEY, ATTITUDE_KEY, INTERIOR_KEY, CCD_KEY, MOUNTING_KEY, POINT_KEY = "T", "A", "I", "C", "M", "P"
-TIME_OFFSET_KEY, FOCAL_PLANE_KEY = "D", "F"
+TIME_OFFSET_KEY, FOCAL_PLANE_KEY, BAND_KEY = "D", "F", "B"
 ORBIT_KEY0 = 1000
 CCDS_PER_CAMERA = 100
+BANDS_PER_CAMERA = 100
 
 
 def trajectory_key(j):
@@ -43,6 +45,10 @@ def interior_key(c):
 
 def ccd_key(i, camera=0):
     return gtsam.symbol(CCD_KEY, camera * CCDS_PER_CAMERA + i)
+
+
+def band_key(b, camera=0):
+    return gtsam.symbol(BAND_KEY, camera * BANDS_PER_CAMERA + b)
 
 
 def mounting_key(c):
@@ -77,6 +83,7 @@ class BlockId:
     key: int                  # GTSAM key
     label: str                # report / results.json / history name of the block
     ccd: int = None           # CCD index of a per-CCD block
+    band: str = None          # band name of a band-alignment block
 
 
 @dataclass(frozen=True)
@@ -90,7 +97,8 @@ class ParameterId:
         return f"{self.block.label}.{self.name}"
 
 
-def block_label(kind, owner, show_owner, ccd=None):
-    """The label rule of the module docstring."""
-    base = f"{kind}{'' if ccd is None else ccd}"
+def block_label(kind, owner, show_owner, ccd=None, band=None):
+    """The label rule of the module docstring; a band-alignment block is kind "_" band,
+    e.g. "band_NIR", "band_NIR[nadir]"."""
+    base = f"{kind}{'' if ccd is None else ccd}{'' if band is None else '_' + band}"
     return f"{base}[{owner}]" if show_owner else base

@@ -228,7 +228,7 @@ def reliability(solution, alpha0=0.001, power=0.8, tests=None):
     nonpoint = [int(k) for k in solution.variables.keys]
     names = [n for k in nonpoint for n in solution.variables.names(k)]
     sig = np.sqrt(np.diag(joint_covariance(solution.linear, solution.ordering, nonpoint)))
-    sig_obs = np.concatenate([batch.sigma / batch.model.camera.pixel_size for _, batch, _ in solution.batches])
+    sig_obs = np.concatenate([batch.sigma / batch.pixel_size for _, batch, _ in solution.batches])
     n = len(tests.rows)
     r_xy = np.maximum(tests.r_xy, 1e-12)
     mdb = d0 / np.sqrt(r_xy) * sig_obs[:, None]

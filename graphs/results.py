@@ -280,7 +280,7 @@ def _sections(doc):
                  "scaled by sigma0^2. Fixed parameters are listed in results.json.\n\n"
                  + markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma_scaled")))
     per_ccd = doc["residuals_per_ccd"]
-    res_md = markdown_table(per_ccd, (("camera",) if per_ccd and "camera" in per_ccd[0] else ())
+    res_md = markdown_table(per_ccd, tuple(k for k in ("camera", "band") if per_ccd and k in per_ccd[0])
                             + ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px"))
     cp = [dict(image=k, orientation="adjusted", **v) for k, v in doc["checkpoints"].items()]
     cp += [dict(image=k, orientation="initial", **v) for k, v in (doc.get("checkpoints_initial") or {}).items()]

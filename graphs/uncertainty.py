@@ -218,8 +218,8 @@ class Propagator:
                 continue
             o = self.offset[key]
             out[:, :, o:o + block.n_variables] += J[role][:, :, block.variable_index]
-        if CCD in J and self.batch.ccd_blocks:
-            for i, (block, key) in enumerate(self.batch.ccd_blocks):
+        if CCD in J:
+            for i, (block, key) in enumerate(self.batch.family_blocks.get(CCD, [])):
                 if key is None:
                     continue
                 sel = np.asarray(ccd) == i

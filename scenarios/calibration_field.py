@@ -130,9 +130,11 @@ def _centre_on_field(camera, make, roll):
 
 
 def simulate_calibration_field(seed=0, n_side=(16, 15), n_check=40, sigma_px=0.3, sigma_ground=0.1,
-                               passes=2):
-    """The calibration field (see module docstring); `seed` drives the noise only."""
-    camera = prism_camera("nadir")
+                               passes=2, camera=None):
+    """The calibration field (see module docstring); `seed` drives the noise only. `camera`:
+    one with the PRISM nadir focal plane (default that camera; e.g. the PAN band of
+    scenarios.multispectral)."""
+    camera = prism_camera("nadir") if camera is None else camera
     rng = np.random.default_rng(seed)
     specs = [(0.0, 0.021, -0.014, 0.032, (0.3, -0.2, 36.0)),
              (0.12, 0.0, 0.011, -0.024, (-0.4, 0.25, 29.0))][:passes]

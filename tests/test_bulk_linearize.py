@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pbcal.graphs.adjustment import assemble
+from pbcal.graphs.band_runs import BandConfig, band_job
 from pbcal.graphs.calibration import calibration_adjustment
 from pbcal.graphs.calibration_runs import field_job
 from pbcal.graphs.covariance import joint_covariance
@@ -17,6 +18,7 @@ from pbcal.graphs.orientation import orientation_adjustment
 from pbcal.graphs.solve import solve
 from pbcal.graphs.strip import build_strip, triplet_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.multispectral import simulate_band_field
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.triplet import simulate_triplet_strip
 
@@ -35,7 +37,12 @@ def _strip():
     return build_strip(triplet_job(simulate_triplet_strip(0, n_points=300), "rich", "shared"))
 
 
-CASES = {"single image K1": _single, "calibration run": _calibration, "strip": _strip}
+def _bands():
+    """Band alignment with the PAN's interior, CCD and mounting blocks (both families)."""
+    return assemble(calibration_adjustment(band_job(simulate_band_field(0), BandConfig(camera="joint"))))
+
+
+CASES = {"single image K1": _single, "calibration run": _calibration, "strip": _strip, "multispectral bands": _bands}
 
 
 @pytest.fixture(scope="module", params=list(CASES))

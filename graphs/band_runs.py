@@ -1,0 +1,166 @@
+"""Band-alignment (ABE) calibration runs on the simulated multispectral field
+(scenarios.multispectral): the job of a configuration, the run over seeds with normalised
+errors against the truth, and the band-to-band registration on independent check features.
+
+Registration of band b at a check feature measured in the PAN at (C_p, L_p) and in band b
+at (C_b, L_b): the PAN ray is intersected with the terrain at the feature's height (a
+known DEM), the point is projected into band b, and d = (C_b, L_b) - projection in band
+pixels; the misregistration is the RMS length sqrt(mean |d|^2) over the features. Its
+noise-limited expected value: with M the 2 x 2 derivative of the band position with respect
+to the PAN pixel (numeric) and G the derivative with respect to the band's alignment
+parameters (numeric), E|d|^2 = 2 sigma_b^2 + sigma_p^2 tr(M M^T) + tr(G Sigma G^T), Sigma
+the band alignment's covariance reported by the run (zero before calibration: then the
+misalignment itself dominates).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pbcal.factors.band_alignment import BAND, BAND_NAMES, band_block
+from pbcal.factors.frames import ecef_to_geodetic
+from pbcal.factors.parameters import FIXED, FREE
+from pbcal.scenarios.multispectral import simulate_band_field
+
+from .calibration import CalibrationJob, calibrate
+from .calibration_runs import CalibrationConfig, camera_blocks, field_job
+from .orientation import ImageMeasurements
+
+STEP = {"shift_x": 1e-7, "shift_y": 1e-7, "rotation": 1e-6, "scale": 1e-6}   # numeric derivatives of G
+
+
+@dataclass
+class BandConfig:
+    """Modes of the MS bands' alignment parameters (the PAN's stay fixed); `camera`: the
+    PAN's interior, CCD and mounting blocks fixed at the truth ("fixed": ABE alone, the
+    camera calibrated before) or estimated with calibration_runs.CalibrationConfig
+    ("joint")."""
+
+    bands: dict = field(default_factory=lambda: {n: FREE for n in BAND_NAMES})
+    camera: str = "fixed"
+
+
+def band_blocks(camera, config, values=None):
+    """One band-alignment block per band; the reference band's fixed at zero."""
+    out = [band_block()]
+    for b in range(1, len(camera.band_names)):
+        out.append(band_block(None if values is None else values[b], config.bands))
+    return out
+
+
+def band_job(bf, config=None):
+    """CalibrationJob of the band field: the PAN targets and the band-to-band features of
+    every pass (the features are tie points: they have no ground coordinates)."""
+    config = config or BandConfig()
+    fld = bf.field
+    if config.camera == "fixed":
+        blocks = camera_blocks(bf.camera, CalibrationConfig(interior={}, ccd={}, mounting={}), fld.truth_interior,
+                               fld.truth_ccds, fld.truth_mounting)
+    elif config.camera == "joint":
+        blocks = camera_blocks(bf.camera, CalibrationConfig(), mounting_values=fld.lab_mounting)
+    else:
+        raise ValueError(f"band run: camera must be 'fixed' or 'joint', not {config.camera!r}")
+    job = field_job(fld, blocks=blocks)
+    job.camera = bf.camera
+    for img in job.images:
+        m, o = img.measurements, bf.features[img.name]
+        img.measurements = ImageMeasurements(
+            list(m.point_ids) + [bf.feature_ids[i] for i in o["point"]], np.concatenate([m.ccd, o["ccd"]]),
+            np.concatenate([m.C, o["C"]]), np.concatenate([m.L, o["L"]]), np.concatenate([m.sigma_px, o["sigma_px"]]),
+            np.concatenate([np.zeros(len(m.point_ids), dtype=int), o["band"]]))
+    job.bands = band_blocks(bf.camera, config)
+    return job
+
+
+def truth_of(bf):
+    """{label.name: truth} of the MS bands' alignment parameters."""
+    return {f"band_{name}.{n}": v for b, name in enumerate(bf.camera.band_names) if b > 0
+            for n, v in zip(BAND_NAMES, bf.truth_alignment[b])}
+
+
+def registration(bf, model, state, band, cov=None):
+    """(misregistration RMS [band px], noise-limited expected value [band px]) of band `band`
+    on the check features with `model` (the ImageModel of pass 0) at `state`; `cov`: the
+    (4, 4) covariance of the band's alignment parameters (None: not estimated)."""
+    o, pan = bf.check, model.band_model(0)
+    bm = model.band_model(band)
+    both = np.intersect1d(o["point"][o["band"] == 0], o["point"][o["band"] == band])
+    rp = {p: k for k, p in zip(np.flatnonzero(o["band"] == 0), o["point"][o["band"] == 0])}
+    rb = {p: k for k, p in zip(np.flatnonzero(o["band"] == band), o["point"][o["band"] == band])}
+    ip, ib = np.array([rp[p] for p in both]), np.array([rb[p] for p in both])
+    _, _, h = ecef_to_geodetic(bf.X_check[both])
+
+    def band_position(st, C, L):
+        X = pan.image_to_ground(st, o["ccd"][ip], C, L, height=h)
+        _, Cb, Lb = bm.ground_to_image(st, X)
+        return np.stack([Cb, Lb], -1)
+    pred = band_position(state, o["C"][ip], o["L"][ip])
+    d = np.stack([o["C"][ib], o["L"][ib]], -1) - pred
+    misreg = float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+    hp = 1e-3
+    M = np.stack([(band_position(state, o["C"][ip] + hp * e[0], o["L"][ip] + hp * e[1]) - pred) / hp
+                  for e in ((1, 0), (0, 1))], -1)                                      # (n, 2, 2)
+    sig_p, sig_b = o["sigma_px"][ip], o["sigma_px"][ib]
+    e2 = 2 * sig_b**2 + sig_p**2 * np.einsum("nij,nij->n", M, M)
+    if cov is not None:
+        G = np.zeros((len(ip), 2, 4))
+        for k, n in enumerate(BAND_NAMES):
+            st = dict(state)
+            st[BAND] = np.array(state[BAND], dtype=float)
+            st[BAND][band, k] += STEP[n]
+            G[:, :, k] = (band_position(st, o["C"][ip], o["L"][ip]) - pred) / STEP[n]
+        e2 = e2 + np.einsum("nik,kl,nil->n", G, cov, G)
+    return misreg, float(np.sqrt(np.mean(e2)))
+
+
+def band_covariance(res, name):
+    """(4, 4) unscaled covariance of band `name`'s alignment parameters (zeros where fixed)."""
+    names = list(res.parameter_names)
+    idx = [names.index(f"band_{name}.{n}") if f"band_{name}.{n}" in names else None for n in BAND_NAMES]
+    cov = np.zeros((4, 4))
+    for a, i in enumerate(idx):
+        for b, j in enumerate(idx):
+            if i is not None and j is not None:
+                cov[a, b] = res.covariance[i, j]
+    return cov
+
+
+def run_band_seeds(seeds, config=None, progress=None):
+    """bands rows (band, parameter, truth, mean_estimate, mean_sigma, mean_norm_err,
+    std_norm_err, seeds) and registration rows (band, misreg_before_px, misreg_after_px,
+    misreg_expected_px), each a mean over the seeds."""
+    rows, reg = {}, {}
+    for seed in seeds:
+        bf = simulate_band_field(seed)
+        job = band_job(bf, config)
+        res = calibrate(job)
+        est, sig = res.estimates(), res.sigmas()
+        for label, truth in truth_of(bf).items():
+            if label in sig:
+                r = rows.setdefault(label, dict(truth=truth, est=[], sigma=[]))
+                r["est"].append(est[label][0])
+                r["sigma"].append(sig[label])
+        image = job.images[0].name
+        model, after = res.models[image], res.states[image]
+        before = {**after, BAND: np.zeros_like(after[BAND])}
+        for b, name in enumerate(bf.camera.band_names[1:], start=1):
+            m_before, _ = registration(bf, model, before, b)
+            m_after, expected = registration(bf, model, after, b, band_covariance(res, name))
+            reg.setdefault(name, []).append((m_before, m_after, expected))
+        if progress:
+            progress(seed, res)
+    out = []
+    for label, r in rows.items():
+        est, sig = np.array(r["est"]), np.array(r["sigma"])
+        z = (est - r["truth"]) / sig
+        band, parameter = label.split(".")
+        out.append(dict(band=band[len("band_"):], parameter=parameter, truth=r["truth"],
+                        mean_estimate=float(est.mean()), mean_sigma=float(sig.mean()),
+                        mean_norm_err=float(z.mean()),
+                        std_norm_err=float(z.std(ddof=1)) if len(z) > 1 else float("nan"),
+                        max_abs_norm_err=float(np.max(np.abs(z))), seeds=len(z)))
+    registration_rows = [dict(band=name, misreg_before_px=float(np.mean([v[0] for v in vals])),
+                              misreg_after_px=float(np.sqrt(np.mean([v[1] ** 2 for v in vals]))),
+                              misreg_expected_px=float(np.sqrt(np.mean([v[2] ** 2 for v in vals]))), seeds=len(vals))
+                         for name, vals in reg.items()]
+    return out, registration_rows
