@@ -158,9 +158,107 @@ def run_band_seeds(seeds, config=None, progress=None):
                         mean_estimate=float(est.mean()), mean_sigma=float(sig.mean()),
                         mean_norm_err=float(z.mean()),
                         std_norm_err=float(z.std(ddof=1)) if len(z) > 1 else float("nan"),
-                        max_abs_norm_err=float(np.max(np.abs(z))), seeds=len(z)))
+                        max_abs_norm_err=float(np.max(np.abs(z))), beyond_3_sigma=int(np.sum(np.abs(z) > 3)),
+                        seeds=len(z)))
     registration_rows = [dict(band=name, misreg_before_px=float(np.mean([v[0] for v in vals])),
                               misreg_after_px=float(np.sqrt(np.mean([v[1] ** 2 for v in vals]))),
                               misreg_expected_px=float(np.sqrt(np.mean([v[2] ** 2 for v in vals]))), seeds=len(vals))
                          for name, vals in reg.items()]
     return out, registration_rows
+
+
+BANDS_COLUMNS = ("band", "parameter", "truth", "mean_estimate", "mean_sigma", "mean_norm_err", "std_norm_err",
+                 "max_abs_norm_err", "beyond_3_sigma", "seeds")
+REGISTRATION_COLUMNS = ("band", "misreg_before_px", "misreg_after_px", "misreg_expected_px", "seeds")
+ZY3_MS_REGISTRATION_PX = 0.15     # ZY-3 multispectral band-to-band registration after calibration (published)
+
+
+def verdicts(rows, registration_rows):
+    """The checks of the issue, as (statement, passed) pairs: normalised errors consistent
+    with N(0, 1) (|mean| <= 3 / sqrt(n); std inside the two-sided 99.7 % chi-square interval
+    of a sample std of n values; at most the 0.27 % expected share of |z| > 3, with slack of
+    three binomial sigmas), and misregistration after <= 1.2 x expected and <= 0.1 px."""
+    from scipy.stats import chi2
+    out = []
+    for r in rows:
+        n = r["seeds"]
+        lo, hi = (np.sqrt(chi2.ppf(q, n - 1) / (n - 1)) for q in (0.00135, 0.99865)) if n > 1 else (np.nan, np.nan)
+        out.append((f"band {r['band']} {r['parameter']}: mean z {r['mean_norm_err']:+.3f} within +-{3 / np.sqrt(n):.3f}, "
+                    f"std z {r['std_norm_err']:.3f} in [{lo:.3f}, {hi:.3f}]",
+                    abs(r["mean_norm_err"]) <= 3 / np.sqrt(n) and lo <= r["std_norm_err"] <= hi))
+    z_all = sum(r["beyond_3_sigma"] for r in rows)
+    n_all = sum(r["seeds"] for r in rows)
+    p = 0.0027
+    out.append((f"{z_all} of {n_all} estimates beyond 3 sigma (expected {p * n_all:.1f} +- {np.sqrt(p * n_all):.1f})",
+                z_all <= p * n_all + 3 * np.sqrt(n_all * p * (1 - p))))
+    for r in registration_rows:
+        out.append((f"band {r['band']}: misregistration after {r['misreg_after_px']:.4f} px <= 1.2 x expected "
+                    f"{r['misreg_expected_px']:.4f} px and <= 0.1 px",
+                    r["misreg_after_px"] <= 1.2 * r["misreg_expected_px"] and r["misreg_after_px"] <= 0.1))
+    return out
+
+
+def band_markdown(rows, registration_rows, config):
+    from .report import markdown_table
+    checks = verdicts(rows, registration_rows)
+    after = ", ".join(f"{r['band']} {r['misreg_after_px']:.3f}" for r in registration_rows)
+    return "\n".join([
+        "# Band alignment (ABE) on the simulated multispectral field\n",
+        f"PAN + B, G, R, NIR (scenarios.multispectral; Pleiades-1B band layout on PRISM-like optics), two passes, "
+        f"band alignment free, PAN camera {config.camera}. z = (estimate - truth) / sigma (unscaled covariance).\n",
+        markdown_table(rows, BANDS_COLUMNS, {c: ".4g" for c in ("truth", "mean_estimate", "mean_sigma")}), "",
+        "## Band-to-band registration on independent check features (MS pixels, RMS length)\n",
+        markdown_table(registration_rows, REGISTRATION_COLUMNS), "",
+        "## Checks\n", *(f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in checks), "",
+        "## Comparison\n",
+        f"ZY-3's multispectral camera is reported to reach about {ZY3_MS_REGISTRATION_PX} px band-to-band "
+        f"registration after on-orbit calibration; here the after-calibration figures are "
+        f"{after} px, limited by the "
+        f"simulated feature-matching noise (0.05 MS px per band, 0.1 PAN px), not by the model. A real camera adds "
+        f"what this simulation leaves out: attitude jitter between the band exposures, band-dependent optical "
+        f"distortion, and matching errors on spectrally different features.", ""])
+
+
+def cmd_bands(args):
+    """`pbcal experiments bands -o DIR`: bands.csv, registration.csv and bands.md."""
+    import os
+    import sys
+    import time
+    from pbcal.scenarios.outputs import atomic_folder, hold_output
+    from .report import atomic_write_text, csv_text
+    if args.seeds < 2:
+        raise ValueError(f"--seeds must be at least 2 (normalised errors need a spread), got {args.seeds}")
+    if args.first_seed < 0:
+        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
+    hold_output(args, args.out, "experiments")
+    config = BandConfig(camera=args.camera)
+    t0 = time.perf_counter()
+
+    def progress(seed, res):
+        if not args.quiet:
+            print(f"seed {seed}: sigma0^2 {res.sigma0_sq:.4f} chi2 {'pass' if res.chi2.passed else 'FAIL'} "
+                  f"{len(res.iterations)} iterations", file=sys.stderr)
+    rows, reg = run_band_seeds(range(args.first_seed, args.first_seed + args.seeds), config, progress)
+    with atomic_folder(args.out, "experiments", args.force, detail="bands") as tmp:
+        atomic_write_text(os.path.join(tmp, "bands.csv"), csv_text(rows, BANDS_COLUMNS))
+        atomic_write_text(os.path.join(tmp, "registration.csv"), csv_text(reg, REGISTRATION_COLUMNS))
+        atomic_write_text(os.path.join(tmp, "bands.md"), band_markdown(rows, reg, config))
+    if not args.quiet:
+        print(f"{args.seeds} band-alignment run(s) in {time.perf_counter() - t0:.1f} s; wrote {args.out}/bands.csv, "
+              f"registration.csv and bands.md")
+    return 0
+
+
+def register(subparsers):
+    """The ``bands`` sub-command under ``pbcal experiments``."""
+    b = subparsers.add_parser("bands", help="band-alignment calibration of the simulated PAN + 4-band camera "
+                              "over seeds (DIR/bands.csv, registration.csv, bands.md)")
+    b.add_argument("-o", "--out", required=True, help="output folder")
+    b.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
+    b.add_argument("--seeds", type=int, default=50, help="number of noise seeds (default 50)")
+    b.add_argument("--first-seed", type=int, default=0)
+    b.add_argument("--camera", choices=("fixed", "joint"), default="fixed",
+                   help="PAN interior, CCDs and mounting fixed at their calibrated values (ABE alone, default) "
+                   "or estimated jointly with the band alignment")
+    b.add_argument("-q", "--quiet", action="store_true")
+    b.set_defaults(func=cmd_bands)

@@ -6,7 +6,7 @@
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
     pbcal history [--list-sensors] [--history DB] [--json]
-    pbcal experiments prism|calibration|preanalysis|blunders|consistency --out DIR [--force] ...
+    pbcal experiments prism|calibration|preanalysis|blunders|consistency|bands --out DIR [--force] ...
     pbcal orient prism ...
     pbcal locate METADATA | RESULT_DIR --image ID  ROW COL HEIGHT [--inverse]
     pbcal export RESULT_DIR --image ID --rpc PREFIX [--heights MIN MAX] [--force]
@@ -41,7 +41,7 @@ from pbcal.scenarios.sensors import VIEWS
 
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 
-from . import locate, uncertainty_runs
+from . import band_runs, locate, uncertainty_runs
 from .cli_experiments import REGISTERED_EXPERIMENTS, register as register_experiments
 from .optimizer import OptimizationError
 
@@ -298,10 +298,13 @@ def build_parser():
 
 
 def experiments_parser():
-    """`pbcal experiments blunders|consistency` (graphs.uncertainty_runs.register)."""
-    p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty experiments on the "
-                                "simulated calibration field.")
-    uncertainty_runs.register(p.add_subparsers(dest="scenario", required=True))
+    """`pbcal experiments blunders|consistency|bands` (graphs.uncertainty_runs.register,
+    graphs.band_runs.register)."""
+    p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty and band-alignment "
+                                "experiments on the simulated calibration field.")
+    sub = p.add_subparsers(dest="scenario", required=True)
+    uncertainty_runs.register(sub)
+    band_runs.register(sub)
     return p
 
 

@@ -1,7 +1,8 @@
 """The experiment commands of the command line: ``pbcal experiments prism|calibration|
 preanalysis`` (the studies of the two papers on the built-in simulated scenes) and ``pbcal
 orient prism`` (one orientation of the simulated PRISM scene, printed); ``pbcal experiments
-blunders|consistency`` are graphs.uncertainty_runs'. Outputs follow scenarios.outputs.
+blunders|consistency`` are graphs.uncertainty_runs', ``pbcal experiments bands``
+graphs.band_runs'. Outputs follow scenarios.outputs.
 """
 
 import os
@@ -20,7 +21,7 @@ from .orientation import orient_image
 from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
-REGISTERED_EXPERIMENTS = ("blunders", "consistency")       # graphs.uncertainty_runs.register
+REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands")   # graphs.uncertainty_runs / band_runs.register
 
 
 def _scenario(name, known=("prism",)):
@@ -148,9 +149,9 @@ def register(sub):
     """The `experiments` and `orient` subcommands."""
     e = sub.add_parser("experiments", help="run a built-in simulated experiment: 'prism' (the PRISM paper's matrix: "
                        "8 models x 2 GCP distributions x 2 views), 'calibration' (the calibration paper's calibration "
-                       "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
-                       "'consistency' (see pbcal experiments blunders --help)")
-    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders or consistency")
+                       "field over seeds), 'preanalysis' (expected-precision studies), 'blunders', "
+                       "'consistency' or 'bands' (see pbcal experiments bands --help)")
+    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency or bands")
     e.add_argument("--out", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
     e.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")

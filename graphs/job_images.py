@@ -35,7 +35,8 @@ from pbcal.factors.platforms import platform as platform_of, PLATFORMS
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
 from .adjustment import CameraBlocks, ImageBlocks, OrbitArc
-from .job_schema import apply_camera_specs, apply_specs, camera_blocks, sensor_of, spec_value, state_bounds
+from .job_schema import (apply_camera_specs, apply_specs, band_blocks_of, camera_blocks, sensor_of, spec_value,
+                         state_bounds)
 from .real_geometry import correction_blocks, focal_plane_block, product_image
 
 IMAGE_KEYS = {"id", "camera", "platform", "metadata", "parameters", "product", "corrections", "arc", "t_first_s"}
@@ -61,7 +62,8 @@ def cameras_of(doc, d, mounting_allowed=True):
             sensor, cam = sensor_of(doc, doc.get(t, "sensor", w, dict), f"{w}.sensor")
             blocks = {k: v for k, v in t.items() if k not in ("name", "sensor")}
             interior, ccds, mount = camera_blocks(doc, blocks, cam, w, mounting_allowed)
-            out[name] = (sensor, CameraBlocks(name, cam, interior, ccds, mount))
+            out[name] = (sensor, CameraBlocks(name, cam, interior, ccds, mount,
+                                              bands=band_blocks_of(doc, blocks, cam, w)))
         if not out:
             raise doc.err("cameras", "needs at least one camera")
         return out
@@ -71,7 +73,8 @@ def cameras_of(doc, d, mounting_allowed=True):
         return {}
     sensor, cam = sensor_of(doc, doc.get(d, "sensor", "", dict))
     interior, ccds, mount = camera_blocks(doc, d.get("camera", {}), cam, "camera", mounting_allowed)
-    return {sensor: (sensor, CameraBlocks(sensor, cam, interior, ccds, mount))}
+    return {sensor: (sensor, CameraBlocks(sensor, cam, interior, ccds, mount,
+                                          bands=band_blocks_of(doc, d.get("camera", {}), cam)))}
 
 
 def arcs_of(doc, d):

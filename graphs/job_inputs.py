@@ -211,25 +211,47 @@ def _measurements(doc, obs, ids, cameras, sensors, roles):
             k = _first(img < 0)
             raise FileError(*rows.origin[k], f"unknown image id {rows.image_ids[k]!r}; the job's images: "
                             f"{', '.join(ids)}")
+        band = np.zeros(len(rows.point_ids), dtype=int)
         for camera, sensor, codes in groups.values():
-            _check_rows(rows, np.isin(img, codes), camera, sensor)
+            mask = np.isin(img, codes)
+            band[mask] = _band_of_rows(rows, mask, camera, sensor)
+            for b in np.unique(band[mask]):
+                _check_rows(rows, mask & (band == b), camera.band_camera(b), sensor)
         if roles is not None and not set(rows.point_ids) <= roles.keys():
             k = next((k for k, p in enumerate(rows.point_ids) if p not in roles), None)
             if k is not None:
                 raise FileError(*rows.origin[k], f"point {rows.point_ids[k]} is not in any ground control file "
                                 f"(a single image cannot determine a point without coordinates)")
-        parts.append((rows, img))
+        parts.append((rows, img, band))
     measurements = {}
     for i, iid in enumerate(ids):
-        sel = [(rows, np.flatnonzero(img == i)) for rows, img in parts]
-        if not any(len(k) for _, k in sel):
+        sel = [(rows, np.flatnonzero(img == i), band) for rows, img, band in parts]
+        if not any(len(k) for _, k, _ in sel):
             raise doc.err("observations", f"image {iid!r} has no observation")
         pid = []
-        for rows, k in sel:
+        for rows, k, _ in sel:
             pid.extend(rows.point_ids if len(k) == len(rows.point_ids) else map(rows.point_ids.__getitem__, k.tolist()))
-        measurements[iid] = ImageMeasurements(pid, *(np.concatenate([getattr(r, a)[k] for r, k in sel])
-                                                     for a in ("ccd", "C", "L", "sigma_px")))
+        band = None
+        if any(rows.band is not None for rows, _, _ in sel):      # a band column in some file
+            band = np.concatenate([b[k] for _, k, b in sel])
+        measurements[iid] = ImageMeasurements(pid, *(np.concatenate([getattr(r, a)[k] for r, k, _ in sel])
+                                                     for a in ("ccd", "C", "L", "sigma_px")), band)
     return measurements
+
+
+def _band_of_rows(rows, mask, camera, sensor):
+    """Band indices of the rows `mask` of an observation file (0 without a band column or
+    for an empty value); FileError naming the row of an unknown band."""
+    if rows.band is None or not np.any(mask):
+        return np.zeros(int(np.sum(mask)), dtype=int)
+    names = [rows.band[k] for k in np.flatnonzero(mask)]
+    index = {n: i for i, n in enumerate(camera.band_names)} if camera.bands else {}
+    index[""] = 0
+    bad = next((k for k, n in zip(np.flatnonzero(mask), names) if n not in index), None)
+    if bad is not None:
+        known = ", ".join(camera.band_names) if camera.bands else "none (a single-band camera: leave band empty)"
+        raise FileError(*rows.origin[bad], f"unknown band {rows.band[bad]!r}; sensor {sensor} has bands {known}")
+    return np.array([index[n] for n in names], dtype=int)
 
 
 def _check_rows(rows, mask, camera, sensor):

@@ -286,7 +286,8 @@ def _calibration_job(doc, p):
     if priors is not None:
         interior, ccds, mounting, joint = apply_priors(doc, priors, interior, ccds, mounting)
     job = CalibrationJob(cam.camera, oa, p["ground"], p["gcp_ids"], p["check_ids"], interior, ccds, mounting,
-                         p["threshold"], [(joint["names"], joint["mean"], joint["covariance"])] if joint else None)
+                         p["threshold"], [(joint["names"], joint["mean"], joint["covariance"])] if joint else None,
+                         cam.bands)
     return job, _building(doc, lambda: calibration_adjustment(job, p["robust"])), priors
 
 

@@ -7,10 +7,12 @@ import json
 import math
 import os
 import tomllib
+from dataclasses import replace
 
 import numpy as np
 
-from pbcal.factors.focal_plane import Camera, CCDLayout
+from pbcal.factors.band_alignment import band_block
+from pbcal.factors.focal_plane import Band, Camera, CCDLayout
 from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.mounting import mounting_block
 from pbcal.factors.parameters import MODES, WEIGHTED
@@ -33,6 +35,7 @@ MAX_JOB_BYTES = 16_000_000
 SIGMA_BOUNDS = (1e-15, 1e15)            # a prior sigma outside is a typo in any SI unit pbcal uses
 SENSOR_RANGES = {"focal_length_m": (1e-3, 100.0), "pixel_size_m": (1e-7, 1e-3), "line_period_s": (1e-6, 1.0),
                  "view_tilt_deg": (-90.0, 90.0)}
+BAND_DELAY_S, BAND_OFFSET_M = 60.0, 0.5     # sanity bounds of a band's line delay and focal-plane offsets
 
 
 class JobError(ValueError):
@@ -168,7 +171,9 @@ def parse_document(path):
 # ---------------------------------------------------------------------------- sensor
 
 def sensor_of(doc, s, where="sensor"):
-    """(sensor name, Camera) of a [sensor] table: a built-in sensor or a definition."""
+    """(sensor name, Camera) of a [sensor] table: a built-in sensor or a definition, with
+    optional further spectral bands ([[sensor.bands]], _band_of; the definition itself is
+    the reference band, named `reference_band`, default "PAN")."""
     s = doc.table(s, where)
     if "builtin" in s:
         doc.table(s, where, {"builtin"})
@@ -177,33 +182,78 @@ def sensor_of(doc, s, where="sensor"):
             raise doc.err(f"{where}.builtin", f"unknown sensor {name!r}; built-in sensors: {', '.join(BUILTIN_SENSORS)}")
         return name, triplet_camera(name.split("-", 1)[1])
     doc.table(s, where, {"name", "focal_length_m", "pixel_size_m", "line_period_s", "lines", "view_tilt_deg",
-                            "mosaic"})
+                            "mosaic", "bands", "reference_band"})
     name = doc.get(s, "name", where, str)
     f = doc.positive(s, "focal_length_m", where)
-    px = doc.positive(s, "pixel_size_m", where)
-    dt = doc.positive(s, "line_period_s", where)
+    px, dt = _ranged(doc, s, "pixel_size_m", where), _ranged(doc, s, "line_period_s", where)
     lines = doc.positive(s, "lines", where, int)
     tilt = doc.get(s, "view_tilt_deg", where, float, required=False, default=0.0)
-    m = doc.table(doc.get(s, "mosaic", where, dict), f"{where}.mosaic",
-                  {"ccds", "detectors", "overlap", "image_columns", "dummy"})
-    n_ccd = doc.positive(m, "ccds", f"{where}.mosaic", int)
-    det = doc.positive(m, "detectors", f"{where}.mosaic", int)
-    overlap = doc.get(m, "overlap", f"{where}.mosaic", int, required=False, default=0)
-    cols = doc.positive(m, "image_columns", f"{where}.mosaic", int, required=False)
-    dummy = doc.get(m, "dummy", f"{where}.mosaic", int, required=False, default=0)
-    for key, v in (("focal_length_m", f), ("pixel_size_m", px), ("line_period_s", dt), ("view_tilt_deg", tilt)):
-        lo, hi = SENSOR_RANGES[key]
-        if not lo <= v <= hi:
-            raise doc.err(f"{where}.{key}", f"{v:g} is outside the sanity range [{lo:g}, {hi:g}]")
-    for key, v, table in (("lines", lines, where), ("detectors", det, f"{where}.mosaic"),
-                          ("ccds", n_ccd, f"{where}.mosaic")):
-        if v > SENSOR_BOUNDS[key]:
-            raise doc.err(f"{table}.{key}", f"{v} is beyond the sanity bound {SENSOR_BOUNDS[key]}")
+    for key, v in (("focal_length_m", f), ("view_tilt_deg", tilt)):
+        _in_range(doc, f"{where}.{key}", key, v)
+    if lines > SENSOR_BOUNDS["lines"]:
+        raise doc.err(f"{where}.lines", f"{lines} is beyond the sanity bound {SENSOR_BOUNDS['lines']}")
+    layout = _mosaic(doc, s, px, where)
+    bands = tuple(_band_of(doc, b, f"{where}.bands[{i}]")
+                  for i, b in enumerate(doc.get(s, "bands", where, list, required=False, default=[])))
+    reference = doc.get(s, "reference_band", where, str, required=False, default="PAN")
     try:
-        layout = CCDLayout.mosaic(n_ccd, det, overlap, px, cols, dummy=dummy)
+        return name, Camera(name, f, layout, dt, lines, math.radians(tilt), bands=bands, reference_band=reference)
+    except ValueError as exc:                          # repeated band names
+        raise doc.err(f"{where}.bands", str(exc)) from None
+
+
+def _in_range(doc, where, key, v):
+    lo, hi = SENSOR_RANGES[key]
+    if not lo <= v <= hi:
+        raise doc.err(where, f"{v:g} is outside the sanity range [{lo:g}, {hi:g}]")
+
+
+def _ranged(doc, t, key, where):
+    v = doc.positive(t, key, where)
+    _in_range(doc, f"{where}.{key}", key, v)
+    return v
+
+
+def _mosaic(doc, s, px, where, dx=None, dy=0.0):
+    """CCDLayout of the `mosaic` table of a sensor or band (CCDLayout.mosaic); `dx`, `dy`: the
+    band's offsets of its CCD centres from the principal point [m]."""
+    w = f"{where}.mosaic"
+    m = doc.table(doc.get(s, "mosaic", where, dict), w, {"ccds", "detectors", "overlap", "image_columns", "dummy"})
+    n_ccd = doc.positive(m, "ccds", w, int)
+    det = doc.positive(m, "detectors", w, int)
+    overlap = doc.get(m, "overlap", w, int, required=False, default=0)
+    cols = doc.positive(m, "image_columns", w, int, required=False)
+    dummy = doc.get(m, "dummy", w, int, required=False, default=0)
+    for key, v in (("detectors", det), ("ccds", n_ccd)):
+        if v > SENSOR_BOUNDS[key]:
+            raise doc.err(f"{w}.{key}", f"{v} is beyond the sanity bound {SENSOR_BOUNDS[key]}")
+    try:
+        layout = CCDLayout.mosaic(n_ccd, det, overlap, px, cols, dx=None if dx is None else [dx] * n_ccd,
+                                  dummy=dummy)
     except ValueError as exc:
-        raise doc.err(f"{where}.mosaic", str(exc)) from None
-    return name, Camera(name, f, layout, dt, lines, math.radians(tilt))
+        raise doc.err(w, str(exc)) from None
+    if dy:
+        layout = replace(layout, dy=tuple(v + dy for v in layout.dy))
+    return layout
+
+
+def _band_of(doc, b, where):
+    """A further spectral band (factors.focal_plane.Band) of a sensor definition: name,
+    pixel_size_m, line_period_s, line_delay_s (time of its line 0 after the reference band's),
+    along_track_offset_m (x of its CCD line in the focal plane), optional
+    across_track_offset_m (default 0) and its mosaic."""
+    b = doc.table(b, where, {"name", "pixel_size_m", "line_period_s", "line_delay_s", "along_track_offset_m",
+                             "across_track_offset_m", "mosaic"})
+    name = doc.get(b, "name", where, str)
+    px, dt = _ranged(doc, b, "pixel_size_m", where), _ranged(doc, b, "line_period_s", where)
+    delay = doc.get(b, "line_delay_s", where, float)
+    dx = doc.get(b, "along_track_offset_m", where, float)
+    dy = doc.get(b, "across_track_offset_m", where, float, required=False, default=0.0)
+    for key, v, bound in (("line_delay_s", delay, BAND_DELAY_S), ("along_track_offset_m", dx, BAND_OFFSET_M),
+                          ("across_track_offset_m", dy, BAND_OFFSET_M)):
+        if not (math.isfinite(v) and abs(v) <= bound):
+            raise doc.err(f"{where}.{key}", f"{v:g} is outside the sanity range [-{bound:g}, {bound:g}]")
+    return Band(name, _mosaic(doc, b, px, where, dx, dy), dt, delay)
 
 
 # ---------------------------------------------------------------------------- parameter specs
@@ -241,17 +291,38 @@ def apply_specs(doc, block, specs, where):
 
 def camera_blocks(doc, c, camera, where="camera", mounting=True):
     """(interior, ccds, mounting) of a camera table: the nominal fixed blocks with its specs
-    applied (apply_camera_specs)."""
+    applied (apply_camera_specs); band specs are band_blocks_of's."""
     return apply_camera_specs(doc, c, interior_block(), ccd_blocks(camera.layout),
-                              mounting_block() if mounting else None, where)
+                              mounting_block() if mounting else None, where, _band_keys(camera))
 
 
-def apply_camera_specs(doc, c, interior, ccds, mounting, where):
+def _band_keys(camera):
+    return {"band", *(f"band_{n}" for n in camera.band_names)} if camera.bands else set()
+
+
+def band_blocks_of(doc, c, camera, where="camera"):
+    """The band-alignment blocks (one per band, nominal zero, fixed) of a multi-band camera
+    with the specs of its camera table: `band` (every band but the reference) then
+    `band_<name>` (that band); None for a single-band camera."""
+    if not camera.bands:
+        return None
+    c = doc.table(c, where)
+    out = []
+    for b, name in enumerate(camera.band_names):
+        block = band_block()
+        if b > 0:
+            block = apply_specs(doc, block, c.get("band", {}), f"{where}.band")
+        out.append(apply_specs(doc, block, c.get(f"band_{name}", {}), f"{where}.band_{name}"))
+    return out
+
+
+def apply_camera_specs(doc, c, interior, ccds, mounting, where, band_keys=frozenset()):
     """Copies of the blocks with the specs of a camera table applied: `interior`, `ccd`
-    (every CCD) then `ccd<i>` (CCD i), `mounting` (refused when `mounting` is None)."""
+    (every CCD) then `ccd<i>` (CCD i), `mounting` (refused when `mounting` is None);
+    `band_keys` are allowed too (band_blocks_of reads them)."""
     c = doc.table(c, where)
     ccd_keys = {f"ccd{i}" for i in range(len(ccds))}
-    allowed = {"interior", "ccd", *ccd_keys} | ({"mounting"} if mounting is not None else set())
+    allowed = {"interior", "ccd", *ccd_keys, *band_keys} | ({"mounting"} if mounting is not None else set())
     unknown = sorted(set(c) - allowed)
     if unknown:
         bad = unknown[0]

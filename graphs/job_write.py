@@ -11,6 +11,7 @@ import os
 
 import numpy as np
 
+from pbcal.factors.band_alignment import band_block
 from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.parameters import WEIGHTED
 from pbcal.scenarios.atomic import atomic_write_text
@@ -88,9 +89,11 @@ def _write_ground(path, ground, gcp_ids, check_ids, crs):
     write_ground(path, [ground.ids[i] for i in idx], np.stack([x, y, z], -1), ground.sigma[idx], roles)
 
 
-def _write_observations(path, images):
+def _write_observations(path, images, band_names=None):
+    """The observations of [(image id, ImageMeasurements)]; `band_names` (a multi-band
+    camera's, index order): the band column too."""
     from pbcal.scenarios.files import write_observations
-    pid, iid, ccd, C, L, s = [], [], [], [], [], []
+    pid, iid, ccd, C, L, s, band = [], [], [], [], [], [], []
     for name, m in images:
         pid += list(m.point_ids)
         iid += [name] * len(m.point_ids)
@@ -98,7 +101,9 @@ def _write_observations(path, images):
         C += list(m.C)
         L += list(m.L)
         s += list(m.sigma_px)
-    write_observations(path, pid, iid, ccd, C, L, s)
+        if band_names is not None:
+            band += [band_names[b] for b in (np.zeros(len(m.point_ids), dtype=int) if m.band is None else m.band)]
+    write_observations(path, pid, iid, ccd, C, L, s, band if band_names is not None else None)
 
 
 def write_orientation_job(folder, job, view, name):
@@ -121,18 +126,24 @@ def write_orientation_job(folder, job, view, name):
     return path
 
 
-def write_calibration_job(folder, job, name, sensor="prism-nadir"):
+def write_calibration_job(folder, job, name, sensor="prism-nadir", comment="the simulated PRISM calibration field"):
     """Job file + CSV files of a CalibrationJob (e.g. calibration_runs.field_job) (job.toml).
-    Every image and camera parameter is written with its mode, value and sigma."""
+    Every image and camera parameter is written with its mode, value and sigma. `sensor`: a
+    built-in sensor name or a [sensor] definition table (a multi-band camera's, with the band
+    column in the observations and the band-alignment specs in [camera])."""
     os.makedirs(folder, exist_ok=True)
-    _write_observations(os.path.join(folder, "observations.csv"), [(im.name, im.measurements) for im in job.images])
+    bands = job.camera.band_names if job.camera.bands else None
+    _write_observations(os.path.join(folder, "observations.csv"), [(im.name, im.measurements) for im in job.images],
+                        bands)
     crs = SIMULATED_GROUND_CRS["calibration"]
     _write_ground(os.path.join(folder, "ground.csv"), job.ground, job.gcp_ids, job.check_ids, crs)
     base_ccd = ccd_blocks(job.camera.layout)
     camera = {"interior": block_specs(job.interior, interior_block()),
               **{f"ccd{i}": block_specs(b, base_ccd[i]) for i, b in enumerate(job.ccds)},
               "mounting": block_specs(job.mounting)}
-    doc = {"kind": "calibration", "name": name, "sensor": {"builtin": sensor},
+    if bands:
+        camera.update({f"band_{n}": block_specs(b, band_block()) for n, b in zip(bands, job.bands)})
+    doc = {"kind": "calibration", "name": name, "sensor": {"builtin": sensor} if isinstance(sensor, str) else sensor,
            "images": [{"id": im.name, "platform": im.platform,
                        "parameters": {**block_specs(im.trajectory), **block_specs(im.attitude)}}
                       for im in job.images],
@@ -143,7 +154,7 @@ def write_calibration_job(folder, job, name, sensor="prism-nadir"):
            "output": {"folder": "result", "correlation_threshold": job.correlation_threshold}}
     path = os.path.join(folder, "job.toml")
     with open(path, "w", encoding="utf-8") as f:
-        f.write("# pbcal job: calibration run on the simulated PRISM calibration field\n" + toml_text(doc))
+        f.write(f"# pbcal job: calibration run on {comment}\n" + toml_text(doc))
     return path
 
 
@@ -257,6 +268,25 @@ def _calibration(folder, seed, **_):
     path = write_calibration_job(folder, job, f"prism-calibration-seed{seed}")
     truth = truth_of(fld)
     for p, im in zip(fld.passes, job.images):
+        for role, block in ((TRAJECTORY, im.trajectory), (ATTITUDE, im.attitude)):
+            truth.update({f"{role}[{im.name}].{n}": v for n, v in zip(block.names, p.truth[role])})
+    write_truth(folder, truth)
+    return path
+
+
+def write_multispectral_job(folder, seed=0):
+    """The calibration job of the simulated PAN + 4-band field (scenarios.multispectral,
+    graphs.band_runs.band_job: band alignment free, the PAN camera fixed at its calibration)
+    with its truth.json; the band column in observations.csv, the bands in [sensor]."""
+    from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
+    from pbcal.scenarios.multispectral import sensor_definition, simulate_band_field
+    from .band_runs import band_job, truth_of
+    bf = simulate_band_field(seed)
+    job = band_job(bf)
+    path = write_calibration_job(folder, job, f"multispectral-calibration-seed{seed}", sensor_definition(),
+                                 "the simulated PAN + 4-band field (band alignment free)")
+    truth = truth_of(bf)
+    for p, im in zip(bf.field.passes, job.images):
         for role, block in ((TRAJECTORY, im.trajectory), (ATTITUDE, im.attitude)):
             truth.update({f"{role}[{im.name}].{n}": v for n, v in zip(block.names, p.truth[role])})
     write_truth(folder, truth)

@@ -20,8 +20,16 @@ is a JobError naming the file, the key (or the file and line) and what is wrong.
     # name = "CAM"; focal_length_m = 1.939; pixel_size_m = 7.1e-6; line_period_s = 3.7e-4
     # lines = 16000; view_tilt_deg = 0.0
     # mosaic = {ccds = 4, detectors = 4992, overlap = 32, image_columns = 14496, dummy = 0}
+    # reference_band = "PAN"      # a multi-band camera: the definition above is its reference band ...
+    # [[sensor.bands]]            # ... and each further band its own CCD set (factors.focal_plane.Band)
+    # name = "NIR"; pixel_size_m = 2.84e-5; line_period_s = 1.48e-3
+    # line_delay_s = 0.163        # time of the band's line 0 after the reference band's line 0
+    # along_track_offset_m = -3.13e-3   # x of the band's CCD line in the focal plane (across_track_offset_m: y, default 0)
+    # mosaic = {ccds = 4, detectors = 1248, overlap = 8, image_columns = 3624}
 
-    [[observations]]              # CSV: point_id,image_id,ccd,column,line,sigma_px
+    [[observations]]              # CSV: point_id,image_id,ccd,column,line,sigma_px[,band]
+                                  # band: the row's band name (empty: the reference band); ccd,
+                                  # column, line and sigma_px are then in that band's image
     file = "observations.csv"
     pixel_origin = 0              # 0: pbcal (0-based pixel centres), 1: 1-based centres
 
@@ -60,6 +68,9 @@ is a JobError naming the file, the key (or the file and line) and what is wrong.
     ccd = {delta = "free"}        # every CCD ...
     ccd1 = {a0 = "fixed"}         # ... then CCD 1 overrides
     mounting = {bX = {mode = "weighted", value = 0.0, sigma = 1.5e-3}}   # calibration only
+    band = {shift_x = "free", shift_y = "free", rotation = "free", scale = "free"}   # band alignment
+    band_NIR = {scale = "fixed"}  # of every further band, then band <name> overrides (the
+                                  # reference band's stays fixed: the datum; factors.band_alignment)
 
     [solver]                      # max_iterations, relative_tol, absolute_tol, lambda_initial,
                                   # robust = "huber" | {kernel = "cauchy", c = 2.385} (huber cauchy tukey)

@@ -7,7 +7,11 @@ read with ``pixel_origin=1`` (1 is subtracted from C and L); ``pixel_origin=0`` 
 
 Observation file (one row per measurement; a header line, comma separated):
 
-    point_id,image_id,ccd,column,line,sigma_px
+    point_id,image_id,ccd,column,line,sigma_px[,band]
+
+The optional column band names the spectral band of a multi-band camera a row is measured
+in (its ccd, column, line and sigma_px are those of that band's image); an empty value is
+the camera's reference band. A point is measured once per image and band.
 
 Ground control file (coordinates in the CRS the job gives for the file, see
 graphs.job_inputs for the CRSs accepted and the axis order; z is an ellipsoidal height):
@@ -79,6 +83,7 @@ class ObservationRows:
     L: np.ndarray
     sigma_px: np.ndarray
     origin: Origins           # (path, line) of every row
+    band: list = None         # band name of every row ("" = reference band), None without the column
 
 
 @dataclass
@@ -328,25 +333,42 @@ def read_observations(path, pixel_origin=0):
         raise ValueError(f"pixel_origin must be 0 or 1, got {pixel_origin!r}")
     kinds = {"point_id": "text", "image_id": "text", "sigma_px": "float", "ccd": "int", "column": "float",
              "line": "float"}
-    t, lines = _table(path, OBSERVATION_COLUMNS, kinds)
+    columns = OBSERVATION_COLUMNS
+    if "band" in _header(path):
+        columns, kinds = columns + ("band",), {**kinds, "band": "text"}
+    t, lines = _table(path, columns, kinds)
     with paused_gc():
         pid, img = t["point_id"], _shared(t["image_id"])
+        band = _shared(t["band"]) if "band" in t else None
+        if band is not None:
+            _printable(path, lines, band, "band")
         for ids, name in ((pid, "point_id"), (img, "image_id")):
             if "" in ids:
                 raise FileError(path, int(lines[ids.index("")]), "point_id and image_id must not be empty")
             _printable(path, lines, ids, name)
         sig = t["sigma_px"]
         _bounds(path, lines, "sigma_px", sig, *SIGMA_PX_RANGE, "px")
-        one_image = len(set(img)) == 1
-        if len(set(pid) if one_image else set(zip(pid, img))) != len(pid):
+        one_image = len(set(img)) == 1 and band is None
+        if len(set(pid) if one_image else set(zip(pid, img, band or img))) != len(pid):
             seen = {}
-            for r, key in enumerate(zip(pid, img)):
+            for r, key in enumerate(zip(pid, img, band or img)):
                 first = seen.setdefault(key, r)
                 if first != r:
-                    raise FileError(path, int(lines[r]), f"point {pid[r]} measured twice in image {img[r]} "
+                    in_band = f" band {band[r] or '(reference)'}" if band is not None else ""
+                    raise FileError(path, int(lines[r]), f"point {pid[r]} measured twice in image {img[r]}{in_band} "
                                     f"(also line {int(lines[first])})")
     return ObservationRows(pid, img, t["ccd"].astype(int), t["column"] - pixel_origin, t["line"] - pixel_origin,
-                           sig, Origins(path, lines))
+                           sig, Origins(path, lines), band)
+
+
+def _header(path):
+    """The lower-case column names of a CSV's header ([] when it cannot be read: _table then
+    names the defect)."""
+    try:
+        with _open(path) as f:
+            return [h.strip().lower() for h in next(csv.reader([f.readline()]))]
+    except (StopIteration, UnicodeDecodeError, csv.Error):
+        return []
 
 
 def read_ground(path):
@@ -390,13 +412,15 @@ def _g(v):
     return repr(float(v))
 
 
-def write_observations(path, point_ids, image_ids, ccd, C, L, sigma_px):
-    """Write an observation file in pbcal's pixel convention (full float precision)."""
+def write_observations(path, point_ids, image_ids, ccd, C, L, sigma_px, band=None):
+    """Write an observation file in pbcal's pixel convention (full float precision); `band`:
+    band names of the rows (the optional band column)."""
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f, lineterminator="\n")
-        w.writerow(OBSERVATION_COLUMNS)
-        for row in zip(point_ids, image_ids, ccd, C, L, sigma_px):
-            w.writerow([row[0], row[1], int(row[2]), _g(row[3]), _g(row[4]), _g(row[5])])
+        w.writerow(OBSERVATION_COLUMNS + (("band",) if band is not None else ()))
+        for k, row in enumerate(zip(point_ids, image_ids, ccd, C, L, sigma_px)):
+            w.writerow([row[0], row[1], int(row[2]), _g(row[3]), _g(row[4]), _g(row[5])]
+                       + ([band[k]] if band is not None else []))
 
 
 def write_ground(path, ids, xyz, sigma, roles):

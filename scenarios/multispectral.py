@@ -54,18 +54,39 @@ TRUE_ABE = {   # band: shift_x [MS px], shift_y [MS px], rotation [rad], scale [
 SIGMA_PAN_PX, SIGMA_MS_PX = 0.1, 0.05
 
 
+PAN_MOSAIC = dict(ccds=4, detectors=4992, overlap=32, image_columns=PRISM_COLUMNS)      # scenarios.sensors
+MS_MOSAIC = dict(ccds=4, detectors=1248, overlap=8, image_columns=PRISM_COLUMNS // MS_FACTOR)
+
+
+def _band_geometry(name, focal_length):
+    """(along-track offset dx_b [m], line delay [s]) of an MS band (module docstring)."""
+    angle = PLEIADES_BAND_LINES[name] * PLEIADES_IFOV
+    return -angle * focal_length, angle / (PRISM_PIXEL / focal_length) * PRISM_LINE_PERIOD
+
+
 def multispectral_camera():
     """PAN (the PRISM nadir camera) + B, G, R, NIR (module docstring)."""
     pan = prism_camera("nadir")
     bands = []
-    for name, lines in PLEIADES_BAND_LINES.items():
-        angle = lines * PLEIADES_IFOV
-        dx = -angle * pan.focal_length
-        layout = CCDLayout.mosaic(n_ccd=4, n_detectors=1248, overlap=8, pixel_size=MS_PIXEL,
-                                  n_image_columns=PRISM_COLUMNS // MS_FACTOR, dx=[dx] * 4)
-        delay = angle / (PRISM_PIXEL / pan.focal_length) * PRISM_LINE_PERIOD
+    for name in PLEIADES_BAND_LINES:
+        dx, delay = _band_geometry(name, pan.focal_length)
+        layout = CCDLayout.mosaic(MS_MOSAIC["ccds"], MS_MOSAIC["detectors"], MS_MOSAIC["overlap"], MS_PIXEL,
+                                  MS_MOSAIC["image_columns"], dx=[dx] * MS_MOSAIC["ccds"])
         bands.append(Band(name, layout, MS_FACTOR * PRISM_LINE_PERIOD, delay))
     return replace(pan, name="MS-sim", bands=tuple(bands), reference_band="PAN")
+
+
+def sensor_definition():
+    """The job-file [sensor] table of multispectral_camera (graphs.jobfile)."""
+    pan = prism_camera("nadir")
+    bands = []
+    for name in PLEIADES_BAND_LINES:
+        dx, delay = _band_geometry(name, pan.focal_length)
+        bands.append(dict(name=name, pixel_size_m=MS_PIXEL, line_period_s=MS_FACTOR * PRISM_LINE_PERIOD,
+                          line_delay_s=delay, along_track_offset_m=dx, mosaic=dict(MS_MOSAIC)))
+    return dict(name="MS-sim", focal_length_m=pan.focal_length, pixel_size_m=PRISM_PIXEL,
+                line_period_s=PRISM_LINE_PERIOD, lines=pan.n_lines, reference_band="PAN", mosaic=dict(PAN_MOSAIC),
+                bands=bands)
 
 
 def true_alignment(camera):
