@@ -27,6 +27,11 @@ from .calibration_runs import CalibrationConfig, camera_blocks, field_job
 from .orientation import ImageMeasurements
 
 STEP = {"shift_x": 1e-7, "shift_y": 1e-7, "rotation": 1e-6, "scale": 1e-6}   # numeric derivatives of G
+# surveyed targets of the field per configuration: the joint calibration starts from laboratory
+# mounting values (300" sigma) and a nominal interior; on 64 targets its LM ended in a local
+# minimum (sigma0^2 ~ 1.5, boresight tens of sigmas off) in 6 of 20 seeds, on the 240 targets
+# of the PAN calibration field (scenarios.calibration_field defaults) it converges in 8 iterations
+FIELDS = {"fixed": dict(n_side=(8, 8), n_check_targets=10), "joint": dict(n_side=(16, 15), n_check_targets=40)}
 
 
 @dataclass
@@ -130,8 +135,9 @@ def run_band_seeds(seeds, config=None, progress=None):
     std_norm_err, seeds) and registration rows (band, misreg_before_px, misreg_after_px,
     misreg_expected_px), each a mean over the seeds."""
     rows, reg = {}, {}
+    config = config or BandConfig()
     for seed in seeds:
-        bf = simulate_band_field(seed)
+        bf = simulate_band_field(seed, **FIELDS[config.camera])
         job = band_job(bf, config)
         res = calibrate(job)
         est, sig = res.estimates(), res.sigmas()

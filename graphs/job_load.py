@@ -27,6 +27,7 @@ from pbcal.scenarios.files import FileError
 
 from .adjustment import Adjustment, ImageBlocks
 from .calibration import CalibrationJob, OAImage, calibration_adjustment
+from .calibration_design import check_band_design
 from .ground import GroundPoints, ImageMeasurements
 from .job_images import (IMAGE_KEYS, arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
                          source_of)
@@ -263,7 +264,8 @@ def _orientation_job(doc, p):
     model = _model(doc, im, w, POSITION_ROTATION, "orientation")
     cam = p["cameras"][_camera_key(im, p["cameras"])][1]
     job = OrientationJob(cam.camera, model, m, ground, p["gcp_ids"], p["check_ids"], _metadata(doc, im, w,
-                         p["ground_input"]), _modes(doc, im, w, model), cam.interior, cam.ccds, image=iid)
+                         p["ground_input"]), _modes(doc, im, w, model), cam.interior, cam.ccds, image=iid,
+                         bands=cam.bands)
     return job, _building(doc, lambda: orientation_adjustment(job, p["robust"])), None
 
 
@@ -326,9 +328,11 @@ def _strip_job(doc, p):
     unused = [a for a in arcs if a not in used]
     if unused:
         raise doc.err("arcs", f"arc(s) {', '.join(unused)} have no image")
+    flags = [f for name, cam in cameras.items() for f in check_band_design(
+        cam.camera, cam.band_blocks(), [img.measurements for img in images if img.camera == name], p["gcp_ids"])]
     adj = Adjustment(list(cameras.values()), images, p["ground"], p["gcp_ids"], p["check_ids"],
                      arcs=[a for _, a in arcs.values()], robust=p["robust"], what="strip triangulation",
-                     correlation_threshold=p["threshold"])
+                     correlation_threshold=p["threshold"], flags=flags)
     return adj, adj, None
 
 

@@ -31,6 +31,7 @@ from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageMode
 
 from .adjusted import AdjustmentResult, solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
+from .calibration_design import check_band_design
 from .ground import (GroundPoints, ImageMeasurements, check_ground, ids_text,  # noqa: F401
                      rows_by_point, validate_measurements)
 
@@ -59,6 +60,7 @@ class OrientationJob:
     ccds: list = None                               # per-CCD blocks (default: nominal, fixed)
     local_origin: np.ndarray = None                 # ECEF origin of the local frame (default: GCP mean)
     image: str = None                               # image id (default: the model name)
+    bands: list = None                              # band-alignment blocks of a multi-band camera
 
 
 @dataclass
@@ -204,11 +206,12 @@ def orientation_adjustment(job, robust=None):
                          f"at least {(n_free - n_weighted) // 2 + 1} GCPs observed in the image for a "
                          f"positive redundancy; got {len(job.gcp_ids)} ({n_rows // 2} observations)")
     name = job.image or job.model
-    adj = Adjustment([CameraBlocks(camera.name, camera, blocks[INTERIOR], ccds)],
+    flags = check_band_design(camera, job.bands, [m], job.gcp_ids)
+    adj = Adjustment([CameraBlocks(camera.name, camera, blocks[INTERIOR], ccds, bands=job.bands)],
                      [ImageBlocks(name, camera.name, platform, {TRAJECTORY: blocks[TRAJECTORY],
                                                                  ATTITUDE: blocks[ATTITUDE]}, m)],
                      job.ground, job.gcp_ids, job.check_ids, frame=frame, local_origin=local.origin,
-                     robust=robust, what=f"orientation with model {job.model}")
+                     robust=robust, what=f"orientation with model {job.model}", flags=flags)
     return adj
 
 

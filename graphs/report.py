@@ -181,8 +181,9 @@ def calibration_markdown(result, truth=None):
         if truth:
             row += f" {e['truth']:.6g} |" if "truth" in e else " |"
         lines.append(row)
-    lines += ["", "## Residuals per CCD (pixels)\n", markdown_table(d["residuals_per_ccd"],
-              ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px")),
+    per_ccd = d["residuals_per_ccd"]
+    lines += ["", "## Residuals per CCD (pixels)\n", markdown_table(per_ccd, (("band",) if per_ccd and "band" in
+              per_ccd[0] else ()) + ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px")),
               "## Flags\n", *(f"- {f}" for f in d["flags"] or ["none"]),
               "", f"## Correlations above the threshold ({len(d['correlations_above_threshold'])})\n"]
     lines += [f"- {c['a']} ~ {c['b']}: {c['rho']:+.4f}" for c in d["correlations_above_threshold"][:40]]
