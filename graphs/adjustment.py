@@ -296,8 +296,13 @@ def _variables(adj, models):
     return var, block_ids, image_keys, camera_keys, arc_keys
 
 
-def _tie_points(adj, assembled_state, models, obs, known):
-    """{id: initial object-frame point} of measured points without coordinates."""
+def initial_tie_points(adj, state_of, models, obs=None):
+    """{id: initial object-frame point} of measured points without coordinates: the
+    least-squares intersection of their rays with the images' states `state_of(img)`
+    (assemble: the initial ones; a preliminary solution's to restart from it). `obs`: the
+    rows of each image's measurements by point (default computed)."""
+    obs = obs if obs is not None else {img.name: rows_by_point(img.measurements) for img in adj.images}
+    known = set(adj.gcp_ids) | set(adj.check_ids)
     ids, index, group, org, dirs = [], {}, [], [], []
     for img in adj.images:
         m = img.measurements
@@ -308,7 +313,7 @@ def _tie_points(adj, assembled_state, models, obs, known):
         rows = rows[np.argsort(band[rows], kind="stable")]
         for b in np.unique(band[rows]):
             rb = rows[band[rows] == b]
-            o, d = models[img.name].band_model(b).rays(assembled_state(img), np.asarray(m.ccd)[rb],
+            o, d = models[img.name].band_model(b).rays(state_of(img), np.asarray(m.ccd)[rb],
                                                        np.asarray(m.C)[rb], np.asarray(m.L)[rb])
             org.append(o)
             dirs.append(d)
@@ -359,7 +364,7 @@ def assemble(adj):
             if seen:
                 X = frame.from_ecef(adj.ground.X[[gpos[p] for p in seen]])
                 check_in_scene(models[img.name], state0(img), X, seen, what, adj.scene_margin_px)
-    ties = _tie_points(adj, state0, models, obs, known)
+    ties = initial_tie_points(adj, state0, models, obs)
     gcp_seen = [p for p in adj.gcp_ids if any(p in o for o in obs.values())]
     tie_ids = sorted(ties, key=str)
     pkey = {p: point_key(n) for n, p in enumerate(gcp_seen + tie_ids)}

@@ -71,17 +71,19 @@ def predicted_adjustment(adj, sigma_px=None, planned=False):
         if not planned:
             sig = dict(zip(m.point_ids, np.asarray(m.sigma_px, dtype=float)))
         keep = [k for k in range(len(ids)) if inside[k]]
-        rows = [(ids[k], int(ccd[k]), C[k], L[k], sig.get(ids[k], sigma_px)) for k in keep]
-        if not planned:                          # tie points keep their measured positions
-            rows += [(p, int(c), x, y, s) for p, c, x, y, s in zip(m.point_ids, m.ccd, m.C, m.L, m.sigma_px)
-                     if p not in surveyed]
+        rows = [(ids[k], int(ccd[k]), C[k], L[k], sig.get(ids[k], sigma_px), 0) for k in keep]
+        if not planned:                          # tie points keep their measured positions (and bands)
+            band = np.zeros(len(m.point_ids), dtype=int) if m.band is None else m.band
+            rows += [(p, int(c), x, y, s, int(b)) for p, c, x, y, s, b in zip(m.point_ids, m.ccd, m.C, m.L,
+                                                                               m.sigma_px, band) if p not in surveyed]
         if any(r[4] is None for r in rows):
             raise ValueError("give the pixel sigma of the planned measurements (--sigma-px)")
         if not rows:
             raise ValueError(f"image {img.name}: no surveyed point falls inside it with the metadata geometry")
-        pid, cc, CC, LL, ss = (list(t) for t in zip(*rows))
-        images.append(dataclasses.replace(img, measurements=ImageMeasurements(pid, np.array(cc), np.array(CC),
-                                                                              np.array(LL), np.array(ss, float))))
+        pid, cc, CC, LL, ss, bb = (list(t) for t in zip(*rows))
+        images.append(dataclasses.replace(img, measurements=ImageMeasurements(
+            pid, np.array(cc), np.array(CC), np.array(LL), np.array(ss, float),
+            None if m.band is None else np.array(bb, dtype=int))))
     return dataclasses.replace(adj, images=images)
 
 

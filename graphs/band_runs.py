@@ -13,8 +13,9 @@ the band alignment's covariance reported by the run (zero before calibration: th
 misalignment itself dominates).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+import gtsam
 import numpy as np
 
 from pbcal.factors.band_alignment import BAND, BAND_NAMES, band_block
@@ -22,15 +23,16 @@ from pbcal.factors.frames import ecef_to_geodetic
 from pbcal.factors.parameters import FIXED, FREE
 from pbcal.scenarios.multispectral import simulate_band_field
 
-from .calibration import CalibrationJob, calibrate
+from .adjusted import solve_adjustment
+from .adjustment import assemble, initial_tie_points
+from .calibration import CalibrationResult, calibrate, calibration_adjustment
 from .calibration_runs import CalibrationConfig, camera_blocks, field_job
 from .orientation import ImageMeasurements
 
 STEP = {"shift_x": 1e-7, "shift_y": 1e-7, "rotation": 1e-6, "scale": 1e-6}   # numeric derivatives of G
-# surveyed targets of the field per configuration: the joint calibration starts from laboratory
-# mounting values (300" sigma) and a nominal interior; on 64 targets its LM ended in a local
-# minimum (sigma0^2 ~ 1.5, boresight tens of sigmas off) in 6 of 20 seeds, on the 240 targets
-# of the PAN calibration field (scenarios.calibration_field defaults) it converges in 8 iterations
+# surveyed targets of the field per configuration: the joint run estimates the PAN camera too,
+# which on 64 targets was unstable from the laboratory values (the LM left the CCD bending
+# range in some seeds); it uses the 240 targets of the PAN calibration field
 FIELDS = {"fixed": dict(n_side=(8, 8), n_check_targets=10), "joint": dict(n_side=(16, 15), n_check_targets=40)}
 
 
@@ -75,6 +77,35 @@ def band_job(bf, config=None):
             np.concatenate([np.zeros(len(m.point_ids), dtype=int), o["band"]]))
     job.bands = band_blocks(bf.camera, config)
     return job
+
+
+def calibrate_bands(job, config):
+    """Solve a band job. Joint runs start from a preliminary solution: the laboratory mounting
+    values are off by hundreds of arcsec (a kilometre on the ground), so the band-to-band tie
+    points intersected with them lie hundreds of metres off, and from there the LM ended in a
+    local minimum (sigma0^2 ~ 1.5-1.8, boresight tens of sigmas off) in about 1 seed in 4.
+    The preliminary run is the same job without the tie points (the PAN targets only); the
+    joint adjustment then starts at its solution with the tie points intersected there. The
+    graph and its priors are the joint job's own, so the estimate and its covariance are the
+    joint adjustment's."""
+    if config.camera != "joint":
+        return calibrate(job)
+    targets = set(job.gcp_ids) | set(job.check_ids)
+    pre_job = replace(job, bands=None, images=[replace(img, measurements=img.measurements.rows(
+        [k for k, p in enumerate(img.measurements.point_ids) if p in targets])) for img in job.images])
+    pre = calibrate(pre_job)
+    asm = assemble(calibration_adjustment(job))
+    ties = initial_tie_points(asm.adjustment, lambda img: pre.states[img.name], asm.models)
+    values, pre_values, pre_keys = gtsam.Values(), pre.solution.values, pre.solution.point_keys
+    points = {k: p for p, k in asm.point_keys.items()}
+    for k in asm.values.keys():
+        p = points.get(k)
+        if p is None:
+            values.insert(k, pre_values.atVector(k) if pre_values.exists(k) else asm.values.atVector(k))
+        else:
+            values.insert(k, ties[p] if p in ties else pre_values.atPoint3(pre_keys[p]))
+    asm.values = values
+    return CalibrationResult(**vars(solve_adjustment(asm)))
 
 
 def truth_of(bf):
@@ -139,7 +170,7 @@ def run_band_seeds(seeds, config=None, progress=None):
     for seed in seeds:
         bf = simulate_band_field(seed, **FIELDS[config.camera])
         job = band_job(bf, config)
-        res = calibrate(job)
+        res = calibrate_bands(job, config)
         est, sig = res.estimates(), res.sigmas()
         for label, truth in truth_of(bf).items():
             if label in sig:

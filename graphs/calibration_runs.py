@@ -84,8 +84,7 @@ def field_job(fld, config=None, passes=None, blocks=None, gcp=None):
     for img in images:                     # points that are neither GCP nor checkpoint are dropped
         m = img.measurements
         keep = [k for k, q in enumerate(m.point_ids) if fld.point_ids.index(q) in used]
-        img.measurements = ImageMeasurements([m.point_ids[k] for k in keep], m.ccd[keep], m.C[keep], m.L[keep],
-                                             m.sigma_px[keep])
+        img.measurements = m.rows(keep)
     return CalibrationJob(fld.camera, images, ground, [fld.point_ids[i] for i in gcp],
                           [fld.point_ids[i] for i in fld.check], interior, ccds, mounting)
 

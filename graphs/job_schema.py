@@ -195,7 +195,8 @@ def sensor_of(doc, s, where="sensor"):
     layout = _mosaic(doc, s, px, where)
     bands = tuple(_band_of(doc, b, f"{where}.bands[{i}]")
                   for i, b in enumerate(doc.get(s, "bands", where, list, required=False, default=[])))
-    reference = doc.get(s, "reference_band", where, str, required=False, default="PAN")
+    reference = _band_name(doc, doc.get(s, "reference_band", where, str, required=False, default="PAN"),
+                           f"{where}.reference_band")
     try:
         return name, Camera(name, f, layout, dt, lines, math.radians(tilt), bands=bands, reference_band=reference)
     except ValueError as exc:                          # repeated band names
@@ -237,6 +238,14 @@ def _mosaic(doc, s, px, where, dx=None, dy=0.0):
     return layout
 
 
+def _band_name(doc, name, where):
+    """A band name is printable text without commas or surrounding blanks (it is a CSV value;
+    an empty band value is the reference band)."""
+    if not name or name != name.strip() or "," in name or not name.isprintable():
+        raise doc.err(where, f"{name!r} is not a band name (printable text, no commas, not empty)")
+    return name
+
+
 def _band_of(doc, b, where):
     """A further spectral band (factors.focal_plane.Band) of a sensor definition: name,
     pixel_size_m, line_period_s, line_delay_s (time of its line 0 after the reference band's),
@@ -244,7 +253,7 @@ def _band_of(doc, b, where):
     across_track_offset_m (default 0) and its mosaic."""
     b = doc.table(b, where, {"name", "pixel_size_m", "line_period_s", "line_delay_s", "along_track_offset_m",
                              "across_track_offset_m", "mosaic"})
-    name = doc.get(b, "name", where, str)
+    name = _band_name(doc, doc.get(b, "name", where, str), f"{where}.name")
     px, dt = _ranged(doc, b, "pixel_size_m", where), _ranged(doc, b, "line_period_s", where)
     delay = doc.get(b, "line_delay_s", where, float)
     dx = doc.get(b, "along_track_offset_m", where, float)

@@ -258,10 +258,7 @@ def without_measurements(job, removals):
     the measurement rows in removals = {image name: set of rows}. An orientation GCP left
     without any measurement is dropped from the GCPs (it can no longer be used)."""
     def drop(m, rows):
-        keep = np.array([k for k in range(len(m.point_ids)) if k not in rows], dtype=int)
-        return dataclasses.replace(m, point_ids=[m.point_ids[k] for k in keep], ccd=np.asarray(m.ccd)[keep],
-                                   C=np.asarray(m.C)[keep], L=np.asarray(m.L)[keep],
-                                   sigma_px=np.asarray(m.sigma_px)[keep])
+        return m.rows([k for k in range(len(m.point_ids)) if k not in rows])
     if hasattr(job, "images"):
         images = [dataclasses.replace(img, measurements=drop(img.measurements, removals.get(img.name, set())))
                   for img in job.images]

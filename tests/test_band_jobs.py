@@ -79,6 +79,8 @@ BAD = {
                                                                  "PAN, B, G, R, NIR"]),
     "band key typo": (lambda t: t.replace('line_delay_s = ', 'line_delay = ', 1), None,
                       ["sensor.bands[0]", "line_delay"]),
+    "empty band name": (lambda t: t.replace('name = "G"', 'name = ""', 1), None, ["sensor.bands[1].name",
+                                                                              "not a band name"]),
     "repeated band": (lambda t: t.replace('name = "G"', 'name = "B"', 1), None, ["repeated band names"]),
     "unknown band spec": (lambda t: t.replace("[camera]", "[camera]\nband_SWIR = {shift_x = \"free\"}", 1), None,
                           ["camera.band_SWIR", "unknown key"]),

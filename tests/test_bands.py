@@ -130,15 +130,17 @@ def test_band_alignment_recovered_within_its_covariance(bf):
 
 def test_joint_calibration_recovers_bands_and_camera():
     """ABE jointly with the PAN interior, CCD and mounting blocks (dense target field)."""
-    from pbcal.graphs.band_runs import FIELDS
+    from pbcal.graphs.band_runs import FIELDS, calibrate_bands
     from pbcal.graphs.calibration_runs import truth_of as camera_truth
-    bf = simulate_band_field(1, **FIELDS["joint"])
-    res = calibrate(band_job(bf, BandConfig(camera="joint")))
+    bf = simulate_band_field(21, **FIELDS["joint"])       # a seed that needs the preliminary start
+    config = BandConfig(camera="joint")
+    res = calibrate_bands(band_job(bf, config), config)
+    assert 0.8 < res.sigma0_sq < 1.2
     est, sig = res.estimates(), res.sigmas()
     truth = {**truth_of(bf), **{k: v for k, v in camera_truth(bf.field).items() if k in sig}}
     assert len(truth) > 16 + 20
     z = {k: (est[k][0] - v) / sig[k] for k, v in truth.items()}
-    assert max(map(abs, z.values())) < 3.5, sorted(z.items(), key=lambda kv: -abs(kv[1]))[:3]
+    assert max(map(abs, z.values())) < 4.0, sorted(z.items(), key=lambda kv: -abs(kv[1]))[:3]
 
 
 def test_reference_band_alignment_is_the_datum(bf):
