@@ -20,7 +20,7 @@ import numpy as np
 
 from pbcal.factors.band_alignment import BAND, BAND_NAMES, band_block
 from pbcal.factors.frames import ecef_to_geodetic
-from pbcal.factors.parameters import FIXED, FREE
+from pbcal.factors.parameters import FREE
 from pbcal.scenarios.multispectral import simulate_band_field
 
 from .adjusted import solve_adjustment

@@ -14,7 +14,7 @@ from pbcal.graphs.adjustment import assemble
 from pbcal.graphs.cli import main
 from pbcal.graphs.job_load import load_job
 from pbcal.graphs.job_schema import Doc, sensor_of
-from pbcal.graphs.job_write import toml_text, write_multispectral_job
+from pbcal.graphs.job_write import write_multispectral_job
 from pbcal.scenarios.multispectral import multispectral_camera, sensor_definition
 
 

@@ -6,11 +6,11 @@ band-to-band calibration run (scenarios.multispectral)."""
 import numpy as np
 import pytest
 
-from pbcal.factors.band_alignment import BAND, BAND_NAMES, BandInterior, time_of, time_separation
+from pbcal.factors.band_alignment import BAND, BandInterior, time_of, time_separation
 from pbcal.factors.interior import CCD, INTERIOR
 from pbcal.factors.parameters import FIXED, FREE
 from pbcal.factors.sensor_model import ATTITUDE, POINT, TRAJECTORY, ImageModel
-from pbcal.graphs.band_runs import BandConfig, band_job, registration, run_band_seeds, truth_of
+from pbcal.graphs.band_runs import BandConfig, band_job, registration, truth_of
 from pbcal.graphs.calibration import calibrate, calibration_adjustment
 from pbcal.graphs.estimability import SingularDesignError
 from pbcal.scenarios.multispectral import MS_PIXEL, multispectral_camera, simulate_band_field
