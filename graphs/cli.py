@@ -44,8 +44,11 @@ from pbcal.scenarios.outputs import atomic_folder, hold_output
 from . import locate, uncertainty_runs
 from .cli_experiments import REGISTERED_EXPERIMENTS, register as register_experiments
 from .optimizer import OptimizationError
+from .progress import Progress
 
-EXIT_INPUT, EXIT_SOLVE = 2, 3
+EXIT_INPUT, EXIT_SOLVE, EXIT_INTERNAL = 2, 3, 4
+
+
 def _say(args, text, verbose_only=False):
     if not getattr(args, "quiet", False) and (not verbose_only or getattr(args, "verbose", False)):
         print(text, file=sys.stderr, flush=True)
@@ -60,7 +63,7 @@ def cmd_run(args):
     from .jobfile import JobError, load_job
     from .results import verdict, write_result_folder
 
-    loaded = load_job(args.job, output=args.output, history=args.history)
+    loaded = load_job(args.job, output=args.out, history=args.history)
     inputs = [loaded.path, *loaded.files, args.history, loaded.history.get("database"),
               (loaded.priors or {}).get("database")]
     hold_output(args, loaded.output, "run", protect=inputs)        # refused or locked until the command returns
@@ -71,18 +74,18 @@ def cmd_run(args):
         _say(args, priors_note(loaded.priors))
         _say(args, f"prior parameters: {', '.join(loaded.priors['used'])}", verbose_only=True)
     t0 = time.perf_counter()
+    with Progress(None, "LM", "iteration", quiet=args.quiet) as bar:
+        def progress(it):
+            bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  {it.seconds:.2f} s")
 
-    def progress(it):
-        _say(args, f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  {it.seconds:.2f} s")
-
-    try:
-        result = solve_adjustment(assemble(loaded.adjustment), loaded.lm, progress)
-    except OptimizationError:
-        raise
-    except ValueError as exc:
-        if isinstance(exc, JobError):
+        try:
+            result = solve_adjustment(assemble(loaded.adjustment), loaded.lm, progress)
+        except OptimizationError:
             raise
-        raise JobError(loaded.path, None, exc.args[0] if exc.args else str(exc)) from None
+        except ValueError as exc:
+            if isinstance(exc, JobError):
+                raise
+            raise JobError(loaded.path, None, exc.args[0] if exc.args else str(exc)) from None
     seconds = time.perf_counter() - t0
     doc, rid = write_and_record(db, loaded.sensor, lambda: write_result_folder(
         loaded.output, loaded, result, seconds, overwrite=args.force), loaded.output,
@@ -109,7 +112,7 @@ def cmd_simulate(args):
     if given and args.scenario != "prism":
         raise ValueError(f"{', '.join(given)} apply to the prism scenario only, not to {args.scenario}")
     prism = {"view": args.view or "nadir", "model": args.model or "K1", "distribution": args.distribution or 1}
-    out = os.path.abspath(args.output)
+    out = os.path.abspath(args.out)
     hold_output(args, out, "simulate")
     with atomic_folder(out, "simulate", args.force, detail=args.scenario) as tmp:
         SIMULATED_JOBS[args.scenario](tmp, args.seed, **prism)
@@ -125,7 +128,7 @@ def cmd_analyze(args):
     if args.sigma_px is not None and not 1e-3 <= args.sigma_px <= 100.0:
         raise ValueError(f"--sigma-px must lie in [0.001, 100] px, got {args.sigma_px}")
     loaded = load_job(args.job, plan=True)
-    out = os.path.abspath(args.output)
+    out = os.path.abspath(args.out)
     hold_output(args, out, "analyze", protect=[loaded.path, *loaded.files])
     if args.sigma_px is not None and not loaded.planned:
         raise ValueError(f"{loaded.path}: --sigma-px is the sigma of planned measurements; this job has "
@@ -142,6 +145,8 @@ def cmd_analyze(args):
                                  "the job's, as measured"), **analyze(adj)}
     with atomic_folder(out, "analyze", args.force, protect=[loaded.path, *loaded.files]) as tmp:
         write_analysis(tmp, doc, loaded.path)
+    if args.json:
+        print(json.dumps(doc, indent=1, allow_nan=False))
     _say(args, f"wrote {out}/analysis.json and analysis.md" + ("" if doc["estimable"] else
                                                               f"; NOT ESTIMABLE: {doc['singular']}"))
     return 0
@@ -168,15 +173,20 @@ def cmd_history(args):
         db.get_run(args.sensor)                     # raises with the sensors that exist
     new = runs[-1]
     old = rows = None
-    if len(runs) > 1:
-        old = db.get_run(args.sensor, args.against) if args.against is not None else runs[-2]
+    if args.against is not None:
+        old = db.get_run(args.sensor, args.against)     # raises with the runs that exist
         if old["id"] == new["id"]:
-            raise ValueError(f"--against {args.against} is the latest run itself")
+            raise ValueError(f"--against {args.against} is the latest run of {args.sensor} itself"
+                             + ("" if len(runs) > 1 else " (its only run): there is nothing to compare it with"))
+    elif len(runs) > 1:
+        old = runs[-2]
+    if old is not None:
         rows = compare(old, new, args.alpha)
     if args.plot:
         from .plots import history_figure
         names = [n for n in new["parameters"]]
         history_figure(runs, names, args.plot)
+        print(f"wrote {args.plot}", file=sys.stderr)
     if args.json:
         print(json.dumps({"sensor": args.sensor, "database": db.path, "pending": len(db.pending()),
                           "runs": [{k: r[k] for k in ("id", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq",
@@ -220,7 +230,7 @@ def add_service_commands(sub):
                        "calibration), write the result folder atomically (results.json, residuals.csv, "
                        "checkpoints.csv, report.md, report.html) and record a calibration run in the history.")
     r.add_argument("job", help="job file (.toml or .json)")
-    r.add_argument("-o", "--output", help="result folder (default: the job's [output] folder)")
+    r.add_argument("--out", "-o", metavar="DIR", help="result folder (default: the job's [output] folder)")
     r.add_argument("--force", action="store_true", help="replace an existing result folder that pbcal wrote")
     r.add_argument("--history", help="history database (default: the job's, $PBCAL_HISTORY or "
                    "$XDG_DATA_HOME/pbcal/history.sqlite)")
@@ -235,7 +245,7 @@ def add_service_commands(sub):
                        "the real Pleiades 2018 product with simulated control (attitude bias, drift and "
                        "focal-plane scale injected). truth.json holds the true value of every parameter.")
     s.add_argument("scenario", help="prism, prism-calibration, strip or pleiades")
-    s.add_argument("-o", "--output", required=True, help="job folder to write")
+    s.add_argument("--out", "-o", metavar="DIR", required=True, help="job folder to write")
     s.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     s.add_argument("--view", choices=VIEWS, help="prism: view (default nadir)")
     s.add_argument("--model", choices=list(models_of(POSITION_ROTATION)), help="prism: platform model (default K1)")
@@ -254,17 +264,19 @@ def add_service_commands(sub):
                        "[[observations]] every surveyed point predicted inside an image is observed there with "
                        "--sigma-px; with them, their positions are used (--predict: predicted from the metadata).")
     a.add_argument("job", help="job file (.toml or .json)")
-    a.add_argument("-o", "--output", required=True, help="folder for analysis.json and analysis.md")
+    a.add_argument("--out", "-o", metavar="DIR", required=True, help="folder for analysis.json and analysis.md")
     a.add_argument("--sigma-px", type=float, help="pixel sigma of the planned measurements (needed by jobs "
                    "without observation files)")
     a.add_argument("--predict", action="store_true", help="with observation files: predict the surveyed points' "
                    "image positions from the metadata instead of using the measured ones")
     a.add_argument("--force", action="store_true", help="replace an existing analysis folder written by pbcal")
+    a.add_argument("--json", action="store_true", help="also print the analysis document (the content of "
+                   "analysis.json) to stdout")
     _verbosity(a)
     a.set_defaults(func=cmd_analyze)
 
     rp = sub.add_parser("report", help="re-render report.md and report.html of a result folder from its files")
-    rp.add_argument("result_dir")
+    rp.add_argument("result_dir", metavar="RESULT_DIR", help="result folder of pbcal run")
     _verbosity(rp)
     rp.set_defaults(func=cmd_report)
 
@@ -283,9 +295,26 @@ def add_service_commands(sub):
     h.set_defaults(func=cmd_history)
 
 
+EPILOG = f"""\
+output:
+  every command that writes a folder takes -o/--out DIR; an existing folder is replaced only
+  with --force and only when pbcal wrote it. Progress goes to stderr (a bar on a terminal,
+  one line per step otherwise) and never into a file; -q silences it.
+
+exit codes:
+  0  success
+  {EXIT_INPUT}  bad input: a job, a file, an argument, an unwritable output, an output pbcal will
+     not replace (one line names the file, the key or line and the problem; nothing written)
+  {EXIT_SOLVE}  the solve failed (nothing written, nothing recorded in the history)
+  {EXIT_INTERNAL}  internal error: a bug in pbcal, not in the input (PBCAL_DEBUG=1 adds the traceback)
+
+'pbcal COMMAND --help' describes each command."""
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="pbcal", description="Pushbroom sensor orientation and calibration "
-                                "on GTSAM factor graphs.")
+                                "on GTSAM factor graphs.", epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"pbcal {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -329,9 +358,6 @@ def parse_args(argv=None):
     if argv and argv[0] == "export":
         argv = _heights_values(argv)
     return build_parser().parse_args(argv)
-
-
-EXIT_INTERNAL = 4
 
 
 def _one_line(exc):

@@ -15,12 +15,14 @@ from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.sensors import VIEWS
 
 from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
-from .experiments import run_experiments, scene_job, summarize
+from .experiments import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize
 from .orientation import orient_image
+from .progress import Progress
 from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
 REGISTERED_EXPERIMENTS = ("blunders", "consistency")       # graphs.uncertainty_runs.register
+N_EXPERIMENTS = len(MODELS) * 2 * len(VIEW_ORDER)          # the PRISM matrix: models x GCP distributions x views
 
 
 def _scenario(name, known=("prism",)):
@@ -44,13 +46,13 @@ def cmd_experiments(args):
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
-    def progress(row):
-        if not args.quiet:
-            print(f"seed {row['seed']} exp {row['experiment']:2d} {row['view']:8s} D{row['distribution']} "
-                  f"{row['model']:5s} chi2 {row['chi2']:7.3f}/{row['chi2_critical']:.2f} "
-                  f"RMSE X_L {row['rmse_XL_m']:.2f} m Y_L {row['rmse_YL_m']:.2f} m", file=sys.stderr)
+    with Progress(len(seeds) * N_EXPERIMENTS, "orientations", "orientation", quiet=args.quiet) as bar:
+        def progress(row):
+            bar.step(f"seed {row['seed']} exp {row['experiment']:2d} {row['view']:8s} D{row['distribution']} "
+                     f"{row['model']:5s} chi2 {row['chi2']:7.3f}/{row['chi2_critical']:.2f} "
+                     f"RMSE X_L {row['rmse_XL_m']:.2f} m Y_L {row['rmse_YL_m']:.2f} m")
 
-    rows = run_experiments(seeds=seeds, progress=progress)
+        rows = run_experiments(seeds=seeds, progress=progress)
     with atomic_folder(args.out, "experiments", args.force, detail="prism") as tmp:
         write_experiments(tmp, rows, summarize(rows))
     if not args.quiet:
@@ -100,13 +102,13 @@ def cmd_calibration_experiments(args):
     t0 = time.perf_counter()
     first = {}
 
-    def progress(seed, res):
-        first.setdefault("result", (seed, res))
-        if not args.quiet:
-            print(f"seed {seed}: sigma0^2 {res.sigma0_sq:.4f} chi2 {'pass' if res.chi2.passed else 'FAIL'} "
-                  f"{len(res.iterations)} iterations", file=sys.stderr)
+    with Progress(args.seeds, "calibrations", "seed", quiet=args.quiet) as bar:
+        def progress(seed, res):
+            first.setdefault("result", (seed, res))
+            bar.step(f"seed {seed}: sigma0^2 {res.sigma0_sq:.4f} chi2 {'pass' if res.chi2.passed else 'FAIL'} "
+                     f"{len(res.iterations)} iterations")
 
-    rows = run_calibration_seeds(range(args.first_seed, args.first_seed + args.seeds), progress=progress)
+        rows = run_calibration_seeds(range(args.first_seed, args.first_seed + args.seeds), progress=progress)
     seed, res = first["result"]
     fld = simulate_calibration_field(seed)
     b = res.blocks
@@ -136,12 +138,8 @@ def cmd_orient(args):
     result = orient_image(job, progress=progress)
     if args.out:
         write_orientation(args.out, result)
-    if not args.quiet:
-        print(orientation_markdown(result))
+    print(orientation_markdown(result))             # the report itself: -q silences chatter only
     return 0
-
-
-
 
 
 def register(sub):
@@ -151,23 +149,24 @@ def register(sub):
                        "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
                        "'consistency' (see pbcal experiments blunders --help)")
     e.add_argument("scenario", help="prism, calibration, preanalysis, blunders or consistency")
-    e.add_argument("--out", required=True, help="output folder (prism: experiments.md, experiments.csv; "
+    e.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
     e.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
     e.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
     e.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
-    e.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    e.add_argument("-q", "--quiet", action="store_true", help="no progress or summary on stderr/stdout")
     e.set_defaults(func=cmd_experiments)
 
     o = sub.add_parser("orient", help="orient one image of a built-in scenario and print its report")
     o.add_argument("scenario", help="built-in scenario: prism")
-    o.add_argument("--view", choices=VIEWS, default="nadir")
-    o.add_argument("--model", choices=list(models_of(POSITION_ROTATION)), default="K1")
+    o.add_argument("--view", choices=VIEWS, default="nadir", help="PRISM view (default nadir)")
+    o.add_argument("--model", choices=list(models_of(POSITION_ROTATION)), default="K1",
+                   help="position-rotation platform model (default K1)")
     o.add_argument("--distribution", type=int, choices=(1, 2), default=1,
-                   help="1: 14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints")
-    o.add_argument("--seed", type=int, default=0)
-    o.add_argument("--out", help="folder for result.json and report.md")
+                   help="1: 14 GCP + 9 checkpoints (default); 2: 9 GCP + 14 checkpoints")
+    o.add_argument("--seed", type=int, default=0, help="noise seed of the simulated scene (default 0)")
+    o.add_argument("--out", "-o", metavar="DIR", help="also write result.json and report.md to this folder")
     g = o.add_mutually_exclusive_group()
-    g.add_argument("-q", "--quiet", action="store_true")
-    g.add_argument("-v", "--verbose", action="store_true", help="print every LM iteration")
+    g.add_argument("-q", "--quiet", action="store_true", help="no chatter on stderr (the report is still printed)")
+    g.add_argument("-v", "--verbose", action="store_true", help="print every LM iteration on stderr")
     o.set_defaults(func=cmd_orient)

@@ -24,6 +24,7 @@ simulated sensor's pbcal 0-based pixel centres. ``locate`` intersects the ray of
 with the ellipsoid of height h, ``--inverse`` is the rigorous ground-to-image (Newton).
 """
 
+import json
 import os
 import re
 
@@ -258,18 +259,25 @@ def locate_inverse(metadata_path, lon, lat, height, image=None):
 
 
 def cmd_locate(args):
+    """Print the located point labelled (``lon ... lat ...`` or ``row ... col ...``), or with
+    --json one object with the pixel, the ground point and the direction (register)."""
     a, b, h = args.values
     if args.inverse:
-        row, col = locate_inverse(args.metadata, a, b, h, args.image)
-        print(f"{row:.6f} {col:.6f}")
+        (row, col), (lon, lat) = locate_inverse(args.metadata, a, b, h, args.image), (a, b)
+        text = f"row {row:.6f}  col {col:.6f}  [px, the product's pixel convention]"
     else:
-        lon, lat = locate(args.metadata, a, b, h, args.image)
-        print(f"{lon:.10f} {lat:.10f}")
+        (lon, lat), (row, col) = locate(args.metadata, a, b, h, args.image), (a, b)
+        text = f"lon {lon:.10f}  lat {lat:.10f}  [deg, WGS84/ITRF, at ellipsoidal height {h:g} m]"
+    if args.json:
+        text = json.dumps({"direction": "ground-to-image" if args.inverse else "image-to-ground",
+                           "row": float(row), "col": float(col), "lon_deg": float(lon), "lat_deg": float(lat),
+                           "height_m": float(h)}, allow_nan=False)
+    print(text)
     return 0
 
 
 NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
-OPTIONS = ("--inverse", "-h", "--help")
+OPTIONS = ("--inverse", "--json", "-h", "--help")
 VALUED_OPTIONS = ("--image",)          # options followed by a value
 
 
@@ -304,8 +312,8 @@ def register(subparsers):
     p = subparsers.add_parser(
         "locate", help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
                        "ground point)",
-        description="Print 'lon lat' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal HEIGHT [m], or with "
-                    "--inverse 'row col' of ground point LON LAT HEIGHT, through the rigorous model of the "
+        description="Print 'lon LON  lat LAT' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal HEIGHT [m], "
+                    "or with --inverse 'row ROW  col COL' of ground point LON LAT HEIGHT (--json: one JSON object), through the rigorous model of the "
                     "product's metadata (RPB text: its RPC), or with a result folder and --image ID through the "
                     "solved model of that image. The product is recognised by content. Pixel "
                     "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "
@@ -317,5 +325,7 @@ def register(subparsers):
                    "ellipsoidal metres)")
     p.add_argument("--inverse", action="store_true", help="ground to image: the values are LON LAT HEIGHT")
     p.add_argument("--image", metavar="ID", help="with a result folder: the image whose solved model to use")
+    p.add_argument("--json", action="store_true", help="print one JSON object: direction (image-to-ground or "
+                   "ground-to-image), row, col (px), lon_deg, lat_deg (deg), height_m (m)")
     p.set_defaults(func=cmd_locate)
     return p

@@ -23,12 +23,11 @@ Execution: seeds run in parallel on local processes (concurrent.futures.ProcessP
 `workers`, default all cores); results are ordered by seed and depend on the seed only, so
 they equal the serial run (workers=1). With `scheduler` (a Dask distributed address, e.g.
 "tcp://host:8786", or a distributed.Client) the seeds run on that cluster instead. A
-progress line is written to stderr as seeds finish.
+progress line (a bar on a terminal: graphs.progress) is written to stderr as seeds finish.
 """
 
 import functools
 import os
-import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
@@ -36,6 +35,8 @@ import numpy as np
 from scipy import stats
 
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
+
+from .progress import Progress
 
 
 @dataclass
@@ -197,18 +198,18 @@ def scenario_function(scenario, **kw):
 
 # --- execution ------------------------------------------------------------------------
 
-def _progress(done, total, enabled):
-    if enabled:
-        print(f"\rMonte-Carlo: {done}/{total} seeds", end="\n" if done == total else "", file=sys.stderr,
-              flush=True)
-
-
 def run_trials(fn, seeds, workers=None, scheduler=None, progress=False):
     """[fn(seed) for seed in seeds], ordered by seed: serial (workers=1), local processes
-    (default: os.cpu_count()) or a Dask cluster (`scheduler`: address or Client)."""
+    (default: os.cpu_count()) or a Dask cluster (`scheduler`: address or Client). With
+    `progress`, the seeds done go to stderr (graphs.progress)."""
     seeds = list(seeds)
     if not seeds:
         raise ValueError("no seeds to run")
+    with Progress(len(seeds), "Monte-Carlo", "seed", quiet=not progress) as bar:
+        return _run_trials(fn, seeds, workers, scheduler, lambda k: bar.step(f"Monte-Carlo: {k}/{len(seeds)} seeds"))
+
+
+def _run_trials(fn, seeds, workers, scheduler, done):
     out = {}
     if scheduler is not None:
         from distributed import Client, as_completed as dask_completed
@@ -218,20 +219,20 @@ def run_trials(fn, seeds, workers=None, scheduler=None, progress=False):
             index = {f.key: s for f, s in zip(futures, seeds)}
             for k, f in enumerate(dask_completed(futures), 1):
                 out[index[f.key]] = f.result()
-                _progress(k, len(seeds), progress)
+                done(k)
         finally:
             if client is not scheduler:
                 client.close()
     elif (workers or os.cpu_count() or 1) == 1:
         for k, s in enumerate(seeds, 1):
             out[s] = fn(s)
-            _progress(k, len(seeds), progress)
+            done(k)
     else:
         with ProcessPoolExecutor(workers or os.cpu_count()) as ex:
             futures = {ex.submit(fn, s): s for s in seeds}
             for k, f in enumerate(as_completed(futures), 1):
                 out[futures[f]] = f.result()
-                _progress(k, len(seeds), progress)
+                done(k)
     return [out[s] for s in seeds]
 
 

@@ -255,8 +255,9 @@ def test_wired_commands_help(capsys, argv, word):
 
 def test_locate_through_main(capsys):
     from realdata import PLEIADES
-    assert main(["locate", str(PLEIADES[0]), "100", "200", "180"]) == 0
-    lon, lat = map(float, capsys.readouterr().out.split())
+    assert main(["locate", str(PLEIADES[0]), "100", "200", "180", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    lon, lat = doc["lon_deg"], doc["lat_deg"]
     assert -180 <= lon <= 180 and -90 <= lat <= 90
     assert main(["locate", "/nonexistent.XML", "1", "1", "0"]) == 2
     assert "/nonexistent.XML: cannot read" in capsys.readouterr().err

@@ -14,6 +14,7 @@ inversion of the ground-to-image RPC converges far below a centimetre.
 """
 
 import csv
+import json
 import os
 import shutil
 import subprocess
@@ -94,10 +95,11 @@ def _heights(prefix):
 
 
 def _cli_locate(result, image, row, col, h, capsys, inverse=False):
-    argv = ["locate", result, "--image", image, row, col, h] + (["--inverse"] if inverse else [])
+    argv = ["locate", result, "--image", image, row, col, h, "--json"] + (["--inverse"] if inverse else [])
     rc, out, err = _run(negative_values([str(a) for a in argv]), capsys)
     assert rc == 0, err
-    return [float(v) for v in out.split()]
+    doc = json.loads(out)
+    return [doc["row"], doc["col"]] if inverse else [doc["lon_deg"], doc["lat_deg"]]
 
 
 def _metres(lon1, lat1, lon2, lat2, h):
@@ -335,9 +337,10 @@ def test_locate_reads_its_own_exported_dimap_rpc(tmp_path):
         assert subprocess.run(exe + argv, capture_output=True).returncode == 0
 
     def lonlat(*argv):
-        r = subprocess.run(exe + ["locate", *map(str, argv)], capture_output=True, text=True)
+        r = subprocess.run(exe + ["locate", "--json", *map(str, argv)], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
-        return np.array(r.stdout.split(), dtype=float)
+        doc = json.loads(r.stdout)
+        return np.array([doc["lon_deg"], doc["lat_deg"]])
     xml, solved = lonlat(tmp_path / "P.XML", 1000, 2000, 500), lonlat(d / "result", "--image", "product", 1000, 2000, 500)
     rpb = lonlat(tmp_path / "P.RPB", 999, 1999, 500)                  # RPB: 0-based
     assert np.abs(xml - solved).max() < 1e-7 and np.abs(rpb - solved).max() < 1e-7   # deg: ~1 cm

@@ -1,6 +1,7 @@
 """``pbcal locate``: pixel <-> ground for real products, in each product's pixel convention."""
 
 import argparse
+import json
 
 import numpy as np
 import pytest
@@ -61,12 +62,12 @@ def test_worldview_and_rpb_are_zero_based(tmp_path):
 
 def test_cli_in_process(capsys):
     path = str(PLEIADES[0])
-    code, out = _run(["locate", path, "100", "200", "180"], capsys)
+    code, out = _run(["locate", path, "100", "200", "180", "--json"], capsys)
     assert code == 0
-    lon, lat = (float(v) for v in out.split())
-    code, out = _run(["locate", path, "--inverse", f"{lon!r}", f"{lat!r}", "180"], capsys)
+    lon, lat = (json.loads(out)[k] for k in ("lon_deg", "lat_deg"))
+    code, out = _run(["locate", path, "--inverse", f"{lon!r}", f"{lat!r}", "180", "--json"], capsys)
     assert code == 0
-    row, col = (float(v) for v in out.split())
+    row, col = (json.loads(out)[k] for k in ("row", "col"))
     assert abs(row - 100) < 1e-5 and abs(col - 200) < 1e-5
     code, out = _run(["locate", path, "0", "-5000", "180"], capsys)   # outside the image
     assert code == 2 and out.startswith("pbcal: error: ") and "outside the image" in out and "\n" not in out
