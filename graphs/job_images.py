@@ -35,12 +35,10 @@ from pbcal.factors.platforms import platform as platform_of, PLATFORMS
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
 from .adjustment import CameraBlocks, ImageBlocks, OrbitArc
-from .job_schema import apply_camera_specs, apply_specs, camera_blocks, sensor_of, spec_value, state_bounds
+from .job_schema import (CAMERA_KEYS, TABLES, apply_camera_specs, apply_specs, camera_blocks, sensor_of, spec_value,
+                         state_bounds)
 from .real_geometry import correction_blocks, focal_plane_block, product_image
 
-IMAGE_KEYS = {"id", "camera", "platform", "metadata", "parameters", "product", "corrections", "arc", "t_first_s"}
-CORRECTION_KEYS = {"attitude", "time_offset", "focal_plane", "tau_ref_s"}
-ARC_KEYS = {"name", "epoch_state", "span_s", "j2", "parameters"}
 SOURCES = ("metadata", "parameters", "arc", "product")
 MAX_PRODUCT_BYTES = 64_000_000
 
@@ -59,7 +57,7 @@ def cameras_of(doc, d, mounting_allowed=True):
             if name in out:
                 raise doc.err(f"{w}.name", f"duplicate camera name {name!r}")
             sensor, cam = sensor_of(doc, doc.get(t, "sensor", w, dict), f"{w}.sensor")
-            blocks = {k: v for k, v in t.items() if k not in ("name", "sensor")}
+            blocks = {k: v for k, v in t.items() if k not in TABLES["[[cameras]]"] - CAMERA_KEYS}
             interior, ccds, mount = camera_blocks(doc, blocks, cam, w, mounting_allowed)
             out[name] = (sensor, CameraBlocks(name, cam, interior, ccds, mount))
         if not out:
@@ -79,7 +77,7 @@ def arcs_of(doc, d):
     out = {}
     for i, t in enumerate(doc.get(d, "arcs", "", list, required=False, default=[])):
         w = f"arcs[{i}]"
-        doc.table(t, w, ARC_KEYS)
+        doc.table(t, w, TABLES["[[arcs]]"])
         name = doc.get(t, "name", w, str)
         if name in out:
             raise doc.err(f"{w}.name", f"duplicate arc name {name!r}")
@@ -171,7 +169,7 @@ def arc_image(doc, im, w, iid, camera, cam_blocks, arcs, measurements):
 
 
 def _correction_specs(doc, corr, w, image):
-    corr = doc.table(corr, w, CORRECTION_KEYS)
+    corr = doc.table(corr, w, TABLES["[images.corrections]"])
     att, dt = correction_blocks()
     att = apply_specs(doc, att, corr.get("attitude", {}), f"{w}.attitude")
     dt = apply_specs(doc, dt, corr.get("time_offset", {}), f"{w}.time_offset")

@@ -29,6 +29,7 @@ from pyproj.exceptions import CRSError
 from pbcal.scenarios.files import FileError, paused_gc, read_ground, read_observations
 from pbcal.scenarios.geodesy import to_ecef
 
+from .job_schema import TABLES
 from .orientation import ImageMeasurements
 
 AXIS_ORDERS = ("xy", "crs")
@@ -107,7 +108,7 @@ def crs_of(doc, where, text):
 def read_observation_files(doc, d, base):
     """([ObservationRows] per file, [paths])."""
     obs, files = [], []
-    for w, fpath, t in file_list(doc, d, "observations", {"file", "pixel_origin"}, base):
+    for w, fpath, t in file_list(doc, d, "observations", TABLES["[[observations]]"], base):
         origin = doc.get(t, "pixel_origin", w, int, required=False, default=0)
         if origin not in (0, 1):
             raise doc.err(f"{w}.pixel_origin", f"must be 0 or 1, got {origin}")
@@ -120,7 +121,7 @@ def read_ground_files(doc, d, base):
     """(GroundInput, [paths]) of every ground-control file; ids unique over all files."""
     ids, X, sig, gcp, roles, index, origins, files = [], [], [], [], {}, {}, [], []
     geographic = False
-    for w, fpath, t in file_list(doc, d, "ground_control", {"file", "crs", "axis_order"}, base):
+    for w, fpath, t in file_list(doc, d, "ground_control", TABLES["[[ground_control]]"], base):
         crs = crs_of(doc, f"{w}.crs", doc.get(t, "crs", w, str))
         order = doc.get(t, "axis_order", w, str, required=False, default="xy")
         if order not in AXIS_ORDERS:

@@ -28,16 +28,14 @@ from pbcal.scenarios.files import FileError
 from .adjustment import Adjustment, ImageBlocks
 from .calibration import CalibrationJob, OAImage, calibration_adjustment
 from .ground import GroundPoints, ImageMeasurements
-from .job_images import (IMAGE_KEYS, arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
+from .job_images import (arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
                          source_of)
 from .job_inputs import check_ground_near, measurements_per_image, read_ground_files, read_observation_files
-from .job_schema import KINDS, Doc, JobError, parse_document, rel_path, solver_of, spec, state_bounds
+from .job_schema import KINDS, TABLES, Doc, JobError, parse_document, rel_path, solver_of, spec, state_bounds
 from .optimizer import LMParams
 from .orientation import Metadata, OrientationJob, initial_blocks, orientation_adjustment
 from .real_geometry import RealImageJob, product_adjustment
 
-TOP_KEYS = {"kind", "name", "sensor", "cameras", "arcs", "observations", "ground_control", "images", "camera",
-            "solver", "output", "history", "priors"}
 
 
 @dataclass
@@ -91,7 +89,7 @@ def load_job(path, output=None, history=None, plan=False):
     doc = Doc(path)
     base = os.path.dirname(os.path.abspath(path))
     hasher = hashlib.sha256(raw)
-    doc.table(d, "", TOP_KEYS)
+    doc.table(d, "", TABLES["top level"])
     kind = doc.get(d, "kind", "", str)
     if kind not in KINDS:
         raise doc.err("kind", f"unknown kind {kind!r}; known kinds: {', '.join(KINDS)}")
@@ -110,7 +108,7 @@ def load_job(path, output=None, history=None, plan=False):
     ids, sources, products, camera_of = [], {}, {}, {}
     for i, im in enumerate(images):
         w = f"images[{i}]"
-        doc.table(im, w, IMAGE_KEYS)
+        doc.table(im, w, TABLES["[[images]]"])
         iid = doc.get(im, "id", w, str)
         if iid in ids:
             raise doc.err(f"{w}.id", f"duplicate image id {iid!r}")
@@ -148,13 +146,13 @@ def load_job(path, output=None, history=None, plan=False):
     ground = GroundPoints(list(gin.ids), gin.X, gin.sigma)
 
     lm, robust = solver_of(doc, d)
-    out = doc.table(d.get("output", {}), "output", {"folder", "correlation_threshold"})
+    out = doc.table(d.get("output", {}), "output", TABLES["[output]"])
     folder = output or os.path.join(base, os.path.expanduser(doc.get(out, "folder", "output", str, required=False,
                                                                       default=f"{name}-result")))
     threshold = doc.get(out, "correlation_threshold", "output", float, required=False, default=0.9)
     if not 0 < threshold < 1:
         raise doc.err("output.correlation_threshold", f"must lie in (0, 1), got {threshold}")
-    htab = doc.table(d.get("history", {}), "history", {"database", "record"})
+    htab = doc.table(d.get("history", {}), "history", TABLES["[history]"])
     if kind != "calibration" and htab:
         raise doc.err("history", "only calibration runs are recorded in the history")
     if kind != "calibration" and "priors" in d:
@@ -210,7 +208,7 @@ def _building(doc, build):
 
 def _metadata(doc, im, w, gin):
     """Metadata of a platform + metadata image (ECEF state and camera rotation at line 0)."""
-    meta = doc.table(doc.get(im, "metadata", w, dict), f"{w}.metadata", {"position_m", "velocity_m_s", "rotation"})
+    meta = doc.table(doc.get(im, "metadata", w, dict), f"{w}.metadata", TABLES["[images.metadata]"])
     pos = doc.vector(meta, "position_m", f"{w}.metadata", 3)
     vel = doc.vector(meta, "velocity_m_s", f"{w}.metadata", 3)
     state_bounds(doc, f"{w}.metadata", pos, vel)
@@ -355,7 +353,7 @@ def _database(doc, d, base, job_db, given):
 def _priors(doc, d, base, hist, sensor):
     if "priors" not in d:
         return None
-    p = doc.table(d["priors"], "priors", {"from_history", "database", "parameters"})
+    p = doc.table(d["priors"], "priors", TABLES["[priors]"])
     run = p.get("from_history")
     if run is None:
         raise doc.err("priors.from_history", "missing key")

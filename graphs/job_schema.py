@@ -35,6 +35,35 @@ SENSOR_RANGES = {"focal_length_m": (1e-3, 100.0), "pixel_size_m": (1e-7, 1e-3), 
                  "view_tilt_deg": (-90.0, 90.0)}
 
 
+# Every table of a job file and its keys: the schema, documented key by key (type, unit,
+# default) in docs/job-file.md; tests/test_docs.py fails when the two differ. "ccd<i>"
+# stands for ccd0, ccd1, ... (one table per CCD of the sensor).
+CAMERA_KEYS = {"interior", "ccd", "ccd<i>", "mounting"}
+TABLES = {
+    "top level": {"kind", "name", "sensor", "cameras", "arcs", "observations", "ground_control", "images", "camera",
+                  "solver", "output", "history", "priors"},
+    "[sensor]": {"builtin", "name", "focal_length_m", "pixel_size_m", "line_period_s", "lines", "view_tilt_deg",
+                 "mosaic"},
+    "[sensor.mosaic]": {"ccds", "detectors", "overlap", "image_columns", "dummy"},
+    "[camera]": CAMERA_KEYS,
+    "[[cameras]]": {"name", "sensor"} | CAMERA_KEYS,
+    "[[arcs]]": {"name", "epoch_state", "span_s", "j2", "parameters"},
+    "[[images]]": {"id", "camera", "platform", "metadata", "parameters", "product", "corrections", "arc",
+                   "t_first_s"},
+    "[images.metadata]": {"position_m", "velocity_m_s", "rotation"},
+    "[images.corrections]": {"attitude", "time_offset", "focal_plane", "tau_ref_s"},
+    "[images.camera]": CAMERA_KEYS - {"mounting"},
+    "[[observations]]": {"file", "pixel_origin"},
+    "[[ground_control]]": {"file", "crs", "axis_order"},
+    "[solver]": set(SOLVER_KEYS) | {"robust"},
+    "[solver.robust]": {"kernel", "c"},
+    "[output]": {"folder", "correlation_threshold"},
+    "[history]": {"database", "record"},
+    "[priors]": {"from_history", "database", "parameters"},
+    "parameter spec": {"mode", "value", "sigma"},
+}
+
+
 class JobError(ValueError):
     """A defect in a job: the file, the key (or line) and what is wrong."""
 
@@ -176,16 +205,14 @@ def sensor_of(doc, s, where="sensor"):
         if name not in BUILTIN_SENSORS:
             raise doc.err(f"{where}.builtin", f"unknown sensor {name!r}; built-in sensors: {', '.join(BUILTIN_SENSORS)}")
         return name, triplet_camera(name.split("-", 1)[1])
-    doc.table(s, where, {"name", "focal_length_m", "pixel_size_m", "line_period_s", "lines", "view_tilt_deg",
-                            "mosaic"})
+    doc.table(s, where, TABLES["[sensor]"] - {"builtin"})
     name = doc.get(s, "name", where, str)
     f = doc.positive(s, "focal_length_m", where)
     px = doc.positive(s, "pixel_size_m", where)
     dt = doc.positive(s, "line_period_s", where)
     lines = doc.positive(s, "lines", where, int)
     tilt = doc.get(s, "view_tilt_deg", where, float, required=False, default=0.0)
-    m = doc.table(doc.get(s, "mosaic", where, dict), f"{where}.mosaic",
-                  {"ccds", "detectors", "overlap", "image_columns", "dummy"})
+    m = doc.table(doc.get(s, "mosaic", where, dict), f"{where}.mosaic", TABLES["[sensor.mosaic]"])
     n_ccd = doc.positive(m, "ccds", f"{where}.mosaic", int)
     det = doc.positive(m, "detectors", f"{where}.mosaic", int)
     overlap = doc.get(m, "overlap", f"{where}.mosaic", int, required=False, default=0)
@@ -212,7 +239,7 @@ def spec(doc, v, where):
     """(mode, value or None, sigma or None) of a parameter spec."""
     if isinstance(v, str):
         v = {"mode": v}
-    doc.table(v, where, {"mode", "value", "sigma"})
+    doc.table(v, where, TABLES["parameter spec"])
     mode = doc.get(v, "mode", where, str)
     if mode not in MODES:
         raise doc.err(f"{where}.mode", f"unknown mode {mode!r}; use one of {', '.join(MODES)}")
@@ -251,7 +278,7 @@ def apply_camera_specs(doc, c, interior, ccds, mounting, where):
     (every CCD) then `ccd<i>` (CCD i), `mounting` (refused when `mounting` is None)."""
     c = doc.table(c, where)
     ccd_keys = {f"ccd{i}" for i in range(len(ccds))}
-    allowed = {"interior", "ccd", *ccd_keys} | ({"mounting"} if mounting is not None else set())
+    allowed = (CAMERA_KEYS - {"ccd<i>", "mounting"}) | ccd_keys | ({"mounting"} if mounting is not None else set())
     unknown = sorted(set(c) - allowed)
     if unknown:
         bad = unknown[0]
@@ -290,7 +317,7 @@ def rel_path(base, p):
 def solver_of(doc, d):
     """(LMParams, robust kernel or None) of the [solver] table; robust = "huber" or
     {kernel = "huber", c = 1.345} (tuning constant in sigmas; graphs.reliability.kernel)."""
-    s = doc.table(d.get("solver", {}), "solver", set(SOLVER_KEYS) | {"robust"})
+    s = doc.table(d.get("solver", {}), "solver", TABLES["[solver]"])
     kw = {}
     for k, t in SOLVER_KEYS.items():
         if k in s:
@@ -300,7 +327,7 @@ def solver_of(doc, d):
     robust = None
     if "robust" in s:
         r = s["robust"]
-        r = {"kernel": r} if isinstance(r, str) else doc.table(r, "solver.robust", {"kernel", "c"})
+        r = {"kernel": r} if isinstance(r, str) else doc.table(r, "solver.robust", TABLES["[solver.robust]"])
         name = doc.get(r, "kernel", "solver.robust", str)
         if name not in ROBUST_KERNELS:
             raise doc.err("solver.robust.kernel", f"unknown robust kernel {name!r}; use one of "
