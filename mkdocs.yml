@@ -6,6 +6,7 @@ nav:
   - Conventions: conventions.md
   - Job-file reference: job-file.md
   - Python API tutorial: tutorial.md
+  - Command line: cli.md
   - Measurement model: models.md
   - Statistics: statistics.md
   - Known issues: known-issues.md

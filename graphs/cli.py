@@ -1,14 +1,14 @@
 """Command line.
 
-    pbcal run JOB [-o DIR] [--force] [--history DB | --no-history] [-q|-v]
-    pbcal simulate prism|prism-calibration|strip|pleiades -o DIR [--seed S] [--view V] [--model M] [--distribution D]
-    pbcal analyze JOB -o DIR [--sigma-px S] [--force]
+    pbcal run JOB [--out DIR] [--force] [--history DB | --no-history] [-q|-v]
+    pbcal simulate prism|prism-calibration|strip|pleiades --out DIR [--seed S] [--view V] [--model M] [--distribution D]
+    pbcal analyze JOB --out DIR [--sigma-px S] [--force] [--json]
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
     pbcal history [--list-sensors] [--history DB] [--json]
     pbcal experiments prism|calibration|preanalysis|blunders|consistency --out DIR [--force] ...
     pbcal orient prism ...
-    pbcal locate METADATA | RESULT_DIR --image ID  ROW COL HEIGHT [--inverse]
+    pbcal locate METADATA | RESULT_DIR --image ID  ROW COL HEIGHT [--inverse] [--json]
     pbcal export RESULT_DIR --image ID --rpc PREFIX [--heights MIN MAX] [--force]
 
 Errors are told apart by their type (main): every ValueError (the validation errors
@@ -23,8 +23,8 @@ traceback is printed before it. KeyboardInterrupt and SystemExit pass through.
 Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
 output pbcal will not replace; the message names the file, the key or line and the problem;
 nothing is written), 3 the solve failed (nothing is written, nothing is stored in the
-history). Progress (LM iterations: cost, lambda, time) goes to stderr; -q silences it, -v
-adds details. Output folders follow scenarios.outputs: written whole with a manifest,
+history). Progress (LM iterations: cost, lambda, time) goes to stderr only (graphs.progress);
+-q silences it, -v adds details. Every command that writes a folder takes --out/-o DIR. Output folders follow scenarios.outputs: written whole with a manifest,
 replaced only with --force and only when pbcal wrote them, one writer at a time.
 """
 

@@ -95,7 +95,7 @@ def test_rank_check_names_boresight_against_free_attitude(field):
 
 
 def test_decentering_is_flagged_not_a_crash(field):
-    """Seed 2's remark: P1, P2 need images rotated about the optical axis. The run is
+    """The calibration paper's remark: P1, P2 need images rotated about the optical axis. The run is
     solved and flagged, and the figures show why: P1 is collinear with CCD rotations."""
     res = calibrate(_with(field, interior={"df": "free", "K1": "free", "P1": "free", "P2": "free"}))
     assert any("decentring is not estimable from a single view direction" in f for f in res.flags)
