@@ -24,8 +24,9 @@ Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable ou
 output pbcal will not replace; the message names the file, the key or line and the problem;
 nothing is written), 3 the solve failed (nothing is written, nothing is stored in the
 history). Progress (LM iterations: cost, lambda, time) goes to stderr only (graphs.progress);
--q silences it, -v adds details. Every command that writes a folder takes --out/-o DIR. Output folders follow scenarios.outputs: written whole with a manifest,
-replaced only with --force and only when pbcal wrote them, one writer at a time.
+-q silences it, -v adds details. Every command that writes a folder takes --out/-o DIR.
+Output folders follow scenarios.outputs: written whole with a manifest, replaced only with
+--force and only when pbcal wrote them, one writer at a time.
 """
 
 import argparse

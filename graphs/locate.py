@@ -259,15 +259,16 @@ def locate_inverse(metadata_path, lon, lat, height, image=None):
 
 
 def cmd_locate(args):
-    """Print the located point labelled (``lon ... lat ...`` or ``row ... col ...``), or with
-    --json one object with the pixel, the ground point and the direction (register)."""
+    """Print the located point labelled with the names of the JSON fields
+    (``lon_deg=... lat_deg=...`` or ``row=... col=...``), or with --json one object with the
+    pixel, the ground point and the direction (register)."""
     a, b, h = args.values
     if args.inverse:
         (row, col), (lon, lat) = locate_inverse(args.metadata, a, b, h, args.image), (a, b)
-        text = f"row {row:.6f}  col {col:.6f}  [px, the product's pixel convention]"
+        text = f"row={row:.6f} col={col:.6f}"
     else:
         (lon, lat), (row, col) = locate(args.metadata, a, b, h, args.image), (a, b)
-        text = f"lon {lon:.10f}  lat {lat:.10f}  [deg, WGS84/ITRF, at ellipsoidal height {h:g} m]"
+        text = f"lon_deg={lon:.10f} lat_deg={lat:.10f}"
     if args.json:
         text = json.dumps({"direction": "ground-to-image" if args.inverse else "image-to-ground",
                            "row": float(row), "col": float(col), "lon_deg": float(lon), "lat_deg": float(lat),
@@ -312,8 +313,9 @@ def register(subparsers):
     p = subparsers.add_parser(
         "locate", help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
                        "ground point)",
-        description="Print 'lon LON  lat LAT' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal HEIGHT [m], "
-                    "or with --inverse 'row ROW  col COL' of ground point LON LAT HEIGHT (--json: one JSON object), through the rigorous model of the "
+        description="Print 'lon_deg=LON lat_deg=LAT' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal "
+                    "HEIGHT [m], or with --inverse 'row=ROW col=COL' (pixels) of ground point LON LAT HEIGHT "
+                    "(--json: one JSON object), through the rigorous model of the "
                     "product's metadata (RPB text: its RPC), or with a result folder and --image ID through the "
                     "solved model of that image. The product is recognised by content. Pixel "
                     "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "

@@ -66,16 +66,14 @@ def test_locate_is_labelled_and_json(capsys):
     from realdata import PLEIADES
     assert main(["locate", str(PLEIADES[0]), "100", "200", "180"]) == 0
     text = capsys.readouterr().out
-    m = re.fullmatch(r"lon (-?\d+\.\d{10})  lat (-?\d+\.\d{10})  \[deg, WGS84/ITRF, at ellipsoidal height 180 m\]\n",
-                     text)
+    m = re.fullmatch(r"lon_deg=(-?\d+\.\d{10}) lat_deg=(-?\d+\.\d{10})\n", text)
     assert m, text
     assert main(["locate", str(PLEIADES[0]), "100", "200", "180", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["direction"] == "image-to-ground" and (doc["row"], doc["col"], doc["height_m"]) == (100, 200, 180)
     assert (doc["lon_deg"], doc["lat_deg"]) == pytest.approx((float(m[1]), float(m[2])), abs=1e-10)
     assert main(["locate", str(PLEIADES[0]), "--inverse", m[1], m[2], "180"]) == 0
-    row, col = map(float, re.fullmatch(r"row (\S+)  col (\S+)  \[px, the product's pixel convention\]\n",
-                                       capsys.readouterr().out).groups())
+    row, col = map(float, re.fullmatch(r"row=(\S+) col=(\S+)\n", capsys.readouterr().out).groups())
     assert (row, col) == pytest.approx((100, 200), abs=1e-3)
 
 
