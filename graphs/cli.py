@@ -75,7 +75,7 @@ def cmd_run(args):
         _say(args, priors_note(loaded.priors))
         _say(args, f"prior parameters: {', '.join(loaded.priors['used'])}", verbose_only=True)
     t0 = time.perf_counter()
-    with Progress(None, "LM", "iteration", quiet=args.quiet) as bar:
+    with Progress(None, "LM iterations", "it", quiet=args.quiet) as bar:
         def progress(it):
             bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  {it.seconds:.2f} s")
 
@@ -277,7 +277,7 @@ def add_service_commands(sub):
     a.set_defaults(func=cmd_analyze)
 
     rp = sub.add_parser("report", help="re-render report.md and report.html of a result folder from its files")
-    rp.add_argument("result_dir", metavar="RESULT_DIR", help="result folder of pbcal run")
+    rp.add_argument("result_dir", help="result folder of pbcal run")
     _verbosity(rp)
     rp.set_defaults(func=cmd_report)
 
