@@ -43,9 +43,10 @@ def test_every_output_folder_option_is_dash_o_out():
     for path, p in all_parsers():
         strings = {s for a in p._actions for s in a.option_strings}
         assert "--output" not in strings, path
+        assert ("-o" in strings) == ("--out" in strings), path          # -o is --out, nothing else
         if "--out" in strings:
             (action,) = [a for a in p._actions if "--out" in a.option_strings]
-            assert action.option_strings == ["--out", "-o"], path      # usage and messages say --out
+            assert set(action.option_strings) == {"-o", "--out"}, path
             out_commands.append(path)
     assert {"pbcal run", "pbcal simulate", "pbcal analyze", "pbcal experiments", "pbcal orient",
             "pbcal experiments blunders", "pbcal experiments consistency"} <= set(out_commands)
