@@ -259,9 +259,9 @@ def band_markdown(rows, registration_rows, config):
 def cmd_bands(args):
     """`pbcal experiments bands -o DIR`: bands.csv, registration.csv and bands.md."""
     import os
-    import sys
     import time
     from pbcal.scenarios.outputs import atomic_folder, hold_output
+    from .progress import Progress
     from .report import atomic_write_text, csv_text
     if args.seeds < 2:
         raise ValueError(f"--seeds must be at least 2 (normalised errors need a spread), got {args.seeds}")
@@ -271,11 +271,11 @@ def cmd_bands(args):
     config = BandConfig(camera=args.camera)
     t0 = time.perf_counter()
 
-    def progress(seed, res):
-        if not args.quiet:
-            print(f"seed {seed}: sigma0^2 {res.sigma0_sq:.4f} chi2 {'pass' if res.chi2.passed else 'FAIL'} "
-                  f"{len(res.iterations)} iterations", file=sys.stderr)
-    rows, reg = run_band_seeds(range(args.first_seed, args.first_seed + args.seeds), config, progress)
+    with Progress(args.seeds, "band-alignment runs", "seed", quiet=args.quiet) as bar:
+        def progress(seed, res):
+            bar.step(f"seed {seed}: sigma0^2 {res.sigma0_sq:.4f} chi2 {'pass' if res.chi2.passed else 'FAIL'} "
+                     f"{len(res.iterations)} iterations")
+        rows, reg = run_band_seeds(range(args.first_seed, args.first_seed + args.seeds), config, progress)
     with atomic_folder(args.out, "experiments", args.force, detail="bands") as tmp:
         atomic_write_text(os.path.join(tmp, "bands.csv"), csv_text(rows, BANDS_COLUMNS))
         atomic_write_text(os.path.join(tmp, "registration.csv"), csv_text(reg, REGISTRATION_COLUMNS))
@@ -290,12 +290,12 @@ def register(subparsers):
     """The ``bands`` sub-command under ``pbcal experiments``."""
     b = subparsers.add_parser("bands", help="band-alignment calibration of the simulated PAN + 4-band camera "
                               "over seeds (DIR/bands.csv, registration.csv, bands.md)")
-    b.add_argument("-o", "--out", required=True, help="output folder")
+    b.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
     b.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
     b.add_argument("--seeds", type=int, default=50, help="number of noise seeds (default 50)")
-    b.add_argument("--first-seed", type=int, default=0)
+    b.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
     b.add_argument("--camera", choices=("fixed", "joint"), default="fixed",
                    help="PAN interior, CCDs and mounting fixed at their calibrated values (ABE alone, default) "
                    "or estimated jointly with the band alignment")
-    b.add_argument("-q", "--quiet", action="store_true")
+    b.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
     b.set_defaults(func=cmd_bands)

@@ -38,6 +38,37 @@ SENSOR_RANGES = {"focal_length_m": (1e-3, 100.0), "pixel_size_m": (1e-7, 1e-3), 
 BAND_DELAY_S, BAND_OFFSET_M = 60.0, 0.5     # sanity bounds of a band's line delay and focal-plane offsets
 
 
+# Every table of a job file and its keys: the schema, documented key by key (type, unit,
+# default) in docs/job-file.md; tests/test_docs.py fails when the two differ. "ccd<i>"
+# stands for ccd0, ccd1, ... (one table per CCD of the sensor).
+CAMERA_KEYS = {"interior", "ccd", "ccd<i>", "mounting", "band", "band_<name>"}
+TABLES = {
+    "top level": {"kind", "name", "sensor", "cameras", "arcs", "observations", "ground_control", "images", "camera",
+                  "solver", "output", "history", "priors"},
+    "[sensor]": {"builtin", "name", "focal_length_m", "pixel_size_m", "line_period_s", "lines", "view_tilt_deg",
+                 "mosaic", "bands", "reference_band"},
+    "[[sensor.bands]]": {"name", "pixel_size_m", "line_period_s", "line_delay_s", "along_track_offset_m",
+                         "across_track_offset_m", "mosaic"},
+    "[sensor.mosaic]": {"ccds", "detectors", "overlap", "image_columns", "dummy"},
+    "[camera]": CAMERA_KEYS,
+    "[[cameras]]": {"name", "sensor"} | CAMERA_KEYS,
+    "[[arcs]]": {"name", "epoch_state", "span_s", "j2", "parameters"},
+    "[[images]]": {"id", "camera", "platform", "metadata", "parameters", "product", "corrections", "arc",
+                   "t_first_s"},
+    "[images.metadata]": {"position_m", "velocity_m_s", "rotation"},
+    "[images.corrections]": {"attitude", "time_offset", "focal_plane", "tau_ref_s"},
+    "[images.camera]": CAMERA_KEYS - {"mounting", "band", "band_<name>"},
+    "[[observations]]": {"file", "pixel_origin"},
+    "[[ground_control]]": {"file", "crs", "axis_order"},
+    "[solver]": set(SOLVER_KEYS) | {"robust"},
+    "[solver.robust]": {"kernel", "c"},
+    "[output]": {"folder", "correlation_threshold"},
+    "[history]": {"database", "record"},
+    "[priors]": {"from_history", "database", "parameters"},
+    "parameter spec": {"mode", "value", "sigma"},
+}
+
+
 class JobError(ValueError):
     """A defect in a job: the file, the key (or line) and what is wrong."""
 
@@ -181,8 +212,7 @@ def sensor_of(doc, s, where="sensor"):
         if name not in BUILTIN_SENSORS:
             raise doc.err(f"{where}.builtin", f"unknown sensor {name!r}; built-in sensors: {', '.join(BUILTIN_SENSORS)}")
         return name, triplet_camera(name.split("-", 1)[1])
-    doc.table(s, where, {"name", "focal_length_m", "pixel_size_m", "line_period_s", "lines", "view_tilt_deg",
-                            "mosaic", "bands", "reference_band"})
+    doc.table(s, where, TABLES["[sensor]"] - {"builtin"})
     name = doc.get(s, "name", where, str)
     f = doc.positive(s, "focal_length_m", where)
     px, dt = _ranged(doc, s, "pixel_size_m", where), _ranged(doc, s, "line_period_s", where)
@@ -219,7 +249,7 @@ def _mosaic(doc, s, px, where, dx=None, dy=0.0):
     """CCDLayout of the `mosaic` table of a sensor or band (CCDLayout.mosaic); `dx`, `dy`: the
     band's offsets of its CCD centres from the principal point [m]."""
     w = f"{where}.mosaic"
-    m = doc.table(doc.get(s, "mosaic", where, dict), w, {"ccds", "detectors", "overlap", "image_columns", "dummy"})
+    m = doc.table(doc.get(s, "mosaic", where, dict), w, TABLES["[sensor.mosaic]"])
     n_ccd = doc.positive(m, "ccds", w, int)
     det = doc.positive(m, "detectors", w, int)
     overlap = doc.get(m, "overlap", w, int, required=False, default=0)
@@ -251,8 +281,7 @@ def _band_of(doc, b, where):
     pixel_size_m, line_period_s, line_delay_s (time of its line 0 after the reference band's),
     along_track_offset_m (x of its CCD line in the focal plane), optional
     across_track_offset_m (default 0) and its mosaic."""
-    b = doc.table(b, where, {"name", "pixel_size_m", "line_period_s", "line_delay_s", "along_track_offset_m",
-                             "across_track_offset_m", "mosaic"})
+    b = doc.table(b, where, TABLES["[[sensor.bands]]"])
     name = _band_name(doc, doc.get(b, "name", where, str), f"{where}.name")
     px, dt = _ranged(doc, b, "pixel_size_m", where), _ranged(doc, b, "line_period_s", where)
     delay = doc.get(b, "line_delay_s", where, float)
@@ -271,7 +300,7 @@ def spec(doc, v, where):
     """(mode, value or None, sigma or None) of a parameter spec."""
     if isinstance(v, str):
         v = {"mode": v}
-    doc.table(v, where, {"mode", "value", "sigma"})
+    doc.table(v, where, TABLES["parameter spec"])
     mode = doc.get(v, "mode", where, str)
     if mode not in MODES:
         raise doc.err(f"{where}.mode", f"unknown mode {mode!r}; use one of {', '.join(MODES)}")
@@ -331,7 +360,8 @@ def apply_camera_specs(doc, c, interior, ccds, mounting, where, band_keys=frozen
     `band_keys` are allowed too (band_blocks_of reads them)."""
     c = doc.table(c, where)
     ccd_keys = {f"ccd{i}" for i in range(len(ccds))}
-    allowed = {"interior", "ccd", *ccd_keys, *band_keys} | ({"mounting"} if mounting is not None else set())
+    allowed = (CAMERA_KEYS - {"ccd<i>", "mounting", "band", "band_<name>"}) | ccd_keys | set(band_keys) \
+        | ({"mounting"} if mounting is not None else set())
     unknown = sorted(set(c) - allowed)
     if unknown:
         bad = unknown[0]
@@ -370,7 +400,7 @@ def rel_path(base, p):
 def solver_of(doc, d):
     """(LMParams, robust kernel or None) of the [solver] table; robust = "huber" or
     {kernel = "huber", c = 1.345} (tuning constant in sigmas; graphs.reliability.kernel)."""
-    s = doc.table(d.get("solver", {}), "solver", set(SOLVER_KEYS) | {"robust"})
+    s = doc.table(d.get("solver", {}), "solver", TABLES["[solver]"])
     kw = {}
     for k, t in SOLVER_KEYS.items():
         if k in s:
@@ -380,7 +410,7 @@ def solver_of(doc, d):
     robust = None
     if "robust" in s:
         r = s["robust"]
-        r = {"kernel": r} if isinstance(r, str) else doc.table(r, "solver.robust", {"kernel", "c"})
+        r = {"kernel": r} if isinstance(r, str) else doc.table(r, "solver.robust", TABLES["[solver.robust]"])
         name = doc.get(r, "kernel", "solver.robust", str)
         if name not in ROBUST_KERNELS:
             raise doc.err("solver.robust.kernel", f"unknown robust kernel {name!r}; use one of "
