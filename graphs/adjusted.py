@@ -39,7 +39,7 @@ class AdjustmentResult(AdjustmentSummary):
     blocks: dict                     # label -> ParameterBlock at the solution (every block of the job)
     parameter_ids: list              # keys.ParameterId of the estimated non-point parameters
     covariance: np.ndarray           # unscaled (a-priori sigma0 = 1), parameter_ids order
-    n_obs: int
+    n_obs: int                       # image points (each gives 2 observation rows, x and y)
     redundancy: int
     chi2: object                     # statistics.ChiSquareTest
     condition: float                 # of the column-normalised reduced Jacobian (rank check)
@@ -60,6 +60,8 @@ class AdjustmentResult(AdjustmentSummary):
     local: object                    # TopocentricFrame of the E, N, U figures
     solution: Solution = None
     robust: str = None
+    n_prior: int = 0                 # prior rows (weighted parameters, GCP coordinates, joint priors)
+    n_unknowns: int = 0              # estimated parameters and point coordinates
     timings: dict = field(default_factory=dict)
 
     @property
@@ -109,7 +111,7 @@ def solve_adjustment(asm, lm=None, progress=None):
         res.converged, residuals, _ccd_statistics(asm, residuals), strong, float(ev[-1] / ev[0]), flags, {}, {},
         None, points, states, asm.models, {img.name: img.measurements for img in adj.images}, asm.local,
         Solution(asm.graph, res.values, res.linear, sv.ordering, var, asm.point_keys, asm.batches),
-        None if adj.robust is None else type(adj.robust).__name__)
+        None if adj.robust is None else type(adj.robust).__name__, asm.n_prior, sv.n_unknowns)
     if adj.check_ids:
         _checkpoints(asm, result)
     return result

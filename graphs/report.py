@@ -38,7 +38,7 @@ def _fmt(v, f=None):
         return format(v, f)
     if isinstance(v, float):
         return f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3e}"
-    return str(v)
+    return "n/a" if v is None else str(v)
 
 
 ADJUSTMENT = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "redundancy", "chi2",

@@ -20,7 +20,6 @@ at the GCP centroid) and de_m, dn_m, du_m (estimated - surveyed).
 
 import csv
 import datetime
-import html
 import io
 import json
 import os
@@ -33,8 +32,8 @@ from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
-from .report import markdown_table
 from .statistics import correlation
+from .units import display_unit, glossary, split_label
 
 RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
 CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m", "du_m")
@@ -68,19 +67,75 @@ def checkpoint_rows(loaded, result):
 
 
 def _checkpoint_figures(c):
-    return {"n": len(c.ids), "rmse_e_m": c.rmse_e, "rmse_n_m": c.rmse_n, "t_e": _finite(c.t_e),
-            "t_n": _finite(c.t_n), "t_critical": _finite(c.t_critical)}
+    """RMSE, mean and standard deviation of the errors per axis (E, N) and the t-test of the
+    mean against zero (statistics.bias_t_test)."""
+    e = np.asarray(c.error_enu, dtype=float)
+    std = e[:, :2].std(axis=0, ddof=1) if len(e) > 1 else np.full(2, np.nan)
+    return {"n": len(c.ids), "rmse_e_m": c.rmse_e, "rmse_n_m": c.rmse_n,
+            "mean_e_m": float(e[:, 0].mean()), "mean_n_m": float(e[:, 1].mean()),
+            "std_e_m": _finite(std[0]), "std_n_m": _finite(std[1]),
+            "t_e": _finite(c.t_e), "t_n": _finite(c.t_n), "t_critical": _finite(c.t_critical)}
+
+
+def _camera_of(adj):
+    """{owner (camera or image name): factors.focal_plane.Camera}; None: the job's only camera."""
+    cams = {c.name: c.camera for c in adj.cameras}
+    out = {**cams, **{img.name: cams[img.camera] for img in adj.images}}
+    out[None] = next(iter(cams.values())) if len(cams) == 1 else None
+    return out
+
+
+def _correlation_figures(names, cov, partners=3):
+    """{name: (sigma inflation, [(most correlated parameter, rho)] x partners)}: the inflation
+    sqrt((R^-1)_ii) is the parameter's sigma over its sigma with every other parameter known
+    (R the correlation matrix; 1 / (1 - multiple correlation^2) = (R^-1)_ii)."""
+    if len(names) < 2:
+        return {}
+    corr = correlation(cov)
+    try:
+        infl = np.sqrt(np.maximum(np.diag(np.linalg.inv(corr)), 1.0))
+    except np.linalg.LinAlgError:
+        return {}
+    order = np.argsort(-np.abs(corr - np.eye(len(names))), axis=1)[:, :partners]
+    return {n: (float(infl[i]), [(names[j], float(corr[i, j])) for j in order[i]]) for i, n in enumerate(names)}
+
+
+def _ground_points(loaded, result):
+    """[{id, kind (gcp, checkpoint, tie), e_m, n_m}] in the local geodetic frame: GCPs and
+    checkpoints at their surveyed position, tie points at their solved one."""
+    adj = loaded.adjustment
+    kind = {**{p: "gcp" for p in adj.gcp_ids}, **{p: "checkpoint" for p in adj.check_ids}}
+    rows = [i for i, p in enumerate(loaded.ground_ids) if p in kind]
+    ids = [loaded.ground_ids[i] for i in rows]
+    enu = result.local.from_ecef(loaded.ground_ecef[rows]) if rows else []
+    out = [dict(id=p, kind=kind[p], e_m=float(x[0]), n_m=float(x[1])) for p, x in zip(ids, enu)]
+    tie = [p for p in result.points if p not in kind]
+    if tie:
+        xyz = result.local.from_ecef(np.array([result.points[p] for p in tie]))
+        out += [dict(id=p, kind="tie", e_m=float(x[0]), n_m=float(x[1])) for p, x in zip(tie, xyz)]
+    return out
 
 
 def results_document(loaded, result, seconds=None):
     """The JSON-ready results of a run (see module docstring)."""
     sig_u, sig_s = result.sigmas(), result.sigmas(scaled=True)
-    units = result.units()
-    est = {k: {"value": v, "mode": m, "unit": units[k], "sigma": _finite(sig_u.get(k)),
-               "sigma_scaled": _finite(sig_s.get(k))}
-           for k, (v, m) in result.estimates().items()}
+    units, cams = result.units(), _camera_of(loaded.adjustment)
+    corr_fig = _correlation_figures(result.parameter_names, result.covariance)
+    est = {}
+    for k, (v, m) in result.estimates().items():
+        kind, owner = split_label(k)
+        est[k] = {"value": v, "mode": m, "unit": units[k], "sigma": _finite(sig_u.get(k)),
+                  "sigma_scaled": _finite(sig_s.get(k)),
+                  "display": display_unit(kind, k.rsplit(".", 1)[1], units[k], cams.get(owner, cams[None])),
+                  "meaning": glossary(k)}
+        if k in corr_fig:
+            infl, top = corr_fig[k]
+            est[k]["sigma_inflation"] = infl
+            est[k]["most_correlated_with"] = [{"parameter": o, "rho": rho} for o, rho in top]
     chi2 = result.chi2
     multi = result.multi_checkpoints
+    r = max(result.redundancy, 1)
+    points = _ground_points(loaded, result)
     doc = {
         "run": {"pbcal_version": __version__, "job_file": os.path.abspath(loaded.path),
                 "job_file_from_result": os.path.relpath(os.path.abspath(loaded.path), os.path.abspath(loaded.output)),
@@ -97,12 +152,20 @@ def results_document(loaded, result, seconds=None):
         "parameters": result.parameter_names,
         "covariance_unscaled": result.covariance.tolist(),
         "correlation": correlation(result.covariance).tolist(),
-        "statistics": {"n_obs": result.n_obs, "redundancy": result.redundancy, "vtpv": chi2.vtpv,
-                       "sigma0_sq": chi2.sigma0_sq, "chi2_band_95": [chi2.lower, chi2.upper],
+        "statistics": {"n_obs": result.n_obs, "n_image_points": result.n_obs, "n_observations": 2 * result.n_obs,
+                       "n_prior_rows": result.n_prior, "n_unknowns": result.n_unknowns,
+                       "n_gcp": sum(p["kind"] == "gcp" for p in points),
+                       "n_checkpoints": sum(p["kind"] == "checkpoint" for p in points),
+                       "n_tie_points": sum(p["kind"] == "tie" for p in points),
+                       "redundancy": result.redundancy, "vtpv": chi2.vtpv,
+                       "sigma0_sq": chi2.sigma0_sq, "sigma0": float(np.sqrt(chi2.sigma0_sq)),
+                       "chi2_band_95": [chi2.lower, chi2.upper],
+                       "sigma0_band_95": [float(np.sqrt(chi2.lower / r)), float(np.sqrt(chi2.upper / r))],
                        "chi2_pass": None if result.robust else bool(chi2.passed),      # robust: not chi-square
                        "condition_number": float(result.condition),
                        "covariance": "unscaled (a-priori sigma0 = 1); sigma_scaled = sigma * sqrt(sigma0_sq)",
                        "robust_kernel": result.robust},
+        "ground_points": points,
         "checkpoints": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints.items()},
         "checkpoints_initial": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints_initial.items()},
         "checkpoints_multi_image": None if multi is None else {
@@ -211,10 +274,13 @@ _RESULTS_SCHEMA = {
             "job_hash_sha256": str},
     "statistics": {"n_obs": (int, float), "redundancy": (int, float), "vtpv": (int, float),
                    "sigma0_sq": (int, float), "chi2_band_95": list, "chi2_pass": (bool, type(None)),
-                   "condition_number": (int, float)},
+                   "condition_number": (int, float), "n_observations": (int, float), "n_prior_rows": (int, float),
+                   "n_unknowns": (int, float), "n_gcp": int, "n_checkpoints": int, "n_tie_points": int,
+                   "sigma0": (int, float), "sigma0_band_95": list},
     "estimates": dict, "parameters": list, "correlation": list, "iterations": list, "residuals_per_ccd": list,
-    "checkpoints": dict,
+    "checkpoints": dict, "ground_points": list,
 }
+_DISPLAY = {"unit": str, "factor": (int, float), "sigma_unit": str, "sigma_factor": (int, float)}
 
 
 def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
@@ -234,6 +300,7 @@ def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
         numbers = [e["value"]] + [e[n] for n in ("sigma", "sigma_scaled") if e[n] is not None]
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in numbers):
             raise ValueError(f"{path}: damaged: estimate {k!r} holds a value or sigma that is not a number")
+        _check_results(path, e.get("display"), _DISPLAY, f"estimates.{k}.display")
 
 
 def _allows_bool(kind):
@@ -245,113 +312,10 @@ def verdict(passed):
     return "n/a (robust kernel)" if passed is None else "pass" if passed else "FAIL"
 
 
-def _history_clause(run):
-    """The report's words on the calibration history: where the priors came from, where the
-    run is recorded."""
-    pri, hist = run.get("priors"), run.get("history") or {}
-    out = ""
-    if pri:
-        out += f"; priors (full covariance) from history run {pri['run']} ({pri['utc']}) in `{pri['database']}`"
-    elif run.get("priors_from_history_run"):
-        out += f"; priors from history run {run['priors_from_history_run']}"
-    if hist.get("run_id") is not None:
-        out += f"; recorded as history run {hist['run_id']} in `{hist['database']}`"
-    return out
-
-
-def _sections(doc):
-    """(title, markdown) sections shared by report.md and report.html."""
-    run, st = doc["run"], doc["statistics"]
-    head = (f"Job `{run['job_name']}` ({run['kind']}), sensor {run['sensor']}, images {', '.join(run['images'])}; "
-            f"pbcal {run['pbcal_version']}, {run['utc']}, job hash `{run['job_hash_sha256'][:16]}`"
-            + _history_clause(run) + ".\n")
-    if doc.get("images"):
-        head += "\n" + "; ".join(f"image {k}: platform {v['platform']}, object frame {v['object_frame']}"
-                                for k, v in doc["images"].items()) + ".\n"
-    stats_md = (f"Observations {st['n_obs']}, redundancy {st['redundancy']}, v'Pv {st['vtpv']:.4f}, "
-                f"sigma0^2 {st['sigma0_sq']:.4f}; chi-square 95 % band [{st['chi2_band_95'][0]:.3f}, "
-                f"{st['chi2_band_95'][1]:.3f}]: {verdict(st['chi2_pass'])}; condition number "
-                f"{st['condition_number']:.3g}; {len(doc['iterations'])} iterations.\n")
-    rows = [dict(parameter=k, mode=e["mode"], estimate=f"{e['value']:.10g}",
-                 sigma="" if e["sigma"] is None else f"{e['sigma']:.4g}",
-                 sigma_scaled="" if e["sigma_scaled"] is None else f"{e['sigma_scaled']:.4g}")
-            for k, e in doc["estimates"].items() if e["mode"] != "fixed"]
-    params_md = ("Estimated parameters (SI units: m, rad, s); sigma: a-priori sigma0 = 1; sigma_scaled: "
-                 "scaled by sigma0^2. Fixed parameters are listed in results.json.\n\n"
-                 + markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma_scaled")))
-    per_ccd = doc["residuals_per_ccd"]
-    res_md = markdown_table(per_ccd, (("camera",) if per_ccd and "camera" in per_ccd[0] else ())
-                            + ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px"))
-    cp = [dict(image=k, orientation="adjusted", **v) for k, v in doc["checkpoints"].items()]
-    cp += [dict(image=k, orientation="initial", **v) for k, v in (doc.get("checkpoints_initial") or {}).items()]
-    cp_md = (f"Errors estimated - surveyed in the local geodetic frame {doc.get('local_frame', '')} (E, N), each "
-             "measurement intersected at the point's own height with the adjusted and with the initial "
-             "orientation; t: Student bias test.\n\n"
-             + (markdown_table(cp, ("image", "orientation", "n", "rmse_e_m", "rmse_n_m", "t_e", "t_n", "t_critical"))
-                if cp else "No checkpoints.\n"))
-    multi = doc.get("checkpoints_multi_image")
-    if multi:
-        cp_md += ("\nMulti-image intersection of all rays of a checkpoint (adjusted orientation):\n\n"
-                  + markdown_table([multi], ("n", "rmse_e_m", "rmse_n_m", "rmse_u_m", "rmse_3d_m")))
-    out = [("Summary", head + "\n" + stats_md), ("Parameters", params_md), ("Residuals per CCD (pixels)", res_md),
-           ("Checkpoints", cp_md)]
-    if doc.get("flags") is not None:
-        out.append(("Flags", "\n".join(f"- {f}" for f in doc["flags"] or ["none"]) + "\n"))
-    return out
-
-
-def report_markdown(doc):
-    parts = [f"# pbcal report: {doc['run']['job_name']}\n"]
-    for title, md in _sections(doc):
-        parts += [f"## {title}\n", md]
-    parts.append("Plots: see report.html.\n")
-    return "\n".join(parts)
-
-
-def _md_to_html(md):
-    """Tiny renderer for the markdown written here: tables, bullets, paragraphs."""
-    out, table = [], []
-
-    def flush():
-        if table:
-            cells = [[html.escape(c.strip()) for c in r.strip().strip("|").split("|")] for r in table]
-            head, body = cells[0], cells[2:]
-            out.append("<table><tr>" + "".join(f"<th>{c}</th>" for c in head) + "</tr>"
-                       + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in body) + "</table>")
-            table.clear()
-    for line in md.splitlines():
-        if line.startswith("|"):
-            table.append(line)
-            continue
-        flush()
-        if line.startswith("- "):
-            out.append(f"<li>{html.escape(line[2:])}</li>")
-        elif line.strip():
-            out.append(f"<p>{html.escape(line).replace('`', '')}</p>")
-    flush()
-    return "\n".join(out)
-
-
-def report_html(doc, residuals, checkpoints):
-    from .plots import figures
-    parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'>",
-             f"<title>pbcal report: {html.escape(doc['run']['job_name'])}</title>",
-             "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse;"
-             "font-size:90%}td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
-             "img{max-width:100%}</style></head><body>",
-             f"<h1>pbcal report: {html.escape(doc['run']['job_name'])}</h1>"]
-    for title, md in _sections(doc):
-        parts += [f"<h2>{html.escape(title)}</h2>", _md_to_html(md)]
-    parts.append("<h2>Plots</h2>")
-    for title, png in figures(doc, residuals, checkpoints):
-        parts += [f"<h3>{html.escape(title)}</h3>", f"<img alt='{html.escape(title)}' src='data:image/png;base64,{png}'>"]
-    parts.append("</body></html>\n")
-    return "\n".join(parts)
-
-
 def render_reports(folder):
     """(Re-)write report.md and report.html of a result folder from its files (and their
     entries in its manifest, when it has one)."""
+    from .job_report import report_html, report_markdown
     doc, res, cps = load_result_folder(folder)
     atomic_write_text(os.path.join(folder, "report.md"), report_markdown(doc))
     atomic_write_text(os.path.join(folder, "report.html"), report_html(doc, res, cps))
