@@ -177,6 +177,8 @@ def cmd_history(args):
         from .plots import history_figure
         names = [n for n in new["parameters"]]
         history_figure(runs, names, args.plot)
+        _say(args, f"wrote {args.plot}: {len(names)} parameter panel(s) of {args.sensor}, estimate ± 2 sigma "
+                   f"(unscaled) over {len(runs)} run(s), in the report's display units")
     if args.json:
         print(json.dumps({"sensor": args.sensor, "database": db.path, "pending": len(db.pending()),
                           "runs": [{k: r[k] for k in ("id", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq",

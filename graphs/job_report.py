@@ -19,11 +19,13 @@
 
 import html
 import math
+import re
 
 from .report import markdown_table
 from .results import verdict
 from .units import split_label
 
+_NUMBER = re.compile(r"^[-+]?(\d|\.\d|\[)")     # table cells aligned right: numbers (with a unit), intervals
 INFLATION_SHOWN = 10.0          # sigma inflation from which a parameter's correlation is explained
 EXPLAINED_MAX = 12
 
@@ -46,7 +48,7 @@ def _num(x, sigma=None):
     """`x` to the precision its sigma supports (two significant digits of the sigma), else 6 digits."""
     if sigma is None or not sigma > 0 or not math.isfinite(sigma):
         return f"{x:.6g}"
-    if sigma < 1e-3:                                     # scientific, to the sigma's second digit
+    if max(abs(x), sigma) < 1e-3:                        # scientific, to the sigma's second digit
         top = math.floor(math.log10(max(abs(x), sigma)))
         return f"{x:.{min(top - math.floor(math.log10(sigma)) + 1, 12)}e}"
     d = min(max(1 - math.floor(math.log10(sigma)), 0), 12)
@@ -277,7 +279,8 @@ def _md_to_html(md):
             cells = [[html.escape(c.strip()) for c in r.strip().strip("|").split("|")] for r in table]
             head, body = cells[0], cells[2:]
             out.append("<table><thead><tr>" + "".join(f"<th>{c}</th>" for c in head) + "</tr></thead><tbody>"
-                       + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in body)
+                       + "".join("<tr>" + "".join(f"<td class='num'>{c}</td>" if _NUMBER.match(c) else f"<td>{c}</td>"
+                                                  for c in r) + "</tr>" for r in body)
                        + "</tbody></table>")
             table.clear()
         if items:
@@ -301,8 +304,8 @@ def _md_to_html(md):
 
 _STYLE = ("body{font-family:sans-serif;max-width:1150px;margin:auto;padding:0 12px;line-height:1.35}"
           "table{border-collapse:collapse;font-size:85%;margin:6px 0}td,th{border:1px solid #bbb;padding:2px 6px}"
-          "td{text-align:right}th{background:#eee}td:first-child{text-align:left;white-space:nowrap}"
-          "td:only-child{text-align:left}img{max-width:100%;display:block;margin:6px 0}"
+          "td{text-align:left}td.num{text-align:right;white-space:nowrap}th{background:#eee}"
+          "td:first-child{white-space:nowrap}img{max-width:100%;display:block;margin:6px 0}"
           "h2{border-bottom:1px solid #999;margin-top:1.6em}figure{margin:0 0 1.2em 0}"
           "figcaption{font-weight:bold;margin:4px 0}")
 

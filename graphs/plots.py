@@ -23,6 +23,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from .units import camera_parameter_display  # noqa: E402
 
@@ -44,27 +46,30 @@ def nice_length(x):
     return max(m * p for m in (1, 2, 5) if m * p <= x * (1 + 1e-12))
 
 
-def _vectors(ax, x, y, v, groups, extent, unit):
+def _vectors(ax, x, y, v, groups, extent, unit, y_down=False):
     """Draw vectors v (n, 2) at (x, y), one colour per group (legend), scaled so that the largest
-    is ~8 % of `extent`; a reference arrow of a round length labelled in `unit`; limits that hold
-    every arrow. Returns the scale."""
+    is ~8 % of `extent`; a reference arrow of a round length labelled in `unit` above the data;
+    limits that hold every arrow (`y_down`: the y axis points down). Returns the scale and the
+    legend handles (an arrow per group)."""
     mag = np.hypot(v[:, 0], v[:, 1]) if len(v) else np.zeros(0)
     top = float(np.max(mag)) if len(mag) else 0.0
     k = extent * 0.08 / top if top > 0 else 1.0
-    q = None
+    q, handles = None, []
     for n, g in enumerate(dict.fromkeys(groups)):
         s = np.array([h == g for h in groups])
         q = ax.quiver(x[s], y[s], k * v[s, 0], k * v[s, 1], angles="xy", scale_units="xy", scale=1,
-                      color=f"C{n % 10}", width=0.0035, label=f"{g}", zorder=3)
+                      color=f"C{n % 10}", width=0.0035, zorder=3)
+        handles.append(Line2D([], [], color=f"C{n % 10}", marker=r"$\rightarrow$", ms=14, ls="none", label=f"{g}"))
     tips_x, tips_y = np.concatenate([x, x + k * v[:, 0]]), np.concatenate([y, y + k * v[:, 1]])
     pad = 0.05 * extent
     ax.set_xlim(tips_x.min() - pad, tips_x.max() + pad)
-    ax.set_ylim(tips_y.min() - pad, tips_y.max() + 3 * pad)        # room for the reference arrow
+    lo, hi = tips_y.min() - pad, tips_y.max() + pad
+    ax.set_ylim((hi + pad, lo - 3 * pad) if y_down else (lo - pad, hi + 3 * pad))   # room for the reference arrow
     if q is not None and top > 0:
         ref = nice_length(float(np.percentile(mag, 90)) or top)
         ax.quiverkey(q, 0.80, 0.96, k * ref, f"{ref:g} {unit}", labelpos="E", coordinates="axes", color="k",
                      fontproperties={"size": 9})
-    return k
+    return k, handles
 
 
 def _kinds(doc):
@@ -77,7 +82,7 @@ def residual_vectors(doc, residuals):
     L = np.array([r["line"] for r in residuals])
     v = np.array([(r["vy_px"], r["vx_px"]) for r in residuals])      # across = along columns, along = lines
     images = [r["image_id"] for r in residuals]
-    k = _vectors(ax, C, L, v, images, max(np.ptp(C), np.ptp(L), 1.0), "px")
+    k, arrows = _vectors(ax, C, L, v, images, max(np.ptp(C), np.ptp(L), 1.0), "px", y_down=True)
     kinds = _kinds(doc)
     for kind in ("gcp", "tie"):
         s = np.array([kinds.get(r["point_id"]) == kind for r in residuals])
@@ -92,11 +97,11 @@ def residual_vectors(doc, residuals):
     for i in ids:
         ax.text(np.median(C[ccd == i]), 0.01, f"CCD {i}", transform=ax.get_xaxis_transform(), ha="center",
                 va="bottom", fontsize=8, color="0.35")
-    ax.invert_yaxis()
     ax.set_xlabel("column (px)")
     ax.set_ylabel("line (px)")
     ax.set_title(f"image residuals (predicted - measured), arrows x{k:.3g}; dashed: CCD boundaries")
-    ax.legend(fontsize=8, loc="upper left", framealpha=0.9)
+    ax.legend(handles=arrows + ax.get_legend_handles_labels()[0], fontsize=8, loc="upper left",
+              bbox_to_anchor=(1.01, 1.0))
     return _png(fig)
 
 
@@ -108,7 +113,8 @@ def checkpoint_vectors(doc, checkpoints):
     pts = doc.get("ground_points", [])
     allE = np.array([p["e_m"] for p in pts] + E.tolist())
     allN = np.array([p["n_m"] for p in pts] + N.tolist())
-    k = _vectors(ax, E, N, v, [r["image_id"] for r in checkpoints], max(np.ptp(allE), np.ptp(allN), 1.0), "m")
+    k, arrows = _vectors(ax, E, N, v, [r["image_id"] for r in checkpoints], max(np.ptp(allE), np.ptp(allN), 1.0),
+                         "m")
     for kind in ("gcp", "tie"):
         sel = [p for p in pts if p["kind"] == kind]
         if sel:
@@ -124,7 +130,8 @@ def checkpoint_vectors(doc, checkpoints):
     ax.set_xlabel("E (m), local geodetic frame")
     ax.set_ylabel("N (m), local geodetic frame")
     ax.set_title(f"checkpoint errors (estimated - surveyed), arrows x{k:.3g}")
-    ax.legend(fontsize=8, loc="upper left", framealpha=0.9)
+    ax.legend(handles=arrows + ax.get_legend_handles_labels()[0], fontsize=8, loc="upper left",
+              bbox_to_anchor=(1.01, 1.0))
     return _png(fig)
 
 
@@ -155,6 +162,7 @@ def residual_distribution(residuals):
             if c == 0:
                 ax.set_ylabel(f"residual {label} (px)", fontsize=8)
             ax.tick_params(labelsize=7)
+            ax.xaxis.set_major_locator(MaxNLocator(4))
     return _png(fig)
 
 

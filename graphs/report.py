@@ -119,7 +119,8 @@ def orientation_markdown(result):
         ss = d["sigma_scaled"].get(k)
         lines.append(f"| {k} | {e['mode']} | {e['value']:.10g} | "
                      f"{'' if su is None else f'{su:.4g}'} | {'' if ss is None else f'{ss:.4g}'} |")
-    lines += ["", f"Observations {d['n_obs']}, GCPs {d['n_gcp']}, redundancy {d['redundancy']}.",
+    lines += ["", f"{d['n_obs']} image points = {2 * d['n_obs']} observations (x and y), GCPs {d['n_gcp']}, "
+              f"redundancy {d['redundancy']}.",
               f"v'Pv = {d['vtpv']:.4f}, sigma0^2 = {d['sigma0_sq']:.4f}, chi-square 95 % band "
               f"[{d['chi2_band_95'][0]:.3f}, {d['chi2_band_95'][1]:.3f}]: {'pass' if d['chi2_pass'] else 'FAIL'}.",
               f"Residual RMSE x_s {d['rmse_x_m'] * 1e3:.4f} mm ({d['rmse_x_px']:.3f} px), "
@@ -165,7 +166,8 @@ def calibration_dict(result, truth=None):
 def calibration_markdown(result, truth=None):
     d = calibration_dict(result, truth)
     lines = ["# Calibration run\n",
-             f"Observations {d['n_obs']}, redundancy {d['redundancy']}, v'Pv {d['vtpv']:.3f}, "
+             f"{d['n_obs']} image points = {2 * d['n_obs']} observations (x and y), redundancy {d['redundancy']}, "
+             f"v'Pv {d['vtpv']:.3f}, "
              f"sigma0^2 {d['sigma0_sq']:.4f}, chi-square 95 % band [{d['chi2_band_95'][0]:.1f}, "
              f"{d['chi2_band_95'][1]:.1f}]: {'pass' if d['chi2_pass'] else 'FAIL'}; {d['iterations']} iterations; "
              f"condition number of the correlation matrix {d['condition_number_correlation_matrix']:.3g}.\n",

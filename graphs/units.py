@@ -10,8 +10,8 @@ The unit people quote, per kind of parameter:
 
 | kind of parameter (SI unit)                                        | shown in        |
 |---|---|
-| focal-plane length: interior x0, y0, df; CCD a0, b0, dx, dy; across_offset (m) | um   |
-|   the same on a look-angle camera (f = 1: the "length" is an angle)   | urad         |
+| focal-plane length: interior x0, y0, df; CCD a0, b0, dx, dy; across_offset (m) | µm   |
+|   the same on a look-angle camera (f = 1: the "length" is an angle)   | µrad         |
 | CCD pixel-size change py (m)                                        | ppm of the pixel size |
 | dimensionless scale: sx, sy, across_scale (-)                       | ppm             |
 | radial / decentring distortion K1, K2, K3, P1, P2 (m^-2, m^-4, m^-6, m^-1) | mm^-2, mm^-4, mm^-6, mm^-1 (focal-plane mm, as camera calibration reports print them) |
@@ -56,7 +56,7 @@ def display_unit(kind, name, unit, camera=None):
     if kind in FOCAL_PLANE_KINDS and unit == "m":
         if name == "py" and camera is not None:
             return same("ppm", 1e6 / camera.pixel_size)            # dy = -y_s py / PS: a scale along the CCD
-        return same("urad", 1e6) if look_angle else same("um", 1e6)
+        return same("µrad", 1e6) if look_angle else same("µm", 1e6)
     if unit == "-":
         return same("ppm", 1e6)
     if unit in _DISTORTION and not look_angle:
@@ -146,7 +146,7 @@ _CAMERA_UNITS = {"interior": dict(zip(_interior.NAMES, _interior.UNITS)),
 
 def camera_parameter_display(label):
     """display_unit of a camera parameter known by its label alone (the calibration history
-    stores labels, not units); without the camera, py is shown in um."""
+    stores labels, not units); without the camera, py is shown in µm."""
     kind, _ = split_label(label)
     name = label.rsplit(".", 1)[-1]
     unit = _CAMERA_UNITS.get(kind, {}).get(name, "")
