@@ -25,7 +25,8 @@ from .report import markdown_table
 from .results import verdict
 from .units import split_label
 
-_NUMBER = re.compile(r"^[-+]?(\d|\.\d|\[)")     # table cells aligned right: numbers (with a unit), intervals
+# table cells aligned right: a number with an optional unit, or an interval of numbers
+_NUMBER = re.compile(r"[-+]?(\d[\d.]*|\.\d+)(e[-+]?\d+)?( [^\s]+)?|\[[-+\d., e]+\]")
 INFLATION_SHOWN = 10.0          # sigma inflation from which a parameter's correlation is explained
 EXPLAINED_MAX = 12
 
@@ -129,32 +130,42 @@ def _sig(x):
 
 
 POSITION, ANGLE = {"trajectory", "orbit"}, {"attitude", "mounting", "attitude_correction"}
+REASONS = {
+    "position and attitude": "a shift of the sensor position and a rotation of its attitude move the image points "
+    "almost alike over a narrow field of view (the near-collinearity of position and attitude): the data fix their "
+    "combination, not each one, and the ground coordinates stay well determined",
+    "velocity and attitude rate": "a change of the sensor velocity and an attitude rate move the image points almost "
+    "alike along the scene (the same near-collinearity, for the rates)",
+    "boresight and attitude": "the boresight misalignment and the platform attitude rotate the camera alike, so an "
+    "image sees only their sum, and the attitudes of the passes move together with the shared boresight; passes with "
+    "different attitudes and the attitude priors separate them",
+    "focal plane": "both displace the image points of the CCD almost alike along its short length; a datum choice or "
+    "more varied image positions separate them",
+    "time and pitch": "a line-time offset and a pitch rotation move the image almost alike along track",
+    "several parameters": "no single correlation is large: the parameter is nearly a combination of several others",
+    "similar effect": "the two move the image points almost alike, so the data separate them only weakly",
+}
 
 
 def _why(a, b, est):
-    """Why parameters a and b are hard to separate, in words; None when no rule applies."""
+    """The REASONS key of why parameters a and b are hard to separate; None when no rule applies."""
     (ka, oa), (kb, ob) = split_label(a), split_label(b)
     kinds, units = {ka, kb}, {est[a]["unit"], est[b]["unit"]}
     if kinds & POSITION and kinds & ANGLE and units == {"m/s", "rad/s"}:
-        return ("a change of the sensor velocity and an attitude rate move the image points almost alike along the "
-                "scene (the near-collinearity of position and attitude, for their rates)")
+        return "velocity and attitude rate"
     if kinds & POSITION and kinds & ANGLE and units == {"m", "rad"}:
-        return ("a shift of the sensor position and a rotation of its attitude move the image points almost alike "
-                "over a narrow field of view (the near-collinearity of position and attitude): the data fix their "
-                "combination, not each one, and the ground coordinates stay well determined")
+        return "position and attitude"
     if kinds == {"attitude", "mounting"} or (kinds == {"attitude"} and oa != ob):
-        return ("the boresight misalignment and the platform attitude rotate the camera alike, so an image sees "
-                "only their sum, and the attitudes of the passes move together with the shared boresight; passes "
-                "with different attitudes and the attitude priors separate them")
+        return "boresight and attitude"
     if kinds <= {"interior", "ccd", "focal_plane_correction"}:
-        return ("both displace the image points of the CCD almost alike along its short length; a datum "
-                "choice or more varied image positions separate them")
+        return "focal plane"
     if "time_offset" in kinds:
-        return "a line-time offset and a pitch rotation move the image almost alike along track"
+        return "time and pitch"
     return None
 
 
 def _explain(k, est):
+    """(bullet text, REASONS key) of a parameter with a large sigma inflation."""
     e, f = est[k], est[k]["sigma_inflation"]
     top = e["most_correlated_with"]
     off = 1.0 / (f * f) / (1.0 + math.sqrt(max(0.0, 1.0 - 1.0 / (f * f))))       # 1 - multiple correlation
@@ -163,13 +174,13 @@ def _explain(k, est):
     why = next(((o["parameter"], w) for o in top if abs(o["rho"]) >= 0.8
                 and (w := _why(k, o["parameter"], est)) is not None), None)
     if abs(top[0]["rho"]) < 0.8:
-        reason = "no single correlation is large: the parameter is nearly a combination of several others"
+        key, words = "several parameters", "several parameters"
     elif why is None:
-        reason = f"it and {top[0]['parameter']} move the image points almost alike, so the data separate them weakly"
+        key, words = "similar effect", f"with {top[0]['parameter']}: similar effect"
     else:
-        reason = f"with {why[0]}: {why[1]}"
+        key, words = why[1], f"with {why[0]}: {why[1]}"
     return (f"- {k}: sigma {shown(e)[1]} is {_sig(f)} times its sigma with every other parameter known (multiple "
-            f"correlation {mult}); most correlated with {pairs}; {reason}.")
+            f"correlation {mult}); most correlated with {pairs}. Why: {words} (below).", key)
 
 
 def _correlations(doc):
@@ -179,12 +190,16 @@ def _correlations(doc):
                   reverse=True)
     out = ["sigma inflation = sigma / (sigma with every other parameter known) = 1 / sqrt(1 - R^2), R the multiple "
            f"correlation of the parameter with all the others; explained from {INFLATION_SHOWN:g}.\n"]
-    out += [_explain(k, est) for _, k in infl[:EXPLAINED_MAX]]
+    told = [_explain(k, est) for _, k in infl[:EXPLAINED_MAX]]
+    out += [t for t, _ in told]
     if len(infl) > EXPLAINED_MAX:
         out.append(f"- and {len(infl) - EXPLAINED_MAX} more parameters with an inflation of "
                    f"{INFLATION_SHOWN:g} or more (results.json, sigma_inflation).")
     if not infl:
         out.append(f"No parameter's sigma is inflated {INFLATION_SHOWN:g} times or more by correlations.")
+    else:
+        out += ["", "Why the parameters above are hard to separate:\n"]
+        out += [f"- {key}: {REASONS[key]}." for key in dict.fromkeys(key for _, key in told)]
     strong = doc.get("correlations_above_threshold") or []
     if strong:
         out += ["", f"Correlations above the threshold ({len(strong)}; the 20 largest):\n",
@@ -279,8 +294,8 @@ def _md_to_html(md):
             cells = [[html.escape(c.strip()) for c in r.strip().strip("|").split("|")] for r in table]
             head, body = cells[0], cells[2:]
             out.append("<table><thead><tr>" + "".join(f"<th>{c}</th>" for c in head) + "</tr></thead><tbody>"
-                       + "".join("<tr>" + "".join(f"<td class='num'>{c}</td>" if _NUMBER.match(c) else f"<td>{c}</td>"
-                                                  for c in r) + "</tr>" for r in body)
+                       + "".join("<tr>" + "".join(f"<td class='num'>{c}</td>" if _NUMBER.fullmatch(c)
+                                                  else f"<td>{c}</td>" for c in r) + "</tr>" for r in body)
                        + "</tbody></table>")
             table.clear()
         if items:

@@ -202,15 +202,28 @@ def figures(doc, residuals, checkpoints):
     return out
 
 
+def _history_displays(runs, names):
+    """{name: display unit} of the camera parameters: those of the latest run's results.json
+    (its camera's pixel size gives py in ppm) while its folder is readable, else by the label
+    alone (graphs.units.camera_parameter_display)."""
+    from .results import read_results
+    try:
+        est = read_results(runs[-1]["result_dir"])["estimates"] if runs and runs[-1]["result_dir"] else {}
+    except ValueError:
+        est = {}
+    return {n: est[n]["display"] if n in est else camera_parameter_display(n) for n in names}
+
+
 def history_figure(runs, names, path):
     """Parameters over the runs (estimate with 2-sigma bars, display units of graphs.units), one
     panel per parameter, to a PNG file."""
+    displays = _history_displays(runs, names)
     n = len(names)
     cols = min(n, 3)
     rows = (n + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.9 * rows), squeeze=False)
     for ax, name in zip(axes.flat, names):
-        d = camera_parameter_display(name)
+        d = displays[name]
         pts = [(r["utc"], r["id"], *r["estimate"](name)) for r in runs if r["estimate"](name) is not None]
         x = list(range(len(pts)))
         ax.errorbar(x, [p[2] * d["factor"] for p in pts], yerr=[2 * p[3] * d["factor"] for p in pts], fmt="o-",

@@ -8,10 +8,16 @@ wrote it (scenarios.outputs). The reports are
 rendered from the files alone (``render_reports``), so ``pbcal report DIR`` re-renders them.
 
 results.json: run metadata (pbcal version, job file, job hash, UTC date, kind, sensor),
-every parameter's estimate with its mode and sigmas (unscaled: a-priori sigma0 = 1; scaled
-by sigma0^2), the unscaled covariance and correlation of the non-point parameters, the
-statistics (observations, redundancy, v'Pv, sigma0^2, chi-square band), residual RMSE per
-CCD in pixels, checkpoint figures per image, the iterations (error, lambda, time).
+every parameter's estimate in SI with its unit, mode and sigmas (unscaled: a-priori
+sigma0 = 1; scaled by sigma0^2), its display unit and factor (graphs.units: shown = SI x
+factor), its glossary line and, when estimated, its sigma inflation sqrt((R^-1)_ii) and the
+three parameters most correlated with it; the unscaled covariance and correlation of the
+non-point parameters; the statistics (image points n_obs = n_image_points, observations
+2 n_obs, prior rows, unknowns, redundancy, GCP / checkpoint / tie-point counts, v'Pv,
+sigma0^2, sigma0 and its 95 % interval, chi-square band and verdict); the ground points in the
+local frame (GCPs and checkpoints surveyed, tie points solved); residual RMSE per CCD in
+pixels; checkpoint figures per image (mean, standard deviation, RMSE, t-test per axis); the
+iterations (error, lambda, time). report.md and report.html: graphs.job_report.
 residuals.csv: image_id, point_id, ccd, column, line, vx_px, vy_px (focal-plane residual,
 predicted - measured, x along track, y across track, in pixels).
 checkpoints.csv: image_id, point_id, e_m, n_m (surveyed position in the local geodetic frame

@@ -14,10 +14,11 @@ The unit people quote, per kind of parameter:
 |   the same on a look-angle camera (f = 1: the "length" is an angle)   | µrad         |
 | CCD pixel-size change py (m)                                        | ppm of the pixel size |
 | dimensionless scale: sx, sy, across_scale (-)                       | ppm             |
-| radial / decentring distortion K1, K2, K3, P1, P2 (m^-2, m^-4, m^-6, m^-1) | mm^-2, mm^-4, mm^-6, mm^-1 (focal-plane mm, as camera calibration reports print them) |
-| attitude angle of the platform or exterior orientation: omega, phi, kappa, roll0, pitch0, yaw0 (rad) | value in deg, sigma in arcsec |
-| any other angle: boresight, CCD rotation and bending, attitude corrections (rad) | arcsec |
-| angular rate (rad/s, rad/s2)                                        | arcsec/s, arcsec/s2 |
+| distortion K1, K2, K3, P1, P2 (m^-2, m^-4, m^-6, m^-1)             | mm^-2, mm^-4, mm^-6, mm^-1 |
+|   (focal-plane mm, as camera calibration reports print them; SI on a look-angle camera) |   |
+| attitude angle: omega, phi, kappa, roll0, pitch0, yaw0 (rad)       | deg; sigma in arcsec |
+| any other angle: boresight, CCD rotation and bending, corrections (rad) | arcsec      |
+| angular rate (rad/s, rad/s2)                                        | arcsec/s, arcsec/s^2 |
 | object-space position, velocity, acceleration; lever arm (m, m/s, m/s2, m/s3) | as SI  |
 | time offset dt (s)                                                  | s (seconds of time) |
 
@@ -70,7 +71,7 @@ def display_unit(kind, name, unit, camera=None):
     return same(unit or "-", 1.0)
 
 
-_AXES = {"X": "X", "Y": "Y", "Z": "Z"}
+_AXES = "XYZ"
 _POSITION_POLY = {f"{c}{i}": (ax, k) for i, ax in ((1, "X"), (2, "Y"), (3, "Z")) for c, k in (("a", 1), ("b", 2))}
 _VELOCITY_POLY = {f"{c}{i}": (ax, k) for i, ax in ((4, "X"), (5, "Y"), (6, "Z")) for c, k in (("a", 1), ("b", 2))}
 _PRISM, _CAL = "the PRISM paper", "the calibration paper"

@@ -24,7 +24,8 @@ import time
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome")
 PAGE_CHECKS = """JSON.stringify({
   images: Array.from(document.images).map(i => ({alt: i.alt, complete: i.complete, width: i.naturalWidth})),
-  orphan_li: Array.from(document.querySelectorAll('li')).filter(l => !['UL', 'OL'].includes(l.parentElement.tagName)).length,
+  orphan_li: Array.from(document.querySelectorAll('li'))
+    .filter(l => !['UL', 'OL'].includes(l.parentElement.tagName)).length,
   title: document.title})"""
 
 

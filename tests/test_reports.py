@@ -21,7 +21,7 @@ from pbcal.factors.orbit_arc import OrbitArcPropagator
 from pbcal.factors.platforms import PLATFORMS, platform
 from pbcal.graphs.cli import main
 from pbcal.graphs.history import History
-from pbcal.graphs.plots import _vectors, nice_length
+from pbcal.graphs.plots import _history_displays, _vectors, nice_length
 from pbcal.graphs.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary, split_label
 
 from browser import chromium, load_page
@@ -130,7 +130,8 @@ def test_k1_position_sigmas_explained(jobs):
     assert top == {"parameter": names[j], "rho": pytest.approx(corr[i, j])}
     md = (jobs["prism"] / "report.md").read_text()
     line = next(x for x in md.splitlines() if x.startswith("- trajectory.Z0: sigma"))
-    assert "near-collinearity of position and attitude" in line and "times its sigma with every other" in line
+    assert "Why: with attitude.phi: position and attitude (below)" in line and "times its sigma with every other" in line
+    assert "- position and attitude: a shift of the sensor position" in md and "near-collinearity" in md
 
 
 def test_checkpoint_t_test(jobs):
@@ -192,9 +193,16 @@ def test_vector_plot_holds_every_arrow_with_a_reference():
 def test_history_plot_says_what_it_wrote(jobs, tmp_path, capsys):
     png = tmp_path / "history.png"
     assert main(["history", "prism-nadir", "--history", str(jobs["history"]), "--plot", str(png)]) == 0
-    n = len(History(str(jobs["history"])).runs("prism-nadir")[-1]["parameters"])
+    runs = History(str(jobs["history"])).runs("prism-nadir")
+    n = len(runs[-1]["parameters"])
     assert f"wrote {png}: {n} parameter panel(s) of prism-nadir" in capsys.readouterr().err and n > 0
     assert png.read_bytes()[:8] == PNG
+    # the panels use the units of the run's report (py in ppm of its camera's pixel size) ...
+    assert _history_displays(runs, ["ccd2.py", "ccd2.b0"]) == {
+        k: doc_of(jobs["prism-calibration"])["estimates"][k]["display"] for k in ("ccd2.py", "ccd2.b0")}
+    # ... and the label's own when the result folder is gone
+    gone = [dict(runs[-1], result_dir=str(tmp_path / "gone"))]
+    assert _history_displays(gone, ["ccd2.py"])["ccd2.py"]["unit"] == "µm"
 
 
 needs_chromium = pytest.mark.skipif(chromium() is None, reason="Chromium is not installed (.ci/run installs it)")
