@@ -23,7 +23,7 @@ import re
 
 from .report import markdown_table
 from .results import verdict
-from .units import split_label
+from .units import shown, sigma_text, split_label
 
 # table cells aligned right: a number with an optional unit, or an interval of numbers
 _NUMBER = re.compile(r"[-+]?(\d[\d.]*|\.\d+)(e[-+]?\d+)?( [^\s]+)?|\[[-+\d., e]+\]")
@@ -43,27 +43,6 @@ def _history_clause(run):
     if hist.get("run_id") is not None:
         out += f"; recorded as history run {hist['run_id']} in `{hist['database']}`"
     return out
-
-
-def _num(x, sigma=None):
-    """`x` to the precision its sigma supports (two significant digits of the sigma), else 6 digits."""
-    if sigma is None or not sigma > 0 or not math.isfinite(sigma):
-        return f"{x:.6g}"
-    if max(abs(x), sigma) < 1e-3:                        # scientific, to the sigma's second digit
-        top = math.floor(math.log10(max(abs(x), sigma)))
-        return f"{x:.{min(top - math.floor(math.log10(sigma)) + 1, 12)}e}"
-    d = min(max(1 - math.floor(math.log10(sigma)), 0), 12)
-    return f"{x:.{d}f}"
-
-
-def shown(e):
-    """(estimate, sigma, scaled sigma) of a results estimate as text with their display units."""
-    d = e["display"]
-    s = None if e["sigma"] is None else e["sigma"] * d["sigma_factor"]
-    ss = None if e["sigma_scaled"] is None else e["sigma_scaled"] * d["sigma_factor"]
-    ref = s * d["factor"] / d["sigma_factor"] if s is not None else None
-    return (f"{_num(e['value'] * d['factor'], ref)} {d['unit']}",
-            "" if s is None else f"{_sig(s)} {d['sigma_unit']}", "" if ss is None else f"{_sig(ss)} {d['sigma_unit']}")
 
 
 def _chi2_words(st):
@@ -125,10 +104,6 @@ def _parameters(doc):
             + "\n### Glossary\n\n" + markdown_table(gloss, ("parameter", "meaning", "unit shown", "SI unit", "factor")))
 
 
-def _sig(x):
-    return f"{x:.0f}" if abs(x) >= 1000 else f"{x:.3g}"
-
-
 POSITION, ANGLE = {"trajectory", "orbit"}, {"attitude", "mounting", "attitude_correction"}
 REASONS = {
     "position and attitude": "a shift of the sensor position and a rotation of its attitude move the image points "
@@ -179,7 +154,7 @@ def _explain(k, est):
         key, words = "similar effect", f"with {top[0]['parameter']}: similar effect"
     else:
         key, words = why[1], f"with {why[0]}: {why[1]}"
-    return (f"- {k}: sigma {shown(e)[1]} is {_sig(f)} times its sigma with every other parameter known (multiple "
+    return (f"- {k}: sigma {shown(e)[1]} is {sigma_text(f)} times its sigma with every other parameter known (multiple "
             f"correlation {mult}); most correlated with {pairs}. Why: {words} (below).", key)
 
 

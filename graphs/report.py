@@ -11,6 +11,7 @@ import numpy as np
 from pbcal.scenarios.atomic import atomic_write_text
 
 from .experiments import COLUMNS
+from .units import display_estimates, shown, value_text
 
 
 def csv_text(rows, columns):
@@ -109,16 +110,20 @@ def orientation_dict(result):
     return d
 
 
+def _displayed(result):
+    """display_estimates of an adjustment result with its (first) image's camera."""
+    camera = next(iter(result.models.values())).camera
+    return display_estimates(result, lambda kind, owner: camera)
+
+
 def orientation_markdown(result):
     d = orientation_dict(result)
     lines = [f"# Orientation, model {result.model}\n", f"Object frame: {d['object_frame']}\n",
+             "Estimates in the units people quote (graphs.units; result.json keeps SI).\n",
              "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled by sigma0) |",
              "|---|---|---|---|---|"]
-    for k, e in d["estimates"].items():
-        su = d["sigma_unscaled"].get(k)
-        ss = d["sigma_scaled"].get(k)
-        lines.append(f"| {k} | {e['mode']} | {e['value']:.10g} | "
-                     f"{'' if su is None else f'{su:.4g}'} | {'' if ss is None else f'{ss:.4g}'} |")
+    for k, e in _displayed(result).items():
+        lines.append(f"| {k} | {e['mode']} | " + " | ".join(shown(e)) + " |")
     lines += ["", f"{d['n_obs']} image points = {2 * d['n_obs']} observations (x and y), GCPs {d['n_gcp']}, "
               f"redundancy {d['redundancy']}.",
               f"v'Pv = {d['vtpv']:.4f}, sigma0^2 = {d['sigma0_sq']:.4f}, chi-square 95 % band "
@@ -172,16 +177,17 @@ def calibration_markdown(result, truth=None):
              f"{d['chi2_band_95'][1]:.1f}]: {'pass' if d['chi2_pass'] else 'FAIL'}; {d['iterations']} iterations; "
              f"condition number of the correlation matrix {d['condition_number_correlation_matrix']:.3g}.\n",
              "## Camera parameters\n",
+             "In the units people quote (graphs.units; calibration_report.json keeps SI).\n",
              "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled) |" + (" truth |" if truth else ""),
              "|---|---|---|---|---|" + ("---|" if truth else "")]
-    for k, e in d["estimates"].items():
+    for k, e in _displayed(result).items():
         if k.startswith(("trajectory", "attitude")):
             continue
-        su, ss = e["sigma_unscaled"], e["sigma_scaled"]
-        row = (f"| {k} | {e['mode']} | {e['value']:.6g} | {'' if su is None else f'{su:.3g}'} | "
-               f"{'' if ss is None else f'{ss:.3g}'} |")
+        row = f"| {k} | {e['mode']} | " + " | ".join(shown(e)) + " |"
         if truth:
-            row += f" {e['truth']:.6g} |" if "truth" in e else " |"
+            f, s = e["display"]["factor"], e["sigma"]
+            row += f" {value_text(truth[k] * f, None if s is None else s * f)} {e['display']['unit']} |" \
+                if k in truth else " |"
         lines.append(row)
     lines += ["", "## Residuals per CCD (pixels)\n", markdown_table(d["residuals_per_ccd"],
               ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px")),

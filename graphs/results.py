@@ -39,7 +39,7 @@ from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
 from .statistics import correlation
-from .units import display_unit, glossary, split_label
+from .units import display_estimates
 
 RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
 CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m", "du_m")
@@ -84,11 +84,15 @@ def _checkpoint_figures(c):
 
 
 def _camera_of(adj):
-    """{owner (camera or image name): factors.focal_plane.Camera}; None: the job's only camera."""
+    """cameras(kind, owner) for units.display_estimates: a camera block's owner is a camera, an
+    image block's an image; a label without an owner belongs to the job's only camera or image."""
     cams = {c.name: c.camera for c in adj.cameras}
-    out = {**cams, **{img.name: cams[img.camera] for img in adj.images}}
-    out[None] = next(iter(cams.values())) if len(cams) == 1 else None
-    return out
+    of_image = {img.name: cams[img.camera] for img in adj.images}
+
+    def camera(kind, owner):
+        table = cams if kind in ("interior", "ccd", "mounting") else of_image
+        return table.get(owner) if owner is not None else (next(iter(table.values())) if len(table) == 1 else None)
+    return camera
 
 
 def _correlation_figures(names, cov, partners=3):
@@ -124,20 +128,10 @@ def _ground_points(loaded, result):
 
 def results_document(loaded, result, seconds=None):
     """The JSON-ready results of a run (see module docstring)."""
-    sig_u, sig_s = result.sigmas(), result.sigmas(scaled=True)
-    units, cams = result.units(), _camera_of(loaded.adjustment)
-    corr_fig = _correlation_figures(result.parameter_names, result.covariance)
-    est = {}
-    for k, (v, m) in result.estimates().items():
-        kind, owner = split_label(k)
-        est[k] = {"value": v, "mode": m, "unit": units[k], "sigma": _finite(sig_u.get(k)),
-                  "sigma_scaled": _finite(sig_s.get(k)),
-                  "display": display_unit(kind, k.rsplit(".", 1)[1], units[k], cams.get(owner, cams[None])),
-                  "meaning": glossary(k)}
-        if k in corr_fig:
-            infl, top = corr_fig[k]
-            est[k]["sigma_inflation"] = infl
-            est[k]["most_correlated_with"] = [{"parameter": o, "rho": rho} for o, rho in top]
+    est = display_estimates(result, _camera_of(loaded.adjustment))
+    for k, (infl, top) in _correlation_figures(result.parameter_names, result.covariance).items():
+        est[k]["sigma_inflation"] = infl
+        est[k]["most_correlated_with"] = [{"parameter": o, "rho": rho} for o, rho in top]
     chi2 = result.chi2
     multi = result.multi_checkpoints
     r = max(result.redundancy, 1)

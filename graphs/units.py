@@ -134,6 +134,52 @@ GLOSSARY = {
 }
 
 
+def sigma_text(x):
+    """A sigma to three significant digits, whole units from 1000 on."""
+    return f"{x:.0f}" if abs(x) >= 1000 else f"{x:.3g}"
+
+
+def value_text(x, sigma=None):
+    """`x` to the precision its sigma supports (two significant digits of the sigma), else 6 digits."""
+    if sigma is None or not sigma > 0 or not math.isfinite(sigma):
+        return f"{x:.6g}"
+    if max(abs(x), sigma) < 1e-3:                        # scientific, to the sigma's second digit
+        top = math.floor(math.log10(max(abs(x), sigma)))
+        return f"{x:.{min(top - math.floor(math.log10(sigma)) + 1, 12)}e}"
+    d = min(max(1 - math.floor(math.log10(sigma)), 0), 12)
+    return f"{x:.{d}f}"
+
+
+def shown(e):
+    """(estimate, sigma, scaled sigma) of a results estimate as text with their display units."""
+    d = e["display"]
+    s = None if e["sigma"] is None else e["sigma"] * d["sigma_factor"]
+    ss = None if e["sigma_scaled"] is None else e["sigma_scaled"] * d["sigma_factor"]
+    ref = s * d["factor"] / d["sigma_factor"] if s is not None else None
+    return (f"{value_text(e['value'] * d['factor'], ref)} {d['unit']}",
+            "" if s is None else f"{sigma_text(s)} {d['sigma_unit']}",
+            "" if ss is None else f"{sigma_text(ss)} {d['sigma_unit']}")
+
+
+def display_estimates(result, cameras):
+    """{label: {value, mode, unit, sigma, sigma_scaled, display, meaning}} of every parameter of
+    an adjustment result (graphs.adjusted.AdjustmentResult): SI values and sigmas (None where not
+    estimated or not finite) with their display units (for ``shown``) and glossary line.
+    `cameras(kind, owner)`: the camera of a block (owner None: the block label names none)."""
+    sig, sig_s, units = result.sigmas(), result.sigmas(scaled=True), result.units()
+
+    def finite(x):
+        return None if x is None or not math.isfinite(x) else float(x)
+    out = {}
+    for k, (v, m) in result.estimates().items():
+        kind, owner = split_label(k)
+        out[k] = {"value": v, "mode": m, "unit": units[k], "sigma": finite(sig.get(k)),
+                  "sigma_scaled": finite(sig_s.get(k)),
+                  "display": display_unit(kind, k.rsplit(".", 1)[1], units[k], cameras(kind, owner)),
+                  "meaning": glossary(k)}
+    return out
+
+
 def glossary(label):
     """The glossary line of a parameter label, or '' for a name outside the glossary."""
     kind, _ = split_label(label)
