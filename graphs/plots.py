@@ -90,13 +90,15 @@ def residual_vectors(doc, residuals):
             m, label = MARKERS[kind]
             ax.plot(C[s], L[s], m, ms=5 if kind == "gcp" else 3, mfc="none", mec="k", mew=0.7, ls="none",
                     label=f"{label} observation", zorder=2)
-    ccd = np.array([r["ccd"] for r in residuals])
-    ids = sorted(set(ccd.tolist()))
-    for a, b in zip(ids, ids[1:]):
-        ax.axvline(0.5 * (C[ccd == a].max() + C[ccd == b].min()), color="0.6", ls="--", lw=0.8, zorder=1)
-    for i in ids:
-        ax.text(np.median(C[ccd == i]), 0.01, f"CCD {i}", transform=ax.get_xaxis_transform(), ha="center",
-                va="bottom", fontsize=8, color="0.35")
+    layouts = [v.get("ccd_columns") for v in (doc.get("images") or {}).values()]
+    if layouts and layouts[0] and all(c == layouts[0] for c in layouts):        # one CCD layout for all images
+        x0, x1 = ax.get_xlim()
+        ax.set_xlim(min(x0, layouts[0][0][0] - 0.5), max(x1, sum(layouts[0][-1]) - 0.5))   # the whole image width
+        for i, (first, n) in enumerate(layouts[0]):
+            if i:
+                ax.axvline(first - 0.5, color="0.6", ls="--", lw=0.8, zorder=1)
+            ax.text(first + n / 2, 0.01, f"CCD {i}", transform=ax.get_xaxis_transform(), ha="center",
+                    va="bottom", fontsize=8, color="0.35")
     ax.set_xlabel("column (px)")
     ax.set_ylabel("line (px)")
     ax.set_title(f"image residuals (predicted - measured), arrows x{k:.3g}; dashed: CCD boundaries")

@@ -16,7 +16,7 @@ non-point parameters; the statistics (image points n_obs = n_image_points, obser
 2 n_obs, prior rows, unknowns, redundancy, GCP / checkpoint / tie-point counts, v'Pv,
 sigma0^2, sigma0 and its 95 % interval, chi-square band and verdict); the ground points in the
 local frame (GCPs and checkpoints surveyed, tie points solved); residual RMSE per CCD in
-pixels; checkpoint figures per image (mean, standard deviation, RMSE, t-test per axis); the
+pixels; the image columns of each CCD [first, count] per image; checkpoint figures per image (mean, standard deviation, RMSE, t-test per axis); the
 iterations (error, lambda, time). report.md and report.html: graphs.job_report.
 residuals.csv: image_id, point_id, ccd, column, line, vx_px, vy_px (focal-plane residual,
 predicted - measured, x along track, y across track, in pixels).
@@ -145,7 +145,9 @@ def results_document(loaded, result, seconds=None):
                 "seconds": seconds, "images": loaded.image_ids,
                 "priors_from_history_run": loaded.priors["run"] if loaded.priors else None,
                 "history": loaded.run_history(), "priors": loaded.run_priors()},
-        "images": {name: {"platform": m.platform.name, "object_frame": m.frame.name}
+        "images": {name: {"platform": m.platform.name, "object_frame": m.frame.name,
+                          "ccd_columns": [[int(f), int(n)] for f, n in zip(m.camera.layout.first_column,
+                                                                           m.camera.layout.n_columns)]}
                    for name, m in result.models.items()},
         "local_frame": result.local.name,
         "estimates": est,

@@ -94,6 +94,8 @@ def test_results_keep_si_and_display(jobs):
     b0 = d["estimates"]["ccd2.b0"]
     assert b0["display"]["unit"] == "µm" and abs(b0["value"] - 2.6 * 7.1e-6) < 4 * b0["sigma"]   # SI kept
     assert d["estimates"]["ccd2.py"]["display"]["factor"] == pytest.approx(1e6 / 7.1e-6)
+    cols = d["images"]["pass0"]["ccd_columns"]                     # the CCD boundaries of the residual plot
+    assert sum(n for _, n in cols) == 14496 and all(a + n == b for (a, n), (b, _) in zip(cols, cols[1:]))
     md = (jobs["prism-calibration"] / "report.md").read_text()
     shown = b0["value"] * 1e6
     assert f"| ccd2.b0 | free | {shown:.2f} µm |" in md
