@@ -216,8 +216,9 @@ def _checkpoints(doc):
     if not rows:
         return "No checkpoints.\n"
     md = ("Errors estimated - surveyed (m) in E, N at each checkpoint, each measurement intersected at the point's "
-          "own height with the adjusted and with the initial orientation. Bias test per axis: H0 mean error = 0, "
-          "t = |mean| / s x sqrt(n) against t(n - 1; 97.5 %) (the PRISM paper Eq. 24).\n\n"
+          "own height with the adjusted and with the initial orientation; s: standard deviation (n - 1). Bias test "
+          "per axis: H0 mean error = 0, t = |mean| / s x sqrt(n) against t(n - 1; 97.5 %) (the PRISM paper Eq. 24)."
+          "\n\n"
           + markdown_table(rows, cols) + "\n" + "\n".join(words) + "\n")
     multi = doc.get("checkpoints_multi_image")
     if multi:

@@ -38,7 +38,8 @@ def _fmt(v, f=None):
     if f:
         return format(v, f)
     if isinstance(v, float):
-        return f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3e}"
+        text = f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3e}"
+        return "0.000" if text == "-0.000" else text
     return "n/a" if v is None else str(v)
 
 

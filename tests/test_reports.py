@@ -21,6 +21,7 @@ from pbcal.factors.orbit_arc import OrbitArcPropagator
 from pbcal.factors.platforms import PLATFORMS, platform
 from pbcal.graphs.cli import main
 from pbcal.graphs.history import History
+from pbcal.graphs.job_report import report_markdown
 from pbcal.graphs.plots import _history_displays, _vectors, nice_length
 from pbcal.graphs.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary, split_label
 
@@ -117,6 +118,18 @@ def test_counts_sigma0_interval_and_verdict(jobs):
     md = (jobs["prism"] / "report.md").read_text()
     assert "| observations | 28 | 14 image points x 2 (x and y) |" in md
     assert "| chi-square test | pass | pass: sigma0" in md and "95 % interval of sigma0" in md
+
+
+def test_verdict_words(jobs):
+    d = doc_of(jobs["prism"])
+    st = d["statistics"]
+    st["sigma0"] = st["sigma0_band_95"][1] * 1.1
+    st["chi2_pass"] = False
+    assert "| chi-square test | FAIL | FAIL: sigma0" in report_markdown(d) and "larger than the a-priori" in \
+        report_markdown(d)
+    st["chi2_pass"], d["checkpoints"], d["checkpoints_initial"] = None, {}, {}
+    md = report_markdown(d)
+    assert "| chi-square test | n/a (robust kernel) | not tested" in md and "No checkpoints." in md
 
 
 def test_k1_position_sigmas_explained(jobs):
