@@ -11,6 +11,7 @@ import numpy as np
 from pbcal.scenarios.atomic import atomic_write_text
 
 from .experiments import COLUMNS
+from .units import display_estimates, shown, value_text
 
 
 def csv_text(rows, columns):
@@ -37,8 +38,9 @@ def _fmt(v, f=None):
     if f:
         return format(v, f)
     if isinstance(v, float):
-        return f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3e}"
-    return str(v)
+        text = f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3e}"
+        return "0.000" if text == "-0.000" else text
+    return "n/a" if v is None else str(v)
 
 
 ADJUSTMENT = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "redundancy", "chi2",
@@ -109,17 +111,22 @@ def orientation_dict(result):
     return d
 
 
+def _displayed(result):
+    """display_estimates of an adjustment result with its (first) image's camera."""
+    camera = next(iter(result.models.values())).camera
+    return display_estimates(result, lambda kind, owner: camera)
+
+
 def orientation_markdown(result):
     d = orientation_dict(result)
     lines = [f"# Orientation, model {result.model}\n", f"Object frame: {d['object_frame']}\n",
+             "Estimates in the units people quote (graphs.units; result.json keeps SI).\n",
              "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled by sigma0) |",
              "|---|---|---|---|---|"]
-    for k, e in d["estimates"].items():
-        su = d["sigma_unscaled"].get(k)
-        ss = d["sigma_scaled"].get(k)
-        lines.append(f"| {k} | {e['mode']} | {e['value']:.10g} | "
-                     f"{'' if su is None else f'{su:.4g}'} | {'' if ss is None else f'{ss:.4g}'} |")
-    lines += ["", f"Observations {d['n_obs']}, GCPs {d['n_gcp']}, redundancy {d['redundancy']}.",
+    for k, e in _displayed(result).items():
+        lines.append(f"| {k} | {e['mode']} | " + " | ".join(shown(e)) + " |")
+    lines += ["", f"{d['n_obs']} image points = {2 * d['n_obs']} observations (x and y), GCPs {d['n_gcp']}, "
+              f"redundancy {d['redundancy']}.",
               f"v'Pv = {d['vtpv']:.4f}, sigma0^2 = {d['sigma0_sq']:.4f}, chi-square 95 % band "
               f"[{d['chi2_band_95'][0]:.3f}, {d['chi2_band_95'][1]:.3f}]: {'pass' if d['chi2_pass'] else 'FAIL'}.",
               f"Residual RMSE x_s {d['rmse_x_m'] * 1e3:.4f} mm ({d['rmse_x_px']:.3f} px), "
@@ -165,21 +172,23 @@ def calibration_dict(result, truth=None):
 def calibration_markdown(result, truth=None):
     d = calibration_dict(result, truth)
     lines = ["# Calibration run\n",
-             f"Observations {d['n_obs']}, redundancy {d['redundancy']}, v'Pv {d['vtpv']:.3f}, "
+             f"{d['n_obs']} image points = {2 * d['n_obs']} observations (x and y), redundancy {d['redundancy']}, "
+             f"v'Pv {d['vtpv']:.3f}, "
              f"sigma0^2 {d['sigma0_sq']:.4f}, chi-square 95 % band [{d['chi2_band_95'][0]:.1f}, "
              f"{d['chi2_band_95'][1]:.1f}]: {'pass' if d['chi2_pass'] else 'FAIL'}; {d['iterations']} iterations; "
              f"condition number of the correlation matrix {d['condition_number_correlation_matrix']:.3g}.\n",
              "## Camera parameters\n",
+             "In the units people quote (graphs.units; calibration_report.json keeps SI).\n",
              "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled) |" + (" truth |" if truth else ""),
              "|---|---|---|---|---|" + ("---|" if truth else "")]
-    for k, e in d["estimates"].items():
+    for k, e in _displayed(result).items():
         if k.startswith(("trajectory", "attitude")):
             continue
-        su, ss = e["sigma_unscaled"], e["sigma_scaled"]
-        row = (f"| {k} | {e['mode']} | {e['value']:.6g} | {'' if su is None else f'{su:.3g}'} | "
-               f"{'' if ss is None else f'{ss:.3g}'} |")
+        row = f"| {k} | {e['mode']} | " + " | ".join(shown(e)) + " |"
         if truth:
-            row += f" {e['truth']:.6g} |" if "truth" in e else " |"
+            f, s = e["display"]["factor"], e["sigma"]
+            row += f" {value_text(truth[k] * f, None if s is None else s * f)} {e['display']['unit']} |" \
+                if k in truth else " |"
         lines.append(row)
     per_ccd = d["residuals_per_ccd"]
     lines += ["", "## Residuals per CCD (pixels)\n", markdown_table(per_ccd, (("band",) if per_ccd and "band" in
