@@ -12,10 +12,12 @@ from pbcal.factors.platforms import POSITION_ROTATION, models_of
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 from pbcal.scenarios.prism import simulate_prism_scene
+from pbcal.scenarios.prism_conditions import CONDITIONS, conditions
 from pbcal.scenarios.sensors import VIEWS
 
 from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
 from .experiments import run_experiments, scene_job, summarize
+from .experiments_findings import study_markdown
 from .orientation import orient_image
 from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
@@ -50,9 +52,11 @@ def cmd_experiments(args):
                   f"{row['model']:5s} chi2 {row['chi2']:7.3f}/{row['chi2_critical']:.2f} "
                   f"RMSE X_L {row['rmse_XL_m']:.2f} m Y_L {row['rmse_YL_m']:.2f} m", file=sys.stderr)
 
-    rows = run_experiments(seeds=seeds, progress=progress)
+    cond = conditions(args.conditions)
+    rows = run_experiments(seeds=seeds, progress=progress, conditions=cond)
+    study = study_markdown(rows, cond, list(seeds))
     with atomic_folder(args.out, "experiments", args.force, detail="prism") as tmp:
-        write_experiments(tmp, rows, summarize(rows))
+        write_experiments(tmp, rows, summarize(rows), cond.describe(), study)
     if not args.quiet:
         print(f"{len(rows)} orientations in {time.perf_counter() - t0:.1f} s; wrote {args.out}/experiments.md "
               f"and experiments.csv")
@@ -151,8 +155,12 @@ def register(sub):
                        "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
                        "'consistency' (see pbcal experiments blunders --help)")
     e.add_argument("scenario", help="prism, calibration, preanalysis, blunders or consistency")
-    e.add_argument("--out", required=True, help="output folder (prism: experiments.md, experiments.csv; "
+    e.add_argument("--out", "-o", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
+    e.add_argument("--conditions", choices=list(CONDITIONS), default="paper",
+                   help="prism: simulation conditions. 'paper' (default): the PRISM paper's noise, a paper-like "
+                   "GCP layout, ALOS attitude and a J2+J3+J4 orbit, with the paper's published values, findings "
+                   "and a one-factor sensitivity table; 'ideal': 1 px noise, well-spread GCPs (the earlier scene)")
     e.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
     e.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
     e.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")

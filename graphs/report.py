@@ -41,45 +41,58 @@ def _fmt(v, f=None):
     return str(v)
 
 
-ADJUSTMENT = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "redundancy", "chi2",
-              "chi2_critical", "chi2_pass", "rmse_xs_mm", "rmse_ys_mm", "rmse_xs_px", "rmse_ys_px")
+ADJUSTMENT = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "redundancy", "sigma0", "chi2",
+              "chi2_critical", "chi-square test", "rmse_xs_mm", "rmse_ys_mm", "rmse_xs_px", "rmse_ys_px")
 ACCURACY = ("experiment", "view", "distribution", "model", "seed", "n_check", "rmse_XL_m", "rmse_YL_m",
             "t_XL", "t_YL", "t_critical")
 
 
-def experiments_markdown(rows, summary=None):
+def _chi2_words(r):
+    if r["chi2"] > r["chi2_critical"]:
+        return "rejected (too large)"
+    return "rejected (too small)" if r["chi2"] < r["chi2_lower"] else "accepted"
+
+
+def experiments_markdown(rows, summary=None, preface=(), study=""):
     """The experiment matrix in the shape of the PRISM paper (Rodrigues, Mitishita & Ferreira,
     "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma") Tables 4/8
-    (adjustment), 5/9 (checkpoint
-    RMSE) and 6/10 (t tests), plus mean/spread over seeds when there are several."""
-    fmts = {"rmse_xs_mm": ".4f", "rmse_ys_mm": ".4f", "chi2": ".3f", "chi2_critical": ".2f"}
+    (adjustment), 5/9 (checkpoint RMSE) and 6/10 (t tests), plus mean/spread over seeds when
+    there are several. `preface`: lines stating the simulation's set-up; `study`: markdown of
+    the comparison with the paper (graphs.experiments_findings), placed before the tables."""
+    fmts = {"rmse_xs_mm": ".4f", "rmse_ys_mm": ".4f", "chi2": ".3f", "chi2_critical": ".2f", "sigma0": ".3f"}
+    rows = [{**r, "chi-square test": _chi2_words(r)} for r in rows]
     out = ["# PRISM experiment matrix (simulated scene)\n",
            "Experiments 1-16: backward view, 17-32: nadir (the PRISM paper Tables 3, 7). Distribution 1: "
            "14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints. chi2 = v'Pv against the 97.5 % "
-           "quantile with the adjustment's redundancy (chi2_pass: inside the two-sided 95 % band). "
+           "quantile with the adjustment's redundancy; the test accepts when v'Pv lies inside the two-sided 95 % "
+           "band (sigma0 = sqrt(v'Pv / redundancy), a-priori sigma0 = 1). "
            "Checkpoint errors in the local geodetic frame at the GCP centroid (X_L east, Y_L north); "
-           "t: Student bias test (the PRISM paper Eq. 24).\n",
-           "## Adjustment (Tables 4, 8)\n", markdown_table(rows, ADJUSTMENT, fmts),
-           "\n## Checkpoint accuracy and bias tests (Tables 5, 6, 9, 10)\n", markdown_table(rows, ACCURACY)]
+           "t: Student bias test (the PRISM paper Eq. 24).\n"]
+    if preface:
+        out += ["## Simulation set-up\n", "".join(f"- {line}\n" for line in preface)]
+    out += [study, "## Adjustment (Tables 4, 8)\n", markdown_table(rows, ADJUSTMENT, fmts),
+            "\n## Checkpoint accuracy and bias tests (Tables 5, 6, 9, 10)\n", markdown_table(rows, ACCURACY)]
     if summary and summary[0]["n_seeds"] > 1:
         cols = ["experiment", "view", "distribution", "model", "n_seeds"]
-        figs = ["chi2", "chi2_pass", "rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m", "t_XL", "t_YL"]
+        figs = ["sigma0", "chi2", "rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m", "t_XL", "t_YL"]
         flat = []
         for s in summary:
             d = {c: s[c] for c in cols}
+            d["chi-square accepted"] = f"{round(s['chi2_pass_mean'] * s['n_seeds'])} of {s['n_seeds']}"
             for f in figs:
                 d[f] = f"{s[f + '_mean']:.3f} ± {s[f + '_std']:.3f}"
             flat.append(d)
-        out += ["\n## Mean ± standard deviation over seeds\n", markdown_table(flat, cols + figs)]
+        out += ["\n## Mean ± standard deviation over seeds\n",
+                markdown_table(flat, cols + ["chi-square accepted"] + figs)]
     return "\n".join(out)
 
 
-def write_experiments(folder, rows, summary):
+def write_experiments(folder, rows, summary, preface=(), study=""):
     atomic_write_text(os.path.join(folder, "experiments.csv"), csv_text(rows, COLUMNS))
     if summary and summary[0]["n_seeds"] > 1:
         cols = list(summary[0].keys())
         atomic_write_text(os.path.join(folder, "experiments_summary.csv"), csv_text(summary, cols))
-    atomic_write_text(os.path.join(folder, "experiments.md"), experiments_markdown(rows, summary))
+    atomic_write_text(os.path.join(folder, "experiments.md"), experiments_markdown(rows, summary, preface, study))
 
 
 def orientation_dict(result):

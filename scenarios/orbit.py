@@ -2,7 +2,8 @@
 
 The state is ECEF [x, y, z, vx, vy, vz] (m, m/s); time is in seconds from an
 epoch of the caller's choosing.  The force model is two-body plus J2 (exact
-form, docs/models.md) together with the Coriolis and centrifugal
+form, docs/models.md), optionally the J3 and J4 zonal terms (EGM96,
+factors.zonal_gravity), together with the Coriolis and centrifugal
 terms of the frame rotating at OMEGA_E about z.
 
 The PRISM paper Eq. 12 prints the rotation terms with sign errors: its Y equation has
@@ -16,24 +17,22 @@ from scipy.integrate import solve_ivp
 
 from pbcal.factors.constants import A_E, GM
 from pbcal.factors.gravity import OMEGA_VEC, frame_acceleration, gravity
+from pbcal.factors.zonal_gravity import zonal_gravity
 
 _RTOL = 1e-12
 _ATOL = np.array([1e-6, 1e-6, 1e-6, 1e-9, 1e-9, 1e-9])  # m, m/s
 
 
-def acceleration_ecef(r, v):
+def acceleration_ecef(r, v, j3_j4=False):
     """Total acceleration in the rotating ECEF frame, r and v (..., 3).
 
-        a = g(r) - 2 Omega x v - Omega x (Omega x r),  Omega = (0, 0, OMEGA_E)
+        a = g(r) [+ g_J3(r) + g_J4(r)] - 2 Omega x v - Omega x (Omega x r),  Omega = (0, 0, OMEGA_E)
 
     with g the two-body + J2 gravity of pbcal.factors.gravity (the same code the
-    Kepler/J2 platform models use).
+    Kepler/J2 platform models use) and g_J3, g_J4 of pbcal.factors.zonal_gravity.
     """
-    return gravity(r) + frame_acceleration(r, v)
-
-
-def _rhs(_t, y):
-    return np.concatenate([y[3:], acceleration_ecef(y[:3], y[3:])])
+    a = gravity(r) + frame_acceleration(r, v)
+    return a + zonal_gravity(r) if j3_j4 else a
 
 
 class OrbitArc:
@@ -74,10 +73,10 @@ class OrbitArc:
         return self.state(t)[:, 3:]
 
 
-def integrate_orbit(state0, t0, t_start, t_end):
+def integrate_orbit(state0, t0, t_start, t_end, j3_j4=False):
     """Integrate the ECEF state state0 (6,) given at t0 so as to cover [t_start, t_end].
 
-    Equations of motion: dr/dt = v, dv/dt = acceleration_ecef(r, v).  Integrates
+    Equations of motion: dr/dt = v, dv/dt = acceleration_ecef(r, v, j3_j4).  Integrates
     forward from t0 to t_end if t_end > t0 and backward from t0 to t_start if
     t_start < t0, with scipy solve_ivp, DOP853, rtol=1e-12, atol=1e-6 m
     (positions) / 1e-9 m/s (velocities), dense_output=True.
@@ -86,8 +85,11 @@ def integrate_orbit(state0, t0, t_start, t_end):
         raise ValueError(f"empty span [{t_start}, {t_end}] s")
     y0 = np.asarray(state0, dtype=float)
 
+    def rhs(_t, y):
+        return np.concatenate([y[3:], acceleration_ecef(y[:3], y[3:], j3_j4)])
+
     def piece(t_stop):
-        sol = solve_ivp(_rhs, (t0, t_stop), y0, method="DOP853",
+        sol = solve_ivp(rhs, (t0, t_stop), y0, method="DOP853",
                         rtol=_RTOL, atol=_ATOL, dense_output=True)
         if not sol.success:
             raise RuntimeError(f"orbit integration failed: {sol.message}")

@@ -7,10 +7,12 @@ Truth: an ALOS-like orbit (691.65 km, 98.16 deg, descending) integrated with J2 
 degree and a yaw (kappa) drift of tens of arcsec/s (scenarios.truth); the PRISM nadir and
 backward cameras (scenarios.sensors). 23 ground points on a jittered 5 x 5 grid (minus two)
 over the nadir scene, on a smooth terrain of 300-480 m ellipsoidal height, each observed in
-every view. GNSS survey coordinates carry 0.5 m noise, image measurements 1 pixel.
+every view. GNSS survey coordinates carry 0.5 m noise, image measurements 1 pixel (the
+defaults: the "ideal" conditions; scenarios.prism_conditions gives the paper's conditions).
 The geometry is fixed; `seed` drives only the noise, so runs are reproducible and the
 GCP/checkpoint distributions are the same for all seeds:
-    distribution 1: 14 GCP + 9 checkpoints,  distribution 2: 9 GCP + 14 checkpoints.
+    distribution 1: 14 GCP + 9 checkpoints,  distribution 2: 9 GCP + 14 checkpoints,
+placed by one of two layouts (LAYOUTS: "well spread", "paper-like").
 
 Each view has its own orbit arc, placed so that the view's scene is centred on the area
 (the backward camera sees it about 46 s after the satellite passed overhead).
@@ -38,6 +40,20 @@ TRUE_ATTITUDE = {
 GRID = [(i, j) for i in range(5) for j in range(5) if (i, j) not in ((2, 1), (2, 3))]
 GCP_2 = [(0, 0), (0, 2), (0, 4), (2, 0), (2, 2), (2, 4), (4, 0), (4, 2), (4, 4)]
 GCP_1 = GCP_2 + [(1, 1), (1, 3), (3, 1), (3, 3), (1, 2)]
+# Layouts of the GCPs of distributions 1 and 2 on the grid (row i along track, column j across).
+# "well spread": distribution 2 is a 3 x 3 lattice over the whole scene including its corners,
+# distribution 1 adds five interior points. "paper-like": the PRISM paper's Figure 2 is not in
+# its text; its section 5.2 says distribution 2 "inverts" distribution 1, read here as swapping
+# the roles (the 9 checkpoints of distribution 1 are the 9 GCPs of distribution 2), and its
+# Table 9 keeps the Kepler and ON models within about 1 GSD between the distributions on the
+# nadir view, so those 9 points must span the scene (a role swap of a border ring of GCPs, with
+# a compact control cross in the middle for distribution 2, was tried and makes every model fail
+# on distribution 2: K1 about 5 m). They are the ring of sites between the corners and the
+# centre point: 8 points around, the corners and the centre lines left to distribution 1.
+PAPER_CHECK_1 = [(0, 1), (0, 3), (1, 0), (1, 4), (2, 2), (3, 0), (3, 4), (4, 1), (4, 3)]
+WELL_SPREAD, PAPER_LIKE = "well spread", "paper-like"
+LAYOUTS = {WELL_SPREAD: {1: GCP_1, 2: GCP_2},
+           PAPER_LIKE: {1: [p for p in GRID if p not in PAPER_CHECK_1], 2: PAPER_CHECK_1}}
 
 
 def terrain_height(lon_deg, lat_deg):
@@ -76,12 +92,12 @@ class PrismScene:
     distributions: dict = field(default_factory=dict)  # 1/2 -> (gcp indices, checkpoint indices)
 
 
-def _truth_image(view, lat_s, lon_s):
+def _truth_image(view, lat_s, lon_s, attitude=TRUE_ATTITUDE, j3_j4=False):
     camera = prism_camera(view)
     state0 = alos_like_state(lat_s, lon_s)
     half = (camera.n_lines - 1) / 2.0 * camera.line_period
-    arc = integrate_orbit(state0, 0.0, -half - 30.0, half + 30.0)
-    roll, pitch, yaw, yaw_rate = TRUE_ATTITUDE[view]
+    arc = integrate_orbit(state0, 0.0, -half - 30.0, half + 30.0, j3_j4)
+    roll, pitch, yaw, yaw_rate = attitude[view]
     tilt = camera.view_tilt
     platform = OrbitalTruthPlatform(f"truth-{view}", arc, -half, roll, pitch, yaw, yaw_rate, tilt)
     nominal = OrbitalTruthPlatform("nominal", arc, -half, 0.0, 0.0, 0.0, 0.0, tilt).rotation(np.zeros(1))[0]
@@ -99,29 +115,35 @@ def _centre_ground(img, height=390.0):
     return np.array([lat[0], lon[0]])
 
 
-def place_view(view, target_lat=CENTRE_LAT, target_lon=CENTRE_LON):
+def place_view(view, target_lat=CENTRE_LAT, target_lon=CENTRE_LON, attitude=TRUE_ATTITUDE, j3_j4=False):
     """Truth image of `view` whose centre pixel sees (target_lat, target_lon) (Newton on the
-    sub-satellite point of the orbit at the scene's middle line)."""
+    sub-satellite point of the orbit at the scene's middle line); `attitude`: view ->
+    (roll, pitch, yaw [rad], yaw rate [rad/s]) in the orbital frame; `j3_j4`: the orbit
+    also carries the J3 and J4 zonal terms."""
     s = np.array([target_lat, target_lon], dtype=float)
     if view == "backward":
         s[0] -= 2.8  # the backward view sees the area after the (descending) pass
     target = np.array([target_lat, target_lon])
     for _ in range(8):
-        g = _centre_ground(_truth_image(view, *s))
+        g = _centre_ground(_truth_image(view, *s, attitude, j3_j4))
         if np.max(np.abs(g - target)) < 1e-7:
             break
         J = np.empty((2, 2))
         for k in range(2):
             ds = np.zeros(2)
             ds[k] = 1e-3
-            J[:, k] = (_centre_ground(_truth_image(view, *(s + ds))) - g) / 1e-3
+            J[:, k] = (_centre_ground(_truth_image(view, *(s + ds), attitude, j3_j4)) - g) / 1e-3
         s = s - np.linalg.solve(J, g - target)
-    return _truth_image(view, *s)
+    return _truth_image(view, *s, attitude, j3_j4)
 
 
-def simulate_prism_scene(seed=0, views=VIEWS, sigma_px=1.0, sigma_ground=0.5):
-    """The simulated PRISM scene (see module docstring). Reproducible for a given seed."""
-    images = {v: place_view(v) for v in views}
+def simulate_prism_scene(seed=0, views=VIEWS, sigma_px=1.0, sigma_ground=0.5, attitude=TRUE_ATTITUDE,
+                         layout=WELL_SPREAD, j3_j4=False):
+    """The simulated PRISM scene (see module docstring). Reproducible for a given seed. The
+    defaults are the "ideal" conditions; scenarios.prism_conditions names the paper's."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown GCP layout {layout!r}; known layouts: {', '.join(LAYOUTS)}")
+    images = {v: place_view(v, attitude=attitude, j3_j4=j3_j4) for v in views}
     ref = images["nadir"] if "nadir" in images else images[views[0]]
     cam = ref.camera
     geo_rng = np.random.default_rng(20081120)       # fixed geometry
@@ -152,7 +174,7 @@ def simulate_prism_scene(seed=0, views=VIEWS, sigma_px=1.0, sigma_ground=0.5):
     ids = [f"P{i:02d}" for i in range(len(GRID))]
     index = {g: n for n, g in enumerate(GRID)}
     dist = {}
-    for d, gcp in ((1, GCP_1), (2, GCP_2)):
+    for d, gcp in LAYOUTS[layout].items():
         g = sorted(index[p] for p in gcp)
         dist[d] = (g, [n for n in range(len(GRID)) if n not in g])
     return PrismScene(seed, images, ids, X_true, X_survey, sigma_ground, sigma_px, observations, dist)

@@ -78,8 +78,8 @@ class Runs:
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("cli")
     r = Runs(base)
-    r.start("experiments1", "experiments", "prism", "--out", "{out}", "-q")
-    r.start("experiments2", "experiments", "prism", "--out", "{out}", "--seeds", 2, "-q")
+    r.start("experiments1", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "-q")
+    r.start("experiments2", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "--seeds", 2, "-q")
     r.start("orient", "orient", "prism", "--model", "J2-1", "--view", "backward", "--out", "{out}")
     for name, (args, _) in {**BAD_INPUT, **HELP}.items():
         r.start(name, *args)
