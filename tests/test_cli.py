@@ -33,6 +33,7 @@ BAD_INPUT_IN_PROCESS = {
     "seed": (("orient", "prism", "--seed", "-3"), "pbcal: error: --seed must be non-negative"),
     "view": (("orient", "prism", "--view", "sideways"), "argument --view: invalid choice: 'sideways'"),
     "no-out": (("experiments", "prism"), "the following arguments are required: --out"),
+    "conditions": (("experiments", "prism", "--out", "{out}", "--conditions", "real"), "invalid choice: 'real'"),
     "seeds-text": (("experiments", "prism", "--out", "{out}", "--seeds", "two"),
                    "argument --seeds: invalid int value"),
     "command": (("calibrate",), "argument command: invalid choice"),
