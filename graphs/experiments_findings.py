@@ -138,11 +138,15 @@ def findings(rows, conditions, scene, sensitivity_rows=None):
                for v in VIEW_ORDER for d in (1, 2) for k in ("rmse_XL_m", "rmse_YL_m"))
     d_j2 = max(abs(m(_exp(v, d, "J2-1"), k) - m(_exp(v, d, "K1"), k))
                for v in VIEW_ORDER for d in (1, 2) for k in ("rmse_XL_m", "rmse_YL_m"))
+    d2 = np.nanmean([abs(r["kappa_accel_arcsec_s2"]) for r in rows if r["model"] == "K2"])
     out.append(f"**J2 term and quadratic kappa (K1 against J2-1 and K2).** "
                f"{'Reproduced' if d_j2 <= TOLERANCE_SAME else 'Not reproduced'} for J2 (largest difference "
                f"{d_j2:.3f} m: over the +-3 s of a scene the J2 acceleration, about 0.01 m/s^2, moves the "
                f"trajectory by about 5 cm); {'reproduced' if d_k2 <= TOLERANCE_SAME else 'not reproduced'} for "
-               f"the quadratic kappa term (largest difference {d_k2:.3f} m; the paper: decimetres at most).")
+               f"the quadratic kappa term (largest difference {d_k2:.3f} m; the paper: decimetres at most). "
+               f"K2's d2 comes out at {d2:.2f}\"/s^2 in the mean of its magnitude (the paper: hundredths of "
+               f"\"/s^2); the truth has no quadratic kappa of its own, so the extra free parameter only adds its "
+               f"estimation noise, which is largest with the 9 GCPs of distribution 2.")
     extra = "" if conditions.attitude is not TRUE_ATTITUDE else ' plus an extra yaw drift of 31-38"/s'
     rate_b, rate_n = m(_exp("backward", 1, "K1"), "kappa_rate_arcsec_s"), m(_exp("nadir", 1, "K1"), "kappa_rate_arcsec_s")
     out.append(f"**Crab motion (kappa rate of K1, experiments 1 and 17).** Ours {abs(rate_b):.0f}\"/s backward and "
@@ -165,7 +169,7 @@ def findings(rows, conditions, scene, sensitivity_rows=None):
     if sensitivity_rows:
         nf = sensitivity_rows[-1]
         txt += (f"; without measurement noise (last row of the sensitivity table) ON1 costs "
-                f"{nf['ON1 bwd d2 Y_L']} in Y_L")
+                f"{nf['ON1 bwd d2 Y_L']:.2f} m in Y_L")
     out.append(txt + ". The paper's ON residuals of 2.7 px in x_s on distribution 2 only, with 0.6 px on "
                "distribution 1 and the same fixed angles, need a cause that distribution 2 alone has; "
                "the paper's text does not name one and no sourced factor of the simulation creates it.")
@@ -182,10 +186,18 @@ def findings(rows, conditions, scene, sensitivity_rows=None):
     return out
 
 
+EFFECTS = {"K1 nadir d1 X_L": ("nadir", 1, "K1", "rmse_XL_m"), "K1 nadir d1 Y_L": ("nadir", 1, "K1", "rmse_YL_m"),
+           "K1 bwd d1 X_L": ("backward", 1, "K1", "rmse_XL_m"), "K1 bwd d1 Y_L": ("backward", 1, "K1", "rmse_YL_m"),
+           "ON1 bwd d2 Y_L": ("backward", 2, "ON1", "rmse_YL_m")}
+SENSITIVITY_COLUMNS = ("conditions",) + tuple(EFFECTS) + ("ON1 / K1 bwd d2 Y_L", "ON1 bwd d2 chi2 rejected",
+                                                          "P1 d2 / d1 X_L bwd", "P1 d2 / d1 X_L nadir")
+
+
 def sensitivity(seeds, progress=None):
     """One factor at a time (scenarios.prism_conditions.FACTORS): the ideal conditions with one
     factor of the paper's, the paper's with one factor of the ideal ones, and the paper's without
-    measurement noise (model error alone). Runs K1, ON1 and P1 in both views and distributions."""
+    measurement noise (model error alone). Runs K1, ON1 and P1 in both views and distributions;
+    one row of mean figures per variant (numbers; sensitivity_table formats them)."""
     variants = ([IDEAL] + [with_factor(IDEAL, f, PAPER) for f in FACTORS] + [PAPER]
                 + [with_factor(PAPER, f, IDEAL) for f in FACTORS]
                 + [replace(PAPER, name="paper without measurement noise (0.01 px, 1 mm)", sigma_px=0.01,
@@ -194,21 +206,44 @@ def sensitivity(seeds, progress=None):
     for c in variants:
         rows = run_experiments(seeds, models=("K1", "ON1", "P1"), conditions=c, progress=progress)
         m = lambda v, d, mm, k: _mean(rows, _exp(v, d, mm), k)   # noqa: E731
-        k, n = _rejected(rows, _exp("backward", 2, "ON1"))
-        out.append({"conditions": c.name,
-                    "K1 nadir d1 X_L / Y_L": f"{m('nadir', 1, 'K1', 'rmse_XL_m'):.2f} / {m('nadir', 1, 'K1', 'rmse_YL_m'):.2f}",
-                    "K1 bwd d1 X_L / Y_L": f"{m('backward', 1, 'K1', 'rmse_XL_m'):.2f} / "
-                                           f"{m('backward', 1, 'K1', 'rmse_YL_m'):.2f}",
-                    "ON1 bwd d2 Y_L": f"{m('backward', 2, 'ON1', 'rmse_YL_m'):.2f} m",
-                    "ON1 / K1 bwd d2 Y_L": f"{m('backward', 2, 'ON1', 'rmse_YL_m') / m('backward', 2, 'K1', 'rmse_YL_m'):.2f}x",
-                    "ON1 bwd d2 chi2 rejected": f"{k}/{n}",
-                    "P1 d2 / d1 X_L bwd, nadir": " / ".join(
-                        f"{m(v, 2, 'P1', 'rmse_XL_m') / m(v, 1, 'P1', 'rmse_XL_m'):.2f}x" for v in VIEW_ORDER)})
+        row = {"conditions": c.name, **{name: m(*spec) for name, spec in EFFECTS.items()}}
+        row["ON1 / K1 bwd d2 Y_L"] = row["ON1 bwd d2 Y_L"] / m("backward", 2, "K1", "rmse_YL_m")
+        row["ON1 bwd d2 chi2 rejected"] = _rejected(rows, _exp("backward", 2, "ON1"))
+        for v, short in (("backward", "bwd"), ("nadir", "nadir")):
+            row[f"P1 d2 / d1 X_L {short}"] = m(v, 2, "P1", "rmse_XL_m") / m(v, 1, "P1", "rmse_XL_m")
+        out.append(row)
     return out
 
 
-SENSITIVITY_COLUMNS = ("conditions", "K1 nadir d1 X_L / Y_L", "K1 bwd d1 X_L / Y_L", "ON1 bwd d2 Y_L",
-                       "ON1 / K1 bwd d2 Y_L", "ON1 bwd d2 chi2 rejected", "P1 d2 / d1 X_L bwd, nadir")
+def sensitivity_table(sens):
+    """The sensitivity rows formatted for markdown_table: metres, ratios as "1.23x", counts as k/n."""
+    def fmt(k, v):
+        if k == "conditions":
+            return v
+        if isinstance(v, tuple):
+            return f"{v[0]}/{v[1]}"
+        return f"{v:.2f}x" if "/" in k else f"{v:.2f}"
+    return [{k: fmt(k, v) for k, v in r.items()} for r in sens]
+
+
+def sensitivity_finding(sens):
+    """Which single factor moves each figure most, switched into the ideal scene (first rows)."""
+    ideal = sens[0]
+    one = sens[1:1 + len(FACTORS)]
+    parts = []
+    for key in ("K1 nadir d1 X_L", "K1 bwd d1 X_L", "ON1 bwd d2 Y_L", "P1 d2 / d1 X_L bwd", "P1 d2 / d1 X_L nadir"):
+        best = max(one, key=lambda r: abs(r[key] - ideal[key]))
+        factor = best["conditions"].split(" with ")[1].split(" of ")[0]
+        parts.append(f"{key}: {factor} ({ideal[key]:.2f} -> {best[key]:.2f})")
+    noise_free = sens[-1]
+    return ("**Sensitivity.** The single factor that moves each figure most when switched into the ideal "
+            "scene: " + "; ".join(parts) + ". The attitude and the higher zonal terms change nothing that "
+            "the checkpoints can see (the position-rotation models absorb constant pointing offsets and "
+            "millimetre orbit changes). Without measurement noise the model error alone is "
+            f"{noise_free['K1 nadir d1 X_L']:.2f} m for K1 and {noise_free['ON1 bwd d2 Y_L']:.2f} m for ON1 "
+            f"backward (its fixed phi), which the chi-square then rejects in "
+            f"{noise_free['ON1 bwd d2 chi2 rejected'][0]} of {noise_free['ON1 bwd d2 chi2 rejected'][1]} seeds: "
+            "ON's systematic error is real but, at the paper's noise, smaller than the noise.")
 
 
 def iterations_note(rows):
@@ -251,5 +286,6 @@ def study_markdown(rows, conditions, seeds, progress=None):
                 f"Each row runs K1, ON1 and P1 on both views and distributions over the same {n} seed(s) "
                 "(means). 'ideal with X of paper' switches one factor of the ideal scene to the paper's; "
                 "'paper with X of ideal' switches one back; the last row removes the measurement noise to "
-                "show the model error alone.\n", markdown_table(sens, SENSITIVITY_COLUMNS), ""]
+                "show the model error alone. Checkpoint RMSE in metres.\n",
+                markdown_table(sensitivity_table(sens), SENSITIVITY_COLUMNS), "", sensitivity_finding(sens), ""]
     return "\n".join(out)

@@ -128,4 +128,5 @@ def test_study_markdown_has_findings_and_sensitivity(paper_rows):
     sens = md[md.index("## Sensitivity"):]
     assert "| " + " | ".join(SENSITIVITY_COLUMNS) + " |" in sens
     assert sens.count("\n| ") == 1 + 11           # header + ideal, 4 + paper, 4 + noise-free
+    assert "**Sensitivity.**" in sens and "GCP layout" in sens
     assert {r["model"] for r in paper_rows} == set(MODELS)
