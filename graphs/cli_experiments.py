@@ -54,7 +54,7 @@ def cmd_experiments(args):
 
     cond = conditions(args.conditions)
     rows = run_experiments(seeds=seeds, progress=progress, conditions=cond)
-    study = study_markdown(rows, cond, list(seeds))
+    study = study_markdown(rows, cond, list(seeds), progress)
     with atomic_folder(args.out, "experiments", args.force, detail="prism") as tmp:
         write_experiments(tmp, rows, summarize(rows), cond.describe(), study)
     if not args.quiet:

@@ -17,6 +17,7 @@ from pbcal.scenarios.prism import TRUE_ATTITUDE, local_frame_at
 from pbcal.scenarios.prism_conditions import FACTORS, IDEAL, PAPER, PUBLISHED_CHI2, PUBLISHED_RMSE, with_factor
 
 from .experiments import MODELS, VIEW_ORDER, experiment_number, run_experiments
+from .report import markdown_table
 
 GSD = 2.5                   # m, PRISM nadir ground sample distance (the paper's Table 1)
 TOLERANCE_SAME = 0.2        # m: "K2 = K1" within this (the issue's criterion)
@@ -124,10 +125,11 @@ def findings(rows, conditions, scene, sensitivity_rows=None):
     k_d1 = [_exp(v, 1, mm) for v in VIEW_ORDER for mm in ("K1", "K2", "J2-1", "J2-2")]
     worst = max(max(m(e, "rmse_XL_m"), m(e, "rmse_YL_m")) for e in k_d1)
     best = min(min(m(e, "rmse_XL_m"), m(e, "rmse_YL_m")) for e in k_d1)
+    paper_k = [v for e in k_d1 for v in PUBLISHED_RMSE[e]]
     out = []
     word = "Reproduced" if worst <= GSD else "Not reproduced"
     out.append(f"**Kepler and J2 models, distribution 1 (experiments 1-4, 17-20).** {word}: ours "
-               f"{best:.2f}-{worst:.2f} m per axis against the paper's 0.94-1.99 m. A checkpoint is "
+               f"{best:.2f}-{worst:.2f} m per axis against the paper's {min(paper_k):.2f}-{max(paper_k):.2f} m. A checkpoint is "
                f"located from one image, so its error cannot fall below the measurement noise at the "
                f"checkpoint itself: sigma_px x GSD (+) survey sigma = {conditions.sigma_px:.2f} px x {GSD} m (+) "
                f"{conditions.sigma_ground} m = {floor:.2f} m per axis on the nadir view (more on the backward "
@@ -159,8 +161,9 @@ def findings(rows, conditions, scene, sensitivity_rows=None):
     k, n = _rejected(rows, e13)
     txt = (f"**ON1/ON2 on the backward view with distribution 2 (experiments 13, 14).** "
            f"{'Reproduced' if ratio >= 3 and k > n / 2 else 'Not reproduced'}: ON1 Y_L {m(e13, 'rmse_YL_m'):.2f} m "
-           f"= {ratio:.2f}x K1's, chi-square rejected in {k} of {n} seeds; the paper: 16.19 m (6x K1) and "
-           f"v'Pv 61.4 against 16.0. The ON models fix phi at the nominal tilt {np.degrees(scene.images['backward'].camera.view_tilt):.1f} deg, "
+           f"= {ratio:.2f}x K1's, chi-square rejected in {k} of {n} seeds; the paper: {PUBLISHED_RMSE[13][1]:.2f} m "
+           f"({PUBLISHED_RMSE[13][1] / PUBLISHED_RMSE[9][1]:.1f}x K1) and v'Pv {PUBLISHED_CHI2[13][0]:.1f} against "
+           f"{stats.chi2.ppf(0.975, PUBLISHED_CHI2[13][1]):.1f}. The ON models fix phi at the nominal tilt {np.degrees(scene.images['backward'].camera.view_tilt):.1f} deg, "
            f"while the truth's phi in the local frame of the scene is {phi_b:.2f} deg (the Earth's curvature "
            f"between the satellite's nadir and the scene adds the rest). A translation of the polynomial "
            f"trajectory absorbs that error except for the relief term, about (tan {phi_b:.1f} - tan "
@@ -176,7 +179,9 @@ def findings(rows, conditions, scene, sensitivity_rows=None):
     ratios = [m(_exp(v, 2, mm), "rmse_XL_m") / m(_exp(v, 1, mm), "rmse_XL_m") for mm in ("P1", "P2") for v in VIEW_ORDER]
     out.append(f"**P1/P2 with distribution 2 (experiments 15, 16, 31, 32).** "
                f"{'Reproduced' if min(ratios) >= 1.5 else 'Not reproduced'}: X_L distribution 2 / distribution 1 = "
-               f"{min(ratios):.2f}-{max(ratios):.2f}x; the paper: 2.8x (backward) and 6.7x (nadir), 5.1 m. With "
+               f"{min(ratios):.2f}-{max(ratios):.2f}x; the paper: {PUBLISHED_RMSE[15][0] / PUBLISHED_RMSE[7][0]:.1f}x "
+               f"(backward) and {PUBLISHED_RMSE[31][0] / PUBLISHED_RMSE[23][0]:.1f}x (nadir), {PUBLISHED_RMSE[15][0]:.1f} m. "
+               f"With "
                f"the {conditions.layout} layout the 9 GCPs of distribution 2 span the scene, and 18 image "
                f"coordinates still determine the 13-14 parameters of P1/P2 well enough. Note that the paper's "
                f"nadir distribution-2 figures of the K, J2 and P models repeat its backward ones to "
@@ -268,7 +273,6 @@ def iterations_note(rows):
 def study_markdown(rows, conditions, seeds, progress=None):
     """The comparison with the paper, the checks, the findings and (paper conditions) the
     sensitivity table, as markdown for experiments.md."""
-    from .report import markdown_table
     scene = conditions.scene(seeds[0])
     sens = sensitivity(seeds, progress) if conditions is PAPER else None
     n = len(seeds)

@@ -48,12 +48,23 @@ GCP_1 = GCP_2 + [(1, 1), (1, 3), (3, 1), (3, 3), (1, 2)]
 # Table 9 keeps the Kepler and ON models within about 1 GSD between the distributions on the
 # nadir view, so those 9 points must span the scene (a role swap of a border ring of GCPs, with
 # a compact control cross in the middle for distribution 2, was tried and makes every model fail
-# on distribution 2: K1 about 5 m). They are the ring of sites between the corners and the
-# centre point: 8 points around, the corners and the centre lines left to distribution 1.
+# on distribution 2: K1 about 5 m). They are the 8 border sites between the corners and the
+# edge midpoints, plus the centre; the corners, edge midpoints and inner points are distribution 1's.
 PAPER_CHECK_1 = [(0, 1), (0, 3), (1, 0), (1, 4), (2, 2), (3, 0), (3, 4), (4, 1), (4, 3)]
 WELL_SPREAD, PAPER_LIKE = "well spread", "paper-like"
 LAYOUTS = {WELL_SPREAD: {1: GCP_1, 2: GCP_2},
            PAPER_LIKE: {1: [p for p in GRID if p not in PAPER_CHECK_1], 2: PAPER_CHECK_1}}
+
+
+def layout_map(layout):
+    """Text map of a layout's two distributions on the 5 x 5 grid (rows along track, first line
+    at the top; G = GCP, c = checkpoint, . = no point)."""
+    lines = ["distribution 1 | distribution 2"]
+    for i in range(5):
+        cells = [" ".join("." if (i, j) not in GRID else "G" if (i, j) in LAYOUTS[layout][d] else "c"
+                          for j in range(5)) for d in (1, 2)]
+        lines.append(f"{cells[0]:14s} | {cells[1]}")
+    return lines
 
 
 def terrain_height(lon_deg, lat_deg):

@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .prism import PAPER_LIKE, TRUE_ATTITUDE, WELL_SPREAD, simulate_prism_scene
+from .prism import PAPER_LIKE, TRUE_ATTITUDE, WELL_SPREAD, layout_map, simulate_prism_scene
 from .sensors import PRISM_PIXEL, VIEWS
 
 # Table 4 (backward view, distribution 1), experiments 1-4: RMSE of the residuals [mm]
@@ -89,7 +89,17 @@ class Conditions:
                 "(the position-rotation models estimate free parameters)",
                 f"attitude truth: {att}",
                 f"orbit truth: 691.65 km, 98.16 deg, descending, integrated with J2{' + J3 + J4' if self.j3_j4 else ''}",
-                f"GCP layout: {self.layout}"]
+                f"GCP layout: {self.layout} ({LAYOUT_WHY[self.layout]}); the 23 points on a jittered 5 x 5 "
+                "grid over the scene, rows along track:\n\n" + "".join(f"      {line}\n" for line in layout_map(self.layout))]
+
+
+LAYOUT_WHY = {
+    PAPER_LIKE: "the paper's Figure 2 is not in its text; its distribution 2 'inverts' distribution 1, read as "
+                "swapping the roles, and its Kepler and ON results stay within about 1 GSD between the "
+                "distributions, so the 9 GCPs of distribution 2 must span the scene: they are the 8 border "
+                "sites between the corners and the edge midpoints, plus the centre",
+    WELL_SPREAD: "distribution 2 is a 3 x 3 lattice over the whole scene including its corners; distribution 1 "
+                 "adds five interior points"}
 
 
 IDEAL = Conditions("ideal", 1.0, 0.5, TRUE_ATTITUDE, WELL_SPREAD, False)

@@ -11,7 +11,7 @@ from pbcal.graphs.experiments_findings import (COMPARISON_COLUMNS, SENSITIVITY_C
                                                study_markdown, true_phi_local)
 from pbcal.graphs.orientation import orient_image
 from pbcal.scenarios.orbit import alos_like_state, integrate_orbit
-from pbcal.scenarios.prism import GRID, LAYOUTS, PAPER_LIKE, WELL_SPREAD, simulate_prism_scene
+from pbcal.scenarios.prism import GRID, LAYOUTS, PAPER_LIKE, WELL_SPREAD, layout_map, simulate_prism_scene
 from pbcal.scenarios.prism_conditions import (ALOS_ATTITUDE_SIGMA, IDEAL, PAPER, PUBLISHED_CHI2, PUBLISHED_RMSE,
                                               conditions)
 
@@ -49,6 +49,9 @@ def test_layouts_have_the_papers_counts(layout):
         assert rows == cols == {0, 1, 2, 3, 4}      # the 9 GCPs span the scene both ways
     else:
         assert set(d[2]) < set(d[1])
+    m = layout_map(layout)                          # the map in experiments.md
+    assert len(m) == 6 and sum(line.split("|")[1].count("G") for line in m[1:]) == 9
+    assert sum(line.split("|")[0].count("G") for line in m[1:]) == 14
 
 
 def test_paper_noise_gives_the_papers_residuals():
