@@ -9,6 +9,7 @@ nav:
   - Command line: cli.md
   - Measurement model: models.md
   - Statistics: statistics.md
+  - "PRISM experiments": experiments-prism.md
   - Known issues: known-issues.md
 validation:
   # The pages link to the source files they describe (../factors/*.py, ../README.md): those

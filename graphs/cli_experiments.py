@@ -13,10 +13,12 @@ from pbcal.factors.platforms import POSITION_ROTATION, models_of
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 from pbcal.scenarios.prism import simulate_prism_scene
+from pbcal.scenarios.prism_conditions import CONDITIONS, PAPER, conditions
 from pbcal.scenarios.sensors import VIEWS
 
 from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
 from .experiments import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize
+from .experiments_findings import sensitivity_orientations, study_markdown
 from .orientation import orient_image
 from .progress import Progress
 from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
@@ -47,15 +49,18 @@ def cmd_experiments(args):
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
-    with Progress(len(seeds) * N_EXPERIMENTS, "orientations", "orientation", quiet=args.quiet) as bar:
+    cond = conditions(args.conditions)
+    total = len(seeds) * N_EXPERIMENTS + (sensitivity_orientations(len(seeds)) if cond is PAPER else 0)
+    with Progress(total, "orientations", "orientation", quiet=args.quiet) as bar:
         def progress(row):
             bar.step(f"seed {row['seed']} exp {row['experiment']:2d} {row['view']:8s} D{row['distribution']} "
                      f"{row['model']:5s} chi2 {row['chi2']:7.3f}/{row['chi2_critical']:.2f} "
                      f"RMSE X_L {row['rmse_XL_m']:.2f} m Y_L {row['rmse_YL_m']:.2f} m")
 
-        rows = run_experiments(seeds=seeds, progress=progress)
+        rows = run_experiments(seeds=seeds, progress=progress, conditions=cond)
+        study = study_markdown(rows, cond, list(seeds), progress)
     with atomic_folder(args.out, "experiments", args.force, detail="prism") as tmp:
-        write_experiments(tmp, rows, summarize(rows))
+        write_experiments(tmp, rows, summarize(rows), cond.describe(), study)
     if not args.quiet:
         print(f"{len(rows)} orientations in {time.perf_counter() - t0:.1f} s; wrote {args.out}/experiments.md "
               f"and experiments.csv")
@@ -152,6 +157,10 @@ def register(sub):
     e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency or bands")
     e.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
+    e.add_argument("--conditions", choices=list(CONDITIONS), default="paper",
+                   help="prism: simulation conditions. 'paper' (default): the PRISM paper's noise, a paper-like "
+                   "GCP layout, ALOS attitude and a J2+J3+J4 orbit, with the paper's published values, findings "
+                   "and a one-factor sensitivity table; 'ideal': 1 px noise, well-spread GCPs (the earlier scene)")
     e.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
     e.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
     e.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")

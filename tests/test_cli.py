@@ -33,6 +33,7 @@ BAD_INPUT_IN_PROCESS = {
     "seed": (("orient", "prism", "--seed", "-3"), "pbcal: error: --seed must be non-negative"),
     "view": (("orient", "prism", "--view", "sideways"), "argument --view: invalid choice: 'sideways'"),
     "no-out": (("experiments", "prism"), "the following arguments are required: --out"),
+    "conditions": (("experiments", "prism", "--out", "{out}", "--conditions", "real"), "invalid choice: 'real'"),
     "seeds-text": (("experiments", "prism", "--out", "{out}", "--seeds", "two"),
                    "argument --seeds: invalid int value"),
     "command": (("calibrate",), "argument command: invalid choice"),
@@ -78,8 +79,8 @@ class Runs:
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("cli")
     r = Runs(base)
-    r.start("experiments1", "experiments", "prism", "--out", "{out}", "-q")
-    r.start("experiments2", "experiments", "prism", "--out", "{out}", "--seeds", 2, "-q")
+    r.start("experiments1", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "-q")
+    r.start("experiments2", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "--seeds", 2, "-q")
     r.start("orient", "orient", "prism", "--model", "J2-1", "--view", "backward", "--out", "{out}")
     for name, (args, _) in {**BAD_INPUT, **HELP}.items():
         r.start(name, *args)
