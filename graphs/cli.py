@@ -1,7 +1,7 @@
 """Command line.
 
     pbcal run JOB [-o DIR] [--force] [--history DB | --no-history] [-q|-v]
-    pbcal simulate prism|prism-calibration|strip|pleiades -o DIR [--seed S] [--view V] [--model M] [--distribution D]
+    pbcal simulate prism|prism-calibration|prism-calibration-chips|strip|pleiades -o DIR [--seed S] [--view V] [--model M] [--distribution D]
     pbcal analyze JOB -o DIR [--sigma-px S] [--force]
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
@@ -10,10 +10,12 @@
     pbcal orient prism ...
     pbcal locate METADATA | RESULT_DIR --image ID  ROW COL HEIGHT [--inverse]
     pbcal export RESULT_DIR --image ID --rpc PREFIX [--heights MIN MAX] [--force]
+    pbcal measure CHIPS.csv -o OBSERVATIONS.csv [--method M] [--line-gsd-ratio K] [--saturation DN]
+    pbcal experiments targets -o DIR [--n N] [--seed S] [--force]
 
 Errors are told apart by their type (main): every ValueError (the validation errors
 JobError, FileError, HistoryError, SingularDesignError, UnknownParameterError, a
-ModelDomainError of the initial values, ...) and OSError is bad input, exit code 2; an
+ModelDomainError of the initial values, a ChipError of a bad chip image, ...) and OSError is bad input, exit code 2; an
 OptimizationError is a failed solve, 3; any other exception (KeyError, TypeError,
 IndexError, AttributeError, a plain RuntimeError, ...) is a bug, not the input's fault:
 exit code 4 with one line `pbcal: internal error: <type>: <message> (please report this;
@@ -113,7 +115,11 @@ def cmd_simulate(args):
     hold_output(args, out, "simulate")
     with atomic_folder(out, "simulate", args.force, detail=args.scenario) as tmp:
         SIMULATED_JOBS[args.scenario](tmp, args.seed, **prism)
-    _say(args, f"wrote {out}: job.toml, its files and truth.json; run it with: pbcal run {out}/job.toml")
+    if args.scenario == "prism-calibration-chips":
+        _say(args, f"wrote {out}: job.toml, ground.csv, chips/, chips.csv and truth.json; measure the chips, then run "
+             f"the job: pbcal measure {out}/chips.csv -o {out}/measured.csv && pbcal run {out}/job.toml")
+    else:
+        _say(args, f"wrote {out}: job.toml, its files and truth.json; run it with: pbcal run {out}/job.toml")
     return 0
 
 
@@ -230,11 +236,13 @@ def add_service_commands(sub):
 
     s = sub.add_parser("simulate", help="write a complete job with its files and truth.json from a built-in scenario",
                        description="prism: a single-image orientation job on the simulated PRISM scene; "
-                       "prism-calibration: a calibration job on the simulated calibration field; strip: the "
+                       "prism-calibration: a calibration job on the simulated calibration field; prism-calibration-chips: "
+                       "the same job with its observations to be measured (pbcal measure) on the image chips of its "
+                       "signalised targets (chips/, chips.csv); strip: the "
                        "PRISM triplet strip (six images, three cameras, one orbit arc, tie points); pleiades: "
                        "the real Pleiades 2018 product with simulated control (attitude bias, drift and "
                        "focal-plane scale injected). truth.json holds the true value of every parameter.")
-    s.add_argument("scenario", help="prism, prism-calibration, strip or pleiades")
+    s.add_argument("scenario", help="prism, prism-calibration, prism-calibration-chips, strip or pleiades")
     s.add_argument("-o", "--output", required=True, help="job folder to write")
     s.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     s.add_argument("--view", choices=VIEWS, help="prism: view (default nadir)")
@@ -294,14 +302,20 @@ def build_parser():
     locate.register(sub)
     from .export import register as register_export      # pbcal export (graphs/export.py)
     register_export(sub)
+    from .measure_run import register as register_measure  # pbcal measure (graphs/measure_run.py)
+    register_measure(sub)
     return p
 
 
 def experiments_parser():
-    """`pbcal experiments blunders|consistency` (graphs.uncertainty_runs.register)."""
+    """`pbcal experiments blunders|consistency` (graphs.uncertainty_runs.register) and
+    `pbcal experiments targets` (graphs.target_experiments.register)."""
+    from .target_experiments import register as register_targets
     p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty experiments on the "
-                                "simulated calibration field.")
-    uncertainty_runs.register(p.add_subparsers(dest="scenario", required=True))
+                                "simulated calibration field; target measurement on simulated chips.")
+    sub = p.add_subparsers(dest="scenario", required=True)
+    uncertainty_runs.register(sub)
+    register_targets(sub)
     return p
 
 

@@ -121,11 +121,15 @@ def write_orientation_job(folder, job, view, name):
     return path
 
 
-def write_calibration_job(folder, job, name, sensor="prism-nadir"):
+def write_calibration_job(folder, job, name, sensor="prism-nadir", measured=None):
     """Job file + CSV files of a CalibrationJob (e.g. calibration_runs.field_job) (job.toml).
-    Every image and camera parameter is written with its mode, value and sigma."""
+    Every image and camera parameter is written with its mode, value and sigma. With
+    `measured` (a file name) the job reads its observations from that file, which `pbcal
+    measure` writes from image chips, and observations.csv is not written."""
     os.makedirs(folder, exist_ok=True)
-    _write_observations(os.path.join(folder, "observations.csv"), [(im.name, im.measurements) for im in job.images])
+    if measured is None:
+        _write_observations(os.path.join(folder, "observations.csv"), [(im.name, im.measurements)
+                                                                       for im in job.images])
     crs = SIMULATED_GROUND_CRS["calibration"]
     _write_ground(os.path.join(folder, "ground.csv"), job.ground, job.gcp_ids, job.check_ids, crs)
     base_ccd = ccd_blocks(job.camera.layout)
@@ -136,7 +140,7 @@ def write_calibration_job(folder, job, name, sensor="prism-nadir"):
            "images": [{"id": im.name, "platform": im.platform,
                        "parameters": {**block_specs(im.trajectory), **block_specs(im.attitude)}}
                       for im in job.images],
-           "observations": [{"file": "observations.csv"}],
+           "observations": [{"file": measured or "observations.csv"}],
            "ground_control": [{"file": "ground.csv", "crs": crs}],
            "camera": {k: v for k, v in camera.items() if v},
            "solver": {"max_iterations": 100},
@@ -248,13 +252,20 @@ def _prism(folder, seed, view="nadir", model="K1", distribution=1):
     return path
 
 
-def _calibration(folder, seed, **_):
+def _calibration(folder, seed, chips=False, **_):
+    """The calibration field's job; with `chips`, its observations to be measured on image
+    chips (chips/, chips.csv; `pbcal measure chips.csv -o measured.csv`) instead of given."""
     from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
     from pbcal.scenarios.calibration_field import simulate_calibration_field
     from .calibration_runs import field_job, truth_of
     fld = simulate_calibration_field(seed)
     job = field_job(fld)
-    path = write_calibration_job(folder, job, f"prism-calibration-seed{seed}")
+    path = write_calibration_job(folder, job, f"prism-calibration{'-chips' if chips else ''}-seed{seed}",
+                                 measured="measured.csv" if chips else None)
+    if chips:
+        from pbcal.measure import min_chip_side
+        from pbcal.scenarios.chip_field import write_field_chips
+        write_field_chips(folder, fld, seed, min_side=min_chip_side)
     truth = truth_of(fld)
     for p, im in zip(fld.passes, job.images):
         for role, block in ((TRAJECTORY, im.trajectory), (ATTITUDE, im.attitude)):
@@ -275,4 +286,6 @@ def _pleiades(folder, seed, **_):
 
 
 # scenario -> writer(folder, seed, **options) -> path of job.toml; each also writes truth.json
-SIMULATED_JOBS = {"prism": _prism, "prism-calibration": _calibration, "strip": _strip, "pleiades": _pleiades}
+SIMULATED_JOBS = {"prism": _prism, "prism-calibration": _calibration,
+                  "prism-calibration-chips": lambda folder, seed, **_: _calibration(folder, seed, chips=True),
+                  "strip": _strip, "pleiades": _pleiades}

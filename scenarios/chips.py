@@ -26,6 +26,11 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 TARGET_KINDS = ("circle", "cross", "L")
+# The simulated imaging of the target experiments and of the calibration field's chips: PSF
+# sigmas across and along track [px] (optics; along track also the motion during one line's
+# integration) and a line covering 10 % more ground than a column.
+PSF_PX = (0.5, 0.65)
+LINE_GSD_RATIO = 1.1
 
 
 @dataclass
@@ -62,7 +67,7 @@ def _box(u, v, hu, hv):
     return np.hypot(np.maximum(du, 0), np.maximum(dv, 0)) + np.minimum(np.maximum(du, dv), 0)
 
 
-def target_image(t, shape, psf_px=(0.5, 0.6), supersample=8):
+def target_image(t, shape, psf_px=PSF_PX, supersample=8):
     """The noise-free target signal in [0, 1] on a chip of `shape` (lines, columns)."""
     s = int(supersample)
     fine = (np.arange(shape[0] * s) + 0.5) / s - 0.5, (np.arange(shape[1] * s) + 0.5) / s - 0.5
@@ -72,7 +77,7 @@ def target_image(t, shape, psf_px=(0.5, 0.6), supersample=8):
     return f.reshape(shape[0], s, shape[1], s).mean(axis=(1, 3))
 
 
-def render_chip(t, shape, snr, psf_px=(0.5, 0.6), contrast=2000.0, background=500.0, gradient=(0.0, 0.0),
+def render_chip(t, shape, snr, psf_px=PSF_PX, contrast=2000.0, background=500.0, gradient=(0.0, 0.0),
                 rng=None, dtype=np.uint16, supersample=8):
     """A noisy chip (module docstring); `gradient` is the background slope per column, per line."""
     rng = np.random.default_rng() if rng is None else rng

@@ -1,0 +1,145 @@
+"""``pbcal measure``: image positions of signalised targets measured on image chips, written
+as the observation file a job reads.
+
+    pbcal measure CHIPS.csv -o OBSERVATIONS.csv [--method M] [--line-gsd-ratio K] [--saturation DN]
+
+CHIPS.csv is a chip list (scenarios.chip_files): per chip its image file, the point and
+image it shows, the approximate full-image position of the target, the full-image position
+of the chip's first pixel, the target's kind and size. Each chip is measured by the method
+of its target (pbcal.measure: ellipse for circles, lines for crosses and L targets; --method
+centroid for circles and crosses) and its position moved back to the full image.
+
+Output: the observation file (scenarios.files): point_id, image_id, ccd, column, line,
+sigma_px, where sigma_px = sqrt((s_C^2 + (K s_L)^2) / 2) is one sigma for both axes of the
+job's observation, from the measured covariance (a line covering K times the ground of a
+column, --line-gsd-ratio), followed by sigma_column_px, sigma_line_px, correlation, method,
+sigma0 and chip (the job ignores these).
+
+Order of work: the list and every chip are read and checked first; a bad chip (unreadable,
+empty, more than one band, wrong sample type, NaN pixels, smaller than its target) stops the
+command with an error naming it (exit code 2) and nothing is written. Then every chip is
+measured; a chip whose target cannot be measured (no target, saturated, off the chip, fit did
+not converge) is left out and reported on stderr by name, point and reason. The output file
+is written atomically and only if it does not exist yet (never replaced); when no chip could
+be measured nothing is written and the command fails.
+"""
+
+import csv
+import io
+import os
+import sys
+
+import numpy as np
+
+from pbcal.measure import MeasureFailure, check_method, measure_chip, min_chip_side
+from pbcal.scenarios.atomic import atomic_create_text
+from pbcal.scenarios.chip_files import ChipError, read_chip, read_chip_list
+from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS
+from pbcal.scenarios.outputs import OutputRefused
+
+EXTRA_COLUMNS = ("sigma_column_px", "sigma_line_px", "correlation", "method", "sigma0", "chip")
+LINE_GSD_RATIO_RANGE = (0.1, 10.0)
+
+
+def _check_output(out, protect):
+    path = os.path.abspath(out)
+    if os.path.lexists(path):
+        raise OutputRefused(path, "exists; pbcal measure never replaces a file: choose a new name")
+    if not os.path.isdir(os.path.dirname(path)):
+        raise OutputRefused(path, f"its folder {os.path.dirname(path)} does not exist")
+    for p in protect:
+        if os.path.abspath(p) == path:
+            raise OutputRefused(path, "is an input of this command")
+    return path
+
+
+def load_chips(chip_list, rows, method, saturation):
+    """[(row, pixels, saturation level)], every chip of the list read and checked (ChipError)."""
+    out = []
+    for r in rows:
+        try:
+            check_method(r.target, method)
+        except ValueError as exc:
+            raise FileError(chip_list, r.line, str(exc)) from None
+        pixels, sat = read_chip(r.path)
+        need = min_chip_side(r.target, r.size_px, r.width_px)
+        h, w = pixels.shape
+        if min(h, w) < need:
+            raise ChipError(r.path, f"is {w} x {h} pixels, smaller than its {r.target} target of {r.size_px:g} px "
+                            f"(point {r.point_id}) needs: at least {need} x {need} (the target, its blur, a "
+                            f"background ring and 2 px for the approximate position)")
+        out.append((r, pixels, saturation if saturation is not None else sat))
+    return out
+
+
+def measure_rows(chips, method):
+    """(measured rows, failures): rows are (ChipRow, Measurement in full-image pixels),
+    failures (ChipRow, MeasureFailure)."""
+    done, failed = [], []
+    for r, pixels, sat in chips:
+        approx = (r.approx[0] - r.origin[0], r.approx[1] - r.origin[1])
+        try:
+            m = measure_chip(pixels, approx, r.target, r.size_px, r.width_px, method, sat)
+        except MeasureFailure as exc:
+            failed.append((r, exc))
+            continue
+        m.column += r.origin[0]
+        m.line += r.origin[1]
+        done.append((r, m))
+    return done, failed
+
+
+def observations_text(done, line_gsd_ratio):
+    """The observation CSV of the measured rows (module docstring)."""
+    f = io.StringIO()
+    w = csv.writer(f, lineterminator="\n")
+    w.writerow(OBSERVATION_COLUMNS + EXTRA_COLUMNS)
+    for r, m in done:
+        corr = m.cov[0, 1] / np.sqrt(m.cov[0, 0] * m.cov[1, 1])
+        w.writerow([r.point_id, r.image_id, r.ccd, repr(m.column), repr(m.line), repr(m.sigma_px(line_gsd_ratio)),
+                    repr(m.sigma_column), repr(m.sigma_line), f"{corr:.4f}", m.method, f"{m.sigma0:.4f}", r.chip])
+    return f.getvalue()
+
+
+def cmd_measure(args):
+    if not LINE_GSD_RATIO_RANGE[0] <= args.line_gsd_ratio <= LINE_GSD_RATIO_RANGE[1]:
+        raise ValueError(f"--line-gsd-ratio must lie in [{LINE_GSD_RATIO_RANGE[0]:g}, "
+                         f"{LINE_GSD_RATIO_RANGE[1]:g}], got {args.line_gsd_ratio}")
+    if args.saturation is not None and not args.saturation > 0:
+        raise ValueError(f"--saturation must be positive, got {args.saturation}")
+    rows = read_chip_list(args.chips)
+    out = _check_output(args.out, [args.chips, *(r.path for r in rows)])
+    chips = load_chips(args.chips, rows, args.method, args.saturation)
+    done, failed = measure_rows(chips, args.method)
+    for r, exc in failed:
+        print(f"pbcal measure: left out {r.chip} (point {r.point_id}, image {r.image_id}): {exc}", file=sys.stderr)
+    if not done:
+        raise ValueError(f"{args.chips}: none of the {len(rows)} chip(s) could be measured; nothing written")
+    try:
+        atomic_create_text(out, observations_text(done, args.line_gsd_ratio))
+    except FileExistsError:
+        raise OutputRefused(out, "was created by another process meanwhile; not replaced") from None
+    if not args.quiet:
+        print(f"measured {len(done)} of {len(rows)} chip(s) ({len(failed)} left out); wrote {out}", file=sys.stderr)
+    return 0
+
+
+def register(sub):
+    m = sub.add_parser("measure", help="measure signalised targets on image chips and write a job's observation file",
+                       description="Measure the target of every chip of a chip list (ellipse fit for circles, "
+                       "intersection of fitted lines for crosses and L targets, or the weighted centroid) with its "
+                       "sigma propagated from the fit, and write the observation CSV a job reads (point_id, image_id, "
+                       "ccd, column, line, sigma_px). Chips whose target cannot be measured are reported and left "
+                       "out; a bad chip file stops the command and nothing is written.")
+    m.add_argument("chips", help="chip list CSV: chip,point_id,image_id,ccd,column,line,chip_column,chip_line,"
+                   "target,size_px,width_px (chip paths relative to the list)")
+    m.add_argument("-o", "--out", required=True, help="observation CSV to write (must not exist)")
+    m.add_argument("--method", choices=("centroid", "ellipse", "lines"),
+                   help="measurement method for every chip (default: ellipse for circles, lines for crosses and L)")
+    m.add_argument("--line-gsd-ratio", type=float, default=1.0,
+                   help="ground sampling of a line over that of a column (along-track over across-track GSD); "
+                   "scales the line sigma into the job's focal-plane pixels (default 1)")
+    m.add_argument("--saturation", type=float, help="saturation level in DN (default: 255 for 8-bit, 65535 for "
+                   "16-bit chips, none for float chips)")
+    m.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr (left-out chips are still reported)")
+    m.set_defaults(func=cmd_measure)
