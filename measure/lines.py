@@ -24,7 +24,9 @@ has the covariance J diag(Cov_H, Cov_V) J' with the Jacobian of (L2) in (a_H, b_
     dx = (b_V, x b_V, 1, y) / D,      dy = (1, x, 0, 0) + b_H dx                             (L3)
 
 (the two bars' cuts share no pixels, so their fits are independent). Cuts near the other
-bar (within its half width plus 1.5 px) and within 1 px of an arm's end are left out; a half
+bar (within its half width plus 1.5 px), within 1 px of the arm's nominal end and cuts
+through the blurred end itself (less than FULL_FLUX of the arm's median flux: the arm's
+extent along the lines is its ground length over the line sampling) are left out; a half
 arm (left, right, up, down of the target point) is used when its cuts stand out of the noise
 (median flux / flux sigma above 5), so a cross uses four half arms and an L two. Arms within
 about 20 deg of the image axes are found; three passes refine the lines and the point.
@@ -37,6 +39,7 @@ from .common import Measurement, MeasureFailure, MIN_CONTRAST_SNR, background, c
 PASSES = 3
 MAX_SLOPE = np.tan(np.radians(20.0))
 MIN_CUTS = 4
+FULL_FLUX = 0.85           # a cut with less than this share of its arm's median flux is an end cut
 
 
 def reach(target, size_px):
@@ -79,12 +82,14 @@ def _cuts(sub, bg, along, centre, slope, other_slope, r, width):
 
 
 def _fit_line(cuts):
-    """(a, b, cov 2x2, s0^2, n) of (L1) through the usable cuts of the present half arms."""
-    use = [h for h in cuts if len(h) and np.median(h[:, 3]) > MIN_CONTRAST_SNR]
+    """(a, b, cov 2x2, s0^2, n) of (L1) through the usable cuts of the present half arms:
+    finite cuts carrying at least FULL_FLUX of their half arm's median flux (a cut through
+    the blurred end of an arm is left out; so are cuts beyond it)."""
+    use = [h[np.isfinite(h[:, 1]) & (h[:, 3] >= FULL_FLUX * np.median(h[:, 3]))]
+           for h in cuts if len(h) and np.median(h[:, 3]) > MIN_CONTRAST_SNR]
     if not use:
         return None
     pts = np.concatenate(use)
-    pts = pts[np.isfinite(pts[:, 1])]
     if len(pts) < MIN_CUTS:
         return None
     A = np.stack([np.ones(len(pts)), pts[:, 0]], -1)

@@ -21,7 +21,9 @@ pixels (circle: diameter; cross: span of a bar; L: outer extent); `width_px`: th
 a cross or L (empty for a circle).
 """
 
+import logging
 import os
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,12 +59,9 @@ def read_chip(path):
     if not os.path.isfile(path):
         raise ChipError(path, "chip image not found" if not os.path.exists(path) else "is not a regular file")
     try:
-        if kind == "tiff":
-            import tifffile
-            a = tifffile.imread(path)
-        else:
-            import imageio.v3 as iio
-            a = iio.imread(path)
+        a = _read_tiff(path) if kind == "tiff" else _read_png(path)
+    except ChipError:
+        raise
     except Exception as exc:                       # the readers raise many types for a damaged file
         raise ChipError(path, f"cannot read the image (corrupt, truncated or not a {kind.upper()} file): "
                         f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
@@ -84,6 +83,44 @@ def read_chip(path):
     if bad:
         raise ChipError(path, f"has {bad} NaN or infinite pixel(s); mask-free chips only")
     return a.astype(np.float64), SATURATION.get(a.dtype)
+
+
+def _read_tiff(path):
+    """The first image of a TIFF; tifffile's warnings about a damaged file (it logs them and
+    reads what it can) become a ChipError."""
+    import tifffile
+    log, caught = logging.getLogger("tifffile"), _Caught()
+    log.addHandler(caught)
+    log.propagate = False
+    try:
+        with tifffile.TiffFile(path) as tif:
+            if not tif.pages:
+                raise ChipError(path, "cannot read the image (corrupt or truncated TIFF: it holds no image)")
+            a = tif.asarray()
+    finally:
+        log.removeHandler(caught)
+        log.propagate = True
+    if caught.messages:
+        raise ChipError(path, f"cannot read the image (corrupt or truncated TIFF): {caught.messages[0]}")
+    return a
+
+
+def _read_png(path):
+    import imageio.v3 as iio
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")              # a truncated or odd PNG: an error, not a warning
+        return iio.imread(path)
+
+
+class _Caught(logging.Handler):
+    """Collects the warnings a reader logs."""
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
 
 
 def write_chip(path, pixels):

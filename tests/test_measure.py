@@ -1,0 +1,125 @@
+"""Target measurement on chips (pbcal.measure) and the chip simulator (scenarios.chips): the
+simulator renders the nominal target; every method finds a noise-free target to a few
+thousandths of a pixel and a noisy one without bias, with sigmas that match its scatter; every
+kind of chip failure is a MeasureFailure naming its reason; the target experiments' table."""
+
+import pbcal  # noqa: F401
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pbcal.measure import MeasureFailure, check_method, measure_chip, min_chip_side
+from pbcal.measure.common import Measurement
+from pbcal.scenarios.chips import ChipTarget, random_target, render_chip, target_image
+
+MEASURE = Path(__file__).resolve().parent.parent / "measure"
+CASES = [("centroid", "circle", 14, 0.0), ("ellipse", "circle", 14, 0.0), ("centroid", "cross", 28, 3.5),
+         ("lines", "cross", 28, 3.5), ("lines", "L", 28, 3.5)]
+
+
+def chip_of(kind, size, width, rng, snr, k=1.1):
+    side = min_chip_side(kind, size, width)
+    t = random_target(kind, size, (side, side), rng, width, k)
+    return t, render_chip(t, (side, side), snr, rng=rng)
+
+
+def test_simulator_renders_the_nominal_target():
+    t = ChipTarget("circle", 20.3, 19.6, 16.0, line_gsd_ratio=1.25)
+    f = target_image(t, (41, 41), psf_px=(0.6, 0.6))
+    L, C = np.indices(f.shape)
+    W = f.sum()
+    assert np.hypot((f * C).sum() / W - 20.3, (f * L).sum() / W - 19.6) < 1e-3
+    assert W == pytest.approx(np.pi * 8.0 * 8.0 / 1.25, rel=2e-3)          # area: a circle of 16 px, lines 1.25x longer
+    var_c = (f * (C - 20.3) ** 2).sum() / W - 0.36
+    var_l = (f * (L - 19.6) ** 2).sum() / W - 0.36
+    assert var_c / var_l == pytest.approx(1.25 ** 2, rel=0.02)               # an ellipse of axis ratio 1.25 (S1)
+    for kind, ref in (("cross", (20.0, 20.0)), ("L", (14.0, 14.0))):
+        g = target_image(ChipTarget(kind, *ref, 20.0, 4.0), (41, 41))
+        assert g.max() == pytest.approx(1.0, abs=0.01) and g[0].max() < 1e-6    # whole target, background border
+    img = render_chip(t, (41, 41), snr=20, contrast=1000, background=300, rng=np.random.default_rng(0))
+    assert img.dtype == np.uint16 and np.std(img[:4, :4].astype(float)) == pytest.approx(50, rel=0.35)
+
+
+@pytest.mark.parametrize("method,kind,size,width", CASES)
+def test_noise_free_targets_are_found(method, kind, size, width):
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        t, chip = chip_of(kind, size, width, rng, snr=1e7)
+        approx = (t.column + rng.uniform(-1.5, 1.5), t.line + rng.uniform(-1.5, 1.5))
+        m = measure_chip(chip, approx, kind, size, width, method, saturation=65535)
+        assert np.hypot(m.column - t.column, m.line - t.line) < 0.01, (t, m.column, m.line)
+
+
+@pytest.mark.parametrize("method,kind,size,width", CASES)
+def test_noisy_targets_unbiased_with_honest_sigmas(method, kind, size, width):
+    rng = np.random.default_rng(2)
+    E, S = [], []
+    for _ in range(60):
+        t, chip = chip_of(kind, size, width, rng, snr=30)
+        m = measure_chip(chip, (t.column + 1.0, t.line - 0.8), kind, size, width, method, saturation=65535)
+        E.append((m.column - t.column, m.line - t.line))
+        S.append(m.cov)
+    E, S = np.array(E), np.array(S)
+    se = np.sqrt(S[:, [0, 1], [0, 1]].mean(axis=0) / len(E))
+    assert np.all(np.abs(E.mean(axis=0)) < 4 * se + 0.005)
+    nees = np.mean(np.einsum("ki,kij,kj->k", E, np.linalg.inv(S), E)) / 2
+    assert 0.6 < nees < 1.6, nees                              # 60 chips: E[nees] = 1, sd ~0.13
+    assert np.all(np.linalg.eigvalsh(S) > 0)
+
+
+def test_sigma_px_folds_the_line_sampling_in():
+    m = Measurement(0.0, 0.0, np.diag([0.03 ** 2, 0.04 ** 2]), "lines", 10, 1.0)
+    assert m.sigma_px() == pytest.approx(np.sqrt((0.03 ** 2 + 0.04 ** 2) / 2))
+    assert m.sigma_px(1.5) == pytest.approx(np.sqrt((0.03 ** 2 + 0.06 ** 2) / 2))
+
+
+def _reason(chip, approx, kind="circle", size=14, width=0.0, method=None):
+    with pytest.raises(MeasureFailure) as info:
+        measure_chip(chip, approx, kind, size, width, method, saturation=65535)
+    return info.value.reason, str(info.value)
+
+
+def test_failures_name_their_reason():
+    rng = np.random.default_rng(3)
+    side = min_chip_side("circle", 14)
+    c = (side - 1) / 2
+    noise = 500 + rng.normal(0, 20, (side, side))
+    assert _reason(noise, (c, c))[0] == "no target"
+    bright = render_chip(ChipTarget("circle", c, c, 14), (side, side), 50, contrast=80000, rng=rng)
+    reason, text = _reason(bright, (c, c))
+    assert reason == "saturated" and "65535" in text
+    ok = render_chip(ChipTarget("circle", c, c, 14), (side, side), 50, rng=rng)
+    assert _reason(ok, (2.0, c))[0] == "off the chip"
+    tiny = render_chip(ChipTarget("circle", c, c, 3), (side, side), 50, rng=rng)
+    assert _reason(tiny, (c, c), method="ellipse")[0] == "fit did not converge"
+    s2 = min_chip_side("cross", 28, 3.5)
+    disc = render_chip(ChipTarget("circle", (s2 - 1) / 2, (s2 - 1) / 2, 14), (s2, s2), 50, rng=rng)
+    assert _reason(disc, ((s2 - 1) / 2,) * 2, "cross", 28, 3.5)[0] == "no target"
+
+
+def test_methods_must_fit_their_targets():
+    assert check_method("circle", None) == "ellipse" and check_method("L", None) == "lines"
+    with pytest.raises(ValueError, match="does not measure L targets"):
+        check_method("L", "centroid")
+    with pytest.raises(ValueError, match="unknown target kind"):
+        check_method("star", None)
+    assert min_chip_side("L", 28, 3.5) > min_chip_side("cross", 28, 3.5)
+
+
+def test_measure_modules_stay_small():
+    long = {p.name: n for p in MEASURE.glob("*.py") if (n := len(p.read_text().splitlines())) > 500}
+    assert not long, long
+
+
+def test_target_experiment_rows():
+    from pbcal.graphs.target_experiments import run_case, summary_row
+    E, S, failed = run_case("lines", "cross", 28, 50, 12, np.random.default_rng(4))
+    row = summary_row("lines", "cross", 28, 50, E, S, failed)
+    assert row["n"] + row["failed"] == 12 and row["width_px"] == 3.5
+    assert row["bias_px"] == pytest.approx(np.hypot(*E.mean(axis=0)))
+    assert row["rms_px"] == pytest.approx(np.sqrt(np.mean(E ** 2)))
+    assert row["mean_sigma_px"] == pytest.approx(np.sqrt(np.mean(S[:, [0, 1], [0, 1]])))
+    assert row["ratio"] == pytest.approx(row["rms_px"] / row["mean_sigma_px"])
+    assert row["meets"] == ("yes" if 0.8 <= row["ratio"] <= 1.25 and row["bias_px"] <= 0.05 else "no")
