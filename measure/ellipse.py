@@ -64,7 +64,7 @@ def _initial(chip, m, size_px):
     d = np.stack([C[win] - m.column, L[win] - m.line], -1)
     M = (w[:, None] * d).T @ d / np.sum(w)
     Q = np.linalg.inv(M) / 4.0
-    return np.array([m.column, m.line, Q[0, 0], Q[0, 1], Q[1, 1]]), bg, win
+    return np.array([m.column, m.line, Q[0, 0], Q[0, 1], Q[1, 1]]), bg
 
 
 def _roots(p, along, at):
@@ -172,7 +172,7 @@ def _fit(p, pts):
 def measure(chip, approx, size_px, saturation=None, **_):
     """Measurement of the circular target near `approx` (chip column, line)."""
     m0 = centroid.measure(chip, approx, size_px, saturation)
-    p, bg, _ = _initial(chip, m0, size_px)
+    p, bg = _initial(chip, m0, size_px)
     C, L = grid(chip)
     sub = chip - bg.at(C, L)
     for k in range(PASSES):

@@ -23,7 +23,7 @@ CHIP_SIZES = {"circle": (14.0, 0.0), "cross": (28.0, 3.5), "L": (28.0, 3.5)}    
 APPROX_PX = 1.5
 
 
-def write_field_chips(folder, fld, seed, snr=50.0, min_side=None):
+def write_field_chips(folder, fld, seed, min_side, snr=50.0):
     """Write folder/chips/*.tif and folder/chips.csv for every observation of `fld`;
     `min_side(kind, size, width)` gives the chip side (pbcal.measure.min_chip_side). Returns
     the number of chips."""

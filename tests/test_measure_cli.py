@@ -161,3 +161,15 @@ def test_experiments_targets_command(tmp_path, monkeypatch):
     assert "Requirement: bias <= 0.05 px" in (out / "targets.md").read_text()
     assert run("experiments", "targets", "-o", out, "--n", "10", "-q") == 2       # exists: --force needed
     assert run("experiments", "targets", "-o", tmp_path / "u", "--n", "3") == 2
+
+
+def test_every_option_has_help():
+    from pbcal.graphs.cli import build_parser, experiments_parser
+    subs = {}
+    for parser, name in ((build_parser(), "measure"), (experiments_parser(), "targets")):
+        action = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+        subs[name] = action.choices[name]
+    for name, p in subs.items():
+        opts = [a for a in p._actions if a.option_strings and a.dest != "help"]
+        assert opts and all(a.help for a in opts), name
+        assert "-o" in next(a for a in opts if a.dest == "out").option_strings
