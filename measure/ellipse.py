@@ -28,16 +28,18 @@ Levenberg-Marquardt). Covariance of the centre: the (c0, l0) block of
     s0^2 (J'J)^-1,        s0^2 = r'r / (n - 5)                                            (E3)
 
 i.e. the propagated noise scaled by the a-posteriori variance factor of the fit, which
-absorbs what (E2) leaves out (interpolation error, a non-Gaussian PSF, the level's noise).
+absorbs what (E2) leaves out (profiles cut short at the middle of a short chord, the curvature
+of the edge across a profile, a non-Gaussian PSF).
 Because line and column sampling (and the PSF) differ, points measured along the lines and
 along the columns get a variance factor each, estimated from their share of the
 redundancy (variance components; r_i = 1 - h_ii, h_ii the diagonal of J (J'J)^-1 J'):
 
     s_g^2 = sum_{i in g} v_i^2 / sum_{i in g} r_i                                          (E4)
 
-and the fit is repeated with the sigmas scaled by s_g (twice); points then farther than
-REJECT_SIGMA from the fit (a noise crossing taken for the edge) are left out. Edge points
-are found again around each fitted ellipse (three passes).
+and the fit is repeated with the sigmas scaled by s_g (twice), so that the covariance is
+(J'J)^-1 of the rescaled fit; points then farther than REJECT_SIGMA from the fit (a profile
+spoilt by noise) are left out. Edge points are found again around each fitted ellipse (three
+passes); the variance components and the rejection are done on the last.
 """
 
 import numpy as np

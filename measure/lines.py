@@ -6,8 +6,9 @@ blurred image is point-symmetric about every point of its centreline whatever th
 the line and column sampling, so the intensity-weighted centre of any straight cut across
 the bar lies on the centreline. Cuts run along pixel columns for the bar closer to the
 column axis ("horizontal") and along pixel lines for the other, through pixel centres, one
-cut per pixel column (line): each uses its own pixels, no interpolation. A cut's centre and
-its sigma are Eqs. (C1), (C2) of measure.common in one dimension.
+cut per pixel column (line): each uses its own pixels, no interpolation. A cut's centre is
+Eq. (C1) of measure.common in one dimension and its sigma the pixel-noise term of (C2) (the
+background plane's term vanishes to first order for a window centred on the bar).
 
 Each centreline is a weighted least-squares line through its cut centres, relative to the
 current target point (c0, l0):
@@ -102,6 +103,16 @@ def _fit_line(cuts):
     return x[0], x[1], s0_sq * Ni, s0_sq, len(pts)
 
 
+def intersection(aH, bH, aV, bV):
+    """(x, y) of (L2) and its Jacobian (L3) in (a_H, b_H, a_V, b_V), 2 x 4."""
+    D = 1.0 - bH * bV
+    x = (aV + bV * aH) / D
+    y = aH + bH * x
+    dx = np.array([bV, x * bV, 1.0, y]) / D
+    dy = np.array([1.0, x, 0.0, 0.0]) + bH * dx
+    return x, y, np.stack([dx, dy])
+
+
 def measure(chip, approx, size_px, width_px=None, saturation=None, target="cross", **_):
     """Measurement of the cross or L target near `approx` (chip column, line)."""
     if not width_px or not width_px > 0:
@@ -131,12 +142,7 @@ def measure(chip, approx, size_px, width_px=None, saturation=None, target="cross
         if abs(bH) > 2 * MAX_SLOPE or abs(bV) > 2 * MAX_SLOPE:
             raise MeasureFailure("fit did not converge", f"bar slopes {bH:.2f}, {bV:.2f}: arms more than "
                                  f"~20 deg from the image axes")
-        D = 1.0 - bH * bV
-        x = (aV + bV * aH) / D
-        y = aH + bH * x
-        dx = np.array([bV, x * bV, 1.0, y]) / D
-        dy = np.array([1.0, x, 0.0, 0.0]) + bH * dx
-        J = np.stack([dx, dy])
+        x, y, J = intersection(aH, bH, aV, bV)
         cov = J @ np.block([[covH, np.zeros((2, 2))], [np.zeros((2, 2)), covV]]) @ J.T
         c0, l0 = c0 + x, l0 + y
         if np.hypot(x, y) > r:

@@ -123,3 +123,35 @@ def test_target_experiment_rows():
     assert row["mean_sigma_px"] == pytest.approx(np.sqrt(np.mean(S[:, [0, 1], [0, 1]])))
     assert row["ratio"] == pytest.approx(row["rms_px"] / row["mean_sigma_px"])
     assert row["meets"] == ("yes" if 0.8 <= row["ratio"] <= 1.25 and row["bias_px"] <= 0.05 else "no")
+
+
+def _numeric_jacobian(f, x, h=1e-6):
+    x = np.asarray(x, dtype=float)
+    cols = []
+    for k in range(len(x)):
+        d = np.zeros_like(x)
+        d[k] = h
+        cols.append((np.asarray(f(x + d)) - np.asarray(f(x - d))) / (2 * h))
+    return np.stack(cols, -1)
+
+
+def test_propagation_jacobians_match_finite_differences():
+    from pbcal.measure.common import Background, weighted_centroid
+    from pbcal.measure.ellipse import _edge
+    from pbcal.measure.lines import intersection
+    p = np.array([0.3, 0.12, -0.4, -0.08])                       # (L3)
+    num = _numeric_jacobian(lambda q: intersection(*q)[:2], p)
+    np.testing.assert_allclose(intersection(*p)[2], num, rtol=1e-7, atol=1e-9)
+    v = np.array([2.0, 30.0, 400.0, 1500.0, 1900.0, 2010.0])      # (E2): sigma = |grad| sigma_n
+    grad = _numeric_jacobian(lambda q: [_edge(q, 7, 1, 1.0)[0]], v)[0]
+    assert _edge(v, 7, 1, 1.0)[1] == pytest.approx(np.sqrt(grad @ grad), rel=1e-6)
+    rng = np.random.default_rng(5)                               # (C2), pixel term
+    X, w = rng.uniform(0, 9, (30, 2)), rng.uniform(1, 5, 30)
+    bg = Background(np.zeros(3), (0.0, 0.0), np.zeros((3, 3)), 1.0)
+    J = _numeric_jacobian(lambda q: weighted_centroid(X, q, bg, np.zeros((30, 3)))[0], w)
+    np.testing.assert_allclose(weighted_centroid(X, w, bg, np.zeros((30, 3)))[1], J @ J.T, rtol=1e-6)
+    A = np.stack([np.ones(30), X[:, 0], X[:, 1]], -1)            # (C2), plane term: dx/db = -dx/dI A
+    Qb = np.diag([0.3, 0.01, 0.02])
+    full = weighted_centroid(X, w, Background(np.zeros(3), (0.0, 0.0), Qb, 1.0), A)[1]
+    Jb = -J @ A
+    np.testing.assert_allclose(full, J @ J.T + Jb @ Qb @ Jb.T, rtol=1e-6)
