@@ -1,7 +1,7 @@
 """Command line.
 
     pbcal run JOB [-o DIR] [--force] [--history DB | --no-history] [-q|-v]
-    pbcal simulate prism|prism-calibration|prism-calibration-chips|strip|pleiades -o DIR [--seed S] [--view V] [--model M] [--distribution D]
+    pbcal simulate prism|prism-calibration|strip|pleiades -o DIR [--chips] [--seed S] [--view V] [--model M] [--distribution D]
     pbcal analyze JOB -o DIR [--sigma-px S] [--force]
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
@@ -110,12 +110,16 @@ def cmd_simulate(args):
     given = [f"--{k}" for k in ("view", "model", "distribution") if getattr(args, k) is not None]
     if given and args.scenario != "prism":
         raise ValueError(f"{', '.join(given)} apply to the prism scenario only, not to {args.scenario}")
+    if args.chips and args.scenario != "prism-calibration":
+        raise ValueError(f"--chips applies to the prism-calibration scenario only, not to {args.scenario}")
     prism = {"view": args.view or "nadir", "model": args.model or "K1", "distribution": args.distribution or 1}
+    if args.chips:
+        prism["chips"] = True
     out = os.path.abspath(args.output)
     hold_output(args, out, "simulate")
     with atomic_folder(out, "simulate", args.force, detail=args.scenario) as tmp:
         SIMULATED_JOBS[args.scenario](tmp, args.seed, **prism)
-    if args.scenario == "prism-calibration-chips":
+    if args.chips:
         _say(args, f"wrote {out}: job.toml, ground.csv, chips/, chips.csv and truth.json; measure the chips, then run "
              f"the job: pbcal measure {out}/chips.csv -o {out}/measured.csv && pbcal run {out}/job.toml")
     else:
@@ -236,19 +240,21 @@ def add_service_commands(sub):
 
     s = sub.add_parser("simulate", help="write a complete job with its files and truth.json from a built-in scenario",
                        description="prism: a single-image orientation job on the simulated PRISM scene; "
-                       "prism-calibration: a calibration job on the simulated calibration field; prism-calibration-chips: "
-                       "the same job with its observations to be measured (pbcal measure) on the image chips of its "
-                       "signalised targets (chips/, chips.csv); strip: the "
+                       "prism-calibration: a calibration job on the simulated calibration field (with --chips: its "
+                       "observations to be measured by pbcal measure on the image chips of its signalised targets, "
+                       "chips/ and chips.csv); strip: the "
                        "PRISM triplet strip (six images, three cameras, one orbit arc, tie points); pleiades: "
                        "the real Pleiades 2018 product with simulated control (attitude bias, drift and "
                        "focal-plane scale injected). truth.json holds the true value of every parameter.")
-    s.add_argument("scenario", help="prism, prism-calibration, prism-calibration-chips, strip or pleiades")
+    s.add_argument("scenario", help="prism, prism-calibration, strip or pleiades")
     s.add_argument("-o", "--output", required=True, help="job folder to write")
     s.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     s.add_argument("--view", choices=VIEWS, help="prism: view (default nadir)")
     s.add_argument("--model", choices=list(models_of(POSITION_ROTATION)), help="prism: platform model (default K1)")
     s.add_argument("--distribution", type=int, choices=(1, 2),
                    help="prism: 1: 14 GCP + 9 checkpoints (default); 2: 9 GCP + 14 checkpoints")
+    s.add_argument("--chips", action="store_true", help="prism-calibration: image chips of the targets (chips/, "
+                   "chips.csv) instead of observations; the job reads measured.csv, written by pbcal measure")
     s.add_argument("--force", action="store_true", help="replace an existing job folder that pbcal wrote")
     _verbosity(s)
     s.set_defaults(func=cmd_simulate)

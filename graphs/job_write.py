@@ -286,6 +286,4 @@ def _pleiades(folder, seed, **_):
 
 
 # scenario -> writer(folder, seed, **options) -> path of job.toml; each also writes truth.json
-SIMULATED_JOBS = {"prism": _prism, "prism-calibration": _calibration,
-                  "prism-calibration-chips": lambda folder, seed, **_: _calibration(folder, seed, chips=True),
-                  "strip": _strip, "pleiades": _pleiades}
+SIMULATED_JOBS = {"prism": _prism, "prism-calibration": _calibration, "strip": _strip, "pleiades": _pleiades}

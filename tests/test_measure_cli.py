@@ -26,7 +26,7 @@ def run(*argv):
 @pytest.fixture(scope="module")
 def field(tmp_path_factory):
     d = tmp_path_factory.mktemp("chips") / "job"
-    assert run("simulate", "prism-calibration-chips", "-o", d, "-q") == 0
+    assert run("simulate", "prism-calibration", "--chips", "-o", d, "-q") == 0
     return d
 
 
@@ -146,6 +146,9 @@ def test_bad_chip_lists_and_options(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     assert run("measure", lst, "-o", lst) == 2                             # the list itself: exists
     assert not (tmp_path / "o.csv").exists()
+    assert run("simulate", "strip", "--chips", "-o", tmp_path / "s") == 2
+    assert "--chips applies to the prism-calibration scenario only" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
 
 
 def test_experiments_targets_command(tmp_path, monkeypatch):
