@@ -1,7 +1,7 @@
 """Command line.
 
     pbcal run JOB [--out DIR] [--force] [--history DB | --no-history] [-q|-v]
-    pbcal simulate prism|prism-calibration|strip|pleiades --out DIR [--seed S] [--view V] [--model M] [--distribution D]
+    pbcal simulate prism|prism-calibration|strip|pleiades --out DIR [--chips] [--seed S] [--view V] [--model M] [--distribution D]
     pbcal analyze JOB --out DIR [--sigma-px S] [--force] [--json]
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
@@ -10,10 +10,12 @@
     pbcal orient prism ...
     pbcal locate METADATA | RESULT_DIR --image ID  ROW COL HEIGHT [--inverse] [--json]
     pbcal export RESULT_DIR --image ID --rpc PREFIX [--heights MIN MAX] [--force]
+    pbcal measure CHIPS.csv -o OBSERVATIONS.csv [--method M] [--line-gsd-ratio K] [--saturation DN]
+    pbcal experiments targets -o DIR [--n N] [--seed S] [--force]
 
 Errors are told apart by their type (main): every ValueError (the validation errors
 JobError, FileError, HistoryError, SingularDesignError, UnknownParameterError, a
-ModelDomainError of the initial values, ...) and OSError is bad input, exit code 2; an
+ModelDomainError of the initial values, a ChipError of a bad chip image, ...) and OSError is bad input, exit code 2; an
 OptimizationError is a failed solve, 3; any other exception (KeyError, TypeError,
 IndexError, AttributeError, a plain RuntimeError, ...) is a bug, not the input's fault:
 exit code 4 with one line `pbcal: internal error: <type>: <message> (please report this;
@@ -112,12 +114,20 @@ def cmd_simulate(args):
     given = [f"--{k}" for k in ("view", "model", "distribution") if getattr(args, k) is not None]
     if given and args.scenario != "prism":
         raise ValueError(f"{', '.join(given)} apply to the prism scenario only, not to {args.scenario}")
+    if args.chips and args.scenario != "prism-calibration":
+        raise ValueError(f"--chips applies to the prism-calibration scenario only, not to {args.scenario}")
     prism = {"view": args.view or "nadir", "model": args.model or "K1", "distribution": args.distribution or 1}
+    if args.chips:
+        prism["chips"] = True
     out = os.path.abspath(args.out)
     hold_output(args, out, "simulate")
     with atomic_folder(out, "simulate", args.force, detail=args.scenario) as tmp:
         SIMULATED_JOBS[args.scenario](tmp, args.seed, **prism)
-    _say(args, f"wrote {out}: job.toml, its files and truth.json; run it with: pbcal run {out}/job.toml")
+    if args.chips:
+        _say(args, f"wrote {out}: job.toml, ground.csv, chips/, chips.csv and truth.json; measure the chips, then run "
+             f"the job: pbcal measure {out}/chips.csv -o {out}/measured.csv && pbcal run {out}/job.toml")
+    else:
+        _say(args, f"wrote {out}: job.toml, its files and truth.json; run it with: pbcal run {out}/job.toml")
     return 0
 
 
@@ -242,7 +252,9 @@ def add_service_commands(sub):
 
     s = sub.add_parser("simulate", help="write a complete job with its files and truth.json from a built-in scenario",
                        description="prism: a single-image orientation job on the simulated PRISM scene; "
-                       "prism-calibration: a calibration job on the simulated calibration field; strip: the "
+                       "prism-calibration: a calibration job on the simulated calibration field (with --chips: its "
+                       "observations to be measured by pbcal measure on the image chips of its signalised targets, "
+                       "chips/ and chips.csv); strip: the "
                        "PRISM triplet strip (six images, three cameras, one orbit arc, tie points); pleiades: "
                        "the real Pleiades 2018 product with simulated control (attitude bias, drift and "
                        "focal-plane scale injected). truth.json holds the true value of every parameter.")
@@ -253,6 +265,8 @@ def add_service_commands(sub):
     s.add_argument("--model", choices=list(models_of(POSITION_ROTATION)), help="prism: platform model (default K1)")
     s.add_argument("--distribution", type=int, choices=(1, 2),
                    help="prism: 1: 14 GCP + 9 checkpoints (default); 2: 9 GCP + 14 checkpoints")
+    s.add_argument("--chips", action="store_true", help="prism-calibration: image chips of the targets (chips/, "
+                   "chips.csv) instead of observations; the job reads measured.csv, written by pbcal measure")
     s.add_argument("--force", action="store_true", help="replace an existing job folder that pbcal wrote")
     _verbosity(s)
     s.set_defaults(func=cmd_simulate)
@@ -325,17 +339,21 @@ def build_parser():
     locate.register(sub)
     from .export import register as register_export      # pbcal export (graphs/export.py)
     register_export(sub)
+    from .measure_run import register as register_measure  # pbcal measure (graphs/measure_run.py)
+    register_measure(sub)
     return p
 
 
 def experiments_parser():
-    """`pbcal experiments blunders|consistency|bands` (graphs.uncertainty_runs.register,
-    graphs.band_runs.register)."""
+    """`pbcal experiments blunders|consistency|bands|targets` (graphs.uncertainty_runs.register,
+    graphs.band_runs.register, graphs.target_experiments.register)."""
+    from .target_experiments import register as register_targets
     p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty and band-alignment "
-                                "experiments on the simulated calibration field.")
+                                "experiments on the simulated calibration field; target measurement on simulated chips.")
     sub = p.add_subparsers(dest="scenario", required=True)
     uncertainty_runs.register(sub)
     band_runs.register(sub)
+    register_targets(sub)
     return p
 
 

@@ -24,7 +24,7 @@ from .progress import Progress
 from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
-REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands")   # graphs.uncertainty_runs / band_runs.register
+REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "targets")   # uncertainty_runs, band_runs, target_experiments
 N_EXPERIMENTS = len(MODELS) * 2 * len(VIEW_ORDER)          # the PRISM matrix: models x GCP distributions x views
 
 
@@ -152,9 +152,11 @@ def register(sub):
     """The `experiments` and `orient` subcommands."""
     e = sub.add_parser("experiments", help="run a built-in simulated experiment: 'prism' (the PRISM paper's matrix: "
                        "8 models x 2 GCP distributions x 2 views), 'calibration' (the calibration paper's calibration "
-                       "field over seeds), 'preanalysis' (expected-precision studies), 'blunders', "
-                       "'consistency' or 'bands' (see pbcal experiments bands --help)")
-    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency or bands")
+                       "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
+                       "'consistency' (see pbcal experiments blunders --help), 'bands' (band alignment, see pbcal "
+                       "experiments bands --help), 'targets' (target measurement on simulated chips, see pbcal "
+                       "experiments targets --help)")
+    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency, bands or targets")
     e.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
     e.add_argument("--conditions", choices=list(CONDITIONS), default="paper",
