@@ -129,6 +129,7 @@ def checkpoint_vectors(doc, checkpoints):
     ax.set_xlim(min(x0, allE.min() - 0.03 * np.ptp(allE)), max(x1, allE.max() + 0.03 * np.ptp(allE)))
     ax.set_ylim(min(y0, allN.min() - 0.03 * np.ptp(allN)), max(y1, allN.max() + 0.03 * np.ptp(allN)))
     ax.set_aspect("equal", adjustable="box")
+    ax.xaxis.set_major_locator(plt.MaxNLocator(6))     # scene-wide metre labels must not overlap
     ax.set_xlabel("E (m), local geodetic frame")
     ax.set_ylabel("N (m), local geodetic frame")
     ax.set_title(f"checkpoint errors (estimated - surveyed), arrows x{k:.3g}")
