@@ -95,8 +95,8 @@ def run_pyceres(fp, max_iter=50, compiled=True):
                     kb.append(v.tobytes())
             kb = b"".join(kb)
             if kb != self.key:
-                if b.ccd_blocks:
-                    s[CCD] = np.stack([bl.values for bl, _ in b.ccd_blocks])
+                if CCD in b.family_blocks:
+                    s[CCD] = np.stack([bl.values for bl, _ in b.family_blocks[CCD]])
                 ext = b.model.exterior(s, b.L)
                 x_c, y_c, J_int = b.model.interior.correct(s, b.ccd, b.C)
                 self.key, self.data = kb, (ext, np.stack([x_c, y_c], -1), J_int)

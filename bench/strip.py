@@ -74,8 +74,10 @@ class FlatProblem:
         self.x0 = x
         self.batches = []
         for _, b, _ in pb.batches:
-            if b.ccd_blocks and any(k is not None for _, k in b.ccd_blocks):
+            if any(k is not None for _, k in b.family_blocks.get(CCD, [])):
                 raise NotImplementedError("free CCD blocks in the flat benchmark problem")
+            if np.any(b.band > 0):
+                raise NotImplementedError("observations of further bands in the flat benchmark problem")
             pcols = np.array([self.offset[int(k)] for k in b.unique_keys])[b.point_index]
             self.batches.append((b, pcols))
         self._priors()
@@ -108,8 +110,8 @@ class FlatProblem:
             s = {}
             for role, (block, key) in b.blocks.items():
                 s[role] = block.values if key is None else block.full(x[self.offset[key]:self.offset[key] + self.dims[key]])
-            if b.ccd_blocks:
-                s[CCD] = np.stack([bl.values for bl, _ in b.ccd_blocks])
+            if CCD in b.family_blocks:
+                s[CCD] = np.stack([bl.values for bl, _ in b.family_blocks[CCD]])
             X = x[pcols[:, None] + np.arange(3)]
             out.append((s, X))
         return out

@@ -228,7 +228,7 @@ def reliability(solution, alpha0=0.001, power=0.8, tests=None):
     nonpoint = [int(k) for k in solution.variables.keys]
     names = [n for k in nonpoint for n in solution.variables.names(k)]
     sig = np.sqrt(np.diag(joint_covariance(solution.linear, solution.ordering, nonpoint)))
-    sig_obs = np.concatenate([batch.sigma / batch.model.camera.pixel_size for _, batch, _ in solution.batches])
+    sig_obs = np.concatenate([batch.sigma / batch.pixel_size for _, batch, _ in solution.batches])
     n = len(tests.rows)
     r_xy = np.maximum(tests.r_xy, 1e-12)
     mdb = d0 / np.sqrt(r_xy) * sig_obs[:, None]
@@ -258,10 +258,7 @@ def without_measurements(job, removals):
     the measurement rows in removals = {image name: set of rows}. An orientation GCP left
     without any measurement is dropped from the GCPs (it can no longer be used)."""
     def drop(m, rows):
-        keep = np.array([k for k in range(len(m.point_ids)) if k not in rows], dtype=int)
-        return dataclasses.replace(m, point_ids=[m.point_ids[k] for k in keep], ccd=np.asarray(m.ccd)[keep],
-                                   C=np.asarray(m.C)[keep], L=np.asarray(m.L)[keep],
-                                   sigma_px=np.asarray(m.sigma_px)[keep])
+        return m.rows([k for k in range(len(m.point_ids)) if k not in rows])
     if hasattr(job, "images"):
         images = [dataclasses.replace(img, measurements=drop(img.measurements, removals.get(img.name, set())))
                   for img in job.images]

@@ -11,6 +11,7 @@ import numpy as np
 from pbcal.scenarios.atomic import atomic_write_text
 
 from .experiments import COLUMNS
+from .units import display_estimates, shown, value_text
 
 
 def csv_text(rows, columns):
@@ -37,49 +38,63 @@ def _fmt(v, f=None):
     if f:
         return format(v, f)
     if isinstance(v, float):
-        return f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3e}"
-    return str(v)
+        text = f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3e}"
+        return "0.000" if text == "-0.000" else text
+    return "n/a" if v is None else str(v)
 
 
-ADJUSTMENT = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "redundancy", "chi2",
-              "chi2_critical", "chi2_pass", "rmse_xs_mm", "rmse_ys_mm", "rmse_xs_px", "rmse_ys_px")
+ADJUSTMENT = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "redundancy", "sigma0", "chi2",
+              "chi2_critical", "chi-square test", "rmse_xs_mm", "rmse_ys_mm", "rmse_xs_px", "rmse_ys_px")
 ACCURACY = ("experiment", "view", "distribution", "model", "seed", "n_check", "rmse_XL_m", "rmse_YL_m",
             "t_XL", "t_YL", "t_critical")
 
 
-def experiments_markdown(rows, summary=None):
+def _chi2_words(r):
+    if r["chi2"] > r["chi2_critical"]:
+        return "rejected (too large)"
+    return "rejected (too small)" if r["chi2"] < r["chi2_lower"] else "accepted"
+
+
+def experiments_markdown(rows, summary=None, preface=(), study=""):
     """The experiment matrix in the shape of the PRISM paper (Rodrigues, Mitishita & Ferreira,
     "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma") Tables 4/8
-    (adjustment), 5/9 (checkpoint
-    RMSE) and 6/10 (t tests), plus mean/spread over seeds when there are several."""
-    fmts = {"rmse_xs_mm": ".4f", "rmse_ys_mm": ".4f", "chi2": ".3f", "chi2_critical": ".2f"}
+    (adjustment), 5/9 (checkpoint RMSE) and 6/10 (t tests), plus mean/spread over seeds when
+    there are several. `preface`: lines stating the simulation's set-up; `study`: markdown of
+    the comparison with the paper (graphs.experiments_findings), placed before the tables."""
+    fmts = {"rmse_xs_mm": ".4f", "rmse_ys_mm": ".4f", "chi2": ".3f", "chi2_critical": ".2f", "sigma0": ".3f"}
+    rows = [{**r, "chi-square test": _chi2_words(r)} for r in rows]
     out = ["# PRISM experiment matrix (simulated scene)\n",
            "Experiments 1-16: backward view, 17-32: nadir (the PRISM paper Tables 3, 7). Distribution 1: "
            "14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints. chi2 = v'Pv against the 97.5 % "
-           "quantile with the adjustment's redundancy (chi2_pass: inside the two-sided 95 % band). "
+           "quantile with the adjustment's redundancy; the test accepts when v'Pv lies inside the two-sided 95 % "
+           "band (sigma0 = sqrt(v'Pv / redundancy), a-priori sigma0 = 1). "
            "Checkpoint errors in the local geodetic frame at the GCP centroid (X_L east, Y_L north); "
-           "t: Student bias test (the PRISM paper Eq. 24).\n",
-           "## Adjustment (Tables 4, 8)\n", markdown_table(rows, ADJUSTMENT, fmts),
-           "\n## Checkpoint accuracy and bias tests (Tables 5, 6, 9, 10)\n", markdown_table(rows, ACCURACY)]
+           "t: Student bias test (the PRISM paper Eq. 24).\n"]
+    if preface:
+        out += ["## Simulation set-up\n", "".join(f"- {line}\n" for line in preface)]
+    out += [study, "## Adjustment (Tables 4, 8)\n", markdown_table(rows, ADJUSTMENT, fmts),
+            "\n## Checkpoint accuracy and bias tests (Tables 5, 6, 9, 10)\n", markdown_table(rows, ACCURACY)]
     if summary and summary[0]["n_seeds"] > 1:
         cols = ["experiment", "view", "distribution", "model", "n_seeds"]
-        figs = ["chi2", "chi2_pass", "rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m", "t_XL", "t_YL"]
+        figs = ["sigma0", "chi2", "rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m", "t_XL", "t_YL"]
         flat = []
         for s in summary:
             d = {c: s[c] for c in cols}
+            d["chi-square accepted"] = f"{round(s['chi2_pass_mean'] * s['n_seeds'])} of {s['n_seeds']}"
             for f in figs:
                 d[f] = f"{s[f + '_mean']:.3f} ± {s[f + '_std']:.3f}"
             flat.append(d)
-        out += ["\n## Mean ± standard deviation over seeds\n", markdown_table(flat, cols + figs)]
+        out += ["\n## Mean ± standard deviation over seeds\n",
+                markdown_table(flat, cols + ["chi-square accepted"] + figs)]
     return "\n".join(out)
 
 
-def write_experiments(folder, rows, summary):
+def write_experiments(folder, rows, summary, preface=(), study=""):
     atomic_write_text(os.path.join(folder, "experiments.csv"), csv_text(rows, COLUMNS))
     if summary and summary[0]["n_seeds"] > 1:
         cols = list(summary[0].keys())
         atomic_write_text(os.path.join(folder, "experiments_summary.csv"), csv_text(summary, cols))
-    atomic_write_text(os.path.join(folder, "experiments.md"), experiments_markdown(rows, summary))
+    atomic_write_text(os.path.join(folder, "experiments.md"), experiments_markdown(rows, summary, preface, study))
 
 
 def orientation_dict(result):
@@ -109,17 +124,22 @@ def orientation_dict(result):
     return d
 
 
+def _displayed(result):
+    """display_estimates of an adjustment result with its (first) image's camera."""
+    camera = next(iter(result.models.values())).camera
+    return display_estimates(result, lambda kind, owner: camera)
+
+
 def orientation_markdown(result):
     d = orientation_dict(result)
     lines = [f"# Orientation, model {result.model}\n", f"Object frame: {d['object_frame']}\n",
+             "Estimates in the units people quote (graphs.units; result.json keeps SI).\n",
              "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled by sigma0) |",
              "|---|---|---|---|---|"]
-    for k, e in d["estimates"].items():
-        su = d["sigma_unscaled"].get(k)
-        ss = d["sigma_scaled"].get(k)
-        lines.append(f"| {k} | {e['mode']} | {e['value']:.10g} | "
-                     f"{'' if su is None else f'{su:.4g}'} | {'' if ss is None else f'{ss:.4g}'} |")
-    lines += ["", f"Observations {d['n_obs']}, GCPs {d['n_gcp']}, redundancy {d['redundancy']}.",
+    for k, e in _displayed(result).items():
+        lines.append(f"| {k} | {e['mode']} | " + " | ".join(shown(e)) + " |")
+    lines += ["", f"{d['n_obs']} image points = {2 * d['n_obs']} observations (x and y), GCPs {d['n_gcp']}, "
+              f"redundancy {d['redundancy']}.",
               f"v'Pv = {d['vtpv']:.4f}, sigma0^2 = {d['sigma0_sq']:.4f}, chi-square 95 % band "
               f"[{d['chi2_band_95'][0]:.3f}, {d['chi2_band_95'][1]:.3f}]: {'pass' if d['chi2_pass'] else 'FAIL'}.",
               f"Residual RMSE x_s {d['rmse_x_m'] * 1e3:.4f} mm ({d['rmse_x_px']:.3f} px), "
@@ -165,24 +185,27 @@ def calibration_dict(result, truth=None):
 def calibration_markdown(result, truth=None):
     d = calibration_dict(result, truth)
     lines = ["# Calibration run\n",
-             f"Observations {d['n_obs']}, redundancy {d['redundancy']}, v'Pv {d['vtpv']:.3f}, "
+             f"{d['n_obs']} image points = {2 * d['n_obs']} observations (x and y), redundancy {d['redundancy']}, "
+             f"v'Pv {d['vtpv']:.3f}, "
              f"sigma0^2 {d['sigma0_sq']:.4f}, chi-square 95 % band [{d['chi2_band_95'][0]:.1f}, "
              f"{d['chi2_band_95'][1]:.1f}]: {'pass' if d['chi2_pass'] else 'FAIL'}; {d['iterations']} iterations; "
              f"condition number of the correlation matrix {d['condition_number_correlation_matrix']:.3g}.\n",
              "## Camera parameters\n",
+             "In the units people quote (graphs.units; calibration_report.json keeps SI).\n",
              "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled) |" + (" truth |" if truth else ""),
              "|---|---|---|---|---|" + ("---|" if truth else "")]
-    for k, e in d["estimates"].items():
+    for k, e in _displayed(result).items():
         if k.startswith(("trajectory", "attitude")):
             continue
-        su, ss = e["sigma_unscaled"], e["sigma_scaled"]
-        row = (f"| {k} | {e['mode']} | {e['value']:.6g} | {'' if su is None else f'{su:.3g}'} | "
-               f"{'' if ss is None else f'{ss:.3g}'} |")
+        row = f"| {k} | {e['mode']} | " + " | ".join(shown(e)) + " |"
         if truth:
-            row += f" {e['truth']:.6g} |" if "truth" in e else " |"
+            f, s = e["display"]["factor"], e["sigma"]
+            row += f" {value_text(truth[k] * f, None if s is None else s * f)} {e['display']['unit']} |" \
+                if k in truth else " |"
         lines.append(row)
-    lines += ["", "## Residuals per CCD (pixels)\n", markdown_table(d["residuals_per_ccd"],
-              ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px")),
+    per_ccd = d["residuals_per_ccd"]
+    lines += ["", "## Residuals per CCD (pixels)\n", markdown_table(per_ccd, (("band",) if per_ccd and "band" in
+              per_ccd[0] else ()) + ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px")),
               "## Flags\n", *(f"- {f}" for f in d["flags"] or ["none"]),
               "", f"## Correlations above the threshold ({len(d['correlations_above_threshold'])})\n"]
     lines += [f"- {c['a']} ~ {c['b']}: {c['rho']:+.4f}" for c in d["correlations_above_threshold"][:40]]

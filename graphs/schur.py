@@ -18,10 +18,11 @@ reduced (Schur complement) system
     S dx_c = g_c - W' U^-1 g_p,   S = V - W' U^-1 W,   then   dx_p = U^-1 (g_p - W dx_c),
 
 with U^-1 in one batch and S factorised by Cholesky after scaling it to unit diagonal
-(a dense factorisation: S of a strip or block is small, n_c ~ 10-2000, and dense with the
-shared orbit arc; measured faster than scipy's sparse LU on the bench strip). W is kept per
-observation (3 x q, q the non-point columns of its image and CCD); W' U^-1 W is summed as one
-matrix product per pair of observation groups (image, CCD) that see common points.
+(a dense factorisation: S is dense with the shared orbit arc, and small: the strips have
+78-978 non-point unknowns; only the dense Cholesky was timed, 0.12 s for 2292 unknowns, a
+sparse one was not measured). W is kept per observation (3 x q, q the non-point columns of
+its image, CCD and band blocks); W' U^-1 W is summed as one matrix product per pair of
+observation groups (image, CCD, band) that see common points.
 
 Covariance (unscaled, a-priori sigma0 = 1) from the undamped system at the solution: of the
 non-point blocks S^-1; of ground point p
@@ -36,7 +37,7 @@ import gtsam
 import numpy as np
 import scipy.linalg as sla
 
-from .bulk_linear import observation_weights
+from .bulk_linear import _sources, observation_weights
 
 
 class IndeterminateSystem(RuntimeError):
@@ -92,9 +93,12 @@ class PointSchur:
         return True
 
     def _build(self):
-        """Observation groups (batch, CCD): rows, point index per row, global non-point columns;
-        `pairs` (g, h, rows of g, rows of h) of observations of a common point: each row with
-        itself (rows None), then the pairs of different rows, one of (g, h) and (h, g) for g != h."""
+        """Observation groups (batch, own blocks): rows, point index per row, global non-point
+        columns; an observation's own blocks are the variable blocks of the per-observation
+        families it reads (bulk_linear._sources: its CCD's in the reference band, its band's
+        alignment in a further band), so a group is (image, CCD, band). `pairs` (g, h, rows of
+        g, rows of h) of observations of a common point: each row with itself (rows None),
+        then the pairs of different rows, one of (g, h) and (h, g) for g != h."""
         self.pindex = {k: n for n, k in enumerate(self.point_keys)}
         self.offset = dict(zip(self.nonpoint_keys, _cumsum0([self.dims[k] for k in self.nonpoint_keys]).tolist()))
         self.nc = sum(self.dims[k] for k in self.nonpoint_keys)
@@ -102,19 +106,19 @@ class PointSchur:
         for bi, b in enumerate(self.batches):
             image_cols = [self.offset[int(b.blocks[role][1])] + np.arange(b.blocks[role][0].n_variables)
                           for role in b.variable_roles]
-            free_ccd = [c for c, (_, key) in enumerate(b.ccd_blocks) if key is not None]
-            splits = [(None, np.arange(len(b.point_keys)))] if not free_ccd else \
-                [(c if c in free_ccd else None, np.flatnonzero(b.ccd == c)) for c in range(len(b.ccd_blocks))]
+            sources = [(kind, slot, key, d, rows) for kind, slot, key, d, rows in _sources(b) if kind == "family"]
+            own = np.zeros((len(b.point_keys), len(sources)), dtype=bool)     # observation reads source s
+            for s, (_, _, _, _, rows) in enumerate(sources):
+                own[rows, s] = True
+            combos, inverse = np.unique(own, axis=0, return_inverse=True)
             p = np.array([self.pindex[k] for k in b.point_keys], dtype=np.int64)
-            for c, rows in splits:
-                if rows.size == 0:
-                    continue
-                cols = list(image_cols)
-                if c is not None:
-                    block, key = b.ccd_blocks[c]
-                    cols.append(self.offset[int(key)] + np.arange(block.n_variables))
+            for n, combo in enumerate(combos):
+                rows = np.flatnonzero(inverse.ravel() == n)
+                read = [sources[s] for s in np.flatnonzero(combo)]
+                cols = image_cols + [self.offset[key] + np.arange(d) for _, _, key, d, _ in read]
                 cols = np.concatenate(cols).astype(np.int64) if cols else np.zeros(0, dtype=np.int64)
-                groups.append(dict(batch=bi, ccd=c, rows=rows, p=p[rows], cols=cols))
+                groups.append(dict(batch=bi, family=[slot for _, slot, _, _, _ in read], rows=rows, p=p[rows],
+                                   cols=cols))
         gid = np.concatenate([np.full(g["rows"].size, n) for n, g in enumerate(groups)])
         lid = np.concatenate([np.arange(g["rows"].size) for g in groups])
         pt = np.concatenate([g["p"] for g in groups])
@@ -150,14 +154,14 @@ class PointSchur:
         base = 0.0
         W = []
         for bi, b in enumerate(self.batches):
-            r, (Ji, per_ccd, Jp) = b.evaluate(values)
+            r, (Ji, family, Jp) = b.evaluate(values)
             w = observation_weights(b, values, self.robust)
             for g in (g for g in self._groups if g["batch"] == bi):
                 rows = g["rows"]
                 wr = w[rows, None, None]
                 parts = [Ji[s][rows] for s in range(len(Ji))]
-                if g["ccd"] is not None:
-                    parts.append(per_ccd[rows][:, :, b.ccd_blocks[g["ccd"]][0].variable_index])
+                for f, c in g["family"]:
+                    parts.append(family[f][rows][:, :, b.family_blocks[f][c][0].variable_index])
                 Ac = (np.concatenate(parts, axis=2) if parts else np.zeros((rows.size, 2, 0))) * wr
                 Ap = Jp[rows] * wr
                 bb = -r[rows] * w[rows, None]
@@ -207,13 +211,21 @@ class SchurSystem:
             self._graph = self.schur.graph_at(self.values)
         return self._graph
 
+    def _damping(self, lam, params):
+        """The LM damping terms lambda * clamp(diag(A'A)) of the points (n, 3) and of the
+        non-point columns (n_c,) (zero when `lam` is 0)."""
+        if not lam:
+            return np.zeros_like(self.diag_p), np.zeros_like(self.diag_c)
+        return (lam * np.clip(self.diag_p, params.min_diagonal, params.max_diagonal),
+                lam * np.clip(self.diag_c, params.min_diagonal, params.max_diagonal))
+
     def reduced(self, lam=0.0, params=None):
         """(U^-1, Y = U^-1 W per group, S) of the system damped by `lam` (0: undamped)."""
         Ud, S = self.U.copy(), self.V.copy()
-        if lam:
-            idx = np.arange(3)
-            Ud[:, idx, idx] += lam * np.clip(self.diag_p, params.min_diagonal, params.max_diagonal)
-            S[np.diag_indices_from(S)] += lam * np.clip(self.diag_c, params.min_diagonal, params.max_diagonal)
+        damp_p, damp_c = self._damping(lam, params)
+        idx = np.arange(3)
+        Ud[:, idx, idx] += damp_p
+        S[np.diag_indices_from(S)] += damp_c
         try:
             np.linalg.cholesky(Ud)
         except np.linalg.LinAlgError:
@@ -233,7 +245,8 @@ class SchurSystem:
         return Uinv, Y, S
 
     def _factor(self, lam, params):
-        """(U^-1, Y = U^-1 W per group, scaled Cholesky of S, its scale) of the damped system."""
+        """(U^-1, Y = U^-1 W per group, scaled Cholesky of S, its scale, the damping terms) of
+        the damped system."""
         Uinv, Y, S = self.reduced(lam, params)
         d = np.diag(S)
         if np.any(~(d > 0)):
@@ -245,13 +258,14 @@ class SchurSystem:
         except np.linalg.LinAlgError:
             raise IndeterminateSystem("Indeterminate linear system: the reduced system of the non-point blocks "
                                       "is not positive definite") from None
-        return Uinv, Y, chol, s
+        return Uinv, Y, chol, s, self._damping(lam, params)
 
-    def _solve(self, factors):
-        Uinv, Y, chol, s = factors
+    def _eliminate(self, factors, gp, gc):
+        """(dx_p, dx_c) of the factorised system for the right-hand side (gp, gc)."""
+        Uinv, Y, chol, s, _ = factors
         groups = self.schur._groups
-        v = (Uinv @ self.gp[:, :, None])[:, :, 0]
-        rhs = self.gc.copy()
+        v = (Uinv @ gp[:, :, None])[:, :, 0]
+        rhs = gc.copy()
         for g, Wg in zip(groups, self.W):
             rhs[g["cols"]] -= Wg.reshape(-1, g["cols"].size).T @ v[g["p"]].ravel()
         dc = s * sla.cho_solve(chol, s * rhs, check_finite=False) if rhs.size else rhs
@@ -259,6 +273,28 @@ class SchurSystem:
         for g, Yg in zip(groups, Y):
             _add_rows(dp, g["p"], -(Yg.reshape(-1, g["cols"].size) @ dc[g["cols"]]).reshape(-1, 3))
         return dp, dc
+
+    def _product(self, dp, dc):
+        """(A'A) dx as its point (n, 3) and non-point (n_c,) parts."""
+        hp, hc = (self.U @ dp[:, :, None])[:, :, 0], self.V @ dc
+        for g, Wg in zip(self.schur._groups, self.W):
+            W2 = Wg.reshape(-1, g["cols"].size)
+            _add_rows(hp, g["p"], (W2 @ dc[g["cols"]]).reshape(-1, 3))
+            hc[g["cols"]] += W2.T @ dp[g["p"]].ravel()
+        return hp, hc
+
+    def _solve(self, factors):
+        """The step of the factorised system, with one round of iterative refinement: the
+        residual g - (A'A + damping) dx of the full normal equations is eliminated again and
+        its correction added. The reduced right-hand side g_c - W' U^-1 g_p cancels to a small
+        difference of large terms when the points absorb most of a block's information (a
+        calibration field's translation datum: 1e-4 relative error in the undamped step of
+        the band-to-band job without it, 1e-11 with it; a second round gains nothing)."""
+        dp, dc = self._eliminate(factors, self.gp, self.gc)
+        damp_p, damp_c = factors[4]
+        hp, hc = self._product(dp, dc)
+        ep, ec = self._eliminate(factors, self.gp - hp - damp_p * dp, self.gc - hc - damp_c * dc)
+        return dp + ep, dc + ec
 
     def step(self, lam, params):
         """The damped step (dx_p (n, 3), dx_c (n_c,)); IndeterminateSystem when it cannot be made."""
@@ -269,9 +305,8 @@ class SchurSystem:
         if step is None:
             return self.base
         dp, dc = step
-        quad = float(dp.ravel() @ (self.U @ dp[:, :, None]).ravel()) + float(dc @ self.V @ dc)
-        for g, Wg in zip(self.schur._groups, self.W):
-            quad += 2.0 * float(dp[g["p"]].ravel() @ (Wg.reshape(-1, g["cols"].size) @ dc[g["cols"]]))
+        hp, hc = self._product(dp, dc)
+        quad = float(dp.ravel() @ hp.ravel() + dc @ hc)
         return self.base - float(dp.ravel() @ self.gp.ravel() + dc @ self.gc) + 0.5 * quad
 
     def retract(self, values, step):
@@ -298,7 +333,7 @@ class SchurSystem:
         return self._undamped
 
     def _inverse(self):
-        _, _, chol, s = self.undamped()
+        _, _, chol, s, _ = self.undamped()
         if not hasattr(self, "_Sinv"):
             self._Sinv = s[:, None] * sla.cho_solve(chol, np.eye(s.size), check_finite=False) * s[None, :]
         return self._Sinv
@@ -314,7 +349,7 @@ class SchurSystem:
         """(n, 3, 3) covariances of the ground points `point_keys`: U^-1 + U^-1 W S^-1 W' U^-1
         (S^-1 over all non-point blocks; `nonpoint_keys`, which optimizer.GraphSystem reads
         each point jointly with, changes nothing here)."""
-        Uinv, Y, _, _ = self.undamped()
+        Uinv, Y, _, _, _ = self.undamped()
         C = Uinv.copy()
         if self.schur.nc:
             Sinv, groups = self._inverse(), self.schur._groups

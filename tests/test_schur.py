@@ -10,7 +10,10 @@ import gtsam
 import numpy as np
 import pytest
 
+from pbcal.factors.band_alignment import BAND
+from pbcal.factors.interior import CCD
 from pbcal.graphs.adjustment import assemble
+from pbcal.graphs.band_runs import BandConfig, band_job
 from pbcal.graphs.calibration import calibration_adjustment
 from pbcal.graphs.calibration_runs import field_job
 from pbcal.graphs.covariance import joint_covariance, point_covariances
@@ -22,6 +25,7 @@ from pbcal.graphs.schur import PointSchur
 from pbcal.graphs.solve import solve
 from pbcal.graphs.strip import build_strip, strip_adjustment, triplet_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.multispectral import simulate_band_field
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.triplet import simulate_triplet_strip
 
@@ -42,12 +46,31 @@ def _robust_strip():
     return assemble(dataclasses.replace(adj, robust=gtsam.noiseModel.mEstimator.Huber.Create(0.5)))
 
 
+def _bands():
+    """A multispectral band-to-band job (PAN targets, band-to-band tie points) with the PAN's
+    interior and CCD blocks free beside the band alignment: observations read a CCD block
+    (reference band) or a band block (further bands), grouped by (image, CCD, band)."""
+    asm = assemble(calibration_adjustment(band_job(simulate_band_field(0), BandConfig(camera="joint"))))
+    fams = {f for _, b, _ in asm.batches for f, fam in b.family_blocks.items() if any(k is not None for _, k in fam)}
+    assert fams == {CCD, BAND} and asm.tie_ids
+    return asm
+
+
 CASES = {"strip": _strip, "robust strip, per-image trajectories": _robust_strip}
 
 
 @pytest.fixture(scope="module", params=list(CASES))
 def case(request):
-    asm = CASES[request.param]()
+    return _perturbed(CASES[request.param]())
+
+
+@pytest.fixture(scope="module")
+def band_case():
+    return _perturbed(_bands())
+
+
+def _perturbed(asm):
+    """(asm, values near its start, the Schur system there, GTSAM's linear graph there)."""
     rng = np.random.default_rng(1)
     zero, delta = asm.values.zeroVectors(), gtsam.VectorValues()
     for k in asm.values.keys():
@@ -113,6 +136,19 @@ def test_same_normal_equations(case):
     assert fast.base == pytest.approx(ref.base, rel=REL)
 
 
+def test_band_to_band_job_equals_gtsam(band_case):
+    """The multispectral band-to-band job (CCD groups of the PAN, band groups of B, G, R, NIR):
+    normal equations, base error, LM steps with their linear error to 1e-9. Covariances to
+    2e-9: this design's column-normalised condition is 1.9e3 (interior, CCD shifts and
+    mounting against the attitude), so the normal equations carry eps cond^2 ~ 8e-10
+    (measured 1.06e-9 against GTSAM's QR). The undamped step is not compared: in its
+    weakest block (mounting) the normal equations leave 7e-6 relative to QR."""
+    asm, values, fast, ref = band_case
+    test_same_normal_equations(band_case)
+    test_same_step_and_linear_error(band_case, 1e-3)
+    test_same_covariances(band_case, rel=2e-9)
+
+
 @pytest.mark.parametrize("lam", [1e-3, 1e-6, 0.0])
 def test_same_step_and_linear_error(case, lam):
     """The damped step to 1e-9; with lambda -> 0 to 1e-8: there the normal equations' squared
@@ -135,18 +171,18 @@ def test_same_undamped_decrease(case):
     assert fast.undamped_decrease() == pytest.approx(ref.undamped_decrease(), rel=1e-8)
 
 
-def test_same_covariances(case):
+def test_same_covariances(case, rel=REL):
     asm, values, fast, ref = case
     keys = asm.nonpoint_keys
     C, C0 = fast.covariance(keys), joint_covariance(ref.graph, asm.ordering, keys)
     s = np.sqrt(np.diag(C0))
-    _close(C / np.outer(s, s), C0 / np.outer(s, s))
+    _close(C / np.outer(s, s), C0 / np.outer(s, s), rel)
     points = list(asm.point_keys.values())[:25] + list(asm.point_keys.values())[-5:]
     P = fast.point_covariances(points, keys)
     P0 = point_covariances(ref.graph, asm.ordering, keys, points)
     for a, b in zip(P, P0):
         s = np.sqrt(np.diag(b))
-        _close(a / np.outer(s, s), b / np.outer(s, s))
+        _close(a / np.outer(s, s), b / np.outer(s, s), rel)
 
 
 def test_structure_rule():
@@ -166,9 +202,10 @@ def test_structure_rule():
     assert not assemble(calibration_adjustment(field_job(simulate_calibration_field(0)))).schur   # no tie points
 
 
-def test_solve_through_the_structure_equals_gtsam_elimination():
+@pytest.mark.parametrize("make", [_strip, _bands], ids=["strip", "band-to-band"])
+def test_solve_through_the_structure_equals_gtsam_elimination(make):
     """The solve step with the structured system reaches GTSAM's solution and covariance."""
-    asm = _strip()
+    asm = make()
     adj = asm.adjustment
 
     def run(structured):
