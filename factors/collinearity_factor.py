@@ -20,6 +20,7 @@ import gtsam
 import numpy as np
 
 from .interior import CCD
+from .jitter import JITTER
 from .sensor_model import POINT
 
 
@@ -49,7 +50,10 @@ class ImageObservations:
 
     model: ImageModel; blocks: {role: (ParameterBlock, key or None)} for every image-level
     block the model reads, and {CCD: [(ParameterBlock, key or None) per CCD]} (key None
-    when the block has no free or weighted parameter); ccd, C, L: (N,) observation
+    when the block has no free or weighted parameter), and {JITTER: [(ParameterBlock, key)
+    per knot]} when the platform is a factors.jitter.JitteredPlatform of an AttitudeSpline
+    (every knot a variable; each observation reads the 4 knots of its line's support, fixed
+    by its line); ccd, C, L: (N,) observation
     coordinates (pbcal pixel convention); point_keys: (N,) keys of the observed ground
     points; sigma: (N,) observation sigma [m in the focal plane]; points: an optional
     PointTable holding these point keys, shared with other batches.
@@ -57,8 +61,9 @@ class ImageObservations:
 
     def __init__(self, model, blocks, ccd, C, L, point_keys, sigma, points=None):
         self.model = model
-        self.blocks = {r: v for r, v in blocks.items() if r != CCD}
+        self.blocks = {r: v for r, v in blocks.items() if r not in (CCD, JITTER)}
         self.ccd_blocks = list(blocks.get(CCD, []))
+        self.knot_blocks = list(blocks.get(JITTER, []))
         self.ccd = model.camera.layout.check_ccd(ccd)
         self.C = np.asarray(C, dtype=float)
         self.L = np.asarray(L, dtype=float)
@@ -74,6 +79,14 @@ class ImageObservations:
             raise ValueError("observation sigmas must be positive")
         if self.ccd_blocks and len(self.ccd_blocks) != model.camera.layout.n_ccd:
             raise ValueError(f"{len(self.ccd_blocks)} CCD blocks for {model.camera.layout.n_ccd} CCDs")
+        self.knot_keys = None               # (N, 4) keys of the support knots of each observation
+        if self.knot_blocks:
+            spline = model.platform.series
+            if len(self.knot_blocks) != spline.n_knots or any(k is None for _, k in self.knot_blocks):
+                raise ValueError(f"jitter: {len(self.knot_blocks)} knot variables for a spline of {spline.n_knots} knots")
+            first = spline.support(model.tau(self.L))[0]
+            self.knot_index = self.knot_blocks[0][0].variable_index       # the estimated axes
+            self.knot_keys = np.array([int(k) for _, k in self.knot_blocks], dtype=np.uint64)[first[:, None] + np.arange(4)]
         self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
         self.table = points if points is not None else PointTable(self.unique_keys)
         self.table_rows = self.table.rows(self.point_keys)
@@ -90,6 +103,8 @@ class ImageObservations:
              for role, (block, key) in self.blocks.items()}
         if self.ccd_blocks:
             s[CCD] = np.stack([b.values if k is None else b.full(values.atVector(k)) for b, k in self.ccd_blocks])
+        if self.knot_blocks:
+            s[JITTER] = np.stack([b.full(values.atVector(k)) for b, k in self.knot_blocks])
         return s
 
     def whitened_norms(self, values):
@@ -102,9 +117,11 @@ class ImageObservations:
         return self.table.at(values)[self.table_rows]
 
     def evaluate(self, values):
-        """Residuals (N, 2) and, per observation, its Jacobian blocks in factor-key order;
-        cached per Values. Only the variable columns of the image-level blocks are
-        differentiated (ImageModel.residuals `need`); the CCD Jacobian comes whole."""
+        """Residuals (N, 2) and the Jacobians (image blocks [(N, 2, n)] in variable_roles
+        order, per-CCD (N, 2, 7) or None, point (N, 2, 3), support knots (N, 2, 12) or
+        None: columns 3 s + angle for knot_keys[:, s]); cached per Values. Only the variable
+        columns of the image-level blocks are differentiated (ImageModel.residuals `need`);
+        the CCD Jacobian comes whole."""
         if values is not self._values:
             r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
                                         self.need)
@@ -112,7 +129,8 @@ class ImageObservations:
             per_ccd = None
             if self.ccd_blocks and any(k is not None for _, k in self.ccd_blocks):
                 per_ccd = J[CCD]
-            self._r, self._J, self._values = r, (image, per_ccd, J[POINT]), values
+            knots = np.ascontiguousarray(J[JITTER]) if self.knot_blocks else None
+            self._r, self._J, self._values = r, (image, per_ccd, J[POINT], knots), values
         return self._r, self._J
 
     def _ccd_key(self, i):
@@ -132,13 +150,15 @@ class ImageObservations:
                 noise = gtsam.noiseModel.Robust.Create(robust, noise)
             ck = self._ccd_key(i)
             keys = keys_image + ([ck] if ck is not None else []) + [pkey]
+            if self.knot_keys is not None:
+                keys = keys + [int(k) for k in self.knot_keys[i]]
             idx = self.ccd_blocks[self.ccd[i]][0].variable_index if ck is not None else None
             out.append(gtsam.CustomFactor(noise, keys, self._callback(i, idx)))
         return out
 
     def _callback(self, i, ccd_index):
         def error(this, values, H):
-            r, (image, per_ccd, J_point) = self.evaluate(values)
+            r, (image, per_ccd, J_point, knots) = self.evaluate(values)
             if H is not None:
                 k = 0
                 for J in image:
@@ -148,6 +168,9 @@ class ImageObservations:
                     H[k] = per_ccd[i][:, ccd_index]
                     k += 1
                 H[k] = J_point[i]
+                if knots is not None:
+                    for s in range(4):
+                        H[k + 1 + s] = knots[i][:, 3 * s + self.knot_index]
             return r[i]
         return error
 

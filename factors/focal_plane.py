@@ -101,6 +101,14 @@ class CCDLayout:
         edges = np.asarray(self.first_column[1:], dtype=float) - 0.5
         return np.searchsorted(edges, C, side="right")
 
+    def on_detectors(self, ccd, C):
+        """True where image column C falls on a detector of CCD `ccd` (its own column range
+        or, past it, the detectors it shares with its neighbour: a staggered mosaic's
+        overlap seen by both CCDs)."""
+        ccd = np.asarray(ccd, dtype=int)
+        c = np.asarray(C, dtype=float) - np.take(self.first_column, ccd) + np.take(self.first_detector, ccd)
+        return (c >= -0.5) & (c <= self.n_detectors - 0.5)
+
     def check_ccd(self, ccd):
         ccd = np.asarray(ccd)
         bad = (ccd < 0) | (ccd >= self.n_ccd) | (ccd != np.round(ccd))

@@ -145,6 +145,15 @@ class ImageModel:
             tried.append(new)
         return best[0], best[1], best[2]
 
+    def ground_to_ccd(self, state, X, ccd, C, L, tol=1e-8, max_iter=30):
+        """(C, L) of points X (N, 3) on the given CCDs (N,) from the start (C, L), without
+        re-choosing the CCD: where a staggered mosaic's overlap detectors of a CCD see a
+        point (its column may lie past the CCD's own range). ModelDomainError as
+        ground_to_image."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return self._newton_fixed_ccd(state, X, np.asarray(ccd, dtype=int), np.asarray(C, dtype=float),
+                                      np.asarray(L, dtype=float), tol, max_iter)
+
     def _outside(self, ccd, C):
         """How far (columns) C lies outside the image-column range of its CCD (0 inside)."""
         lay = self.camera.layout

@@ -38,6 +38,7 @@ from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.collinearity_factor import ImageObservations, PointTable
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.interior import CCD, INTERIOR, InteriorModel
+from pbcal.factors.jitter import JITTER, JitteredPlatform
 from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
@@ -45,6 +46,7 @@ from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
 from .assembly import Variables
 from .bulk_linear import BulkLinearization
 from .ground import add_gcp_priors, check_ground, check_in_scene, ids_text, rows_by_point, validate_measurements
+from .jitter_graph import check_image, knot_priors, knot_variables
 from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
                    orbit_key, point_key, time_offset_key, trajectory_key)
@@ -73,6 +75,7 @@ class ImageBlocks:
     measurements: object                 # orientation.ImageMeasurements
     arc: str = None                      # orbit arc whose epoch state is this image's trajectory
     fixed: dict = field(default_factory=dict)   # role -> vector: parameter-free platform state (a product's)
+    jitter: object = None                # factors.jitter.JitterSeries composed onto the platform's rotation
 
 
 @dataclass
@@ -180,6 +183,9 @@ def image_state(adj, img, solved, image_keys, camera_keys):
         s[role] = pick(image_keys.get(role), block)
     if img.arc is not None:
         s[TRAJECTORY] = pick(image_keys.get(TRAJECTORY), arcs[img.arc].state)
+    if img.jitter is not None:
+        s[JITTER] = np.stack([pick(k, b) for k, b in zip(image_keys.get(JITTER) or [None] * len(img.jitter.knots),
+                                                         img.jitter.knots)])
     if cam.interior is not None:
         s[INTERIOR] = pick(camera_keys.get(INTERIOR), cam.interior)
     if cam.ccds is not None:
@@ -230,7 +236,8 @@ def _models(adj, frame, validate=True):
             if tuple(block.names) != tuple(names):
                 raise ValueError(f"image {img.name}: {role} block {block.names} does not match model "
                                  f"{img.platform.name} {tuple(names)}")
-        models[img.name] = ImageModel(cam.camera, img.platform, frame, cam.interior_model or InteriorModel(cam.camera))
+        platform = img.platform if img.jitter is None else JitteredPlatform(img.platform, img.jitter.spline)
+        models[img.name] = ImageModel(cam.camera, platform, frame, cam.interior_model or InteriorModel(cam.camera))
     used = {img.arc for img in adj.images if img.arc is not None}
     unused = [a for a in arcs if a not in used]
     if unused:
@@ -269,6 +276,8 @@ def _variables(adj, models):
                              block)
         if img.arc is not None:
             keys[TRAJECTORY] = arc_keys[img.arc]
+        if img.jitter is not None:
+            keys[JITTER] = knot_variables(add, img, j, many_images)
         image_keys[img.name] = keys
     return var, block_ids, image_keys, camera_keys, arc_keys
 
@@ -368,6 +377,9 @@ def assemble(adj):
             blocks[CCD] = list(zip(cam.ccds, ck[CCD]))
         if MOUNTING in img.platform.blocks:
             blocks[MOUNTING] = (cam.mounting, ck[MOUNTING])
+        if img.jitter is not None:
+            check_image(img, models[img.name], sel)
+            blocks[JITTER] = list(zip(img.jitter.knots, keys[JITTER]))
         batch = ImageObservations(models[img.name], blocks, np.asarray(m.ccd)[sel], np.asarray(m.C)[sel],
                                   np.asarray(m.L)[sel], [pkey[m.point_ids[r]] for r in sel],
                                   np.asarray(m.sigma_px, dtype=float)[sel] * cam.camera.pixel_size, table)
@@ -381,11 +393,14 @@ def assemble(adj):
         values.insert(pkey[p], ties[p])
     n_prior += var.insert(priors, values, joint={n for labels, _, _ in adj.joint_priors for n in labels})
     n_prior += _joint_priors(adj, var, priors)
+    n_prior += sum(knot_priors(priors, img.jitter, image_keys[img.name][JITTER]) for img in adj.images
+                   if img.jitter is not None)
     for i in range(priors.size()):
         graph.add(priors.at(i))
 
-    nonpoint = [k for img in adj.images for role, k in image_keys[img.name].items()
-                if k is not None and not (role == TRAJECTORY and img.arc is not None)]
+    nonpoint = [k for img in adj.images for k in image_keys[img.name].get(JITTER, ())]     # knots in time order
+    nonpoint += [k for img in adj.images for role, k in image_keys[img.name].items()
+                 if k is not None and role != JITTER and not (role == TRAJECTORY and img.arc is not None)]
     nonpoint += [k for k in arc_keys.values() if k is not None]
     nonpoint += [k for c in adj.cameras for k in [camera_keys[c.name][MOUNTING], camera_keys[c.name][INTERIOR]]
                  + camera_keys[c.name][CCD] if k is not None]

@@ -37,14 +37,22 @@ from .optimizer import hessian_diagonal, key_dimensions
 
 
 def _sources(batch):
-    """Jacobian sources of a batch: [(kind, slot, key, dim, rows or None (all))]."""
+    """Jacobian sources of a batch: [(kind, slot, key, dim, rows or None (all))]; a jitter
+    support slot s (0..3) has kind "knot" and `key` the (N,) knot keys of its observations."""
     src = [("image", s, int(batch.blocks[role][1]), batch.blocks[role][0].n_variables, None)
            for s, role in enumerate(batch.variable_roles)]
     for c, (block, key) in enumerate(batch.ccd_blocks):
         rows = np.flatnonzero(batch.ccd == c)
         if key is not None and rows.size:
             src.append(("ccd", c, int(key), block.n_variables, rows))
+    if batch.knot_keys is not None:
+        src += [("knot", s, batch.knot_keys[:, s], batch.knot_index.size, None) for s in range(4)]
     return src
+
+
+def _codes(code_of, keys):
+    """Codes (n,) of an array of keys."""
+    return np.array([code_of[k] for k in keys.tolist()], dtype=np.int64)
 
 
 class BulkLinearization:
@@ -76,13 +84,14 @@ class BulkLinearization:
         code_of, dim_of = {}, [3]
         ent_p, ent_k = [pidx], [np.zeros(n_obs, dtype=np.int64)]
         for bi, src in enumerate(sources):
-            for _, _, key, d, rows in src:
-                if key not in code_of:
-                    code_of[key] = len(code_of) + 1
-                    dim_of.append(d)
+            for kind, _, key, d, rows in src:
+                for k in (np.unique(key).tolist() if kind == "knot" else [key]):
+                    if k not in code_of:
+                        code_of[k] = len(code_of) + 1
+                        dim_of.append(d)
                 o = starts[bi] + (np.arange(len(self.batches[bi].point_keys)) if rows is None else rows)
                 ent_p.append(pidx[o])
-                ent_k.append(np.full(o.size, code_of[key]))
+                ent_k.append(_codes(code_of, key) if kind == "knot" else np.full(o.size, code_of[key]))
         ncode = len(code_of) + 1
         codes = np.unique(np.concatenate(ent_p) * ncode + np.concatenate(ent_k))
         bp, bk = codes // ncode, codes % ncode
@@ -109,8 +118,10 @@ class BulkLinearization:
             image = [(slot, key, dest(o, code_of[key], d)) for kind, slot, key, d, _ in src if kind == "image"]
             ccd = [(slot, rows, key, dest(o[rows], code_of[key], d)) for kind, slot, key, d, rows in src
                    if kind == "ccd"]
+            knots = [(slot, *np.unique(key, return_inverse=True), dest(o, _codes(code_of, key), d))
+                     for kind, slot, key, d, _ in src if kind == "knot"]
             bdest = (base[p] + (ncols[p] - 1) * 2 * m[p] + 2 * j[o])[:, None] + np.arange(2)
-            self.scatter.append((image, ccd, dest(o, 0, 3), bdest, p))
+            self.scatter.append((image, ccd, knots, dest(o, 0, 3), bdest, p))
         self.row_order = np.empty(2 * n_obs, dtype=np.int64)
         for a in range(2):
             self.row_order[2 * (first[pidx] + j) + a] = 2 * np.arange(n_obs) + a
@@ -140,8 +151,8 @@ class BulkLinearization:
             diag[key] = diag[key] + d if key in diag else d
 
         P = np.zeros((self.points.size, 3))
-        for b, (image, ccd, pdest, bdest, pidx) in zip(self.batches, self.scatter):
-            r, (Ji, per_ccd, Jp) = b.evaluate(values)
+        for b, (image, ccd, knots, pdest, bdest, pidx) in zip(self.batches, self.scatter):
+            r, (Ji, per_ccd, Jp, Jk) = b.evaluate(values)
             w = 1.0 / b.sigma
             if self.robust is not None:        # GTSAM's block reweighting of the whitened rows
                 w = w * np.sqrt([self.robust.weight(x) for x in b.whitened_norms(values).tolist()])
@@ -153,6 +164,13 @@ class BulkLinearization:
                 A = per_ccd[rows][:, :, b.ccd_blocks[c][0].variable_index] * w[rows, None, None]
                 self.buf[d] = A.reshape(rows.size, -1)
                 add(key, A)
+            for slot, keys, inverse, d in knots:
+                A = Jk[:, :, 3 * slot + b.knot_index] * w[:, None, None]
+                self.buf[d] = A.reshape(w.size, -1)
+                per_key = np.zeros((keys.size, b.knot_index.size))
+                np.add.at(per_key, inverse, np.einsum("nac,nac->nc", A, A))
+                for k, v in zip(keys.tolist(), per_key):
+                    diag[k] = diag[k] + v if k in diag else v
             A = Jp * w[:, None, None]
             self.buf[pdest] = A.reshape(w.size, -1)
             np.add.at(P, pidx, np.einsum("nac,nac->nc", A, A))

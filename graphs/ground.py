@@ -86,7 +86,7 @@ def validate_measurements(camera, m):
     if np.any(unknown):
         raise ValueError(_first_bad(m, unknown, f"with an unknown CCD index (the camera has CCDs 0..{n_ccd - 1})"))
     expected = camera.layout.ccd_of_column(C)
-    wrong = expected != ccd
+    wrong = (expected != ccd) & ~camera.layout.on_detectors(ccd.astype(int), C)    # overlap detectors allowed
     if np.any(wrong):
         r = np.flatnonzero(wrong)[0]
         raise ValueError(f"measurements: row {r} (point {m.point_ids[r]}) gives CCD {m.ccd[r]} "

@@ -241,7 +241,7 @@ def _check_rows(rows, mask, camera, sensor):
     bad_ccd = (c < 0) | (c >= layout.n_ccd)
     out = ~((C >= -0.5) & (C <= ncol - 0.5) & (L >= -0.5) & (L <= nlin - 0.5))
     on = layout.ccd_of_column(C)
-    wrong = on != c
+    wrong = (on != c) & ~layout.on_detectors(np.clip(c, 0, layout.n_ccd - 1).astype(int), C)   # overlap detectors allowed
     bad = mask & (bad_ccd | out | wrong)
     if np.any(bad):
         k = _first(bad)

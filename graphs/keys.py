@@ -16,6 +16,7 @@ Keys:
     D(j)            line-time offset of product image j
     F(j)            focal-plane correction of product image j
     I(c), C(c*100+i), M(c)   interior, per-CCD and mounting blocks of camera c
+    J(j*KNOTS_PER_IMAGE + k)   jitter knot k of image j (roll, pitch, yaw; factors.jitter)
     P(n)            ground point n (Point3, object frame of the adjustment)
 """
 
@@ -24,9 +25,10 @@ from dataclasses import dataclass
 import gtsam
 
 TRAJECTORY_KEY, ATTITUDE_KEY, INTERIOR_KEY, CCD_KEY, MOUNTING_KEY, POINT_KEY = "T", "A", "I", "C", "M", "P"
-TIME_OFFSET_KEY, FOCAL_PLANE_KEY = "D", "F"
+TIME_OFFSET_KEY, FOCAL_PLANE_KEY, JITTER_KEY = "D", "F", "J"
 ORBIT_KEY0 = 1000
 CCDS_PER_CAMERA = 100
+KNOTS_PER_IMAGE = 100000      # factors.jitter.MAX_KNOTS
 
 
 def trajectory_key(j):
@@ -57,6 +59,10 @@ def focal_plane_key(j):
     return gtsam.symbol(FOCAL_PLANE_KEY, j)
 
 
+def knot_key(j, k):
+    return gtsam.symbol(JITTER_KEY, j * KNOTS_PER_IMAGE + k)
+
+
 def orbit_key(a):
     return trajectory_key(ORBIT_KEY0 + a)
 
@@ -76,7 +82,7 @@ class BlockId:
     owner: str                # image id, camera name or arc name
     key: int                  # GTSAM key
     label: str                # report / results.json / history name of the block
-    ccd: int = None           # CCD index of a per-CCD block
+    ccd: int = None           # CCD index of a per-CCD block, knot index of a jitter knot
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,6 @@ class ParameterId:
 
 
 def block_label(kind, owner, show_owner, ccd=None):
-    """The label rule of the module docstring."""
+    """The label rule of the module docstring (`ccd`: the CCD or jitter-knot index)."""
     base = f"{kind}{'' if ccd is None else ccd}"
     return f"{base}[{owner}]" if show_owner else base

@@ -35,7 +35,14 @@ def _strip():
     return build_strip(triplet_job(simulate_triplet_strip(0, n_points=300), "rich", "shared"))
 
 
-CASES = {"single image K1": _single, "calibration run": _calibration, "strip": _strip}
+def _jitter():
+    from pbcal.graphs.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustment, jitter_series
+    from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
+    scene = simulate_jitter_scene(sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 0, n_lines=1200, tie_every=10)
+    return assemble(jitter_adjustment(scene, jitter_series(scene, 8.0, PRIOR_SIGMA_PX * IFOV)))
+
+
+CASES = {"single image K1": _single, "calibration run": _calibration, "strip": _strip, "jitter knots": _jitter}
 
 
 @pytest.fixture(scope="module", params=list(CASES))

@@ -1,0 +1,58 @@
+"""The jitter correction of an image in the assembler: knot variables, the knots' AR(1)
+priors from the stated PSD, and the design check (factors.jitter).
+
+Priors (factors.jitter module docstring): with phi = exp(-2 pi f_c Delta_k) and the
+stationary sigma^2 = pi S_0 f_c / 2 of the stated PSD,
+
+    c_0 / sigma ~ N(0, I),      (c_{k+1} - phi c_k) / (sigma sqrt(1 - phi^2)) ~ N(0, I),
+
+d rows each (the estimated axes of roll, pitch, yaw); they are the only constraints of the knots (the knot
+blocks are free), so they count as prior rows in the redundancy.
+"""
+
+import gtsam
+import numpy as np
+
+from pbcal.factors.jitter import JITTER, check_design, parallax_pairs
+
+from .keys import BlockId, block_label, knot_key
+
+
+def knot_variables(add, img, j, many_images):
+    """Register the knot blocks of image `img` (index j) with `add(BlockId, block)`;
+    returns their keys (a tuple, in time order)."""
+    return tuple(add(BlockId(JITTER, img.name, knot_key(j, k), block_label(JITTER, img.name, many_images, k), k), b)
+                 for k, b in enumerate(img.jitter.knots))
+
+
+def _chain_factor(keys, d, phi, sigma_w):
+    I = np.eye(d)
+
+    def error(this, values, H):
+        a, b = values.atVector(keys[0]), values.atVector(keys[1])
+        if H is not None:
+            H[0], H[1] = -phi * I, I
+        return b - phi * a
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(d, sigma_w), list(keys), error)
+
+
+def knot_priors(graph, series, keys):
+    """Add the AR(1) priors of one image's knots (module docstring; d rows each, d the
+    estimated axes) to `graph`; returns the prior rows."""
+    phi, sigma_w = series.psd.ar1(series.spline.spacing)
+    d = series.index.size
+    graph.add(gtsam.PriorFactorVector(keys[0], np.zeros(d), gtsam.noiseModel.Isotropic.Sigma(d, series.psd.sigma)))
+    for k in range(len(keys) - 1):
+        graph.add(_chain_factor(keys[k:k + 2], d, phi, sigma_w))
+    return d * len(keys)
+
+
+def check_image(img, model, rows):
+    """Design check of image `img`'s jitter over its measurement rows in the graph;
+    returns the smallest along-track time separation of its parallax pairs [s]."""
+    m = img.measurements
+    pairs, _ = parallax_pairs([m.point_ids[r] for r in rows], np.asarray(m.L, dtype=float)[rows],
+                              model.camera.line_period)
+    tau = model.tau(np.asarray(m.L, dtype=float)[rows][pairs]) if pairs.size else np.zeros((0, 2))
+    return check_design(img.jitter, tau, what=f"image {img.name} jitter")

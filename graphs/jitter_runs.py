@@ -1,0 +1,220 @@
+"""`pbcal experiments jitter`: jitter recovered from staggered-CCD parallax on the simulated
+PRISM-like pushbroom (scenarios.jitter), written to jitter.csv.
+
+Per case (a jitter injected into the truth) and seed (the noise), two adjustments of the
+same observations with the vendor-style platform (factors.ephemeris.CorrectedPlatform on
+the smooth metadata attitude, corrections weighted 0 +- 10 arcsec, 1 arcsec/s, 1e-4 s):
+"before" without a jitter correction, "after" with knots (factors.jitter). The jitter
+design is the case's stated band f_c and one stated jitter level for every case (PSD
+with stationary sigma PRIOR_SIGMA_PX = 1.5 px per axis, the bound of PRISM's reported
+0.3-1 px; not tuned per case); roll and pitch are estimated (AXES), knots every 1 / (2 f_c) / OVERSAMPLE s (the
+Nyquist spacing of the band, oversampled 4 x so that a cubic B-spline represents a
+sinusoid of the band to < 0.1 %). The design check decides `recoverable`; a refused case
+has no "after".
+
+Columns: injected frequency (Hz; band-limited cases: band centre) and amplitude (px, the
+largest axis; band-limited: sqrt(2) x RMS); amplitude_error_pct and phase_error_deg, the
+worst over the injected axes and seeds (single frequency: least-squares fit of
+sin, cos at the known frequency plus a quadratic; band-limited: RMS ratio and the phase of
+the analytic signals' correlation); misreg_before_px / misreg_after_px: RMS over the
+noise-free check pairs of |(p_b - p_a) - (true_b - true_a)| (px), mean over seeds;
+checkpoint planimetric RMSE before/after (m, mean over seeds); knot_nees: mean over seeds
+of e' P^-1 e / n over the n = 3 x knots, e = estimated - true knots (true: the
+least-squares spline of the injected jitter), P their unscaled covariance; nees_low,
+nees_high: its two-sided 99 % band, chi2(0.005 / 0.995; S n) / (S n) for S seeds.
+"""
+
+import os
+import time
+
+import numpy as np
+from scipy.signal import hilbert
+from scipy.stats import chi2
+
+from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, TIME_OFFSET, CorrectedPlatform
+from pbcal.factors.interior import ccd_blocks, interior_block
+from pbcal.factors.jitter import (ANGLES, JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitterSeries,
+                                  parallax_pairs)
+from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.jitter import IFOV, band_limited, simulate_jitter_scene, sinusoid
+from pbcal.scenarios.outputs import atomic_folder, hold_output
+
+from .adjusted import solve_adjustment
+from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
+from .ground import GroundPoints, ImageMeasurements
+from .real_geometry import correction_blocks
+from .report import csv_text
+
+OVERSAMPLE = 4
+PRIOR_SIGMA_PX = 1.5              # stated jitter level: stationary sigma per axis, every case
+AXES = ("roll", "pitch")          # yaw jitter of a pixel moves the overlaps by ~0.02 px: not estimated
+IMAGE = "nadir"
+COLUMNS = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "phase_error_deg",
+           "misreg_before_px", "misreg_after_px", "knot_nees", "nees_low", "nees_high", "checkpoint_rmse_before_m",
+           "checkpoint_rmse_after_m", "band_hz", "knot_spacing_s", "n_knots", "time_separation_s", "seeds",
+           "design")
+
+# name -> (jitter, stated band f_c [Hz], frequency for the table [Hz])
+CASES = {
+    "prism-6.5hz": (sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 8.0, 6.5),
+    "sine-3hz": (sinusoid(3.0, (1.0, 0.3, 0.0), (-40.0, 10.0, 0.0)), 4.0, 3.0),
+    "sine-10hz": (sinusoid(10.0, (0.4, 0.5, 0.0), (120.0, -60.0, 0.0)), 12.0, 10.0),
+    "random-4-8hz": (band_limited(4.0, 8.0, (0.4, 0.3, 0.0), seed=7), 9.0, 6.0),
+    "sine-16hz-above-nyquist": (sinusoid(16.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 18.0, 16.0),
+    "sine-27hz-blind": (sinusoid(27.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 30.0, 27.0),
+}
+
+
+def jitter_series(scene, band_hz, sigma_rad, oversample=OVERSAMPLE, axes=AXES):
+    """JitterSeries over the span of the scene's parallax pairs: stated PSD (stationary
+    sigma, corner band_hz) and knots at the band's Nyquist spacing / oversample."""
+    psd = GaussMarkovPSD.with_sigma(sigma_rad, band_hz)
+    rows, _ = parallax_pairs(scene.obs["ids"], scene.obs["L"], 1.0)
+    tau = np.asarray(scene.obs["L"], dtype=float)[rows] * scene.camera.line_period
+    spline = AttitudeSpline.covering(tau.min(), tau.max(), psd.nyquist_spacing() / oversample)
+    return JitterSeries(spline, spline.blocks(axes), psd)
+
+
+def jitter_adjustment(scene, series=None):
+    """The Adjustment of the scene: corrected metadata platform, optionally with jitter knots."""
+    cam = scene.camera
+    att, dtb = correction_blocks()
+    platform = CorrectedPlatform(scene.reference, 0.5 * (cam.n_lines - 1) * cam.line_period)
+    o = scene.obs
+    m = ImageMeasurements(o["ids"], o["ccd"], o["C"], o["L"], o["sigma"])
+    img = ImageBlocks(IMAGE, cam.name, platform, {ATTITUDE_CORRECTION: att, TIME_OFFSET: dtb}, m, jitter=series)
+    return Adjustment([CameraBlocks(cam.name, cam, interior_block(), ccd_blocks(cam.layout))], [img],
+                      GroundPoints(scene.ids, scene.X_survey, scene.sigma), scene.gcp_ids, scene.check_ids,
+                      what="jitter adjustment")
+
+
+def misregistration(scene, model, state):
+    """RMS (px) over the check pairs of |(p_b - p_a) - (true_b - true_a)|."""
+    cp = scene.check_pairs
+    d = []
+    for s in range(2):
+        C, L = model.ground_to_ccd(state, cp["X"], cp["ccd"][:, s], cp["C"][:, s], cp["L"][:, s])
+        d.append(np.stack([C - cp["C"][:, s], L - cp["L"][:, s]], 1))
+    return float(np.sqrt(np.mean(np.sum((d[1] - d[0]) ** 2, 1))))
+
+
+def _fit_sinusoid(tau, y, f):
+    A = np.stack([np.sin(2 * np.pi * f * tau), np.cos(2 * np.pi * f * tau), np.ones_like(tau), tau, tau ** 2], 1)
+    a, b = np.linalg.lstsq(A, y, rcond=None)[0][:2]
+    return np.hypot(a, b), np.arctan2(b, a)
+
+
+def _detrended(tau, y):
+    A = np.stack([np.ones_like(tau), tau, tau ** 2], 1)
+    return y - A @ np.linalg.lstsq(A, y, rcond=None)[0]
+
+
+def amplitude_phase_errors(jitter, spline, knots, tau):
+    """Worst (|amplitude error| %, |phase error| deg) over the injected axes (module docstring)."""
+    est = spline.angles({JITTER: knots}, tau)[0]
+    true = jitter.value(tau)[0]
+    single = len(jitter.frequencies) == 1
+    worst = [0.0, 0.0]
+    for a in np.flatnonzero(np.max(np.abs(jitter.amplitudes), axis=0) > 0):
+        if single:
+            f = float(jitter.frequencies[0])
+            (A1, p1), (A0, p0) = _fit_sinusoid(tau, est[:, a], f), _fit_sinusoid(tau, true[:, a], f)
+        else:
+            e, t = _detrended(tau, est[:, a]), _detrended(tau, true[:, a])
+            A1, A0 = np.std(e), np.std(t)
+            p1, p0 = np.angle(np.sum(hilbert(e) * np.conj(hilbert(t)))), 0.0
+        worst[0] = max(worst[0], abs(100.0 * (A1 - A0) / A0))
+        worst[1] = max(worst[1], abs(np.degrees(np.angle(np.exp(1j * (p1 - p0))))))
+    return worst
+
+
+def knot_nees(res, series, jitter):
+    """e' P^-1 e of the knots (module docstring) and its dimension."""
+    truth = series.spline.fit(lambda t: jitter.value(t)[0])
+    est = res.states[IMAGE][JITTER]
+    names = res.parameter_names
+    axes = series.index
+    idx = [names.index(f"jitter{k}.{ANGLES[a]}") for k in range(series.spline.n_knots) for a in axes]
+    P = res.covariance[np.ix_(idx, idx)]
+    e = (est - truth)[:, axes].reshape(-1)
+    return float(e @ np.linalg.solve(P, e)), e.size
+
+
+def _checkpoint_rmse(res):
+    cp = res.image_checkpoints[IMAGE]
+    return float(np.hypot(cp.rmse_e, cp.rmse_n))
+
+
+def run_case(name, seeds, n_lines=4000, progress=None):
+    """One row of jitter.csv (module docstring)."""
+    jitter, band, freq = CASES[name]
+    rms = np.sqrt(np.sum(np.asarray(jitter.amplitudes) ** 2, axis=0) / 2.0)      # per axis [rad]
+    amp_px = float(np.sqrt(2.0) * rms.max() / IFOV)     # the amplitude of a single sinusoid
+    row = dict(case=name, frequency_hz=freq, amplitude_px=amp_px, band_hz=band, seeds=len(seeds))
+    acc = {k: [] for k in ("amp", "phase", "mb", "ma", "cb", "ca", "nees", "dim")}
+    for seed in seeds:
+        scene = simulate_jitter_scene(jitter, seed, n_lines=n_lines)
+        series = jitter_series(scene, band, PRIOR_SIGMA_PX * IFOV)
+        row.update(knot_spacing_s=series.spline.spacing, n_knots=series.spline.n_knots,
+                   time_separation_s=scene.camera.layout.dx[1] / scene.camera.pixel_size * scene.camera.line_period)
+        before = solve_adjustment(assemble(jitter_adjustment(scene)))
+        acc["mb"].append(misregistration(scene, before.models[IMAGE], before.states[IMAGE]))
+        acc["cb"].append(_checkpoint_rmse(before))
+        try:
+            asm = assemble(jitter_adjustment(scene, series))
+        except JitterDesignError as e:
+            row.update(recoverable=False, design=str(e))
+            continue
+        after = solve_adjustment(asm)
+        tau = np.linspace(0.0, (n_lines - 1) * scene.camera.line_period, 4 * n_lines)
+        a, p = amplitude_phase_errors(jitter, series.spline, after.states[IMAGE][JITTER], tau)
+        acc["amp"].append(a)
+        acc["phase"].append(p)
+        acc["ma"].append(misregistration(scene, after.models[IMAGE], after.states[IMAGE]))
+        acc["ca"].append(_checkpoint_rmse(after))
+        q, d = knot_nees(after, series, jitter)
+        acc["nees"].append(q)
+        acc["dim"].append(d)
+        if progress:
+            progress(name, seed, acc)
+    row.update(misreg_before_px=float(np.mean(acc["mb"])), checkpoint_rmse_before_m=float(np.mean(acc["cb"])))
+    if acc["nees"]:
+        n = float(np.sum(acc["dim"]))
+        row.update(recoverable=True, design="accepted", amplitude_error_pct=max(acc["amp"]),
+                   phase_error_deg=max(acc["phase"]), misreg_after_px=float(np.mean(acc["ma"])),
+                   checkpoint_rmse_after_m=float(np.mean(acc["ca"])), knot_nees=float(np.sum(acc["nees"]) / n),
+                   nees_low=float(chi2.ppf(0.005, n) / n), nees_high=float(chi2.ppf(0.995, n) / n))
+    return row
+
+
+def cmd_jitter(args):
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
+    if args.first_seed < 0:
+        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    hold_output(args, args.out, "experiments")
+    t0 = time.perf_counter()
+    rows = []
+    for name in CASES:
+        rows.append(run_case(name, seeds))
+        if not args.quiet:
+            r = rows[-1]
+            print(f"{name}: recoverable {r['recoverable']}, misregistration {r['misreg_before_px']:.3f} -> "
+                  f"{r.get('misreg_after_px', float('nan')):.3f} px ({time.perf_counter() - t0:.0f} s)", flush=True)
+    with atomic_folder(args.out, "experiments", args.force, detail="jitter") as tmp:
+        atomic_write_text(os.path.join(tmp, "jitter.csv"), csv_text(rows, COLUMNS))
+    if not args.quiet:
+        print(f"wrote {os.path.join(args.out, 'jitter.csv')}")
+    return 0
+
+
+def register(subparsers):
+    """The ``jitter`` sub-command of ``pbcal experiments``."""
+    j = subparsers.add_parser("jitter", help="jitter recovered from staggered-CCD parallax (DIR/jitter.csv)")
+    j.add_argument("-o", "--out", required=True)
+    j.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
+    j.add_argument("--seeds", type=int, default=5)
+    j.add_argument("--first-seed", type=int, default=0)
+    j.add_argument("-q", "--quiet", action="store_true")
+    j.set_defaults(func=cmd_jitter)

@@ -1,0 +1,200 @@
+"""The jitter correction (factors.jitter, graphs.jitter_graph): B-spline, Jacobians of the
+corrected rotation over every kind of platform against central differences, the PSD
+prior's discrete-time variances against the integral of the PSD, the design check, and
+recovery of an injected jitter from staggered-CCD parallax."""
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitteredPlatform,
+                                  JitterSeries, bspline_weights, check_design, parallax_pairs)
+from pbcal.factors.sensor_model import POINT
+from pbcal.graphs.adjusted import solve_adjustment
+from pbcal.graphs.adjustment import assemble
+from pbcal.graphs.calibration import calibration_adjustment
+from pbcal.graphs.calibration_runs import field_job
+from pbcal.graphs.experiments import scene_job
+from pbcal.graphs.jitter_runs import (PRIOR_SIGMA_PX, amplitude_phase_errors, jitter_adjustment, jitter_series,
+                                      knot_nees, misregistration)
+from pbcal.graphs.orientation import orientation_adjustment
+from pbcal.graphs.strip import build_strip, triplet_job
+from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
+from pbcal.scenarios.prism import simulate_prism_scene
+from pbcal.scenarios.triplet import simulate_triplet_strip
+
+from test_jacobians import assert_jac, central
+
+
+def test_bspline_partition_of_unity_and_rate():
+    u = np.linspace(0, 1, 11)
+    B, dB = bspline_weights(u)
+    np.testing.assert_allclose(B.sum(1), 1.0, atol=1e-15)
+    np.testing.assert_allclose(dB.sum(1), 0.0, atol=1e-15)
+    np.testing.assert_allclose(dB, (bspline_weights(u + 1e-6)[0] - bspline_weights(u - 1e-6)[0]) / 2e-6, atol=1e-8)
+    sp = AttitudeSpline.covering(0.1, 1.3, 0.05)
+    assert sp.n_knots == 27 and sp.spacing == pytest.approx(0.05)
+    c = np.random.default_rng(0).normal(0, 1e-6, (sp.n_knots, 3))
+    tau = np.linspace(0.1, 1.3, 50)
+    d, dd, _ = sp.angles({JITTER: c}, tau)
+    num = (sp.angles({JITTER: c}, tau + 1e-6)[0] - sp.angles({JITTER: c}, tau - 1e-6)[0]) / 2e-6
+    assert_jac(dd[1:-1], num[1:-1])
+    held = sp.angles({JITTER: c}, np.array([0.0, 2.0]))     # outside the span: the end values, no rate
+    np.testing.assert_allclose(held[0], sp.angles({JITTER: c}, np.array([0.1, 1.3]))[0])
+    assert np.all(held[1] == 0)
+
+
+def test_spline_fit_represents_the_band():
+    """Knots at the Nyquist spacing of the band / 4 represent a sinusoid at the band's edge to 0.1 %."""
+    sp = AttitudeSpline.covering(0.0, 1.5, 1 / (2 * 8.0) / 4)
+    f = lambda t: np.stack([np.sin(2 * np.pi * 8.0 * t + 0.3)] * 3, 1)
+    c = sp.fit(f)
+    tau = np.linspace(0.05, 1.45, 500)
+    assert np.max(np.abs(sp.angles({JITTER: c}, tau)[0] - f(tau))) < 1e-3
+
+
+def _jittered(batch, rng):
+    """The batch's model with a random spline jitter composed onto its platform (its span
+    beyond the observations', so that no difference crosses the span's ends)."""
+    tau = batch.model.tau(batch.L)
+    pad = 0.1 * (tau.max() - tau.min())
+    sp = AttitudeSpline.covering(tau.min() - pad, tau.max() + pad, (tau.max() - tau.min()) / 7)
+    model = type(batch.model)(batch.model.camera, JitteredPlatform(batch.model.platform, sp), batch.model.frame,
+                              batch.model.interior)
+    return model, rng.normal(0, 2e-5, (sp.n_knots, 3))
+
+
+def _check_batch(asm, n=8):
+    rng = np.random.default_rng(5)
+    for _, batch, _ in asm.batches[:2]:
+        values = asm.values
+        st = batch.state(values)
+        model, knots = _jittered(batch, rng)
+        st[JITTER] = knots
+        sel = np.linspace(0, len(batch.C) - 1, n).astype(int)
+        args = (batch.ccd[sel], batch.C[sel], batch.L[sel], batch.points(values)[sel] + 30.0)
+        r, J = model.residuals(st, *args)
+        for role in list(batch.blocks) + [JITTER]:
+            if role not in J:
+                continue
+            if role == JITTER:
+                first = model.platform.series.support(model.tau(args[2]))[0]
+                for i in range(n):                  # each observation w.r.t. its 4 support knots
+                    def r_knots(v, i=i):
+                        k = knots.copy()
+                        k[first[i]:first[i] + 4] = v.reshape(4, 3)
+                        return model.residuals({**st, JITTER: k}, *args)[0][i]
+                    # relative to the block's largest entry: the cross-axis columns (roll on x,
+                    # ~1e-6 of the block) sit at the differences' rounding
+                    Jn = central(r_knots, knots[first[i]:first[i] + 4].ravel(), [1e-7] * 12)
+                    assert np.max(np.abs(J[JITTER][i] - Jn)) < 1e-6 * np.max(np.abs(Jn))
+                continue
+            p = np.asarray(st[role], dtype=float)
+            h = 1e-7 / np.maximum(np.max(np.abs(J[role]), axis=(0, 1)), 1e-12)
+
+            def r_of(q, role=role):
+                return model.residuals({**st, role: q}, *args)[0]
+            assert_jac(J[role], central(r_of, p, h))
+        X = args[3]
+        hp = 1e-7 / np.max(np.abs(J[POINT]))
+        for i in range(n):
+            def r_point(x, i=i):
+                Xi = X.copy()
+                Xi[i] = x
+                return model.residuals(st, *args[:3], Xi)[0][i]
+            assert_jac(J[POINT][i], central(r_point, X[i], [hp] * 3))
+        rate = model.predicted_line_rate(st, args[2], X)          # dR'/dtau through the jitter
+        xy = lambda L: model.residuals(st, args[0], args[1], L, X)[0]
+        assert_jac(rate, (xy(args[2] + 0.05) - xy(args[2] - 0.05)) / 0.1)
+
+
+@pytest.mark.parametrize("case", ["position-rotation K1", "orbit-attitude", "orbit-arc views", "vendor corrections"])
+def test_jacobians_over_every_platform(case):
+    if case == "position-rotation K1":
+        asm = assemble(orientation_adjustment(scene_job(simulate_prism_scene(0), "nadir", "K1", 1)))
+    elif case == "orbit-attitude":
+        asm = assemble(calibration_adjustment(field_job(simulate_calibration_field(0))))
+    elif case == "orbit-arc views":
+        asm = build_strip(triplet_job(simulate_triplet_strip(0, n_points=60), "rich", "shared"))
+    else:
+        asm = assemble(jitter_adjustment(simulate_jitter_scene(sinusoid(6.5, (0.5, 0.3, 0), (0, 0, 0)), 0,
+                                                               n_lines=1200, tie_every=20)))
+    _check_batch(asm)
+
+
+def test_psd_discrete_variances_from_the_integral():
+    psd = GaussMarkovPSD(2.0e-12, 8.0)
+    S = lambda f: psd.level / (1 + (f / psd.corner_hz) ** 2)
+    var = quad(S, 0, np.inf)[0]
+    assert psd.sigma ** 2 == pytest.approx(var, rel=1e-9)
+    for spacing in (0.005, 0.0156, 0.05):
+        phi, sw = psd.ar1(spacing)
+        cov = quad(S, 0, np.inf, weight="cos", wvar=2 * np.pi * spacing)[0]    # int S(f) cos(2 pi f dk) df
+        assert phi * var == pytest.approx(cov, rel=1e-6)               # autocovariance at one knot step
+        assert sw ** 2 == pytest.approx(var - cov ** 2 / var, rel=1e-6)   # the AR(1) innovation
+    assert GaussMarkovPSD.with_sigma(3e-6, 8.0).sigma == pytest.approx(3e-6)
+    with pytest.raises(JitterDesignError, match="PSD level must be a positive number"):
+        GaussMarkovPSD(-1.0, 8.0)
+
+
+def _series(spacing, fc, span=(0.0, 1.0)):
+    sp = AttitudeSpline.covering(*span, spacing)
+    return JitterSeries(sp, sp.blocks(("roll", "pitch")), GaussMarkovPSD.with_sigma(1e-6, fc))
+
+
+def test_design_check_refusals():
+    t = np.linspace(0.0, 0.96, 400)
+    pairs = np.stack([t, t + 0.037], 1)
+    assert check_design(_series(1 / 64, 8.0), pairs) == pytest.approx(0.037)
+    with pytest.raises(JitterDesignError, match=r"knots every 0.1 s cannot resolve the jitter band up to 8 Hz; "
+                                                 r"the Nyquist rate needs a spacing of at most 0.0625 s"):
+        check_design(_series(0.1, 8.0), pairs)
+    with pytest.raises(JitterDesignError, match=r"jitter band up to 16 Hz is at or above the Nyquist rate "
+                                                 r"1/\(2 dt\) = 13.5 Hz of the smallest along-track time separation"):
+        check_design(_series(1 / 128, 16.0), pairs)
+    with pytest.raises(JitterDesignError, match="no observation pair sees the same point at two times"):
+        check_design(_series(1 / 64, 8.0), np.stack([t, t], 1))
+    with pytest.raises(JitterDesignError, match=r"knot interval 0 .* holds 0 observation\(s\) of parallax pairs, "
+                                                 r"fewer than the 2 attitude unknowns"):
+        check_design(_series(1 / 64, 8.0, span=(-0.2, 1.0)), pairs)
+    with pytest.raises(ValueError, match="jitter axes must be some of roll, pitch, yaw"):
+        AttitudeSpline.covering(0, 1, 0.1).blocks(("heading",))
+
+
+def test_parallax_pairs_time_separation():
+    rows, dt = parallax_pairs(["a", "b", "a", "c", "b"], [10.0, 5.0, 110.0, 7.0, 4.0], 0.37e-3)
+    assert rows.tolist() == [[0, 2], [1, 4]]
+    np.testing.assert_allclose(dt, [100 * 0.37e-3, -0.37e-3])
+
+
+@pytest.fixture(scope="module")
+def recovered():
+    jit = sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0))
+    scene = simulate_jitter_scene(jit, 1, n_lines=2000, tie_every=10)
+    series = jitter_series(scene, 8.0, PRIOR_SIGMA_PX * IFOV)
+    before = solve_adjustment(assemble(jitter_adjustment(scene)))
+    after = solve_adjustment(assemble(jitter_adjustment(scene, series)))
+    return jit, scene, series, before, after
+
+
+def test_jitter_recovered_from_staggered_ccd_parallax(recovered):
+    jit, scene, series, before, after = recovered
+    assert after.converged and after.chi2.passed
+    m0 = misregistration(scene, before.models["nadir"], before.states["nadir"])
+    m1 = misregistration(scene, after.models["nadir"], after.states["nadir"])
+    assert m0 > 0.4 and m1 < 0.1
+    sp = series.spline
+    tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 4000)
+    amp, phase = amplitude_phase_errors(jit, sp, after.states["nadir"][JITTER], tau)
+    assert amp < 10.0 and phase < 10.0
+    q, n = knot_nees(after, series, jit)
+    assert n == 2 * sp.n_knots and 0.5 < q / n < 1.5      # one seed: loose; the experiment tests the band
+    assert np.all(after.states["nadir"][JITTER][:, 2] == 0)   # yaw not estimated
+
+
+def test_knot_labels_and_redundancy(recovered):
+    *_, series, _, after = recovered
+    names = after.parameter_names
+    assert "jitter0.roll" in names and f"jitter{series.spline.n_knots - 1}.pitch" in names
+    assert not any(n.endswith(".yaw") and n.startswith("jitter") for n in names)
