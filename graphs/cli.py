@@ -41,7 +41,7 @@ from pbcal.scenarios.sensors import VIEWS
 
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 
-from . import locate, uncertainty_runs
+from . import jitter_runs, locate, uncertainty_runs
 from .cli_experiments import REGISTERED_EXPERIMENTS, register as register_experiments
 from .optimizer import OptimizationError
 
@@ -298,10 +298,12 @@ def build_parser():
 
 
 def experiments_parser():
-    """`pbcal experiments blunders|consistency` (graphs.uncertainty_runs.register)."""
+    """`pbcal experiments blunders|consistency|jitter` (uncertainty_runs.register, jitter_runs.register)."""
     p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty experiments on the "
                                 "simulated calibration field.")
-    uncertainty_runs.register(p.add_subparsers(dest="scenario", required=True))
+    sub = p.add_subparsers(dest="scenario", required=True)
+    uncertainty_runs.register(sub)
+    jitter_runs.register(sub)
     return p
 
 

@@ -20,7 +20,7 @@ from .orientation import orient_image
 from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
-REGISTERED_EXPERIMENTS = ("blunders", "consistency")       # graphs.uncertainty_runs.register
+REGISTERED_EXPERIMENTS = ("blunders", "consistency", "jitter")   # uncertainty_runs.register, jitter_runs.register
 
 
 def _scenario(name, known=("prism",)):
@@ -149,8 +149,8 @@ def register(sub):
     e = sub.add_parser("experiments", help="run a built-in simulated experiment: 'prism' (the PRISM paper's matrix: "
                        "8 models x 2 GCP distributions x 2 views), 'calibration' (the calibration paper's calibration "
                        "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
-                       "'consistency' (see pbcal experiments blunders --help)")
-    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders or consistency")
+                       "'consistency' (see pbcal experiments blunders --help), 'jitter' (see pbcal experiments jitter --help)")
+    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency or jitter")
     e.add_argument("--out", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
     e.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")

@@ -51,7 +51,8 @@ AXES = ("roll", "pitch")          # yaw jitter of a pixel moves the overlaps by 
 IMAGE = "nadir"
 COLUMNS = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "phase_error_deg",
            "misreg_before_px", "misreg_after_px", "knot_nees", "nees_low", "nees_high", "checkpoint_rmse_before_m",
-           "checkpoint_rmse_after_m", "band_hz", "knot_spacing_s", "n_knots", "time_separation_s", "seeds",
+           "checkpoint_rmse_after_m", "knot_nees_data", "nees_data_low", "nees_data_high", "knot_directions_data",
+           "band_hz", "knot_spacing_s", "n_knots", "time_separation_s", "seeds",
            "design")
 
 # name -> (jitter, stated band f_c [Hz], frequency for the table [Hz])
@@ -128,8 +129,11 @@ def amplitude_phase_errors(jitter, spline, knots, tau):
     return worst
 
 
-def knot_nees(res, series, jitter):
-    """e' P^-1 e of the knots (module docstring) and its dimension."""
+def knot_nees(res, series, jitter, data_only=False):
+    """e' P^-1 e of the knots (module docstring) and its dimension; `data_only`: over the
+    eigen-directions of P whose sigma is below half the prior's stationary sigma (those the
+    observations determine; in the others the NEES measures how a deterministic jitter
+    fits the stated prior)."""
     truth = series.spline.fit(lambda t: jitter.value(t)[0])
     est = res.states[IMAGE][JITTER]
     names = res.parameter_names
@@ -137,7 +141,12 @@ def knot_nees(res, series, jitter):
     idx = [names.index(f"jitter{k}.{ANGLES[a]}") for k in range(series.spline.n_knots) for a in axes]
     P = res.covariance[np.ix_(idx, idx)]
     e = (est - truth)[:, axes].reshape(-1)
-    return float(e @ np.linalg.solve(P, e)), e.size
+    if not data_only:
+        return float(e @ np.linalg.solve(P, e)), e.size
+    lam, V = np.linalg.eigh(P)
+    keep = lam < (0.5 * series.psd.sigma) ** 2
+    z = (V[:, keep].T @ e) / np.sqrt(lam[keep])
+    return float(z @ z), int(keep.sum())
 
 
 def _checkpoint_rmse(res):
@@ -151,7 +160,7 @@ def run_case(name, seeds, n_lines=4000, progress=None):
     rms = np.sqrt(np.sum(np.asarray(jitter.amplitudes) ** 2, axis=0) / 2.0)      # per axis [rad]
     amp_px = float(np.sqrt(2.0) * rms.max() / IFOV)     # the amplitude of a single sinusoid
     row = dict(case=name, frequency_hz=freq, amplitude_px=amp_px, band_hz=band, seeds=len(seeds))
-    acc = {k: [] for k in ("amp", "phase", "mb", "ma", "cb", "ca", "nees", "dim")}
+    acc = {k: [] for k in ("amp", "phase", "mb", "ma", "cb", "ca", "nees", "nees_dim", "nees_data", "nees_data_dim")}
     for seed in seeds:
         scene = simulate_jitter_scene(jitter, seed, n_lines=n_lines)
         series = jitter_series(scene, band, PRIOR_SIGMA_PX * IFOV)
@@ -172,18 +181,23 @@ def run_case(name, seeds, n_lines=4000, progress=None):
         acc["phase"].append(p)
         acc["ma"].append(misregistration(scene, after.models[IMAGE], after.states[IMAGE]))
         acc["ca"].append(_checkpoint_rmse(after))
-        q, d = knot_nees(after, series, jitter)
-        acc["nees"].append(q)
-        acc["dim"].append(d)
+        for key, data_only in (("nees", False), ("nees_data", True)):
+            q, d = knot_nees(after, series, jitter, data_only)
+            acc[key].append(q)
+            acc[key + "_dim"].append(d)
         if progress:
             progress(name, seed, acc)
     row.update(misreg_before_px=float(np.mean(acc["mb"])), checkpoint_rmse_before_m=float(np.mean(acc["cb"])))
     if acc["nees"]:
-        n = float(np.sum(acc["dim"]))
         row.update(recoverable=True, design="accepted", amplitude_error_pct=max(acc["amp"]),
                    phase_error_deg=max(acc["phase"]), misreg_after_px=float(np.mean(acc["ma"])),
-                   checkpoint_rmse_after_m=float(np.mean(acc["ca"])), knot_nees=float(np.sum(acc["nees"]) / n),
-                   nees_low=float(chi2.ppf(0.005, n) / n), nees_high=float(chi2.ppf(0.995, n) / n))
+                   checkpoint_rmse_after_m=float(np.mean(acc["ca"])))
+        for key, col, low, high in (("nees", "knot_nees", "nees_low", "nees_high"),
+                                    ("nees_data", "knot_nees_data", "nees_data_low", "nees_data_high")):
+            n = float(np.sum(acc[key + "_dim"]))
+            row.update({col: float(np.sum(acc[key]) / n), low: float(chi2.ppf(0.005, n) / n),
+                        high: float(chi2.ppf(0.995, n) / n)})
+        row["knot_directions_data"] = int(np.sum(acc["nees_data_dim"]))
     return row
 
 
@@ -195,8 +209,12 @@ def cmd_jitter(args):
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
+    cases = CASES if args.cases is None else args.cases.split(",")
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        raise ValueError(f"unknown jitter case(s) {', '.join(unknown)}; cases: {', '.join(CASES)}")
     rows = []
-    for name in CASES:
+    for name in cases:
         rows.append(run_case(name, seeds))
         if not args.quiet:
             r = rows[-1]
@@ -216,5 +234,6 @@ def register(subparsers):
     j.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
     j.add_argument("--seeds", type=int, default=5)
     j.add_argument("--first-seed", type=int, default=0)
+    j.add_argument("--cases", help=f"comma-separated cases (default all: {', '.join(CASES)})")
     j.add_argument("-q", "--quiet", action="store_true")
     j.set_defaults(func=cmd_jitter)

@@ -38,7 +38,8 @@ from .adjustment import CameraBlocks, ImageBlocks, OrbitArc
 from .job_schema import apply_camera_specs, apply_specs, camera_blocks, sensor_of, spec_value, state_bounds
 from .real_geometry import correction_blocks, focal_plane_block, product_image
 
-IMAGE_KEYS = {"id", "camera", "platform", "metadata", "parameters", "product", "corrections", "arc", "t_first_s"}
+IMAGE_KEYS = {"id", "camera", "platform", "metadata", "parameters", "product", "corrections", "arc", "t_first_s",
+              "jitter"}
 CORRECTION_KEYS = {"attitude", "time_offset", "focal_plane", "tau_ref_s"}
 ARC_KEYS = {"name", "epoch_state", "span_s", "j2", "parameters"}
 SOURCES = ("metadata", "parameters", "arc", "product")

@@ -28,6 +28,7 @@ from pbcal.scenarios.files import FileError
 from .adjustment import Adjustment, ImageBlocks
 from .calibration import CalibrationJob, OAImage, calibration_adjustment
 from .ground import GroundPoints, ImageMeasurements
+from .job_jitter import jitter_of
 from .job_images import (IMAGE_KEYS, arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
                          source_of)
 from .job_inputs import check_ground_near, measurements_per_image, read_ground_files, read_observation_files
@@ -116,6 +117,8 @@ def load_job(path, output=None, history=None, plan=False):
             raise doc.err(f"{w}.id", f"duplicate image id {iid!r}")
         ids.append(iid)
         sources[iid] = source_of(doc, im, w)
+        if "jitter" in im and kind != "strip":
+            raise doc.err(f"{w}.jitter", 'jitter is estimated in strip jobs (kind = "strip"), on images of any source')
         if sources[iid] == "product":
             products[iid] = read_product_of(doc, im, w, base)
             camera_of[iid] = (products[iid].sensor, products[iid].model.camera)
@@ -300,7 +303,7 @@ def _strip_job(doc, p):
         if src == "product":
             cam, img = product_of(doc, im, w, iid, p["products"][iid], m)
             cameras[cam.name] = cam
-            images.append(img)
+            images.append(jitter_of(doc, im, w, img, cam.camera))
             continue
         cname = _camera_key(im, p["cameras"])
         cam = p["cameras"][cname][1]
@@ -318,6 +321,7 @@ def _strip_job(doc, p):
             blocks = initial_blocks(platform, cam.camera, EcefFrame(), _metadata(doc, im, w, p["ground_input"]),
                                     _modes(doc, im, w, model))
             images.append(ImageBlocks(iid, cname, platform, blocks, m))
+        images[-1] = jitter_of(doc, im, w, images[-1], cam.camera)
     idle = [c for c in p["cameras"] if c not in cameras]
     if idle:
         raise doc.err("cameras", f"camera(s) {', '.join(idle)} have no image")

@@ -185,7 +185,7 @@ def sensor_of(doc, s, where="sensor"):
     lines = doc.positive(s, "lines", where, int)
     tilt = doc.get(s, "view_tilt_deg", where, float, required=False, default=0.0)
     m = doc.table(doc.get(s, "mosaic", where, dict), f"{where}.mosaic",
-                  {"ccds", "detectors", "overlap", "image_columns", "dummy"})
+                  {"ccds", "detectors", "overlap", "image_columns", "dummy", "stagger_px"})
     n_ccd = doc.positive(m, "ccds", f"{where}.mosaic", int)
     det = doc.positive(m, "detectors", f"{where}.mosaic", int)
     overlap = doc.get(m, "overlap", f"{where}.mosaic", int, required=False, default=0)
@@ -199,8 +199,13 @@ def sensor_of(doc, s, where="sensor"):
                           ("ccds", n_ccd, f"{where}.mosaic")):
         if v > SENSOR_BOUNDS[key]:
             raise doc.err(f"{table}.{key}", f"{v} is beyond the sanity bound {SENSOR_BOUNDS[key]}")
+    dx = None
+    if "stagger_px" in m:            # along-track offset of each CCD [px] (a staggered mosaic)
+        dx = doc.vector(m, "stagger_px", f"{where}.mosaic", n_ccd) * px
+        if np.any(np.abs(dx) > 1e4 * px):
+            raise doc.err(f"{where}.mosaic.stagger_px", "offsets beyond 10000 px are not a focal plane")
     try:
-        layout = CCDLayout.mosaic(n_ccd, det, overlap, px, cols, dummy=dummy)
+        layout = CCDLayout.mosaic(n_ccd, det, overlap, px, cols, dx=dx, dummy=dummy)
     except ValueError as exc:
         raise doc.err(f"{where}.mosaic", str(exc)) from None
     return name, Camera(name, f, layout, dt, lines, math.radians(tilt))

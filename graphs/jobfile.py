@@ -19,7 +19,8 @@ is a JobError naming the file, the key (or the file and line) and what is wrong.
     # ... or a definition (all SI):
     # name = "CAM"; focal_length_m = 1.939; pixel_size_m = 7.1e-6; line_period_s = 3.7e-4
     # lines = 16000; view_tilt_deg = 0.0
-    # mosaic = {ccds = 4, detectors = 4992, overlap = 32, image_columns = 14496, dummy = 0}
+    # mosaic = {ccds = 4, detectors = 4992, overlap = 32, image_columns = 14496, dummy = 0,
+    #           stagger_px = [0, 100, 0, 100]}    # optional along-track CCD offsets (staggered)
 
     [[observations]]              # CSV: point_id,image_id,ccd,column,line,sigma_px
     file = "observations.csv"
@@ -47,6 +48,8 @@ is a JobError naming the file, the key (or the file and line) and what is wrong.
     # ... or product = "DIM_PHR1B_....XML" (Pleiades, SPOT5, SPOT6, WorldView-1 metadata) with
     # [images.corrections]: attitude = {roll = "free", ...}, time_offset = {dt = ...},
     # focal_plane = {across_scale = "free"}, tau_ref_s (graphs.job_images)
+    [images.jitter]               # strip jobs, any image source: high-frequency attitude (graphs.job_jitter)
+    knot_spacing_s = 0.0155; psd_rad2_per_hz = 1.8e-11; corner_hz = 8.0; axes = ["roll", "pitch"]
     [images.metadata]             # orientation: ephemeris state and nominal attitude at line 0
     position_m = [x, y, z]        # ECEF
     velocity_m_s = [vx, vy, vz]   # ECEF

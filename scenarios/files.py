@@ -338,9 +338,10 @@ def read_observations(path, pixel_origin=0):
         sig = t["sigma_px"]
         _bounds(path, lines, "sigma_px", sig, *SIGMA_PX_RANGE, "px")
         one_image = len(set(img)) == 1
-        if len(set(pid) if one_image else set(zip(pid, img))) != len(pid):
+        ccd = t["ccd"].astype(int).tolist()      # a point may be measured on two CCDs (staggered overlaps)
+        if len(set(zip(pid, ccd)) if one_image else set(zip(pid, img, ccd))) != len(pid):
             seen = {}
-            for r, key in enumerate(zip(pid, img)):
+            for r, key in enumerate(zip(pid, img, ccd)):
                 first = seen.setdefault(key, r)
                 if first != r:
                     raise FileError(path, int(lines[r]), f"point {pid[r]} measured twice in image {img[r]} "

@@ -1,0 +1,47 @@
+"""The ``[images.jitter]`` table of a job file: a high-frequency attitude correction
+(factors.jitter) composed onto an image's platform, whatever its source (strip jobs).
+
+    [images.jitter]
+    knot_spacing_s = 0.0155         # knots of the cubic B-spline (at most 1 / (2 corner_hz))
+    psd_rad2_per_hz = 1.8e-11       # S_0 of the stated PSD S(f) = S_0 / (1 + (f / f_c)^2), per axis
+    corner_hz = 8.0                 # f_c, the upper edge of the jitter band to resolve
+    axes = ["roll", "pitch"]        # estimated axes (default roll and pitch; yaw fixed at 0)
+
+The knots cover the span of the image's parallax pairs (a point measured twice in the
+image: staggered-CCD overlaps or bands); the design check (factors.jitter.check_design)
+runs when the job is assembled and its refusal names the problem.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+
+from pbcal.factors.jitter import ANGLES, AttitudeSpline, GaussMarkovPSD, JitterSeries, parallax_pairs
+
+JITTER_KEYS = {"knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "axes"}
+DEFAULT_AXES = ("roll", "pitch")
+
+
+def jitter_of(doc, im, w, img, camera):
+    """`img` (ImageBlocks) with the jitter series of its [images.jitter] table, if any."""
+    if "jitter" not in im:
+        return img
+    ww = f"{w}.jitter"
+    j = doc.table(im["jitter"], ww, JITTER_KEYS)
+    spacing = doc.positive(j, "knot_spacing_s", ww)
+    psd = GaussMarkovPSD(doc.positive(j, "psd_rad2_per_hz", ww), doc.positive(j, "corner_hz", ww))
+    axes = doc.get(j, "axes", ww, list, required=False, default=list(DEFAULT_AXES))
+    bad = [a for a in axes if a not in ANGLES]
+    if bad or not axes or len(set(axes)) != len(axes):
+        raise doc.err(f"{ww}.axes", f"must name some of {', '.join(ANGLES)} once each, got {axes}")
+    m = img.measurements
+    rows, _ = parallax_pairs(m.point_ids, m.L, 1.0)
+    if rows.size == 0:
+        raise doc.err(ww, f"image {img.name} has no parallax pair (a point measured twice in it, on staggered "
+                      f"CCDs or in two bands): its jitter is not observable")
+    tau = np.asarray(m.L, dtype=float)[rows] * camera.line_period
+    try:
+        spline = AttitudeSpline.covering(float(tau.min()), float(tau.max()), spacing)
+    except ValueError as exc:
+        raise doc.err(f"{ww}.knot_spacing_s", str(exc)) from None
+    return replace(img, jitter=JitterSeries(spline, spline.blocks(tuple(axes)), psd))
