@@ -24,6 +24,7 @@ least-squares spline of the injected jitter), P their unscaled covariance; nees_
 nees_high: its two-sided 99 % band, chi2(0.005 / 0.995; S n) / (S n) for S seeds.
 """
 
+import base64
 import os
 import time
 
@@ -33,7 +34,7 @@ from scipy.stats import chi2
 
 from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, TIME_OFFSET, CorrectedPlatform
 from pbcal.factors.interior import ccd_blocks, interior_block
-from pbcal.factors.jitter import (ANGLES, JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitterSeries,
+from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitterSeries,
                                   parallax_pairs)
 from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.jitter import IFOV, band_limited, simulate_jitter_scene, sinusoid
@@ -42,6 +43,7 @@ from pbcal.scenarios.outputs import atomic_folder, hold_output
 from .adjusted import solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
 from .ground import GroundPoints, ImageMeasurements
+from .jitter_plots import jitter_curve, jitter_figure, knot_index
 from .real_geometry import correction_blocks
 from .report import csv_text
 
@@ -136,9 +138,8 @@ def knot_nees(res, series, jitter, data_only=False):
     fits the stated prior)."""
     truth = series.spline.fit(lambda t: jitter.value(t)[0])
     est = res.states[IMAGE][JITTER]
-    names = res.parameter_names
     axes = series.index
-    idx = [names.index(f"jitter{k}.{ANGLES[a]}") for k in range(series.spline.n_knots) for a in axes]
+    idx = knot_index(res, IMAGE, series)[:, axes].reshape(-1)
     P = res.covariance[np.ix_(idx, idx)]
     e = (est - truth)[:, axes].reshape(-1)
     if not data_only:
@@ -154,8 +155,9 @@ def _checkpoint_rmse(res):
     return float(np.hypot(cp.rmse_e, cp.rmse_n))
 
 
-def run_case(name, seeds, n_lines=4000, progress=None):
-    """One row of jitter.csv (module docstring)."""
+def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
+    """One row of jitter.csv (module docstring); with `figure`, row["png"]: the jitter plot
+    of the first seed (graphs.jitter_plots, base64 PNG)."""
     jitter, band, freq = CASES[name]
     rms = np.sqrt(np.sum(np.asarray(jitter.amplitudes) ** 2, axis=0) / 2.0)      # per axis [rad]
     amp_px = float(np.sqrt(2.0) * rms.max() / IFOV)     # the amplitude of a single sinusoid
@@ -175,12 +177,17 @@ def run_case(name, seeds, n_lines=4000, progress=None):
             row.update(recoverable=False, design=str(e))
             continue
         after = solve_adjustment(asm)
-        tau = np.linspace(0.0, (n_lines - 1) * scene.camera.line_period, 4 * n_lines)
+        sp = series.spline
+        tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 4 * n_lines)
         a, p = amplitude_phase_errors(jitter, series.spline, after.states[IMAGE][JITTER], tau)
         acc["amp"].append(a)
         acc["phase"].append(p)
         acc["ma"].append(misregistration(scene, after.models[IMAGE], after.states[IMAGE]))
         acc["ca"].append(_checkpoint_rmse(after))
+        if figure and "png" not in row:
+            est, sig = jitter_curve(after, IMAGE, series, tau)
+            row["png"] = jitter_figure(tau, jitter.value(tau)[0], est, sig, IFOV,
+                                       f"{name}, seed {seed}: estimated vs injected, 95 % band")
         for key, data_only in (("nees", False), ("nees_data", True)):
             q, d = knot_nees(after, series, jitter, data_only)
             acc[key].append(q)
@@ -222,6 +229,10 @@ def cmd_jitter(args):
                   f"{r.get('misreg_after_px', float('nan')):.3f} px ({time.perf_counter() - t0:.0f} s)", flush=True)
     with atomic_folder(args.out, "experiments", args.force, detail="jitter") as tmp:
         atomic_write_text(os.path.join(tmp, "jitter.csv"), csv_text(rows, COLUMNS))
+        for r in rows:
+            if "png" in r:
+                with open(os.path.join(tmp, f"jitter_{r['case']}.png"), "wb") as f:
+                    f.write(base64.b64decode(r["png"]))
     if not args.quiet:
         print(f"wrote {os.path.join(args.out, 'jitter.csv')}")
     return 0

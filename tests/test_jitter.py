@@ -243,3 +243,17 @@ def test_job_file_jitter_table(tmp_path):
         load_job(str(_write_strip_job(tmp_path, scene, {**table, "spacing": 1})))
     with pytest.raises(JobError, match="jitter is estimated in strip jobs"):
         load_job(str(_write_strip_job(tmp_path, scene, table, kind="orientation")))
+
+
+def test_jitter_plot_band(recovered):
+    import base64
+    from pbcal.graphs.jitter_plots import jitter_curve, jitter_figure
+    jit, scene, series, _, after = recovered
+    sp = series.spline
+    tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 800)
+    est, sig = jitter_curve(after, "nadir", series, tau)
+    assert np.all(np.isfinite(sig[:, :2])) and np.all(np.isnan(sig[:, 2]))
+    inside = np.abs(est[:, :2] - jit.value(tau)[0][:, :2]) <= 1.96 * sig[:, :2]
+    assert inside.mean() > 0.85                        # the 95 % band holds the injected jitter
+    png = base64.b64decode(jitter_figure(tau, jit.value(tau)[0], est, sig, IFOV))
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
