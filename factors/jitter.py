@@ -48,10 +48,11 @@ treated as the samples of the process (the B-spline value at a knot is the local
 
 Design check (``check_design``): a knot spacing is refused when
 1. it cannot resolve the jitter band: Delta_k > 1 / (2 f_c) (Nyquist);
-2. the observations cannot see the band: parallax observations at along-track time
-   separation dt measure delta(t + dt) - delta(t), transfer 2 |sin(pi f dt)|, zero at
-   f = 1/dt; the band must stay below the Nyquist rate 1 / (2 dt) of the smallest
-   separation observed;
+2. the observations cannot see the band or the knots: parallax observations at along-track
+   time separation dt measure delta(t + dt) - delta(t), transfer 2 |sin(pi f dt)|, zero at
+   f = 1/dt; the knots must not resolve that blind frequency (Delta_k > dt / 2, else
+   knot combinations at 1/dt are fixed by the prior alone), and the band must stay below
+   the Nyquist rate 1 / (2 dt) of the smallest separation observed;
 3. a knot interval holds fewer observations of parallax pairs than the unknowns each
    knot adds (its estimated axes).
 """
@@ -289,6 +290,11 @@ def check_design(series, tau_pairs, what="jitter"):
         raise JitterDesignError(f"{what}: no observation pair sees the same point at two times (band-to-band "
                                 f"or staggered-CCD tie points); the jitter is not observable")
     dt = float(np.min(sep[seen]))
+    if sp.spacing <= 0.5 * dt:
+        raise JitterDesignError(f"{what}: knots every {sp.spacing:g} s resolve up to {0.5 / sp.spacing:.3g} Hz, "
+                                f"beyond the frequency 1/dt = {1 / dt:.3g} Hz that parallax at the time separation "
+                                f"dt = {dt:.4g} s cannot see (only the prior would fix those knot combinations); "
+                                f"use a spacing above dt/2 = {0.5 * dt:.4g} s")
     if fc >= 0.5 / dt:
         raise JitterDesignError(f"{what}: the jitter band up to {fc:g} Hz is at or above the Nyquist rate "
                                 f"1/(2 dt) = {0.5 / dt:.3g} Hz of the smallest along-track time separation "

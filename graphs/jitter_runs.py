@@ -8,8 +8,10 @@ the smooth metadata attitude, corrections weighted 0 +- 10 arcsec, 1 arcsec/s, 1
 design is the case's stated band f_c and one stated jitter level for every case (PSD
 with stationary sigma PRIOR_SIGMA_PX = 1.5 px per axis, the bound of PRISM's reported
 0.3-1 px; not tuned per case); roll and pitch are estimated (AXES), knots every 1 / (2 f_c) / OVERSAMPLE s (the
-Nyquist spacing of the band, oversampled 4 x so that a cubic B-spline represents a
-sinusoid of the band to < 0.1 %). The design check decides `recoverable`; a refused case
+Nyquist spacing of the band, oversampled 2 x: about 5 knots per period at the band's
+edge, where a cubic B-spline represents a sinusoid to 0.5 %, its amplitude to 0.01 %;
+finer knots would resolve the frequency 1/dt the parallax cannot see, which the design
+check refuses). The design check decides `recoverable`; a refused case
 has no "after".
 
 Columns: injected frequency (Hz; band-limited cases: band centre) and amplitude (px, the
@@ -47,7 +49,7 @@ from .jitter_plots import jitter_curve, jitter_figure, knot_index
 from .real_geometry import correction_blocks
 from .report import csv_text
 
-OVERSAMPLE = 4
+OVERSAMPLE = 2
 PRIOR_SIGMA_PX = 1.5              # stated jitter level: stationary sigma per axis, every case
 AXES = ("roll", "pitch")          # yaw jitter of a pixel moves the overlaps by ~0.02 px: not estimated
 IMAGE = "nadir"

@@ -2,7 +2,7 @@
 (factors.jitter) composed onto an image's platform, whatever its source (strip jobs).
 
     [images.jitter]
-    knot_spacing_s = 0.0155         # knots of the cubic B-spline (at most 1 / (2 corner_hz))
+    knot_spacing_s = 0.031          # cubic B-spline knots: at most 1 / (2 corner_hz), above dt / 2
     psd_rad2_per_hz = 1.8e-11       # S_0 of the stated PSD S(f) = S_0 / (1 + (f / f_c)^2), per axis
     corner_hz = 8.0                 # f_c, the upper edge of the jitter band to resolve
     axes = ["roll", "pitch"]        # estimated axes (default roll and pitch; yaw fixed at 0)

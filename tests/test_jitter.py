@@ -46,12 +46,13 @@ def test_bspline_partition_of_unity_and_rate():
 
 
 def test_spline_fit_represents_the_band():
-    """Knots at the Nyquist spacing of the band / 4 represent a sinusoid at the band's edge to 0.1 %."""
-    sp = AttitudeSpline.covering(0.0, 1.5, 1 / (2 * 8.0) / 4)
-    f = lambda t: np.stack([np.sin(2 * np.pi * 8.0 * t + 0.3)] * 3, 1)
-    c = sp.fit(f)
+    """Knots at the Nyquist spacing of the band / 2 (4 per period at the band's edge) represent
+    a sinusoid there to 2 %, and one at 6.5 Hz (4.9 per period) to 0.6 %."""
+    sp = AttitudeSpline.covering(0.0, 1.5, 1 / (2 * 8.0) / 2)
     tau = np.linspace(0.05, 1.45, 500)
-    assert np.max(np.abs(sp.angles({JITTER: c}, tau)[0] - f(tau))) < 1e-3
+    for freq, tol in ((8.0, 2e-2), (6.5, 6e-3)):
+        f = lambda t: np.stack([np.sin(2 * np.pi * freq * t + 0.3)] * 3, 1)
+        assert np.max(np.abs(sp.angles({JITTER: sp.fit(f)}, tau)[0] - f(tau))) < tol
 
 
 def _jittered(batch, rng):
@@ -146,18 +147,22 @@ def _series(spacing, fc, span=(0.0, 1.0)):
 def test_design_check_refusals():
     t = np.linspace(0.0, 0.96, 400)
     pairs = np.stack([t, t + 0.037], 1)
-    assert check_design(_series(1 / 64, 8.0), pairs) == pytest.approx(0.037)
+    assert check_design(_series(1 / 40, 8.0), pairs) == pytest.approx(0.037)
+    with pytest.raises(JitterDesignError, match=r"knots every 0.015625 s resolve up to 32 Hz, beyond the frequency "
+                                                 r"1/dt = 27 Hz that parallax at the time separation dt = 0.037 s "
+                                                 r"cannot see"):
+        check_design(_series(1 / 64, 8.0), pairs)
     with pytest.raises(JitterDesignError, match=r"knots every 0.1 s cannot resolve the jitter band up to 8 Hz; "
                                                  r"the Nyquist rate needs a spacing of at most 0.0625 s"):
         check_design(_series(0.1, 8.0), pairs)
     with pytest.raises(JitterDesignError, match=r"jitter band up to 16 Hz is at or above the Nyquist rate "
                                                  r"1/\(2 dt\) = 13.5 Hz of the smallest along-track time separation"):
-        check_design(_series(1 / 128, 16.0), pairs)
+        check_design(_series(1 / 40, 16.0), pairs)
     with pytest.raises(JitterDesignError, match="no observation pair sees the same point at two times"):
-        check_design(_series(1 / 64, 8.0), np.stack([t, t], 1))
+        check_design(_series(1 / 40, 8.0), np.stack([t, t], 1))
     with pytest.raises(JitterDesignError, match=r"knot interval 0 .* holds 0 observation\(s\) of parallax pairs, "
                                                  r"fewer than the 2 attitude unknowns"):
-        check_design(_series(1 / 64, 8.0, span=(-0.2, 1.0)), pairs)
+        check_design(_series(1 / 40, 8.0, span=(-0.2, 1.0)), pairs)
     with pytest.raises(ValueError, match="jitter axes must be some of roll, pitch, yaw"):
         AttitudeSpline.covering(0, 1, 0.1).blocks(("heading",))
 
@@ -228,10 +233,10 @@ def _write_strip_job(folder, scene, jitter_table, kind="strip"):
 def test_job_file_jitter_table(tmp_path):
     from pbcal.graphs.jobfile import JobError, load_job
     scene = simulate_jitter_scene(sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 0, n_lines=1200, tie_every=10)
-    table = {"knot_spacing_s": 0.0155, "psd_rad2_per_hz": 2 * (1.5 * IFOV) ** 2 / (np.pi * 8.0), "corner_hz": 8.0}
+    table = {"knot_spacing_s": 0.031, "psd_rad2_per_hz": 2 * (1.5 * IFOV) ** 2 / (np.pi * 8.0), "corner_hz": 8.0}
     asm = assemble(load_job(str(_write_strip_job(tmp_path, scene, table))).adjustment)
     series = asm.adjustment.images[0].jitter
-    assert series.psd.sigma == pytest.approx(1.5 * IFOV) and series.spline.spacing <= 0.0155
+    assert series.psd.sigma == pytest.approx(1.5 * IFOV) and series.spline.spacing <= 0.031
     assert len(asm.image_keys["nadir"][JITTER]) == series.spline.n_knots
     assert asm.models["nadir"].camera.layout.dx[1] == pytest.approx(100 * 7.1e-6)
     with pytest.raises(JitterDesignError, match=r"image nadir jitter: knots every 0.08\d* s cannot resolve the "
