@@ -290,16 +290,16 @@ def check_design(series, tau_pairs, what="jitter"):
         raise JitterDesignError(f"{what}: no observation pair sees the same point at two times (band-to-band "
                                 f"or staggered-CCD tie points); the jitter is not observable")
     dt = float(np.min(sep[seen]))
-    if sp.spacing <= 0.5 * dt:
-        raise JitterDesignError(f"{what}: knots every {sp.spacing:g} s resolve up to {0.5 / sp.spacing:.3g} Hz, "
-                                f"beyond the frequency 1/dt = {1 / dt:.3g} Hz that parallax at the time separation "
-                                f"dt = {dt:.4g} s cannot see (only the prior would fix those knot combinations); "
-                                f"use a spacing above dt/2 = {0.5 * dt:.4g} s")
     if fc >= 0.5 / dt:
         raise JitterDesignError(f"{what}: the jitter band up to {fc:g} Hz is at or above the Nyquist rate "
                                 f"1/(2 dt) = {0.5 / dt:.3g} Hz of the smallest along-track time separation "
                                 f"dt = {dt:.4g} s of its parallax observations; they cannot tell that jitter "
                                 f"from an alias")
+    if sp.spacing <= 0.5 * dt:
+        raise JitterDesignError(f"{what}: knots every {sp.spacing:g} s resolve up to {0.5 / sp.spacing:.3g} Hz, "
+                                f"beyond the frequency 1/dt = {1 / dt:.3g} Hz that parallax at the time separation "
+                                f"dt = {dt:.4g} s cannot see (only the prior would fix those knot combinations); "
+                                f"use a spacing above dt/2 = {0.5 * dt:.4g} s")
     i, _, _ = sp.support(tau_pairs[seen].reshape(-1))
     count = np.bincount(i, minlength=sp.n_knots - 3)
     d = series.index.size

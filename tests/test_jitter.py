@@ -262,3 +262,15 @@ def test_jitter_plot_band(recovered):
     assert inside.mean() > 0.85                        # the 95 % band holds the injected jitter
     png = base64.b64decode(jitter_figure(tau, jit.value(tau)[0], est, sig, IFOV))
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_experiments_jitter_command(tmp_path, capsys):
+    import csv
+    from pbcal.graphs.cli import main
+    out = tmp_path / "jit"
+    assert main(["experiments", "jitter", "-o", str(out), "--cases", "sine-27hz-blind", "--seeds", "1", "-q"]) == 0
+    (row,) = list(csv.DictReader(open(out / "jitter.csv")))
+    assert row["recoverable"] == "False" and "at or above the Nyquist rate" in row["design"]     # refused, not a fitted illusion
+    assert float(row["misreg_before_px"]) < 0.02                              # 27 Hz = 1/dt: invisible
+    assert main(["experiments", "jitter", "-o", str(tmp_path / "x"), "--cases", "nope"]) == 2
+    assert "unknown jitter case(s) nope" in capsys.readouterr().err
