@@ -1,9 +1,11 @@
 """The jitter plot: estimated against injected attitude correction over time, with the
 95 % band of the estimate (matplotlib, Agg; a base64 PNG like graphs.plots).
 
-The estimate at tau is delta(tau) = sum_s B_s(u) c_{i+s} (factors.jitter), so its
-variance per axis is b' P b with b the 4 support weights and P the unscaled covariance of
-those knots' values of that axis (from the solve); the band is +- 1.96 sigma.
+The estimate at tau is delta(tau) = sum_s B_s(u) c_{i+s} (factors.jitter), linear in the
+knots, so its variance per axis follows from the knots' unscaled covariance (jitter_curve);
+the band is +- 1.96 sigma. The curves are shown without their bias and drift over the
+span: those trade against the platform's own attitude bias and rate (a vendor product's
+corrections), so their split is fixed by the priors, not by the parallax.
 """
 
 import numpy as np
@@ -23,24 +25,38 @@ def knot_index(result, image, series):
     return idx
 
 
-def jitter_curve(result, image, series, tau):
+def detrend_operator(tau):
+    """M = I - A (A'A)^-1 A' with A = [1, tau]: removes the bias and drift (n, n)."""
+    A = np.stack([np.ones_like(tau), tau - tau.mean()], 1)
+    return np.eye(tau.size) - A @ np.linalg.solve(A.T @ A, A.T)
+
+
+def jitter_curve(result, image, series, tau, detrend=True):
     """Estimated correction (n, 3) [rad] and its sigma (n, 3) [rad, NaN for fixed axes] at
-    tau, from an AdjustmentResult with the image's knots."""
+    tau, from an AdjustmentResult with the image's knots. With `detrend` both are of the
+    correction less its least-squares bias and drift over tau (detrend_operator M): the
+    part the platform's own attitude (bias, rate) cannot take, whose sigma is
+    sqrt(diag(M B P B' M')) per axis, B the spline's (n, n_knots) weights and P the knots'
+    unscaled covariance of that axis."""
     spline = series.spline
     est = spline.angles({JITTER: result.states[image][JITTER]}, tau)[0]
-    first, B, _ = spline.support(tau)
+    first, w, _ = spline.support(tau)
+    B = np.zeros((tau.size, spline.n_knots))
+    np.put_along_axis(B, first[:, None] + np.arange(4), w, axis=1)
+    M = detrend_operator(tau) if detrend else np.eye(tau.size)
     idx = knot_index(result, image, series)
     sigma = np.full(est.shape, np.nan)
     for a in series.index:
-        rows = idx[:, a][first[:, None] + np.arange(4)]                 # (n, 4) covariance rows
-        P = result.covariance[rows[:, :, None], rows[:, None, :]]        # (n, 4, 4)
-        sigma[:, a] = np.sqrt(np.einsum("ns,nst,nt->n", B, P, B))
-    return est, sigma
+        G = M @ B
+        P = result.covariance[np.ix_(idx[:, a], idx[:, a])]
+        sigma[:, a] = np.sqrt(np.einsum("nk,kl,nl->n", G, P, G))
+    return M @ est, sigma
 
 
 def jitter_figure(tau, injected, estimated, sigma, ifov, title="jitter"):
     """Injected and estimated roll, pitch, yaw corrections [px = angle / ifov] over tau [s]
-    with the estimate's 95 % band; axes without a sigma (not estimated) are left out."""
+    with the estimate's 95 % band (as jitter_curve gives them; the injected curve detrended
+    the same way by the caller); axes without a sigma (not estimated) are left out."""
     axes = [a for a in range(3) if np.all(np.isfinite(sigma[:, a]))]
     fig, ax = plt.subplots(len(axes), 1, figsize=(9, 2.6 * len(axes)), sharex=True, squeeze=False)
     for row, a in zip(ax[:, 0], axes):

@@ -45,7 +45,7 @@ from pbcal.scenarios.outputs import atomic_folder, hold_output
 from .adjusted import solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
 from .ground import GroundPoints, ImageMeasurements
-from .jitter_plots import jitter_curve, jitter_figure, knot_index
+from .jitter_plots import detrend_operator, jitter_curve, jitter_figure, knot_index
 from .real_geometry import correction_blocks
 from .report import csv_text
 
@@ -188,8 +188,9 @@ def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
         acc["ca"].append(_checkpoint_rmse(after))
         if figure and "png" not in row:
             est, sig = jitter_curve(after, IMAGE, series, tau)
-            row["png"] = jitter_figure(tau, jitter.value(tau)[0], est, sig, IFOV,
-                                       f"{name}, seed {seed}: estimated vs injected, 95 % band")
+            row["png"] = jitter_figure(tau, detrend_operator(tau) @ jitter.value(tau)[0], est, sig, IFOV,
+                                       f"{name}, seed {seed}: estimated vs injected (bias and drift removed), "
+                                       f"95 % band")
         for key, data_only in (("nees", False), ("nees_data", True)):
             q, d = knot_nees(after, series, jitter, data_only)
             acc[key].append(q)

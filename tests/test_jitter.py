@@ -252,15 +252,19 @@ def test_job_file_jitter_table(tmp_path):
 
 def test_jitter_plot_band(recovered):
     import base64
-    from pbcal.graphs.jitter_plots import jitter_curve, jitter_figure
+    from pbcal.graphs.jitter_plots import detrend_operator, jitter_curve, jitter_figure
     jit, scene, series, _, after = recovered
     sp = series.spline
-    tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 800)
+    tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 400)
     est, sig = jitter_curve(after, "nadir", series, tau)
+    true = detrend_operator(tau) @ jit.value(tau)[0]
     assert np.all(np.isfinite(sig[:, :2])) and np.all(np.isnan(sig[:, 2]))
-    inside = np.abs(est[:, :2] - jit.value(tau)[0][:, :2]) <= 1.96 * sig[:, :2]
+    assert np.all(sig[:, :2] < 0.2 * IFOV)             # the detrended jitter is sharp (not the prior's 1.5 px)
+    inside = np.abs(est[:, :2] - true[:, :2]) <= 1.96 * sig[:, :2]
     assert inside.mean() > 0.85                        # the 95 % band holds the injected jitter
-    png = base64.b64decode(jitter_figure(tau, jit.value(tau)[0], est, sig, IFOV))
+    raw, raw_sig = jitter_curve(after, "nadir", series, tau, detrend=False)
+    assert np.all(raw_sig[:, :2] > sig[:, :2])        # bias and drift: split with the platform by the priors
+    png = base64.b64decode(jitter_figure(tau, true, est, sig, IFOV))
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
 
 
