@@ -49,8 +49,9 @@ def main():
     TIMES["simulation"] = time.perf_counter() - t0
     cam = scene.camera
     spacing = a.knot_lines * cam.line_period
-    rows, _ = parallax_pairs(scene.obs["ids"], scene.obs["L"], 1.0)
-    tau = np.asarray(scene.obs["L"])[rows] * cam.line_period
+    tau = np.asarray(scene.obs["L"], dtype=float) * cam.line_period
+    rows, _ = parallax_pairs(scene.obs["ids"], tau)
+    tau = tau[rows]
     spline = AttitudeSpline.covering(tau.min(), tau.max(), spacing)
     psd = GaussMarkovPSD.with_sigma(PRIOR_SIGMA_PX * IFOV, min(8.0, 0.5 / spacing))   # PRISM's band, or the knots'
 

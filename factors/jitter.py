@@ -259,10 +259,11 @@ class JitterSeries:
         return self.knots[0].variable_index
 
 
-def parallax_pairs(point_ids, L, line_period):
-    """Observation pairs of one image that see the same point at different times: rows
-    (n, 2) and the along-track time separation dt = (L_2 - L_1) line_period (n,) [s] of
-    each pair (the first observation of a point paired with each later one)."""
+def parallax_pairs(point_ids, tau):
+    """Observation pairs of one image that see the same point at different times (staggered
+    CCD overlaps, bands): rows (n, 2) and the along-track time separation
+    dt = tau_2 - tau_1 (n,) [s] of each pair, from each observation's own time tau (its
+    band's line time; the first observation of a point paired with each later one)."""
     first, rows = {}, []
     for r, p in enumerate(point_ids):
         if p in first:
@@ -270,8 +271,8 @@ def parallax_pairs(point_ids, L, line_period):
         else:
             first[p] = r
     rows = np.array(rows, dtype=int).reshape(-1, 2)
-    L = np.asarray(L, dtype=float)
-    return rows, (L[rows[:, 1]] - L[rows[:, 0]]) * line_period
+    tau = np.asarray(tau, dtype=float)
+    return rows, tau[rows[:, 1]] - tau[rows[:, 0]]
 
 
 def check_design(series, tau_pairs, what="jitter"):

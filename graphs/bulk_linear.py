@@ -6,8 +6,8 @@ What gtsam.CustomFactor.linearize produces for one collinearity observation i
 
     0.5 |A_i dx - b_i|^2,   A_i = s_i J_i / sigma_i,   b_i = -s_i r_i / sigma_i   (no noise model),
 
-with r_i (2,) the residual, J_i = dr_i/dx its Jacobian blocks (image blocks, the CCD
-block, the ground point), s_i = 1, or under a robust kernel (gtsam mEstimator, block
+with r_i (2,) the residual, J_i = dr_i/dx its Jacobian blocks (image blocks, the blocks of
+its own CCD and own band (the per-observation families), the ground point), s_i = 1, or under a robust kernel (gtsam mEstimator, block
 reweighting) s_i = sqrt(w(|r_i| / sigma_i)) with w the kernel's weight function. Here the rows of all observations of one ground point (over all
 images) are stacked into ONE JacobianFactor over the point and the union of the non-point
 keys of those observations (zero blocks where an observation does not read a key):
@@ -37,14 +37,17 @@ from .optimizer import hessian_diagonal, key_dimensions
 
 
 def _sources(batch):
-    """Jacobian sources of a batch: [(kind, slot, key, dim, rows or None (all))]; a jitter
-    support slot s (0..3) has kind "knot" and `key` the (N,) knot keys of its observations."""
+    """Jacobian sources of a batch: [(kind, slot, key, dim, rows or None (all))]; kind
+    "image" (slot: variable role), a per-observation family (slot: (family, index)) or a
+    jitter support slot s (0..3), kind "knot", with `key` the (N,) knot keys of its
+    observations."""
     src = [("image", s, int(batch.blocks[role][1]), batch.blocks[role][0].n_variables, None)
            for s, role in enumerate(batch.variable_roles)]
-    for c, (block, key) in enumerate(batch.ccd_blocks):
-        rows = np.flatnonzero(batch.ccd == c)
-        if key is not None and rows.size:
-            src.append(("ccd", c, int(key), block.n_variables, rows))
+    for f, fam in batch.family_blocks.items():
+        for c, (block, key) in enumerate(fam):
+            rows = np.flatnonzero((batch.selector[f] == c) & batch.reads[f])
+            if key is not None and rows.size:
+                src.append(("family", (f, c), int(key), block.n_variables, rows))
     if batch.knot_keys is not None:
         src += [("knot", s, batch.knot_keys[:, s], batch.knot_index.size, None) for s in range(4)]
     return src
@@ -116,12 +119,12 @@ class BulkLinearization:
             o = starts[bi] + np.arange(len(b.point_keys))
             p = pidx[o]
             image = [(slot, key, dest(o, code_of[key], d)) for kind, slot, key, d, _ in src if kind == "image"]
-            ccd = [(slot, rows, key, dest(o[rows], code_of[key], d)) for kind, slot, key, d, rows in src
-                   if kind == "ccd"]
+            fam = [(slot, rows, key, dest(o[rows], code_of[key], d)) for kind, slot, key, d, rows in src
+                   if kind == "family"]
+            bdest = (base[p] + (ncols[p] - 1) * 2 * m[p] + 2 * j[o])[:, None] + np.arange(2)
             knots = [(slot, *np.unique(key, return_inverse=True), dest(o, _codes(code_of, key), d))
                      for kind, slot, key, d, _ in src if kind == "knot"]
-            bdest = (base[p] + (ncols[p] - 1) * 2 * m[p] + 2 * j[o])[:, None] + np.arange(2)
-            self.scatter.append((image, ccd, knots, dest(o, 0, 3), bdest, p))
+            self.scatter.append((image, fam, knots, dest(o, 0, 3), bdest, p))
         self.row_order = np.empty(2 * n_obs, dtype=np.int64)
         for a in range(2):
             self.row_order[2 * (first[pidx] + j) + a] = 2 * np.arange(n_obs) + a
@@ -151,8 +154,8 @@ class BulkLinearization:
             diag[key] = diag[key] + d if key in diag else d
 
         P = np.zeros((self.points.size, 3))
-        for b, (image, ccd, knots, pdest, bdest, pidx) in zip(self.batches, self.scatter):
-            r, (Ji, per_ccd, Jp, Jk) = b.evaluate(values)
+        for b, (image, fam, knots, pdest, bdest, pidx) in zip(self.batches, self.scatter):
+            r, (Ji, family, Jp, Jk) = b.evaluate(values)
             w = 1.0 / b.sigma
             if self.robust is not None:        # GTSAM's block reweighting of the whitened rows
                 w = w * np.sqrt([self.robust.weight(x) for x in b.whitened_norms(values).tolist()])
@@ -160,8 +163,8 @@ class BulkLinearization:
                 A = Ji[slot] * w[:, None, None]
                 self.buf[d] = A.reshape(w.size, -1)
                 add(key, A)
-            for c, rows, key, d in ccd:
-                A = per_ccd[rows][:, :, b.ccd_blocks[c][0].variable_index] * w[rows, None, None]
+            for (f, c), rows, key, d in fam:
+                A = family[f][rows][:, :, b.family_blocks[f][c][0].variable_index] * w[rows, None, None]
                 self.buf[d] = A.reshape(rows.size, -1)
                 add(key, A)
             for slot, keys, inverse, d in knots:

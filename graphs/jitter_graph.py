@@ -13,6 +13,7 @@ blocks are free), so they count as prior rows in the redundancy.
 import gtsam
 import numpy as np
 
+from pbcal.factors.band_alignment import time_of
 from pbcal.factors.jitter import JITTER, check_design, parallax_pairs
 
 from .keys import BlockId, block_label, knot_key
@@ -51,8 +52,12 @@ def knot_priors(graph, series, keys):
 def check_image(img, model, rows):
     """Design check of image `img`'s jitter over its measurement rows in the graph;
     returns the smallest along-track time separation of its parallax pairs [s]."""
-    m = img.measurements
-    pairs, _ = parallax_pairs([m.point_ids[r] for r in rows], np.asarray(m.L, dtype=float)[rows],
-                              model.camera.line_period)
-    tau = model.tau(np.asarray(m.L, dtype=float)[rows][pairs]) if pairs.size else np.zeros((0, 2))
-    return check_design(img.jitter, tau, what=f"image {img.name} jitter")
+    tau = observation_tau(model.camera, img.measurements)[rows]
+    pairs, _ = parallax_pairs([img.measurements.point_ids[r] for r in rows], tau)
+    return check_design(img.jitter, tau[pairs], what=f"image {img.name} jitter")
+
+
+def observation_tau(camera, m):
+    """tau (N,) of every measurement of m (ImageMeasurements) in its own band
+    (factors.band_alignment.time_of)."""
+    return time_of(camera, m.band, np.asarray(m.L, dtype=float))

@@ -74,8 +74,9 @@ def jitter_series(scene, band_hz, sigma_rad, oversample=OVERSAMPLE, axes=AXES):
     """JitterSeries over the span of the scene's parallax pairs: stated PSD (stationary
     sigma, corner band_hz) and knots at the band's Nyquist spacing / oversample."""
     psd = GaussMarkovPSD.with_sigma(sigma_rad, band_hz)
-    rows, _ = parallax_pairs(scene.obs["ids"], scene.obs["L"], 1.0)
-    tau = np.asarray(scene.obs["L"], dtype=float)[rows] * scene.camera.line_period
+    tau = np.asarray(scene.obs["L"], dtype=float) * scene.camera.line_period       # one band
+    rows, _ = parallax_pairs(scene.obs["ids"], tau)
+    tau = tau[rows]
     spline = AttitudeSpline.covering(tau.min(), tau.max(), psd.nyquist_spacing() / oversample)
     return JitterSeries(spline, spline.blocks(axes), psd)
 

@@ -18,6 +18,8 @@ import numpy as np
 
 from pbcal.factors.jitter import ANGLES, AttitudeSpline, GaussMarkovPSD, JitterSeries, parallax_pairs
 
+from .jitter_graph import observation_tau
+
 JITTER_KEYS = {"knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "axes"}
 DEFAULT_AXES = ("roll", "pitch")
 
@@ -35,11 +37,12 @@ def jitter_of(doc, im, w, img, camera):
     if bad or not axes or len(set(axes)) != len(axes):
         raise doc.err(f"{ww}.axes", f"must name some of {', '.join(ANGLES)} once each, got {axes}")
     m = img.measurements
-    rows, _ = parallax_pairs(m.point_ids, m.L, 1.0)
+    tau = observation_tau(camera, m)
+    rows, _ = parallax_pairs(m.point_ids, tau)
     if rows.size == 0:
         raise doc.err(ww, f"image {img.name} has no parallax pair (a point measured twice in it, on staggered "
                       f"CCDs or in two bands): its jitter is not observable")
-    tau = np.asarray(m.L, dtype=float)[rows] * camera.line_period
+    tau = tau[rows]
     try:
         spline = AttitudeSpline.covering(float(tau.min()), float(tau.max()), spacing)
     except ValueError as exc:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pbcal.graphs.adjustment import assemble
+from pbcal.graphs.band_runs import BandConfig, band_job
 from pbcal.graphs.calibration import calibration_adjustment
 from pbcal.graphs.calibration_runs import field_job
 from pbcal.graphs.covariance import joint_covariance
@@ -17,6 +18,7 @@ from pbcal.graphs.orientation import orientation_adjustment
 from pbcal.graphs.solve import solve
 from pbcal.graphs.strip import build_strip, triplet_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.multispectral import simulate_band_field
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.triplet import simulate_triplet_strip
 
@@ -35,6 +37,11 @@ def _strip():
     return build_strip(triplet_job(simulate_triplet_strip(0, n_points=300), "rich", "shared"))
 
 
+def _bands():
+    """Band alignment with the PAN's interior, CCD and mounting blocks (both families)."""
+    return assemble(calibration_adjustment(band_job(simulate_band_field(0), BandConfig(camera="joint"))))
+
+
 def _jitter():
     from pbcal.graphs.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustment, jitter_series
     from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
@@ -42,7 +49,8 @@ def _jitter():
     return assemble(jitter_adjustment(scene, jitter_series(scene, 8.0, PRIOR_SIGMA_PX * IFOV)))
 
 
-CASES = {"single image K1": _single, "calibration run": _calibration, "strip": _strip, "jitter knots": _jitter}
+CASES = {"single image K1": _single, "calibration run": _calibration, "strip": _strip, "multispectral bands": _bands,
+         "jitter knots": _jitter}
 
 
 @pytest.fixture(scope="module", params=list(CASES))

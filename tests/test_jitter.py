@@ -168,7 +168,7 @@ def test_design_check_refusals():
 
 
 def test_parallax_pairs_time_separation():
-    rows, dt = parallax_pairs(["a", "b", "a", "c", "b"], [10.0, 5.0, 110.0, 7.0, 4.0], 0.37e-3)
+    rows, dt = parallax_pairs(["a", "b", "a", "c", "b"], np.array([10.0, 5.0, 110.0, 7.0, 4.0]) * 0.37e-3)
     assert rows.tolist() == [[0, 2], [1, 4]]
     np.testing.assert_allclose(dt, [100 * 0.37e-3, -0.37e-3])
 
