@@ -261,17 +261,15 @@ class JitterSeries:
 
 def parallax_pairs(point_ids, tau):
     """Observation pairs of one image that see the same point at different times (staggered
-    CCD overlaps, bands): rows (n, 2) and the along-track time separation
-    dt = tau_2 - tau_1 (n,) [s] of each pair, from each observation's own time tau (its
-    band's line time; the first observation of a point paired with each later one)."""
-    first, rows = {}, []
-    for r, p in enumerate(point_ids):
-        if p in first:
-            rows.append((first[p], r))
-        else:
-            first[p] = r
-    rows = np.array(rows, dtype=int).reshape(-1, 2)
+    CCD overlaps, bands): rows (n, 2) of the observations of each point consecutive in time
+    (a point seen at t_0 < t_1 < ... gives (t_0, t_1), (t_1, t_2), ...: their differences
+    are what the parallax measures) and the along-track time separation dt = tau_2 - tau_1
+    (n,) [s] of each pair, from each observation's own time tau (its band's line time)."""
     tau = np.asarray(tau, dtype=float)
+    _, point = np.unique(np.asarray(point_ids, dtype=object).astype(str), return_inverse=True)
+    order = np.lexsort((tau, point))
+    same = point[order][1:] == point[order][:-1]
+    rows = np.stack([order[:-1][same], order[1:][same]], 1).reshape(-1, 2)
     return rows, tau[rows[:, 1]] - tau[rows[:, 0]]
 
 

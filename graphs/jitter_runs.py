@@ -1,27 +1,31 @@
-"""`pbcal experiments jitter`: jitter recovered from staggered-CCD parallax on the simulated
-PRISM-like pushbroom (scenarios.jitter), written to jitter.csv.
+"""`pbcal experiments jitter`: jitter recovered from parallax on the simulated PRISM-like
+pushbroom (scenarios.jitter), written to jitter.csv (and jitter_<case>.png, the first
+seed's estimated against injected jitter with its 95 % band, graphs.jitter_plots).
 
-Per case (a jitter injected into the truth) and seed (the noise), two adjustments of the
+Cases: a jitter injected into the truth, seen through staggered-CCD overlaps (parallax
+"ccds", dt = 37 ms) or band-to-band tie features of the PAN + 4 MS camera ("bands": PAN to
+MS 0.150-0.169 s, MS to MS 6.5 ms). Per case and seed (the noise), two adjustments of the
 same observations with the vendor-style platform (factors.ephemeris.CorrectedPlatform on
 the smooth metadata attitude, corrections weighted 0 +- 10 arcsec, 1 arcsec/s, 1e-4 s):
 "before" without a jitter correction, "after" with knots (factors.jitter). The jitter
 design is the case's stated band f_c and one stated jitter level for every case (PSD
 with stationary sigma PRIOR_SIGMA_PX = 1.5 px per axis, the bound of PRISM's reported
-0.3-1 px; not tuned per case); roll and pitch are estimated (AXES), knots every 1 / (2 f_c) / OVERSAMPLE s (the
-Nyquist spacing of the band, oversampled 2 x: about 5 knots per period at the band's
-edge, where a cubic B-spline represents a sinusoid to 0.5 %, its amplitude to 0.01 %;
-finer knots would resolve the frequency 1/dt the parallax cannot see, which the design
-check refuses). The design check decides `recoverable`; a refused case
-has no "after".
+0.3-1 px; not tuned per case); roll and pitch are estimated (AXES); knots every
+1 / (2 f_c) / OVERSAMPLE s (the band's Nyquist spacing, oversampled 2 x: about 5 knots
+per period at the band's edge, where a cubic B-spline represents a sinusoid to 0.5 %, its
+amplitude to 0.01 %; finer knots would resolve the frequency 1/dt the parallax cannot
+see, which the design check refuses). The design check decides `recoverable`; a refused
+case has no "after".
 
 Columns: injected frequency (Hz; band-limited cases: band centre) and amplitude (px, the
 largest axis; band-limited: sqrt(2) x RMS); amplitude_error_pct and phase_error_deg, the
 worst over the injected axes and seeds (single frequency: least-squares fit of
 sin, cos at the known frequency plus a quadratic; band-limited: RMS ratio and the phase of
 the analytic signals' correlation); misreg_before_px / misreg_after_px: RMS over the
-noise-free check pairs of |(p_b - p_a) - (true_b - true_a)| (px), mean over seeds;
+noise-free check pairs of |(p_b - p_a) - (true_b - true_a)| (reference-band px), mean
+over seeds; time_separation_s / _max_s: the smallest and largest |dt| of the parallax pairs;
 checkpoint planimetric RMSE before/after (m, mean over seeds); knot_nees: mean over seeds
-of e' P^-1 e / n over the n = 3 x knots, e = estimated - true knots (true: the
+of e' P^-1 e / n over the n = 2 x knots (roll, pitch), e = estimated - true knots (true: the
 least-squares spline of the injected jitter), P their unscaled covariance; nees_low,
 nees_high: its two-sided 99 % band, chi2(0.005 / 0.995; S n) / (S n) for S seeds.
 """
@@ -34,12 +38,13 @@ import numpy as np
 from scipy.signal import hilbert
 from scipy.stats import chi2
 
+from pbcal.factors.band_alignment import time_of
 from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, TIME_OFFSET, CorrectedPlatform
 from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitterSeries,
                                   parallax_pairs)
 from pbcal.scenarios.atomic import atomic_write_text
-from pbcal.scenarios.jitter import IFOV, band_limited, simulate_jitter_scene, sinusoid
+from pbcal.scenarios.jitter import IFOV, band_limited, simulate_band_jitter_scene, simulate_jitter_scene, sinusoid
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 
 from .adjusted import solve_adjustment
@@ -56,25 +61,28 @@ IMAGE = "nadir"
 COLUMNS = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "phase_error_deg",
            "misreg_before_px", "misreg_after_px", "knot_nees", "nees_low", "nees_high", "checkpoint_rmse_before_m",
            "checkpoint_rmse_after_m", "knot_nees_data", "nees_data_low", "nees_data_high", "knot_directions_data",
-           "band_hz", "knot_spacing_s", "n_knots", "time_separation_s", "seeds",
+           "band_hz", "knot_spacing_s", "n_knots", "parallax", "time_separation_s", "time_separation_max_s", "seeds",
            "design")
 
-# name -> (jitter, stated band f_c [Hz], frequency for the table [Hz])
+# name -> (jitter, stated band f_c [Hz], frequency for the table [Hz], parallax: staggered CCDs or bands)
 CASES = {
-    "prism-6.5hz": (sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 8.0, 6.5),
-    "sine-3hz": (sinusoid(3.0, (1.0, 0.3, 0.0), (-40.0, 10.0, 0.0)), 4.0, 3.0),
-    "sine-10hz": (sinusoid(10.0, (0.4, 0.5, 0.0), (120.0, -60.0, 0.0)), 12.0, 10.0),
-    "random-4-8hz": (band_limited(4.0, 8.0, (0.4, 0.3, 0.0), seed=7), 9.0, 6.0),
-    "sine-16hz-above-nyquist": (sinusoid(16.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 18.0, 16.0),
-    "sine-27hz-blind": (sinusoid(27.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 30.0, 27.0),
+    "prism-6.5hz": (sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 8.0, 6.5, "ccds"),
+    "sine-3hz": (sinusoid(3.0, (1.0, 0.3, 0.0), (-40.0, 10.0, 0.0)), 4.0, 3.0, "ccds"),
+    "sine-10hz": (sinusoid(10.0, (0.4, 0.5, 0.0), (120.0, -60.0, 0.0)), 12.0, 10.0, "ccds"),
+    "random-4-8hz": (band_limited(4.0, 8.0, (0.4, 0.3, 0.0), seed=7), 9.0, 6.0, "ccds"),
+    "bands-aster-1.5hz": (sinusoid(1.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 2.0, 1.5, "bands"),
+    "bands-prism-6.5hz": (sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 8.0, 6.5, "bands"),
+    "sine-16hz-above-nyquist": (sinusoid(16.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 18.0, 16.0, "ccds"),
+    "sine-27hz-blind": (sinusoid(27.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 30.0, 27.0, "ccds"),
 }
+SCENES = {"ccds": simulate_jitter_scene, "bands": simulate_band_jitter_scene}
 
 
 def jitter_series(scene, band_hz, sigma_rad, oversample=OVERSAMPLE, axes=AXES):
     """JitterSeries over the span of the scene's parallax pairs: stated PSD (stationary
     sigma, corner band_hz) and knots at the band's Nyquist spacing / oversample."""
     psd = GaussMarkovPSD.with_sigma(sigma_rad, band_hz)
-    tau = np.asarray(scene.obs["L"], dtype=float) * scene.camera.line_period       # one band
+    tau = time_of(scene.camera, scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
     rows, _ = parallax_pairs(scene.obs["ids"], tau)
     tau = tau[rows]
     spline = AttitudeSpline.covering(tau.min(), tau.max(), psd.nyquist_spacing() / oversample)
@@ -87,7 +95,7 @@ def jitter_adjustment(scene, series=None):
     att, dtb = correction_blocks()
     platform = CorrectedPlatform(scene.reference, 0.5 * (cam.n_lines - 1) * cam.line_period)
     o = scene.obs
-    m = ImageMeasurements(o["ids"], o["ccd"], o["C"], o["L"], o["sigma"])
+    m = ImageMeasurements(o["ids"], o["ccd"], o["C"], o["L"], o["sigma"], o["band"])
     img = ImageBlocks(IMAGE, cam.name, platform, {ATTITUDE_CORRECTION: att, TIME_OFFSET: dtb}, m, jitter=series)
     return Adjustment([CameraBlocks(cam.name, cam, interior_block(), ccd_blocks(cam.layout))], [img],
                       GroundPoints(scene.ids, scene.X_survey, scene.sigma), scene.gcp_ids, scene.check_ids,
@@ -95,12 +103,17 @@ def jitter_adjustment(scene, series=None):
 
 
 def misregistration(scene, model, state):
-    """RMS (px) over the check pairs of |(p_b - p_a) - (true_b - true_a)|."""
+    """RMS over the check pairs of |(p_b - p_a) - (true_b - true_a)| in reference-band
+    pixels (each band's displacement scaled by its pixel size over the reference's)."""
     cp = scene.check_pairs
-    d = []
+    d = [np.zeros((len(cp["X"]), 2)) for _ in range(2)]
     for s in range(2):
-        C, L = model.ground_to_ccd(state, cp["X"], cp["ccd"][:, s], cp["C"][:, s], cp["L"][:, s])
-        d.append(np.stack([C - cp["C"][:, s], L - cp["L"][:, s]], 1))
+        for b in np.unique(cp["band"][:, s]):
+            rows = cp["band"][:, s] == b
+            bm = model.band_model(b)
+            C, L = bm.ground_to_ccd(state, cp["X"][rows], cp["ccd"][rows, s], cp["C"][rows, s], cp["L"][rows, s])
+            scale = bm.camera.pixel_size / model.camera.pixel_size
+            d[s][rows] = scale * np.stack([C - cp["C"][rows, s], L - cp["L"][rows, s]], 1)
     return float(np.sqrt(np.mean(np.sum((d[1] - d[0]) ** 2, 1))))
 
 
@@ -161,16 +174,18 @@ def _checkpoint_rmse(res):
 def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
     """One row of jitter.csv (module docstring); with `figure`, row["png"]: the jitter plot
     of the first seed (graphs.jitter_plots, base64 PNG)."""
-    jitter, band, freq = CASES[name]
+    jitter, band, freq, parallax = CASES[name]
     rms = np.sqrt(np.sum(np.asarray(jitter.amplitudes) ** 2, axis=0) / 2.0)      # per axis [rad]
     amp_px = float(np.sqrt(2.0) * rms.max() / IFOV)     # the amplitude of a single sinusoid
-    row = dict(case=name, frequency_hz=freq, amplitude_px=amp_px, band_hz=band, seeds=len(seeds))
+    row = dict(case=name, frequency_hz=freq, amplitude_px=amp_px, band_hz=band, seeds=len(seeds), parallax=parallax)
     acc = {k: [] for k in ("amp", "phase", "mb", "ma", "cb", "ca", "nees", "nees_dim", "nees_data", "nees_data_dim")}
     for seed in seeds:
-        scene = simulate_jitter_scene(jitter, seed, n_lines=n_lines)
+        scene = SCENES[parallax](jitter, seed, n_lines=n_lines)
         series = jitter_series(scene, band, PRIOR_SIGMA_PX * IFOV)
+        tau = time_of(scene.camera, scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
+        dt = np.abs(parallax_pairs(scene.obs["ids"], tau)[1])
         row.update(knot_spacing_s=series.spline.spacing, n_knots=series.spline.n_knots,
-                   time_separation_s=scene.camera.layout.dx[1] / scene.camera.pixel_size * scene.camera.line_period)
+                   time_separation_s=float(np.min(dt[dt > 0])), time_separation_max_s=float(dt.max()))
         before = solve_adjustment(assemble(jitter_adjustment(scene)))
         acc["mb"].append(misregistration(scene, before.models[IMAGE], before.states[IMAGE]))
         acc["cb"].append(_checkpoint_rmse(before))

@@ -22,19 +22,29 @@ Observations (pbcal pixel convention, Gaussian noise, all observed on the jitter
   5 m: without a height the along-track parallax of a 0.37 mrad stereo base is absorbed by
   the point's height, so pitch and yaw jitter would be unobservable);
 - noise-free check pairs (every 5th overlap position) for the misregistration.
+
+Band parallax (`simulate_band_jitter_scene`): the multispectral camera of
+scenarios.multispectral (PRISM PAN + G, B, NIR, R with the Pleiades-1B layout: the MS bands
+trail the PAN by 0.150-0.169 s and each other by 6.5 ms; band alignment known, zero) on
+the same jittered truth, GCPs in the PAN, and band-to-band tie features measured in the
+PAN and every MS band (sigma 0.1 PAN px, 0.05 MS px), DEM heights as above, noise-free
+check features for the PAN-to-band misregistration (in PAN pixels).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
+from types import SimpleNamespace
 
 import numpy as np
 
+from pbcal.factors.band_alignment import BAND
 from pbcal.factors.focal_plane import Camera, CCDLayout
 from pbcal.factors.frames import ecef_to_geodetic, enu_axes, geodetic_to_ecef
 from pbcal.factors.interior import interior_state
 from pbcal.factors.jitter import HarmonicJitter, JitteredPlatform
 from pbcal.factors.sensor_model import ImageModel
 
+from .multispectral import SIGMA_MS_PX, SIGMA_PAN_PX, multispectral_camera, observe_bands
 from .prism import ARCSEC, place_view, terrain_height
 from .sensors import PRISM_FOCAL_LENGTH, PRISM_LINE_PERIOD, PRISM_PIXEL
 from .truth import OrbitalTruthPlatform
@@ -88,8 +98,8 @@ class JitterScene:
     sigma: np.ndarray                # (n, 3) E, N, U
     gcp_ids: list                    # GCPs and DEM-tied tie points (surveyed points in the graph)
     check_ids: list
-    obs: dict                        # point ids, ccd, C, L, sigma_px (measurements)
-    check_pairs: dict                # X (m, 3), ccd (m, 2), C (m, 2), L (m, 2): noise-free overlap pairs
+    obs: dict                        # point ids, ccd, C, L, sigma, band (None: one band) (measurements)
+    check_pairs: dict                # X (m, 3), band, ccd, C, L (m, 2): noise-free pairs (overlaps, bands)
 
 
 def simulate_jitter_scene(jitter, seed=0, n_lines=4000, tie_every=10, stagger_lines=STAGGER_LINES):
@@ -155,7 +165,66 @@ def simulate_jitter_scene(jitter, seed=0, n_lines=4000, tie_every=10, stagger_li
         ob["L"] += list(Lp[tie, s] + rng.normal(0, SIGMA_TIE_PX, len(tid)))
         ob["sigma"] += [SIGMA_TIE_PX] * len(tid)
     obs = {k: (np.asarray(v) if k != "ids" else v) for k, v in ob.items()}
-    obs["ccd"] = obs["ccd"].astype(int)
+    obs["ccd"], obs["band"] = obs["ccd"].astype(int), None
     return JitterScene(cam, model, state, reference, jitter, ids + tid, np.concatenate(X_true),
                        np.concatenate(X_survey), np.array(sigma), ids[:n_g] + tid, ids[n_g:], obs,
-                       dict(X=X[check], ccd=ccd[check], C=Cp[check], L=Lp[check]))
+                       dict(X=X[check], band=np.zeros_like(ccd[check]), ccd=ccd[check], C=Cp[check], L=Lp[check]))
+
+
+def simulate_band_jitter_scene(jitter, seed=0, n_lines=4000, n_features=(60, 12), n_check=(12, 6)):
+    """The band-parallax scene of the module docstring; geometry fixed, `seed` drives the noise."""
+    nadir = _nadir()
+    cam = replace(multispectral_camera(), n_lines=int(n_lines))
+    truth = nadir.truth_model.platform
+    state = {**interior_state(cam.layout), BAND: np.zeros((len(cam.band_names), 4))}
+    er, ep, ey, eyr = REFERENCE_ERROR
+    reference = OrbitalTruthPlatform("metadata", truth.arc, truth.t_first, truth.roll + er, truth.pitch + ep,
+                                     truth.yaw + ey, truth.yaw_rate + eyr, truth.tilt)
+    pas = SimpleNamespace(platform=JitteredPlatform(truth, jitter), truth=state)
+    model = ImageModel(cam, pas.platform)
+    geo, rng = np.random.default_rng(4343), np.random.default_rng(seed)
+    trail = max(b.line_delay for b in cam.bands) / cam.line_period        # PAN lines the last band trails
+
+    def ground(frac):
+        C = frac[:, 1] * (cam.layout.n_image_columns - 1)
+        L = frac[:, 0] * (n_lines - 1 - trail)
+        ccd = cam.layout.ccd_of_column(C)
+        h = np.full(len(C), 400.0)
+        for _ in range(5):
+            lon, lat, _ = ecef_to_geodetic(model.image_to_ground(state, ccd, C, L, height=h))
+            h = terrain_height(lon, lat)
+        return geodetic_to_ecef(lon, lat, h)
+
+    def grid(shape):
+        ij = np.array([(i, j) for i in range(shape[0]) for j in range(shape[1])], dtype=float)
+        return 0.02 + 0.96 * (ij + 0.5 + geo.uniform(-0.4, 0.4, ij.shape)) / np.array(shape)
+    g = (np.arange(4) + 0.5) / 4
+    X_g = ground(np.stack(np.meshgrid(g, g), -1).reshape(-1, 2))
+    X_k = ground(geo.uniform(0.03, 0.97, (25, 2)))
+    X_f, X_c = ground(grid(n_features)), ground(grid(n_check))
+    sig = [SIGMA_PAN_PX] + [SIGMA_MS_PX] * len(cam.bands)
+    gk = observe_bands(cam, pas, np.concatenate([X_g, X_k]), sig, rng)
+    pan = gk["band"] == 0
+    feat = observe_bands(cam, pas, X_f, sig, rng)
+    chk = observe_bands(cam, pas, X_c, [1e-12] * len(sig), rng)
+    ids = [f"G{i:02d}" for i in range(len(X_g))] + [f"K{i:02d}" for i in range(len(X_k))]
+    fid = [f"T{i:05d}" for i in range(len(X_f))]
+    point = [ids[i] for i in gk["point"][pan]] + [fid[i] for i in feat["point"]]
+    obs = dict(ids=point, **{k: np.concatenate([gk[k2][pan], feat[k2]]) for k, k2 in
+                             (("ccd", "ccd"), ("C", "C"), ("L", "L"), ("sigma", "sigma_px"), ("band", "band"))})
+    obs["ccd"], obs["band"] = obs["ccd"].astype(int), obs["band"].astype(int)
+    noise = np.einsum("nij,nj->ni", enu_axes(X_f), rng.normal(0, 1, X_f.shape) * DEM_SIGMA_M)
+    X_true = np.concatenate([X_g, X_k, X_f])
+    X_survey = np.concatenate([X_g + rng.normal(0, SIGMA_SURVEY_M, X_g.shape),
+                               X_k + rng.normal(0, SIGMA_SURVEY_M, X_k.shape), X_f + noise])
+    sigma = np.array([np.full(3, SIGMA_SURVEY_M)] * len(ids) + [DEM_SIGMA_M] * len(fid))
+    pairs = {k: [] for k in ("X", "band", "ccd", "C", "L")}
+    for p in np.unique(chk["point"]):
+        r0 = np.flatnonzero((chk["point"] == p) & (chk["band"] == 0))
+        for r in np.flatnonzero((chk["point"] == p) & (chk["band"] > 0)):
+            if r0.size:
+                pairs["X"].append(X_c[p])
+                for k in ("band", "ccd", "C", "L"):
+                    pairs[k].append([chk[k][r0[0]], chk[k][r]])
+    return JitterScene(cam, model, state, reference, jitter, ids + fid, X_true, X_survey, sigma,
+                       ids[:len(X_g)] + fid, ids[len(X_g):], obs, {k: np.array(v) for k, v in pairs.items()})

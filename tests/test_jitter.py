@@ -168,9 +168,9 @@ def test_design_check_refusals():
 
 
 def test_parallax_pairs_time_separation():
-    rows, dt = parallax_pairs(["a", "b", "a", "c", "b"], np.array([10.0, 5.0, 110.0, 7.0, 4.0]) * 0.37e-3)
-    assert rows.tolist() == [[0, 2], [1, 4]]
-    np.testing.assert_allclose(dt, [100 * 0.37e-3, -0.37e-3])
+    rows, dt = parallax_pairs(["a", "b", "a", "c", "b", "a"], np.array([10.0, 5.0, 110.0, 7.0, 4.0, 60.0]) * 1e-3)
+    assert rows.tolist() == [[0, 5], [5, 2], [4, 1]]            # consecutive in time, per point
+    np.testing.assert_allclose(dt, [0.05, 0.05, 1e-3])
 
 
 @pytest.fixture(scope="module")
@@ -278,3 +278,30 @@ def test_experiments_jitter_command(tmp_path, capsys):
     assert float(row["misreg_before_px"]) < 0.02                              # 27 Hz = 1/dt: invisible
     assert main(["experiments", "jitter", "-o", str(tmp_path / "x"), "--cases", "nope"]) == 2
     assert "unknown jitter case(s) nope" in capsys.readouterr().err
+
+
+def test_jitter_recovered_from_band_parallax():
+    """ASTER-like 1.5 Hz jitter seen only through band-to-band tie features (PAN + 4 MS
+    bands, no staggered CCDs): each observation's knots from its own band's line time."""
+    from pbcal.factors.band_alignment import time_of
+    from pbcal.scenarios.jitter import simulate_band_jitter_scene
+    jit = sinusoid(1.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0))
+    scene = simulate_band_jitter_scene(jit, 2, n_lines=3000, n_features=(40, 10), n_check=(8, 5))
+    tau = time_of(scene.camera, scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
+    _, dt = parallax_pairs(scene.obs["ids"], tau)
+    delays = np.sort([b.line_delay for b in scene.camera.bands])
+    assert np.min(np.abs(dt)) == pytest.approx(np.min(np.diff(delays)), rel=0.05)   # MS to MS: 6.5 ms
+    series = jitter_series(scene, 2.0, PRIOR_SIGMA_PX * IFOV)
+    before = solve_adjustment(assemble(jitter_adjustment(scene)))
+    asm = assemble(jitter_adjustment(scene, series))
+    batch = asm.batches[0][1]                        # a feature's MS rows read later knots than its PAN row
+    first = series.spline.support(time_of(scene.camera, batch.band, batch.L))[0]
+    np.testing.assert_array_equal(batch.knot_keys[:, 0], np.array(asm.image_keys["nadir"][JITTER])[first])
+    after = solve_adjustment(asm)
+    m0 = misregistration(scene, before.models["nadir"], before.states["nadir"])
+    m1 = misregistration(scene, after.models["nadir"], after.states["nadir"])
+    assert m0 > 0.3 and m1 < 0.1 and after.chi2.passed
+    sp = series.spline
+    amp, phase = amplitude_phase_errors(jit, sp, after.states["nadir"][JITTER],
+                                        np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 2000))
+    assert amp < 10.0 and phase < 10.0
