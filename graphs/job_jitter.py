@@ -14,8 +14,6 @@ runs when the job is assembled and its refusal names the problem.
 
 from dataclasses import replace
 
-import numpy as np
-
 from pbcal.factors.jitter import ANGLES, AttitudeSpline, GaussMarkovPSD, JitterSeries, parallax_pairs
 
 from .jitter_graph import observation_tau
