@@ -17,8 +17,7 @@ from dataclasses import replace
 from pbcal.factors.jitter import ANGLES, AttitudeSpline, GaussMarkovPSD, JitterSeries, parallax_pairs
 
 from .jitter_graph import observation_tau
-
-JITTER_KEYS = {"knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "axes"}
+from .job_schema import TABLES
 DEFAULT_AXES = ("roll", "pitch")
 
 
@@ -27,7 +26,7 @@ def jitter_of(doc, im, w, img, camera):
     if "jitter" not in im:
         return img
     ww = f"{w}.jitter"
-    j = doc.table(im["jitter"], ww, JITTER_KEYS)
+    j = doc.table(im["jitter"], ww, TABLES["[images.jitter]"])
     spacing = doc.positive(j, "knot_spacing_s", ww)
     psd = GaussMarkovPSD(doc.positive(j, "psd_rad2_per_hz", ww), doc.positive(j, "corner_hz", ww))
     axes = doc.get(j, "axes", ww, list, required=False, default=list(DEFAULT_AXES))

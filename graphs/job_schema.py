@@ -38,6 +38,38 @@ SENSOR_RANGES = {"focal_length_m": (1e-3, 100.0), "pixel_size_m": (1e-7, 1e-3), 
 BAND_DELAY_S, BAND_OFFSET_M = 60.0, 0.5     # sanity bounds of a band's line delay and focal-plane offsets
 
 
+# Every table of a job file and its keys: the schema, documented key by key (type, unit,
+# default) in docs/job-file.md; tests/test_docs.py fails when the two differ. "ccd<i>"
+# stands for ccd0, ccd1, ... (one table per CCD of the sensor).
+CAMERA_KEYS = {"interior", "ccd", "ccd<i>", "mounting", "band", "band_<name>"}
+TABLES = {
+    "top level": {"kind", "name", "sensor", "cameras", "arcs", "observations", "ground_control", "images", "camera",
+                  "solver", "output", "history", "priors"},
+    "[sensor]": {"builtin", "name", "focal_length_m", "pixel_size_m", "line_period_s", "lines", "view_tilt_deg",
+                 "mosaic", "bands", "reference_band"},
+    "[[sensor.bands]]": {"name", "pixel_size_m", "line_period_s", "line_delay_s", "along_track_offset_m",
+                         "across_track_offset_m", "mosaic"},
+    "[sensor.mosaic]": {"ccds", "detectors", "overlap", "image_columns", "dummy", "stagger_px"},
+    "[camera]": CAMERA_KEYS,
+    "[[cameras]]": {"name", "sensor"} | CAMERA_KEYS,
+    "[[arcs]]": {"name", "epoch_state", "span_s", "j2", "parameters"},
+    "[[images]]": {"id", "camera", "platform", "metadata", "parameters", "product", "corrections", "arc",
+                   "t_first_s", "jitter"},
+    "[images.metadata]": {"position_m", "velocity_m_s", "rotation"},
+    "[images.corrections]": {"attitude", "time_offset", "focal_plane", "tau_ref_s"},
+    "[images.camera]": CAMERA_KEYS - {"mounting", "band", "band_<name>"},
+    "[images.jitter]": {"knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "axes"},
+    "[[observations]]": {"file", "pixel_origin"},
+    "[[ground_control]]": {"file", "crs", "axis_order"},
+    "[solver]": set(SOLVER_KEYS) | {"robust"},
+    "[solver.robust]": {"kernel", "c"},
+    "[output]": {"folder", "correlation_threshold"},
+    "[history]": {"database", "record"},
+    "[priors]": {"from_history", "database", "parameters"},
+    "parameter spec": {"mode", "value", "sigma"},
+}
+
+
 class JobError(ValueError):
     """A defect in a job: the file, the key (or line) and what is wrong."""
 
@@ -181,8 +213,7 @@ def sensor_of(doc, s, where="sensor"):
         if name not in BUILTIN_SENSORS:
             raise doc.err(f"{where}.builtin", f"unknown sensor {name!r}; built-in sensors: {', '.join(BUILTIN_SENSORS)}")
         return name, triplet_camera(name.split("-", 1)[1])
-    doc.table(s, where, {"name", "focal_length_m", "pixel_size_m", "line_period_s", "lines", "view_tilt_deg",
-                            "mosaic", "bands", "reference_band"})
+    doc.table(s, where, TABLES["[sensor]"] - {"builtin"})
     name = doc.get(s, "name", where, str)
     f = doc.positive(s, "focal_length_m", where)
     px, dt = _ranged(doc, s, "pixel_size_m", where), _ranged(doc, s, "line_period_s", where)
@@ -195,7 +226,8 @@ def sensor_of(doc, s, where="sensor"):
     layout = _mosaic(doc, s, px, where)
     bands = tuple(_band_of(doc, b, f"{where}.bands[{i}]")
                   for i, b in enumerate(doc.get(s, "bands", where, list, required=False, default=[])))
-    reference = doc.get(s, "reference_band", where, str, required=False, default="PAN")
+    reference = _band_name(doc, doc.get(s, "reference_band", where, str, required=False, default="PAN"),
+                           f"{where}.reference_band")
     try:
         return name, Camera(name, f, layout, dt, lines, math.radians(tilt), bands=bands, reference_band=reference)
     except ValueError as exc:                          # repeated band names
@@ -218,8 +250,7 @@ def _mosaic(doc, s, px, where, dx=None, dy=0.0):
     """CCDLayout of the `mosaic` table of a sensor or band (CCDLayout.mosaic); `dx`, `dy`: the
     band's offsets of its CCD centres from the principal point [m]."""
     w = f"{where}.mosaic"
-    m = doc.table(doc.get(s, "mosaic", where, dict), w,
-                  {"ccds", "detectors", "overlap", "image_columns", "dummy", "stagger_px"})
+    m = doc.table(doc.get(s, "mosaic", where, dict), w, TABLES["[sensor.mosaic]"])
     n_ccd = doc.positive(m, "ccds", w, int)
     det = doc.positive(m, "detectors", w, int)
     overlap = doc.get(m, "overlap", w, int, required=False, default=0)
@@ -244,14 +275,21 @@ def _mosaic(doc, s, px, where, dx=None, dy=0.0):
     return layout
 
 
+def _band_name(doc, name, where):
+    """A band name is printable text without commas or surrounding blanks (it is a CSV value;
+    an empty band value is the reference band)."""
+    if not name or name != name.strip() or "," in name or not name.isprintable():
+        raise doc.err(where, f"{name!r} is not a band name (printable text, no commas, not empty)")
+    return name
+
+
 def _band_of(doc, b, where):
     """A further spectral band (factors.focal_plane.Band) of a sensor definition: name,
     pixel_size_m, line_period_s, line_delay_s (time of its line 0 after the reference band's),
     along_track_offset_m (x of its CCD line in the focal plane), optional
     across_track_offset_m (default 0) and its mosaic."""
-    b = doc.table(b, where, {"name", "pixel_size_m", "line_period_s", "line_delay_s", "along_track_offset_m",
-                             "across_track_offset_m", "mosaic"})
-    name = doc.get(b, "name", where, str)
+    b = doc.table(b, where, TABLES["[[sensor.bands]]"])
+    name = _band_name(doc, doc.get(b, "name", where, str), f"{where}.name")
     px, dt = _ranged(doc, b, "pixel_size_m", where), _ranged(doc, b, "line_period_s", where)
     delay = doc.get(b, "line_delay_s", where, float)
     dx = doc.get(b, "along_track_offset_m", where, float)
@@ -269,7 +307,7 @@ def spec(doc, v, where):
     """(mode, value or None, sigma or None) of a parameter spec."""
     if isinstance(v, str):
         v = {"mode": v}
-    doc.table(v, where, {"mode", "value", "sigma"})
+    doc.table(v, where, TABLES["parameter spec"])
     mode = doc.get(v, "mode", where, str)
     if mode not in MODES:
         raise doc.err(f"{where}.mode", f"unknown mode {mode!r}; use one of {', '.join(MODES)}")
@@ -329,7 +367,8 @@ def apply_camera_specs(doc, c, interior, ccds, mounting, where, band_keys=frozen
     `band_keys` are allowed too (band_blocks_of reads them)."""
     c = doc.table(c, where)
     ccd_keys = {f"ccd{i}" for i in range(len(ccds))}
-    allowed = {"interior", "ccd", *ccd_keys, *band_keys} | ({"mounting"} if mounting is not None else set())
+    allowed = (CAMERA_KEYS - {"ccd<i>", "mounting", "band", "band_<name>"}) | ccd_keys | set(band_keys) \
+        | ({"mounting"} if mounting is not None else set())
     unknown = sorted(set(c) - allowed)
     if unknown:
         bad = unknown[0]
@@ -368,7 +407,7 @@ def rel_path(base, p):
 def solver_of(doc, d):
     """(LMParams, robust kernel or None) of the [solver] table; robust = "huber" or
     {kernel = "huber", c = 1.345} (tuning constant in sigmas; graphs.reliability.kernel)."""
-    s = doc.table(d.get("solver", {}), "solver", set(SOLVER_KEYS) | {"robust"})
+    s = doc.table(d.get("solver", {}), "solver", TABLES["[solver]"])
     kw = {}
     for k, t in SOLVER_KEYS.items():
         if k in s:
@@ -378,7 +417,7 @@ def solver_of(doc, d):
     robust = None
     if "robust" in s:
         r = s["robust"]
-        r = {"kernel": r} if isinstance(r, str) else doc.table(r, "solver.robust", {"kernel", "c"})
+        r = {"kernel": r} if isinstance(r, str) else doc.table(r, "solver.robust", TABLES["[solver.robust]"])
         name = doc.get(r, "kernel", "solver.robust", str)
         if name not in ROBUST_KERNELS:
             raise doc.err("solver.robust.kernel", f"unknown robust kernel {name!r}; use one of "

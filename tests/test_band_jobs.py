@@ -14,7 +14,7 @@ from pbcal.graphs.adjustment import assemble
 from pbcal.graphs.cli import main
 from pbcal.graphs.job_load import load_job
 from pbcal.graphs.job_schema import Doc, sensor_of
-from pbcal.graphs.job_write import toml_text, write_multispectral_job
+from pbcal.graphs.job_write import write_multispectral_job
 from pbcal.scenarios.multispectral import multispectral_camera, sensor_definition
 
 
@@ -79,6 +79,8 @@ BAD = {
                                                                  "PAN, B, G, R, NIR"]),
     "band key typo": (lambda t: t.replace('line_delay_s = ', 'line_delay = ', 1), None,
                       ["sensor.bands[0]", "line_delay"]),
+    "comma in band name": (lambda t: t.replace('name = "G"', 'name = "G,1"', 1), None, ["sensor.bands[1].name",
+                                                                                     "not a band name"]),
     "repeated band": (lambda t: t.replace('name = "G"', 'name = "B"', 1), None, ["repeated band names"]),
     "unknown band spec": (lambda t: t.replace("[camera]", "[camera]\nband_SWIR = {shift_x = \"free\"}", 1), None,
                           ["camera.band_SWIR", "unknown key"]),

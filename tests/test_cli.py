@@ -33,6 +33,7 @@ BAD_INPUT_IN_PROCESS = {
     "seed": (("orient", "prism", "--seed", "-3"), "pbcal: error: --seed must be non-negative"),
     "view": (("orient", "prism", "--view", "sideways"), "argument --view: invalid choice: 'sideways'"),
     "no-out": (("experiments", "prism"), "the following arguments are required: --out"),
+    "conditions": (("experiments", "prism", "--out", "{out}", "--conditions", "real"), "invalid choice: 'real'"),
     "seeds-text": (("experiments", "prism", "--out", "{out}", "--seeds", "two"),
                    "argument --seeds: invalid int value"),
     "command": (("calibrate",), "argument command: invalid choice"),
@@ -78,8 +79,8 @@ class Runs:
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("cli")
     r = Runs(base)
-    r.start("experiments1", "experiments", "prism", "--out", "{out}", "-q")
-    r.start("experiments2", "experiments", "prism", "--out", "{out}", "--seeds", 2, "-q")
+    r.start("experiments1", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "-q")
+    r.start("experiments2", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "--seeds", 2, "-q")
     r.start("orient", "orient", "prism", "--model", "J2-1", "--view", "backward", "--out", "{out}")
     for name, (args, _) in {**BAD_INPUT, **HELP}.items():
         r.start(name, *args)
@@ -255,8 +256,9 @@ def test_wired_commands_help(capsys, argv, word):
 
 def test_locate_through_main(capsys):
     from realdata import PLEIADES
-    assert main(["locate", str(PLEIADES[0]), "100", "200", "180"]) == 0
-    lon, lat = map(float, capsys.readouterr().out.split())
+    assert main(["locate", str(PLEIADES[0]), "100", "200", "180", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    lon, lat = doc["lon_deg"], doc["lat_deg"]
     assert -180 <= lon <= 180 and -90 <= lat <= 90
     assert main(["locate", "/nonexistent.XML", "1", "1", "0"]) == 2
     assert "/nonexistent.XML: cannot read" in capsys.readouterr().err
