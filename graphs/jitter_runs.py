@@ -259,11 +259,12 @@ def cmd_jitter(args):
 
 def register(subparsers):
     """The ``jitter`` sub-command of ``pbcal experiments``."""
-    j = subparsers.add_parser("jitter", help="jitter recovered from staggered-CCD parallax (DIR/jitter.csv)")
-    j.add_argument("-o", "--out", required=True)
+    j = subparsers.add_parser("jitter", help="jitter recovered from staggered-CCD and band parallax on the "
+                              "simulated PRISM-like pushbroom (DIR/jitter.csv, jitter_<case>.png)")
+    j.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
     j.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    j.add_argument("--seeds", type=int, default=5)
-    j.add_argument("--first-seed", type=int, default=0)
+    j.add_argument("--seeds", type=int, default=5, help="number of noise seeds per case (default 5)")
+    j.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
     j.add_argument("--cases", help=f"comma-separated cases (default all: {', '.join(CASES)})")
-    j.add_argument("-q", "--quiet", action="store_true")
+    j.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
     j.set_defaults(func=cmd_jitter)
