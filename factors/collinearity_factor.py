@@ -20,8 +20,9 @@ The ground points are read the same way, once per Values for all batches (PointT
 import gtsam
 import numpy as np
 
-from .band_alignment import BAND
+from .band_alignment import BAND, time_of
 from .interior import CCD
+from .jitter import JITTER
 from .sensor_model import POINT
 
 
@@ -60,12 +61,16 @@ class ImageObservations:
     ccd, C, L: (N,) observation coordinates (pbcal pixel convention); point_keys: (N,) keys
     of the observed ground points; sigma: (N,) observation sigma [m in the focal plane];
     points: an optional PointTable holding these point keys, shared with other batches;
-    band: (N,) band indices (None: all in the reference band).
+    band: (N,) band indices (None: all in the reference band). With a platform that is a
+    factors.jitter.JitteredPlatform of an AttitudeSpline, {JITTER: [(ParameterBlock, key)
+    per knot]}: every knot a variable, each observation reading the 4 knots of the support
+    of its own time (its band's line time, fixed by its line).
     """
 
     def __init__(self, model, blocks, ccd, C, L, point_keys, sigma, points=None, band=None):
         self.model = model
-        self.blocks = {r: v for r, v in blocks.items() if r not in FAMILIES}
+        self.blocks = {r: v for r, v in blocks.items() if r not in FAMILIES + (JITTER,)}
+        self.knot_blocks = list(blocks.get(JITTER, []))
         self.family_blocks = {f: list(blocks[f]) for f in FAMILIES if f in blocks}
         self.band = model.camera.check_band(band, np.shape(C)[0])
         self.ccd = np.zeros(self.band.shape, dtype=int)
@@ -95,6 +100,14 @@ class ImageObservations:
         # a CCD block belongs to the reference band: observations of other bands do not read it
         # and the reference band's own alignment is the identity (its datum)
         self.reads = {CCD: self.band == 0, BAND: self.band > 0}
+        self.knot_keys = None               # (N, 4) keys of the support knots of each observation
+        if self.knot_blocks:
+            spline = model.platform.series
+            if len(self.knot_blocks) != spline.n_knots or any(k is None for _, k in self.knot_blocks):
+                raise ValueError(f"jitter: {len(self.knot_blocks)} knot variables for a spline of {spline.n_knots} knots")
+            first = spline.support(time_of(model.camera, self.band, self.L))[0]
+            self.knot_index = self.knot_blocks[0][0].variable_index       # the estimated axes
+            self.knot_keys = np.array([int(k) for _, k in self.knot_blocks], dtype=np.uint64)[first[:, None] + np.arange(4)]
         self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
         self.table = points if points is not None else PointTable(self.unique_keys)
         self.table_rows = self.table.rows(self.point_keys)
@@ -112,6 +125,8 @@ class ImageObservations:
              for role, (block, key) in self.blocks.items()}
         for f, fam in self.family_blocks.items():
             s[f] = np.stack([b.values if k is None else b.full(values.atVector(k)) for b, k in fam])
+        if self.knot_blocks:
+            s[JITTER] = np.stack([b.full(values.atVector(k)) for b, k in self.knot_blocks])
         return s
 
     def family_key(self, f, i):
@@ -132,11 +147,12 @@ class ImageObservations:
 
     def evaluate(self, values):
         """Residuals (N, 2) and, per observation, its Jacobian blocks in factor-key order;
-        cached per Values: (r, (image, family, J_point)) with image the Jacobians of the
-        variable image-level roles and family {CCD, BAND: (N, 2, n) of each observation's own
-        block, or None when no block of the family is a variable}. Only the variable columns
-        of the image-level blocks are differentiated (ImageModel.residuals `need`); the
-        family Jacobians come whole."""
+        cached per Values: (r, (image, family, J_point, knots)) with image the Jacobians of
+        the variable image-level roles, family {CCD, BAND: (N, 2, n) of each observation's
+        own block, or None when no block of the family is a variable}, and knots (N, 2, 12)
+        of its 4 support knots (columns 3 s + angle for knot_keys[:, s]) or None. Only the
+        variable columns of the image-level blocks are differentiated (ImageModel.residuals
+        `need`); the family Jacobians come whole."""
         if values is not self._values:
             r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
                                         self.need, self.band if self.model.camera.bands else None)
@@ -144,7 +160,8 @@ class ImageObservations:
             family = {f: (J.get(f, np.zeros((r.shape[0], 2, len(fam[0][0].names))))
                           if any(k is not None for _, k in fam) else None)
                       for f, fam in self.family_blocks.items()}
-            self._r, self._J, self._values = r, (image, family, J[POINT]), values
+            knots = np.ascontiguousarray(J[JITTER]) if self.knot_blocks else None
+            self._r, self._J, self._values = r, (image, family, J[POINT], knots), values
         return self._r, self._J
 
     def factors(self, robust=None):
@@ -160,13 +177,15 @@ class ImageObservations:
             own = [(f, self.family_key(f, i)) for f in FAMILIES]
             own = [(f, bk) for f, bk in own if bk is not None]
             keys = keys_image + [key for _, (_, key) in own] + [pkey]
+            if self.knot_keys is not None:
+                keys = keys + [int(k) for k in self.knot_keys[i]]
             columns = [(f, block.variable_index) for f, (block, _) in own]
             out.append(gtsam.CustomFactor(noise, keys, self._callback(i, columns)))
         return out
 
     def _callback(self, i, columns):
         def error(this, values, H):
-            r, (image, family, J_point) = self.evaluate(values)
+            r, (image, family, J_point, knots) = self.evaluate(values)
             if H is not None:
                 k = 0
                 for J in image:
@@ -176,6 +195,9 @@ class ImageObservations:
                     H[k] = family[f][i][:, idx]
                     k += 1
                 H[k] = J_point[i]
+                if knots is not None:
+                    for s in range(4):
+                        H[k + 1 + s] = knots[i][:, 3 * s + self.knot_index]
             return r[i]
         return error
 

@@ -24,7 +24,8 @@ from .progress import Progress
 from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
-REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "targets")   # uncertainty_runs, band_runs, target_experiments
+# registered by uncertainty_runs, band_runs, jitter_runs and target_experiments
+REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "jitter", "targets")
 N_EXPERIMENTS = len(MODELS) * 2 * len(VIEW_ORDER)          # the PRISM matrix: models x GCP distributions x views
 
 
@@ -154,9 +155,10 @@ def register(sub):
                        "8 models x 2 GCP distributions x 2 views), 'calibration' (the calibration paper's calibration "
                        "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
                        "'consistency' (see pbcal experiments blunders --help), 'bands' (band alignment, see pbcal "
-                       "experiments bands --help), 'targets' (target measurement on simulated chips, see pbcal "
+                       "experiments bands --help), 'jitter' (attitude jitter from band and CCD parallax, see pbcal "
+                       "experiments jitter --help), 'targets' (target measurement on simulated chips, see pbcal "
                        "experiments targets --help)")
-    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency, bands or targets")
+    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency, bands, jitter or targets")
     e.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
     e.add_argument("--conditions", choices=list(CONDITIONS), default="paper",

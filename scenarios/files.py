@@ -349,9 +349,10 @@ def read_observations(path, pixel_origin=0):
         sig = t["sigma_px"]
         _bounds(path, lines, "sigma_px", sig, *SIGMA_PX_RANGE, "px")
         one_image = len(set(img)) == 1 and band is None
-        if len(set(pid) if one_image else set(zip(pid, img, band or img))) != len(pid):
+        ccd = t["ccd"].astype(int).tolist()      # a point may be measured on two CCDs (staggered overlaps)
+        if len(set(zip(pid, ccd)) if one_image else set(zip(pid, img, band or img, ccd))) != len(pid):
             seen = {}
-            for r, key in enumerate(zip(pid, img, band or img)):
+            for r, key in enumerate(zip(pid, img, band or img, ccd)):
                 first = seen.setdefault(key, r)
                 if first != r:
                     in_band = f" band {band[r] or '(reference)'}" if band is not None else ""
