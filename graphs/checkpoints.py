@@ -40,6 +40,7 @@ class MultiImageCheckpoints:
     rmse_enu: np.ndarray             # (3,)
     rmse_3d: float                   # sqrt(mean |error|^2)
     per_image: dict                  # image name -> Checkpoints (single-image, own height)
+    convergence_deg: np.ndarray      # (n,) largest angle between the point's rays [deg]: the height's lever
 
 
 def enu_errors(est, ref):
@@ -76,8 +77,8 @@ def multi_image_checkpoints(rays, ground, check_ids, per_image):
     if not rays:
         return None
     g = np.concatenate([r[0] for r in rays])
-    X, cond = intersect_ray_groups(g, np.concatenate([r[1] for r in rays]), np.concatenate([r[2] for r in rays]),
-                                   len(check_ids))
+    d = np.concatenate([r[2] for r in rays])
+    X, cond = intersect_ray_groups(g, np.concatenate([r[1] for r in rays]), d, len(check_ids))
     ok = np.isfinite(cond) & (cond < RAY_CONDITION_LIMIT)
     if not np.any(ok):
         return None
@@ -86,4 +87,19 @@ def multi_image_checkpoints(rays, ground, check_ids, per_image):
     ids = [p for p, k in zip(check_ids, ok) if k]
     err = enu_errors(X[ok], ground.X[chk_idx[ok]])
     return MultiImageCheckpoints(ids, np.bincount(g, minlength=len(check_ids))[ok], err, rmse(err),
-                                 float(np.sqrt(np.mean(np.sum(err**2, axis=1)))), per_image)
+                                 float(np.sqrt(np.mean(np.sum(err**2, axis=1)))), per_image,
+                                 convergence_angles(g, d, len(check_ids))[ok])
+
+
+def convergence_angles(group, directions, n_groups):
+    """(n_groups,) the largest angle [deg] between a group's first ray and its others (for two
+    rays: their intersection angle). Height errors of an intersection grow as the planimetric
+    ones divided by about tan(angle): nearly parallel rays fix E, N and leave U weak."""
+    u = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    first = np.full(n_groups, -1)
+    order = np.arange(len(group))[::-1]
+    first[group[order]] = order                          # index of each group's first ray
+    cos = np.clip(np.einsum("ij,ij->i", u, u[first[group]]), -1.0, 1.0)
+    out = np.zeros(n_groups)
+    np.maximum.at(out, group, np.degrees(np.arccos(cos)))
+    return out

@@ -222,10 +222,14 @@ def _checkpoints(doc):
           + markdown_table(rows, cols) + "\n" + "\n".join(words) + "\n")
     multi = doc.get("checkpoints_multi_image")
     if multi:
-        md += ("\nMulti-image intersection of all rays of a checkpoint (adjusted orientation):\n\n"
+        conv = multi.get("median_convergence_deg")
+        md += ("\nMulti-image intersection of all rays of a checkpoint (adjusted orientation); convergence: the "
+               "median largest angle between a point's rays. The height error grows as the planimetric one "
+               "divided by about tan(convergence): rays a few degrees apart leave U weak.\n\n"
                + markdown_table([{"n": multi["n"], "RMSE E (m)": multi["rmse_e_m"], "RMSE N (m)": multi["rmse_n_m"],
-                                  "RMSE U (m)": multi["rmse_u_m"], "RMSE 3D (m)": multi["rmse_3d_m"]}],
-                                ("n", "RMSE E (m)", "RMSE N (m)", "RMSE U (m)", "RMSE 3D (m)")))
+                                  "RMSE U (m)": multi["rmse_u_m"], "RMSE 3D (m)": multi["rmse_3d_m"],
+                                  "convergence (deg)": "" if conv is None else f"{conv:.2f}"}],
+                                ("n", "RMSE E (m)", "RMSE N (m)", "RMSE U (m)", "RMSE 3D (m)", "convergence (deg)")))
     return md
 
 

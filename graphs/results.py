@@ -172,7 +172,8 @@ def results_document(loaded, result, seconds=None):
         "checkpoints_initial": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints_initial.items()},
         "checkpoints_multi_image": None if multi is None else {
             "n": len(multi.ids), "rmse_e_m": float(multi.rmse_enu[0]), "rmse_n_m": float(multi.rmse_enu[1]),
-            "rmse_u_m": float(multi.rmse_enu[2]), "rmse_3d_m": multi.rmse_3d},
+            "rmse_u_m": float(multi.rmse_enu[2]), "rmse_3d_m": multi.rmse_3d,
+            "median_convergence_deg": float(np.median(multi.convergence_deg))},
         "iterations": [{"iteration": it.iteration, "error": it.error, "lambda": it.lambda_, "seconds": it.seconds}
                        for it in result.iterations],
         "residuals_per_ccd": result.ccd_residuals,

@@ -164,3 +164,12 @@ def test_priors_from_history_enter_with_their_full_covariance(tmp_path):
     assert run("run", d / "again.toml", "-q", "--history", db) == 0
     doc = json.loads((d / "again" / "results.json").read_text())
     assert doc["run"]["priors"]["run"] == rec["id"] and "full covariance" in (d / "again" / "report.md").read_text()
+
+
+def test_convergence_angle_of_ray_groups():
+    """The intersection angle reported beside the multi-image checkpoints: two rays 0.1 rad
+    apart give 5.73 deg; a group's largest angle to its first ray counts."""
+    from pbcal.graphs.checkpoints import convergence_angles
+    g = np.array([1, 0, 0, 1, 1])
+    d = np.array([[1.0, 0, 0], [0, 0, 2.0], [0, np.sin(0.1), np.cos(0.1)], [1.0, 0, 0], [0, 1.0, 0]])
+    np.testing.assert_allclose(convergence_angles(g, d, 2), [np.degrees(0.1), 90.0], rtol=1e-12)
