@@ -30,7 +30,7 @@ delay is taken as known and shift_x absorbs its error.
 import numpy as np
 
 from .interior import CCD, InteriorModel, ccd_blocks
-from .parameters import FIXED, ParameterBlock, UnknownParameterError
+from .parameters import named_block
 
 BAND = "band"
 BAND_NAMES = ("shift_x", "shift_y", "rotation", "scale")
@@ -41,18 +41,7 @@ def band_block(values=None, modes=None, sigmas=None):
     """A band-alignment block, by default fixed at zero (nominal alignment). `values`,
     `modes`, `sigmas`: dicts by name or full sequences; an unknown name raises
     parameters.UnknownParameterError."""
-    def full(spec, default):
-        if spec is None:
-            return list(default)
-        if isinstance(spec, dict):
-            unknown = set(spec) - set(BAND_NAMES)
-            if unknown:
-                raise UnknownParameterError(f"unknown band-alignment parameter(s) {', '.join(sorted(unknown))}; "
-                                            f"known: {', '.join(BAND_NAMES)}")
-            return [spec.get(n, d) for n, d in zip(BAND_NAMES, default)]
-        return list(spec)
-    return ParameterBlock(BAND_NAMES, full(values, [0.0] * 4), full(modes, [FIXED] * 4),
-                          full(sigmas, [np.nan] * 4), BAND_UNITS)
+    return named_block("band-alignment", BAND_NAMES, BAND_UNITS, [0.0] * 4, values, modes, sigmas)
 
 
 def band_state(state, b):

@@ -33,7 +33,7 @@ at its centre.
 import numpy as np
 
 from .domain import ModelDomainError
-from .parameters import FIXED, ParameterBlock, UnknownParameterError
+from .parameters import named_block
 
 INTERIOR, CCD = "interior", "ccd"
 NAMES = ("x0", "y0", "df", "K1", "K2", "K3", "P1", "P2", "sx", "sy")
@@ -47,7 +47,7 @@ def interior_block(values=None, modes=None, sigmas=None):
     """The global interior block; by default all fixed at zero (the nominal calibration).
     `values`, `modes`, `sigmas` may be dicts by name or full sequences; a name the block does
     not have raises parameters.UnknownParameterError (a ValueError)."""
-    return _block(NAMES, UNITS, np.zeros(len(NAMES)), values, modes, sigmas)
+    return named_block("interior", NAMES, UNITS, np.zeros(len(NAMES)), values, modes, sigmas)
 
 
 def ccd_blocks(layout, values=None, modes=None, sigmas=None):
@@ -58,23 +58,10 @@ def ccd_blocks(layout, values=None, modes=None, sigmas=None):
     for i in range(layout.n_ccd):
         base = np.zeros(len(CCD_NAMES))
         base[5], base[6] = layout.dx[i], layout.dy[i]
-        out.append(_block(CCD_NAMES, CCD_UNITS, base, values, modes, sigmas))
+        out.append(named_block("interior", CCD_NAMES, CCD_UNITS, base, values, modes, sigmas))
     return out
 
 
-def _block(names, units, base, values, modes, sigmas):
-    def full(spec, default):
-        if spec is None:
-            return list(default)
-        if isinstance(spec, dict):
-            unknown = set(spec) - set(names)
-            if unknown:
-                raise UnknownParameterError(f"unknown interior parameter(s) {', '.join(sorted(unknown))}; "
-                               f"known: {', '.join(names)}")
-            return [spec.get(n, d) for n, d in zip(names, default)]
-        return list(spec)
-    return ParameterBlock(names, full(values, base), full(modes, [FIXED] * len(names)),
-                          full(sigmas, [np.nan] * len(names)), units)
 
 
 def _bending(delta, y, length):

@@ -105,3 +105,21 @@ class ParameterBlock:
 
     def with_values(self, values):
         return ParameterBlock(self.names, values, self.modes, self.sigmas, self.units)
+
+
+def named_block(kind, names, units, base, values=None, modes=None, sigmas=None):
+    """A ParameterBlock of `names` (all fixed at `base` by default). `values`, `modes`,
+    `sigmas`: None (the defaults), dicts by name, or full sequences; a name the block does not
+    have raises UnknownParameterError naming the `kind` of block and the names it has."""
+    def full(spec, default):
+        if spec is None:
+            return list(default)
+        if isinstance(spec, dict):
+            unknown = set(spec) - set(names)
+            if unknown:
+                raise UnknownParameterError(f"unknown {kind} parameter(s) {', '.join(sorted(unknown))}; "
+                                            f"known: {', '.join(names)}")
+            return [spec.get(n, d) for n, d in zip(names, default)]
+        return list(spec)
+    return ParameterBlock(names, full(values, base), full(modes, [FIXED] * len(names)),
+                          full(sigmas, [np.nan] * len(names)), units)

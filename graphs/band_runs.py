@@ -261,12 +261,9 @@ def cmd_bands(args):
     import os
     import time
     from pbcal.scenarios.outputs import atomic_folder, hold_output
-    from .progress import Progress
+    from .progress import Progress, seed_range
     from .report import atomic_write_text, csv_text
-    if args.seeds < 2:
-        raise ValueError(f"--seeds must be at least 2 (normalised errors need a spread), got {args.seeds}")
-    if args.first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
+    seeds = seed_range(args, 2, why="normalised errors need a spread")
     hold_output(args, args.out, "experiments")
     config = BandConfig(camera=args.camera)
     t0 = time.perf_counter()
@@ -275,7 +272,7 @@ def cmd_bands(args):
         def progress(seed, res):
             bar.step(f"seed {seed}: sigma0^2 {res.sigma0_sq:.4f} chi2 {'pass' if res.chi2.passed else 'FAIL'} "
                      f"{len(res.iterations)} iterations")
-        rows, reg = run_band_seeds(range(args.first_seed, args.first_seed + args.seeds), config, progress)
+        rows, reg = run_band_seeds(seeds, config, progress)
     with atomic_folder(args.out, "experiments", args.force, detail="bands") as tmp:
         atomic_write_text(os.path.join(tmp, "bands.csv"), csv_text(rows, BANDS_COLUMNS))
         atomic_write_text(os.path.join(tmp, "registration.csv"), csv_text(reg, REGISTRATION_COLUMNS))

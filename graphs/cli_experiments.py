@@ -20,7 +20,7 @@ from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
 from .experiments import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize
 from .experiments_findings import sensitivity_orientations, study_markdown
 from .orientation import orient_image
-from .progress import Progress
+from .progress import Progress, seed_range
 from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
@@ -42,11 +42,7 @@ def cmd_experiments(args):
         return cmd_calibration_experiments(args)
     if args.scenario == "preanalysis":
         return cmd_preanalysis_studies(args)
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
-    if args.first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    seeds = seed_range(args)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
@@ -101,10 +97,7 @@ def cmd_preanalysis_studies(args):
 def cmd_calibration_experiments(args):
     """The simulated calibration field over seeds: calibration.csv (one row per camera
     parameter), the report of the first seed's run and the transfer test."""
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
-    if args.first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
+    seed_range(args)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     first = {}

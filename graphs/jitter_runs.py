@@ -52,6 +52,7 @@ from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
 from .ground import GroundPoints, ImageMeasurements
 from .jitter_plots import detrend_operator, jitter_curve, jitter_figure, knot_index
 from .real_geometry import correction_blocks
+from .progress import seed_range
 from .report import csv_text
 
 OVERSAMPLE = 2
@@ -228,11 +229,7 @@ def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
 
 
 def cmd_jitter(args):
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
-    if args.first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    seeds = seed_range(args)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     cases = CASES if args.cases is None else args.cases.split(",")

@@ -45,3 +45,14 @@ class Progress:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def seed_range(args, minimum=1, why=""):
+    """The seeds of an experiment over seeds: range(--first-seed, --first-seed + --seeds),
+    refused (ValueError, exit code 2) when --seeds < `minimum` (`why`: the reason, for the
+    message) or --first-seed is negative."""
+    if args.seeds < minimum:
+        raise ValueError(f"--seeds must be at least {minimum}{f' ({why})' if why else ''}, got {args.seeds}")
+    if args.first_seed < 0:
+        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
+    return range(args.first_seed, args.first_seed + args.seeds)

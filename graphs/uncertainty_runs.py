@@ -35,7 +35,7 @@ from .calibration import calibrate
 from .calibration_runs import field_job
 from .optimizer import LMParams
 from .reliability import checkpoints_at, data_snooping, planimetric_rmse, robust_resolve
-from .progress import Progress
+from .progress import Progress, seed_range
 from .report import csv_text
 
 SIZES_PX = (5.0, 10.0, 20.0, 30.0, 50.0)
@@ -176,11 +176,7 @@ def write_consistency(out, rows):
 
 
 def cmd_blunders(args):
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
-    if args.first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    seeds = seed_range(args)
     hold_output(args, args.out, "experiments")
     with Progress(len(seeds) * len(SIZES_PX), "blunder trials", "trial", quiet=args.quiet) as bar:
         def progress(t):
@@ -199,11 +195,7 @@ def cmd_blunders(args):
 
 
 def cmd_consistency(args):
-    if args.seeds < 2:
-        raise ValueError(f"--seeds must be at least 2, got {args.seeds}")
-    if args.first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    seeds = seed_range(args, 2)
     hold_output(args, args.out, "experiments")
     rows = run_consistency(seeds, workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None),
                            progress=not args.quiet)
