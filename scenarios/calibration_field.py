@@ -129,6 +129,22 @@ def _centre_on_field(camera, make, roll):
     return make(roll)
 
 
+def terrain_points(camera, p, frac):
+    """ECEF points on the terrain (scenarios.prism.terrain_height) seen at image fractions
+    `frac` (n, 2: line, column) of pass `p`: image-to-ground at a height, iterated on the
+    terrain height there (6 fixed-point steps, converged to well below a millimetre)."""
+    model = ImageModel(camera, p.platform)
+    C = frac[:, 1] * (camera.layout.n_image_columns - 1)
+    L = frac[:, 0] * (camera.n_lines - 1)
+    ccd = camera.layout.ccd_of_column(C)
+    h = np.full(len(C), 390.0)
+    for _ in range(6):
+        X = model.image_to_ground(p.truth, ccd, C, L, height=h)
+        lon, lat, _ = ecef_to_geodetic(X)
+        h = terrain_height(lon, lat)
+    return geodetic_to_ecef(lon, lat, h)
+
+
 def simulate_calibration_field(seed=0, n_side=(16, 15), n_check=40, sigma_px=0.3, sigma_ground=0.1,
                                passes=2, camera=None):
     """The calibration field (see module docstring); `seed` drives the noise only. `camera`:
@@ -145,20 +161,11 @@ def simulate_calibration_field(seed=0, n_side=(16, 15), n_check=40, sigma_px=0.3
                          np.radians(yaw), np.array(rates) * ARCSEC, np.random.default_rng(1000 * seed + k))
         out.append(_centre_on_field(camera, make, np.radians(roll)))
     ref = out[0]
-    model = ImageModel(camera, ref.platform)
     geo = np.random.default_rng(4242)
     ni, nj = n_side
     ij = np.array([(i, j) for i in range(ni) for j in range(nj)], dtype=float)
     frac = 0.06 + 0.88 * (ij + 0.5 + geo.uniform(-0.3, 0.3, ij.shape)) / np.array([ni, nj])
-    C = frac[:, 1] * (camera.layout.n_image_columns - 1)
-    L = frac[:, 0] * (camera.n_lines - 1)
-    ccd = camera.layout.ccd_of_column(C)
-    h = np.full(len(C), 390.0)
-    for _ in range(6):
-        X = model.image_to_ground(ref.truth, ccd, C, L, height=h)
-        lon, lat, _ = ecef_to_geodetic(X)
-        h = terrain_height(lon, lat)
-    X_true = geodetic_to_ecef(lon, lat, h)
+    X_true = terrain_points(camera, ref, frac)
     n = len(X_true)
     check = sorted(geo.choice(n, n_check, replace=False).tolist())
     gcp = [i for i in range(n) if i not in set(check)]

@@ -33,11 +33,9 @@ import numpy as np
 
 from pbcal.factors.band_alignment import BAND
 from pbcal.factors.focal_plane import Band, CCDLayout
-from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 from pbcal.factors.sensor_model import ImageModel
 
-from .calibration_field import simulate_calibration_field
-from .prism import terrain_height
+from .calibration_field import simulate_calibration_field, terrain_points
 from .sensors import PRISM_COLUMNS, PRISM_LINE_PERIOD, PRISM_PIXEL, prism_camera
 
 PLEIADES_IFOV = 13e-6 / 12.905                     # PAN detector / focal length [rad]
@@ -111,19 +109,6 @@ class BandField:
     check: dict                       # {point, band, ccd, C, L, sigma_px} of the check features (pass 0)
 
 
-def _ground_points(camera, p, frac):
-    """Points on the terrain under image fractions (line, column) of pass `p`."""
-    model = ImageModel(camera, p.platform)
-    C = frac[:, 1] * (camera.layout.n_image_columns - 1)
-    L = frac[:, 0] * (camera.n_lines - 1)
-    ccd = camera.layout.ccd_of_column(C)
-    h = np.full(len(C), 390.0)
-    for _ in range(6):
-        X = model.image_to_ground(p.truth, ccd, C, L, height=h)
-        lon, lat, _ = ecef_to_geodetic(X)
-        h = terrain_height(lon, lat)
-    return geodetic_to_ecef(lon, lat, h)
-
 
 def observe_bands(camera, p, X, sigmas, rng):
     """Noisy measurements of points X in every band of pass `p` (those inside the band's
@@ -160,8 +145,8 @@ def simulate_band_field(seed=0, n_features=(10, 12), n_check=(6, 8), n_side=(8, 
         ij = np.array([(i, j) for i in range(ni) for j in range(nj)], dtype=float)
         return inset + (1 - 2 * inset) * (ij + 0.5 + geo.uniform(-0.35, 0.35, ij.shape)) / np.array([ni, nj])
     ref = fld.passes[0]
-    X_feat = _ground_points(camera, ref, grid(n_features, 0.08))
-    X_chk = _ground_points(camera, ref, grid(n_check, 0.12))
+    X_feat = terrain_points(camera, ref, grid(n_features, 0.08))
+    X_chk = terrain_points(camera, ref, grid(n_check, 0.12))
     features = {p.name: observe_bands(camera, p, X_feat, sig, rng) for p in fld.passes}
     check = observe_bands(camera, ref, X_chk, sig, rng)
     return BandField(fld, camera, abe, [f"N{i:03d}" for i in range(len(X_feat))], X_feat,
