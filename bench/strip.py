@@ -76,8 +76,8 @@ class FlatProblem:
         for _, b, _ in pb.batches:
             if any(k is not None for _, k in b.family_blocks.get(CCD, [])):
                 raise NotImplementedError("free CCD blocks in the flat benchmark problem")
-            if np.any(b.band > 0):
-                raise NotImplementedError("observations of further bands in the flat benchmark problem")
+            if np.any(b.band > 0) or b.knot_blocks:
+                raise NotImplementedError("further bands or jitter knots in the flat benchmark problem")
             pcols = np.array([self.offset[int(k)] for k in b.unique_keys])[b.point_index]
             self.batches.append((b, pcols))
         self._priors()

@@ -44,7 +44,7 @@ from pbcal.scenarios.sensors import VIEWS
 
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 
-from . import band_runs, locate, uncertainty_runs
+from . import band_runs, jitter_runs, locate, uncertainty_runs
 from .cli_experiments import REGISTERED_EXPERIMENTS, register as register_experiments
 from .optimizer import OptimizationError
 from .progress import Progress
@@ -345,14 +345,15 @@ def build_parser():
 
 
 def experiments_parser():
-    """`pbcal experiments blunders|consistency|bands|targets` (graphs.uncertainty_runs.register,
-    graphs.band_runs.register, graphs.target_experiments.register)."""
+    """`pbcal experiments blunders|consistency|bands|jitter|targets` (graphs.uncertainty_runs.register,
+    graphs.band_runs.register, graphs.jitter_runs.register, graphs.target_experiments.register)."""
     from .target_experiments import register as register_targets
-    p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty and band-alignment "
-                                "experiments on the simulated calibration field; target measurement on simulated chips.")
+    p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty, band-alignment and jitter "
+                                "experiments on the simulated scenes; target measurement on simulated chips.")
     sub = p.add_subparsers(dest="scenario", required=True)
     uncertainty_runs.register(sub)
     band_runs.register(sub)
+    jitter_runs.register(sub)
     register_targets(sub)
     return p
 

@@ -20,11 +20,12 @@ from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
 from .experiments import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize
 from .experiments_findings import sensitivity_orientations, study_markdown
 from .orientation import orient_image
-from .progress import Progress
+from .progress import Progress, seed_range
 from .report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
-REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "targets")   # uncertainty_runs, band_runs, target_experiments
+# registered by uncertainty_runs, band_runs, jitter_runs and target_experiments
+REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "jitter", "targets")
 N_EXPERIMENTS = len(MODELS) * 2 * len(VIEW_ORDER)          # the PRISM matrix: models x GCP distributions x views
 
 
@@ -41,11 +42,7 @@ def cmd_experiments(args):
         return cmd_calibration_experiments(args)
     if args.scenario == "preanalysis":
         return cmd_preanalysis_studies(args)
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
-    if args.first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    seeds = seed_range(args)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
@@ -100,10 +97,7 @@ def cmd_preanalysis_studies(args):
 def cmd_calibration_experiments(args):
     """The simulated calibration field over seeds: calibration.csv (one row per camera
     parameter), the report of the first seed's run and the transfer test."""
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
-    if args.first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
+    seed_range(args)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     first = {}
@@ -154,9 +148,10 @@ def register(sub):
                        "8 models x 2 GCP distributions x 2 views), 'calibration' (the calibration paper's calibration "
                        "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
                        "'consistency' (see pbcal experiments blunders --help), 'bands' (band alignment, see pbcal "
-                       "experiments bands --help), 'targets' (target measurement on simulated chips, see pbcal "
+                       "experiments bands --help), 'jitter' (attitude jitter from band and CCD parallax, see pbcal "
+                       "experiments jitter --help), 'targets' (target measurement on simulated chips, see pbcal "
                        "experiments targets --help)")
-    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency, bands or targets")
+    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency, bands, jitter or targets")
     e.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
     e.add_argument("--conditions", choices=list(CONDITIONS), default="paper",

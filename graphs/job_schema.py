@@ -49,15 +49,16 @@ TABLES = {
                  "mosaic", "bands", "reference_band"},
     "[[sensor.bands]]": {"name", "pixel_size_m", "line_period_s", "line_delay_s", "along_track_offset_m",
                          "across_track_offset_m", "mosaic"},
-    "[sensor.mosaic]": {"ccds", "detectors", "overlap", "image_columns", "dummy"},
+    "[sensor.mosaic]": {"ccds", "detectors", "overlap", "image_columns", "dummy", "stagger_px"},
     "[camera]": CAMERA_KEYS,
     "[[cameras]]": {"name", "sensor"} | CAMERA_KEYS,
     "[[arcs]]": {"name", "epoch_state", "span_s", "j2", "parameters"},
     "[[images]]": {"id", "camera", "platform", "metadata", "parameters", "product", "corrections", "arc",
-                   "t_first_s"},
+                   "t_first_s", "jitter"},
     "[images.metadata]": {"position_m", "velocity_m_s", "rotation"},
     "[images.corrections]": {"attitude", "time_offset", "focal_plane", "tau_ref_s"},
     "[images.camera]": CAMERA_KEYS - {"mounting", "band", "band_<name>"},
+    "[images.jitter]": {"knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "axes"},
     "[[observations]]": {"file", "pixel_origin"},
     "[[ground_control]]": {"file", "crs", "axis_order"},
     "[solver]": set(SOLVER_KEYS) | {"robust"},
@@ -258,9 +259,15 @@ def _mosaic(doc, s, px, where, dx=None, dy=0.0):
     for key, v in (("detectors", det), ("ccds", n_ccd)):
         if v > SENSOR_BOUNDS[key]:
             raise doc.err(f"{w}.{key}", f"{v} is beyond the sanity bound {SENSOR_BOUNDS[key]}")
+    offsets = np.full(n_ccd, 0.0 if dx is None else dx)
+    if "stagger_px" in m:            # along-track offset of each CCD [px] (a staggered mosaic)
+        stagger = doc.vector(m, "stagger_px", w, n_ccd) * px
+        if np.any(np.abs(stagger) > 1e4 * px):
+            raise doc.err(f"{w}.stagger_px", "offsets beyond 10000 px are not a focal plane")
+        offsets = offsets + stagger
     try:
-        layout = CCDLayout.mosaic(n_ccd, det, overlap, px, cols, dx=None if dx is None else [dx] * n_ccd,
-                                  dummy=dummy)
+        layout = CCDLayout.mosaic(n_ccd, det, overlap, px, cols,
+                                  dx=None if dx is None and "stagger_px" not in m else list(offsets), dummy=dummy)
     except ValueError as exc:
         raise doc.err(w, str(exc)) from None
     if dy:

@@ -17,6 +17,7 @@ Keys:
     F(j)            focal-plane correction of product image j
     I(c), C(c*100+i), M(c)   interior, per-CCD and mounting blocks of camera c
     B(c*100+b)      band-alignment block of band b of camera c (b = 0: the reference band)
+    J(j*KNOTS_PER_IMAGE + k)   jitter knot k of image j (roll, pitch, yaw; factors.jitter)
     P(n)            ground point n (Point3, object frame of the adjustment)
 """
 
@@ -25,10 +26,11 @@ from dataclasses import dataclass
 import gtsam
 
 TRAJECTORY_KEY, ATTITUDE_KEY, INTERIOR_KEY, CCD_KEY, MOUNTING_KEY, POINT_KEY = "T", "A", "I", "C", "M", "P"
-TIME_OFFSET_KEY, FOCAL_PLANE_KEY, BAND_KEY = "D", "F", "B"
+TIME_OFFSET_KEY, FOCAL_PLANE_KEY, BAND_KEY, JITTER_KEY = "D", "F", "B", "J"
 ORBIT_KEY0 = 1000
 CCDS_PER_CAMERA = 100
 BANDS_PER_CAMERA = 100
+KNOTS_PER_IMAGE = 100000      # factors.jitter.MAX_KNOTS
 
 
 def trajectory_key(j):
@@ -63,6 +65,10 @@ def focal_plane_key(j):
     return gtsam.symbol(FOCAL_PLANE_KEY, j)
 
 
+def knot_key(j, k):
+    return gtsam.symbol(JITTER_KEY, j * KNOTS_PER_IMAGE + k)
+
+
 def orbit_key(a):
     return trajectory_key(ORBIT_KEY0 + a)
 
@@ -82,7 +88,7 @@ class BlockId:
     owner: str                # image id, camera name or arc name
     key: int                  # GTSAM key
     label: str                # report / results.json / history name of the block
-    ccd: int = None           # CCD index of a per-CCD block
+    ccd: int = None           # CCD index of a per-CCD block, knot index of a jitter knot
     band: str = None          # band name of a band-alignment block
 
 
@@ -98,7 +104,7 @@ class ParameterId:
 
 
 def block_label(kind, owner, show_owner, ccd=None, band=None):
-    """The label rule of the module docstring; a band-alignment block is kind "_" band,
-    e.g. "band_NIR", "band_NIR[nadir]"."""
+    """The label rule of the module docstring (`ccd`: the CCD or jitter-knot index); a
+    band-alignment block is kind "_" band, e.g. "band_NIR", "band_NIR[nadir]"."""
     base = f"{kind}{'' if ccd is None else ccd}{'' if band is None else '_' + band}"
     return f"{base}[{owner}]" if show_owner else base

@@ -21,8 +21,9 @@ with U^-1 in one batch and S factorised by Cholesky after scaling it to unit dia
 (a dense factorisation: S is dense with the shared orbit arc, and small: the strips have
 78-978 non-point unknowns; only the dense Cholesky was timed, 0.12 s for 2292 unknowns, a
 sparse one was not measured). W is kept per observation (3 x q, q the non-point columns of
-its image, CCD and band blocks); W' U^-1 W is summed as one matrix product per pair of
-observation groups (image, CCD, band) that see common points.
+its image, CCD, band and jitter knot blocks); W' U^-1 W is summed as one matrix product per
+pair of observation groups (image, CCD, band, knot interval) that see common points. The
+jitter knots are non-point blocks: they are in the reduced system.
 
 Covariance (unscaled, a-priori sigma0 = 1) from the undamped system at the solution: of the
 non-point blocks S^-1; of ground point p
@@ -96,9 +97,10 @@ class PointSchur:
         """Observation groups (batch, own blocks): rows, point index per row, global non-point
         columns; an observation's own blocks are the variable blocks of the per-observation
         families it reads (bulk_linear._sources: its CCD's in the reference band, its band's
-        alignment in a further band), so a group is (image, CCD, band). `pairs` (g, h, rows of
-        g, rows of h) of observations of a common point: each row with itself (rows None),
-        then the pairs of different rows, one of (g, h) and (h, g) for g != h."""
+        alignment in a further band) and, on a jittered image, the 4 knots of its support (the
+        first knot's index), so a group is (image, CCD, band, knot interval). `pairs` (g, h,
+        rows of g, rows of h) of observations of a common point: each row with itself (rows
+        None), then the pairs of different rows, one of (g, h) and (h, g) for g != h."""
         self.pindex = {k: n for n, k in enumerate(self.point_keys)}
         self.offset = dict(zip(self.nonpoint_keys, _cumsum0([self.dims[k] for k in self.nonpoint_keys]).tolist()))
         self.nc = sum(self.dims[k] for k in self.nonpoint_keys)
@@ -107,15 +109,20 @@ class PointSchur:
             image_cols = [self.offset[int(b.blocks[role][1])] + np.arange(b.blocks[role][0].n_variables)
                           for role in b.variable_roles]
             sources = [(kind, slot, key, d, rows) for kind, slot, key, d, rows in _sources(b) if kind == "family"]
-            own = np.zeros((len(b.point_keys), len(sources)), dtype=bool)     # observation reads source s
+            own = np.zeros((len(b.point_keys), len(sources) + 1), dtype=np.int64)   # reads source s; first knot
             for s, (_, _, _, _, rows) in enumerate(sources):
-                own[rows, s] = True
+                own[rows, s] = 1
+            if b.knot_keys is not None:
+                knot = {int(k): n for n, (_, k) in enumerate(b.knot_blocks)}
+                own[:, -1] = [knot[k] for k in b.knot_keys[:, 0].tolist()]
             combos, inverse = np.unique(own, axis=0, return_inverse=True)
             p = np.array([self.pindex[k] for k in b.point_keys], dtype=np.int64)
             for n, combo in enumerate(combos):
                 rows = np.flatnonzero(inverse.ravel() == n)
-                read = [sources[s] for s in np.flatnonzero(combo)]
+                read = [sources[s] for s in np.flatnonzero(combo[:-1])]
                 cols = image_cols + [self.offset[key] + np.arange(d) for _, _, key, d, _ in read]
+                if b.knot_keys is not None:
+                    cols += [self.offset[int(k)] + np.arange(b.knot_index.size) for k in b.knot_keys[rows[0]]]
                 cols = np.concatenate(cols).astype(np.int64) if cols else np.zeros(0, dtype=np.int64)
                 groups.append(dict(batch=bi, family=[slot for _, slot, _, _, _ in read], rows=rows, p=p[rows],
                                    cols=cols))
@@ -154,7 +161,7 @@ class PointSchur:
         base = 0.0
         W = []
         for bi, b in enumerate(self.batches):
-            r, (Ji, family, Jp) = b.evaluate(values)
+            r, (Ji, family, Jp, Jk) = b.evaluate(values)
             w = observation_weights(b, values, self.robust)
             for g in (g for g in self._groups if g["batch"] == bi):
                 rows = g["rows"]
@@ -162,6 +169,8 @@ class PointSchur:
                 parts = [Ji[s][rows] for s in range(len(Ji))]
                 for f, c in g["family"]:
                     parts.append(family[f][rows][:, :, b.family_blocks[f][c][0].variable_index])
+                if Jk is not None:                   # the 4 support knots, in knot_keys order
+                    parts += [Jk[rows][:, :, 3 * s + b.knot_index] for s in range(4)]
                 Ac = (np.concatenate(parts, axis=2) if parts else np.zeros((rows.size, 2, 0))) * wr
                 Ap = Jp[rows] * wr
                 bb = -r[rows] * w[rows, None]

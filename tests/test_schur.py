@@ -18,6 +18,8 @@ from pbcal.graphs.calibration import calibration_adjustment
 from pbcal.graphs.calibration_runs import field_job
 from pbcal.graphs.covariance import joint_covariance, point_covariances
 from pbcal.graphs.experiments import scene_job
+from pbcal.graphs.ground import GroundPoints
+from pbcal.graphs.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustment, jitter_series
 from pbcal.graphs.estimability import SingularDesignError, check_rank, check_rank_structured
 from pbcal.graphs.optimizer import GraphSystem, LMParams, hessian_diagonal, key_dimensions
 from pbcal.graphs.orientation import orientation_adjustment
@@ -25,6 +27,7 @@ from pbcal.graphs.schur import PointSchur
 from pbcal.graphs.solve import solve
 from pbcal.graphs.strip import build_strip, strip_adjustment, triplet_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
 from pbcal.scenarios.multispectral import simulate_band_field
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.triplet import simulate_triplet_strip
@@ -53,6 +56,21 @@ def _bands():
     asm = assemble(calibration_adjustment(band_job(simulate_band_field(0), BandConfig(camera="joint"))))
     fams = {f for _, b, _ in asm.batches for f, fam in b.family_blocks.items() if any(k is not None for _, k in fam)}
     assert fams == {CCD, BAND} and asm.tie_ids
+    return asm
+
+
+def _jitter():
+    """A staggered scene with jitter knots (graphs.jitter_runs) whose loose-survey parallax
+    points (sigma 20 m) are made tie points, so that the structure applies: observations read
+    the 4 knots of their support, grouped by (image, CCD, knot interval)."""
+    jit = sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0))
+    scene = simulate_jitter_scene(jit, 1, n_lines=1200, tie_every=10)
+    adj = jitter_adjustment(scene, jitter_series(scene, 8.0, PRIOR_SIGMA_PX * IFOV))
+    g = adj.ground
+    keep = [i for i, p in enumerate(g.ids) if np.max(g.sigma[i]) < 1.0 or p in adj.check_ids]
+    ground = GroundPoints([g.ids[i] for i in keep], np.asarray(g.X)[keep], np.asarray(g.sigma)[keep])
+    asm = assemble(dataclasses.replace(adj, ground=ground, gcp_ids=[p for p in adj.gcp_ids if p in ground.ids]))
+    assert asm.tie_ids and asm.batches[0][1].knot_keys is not None
     return asm
 
 
@@ -147,6 +165,16 @@ def test_band_to_band_job_equals_gtsam(band_case):
     test_same_normal_equations(band_case)
     test_same_step_and_linear_error(band_case, 1e-3)
     test_same_covariances(band_case, rel=2e-9)
+
+
+def test_jitter_knots_in_the_reduced_system():
+    """The jitter knots are non-point blocks of the reduced system: normal equations, base
+    error, the LM step and its linear error equal GTSAM's to 1e-9. Covariances are not
+    compared on this scene: its tie points are seen by one image only (heights from the
+    stagger parallax), where GTSAM's own point marginals fail as indeterminate."""
+    case = _perturbed(_jitter())
+    test_same_normal_equations(case)
+    test_same_step_and_linear_error(case, 1e-3)
 
 
 @pytest.mark.parametrize("lam", [1e-3, 1e-6, 0.0])

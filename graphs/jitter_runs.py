@@ -1,0 +1,267 @@
+"""`pbcal experiments jitter`: jitter recovered from parallax on the simulated PRISM-like
+pushbroom (scenarios.jitter), written to jitter.csv (and jitter_<case>.png, the first
+seed's estimated against injected jitter with its 95 % band, graphs.jitter_plots).
+
+Cases: a jitter injected into the truth, seen through staggered-CCD overlaps (parallax
+"ccds", dt = 37 ms) or band-to-band tie features of the PAN + 4 MS camera ("bands": PAN to
+MS 0.150-0.169 s, MS to MS 6.5 ms). Per case and seed (the noise), two adjustments of the
+same observations with the vendor-style platform (factors.ephemeris.CorrectedPlatform on
+the smooth metadata attitude, corrections weighted 0 +- 10 arcsec, 1 arcsec/s, 1e-4 s):
+"before" without a jitter correction, "after" with knots (factors.jitter). The jitter
+design is the case's stated band f_c and one stated jitter level for every case (PSD
+with stationary sigma PRIOR_SIGMA_PX = 1.5 px per axis, the bound of PRISM's reported
+0.3-1 px; not tuned per case); roll and pitch are estimated (AXES); knots every
+1 / (2 f_c) / OVERSAMPLE s (the band's Nyquist spacing, oversampled 2 x: about 5 knots
+per period at the band's edge, where a cubic B-spline represents a sinusoid to 0.5 %, its
+amplitude to 0.01 %; finer knots would resolve the frequency 1/dt the parallax cannot
+see, which the design check refuses). The design check decides `recoverable`; a refused
+case has no "after".
+
+Columns: injected frequency (Hz; band-limited cases: band centre) and amplitude (px, the
+largest axis; band-limited: sqrt(2) x RMS); amplitude_error_pct and phase_error_deg, the
+worst over the injected axes and seeds (single frequency: least-squares fit of
+sin, cos at the known frequency plus a quadratic; band-limited: RMS ratio and the phase of
+the analytic signals' correlation); misreg_before_px / misreg_after_px: RMS over the
+noise-free check pairs of |(p_b - p_a) - (true_b - true_a)| (reference-band px), mean
+over seeds; time_separation_s / _max_s: the smallest and largest |dt| of the parallax pairs;
+checkpoint planimetric RMSE before/after (m, mean over seeds); knot_nees: mean over seeds
+of e' P^-1 e / n over the n = 2 x knots (roll, pitch), e = estimated - true knots (true: the
+least-squares spline of the injected jitter), P their unscaled covariance; nees_low,
+nees_high: its two-sided 99 % band, chi2(0.005 / 0.995; S n) / (S n) for S seeds.
+"""
+
+import base64
+import os
+import time
+
+import numpy as np
+from scipy.signal import hilbert
+from scipy.stats import chi2
+
+from pbcal.factors.band_alignment import time_of
+from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, TIME_OFFSET, CorrectedPlatform
+from pbcal.factors.interior import ccd_blocks, interior_block
+from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitterSeries,
+                                  parallax_pairs)
+from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.jitter import IFOV, band_limited, simulate_band_jitter_scene, simulate_jitter_scene, sinusoid
+from pbcal.scenarios.outputs import atomic_folder, hold_output
+
+from .adjusted import solve_adjustment
+from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
+from .ground import GroundPoints, ImageMeasurements
+from .jitter_plots import detrend_operator, jitter_curve, jitter_figure, knot_index
+from .real_geometry import correction_blocks
+from .progress import seed_range
+from .report import csv_text
+
+OVERSAMPLE = 2
+PRIOR_SIGMA_PX = 1.5              # stated jitter level: stationary sigma per axis, every case
+AXES = ("roll", "pitch")          # yaw jitter of a pixel moves the overlaps by ~0.02 px: not estimated
+IMAGE = "nadir"
+COLUMNS = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "phase_error_deg",
+           "misreg_before_px", "misreg_after_px", "knot_nees", "nees_low", "nees_high", "checkpoint_rmse_before_m",
+           "checkpoint_rmse_after_m", "knot_nees_data", "nees_data_low", "nees_data_high", "knot_directions_data",
+           "band_hz", "knot_spacing_s", "n_knots", "parallax", "time_separation_s", "time_separation_max_s", "seeds",
+           "design")
+
+# name -> (jitter, stated band f_c [Hz], frequency for the table [Hz], parallax: staggered CCDs or bands)
+CASES = {
+    "prism-6.5hz": (sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 8.0, 6.5, "ccds"),
+    "sine-3hz": (sinusoid(3.0, (1.0, 0.3, 0.0), (-40.0, 10.0, 0.0)), 4.0, 3.0, "ccds"),
+    "sine-10hz": (sinusoid(10.0, (0.4, 0.5, 0.0), (120.0, -60.0, 0.0)), 12.0, 10.0, "ccds"),
+    "random-4-8hz": (band_limited(4.0, 8.0, (0.4, 0.3, 0.0), seed=7), 9.0, 6.0, "ccds"),
+    "bands-aster-1.5hz": (sinusoid(1.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 2.0, 1.5, "bands"),
+    "bands-prism-6.5hz": (sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 8.0, 6.5, "bands"),
+    "sine-16hz-above-nyquist": (sinusoid(16.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 18.0, 16.0, "ccds"),
+    "sine-27hz-blind": (sinusoid(27.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 30.0, 27.0, "ccds"),
+}
+SCENES = {"ccds": simulate_jitter_scene, "bands": simulate_band_jitter_scene}
+
+
+def jitter_series(scene, band_hz, sigma_rad, oversample=OVERSAMPLE, axes=AXES):
+    """JitterSeries over the span of the scene's parallax pairs: stated PSD (stationary
+    sigma, corner band_hz) and knots at the band's Nyquist spacing / oversample."""
+    psd = GaussMarkovPSD.with_sigma(sigma_rad, band_hz)
+    tau = time_of(scene.camera, scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
+    rows, _ = parallax_pairs(scene.obs["ids"], tau)
+    tau = tau[rows]
+    spline = AttitudeSpline.covering(tau.min(), tau.max(), psd.nyquist_spacing() / oversample)
+    return JitterSeries(spline, spline.blocks(axes), psd)
+
+
+def jitter_adjustment(scene, series=None):
+    """The Adjustment of the scene: corrected metadata platform, optionally with jitter knots."""
+    cam = scene.camera
+    att, dtb = correction_blocks()
+    platform = CorrectedPlatform(scene.reference, 0.5 * (cam.n_lines - 1) * cam.line_period)
+    o = scene.obs
+    m = ImageMeasurements(o["ids"], o["ccd"], o["C"], o["L"], o["sigma"], o["band"])
+    img = ImageBlocks(IMAGE, cam.name, platform, {ATTITUDE_CORRECTION: att, TIME_OFFSET: dtb}, m, jitter=series)
+    return Adjustment([CameraBlocks(cam.name, cam, interior_block(), ccd_blocks(cam.layout))], [img],
+                      GroundPoints(scene.ids, scene.X_survey, scene.sigma), scene.gcp_ids, scene.check_ids,
+                      what="jitter adjustment")
+
+
+def misregistration(scene, model, state):
+    """RMS over the check pairs of |(p_b - p_a) - (true_b - true_a)| in reference-band
+    pixels (each band's displacement scaled by its pixel size over the reference's)."""
+    cp = scene.check_pairs
+    d = [np.zeros((len(cp["X"]), 2)) for _ in range(2)]
+    for s in range(2):
+        for b in np.unique(cp["band"][:, s]):
+            rows = cp["band"][:, s] == b
+            bm = model.band_model(b)
+            C, L = bm.ground_to_ccd(state, cp["X"][rows], cp["ccd"][rows, s], cp["C"][rows, s], cp["L"][rows, s])
+            scale = bm.camera.pixel_size / model.camera.pixel_size
+            d[s][rows] = scale * np.stack([C - cp["C"][rows, s], L - cp["L"][rows, s]], 1)
+    return float(np.sqrt(np.mean(np.sum((d[1] - d[0]) ** 2, 1))))
+
+
+def _fit_sinusoid(tau, y, f):
+    A = np.stack([np.sin(2 * np.pi * f * tau), np.cos(2 * np.pi * f * tau), np.ones_like(tau), tau, tau ** 2], 1)
+    a, b = np.linalg.lstsq(A, y, rcond=None)[0][:2]
+    return np.hypot(a, b), np.arctan2(b, a)
+
+
+def _detrended(tau, y):
+    A = np.stack([np.ones_like(tau), tau, tau ** 2], 1)
+    return y - A @ np.linalg.lstsq(A, y, rcond=None)[0]
+
+
+def amplitude_phase_errors(jitter, spline, knots, tau):
+    """Worst (|amplitude error| %, |phase error| deg) over the injected axes (module docstring)."""
+    est = spline.angles({JITTER: knots}, tau)[0]
+    true = jitter.value(tau)[0]
+    single = len(jitter.frequencies) == 1
+    worst = [0.0, 0.0]
+    for a in np.flatnonzero(np.max(np.abs(jitter.amplitudes), axis=0) > 0):
+        if single:
+            f = float(jitter.frequencies[0])
+            (A1, p1), (A0, p0) = _fit_sinusoid(tau, est[:, a], f), _fit_sinusoid(tau, true[:, a], f)
+        else:
+            e, t = _detrended(tau, est[:, a]), _detrended(tau, true[:, a])
+            A1, A0 = np.std(e), np.std(t)
+            p1, p0 = np.angle(np.sum(hilbert(e) * np.conj(hilbert(t)))), 0.0
+        worst[0] = max(worst[0], abs(100.0 * (A1 - A0) / A0))
+        worst[1] = max(worst[1], abs(np.degrees(np.angle(np.exp(1j * (p1 - p0))))))
+    return worst
+
+
+def knot_nees(res, series, jitter, data_only=False):
+    """e' P^-1 e of the knots (module docstring) and its dimension; `data_only`: over the
+    eigen-directions of P whose sigma is below half the prior's stationary sigma (those the
+    observations determine; in the others the NEES measures how a deterministic jitter
+    fits the stated prior)."""
+    truth = series.spline.fit(lambda t: jitter.value(t)[0])
+    est = res.states[IMAGE][JITTER]
+    axes = series.index
+    idx = knot_index(res, IMAGE, series)[:, axes].reshape(-1)
+    P = res.covariance[np.ix_(idx, idx)]
+    e = (est - truth)[:, axes].reshape(-1)
+    if not data_only:
+        return float(e @ np.linalg.solve(P, e)), e.size
+    lam, V = np.linalg.eigh(P)
+    keep = lam < (0.5 * series.psd.sigma) ** 2
+    z = (V[:, keep].T @ e) / np.sqrt(lam[keep])
+    return float(z @ z), int(keep.sum())
+
+
+def _checkpoint_rmse(res):
+    cp = res.image_checkpoints[IMAGE]
+    return float(np.hypot(cp.rmse_e, cp.rmse_n))
+
+
+def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
+    """One row of jitter.csv (module docstring); with `figure`, row["png"]: the jitter plot
+    of the first seed (graphs.jitter_plots, base64 PNG)."""
+    jitter, band, freq, parallax = CASES[name]
+    rms = np.sqrt(np.sum(np.asarray(jitter.amplitudes) ** 2, axis=0) / 2.0)      # per axis [rad]
+    amp_px = float(np.sqrt(2.0) * rms.max() / IFOV)     # the amplitude of a single sinusoid
+    row = dict(case=name, frequency_hz=freq, amplitude_px=amp_px, band_hz=band, seeds=len(seeds), parallax=parallax)
+    acc = {k: [] for k in ("amp", "phase", "mb", "ma", "cb", "ca", "nees", "nees_dim", "nees_data", "nees_data_dim")}
+    for seed in seeds:
+        scene = SCENES[parallax](jitter, seed, n_lines=n_lines)
+        series = jitter_series(scene, band, PRIOR_SIGMA_PX * IFOV)
+        tau = time_of(scene.camera, scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
+        dt = np.abs(parallax_pairs(scene.obs["ids"], tau)[1])
+        row.update(knot_spacing_s=series.spline.spacing, n_knots=series.spline.n_knots,
+                   time_separation_s=float(np.min(dt[dt > 0])), time_separation_max_s=float(dt.max()))
+        before = solve_adjustment(assemble(jitter_adjustment(scene)))
+        acc["mb"].append(misregistration(scene, before.models[IMAGE], before.states[IMAGE]))
+        acc["cb"].append(_checkpoint_rmse(before))
+        try:
+            asm = assemble(jitter_adjustment(scene, series))
+        except JitterDesignError as e:
+            row.update(recoverable=False, design=str(e))
+            continue
+        after = solve_adjustment(asm)
+        sp = series.spline
+        tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 4 * n_lines)
+        a, p = amplitude_phase_errors(jitter, series.spline, after.states[IMAGE][JITTER], tau)
+        acc["amp"].append(a)
+        acc["phase"].append(p)
+        acc["ma"].append(misregistration(scene, after.models[IMAGE], after.states[IMAGE]))
+        acc["ca"].append(_checkpoint_rmse(after))
+        if figure and "png" not in row:
+            est, sig = jitter_curve(after, IMAGE, series, tau)
+            row["png"] = jitter_figure(tau, detrend_operator(tau) @ jitter.value(tau)[0], est, sig, IFOV,
+                                       f"{name}, seed {seed}: estimated vs injected (bias and drift removed), "
+                                       f"95 % band")
+        for key, data_only in (("nees", False), ("nees_data", True)):
+            q, d = knot_nees(after, series, jitter, data_only)
+            acc[key].append(q)
+            acc[key + "_dim"].append(d)
+        if progress:
+            progress(name, seed, acc)
+    row.update(misreg_before_px=float(np.mean(acc["mb"])), checkpoint_rmse_before_m=float(np.mean(acc["cb"])))
+    if acc["nees"]:
+        row.update(recoverable=True, design="accepted", amplitude_error_pct=max(acc["amp"]),
+                   phase_error_deg=max(acc["phase"]), misreg_after_px=float(np.mean(acc["ma"])),
+                   checkpoint_rmse_after_m=float(np.mean(acc["ca"])))
+        for key, col, low, high in (("nees", "knot_nees", "nees_low", "nees_high"),
+                                    ("nees_data", "knot_nees_data", "nees_data_low", "nees_data_high")):
+            n = float(np.sum(acc[key + "_dim"]))
+            row.update({col: float(np.sum(acc[key]) / n), low: float(chi2.ppf(0.005, n) / n),
+                        high: float(chi2.ppf(0.995, n) / n)})
+        row["knot_directions_data"] = int(np.sum(acc["nees_data_dim"]))
+    return row
+
+
+def cmd_jitter(args):
+    seeds = seed_range(args)
+    hold_output(args, args.out, "experiments")
+    t0 = time.perf_counter()
+    cases = CASES if args.cases is None else args.cases.split(",")
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        raise ValueError(f"unknown jitter case(s) {', '.join(unknown)}; cases: {', '.join(CASES)}")
+    rows = []
+    for name in cases:
+        rows.append(run_case(name, seeds))
+        if not args.quiet:
+            r = rows[-1]
+            print(f"{name}: recoverable {r['recoverable']}, misregistration {r['misreg_before_px']:.3f} -> "
+                  f"{r.get('misreg_after_px', float('nan')):.3f} px ({time.perf_counter() - t0:.0f} s)", flush=True)
+    with atomic_folder(args.out, "experiments", args.force, detail="jitter") as tmp:
+        atomic_write_text(os.path.join(tmp, "jitter.csv"), csv_text(rows, COLUMNS))
+        for r in rows:
+            if "png" in r:
+                with open(os.path.join(tmp, f"jitter_{r['case']}.png"), "wb") as f:
+                    f.write(base64.b64decode(r["png"]))
+    if not args.quiet:
+        print(f"wrote {os.path.join(args.out, 'jitter.csv')}")
+    return 0
+
+
+def register(subparsers):
+    """The ``jitter`` sub-command of ``pbcal experiments``."""
+    j = subparsers.add_parser("jitter", help="jitter recovered from staggered-CCD and band parallax on the "
+                              "simulated PRISM-like pushbroom (DIR/jitter.csv, jitter_<case>.png)")
+    j.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
+    j.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
+    j.add_argument("--seeds", type=int, default=5, help="number of noise seeds per case (default 5)")
+    j.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    j.add_argument("--cases", help=f"comma-separated cases (default all: {', '.join(CASES)})")
+    j.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+    j.set_defaults(func=cmd_jitter)

@@ -1,0 +1,47 @@
+"""The ``[images.jitter]`` table of a job file: a high-frequency attitude correction
+(factors.jitter) composed onto an image's platform, whatever its source (strip jobs).
+
+    [images.jitter]
+    knot_spacing_s = 0.031          # cubic B-spline knots: at most 1 / (2 corner_hz), above dt / 2
+    psd_rad2_per_hz = 1.8e-11       # S_0 of the stated PSD S(f) = S_0 / (1 + (f / f_c)^2), per axis
+    corner_hz = 8.0                 # f_c, the upper edge of the jitter band to resolve
+    axes = ["roll", "pitch"]        # estimated axes (default roll and pitch; yaw fixed at 0)
+
+The knots cover the span of the image's parallax pairs (a point measured twice in the
+image: staggered-CCD overlaps or bands); the design check (factors.jitter.check_design)
+runs when the job is assembled and its refusal names the problem.
+"""
+
+from dataclasses import replace
+
+from pbcal.factors.jitter import ANGLES, AttitudeSpline, GaussMarkovPSD, JitterSeries, parallax_pairs
+
+from .jitter_graph import observation_tau
+from .job_schema import TABLES
+DEFAULT_AXES = ("roll", "pitch")
+
+
+def jitter_of(doc, im, w, img, camera):
+    """`img` (ImageBlocks) with the jitter series of its [images.jitter] table, if any."""
+    if "jitter" not in im:
+        return img
+    ww = f"{w}.jitter"
+    j = doc.table(im["jitter"], ww, TABLES["[images.jitter]"])
+    spacing = doc.positive(j, "knot_spacing_s", ww)
+    psd = GaussMarkovPSD(doc.positive(j, "psd_rad2_per_hz", ww), doc.positive(j, "corner_hz", ww))
+    axes = doc.get(j, "axes", ww, list, required=False, default=list(DEFAULT_AXES))
+    bad = [a for a in axes if a not in ANGLES]
+    if bad or not axes or len(set(axes)) != len(axes):
+        raise doc.err(f"{ww}.axes", f"must name some of {', '.join(ANGLES)} once each, got {axes}")
+    m = img.measurements
+    tau = observation_tau(camera, m)
+    rows, _ = parallax_pairs(m.point_ids, tau)
+    if rows.size == 0:
+        raise doc.err(ww, f"image {img.name} has no parallax pair (a point measured twice in it, on staggered "
+                      f"CCDs or in two bands): its jitter is not observable")
+    tau = tau[rows]
+    try:
+        spline = AttitudeSpline.covering(float(tau.min()), float(tau.max()), spacing)
+    except ValueError as exc:
+        raise doc.err(f"{ww}.knot_spacing_s", str(exc)) from None
+    return replace(img, jitter=JitterSeries(spline, spline.blocks(tuple(axes)), psd))
