@@ -39,7 +39,6 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.band_alignment import BAND, band_block
-from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.collinearity_factor import ImageObservations, PointTable
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.interior import CCD, INTERIOR, InteriorModel
@@ -52,7 +51,8 @@ from .assembly import Variables
 from .bulk_linear import BulkLinearization
 from .optimizer import key_dimensions
 from .schur import PointSchur
-from .ground import add_gcp_priors, check_ground, check_in_scene, ids_text, rows_by_point, validate_measurements
+from .ground import (add_gcp_priors, check_ground, check_in_scene, initial_tie_points, rows_by_point,
+                     validate_measurements)
 from .jitter_graph import check_image, knot_priors, knot_variables
 from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, band_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
@@ -334,48 +334,6 @@ def _variables(adj, models):
     return var, block_ids, image_keys, camera_keys, arc_keys
 
 
-def initial_tie_points(adj, state_of, models, obs=None):
-    """{id: initial object-frame point} of measured points without coordinates: the
-    least-squares intersection of their rays with the images' states `state_of(img)`
-    (assemble: the initial ones; a preliminary solution's to restart from it). `obs`: the
-    rows of each image's measurements by point (default computed)."""
-    obs = obs if obs is not None else {img.name: rows_by_point(img.measurements) for img in adj.images}
-    known = set(adj.gcp_ids) | set(adj.check_ids)
-    ids, index, group, org, dirs = [], {}, [], [], []
-    for img in adj.images:
-        m = img.measurements
-        rows = np.array([r for p, rr in obs[img.name].items() if p not in known for r in rr], dtype=int)
-        if rows.size == 0:
-            continue
-        band = np.zeros(len(m.point_ids), dtype=int) if m.band is None else np.asarray(m.band, dtype=int)
-        rows = rows[np.argsort(band[rows], kind="stable")]
-        for b in np.unique(band[rows]):
-            rb = rows[band[rows] == b]
-            o, d = models[img.name].band_model(b).rays(state_of(img), np.asarray(m.ccd)[rb],
-                                                       np.asarray(m.C)[rb], np.asarray(m.L)[rb])
-            org.append(o)
-            dirs.append(d)
-        for r in rows:
-            p = m.point_ids[r]
-            if p not in index:
-                index[p] = len(ids)
-                ids.append(p)
-            group.append(index[p])
-    if not ids:
-        return {}
-    X, cond = intersect_ray_groups(np.array(group), np.concatenate(org), np.concatenate(dirs), len(ids))
-    single = [p for p, c in zip(ids, cond) if not np.isfinite(c)]
-    if single:
-        surveyed = set(adj.ground.ids)
-        hint = " (surveyed points: list them as GCPs or checkpoints)" if any(p in surveyed for p in single) else ""
-        raise ValueError(f"point(s) {ids_text(single)} have no coordinates and are measured in only one image; "
-                         f"a tie point needs two or more{hint}")
-    flat = [p for p, c in zip(ids, cond) if c >= RAY_CONDITION_LIMIT]
-    if flat:
-        raise ValueError(f"tie point(s) {ids_text(flat)}: rays are (nearly) parallel, cannot intersect")
-    return dict(zip(ids, X))
-
-
 def assemble(adj):
     """Validate `adj` and build its factor graph (module docstring) -> Assembled."""
     if not adj.images:
@@ -392,7 +350,6 @@ def assemble(adj):
         return image_state(adj, img, {}, image_keys[img.name], camera_keys[img.camera])
 
     obs = {img.name: rows_by_point(img.measurements) for img in adj.images}
-    known = set(adj.gcp_ids) | set(adj.check_ids)
     if adj.gcp_ids and not any(p in o for o in obs.values() for p in adj.gcp_ids):
         raise ValueError("no GCP is measured in any image")
     gpos = {p: i for i, p in enumerate(adj.ground.ids)}

@@ -24,7 +24,8 @@ from pbcal.factors.parameters import FREE
 from pbcal.scenarios.multispectral import simulate_band_field
 
 from .adjusted import solve_adjustment
-from .adjustment import assemble, initial_tie_points
+from .adjustment import assemble
+from .ground import initial_tie_points
 from .calibration import CalibrationResult, calibrate, calibration_adjustment
 from .calibration_runs import CalibrationConfig, camera_blocks, field_job
 from .orientation import ImageMeasurements

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.domain import ModelDomainError
 from pbcal.factors.focal_plane import in_image
 from pbcal.factors.frames import enu_axes
@@ -221,3 +222,45 @@ def add_gcp_priors(graph, values, ground, gcp_ids, gcp_idx, gcp_key, frame):
         graph.add(gtsam.PriorFactorPoint3(gcp_key[p], X[i], gtsam.noiseModel.Gaussian.Covariance(cov)))
         values.insert(gcp_key[p], X[i])
     return 3 * len(gcp_ids)
+
+
+def initial_tie_points(adj, state_of, models, obs=None):
+    """{id: initial object-frame point} of measured points without coordinates: the
+    least-squares intersection of their rays with the images' states `state_of(img)`
+    (assemble: the initial ones; a preliminary solution's to restart from it). `obs`: the
+    rows of each image's measurements by point (default computed)."""
+    obs = obs if obs is not None else {img.name: rows_by_point(img.measurements) for img in adj.images}
+    known = set(adj.gcp_ids) | set(adj.check_ids)
+    ids, index, group, org, dirs = [], {}, [], [], []
+    for img in adj.images:
+        m = img.measurements
+        rows = np.array([r for p, rr in obs[img.name].items() if p not in known for r in rr], dtype=int)
+        if rows.size == 0:
+            continue
+        band = np.zeros(len(m.point_ids), dtype=int) if m.band is None else np.asarray(m.band, dtype=int)
+        rows = rows[np.argsort(band[rows], kind="stable")]
+        for b in np.unique(band[rows]):
+            rb = rows[band[rows] == b]
+            o, d = models[img.name].band_model(b).rays(state_of(img), np.asarray(m.ccd)[rb],
+                                                       np.asarray(m.C)[rb], np.asarray(m.L)[rb])
+            org.append(o)
+            dirs.append(d)
+        for r in rows:
+            p = m.point_ids[r]
+            if p not in index:
+                index[p] = len(ids)
+                ids.append(p)
+            group.append(index[p])
+    if not ids:
+        return {}
+    X, cond = intersect_ray_groups(np.array(group), np.concatenate(org), np.concatenate(dirs), len(ids))
+    single = [p for p, c in zip(ids, cond) if not np.isfinite(c)]
+    if single:
+        surveyed = set(adj.ground.ids)
+        hint = " (surveyed points: list them as GCPs or checkpoints)" if any(p in surveyed for p in single) else ""
+        raise ValueError(f"point(s) {ids_text(single)} have no coordinates and are measured in only one image; "
+                         f"a tie point needs two or more{hint}")
+    flat = [p for p, c in zip(ids, cond) if c >= RAY_CONDITION_LIMIT]
+    if flat:
+        raise ValueError(f"tie point(s) {ids_text(flat)}: rays are (nearly) parallel, cannot intersect")
+    return dict(zip(ids, X))
