@@ -353,12 +353,13 @@ def assemble(adj):
     if adj.gcp_ids and not any(p in o for o in obs.values() for p in adj.gcp_ids):
         raise ValueError("no GCP is measured in any image")
     gpos = {p: i for i, p in enumerate(adj.ground.ids)}
-    for img in adj.images:
-        for what, ids in (("GCP", adj.gcp_ids), ("checkpoint", adj.check_ids)):
-            seen = [p for p in ids if p in obs[img.name]]
-            if seen:
-                X = frame.from_ecef(adj.ground.X[[gpos[p] for p in seen]])
-                check_in_scene(models[img.name], state0(img), X, seen, what, adj.scene_margin_px)
+    for img in adj.images:                                   # GCPs first, then checkpoints: one projection
+        seen = [(p, what) for what, ids in (("GCP", adj.gcp_ids), ("checkpoint", adj.check_ids))
+                for p in ids if p in obs[img.name]]
+        if seen:
+            X = frame.from_ecef(adj.ground.X[[gpos[p] for p, _ in seen]])
+            check_in_scene(models[img.name], state0(img), X, [p for p, _ in seen], [w for _, w in seen],
+                           adj.scene_margin_px)
     ties = initial_tie_points(adj, state0, models, obs)
     gcp_seen = [p for p in adj.gcp_ids if any(p in o for o in obs.values())]
     tie_ids = sorted(ties, key=str)

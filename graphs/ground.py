@@ -147,15 +147,20 @@ def project_points(model, state, X):
 def check_in_scene(model, state, X, ids, what="GCP", margin=OUTSIDE_MARGIN_PX):
     """Points projected with the metadata geometry must fall in (or near) the image; a point
     that cannot be projected at all (the model refuses it with ModelDomainError: behind the
-    camera, no convergence) is outside too. ValueError naming the points outside; any other
-    exception of the model propagates."""
+    camera, no convergence) is outside too. `what`: the kind of every point ("GCP") or one
+    kind per point (one projection for several kinds). ValueError naming the points outside,
+    of the kind of the first point outside (in the order of `ids`); any other exception of the model
+    propagates."""
     camera = model.camera
     _, C, L = project_points(model, state, X)
     m = margin
     inside = (C >= -m) & (C <= camera.layout.n_image_columns + m) & (L >= -m) & (L <= camera.n_lines + m)
     if not np.all(inside):
-        bad = [ids[i] for i in np.flatnonzero(~inside)]
-        raise ValueError(f"{what}(s) {ids_text(bad)} lie outside the scene (projected with the metadata "
+        kinds = [what] * len(ids) if isinstance(what, str) else list(what)
+        outside = np.flatnonzero(~inside)
+        first = kinds[outside[0]]
+        bad = [ids[i] for i in outside if kinds[i] == first]
+        raise ValueError(f"{first}(s) {ids_text(bad)} lie outside the scene (projected with the metadata "
                          f"geometry, margin {m:g} px); check their coordinates")
 
 

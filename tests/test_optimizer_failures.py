@@ -305,3 +305,23 @@ def test_check_in_scene_marks_refused_points_and_lets_bugs_through(image, job, m
     monkeypatch.setattr(model, "ground_to_image", bug)
     with pytest.raises(KeyError):
         check_in_scene(model, state, X, ids)
+
+
+def test_check_in_scene_one_projection_for_gcps_and_checkpoints(image, job):
+    """One projection of GCPs and checkpoints together (assemble): the error names the kind of
+    the first point outside, in the order given (GCPs first), and only the points of that kind."""
+    from pbcal.graphs.ground import check_in_scene
+    model, state = image
+    X = job.ground.X[:4].copy()
+    ids = list(job.ground.ids[:4])
+    kinds = ["GCP", "GCP", "checkpoint", "checkpoint"]
+    check_in_scene(model, state, X, ids, kinds)
+    far = X.copy()
+    east = np.cross([0.0, 0.0, 1.0], X[0])
+    east /= np.linalg.norm(east)
+    far[3] += 300e3 * east                           # 300 km east: off the image
+    with pytest.raises(ValueError, match=rf"^checkpoint\(s\) {ids[3]} lie outside the scene"):
+        check_in_scene(model, state, far, ids, kinds)
+    far[1] += 300e3 * east
+    with pytest.raises(ValueError, match=rf"^GCP\(s\) {ids[1]} lie outside the scene"):
+        check_in_scene(model, state, far, ids, kinds)
