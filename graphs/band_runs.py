@@ -27,7 +27,7 @@ from .adjusted import solve_adjustment
 from .adjustment import assemble
 from .ground import initial_tie_points
 from .calibration import CalibrationResult, calibrate, calibration_adjustment
-from .calibration_runs import CalibrationConfig, camera_blocks, field_job
+from .calibration_runs import CalibrationConfig, add_seed, camera_blocks, field_job, seed_statistics
 from .orientation import ImageMeasurements
 
 STEP = {"shift_x": 1e-7, "shift_y": 1e-7, "rotation": 1e-6, "scale": 1e-6}   # numeric derivatives of G
@@ -173,11 +173,8 @@ def run_band_seeds(seeds, config=None, progress=None):
         job = band_job(bf, config)
         res = calibrate_bands(job, config)
         est, sig = res.estimates(), res.sigmas()
-        for label, truth in truth_of(bf).items():
-            if label in sig:
-                r = rows.setdefault(label, dict(truth=truth, est=[], sigma=[]))
-                r["est"].append(est[label][0])
-                r["sigma"].append(sig[label])
+        truth = truth_of(bf)
+        add_seed(rows, truth, est, sig, truth)
         image = job.images[0].name
         model, after = res.models[image], res.states[image]
         before = {**after, BAND: np.zeros_like(after[BAND])}
@@ -189,15 +186,12 @@ def run_band_seeds(seeds, config=None, progress=None):
             progress(seed, res)
     out = []
     for label, r in rows.items():
-        est, sig = np.array(r["est"]), np.array(r["sigma"])
-        z = (est - r["truth"]) / sig
+        st = seed_statistics(r)
         band, parameter = label.split(".")
         out.append(dict(band=band[len("band_"):], parameter=parameter, truth=r["truth"],
-                        mean_estimate=float(est.mean()), mean_sigma=float(sig.mean()),
-                        mean_norm_err=float(z.mean()),
-                        std_norm_err=float(z.std(ddof=1)) if len(z) > 1 else float("nan"),
-                        max_abs_norm_err=float(np.max(np.abs(z))), beyond_3_sigma=int(np.sum(np.abs(z) > 3)),
-                        seeds=len(z)))
+                        mean_estimate=st["mean_estimate"], mean_sigma=st["mean_sigma"], mean_norm_err=st["mean_z"],
+                        std_norm_err=st["std_z"], max_abs_norm_err=st["max_abs_z"], beyond_3_sigma=st["beyond_3"],
+                        seeds=st["seeds"]))
     registration_rows = [dict(band=name, misreg_before_px=float(np.mean([v[0] for v in vals])),
                               misreg_after_px=float(np.sqrt(np.mean([v[1] ** 2 for v in vals]))),
                               misreg_expected_px=float(np.sqrt(np.mean([v[2] ** 2 for v in vals]))), seeds=len(vals))

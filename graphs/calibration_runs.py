@@ -107,22 +107,38 @@ def run_calibration_seeds(seeds, config=None, progress=None):
         truth = truth_of(fld)
         sig = res.sigmas()
         est = res.estimates()
-        for name in res.parameter_names:
-            if name in truth:
-                r = rows.setdefault(name, dict(truth=truth[name], est=[], sigma=[]))
-                r["est"].append(est[name][0])
-                r["sigma"].append(sig[name])
+        add_seed(rows, truth, est, sig, res.parameter_names)
         if progress:
             progress(seed, res)
     out = []
     for name, r in rows.items():
-        est, sig = np.array(r["est"]), np.array(r["sigma"])
-        z = (est - r["truth"]) / sig
-        out.append(dict(name=name, block=name.split(".")[0], truth=r["truth"], mean_estimate=float(est.mean()),
-                        mean_sigma=float(sig.mean()), mean_normalised_error=float(z.mean()),
-                        std_normalised_error=float(z.std(ddof=1)) if len(z) > 1 else float("nan"),
-                        max_abs_normalised_error=float(np.max(np.abs(z))), seeds=len(z)))
+        st = seed_statistics(r)
+        out.append(dict(name=name, block=name.split(".")[0], truth=r["truth"], mean_estimate=st["mean_estimate"],
+                        mean_sigma=st["mean_sigma"], mean_normalised_error=st["mean_z"],
+                        std_normalised_error=st["std_z"], max_abs_normalised_error=st["max_abs_z"],
+                        seeds=st["seeds"]))
     return out
+
+
+def add_seed(rows, truth, est, sig, names):
+    """Append one seed's estimate and sigma of every parameter of `names` that has a truth
+    to rows[name] = {truth, est: [...], sigma: [...]}."""
+    for name in names:
+        if name in truth and name in sig:
+            r = rows.setdefault(name, dict(truth=truth[name], est=[], sigma=[]))
+            r["est"].append(est[name][0])
+            r["sigma"].append(sig[name])
+
+
+def seed_statistics(r):
+    """Over the seeds of one parameter (add_seed's row): mean estimate and sigma, the
+    normalised errors z = (estimate - truth) / sigma: mean, sample std (NaN for one seed),
+    max |z|, how many beyond 3, and the number of seeds."""
+    est, sig = np.array(r["est"]), np.array(r["sigma"])
+    z = (est - r["truth"]) / sig
+    return dict(mean_estimate=float(est.mean()), mean_sigma=float(sig.mean()), mean_z=float(z.mean()),
+                std_z=float(z.std(ddof=1)) if len(z) > 1 else float("nan"), max_abs_z=float(np.max(np.abs(z))),
+                beyond_3=int(np.sum(np.abs(z) > 3)), seeds=len(z))
 
 
 def transfer_test(fld, calibrated, seed=0, n_gcp=9):

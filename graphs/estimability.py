@@ -114,14 +114,20 @@ def check_rank(linear, names_by_key, dims, tol=TOL, point_keys=()):
     _, s, Vt = np.linalg.svd(A / norms)          # full: Vt spans the null space when rows < columns
     rank = int(np.sum(s >= tol * s[0]))
     if rank < A.shape[1]:
-        involved = []
-        for v in Vt[rank:]:
-            big = np.abs(v) > 0.25 * np.abs(v).max()
-            involved.append("{" + ", ".join(sub_names[big]) + "}")
-        raise SingularDesignError(
-            f"the design is singular ({A.shape[1] - rank} undetermined direction(s) at relative "
-            f"tolerance {tol:g}); these parameters cannot be separated: {'; '.join(involved[:5])}")
+        raise _singular(Vt[rank:], sub_names, tol)
     return float(s[0] / s[-1])
+
+
+def _singular(null_vectors, names, tol):
+    """The SingularDesignError of a design with these (unit) null vectors (rows): the
+    parameters of each undetermined direction (components above a quarter of its largest)."""
+    involved = []
+    for v in null_vectors:
+        big = np.abs(v) > 0.25 * np.abs(v).max()
+        involved.append("{" + ", ".join(names[big]) + "}")
+    return SingularDesignError(
+        f"the design is singular ({len(null_vectors)} undetermined direction(s) at relative "
+        f"tolerance {tol:g}); these parameters cannot be separated: {'; '.join(involved[:5])}")
 
 
 def check_rank_structured(system, names_by_key, tol=TOL):
@@ -158,13 +164,7 @@ def check_rank_structured(system, names_by_key, tol=TOL):
     s = np.sqrt(np.clip(ev, 0.0, None))[::-1]
     rank = int(np.sum(s >= tol * s[0]))
     if rank < s.size:
-        involved = []
-        for v in vec[:, :s.size - rank].T:
-            big = np.abs(v) > 0.25 * np.abs(v).max()
-            involved.append("{" + ", ".join(names_c[big]) + "}")
-        raise SingularDesignError(
-            f"the design is singular ({s.size - rank} undetermined direction(s) at relative "
-            f"tolerance {tol:g}); these parameters cannot be separated: {'; '.join(involved[:5])}")
+        raise _singular(vec[:, :s.size - rank].T, names_c, tol)
     return float(s[0] / s[-1])
 
 
