@@ -25,22 +25,33 @@ the analytic signals' correlation); misreg_before_px / misreg_after_px: RMS over
 noise-free check pairs of |(p_b - p_a) - (true_b - true_a)| (reference-band px), mean
 over seeds; time_separation_s / _max_s: the smallest and largest |dt| of the parallax pairs;
 checkpoint planimetric RMSE before/after (m, mean over seeds); knot_nees: mean over seeds
-of e' P^-1 e / n over the n = 2 x knots (roll, pitch), e = estimated - true knots (true: the
-least-squares spline of the injected jitter), P their unscaled covariance; nees_low,
-nees_high: its two-sided 99 % band, chi2(0.005 / 0.995; S n) / (S n) for S seeds.
+of e' P^+ e / n of the knots' jitter, e = M (estimated - true knots) per estimated axis
+(true: the least-squares spline of the injected jitter), P^+ the pseudo-inverse of
+M P_k M' (P_k the knots' unscaled covariance), M = I - A (A'A)^-1 A' with A = [1, k]
+removing each axis' bias and drift over the knots (a B-spline reproduces constants and
+lines, so this is the correction's bias and drift over time), n = rank (knots - 2 per
+axis): the bias and drift trade against the platform's own attitude bias and rate (the
+product's attitude corrections), so their split is fixed by the two priors, not by the
+data, and a deterministic injected jitter is no sample of those priors (as in the jitter
+plot, graphs.jitter_plots); knot_nees_coefficients: the same over every knot coefficient,
+bias and drift included (reported, not tested); nees_low, nees_high (and
+nees_coefficients_low, _high): the two-sided 99 % band, chi2(0.005 / 0.995; S n) / (S n)
+for S seeds.
 """
 
 import base64
 import os
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import hilbert
 from scipy.stats import chi2
 
-from pbcal.factors.band_alignment import time_of
+from pbcal.factors.band_alignment import BAND, BAND_NAMES, band_block, time_of
 from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, TIME_OFFSET, CorrectedPlatform
 from pbcal.factors.interior import ccd_blocks, interior_block
+from pbcal.factors.parameters import FREE
 from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitterSeries,
                                   parallax_pairs)
 from pbcal.scenarios.atomic import atomic_write_text
@@ -51,8 +62,9 @@ from .adjusted import solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
 from .ground import GroundPoints, ImageMeasurements
 from .jitter_plots import detrend_operator, jitter_curve, jitter_figure, knot_index
+from .jitter_report import jitter_markdown
 from .real_geometry import correction_blocks
-from .progress import seed_range
+from .progress import Progress, seed_range
 from .report import csv_text
 
 OVERSAMPLE = 2
@@ -61,22 +73,46 @@ AXES = ("roll", "pitch")          # yaw jitter of a pixel moves the overlaps by 
 IMAGE = "nadir"
 COLUMNS = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "phase_error_deg",
            "misreg_before_px", "misreg_after_px", "knot_nees", "nees_low", "nees_high", "checkpoint_rmse_before_m",
-           "checkpoint_rmse_after_m", "knot_nees_data", "nees_data_low", "nees_data_high", "knot_directions_data",
+           "checkpoint_rmse_after_m", "knot_nees_coefficients", "nees_coefficients_low", "nees_coefficients_high",
+           "free_alignment", "alignment_nees", "alignment_nees_low", "alignment_nees_high",
            "band_hz", "knot_spacing_s", "n_knots", "parallax", "time_separation_s", "time_separation_max_s", "seeds",
            "design")
 
-# name -> (jitter, stated band f_c [Hz], frequency for the table [Hz], parallax: staggered CCDs or bands)
+
+
+@dataclass(frozen=True)
+class Case:
+    """A jitter case: the injected jitter, the stated band f_c [Hz], the frequency for the
+    table [Hz], the parallax that sees it ("ccds": staggered CCDs, "bands": band-to-band
+    features) and whether the band alignment is misaligned in the truth and estimated
+    jointly with the jitter (free, from zero; the reference band stays the datum)."""
+
+    jitter: object
+    band_hz: float
+    frequency_hz: float
+    parallax: str
+    free_alignment: bool = False
+
+
+PRISM_JITTER = sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0))
 CASES = {
-    "prism-6.5hz": (sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 8.0, 6.5, "ccds"),
-    "sine-3hz": (sinusoid(3.0, (1.0, 0.3, 0.0), (-40.0, 10.0, 0.0)), 4.0, 3.0, "ccds"),
-    "sine-10hz": (sinusoid(10.0, (0.4, 0.5, 0.0), (120.0, -60.0, 0.0)), 12.0, 10.0, "ccds"),
-    "random-4-8hz": (band_limited(4.0, 8.0, (0.4, 0.3, 0.0), seed=7), 9.0, 6.0, "ccds"),
-    "bands-aster-1.5hz": (sinusoid(1.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 2.0, 1.5, "bands"),
-    "bands-prism-6.5hz": (sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 8.0, 6.5, "bands"),
-    "sine-16hz-above-nyquist": (sinusoid(16.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 18.0, 16.0, "ccds"),
-    "sine-27hz-blind": (sinusoid(27.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 30.0, 27.0, "ccds"),
+    "prism-6.5hz": Case(PRISM_JITTER, 8.0, 6.5, "ccds"),
+    "sine-3hz": Case(sinusoid(3.0, (1.0, 0.3, 0.0), (-40.0, 10.0, 0.0)), 4.0, 3.0, "ccds"),
+    "sine-10hz": Case(sinusoid(10.0, (0.4, 0.5, 0.0), (120.0, -60.0, 0.0)), 12.0, 10.0, "ccds"),
+    "random-4-8hz": Case(band_limited(4.0, 8.0, (0.4, 0.3, 0.0), seed=7), 9.0, 6.0, "ccds"),
+    "bands-aster-1.5hz": Case(sinusoid(1.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 2.0, 1.5, "bands"),
+    "bands-prism-6.5hz": Case(PRISM_JITTER, 8.0, 6.5, "bands"),
+    "bands-prism-6.5hz-free-alignment": Case(PRISM_JITTER, 8.0, 6.5, "bands", free_alignment=True),
+    "sine-16hz-above-nyquist": Case(sinusoid(16.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 18.0, 16.0, "ccds"),
+    "sine-27hz-blind": Case(sinusoid(27.0, (0.5, 0.0, 0.0), (0.0, 0.0, 0.0)), 30.0, 27.0, "ccds"),
 }
-SCENES = {"ccds": simulate_jitter_scene, "bands": simulate_band_jitter_scene}
+
+
+def case_scene(case, seed, n_lines):
+    """The simulated scene of a case (scenarios.jitter), `seed` the noise."""
+    if case.parallax == "ccds":
+        return simulate_jitter_scene(case.jitter, seed, n_lines=n_lines)
+    return simulate_band_jitter_scene(case.jitter, seed, n_lines=n_lines, misaligned=case.free_alignment)
 
 
 def jitter_series(scene, band_hz, sigma_rad, oversample=OVERSAMPLE, axes=AXES):
@@ -90,15 +126,20 @@ def jitter_series(scene, band_hz, sigma_rad, oversample=OVERSAMPLE, axes=AXES):
     return JitterSeries(spline, spline.blocks(axes), psd)
 
 
-def jitter_adjustment(scene, series=None):
-    """The Adjustment of the scene: corrected metadata platform, optionally with jitter knots."""
+def jitter_adjustment(scene, series=None, free_alignment=False):
+    """The Adjustment of the scene: corrected metadata platform, optionally with jitter
+    knots; with `free_alignment` every non-reference band's alignment is estimated (free,
+    from zero)."""
     cam = scene.camera
+    bands = None
+    if free_alignment:
+        bands = [band_block()] + [band_block(modes={n: FREE for n in BAND_NAMES}) for _ in cam.band_names[1:]]
     att, dtb = correction_blocks()
     platform = CorrectedPlatform(scene.reference, 0.5 * (cam.n_lines - 1) * cam.line_period)
     o = scene.obs
     m = ImageMeasurements(o["ids"], o["ccd"], o["C"], o["L"], o["sigma"], o["band"])
     img = ImageBlocks(IMAGE, cam.name, platform, {ATTITUDE_CORRECTION: att, TIME_OFFSET: dtb}, m, jitter=series)
-    return Adjustment([CameraBlocks(cam.name, cam, interior_block(), ccd_blocks(cam.layout))], [img],
+    return Adjustment([CameraBlocks(cam.name, cam, interior_block(), ccd_blocks(cam.layout), bands=bands)], [img],
                       GroundPoints(scene.ids, scene.X_survey, scene.sigma), scene.gcp_ids, scene.check_ids,
                       what="jitter adjustment")
 
@@ -148,23 +189,35 @@ def amplitude_phase_errors(jitter, spline, knots, tau):
     return worst
 
 
-def knot_nees(res, series, jitter, data_only=False):
-    """e' P^-1 e of the knots (module docstring) and its dimension; `data_only`: over the
-    eigen-directions of P whose sigma is below half the prior's stationary sigma (those the
-    observations determine; in the others the NEES measures how a deterministic jitter
-    fits the stated prior)."""
+def knot_nees(res, series, jitter, gauge_free=True):
+    """e' P^+ e of the knots and its dimension (module docstring): with `gauge_free`, of
+    the knots less each axis' bias and drift; otherwise of every coefficient."""
     truth = series.spline.fit(lambda t: jitter.value(t)[0])
-    est = res.states[IMAGE][JITTER]
     axes = series.index
     idx = knot_index(res, IMAGE, series)[:, axes].reshape(-1)
+    e = (res.states[IMAGE][JITTER] - truth)[:, axes].reshape(-1)
     P = res.covariance[np.ix_(idx, idx)]
-    e = (est - truth)[:, axes].reshape(-1)
-    if not data_only:
+    if not gauge_free:
         return float(e @ np.linalg.solve(P, e)), e.size
-    lam, V = np.linalg.eigh(P)
-    keep = lam < (0.5 * series.psd.sigma) ** 2
-    z = (V[:, keep].T @ e) / np.sqrt(lam[keep])
-    return float(z @ z), int(keep.sum())
+    n = series.spline.n_knots
+    A = np.stack([np.ones(n), np.arange(n) - 0.5 * (n - 1)], 1)
+    M = np.kron(np.eye(n) - A @ np.linalg.solve(A.T @ A, A.T), np.eye(axes.size))   # knot-major, as idx
+    lam, V = np.linalg.eigh(M @ P @ M.T)
+    keep = np.argsort(lam)[2 * axes.size:]                    # M removes 2 directions per axis
+    z = (V[:, keep].T @ (M @ e)) / np.sqrt(lam[keep])
+    return float(z @ z), int(keep.size)
+
+
+def alignment_nees(res, scene):
+    """e' P^-1 e of the estimated band-alignment parameters, e = estimated - true
+    (scene.state[BAND]), P their unscaled covariance, and its dimension."""
+    names = scene.camera.band_names
+    idx = [i for i, p in enumerate(res.parameter_ids) if p.block.kind == BAND]
+    est = res.estimates()
+    e = np.array([est[res.parameter_ids[i].label][0]
+                  - scene.state[BAND][names.index(res.parameter_ids[i].block.band)][BAND_NAMES.index(
+                      res.parameter_ids[i].name)] for i in idx])
+    return float(e @ np.linalg.solve(res.covariance[np.ix_(idx, idx)], e)), e.size
 
 
 def _checkpoint_rmse(res):
@@ -172,28 +225,38 @@ def _checkpoint_rmse(res):
     return float(np.hypot(cp.rmse_e, cp.rmse_n))
 
 
+# statistic -> its columns in jitter.csv (value, 99 % band low, high)
+NEES_COLUMNS = {"knots": ("knot_nees", "nees_low", "nees_high"),
+                "coefficients": ("knot_nees_coefficients", "nees_coefficients_low", "nees_coefficients_high"),
+                "alignment": ("alignment_nees", "alignment_nees_low", "alignment_nees_high")}
+
+
 def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
     """One row of jitter.csv (module docstring); with `figure`, row["png"]: the jitter plot
     of the first seed (graphs.jitter_plots, base64 PNG)."""
-    jitter, band, freq, parallax = CASES[name]
+    case = CASES[name]
+    jitter = case.jitter
     rms = np.sqrt(np.sum(np.asarray(jitter.amplitudes) ** 2, axis=0) / 2.0)      # per axis [rad]
     amp_px = float(np.sqrt(2.0) * rms.max() / IFOV)     # the amplitude of a single sinusoid
-    row = dict(case=name, frequency_hz=freq, amplitude_px=amp_px, band_hz=band, seeds=len(seeds), parallax=parallax)
-    acc = {k: [] for k in ("amp", "phase", "mb", "ma", "cb", "ca", "nees", "nees_dim", "nees_data", "nees_data_dim")}
+    row = dict(case=name, frequency_hz=case.frequency_hz, amplitude_px=amp_px, band_hz=case.band_hz,
+               seeds=len(seeds), parallax=case.parallax, free_alignment=case.free_alignment)
+    acc = {k: [] for k in ("amp", "phase", "mb", "ma", "cb", "ca", *NEES_COLUMNS)}
     for seed in seeds:
-        scene = SCENES[parallax](jitter, seed, n_lines=n_lines)
-        series = jitter_series(scene, band, PRIOR_SIGMA_PX * IFOV)
+        scene = case_scene(case, seed, n_lines)
+        series = jitter_series(scene, case.band_hz, PRIOR_SIGMA_PX * IFOV)
         tau = time_of(scene.camera, scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
         dt = np.abs(parallax_pairs(scene.obs["ids"], tau)[1])
         row.update(knot_spacing_s=series.spline.spacing, n_knots=series.spline.n_knots,
                    time_separation_s=float(np.min(dt[dt > 0])), time_separation_max_s=float(dt.max()))
-        before = solve_adjustment(assemble(jitter_adjustment(scene)))
+        before = solve_adjustment(assemble(jitter_adjustment(scene, free_alignment=case.free_alignment)))
         acc["mb"].append(misregistration(scene, before.models[IMAGE], before.states[IMAGE]))
         acc["cb"].append(_checkpoint_rmse(before))
         try:
-            asm = assemble(jitter_adjustment(scene, series))
+            asm = assemble(jitter_adjustment(scene, series, case.free_alignment))
         except JitterDesignError as e:
             row.update(recoverable=False, design=str(e))
+            if progress:
+                progress(f"{name} seed {seed}: refused by the design check")
             continue
         after = solve_adjustment(asm)
         sp = series.spline
@@ -208,23 +271,23 @@ def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
             row["png"] = jitter_figure(tau, detrend_operator(tau) @ jitter.value(tau)[0], est, sig, IFOV,
                                        f"{name}, seed {seed}: estimated vs injected (bias and drift removed), "
                                        f"95 % band")
-        for key, data_only in (("nees", False), ("nees_data", True)):
-            q, d = knot_nees(after, series, jitter, data_only)
-            acc[key].append(q)
-            acc[key + "_dim"].append(d)
+        acc["knots"].append(knot_nees(after, series, jitter))
+        acc["coefficients"].append(knot_nees(after, series, jitter, gauge_free=False))
+        if case.free_alignment:
+            acc["alignment"].append(alignment_nees(after, scene))
         if progress:
-            progress(name, seed, acc)
+            q, n = acc["knots"][-1]
+            progress(f"{name} seed {seed}: misregistration {acc['mb'][-1]:.3f} -> {acc['ma'][-1]:.3f} px, "
+                     f"knot NEES {q / n:.3f}")
     row.update(misreg_before_px=float(np.mean(acc["mb"])), checkpoint_rmse_before_m=float(np.mean(acc["cb"])))
-    if acc["nees"]:
+    if acc["knots"]:
         row.update(recoverable=True, design="accepted", amplitude_error_pct=max(acc["amp"]),
                    phase_error_deg=max(acc["phase"]), misreg_after_px=float(np.mean(acc["ma"])),
                    checkpoint_rmse_after_m=float(np.mean(acc["ca"])))
-        for key, col, low, high in (("nees", "knot_nees", "nees_low", "nees_high"),
-                                    ("nees_data", "knot_nees_data", "nees_data_low", "nees_data_high")):
-            n = float(np.sum(acc[key + "_dim"]))
-            row.update({col: float(np.sum(acc[key]) / n), low: float(chi2.ppf(0.005, n) / n),
-                        high: float(chi2.ppf(0.995, n) / n)})
-        row["knot_directions_data"] = int(np.sum(acc["nees_data_dim"]))
+    for key, (col, low, high) in NEES_COLUMNS.items():
+        if acc[key]:
+            q, n = np.sum(acc[key], axis=0)
+            row.update({col: float(q / n), low: float(chi2.ppf(0.005, n) / n), high: float(chi2.ppf(0.995, n) / n)})
     return row
 
 
@@ -237,20 +300,19 @@ def cmd_jitter(args):
     if unknown:
         raise ValueError(f"unknown jitter case(s) {', '.join(unknown)}; cases: {', '.join(CASES)}")
     rows = []
-    for name in cases:
-        rows.append(run_case(name, seeds))
-        if not args.quiet:
-            r = rows[-1]
-            print(f"{name}: recoverable {r['recoverable']}, misregistration {r['misreg_before_px']:.3f} -> "
-                  f"{r.get('misreg_after_px', float('nan')):.3f} px ({time.perf_counter() - t0:.0f} s)", flush=True)
+    with Progress(len(cases) * len(seeds), "jitter runs", "run", quiet=args.quiet) as bar:
+        for name in cases:
+            rows.append(run_case(name, seeds, progress=bar.step))
     with atomic_folder(args.out, "experiments", args.force, detail="jitter") as tmp:
         atomic_write_text(os.path.join(tmp, "jitter.csv"), csv_text(rows, COLUMNS))
+        atomic_write_text(os.path.join(tmp, "jitter.md"), jitter_markdown(rows, time.perf_counter() - t0))
         for r in rows:
             if "png" in r:
                 with open(os.path.join(tmp, f"jitter_{r['case']}.png"), "wb") as f:
                     f.write(base64.b64decode(r["png"]))
     if not args.quiet:
-        print(f"wrote {os.path.join(args.out, 'jitter.csv')}")
+        print(f"wrote {os.path.join(args.out, 'jitter.csv')}, jitter.md and the figures "
+              f"({time.perf_counter() - t0:.0f} s)")
     return 0
 
 

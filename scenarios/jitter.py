@@ -25,7 +25,7 @@ Observations (pbcal pixel convention, Gaussian noise, all observed on the jitter
 
 Band parallax (`simulate_band_jitter_scene`): the multispectral camera of
 scenarios.multispectral (PRISM PAN + G, B, NIR, R with the Pleiades-1B layout: the MS bands
-trail the PAN by 0.150-0.169 s and each other by 6.5 ms; band alignment known, zero) on
+trail the PAN by 0.150-0.169 s and each other by 6.5 ms; band alignment nominal, or misaligned) on
 the same jittered truth, GCPs in the PAN, and band-to-band tie features measured in the
 PAN and every MS band (sigma 0.1 PAN px, 0.05 MS px), DEM heights as above, noise-free
 check features for the PAN-to-band misregistration (in PAN pixels).
@@ -44,7 +44,7 @@ from pbcal.factors.interior import interior_state
 from pbcal.factors.jitter import HarmonicJitter, JitteredPlatform
 from pbcal.factors.sensor_model import ImageModel
 
-from .multispectral import SIGMA_MS_PX, SIGMA_PAN_PX, multispectral_camera, observe_bands
+from .multispectral import SIGMA_MS_PX, SIGMA_PAN_PX, multispectral_camera, observe_bands, true_alignment
 from .prism import ARCSEC, place_view, terrain_height
 from .sensors import PRISM_FOCAL_LENGTH, PRISM_LINE_PERIOD, PRISM_PIXEL
 from .truth import OrbitalTruthPlatform
@@ -171,12 +171,16 @@ def simulate_jitter_scene(jitter, seed=0, n_lines=4000, tie_every=10, stagger_li
                        dict(X=X[check], band=np.zeros_like(ccd[check]), ccd=ccd[check], C=Cp[check], L=Lp[check]))
 
 
-def simulate_band_jitter_scene(jitter, seed=0, n_lines=4000, n_features=(60, 12), n_check=(12, 6)):
-    """The band-parallax scene of the module docstring; geometry fixed, `seed` drives the noise."""
+def simulate_band_jitter_scene(jitter, seed=0, n_lines=4000, n_features=(60, 12), n_check=(12, 6), misaligned=False):
+    """The band-parallax scene of the module docstring; geometry fixed, `seed` drives the
+    noise. With `misaligned` the MS bands carry the band-alignment truth of
+    scenarios.multispectral (true_alignment: shifts of 0.5-1.2 MS pixels, rotations of
+    40-90 urad, scale changes of 3e-5 to 1e-4), in scene.state[BAND]; otherwise the alignment is nominal (zero)."""
     nadir = _nadir()
     cam = replace(multispectral_camera(), n_lines=int(n_lines))
     truth = nadir.truth_model.platform
-    state = {**interior_state(cam.layout), BAND: np.zeros((len(cam.band_names), 4))}
+    alignment = true_alignment(cam) if misaligned else np.zeros((len(cam.band_names), 4))
+    state = {**interior_state(cam.layout), BAND: alignment}
     er, ep, ey, eyr = REFERENCE_ERROR
     reference = OrbitalTruthPlatform("metadata", truth.arc, truth.t_first, truth.roll + er, truth.pitch + ep,
                                      truth.yaw + ey, truth.yaw_rate + eyr, truth.tilt)

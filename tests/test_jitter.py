@@ -193,8 +193,10 @@ def test_jitter_recovered_from_staggered_ccd_parallax(recovered):
     tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 4000)
     amp, phase = amplitude_phase_errors(jit, sp, after.states["nadir"][JITTER], tau)
     assert amp < 10.0 and phase < 10.0
-    q, n = knot_nees(after, series, jit)
+    q, n = knot_nees(after, series, jit, gauge_free=False)
     assert n == 2 * sp.n_knots and 0.5 < q / n < 1.5      # one seed: loose; the experiment tests the band
+    q, n = knot_nees(after, series, jit)                   # less each axis' bias and drift
+    assert n == 2 * (sp.n_knots - 2) and 0.5 < q / n < 1.5
     assert np.all(after.states["nadir"][JITTER][:, 2] == 0)   # yaw not estimated
 
 
@@ -276,6 +278,7 @@ def test_experiments_jitter_command(tmp_path, capsys):
     (row,) = list(csv.DictReader(open(out / "jitter.csv")))
     assert row["recoverable"] == "False" and "at or above the Nyquist rate" in row["design"]     # refused, not a fitted illusion
     assert float(row["misreg_before_px"]) < 0.02                              # 27 Hz = 1/dt: invisible
+    assert "**sine-27hz-blind** (pass)" in (out / "jitter.md").read_text()    # refused, as it must be
     assert main(["experiments", "jitter", "-o", str(tmp_path / "x"), "--cases", "nope"]) == 2
     assert "unknown jitter case(s) nope" in capsys.readouterr().err
 
@@ -305,3 +308,29 @@ def test_jitter_recovered_from_band_parallax():
     amp, phase = amplitude_phase_errors(jit, sp, after.states["nadir"][JITTER],
                                         np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 2000))
     assert amp < 10.0 and phase < 10.0
+
+
+def test_jitter_with_free_band_alignment():
+    """Jitter and a misaligned band alignment estimated together from band-to-band features:
+    both recovered within their covariance (one seed, loose: the experiment tests the band)."""
+    from pbcal.graphs.jitter_runs import run_case
+    row = run_case("bands-prism-6.5hz-free-alignment", range(1), n_lines=3000, figure=False)
+    assert row["recoverable"] and row["free_alignment"]
+    assert row["misreg_after_px"] < 0.1 < row["misreg_before_px"]
+    assert row["amplitude_error_pct"] < 10.0 and row["phase_error_deg"] < 10.0
+    assert 0.3 < row["alignment_nees"] < 3.0 and 0.5 < row["knot_nees"] < 1.5
+
+
+def test_jitter_report_checks():
+    from pbcal.graphs.jitter_report import case_checks, jitter_markdown
+    ok = dict(case="a", seeds=5, recoverable=True, time_separation_s=0.037, frequency_hz=6.5, amplitude_error_pct=3.0,
+              phase_error_deg=2.0, misreg_after_px=0.05, knot_nees=1.0, nees_low=0.9, nees_high=1.1)
+    assert all(p for _, p in case_checks(ok))
+    assert not all(p for _, p in case_checks({**ok, "knot_nees": 0.85}))
+    assert not all(p for _, p in case_checks({**ok, "alignment_nees": 2.0, "alignment_nees_low": 0.5,
+                                              "alignment_nees_high": 1.6}))
+    refused = dict(ok, recoverable=False, design="refused")
+    assert not case_checks(refused)[0][1]                       # 6.5 Hz < 13.5 Hz: a recoverable jitter refused
+    assert case_checks({**refused, "frequency_hz": 16.0})[0][1]
+    md = jitter_markdown([ok, {**refused, "frequency_hz": 16.0}], 1.0)
+    assert "**a** (pass)" in md and md.count("(pass)") == 2
