@@ -191,7 +191,8 @@ class JitteredPlatform:
         d, dd, weights = self.series.angles(state, tau)
         Q, dQ = rotation_zyx_with_derivatives(d[:, 0], d[:, 1], d[:, 2])
         R = ext.R @ Q
-        dR_dtau = ext.dR_dtau @ Q + ext.R @ np.einsum("nija,na->nij", dQ, dd)
+        dR_dtau = (None if ext.dR_dtau is None          # a restricted exterior (need) has no time derivatives
+                   else ext.dR_dtau @ Q + ext.R @ np.einsum("nija,na->nij", dQ, dd))
         jac = {}
         for role, entry in ext.jac.items():
             if isinstance(entry, Rates):

@@ -44,6 +44,7 @@ class OAImage:
     trajectory: object
     attitude: object
     measurements: object
+    jitter: object = None        # factors.jitter.JitterSeries composed onto the platform's rotation
 
 
 @dataclass
@@ -87,7 +88,8 @@ def calibration_adjustment(job, robust=None):
         if family(img.platform) != ORBIT_ATTITUDE:
             raise ValueError(f"image {img.name}: {img.platform} is not an orbit-attitude model (OA-P, OA-K, OA-J2)")
         images.append(ImageBlocks(img.name, job.camera.name, platform_of(img.platform),
-                                  {TRAJECTORY: img.trajectory, ATTITUDE: img.attitude}, img.measurements))
+                                  {TRAJECTORY: img.trajectory, ATTITUDE: img.attitude}, img.measurements,
+                                  jitter=img.jitter))
     return Adjustment([CameraBlocks(job.camera.name, job.camera, job.interior, job.ccds, job.mounting,
                                     bands=job.bands)], images,
                       job.ground, job.gcp_ids, job.check_ids, joint_priors=list(job.joint_priors or []),

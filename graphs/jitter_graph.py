@@ -49,6 +49,30 @@ def knot_priors(graph, series, keys):
     return d * len(keys)
 
 
+def prior_share(series, knots):
+    """(rows, v'Pv) of the knots' AR(1) priors (module docstring) at knots (n_knots, 3)."""
+    phi, sigma_w = series.psd.ar1(series.spline.spacing)
+    c = np.asarray(knots, dtype=float)[:, series.index]
+    return c.size, float(np.sum((c[0] / series.psd.sigma) ** 2) + np.sum(((c[1:] - phi * c[:-1]) / sigma_w) ** 2))
+
+
+def prior_flags(images, states, redundancy):
+    """A remark per jittered image on its knot priors' share of v'Pv: their rows count in
+    the redundancy and add about their number to v'Pv when the jitter has the stated PSD;
+    well below it, the jitter is weaker than stated and sigma0^2 is lowered by the
+    difference over the redundancy."""
+    out = []
+    for img in images:
+        if img.jitter is None:
+            continue
+        rows, vtpv = prior_share(img.jitter, states[img.name][JITTER])
+        out.append(f"image {img.name} jitter: {rows} knot prior rows count in the redundancy and add v'Pv "
+                   f"{vtpv:.1f} (about {rows} for a jitter with the stated PSD)"
+                   + (f"; the jitter is weaker than stated, which lowers sigma0^2 by {(rows - vtpv) / redundancy:.3f}"
+                      if vtpv < 0.5 * rows else ""))
+    return out
+
+
 def check_image(img, model, rows):
     """Design check of image `img`'s jitter over its measurement rows in the graph;
     returns the smallest along-track time separation of its parallax pairs [s]."""

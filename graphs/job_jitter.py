@@ -1,5 +1,6 @@
 """The ``[images.jitter]`` table of a job file: a high-frequency attitude correction
-(factors.jitter) composed onto an image's platform, whatever its source (strip jobs).
+(factors.jitter) composed onto an image's platform, whatever its source (strip jobs) or
+its orbit-attitude model (calibration jobs).
 
     [images.jitter]
     knot_spacing_s = 0.031          # cubic B-spline knots: at most 1 / (2 corner_hz), above dt / 2
@@ -22,7 +23,9 @@ DEFAULT_AXES = ("roll", "pitch")
 
 
 def jitter_of(doc, im, w, img, camera):
-    """`img` (ImageBlocks) with the jitter series of its [images.jitter] table, if any."""
+    """`img` (graphs.adjustment.ImageBlocks or graphs.calibration.OAImage: a dataclass with
+    name, measurements and jitter) with the jitter series of its [images.jitter] table, if
+    any."""
     if "jitter" not in im:
         return img
     ww = f"{w}.jitter"

@@ -116,8 +116,10 @@ def load_job(path, output=None, history=None, plan=False):
             raise doc.err(f"{w}.id", f"duplicate image id {iid!r}")
         ids.append(iid)
         sources[iid] = source_of(doc, im, w)
-        if "jitter" in im and kind != "strip":
-            raise doc.err(f"{w}.jitter", 'jitter is estimated in strip jobs (kind = "strip"), on images of any source')
+        if "jitter" in im and kind == "orientation":
+            raise doc.err(f"{w}.jitter", "jitter is observed through tie points (staggered-CCD overlaps, band-to-band "
+                          "features), which an orientation job does not take: write the image as a one-image strip "
+                          'job (kind = "strip")')
         if sources[iid] == "product":
             products[iid] = read_product_of(doc, im, w, base)
             camera_of[iid] = (products[iid].sensor, products[iid].model.camera)
@@ -283,7 +285,8 @@ def _calibration_job(doc, p):
                           "products, arcs and metadata images belong to strip jobs")
         model = _model(doc, im, w, ORBIT_ATTITUDE, "calibration (orbit-attitude)")
         img = parameter_image(doc, im, w, iid, cam.name, p["measurements"][iid])
-        oa.append(OAImage(iid, model, img.blocks[TRAJECTORY], img.blocks[ATTITUDE], img.measurements))
+        oa.append(jitter_of(doc, im, w, OAImage(iid, model, img.blocks[TRAJECTORY], img.blocks[ATTITUDE],
+                                                img.measurements), cam.camera))
     interior, ccds, mounting, joint = cam.interior, cam.ccds, cam.mounting, None
     priors = _priors(doc, p["d"], p["base"], p["history"], p["sensor"])
     if priors is not None:

@@ -56,7 +56,7 @@ is a JobError naming the file, the key (or the file and line) and what is wrong.
     # ... or product = "DIM_PHR1B_....XML" (Pleiades, SPOT5, SPOT6, WorldView-1 metadata) with
     # [images.corrections]: attitude = {roll = "free", ...}, time_offset = {dt = ...},
     # focal_plane = {across_scale = "free"}, tau_ref_s (graphs.job_images)
-    [images.jitter]               # strip jobs, any image source: high-frequency attitude (graphs.job_jitter)
+    [images.jitter]               # strip (any source) and calibration jobs: high-frequency attitude (graphs.job_jitter)
     knot_spacing_s = 0.031; psd_rad2_per_hz = 1.8e-11; corner_hz = 8.0; axes = ["roll", "pitch"]
     [images.metadata]             # orientation: ephemeris state and nominal attitude at line 0
     position_m = [x, y, z]        # ECEF

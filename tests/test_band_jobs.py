@@ -144,3 +144,51 @@ def test_experiments_bands_writes_its_tables(tmp_path, capsys):
     assert main(["experiments", "bands", "-o", str(out), "--seeds", "2", "-q"]) == 2       # no --force
     assert main(["experiments", "bands", "-o", str(tmp_path / "b1"), "--seeds", "1", "-q"]) == 2
     capsys.readouterr()
+
+
+JITTER_TABLE = """
+[images.jitter]
+knot_spacing_s = 0.25
+psd_rad2_per_hz = 2.4e-12
+corner_hz = 2.0
+"""
+
+
+def test_calibration_job_with_jitter(job_dir, tmp_path):
+    """[images.jitter] in a calibration job: knots on every orbit-attitude image, seen
+    through the band-to-band features, estimated with the band alignment; the truth has no
+    jitter, so the knots are zero within their covariance and the alignment is recovered as
+    without them."""
+    from pbcal.factors.jitter import JITTER
+
+    def add_jitter(text):                 # after each image's [images.parameters] table
+        return text.replace("\n[[images]]", JITTER_TABLE + "\n[[images]]").replace(
+            "\n[[observations]]", JITTER_TABLE + "\n[[observations]]").replace(JITTER_TABLE, "", 1)
+    job = _edited(job_dir, tmp_path, add_jitter)
+    assert job.read_text().count("[images.jitter]") == 2
+    loaded = load_job(str(job))
+    assert all(img.jitter is not None for img in loaded.adjustment.images)
+    res = solve_adjustment(assemble(loaded.adjustment))
+    assert res.converged
+    # no jitter in the truth: the knot priors add far less than their rows to v'Pv, which
+    # lowers sigma0^2 below the chi-square interval, and the report says so
+    notes = [f for f in res.flags if "knot prior rows" in f]
+    assert len(notes) == 2 and all("weaker than stated" in f for f in notes)
+    for img in loaded.adjustment.images:
+        idx = [i for i, p in enumerate(res.parameter_ids) if p.block.kind == JITTER and p.block.owner == img.name]
+        assert len(idx) == 2 * img.jitter.spline.n_knots
+        e = np.array([res.estimates()[res.parameter_ids[i].label][0] for i in idx])
+        nees = e @ np.linalg.solve(res.covariance[np.ix_(idx, idx)], e) / len(idx)
+        assert 0.2 < nees < 2.0, nees
+    truth = json.loads((job_dir / "truth.json").read_text())
+    est, sig = res.estimates(), res.sigmas()
+    z = [(est[k][0] - v) / sig[k] for k, v in truth.items() if k.startswith("band_")]
+    assert len(z) == 16 and max(map(abs, z)) < 3.5, z
+
+
+def test_orientation_job_refuses_jitter(tmp_path, capsys):
+    assert main(["simulate", "prism", "-o", str(tmp_path / "p"), "-q"]) == 0
+    job = tmp_path / "p" / "job.toml"
+    job.write_text(job.read_text() + JITTER_TABLE)
+    err = _run_error(job, tmp_path, capsys)
+    assert "images[0].jitter" in err and "one-image strip job" in err

@@ -76,6 +76,14 @@ def _check_batch(asm, n=8):
         sel = np.linspace(0, len(batch.C) - 1, n).astype(int)
         args = (batch.ccd[sel], batch.C[sel], batch.L[sel], batch.points(values)[sel] + 30.0)
         r, J = model.residuals(st, *args)
+        # the restricted path (need: the platforms' rate form, no time derivatives) agrees
+        r0, J0 = model.residuals(st, *args, need={role: () for role in model.platform.blocks})
+        np.testing.assert_allclose(r0, r, rtol=0, atol=1e-12)
+        full = {role: np.arange(np.size(st[role])) for role in model.platform.blocks}
+        _, Jn = model.residuals(st, *args, need=full)
+        for role in full:
+            if role in J:
+                np.testing.assert_allclose(Jn[role], J[role], rtol=1e-7, atol=1e-9 * np.max(np.abs(J[role])))
         for role in list(batch.blocks) + [JITTER]:
             if role not in J:
                 continue
