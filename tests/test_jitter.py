@@ -256,7 +256,7 @@ def test_job_file_jitter_table(tmp_path):
         load_job(str(_write_strip_job(tmp_path, scene, {**table, "axes": ["roll", "roll"]})))
     with pytest.raises(JobError, match=r"images\[0\].jitter: unknown key\(s\) spacing"):
         load_job(str(_write_strip_job(tmp_path, scene, {**table, "spacing": 1})))
-    with pytest.raises(JobError, match="jitter is estimated in strip jobs"):
+    with pytest.raises(JobError, match="which an orientation job does not take: write the image as a one-image strip"):
         load_job(str(_write_strip_job(tmp_path, scene, table, kind="orientation")))
 
 
