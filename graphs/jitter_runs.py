@@ -62,7 +62,7 @@ from .adjusted import solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
 from .ground import GroundPoints, ImageMeasurements
 from .jitter_plots import detrend_operator, jitter_curve, jitter_figure, knot_index
-from .jitter_report import jitter_markdown
+from .jitter_findings import jitter_markdown
 from .real_geometry import correction_blocks
 from .progress import Progress, seed_range
 from .report import csv_text

@@ -126,7 +126,7 @@ def observation_factors(solution):
     for name, batch, rows in solution.batches:
         for n, row in enumerate(rows):
             f = solution.graph.at(i)
-            if f is None or f.dim() != 2 or int(f.keys()[-1]) != batch.point_keys[n]:
+            if f is None or f.dim() != 2 or batch.point_keys[n] not in [int(k) for k in f.keys()]:
                 raise ValueError(f"factor {i} is not observation {n} of batch {name}: the graph does not "
                                  f"start with the batches' factors in order")
             out.append((name, int(row), i))

@@ -37,6 +37,7 @@ from scipy import stats
 
 from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, ellipsoid_normal
 from pbcal.factors.interior import CCD
+from pbcal.factors.jitter import JITTER
 from pbcal.factors.sensor_model import POINT
 
 
@@ -208,10 +209,20 @@ class Propagator:
 
     # Jacobians ----------------------------------------------------------------------
 
-    def _theta_jacobian(self, J, ccd):
-        """d r / d theta (N, 2, n) in parameter_names order from model.residuals' blocks."""
+    def _theta_jacobian(self, J, ccd, L):
+        """d r / d theta (N, 2, n) in parameter_names order from model.residuals' blocks:
+        the image's blocks, its CCD's block and, on a jittered image, the 4 knots of each
+        pixel's support (J[JITTER] columns 3 s + axis, factors.jitter.JitteredPlatform)."""
         N = len(ccd)
         out = np.zeros((N, 2, self.n))
+        if JITTER in J and self.batch.knot_blocks:
+            first = self.model.platform.series.support(self.model.tau(L))[0]
+            axes = self.batch.knot_index
+            start = np.array([self.offset[int(k)] for _, k in self.batch.knot_blocks])
+            rows = np.arange(N)[:, None, None]
+            for s in range(4):
+                out[rows, np.arange(2)[None, :, None], (start[first + s][:, None] + np.arange(axes.size))[:, None, :]] \
+                    += J[JITTER][:, :, 3 * s + axes]
         for role, (block, key) in self.batch.blocks.items():
             if key is None or role not in J:
                 continue
@@ -243,7 +254,7 @@ class Propagator:
         G = m.image_to_ground(st, ccd, C, L, height=height, plane_z=plane_z)        # model frame
         if method == "analytic":
             _, J = m.residuals(st, ccd, C, L, G)
-            Jt = self._theta_jacobian(J, ccd)
+            Jt = self._theta_jacobian(J, ccd, L)
             if plane_z is not None:
                 dh = np.tile([0.0, 0.0, 1.0], (len(C), 1))
             else:
@@ -299,7 +310,7 @@ class Propagator:
         ccd, C, L = m.ground_to_image(st, Xm)
         _, J = m.residuals(st, ccd, C, L, Xm)
         Binv = np.linalg.inv(self._pixel_jacobian(ccd, C, L, Xm))
-        K = -Binv @ self._theta_jacobian(J, ccd)
+        K = -Binv @ self._theta_jacobian(J, ccd, L)
         cov = K @ (self.scale * self.cov) @ np.swapaxes(K, 1, 2)
         if cov_enu is not None:
             R = np.array([enu_rotation(m.frame, x) for x in X_ecef])      # model -> ENU

@@ -330,7 +330,7 @@ def test_jitter_with_free_band_alignment():
 
 
 def test_jitter_report_checks():
-    from pbcal.graphs.jitter_report import case_checks, jitter_markdown
+    from pbcal.graphs.jitter_findings import case_checks, jitter_markdown
     ok = dict(case="a", seeds=5, recoverable=True, time_separation_s=0.037, frequency_hz=6.5, amplitude_error_pct=3.0,
               phase_error_deg=2.0, misreg_after_px=0.05, knot_nees=1.0, nees_low=0.9, nees_high=1.1)
     assert all(p for _, p in case_checks(ok))
@@ -342,3 +342,16 @@ def test_jitter_report_checks():
     assert case_checks({**refused, "frequency_hz": 16.0})[0][1]
     md = jitter_markdown([ok, {**refused, "frequency_hz": 16.0}], 1.0)
     assert "**a** (pass)" in md and md.count("(pass)") == 2
+
+
+def test_reliability_of_a_jittered_image(recovered):
+    """Redundancy numbers, tests and minimal detectable blunders over a graph whose
+    observation factors also read jitter knots: the redundancy numbers sum to the
+    adjustment's redundancy; a staggered-overlap tie point is controlled (r > 0)."""
+    from pbcal.graphs import reliability as R
+    *_, after = recovered
+    frs = R.factor_redundancies(after.solution)
+    assert sum(fr.r for fr in frs) == pytest.approx(after.redundancy, abs=1e-6)
+    rel = R.reliability(after.solution)
+    assert np.all(rel.r_xy > 0) and np.all(np.isfinite(rel.mdb_px))
+    assert any(str(p).startswith("jitter") for pair in rel.worst_parameter for p in pair)   # blunders move knots

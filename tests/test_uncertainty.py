@@ -110,3 +110,28 @@ def test_gcp_layouts():
     assert len(set(P.gcp_layout(ids, X, 6, "spread"))) == 6
     with pytest.raises(ValueError, match="layout"):
         P.gcp_layout(ids, X, 6, "random")
+
+
+def test_propagation_through_jitter_knots():
+    """A jittered image: the analytic pixel -> ground covariance includes the knots of each
+    pixel's support and equals the central differences over every parameter (knots
+    included). The knots' bias and drift trade against the product's attitude corrections
+    (strong negative correlation), so leaving the knots out overstates a pixel's ground
+    sigma several-fold."""
+    from pbcal.graphs.adjusted import solve_adjustment
+    from pbcal.graphs.adjustment import assemble
+    from pbcal.graphs.jitter_runs import CASES, PRIOR_SIGMA_PX, case_scene, jitter_adjustment, jitter_series
+    from pbcal.scenarios.jitter import IFOV
+    scene = case_scene(CASES["prism-6.5hz"], 0, 1200)
+    res = solve_adjustment(assemble(jitter_adjustment(scene, jitter_series(scene, 8.0, PRIOR_SIGMA_PX * IFOV))))
+    pr = U.Propagator(res.solution, "nadir")
+    C, L = np.array([3000.0, 7300.0, 12000.0]), np.array([300.0, 600.0, 900.0])
+    a = pr.ground_of_pixel(C, L, height=420.0)
+    n = pr.ground_of_pixel(C, L, height=420.0, method="numeric")
+    np.testing.assert_allclose(a.cov_enu[:, :2, :2], n.cov_enu[:, :2, :2], rtol=1e-4, atol=1e-5 * a.cov_enu[0, 0, 0])
+    knots = [i for i, nm in enumerate(pr.names) if nm.startswith("jitter")]
+    pr.cov[knots, :] = pr.cov[:, knots] = 0.0                         # the knots left out
+    b = pr.ground_of_pixel(C, L, height=420.0)
+    assert np.all(np.trace(b.cov_enu, axis1=1, axis2=2) > 5 * np.trace(a.cov_enu, axis1=1, axis2=2))
+    im = pr.image_of_ground(a.points)
+    np.testing.assert_allclose(im.C, C, atol=1e-5)
