@@ -31,26 +31,36 @@ def detrend_operator(tau):
     return np.eye(tau.size) - A @ np.linalg.solve(A.T @ A, A.T)
 
 
-def jitter_curve(result, image, series, tau, detrend=True):
-    """Estimated correction (n, 3) [rad] and its sigma (n, 3) [rad, NaN for fixed axes] at
-    tau, from an AdjustmentResult with the image's knots. With `detrend` both are of the
-    correction less its least-squares bias and drift over tau (detrend_operator M): the
-    part the platform's own attitude (bias, rate) cannot take, whose sigma is
-    sqrt(diag(M B P B' M')) per axis, B the spline's (n, n_knots) weights and P the knots'
-    unscaled covariance of that axis."""
-    spline = series.spline
-    est = spline.angles({JITTER: result.states[image][JITTER]}, tau)[0]
+def knot_covariances(result, image, series):
+    """{axis index: (n_knots, n_knots) unscaled covariance of that axis's knots} of the
+    estimated axes of `image`'s jitter, from an AdjustmentResult."""
+    idx = knot_index(result, image, series)
+    return {int(a): result.covariance[np.ix_(idx[:, a], idx[:, a])] for a in series.index}
+
+
+def spline_curve(spline, knots, covariances, tau, detrend=True):
+    """Correction (n, 3) [rad] and its sigma (n, 3) [rad, NaN for axes without a covariance]
+    at tau of a spline with `knots` (n_knots, 3) [rad] and per-axis knot `covariances`
+    (knot_covariances). With `detrend` both are of the correction less its least-squares
+    bias and drift over tau (detrend_operator M): the part the platform's own attitude
+    (bias, rate) cannot take, whose sigma is sqrt(diag(M B P B' M')) per axis, B the
+    spline's (n, n_knots) weights and P the knots' unscaled covariance of that axis."""
+    est = spline.angles({JITTER: knots}, tau)[0]
     first, w, _ = spline.support(tau)
     B = np.zeros((tau.size, spline.n_knots))
     np.put_along_axis(B, first[:, None] + np.arange(4), w, axis=1)
     M = detrend_operator(tau) if detrend else np.eye(tau.size)
-    idx = knot_index(result, image, series)
+    G = M @ B
     sigma = np.full(est.shape, np.nan)
-    for a in series.index:
-        G = M @ B
-        P = result.covariance[np.ix_(idx[:, a], idx[:, a])]
+    for a, P in covariances.items():
         sigma[:, a] = np.sqrt(np.einsum("nk,kl,nl->n", G, P, G))
     return M @ est, sigma
+
+
+def jitter_curve(result, image, series, tau, detrend=True):
+    """spline_curve of `image`'s jitter from an AdjustmentResult with its knots."""
+    return spline_curve(series.spline, result.states[image][JITTER], knot_covariances(result, image, series), tau,
+                        detrend)
 
 
 def jitter_figure(tau, injected, estimated, sigma, ifov, title="jitter"):

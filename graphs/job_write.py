@@ -251,6 +251,40 @@ def write_product_job(folder, control, name, product_name="product.XML"):
                       "attitude bias, drift and focal-plane scale to recover")
 
 
+def write_jitter_job(folder, scene, jitter_table, name="jitter", kind="strip"):
+    """Job of a jitter scene (scenarios.jitter: the staggered PRISM-like focal plane, one image
+    "nadir"): the sensor defined as the PRISM nadir mosaic with the CCD stagger, the K1
+    platform initialised from the metadata (the smooth attitude without the jitter), the
+    image's [images.jitter] table `jitter_table`, the GCPs, DEM-tied tie points and
+    checkpoints in ECEF (EPSG:4978).
+    `kind`: the job kind (jitter is estimated in strip jobs; another kind is refused)."""
+    from pbcal.scenarios.files import write_ground, write_observations
+    os.makedirs(folder, exist_ok=True)
+    o = scene.obs
+    write_observations(os.path.join(folder, "observations.csv"), o["ids"], ["nadir"] * len(o["ids"]), o["ccd"],
+                       o["C"], o["L"], o["sigma"])
+    gcps = set(scene.gcp_ids)
+    write_ground(os.path.join(folder, "ground.csv"), scene.ids, scene.X_survey, scene.sigma,
+                 ["GCP" if p in gcps else "checkpoint" for p in scene.ids])
+    ref, cam = scene.reference, scene.camera
+    s = ref.arc.state(np.array([ref.t_first]))[0]
+    stagger = [float(dx / cam.pixel_size) for dx in cam.layout.dx]
+    doc = {"kind": kind, "name": name,
+           "sensor": {"name": "STAGGERED", "focal_length_m": cam.focal_length, "pixel_size_m": cam.pixel_size,
+                      "line_period_s": cam.line_period, "lines": cam.n_lines,
+                      "mosaic": {"ccds": 4, "detectors": 4992, "overlap": 32, "image_columns": 14496,
+                                 "stagger_px": stagger}},
+           "images": [{"id": "nadir", "platform": "K1",
+                       "metadata": {"position_m": list(s[:3]), "velocity_m_s": list(s[3:]),
+                                    "rotation": [list(r) for r in ref.rotation(np.zeros(1))[0]]},
+                       "jitter": jitter_table}],
+           "observations": [{"file": "observations.csv"}],
+           "ground_control": [{"file": "ground.csv", "crs": "EPSG:4978"}],
+           "solver": {"max_iterations": 100}, "output": {"folder": "result"}}
+    return _write_job(folder, doc, f"strip job of the simulated staggered PRISM-like focal plane with jitter "
+                      f"({cam.n_lines} lines)")
+
+
 # ---------------------------------------------------------------------------- the built-in scenarios
 
 def _prism(folder, seed, view="nadir", model="K1", distribution=1):
@@ -315,5 +349,35 @@ def _pleiades(folder, seed, **_):
                              "PHRDIMAP_P1BP--2018122638935449CP.XML")
 
 
+def _jitter(folder, seed, **_):
+    """The staggered PRISM jitter scene (scenarios.jitter, 4000 lines) with the PRISM-like
+    6.5 Hz jitter of `pbcal experiments jitter` (graphs.jitter_runs, case prism-6.5hz), its
+    [images.jitter] that experiment's design (jitter_series: knots at the Nyquist spacing of
+    the stated 8 Hz band / 2, the PSD of stationary sigma PRIOR_SIGMA_PX, roll and pitch).
+    truth.json: the true knots (the least-squares spline of the injected jitter, every axis)
+    and the nominal interior and CCDs of the simulation; the K1 trajectory and attitude have
+    no exact truth (the polynomial model approximates the orbit and the orbital-frame attitude)."""
+    from pbcal.factors.interior import CCD, CCD_NAMES, INTERIOR, NAMES as IOP_NAMES
+    from pbcal.factors.jitter import ANGLES, JITTER
+    from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene
+    from .jitter_runs import AXES, CASES, PRIOR_SIGMA_PX, jitter_series
+    from .keys import block_label
+    jitter, band_hz, _, _ = CASES["prism-6.5hz"]
+    scene = simulate_jitter_scene(jitter, seed, n_lines=4000)
+    series = jitter_series(scene, band_hz, PRIOR_SIGMA_PX * IFOV)
+    table = {"knot_spacing_s": series.spline.spacing, "psd_rad2_per_hz": series.psd.level,
+             "corner_hz": series.psd.corner_hz, "axes": list(AXES)}
+    path = write_jitter_job(folder, scene, table, f"prism-jitter-6.5hz-seed{seed}")
+    knots = series.spline.fit(lambda t: jitter.value(t)[0])
+    truth = {f"{block_label(JITTER, 'nadir', False, k)}.{a}": knots[k, i] for k in range(series.spline.n_knots)
+             for i, a in enumerate(ANGLES)}
+    truth.update({f"interior.{n}": v for n, v in zip(IOP_NAMES, scene.state[INTERIOR])})
+    for i, values in enumerate(scene.state[CCD]):
+        truth.update({f"ccd{i}.{n}": v for n, v in zip(CCD_NAMES, values)})
+    write_truth(folder, truth)
+    return path
+
+
 # scenario -> writer(folder, seed, **options) -> path of job.toml; each also writes truth.json
-SIMULATED_JOBS = {"prism": _prism, "prism-calibration": _calibration, "strip": _strip, "pleiades": _pleiades}
+SIMULATED_JOBS = {"prism": _prism, "prism-calibration": _calibration, "strip": _strip, "pleiades": _pleiades,
+                  "jitter": _jitter}

@@ -17,6 +17,7 @@ from pbcal.graphs.calibration_runs import field_job
 from pbcal.graphs.experiments import scene_job
 from pbcal.graphs.jitter_runs import (PRIOR_SIGMA_PX, amplitude_phase_errors, jitter_adjustment, jitter_series,
                                       knot_nees, misregistration)
+from pbcal.graphs.job_write import write_jitter_job
 from pbcal.graphs.orientation import orientation_adjustment
 from pbcal.graphs.strip import build_strip, triplet_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
@@ -205,49 +206,24 @@ def test_knot_labels_and_redundancy(recovered):
     assert not any(n.endswith(".yaw") and n.startswith("jitter") for n in names)
 
 
-def _write_strip_job(folder, scene, jitter_table, kind="strip"):
-    from pbcal.graphs.job_write import toml_text
-    from pbcal.scenarios.files import write_ground, write_observations
-    o = scene.obs
-    write_observations(folder / "observations.csv", o["ids"], ["nadir"] * len(o["ids"]), o["ccd"], o["C"], o["L"],
-                       o["sigma"])
-    roles = ["GCP" if p in set(scene.gcp_ids) else "checkpoint" for p in scene.ids]
-    write_ground(folder / "ground.csv", scene.ids, scene.X_survey, scene.sigma, roles)
-    ref, cam = scene.reference, scene.camera
-    s = ref.arc.state(np.array([ref.t_first]))[0]
-    stagger = [float(dx / cam.pixel_size) for dx in cam.layout.dx]
-    doc = {"kind": kind, "sensor": {"name": "STAGGERED", "focal_length_m": cam.focal_length,
-                                    "pixel_size_m": cam.pixel_size, "line_period_s": cam.line_period,
-                                    "lines": cam.n_lines, "mosaic": {"ccds": 4, "detectors": 4992, "overlap": 32,
-                                                                     "image_columns": 14496, "stagger_px": stagger}},
-           "images": [{"id": "nadir", "platform": "K1",
-                       "metadata": {"position_m": list(s[:3]), "velocity_m_s": list(s[3:]),
-                                    "rotation": [list(r) for r in ref.rotation(np.zeros(1))[0]]},
-                       "jitter": jitter_table}],
-           "observations": [{"file": "observations.csv"}], "ground_control": [{"file": "ground.csv",
-                                                                               "crs": "EPSG:4978"}]}
-    (folder / "job.toml").write_text(toml_text(doc))
-    return folder / "job.toml"
-
-
 def test_job_file_jitter_table(tmp_path):
     from pbcal.graphs.jobfile import JobError, load_job
     scene = simulate_jitter_scene(sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 0, n_lines=1200, tie_every=10)
     table = {"knot_spacing_s": 0.031, "psd_rad2_per_hz": 2 * (1.5 * IFOV) ** 2 / (np.pi * 8.0), "corner_hz": 8.0}
-    asm = assemble(load_job(str(_write_strip_job(tmp_path, scene, table))).adjustment)
+    asm = assemble(load_job(str(write_jitter_job(tmp_path, scene, table))).adjustment)
     series = asm.adjustment.images[0].jitter
     assert series.psd.sigma == pytest.approx(1.5 * IFOV) and series.spline.spacing <= 0.031
     assert len(asm.image_keys["nadir"][JITTER]) == series.spline.n_knots
     assert asm.models["nadir"].camera.layout.dx[1] == pytest.approx(100 * 7.1e-6)
     with pytest.raises(JitterDesignError, match=r"image nadir jitter: knots every 0.08\d* s cannot resolve the "
                                                  r"jitter band up to 8 Hz"):
-        assemble(load_job(str(_write_strip_job(tmp_path, scene, {**table, "knot_spacing_s": 0.1}))).adjustment)
+        assemble(load_job(str(write_jitter_job(tmp_path, scene, {**table, "knot_spacing_s": 0.1}))).adjustment)
     with pytest.raises(JobError, match=r"images\[0\].jitter.axes: must name some of roll, pitch, yaw"):
-        load_job(str(_write_strip_job(tmp_path, scene, {**table, "axes": ["roll", "roll"]})))
+        load_job(str(write_jitter_job(tmp_path, scene, {**table, "axes": ["roll", "roll"]})))
     with pytest.raises(JobError, match=r"images\[0\].jitter: unknown key\(s\) spacing"):
-        load_job(str(_write_strip_job(tmp_path, scene, {**table, "spacing": 1})))
+        load_job(str(write_jitter_job(tmp_path, scene, {**table, "spacing": 1})))
     with pytest.raises(JobError, match="jitter is estimated in strip jobs"):
-        load_job(str(_write_strip_job(tmp_path, scene, table, kind="orientation")))
+        load_job(str(write_jitter_job(tmp_path, scene, table, kind="orientation")))
 
 
 def test_jitter_plot_band(recovered):
