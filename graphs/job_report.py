@@ -14,13 +14,16 @@
 - checkpoints: mean, standard deviation and RMSE of the errors per axis and the Student
   t-test of the mean against zero (the PRISM paper, Rodrigues, Mitishita & Ferreira,
   "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma", Eq. 24);
-- flags; in the HTML the plots (graphs.plots), embedded as PNG.
+- the jitter of every jittered image (graphs.jitter_report): its design and the estimated
+  correction's RMS per axis without bias and drift, with its mean sigma;
+- flags; in the HTML the plots (graphs.plots, graphs.jitter_report), embedded as PNG.
 """
 
 import html
 import math
 import re
 
+from .jitter_report import jitter_section
 from .report import markdown_table
 from .results import verdict
 from .units import shown, sigma_text, split_label
@@ -252,6 +255,8 @@ def _sections(doc):
     out = [("Summary", head), ("Adjustment statistics", _statistics(doc)), ("Parameters", _parameters(doc)),
            ("Correlations", _correlations(doc)), ("Residuals per CCD (pixels)", _residuals(doc)),
            ("Checkpoints", _checkpoints(doc))]
+    if doc.get("jitter"):
+        out.append(("Jitter", jitter_section(doc)))
     if doc.get("flags") is not None:
         out.append(("Flags", "\n".join(f"- {f}" for f in doc["flags"] or ["none"]) + "\n"))
     return out

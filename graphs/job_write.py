@@ -256,8 +256,9 @@ def write_jitter_job(folder, scene, jitter_table, name="jitter", kind="strip"):
     "nadir"): the sensor defined as the PRISM nadir mosaic with the CCD stagger, the K1
     platform initialised from the metadata (the smooth attitude without the jitter), the
     image's [images.jitter] table `jitter_table`, the GCPs, DEM-tied tie points and
-    checkpoints in ECEF (EPSG:4978).
-    `kind`: the job kind (jitter is estimated in strip jobs; another kind is refused)."""
+    checkpoints in ECEF (EPSG:4978); up to 400 LM iterations (the K1 position and attitude,
+    nearly collinear over the narrow field, take 150-210 small steps on this scene, with or
+    without the jitter). `kind`: the job kind (jitter is estimated in strip jobs; another kind is refused)."""
     from pbcal.scenarios.files import write_ground, write_observations
     os.makedirs(folder, exist_ok=True)
     o = scene.obs
@@ -280,7 +281,7 @@ def write_jitter_job(folder, scene, jitter_table, name="jitter", kind="strip"):
                        "jitter": jitter_table}],
            "observations": [{"file": "observations.csv"}],
            "ground_control": [{"file": "ground.csv", "crs": "EPSG:4978"}],
-           "solver": {"max_iterations": 100}, "output": {"folder": "result"}}
+           "solver": {"max_iterations": 400}, "output": {"folder": "result"}}
     return _write_job(folder, doc, f"strip job of the simulated staggered PRISM-like focal plane with jitter "
                       f"({cam.n_lines} lines)")
 

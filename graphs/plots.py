@@ -7,7 +7,8 @@ colour per image (pass) throughout, with a legend:
   reference arrow labelled with its length in metres;
 - residual histograms (x along track, y across track) and the residuals along the line per CCD;
 - the correlation matrix of the non-point parameters as a heatmap;
-- convergence (cost per Levenberg-Marquardt iteration, log scale).
+- convergence (cost per Levenberg-Marquardt iteration, log scale);
+- the estimated jitter of each jittered image with its 95 % band (graphs.jitter_report).
 Every vector plot sets its limits to hold every arrow (no arrow is clipped at the axes).
 Plots of a calibration history: parameters over the runs with 2-sigma bars in their display
 units (history_figure).
@@ -202,7 +203,8 @@ def figures(doc, residuals, checkpoints):
         out.append(("Correlation matrix", correlation_heatmap(doc["parameters"], doc["correlation"])))
     if doc["iterations"]:
         out.append(("Convergence", convergence(doc["iterations"])))
-    return out
+    from .jitter_report import jitter_figures          # here: graphs.jitter_plots draws with this module
+    return out + jitter_figures(doc)
 
 
 def _history_displays(runs, names):

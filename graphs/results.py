@@ -17,7 +17,10 @@ non-point parameters; the statistics (image points n_obs = n_image_points, obser
 sigma0^2, sigma0 and its 95 % interval, chi-square band and verdict); the ground points in the
 local frame (GCPs and checkpoints surveyed, tie points solved); residual RMSE per CCD in
 pixels; the image columns of each CCD [first, count] per image; checkpoint figures per image (mean, standard deviation, RMSE, t-test per axis); the
-iterations (error, lambda, time). report.md and report.html: graphs.job_report.
+iterations (error, lambda, time); "jitter": the high-frequency attitude of every image
+with [images.jitter] (spline, stated PSD, knots and their per-axis covariance, the
+detrended RMS per axis; graphs.jitter_report; absent in folders of earlier versions: no
+jitter). report.md and report.html: graphs.job_report.
 residuals.csv: image_id, point_id, ccd, column, line, vx_px, vy_px (focal-plane residual,
 predicted - measured, x along track, y across track, in pixels).
 checkpoints.csv: image_id, point_id, e_m, n_m (surveyed position in the local geodetic frame
@@ -38,6 +41,7 @@ from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
+from .jitter_report import check_jitter, jitter_entries
 from .statistics import correlation
 from .units import display_estimates
 
@@ -179,6 +183,7 @@ def results_document(loaded, result, seconds=None):
         "residuals_per_ccd": result.ccd_residuals,
         "flags": list(result.flags),
         "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
+        "jitter": jitter_entries(loaded.adjustment, result),
     }
     return doc
 
@@ -304,6 +309,8 @@ def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in numbers):
             raise ValueError(f"{path}: damaged: estimate {k!r} holds a value or sigma that is not a number")
         _check_results(path, e.get("display"), _DISPLAY, f"estimates.{k}.display")
+    if not where and "jitter" in doc:
+        check_jitter(path, doc["jitter"])
 
 
 def _allows_bool(kind):
