@@ -1,7 +1,7 @@
 """Command line.
 
     pbcal run JOB [--out DIR] [--force] [--history DB | --no-history] [-q|-v]
-    pbcal simulate prism|prism-calibration|strip|pleiades --out DIR [--chips] [--seed S] [--view V] [--model M] [--distribution D]
+    pbcal simulate prism|prism-calibration|strip|pleiades|jitter --out DIR [--chips] [--seed S] [--view V] [--model M] [--distribution D]
     pbcal analyze JOB --out DIR [--sigma-px S] [--force] [--json]
     pbcal report RESULT_DIR
     pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
@@ -257,8 +257,11 @@ def add_service_commands(sub):
                        "chips/ and chips.csv); strip: the "
                        "PRISM triplet strip (six images, three cameras, one orbit arc, tie points); pleiades: "
                        "the real Pleiades 2018 product with simulated control (attitude bias, drift and "
-                       "focal-plane scale injected). truth.json holds the true value of every parameter.")
-    s.add_argument("scenario", help="prism, prism-calibration, strip or pleiades")
+                       "focal-plane scale injected); jitter: a strip job of the staggered PRISM-like focal plane with "
+                       "a 6.5 Hz attitude jitter seen through the CCD overlaps, its [images.jitter] the design of "
+                       "pbcal experiments jitter. truth.json holds the true value of every parameter (jitter: the "
+                       "knots and the camera; the K1 platform has no exact truth).")
+    s.add_argument("scenario", help="prism, prism-calibration, strip, pleiades or jitter")
     s.add_argument("--out", "-o", metavar="DIR", required=True, help="job folder to write")
     s.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     s.add_argument("--view", choices=VIEWS, help="prism: view (default nadir)")
