@@ -87,7 +87,7 @@ def check_jitter(path, jitter):
                 bad(f"{name}.{k}", "is missing")
         for k in ("tau_first_s", "n_knots", *_POSITIVE):
             v = e[k]
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
+            if not _finite(v):
                 bad(f"{name}.{k}", f"is not a finite number ({v!r})")
             if k in _POSITIVE and v <= 0:
                 bad(f"{name}.{k}", f"must be positive, got {v!r}")
@@ -106,8 +106,12 @@ def check_jitter(path, jitter):
             d = e["detrended"][a]
             for k in ("rms_rad", "mean_sigma_rad"):
                 v = d.get(k) if isinstance(d, dict) else None
-                if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
+                if not _finite(v):
                     bad(f"{name}.detrended.{a}.{k}", f"is not a finite number ({v!r})")
+
+
+def _finite(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
 def _matrix(bad, key, value, shape):
