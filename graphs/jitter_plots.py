@@ -2,7 +2,7 @@
 95 % band of the estimate (matplotlib, Agg; a base64 PNG like graphs.plots).
 
 The estimate at tau is delta(tau) = sum_s B_s(u) c_{i+s} (factors.jitter), linear in the
-knots, so its variance per axis follows from the knots' unscaled covariance (jitter_curve);
+knots, so its variance per axis follows from the knots' unscaled covariance (spline_curve);
 the band is +- 1.96 sigma. The curves are shown without their bias and drift over the
 span: those trade against the platform's own attitude bias and rate (a vendor product's
 corrections), so their split is fixed by the priors, not by the parallax.
