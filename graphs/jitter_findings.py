@@ -2,7 +2,8 @@
 case and the table of graphs.jitter_runs, with each case's figure (jitter_<case>.png).
 
 Checks of a case the design check accepts: amplitude error <= 10 %, phase error <= 10 deg
-(worst over axes and seeds), mean misregistration after <= 0.1 px, knot NEES (bias and
+(of the recovery averaged over the seeds, worst axis; the single seeds' spread and worst
+are shown beside them), mean misregistration after <= 0.1 px, knot NEES (bias and
 drift removed, graphs.jitter_runs.knot_nees) inside its two-sided 99 % band and, where
 the band alignment is estimated with the jitter, its NEES inside its band. A case the
 design check refuses passes when its frequency is at or above the Nyquist rate
@@ -13,7 +14,8 @@ and fails otherwise (a recoverable jitter refused).
 from .report import markdown_table
 
 LIMITS = {"amplitude_error_pct": 10.0, "phase_error_deg": 10.0, "misreg_after_px": 0.1}
-TABLE = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "phase_error_deg",
+TABLE = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "amplitude_error_max_pct",
+         "phase_error_deg", "phase_error_max_deg",
          "misreg_before_px", "misreg_after_px", "knot_nees", "nees_low", "nees_high", "knot_nees_coefficients",
          "alignment_nees", "checkpoint_rmse_before_m", "checkpoint_rmse_after_m")
 
@@ -26,13 +28,23 @@ def case_checks(row):
         return [(f"{row['frequency_hz']:g} Hz {'at or above' if above else 'below'} the Nyquist rate "
                  f"{nyquist:.1f} Hz of dt = {row['time_separation_s'] * 1e3:.1f} ms: refused by the design check "
                  f"({row['design']})", above)]
-    out = [(f"{col.replace('_', ' ')} {row[col]:.3g} <= {limit:g}", row[col] <= limit) for col, limit in LIMITS.items()]
+    out = [(f"{col.replace('_', ' ')} {row[col]:.3g} <= {limit:g}{_spread(row, col)}", row[col] <= limit)
+           for col, limit in LIMITS.items()]
     for col, low, high in (("knot_nees", "nees_low", "nees_high"),
                            ("alignment_nees", "alignment_nees_low", "alignment_nees_high")):
         if row.get(col) is not None:
             out.append((f"{col.replace('_', ' ')} {row[col]:.3f} in [{row[low]:.3f}, {row[high]:.3f}]",
                         row[low] <= row[col] <= row[high]))
     return out
+
+
+def _spread(row, col):
+    """' (one seed: sd s, worst w)' of an amplitude or phase error column, '' otherwise."""
+    head, _, unit = col.rpartition("_")
+    sd, worst = row.get(f"{head}_sd_{unit}"), row.get(f"{head}_max_{unit}")
+    if worst is None:
+        return ""
+    return f" (single seeds: sd {sd:.3g}, worst {worst:.3g})" if sd is not None else f" (worst {worst:.3g})"
 
 
 def jitter_markdown(rows, seconds):

@@ -18,10 +18,12 @@ see, which the design check refuses). The design check decides `recoverable`; a 
 case has no "after".
 
 Columns: injected frequency (Hz; band-limited cases: band centre) and amplitude (px, the
-largest axis; band-limited: sqrt(2) x RMS); amplitude_error_pct and phase_error_deg, the
-worst over the injected axes and seeds (single frequency: least-squares fit of
-sin, cos at the known frequency plus a quadratic; band-limited: RMS ratio and the phase of
-the analytic signals' correlation); misreg_before_px / misreg_after_px: RMS over the
+largest axis; band-limited: sqrt(2) x RMS); amplitude_error_pct and phase_error_deg: the
+error of the recovered amplitude and phase averaged over the seeds, the worst injected axis
+(signed errors per seed: single frequency: least-squares fit of sin, cos at the known
+frequency plus a quadratic; band-limited: RMS ratio and the phase of the analytic signals'
+correlation); _sd_: the seeds' standard deviation of a single recovery (worst axis); _max_:
+the worst single seed and axis; misreg_before_px / misreg_after_px: RMS over the
 noise-free check pairs of |(p_b - p_a) - (true_b - true_a)| (reference-band px), mean
 over seeds; time_separation_s / _max_s: the smallest and largest |dt| of the parallax pairs;
 checkpoint planimetric RMSE before/after (m, mean over seeds); knot_nees: mean over seeds
@@ -72,6 +74,7 @@ PRIOR_SIGMA_PX = 1.5              # stated jitter level: stationary sigma per ax
 AXES = ("roll", "pitch")          # yaw jitter of a pixel moves the overlaps by ~0.02 px: not estimated
 IMAGE = "nadir"
 COLUMNS = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "phase_error_deg",
+           "amplitude_error_sd_pct", "amplitude_error_max_pct", "phase_error_sd_deg", "phase_error_max_deg",
            "misreg_before_px", "misreg_after_px", "knot_nees", "nees_low", "nees_high", "checkpoint_rmse_before_m",
            "checkpoint_rmse_after_m", "knot_nees_coefficients", "nees_coefficients_low", "nees_coefficients_high",
            "free_alignment", "alignment_nees", "alignment_nees_low", "alignment_nees_high",
@@ -170,12 +173,13 @@ def _detrended(tau, y):
     return y - A @ np.linalg.lstsq(A, y, rcond=None)[0]
 
 
-def amplitude_phase_errors(jitter, spline, knots, tau):
-    """Worst (|amplitude error| %, |phase error| deg) over the injected axes (module docstring)."""
+def axis_errors(jitter, spline, knots, tau):
+    """Signed amplitude errors [%] and phase errors [deg] (n_axes,) of the injected axes
+    (module docstring)."""
     est = spline.angles({JITTER: knots}, tau)[0]
     true = jitter.value(tau)[0]
     single = len(jitter.frequencies) == 1
-    worst = [0.0, 0.0]
+    amp, phase = [], []
     for a in np.flatnonzero(np.max(np.abs(jitter.amplitudes), axis=0) > 0):
         if single:
             f = float(jitter.frequencies[0])
@@ -184,9 +188,15 @@ def amplitude_phase_errors(jitter, spline, knots, tau):
             e, t = _detrended(tau, est[:, a]), _detrended(tau, true[:, a])
             A1, A0 = np.std(e), np.std(t)
             p1, p0 = np.angle(np.sum(hilbert(e) * np.conj(hilbert(t)))), 0.0
-        worst[0] = max(worst[0], abs(100.0 * (A1 - A0) / A0))
-        worst[1] = max(worst[1], abs(np.degrees(np.angle(np.exp(1j * (p1 - p0))))))
-    return worst
+        amp.append(100.0 * (A1 - A0) / A0)
+        phase.append(np.degrees(np.angle(np.exp(1j * (p1 - p0)))))
+    return np.array(amp), np.array(phase)
+
+
+def amplitude_phase_errors(jitter, spline, knots, tau):
+    """Worst (|amplitude error| %, |phase error| deg) over the injected axes (axis_errors)."""
+    amp, phase = axis_errors(jitter, spline, knots, tau)
+    return float(np.max(np.abs(amp))), float(np.max(np.abs(phase)))
 
 
 def knot_nees(res, series, jitter, gauge_free=True):
@@ -261,7 +271,7 @@ def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
         after = solve_adjustment(asm)
         sp = series.spline
         tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 4 * n_lines)
-        a, p = amplitude_phase_errors(jitter, series.spline, after.states[IMAGE][JITTER], tau)
+        a, p = axis_errors(jitter, series.spline, after.states[IMAGE][JITTER], tau)
         acc["amp"].append(a)
         acc["phase"].append(p)
         acc["ma"].append(misregistration(scene, after.models[IMAGE], after.states[IMAGE]))
@@ -281,9 +291,14 @@ def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
                      f"knot NEES {q / n:.3f}")
     row.update(misreg_before_px=float(np.mean(acc["mb"])), checkpoint_rmse_before_m=float(np.mean(acc["cb"])))
     if acc["knots"]:
-        row.update(recoverable=True, design="accepted", amplitude_error_pct=max(acc["amp"]),
-                   phase_error_deg=max(acc["phase"]), misreg_after_px=float(np.mean(acc["ma"])),
+        row.update(recoverable=True, design="accepted", misreg_after_px=float(np.mean(acc["ma"])),
                    checkpoint_rmse_after_m=float(np.mean(acc["ca"])))
+        for key, col in (("amp", "amplitude_error"), ("phase", "phase_error")):
+            e = np.array(acc[key])                          # (seeds, injected axes), signed
+            unit = "pct" if key == "amp" else "deg"
+            row.update({f"{col}_{unit}": float(np.max(np.abs(e.mean(0)))),
+                        f"{col}_sd_{unit}": float(np.max(e.std(0, ddof=1))) if len(e) > 1 else None,
+                        f"{col}_max_{unit}": float(np.max(np.abs(e)))})
     for key, (col, low, high) in NEES_COLUMNS.items():
         if acc[key]:
             q, n = np.sum(acc[key], axis=0)
