@@ -31,6 +31,17 @@ def _mean(rows, e, key):
     return float(np.mean([r[key] for r in rows if r["experiment"] == e]))
 
 
+def _standard_error(values):
+    """Standard error of the mean of per-seed values (0 for one seed)."""
+    v = np.asarray(values, dtype=float)
+    return float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0
+
+
+def _seed_values(rows, e, key):
+    """Per-seed values of `key` in experiment e, in seed order."""
+    return [r[key] for r in sorted((r for r in rows if r["experiment"] == e), key=lambda r: r["seed"])]
+
+
 def _rejected(rows, e):
     """(seeds whose v'Pv exceeds the 97.5 % quantile, seeds) of experiment e (the paper's test)."""
     group = [r for r in rows if r["experiment"] == e]
@@ -79,10 +90,11 @@ COMPARISON_COLUMNS = ("exp (model)", "view", "dist", "paper X_L", "ours X_L", "p
 def checks(rows):
     """The paper's effects as measurable criteria (the issue's list): (criterion, our value, shown?)."""
     k_d1 = [_exp(v, 1, m) for v in VIEW_ORDER for m in ("K1", "K2", "J2-1", "J2-2")]
-    worst_k = max(max(_mean(rows, e, "rmse_XL_m"), _mean(rows, e, "rmse_YL_m")) for e in k_d1)
+    worst_k, e_k, key_k = max((_mean(rows, e, k), e, k) for e in k_d1 for k in ("rmse_XL_m", "rmse_YL_m"))
     k1_b2 = _mean(rows, _exp("backward", 2, "K1"), "rmse_YL_m")
     out = [("K1, K2, J2-1, J2-2, distribution 1, both views: checkpoint RMSE <= 1 GSD (2.5 m) per axis",
-            f"worst mean {worst_k:.2f} m", worst_k <= GSD)]
+            f"worst mean {worst_k:.2f} ± {_standard_error(_seed_values(rows, e_k, key_k)):.2f} m "
+            f"(exp {e_k}; ± the standard error of the mean over seeds)", worst_k <= GSD)]
     for m in ("ON1", "ON2"):
         e = _exp("backward", 2, m)
         ratio = _mean(rows, e, "rmse_YL_m") / k1_b2
@@ -97,10 +109,11 @@ def checks(rows):
             out.append((f"{m} {v}: X_L distribution 2 (exp {e2}) >= 1.5x distribution 1 (exp {e1})",
                         f"{ratio:.2f}x", ratio >= 1.5))
     for other in ("K2", "J2-1"):
-        diff = max(abs(_mean(rows, _exp(v, d, other), k) - _mean(rows, _exp(v, d, "K1"), k))
-                   for v in VIEW_ORDER for d in (1, 2) for k in ("rmse_XL_m", "rmse_YL_m"))
+        diff, se = max((abs(np.mean(d)), _standard_error(d)) for d in (
+            np.subtract(_seed_values(rows, _exp(v, dist, other), k), _seed_values(rows, _exp(v, dist, "K1"), k))
+            for v in VIEW_ORDER for dist in (1, 2) for k in ("rmse_XL_m", "rmse_YL_m")))
         out.append((f"{other} = K1 within {TOLERANCE_SAME} m (every view, distribution and axis)",
-                    f"largest difference {diff:.3f} m", diff <= TOLERANCE_SAME))
+                    f"largest difference {diff:.3f} ± {se:.3f} m (paired over seeds)", diff <= TOLERANCE_SAME))
     return out
 
 
