@@ -1,7 +1,8 @@
 """Scale of the jitter correction: a whole staggered PRISM-like scene (scenarios.jitter)
 with knots every --knot-lines lines, i.e. thousands of attitude variables, solved by the
 one assembler; prints the time of each phase (simulation, assembly with the design check,
-rank check, LM loop, covariance of every non-point block, the rest of solve_adjustment)
+rank check (structured or dense), LM loop, the rest of solve_adjustment: the covariance of
+every non-point block, statistics, checkpoints)
 and the dominant one, as wall and CPU time (the CPU time is the honest figure on a shared
 machine). Phases are timed by wrapping package attributes inside this process.
 
@@ -45,8 +46,8 @@ def main():
     ap.add_argument("--knot-lines", type=float, default=100.0, help="knot spacing in lines")
     ap.add_argument("--tie-every", type=int, default=10)
     a = ap.parse_args()
-    for name, label in (("check_rank", "rank check"), ("levenberg_marquardt", "LM loop"),
-                        ("joint_covariance", "covariance")):
+    for name, label in (("check_rank", "rank check"), ("check_rank_structured", "rank check"),
+                        ("levenberg_marquardt", "LM loop")):
         timed(solve_module, name, label)
     t0 = time.perf_counter()
     scene = simulate_jitter_scene(sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 0, n_lines=a.lines,
@@ -67,7 +68,7 @@ def main():
     t0, c0 = time.perf_counter(), time.process_time()
     res = solve_adjustment(asm)
     total, cpu = time.perf_counter() - t0, time.process_time() - c0
-    solve_phases = ("rank check", "LM loop", "covariance")
+    solve_phases = ("rank check", "LM loop")
     TIMES["rest of solve_adjustment"] = total - sum(TIMES.get(k, 0.0) for k in solve_phases)
     CPU["rest of solve_adjustment"] = cpu - sum(CPU.get(k, 0.0) for k in solve_phases)
     CPU.setdefault("simulation", float("nan"))

@@ -162,8 +162,8 @@ class Assembled:
     @property
     def schur(self):
         """schur.PointSchur of this graph (points eliminated first as 3x3 blocks) when its
-        structure applies (PointSchur.applies: tie points, every prior on one point or on
-        non-point keys only), else False: the LM loop then eliminates the bulk graph in GTSAM."""
+        structure applies (PointSchur.applies: tie points or many points, every prior on one
+        point or on non-point keys only), else False: the LM loop then eliminates the bulk graph in GTSAM."""
         if self._schur is None:
             ok = PointSchur.applies(self.priors, self.point_keys.values(), [self.point_keys[p] for p in self.tie_ids])
             self._schur = PointSchur(self.batches, self.priors, list(self.point_keys.values()), self.nonpoint_keys,

@@ -60,6 +60,9 @@ def _add_rows(out, index, values):
     out[rows] += np.bincount(idx, weights=flat.ravel(), minlength=rows.size * w).reshape((rows.size,) + out.shape[1:])
 
 
+MIN_SURVEYED_POINTS = 2000      # a graph of surveyed points only is "large" from here (PointSchur.applies)
+
+
 class PointSchur:
     """Normal equations of `batches` [(name, ImageObservations, rows)] plus `priors` with the
     ground points `point_keys` eliminated first (module docstring); `nonpoint_keys` give the
@@ -79,13 +82,14 @@ class PointSchur:
     @staticmethod
     def applies(priors, point_keys, tie_keys):
         """The one rule: the structure applies when there are tie points (`tie_keys`: ground
-        points without a survey prior) and every prior touches either exactly one point or
-        only non-point keys (observation rows always touch one point). Without tie points the
-        graph is small (GCPs of one or a few images) and GTSAM's QR elimination keeps the
-        accuracy that the normal equations lose on the nearly collinear ECEF position-rotation
-        designs (correlations 1 - 1e-7: the reduced system's condition is squared)."""
+        points without a survey prior) or at least MIN_SURVEYED_POINTS points (e.g. tie points
+        that carry a DEM height prior), and every prior touches either exactly one point or
+        only non-point keys (observation rows always touch one point). Otherwise the graph is
+        small (the GCPs of one or a few images) and GTSAM's QR elimination keeps the accuracy
+        that the normal equations lose on the nearly collinear ECEF position-rotation designs
+        (correlations 1 - 1e-7: the reduced system's condition is squared)."""
         points = set(int(k) for k in point_keys)
-        if not points or not any(int(k) in points for k in tie_keys):
+        if not points or not (any(int(k) in points for k in tie_keys) or len(points) >= MIN_SURVEYED_POINTS):
             return False
         for i in range(priors.size()):
             keys = set(int(k) for k in priors.at(i).keys())

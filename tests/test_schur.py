@@ -23,7 +23,7 @@ from pbcal.graphs.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustment, jitter_s
 from pbcal.graphs.estimability import SingularDesignError, check_rank, check_rank_structured
 from pbcal.graphs.optimizer import GraphSystem, LMParams, hessian_diagonal, key_dimensions
 from pbcal.graphs.orientation import orientation_adjustment
-from pbcal.graphs.schur import PointSchur
+from pbcal.graphs.schur import MIN_SURVEYED_POINTS, PointSchur
 from pbcal.graphs.solve import solve
 from pbcal.graphs.strip import build_strip, strip_adjustment, triplet_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
@@ -223,6 +223,9 @@ def test_structure_rule():
     assert PointSchur.applies(priors, [pk, tie], [tie])
     assert not PointSchur.applies(priors, [], [])                   # no ground points
     assert not PointSchur.applies(priors, [pk], [])                 # GCPs only: GTSAM's QR
+    many = [gtsam.symbol("P", i) for i in range(MIN_SURVEYED_POINTS)]
+    assert PointSchur.applies(priors, many, [])                     # many surveyed points (DEM-tied ties)
+    assert not PointSchur.applies(priors, many[:-1], [])
     coupled = gtsam.NonlinearFactorGraph()
     coupled.add(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(1, 1.0), [pk, other], lambda *a: np.zeros(1)))
     assert not PointSchur.applies(coupled, [pk, tie], [tie])        # a prior couples a point and a block
