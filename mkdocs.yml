@@ -10,6 +10,7 @@ nav:
   - Measurement model: models.md
   - Statistics: statistics.md
   - "PRISM experiments": experiments-prism.md
+  - "Jitter experiments": experiments-jitter.md
   - Known issues: known-issues.md
 validation:
   # The pages link to the source files they describe (../factors/*.py, ../README.md): those
