@@ -29,8 +29,9 @@ def experiment_number(view, distribution, model):
     return VIEW_ORDER.index(view) * 16 + (distribution - 1) * 8 + MODELS.index(model) + 1
 
 
-def scene_job(scene, view, model, distribution):
-    """OrientationJob for one experiment on a simulated PRISM scene."""
+def scene_job(scene, view, model, distribution, constraints=None):
+    """OrientationJob for one experiment on a simulated PRISM scene (`constraints`: values of
+    the model's absolute constraints, orientation.constrain_attitude)."""
     img = scene.images[view]
     obs = scene.observations[view]
     n = len(scene.point_ids)
@@ -41,7 +42,7 @@ def scene_job(scene, view, model, distribution):
     meta = Metadata(s[:3], s[3:], img.nominal_rotation)
     gcp, chk = scene.distributions[distribution]
     return OrientationJob(img.camera, model, meas, ground, [scene.point_ids[i] for i in gcp],
-                          [scene.point_ids[i] for i in chk], meta)
+                          [scene.point_ids[i] for i in chk], meta, constraints=constraints)
 
 
 def experiment_row(result, view, distribution, model, seed):
@@ -67,16 +68,16 @@ def _kappa_term(result, k):
 
 
 def run_experiments(seeds=(0,), models=MODELS, views=VIEW_ORDER, distributions=(1, 2), progress=None,
-                    conditions=IDEAL):
+                    conditions=IDEAL, constraints=None):
     """Rows (dicts with COLUMNS) of the experiment matrix for every seed, on the scene of
-    `conditions` (scenarios.prism_conditions.Conditions)."""
+    `conditions` (scenarios.prism_conditions.Conditions); `constraints`: scene_job's."""
     rows = []
     for seed in seeds:
         scene = conditions.scene(seed)
         for view in views:
             for d in distributions:
                 for model in models:
-                    res = orient_image(scene_job(scene, view, model, d))
+                    res = orient_image(scene_job(scene, view, model, d, constraints))
                     rows.append(experiment_row(res, view, d, model, seed))
                     if progress:
                         progress(rows[-1])

@@ -13,7 +13,7 @@ import numpy as np
 from scipy import stats
 
 from pbcal.factors.rotation import angles_from_rotation
-from pbcal.scenarios.prism import TRUE_ATTITUDE, local_frame_at
+from pbcal.scenarios.prism import EXTRAPOLATING, TRUE_ATTITUDE, local_frame_at
 from pbcal.scenarios.prism_conditions import FACTORS, IDEAL, PAPER, PUBLISHED_CHI2, PUBLISHED_RMSE, with_factor
 
 from .experiments import MODELS, VIEW_ORDER, experiment_number, run_experiments
@@ -183,12 +183,13 @@ def findings(rows, conditions, scene, sensitivity_rows=None):
            f"{np.degrees(scene.images['backward'].camera.view_tilt):.1f}) x (h - mean h), a few metres at the scene's "
            f"relief")
     if sensitivity_rows:
-        nf = sensitivity_rows[-1]
-        txt += (f"; without measurement noise (last row of the sensitivity table) ON1 costs "
-                f"{nf['ON1 bwd d2 Y_L']:.2f} m in Y_L")
+        nf = _row(sensitivity_rows, NOISE_FREE)
+        txt += (f"; without measurement noise (sensitivity table) ON1 costs {nf['ON1 bwd d2 Y_L']:.2f} m in Y_L")
     out.append(txt + ". The paper's ON residuals of 2.7 px in x_s on distribution 2 only, with 0.6 px on "
                "distribution 1 and the same fixed angles, need a cause that distribution 2 alone has; "
-               "the paper's text does not name one and no sourced factor of the simulation creates it.")
+               "the paper's text does not name one and no sourced factor of the simulation creates it (the "
+               "sensitivity's what-ifs: phi fixed at 0 gives distribution 2's 16 m, but ruins distribution 1 "
+               "too; GCPs that leave part of the scene to extrapolation hurt ON on distribution 2 alone).")
     ratios = [m(_exp(v, 2, mm), "rmse_XL_m") / m(_exp(v, 1, mm), "rmse_XL_m") for mm in ("P1", "P2") for v in VIEW_ORDER]
     out.append(f"**P1/P2 with distribution 2 (experiments 15, 16, 31, 32).** "
                f"{'Reproduced' if min(ratios) >= 1.5 else 'Not reproduced'}: X_L distribution 2 / distribution 1 = "
@@ -196,7 +197,9 @@ def findings(rows, conditions, scene, sensitivity_rows=None):
                f"(backward) and {PUBLISHED_RMSE[31][0] / PUBLISHED_RMSE[23][0]:.1f}x (nadir), {PUBLISHED_RMSE[15][0]:.1f} m. "
                f"With "
                f"the {conditions.layout} layout the 9 GCPs of distribution 2 span the scene, and 18 image "
-               f"coordinates still determine the 13-14 parameters of P1/P2 well enough. Note that the paper's "
+               f"coordinates still determine the 13-14 parameters of P1/P2 well enough (the sensitivity's "
+               f"what-if with distribution 2's GCPs over 60 % of the scene along track does create the effect). "
+               f"Note that the paper's "
                f"nadir distribution-2 figures of the K, J2 and P models repeat its backward ones to "
                f"{_copied_rows():.3f} m (and Table 8's v'Pv for experiments 25-28, 31, 32 equal Table 4's for "
                f"9-12, 15, 16 to four decimals), although they are different images: those rows were most "
@@ -206,35 +209,47 @@ def findings(rows, conditions, scene, sensitivity_rows=None):
 
 EFFECTS = {"K1 nadir d1 X_L": ("nadir", 1, "K1", "rmse_XL_m"), "K1 nadir d1 Y_L": ("nadir", 1, "K1", "rmse_YL_m"),
            "K1 bwd d1 X_L": ("backward", 1, "K1", "rmse_XL_m"), "K1 bwd d1 Y_L": ("backward", 1, "K1", "rmse_YL_m"),
-           "ON1 bwd d2 Y_L": ("backward", 2, "ON1", "rmse_YL_m")}
-SENSITIVITY_COLUMNS = ("conditions",) + tuple(EFFECTS) + ("ON1 / K1 bwd d2 Y_L", "ON1 bwd d2 chi2 rejected",
+           "ON1 bwd d1 Y_L": ("backward", 1, "ON1", "rmse_YL_m"), "ON1 bwd d2 Y_L": ("backward", 2, "ON1", "rmse_YL_m")}
+SENSITIVITY_COLUMNS = ("conditions",) + tuple(EFFECTS) + ("ON1 / K1 bwd d2 Y_L", "ON1 bwd d1 chi2 rejected",
+                                                          "ON1 bwd d2 chi2 rejected", "K1 d2 / d1 X_L bwd",
                                                           "P1 d2 / d1 X_L bwd", "P1 d2 / d1 X_L nadir")
 
 
 SENSITIVITY_MODELS = ("K1", "ON1", "P1")
+# What-ifs beyond the paper's stated conditions (the sensitivity's last rows): the cause the
+# issue names for ON's 16 m (omega = phi = 0 on the backward view, where the paper states phi =
+# -23.8 deg), and control that does not span the scene along track (GCP layout "extrapolating").
+NOISE_FREE = "paper without measurement noise (0.01 px, 1 mm)"
+ON_PHI_ZERO = "paper, ON with phi fixed at 0 on the backward view (the paper fixes the tilt)"
+EXTRAPOLATED = "paper, distribution 2's GCPs over the first 60 % of the scene along track"
 
 
 def sensitivity_orientations(n_seeds):
     """How many orientations sensitivity() runs for `n_seeds` seeds (for a progress total)."""
-    return (2 * len(FACTORS) + 3) * len(SENSITIVITY_MODELS) * 2 * 2 * n_seeds
+    return (2 * len(FACTORS) + 5) * len(SENSITIVITY_MODELS) * 2 * 2 * n_seeds
 
 
 def sensitivity(seeds, progress=None):
     """One factor at a time (scenarios.prism_conditions.FACTORS): the ideal conditions with one
-    factor of the paper's, the paper's with one factor of the ideal ones, and the paper's without
-    measurement noise (model error alone). Runs K1, ON1 and P1 in both views and distributions;
-    one row of mean figures per variant (numbers; sensitivity_table formats them)."""
-    variants = ([IDEAL] + [with_factor(IDEAL, f, PAPER) for f in FACTORS] + [PAPER]
-                + [with_factor(PAPER, f, IDEAL) for f in FACTORS]
-                + [replace(PAPER, name="paper without measurement noise (0.01 px, 1 mm)", sigma_px=0.01,
-                           sigma_ground=0.001)])
+    factor of the paper's, the paper's with one factor of the ideal ones, the paper's without
+    measurement noise (model error alone), then the two what-ifs (ON_PHI_ZERO, EXTRAPOLATED).
+    Runs K1, ON1 and P1 in both views and distributions; one row of mean figures per variant
+    (numbers; sensitivity_table formats them)."""
+    variants = ([(c, None) for c in [IDEAL] + [with_factor(IDEAL, f, PAPER) for f in FACTORS] + [PAPER]
+                 + [with_factor(PAPER, f, IDEAL) for f in FACTORS]
+                 + [replace(PAPER, name=NOISE_FREE, sigma_px=0.01, sigma_ground=0.001)]]
+                + [(replace(PAPER, name=ON_PHI_ZERO), {"omega": 0.0, "phi": 0.0}),
+                   (replace(PAPER, name=EXTRAPOLATED, layout=EXTRAPOLATING), None)])
     out = []
-    for c in variants:
-        rows = run_experiments(seeds, models=SENSITIVITY_MODELS, conditions=c, progress=progress)
+    for c, constraints in variants:
+        rows = run_experiments(seeds, models=SENSITIVITY_MODELS, conditions=c, progress=progress,
+                               constraints=constraints)
         m = lambda v, d, mm, k: _mean(rows, _exp(v, d, mm), k)   # noqa: E731
         row = {"conditions": c.name, **{name: m(*spec) for name, spec in EFFECTS.items()}}
         row["ON1 / K1 bwd d2 Y_L"] = row["ON1 bwd d2 Y_L"] / m("backward", 2, "K1", "rmse_YL_m")
-        row["ON1 bwd d2 chi2 rejected"] = _rejected(rows, _exp("backward", 2, "ON1"))
+        for d in (1, 2):
+            row[f"ON1 bwd d{d} chi2 rejected"] = _rejected(rows, _exp("backward", d, "ON1"))
+        row["K1 d2 / d1 X_L bwd"] = m("backward", 2, "K1", "rmse_XL_m") / m("backward", 1, "K1", "rmse_XL_m")
         for v, short in (("backward", "bwd"), ("nadir", "nadir")):
             row[f"P1 d2 / d1 X_L {short}"] = m(v, 2, "P1", "rmse_XL_m") / m(v, 1, "P1", "rmse_XL_m")
         out.append(row)
@@ -261,7 +276,7 @@ def sensitivity_finding(sens):
         best = max(one, key=lambda r: abs(r[key] - ideal[key]))
         factor = best["conditions"].split(" with ")[1].split(" of ")[0]
         parts.append(f"{key}: {factor} ({ideal[key]:.2f} -> {best[key]:.2f})")
-    noise_free = sens[-1]
+    noise_free, phi0, extra = (_row(sens, n) for n in (NOISE_FREE, ON_PHI_ZERO, EXTRAPOLATED))
     return ("**Sensitivity.** The single factor that moves each figure most when switched into the ideal "
             "scene: " + "; ".join(parts) + ". The attitude and the higher zonal terms change nothing that "
             "the checkpoints can see (the position-rotation models absorb constant pointing offsets and "
@@ -269,7 +284,30 @@ def sensitivity_finding(sens):
             f"{noise_free['K1 nadir d1 X_L']:.2f} m for K1 and {noise_free['ON1 bwd d2 Y_L']:.2f} m for ON1 "
             f"backward (its fixed phi), which the chi-square then rejects in "
             f"{noise_free['ON1 bwd d2 chi2 rejected'][0]} of {noise_free['ON1 bwd d2 chi2 rejected'][1]} seeds: "
-            "ON's systematic error is real but, at the paper's noise, smaller than the noise.")
+            "ON's systematic error is real but, at the paper's noise, smaller than the noise.\n\n"
+            "**What-ifs (last two rows), beyond the paper's stated conditions.** "
+            f"With phi fixed at 0 on the backward view (omega = phi = 0, where the paper states -23.8 deg), ON1 "
+            f"backward distribution 2 reaches {phi0['ON1 bwd d2 Y_L']:.2f} m in Y_L "
+            f"({phi0['ON1 / K1 bwd d2 Y_L']:.1f}x K1's), rejected in {_count(phi0['ON1 bwd d2 chi2 rejected'])} "
+            "seeds: the size and the rejection of the paper's experiments 13/14 (16.2 m, v'Pv 61.4 against "
+            f"16.0). But the same constraint also ruins distribution 1 ({phi0['ON1 bwd d1 Y_L']:.2f} m, rejected "
+            f"in {_count(phi0['ON1 bwd d1 chi2 rejected'])}), where the paper's experiment 5 has 2.44 m and "
+            "accepts: one wrong fixed angle explains experiment 13's size, not the paper's pair of results. "
+            f"With distribution 2's GCPs over the first 60 % of the scene along track, P1's X_L grows "
+            f"{extra['P1 d2 / d1 X_L bwd']:.1f}x (backward) and {extra['P1 d2 / d1 X_L nadir']:.1f}x (nadir) "
+            f"from distribution 1, K1's {extra['K1 d2 / d1 X_L bwd']:.1f}x, and ON1 reaches "
+            f"{extra['ON1 bwd d2 Y_L']:.2f} m: control that leaves part of the scene to extrapolation creates the "
+            "paper's pattern (the polynomial models far more sensitive to the GCP distribution than the "
+            "orbital ones), which a layout spanning the scene does not.")
+
+
+def _row(sens, name):
+    """The sensitivity row of the variant `name`."""
+    return next(r for r in sens if r["conditions"] == name)
+
+
+def _count(k_n):
+    return f"{k_n[0]} of {k_n[1]}"
 
 
 def iterations_note(rows):
@@ -310,7 +348,8 @@ def study_markdown(rows, conditions, seeds, progress=None):
         out += ["## Sensitivity: one factor at a time\n",
                 f"Each row runs K1, ON1 and P1 on both views and distributions over the same {n} seed(s) "
                 "(means). 'ideal with X of paper' switches one factor of the ideal scene to the paper's; "
-                "'paper with X of ideal' switches one back; the last row removes the measurement noise to "
-                "show the model error alone. Checkpoint RMSE in metres.\n",
+                "'paper with X of ideal' switches one back; 'paper without measurement noise' shows the model "
+                "error alone; the last two rows are what-ifs beyond the paper's stated conditions (below). "
+                "Checkpoint RMSE in metres.\n",
                 markdown_table(sensitivity_table(sens), SENSITIVITY_COLUMNS), "", sensitivity_finding(sens), ""]
     return "\n".join(out)

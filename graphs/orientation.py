@@ -61,6 +61,7 @@ class OrientationJob:
     local_origin: np.ndarray = None                 # ECEF origin of the local frame (default: GCP mean)
     image: str = None                               # image id (default: the model name)
     bands: list = None                              # band-alignment blocks of a multi-band camera
+    constraints: dict = None                        # values of the model's absolute constraints (constrain_attitude)
 
 
 @dataclass
@@ -127,14 +128,15 @@ def initial_blocks(platform, camera, frame, metadata, modes):
     return blocks
 
 
-def constrain_attitude(model, blocks, ccds, ground_z):
-    """Apply the model's absolute constraints (ON: omega = 0, phi = view tilt) and move the
+def constrain_attitude(model, blocks, ccds, ground_z, values=None):
+    """Apply the model's absolute constraints (ON: omega = 0, phi = view tilt, the PRISM
+    paper's Table 2; `values` {name: rad} replace them, e.g. for a what-if study) and move the
     initial trajectory so that the image centre still sees the ground it saw with the
     metadata attitude (at local height `ground_z`), keeping the initial values consistent."""
     platform, camera = model.platform, model.camera
     if not platform.fixed_attitude:
         return blocks
-    nominal = {"omega": 0.0, "phi": camera.view_tilt}
+    nominal = {"omega": 0.0, "phi": camera.view_tilt, **(values or {})}
     att = blocks[ATTITUDE]
     for name in platform.fixed_attitude:
         att = att.with_mode(name, FIXED, value=nominal[name])
@@ -196,7 +198,7 @@ def orientation_adjustment(job, robust=None):
     if len(ccds) != camera.layout.n_ccd:
         raise ValueError(f"{len(ccds)} CCD blocks given for a camera with {camera.layout.n_ccd} CCDs")
     X_gcp = frame.from_ecef(job.ground.X[gcp_idx])
-    blocks = constrain_attitude(model, blocks, ccds, float(np.mean(X_gcp[:, 2])))
+    blocks = constrain_attitude(model, blocks, ccds, float(np.mean(X_gcp[:, 2])), job.constraints)
     n_rows = 2 * sum(len(obs_of[p]) for p in job.gcp_ids)
     every = list(blocks.values()) + list(ccds)
     n_free = sum(b.n_variables for b in every)

@@ -12,7 +12,8 @@ defaults: the "ideal" conditions; scenarios.prism_conditions gives the paper's c
 The geometry is fixed; `seed` drives only the noise, so runs are reproducible and the
 GCP/checkpoint distributions are the same for all seeds:
     distribution 1: 14 GCP + 9 checkpoints,  distribution 2: 9 GCP + 14 checkpoints,
-placed by one of two layouts (LAYOUTS: "well spread", "paper-like").
+placed by one of the layouts (LAYOUTS: "well spread", "paper-like", and the what-if
+"extrapolating").
 
 Each view has its own orbit arc, placed so that the view's scene is centred on the area
 (the backward camera sees it about 46 s after the satellite passed overhead).
@@ -51,9 +52,14 @@ GCP_1 = GCP_2 + [(1, 1), (1, 3), (3, 1), (3, 3), (1, 2)]
 # on distribution 2: K1 about 5 m). They are the 8 border sites between the corners and the
 # edge midpoints, plus the centre; the corners, edge midpoints and inner points are distribution 1's.
 PAPER_CHECK_1 = [(0, 1), (0, 3), (1, 0), (1, 4), (2, 2), (3, 0), (3, 4), (4, 1), (4, 3)]
-WELL_SPREAD, PAPER_LIKE = "well spread", "paper-like"
+# "extrapolating" (a what-if of the sensitivity study, not a reading of the paper): distribution 1
+# as "paper-like", the 9 GCPs of distribution 2 over the first three rows only (about 60 % of the
+# scene along track), so that its checkpoints in the last rows are extrapolated.
+EXTRAPOLATING_2 = [(i, j) for i in (0, 1, 2) for j in (0, 2, 4)]
+WELL_SPREAD, PAPER_LIKE, EXTRAPOLATING = "well spread", "paper-like", "extrapolating"
 LAYOUTS = {WELL_SPREAD: {1: GCP_1, 2: GCP_2},
-           PAPER_LIKE: {1: [p for p in GRID if p not in PAPER_CHECK_1], 2: PAPER_CHECK_1}}
+           PAPER_LIKE: {1: [p for p in GRID if p not in PAPER_CHECK_1], 2: PAPER_CHECK_1},
+           EXTRAPOLATING: {1: [p for p in GRID if p not in PAPER_CHECK_1], 2: EXTRAPOLATING_2}}
 
 
 def layout_map(layout):

@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .prism import PAPER_LIKE, TRUE_ATTITUDE, WELL_SPREAD, layout_map, simulate_prism_scene
+from .prism import EXTRAPOLATING, PAPER_LIKE, TRUE_ATTITUDE, WELL_SPREAD, layout_map, simulate_prism_scene
 from .sensors import PRISM_PIXEL, VIEWS
 
 # Table 4 (backward view, distribution 1), experiments 1-4: RMSE of the residuals [mm]
@@ -99,7 +99,10 @@ LAYOUT_WHY = {
                 "distributions, so the 9 GCPs of distribution 2 must span the scene: they are the 8 border "
                 "sites between the corners and the edge midpoints, plus the centre",
     WELL_SPREAD: "distribution 2 is a 3 x 3 lattice over the whole scene including its corners; distribution 1 "
-                 "adds five interior points"}
+                 "adds five interior points",
+    EXTRAPOLATING: "a what-if, not a reading of the paper: distribution 1 as paper-like, the 9 GCPs of "
+                   "distribution 2 over the first three rows only (about 60 % of the scene along track), so "
+                   "that the checkpoints of the last rows are extrapolated"}
 
 
 IDEAL = Conditions("ideal", 1.0, 0.5, TRUE_ATTITUDE, WELL_SPREAD, False)

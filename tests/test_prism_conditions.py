@@ -130,6 +130,6 @@ def test_study_markdown_has_findings_and_sensitivity(paper_rows):
     assert md.count("eproduced") >= 5
     sens = md[md.index("## Sensitivity"):]
     assert "| " + " | ".join(SENSITIVITY_COLUMNS) + " |" in sens
-    assert sens.count("\n| ") == 1 + 11           # header + ideal, 4 + paper, 4 + noise-free
-    assert "**Sensitivity.**" in sens and "GCP layout" in sens
+    assert sens.count("\n| ") == 1 + 13           # header + ideal, 4 + paper, 4 + noise-free + 2 what-ifs
+    assert "**Sensitivity.**" in sens and "GCP layout" in sens and "**What-ifs" in sens
     assert {r["model"] for r in paper_rows} == set(MODELS)
