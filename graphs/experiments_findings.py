@@ -37,6 +37,11 @@ def _standard_error(values):
     return float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0
 
 
+def _from_limit(value, se, limit):
+    """'; k standard errors above the limit' for a value above `limit` ('' otherwise)."""
+    return f"; {(value - limit) / se:.1f} standard errors above the limit" if value > limit and se > 0 else ""
+
+
 def _seed_values(rows, e, key):
     """Per-seed values of `key` in experiment e, in seed order."""
     return [r[key] for r in sorted((r for r in rows if r["experiment"] == e), key=lambda r: r["seed"])]
@@ -92,9 +97,10 @@ def checks(rows):
     k_d1 = [_exp(v, 1, m) for v in VIEW_ORDER for m in ("K1", "K2", "J2-1", "J2-2")]
     worst_k, e_k, key_k = max((_mean(rows, e, k), e, k) for e in k_d1 for k in ("rmse_XL_m", "rmse_YL_m"))
     k1_b2 = _mean(rows, _exp("backward", 2, "K1"), "rmse_YL_m")
+    se_k = _standard_error(_seed_values(rows, e_k, key_k))
     out = [("K1, K2, J2-1, J2-2, distribution 1, both views: checkpoint RMSE <= 1 GSD (2.5 m) per axis",
-            f"worst mean {worst_k:.2f} ± {_standard_error(_seed_values(rows, e_k, key_k)):.2f} m "
-            f"(exp {e_k}; ± the standard error of the mean over seeds)", worst_k <= GSD)]
+            f"worst mean {worst_k:.2f} ± {se_k:.2f} m (exp {e_k}; ± the standard error of the mean over seeds"
+            f"{_from_limit(worst_k, se_k, GSD)})", worst_k <= GSD)]
     for m in ("ON1", "ON2"):
         e = _exp("backward", 2, m)
         ratio = _mean(rows, e, "rmse_YL_m") / k1_b2
@@ -113,7 +119,8 @@ def checks(rows):
             np.subtract(_seed_values(rows, _exp(v, dist, other), k), _seed_values(rows, _exp(v, dist, "K1"), k))
             for v in VIEW_ORDER for dist in (1, 2) for k in ("rmse_XL_m", "rmse_YL_m")))
         out.append((f"{other} = K1 within {TOLERANCE_SAME} m (every view, distribution and axis)",
-                    f"largest difference {diff:.3f} ± {se:.3f} m (paired over seeds)", diff <= TOLERANCE_SAME))
+                    f"largest difference {diff:.3f} ± {se:.3f} m (paired over seeds"
+                    f"{_from_limit(diff, se, TOLERANCE_SAME)})", diff <= TOLERANCE_SAME))
     return out
 
 
