@@ -71,6 +71,13 @@ UNITS = ("rad",) * 3
 MAX_KNOTS = 100000            # per image (keys.KNOTS_PER_IMAGE)
 
 
+def axes_problem(axes):
+    """Why `axes` is not a list naming some of ANGLES once each (None when it is)."""
+    ok = isinstance(axes, list) and axes and all(isinstance(a, str) and a in ANGLES for a in axes) \
+        and len(set(axes)) == len(axes)
+    return None if ok else f"must name some of {', '.join(ANGLES)} once each, got {axes!r}"
+
+
 class JitterDesignError(ValueError):
     """A jitter design the observations cannot support (bad input: the message names why)."""
 

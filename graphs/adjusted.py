@@ -108,7 +108,7 @@ def solve_adjustment(asm, lm=None, progress=None):
     states = {img.name: image_state(adj, img, solved, asm.image_keys[img.name], asm.camera_keys[img.camera])
               for img in adj.images}
     points = {p: asm.frame.to_ecef(np.asarray(res.values.atPoint3(k))[None])[0] for p, k in asm.point_keys.items()}
-    flags += prior_flags(adj.images, states, redundancy)
+    flags += prior_flags(adj.images, states, redundancy, cov, ids)
     result = AdjustmentResult(
         _all_blocks(asm, solved), ids, cov, asm.n_rows // 2, redundancy, chi2, sv.condition, res.iterations,
         res.converged, residuals, _ccd_statistics(asm, residuals), strong, float(ev[-1] / ev[0]), flags, {}, {},

@@ -2,8 +2,8 @@
 case and the table of graphs.jitter_runs, with each case's figure (jitter_<case>.png).
 
 Checks of a case the design check accepts: amplitude error <= 10 %, phase error <= 10 deg
-(of the recovery averaged over the seeds, worst axis; the single seeds' spread and worst
-are shown beside them), mean misregistration after <= 0.1 px, knot NEES (bias and
+(the RMS over seeds of one recovery's error, worst axis; the bias of the seeds' mean and the
+worst single seed are shown beside them, not checked), mean misregistration after <= 0.1 px, knot NEES (bias and
 drift removed, graphs.jitter_runs.knot_nees) inside its two-sided 99 % band and, where
 the band alignment is estimated with the jitter, its NEES inside its band. A case the
 design check refuses passes when its frequency is at or above the Nyquist rate
@@ -14,8 +14,8 @@ and fails otherwise (a recoverable jitter refused).
 from .report import markdown_table
 
 LIMITS = {"amplitude_error_pct": 10.0, "phase_error_deg": 10.0, "misreg_after_px": 0.1}
-TABLE = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "amplitude_error_max_pct",
-         "phase_error_deg", "phase_error_max_deg",
+TABLE = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "amplitude_bias_pct",
+         "amplitude_error_max_pct", "phase_error_deg", "phase_error_max_deg",
          "misreg_before_px", "misreg_after_px", "knot_nees", "nees_low", "nees_high", "knot_nees_coefficients",
          "alignment_nees", "checkpoint_rmse_before_m", "checkpoint_rmse_after_m")
 
@@ -39,12 +39,12 @@ def case_checks(row):
 
 
 def _spread(row, col):
-    """' (one seed: sd s, worst w)' of an amplitude or phase error column, '' otherwise."""
-    head, _, unit = col.rpartition("_")
-    sd, worst = row.get(f"{head}_sd_{unit}"), row.get(f"{head}_max_{unit}")
-    if worst is None:
+    """' (bias b, worst seed w)' of an amplitude or phase error column, '' without them."""
+    if "_error_" not in col:
         return ""
-    return f" (single seeds: sd {sd:.3g}, worst {worst:.3g})" if sd is not None else f" (worst {worst:.3g})"
+    head, unit = col.split("_error_")
+    bias, worst = row.get(f"{head}_bias_{unit}"), row.get(f"{head}_error_max_{unit}")
+    return "" if worst is None else f" (bias of the mean {bias:.3g}, worst seed {worst:.3g})"
 
 
 def jitter_markdown(rows, seconds):
@@ -54,11 +54,13 @@ def jitter_markdown(rows, seconds):
              f"{len(rows)} cases, {seeds} noise seeds each, {seconds:.0f} s. Simulation: the staggered PRISM-like "
              "focal plane (CCDs 1 and 3 ahead by 100 lines, dt = 37 ms) or the PAN + 4 MS camera (band-to-band "
              "features), a vendor-style platform whose smooth metadata attitude carries bias and drift errors; "
-             "'before' adjusts without a jitter correction, 'after' with knots at the stated band's Nyquist "
-             "spacing and the stated PSD (graphs/jitter_runs.py). NEES: e' P^-1 e / n over seeds, P the unscaled "
-             "covariance; knot_nees is of the knots less each axis' bias and drift (those trade against the "
-             "platform's attitude bias and rate, fixed by the priors), knot_nees_coefficients of every "
-             "coefficient (reported, not checked).", "", "## Checks", ""]
+             "'before' adjusts without a jitter correction, 'after' with knots at half the stated band's "
+             "Nyquist spacing 1 / (2 f_c) (oversampled 2 x) and the stated PSD (graphs/jitter_runs.py). Amplitude "
+             "and phase errors: RMS over the seeds of one recovery's error (worst axis). NEES: e' P^+ e / n over "
+             "seeds, P the unscaled covariance; knot_nees is of the knots less each axis' bias and drift (M e, "
+             "pseudo-inverse of M P M'; those directions trade against the platform's attitude bias and rate, "
+             "fixed by the priors), knot_nees_coefficients of every coefficient (e' P^-1 e; reported, not "
+             "checked); alignment_nees of the band alignment (e' P^-1 e).", "", "## Checks", ""]
     for r in rows:
         checks = case_checks(r)
         verdict = "pass" if all(ok for _, ok in checks) else "FAIL"

@@ -14,7 +14,7 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.band_alignment import time_of
-from pbcal.factors.jitter import JITTER, check_design, parallax_pairs
+from pbcal.factors.jitter import ANGLES, JITTER, check_design, parallax_pairs
 
 from .keys import BlockId, block_label, knot_key
 
@@ -49,27 +49,43 @@ def knot_priors(graph, series, keys):
     return d * len(keys)
 
 
-def prior_share(series, knots):
-    """(rows, v'Pv) of the knots' AR(1) priors (module docstring) at knots (n_knots, 3)."""
+def prior_jacobian(series):
+    """(n_knots, n_knots) whitened Jacobian J of one axis' knot priors (module docstring):
+    row 0 c_0 / sigma, row k (c_k - phi c_{k-1}) / sigma_w; J'J is the prior's information."""
     phi, sigma_w = series.psd.ar1(series.spline.spacing)
-    c = np.asarray(knots, dtype=float)[:, series.index]
-    return c.size, float(np.sum((c[0] / series.psd.sigma) ** 2) + np.sum(((c[1:] - phi * c[:-1]) / sigma_w) ** 2))
+    n = series.spline.n_knots
+    J = np.eye(n) / sigma_w
+    J[0, 0] = 1.0 / series.psd.sigma
+    J[np.arange(1, n), np.arange(n - 1)] = -phi / sigma_w
+    return J
 
 
-def prior_flags(images, states, redundancy):
-    """A remark per jittered image on its knot priors' share of v'Pv: their rows count in
-    the redundancy and add about their number to v'Pv when the jitter has the stated PSD;
-    well below it, the jitter is weaker than stated and sigma0^2 is lowered by the
+def prior_flags(images, states, redundancy, covariance, parameter_ids):
+    """A remark per jittered image on its knot priors' share of v'Pv: their rows count in the
+    redundancy, and for a jitter with the stated PSD they add rows - tr(Lambda P) to v'Pv on
+    average (Lambda = J'J the priors' information, P the knots' unscaled covariance, per
+    axis); well below that, the jitter is weaker than stated and sigma0^2 is lowered by the
     difference over the redundancy."""
     out = []
     for img in images:
         if img.jitter is None:
             continue
-        rows, vtpv = prior_share(img.jitter, states[img.name][JITTER])
-        out.append(f"image {img.name} jitter: {rows} knot prior rows count in the redundancy and add v'Pv "
-                   f"{vtpv:.1f} (about {rows} for a jitter with the stated PSD)"
-                   + (f"; the jitter is weaker than stated, which lowers sigma0^2 by {(rows - vtpv) / redundancy:.3f}"
-                      if vtpv < 0.5 * rows else ""))
+        J = prior_jacobian(img.jitter)
+        knots = np.asarray(states[img.name][JITTER], dtype=float)
+        rows = vtpv = expected = 0.0
+        for a in img.jitter.index:
+            idx = np.full(img.jitter.spline.n_knots, -1)
+            for i, p in enumerate(parameter_ids):
+                if p.block.kind == JITTER and p.block.owner == img.name and p.name == ANGLES[a]:
+                    idx[p.block.ccd] = i
+            r = J @ knots[:, a]
+            rows += r.size
+            vtpv += float(r @ r)
+            expected += r.size - float(np.sum((J.T @ J) * covariance[np.ix_(idx, idx)]))
+        out.append(f"image {img.name} jitter: {rows:.0f} knot prior rows count in the redundancy and add v'Pv "
+                   f"{vtpv:.1f} (on average {expected:.1f} for a jitter with the stated PSD)"
+                   + (f"; the jitter is weaker than stated, which lowers sigma0^2 by {(expected - vtpv) / redundancy:.3f}"
+                      if vtpv < 0.5 * expected else ""))
     return out
 
 

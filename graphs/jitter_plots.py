@@ -25,10 +25,18 @@ def knot_index(result, image, series):
     return idx
 
 
-def detrend_operator(tau):
-    """M = I - A (A'A)^-1 A' with A = [1, tau]: removes the bias and drift (n, n)."""
-    A = np.stack([np.ones_like(tau), tau - tau.mean()], 1)
-    return np.eye(tau.size) - A @ np.linalg.solve(A.T @ A, A.T)
+def _trend_basis(tau, degree):
+    t = np.asarray(tau, dtype=float)
+    return np.stack([(t - t.mean()) ** k for k in range(degree + 1)], 1)
+
+
+def detrended(tau, y, degree=1):
+    """y (n, ...) less its least-squares polynomial in tau of `degree` along axis 0 (1: bias
+    and drift), M y with M = I - A (A'A)^-1 A', A = [1, tau - mean, ...], without forming M."""
+    A = _trend_basis(tau, degree)
+    y = np.asarray(y, dtype=float)
+    flat = y.reshape(y.shape[0], -1)
+    return (flat - A @ np.linalg.solve(A.T @ A, A.T @ flat)).reshape(y.shape)
 
 
 def knot_covariances(result, image, series):
@@ -42,19 +50,30 @@ def spline_curve(spline, knots, covariances, tau, detrend=True):
     """Correction (n, 3) [rad] and its sigma (n, 3) [rad, NaN for axes without a covariance]
     at tau of a spline with `knots` (n_knots, 3) [rad] and per-axis knot `covariances`
     (knot_covariances). With `detrend` both are of the correction less its least-squares
-    bias and drift over tau (detrend_operator M): the part the platform's own attitude
-    (bias, rate) cannot take, whose sigma is sqrt(diag(M B P B' M')) per axis, B the
-    spline's (n, n_knots) weights and P the knots' unscaled covariance of that axis."""
+    bias and drift over tau (detrended, M): the part the platform's own attitude (bias,
+    rate) cannot take, whose variance is diag(M B P B' M') per axis, B the spline's
+    (n, n_knots) weights (4 per row) and P the knots' unscaled covariance of that axis;
+    with C = (A'A)^-1 A' B (2, n_knots) it is, row by row,
+        diag(B P B') - 2 diag(B P C' A') + diag(A C P C' A'),
+    so that neither M nor B is formed (work ~ 16 n, memory ~ n + n_knots^2)."""
     est = spline.angles({JITTER: knots}, tau)[0]
     first, w, _ = spline.support(tau)
-    B = np.zeros((tau.size, spline.n_knots))
-    np.put_along_axis(B, first[:, None] + np.arange(4), w, axis=1)
-    M = detrend_operator(tau) if detrend else np.eye(tau.size)
-    G = M @ B
+    idx = first[:, None] + np.arange(4)                       # (n, 4) support knots
+    if detrend:
+        A = _trend_basis(tau, 1)
+        AtB = np.zeros((spline.n_knots, 2))
+        for s in range(4):
+            np.add.at(AtB, idx[:, s], A * w[:, s:s + 1])
+        C = np.linalg.solve(A.T @ A, AtB.T)                   # (2, n_knots)
+        est = detrended(tau, est)
     sigma = np.full(est.shape, np.nan)
     for a, P in covariances.items():
-        sigma[:, a] = np.sqrt(np.einsum("nk,kl,nl->n", G, P, G))
-    return M @ est, sigma
+        var = np.einsum("ns,nt,nst->n", w, w, P[idx[:, :, None], idx[:, None, :]])
+        if detrend:
+            cross = np.einsum("ns,nsj->nj", w, (P @ C.T)[idx])
+            var = var - 2.0 * np.sum(cross * A, 1) + np.einsum("nj,jk,nk->n", A, C @ P @ C.T, A)
+        sigma[:, a] = np.sqrt(np.maximum(var, 0.0))
+    return est, sigma
 
 
 def jitter_curve(result, image, series, tau, detrend=True):

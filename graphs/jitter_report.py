@@ -25,7 +25,7 @@ is the jitter the parallax determines.
 
 import numpy as np
 
-from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline
+from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline, axes_problem
 
 from .jitter_plots import jitter_figure, knot_covariances, spline_curve
 from .report import markdown_table
@@ -71,14 +71,17 @@ def curve(entry):
     return tau, est, sigma
 
 
-def check_jitter(path, jitter):
-    """ValueError naming the key of the first defect of a results.json "jitter" value."""
+def check_jitter(path, jitter, images):
+    """ValueError naming the key of the first defect of a results.json "jitter" value
+    (`images`: the run's image ids, which its entries must name)."""
     def bad(key, what):
         raise ValueError(f"{path}: damaged: 'jitter.{key}' {what}")
 
     if not isinstance(jitter, dict):
         raise ValueError(f"{path}: damaged: 'jitter' is not a JSON object")
     for name, e in jitter.items():
+        if name not in images:
+            bad(name, f"names no image of the run ({', '.join(map(str, images))})")
         if not isinstance(e, dict):
             bad(name, "is not a JSON object")
         for k in ("tau_first_s", "n_knots", *_POSITIVE, "axes", "knots_rad", "knot_covariance_unscaled",
@@ -94,15 +97,22 @@ def check_jitter(path, jitter):
         n = e["n_knots"]
         if not isinstance(n, int) or n < 4:
             bad(f"{name}.n_knots", f"must be a whole number of at least 4, got {n!r}")
+        end = e["tau_first_s"] + (n - 3) * e["knot_spacing_s"]
+        if not (np.isfinite(end) and end > e["tau_first_s"]):
+            bad(f"{name}.knot_spacing_s", f"makes a span that is not a finite positive time ({e['knot_spacing_s']!r} s "
+                f"x {n - 3} intervals from {e['tau_first_s']!r} s)")
         axes = e["axes"]
-        if not (isinstance(axes, list) and axes and all(a in ANGLES for a in axes) and len(set(axes)) == len(axes)):
-            bad(f"{name}.axes", f"must name some of {', '.join(ANGLES)} once each, got {axes!r}")
+        if axes_problem(axes):
+            bad(f"{name}.axes", axes_problem(axes))
         _matrix(bad, f"{name}.knots_rad", e["knots_rad"], (n, 3))
         for k in ("knot_covariance_unscaled", "detrended"):
             if not isinstance(e[k], dict) or sorted(e[k]) != sorted(axes):
                 bad(f"{name}.{k}", f"must hold one entry per estimated axis ({', '.join(axes)})")
         for a in axes:
-            _matrix(bad, f"{name}.knot_covariance_unscaled.{a}", e["knot_covariance_unscaled"][a], (n, n))
+            key = f"{name}.knot_covariance_unscaled.{a}"
+            P = _matrix(bad, key, e["knot_covariance_unscaled"][a], (n, n))
+            if not np.allclose(P, P.T, rtol=1e-9, atol=0.0) or np.any(np.diag(P) < 0):
+                bad(key, "is not a covariance (symmetric, non-negative diagonal)")
             d = e["detrended"][a]
             for k in ("rms_rad", "mean_sigma_rad"):
                 v = d.get(k) if isinstance(d, dict) else None
@@ -123,6 +133,7 @@ def _matrix(bad, key, value, shape):
         bad(key, f"is not a {shape[0]} x {shape[1]} array of numbers")
     if not np.all(np.isfinite(m)):
         bad(key, "holds a value that is not a finite number")
+    return m
 
 
 def _angle(x, ifov):

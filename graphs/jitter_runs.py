@@ -19,11 +19,11 @@ case has no "after".
 
 Columns: injected frequency (Hz; band-limited cases: band centre) and amplitude (px, the
 largest axis; band-limited: sqrt(2) x RMS); amplitude_error_pct and phase_error_deg: the
-error of the recovered amplitude and phase averaged over the seeds, the worst injected axis
-(signed errors per seed: single frequency: least-squares fit of sin, cos at the known
-frequency plus a quadratic; band-limited: RMS ratio and the phase of the analytic signals'
-correlation); _sd_: the seeds' standard deviation of a single recovery (worst axis); _max_:
-the worst single seed and axis; misreg_before_px / misreg_after_px: RMS over the
+RMS over the seeds of the error of one recovery (bias and scatter together), the worst
+injected axis (signed errors per seed: single frequency: least-squares fit of sin, cos at
+the known frequency plus a quadratic; band-limited: RMS ratio and the phase of the analytic
+signals' correlation); _bias_: the error of the seeds' mean (worst axis); _error_max_: the
+worst single seed and axis; misreg_before_px / misreg_after_px: RMS over the
 noise-free check pairs of |(p_b - p_a) - (true_b - true_a)| (reference-band px), mean
 over seeds; time_separation_s / _max_s: the smallest and largest |dt| of the parallax pairs;
 checkpoint planimetric RMSE before/after (m, mean over seeds); knot_nees: mean over seeds
@@ -63,7 +63,7 @@ from pbcal.scenarios.outputs import atomic_folder, hold_output
 from .adjusted import solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
 from .ground import GroundPoints, ImageMeasurements
-from .jitter_plots import detrend_operator, jitter_curve, jitter_figure, knot_index
+from .jitter_plots import detrended, jitter_curve, jitter_figure, knot_index
 from .jitter_findings import jitter_markdown
 from .real_geometry import correction_blocks
 from .progress import Progress, seed_range
@@ -74,7 +74,7 @@ PRIOR_SIGMA_PX = 1.5              # stated jitter level: stationary sigma per ax
 AXES = ("roll", "pitch")          # yaw jitter of a pixel moves the overlaps by ~0.02 px: not estimated
 IMAGE = "nadir"
 COLUMNS = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "phase_error_deg",
-           "amplitude_error_sd_pct", "amplitude_error_max_pct", "phase_error_sd_deg", "phase_error_max_deg",
+           "amplitude_bias_pct", "amplitude_error_max_pct", "phase_bias_deg", "phase_error_max_deg",
            "misreg_before_px", "misreg_after_px", "knot_nees", "nees_low", "nees_high", "checkpoint_rmse_before_m",
            "checkpoint_rmse_after_m", "knot_nees_coefficients", "nees_coefficients_low", "nees_coefficients_high",
            "free_alignment", "alignment_nees", "alignment_nees_low", "alignment_nees_high",
@@ -168,11 +168,6 @@ def _fit_sinusoid(tau, y, f):
     return np.hypot(a, b), np.arctan2(b, a)
 
 
-def _detrended(tau, y):
-    A = np.stack([np.ones_like(tau), tau, tau ** 2], 1)
-    return y - A @ np.linalg.lstsq(A, y, rcond=None)[0]
-
-
 def axis_errors(jitter, spline, knots, tau):
     """Signed amplitude errors [%] and phase errors [deg] (n_axes,) of the injected axes
     (module docstring)."""
@@ -185,18 +180,12 @@ def axis_errors(jitter, spline, knots, tau):
             f = float(jitter.frequencies[0])
             (A1, p1), (A0, p0) = _fit_sinusoid(tau, est[:, a], f), _fit_sinusoid(tau, true[:, a], f)
         else:
-            e, t = _detrended(tau, est[:, a]), _detrended(tau, true[:, a])
+            e, t = detrended(tau, est[:, a], degree=2), detrended(tau, true[:, a], degree=2)
             A1, A0 = np.std(e), np.std(t)
             p1, p0 = np.angle(np.sum(hilbert(e) * np.conj(hilbert(t)))), 0.0
         amp.append(100.0 * (A1 - A0) / A0)
         phase.append(np.degrees(np.angle(np.exp(1j * (p1 - p0)))))
     return np.array(amp), np.array(phase)
-
-
-def amplitude_phase_errors(jitter, spline, knots, tau):
-    """Worst (|amplitude error| %, |phase error| deg) over the injected axes (axis_errors)."""
-    amp, phase = axis_errors(jitter, spline, knots, tau)
-    return float(np.max(np.abs(amp))), float(np.max(np.abs(phase)))
 
 
 def knot_nees(res, series, jitter, gauge_free=True):
@@ -209,12 +198,13 @@ def knot_nees(res, series, jitter, gauge_free=True):
     P = res.covariance[np.ix_(idx, idx)]
     if not gauge_free:
         return float(e @ np.linalg.solve(P, e)), e.size
-    n = series.spline.n_knots
-    A = np.stack([np.ones(n), np.arange(n) - 0.5 * (n - 1)], 1)
-    M = np.kron(np.eye(n) - A @ np.linalg.solve(A.T @ A, A.T), np.eye(axes.size))   # knot-major, as idx
-    lam, V = np.linalg.eigh(M @ P @ M.T)
-    keep = np.argsort(lam)[2 * axes.size:]                    # M removes 2 directions per axis
-    z = (V[:, keep].T @ (M @ e)) / np.sqrt(lam[keep])
+    n, d = series.spline.n_knots, axes.size
+    k = np.arange(n, dtype=float)
+    Me = detrended(k, e.reshape(n, d)).reshape(-1)             # knot-major, as idx
+    MP = np.moveaxis(detrended(k, np.moveaxis(detrended(k, P.reshape(n, d, n, d)), 2, 0)), 0, 2)
+    lam, V = np.linalg.eigh(MP.reshape(n * d, n * d))
+    keep = np.argsort(lam)[2 * d:]                            # M removes 2 directions per axis
+    z = (V[:, keep].T @ Me) / np.sqrt(lam[keep])
     return float(z @ z), int(keep.size)
 
 
@@ -278,7 +268,7 @@ def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
         acc["ca"].append(_checkpoint_rmse(after))
         if figure and "png" not in row:
             est, sig = jitter_curve(after, IMAGE, series, tau)
-            row["png"] = jitter_figure(tau, detrend_operator(tau) @ jitter.value(tau)[0], est, sig, IFOV,
+            row["png"] = jitter_figure(tau, detrended(tau, jitter.value(tau)[0]), est, sig, IFOV,
                                        f"{name}, seed {seed}: estimated vs injected (bias and drift removed), "
                                        f"95 % band")
         acc["knots"].append(knot_nees(after, series, jitter))
@@ -293,12 +283,11 @@ def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
     if acc["knots"]:
         row.update(recoverable=True, design="accepted", misreg_after_px=float(np.mean(acc["ma"])),
                    checkpoint_rmse_after_m=float(np.mean(acc["ca"])))
-        for key, col in (("amp", "amplitude_error"), ("phase", "phase_error")):
+        for key, col, unit in (("amp", "amplitude", "pct"), ("phase", "phase", "deg")):
             e = np.array(acc[key])                          # (seeds, injected axes), signed
-            unit = "pct" if key == "amp" else "deg"
-            row.update({f"{col}_{unit}": float(np.max(np.abs(e.mean(0)))),
-                        f"{col}_sd_{unit}": float(np.max(e.std(0, ddof=1))) if len(e) > 1 else None,
-                        f"{col}_max_{unit}": float(np.max(np.abs(e)))})
+            row.update({f"{col}_error_{unit}": float(np.max(np.sqrt(np.mean(e ** 2, 0)))),
+                        f"{col}_bias_{unit}": float(np.max(np.abs(e.mean(0)))),
+                        f"{col}_error_max_{unit}": float(np.max(np.abs(e)))})
     for key, (col, low, high) in NEES_COLUMNS.items():
         if acc[key]:
             q, n = np.sum(acc[key], axis=0)

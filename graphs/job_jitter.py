@@ -15,7 +15,7 @@ runs when the job is assembled and its refusal names the problem.
 
 from dataclasses import replace
 
-from pbcal.factors.jitter import ANGLES, AttitudeSpline, GaussMarkovPSD, JitterSeries, parallax_pairs
+from pbcal.factors.jitter import AttitudeSpline, GaussMarkovPSD, JitterSeries, axes_problem, parallax_pairs
 
 from .jitter_graph import observation_tau
 from .job_schema import TABLES
@@ -33,9 +33,9 @@ def jitter_of(doc, im, w, img, camera):
     spacing = doc.positive(j, "knot_spacing_s", ww)
     psd = GaussMarkovPSD(doc.positive(j, "psd_rad2_per_hz", ww), doc.positive(j, "corner_hz", ww))
     axes = doc.get(j, "axes", ww, list, required=False, default=list(DEFAULT_AXES))
-    bad = [a for a in axes if a not in ANGLES]
-    if bad or not axes or len(set(axes)) != len(axes):
-        raise doc.err(f"{ww}.axes", f"must name some of {', '.join(ANGLES)} once each, got {axes}")
+    problem = axes_problem(axes)
+    if problem:
+        raise doc.err(f"{ww}.axes", problem)
     m = img.measurements
     tau = observation_tau(camera, m)
     rows, _ = parallax_pairs(m.point_ids, tau)

@@ -310,7 +310,7 @@ def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
             raise ValueError(f"{path}: damaged: estimate {k!r} holds a value or sigma that is not a number")
         _check_results(path, e.get("display"), _DISPLAY, f"estimates.{k}.display")
     if not where and "jitter" in doc:
-        check_jitter(path, doc["jitter"])
+        check_jitter(path, doc["jitter"], doc["run"]["images"])
 
 
 def _allows_bool(kind):

@@ -85,9 +85,13 @@ class PointSchur:
         points without a survey prior) or at least MIN_SURVEYED_POINTS points (e.g. tie points
         that carry a DEM height prior), and every prior touches either exactly one point or
         only non-point keys (observation rows always touch one point). Otherwise the graph is
-        small (the GCPs of one or a few images) and GTSAM's QR elimination keeps the accuracy
-        that the normal equations lose on the nearly collinear ECEF position-rotation designs
-        (correlations 1 - 1e-7: the reduced system's condition is squared)."""
+        small (the GCPs of one or a few images): GTSAM's QR elimination costs little there and
+        keeps the accuracy that the normal equations lose on the nearly collinear ECEF
+        position-rotation designs (correlations 1 - 1e-7: the reduced system's condition is
+        squared; the GCP-only calibration field's normal equations were ~1e-7 off). The
+        MIN_SURVEYED_POINTS threshold is about speed: a large graph of surveyed points on a K1
+        image (2,836 points) gives the same estimates to 1e-6 sigma and sigmas to 1e-4
+        relative on both paths."""
         points = set(int(k) for k in point_keys)
         if not points or not (any(int(k) in points for k in tie_keys) or len(points) >= MIN_SURVEYED_POINTS):
             return False

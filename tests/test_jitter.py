@@ -15,7 +15,7 @@ from pbcal.graphs.adjustment import assemble
 from pbcal.graphs.calibration import calibration_adjustment
 from pbcal.graphs.calibration_runs import field_job
 from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.jitter_runs import (PRIOR_SIGMA_PX, amplitude_phase_errors, jitter_adjustment, jitter_series,
+from pbcal.graphs.jitter_runs import (PRIOR_SIGMA_PX, axis_errors, jitter_adjustment, jitter_series,
                                       knot_nees, misregistration)
 from pbcal.graphs.job_write import write_jitter_job
 from pbcal.graphs.orientation import orientation_adjustment
@@ -200,8 +200,8 @@ def test_jitter_recovered_from_staggered_ccd_parallax(recovered):
     assert m0 > 0.4 and m1 < 0.1
     sp = series.spline
     tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 4000)
-    amp, phase = amplitude_phase_errors(jit, sp, after.states["nadir"][JITTER], tau)
-    assert amp < 10.0 and phase < 10.0
+    amp, phase = axis_errors(jit, sp, after.states["nadir"][JITTER], tau)
+    assert np.all(np.abs(amp) < 10.0) and np.all(np.abs(phase) < 10.0)
     q, n = knot_nees(after, series, jit, gauge_free=False)
     assert n == 2 * sp.n_knots and 0.5 < q / n < 1.5      # one seed: loose; the experiment tests the band
     q, n = knot_nees(after, series, jit)                   # less each axis' bias and drift
@@ -238,12 +238,12 @@ def test_job_file_jitter_table(tmp_path):
 
 def test_jitter_plot_band(recovered):
     import base64
-    from pbcal.graphs.jitter_plots import detrend_operator, jitter_curve, jitter_figure
+    from pbcal.graphs.jitter_plots import detrended, jitter_curve, jitter_figure
     jit, scene, series, _, after = recovered
     sp = series.spline
     tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 400)
     est, sig = jitter_curve(after, "nadir", series, tau)
-    true = detrend_operator(tau) @ jit.value(tau)[0]
+    true = detrended(tau, jit.value(tau)[0])
     assert np.all(np.isfinite(sig[:, :2])) and np.all(np.isnan(sig[:, 2]))
     assert np.all(sig[:, :2] < 0.2 * IFOV)             # the detrended jitter is sharp (not the prior's 1.5 px)
     inside = np.abs(est[:, :2] - true[:, :2]) <= 1.96 * sig[:, :2]
@@ -289,9 +289,9 @@ def test_jitter_recovered_from_band_parallax():
     m1 = misregistration(scene, after.models["nadir"], after.states["nadir"])
     assert m0 > 0.3 and m1 < 0.1 and after.chi2.passed
     sp = series.spline
-    amp, phase = amplitude_phase_errors(jit, sp, after.states["nadir"][JITTER],
-                                        np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 2000))
-    assert amp < 10.0 and phase < 10.0
+    amp, phase = axis_errors(jit, sp, after.states["nadir"][JITTER],
+                             np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 2000))
+    assert np.all(np.abs(amp) < 10.0) and np.all(np.abs(phase) < 10.0)
 
 
 def test_jitter_with_free_band_alignment():
@@ -331,3 +331,30 @@ def test_reliability_of_a_jittered_image(recovered):
     rel = R.reliability(after.solution)
     assert np.all(rel.r_xy > 0) and np.all(np.isfinite(rel.mdb_px))
     assert any(str(p).startswith("jitter") for pair in rel.worst_parameter for p in pair)   # blunders move knots
+
+
+def test_prior_jacobian_is_the_graphs_knot_priors(recovered):
+    """jitter_graph.prior_jacobian (the remark's v'Pv share) is the whitened Jacobian of the
+    priors knot_priors adds to the graph, axis by axis."""
+    import gtsam
+    from pbcal.graphs.jitter_graph import knot_priors, prior_jacobian
+    *_, series, _, _ = recovered
+    n, d = series.spline.n_knots, series.index.size
+    keys = [gtsam.symbol("J", k) for k in range(n)]
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    rng = np.random.default_rng(3)
+    c = rng.normal(0, series.psd.sigma, (n, d))
+    for k in range(n):
+        values.insert(keys[k], c[k])
+    assert knot_priors(graph, series, keys) == n * d
+    ordering = gtsam.Ordering()
+    for k in keys:
+        ordering.push_back(k)
+    A, b = graph.linearize(values).jacobian(ordering)
+    J = prior_jacobian(series)
+    for a in range(d):
+        cols = np.arange(n) * d + a
+        rows = np.flatnonzero(np.any(A[:, cols] != 0, axis=1))
+        np.testing.assert_allclose(np.abs(A[np.ix_(rows, cols)]).sum(), np.abs(J).sum(), rtol=1e-12)
+        np.testing.assert_allclose(A[np.ix_(rows, cols)].T @ A[np.ix_(rows, cols)], J.T @ J, rtol=1e-10)
+        np.testing.assert_allclose(np.sum(b[rows] ** 2), np.sum((J @ c[:, a]) ** 2), rtol=1e-10)

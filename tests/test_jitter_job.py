@@ -11,7 +11,7 @@ import pytest
 
 from pbcal.factors.jitter import ANGLES
 from pbcal.graphs.cli import main
-from pbcal.graphs.jitter_plots import detrend_operator
+from pbcal.graphs.jitter_plots import detrended
 from pbcal.graphs.jitter_report import curve, spline_of
 from pbcal.graphs.jitter_runs import CASES
 
@@ -75,12 +75,12 @@ def test_knots_agree_with_the_truth_within_their_covariance(job):
     _, doc, truth = job
     e = doc["jitter"]["nadir"]
     sp = spline_of(e)
-    M = detrend_operator(sp.knot_times())
+    t = sp.knot_times()
     nse = []
     for axis, P in e["knot_covariance_unscaled"].items():
         a = ANGLES.index(axis)
-        err = M @ (np.array(e["knots_rad"])[:, a] - [truth[f"jitter{k}.{axis}"] for k in range(sp.n_knots)])
-        nse.append(err ** 2 / np.diag(M @ np.array(P) @ M.T))
+        err = detrended(t, np.array(e["knots_rad"])[:, a] - [truth[f"jitter{k}.{axis}"] for k in range(sp.n_knots)])
+        nse.append(err ** 2 / np.diag(detrended(t, detrended(t, np.array(P)).T)))
     assert 0.3 < np.mean(nse) < 3.0                     # one seed: loose
 
 
@@ -88,7 +88,7 @@ def test_detrended_rms_matches_the_injected(job):
     _, doc, _ = job
     e = doc["jitter"]["nadir"]
     tau, est, _ = curve(e)
-    injected = detrend_operator(tau) @ CASES["prism-6.5hz"].jitter.value(tau)[0]
+    injected = detrended(tau, CASES["prism-6.5hz"].jitter.value(tau)[0])
     for axis, d in e["detrended"].items():
         a = ANGLES.index(axis)
         rms = np.sqrt(np.mean(injected[:, a] ** 2))
