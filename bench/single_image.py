@@ -48,9 +48,12 @@ import pyproj
 
 import pbcal.factors.collinearity_factor as cf
 import pbcal.factors.sensor_model as sm
+import pbcal.graphs.adjusted as adjusted
 import pbcal.graphs.experiments as ex
 import pbcal.graphs.optimizer as opt
 import pbcal.graphs.orientation as ori
+import pbcal.graphs.solve as solve_module
+import pbcal.scenarios.prism_conditions as pc
 from pbcal.scenarios.prism import simulate_prism_scene
 
 CASES = (("nadir", "K1", 1), ("backward", "P2", 1), ("backward", "ON1", 1))
@@ -138,14 +141,15 @@ class Recorder:
 
     def install(self):
         s = self._set
-        s(ori, "levenberg_marquardt", self._phase("lm", ori.levenberg_marquardt, after="post"))
-        s(ori, "joint_covariance", self._phase("covariance", ori.joint_covariance, after="post"))
-        s(ori, "check_rank", self._phase("check_rank", ori.check_rank))
-        s(ori, "evaluate_checkpoints", self._phase("checkpoints", ori.evaluate_checkpoints, after="post"))
+        s(solve_module, "levenberg_marquardt", self._phase("lm", solve_module.levenberg_marquardt, after="post"))
+        s(opt.GraphSystem, "covariance", self._phase("covariance", opt.GraphSystem.__dict__["covariance"],
+                                                     after="post"))
+        s(solve_module, "check_rank", self._phase("check_rank", solve_module.check_rank))
+        s(adjusted, "evaluate_checkpoints", self._phase("checkpoints", adjusted.evaluate_checkpoints, after="post"))
         orient = self._orient(ori.orient_image)
         s(ori, "orient_image", orient)
         s(ex, "orient_image", orient)
-        s(ex, "simulate_prism_scene", self._phase("simulation", ex.simulate_prism_scene))
+        s(pc, "simulate_prism_scene", self._phase("simulation", pc.simulate_prism_scene))
         s(opt, "_solve", self._inner("elimination", opt._solve))
         s(opt, "hessian_diagonal", self._inner("hessian_diagonal", opt.hessian_diagonal))
         M = sm.ImageModel

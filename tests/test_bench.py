@@ -1,0 +1,39 @@
+"""The benchmarks in bench/ still run against the package (a smoke run each, at a small
+size): they wrap package functions by name to time phases, so a refactoring that renames
+one breaks them silently otherwise. Nothing here is timed; the figures are the benches'
+own, on full sizes (bench/README.md)."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# bench file -> (small-size arguments, a piece of its output that shows it measured something)
+SMOKE = {
+    "jitter_scale.py": (["--lines", "4000", "--knot-lines", "60"], "dominant phase"),
+    "jitter_worldview.py": ([], "misregistration RMS"),
+    "orbit_arc.py": (["--n-obs", "1000", "--repeat", "1"], "state_with_stm"),
+    "read_observations.py": (["--rows", "2000"], "load_job"),
+    "calibration.py": (["--repeat", "1"], "check_rank"),
+    "jobs.py": (["--repeat", "1", "--scenarios", "prism"], "prism"),
+    "strip.py": (["--n-points", "300", "--skip-pyceres"], "pbcal total"),
+    "single_image.py": (["--quick"], "run_experiments(seeds=[0])"),
+}
+
+
+@pytest.mark.parametrize("bench", sorted(SMOKE))
+def test_bench_runs(bench, tmp_path):
+    args, expect = SMOKE[bench]
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "bench", bench), *args], cwd=ROOT, capture_output=True,
+                       text=True, timeout=600, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert expect in r.stdout, r.stdout[-2000:]
+
+
+def test_every_bench_has_a_smoke_run():
+    benches = {f for f in os.listdir(os.path.join(ROOT, "bench")) if f.endswith(".py")}
+    # scale.py runs each size in a subprocess of minutes, ceres_peer.py needs the [bench] extra (pyceres)
+    assert benches - set(SMOKE) == {"scale.py", "ceres_peer.py"}
