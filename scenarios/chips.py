@@ -21,9 +21,9 @@ rounded and clipped to the range of `dtype` (an integer dtype saturates at its m
 """
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
-from scipy.ndimage import gaussian_filter
 
 TARGET_KINDS = ("circle", "cross", "L")
 # The simulated imaging of the target experiments and of the calibration field's chips: PSF
@@ -67,14 +67,42 @@ def _box(u, v, hu, hv):
     return np.hypot(np.maximum(du, 0), np.maximum(dv, 0)) + np.minimum(np.maximum(du, dv), 0)
 
 
+@lru_cache(maxsize=32)
+def _pixel_psf(n, s, sigma):
+    """(n, n s): a Gaussian PSF of `sigma` fine cells (weights exp(-x^2 / 2 sigma^2) on
+    |x| <= round(4 sigma), normalised; zero beyond the chip) applied along one axis of a
+    grid `s` times finer than the n pixels, then averaged over each pixel's s cells."""
+    radius = int(4.0 * sigma + 0.5)
+    x = np.arange(-radius, radius + 1)
+    w = np.exp(-0.5 * (x / sigma) ** 2)
+    offset = np.arange(n * s)[None, :] - np.arange(n * s)[:, None]
+    psf = np.where(np.abs(offset) <= radius, w[np.clip(offset + radius, 0, 2 * radius)], 0.0) / w.sum()
+    op = psf.reshape(n, s, n * s).mean(axis=1)
+    op.setflags(write=False)                                         # shared by the cache
+    return op
+
+
 def target_image(t, shape, psf_px=PSF_PX, supersample=8):
-    """The noise-free target signal in [0, 1] on a chip of `shape` (lines, columns)."""
+    """The noise-free target signal in [0, 1] on a chip of `shape` (lines, columns).
+
+    Only the pixels the outline passes near are subdivided: the signed distance is
+    1-Lipschitz on the ground and a cell centre lies within sqrt(2)/2 px of its pixel's
+    centre, i.e. within max(1, k) sqrt(2)/2 column GSD (S1), so a pixel whose centre is
+    farther than that plus half a cell from the outline is wholly inside (coverage 1) or
+    outside (0). The PSF and the pixel average are separable, one operator per axis
+    (`_pixel_psf`): signal = A_L cover A_C'."""
     s = int(supersample)
-    fine = (np.arange(shape[0] * s) + 0.5) / s - 0.5, (np.arange(shape[1] * s) + 0.5) / s - 0.5
-    L, C = np.meshgrid(*fine, indexing="ij")
-    cover = np.clip(0.5 - _distance(t, C, L) * s, 0.0, 1.0)          # area coverage of each fine cell
-    f = gaussian_filter(cover, (psf_px[1] * s, psf_px[0] * s), mode="constant")
-    return f.reshape(shape[0], s, shape[1], s).mean(axis=(1, 3))
+    rows, cols = shape
+    L, C = np.indices(shape, dtype=float)
+    d = _distance(t, C, L)
+    reach = max(1.0, t.line_gsd_ratio) * np.sqrt(0.5) + 0.5 / s + 1e-9
+    cover = np.repeat(np.repeat((d < 0).astype(float), s, axis=0), s, axis=1).reshape(rows, s, cols, s)
+    li, ci = np.nonzero(np.abs(d) <= reach)
+    sub = (np.arange(s) + 0.5) / s - 0.5
+    cells = _distance(t, ci[:, None, None] + sub[None, None, :], li[:, None, None] + sub[None, :, None])
+    cover[li, :, ci, :] = np.clip(0.5 - cells * s, 0.0, 1.0)          # area coverage of each fine cell
+    along, across = _pixel_psf(rows, s, psf_px[1] * s), _pixel_psf(cols, s, psf_px[0] * s)
+    return along @ cover.reshape(rows * s, cols * s) @ across.T
 
 
 def render_chip(t, shape, snr, psf_px=PSF_PX, contrast=2000.0, background=500.0, gradient=(0.0, 0.0),

@@ -42,6 +42,27 @@ def test_simulator_renders_the_nominal_target():
     assert img.dtype == np.uint16 and np.std(img[:4, :4].astype(float)) == pytest.approx(50, rel=0.35)
 
 
+@pytest.mark.parametrize("kind,size,width,k", [("circle", 10, 0.0, 1.1), ("circle", 3, 0.0, 0.8), ("cross", 28, 3.5, 1.1),
+                                               ("L", 36, 4.5, 1.3)])
+def test_renderer_equals_the_whole_fine_grid(kind, size, width, k):
+    """The renderer subdivides only the pixels near the outline and applies the PSF as one
+    operator per axis: the same image as the coverage of every fine cell filtered by
+    scipy's Gaussian and averaged over each pixel (the definition in scenarios.chips)."""
+    from scipy.ndimage import gaussian_filter
+    from pbcal.scenarios.chips import _distance
+
+    rng, s, psf = np.random.default_rng(5), 8, (0.5, 0.65)
+    shape = (min_chip_side(kind, size, width) + 3, min_chip_side(kind, size, width))
+    for _ in range(5):
+        t = random_target(kind, size, shape, rng, width, k)
+        fine = [(np.arange(n * s) + 0.5) / s - 0.5 for n in shape]
+        L, C = np.meshgrid(*fine, indexing="ij")
+        cover = np.clip(0.5 - _distance(t, C, L) * s, 0.0, 1.0)
+        f = gaussian_filter(cover, (psf[1] * s, psf[0] * s), mode="constant")
+        whole = f.reshape(shape[0], s, shape[1], s).mean(axis=(1, 3))
+        np.testing.assert_allclose(target_image(t, shape, psf, s), whole, rtol=0, atol=1e-13)
+
+
 @pytest.mark.parametrize("method,kind,size,width", CASES)
 def test_noise_free_targets_are_found(method, kind, size, width):
     rng = np.random.default_rng(1)
