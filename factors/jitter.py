@@ -107,10 +107,11 @@ class AttitudeSpline:
         if not (np.isfinite(spacing) and spacing > 0):
             raise JitterDesignError(f"jitter knot spacing must be a positive number of seconds, got {spacing}")
         lo, hi = min(tau_a, tau_b), max(tau_a, tau_b)
-        n_seg = max(1, int(np.ceil((hi - lo) / spacing - 1e-9)))
+        n_seg = max(1.0, np.ceil((hi - lo) / spacing - 1e-9))
         if n_seg + 3 > MAX_KNOTS:
-            raise JitterDesignError(f"jitter knots every {spacing:g} s over {hi - lo:g} s make {n_seg + 3} knots, "
+            raise JitterDesignError(f"jitter knots every {spacing:g} s over {hi - lo:g} s make {n_seg + 3:.6g} knots, "
                                     f"more than {MAX_KNOTS}")
+        n_seg = int(n_seg)
         return cls(float(lo), float((hi - lo) / n_seg) if hi > lo else float(spacing), n_seg + 3)
 
     def knot_times(self):
@@ -239,8 +240,8 @@ class GaussMarkovPSD:
 
     def ar1(self, spacing):
         """(phi, sigma_w) of the knots' AR(1) at `spacing` s."""
-        phi = float(np.exp(-2.0 * np.pi * self.corner_hz * spacing))
-        return phi, self.sigma * float(np.sqrt(1.0 - phi * phi))
+        x = 2.0 * np.pi * self.corner_hz * spacing
+        return float(np.exp(-x)), self.sigma * float(np.sqrt(-np.expm1(-2.0 * x)))    # 1 - phi^2, exact for small x
 
     def nyquist_spacing(self):
         """Largest knot spacing resolving the band: 1 / (2 f_c)."""

@@ -10,7 +10,9 @@ its orbit-attitude model (calibration jobs).
 
 The knots cover the span of the image's parallax pairs (a point measured twice in the
 image: staggered-CCD overlaps or bands); the design check (factors.jitter.check_design)
-runs when the job is assembled and its refusal names the problem.
+runs when the job is assembled and its refusal names the problem. The knot priors' sigmas
+(stationary, and between neighbouring knots) must lie in the sanity range of any prior
+sigma (job_schema.SIGMA_BOUNDS): outside it a value is a typo, and its weights overflow.
 """
 
 from dataclasses import replace
@@ -18,7 +20,8 @@ from dataclasses import replace
 from pbcal.factors.jitter import AttitudeSpline, GaussMarkovPSD, JitterSeries, axes_problem, parallax_pairs
 
 from .jitter_graph import observation_tau
-from .job_schema import TABLES
+from .job_schema import SIGMA_BOUNDS, TABLES
+
 DEFAULT_AXES = ("roll", "pitch")
 
 
@@ -47,4 +50,12 @@ def jitter_of(doc, im, w, img, camera):
         spline = AttitudeSpline.covering(float(tau.min()), float(tau.max()), spacing)
     except ValueError as exc:
         raise doc.err(f"{ww}.knot_spacing_s", str(exc)) from None
+    _, sigma_w = psd.ar1(spline.spacing)
+    for s, what in ((psd.sigma, f"psd_rad2_per_hz = {psd.level:g} with corner_hz = {psd.corner_hz:g} give a "
+                                "stationary sigma sqrt(pi S_0 f_c / 2)"),
+                    (sigma_w, f"corner_hz = {psd.corner_hz:g} with knots every {spline.spacing:g} s "
+                              "(knot_spacing_s) give a sigma between neighbouring knots")):
+        if not SIGMA_BOUNDS[0] <= s <= SIGMA_BOUNDS[1]:
+            raise doc.err(ww, f"{what} of {s:g} rad, outside the sanity range [{SIGMA_BOUNDS[0]:g}, "
+                          f"{SIGMA_BOUNDS[1]:g}] of a prior sigma")
     return replace(img, jitter=JitterSeries(spline, spline.blocks(tuple(axes)), psd))

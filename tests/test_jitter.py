@@ -236,6 +236,42 @@ def test_job_file_jitter_table(tmp_path):
         load_job(str(write_jitter_job(tmp_path, scene, table, kind="orientation")))
 
 
+
+@pytest.fixture(scope="module")
+def small_jitter_scene():
+    return simulate_jitter_scene(sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 0, n_lines=1200, tie_every=10)
+
+
+TABLE = {"knot_spacing_s": 0.031, "psd_rad2_per_hz": 2 * (1.5 * IFOV) ** 2 / (np.pi * 8.0), "corner_hz": 8.0}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"psd_rad2_per_hz": 1e308}, r"images\[0\].jitter: psd_rad2_per_hz = 1e\+308 with corner_hz = 8 give a "
+     r"stationary sigma sqrt\(pi S_0 f_c / 2\) of inf rad, outside the sanity range"),
+    ({"psd_rad2_per_hz": 1e-300}, r"images\[0\].jitter: psd_rad2_per_hz = 1e-300 .* outside the sanity range"),
+    ({"corner_hz": 1e-300}, r"images\[0\].jitter: psd_rad2_per_hz = .* with corner_hz = 1e-300 .* outside the "
+     r"sanity range"),
+    ({"psd_rad2_per_hz": 1e7, "corner_hz": 1e-19}, r"images\[0\].jitter: corner_hz = 1e-19 with knots every "
+     r"[\d.]+ s \(knot_spacing_s\) give a sigma between neighbouring knots of [\d.]+e-16 rad, outside the sanity"),
+    ({"knot_spacing_s": 1e-300}, r"images\[0\].jitter.knot_spacing_s: jitter knots every 1e-300 s over [\d.]+ s make "
+     r"[\d.]+e\+299 knots, more than 100000$"),
+])
+def test_jitter_table_refused_by_name(small_jitter_scene, tmp_path, capsys, change, message):
+    """Values that once solved into overflowing weights (a RuntimeWarning, then 'SVD did not
+    converge' or a 'singular design' blaming the knots), passed silently, or printed a
+    300-digit knot count."""
+    import re
+    import warnings
+    from pbcal.graphs.cli import main
+    job = write_jitter_job(tmp_path / "job", small_jitter_scene, {**TABLE, **change})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert main(["run", str(job), "-q", "--no-history"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("pbcal: error: ") and err.count("\n") == 1 and re.search(message, err.strip()), err
+    assert not (tmp_path / "job" / "result").exists()
+
+
 def test_jitter_plot_band(recovered):
     import base64
     from pbcal.graphs.jitter_plots import detrended, jitter_curve, jitter_figure
