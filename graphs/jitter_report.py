@@ -21,18 +21,30 @@ axis, the RMS of the correction less its least-squares bias and drift over those
 sqrt(mean((M delta)^2)), and the mean of its unscaled sigma (graphs.jitter_plots.spline_curve):
 bias and drift trade against the platform's own attitude bias and rate, so only the rest
 is the jitter the parallax determines.
+
+check_jitter refuses, naming the key, an entry whose values are not of a run: not numbers
+(strings, booleans), times beyond the longest image (TIME_BOUND_S), angles beyond pi,
+sigmas outside the prior sanity range (job_schema.SIGMA_BOUNDS), a sigma_rad that is not
+that of the stated PSD, an IFOV outside the sensor ranges, a knot covariance that is not
+symmetric positive semi-definite.
 """
+
+import math
 
 import numpy as np
 
 from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline, axes_problem
 
 from .jitter_plots import jitter_figure, knot_covariances, spline_curve
+from .job_schema import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
 from .report import markdown_table
 from .units import ARCSEC_PER_RAD
 
 CURVE_SAMPLES = 16                # samples of the curve per knot interval
 _POSITIVE = ("knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "sigma_rad", "ifov_rad")
+TIME_BOUND_S = SENSOR_BOUNDS["lines"] * SENSOR_RANGES["line_period_s"][1]      # the longest image a job describes
+IFOV_RANGE = (SENSOR_RANGES["pixel_size_m"][0] / SENSOR_RANGES["focal_length_m"][1],
+              SENSOR_RANGES["pixel_size_m"][1] / SENSOR_RANGES["focal_length_m"][0])
 
 
 def jitter_entries(adjustment, result):
@@ -97,27 +109,38 @@ def check_jitter(path, jitter, images):
         n = e["n_knots"]
         if not isinstance(n, int) or n < 4:
             bad(f"{name}.n_knots", f"must be a whole number of at least 4, got {n!r}")
+        if abs(e["tau_first_s"]) > TIME_BOUND_S:
+            bad(f"{name}.tau_first_s", f"is beyond +-{TIME_BOUND_S:g} s, the longest image ({e['tau_first_s']!r})")
         end = e["tau_first_s"] + (n - 3) * e["knot_spacing_s"]
-        if not (np.isfinite(end) and end > e["tau_first_s"]):
-            bad(f"{name}.knot_spacing_s", f"makes a span that is not a finite positive time ({e['knot_spacing_s']!r} s "
-                f"x {n - 3} intervals from {e['tau_first_s']!r} s)")
+        if not (np.isfinite(end) and e["tau_first_s"] < end <= TIME_BOUND_S):
+            bad(f"{name}.knot_spacing_s", f"makes a span that is not a finite positive time within the longest image "
+                f"({e['knot_spacing_s']!r} s x {n - 3} intervals from {e['tau_first_s']!r} s)")
+        for k, (lo, hi) in (("sigma_rad", SIGMA_BOUNDS), ("ifov_rad", IFOV_RANGE)):
+            if not lo <= e[k] <= hi:
+                bad(f"{name}.{k}", f"is outside [{lo:g}, {hi:g}] rad ({e[k]!r})")
+        if not math.isclose(e["sigma_rad"], math.sqrt(math.pi * e["psd_rad2_per_hz"] * e["corner_hz"] / 2), rel_tol=1e-9):
+            bad(f"{name}.sigma_rad", f"is not the stationary sigma sqrt(pi psd_rad2_per_hz corner_hz / 2) of the "
+                f"entry's PSD ({e['sigma_rad']!r})")
         axes = e["axes"]
         if axes_problem(axes):
             bad(f"{name}.axes", axes_problem(axes))
-        _matrix(bad, f"{name}.knots_rad", e["knots_rad"], (n, 3))
+        if np.any(np.abs(_matrix(bad, f"{name}.knots_rad", e["knots_rad"], (n, 3))) > np.pi):
+            bad(f"{name}.knots_rad", "holds an angle beyond pi rad")
         for k in ("knot_covariance_unscaled", "detrended"):
             if not isinstance(e[k], dict) or sorted(e[k]) != sorted(axes):
                 bad(f"{name}.{k}", f"must hold one entry per estimated axis ({', '.join(axes)})")
         for a in axes:
             key = f"{name}.knot_covariance_unscaled.{a}"
             P = _matrix(bad, key, e["knot_covariance_unscaled"][a], (n, n))
-            if not np.allclose(P, P.T, rtol=1e-9, atol=0.0) or np.any(np.diag(P) < 0):
-                bad(key, "is not a covariance (symmetric, non-negative diagonal)")
+            if not _covariance(P):
+                bad(key, f"is not a covariance (symmetric, positive semi-definite, sigmas at most {SIGMA_BOUNDS[1]:g} rad)")
             d = e["detrended"][a]
-            for k in ("rms_rad", "mean_sigma_rad"):
+            for k, hi in (("rms_rad", np.pi), ("mean_sigma_rad", SIGMA_BOUNDS[1])):
                 v = d.get(k) if isinstance(d, dict) else None
                 if not _finite(v):
                     bad(f"{name}.detrended.{a}.{k}", f"is not a finite number ({v!r})")
+                if not 0 <= v <= hi:
+                    bad(f"{name}.detrended.{a}.{k}", f"is outside [0, {hi:g}] rad ({v!r})")
 
 
 def _finite(v):
@@ -125,15 +148,29 @@ def _finite(v):
 
 
 def _matrix(bad, key, value, shape):
-    try:
-        m = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+    """`value` as a float array of `shape`: a list of lists of JSON numbers (no strings,
+    booleans or nulls), all finite."""
+    if not (isinstance(value, list) and len(value) == shape[0]
+            and all(isinstance(r, list) and len(r) == shape[1] for r in value)
+            and {type(x) for r in value for x in r} <= {int, float}):
         bad(key, f"is not a {shape[0]} x {shape[1]} array of numbers")
-    if m.shape != shape:
-        bad(key, f"is not a {shape[0]} x {shape[1]} array of numbers")
+    m = np.asarray(value, dtype=float)
     if not np.all(np.isfinite(m)):
         bad(key, "holds a value that is not a finite number")
     return m
+
+
+def _covariance(P):
+    """Whether P is symmetric positive semi-definite (to rounding) with sigmas within the
+    prior sanity bound."""
+    d = np.diag(P)
+    if not np.allclose(P, P.T, rtol=1e-9, atol=0.0) or np.any(d < 0) or np.any(d > SIGMA_BOUNDS[1] ** 2):
+        return False
+    try:
+        np.linalg.cholesky(P + 1e-9 * max(float(d.max()), np.finfo(float).tiny) * np.eye(len(P)))
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def _angle(x, ifov):

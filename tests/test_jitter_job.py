@@ -5,6 +5,7 @@ Jitter section and figure, re-rendering, a damaged jitter entry refused by name.
 import json
 import os
 import shutil
+import warnings
 
 import numpy as np
 import pytest
@@ -96,6 +97,12 @@ def test_detrended_rms_matches_the_injected(job):
         assert abs(d["rms_rad"] / rms - 1) < 0.2
 
 
+def _not_psd(e):
+    """A symmetric covariance with a positive diagonal whose knots 0, 1 correlate beyond 1."""
+    P = e["knot_covariance_unscaled"]["roll"]
+    P[0][1] = P[1][0] = 10 * np.sqrt(P[0][0] * P[1][1])
+
+
 @pytest.mark.parametrize("damage, key", [
     (lambda e: e.pop("knots_rad"), "'jitter.nadir.knots_rad' is missing"),
     (lambda e: e["knots_rad"].pop(), "'jitter.nadir.knots_rad' is not a 50 x 3 array of numbers"),
@@ -108,6 +115,21 @@ def test_detrended_rms_matches_the_injected(job):
      "'jitter.nadir.knot_covariance_unscaled.roll' is not a 50 x 50 array of numbers"),
     (lambda e: e["detrended"]["roll"].update(rms_rad=None), "'jitter.nadir.detrended.roll.rms_rad' is not a finite "
      "number (None)"),
+    # numbers as strings or booleans once passed as numbers; huge values once rendered (an overflow
+    # RuntimeWarning, a 'Number of rows' error from the figure after report.md was rewritten)
+    (lambda e: e["knots_rad"][3].__setitem__(0, "1e-6"), "'jitter.nadir.knots_rad' is not a 50 x 3 array of numbers"),
+    (lambda e: e["knots_rad"][3].__setitem__(0, True), "'jitter.nadir.knots_rad' is not a 50 x 3 array of numbers"),
+    (lambda e: e["knot_covariance_unscaled"]["roll"][0].__setitem__(0, "1e-12"),
+     "'jitter.nadir.knot_covariance_unscaled.roll' is not a 50 x 50 array of numbers"),
+    (lambda e: e["knots_rad"][3].__setitem__(0, 1e308), "'jitter.nadir.knots_rad' holds an angle beyond pi rad"),
+    (_not_psd, "'jitter.nadir.knot_covariance_unscaled.roll' is not a covariance (symmetric, positive semi-definite"),
+    (lambda e: e.update(knot_spacing_s=1e300), "'jitter.nadir.knot_spacing_s' makes a span that is not a finite "
+     "positive time within the longest image"),
+    (lambda e: e.update(tau_first_s=1e20), "'jitter.nadir.tau_first_s' is beyond +-1e+07 s"),
+    (lambda e: e.update(ifov_rad=1e-300), "'jitter.nadir.ifov_rad' is outside [1e-09, 1] rad"),
+    (lambda e: e.update(sigma_rad=1.0), "'jitter.nadir.sigma_rad' is not the stationary sigma"),
+    (lambda e: e["detrended"]["pitch"].update(mean_sigma_rad=1e308), "'jitter.nadir.detrended.pitch.mean_sigma_rad' "
+     "is outside [0, 1e+15] rad"),
 ])
 def test_damaged_jitter_entry_is_refused_by_name(job, tmp_path, capsys, damage, key):
     base, doc, _ = job
@@ -116,6 +138,11 @@ def test_damaged_jitter_entry_is_refused_by_name(job, tmp_path, capsys, damage, 
     damage(doc["jitter"]["nadir"])
     shutil.copytree(base / "job" / "result", tmp_path / "r")
     (tmp_path / "r" / "results.json").write_text(json.dumps(doc))
-    assert main(["report", str(tmp_path / "r"), "-q"]) == 2
+    reports = {n: (tmp_path / "r" / n).read_bytes() for n in ("report.md", "report.html")}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert main(["report", str(tmp_path / "r"), "-q"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("pbcal: error: ") and "results.json: damaged: " + key in err and err.count("\n") == 1
+    assert {n: (tmp_path / "r" / n).read_bytes() for n in reports} == reports
+
