@@ -327,6 +327,7 @@ def render_reports(folder):
     entries in its manifest, when it has one)."""
     from .job_report import report_html, report_markdown
     doc, res, cps = load_result_folder(folder)
-    atomic_write_text(os.path.join(folder, "report.md"), report_markdown(doc))
-    atomic_write_text(os.path.join(folder, "report.html"), report_html(doc, res, cps))
+    md, html = report_markdown(doc), report_html(doc, res, cps)      # both rendered before either is replaced
+    atomic_write_text(os.path.join(folder, "report.md"), md)
+    atomic_write_text(os.path.join(folder, "report.html"), html)
     refresh_manifest(folder, ["report.md", "report.html"])

@@ -146,3 +146,19 @@ def test_damaged_jitter_entry_is_refused_by_name(job, tmp_path, capsys, damage, 
     assert err.startswith("pbcal: error: ") and "results.json: damaged: " + key in err and err.count("\n") == 1
     assert {n: (tmp_path / "r" / n).read_bytes() for n in reports} == reports
 
+
+def test_report_replaces_neither_report_when_one_fails(job, tmp_path, monkeypatch):
+    """report.md is rendered with report.html before either is written: an html that
+    cannot be rendered leaves both as they were."""
+    import pbcal.graphs.job_report as job_report
+    from pbcal.graphs.results import render_reports
+    base, _, _ = job
+    shutil.copytree(base / "job" / "result", tmp_path / "r")
+    (tmp_path / "r" / "report.md").write_text("old")
+
+    def fail(*_):
+        raise ValueError("no html")
+    monkeypatch.setattr(job_report, "report_html", fail)
+    with pytest.raises(ValueError, match="no html"):
+        render_reports(tmp_path / "r")
+    assert (tmp_path / "r" / "report.md").read_text() == "old"
