@@ -14,6 +14,7 @@ Geodetic heights are ellipsoidal heights above GRS80, computed by PROJ (``cart``
 import numpy as np
 from pyproj import Transformer
 
+from .constants import A_E, F_GRS80
 from .domain import ModelDomainError
 
 ELLPS = "GRS80"
@@ -98,8 +99,8 @@ def intersect_height(origin, direction, height, tol=1e-6, max_iter=20):
     d = np.atleast_2d(np.asarray(direction, dtype=float))
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
     h = np.broadcast_to(np.asarray(height, dtype=float), o.shape[:1])
-    a = 6378137.0
-    b = a * (1.0 - 1.0 / 298.257222101)
+    a = A_E
+    b = a * (1.0 - F_GRS80)
     w = np.stack([1.0 / (a + h), 1.0 / (a + h), 1.0 / (b + h)], -1) ** 2
     qa = np.sum(w * d * d, -1)
     qb = 2.0 * np.sum(w * o * d, -1)

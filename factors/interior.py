@@ -22,7 +22,8 @@ x_s, y_s the CCD-frame coordinates of the pixel (focal_plane, Eq. 1-2) and
     dy_ps = -y_s py / PS                                               (Eq. 13)
 The corrections are evaluated at the uncorrected coordinates (the papers' first-order
 form); the collinearity uses the nominal f, so a "weighted f" is df with a prior.
-Eq. 34 does not list the decentring terms; they are added as in the issue's list.
+Eq. 34 does not list the decentring terms; they are added (Brown's P1, P2) so that a
+calibration can test them.
 Bending: with s = sin(delta/2) and l = n_c PS, Eq. 18 is evaluated as its expansion
 dx_delta = s (y_s^2 / l - l / 4) - s^3 (y_s^4 / (3 l^3) + l / 16), exact to O(s^5 l)
 (below 1e-15 m for |delta| < 0.01 rad, i.e. bending up to 6 pixels) and free of the

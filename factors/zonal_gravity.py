@@ -3,9 +3,10 @@
     U_n(X) = -(GM / r) J_n (a_e / r)^n P_n(sin phi),   g_n = grad U_n,   G_n = d g_n / d X
 
 (P_n the Legendre polynomial, sin phi = Z / r, a_e and GM of factors.constants; J3, J4
-EGM96). Evaluated from the partial derivatives of U_n in q = a_e / r and z = Z / r and
-assembled by the chain rule; used by the orbit-arc propagator (factors.orbit_arc) when
-j3_j4 is set.
+EGM96). With P_n(s) = sum_k a_k s^k, s = Z / r, each U_n is a sum of monomials
+c Z^k q^(-m) in q = |X|^2 (m = (n + 1 + k) / 2); U is evaluated as F(q, Z) with its
+partial derivatives and assembled by the chain rule (dq/dX = 2 X). Used by the orbit-arc
+propagator (factors.orbit_arc) when j3_j4 is set.
 """
 
 import numpy as np
@@ -29,8 +30,8 @@ def _zonal_terms(coefficients):
 
 
 def _make_zonal_terms(coefficients):
-    """Monomials c z^k q^(-m), q = |X|^2, of the zonal potential
-    U_n = -GM J_n a_e^n P_n(z / r) / r^(n + 1)  (sign of docs/models.md: U = GM/r [1 - sum J_n ...])."""
+    """Monomials c Z^k q^(-m), q = |X|^2, of the zonal potential
+    U_n = -GM J_n a_e^n P_n(Z / r) / r^(n + 1)  (sign of docs/models.md: U = GM/r [1 - sum J_n ...])."""
     terms = []
     for n, Jn in coefficients:
         a = legendre.leg2poly([0.0] * n + [1.0])        # P_n(s) = sum_k a_k s^k
@@ -41,7 +42,7 @@ def _make_zonal_terms(coefficients):
 
 
 def _zonal_partials(X, coefficients):
-    """U = F(q, z): F_q, F_z, F_qq, F_qz, F_zz at X (..., 3)."""
+    """U = F(q, Z), q = |X|^2: F_q, F_Z, F_qq, F_qZ, F_ZZ at X (..., 3) (named Fq, Fz, ...)."""
     X = np.asarray(X, dtype=float)
     q = np.sum(X * X, axis=-1)
     z = X[..., 2]

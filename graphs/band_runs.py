@@ -206,7 +206,7 @@ ZY3_MS_REGISTRATION_PX = 0.15     # ZY-3 multispectral band-to-band registration
 
 
 def verdicts(rows, registration_rows):
-    """The checks of the issue, as (statement, passed) pairs: normalised errors consistent
+    """The acceptance checks, as (statement, passed) pairs: normalised errors consistent
     with N(0, 1) (|mean| <= 3 / sqrt(n); std inside the two-sided 99.7 % chi-square interval
     of a sample std of n values; at most the 0.27 % expected share of |z| > 3, with slack of
     three binomial sigmas), and misregistration after <= 1.2 x expected and <= 0.1 px."""

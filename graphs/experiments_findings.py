@@ -20,7 +20,7 @@ from .experiments import MODELS, VIEW_ORDER, experiment_number, run_experiments
 from .report import markdown_table
 
 GSD = 2.5                   # m, PRISM nadir ground sample distance (the paper's Table 1)
-TOLERANCE_SAME = 0.2        # m: "K2 = K1" within this (the issue's criterion)
+TOLERANCE_SAME = 0.2        # m: "K2 = K1" within this (the paper: "decimetres at most")
 
 
 def _exp(view, d, model):
@@ -93,7 +93,8 @@ COMPARISON_COLUMNS = ("exp (model)", "view", "dist", "paper X_L", "ours X_L", "p
 
 
 def checks(rows):
-    """The paper's effects as measurable criteria (the issue's list): (criterion, our value, shown?)."""
+    """The paper's effects as measurable criteria (the acceptance criteria of
+    experiments.md): (criterion, our value, shown?)."""
     k_d1 = [_exp(v, 1, m) for v in VIEW_ORDER for m in ("K1", "K2", "J2-1", "J2-2")]
     worst_k, e_k, key_k = max((_mean(rows, e, k), e, k) for e in k_d1 for k in ("rmse_XL_m", "rmse_YL_m"))
     k1_b2 = _mean(rows, _exp("backward", 2, "K1"), "rmse_YL_m")
@@ -223,8 +224,8 @@ SENSITIVITY_COLUMNS = ("conditions",) + tuple(EFFECTS) + ("ON1 / K1 bwd d2 Y_L",
 
 
 SENSITIVITY_MODELS = ("K1", "ON1", "P1")
-# What-ifs beyond the paper's stated conditions (the sensitivity's last rows): the cause the
-# issue names for ON's 16 m (omega = phi = 0 on the backward view, where the paper states phi =
+# What-ifs beyond the paper's stated conditions (the sensitivity's last rows): a suggested cause
+# of ON's 16 m (omega = phi = 0 on the backward view, where the paper states phi =
 # -23.8 deg), and control that does not span the scene along track (GCP layout "extrapolating").
 NOISE_FREE = "paper without measurement noise (0.01 px, 1 mm)"
 ON_PHI_ZERO = "paper, ON with phi fixed at 0 on the backward view (the paper fixes the tilt)"
@@ -318,7 +319,7 @@ def _count(k_n):
 
 
 def iterations_note(rows):
-    """Why the ECEF Kepler/J2 fits take many LM iterations (issue: 30-39 at lambda ~1e-9)."""
+    """Why the ECEF Kepler/J2 fits take many LM iterations (30-39 at lambda ~1e-9 when first measured)."""
     it = {mm: np.mean([r["iterations"] for r in rows if r["model"] == mm]) for mm in MODELS}
     cond = np.mean([r["condition"] for r in rows if r["model"] == "K1"])
     return ("**Iterations.** Mean Levenberg-Marquardt iterations: "

@@ -1,4 +1,4 @@
-"""jitter.md of ``pbcal experiments jitter``: the set-up, the issue's acceptance checks per
+"""jitter.md of ``pbcal experiments jitter``: the set-up, the acceptance checks per
 case and the table of graphs.jitter_runs, with each case's figure (jitter_<case>.png).
 
 Checks of a case the design check accepts: amplitude error <= 10 %, phase error <= 10 deg

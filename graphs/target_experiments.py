@@ -20,7 +20,7 @@ covariance; n measured chips):
     ratio = rms_px / mean_sigma_px,   nees = mean e' Sigma^-1 e / 2   (1 for honest sigmas)
     bias_se_px = sqrt((var e_C + var e_L) / n)   (the standard error of bias_px: its noise)
 
-with the same per axis (column, line). The issue's requirement: bias <= 0.05 px at SNR >= 20
+with the same per axis (column, line). The requirement: bias <= 0.05 px at SNR >= 20
 and ratio in [0.8, 1.25] (column `meets`). Chips that fail to measure are counted (`failed`).
 """
 

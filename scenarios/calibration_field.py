@@ -7,7 +7,7 @@ A dense, well distributed set of surveyed points over the scene (default 240: 20
 several passes of an ALOS-like orbit: pass 0 near nadir, pass 1 from the adjacent ground
 track with the platform rolled so that it sees the same field. The truth is the
 orbit-attitude model itself (factors.orbit_attitude with the OA-P trajectory of Eq. 29
-fitted to the integrated orbit), with the injected errors of the issue:
+fitted to the integrated orbit), with injected errors of the sizes a calibration must find:
 principal-point-like CCD shifts a0, b0 of a few pixels, df of tens of micrometres, pixel
 size changes py of a relative 1e-5, CCD rotations theta of tens of arcsec, bendings that
 move the CCD centres by a fraction of a pixel, radial distortion K1 worth ~0.3 px at the

@@ -1,4 +1,4 @@
-"""Simulated attitude jitter on a staggered PRISM-like pushbroom (issue: jitter from CCD
+"""Simulated attitude jitter on a staggered PRISM-like pushbroom (jitter from CCD
 parallax).
 
 Focal plane: the PRISM nadir mosaic (scenarios.sensors: 4 CCDs of 4992 detectors, 32
