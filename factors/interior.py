@@ -16,12 +16,17 @@ x_s, y_s the CCD-frame coordinates of the pixel (focal_plane, Eq. 1-2) and
     dx_d = P1 (r^2 + 2 x_bar^2) + 2 P2 x_bar y_bar,
     dy_d = 2 P1 x_bar y_bar + P2 (r^2 + 2 y_bar^2)                     (Brown's decentring)
     dx_s = sx x_bar,  dy_s = sy y_bar                                  (Eq. 8, 9)
-    dx_theta = y_s sin(theta),  dy_theta = y_s (1 - cos(theta))         (Eq. 14, 15)
+    dx_theta = y_s sin(theta),  dy_theta = -y_s (1 - cos(theta))        (Eq. 14, 15; sign below)
     dx_delta = -r_b (cos(y_s / r_b) - cos(delta / 2)),
                r_b = n_c PS / (2 sin(delta / 2))                       (Eq. 17-19)
     dy_ps = -y_s py / PS                                               (Eq. 13)
 The corrections are evaluated at the uncorrected coordinates (the papers' first-order
 form); the collinearity uses the nominal f, so a "weighted f" is df with a prior.
+Eq. 15 prints dy_theta = +y_s (1 - cos theta), the distance from the nominal position to
+the rotated detector's projection onto the y_s axis; as a correction of the coordinate
+(Eq. 35 adds it to the nominal y) that projection lies nearer the CCD centre, y_s cos theta,
+so the correction is -y_s (1 - cos theta): a CCD rotated by theta puts detector y_s at
+(y_s sin theta, y_s cos theta). Second order (~1e-8 m for theta = 1e-3 rad at a PRISM CCD end).
 Eq. 34 does not list the decentring terms; they are added (Brown's P1, P2) so that a
 calibration can test them.
 Bending: with s = sin(delta/2) and l = n_c PS, Eq. 18 is evaluated as its expansion
@@ -103,7 +108,7 @@ class InteriorModel:
         g, dg_dde, dg_dy = _bending(de, y_s, length)
         f, PS = self.focal_length, layout.pixel_size
         x_c = xb * (1 - df / f + F + sx) + P1 * (r2 + 2 * xb * xb) + 2 * P2 * xb * yb + y_s * np.sin(th) + g
-        y_c = yb * (1 - df / f + F + sy) + 2 * P1 * xb * yb + P2 * (r2 + 2 * yb * yb) + y_s * (1 - np.cos(th)) - y_s * py / PS
+        y_c = yb * (1 - df / f + F + sy) + 2 * P1 * xb * yb + P2 * (r2 + 2 * yb * yb) - y_s * (1 - np.cos(th)) - y_s * py / PS
         # partial derivatives w.r.t. x_bar, y_bar
         base = 1 - df / f + F
         dxx = base + sx + 2 * xb * xb * dF + 6 * P1 * xb + 2 * P2 * yb
@@ -134,7 +139,7 @@ class InteriorModel:
         Jc[:, 0, 0], Jc[:, 1, 0] = t["dxx"], t["dyx"]                    # a0
         Jc[:, 0, 1], Jc[:, 1, 1] = t["dxy"], t["dyy"]                    # b0
         Jc[:, 1, 2] = -y_s / t["PS"]                                     # py
-        Jc[:, 0, 3], Jc[:, 1, 3] = y_s * np.cos(t["th"]), y_s * np.sin(t["th"])   # theta
+        Jc[:, 0, 3], Jc[:, 1, 3] = y_s * np.cos(t["th"]), -y_s * np.sin(t["th"])  # theta
         Jc[:, 0, 4] = t["dg_dde"]                                        # delta
         Jc[:, :, 5] = Jc[:, :, 0]                                        # dx (as a0)
         Jc[:, :, 6] = Jc[:, :, 1]                                        # dy (as b0)
@@ -145,7 +150,7 @@ class InteriorModel:
         t = self._terms(state, ccd, C)
         PS = t["PS"]
         dx = t["dxy"] + np.sin(t["th"]) + t["dg_dy"]
-        dy = t["dyy"] + (1 - np.cos(t["th"])) - t["py"] / PS
+        dy = t["dyy"] - (1 - np.cos(t["th"])) - t["py"] / PS
         return np.stack([dx, dy], -1) * PS
 
 

@@ -138,6 +138,24 @@ def test_bending_matches_printed_form_and_limits():
     np.testing.assert_allclose(g[3], -length * np.sin(delta / 2) / 4, rtol=1e-6)   # -l delta / 8
 
 
+def test_rotated_ccd_puts_each_detector_on_the_rotated_axis(nadir):
+    """A CCD rotated by theta (nothing else) moves detector y_s from (0, y_s) to
+    (y_s sin theta, y_s cos theta): dy_theta = -y_s (1 - cos theta), the sign the
+    calibration paper's Eq. 15 prints as a distance (+)."""
+    layout = nadir.camera.layout
+    model, theta = InteriorModel(nadir.camera), 0.02
+    C = np.linspace(0, layout.n_image_columns - 1, 9)
+    ccd = layout.ccd_of_column(C)
+    q = interior_state(layout)[CCD].copy()
+    x0, y0, _ = model.correct({INTERIOR: np.zeros(10), CCD: q}, ccd, C)
+    q[:, 3] = theta
+    x, y, _ = model.correct({INTERIOR: np.zeros(10), CCD: q}, ccd, C)
+    _, y_s = layout.ccd_coordinates(ccd, C)
+    assert np.max(np.abs(y_s)) > 0.015                                   # detectors 15 mm and more from a CCD centre
+    np.testing.assert_allclose(x - x0, y_s * np.sin(theta), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(y - y0, y_s * np.cos(theta) - y_s, rtol=0, atol=1e-15)
+
+
 def test_collinearity_jacobians():
     rng = np.random.default_rng(1)
     XS = np.array([[3.7e6, -4.6e6, -2.4e6]] * 4) * 1.1
