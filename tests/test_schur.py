@@ -235,7 +235,12 @@ def test_structure_rule():
 
 @pytest.mark.parametrize("make", [_strip, _bands], ids=["strip", "band-to-band"])
 def test_solve_through_the_structure_equals_gtsam_elimination(make):
-    """The solve step with the structured system reaches GTSAM's solution and covariance."""
+    """The solve step with the structured system reaches GTSAM's solution and covariance.
+
+    Both stop when the error decreases by less than relative_tol * error, so each end point
+    lies within about that of the minimum; a parameter's difference in sigmas is bounded by
+    the whitened distance, |dx_i| / sigma_i <= sqrt(dx' Lambda dx), i.e. by
+    2 sqrt(2 relative_tol * error) between the two end points."""
     asm = make()
     adj = asm.adjustment
 
@@ -250,7 +255,8 @@ def test_solve_through_the_structure_equals_gtsam_elimination(make):
     sig = np.sqrt(np.diag(ref.covariance))
     x = np.concatenate([fast.result.values.atVector(k) for k in asm.nonpoint_keys])
     x0 = np.concatenate([ref.result.values.atVector(k) for k in asm.nonpoint_keys])
-    assert np.all(np.abs(x - x0) <= 1e-6 * sig), np.max(np.abs(x - x0) / sig)
+    bound = 2 * np.sqrt(2 * LMParams().relative_tol * ref.result.error)
+    assert np.all(np.abs(x - x0) <= bound * sig), (np.max(np.abs(x - x0) / sig), bound)
     _close(fast.covariance / np.outer(sig, sig), ref.covariance / np.outer(sig, sig), 1e-6)
     assert fast.result.linear.size() == ref.result.linear.size()    # the graph is still there on demand
 
