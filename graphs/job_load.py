@@ -74,10 +74,13 @@ class LoadedJob:
         return {"database": self.history.get("database") if used else None, "run_id": self.history.get("run_id")}
 
     def run_priors(self):
-        """results.json run.priors: the history run the priors came from, or None."""
+        """results.json run.priors: the history run the priors came from (with its sigma0^2
+        and redundancy: the prior covariance is that run's unscaled one), or None."""
         if not self.priors:
             return None
-        return {k: self.priors.get(k) for k in ("database", "run", "utc", "used")}
+        rec = self.priors["record"]
+        return {**{k: self.priors.get(k) for k in ("database", "run", "utc", "used")},
+                "sigma0_sq": rec.get("sigma0_sq"), "redundancy": rec.get("redundancy")}
 
 
 def load_job(path, output=None, history=None, plan=False):

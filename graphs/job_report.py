@@ -26,6 +26,7 @@ import re
 from .jitter_report import jitter_section
 from .report import markdown_table
 from .results import verdict
+from .statistics import chi_square_test
 from .units import shown, sigma_text, split_label
 
 # table cells aligned right: a number with an optional unit, or an interval of numbers
@@ -34,13 +35,29 @@ INFLATION_SHOWN = 10.0          # sigma inflation from which a parameter's corre
 EXPLAINED_MAX = 12
 
 
+def _prior_fit(sigma0_sq, redundancy):
+    """The prior run's sigma0^2 beside its unscaled covariance, and whether it lies outside
+    its two-sided 95 % chi-square band (then the a-priori sigmas the prior keeps did not fit
+    that run: its sigmas are too small or too large by about sqrt(sigma0^2))."""
+    if not isinstance(sigma0_sq, (int, float)) or not isinstance(redundancy, (int, float)) or redundancy <= 0:
+        return ""
+    test = chi_square_test(sigma0_sq * redundancy, int(redundancy))
+    out = f" (its sigma0^2 {sigma0_sq:.4f}, redundancy {int(redundancy)}"
+    if test.passed:
+        return out + ")"
+    return (out + f": outside its 95 % band [{test.lower / redundancy:.4f}, {test.upper / redundancy:.4f}], so "
+            f"its a-priori sigmas did not fit that run and the prior sigmas are about {math.sqrt(sigma0_sq):.3g} "
+            f"times too {'small' if sigma0_sq > 1 else 'large'})")
+
+
 def _history_clause(run):
     """The report's words on the calibration history: where the priors came from, where the
     run is recorded."""
     pri, hist = run.get("priors"), run.get("history") or {}
     out = ""
     if pri:
-        out += f"; priors (full covariance) from history run {pri['run']} ({pri['utc']}) in `{pri['database']}`"
+        out += (f"; priors (full covariance, unscaled) from history run {pri['run']} ({pri['utc']}) in "
+                f"`{pri['database']}`{_prior_fit(pri.get('sigma0_sq'), pri.get('redundancy'))}")
     elif run.get("priors_from_history_run"):
         out += f"; priors from history run {run['priors_from_history_run']}"
     if hist.get("run_id") is not None:

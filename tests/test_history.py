@@ -131,6 +131,19 @@ def test_priors_from_history(recorded, capsys):
     assert res["run"]["priors_from_history_run"] == 3
     assert res["estimates"]["ccd2.b0"]["sigma"] < prev["estimate"]("ccd2.b0")[1]
     assert len(History(str(db)).runs("prism-nadir")) == 3                    # --no-history
+    assert res["run"]["priors"]["sigma0_sq"] == pytest.approx(prev["sigma0_sq"])
+    report = (base / "prior-result" / "report.md").read_text()
+    assert (f"priors (full covariance, unscaled) from history run 3" in report
+            and f"(its sigma0^2 {prev['sigma0_sq']:.4f}, redundancy {prev['redundancy']})" in report)
+
+
+def test_prior_run_outside_its_chi_square_band_is_said():
+    from pbcal.graphs.job_report import _prior_fit
+    assert _prior_fit(1.02, 800) == " (its sigma0^2 1.0200, redundancy 800)"
+    too_big = _prior_fit(1.5, 800)
+    assert "outside its 95 % band" in too_big and "1.22 times too small" in too_big
+    assert "times too large" in _prior_fit(0.5, 800)
+    assert _prior_fit(None, None) == "" and _prior_fit(1.0, 0) == ""       # results of earlier versions
 
 
 def test_failed_run_stores_nothing(recorded, capsys):
