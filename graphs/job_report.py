@@ -38,7 +38,8 @@ EXPLAINED_MAX = 12
 def _prior_fit(sigma0_sq, redundancy):
     """The prior run's sigma0^2 beside its unscaled covariance, and whether it lies outside
     its two-sided 95 % chi-square band (then the a-priori sigmas the prior keeps did not fit
-    that run: its sigmas are too small or too large by about sqrt(sigma0^2))."""
+    that run: its sigmas are too small by about sqrt(sigma0^2), or too large by about
+    1 / sqrt(sigma0^2))."""
     if not isinstance(sigma0_sq, (int, float)) or not isinstance(redundancy, (int, float)) or redundancy <= 0:
         return ""
     test = chi_square_test(sigma0_sq * redundancy, int(redundancy))
@@ -46,8 +47,8 @@ def _prior_fit(sigma0_sq, redundancy):
     if test.passed:
         return out + ")"
     return (out + f": outside its 95 % band [{test.lower / redundancy:.4f}, {test.upper / redundancy:.4f}], so "
-            f"its a-priori sigmas did not fit that run and the prior sigmas are about {math.sqrt(sigma0_sq):.3g} "
-            f"times too {'small' if sigma0_sq > 1 else 'large'})")
+            f"its a-priori sigmas did not fit that run and the prior sigmas are about "
+            f"{math.sqrt(max(sigma0_sq, 1 / sigma0_sq)):.3g} times too {'small' if sigma0_sq > 1 else 'large'})")
 
 
 def _history_clause(run):

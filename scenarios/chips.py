@@ -74,7 +74,7 @@ def _pixel_psf(n, s, sigma):
     grid `s` times finer than the n pixels, then averaged over each pixel's s cells."""
     radius = int(4.0 * sigma + 0.5)
     x = np.arange(-radius, radius + 1)
-    w = np.exp(-0.5 * (x / sigma) ** 2)
+    w = np.exp(-0.5 * (x / sigma) ** 2) if sigma > 0 else np.ones(1)     # sigma 0: no blur on that axis
     offset = np.arange(n * s)[None, :] - np.arange(n * s)[:, None]
     psf = np.where(np.abs(offset) <= radius, w[np.clip(offset + radius, 0, 2 * radius)], 0.0) / w.sum()
     op = psf.reshape(n, s, n * s).mean(axis=1)

@@ -142,7 +142,7 @@ def test_prior_run_outside_its_chi_square_band_is_said():
     assert _prior_fit(1.02, 800) == " (its sigma0^2 1.0200, redundancy 800)"
     too_big = _prior_fit(1.5, 800)
     assert "outside its 95 % band" in too_big and "1.22 times too small" in too_big
-    assert "times too large" in _prior_fit(0.5, 800)
+    assert "2 times too large" in _prior_fit(0.25, 800)
     assert _prior_fit(None, None) == "" and _prior_fit(1.0, 0) == ""       # results of earlier versions
 
 

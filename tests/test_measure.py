@@ -61,6 +61,8 @@ def test_renderer_equals_the_whole_fine_grid(kind, size, width, k):
         f = gaussian_filter(cover, (psf[1] * s, psf[0] * s), mode="constant")
         whole = f.reshape(shape[0], s, shape[1], s).mean(axis=(1, 3))
         np.testing.assert_allclose(target_image(t, shape, psf, s), whole, rtol=0, atol=1e-13)
+    sharp = gaussian_filter(cover, (psf[1] * s, 0.0), mode="constant").reshape(shape[0], s, shape[1], s).mean(axis=(1, 3))
+    np.testing.assert_allclose(target_image(t, shape, (0.0, psf[1]), s), sharp, rtol=0, atol=1e-13)   # no blur across
 
 
 @pytest.mark.parametrize("method,kind,size,width", CASES)
