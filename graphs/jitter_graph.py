@@ -49,6 +49,16 @@ def knot_priors(graph, series, keys):
     return d * len(keys)
 
 
+def knot_index(parameter_ids, image, n_knots):
+    """(n_knots, 3) indices into `parameter_ids` (an adjustment's parameter order) of the
+    knots' (roll, pitch, yaw) of `image` (-1 for a fixed axis)."""
+    idx = np.full((n_knots, 3), -1)
+    for i, p in enumerate(parameter_ids):
+        if p.block.kind == JITTER and p.block.owner == image:
+            idx[p.block.ccd, ANGLES.index(p.name)] = i
+    return idx
+
+
 def prior_jacobian(series):
     """(n_knots, n_knots) whitened Jacobian J of one axis' knot priors (module docstring):
     row 0 c_0 / sigma, row k (c_k - phi c_{k-1}) / sigma_w; J'J is the prior's information."""
@@ -71,17 +81,16 @@ def prior_flags(images, states, redundancy, covariance, parameter_ids):
         if img.jitter is None:
             continue
         J = prior_jacobian(img.jitter)
+        info = J.T @ J                                      # Lambda, the same for every axis
         knots = np.asarray(states[img.name][JITTER], dtype=float)
         rows = vtpv = expected = 0.0
+        index = knot_index(parameter_ids, img.name, img.jitter.spline.n_knots)
         for a in img.jitter.index:
-            idx = np.full(img.jitter.spline.n_knots, -1)
-            for i, p in enumerate(parameter_ids):
-                if p.block.kind == JITTER and p.block.owner == img.name and p.name == ANGLES[a]:
-                    idx[p.block.ccd] = i
+            idx = index[:, a]
             r = J @ knots[:, a]
             rows += r.size
             vtpv += float(r @ r)
-            expected += r.size - float(np.sum((J.T @ J) * covariance[np.ix_(idx, idx)]))
+            expected += r.size - float(np.sum(info * covariance[np.ix_(idx, idx)]))
         out.append(f"image {img.name} jitter: {rows:.0f} knot prior rows count in the redundancy and add v'Pv "
                    f"{vtpv:.1f} (on average {expected:.1f} for a jitter with the stated PSD)"
                    + (f"; the jitter is weaker than stated, which lowers sigma0^2 by {(expected - vtpv) / redundancy:.3f}"

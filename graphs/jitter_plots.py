@@ -12,17 +12,8 @@ import numpy as np
 
 from pbcal.factors.jitter import ANGLES, JITTER
 
+from .jitter_graph import knot_index
 from .plots import _png, plt
-
-
-def knot_index(result, image, series):
-    """(n_knots, 3) indices into result.parameter_ids of the knots' (roll, pitch, yaw) of
-    `image` (-1 for a fixed axis)."""
-    idx = np.full((series.spline.n_knots, 3), -1)
-    for i, p in enumerate(result.parameter_ids):
-        if p.block.kind == JITTER and p.block.owner == image:
-            idx[p.block.ccd, ANGLES.index(p.name)] = i
-    return idx
 
 
 def _trend_basis(tau, degree):
@@ -42,7 +33,7 @@ def detrended(tau, y, degree=1):
 def knot_covariances(result, image, series):
     """{axis index: (n_knots, n_knots) unscaled covariance of that axis's knots} of the
     estimated axes of `image`'s jitter, from an AdjustmentResult."""
-    idx = knot_index(result, image, series)
+    idx = knot_index(result.parameter_ids, image, series.spline.n_knots)
     return {int(a): result.covariance[np.ix_(idx[:, a], idx[:, a])] for a in series.index}
 
 

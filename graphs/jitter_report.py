@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline, axes_problem
+from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline, GaussMarkovPSD, axes_problem
 
 from .jitter_plots import jitter_figure, knot_covariances, spline_curve
 from .job_schema import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
@@ -118,7 +118,7 @@ def check_jitter(path, jitter, images):
         for k, (lo, hi) in (("sigma_rad", SIGMA_BOUNDS), ("ifov_rad", IFOV_RANGE)):
             if not lo <= e[k] <= hi:
                 bad(f"{name}.{k}", f"is outside [{lo:g}, {hi:g}] rad ({e[k]!r})")
-        if not math.isclose(e["sigma_rad"], math.sqrt(math.pi * e["psd_rad2_per_hz"] * e["corner_hz"] / 2), rel_tol=1e-9):
+        if not math.isclose(e["sigma_rad"], GaussMarkovPSD(e["psd_rad2_per_hz"], e["corner_hz"]).sigma, rel_tol=1e-9):
             bad(f"{name}.sigma_rad", f"is not the stationary sigma sqrt(pi psd_rad2_per_hz corner_hz / 2) of the "
                 f"entry's PSD ({e['sigma_rad']!r})")
         axes = e["axes"]

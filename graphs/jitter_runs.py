@@ -63,7 +63,8 @@ from pbcal.scenarios.outputs import atomic_folder, hold_output
 from .adjusted import solve_adjustment
 from .adjustment import Adjustment, CameraBlocks, ImageBlocks, assemble
 from .ground import GroundPoints, ImageMeasurements
-from .jitter_plots import detrended, jitter_curve, jitter_figure, knot_index
+from .jitter_graph import knot_index
+from .jitter_plots import detrended, jitter_curve, jitter_figure
 from .jitter_findings import jitter_markdown
 from .real_geometry import correction_blocks
 from .progress import Progress, seed_range
@@ -193,7 +194,7 @@ def knot_nees(res, series, jitter, gauge_free=True):
     the knots less each axis' bias and drift; otherwise of every coefficient."""
     truth = series.spline.fit(lambda t: jitter.value(t)[0])
     axes = series.index
-    idx = knot_index(res, IMAGE, series)[:, axes].reshape(-1)
+    idx = knot_index(res.parameter_ids, IMAGE, series.spline.n_knots)[:, axes].reshape(-1)
     e = (res.states[IMAGE][JITTER] - truth)[:, axes].reshape(-1)
     P = res.covariance[np.ix_(idx, idx)]
     if not gauge_free:
