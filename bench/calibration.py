@@ -14,8 +14,8 @@ import statistics
 import time
 
 import pbcal  # noqa: F401  (BLAS thread default before numpy)
-from pbcal.graphs import calibration as cal
-from pbcal.graphs.calibration_runs import field_job
+from pbcal.graphs.builders import calibration as cal
+from pbcal.graphs.experiments.calibration_runs import field_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
 

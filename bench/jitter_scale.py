@@ -14,11 +14,11 @@ import time
 
 import numpy as np
 
-import pbcal.graphs.solve as solve_module
+import pbcal.graphs.adjustment.solve as solve_module
 from pbcal.factors.jitter import AttitudeSpline, GaussMarkovPSD, JitterSeries, parallax_pairs
-from pbcal.graphs.adjusted import solve_adjustment
-from pbcal.graphs.adjustment import assemble
-from pbcal.graphs.jitter_runs import AXES, PRIOR_SIGMA_PX, jitter_adjustment, misregistration
+from pbcal.graphs.adjustment.adjusted import solve_adjustment
+from pbcal.graphs.adjustment.assembler import assemble
+from pbcal.graphs.experiments.jitter_runs import AXES, PRIOR_SIGMA_PX, jitter_adjustment, misregistration
 from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
 
 TIMES = {}

@@ -5,11 +5,11 @@ written to a temporary folder, then `pbcal run` is executed in-process under cPr
 table gives the run's wall time and the cumulative time of its phases:
 
     load      load_job: parse, read and validate the files, build the Adjustment
-    assemble  graphs.adjustment.assemble (tie-point intersection, factors, priors)
+    assemble  graphs.adjustment.assembler.assemble (tie-point intersection, factors, priors)
     rank      estimability.check_rank (points eliminated by GTSAM's partial QR, dense SVD)
     lm        optimizer.levenberg_marquardt (linearize, eliminate, error)
     cov       covariance.joint_covariance (QR Bayes tree)
-    checks    checkpoint intersections (graphs.checkpoints)
+    checks    checkpoint intersections (graphs.adjustment.checkpoints)
     write     results.write_result_folder (results.json, CSVs, report.md, report.html with plots)
 
 Run: .venv/bin/python bench/jobs.py [--scenarios prism strip ...] [--repeat N]

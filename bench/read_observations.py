@@ -7,7 +7,7 @@ Writes, in a temporary folder, the orientation job of the simulated PRISM nadir 
 its observation file replaced by one of --rows observations (one per point, spread over the
 image, CCD consistent with the column) and its ground-control file by one of the same
 --rows points (100 GCPs, the rest checkpoints, EPSG:31982 around the scene), then reads and
-validates it through the code path of ``pbcal run``: graphs.jobfile.load_job (CSV readers,
+validates it through the code path of ``pbcal run``: graphs.jobs.load_job (CSV readers,
 CRS transformation, checks against the sensor and the job, and the orientation's own
 validation while building its Adjustment: orientation.validate_measurements, check_points). Prints the wall time of each step and the peak RSS of the process
 (resource.getrusage; the file generation is streamed in chunks and stays small).
@@ -27,8 +27,8 @@ import time
 import numpy as np
 
 
-from pbcal.graphs.experiments import scene_job                      # noqa: E402
-from pbcal.graphs.jobfile import load_job, write_orientation_job    # noqa: E402
+from pbcal.graphs.experiments.prism import scene_job                      # noqa: E402
+from pbcal.graphs.jobs import load_job, write_orientation_job    # noqa: E402
 from pbcal.scenarios.prism import simulate_prism_scene              # noqa: E402
 from pbcal.scenarios.sensors import prism_camera                    # noqa: E402
 

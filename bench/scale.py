@@ -11,8 +11,8 @@ Runs (each in its own subprocess, so that its peak RSS is its own):
   127,782 measures): scenarios.block, 5 overlapping parallel passes of 25 triplet scenes
   (375 images), each pass on its own orbit arc, tie points shared by neighbouring passes.
 Phases: build (assemble: validation, tie-point intersection, graph), solve (rank check + the
-LM loop: graphs.solve.solve, as every job runs it), covariance (non-point blocks and every
-point, unscaled: the structured system of graphs.schur), total = build + solve + covariance.
+LM loop: graphs.adjustment.solve.solve, as every job runs it), covariance (non-point blocks and every
+point, unscaled: the structured system of graphs.adjustment.schur), total = build + solve + covariance.
 
     python bench/scale.py [--json FILE] [--only NAME ...]
 """
@@ -31,7 +31,7 @@ TIE_POINTS = {10: 10000, 40: 32000, 160: 128000}     # ~2400 per nadir scene: 45
 
 
 def _strip_job(n_images):
-    from pbcal.graphs.strip import triplet_job
+    from pbcal.graphs.builders.strip import triplet_job
     from pbcal.scenarios.triplet import simulate_triplet_strip
     n = (n_images + 2) // 3                              # nadir scenes; forward and backward n - 1 each
     scenes = {"nadir": n, "forward": list(range(0, n - 1)), "backward": list(range(1, n))}
@@ -40,16 +40,16 @@ def _strip_job(n_images):
 
 
 def _block_job():
-    from pbcal.graphs.strip import block_job
+    from pbcal.graphs.builders.strip import block_job
     from pbcal.scenarios.block import simulate_block
     return block_job(simulate_block(seed=0))
 
 
 def run(name):
     """One run in this process -> its figures."""
-    from pbcal.graphs.solve import solve
-    from pbcal.graphs.strip import strip_adjustment
-    from pbcal.graphs.adjustment import assemble
+    from pbcal.graphs.adjustment.solve import solve
+    from pbcal.graphs.builders.strip import strip_adjustment
+    from pbcal.graphs.adjustment.assembler import assemble
     t = time.perf_counter()
     job = _block_job() if name == "isis-block" else _strip_job(int(name.split("-")[1]))
     t_sim = time.perf_counter() - t

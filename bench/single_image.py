@@ -48,11 +48,11 @@ import pyproj
 
 import pbcal.factors.collinearity_factor as cf
 import pbcal.factors.sensor_model as sm
-import pbcal.graphs.adjusted as adjusted
-import pbcal.graphs.experiments as ex
-import pbcal.graphs.optimizer as opt
-import pbcal.graphs.orientation as ori
-import pbcal.graphs.solve as solve_module
+import pbcal.graphs.adjustment.adjusted as adjusted
+import pbcal.graphs.experiments.prism as ex
+import pbcal.graphs.adjustment.optimizer as opt
+import pbcal.graphs.builders.orientation as ori
+import pbcal.graphs.adjustment.solve as solve_module
 import pbcal.scenarios.prism_conditions as pc
 from pbcal.scenarios.prism import simulate_prism_scene
 

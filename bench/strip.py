@@ -7,8 +7,8 @@ x0, y0, df, K1 free per camera. Every solver uses the same vectorised residual c
 (ImageModel.residuals over the observations of an image, the batches that pbcal's factors
 read; pbcal, the floor and scipy differentiate only the variable columns, `need`) and
 starts from the same initial values:
-- pbcal: build_strip + the project's LM loop (graphs.optimizer, vectorised error, the
-  structured system of graphs.schur: normal equations from the vectorised Jacobians, points
+- pbcal: build_strip + the project's LM loop (graphs.adjustment.optimizer, vectorised error, the
+  structured system of graphs.adjustment.schur: normal equations from the vectorised Jacobians, points
   eliminated first as 3x3 blocks, Cholesky of the reduced system), then the covariance of all
   non-point blocks (the inverse of the reduced system); `--per-factor` also runs it with
   GTSAM's linearisation of one CustomFactor per observation (the phase table of both);
@@ -37,8 +37,8 @@ import scipy.sparse as sp
 
 from pbcal.factors.interior import CCD
 from pbcal.factors.sensor_model import POINT
-from pbcal.graphs.optimizer import LMParams, levenberg_marquardt
-from pbcal.graphs.strip import build_strip, solve_strip, triplet_job
+from pbcal.graphs.adjustment.optimizer import LMParams, levenberg_marquardt
+from pbcal.graphs.builders.strip import build_strip, solve_strip, triplet_job
 from pbcal.scenarios.triplet import simulate_triplet_strip
 
 from ceres_peer import run_pyceres

@@ -22,7 +22,7 @@ Jacobians are carried through with (1 + s) R(theta).
 
 The reference band's block exists too (every band has one, so the blocks are indexed like
 the bands) but it must stay fixed at zero: it is the datum of the band alignment
-(graphs.calibration_design). shift_x is indistinguishable from an error of the band's line
+(graphs.builders.calibration_design). shift_x is indistinguishable from an error of the band's line
 delay (a time shift of its lines moves it along track by the ground speed), so the line
 delay is taken as known and shift_x absorbs its error.
 """

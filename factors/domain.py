@@ -10,7 +10,7 @@ evaluated outside its arc's span. Nothing else raises it.
 Malformed arguments (wrong shapes, unknown names, non-finite input, inconsistent lengths)
 stay plain ``ValueError`` (or another ValueError subclass). The difference matters to the
 optimizer: a ModelDomainError raised while evaluating an LM trial step rejects that step
-(graphs.optimizer), every other exception propagates as a bug.
+(graphs.adjustment.optimizer), every other exception propagates as a bug.
 
 It subclasses ValueError, so a caller that treats "the model refuses these inputs" as bad
 input (the command line: exit code 2) needs no special case.

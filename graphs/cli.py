@@ -25,7 +25,7 @@ traceback is printed before it. KeyboardInterrupt and SystemExit pass through.
 Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
 output pbcal will not replace; the message names the file, the key or line and the problem;
 nothing is written), 3 the solve failed (nothing is written, nothing is stored in the
-history). Progress (LM iterations: cost, lambda, time) goes to stderr only (graphs.progress);
+history). Progress (LM iterations: cost, lambda, time) goes to stderr only (graphs.output.progress);
 -q silences it, -v adds details. Every command that writes a folder takes --out/-o DIR.
 Output folders follow scenarios.outputs: written whole with a manifest, replaced only with
 --force and only when pbcal wrote them, one writer at a time.
@@ -44,10 +44,11 @@ from pbcal.scenarios.sensors import VIEWS
 
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 
-from . import band_runs, jitter_runs, locate, uncertainty_runs
-from .cli_experiments import REGISTERED_EXPERIMENTS, register as register_experiments
-from .optimizer import OptimizationError
-from .progress import Progress
+from .experiments import band_runs, jitter_runs, uncertainty_runs
+from .products import locate
+from .experiments.commands import REGISTERED_EXPERIMENTS, register as register_experiments
+from .adjustment.optimizer import OptimizationError
+from .output.progress import Progress
 
 EXIT_INPUT, EXIT_SOLVE, EXIT_INTERNAL = 2, 3, 4
 
@@ -60,11 +61,11 @@ def _say(args, text, verbose_only=False):
 def cmd_run(args):
     """Validate the job file, solve it by its kind, write the result folder, record a
     calibration run in the history."""
-    from .adjusted import solve_adjustment
-    from .adjustment import assemble
-    from .history import priors_note, run_history, write_and_record
-    from .jobfile import JobError, load_job
-    from .results import verdict, write_result_folder
+    from .adjustment.adjusted import solve_adjustment
+    from .adjustment.assembler import assemble
+    from .history.store import priors_note, run_history, write_and_record
+    from .jobs import JobError, load_job
+    from .output.results import verdict, write_result_folder
 
     loaded = load_job(args.job, output=args.out, history=args.history)
     inputs = [loaded.path, *loaded.files, args.history, loaded.history.get("database"),
@@ -105,7 +106,7 @@ def cmd_run(args):
 
 def cmd_simulate(args):
     """Write a complete job (job.toml, its CSV files, truth.json) of a built-in scenario."""
-    from .jobfile import SIMULATED_JOBS
+    from .jobs import SIMULATED_JOBS
 
     if args.scenario not in SIMULATED_JOBS:
         raise ValueError(f"unknown scenario {args.scenario!r}; scenarios: {', '.join(SIMULATED_JOBS)}")
@@ -132,9 +133,9 @@ def cmd_simulate(args):
 
 
 def cmd_analyze(args):
-    """Pre-analysis of a job (graphs.analysis): DIR/analysis.json and analysis.md."""
-    from .analysis import analyze, predicted_adjustment, write_analysis
-    from .jobfile import load_job
+    """Pre-analysis of a job (graphs.analysis.job_analysis): DIR/analysis.json and analysis.md."""
+    from .analysis.job_analysis import analyze, predicted_adjustment, write_analysis
+    from .jobs import load_job
 
     if args.sigma_px is not None and not 1e-3 <= args.sigma_px <= 100.0:
         raise ValueError(f"--sigma-px must lie in [0.001, 100] px, got {args.sigma_px}")
@@ -164,14 +165,14 @@ def cmd_analyze(args):
 
 
 def cmd_report(args):
-    from .results import render_reports
+    from .output.results import render_reports
     render_reports(args.result_dir)
     _say(args, f"wrote {args.result_dir}/report.md and report.html")
     return 0
 
 
 def cmd_history(args):
-    from .history import History, compare, history_text
+    from .history.store import History, compare, history_text
     if not 0 < args.alpha < 1:
         raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
     db = History(args.history)
@@ -194,7 +195,7 @@ def cmd_history(args):
     if old is not None:
         rows = compare(old, new, args.alpha)
     if args.plot:
-        from .plots import history_figure
+        from .output.plots import history_figure
         names = [n for n in new["parameters"]]
         history_figure(runs, names, args.plot)
         _say(args, f"wrote {args.plot}: {len(names)} parameter panel(s) of {args.sensor}, estimate ± 2 sigma "
@@ -340,17 +341,17 @@ def build_parser():
     register_experiments(sub)
     add_service_commands(sub)
     locate.register(sub)
-    from .export import register as register_export      # pbcal export (graphs/export.py)
+    from .products.export import register as register_export      # pbcal export (graphs/products/export.py)
     register_export(sub)
-    from .measure_run import register as register_measure  # pbcal measure (graphs/measure_run.py)
+    from .jobs.targets import register as register_measure  # pbcal measure (graphs/jobs/targets.py)
     register_measure(sub)
     return p
 
 
 def experiments_parser():
-    """`pbcal experiments blunders|consistency|bands|jitter|targets` (graphs.uncertainty_runs.register,
-    graphs.band_runs.register, graphs.jitter_runs.register, graphs.target_experiments.register)."""
-    from .target_experiments import register as register_targets
+    """`pbcal experiments blunders|consistency|bands|jitter|targets` (graphs.experiments.uncertainty_runs.register,
+    graphs.experiments.band_runs.register, graphs.experiments.jitter_runs.register, graphs.experiments.targets.register)."""
+    from .experiments.targets import register as register_targets
     p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty, band-alignment and jitter "
                                 "experiments on the simulated scenes; target measurement on simulated chips.")
     sub = p.add_subparsers(dest="scenario", required=True)

@@ -14,7 +14,7 @@ in (its ccd, column, line and sigma_px are those of that band's image); an empty
 the camera's reference band. A point is measured once per image and band.
 
 Ground control file (coordinates in the CRS the job gives for the file, see
-graphs.job_inputs for the CRSs accepted and the axis order; z is an ellipsoidal height):
+graphs.jobs.inputs for the CRSs accepted and the axis order; z is an ellipsoidal height):
 
     point_id,x,y,z,sigma_e,sigma_n,sigma_u,role
 

@@ -75,7 +75,7 @@ def multispectral_camera():
 
 
 def sensor_definition():
-    """The job-file [sensor] table of multispectral_camera (graphs.jobfile)."""
+    """The job-file [sensor] table of multispectral_camera (graphs.jobs)."""
     pan = prism_camera("nadir")
     bands = []
     for name in PLEIADES_BAND_LINES:

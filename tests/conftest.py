@@ -14,8 +14,8 @@ import pytest
 
 from pbcal.factors.platform_models import platform_model
 from pbcal.factors.sensor_model import ImageModel
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.orientation import ImageMeasurements, orient_image
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.builders.orientation import ImageMeasurements, orient_image
 from pbcal.scenarios.prism import simulate_prism_scene
 
 

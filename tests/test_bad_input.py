@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from pbcal.factors.interior import interior_block
-from pbcal.graphs.estimability import SingularDesignError
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.orientation import orient_image
+from pbcal.graphs.adjustment.estimability import SingularDesignError
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.builders.orientation import orient_image
 from pbcal.scenarios.prism import simulate_prism_scene
 
 
@@ -287,7 +287,7 @@ def test_mode_given_as_a_bare_string(job):
 def test_weak_design_that_does_not_converge_is_refused(job):
     """A free focal-length change on one image trades against the height of the orbit: the
     design passes the rank check but LM cannot settle; the run stops with the reason."""
-    from pbcal.graphs.optimizer import OptimizationError
+    from pbcal.graphs.adjustment.optimizer import OptimizationError
     job.interior = interior_block(modes={"df": "free"})
     with pytest.raises(OptimizationError, match="did not converge.*too weak"):
         orient_image(job)

@@ -9,12 +9,12 @@ import json
 import numpy as np
 import pytest
 
-from pbcal.graphs.adjusted import solve_adjustment
-from pbcal.graphs.adjustment import assemble
+from pbcal.graphs.adjustment.adjusted import solve_adjustment
+from pbcal.graphs.adjustment.assembler import assemble
 from pbcal.graphs.cli import main
-from pbcal.graphs.job_load import load_job
-from pbcal.graphs.job_schema import Doc, sensor_of
-from pbcal.graphs.job_write import write_multispectral_job
+from pbcal.graphs.jobs.load import load_job
+from pbcal.graphs.jobs.schema import Doc, sensor_of
+from pbcal.graphs.jobs.write import write_multispectral_job
 from pbcal.scenarios.multispectral import multispectral_camera, sensor_definition
 
 

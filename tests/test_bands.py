@@ -10,9 +10,9 @@ from pbcal.factors.band_alignment import BAND, BandInterior, time_of, time_separ
 from pbcal.factors.interior import CCD, INTERIOR
 from pbcal.factors.parameters import FIXED, FREE
 from pbcal.factors.sensor_model import ATTITUDE, POINT, TRAJECTORY, ImageModel
-from pbcal.graphs.band_runs import BandConfig, band_job, registration, truth_of
-from pbcal.graphs.calibration import calibrate, calibration_adjustment
-from pbcal.graphs.estimability import SingularDesignError
+from pbcal.graphs.experiments.band_runs import BandConfig, band_job, registration, truth_of
+from pbcal.graphs.builders.calibration import calibrate, calibration_adjustment
+from pbcal.graphs.adjustment.estimability import SingularDesignError
 from pbcal.scenarios.multispectral import MS_PIXEL, multispectral_camera, simulate_band_field
 
 from test_jacobians import assert_jac, central
@@ -130,8 +130,8 @@ def test_band_alignment_recovered_within_its_covariance(bf):
 
 def test_joint_calibration_recovers_bands_and_camera():
     """ABE jointly with the PAN interior, CCD and mounting blocks (dense target field)."""
-    from pbcal.graphs.band_runs import FIELDS, calibrate_bands
-    from pbcal.graphs.calibration_runs import truth_of as camera_truth
+    from pbcal.graphs.experiments.band_runs import FIELDS, calibrate_bands
+    from pbcal.graphs.experiments.calibration_runs import truth_of as camera_truth
     bf = simulate_band_field(21, **FIELDS["joint"])       # a seed that needs the preliminary start
     config = BandConfig(camera="joint")
     res = calibrate_bands(band_job(bf, config), config)

@@ -10,9 +10,9 @@ import pytest
 
 from pbcal.factors.focal_plane import CCDLayout
 from pbcal.graphs.cli import main
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.jobfile import load_job, write_orientation_job
-from pbcal.graphs.orientation import check_ground, check_points, validate_measurements
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.jobs import load_job, write_orientation_job
+from pbcal.graphs.builders.orientation import check_ground, check_points, validate_measurements
 from pbcal.scenarios.files import read_ground, read_observations
 from pbcal.scenarios.prism import simulate_prism_scene
 

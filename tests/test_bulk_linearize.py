@@ -1,4 +1,4 @@
-"""The bulk linearisation (graphs.bulk_linear, Assembled.linearize) against the definition of
+"""The bulk linearisation (graphs.adjustment.bulk_linear, Assembled.linearize) against the definition of
 the model, GTSAM's linearisation of one CustomFactor per observation (graph.linearize):
 the same error, dense Jacobian and rhs (rows permuted by row_order), diag(J'J), covariance
 of the non-point blocks, and the same solution through the whole solve step."""
@@ -7,16 +7,16 @@ import gtsam
 import numpy as np
 import pytest
 
-from pbcal.graphs.adjustment import assemble
-from pbcal.graphs.band_runs import BandConfig, band_job
-from pbcal.graphs.calibration import calibration_adjustment
-from pbcal.graphs.calibration_runs import field_job
-from pbcal.graphs.covariance import joint_covariance
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.optimizer import hessian_diagonal, key_dimensions
-from pbcal.graphs.orientation import orientation_adjustment
-from pbcal.graphs.solve import solve
-from pbcal.graphs.strip import build_strip, triplet_job
+from pbcal.graphs.adjustment.assembler import assemble
+from pbcal.graphs.experiments.band_runs import BandConfig, band_job
+from pbcal.graphs.builders.calibration import calibration_adjustment
+from pbcal.graphs.experiments.calibration_runs import field_job
+from pbcal.graphs.adjustment.covariance import joint_covariance
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.adjustment.optimizer import hessian_diagonal, key_dimensions
+from pbcal.graphs.builders.orientation import orientation_adjustment
+from pbcal.graphs.adjustment.solve import solve
+from pbcal.graphs.builders.strip import build_strip, triplet_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.scenarios.multispectral import simulate_band_field
 from pbcal.scenarios.prism import simulate_prism_scene
@@ -43,7 +43,7 @@ def _bands():
 
 
 def _jitter():
-    from pbcal.graphs.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustment, jitter_series
+    from pbcal.graphs.experiments.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustment, jitter_series
     from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
     scene = simulate_jitter_scene(sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 0, n_lines=1200, tie_every=10)
     return assemble(jitter_adjustment(scene, jitter_series(scene, 8.0, PRIOR_SIGMA_PX * IFOV)))

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from pbcal.graphs.calibration import calibrate
-from pbcal.graphs.calibration_runs import (CalibrationConfig, field_job, run_calibration_seeds,
+from pbcal.graphs.builders.calibration import calibrate
+from pbcal.graphs.experiments.calibration_runs import (CalibrationConfig, field_job, run_calibration_seeds,
                                            transfer_test, truth_of)
-from pbcal.graphs.estimability import SingularDesignError
-from pbcal.graphs.report import calibration_dict, write_calibration
+from pbcal.graphs.adjustment.estimability import SingularDesignError
+from pbcal.graphs.output.report import calibration_dict, write_calibration
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
 

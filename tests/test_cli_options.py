@@ -1,7 +1,7 @@
 """The command line's shape: every option has a help text, one output option name (-o/--out)
 across commands, the exit codes in the top-level --help, the --json outputs of locate,
 analyze and history, `history --against` refusals, `orient -q` still printing its report,
-and the progress display (graphs.progress: a bar on a terminal, lines otherwise, nothing
+and the progress display (graphs.output.progress: a bar on a terminal, lines otherwise, nothing
 with -q)."""
 
 import argparse
@@ -13,7 +13,7 @@ import pytest
 
 from pbcal.graphs import cli
 from pbcal.graphs.cli import build_parser, experiments_parser, main
-from pbcal.graphs.progress import Progress
+from pbcal.graphs.output.progress import Progress
 
 
 def _parsers(parser, path="pbcal"):

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from pyproj import Transformer
 
-import pbcal.graphs.jobfile as jobfile
+import pbcal.graphs.jobs as jobfile
 from pbcal.graphs.cli import main
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.jobfile import load_job, write_orientation_job
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.jobs import load_job, write_orientation_job
 from pbcal.scenarios.files import read_ground, read_observations
 from pbcal.scenarios.prism import simulate_prism_scene
 
@@ -136,7 +136,7 @@ def test_latitude_out_of_range_names_the_axis_order(job, capsys):
 
 
 def test_axis_order_is_documented():
-    import pbcal.graphs.job_inputs as job_inputs
+    import pbcal.graphs.jobs.inputs as job_inputs
     for text in (jobfile.__doc__, job_inputs.__doc__, README.read_text()):
         assert "axis_order" in text and "EPSG:4326" in text and "ellipsoidal" in text
 

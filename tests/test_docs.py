@@ -1,5 +1,5 @@
 """The documentation: the job-file reference (docs/job-file.md) against the schema
-(graphs.job_schema.TABLES) and the parameter blocks of the code, every relative link and
+(graphs.jobs.schema.TABLES) and the parameter blocks of the code, every relative link and
 #anchor of README.md and docs/*.md, the mkdocs build (strict, no warnings) and the Python
 tutorial (docs/tutorial.md), whose code blocks are run."""
 
@@ -17,8 +17,8 @@ from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.mounting import mounting_block
 from pbcal.factors.orbit_arc import OrbitArcPropagator
 from pbcal.factors.platforms import PLATFORMS, platform
-from pbcal.graphs.job_schema import TABLES
-from pbcal.graphs.real_geometry import correction_blocks, focal_plane_block
+from pbcal.graphs.jobs.schema import TABLES
+from pbcal.graphs.builders.product import correction_blocks, focal_plane_block
 from pbcal.scenarios.triplet import triplet_camera
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -26,7 +26,7 @@ import pytest
 
 from pbcal.factors.frames import geodetic_to_ecef
 from pbcal.graphs.cli import main
-from pbcal.graphs.locate import locate, locate_inverse, negative_values
+from pbcal.graphs.products.locate import locate, locate_inverse, negative_values
 from pbcal.scenarios.rpc import read_dimap_global_rfm, read_rpb
 
 GDAL_OPTIONS = ["-to", "RPC_PIXEL_ERROR_THRESHOLD=1e-9", "-to", "RPC_MAX_ITERATIONS=100"]
@@ -305,7 +305,7 @@ def test_export_help_and_console_script(pleiades, tmp_path):
 
 def test_export_writes_both_files_or_neither(pleiades, tmp_path, capsys, monkeypatch):
     d, _ = pleiades
-    import pbcal.graphs.export as export
+    import pbcal.graphs.products.export as export
     real = export.atomic_write_text
     calls = []
 

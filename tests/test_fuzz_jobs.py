@@ -27,8 +27,8 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings, strategies as st   # noqa: E402
 
 from pbcal.graphs.cli import main                                      # noqa: E402
-from pbcal.graphs.experiments import scene_job                          # noqa: E402
-from pbcal.graphs.jobfile import toml_text, write_orientation_job       # noqa: E402
+from pbcal.graphs.experiments.prism import scene_job                          # noqa: E402
+from pbcal.graphs.jobs import toml_text, write_orientation_job       # noqa: E402
 from pbcal.scenarios.prism import simulate_prism_scene                  # noqa: E402
 
 TEMPLATE = {}

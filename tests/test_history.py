@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from pbcal.factors.interior import CCD, CCD_NAMES
-from pbcal.graphs.calibration_runs import field_job
+from pbcal.graphs.experiments.calibration_runs import field_job
 from pbcal.graphs.cli import main
-from pbcal.graphs.history import History, compare
-from pbcal.graphs.jobfile import load_job, write_calibration_job
+from pbcal.graphs.history.store import History, compare
+from pbcal.graphs.jobs import load_job, write_calibration_job
 from pbcal.scenarios.calibration_field import PX, observe, simulate_calibration_field
 
 DRIFT_CCD, DRIFT = 2, 1.0 * PX          # CCD 2 b0 moves by one pixel before campaign 3
@@ -138,7 +138,7 @@ def test_priors_from_history(recorded, capsys):
 
 
 def test_prior_run_outside_its_chi_square_band_is_said():
-    from pbcal.graphs.job_report import _prior_fit
+    from pbcal.graphs.output.job_report import _prior_fit
     assert _prior_fit(1.02, 800) == " (its sigma0^2 1.0200, redundancy 800)"
     too_big = _prior_fit(1.5, 800)
     assert "outside its 95 % band" in too_big and "1.22 times too small" in too_big

@@ -19,11 +19,11 @@ import sys
 import numpy as np
 import pytest
 
-import pbcal.graphs.adjusted as adjusted_module
-import pbcal.graphs.results as results_module
+import pbcal.graphs.adjustment.adjusted as adjusted_module
+import pbcal.graphs.output.results as results_module
 from pbcal.graphs.cli import main
-from pbcal.graphs.history import SCHEMA_VERSION, History, HistoryError
-from pbcal.graphs.jobfile import JobError, load_job
+from pbcal.graphs.history.store import SCHEMA_VERSION, History, HistoryError
+from pbcal.graphs.jobs import JobError, load_job
 
 SENSOR = "prism-nadir"
 # the layout of the history before schema versioning (pbcal up to this change)
@@ -519,8 +519,8 @@ def test_joint_prior_description_builds_the_factor_on_the_variables(first, tmp_p
     zero and its whitened Jacobian reproduces the covariance (J^T J = C^-1)."""
     import gtsam
 
-    from pbcal.graphs.adjustment import assemble
-    from pbcal.graphs.joint_prior import joint_prior_entries, joint_prior_factor
+    from pbcal.graphs.adjustment.assembler import assemble
+    from pbcal.graphs.adjustment.joint_prior import joint_prior_entries, joint_prior_factor
     db = copy_db(first, tmp_path)
     loaded = load_job(with_priors(first, tmp_path), history=str(db))
     joint = loaded.priors["joint"]

@@ -19,7 +19,7 @@ from pbcal.factors.platform_models import ECEF, PLATFORM_MODELS, platform_model
 from pbcal.factors.rotation import rotation_zyx_with_derivatives
 from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, POINT, TRAJECTORY, ImageModel
 from pbcal.factors.trajectory import KeplerTrajectory, PolynomialTrajectory
-from pbcal.graphs.orientation import Metadata, initial_blocks
+from pbcal.graphs.builders.orientation import Metadata, initial_blocks
 from pbcal.scenarios.prism import place_view
 
 REL = 1e-6

@@ -1,4 +1,4 @@
-"""The jitter correction (factors.jitter, graphs.jitter_graph): B-spline, Jacobians of the
+"""The jitter correction (factors.jitter, graphs.adjustment.jitter_graph): B-spline, Jacobians of the
 corrected rotation over every kind of platform against central differences, the PSD
 prior's discrete-time variances against the integral of the PSD, the design check, and
 recovery of an injected jitter from staggered-CCD parallax."""
@@ -10,16 +10,16 @@ from scipy.integrate import quad
 from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitteredPlatform,
                                   JitterSeries, bspline_weights, check_design, parallax_pairs)
 from pbcal.factors.sensor_model import POINT
-from pbcal.graphs.adjusted import solve_adjustment
-from pbcal.graphs.adjustment import assemble
-from pbcal.graphs.calibration import calibration_adjustment
-from pbcal.graphs.calibration_runs import field_job
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.jitter_runs import (PRIOR_SIGMA_PX, axis_errors, jitter_adjustment, jitter_series,
+from pbcal.graphs.adjustment.adjusted import solve_adjustment
+from pbcal.graphs.adjustment.assembler import assemble
+from pbcal.graphs.builders.calibration import calibration_adjustment
+from pbcal.graphs.experiments.calibration_runs import field_job
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.experiments.jitter_runs import (PRIOR_SIGMA_PX, axis_errors, jitter_adjustment, jitter_series,
                                       knot_nees, misregistration)
-from pbcal.graphs.job_write import write_jitter_job
-from pbcal.graphs.orientation import orientation_adjustment
-from pbcal.graphs.strip import build_strip, triplet_job
+from pbcal.graphs.jobs.write import write_jitter_job
+from pbcal.graphs.builders.orientation import orientation_adjustment
+from pbcal.graphs.builders.strip import build_strip, triplet_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
 from pbcal.scenarios.prism import simulate_prism_scene
@@ -217,7 +217,7 @@ def test_knot_labels_and_redundancy(recovered):
 
 
 def test_job_file_jitter_table(tmp_path):
-    from pbcal.graphs.jobfile import JobError, load_job
+    from pbcal.graphs.jobs import JobError, load_job
     scene = simulate_jitter_scene(sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 0, n_lines=1200, tie_every=10)
     table = {"knot_spacing_s": 0.031, "psd_rad2_per_hz": 2 * (1.5 * IFOV) ** 2 / (np.pi * 8.0), "corner_hz": 8.0}
     asm = assemble(load_job(str(write_jitter_job(tmp_path, scene, table))).adjustment)
@@ -274,7 +274,7 @@ def test_jitter_table_refused_by_name(small_jitter_scene, tmp_path, capsys, chan
 
 def test_jitter_plot_band(recovered):
     import base64
-    from pbcal.graphs.jitter_plots import detrended, jitter_curve, jitter_figure
+    from pbcal.graphs.output.jitter_plots import detrended, jitter_curve, jitter_figure
     jit, scene, series, _, after = recovered
     sp = series.spline
     tau = np.linspace(sp.tau_a, sp.tau_a + (sp.n_knots - 3) * sp.spacing, 400)
@@ -333,7 +333,7 @@ def test_jitter_recovered_from_band_parallax():
 def test_jitter_with_free_band_alignment():
     """Jitter and a misaligned band alignment estimated together from band-to-band features:
     both recovered within their covariance (one seed, loose: the experiment tests the band)."""
-    from pbcal.graphs.jitter_runs import run_case
+    from pbcal.graphs.experiments.jitter_runs import run_case
     row = run_case("bands-prism-6.5hz-free-alignment", range(1), n_lines=3000, figure=False)
     assert row["recoverable"] and row["free_alignment"]
     assert row["misreg_after_px"] < 0.1 < row["misreg_before_px"]
@@ -342,7 +342,7 @@ def test_jitter_with_free_band_alignment():
 
 
 def test_jitter_report_checks():
-    from pbcal.graphs.jitter_findings import case_checks, jitter_markdown
+    from pbcal.graphs.experiments.jitter_findings import case_checks, jitter_markdown
     ok = dict(case="a", seeds=5, recoverable=True, time_separation_s=0.037, frequency_hz=6.5, amplitude_error_pct=3.0,
               phase_error_deg=2.0, misreg_after_px=0.05, knot_nees=1.0, nees_low=0.9, nees_high=1.1)
     assert all(p for _, p in case_checks(ok))
@@ -360,7 +360,7 @@ def test_reliability_of_a_jittered_image(recovered):
     """Redundancy numbers, tests and minimal detectable blunders over a graph whose
     observation factors also read jitter knots: the redundancy numbers sum to the
     adjustment's redundancy; a staggered-overlap tie point is controlled (r > 0)."""
-    from pbcal.graphs import reliability as R
+    from pbcal.graphs.analysis import reliability as R
     *_, after = recovered
     frs = R.factor_redundancies(after.solution)
     assert sum(fr.r for fr in frs) == pytest.approx(after.redundancy, abs=1e-6)
@@ -373,7 +373,7 @@ def test_prior_jacobian_is_the_graphs_knot_priors(recovered):
     """jitter_graph.prior_jacobian (the remark's v'Pv share) is the whitened Jacobian of the
     priors knot_priors adds to the graph, axis by axis."""
     import gtsam
-    from pbcal.graphs.jitter_graph import knot_priors, prior_jacobian
+    from pbcal.graphs.adjustment.jitter_graph import knot_priors, prior_jacobian
     *_, series, _, _ = recovered
     n, d = series.spline.n_knots, series.index.size
     keys = [gtsam.symbol("J", k) for k in range(n)]

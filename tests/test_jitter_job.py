@@ -12,9 +12,9 @@ import pytest
 
 from pbcal.factors.jitter import ANGLES
 from pbcal.graphs.cli import main
-from pbcal.graphs.jitter_plots import detrended
-from pbcal.graphs.jitter_report import curve, spline_of
-from pbcal.graphs.jitter_runs import CASES
+from pbcal.graphs.output.jitter_plots import detrended
+from pbcal.graphs.output.jitter_report import curve, spline_of
+from pbcal.graphs.experiments.jitter_runs import CASES
 
 from test_service import pbcal
 
@@ -150,8 +150,8 @@ def test_damaged_jitter_entry_is_refused_by_name(job, tmp_path, capsys, damage, 
 def test_report_replaces_neither_report_when_one_fails(job, tmp_path, monkeypatch):
     """report.md is rendered with report.html before either is written: an html that
     cannot be rendered leaves both as they were."""
-    import pbcal.graphs.job_report as job_report
-    from pbcal.graphs.results import render_reports
+    import pbcal.graphs.output.job_report as job_report
+    from pbcal.graphs.output.results import render_reports
     base, _, _ = job
     shutil.copytree(base / "job" / "result", tmp_path / "r")
     (tmp_path / "r" / "report.md").write_text("old")

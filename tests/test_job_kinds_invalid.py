@@ -7,7 +7,7 @@ import tomllib
 import pytest
 
 from pbcal.graphs.cli import main
-from pbcal.graphs.job_write import toml_text
+from pbcal.graphs.jobs.write import toml_text
 
 
 @pytest.fixture(scope="module")

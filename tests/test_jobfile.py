@@ -7,10 +7,10 @@ import tomllib
 
 import pytest
 
-from pbcal.graphs.calibration_runs import field_job
+from pbcal.graphs.experiments.calibration_runs import field_job
 from pbcal.graphs.cli import main
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.jobfile import load_job, write_calibration_job, write_orientation_job
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.jobs import load_job, write_calibration_job, write_orientation_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.scenarios.prism import simulate_prism_scene
 

@@ -1,4 +1,4 @@
-"""The multi-key Gaussian prior (graphs.joint_prior): error, Jacobians against finite
+"""The multi-key Gaussian prior (graphs.adjustment.joint_prior): error, Jacobians against finite
 differences, and a correlated prior alone reproducing its covariance as the marginal."""
 
 import gtsam
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from pbcal.factors.parameters import FREE, ParameterBlock
-from pbcal.graphs.joint_prior import joint_prior_entries, joint_prior_factor
-from pbcal.graphs.keys import ccd_key, interior_key, mounting_key
+from pbcal.graphs.adjustment.joint_prior import joint_prior_entries, joint_prior_factor
+from pbcal.graphs.adjustment.keys import ccd_key, interior_key, mounting_key
 
 A, B, C = interior_key(0), ccd_key(2), mounting_key(0)
 

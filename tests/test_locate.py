@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from pbcal.graphs.locate import locate, locate_inverse, register
+from pbcal.graphs.products.locate import locate, locate_inverse, register
 from pbcal.scenarios.readers.pleiades import read_pleiades
 from pbcal.scenarios.readers.worldview import read_worldview
 from pbcal.scenarios.rpc import write_rpb

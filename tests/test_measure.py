@@ -137,7 +137,7 @@ def test_measure_modules_stay_small():
 
 
 def test_target_experiment_rows():
-    from pbcal.graphs.target_experiments import run_case, summary_row
+    from pbcal.graphs.experiments.targets import run_case, summary_row
     E, S, failed = run_case("lines", "cross", 28, 50, 12, np.random.default_rng(4))
     row = summary_row("lines", "cross", 28, 50, E, S, failed)
     assert row["n"] + row["failed"] == 12 and row["width_px"] == 3.5

@@ -152,7 +152,7 @@ def test_bad_chip_lists_and_options(tmp_path, capsys):
 
 
 def test_experiments_targets_command(tmp_path, monkeypatch):
-    from pbcal.graphs import target_experiments as te
+    from pbcal.graphs.experiments import targets as te
     monkeypatch.setattr(te, "CASES", (("lines", "cross", (28,)),))
     monkeypatch.setattr(te, "SNRS", (50,))
     out = tmp_path / "t"

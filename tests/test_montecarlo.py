@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pbcal.graphs import montecarlo as M
-from pbcal.graphs.uncertainty_runs import CONSISTENCY_COLUMNS, write_consistency
+from pbcal.graphs.experiments import montecarlo as M
+from pbcal.graphs.experiments.uncertainty_runs import CONSISTENCY_COLUMNS, write_consistency
 
 
 def _same(a, b):

@@ -9,8 +9,8 @@ import warnings
 import pytest
 
 from pbcal.graphs.cli import main
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.jobfile import write_orientation_job
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.jobs import write_orientation_job
 from pbcal.scenarios.prism import simulate_prism_scene
 
 from realdata import PLEIADES
@@ -128,8 +128,8 @@ def test_huge_ground_sigma_is_refused_by_file_and_line(job, capsys):
 
 def test_sigma_bounds_in_the_api(template):
     """orient_image's own validation refuses implausible sigmas too (jobs built in Python)."""
-    from pbcal.graphs.jobfile import load_job
-    from pbcal.graphs.orientation import orient_image
+    from pbcal.graphs.jobs import load_job
+    from pbcal.graphs.builders.orientation import orient_image
     job = load_job(template / "job.toml").job
     job.measurements.sigma_px = job.measurements.sigma_px * 0 + 1e-300
     with pytest.raises(ValueError, match="sanity range"):

@@ -1,4 +1,4 @@
-"""Optimizer failure modes (graphs.optimizer): only a ModelDomainError rejects a trial step,
+"""Optimizer failure modes (graphs.adjustment.optimizer): only a ModelDomainError rejects a trial step,
 a bug in a model surfaces; lambda's upper bound is non-convergence unless the point is
 stationary; the command line tells an internal error (exit 4) from bad input (exit 2)."""
 
@@ -11,10 +11,10 @@ import pytest
 from pbcal.factors.domain import ModelDomainError
 from pbcal.factors.parameters import ParameterBlock, UnknownParameterError
 from pbcal.graphs import cli
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.optimizer import LMParams, OptimizationError, levenberg_marquardt
-from pbcal.graphs.orientation import orient_image
-import pbcal.graphs.adjusted as adjusted
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.adjustment.optimizer import LMParams, OptimizationError, levenberg_marquardt
+from pbcal.graphs.builders.orientation import orient_image
+import pbcal.graphs.adjustment.adjusted as adjusted
 
 INTERNAL = "(please report this; rerun with PBCAL_DEBUG=1 for the traceback)"
 
@@ -125,7 +125,7 @@ def _in_trial_steps(monkeypatch, exc, times=None):
     """The image batches (ImageObservations.evaluate) raise `exc` for every Values that the
     solve's LM loop evaluates other than its start: in its trial steps. `times`: raise only
     that many times. Returns the list of raises."""
-    import pbcal.graphs.solve as solve_module
+    import pbcal.graphs.adjustment.solve as solve_module
     from pbcal.factors.collinearity_factor import ImageObservations
 
     lm, evaluate = solve_module.levenberg_marquardt, ImageObservations.evaluate
@@ -287,7 +287,7 @@ def test_orbit_arc_span_is_domain_but_malformed_input_is_not():
 
 
 def test_check_in_scene_marks_refused_points_and_lets_bugs_through(image, job, monkeypatch):
-    from pbcal.graphs.ground import check_in_scene
+    from pbcal.graphs.adjustment.ground import check_in_scene
     model, state = image
     X, ids = job.ground.X[:3], list(job.ground.ids[:3])
     check_in_scene(model, state, X, ids)
@@ -310,7 +310,7 @@ def test_check_in_scene_marks_refused_points_and_lets_bugs_through(image, job, m
 def test_check_in_scene_one_projection_for_gcps_and_checkpoints(image, job):
     """One projection of GCPs and checkpoints together (assemble): the error names the kind of
     the first point outside, in the order given (GCPs first), and only the points of that kind."""
-    from pbcal.graphs.ground import check_in_scene
+    from pbcal.graphs.adjustment.ground import check_in_scene
     model, state = image
     X = job.ground.X[:4].copy()
     ids = list(job.ground.ids[:4])

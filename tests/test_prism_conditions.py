@@ -1,15 +1,15 @@
 """The PRISM scene under the paper's conditions (scenarios.prism_conditions) and the experiment
-matrix's comparison with the PRISM paper (graphs.experiments_findings). Fast: one seed."""
+matrix's comparison with the PRISM paper (graphs.experiments.prism_findings). Fast: one seed."""
 
 import numpy as np
 import pytest
 
 from pbcal.factors.constants import A_E
 from pbcal.factors.frames import ecef_to_geodetic
-from pbcal.graphs.experiments import MODELS, run_experiments, scene_job
-from pbcal.graphs.experiments_findings import (COMPARISON_COLUMNS, SENSITIVITY_COLUMNS, checks, comparison,
+from pbcal.graphs.experiments.prism import MODELS, run_experiments, scene_job
+from pbcal.graphs.experiments.prism_findings import (COMPARISON_COLUMNS, SENSITIVITY_COLUMNS, checks, comparison,
                                                study_markdown, true_phi_local)
-from pbcal.graphs.orientation import orient_image
+from pbcal.graphs.builders.orientation import orient_image
 from pbcal.scenarios.orbit import alos_like_state, integrate_orbit
 from pbcal.scenarios.prism import GRID, LAYOUTS, PAPER_LIKE, WELL_SPREAD, layout_map, simulate_prism_scene
 from pbcal.scenarios.prism_conditions import (ALOS_ATTITUDE_SIGMA, IDEAL, PAPER, PUBLISHED_CHI2, PUBLISHED_RMSE,

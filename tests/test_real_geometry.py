@@ -15,8 +15,8 @@ import pytest
 from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, TIME_OFFSET, CorrectedPlatform, FrozenPlatform
 from pbcal.factors.frames import geodetic_to_ecef
 from pbcal.factors.sensor_model import ImageModel
-from pbcal.graphs.orientation import GroundPoints, ImageMeasurements
-from pbcal.graphs.real_geometry import (ARCSEC, RealImageJob, adjust_real_image, corrected_model,
+from pbcal.graphs.builders.orientation import GroundPoints, ImageMeasurements
+from pbcal.graphs.builders.product import (ARCSEC, RealImageJob, adjust_real_image, corrected_model,
                                         correction_blocks)
 from pbcal.scenarios.readers.pleiades import read_pleiades
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pbcal.factors.platform_models import PLATFORM_MODELS
-from pbcal.graphs.orientation import orient_image
+from pbcal.graphs.builders.orientation import orient_image
 
 
 def truth_vector(truth, result):

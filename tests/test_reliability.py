@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from pbcal.graphs import reliability as R
-from pbcal.graphs.calibration import calibrate
-from pbcal.graphs.calibration_runs import field_job
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.orientation import orient_image
-from pbcal.graphs.uncertainty_runs import blunder_config, inject_blunders
+from pbcal.graphs.analysis import reliability as R
+from pbcal.graphs.builders.calibration import calibrate
+from pbcal.graphs.experiments.calibration_runs import field_job
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.builders.orientation import orient_image
+from pbcal.graphs.experiments.uncertainty_runs import blunder_config, inject_blunders
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
 
@@ -121,7 +121,7 @@ def test_kernel_names():
 def test_blunder_table_and_cli_registration(tmp_path):
     import argparse
 
-    from pbcal.graphs import uncertainty_runs as UR
+    from pbcal.graphs.experiments import uncertainty_runs as UR
     trials = [dict(size_px=10.0, seed=s, injected=20, detected=20, false_alarms=s, rmse_clean_m=1.0,
                    rmse_blunders_m=2.0, rmse_after_m=1.0) for s in range(2)]
     path = UR.write_blunders(str(tmp_path), trials)

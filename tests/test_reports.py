@@ -1,4 +1,4 @@
-"""Result-folder reports in the field's language (graphs.units, graphs.job_report, graphs.plots):
+"""Result-folder reports in the field's language (graphs.output.units, graphs.output.job_report, graphs.output.plots):
 display units and glossary, counts and sigma0 interval, correlations explained, checkpoint
 t-tests, valid HTML, vector plots that hold every arrow; report.html of a calibration job
 loaded in headless Chromium (tests/browser.py; skipped only when no Chromium is installed)."""
@@ -20,10 +20,10 @@ from pbcal.factors.interior_correction import FOCAL_PLANE_CORRECTION_NAMES
 from pbcal.factors.orbit_arc import OrbitArcPropagator
 from pbcal.factors.platforms import PLATFORMS, platform
 from pbcal.graphs.cli import main
-from pbcal.graphs.history import History
-from pbcal.graphs.job_report import report_markdown
-from pbcal.graphs.plots import _history_displays, _vectors, nice_length
-from pbcal.graphs.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary, split_label
+from pbcal.graphs.history.store import History
+from pbcal.graphs.output.job_report import report_markdown
+from pbcal.graphs.output.plots import _history_displays, _vectors, nice_length
+from pbcal.graphs.output.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary, split_label
 
 from browser import chromium, load_page
 

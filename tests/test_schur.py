@@ -1,4 +1,4 @@
-"""The structured elimination (graphs.schur: points first as 3x3 blocks, Cholesky of the
+"""The structured elimination (graphs.adjustment.schur: points first as 3x3 blocks, Cholesky of the
 reduced system) against GTSAM's linearisation of one CustomFactor per observation and its
 QR elimination: the same normal equations, error, damped step, linear error, undamped
 decrease, covariance of the non-point blocks and of the ground points, to 1e-9 relative;
@@ -12,20 +12,20 @@ import pytest
 
 from pbcal.factors.band_alignment import BAND
 from pbcal.factors.interior import CCD
-from pbcal.graphs.adjustment import assemble
-from pbcal.graphs.band_runs import BandConfig, band_job
-from pbcal.graphs.calibration import calibration_adjustment
-from pbcal.graphs.calibration_runs import field_job
-from pbcal.graphs.covariance import joint_covariance, point_covariances
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.ground import GroundPoints
-from pbcal.graphs.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustment, jitter_series
-from pbcal.graphs.estimability import SingularDesignError, check_rank, check_rank_structured
-from pbcal.graphs.optimizer import GraphSystem, LMParams, hessian_diagonal, key_dimensions
-from pbcal.graphs.orientation import orientation_adjustment
-from pbcal.graphs.schur import MIN_SURVEYED_POINTS, PointSchur
-from pbcal.graphs.solve import solve
-from pbcal.graphs.strip import build_strip, strip_adjustment, triplet_job
+from pbcal.graphs.adjustment.assembler import assemble
+from pbcal.graphs.experiments.band_runs import BandConfig, band_job
+from pbcal.graphs.builders.calibration import calibration_adjustment
+from pbcal.graphs.experiments.calibration_runs import field_job
+from pbcal.graphs.adjustment.covariance import joint_covariance, point_covariances
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.adjustment.ground import GroundPoints
+from pbcal.graphs.experiments.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustment, jitter_series
+from pbcal.graphs.adjustment.estimability import SingularDesignError, check_rank, check_rank_structured
+from pbcal.graphs.adjustment.optimizer import GraphSystem, LMParams, hessian_diagonal, key_dimensions
+from pbcal.graphs.builders.orientation import orientation_adjustment
+from pbcal.graphs.adjustment.schur import MIN_SURVEYED_POINTS, PointSchur
+from pbcal.graphs.adjustment.solve import solve
+from pbcal.graphs.builders.strip import build_strip, strip_adjustment, triplet_job
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
 from pbcal.scenarios.multispectral import simulate_band_field
@@ -60,7 +60,7 @@ def _bands():
 
 
 def _jitter():
-    """A staggered scene with jitter knots (graphs.jitter_runs) whose loose-survey parallax
+    """A staggered scene with jitter knots (graphs.experiments.jitter_runs) whose loose-survey parallax
     points (sigma 20 m) are made tie points, so that the structure applies: observations read
     the 4 knots of their support, grouped by (image, CCD, knot interval)."""
     jit = sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0))

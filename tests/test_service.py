@@ -15,8 +15,8 @@ import pytest
 
 from pbcal.graphs.cli import main
 
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.orientation import orient_image
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.builders.orientation import orient_image
 from pbcal.scenarios.prism import simulate_prism_scene
 
 

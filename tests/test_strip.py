@@ -10,8 +10,8 @@ from scipy import stats
 
 from pbcal.factors.collinearity import intersect_ray_groups, intersect_rays
 from pbcal.factors.sensor_model import ATTITUDE
-from pbcal.graphs.keys import attitude_key, interior_key, trajectory_key
-from pbcal.graphs.strip import (ARC_KEY0, StripImage, build_strip, ground_from_crs,
+from pbcal.graphs.adjustment.keys import attitude_key, interior_key, trajectory_key
+from pbcal.graphs.builders.strip import (ARC_KEY0, StripImage, build_strip, ground_from_crs,
                                 point_covariances, solve_strip, triplet_job)
 from pbcal.scenarios.triplet import FREE_INTERIOR, simulate_triplet_strip
 from pbcal.factors.interior import NAMES as IOP_NAMES
@@ -172,7 +172,7 @@ def test_block_of_parallel_passes():
     """scenarios.block: two parallel passes on their own arcs share the tie points of their side
     overlap; the block job solves through the structured system (schur) with sigma0^2 ~ 1."""
     from collections import defaultdict
-    from pbcal.graphs.strip import block_job
+    from pbcal.graphs.builders.strip import block_job
     from pbcal.scenarios.block import simulate_block
     job = block_job(simulate_block(0, n_passes=2, n_scenes=2, points_per_pass=300))
     assert [a.name for a in job.arcs] == ["p0.pass", "p1.pass"]

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from pbcal.graphs import montecarlo as M
-from pbcal.graphs import preanalysis as P
-from pbcal.graphs import uncertainty as U
-from pbcal.graphs.experiments import scene_job
-from pbcal.graphs.orientation import orient_image
+from pbcal.graphs.experiments import montecarlo as M
+from pbcal.graphs.analysis import preanalysis as P
+from pbcal.graphs.analysis import uncertainty as U
+from pbcal.graphs.experiments.prism import scene_job
+from pbcal.graphs.builders.orientation import orient_image
 
 
 @pytest.fixture(scope="module", params=["K1", "P2"])
@@ -118,9 +118,9 @@ def test_propagation_through_jitter_knots():
     included). The knots' bias and drift trade against the product's attitude corrections
     (strong negative correlation), so leaving the knots out overstates a pixel's ground
     sigma several-fold."""
-    from pbcal.graphs.adjusted import solve_adjustment
-    from pbcal.graphs.adjustment import assemble
-    from pbcal.graphs.jitter_runs import CASES, PRIOR_SIGMA_PX, case_scene, jitter_adjustment, jitter_series
+    from pbcal.graphs.adjustment.adjusted import solve_adjustment
+    from pbcal.graphs.adjustment.assembler import assemble
+    from pbcal.graphs.experiments.jitter_runs import CASES, PRIOR_SIGMA_PX, case_scene, jitter_adjustment, jitter_series
     from pbcal.scenarios.jitter import IFOV
     scene = case_scene(CASES["prism-6.5hz"], 0, 1200)
     res = solve_adjustment(assemble(jitter_adjustment(scene, jitter_series(scene, 8.0, PRIOR_SIGMA_PX * IFOV))))

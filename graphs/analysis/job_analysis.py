@@ -1,0 +1,213 @@
+"""``pbcal analyze JOB``: pre-analysis of a user's own job, before any measurement exists.
+
+The job's geometry (cameras, images with their metadata or product geometry, ground
+points, priors) is assembled as ``pbcal run`` would assemble it. Its observations are, by
+what the job has:
+
+- no [[observations]]: every surveyed point whose image position, PREDICTED from the
+  metadata (ground-to-image of the initial state), falls inside an image is observed there
+  with the sigma given (--sigma-px): the plan of a campaign;
+- observation files and ``predict``: their point-image pairs and sigmas, the surveyed
+  points' positions predicted from the metadata (tie points keep their measured positions:
+  without coordinates there is nothing to predict from);
+- observation files: their points, positions and sigmas as measured (the design the run
+  will have; an inaccurate metadata, e.g. a launch shift of the mounting of minutes of arc,
+  moves predicted points by hundreds of pixels and changes which CCD sees them).
+
+Linearised at
+the initial state (points at their surveyed or intersected positions), the expected
+covariance of all unknowns is
+
+    Sigma = (A' P A)^-1        (unscaled, a-priori sigma0 = 1; QR Bayes tree)
+
+which a run on measurements of those sigmas reproduces to first order. Reported:
+
+- every non-point parameter's expected sigma and every correlation above the threshold
+  (names as in results.json), the condition number of the correlation matrix;
+- estimability: the rank check (points eliminated) -- a singular design is reported with
+  the parameters it cannot separate, and no covariance is given;
+- every GCP and tie point's expected sigma E, N, U (local geodetic frame), and every
+  checkpoint's expected E, N, U sigma when intersected from each image at its own height
+  (first-order propagation of the parameter covariance and the pixel sigma);
+- per observation the minimal detectable blunder (Baarda: delta0 / sqrt(r_i) sigma_i per
+  coordinate, alpha0 = 0.001, power 0.8) and its redundancy numbers.
+"""
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+
+from pbcal.factors.frames import EcefFrame, ecef_to_geodetic, enu_axes
+
+from ..adjustment.assembler import assemble, image_models, image_state
+from ..adjustment.assembly import Solution
+from ..adjustment.covariance import joint_covariance, point_covariances
+from ..adjustment.estimability import SingularDesignError, check_rank
+from ..adjustment.ground import ImageMeasurements, project_points
+from ..adjustment.optimizer import GraphSystem, key_dimensions
+from ..adjustment.statistics import correlation
+
+
+def predicted_adjustment(adj, sigma_px=None, planned=False):
+    """A copy of `adj` whose surveyed points' measurements are predicted from the metadata
+    (module docstring); `planned`: the job had no observations: every surveyed point inside
+    an image is observed there with `sigma_px` (else the measurements' own sigmas)."""
+    frame = adj.frame or EcefFrame()
+    models = image_models(adj, validate=False)
+    gpos = {p: i for i, p in enumerate(adj.ground.ids)}
+    surveyed = set(adj.gcp_ids) | set(adj.check_ids)
+    images = []
+    for img in adj.images:
+        model, m = models[img.name], img.measurements
+        ids = [p for p in (adj.gcp_ids + adj.check_ids if planned else dict.fromkeys(m.point_ids)) if p in surveyed]
+        X = frame.from_ecef(adj.ground.X[[gpos[p] for p in ids]]) if ids else np.zeros((0, 3))
+        ccd, C, L = project_points(model, image_state(adj, img, {}, {}, {}), X)
+        cam = model.camera
+        inside = np.isfinite(C) & (C >= -0.5) & (C <= cam.layout.n_image_columns - 0.5) & (L >= -0.5) & \
+            (L <= cam.n_lines - 0.5)
+        sig = {}
+        if not planned:
+            sig = dict(zip(m.point_ids, np.asarray(m.sigma_px, dtype=float)))
+        keep = [k for k in range(len(ids)) if inside[k]]
+        rows = [(ids[k], int(ccd[k]), C[k], L[k], sig.get(ids[k], sigma_px), 0) for k in keep]
+        if not planned:                          # tie points keep their measured positions (and bands)
+            band = np.zeros(len(m.point_ids), dtype=int) if m.band is None else m.band
+            rows += [(p, int(c), x, y, s, int(b)) for p, c, x, y, s, b in zip(m.point_ids, m.ccd, m.C, m.L,
+                                                                               m.sigma_px, band) if p not in surveyed]
+        if any(r[4] is None for r in rows):
+            raise ValueError("give the pixel sigma of the planned measurements (--sigma-px)")
+        if not rows:
+            raise ValueError(f"image {img.name}: no surveyed point falls inside it with the metadata geometry")
+        pid, cc, CC, LL, ss, bb = (list(t) for t in zip(*rows))
+        images.append(dataclasses.replace(img, measurements=ImageMeasurements(
+            pid, np.array(cc), np.array(CC), np.array(LL), np.array(ss, float),
+            None if m.band is None else np.array(bb, dtype=int))))
+    return dataclasses.replace(adj, images=images)
+
+
+def analyze(adj, correlation_threshold=None):
+    """The pre-analysis document (module docstring) of an Adjustment with predicted
+    measurements (predicted_adjustment)."""
+    from .reliability import factor_redundancies, reliability
+    from .uncertainty import Propagator
+    asm = assemble(adj)
+    var = asm.variables
+    linear = asm.graph.linearize(asm.values)
+    dims = key_dimensions(asm.values)
+    names_by_key = {k: var.names(k) for k in asm.nonpoint_keys}
+    names_by_key.update({k: [f"{p}.{a}" for a in "XYZ"] for p, k in asm.point_keys.items()})
+    n_obs = asm.n_rows // 2
+    doc = {"observations": n_obs, "prior_rows": asm.n_prior,
+           "unknowns": int(sum(dims.values())), "redundancy": int(asm.n_rows + asm.n_prior - sum(dims.values())),
+           "covariance": "unscaled (a-priori sigma0 = 1), linearised at the initial (metadata) state"}
+    try:
+        doc["condition_number"] = check_rank(linear, names_by_key, dims, point_keys=list(asm.point_keys.values()))
+        doc["estimable"], doc["singular"] = True, None
+    except SingularDesignError as exc:
+        doc["estimable"], doc["singular"] = False, str(exc)
+        return doc
+    ordering = asm.ordering
+    keys = asm.nonpoint_keys
+    cov = joint_covariance(linear, ordering, keys)
+    ids = [p for k in keys for p in var.parameter_ids(k)]
+    sig = np.sqrt(np.diag(cov))
+    doc["parameters"] = {p.label: {"sigma": float(s), "unit": p.unit} for p, s in zip(ids, sig)}
+    corr = correlation(cov) if cov.size else cov
+    thr = adj.correlation_threshold if correlation_threshold is None else correlation_threshold
+    doc["correlations_above_threshold"] = sorted(
+        ({"a": ids[i].label, "b": ids[j].label, "rho": float(corr[i, j])} for i in range(len(ids))
+         for j in range(i + 1, len(ids)) if abs(corr[i, j]) > thr), key=lambda c: -abs(c["rho"]))
+    ev = np.linalg.eigvalsh(corr) if corr.size else np.ones(1)
+    doc["correlation_condition_number"] = float(ev[-1] / ev[0])
+    ids = list(asm.point_keys)
+    P = point_covariances(linear, ordering, keys, [asm.point_keys[p] for p in ids])
+    R = np.swapaxes(enu_axes(asm.frame.to_ecef(np.array([asm.values.atPoint3(asm.point_keys[p]) for p in ids])
+                                               .reshape(-1, 3))), 1, 2) @ asm.frame.rotation   # frame -> E, N, U
+    enu = np.einsum("nij,njk,nlk->nil", R, P, R)
+    gcps = set(adj.gcp_ids)
+    doc["points"] = {p: {"role": "gcp" if p in gcps else "tie",
+                         "sigma_enu_m": np.sqrt(np.maximum(np.diagonal(c), 0.0)).tolist()} for p, c in zip(ids, enu)}
+    sol = Solution(asm.graph, asm.values, GraphSystem(linear, ordering, True, {}, asm.values.zeroVectors()), ordering, var,
+                   asm.point_keys, asm.batches)
+    doc["checkpoints"] = _checkpoints(adj, asm, sol, Propagator)
+    with np.errstate(all="ignore"):
+        frs = factor_redundancies(sol)
+        try:
+            from .reliability import observation_tests
+            rel = reliability(sol, tests=observation_tests(sol, factors=frs))
+        except ValueError as exc:              # too little redundancy for the tests
+            doc["observations_reliability"], doc["reliability_note"] = [], str(exc)
+            return doc
+    meas = {img.name: img.measurements for img in adj.images}
+    doc["observations_reliability"] = [
+        {"image_id": name, "point_id": meas[name].point_ids[row], "r_x": float(r[0]), "r_y": float(r[1]),
+         "mdb_x_px": float(d[0]), "mdb_y_px": float(d[1])}
+        for name, row, r, d in zip(rel.images, rel.rows, rel.r_xy, rel.mdb_px)]
+    doc["mdb_delta0"] = rel.delta0
+    return doc
+
+
+def _checkpoints(adj, asm, sol, Propagator):
+    """{checkpoint: {image: sigma E, N, U}} of single-image intersections at own height."""
+    out = {}
+    gpos = {p: i for i, p in enumerate(adj.ground.ids)}
+    chk = set(adj.check_ids)
+    names = {n for n, _, _ in asm.batches}
+    for img in adj.images:
+        m = img.measurements
+        rows = [r for r, p in enumerate(m.point_ids) if p in chk]
+        if not rows or img.name not in names:
+            continue
+        pr = Propagator(sol, img.name)
+        rows = np.array(rows)
+        X = adj.ground.X[[gpos[m.point_ids[r]] for r in rows]]
+        C, Ls, sig = (np.asarray(a, dtype=float)[rows] for a in (m.C, m.L, m.sigma_px))
+        at = ({"height": ecef_to_geodetic(X)[2]} if asm.frame.name == "ECEF"
+              else {"plane_z": asm.frame.from_ecef(X)[:, 2]})
+        for s0 in np.unique(sig):                  # ground_of_pixel takes one pixel sigma
+            k = np.flatnonzero(sig == s0)
+            gu = pr.ground_of_pixel(C[k], Ls[k], sigma_px=float(s0), **{n: v[k] for n, v in at.items()})
+            enu = np.sqrt(np.maximum(np.diagonal(gu.cov_enu, axis1=1, axis2=2), 0.0))
+            for r, e in zip(rows[k], enu):
+                out.setdefault(m.point_ids[r], {})[img.name] = e.tolist()
+    return out
+
+
+def analysis_markdown(doc, job_path):
+    lines = [f"# pbcal pre-analysis: {job_path}\n",
+             f"Observations {doc['observations']}, prior rows {doc['prior_rows']}, unknowns {doc['unknowns']}, "
+             f"redundancy {doc['redundancy']}; {doc['covariance']}.\n"]
+    if not doc["estimable"]:
+        lines.append(f"**Not estimable**: {doc['singular']}\n")
+        return "\n".join(lines)
+    lines.append(f"Estimable; condition number {doc['condition_number']:.3g}, of the correlation matrix "
+                 f"{doc['correlation_condition_number']:.3g}.\n\n| parameter | expected sigma | unit |\n|---|---|---|")
+    lines += [f"| {k} | {v['sigma']:.4g} | {v['unit']} |" for k, v in doc["parameters"].items()]
+    if doc["correlations_above_threshold"]:
+        lines.append("\nCorrelations above the threshold:\n")
+        lines += [f"- {c['a']} ~ {c['b']}: {c['rho']:+.4f}" for c in doc["correlations_above_threshold"]]
+    mdb = doc.get("observations_reliability") or []
+    if mdb:
+        worst = max(mdb, key=lambda o: max(o["mdb_x_px"], o["mdb_y_px"]))
+        lines.append(f"\nMinimal detectable blunder (alpha0 0.001, power 0.8): largest "
+                     f"{max(worst['mdb_x_px'], worst['mdb_y_px']):.2f} px at point {worst['point_id']} in image "
+                     f"{worst['image_id']}; every observation in analysis.json.")
+    return "\n".join(lines) + "\n"
+
+
+def write_analysis(folder, doc, job_path):
+    """analysis.json and analysis.md into `folder` (a temporary folder of atomic_folder)."""
+    from pbcal.scenarios.atomic import atomic_write_text
+    atomic_write_text(os.path.join(folder, "analysis.json"), json.dumps(doc, indent=1, default=_json) + "\n")
+    atomic_write_text(os.path.join(folder, "analysis.md"), analysis_markdown(doc, job_path))
+
+
+def _json(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    raise TypeError(type(v))
+

@@ -1,0 +1,430 @@
+"""Reliability of an adjustment: redundancy numbers, blunder tests, data snooping,
+internal and external reliability (Baarda 1968; Pope 1976; Foerstner 1987).
+
+Whitened Gauss-Markov model at the solution: e = A dx - b, P = I (every factor of the
+graph whitens its rows by its noise model). With Sigma = (A'A)^-1 the (unscaled)
+covariance of all unknowns, the residual cofactor matrix is Q_vv = I - A Sigma A' and the
+redundancy matrix R = Q_vv P = Q_vv. For a factor i with m_i rows, whitened Jacobian A_i
+(m_i x n_i, on the factor's own variables only) and the joint marginal covariance Sigma_i of
+those variables,
+
+    M_i = I - A_i Sigma_i A_i'        (the factor's m_i x m_i block of Q_vv P)
+    r_i = trace(M_i) = m_i - trace(A_i Sigma_i A_i')      (0 <= r_i <= m_i)
+
+and sum_i r_i = rows - unknowns = the redundancy of the adjustment. Only the joint
+marginals of each factor's variables are needed: they are read from the QR Bayes tree of
+the solution's linearization (one query per ground point, with all non-point blocks, which
+also serves the external reliability), never from a dense inverse.
+
+Tests per image observation (2 rows; whitened residual e_i, so v_i = -e_i):
+- Baarda's w-test, sigma0 known (= 1): T_i = e_i' M_i^-1 e_i ~ chi2(2) under H0; per
+  coordinate w_ij = e_ij / sqrt(M_i,jj) ~ N(0, 1).
+- Pope's tau-test, sigma0 unknown: the internally studentised T_i / v'Pv ~ Beta(m/2, (r-m)/2)
+  (exact); per coordinate tau_ij = e_ij / (s0 sqrt(M_i,jj)) with critical value
+  c = sqrt(r) t / sqrt(r - 1 + t^2), t = t(r - 1; 1 - alpha/2).
+- Data snooping: solve, test every observation, remove the one with the largest statistic
+  if it exceeds the critical value, re-solve (the job without that measurement, through the
+  caller's solver: orient_image or calibrate), repeat.
+
+Internal reliability: the minimal detectable blunder (MDB) of coordinate j of observation
+i at level alpha0 (one-dimensional test) and power beta0 is
+    nabla_ij = delta0 sigma_ij / sqrt(M_i,jj),  delta0 = z(1 - alpha0/2) + z(beta0)
+(4.13 for alpha0 = 0.001, beta0 = 0.8). External reliability: an undetected blunder nabla
+(whitened: nabla / sigma) in observation i moves the unknowns by
+    dx = Sigma[:, vars_i] A_i' (nabla / sigma) e_j
+reported for the non-point parameters in units of their sigmas, the largest of them, the
+ground point moved (metres of the object frame), and Baarda's scalar measure
+delta0_bar = delta0 sqrt((1 - r_ij) / r_ij).
+Robust kernels: a factor with a gtsam.noiseModel.Robust model linearizes to its reweighted
+rows (sqrt(w) A, sqrt(w) e), so the numbers are those of the converged reweighted system.
+"""
+
+import dataclasses
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from scipy import stats
+
+from ..adjustment.covariance import joint_covariance
+from ..adjustment.optimizer import key_dimensions
+
+
+@dataclass
+class FactorRedundancy:
+    """Per factor of the graph: index, keys, rows, redundancy number r = trace(M), the
+    factor's block M of Q_vv P, the whitened residual e (= - the linear factor's b), the
+    whitened Jacobian A (columns in `keys` order) and the covariance column block
+    Sigma[:, keys] restricted to the non-point variables (for the external reliability)."""
+
+    index: int
+    keys: list
+    dim: int
+    r: float
+    M: np.ndarray
+    e: np.ndarray
+    A: np.ndarray
+    cross: np.ndarray = None        # Sigma[non-point vars, factor vars] (unscaled)
+    point_rows: np.ndarray = None   # Sigma[observed point, factor vars] (unscaled)
+
+
+def _point_of(keys, point_set):
+    pts = [k for k in keys if k in point_set]
+    return pts[0] if pts else None
+
+
+def factor_redundancies(solution):
+    """FactorRedundancy for every factor of solution.graph (see module docstring)."""
+    graph, values = solution.graph, solution.values
+    bt = solution.linear.eliminateMultifrontal(solution.ordering, gtsam.EliminateQR)
+    dims = key_dimensions(values)
+    point_set = set(int(k) for k in solution.point_keys.values())
+    nonpoint = [int(k) for k in solution.variables.keys]
+    n_np = sum(dims[k] for k in nonpoint)
+    groups = {}
+    for i in range(graph.size()):
+        f = graph.at(i)
+        if f is None:
+            continue
+        groups.setdefault(_point_of([int(k) for k in f.keys()], point_set), []).append(i)
+    out = []
+    for pkey, idx in groups.items():
+        keys = nonpoint + ([pkey] if pkey is not None else [])
+        extra = sorted({int(k) for i in idx for k in graph.at(i).keys()} - set(keys))
+        keys = keys + extra                       # e.g. a point-to-point factor
+        S = bt.jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix() if keys else np.zeros((0, 0))
+        offs, o = {}, 0
+        for k in keys:
+            offs[k] = np.arange(o, o + dims[k])
+            o += dims[k]
+        for i in idx:
+            f = graph.at(i)
+            jf = f.linearize(values)
+            A, b = jf.jacobian()
+            fk = [int(k) for k in jf.keys()]
+            cols = np.concatenate([offs[k] for k in fk]) if fk else np.zeros(0, int)
+            Si = S[np.ix_(cols, cols)]
+            M = np.eye(A.shape[0]) - A @ Si @ A.T
+            prow = S[offs[pkey]][:, cols] if pkey is not None else None
+            out.append(FactorRedundancy(i, fk, A.shape[0], float(np.trace(M)), M, -b, A,
+                                        S[:n_np][:, cols], prow))
+    out.sort(key=lambda fr: fr.index)
+    return out
+
+
+def total_redundancy(solution):
+    """Rows of all factors minus the unknowns (the adjustment's redundancy)."""
+    rows = sum(solution.graph.at(i).dim() for i in range(solution.graph.size()) if solution.graph.at(i) is not None)
+    return rows - sum(key_dimensions(solution.values).values())
+
+
+def observation_factors(solution):
+    """[(image name, measurement row, factor index)] of the image observations. The graph
+    builders add each batch's factors consecutively, batches in order, before any prior;
+    this is checked against the batches' point keys."""
+    out, i = [], 0
+    for name, batch, rows in solution.batches:
+        for n, row in enumerate(rows):
+            f = solution.graph.at(i)
+            if f is None or f.dim() != 2 or batch.point_keys[n] not in [int(k) for k in f.keys()]:
+                raise ValueError(f"factor {i} is not observation {n} of batch {name}: the graph does not "
+                                 f"start with the batches' factors in order")
+            out.append((name, int(row), i))
+            i += 1
+    return out
+
+
+@dataclass
+class ObservationTests:
+    """Per image observation (arrays in observation_factors order): image name, measurement
+    row, redundancy number r (of 2), per-coordinate redundancy (n, 2), whitened residual
+    e (n, 2), w (n, 2) and tau (n, 2), the 2-D statistics T_w ~ chi2(2) and T_tau / v'Pv ~
+    Beta(1, (r-2)/2) with their p-values, and the critical values used."""
+
+    images: list
+    rows: np.ndarray
+    factor_index: np.ndarray
+    r: np.ndarray
+    r_xy: np.ndarray
+    e: np.ndarray
+    w: np.ndarray
+    tau: np.ndarray
+    T: np.ndarray
+    p_w: np.ndarray
+    p_tau: np.ndarray
+    redundancy: int
+    vtpv: float
+    alpha: float
+    critical_T: float
+    critical_w: float
+    critical_tau: float
+    factors: list = None          # the FactorRedundancy of each observation
+
+    def flagged(self, test="w"):
+        """Indices whose 2-D statistic exceeds its critical value (test "w": sigma0 known,
+        "tau": sigma0 unknown)."""
+        p = self.p_w if test == "w" else self.p_tau
+        return np.flatnonzero(p < self.alpha)
+
+
+def tau_critical(redundancy, alpha):
+    """Pope's critical value of the scalar tau statistic."""
+    t = stats.t.ppf(1 - alpha / 2, redundancy - 1)
+    return float(np.sqrt(redundancy) * t / np.sqrt(redundancy - 1 + t * t))
+
+
+def observation_tests(solution, alpha=0.001, factors=None):
+    """Baarda's w-test and Pope's tau-test of every image observation at level alpha
+    (per observation; see module docstring)."""
+    factors = factors if factors is not None else factor_redundancies(solution)
+    by_index = {f.index: f for f in factors}
+    obs = observation_factors(solution)
+    red = int(round(sum(f.r for f in factors)))
+    vtpv = float(sum(f.e @ f.e for f in factors))
+    if red <= 2:
+        raise ValueError(f"redundancy {red}: too small for observation tests")
+    frs = [by_index[i] for _, _, i in obs]
+    M = np.array([f.M for f in frs]).reshape(-1, 2, 2)
+    e = np.array([f.e for f in frs]).reshape(-1, 2)
+    T = np.array([ei @ np.linalg.solve(Mi, ei) if np.linalg.det(Mi) > 1e-12 else 0.0 for ei, Mi in zip(e, M)])
+    dM = np.maximum(np.diagonal(M, axis1=1, axis2=2), 1e-300)
+    s0 = np.sqrt(vtpv / red)
+    w = e / np.sqrt(dM)
+    return ObservationTests(
+        [n for n, _, _ in obs], np.array([r for _, r, _ in obs], int), np.array([i for _, _, i in obs], int),
+        np.trace(M, axis1=1, axis2=2), dM, e, w, w / s0, T, stats.chi2.sf(T, 2),
+        stats.beta.sf(np.minimum(T / vtpv, 1.0), 1.0, (red - 2) / 2.0), red, vtpv, alpha,
+        float(stats.chi2.isf(alpha, 2)), float(stats.norm.isf(alpha / 2)), tau_critical(red, alpha), frs)
+
+
+def delta0(alpha0=0.001, power=0.8):
+    """Baarda's non-centrality bound of the one-dimensional test: z(1 - alpha0/2) + z(power)."""
+    return float(stats.norm.isf(alpha0 / 2) + stats.norm.ppf(power))
+
+
+@dataclass
+class Reliability:
+    """Internal and external reliability per image observation and coordinate (x, y of
+    the focal plane). mdb_px (n, 2): minimal detectable blunder [px]; delta_bar (n, 2):
+    Baarda's external measure; max_effect_sigma (n, 2): largest |dx_k| / sigma_k of a
+    non-point parameter under that blunder, worst_parameter its name; point_shift_m (n, 2):
+    shift of the observed ground point [m, object frame]."""
+
+    images: list
+    rows: np.ndarray
+    r_xy: np.ndarray
+    mdb_px: np.ndarray
+    delta_bar: np.ndarray
+    max_effect_sigma: np.ndarray
+    worst_parameter: list
+    point_shift_m: np.ndarray
+    delta0: float
+
+
+def reliability(solution, alpha0=0.001, power=0.8, tests=None):
+    """Internal and external reliability of every image observation (module docstring)."""
+    tests = tests or observation_tests(solution, alpha0)
+    d0 = delta0(alpha0, power)
+    nonpoint = [int(k) for k in solution.variables.keys]
+    names = [n for k in nonpoint for n in solution.variables.names(k)]
+    sig = np.sqrt(np.diag(joint_covariance(solution.linear, solution.ordering, nonpoint)))
+    sig_obs = np.concatenate([batch.sigma / batch.pixel_size for _, batch, _ in solution.batches])
+    n = len(tests.rows)
+    r_xy = np.maximum(tests.r_xy, 1e-12)
+    mdb = d0 / np.sqrt(r_xy) * sig_obs[:, None]
+    dbar = d0 * np.sqrt(np.maximum(1 - r_xy, 0) / r_xy)
+    eff, shift, worst = np.zeros((n, 2)), np.zeros((n, 2)), []
+    for i, f in enumerate(tests.factors):
+        pair = []
+        for j in range(2):
+            nab = np.zeros(2)
+            nab[j] = d0 / np.sqrt(r_xy[i, j])          # whitened MDB of coordinate j
+            g = f.A.T @ nab                             # A_i' nabla
+            if sig.size:
+                z = np.abs(f.cross @ g) / sig
+                k = int(np.argmax(z))
+                eff[i, j] = z[k]
+                pair.append(names[k])
+            if f.point_rows is not None:
+                shift[i, j] = float(np.linalg.norm(f.point_rows @ g))
+        worst.append(tuple(pair))
+    return Reliability(tests.images, tests.rows, tests.r_xy, mdb, dbar, eff, worst, shift, d0)
+
+
+# --- data snooping --------------------------------------------------------------------
+
+def without_measurements(job, removals):
+    """A copy of `job` (orientation.OrientationJob or calibration.CalibrationJob) without
+    the measurement rows in removals = {image name: set of rows}. An orientation GCP left
+    without any measurement is dropped from the GCPs (it can no longer be used)."""
+    def drop(m, rows):
+        return m.rows([k for k in range(len(m.point_ids)) if k not in rows])
+    if hasattr(job, "images"):
+        images = [dataclasses.replace(img, measurements=drop(img.measurements, removals.get(img.name, set())))
+                  for img in job.images]
+        return dataclasses.replace(job, images=images)
+    rows = set().union(*removals.values()) if removals else set()
+    m = drop(job.measurements, rows)
+    seen = set(m.point_ids)
+    return dataclasses.replace(job, measurements=m, gcp_ids=[p for p in job.gcp_ids if p in seen])
+
+
+@dataclass
+class Snooping:
+    """Outcome of iterative data snooping: the final result, the rejected observations
+    [(image name, measurement row of the ORIGINAL job, statistic, p-value)], the final
+    tests and the number of solves."""
+
+    result: object
+    rejected: list
+    tests: ObservationTests
+    solves: int
+
+
+def data_snooping(job, solve, alpha=0.001, test="w", max_rejections=None):
+    """Iterative rejection of the worst observation with re-solve (module docstring).
+
+    solve: orient_image or calibrate (any function job -> result with .solution).
+    test: "w" (Baarda, sigma0 known) or "tau" (Pope, sigma0 unknown). Observations are
+    removed one at a time, the largest 2-D statistic first, while its p-value < alpha."""
+    if test not in ("w", "tau"):
+        raise ValueError(f"test must be 'w' or 'tau', got {test!r}")
+    removed = {}
+    # map rows of the current job back to the original job's rows, per image
+    original = {}
+    current = job
+    rejected, solves = [], 0
+    while True:
+        result = solve(current)
+        solves += 1
+        t = observation_tests(result.solution, alpha)
+        p = t.p_w if test == "w" else t.p_tau
+        k = int(np.argmin(p))
+        if p[k] >= alpha or (max_rejections is not None and len(rejected) >= max_rejections):
+            return Snooping(result, rejected, t, solves)
+        name, row = t.images[k], int(t.rows[k])
+        rows_map = original.setdefault(name, None)
+        orig_row = row if rows_map is None else rows_map[row]
+        rejected.append((name, orig_row, float(t.T[k]), float(p[k])))
+        removed.setdefault(name, set()).add(orig_row)
+        # rebuild from the original job so row maps stay simple
+        current = without_measurements(job, removed)
+        for img_name, gone in removed.items():
+            n_all = _n_rows(job, img_name)
+            original[img_name] = np.array([r for r in range(n_all) if r not in gone])
+
+
+def _n_rows(job, name):
+    if hasattr(job, "images"):
+        return len(next(img for img in job.images if img.name == name).measurements.point_ids)
+    return len(job.measurements.point_ids)
+
+
+# --- robust estimation ----------------------------------------------------------------
+
+KERNELS = {            # name -> (constructor, default tuning constant in sigmas: 95 % efficiency)
+    "huber": (gtsam.noiseModel.mEstimator.Huber, 1.345),
+    "cauchy": (gtsam.noiseModel.mEstimator.Cauchy, 2.3849),
+    "tukey": (gtsam.noiseModel.mEstimator.Tukey, 4.6851),
+}
+
+
+def kernel(name, c=None):
+    """gtsam.noiseModel.mEstimator of `name` (huber, cauchy, tukey) with tuning constant c
+    in whitened units (sigmas; default: 95 % asymptotic efficiency under Gaussian noise).
+    Weights on the norm u of the whitened 2-D residual: Huber w = min(1, c/u);
+    Cauchy w = 1 / (1 + (u/c)^2); Tukey w = (1 - (u/c)^2)^2 for u <= c, else 0."""
+    if name not in KERNELS:
+        raise ValueError(f"unknown robust kernel {name!r}; choose one of {', '.join(KERNELS)}")
+    make, default = KERNELS[name]
+    return make.Create(float(default if c is None else c))
+
+
+@dataclass
+class RobustResult:
+    """A robust (M-estimation) solve of a job's graph. covariance: unscaled, of the
+    non-point parameters (parameter_names order), FROM THE CONVERGED REWEIGHTED SYSTEM
+    (each observation's rows scaled by sqrt of its final weight); weights (n_obs,) in
+    observation_factors order; sigma0_sq = reweighted v'Pv / (rows - unknowns) (the
+    reweighted rows; not chi-square distributed); values: the solution; checkpoints: as the
+    least-squares result's (image name -> orientation.Checkpoints) when the caller gives
+    an evaluator."""
+
+    kernel: str
+    parameter_names: list
+    covariance: np.ndarray
+    weights: np.ndarray
+    sigma0_sq: float
+    values: object
+    solution: object
+    converged: bool
+    iterations: int
+    checkpoints: dict = None
+    note: str = "covariance from the converged reweighted system (robust kernel weights held fixed)"
+
+    def sigmas(self):
+        return dict(zip(self.parameter_names, np.sqrt(np.diag(self.covariance))))
+
+
+def robust_resolve(solution, name="huber", c=None, lm=None, start=None):
+    """Re-solve a solved job's graph with a robust kernel around every image observation.
+
+    The graph keeps its priors (GCP surveys, weighted parameters) and replaces each batch's
+    least-squares factors by batch.factors(robust=kernel) (factors.collinearity_factor); the
+    project's LM loop (optimizer.levenberg_marquardt, same ordering) iterates from `start`
+    (default: the least-squares solution, the usual start of iteratively reweighted least
+    squares), so that a least-squares solve and its robust re-solve can be compared; a job
+    can also be solved robustly from the start (Adjustment.robust, [solver] robust)."""
+    from ..adjustment.assembler import robust_graph
+    from ..adjustment.assembly import Solution
+    from ..adjustment.optimizer import LMParams, OptimizationError, levenberg_marquardt
+
+    k = kernel(name, c)
+    obs = observation_factors(solution)
+    n_obs = len(obs)
+    graph = robust_graph(solution, k, n_obs)
+    res = levenberg_marquardt(graph, start or solution.values, solution.ordering, lm or LMParams())
+    if not res.converged:
+        raise OptimizationError(f"robust ({name}) solve did not converge: {res.reason}")
+    keys = [int(k_) for k_ in solution.variables.keys]
+    cov = joint_covariance(res.linear, solution.ordering, keys)
+    u = []
+    for _, batch, _ in solution.batches:
+        r, _ = batch.evaluate(res.values)
+        u.append(np.linalg.norm(r / batch.sigma[:, None], axis=1))
+    u = np.concatenate(u)
+    w = np.array([k.weight(float(x)) for x in u])
+    rsol = Solution(graph, res.values, res.system, solution.ordering, solution.variables, solution.point_keys,
+                    solution.batches)
+    red = total_redundancy(rsol)
+    names = [n for key in keys for n in solution.variables.names(key)]
+    vtpv = float(sum(np.sum(jf.jacobian()[1] ** 2) for jf in (graph.at(i).linearize(res.values)
+                                                                 for i in range(graph.size()))))
+    return RobustResult(name, names, cov, w, vtpv / red, res.values, rsol, res.converged, len(res.iterations))
+
+
+def checkpoints_at(job, solution, values):
+    """{image name: orientation.Checkpoints} of the job's checkpoints intersected with the
+    image states held in `values` (e.g. a robust solve), the same evaluation as the
+    solvers' (checkpoints.evaluate_checkpoints: each point at its own height, errors in E, N,
+    U at the point)."""
+    from ..adjustment.checkpoints import evaluate_checkpoints
+    from ..adjustment.ground import check_ground, rows_by_point
+
+    _, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
+    meas = {img.name: img.measurements for img in job.images} if hasattr(job, "images") else None
+    out = {}
+    for name, batch, _ in solution.batches:
+        m = meas[name] if meas is not None else job.measurements
+        obs_of = rows_by_point(m)
+        if not any(p in obs_of for p in job.check_ids):
+            continue
+        out[name] = evaluate_checkpoints(batch.model, batch.state(values), m, job.ground, job.check_ids,
+                                         chk_idx, obs_of)
+    return out
+
+
+def planimetric_rmse(checkpoints):
+    """sqrt(mean(E^2 + N^2)) over all checkpoints of {image: Checkpoints} [m]."""
+    e = np.concatenate([c.error_enu[:, :2] for c in checkpoints.values()])
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))

@@ -1,0 +1,321 @@
+"""Covariance products of a solved job, and first-order propagation to derived quantities.
+
+Parameters (``covariance_products``): the joint covariance of the non-point parameters
+(QR Bayes tree, graphs.adjustment.covariance), per block (label before the first '.') and joint,
+correlation matrices with the parameter names; every product says whether it is UNSCALED
+(a-priori sigma0 = 1) or SCALED by the a-posteriori sigma0^2 = v'Pv / r.
+
+Ground points of the graph (``point_covariance``): the joint marginal of the point's
+Point3 key, rotated into the local geodetic frame (E, N, U) AT THE POINT:
+Sigma_ENU = R_l' R_f Sigma R_f' R_l (R_f: model frame -> ECEF, R_l: ENU -> ECEF).
+Error ellipse (2-D, E-N block) and ellipsoid (3-D): semi-axes k sqrt(lambda_i) of the
+eigenvalues, k = sqrt(chi2(dof; p)) for confidence p (k = 1: standard ellipse); azimuth of
+the major axis from North, clockwise.
+
+Pixel -> ground at a height (``Propagator.ground_of_pixel``), first-order and ANALYTIC via
+the collinearity Jacobians (implicit function theorem). The ground point G of pixel
+(C, L) at height h0 solves F(theta, G) = [r(theta, G; C, L); h(G) - h0] = 0 with r the
+collinearity residual (sensor_model.residuals). Hence
+    dG = -[dr/dG; dh/dG]^-1 [dr/dtheta dtheta + dr/d(C,L) d(C,L)]
+with dh/dG = n' R_f (ellipsoid normal n; for a local plane Z = z0: e_z'), and
+    Sigma_G = K_theta Sigma_theta K_theta' + K_px Sigma_px K_px'
+(the pixel term only when a pixel sigma is given). ``method="numeric"`` uses central
+differences of the model's image_to_ground instead (step 1e-3 sigma per parameter), as a
+cross-check.
+
+Ground -> image (``Propagator.image_of_ground``): (C, L) of X solves r(theta, X; C, L) = 0,
+so d(C,L) = -[dr/d(C,L)]^-1 (dr/dtheta dtheta + dr/dX dX) and
+    Sigma_CL = K_theta Sigma_theta K_theta' + K_X Sigma_X K_X'   [px^2].
+dr/d(C,L) = [-d(x_c,y_c)/dC, d(predicted)/dL] (the same derivatives as ground-to-image).
+"""
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from scipy import stats
+
+from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, ellipsoid_normal
+from pbcal.factors.interior import CCD
+from pbcal.factors.jitter import JITTER
+from pbcal.factors.sensor_model import POINT
+
+
+UNSCALED = "unscaled (a-priori sigma0 = 1)"
+
+
+def scaled_label(sigma0_sq):
+    return f"scaled by the a-posteriori sigma0^2 = {sigma0_sq:.4g}"
+
+
+@dataclass
+class Covariance:
+    """A labelled covariance: names, matrix, and whether it is scaled."""
+
+    names: list
+    matrix: np.ndarray
+    label: str
+
+    @property
+    def sigmas(self):
+        return dict(zip(self.names, np.sqrt(np.diag(self.matrix))))
+
+    @property
+    def correlation(self):
+        s = np.sqrt(np.diag(self.matrix))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.matrix / np.outer(s, s)
+
+    def strong_correlations(self, threshold=0.9):
+        """[(name_i, name_j, rho)] with |rho| > threshold, strongest first."""
+        c = self.correlation
+        out = [(self.names[i], self.names[j], float(c[i, j])) for i in range(len(c))
+               for j in range(i + 1, len(c)) if abs(c[i, j]) > threshold]
+        return sorted(out, key=lambda t: -abs(t[2]))
+
+    def select(self, names):
+        idx = [self.names.index(n) for n in names]
+        return Covariance(list(names), self.matrix[np.ix_(idx, idx)], self.label)
+
+
+@dataclass
+class CovarianceProducts:
+    """Joint and per-block covariances of a result's non-point parameters."""
+
+    names: list
+    unscaled: np.ndarray
+    sigma0_sq: float
+
+    def joint(self, scaled=False):
+        return Covariance(self.names, self.unscaled * (self.sigma0_sq if scaled else 1.0),
+                          scaled_label(self.sigma0_sq) if scaled else UNSCALED)
+
+    @property
+    def blocks(self):
+        out = []
+        for n in self.names:
+            b = n.split(".")[0]
+            if b not in out:
+                out.append(b)
+        return out
+
+    def block(self, label, scaled=False):
+        names = [n for n in self.names if n.split(".")[0] == label]
+        if not names:
+            raise ValueError(f"no block {label!r}; blocks: {', '.join(self.blocks)}")
+        return self.joint(scaled).select(names)
+
+
+def covariance_products(result):
+    """CovarianceProducts of an OrientationResult or CalibrationResult."""
+    return CovarianceProducts(list(result.parameter_names), np.asarray(result.covariance), float(result.sigma0_sq))
+
+
+def enu_rotation(frame, at_ecef):
+    """R (3, 3) taking model-frame vectors to E, N, U at `at_ecef`."""
+    return TopocentricFrame(at_ecef).rotation.T @ frame.rotation
+
+
+@dataclass
+class Ellipse:
+    """Standard (k = 1) or confidence error ellipse / ellipsoid."""
+
+    semi_axes: np.ndarray           # (2,) or (3,) [m], largest first
+    axes: np.ndarray                # columns: unit vectors (E, N[, U])
+    azimuth_deg: float              # of the major axis, from North clockwise
+    confidence: float
+    k: float
+
+
+def error_ellipse(cov, confidence=None):
+    """Ellipse (2x2 E-N covariance) or ellipsoid (3x3 E-N-U); confidence None: k = 1."""
+    cov = np.asarray(cov, dtype=float)
+    dof = cov.shape[0]
+    if cov.shape not in ((2, 2), (3, 3)):
+        raise ValueError(f"error ellipse of a {cov.shape} covariance: need 2x2 (E, N) or 3x3 (E, N, U)")
+    k = 1.0 if confidence is None else float(np.sqrt(stats.chi2.ppf(confidence, dof)))
+    lam, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    lam, V = lam[::-1], V[:, ::-1]
+    az = float(np.degrees(np.arctan2(V[0, 0], V[1, 0])) % 180.0)
+    return Ellipse(k * np.sqrt(np.maximum(lam, 0.0)), V, az,
+                   float(stats.chi2.cdf(1.0, dof)) if confidence is None else confidence, k)
+
+
+def point_covariance(result, point_id, scaled=False):
+    """(ECEF position, Sigma_ENU (3, 3) at the point, label) of a ground point of the graph
+    (GCP or tie point), from the joint marginal of its Point3 key."""
+    sol = result.solution
+    if point_id not in sol.point_keys:
+        raise ValueError(f"point {point_id!r} is not a variable of the graph (checkpoints are not)")
+    key = sol.point_keys[point_id]
+    S = sol.system.point_covariances([key], sol.variables.keys)[0]
+    frame = _frame(sol)
+    X = frame.to_ecef(sol.values.atPoint3(key))
+    R = enu_rotation(frame, X)
+    f = result.sigma0_sq if scaled else 1.0
+    return X, f * R @ S @ R.T, scaled_label(result.sigma0_sq) if scaled else UNSCALED
+
+
+def _frame(sol):
+    return sol.batches[0][1].model.frame
+
+
+@dataclass
+class GroundUncertainty:
+    """Points (N, 3) ECEF, Sigma_ENU (N, 3, 3) at each point, standard ellipses (E, N),
+    label (scaled or not) and method."""
+
+    points: np.ndarray
+    cov_enu: np.ndarray
+    ellipses: list
+    label: str
+    method: str
+
+
+@dataclass
+class ImageUncertainty:
+    ccd: np.ndarray
+    C: np.ndarray
+    L: np.ndarray
+    cov_px: np.ndarray              # (N, 2, 2) of (C, L) [px^2]
+    label: str
+
+
+class Propagator:
+    """First-order propagation through one image's model of a solved job.
+
+    solution: assembly.Solution; image: batch name (calibration: the image name;
+    orientation: the model name; default the first); sigma0_sq: scale factor of the
+    parameter covariance (None: unscaled)."""
+
+    def __init__(self, solution, image=None, sigma0_sq=None):
+        names = [n for n, _, _ in solution.batches]
+        if image is None:
+            image = names[0]
+        if image not in names:
+            raise ValueError(f"no image {image!r}; images: {', '.join(map(str, names))}")
+        self.batch = next(b for n, b, _ in solution.batches if n == image)
+        self.model = self.batch.model
+        self.keys = [int(k) for k in solution.variables.keys]
+        self.names = [n for k in self.keys for n in solution.variables.names(k)]
+        dims = [solution.variables.blocks[k].n_variables for k in self.keys]
+        self.offset = dict(zip(self.keys, np.cumsum([0] + dims[:-1])))
+        self.n = int(sum(dims))
+        self.cov = solution.system.covariance(self.keys)
+        self.scale = 1.0 if sigma0_sq is None else float(sigma0_sq)
+        self.label = UNSCALED if sigma0_sq is None else scaled_label(sigma0_sq)
+        self.state = self.batch.state(solution.values)
+        self.values = solution.values
+
+    # Jacobians ----------------------------------------------------------------------
+
+    def _theta_jacobian(self, J, ccd, L):
+        """d r / d theta (N, 2, n) in parameter_names order from model.residuals' blocks:
+        the image's blocks, its CCD's block and, on a jittered image, the 4 knots of each
+        pixel's support (J[JITTER] columns 3 s + axis, factors.jitter.JitteredPlatform)."""
+        N = len(ccd)
+        out = np.zeros((N, 2, self.n))
+        if JITTER in J and self.batch.knot_blocks:
+            first = self.model.platform.series.support(self.model.tau(L))[0]
+            axes = self.batch.knot_index
+            start = np.array([self.offset[int(k)] for _, k in self.batch.knot_blocks])
+            rows = np.arange(N)[:, None, None]
+            for s in range(4):
+                out[rows, np.arange(2)[None, :, None], (start[first + s][:, None] + np.arange(axes.size))[:, None, :]] \
+                    += J[JITTER][:, :, 3 * s + axes]
+        for role, (block, key) in self.batch.blocks.items():
+            if key is None or role not in J:
+                continue
+            o = self.offset[key]
+            out[:, :, o:o + block.n_variables] += J[role][:, :, block.variable_index]
+        if CCD in J:
+            for i, (block, key) in enumerate(self.batch.family_blocks.get(CCD, [])):
+                if key is None:
+                    continue
+                sel = np.asarray(ccd) == i
+                o = self.offset[key]
+                out[sel, :, o:o + block.n_variables] += J[CCD][sel][:, :, block.variable_index]
+        return out
+
+    def _pixel_jacobian(self, ccd, C, L, X):
+        """d r / d(C, L) (N, 2, 2)."""
+        dC = -self.model.interior.column_derivative(self.state, ccd, C)
+        dL = self.model.predicted_line_rate(self.state, L, X)
+        return np.stack([dC, dL], -1)
+
+    # pixel -> ground ------------------------------------------------------------------
+
+    def ground_of_pixel(self, C, L, height=None, plane_z=None, ccd=None, sigma_px=None, method="analytic"):
+        """GroundUncertainty of pixels (C, L) intersected at `height` (ellipsoidal) or
+        `plane_z` (local-frame models). sigma_px: add the measurement's own noise."""
+        C, L = np.atleast_1d(np.asarray(C, float)), np.atleast_1d(np.asarray(L, float))
+        ccd = self.model.camera.layout.ccd_of_column(C) if ccd is None else np.atleast_1d(ccd)
+        m, st = self.model, self.state
+        G = m.image_to_ground(st, ccd, C, L, height=height, plane_z=plane_z)        # model frame
+        if method == "analytic":
+            _, J = m.residuals(st, ccd, C, L, G)
+            Jt = self._theta_jacobian(J, ccd, L)
+            if plane_z is not None:
+                dh = np.tile([0.0, 0.0, 1.0], (len(C), 1))
+            else:
+                lon, lat, _ = ecef_to_geodetic(m.frame.to_ecef(G))
+                dh = ellipsoid_normal(lon, lat) @ m.frame.rotation
+            Ainv = np.linalg.inv(np.concatenate([J[POINT], dh[:, None, :]], axis=1))     # (N, 3, 3)
+            K = -Ainv[:, :, :2] @ Jt                                                    # (N, 3, n)
+            Kp = -Ainv[:, :, :2] @ self._pixel_jacobian(ccd, C, L, G)
+        elif method == "numeric":
+            K = self._numeric(lambda s: m.image_to_ground(s, ccd, C, L, height=height, plane_z=plane_z))
+            h = 1e-3
+            Kp = np.stack([(m.image_to_ground(st, ccd, C + dc, L + dl, height=height, plane_z=plane_z)
+                            - m.image_to_ground(st, ccd, C - dc, L - dl, height=height, plane_z=plane_z)) / (2 * h)
+                           for dc, dl in ((h, 0.0), (0.0, h))], -1)
+        else:
+            raise ValueError(f"method must be 'analytic' or 'numeric', got {method!r}")
+        cov = K @ (self.scale * self.cov) @ np.swapaxes(K, 1, 2)
+        if sigma_px is not None:
+            cov = cov + (float(sigma_px) ** 2) * Kp @ np.swapaxes(Kp, 1, 2)
+        Xe = m.frame.to_ecef(G)
+        R = np.array([enu_rotation(m.frame, x) for x in Xe])
+        cov_enu = R @ cov @ np.swapaxes(R, 1, 2)
+        return GroundUncertainty(Xe, cov_enu, [error_ellipse(c[:2, :2]) for c in cov_enu],
+                                 self.label + ("" if sigma_px is None else f", with {sigma_px} px pixel noise"),
+                                 "analytic (collinearity Jacobians)" if method == "analytic"
+                                 else "central differences of image_to_ground")
+
+    def _numeric(self, fun):
+        """d fun(state) / d theta by central differences, step 1e-3 sigma per parameter."""
+        sig = np.sqrt(np.maximum(np.diag(self.cov), 1e-30))
+        cols = []
+        for j in range(self.n):
+            h = 1e-3 * sig[j]
+            cols.append((fun(self._perturbed(j, h)) - fun(self._perturbed(j, -h))) / (2 * h))
+        return np.stack(cols, -1)
+
+    def _perturbed(self, j, h):
+        key = next(k for k in reversed(self.keys) if self.offset[k] <= j)
+        v = gtsam.Values(self.values)
+        vec = v.atVector(key).copy()
+        vec[j - self.offset[key]] += h
+        v.update(key, vec)
+        return self.batch.state(v)
+
+    # ground -> image ------------------------------------------------------------------
+
+    def image_of_ground(self, X_ecef, cov_enu=None):
+        """ImageUncertainty of ground points X (N, 3) ECEF; cov_enu (N, 3, 3) or (3, 3):
+        their own covariance in E, N, U at each point (None: error-free points)."""
+        X_ecef = np.atleast_2d(np.asarray(X_ecef, float))
+        m, st = self.model, self.state
+        Xm = m.frame.from_ecef(X_ecef)
+        ccd, C, L = m.ground_to_image(st, Xm)
+        _, J = m.residuals(st, ccd, C, L, Xm)
+        Binv = np.linalg.inv(self._pixel_jacobian(ccd, C, L, Xm))
+        K = -Binv @ self._theta_jacobian(J, ccd, L)
+        cov = K @ (self.scale * self.cov) @ np.swapaxes(K, 1, 2)
+        if cov_enu is not None:
+            R = np.array([enu_rotation(m.frame, x) for x in X_ecef])      # model -> ENU
+            S = np.broadcast_to(np.asarray(cov_enu, float), (len(C), 3, 3))
+            S_m = np.swapaxes(R, 1, 2) @ S @ R
+            KX = -Binv @ J[POINT]
+            cov = cov + KX @ S_m @ np.swapaxes(KX, 1, 2)
+        return ImageUncertainty(ccd, C, L, cov, self.label)

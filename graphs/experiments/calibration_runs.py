@@ -1,0 +1,158 @@
+"""Calibration runs on the simulated field: the job from a configuration, the run over
+seeds with normalised errors against the truth, and the transfer test on an independent
+scene (checkpoint accuracy with calibrated against nominal parameters)."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pbcal.factors.interior import CCD_NAMES, NAMES as IOP_NAMES, ccd_blocks, interior_block
+from pbcal.factors.mounting import NAMES as MOUNTING_NAMES, mounting_block
+from pbcal.factors.parameters import FIXED, FREE, WEIGHTED, ParameterBlock
+from pbcal.scenarios.calibration_field import (ATTITUDE_SIGMA, MOUNTING_LAB_SIGMA, ORBIT_SIGMA,
+                                               independent_scene, simulate_calibration_field)
+
+from ..builders.calibration import CalibrationJob, OAImage, calibrate
+from ..builders.orientation import GroundPoints, ImageMeasurements
+
+SHAPE = ("a0", "b0", "py", "theta")
+
+
+@dataclass
+class CalibrationConfig:
+    """Per-parameter modes of a calibration run. Unlisted interior and CCD parameters are
+    fixed at their nominal values; the datum CCD keeps a0, b0, py, theta fixed."""
+
+    interior: dict = field(default_factory=lambda: {"df": FREE, "K1": FREE})
+    ccd: dict = field(default_factory=lambda: {"a0": FREE, "b0": FREE, "py": FREE, "theta": FREE, "delta": FREE})
+    datum_ccd: int = 1
+    mounting: dict = field(default_factory=lambda: {n: WEIGHTED for n in MOUNTING_NAMES})
+    mounting_sigma: tuple = MOUNTING_LAB_SIGMA                  # priors of the laboratory values
+    interior_sigma: dict = field(default_factory=dict)
+    ccd_sigma: dict = field(default_factory=dict)
+
+
+def camera_blocks(camera, config, interior_values=None, ccd_values=None, mounting_values=None):
+    """Interior, per-CCD and mounting blocks of a configuration (nominal values by default)."""
+    interior = interior_block(values=interior_values, modes=config.interior,
+                              sigmas=config.interior_sigma or None)
+    ccds = []
+    for i, b in enumerate(ccd_blocks(camera.layout)):
+        modes = {n: m for n, m in config.ccd.items() if not (i == config.datum_ccd and n in SHAPE)}
+        b = ParameterBlock(b.names, b.values if ccd_values is None else ccd_values[i],
+                           [modes.get(n, FIXED) for n in b.names],
+                           [config.ccd_sigma.get(n, np.nan) for n in b.names], b.units)
+        ccds.append(b)
+    mounting = mounting_block(np.zeros(6) if mounting_values is None else mounting_values,
+                              [config.mounting.get(n, FIXED) for n in MOUNTING_NAMES], config.mounting_sigma)
+    return interior, ccds, mounting
+
+
+def image_blocks(p):
+    """Trajectory and attitude blocks of a pass from its metadata: orbit-data positions
+    weighted (ORBIT_SIGMA), velocity terms fixed (Eq. 29); star-tracker angles and rates
+    weighted (ATTITUDE_SIGMA), second-order attitude terms fixed at zero."""
+    tn = p.platform.trajectory.names
+    t_modes = [WEIGHTED] * 9 + [FIXED] * 9
+    t_sig = list(ORBIT_SIGMA) * 3 + [np.nan] * 9
+    traj = ParameterBlock(tn, p.orbit_data, t_modes, t_sig, p.platform.trajectory.units)
+    an = p.platform.attitude.names
+    a_modes = [WEIGHTED, WEIGHTED, FIXED] * 3
+    a_sig = [ATTITUDE_SIGMA[0], ATTITUDE_SIGMA[1], np.nan] * 3
+    att = ParameterBlock(an, p.star_tracker, a_modes, a_sig, p.platform.attitude.units)
+    return traj, att
+
+
+def field_job(fld, config=None, passes=None, blocks=None, gcp=None):
+    """CalibrationJob on the simulated field. `blocks` = (interior, ccds, mounting) to use
+    instead of the configuration's (e.g. calibrated values, fixed); `gcp` = indices."""
+    config = config or CalibrationConfig()
+    passes = fld.passes if passes is None else passes
+    images = []
+    for p in passes:
+        o = p.observations
+        pid = [fld.point_ids[i] for i in o["point"]]
+        meas = ImageMeasurements(pid, o["ccd"], o["C"], o["L"], np.full(len(pid), fld.sigma_px))
+        traj, att = image_blocks(p)
+        images.append(OAImage(p.name, "OA-P", traj, att, meas))
+    n = len(fld.point_ids)
+    ground = GroundPoints(list(fld.point_ids), fld.X_survey, np.full((n, 3), fld.sigma_ground))
+    interior, ccds, mounting = (blocks if blocks is not None
+                                else camera_blocks(fld.camera, config, mounting_values=fld.lab_mounting))
+    gcp = fld.gcp if gcp is None else gcp
+    used = set(gcp) | set(fld.check)
+    for img in images:                     # points that are neither GCP nor checkpoint are dropped
+        m = img.measurements
+        keep = [k for k, q in enumerate(m.point_ids) if fld.point_ids.index(q) in used]
+        img.measurements = m.rows(keep)
+    return CalibrationJob(fld.camera, images, ground, [fld.point_ids[i] for i in gcp],
+                          [fld.point_ids[i] for i in fld.check], interior, ccds, mounting)
+
+
+def truth_of(fld):
+    """{label.name: truth} of the camera blocks."""
+    t = {f"interior.{n}": v for n, v in zip(IOP_NAMES, fld.truth_interior)}
+    for i, row in enumerate(fld.truth_ccds):
+        t.update({f"ccd{i}.{n}": v for n, v in zip(CCD_NAMES, row)})
+    t.update({f"mounting.{n}": v for n, v in zip(MOUNTING_NAMES, fld.truth_mounting)})
+    return t
+
+
+def run_calibration_seeds(seeds, config=None, progress=None):
+    """Per camera parameter: truth, estimates, sigmas and normalised errors over seeds."""
+    rows = {}
+    for seed in seeds:
+        fld = simulate_calibration_field(seed)
+        res = calibrate(field_job(fld, config))
+        truth = truth_of(fld)
+        sig = res.sigmas()
+        est = res.estimates()
+        add_seed(rows, truth, est, sig, res.parameter_names)
+        if progress:
+            progress(seed, res)
+    out = []
+    for name, r in rows.items():
+        st = seed_statistics(r)
+        out.append(dict(name=name, block=name.split(".")[0], truth=r["truth"], mean_estimate=st["mean_estimate"],
+                        mean_sigma=st["mean_sigma"], mean_normalised_error=st["mean_z"],
+                        std_normalised_error=st["std_z"], max_abs_normalised_error=st["max_abs_z"],
+                        seeds=st["seeds"]))
+    return out
+
+
+def add_seed(rows, truth, est, sig, names):
+    """Append one seed's estimate and sigma of every parameter of `names` that has a truth
+    to rows[name] = {truth, est: [...], sigma: [...]}."""
+    for name in names:
+        if name in truth and name in sig:
+            r = rows.setdefault(name, dict(truth=truth[name], est=[], sigma=[]))
+            r["est"].append(est[name][0])
+            r["sigma"].append(sig[name])
+
+
+def seed_statistics(r):
+    """Over the seeds of one parameter (add_seed's row): mean estimate and sigma, the
+    normalised errors z = (estimate - truth) / sigma: mean, sample std (NaN for one seed),
+    max |z|, how many beyond 3, and the number of seeds."""
+    est, sig = np.array(r["est"]), np.array(r["sigma"])
+    z = (est - r["truth"]) / sig
+    return dict(mean_estimate=float(est.mean()), mean_sigma=float(sig.mean()), mean_z=float(z.mean()),
+                std_z=float(z.std(ddof=1)) if len(z) > 1 else float("nan"), max_abs_z=float(np.max(np.abs(z))),
+                beyond_3=int(np.sum(np.abs(z) > 3)), seeds=len(z))
+
+
+def transfer_test(fld, calibrated, seed=0, n_gcp=9):
+    """Orient an independent pass with few GCPs, the camera blocks fixed at the calibrated
+    values and at the nominal ones (laboratory mounting, nominal interior); returns
+    {label: (rmse_E, rmse_N)} of its checkpoints."""
+    scene = independent_scene(fld, seed)
+    rng = np.random.default_rng(seed)
+    gcp = sorted(rng.choice(fld.gcp, n_gcp, replace=False).tolist())
+    fixed = CalibrationConfig(interior={}, ccd={}, mounting={})
+    out = {}
+    for label, values in (("calibrated", calibrated), ("nominal", (None, None, fld.lab_mounting))):
+        blocks = camera_blocks(fld.camera, fixed, *values)
+        res = calibrate(field_job(fld, fixed, passes=[scene], blocks=blocks, gcp=gcp))
+        cp = res.checkpoints[scene.name]
+        out[label] = (cp.rmse_e, cp.rmse_n)
+    return out

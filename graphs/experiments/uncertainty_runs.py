@@ -1,0 +1,237 @@
+"""Experiments behind ``pbcal experiments blunders`` and ``pbcal experiments consistency``.
+
+blunders: the simulated calibration field (graphs.experiments.calibration_runs.field_job: two passes,
+200 GCPs, 400 image observations at 0.3 px; configuration `blunder_config`) -- a
+single PRISM image has only ~14 GCP observations, too few for 5 % contamination. Per
+blunder size class s (px) and seed: 5 % of the image observations (20) get a blunder of
+|b| = s px in a random direction of the image (C, L); then
+  rmse_clean_m    checkpoint RMSE of the least-squares solve without blunders,
+  rmse_blunders_m the same with the blunders,
+  rmse_after_m    after iterative data snooping (reliability.data_snooping, Baarda's
+                  w-test, sigma0 known, alpha per observation),
+(planimetric RMSE sqrt(mean(E^2 + N^2)) over the 40 checkpoints of both passes, metres),
+injected / detected (blunders rejected) / false_alarms (clean observations rejected).
+Optionally the same for robust kernels (reliability.robust_resolve).
+
+consistency: montecarlo.consistency over seeds (NEES per block vs the 99 % band).
+
+CLI: ``run_blunders`` / ``write_blunders`` and ``run_consistency`` / ``write_consistency``
+are plain functions; ``register(subparsers)`` adds both as ``experiments`` scenarios to a
+parser for the lead to wire into graphs/cli.py.
+"""
+
+import dataclasses
+import os
+import sys
+
+import numpy as np
+
+from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.outputs import atomic_folder, hold_output
+from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.factors.domain import ModelDomainError
+
+from ..builders.calibration import calibrate
+from .calibration_runs import field_job
+from ..adjustment.optimizer import LMParams
+from ..analysis.reliability import checkpoints_at, data_snooping, planimetric_rmse, robust_resolve
+from ..output.progress import Progress, seed_range
+from ..output.report import csv_text
+
+SIZES_PX = (5.0, 10.0, 20.0, 30.0, 50.0)
+FRACTION = 0.05
+BLUNDER_COLUMNS = ("size_px", "injected", "detected", "false_alarms", "rmse_clean_m", "rmse_blunders_m",
+                   "rmse_after_m")
+CONSISTENCY_COLUMNS = ("block", "dof", "seeds", "mean_nees", "lower", "upper", "inside")
+EDGE_PX = 60.0
+
+
+def blunder_config():
+    """The configuration of the blunder study: montecarlo.weighted_bending_config (the
+    default with CCD bendings weighted by a 1e-3 rad laboratory prior)."""
+    from .montecarlo import weighted_bending_config
+    return weighted_bending_config()
+
+
+def inject_blunders(job, size_px, fraction=FRACTION, rng=None):
+    """(job with blunders, {image name: set of rows}): `fraction` of the image observations
+    of GCPs (those in the adjustment; checkpoint measurements stay clean), chosen at random
+    away from the image edges, get a blunder of size_px in a random direction; the CCD
+    index follows the new column."""
+    rng = rng or np.random.default_rng(0)
+    cam = job.camera
+    ncol, nlin = cam.layout.n_image_columns, cam.n_lines
+    pool, n_total, gcp = [], 0, set(job.gcp_ids)
+    for img in job.images:
+        m = img.measurements
+        is_gcp = np.array([p in gcp for p in m.point_ids])
+        ok = is_gcp & (m.C > EDGE_PX) & (m.C < ncol - 1 - EDGE_PX) & (m.L > EDGE_PX) & (m.L < nlin - 1 - EDGE_PX)
+        pool += [(img.name, int(r)) for r in np.flatnonzero(ok)]
+        n_total += int(is_gcp.sum())
+    n = int(round(fraction * n_total))
+    if n > len(pool):
+        raise ValueError(f"{n} blunders asked for but only {len(pool)} observations are away from the edges")
+    pick = [pool[i] for i in rng.choice(len(pool), n, replace=False)]
+    chosen = {}
+    for name, r in pick:
+        chosen.setdefault(name, set()).add(r)
+    images = []
+    for img in job.images:
+        m = img.measurements
+        C, L = np.array(m.C, dtype=float), np.array(m.L, dtype=float)
+        for r in sorted(chosen.get(img.name, ())):
+            a = rng.uniform(0, 2 * np.pi)
+            C[r] += size_px * np.cos(a)
+            L[r] += size_px * np.sin(a)
+        meas = dataclasses.replace(m, C=C, L=L, ccd=cam.layout.ccd_of_column(C))
+        images.append(dataclasses.replace(img, measurements=meas))
+    return dataclasses.replace(job, images=images), chosen
+
+
+def solve(job):
+    """calibrate(job); if a model refuses the values (ModelDomainError, e.g. a bending
+    angle outside the interior model's range, reached outside an LM trial step, where the
+    optimizer rejects it itself), retry once with a larger initial damping (lambda 1.0:
+    shorter first steps). Every other exception propagates."""
+    try:
+        return calibrate(job)
+    except ModelDomainError:
+        return calibrate(job, lm=LMParams(lambda_initial=1.0))
+
+
+def blunder_trial(fld, size_px, seed, alpha=0.001, kernels=()):
+    """One field, one size class: dict with the BLUNDER_COLUMNS figures of this trial (and
+    rmse_<kernel>_m / rmse_<kernel>_clean_m and the robust sigmas for every kernel)."""
+    job = field_job(fld, blunder_config())
+    clean = solve(job)
+    bad_job, chosen = inject_blunders(job, size_px, rng=np.random.default_rng(1000 + seed))
+    bad = solve(bad_job)
+    snoop = data_snooping(bad_job, solve, alpha=alpha)
+    rejected = {(n, r) for n, r, _, _ in snoop.rejected}
+    truth = {(n, r) for n, rows in chosen.items() for r in rows}
+    out = dict(size_px=size_px, seed=seed, injected=len(truth), detected=len(truth & rejected),
+               false_alarms=len(rejected - truth),
+               clean_observations=clean.n_obs - len(truth),
+               rmse_clean_m=planimetric_rmse(clean.checkpoints), rmse_blunders_m=planimetric_rmse(bad.checkpoints),
+               rmse_after_m=planimetric_rmse(snoop.result.checkpoints), solves=snoop.solves)
+    for k in kernels:
+        for label, j, res in (("clean", job, clean), ("blunders", bad_job, bad)):
+            try:
+                rob = robust_resolve(res.solution, k)
+            except ModelDomainError:           # as solve: retry once with shorter first steps
+                rob = robust_resolve(res.solution, k, lm=LMParams(lambda_initial=1.0))
+            out[f"rmse_{k}_{label}_m"] = planimetric_rmse(checkpoints_at(j, rob.solution, rob.values))
+            out[f"sigma_{k}_{label}"] = rob.sigmas()
+        out["sigma_ls_clean"] = clean.sigmas()
+    return out
+
+
+def run_blunders(seeds=(0,), sizes=SIZES_PX, alpha=0.001, kernels=(), progress=None):
+    """Trials for every seed and size class (list of dicts, see blunder_trial)."""
+    trials = []
+    for seed in seeds:
+        fld = simulate_calibration_field(seed)
+        for s in sizes:
+            try:
+                trials.append(blunder_trial(fld, s, seed, alpha, kernels))
+            except ModelDomainError as exc:    # a solve still outside the model's range
+                trials.append(dict(size_px=s, seed=seed, failed=str(exc)))
+            if progress:
+                progress(trials[-1])
+    return trials
+
+
+def blunder_table(trials):
+    """One row per size class: sums of injected / detected / false alarms, mean RMSEs."""
+    rows = []
+    for s in sorted({t["size_px"] for t in trials}):
+        g = [t for t in trials if t["size_px"] == s and "failed" not in t]
+        if not g:
+            continue
+        row = dict(size_px=s, failed=sum(1 for t in trials if t["size_px"] == s and "failed" in t), injected=sum(t["injected"] for t in g), detected=sum(t["detected"] for t in g),
+                   false_alarms=sum(t["false_alarms"] for t in g))
+        for k in ("rmse_clean_m", "rmse_blunders_m", "rmse_after_m"):
+            row[k] = float(np.mean([t[k] for t in g]))
+        rows.append(row)
+    return rows
+
+
+def write_csv(path, rows, columns):
+    """Rows to a CSV file (atomically, floats to 6 significant digits)."""
+    atomic_write_text(path, csv_text(rows, columns))
+    return path
+
+
+def write_blunders(out, trials):
+    return write_csv(os.path.join(out, "blunders.csv"), blunder_table(trials), BLUNDER_COLUMNS)
+
+
+def run_consistency(seeds, workers=None, scheduler=None, progress=True, **kw):
+    from .montecarlo import consistency, consistency_table
+    return consistency_table(consistency(seeds, workers=workers, scheduler=scheduler, progress=progress, **kw))
+
+
+def write_consistency(out, rows):
+    return write_csv(os.path.join(out, "consistency.csv"), rows, CONSISTENCY_COLUMNS)
+
+
+def cmd_blunders(args):
+    seeds = seed_range(args)
+    hold_output(args, args.out, "experiments")
+    with Progress(len(seeds) * len(SIZES_PX), "blunder trials", "trial", quiet=args.quiet) as bar:
+        def progress(t):
+            if "failed" in t:                   # a warning: shown even with -q
+                print(f"seed {t['seed']} {t['size_px']:4.0f} px: failed: {t['failed']}", file=sys.stderr, flush=True)
+            bar.step(f"seed {t['seed']} {t['size_px']:4.0f} px: " + ("failed" if "failed" in t else
+                     f"detected {t['detected']}/{t['injected']}, false alarms {t['false_alarms']}, RMSE clean "
+                     f"{t['rmse_clean_m']:.3f} blunders {t['rmse_blunders_m']:.3f} after {t['rmse_after_m']:.3f} m"))
+
+        trials = run_blunders(seeds, progress=progress)
+    with atomic_folder(args.out, "experiments", args.force, detail="blunders") as tmp:
+        path = os.path.join(args.out, os.path.basename(write_blunders(tmp, trials)))
+    if not args.quiet:
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_consistency(args):
+    seeds = seed_range(args, 2)
+    hold_output(args, args.out, "experiments")
+    rows = run_consistency(seeds, workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None),
+                           progress=not args.quiet)
+    with atomic_folder(args.out, "experiments", args.force, detail="consistency") as tmp:
+        path = os.path.join(args.out, os.path.basename(write_consistency(tmp, rows)))
+    if not args.quiet:
+        for r in rows:
+            print(f"{r['block']:12s} dof {r['dof']:3d} mean NEES {r['mean_nees']:8.3f} "
+                  f"band [{r['lower']:.3f}, {r['upper']:.3f}] {'inside' if r['inside'] else 'OUTSIDE'}")
+        print(f"wrote {path}")
+    return 0
+
+
+def register(subparsers):
+    """Add ``blunders`` and ``consistency`` sub-commands to an argparse subparsers object
+    (e.g. a sub-parser group under ``experiments``)."""
+    b = subparsers.add_parser("blunders", help="blunder detection on the calibration field (DIR/blunders.csv)",
+                              description="Per seed and blunder size class: 5 % of the calibration field's image "
+                              "observations get a blunder; checkpoint RMSE without, with and after data snooping, "
+                              "blunders detected and false alarms (DIR/blunders.csv).")
+    b.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (blunders.csv)")
+    b.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
+    b.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
+    b.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    b.add_argument("-q", "--quiet", action="store_true", help="no progress or summary (failed trials are still "
+                   "reported on stderr)")
+    b.set_defaults(func=cmd_blunders)
+    c = subparsers.add_parser("consistency", help="Monte-Carlo NEES per block (DIR/consistency.csv)",
+                              description="Monte-Carlo consistency of the calibration field: over seeds, the "
+                              "normalised estimation error squared (NEES) of every parameter block against its "
+                              "99 % band (DIR/consistency.csv).")
+    c.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (consistency.csv)")
+    c.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
+    c.add_argument("--seeds", type=int, default=100, help="number of Monte-Carlo seeds, at least 2 (default 100)")
+    c.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    c.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    c.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
+    c.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+    c.set_defaults(func=cmd_consistency)

@@ -1,0 +1,451 @@
+"""Calibration history: every calibration run of a sensor in an SQLite database.
+
+The database path is, in order: the one given (--history / the job's [history] or [priors]
+database), $PBCAL_HISTORY, $XDG_DATA_HOME/pbcal/history.sqlite,
+~/.local/share/pbcal/history.sqlite. A run stores its camera parameters (interior, per-CCD,
+mounting: the blocks shared across campaigns; image blocks are not kept) with their
+estimates and the unscaled covariance of those that were estimated, sigma0^2, the job hash
+and the result folder.
+
+The schema is versioned (graphs.history.schema: version 2; the unversioned layout before it
+is version 1). A version-1 database is read as it is and migrated in place on the first
+write; a newer version, a damaged file, a folder, or an SQLite database with other tables (a
+foreign `runs` table) is refused by name (HistoryError), before any solve (History.check).
+
+Result folder and record cannot disagree (write_and_record): the run reserves a *pending*
+row (one transaction), writes its result folder atomically (results.json names the
+database and the run id), then completes the row with its estimates (one transaction).
+A failed folder write removes the pending row; a failed completion removes the folder just
+written; either way the run says which step failed. Only complete rows are runs. Pending
+rows of a killed run are found by the next run that records in the database: a row whose
+result folder exists and names it is completed from that folder's results.json, any other
+is removed; both are reported.
+
+Comparison of two runs, parameter by parameter, for the parameters estimated in both:
+d = x_new - x_old, sigma_d = sqrt(sigma_new^2 + sigma_old^2) (independent campaigns),
+z = d / sigma_d, two-sided p-value from the normal distribution; a difference is
+significant when p < alpha / m with m the number of parameters compared (Bonferroni: the
+family-wise error rate over the comparison is at most alpha).
+"""
+
+import datetime
+import json
+import os
+import pathlib
+import shutil
+import socket
+import sqlite3
+
+import numpy as np
+from scipy import stats
+
+from .schema import (COMPLETE, PENDING, SCHEMA_VERSION, HistoryError,  # noqa: F401 (re-exported)
+                             check_creatable, layout, migrate)
+
+CAMERA_PREFIXES = ("interior.", "ccd", "mounting.")
+_ACTIVE = set()     # (database, run id) reserved by this process and not yet completed or discarded
+
+
+def default_database():
+    if os.environ.get("PBCAL_HISTORY"):
+        return os.environ["PBCAL_HISTORY"]
+    base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local", "share")
+    return os.path.join(base, "pbcal", "history.sqlite")
+
+
+def camera_parameter(name):
+    return name.startswith(CAMERA_PREFIXES)
+
+
+def _utc_now():
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+class _Connection(sqlite3.Connection):
+    pbcal_version = SCHEMA_VERSION        # schema version found when it was opened
+
+
+class History:
+    """The history database at `path` (default_database() when None)."""
+
+    def __init__(self, path=None):
+        self.path = os.path.abspath(os.path.expanduser(os.fspath(path or default_database())))
+        self.notes = []          # messages about pending rows cleaned up by the last reservation
+
+    # ------------------------------------------------------------------ opening and checking
+
+    def _fail(self, exc):
+        return HistoryError(f"history {self.path}: {exc}")
+
+    def check(self, write=False):
+        """Open and check the database without changing it: HistoryError if it is a folder,
+        damaged, foreign, of a newer schema, or (write) cannot be created or written.
+        Returns its schema version (0: empty or not yet created)."""
+        if os.path.isdir(self.path):
+            raise HistoryError(f"history {self.path} is a folder, not a history database file")
+        if not os.path.exists(self.path):
+            if not write:
+                raise HistoryError(f"no calibration history at {self.path}")
+            check_creatable(self.path)
+            return 0
+        if not os.path.isfile(self.path):
+            raise HistoryError(f"history {self.path} is not a regular file")
+        if write and not (os.access(self.path, os.R_OK | os.W_OK)
+                          and os.access(os.path.dirname(self.path), os.W_OK | os.X_OK)):
+            raise HistoryError(f"history {self.path} is not writable (it and its folder must be)")
+        con = self._open(readonly=True)
+        try:
+            return layout(con, self.path)
+        finally:
+            con.close()
+
+    def _open(self, readonly):
+        """A connection; read-only unless a hot journal (a transaction of a killed process)
+        must be rolled back first, which SQLite does on the first read."""
+        try:
+            if readonly and not os.path.exists(self.path + "-journal"):
+                return sqlite3.connect(pathlib.Path(self.path).as_uri() + "?mode=ro", uri=True, factory=_Connection)
+            return sqlite3.connect(self.path, isolation_level=None, factory=_Connection)
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+
+    def _connect(self, create=False):
+        """An open, checked connection; with `create` the database is created or migrated to
+        SCHEMA_VERSION (connection in autocommit mode, transactions explicit)."""
+        version = self.check(write=create)
+        if not create:
+            con = self._open(readonly=True)
+            con.pbcal_version = version
+            return con
+        os.makedirs(os.path.dirname(self.path), exist_ok=True)
+        con = self._open(readonly=False)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            migrate(con, self.path)
+            con.execute("COMMIT")
+        except HistoryError:
+            con.close()
+            raise
+        except sqlite3.Error as exc:
+            con.close()
+            raise self._fail(exc) from None
+        return con
+
+    # ------------------------------------------------------------------ writing
+
+    def reserve(self, sensor, job_name=None, job_hash=None, result_dir=None):
+        """A pending row for a run about to write its result folder (one transaction);
+        returns its run id. Pending rows of killed runs are settled first (self.notes)."""
+        con = self._connect(create=True)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            self.notes = self._settle(con)
+            cur = con.execute(
+                "INSERT INTO runs (sensor, utc, job_name, job_hash, result_dir, parameters, covariance, fixed, "
+                "status, pid, host) VALUES (?, ?, ?, ?, ?, '[]', '[]', '{}', ?, ?, ?)",
+                (sensor, _utc_now(), job_name, job_hash, result_dir, PENDING, os.getpid(), socket.gethostname()))
+            rid = cur.lastrowid
+            con.execute("COMMIT")
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+        finally:
+            con.close()
+        _ACTIVE.add((self.path, rid))
+        return rid
+
+    def complete(self, run_id, doc):
+        """Store the calibration run of a results document (results.results_document) in the
+        pending row `run_id` (one transaction: all or nothing)."""
+        con = self._connect(create=True)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            self._complete(con, run_id, doc)
+            con.execute("COMMIT")
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+        finally:
+            con.close()
+        _ACTIVE.discard((self.path, run_id))
+
+    def _complete(self, con, rid, doc):
+        names = [n for n in doc["parameters"] if camera_parameter(n)]
+        idx = [doc["parameters"].index(n) for n in names]
+        full = np.asarray(doc["covariance_unscaled"], dtype=float).reshape(len(doc["parameters"]), -1)
+        cov = full[np.ix_(idx, idx)] if idx else np.zeros((0, 0))
+        fixed = {k: e["value"] for k, e in doc["estimates"].items() if camera_parameter(k) and e["mode"] == "fixed"}
+        run, st = doc["run"], doc["statistics"]
+        cur = con.execute(
+            "UPDATE runs SET sensor = ?, utc = ?, job_name = ?, job_hash = ?, sigma0_sq = ?, n_obs = ?, "
+            "redundancy = ?, parameters = ?, covariance = ?, fixed = ?, status = ? WHERE id = ? AND status = ?",
+            (run["sensor"], run["utc"], run["job_name"], run["job_hash_sha256"], st["sigma0_sq"], st["n_obs"],
+             st["redundancy"], json.dumps(names), json.dumps(cov.tolist()), json.dumps(fixed), COMPLETE, rid, PENDING))
+        if cur.rowcount != 1:
+            raise HistoryError(f"history {self.path}: run {rid} is no longer pending (removed by another process?)")
+        con.executemany("INSERT INTO estimates (run_id, name, mode, value, sigma) VALUES (?, ?, ?, ?, ?)",
+                        [(rid, k, e["mode"], e["value"], e["sigma"]) for k, e in doc["estimates"].items()
+                         if camera_parameter(k)])
+
+    def discard(self, run_id):
+        """Remove the pending row `run_id` (its run failed before completing)."""
+        _ACTIVE.discard((self.path, run_id))
+        con = self._open(readonly=False)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            con.execute("DELETE FROM estimates WHERE run_id = ? AND run_id IN "
+                        "(SELECT id FROM runs WHERE status = ?)", (run_id, PENDING))
+            con.execute("DELETE FROM runs WHERE id = ? AND status = ?", (run_id, PENDING))
+            con.execute("COMMIT")
+        finally:
+            con.close()
+
+    def record(self, doc, result_dir=None):
+        """Store a complete calibration run of a results document; returns its run id."""
+        rid = self.reserve(doc["run"]["sensor"], doc["run"]["job_name"], doc["run"]["job_hash_sha256"], result_dir)
+        try:
+            self.complete(rid, doc)
+        except BaseException:
+            self.discard(rid)
+            raise
+        return rid
+
+    def _settle(self, con):
+        """Pending rows of runs that no longer run (dead process on this host, or older than a
+        day from another host): completed from their result folder when it was written and
+        names this row, else removed. Returns one message per row settled."""
+        host, now = socket.gethostname(), datetime.datetime.now(datetime.timezone.utc)
+        notes = []
+        for rid, utc, rdir, pid, rhost in con.execute(
+                "SELECT id, utc, result_dir, pid, host FROM runs WHERE status = ? ORDER BY id", (PENDING,)).fetchall():
+            if rhost == host:
+                if pid == os.getpid() and (self.path, rid) in _ACTIVE:
+                    continue
+                if pid != os.getpid() and pid is not None and _alive(pid):
+                    continue
+            else:
+                try:
+                    age = now - datetime.datetime.fromisoformat(utc)
+                except (TypeError, ValueError):
+                    age = datetime.timedelta(days=2)
+                if age < datetime.timedelta(days=1):
+                    continue
+            doc = _result_doc(rdir, self.path, rid)
+            if doc is not None:
+                con.execute("SAVEPOINT settle")
+                try:
+                    self._complete(con, rid, doc)
+                    con.execute("RELEASE settle")
+                    notes.append(f"run {rid} had been interrupted after writing {rdir}; recorded it from that "
+                                 f"folder's results.json")
+                    continue
+                except (sqlite3.Error, HistoryError, KeyError, TypeError, ValueError, IndexError):
+                    con.execute("ROLLBACK TO settle")
+                    con.execute("RELEASE settle")
+            con.execute("DELETE FROM estimates WHERE run_id = ?", (rid,))
+            con.execute("DELETE FROM runs WHERE id = ?", (rid,))
+            state = "exists but does not name it" if rdir and os.path.exists(rdir) else "not written"
+            notes.append(f"removed the pending record {rid} of an interrupted run ({utc}, result folder "
+                         f"{rdir or '?'} {state})")
+        return notes
+
+    # ------------------------------------------------------------------ reading
+
+    def _query(self, sql, args=()):
+        con = self._connect()
+        if con.pbcal_version == 0:                    # an empty database: no tables yet
+            return [], con
+        try:
+            cond = "status = 'complete'" if con.pbcal_version >= 2 else "1"
+            return con.execute(sql.replace("{complete}", cond), args).fetchall(), con
+        except sqlite3.Error as exc:
+            con.close()
+            raise self._fail(exc) from None
+
+    def runs(self, sensor):
+        """Every complete run of `sensor`, oldest first, as dicts (see get_run)."""
+        rows, con = self._query("SELECT id, utc, job_name, job_hash, result_dir, sigma0_sq, n_obs, redundancy, "
+                                "parameters, covariance, fixed FROM runs WHERE sensor = ? AND {complete} "
+                                "ORDER BY id", (sensor,))
+        try:
+            out = []
+            for r in rows:
+                est = con.execute("SELECT name, mode, value, sigma FROM estimates WHERE run_id = ?", (r[0],)).fetchall()
+                out.append(_run(sensor, r, est))
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+        except (ValueError, TypeError, KeyError) as exc:
+            raise HistoryError(f"history {self.path}: damaged run record ({exc})") from None
+        finally:
+            con.close()
+        return out
+
+    def sensors(self):
+        """{sensor: number of complete runs}, by name."""
+        rows, con = self._query("SELECT sensor, COUNT(*) FROM runs WHERE {complete} GROUP BY sensor ORDER BY sensor")
+        con.close()
+        return dict(rows)
+
+    def pending(self):
+        """(id, utc, result folder) of the pending rows (runs in progress or interrupted)."""
+        con = self._connect()
+        try:
+            if con.pbcal_version < 2:
+                return []
+            return con.execute("SELECT id, utc, result_dir FROM runs WHERE status = ? ORDER BY id",
+                               (PENDING,)).fetchall()
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+        finally:
+            con.close()
+
+    def get_run(self, sensor, run_id=None):
+        """One run of `sensor` (the latest when run_id is None)."""
+        runs = self.runs(sensor)
+        if not runs:
+            known = self.sensors()
+            raise HistoryError(f"no calibration run of sensor {sensor!r} in {self.path}"
+                               + (f" (sensors there: {', '.join(known)})" if known else ""))
+        if run_id is None:
+            return runs[-1]
+        for r in runs:
+            if r["id"] == run_id:
+                return r
+        raise HistoryError(f"sensor {sensor!r} has no run {run_id} in {self.path} (runs: "
+                           f"{', '.join(str(r['id']) for r in runs)})")
+
+
+def _result_doc(result_dir, database, run_id):
+    """The results document of a result folder when it names (database, run_id), else None."""
+    try:
+        with open(os.path.join(result_dir, "results.json"), encoding="utf-8") as f:
+            doc = json.load(f)
+        h = doc["run"]["history"]
+        if h["run_id"] == run_id and os.path.abspath(h["database"]) == database:
+            return doc
+    except (OSError, TypeError, ValueError, KeyError):
+        pass
+    return None
+
+
+def run_history(loaded, no_history=False):
+    """The History a run of `loaded` (jobfile.LoadedJob) records in, checked for writing
+    before the solve (HistoryError), or None when the run is not recorded."""
+    if loaded.kind != "calibration" or not loaded.history.get("record") or no_history:
+        loaded.history["record"] = False
+        return None
+    db = History(loaded.history["database"])
+    db.check(write=True)
+    return db
+
+
+def priors_note(priors):
+    """One line naming the history run the priors came from."""
+    return (f"priors from history run {priors['run']} ({priors['utc']}) in {priors['database']}: "
+            f"{len(priors.get('used') or [])} parameter(s) with their full covariance (one joint prior)")
+
+
+def write_and_record(history, sensor, write, result_dir, on_reserved=None):
+    """Write a run's result folder and record it in `history` so that they cannot disagree
+    (module docstring). `write()` writes the folder `result_dir` and returns its results
+    document; `on_reserved(run_id)` is called before it (so that results.json can name the
+    run). history None: only write(). Returns (document, run id or None). A failure says
+    which step failed (HistoryError) and leaves neither a pending row nor, when the record
+    failed, the folder just written."""
+    if history is None:
+        return write(), None
+    result_dir = os.path.abspath(result_dir)
+    try:
+        rid = history.reserve(sensor, result_dir=result_dir)
+    except HistoryError as exc:
+        raise HistoryError(f"the history record failed before the result folder was written ({exc}); "
+                           f"nothing was written") from None
+    try:
+        if on_reserved is not None:
+            on_reserved(rid)
+        doc = write()
+    except BaseException:
+        try:
+            history.discard(rid)
+        except (sqlite3.Error, OSError):
+            pass                              # left pending: the next run settles it
+        raise
+    try:
+        history.complete(rid, doc)
+    except (HistoryError, sqlite3.Error, OSError) as exc:
+        removed = _result_doc(result_dir, history.path, rid) is not None
+        if removed:
+            shutil.rmtree(result_dir, ignore_errors=True)
+        try:
+            history.discard(rid)
+        except (sqlite3.Error, OSError):
+            pass
+        raise HistoryError(f"the result folder {result_dir} was written but recording it in the history failed "
+                           f"({exc}); " + ("the result folder was removed" if removed else "")) from None
+    return doc, rid
+
+
+def _run(sensor, r, est):
+    names = json.loads(r[8])
+    cov = np.array(json.loads(r[9]), dtype=float).reshape(len(names), len(names))
+    values = {n: v for n, _, v, _ in est}
+    sig = dict(zip(names, np.sqrt(np.diag(cov))))
+
+    def estimate(name):
+        return (values[name], float(sig[name])) if name in sig else None
+    return {"id": r[0], "sensor": sensor, "utc": r[1], "job_name": r[2], "job_hash": r[3], "result_dir": r[4],
+            "sigma0_sq": r[5], "n_obs": r[6], "redundancy": r[7], "parameters": names,
+            "values": [values[n] for n in names], "covariance": cov, "fixed": json.loads(r[10]),
+            "modes": {n: m for n, m, _, _ in est}, "estimate": estimate}
+
+
+def compare(old, new, alpha=0.05):
+    """Parameter-by-parameter comparison of two runs (see module docstring): rows of dicts
+    name, old, new, difference, sigma, z, p, significant."""
+    names = [n for n in new["parameters"] if n in set(old["parameters"])]
+    if not names:
+        raise HistoryError(f"runs {old['id']} and {new['id']} have no estimated parameter in common")
+    limit = alpha / len(names)
+    out = []
+    for n in names:
+        (x0, s0), (x1, s1) = old["estimate"](n), new["estimate"](n)
+        s = float(np.hypot(s0, s1))
+        z = (x1 - x0) / s
+        p = float(2 * stats.norm.sf(abs(z)))
+        out.append(dict(name=n, old=x0, new=x1, difference=x1 - x0, sigma=s, z=float(z), p=p,
+                        significant=bool(p < limit)))
+    return out
+
+
+def history_text(sensor, runs, rows, old, new, alpha, database=None, pending=()):
+    """Terminal listing of the runs and the comparison (`database`: where they were read)."""
+    lines = ([f"History database: {database}"] if database else []) + [
+             f"Calibration history of {sensor}: {len(runs)} run(s)"]
+    if pending:
+        lines.append(f"({len(pending)} pending record(s) of runs in progress or interrupted not listed: ids "
+                     f"{', '.join(str(p[0]) for p in pending)})")
+    lines += ["",
+             f"{'run':>4}  {'utc':25s}  {'job':24s}  {'sigma0^2':>8}  {'obs':>6}  parameters"]
+    for r in runs:
+        lines.append(f"{r['id']:>4}  {r['utc']:25s}  {str(r['job_name'])[:24]:24s}  {r['sigma0_sq']:8.4f}  "
+                     f"{r['n_obs']:>6}  {len(r['parameters'])}")
+    if rows is not None:
+        lim = stats.norm.isf(alpha / len(rows) / 2)
+        lines += ["", f"Run {new['id']} against run {old['id']}: z = difference / sqrt(sigma_old^2 + sigma_new^2); "
+                  f"significant: p < {alpha:g}/{len(rows)} (|z| > {lim:.2f})", "",
+                  f"{'parameter':16s}  {'old':>13}  {'new':>13}  {'difference':>11}  {'sigma':>10}  {'z':>7}  "
+                  f"{'p':>9}  significant"]
+        for r in rows:
+            lines.append(f"{r['name']:16s}  {r['old']:13.6g}  {r['new']:13.6g}  {r['difference']:11.3g}  "
+                         f"{r['sigma']:10.3g}  {r['z']:7.2f}  {r['p']:9.2e}  {'YES' if r['significant'] else 'no'}")
+        sig = [r["name"] for r in rows if r["significant"]]
+        lines += ["", f"Significant changes: {', '.join(sig) if sig else 'none'}"]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,430 @@
+"""Turning a job document into an adjustment: ``load_job`` validates the document and every
+file it names (graphs.jobs documents the schema), and builds the kind's Adjustment:
+
+- orientation: one image, from platform + metadata (OrientationJob -> orientation_adjustment)
+  or from a vendor product (RealImageJob -> product_adjustment);
+- calibration: orbit-attitude images of one camera (CalibrationJob -> calibration_adjustment),
+  recorded in the calibration history, optionally with priors from an earlier run (the
+  run's estimates with their full covariance: one joint Gaussian prior);
+- strip: any number of cameras and images of any source (job_images), orbit arcs, tie points.
+
+A ValueError raised while building (a design the configuration refuses) becomes a JobError
+naming the job file, so that nothing runs on a job that cannot be adjusted.
+"""
+
+import hashlib
+import os
+from dataclasses import dataclass, field
+from itertools import compress
+
+import numpy as np
+
+from pbcal.factors.frames import EcefFrame
+from pbcal.factors.parameters import FIXED, WEIGHTED
+from pbcal.factors.platforms import ORBIT_ATTITUDE, POSITION_ROTATION, PLATFORMS, family, platform as platform_of
+from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
+from pbcal.scenarios.files import FileError
+
+from ..adjustment.assembler import Adjustment, ImageBlocks
+from ..builders.calibration import CalibrationJob, OAImage, calibration_adjustment
+from ..builders.calibration_design import check_band_design
+from ..adjustment.ground import GroundPoints, ImageMeasurements
+from .jitter import jitter_of
+from .images import (arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
+                         source_of)
+from .inputs import check_ground_near, measurements_per_image, read_ground_files, read_observation_files
+from .schema import KINDS, TABLES, Doc, JobError, parse_document, rel_path, solver_of, spec, state_bounds
+from ..adjustment.optimizer import LMParams
+from ..builders.orientation import Metadata, OrientationJob, initial_blocks, orientation_adjustment
+from ..builders.product import RealImageJob, product_adjustment
+
+
+
+@dataclass
+class LoadedJob:
+    """A validated job: its Adjustment (what `pbcal run` solves, for every kind), the kind's
+    own job object (OrientationJob, RealImageJob, CalibrationJob, or the Adjustment itself
+    for a strip) and what the service needs around it."""
+
+    kind: str
+    path: str
+    name: str
+    sensor: str                     # sensor name (history key)
+    job: object                     # OrientationJob | RealImageJob | CalibrationJob | Adjustment
+    lm: LMParams
+    output: str                     # result folder
+    image_ids: list
+    ground_ids: list
+    ground_ecef: np.ndarray
+    roles: dict                     # point id -> "gcp" | "checkpoint"
+    job_hash: str                   # sha256 of the job file and every file it reads
+    files: list = field(default_factory=list)
+    history: dict = field(default_factory=dict)      # database, record (, run_id once reserved)
+    priors: dict = None             # {run, database, utc, record, parameters, used, joint} from the history
+    adjustment: object = None       # adjustment.Adjustment
+    products: dict = field(default_factory=dict)     # image id -> MetadataImage of product images
+    planned: bool = False           # no observations: placeholder measurements (load_job's plan)
+
+    def run_history(self):
+        """results.json run.history: the database of a calibration run (its priors and its
+        record) and the run id it is recorded as (None: not recorded)."""
+        if self.kind != "calibration":
+            return None
+        used = self.history.get("record") or self.priors
+        return {"database": self.history.get("database") if used else None, "run_id": self.history.get("run_id")}
+
+    def run_priors(self):
+        """results.json run.priors: the history run the priors came from (with its sigma0^2
+        and redundancy: the prior covariance is that run's unscaled one), or None."""
+        if not self.priors:
+            return None
+        rec = self.priors["record"]
+        return {**{k: self.priors.get(k) for k in ("database", "run", "utc", "used")},
+                "sigma0_sq": rec.get("sigma0_sq"), "redundancy": rec.get("redundancy")}
+
+
+def load_job(path, output=None, history=None, plan=False):
+    """Validate the job file at `path` and everything it references -> LoadedJob.
+    `output`: the result folder (default: the job's); `history`: the history database of the
+    run (command line --history; it wins over the job's, see graphs.jobs); `plan`: a
+    pre-analysis (graphs.analysis.job_analysis) may have no [[observations]]: every surveyed point is then
+    listed in every image, at its centre, until the analysis predicts where it falls."""
+    path = str(path)
+    d, raw = parse_document(path)
+    doc = Doc(path)
+    base = os.path.dirname(os.path.abspath(path))
+    hasher = hashlib.sha256(raw)
+    doc.table(d, "", TABLES["top level"])
+    kind = doc.get(d, "kind", "", str)
+    if kind not in KINDS:
+        raise doc.err("kind", f"unknown kind {kind!r}; known kinds: {', '.join(KINDS)}")
+    name = doc.get(d, "name", "", str, required=False, default=os.path.splitext(os.path.basename(path))[0])
+    if kind != "strip":
+        for key in ("cameras", "arcs"):
+            if key in d:
+                raise doc.err(key, f"[[{key}]] belong to strip jobs; a {kind} job has one [sensor]")
+    cameras = cameras_of(doc, d, mounting_allowed=kind != "orientation")
+
+    images = doc.get(d, "images", "", list)
+    if not images:
+        raise doc.err("images", "needs at least one image")
+    if kind == "orientation" and len(images) != 1:
+        raise doc.err("images", f"an orientation job has exactly one image, got {len(images)}")
+    ids, sources, products, camera_of = [], {}, {}, {}
+    for i, im in enumerate(images):
+        w = f"images[{i}]"
+        doc.table(im, w, TABLES["[[images]]"])
+        iid = doc.get(im, "id", w, str)
+        if iid in ids:
+            raise doc.err(f"{w}.id", f"duplicate image id {iid!r}")
+        ids.append(iid)
+        sources[iid] = source_of(doc, im, w)
+        if "jitter" in im and kind == "orientation":
+            raise doc.err(f"{w}.jitter", "jitter is observed through tie points (staggered-CCD overlaps, band-to-band "
+                          "features), which an orientation job does not take: write the image as a one-image strip "
+                          'job (kind = "strip")')
+        if sources[iid] == "product":
+            products[iid] = read_product_of(doc, im, w, base)
+            camera_of[iid] = (products[iid].sensor, products[iid].model.camera)
+        else:
+            camera_of[iid] = _sensor_camera(doc, im, w, cameras)
+    files = [p.path for p in products.values()]
+
+    planned = plan and "observations" not in d
+    obs, ofiles = ([], []) if planned else read_observation_files(doc, d, base)
+    gin, gfiles = read_ground_files(doc, d, base)
+    files += ofiles + gfiles
+    for f in files:
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                hasher.update(block)
+    roles = gin.roles
+    if planned:
+        measurements = {i: _centre_measurements(c, gin.ids) for i, (_, c) in camera_of.items()}
+    else:
+        measurements = measurements_per_image(doc, obs, ids, {i: c for i, (_, c) in camera_of.items()},
+                                              {i: s for i, (s, _) in camera_of.items()},
+                                              roles if kind == "orientation" else None)
+    measured = set().union(*(m.point_ids for m in measurements.values()))
+    gcp_ids, check_ids = list(compress(gin.ids, gin.gcp)), list(compress(gin.ids, ~gin.gcp))
+    if not gcp_ids and kind != "strip":
+        raise doc.err("ground_control", "no point has the role GCP")
+    unseen = [p for p in gcp_ids if p not in measured]
+    if kind == "orientation" and unseen:
+        raise FileError(*gin.origin(unseen[0]), f"GCP {unseen[0]} has no image observation")
+    ground = GroundPoints(list(gin.ids), gin.X, gin.sigma)
+
+    lm, robust = solver_of(doc, d)
+    out = doc.table(d.get("output", {}), "output", TABLES["[output]"])
+    folder = output or os.path.join(base, os.path.expanduser(doc.get(out, "folder", "output", str, required=False,
+                                                                      default=f"{name}-result")))
+    threshold = doc.get(out, "correlation_threshold", "output", float, required=False, default=0.9)
+    if not 0 < threshold < 1:
+        raise doc.err("output.correlation_threshold", f"must lie in (0, 1), got {threshold}")
+    htab = doc.table(d.get("history", {}), "history", TABLES["[history]"])
+    if kind != "calibration" and htab:
+        raise doc.err("history", "only calibration runs are recorded in the history")
+    if kind != "calibration" and "priors" in d:
+        raise doc.err("priors", "priors from the history apply to calibration jobs only")
+    hist = {"database": rel_path(base, doc.get(htab, "database", "history", str, required=False)),
+            "record": doc.get(htab, "record", "history", bool, required=False, default=True)}
+    if kind == "calibration":
+        hist["database"] = _database(doc, d, base, hist["database"], history)
+    sensors = sorted({s for s, _ in camera_of.values()})
+    parts = dict(d=d, base=base, cameras=cameras, images=images, ids=ids, sources=sources, products=products,
+                 camera_of=camera_of, measurements=measurements, ground=ground, ground_input=gin, gcp_ids=gcp_ids,
+                 check_ids=check_ids, threshold=threshold, history=hist, sensor="+".join(sensors), robust=robust)
+    job, adjustment, priors = BUILDERS[kind](doc, parts)
+    return LoadedJob(kind, path, name, parts["sensor"], job, lm, folder, ids, list(gin.ids), gin.X, roles,
+                     hasher.hexdigest(), files, hist, priors, adjustment, products, planned)
+
+
+def _centre_measurements(camera, ids):
+    """Every point of `ids` at the image centre (a plan's placeholder measurements)."""
+    C = np.full(len(ids), (camera.layout.n_image_columns - 1) / 2.0)
+    L = np.full(len(ids), (camera.n_lines - 1) / 2.0)
+    return ImageMeasurements(list(ids), camera.layout.ccd_of_column(C), C, L, np.ones(len(ids)))
+
+
+def _sensor_camera(doc, im, w, cameras):
+    """(sensor name, Camera) of a non-product image: its `camera`, or the job's only camera."""
+    if not cameras:
+        raise doc.err(w, "the job has no [sensor] or [[cameras]]; only product images bring their own camera")
+    if "camera" in im:
+        cname = doc.get(im, "camera", w, str)
+        if cname not in cameras:
+            raise doc.err(f"{w}.camera", f"unknown camera {cname!r}; cameras: {', '.join(cameras)}")
+    elif len(cameras) == 1:
+        cname = next(iter(cameras))
+    else:
+        raise doc.err(f"{w}.camera", f"missing key: the job has several cameras ({', '.join(cameras)})")
+    return cameras[cname][0], cameras[cname][1].camera
+
+
+def _camera_key(im, cameras):
+    return im["camera"] if "camera" in im else next(iter(cameras))
+
+
+def _building(doc, build):
+    """Run `build`; a ValueError of a configuration becomes a JobError of the job file."""
+    try:
+        return build()
+    except JobError:
+        raise
+    except ValueError as exc:
+        raise doc.err(None, str(exc)) from None
+
+
+def _metadata(doc, im, w, gin):
+    """Metadata of a platform + metadata image (ECEF state and camera rotation at line 0)."""
+    meta = doc.table(doc.get(im, "metadata", w, dict), f"{w}.metadata", TABLES["[images.metadata]"])
+    pos = doc.vector(meta, "position_m", f"{w}.metadata", 3)
+    vel = doc.vector(meta, "velocity_m_s", f"{w}.metadata", 3)
+    state_bounds(doc, f"{w}.metadata", pos, vel)
+    check_ground_near(doc, f"{w}.metadata", gin, pos)
+    rot_rows = doc.get(meta, "rotation", f"{w}.metadata", list)
+    if len(rot_rows) != 3:
+        raise doc.err(f"{w}.metadata.rotation", f"must be a 3 x 3 matrix, got {len(rot_rows)} rows")
+    R = np.array([doc.vector({"r": r}, "r", f"{w}.metadata.rotation[{k}]", 3) for k, r in enumerate(rot_rows)])
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise doc.err(f"{w}.metadata.rotation", "is not a rotation matrix (R R^T = I, det R = +1)")
+    return Metadata(pos, vel, R)
+
+
+def _modes(doc, im, w, model):
+    """Mode overrides of a platform + metadata image."""
+    platform = platform_of(model)
+    names = platform.trajectory.names + platform.attitude.names
+    specs = doc.table(im.get("parameters", {}), f"{w}.parameters")
+    modes = {}
+    for pname, v in specs.items():
+        if pname not in names:
+            raise doc.err(f"{w}.parameters.{pname}", f"model {model} has no such parameter; it has "
+                          f"{', '.join(names)}")
+        if pname in platform.fixed_attitude:
+            raise doc.err(f"{w}.parameters.{pname}", f"model {model} fixes {pname} itself (absolute constraint)")
+        modes[pname] = spec(doc, v, f"{w}.parameters.{pname}")
+    return modes
+
+
+def _model(doc, im, w, fam, what):
+    model = doc.get(im, "platform", w, str)
+    if model not in PLATFORMS or family(model) != fam:
+        known = [n for n in PLATFORMS if family(n) == fam]
+        raise doc.err(f"{w}.platform", f"unknown platform model {model!r}; {what} models: {', '.join(known)}")
+    return model
+
+
+def _orientation_job(doc, p):
+    """One image: platform + metadata (OrientationJob) or a product (RealImageJob)."""
+    im, w, iid = p["images"][0], "images[0]", p["ids"][0]
+    m, ground = p["measurements"][iid], p["ground"]
+    if p["sources"][iid] == "product":
+        cam, img = product_of(doc, im, w, iid, p["products"][iid], m)
+        blocks = img.blocks
+        job = RealImageJob(p["products"][iid], m, ground, p["gcp_ids"], p["check_ids"], blocks["attitude_correction"],
+                           blocks["time_offset"], img.platform.tau_ref, blocks.get("focal_plane_correction"), name=iid)
+        return job, _building(doc, lambda: product_adjustment(job, p["robust"], (cam, img))), None
+    if p["sources"][iid] != "metadata":
+        raise doc.err(w, "an orientation image gives platform + metadata, or a product")
+    model = _model(doc, im, w, POSITION_ROTATION, "orientation")
+    cam = p["cameras"][_camera_key(im, p["cameras"])][1]
+    job = OrientationJob(cam.camera, model, m, ground, p["gcp_ids"], p["check_ids"], _metadata(doc, im, w,
+                         p["ground_input"]), _modes(doc, im, w, model), cam.interior, cam.ccds, image=iid,
+                         bands=cam.bands)
+    return job, _building(doc, lambda: orientation_adjustment(job, p["robust"])), None
+
+
+def _calibration_job(doc, p):
+    """Orbit-attitude images of one camera (CalibrationJob), priors from the history."""
+    if len(p["cameras"]) != 1:
+        raise doc.err("sensor", "a calibration job calibrates one camera: give one [sensor]")
+    cam = next(iter(p["cameras"].values()))[1]
+    oa = []
+    for i, im in enumerate(p["images"]):
+        w, iid = f"images[{i}]", p["ids"][i]
+        if p["sources"][iid] != "parameters":
+            raise doc.err(w, "a calibration image gives platform + parameters (orbit data, star tracker); "
+                          "products, arcs and metadata images belong to strip jobs")
+        model = _model(doc, im, w, ORBIT_ATTITUDE, "calibration (orbit-attitude)")
+        img = parameter_image(doc, im, w, iid, cam.name, p["measurements"][iid])
+        oa.append(jitter_of(doc, im, w, OAImage(iid, model, img.blocks[TRAJECTORY], img.blocks[ATTITUDE],
+                                                img.measurements), cam.camera))
+    interior, ccds, mounting, joint = cam.interior, cam.ccds, cam.mounting, None
+    priors = _priors(doc, p["d"], p["base"], p["history"], p["sensor"])
+    if priors is not None:
+        interior, ccds, mounting, joint = apply_priors(doc, priors, interior, ccds, mounting)
+    job = CalibrationJob(cam.camera, oa, p["ground"], p["gcp_ids"], p["check_ids"], interior, ccds, mounting,
+                         p["threshold"], [(joint["names"], joint["mean"], joint["covariance"])] if joint else None,
+                         cam.bands)
+    return job, _building(doc, lambda: calibration_adjustment(job, p["robust"])), priors
+
+
+def _strip_job(doc, p):
+    """Any cameras and images of any source, orbit arcs, tie points (job_images)."""
+    arcs = arcs_of(doc, p["d"])
+    cameras, images = {}, []
+    for i, im in enumerate(p["images"]):
+        w, iid = f"images[{i}]", p["ids"][i]
+        m, src = p["measurements"][iid], p["sources"][iid]
+        if src == "product":
+            cam, img = product_of(doc, im, w, iid, p["products"][iid], m)
+            cameras[cam.name] = cam
+            images.append(jitter_of(doc, im, w, img, cam.camera))
+            continue
+        cname = _camera_key(im, p["cameras"])
+        cam = p["cameras"][cname][1]
+        cameras[cname] = cam
+        if src == "arc":
+            images.append(arc_image(doc, im, w, iid, cname, cam, arcs, m))
+        elif src == "parameters":
+            images.append(parameter_image(doc, im, w, iid, cname, m))
+        else:
+            model = _model(doc, im, w, POSITION_ROTATION, "ECEF position-rotation")
+            platform = platform_of(model)
+            if platform.frame != "ecef":
+                raise doc.err(f"{w}.platform", f"model {model} works in a local frame; a strip works in ECEF "
+                              f"(K1 K2 J2-1 J2-2)")
+            blocks = initial_blocks(platform, cam.camera, EcefFrame(), _metadata(doc, im, w, p["ground_input"]),
+                                    _modes(doc, im, w, model))
+            images.append(ImageBlocks(iid, cname, platform, blocks, m))
+        images[-1] = jitter_of(doc, im, w, images[-1], cam.camera)
+    idle = [c for c in p["cameras"] if c not in cameras]
+    if idle:
+        raise doc.err("cameras", f"camera(s) {', '.join(idle)} have no image")
+    used = {img.arc for img in images if img.arc is not None}
+    unused = [a for a in arcs if a not in used]
+    if unused:
+        raise doc.err("arcs", f"arc(s) {', '.join(unused)} have no image")
+    flags = [f for name, cam in cameras.items() for f in check_band_design(
+        cam.camera, cam.band_blocks(), [img.measurements for img in images if img.camera == name], p["gcp_ids"])]
+    adj = Adjustment(list(cameras.values()), images, p["ground"], p["gcp_ids"], p["check_ids"],
+                     arcs=[a for _, a in arcs.values()], robust=p["robust"], what="strip triangulation",
+                     correlation_threshold=p["threshold"], flags=flags)
+    return adj, adj, None
+
+
+# kind -> builder(doc, parts) -> (the kind's job, Adjustment, priors)
+BUILDERS = {"orientation": _orientation_job, "calibration": _calibration_job, "strip": _strip_job}
+assert set(BUILDERS) == set(KINDS)
+
+
+# ---------------------------------------------------------------------------- priors from the history
+
+def _database(doc, d, base, job_db, given):
+    """The history database of a calibration run (module docstring), an absolute path."""
+    from ..history.store import History
+    pri = d.get("priors")
+    pdb = (rel_path(base, doc.get(pri, "database", "priors", str, required=False)) if isinstance(pri, dict)
+           else None)
+    if given:
+        return History(given).path
+    if pdb and job_db and os.path.abspath(pdb) != os.path.abspath(job_db):
+        raise doc.err("priors.database", f"{pdb} is not the run's history database {job_db} ([history] "
+                      f"database): priors come from the database the run is recorded in")
+    return History(pdb or job_db).path
+
+
+def _priors(doc, d, base, hist, sensor):
+    if "priors" not in d:
+        return None
+    p = doc.table(d["priors"], "priors", TABLES["[priors]"])
+    run = p.get("from_history")
+    if run is None:
+        raise doc.err("priors.from_history", "missing key")
+    if not (run == "latest" or (isinstance(run, int) and not isinstance(run, bool))):
+        raise doc.err("priors.from_history", f"must be \"latest\" or a run id, got {run!r}")
+    from ..history.store import History, HistoryError
+    db = hist["database"]                     # the run's database (_database)
+    try:
+        rec = History(db).get_run(sensor, None if run == "latest" else run)
+    except HistoryError as exc:
+        raise doc.err("priors.from_history", str(exc)) from None
+    names = doc.get(p, "parameters", "priors", list, required=False)
+    if names is not None:
+        unknown = [n for n in names if n not in rec["parameters"]]
+        if unknown:
+            raise doc.err("priors.parameters", f"{', '.join(map(str, unknown))} not estimated in run {rec['id']}")
+    return {"run": rec["id"], "database": db, "utc": rec["utc"], "record": rec, "parameters": names}
+
+
+def apply_priors(doc, priors, interior, ccds, mounting):
+    """Priors from a previous run -> (interior, ccds, mounting, joint).
+
+    The camera parameters listed (default: every camera parameter that is not fixed in the
+    job and was estimated in that run) become weighted with that run's estimate as value and
+    its marginal sigma (sqrt of the diagonal of the run's unscaled covariance) as sigma, so
+    that a graph built from the blocks alone has independent priors.
+
+    `joint` describes the full prior: {"names": [...], "mean": [...], "covariance": [[...]]},
+    the selected parameters (names as in results.json, e.g. "ccd2.b0"), the run's estimates and
+    the run's covariance submatrix of them. The graph assembler adds ONE joint factor instead
+    of the diagonal priors of these parameters: graphs.adjustment.joint_prior.joint_prior_factor(
+    joint_prior_entries(joint["names"], labels, blocks), joint["mean"], joint["covariance"]),
+    and leaves those parameters out of the per-block diagonal priors (the same number of
+    prior rows, len(names)). Also stored as priors["joint"]; priors["used"] lists the names."""
+    rec = priors["record"]
+    est = dict(zip(rec["parameters"], zip(rec["values"], np.sqrt(np.diag(rec["covariance"])))))
+    blocks = {"interior": interior, "mounting": mounting, **{f"ccd{i}": b for i, b in enumerate(ccds)}}
+    wanted = priors["parameters"]
+    used = []
+    for label, b in blocks.items():
+        for n, m in zip(b.names, b.modes):
+            key = f"{label}.{n}"
+            if key in est and (key in wanted if wanted is not None else m != FIXED):
+                b = b.with_mode(n, WEIGHTED, est[key][0], est[key][1])
+                used.append(key)
+        blocks[label] = b
+    if not used:
+        raise doc.err("priors", f"run {rec['id']} estimated none of the job's camera parameters")
+    idx = [rec["parameters"].index(n) for n in used]
+    cov = np.asarray(rec["covariance"], dtype=float)[np.ix_(idx, idx)]
+    cov = 0.5 * (cov + cov.T)
+    if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov).min() <= 0:
+        raise doc.err("priors", f"run {rec['id']}'s covariance of the selected parameters is not positive "
+                      f"definite; select fewer parameters (priors.parameters)")
+    joint = {"names": used, "mean": [float(est[n][0]) for n in used], "covariance": cov.tolist()}
+    priors["used"], priors["joint"] = used, joint
+    return blocks["interior"], [blocks[f"ccd{i}"] for i in range(len(ccds))], blocks["mounting"], joint
+
+

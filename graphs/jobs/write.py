@@ -1,0 +1,385 @@
+"""Writing job files: TOML text of a job document, and the complete jobs (job.toml, CSV
+files, truth.json) of the built-in simulated scenarios (``pbcal simulate``).
+
+truth.json: a JSON object from the parameter names used in results.json ("label.name") to
+their true values in the simulation, so that anyone can check the recovery.
+"""
+
+import json
+import math
+import os
+
+import numpy as np
+
+from pbcal.factors.band_alignment import band_block
+from pbcal.factors.interior import ccd_blocks, interior_block
+from pbcal.factors.parameters import WEIGHTED
+from pbcal.scenarios.atomic import atomic_write_text
+
+# ---------------------------------------------------------------------------- writing jobs
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        return "nan" if math.isnan(v) else repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(type(v))
+
+
+def _toml_key(k):
+    return k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)
+
+
+def toml_text(d):
+    """TOML text of a job document (tables of scalars, arrays of tables one level deep)."""
+    lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, (dict, list))
+             or (isinstance(v, list) and not (v and isinstance(v[0], dict)))]
+    for k, v in d.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{k}]"] + _table_lines(k, v)
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            for item in v:
+                lines += ["", f"[[{k}]]"] + _table_lines(k, item)
+    return "\n".join(lines) + "\n"
+
+
+def _table_lines(prefix, t):
+    simple = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in t.items() if not (isinstance(v, dict) and len(v) > 3)]
+    for k, v in t.items():
+        if isinstance(v, dict) and len(v) > 3:
+            simple += ["", f"[{prefix}.{k}]"] + [f"{_toml_key(a)} = {_toml_value(b)}" for a, b in v.items()]
+    return simple
+
+
+def block_specs(block, only_changed_from=None):
+    """{name: spec} of a ParameterBlock (every parameter, or those differing from a base)."""
+    out = {}
+    for i, (n, v, m, s) in enumerate(zip(block.names, block.values, block.modes, block.sigmas)):
+        if only_changed_from is not None and m == only_changed_from.modes[i] and v == only_changed_from.values[i]:
+            continue
+        spec = {"mode": m, "value": float(v)}
+        if m == WEIGHTED:
+            spec["sigma"] = float(s)
+        out[n] = spec
+    return out
+
+
+# ---------------------------------------------------------------------------- jobs from built-in scenarios
+
+SIMULATED_GROUND_CRS = {"orientation": "EPSG:31982",                     # SIRGAS 2000 / UTM 22S
+                        "calibration": "+proj=geocent +ellps=GRS80 +units=m +no_defs"}
+
+
+def _write_ground(path, ground, gcp_ids, check_ids, crs):
+    from pbcal.scenarios.files import write_ground
+    from pbcal.scenarios.geodesy import from_ecef
+    keep = set(gcp_ids) | set(check_ids)
+    idx = [i for i, p in enumerate(ground.ids) if p in keep]
+    x, y, z = from_ecef(crs, ground.X[idx])
+    roles = ["GCP" if ground.ids[i] in set(gcp_ids) else "checkpoint" for i in idx]
+    write_ground(path, [ground.ids[i] for i in idx], np.stack([x, y, z], -1), ground.sigma[idx], roles)
+
+
+def _write_observations(path, images, band_names=None):
+    """The observations of [(image id, ImageMeasurements)]; `band_names` (a multi-band
+    camera's, index order): the band column too."""
+    from pbcal.scenarios.files import write_observations
+    pid, iid, ccd, C, L, s, band = [], [], [], [], [], [], []
+    for name, m in images:
+        pid += list(m.point_ids)
+        iid += [name] * len(m.point_ids)
+        ccd += list(m.ccd)
+        C += list(m.C)
+        L += list(m.L)
+        s += list(m.sigma_px)
+        if band_names is not None:
+            band += [band_names[b] for b in (np.zeros(len(m.point_ids), dtype=int) if m.band is None else m.band)]
+    write_observations(path, pid, iid, ccd, C, L, s, band if band_names is not None else None)
+
+
+def write_orientation_job(folder, job, view, name):
+    """Job file + CSV files of an OrientationJob of a built-in PRISM view (job.toml)."""
+    os.makedirs(folder, exist_ok=True)
+    _write_observations(os.path.join(folder, "observations.csv"), [(view, job.measurements)])
+    crs = SIMULATED_GROUND_CRS["orientation"]
+    _write_ground(os.path.join(folder, "ground.csv"), job.ground, job.gcp_ids, job.check_ids, crs)
+    m = job.metadata
+    doc = {"kind": "orientation", "name": name, "sensor": {"builtin": f"prism-{view}"},
+           "images": [{"id": view, "platform": job.model,
+                       "metadata": {"position_m": list(m.position), "velocity_m_s": list(m.velocity),
+                                    "rotation": [list(r) for r in m.rotation]}}],
+           "observations": [{"file": "observations.csv", "pixel_origin": 0}],
+           "ground_control": [{"file": "ground.csv", "crs": crs}],
+           "solver": {"max_iterations": 100}, "output": {"folder": "result"}}
+    path = os.path.join(folder, "job.toml")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(f"# pbcal job: single-image orientation of the simulated PRISM {view} scene\n" + toml_text(doc))
+    return path
+
+
+def write_calibration_job(folder, job, name, sensor="prism-nadir", comment="the simulated PRISM calibration field",
+                          measured=None):
+    """Job file + CSV files of a CalibrationJob (e.g. calibration_runs.field_job) (job.toml).
+    Every image and camera parameter is written with its mode, value and sigma. `sensor`: a
+    built-in sensor name or a [sensor] definition table (a multi-band camera's, with the band
+    column in the observations and the band-alignment specs in [camera]). With `measured` (a
+    file name) the job reads its observations from that file, which `pbcal measure` writes
+    from image chips, and observations.csv is not written."""
+    os.makedirs(folder, exist_ok=True)
+    bands = job.camera.band_names if job.camera.bands else None
+    if measured is None:
+        _write_observations(os.path.join(folder, "observations.csv"),
+                            [(im.name, im.measurements) for im in job.images], bands)
+    crs = SIMULATED_GROUND_CRS["calibration"]
+    _write_ground(os.path.join(folder, "ground.csv"), job.ground, job.gcp_ids, job.check_ids, crs)
+    base_ccd = ccd_blocks(job.camera.layout)
+    camera = {"interior": block_specs(job.interior, interior_block()),
+              **{f"ccd{i}": block_specs(b, base_ccd[i]) for i, b in enumerate(job.ccds)},
+              "mounting": block_specs(job.mounting)}
+    if bands:
+        camera.update({f"band_{n}": block_specs(b, band_block()) for n, b in zip(bands, job.bands)})
+    doc = {"kind": "calibration", "name": name, "sensor": {"builtin": sensor} if isinstance(sensor, str) else sensor,
+           "images": [{"id": im.name, "platform": im.platform,
+                       "parameters": {**block_specs(im.trajectory), **block_specs(im.attitude)}}
+                      for im in job.images],
+           "observations": [{"file": measured or "observations.csv"}],
+           "ground_control": [{"file": "ground.csv", "crs": crs}],
+           "camera": {k: v for k, v in camera.items() if v},
+           "solver": {"max_iterations": 100},
+           "output": {"folder": "result", "correlation_threshold": job.correlation_threshold}}
+    path = os.path.join(folder, "job.toml")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(f"# pbcal job: calibration run on {comment}\n" + toml_text(doc))
+    return path
+
+
+def write_truth(folder, truth):
+    """truth.json: {results.json parameter name: true value} (module docstring)."""
+    atomic_write_text(os.path.join(folder, "truth.json"),
+                      json.dumps({k: float(v) for k, v in truth.items()}, indent=1) + "\n")
+
+
+def _write_job(folder, doc, comment):
+    path = os.path.join(folder, "job.toml")
+    atomic_write_text(path, f"# pbcal job: {comment}\n" + toml_text(doc))
+    return path
+
+
+def write_strip_job(folder, strip, name):
+    """Job of the simulated PRISM triplet strip (scenarios.triplet): one orbit arc shared by
+    every image (orbit data as weighted priors), the star tracker attitudes as weighted priors,
+    the interior x0, y0, df, K1 of each camera weighted with laboratory sigmas, the rich GCP
+    set in the survey CRS. truth.json: the simulation's orbit, attitudes and interiors."""
+    from pbcal.factors.interior import CCD_NAMES, NAMES as IOP_NAMES
+    from pbcal.factors.mounting import NAMES as MOUNTING_NAMES
+    from pbcal.factors.orbit_arc import OrbitArcPropagator
+    from pbcal.factors.sensor_model import ATTITUDE
+    from ..builders.strip import triplet_job
+    job = triplet_job(strip, "rich", "shared")
+    os.makedirs(folder, exist_ok=True)
+    _write_observations(os.path.join(folder, "observations.csv"), [(im.name, im.measurements) for im in job.images])
+    _write_ground(os.path.join(folder, "ground.csv"), job.ground, job.gcp_ids, job.check_ids, strip.survey_crs)
+    prop = strip.propagator
+    doc = {"kind": "strip", "name": name,
+           "cameras": [{"name": c.name, "sensor": {"builtin": f"prism-{c.name}"},
+                        "interior": block_specs(c.interior, interior_block())} for c in job.cameras],
+           "arcs": [{"name": a.name, "epoch_state": list(a.state.values), "span_s": [prop.t_start, prop.t_end],
+                     "j2": bool(prop.j2), "parameters": block_specs(a.state)} for a in job.arcs],
+           "images": [{"id": im.name, "camera": im.camera, "arc": im.arc, "t_first_s": float(im.t_first),
+                       "parameters": block_specs(im.attitude)} for im in job.images],
+           "observations": [{"file": "observations.csv"}],
+           "ground_control": [{"file": "ground.csv", "crs": strip.survey_crs}],
+           "solver": {"max_iterations": 100}, "output": {"folder": "result"}}
+    truth = {f"orbit[{a.name}].{n}": v for a in job.arcs for n, v in zip(OrbitArcPropagator.names, strip.p_true)}
+    for im in strip.images:
+        truth.update({f"attitude[{im.name}].{n}": v for n, v in zip(job.images[0].attitude.names,
+                                                                     im.truth_state[ATTITUDE])})
+    for c in job.cameras:
+        truth.update({f"interior[{c.name}].{n}": v for n, v in zip(IOP_NAMES, strip.interior_truth[c.name])})
+        for i, b in enumerate(c.ccds):
+            truth.update({f"ccd{i}[{c.name}].{n}": v for n, v in zip(CCD_NAMES, b.values)})
+        truth.update({f"mounting[{c.name}].{n}": 0.0 for n in MOUNTING_NAMES})
+    write_truth(folder, truth)
+    return _write_job(folder, doc, "strip triangulation of the simulated PRISM triplet (one orbit arc, "
+                      f"{len(job.images)} images, {len(job.cameras)} cameras)")
+
+
+def write_product_job(folder, control, name, product_name="product.XML"):
+    """Job on a real vendor product with simulated control (scenarios.product_control): the
+    product file is copied into the folder; observations in the product's own pixel
+    convention (pixel_origin = its first pixel centre); ground control in geographic 3D
+    coordinates (EPSG:4979: longitude, latitude, ellipsoidal height); the attitude bias and
+    drift and the across-track focal-plane scale free, the line-time offset weighted
+    (0 +- 100 us: along track it moves the image as the pitch bias does), the across-track
+    offset fixed (it moves the image as the roll bias does)."""
+    import shutil
+    from pbcal.scenarios.files import write_ground, write_observations
+    from pbcal.scenarios.geodesy import from_ecef
+    im = control.image
+    os.makedirs(folder, exist_ok=True)
+    shutil.copyfile(im.path, os.path.join(folder, product_name))
+    col, row = im.to_vendor(control.C, control.L)
+    origin = int(round(im.pixel_origin))
+    write_observations(os.path.join(folder, "observations.csv"), control.ids, ["product"] * len(control.ids),
+                       np.zeros(len(control.ids), dtype=int), col, row, np.full(len(control.ids), control.sigma_px))
+    crs = "EPSG:4979"
+    x, y, z = from_ecef(crs, control.X)
+    write_ground(os.path.join(folder, "ground.csv"), control.ids, np.stack([x, y, z], -1),
+                 np.full((len(control.ids), 3), control.sigma_ground), control.roles)
+    free = "free"
+    doc = {"kind": "orientation", "name": name,
+           "images": [{"id": "product", "product": product_name,
+                       "corrections": {"attitude": {n: free for n in ("roll", "pitch", "yaw", "roll_rate",
+                                                                      "pitch_rate", "yaw_rate")},
+                                       "time_offset": {"dt": {"mode": WEIGHTED, "value": 0.0, "sigma": 1e-4}},
+                                       "focal_plane": {"across_scale": free},
+                                       "tau_ref_s": control.tau_ref}}],
+           "observations": [{"file": "observations.csv", "pixel_origin": origin}],
+           "ground_control": [{"file": "ground.csv", "crs": crs}],
+           "solver": {"max_iterations": 100}, "output": {"folder": "result"}}
+    write_truth(folder, control.truth)
+    return _write_job(folder, doc, f"real product {os.path.basename(im.path)} with simulated control: "
+                      "attitude bias, drift and focal-plane scale to recover")
+
+
+def write_jitter_job(folder, scene, jitter_table, name="jitter", kind="strip"):
+    """Job of a jitter scene (scenarios.jitter: the staggered PRISM-like focal plane, one image
+    "nadir"): the sensor defined as the PRISM nadir mosaic with the CCD stagger, the K1
+    platform initialised from the metadata (the smooth attitude without the jitter), the
+    image's [images.jitter] table `jitter_table`, the GCPs, DEM-tied tie points and
+    checkpoints in ECEF (EPSG:4978); up to 400 LM iterations (the K1 position and attitude,
+    nearly collinear over the narrow field, take 150-210 small steps on this scene, with or
+    without the jitter). `kind`: the job kind (jitter is estimated in strip jobs; another kind is refused)."""
+    from pbcal.scenarios.files import write_ground, write_observations
+    os.makedirs(folder, exist_ok=True)
+    o = scene.obs
+    write_observations(os.path.join(folder, "observations.csv"), o["ids"], ["nadir"] * len(o["ids"]), o["ccd"],
+                       o["C"], o["L"], o["sigma"])
+    gcps = set(scene.gcp_ids)
+    write_ground(os.path.join(folder, "ground.csv"), scene.ids, scene.X_survey, scene.sigma,
+                 ["GCP" if p in gcps else "checkpoint" for p in scene.ids])
+    ref, cam = scene.reference, scene.camera
+    s = ref.arc.state(np.array([ref.t_first]))[0]
+    stagger = [float(dx / cam.pixel_size) for dx in cam.layout.dx]
+    doc = {"kind": kind, "name": name,
+           "sensor": {"name": "STAGGERED", "focal_length_m": cam.focal_length, "pixel_size_m": cam.pixel_size,
+                      "line_period_s": cam.line_period, "lines": cam.n_lines,
+                      "mosaic": {"ccds": 4, "detectors": 4992, "overlap": 32, "image_columns": 14496,
+                                 "stagger_px": stagger}},
+           "images": [{"id": "nadir", "platform": "K1",
+                       "metadata": {"position_m": list(s[:3]), "velocity_m_s": list(s[3:]),
+                                    "rotation": [list(r) for r in ref.rotation(np.zeros(1))[0]]},
+                       "jitter": jitter_table}],
+           "observations": [{"file": "observations.csv"}],
+           "ground_control": [{"file": "ground.csv", "crs": "EPSG:4978"}],
+           "solver": {"max_iterations": 400}, "output": {"folder": "result"}}
+    return _write_job(folder, doc, f"strip job of the simulated staggered PRISM-like focal plane with jitter "
+                      f"({cam.n_lines} lines)")
+
+
+# ---------------------------------------------------------------------------- the built-in scenarios
+
+def _prism(folder, seed, view="nadir", model="K1", distribution=1):
+    from pbcal.scenarios.prism import simulate_prism_scene
+    from ..experiments.prism import scene_job
+    from ..experiments.montecarlo import prism_truth
+    job = scene_job(simulate_prism_scene(seed), view, model, distribution)
+    path = write_orientation_job(folder, job, view, f"prism-{view}-{model}-seed{seed}")
+    write_truth(folder, prism_truth(model, view, distribution)[1])
+    return path
+
+
+def _calibration(folder, seed, chips=False, **_):
+    """The calibration field's job; with `chips`, its observations to be measured on image
+    chips (chips/, chips.csv; `pbcal measure chips.csv -o measured.csv`) instead of given."""
+    from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
+    from pbcal.scenarios.calibration_field import simulate_calibration_field
+    from ..experiments.calibration_runs import field_job, truth_of
+    fld = simulate_calibration_field(seed)
+    job = field_job(fld)
+    path = write_calibration_job(folder, job, f"prism-calibration{'-chips' if chips else ''}-seed{seed}",
+                                 measured="measured.csv" if chips else None)
+    if chips:
+        from pbcal.measure import min_chip_side
+        from pbcal.scenarios.chip_field import write_field_chips
+        write_field_chips(folder, fld, seed, min_side=min_chip_side)
+    truth = truth_of(fld)
+    for p, im in zip(fld.passes, job.images):
+        for role, block in ((TRAJECTORY, im.trajectory), (ATTITUDE, im.attitude)):
+            truth.update({f"{role}[{im.name}].{n}": v for n, v in zip(block.names, p.truth[role])})
+    write_truth(folder, truth)
+    return path
+
+
+def write_multispectral_job(folder, seed=0):
+    """The calibration job of the simulated PAN + 4-band field (scenarios.multispectral,
+    graphs.experiments.band_runs.band_job: band alignment free, the PAN camera fixed at its calibration)
+    with its truth.json; the band column in observations.csv, the bands in [sensor]."""
+    from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
+    from pbcal.scenarios.multispectral import sensor_definition, simulate_band_field
+    from ..experiments.band_runs import band_job, truth_of
+    bf = simulate_band_field(seed)
+    job = band_job(bf)
+    path = write_calibration_job(folder, job, f"multispectral-calibration-seed{seed}", sensor_definition(),
+                                 "the simulated PAN + 4-band field (band alignment free)")
+    truth = truth_of(bf)
+    for p, im in zip(bf.field.passes, job.images):
+        for role, block in ((TRAJECTORY, im.trajectory), (ATTITUDE, im.attitude)):
+            truth.update({f"{role}[{im.name}].{n}": v for n, v in zip(block.names, p.truth[role])})
+    write_truth(folder, truth)
+    return path
+
+
+def _strip(folder, seed, **_):
+    from pbcal.scenarios.triplet import simulate_triplet_strip
+    return write_strip_job(folder, simulate_triplet_strip(seed), f"prism-triplet-strip-seed{seed}")
+
+
+def _pleiades(folder, seed, **_):
+    from pbcal.scenarios.product_control import simulate_product_control
+    return write_product_job(folder, simulate_product_control(seed=seed), f"pleiades-2018-control-seed{seed}",
+                             "PHRDIMAP_P1BP--2018122638935449CP.XML")
+
+
+def _jitter(folder, seed, **_):
+    """The staggered PRISM jitter scene (scenarios.jitter, 4000 lines) with the PRISM-like
+    6.5 Hz jitter of `pbcal experiments jitter` (graphs.experiments.jitter_runs, case prism-6.5hz), its
+    [images.jitter] that experiment's design (jitter_series: knots at the Nyquist spacing of
+    the stated 8 Hz band / 2, the PSD of stationary sigma PRIOR_SIGMA_PX, roll and pitch).
+    truth.json: the true knots (the least-squares spline of the injected jitter, every axis)
+    and the nominal interior and CCDs of the simulation; the K1 trajectory and attitude have
+    no exact truth (the polynomial model approximates the orbit and the orbital-frame attitude)."""
+    from pbcal.factors.interior import CCD, CCD_NAMES, INTERIOR, NAMES as IOP_NAMES
+    from pbcal.factors.jitter import ANGLES, JITTER
+    from pbcal.scenarios.jitter import IFOV
+    from ..experiments.jitter_runs import AXES, CASES, PRIOR_SIGMA_PX, case_scene, jitter_series
+    from ..adjustment.keys import block_label
+    case = CASES["prism-6.5hz"]
+    jitter = case.jitter
+    scene = case_scene(case, seed, 4000)
+    series = jitter_series(scene, case.band_hz, PRIOR_SIGMA_PX * IFOV)
+    table = {"knot_spacing_s": series.spline.spacing, "psd_rad2_per_hz": series.psd.level,
+             "corner_hz": series.psd.corner_hz, "axes": list(AXES)}
+    path = write_jitter_job(folder, scene, table, f"prism-jitter-6.5hz-seed{seed}")
+    knots = series.spline.fit(lambda t: jitter.value(t)[0])
+    truth = {f"{block_label(JITTER, 'nadir', False, k)}.{a}": knots[k, i] for k in range(series.spline.n_knots)
+             for i, a in enumerate(ANGLES)}
+    truth.update({f"interior.{n}": v for n, v in zip(IOP_NAMES, scene.state[INTERIOR])})
+    for i, values in enumerate(scene.state[CCD]):
+        truth.update({f"ccd{i}.{n}": v for n, v in zip(CCD_NAMES, values)})
+    write_truth(folder, truth)
+    return path
+
+
+# scenario -> writer(folder, seed, **options) -> path of job.toml; each also writes truth.json
+SIMULATED_JOBS = {"prism": _prism, "prism-calibration": _calibration, "strip": _strip, "pleiades": _pleiades,
+                  "jitter": _jitter}

@@ -1,0 +1,333 @@
+"""The result folder of a job run: results.json, residuals.csv, checkpoints.csv, report.md and a
+self-contained report.html (plots embedded as base64 PNG, graphs.output.plots).
+
+The folder is written atomically: everything goes into a temporary sibling folder which is
+renamed to the result folder at the end, with a manifest (.pbcal-manifest.json) listing
+every file; an existing result folder is replaced only with ``overwrite`` and only when pbcal
+wrote it (scenarios.outputs). The reports are
+rendered from the files alone (``render_reports``), so ``pbcal report DIR`` re-renders them.
+
+results.json: run metadata (pbcal version, job file, job hash, UTC date, kind, sensor),
+every parameter's estimate in SI with its unit, mode and sigmas (unscaled: a-priori
+sigma0 = 1; scaled by sigma0^2), its display unit and factor (graphs.output.units: shown = SI x
+factor), its glossary line and, when estimated, its sigma inflation sqrt((R^-1)_ii) and the
+three parameters most correlated with it; the unscaled covariance and correlation of the
+non-point parameters; the statistics (image points n_obs = n_image_points, observations
+2 n_obs, prior rows, unknowns, redundancy, GCP / checkpoint / tie-point counts, v'Pv,
+sigma0^2, sigma0 and its 95 % interval, chi-square band and verdict); the ground points in the
+local frame (GCPs and checkpoints surveyed, tie points solved); residual RMSE per CCD in
+pixels; the image columns of each CCD [first, count] per image; checkpoint figures per image (mean, standard deviation, RMSE, t-test per axis); the
+iterations (error, lambda, time); "jitter": the high-frequency attitude of every image
+with [images.jitter] (spline, stated PSD, knots and their per-axis covariance, the
+detrended RMS per axis; graphs.output.jitter_report; absent in folders of earlier versions: no
+jitter). report.md and report.html: graphs.output.job_report.
+residuals.csv: image_id, point_id, ccd, column, line, vx_px, vy_px (focal-plane residual,
+predicted - measured, x along track, y across track, in pixels).
+checkpoints.csv: image_id, point_id, e_m, n_m (surveyed position in the local geodetic frame
+at the GCP centroid) and de_m, dn_m, du_m (estimated - surveyed).
+"""
+
+import csv
+import datetime
+import io
+import json
+import os
+
+import numpy as np
+
+from pbcal import __version__
+
+from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.manifest import refresh_manifest
+from pbcal.scenarios.outputs import atomic_folder
+
+from .jitter_report import check_jitter, jitter_entries
+from ..adjustment.statistics import correlation
+from .units import display_estimates
+
+RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
+CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m", "du_m")
+
+
+def _finite(x):
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def residual_rows(result):
+    """One row per observation in the adjustment (RESIDUAL_COLUMNS)."""
+    out = []
+    for iid, _, rows in result.solution.batches:
+        r, m = result.residuals_px[iid], result.measurements[iid]
+        for k, row in enumerate(rows):
+            out.append(dict(image_id=iid, point_id=m.point_ids[row], ccd=int(m.ccd[row]), column=float(m.C[row]),
+                            line=float(m.L[row]), vx_px=float(r[k, 0]), vy_px=float(r[k, 1])))
+    return out
+
+
+def checkpoint_rows(loaded, result):
+    """One row per checkpoint measurement (CHECKPOINT_COLUMNS), surveyed E, N in the
+    result's local geodetic frame."""
+    enu = dict(zip(loaded.ground_ids, result.local.from_ecef(loaded.ground_ecef)))
+    out = []
+    for iid, cp in result.image_checkpoints.items():
+        for p, e in zip(cp.ids, cp.error_enu):
+            out.append(dict(image_id=iid, point_id=p, e_m=float(enu[p][0]), n_m=float(enu[p][1]),
+                            de_m=float(e[0]), dn_m=float(e[1]), du_m=float(e[2])))
+    return out
+
+
+def _checkpoint_figures(c):
+    """RMSE, mean and standard deviation of the errors per axis (E, N) and the t-test of the
+    mean against zero (statistics.bias_t_test)."""
+    e = np.asarray(c.error_enu, dtype=float)
+    std = e[:, :2].std(axis=0, ddof=1) if len(e) > 1 else np.full(2, np.nan)
+    return {"n": len(c.ids), "rmse_e_m": c.rmse_e, "rmse_n_m": c.rmse_n,
+            "mean_e_m": float(e[:, 0].mean()), "mean_n_m": float(e[:, 1].mean()),
+            "std_e_m": _finite(std[0]), "std_n_m": _finite(std[1]),
+            "t_e": _finite(c.t_e), "t_n": _finite(c.t_n), "t_critical": _finite(c.t_critical)}
+
+
+def _camera_of(adj):
+    """cameras(kind, owner) for units.display_estimates: a camera block's owner is a camera, an
+    image block's an image; a label without an owner belongs to the job's only camera or image."""
+    cams = {c.name: c.camera for c in adj.cameras}
+    of_image = {img.name: cams[img.camera] for img in adj.images}
+
+    def camera(kind, owner):
+        table = cams if kind in ("interior", "ccd", "mounting") else of_image
+        return table.get(owner) if owner is not None else (next(iter(table.values())) if len(table) == 1 else None)
+    return camera
+
+
+def _correlation_figures(names, cov, partners=3):
+    """{name: (sigma inflation, [(most correlated parameter, rho)] x partners)}: the inflation
+    sqrt((R^-1)_ii) is the parameter's sigma over its sigma with every other parameter known
+    (R the correlation matrix; 1 / (1 - multiple correlation^2) = (R^-1)_ii)."""
+    if len(names) < 2:
+        return {}
+    corr = correlation(cov)
+    try:
+        infl = np.sqrt(np.maximum(np.diag(np.linalg.inv(corr)), 1.0))
+    except np.linalg.LinAlgError:
+        return {}
+    order = np.argsort(-np.abs(corr - np.eye(len(names))), axis=1)[:, :partners]
+    return {n: (float(infl[i]), [(names[j], float(corr[i, j])) for j in order[i]]) for i, n in enumerate(names)}
+
+
+def _ground_points(loaded, result):
+    """[{id, kind (gcp, checkpoint, tie), e_m, n_m}] in the local geodetic frame: GCPs and
+    checkpoints at their surveyed position, tie points at their solved one."""
+    adj = loaded.adjustment
+    kind = {**{p: "gcp" for p in adj.gcp_ids}, **{p: "checkpoint" for p in adj.check_ids}}
+    rows = [i for i, p in enumerate(loaded.ground_ids) if p in kind]
+    ids = [loaded.ground_ids[i] for i in rows]
+    enu = result.local.from_ecef(loaded.ground_ecef[rows]) if rows else []
+    out = [dict(id=p, kind=kind[p], e_m=float(x[0]), n_m=float(x[1])) for p, x in zip(ids, enu)]
+    tie = [p for p in result.points if p not in kind]
+    if tie:
+        xyz = result.local.from_ecef(np.array([result.points[p] for p in tie]))
+        out += [dict(id=p, kind="tie", e_m=float(x[0]), n_m=float(x[1])) for p, x in zip(tie, xyz)]
+    return out
+
+
+def results_document(loaded, result, seconds=None):
+    """The JSON-ready results of a run (see module docstring)."""
+    est = display_estimates(result, _camera_of(loaded.adjustment))
+    for k, (infl, top) in _correlation_figures(result.parameter_names, result.covariance).items():
+        est[k]["sigma_inflation"] = infl
+        est[k]["most_correlated_with"] = [{"parameter": o, "rho": rho} for o, rho in top]
+    chi2 = result.chi2
+    multi = result.multi_checkpoints
+    r = max(result.redundancy, 1)
+    points = _ground_points(loaded, result)
+    doc = {
+        "run": {"pbcal_version": __version__, "job_file": os.path.abspath(loaded.path),
+                "job_file_from_result": os.path.relpath(os.path.abspath(loaded.path), os.path.abspath(loaded.output)),
+                "job_name": loaded.name,
+                "job_hash_sha256": loaded.job_hash, "kind": loaded.kind, "sensor": loaded.sensor,
+                "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "seconds": seconds, "images": loaded.image_ids,
+                "priors_from_history_run": loaded.priors["run"] if loaded.priors else None,
+                "history": loaded.run_history(), "priors": loaded.run_priors()},
+        "images": {name: {"platform": m.platform.name, "object_frame": m.frame.name,
+                          "ccd_columns": [[int(f), int(n)] for f, n in zip(m.camera.layout.first_column,
+                                                                           m.camera.layout.n_columns)]}
+                   for name, m in result.models.items()},
+        "local_frame": result.local.name,
+        "estimates": est,
+        "parameters": result.parameter_names,
+        "covariance_unscaled": result.covariance.tolist(),
+        "correlation": correlation(result.covariance).tolist(),
+        "statistics": {"n_obs": result.n_obs, "n_image_points": result.n_obs, "n_observations": 2 * result.n_obs,
+                       "n_prior_rows": result.n_prior, "n_unknowns": result.n_unknowns,
+                       "n_gcp": sum(p["kind"] == "gcp" for p in points),
+                       "n_checkpoints": sum(p["kind"] == "checkpoint" for p in points),
+                       "n_tie_points": sum(p["kind"] == "tie" for p in points),
+                       "redundancy": result.redundancy, "vtpv": chi2.vtpv,
+                       "sigma0_sq": chi2.sigma0_sq, "sigma0": float(np.sqrt(chi2.sigma0_sq)),
+                       "chi2_band_95": [chi2.lower, chi2.upper],
+                       "sigma0_band_95": [float(np.sqrt(chi2.lower / r)), float(np.sqrt(chi2.upper / r))],
+                       "chi2_pass": None if result.robust else bool(chi2.passed),      # robust: not chi-square
+                       "condition_number": float(result.condition),
+                       "covariance": "unscaled (a-priori sigma0 = 1); sigma_scaled = sigma * sqrt(sigma0_sq)",
+                       "robust_kernel": result.robust},
+        "ground_points": points,
+        "checkpoints": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints.items()},
+        "checkpoints_initial": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints_initial.items()},
+        "checkpoints_multi_image": None if multi is None else {
+            "n": len(multi.ids), "rmse_e_m": float(multi.rmse_enu[0]), "rmse_n_m": float(multi.rmse_enu[1]),
+            "rmse_u_m": float(multi.rmse_enu[2]), "rmse_3d_m": multi.rmse_3d,
+            "median_convergence_deg": float(np.median(multi.convergence_deg))},
+        "iterations": [{"iteration": it.iteration, "error": it.error, "lambda": it.lambda_, "seconds": it.seconds}
+                       for it in result.iterations],
+        "residuals_per_ccd": result.ccd_residuals,
+        "flags": list(result.flags),
+        "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
+        "jitter": jitter_entries(loaded.adjustment, result),
+    }
+    return doc
+
+
+def _csv(rows, columns):
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
+def read_csv(path, columns=None, min_rows=0):
+    """Rows of a result CSV (ccd as int, other non-id columns as float). Every defect -- a
+    missing or unreadable file, a header without `columns`, a value that is not a number,
+    fewer than `min_rows` rows -- is a ValueError naming the file (and line)."""
+    name = os.path.basename(path)
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            reader = csv.DictReader(f)
+            header = reader.fieldnames or []
+            rows = [(reader.line_num, r) for r in reader]
+    except FileNotFoundError:
+        raise ValueError(f"{path}: cannot read the result file: it is missing (a result folder holds "
+                         f"results.json, residuals.csv and checkpoints.csv)") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{path}: cannot read the result file ({exc})") from None
+    missing = [c for c in (columns or ()) if c not in header]
+    if missing:
+        raise ValueError(f"{path}: not a pbcal {name}: the header lacks {', '.join(missing)}")
+    out = []
+    for line, r in rows:
+        if None in r or any(v is None for v in r.values()):
+            raise ValueError(f"{path}, line {line}: wrong number of fields")
+        for k, v in r.items():
+            if k not in ("image_id", "point_id"):
+                try:
+                    r[k] = int(v) if k == "ccd" else float(v)
+                except ValueError:
+                    raise ValueError(f"{path}, line {line}: column {k!r}: {v!r} is not a number") from None
+                if k != "ccd" and not np.isfinite(r[k]):
+                    raise ValueError(f"{path}, line {line}: column {k!r} is {v}")
+        out.append(r)
+    if len(out) < min_rows:
+        raise ValueError(f"{path}: has no data rows")
+    return out
+
+
+def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
+    """Write the result folder atomically with its manifest (see module docstring and
+    scenarios.outputs: an existing folder is replaced only with ``overwrite`` and only when
+    pbcal wrote it; otherwise OutputRefused); returns the results document."""
+    folder = os.path.abspath(folder)
+    with atomic_folder(folder, "run", overwrite) as tmp:
+        doc = results_document(loaded, result, seconds)
+        res = residual_rows(result)
+        with open(os.path.join(tmp, "results.json"), "w", encoding="utf-8") as f:
+            json.dump(doc, f, indent=1)
+        for name, rows, cols in (("residuals.csv", res, RESIDUAL_COLUMNS),
+                                 ("checkpoints.csv", checkpoint_rows(loaded, result), CHECKPOINT_COLUMNS)):
+            with open(os.path.join(tmp, name), "w", encoding="utf-8", newline="") as f:
+                f.write(_csv(rows, cols))
+        render_reports(tmp)
+    return doc
+
+
+# ---------------------------------------------------------------------------- reports
+
+def read_results(folder):
+    """The results document (results.json) of a result folder, checked; a damaged or
+    incomplete one is a ValueError naming the file and what is wrong (a read error)."""
+    path = os.path.join(folder, "results.json")
+    if not os.path.isfile(path):
+        raise ValueError(f"{folder}: no results.json (not a pbcal result folder)")
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read the result file: damaged, not a results document ({exc})") from None
+    _check_results(path, doc)
+    return doc
+
+
+def load_result_folder(folder):
+    """(results document, residual rows, checkpoint rows) of a result folder (read_results;
+    the CSV files likewise checked)."""
+    doc = read_results(folder)
+    return (doc, read_csv(os.path.join(folder, "residuals.csv"), RESIDUAL_COLUMNS, min_rows=1),
+            read_csv(os.path.join(folder, "checkpoints.csv"), CHECKPOINT_COLUMNS))
+
+
+# what the reports read from results.json: key -> type (a dict: the keys of that table)
+_RESULTS_SCHEMA = {
+    "run": {"job_name": str, "kind": str, "sensor": str, "images": list, "pbcal_version": str, "utc": str,
+            "job_hash_sha256": str},
+    "statistics": {"n_obs": (int, float), "redundancy": (int, float), "vtpv": (int, float),
+                   "sigma0_sq": (int, float), "chi2_band_95": list, "chi2_pass": (bool, type(None)),
+                   "condition_number": (int, float), "n_observations": (int, float), "n_prior_rows": (int, float),
+                   "n_unknowns": (int, float), "n_gcp": int, "n_checkpoints": int, "n_tie_points": int,
+                   "sigma0": (int, float), "sigma0_band_95": list},
+    "estimates": dict, "parameters": list, "correlation": list, "iterations": list, "residuals_per_ccd": list,
+    "checkpoints": dict, "ground_points": list,
+}
+_DISPLAY = {"unit": str, "factor": (int, float), "sigma_unit": str, "sigma_factor": (int, float)}
+
+
+def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: damaged: {where or 'the document'} is not a JSON object")
+    for key, kind in schema.items():
+        w = f"{where}.{key}" if where else key
+        if key not in doc:
+            raise ValueError(f"{path}: damaged: missing {w!r} (not a complete pbcal results document)")
+        if isinstance(kind, dict):
+            _check_results(path, doc[key], kind, w)
+        elif not isinstance(doc[key], kind) or (isinstance(doc[key], bool) and not _allows_bool(kind)):
+            raise ValueError(f"{path}: damaged: {w!r} has the wrong type ({type(doc[key]).__name__})")
+    for k, e in doc.get("estimates", {}).items() if not where else ():
+        if not (isinstance(e, dict) and {"mode", "value", "sigma", "sigma_scaled"} <= set(e)):
+            raise ValueError(f"{path}: damaged: estimate {k!r} lacks mode, value, sigma or sigma_scaled")
+        numbers = [e["value"]] + [e[n] for n in ("sigma", "sigma_scaled") if e[n] is not None]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in numbers):
+            raise ValueError(f"{path}: damaged: estimate {k!r} holds a value or sigma that is not a number")
+        _check_results(path, e.get("display"), _DISPLAY, f"estimates.{k}.display")
+    if not where and "jitter" in doc:
+        check_jitter(path, doc["jitter"], doc["run"]["images"])
+
+
+def _allows_bool(kind):
+    return kind is bool or (isinstance(kind, tuple) and bool in kind)
+
+
+def verdict(passed):
+    """The chi-square verdict; None (a robust solve: sigma0^2 is not chi-square distributed) is n/a."""
+    return "n/a (robust kernel)" if passed is None else "pass" if passed else "FAIL"
+
+
+def render_reports(folder):
+    """(Re-)write report.md and report.html of a result folder from its files (and their
+    entries in its manifest, when it has one)."""
+    from .job_report import report_html, report_markdown
+    doc, res, cps = load_result_folder(folder)
+    md, html = report_markdown(doc), report_html(doc, res, cps)      # both rendered before either is replaced
+    atomic_write_text(os.path.join(folder, "report.md"), md)
+    atomic_write_text(os.path.join(folder, "report.html"), html)
+    refresh_manifest(folder, ["report.md", "report.html"])

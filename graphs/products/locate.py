@@ -1,0 +1,333 @@
+"""``pbcal locate``: geolocation of image pixels of a real product, and its inverse.
+
+    locate(metadata, row, col, height)         -> (lon, lat)   ray of the pixel meets the
+                                                               ellipsoidal height
+    locate_inverse(metadata, lon, lat, height) -> (row, col)   the rigorous ground-to-image
+
+Ground coordinates are WGS84 / ITRF geodetic longitude and latitude [deg] and ellipsoidal
+height [m] (pbcal's GRS80 ellipsoid; GRS80 and WGS84 differ by < 0.1 mm in height).
+Pixels are in the product's own convention, with integers at pixel centres:
+
+    Pleiades DIMAP v1, SPOT 5 DIMAP, SPOT 6/7 DIMAP v2   1-based (first pixel centre (1, 1))
+    DigitalGlobe ISD XML (WorldView, QuickBird, GeoEye)  0-based (first pixel centre (0, 0))
+    RPB text (RPC00B only)                               0-based
+
+The product is recognised by content, not by name: XML goes to
+``pbcal.scenarios.readers.read_product`` (the rigorous physical model of the metadata);
+anything else must be RPB text and is evaluated through its RPC (Newton on the
+ground-to-image polynomials for ``locate``).
+
+A result folder of ``pbcal run`` with ``--image ID`` is the solved model of that image
+(``graphs.products.solved.solved_image``: the job reloaded, its hash checked, every block set to the
+run's estimates), in the image's own pixel convention: a vendor product's (as above), a
+simulated sensor's pbcal 0-based pixel centres. ``locate`` intersects the ray of the pixel
+with the ellipsoid of height h, ``--inverse`` is the rigorous ground-to-image (Newton).
+"""
+
+import json
+import os
+import re
+
+import numpy as np
+
+from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
+from pbcal.scenarios.readers import read_product
+from pbcal.scenarios.rpc import read_dimap_global_rfm, read_rpb
+
+HEIGHT_RANGE = (-12_000.0, 100_000.0)    # ellipsoidal height [m]: deepest geoid low/trench .. edge of space
+PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
+              "SPOT 6/7 (DIMAP) 1-based; DigitalGlobe ISD XML and RPB text 0-based")
+
+
+class _RpcProduct:
+    """An RPC-only file seen through the interface ``locate`` uses: RPB text (0-based pixels,
+    pbcal's own convention) or a DIMAP document with only its Global_RFM (1-based, as pbcal
+    export writes it); the image extent taken as the RPC's normalisation domain
+    col_off +- col_scale, row_off +- row_scale (neither states the image size)."""
+
+    def __init__(self, path, dimap=False):
+        self.path = str(path)
+        self.rpc = read_dimap_global_rfm(self.path) if dimap else read_rpb(path)
+        self.pixel_origin = 1.0 if dimap else 0.0
+
+    def extent(self):
+        """(C_min, C_max, L_min, L_max) in pbcal pixels: the RPC's normalisation domain."""
+        r, o = self.rpc, self.rpc.pixel_origin
+        return (r.col_off - r.col_scale - o, r.col_off + r.col_scale - o, r.row_off - r.row_scale - o,
+                r.row_off + r.row_scale - o)
+
+    def to_pbcal(self, col, row):
+        return np.asarray(col, dtype=float) - self.pixel_origin, np.asarray(row, dtype=float) - self.pixel_origin
+
+    def to_vendor(self, C, L):
+        return np.asarray(C, dtype=float) + self.pixel_origin, np.asarray(L, dtype=float) + self.pixel_origin
+
+    def image_to_lonlat(self, C, L, h):
+        return self.rpc.image_to_ground(C, L, h, method="newton")
+
+    def lonlat_to_image(self, lon, lat, h):
+        return self.rpc.ground_to_image(lon, lat, h)
+
+
+class SolvedProduct:
+    """The solved model of one image of a result folder seen through the interface ``locate``
+    uses. Vendor (col, row) = pbcal (C, L) + pixel_origin; ground is ECEF via the model's
+    object frame (ECEF for products, a local frame for simulated scenes)."""
+
+    def __init__(self, solved):
+        self.solved = solved
+        self.path = f"{solved.result_dir} --image {solved.name}"
+        self.pixel_origin = float(solved.pixel_origin)
+        self.n_columns, self.n_lines = int(solved.n_columns), int(solved.n_lines)
+
+    def to_pbcal(self, col, row):
+        return np.asarray(col, dtype=float) - self.pixel_origin, np.asarray(row, dtype=float) - self.pixel_origin
+
+    def to_vendor(self, C, L):
+        return np.asarray(C, dtype=float) + self.pixel_origin, np.asarray(L, dtype=float) + self.pixel_origin
+
+    def image_to_lonlat(self, C, L, h):
+        m = self.solved.model
+        C, L, h = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (C, L, h)))
+        X = m.frame.to_ecef(m.image_to_ground(self.solved.state, m.camera.layout.ccd_of_column(C), C, L, height=h))
+        lon, lat, _ = ecef_to_geodetic(X)
+        return lon, lat
+
+    def lonlat_to_image(self, lon, lat, h):
+        m = self.solved.model
+        _, C, L = m.ground_to_image(self.solved.state, m.frame.from_ecef(geodetic_to_ecef(lon, lat, h)))
+        return C, L
+
+
+def open_solved(result_dir, image_id):
+    """SolvedProduct of image `image_id` of the result folder `result_dir`."""
+    from .solved import solved_image
+    if not os.path.isdir(result_dir):
+        raise ValueError(f"{result_dir}: no such result folder")
+    return SolvedProduct(solved_image(result_dir, image_id))
+
+
+def _head(path, limit=4_000_000):
+    """The first `limit` bytes of a file (enough to see what an XML document holds)."""
+    with open(path, "rb") as fh:
+        return fh.read(limit)
+
+
+def open_product(path, image=None):
+    """The product of `path` by content: XML -> the reader's MetadataImage, else RPB text;
+    a result folder with `image` -> that image's SolvedProduct."""
+    if image is not None or os.path.isdir(path):
+        if image is None:
+            raise ValueError(f"{path}: is a folder; a result folder needs --image ID (the image to locate in)")
+        if not os.path.exists(path):
+            raise ValueError(f"{path}: no such result folder")
+        if not os.path.isdir(path):
+            raise ValueError(f"{path}: --image needs a result folder of pbcal run, not a file")
+        return open_solved(path, image)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(512).lstrip()
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read ({e.strerror})") from None
+    if b"\0" in head:
+        raise ValueError(f"{path}: is a binary file, not product metadata (DIMAP or ISD XML, or RPB text)")
+    try:
+        if head.startswith(b"<"):
+            try:
+                return read_product(path)
+            except ValueError:
+                text = _head(path)
+                if b"Global_RFM" not in text or b"Sensor_Model_Characteristics" in text:
+                    raise
+                return _RpcProduct(path, dimap=True)            # a DIMAP RPC without a sensor model
+        return _RpcProduct(path)
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: is not text ({e.reason}); expected DIMAP or ISD XML, or RPB text") from None
+
+
+def _floats(what, **values):
+    out = []
+    for name, v in values.items():
+        a = np.atleast_1d(np.asarray(v, dtype=float))
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{what}: {name} must be finite, got {v}")
+        out.append(a)
+    h = out[-1]
+    if np.any((h < HEIGHT_RANGE[0]) | (h > HEIGHT_RANGE[1])):
+        raise ValueError(f"{what}: height {v} m is outside the physical range {HEIGHT_RANGE[0]:g} .. "
+                         f"{HEIGHT_RANGE[1]:g} m (ellipsoidal height of a point on or above the ground)")
+    return np.broadcast_arrays(*out)
+
+
+def _model_call(product, f, *args):
+    """A call into the sensor model; its numerical failures become a ValueError naming the product."""
+    try:
+        with np.errstate(all="ignore"):
+            return f(*args)
+    except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as e:
+        raise ValueError(f"{product.path}: {e}") from None
+
+
+def _distance_km(lon1, lat1, lon2, lat2):
+    p1, p2, dl = np.radians(lat1), np.radians(lat2), np.radians(np.asarray(lon2) - lon1)
+    c = np.sin(p1) * np.sin(p2) + np.cos(p1) * np.cos(p2) * np.cos(dl)
+    return 6371.0 * np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def _far_from_scene(product, lon, lat, h):
+    """A message if ground point (lon, lat) lies far from the scene's footprint (None if near
+    or unknown): the usual cause is longitude and latitude swapped."""
+    c0, c1, l0, l1 = _extent(product)
+    C = np.array([(c0 + c1) / 2, c0, c1, c0, c1])
+    L = np.array([(l0 + l1) / 2, l0, l0, l1, l1])
+    try:
+        with np.errstate(all="ignore"):
+            flon, flat = (np.asarray(v, dtype=float) for v in product.image_to_lonlat(C, L, np.full(5, h)))
+    except (ValueError, RuntimeError, ArithmeticError):
+        return None
+    if not np.all(np.isfinite(flon) & np.isfinite(flat)):
+        return None
+    radius = max(float(np.max(_distance_km(flon[0], flat[0], flon[1:], flat[1:]))), 1.0)
+    d = float(_distance_km(flon[0], flat[0], lon, lat))
+    if d <= 3 * radius + 20.0:
+        return None
+    msg = (f"{product.path}: ground point (lon {lon:g}, lat {lat:g}) lies {d:.0f} km from the scene (centre lon "
+           f"{flon[0]:.4f}, lat {flat[0]:.4f}, radius {radius:.0f} km), not in the image")
+    if abs(lon) <= 90 and float(_distance_km(flon[0], flat[0], lat, lon)) <= 3 * radius + 20.0:
+        msg += "; the values look swapped: --inverse takes LON LAT HEIGHT (longitude first)"
+    return msg
+
+
+def _scalar_or_array(like, *arrays):
+    if np.ndim(like) == 0:
+        return tuple(float(a[0]) for a in arrays)
+    return arrays
+
+
+def _extent(product):
+    """(C_min, C_max, L_min, L_max) of the image in pbcal pixels: its pixels' outer edges
+    (an RPB: its normalisation domain)."""
+    if isinstance(product, _RpcProduct):
+        return product.extent()
+    return -0.5, product.n_columns - 0.5, -0.5, product.n_lines - 0.5
+
+
+def _check_inside(product, C, L, what):
+    """ValueError unless pbcal pixels (C, L) lie on the image."""
+    c0, c1, l0, l1 = _extent(product)
+    out = (C < c0) | (C > c1) | (L < l0) | (L > l1)
+    if np.any(out):
+        i = int(np.flatnonzero(out)[0])
+        col, row = product.to_vendor(C[i], L[i])
+        (cv0, cv1), (rv0, rv1) = (np.r_[product.to_vendor([c0, c1], [l0, l1])].reshape(2, 2))
+        raise ValueError(f"{product.path}: {what} (row {float(row):.3f}, col {float(col):.3f}) is outside the "
+                         f"image (rows {rv0:g} .. {rv1:g}, columns {cv0:g} .. {cv1:g}, pixel edges)")
+
+
+def locate(metadata_path, row, col, height, image=None):
+    """(lon, lat) [deg] where the ray of pixel (row, col) (product convention) meets the
+    ellipsoidal `height` [m]; `image`: an image of the result folder `metadata_path`.
+    Scalars give floats, arrays give arrays."""
+    row_, col_, h = _floats("locate", row=row, col=col, height=height)
+    product = open_product(metadata_path, image)
+    C, L = product.to_pbcal(col_, row_)
+    _check_inside(product, C, L, "pixel")
+    lon, lat = _model_call(product, product.image_to_lonlat, C, L, h)
+    return _scalar_or_array(row, np.asarray(lon, dtype=float), np.asarray(lat, dtype=float))
+
+
+def locate_inverse(metadata_path, lon, lat, height, image=None):
+    """(row, col) (product convention) of the ground point (lon, lat [deg], ellipsoidal
+    height [m]); `image`: an image of the result folder `metadata_path`. Scalars give
+    floats, arrays give arrays."""
+    lon_, lat_, h = _floats("locate --inverse", lon=lon, lat=lat, height=height)
+    if np.any(np.abs(lat_) > 90.0):
+        raise ValueError(f"locate --inverse: latitude must be within [-90, 90] deg, got {lat} (the values are "
+                         f"LON LAT HEIGHT, longitude first)")
+    product = open_product(metadata_path, image)
+    try:
+        C, L = _model_call(product, product.lonlat_to_image, lon_, lat_, h)
+        _check_inside(product, np.asarray(C), np.asarray(L), "the ground point projects to")
+    except ValueError:
+        far = next((m for m in map(lambda i: _far_from_scene(product, lon_[i], lat_[i], h[i]), range(lon_.size))
+                    if m), None)
+        if far:
+            raise ValueError(far) from None
+        raise
+    col, row = product.to_vendor(C, L)
+    return _scalar_or_array(lon, np.asarray(row, dtype=float), np.asarray(col, dtype=float))
+
+
+def cmd_locate(args):
+    """Print the located point labelled with the names of the JSON fields
+    (``lon_deg=... lat_deg=...`` or ``row=... col=...``), or with --json one object with the
+    pixel, the ground point and the direction (register)."""
+    a, b, h = args.values
+    if args.inverse:
+        (row, col), (lon, lat) = locate_inverse(args.metadata, a, b, h, args.image), (a, b)
+        text = f"row={row:.6f} col={col:.6f}"
+    else:
+        (lon, lat), (row, col) = locate(args.metadata, a, b, h, args.image), (a, b)
+        text = f"lon_deg={lon:.10f} lat_deg={lat:.10f}"
+    if args.json:
+        text = json.dumps({"direction": "ground-to-image" if args.inverse else "image-to-ground",
+                           "row": float(row), "col": float(col), "lon_deg": float(lon), "lat_deg": float(lat),
+                           "height_m": float(h)}, allow_nan=False)
+    print(text)
+    return 0
+
+
+NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
+OPTIONS = ("--inverse", "--json", "-h", "--help")
+VALUED_OPTIONS = ("--image",)          # options followed by a value
+
+
+def negative_values(argv):
+    """argv of ``pbcal locate ...`` with negative VALUEs (-1e3, -0.5) kept as values: argparse
+    takes '-1e3' for an option. The options go first, then '--', then the positionals."""
+    argv = list(argv)
+    rest = argv[1:]
+    if "--" in rest:
+        head, tail = rest[:rest.index("--")], rest[rest.index("--") + 1:]
+    else:
+        head, tail = rest, []
+    if not any(NUMBER.match(a) for a in head):
+        return argv
+    opts, pos, i = [], [], 0
+    while i < len(head):
+        a = head[i]
+        if a in VALUED_OPTIONS and i + 1 < len(head):
+            opts += head[i:i + 2]
+            i += 2
+            continue
+        if a in OPTIONS or any(a.startswith(o + "=") for o in VALUED_OPTIONS):
+            opts.append(a)
+        else:
+            pos.append(a)
+        i += 1
+    return argv[:1] + opts + ["--"] + pos + tail
+
+
+def register(subparsers):
+    """Add ``locate`` to a ``parser.add_subparsers()`` object (sets ``func`` = cmd_locate)."""
+    p = subparsers.add_parser(
+        "locate", help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
+                       "ground point)",
+        description="Print 'lon_deg=LON lat_deg=LAT' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal "
+                    "HEIGHT [m], or with --inverse 'row=ROW col=COL' (pixels) of ground point LON LAT HEIGHT "
+                    "(--json: one JSON object), through the rigorous model of the "
+                    "product's metadata (RPB text: its RPC), or with a result folder and --image ID through the "
+                    "solved model of that image. The product is recognised by content. Pixel "
+                    "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "
+                    "0-based.")
+    p.add_argument("metadata", metavar="METADATA", help="product metadata: Pleiades/SPOT DIMAP XML, DigitalGlobe "
+                   "ISD XML, or RPB text; or a result folder of pbcal run (with --image)")
+    p.add_argument("values", metavar="VALUE", nargs=3, type=float,
+                   help="ROW COL HEIGHT, or with --inverse LON LAT HEIGHT (" + PIXEL_HELP + "; HEIGHT: "
+                   "ellipsoidal metres)")
+    p.add_argument("--inverse", action="store_true", help="ground to image: the values are LON LAT HEIGHT")
+    p.add_argument("--image", metavar="ID", help="with a result folder: the image whose solved model to use")
+    p.add_argument("--json", action="store_true", help="print one JSON object: direction (image-to-ground or "
+                   "ground-to-image), row, col (px), lon_deg, lat_deg (deg), height_m (m)")
+    p.set_defaults(func=cmd_locate)
+    return p

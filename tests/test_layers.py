@@ -1,0 +1,38 @@
+"""The layers of pbcal (tests/layers.py): no import cycle between modules, function-level
+imports included, and no import against the layer order. Read from the source with ast."""
+
+from pathlib import Path
+
+from layers import LAYERS, against_layers, cycles, layer_of, read_graph, top_level_modules
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_no_import_cycle():
+    assert cycles(read_graph(ROOT)) == []
+
+
+def test_no_import_against_the_layers():
+    assert against_layers(read_graph(ROOT)) == []
+
+
+def test_every_module_has_a_layer():
+    g = read_graph(ROOT)
+    assert all(0 <= layer_of(m) < len(LAYERS) for m in g.modules)
+
+
+def test_graphs_is_rooms():
+    assert top_level_modules(ROOT) == ["__init__.py", "cli.py"]
+
+
+def test_an_upward_import_is_caught(tmp_path):
+    """The checker itself: an adjustment module importing a builder is reported, and two
+    modules importing each other inside functions are a cycle."""
+    for d in ("factors", "measure", "scenarios", "graphs/adjustment", "graphs/builders"):
+        (tmp_path / d).mkdir(parents=True)
+        (tmp_path / d / "__init__.py").write_text("")
+    (tmp_path / "graphs/adjustment/a.py").write_text("def f():\n    from ..builders import b\n")
+    (tmp_path / "graphs/builders/b.py").write_text("from ..adjustment import a\n")
+    g = read_graph(tmp_path)
+    assert against_layers(g) == [("graphs.adjustment.a", "graphs.builders.b")]
+    assert cycles(g) == [["graphs.adjustment.a", "graphs.builders.b"]]
