@@ -65,7 +65,8 @@ def cmd_run(args):
     from .adjustment.assembler import assemble
     from .history.store import priors_note, run_history, write_and_record
     from .jobs import JobError, load_job
-    from .output.results import verdict, write_result_folder
+    from .output.job_report import verdict
+    from .output.results import write_result_folder
 
     loaded = load_job(args.job, output=args.out, history=args.history)
     inputs = [loaded.path, *loaded.files, args.history, loaded.history.get("database"),
@@ -195,7 +196,7 @@ def cmd_history(args):
     if old is not None:
         rows = compare(old, new, args.alpha)
     if args.plot:
-        from .output.plots import history_figure
+        from .history.plot import history_figure
         names = [n for n in new["parameters"]]
         history_figure(runs, names, args.plot)
         _say(args, f"wrote {args.plot}: {len(names)} parameter panel(s) of {args.sensor}, estimate ± 2 sigma "

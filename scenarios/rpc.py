@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .atomic import atomic_write_text
+from .readers.metadata import XmlDoc
 
 __all__ = ["RPC", "monomials", "read_dimap_global_rfm", "read_rpb", "parse_rpb", "read_isd_rpb", "format_rpb",
            "write_rpb", "format_dimap_rfm", "write_dimap_rfm"]
@@ -191,11 +192,10 @@ class RPC:
 def read_dimap_global_rfm(doc, pixel_origin=1.0):
     """RPC of a DIMAP v1 (Pleiades) document's Geoposition/Rational_Sensor_Model/Global_RFM.
 
-    `doc` is a ``pbcal.scenarios.readers.XmlDoc`` or a path. Direct_Model F_LON, F_LAT (40
+    `doc` is a ``pbcal.scenarios.readers.metadata.XmlDoc`` or a path. Direct_Model F_LON, F_LAT (40
     numbers each: 20 numerator then 20 denominator coefficients of (col_n, row_n, h_n)),
     Inverse_Model F_COL, F_ROW (of (lon_n, lat_n, h_n)); RFM_Validity Lon/Lat/Alt/Col/Row
     give A = scale, B = offset. Rows and columns are 1-based pixel centres."""
-    from pbcal.scenarios.readers import XmlDoc
     if not isinstance(doc, XmlDoc):
         doc = XmlDoc(doc)
     rfm = doc.find("Geoposition/Rational_Sensor_Model/Global_RFM")
@@ -267,7 +267,6 @@ def read_rpb(path, pixel_origin=0.0):
 def read_isd_rpb(doc, pixel_origin=0.0):
     """RPC of the <RPB><IMAGE> element of a DigitalGlobe ISD XML (same fields as RPB text,
     tag names upper case, coefficient lists as space-separated text)."""
-    from pbcal.scenarios.readers import XmlDoc
     if not isinstance(doc, XmlDoc):
         doc = XmlDoc(doc)
     img = doc.find("RPB/IMAGE")

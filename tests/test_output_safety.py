@@ -377,7 +377,7 @@ def test_experiments_out_is_a_file(tmp_path, capsys):
 
 
 def test_experiments_write_a_pbcal_folder_and_replace_it_with_force(tmp_path, monkeypatch, capsys):
-    from pbcal.graphs.analysis import preanalysis                  # the studies themselves: test_cli
+    from pbcal.graphs.experiments import preanalysis_studies as preanalysis   # the studies themselves: test_cli
     monkeypatch.setattr(preanalysis, "gcp_study", lambda model: [dict(model=model, layout="spread", n_gcp=6)])
     monkeypatch.setattr(preanalysis, "interior_study", lambda: [dict(passes=1, interior="f", estimable=True,
                                                                     max_correlation=0.1, between="")])

@@ -16,7 +16,8 @@ from pbcal.factors.ephemeris import (LagrangeEphemeris, QuaternionPolynomialAtti
                                      lagrange_interpolate, quaternion_to_rotation)
 from pbcal.factors.frames import geodetic_to_ecef
 from pbcal.factors.look_angles import LookAngleInterior, PolynomialOfColumn, TableOfColumn
-from pbcal.scenarios.readers import TimeScale, read_product
+from pbcal.scenarios.readers import read_product
+from pbcal.scenarios.readers.metadata import TimeScale
 from pbcal.scenarios.readers.pleiades import read_pleiades
 from pbcal.scenarios.readers.spot5 import read_spot5
 from pbcal.scenarios.readers.spot6 import extent_heights, read_spot6
@@ -308,7 +309,7 @@ def test_malformed_and_wrong_files(tmp_path):
 
 
 def test_coverage_check_names_the_samples():
-    from pbcal.scenarios.readers import check_coverage
+    from pbcal.scenarios.readers.metadata import check_coverage
     check_coverage("x.xml", "EPH", np.array([-1.0, 5.0]), 0.0, 1e-3, 1000)
     with pytest.raises(ValueError, match="x.xml: ATT samples cover"):
         check_coverage("x.xml", "ATT", np.array([0.5, 5.0]), 0.0, 1e-3, 1000)

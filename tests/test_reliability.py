@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from pbcal.graphs.adjustment.robust import kernel
 from pbcal.graphs.analysis import reliability as R
 from pbcal.graphs.builders.calibration import calibrate
 from pbcal.graphs.experiments.calibration_runs import field_job
@@ -114,8 +115,8 @@ def test_robust_kernels_resist_blunders(field_solved):
 
 def test_kernel_names():
     with pytest.raises(ValueError, match="unknown robust kernel"):
-        R.kernel("l1")
-    assert R.kernel("tukey").weight(10.0) == 0.0
+        kernel("l1")
+    assert kernel("tukey").weight(10.0) == 0.0
 
 
 def test_blunder_table_and_cli_registration(tmp_path):

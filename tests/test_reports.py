@@ -22,7 +22,8 @@ from pbcal.factors.platforms import PLATFORMS, platform
 from pbcal.graphs.cli import main
 from pbcal.graphs.history.store import History
 from pbcal.graphs.output.job_report import report_markdown
-from pbcal.graphs.output.plots import _history_displays, _vectors, nice_length
+from pbcal.graphs.history.plot import _history_displays
+from pbcal.graphs.output.plots import _vectors, nice_length
 from pbcal.graphs.output.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary, split_label
 
 from browser import chromium, load_page

@@ -5,6 +5,7 @@ import pytest
 
 from pbcal.graphs.experiments import montecarlo as M
 from pbcal.graphs.analysis import preanalysis as P
+from pbcal.graphs.experiments import preanalysis_studies as PS
 from pbcal.graphs.analysis import uncertainty as U
 from pbcal.graphs.experiments.prism import scene_job
 from pbcal.graphs.builders.orientation import orient_image
@@ -87,7 +88,7 @@ def test_preanalysis_matches_monte_carlo_spread():
     """Pre-analysis sigmas (plan without noise, linearised at the nominal state) against the
     spread of the estimates over noise seeds, per parameter (ON1, 1 px, 0.5 m; the report
     gives 200 seeds of the calibration field)."""
-    job, _, _ = P.planned_prism("ON1")
+    job, _, _ = PS.planned_prism("ON1")
     pa = P.preanalysis(job, orient_image)
     trials = M.consistency(range(60), "prism:ON1", workers=2)
     rows = M.spread_table(trials, reference=pa.sigmas)
@@ -106,10 +107,10 @@ def test_preanalysis_refuses_noisy_job(scene):
 
 
 def test_gcp_layouts():
-    _, ids, X = P.planned_prism("ON1")
-    assert len(set(P.gcp_layout(ids, X, 6, "spread"))) == 6
+    _, ids, X = PS.planned_prism("ON1")
+    assert len(set(PS.gcp_layout(ids, X, 6, "spread"))) == 6
     with pytest.raises(ValueError, match="layout"):
-        P.gcp_layout(ids, X, 6, "random")
+        PS.gcp_layout(ids, X, 6, "random")
 
 
 def test_propagation_through_jitter_knots():

@@ -2,6 +2,7 @@
 seeds with normalised errors against the truth, and the transfer test on an independent
 scene (checkpoint accuracy with calibrated against nominal parameters)."""
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -9,11 +10,13 @@ import numpy as np
 from pbcal.factors.interior import CCD_NAMES, NAMES as IOP_NAMES, ccd_blocks, interior_block
 from pbcal.factors.mounting import NAMES as MOUNTING_NAMES, mounting_block
 from pbcal.factors.parameters import FIXED, FREE, WEIGHTED, ParameterBlock
+from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.calibration_field import (ATTITUDE_SIGMA, MOUNTING_LAB_SIGMA, ORBIT_SIGMA,
                                                independent_scene, simulate_calibration_field)
 
 from ..builders.calibration import CalibrationJob, OAImage, calibrate
 from ..builders.orientation import GroundPoints, ImageMeasurements
+from ..output.report import csv_text, markdown_table, write_calibration
 
 SHAPE = ("a0", "b0", "py", "theta")
 
@@ -156,3 +159,22 @@ def transfer_test(fld, calibrated, seed=0, n_gcp=9):
         cp = res.checkpoints[scene.name]
         out[label] = (cp.rmse_e, cp.rmse_n)
     return out
+
+
+CALIBRATION_COLUMNS = ("name", "block", "truth", "mean_estimate", "mean_sigma", "mean_normalised_error",
+                       "std_normalised_error", "max_abs_normalised_error", "seeds")
+
+
+def write_calibration_experiments(folder, rows, result, truth, transfer):
+    """calibration.csv (per parameter over seeds), calibration.md (that table and the
+    transfer test) and the first run's calibration_report.json / .md."""
+    atomic_write_text(os.path.join(folder, "calibration.csv"), csv_text(rows, CALIBRATION_COLUMNS))
+    md = ["# Calibration field over seeds\n",
+          "Normalised error z = (estimate - truth) / sigma (unscaled covariance); over many seeds its mean "
+          "should be near 0 and its standard deviation near 1.\n",
+          markdown_table(rows, CALIBRATION_COLUMNS, {"truth": ".4g", "mean_estimate": ".4g", "mean_sigma": ".3g"}),
+          "\n## Transfer to an independent scene (9 GCPs, camera blocks fixed)\n",
+          "| camera blocks | checkpoint RMSE X_L (m) | checkpoint RMSE Y_L (m) |", "|---|---|---|"]
+    md += [f"| {k} | {e:.3f} | {n:.3f} |" for k, (e, n) in transfer.items()]
+    atomic_write_text(os.path.join(folder, "calibration.md"), "\n".join(md) + "\n")
+    write_calibration(folder, result, truth)

@@ -16,12 +16,12 @@ from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.prism_conditions import CONDITIONS, PAPER, conditions
 from pbcal.scenarios.sensors import VIEWS
 
-from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
-from .prism import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize
+from .calibration_runs import run_calibration_seeds, transfer_test, truth_of, write_calibration_experiments
+from .prism import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize, write_experiments
 from .prism_findings import sensitivity_orientations, study_markdown
 from ..builders.orientation import orient_image
 from ..output.progress import Progress, seed_range
-from ..output.report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
+from ..output.report import orientation_markdown, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
 # registered by uncertainty_runs, band_runs, jitter_runs and target_experiments
@@ -69,7 +69,7 @@ def cmd_preanalysis_studies(args):
     layout of GCPs (PRISM, ON1 and K1) and the estimability of interior sets with one and two
     view directions (calibration field); DIR/preanalysis_gcp.csv, preanalysis_interior.csv
     and preanalysis.md."""
-    from ..analysis.preanalysis import gcp_study, interior_study
+    from .preanalysis_studies import gcp_study, interior_study
     from ..output.report import atomic_write_text, csv_text, markdown_table
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()

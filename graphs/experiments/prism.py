@@ -9,12 +9,16 @@ per experiment and seed. With several seeds a summary gives the mean and the
 standard deviation of each figure per experiment.
 """
 
+import os
+
 import numpy as np
 
 from pbcal.factors.platforms import POSITION_ROTATION, models_of
+from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.prism_conditions import IDEAL
 
 from ..builders.orientation import GroundPoints, ImageMeasurements, Metadata, OrientationJob, orient_image
+from ..output.report import csv_text, markdown_table
 
 MODELS = models_of(POSITION_ROTATION)
 VIEW_ORDER = ("backward", "nadir")
@@ -101,3 +105,57 @@ def summarize(rows):
             s[f"{k}_std"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
         out.append(s)
     return out
+
+
+ADJUSTMENT = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "redundancy", "sigma0", "chi2",
+              "chi2_critical", "chi-square test", "rmse_xs_mm", "rmse_ys_mm", "rmse_xs_px", "rmse_ys_px")
+ACCURACY = ("experiment", "view", "distribution", "model", "seed", "n_check", "rmse_XL_m", "rmse_YL_m",
+            "t_XL", "t_YL", "t_critical")
+
+
+def _chi2_words(r):
+    if r["chi2"] > r["chi2_critical"]:
+        return "rejected (too large)"
+    return "rejected (too small)" if r["chi2"] < r["chi2_lower"] else "accepted"
+
+
+def experiments_markdown(rows, summary=None, preface=(), study=""):
+    """The experiment matrix in the shape of the PRISM paper (Rodrigues, Mitishita & Ferreira,
+    "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma") Tables 4/8
+    (adjustment), 5/9 (checkpoint RMSE) and 6/10 (t tests), plus mean/spread over seeds when
+    there are several. `preface`: lines stating the simulation's set-up; `study`: markdown of
+    the comparison with the paper (graphs.experiments.prism_findings), placed before the tables."""
+    fmts = {"rmse_xs_mm": ".4f", "rmse_ys_mm": ".4f", "chi2": ".3f", "chi2_critical": ".2f", "sigma0": ".3f"}
+    rows = [{**r, "chi-square test": _chi2_words(r)} for r in rows]
+    out = ["# PRISM experiment matrix (simulated scene)\n",
+           "Experiments 1-16: backward view, 17-32: nadir (the PRISM paper Tables 3, 7). Distribution 1: "
+           "14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints. chi2 = v'Pv against the 97.5 % "
+           "quantile with the adjustment's redundancy; the test accepts when v'Pv lies inside the two-sided 95 % "
+           "band (sigma0 = sqrt(v'Pv / redundancy), a-priori sigma0 = 1). "
+           "Checkpoint errors in the local geodetic frame at the GCP centroid (X_L east, Y_L north); "
+           "t: Student bias test (the PRISM paper Eq. 24).\n"]
+    if preface:
+        out += ["## Simulation set-up\n", "".join(f"- {line}\n" for line in preface)]
+    out += [study, "## Adjustment (Tables 4, 8)\n", markdown_table(rows, ADJUSTMENT, fmts),
+            "\n## Checkpoint accuracy and bias tests (Tables 5, 6, 9, 10)\n", markdown_table(rows, ACCURACY)]
+    if summary and summary[0]["n_seeds"] > 1:
+        cols = ["experiment", "view", "distribution", "model", "n_seeds"]
+        figs = ["sigma0", "chi2", "rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m", "t_XL", "t_YL"]
+        flat = []
+        for s in summary:
+            d = {c: s[c] for c in cols}
+            d["chi-square accepted"] = f"{round(s['chi2_pass_mean'] * s['n_seeds'])} of {s['n_seeds']}"
+            for f in figs:
+                d[f] = f"{s[f + '_mean']:.3f} ± {s[f + '_std']:.3f}"
+            flat.append(d)
+        out += ["\n## Mean ± standard deviation over seeds\n",
+                markdown_table(flat, cols + ["chi-square accepted"] + figs)]
+    return "\n".join(out)
+
+
+def write_experiments(folder, rows, summary, preface=(), study=""):
+    atomic_write_text(os.path.join(folder, "experiments.csv"), csv_text(rows, COLUMNS))
+    if summary and summary[0]["n_seeds"] > 1:
+        cols = list(summary[0].keys())
+        atomic_write_text(os.path.join(folder, "experiments_summary.csv"), csv_text(summary, cols))
+    atomic_write_text(os.path.join(folder, "experiments.md"), experiments_markdown(rows, summary, preface, study))

@@ -12,7 +12,7 @@ The knots cover the span of the image's parallax pairs (a point measured twice i
 image: staggered-CCD overlaps or bands); the design check (factors.jitter.check_design)
 runs when the job is assembled and its refusal names the problem. The knot priors' sigmas
 (stationary, and between neighbouring knots) must lie in the sanity range of any prior
-sigma (job_schema.SIGMA_BOUNDS): outside it a value is a typo, and its weights overflow.
+sigma (graphs.adjustment.sanity.SIGMA_BOUNDS): outside it a value is a typo, and its weights overflow.
 """
 
 from dataclasses import replace
@@ -20,7 +20,8 @@ from dataclasses import replace
 from pbcal.factors.jitter import AttitudeSpline, GaussMarkovPSD, JitterSeries, axes_problem, parallax_pairs
 
 from ..adjustment.jitter_graph import observation_tau
-from .schema import SIGMA_BOUNDS, TABLES
+from ..adjustment.sanity import SIGMA_BOUNDS
+from .schema import TABLES
 
 DEFAULT_AXES = ("roll", "pitch")
 

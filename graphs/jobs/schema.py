@@ -18,23 +18,19 @@ from pbcal.factors.mounting import mounting_block
 from pbcal.factors.parameters import MODES, WEIGHTED
 from pbcal.scenarios.triplet import triplet_camera
 
-from ..adjustment.keys import CCDS_PER_CAMERA
+from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
 from ..adjustment.optimizer import LMParams
+from ..adjustment.robust import KERNELS, kernel
 
 KINDS = ("orientation", "calibration", "strip")
 BUILTIN_SENSORS = ("prism-nadir", "prism-backward", "prism-forward")   # ALOS PRISM, its three views
-# sanity bounds of a sensor definition and an ephemeris state: beyond them a number is a typo
-SENSOR_BOUNDS = {"lines": 10_000_000, "detectors": 1_000_000, "ccds": CCDS_PER_CAMERA}   # CCD keys: graphs.adjustment.keys
+# sanity bounds of an ephemeris state: beyond them a number is a typo
 ORBIT_RADIUS_M = (6.4e6, 5.0e7)         # geocentric distance of the satellite
 SPEED_M_S = (1.0e3, 1.2e4)
 SOLVER_KEYS = {"max_iterations": int, "relative_tol": float, "absolute_tol": float, "lambda_initial": float}
 SOLVER_BOUNDS = {"max_iterations": 100_000, "relative_tol": 1.0, "absolute_tol": 1e6, "lambda_initial": 1e8}
-ROBUST_KERNELS = ("huber", "cauchy", "tukey")
 ROBUST_C = (0.5, 20.0)                  # tuning constants [sigmas] that keep a kernel meaningful
 MAX_JOB_BYTES = 16_000_000
-SIGMA_BOUNDS = (1e-15, 1e15)            # a prior sigma outside is a typo in any SI unit pbcal uses
-SENSOR_RANGES = {"focal_length_m": (1e-3, 100.0), "pixel_size_m": (1e-7, 1e-3), "line_period_s": (1e-6, 1.0),
-                 "view_tilt_deg": (-90.0, 90.0)}
 BAND_DELAY_S, BAND_OFFSET_M = 60.0, 0.5     # sanity bounds of a band's line delay and focal-plane offsets
 
 
@@ -419,14 +415,13 @@ def solver_of(doc, d):
         r = s["robust"]
         r = {"kernel": r} if isinstance(r, str) else doc.table(r, "solver.robust", TABLES["[solver.robust]"])
         name = doc.get(r, "kernel", "solver.robust", str)
-        if name not in ROBUST_KERNELS:
+        if name not in KERNELS:
             raise doc.err("solver.robust.kernel", f"unknown robust kernel {name!r}; use one of "
-                          f"{', '.join(ROBUST_KERNELS)}")
+                          f"{', '.join(KERNELS)}")
         c = doc.positive(r, "c", "solver.robust", float, required=False)
         if c is not None and not ROBUST_C[0] <= c <= ROBUST_C[1]:
             raise doc.err("solver.robust.c", f"{c:g} is outside [{ROBUST_C[0]:g}, {ROBUST_C[1]:g}] (sigmas of the "
                           f"whitened residual; e.g. huber 1.345, cauchy 2.385, tukey 4.685)")
-        from ..analysis.reliability import kernel
         robust = kernel(name, c)
     return LMParams(**kw), robust
 

@@ -13,7 +13,7 @@ import numpy as np
 from pbcal.factors.jitter import ANGLES, JITTER
 
 from ..adjustment.jitter_graph import knot_index
-from .plots import _png, plt
+from .figures import plt, png_base64
 
 
 def _trend_basis(tau, degree):
@@ -89,4 +89,4 @@ def jitter_figure(tau, injected, estimated, sigma, ifov, title="jitter"):
         row.legend(fontsize=7, loc="upper right")
     ax[-1, 0].set_xlabel("time from the first line (s)")
     ax[0, 0].set_title(title)
-    return _png(fig)
+    return png_base64(fig)

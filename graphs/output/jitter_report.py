@@ -24,7 +24,7 @@ is the jitter the parallax determines.
 
 check_jitter refuses, naming the key, an entry whose values are not of a run: not numbers
 (strings, booleans), times beyond the longest image (TIME_BOUND_S), angles beyond pi,
-sigmas outside the prior sanity range (job_schema.SIGMA_BOUNDS), a sigma_rad that is not
+sigmas outside the prior sanity range (graphs.adjustment.sanity.SIGMA_BOUNDS), a sigma_rad that is not
 that of the stated PSD, an IFOV outside the sensor ranges, a knot covariance that is not
 symmetric positive semi-definite.
 """
@@ -36,7 +36,7 @@ import numpy as np
 from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline, GaussMarkovPSD, axes_problem
 
 from .jitter_plots import jitter_figure, knot_covariances, spline_curve
-from ..jobs.schema import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
+from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
 from .report import markdown_table
 from .units import ARCSEC_PER_RAD
 

@@ -24,8 +24,8 @@ import math
 import re
 
 from .jitter_report import jitter_section
+from .plots import figures
 from .report import markdown_table
-from .results import verdict
 from ..adjustment.statistics import chi_square_test
 from .units import shown, sigma_text, split_label
 
@@ -33,6 +33,11 @@ from .units import shown, sigma_text, split_label
 _NUMBER = re.compile(r"[-+]?(\d[\d.]*|\.\d+)(e[-+]?\d+)?( [^\s]+)?|\[[-+\d., e]+\]")
 INFLATION_SHOWN = 10.0          # sigma inflation from which a parameter's correlation is explained
 EXPLAINED_MAX = 12
+
+
+def verdict(passed):
+    """The chi-square verdict; None (a robust solve: sigma0^2 is not chi-square distributed) is n/a."""
+    return "n/a (robust kernel)" if passed is None else "pass" if passed else "FAIL"
 
 
 def _prior_fit(sigma0_sq, redundancy):
@@ -329,7 +334,6 @@ _STYLE = ("body{font-family:sans-serif;max-width:1150px;margin:auto;padding:0 12
 
 
 def report_html(doc, residuals, checkpoints):
-    from .plots import figures
     title = html.escape(f"pbcal report: {doc['run']['job_name']}")
     parts = ["<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>", f"<title>{title}</title>",
              f"<style>{_STYLE}</style></head><body>", f"<h1>{title}</h1>"]

@@ -10,35 +10,18 @@ colour per image (pass) throughout, with a legend:
 - convergence (cost per Levenberg-Marquardt iteration, log scale);
 - the estimated jitter of each jittered image with its 95 % band (graphs.output.jitter_report).
 Every vector plot sets its limits to hold every arrow (no arrow is clipped at the axes).
-Plots of a calibration history: parameters over the runs with 2-sigma bars in their display
-units (history_figure).
 """
 
-import base64
-import io
 import math
-import warnings
 
-import matplotlib
+import numpy as np
+from matplotlib.lines import Line2D
+from matplotlib.ticker import MaxNLocator
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
-
-from .units import camera_parameter_display  # noqa: E402
+from .figures import plt, png_base64
+from .jitter_report import jitter_figures
 
 MARKERS = {"gcp": ("^", "GCP"), "checkpoint": ("o", "checkpoint"), "tie": (".", "tie point")}
-
-
-def _png(fig):
-    buf = io.BytesIO()
-    with warnings.catch_warnings():               # ids in scripts the font lacks are drawn as boxes
-        warnings.filterwarnings("ignore", message="Glyph .* missing from font")
-        fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 def nice_length(x):
@@ -105,7 +88,7 @@ def residual_vectors(doc, residuals):
     ax.set_title(f"image residuals (predicted - measured), arrows x{k:.3g}; dashed: CCD boundaries")
     ax.legend(handles=arrows + ax.get_legend_handles_labels()[0], fontsize=8, loc="upper left",
               bbox_to_anchor=(1.01, 1.0))
-    return _png(fig)
+    return png_base64(fig)
 
 
 def checkpoint_vectors(doc, checkpoints):
@@ -136,7 +119,7 @@ def checkpoint_vectors(doc, checkpoints):
     ax.set_title(f"checkpoint errors (estimated - surveyed), arrows x{k:.3g}")
     ax.legend(handles=arrows + ax.get_legend_handles_labels()[0], fontsize=8, loc="upper left",
               bbox_to_anchor=(1.01, 1.0))
-    return _png(fig)
+    return png_base64(fig)
 
 
 def residual_distribution(residuals):
@@ -167,7 +150,7 @@ def residual_distribution(residuals):
                 ax.set_ylabel(f"residual {label} (px)", fontsize=8)
             ax.tick_params(labelsize=7)
             ax.xaxis.set_major_locator(MaxNLocator(4))
-    return _png(fig)
+    return png_base64(fig)
 
 
 def correlation_heatmap(names, corr):
@@ -180,7 +163,7 @@ def correlation_heatmap(names, corr):
         ax.set_yticks(range(n), names, fontsize=6)
     fig.colorbar(im, ax=ax, shrink=0.8, label="correlation coefficient (-1 to 1)")
     ax.set_title("correlation of the non-point parameters")
-    return _png(fig)
+    return png_base64(fig)
 
 
 def convergence(iterations):
@@ -190,7 +173,7 @@ def convergence(iterations):
     ax.set_xlabel("iteration")
     ax.set_ylabel("cost 0.5 v'Pv (dimensionless)")
     ax.set_title("convergence (Levenberg-Marquardt)")
-    return _png(fig)
+    return png_base64(fig)
 
 
 def figures(doc, residuals, checkpoints):
@@ -203,43 +186,4 @@ def figures(doc, residuals, checkpoints):
         out.append(("Correlation matrix", correlation_heatmap(doc["parameters"], doc["correlation"])))
     if doc["iterations"]:
         out.append(("Convergence", convergence(doc["iterations"])))
-    from .jitter_report import jitter_figures          # here: graphs.output.jitter_plots draws with this module
     return out + jitter_figures(doc)
-
-
-def _history_displays(runs, names):
-    """{name: display unit} of the camera parameters: those of the latest run's results.json
-    (its camera's pixel size gives py in ppm) while its folder is readable, else by the label
-    alone (graphs.output.units.camera_parameter_display)."""
-    from .results import read_results
-    try:
-        est = read_results(runs[-1]["result_dir"])["estimates"] if runs and runs[-1]["result_dir"] else {}
-    except ValueError:
-        est = {}
-    return {n: est[n]["display"] if n in est else camera_parameter_display(n) for n in names}
-
-
-def history_figure(runs, names, path):
-    """Parameters over the runs (estimate with 2-sigma bars, display units of graphs.output.units), one
-    panel per parameter, to a PNG file."""
-    displays = _history_displays(runs, names)
-    n = len(names)
-    cols = min(n, 3)
-    rows = (n + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.9 * rows), squeeze=False)
-    for ax, name in zip(axes.flat, names):
-        d = displays[name]
-        pts = [(r["utc"], r["id"], *r["estimate"](name)) for r in runs if r["estimate"](name) is not None]
-        x = list(range(len(pts)))
-        ax.errorbar(x, [p[2] * d["factor"] for p in pts], yerr=[2 * p[3] * d["factor"] for p in pts], fmt="o-",
-                    capsize=3)
-        ax.set_xticks(x, [f"#{p[1]}\n{p[0][:10]}" for p in pts], fontsize=7)
-        ax.set_xlabel("run (id, UTC date)", fontsize=8)
-        ax.set_ylabel(d["unit"], fontsize=8)
-        ax.set_title(name, fontsize=9)
-    for ax in list(axes.flat)[n:]:
-        ax.axis("off")
-    fig.suptitle("calibration history: estimate ± 2 sigma (unscaled) per run")
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
-    fig.savefig(path, format="png", dpi=90)
-    plt.close(fig)

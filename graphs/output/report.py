@@ -10,7 +10,6 @@ import numpy as np
 
 from pbcal.scenarios.atomic import atomic_write_text
 
-from ..experiments.prism import COLUMNS
 from .units import display_estimates, shown, value_text
 
 
@@ -41,60 +40,6 @@ def _fmt(v, f=None):
         text = f"{v:.3f}" if abs(v) < 1e4 else f"{v:.3e}"
         return "0.000" if text == "-0.000" else text
     return "n/a" if v is None else str(v)
-
-
-ADJUSTMENT = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "redundancy", "sigma0", "chi2",
-              "chi2_critical", "chi-square test", "rmse_xs_mm", "rmse_ys_mm", "rmse_xs_px", "rmse_ys_px")
-ACCURACY = ("experiment", "view", "distribution", "model", "seed", "n_check", "rmse_XL_m", "rmse_YL_m",
-            "t_XL", "t_YL", "t_critical")
-
-
-def _chi2_words(r):
-    if r["chi2"] > r["chi2_critical"]:
-        return "rejected (too large)"
-    return "rejected (too small)" if r["chi2"] < r["chi2_lower"] else "accepted"
-
-
-def experiments_markdown(rows, summary=None, preface=(), study=""):
-    """The experiment matrix in the shape of the PRISM paper (Rodrigues, Mitishita & Ferreira,
-    "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma") Tables 4/8
-    (adjustment), 5/9 (checkpoint RMSE) and 6/10 (t tests), plus mean/spread over seeds when
-    there are several. `preface`: lines stating the simulation's set-up; `study`: markdown of
-    the comparison with the paper (graphs.experiments.prism_findings), placed before the tables."""
-    fmts = {"rmse_xs_mm": ".4f", "rmse_ys_mm": ".4f", "chi2": ".3f", "chi2_critical": ".2f", "sigma0": ".3f"}
-    rows = [{**r, "chi-square test": _chi2_words(r)} for r in rows]
-    out = ["# PRISM experiment matrix (simulated scene)\n",
-           "Experiments 1-16: backward view, 17-32: nadir (the PRISM paper Tables 3, 7). Distribution 1: "
-           "14 GCP + 9 checkpoints; 2: 9 GCP + 14 checkpoints. chi2 = v'Pv against the 97.5 % "
-           "quantile with the adjustment's redundancy; the test accepts when v'Pv lies inside the two-sided 95 % "
-           "band (sigma0 = sqrt(v'Pv / redundancy), a-priori sigma0 = 1). "
-           "Checkpoint errors in the local geodetic frame at the GCP centroid (X_L east, Y_L north); "
-           "t: Student bias test (the PRISM paper Eq. 24).\n"]
-    if preface:
-        out += ["## Simulation set-up\n", "".join(f"- {line}\n" for line in preface)]
-    out += [study, "## Adjustment (Tables 4, 8)\n", markdown_table(rows, ADJUSTMENT, fmts),
-            "\n## Checkpoint accuracy and bias tests (Tables 5, 6, 9, 10)\n", markdown_table(rows, ACCURACY)]
-    if summary and summary[0]["n_seeds"] > 1:
-        cols = ["experiment", "view", "distribution", "model", "n_seeds"]
-        figs = ["sigma0", "chi2", "rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m", "t_XL", "t_YL"]
-        flat = []
-        for s in summary:
-            d = {c: s[c] for c in cols}
-            d["chi-square accepted"] = f"{round(s['chi2_pass_mean'] * s['n_seeds'])} of {s['n_seeds']}"
-            for f in figs:
-                d[f] = f"{s[f + '_mean']:.3f} ± {s[f + '_std']:.3f}"
-            flat.append(d)
-        out += ["\n## Mean ± standard deviation over seeds\n",
-                markdown_table(flat, cols + ["chi-square accepted"] + figs)]
-    return "\n".join(out)
-
-
-def write_experiments(folder, rows, summary, preface=(), study=""):
-    atomic_write_text(os.path.join(folder, "experiments.csv"), csv_text(rows, COLUMNS))
-    if summary and summary[0]["n_seeds"] > 1:
-        cols = list(summary[0].keys())
-        atomic_write_text(os.path.join(folder, "experiments_summary.csv"), csv_text(summary, cols))
-    atomic_write_text(os.path.join(folder, "experiments.md"), experiments_markdown(rows, summary, preface, study))
 
 
 def orientation_dict(result):
@@ -218,22 +163,3 @@ def calibration_markdown(result, truth=None):
 def write_calibration(folder, result, truth=None, prefix="calibration_report"):
     atomic_write_text(os.path.join(folder, f"{prefix}.json"), json.dumps(calibration_dict(result, truth), indent=2))
     atomic_write_text(os.path.join(folder, f"{prefix}.md"), calibration_markdown(result, truth))
-
-
-CALIBRATION_COLUMNS = ("name", "block", "truth", "mean_estimate", "mean_sigma", "mean_normalised_error",
-                       "std_normalised_error", "max_abs_normalised_error", "seeds")
-
-
-def write_calibration_experiments(folder, rows, result, truth, transfer):
-    """calibration.csv (per parameter over seeds), calibration.md (that table and the
-    transfer test) and the first run's calibration_report.json / .md."""
-    atomic_write_text(os.path.join(folder, "calibration.csv"), csv_text(rows, CALIBRATION_COLUMNS))
-    md = ["# Calibration field over seeds\n",
-          "Normalised error z = (estimate - truth) / sigma (unscaled covariance); over many seeds its mean "
-          "should be near 0 and its standard deviation near 1.\n",
-          markdown_table(rows, CALIBRATION_COLUMNS, {"truth": ".4g", "mean_estimate": ".4g", "mean_sigma": ".3g"}),
-          "\n## Transfer to an independent scene (9 GCPs, camera blocks fixed)\n",
-          "| camera blocks | checkpoint RMSE X_L (m) | checkpoint RMSE Y_L (m) |", "|---|---|---|"]
-    md += [f"| {k} | {e:.3f} | {n:.3f} |" for k, (e, n) in transfer.items()]
-    atomic_write_text(os.path.join(folder, "calibration.md"), "\n".join(md) + "\n")
-    write_calibration(folder, result, truth)

@@ -42,6 +42,7 @@ from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
 from .jitter_report import check_jitter, jitter_entries
+from .job_report import report_html, report_markdown
 from ..adjustment.statistics import correlation
 from .units import display_estimates
 
@@ -317,15 +318,9 @@ def _allows_bool(kind):
     return kind is bool or (isinstance(kind, tuple) and bool in kind)
 
 
-def verdict(passed):
-    """The chi-square verdict; None (a robust solve: sigma0^2 is not chi-square distributed) is n/a."""
-    return "n/a (robust kernel)" if passed is None else "pass" if passed else "FAIL"
-
-
 def render_reports(folder):
     """(Re-)write report.md and report.html of a result folder from its files (and their
     entries in its manifest, when it has one)."""
-    from .job_report import report_html, report_markdown
     doc, res, cps = load_result_folder(folder)
     md, html = report_markdown(doc), report_html(doc, res, cps)      # both rendered before either is replaced
     atomic_write_text(os.path.join(folder, "report.md"), md)

@@ -22,7 +22,7 @@ from pbcal.factors.look_angles import LookAngleInterior, PolynomialOfColumn
 from pbcal.factors.sensor_model import ImageModel
 
 from pbcal.scenarios.rpc import read_dimap_global_rfm
-from . import MetadataImage, TimeScale, XmlDoc, check_coverage, sampled_ephemeris, single_array_camera
+from .metadata import MetadataImage, TimeScale, XmlDoc, check_coverage, sampled_ephemeris, single_array_camera
 
 SENSOR_TO_CAMERA = np.diag([1.0, -1.0, -1.0])     # camera -> sensor (its own inverse)
 SMC = "Geometric_Data/Sensor_Model_Characteristics"

@@ -28,7 +28,7 @@ from pbcal.factors.look_angles import LookAngleInterior, TableOfColumn
 from pbcal.factors.rotation import rotation_zyx_with_derivatives
 from pbcal.factors.sensor_model import ImageModel
 
-from . import MetadataImage, TimeScale, XmlDoc, check_coverage, sampled_ephemeris, single_array_camera
+from .metadata import MetadataImage, TimeScale, XmlDoc, check_coverage, sampled_ephemeris, single_array_camera
 
 CAMERA_TO_NAV = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 DS = "Data_Strip"

@@ -25,7 +25,7 @@ from pbcal.factors.frames import geodetic_to_ecef
 from pbcal.factors.look_angles import LookAngleInterior, PolynomialOfColumn
 from pbcal.factors.sensor_model import ImageModel
 
-from . import MetadataImage, TimeScale, XmlDoc, check_coverage, sampled_ephemeris, single_array_camera
+from .metadata import MetadataImage, TimeScale, XmlDoc, check_coverage, sampled_ephemeris, single_array_camera
 
 SENSOR_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
 RM = "Geometric_Data/Refined_Model"

@@ -38,7 +38,7 @@ from pbcal.factors.interior import interior_state
 from pbcal.factors.sensor_model import ImageModel
 
 from pbcal.scenarios.rpc import read_isd_rpb
-from . import MetadataImage, TimeScale, XmlDoc, check_coverage
+from .metadata import MetadataImage, TimeScale, XmlDoc, check_coverage
 
 DG_TO_PBCAL = np.diag([1.0, -1.0, -1.0])     # pbcal camera -> DG camera (its own inverse)
 

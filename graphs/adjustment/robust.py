@@ -1,0 +1,21 @@
+"""Robust kernels (M-estimators) of an adjustment, on the norm of each observation's whitened
+2-D residual (GTSAM's mEstimator, applied per collinearity factor)."""
+
+import gtsam
+
+KERNELS = {            # name -> (constructor, default tuning constant in sigmas: 95 % efficiency)
+    "huber": (gtsam.noiseModel.mEstimator.Huber, 1.345),
+    "cauchy": (gtsam.noiseModel.mEstimator.Cauchy, 2.3849),
+    "tukey": (gtsam.noiseModel.mEstimator.Tukey, 4.6851),
+}
+
+
+def kernel(name, c=None):
+    """gtsam.noiseModel.mEstimator of `name` (huber, cauchy, tukey) with tuning constant c
+    in whitened units (sigmas; default: 95 % asymptotic efficiency under Gaussian noise).
+    Weights on the norm u of the whitened 2-D residual: Huber w = min(1, c/u);
+    Cauchy w = 1 / (1 + (u/c)^2); Tukey w = (1 - (u/c)^2)^2 for u <= c, else 0."""
+    if name not in KERNELS:
+        raise ValueError(f"unknown robust kernel {name!r}; choose one of {', '.join(KERNELS)}")
+    make, default = KERNELS[name]
+    return make.Create(float(default if c is None else c))
