@@ -33,12 +33,17 @@ Pieces:
 Every attitude piece has ``rotation(t) -> (R (N, 3, 3), dR/dt (N, 3, 3))``.
 """
 
+from __future__ import annotations
+
+from collections.abc import Mapping
+
 import numpy as np
 
 from .constants import C_LIGHT, COLUMN_HEIGHT, OMEGA_E, REFRACTIVITY
 from .quaternion import quaternion_to_rotation
 from .exterior import Exterior
 from .frames import ecef_to_geodetic, ellipsoid_normal, intersect_height
+from .platforms import Platform
 from .rotation import rotation_zyx_with_derivatives
 
 ECEF = "ecef"              # same value as platform_models.ECEF
@@ -315,7 +320,8 @@ class MetadataPlatform:
     ellipsoidal height (``refraction_rotation``)."""
 
     frame = ECEF
-    blocks = {}
+    blocks: dict[str, tuple[str, ...]] = {}
+    fixed_attitude: tuple[str, ...] = ()
 
     def __init__(self, name, ephemeris, attitude, t_first, camera_to_body=None, aberration=False, light_time=True,
                  refraction_height=None):
@@ -366,9 +372,10 @@ class CorrectedPlatform:
     Jacobians are analytic (exact when the reference's own rates are: the aberration and
     refraction rotations' rates are neglected by ``MetadataPlatform``)."""
 
-    blocks = {ATTITUDE_CORRECTION: ATTITUDE_CORRECTION_NAMES, TIME_OFFSET: ("dt",)}
+    blocks: dict[str, tuple[str, ...]] = {ATTITUDE_CORRECTION: ATTITUDE_CORRECTION_NAMES, TIME_OFFSET: ("dt",)}
+    fixed_attitude: tuple[str, ...] = ()
 
-    def __init__(self, reference, tau_ref=0.0):
+    def __init__(self, reference: Platform, tau_ref: float = 0.0) -> None:
         self.reference, self.tau_ref = reference, float(tau_ref)
         self.name = f"{reference.name}+corrections"
         self.frame = reference.frame
@@ -403,9 +410,10 @@ class FrozenPlatform:
     """A platform evaluated at a fixed `state`, seen as parameter-free (no blocks): e.g. a
     vendor attitude deliberately perturbed by a known CorrectedPlatform state."""
 
-    blocks = {}
+    blocks: dict[str, tuple[str, ...]] = {}
+    fixed_attitude: tuple[str, ...] = ()
 
-    def __init__(self, platform, state):
+    def __init__(self, platform: Platform, state: Mapping[str, np.ndarray]) -> None:
         self.platform, self.state = platform, dict(state)
         self.name, self.frame = f"{platform.name}(frozen)", platform.frame
 

@@ -6,6 +6,8 @@ Platform models compose their pieces into an ``Exterior``; the collinearity chai
 parameter-free truth or metadata trajectories all plug in the same way.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,18 +19,19 @@ from .rotation import rotation_zyx_with_derivatives
 class Exterior:
     XS: np.ndarray                 # (N, 3) projection centre, object frame
     R: np.ndarray                  # (N, 3, 3) camera -> object frame
-    dXS_dtau: np.ndarray           # (N, 3)
-    dR_dtau: np.ndarray            # (N, 3, 3)
-    jac: dict = field(default_factory=dict)   # role -> (dXS/dp (N,3,n) or None, dR/dp (N,3,3,n) or None), or Rates
+    dXS_dtau: np.ndarray | None    # (N, 3); None from a restricted exterior (need=)
+    dR_dtau: np.ndarray | None     # (N, 3, 3); likewise
+    # role -> (dXS/dp (N,3,n) or None, dR/dp (N,3,3,n) or None), or Rates
+    jac: dict[str, tuple[np.ndarray | None, np.ndarray | None] | Rates] = field(default_factory=dict)
 
 
 @dataclass
 class Rates:
     """A block's Jacobian through intermediate variables s (sensor_model.residuals):
     dX_S/dp = dXS ds_dp and dR/dp_k = R [omega ds_dp[:, :, k]]x (camera-frame rates)."""
-    dXS: np.ndarray                # (N, 3, k) or None (X_S does not depend on s)
+    dXS: np.ndarray | None         # (N, 3, k); None: X_S does not depend on s
     omega: np.ndarray              # (N, 3, k)
-    ds_dp: np.ndarray = None       # (N, k, n); None: s are the parameters
+    ds_dp: np.ndarray | None = None   # (N, k, n); None: s are the parameters
 
 
 def skew(a):

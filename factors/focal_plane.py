@@ -23,6 +23,8 @@ Camera frame (Eq. 3): (x_c, y_c, z_c) = (x_s + dx_i, y_s + dy_i, -f), with (dx_i
 offset of CCD i's centre from the principal point. All lengths in metres.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,11 +38,11 @@ class CCDLayout:
 
     pixel_size: float          # PS [m], square pixels
     n_detectors: int           # detectors (columns) per CCD
-    first_column: tuple        # first image column supplied by each CCD
-    n_columns: tuple           # number of image columns supplied by each CCD
-    first_detector: tuple      # detector column of each CCD at its first image column
-    dx: tuple                  # along-track offset of each CCD centre from the PP [m]
-    dy: tuple                  # across-track offset of each CCD centre from the PP [m]
+    first_column: tuple[int, ...]   # first image column supplied by each CCD
+    n_columns: tuple[int, ...]      # number of image columns supplied by each CCD
+    first_detector: tuple[int, ...]  # detector column of each CCD at its first image column
+    dx: tuple[float, ...]           # along-track offset of each CCD centre from the PP [m]
+    dy: tuple[float, ...]           # across-track offset of each CCD centre from the PP [m]
 
     def __post_init__(self):
         n = len(self.first_column)
@@ -161,7 +163,7 @@ class Camera:
     n_lines: int               # lines of a nominal scene
     view_tilt: float = 0.0     # nominal pitch of the line of sight from nadir [rad], active sense
     line_delay: float = 0.0    # time of line 0 after the image's time origin [s]
-    bands: tuple = ()          # further spectral bands (Band), band indices 1..len(bands)
+    bands: tuple[Band, ...] = ()   # further spectral bands, band indices 1..len(bands)
     reference_band: str = "PAN"
 
     def __post_init__(self):

@@ -57,12 +57,15 @@ Design check (``check_design``): a knot spacing is refused when
    knot adds (its estimated axes).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
 
 from .exterior import Exterior, Rates
 from .parameters import FIXED, FREE, ParameterBlock
+from .platforms import Platform
 from .rotation import rotation_zyx_with_derivatives
 
 JITTER = "jitter"
@@ -185,10 +188,10 @@ class JitteredPlatform:
     from state[JITTER], Jacobian role JITTER: Rates over the 4 support knots, columns
     3 s + a) or HarmonicJitter (no parameters)."""
 
-    def __init__(self, base, series):
+    def __init__(self, base: Platform, series: AttitudeSpline | HarmonicJitter) -> None:
         self.base, self.series = base, series
         self.name, self.frame, self.blocks = base.name, base.frame, base.blocks
-        self.fixed_attitude = getattr(base, "fixed_attitude", ())
+        self.fixed_attitude = base.fixed_attitude
         self.takes_need = getattr(base, "takes_need", False)
         if hasattr(base, "trajectory"):
             self.trajectory = base.trajectory
@@ -253,7 +256,7 @@ class JitterSeries:
     """An image's jitter correction: its spline, knot blocks and stated PSD."""
 
     spline: AttitudeSpline
-    knots: list                   # ParameterBlock per knot
+    knots: list[ParameterBlock]   # one per knot
     psd: GaussMarkovPSD
 
     def __post_init__(self):

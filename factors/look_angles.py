@@ -61,7 +61,7 @@ class LookAngleInterior:
     g = tan when `tangent`, else the identity."""
 
     focal_length = 1.0
-    blocks = {}
+    blocks: dict[str, tuple[str, ...]] = {}
 
     def __init__(self, along, across, tangent=False):
         self.along, self.across, self.tangent = along, across, bool(tangent)

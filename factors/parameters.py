@@ -11,6 +11,8 @@ parameters. Each parameter has one of three modes:
 The GTSAM variable of a block holds only its non-fixed parameters, in block order.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,11 +35,11 @@ class ParameterBlock:
     parameter, used only where the mode is ``weighted``.
     """
 
-    names: tuple
+    names: tuple[str, ...]
     values: np.ndarray
-    modes: tuple = None
-    sigmas: np.ndarray = None
-    units: tuple = field(default=None, compare=False)
+    modes: tuple[str, ...] | None = None       # a tuple after __post_init__
+    sigmas: np.ndarray | None = None           # an array after __post_init__
+    units: tuple[str, ...] | None = field(default=None, compare=False)
 
     def __post_init__(self):
         self.names = tuple(self.names)

@@ -14,6 +14,8 @@ the view tilt for an inclined camera). Local geodetic frame: topocentric E, N, U
 origin at the mean of the GCPs (the PRISM paper section 5.1).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 from .attitude import KappaPolynomialAttitude
@@ -27,10 +29,10 @@ TRAJECTORY, ATTITUDE = "trajectory", "attitude"
 @dataclass(frozen=True)
 class PlatformModel:
     name: str
-    trajectory: object
-    attitude: object
+    trajectory: KeplerTrajectory | PolynomialTrajectory
+    attitude: KappaPolynomialAttitude
     frame: str                      # ECEF or LOCAL
-    fixed_attitude: tuple = ()      # attitude parameters held at their nominal values
+    fixed_attitude: tuple[str, ...] = ()   # attitude parameters held at their nominal values
 
     @property
     def blocks(self):

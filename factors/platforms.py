@@ -23,17 +23,50 @@ product's ephemeris and attitude with correction blocks) follow the same protoco
 made by their own constructors (scenarios.triplet.arc_platform, factors.ephemeris).
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Protocol
+
+import numpy as np
+
+from .exterior import Exterior
 from .orbit_attitude import OA_MODELS
 from .platform_models import PLATFORM_MODELS
 
 POSITION_ROTATION, ORBIT_ATTITUDE = "position-rotation", "orbit-attitude"
 
+
+class Platform(Protocol):
+    """The platform protocol (module docstring): what the sensor model, the assembler and the
+    readers use of a platform. Read-only attributes, so a frozen dataclass, a class attribute
+    and a property all follow it. Not part of it, read with getattr where a platform may have
+    them: ``trajectory`` (models with a trajectory) and ``takes_need`` (True when ``exterior``
+    takes ``need=``, {role: column indices}, and restricts its Jacobians to those columns)."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def frame(self) -> str: ...
+
+    @property
+    def blocks(self) -> Mapping[str, tuple[str, ...]]: ...
+
+    @property
+    def fixed_attitude(self) -> tuple[str, ...]: ...
+
+    def exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray) -> Exterior:
+        """X_S, R, their time derivatives and Jacobians per block role at times tau (N,) [s]."""
+        ...
+
+
 # name -> (family, factory)
-PLATFORMS = {**{n: (POSITION_ROTATION, (lambda m=m: m)) for n, m in PLATFORM_MODELS.items()},
+PLATFORMS: dict[str, tuple[str, Callable[[], Platform]]] = {**{n: (POSITION_ROTATION, (lambda m=m: m)) for n, m in PLATFORM_MODELS.items()},
              **{n: (ORBIT_ATTITUDE, f) for n, f in OA_MODELS.items()}}
 
 
-def platform(name):
+def platform(name: str) -> Platform:
     """A new instance of the registered platform model `name`."""
     try:
         return PLATFORMS[name][1]()
@@ -41,12 +74,12 @@ def platform(name):
         raise ValueError(f"unknown platform model {name!r}; known models: {', '.join(PLATFORMS)}") from None
 
 
-def family(name):
+def family(name: str) -> str:
     """POSITION_ROTATION or ORBIT_ATTITUDE for a registered model name."""
     platform(name)
     return PLATFORMS[name][0]
 
 
-def models_of(fam):
+def models_of(fam: str) -> tuple[str, ...]:
     """Names of the registered models of one family, in registry order."""
     return tuple(n for n, (f, _) in PLATFORMS.items() if f == fam)

@@ -17,7 +17,7 @@ from .constants import A_E, GM, J3, J4
 ZONALS_J3_J4 = {3: J3, 4: J4}
 
 
-_ZONAL_TERMS = {}
+_ZONAL_TERMS: dict[tuple[tuple[int, float], ...], tuple[tuple[float, int, float], ...]] = {}
 
 
 def _zonal_terms(coefficients):

@@ -17,6 +17,8 @@ Q_b = sigma_n^2 (A'A)^-1 (A: the plane's design matrix on the background pixels)
     Cov(x) = sigma_n^2 sum_i (x_i - x)(x_i - x)' / W^2 + (dx/db) Q_b (dx/db)'
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,7 +66,7 @@ class Measurement:
 @dataclass
 class Background:
     coef: np.ndarray           # b0, b1, b2 of the plane
-    ref: tuple                 # (c_ref, l_ref)
+    ref: tuple[float, float]   # (c_ref, l_ref)
     cov: np.ndarray            # (3, 3) covariance of coef [DN^2]
     sigma: float               # noise sigma of one pixel [DN]
 

@@ -23,7 +23,8 @@ class OrbitalTruthPlatform:
     orbital frame: roll, pitch (+ view tilt), yaw(t). t = t_first + tau."""
 
     frame = ECEF
-    blocks = {}
+    blocks: dict[str, tuple[str, ...]] = {}
+    fixed_attitude: tuple[str, ...] = ()
 
     def __init__(self, name, arc, t_first, roll, pitch, yaw, yaw_rate, tilt):
         self.name, self.arc, self.t_first = name, arc, float(t_first)

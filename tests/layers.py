@@ -6,7 +6,9 @@ prints the number of top-level modules of graphs/, every import between the room
 below, the import cycles between modules (function-level imports included: an import
 inside a function hides a cycle, it does not break it), the function-level imports
 inside pbcal, and every import against the layer order. tests/test_layers.py asserts that
-there is no cycle and no import against the order.
+there is no cycle and no import against the order. Imports under a module-level ``if
+TYPE_CHECKING:`` are not read: they name types for the type checker (tests/test_types.py)
+and never run, so they neither make a cycle nor break the order.
 
 The layers, lowest first; a module may import its own layer and any layer below it:
 
@@ -61,6 +63,13 @@ def _resolve(g: Graph, name: str) -> str | None:
     return name or None
 
 
+def _is_type_checking(node: ast.stmt) -> bool:
+    """`if TYPE_CHECKING:` (or `if typing.TYPE_CHECKING:`)."""
+    return isinstance(node, ast.If) and (
+        (isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING")
+        or (isinstance(node.test, ast.Attribute) and node.test.attr == "TYPE_CHECKING"))
+
+
 def read_graph(root: Path) -> Graph:
     g = Graph()
     for d in PACKAGES:
@@ -70,7 +79,10 @@ def read_graph(root: Path) -> Graph:
         tree = ast.parse(p.read_text(), str(p))
         is_pkg = p.name == "__init__.py"
         top = {id(n) for n in tree.body}
+        typing_only = {id(n) for b in tree.body if _is_type_checking(b) for n in ast.walk(b)}
         for node in ast.walk(tree):
+            if id(node) in typing_only:
+                continue
             targets: list[str] = []
             if isinstance(node, ast.ImportFrom):
                 if node.level:

@@ -19,51 +19,57 @@ blocks from the QR Bayes tree) and computes, for any job:
 - the solved ground points (ECEF) and the solved model state of every image.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from pbcal.factors.domain import ModelDomainError
-from pbcal.factors.parameters import WEIGHTED
+from pbcal.factors.frames import TopocentricFrame
+from pbcal.factors.parameters import WEIGHTED, ParameterBlock
+from pbcal.factors.sensor_model import ImageModel
 
 from .assembler import image_state
 from .assembly import Solution
-from .checkpoints import evaluate_checkpoints, multi_image_checkpoints
-from .ground import rows_by_point
+from .checkpoints import Checkpoints, MultiImageCheckpoints, evaluate_checkpoints, multi_image_checkpoints
+from .ground import ImageMeasurements, rows_by_point
 from .jitter_graph import prior_flags
+from .keys import ParameterId
+from .optimizer import Iteration
 from .solve import solve
-from .statistics import AdjustmentSummary, chi_square_test, correlation, rmse
+from .statistics import AdjustmentSummary, ChiSquareTest, chi_square_test, correlation, rmse
 
 
 @dataclass
 class AdjustmentResult(AdjustmentSummary):
-    blocks: dict                     # label -> ParameterBlock at the solution (every block of the job)
-    parameter_ids: list              # keys.ParameterId of the estimated non-point parameters
+    blocks: dict[str, ParameterBlock]   # label -> block at the solution (every block of the job)
+    parameter_ids: list[ParameterId]    # the estimated non-point parameters
     covariance: np.ndarray           # unscaled (a-priori sigma0 = 1), parameter_ids order
     n_obs: int                       # image points (each gives 2 observation rows, x and y)
     redundancy: int
-    chi2: object                     # statistics.ChiSquareTest
+    chi2: ChiSquareTest
     condition: float                 # of the column-normalised reduced Jacobian (rank check)
-    iterations: list
+    iterations: list[Iteration]
     converged: bool
-    residuals_px: dict               # image name -> (n, 2) residuals [px] of its observations in the graph
-    ccd_residuals: list              # dict(camera, ccd, n, rmse_x_px, rmse_y_px, mean_x_px, mean_y_px)
-    correlations: list               # (name_i, name_j, rho) with |rho| above the threshold
+    residuals_px: dict[str, np.ndarray]   # image name -> (n, 2) residuals [px] of its observations in the graph
+    ccd_residuals: list[dict[str, str | int | float]]   # camera, ccd, n, rmse_x_px, rmse_y_px, mean_x_px, mean_y_px
+    correlations: list[tuple[str, str, float]]   # (name_i, name_j, rho) with |rho| above the threshold
     correlation_condition: float     # of the correlation matrix of the non-point parameters
-    flags: list
-    image_checkpoints: dict          # image name -> checkpoints.Checkpoints (solved orientation)
-    image_checkpoints_initial: dict  # image name -> checkpoints.Checkpoints (initial orientation)
-    multi_checkpoints: object        # checkpoints.MultiImageCheckpoints or None
-    points: dict                     # point id -> ECEF (GCPs and tie points)
-    states: dict                     # image name -> model state at the solution
-    models: dict                     # image name -> ImageModel
-    measurements: dict               # image name -> ground.ImageMeasurements
-    local: object                    # TopocentricFrame of the E, N, U figures
-    solution: Solution = None
-    robust: str = None
+    flags: list[str]
+    image_checkpoints: dict[str, Checkpoints]           # image name -> checkpoints (solved orientation)
+    image_checkpoints_initial: dict[str, Checkpoints]   # image name -> checkpoints (initial orientation)
+    multi_checkpoints: MultiImageCheckpoints | None
+    points: dict[str, np.ndarray]    # point id -> ECEF (GCPs and tie points)
+    states: dict[str, dict[str, np.ndarray]]   # image name -> model state at the solution
+    models: dict[str, ImageModel]    # image name -> model
+    measurements: dict[str, ImageMeasurements]
+    local: TopocentricFrame          # frame of the E, N, U figures
+    solution: Solution | None = None
+    robust: str | None = None
     n_prior: int = 0                 # prior rows (weighted parameters, GCP coordinates, joint priors)
     n_unknowns: int = 0              # estimated parameters and point coordinates
-    timings: dict = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
 
     @property
     def parameter_names(self):

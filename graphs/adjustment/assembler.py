@@ -33,6 +33,9 @@ Ordering: ground points first, then the image blocks, the orbit arcs and the cam
 ``Assembled.linearize`` graph.linearize built from their vectorised Jacobians (bulk_linear).
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import gtsam
@@ -42,16 +45,19 @@ from pbcal.factors.band_alignment import BAND, band_block
 from pbcal.factors.collinearity_factor import ImageObservations, PointTable
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.interior import CCD, INTERIOR, InteriorModel
-from pbcal.factors.jitter import JITTER, JitteredPlatform
+from pbcal.factors.focal_plane import Camera
+from pbcal.factors.jitter import JITTER, JitteredPlatform, JitterSeries
+from pbcal.factors.look_angles import LookAngleInterior
 from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.parameters import FIXED, ParameterBlock
+from pbcal.factors.platforms import Platform
 from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
 
 from .assembly import Variables
 from .bulk_linear import BulkLinearization
 from .optimizer import key_dimensions
 from .schur import PointSchur
-from .ground import (add_gcp_priors, check_ground, check_in_scene, initial_tie_points, rows_by_point,
+from .ground import (GroundPoints, ImageMeasurements, add_gcp_priors, check_ground, check_in_scene, initial_tie_points, rows_by_point,
                      validate_measurements)
 from .jitter_graph import check_image, knot_priors, knot_variables
 from .joint_prior import joint_prior_entries, joint_prior_factor
@@ -66,12 +72,12 @@ IMAGE_KEYS = {TRAJECTORY: trajectory_key, "attitude": attitude_key, "attitude_co
 @dataclass
 class CameraBlocks:
     name: str
-    camera: object                       # factors.focal_plane.Camera
-    interior: ParameterBlock = None      # global interior block (None: the model has none)
-    ccds: list = None                    # per-CCD blocks
-    mounting: ParameterBlock = None      # boresight and lever arm (OA platforms)
-    interior_model: object = None        # default InteriorModel(camera)
-    bands: list = None                   # band-alignment blocks, one per band (default fixed at zero)
+    camera: Camera
+    interior: ParameterBlock | None = None        # global interior block (None: the model has none)
+    ccds: list[ParameterBlock] | None = None      # per-CCD blocks
+    mounting: ParameterBlock | None = None        # boresight and lever arm (OA platforms)
+    interior_model: InteriorModel | LookAngleInterior | None = None   # default InteriorModel(camera)
+    bands: list[ParameterBlock] | None = None     # band-alignment blocks, one per band (default fixed at zero)
 
     def band_blocks(self):
         """One band-alignment block per band of the camera ([] for a single-band camera)."""
@@ -90,12 +96,13 @@ class CameraBlocks:
 class ImageBlocks:
     name: str
     camera: str
-    platform: object
-    blocks: dict                         # role -> ParameterBlock (own blocks of the image)
-    measurements: object                 # orientation.ImageMeasurements
-    arc: str = None                      # orbit arc whose epoch state is this image's trajectory
-    fixed: dict = field(default_factory=dict)   # role -> vector: parameter-free platform state (a product's)
-    jitter: object = None                # factors.jitter.JitterSeries composed onto the platform's rotation
+    platform: Platform
+    blocks: dict[str, ParameterBlock]    # role -> own block of the image
+    measurements: ImageMeasurements
+    arc: str | None = None               # orbit arc whose epoch state is this image's trajectory
+    # role -> vector: parameter-free platform state (a product's)
+    fixed: dict[str, np.ndarray] = field(default_factory=dict)
+    jitter: JitterSeries | None = None   # composed onto the platform's rotation
 
 
 @dataclass
@@ -106,43 +113,45 @@ class OrbitArc:
 
 @dataclass
 class Adjustment:
-    cameras: list
-    images: list
-    ground: object                       # orientation.GroundPoints (ECEF)
-    gcp_ids: list
-    check_ids: list
-    arcs: list = field(default_factory=list)
-    frame: object = None                 # object frame of the points (default ECEF)
-    local_origin: np.ndarray = None      # ECEF origin of the local geodetic frame (default: GCP centroid)
-    joint_priors: list = field(default_factory=list)   # (labels, mean (n,), covariance (n, n))
-    robust: object = None                # gtsam.noiseModel.mEstimator on every observation
+    cameras: list[CameraBlocks]
+    images: list[ImageBlocks]
+    ground: GroundPoints                 # ECEF
+    gcp_ids: list[str]
+    check_ids: list[str]
+    arcs: list[OrbitArc] = field(default_factory=list)
+    frame: EcefFrame | TopocentricFrame | None = None   # object frame of the points (default ECEF)
+    local_origin: np.ndarray | None = None   # ECEF origin of the local geodetic frame (default: GCP centroid)
+    # (labels, mean (n,), covariance (n, n))
+    joint_priors: list[tuple[Sequence[str], np.ndarray, np.ndarray]] = field(default_factory=list)
+    robust: gtsam.noiseModel.mEstimator.Base | None = None   # robust kernel of every observation
     scene_margin_px: float = 500.0       # how far outside an image its metadata may put a surveyed point
     what: str = "adjustment"             # named in error messages
-    flags: list = field(default_factory=list)          # design remarks made by the configuration
+    flags: list[str] = field(default_factory=list)     # design remarks made by the configuration
     correlation_threshold: float = 0.9
 
 
 @dataclass
 class Assembled:
     adjustment: Adjustment
-    values: object
-    priors: object                       # the prior factors alone (GCPs, parameters, joint priors)
+    values: gtsam.Values
+    priors: gtsam.NonlinearFactorGraph   # the prior factors alone (GCPs, parameters, joint priors)
     variables: Variables
-    block_ids: list                      # (keys.BlockId, ParameterBlock) of every block, variable or not
-    point_keys: dict                     # point id -> key (GCPs seen, tie points)
-    tie_ids: list
-    batches: list                        # (image name, ImageObservations, measurement rows)
-    models: dict                         # image name -> ImageModel
-    image_keys: dict                     # image name -> {role: key or None}
-    camera_keys: dict                    # camera name -> {INTERIOR: key, CCD: [keys], MOUNTING: key, BAND: [keys]}
-    nonpoint_keys: list                  # elimination (and covariance) order of the non-point blocks
+    block_ids: list[tuple[BlockId, ParameterBlock]]   # every block, variable or not
+    point_keys: dict[str, int]           # point id -> key (GCPs seen, tie points)
+    tie_ids: list[str]
+    batches: list[tuple[str, ImageObservations, np.ndarray]]   # (image name, observations, measurement rows)
+    models: dict[str, ImageModel]        # image name -> model
+    image_keys: dict[str, dict[str, int | None]]   # image name -> {role: key or None}
+    # camera name -> {INTERIOR: key, CCD: [keys], MOUNTING: key, BAND: [keys]}
+    camera_keys: dict[str, dict[str, int | list[int] | None]]
+    nonpoint_keys: list[int]             # elimination (and covariance) order of the non-point blocks
     n_rows: int                          # observation rows
     n_prior: int                         # prior rows
-    local: object                        # TopocentricFrame (E, N, U) of sigmas and checkpoint errors
-    frame: object
-    bulk: object = field(default=None, repr=False)   # bulk_linear.BulkLinearization, made on first use
-    _schur: object = field(default=None, repr=False)
-    _graph: object = field(default=None, repr=False)
+    local: TopocentricFrame              # E, N, U of sigmas and checkpoint errors
+    frame: EcefFrame | TopocentricFrame
+    bulk: BulkLinearization | None = field(default=None, repr=False)   # made on first use
+    _schur: PointSchur | None = field(default=None, repr=False)
+    _graph: gtsam.NonlinearFactorGraph | None = field(default=None, repr=False)
 
     @property
     def graph(self):

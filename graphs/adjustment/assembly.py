@@ -6,11 +6,22 @@ constants). ``insert`` puts the initial values and the priors of the weighted pa
 into a graph; ``estimated`` reads the solved blocks back.
 """
 
-from dataclasses import dataclass, field
+from __future__ import annotations
 
-from pbcal.factors.collinearity_factor import parameter_prior
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import gtsam
+import numpy as np
+
+from pbcal.factors.collinearity_factor import ImageObservations, parameter_prior
 
 from .keys import ParameterId
+
+if TYPE_CHECKING:
+    from .optimizer import GraphSystem
+    from .schur import SchurSystem
 
 
 class Variables:
@@ -68,13 +79,14 @@ class Solution:
     elimination ordering, the variables, the point keys by point id, and the observation
     batches (ImageObservations) with the rows of the job's measurements they hold."""
 
-    source: object                   # the NonlinearFactorGraph, or a function making it (on first use)
-    values: object
-    system: object                   # linear system at `values` (optimizer.GraphSystem or schur.SchurSystem)
-    ordering: object
+    source: gtsam.NonlinearFactorGraph | Callable[[], gtsam.NonlinearFactorGraph]   # a function: made on first use
+    values: gtsam.Values
+    system: GraphSystem | SchurSystem   # linear system at `values`
+    ordering: gtsam.Ordering
     variables: Variables
-    point_keys: dict
-    batches: list = field(default_factory=list)      # (image name, ImageObservations, measurement rows)
+    point_keys: dict[str, int]
+    # (image name, ImageObservations, measurement rows)
+    batches: list[tuple[str, ImageObservations, np.ndarray]] = field(default_factory=list)
 
     @property
     def graph(self):

@@ -10,6 +10,8 @@ geodetic frame: E, N, U at each checkpoint.
   of a point, argmin_X sum_k |(I - d_k d_k^T)(X - o_k)|^2; 3D errors E, N, U.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +25,7 @@ from .statistics import bias_t_test, rmse
 
 @dataclass
 class Checkpoints:
-    ids: list
+    ids: list[str]
     error_enu: np.ndarray            # (n, 3) estimated - surveyed [m], E, N, U at the point
     rmse_e: float
     rmse_n: float
@@ -34,12 +36,12 @@ class Checkpoints:
 
 @dataclass
 class MultiImageCheckpoints:
-    ids: list                        # checkpoints intersected from two or more rays
+    ids: list[str]                   # checkpoints intersected from two or more rays
     n_rays: np.ndarray
     error_enu: np.ndarray            # (n, 3) multi-image intersection - surveyed [m], E, N, U at the point
     rmse_enu: np.ndarray             # (3,)
     rmse_3d: float                   # sqrt(mean |error|^2)
-    per_image: dict                  # image name -> Checkpoints (single-image, own height)
+    per_image: dict[str, Checkpoints]   # image name -> (single-image, own height)
     convergence_deg: np.ndarray      # (n,) largest angle between the point's rays [deg]: the height's lever
 
 

@@ -11,6 +11,8 @@
   GCP's E, N, U axes to the object frame.
 """
 
+from __future__ import annotations
+
 from collections import Counter
 from dataclasses import dataclass
 
@@ -30,7 +32,7 @@ OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may
 class GroundPoints:
     """Surveyed ground points: ids, ECEF coordinates (N, 3), sigmas (N, 3) as E, N, U [m]."""
 
-    ids: list
+    ids: list[str]
     X: np.ndarray
     sigma: np.ndarray
 
@@ -41,12 +43,12 @@ class ImageMeasurements:
     and, for a multi-band camera, the band index of each row (None: all in the reference
     band; CCD, column, line and sigma are then those of the row's band image)."""
 
-    point_ids: list
+    point_ids: list[str]
     ccd: np.ndarray
     C: np.ndarray
     L: np.ndarray
     sigma_px: np.ndarray
-    band: np.ndarray = None
+    band: np.ndarray | None = None
 
     def rows(self, keep):
         """The measurements of rows `keep` (indices)."""

@@ -21,6 +21,8 @@ Keys:
     P(n)            ground point n (Point3, object frame of the adjustment)
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import gtsam
@@ -88,8 +90,8 @@ class BlockId:
     owner: str                # image id, camera name or arc name
     key: int                  # GTSAM key
     label: str                # report / results.json / history name of the block
-    ccd: int = None           # CCD index of a per-CCD block, knot index of a jitter knot
-    band: str = None          # band name of a band-alignment block
+    ccd: int | None = None          # CCD index of a per-CCD block, knot index of a jitter knot
+    band: str | None = None         # band name of a band-alignment block
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,11 @@ Failure modes (what each outcome guarantees):
   predicted decrease and how many trial steps a model refused.
 """
 
+from __future__ import annotations
+
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import gtsam
 import numpy as np
@@ -48,6 +51,9 @@ import numpy as np
 from pbcal.factors.domain import ModelDomainError
 
 from .covariance import joint_covariance, point_covariances
+
+if TYPE_CHECKING:
+    from .schur import SchurSystem
 
 
 class OptimizationError(RuntimeError):
@@ -90,14 +96,14 @@ class Iteration:
 @dataclass
 class LMResult:
     values: gtsam.Values
-    system: object                      # linear system at the solution, undamped (GraphSystem, SchurSystem)
+    system: GraphSystem | SchurSystem   # linear system at the solution, undamped
     error: float
     initial_error: float
-    iterations: list = field(default_factory=list)
+    iterations: list[Iteration] = field(default_factory=list)
     converged: bool = False
     reason: str = ""
     refused: int = 0                    # trial steps refused by a model (ModelDomainError), all iterations
-    predicted_decrease: float = None    # undamped predicted decrease when lambda hit its bound (else None)
+    predicted_decrease: float | None = None   # undamped predicted decrease when lambda hit its bound (else None)
 
     @property
     def linear(self):

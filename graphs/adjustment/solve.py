@@ -9,23 +9,26 @@ the final linearization (unscaled, a-priori sigma0 = 1): from the QR Bayes tree,
 reduced system of schur.PointSchur when the assembler's structure applies.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import gtsam
+import numpy as np
 
 from .estimability import check_rank, check_rank_structured
 from .keys import key_name
-from .optimizer import LMParams, OptimizationError, key_dimensions, levenberg_marquardt
+from .optimizer import LMParams, LMResult, OptimizationError, key_dimensions, levenberg_marquardt
 
 
 @dataclass
 class Solved:
-    result: object                   # optimizer.LMResult
-    covariance: object               # (n, n) joint covariance of `keys`, unscaled
-    keys: list                       # the non-point keys, in covariance order
-    names_by_key: dict               # key -> parameter names (points: P<n>.X/Y/Z)
-    dims: dict                       # key -> dimension
-    ordering: object                 # gtsam.Ordering used
+    result: LMResult
+    covariance: np.ndarray           # (n, n) joint covariance of `keys`, unscaled
+    keys: list[int]                  # the non-point keys, in covariance order
+    names_by_key: dict[int, list[str]]   # key -> parameter names (points: P<n>.X/Y/Z)
+    dims: dict[int, int]             # key -> dimension
+    ordering: gtsam.Ordering         # the ordering used
     condition: float                 # of the column-normalised reduced Jacobian
 
     @property

@@ -21,13 +21,22 @@ CCD, weighted parameters not determined beyond their prior, and checkpoint error
 local geodetic frame at the GCP centroid.
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+from pbcal.factors.focal_plane import Camera
+from pbcal.factors.jitter import JitterSeries
+from pbcal.factors.parameters import ParameterBlock
 from pbcal.factors.platforms import ORBIT_ATTITUDE, family, platform as platform_of
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
 from ..adjustment.adjusted import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
+from ..adjustment.ground import GroundPoints, ImageMeasurements
 from .calibration_design import check_band_design, check_calibration_design
 
 METADATA_MARGIN_PX = 3000.0   # laboratory mounting values may be off by minutes of arc
@@ -41,25 +50,26 @@ class OAImage:
 
     name: str
     platform: str
-    trajectory: object
-    attitude: object
-    measurements: object
-    jitter: object = None        # factors.jitter.JitterSeries composed onto the platform's rotation
+    trajectory: ParameterBlock
+    attitude: ParameterBlock
+    measurements: ImageMeasurements
+    jitter: JitterSeries | None = None   # composed onto the platform's rotation
 
 
 @dataclass
 class CalibrationJob:
-    camera: object
-    images: list
-    ground: object                  # ground.GroundPoints
-    gcp_ids: list
-    check_ids: list
-    interior: object                # global interior block
-    ccds: list                      # per-CCD blocks
-    mounting: object                # mounting block
+    camera: Camera
+    images: list[OAImage]
+    ground: GroundPoints
+    gcp_ids: list[str]
+    check_ids: list[str]
+    interior: ParameterBlock        # global interior block
+    ccds: list[ParameterBlock]      # per-CCD blocks
+    mounting: ParameterBlock
     correlation_threshold: float = 0.9
-    joint_priors: list = None       # (labels, mean, covariance): e.g. a previous run's estimates
-    bands: list = None              # band-alignment blocks of a multi-band camera (one per band)
+    # (labels, mean, covariance): e.g. a previous run's estimates
+    joint_priors: list[tuple[Sequence[str], np.ndarray, np.ndarray]] | None = None
+    bands: list[ParameterBlock] | None = None   # band-alignment blocks of a multi-band camera (one per band)
 
 
 @dataclass

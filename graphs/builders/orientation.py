@@ -16,10 +16,13 @@ Student t bias test. The local geodetic frame has its origin at the mean of the 
 work in it.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from pbcal.factors.focal_plane import Camera
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.gravity import frame_acceleration, gravity
 from pbcal.factors.interior import CCD, ccd_blocks, interior_block
@@ -48,29 +51,30 @@ class Metadata:
 
 @dataclass
 class OrientationJob:
-    camera: object
+    camera: Camera
     model: str
     measurements: ImageMeasurements
     ground: GroundPoints
-    gcp_ids: list
-    check_ids: list
+    gcp_ids: list[str]
+    check_ids: list[str]
     metadata: Metadata
-    modes: dict = field(default_factory=dict)      # name -> (mode, value or None, sigma or None)
-    interior: ParameterBlock = None                 # global interior block (default: nominal, fixed)
-    ccds: list = None                               # per-CCD blocks (default: nominal, fixed)
-    local_origin: np.ndarray = None                 # ECEF origin of the local frame (default: GCP mean)
-    image: str = None                               # image id (default: the model name)
-    bands: list = None                              # band-alignment blocks of a multi-band camera
-    constraints: dict = None                        # values of the model's absolute constraints (constrain_attitude)
+    # name -> (mode, value or None, sigma or None)
+    modes: dict[str, tuple[str, float | None, float | None]] = field(default_factory=dict)
+    interior: ParameterBlock | None = None          # global interior block (default: nominal, fixed)
+    ccds: list[ParameterBlock] | None = None        # per-CCD blocks (default: nominal, fixed)
+    local_origin: np.ndarray | None = None          # ECEF origin of the local frame (default: GCP mean)
+    image: str | None = None                        # image id (default: the model name)
+    bands: list[ParameterBlock] | None = None       # band-alignment blocks of a multi-band camera
+    constraints: dict[str, float] | None = None     # values of the model's absolute constraints (constrain_attitude)
 
 
 @dataclass
 class OrientationResult(AdjustmentResult):
     """The adjustment result of a single image, with its single-image read-outs."""
 
-    model: str = None
-    frame: object = None
-    image: str = None
+    model: str | None = None
+    frame: EcefFrame | TopocentricFrame | None = None
+    image: str | None = None
     n_gcp: int = 0
     pixel_size: float = 0.0
 

@@ -25,7 +25,10 @@ Measurements are in pbcal's pixel convention (MetadataImage.to_pbcal converts th
 product's); residuals are reported in pixels (focal-plane residual / angular pixel size).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,7 +40,11 @@ from pbcal.factors.sensor_model import ImageModel
 
 from ..adjustment.adjusted import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
+from ..adjustment.ground import GroundPoints, ImageMeasurements
 from .orientation import check_points
+
+if TYPE_CHECKING:
+    from pbcal.scenarios.readers import MetadataImage
 
 ARCSEC = np.pi / 180.0 / 3600.0
 _DISPLAY = {"rad": (1 / ARCSEC, "arcsec"), "rad/s": (1 / ARCSEC, "arcsec/s"), "s": (1e6, "us"), "-": (1e6, "ppm")}
@@ -79,23 +86,23 @@ class RealImageJob:
     focal-plane correction block (default none); tau_ref: epoch of the attitude biases
     [s from the first line] (default: the scene's centre line)."""
 
-    image: object
-    measurements: object
-    ground: object
-    gcp_ids: list
-    check_ids: list = field(default_factory=list)
-    attitude: ParameterBlock = None
-    time_offset: ParameterBlock = None
-    tau_ref: float = None
-    focal_plane: ParameterBlock = None
-    name: str = None                 # image id (default: the product's path)
+    image: MetadataImage
+    measurements: ImageMeasurements
+    ground: GroundPoints
+    gcp_ids: list[str]
+    check_ids: list[str] = field(default_factory=list)
+    attitude: ParameterBlock | None = None
+    time_offset: ParameterBlock | None = None
+    tau_ref: float | None = None
+    focal_plane: ParameterBlock | None = None
+    name: str | None = None          # image id (default: the product's path)
 
 
 @dataclass
 class RealGeometryResult(AdjustmentResult):
     """The adjustment result of one product image, with its read-outs."""
 
-    image: str = None
+    image: str | None = None
     n_gcp: int = 0
 
     @property

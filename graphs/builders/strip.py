@@ -23,11 +23,14 @@ The rank check (points eliminated per point), the LM loop and the covariance are
 solve step's.
 """
 
+from __future__ import annotations
+
 import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from pbcal.factors.focal_plane import Camera
 from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.mounting import mounting_block
 from pbcal.factors.orbit_arc import OrbitArcPropagator
@@ -51,10 +54,10 @@ ARC_KEY0 = ORBIT_KEY0
 class StripCamera:
     """A camera of the strip and its blocks (default: nominal, fixed)."""
     name: str
-    camera: object
-    interior: ParameterBlock = None
-    ccds: list = None
-    mounting: ParameterBlock = None
+    camera: Camera
+    interior: ParameterBlock | None = None      # a block after __post_init__
+    ccds: list[ParameterBlock] | None = None    # likewise
+    mounting: ParameterBlock | None = None      # likewise
 
     def __post_init__(self):
         self.interior = self.interior if self.interior is not None else interior_block()
@@ -69,7 +72,7 @@ class StripArc:
     """A shared orbit arc: its propagator (covering every image on it, with padding) and the
     epoch-state block (names OrbitArcPropagator.names; orbit data as a weighted prior)."""
     name: str
-    propagator: object
+    propagator: OrbitArcPropagator
     state: ParameterBlock
 
 
@@ -81,21 +84,21 @@ class StripImage:
     name: str
     camera: str
     attitude: ParameterBlock
-    measurements: object
-    arc: str = None
-    t_first: float = None
-    platform: str = None
-    trajectory: ParameterBlock = None
+    measurements: ImageMeasurements
+    arc: str | None = None
+    t_first: float | None = None
+    platform: str | None = None
+    trajectory: ParameterBlock | None = None
 
 
 @dataclass
 class StripJob:
-    cameras: list
-    images: list
+    cameras: list[StripCamera]
+    images: list[StripImage]
     ground: GroundPoints                # ECEF (ground_from_crs for other CRSs)
-    gcp_ids: list
-    check_ids: list
-    arcs: list = field(default_factory=list)
+    gcp_ids: list[str]
+    check_ids: list[str]
+    arcs: list[StripArc] = field(default_factory=list)
 
 
 def ground_from_crs(ids, crs, xyz, sigma_enu):
