@@ -17,15 +17,19 @@ platform. Jacobians follow by the chain rule from the pieces' own Jacobians. The
 serves the factors, the simulator, ground-to-image and image-to-ground.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from .band_alignment import BandInterior
 from .collinearity import project, ray_direction, through_rotation
 from .domain import ModelDomainError
 from .exterior import Rates, skew
-from .frames import EcefFrame, intersect_height, intersect_plane_z
+from .focal_plane import Camera
+from .frames import EcefFrame, TopocentricFrame, intersect_height, intersect_plane_z
 from .interior import INTERIOR, InteriorModel
 from .platform_models import ATTITUDE, ECEF, TRAJECTORY
+from .platforms import Platform
 
 POINT = "point"
 __all__ = ["ImageModel", "TRAJECTORY", "ATTITUDE", "INTERIOR", "POINT"]
@@ -35,7 +39,8 @@ class ImageModel:
     """Sensor model of one image: `camera`, `platform` (exterior composer), object `frame`,
     `interior` model (default: the focal-plane interior orientation of the camera)."""
 
-    def __init__(self, camera, platform, frame=None, interior=None):
+    def __init__(self, camera: Camera, platform: Platform, frame: EcefFrame | TopocentricFrame | None = None,
+                 interior=None) -> None:
         if frame is None:
             if platform.frame != ECEF:
                 raise ValueError(f"model {platform.name} works in a local frame; give one")

@@ -21,6 +21,8 @@ Studies (functions):
   correlation and the sigmas of the interior parameters.
 """
 
+from __future__ import annotations
+
 import dataclasses
 from dataclasses import dataclass
 
@@ -31,6 +33,7 @@ from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.parameters import FREE
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
+from ..adjustment.adjusted import AdjustmentResult
 from ..adjustment.estimability import SingularDesignError
 from ..adjustment.optimizer import OptimizationError
 from .uncertainty import Propagator, covariance_products
@@ -44,11 +47,11 @@ class PreAnalysis:
     state, sigmas, and per ground point (ids) the expected E, N, U sigmas [m] of its
     intersection from each image (image name -> (n, 3))."""
 
-    names: list
+    names: list[str]
     covariance: np.ndarray
-    result: object
-    ground_ids: list = None
-    ground_sigma_enu: dict = None
+    result: AdjustmentResult
+    ground_ids: list[str] | None = None
+    ground_sigma_enu: dict[str, np.ndarray] | None = None
 
     @property
     def sigmas(self):

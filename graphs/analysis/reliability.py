@@ -39,6 +39,8 @@ Robust kernels: a factor with a gtsam.noiseModel.Robust model linearizes to its 
 rows (sqrt(w) A, sqrt(w) e), so the numbers are those of the converged reweighted system.
 """
 
+from __future__ import annotations
+
 import dataclasses
 from dataclasses import dataclass
 
@@ -46,6 +48,9 @@ import gtsam
 import numpy as np
 from scipy import stats
 
+from ..adjustment.adjusted import AdjustmentResult
+from ..adjustment.assembly import Solution
+from ..adjustment.checkpoints import Checkpoints
 from ..adjustment.covariance import joint_covariance
 from ..adjustment.optimizer import key_dimensions
 
@@ -58,14 +63,14 @@ class FactorRedundancy:
     Sigma[:, keys] restricted to the non-point variables (for the external reliability)."""
 
     index: int
-    keys: list
+    keys: list[int]
     dim: int
     r: float
     M: np.ndarray
     e: np.ndarray
     A: np.ndarray
-    cross: np.ndarray = None        # Sigma[non-point vars, factor vars] (unscaled)
-    point_rows: np.ndarray = None   # Sigma[observed point, factor vars] (unscaled)
+    cross: np.ndarray | None = None        # Sigma[non-point vars, factor vars] (unscaled)
+    point_rows: np.ndarray | None = None   # Sigma[observed point, factor vars] (unscaled)
 
 
 def _point_of(keys, point_set):
@@ -141,7 +146,7 @@ class ObservationTests:
     e (n, 2), w (n, 2) and tau (n, 2), the 2-D statistics T_w ~ chi2(2) and T_tau / v'Pv ~
     Beta(1, (r-2)/2) with their p-values, and the critical values used."""
 
-    images: list
+    images: list[str]
     rows: np.ndarray
     factor_index: np.ndarray
     r: np.ndarray
@@ -158,7 +163,7 @@ class ObservationTests:
     critical_T: float
     critical_w: float
     critical_tau: float
-    factors: list = None          # the FactorRedundancy of each observation
+    factors: list[FactorRedundancy] | None = None   # the FactorRedundancy of each observation
 
     def flagged(self, test="w"):
         """Indices whose 2-D statistic exceeds its critical value (test "w": sigma0 known,
@@ -210,13 +215,13 @@ class Reliability:
     non-point parameter under that blunder, worst_parameter its name; point_shift_m (n, 2):
     shift of the observed ground point [m, object frame]."""
 
-    images: list
+    images: list[str]
     rows: np.ndarray
     r_xy: np.ndarray
     mdb_px: np.ndarray
     delta_bar: np.ndarray
     max_effect_sigma: np.ndarray
-    worst_parameter: list
+    worst_parameter: list[str]
     point_shift_m: np.ndarray
     delta0: float
 
@@ -275,8 +280,8 @@ class Snooping:
     [(image name, measurement row of the ORIGINAL job, statistic, p-value)], the final
     tests and the number of solves."""
 
-    result: object
-    rejected: list
+    result: AdjustmentResult
+    rejected: list[tuple[str, int, float, float]]
     tests: ObservationTests
     solves: int
 
@@ -351,15 +356,15 @@ class RobustResult:
     an evaluator."""
 
     kernel: str
-    parameter_names: list
+    parameter_names: list[str]
     covariance: np.ndarray
     weights: np.ndarray
     sigma0_sq: float
-    values: object
-    solution: object
+    values: gtsam.Values
+    solution: Solution
     converged: bool
     iterations: int
-    checkpoints: dict = None
+    checkpoints: dict[str, Checkpoints] | None = None
     note: str = "covariance from the converged reweighted system (robust kernel weights held fixed)"
 
     def sigmas(self):

@@ -29,6 +29,8 @@ so d(C,L) = -[dr/d(C,L)]^-1 (dr/dtheta dtheta + dr/dX dX) and
 dr/d(C,L) = [-d(x_c,y_c)/dC, d(predicted)/dL] (the same derivatives as ground-to-image).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import gtsam
@@ -52,7 +54,7 @@ def scaled_label(sigma0_sq):
 class Covariance:
     """A labelled covariance: names, matrix, and whether it is scaled."""
 
-    names: list
+    names: list[str]
     matrix: np.ndarray
     label: str
 
@@ -82,7 +84,7 @@ class Covariance:
 class CovarianceProducts:
     """Joint and per-block covariances of a result's non-point parameters."""
 
-    names: list
+    names: list[str]
     unscaled: np.ndarray
     sigma0_sq: float
 
@@ -167,7 +169,7 @@ class GroundUncertainty:
 
     points: np.ndarray
     cov_enu: np.ndarray
-    ellipses: list
+    ellipses: list[Ellipse]
     label: str
     method: str
 

@@ -13,6 +13,8 @@ the band alignment's covariance reported by the run (zero before calibration: th
 misalignment itself dominates).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field, replace
 
 import gtsam
@@ -44,7 +46,7 @@ class BandConfig:
     camera calibrated before) or estimated with calibration_runs.CalibrationConfig
     ("joint")."""
 
-    bands: dict = field(default_factory=lambda: {n: FREE for n in BAND_NAMES})
+    bands: dict[str, str] = field(default_factory=lambda: {n: FREE for n in BAND_NAMES})
     camera: str = "fixed"
 
 

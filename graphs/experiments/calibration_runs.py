@@ -2,6 +2,8 @@
 seeds with normalised errors against the truth, and the transfer test on an independent
 scene (checkpoint accuracy with calibrated against nominal parameters)."""
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,13 +25,14 @@ class CalibrationConfig:
     """Per-parameter modes of a calibration run. Unlisted interior and CCD parameters are
     fixed at their nominal values; the datum CCD keeps a0, b0, py, theta fixed."""
 
-    interior: dict = field(default_factory=lambda: {"df": FREE, "K1": FREE})
-    ccd: dict = field(default_factory=lambda: {"a0": FREE, "b0": FREE, "py": FREE, "theta": FREE, "delta": FREE})
+    interior: dict[str, str] = field(default_factory=lambda: {"df": FREE, "K1": FREE})
+    ccd: dict[str, str] = field(default_factory=lambda: {"a0": FREE, "b0": FREE, "py": FREE, "theta": FREE,
+                                                         "delta": FREE})
     datum_ccd: int = 1
-    mounting: dict = field(default_factory=lambda: {n: WEIGHTED for n in MOUNTING_NAMES})
-    mounting_sigma: tuple = MOUNTING_LAB_SIGMA                  # priors of the laboratory values
-    interior_sigma: dict = field(default_factory=dict)
-    ccd_sigma: dict = field(default_factory=dict)
+    mounting: dict[str, str] = field(default_factory=lambda: {n: WEIGHTED for n in MOUNTING_NAMES})
+    mounting_sigma: tuple[float, ...] = MOUNTING_LAB_SIGMA      # priors of the laboratory values
+    interior_sigma: dict[str, float] = field(default_factory=dict)
+    ccd_sigma: dict[str, float] = field(default_factory=dict)
 
 
 def camera_blocks(camera, config, interior_values=None, ccd_values=None, mounting_values=None):

@@ -41,6 +41,8 @@ nees_coefficients_low, _high): the two-sided 99 % band, chi2(0.005 / 0.995; S n)
 for S seeds.
 """
 
+from __future__ import annotations
+
 import base64
 import os
 import time
@@ -54,7 +56,7 @@ from pbcal.factors.band_alignment import BAND, BAND_NAMES, band_block, time_of
 from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, TIME_OFFSET, CorrectedPlatform
 from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.parameters import FREE
-from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitterSeries,
+from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, HarmonicJitter, JitterDesignError, JitterSeries,
                                   parallax_pairs)
 from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.jitter import IFOV, band_limited, simulate_band_jitter_scene, simulate_jitter_scene, sinusoid
@@ -91,7 +93,7 @@ class Case:
     features) and whether the band alignment is misaligned in the truth and estimated
     jointly with the jitter (free, from zero; the reference band stays the datum)."""
 
-    jitter: object
+    jitter: HarmonicJitter         # the truth
     band_hz: float
     frequency_hz: float
     parallax: str
@@ -285,10 +287,10 @@ def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
         row.update(recoverable=True, design="accepted", misreg_after_px=float(np.mean(acc["ma"])),
                    checkpoint_rmse_after_m=float(np.mean(acc["ca"])))
         for key, col, unit in (("amp", "amplitude", "pct"), ("phase", "phase", "deg")):
-            e = np.array(acc[key])                          # (seeds, injected axes), signed
-            row.update({f"{col}_error_{unit}": float(np.max(np.sqrt(np.mean(e ** 2, 0)))),
-                        f"{col}_bias_{unit}": float(np.max(np.abs(e.mean(0)))),
-                        f"{col}_error_max_{unit}": float(np.max(np.abs(e)))})
+            err = np.array(acc[key])                        # (seeds, injected axes), signed
+            row.update({f"{col}_error_{unit}": float(np.max(np.sqrt(np.mean(err ** 2, 0)))),
+                        f"{col}_bias_{unit}": float(np.max(np.abs(err.mean(0)))),
+                        f"{col}_error_max_{unit}": float(np.max(np.abs(err)))})
     for key, (col, low, high) in NEES_COLUMNS.items():
         if acc[key]:
             q, n = np.sum(acc[key], axis=0)

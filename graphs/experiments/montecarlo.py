@@ -26,6 +26,8 @@ they equal the serial run (workers=1). With `scheduler` (a Dask distributed addr
 progress line (a bar on a terminal: graphs.output.progress) is written to stderr as seeds finish.
 """
 
+from __future__ import annotations
+
 import functools
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -44,11 +46,11 @@ class Trial:
     """One seed: per parameter the error and reported sigma, per block the NEES and dof."""
 
     seed: int
-    names: list
+    names: list[str]
     error: np.ndarray
     sigma: np.ndarray
-    nees: dict                  # block -> NEES
-    dof: dict                   # block -> dimension
+    nees: dict[str, float]      # block -> NEES
+    dof: dict[str, int]         # block -> dimension
     sigma0_sq: float
 
 

@@ -43,7 +43,7 @@ from .schema import (COMPLETE, PENDING, SCHEMA_VERSION, HistoryError,  # noqa: F
                              check_creatable, layout, migrate)
 
 CAMERA_PREFIXES = ("interior.", "ccd", "mounting.")
-_ACTIVE = set()     # (database, run id) reserved by this process and not yet completed or discarded
+_ACTIVE: set[tuple[str, int]] = set()     # (database, run id) reserved by this process and not yet completed or discarded
 
 
 def default_database():

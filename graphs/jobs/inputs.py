@@ -19,6 +19,8 @@ CRS of a ground-control file (``crs``: an EPSG code or a PROJ string):
   grids. Convert the heights to ellipsoidal ones and give the horizontal CRS.
 """
 
+from __future__ import annotations
+
 import os
 from dataclasses import dataclass
 
@@ -26,7 +28,7 @@ import numpy as np
 from pyproj import CRS
 from pyproj.exceptions import CRSError
 
-from pbcal.scenarios.files import FileError, paused_gc, read_ground, read_observations
+from pbcal.scenarios.files import FileError, Origins, paused_gc, read_ground, read_observations
 from pbcal.scenarios.geodesy import to_ecef
 
 from .schema import TABLES
@@ -42,12 +44,12 @@ AXIS_HINT = ('pbcal reads x = easting/longitude, y = northing/latitude (axis_ord
 class GroundInput:
     """Ground points of all ground-control files, in ECEF."""
 
-    ids: list
+    ids: list[str]
     X: np.ndarray                 # (n, 3) ECEF
     sigma: np.ndarray             # (n, 3) E, N, U [m]
-    roles: dict                   # id -> "gcp" | "checkpoint"
-    index: dict                   # id -> row (built when first needed, see row())
-    origins: list                 # (first row, Origins) per file
+    roles: dict[str, str]         # id -> "gcp" | "checkpoint"
+    index: dict[str, int]         # id -> row (built when first needed, see row())
+    origins: list[tuple[int, Origins]]   # (first row, Origins) per file
     geographic: bool              # some file is in a geographic CRS
     gcp: np.ndarray               # (n,) bool: the point is a GCP
 

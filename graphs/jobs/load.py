@@ -12,9 +12,12 @@ A ValueError raised while building (a design the configuration refuses) becomes 
 naming the job file, so that nothing runs on a job that cannot be adjusted.
 """
 
+from __future__ import annotations
+
 import hashlib
 import os
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 from itertools import compress
 
 import numpy as np
@@ -38,6 +41,9 @@ from ..adjustment.optimizer import LMParams
 from ..builders.orientation import Metadata, OrientationJob, initial_blocks, orientation_adjustment
 from ..builders.product import RealImageJob, product_adjustment
 
+if TYPE_CHECKING:
+    from pbcal.scenarios.readers import MetadataImage
+
 
 
 @dataclass
@@ -50,19 +56,19 @@ class LoadedJob:
     path: str
     name: str
     sensor: str                     # sensor name (history key)
-    job: object                     # OrientationJob | RealImageJob | CalibrationJob | Adjustment
+    job: OrientationJob | RealImageJob | CalibrationJob | Adjustment
     lm: LMParams
     output: str                     # result folder
-    image_ids: list
-    ground_ids: list
+    image_ids: list[str]
+    ground_ids: list[str]
     ground_ecef: np.ndarray
-    roles: dict                     # point id -> "gcp" | "checkpoint"
+    roles: dict[str, str]           # point id -> "gcp" | "checkpoint"
     job_hash: str                   # sha256 of the job file and every file it reads
-    files: list = field(default_factory=list)
-    history: dict = field(default_factory=dict)      # database, record (, run_id once reserved)
-    priors: dict = None             # {run, database, utc, record, parameters, used, joint} from the history
-    adjustment: object = None       # adjustment.Adjustment
-    products: dict = field(default_factory=dict)     # image id -> MetadataImage of product images
+    files: list[str] = field(default_factory=list)
+    history: dict[str, Any] = field(default_factory=dict)   # database, record (, run_id once reserved)
+    priors: dict[str, Any] | None = None   # {run, database, utc, record, parameters, used, joint} from the history
+    adjustment: Adjustment | None = None
+    products: dict[str, MetadataImage] = field(default_factory=dict)   # image id -> product image
     planned: bool = False           # no observations: placeholder measurements (load_job's plan)
 
     def run_history(self):

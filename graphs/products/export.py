@@ -38,6 +38,8 @@ removed again (one it replaced under --force stays replaced). An existing PREFIX
 Every refusal is a ValueError naming the path (exit code 2) and nothing is written.
 """
 
+from __future__ import annotations
+
 import contextlib
 import os
 import re
@@ -47,8 +49,8 @@ import numpy as np
 
 from pbcal.factors.frames import ecef_to_geodetic
 from pbcal.scenarios.atomic import atomic_write_text
-from pbcal.scenarios.rpc import format_dimap_rfm, format_rpb
-from pbcal.scenarios.rpc_fit import fit_rpc, rpc_fit_error
+from pbcal.scenarios.rpc import RPC, format_dimap_rfm, format_rpb
+from pbcal.scenarios.rpc_fit import RPCFitError, fit_rpc, rpc_fit_error
 
 from .locate import HEIGHT_RANGE
 
@@ -64,12 +66,12 @@ class Export:
     chosen, and its fit error (scenarios.rpc.RPCFitError, pixels)."""
 
     image: str
-    paths: tuple
-    rpc: object
-    height_range: tuple
+    paths: tuple[str, ...]
+    rpc: RPC
+    height_range: tuple[float, float]
     height_source: str
-    error: object
-    check_heights: tuple
+    error: RPCFitError
+    check_heights: tuple[float, ...]
     pixel_origin: float
 
 

@@ -16,8 +16,14 @@ vendor (col, row) = pbcal (C, L) + pixel_origin.
 (all surveyed points if none is), e.g. for the height range of an RPC fitted to the model.
 """
 
+from __future__ import annotations
+
 import os
 from dataclasses import dataclass
+
+import numpy as np
+
+from pbcal.factors.sensor_model import ImageModel
 
 from ..adjustment.assembler import assemble
 from ..output.results import read_results
@@ -26,14 +32,14 @@ from ..output.results import read_results
 @dataclass
 class SolvedImage:
     name: str
-    model: object                 # ImageModel
-    state: dict                   # full model state at the solution
+    model: ImageModel
+    state: dict[str, np.ndarray]  # full model state at the solution
     pixel_origin: float           # first pixel centre of the image's own pixel convention
     n_columns: int
     n_lines: int
     result_dir: str
-    ground_ecef: object = None    # (N, 3) ECEF of the job's surveyed points observed in the image
-    inputs: list = None           # the job file and every file it reads (never to be overwritten)
+    ground_ecef: np.ndarray | None = None   # (N, 3) ECEF of the job's surveyed points observed in the image
+    inputs: list[str] | None = None         # the job file and every file it reads (never to be overwritten)
 
 
 def solved_images(result_dir):
