@@ -12,12 +12,15 @@ of the parameter covariance and of the pixel sigma to the point intersected at i
 height, in E, N, U at the point.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
 
 from pbcal.factors.frames import ecef_to_geodetic
 
+from ..adjustment.adjusted import AdjustmentResult
 from .uncertainty import Propagator, covariance_products
 
 RESIDUAL_TOL = 1e-8          # v'Pv of a noise-free plan
@@ -29,11 +32,11 @@ class PreAnalysis:
     state, sigmas, and per ground point (ids) the expected E, N, U sigmas [m] of its
     intersection from each image (image name -> (n, 3))."""
 
-    names: list
+    names: list[str]
     covariance: np.ndarray
-    result: object
-    ground_ids: list = None
-    ground_sigma_enu: dict = None
+    result: AdjustmentResult
+    ground_ids: list[str] | None = None
+    ground_sigma_enu: dict[str, np.ndarray] | None = None
 
     @property
     def sigmas(self):
