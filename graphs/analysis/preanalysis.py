@@ -101,20 +101,6 @@ def planned_field(seed=0, passes=2):
     return fld
 
 
-def field_preanalysis(config="weighted-bending", passes=2):
-    """PreAnalysis of the calibration field (default: montecarlo.weighted_bending_config,
-    the configuration of the Monte-Carlo scenario "field"; None: calibration_runs' default)."""
-    from ..builders.calibration import calibrate
-    from ..experiments.calibration_runs import CalibrationConfig, camera_blocks, field_job
-    from ..experiments.montecarlo import weighted_bending_config
-    if config == "weighted-bending":
-        config = weighted_bending_config()
-    config = config or CalibrationConfig()
-    fld = planned_field(passes=passes)
-    blocks = camera_blocks(fld.camera, config, fld.truth_interior, fld.truth_ccds, fld.lab_mounting)
-    return preanalysis(field_job(fld, config, blocks=blocks), calibrate)
-
-
 def planned_prism(model="ON1", gcp_ids=None):
     """(plan job, all point ids, ECEF) of the model-truth PRISM image with exact survey;
     gcp_ids: the GCPs (default: distribution 1), every other point is a checkpoint."""

@@ -95,10 +95,6 @@ class OrientationResult(AdjustmentResult):
     def ccds(self):
         return [b for label, b in self.blocks.items() if label.startswith("ccd")]
 
-    @property
-    def labelled_blocks(self):
-        return self.blocks
-
     def state(self):
         """The model state (full block vectors) at the solution."""
         return self.states[self.image]

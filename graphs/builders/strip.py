@@ -174,11 +174,6 @@ def point_covariances(result, ids):
     return sol.system.point_covariances([sol.point_keys[p] for p in ids], sol.variables.keys)
 
 
-def orient_strip(job, lm=None, progress=None):
-    """build_strip + solve_strip."""
-    return solve_strip(build_strip(job), lm, progress)
-
-
 # --------------------------------------------------------------------------- the simulated triplet
 INTERIOR_LAB_SIGMA = {"x0": 3 * 7.1e-6, "y0": 3 * 7.1e-6, "df": 50e-6, "K1": 0.03}   # laboratory calibration
 

@@ -121,14 +121,6 @@ class TimeScale:
         """Seconds from the origin to `sod` seconds after midnight of the origin's day."""
         return (float(sod) - self._isec) - self._frac
 
-    @property
-    def origin(self):
-        """The origin as a datetime (microsecond resolution)."""
-        return _dt.datetime.combine(self._day, _dt.time()) + _dt.timedelta(seconds=self._isec + self._frac)
-
-    def to_datetime(self, seconds):
-        return self.origin + _dt.timedelta(seconds=float(seconds))
-
 
 def sampled_ephemeris(doc, ts, points, time_tag, position, velocity, n_points):
     """LagrangeEphemeris of the ephemeris sample elements `points`: time from `time_tag`
