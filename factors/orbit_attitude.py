@@ -177,11 +177,3 @@ OA_MODELS = {
     "OA-K": lambda: OrbitAttitudePlatform("OA-K", KeplerTrajectory(j2=False)),
     "OA-J2": lambda: OrbitAttitudePlatform("OA-J2", KeplerTrajectory(j2=True)),
 }
-
-
-def oa_platform(name):
-    """An orbit-attitude platform model: OA-P (Eq. 29), OA-K / OA-J2 (Eq. 32)."""
-    try:
-        return OA_MODELS[name]()
-    except KeyError:
-        raise ValueError(f"unknown orbit-attitude model {name!r}; known: {', '.join(OA_MODELS)}") from None

@@ -56,11 +56,3 @@ PLATFORM_MODELS = {
     "P1": _pr("P1", PolynomialTrajectory(), 1, LOCAL, ("a4",)),
     "P2": _pr("P2", PolynomialTrajectory(), 2, LOCAL, ("a4", "b4")),
 }
-
-
-def platform_model(name):
-    """The platform model called `name` (K1, K2, J2-1, J2-2, ON1, ON2, P1, P2)."""
-    try:
-        return PLATFORM_MODELS[name]
-    except KeyError:
-        raise ValueError(f"unknown platform model {name!r}; known models: {', '.join(PLATFORM_MODELS)}") from None

@@ -29,7 +29,7 @@ import numpy as np
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 from pbcal.factors.interior import CCD, INTERIOR, NAMES as IOP_NAMES, interior_state
 from pbcal.factors.mounting import MOUNTING
-from pbcal.factors.orbit_attitude import oa_platform
+from pbcal.factors.platforms import platform as platform_of
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 
 from .orbit import alos_like_state, integrate_orbit
@@ -103,7 +103,7 @@ def _pass(name, camera, lat_s, lon_s, roll, pitch, yaw, rates, rng):
     state0 = alos_like_state(lat_s, lon_s)
     half = (camera.n_lines - 1) / 2.0 * camera.line_period
     arc = integrate_orbit(state0, 0.0, -half - 5.0, half + 5.0)
-    platform = oa_platform("OA-P")
+    platform = platform_of("OA-P")
     traj = _fit_oa_polynomial(arc, -half, camera)
     att = platform.attitude.initial(roll, pitch, yaw)
     att[[1, 4, 7]] = rates

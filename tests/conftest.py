@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pbcal.factors.platform_models import platform_model
+from pbcal.factors.platforms import platform
 from pbcal.factors.sensor_model import ImageModel
 from pbcal.graphs.experiments.prism import scene_job
 from pbcal.graphs.builders.orientation import ImageMeasurements, orient_image
@@ -64,7 +64,7 @@ def model_truth(exact_scene):
             origin = np.mean(exact_scene.X_true[gcp], axis=0)
             job = dataclasses.replace(job, local_origin=origin)
             fit = orient_image(job)
-            model_ = ImageModel(job.camera, platform_model(model), fit.frame)
+            model_ = ImageModel(job.camera, platform(model), fit.frame)
             X = exact_scene.X_true
             ccd, C, L = model_.ground_to_image(fit.state(), fit.frame.from_ecef(X))
             meas = ImageMeasurements(job.measurements.point_ids, ccd, C, L, np.ones(C.shape))

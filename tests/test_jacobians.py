@@ -15,7 +15,8 @@ from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.gravity import frame_acceleration, gravity, gravity_gradient
 from pbcal.factors.interior import CCD, InteriorModel, ccd_blocks, interior_block, interior_state
 from pbcal.factors.parameters import ParameterBlock
-from pbcal.factors.platform_models import ECEF, PLATFORM_MODELS, platform_model
+from pbcal.factors.platform_models import ECEF, PLATFORM_MODELS
+from pbcal.factors.platforms import platform
 from pbcal.factors.rotation import rotation_zyx_with_derivatives
 from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, POINT, TRAJECTORY, ImageModel
 from pbcal.factors.trajectory import KeplerTrajectory, PolynomialTrajectory
@@ -175,7 +176,7 @@ def test_collinearity_jacobians():
 
 
 def model_state(name, nadir):
-    pm = platform_model(name)
+    pm = platform(name)
     s = nadir.ephemeris(np.zeros(1))[0]
     frame = EcefFrame() if pm.frame == ECEF else TopocentricFrame(nadir.arc.state(0.0)[0, :3] * 0.8915)
     b = initial_blocks(pm, nadir.camera, frame, Metadata(s[:3], s[3:], nadir.nominal_rotation), {})

@@ -245,9 +245,9 @@ def test_cli_domain_error_in_the_solve_is_bad_input(job_folder, tmp_path, monkey
 
 @pytest.fixture(scope="module")
 def image(solved, job):
-    from pbcal.factors.platform_models import platform_model
+    from pbcal.factors.platforms import platform
     from pbcal.factors.sensor_model import ImageModel
-    return ImageModel(job.camera, platform_model("K1"), solved.frame), solved.state()
+    return ImageModel(job.camera, platform("K1"), solved.frame), solved.state()
 
 
 def test_ground_to_image_domain_errors(image, job):

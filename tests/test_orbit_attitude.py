@@ -8,7 +8,8 @@ import pytest
 from pbcal.factors.gravity import frame_acceleration, gravity
 from pbcal.factors.interior import CCD, INTERIOR
 from pbcal.factors.mounting import MOUNTING
-from pbcal.factors.orbit_attitude import OA_MODELS, oa_platform
+from pbcal.factors.orbit_attitude import OA_MODELS
+from pbcal.factors.platforms import platform
 from pbcal.factors.orbital_frame import orbital_frame
 from pbcal.factors.quaternion import quaternion_matrix, rpy_from_quaternion
 from pbcal.factors.rotation import rotation_zyx
@@ -26,7 +27,7 @@ def nadir():
 
 
 def oa_state(name, img):
-    pm = oa_platform(name)
+    pm = platform(name)
     s = img.ephemeris(np.zeros(1))[0]
     X, V = s[:3], s[3:]
     A = gravity(X) + frame_acceleration(X, V)
@@ -111,7 +112,7 @@ def test_oa_matches_orbital_truth_camera(nadir):
     sees the ground where the simulator's orbital-frame camera does (same frame, same sense)."""
     from pbcal.factors.interior import interior_state
     from pbcal.scenarios.prism import TRUE_ATTITUDE
-    pm = oa_platform("OA-J2")
+    pm = platform("OA-J2")
     s = nadir.ephemeris(np.zeros(1))[0]
     roll, pitch, yaw, rate = TRUE_ATTITUDE["nadir"]
     att = pm.attitude.initial(roll, pitch, yaw)

@@ -147,7 +147,7 @@ def prism_truth(model, view="nadir", distribution=1):
     truth is `model` fitted to the noise-free physical scene (tests/conftest.model_truth)."""
     import dataclasses
 
-    from pbcal.factors.platform_models import platform_model
+    from pbcal.factors.platforms import platform
     from pbcal.factors.sensor_model import ImageModel
     from pbcal.scenarios.prism import simulate_prism_scene
 
@@ -158,7 +158,7 @@ def prism_truth(model, view="nadir", distribution=1):
     job = scene_job(s, view, model, distribution)
     job = dataclasses.replace(job, local_origin=np.mean(s.X_true[s.distributions[distribution][0]], axis=0))
     fit = orient_image(job)
-    m = ImageModel(job.camera, platform_model(model), fit.frame)
+    m = ImageModel(job.camera, platform(model), fit.frame)
     ccd, C, L = m.ground_to_image(fit.state(), fit.frame.from_ecef(s.X_true))
     exact = dataclasses.replace(job, measurements=ImageMeasurements(job.measurements.point_ids, ccd, C, L,
                                                                     np.ones(C.shape)))
