@@ -8,14 +8,15 @@ LINE_GSD_RATIO). The approximate position in the list is the true one off by up 
 axis, as a prediction from the metadata would be; the chip is cut around it.
 """
 
-import csv
 import os
 
 import numpy as np
 
 from pbcal.factors.sensor_model import ImageModel
 
+from .atomic import atomic_write_text
 from .chip_files import CHIP_COLUMNS, write_chip
+from .files import csv_text
 from .chips import LINE_GSD_RATIO, PSF_PX, ChipTarget, render_chip
 
 KINDS = ("circle", "cross", "L")
@@ -44,10 +45,7 @@ def write_field_chips(folder, fld, seed, min_side, snr=50.0):
                            float(rng.uniform(-10, 10)) if kind != "circle" else 0.0, LINE_GSD_RATIO)
             name = f"chips/{fld.point_ids[i]}_{p.name}.tif"
             write_chip(os.path.join(folder, name), render_chip(t, (side, side), snr, PSF_PX, rng=rng))
-            rows.append([name, fld.point_ids[i], p.name, int(k), repr(float(approx[0])), repr(float(approx[1])),
-                         int(origin[0]), int(origin[1]), kind, size, width if width else ""])
-    with open(os.path.join(folder, "chips.csv"), "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(CHIP_COLUMNS)
-        w.writerows(rows)
+            rows.append(dict(zip(CHIP_COLUMNS, (name, fld.point_ids[i], p.name, int(k), approx[0], approx[1],
+                                                int(origin[0]), int(origin[1]), kind, size, width or None))))
+    atomic_write_text(os.path.join(folder, "chips.csv"), csv_text(rows, CHIP_COLUMNS))
     return len(rows)

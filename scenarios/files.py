@@ -32,12 +32,16 @@ Every error is a FileError naming the file and the line (1-based, the header is 
 import contextlib
 import csv
 import gc
+import io
 import itertools
 import math
 import warnings
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from .atomic import atomic_write_text
 
 OBSERVATION_COLUMNS = ("point_id", "image_id", "ccd", "column", "line", "sigma_px")
 GROUND_COLUMNS = ("point_id", "x", "y", "z", "sigma_e", "sigma_n", "sigma_u", "role")
@@ -409,25 +413,33 @@ def read_ground(path):
     return GroundRows(ids, xyz, sig, roles, Origins(path, lines))
 
 
-def _g(v):
-    return repr(float(v))
+def csv_text(rows: Iterable[Mapping[str, object]], columns: Sequence[str]) -> str:
+    """The text of a CSV file pbcal writes: the header `columns`, then one line per row of
+    `rows` (mappings; a missing key or None is an empty field, keys outside `columns` are
+    left out), lines ended by "\\n". The one float rule of pbcal's CSV files: a float is
+    written as repr(float(v)), the shortest decimal that reads back as the same double."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    w.writerows([_field(r.get(c)) for c in columns] for r in rows)
+    return buf.getvalue()
+
+
+def _field(v):
+    return repr(float(v)) if isinstance(v, (float, np.floating)) else v
 
 
 def write_observations(path, point_ids, image_ids, ccd, C, L, sigma_px, band=None):
-    """Write an observation file in pbcal's pixel convention (full float precision); `band`:
-    band names of the rows (the optional band column)."""
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(OBSERVATION_COLUMNS + (("band",) if band is not None else ()))
-        for k, row in enumerate(zip(point_ids, image_ids, ccd, C, L, sigma_px)):
-            w.writerow([row[0], row[1], int(row[2]), _g(row[3]), _g(row[4]), _g(row[5])]
-                       + ([band[k]] if band is not None else []))
+    """Write an observation file in pbcal's pixel convention (atomically); `band`: band
+    names of the rows (the optional band column)."""
+    columns = OBSERVATION_COLUMNS + (("band",) if band is not None else ())
+    rows = zip(point_ids, image_ids, map(int, ccd), C, L, sigma_px, *([band] if band is not None else []))
+    atomic_write_text(path, csv_text([dict(zip(columns, r)) for r in rows], columns))
 
 
 def write_ground(path, ids, xyz, sigma, roles):
-    """Write a ground control file (coordinates as given, in the CRS the job states)."""
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(GROUND_COLUMNS)
-        for p, x, s, role in zip(ids, xyz, sigma, roles):
-            w.writerow([p, *map(_g, x), *("" if not np.isfinite(v) else _g(v) for v in s), role])
+    """Write a ground control file (atomically; coordinates as given, in the CRS the job
+    states; a non-finite sigma is an empty field)."""
+    rows = [dict(zip(GROUND_COLUMNS, (p, *x, *(v if np.isfinite(v) else None for v in s), role)))
+            for p, x, s, role in zip(ids, xyz, sigma, roles)]
+    atomic_write_text(path, csv_text(rows, GROUND_COLUMNS))

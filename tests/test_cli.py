@@ -114,7 +114,7 @@ def test_experiments_writes_the_matrix(runs):
         assert (int(r["n_gcp"]), int(r["n_check"])) == {1: (14, 9), 2: (9, 14)}[d]
         red = int(r["redundancy"])
         assert red > 0
-        # the CSV keeps 6 significant digits
+        # the CSV keeps every digit (the shortest text of the double)
         assert float(r["chi2_critical"]) == pytest.approx(stats.chi2.ppf(0.975, red), rel=1e-5)
         assert float(r["sigma0_sq"]) == pytest.approx(float(r["chi2"]) / red, rel=1e-4)
         for k in ("rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m"):

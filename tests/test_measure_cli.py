@@ -159,7 +159,7 @@ def test_experiments_targets_command(tmp_path, monkeypatch):
     assert run("experiments", "targets", "-o", out, "--n", "10", "-q") == 0
     with open(out / "targets.csv") as f:
         rows = list(csv.DictReader(f))
-    assert [(r["method"], r["snr"], r["size_px"]) for r in rows] == [("lines", "50", "28")]
+    assert [(r["method"], int(r["snr"]), float(r["size_px"])) for r in rows] == [("lines", 50, 28.0)]
     assert {"method", "snr", "size_px", "n", "bias_px", "rms_px", "mean_sigma_px"} <= set(rows[0])
     assert "Requirement: bias <= 0.05 px" in (out / "targets.md").read_text()
     assert run("experiments", "targets", "-o", out, "--n", "10", "-q") == 2       # exists: --force needed

@@ -257,7 +257,9 @@ def cmd_bands(args):
     import time
     from pbcal.scenarios.outputs import atomic_folder, hold_output
     from ..output.progress import Progress, seed_range
-    from ..output.report import atomic_write_text, csv_text
+    from pbcal.scenarios.files import csv_text
+
+    from ..output.report import atomic_write_text
     seeds = seed_range(args, 2, why="normalised errors need a spread")
     hold_output(args, args.out, "experiments")
     config = BandConfig(camera=args.camera)

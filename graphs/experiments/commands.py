@@ -70,7 +70,9 @@ def cmd_preanalysis_studies(args):
     view directions (calibration field); DIR/preanalysis_gcp.csv, preanalysis_interior.csv
     and preanalysis.md."""
     from ..analysis.preanalysis import gcp_study, interior_study
-    from ..output.report import atomic_write_text, csv_text, markdown_table
+    from pbcal.scenarios.files import csv_text
+
+    from ..output.report import atomic_write_text, markdown_table
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     gcp = [r for model in ("ON1", "K1") for r in gcp_study(model)]

@@ -57,6 +57,7 @@ from pbcal.factors.parameters import FREE
 from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitterSeries,
                                   parallax_pairs)
 from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.files import csv_text
 from pbcal.scenarios.jitter import IFOV, band_limited, simulate_band_jitter_scene, simulate_jitter_scene, sinusoid
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 
@@ -68,7 +69,6 @@ from ..output.jitter_plots import detrended, jitter_curve, jitter_figure
 from .jitter_findings import jitter_markdown
 from ..builders.product import correction_blocks
 from ..output.progress import Progress, seed_range
-from ..output.report import csv_text
 
 OVERSAMPLE = 2
 PRIOR_SIGMA_PX = 1.5              # stated jitter level: stationary sigma per axis, every case

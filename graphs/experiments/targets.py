@@ -31,10 +31,11 @@ import time
 import numpy as np
 
 from pbcal.measure import MeasureFailure, measure_chip, min_chip_side
+from pbcal.scenarios.files import csv_text
 from pbcal.scenarios.chips import LINE_GSD_RATIO, PSF_PX, random_target, render_chip
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 
-from ..output.report import atomic_write_text, csv_text, markdown_table
+from ..output.report import atomic_write_text, markdown_table
 
 SNRS = (10, 20, 50, 100)
 CASES = (("centroid", "circle", (10, 14, 20)), ("ellipse", "circle", (10, 14, 20)),

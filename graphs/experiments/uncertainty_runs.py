@@ -27,6 +27,7 @@ import sys
 import numpy as np
 
 from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.files import csv_text
 from pbcal.scenarios.outputs import atomic_folder, hold_output
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.factors.domain import ModelDomainError
@@ -36,7 +37,6 @@ from .calibration_runs import field_job
 from ..adjustment.optimizer import LMParams
 from ..analysis.reliability import checkpoints_at, data_snooping, planimetric_rmse, robust_resolve
 from ..output.progress import Progress, seed_range
-from ..output.report import csv_text
 
 SIZES_PX = (5.0, 10.0, 20.0, 30.0, 50.0)
 FRACTION = 0.05

@@ -24,8 +24,6 @@ is written atomically and only if it does not exist yet (never replaced); when n
 be measured nothing is written and the command fails.
 """
 
-import csv
-import io
 import os
 import sys
 
@@ -34,7 +32,7 @@ import numpy as np
 from pbcal.measure import MeasureFailure, check_method, measure_chip, min_chip_side
 from pbcal.scenarios.atomic import atomic_create_text
 from pbcal.scenarios.chip_files import ChipError, read_chip, read_chip_list
-from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS
+from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS, csv_text
 from pbcal.scenarios.outputs import OutputRefused
 
 EXTRA_COLUMNS = ("sigma_column_px", "sigma_line_px", "correlation", "method", "sigma0", "chip")
@@ -91,14 +89,12 @@ def measure_rows(chips, method):
 
 def observations_text(done, line_gsd_ratio):
     """The observation CSV of the measured rows (module docstring)."""
-    f = io.StringIO()
-    w = csv.writer(f, lineterminator="\n")
-    w.writerow(OBSERVATION_COLUMNS + EXTRA_COLUMNS)
-    for r, m in done:
-        corr = m.cov[0, 1] / np.sqrt(m.cov[0, 0] * m.cov[1, 1])
-        w.writerow([r.point_id, r.image_id, r.ccd, repr(m.column), repr(m.line), repr(m.sigma_px(line_gsd_ratio)),
-                    repr(m.sigma_column), repr(m.sigma_line), f"{corr:.4f}", m.method, f"{m.sigma0:.4f}", r.chip])
-    return f.getvalue()
+    columns = OBSERVATION_COLUMNS + EXTRA_COLUMNS
+    rows = [dict(zip(columns, (r.point_id, r.image_id, r.ccd, m.column, m.line, m.sigma_px(line_gsd_ratio),
+                               m.sigma_column, m.sigma_line, m.cov[0, 1] / np.sqrt(m.cov[0, 0] * m.cov[1, 1]),
+                               m.method, m.sigma0, r.chip)))
+            for r, m in done]
+    return csv_text(rows, columns)
 
 
 def cmd_measure(args):

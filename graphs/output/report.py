@@ -1,30 +1,16 @@
 """Reports: CSV, markdown tables, orientation and calibration summaries (JSON-ready),
 written atomically (scenarios.atomic)."""
 
-import csv
-import io
 import json
 import os
 
 import numpy as np
 
 from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.files import csv_text
 
 from ..experiments.prism import COLUMNS
 from .units import display_estimates, shown, value_text
-
-
-def csv_text(rows, columns):
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: _fmt_csv(r.get(k, "")) for k in columns})
-    return buf.getvalue()
-
-
-def _fmt_csv(v):
-    return f"{v:.6g}" if isinstance(v, float) else v
 
 
 def markdown_table(rows, columns, formats=None):

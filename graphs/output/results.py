@@ -29,7 +29,6 @@ at the GCP centroid) and de_m, dn_m, du_m (estimated - surveyed).
 
 import csv
 import datetime
-import io
 import json
 import os
 
@@ -38,6 +37,7 @@ import numpy as np
 from pbcal import __version__
 
 from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.files import csv_text
 from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
@@ -188,15 +188,6 @@ def results_document(loaded, result, seconds=None):
     return doc
 
 
-def _csv(rows, columns):
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
-    return buf.getvalue()
-
-
 def read_csv(path, columns=None, min_rows=0):
     """Rows of a result CSV (ccd as int, other non-id columns as float). Every defect -- a
     missing or unreadable file, a header without `columns`, a value that is not a number,
@@ -246,7 +237,7 @@ def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
         for name, rows, cols in (("residuals.csv", res, RESIDUAL_COLUMNS),
                                  ("checkpoints.csv", checkpoint_rows(loaded, result), CHECKPOINT_COLUMNS)):
             with open(os.path.join(tmp, name), "w", encoding="utf-8", newline="") as f:
-                f.write(_csv(rows, cols))
+                f.write(csv_text(rows, cols))
         render_reports(tmp)
     return doc
 
