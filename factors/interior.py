@@ -64,7 +64,7 @@ def ccd_blocks(layout, values=None, modes=None, sigmas=None):
     for i in range(layout.n_ccd):
         base = np.zeros(len(CCD_NAMES))
         base[5], base[6] = layout.dx[i], layout.dy[i]
-        out.append(named_block("interior", CCD_NAMES, CCD_UNITS, base, values, modes, sigmas))
+        out.append(named_block("CCD", CCD_NAMES, CCD_UNITS, base, values, modes, sigmas))
     return out
 
 

@@ -186,6 +186,16 @@ def test_unknown_parameter_is_a_value_error():
     assert not issubclass(UnknownParameterError, KeyError)
 
 
+def test_unknown_ccd_parameter_is_named_as_one():
+    """ccd_blocks names the block kind CCD (not interior) and the unknown key, on one line."""
+    from pbcal.factors.focal_plane import CCDLayout
+    from pbcal.factors.interior import ccd_blocks
+    layout = CCDLayout(7e-6, 100, (0,), (100,), (0,), (0.0,), (0.0,))
+    with pytest.raises(UnknownParameterError) as exc:
+        ccd_blocks(layout, modes={"K1": "free"})
+    assert str(exc.value) == "unknown CCD parameter(s) K1; known: a0, b0, py, theta, delta, dx, dy"
+
+
 # --- command line: internal error exit 4, bad input exit 2
 
 @pytest.fixture(scope="module")
