@@ -16,6 +16,20 @@ def _umask():
     return mask
 
 
+def _temporary(folder: str, path: str, text: str) -> str:
+    """The temporary file (.tmp-XXXXXXXX<name> in `folder`) holding `text` (UTF-8, no
+    newline translation) with the permissions of a new file; removed again if writing fails."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.chmod(tmp, 0o666 & ~_umask())
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return tmp
+
+
 def atomic_write_text(path, text, create_folder=True):
     """Write `text` to `path` (UTF-8, no newline translation) atomically; without
     `create_folder` a missing folder is an error (OSError)."""
@@ -23,11 +37,8 @@ def atomic_write_text(path, text, create_folder=True):
     folder = os.path.dirname(os.path.abspath(path))
     if create_folder:
         os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    tmp = _temporary(folder, path, text)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -39,12 +50,8 @@ def atomic_create_text(path, text):
     """Write `text` to the new file `path` atomically; FileExistsError if `path` exists (it
     is never replaced). The folder must exist."""
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    tmp = _temporary(os.path.dirname(os.path.abspath(path)), path, text)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())
         os.link(tmp, path)
     finally:
         os.unlink(tmp)

@@ -28,6 +28,7 @@ significant when p < alpha / m with m the number of parameters compared (Bonferr
 family-wise error rate over the comparison is at most alpha).
 """
 
+import contextlib
 import datetime
 import json
 import os
@@ -35,6 +36,7 @@ import pathlib
 import shutil
 import socket
 import sqlite3
+from collections.abc import Iterator
 
 import numpy as np
 from scipy import stats
@@ -143,38 +145,39 @@ class History:
 
     # ------------------------------------------------------------------ writing
 
-    def reserve(self, sensor, job_name=None, job_hash=None, result_dir=None):
-        """A pending row for a run about to write its result folder (one transaction);
-        returns its run id. Pending rows of killed runs are settled first (self.notes)."""
+    @contextlib.contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        """A write transaction on the created / migrated database: committed when the block
+        ends, left uncommitted (rolled back as the connection closes) when it raises; an
+        SQLite error is a HistoryError."""
         con = self._connect(create=True)
         try:
             con.execute("BEGIN IMMEDIATE")
+            yield con
+            con.execute("COMMIT")
+        except sqlite3.Error as exc:
+            raise self._fail(exc) from None
+        finally:
+            con.close()
+
+    def reserve(self, sensor, job_name=None, job_hash=None, result_dir=None):
+        """A pending row for a run about to write its result folder (one transaction);
+        returns its run id. Pending rows of killed runs are settled first (self.notes)."""
+        with self._transaction() as con:
             self.notes = self._settle(con)
             cur = con.execute(
                 "INSERT INTO runs (sensor, utc, job_name, job_hash, result_dir, parameters, covariance, fixed, "
                 "status, pid, host) VALUES (?, ?, ?, ?, ?, '[]', '[]', '{}', ?, ?, ?)",
                 (sensor, _utc_now(), job_name, job_hash, result_dir, PENDING, os.getpid(), socket.gethostname()))
             rid = cur.lastrowid
-            con.execute("COMMIT")
-        except sqlite3.Error as exc:
-            raise self._fail(exc) from None
-        finally:
-            con.close()
         _ACTIVE.add((self.path, rid))
         return rid
 
     def complete(self, run_id, doc):
         """Store the calibration run of a results document (results.results_document) in the
         pending row `run_id` (one transaction: all or nothing)."""
-        con = self._connect(create=True)
-        try:
-            con.execute("BEGIN IMMEDIATE")
+        with self._transaction() as con:
             self._complete(con, run_id, doc)
-            con.execute("COMMIT")
-        except sqlite3.Error as exc:
-            raise self._fail(exc) from None
-        finally:
-            con.close()
         _ACTIVE.discard((self.path, run_id))
 
     def _complete(self, con, rid, doc):
