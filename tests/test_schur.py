@@ -134,17 +134,6 @@ def _dense(system, asm, dims):
     return H, g
 
 
-def _as_vector_values(system, step):
-    dp, dc = step
-    out = gtsam.VectorValues()
-    for k, x in zip(system.schur.point_keys, dp):
-        out.insert(k, x)
-    for k in system.schur.nonpoint_keys:
-        o = system.schur.offset[k]
-        out.insert(k, dc[o:o + system.schur.dims[k]])
-    return out
-
-
 def test_same_normal_equations(case):
     asm, values, fast, ref = case
     A0, b0 = ref.graph.jacobian()
@@ -185,7 +174,7 @@ def test_same_step_and_linear_error(case, lam):
     params = LMParams()
     step = fast.step(lam, params)
     delta = ref.step(lam, params)
-    got = _as_vector_values(fast, step)
+    got = fast.vector_values(step)
     for k in values.keys():
         _close(got.at(k), delta.at(k), REL if lam >= 1e-3 else 1e-8)
     assert fast.error(step) == pytest.approx(ref.error(delta), rel=REL)

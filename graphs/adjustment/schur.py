@@ -326,7 +326,8 @@ class SchurSystem:
         quad = float(dp.ravel() @ hp.ravel() + dc @ hc)
         return self.base - float(dp.ravel() @ self.gp.ravel() + dc @ self.gc) + 0.5 * quad
 
-    def retract(self, values, step):
+    def vector_values(self, step) -> gtsam.VectorValues:
+        """The step (points (n, 3), the other variables stacked) as gtsam.VectorValues by key."""
         dp, dc = step
         delta = gtsam.VectorValues()
         for k, x in zip(self.schur.point_keys, dp):
@@ -334,7 +335,10 @@ class SchurSystem:
         for k in self.schur.nonpoint_keys:
             o = self.schur.offset[k]
             delta.insert(k, dc[o:o + self.schur.dims[k]])
-        return values.retract(delta)
+        return delta
+
+    def retract(self, values, step):
+        return values.retract(self.vector_values(step))
 
     def undamped_decrease(self):
         """0.5 g'(A'A)^-1 g, the Gauss-Newton step's predicted decrease, or None (singular)."""
