@@ -282,12 +282,12 @@ def cmd_bands(args):
 
 def register(subparsers):
     """The ``bands`` sub-command under ``pbcal experiments``."""
+    from ..output.progress import seed_arguments
     b = subparsers.add_parser("bands", help="band-alignment calibration of the simulated PAN + 4-band camera "
                               "over seeds (DIR/bands.csv, registration.csv, bands.md)")
     b.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
     b.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    b.add_argument("--seeds", type=int, default=50, help="number of noise seeds (default 50)")
-    b.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    seed_arguments(b, 50)
     b.add_argument("--camera", choices=("fixed", "joint"), default="fixed",
                    help="PAN interior, CCDs and mounting fixed at their calibrated values (ABE alone, default) "
                    "or estimated jointly with the band alignment")

@@ -20,7 +20,7 @@ from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
 from .prism import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize
 from .prism_findings import sensitivity_orientations, study_markdown
 from ..builders.orientation import orient_image
-from ..output.progress import Progress, seed_range
+from ..output.progress import Progress, seed_arguments, seed_range
 from ..output.report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
@@ -161,8 +161,7 @@ def register(sub):
                    "GCP layout, ALOS attitude and a J2+J3+J4 orbit, with the paper's published values, findings "
                    "and a one-factor sensitivity table; 'ideal': 1 px noise, well-spread GCPs (the earlier scene)")
     e.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    e.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
-    e.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    seed_arguments(e, 1)
     e.add_argument("-q", "--quiet", action="store_true", help="no progress or summary on stderr/stdout")
     e.set_defaults(func=cmd_experiments)
 

@@ -68,7 +68,7 @@ from ..adjustment.jitter_graph import knot_index
 from ..output.jitter_plots import detrended, jitter_curve, jitter_figure
 from .jitter_findings import jitter_markdown
 from ..builders.product import correction_blocks
-from ..output.progress import Progress, seed_range
+from ..output.progress import Progress, seed_arguments, seed_range
 
 OVERSAMPLE = 2
 PRIOR_SIGMA_PX = 1.5              # stated jitter level: stationary sigma per axis, every case
@@ -327,8 +327,7 @@ def register(subparsers):
                               "simulated PRISM-like pushbroom (DIR/jitter.csv, jitter_<case>.png)")
     j.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
     j.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    j.add_argument("--seeds", type=int, default=5, help="number of noise seeds per case (default 5)")
-    j.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    seed_arguments(j, 5, "number of noise seeds per case")
     j.add_argument("--cases", help=f"comma-separated cases (default all: {', '.join(CASES)})")
     j.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
     j.set_defaults(func=cmd_jitter)

@@ -36,7 +36,7 @@ from ..builders.calibration import calibrate
 from .calibration_runs import field_job
 from ..adjustment.optimizer import LMParams
 from ..analysis.reliability import checkpoints_at, data_snooping, planimetric_rmse, robust_resolve
-from ..output.progress import Progress, seed_range
+from ..output.progress import Progress, seed_arguments, seed_range
 
 SIZES_PX = (5.0, 10.0, 20.0, 30.0, 50.0)
 FRACTION = 0.05
@@ -218,8 +218,7 @@ def register(subparsers):
                               "blunders detected and false alarms (DIR/blunders.csv).")
     b.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (blunders.csv)")
     b.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    b.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
-    b.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    seed_arguments(b, 1)
     b.add_argument("-q", "--quiet", action="store_true", help="no progress or summary (failed trials are still "
                    "reported on stderr)")
     b.set_defaults(func=cmd_blunders)
@@ -229,8 +228,7 @@ def register(subparsers):
                               "99 % band (DIR/consistency.csv).")
     c.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (consistency.csv)")
     c.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    c.add_argument("--seeds", type=int, default=100, help="number of Monte-Carlo seeds, at least 2 (default 100)")
-    c.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    seed_arguments(c, 100, "number of Monte-Carlo seeds, at least 2")
     c.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
     c.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")

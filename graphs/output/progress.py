@@ -8,6 +8,7 @@ iterations of a solve): on stderr only, never into an output file.
 - quiet (``-q``): nothing.
 """
 
+import argparse
 import sys
 
 from tqdm import tqdm
@@ -45,6 +46,12 @@ class Progress:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def seed_arguments(parser: argparse.ArgumentParser, default: int, what: str = "number of noise seeds") -> None:
+    """The options seed_range reads: --seeds (help `what`, default `default`) and --first-seed."""
+    parser.add_argument("--seeds", type=int, default=default, help=f"{what} (default {default})")
+    parser.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
 
 
 def seed_range(args, minimum=1, why=""):
