@@ -13,12 +13,13 @@ from pbcal.factors.interior import CCD_NAMES, NAMES as IOP_NAMES, ccd_blocks, in
 from pbcal.factors.mounting import NAMES as MOUNTING_NAMES, mounting_block
 from pbcal.factors.parameters import FIXED, FREE, WEIGHTED, ParameterBlock
 from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.files import csv_text
 from pbcal.scenarios.calibration_field import (ATTITUDE_SIGMA, MOUNTING_LAB_SIGMA, ORBIT_SIGMA,
                                                independent_scene, simulate_calibration_field)
 
 from ..builders.calibration import CalibrationJob, OAImage, calibrate
 from ..builders.orientation import GroundPoints, ImageMeasurements
-from ..output.report import csv_text, markdown_table, write_calibration
+from ..output.report import markdown_table, write_calibration
 
 SHAPE = ("a0", "b0", "py", "theta")
 

@@ -20,7 +20,7 @@ from .calibration_runs import run_calibration_seeds, transfer_test, truth_of, wr
 from .prism import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize, write_experiments
 from .prism_findings import sensitivity_orientations, study_markdown
 from ..builders.orientation import orient_image
-from ..output.progress import Progress, seed_range
+from ..output.progress import Progress, seed_arguments, seed_range
 from ..output.report import orientation_markdown, write_orientation
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
@@ -69,8 +69,10 @@ def cmd_preanalysis_studies(args):
     layout of GCPs (PRISM, ON1 and K1) and the estimability of interior sets with one and two
     view directions (calibration field); DIR/preanalysis_gcp.csv, preanalysis_interior.csv
     and preanalysis.md."""
+    from pbcal.scenarios.files import csv_text
+
     from .preanalysis_studies import gcp_study, interior_study
-    from ..output.report import atomic_write_text, csv_text, markdown_table
+    from ..output.report import atomic_write_text, markdown_table
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     gcp = [r for model in ("ON1", "K1") for r in gcp_study(model)]
@@ -159,8 +161,7 @@ def register(sub):
                    "GCP layout, ALOS attitude and a J2+J3+J4 orbit, with the paper's published values, findings "
                    "and a one-factor sensitivity table; 'ideal': 1 px noise, well-spread GCPs (the earlier scene)")
     e.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    e.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
-    e.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    seed_arguments(e, 1)
     e.add_argument("-q", "--quiet", action="store_true", help="no progress or summary on stderr/stdout")
     e.set_defaults(func=cmd_experiments)
 

@@ -15,10 +15,11 @@ import numpy as np
 
 from pbcal.factors.platforms import POSITION_ROTATION, models_of
 from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.files import csv_text
 from pbcal.scenarios.prism_conditions import IDEAL
 
 from ..builders.orientation import GroundPoints, ImageMeasurements, Metadata, OrientationJob, orient_image
-from ..output.report import csv_text, markdown_table
+from ..output.report import markdown_table
 
 MODELS = models_of(POSITION_ROTATION)
 VIEW_ORDER = ("backward", "nadir")
