@@ -31,6 +31,7 @@ from .assembly import Solution
 from .checkpoints import evaluate_checkpoints, multi_image_checkpoints
 from .ground import rows_by_point
 from .jitter_graph import prior_flags
+from .keys import ParameterId, parameter_label
 from .solve import solve
 from .statistics import AdjustmentSummary, chi_square_test, correlation, rmse
 
@@ -64,20 +65,26 @@ class AdjustmentResult(AdjustmentSummary):
     n_prior: int = 0                 # prior rows (weighted parameters, GCP coordinates, joint priors)
     n_unknowns: int = 0              # estimated parameters and point coordinates
     timings: dict = field(default_factory=dict)
+    block_ids: dict = field(default_factory=dict)   # label -> keys.BlockId of every block of `blocks`
 
     @property
     def parameter_names(self):
         return [p.label for p in self.parameter_ids]
 
+    def parameters(self):
+        """{label.name: keys.ParameterId} of every parameter, fixed ones included."""
+        return {p.label: p for label, b in self.blocks.items()
+                for p in (ParameterId(self.block_ids[label], n, u)
+                          for n, u in zip(b.names, b.units or ("",) * len(b.names)))}
+
     def estimates(self):
         """{label.name: (value, mode)} of every parameter, fixed ones included."""
-        return {f"{label}.{n}": (float(v), m) for label, b in self.blocks.items()
+        return {parameter_label(label, n): (float(v), m) for label, b in self.blocks.items()
                 for n, v, m in zip(b.names, b.values, b.modes)}
 
     def units(self):
         """{label.name: unit} of every parameter."""
-        return {f"{label}.{n}": u for label, b in self.blocks.items()
-                for n, u in zip(b.names, b.units or ("",) * len(b.names))}
+        return {k: p.unit for k, p in self.parameters().items()}
 
 
 def solve_adjustment(asm, lm=None, progress=None):
@@ -114,7 +121,8 @@ def solve_adjustment(asm, lm=None, progress=None):
         res.converged, residuals, _ccd_statistics(asm, residuals), strong, float(ev[-1] / ev[0]), flags, {}, {},
         None, points, states, asm.models, {img.name: img.measurements for img in adj.images}, asm.local,
         Solution(lambda: asm.graph, res.values, res.system, sv.ordering, var, asm.point_keys, asm.batches),
-        None if adj.robust is None else type(adj.robust).__name__, asm.n_prior, sv.n_unknowns)
+        None if adj.robust is None else type(adj.robust).__name__, asm.n_prior, sv.n_unknowns,
+        block_ids={bid.label: bid for bid, _ in asm.block_ids})
     if adj.check_ids:
         _checkpoints(asm, result)
     return result

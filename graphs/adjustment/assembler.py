@@ -55,7 +55,7 @@ from .ground import (add_gcp_priors, check_ground, check_in_scene, initial_tie_p
                      validate_measurements)
 from .jitter_graph import check_image, knot_priors, knot_variables
 from .joint_prior import joint_prior_entries, joint_prior_factor
-from .keys import (BlockId, attitude_key, band_key, block_label, ccd_key, focal_plane_key, interior_key, mounting_key,
+from .keys import (BlockId, attitude_key, band_key, ccd_key, focal_plane_key, interior_key, mounting_key,
                    orbit_key, point_key, time_offset_key, trajectory_key)
 
 # image-level role -> (key function of the image index, label kind)
@@ -308,7 +308,7 @@ def _variables(adj, models):
     camera_keys = {}
     for c, cam in enumerate(adj.cameras):
         def bid(kind, key, ccd=None, band=None):
-            return BlockId(kind, cam.name, key, block_label(kind, cam.name, many_cameras, ccd, band), ccd, band)
+            return BlockId(kind, cam.name, key, many_cameras, ccd, band)
         camera_keys[cam.name] = {
             BAND: [add(bid(BAND, band_key(b, c), band=name), blk)
                    for b, (name, blk) in enumerate(zip(cam.camera.band_names, cam.band_blocks()))],
@@ -316,7 +316,7 @@ def _variables(adj, models):
             CCD: [add(bid("ccd", ccd_key(i, c), i), b) for i, b in enumerate(cam.ccds or [])],
             MOUNTING: (add(bid("mounting", mounting_key(c)), cam.mounting)
                        if cam.mounting is not None and cam.name in reads_mounting else None)}
-    arc_keys = {a.name: add(BlockId("orbit", a.name, orbit_key(n), block_label("orbit", a.name, True)), a.state)
+    arc_keys = {a.name: add(BlockId("orbit", a.name, orbit_key(n), True), a.state)
                 for n, a in enumerate(adj.arcs)}
     image_keys = {}
     for j, img in enumerate(adj.images):
@@ -324,8 +324,7 @@ def _variables(adj, models):
         for role, block in img.blocks.items():
             if role not in IMAGE_KEYS:
                 raise ValueError(f"image {img.name}: unknown block role {role!r}")
-            keys[role] = add(BlockId(role, img.name, IMAGE_KEYS[role](j), block_label(role, img.name, many_images)),
-                             block)
+            keys[role] = add(BlockId(role, img.name, IMAGE_KEYS[role](j), many_images), block)
         if img.arc is not None:
             keys[TRAJECTORY] = arc_keys[img.arc]
         if img.jitter is not None:

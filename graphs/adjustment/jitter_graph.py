@@ -16,13 +16,13 @@ import numpy as np
 from pbcal.factors.band_alignment import time_of
 from pbcal.factors.jitter import ANGLES, JITTER, check_design, parallax_pairs
 
-from .keys import BlockId, block_label, knot_key
+from .keys import BlockId, knot_key
 
 
 def knot_variables(add, img, j, many_images):
     """Register the knot blocks of image `img` (index j) with `add(BlockId, block)`;
     returns their keys (a tuple, in time order)."""
-    return tuple(add(BlockId(JITTER, img.name, knot_key(j, k), block_label(JITTER, img.name, many_images, k), k), b)
+    return tuple(add(BlockId(JITTER, img.name, knot_key(j, k), many_images, k), b)
                  for k, b in enumerate(img.jitter.knots))
 
 

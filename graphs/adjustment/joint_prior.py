@@ -15,7 +15,7 @@ covariance as the marginal covariance of the selected entries.
 import gtsam
 import numpy as np
 
-from .keys import key_name
+from .keys import key_name, parameter_label
 
 
 def joint_prior_factor(entries, mean, covariance):
@@ -69,13 +69,10 @@ def joint_prior_factor(entries, mean, covariance):
 def joint_prior_entries(names, labels, blocks):
     """(gtsam key, variable index) of each parameter name "label.parameter", given the keys'
     labels ({key: label}) and parameter blocks ({key: ParameterBlock}), e.g. those of
-    graphs.adjustment.assembly.Variables. A name whose parameter is no variable is an error."""
-    by_label = {lab: k for k, lab in labels.items()}
-    out = []
-    for name in names:
-        label, _, pname = name.partition(".")
-        key = by_label.get(label)
-        if key is None or pname not in blocks[key].variable_names:
-            raise ValueError(f"joint prior parameter {name} is not a variable of the adjustment")
-        out.append((key, blocks[key].variable_names.index(pname)))
-    return out
+    graphs.adjustment.assembly.Variables. A name whose parameter is no variable is an error.
+    Names are matched whole (keys.parameter_label of each variable), never taken apart."""
+    entry = {parameter_label(labels[k], n): (k, i) for k, b in blocks.items() for i, n in enumerate(b.variable_names)}
+    missing = [n for n in names if n not in entry]
+    if missing:
+        raise ValueError(f"joint prior parameter {missing[0]} is not a variable of the adjustment")
+    return [entry[n] for n in names]

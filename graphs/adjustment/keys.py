@@ -1,14 +1,21 @@
 """Parameter identity: one structured id per block, made once by the assembler.
 
 A ``BlockId`` names a parameter block by its kind (what it is), its owner (the image,
-camera or orbit arc it belongs to) and, for a per-CCD block, the CCD index. It gives
+camera or orbit arc it belongs to) and, for a per-CCD block, the CCD index (of a jitter knot,
+the knot index; of a band-alignment block, the band name). It gives
 
     key     the GTSAM key (gtsam.symbol, one letter per kind, below)
-    label   the name used in reports, results.json, truth.json and the history:
-            kind[ccd index][ "[" owner "]" ], e.g. "interior", "ccd2", "attitude[pass0]",
+    label   the name used in reports, results.json, truth.json and the history (block_label):
+            kind[ccd index][_band][ "[" owner "]" ], e.g. "interior", "ccd2", "attitude[pass0]",
             "ccd1[nadir]", "orbit[pass]", "band_NIR"; the owner is shown when the adjustment has more
             than one owner of that class (images, cameras) and always for orbit arcs
 and a ``ParameterId`` (block, name, unit) gives the parameter label "label.name".
+
+``parse_label`` is the one way back from a label: parameter names never hold "." or "]"
+and kinds never "[", so a label is read from the right -- the name after the last ".", the
+owner between the first "[" and the last "]" before it -- and every image, camera and arc
+id round-trips (ids are free strings: ".", "[", "]" and blanks included). Band names may not
+hold "[" (graphs.jobs.schema refuses them).
 
 Keys:
     T(j)            trajectory block of image j;  T(ORBIT_KEY0 + a) epoch state of orbit arc a
@@ -21,9 +28,13 @@ Keys:
     P(n)            ground point n (Point3, object frame of the adjustment)
 """
 
+import re
 from dataclasses import dataclass
 
 import gtsam
+
+from pbcal.factors.interior import CCD, INTERIOR
+from pbcal.factors.mounting import MOUNTING
 
 TRAJECTORY_KEY, ATTITUDE_KEY, INTERIOR_KEY, CCD_KEY, MOUNTING_KEY, POINT_KEY = "T", "A", "I", "C", "M", "P"
 TIME_OFFSET_KEY, FOCAL_PLANE_KEY, BAND_KEY, JITTER_KEY = "D", "F", "B", "J"
@@ -31,6 +42,7 @@ ORBIT_KEY0 = 1000
 CCDS_PER_CAMERA = 100
 BANDS_PER_CAMERA = 100
 KNOTS_PER_IMAGE = 100000      # factors.jitter.MAX_KNOTS
+CAMERA_KINDS = (INTERIOR, CCD, MOUNTING)     # the camera blocks shared across campaigns (the history's)
 
 
 def trajectory_key(j):
@@ -84,12 +96,21 @@ def key_name(key):
 
 @dataclass(frozen=True)
 class BlockId:
-    kind: str                 # trajectory, attitude, interior, ccd, mounting, orbit, corrections ...
+    kind: str                 # trajectory, attitude, interior, ccd, mounting, orbit, band, jitter ...
     owner: str                # image id, camera name or arc name
     key: int                  # GTSAM key
-    label: str                # report / results.json / history name of the block
+    show_owner: bool          # the label names the owner (block_label)
     ccd: int = None           # CCD index of a per-CCD block, knot index of a jitter knot
     band: str = None          # band name of a band-alignment block
+
+    @property
+    def label(self) -> str:
+        """Report / results.json / history name of the block (block_label)."""
+        return block_label(self.kind, self.owner, self.show_owner, self.ccd, self.band)
+
+    def identity(self) -> dict:
+        """{kind, owner, ccd, band}: what results.json and the history keep beside the label."""
+        return {"kind": self.kind, "owner": self.owner, "ccd": self.ccd, "band": self.band}
 
 
 @dataclass(frozen=True)
@@ -99,12 +120,61 @@ class ParameterId:
     unit: str
 
     @property
-    def label(self):
-        return f"{self.block.label}.{self.name}"
+    def label(self) -> str:
+        return parameter_label(self.block.label, self.name)
 
 
-def block_label(kind, owner, show_owner, ccd=None, band=None):
+def block_label(kind: str, owner: str | None, show_owner: bool, ccd: int | None = None,
+                band: str | None = None) -> str:
     """The label rule of the module docstring (`ccd`: the CCD or jitter-knot index); a
     band-alignment block is kind "_" band, e.g. "band_NIR", "band_NIR[nadir]"."""
     base = f"{kind}{'' if ccd is None else ccd}{'' if band is None else '_' + band}"
     return f"{base}[{owner}]" if show_owner else base
+
+
+def parameter_label(block: str, name: str) -> str:
+    """The label of parameter `name` of the block labelled `block`: "block.name"."""
+    return f"{block}.{name}"
+
+
+def labelled(block: str, names, values) -> dict:
+    """{label.name: value} of the parameters `names` of the block labelled `block` (block_label),
+    e.g. the truth of a simulated block."""
+    return {parameter_label(block, n): float(v) for n, v in zip(names, values)}
+
+
+@dataclass(frozen=True)
+class Label:
+    """A parameter label taken apart (parse_label); owner None when the label shows none."""
+    kind: str
+    owner: str | None
+    ccd: int | None
+    band: str | None
+    name: str
+
+    @property
+    def block(self) -> str:
+        """The block's label (block_label)."""
+        return block_label(self.kind, self.owner, self.owner is not None, self.ccd, self.band)
+
+
+_BASE = re.compile(r"(?:(band)_(.*)|([a-z_]*[a-z])(\d*))")
+
+
+def parse_label(label: str) -> Label:
+    """The parts of a parameter label "kind[ccd][_band][[owner]].name" (module docstring: read
+    from the right); ValueError naming the label when it is none."""
+    block, dot, name = label.rpartition(".")
+    if not dot or not name or "]" in name:
+        raise ValueError(f"{label!r} is not a parameter label (block.name)")
+    owner = None
+    if "[" in block:
+        if not block.endswith("]"):
+            raise ValueError(f"{label!r} is not a parameter label (an owner is kind[owner])")
+        block, owner = block[:block.index("[")], block[block.index("[") + 1:-1]
+    m = _BASE.fullmatch(block)
+    if m is None:
+        raise ValueError(f"{label!r} is not a parameter label (kind[ccd][_band][[owner]].name)")
+    if m.group(1):
+        return Label(m.group(1), owner, None, m.group(2), name)
+    return Label(m.group(3), owner, int(m.group(4)) if m.group(4) else None, None, name)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pbcal.factors.frames import ecef_to_geodetic
+from pbcal.factors.interior import INTERIOR
 from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.parameters import FREE
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
@@ -196,15 +197,16 @@ def interior_study(sets=INTERIOR_SETS, passes=(1, 2), max_correlation=0.99):
                 rows.append({**row, "estimable": False, "reason": str(exc)})
                 continue
             names = pa.names
+            interior = {p.label for p in pa.result.parameter_ids if p.block.kind == INTERIOR}
             corr = covariance_products(pa.result).joint().correlation
             worst = (0.0, "", "")
             for i, n in enumerate(names):
-                if not n.startswith("interior."):
+                if n not in interior:
                     continue
                 for j, m in enumerate(names):
                     if j != i and abs(corr[i, j]) > abs(worst[0]):
                         worst = (float(corr[i, j]), n, m)
             rows.append({**row, "estimable": abs(worst[0]) <= max_correlation, "max_correlation": worst[0],
                          "between": f"{worst[1]} ~ {worst[2]}",
-                         "sigmas": {n: v for n, v in pa.sigmas.items() if n.startswith("interior.")}})
+                         "sigmas": {n: v for n, v in pa.sigmas.items() if n in interior}})
     return rows

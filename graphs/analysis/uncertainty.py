@@ -82,9 +82,13 @@ class Covariance:
 class CovarianceProducts:
     """Joint and per-block covariances of a result's non-point parameters."""
 
-    names: list
+    ids: list                    # keys.ParameterId of the parameters, in covariance order
     unscaled: np.ndarray
     sigma0_sq: float
+
+    @property
+    def names(self):
+        return [p.label for p in self.ids]
 
     def joint(self, scaled=False):
         return Covariance(self.names, self.unscaled * (self.sigma0_sq if scaled else 1.0),
@@ -92,15 +96,11 @@ class CovarianceProducts:
 
     @property
     def blocks(self):
-        out = []
-        for n in self.names:
-            b = n.split(".")[0]
-            if b not in out:
-                out.append(b)
-        return out
+        """Labels of the blocks, in covariance order."""
+        return list(dict.fromkeys(p.block.label for p in self.ids))
 
     def block(self, label, scaled=False):
-        names = [n for n in self.names if n.split(".")[0] == label]
+        names = [p.label for p in self.ids if p.block.label == label]
         if not names:
             raise ValueError(f"no block {label!r}; blocks: {', '.join(self.blocks)}")
         return self.joint(scaled).select(names)
@@ -108,7 +108,7 @@ class CovarianceProducts:
 
 def covariance_products(result):
     """CovarianceProducts of an OrientationResult or CalibrationResult."""
-    return CovarianceProducts(list(result.parameter_names), np.asarray(result.covariance), float(result.sigma0_sq))
+    return CovarianceProducts(list(result.parameter_ids), np.asarray(result.covariance), float(result.sigma0_sq))
 
 
 def enu_rotation(frame, at_ecef):

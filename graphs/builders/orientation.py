@@ -93,7 +93,7 @@ class OrientationResult(AdjustmentResult):
 
     @property
     def ccds(self):
-        return [b for label, b in self.blocks.items() if label.startswith("ccd")]
+        return [self.blocks[label] for label, bid in self.block_ids.items() if bid.kind == CCD]
 
     @property
     def labelled_blocks(self):

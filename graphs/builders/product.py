@@ -116,10 +116,9 @@ class RealGeometryResult(AdjustmentResult):
         microseconds), sigma0^2 and the chi-square test, residual and checkpoint RMSE."""
         est = self.estimates()
         lines = []
-        for name, s, ss in zip(self.parameter_names, self.sigmas().values(), self.sigmas(scaled=True).values()):
-            label, par = name.split(".", 1)
-            unit = self.blocks[label].units[self.blocks[label].names.index(par)]
-            f, u = _DISPLAY[unit]
+        for p, s, ss in zip(self.parameter_ids, self.sigmas().values(), self.sigmas(scaled=True).values()):
+            name = p.label
+            f, u = _DISPLAY[p.unit]
             lines.append(f"{name:32s} {est[name][0] * f:+10.4f} +- {s * f:.4f} (scaled {ss * f:.4f}) {u}")
         c = self.chi2
         lines.append(f"sigma0^2 {c.sigma0_sq:.4f}: v'Pv {c.vtpv:.2f}, r = {c.redundancy}, chi-square "

@@ -26,6 +26,7 @@ from pbcal.scenarios.multispectral import simulate_band_field
 from ..adjustment.adjusted import solve_adjustment
 from ..adjustment.assembler import assemble
 from ..adjustment.ground import initial_tie_points
+from ..adjustment.keys import block_label, labelled, parameter_label
 from ..builders.calibration import CalibrationResult, calibrate, calibration_adjustment
 from .calibration_runs import CalibrationConfig, add_seed, camera_blocks, field_job, seed_statistics
 from ..builders.orientation import ImageMeasurements
@@ -111,8 +112,10 @@ def calibrate_bands(job, config):
 
 def truth_of(bf):
     """{label.name: truth} of the MS bands' alignment parameters."""
-    return {f"band_{name}.{n}": v for b, name in enumerate(bf.camera.band_names) if b > 0
-            for n, v in zip(BAND_NAMES, bf.truth_alignment[b])}
+    out = {}
+    for b, name in enumerate(bf.camera.band_names[1:], 1):
+        out.update(labelled(block_label(BAND, None, False, band=name), BAND_NAMES, bf.truth_alignment[b]))
+    return out
 
 
 def registration(bf, model, state, band, cov=None):
@@ -152,8 +155,9 @@ def registration(bf, model, state, band, cov=None):
 
 def band_covariance(res, name):
     """(4, 4) unscaled covariance of band `name`'s alignment parameters (zeros where fixed)."""
-    names = list(res.parameter_names)
-    idx = [names.index(f"band_{name}.{n}") if f"band_{name}.{n}" in names else None for n in BAND_NAMES]
+    index = {n: i for i, n in enumerate(res.parameter_names)}
+    block = block_label(BAND, None, False, band=name)
+    idx = [index.get(parameter_label(block, n)) for n in BAND_NAMES]
     cov = np.zeros((4, 4))
     for a, i in enumerate(idx):
         for b, j in enumerate(idx):

@@ -6,12 +6,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pbcal.factors.interior import CCD_NAMES, NAMES as IOP_NAMES, ccd_blocks, interior_block
-from pbcal.factors.mounting import NAMES as MOUNTING_NAMES, mounting_block
+from pbcal.factors.interior import CCD, CCD_NAMES, INTERIOR, NAMES as IOP_NAMES, ccd_blocks, interior_block
+from pbcal.factors.mounting import MOUNTING, NAMES as MOUNTING_NAMES, mounting_block
 from pbcal.factors.parameters import FIXED, FREE, WEIGHTED, ParameterBlock
 from pbcal.scenarios.calibration_field import (ATTITUDE_SIGMA, MOUNTING_LAB_SIGMA, ORBIT_SIGMA,
                                                independent_scene, simulate_calibration_field)
 
+from ..adjustment.keys import block_label, labelled, parse_label
 from ..builders.calibration import CalibrationJob, OAImage, calibrate
 from ..builders.orientation import GroundPoints, ImageMeasurements
 
@@ -91,10 +92,10 @@ def field_job(fld, config=None, passes=None, blocks=None, gcp=None):
 
 def truth_of(fld):
     """{label.name: truth} of the camera blocks."""
-    t = {f"interior.{n}": v for n, v in zip(IOP_NAMES, fld.truth_interior)}
+    t = labelled(block_label(INTERIOR, None, False), IOP_NAMES, fld.truth_interior)
     for i, row in enumerate(fld.truth_ccds):
-        t.update({f"ccd{i}.{n}": v for n, v in zip(CCD_NAMES, row)})
-    t.update({f"mounting.{n}": v for n, v in zip(MOUNTING_NAMES, fld.truth_mounting)})
+        t.update(labelled(block_label(CCD, None, False, i), CCD_NAMES, row))
+    t.update(labelled(block_label(MOUNTING, None, False), MOUNTING_NAMES, fld.truth_mounting))
     return t
 
 
@@ -113,7 +114,7 @@ def run_calibration_seeds(seeds, config=None, progress=None):
     out = []
     for name, r in rows.items():
         st = seed_statistics(r)
-        out.append(dict(name=name, block=name.split(".")[0], truth=r["truth"], mean_estimate=st["mean_estimate"],
+        out.append(dict(name=name, block=parse_label(name).block, truth=r["truth"], mean_estimate=st["mean_estimate"],
                         mean_sigma=st["mean_sigma"], mean_normalised_error=st["mean_z"],
                         std_normalised_error=st["std_z"], max_abs_normalised_error=st["max_abs_z"],
                         seeds=st["seeds"]))

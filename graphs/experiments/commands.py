@@ -9,6 +9,8 @@ import os
 import sys
 import time
 
+from pbcal.factors.interior import CCD, INTERIOR
+from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.platforms import POSITION_ROTATION, models_of
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.scenarios.outputs import atomic_folder, hold_output
@@ -19,6 +21,7 @@ from pbcal.scenarios.sensors import VIEWS
 from .calibration_runs import run_calibration_seeds, transfer_test, truth_of
 from .prism import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize
 from .prism_findings import sensitivity_orientations, study_markdown
+from ..adjustment.keys import block_label
 from ..builders.orientation import orient_image
 from ..output.progress import Progress, seed_range
 from ..output.report import orientation_markdown, write_calibration_experiments, write_experiments, write_orientation
@@ -111,9 +114,9 @@ def cmd_calibration_experiments(args):
         rows = run_calibration_seeds(range(args.first_seed, args.first_seed + args.seeds), progress=progress)
     seed, res = first["result"]
     fld = simulate_calibration_field(seed)
-    b = res.blocks
-    calibrated = (b["interior"].values, [b[f"ccd{i}"].values for i in range(fld.camera.layout.n_ccd)],
-                  b["mounting"].values)
+    def block(kind, ccd=None):                     # one camera: its labels show no owner
+        return res.blocks[block_label(kind, None, False, ccd)].values
+    calibrated = (block(INTERIOR), [block(CCD, i) for i in range(fld.camera.layout.n_ccd)], block(MOUNTING))
     transfer = transfer_test(fld, calibrated, seed)
     with atomic_folder(args.out, "experiments", args.force, detail="calibration") as tmp:
         write_calibration_experiments(tmp, rows, res, truth_of(fld), transfer)

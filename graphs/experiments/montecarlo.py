@@ -36,6 +36,7 @@ from scipy import stats
 
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
+from ..adjustment.keys import block_label, labelled
 from ..output.progress import Progress
 
 
@@ -52,10 +53,11 @@ class Trial:
     sigma0_sq: float
 
 
-def _blocks(names):
+def _blocks(ids):
+    """{block label: [indices]} of keys.ParameterId `ids`."""
     out = {}
-    for i, n in enumerate(names):
-        out.setdefault(n.split(".")[0], []).append(i)
+    for i, p in enumerate(ids):
+        out.setdefault(p.block.label, []).append(i)
     return out
 
 
@@ -70,7 +72,7 @@ def trial_from(seed, result, truth):
     e = np.array([est[n][0] - truth[n] for n in names])
     cov = np.asarray(result.covariance)
     nees, dof = {}, {}
-    for b, idx in _blocks(names).items():
+    for b, idx in _blocks(result.parameter_ids).items():
         S = cov[np.ix_(idx, idx)]
         nees[b] = float(e[idx] @ np.linalg.solve(S, e[idx]))
         dof[b] = len(idx)
@@ -83,9 +85,9 @@ def field_truth(fld):
     from .calibration_runs import truth_of
     t = dict(truth_of(fld))
     for p in fld.passes:
-        for role, label in ((TRAJECTORY, "trajectory"), (ATTITUDE, "attitude")):
-            names = getattr(p.platform, label).names
-            t.update({f"{label}[{p.name}].{n}": float(v) for n, v in zip(names, p.truth[role])})
+        for role in (TRAJECTORY, ATTITUDE):
+            t.update(labelled(block_label(role, p.name, len(fld.passes) > 1), getattr(p.platform, role).names,
+                              p.truth[role]))
     return t
 
 

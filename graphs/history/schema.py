@@ -3,8 +3,11 @@ between them, and the check that a database is a pbcal history.
 
 Schema versions (table pbcal_meta, key schema_version): 1 is the layout before versioning
 (tables runs and estimates, no pbcal_meta), 2 adds the run's status (pending | complete) and
-the pid and host of the process that reserved it. A database is created at version 1 and
-migrated step by step (MIGRATIONS) inside the caller's transaction; a newer version, a
+the pid and host of the process that reserved it, 3 keeps each estimate's identity beside its
+label (kind, owner, ccd, band: graphs.adjustment.keys.BlockId; the estimates of older runs get
+theirs from their label, keys.parse_label, with owner NULL where the label shows none). A
+database is created at version 1 and migrated step by step (MIGRATIONS) inside the caller's
+transaction; a newer version, a
 damaged file, or an SQLite database with other tables (a foreign `runs` table) is refused by
 name (HistoryError).
 """
@@ -12,12 +15,16 @@ name (HistoryError).
 import os
 import sqlite3
 
-SCHEMA_VERSION = 2
+from ..adjustment.keys import parse_label
+
+SCHEMA_VERSION = 3
 PENDING, COMPLETE = "pending", "complete"
 RUN_COLUMNS_V1 = ("id", "sensor", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq", "n_obs", "redundancy",
                   "parameters", "covariance", "fixed")
 RUN_COLUMNS = RUN_COLUMNS_V1 + ("status", "pid", "host")
-ESTIMATE_COLUMNS = ("run_id", "name", "mode", "value", "sigma")
+ESTIMATE_COLUMNS_V1 = ("run_id", "name", "mode", "value", "sigma")
+IDENTITY_COLUMNS = ("kind", "owner", "ccd", "band")             # keys.BlockId.identity
+ESTIMATE_COLUMNS = ESTIMATE_COLUMNS_V1 + IDENTITY_COLUMNS
 SCHEMA_V1 = """
 CREATE TABLE runs (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -35,18 +42,39 @@ CREATE TABLE estimates (
     PRIMARY KEY (run_id, name)
 );
 """
-MIGRATIONS = {      # version -> SQL that turns it into version + 1
-    1: """
-CREATE TABLE pbcal_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-ALTER TABLE runs ADD COLUMN status TEXT NOT NULL DEFAULT 'complete';   -- pending | complete
-ALTER TABLE runs ADD COLUMN pid INTEGER;                               -- process that reserved the row
-ALTER TABLE runs ADD COLUMN host TEXT;
-""",
-}
 
 
 class HistoryError(ValueError):
     pass
+
+
+def _add_status(con):
+    script(con, """
+CREATE TABLE pbcal_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+ALTER TABLE runs ADD COLUMN status TEXT NOT NULL DEFAULT 'complete';   -- pending | complete
+ALTER TABLE runs ADD COLUMN pid INTEGER;                               -- process that reserved the row
+ALTER TABLE runs ADD COLUMN host TEXT;
+""")
+
+
+def _add_identity(con):
+    """The identity columns of the estimates, filled from the labels of the runs before them."""
+    script(con, """
+ALTER TABLE estimates ADD COLUMN kind TEXT;       -- keys.BlockId.kind: interior, ccd, mounting
+ALTER TABLE estimates ADD COLUMN owner TEXT;      -- camera name (NULL: not known from an older label)
+ALTER TABLE estimates ADD COLUMN ccd INTEGER;     -- CCD index of a per-CCD block
+ALTER TABLE estimates ADD COLUMN band TEXT;       -- band name of a band-alignment block
+""")
+    for rid, name in con.execute("SELECT run_id, name FROM estimates").fetchall():
+        try:
+            p = parse_label(name)
+        except ValueError as exc:
+            raise HistoryError(f"run {rid}: {exc}") from None
+        con.execute("UPDATE estimates SET kind = ?, owner = ?, ccd = ?, band = ? WHERE run_id = ? AND name = ?",
+                    (p.kind, p.owner, p.ccd, p.band, rid, name))
+
+
+MIGRATIONS = {1: _add_status, 2: _add_identity}      # version -> what turns it into version + 1
 
 
 def _columns(con, table):
@@ -90,8 +118,9 @@ def layout(con, path):
     if "runs" not in tables:
         raise HistoryError(f"{path} is not a pbcal history (it has no runs table; tables: "
                            f"{', '.join(sorted(tables))})")
-    want = RUN_COLUMNS if version >= 2 else RUN_COLUMNS_V1
-    for table, cols in (("runs", want), ("estimates", ESTIMATE_COLUMNS)):
+    runs = RUN_COLUMNS if version >= 2 else RUN_COLUMNS_V1
+    estimates = ESTIMATE_COLUMNS if version >= 3 else ESTIMATE_COLUMNS_V1
+    for table, cols in (("runs", runs), ("estimates", estimates)):
         have = _columns(con, table)
         if set(have) != set(cols):
             raise HistoryError(f"{path} is not a pbcal history (table {table} has columns "
@@ -126,7 +155,7 @@ def migrate(con, path):
         script(con, SCHEMA_V1)
         version = 1
     while version < SCHEMA_VERSION:
-        script(con, MIGRATIONS[version])
+        MIGRATIONS[version](con)
         version += 1
         con.execute("INSERT OR REPLACE INTO pbcal_meta (key, value) VALUES ('schema_version', ?)", (str(version),))
     return version

@@ -3,12 +3,13 @@
 The database path is, in order: the one given (--history / the job's [history] or [priors]
 database), $PBCAL_HISTORY, $XDG_DATA_HOME/pbcal/history.sqlite,
 ~/.local/share/pbcal/history.sqlite. A run stores its camera parameters (interior, per-CCD,
-mounting: the blocks shared across campaigns; image blocks are not kept) with their
+mounting: the blocks shared across campaigns, chosen by the kind results.json keeps beside
+each label; image blocks are not kept) with their identity (kind, owner, ccd, band), their
 estimates and the unscaled covariance of those that were estimated, sigma0^2, the job hash
 and the result folder.
 
-The schema is versioned (graphs.history.schema: version 2; the unversioned layout before it
-is version 1). A version-1 database is read as it is and migrated in place on the first
+The schema is versioned (graphs.history.schema: version 3; the unversioned layout before it
+is version 1). An older database is read as it is and migrated in place on the first
 write; a newer version, a damaged file, a folder, or an SQLite database with other tables (a
 foreign `runs` table) is refused by name (HistoryError), before any solve (History.check).
 
@@ -39,10 +40,10 @@ import sqlite3
 import numpy as np
 from scipy import stats
 
-from .schema import (COMPLETE, PENDING, SCHEMA_VERSION, HistoryError,  # noqa: F401 (re-exported)
-                             check_creatable, layout, migrate)
+from ..adjustment.keys import CAMERA_KINDS, parse_label
+from .schema import (COMPLETE, ESTIMATE_COLUMNS, IDENTITY_COLUMNS, PENDING, SCHEMA_VERSION,  # noqa: F401
+                     HistoryError, check_creatable, layout, migrate)                         # (re-exported)
 
-CAMERA_PREFIXES = ("interior.", "ccd", "mounting.")
 _ACTIVE = set()     # (database, run id) reserved by this process and not yet completed or discarded
 
 
@@ -51,10 +52,6 @@ def default_database():
         return os.environ["PBCAL_HISTORY"]
     base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local", "share")
     return os.path.join(base, "pbcal", "history.sqlite")
-
-
-def camera_parameter(name):
-    return name.startswith(CAMERA_PREFIXES)
 
 
 def _utc_now():
@@ -178,11 +175,12 @@ class History:
         _ACTIVE.discard((self.path, run_id))
 
     def _complete(self, con, rid, doc):
-        names = [n for n in doc["parameters"] if camera_parameter(n)]
+        est = {k: e for k, e in doc["estimates"].items() if e["kind"] in CAMERA_KINDS}
+        names = [n for n in doc["parameters"] if n in est]
         idx = [doc["parameters"].index(n) for n in names]
         full = np.asarray(doc["covariance_unscaled"], dtype=float).reshape(len(doc["parameters"]), -1)
         cov = full[np.ix_(idx, idx)] if idx else np.zeros((0, 0))
-        fixed = {k: e["value"] for k, e in doc["estimates"].items() if camera_parameter(k) and e["mode"] == "fixed"}
+        fixed = {k: e["value"] for k, e in est.items() if e["mode"] == "fixed"}
         run, st = doc["run"], doc["statistics"]
         cur = con.execute(
             "UPDATE runs SET sensor = ?, utc = ?, job_name = ?, job_hash = ?, sigma0_sq = ?, n_obs = ?, "
@@ -191,9 +189,10 @@ class History:
              st["redundancy"], json.dumps(names), json.dumps(cov.tolist()), json.dumps(fixed), COMPLETE, rid, PENDING))
         if cur.rowcount != 1:
             raise HistoryError(f"history {self.path}: run {rid} is no longer pending (removed by another process?)")
-        con.executemany("INSERT INTO estimates (run_id, name, mode, value, sigma) VALUES (?, ?, ?, ?, ?)",
-                        [(rid, k, e["mode"], e["value"], e["sigma"]) for k, e in doc["estimates"].items()
-                         if camera_parameter(k)])
+        con.executemany(f"INSERT INTO estimates ({', '.join(ESTIMATE_COLUMNS)}) VALUES "
+                        f"({', '.join('?' * len(ESTIMATE_COLUMNS))})",
+                        [(rid, k, e["mode"], e["value"], e["sigma"], *(e[c] for c in IDENTITY_COLUMNS))
+                         for k, e in est.items()])
 
     def discard(self, run_id):
         """Remove the pending row `run_id` (its run failed before completing)."""
@@ -277,8 +276,10 @@ class History:
                                 "ORDER BY id", (sensor,))
         try:
             out = []
+            identity = ", ".join(IDENTITY_COLUMNS) if con.pbcal_version >= 3 else None
             for r in rows:
-                est = con.execute("SELECT name, mode, value, sigma FROM estimates WHERE run_id = ?", (r[0],)).fetchall()
+                est = con.execute(f"SELECT name, mode, value, sigma{', ' + identity if identity else ''} FROM "
+                                  f"estimates WHERE run_id = ?", (r[0],)).fetchall()
                 out.append(_run(sensor, r, est))
         except sqlite3.Error as exc:
             raise self._fail(exc) from None
@@ -393,10 +394,19 @@ def write_and_record(history, sensor, write, result_dir, on_reserved=None):
     return doc, rid
 
 
+def _identity(row):
+    """{kind, owner, ccd, band} of an estimate row; a row of a database before schema 3 (read
+    without migrating it) has only its label, taken apart by keys.parse_label."""
+    if len(row) > 4:
+        return dict(zip(IDENTITY_COLUMNS, row[4:]))
+    p = parse_label(row[0])
+    return {"kind": p.kind, "owner": p.owner, "ccd": p.ccd, "band": p.band}
+
+
 def _run(sensor, r, est):
     names = json.loads(r[8])
     cov = np.array(json.loads(r[9]), dtype=float).reshape(len(names), len(names))
-    values = {n: v for n, _, v, _ in est}
+    values = {e[0]: e[2] for e in est}
     sig = dict(zip(names, np.sqrt(np.diag(cov))))
 
     def estimate(name):
@@ -404,7 +414,8 @@ def _run(sensor, r, est):
     return {"id": r[0], "sensor": sensor, "utc": r[1], "job_name": r[2], "job_hash": r[3], "result_dir": r[4],
             "sigma0_sq": r[5], "n_obs": r[6], "redundancy": r[7], "parameters": names,
             "values": [values[n] for n in names], "covariance": cov, "fixed": json.loads(r[10]),
-            "modes": {n: m for n, m, _, _ in est}, "estimate": estimate}
+            "modes": {e[0]: e[1] for e in est}, "identity": {e[0]: _identity(e) for e in est},
+            "estimate": estimate}
 
 
 def compare(old, new, alpha=0.05):

@@ -20,6 +20,8 @@ from itertools import compress
 import numpy as np
 
 from pbcal.factors.frames import EcefFrame
+from pbcal.factors.interior import CCD, INTERIOR
+from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.parameters import FIXED, WEIGHTED
 from pbcal.factors.platforms import ORBIT_ATTITUDE, POSITION_ROTATION, PLATFORMS, family, platform as platform_of
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
@@ -29,6 +31,7 @@ from ..adjustment.assembler import Adjustment, ImageBlocks
 from ..builders.calibration import CalibrationJob, OAImage, calibration_adjustment
 from ..builders.calibration_design import check_band_design
 from ..adjustment.ground import GroundPoints, ImageMeasurements
+from ..adjustment.keys import block_label, parameter_label
 from .jitter import jitter_of
 from .images import (arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
                          source_of)
@@ -402,15 +405,18 @@ def apply_priors(doc, priors, interior, ccds, mounting):
     of the diagonal priors of these parameters: graphs.adjustment.joint_prior.joint_prior_factor(
     joint_prior_entries(joint["names"], labels, blocks), joint["mean"], joint["covariance"]),
     and leaves those parameters out of the per-block diagonal priors (the same number of
-    prior rows, len(names)). Also stored as priors["joint"]; priors["used"] lists the names."""
+    prior rows, len(names)). Also stored as priors["joint"]; priors["used"] lists the names.
+    The labels are the assembler's (keys.block_label; one camera: they show no owner)."""
     rec = priors["record"]
     est = dict(zip(rec["parameters"], zip(rec["values"], np.sqrt(np.diag(rec["covariance"])))))
-    blocks = {"interior": interior, "mounting": mounting, **{f"ccd{i}": b for i, b in enumerate(ccds)}}
+    labels = [block_label(INTERIOR, None, False), *(block_label(CCD, None, False, i) for i in range(len(ccds))),
+              block_label(MOUNTING, None, False)]
+    blocks = dict(zip(labels, [interior, *ccds, mounting]))
     wanted = priors["parameters"]
     used = []
     for label, b in blocks.items():
         for n, m in zip(b.names, b.modes):
-            key = f"{label}.{n}"
+            key = parameter_label(label, n)
             if key in est and (key in wanted if wanted is not None else m != FIXED):
                 b = b.with_mode(n, WEIGHTED, est[key][0], est[key][1])
                 used.append(key)
@@ -425,6 +431,7 @@ def apply_priors(doc, priors, interior, ccds, mounting):
                       f"definite; select fewer parameters (priors.parameters)")
     joint = {"names": used, "mean": [float(est[n][0]) for n in used], "covariance": cov.tolist()}
     priors["used"], priors["joint"] = used, joint
-    return blocks["interior"], [blocks[f"ccd{i}"] for i in range(len(ccds))], blocks["mounting"], joint
+    out = list(blocks.values())
+    return out[0], out[1:-1], out[-1], joint
 
 

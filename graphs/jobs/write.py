@@ -16,6 +16,8 @@ from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.parameters import WEIGHTED
 from pbcal.scenarios.atomic import atomic_write_text
 
+from ..adjustment.keys import block_label, labelled
+
 # ---------------------------------------------------------------------------- writing jobs
 
 def _toml_value(v):
@@ -179,8 +181,8 @@ def write_strip_job(folder, strip, name):
     every image (orbit data as weighted priors), the star tracker attitudes as weighted priors,
     the interior x0, y0, df, K1 of each camera weighted with laboratory sigmas, the rich GCP
     set in the survey CRS. truth.json: the simulation's orbit, attitudes and interiors."""
-    from pbcal.factors.interior import CCD_NAMES, NAMES as IOP_NAMES
-    from pbcal.factors.mounting import NAMES as MOUNTING_NAMES
+    from pbcal.factors.interior import CCD, CCD_NAMES, INTERIOR, NAMES as IOP_NAMES
+    from pbcal.factors.mounting import MOUNTING, NAMES as MOUNTING_NAMES
     from pbcal.factors.orbit_arc import OrbitArcPropagator
     from pbcal.factors.sensor_model import ATTITUDE
     from ..builders.strip import triplet_job
@@ -199,15 +201,18 @@ def write_strip_job(folder, strip, name):
            "observations": [{"file": "observations.csv"}],
            "ground_control": [{"file": "ground.csv", "crs": strip.survey_crs}],
            "solver": {"max_iterations": 100}, "output": {"folder": "result"}}
-    truth = {f"orbit[{a.name}].{n}": v for a in job.arcs for n, v in zip(OrbitArcPropagator.names, strip.p_true)}
+    truth = {}
+    for a in job.arcs:
+        truth.update(labelled(block_label("orbit", a.name, True), OrbitArcPropagator.names, strip.p_true))
     for im in strip.images:
-        truth.update({f"attitude[{im.name}].{n}": v for n, v in zip(job.images[0].attitude.names,
-                                                                     im.truth_state[ATTITUDE])})
+        truth.update(labelled(block_label(ATTITUDE, im.name, len(strip.images) > 1), job.images[0].attitude.names,
+                              im.truth_state[ATTITUDE]))
+    many = len(job.cameras) > 1
     for c in job.cameras:
-        truth.update({f"interior[{c.name}].{n}": v for n, v in zip(IOP_NAMES, strip.interior_truth[c.name])})
+        truth.update(labelled(block_label(INTERIOR, c.name, many), IOP_NAMES, strip.interior_truth[c.name]))
         for i, b in enumerate(c.ccds):
-            truth.update({f"ccd{i}[{c.name}].{n}": v for n, v in zip(CCD_NAMES, b.values)})
-        truth.update({f"mounting[{c.name}].{n}": 0.0 for n in MOUNTING_NAMES})
+            truth.update(labelled(block_label(CCD, c.name, many, i), CCD_NAMES, b.values))
+        truth.update(labelled(block_label(MOUNTING, c.name, many), MOUNTING_NAMES, [0.0] * len(MOUNTING_NAMES)))
     write_truth(folder, truth)
     return _write_job(folder, doc, "strip triangulation of the simulated PRISM triplet (one orbit arc, "
                       f"{len(job.images)} images, {len(job.cameras)} cameras)")
@@ -301,7 +306,6 @@ def _prism(folder, seed, view="nadir", model="K1", distribution=1):
 def _calibration(folder, seed, chips=False, **_):
     """The calibration field's job; with `chips`, its observations to be measured on image
     chips (chips/, chips.csv; `pbcal measure chips.csv -o measured.csv`) instead of given."""
-    from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
     from pbcal.scenarios.calibration_field import simulate_calibration_field
     from ..experiments.calibration_runs import field_job, truth_of
     fld = simulate_calibration_field(seed)
@@ -313,18 +317,25 @@ def _calibration(folder, seed, chips=False, **_):
         from pbcal.scenarios.chip_field import write_field_chips
         write_field_chips(folder, fld, seed, min_side=min_chip_side)
     truth = truth_of(fld)
-    for p, im in zip(fld.passes, job.images):
-        for role, block in ((TRAJECTORY, im.trajectory), (ATTITUDE, im.attitude)):
-            truth.update({f"{role}[{im.name}].{n}": v for n, v in zip(block.names, p.truth[role])})
+    truth.update(_image_truth(fld.passes, job.images))
     write_truth(folder, truth)
     return path
+
+
+def _image_truth(passes, images):
+    """{label.name: truth} of the trajectory and attitude blocks of simulated calibration images."""
+    from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
+    truth = {}
+    for p, im in zip(passes, images):
+        for role, block in ((TRAJECTORY, im.trajectory), (ATTITUDE, im.attitude)):
+            truth.update(labelled(block_label(role, im.name, len(images) > 1), block.names, p.truth[role]))
+    return truth
 
 
 def write_multispectral_job(folder, seed=0):
     """The calibration job of the simulated PAN + 4-band field (scenarios.multispectral,
     graphs.experiments.band_runs.band_job: band alignment free, the PAN camera fixed at its calibration)
     with its truth.json; the band column in observations.csv, the bands in [sensor]."""
-    from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
     from pbcal.scenarios.multispectral import sensor_definition, simulate_band_field
     from ..experiments.band_runs import band_job, truth_of
     bf = simulate_band_field(seed)
@@ -332,9 +343,7 @@ def write_multispectral_job(folder, seed=0):
     path = write_calibration_job(folder, job, f"multispectral-calibration-seed{seed}", sensor_definition(),
                                  "the simulated PAN + 4-band field (band alignment free)")
     truth = truth_of(bf)
-    for p, im in zip(bf.field.passes, job.images):
-        for role, block in ((TRAJECTORY, im.trajectory), (ATTITUDE, im.attitude)):
-            truth.update({f"{role}[{im.name}].{n}": v for n, v in zip(block.names, p.truth[role])})
+    truth.update(_image_truth(bf.field.passes, job.images))
     write_truth(folder, truth)
     return path
 
@@ -362,7 +371,6 @@ def _jitter(folder, seed, **_):
     from pbcal.factors.jitter import ANGLES, JITTER
     from pbcal.scenarios.jitter import IFOV
     from ..experiments.jitter_runs import AXES, CASES, PRIOR_SIGMA_PX, case_scene, jitter_series
-    from ..adjustment.keys import block_label
     case = CASES["prism-6.5hz"]
     jitter = case.jitter
     scene = case_scene(case, seed, 4000)
@@ -371,11 +379,12 @@ def _jitter(folder, seed, **_):
              "corner_hz": series.psd.corner_hz, "axes": list(AXES)}
     path = write_jitter_job(folder, scene, table, f"prism-jitter-6.5hz-seed{seed}")
     knots = series.spline.fit(lambda t: jitter.value(t)[0])
-    truth = {f"{block_label(JITTER, 'nadir', False, k)}.{a}": knots[k, i] for k in range(series.spline.n_knots)
-             for i, a in enumerate(ANGLES)}
-    truth.update({f"interior.{n}": v for n, v in zip(IOP_NAMES, scene.state[INTERIOR])})
+    truth = {}
+    for k in range(series.spline.n_knots):
+        truth.update(labelled(block_label(JITTER, "nadir", False, k), ANGLES, knots[k]))
+    truth.update(labelled(block_label(INTERIOR, None, False), IOP_NAMES, scene.state[INTERIOR]))
     for i, values in enumerate(scene.state[CCD]):
-        truth.update({f"ccd{i}.{n}": v for n, v in zip(CCD_NAMES, values)})
+        truth.update(labelled(block_label(CCD, None, False, i), CCD_NAMES, values))
     write_truth(folder, truth)
     return path
 

@@ -26,8 +26,9 @@ import re
 from .jitter_report import jitter_section
 from .report import markdown_table
 from .results import verdict
+from ..adjustment.keys import parameter_label, parse_label
 from ..adjustment.statistics import chi_square_test
-from .units import shown, sigma_text, split_label
+from .units import shown, sigma_text
 
 # table cells aligned right: a number with an optional unit, or an interval of numbers
 _NUMBER = re.compile(r"[-+]?(\d[\d.]*|\.\d+)(e[-+]?\d+)?( [^\s]+)?|\[[-+\d., e]+\]")
@@ -111,8 +112,7 @@ def _parameters(doc):
     table = markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma scaled by sigma0"))
     gloss, seen = [], set()
     for k, e in est.items():
-        kind, _ = split_label(k)
-        name = f"{kind}.{k.rsplit('.', 1)[1]}"
+        name = parameter_label(e["kind"], parse_label(k).name)
         if name not in seen:
             seen.add(name)
             d = e["display"]
@@ -145,7 +145,7 @@ REASONS = {
 
 def _why(a, b, est):
     """The REASONS key of why parameters a and b are hard to separate; None when no rule applies."""
-    (ka, oa), (kb, ob) = split_label(a), split_label(b)
+    (ka, oa), (kb, ob) = (est[a]["kind"], est[a]["owner"]), (est[b]["kind"], est[b]["owner"])
     kinds, units = {ka, kb}, {est[a]["unit"], est[b]["unit"]}
     if kinds & POSITION and kinds & ANGLE and units == {"m/s", "rad/s"}:
         return "velocity and attitude rate"

@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from ..adjustment.keys import parse_label  # noqa: E402
 from .units import camera_parameter_display  # noqa: E402
 
 MARKERS = {"gcp": ("^", "GCP"), "checkpoint": ("o", "checkpoint"), "tie": (".", "tie point")}
@@ -209,14 +210,16 @@ def figures(doc, residuals, checkpoints):
 
 def _history_displays(runs, names):
     """{name: display unit} of the camera parameters: those of the latest run's results.json
-    (its camera's pixel size gives py in ppm) while its folder is readable, else by the label
-    alone (graphs.output.units.camera_parameter_display)."""
+    (its camera's pixel size gives py in ppm) while its folder is readable, else by the kind the
+    history keeps (graphs.output.units.camera_parameter_display)."""
     from .results import read_results
     try:
         est = read_results(runs[-1]["result_dir"])["estimates"] if runs and runs[-1]["result_dir"] else {}
     except ValueError:
         est = {}
-    return {n: est[n]["display"] if n in est else camera_parameter_display(n) for n in names}
+    kinds = runs[-1]["identity"] if runs else {}
+    return {n: est[n]["display"] if n in est else camera_parameter_display(kinds[n]["kind"], parse_label(n).name)
+            for n in names}
 
 
 def history_figure(runs, names, path):

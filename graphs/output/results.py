@@ -9,7 +9,9 @@ rendered from the files alone (``render_reports``), so ``pbcal report DIR`` re-r
 
 results.json: run metadata (pbcal version, job file, job hash, UTC date, kind, sensor),
 every parameter's estimate in SI with its unit, mode and sigmas (unscaled: a-priori
-sigma0 = 1; scaled by sigma0^2), its display unit and factor (graphs.output.units: shown = SI x
+sigma0 = 1; scaled by sigma0^2), its identity beside its label (kind, owner: the image, camera
+or arc id, ccd: the CCD or jitter-knot index or null, band: the band name or null;
+graphs.adjustment.keys.BlockId), its display unit and factor (graphs.output.units: shown = SI x
 factor), its glossary line and, when estimated, its sigma inflation sqrt((R^-1)_ii) and the
 three parameters most correlated with it; the unscaled covariance and correlation of the
 non-point parameters; the statistics (image points n_obs = n_image_points, observations
@@ -42,6 +44,7 @@ from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
 from .jitter_report import check_jitter, jitter_entries
+from ..adjustment.keys import CAMERA_KINDS, block_label, parameter_label, parse_label
 from ..adjustment.statistics import correlation
 from .units import display_estimates
 
@@ -89,13 +92,12 @@ def _checkpoint_figures(c):
 
 def _camera_of(adj):
     """cameras(kind, owner) for units.display_estimates: a camera block's owner is a camera, an
-    image block's an image; a label without an owner belongs to the job's only camera or image."""
+    image block's an image (an orbit arc has no camera)."""
     cams = {c.name: c.camera for c in adj.cameras}
     of_image = {img.name: cams[img.camera] for img in adj.images}
 
     def camera(kind, owner):
-        table = cams if kind in ("interior", "ccd", "mounting") else of_image
-        return table.get(owner) if owner is not None else (next(iter(table.values())) if len(table) == 1 else None)
+        return (cams if kind in CAMERA_KINDS else of_image).get(owner)
     return camera
 
 
@@ -289,6 +291,7 @@ _RESULTS_SCHEMA = {
     "checkpoints": dict, "ground_points": list,
 }
 _DISPLAY = {"unit": str, "factor": (int, float), "sigma_unit": str, "sigma_factor": (int, float)}
+_IDENTITY = {"kind": str, "owner": str, "ccd": (int, type(None)), "band": (str, type(None))}   # keys.BlockId
 
 
 def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
@@ -309,8 +312,23 @@ def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in numbers):
             raise ValueError(f"{path}: damaged: estimate {k!r} holds a value or sigma that is not a number")
         _check_results(path, e.get("display"), _DISPLAY, f"estimates.{k}.display")
+        _check_identity(path, k, e)
     if not where and "jitter" in doc:
         check_jitter(path, doc["jitter"], doc["run"]["images"])
+
+
+def _check_identity(path, label, e):
+    """An estimate's kind, owner, ccd and band (keys.BlockId.identity) are there, of their
+    types, and give back its label (keys.block_label, the owner shown when the label shows one)."""
+    _check_results(path, e, _IDENTITY, f"estimates.{label}")
+    try:
+        parts = parse_label(label)
+    except ValueError as exc:
+        raise ValueError(f"{path}: damaged: estimate {exc}") from None
+    block = block_label(e["kind"], e["owner"], parts.owner is not None, e["ccd"], e["band"])
+    if parameter_label(block, parts.name) != label:
+        raise ValueError(f"{path}: damaged: estimate {label!r} has kind {e['kind']!r}, owner {e['owner']!r}, "
+                         f"ccd {e['ccd']!r} and band {e['band']!r}, which do not give its label")
 
 
 def _allows_bool(kind):

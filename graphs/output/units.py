@@ -27,7 +27,6 @@ equation numbers; docs/models.md gives the equations).
 """
 
 import math
-import re
 
 from pbcal.factors import interior as _interior
 from pbcal.factors import mounting as _mounting
@@ -39,13 +38,6 @@ FOCAL_PLANE_KINDS = ("interior", "ccd", "focal_plane_correction")
 ABSOLUTE_ANGLES = ("omega", "phi", "kappa", "roll0", "pitch0", "yaw0")
 _DISTORTION = {"m-1": ("mm^-1", 1e-3), "m-2": ("mm^-2", 1e-6), "m-4": ("mm^-4", 1e-12), "m-6": ("mm^-6", 1e-18)}
 _RATES = {"rad/s": ("arcsec/s", ARCSEC_PER_RAD), "rad/s2": ("arcsec/s^2", ARCSEC_PER_RAD)}
-
-
-def split_label(label):
-    """(kind, owner or None) of a parameter label 'kind[ccd index][[owner]].name' (keys.block_label)."""
-    block = label.rsplit(".", 1)[0]
-    m = re.fullmatch(r"([a-z_]+?)(\d*)(?:\[(.*)\])?", block)
-    return (m.group(1), m.group(3)) if m else (block, None)
 
 
 def display_unit(kind, name, unit, camera=None):
@@ -165,25 +157,26 @@ def display_estimates(result, cameras):
     """{label: {value, mode, unit, sigma, sigma_scaled, display, meaning}} of every parameter of
     an adjustment result (graphs.adjustment.adjusted.AdjustmentResult): SI values and sigmas (None where not
     estimated or not finite) with their display units (for ``shown``) and glossary line.
-    `cameras(kind, owner)`: the camera of a block (owner None: the block label names none)."""
-    sig, sig_s, units = result.sigmas(), result.sigmas(scaled=True), result.units()
+    `cameras(kind, owner)`: the camera of a block; each entry also holds the parameter's
+    identity (keys.BlockId.identity: kind, owner, ccd, band)."""
+    sig, sig_s, ids = result.sigmas(), result.sigmas(scaled=True), result.parameters()
 
     def finite(x):
         return None if x is None or not math.isfinite(x) else float(x)
     out = {}
     for k, (v, m) in result.estimates().items():
-        kind, owner = split_label(k)
-        out[k] = {"value": v, "mode": m, "unit": units[k], "sigma": finite(sig.get(k)),
+        p = ids[k]
+        kind = p.block.kind
+        out[k] = {"value": v, "mode": m, "unit": p.unit, "sigma": finite(sig.get(k)),
                   "sigma_scaled": finite(sig_s.get(k)),
-                  "display": display_unit(kind, k.rsplit(".", 1)[1], units[k], cameras(kind, owner)),
-                  "meaning": glossary(k)}
+                  "display": display_unit(kind, p.name, p.unit, cameras(kind, p.block.owner)),
+                  "meaning": glossary(kind, p.name), **p.block.identity()}
     return out
 
 
-def glossary(label):
-    """The glossary line of a parameter label, or '' for a name outside the glossary."""
-    kind, _ = split_label(label)
-    return GLOSSARY.get((kind, label.rsplit(".", 1)[-1]), "")
+def glossary(kind, name):
+    """The glossary line of parameter `name` of a block of `kind`, or '' outside the glossary."""
+    return GLOSSARY.get((kind, name), "")
 
 
 _CAMERA_UNITS = {"interior": dict(zip(_interior.NAMES, _interior.UNITS)),
@@ -191,10 +184,8 @@ _CAMERA_UNITS = {"interior": dict(zip(_interior.NAMES, _interior.UNITS)),
                  "mounting": dict(zip(_mounting.NAMES, _mounting.UNITS))}
 
 
-def camera_parameter_display(label):
-    """display_unit of a camera parameter known by its label alone (the calibration history
-    stores labels, not units); without the camera, py is shown in µm."""
-    kind, _ = split_label(label)
-    name = label.rsplit(".", 1)[-1]
+def camera_parameter_display(kind, name):
+    """display_unit of parameter `name` of a camera block of `kind` known from the calibration
+    history alone (it stores identities, not units); without the camera, py is shown in µm."""
     unit = _CAMERA_UNITS.get(kind, {}).get(name, "")
     return display_unit(kind, name, unit)

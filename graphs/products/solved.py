@@ -20,6 +20,7 @@ import os
 from dataclasses import dataclass
 
 from ..adjustment.assembler import assemble
+from ..adjustment.keys import parameter_label
 from ..output.results import read_results
 
 
@@ -50,7 +51,7 @@ def solved_images(result_dir):
     est = doc["estimates"]
     solved = {}
     for bid, block in asm.block_ids:
-        names = [f"{bid.label}.{n}" for n in block.names]
+        names = [parameter_label(bid.label, n) for n in block.names]
         missing = [n for n in names if n not in est]
         if missing:
             raise ValueError(f"{result_dir}: results.json lacks {', '.join(missing[:5])}")
