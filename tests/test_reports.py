@@ -23,7 +23,7 @@ from pbcal.graphs.cli import main
 from pbcal.graphs.history.store import History
 from pbcal.graphs.output.job_report import report_markdown
 from pbcal.graphs.output.plots import _history_displays, _vectors, nice_length
-from pbcal.graphs.output.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary, split_label
+from pbcal.graphs.output.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary
 
 from browser import chromium, load_page
 
@@ -72,8 +72,6 @@ def test_display_units():
     assert display_unit("interior", "sx", "-", prism)["unit"] == "ppm"
     assert display_unit("trajectory", "X0", "m")["factor"] == 1.0
     assert display_unit("mounting", "dX", "m", prism)["unit"] == "m"                     # a lever arm, not focal plane
-    assert split_label("attitude[pass0].roll0") == ("attitude", "pass0")
-    assert split_label("ccd2.b0") == ("ccd", None) and split_label("ccd1[nadir].a0") == ("ccd", "nadir")
 
 
 def test_every_parameter_has_a_glossary_row():
@@ -85,7 +83,7 @@ def test_every_parameter_has_a_glossary_row():
         names += [(role, n) for role, ns in platform(model).blocks.items() for n in ns]
     missing = [f"{k}.{n}" for k, n in names if (k, n) not in GLOSSARY]
     assert not missing
-    assert "Eq. 13" in glossary("ccd3.py") and "Eq. 10-12" in glossary("interior.K1")
+    assert "Eq. 13" in glossary("ccd", "py") and "Eq. 10-12" in glossary("interior", "K1")
 
 
 def test_results_keep_si_and_display(jobs):

@@ -277,9 +277,11 @@ def _mosaic(doc, s, px, where, dx=None, dy=0.0):
 
 def _band_name(doc, name, where):
     """A band name is printable text without commas or surrounding blanks (it is a CSV value;
-    an empty band value is the reference band)."""
-    if not name or name != name.strip() or "," in name or not name.isprintable():
-        raise doc.err(where, f"{name!r} is not a band name (printable text, no commas, not empty)")
+    an empty band value is the reference band) and without "[" (it is part of the parameter
+    labels, which graphs.adjustment.keys.parse_label reads back: "band_NIR[camera].shift_x").
+    Image, camera and arc ids are free strings: every one of them round-trips."""
+    if not name or name != name.strip() or "," in name or "[" in name or not name.isprintable():
+        raise doc.err(where, f"{name!r} is not a band name (printable text, no commas, no '[', not empty)")
     return name
 
 
