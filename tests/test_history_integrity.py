@@ -329,9 +329,13 @@ def test_unversioned_history_is_read_and_migrated(solved, tmp_path, capsys):
     code, _, err = run(["run", job, "-o", tmp_path / "r", "--history", db, "-q"], capsys)
     assert code == 0, err
     with sqlite3.connect(db) as con:
-        assert con.execute("SELECT value FROM pbcal_meta WHERE key = 'schema_version'").fetchone() == ("2",)
+        assert con.execute("SELECT value FROM pbcal_meta WHERE key = 'schema_version'").fetchone() == (
+            str(SCHEMA_VERSION),)
         assert con.execute("SELECT id, job_name, status FROM runs ORDER BY id").fetchall() == [
             (1, "old", "complete"), (2, "prism-calibration-seed0", "complete")]
+        old = con.execute("SELECT name, kind, owner, ccd, band FROM estimates WHERE run_id = 1").fetchall()
+        assert ("ccd2.b0", "ccd", None, 2, None) in old and ("interior.K1", "interior", None, None, None) in old
+        assert {k for _, k, *_ in old} == {"interior", "ccd", "mounting"}     # the migration's kinds, from labels
     res = json.loads((tmp_path / "r" / "results.json").read_text())
     assert res["run"]["priors"]["run"] == 1 and res["run"]["priors"]["utc"] == "2025-01-01T00:00:00+00:00"
 
