@@ -26,7 +26,7 @@ from pbcal.scenarios.multispectral import simulate_band_field
 from ..adjustment.adjusted import solve_adjustment
 from ..adjustment.assembler import assemble
 from ..adjustment.ground import initial_tie_points
-from ..adjustment.keys import block_label, labelled, parameter_label
+from ..adjustment.keys import block_label, labelled, parameter_label, parse_label
 from ..builders.calibration import CalibrationResult, calibrate, calibration_adjustment
 from .calibration_runs import CalibrationConfig, add_seed, camera_blocks, field_job, seed_statistics
 from ..builders.orientation import ImageMeasurements
@@ -191,8 +191,8 @@ def run_band_seeds(seeds, config=None, progress=None):
     out = []
     for label, r in rows.items():
         st = seed_statistics(r)
-        band, parameter = label.split(".")
-        out.append(dict(band=band[len("band_"):], parameter=parameter, truth=r["truth"],
+        p = parse_label(label)
+        out.append(dict(band=p.band, parameter=p.name, truth=r["truth"],
                         mean_estimate=st["mean_estimate"], mean_sigma=st["mean_sigma"], mean_norm_err=st["mean_z"],
                         std_norm_err=st["std_z"], max_abs_norm_err=st["max_abs_z"], beyond_3_sigma=st["beyond_3"],
                         seeds=st["seeds"]))
