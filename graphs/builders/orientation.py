@@ -97,7 +97,7 @@ class OrientationResult(AdjustmentResult):
 
     @property
     def ccds(self):
-        return [b for label, b in self.blocks.items() if label.startswith("ccd")]
+        return [self.blocks[label] for label, bid in self.block_ids.items() if bid.kind == CCD]
 
     def state(self):
         """The model state (full block vectors) at the solution."""

@@ -1,6 +1,7 @@
 """The plot of a calibration history (pbcal history SENSOR --plot FILE): the parameters over
 the runs, estimate with 2-sigma bars (unscaled) in their display units (graphs.output.units)."""
 
+from ..adjustment.keys import parse_label
 from ..output.figures import plt
 from ..output.results import read_results
 from ..output.units import camera_parameter_display
@@ -8,13 +9,15 @@ from ..output.units import camera_parameter_display
 
 def _history_displays(runs, names):
     """{name: display unit} of the camera parameters: those of the latest run's results.json
-    (its camera's pixel size gives py in ppm) while its folder is readable, else by the label
-    alone (graphs.output.units.camera_parameter_display)."""
+    (its camera's pixel size gives py in ppm) while its folder is readable, else by the kind the
+    history keeps (graphs.output.units.camera_parameter_display)."""
     try:
         est = read_results(runs[-1]["result_dir"])["estimates"] if runs and runs[-1]["result_dir"] else {}
     except ValueError:
         est = {}
-    return {n: est[n]["display"] if n in est else camera_parameter_display(n) for n in names}
+    kinds = runs[-1]["identity"] if runs else {}
+    return {n: est[n]["display"] if n in est else camera_parameter_display(kinds[n]["kind"], parse_label(n).name)
+            for n in names}
 
 
 def history_figure(runs, names, path):

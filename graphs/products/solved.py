@@ -26,6 +26,7 @@ import numpy as np
 from pbcal.factors.sensor_model import ImageModel
 
 from ..adjustment.assembler import assemble
+from ..adjustment.keys import parameter_label
 from ..output.results import read_results
 
 
@@ -56,7 +57,7 @@ def solved_images(result_dir):
     est = doc["estimates"]
     solved = {}
     for bid, block in asm.block_ids:
-        names = [f"{bid.label}.{n}" for n in block.names]
+        names = [parameter_label(bid.label, n) for n in block.names]
         missing = [n for n in names if n not in est]
         if missing:
             raise ValueError(f"{result_dir}: results.json lacks {', '.join(missing[:5])}")
