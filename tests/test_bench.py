@@ -18,6 +18,7 @@ SMOKE = {
     "orbit_arc.py": (["--n-obs", "1000", "--repeat", "1"], "state_with_stm"),
     "read_observations.py": (["--rows", "2000"], "load_job"),
     "calibration.py": (["--repeat", "1"], "check_rank"),
+    "cli_startup.py": (["--repeat", "1"], "pbcal locate"),
     "jobs.py": (["--repeat", "1", "--scenarios", "prism"], "prism"),
     "strip.py": (["--n-points", "300", "--skip-pyceres"], "pbcal total"),
     "single_image.py": (["--quick"], "run_experiments(seeds=[0])"),

@@ -8,6 +8,8 @@ import argparse
 import io
 import json
 import re
+import subprocess
+import sys
 
 import pytest
 
@@ -145,3 +147,49 @@ def test_run_progress_goes_to_stderr_only(calibration_run, capsys):
     for f in out.iterdir():
         if f.suffix in (".md", ".json", ".csv", ".html"):
             assert "iteration   1  cost" not in f.read_text(encoding="utf-8"), f
+
+
+def test_the_parsers_names_are_the_registries():
+    """cli.parser writes the choices of heavy modules' registries out (building the parser
+    imports none of them): they must be those registries."""
+    from pbcal.factors.platforms import POSITION_ROTATION, models_of
+    from pbcal.graphs.cli import parser
+    from pbcal.graphs.experiments.jitter_runs import CASES
+    from pbcal.graphs.products.export import HEIGHT_MARGIN_FRACTION, HEIGHT_MARGIN_M
+    from pbcal.scenarios.prism_conditions import CONDITIONS
+    from pbcal.scenarios.sensors import VIEWS
+    assert parser.VIEWS == VIEWS and parser.PLATFORM_MODELS == models_of(POSITION_ROTATION)
+    assert parser.CONDITIONS == tuple(CONDITIONS) and parser.JITTER_CASES == tuple(CASES)
+    assert parser.HEIGHT_MARGIN == (HEIGHT_MARGIN_M, HEIGHT_MARGIN_FRACTION)
+    experiments = next(a for a in parser.experiments_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert tuple(experiments.choices) == parser.REGISTERED_EXPERIMENTS
+
+
+HEAVY = ("gtsam", "numpy", "scipy", "pyproj", "matplotlib", "pbcal.graphs.experiments", "pbcal.graphs.adjustment",
+         "pbcal.graphs.output")
+
+
+def _imported(*argv):
+    """The modules a `python -m pbcal.graphs.cli ARGV` process has imported when it exits."""
+    code = ("import sys, runpy\nsys.argv = ['pbcal', *sys.argv[1:]]\ntry:\n"
+            "    runpy.run_module('pbcal.graphs.cli', run_name='__main__')\nexcept SystemExit:\n    pass\n"
+            "print('\\n'.join(sys.modules), file=sys.stderr)\n")
+    r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=300)
+    return set(r.stderr.split())
+
+
+def _heavy(modules, allowed=()):
+    """The modules of HEAVY (but not of `allowed`) among `modules`."""
+    return sorted(m for m in modules for h in HEAVY if h not in allowed and (m == h or m.startswith(h + ".")))
+
+
+def test_help_imports_nothing_heavy():
+    for argv in (["--help"], ["run", "--help"], ["experiments", "jitter", "--help"], ["orient", "--help"]):
+        assert _heavy(_imported(*argv)) == [], argv
+
+
+def test_locate_imports_the_product_model_only():
+    from realdata import PLEIADES
+    modules = _imported("locate", str(PLEIADES[0]), "1000", "2000", "-1e2")
+    assert "pbcal.graphs.products.locate" in modules
+    assert _heavy(modules, allowed=("numpy", "pyproj")) == []

@@ -26,7 +26,7 @@ import pytest
 
 from pbcal.factors.frames import geodetic_to_ecef
 from pbcal.graphs.cli import main
-from pbcal.graphs.products.locate import locate, locate_inverse, negative_values
+from pbcal.graphs.products.locate import locate, locate_inverse
 from pbcal.scenarios.rpc import read_dimap_global_rfm, read_rpb
 
 GDAL_OPTIONS = ["-to", "RPC_PIXEL_ERROR_THRESHOLD=1e-9", "-to", "RPC_MAX_ITERATIONS=100"]
@@ -96,7 +96,7 @@ def _heights(prefix):
 
 def _cli_locate(result, image, row, col, h, capsys, inverse=False):
     argv = ["locate", result, "--image", image, row, col, h, "--json"] + (["--inverse"] if inverse else [])
-    rc, out, err = _run(negative_values([str(a) for a in argv]), capsys)
+    rc, out, err = _run([str(a) for a in argv], capsys)
     assert rc == 0, err
     doc = json.loads(out)
     return [doc["row"], doc["col"]] if inverse else [doc["lon_deg"], doc["lat_deg"]]
@@ -251,10 +251,9 @@ def test_locate_result_folder_refusals(pleiades, tmp_path, capsys):
     for argv, message in cases:
         rc, out, err = _run(argv, capsys)
         assert rc == 2 and message in err, (argv, err)
-    # negative values with --image ID: argparse would take -50 for an option
-    assert negative_values(["locate", result, "--image", "product", "10", "20", "-50"]) == \
-        ["locate", "--image", "product", "--", result, "10", "20", "-50"]
+    # negative values with --image ID: a negative height is a value, not an option
     lon, lat = _cli_locate(result, "product", 10, 20, -50, capsys)
+    assert (lon, lat) == tuple(_cli_locate(result, "product", 10, 20, -5e1, capsys))
     assert np.isfinite(lon) and np.isfinite(lat)
 
 

@@ -22,7 +22,7 @@ def test_every_module_has_a_layer():
 
 
 def test_graphs_is_rooms():
-    assert top_level_modules(ROOT) == ["__init__.py", "cli.py"]
+    assert top_level_modules(ROOT) == ["__init__.py"]
 
 
 def test_an_upward_import_is_caught(tmp_path):

@@ -1,12 +1,12 @@
 """``pbcal locate``: pixel <-> ground for real products, in each product's pixel convention."""
 
-import argparse
 import json
 
 import numpy as np
 import pytest
 
-from pbcal.graphs.products.locate import locate, locate_inverse, register
+from pbcal.graphs.cli import build_parser, main
+from pbcal.graphs.products.locate import locate, locate_inverse
 from pbcal.scenarios.readers.pleiades import read_pleiades
 from pbcal.scenarios.readers.worldview import read_worldview
 from pbcal.scenarios.rpc import write_rpb
@@ -16,16 +16,11 @@ WV1 = REAL / "worldview" / "WV1.XML"
 
 
 def _run(argv, capsys):
-    """The subcommand in process, as pbcal's main runs it (ValueError -> exit 2)."""
-    p = argparse.ArgumentParser(prog="pbcal")
-    register(p.add_subparsers(dest="command", required=True))
-    args = p.parse_args(argv)
-    try:
-        code = args.func(args)
-    except ValueError as exc:
-        print(f"pbcal: error: {exc}")
-        code = 2
-    return code, capsys.readouterr().out.strip()
+    """The subcommand in process through pbcal's main (ValueError -> exit 2); its stdout and
+    stderr together."""
+    code = main(argv)
+    captured = capsys.readouterr()
+    return code, (captured.out + captured.err).strip()
 
 
 def test_pleiades_locate_matches_vendor_rpc_and_round_trips():
@@ -81,9 +76,7 @@ def test_cli_in_process(capsys):
 
 
 def test_help_states_pixel_conventions(capsys):
-    p = argparse.ArgumentParser(prog="pbcal")
-    register(p.add_subparsers(dest="command"))
     with pytest.raises(SystemExit):
-        p.parse_args(["locate", "--help"])
+        build_parser().parse_args(["locate", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "1-based" in text and "0-based" in text and "--inverse" in text

@@ -118,18 +118,15 @@ def test_kernel_names():
     assert R.kernel("tukey").weight(10.0) == 0.0
 
 
-def test_blunder_table_and_cli_registration(tmp_path):
-    import argparse
-
+def test_blunder_table_and_cli_registration(tmp_path, capsys):
+    from pbcal.graphs.cli import experiments_parser, main
     from pbcal.graphs.experiments import uncertainty_runs as UR
     trials = [dict(size_px=10.0, seed=s, injected=20, detected=20, false_alarms=s, rmse_clean_m=1.0,
                    rmse_blunders_m=2.0, rmse_after_m=1.0) for s in range(2)]
     path = UR.write_blunders(str(tmp_path), trials)
     lines = open(path).read().splitlines()
     assert lines[0] == ",".join(UR.BLUNDER_COLUMNS) and lines[1].startswith("10,40,40,1,")
-    p = argparse.ArgumentParser()
-    UR.register(p.add_subparsers(dest="cmd"))
-    a = p.parse_args(["consistency", "--out", "x", "--seeds", "5", "--scheduler", "tcp://h:8786"])
-    assert a.func is UR.cmd_consistency and a.seeds == 5 and a.scheduler == "tcp://h:8786"
-    with pytest.raises(ValueError, match="--seeds"):
-        UR.cmd_blunders(p.parse_args(["blunders", "--out", str(tmp_path), "--seeds", "0"]))
+    a = experiments_parser().parse_args(["consistency", "--out", "x", "--seeds", "5", "--scheduler", "tcp://h:8786"])
+    assert a.handler == "experiments.cmd_consistency" and a.seeds == 5 and a.scheduler == "tcp://h:8786"
+    assert main(["experiments", "blunders", "--out", str(tmp_path / "b"), "--seeds", "0"]) == 2
+    assert "--seeds" in capsys.readouterr().err

@@ -41,9 +41,6 @@ nees_coefficients_low, _high): the two-sided 99 % band, chi2(0.005 / 0.995; S n)
 for S seeds.
 """
 
-import base64
-import os
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,19 +53,14 @@ from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.parameters import FREE
 from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitterSeries,
                                   parallax_pairs)
-from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.jitter import IFOV, band_limited, simulate_band_jitter_scene, simulate_jitter_scene, sinusoid
-from pbcal.scenarios.outputs import atomic_folder, hold_output
 
 from ..adjustment.adjusted import solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from ..adjustment.jitter_graph import knot_index
 from ..output.jitter_plots import detrended, jitter_curve, jitter_figure
-from .jitter_findings import jitter_markdown
 from ..builders.product import correction_blocks
-from ..output.progress import Progress, seed_range
-from ..output.report import csv_text
 
 OVERSAMPLE = 2
 PRIOR_SIGMA_PX = 1.5              # stated jitter level: stationary sigma per axis, every case
@@ -294,41 +286,3 @@ def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
             q, n = np.sum(acc[key], axis=0)
             row.update({col: float(q / n), low: float(chi2.ppf(0.005, n) / n), high: float(chi2.ppf(0.995, n) / n)})
     return row
-
-
-def cmd_jitter(args):
-    seeds = seed_range(args)
-    hold_output(args, args.out, "experiments")
-    t0 = time.perf_counter()
-    cases = CASES if args.cases is None else args.cases.split(",")
-    unknown = [c for c in cases if c not in CASES]
-    if unknown:
-        raise ValueError(f"unknown jitter case(s) {', '.join(unknown)}; cases: {', '.join(CASES)}")
-    rows = []
-    with Progress(len(cases) * len(seeds), "jitter runs", "run", quiet=args.quiet) as bar:
-        for name in cases:
-            rows.append(run_case(name, seeds, progress=bar.step))
-    with atomic_folder(args.out, "experiments", args.force, detail="jitter") as tmp:
-        atomic_write_text(os.path.join(tmp, "jitter.csv"), csv_text(rows, COLUMNS))
-        atomic_write_text(os.path.join(tmp, "jitter.md"), jitter_markdown(rows, time.perf_counter() - t0))
-        for r in rows:
-            if "png" in r:
-                with open(os.path.join(tmp, f"jitter_{r['case']}.png"), "wb") as f:
-                    f.write(base64.b64decode(r["png"]))
-    if not args.quiet:
-        print(f"wrote {os.path.join(args.out, 'jitter.csv')}, jitter.md and the figures "
-              f"({time.perf_counter() - t0:.0f} s)")
-    return 0
-
-
-def register(subparsers):
-    """The ``jitter`` sub-command of ``pbcal experiments``."""
-    j = subparsers.add_parser("jitter", help="jitter recovered from staggered-CCD and band parallax on the "
-                              "simulated PRISM-like pushbroom (DIR/jitter.csv, jitter_<case>.png)")
-    j.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
-    j.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    j.add_argument("--seeds", type=int, default=5, help="number of noise seeds per case (default 5)")
-    j.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
-    j.add_argument("--cases", help=f"comma-separated cases (default all: {', '.join(CASES)})")
-    j.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
-    j.set_defaults(func=cmd_jitter)

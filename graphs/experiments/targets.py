@@ -24,17 +24,13 @@ with the same per axis (column, line). The requirement: bias <= 0.05 px at SNR >
 and ratio in [0.8, 1.25] (column `meets`). Chips that fail to measure are counted (`failed`).
 """
 
-import os
-import sys
-import time
 
 import numpy as np
 
 from pbcal.measure import MeasureFailure, measure_chip, min_chip_side
 from pbcal.scenarios.chips import LINE_GSD_RATIO, PSF_PX, random_target, render_chip
-from pbcal.scenarios.outputs import atomic_folder, hold_output
 
-from ..output.report import atomic_write_text, csv_text, markdown_table
+from ..output.report import markdown_table
 
 SNRS = (10, 20, 50, 100)
 CASES = (("centroid", "circle", (10, 14, 20)), ("ellipse", "circle", (10, 14, 20)),
@@ -116,40 +112,3 @@ def targets_markdown(rows, n, seed):
                               "mean_sigma_px", "ratio", "nees", "meets"),
                        {"bias_px": ".4f", "bias_se_px": ".4f", "rms_px": ".4f", "mean_sigma_px": ".4f", "ratio": ".3f", "nees": ".3f",
                         "size_px": "g"})])
-
-
-def cmd_targets(args):
-    if not 10 <= args.n <= 100_000:
-        raise ValueError(f"--n must lie in [10, 100000], got {args.n}")
-    if args.seed < 0:
-        raise ValueError(f"--seed must be non-negative, got {args.seed}")
-    hold_output(args, args.out, "experiments")
-    t0 = time.perf_counter()
-
-    def progress(r):
-        if not args.quiet:
-            print(f"{r['method']:8s} {r['target']:6s} size {r['size_px']:4g} SNR {r['snr']:3d}: bias {r['bias_px']:.4f} "
-                  f"rms {r['rms_px']:.4f} sigma {r['mean_sigma_px']:.4f} ratio {r['ratio']:.3f} {r['meets']}",
-                  file=sys.stderr)
-
-    rows = target_experiments(args.n, args.seed, progress)
-    with atomic_folder(args.out, "experiments", args.force, detail="targets") as tmp:
-        atomic_write_text(os.path.join(tmp, "targets.csv"), csv_text(rows, COLUMNS))
-        atomic_write_text(os.path.join(tmp, "targets.md"), targets_markdown(rows, args.n, args.seed))
-    if not args.quiet:
-        print(f"{len(rows)} rows in {time.perf_counter() - t0:.1f} s; wrote {args.out}/targets.csv and targets.md",
-              file=sys.stderr)
-    return 0
-
-
-def register(sub):
-    t = sub.add_parser("targets", help="target measurement methods on simulated chips (DIR/targets.csv, targets.md)",
-                       description="Measure simulated chips of known truth with every method (centroid, ellipse, "
-                       "lines) per SNR (10, 20, 50, 100) and target size; write bias, RMS and the mean reported "
-                       "sigma per row to DIR/targets.csv and targets.md.")
-    t.add_argument("-o", "--out", required=True, help="output folder (targets.csv, targets.md)")
-    t.add_argument("--n", type=int, default=200, help="chips per method x SNR x size (default 200)")
-    t.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    t.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    t.add_argument("-q", "--quiet", action="store_true", help="no progress output")
-    t.set_defaults(func=cmd_targets)

@@ -22,12 +22,10 @@ parser for the lead to wire into graphs/cli.py.
 
 import dataclasses
 import os
-import sys
 
 import numpy as np
 
 from pbcal.scenarios.atomic import atomic_write_text
-from pbcal.scenarios.outputs import atomic_folder, hold_output
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 from pbcal.factors.domain import ModelDomainError
 
@@ -35,7 +33,6 @@ from ..builders.calibration import calibrate
 from .calibration_runs import field_job
 from ..adjustment.optimizer import LMParams
 from ..analysis.reliability import checkpoints_at, data_snooping, planimetric_rmse, robust_resolve
-from ..output.progress import Progress, seed_range
 from ..output.report import csv_text
 
 SIZES_PX = (5.0, 10.0, 20.0, 30.0, 50.0)
@@ -173,65 +170,3 @@ def run_consistency(seeds, workers=None, scheduler=None, progress=True, **kw):
 
 def write_consistency(out, rows):
     return write_csv(os.path.join(out, "consistency.csv"), rows, CONSISTENCY_COLUMNS)
-
-
-def cmd_blunders(args):
-    seeds = seed_range(args)
-    hold_output(args, args.out, "experiments")
-    with Progress(len(seeds) * len(SIZES_PX), "blunder trials", "trial", quiet=args.quiet) as bar:
-        def progress(t):
-            if "failed" in t:                   # a warning: shown even with -q
-                print(f"seed {t['seed']} {t['size_px']:4.0f} px: failed: {t['failed']}", file=sys.stderr, flush=True)
-            bar.step(f"seed {t['seed']} {t['size_px']:4.0f} px: " + ("failed" if "failed" in t else
-                     f"detected {t['detected']}/{t['injected']}, false alarms {t['false_alarms']}, RMSE clean "
-                     f"{t['rmse_clean_m']:.3f} blunders {t['rmse_blunders_m']:.3f} after {t['rmse_after_m']:.3f} m"))
-
-        trials = run_blunders(seeds, progress=progress)
-    with atomic_folder(args.out, "experiments", args.force, detail="blunders") as tmp:
-        path = os.path.join(args.out, os.path.basename(write_blunders(tmp, trials)))
-    if not args.quiet:
-        print(f"wrote {path}")
-    return 0
-
-
-def cmd_consistency(args):
-    seeds = seed_range(args, 2)
-    hold_output(args, args.out, "experiments")
-    rows = run_consistency(seeds, workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None),
-                           progress=not args.quiet)
-    with atomic_folder(args.out, "experiments", args.force, detail="consistency") as tmp:
-        path = os.path.join(args.out, os.path.basename(write_consistency(tmp, rows)))
-    if not args.quiet:
-        for r in rows:
-            print(f"{r['block']:12s} dof {r['dof']:3d} mean NEES {r['mean_nees']:8.3f} "
-                  f"band [{r['lower']:.3f}, {r['upper']:.3f}] {'inside' if r['inside'] else 'OUTSIDE'}")
-        print(f"wrote {path}")
-    return 0
-
-
-def register(subparsers):
-    """Add ``blunders`` and ``consistency`` sub-commands to an argparse subparsers object
-    (e.g. a sub-parser group under ``experiments``)."""
-    b = subparsers.add_parser("blunders", help="blunder detection on the calibration field (DIR/blunders.csv)",
-                              description="Per seed and blunder size class: 5 % of the calibration field's image "
-                              "observations get a blunder; checkpoint RMSE without, with and after data snooping, "
-                              "blunders detected and false alarms (DIR/blunders.csv).")
-    b.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (blunders.csv)")
-    b.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    b.add_argument("--seeds", type=int, default=1, help="number of noise seeds (default 1)")
-    b.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
-    b.add_argument("-q", "--quiet", action="store_true", help="no progress or summary (failed trials are still "
-                   "reported on stderr)")
-    b.set_defaults(func=cmd_blunders)
-    c = subparsers.add_parser("consistency", help="Monte-Carlo NEES per block (DIR/consistency.csv)",
-                              description="Monte-Carlo consistency of the calibration field: over seeds, the "
-                              "normalised estimation error squared (NEES) of every parameter block against its "
-                              "99 % band (DIR/consistency.csv).")
-    c.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (consistency.csv)")
-    c.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
-    c.add_argument("--seeds", type=int, default=100, help="number of Monte-Carlo seeds, at least 2 (default 100)")
-    c.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
-    c.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
-    c.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
-    c.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
-    c.set_defaults(func=cmd_consistency)

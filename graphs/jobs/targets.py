@@ -101,45 +101,25 @@ def observations_text(done, line_gsd_ratio):
     return f.getvalue()
 
 
-def cmd_measure(args):
-    if not LINE_GSD_RATIO_RANGE[0] <= args.line_gsd_ratio <= LINE_GSD_RATIO_RANGE[1]:
+def measure_chip_list(chips: str, out: str, method: str | None = None, line_gsd_ratio: float = 1.0,
+                      saturation: float | None = None) -> tuple[int, int, str]:
+    """Measure every chip of the chip list `chips` and write the observation CSV `out` (module
+    docstring); a chip that cannot be measured is reported on stderr and left out. Returns
+    (chips measured, chips in the list, the path written)."""
+    if not LINE_GSD_RATIO_RANGE[0] <= line_gsd_ratio <= LINE_GSD_RATIO_RANGE[1]:
         raise ValueError(f"--line-gsd-ratio must lie in [{LINE_GSD_RATIO_RANGE[0]:g}, "
-                         f"{LINE_GSD_RATIO_RANGE[1]:g}], got {args.line_gsd_ratio}")
-    if args.saturation is not None and not args.saturation > 0:
-        raise ValueError(f"--saturation must be positive, got {args.saturation}")
-    rows = read_chip_list(args.chips)
-    out = _check_output(args.out, [args.chips, *(r.path for r in rows)])
-    chips = load_chips(args.chips, rows, args.method, args.saturation)
-    done, failed = measure_rows(chips, args.method)
+                         f"{LINE_GSD_RATIO_RANGE[1]:g}], got {line_gsd_ratio}")
+    if saturation is not None and not saturation > 0:
+        raise ValueError(f"--saturation must be positive, got {saturation}")
+    rows = read_chip_list(chips)
+    path = _check_output(out, [chips, *(r.path for r in rows)])
+    done, failed = measure_rows(load_chips(chips, rows, method, saturation), method)
     for r, exc in failed:
         print(f"pbcal measure: left out {r.chip} (point {r.point_id}, image {r.image_id}): {exc}", file=sys.stderr)
     if not done:
-        raise ValueError(f"{args.chips}: none of the {len(rows)} chip(s) could be measured; nothing written")
+        raise ValueError(f"{chips}: none of the {len(rows)} chip(s) could be measured; nothing written")
     try:
-        atomic_create_text(out, observations_text(done, args.line_gsd_ratio))
+        atomic_create_text(path, observations_text(done, line_gsd_ratio))
     except FileExistsError:
-        raise OutputRefused(out, "was created by another process meanwhile; not replaced") from None
-    if not args.quiet:
-        print(f"measured {len(done)} of {len(rows)} chip(s) ({len(failed)} left out); wrote {out}", file=sys.stderr)
-    return 0
-
-
-def register(sub):
-    m = sub.add_parser("measure", help="measure signalised targets on image chips and write a job's observation file",
-                       description="Measure the target of every chip of a chip list (ellipse fit for circles, "
-                       "intersection of fitted lines for crosses and L targets, or the weighted centroid) with its "
-                       "sigma propagated from the fit, and write the observation CSV a job reads (point_id, image_id, "
-                       "ccd, column, line, sigma_px). Chips whose target cannot be measured are reported and left "
-                       "out; a bad chip file stops the command and nothing is written.")
-    m.add_argument("chips", help="chip list CSV: chip,point_id,image_id,ccd,column,line,chip_column,chip_line,"
-                   "target,size_px,width_px (chip paths relative to the list)")
-    m.add_argument("-o", "--out", required=True, help="observation CSV to write (must not exist)")
-    m.add_argument("--method", choices=("centroid", "ellipse", "lines"),
-                   help="measurement method for every chip (default: ellipse for circles, lines for crosses and L)")
-    m.add_argument("--line-gsd-ratio", type=float, default=1.0,
-                   help="ground sampling of a line over that of a column (along-track over across-track GSD); "
-                   "scales the line sigma into the job's focal-plane pixels (default 1)")
-    m.add_argument("--saturation", type=float, help="saturation level in DN (default: 255 for 8-bit, 65535 for "
-                   "16-bit chips, none for float chips)")
-    m.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr (left-out chips are still reported)")
-    m.set_defaults(func=cmd_measure)
+        raise OutputRefused(path, "was created by another process meanwhile; not replaced") from None
+    return len(done), len(rows), path

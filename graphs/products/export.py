@@ -197,33 +197,3 @@ def summary(ex):
         f"{', '.join(f'{h:.1f}' for h in ex.check_heights)} m:",
         f"  ground-to-image (RPB, XML Inverse_Model): max {e.inverse_max:.2e} px, RMS {e.inverse_rms:.2e} px",
         f"  image-to-ground (XML Direct_Model):       max {e.direct_max:.2e} px, RMS {e.direct_rms:.2e} px"])
-
-
-def cmd_export(args):
-    if not args.rpc:
-        raise ValueError("export: give --rpc PREFIX (the RPC model is the only export so far)")
-    ex = export_rpc(args.result_dir, args.image, args.rpc, args.heights, args.force)
-    if not args.quiet:
-        print(summary(ex))
-    return 0
-
-
-def register(subparsers):
-    """Add ``export`` to a ``parser.add_subparsers()`` object (sets ``func`` = cmd_export)."""
-    p = subparsers.add_parser(
-        "export", help="write the solved model of an image as an RPC00B model (PREFIX.RPB and DIMAP PREFIX.XML)",
-        description="Fit an RPC00B model to the solved rigorous model of image ID of a result folder and write "
-                    "it as PREFIX.RPB (RPB text, 0-based pixel centres, readable by GDAL) and PREFIX.XML (DIMAP "
-                    "Global_RFM with the direct and inverse models, 1-based pixel centres); print the fit error "
-                    "(max and RMS in pixels over a check grid) and the heights it holds for.")
-    p.add_argument("result_dir", metavar="RESULT_DIR", help="result folder of pbcal run")
-    p.add_argument("--image", required=True, metavar="ID", help="the image to export")
-    p.add_argument("--rpc", required=True, metavar="PREFIX", help="write PREFIX.RPB and PREFIX.XML")
-    p.add_argument("--heights", nargs=2, type=float, metavar=("MIN", "MAX"),
-                   help="ellipsoidal height range [m] of the RPC (default: the heights of the ground points "
-                        f"observed in the image widened by max({HEIGHT_MARGIN_M:g} m, "
-                        f"{HEIGHT_MARGIN_FRACTION:g} x their range))")
-    p.add_argument("--force", action="store_true", help="replace existing PREFIX.RPB / PREFIX.XML")
-    p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
-    p.set_defaults(func=cmd_export)
-    return p

@@ -24,9 +24,7 @@ simulated sensor's pbcal 0-based pixel centres. ``locate`` intersects the ray of
 with the ellipsoid of height h, ``--inverse`` is the rigorous ground-to-image (Newton).
 """
 
-import json
 import os
-import re
 
 import numpy as np
 
@@ -256,78 +254,3 @@ def locate_inverse(metadata_path, lon, lat, height, image=None):
         raise
     col, row = product.to_vendor(C, L)
     return _scalar_or_array(lon, np.asarray(row, dtype=float), np.asarray(col, dtype=float))
-
-
-def cmd_locate(args):
-    """Print the located point labelled with the names of the JSON fields
-    (``lon_deg=... lat_deg=...`` or ``row=... col=...``), or with --json one object with the
-    pixel, the ground point and the direction (register)."""
-    a, b, h = args.values
-    if args.inverse:
-        (row, col), (lon, lat) = locate_inverse(args.metadata, a, b, h, args.image), (a, b)
-        text = f"row={row:.6f} col={col:.6f}"
-    else:
-        (lon, lat), (row, col) = locate(args.metadata, a, b, h, args.image), (a, b)
-        text = f"lon_deg={lon:.10f} lat_deg={lat:.10f}"
-    if args.json:
-        text = json.dumps({"direction": "ground-to-image" if args.inverse else "image-to-ground",
-                           "row": float(row), "col": float(col), "lon_deg": float(lon), "lat_deg": float(lat),
-                           "height_m": float(h)}, allow_nan=False)
-    print(text)
-    return 0
-
-
-NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
-OPTIONS = ("--inverse", "--json", "-h", "--help")
-VALUED_OPTIONS = ("--image",)          # options followed by a value
-
-
-def negative_values(argv):
-    """argv of ``pbcal locate ...`` with negative VALUEs (-1e3, -0.5) kept as values: argparse
-    takes '-1e3' for an option. The options go first, then '--', then the positionals."""
-    argv = list(argv)
-    rest = argv[1:]
-    if "--" in rest:
-        head, tail = rest[:rest.index("--")], rest[rest.index("--") + 1:]
-    else:
-        head, tail = rest, []
-    if not any(NUMBER.match(a) for a in head):
-        return argv
-    opts, pos, i = [], [], 0
-    while i < len(head):
-        a = head[i]
-        if a in VALUED_OPTIONS and i + 1 < len(head):
-            opts += head[i:i + 2]
-            i += 2
-            continue
-        if a in OPTIONS or any(a.startswith(o + "=") for o in VALUED_OPTIONS):
-            opts.append(a)
-        else:
-            pos.append(a)
-        i += 1
-    return argv[:1] + opts + ["--"] + pos + tail
-
-
-def register(subparsers):
-    """Add ``locate`` to a ``parser.add_subparsers()`` object (sets ``func`` = cmd_locate)."""
-    p = subparsers.add_parser(
-        "locate", help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
-                       "ground point)",
-        description="Print 'lon_deg=LON lat_deg=LAT' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal "
-                    "HEIGHT [m], or with --inverse 'row=ROW col=COL' (pixels) of ground point LON LAT HEIGHT "
-                    "(--json: one JSON object), through the rigorous model of the "
-                    "product's metadata (RPB text: its RPC), or with a result folder and --image ID through the "
-                    "solved model of that image. The product is recognised by content. Pixel "
-                    "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "
-                    "0-based.")
-    p.add_argument("metadata", metavar="METADATA", help="product metadata: Pleiades/SPOT DIMAP XML, DigitalGlobe "
-                   "ISD XML, or RPB text; or a result folder of pbcal run (with --image)")
-    p.add_argument("values", metavar="VALUE", nargs=3, type=float,
-                   help="ROW COL HEIGHT, or with --inverse LON LAT HEIGHT (" + PIXEL_HELP + "; HEIGHT: "
-                   "ellipsoidal metres)")
-    p.add_argument("--inverse", action="store_true", help="ground to image: the values are LON LAT HEIGHT")
-    p.add_argument("--image", metavar="ID", help="with a result folder: the image whose solved model to use")
-    p.add_argument("--json", action="store_true", help="print one JSON object: direction (image-to-ground or "
-                   "ground-to-image), row, col (px), lon_deg, lat_deg (deg), height_m (m)")
-    p.set_defaults(func=cmd_locate)
-    return p

@@ -1,0 +1,85 @@
+"""Command line.
+
+    pbcal run JOB [--out DIR] [--force] [--history DB | --no-history] [-q|-v]
+    pbcal simulate prism|prism-calibration|strip|pleiades|jitter --out DIR [--chips] [--seed S] [--view V] [--model M] [--distribution D]
+    pbcal analyze JOB --out DIR [--sigma-px S] [--force] [--json]
+    pbcal report RESULT_DIR
+    pbcal history SENSOR [--history DB] [--against RUN] [--alpha A] [--plot FILE.png] [--json]
+    pbcal history [--list-sensors] [--history DB] [--json]
+    pbcal experiments prism|calibration|preanalysis|blunders|consistency|bands --out DIR [--force] ...
+    pbcal orient prism ...
+    pbcal locate METADATA | RESULT_DIR --image ID  ROW COL HEIGHT [--inverse] [--json]
+    pbcal export RESULT_DIR --image ID --rpc PREFIX [--heights MIN MAX] [--force]
+    pbcal measure CHIPS.csv -o OBSERVATIONS.csv [--method M] [--line-gsd-ratio K] [--saturation DN]
+    pbcal experiments targets -o DIR [--n N] [--seed S] [--force]
+
+Errors are told apart by their type (main): every ValueError (the validation errors
+JobError, FileError, HistoryError, SingularDesignError, UnknownParameterError, a
+ModelDomainError of the initial values, a ChipError of a bad chip image, ...) and OSError is bad input, exit code 2; an
+OptimizationError is a failed solve, 3; any other exception (KeyError, TypeError,
+IndexError, AttributeError, a plain RuntimeError, ...) is a bug, not the input's fault:
+exit code 4 with one line `pbcal: internal error: <type>: <message> (please report this;
+rerun with PBCAL_DEBUG=1 for the traceback)`; with PBCAL_DEBUG set (not "" or "0") the
+traceback is printed before it. KeyboardInterrupt and SystemExit pass through.
+
+Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
+output pbcal will not replace; the message names the file, the key or line and the problem;
+nothing is written), 3 the solve failed (nothing is written, nothing is stored in the
+history). Progress (LM iterations: cost, lambda, time) goes to stderr only (graphs.output.progress);
+-q silences it, -v adds details. Every command that writes a folder takes --out/-o DIR.
+Output folders follow scenarios.outputs: written whole with a manifest, replaced only with
+--force and only when pbcal wrote them, one writer at a time.
+
+The package: cli.parser holds every argument (building it imports nothing heavy), the
+handlers live in cli.commands (service and product commands) and cli.experiments; main
+imports a command's handler module only when that command runs. A negative number is a
+value wherever it stands (-1e3 as a HEIGHT), in every command (parser.numbers_as_values).
+"""
+
+import contextlib
+import importlib
+import os
+import sys
+from collections.abc import Sequence
+
+from .parser import EXIT_INPUT, EXIT_INTERNAL, EXIT_SOLVE, build_parser, experiments_parser, parse_args
+
+__all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_SOLVE", "build_parser", "experiments_parser", "main", "parse_args"]
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of an error on one line (a key or file name from the input may hold line breaks)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(exc))
+
+
+def _handler(name: str):
+    """The handler "module.function" of this package (cli.parser's ``handler``), imported now."""
+    module, function = name.split(".")
+    return getattr(importlib.import_module(f"{__name__}.{module}"), function)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command of `argv`; its return code, or the exit code of the exception it
+    raised (module docstring: 2 bad input, 3 solve failed, 4 internal error)."""
+    args = parse_args(argv)
+    try:
+        with contextlib.ExitStack() as held:            # outputs reserved by the command (hold_output)
+            args.hold = held.enter_context
+            return _handler(args.handler)(args)
+    except ValueError as exc:
+        print(f"pbcal: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_INPUT
+    except OSError as exc:
+        print(f"pbcal: error: cannot write the output: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_INPUT
+    except Exception as exc:
+        from ..adjustment.optimizer import OptimizationError     # imported only when a command failed
+        if isinstance(exc, OptimizationError):
+            print(f"pbcal: solve failed: {_one_line(exc)}", file=sys.stderr)
+            return EXIT_SOLVE
+        if os.environ.get("PBCAL_DEBUG", "") not in ("", "0"):     # a bug: not the user's fault
+            import traceback
+            traceback.print_exc()
+        print(f"pbcal: internal error: {type(exc).__name__}: {_one_line(exc)} (please report this; rerun with "
+              f"PBCAL_DEBUG=1 for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL

@@ -1,0 +1,232 @@
+"""The handlers of the service and product commands (their arguments: cli.parser): run,
+simulate, analyze, report, history, locate, export and measure. Each imports what its
+command needs when it runs, so that ``pbcal locate`` loads the product model and nothing of
+the solver, the reports or the experiments.
+"""
+
+import json
+import os
+import sys
+import time
+
+
+def _say(args, text, verbose_only=False):
+    if not getattr(args, "quiet", False) and (not verbose_only or getattr(args, "verbose", False)):
+        print(text, file=sys.stderr, flush=True)
+
+
+def cmd_run(args):
+    """Validate the job file, solve it by its kind, write the result folder, record a
+    calibration run in the history."""
+    from pbcal.scenarios.outputs import hold_output
+    from ..adjustment.adjusted import solve_adjustment
+    from ..adjustment.assembler import assemble
+    from ..adjustment.optimizer import OptimizationError
+    from ..history.store import priors_note, run_history, write_and_record
+    from ..jobs import JobError, load_job
+    from ..output.progress import Progress
+    from ..output.results import verdict, write_result_folder
+
+    loaded = load_job(args.job, output=args.out, history=args.history)
+    inputs = [loaded.path, *loaded.files, args.history, loaded.history.get("database"),
+              (loaded.priors or {}).get("database")]
+    hold_output(args, loaded.output, "run", protect=inputs)        # refused or locked until the command returns
+    _say(args, f"job {loaded.path}: {loaded.kind}, sensor {loaded.sensor}, {len(loaded.image_ids)} image(s), "
+         f"{len(loaded.ground_ids)} ground points; hash {loaded.job_hash[:12]}", verbose_only=True)
+    db = run_history(loaded, args.no_history)          # the history, checked before the solve
+    if loaded.priors:
+        _say(args, priors_note(loaded.priors))
+        _say(args, f"prior parameters: {', '.join(loaded.priors['used'])}", verbose_only=True)
+    t0 = time.perf_counter()
+    with Progress(None, "LM iterations", "it", quiet=args.quiet) as bar:
+        def progress(it):
+            bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  {it.seconds:.2f} s")
+
+        try:
+            result = solve_adjustment(assemble(loaded.adjustment), loaded.lm, progress)
+        except OptimizationError:
+            raise
+        except ValueError as exc:
+            if isinstance(exc, JobError):
+                raise
+            raise JobError(loaded.path, None, exc.args[0] if exc.args else str(exc)) from None
+    seconds = time.perf_counter() - t0
+    doc, rid = write_and_record(db, loaded.sensor, lambda: write_result_folder(
+        loaded.output, loaded, result, seconds, overwrite=args.force), loaded.output,
+        on_reserved=lambda r: loaded.history.update(run_id=r))
+    st = doc["statistics"]
+    _say(args, f"solved in {seconds:.2f} s, {len(result.iterations)} iterations: sigma0^2 {st['sigma0_sq']:.4f}, "
+         f"chi-square {verdict(st['chi2_pass'])}; wrote {loaded.output}")
+    if db is not None:
+        for note in db.notes:
+            _say(args, f"history: {note}")
+        _say(args, f"recorded as run {rid} of {loaded.sensor} in {db.path}")
+    return 0
+
+
+def cmd_simulate(args):
+    """Write a complete job (job.toml, its CSV files, truth.json) of a built-in scenario."""
+    from pbcal.scenarios.outputs import atomic_folder, hold_output
+    from ..jobs import SIMULATED_JOBS
+
+    if args.scenario not in SIMULATED_JOBS:
+        raise ValueError(f"unknown scenario {args.scenario!r}; scenarios: {', '.join(SIMULATED_JOBS)}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be non-negative, got {args.seed}")
+    given = [f"--{k}" for k in ("view", "model", "distribution") if getattr(args, k) is not None]
+    if given and args.scenario != "prism":
+        raise ValueError(f"{', '.join(given)} apply to the prism scenario only, not to {args.scenario}")
+    if args.chips and args.scenario != "prism-calibration":
+        raise ValueError(f"--chips applies to the prism-calibration scenario only, not to {args.scenario}")
+    prism = {"view": args.view or "nadir", "model": args.model or "K1", "distribution": args.distribution or 1}
+    if args.chips:
+        prism["chips"] = True
+    out = os.path.abspath(args.out)
+    hold_output(args, out, "simulate")
+    with atomic_folder(out, "simulate", args.force, detail=args.scenario) as tmp:
+        SIMULATED_JOBS[args.scenario](tmp, args.seed, **prism)
+    if args.chips:
+        _say(args, f"wrote {out}: job.toml, ground.csv, chips/, chips.csv and truth.json; measure the chips, then run "
+             f"the job: pbcal measure {out}/chips.csv -o {out}/measured.csv && pbcal run {out}/job.toml")
+    else:
+        _say(args, f"wrote {out}: job.toml, its files and truth.json; run it with: pbcal run {out}/job.toml")
+    return 0
+
+
+def cmd_analyze(args):
+    """Pre-analysis of a job (graphs.analysis.job_analysis): DIR/analysis.json and analysis.md."""
+    from pbcal.scenarios.outputs import atomic_folder, hold_output
+    from ..analysis.job_analysis import analyze, predicted_adjustment, write_analysis
+    from ..jobs import load_job
+
+    if args.sigma_px is not None and not 1e-3 <= args.sigma_px <= 100.0:
+        raise ValueError(f"--sigma-px must lie in [0.001, 100] px, got {args.sigma_px}")
+    loaded = load_job(args.job, plan=True)
+    out = os.path.abspath(args.out)
+    hold_output(args, out, "analyze", protect=[loaded.path, *loaded.files])
+    if args.sigma_px is not None and not loaded.planned:
+        raise ValueError(f"{loaded.path}: --sigma-px is the sigma of planned measurements; this job has "
+                         f"[[observations]], whose own sigmas are used")
+    if loaded.planned and args.sigma_px is None:
+        raise ValueError(f"{loaded.path}: the job has no [[observations]]: give the pixel sigma of the planned "
+                         f"measurements (--sigma-px)")
+    predicted = loaded.planned or args.predict
+    adj = (predicted_adjustment(loaded.adjustment, args.sigma_px, loaded.planned) if predicted
+           else loaded.adjustment)
+    doc = {"job_file": os.path.abspath(loaded.path), "job_hash_sha256": loaded.job_hash, "kind": loaded.kind,
+           "observations_from": ("planned: predicted from the metadata" if loaded.planned else
+                                 "the job's, surveyed points predicted from the metadata" if predicted else
+                                 "the job's, as measured"), **analyze(adj)}
+    with atomic_folder(out, "analyze", args.force, protect=[loaded.path, *loaded.files]) as tmp:
+        write_analysis(tmp, doc, loaded.path)
+    if args.json:
+        print(json.dumps(doc, indent=1, allow_nan=False))
+    _say(args, f"wrote {out}/analysis.json and analysis.md" + ("" if doc["estimable"] else
+                                                              f"; NOT ESTIMABLE: {doc['singular']}"))
+    return 0
+
+
+def cmd_report(args):
+    from ..output.results import render_reports
+    render_reports(args.result_dir)
+    _say(args, f"wrote {args.result_dir}/report.md and report.html")
+    return 0
+
+
+def cmd_history(args):
+    from ..history.store import History, compare, history_text
+    if not 0 < args.alpha < 1:
+        raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
+    db = History(args.history)
+    if args.sensor is None or args.list_sensors:
+        if args.against is not None or args.plot:
+            raise ValueError("--against and --plot need a SENSOR")
+        return _list_sensors(args, db)
+    runs = db.runs(args.sensor)
+    if not runs:
+        db.get_run(args.sensor)                     # raises with the sensors that exist
+    new = runs[-1]
+    old = rows = None
+    if args.against is not None:
+        old = db.get_run(args.sensor, args.against)     # raises with the runs that exist
+        if old["id"] == new["id"]:
+            raise ValueError(f"--against {args.against} is the latest run of {args.sensor} itself"
+                             + ("" if len(runs) > 1 else " (its only run): there is nothing to compare it with"))
+    elif len(runs) > 1:
+        old = runs[-2]
+    if old is not None:
+        rows = compare(old, new, args.alpha)
+    if args.plot:
+        from ..output.plots import history_figure
+        names = [n for n in new["parameters"]]
+        history_figure(runs, names, args.plot)
+        _say(args, f"wrote {args.plot}: {len(names)} parameter panel(s) of {args.sensor}, estimate ± 2 sigma "
+                   f"(unscaled) over {len(runs)} run(s), in the report's display units")
+    if args.json:
+        print(json.dumps({"sensor": args.sensor, "database": db.path, "pending": len(db.pending()),
+                          "runs": [{k: r[k] for k in ("id", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq",
+                                                      "n_obs", "redundancy", "parameters", "values")} for r in runs],
+                          "latest": new["id"], "against": old["id"] if old else None, "alpha": args.alpha,
+                          "comparison": rows}, indent=1))
+    else:
+        print(history_text(args.sensor, runs, rows, old, new, args.alpha, database=db.path,
+                           pending=db.pending()), end="")
+    return 0
+
+
+def _list_sensors(args, db):
+    """`pbcal history` without a sensor, or with --list-sensors: the database and its sensors."""
+    exists = os.path.lexists(db.path)
+    sensors, pending = (db.sensors(), db.pending()) if exists else ({}, [])
+    if args.json:
+        print(json.dumps({"database": db.path, "exists": exists, "sensors": sensors, "pending": len(pending)},
+                         indent=1))
+        return 0
+    lines = [f"History database: {db.path}" + ("" if exists else " (does not exist yet: no run recorded there)"),
+             f"{len(sensors)} sensor(s)" + (":" if sensors else "")]
+    lines += [f"  {name}: {n} run(s)" for name, n in sensors.items()]
+    if pending:
+        lines.append(f"{len(pending)} pending record(s) of runs in progress or interrupted (ids "
+                     f"{', '.join(str(p[0]) for p in pending)}); the next run recording here settles them")
+    print("\n".join(lines))
+    return 0
+
+
+def cmd_locate(args):
+    """Print the located point labelled with the names of the JSON fields
+    (``lon_deg=... lat_deg=...`` or ``row=... col=...``), or with --json one object with the
+    pixel, the ground point and the direction (graphs.products.locate)."""
+    from ..products.locate import locate, locate_inverse
+    a, b, h = args.values
+    if args.inverse:
+        (row, col), (lon, lat) = locate_inverse(args.metadata, a, b, h, args.image), (a, b)
+        text = f"row={row:.6f} col={col:.6f}"
+    else:
+        (lon, lat), (row, col) = locate(args.metadata, a, b, h, args.image), (a, b)
+        text = f"lon_deg={lon:.10f} lat_deg={lat:.10f}"
+    if args.json:
+        text = json.dumps({"direction": "ground-to-image" if args.inverse else "image-to-ground",
+                           "row": float(row), "col": float(col), "lon_deg": float(lon), "lat_deg": float(lat),
+                           "height_m": float(h)}, allow_nan=False)
+    print(text)
+    return 0
+
+
+def cmd_export(args):
+    """The RPC00B of a solved image (graphs.products.export) and its fit error, printed."""
+    from ..products.export import export_rpc, summary
+    if not args.rpc:
+        raise ValueError("export: give --rpc PREFIX (the RPC model is the only export so far)")
+    ex = export_rpc(args.result_dir, args.image, args.rpc, args.heights, args.force)
+    if not args.quiet:
+        print(summary(ex))
+    return 0
+
+
+def cmd_measure(args):
+    """The targets of a chip list measured into an observation CSV (graphs.jobs.targets)."""
+    from ..jobs.targets import measure_chip_list
+    done, n, out = measure_chip_list(args.chips, args.out, args.method, args.line_gsd_ratio, args.saturation)
+    if not args.quiet:
+        print(f"measured {done} of {n} chip(s) ({n - done} left out); wrote {out}", file=sys.stderr)
+    return 0

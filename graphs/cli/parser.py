@@ -1,0 +1,338 @@
+"""Every argument of the command line: ``build_parser`` (pbcal and its commands),
+``experiments_parser`` (``pbcal experiments blunders|consistency|bands|jitter|targets``) and
+``parse_args``, the one entry that picks the parser and keeps negative numbers as values.
+
+Building a parser imports nothing heavy (no gtsam, numpy, scipy, pyproj, matplotlib, no
+experiment): each command names its handler as ``"module.function"`` of this package
+(``handler`` in the parsed arguments), imported by main only when the command runs. The
+choices and figures the help states whose home modules are heavy are written here, and
+tests/test_cli_options.py checks them against those modules.
+"""
+
+import argparse
+import re
+import sys
+from collections.abc import Sequence
+
+from pbcal import __version__
+
+EXIT_INPUT, EXIT_SOLVE, EXIT_INTERNAL = 2, 3, 4
+
+# the names of heavy modules' registries (checked against them by tests/test_cli_options.py)
+VIEWS = ("nadir", "backward")                                                 # scenarios.sensors.VIEWS
+PLATFORM_MODELS = ("K1", "K2", "J2-1", "J2-2", "ON1", "ON2", "P1", "P2")       # factors.platforms, position-rotation
+CONDITIONS = ("paper", "ideal")                                               # scenarios.prism_conditions.CONDITIONS
+JITTER_CASES = ("prism-6.5hz", "sine-3hz", "sine-10hz", "random-4-8hz", "bands-aster-1.5hz", "bands-prism-6.5hz",
+                "bands-prism-6.5hz-free-alignment", "sine-16hz-above-nyquist", "sine-27hz-blind")  # jitter_runs.CASES
+HEIGHT_MARGIN = (200.0, 0.25)        # products.export.HEIGHT_MARGIN_M, HEIGHT_MARGIN_FRACTION
+REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "jitter", "targets")   # experiments_parser's commands
+
+PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
+              "SPOT 6/7 (DIMAP) 1-based; DigitalGlobe ISD XML and RPB text 0-based")
+
+EPILOG = f"""\
+output:
+  every command that writes a folder takes -o/--out DIR; an existing folder is replaced only
+  with --force and only when pbcal wrote it. Progress goes to stderr (a bar on a terminal,
+  one line per step otherwise) and never into a file; -q silences it.
+
+exit codes:
+  0  success
+  {EXIT_INPUT}  bad input: a job, a file, an argument, an unwritable output, an output pbcal will
+     not replace (one line names the file, the key or line and the problem; nothing written)
+  {EXIT_SOLVE}  the solve failed (nothing written, nothing recorded in the history)
+  {EXIT_INTERNAL}  internal error: a bug in pbcal, not in the input (PBCAL_DEBUG=1 adds the traceback)
+
+'pbcal COMMAND --help' describes each command."""
+
+NEGATIVE_NUMBER = re.compile(r"-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|-(inf|nan)", re.IGNORECASE)
+
+
+def numbers_as_values(argv: Sequence[str]) -> list[str]:
+    """`argv` with every negative number before a '--' (-5, -0.5, -1e3, -inf) marked as a
+    value, for every command: argparse takes '-1e3' for an option. The mark is a leading
+    space, which int() and float() ignore; after '--' everything is a value anyway."""
+    out = []
+    for i, a in enumerate(argv):
+        if a == "--":
+            return out + list(argv[i:])
+        out.append(f" {a}" if NEGATIVE_NUMBER.fullmatch(a) else a)
+    return out
+
+
+def _command(sub, name: str, handler: str, **kw) -> argparse.ArgumentParser:
+    """A sub-command whose handler is ``handler`` ("module.function" of pbcal.graphs.cli)."""
+    p = sub.add_parser(name, **kw)
+    p.set_defaults(handler=handler)
+    return p
+
+
+def _verbosity(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    g.add_argument("-v", "--verbose", action="store_true", help="more details on stderr")
+
+
+def _seeds(p: argparse.ArgumentParser, default: int, what: str = "number of noise seeds") -> None:
+    p.add_argument("--seeds", type=int, default=default, help=f"{what} (default {default})")
+    p.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+
+
+def _force(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
+
+
+def add_service_commands(sub) -> None:
+    """run, simulate, analyze, report, history."""
+    r = _command(sub, "run", "commands.cmd_run", help="validate and run a job file (TOML or JSON) by its kind",
+                 description="Validate the job file and every file it names, solve it (orientation or "
+                 "calibration), write the result folder atomically (results.json, residuals.csv, "
+                 "checkpoints.csv, report.md, report.html) and record a calibration run in the history.")
+    r.add_argument("job", help="job file (.toml or .json)")
+    r.add_argument("--out", "-o", metavar="DIR", help="result folder (default: the job's [output] folder)")
+    r.add_argument("--force", action="store_true", help="replace an existing result folder that pbcal wrote")
+    r.add_argument("--history", help="history database (default: the job's, $PBCAL_HISTORY or "
+                   "$XDG_DATA_HOME/pbcal/history.sqlite)")
+    r.add_argument("--no-history", action="store_true", help="do not record this calibration run")
+    _verbosity(r)
+
+    s = _command(sub, "simulate", "commands.cmd_simulate",
+                 help="write a complete job with its files and truth.json from a built-in scenario",
+                 description="prism: a single-image orientation job on the simulated PRISM scene; "
+                 "prism-calibration: a calibration job on the simulated calibration field (with --chips: its "
+                 "observations to be measured by pbcal measure on the image chips of its signalised targets, "
+                 "chips/ and chips.csv); strip: the "
+                 "PRISM triplet strip (six images, three cameras, one orbit arc, tie points); pleiades: "
+                 "the real Pleiades 2018 product with simulated control (attitude bias, drift and "
+                 "focal-plane scale injected); jitter: a strip job of the staggered PRISM-like focal plane with "
+                 "a 6.5 Hz attitude jitter seen through the CCD overlaps, its [images.jitter] the design of "
+                 "pbcal experiments jitter. truth.json holds the true value of every parameter (jitter: the "
+                 "knots and the camera; the K1 platform has no exact truth).")
+    s.add_argument("scenario", help="prism, prism-calibration, strip, pleiades or jitter")
+    s.add_argument("--out", "-o", metavar="DIR", required=True, help="job folder to write")
+    s.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    s.add_argument("--view", choices=VIEWS, help="prism: view (default nadir)")
+    s.add_argument("--model", choices=PLATFORM_MODELS, help="prism: platform model (default K1)")
+    s.add_argument("--distribution", type=int, choices=(1, 2),
+                   help="prism: 1: 14 GCP + 9 checkpoints (default); 2: 9 GCP + 14 checkpoints")
+    s.add_argument("--chips", action="store_true", help="prism-calibration: image chips of the targets (chips/, "
+                   "chips.csv) instead of observations; the job reads measured.csv, written by pbcal measure")
+    s.add_argument("--force", action="store_true", help="replace an existing job folder that pbcal wrote")
+    _verbosity(s)
+
+    a = _command(sub, "analyze", "commands.cmd_analyze",
+                 help="pre-analysis of a job: expected sigmas, estimability, correlations, "
+                 "minimal detectable blunders",
+                 description="Assemble the job as `pbcal run` would, linearised at its initial (metadata) "
+                 "state, and write DIR/analysis.json and analysis.md: "
+                 "the expected (unscaled) sigma of every parameter and ground point, estimability, "
+                 "correlations and the minimal detectable blunder of every observation. Without "
+                 "[[observations]] every surveyed point predicted inside an image is observed there with "
+                 "--sigma-px; with them, their positions are used (--predict: predicted from the metadata).")
+    a.add_argument("job", help="job file (.toml or .json)")
+    a.add_argument("--out", "-o", metavar="DIR", required=True, help="folder for analysis.json and analysis.md")
+    a.add_argument("--sigma-px", type=float, help="pixel sigma of the planned measurements (needed by jobs "
+                   "without observation files)")
+    a.add_argument("--predict", action="store_true", help="with observation files: predict the surveyed points' "
+                   "image positions from the metadata instead of using the measured ones")
+    a.add_argument("--force", action="store_true", help="replace an existing analysis folder written by pbcal")
+    a.add_argument("--json", action="store_true", help="also print the analysis document (the content of "
+                   "analysis.json) to stdout")
+    _verbosity(a)
+
+    rp = _command(sub, "report", "commands.cmd_report",
+                  help="re-render report.md and report.html of a result folder from its files")
+    rp.add_argument("result_dir", help="result folder of pbcal run")
+    _verbosity(rp)
+
+    h = _command(sub, "history", "commands.cmd_history",
+                 help="calibration runs of a sensor, the latest compared with an earlier one",
+                 description="List the recorded calibration runs of SENSOR and compare the latest with an "
+                 "earlier run (default: the one before) parameter by parameter: z = difference / combined "
+                 "sigma, significant at family-wise level alpha (Bonferroni).")
+    h.add_argument("sensor", nargs="?", help="sensor name, e.g. prism-nadir (without it: the database and "
+                   "its sensors)")
+    h.add_argument("--list-sensors", action="store_true", help="list the database path and its sensors")
+    h.add_argument("--history", help="history database (default $PBCAL_HISTORY or $XDG_DATA_HOME/pbcal/history.sqlite)")
+    h.add_argument("--against", type=int, help="run id to compare the latest run with (default: the previous run)")
+    h.add_argument("--alpha", type=float, default=0.05, help="family-wise significance level (default 0.05)")
+    h.add_argument("--plot", help="write the parameters over the runs to this PNG file")
+    h.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def add_experiment_commands(sub) -> None:
+    """experiments (prism, calibration, preanalysis) and orient."""
+    e = _command(sub, "experiments", "experiments.cmd_experiments",
+                 help="run a built-in simulated experiment: 'prism' (the PRISM paper's matrix: "
+                 "8 models x 2 GCP distributions x 2 views), 'calibration' (the calibration paper's calibration "
+                 "field over seeds), 'preanalysis' (expected-precision studies), 'blunders' or "
+                 "'consistency' (see pbcal experiments blunders --help), 'bands' (band alignment, see pbcal "
+                 "experiments bands --help), 'jitter' (attitude jitter from band and CCD parallax, see pbcal "
+                 "experiments jitter --help), 'targets' (target measurement on simulated chips, see pbcal "
+                 "experiments targets --help)")
+    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency, bands, jitter or targets")
+    e.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (prism: experiments.md, experiments.csv; "
+                   "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
+    e.add_argument("--conditions", choices=CONDITIONS, default="paper",
+                   help="prism: simulation conditions. 'paper' (default): the PRISM paper's noise, a paper-like "
+                   "GCP layout, ALOS attitude and a J2+J3+J4 orbit, with the paper's published values, findings "
+                   "and a one-factor sensitivity table; 'ideal': 1 px noise, well-spread GCPs (the earlier scene)")
+    _force(e)
+    _seeds(e, 1)
+    e.add_argument("-q", "--quiet", action="store_true", help="no progress or summary on stderr/stdout")
+
+    o = _command(sub, "orient", "experiments.cmd_orient",
+                 help="orient one image of a built-in scenario and print its report")
+    o.add_argument("scenario", help="built-in scenario: prism")
+    o.add_argument("--view", choices=VIEWS, default="nadir", help="PRISM view (default nadir)")
+    o.add_argument("--model", choices=PLATFORM_MODELS, default="K1",
+                   help="position-rotation platform model (default K1)")
+    o.add_argument("--distribution", type=int, choices=(1, 2), default=1,
+                   help="1: 14 GCP + 9 checkpoints (default); 2: 9 GCP + 14 checkpoints")
+    o.add_argument("--seed", type=int, default=0, help="noise seed of the simulated scene (default 0)")
+    o.add_argument("--out", "-o", metavar="DIR", help="also write result.json and report.md to this folder")
+    g = o.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="no chatter on stderr (the report is still printed)")
+    g.add_argument("-v", "--verbose", action="store_true", help="print every LM iteration on stderr")
+
+
+def add_product_commands(sub) -> None:
+    """locate, export, measure."""
+    p = _command(sub, "locate", "commands.cmd_locate",
+                 help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
+                 "ground point)",
+                 description="Print 'lon_deg=LON lat_deg=LAT' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal "
+                 "HEIGHT [m], or with --inverse 'row=ROW col=COL' (pixels) of ground point LON LAT HEIGHT "
+                 "(--json: one JSON object), through the rigorous model of the "
+                 "product's metadata (RPB text: its RPC), or with a result folder and --image ID through the "
+                 "solved model of that image. The product is recognised by content. Pixel "
+                 "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "
+                 "0-based.")
+    p.add_argument("metadata", metavar="METADATA", help="product metadata: Pleiades/SPOT DIMAP XML, DigitalGlobe "
+                   "ISD XML, or RPB text; or a result folder of pbcal run (with --image)")
+    p.add_argument("values", metavar="VALUE", nargs=3, type=float,
+                   help="ROW COL HEIGHT, or with --inverse LON LAT HEIGHT (" + PIXEL_HELP + "; HEIGHT: "
+                   "ellipsoidal metres)")
+    p.add_argument("--inverse", action="store_true", help="ground to image: the values are LON LAT HEIGHT")
+    p.add_argument("--image", metavar="ID", help="with a result folder: the image whose solved model to use")
+    p.add_argument("--json", action="store_true", help="print one JSON object: direction (image-to-ground or "
+                   "ground-to-image), row, col (px), lon_deg, lat_deg (deg), height_m (m)")
+
+    x = _command(sub, "export", "commands.cmd_export",
+                 help="write the solved model of an image as an RPC00B model (PREFIX.RPB and DIMAP PREFIX.XML)",
+                 description="Fit an RPC00B model to the solved rigorous model of image ID of a result folder and "
+                 "write it as PREFIX.RPB (RPB text, 0-based pixel centres, readable by GDAL) and PREFIX.XML (DIMAP "
+                 "Global_RFM with the direct and inverse models, 1-based pixel centres); print the fit error "
+                 "(max and RMS in pixels over a check grid) and the heights it holds for.")
+    x.add_argument("result_dir", metavar="RESULT_DIR", help="result folder of pbcal run")
+    x.add_argument("--image", required=True, metavar="ID", help="the image to export")
+    x.add_argument("--rpc", required=True, metavar="PREFIX", help="write PREFIX.RPB and PREFIX.XML")
+    x.add_argument("--heights", nargs=2, type=float, metavar=("MIN", "MAX"),
+                   help="ellipsoidal height range [m] of the RPC (default: the heights of the ground points "
+                   f"observed in the image widened by max({HEIGHT_MARGIN[0]:g} m, "
+                   f"{HEIGHT_MARGIN[1]:g} x their range))")
+    x.add_argument("--force", action="store_true", help="replace existing PREFIX.RPB / PREFIX.XML")
+    x.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+
+    m = _command(sub, "measure", "commands.cmd_measure",
+                 help="measure signalised targets on image chips and write a job's observation file",
+                 description="Measure the target of every chip of a chip list (ellipse fit for circles, "
+                 "intersection of fitted lines for crosses and L targets, or the weighted centroid) with its "
+                 "sigma propagated from the fit, and write the observation CSV a job reads (point_id, image_id, "
+                 "ccd, column, line, sigma_px). Chips whose target cannot be measured are reported and left "
+                 "out; a bad chip file stops the command and nothing is written.")
+    m.add_argument("chips", help="chip list CSV: chip,point_id,image_id,ccd,column,line,chip_column,chip_line,"
+                   "target,size_px,width_px (chip paths relative to the list)")
+    m.add_argument("-o", "--out", required=True, help="observation CSV to write (must not exist)")
+    m.add_argument("--method", choices=("centroid", "ellipse", "lines"),
+                   help="measurement method for every chip (default: ellipse for circles, lines for crosses and L)")
+    m.add_argument("--line-gsd-ratio", type=float, default=1.0,
+                   help="ground sampling of a line over that of a column (along-track over across-track GSD); "
+                   "scales the line sigma into the job's focal-plane pixels (default 1)")
+    m.add_argument("--saturation", type=float, help="saturation level in DN (default: 255 for 8-bit, 65535 for "
+                   "16-bit chips, none for float chips)")
+    m.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr (left-out chips are still reported)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``pbcal`` and its commands."""
+    p = argparse.ArgumentParser(prog="pbcal", description="Pushbroom sensor orientation and calibration "
+                                "on GTSAM factor graphs.", epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"pbcal {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    add_experiment_commands(sub)
+    add_service_commands(sub)
+    add_product_commands(sub)
+    return p
+
+
+def experiments_parser() -> argparse.ArgumentParser:
+    """The parser of ``pbcal experiments blunders|consistency|bands|jitter|targets``."""
+    p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty, band-alignment and jitter "
+                                "experiments on the simulated scenes; target measurement on simulated chips.")
+    sub = p.add_subparsers(dest="scenario", required=True)
+
+    b = _command(sub, "blunders", "experiments.cmd_blunders",
+                 help="blunder detection on the calibration field (DIR/blunders.csv)",
+                 description="Per seed and blunder size class: 5 % of the calibration field's image "
+                 "observations get a blunder; checkpoint RMSE without, with and after data snooping, "
+                 "blunders detected and false alarms (DIR/blunders.csv).")
+    b.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (blunders.csv)")
+    _force(b)
+    _seeds(b, 1)
+    b.add_argument("-q", "--quiet", action="store_true", help="no progress or summary (failed trials are still "
+                   "reported on stderr)")
+
+    c = _command(sub, "consistency", "experiments.cmd_consistency",
+                 help="Monte-Carlo NEES per block (DIR/consistency.csv)",
+                 description="Monte-Carlo consistency of the calibration field: over seeds, the "
+                 "normalised estimation error squared (NEES) of every parameter block against its "
+                 "99 % band (DIR/consistency.csv).")
+    c.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (consistency.csv)")
+    _force(c)
+    _seeds(c, 100, "number of Monte-Carlo seeds, at least 2")
+    c.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    c.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
+    c.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+
+    bd = _command(sub, "bands", "experiments.cmd_bands",
+                  help="band-alignment calibration of the simulated PAN + 4-band camera "
+                  "over seeds (DIR/bands.csv, registration.csv, bands.md)")
+    bd.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
+    _force(bd)
+    _seeds(bd, 50)
+    bd.add_argument("--camera", choices=("fixed", "joint"), default="fixed",
+                    help="PAN interior, CCDs and mounting fixed at their calibrated values (ABE alone, default) "
+                    "or estimated jointly with the band alignment")
+    bd.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+
+    j = _command(sub, "jitter", "experiments.cmd_jitter",
+                 help="jitter recovered from staggered-CCD and band parallax on the "
+                 "simulated PRISM-like pushbroom (DIR/jitter.csv, jitter_<case>.png)")
+    j.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
+    _force(j)
+    _seeds(j, 5, "number of noise seeds per case")
+    j.add_argument("--cases", help=f"comma-separated cases (default all: {', '.join(JITTER_CASES)})")
+    j.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+
+    t = _command(sub, "targets", "experiments.cmd_targets",
+                 help="target measurement methods on simulated chips (DIR/targets.csv, targets.md)",
+                 description="Measure simulated chips of known truth with every method (centroid, ellipse, "
+                 "lines) per SNR (10, 20, 50, 100) and target size; write bias, RMS and the mean reported "
+                 "sigma per row to DIR/targets.csv and targets.md.")
+    t.add_argument("-o", "--out", required=True, help="output folder (targets.csv, targets.md)")
+    t.add_argument("--n", type=int, default=200, help="chips per method x SNR x size (default 200)")
+    t.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    _force(t)
+    t.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The parsed command line `argv` (default: sys.argv[1:]), negative numbers kept as values;
+    ``experiments blunders|consistency|bands|jitter|targets`` by experiments_parser."""
+    argv = numbers_as_values(sys.argv[1:] if argv is None else argv)
+    if len(argv) >= 2 and argv[0] == "experiments" and argv[1] in REGISTERED_EXPERIMENTS:
+        return experiments_parser().parse_args(argv[1:])
+    return build_parser().parse_args(argv)
