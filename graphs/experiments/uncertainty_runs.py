@@ -16,8 +16,7 @@ Optionally the same for robust kernels (reliability.robust_resolve).
 consistency: montecarlo.consistency over seeds (NEES per block vs the 99 % band).
 
 CLI: ``run_blunders`` / ``write_blunders`` and ``run_consistency`` / ``write_consistency``
-are plain functions; ``register(subparsers)`` adds both as ``experiments`` scenarios to a
-parser for the lead to wire into graphs/cli.py.
+are plain functions; ``pbcal experiments blunders|consistency`` (graphs.cli) call them.
 """
 
 import dataclasses
