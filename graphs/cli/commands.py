@@ -4,18 +4,23 @@ command needs when it runs, so that ``pbcal locate`` loads the product model and
 the solver, the reports or the experiments.
 """
 
+import argparse
 import json
 import os
 import sys
 import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..history.store import History
 
 
-def _say(args, text, verbose_only=False):
+def _say(args: argparse.Namespace, text: str, verbose_only: bool = False) -> None:
     if not getattr(args, "quiet", False) and (not verbose_only or getattr(args, "verbose", False)):
         print(text, file=sys.stderr, flush=True)
 
 
-def cmd_run(args):
+def cmd_run(args: argparse.Namespace) -> int:
     """Validate the job file, solve it by its kind, write the result folder, record a
     calibration run in the history."""
     from pbcal.scenarios.outputs import hold_output
@@ -64,7 +69,7 @@ def cmd_run(args):
     return 0
 
 
-def cmd_simulate(args):
+def cmd_simulate(args: argparse.Namespace) -> int:
     """Write a complete job (job.toml, its CSV files, truth.json) of a built-in scenario."""
     from pbcal.scenarios.outputs import atomic_folder, hold_output
     from ..jobs import SIMULATED_JOBS
@@ -93,7 +98,7 @@ def cmd_simulate(args):
     return 0
 
 
-def cmd_analyze(args):
+def cmd_analyze(args: argparse.Namespace) -> int:
     """Pre-analysis of a job (graphs.analysis.job_analysis): DIR/analysis.json and analysis.md."""
     from pbcal.scenarios.outputs import atomic_folder, hold_output
     from ..analysis.job_analysis import analyze, predicted_adjustment, write_analysis
@@ -126,14 +131,14 @@ def cmd_analyze(args):
     return 0
 
 
-def cmd_report(args):
+def cmd_report(args: argparse.Namespace) -> int:
     from ..output.results import render_reports
     render_reports(args.result_dir)
     _say(args, f"wrote {args.result_dir}/report.md and report.html")
     return 0
 
 
-def cmd_history(args):
+def cmd_history(args: argparse.Namespace) -> int:
     from ..history.store import History, compare, history_text
     if not 0 < args.alpha < 1:
         raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
@@ -174,7 +179,7 @@ def cmd_history(args):
     return 0
 
 
-def _list_sensors(args, db):
+def _list_sensors(args: argparse.Namespace, db: "History") -> int:
     """`pbcal history` without a sensor, or with --list-sensors: the database and its sensors."""
     exists = os.path.lexists(db.path)
     sensors, pending = (db.sensors(), db.pending()) if exists else ({}, [])
@@ -192,7 +197,7 @@ def _list_sensors(args, db):
     return 0
 
 
-def cmd_locate(args):
+def cmd_locate(args: argparse.Namespace) -> int:
     """Print the located point labelled with the names of the JSON fields
     (``lon_deg=... lat_deg=...`` or ``row=... col=...``), or with --json one object with the
     pixel, the ground point and the direction (graphs.products.locate)."""
@@ -212,7 +217,7 @@ def cmd_locate(args):
     return 0
 
 
-def cmd_export(args):
+def cmd_export(args: argparse.Namespace) -> int:
     """The RPC00B of a solved image (graphs.products.export) and its fit error, printed."""
     from ..products.export import export_rpc, summary
     if not args.rpc:
@@ -223,7 +228,7 @@ def cmd_export(args):
     return 0
 
 
-def cmd_measure(args):
+def cmd_measure(args: argparse.Namespace) -> int:
     """The targets of a chip list measured into an observation CSV (graphs.jobs.targets)."""
     from ..jobs.targets import measure_chip_list
     done, n, out = measure_chip_list(args.chips, args.out, args.method, args.line_gsd_ratio, args.saturation)

@@ -7,6 +7,7 @@ scenes), ``pbcal orient prism`` (one orientation of the simulated PRISM scene, p
 scenarios.outputs.
 """
 
+import argparse
 import base64
 import os
 import sys
@@ -40,14 +41,14 @@ def _scenario(name, known=("prism",)):
     return name
 
 
-def cmd_experiments(args):
+def cmd_experiments(args: argparse.Namespace) -> int:
     if args.scenario not in EXPERIMENTS:
         _scenario(args.scenario, EXPERIMENTS + REGISTERED_EXPERIMENTS)
     if args.scenario == "calibration":
         return cmd_calibration_experiments(args)
     if args.scenario == "preanalysis":
         return cmd_preanalysis_studies(args)
-    seeds = seed_range(args)
+    seeds = seed_range(args.seeds, args.first_seed)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
@@ -69,7 +70,7 @@ def cmd_experiments(args):
     return 0
 
 
-def cmd_preanalysis_studies(args):
+def cmd_preanalysis_studies(args: argparse.Namespace) -> int:
     """Pre-analysis studies (graphs.analysis.preanalysis): expected precision against the number and
     layout of GCPs (PRISM, ON1 and K1) and the estimability of interior sets with one and two
     view directions (calibration field); DIR/preanalysis_gcp.csv, preanalysis_interior.csv
@@ -99,10 +100,10 @@ def cmd_preanalysis_studies(args):
     return 0
 
 
-def cmd_calibration_experiments(args):
+def cmd_calibration_experiments(args: argparse.Namespace) -> int:
     """The simulated calibration field over seeds: calibration.csv (one row per camera
     parameter), the report of the first seed's run and the transfer test."""
-    seed_range(args)
+    seed_range(args.seeds, args.first_seed)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     first = {}
@@ -128,7 +129,7 @@ def cmd_calibration_experiments(args):
     return 0
 
 
-def cmd_orient(args):
+def cmd_orient(args: argparse.Namespace) -> int:
     _scenario(args.scenario)
     if args.seed < 0:
         raise ValueError(f"--seed must be non-negative, got {args.seed}")
@@ -147,8 +148,8 @@ def cmd_orient(args):
     return 0
 
 
-def cmd_blunders(args):
-    seeds = seed_range(args)
+def cmd_blunders(args: argparse.Namespace) -> int:
+    seeds = seed_range(args.seeds, args.first_seed)
     hold_output(args, args.out, "experiments")
     with Progress(len(seeds) * len(uncertainty_runs.SIZES_PX), "blunder trials", "trial", quiet=args.quiet) as bar:
         def progress(t):
@@ -166,8 +167,8 @@ def cmd_blunders(args):
     return 0
 
 
-def cmd_consistency(args):
-    seeds = seed_range(args, 2)
+def cmd_consistency(args: argparse.Namespace) -> int:
+    seeds = seed_range(args.seeds, args.first_seed, 2)
     hold_output(args, args.out, "experiments")
     rows = uncertainty_runs.run_consistency(seeds, workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None),
                            progress=not args.quiet)
@@ -181,9 +182,9 @@ def cmd_consistency(args):
     return 0
 
 
-def cmd_bands(args):
+def cmd_bands(args: argparse.Namespace) -> int:
     """`pbcal experiments bands -o DIR`: bands.csv, registration.csv and bands.md."""
-    seeds = seed_range(args, 2, why="normalised errors need a spread")
+    seeds = seed_range(args.seeds, args.first_seed, 2, why="normalised errors need a spread")
     hold_output(args, args.out, "experiments")
     config = band_runs.BandConfig(camera=args.camera)
     t0 = time.perf_counter()
@@ -203,8 +204,8 @@ def cmd_bands(args):
     return 0
 
 
-def cmd_jitter(args):
-    seeds = seed_range(args)
+def cmd_jitter(args: argparse.Namespace) -> int:
+    seeds = seed_range(args.seeds, args.first_seed)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
     cases = jitter_runs.CASES if args.cases is None else args.cases.split(",")
@@ -228,7 +229,7 @@ def cmd_jitter(args):
     return 0
 
 
-def cmd_targets(args):
+def cmd_targets(args: argparse.Namespace) -> int:
     if not 10 <= args.n <= 100_000:
         raise ValueError(f"--n must lie in [10, 100000], got {args.n}")
     if args.seed < 0:

@@ -47,12 +47,12 @@ class Progress:
         return False
 
 
-def seed_range(args, minimum=1, why=""):
-    """The seeds of an experiment over seeds: range(--first-seed, --first-seed + --seeds),
-    refused (ValueError, exit code 2) when --seeds < `minimum` (`why`: the reason, for the
-    message) or --first-seed is negative."""
-    if args.seeds < minimum:
-        raise ValueError(f"--seeds must be at least {minimum}{f' ({why})' if why else ''}, got {args.seeds}")
-    if args.first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {args.first_seed}")
-    return range(args.first_seed, args.first_seed + args.seeds)
+def seed_range(seeds: int, first_seed: int, minimum: int = 1, why: str = "") -> range:
+    """The seeds of an experiment over seeds: range(first_seed, first_seed + seeds) (the
+    options --first-seed and --seeds), refused (ValueError, exit code 2) when `seeds` <
+    `minimum` (`why`: the reason, for the message) or `first_seed` is negative."""
+    if seeds < minimum:
+        raise ValueError(f"--seeds must be at least {minimum}{f' ({why})' if why else ''}, got {seeds}")
+    if first_seed < 0:
+        raise ValueError(f"--first-seed must be non-negative, got {first_seed}")
+    return range(first_seed, first_seed + seeds)
