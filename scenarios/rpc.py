@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .atomic import atomic_write_text
-from .readers.metadata import XmlDoc
+from .xmldoc import XmlDoc
 
 __all__ = ["RPC", "monomials", "read_dimap_global_rfm", "read_rpb", "parse_rpb", "read_isd_rpb", "format_rpb",
            "write_rpb", "format_dimap_rfm", "write_dimap_rfm"]
@@ -192,7 +192,7 @@ class RPC:
 def read_dimap_global_rfm(doc, pixel_origin=1.0):
     """RPC of a DIMAP v1 (Pleiades) document's Geoposition/Rational_Sensor_Model/Global_RFM.
 
-    `doc` is a ``pbcal.scenarios.readers.metadata.XmlDoc`` or a path. Direct_Model F_LON, F_LAT (40
+    `doc` is a ``pbcal.scenarios.xmldoc.XmlDoc`` or a path. Direct_Model F_LON, F_LAT (40
     numbers each: 20 numerator then 20 denominator coefficients of (col_n, row_n, h_n)),
     Inverse_Model F_COL, F_ROW (of (lon_n, lat_n, h_n)); RFM_Validity Lon/Lat/Alt/Col/Row
     give A = scale, B = offset. Rows and columns are 1-based pixel centres."""

@@ -70,6 +70,18 @@ def _is_type_checking(node: ast.stmt) -> bool:
         or (isinstance(node.test, ast.Attribute) and node.test.attr == "TYPE_CHECKING"))
 
 
+def _imported(g: Graph, mod: str, target: str) -> list[str]:
+    """The modules an import of `target` runs: the target and every package above it that
+    is not already a package of `mod` (importing a.b.c runs a/b/__init__.py first)."""
+    parts = target.split(".")
+    out = [target]
+    for i in range(len(parts) - 1, 0, -1):
+        pkg = ".".join(parts[:i])
+        if pkg in g.modules and pkg != mod and not mod.startswith(pkg + "."):
+            out.append(pkg)
+    return out
+
+
 def read_graph(root: Path) -> Graph:
     g = Graph()
     for d in PACKAGES:
@@ -100,9 +112,10 @@ def read_graph(root: Path) -> Graph:
                 r = _resolve(g, t)
                 if r is None or r == mod:
                     continue
-                g.edges[mod].add(r)
-                if id(node) not in top:
-                    g.lazy.add((mod, r, node.lineno))
+                for r in _imported(g, mod, r):
+                    g.edges[mod].add(r)
+                    if id(node) not in top:
+                        g.lazy.add((mod, r, node.lineno))
     return g
 
 

@@ -22,7 +22,7 @@ def test_every_module_has_a_layer():
 
 
 def test_graphs_is_rooms():
-    assert top_level_modules(ROOT) == ["__init__.py", "cli.py"]
+    assert top_level_modules(ROOT) == ["__init__.py"]
 
 
 def test_an_upward_import_is_caught(tmp_path):
@@ -34,7 +34,7 @@ def test_an_upward_import_is_caught(tmp_path):
     (tmp_path / "graphs/adjustment/a.py").write_text("def f():\n    from ..builders import b\n")
     (tmp_path / "graphs/builders/b.py").write_text("from ..adjustment import a\n")
     g = read_graph(tmp_path)
-    assert against_layers(g) == [("graphs.adjustment.a", "graphs.builders.b")]
+    assert against_layers(g) == [("graphs.adjustment.a", "graphs.builders"), ("graphs.adjustment.a", "graphs.builders.b")]
     assert cycles(g) == [["graphs.adjustment.a", "graphs.builders.b"]]
 
 
@@ -48,3 +48,16 @@ def test_type_checking_imports_are_not_read(tmp_path):
     (tmp_path / "graphs/builders/b.py").write_text("from ..adjustment import a\n")
     g = read_graph(tmp_path)
     assert against_layers(g) == [] and cycles(g) == []
+
+
+def test_a_package_init_is_part_of_the_import(tmp_path):
+    """Importing scenarios.readers.metadata runs scenarios/readers/__init__.py first: when that
+    imports a module that imports back, it is a cycle (scenarios.rpc <-> scenarios.readers once)."""
+    for d in ("factors", "measure", "scenarios/readers", "graphs"):
+        (tmp_path / d).mkdir(parents=True)
+        (tmp_path / d / "__init__.py").write_text("")
+    (tmp_path / "scenarios/readers/__init__.py").write_text("from .pleiades import read\n")
+    (tmp_path / "scenarios/readers/pleiades.py").write_text("from pbcal.scenarios.rpc import f\n")
+    (tmp_path / "scenarios/readers/metadata.py").write_text("")
+    (tmp_path / "scenarios/rpc.py").write_text("from .readers.metadata import X\n")
+    assert cycles(read_graph(tmp_path)) == [["scenarios.readers", "scenarios.readers.pleiades", "scenarios.rpc"]]

@@ -6,12 +6,12 @@ One module per product (``pleiades``, ``spot5``, ``spot6``, ``worldview``); each
 convention and pbcal's (0-based, integers at pixel centres), the time scale, and the
 independent truth the product carries (vendor RPC, frame corners).
 
-What the readers share is in ``metadata`` (XmlDoc, TimeScale, sampled_ephemeris,
+What the readers share is in ``metadata`` (TimeScale, sampled_ephemeris,
 check_coverage, single_array_camera, MetadataImage); ``read_product`` dispatches on the
 file's root element.
 """
 
-from .metadata import XmlDoc
+from ..xmldoc import XmlDoc
 from .pleiades import read_pleiades
 from .spot5 import read_spot5
 from .spot6 import read_spot6

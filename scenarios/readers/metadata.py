@@ -1,5 +1,4 @@
-"""What the readers of vendor metadata share (scenarios.readers): ``XmlDoc`` (stdlib
-ElementTree with errors that name the file and the missing element), ``TimeScale`` (ISO
+"""What the readers of vendor metadata share (scenarios.readers): ``TimeScale`` (ISO
 times to float seconds from a midnight epoch, keeping the sub-microsecond digits),
 ``sampled_ephemeris`` (Lagrange ephemeris of the sample list), ``check_coverage``,
 ``single_array_camera`` (a one-CCD layout for look-angle cameras, f = 1, pixel size = the
@@ -8,7 +7,6 @@ angular size of a column) and ``MetadataImage``, what every reader returns."""
 
 import datetime as _dt
 import re
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,65 +15,7 @@ from pbcal.factors.ephemeris import LagrangeEphemeris
 from pbcal.factors.focal_plane import Camera, CCDLayout
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 
-__all__ = ["XmlDoc", "TimeScale", "MetadataImage", "sampled_ephemeris", "single_array_camera", "check_coverage"]
-
-
-class XmlDoc:
-    """An XML file; element paths are ElementTree paths relative to the root."""
-
-    def __init__(self, path, root_tag=None):
-        self.path = str(path)
-        try:
-            self.root = ET.parse(self.path).getroot()
-        except ET.ParseError as e:
-            raise ValueError(f"{self.path}: malformed XML ({e})") from None
-        except OSError as e:
-            raise ValueError(f"{self.path}: cannot read ({e})") from None
-        if root_tag is not None and self.root.tag != root_tag:
-            raise ValueError(f"{self.path}: root element is <{self.root.tag}>, expected <{root_tag}>")
-
-    def find(self, path, node=None):
-        el = (self.root if node is None else node).find(path)
-        if el is None:
-            where = "" if node is None else f" under <{node.tag}>"
-            raise ValueError(f"{self.path}: missing element {path}{where}")
-        return el
-
-    def findall(self, path, node=None, at_least=1):
-        els = (self.root if node is None else node).findall(path)
-        if len(els) < at_least:
-            where = "" if node is None else f" under <{node.tag}>"
-            raise ValueError(f"{self.path}: need at least {at_least} element(s) {path}{where}, found {len(els)}")
-        return els
-
-    def text(self, path, node=None):
-        el = self.find(path, node)
-        if el.text is None or not el.text.strip():
-            raise ValueError(f"{self.path}: element {path} is empty")
-        return el.text.strip()
-
-    def float(self, path, node=None):
-        s = self.text(path, node)
-        try:
-            return float(s)
-        except ValueError:
-            raise ValueError(f"{self.path}: element {path} is not a number: {s!r}") from None
-
-    def floats(self, path, node=None, n=None):
-        s = self.text(path, node)
-        try:
-            v = np.array([float(x) for x in s.split()])
-        except ValueError:
-            raise ValueError(f"{self.path}: element {path} is not a list of numbers: {s[:60]!r}") from None
-        if n is not None and v.size != n:
-            raise ValueError(f"{self.path}: element {path} has {v.size} numbers, expected {n}")
-        return v
-
-    def int(self, path, node=None):
-        v = self.float(path, node)
-        if v != round(v):
-            raise ValueError(f"{self.path}: element {path} is not an integer: {v}")
-        return int(round(v))
+__all__ = ["TimeScale", "MetadataImage", "sampled_ephemeris", "single_array_camera", "check_coverage"]
 
 
 _TIME = re.compile(r"^\s*(\d{4})-(\d{2})-(\d{2})[T ](\d{2}):(\d{2}):(\d{2}(?:\.\d*)?)\s*Z?\s*$")
