@@ -1,19 +1,27 @@
-"""Shared fixtures: the simulated PRISM scene, and scenes whose truth is a platform model.
+"""Shared fixtures: the simulated PRISM scene, scenes whose truth is a platform model, and
+the job folders of `pbcal simulate`.
 
 `model_truth` gives, for a platform model and view, a truth parameter set of that model (the
 model fitted to the noise-free physical scene), exact observations of all 23 points
 generated from it by ground-to-image, and a function that makes a noisy job from them.
+
+`simulated_job` copies a job folder of `pbcal simulate` (and, if asked, its solved result)
+that is simulated and solved once per session, so that the test files which all start from
+the same simulated job do not each simulate and solve it again.
 """
 
 import pbcal  # noqa: F401  (first: sets the BLAS thread default before numpy loads)
 
 import dataclasses
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pbcal.factors.platform_models import platform_model
 from pbcal.factors.sensor_model import ImageModel
+from pbcal.graphs.cli import main
 from pbcal.graphs.experiments.prism import scene_job
 from pbcal.graphs.builders.orientation import ImageMeasurements, orient_image
 from pbcal.scenarios.prism import simulate_prism_scene
@@ -72,3 +80,31 @@ def model_truth(exact_scene):
             _cache[key] = ModelTruth(exact, fit.estimates(), model_, X, C, L)
         return _cache[key]
     return make
+
+
+class SimulatedJobs:
+    """Job folders of `pbcal simulate SCENARIO -q` (seed 0), each written once per session,
+    solved once by `pbcal run job.toml -q --no-history` when a test asks for the result."""
+
+    def __init__(self, base: Path):
+        self.base = base
+
+    def _folder(self, scenario: str, solved: bool) -> Path:
+        folder = self.base / (f"{scenario}-solved" if solved else scenario)
+        if not folder.exists():
+            assert main(["simulate", scenario, "-o", str(folder), "-q"]) == 0
+            if solved:
+                assert main(["run", str(folder / "job.toml"), "-q", "--no-history"]) == 0
+        return folder
+
+    def copy(self, scenario: str, dest: Path, solved: bool = False) -> Path:
+        """`dest`: a copy of the simulated folder of `scenario` (with its result folder
+        `result/` if `solved`; its results.json names the shared job file, which no test
+        changes). The test may change everything in its copy."""
+        shutil.copytree(self._folder(scenario, solved), dest)
+        return dest
+
+
+@pytest.fixture(scope="session")
+def simulated_job(tmp_path_factory) -> SimulatedJobs:
+    return SimulatedJobs(tmp_path_factory.mktemp("simulated"))

@@ -36,16 +36,8 @@ def z_scores(folder):
     return r, {k: (e["value"] - t[k]) / e["sigma"] for k, e in est.items()}
 
 
-@pytest.fixture(scope="module")
-def strip_run(tmp_path_factory):
-    d = tmp_path_factory.mktemp("strip") / "job"
-    assert run("simulate", "strip", "-o", d, "-q") == 0
-    assert run("run", d / "job.toml", "-q") == 0
-    return d
-
-
-def test_strip_job_recovers_truth(strip_run):
-    r, z = z_scores(strip_run)
+def test_strip_job_recovers_truth(simulated_job, tmp_path):
+    r, z = z_scores(simulated_job.copy("strip", tmp_path / "job", solved=True))
     assert r["run"]["kind"] == "strip" and len(r["run"]["images"]) == 6
     assert r["statistics"]["chi2_pass"]
     assert len(z) >= 50 and max(abs(v) for v in z.values()) < 4.0, sorted(z.items(), key=lambda kv: -abs(kv[1]))[:3]
@@ -54,11 +46,8 @@ def test_strip_job_recovers_truth(strip_run):
     assert multi["n"] == 30 and multi["rmse_3d_m"] < 10.0
 
 
-def test_pleiades_job_recovers_injected_corrections(tmp_path):
-    d = tmp_path / "pl"
-    assert run("simulate", "pleiades", "-o", d, "-q") == 0
-    assert run("run", d / "job.toml", "-q") == 0
-    r, z = z_scores(d)
+def test_pleiades_job_recovers_injected_corrections(simulated_job, tmp_path):
+    r, z = z_scores(simulated_job.copy("pleiades", tmp_path / "pl", solved=True))
     wanted = [f"attitude_correction.{n}" for n in ("roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate")]
     wanted.append("focal_plane_correction.across_scale")
     assert set(wanted) <= set(z)
@@ -69,11 +58,9 @@ def test_pleiades_job_recovers_injected_corrections(tmp_path):
     assert r["statistics"]["chi2_pass"]
 
 
-def test_analyze_predicts_the_run_sigmas(tmp_path):
-    d = tmp_path / "cal"
-    assert run("simulate", "prism-calibration", "-o", d, "-q") == 0
+def test_analyze_predicts_the_run_sigmas(simulated_job, tmp_path):
+    d = simulated_job.copy("prism-calibration", tmp_path / "cal", solved=True)
     assert run("analyze", d / "job.toml", "-o", d / "analysis", "-q") == 0
-    assert run("run", d / "job.toml", "-q", "--no-history") == 0
     a = json.loads((d / "analysis" / "analysis.json").read_text())
     r = json.loads((d / "result" / "results.json").read_text())
     assert a["estimable"] and set(a["parameters"]) == set(r["parameters"])
@@ -84,9 +71,8 @@ def test_analyze_predicts_the_run_sigmas(tmp_path):
     assert all(len(s["sigma_enu_m"]) == 3 for s in a["points"].values())
 
 
-def test_analyze_plans_a_job_without_observations(tmp_path):
-    d = tmp_path / "pr"
-    assert run("simulate", "prism", "-o", d, "-q") == 0
+def test_analyze_plans_a_job_without_observations(simulated_job, tmp_path):
+    d = simulated_job.copy("prism", tmp_path / "pr")
     text = (d / "job.toml").read_text()
     plan = re.sub(r"\[\[observations\]\]\nfile = \"observations.csv\"\npixel_origin = 0\n", "", text)
     assert plan != text
@@ -139,11 +125,10 @@ def test_one_place_builds_graphs():
 
 
 
-def test_priors_from_history_enter_with_their_full_covariance(tmp_path):
+def test_priors_from_history_enter_with_their_full_covariance(simulated_job, tmp_path):
     from pbcal.graphs.history.store import History
     from pbcal.graphs.jobs import load_job
-    d, db = tmp_path / "cal", tmp_path / "h.sqlite"
-    assert run("simulate", "prism-calibration", "-o", d, "-q") == 0
+    d, db = simulated_job.copy("prism-calibration", tmp_path / "cal"), tmp_path / "h.sqlite"
     assert run("run", d / "job.toml", "-q", "--history", db) == 0
     (d / "again.toml").write_text((d / "job.toml").read_text().replace('folder = "result"', 'folder = "again"')
                                   + '\n[priors]\nfrom_history = "latest"\n')

@@ -103,9 +103,8 @@ def test_band_delay_sanity_bound(job_dir, tmp_path, capsys):
     assert "sensor.bands[0].line_delay_s" in err and "sanity range" in err
 
 
-def test_band_column_on_a_single_band_camera(tmp_path, capsys):
-    assert main(["simulate", "prism-calibration", "-o", str(tmp_path / "cal"), "-q"]) == 0
-    obs = tmp_path / "cal" / "observations.csv"
+def test_band_column_on_a_single_band_camera(simulated_job, tmp_path, capsys):
+    obs = simulated_job.copy("prism-calibration", tmp_path / "cal") / "observations.csv"
     lines = obs.read_text().splitlines()
     obs.write_text("\n".join([lines[0] + ",band", lines[1] + ",NIR"] + [x + "," for x in lines[2:]]) + "\n")
     err = _run_error(tmp_path / "cal" / "job.toml", tmp_path, capsys)
@@ -186,9 +185,8 @@ def test_calibration_job_with_jitter(job_dir, tmp_path):
     assert len(z) == 16 and max(map(abs, z)) < 3.5, z
 
 
-def test_orientation_job_refuses_jitter(tmp_path, capsys):
-    assert main(["simulate", "prism", "-o", str(tmp_path / "p"), "-q"]) == 0
-    job = tmp_path / "p" / "job.toml"
+def test_orientation_job_refuses_jitter(simulated_job, tmp_path, capsys):
+    job = simulated_job.copy("prism", tmp_path / "p") / "job.toml"
     job.write_text(job.read_text() + JITTER_TABLE)
     err = _run_error(job, tmp_path, capsys)
     assert "images[0].jitter" in err and "one-image strip job" in err

@@ -79,10 +79,10 @@ def test_locate_is_labelled_and_json(capsys):
 
 
 @pytest.fixture(scope="module")
-def calibration_run(tmp_path_factory):
+def calibration_run(simulated_job, tmp_path_factory):
     """A simulated calibration job, solved once and recorded in a fresh history."""
     base = tmp_path_factory.mktemp("cal")
-    assert main(["simulate", "prism-calibration", "-o", str(base / "job"), "-q"]) == 0
+    simulated_job.copy("prism-calibration", base / "job")
     assert main(["run", str(base / "job" / "job.toml"), "--history", str(base / "h.sqlite"), "-q"]) == 0
     return base
 

@@ -65,18 +65,11 @@ def _gdaltransform(prefix, points, *options):
     return out
 
 
-def _simulate_and_run(base, scenario):
-    d = base / scenario
-    assert main(["simulate", scenario, "-o", str(d), "-q"]) == 0
-    assert main(["run", str(d / "job.toml"), "-q", "--no-history"]) == 0
-    return d
-
-
 @pytest.fixture(scope="module")
-def pleiades(tmp_path_factory):
+def pleiades(simulated_job, tmp_path_factory):
     """The simulated Pleiades job solved, and its product image exported to out/P.RPB, P.XML."""
     base = tmp_path_factory.mktemp("export")
-    d = _simulate_and_run(base, "pleiades")
+    d = simulated_job.copy("pleiades", base / "pleiades", solved=True)
     (base / "out").mkdir()
     prefix = base / "out" / "P"
     assert main(["export", str(d / "result"), "--image", "product", "--rpc", str(prefix), "-q"]) == 0
@@ -84,8 +77,8 @@ def pleiades(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def prism(tmp_path_factory):
-    return _simulate_and_run(tmp_path_factory.mktemp("export_prism"), "prism")
+def prism(simulated_job, tmp_path_factory):
+    return simulated_job.copy("prism", tmp_path_factory.mktemp("export_prism") / "prism", solved=True)
 
 
 def _heights(prefix):
@@ -325,16 +318,13 @@ def test_export_writes_both_files_or_neither(pleiades, tmp_path, capsys, monkeyp
     assert rc == 0 and sorted(os.listdir(tmp_path)) == ["P.RPB", "P.XML"], err
 
 
-def test_locate_reads_its_own_exported_dimap_rpc(tmp_path):
+def test_locate_reads_its_own_exported_dimap_rpc(simulated_job, tmp_path):
     """pbcal locate on the DIMAP XML that pbcal export wrote (an RPC without a sensor model):
     1-based pixels, the same ground as the RPB and the solved model to a centimetre."""
-    import subprocess
-    import sys
-    d = tmp_path / "pl"
+    d = simulated_job.copy("pleiades", tmp_path / "pl", solved=True)
     exe = [sys.executable, "-m", "pbcal"]
-    for argv in (["simulate", "pleiades", "-o", str(d), "-q"], ["run", str(d / "job.toml"), "-q", "--no-history"],
-                 ["export", str(d / "result"), "--image", "product", "--rpc", str(tmp_path / "P"), "-q"]):
-        assert subprocess.run(exe + argv, capture_output=True).returncode == 0
+    export = ["export", str(d / "result"), "--image", "product", "--rpc", str(tmp_path / "P"), "-q"]
+    assert subprocess.run(exe + export, capture_output=True).returncode == 0
 
     def lonlat(*argv):
         r = subprocess.run(exe + ["locate", "--json", *map(str, argv)], capture_output=True, text=True)

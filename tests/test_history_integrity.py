@@ -58,14 +58,14 @@ def rows(db, sql="SELECT id, status FROM runs ORDER BY id"):
 
 
 @pytest.fixture(scope="module")
-def first(tmp_path_factory):
+def first(simulated_job, tmp_path_factory):
     """A simulated calibration job and one real run of it recorded in a.sqlite: (base, job,
     database, results document, the solve's result)."""
     base = tmp_path_factory.mktemp("integrity")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("XDG_DATA_HOME", str(base / "xdg"))
         mp.delenv("PBCAL_HISTORY", raising=False)
-        assert main(["simulate", "prism-calibration", "-o", str(base / "job"), "-q"]) == 0
+        simulated_job.copy("prism-calibration", base / "job")
         solved = {}
         real = adjusted_module.solve_adjustment
 

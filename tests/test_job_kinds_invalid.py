@@ -11,10 +11,10 @@ from pbcal.graphs.jobs.write import toml_text
 
 
 @pytest.fixture(scope="module")
-def jobs(tmp_path_factory):
+def jobs(simulated_job, tmp_path_factory):
     base = tmp_path_factory.mktemp("kinds")
     for name in ("strip", "pleiades"):
-        assert main(["simulate", name, "-o", str(base / name), "-q"]) == 0
+        simulated_job.copy(name, base / name)
     return {n: (base / n, tomllib.loads((base / n / "job.toml").read_text())) for n in ("strip", "pleiades")}
 
 

@@ -189,10 +189,8 @@ def test_unknown_parameter_is_a_value_error():
 # --- command line: internal error exit 4, bad input exit 2
 
 @pytest.fixture(scope="module")
-def job_folder(tmp_path_factory):
-    out = tmp_path_factory.mktemp("failures") / "prism"
-    assert cli.main(["simulate", "prism", "-o", str(out)]) == 0
-    return out
+def job_folder(simulated_job, tmp_path_factory):
+    return simulated_job.copy("prism", tmp_path_factory.mktemp("failures") / "prism")
 
 
 @pytest.mark.parametrize("bug", [TypeError("unsupported operand type(s)"), KeyError("images"),

@@ -35,11 +35,9 @@ def pbcal(capsys, *argv):
 
 
 @pytest.fixture
-def job(tmp_path, monkeypatch, capsys):
+def job(simulated_job, tmp_path, monkeypatch):
     """X = `pbcal simulate prism -o X`, with the current folder X (as in the issue)."""
-    x = tmp_path / "X"
-    assert main(["simulate", "prism", "-o", str(x), "-q"]) == 0
-    capsys.readouterr()
+    x = simulated_job.copy("prism", tmp_path / "X")
     monkeypatch.chdir(x)
     return x
 

@@ -39,12 +39,12 @@ class Camera:
 
 
 @pytest.fixture(scope="module")
-def jobs(tmp_path_factory):
+def jobs(simulated_job, tmp_path_factory):
     """{kind: result folder} of a simulated calibration job and a K1 orientation job."""
     base = tmp_path_factory.mktemp("reports")
     out = {}
     for kind in ("prism-calibration", "prism"):
-        assert main(["simulate", kind, "-o", str(base / kind), "-q"]) == 0
+        simulated_job.copy(kind, base / kind)
         assert main(["run", str(base / kind / "job.toml"), "-q", "--history", str(base / "history.sqlite")]) == 0
         out[kind] = base / kind / "result"
     out["history"] = base / "history.sqlite"
