@@ -79,11 +79,19 @@ class Runs:
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("cli")
     r = Runs(base)
-    r.start("experiments1", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "-q")
-    r.start("experiments2", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "--seeds", 2, "-q")
     r.start("orient", "orient", "prism", "--model", "J2-1", "--view", "backward", "--out", "{out}")
     for name, (args, _) in {**BAD_INPUT, **HELP}.items():
         r.start(name, *args)
+    yield r
+    r.close()
+
+
+@pytest.fixture(scope="module")
+def experiments(tmp_path_factory):
+    """The experiment matrix over one seed and over two, run side by side (slow tests only)."""
+    r = Runs(tmp_path_factory.mktemp("cli-experiments"))
+    r.start("experiments1", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "-q")
+    r.start("experiments2", "experiments", "prism", "--conditions", "ideal", "--out", "{out}", "--seeds", 2, "-q")
     yield r
     r.close()
 
@@ -93,8 +101,9 @@ def read_csv(path):
         return list(csv.DictReader(f))
 
 
-def test_experiments_writes_the_matrix(runs):
-    code, stdout, stderr, folder = runs.get("experiments1")
+@pytest.mark.slow
+def test_experiments_writes_the_matrix(experiments):
+    code, stdout, stderr, folder = experiments.get("experiments1")
     assert code == 0, stderr
     assert stdout == "" and stderr == ""                                  # -q: quiet
     out = folder / "out"
@@ -131,8 +140,9 @@ def test_experiments_writes_the_matrix(runs):
     assert "Mean ± standard deviation" not in md                     # one seed: no summary
 
 
-def test_experiments_several_seeds(runs):
-    code, _, stderr, folder = runs.get("experiments2")
+@pytest.mark.slow
+def test_experiments_several_seeds(experiments):
+    code, _, stderr, folder = experiments.get("experiments2")
     assert code == 0, stderr
     out = folder / "out"
     assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "experiments.csv", "experiments.md",
@@ -223,6 +233,7 @@ def test_help(runs, name):
     assert stdout.startswith("usage: pbcal") and HELP[name][1] in stdout
 
 
+@pytest.mark.slow
 def test_experiments_calibration_writes_per_parameter_table(tmp_path):
     out = tmp_path / "cal"
     r = subprocess.run([sys.executable, "-m", "pbcal", "experiments", "calibration", "--out", str(out),
@@ -264,6 +275,7 @@ def test_locate_through_main(capsys):
     assert "/nonexistent.XML: cannot read" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_experiments_preanalysis_writes_studies(tmp_path):
     import csv
     r = subprocess.run([sys.executable, "-m", "pbcal", "experiments", "preanalysis", "--out", str(tmp_path), "-q"],

@@ -447,6 +447,7 @@ def test_no_history_run_names_no_database(solved, tmp_path, capsys):
 
 # ------------------------------------------------------------------ killed runs
 
+@pytest.mark.slow
 def test_killed_runs_leave_a_consistent_history(first, tmp_path, capsys):
     """SIGKILL at pseudo-random times during `pbcal run` (separate processes): afterwards the
     history passes PRAGMA integrity_check, has no complete record without its result folder,

@@ -18,6 +18,8 @@ from pbcal.graphs.experiments.jitter_runs import CASES
 
 from test_service import pbcal
 
+pytestmark = pytest.mark.slow                   # the jitter job simulated, solved and reported by subprocesses
+
 FIGURE = "Jitter of image nadir: estimated correction (bias and drift removed), 95 % band"
 
 

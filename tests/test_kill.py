@@ -17,8 +17,11 @@ import subprocess
 import sys
 import time
 
-from pbcal.graphs.cli import main
+import pytest
+
 from pbcal.scenarios.manifest import verify_manifest
+
+pytestmark = pytest.mark.slow                   # 21 runs of a calibration job, 20 of them SIGKILLed
 
 N_KILLS = 20
 LEFTOVER = re.compile(r"^\..+\.(tmp|old)-[a-z0-9_]{8}$")
@@ -59,9 +62,8 @@ def run_cleans_up(job, out, history):
     return leftovers
 
 
-def test_sigkill_during_calibration_runs(tmp_path):
-    job = tmp_path / "D"
-    assert main(["simulate", "prism-calibration", "-o", str(job), "-q"]) == 0
+def test_sigkill_during_calibration_runs(simulated_job, tmp_path):
+    job = simulated_job.copy("prism-calibration", tmp_path / "D")
     history = job / "h.sqlite"
     t0 = time.monotonic()
     first = subprocess.run(command(job, job / "result", history, False), capture_output=True, text=True)

@@ -1,13 +1,15 @@
 """The README's walk-through, as a user pastes it into a fresh shell in the clone's folder:
-every fenced bash block except the set-up commands (pip install, the test suite: they would
-install and recurse) runs with bash -e in an empty folder where `.venv/bin` is this
-environment's scripts folder (and on PATH); every block must exit 0."""
+every fenced bash block except the set-up commands (pip install, the whole test suite and
+its quick tier: they would install and recurse) runs with bash -e in an empty folder where
+`.venv/bin` is this environment's scripts folder (and on PATH); every block must exit 0."""
 
 import os
 import re
 import subprocess
 import sysconfig
 from pathlib import Path
+
+import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 SETUP = ("pip install", "pytest")                  # the opening commands: set-up, not the walk-through
@@ -22,13 +24,15 @@ def test_readme_has_the_setup_commands_and_a_walkthrough():
     blocks = re.findall(r"^```bash\n(.*?)^```", README.read_text(encoding="utf-8"), flags=re.S | re.M)
     setup = [line for b in blocks for line in b.splitlines() if line and not line.startswith("#")
              and any(s in line for s in SETUP)]
-    assert len(setup) == 2 and all(line.startswith("python3.11 -m venv .venv && .venv/bin/pip install -e")
+    assert len(setup) == 3 and all(line.startswith("python3.11 -m venv .venv && .venv/bin/pip install -e")
                                    for line in setup), setup
-    assert "pbcal run" in setup[0] and "pytest" in setup[1]
+    assert "pbcal run" in setup[0]
+    assert setup[1].endswith(".venv/bin/python -m pytest") and setup[2].endswith('pytest -m "not slow"')
     commands = [line for b in walkthrough_blocks() for line in b.splitlines() if line.strip()]
     assert commands and all(c.startswith(".venv/bin/") for c in commands), commands
 
 
+@pytest.mark.slow
 def test_readme_walkthrough_runs_in_a_fresh_shell(tmp_path):
     scripts = Path(sysconfig.get_path("scripts"))
     assert (scripts / "pbcal").exists(), f"pbcal is not installed in {scripts}"

@@ -46,6 +46,7 @@ def test_noisy_within_4_sigma(model_truth, name):
     assert worst < 4.0, f"{name}: largest normalised error {worst:.2f}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,view,distribution", [("K1", "nadir", 1), ("P2", "backward", 2)])
 def test_chi_square_acceptance_rate(model_truth, name, view, distribution):
     """sigma0^2 passes the two-sided 95 % chi-square test in about 95 % of seeds."""
@@ -64,6 +65,7 @@ def normalised_errors(truth, rng, n, sigma_px, sigma_ground):
     return np.array(z)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,sigma_px,sigma_ground", [("ON1", 1.0, 0.5), ("K1", 0.01, 0.005)])
 def test_reported_sigmas_are_honest(model_truth, name, sigma_px, sigma_ground):
     """Every parameter's normalised error (estimate - truth) / sigma has unit variance.
