@@ -18,7 +18,7 @@ The Python API of docs/tutorial.md is re-exported here, imported when first used
 from importlib import import_module
 
 _API = {
-    "SIMULATED_JOBS": "jobs.write",
+    "SIMULATED_JOBS": "experiments.simulate",
     "JobError": "jobs.schema",
     "load_job": "jobs.load",
     "toml_text": "jobs.write",

@@ -14,7 +14,7 @@ from pbcal.graphs.adjustment.assembler import assemble
 from pbcal.graphs.cli import main
 from pbcal.graphs.jobs.load import load_job
 from pbcal.graphs.jobs.schema import Doc, sensor_of
-from pbcal.graphs.jobs.write import write_multispectral_job
+from pbcal.graphs.experiments.simulate import write_multispectral_job
 from pbcal.scenarios.multispectral import multispectral_camera, sensor_definition
 
 

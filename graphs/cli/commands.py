@@ -73,7 +73,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Write a complete job (job.toml, its CSV files, truth.json) of a built-in scenario."""
     from pbcal.scenarios.outputs import atomic_folder, hold_output
-    from ..jobs import SIMULATED_JOBS
+    from ..experiments.simulate import SIMULATED_JOBS
 
     if args.scenario not in SIMULATED_JOBS:
         raise ValueError(f"unknown scenario {args.scenario!r}; scenarios: {', '.join(SIMULATED_JOBS)}")

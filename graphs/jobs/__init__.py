@@ -98,9 +98,9 @@ A parameter spec is a mode string ("free", "fixed", "weighted") or a table
 
 from .load import BUILDERS, LoadedJob, apply_priors, load_job
 from .schema import KINDS, JobError, parse_document
-from .write import (SIMULATED_JOBS, block_specs, toml_text, write_calibration_job, write_orientation_job,
-                        write_product_job, write_strip_job, write_truth)
+from .write import (block_specs, toml_text, write_calibration_job, write_orientation_job, write_product_job,
+                    write_strip_job, write_truth)
 
-__all__ = ["BUILDERS", "KINDS", "SIMULATED_JOBS", "JobError", "LoadedJob", "apply_priors", "block_specs", "load_job",
+__all__ = ["BUILDERS", "KINDS", "JobError", "LoadedJob", "apply_priors", "block_specs", "load_job",
            "parse_document", "toml_text", "write_calibration_job", "write_orientation_job", "write_product_job",
            "write_strip_job", "write_truth"]
