@@ -203,7 +203,8 @@ def main(argv: list[str]) -> int:
         print("  " + " <-> ".join(c))
     print(f"function-level imports inside pbcal: {len({(a, line) for a, _, line in g.lazy})} statements")
     for a, b, line in sorted(g.lazy):
-        print(f"  {g.modules[a].relative_to(root)}:{line} -> {b}")
+        if not any(a2 == a and l2 == line and b2.startswith(b + ".") for a2, b2, l2 in g.lazy):   # a.b.c, not a.b too
+            print(f"  {g.modules[a].relative_to(root)}:{line} -> {b}")
     try:
         bad = against_layers(g)
     except KeyError as e:

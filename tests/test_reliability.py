@@ -126,7 +126,7 @@ def test_blunder_table_and_cli_registration(tmp_path, capsys):
                    rmse_blunders_m=2.0, rmse_after_m=1.0) for s in range(2)]
     path = UR.write_blunders(str(tmp_path), trials)
     lines = open(path).read().splitlines()
-    assert lines[0] == ",".join(UR.BLUNDER_COLUMNS) and lines[1].startswith("10,40,40,1,")
+    assert lines[0] == ",".join(UR.BLUNDER_COLUMNS) and lines[1].startswith("10.0,40,40,1,")
     a = experiments_parser().parse_args(["consistency", "--out", "x", "--seeds", "5", "--scheduler", "tcp://h:8786"])
     assert a.handler == "experiments.cmd_consistency" and a.seeds == 5 and a.scheduler == "tcp://h:8786"
     assert main(["experiments", "blunders", "--out", str(tmp_path / "b"), "--seeds", "0"]) == 2

@@ -48,6 +48,9 @@ from ..adjustment.estimability import SingularDesignError, check_rank
 from ..adjustment.ground import ImageMeasurements, project_points
 from ..adjustment.optimizer import GraphSystem, key_dimensions
 from ..adjustment.statistics import correlation
+from pbcal.scenarios.atomic import atomic_write_text
+from .reliability import factor_redundancies, observation_tests, reliability
+from .uncertainty import Propagator
 
 
 def predicted_adjustment(adj, sigma_px=None, planned=False):
@@ -90,8 +93,6 @@ def predicted_adjustment(adj, sigma_px=None, planned=False):
 def analyze(adj, correlation_threshold=None):
     """The pre-analysis document (module docstring) of an Adjustment with predicted
     measurements (predicted_adjustment)."""
-    from .reliability import factor_redundancies, reliability
-    from .uncertainty import Propagator
     asm = assemble(adj)
     var = asm.variables
     linear = asm.graph.linearize(asm.values)
@@ -135,7 +136,6 @@ def analyze(adj, correlation_threshold=None):
     with np.errstate(all="ignore"):
         frs = factor_redundancies(sol)
         try:
-            from .reliability import observation_tests
             rel = reliability(sol, tests=observation_tests(sol, factors=frs))
         except ValueError as exc:              # too little redundancy for the tests
             doc["observations_reliability"], doc["reliability_note"] = [], str(exc)
@@ -199,7 +199,6 @@ def analysis_markdown(doc, job_path):
 
 def write_analysis(folder, doc, job_path):
     """analysis.json and analysis.md into `folder` (a temporary folder of atomic_folder)."""
-    from pbcal.scenarios.atomic import atomic_write_text
     atomic_write_text(os.path.join(folder, "analysis.json"), json.dumps(doc, indent=1, default=_json) + "\n")
     atomic_write_text(os.path.join(folder, "analysis.md"), analysis_markdown(doc, job_path))
 

@@ -54,6 +54,10 @@ from ..adjustment.checkpoints import Checkpoints
 from ..adjustment.covariance import joint_covariance
 from ..adjustment.optimizer import key_dimensions
 from ..adjustment.robust import kernel
+from ..adjustment.assembler import robust_graph
+from ..adjustment.checkpoints import evaluate_checkpoints
+from ..adjustment.ground import check_ground, rows_by_point
+from ..adjustment.optimizer import LMParams, OptimizationError, levenberg_marquardt
 
 
 @dataclass
@@ -363,9 +367,6 @@ def robust_resolve(solution, name="huber", c=None, lm=None, start=None):
     (default: the least-squares solution, the usual start of iteratively reweighted least
     squares), so that a least-squares solve and its robust re-solve can be compared; a job
     can also be solved robustly from the start (Adjustment.robust, [solver] robust)."""
-    from ..adjustment.assembler import robust_graph
-    from ..adjustment.assembly import Solution
-    from ..adjustment.optimizer import LMParams, OptimizationError, levenberg_marquardt
 
     k = kernel(name, c)
     obs = observation_factors(solution)
@@ -396,8 +397,6 @@ def checkpoints_at(job, solution, values):
     image states held in `values` (e.g. a robust solve), the same evaluation as the
     solvers' (checkpoints.evaluate_checkpoints: each point at its own height, errors in E, N,
     U at the point)."""
-    from ..adjustment.checkpoints import evaluate_checkpoints
-    from ..adjustment.ground import check_ground, rows_by_point
 
     _, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
     meas = {img.name: img.measurements for img in job.images} if hasattr(job, "images") else None

@@ -22,7 +22,7 @@ from pbcal.scenarios.outputs import atomic_folder, hold_output
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.prism_conditions import PAPER, conditions
 
-from ..experiments import band_runs, jitter_runs, uncertainty_runs
+from ..experiments import band_runs, jitter_runs, preanalysis_studies, uncertainty_runs
 from ..experiments import targets as target_runs
 from ..experiments.jitter_findings import jitter_markdown
 from ..experiments.calibration_runs import run_calibration_seeds, transfer_test, truth_of, write_calibration_experiments
@@ -31,7 +31,7 @@ from ..experiments.prism_findings import sensitivity_orientations, study_markdow
 from ..adjustment.keys import block_label
 from ..builders.orientation import orient_image
 from ..output.progress import Progress, seed_range
-from ..output.report import orientation_markdown, write_orientation
+from ..output.report import markdown_table, orientation_markdown, write_orientation
 from .parser import REGISTERED_EXPERIMENTS
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
@@ -78,14 +78,12 @@ def cmd_preanalysis_studies(args: argparse.Namespace) -> int:
     layout of GCPs (PRISM, ON1 and K1) and the estimability of interior sets with one and two
     view directions (calibration field); DIR/preanalysis_gcp.csv, preanalysis_interior.csv
     and preanalysis.md."""
-    from ..experiments.preanalysis_studies import gcp_study, interior_study
-    from ..output.report import markdown_table
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
-    gcp = [r for model in ("ON1", "K1") for r in gcp_study(model)]
+    gcp = [r for model in ("ON1", "K1") for r in preanalysis_studies.gcp_study(model)]
     gcp_cols = ("model", "layout", "n_gcp", "mean_ground_sigma_m", "max_ground_sigma_m")
     gcp = [{c: r.get(c, "") for c in gcp_cols} for r in gcp]
-    inter = interior_study()
+    inter = preanalysis_studies.interior_study()
     int_cols = ("passes", "interior", "estimable", "max_correlation", "between")
     inter = [{c: r[c] for c in int_cols} for r in inter]
     md = ["# Pre-analysis studies\n",

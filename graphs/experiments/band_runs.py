@@ -32,6 +32,7 @@ from ..adjustment.keys import block_label, labelled, parameter_label, parse_labe
 from ..builders.calibration import CalibrationResult, calibrate, calibration_adjustment
 from .calibration_runs import CalibrationConfig, add_seed, camera_blocks, field_job, seed_statistics
 from ..builders.orientation import ImageMeasurements
+from ..output.report import markdown_table
 
 STEP = {"shift_x": 1e-7, "shift_y": 1e-7, "rotation": 1e-6, "scale": 1e-6}   # numeric derivatives of G
 # surveyed targets of the field per configuration: the joint run estimates the PAN camera too,
@@ -237,7 +238,6 @@ def verdicts(rows, registration_rows):
 
 
 def band_markdown(rows, registration_rows, config):
-    from ..output.report import markdown_table
     checks = verdicts(rows, registration_rows)
     after = ", ".join(f"{r['band']} {r['misreg_after_px']:.3f}" for r in registration_rows)
     return "\n".join([

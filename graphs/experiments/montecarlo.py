@@ -40,6 +40,19 @@ from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
 from ..adjustment.keys import block_label, labelled
 from ..output.progress import Progress
+from pbcal.factors.domain import ModelDomainError
+from pbcal.factors.interior import CCD_NAMES, ccd_blocks
+from pbcal.factors.parameters import FREE, WEIGHTED
+from pbcal.factors.platforms import platform
+from pbcal.factors.sensor_model import ImageModel
+from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.prism import simulate_prism_scene
+from .calibration_runs import CalibrationConfig, camera_blocks, field_job, truth_of
+from .prism import scene_job
+from ..adjustment.estimability import SingularDesignError
+from ..adjustment.optimizer import OptimizationError
+from ..builders.calibration import calibrate
+from ..builders.orientation import ImageMeasurements, orient_image
 
 
 @dataclass
@@ -84,7 +97,6 @@ def trial_from(seed, result, truth):
 # --- scenarios ------------------------------------------------------------------------
 
 def field_truth(fld):
-    from .calibration_runs import truth_of
     t = dict(truth_of(fld))
     for p in fld.passes:
         for role in (TRAJECTORY, ATTITUDE):
@@ -98,8 +110,6 @@ def weighted_bending_config():
     laboratory prior of 1e-3 rad (truth <= 5e-4 rad). With the bendings free, CCD 3 (38
     observations at the field edge) has sigma(delta) ~ 6e-3 rad, and on some seeds an LM
     trial step leaves the interior model's 0.01 rad validity range (ValueError)."""
-    from .calibration_runs import CalibrationConfig
-    from pbcal.factors.parameters import FREE, WEIGHTED
     return CalibrationConfig(ccd={"a0": FREE, "b0": FREE, "py": FREE, "theta": FREE, "delta": WEIGHTED},
                              ccd_sigma={"delta": 1e-3})
 
@@ -111,16 +121,8 @@ def field_trial(seed, config="weighted-bending"):
     (the model refuses the values: ModelDomainError; a singular design: SingularDesignError;
     no convergence: OptimizationError) gives None; the tables count these. Any other
     exception (a bug, or a job the simulator built wrongly) propagates."""
-    from pbcal.scenarios.calibration_field import simulate_calibration_field
 
-    from pbcal.factors.domain import ModelDomainError
-    from pbcal.factors.interior import CCD_NAMES, ccd_blocks
-    from pbcal.factors.parameters import WEIGHTED
 
-    from ..builders.calibration import calibrate
-    from .calibration_runs import CalibrationConfig, camera_blocks, field_job
-    from ..adjustment.estimability import SingularDesignError
-    from ..adjustment.optimizer import OptimizationError
     if isinstance(config, str):
         if config != "weighted-bending":
             raise ValueError(f"unknown field configuration {config!r}")
@@ -151,12 +153,7 @@ def prism_truth(model, view="nadir", distribution=1):
     truth is `model` fitted to the noise-free physical scene (tests/conftest.model_truth)."""
     import dataclasses
 
-    from pbcal.factors.platforms import platform
-    from pbcal.factors.sensor_model import ImageModel
-    from pbcal.scenarios.prism import simulate_prism_scene
 
-    from .prism import scene_job
-    from ..builders.orientation import ImageMeasurements, orient_image
     s = simulate_prism_scene(0, sigma_px=0.0, sigma_ground=0.0)
     s.sigma_px, s.sigma_ground = 1.0, 0.5
     job = scene_job(s, view, model, distribution)
@@ -173,7 +170,6 @@ def prism_job(model, seed, sigma_px=1.0, sigma_ground=0.5, view="nadir", distrib
     """A noisy job of the model-truth PRISM scene for `seed` (noise as conftest.noisy_job)."""
     import dataclasses
 
-    from ..builders.orientation import ImageMeasurements
     job, truth, m, X_true, C0, L0 = prism_truth(model, view, distribution)
     rng = np.random.default_rng(seed)
     C = C0 + rng.normal(0, sigma_px, C0.shape)
@@ -186,7 +182,6 @@ def prism_job(model, seed, sigma_px=1.0, sigma_ground=0.5, view="nadir", distrib
 
 
 def prism_trial(seed, model="ON1", sigma_px=1.0, sigma_ground=0.5):
-    from ..builders.orientation import orient_image
     job, truth = prism_job(model, seed, sigma_px, sigma_ground)
     return trial_from(seed, orient_image(job), truth)
 

@@ -33,6 +33,7 @@ from .calibration_runs import field_job
 from ..adjustment.optimizer import LMParams
 from ..analysis.reliability import checkpoints_at, data_snooping, planimetric_rmse, robust_resolve
 from pbcal.scenarios.files import csv_text
+from .montecarlo import consistency, consistency_table, weighted_bending_config
 
 SIZES_PX = (5.0, 10.0, 20.0, 30.0, 50.0)
 FRACTION = 0.05
@@ -45,7 +46,6 @@ EDGE_PX = 60.0
 def blunder_config():
     """The configuration of the blunder study: montecarlo.weighted_bending_config (the
     default with CCD bendings weighted by a 1e-3 rad laboratory prior)."""
-    from .montecarlo import weighted_bending_config
     return weighted_bending_config()
 
 
@@ -163,7 +163,6 @@ def write_blunders(out, trials):
 
 
 def run_consistency(seeds, workers=None, scheduler=None, progress=True, **kw):
-    from .montecarlo import consistency, consistency_table
     return consistency_table(consistency(seeds, workers=workers, scheduler=scheduler, progress=progress, **kw))
 
 

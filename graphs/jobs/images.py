@@ -39,6 +39,8 @@ from .schema import (CAMERA_KEYS, TABLES, apply_camera_specs, apply_specs, band_
                          sensor_of, spec_value,
                          state_bounds)
 from ..builders.product import correction_blocks, focal_plane_block, product_image
+from pbcal.scenarios.readers import read_product
+from pbcal.scenarios.triplet import arc_platform
 
 SOURCES = ("metadata", "parameters", "arc", "product")
 MAX_PRODUCT_BYTES = 64_000_000
@@ -154,7 +156,6 @@ def parameter_image(doc, im, w, iid, camera, measurements):
 
 def arc_image(doc, im, w, iid, camera, cam_blocks, arcs, measurements):
     """ImageBlocks of an image on a shared orbit arc."""
-    from pbcal.scenarios.triplet import arc_platform
     name = doc.get(im, "arc", w, str)
     if name not in arcs:
         raise doc.err(f"{w}.arc", f"unknown arc {name!r}; arcs: {', '.join(arcs) or 'none ([[arcs]])'}")
@@ -189,7 +190,6 @@ def _correction_specs(doc, corr, w, image):
 
 def read_product_of(doc, im, w, base):
     """The MetadataImage of a product image (errors name the key)."""
-    from pbcal.scenarios.readers import read_product
     path = os.path.join(base, os.path.expanduser(doc.get(im, "product", w, str)))
     if not os.path.exists(path):
         raise doc.err(f"{w}.product", f"file not found: {path}")

@@ -46,6 +46,7 @@ from ..builders.product import RealImageJob, product_adjustment
 
 if TYPE_CHECKING:
     from pbcal.scenarios.readers.metadata import MetadataImage
+from ..history.store import History, HistoryError
 
 
 
@@ -362,7 +363,6 @@ assert set(BUILDERS) == set(KINDS)
 
 def _database(doc, d, base, job_db, given):
     """The history database of a calibration run (module docstring), an absolute path."""
-    from ..history.store import History
     pri = d.get("priors")
     pdb = (rel_path(base, doc.get(pri, "database", "priors", str, required=False)) if isinstance(pri, dict)
            else None)
@@ -383,7 +383,6 @@ def _priors(doc, d, base, hist, sensor):
         raise doc.err("priors.from_history", "missing key")
     if not (run == "latest" or (isinstance(run, int) and not isinstance(run, bool))):
         raise doc.err("priors.from_history", f"must be \"latest\" or a run id, got {run!r}")
-    from ..history.store import History, HistoryError
     db = hist["database"]                     # the run's database (_database)
     try:
         rec = History(db).get_run(sensor, None if run == "latest" else run)

@@ -18,6 +18,13 @@ from pbcal.factors.parameters import WEIGHTED
 from pbcal.scenarios.atomic import atomic_write_text
 
 from ..adjustment.keys import block_label, labelled
+from pbcal.factors.interior import CCD, CCD_NAMES, INTERIOR, NAMES as IOP_NAMES
+from pbcal.factors.mounting import MOUNTING, NAMES as MOUNTING_NAMES
+from pbcal.factors.orbit_arc import OrbitArcPropagator
+from pbcal.factors.sensor_model import ATTITUDE
+from pbcal.scenarios.files import write_ground, write_observations
+from pbcal.scenarios.geodesy import from_ecef
+from ..builders.strip import triplet_job
 
 # ---------------------------------------------------------------------------- writing jobs
 
@@ -83,8 +90,6 @@ SIMULATED_GROUND_CRS = {"orientation": "EPSG:31982",                     # SIRGA
 
 
 def _write_ground(path, ground, gcp_ids, check_ids, crs):
-    from pbcal.scenarios.files import write_ground
-    from pbcal.scenarios.geodesy import from_ecef
     keep = set(gcp_ids) | set(check_ids)
     idx = [i for i, p in enumerate(ground.ids) if p in keep]
     x, y, z = from_ecef(crs, ground.X[idx])
@@ -95,7 +100,6 @@ def _write_ground(path, ground, gcp_ids, check_ids, crs):
 def _write_observations(path, images, band_names=None):
     """The observations of [(image id, ImageMeasurements)]; `band_names` (a multi-band
     camera's, index order): the band column too."""
-    from pbcal.scenarios.files import write_observations
     pid, iid, ccd, C, L, s, band = [], [], [], [], [], [], []
     for name, m in images:
         pid += list(m.point_ids)
@@ -182,11 +186,6 @@ def write_strip_job(folder, strip, name):
     every image (orbit data as weighted priors), the star tracker attitudes as weighted priors,
     the interior x0, y0, df, K1 of each camera weighted with laboratory sigmas, the rich GCP
     set in the survey CRS. truth.json: the simulation's orbit, attitudes and interiors."""
-    from pbcal.factors.interior import CCD, CCD_NAMES, INTERIOR, NAMES as IOP_NAMES
-    from pbcal.factors.mounting import MOUNTING, NAMES as MOUNTING_NAMES
-    from pbcal.factors.orbit_arc import OrbitArcPropagator
-    from pbcal.factors.sensor_model import ATTITUDE
-    from ..builders.strip import triplet_job
     job = triplet_job(strip, "rich", "shared")
     os.makedirs(folder, exist_ok=True)
     _write_observations(os.path.join(folder, "observations.csv"), [(im.name, im.measurements) for im in job.images])
@@ -228,8 +227,6 @@ def write_product_job(folder, control, name, product_name="product.XML"):
     (0 +- 100 us: along track it moves the image as the pitch bias does), the across-track
     offset fixed (it moves the image as the roll bias does)."""
     import shutil
-    from pbcal.scenarios.files import write_ground, write_observations
-    from pbcal.scenarios.geodesy import from_ecef
     im = control.image
     os.makedirs(folder, exist_ok=True)
     shutil.copyfile(im.path, os.path.join(folder, product_name))
@@ -265,7 +262,6 @@ def write_jitter_job(folder, scene, jitter_table, name="jitter", kind="strip"):
     checkpoints in ECEF (EPSG:4978); up to 400 LM iterations (the K1 position and attitude,
     nearly collinear over the narrow field, take 150-210 small steps on this scene, with or
     without the jitter). `kind`: the job kind (jitter is estimated in strip jobs; another kind is refused)."""
-    from pbcal.scenarios.files import write_ground, write_observations
     os.makedirs(folder, exist_ok=True)
     o = scene.obs
     write_observations(os.path.join(folder, "observations.csv"), o["ids"], ["nadir"] * len(o["ids"]), o["ccd"],

@@ -53,6 +53,8 @@ from pbcal.scenarios.rpc import RPC, format_dimap_rfm, format_rpb
 from pbcal.scenarios.rpc_fit import RPCFitError, fit_rpc, rpc_fit_error
 
 from .locate import HEIGHT_RANGE
+from .solved import solved_image
+from ..output.results import read_results
 
 HEIGHT_MARGIN_M = 200.0             # least widening of the ground points' height range [m]
 HEIGHT_MARGIN_FRACTION = 0.25       # ... or this fraction of the range, if larger
@@ -140,8 +142,6 @@ def export_rpc(result_dir, image_id, prefix, heights=None, force=False):
     """Fit the RPC00B of image `image_id` of the result folder and write PREFIX.RPB and
     PREFIX.XML; returns an Export. `heights`: (h_min, h_max) [m] or None (from the ground
     points, see ground_height_range)."""
-    from ..output.results import read_results
-    from .solved import solved_image
     paths = output_paths(prefix, force)           # refusals before any work
     hr = check_heights(heights) if heights is not None else None
     if not os.path.isdir(result_dir):

@@ -99,7 +99,7 @@ class SolvedProduct:
 
 def open_solved(result_dir, image_id):
     """SolvedProduct of image `image_id` of the result folder `result_dir`."""
-    from .solved import solved_image
+    from .solved import solved_image       # here: locating on a product alone must not import the solver (gtsam)
     if not os.path.isdir(result_dir):
         raise ValueError(f"{result_dir}: no such result folder")
     return SolvedProduct(solved_image(result_dir, image_id))

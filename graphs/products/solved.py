@@ -28,6 +28,7 @@ from pbcal.factors.sensor_model import ImageModel
 from ..adjustment.assembler import assemble
 from ..adjustment.keys import parameter_label
 from ..output.results import read_results
+from ..jobs import load_job
 
 
 @dataclass
@@ -45,7 +46,6 @@ class SolvedImage:
 
 def solved_images(result_dir):
     """{image id: SolvedImage} of every image of the run in `result_dir`."""
-    from ..jobs import load_job
     doc = read_results(result_dir)
     job_file = _job_file(result_dir, doc["run"])
     loaded = load_job(job_file, output=os.path.join(result_dir, ".reload"))
