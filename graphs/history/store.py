@@ -341,7 +341,7 @@ def _result_doc(result_dir, database, run_id):
 
 
 def run_history(loaded, no_history=False):
-    """The History a run of `loaded` (jobfile.LoadedJob) records in, checked for writing
+    """The History a run of `loaded` (graphs.jobs.LoadedJob) records in, checked for writing
     before the solve (HistoryError), or None when the run is not recorded."""
     if loaded.kind != "calibration" or not loaded.history.get("record") or no_history:
         loaded.history["record"] = False
