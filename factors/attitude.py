@@ -9,22 +9,27 @@ same.
 d angles / d p (N, 3, n_p) and d angles / d tau (N, 3).
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
+
 import numpy as np
+import numpy.typing as npt
 
 
 class KappaPolynomialAttitude:
-    def __init__(self, degree, rate_names):
+    def __init__(self, degree: int, rate_names: Sequence[str]) -> None:
         if degree not in (1, 2) or len(rate_names) != degree:
             raise ValueError("kappa polynomial: degree 1 or 2 with one name per rate term")
         self.degree = degree
         self.names = ("omega", "phi", "kappa") + tuple(rate_names)
         self.units = ("rad", "rad", "rad", "rad/s", "rad/s2")[: 3 + degree]
 
-    def initial(self, omega, phi, kappa):
+    def initial(self, omega: float, phi: float, kappa: float) -> np.ndarray:
         """Parameters of a constant attitude (rates zero)."""
         return np.concatenate([[omega, phi, kappa], np.zeros(self.degree)])
 
-    def evaluate(self, p, tau):
+    def evaluate(self, p: np.ndarray, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tau = np.asarray(tau, dtype=float)
         n = tau.shape[0]
         ang = np.empty((n, 3))
@@ -55,10 +60,10 @@ class RPYPolynomialAttitude:
     names = ("roll0", "roll1", "roll2", "pitch0", "pitch1", "pitch2", "yaw0", "yaw1", "yaw2")
     units = ("rad", "rad/s", "rad/s2") * 3
 
-    def initial(self, roll, pitch, yaw):
+    def initial(self, roll: float, pitch: float, yaw: float) -> np.ndarray:
         return np.array([roll, 0.0, 0.0, pitch, 0.0, 0.0, yaw, 0.0, 0.0])
 
-    def evaluate(self, p, tau):
+    def evaluate(self, p: npt.ArrayLike, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tau = np.asarray(tau, dtype=float)
         c = np.asarray(p, dtype=float).reshape(3, 3)
         basis = np.stack([np.ones_like(tau), tau, tau**2], -1)

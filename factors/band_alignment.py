@@ -27,24 +27,34 @@ delay (a time shift of its lines moves it along track by the ground speed), so t
 delay is taken as known and shift_x absorbs its error.
 """
 
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
+import numpy.typing as npt
 
 from .interior import CCD, InteriorModel, ccd_blocks
-from .parameters import named_block
+from .parameters import ModeSpec, ParameterBlock, ValueSpec, named_block
+
+if TYPE_CHECKING:
+    from .focal_plane import Camera
 
 BAND = "band"
 BAND_NAMES = ("shift_x", "shift_y", "rotation", "scale")
 BAND_UNITS = ("m", "m", "rad", "-")
 
 
-def band_block(values=None, modes=None, sigmas=None):
+def band_block(values: ValueSpec | None = None, modes: ModeSpec | None = None,
+               sigmas: ValueSpec | None = None) -> ParameterBlock:
     """A band-alignment block, by default fixed at zero (nominal alignment). `values`,
     `modes`, `sigmas`: dicts by name or full sequences; an unknown name raises
     parameters.UnknownParameterError."""
     return named_block("band-alignment", BAND_NAMES, BAND_UNITS, [0.0] * 4, values, modes, sigmas)
 
 
-def band_state(state, b):
+def band_state(state: Mapping[str, npt.ArrayLike], b: int) -> np.ndarray:
     """The alignment vector (4,) of band b from a model state's BAND entry (n_bands, 4)."""
     if BAND not in state:
         raise ValueError("the state of a multi-band camera needs its band-alignment blocks (role 'band')")
@@ -55,7 +65,7 @@ class BandInterior:
     """Interior orientation of band b >= 1 of `camera` (module docstring): the camera's
     interior model on the band's CCDs at their nominal positions, then its alignment."""
 
-    def __init__(self, camera, b):
+    def __init__(self, camera: Camera, b: int) -> None:
         self.b = b
         self.band_camera = camera.band_camera(b)
         self.reference = InteriorModel(self.band_camera)
@@ -64,12 +74,13 @@ class BandInterior:
         self.nominal_ccd = np.stack([blk.values for blk in ccd_blocks(layout)])
         self.centre = np.array([np.mean(layout.dx), np.mean(layout.dy)])
 
-    def _rotation(self, state):
+    def _rotation(self, state: Mapping[str, np.ndarray]) -> tuple[float, float, float, float, np.ndarray]:
         ax, ay, th, s = band_state(state, self.b)
         c, n = np.cos(th), np.sin(th)
         return ax, ay, th, s, np.array([[c, -n], [n, c]])
 
-    def correct(self, state, ccd, C):
+    def correct(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike,
+                C: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Aligned (x', y') (N,), (N,) and Jacobians {INTERIOR: (N, 2, 10), BAND: (N, 2, 4)}."""
         x, y, J = self.reference.correct({**state, CCD: self.nominal_ccd}, ccd, C)
         ax, ay, th, s, R = self._rotation(state)
@@ -86,13 +97,14 @@ class BandInterior:
         ya = self.centre[1] + (1.0 + s) * ru[:, 1] + ay
         return xa, ya, out
 
-    def column_derivative(self, state, ccd, C):
+    def column_derivative(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike,
+                          C: npt.ArrayLike) -> np.ndarray:
         d = self.reference.column_derivative({**state, CCD: self.nominal_ccd}, ccd, C)
         _, _, _, s, R = self._rotation(state)
         return (1.0 + s) * d @ R.T
 
 
-def time_of(camera, band, L):
+def time_of(camera: Camera, band: npt.ArrayLike | None, L: npt.ArrayLike) -> np.ndarray:
     """tau (N,) [s after the image's time origin] at which band `band` (indices) exposed
     line L: line_delay_b + L dt_b (factors.focal_plane.Band)."""
     band = camera.check_band(band, np.shape(L)[0])
@@ -101,7 +113,8 @@ def time_of(camera, band, L):
     return delay[band] + np.asarray(L, dtype=float) * period[band]
 
 
-def time_separation(camera, band_a, L_a, band_b, L_b):
+def time_separation(camera: Camera, band_a: npt.ArrayLike | None, L_a: npt.ArrayLike,
+                    band_b: npt.ArrayLike | None, L_b: npt.ArrayLike) -> np.ndarray:
     """Along-track time separation tau_b - tau_a (N,) [s] of pairs of observations of the
     same features in two bands (the band parallax's time base)."""
     return time_of(camera, band_b, L_b) - time_of(camera, band_a, L_a)

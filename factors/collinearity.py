@@ -11,12 +11,16 @@ is its negative), and what ``through_rotation`` needs to chain a change of R:
 d xy / d u (N, 2, 3) and D = X - X_S.
 """
 
+from __future__ import annotations
+
 import numpy as np
+import numpy.typing as npt
 
 from .domain import ModelDomainError
 
 
-def project(X, XS, R, f):
+def project(X: np.ndarray, XS: np.ndarray, R: np.ndarray,
+            f: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     D = X - XS
     u = np.einsum("nji,nj->ni", R, D)                 # R^T D
     inv = 1.0 / u[:, 2]
@@ -29,19 +33,19 @@ def project(X, XS, R, f):
     return xy, J_X, P, D, u
 
 
-def through_rotation(P, D, dR):
+def through_rotation(P: np.ndarray, D: np.ndarray, dR: np.ndarray) -> np.ndarray:
     """d xy / d p (N, 2, n) for a rotation derivative dR = dR/dp (N, 3, 3, n):
     d u / d p_k = dR_k^T D."""
     return P @ np.einsum("njik,nj->nik", dR, D)
 
 
-def ray_direction(R, x_c, y_c, f):
+def ray_direction(R: np.ndarray, x_c: np.ndarray, y_c: np.ndarray, f: float) -> np.ndarray:
     """Object-frame direction R (x_c, y_c, -f) of the ray through a corrected image point."""
     d_cam = np.stack([x_c, y_c, np.full_like(x_c, -f)], -1)
     return np.einsum("nij,nj->ni", R, d_cam)
 
 
-def intersect_rays(origins, directions):
+def intersect_rays(origins: npt.ArrayLike, directions: npt.ArrayLike) -> np.ndarray:
     """Least-squares intersection of K rays (K, 3) origins and directions: the point with the
     smallest sum of squared distances to the rays (multi-ray forward intersection).
     ModelDomainError when the rays are (nearly) parallel (condition above 1e12)."""
@@ -58,7 +62,8 @@ def intersect_rays(origins, directions):
 RAY_CONDITION_LIMIT = 1e12   # sum of ray projectors worse than this: the point cannot be intersected
 
 
-def intersect_ray_groups(group, origins, directions, n_groups):
+def intersect_ray_groups(group: np.ndarray, origins: np.ndarray, directions: np.ndarray,
+                         n_groups: int) -> tuple[np.ndarray, np.ndarray]:
     """Vectorised intersect_rays for many points: ray k belongs to point
     group[k]; X_p = (sum_k P_k)^-1 sum_k P_k o_k with P_k = I - d_k d_k^T. Returns (n_groups, 3)
     and the condition numbers of sum_k P_k (inf for fewer than two rays)."""

@@ -17,13 +17,26 @@ therefore not be mutated in place between evaluations (pbcal's optimizer never d
 The ground points are read the same way, once per Values for all batches (PointTable).
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, cast
+
 import gtsam
 import numpy as np
+import numpy.typing as npt
 
 from .band_alignment import BAND, time_of
 from .interior import CCD
 from .jitter import JITTER
 from .sensor_model import POINT
+
+if TYPE_CHECKING:
+    from .parameters import ParameterBlock
+    from .sensor_model import ImageModel
+
+    # (block, key): key None when the block has no variable (every parameter fixed)
+    BlockKey = tuple[ParameterBlock, int | None]
 
 
 FAMILIES = (CCD, BAND)      # per-observation block families, in factor-key order
@@ -33,16 +46,17 @@ class PointTable:
     """The ground points (Point3) of a set of keys at one Values, read once per Values and
     shared by the batches that observe them (each point is seen in several images)."""
 
-    def __init__(self, keys):
+    def __init__(self, keys: Iterable[int]) -> None:
         self.keys = [int(k) for k in keys]
         self.row = {k: i for i, k in enumerate(self.keys)}
-        self._values = None
-        self._P = None
+        self._values: gtsam.Values | None = None
+        self._P = np.zeros((0, 3))
 
-    def rows(self, keys):
+    def rows(self, keys: Iterable[int]) -> np.ndarray:
+        """Rows of `keys` in the table."""
         return np.array([self.row[int(k)] for k in keys], dtype=int)
 
-    def at(self, values):
+    def at(self, values: gtsam.Values) -> np.ndarray:
         """(n, 3) points of `keys` at `values` (cached per Values object)."""
         if values is not self._values:
             self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
@@ -67,7 +81,9 @@ class ImageObservations:
     of its own time (its band's line time, fixed by its line).
     """
 
-    def __init__(self, model, blocks, ccd, C, L, point_keys, sigma, points=None, band=None):
+    def __init__(self, model: ImageModel, blocks: Mapping[str, Any], ccd: npt.ArrayLike, C: npt.ArrayLike,
+                 L: npt.ArrayLike, point_keys: Sequence[int] | np.ndarray, sigma: npt.ArrayLike,
+                 points: PointTable | None = None, band: npt.ArrayLike | None = None) -> None:
         self.model = model
         self.blocks = {r: v for r, v in blocks.items() if r not in FAMILIES + (JITTER,)}
         self.knot_blocks = list(blocks.get(JITTER, []))
@@ -99,26 +115,26 @@ class ImageObservations:
             raise ValueError("observations in further bands need the camera's band-alignment blocks")
         # a CCD block belongs to the reference band: observations of other bands do not read it
         # and the reference band's own alignment is the identity (its datum)
-        self.reads = {CCD: self.band == 0, BAND: self.band > 0}
-        self.knot_keys = None               # (N, 4) keys of the support knots of each observation
+        self.reads: dict[str, np.ndarray] = {CCD: self.band == 0, BAND: self.band > 0}
+        self.knot_keys: np.ndarray | None = None     # (N, 4) keys of the support knots of each observation
         if self.knot_blocks:
             spline = model.platform.series
             if len(self.knot_blocks) != spline.n_knots or any(k is None for _, k in self.knot_blocks):
                 raise ValueError(f"jitter: {len(self.knot_blocks)} knot variables for a spline of {spline.n_knots} knots")
             first = spline.support(time_of(model.camera, self.band, self.L))[0]
-            self.knot_index = self.knot_blocks[0][0].variable_index       # the estimated axes
+            self.knot_index: np.ndarray = self.knot_blocks[0][0].variable_index       # the estimated axes
             self.knot_keys = np.array([int(k) for _, k in self.knot_blocks], dtype=np.uint64)[first[:, None] + np.arange(4)]
         self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
-        self.table = points if points is not None else PointTable(self.unique_keys)
-        self.table_rows = self.table.rows(self.point_keys)
-        self.variable_roles = [role for role, (_, key) in self.blocks.items() if key is not None]
-        self.need = {role: (block.variable_index if key is not None else np.zeros(0, dtype=int))
+        self.table: PointTable = points if points is not None else PointTable(self.unique_keys)
+        self.table_rows: np.ndarray = self.table.rows(self.point_keys)
+        self.variable_roles: list[str] = [role for role, (_, key) in self.blocks.items() if key is not None]
+        self.need: dict[str, np.ndarray] = {role: (block.variable_index if key is not None else np.zeros(0, dtype=int))
                      for role, (block, key) in self.blocks.items()}
-        self._values = None
-        self._r = None
-        self._J = None
+        self._values: gtsam.Values | None = None
+        self._r: np.ndarray | None = None
+        self._J: Any = None
 
-    def state(self, values):
+    def state(self, values: gtsam.Values) -> dict[str, np.ndarray]:
         """Full block vectors {role: vector; CCD: (n_ccd, 7); BAND: (n_bands, 4)} from
         `values` (fixed folded in)."""
         s = {role: block.values if key is None else block.full(values.atVector(key))
@@ -129,23 +145,23 @@ class ImageObservations:
             s[JITTER] = np.stack([b.full(values.atVector(k)) for b, k in self.knot_blocks])
         return s
 
-    def family_key(self, f, i):
+    def family_key(self, f: str, i: int) -> BlockKey | None:
         """(block, key) of family f read by observation i, or None (no such block, not read, fixed)."""
         if f not in self.family_blocks or not self.reads[f][i]:
             return None
         block, key = self.family_blocks[f][self.selector[f][i]]
         return None if key is None else (block, key)
 
-    def whitened_norms(self, values):
+    def whitened_norms(self, values: gtsam.Values) -> np.ndarray:
         """u (N,): the norm of each observation's whitened residual |r / sigma| (evaluate's,
         cached): what a robust kernel weighs."""
         return np.sqrt(np.sum((self.evaluate(values)[0] / self.sigma[:, None]) ** 2, axis=1))
 
-    def points(self, values):
+    def points(self, values: gtsam.Values) -> np.ndarray:
         """(N, 3) observed points at `values`."""
         return self.table.at(values)[self.table_rows]
 
-    def evaluate(self, values):
+    def evaluate(self, values: gtsam.Values) -> tuple[np.ndarray, Any]:
         """Residuals (N, 2) and, per observation, its Jacobian blocks in factor-key order;
         cached per Values: (r, (image, family, J_point, knots)) with image the Jacobians of
         the variable image-level roles, family {CCD, BAND: (N, 2, n) of each observation's
@@ -162,20 +178,20 @@ class ImageObservations:
                       for f, fam in self.family_blocks.items()}
             knots = np.ascontiguousarray(J[JITTER]) if self.knot_blocks else None
             self._r, self._J, self._values = r, (image, family, J[POINT], knots), values
-        return self._r, self._J
+        return cast(np.ndarray, self._r), self._J
 
-    def factors(self, robust=None):
+    def factors(self, robust: gtsam.noiseModel.mEstimator.Base | None = None) -> list[gtsam.CustomFactor]:
         """One gtsam.CustomFactor per observation. `robust`: an optional
         gtsam.noiseModel.mEstimator (Huber, Cauchy, Tukey, ...) wrapped around each
         observation's isotropic noise model (GTSAM reweights the whitened residual)."""
         keys_image = [self.blocks[role][1] for role in self.variable_roles]
         out = []
         for i, pkey in enumerate(self.point_keys):
-            noise = gtsam.noiseModel.Isotropic.Sigma(2, float(self.sigma[i]))
+            noise: gtsam.noiseModel.Base = gtsam.noiseModel.Isotropic.Sigma(2, float(self.sigma[i]))
             if robust is not None:
                 noise = gtsam.noiseModel.Robust.Create(robust, noise)
-            own = [(f, self.family_key(f, i)) for f in FAMILIES]
-            own = [(f, bk) for f, bk in own if bk is not None]
+            candidates = [(f, self.family_key(f, i)) for f in FAMILIES]
+            own = [(f, bk) for f, bk in candidates if bk is not None]
             keys = keys_image + [key for _, (_, key) in own] + [pkey]
             if self.knot_keys is not None:
                 keys = keys + [int(k) for k in self.knot_keys[i]]
@@ -183,8 +199,8 @@ class ImageObservations:
             out.append(gtsam.CustomFactor(noise, keys, self._callback(i, columns)))
         return out
 
-    def _callback(self, i, columns):
-        def error(this, values, H):
+    def _callback(self, i: int, columns: list[tuple[str, np.ndarray]]) -> Callable[..., np.ndarray]:
+        def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
             r, (image, family, J_point, knots) = self.evaluate(values)
             if H is not None:
                 k = 0
@@ -202,7 +218,7 @@ class ImageObservations:
         return error
 
 
-def parameter_prior(block, key, exclude=()):
+def parameter_prior(block: ParameterBlock, key: int, exclude: Iterable[int] = ()) -> gtsam.CustomFactor | None:
     """Relative constraints of a block: a prior on its weighted parameters, or None.
 
     Residual = (x - x_prior) on the weighted entries of the variable vector, sigma per
@@ -216,7 +232,7 @@ def parameter_prior(block, key, exclude=()):
     sig = block.sigmas[block.variable_index][w]
     H0 = np.eye(block.n_variables)[w]
 
-    def error(this, values, H):
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
         x = values.atVector(key)
         if H is not None:
             H[0] = H0

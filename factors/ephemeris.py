@@ -35,13 +35,15 @@ Every attitude piece has ``rotation(t) -> (R (N, 3, 3), dR/dt (N, 3, 3))``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from typing import Protocol, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from .constants import C_LIGHT, COLUMN_HEIGHT, OMEGA_E, REFRACTIVITY
 from .quaternion import quaternion_to_rotation
-from .exterior import Exterior
+from .exterior import Exterior, Rates
 from .frames import ecef_to_geodetic, ellipsoid_normal, intersect_height
 from .platforms import Platform
 from .rotation import rotation_zyx_with_derivatives
@@ -49,7 +51,8 @@ from .rotation import rotation_zyx_with_derivatives
 ECEF = "ecef"              # same value as platform_models.ECEF
 
 
-def lagrange_weights(nodes, t, n_points=8):
+def lagrange_weights(nodes: np.ndarray, t: npt.ArrayLike,
+                     n_points: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Window start (N,), weights (N, n) and derivative weights (N, n) of Lagrange
     interpolation on the `n_points` nodes nearest to each t (nodes sorted ascending).
 
@@ -84,7 +87,8 @@ def lagrange_weights(nodes, t, n_points=8):
     return start, num / denom, dnum / denom
 
 
-def lagrange_interpolate(nodes, values, t, n_points=8):
+def lagrange_interpolate(nodes: np.ndarray, values: np.ndarray, t: npt.ArrayLike,
+                         n_points: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Values (N, d) and time derivatives (N, d) of samples `values` (M, d) at times t."""
     values = np.asarray(values, dtype=float)
     start, w, dw = lagrange_weights(nodes, t, n_points)
@@ -93,7 +97,7 @@ def lagrange_interpolate(nodes, values, t, n_points=8):
     return np.einsum("nk,nkd->nd", w, y), np.einsum("nk,nkd->nd", dw, y)
 
 
-def _check_times(times, what):
+def _check_times(times: npt.ArrayLike, what: str) -> np.ndarray:
     times = np.asarray(times, dtype=float)
     if times.ndim != 1 or times.size < 2:
         raise ValueError(f"{what}: need at least 2 samples")
@@ -111,7 +115,8 @@ class LagrangeEphemeris:
     gives the interpolated velocity *samples as given* (vendors differ: Pleiades' are
     inertial velocities in ECEF axes, dX/dt + omega_E x X), or dX/dt when there are none."""
 
-    def __init__(self, times, positions, velocities=None, n_points=8):
+    def __init__(self, times: npt.ArrayLike, positions: npt.ArrayLike, velocities: npt.ArrayLike | None = None,
+                 n_points: int = 8) -> None:
         self.times = _check_times(times, "ephemeris")
         self.positions = np.asarray(positions, dtype=float).reshape(-1, 3)
         self.velocities = None if velocities is None else np.asarray(velocities, dtype=float).reshape(-1, 3)
@@ -121,21 +126,28 @@ class LagrangeEphemeris:
         self.n_points = int(n_points)
 
     @property
-    def span(self):
+    def span(self) -> tuple[float, float]:
         return float(self.times[0]), float(self.times[-1])
 
-    def state(self, t):
+    def state(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         return lagrange_interpolate(self.times, self.positions, t, self.n_points)
 
-    def velocity(self, t):
+    def velocity(self, t: npt.ArrayLike) -> np.ndarray:
         if self.velocities is None:
             return self.state(t)[1]
         return lagrange_interpolate(self.times, self.velocities, t, self.n_points)[0]
 
 
-def _rotation_and_rate(q, dq_dt, scalar_first):
+def _rotation_and_rate(q: np.ndarray, dq_dt: np.ndarray, scalar_first: bool) -> tuple[np.ndarray, np.ndarray]:
     R, dR_dq = quaternion_to_rotation(q, scalar_first)
     return R, np.einsum("nijk,nk->nij", dR_dq, dq_dt)
+
+
+class AttitudePiece(Protocol):
+    """What MetadataPlatform and OrbitalFrameAttitude read of an attitude: the rotation at
+    times t (N,) and its time derivative, (N, 3, 3) each."""
+
+    def rotation(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 class QuaternionPolynomialAttitude:
@@ -143,7 +155,7 @@ class QuaternionPolynomialAttitude:
     normalised time s = (t - offset) / scale: q_i(t) = sum_k c_ik s^k; `coefficients` (4, K)
     in the component order of the file (`scalar_first` tells where the scalar is)."""
 
-    def __init__(self, coefficients, offset, scale, scalar_first=True):
+    def __init__(self, coefficients: npt.ArrayLike, offset: float, scale: float, scalar_first: bool = True) -> None:
         self.coefficients = np.asarray(coefficients, dtype=float)
         if self.coefficients.ndim != 2 or self.coefficients.shape[0] != 4:
             raise ValueError("quaternion polynomial: need 4 rows of coefficients")
@@ -151,7 +163,8 @@ class QuaternionPolynomialAttitude:
             raise ValueError("quaternion polynomial: zero time scale")
         self.offset, self.scale, self.scalar_first = float(offset), float(scale), scalar_first
 
-    def quaternion(self, t):
+    def quaternion(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Quaternions (N, 4) at times t and their time derivatives (N, 4)."""
         s = (np.atleast_1d(np.asarray(t, dtype=float)) - self.offset) / self.scale
         K = self.coefficients.shape[1]
         powers = s[:, None] ** np.arange(K)[None, :]
@@ -159,7 +172,7 @@ class QuaternionPolynomialAttitude:
         dpowers[:, 1:] = np.arange(1, K)[None, :] * s[:, None] ** np.arange(K - 1)[None, :]
         return powers @ self.coefficients.T, dpowers @ self.coefficients.T / self.scale
 
-    def rotation(self, t):
+    def rotation(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         q, dq = self.quaternion(t)
         return _rotation_and_rate(q, dq, self.scalar_first)
 
@@ -169,7 +182,8 @@ class QuaternionSampleAttitude:
     interpolation on `n_points` samples after making consecutive samples share a hemisphere
     (q and -q are the same rotation); normalised through ``quaternion_to_rotation``."""
 
-    def __init__(self, times, quaternions, scalar_first=True, n_points=2):
+    def __init__(self, times: npt.ArrayLike, quaternions: npt.ArrayLike, scalar_first: bool = True,
+                 n_points: int = 2) -> None:
         self.times = _check_times(times, "attitude")
         q = np.asarray(quaternions, dtype=float).reshape(-1, 4).copy()
         if q.shape[0] != self.times.size:
@@ -179,7 +193,7 @@ class QuaternionSampleAttitude:
                 q[i] = -q[i]
         self.quaternions, self.scalar_first, self.n_points = q, scalar_first, int(n_points)
 
-    def rotation(self, t):
+    def rotation(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         q, dq = lagrange_interpolate(self.times, self.quaternions, t, self.n_points)
         return _rotation_and_rate(q, dq, self.scalar_first)
 
@@ -189,20 +203,21 @@ class AngleSampleAttitude:
     samples (2 = linear), composed by ``compose(angles (N, 3)) -> (R (N,3,3), dR/dangles
     (N,3,3,3))``. ``rotation(t)`` gives that rotation (whatever frame it is relative to)."""
 
-    def __init__(self, times, angles, compose, n_points=2):
+    def __init__(self, times: npt.ArrayLike, angles: npt.ArrayLike,
+                 compose: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], n_points: int = 2) -> None:
         self.times = _check_times(times, "attitude angles")
         self.angles = np.asarray(angles, dtype=float).reshape(-1, 3)
         if self.angles.shape[0] != self.times.size:
             raise ValueError("attitude angles: times and angles differ in length")
         self.compose, self.n_points = compose, int(n_points)
 
-    def rotation(self, t):
+    def rotation(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         a, da = lagrange_interpolate(self.times, self.angles, t, self.n_points)
         R, dR_da = self.compose(a)
         return R, np.einsum("nijk,nk->nij", dR_da, da)
 
 
-def orbital_frame(X, V):
+def orbital_frame(X: np.ndarray, V: np.ndarray) -> np.ndarray:
     """Orbital frame (N, 3, 3) of ECEF states, columns (x_o, y_o, z_o) in ECEF:
     z_o = X / |X| (radial, up), x_o = V x z_o / |V x z_o|, y_o = z_o x x_o (~ along track).
     This is the SPOT 1-5 local orbital frame (SPOT geometry handbook)."""
@@ -219,14 +234,15 @@ class OrbitalFrameAttitude:
     (ECEF velocity, no inertial correction). dR/dt: the orbital frame's rate by central
     differences over +-h seconds, A's rate analytic."""
 
-    def __init__(self, ephemeris, relative, h=1e-3):
+    def __init__(self, ephemeris: LagrangeEphemeris, relative: AttitudePiece, h: float = 1e-3) -> None:
         self.ephemeris, self.relative, self.h = ephemeris, relative, float(h)
 
-    def frame(self, t):
+    def frame(self, t: np.ndarray) -> np.ndarray:
+        """The orbital frame (N, 3, 3) at times t."""
         X, _ = self.ephemeris.state(t)
         return orbital_frame(X, self.ephemeris.velocity(t))
 
-    def rotation(self, t):
+    def rotation(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         O = self.frame(t)
         dO = (self.frame(t + self.h) - self.frame(t - self.h)) / (2 * self.h)
@@ -234,7 +250,8 @@ class OrbitalFrameAttitude:
         return O @ A, dO @ A + O @ dA
 
 
-def aberration_velocity(XS, V, R, radius=6371000.0, light_time=True):
+def aberration_velocity(XS: np.ndarray, V: np.ndarray, R: np.ndarray, radius: float = 6371000.0,
+                        light_time: bool = True) -> np.ndarray:
     """Effective velocity (N, 3) whose beta = v / c turns true rays into apparent ones:
     V (ECEF) plus, with `light_time`, omega_E x (S - G) for the Earth's rotation while the
     light travels from the ground point G to the camera S (G: the boresight -z_c meets a
@@ -249,7 +266,7 @@ def aberration_velocity(XS, V, R, radius=6371000.0, light_time=True):
     return V + np.cross(np.array([0.0, 0.0, OMEGA_E]), SG)
 
 
-def aberration_rotation(R, V):
+def aberration_rotation(R: np.ndarray, V: np.ndarray) -> np.ndarray:
     """Per-line correction for velocity aberration (first order in |V|/c) as a rotation in
     the camera frame: R_true = R @ Q (N, 3, 3).
 
@@ -270,7 +287,7 @@ def aberration_rotation(R, V):
     return U @ Vt
 
 
-def _small_rotation(a, b):
+def _small_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotations (N, 3, 3) taking unit vectors a to unit vectors b about a x b (Rodrigues)."""
     v = np.cross(a, b)
     s = np.linalg.norm(v, axis=-1)
@@ -282,7 +299,8 @@ def _small_rotation(a, b):
     return np.eye(3) + s[:, None, None] * K + (1 - c)[:, None, None] * (K @ K)
 
 
-def refraction_rotation(XS, R, height, refractivity=REFRACTIVITY):
+def refraction_rotation(XS: np.ndarray, R: np.ndarray, height: float,
+                        refractivity: float = REFRACTIVITY) -> np.ndarray:
     """Per-line correction for atmospheric refraction as a rotation in ECEF: R_true = Q @ R.
 
     The boresight (-z_c) of each line is intersected with the ellipsoidal `height`; there, for
@@ -323,8 +341,9 @@ class MetadataPlatform:
     blocks: dict[str, tuple[str, ...]] = {}
     fixed_attitude: tuple[str, ...] = ()
 
-    def __init__(self, name, ephemeris, attitude, t_first, camera_to_body=None, aberration=False, light_time=True,
-                 refraction_height=None):
+    def __init__(self, name: str, ephemeris: LagrangeEphemeris, attitude: AttitudePiece, t_first: float,
+                 camera_to_body: npt.ArrayLike | None = None, aberration: bool = False, light_time: bool = True,
+                 refraction_height: float | None = None) -> None:
         self.name, self.ephemeris, self.attitude = name, ephemeris, attitude
         self.t_first = float(t_first)
         self.camera_to_body = np.eye(3) if camera_to_body is None else np.asarray(camera_to_body, dtype=float)
@@ -334,10 +353,11 @@ class MetadataPlatform:
         self.aberration, self.light_time = bool(aberration), bool(light_time)
         self.refraction_height = None if refraction_height is None else float(refraction_height)
 
-    def time(self, tau):
+    def time(self, tau: npt.ArrayLike) -> np.ndarray:
+        """Times t = t_first + tau (N,) of the ephemeris and attitude."""
         return self.t_first + np.atleast_1d(np.asarray(tau, dtype=float))
 
-    def exterior(self, state, tau):
+    def exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray) -> Exterior:
         t = self.time(tau)
         X, V = self.ephemeris.state(t)
         Rb, dRb = self.attitude.rotation(t)
@@ -380,7 +400,7 @@ class CorrectedPlatform:
         self.name = f"{reference.name}+corrections"
         self.frame = reference.frame
 
-    def _block(self, state, role):
+    def _block(self, state: Mapping[str, np.ndarray], role: str) -> np.ndarray:
         if role not in state:
             raise ValueError(f"{self.name}: state has no {role} block (parameters {', '.join(self.blocks[role])})")
         p = np.asarray(state[role], dtype=float).reshape(-1)
@@ -389,7 +409,7 @@ class CorrectedPlatform:
                              f"{len(self.blocks[role])} ({', '.join(self.blocks[role])})")
         return p
 
-    def exterior(self, state, tau):
+    def exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray) -> Exterior:
         tau = np.atleast_1d(np.asarray(tau, dtype=float))
         p = self._block(state, ATTITUDE_CORRECTION)
         dt = self._block(state, TIME_OFFSET)[0]
@@ -402,7 +422,8 @@ class CorrectedPlatform:
         dR_dp = np.concatenate([RdQ, RdQ * s[:, None, None, None]], axis=-1)
         dRref_Q = ref.dR_dtau @ Q
         dR_dtau = dRref_Q + np.einsum("nijk,k->nij", RdQ, p[3:])
-        jac = {ATTITUDE_CORRECTION: (None, dR_dp), TIME_OFFSET: (ref.dXS_dtau[..., None], dRref_Q[..., None])}
+        jac: dict[str, tuple[np.ndarray | None, np.ndarray | None] | Rates] = {
+            ATTITUDE_CORRECTION: (None, dR_dp), TIME_OFFSET: (cast(np.ndarray, ref.dXS_dtau)[..., None], dRref_Q[..., None])}
         return Exterior(ref.XS, R, ref.dXS_dtau, dR_dtau, jac)
 
 
@@ -417,6 +438,6 @@ class FrozenPlatform:
         self.platform, self.state = platform, dict(state)
         self.name, self.frame = f"{platform.name}(frozen)", platform.frame
 
-    def exterior(self, state, tau):
+    def exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray) -> Exterior:
         ext = self.platform.exterior(self.state, tau)
         return Exterior(ext.XS, ext.R, ext.dXS_dtau, ext.dR_dtau)

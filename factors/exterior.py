@@ -8,11 +8,23 @@ parameter-free truth or metadata trajectories all plug in the same way.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
 
 import numpy as np
+import numpy.typing as npt
 
 from .rotation import rotation_zyx_with_derivatives
+
+if TYPE_CHECKING:
+    from .attitude import KappaPolynomialAttitude
+    from .trajectory import KeplerTrajectory, PolynomialTrajectory
+
+
+# {role: column indices of the role's parameters to differentiate} (sensor_model.ImageModel.residuals)
+Need = Mapping[str, np.ndarray | tuple[int, ...]]
 
 
 @dataclass
@@ -34,7 +46,16 @@ class Rates:
     ds_dp: np.ndarray | None = None   # (N, k, n); None: s are the parameters
 
 
-def skew(a):
+class TakesNeed(Protocol):
+    """A platform whose ``exterior`` takes ``need=`` and restricts its Jacobians to those
+    columns (its ``takes_need`` is True; factors.platforms.Platform)."""
+
+    def exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray, need: Need | None = None) -> Exterior:
+        """The exterior at times tau, Jacobians only of the `need` columns."""
+        ...
+
+
+def skew(a: npt.ArrayLike) -> np.ndarray:
     """[a]x (..., 3, 3) of vectors a (..., 3): [a]x b = a x b."""
     a = np.asarray(a, dtype=float)
     S = np.zeros(a.shape[:-1] + (3, 3))
@@ -43,7 +64,8 @@ def skew(a):
     return S
 
 
-def angles_to_rotation(ang, dang_dp, dang_dtau):
+def angles_to_rotation(ang: np.ndarray, dang_dp: np.ndarray,
+                       dang_dtau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """R = R_Z(kappa) R_Y(phi) R_X(omega) of angles (N, 3) and its derivatives w.r.t. the
     attitude parameters (N, 3, 3, n) and time (N, 3, 3), by the chain rule."""
     R, dR_dang = rotation_zyx_with_derivatives(ang[:, 0], ang[:, 1], ang[:, 2])
@@ -53,7 +75,9 @@ def angles_to_rotation(ang, dang_dp, dang_dtau):
             (flat @ dang_dtau[:, :, None]).reshape(n, 3, 3))
 
 
-def position_rotation(trajectory, attitude, p_traj, p_att, tau, traj_role, att_role):
+def position_rotation(trajectory: KeplerTrajectory | PolynomialTrajectory,
+                      attitude: KappaPolynomialAttitude, p_traj: np.ndarray,
+                      p_att: np.ndarray, tau: np.ndarray, traj_role: str, att_role: str) -> Exterior:
     """Position-rotation model (the calibration paper (Rodrigues, "Aspectos teóricos da
     calibração geométrica em órbita de sensores remotos imageadores lineares do tipo
     pushbroom") Eq. 20-22): X_S(tau) from the trajectory model,

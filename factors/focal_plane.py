@@ -27,7 +27,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from collections.abc import Sequence
+
 import numpy as np
+import numpy.typing as npt
 
 MAX_CCDS = 1000            # sanity bound of a mosaic (real focal planes have a few dozen CCDs)
 
@@ -44,7 +47,7 @@ class CCDLayout:
     dx: tuple[float, ...]           # along-track offset of each CCD centre from the PP [m]
     dy: tuple[float, ...]           # across-track offset of each CCD centre from the PP [m]
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         n = len(self.first_column)
         for name in ("n_columns", "first_detector", "dx", "dy"):
             if len(getattr(self, name)) != n:
@@ -54,7 +57,9 @@ class CCDLayout:
             raise ValueError("CCD layout: image column ranges of the CCDs must be contiguous")
 
     @classmethod
-    def mosaic(cls, n_ccd, n_detectors, overlap, pixel_size, n_image_columns=None, dx=None, dummy=0):
+    def mosaic(cls, n_ccd: int, n_detectors: int, overlap: int, pixel_size: float,
+               n_image_columns: int | None = None, dx: Sequence[float] | None = None,
+               dummy: int = 0) -> CCDLayout:
         """CCDs butted with `overlap` shared detectors; the overlaps are split at their middle.
 
         Each CCD has `dummy` non-imaging detectors at either end (they supply no image
@@ -89,21 +94,21 @@ class CCDLayout:
         return cls(pixel_size, n_detectors, tuple(starts), tuple(counts), tuple(first_det), dx, tuple(dys))
 
     @property
-    def n_ccd(self):
+    def n_ccd(self) -> int:
         return len(self.first_column)
 
     @property
-    def n_image_columns(self):
+    def n_image_columns(self) -> int:
         return int(self.first_column[-1] + self.n_columns[-1])
 
-    def ccd_of_column(self, C):
+    def ccd_of_column(self, C: npt.ArrayLike) -> np.ndarray:
         """CCD index supplying image column C (pixel centre convention); columns outside the
         image are assigned to the nearest edge CCD."""
         C = np.asarray(C, dtype=float)
         edges = np.asarray(self.first_column[1:], dtype=float) - 0.5
         return np.searchsorted(edges, C, side="right")
 
-    def on_detectors(self, ccd, C):
+    def on_detectors(self, ccd: npt.ArrayLike, C: npt.ArrayLike) -> np.ndarray:
         """True where image column C falls on a detector of CCD `ccd` (its own column range
         or, past it, the detectors it shares with its neighbour: a staggered mosaic's
         overlap seen by both CCDs)."""
@@ -111,21 +116,21 @@ class CCDLayout:
         c = np.asarray(C, dtype=float) - np.take(self.first_column, ccd) + np.take(self.first_detector, ccd)
         return (c >= -0.5) & (c <= self.n_detectors - 0.5)
 
-    def check_ccd(self, ccd):
+    def check_ccd(self, ccd: npt.ArrayLike) -> np.ndarray:
         ccd = np.asarray(ccd)
         bad = (ccd < 0) | (ccd >= self.n_ccd) | (ccd != np.round(ccd))
         if np.any(bad):
             raise ValueError(f"unknown CCD index {np.asarray(ccd)[bad][0]} (layout has CCDs 0..{self.n_ccd - 1})")
         return ccd.astype(int)
 
-    def ccd_coordinates(self, ccd, C):
+    def ccd_coordinates(self, ccd: npt.ArrayLike, C: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """(x_s, y_s) in the frame of CCD `ccd` (the calibration paper Eq. 1, 2; x_s = 0, see module doc)."""
         ccd = np.asarray(ccd, dtype=int)
         c = np.asarray(C, dtype=float) - np.take(self.first_column, ccd) + np.take(self.first_detector, ccd)
         y_s = (c - (self.n_detectors - 1) / 2.0) * self.pixel_size
         return np.zeros_like(y_s), y_s
 
-    def camera_coordinates(self, ccd, C):
+    def camera_coordinates(self, ccd: np.ndarray, C: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """(x_c, y_c) before interior corrections: (x_s + dx_i, y_s + dy_i) (the calibration paper Eq. 3)."""
         x_s, y_s = self.ccd_coordinates(ccd, C)
         return x_s + np.take(self.dx, ccd), y_s + np.take(self.dy, ccd)
@@ -166,20 +171,20 @@ class Camera:
     bands: tuple[Band, ...] = ()   # further spectral bands, band indices 1..len(bands)
     reference_band: str = "PAN"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         names = self.band_names
         if len(set(names)) != len(names):
             raise ValueError(f"camera {self.name}: repeated band names in {', '.join(names)}")
 
     @property
-    def pixel_size(self):
+    def pixel_size(self) -> float:
         return self.layout.pixel_size
 
     @property
-    def band_names(self):
+    def band_names(self) -> tuple[str, ...]:
         return (self.reference_band,) + tuple(b.name for b in self.bands)
 
-    def band_index(self, names):
+    def band_index(self, names: Sequence[str]) -> np.ndarray:
         """Band indices (N,) of band names (0: the reference band); ValueError naming an unknown band."""
         index = {n: i for i, n in enumerate(self.band_names)}
         unknown = sorted({str(n) for n in names if n not in index})
@@ -188,7 +193,7 @@ class Camera:
                              f"bands: {', '.join(self.band_names)}")
         return np.array([index[n] for n in names], dtype=int)
 
-    def check_band(self, band, n):
+    def check_band(self, band: npt.ArrayLike | None, n: int) -> np.ndarray:
         """Band indices (n,) as int (all 0 when `band` is None); ValueError for an unknown index."""
         if band is None:
             return np.zeros(n, dtype=int)
@@ -198,7 +203,7 @@ class Camera:
             raise ValueError(f"camera {self.name}: band indices must be {n} integers in 0..{len(self.bands)}")
         return band.astype(int)
 
-    def band_camera(self, b):
+    def band_camera(self, b: int) -> Camera:
         """The camera as seen by band b: the band's layout and line timing, the common optics
         (b = 0: this camera)."""
         if b == 0:
@@ -209,7 +214,7 @@ class Camera:
                       self.view_tilt, self.line_delay + band.line_delay, (), band.name)
 
 
-def in_image(camera, C, L):
+def in_image(camera: Camera, C: np.ndarray, L: np.ndarray) -> np.ndarray:
     """Columns and lines (pbcal pixel convention) inside the image: -0.5 <= C <= n_columns - 0.5
     and -0.5 <= L <= n_lines - 0.5 (the pixels' outer edges)."""
     ncol, nlin = camera.layout.n_image_columns, camera.n_lines

@@ -11,7 +11,10 @@
 Geodetic heights are ellipsoidal heights above GRS80, computed by PROJ (``cart`` inverse).
 """
 
+from __future__ import annotations
+
 import numpy as np
+import numpy.typing as npt
 from pyproj import Transformer
 
 from .constants import A_E, F_GRS80
@@ -21,24 +24,26 @@ ELLPS = "GRS80"
 _CART = Transformer.from_pipeline(f"+proj=cart +ellps={ELLPS}")
 
 
-def ecef_to_geodetic(P):
+def ecef_to_geodetic(P: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ECEF (..., 3) -> (lon_deg, lat_deg, h_m) arrays."""
     P = np.asarray(P, dtype=float)
     lon, lat, h = _CART.transform(P[..., 0], P[..., 1], P[..., 2], direction="INVERSE")
     return np.asarray(lon), np.asarray(lat), np.asarray(h)
 
 
-def geodetic_to_ecef(lon_deg, lat_deg, h):
+def geodetic_to_ecef(lon_deg: npt.ArrayLike, lat_deg: npt.ArrayLike, h: npt.ArrayLike) -> np.ndarray:
+    """ECEF (..., 3) of geodetic longitudes, latitudes [deg] and ellipsoidal heights [m]."""
     x, y, z = _CART.transform(lon_deg, lat_deg, h)
     return np.stack(np.broadcast_arrays(x, y, z), -1).astype(float)
 
 
-def ellipsoid_normal(lon_deg, lat_deg):
+def ellipsoid_normal(lon_deg: npt.ArrayLike, lat_deg: npt.ArrayLike) -> np.ndarray:
+    """Unit outward normals (..., 3) of the GRS80 ellipsoid at geodetic longitudes, latitudes [deg]."""
     lon, lat = np.radians(lon_deg), np.radians(lat_deg)
     return np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], -1)
 
 
-def enu_axes(P):
+def enu_axes(P: npt.ArrayLike) -> np.ndarray:
     """(N, 3, 3): the columns are the geodetic east, north and up unit vectors (ECEF) at the
     points P (N, 3): e = (-sin lon, cos lon, 0), n = (-sin lat cos lon, -sin lat sin lon,
     cos lat), u = ellipsoid_normal. A vector d (ECEF) has E, N, U components axes^T d."""
@@ -54,17 +59,17 @@ class EcefFrame:
     origin = np.zeros(3)
     rotation = np.eye(3)          # frame -> ECEF
 
-    def to_ecef(self, P):
+    def to_ecef(self, P: npt.ArrayLike) -> np.ndarray:
         return np.asarray(P, dtype=float)
 
-    def from_ecef(self, P):
+    def from_ecef(self, P: npt.ArrayLike) -> np.ndarray:
         return np.asarray(P, dtype=float)
 
 
 class TopocentricFrame:
     """Local geodetic frame E, N, U at `origin_ecef` (PROJ ``topocentric``)."""
 
-    def __init__(self, origin_ecef):
+    def __init__(self, origin_ecef: npt.ArrayLike) -> None:
         self.origin = np.asarray(origin_ecef, dtype=float).reshape(3)
         x, y, z = (float(c) for c in self.origin)
         self._tr = Transformer.from_pipeline(
@@ -75,18 +80,19 @@ class TopocentricFrame:
         unit = self.to_ecef(np.vstack([np.zeros(3), 1.0e6 * np.eye(3)]))
         self.rotation = (unit[1:] - unit[0]).T / 1.0e6
 
-    def from_ecef(self, P):
+    def from_ecef(self, P: npt.ArrayLike) -> np.ndarray:
         P = np.asarray(P, dtype=float)
         e, n, u = self._tr.transform(P[..., 0], P[..., 1], P[..., 2])
         return np.stack([e, n, u], -1)
 
-    def to_ecef(self, P):
+    def to_ecef(self, P: npt.ArrayLike) -> np.ndarray:
         P = np.asarray(P, dtype=float)
         x, y, z = self._tr.transform(P[..., 0], P[..., 1], P[..., 2], direction="INVERSE")
         return np.stack([x, y, z], -1)
 
 
-def intersect_height(origin, direction, height, tol=1e-6, max_iter=20):
+def intersect_height(origin: npt.ArrayLike, direction: npt.ArrayLike, height: npt.ArrayLike,
+                     tol: float = 1e-6, max_iter: int = 20) -> np.ndarray:
     """Points (N, 3) ECEF where the rays origin + s * direction (s > 0) reach the geodetic
     (ellipsoidal) height `height` (N,) or scalar.
 
@@ -119,7 +125,7 @@ def intersect_height(origin, direction, height, tol=1e-6, max_iter=20):
     raise ModelDomainError("ray/height intersection did not converge")
 
 
-def intersect_plane_z(origin, direction, z):
+def intersect_plane_z(origin: npt.ArrayLike, direction: npt.ArrayLike, z: npt.ArrayLike) -> np.ndarray:
     """Points where rays (in a local frame) reach the plane Z = z (N,) or scalar."""
     o = np.atleast_2d(np.asarray(origin, dtype=float))
     d = np.atleast_2d(np.asarray(direction, dtype=float))

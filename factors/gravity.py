@@ -8,7 +8,10 @@ The PRISM paper Eq. 10/12/21 print the Z component with (1 - 5 z^2/r^2); that is
 the J2 potential, and we do not use it.
 """
 
+from __future__ import annotations
+
 import numpy as np
+import numpy.typing as npt
 
 from .constants import A_E, GM, J2, OMEGA_E
 
@@ -16,7 +19,7 @@ _M = np.array([1.0, 1.0, 3.0])
 OMEGA_VEC = np.array([0.0, 0.0, OMEGA_E])
 
 
-def gravity(X, j2=True):
+def gravity(X: npt.ArrayLike, j2: bool = True) -> np.ndarray:
     """Gravitational acceleration (..., 3) at ECEF positions X (..., 3)."""
     X = np.asarray(X, dtype=float)
     r2 = np.sum(X * X, axis=-1, keepdims=True)
@@ -29,7 +32,7 @@ def gravity(X, j2=True):
     return a
 
 
-def gravity_gradient(X, j2=True):
+def gravity_gradient(X: npt.ArrayLike, j2: bool = True) -> np.ndarray:
     """d gravity / d X, shape (..., 3, 3) (symmetric: Hessian of the potential)."""
     X = np.asarray(X, dtype=float)
     r2 = np.sum(X * X, axis=-1)[..., None, None]
@@ -49,7 +52,7 @@ def gravity_gradient(X, j2=True):
     return G
 
 
-def frame_acceleration(X, V):
+def frame_acceleration(X: npt.ArrayLike, V: npt.ArrayLike) -> np.ndarray:
     """Apparent accelerations of the rotating frame: -2 Omega x V - Omega x (Omega x X).
 
     With Omega = (0, 0, omega_E): (2 omega_E v_y + omega_E^2 x, -2 omega_E v_x + omega_E^2 y, 0).

@@ -36,10 +36,19 @@ dx_delta = s (y_s^2 / l - l / 4) - s^3 (y_s^4 / (3 l^3) + l / 16), exact to O(s^
 at its centre.
 """
 
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
+
 import numpy as np
+import numpy.typing as npt
 
 from .domain import ModelDomainError
-from .parameters import named_block
+from .parameters import ModeSpec, ParameterBlock, ValueSpec, named_block
+
+if TYPE_CHECKING:
+    from .focal_plane import Camera, CCDLayout
 
 INTERIOR, CCD = "interior", "ccd"
 NAMES = ("x0", "y0", "df", "K1", "K2", "K3", "P1", "P2", "sx", "sy")
@@ -49,14 +58,36 @@ CCD_UNITS = ("m", "m", "m", "rad", "rad", "m", "m")
 MAX_DELTA = 0.01
 
 
-def interior_block(values=None, modes=None, sigmas=None):
+class Interior(Protocol):
+    """The interior-orientation protocol of factors.sensor_model.ImageModel: InteriorModel,
+    factors.band_alignment.BandInterior, factors.look_angles.LookAngleInterior and
+    factors.interior_correction.CorrectedInterior follow it. ``blocks`` ({role: parameter
+    names}) is read with getattr where an interior may have it."""
+
+    @property
+    def focal_length(self) -> float: ...
+
+    def correct(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike,
+                C: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Corrected camera-frame (x_c, y_c) (N,), (N,) and their Jacobians per block role."""
+        ...
+
+    def column_derivative(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike,
+                          C: npt.ArrayLike) -> np.ndarray:
+        """d(x_c, y_c)/dC (N, 2) at the measured columns."""
+        ...
+
+
+def interior_block(values: ValueSpec | None = None, modes: ModeSpec | None = None,
+                   sigmas: ValueSpec | None = None) -> ParameterBlock:
     """The global interior block; by default all fixed at zero (the nominal calibration).
     `values`, `modes`, `sigmas` may be dicts by name or full sequences; a name the block does
     not have raises parameters.UnknownParameterError (a ValueError)."""
     return named_block("interior", NAMES, UNITS, np.zeros(len(NAMES)), values, modes, sigmas)
 
 
-def ccd_blocks(layout, values=None, modes=None, sigmas=None):
+def ccd_blocks(layout: CCDLayout, values: ValueSpec | None = None, modes: ModeSpec | None = None,
+               sigmas: ValueSpec | None = None) -> list[ParameterBlock]:
     """One block per CCD, all fixed by default, dx_i and dy_i at the layout's values.
     `values`, `modes`, `sigmas`: dicts by name applying to every CCD (or None); an unknown
     name raises parameters.UnknownParameterError (a ValueError)."""
@@ -70,7 +101,7 @@ def ccd_blocks(layout, values=None, modes=None, sigmas=None):
 
 
 
-def _bending(delta, y, length):
+def _bending(delta: np.ndarray, y: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     s = np.sin(delta / 2.0)
     c = np.cos(delta / 2.0)
     a = y * y / length - length / 4.0
@@ -87,11 +118,11 @@ class InteriorModel:
     names = NAMES
     blocks = {INTERIOR: NAMES, CCD: CCD_NAMES}
 
-    def __init__(self, camera):
+    def __init__(self, camera: Camera) -> None:
         self.camera = camera
         self.focal_length = camera.focal_length
 
-    def _terms(self, state, ccd, C):
+    def _terms(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike, C: npt.ArrayLike) -> dict[str, Any]:
         layout = self.camera.layout
         x0, y0, df, K1, K2, K3, P1, P2, sx, sy = state[INTERIOR]
         q = np.asarray(state[CCD])[np.asarray(ccd, dtype=int)]           # (N, 7)
@@ -118,7 +149,8 @@ class InteriorModel:
         return dict(x_c=x_c, y_c=y_c, xb=xb, yb=yb, r2=r2, y_s=y_s, th=th, py=py, PS=PS, f=f,
                     dxx=dxx, dxy=dxy, dyx=dyx, dyy=dyy, dg_dde=dg_dde, dg_dy=dg_dy)
 
-    def correct(self, state, ccd, C):
+    def correct(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike,
+                C: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Corrected (x_c, y_c) (N,), (N,) and their Jacobians {INTERIOR: (N, 2, 10),
         CCD: (N, 2, 7) w.r.t. each observation's own CCD block}. ModelDomainError when a
         CCD bending angle |delta| exceeds MAX_DELTA (the bending series' range)."""
@@ -145,7 +177,8 @@ class InteriorModel:
         Jc[:, :, 6] = Jc[:, :, 1]                                        # dy (as b0)
         return t["x_c"], t["y_c"], {INTERIOR: Jg, CCD: Jc}
 
-    def column_derivative(self, state, ccd, C):
+    def column_derivative(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike,
+                          C: npt.ArrayLike) -> np.ndarray:
         """d(x_c, y_c)/dC (N, 2) at the measured column (for ground-to-image Newton steps)."""
         t = self._terms(state, ccd, C)
         PS = t["PS"]
@@ -154,7 +187,8 @@ class InteriorModel:
         return np.stack([dx, dy], -1) * PS
 
 
-def interior_state(layout, interior=None, ccds=None):
+def interior_state(layout: CCDLayout, interior: ParameterBlock | None = None,
+                   ccds: Sequence[ParameterBlock] | None = None) -> dict[str, np.ndarray]:
     """Full interior state {INTERIOR: (10,), CCD: (n_ccd, 7)} from blocks (default nominal)."""
     interior = interior if interior is not None else interior_block()
     ccds = ccds if ccds is not None else ccd_blocks(layout)

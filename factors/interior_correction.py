@@ -15,7 +15,16 @@ y_c, dy_c'/doffset = 1; the reference interior's own Jacobians (if it has parame
 carried through with the factor (1 + scale) on the y row.
 """
 
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from .interior import Interior
 
 FOCAL_PLANE_CORRECTION = "focal_plane_correction"
 FOCAL_PLANE_CORRECTION_NAMES = ("across_scale", "across_offset")
@@ -24,19 +33,20 @@ FOCAL_PLANE_CORRECTION_NAMES = ("across_scale", "across_offset")
 class CorrectedInterior:
     """`reference` interior (LookAngleInterior or InteriorModel) with the correction block."""
 
-    def __init__(self, reference):
+    def __init__(self, reference: Interior) -> None:
         self.reference = reference
         self.focal_length = reference.focal_length
         self.blocks = {**getattr(reference, "blocks", {}), FOCAL_PLANE_CORRECTION: FOCAL_PLANE_CORRECTION_NAMES}
 
-    def _scale_offset(self, state):
+    def _scale_offset(self, state: Mapping[str, np.ndarray]) -> tuple[float, float]:
         p = np.asarray(state[FOCAL_PLANE_CORRECTION], dtype=float).reshape(-1)
         if p.size != 2:
             raise ValueError(f"{FOCAL_PLANE_CORRECTION} block has {p.size} values, expected 2 "
                              f"({', '.join(FOCAL_PLANE_CORRECTION_NAMES)})")
         return p[0], p[1]
 
-    def correct(self, state, ccd, C):
+    def correct(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike,
+                C: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         x, y, J = self.reference.correct(state, ccd, C)
         s, o = self._scale_offset(state)
         out = {}
@@ -50,11 +60,10 @@ class CorrectedInterior:
         out[FOCAL_PLANE_CORRECTION] = Jc
         return x, y * (1.0 + s) + o, out
 
-    def column_derivative(self, state, ccd, C):
+    def column_derivative(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike,
+                          C: npt.ArrayLike) -> np.ndarray:
         d = np.array(self.reference.column_derivative(state, ccd, C), copy=True)
         s, _ = self._scale_offset(state)
         d[:, 1] *= 1.0 + s
         return d
 
-    def ifov(self, C):
-        return self.reference.ifov(C)

@@ -59,11 +59,14 @@ Design check (``check_design``): a knot spacing is refused when
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 
-from .exterior import Exterior, Rates
+from .exterior import Exterior, Need, Rates, TakesNeed
 from .parameters import FIXED, FREE, ParameterBlock
 from .platforms import Platform
 from .rotation import rotation_zyx_with_derivatives
@@ -74,7 +77,7 @@ UNITS = ("rad",) * 3
 MAX_KNOTS = 100000            # per image (keys.KNOTS_PER_IMAGE)
 
 
-def axes_problem(axes):
+def axes_problem(axes: object) -> str | None:
     """Why `axes` is not a list naming some of ANGLES once each (None when it is)."""
     ok = isinstance(axes, list) and axes and all(isinstance(a, str) and a in ANGLES for a in axes) \
         and len(set(axes)) == len(axes)
@@ -85,7 +88,7 @@ class JitterDesignError(ValueError):
     """A jitter design the observations cannot support (bad input: the message names why)."""
 
 
-def bspline_weights(u):
+def bspline_weights(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cubic uniform B-spline weights B_s(u) (N, 4) and their u-derivatives (N, 4)."""
     u = np.asarray(u, dtype=float)
     v = 1.0 - u
@@ -104,7 +107,7 @@ class AttitudeSpline:
     n_knots: int
 
     @classmethod
-    def covering(cls, tau_a, tau_b, spacing):
+    def covering(cls, tau_a: float, tau_b: float, spacing: float) -> AttitudeSpline:
         """Knots over [tau_a, tau_b] (the span of an image's parallax pairs) every `spacing`
         s or slightly less: the span is divided into ceil(span / spacing) equal intervals."""
         if not (np.isfinite(spacing) and spacing > 0):
@@ -117,11 +120,11 @@ class AttitudeSpline:
         n_seg = int(n_seg)
         return cls(float(lo), float((hi - lo) / n_seg) if hi > lo else float(spacing), n_seg + 3)
 
-    def knot_times(self):
+    def knot_times(self) -> np.ndarray:
         """tau of each knot's peak, tau_a + (k - 1) spacing."""
         return self.tau_a + (np.arange(self.n_knots) - 1.0) * self.spacing
 
-    def support(self, tau):
+    def support(self, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """First knot index i (N,), weights B (N, 4) and d B / d tau (N, 4) at tau. Outside
         the spline's span [tau_a, tau_a + (n - 3) spacing] the correction is held at its end
         value (rate 0): lines no parallax observation covers get no extrapolated jitter."""
@@ -132,14 +135,15 @@ class AttitudeSpline:
         B, dB = bspline_weights(x - i)
         return i, B, np.where(inside[:, None], dB, 0.0) / self.spacing
 
-    def angles(self, state, tau):
+    def angles(self, state: Mapping[str, np.ndarray],
+               tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """delta (N, 3), d delta / d tau (N, 3) and the knot weights (first knot, B)."""
         c = np.asarray(state[JITTER], dtype=float).reshape(self.n_knots, 3)
         i, B, dB = self.support(tau)
         idx = i[:, None] + np.arange(4)
         return np.einsum("ns,nsa->na", B, c[idx]), np.einsum("ns,nsa->na", dB, c[idx]), (i, B)
 
-    def blocks(self, axes=ANGLES, values=None):
+    def blocks(self, axes: Sequence[str] = ANGLES, values: npt.ArrayLike | None = None) -> list[ParameterBlock]:
         """One ParameterBlock (roll, pitch, yaw) per knot: the `axes` free, the others fixed
         at zero (e.g. yaw, whose jitter of one IFOV moves an image point by only its
         across-track distance from the centre times the angle: ~0.02 px at the CCD
@@ -151,7 +155,7 @@ class AttitudeSpline:
         modes = tuple(FREE if a in axes else FIXED for a in ANGLES)
         return [ParameterBlock(ANGLES, v[k], modes, units=UNITS) for k in range(self.n_knots)]
 
-    def fit(self, delta_fn):
+    def fit(self, delta_fn: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
         """Knots (n_knots, 3) of the least-squares spline of a function delta_fn(tau) -> (N, 3)
         sampled 16 times per knot interval over [tau_a, tau_a + (n - 3) spacing]."""
         tau = self.tau_a + np.linspace(0.0, (self.n_knots - 3) * self.spacing, 16 * (self.n_knots - 3) + 1)
@@ -170,14 +174,16 @@ class HarmonicJitter:
     frequencies: np.ndarray
     phases: np.ndarray
 
-    def value(self, tau):
+    def value(self, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """delta (N, 3) [rad] and d delta / d tau (N, 3) at tau."""
         tau = np.asarray(tau, dtype=float)
         w = 2 * np.pi * np.asarray(self.frequencies, dtype=float)
         arg = w[None, :, None] * tau[:, None, None] + np.asarray(self.phases)[None]
         A = np.asarray(self.amplitudes)[None]
         return np.sum(A * np.sin(arg), axis=1), np.sum(A * w[None, :, None] * np.cos(arg), axis=1)
 
-    def angles(self, state, tau):
+    def angles(self, state: Mapping[str, np.ndarray], tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, None]:
+        """delta, d delta / d tau as ``value`` and no knot weights (no parameters)."""
         d, dd = self.value(tau)
         return d, dd, None
 
@@ -196,15 +202,17 @@ class JitteredPlatform:
         if hasattr(base, "trajectory"):
             self.trajectory = base.trajectory
 
-    def exterior(self, state, tau, need=None):
+    def exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray,
+                 need: Need | None = None) -> Exterior:
         tau = np.asarray(tau, dtype=float)
-        ext = self.base.exterior(state, tau, need=need) if self.takes_need else self.base.exterior(state, tau)
+        ext = (cast(TakesNeed, self.base).exterior(state, tau, need=need) if self.takes_need
+               else self.base.exterior(state, tau))
         d, dd, weights = self.series.angles(state, tau)
         Q, dQ = rotation_zyx_with_derivatives(d[:, 0], d[:, 1], d[:, 2])
         R = ext.R @ Q
         dR_dtau = (None if ext.dR_dtau is None          # a restricted exterior (need) has no time derivatives
                    else ext.dR_dtau @ Q + ext.R @ np.einsum("nija,na->nij", dQ, dd))
-        jac = {}
+        jac: dict[str, tuple[np.ndarray | None, np.ndarray | None] | Rates] = {}
         for role, entry in ext.jac.items():
             if isinstance(entry, Rates):
                 jac[role] = Rates(entry.dXS, np.einsum("nji,njk->nik", Q, entry.omega), entry.ds_dp)
@@ -227,26 +235,26 @@ class GaussMarkovPSD:
     level: float                  # S_0 [rad^2/Hz], one-sided
     corner_hz: float              # f_c [Hz], the upper edge of the jitter band to resolve
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name, v in (("PSD level", self.level), ("corner frequency", self.corner_hz)):
             if not (np.isfinite(v) and v > 0):
                 raise JitterDesignError(f"jitter {name} must be a positive number, got {v}")
 
     @classmethod
-    def with_sigma(cls, sigma, corner_hz):
+    def with_sigma(cls, sigma: float, corner_hz: float) -> GaussMarkovPSD:
         """The PSD whose stationary sigma (rad) is `sigma`: S_0 = 2 sigma^2 / (pi f_c)."""
         return cls(2.0 * sigma ** 2 / (np.pi * corner_hz), corner_hz)
 
     @property
-    def sigma(self):
+    def sigma(self) -> float:
         return float(np.sqrt(np.pi * self.level * self.corner_hz / 2.0))
 
-    def ar1(self, spacing):
+    def ar1(self, spacing: float) -> tuple[float, float]:
         """(phi, sigma_w) of the knots' AR(1) at `spacing` s."""
         x = 2.0 * np.pi * self.corner_hz * spacing
         return float(np.exp(-x)), self.sigma * float(np.sqrt(-np.expm1(-2.0 * x)))    # 1 - phi^2, exact for small x
 
-    def nyquist_spacing(self):
+    def nyquist_spacing(self) -> float:
         """Largest knot spacing resolving the band: 1 / (2 f_c)."""
         return 0.5 / self.corner_hz
 
@@ -259,19 +267,19 @@ class JitterSeries:
     knots: list[ParameterBlock]   # one per knot
     psd: GaussMarkovPSD
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if len(self.knots) != self.spline.n_knots:
             raise ValueError(f"{len(self.knots)} knot blocks for a spline of {self.spline.n_knots} knots")
         if any(b.modes != self.knots[0].modes for b in self.knots) or self.knots[0].weighted_index.size:
             raise ValueError("jitter knots must all estimate the same axes, free (the PSD prior constrains them)")
 
     @property
-    def index(self):
+    def index(self) -> np.ndarray:
         """Indices (into roll, pitch, yaw) of the estimated axes."""
         return self.knots[0].variable_index
 
 
-def parallax_pairs(point_ids, tau):
+def parallax_pairs(point_ids: Sequence[str] | np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Observation pairs of one image that see the same point at different times (staggered
     CCD overlaps, bands): rows (n, 2) of the observations of each point consecutive in time
     (a point seen at t_0 < t_1 < ... gives (t_0, t_1), (t_1, t_2), ...: their differences
@@ -285,7 +293,7 @@ def parallax_pairs(point_ids, tau):
     return rows, tau[rows[:, 1]] - tau[rows[:, 0]]
 
 
-def check_design(series, tau_pairs, what="jitter"):
+def check_design(series: JitterSeries, tau_pairs: npt.ArrayLike, what: str = "jitter") -> float:
     """Refuse a knot spacing the observations cannot support (module docstring, 1-3).
     `tau_pairs` (n, 2): tau of both observations of each parallax pair. Returns the
     smallest time separation [s]."""

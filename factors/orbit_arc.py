@@ -49,9 +49,13 @@ J3, J4 are EGM96 values (factors.constants; from the same ALOS-like state, 120 s
 (scenarios.orbit) uses two-body + J2, hence j3_j4=False by default.
 """
 
+from __future__ import annotations
+
 from collections import OrderedDict
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from .constants import J3, J4
 from .domain import ModelDomainError
@@ -94,7 +98,7 @@ _DOP853_B = (0.054293734116568765, 0.0, 0.0, 0.0, 0.0, 4.450312892752409, 1.8915
              0.04471061572777259)
 
 
-def _finite_float(x, what):
+def _finite_float(x: float, what: str) -> float:
     x = float(x)
     if not np.isfinite(x):
         raise ValueError(f"{what} must be finite, got {x}")
@@ -110,7 +114,7 @@ class _ArcSolution:
 
     _X_COLUMNS = [0, 7, 14]                      # X, Y, Z among the 21 values
 
-    def __init__(self, nodes, Y, dY):
+    def __init__(self, nodes: np.ndarray, Y: np.ndarray, dY: np.ndarray) -> None:
         self.nodes = nodes                       # (K,)
         self.h = np.diff(nodes)                  # (K-1,)
         hh = self.h[:, None, None]
@@ -128,7 +132,7 @@ class _ArcSolution:
         self.ddcoef_X = np.ascontiguousarray((self.coef[:, 2:] * (k[2:] * k[1:5]))[:, :, self._X_COLUMNS])
         self.node_states = Y                     # (K, 6, 7) [state | Phi] at the nodes
 
-    def interpolate(self, t, n_deriv, stm_rates=True):
+    def interpolate(self, t: np.ndarray, n_deriv: int, stm_rates: bool = True) -> list[np.ndarray]:
         """[X | Phi_X] (N, 3, 7) and its first n_deriv (0-2) time derivatives at times t (N,):
         the first (N, 3, 7), or (N, 3) (velocity only) with stm_rates=False; the second (N, 3)
         (acceleration only).
@@ -179,7 +183,8 @@ class OrbitArcPropagator:
     units = ("m",) * 3 + ("m/s",) * 3
     _A_ROWS, _B = _DOP853_A_ROWS, _DOP853_B    # RK tableau (a subclass may swap it: bench)
 
-    def __init__(self, t_start, t_end, j2=True, j3_j4=False, max_step=30.0, cache_size=4):
+    def __init__(self, t_start: float, t_end: float, j2: bool = True, j3_j4: bool = False, max_step: float = 30.0,
+                 cache_size: int = 4) -> None:
         self.t_start = _finite_float(t_start, "t_start")
         self.t_end = _finite_float(t_end, "t_end")
         if not self.t_start < self.t_end:
@@ -194,13 +199,13 @@ class OrbitArcPropagator:
         self.j2, self.j3_j4 = bool(j2), bool(j3_j4)
         self.cache_size = int(cache_size)
         self.n_integrations = 0
-        self._cache = OrderedDict()
+        self._cache: OrderedDict[bytes, _ArcSolution] = OrderedDict()
         self._nodes = self._grid(self.t_start, self.t_end, self.max_step)
 
     @staticmethod
-    def _grid(t_start, t_end, max_step):
+    def _grid(t_start: float, t_end: float, max_step: float) -> np.ndarray:
         """Node times: uniform steps <= max_step from the epoch 0 to t_end and to t_start."""
-        def side(t):
+        def side(t: float) -> np.ndarray:
             if t == 0.0:
                 return np.zeros(1)
             return np.linspace(0.0, t, int(np.ceil(abs(t) / max_step)) + 1)
@@ -208,12 +213,12 @@ class OrbitArcPropagator:
         fwd = side(max(t_end, 0.0))
         return np.concatenate([back[:-1], fwd])
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return (f"OrbitArcPropagator([{self.t_start}, {self.t_end}] s, j2={self.j2}, "
                 f"j3_j4={self.j3_j4}, max_step={self.max_step})")
 
     # ---- equations of motion
-    def acceleration(self, X, V):
+    def acceleration(self, X: npt.ArrayLike, V: npt.ArrayLike) -> np.ndarray:
         """Total acceleration in the rotating ECEF frame, X and V (..., 3)."""
         X = np.asarray(X, dtype=float)
         V = np.asarray(V, dtype=float)
@@ -222,7 +227,7 @@ class OrbitArcPropagator:
             a = a + zonal_gravity(X)
         return a
 
-    def _rhs(self, Y):
+    def _rhs(self, Y: np.ndarray) -> np.ndarray:
         """d/dt of Y = [state | Phi] (6, 7): the equations of motion and the variational ones."""
         X = Y[:3, 0]
         G = gravity_gradient(X, self.j2) + FRAME_ACC_DX
@@ -238,10 +243,10 @@ class OrbitArcPropagator:
         dY[3:, 0] += g + FRAME_ACC_DX @ X
         return dY
 
-    def _rk_steps(self, Y, times):
+    def _rk_steps(self, Y: np.ndarray, times: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Fixed-step RK from times[0] through `times`; [state | Phi] and its rate at each."""
         Ys, dYs = [Y], []
-        K = [None] * len(self._A_ROWS)
+        K: list[Any] = [None] * len(self._A_ROWS)        # stage rates, each set before it is read
         for h in np.diff(times):
             for i, row in enumerate(self._A_ROWS):
                 Yi = Y
@@ -258,7 +263,7 @@ class OrbitArcPropagator:
         dYs.append(self._rhs(Y))
         return Ys, dYs
 
-    def _integrate(self, p):
+    def _integrate(self, p: np.ndarray) -> _ArcSolution:
         Y0 = np.zeros((6, 7))
         Y0[:, 0] = p
         Y0[:, 1:] = np.eye(6)
@@ -274,7 +279,7 @@ class OrbitArcPropagator:
         self.n_integrations += 1
         return _ArcSolution(nodes, Y, dY)
 
-    def check_state(self, p):
+    def check_state(self, p: npt.ArrayLike) -> np.ndarray:
         """p as a float64 (6,) array; ValueError unless it is 6 finite numbers."""
         q = np.array(p, dtype=float)
         if q.shape != (6,):
@@ -283,7 +288,7 @@ class OrbitArcPropagator:
             raise ValueError(f"orbit arc state must be finite, got {q}")
         return q
 
-    def solution(self, p):
+    def solution(self, p: npt.ArrayLike) -> _ArcSolution:
         """The integration for p: from the cache (exact bytes of p) or done now.
         ValueError unless p is 6 finite numbers; ModelDomainError when the propagation of
         p gives non-finite values (e.g. a state inside the Earth)."""
@@ -299,10 +304,11 @@ class OrbitArcPropagator:
             self._cache.move_to_end(key)
         return sol
 
-    def clear_cache(self):
+    def clear_cache(self) -> None:
         self._cache.clear()
 
-    def check_times(self, t, t_start=None, t_end=None, offset=0.0, name="t"):
+    def check_times(self, t: npt.ArrayLike, t_start: float | None = None, t_end: float | None = None,
+                    offset: float = 0.0, name: str = "t") -> np.ndarray:
         """t (1-D float array, `name` = t - offset) within [t_start, t_end] (arc time);
         ModelDomainError (a ValueError) naming the span otherwise; ValueError if t is not
         1-D or not finite."""
@@ -322,19 +328,19 @@ class OrbitArcPropagator:
         return arc_t
 
     # ---- evaluation at arc times t
-    def position(self, p, t):
+    def position(self, p: npt.ArrayLike, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """X (N, 3), d X / d p (N, 3, 6) (STM position rows), d X / d t (N, 3) at arc times t."""
         t = self.check_times(t)
         P, dX = self.solution(p).interpolate(t, 1, stm_rates=False)
         return P[:, :, 0], P[:, :, 1:], dX
 
-    def state(self, p, t):
+    def state(self, p: npt.ArrayLike, t: npt.ArrayLike) -> np.ndarray:
         """ECEF state (N, 6) at arc times t."""
         t = self.check_times(t)
         P, dX = self.solution(p).interpolate(t, 1, stm_rates=False)
         return np.concatenate([P[:, :, 0], dX], axis=1)
 
-    def state_with_stm(self, p, t):
+    def state_with_stm(self, p: npt.ArrayLike, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """state (N, 6), STM d state / d p (N, 6, 6), d state / d t (N, 6) at arc times t."""
         t = self.check_times(t)
         P, dP, ddP = self.solution(p).interpolate(t, 2)
@@ -342,7 +348,7 @@ class OrbitArcPropagator:
         stm = np.concatenate([P[:, :, 1:], dP[:, :, 1:]], axis=1)
         return s, stm, np.concatenate([dP[:, :, 0], ddP], axis=1)
 
-    def epoch_state(self, state, t):
+    def epoch_state(self, state: npt.ArrayLike, t: float) -> np.ndarray:
         """The epoch state p whose orbit passes through ECEF `state` (6,) at arc time t
         (state only, fixed RK8 steps <= max_step from t back to 0): initial values from
         an image's metadata at its first line."""
@@ -355,7 +361,8 @@ class OrbitArcPropagator:
         times = np.linspace(t, 0.0, int(np.ceil(abs(t) / self.max_step)) + 1)
         return self._rk_steps(Y, times)[0][-1][:, 0].copy()
 
-    def trajectory(self, offset=0.0, t_start=None, t_end=None):
+    def trajectory(self, offset: float = 0.0, t_start: float | None = None,
+                   t_end: float | None = None) -> OrbitArcTrajectory:
         """An image view on this arc: tau from the image's first line, t = offset + tau,
         valid over [t_start, t_end] (default: the whole arc)."""
         return OrbitArcTrajectory(self.t_start if t_start is None else t_start,
@@ -376,7 +383,8 @@ class OrbitArcTrajectory:
     names = OrbitArcPropagator.names
     units = OrbitArcPropagator.units
 
-    def __init__(self, t_start, t_end, offset=0.0, j2=True, j3_j4=False, max_step=30.0, propagator=None):
+    def __init__(self, t_start: float, t_end: float, offset: float = 0.0, j2: bool = True, j3_j4: bool = False,
+                 max_step: float = 30.0, propagator: OrbitArcPropagator | None = None) -> None:
         self.t_start = _finite_float(t_start, "t_start")
         self.t_end = _finite_float(t_end, "t_end")
         self.offset = _finite_float(offset, "offset")
@@ -394,33 +402,33 @@ class OrbitArcTrajectory:
         self.propagator = propagator
         self.j2, self.j3_j4 = propagator.j2, propagator.j3_j4
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return (f"OrbitArcTrajectory(offset={self.offset} s, [{self.t_start}, {self.t_end}] s, "
                 f"{self.propagator!r})")
 
-    def initial(self, X, V, A):
+    def initial(self, X: npt.ArrayLike, V: npt.ArrayLike, A: npt.ArrayLike) -> np.ndarray:
         """Parameters from a state (X, V) at the epoch (A unused: it follows from X, V).
         For a state at this image's first line use propagator.epoch_state."""
         return self.propagator.check_state(np.concatenate([np.ravel(X), np.ravel(V)]))
 
-    def translate(self, p, dX):
+    def translate(self, p: npt.ArrayLike, dX: npt.ArrayLike) -> np.ndarray:
         """Parameters of the same motion shifted by dX (initial-value helper)."""
         q = np.array(p, dtype=float)
         q[:3] += dX
         return q
 
-    def evaluate(self, p, tau):
+    def evaluate(self, p: npt.ArrayLike, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """X (N, 3), d X / d p (N, 3, 6) = STM position rows, d X / d tau (N, 3) = velocity."""
         t = self.propagator.check_times(tau, self.t_start, self.t_end, self.offset, "tau")
         P, dX = self.propagator.solution(p).interpolate(t, 1, stm_rates=False)
         return P[:, :, 0], P[:, :, 1:], dX
 
-    def state(self, p, t):
+    def state(self, p: npt.ArrayLike, t: npt.ArrayLike) -> np.ndarray:
         """ECEF state (N, 6) at arc times t (seconds from the epoch, not tau)."""
         t = self.propagator.check_times(t, self.t_start, self.t_end)
         return self.propagator.state(p, t)
 
-    def state_with_stm(self, p, t):
+    def state_with_stm(self, p: npt.ArrayLike, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """state (N, 6), d state / d p (N, 6, 6), d state / d t (N, 6) at arc times t."""
         t = self.propagator.check_times(t, self.t_start, self.t_end)
         return self.propagator.state_with_stm(p, t)
@@ -433,20 +441,21 @@ class ArcOATrajectory:
     Parameters: the arc's epoch state p (X0, Y0, Z0, VX0, VY0, VZ0), tau from the image's first
     line."""
 
-    def __init__(self, view):
+    def __init__(self, view: OrbitArcTrajectory) -> None:
         self.view = view
         self.names, self.units = view.names, view.units
 
-    def initial(self, X, V, A):
+    def initial(self, X: npt.ArrayLike, V: npt.ArrayLike, A: npt.ArrayLike) -> np.ndarray:
         return self.view.initial(X, V, A)
 
-    def translate(self, p, dX):
+    def translate(self, p: npt.ArrayLike, dX: npt.ArrayLike) -> np.ndarray:
         return self.view.translate(p, dX)
 
-    def evaluate(self, p, tau):
+    def evaluate(self, p: npt.ArrayLike, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.view.evaluate(p, tau)
 
-    def state(self, p, tau):
+    def state(self, p: npt.ArrayLike, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                               np.ndarray, np.ndarray, np.ndarray]:
         v = self.view
         t = v.propagator.check_times(tau, v.t_start, v.t_end, v.offset, "tau")
         s, stm, ds = v.propagator.state_with_stm(p, t)

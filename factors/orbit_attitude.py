@@ -18,32 +18,45 @@ only and writes +2 omega V_x in the Y component).
 Blocks: TRAJECTORY, ATTITUDE (RPYPolynomialAttitude), MOUNTING (factors.mounting).
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .attitude import RPYPolynomialAttitude
-from .exterior import Exterior, Rates, angles_to_rotation, skew
+from .exterior import Exterior, Need, Rates, angles_to_rotation, skew
 from .mounting import MOUNTING, NAMES as MOUNTING_NAMES, boresight
 from .orbital_frame import orbital_frame, orbital_frame_rates
 from .platform_models import ATTITUDE, ECEF, TRAJECTORY
 from .trajectory import KeplerTrajectory, OAPolynomialTrajectory
 
+if TYPE_CHECKING:
+    from .orbit_arc import ArcOATrajectory
+
+    # a trajectory with position and velocity (``state``)
+    OATrajectory = KeplerTrajectory | OAPolynomialTrajectory | ArcOATrajectory
+
 
 class OrbitAttitudePlatform:
     frame = ECEF
-    fixed_attitude = ()
+    fixed_attitude: tuple[str, ...] = ()
 
-    def __init__(self, name, trajectory, attitude=None):
+    def __init__(self, name: str, trajectory: OATrajectory, attitude: RPYPolynomialAttitude | None = None) -> None:
         self.name = name
         self.trajectory = trajectory
         self.attitude = attitude or RPYPolynomialAttitude()
 
     @property
-    def blocks(self):
+    def blocks(self) -> dict[str, tuple[str, ...]]:
         return {TRAJECTORY: self.trajectory.names, ATTITUDE: self.attitude.names, MOUNTING: MOUNTING_NAMES}
 
     takes_need = True            # exterior(..., need=) restricts the Jacobians (sensor_model)
 
-    def exterior(self, state, tau, need=None):
+    def exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray,
+                 need: Need | None = None) -> Exterior:
         """Exterior at times tau. `need`: optional {role: column indices} of the parameters
         to differentiate (sensor_model.residuals); then a role with no column is skipped and
         every role comes as exterior.Rates: camera-frame rotation rates omega (dR/ds =
@@ -69,9 +82,9 @@ class OrbitAttitudePlatform:
         A = RO @ RPO
         B = RPO @ RCP
         lever = bool(np.any(d))
-        jac = {}
+        jac: dict[str, tuple[np.ndarray | None, np.ndarray | None] | Rates] = {}
 
-        def cols(role, size):
+        def cols(role: str, size: int) -> np.ndarray:
             idx = need.get(role)
             return np.arange(size) if idx is None else np.asarray(idx, dtype=int)
 
@@ -94,7 +107,7 @@ class OrbitAttitudePlatform:
             jac[MOUNTING] = Rates(dXS[:, :, im], w[:, :, im], None)
         return Exterior(X + A @ d, A @ RCP, None, None, jac)
 
-    def _exterior(self, state, tau):
+    def _exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray) -> Exterior:
         """Every Jacobian in full, per parameter (exterior with need=None)."""
         tau = np.asarray(tau, dtype=float)
         X, V, JX, JV, dX, dV = self.trajectory.state(state[TRAJECTORY], tau)
@@ -129,12 +142,12 @@ class OrbitAttitudePlatform:
                         {TRAJECTORY: (dXS_T, dR_T), ATTITUDE: (dXS_A, dR_A), MOUNTING: (dXS_M, dR_M)})
 
 
-def _vee(S):
+def _vee(S: np.ndarray) -> np.ndarray:
     """The vector of a skew-symmetric matrix (inverse of _skew)."""
     return np.array([S[2, 1], S[0, 2], S[1, 0]])
 
 
-def _rotation_zyx(ang):
+def _rotation_zyx(ang: np.ndarray) -> np.ndarray:
     """R_Z(a2) R_Y(a1) R_X(a0) (N, 3, 3) of angles (N, 3), in closed form."""
     cw, sw, cp, sp, ck, sk = (f(ang[:, i]) for i in range(3) for f in (np.cos, np.sin))
     R = np.empty((ang.shape[0], 3, 3))
@@ -144,7 +157,7 @@ def _rotation_zyx(ang):
     return R
 
 
-def _body_rates(ang):
+def _body_rates(ang: np.ndarray) -> np.ndarray:
     """eta (N, 3, 3): columns vee(R^T dR/d angle) of R = R_Z(a2) R_Y(a1) R_X(a0), i.e.
     e_x, R_X^T e_y, R_X^T R_Y^T e_z."""
     c0, s0, c1, s1 = np.cos(ang[:, 0]), np.sin(ang[:, 0]), np.cos(ang[:, 1]), np.sin(ang[:, 1])
@@ -155,31 +168,31 @@ def _body_rates(ang):
     return eta
 
 
-def chain(dT, J):
+def chain(dT: np.ndarray, J: np.ndarray) -> np.ndarray:
     """(N, 3, 3, k) derivative chained with (N, k, p): (N, 3, 3, p), as batched matmul."""
     n, k = dT.shape[0], dT.shape[3]
     return (dT.reshape(n, 9, k) @ J).reshape(n, 3, 3, J.shape[2])
 
 
-def right_multiply(dT, M):
+def right_multiply(dT: np.ndarray, M: np.ndarray) -> np.ndarray:
     """(dT_p @ M) for every parameter p: dT (N, 3, 3, p), M (N, 3, 3) or (3, 3)."""
     Mb = M[:, None] if M.ndim == 3 else M
     return np.moveaxis(np.moveaxis(dT, 3, 1) @ Mb, 1, 3)
 
 
-def left_multiply(M, dT):
+def left_multiply(M: np.ndarray, dT: np.ndarray) -> np.ndarray:
     """(M @ dT_p) for every parameter p: M (N, 3, 3), dT (N, 3, 3, p)."""
     return np.moveaxis(M[:, None] @ np.moveaxis(dT, 3, 1), 1, 3)
 
 
-OA_MODELS = {
+OA_MODELS: dict[str, Callable[[], OrbitAttitudePlatform]] = {
     "OA-P": lambda: OrbitAttitudePlatform("OA-P", OAPolynomialTrajectory()),
     "OA-K": lambda: OrbitAttitudePlatform("OA-K", KeplerTrajectory(j2=False)),
     "OA-J2": lambda: OrbitAttitudePlatform("OA-J2", KeplerTrajectory(j2=True)),
 }
 
 
-def oa_platform(name):
+def oa_platform(name: str) -> OrbitAttitudePlatform:
     """An orbit-attitude platform model: OA-P (Eq. 29), OA-K / OA-J2 (Eq. 32)."""
     try:
         return OA_MODELS[name]()

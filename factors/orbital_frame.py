@@ -15,12 +15,15 @@ unchanged; pitch and yaw change sign). Eq. 25 normalises with L_P L_V, which is 
 when X is perpendicular to V; pbcal normalises X x V itself, so R_O is always a rotation.
 """
 
+from __future__ import annotations
+
 import numpy as np
+import numpy.typing as npt
 
 from .exterior import skew
 
 
-def cross(a, b):
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b of (N, 3) arrays: np.cross's arithmetic without its axis handling (which costs
     more than the products on the few thousand rows of an image)."""
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
@@ -30,7 +33,7 @@ def cross(a, b):
     return out
 
 
-def orbital_frame(X, V):
+def orbital_frame(X: npt.ArrayLike, V: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """R_O (N, 3, 3) and its derivatives dR_O/dX, dR_O/dV (N, 3, 3, 3) (last axis: the
     component of X or V)."""
     X = np.atleast_2d(np.asarray(X, dtype=float))
@@ -54,7 +57,7 @@ def orbital_frame(X, V):
     return R, dR_dX, dR_dV
 
 
-def orbital_frame_rates(X, V):
+def orbital_frame_rates(X: npt.ArrayLike, V: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """R_O (N, 3, 3) and its rotation rates theta (N, 3, 6) w.r.t. the state s = (X, V):
     dR_O/ds_k = R_O [theta_k]x, theta = vee(R_O^T dR_O/ds) = (z . dy/ds, x . dz/ds, y . dx/ds).
     With n = X x V: dz/dX = (I - z z^T)/|X|, dy = (I - y y^T) dn/|n|, x = y x z, hence

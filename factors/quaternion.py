@@ -9,12 +9,15 @@ of its own R_Z R_Y R_X order with rotation.angles_from_rotation, so that
 rotation_zyx(*rpy_from_quaternion(q)) == quaternion_matrix(q) exactly.
 """
 
+from __future__ import annotations
+
 import numpy as np
+import numpy.typing as npt
 
 from .rotation import angles_from_rotation
 
 
-def quaternion_to_rotation(q, scalar_first=True):
+def quaternion_to_rotation(q: npt.ArrayLike, scalar_first: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Rotation matrices (N, 3, 3) of quaternions q (N, 4) and dR/dq (N, 3, 3, 4).
 
     Active sense: R v = q v q* for the unit quaternion q / |q| (so R = M(q) / |q|^2 with M the
@@ -47,7 +50,7 @@ def quaternion_to_rotation(q, scalar_first=True):
     return R, (dR if scalar_first else dR[..., [1, 2, 3, 0]])   # back to the components' order
 
 
-def quaternion_matrix(q):
+def quaternion_matrix(q: npt.ArrayLike) -> np.ndarray:
     """Rotation matrix (..., 3, 3) of unit quaternions q (..., 4), scalar first: Eq. 31, which
     for a unit quaternion equals quaternion_to_rotation's form."""
     q = np.asarray(q, dtype=float)
@@ -56,6 +59,6 @@ def quaternion_matrix(q):
     return quaternion_to_rotation(q.reshape(-1, 4))[0].reshape(q.shape[:-1] + (3, 3))
 
 
-def rpy_from_quaternion(q):
+def rpy_from_quaternion(q: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(roll, pitch, yaw) of R = R_Z(yaw) R_Y(pitch) R_X(roll) = quaternion_matrix(q)."""
     return angles_from_rotation(quaternion_matrix(q))

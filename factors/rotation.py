@@ -14,10 +14,13 @@ vectors into the camera frame, as in the calibration paper Eq. 20: (x_c, y_c, -f
 All functions are vectorised over leading dimensions of the angles.
 """
 
+from __future__ import annotations
+
 import numpy as np
+import numpy.typing as npt
 
 
-def _elementary(axis, c, s):
+def _elementary(axis: int, c: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Active rotation about `axis` (0, 1, 2) with cos c and sin s, shape (..., 3, 3).
     With (c, s) = (-sin, cos) and the axis entry 0 it is the derivative w.r.t. the angle."""
     i, j = [(1, 2), (2, 0), (0, 1)][axis]
@@ -29,20 +32,21 @@ def _elementary(axis, c, s):
     return M
 
 
-def _with_derivative(axis, angle):
+def _with_derivative(axis: int, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     c, s = np.cos(angle), np.sin(angle)
     R = _elementary(axis, c, s)
     R[..., axis, axis] = 1.0
     return R, _elementary(axis, -s, c)
 
 
-def rotation_zyx(omega, phi, kappa):
+def rotation_zyx(omega: npt.ArrayLike, phi: npt.ArrayLike, kappa: npt.ArrayLike) -> np.ndarray:
     """R = R_Z(kappa) R_Y(phi) R_X(omega) (the calibration paper Eq. 21). Angles broadcast; returns (..., 3, 3)."""
     R, _ = rotation_zyx_with_derivatives(omega, phi, kappa)
     return R
 
 
-def rotation_zyx_with_derivatives(omega, phi, kappa):
+def rotation_zyx_with_derivatives(omega: npt.ArrayLike, phi: npt.ArrayLike,
+                                  kappa: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """R (..., 3, 3) and dR/d(omega, phi, kappa) stacked as (..., 3, 3, 3) (last axis: angle).
 
     Derivatives of the elementary rotations are taken analytically:
@@ -56,7 +60,7 @@ def rotation_zyx_with_derivatives(omega, phi, kappa):
     return R, dR
 
 
-def angles_from_rotation(R):
+def angles_from_rotation(R: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Inverse of rotation_zyx: (omega, phi, kappa) of R = R_Z R_Y R_X, phi in (-pi/2, pi/2).
 
     R[2,0] = -sin(phi); R[2,1] = cos(phi) sin(omega); R[2,2] = cos(phi) cos(omega);

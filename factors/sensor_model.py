@@ -19,15 +19,19 @@ serves the factors, the simulator, ground-to-image and image-to-ground.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import cast
+
 import numpy as np
+import numpy.typing as npt
 
 from .band_alignment import BandInterior
 from .collinearity import project, ray_direction, through_rotation
 from .domain import ModelDomainError
-from .exterior import Rates, skew
+from .exterior import Exterior, Need, Rates, TakesNeed, skew
 from .focal_plane import Camera
 from .frames import EcefFrame, TopocentricFrame, intersect_height, intersect_plane_z
-from .interior import INTERIOR, InteriorModel
+from .interior import INTERIOR, Interior, InteriorModel
 from .platform_models import ATTITUDE, ECEF, TRAJECTORY
 from .platforms import Platform
 
@@ -40,7 +44,7 @@ class ImageModel:
     `interior` model (default: the focal-plane interior orientation of the camera)."""
 
     def __init__(self, camera: Camera, platform: Platform, frame: EcefFrame | TopocentricFrame | None = None,
-                 interior=None) -> None:
+                 interior: Interior | None = None) -> None:
         if frame is None:
             if platform.frame != ECEF:
                 raise ValueError(f"model {platform.name} works in a local frame; give one")
@@ -48,13 +52,13 @@ class ImageModel:
         self.camera = camera
         self.platform = platform
         self.frame = frame
-        self.interior = interior if interior is not None else InteriorModel(camera)
+        self.interior: Interior = interior if interior is not None else InteriorModel(camera)
         if camera.bands and not isinstance(self.interior, InteriorModel):
             raise ValueError(f"camera {camera.name}: bands need the focal-plane interior orientation "
                              f"(a vendor product's own interior has one band)")
-        self._band_models = {0: self}
+        self._band_models: dict[int, ImageModel] = {0: self}
 
-    def band_model(self, b):
+    def band_model(self, b: int) -> ImageModel:
         """The ImageModel of band b of a multi-band camera (0: this model)."""
         b = int(b)
         if b not in self._band_models:
@@ -64,13 +68,17 @@ class ImageModel:
                                               BandInterior(self.camera, b))
         return self._band_models[b]
 
-    def tau(self, L):
+    def tau(self, L: npt.ArrayLike) -> np.ndarray:
+        """Line times tau (N,) [s after the image's time origin] of lines L."""
         return self.camera.line_delay + np.asarray(L, dtype=float) * self.camera.line_period
 
-    def exterior(self, state, L):
+    def exterior(self, state: Mapping[str, np.ndarray], L: npt.ArrayLike) -> Exterior:
+        """The platform's exterior at lines L."""
         return self.platform.exterior(state, self.tau(L))
 
-    def residuals(self, state, ccd, C, L, X, need=None, band=None):
+    def residuals(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike, C: npt.ArrayLike, L: npt.ArrayLike,
+                  X: npt.ArrayLike, need: Need | None = None,
+                  band: npt.ArrayLike | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Residuals (N, 2) [m] and Jacobians {role: (N, 2, n_role)}, POINT included.
 
         `band`: optional band indices (N,) of the observations: each band's rows are computed
@@ -94,7 +102,8 @@ class ImageModel:
                 J[role][rows] = Jr
         return r, J
 
-    def _residuals(self, state, ccd, C, L, X, need=None):
+    def _residuals(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike, C: npt.ArrayLike, L: npt.ArrayLike,
+                   X: npt.ArrayLike, need: Need | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """residuals() of observations of this model's own band (its docstring).
 
         `need`: optional {role: column indices of the role's parameters}: J[role] then holds
@@ -109,7 +118,8 @@ class ImageModel:
         Raises ModelDomainError (factors.domain) when a point lies behind the camera or the
         state is outside a piece's range (CCD bending angle, orbit arc span)."""
         restricted = need is not None and getattr(self.platform, "takes_need", False)
-        ext = self.platform.exterior(state, self.tau(L), need=need) if restricted else self.exterior(state, L)
+        ext = (cast(TakesNeed, self.platform).exterior(state, self.tau(L), need=need) if restricted
+               else self.exterior(state, L))
         xy, J_X, P, D, u = project(np.asarray(X, dtype=float), ext.XS, ext.R, self.interior.focal_length)
         if np.any(u[:, 2] >= 0):
             raise ModelDomainError("ground point behind the camera (check the initial orientation)")
@@ -150,14 +160,15 @@ class ImageModel:
             J[role] = J.get(role, 0.0) - Ji
         return xy - np.stack([x_c, y_c], -1), J
 
-    def predicted_line_rate(self, state, L, X):
+    def predicted_line_rate(self, state: Mapping[str, np.ndarray], L: npt.ArrayLike, X: np.ndarray) -> np.ndarray:
         """d predicted (x, y) / d L (N, 2), via the platform's time derivatives."""
         ext = self.exterior(state, L)
         _, J_X, P, D, _ = project(X, ext.XS, ext.R, self.interior.focal_length)
-        rate = -np.einsum("nij,nj->ni", J_X, ext.dXS_dtau) + through_rotation(P, D, ext.dR_dtau[..., None])[..., 0]
+        rate = -np.einsum("nij,nj->ni", J_X, cast(np.ndarray, ext.dXS_dtau)) + through_rotation(P, D, cast(np.ndarray, ext.dR_dtau)[..., None])[..., 0]
         return rate * self.camera.line_period
 
-    def ground_to_image(self, state, X, tol=1e-8, max_iter=30):
+    def ground_to_image(self, state: Mapping[str, np.ndarray], X: npt.ArrayLike, tol: float = 1e-8,
+                        max_iter: int = 30) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ccd, C, L) of ground points X (N, 3) (object frame).
 
         For a given CCD, Newton on (C, L): each step solves d r/d(C, L) delta = -r with the
@@ -194,7 +205,9 @@ class ImageModel:
             tried.append(new)
         return best[0], best[1], best[2]
 
-    def ground_to_ccd(self, state, X, ccd, C, L, tol=1e-8, max_iter=30):
+    def ground_to_ccd(self, state: Mapping[str, np.ndarray], X: npt.ArrayLike, ccd: npt.ArrayLike,
+                      C: npt.ArrayLike, L: npt.ArrayLike, tol: float = 1e-8,
+                      max_iter: int = 30) -> tuple[np.ndarray, np.ndarray]:
         """(C, L) of points X (N, 3) on the given CCDs (N,) from the start (C, L), without
         re-choosing the CCD: where a staggered mosaic's overlap detectors of a CCD see a
         point (its column may lie past the CCD's own range). ModelDomainError as
@@ -203,14 +216,15 @@ class ImageModel:
         return self._newton_fixed_ccd(state, X, np.asarray(ccd, dtype=int), np.asarray(C, dtype=float),
                                       np.asarray(L, dtype=float), tol, max_iter)
 
-    def _outside(self, ccd, C):
+    def _outside(self, ccd: np.ndarray, C: np.ndarray) -> np.ndarray:
         """How far (columns) C lies outside the image-column range of its CCD (0 inside)."""
         lay = self.camera.layout
         lo = np.take(lay.first_column, ccd) - 0.5
         hi = lo + np.take(lay.n_columns, ccd)
         return np.maximum(0.0, np.maximum(lo - C, C - hi))
 
-    def _newton_fixed_ccd(self, state, X, ccd, C, L, tol, max_iter):
+    def _newton_fixed_ccd(self, state: Mapping[str, np.ndarray], X: np.ndarray, ccd: np.ndarray, C: np.ndarray,
+                          L: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, np.ndarray]:
         none = {role: () for role in self.platform.blocks}          # residuals only
         for _ in range(max_iter):
             r, _ = self.residuals(state, ccd, C, L, X, need=none)
@@ -224,21 +238,25 @@ class ImageModel:
                 return C, L
         raise ModelDomainError(f"ground-to-image did not converge to {tol} px in {max_iter} iterations")
 
-    def pose(self, state, L):
+    def pose(self, state: Mapping[str, np.ndarray], L: npt.ArrayLike) -> Exterior:
         """The exterior at lines L; without the parameter derivatives when the platform can
         skip them (`takes_need`: exterior(..., need=) with no column of any block)."""
         if getattr(self.platform, "takes_need", False):
-            return self.platform.exterior(state, self.tau(L), need={role: () for role in self.platform.blocks})
+            return cast(TakesNeed, self.platform).exterior(state, self.tau(L),
+                                                          need={role: () for role in self.platform.blocks})
         return self.exterior(state, L)
 
-    def rays(self, state, ccd, C, L):
+    def rays(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike, C: npt.ArrayLike,
+             L: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Origins (N, 3) and unit directions (N, 3), object frame, of the rays of (ccd, C, L)."""
         ext = self.pose(state, np.asarray(L, dtype=float))
         x_c, y_c, _ = self.interior.correct(state, np.asarray(ccd), np.asarray(C, dtype=float))
         d = ray_direction(ext.R, x_c, y_c, self.interior.focal_length)
         return ext.XS, d / np.linalg.norm(d, axis=1, keepdims=True)
 
-    def image_to_ground(self, state, ccd, C, L, height=None, plane_z=None):
+    def image_to_ground(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike, C: npt.ArrayLike,
+                        L: npt.ArrayLike, height: npt.ArrayLike | None = None,
+                        plane_z: npt.ArrayLike | None = None) -> np.ndarray:
         """Object-frame points where the rays of (ccd, C, L) reach the ellipsoidal `height`
         (ECEF geometry, any frame) or the plane Z = `plane_z` of a local frame.
         ModelDomainError when a ray misses the height or the intersection does not converge
@@ -250,5 +268,5 @@ class ImageModel:
             if self.platform.frame == ECEF:
                 raise ValueError("plane_z intersection needs a model in a local frame")
             return intersect_plane_z(XS, d, plane_z)
-        P = intersect_height(self.frame.to_ecef(XS), d @ self.frame.rotation.T, height)
+        P = intersect_height(self.frame.to_ecef(XS), d @ self.frame.rotation.T, cast(npt.ArrayLike, height))
         return self.frame.from_ecef(P)

@@ -22,7 +22,10 @@ is the same model with the coefficients scaled by dt and dt^2 (a_k per line = a_
 keeps the normal equations well conditioned.
 """
 
+from __future__ import annotations
+
 import numpy as np
+import numpy.typing as npt
 
 from .gravity import FRAME_ACC_DV, FRAME_ACC_DX, frame_acceleration, gravity, gravity_gradient
 
@@ -33,24 +36,26 @@ class KeplerTrajectory:
     names = ("X0", "Y0", "Z0", "ux", "uy", "uz")
     units = ("m", "m", "m", "m/s", "m/s", "m/s")
 
-    def __init__(self, j2):
+    def __init__(self, j2: bool) -> None:
         self.j2 = bool(j2)
 
-    def initial(self, X, V, A):
+    def initial(self, X: npt.ArrayLike, V: npt.ArrayLike, A: npt.ArrayLike) -> np.ndarray:
         """Parameters from a state (X, V) at the first line (A unused: it follows from X, V)."""
         return np.concatenate([X, V])
 
-    def translate(self, p, dX):
+    def translate(self, p: npt.ArrayLike, dX: npt.ArrayLike) -> np.ndarray:
         """Parameters of the same motion shifted by dX (initial-value helper)."""
         q = np.array(p, dtype=float)
         q[:3] += dX
         return q
 
-    def acceleration(self, p):
+    def acceleration(self, p: np.ndarray) -> np.ndarray:
+        """Acceleration (3,) at the first line: gravity and the apparent accelerations at X0, u."""
         X0, u = p[:3], p[3:6]
         return gravity(X0, self.j2) + frame_acceleration(X0, u)
 
-    def state(self, p, tau):
+    def state(self, p: np.ndarray, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                 np.ndarray, np.ndarray, np.ndarray]:
         """Orbit-attitude form (the calibration paper (Rodrigues, "Aspectos teóricos da
         calibração geométrica em órbita de sensores remotos imageadores lineares do tipo
         pushbroom") Eq. 32): X(tau) as evaluate, V(tau) = u + a tau.
@@ -64,7 +69,7 @@ class KeplerTrajectory:
         JV[:, :, 3:] = np.eye(3) + tau[:, None, None] * FRAME_ACC_DV
         return X, V, JX, JV, dX, np.broadcast_to(a, X.shape).copy()
 
-    def evaluate(self, p, tau):
+    def evaluate(self, p: np.ndarray, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tau = np.asarray(tau, dtype=float)
         X0, u = p[:3], p[3:6]
         a = self.acceleration(p)
@@ -83,17 +88,17 @@ class PolynomialTrajectory:
     names = ("X0", "a1", "b1", "Y0", "a2", "b2", "Z0", "a3", "b3")
     units = ("m", "m/s", "m/s2") * 3
 
-    def initial(self, X, V, A):
+    def initial(self, X: npt.ArrayLike, V: npt.ArrayLike, A: npt.ArrayLike) -> np.ndarray:
         """Coefficients of the Taylor expansion X + V tau + A tau^2 / 2 at the first line."""
         return np.stack([X, V, 0.5 * np.asarray(A)], -1).reshape(9)
 
-    def translate(self, p, dX):
+    def translate(self, p: npt.ArrayLike, dX: npt.ArrayLike) -> np.ndarray:
         """Coefficients of the same motion shifted by dX (initial-value helper)."""
         q = np.array(p, dtype=float)
         q[[0, 3, 6]] += dX
         return q
 
-    def evaluate(self, p, tau):
+    def evaluate(self, p: npt.ArrayLike, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tau = np.asarray(tau, dtype=float)
         c = np.asarray(p, dtype=float).reshape(3, 3)        # rows: axis; cols: 1, tau, tau^2
         basis = np.stack([np.ones_like(tau), tau, tau**2], -1)  # (N, 3)
@@ -113,19 +118,20 @@ class OAPolynomialTrajectory:
     names = PolynomialTrajectory.names + ("VX0", "a4", "b4", "VY0", "a5", "b5", "VZ0", "a6", "b6")
     units = PolynomialTrajectory.units + ("m/s", "m/s2", "m/s3") * 3
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._poly = PolynomialTrajectory()
 
-    def initial(self, X, V, A):
+    def initial(self, X: npt.ArrayLike, V: npt.ArrayLike, A: npt.ArrayLike) -> np.ndarray:
         """Taylor coefficients of position and velocity at the first line (no jerk)."""
         return np.concatenate([self._poly.initial(X, V, A), self._poly.initial(V, A, np.zeros(3))])
 
-    def translate(self, p, dX):
+    def translate(self, p: npt.ArrayLike, dX: npt.ArrayLike) -> np.ndarray:
         q = np.array(p, dtype=float)
         q[:9] = self._poly.translate(q[:9], dX)
         return q
 
-    def state(self, p, tau):
+    def state(self, p: np.ndarray, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                 np.ndarray, np.ndarray, np.ndarray]:
         X, JXp, dX = self._poly.evaluate(p[:9], tau)
         V, JVp, dV = self._poly.evaluate(p[9:], tau)
         n = X.shape[0]
