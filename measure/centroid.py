@@ -6,6 +6,8 @@ inside the window, whatever the PSF, the line and column sampling or the sub-pix
 its noise grows with the window, so it is the robust but least precise of the methods.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from .common import Measurement, MeasureFailure, background, check_contrast, check_saturation, grid, \
@@ -15,13 +17,14 @@ MAX_MOVES = 6
 RECENTRE_PX = 0.75         # the window moves when the estimate is farther than this from its centre
 
 
-def half_window(size_px):
+def half_window(size_px: float) -> int:
     """Half side [px] of the centroid window of a target `size_px` across: the target with a
     line sampling up to 1.5 times the column sampling, plus the PSF and a pixel."""
     return int(np.ceil(0.75 * size_px + 3))
 
 
-def measure(chip, approx, size_px, saturation=None, **_):
+def measure(chip: np.ndarray, approx: tuple[float, float], size_px: float, saturation: float | None = None,
+            **_unused: object) -> Measurement:
     """Measurement of the target near `approx` (chip column, line)."""
     h = half_window(size_px)
     C, L = grid(chip)

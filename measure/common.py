@@ -31,7 +31,7 @@ class MeasureFailure(ValueError):
 
     REASONS = ("no target", "saturated", "off the chip", "fit did not converge")
 
-    def __init__(self, reason, detail):
+    def __init__(self, reason: str, detail: str) -> None:
         assert reason in self.REASONS, reason
         self.reason, self.detail = reason, detail
         super().__init__(f"{reason}: {detail}")
@@ -49,14 +49,14 @@ class Measurement:
     sigma0: float              # a-posteriori factor of the fit (sqrt of its variance factor); 1 for the centroid
 
     @property
-    def sigma_column(self):
+    def sigma_column(self) -> float:
         return float(np.sqrt(self.cov[0, 0]))
 
     @property
-    def sigma_line(self):
+    def sigma_line(self) -> float:
         return float(np.sqrt(self.cov[1, 1]))
 
-    def sigma_px(self, line_gsd_ratio=1.0):
+    def sigma_px(self, line_gsd_ratio: float = 1.0) -> float:
         """One isotropic sigma for a job's observation: the RMS of the column sigma and the
         line sigma expressed in focal-plane pixels (a line covers `line_gsd_ratio` times the
         ground of a column), sqrt((s_C^2 + (k s_L)^2) / 2)."""
@@ -70,20 +70,22 @@ class Background:
     cov: np.ndarray            # (3, 3) covariance of coef [DN^2]
     sigma: float               # noise sigma of one pixel [DN]
 
-    def at(self, C, L):
+    def at(self, C: np.ndarray, L: np.ndarray) -> np.ndarray:
+        """The background plane's value at (C, L)."""
         return self.coef[0] + self.coef[1] * (C - self.ref[0]) + self.coef[2] * (L - self.ref[1])
 
-    def design(self, C, L):
+    def design(self, C: np.ndarray, L: np.ndarray) -> np.ndarray:
+        """Design matrix (..., 3) of the background plane at (C, L)."""
         return np.stack([np.ones_like(C, dtype=float), C - self.ref[0], L - self.ref[1]], -1)
 
 
-def grid(chip):
+def grid(chip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(C, L) of every pixel of `chip` (pixel centres)."""
     L, C = np.indices(chip.shape, dtype=float)
     return C, L
 
 
-def background(chip, outside, ref):
+def background(chip: np.ndarray, outside: np.ndarray, ref: tuple[float, float]) -> Background:
     """Background plane fitted to the pixels where `outside` is true (module docstring)."""
     C, L = grid(chip)
     c, l, v = C[outside], L[outside], chip[outside].astype(float)
@@ -100,7 +102,7 @@ def background(chip, outside, ref):
     return Background(coef, ref, sigma ** 2 * np.linalg.inv(A.T @ A), float(sigma))
 
 
-def check_saturation(chip, region, saturation):
+def check_saturation(chip: np.ndarray, region: np.ndarray, saturation: float | None) -> None:
     """MeasureFailure when a pixel of the target region reaches the saturation level."""
     if saturation is None:
         return
@@ -110,13 +112,15 @@ def check_saturation(chip, region, saturation):
                              f"{saturation:g}")
 
 
-def check_contrast(peak, bg):
+def check_contrast(peak: float, bg: Background) -> None:
+    """MeasureFailure unless the target's `peak` stands MIN_CONTRAST_SNR noise sigmas above the background."""
     if not peak > MIN_CONTRAST_SNR * bg.sigma:
         raise MeasureFailure("no target", f"the brightest part of the target region stands {peak / bg.sigma:.1f} "
                              f"noise sigmas above the background (needs {MIN_CONTRAST_SNR:g})")
 
 
-def weighted_centroid(X, w, bg, A):
+def weighted_centroid(X: np.ndarray, w: np.ndarray, bg: Background,
+                      A: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Centroid (C1) of points X (n, d) with background-subtracted weights w and its covariance
     (C2); A is the background design matrix at the points. None when the weights do not sum
     to a positive flux."""
@@ -130,7 +134,7 @@ def weighted_centroid(X, w, bg, A):
     return x, cov + J @ bg.cov @ J.T
 
 
-def inside_chip(chip, c, l, margin):
+def inside_chip(chip: np.ndarray, c: float, l: float, margin: float) -> None:
     """MeasureFailure unless (c, l) lies at least `margin` pixels inside the chip."""
     h, w = chip.shape
     if not (margin - 0.5 <= c <= w - 0.5 - margin and margin - 0.5 <= l <= h - 0.5 - margin):

@@ -42,11 +42,15 @@ spoilt by noise) are left out. Edge points are found again around each fitted el
 passes); the variance components and the rejection are done on the last.
 """
 
+from __future__ import annotations
+
+from typing import Any
+
 import numpy as np
 from scipy.optimize import least_squares
 
 from . import centroid
-from .common import Measurement, MeasureFailure, background, grid
+from .common import Background, Measurement, MeasureFailure, background, grid
 
 PASSES = 3
 SEARCH_PX = 3              # an edge's profile reaches this far from the predicted ellipse
@@ -55,7 +59,7 @@ MIN_GROUP_REDUNDANCY = 3   # a group with less redundancy takes the pooled varia
 REJECT_SIGMA = 4.0         # edge points farther than this (standardised) from the fit are left out
 
 
-def _initial(chip, m, size_px):
+def _initial(chip: np.ndarray, m: Measurement, size_px: float) -> tuple[np.ndarray, Background]:
     """Centre from the centroid, Q from the window's second moments (uniform ellipse:
     d' M^-1 d = 4 on its boundary)."""
     h = centroid.half_window(size_px)
@@ -69,7 +73,7 @@ def _initial(chip, m, size_px):
     return np.array([m.column, m.line, Q[0, 0], Q[0, 1], Q[1, 1]]), bg
 
 
-def _roots(p, along, at):
+def _roots(p: np.ndarray, along: int, at: float) -> list[float]:
     """Both solutions of (E1) on the pixel line `at` (along = 1: a column c = at, solving for
     l; along = 0: a line l = at, solving for c)."""
     c0, l0, A, B, C = p
@@ -84,7 +88,7 @@ def _roots(p, along, at):
     return [u0 + (-b - s) / a, u0 + (-b + s) / a]
 
 
-def _edge(v, lo, inward, sigma):
+def _edge(v: np.ndarray, lo: float, inward: int, sigma: float) -> tuple[float, float] | None:
     """Gradient centroid (E2) of the profile v sampled at lo, lo + 1, ...: (edge, sigma) or
     None when the profile does not rise by 3 of its noise sigmas towards `inward`."""
     k = lo + np.arange(len(v), dtype=float)
@@ -102,7 +106,7 @@ def _edge(v, lo, inward, sigma):
     return e, sigma * float(np.sqrt(grad @ grad))
 
 
-def _edge_points(chip, sub, p, sigma):
+def _edge_points(chip: np.ndarray, sub: np.ndarray, p: np.ndarray, sigma: float) -> np.ndarray:
     """Edge points (E2) around the ellipse p: rows (c, l, along (1: l measured), sigma)."""
     c0, l0, A, B, C = p
     Q = np.array([[A, B], [B, C]])
@@ -134,7 +138,8 @@ def _edge_points(chip, sub, p, sigma):
     return np.array(out).reshape(-1, 4)
 
 
-def _residuals(p, pts):
+def _residuals(p: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Distances (n,) of the edge points from the conic p, along their measuring direction, in sigmas."""
     c0, l0, A, B, C = p
     dc, dl = pts[:, 0] - c0, pts[:, 1] - l0
     F = A * dc ** 2 + 2 * B * dc * dl + C * dl ** 2 - 1.0
@@ -142,14 +147,15 @@ def _residuals(p, pts):
     return F / grad / pts[:, 3]
 
 
-def _lsq(p, pts):
+def _lsq(p: np.ndarray, pts: np.ndarray) -> Any:
+    """scipy's Levenberg-Marquardt fit of the conic to the edge points (its OptimizeResult)."""
     fit = least_squares(_residuals, p, args=(pts,), method="lm", x_scale="jac")
     if not fit.success or not np.all(np.isfinite(fit.x)):
         raise MeasureFailure("fit did not converge", f"ellipse fit: {fit.message}")
     return fit
 
 
-def _fit(p, pts):
+def _fit(p: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, int]:
     """Fit (E3) with a variance factor per group of points (E4) and REJECT_SIGMA rejection:
     (parameters, covariance, sigma0 of the unit-weight fit, points kept)."""
     fit = _lsq(p, pts)
@@ -171,7 +177,8 @@ def _fit(p, pts):
     return fit.x, np.linalg.inv(fit.jac.T @ fit.jac), s0, len(pts)
 
 
-def measure(chip, approx, size_px, saturation=None, **_):
+def measure(chip: np.ndarray, approx: tuple[float, float], size_px: float, saturation: float | None = None,
+            **_unused: object) -> Measurement:
     """Measurement of the circular target near `approx` (chip column, line)."""
     m0 = centroid.measure(chip, approx, size_px, saturation)
     p, bg = _initial(chip, m0, size_px)

@@ -33,9 +33,11 @@ arm (left, right, up, down of the target point) is used when its cuts stand out 
 about 20 deg of the image axes are found; three passes refine the lines and the point.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
-from .common import Measurement, MeasureFailure, MIN_CONTRAST_SNR, background, check_saturation, grid, inside_chip
+from .common import Background, Measurement, MeasureFailure, MIN_CONTRAST_SNR, background, check_saturation, grid, inside_chip
 
 PASSES = 3
 MAX_SLOPE = np.tan(np.radians(20.0))
@@ -43,13 +45,14 @@ MIN_CUTS = 4
 FULL_FLUX = 0.85           # a cut with less than this share of its arm's median flux is an end cut
 
 
-def reach(target, size_px):
+def reach(target: str, size_px: float) -> float:
     """How far [px] a target's arms reach from its point: half the span of a cross, the
     length of an L's arm (size_px is the L's outer extent)."""
     return float(size_px) / 2 if target == "cross" else float(size_px)
 
 
-def _cuts(sub, bg, along, centre, slope, other_slope, r, width):
+def _cuts(sub: np.ndarray, bg: Background, along: int, centre: tuple[float, float], slope: float,
+          other_slope: float, r: float, width: float) -> list[np.ndarray]:
     """Cut centres of one bar: along = 1, the horizontal bar (cuts along columns, measuring
     l); along = 0, the vertical bar. Returns per half arm an array (k, 4): position on the arm
     axis, measured centre offset, its variance, flux / flux sigma."""
@@ -59,7 +62,7 @@ def _cuts(sub, bg, along, centre, slope, other_slope, r, width):
     excl = width / 2 + 1.5 + abs(other_slope) * hw
     end = 1.0 + 2 * abs(slope) * width
     n_u, n_w = (sub.shape[1], sub.shape[0]) if along == 1 else (sub.shape[0], sub.shape[1])
-    halves = ([], [])
+    halves: tuple[list[tuple[float, float, float, float]], list[tuple[float, float, float, float]]] = ([], [])
     for u in range(int(np.ceil(u0 - r + end)), int(np.floor(u0 + r - end)) + 1):
         x = u - u0
         w_pred = w0 + slope * x
@@ -82,7 +85,7 @@ def _cuts(sub, bg, along, centre, slope, other_slope, r, width):
     return [np.array(h).reshape(-1, 4) for h in halves]
 
 
-def _fit_line(cuts):
+def _fit_line(cuts: list[np.ndarray]) -> tuple[float, float, np.ndarray, float, int] | None:
     """(a, b, cov 2x2, s0^2, n) of (L1) through the usable cuts of the present half arms:
     finite cuts carrying at least FULL_FLUX of their half arm's median flux (a cut through
     the blurred end of an arm is left out; so are cuts beyond it)."""
@@ -103,7 +106,7 @@ def _fit_line(cuts):
     return x[0], x[1], s0_sq * Ni, s0_sq, len(pts)
 
 
-def intersection(aH, bH, aV, bV):
+def intersection(aH: float, bH: float, aV: float, bV: float) -> tuple[float, float, np.ndarray]:
     """(x, y) of (L2) and its Jacobian (L3) in (a_H, b_H, a_V, b_V), 2 x 4."""
     D = 1.0 - bH * bV
     x = (aV + bV * aH) / D
@@ -113,7 +116,8 @@ def intersection(aH, bH, aV, bV):
     return x, y, np.stack([dx, dy])
 
 
-def measure(chip, approx, size_px, width_px=None, saturation=None, target="cross", **_):
+def measure(chip: np.ndarray, approx: tuple[float, float], size_px: float, width_px: float | None = None,
+            saturation: float | None = None, target: str = "cross", **_unused: object) -> Measurement:
     """Measurement of the cross or L target near `approx` (chip column, line)."""
     if not width_px or not width_px > 0:
         raise ValueError("the lines method needs the bar width of the target (width_px)")

@@ -4,18 +4,24 @@ crosses and L targets; centroid on request for circles and crosses, whose centro
 point; an L's centroid is not).
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable
+
 import numpy as np
+import numpy.typing as npt
 
 from . import centroid, ellipse, lines
+from .common import Measurement
 
 TARGETS = ("circle", "cross", "L")
-METHODS = {"centroid": centroid.measure, "ellipse": ellipse.measure, "lines": lines.measure}
+METHODS: dict[str, Callable[..., Measurement]] = {"centroid": centroid.measure, "ellipse": ellipse.measure, "lines": lines.measure}
 DEFAULT_METHOD = {"circle": "ellipse", "cross": "lines", "L": "lines"}
 APPROX_PX = 2              # how far an approximate position may lie from the target
 ALLOWED = {"circle": ("centroid", "ellipse"), "cross": ("centroid", "lines"), "L": ("lines",)}
 
 
-def min_chip_side(target, size_px, width_px=None):
+def min_chip_side(target: str, size_px: float, width_px: float | None = None) -> int:
     """Smallest chip side [px] that shows the whole target, its blur and a background ring
     (2 px) on every side, with the approximate position up to APPROX_PX from the target."""
     if target == "L":
@@ -25,7 +31,7 @@ def min_chip_side(target, size_px, width_px=None):
     return int(2 * (np.ceil(half) + 2 + APPROX_PX) + 1)
 
 
-def check_method(target, method):
+def check_method(target: str, method: str | None) -> str:
     """The method to use for `target` (`method` None: the default); ValueError if it does not apply."""
     if target not in TARGETS:
         raise ValueError(f"unknown target kind {target!r}; kinds: {', '.join(TARGETS)}")
@@ -37,7 +43,9 @@ def check_method(target, method):
     return method
 
 
-def measure_chip(chip, approx, target, size_px, width_px=None, method=None, saturation=None):
+def measure_chip(chip: npt.ArrayLike, approx: tuple[float, float], target: str, size_px: float,
+                 width_px: float | None = None, method: str | None = None,
+                 saturation: float | None = None) -> Measurement:
     """Measurement of the `target` near `approx` (chip column, line) on a 2-D float chip."""
     method = check_method(target, method)
     return METHODS[method](np.asarray(chip, dtype=float), approx, size_px=size_px, width_px=width_px,
