@@ -12,13 +12,21 @@ geodetic frame: E, N, U at each checkpoint.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.frames import ecef_to_geodetic, enu_axes
 from pbcal.factors.platform_models import ECEF
+
+if TYPE_CHECKING:
+    from pbcal.factors.sensor_model import ImageModel
+
+    from .ground import GroundPoints, ImageMeasurements
 
 from .statistics import bias_t_test, rmse
 
@@ -45,14 +53,16 @@ class MultiImageCheckpoints:
     convergence_deg: np.ndarray      # (n,) largest angle between the point's rays [deg]: the height's lever
 
 
-def enu_errors(est, ref):
+def enu_errors(est: npt.ArrayLike, ref: npt.ArrayLike) -> np.ndarray:
     """(n, 3) estimated - surveyed (ECEF) in the geodetic E, N, U axes at each surveyed point
     (factors.frames.enu_axes): the same as in a topocentric frame over one scene, and right for
     points far apart (blocks of several scenes)."""
     return np.einsum("nij,ni->nj", enu_axes(ref), np.asarray(est, dtype=float) - np.asarray(ref, dtype=float))
 
 
-def evaluate_checkpoints(model, state, m, g, check_ids, chk_idx, obs_of):
+def evaluate_checkpoints(model: ImageModel, state: Mapping[str, np.ndarray], m: ImageMeasurements, g: GroundPoints,
+                         check_ids: Sequence[str], chk_idx: Sequence[int] | np.ndarray,
+                         obs_of: Mapping[str, Sequence[int]]) -> Checkpoints:
     """Intersect every checkpoint measurement (m: ImageMeasurements) at the point's own
     height; errors against the surveyed coordinates (g: GroundPoints) in E, N, U at each point."""
     pairs = [(p, i, r) for i, p in zip(chk_idx, check_ids) for r in obs_of.get(p, [])]
@@ -73,7 +83,9 @@ def evaluate_checkpoints(model, state, m, g, check_ids, chk_idx, obs_of):
     return Checkpoints(ids, err, float(rmse(err[:, 0])), float(rmse(err[:, 1])), t_e, t_n, tc)
 
 
-def multi_image_checkpoints(rays, ground, check_ids, per_image):
+def multi_image_checkpoints(rays: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], ground: GroundPoints,
+                            check_ids: Sequence[str],
+                            per_image: dict[str, Checkpoints]) -> MultiImageCheckpoints | None:
     """`rays`: [(checkpoint index per ray (n,), origins (n, 3), directions (n, 3))] in ECEF;
     None when no checkpoint is seen by two well separated rays."""
     if not rays:
@@ -93,7 +105,7 @@ def multi_image_checkpoints(rays, ground, check_ids, per_image):
                                  convergence_angles(g, d, len(check_ids))[ok])
 
 
-def convergence_angles(group, directions, n_groups):
+def convergence_angles(group: np.ndarray, directions: np.ndarray, n_groups: int) -> np.ndarray:
     """(n_groups,) the largest angle [deg] between a group's first ray and its others (for two
     rays: their intersection angle). Height errors of an intersection grow as the planimetric
     ones divided by about tan(angle): nearly parallel rays fix E, N and leave U weak."""

@@ -8,11 +8,16 @@ collinear position-rotation designs, e.g. omega with Y0 and phi with X0).
 The covariance is unscaled (a-priori sigma0 = 1): multiply by sigma0^2 for the scaled one.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
 import gtsam
 import numpy as np
 
 
-def joint_covariance(linear, ordering, keys):
+def joint_covariance(linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering,
+                     keys: Sequence[int]) -> np.ndarray:
     """Joint covariance (n, n) of `keys` (in that order) from the QR-eliminated Bayes tree."""
     if not keys:
         return np.zeros((0, 0))
@@ -20,7 +25,8 @@ def joint_covariance(linear, ordering, keys):
     return bt.jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix()
 
 
-def point_covariances(linear, ordering, nonpoint_keys, point_keys):
+def point_covariances(linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering, nonpoint_keys: Iterable[int],
+                      point_keys: Iterable[int]) -> np.ndarray:
     """(n, 3, 3) marginal covariances (object frame, unscaled) of the Point3 keys
     `point_keys`, from one QR elimination. Each is read from the joint marginal with the
     non-point keys: the marginal of a lone point key goes through a Cholesky-like path that

@@ -1,16 +1,20 @@
 """Robust kernels (M-estimators) of an adjustment, on the norm of each observation's whitened
 2-D residual (GTSAM's mEstimator, applied per collinearity factor)."""
 
+from __future__ import annotations
+
+from typing import Any
+
 import gtsam
 
-KERNELS = {            # name -> (constructor, default tuning constant in sigmas: 95 % efficiency)
+KERNELS: dict[str, tuple[Any, float]] = {            # name -> (constructor, default tuning constant in sigmas: 95 % efficiency)
     "huber": (gtsam.noiseModel.mEstimator.Huber, 1.345),
     "cauchy": (gtsam.noiseModel.mEstimator.Cauchy, 2.3849),
     "tukey": (gtsam.noiseModel.mEstimator.Tukey, 4.6851),
 }
 
 
-def kernel(name, c=None):
+def kernel(name: str, c: float | None = None) -> gtsam.noiseModel.mEstimator.Base:
     """gtsam.noiseModel.mEstimator of `name` (huber, cauchy, tukey) with tuning constant c
     in whitened units (sigmas; default: 95 % asymptotic efficiency under Gaussian noise).
     Weights on the norm u of the whitened 2-D residual: Huber w = min(1, c/u);

@@ -12,9 +12,12 @@
   critical t(n - 1; 1 - alpha/2).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from scipy import stats
 
 
@@ -28,18 +31,20 @@ class ChiSquareTest:
     alpha: float
 
     @property
-    def passed(self):
+    def passed(self) -> bool:
+        """True when vtpv lies within the test's two-sided acceptance interval."""
         return self.lower <= self.vtpv <= self.upper
 
 
-def chi_square_test(vtpv, redundancy, alpha=0.05):
+def chi_square_test(vtpv: float, redundancy: int, alpha: float = 0.05) -> ChiSquareTest:
+    """The global test of the variance factor: vtpv against chi^2(redundancy) at level alpha."""
     if redundancy <= 0:
         raise ValueError(f"redundancy is {redundancy}: the adjustment has no degrees of freedom")
     lo, hi = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], redundancy)
     return ChiSquareTest(float(vtpv), int(redundancy), float(vtpv) / redundancy, float(lo), float(hi), alpha)
 
 
-def bias_t_test(errors, alpha=0.05):
+def bias_t_test(errors: npt.ArrayLike, alpha: float = 0.05) -> tuple[float, float]:
     """(t statistic, critical value) of H0: mean error = 0 (the PRISM paper Eq. 24)."""
     e = np.asarray(errors, dtype=float)
     n = e.size
@@ -50,12 +55,14 @@ def bias_t_test(errors, alpha=0.05):
     return float(t), float(stats.t.ppf(1 - alpha / 2, n - 1))
 
 
-def rmse(x, axis=0):
+def rmse(x: npt.ArrayLike, axis: int = 0) -> np.ndarray:
+    """Root mean square of x along `axis`."""
     x = np.asarray(x, dtype=float)
     return np.sqrt(np.mean(x * x, axis=axis))
 
 
-def correlation(cov):
+def correlation(cov: np.ndarray) -> np.ndarray:
+    """Correlation matrix of a covariance matrix."""
     s = np.sqrt(np.diag(cov))
     return cov / np.outer(s, s)
 
@@ -64,20 +71,24 @@ class AdjustmentSummary:
     """Shared read-outs of a solved adjustment; the class using it provides `chi2`
     (ChiSquareTest), `covariance` (unscaled, a-priori sigma0 = 1) and `parameter_names`."""
 
+    chi2: ChiSquareTest
+    covariance: np.ndarray
+    parameter_names: list[str]
+
     @property
-    def sigma0_sq(self):
+    def sigma0_sq(self) -> float:
         return self.chi2.sigma0_sq
 
     @property
-    def covariance_scaled(self):
+    def covariance_scaled(self) -> np.ndarray:
         """Covariance scaled by the a-posteriori sigma0^2."""
         return self.covariance * self.sigma0_sq
 
     @property
-    def correlation(self):
+    def correlation(self) -> np.ndarray:
         return correlation(self.covariance)
 
-    def sigmas(self, scaled=False):
+    def sigmas(self, scaled: bool = False) -> dict[str, float]:
         """{parameter name: sigma}, unscaled or scaled by the a-posteriori sigma0."""
         c = self.covariance_scaled if scaled else self.covariance
         return dict(zip(self.parameter_names, np.sqrt(np.diag(c))))
