@@ -12,6 +12,7 @@ import base64
 import os
 import sys
 import time
+from typing import Any
 
 from pbcal.factors.interior import CCD, INTERIOR
 from pbcal.factors.mounting import MOUNTING
@@ -107,7 +108,7 @@ def cmd_calibration_experiments(args: argparse.Namespace) -> int:
     seed_range(args.seeds, args.first_seed)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
-    first = {}
+    first: dict[str, Any] = {}
 
     with Progress(args.seeds, "calibrations", "seed", quiet=args.quiet) as bar:
         def progress(seed, res):

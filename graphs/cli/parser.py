@@ -52,7 +52,7 @@ def numbers_as_values(argv: Sequence[str]) -> list[str]:
     """`argv` with every negative number before a '--' (-5, -0.5, -1e3, -inf) marked as a
     value, for every command: argparse takes '-1e3' for an option. The mark is a leading
     space, which int() and float() ignore; after '--' everything is a value anyway."""
-    out = []
+    out: list[str] = []
     for i, a in enumerate(argv):
         if a == "--":
             return out + list(argv[i:])

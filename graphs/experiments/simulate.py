@@ -5,6 +5,8 @@ this room configure it (graphs.experiments.prism, calibration_runs, band_runs, j
 through the job writers of graphs.jobs.write.
 """
 
+from collections.abc import Callable
+
 from pbcal.factors.interior import CCD, CCD_NAMES, INTERIOR, NAMES as IOP_NAMES
 from pbcal.factors.jitter import ANGLES, JITTER
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
@@ -108,5 +110,5 @@ def _jitter(folder, seed, **_):
 
 
 # scenario -> writer(folder, seed, **options) -> path of job.toml; each also writes truth.json
-SIMULATED_JOBS = {"prism": _prism, "prism-calibration": _calibration, "strip": _strip, "pleiades": _pleiades,
+SIMULATED_JOBS: dict[str, Callable[..., str]] = {"prism": _prism, "prism-calibration": _calibration, "strip": _strip, "pleiades": _pleiades,
                   "jitter": _jitter}
