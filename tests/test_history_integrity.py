@@ -497,7 +497,7 @@ import os, sqlite3
 con = sqlite3.connect({str(db)!r}, isolation_level=None)
 con.execute("PRAGMA cache_size = 1")
 con.execute("BEGIN IMMEDIATE")
-con.executemany("INSERT INTO estimates VALUES (1, ?, 'free', 0.0, 1.0)", [(f"x{{i}}" * 50,) for i in range(3000)])
+con.executemany("INSERT INTO estimates (run_id, name, mode, value, sigma) VALUES (1, ?, 'free', 0.0, 1.0)", [(f"x{{i}}" * 50,) for i in range(3000)])
 os._exit(9)
 """], check=False)
     assert os.path.exists(f"{db}-journal")

@@ -152,15 +152,14 @@ def test_damaged_jitter_entry_is_refused_by_name(job, tmp_path, capsys, damage, 
 def test_report_replaces_neither_report_when_one_fails(job, tmp_path, monkeypatch):
     """report.md is rendered with report.html before either is written: an html that
     cannot be rendered leaves both as they were."""
-    import pbcal.graphs.output.job_report as job_report
-    from pbcal.graphs.output.results import render_reports
+    import pbcal.graphs.output.results as results
     base, _, _ = job
     shutil.copytree(base / "job" / "result", tmp_path / "r")
     (tmp_path / "r" / "report.md").write_text("old")
 
     def fail(*_):
         raise ValueError("no html")
-    monkeypatch.setattr(job_report, "report_html", fail)
+    monkeypatch.setattr(results, "report_html", fail)
     with pytest.raises(ValueError, match="no html"):
-        render_reports(tmp_path / "r")
+        results.render_reports(tmp_path / "r")
     assert (tmp_path / "r" / "report.md").read_text() == "old"
