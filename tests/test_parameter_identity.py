@@ -8,7 +8,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from pbcal.graphs.adjustment.keys import Label, block_label, parameter_label, parse_label
+from pbcal.graphs.adjustment.keys import Label, block_label, interior_key, parameter_label, parse_label
 from pbcal.graphs.cli import main
 
 AWKWARD = ["img.1", "cam.a [1]", "a]b", "[x]", "a.b]c[d", " spaced  id ", "", "pass0"]
@@ -99,3 +99,41 @@ def test_awkward_ids_from_the_job_file_to_the_history_and_back(tmp_path):
     with sqlite3.connect(db) as con:
         kinds = {r[0] for r in con.execute("SELECT DISTINCT kind FROM estimates")}
     assert kinds == {"interior", "ccd", "mounting"}
+
+
+def test_awkward_camera_and_arc_ids_through_a_strip_run(simulated_job, tmp_path):
+    """A strip job (3 cameras, one arc: every camera and arc block shows its owner) whose camera,
+    arc and image ids hold '.', '[', ']' and blanks runs; every label of results.json reads
+    back to its stored kind and owner, the report re-renders, and a joint prior of a camera
+    block named by such a label enters the graph."""
+    import dataclasses
+
+    from pbcal.graphs.adjustment.assembler import assemble
+    from pbcal.graphs.jobs import load_job
+    d = simulated_job.copy("strip", tmp_path / "strip")
+    cameras = {"forward": "fw.d]", "nadir": "cam.a [1]", "backward": "[b.w]"}
+    job = (d / "job.toml").read_text()
+    for old, new in cameras.items():
+        job = job.replace(f'name = "{old}"', f"name = {json.dumps(new)}").replace(
+            f'camera = "{old}"', f"camera = {json.dumps(new)}")
+    job = job.replace('name = "pass"', 'name = "arc.1 [x]"').replace('arc = "pass"', 'arc = "arc.1 [x]"')
+    (d / "job.toml").write_text(job)
+    _rename_images(d, {"nadir0": "img.1", "backward1": "b.1]"})
+    assert run("run", d / "job.toml", "-q") == 0
+    doc = json.loads((d / "result" / "results.json").read_text())
+    est = doc["estimates"]
+    assert est["interior[cam.a [1]].df"]["owner"] == "cam.a [1]" and est["interior[cam.a [1]].df"]["kind"] == "interior"
+    assert est["orbit[arc.1 [x]].X0"]["owner"] == "arc.1 [x]" and est["attitude[b.1]].pitch0"]["owner"] == "b.1]"
+    for label, e in est.items():
+        p = parse_label(label)
+        assert (p.kind, p.owner, p.ccd, p.band) == (e["kind"], e["owner"], e["ccd"], e["band"])
+    assert run("report", d / "result", "-q") == 0 and "interior[cam.a [1]].df" in (d / "result" / "report.md").read_text()
+
+    loaded = load_job(d / "job.toml")
+    names = ["interior[cam.a [1]].df", "interior[fw.d]].df"]
+    adj = dataclasses.replace(loaded.adjustment, joint_priors=[(names, [0.0, 0.0], np.diag([1e-8, 1e-8]))])
+    asm = assemble(adj)
+    cams = [c.name for c in adj.cameras]
+    joint = [asm.priors.at(i) for i in range(asm.priors.size()) if len(asm.priors.at(i).keys()) == 2]
+    assert [sorted(f.keys()) for f in joint] == [sorted(interior_key(cams.index(n)) for n in ("cam.a [1]", "fw.d]"))]
+    assert joint[0].dim() == 2
