@@ -8,7 +8,7 @@ into a graph; ``estimated`` reads the solved blocks back.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -16,8 +16,9 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.collinearity_factor import ImageObservations, parameter_prior
+from pbcal.factors.parameters import ParameterBlock
 
-from .keys import ParameterId
+from .keys import BlockId, ParameterId
 
 if TYPE_CHECKING:
     from .optimizer import GraphSystem
@@ -25,12 +26,12 @@ if TYPE_CHECKING:
 
 
 class Variables:
-    def __init__(self):
-        self.ids = {}          # key -> keys.BlockId
-        self.labels = {}       # key -> label (e.g. "trajectory", "ccd2", "attitude[pass0]")
-        self.blocks = {}       # key -> ParameterBlock
+    def __init__(self) -> None:
+        self.ids: dict[int, BlockId] = {}          # key -> keys.BlockId
+        self.labels: dict[int, str] = {}           # key -> label (e.g. "trajectory", "ccd2", "attitude[pass0]")
+        self.blocks: dict[int, ParameterBlock] = {}   # key -> ParameterBlock
 
-    def add(self, block_id, block):
+    def add(self, block_id: BlockId, block: ParameterBlock) -> int | None:
         """Register `block` under its id (keys.BlockId); returns the key, or None if
         nothing in it is variable."""
         if block.n_variables == 0:
@@ -41,20 +42,20 @@ class Variables:
         self.ids[key], self.labels[key], self.blocks[key] = block_id, block_id.label, block
         return key
 
-    def parameter_ids(self, key):
+    def parameter_ids(self, key: int) -> list[ParameterId]:
         """keys.ParameterId of the variables of block `key`, in variable order."""
         b = self.blocks[key]
         units = b.units or ("",) * len(b.names)
         return [ParameterId(self.ids[key], b.names[i], units[i]) for i in b.variable_index]
 
     @property
-    def keys(self):
+    def keys(self) -> list[int]:
         return list(self.blocks)
 
-    def names(self, key):
+    def names(self, key: int) -> list[str]:
         return [p.label for p in self.parameter_ids(key)]
 
-    def insert(self, graph, values, joint=()):
+    def insert(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, joint: Collection[str] = ()) -> int:
         """Initial values and priors; returns the number of prior rows added. `joint`: labels
         of weighted parameters whose prior is a joint prior (added by the caller)."""
         rows = 0
@@ -67,7 +68,7 @@ class Variables:
                 rows += block.weighted_index.size - len([i for i in exclude if i in set(block.weighted_index)])
         return rows
 
-    def estimated(self, values):
+    def estimated(self, values: gtsam.Values) -> dict[int, ParameterBlock]:
         """{key: block with the solved values}."""
         return {k: b.with_values(b.full(values.atVector(k))) for k, b in self.blocks.items()}
 
@@ -89,13 +90,13 @@ class Solution:
     batches: list[tuple[str, ImageObservations, np.ndarray]] = field(default_factory=list)
 
     @property
-    def graph(self):
+    def graph(self) -> gtsam.NonlinearFactorGraph:
         """The solved factor graph (made from `source` on first use)."""
         if callable(self.source):
             self.source = self.source()
         return self.source
 
     @property
-    def linear(self):
+    def linear(self) -> gtsam.GaussianFactorGraph:
         """The GaussianFactorGraph of the linearization at `values`."""
         return self.system.graph

@@ -14,16 +14,23 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import gtsam
 import numpy as np
+import numpy.typing as npt
 
 from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.domain import ModelDomainError
-from pbcal.factors.focal_plane import in_image
-from pbcal.factors.frames import enu_axes
+from pbcal.factors.focal_plane import Camera, in_image
+from pbcal.factors.frames import EcefFrame, TopocentricFrame, enu_axes
+from pbcal.factors.sensor_model import ImageModel
 from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE, paused_gc
+
+if TYPE_CHECKING:
+    from .assembler import Adjustment, ImageBlocks
 
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
 
@@ -50,7 +57,7 @@ class ImageMeasurements:
     sigma_px: np.ndarray
     band: np.ndarray | None = None
 
-    def rows(self, keep):
+    def rows(self, keep: npt.ArrayLike) -> ImageMeasurements:
         """The measurements of rows `keep` (indices)."""
         keep = np.asarray(keep, dtype=int)
         return ImageMeasurements([self.point_ids[k] for k in keep], np.asarray(self.ccd)[keep],
@@ -59,7 +66,7 @@ class ImageMeasurements:
                                  None if self.band is None else np.asarray(self.band)[keep])
 
 
-def _index(pos, wanted, what):
+def _index(pos: Mapping[str, int], wanted: Sequence[str], what: str) -> np.ndarray:
     """Rows of the ids `wanted` in the ground points (`pos`: id -> row)."""
     if not pos.keys() >= set(wanted):
         missing = [w for w in wanted if w not in pos]
@@ -67,14 +74,14 @@ def _index(pos, wanted, what):
     return np.fromiter(map(pos.__getitem__, wanted), dtype=int, count=len(wanted))
 
 
-def ids_text(ids):
+def ids_text(ids: Iterable[str]) -> str:
     """At most ten ids, comma-separated, with the count of the rest."""
     ids = list(ids)
     return ", ".join(map(str, ids[:10])) + (f" (and {len(ids) - 10} more)" if len(ids) > 10 else "")
 
 
 
-def _first_bad(m, bad, what):
+def _first_bad(m: ImageMeasurements, bad: np.ndarray, what: str) -> str:
     rows = np.flatnonzero(bad)
     r = rows[0]
     return (f"measurements: {len(rows)} row(s) {what}, first row {r} (point {m.point_ids[r]}: "
@@ -82,7 +89,7 @@ def _first_bad(m, bad, what):
 
 
 
-def validate_measurements(camera, m):
+def validate_measurements(camera: Camera, m: ImageMeasurements) -> None:
     """Refuse bad measurements (module docstring); the rows of each band are checked
     against that band's image (factors.focal_plane.Camera.band_camera)."""
     if m.band is None:
@@ -95,7 +102,7 @@ def validate_measurements(camera, m):
         _validate_band(camera.band_camera(b), m.rows(np.flatnonzero(band == b)))
 
 
-def _validate_band(camera, m):
+def _validate_band(camera: Camera, m: ImageMeasurements) -> None:
     n = len(m.point_ids)
     for name in ("ccd", "C", "L", "sigma_px"):
         a = np.asarray(getattr(m, name))
@@ -130,7 +137,8 @@ def _validate_band(camera, m):
 
 
 
-def project_points(model, state, X):
+def project_points(model: ImageModel, state: Mapping[str, np.ndarray],
+                   X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ccd, C, L) of object-frame points X (n, 3) with `model` at `state`; NaN columns and
     lines (CCD 0) for points the model refuses (ModelDomainError: behind the camera, no
     convergence); any other exception of the model propagates."""
@@ -146,7 +154,8 @@ def project_points(model, state, X):
         return ccd, C, L
 
 
-def check_in_scene(model, state, X, ids, what="GCP", margin=OUTSIDE_MARGIN_PX):
+def check_in_scene(model: ImageModel, state: Mapping[str, np.ndarray], X: np.ndarray, ids: Sequence[str],
+                   what: str | Sequence[str] = "GCP", margin: float = OUTSIDE_MARGIN_PX) -> None:
     """Points projected with the metadata geometry must fall in (or near) the image; a point
     that cannot be projected at all (the model refuses it with ModelDomainError: behind the
     camera, no convergence) is outside too. `what`: the kind of every point ("GCP") or one
@@ -160,14 +169,15 @@ def check_in_scene(model, state, X, ids, what="GCP", margin=OUTSIDE_MARGIN_PX):
     if not np.all(inside):
         kinds = [what] * len(ids) if isinstance(what, str) else list(what)
         outside = np.flatnonzero(~inside)
-        first = kinds[outside[0]]
-        bad = [ids[i] for i in outside if kinds[i] == first]
+        first = kinds[int(outside[0])]
+        bad = [ids[i] for i in outside.tolist() if kinds[i] == first]
         raise ValueError(f"{first}(s) {ids_text(bad)} lie outside the scene (projected with the metadata "
                          f"geometry, margin {m:g} px); check their coordinates")
 
 
 
-def check_ground(g, gcp_ids, check_ids):
+def check_ground(g: GroundPoints, gcp_ids: Sequence[str],
+                 check_ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Index the ground points of a job: refuse bad shapes, repeated or unknown ids, points
     that are both GCP and checkpoint, NaN coordinates and missing GCP sigmas."""
     n = len(g.ids)
@@ -190,15 +200,15 @@ def check_ground(g, gcp_ids, check_ids):
     chk_idx = _index(pos, check_ids, "checkpoints")
     X, sigma = np.asarray(g.X, dtype=float), np.asarray(g.sigma, dtype=float)
     for what, ids, idx in (("GCP", gcp_ids, gcp_idx), ("checkpoint", check_ids, chk_idx)):
-        bad = np.flatnonzero(~np.all(np.isfinite(X[idx]), axis=1)) if len(idx) else []
+        bad: list[int] = np.flatnonzero(~np.all(np.isfinite(X[idx]), axis=1)).tolist() if len(idx) else []
         if len(bad):
             raise ValueError(f"{what}(s) {ids_text(ids[i] for i in bad)} have NaN or infinite coordinates")
     s = sigma[gcp_idx] if len(gcp_idx) else np.ones((0, 3))
-    bad = np.flatnonzero(~np.all(np.isfinite(s) & (s > 0), axis=1))
+    bad = np.flatnonzero(~np.all(np.isfinite(s) & (s > 0), axis=1)).tolist()
     if len(bad):
         raise ValueError(f"GCP(s) {ids_text(gcp_ids[i] for i in bad)} need finite positive sigmas (E, N, U)")
     lo, hi = SIGMA_GROUND_RANGE
-    bad = np.flatnonzero(np.any((s < lo) | (s > hi), axis=1))
+    bad = np.flatnonzero(np.any((s < lo) | (s > hi), axis=1)).tolist()
     if len(bad):
         raise ValueError(f"GCP(s) {ids_text(gcp_ids[i] for i in bad)} have sigmas outside the physical sanity "
                          f"range [{lo:g}, {hi:g}] m")
@@ -206,10 +216,10 @@ def check_ground(g, gcp_ids, check_ids):
 
 
 
-def rows_by_point(m):
+def rows_by_point(m: ImageMeasurements) -> dict[str, list[int]]:
     """{point id: [rows of the measurements]} (linear; the garbage collector paused while the
     lists are built, see scenarios.files.paused_gc)."""
-    out = {}
+    out: dict[str, list[int]] = {}
     with paused_gc():
         for row, pid in enumerate(m.point_ids):
             out.setdefault(pid, []).append(row)
@@ -217,7 +227,9 @@ def rows_by_point(m):
 
 
 
-def add_gcp_priors(graph, values, ground, gcp_ids, gcp_idx, gcp_key, frame):
+def add_gcp_priors(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ground: GroundPoints,
+                   gcp_ids: Sequence[str], gcp_idx: Sequence[int] | np.ndarray, gcp_key: Mapping[str, int],
+                   frame: EcefFrame | TopocentricFrame) -> int:
     """Point3 variable and survey prior per GCP; sigmas are E, N, U at the GCP (geodetic axes,
     factors.frames.enu_axes), rotated into the object frame. Returns the number of prior rows."""
     g = ground
@@ -231,14 +243,20 @@ def add_gcp_priors(graph, values, ground, gcp_ids, gcp_idx, gcp_key, frame):
     return 3 * len(gcp_ids)
 
 
-def initial_tie_points(adj, state_of, models, obs=None):
+def initial_tie_points(adj: Adjustment, state_of: Callable[[ImageBlocks], Mapping[str, np.ndarray]],
+                       models: Mapping[str, ImageModel],
+                       obs: Mapping[str, Mapping[str, list[int]]] | None = None) -> dict[str, np.ndarray]:
     """{id: initial object-frame point} of measured points without coordinates: the
     least-squares intersection of their rays with the images' states `state_of(img)`
     (assemble: the initial ones; a preliminary solution's to restart from it). `obs`: the
     rows of each image's measurements by point (default computed)."""
     obs = obs if obs is not None else {img.name: rows_by_point(img.measurements) for img in adj.images}
     known = set(adj.gcp_ids) | set(adj.check_ids)
-    ids, index, group, org, dirs = [], {}, [], [], []
+    ids: list[str] = []
+    index: dict[str, int] = {}
+    group: list[int] = []
+    org: list[np.ndarray] = []
+    dirs: list[np.ndarray] = []
     for img in adj.images:
         m = img.measurements
         rows = np.array([r for p, rr in obs[img.name].items() if p not in known for r in rr], dtype=int)

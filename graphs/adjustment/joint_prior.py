@@ -12,13 +12,21 @@ the block of key_r and zeros elsewhere. Used alone on a graph, the factor reprod
 covariance as the marginal covariance of the selected entries.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+
 import gtsam
 import numpy as np
+import numpy.typing as npt
+
+from pbcal.factors.parameters import ParameterBlock
 
 from .keys import key_name, parameter_label
 
 
-def joint_prior_factor(entries, mean, covariance):
+def joint_prior_factor(entries: Iterable[tuple[int, int]], mean: npt.ArrayLike,
+                       covariance: npt.ArrayLike) -> gtsam.CustomFactor:
     """gtsam.CustomFactor: Gaussian prior with `mean` and `covariance` (n x n, positive definite)
     on the n entries [(gtsam key, index within that key's Vector variable), ...]."""
     entries = [(int(k), int(i)) for k, i in entries]
@@ -44,9 +52,9 @@ def joint_prior_factor(entries, mean, covariance):
     keys = list(dict.fromkeys(k for k, _ in entries))             # distinct, in order of appearance
     rows = {k: [(r, i) for r, (kk, i) in enumerate(entries) if kk == k] for k in keys}
 
-    def error(this, values, H):
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
         x = np.empty(n)
-        dims = {}
+        dims: dict[int, int] = {}
         for k in keys:
             v = values.atVector(k)
             dims[k] = v.size
@@ -66,7 +74,8 @@ def joint_prior_factor(entries, mean, covariance):
     return gtsam.CustomFactor(gtsam.noiseModel.Gaussian.Covariance(cov), keys, error)
 
 
-def joint_prior_entries(names, labels, blocks):
+def joint_prior_entries(names: Sequence[str], labels: Mapping[int, str],
+                        blocks: Mapping[int, ParameterBlock]) -> list[tuple[int, int]]:
     """(gtsam key, variable index) of each parameter name "label.parameter", given the keys'
     labels ({key: label}) and parameter blocks ({key: ParameterBlock}), e.g. those of
     graphs.adjustment.assembly.Variables. A name whose parameter is no variable is an error.

@@ -31,6 +31,7 @@ Keys:
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import gtsam
@@ -47,51 +48,51 @@ KNOTS_PER_IMAGE = 100000      # factors.jitter.MAX_KNOTS
 CAMERA_KINDS = (INTERIOR, CCD, MOUNTING)     # the camera blocks shared across campaigns (the history's)
 
 
-def trajectory_key(j):
+def trajectory_key(j: int) -> int:
     return gtsam.symbol(TRAJECTORY_KEY, j)
 
 
-def attitude_key(j):
+def attitude_key(j: int) -> int:
     return gtsam.symbol(ATTITUDE_KEY, j)
 
 
-def interior_key(c):
+def interior_key(c: int) -> int:
     return gtsam.symbol(INTERIOR_KEY, c)
 
 
-def ccd_key(i, camera=0):
+def ccd_key(i: int, camera: int = 0) -> int:
     return gtsam.symbol(CCD_KEY, camera * CCDS_PER_CAMERA + i)
 
 
-def band_key(b, camera=0):
+def band_key(b: int, camera: int = 0) -> int:
     return gtsam.symbol(BAND_KEY, camera * BANDS_PER_CAMERA + b)
 
 
-def mounting_key(c):
+def mounting_key(c: int) -> int:
     return gtsam.symbol(MOUNTING_KEY, c)
 
 
-def time_offset_key(j):
+def time_offset_key(j: int) -> int:
     return gtsam.symbol(TIME_OFFSET_KEY, j)
 
 
-def focal_plane_key(j):
+def focal_plane_key(j: int) -> int:
     return gtsam.symbol(FOCAL_PLANE_KEY, j)
 
 
-def knot_key(j, k):
+def knot_key(j: int, k: int) -> int:
     return gtsam.symbol(JITTER_KEY, j * KNOTS_PER_IMAGE + k)
 
 
-def orbit_key(a):
+def orbit_key(a: int) -> int:
     return trajectory_key(ORBIT_KEY0 + a)
 
 
-def point_key(n):
+def point_key(n: int) -> int:
     return gtsam.symbol(POINT_KEY, n)
 
 
-def key_name(key):
+def key_name(key: int) -> str:
     s = gtsam.Symbol(key)
     return f"{chr(s.chr())}{s.index()}"
 
@@ -139,7 +140,7 @@ def parameter_label(block: str, name: str) -> str:
     return f"{block}.{name}"
 
 
-def labelled(block: str, names, values) -> dict:
+def labelled(block: str, names: Iterable[str], values: Iterable[float]) -> dict[str, float]:
     """{label.name: value} of the parameters `names` of the block labelled `block` (block_label),
     e.g. the truth of a simulated block."""
     return {parameter_label(block, n): float(v) for n, v in zip(names, values)}
