@@ -30,18 +30,31 @@ constructor of a JacobianFactor taking any number of keys; as a factor it is a
 JacobianFactor (its error, Jacobian and elimination are the factor's).
 """
 
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, cast
+
 import gtsam
 import numpy as np
 
+from pbcal.factors.collinearity_factor import ImageObservations
+
 from .optimizer import hessian_diagonal, key_dimensions
+from .robust import MEstimator
+
+# (kind, slot, key, dim, rows or None) of _sources: slot and key depend on the kind (slot a
+# variable role's index, key an int; of "family" slot (family, index); of "knot" slot the
+# support slot 0..3, key the (N,) knot keys), which mypy cannot follow: Any
+Source = tuple[str, Any, Any, int, np.ndarray | None]
 
 
-def _sources(batch):
+def _sources(batch: ImageObservations) -> list[Source]:
     """Jacobian sources of a batch: [(kind, slot, key, dim, rows or None (all))]; kind
     "image" (slot: variable role), a per-observation family (slot: (family, index)) or a
     jitter support slot s (0..3), kind "knot", with `key` the (N,) knot keys of its
     observations."""
-    src = [("image", s, int(batch.blocks[role][1]), batch.blocks[role][0].n_variables, None)
+    src: list[Source] = [("image", s, int(batch.blocks[role][1]), batch.blocks[role][0].n_variables, None)
            for s, role in enumerate(batch.variable_roles)]
     for f, fam in batch.family_blocks.items():
         for c, (block, key) in enumerate(fam):
@@ -53,16 +66,18 @@ def _sources(batch):
     return src
 
 
-def observation_weights(batch, values, robust=None):
+def observation_weights(batch: ImageObservations, values: gtsam.Values,
+                        robust: gtsam.noiseModel.mEstimator.Base | None = None) -> np.ndarray:
     """(N,) row weights of a batch's observations: 1 / sigma_i, times sqrt(w(|r_i / sigma_i|))
     under a robust kernel (GTSAM's block reweighting of the whitened rows)."""
     w = 1.0 / batch.sigma
     if robust is not None:
-        w = w * np.sqrt([robust.weight(x) for x in batch.whitened_norms(values).tolist()])
+        kernel = cast(MEstimator, robust)
+        w = w * np.sqrt([kernel.weight(x) for x in batch.whitened_norms(values).tolist()])
     return w
 
 
-def _codes(code_of, keys):
+def _codes(code_of: Mapping[int, int], keys: np.ndarray) -> np.ndarray:
     """Codes (n,) of an array of keys."""
     return np.array([code_of[k] for k in keys.tolist()], dtype=np.int64)
 
@@ -71,15 +86,16 @@ class BulkLinearization:
     """Linear graph of `batches` [(name, ImageObservations, rows)] plus `priors` (a
     NonlinearFactorGraph) from the vectorised evaluation (module docstring)."""
 
-    def __init__(self, batches, priors, robust=None):
+    def __init__(self, batches: Sequence[tuple[str, ImageObservations, np.ndarray]],
+                 priors: gtsam.NonlinearFactorGraph, robust: gtsam.noiseModel.mEstimator.Base | None = None) -> None:
         self.batches = [b for _, b, _ in batches]
         self.priors = priors
         self.robust = robust
-        self.dims = None
+        self.dims: dict[int, int] | None = None
         self._built = False
-        self._last = None
+        self._last: tuple[gtsam.GaussianFactorGraph, dict[int, np.ndarray]] | None = None
 
-    def _build(self):
+    def _build(self) -> None:
         """Layout: per point, its rows in observation order; columns: the point block, then
         the non-point blocks by first appearance, then b; stored column-major."""
         pkeys = np.concatenate([np.asarray(b.point_keys, dtype=np.uint64) for b in self.batches])
@@ -93,7 +109,8 @@ class BulkLinearization:
         j[order] = np.arange(n_obs) - first[pidx[order]]
         sources = [_sources(b) for b in self.batches]
         # (point, block) entries: the point's own block has code 0, non-point key n code n + 1
-        code_of, dim_of = {}, [3]
+        code_of: dict[int, int] = {}
+        dim_of = [3]
         ent_p, ent_k = [pidx], [np.zeros(n_obs, dtype=np.int64)]
         for bi, src in enumerate(sources):
             for kind, _, key, d, rows in src:
@@ -116,7 +133,7 @@ class BulkLinearization:
         base = np.concatenate([[0], np.cumsum(size)[:-1]])
         self.buf = np.zeros(int(size.sum()))
 
-        def dest(o, code, d):
+        def dest(o: np.ndarray, code: int | np.ndarray, d: int) -> np.ndarray:
             """(n, 2 d) buffer indices of the (2, d) blocks (row-major) of observations o."""
             p = pidx[o]
             c0 = col0[np.searchsorted(codes, p * ncode + code)]
@@ -128,8 +145,8 @@ class BulkLinearization:
             o = starts[bi] + np.arange(len(b.point_keys))
             p = pidx[o]
             image = [(slot, key, dest(o, code_of[key], d)) for kind, slot, key, d, _ in src if kind == "image"]
-            fam = [(slot, rows, key, dest(o[rows], code_of[key], d)) for kind, slot, key, d, rows in src
-                   if kind == "family"]
+            fam = [(slot, cast(np.ndarray, rows), key, dest(o[rows], code_of[key], d))    # a family source has rows
+                   for kind, slot, key, d, rows in src if kind == "family"]
             bdest = (base[p] + (ncols[p] - 1) * 2 * m[p] + 2 * j[o])[:, None] + np.arange(2)
             knots = [(slot, *np.unique(key, return_inverse=True), dest(o, _codes(code_of, key), d))
                      for kind, slot, key, d, _ in src if kind == "knot"]
@@ -150,15 +167,15 @@ class BulkLinearization:
             self.factors.append(([pk] + keys_all[e0 + 1:e1], dims_all[e0:e1], M))
         self._built = True
 
-    def fill(self, values):
+    def fill(self, values: gtsam.Values) -> dict[int, np.ndarray]:
         """Scatter A_i = J_i / sigma_i and b_i = -r_i / sigma_i of every observation at
         `values` into the factor buffer; returns diag(A'A) of the observation rows per key
         ({key: (d,)}, the column sums of squares)."""
         if not self._built:
             self._build()
-        diag = {}
+        diag: dict[int, np.ndarray] = {}
 
-        def add(key, A):
+        def add(key: int, A: np.ndarray) -> None:
             d = np.einsum("nac,nac->c", A, A)
             diag[key] = diag[key] + d if key in diag else d
 
@@ -188,7 +205,7 @@ class BulkLinearization:
         diag.update(zip((int(k) for k in self.points), P))
         return diag
 
-    def linearize(self, values):
+    def linearize(self, values: gtsam.Values) -> gtsam.GaussianFactorGraph:
         """GaussianFactorGraph at `values`: one factor per ground point, then the priors.
         Keeps diag(A'A) per key of the graph it returns (`diagonal`)."""
         diag = self.fill(values)
@@ -206,6 +223,6 @@ class BulkLinearization:
         self._last = (graph, diag)
         return graph
 
-    def diagonal(self, linear):
+    def diagonal(self, linear: gtsam.GaussianFactorGraph) -> dict[int, np.ndarray] | None:
         """diag(A'A) per key of `linear` when it is the last graph made here, else None."""
         return self._last[1] if self._last is not None and self._last[0] is linear else None

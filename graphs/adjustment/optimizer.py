@@ -42,8 +42,9 @@ Failure modes (what each outcome guarantees):
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import gtsam
 import numpy as np
@@ -106,12 +107,12 @@ class LMResult:
     predicted_decrease: float | None = None   # undamped predicted decrease when lambda hit its bound (else None)
 
     @property
-    def linear(self):
+    def linear(self) -> gtsam.GaussianFactorGraph:
         """The GaussianFactorGraph of the linearization at the solution (undamped)."""
         return self.system.graph
 
 
-def hessian_diagonal(linear, dims):
+def hessian_diagonal(linear: gtsam.GaussianFactorGraph, dims: Mapping[int, int]) -> dict[int, np.ndarray]:
     """diag(J'J) per key of a linear graph, from its sparse Jacobian (columns in key order).
 
     dims: {key: dimension}. Columns of sparseJacobian_ follow the sorted keys of the graph.
@@ -122,27 +123,28 @@ def hessian_diagonal(linear, dims):
     n = sum(dims[k] for k in keys)
     keep = cols < n                          # the last column is the right-hand side
     d = np.bincount(cols[keep], weights=ijs[2][keep] ** 2, minlength=n)
-    out, start = {}, 0
+    out: dict[int, np.ndarray] = {}
+    start = 0
     for k in keys:
         out[k] = d[start:start + dims[k]]
         start += dims[k]
     return out
 
 
-def key_dimensions(values):
+def key_dimensions(values: gtsam.Values) -> dict[int, int]:
     z = values.zeroVectors()
     return {k: z.at(k).size for k in values.keys()}
 
 
-def _solve(linear, ordering, qr):
+def _solve(linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering, qr: bool) -> gtsam.VectorValues:
     bt = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR) if qr else linear.eliminateMultifrontal(ordering)
     return bt.optimize()
 
 
-def _damping_factors(diag, lam, params):
+def _damping_factors(diag: Mapping[int, np.ndarray], lam: float, params: LMParams) -> list[gtsam.JacobianFactor]:
     """One JacobianFactor sqrt(lambda * clamp(diag)) per key (keys stay separate so the
     damping adds no fill-in)."""
-    out = []
+    out: list[gtsam.JacobianFactor] = []
     for k, d in diag.items():
         s = np.sqrt(lam * np.clip(d, params.min_diagonal, params.max_diagonal))
         out.append(gtsam.JacobianFactor(k, np.diag(s), np.zeros(d.size), gtsam.noiseModel.Unit.Create(d.size)))
@@ -155,23 +157,24 @@ class GraphSystem:
     schur.SchurSystem): base error, damped step, linear error at a step, retraction, the
     undamped predicted decrease and the covariances. `diag`: diag(J'J) per key."""
 
-    def __init__(self, graph, ordering, qr, diag, zero):
+    def __init__(self, graph: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering, qr: bool,
+                 diag: Mapping[int, np.ndarray], zero: gtsam.VectorValues) -> None:
         self.graph, self.ordering, self.qr, self.diag = graph, ordering, qr, diag
         self.base = graph.error(zero)           # 0.5 |b|^2
 
-    def step(self, lam, params):
+    def step(self, lam: float, params: LMParams) -> gtsam.VectorValues:
         damped = self.graph.clone()
         for f in _damping_factors(self.diag, lam, params):
             damped.add(f)
         return _solve(damped, self.ordering, self.qr)
 
-    def error(self, step):
+    def error(self, step: gtsam.VectorValues | None) -> float:
         return self.base if step is None else self.graph.error(step)
 
-    def retract(self, values, step):
+    def retract(self, values: gtsam.Values, step: gtsam.VectorValues) -> gtsam.Values:
         return values.retract(step)
 
-    def undamped_decrease(self):
+    def undamped_decrease(self) -> float | None:
         """The decrease of 0.5 |A dx - b|^2 predicted by the undamped (Gauss-Newton) step
         (0.5 g' (A'A)^-1 g, g = A'b), or None when the undamped system cannot be eliminated
         (rank deficient). Never negative beyond rounding."""
@@ -181,18 +184,22 @@ class GraphSystem:
             return None
         return float(self.graph.error(gtsam.VectorValues.Zero(delta)) - self.graph.error(delta))
 
-    def covariance(self, keys):
+    def covariance(self, keys: Sequence[int]) -> np.ndarray:
         """Joint covariance of `keys` from the QR Bayes tree (covariance.joint_covariance)."""
         return joint_covariance(self.graph, self.ordering, keys)
 
-    def point_covariances(self, point_keys, nonpoint_keys):
+    def point_covariances(self, point_keys: Iterable[int], nonpoint_keys: Iterable[int]) -> np.ndarray:
         """(n, 3, 3) covariances of `point_keys`, each read jointly with `nonpoint_keys`
         (covariance.point_covariances)."""
         return point_covariances(self.graph, self.ordering, nonpoint_keys, point_keys)
 
 
-def levenberg_marquardt(graph, values, ordering, params=None, progress=None, error=None, linearize=None,
-                        diagonal=None, system=None):
+def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ordering: gtsam.Ordering,
+                        params: LMParams | None = None, progress: Callable[[Iteration], object] | None = None,
+                        error: Callable[[gtsam.Values], float] | None = None,
+                        linearize: Callable[[gtsam.Values], gtsam.GaussianFactorGraph] | None = None,
+                        diagonal: Callable[[gtsam.GaussianFactorGraph], dict[int, np.ndarray] | None] | None = None,
+                        system: Callable[[gtsam.Values], GraphSystem | SchurSystem] | None = None) -> LMResult:
     """Minimise graph.error from `values`. `progress(Iteration)` is called after each step.
     `error(values)`: an optional cheaper evaluation of graph.error (e.g. vectorised over the
     observation batches without a callback per factor); it must equal graph.error.
@@ -212,14 +219,14 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
     linearize = linearize or graph.linearize
     dims = key_dimensions(values)
     if system is None:
-        def system(v):
+        def system(v: gtsam.Values) -> GraphSystem | SchurSystem:
             linear = linearize(v)
             diag = (diagonal and diagonal(linear)) or hessian_diagonal(linear, dims)
             return GraphSystem(linear, ordering, params.qr, diag, v.zeroVectors())
     err = error(values)
     if not np.isfinite(err):
         raise OptimizationError("the initial error is not finite (check the initial values)")
-    result = LMResult(values, None, err, err)
+    result = LMResult(values, cast("GraphSystem | SchurSystem", None), err, err)   # the system: set before return
     lam = params.lambda_initial
     factor = 2.0 if not params.fixed_lambda_factor else params.lambda_factor
     t0 = time.perf_counter()
@@ -235,7 +242,7 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
             inner += 1
             t1 = time.perf_counter()
             try:
-                delta = linear.step(lam, params)
+                delta: Any = linear.step(lam, params)       # the step of `linear`, read only by `linear`
             except RuntimeError as exc:
                 text = " ".join(str(exc).split())
                 if "Indeterminate linear system" in text:
@@ -287,7 +294,8 @@ def levenberg_marquardt(graph, values, ordering, params=None, progress=None, err
     return result
 
 
-def _lambda_bound(result, values, err, system, params, inner, refused, refusal):
+def _lambda_bound(result: LMResult, values: gtsam.Values, err: float, system: GraphSystem | SchurSystem,
+                  params: LMParams, inner: int, refused: int, refusal: str | None) -> None:
     """Fill `result` at the last accepted `values` when lambda exceeded its upper bound:
     converged iff the undamped predicted decrease is within max(absolute_tol, relative_tol *
     err) (module docstring)."""

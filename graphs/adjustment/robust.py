@@ -3,9 +3,20 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol
 
 import gtsam
+
+
+class MEstimator(Protocol):
+    """What the vectorised evaluation reads of a kernel: the weight w(u) and the loss rho(u) of
+    a whitened norm u. GTSAM's mEstimator classes (Huber, Cauchy, Tukey) have both; the type
+    information of their base class mEstimator.Base, the type of a kernel here, has neither."""
+
+    def weight(self, error: float) -> float: ...
+
+    def loss(self, error: float) -> float: ...
+
 
 KERNELS: dict[str, tuple[Any, float]] = {            # name -> (constructor, default tuning constant in sigmas: 95 % efficiency)
     "huber": (gtsam.noiseModel.mEstimator.Huber, 1.345),

@@ -34,11 +34,22 @@ never by inverting the whole system. The linear error at a step is
 0.5 |b|^2 - dx'g + 0.5 dx'(A'A)dx (the same quadratic as GTSAM's linear graph).
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, NotRequired, TypedDict, cast
+
 import gtsam
 import numpy as np
+import numpy.typing as npt
 import scipy.linalg as sla
 
+from pbcal.factors.collinearity_factor import ImageObservations
+
 from .bulk_linear import _sources, observation_weights
+
+if TYPE_CHECKING:
+    from .optimizer import LMParams
 
 
 class IndeterminateSystem(RuntimeError):
@@ -46,11 +57,11 @@ class IndeterminateSystem(RuntimeError):
     GTSAM's, which optimizer.levenberg_marquardt explains)."""
 
 
-def _cumsum0(a):
+def _cumsum0(a: npt.ArrayLike) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(a)[:-1]]).astype(np.int64)
 
 
-def _add_rows(out, index, values):
+def _add_rows(out: np.ndarray, index: np.ndarray, values: np.ndarray) -> None:
     """out[index[n]] += values[n] for (n, ...) values: summed per distinct index by np.bincount
     (faster than np.add.at), work proportional to len(index), not to len(out)."""
     rows, inv = np.unique(index, return_inverse=True)
@@ -63,13 +74,31 @@ def _add_rows(out, index, values):
 MIN_SURVEYED_POINTS = 2000      # a graph of surveyed points only is "large" from here (PointSchur.applies)
 
 
+class Group(TypedDict):
+    """Observations of one batch with the same own blocks (PointSchur._build)."""
+
+    batch: int                      # index of the batch
+    family: list[tuple[str, int]]   # (family, index) of the family blocks they read
+    rows: np.ndarray                # their rows in the batch
+    p: np.ndarray                   # point index of each row
+    cols: np.ndarray                # global non-point columns
+    block: NotRequired[np.ndarray]  # flat indices of the (cols x cols) block of V
+
+
+# (U^-1, Y = U^-1 W per group, scaled Cholesky of S, its scale, the damping terms) (SchurSystem._factor)
+Factored = tuple[np.ndarray, list[np.ndarray], tuple[np.ndarray, bool], np.ndarray, tuple[np.ndarray, np.ndarray]]
+
+
 class PointSchur:
     """Normal equations of `batches` [(name, ImageObservations, rows)] plus `priors` with the
     ground points `point_keys` eliminated first (module docstring); `nonpoint_keys` give the
     order of the reduced system's columns, `dims` {key: dimension}; `graph_at(values)` the
     GaussianFactorGraph of the same problem (bulk_linear), made only when one is asked for."""
 
-    def __init__(self, batches, priors, point_keys, nonpoint_keys, dims, robust=None, graph_at=None):
+    def __init__(self, batches: Sequence[tuple[str, ImageObservations, np.ndarray]], priors: gtsam.NonlinearFactorGraph,
+                 point_keys: Iterable[int], nonpoint_keys: Iterable[int], dims: Mapping[int, int],
+                 robust: gtsam.noiseModel.mEstimator.Base | None = None,
+                 graph_at: Callable[[gtsam.Values], gtsam.GaussianFactorGraph] | None = None) -> None:
         self.batches = [b for _, b, _ in batches]
         self.priors = priors
         self.point_keys = [int(k) for k in point_keys]
@@ -77,10 +106,10 @@ class PointSchur:
         self.dims = dims
         self.robust = robust
         self.graph_at = graph_at
-        self._groups = None
+        self._groups: list[Group] | None = None
 
     @staticmethod
-    def applies(priors, point_keys, tie_keys):
+    def applies(priors: gtsam.NonlinearFactorGraph, point_keys: Iterable[int], tie_keys: Iterable[int]) -> bool:
         """The one rule: the structure applies when there are tie points (`tie_keys`: ground
         points without a survey prior) or at least MIN_SURVEYED_POINTS points (e.g. tie points
         that carry a DEM height prior), and every prior touches either exactly one point or
@@ -101,7 +130,7 @@ class PointSchur:
                 return False
         return True
 
-    def _build(self):
+    def _build(self) -> None:
         """Observation groups (batch, own blocks): rows, point index per row, global non-point
         columns; an observation's own blocks are the variable blocks of the per-observation
         families it reads (bulk_linear._sources: its CCD's in the reference band, its band's
@@ -112,7 +141,7 @@ class PointSchur:
         self.pindex = {k: n for n, k in enumerate(self.point_keys)}
         self.offset = dict(zip(self.nonpoint_keys, _cumsum0([self.dims[k] for k in self.nonpoint_keys]).tolist()))
         self.nc = sum(self.dims[k] for k in self.nonpoint_keys)
-        groups = []
+        groups: list[Group] = []
         for bi, b in enumerate(self.batches):
             image_cols = [self.offset[int(b.blocks[role][1])] + np.arange(b.blocks[role][0].n_variables)
                           for role in b.variable_roles]
@@ -128,11 +157,11 @@ class PointSchur:
             for n, combo in enumerate(combos):
                 rows = np.flatnonzero(inverse.ravel() == n)
                 read = [sources[s] for s in np.flatnonzero(combo[:-1])]
-                cols = image_cols + [self.offset[key] + np.arange(d) for _, _, key, d, _ in read]
+                parts = image_cols + [self.offset[key] + np.arange(d) for _, _, key, d, _ in read]
                 if b.knot_keys is not None:
-                    cols += [self.offset[int(k)] + np.arange(b.knot_index.size) for k in b.knot_keys[rows[0]]]
-                cols = np.concatenate(cols).astype(np.int64) if cols else np.zeros(0, dtype=np.int64)
-                groups.append(dict(batch=bi, family=[slot for _, slot, _, _, _ in read], rows=rows, p=p[rows],
+                    parts += [self.offset[int(k)] + np.arange(b.knot_index.size) for k in b.knot_keys[rows[0]]]
+                cols = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
+                groups.append(Group(batch=bi, family=[slot for _, slot, _, _, _ in read], rows=rows, p=p[rows],
                                    cols=cols))
         gid = np.concatenate([np.full(g["rows"].size, n) for n, g in enumerate(groups)])
         lid = np.concatenate([np.arange(g["rows"].size) for g in groups])
@@ -159,7 +188,12 @@ class PointSchur:
                             for g, h, _, _ in self.pairs]          # flat indices of S's (g, h) and (h, g) blocks
         self._groups = groups
 
-    def linearize(self, values):
+    @property
+    def groups(self) -> list[Group]:
+        """The observation groups (_build), made by the first linearize."""
+        return cast(list[Group], self._groups)
+
+    def linearize(self, values: gtsam.Values) -> SchurSystem:
         """The SchurSystem at `values`."""
         if self._groups is None:
             self._build()
@@ -167,11 +201,11 @@ class PointSchur:
         U, gp = np.zeros((n, 3, 3)), np.zeros((n, 3))
         V, gc = np.zeros((self.nc, self.nc)), np.zeros(self.nc)
         base = 0.0
-        W = []
+        W: list[np.ndarray] = []
         for bi, b in enumerate(self.batches):
             r, (Ji, family, Jp, Jk) = b.evaluate(values)
             w = observation_weights(b, values, self.robust)
-            for g in (g for g in self._groups if g["batch"] == bi):
+            for g in (g for g in self.groups if g["batch"] == bi):
                 rows = g["rows"]
                 wr = w[rows, None, None]
                 parts = [Ji[s][rows] for s in range(len(Ji))]
@@ -193,10 +227,10 @@ class PointSchur:
                 W.append(ApT @ Ac)
         linear = self.priors.linearize(values)
         for i in range(linear.size()):
-            f = linear.at(i)
-            A, bb = f.jacobian()
+            factor = linear.at(i)
+            A, bb = factor.jacobian()
             base += 0.5 * float(bb @ bb)
-            keys = [int(k) for k in f.keys()]
+            keys = [int(k) for k in factor.keys()]
             if len(keys) == 1 and keys[0] in self.pindex:
                 p = self.pindex[keys[0]]
                 U[p] += A.T @ A
@@ -212,31 +246,36 @@ class SchurSystem:
     """The normal equations at `values` with their structured solve (module docstring); the
     linear-system interface of optimizer.levenberg_marquardt (like optimizer.GraphSystem)."""
 
-    def __init__(self, schur, values, U, gp, V, gc, W, base):
+    def __init__(self, schur: PointSchur, values: gtsam.Values, U: np.ndarray, gp: np.ndarray, V: np.ndarray,
+                 gc: np.ndarray, W: list[np.ndarray], base: float) -> None:
         self.schur, self.values = schur, values
         self.U, self.gp, self.V, self.gc, self.W = U, gp, V, gc, W
         self.base = base
         self.diag_p = np.einsum("nii->ni", U).copy()
         self.diag_c = np.diag(V).copy()
-        self._graph = None
-        self._undamped = None
+        self._graph: gtsam.GaussianFactorGraph | None = None
+        self._undamped: Factored | None = None
 
     @property
-    def graph(self):
+    def graph(self) -> gtsam.GaussianFactorGraph:
         """The GaussianFactorGraph of the same problem (bulk_linear), made on first use."""
         if self._graph is None:
-            self._graph = self.schur.graph_at(self.values)
+            # a PointSchur is made with graph_at where a graph is asked for (assembler.Assembled.schur)
+            graph_at = cast(Callable[[gtsam.Values], gtsam.GaussianFactorGraph], self.schur.graph_at)
+            self._graph = graph_at(self.values)
         return self._graph
 
-    def _damping(self, lam, params):
+    def _damping(self, lam: float, params: LMParams | None) -> tuple[np.ndarray, np.ndarray]:
         """The LM damping terms lambda * clamp(diag(A'A)) of the points (n, 3) and of the
         non-point columns (n_c,) (zero when `lam` is 0)."""
         if not lam:
             return np.zeros_like(self.diag_p), np.zeros_like(self.diag_c)
-        return (lam * np.clip(self.diag_p, params.min_diagonal, params.max_diagonal),
-                lam * np.clip(self.diag_c, params.min_diagonal, params.max_diagonal))
+        p = cast("LMParams", params)             # given with every lam > 0
+        return (lam * np.clip(self.diag_p, p.min_diagonal, p.max_diagonal),
+                lam * np.clip(self.diag_c, p.min_diagonal, p.max_diagonal))
 
-    def reduced(self, lam=0.0, params=None):
+    def reduced(self, lam: float = 0.0,
+                params: LMParams | None = None) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
         """(U^-1, Y = U^-1 W per group, S) of the system damped by `lam` (0: undamped)."""
         Ud, S = self.U.copy(), self.V.copy()
         damp_p, damp_c = self._damping(lam, params)
@@ -249,7 +288,7 @@ class SchurSystem:
             raise IndeterminateSystem("Indeterminate linear system: a ground point block is not positive "
                                       "definite") from None
         Uinv = np.linalg.inv(Ud)
-        groups = self.schur._groups
+        groups = self.schur.groups
         Y = [Uinv[g["p"]] @ Wg for g, Wg in zip(groups, self.W)]
         flat = S.reshape(-1)                                  # a view (S is contiguous)
         for (g, h, i, j), (block, block_t) in zip(self.schur.pairs, self.schur.pair_blocks):
@@ -261,7 +300,7 @@ class SchurSystem:
                 flat[block_t] -= B.T.ravel()
         return Uinv, Y, S
 
-    def _factor(self, lam, params):
+    def _factor(self, lam: float, params: LMParams | None) -> Factored:
         """(U^-1, Y = U^-1 W per group, scaled Cholesky of S, its scale, the damping terms) of
         the damped system."""
         Uinv, Y, S = self.reduced(lam, params)
@@ -277,10 +316,10 @@ class SchurSystem:
                                       "is not positive definite") from None
         return Uinv, Y, chol, s, self._damping(lam, params)
 
-    def _eliminate(self, factors, gp, gc):
+    def _eliminate(self, factors: Factored, gp: np.ndarray, gc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(dx_p, dx_c) of the factorised system for the right-hand side (gp, gc)."""
         Uinv, Y, chol, s, _ = factors
-        groups = self.schur._groups
+        groups = self.schur.groups
         v = (Uinv @ gp[:, :, None])[:, :, 0]
         rhs = gc.copy()
         for g, Wg in zip(groups, self.W):
@@ -291,16 +330,16 @@ class SchurSystem:
             _add_rows(dp, g["p"], -(Yg.reshape(-1, g["cols"].size) @ dc[g["cols"]]).reshape(-1, 3))
         return dp, dc
 
-    def _product(self, dp, dc):
+    def _product(self, dp: np.ndarray, dc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(A'A) dx as its point (n, 3) and non-point (n_c,) parts."""
         hp, hc = (self.U @ dp[:, :, None])[:, :, 0], self.V @ dc
-        for g, Wg in zip(self.schur._groups, self.W):
+        for g, Wg in zip(self.schur.groups, self.W):
             W2 = Wg.reshape(-1, g["cols"].size)
             _add_rows(hp, g["p"], (W2 @ dc[g["cols"]]).reshape(-1, 3))
             hc[g["cols"]] += W2.T @ dp[g["p"]].ravel()
         return hp, hc
 
-    def _solve(self, factors):
+    def _solve(self, factors: Factored) -> tuple[np.ndarray, np.ndarray]:
         """The step of the factorised system, with one round of iterative refinement: the
         residual g - (A'A + damping) dx of the full normal equations is eliminated again and
         its correction added. The reduced right-hand side g_c - W' U^-1 g_p cancels to a small
@@ -313,11 +352,11 @@ class SchurSystem:
         ep, ec = self._eliminate(factors, self.gp - hp - damp_p * dp, self.gc - hc - damp_c * dc)
         return dp + ep, dc + ec
 
-    def step(self, lam, params):
+    def step(self, lam: float, params: LMParams) -> tuple[np.ndarray, np.ndarray]:
         """The damped step (dx_p (n, 3), dx_c (n_c,)); IndeterminateSystem when it cannot be made."""
         return self._solve(self._factor(lam, params))
 
-    def error(self, step):
+    def error(self, step: tuple[np.ndarray, np.ndarray] | None) -> float:
         """0.5 |A dx - b|^2 at `step` (None: dx = 0)."""
         if step is None:
             return self.base
@@ -326,7 +365,7 @@ class SchurSystem:
         quad = float(dp.ravel() @ hp.ravel() + dc @ hc)
         return self.base - float(dp.ravel() @ self.gp.ravel() + dc @ self.gc) + 0.5 * quad
 
-    def vector_values(self, step) -> gtsam.VectorValues:
+    def vector_values(self, step: tuple[np.ndarray, np.ndarray]) -> gtsam.VectorValues:
         """The step (points (n, 3), the other variables stacked) as gtsam.VectorValues by key."""
         dp, dc = step
         delta = gtsam.VectorValues()
@@ -337,10 +376,10 @@ class SchurSystem:
             delta.insert(k, dc[o:o + self.schur.dims[k]])
         return delta
 
-    def retract(self, values, step):
+    def retract(self, values: gtsam.Values, step: tuple[np.ndarray, np.ndarray]) -> gtsam.Values:
         return values.retract(self.vector_values(step))
 
-    def undamped_decrease(self):
+    def undamped_decrease(self) -> float | None:
         """0.5 g'(A'A)^-1 g, the Gauss-Newton step's predicted decrease, or None (singular)."""
         try:
             step = self._solve(self.undamped())
@@ -348,32 +387,32 @@ class SchurSystem:
             return None
         return self.base - self.error(step)
 
-    def undamped(self):
+    def undamped(self) -> Factored:
         if self._undamped is None:
             self._undamped = self._factor(0.0, None)
         return self._undamped
 
-    def _inverse(self):
+    def _inverse(self) -> np.ndarray:
         _, _, chol, s, _ = self.undamped()
         if not hasattr(self, "_Sinv"):
             self._Sinv = s[:, None] * sla.cho_solve(chol, np.eye(s.size), check_finite=False) * s[None, :]
         return self._Sinv
 
-    def covariance(self, keys):
+    def covariance(self, keys: Sequence[int]) -> np.ndarray:
         """Joint covariance of the non-point `keys` (in that order): rows and columns of S^-1."""
         if not keys:
             return np.zeros((0, 0))
         idx = np.concatenate([self.schur.offset[int(k)] + np.arange(self.schur.dims[int(k)]) for k in keys])
         return self._inverse()[np.ix_(idx, idx)]
 
-    def point_covariances(self, point_keys, nonpoint_keys=None):
+    def point_covariances(self, point_keys: Iterable[int], nonpoint_keys: Iterable[int] | None = None) -> np.ndarray:
         """(n, 3, 3) covariances of the ground points `point_keys`: U^-1 + U^-1 W S^-1 W' U^-1
         (S^-1 over all non-point blocks; `nonpoint_keys`, which optimizer.GraphSystem reads
         each point jointly with, changes nothing here)."""
         Uinv, Y, _, _, _ = self.undamped()
         C = Uinv.copy()
         if self.schur.nc:
-            Sinv, groups = self._inverse(), self.schur._groups
+            Sinv, groups = self._inverse(), self.schur.groups
             for g, h, i, j in self.schur.pairs:
                 cg, ch = groups[g]["cols"], groups[h]["cols"]
                 Yi, Yj, p = (Y[g], Y[h], groups[g]["p"]) if i is None else (Y[g][i], Y[h][j], groups[g]["p"][i])
