@@ -21,7 +21,9 @@ blocks from the QR Bayes tree) and computes, for any job:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -39,6 +41,12 @@ from .keys import BlockId, ParameterId, parameter_label
 from .optimizer import Iteration
 from .solve import solve
 from .statistics import AdjustmentSummary, ChiSquareTest, chi_square_test, correlation, rmse
+
+if TYPE_CHECKING:
+    from .assembler import Assembled
+    from .assembly import Variables
+    from .optimizer import LMParams, LMResult
+    from .robust import MEstimator
 
 
 @dataclass
@@ -73,26 +81,27 @@ class AdjustmentResult(AdjustmentSummary):
     block_ids: dict[str, BlockId] = field(default_factory=dict)   # label -> the BlockId of every block of `blocks`
 
     @property
-    def parameter_names(self):
+    def parameter_names(self) -> list[str]:
         return [p.label for p in self.parameter_ids]
 
-    def parameters(self):
+    def parameters(self) -> dict[str, ParameterId]:
         """{label.name: keys.ParameterId} of every parameter, fixed ones included."""
         return {p.label: p for label, b in self.blocks.items()
                 for p in (ParameterId(self.block_ids[label], n, u)
                           for n, u in zip(b.names, b.units or ("",) * len(b.names)))}
 
-    def estimates(self):
+    def estimates(self) -> dict[str, tuple[float, str]]:
         """{label.name: (value, mode)} of every parameter, fixed ones included."""
         return {parameter_label(label, n): (float(v), m) for label, b in self.blocks.items()
                 for n, v, m in zip(b.names, b.values, b.modes)}
 
-    def units(self):
+    def units(self) -> dict[str, str]:
         """{label.name: unit} of every parameter."""
         return {k: p.unit for k, p in self.parameters().items()}
 
 
-def solve_adjustment(asm, lm=None, progress=None):
+def solve_adjustment(asm: Assembled, lm: LMParams | None = None,
+                     progress: Callable[[Iteration], object] | None = None) -> AdjustmentResult:
     """Solve `asm` (adjustment.Assembled) and judge it (module docstring)."""
     adj = asm.adjustment
     sv = solve(None if asm.schur else asm.graph, asm.values, asm.variables, asm.point_keys, adj.what,
@@ -133,11 +142,11 @@ def solve_adjustment(asm, lm=None, progress=None):
     return result
 
 
-def _vtpv(asm, res):
+def _vtpv(asm: Assembled, res: LMResult) -> float:
     """v'Pv at the solution: 2 x the graph error for least squares; with a robust kernel, that
     of the converged reweighted system, sum w(u) u^2 over the observations (u the norm of an
     observation's whitened residual, w the kernel's weight) plus the priors' squares."""
-    kernel = asm.adjustment.robust
+    kernel = cast("MEstimator | None", asm.adjustment.robust)
     if kernel is None:
         return 2.0 * res.error
     v = 2.0 * asm.priors.error(res.values)
@@ -146,16 +155,17 @@ def _vtpv(asm, res):
     return v
 
 
-def _all_blocks(asm, solved):
+def _all_blocks(asm: Assembled, solved: dict[int, ParameterBlock]) -> dict[str, ParameterBlock]:
     """{label: block} of every block of the job (variables at their solved values)."""
     return {bid.label: solved.get(bid.key, block) for bid, block in asm.block_ids}
 
 
-def _weak_parameters(var, keys, asm, cov):
+def _weak_parameters(var: Variables, keys: Sequence[int], asm: Assembled, cov: np.ndarray) -> list[str]:
     """Weighted camera parameters whose posterior sigma is above 90 % of their prior sigma
     (the image blocks are meant to be dominated by their metadata)."""
     camera = {k for c in asm.camera_keys.values() for k in [c["interior"], c["mounting"], *c["ccd"]] if k is not None}
-    out, start = [], 0
+    out: list[str] = []
+    start = 0
     sig_all = np.sqrt(np.diag(cov)) if cov.size else np.zeros(0)
     for k in keys:
         b = var.blocks[k]
@@ -170,10 +180,10 @@ def _weak_parameters(var, keys, asm, cov):
     return out
 
 
-def _ccd_statistics(asm, residuals):
+def _ccd_statistics(asm: Assembled, residuals: dict[str, np.ndarray]) -> list[dict[str, str | int | float]]:
     many = len(asm.adjustment.cameras) > 1
     cam_of = {img.name: img.camera for img in asm.adjustment.images}
-    out = []
+    out: list[dict[str, str | int | float]] = []
     for cam in asm.adjustment.cameras:
         parts = [(batch.band, batch.ccd, residuals[name]) for name, batch, _ in asm.batches
                  if cam_of[name] == cam.name]
@@ -186,7 +196,7 @@ def _ccd_statistics(asm, residuals):
             for i in range(cam.camera.band_camera(b).layout.n_ccd):
                 v = r[(band == b) & (ccd == i)]
                 if len(v):
-                    row = dict(camera=cam.name) if many else {}
+                    row: dict[str, str | int | float] = dict(camera=cam.name) if many else {}
                     row.update({"band": band_name} if cam.camera.bands else {})
                     row.update(ccd=i, n=int(len(v)), rmse_x_px=float(rmse(v[:, 0])), rmse_y_px=float(rmse(v[:, 1])),
                                mean_x_px=float(v[:, 0].mean()), mean_y_px=float(v[:, 1].mean()))
@@ -194,12 +204,12 @@ def _ccd_statistics(asm, residuals):
     return out
 
 
-def _checkpoints(asm, result):
+def _checkpoints(asm: Assembled, result: AdjustmentResult) -> None:
     adj = asm.adjustment
     gidx = {p: i for i, p in enumerate(adj.ground.ids)}
     chk = {p: n for n, p in enumerate(adj.check_ids)}
     chk_idx = np.array([gidx[p] for p in adj.check_ids], dtype=int)
-    rays = []
+    rays: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for img in adj.images:
         m = img.measurements
         if m.band is not None:               # checkpoints are intersected from their reference-band rows

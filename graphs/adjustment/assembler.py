@@ -35,11 +35,13 @@ Ordering: ground points first, then the image blocks, the orbit arcs and the cam
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import gtsam
 import numpy as np
+import numpy.typing as npt
 
 from pbcal.factors.band_alignment import BAND, band_block
 from pbcal.factors.collinearity_factor import ImageObservations, PointTable
@@ -64,6 +66,17 @@ from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, band_key, ccd_key, focal_plane_key, interior_key, mounting_key,
                    orbit_key, point_key, time_offset_key, trajectory_key)
 
+if TYPE_CHECKING:
+    from pbcal.factors.collinearity_factor import BlockKey
+
+    from .assembly import Solution
+    from .robust import MEstimator
+
+# {role: key, or None for a block without variables; JITTER: the knot keys in time order}
+ImageKeys = dict[str, Any]
+# {INTERIOR: key or None, CCD: [key or None per CCD], MOUNTING: key or None, BAND: [key or None per band]}
+CameraKeys = dict[str, Any]
+
 # image-level role -> (key function of the image index, label kind)
 IMAGE_KEYS = {TRAJECTORY: trajectory_key, "attitude": attitude_key, "attitude_correction": attitude_key,
               "time_offset": time_offset_key, "focal_plane_correction": focal_plane_key}
@@ -79,7 +92,7 @@ class CameraBlocks:
     interior_model: InteriorModel | LookAngleInterior | None = None   # default InteriorModel(camera)
     bands: list[ParameterBlock] | None = None     # band-alignment blocks, one per band (default fixed at zero)
 
-    def band_blocks(self):
+    def band_blocks(self) -> list[ParameterBlock]:
         """One band-alignment block per band of the camera ([] for a single-band camera)."""
         if not self.camera.bands:
             if self.bands:
@@ -141,20 +154,20 @@ class Assembled:
     tie_ids: list[str]
     batches: list[tuple[str, ImageObservations, np.ndarray]]   # (image name, observations, measurement rows)
     models: dict[str, ImageModel]        # image name -> model
-    image_keys: dict[str, dict[str, int | None]]   # image name -> {role: key or None}
+    image_keys: dict[str, ImageKeys]     # image name -> {role: key or None; JITTER: the knot keys}
     # camera name -> {INTERIOR: key, CCD: [keys], MOUNTING: key, BAND: [keys]}
-    camera_keys: dict[str, dict[str, int | list[int] | None]]
+    camera_keys: dict[str, CameraKeys]
     nonpoint_keys: list[int]             # elimination (and covariance) order of the non-point blocks
     n_rows: int                          # observation rows
     n_prior: int                         # prior rows
     local: TopocentricFrame              # E, N, U of sigmas and checkpoint errors
     frame: EcefFrame | TopocentricFrame
     bulk: BulkLinearization | None = field(default=None, repr=False)   # made on first use
-    _schur: PointSchur | None = field(default=None, repr=False)
+    _schur: PointSchur | Literal[False] | None = field(default=None, repr=False)   # False: does not apply
     _graph: gtsam.NonlinearFactorGraph | None = field(default=None, repr=False)
 
     @property
-    def graph(self):
+    def graph(self) -> gtsam.NonlinearFactorGraph:
         """The factor graph (the definition of the model): one CustomFactor per observation
         (ImageObservations.factors), then the prior factors; built on first use (the solve
         step itself works from the batches' vectorised evaluation and does not need it)."""
@@ -169,7 +182,7 @@ class Assembled:
         return self._graph
 
     @property
-    def schur(self):
+    def schur(self) -> PointSchur | Literal[False]:
         """schur.PointSchur of this graph (points eliminated first as 3x3 blocks) when its
         structure applies (PointSchur.applies: tie points or many points, every prior on one
         point or on non-point keys only), else False: the LM loop then eliminates the bulk graph in GTSAM."""
@@ -179,12 +192,12 @@ class Assembled:
                                      key_dimensions(self.values), self.adjustment.robust, self.linearize) if ok else False
         return self._schur
 
-    def error(self, values):
+    def error(self, values: gtsam.Values) -> float:
         """graph.error(values) without a callback per observation: 0.5 sum |r / sigma|^2 from
         the batches' vectorised evaluation (cached per Values, so the linearization at an
         accepted step reuses it) plus the prior factors' error; with a robust kernel rho,
         sum rho(|r / sigma|) (GTSAM's robust loss of the whitened residual's norm)."""
-        kernel = self.adjustment.robust
+        kernel = cast("MEstimator | None", self.adjustment.robust)
         e = self.priors.error(values)
         for _, batch, _ in self.batches:
             if kernel is None:
@@ -194,7 +207,7 @@ class Assembled:
                 e += sum(kernel.loss(x) for x in batch.whitened_norms(values).tolist())
         return e
 
-    def linearize(self, values):
+    def linearize(self, values: gtsam.Values) -> gtsam.GaussianFactorGraph:
         """graph.linearize(values) without a callback per observation (bulk_linear: one
         JacobianFactor per ground point with A = J / sigma, b = -r / sigma from the batches'
         vectorised evaluation, reweighted by sqrt(w(|r / sigma|)) under a robust kernel, then
@@ -204,20 +217,20 @@ class Assembled:
             self.bulk = BulkLinearization(self.batches, self.priors, self.adjustment.robust)
         return self.bulk.linearize(values)
 
-    def hessian_diagonal(self, linear):
+    def hessian_diagonal(self, linear: gtsam.GaussianFactorGraph) -> dict[int, np.ndarray] | None:
         """diag(J'J) per key of `linear` when it is the last graph self.linearize built (from the
         vectorised Jacobians), else None (optimizer.levenberg_marquardt's `diagonal`)."""
         return None if self.bulk is None else self.bulk.diagonal(linear)
 
     @property
-    def ordering(self):
+    def ordering(self) -> gtsam.Ordering:
         """Elimination ordering: the ground points, then nonpoint_keys."""
         o = gtsam.Ordering()
         for k in list(self.point_keys.values()) + self.nonpoint_keys:
             o.push_back(k)
         return o
 
-    def state(self, image, solved=None):
+    def state(self, image: str, solved: Mapping[int, ParameterBlock] | None = None) -> dict[str, np.ndarray]:
         """Full model state of `image` (name) at the initial values, or at `solved`
         ({key: block}, Variables.estimated)."""
         img = next(i for i in self.adjustment.images if i.name == image)
@@ -225,14 +238,15 @@ class Assembled:
                            self.camera_keys[img.camera])
 
 
-def image_state(adj, img, solved, image_keys, camera_keys):
+def image_state(adj: Adjustment, img: ImageBlocks, solved: Mapping[int, ParameterBlock], image_keys: Mapping[str, Any],
+                camera_keys: Mapping[str, Any]) -> dict[str, np.ndarray]:
     """Full model state of `img`: its own blocks, its arc's epoch state, its camera's blocks
     and its fixed state; a block whose key is in `solved` ({key: block}) at its solved values."""
     cam = next(c for c in adj.cameras if c.name == img.camera)
     arcs = {a.name: a for a in adj.arcs}
 
-    def pick(key, block):
-        return (solved[key] if key in solved else block).values
+    def pick(key: int | None, block: ParameterBlock) -> np.ndarray:
+        return (solved[key] if key is not None and key in solved else block).values
 
     s = {role: np.asarray(v, dtype=float) for role, v in img.fixed.items()}
     for role, block in img.blocks.items():
@@ -254,24 +268,25 @@ def image_state(adj, img, solved, image_keys, camera_keys):
     return s
 
 
-def _unique(what, names):
-    seen, dup = set(), set()
+def _unique(what: str, names: Iterable[str]) -> None:
+    seen: set[str] = set()
+    dup: set[str] = set()
     for n in names:
         (dup if n in seen else seen).add(n)
     if dup:
         raise ValueError(f"repeated {what} name(s) {', '.join(sorted(map(str, dup)))}")
 
 
-def image_models(adj, validate=True):
+def image_models(adj: Adjustment, validate: bool = True) -> dict[str, ImageModel]:
     """{image name: ImageModel} of an Adjustment; `validate`: check the measurements and
     the blocks against the models (assemble does)."""
     return _models(adj, adj.frame or EcefFrame(), validate)
 
 
-def _models(adj, frame, validate=True):
+def _models(adj: Adjustment, frame: EcefFrame | TopocentricFrame, validate: bool = True) -> dict[str, ImageModel]:
     cams = {c.name: c for c in adj.cameras}
     arcs = {a.name for a in adj.arcs}
-    models = {}
+    models: dict[str, ImageModel] = {}
     for img in adj.images:
         if img.camera not in cams:
             raise ValueError(f"image {img.name}: unknown camera {img.camera!r}; cameras: {', '.join(cams)}")
@@ -304,19 +319,22 @@ def _models(adj, frame, validate=True):
     return models
 
 
-def _variables(adj, models):
+def _variables(adj: Adjustment, models: Mapping[str, ImageModel]
+               ) -> tuple[Variables, list[tuple[BlockId, ParameterBlock]], dict[str, ImageKeys], dict[str, CameraKeys],
+                          dict[str, int | None]]:
     """Register every block under its BlockId (keys module docstring)."""
-    var, block_ids = Variables(), []
+    var = Variables()
+    block_ids: list[tuple[BlockId, ParameterBlock]] = []
 
-    def add(bid, block):
+    def add(bid: BlockId, block: ParameterBlock) -> int | None:
         block_ids.append((bid, block))
         return var.add(bid, block)
 
     many_images, many_cameras = len(adj.images) > 1, len(adj.cameras) > 1
     reads_mounting = {img.camera for img in adj.images if MOUNTING in models[img.name].platform.blocks}
-    camera_keys = {}
+    camera_keys: dict[str, CameraKeys] = {}
     for c, cam in enumerate(adj.cameras):
-        def bid(kind, key, ccd=None, band=None):
+        def bid(kind: str, key: int, ccd: int | None = None, band: str | None = None) -> BlockId:
             return BlockId(kind, cam.name, key, many_cameras, ccd, band)
         camera_keys[cam.name] = {
             BAND: [add(bid(BAND, band_key(b, c), band=name), blk)
@@ -327,9 +345,9 @@ def _variables(adj, models):
                        if cam.mounting is not None and cam.name in reads_mounting else None)}
     arc_keys = {a.name: add(BlockId("orbit", a.name, orbit_key(n), True), a.state)
                 for n, a in enumerate(adj.arcs)}
-    image_keys = {}
+    image_keys: dict[str, ImageKeys] = {}
     for j, img in enumerate(adj.images):
-        keys = {}
+        keys: ImageKeys = {}
         for role, block in img.blocks.items():
             if role not in IMAGE_KEYS:
                 raise ValueError(f"image {img.name}: unknown block role {role!r}")
@@ -342,7 +360,7 @@ def _variables(adj, models):
     return var, block_ids, image_keys, camera_keys, arc_keys
 
 
-def assemble(adj):
+def assemble(adj: Adjustment) -> Assembled:
     """Validate `adj` and build its factor graph (module docstring) -> Assembled."""
     if not adj.images:
         raise ValueError(f"{adj.what}: needs at least one image")
@@ -354,7 +372,7 @@ def assemble(adj):
     models = _models(adj, frame)
     var, block_ids, image_keys, camera_keys, arc_keys = _variables(adj, models)
 
-    def state0(img):
+    def state0(img: ImageBlocks) -> dict[str, np.ndarray]:
         return image_state(adj, img, {}, image_keys[img.name], camera_keys[img.camera])
 
     obs = {img.name: rows_by_point(img.measurements) for img in adj.images}
@@ -394,7 +412,7 @@ def assemble(adj):
         sel = np.array([r for p, rr in obs[img.name].items() if p in pkey for r in rr], dtype=int)
         if sel.size == 0:
             continue
-        blocks = {role: (_fixed(role, v), None) for role, v in img.fixed.items()}
+        blocks: dict[str, BlockKey | list[BlockKey]] = {role: (_fixed(role, v), None) for role, v in img.fixed.items()}
         blocks.update({role: (b, keys.get(role)) for role, b in img.blocks.items()})
         if img.arc is not None:
             blocks[TRAJECTORY] = (next(a.state for a in adj.arcs if a.name == img.arc), keys[TRAJECTORY])
@@ -403,7 +421,7 @@ def assemble(adj):
         if cam.ccds is not None:
             blocks[CCD] = list(zip(cam.ccds, ck[CCD]))
         if MOUNTING in img.platform.blocks:
-            blocks[MOUNTING] = (cam.mounting, ck[MOUNTING])
+            blocks[MOUNTING] = (cast(ParameterBlock, cam.mounting), ck[MOUNTING])     # _models: there is one
         if ck[BAND]:
             blocks[BAND] = list(zip(cam.band_blocks(), ck[BAND]))
         band = np.zeros(sel.size, dtype=int) if m.band is None else np.asarray(m.band, dtype=int)[sel]
@@ -436,13 +454,13 @@ def assemble(adj):
                      nonpoint, n_rows, n_prior, local, frame)
 
 
-def _fixed(role, v):
+def _fixed(role: str, v: npt.ArrayLike) -> ParameterBlock:
     """A parameter-free state entry (a product's own platform state) as a fixed block."""
     v = np.asarray(v, dtype=float).reshape(-1)
     return ParameterBlock([f"{role}.{k}" for k in range(v.size)], v, [FIXED] * v.size)
 
 
-def _joint_priors(adj, var, graph):
+def _joint_priors(adj: Adjustment, var: Variables, graph: gtsam.NonlinearFactorGraph) -> int:
     """Joint Gaussian priors over named parameters (joint_prior); returns their rows."""
     rows = 0
     for labels, mean, cov in adj.joint_priors:
@@ -451,7 +469,7 @@ def _joint_priors(adj, var, graph):
     return rows
 
 
-def robust_graph(solution, kernel, n_obs):
+def robust_graph(solution: Solution, kernel: gtsam.noiseModel.mEstimator.Base, n_obs: int) -> gtsam.NonlinearFactorGraph:
     """The graph of a solved job (assembly.Solution) with its `n_obs` observation factors
     (the first ones) replaced by robust ones (batch.factors(robust=kernel)) and its priors kept."""
     graph = gtsam.NonlinearFactorGraph()

@@ -16,11 +16,13 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.collinearity_factor import ImageObservations, parameter_prior
-from pbcal.factors.parameters import ParameterBlock
 
-from .keys import BlockId, ParameterId
+from .keys import ParameterId
 
 if TYPE_CHECKING:
+    from pbcal.factors.parameters import ParameterBlock
+
+    from .keys import BlockId
     from .optimizer import GraphSystem
     from .schur import SchurSystem
 

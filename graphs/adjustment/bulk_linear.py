@@ -33,15 +33,17 @@ JacobianFactor (its error, Jacobian and elimination are the factor's).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import gtsam
 import numpy as np
 
-from pbcal.factors.collinearity_factor import ImageObservations
-
 from .optimizer import hessian_diagonal, key_dimensions
-from .robust import MEstimator
+
+if TYPE_CHECKING:
+    from pbcal.factors.collinearity_factor import ImageObservations
+
+    from .robust import MEstimator
 
 # (kind, slot, key, dim, rows or None) of _sources: slot and key depend on the kind (slot a
 # variable role's index, key an int; of "family" slot (family, index); of "knot" slot the
@@ -72,7 +74,7 @@ def observation_weights(batch: ImageObservations, values: gtsam.Values,
     under a robust kernel (GTSAM's block reweighting of the whitened rows)."""
     w = 1.0 / batch.sigma
     if robust is not None:
-        kernel = cast(MEstimator, robust)
+        kernel = cast("MEstimator", robust)
         w = w * np.sqrt([kernel.weight(x) for x in batch.whitened_norms(values).tolist()])
     return w
 

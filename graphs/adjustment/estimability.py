@@ -8,8 +8,16 @@ parameters: single images, calibration runs and strips alike (up to DENSE_LIMIT 
 unknowns).
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, cast
+
 import gtsam
 import numpy as np
+
+if TYPE_CHECKING:
+    from .schur import SchurSystem
 
 DENSE_LIMIT = 3000
 # Singular values below TOL times the largest count as null: a direction 1e7 times weaker
@@ -22,14 +30,14 @@ class SingularDesignError(ValueError):
     pass
 
 
-def column_names(keys, names_by_key, dims):
-    names = []
+def column_names(keys: Iterable[int], names_by_key: Mapping[int, Sequence[str]], dims: Mapping[int, int]) -> list[str]:
+    names: list[str] = []
     for k in keys:
         names.extend(names_by_key.get(k) or [f"{k}[{i}]" for i in range(dims[k])])
     return names
 
 
-def _column_norms(linear, n):
+def _column_norms(linear: gtsam.GaussianFactorGraph, n: int) -> np.ndarray:
     """Column norms of the whitened Jacobian of `linear` (columns in sorted key order),
     from its sparse form."""
     _, j, v = linear.sparseJacobian_()
@@ -38,7 +46,8 @@ def _column_norms(linear, n):
     return np.sqrt(np.bincount(j[keep], weights=v[keep] ** 2, minlength=n))
 
 
-def _undetermined_points(linear, point_keys, dims, names_by_key, tol):
+def _undetermined_points(linear: gtsam.GaussianFactorGraph, point_keys: Sequence[int], dims: Mapping[int, int],
+                         names_by_key: Mapping[int, Sequence[str]], tol: float) -> list[str]:
     """Names of the points whose own rows cannot determine them: the smallest singular
     value of the column-normalised (rows x 3) block of a point, from the eigenvalues of
     its 3 x 3 Gram matrix (every row touches at most one point), below tol times the largest."""
@@ -65,17 +74,19 @@ def _undetermined_points(linear, point_keys, dims, names_by_key, tol):
     return _weak_grams(G, point_keys, names_by_key, tol)
 
 
-def _weak_grams(G, point_keys, names_by_key, tol):
+def _weak_grams(G: np.ndarray, point_keys: Sequence[int], names_by_key: Mapping[int, Sequence[str]],
+                tol: float) -> list[str]:
     """Names of the points whose 3x3 Gram matrix G (n, 3, 3) of their rows, column-normalised,
     has a singular value sqrt(eigenvalue) below tol times its largest."""
     d = np.sqrt(np.clip(np.einsum("nii->ni", G), 1e-300, None))
     ev = np.linalg.eigvalsh(G / d[:, :, None] / d[:, None, :])
     s = np.sqrt(np.clip(ev, 0.0, None))
     bad = np.flatnonzero(s[:, 0] <= tol * np.maximum(s[:, -1], 1e-300))
-    return [names_by_key[point_keys[n]][0].rsplit(".", 1)[0] for n in bad]
+    return [names_by_key[point_keys[n]][0].rsplit(".", 1)[0] for n in bad.tolist()]
 
 
-def check_rank(linear, names_by_key, dims, tol=TOL, point_keys=()):
+def check_rank(linear: gtsam.GaussianFactorGraph, names_by_key: Mapping[int, Sequence[str]], dims: Mapping[int, int],
+               tol: float = TOL, point_keys: Iterable[int] = ()) -> float:
     """Raise SingularDesignError naming the undetermined parameters; return the condition
     number of the column-normalised (reduced) Jacobian otherwise.
 
@@ -107,7 +118,7 @@ def check_rank(linear, names_by_key, dims, tol=TOL, point_keys=()):
         return float("nan")
     A, _ = linear.jacobian()
     if A.shape[0] > A.shape[1]:
-        A = np.linalg.qr(A, mode="r")
+        A = cast(np.ndarray, np.linalg.qr(A, mode="r"))      # mode "r": R alone
     norms = np.linalg.norm(A, axis=0)
     if np.any(norms == 0):
         raise SingularDesignError("no observation constrains: " + ", ".join(sub_names[norms == 0][:12]))
@@ -118,10 +129,10 @@ def check_rank(linear, names_by_key, dims, tol=TOL, point_keys=()):
     return float(s[0] / s[-1])
 
 
-def _singular(null_vectors, names, tol):
+def _singular(null_vectors: np.ndarray, names: np.ndarray, tol: float) -> SingularDesignError:
     """The SingularDesignError of a design with these (unit) null vectors (rows): the
     parameters of each undetermined direction (components above a quarter of its largest)."""
-    involved = []
+    involved: list[str] = []
     for v in null_vectors:
         big = np.abs(v) > 0.25 * np.abs(v).max()
         involved.append("{" + ", ".join(names[big]) + "}")
@@ -130,7 +141,7 @@ def _singular(null_vectors, names, tol):
         f"tolerance {tol:g}); these parameters cannot be separated: {'; '.join(involved[:5])}")
 
 
-def check_rank_structured(system, names_by_key, tol=TOL):
+def check_rank_structured(system: SchurSystem, names_by_key: Mapping[int, Sequence[str]], tol: float = TOL) -> float:
     """check_rank from the normal equations of schur.SchurSystem (points first): zero columns
     from diag(A'A); each point by its 3x3 block U_p (the Gram matrix of its rows); then the
     reduced system S = V - W' U^-1 W (= R'R of the reduced Jacobian R that check_rank
@@ -141,7 +152,7 @@ def check_rank_structured(system, names_by_key, tol=TOL):
     stays above it: an exact defect is found; a direction 1e-7 weak is at the limit)."""
     sc = system.schur
     names_p = {k: names_by_key[k] for k in sc.point_keys}
-    zero_p = [names_p[k][a] for k, d in zip(sc.point_keys, system.diag_p) for a in np.flatnonzero(d == 0)]
+    zero_p = [names_p[k][a] for k, d in zip(sc.point_keys, system.diag_p) for a in np.flatnonzero(d == 0).tolist()]
     names_c = np.array([n for k in sc.nonpoint_keys for n in names_by_key[k]])
     zero = zero_p + list(names_c[system.diag_c == 0])
     if zero:
@@ -168,7 +179,7 @@ def check_rank_structured(system, names_by_key, tol=TOL):
     return float(s[0] / s[-1])
 
 
-def _extreme_eigenvalues(Sn):
+def _extreme_eigenvalues(Sn: np.ndarray) -> tuple[float, float] | None:
     """(smallest, largest) eigenvalue of the symmetric positive (semi)definite Sn by Lanczos:
     the largest directly, the smallest as 1 / the largest of Sn^-1 through its Cholesky factor
     (far cheaper than the whole spectrum for the thousands of unknowns of a block); None when

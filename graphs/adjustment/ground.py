@@ -24,12 +24,15 @@ import numpy.typing as npt
 
 from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.domain import ModelDomainError
-from pbcal.factors.focal_plane import Camera, in_image
-from pbcal.factors.frames import EcefFrame, TopocentricFrame, enu_axes
-from pbcal.factors.sensor_model import ImageModel
+from pbcal.factors.focal_plane import in_image
+from pbcal.factors.frames import enu_axes
 from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE, paused_gc
 
 if TYPE_CHECKING:
+    from pbcal.factors.focal_plane import Camera
+    from pbcal.factors.frames import EcefFrame, TopocentricFrame
+    from pbcal.factors.sensor_model import ImageModel
+
     from .assembler import Adjustment, ImageBlocks
 
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP

@@ -19,16 +19,19 @@ import gtsam
 import numpy as np
 
 from pbcal.factors.band_alignment import time_of
-from pbcal.factors.focal_plane import Camera
-from pbcal.factors.jitter import ANGLES, JITTER, JitterSeries, check_design, parallax_pairs
-from pbcal.factors.parameters import ParameterBlock
-from pbcal.factors.sensor_model import ImageModel
+from pbcal.factors.jitter import ANGLES, JITTER, check_design, parallax_pairs
 
-from .ground import ImageMeasurements
-from .keys import BlockId, ParameterId, knot_key
+from .keys import BlockId, knot_key
 
 if TYPE_CHECKING:
+    from pbcal.factors.focal_plane import Camera
+    from pbcal.factors.jitter import JitterSeries
+    from pbcal.factors.parameters import ParameterBlock
+    from pbcal.factors.sensor_model import ImageModel
+
     from .assembler import ImageBlocks
+    from .ground import ImageMeasurements
+    from .keys import ParameterId
 
 
 def knot_variables(add: Callable[[BlockId, ParameterBlock], int | None], img: ImageBlocks, j: int,
@@ -37,7 +40,7 @@ def knot_variables(add: Callable[[BlockId, ParameterBlock], int | None], img: Im
     returns their keys (a tuple, in time order)."""
     # a jittered image's knots have free axes (JitterSeries), so each gets a key
     return tuple(cast(int, add(BlockId(JITTER, img.name, knot_key(j, k), many_images, k), b))
-                 for k, b in enumerate(cast(JitterSeries, img.jitter).knots))
+                 for k, b in enumerate(cast("JitterSeries", img.jitter).knots))
 
 
 def _chain_factor(keys: Sequence[int], d: int, phi: float, sigma_w: float) -> gtsam.CustomFactor:
@@ -118,7 +121,7 @@ def check_image(img: ImageBlocks, model: ImageModel, rows: np.ndarray) -> float:
     returns the smallest along-track time separation of its parallax pairs [s]."""
     tau = observation_tau(model.camera, img.measurements)[rows]
     pairs, _ = parallax_pairs([img.measurements.point_ids[r] for r in rows], tau)
-    return check_design(cast(JitterSeries, img.jitter), tau[pairs], what=f"image {img.name} jitter")
+    return check_design(cast("JitterSeries", img.jitter), tau[pairs], what=f"image {img.name} jitter")
 
 
 def observation_tau(camera: Camera, m: ImageMeasurements) -> np.ndarray:

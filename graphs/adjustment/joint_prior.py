@@ -15,14 +15,16 @@ covariance as the marginal covariance of the selected entries.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from pbcal.factors.parameters import ParameterBlock
-
 from .keys import key_name, parameter_label
+
+if TYPE_CHECKING:
+    from pbcal.factors.parameters import ParameterBlock
 
 
 def joint_prior_factor(entries: Iterable[tuple[int, int]], mean: npt.ArrayLike,

@@ -44,11 +44,11 @@ import numpy as np
 import numpy.typing as npt
 import scipy.linalg as sla
 
-from pbcal.factors.collinearity_factor import ImageObservations
-
 from .bulk_linear import _sources, observation_weights
 
 if TYPE_CHECKING:
+    from pbcal.factors.collinearity_factor import ImageObservations
+
     from .optimizer import LMParams
 
 

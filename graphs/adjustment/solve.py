@@ -11,14 +11,20 @@ reduced system of schur.PointSchur when the assembler's structure applies.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, cast
 
 import gtsam
 import numpy as np
 
 from .estimability import check_rank, check_rank_structured
 from .keys import key_name
-from .optimizer import LMParams, LMResult, OptimizationError, key_dimensions, levenberg_marquardt
+from .optimizer import Iteration, LMParams, LMResult, OptimizationError, key_dimensions, levenberg_marquardt
+
+if TYPE_CHECKING:
+    from .assembly import Variables
+    from .schur import SchurSystem
 
 
 @dataclass
@@ -32,16 +38,21 @@ class Solved:
     condition: float                 # of the column-normalised reduced Jacobian
 
     @property
-    def parameter_names(self):
+    def parameter_names(self) -> list[str]:
         return [n for k in self.keys for n in self.names_by_key[k]]
 
     @property
-    def n_unknowns(self):
+    def n_unknowns(self) -> int:
         return sum(self.dims.values())
 
 
-def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progress=None, error=None,
-          linearize=None, diagonal=None, system=None):
+def solve(graph: gtsam.NonlinearFactorGraph | None, values: gtsam.Values, var: Variables,
+          point_keys: Iterable[int] | dict[str, int], what: str, block_order: Iterable[int] | None = None,
+          lm: LMParams | None = None, progress: Callable[[Iteration], object] | None = None,
+          error: Callable[[gtsam.Values], float] | None = None,
+          linearize: Callable[[gtsam.Values], gtsam.GaussianFactorGraph] | None = None,
+          diagonal: Callable[[gtsam.GaussianFactorGraph], dict[int, np.ndarray] | None] | None = None,
+          system: Callable[[gtsam.Values], SchurSystem] | None = None) -> Solved:
     """Solve `graph` from `values` (see module docstring; `graph` may be None when `error` and
     `linearize` are given). `var`: assembly.Variables;
     `point_keys`: the ground-point keys, or {point id: key} (messages then name the points by
@@ -58,19 +69,20 @@ def solve(graph, values, var, point_keys, what, block_order=None, lm=None, progr
     point); any other exception of a model propagates unchanged."""
     keys = list(block_order) if block_order is not None else var.keys
     point_names = {k: p for p, k in point_keys.items()} if isinstance(point_keys, dict) else {}
-    point_keys = list(point_names or point_keys)
+    point_keys = list(point_names) if isinstance(point_keys, dict) else list(point_keys)
     ordering = gtsam.Ordering()
     for k in point_keys + keys:
         ordering.push_back(k)
     dims = key_dimensions(values)
     names_by_key = {k: var.names(k) for k in keys}
     names_by_key.update({k: [f"{point_names.get(k, key_name(k))}.{a}" for a in "XYZ"] for k in point_keys})
+    graph = cast(gtsam.NonlinearFactorGraph, graph)    # None only with `error` and `linearize`, its only uses
     linearize = linearize or graph.linearize
     if system is not None:
         first, linear_system = system(values), system
         condition = check_rank_structured(first, names_by_key)
 
-        def system(v):               # LM's first linearization is the rank check's
+        def system(v: gtsam.Values) -> SchurSystem:               # LM's first linearization is the rank check's
             return first if v is values else linear_system(v)
     else:
         condition = check_rank(linearize(values), names_by_key, dims, point_keys=point_keys)

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+from abc import abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,7 +74,11 @@ class AdjustmentSummary:
 
     chi2: ChiSquareTest
     covariance: np.ndarray
-    parameter_names: list[str]
+
+    @property
+    @abstractmethod
+    def parameter_names(self) -> list[str]:
+        """The names of the covariance's rows and columns."""
 
     @property
     def sigma0_sq(self) -> float:
