@@ -49,7 +49,6 @@ from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.interior import CCD, INTERIOR, InteriorModel
 from pbcal.factors.focal_plane import Camera
 from pbcal.factors.jitter import JITTER, JitteredPlatform, JitterSeries
-from pbcal.factors.look_angles import LookAngleInterior
 from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.platforms import Platform
@@ -68,6 +67,7 @@ from .keys import (BlockId, attitude_key, band_key, ccd_key, focal_plane_key, in
 
 if TYPE_CHECKING:
     from pbcal.factors.collinearity_factor import BlockKey
+    from pbcal.factors.interior import Interior
 
     from .assembly import Solution
     from .robust import MEstimator
@@ -89,7 +89,7 @@ class CameraBlocks:
     interior: ParameterBlock | None = None        # global interior block (None: the model has none)
     ccds: list[ParameterBlock] | None = None      # per-CCD blocks
     mounting: ParameterBlock | None = None        # boresight and lever arm (OA platforms)
-    interior_model: InteriorModel | LookAngleInterior | None = None   # default InteriorModel(camera)
+    interior_model: Interior | None = None        # default InteriorModel(camera)
     bands: list[ParameterBlock] | None = None     # band-alignment blocks, one per band (default fixed at zero)
 
     def band_blocks(self) -> list[ParameterBlock]:

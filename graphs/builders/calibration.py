@@ -23,8 +23,9 @@ local geodetic frame at the GCP centroid.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,6 +39,12 @@ from ..adjustment.adjusted import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from .calibration_design import check_band_design, check_calibration_design
+
+if TYPE_CHECKING:
+    import gtsam
+
+    from ..adjustment.checkpoints import Checkpoints
+    from ..adjustment.optimizer import Iteration, LMParams
 
 METADATA_MARGIN_PX = 3000.0   # laboratory mounting values may be off by minutes of arc
 
@@ -78,11 +85,12 @@ class CalibrationResult(AdjustmentResult):
     checkpoints.Checkpoints."""
 
     @property
-    def checkpoints(self):
+    def checkpoints(self) -> dict[str, Checkpoints]:
         return self.image_checkpoints
 
 
-def calibration_adjustment(job, robust=None):
+def calibration_adjustment(job: CalibrationJob,
+                           robust: gtsam.noiseModel.mEstimator.Base | None = None) -> Adjustment:
     """The Adjustment of a calibration run: one camera, one OA image per OAImage."""
     if not job.images:
         raise ValueError("a calibration run needs at least one image")
@@ -93,7 +101,7 @@ def calibration_adjustment(job, robust=None):
         raise ValueError(f"repeated image names in {names}")
     flags = check_calibration_design(job.interior, job.ccds)
     flags += check_band_design(job.camera, job.bands, [img.measurements for img in job.images], job.gcp_ids)
-    images = []
+    images: list[ImageBlocks] = []
     for img in job.images:
         if family(img.platform) != ORBIT_ATTITUDE:
             raise ValueError(f"image {img.name}: {img.platform} is not an orbit-attitude model (OA-P, OA-K, OA-J2)")
@@ -107,7 +115,8 @@ def calibration_adjustment(job, robust=None):
                       correlation_threshold=job.correlation_threshold)
 
 
-def calibrate(job, lm=None, progress=None, robust=None):
+def calibrate(job: CalibrationJob, lm: LMParams | None = None, progress: Callable[[Iteration], object] | None = None,
+              robust: gtsam.noiseModel.mEstimator.Base | None = None) -> CalibrationResult:
     """Solve and judge a calibration run (see module docstring). `robust`: an optional
     gtsam.noiseModel.mEstimator on every observation; then v'Pv, sigma0^2 and the
     covariance are those of the converged reweighted system (said in the flags)."""

@@ -36,6 +36,11 @@ Band alignment (ABE, factors.band_alignment) of a multi-band camera, `check_band
    whenever shift_x is estimated).
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from pbcal.factors.band_alignment import BAND_NAMES
@@ -43,19 +48,25 @@ from pbcal.factors.parameters import FIXED, FREE
 
 from ..adjustment.estimability import SingularDesignError
 
+if TYPE_CHECKING:
+    from pbcal.factors.focal_plane import Camera
+    from pbcal.factors.parameters import ParameterBlock
 
-def _mode(block, name):
+    from ..adjustment.ground import ImageMeasurements
+
+
+def _mode(block: ParameterBlock, name: str) -> str:
     return block.modes[block.names.index(name)]
 
 
-def _used(block, name):
+def _used(block: ParameterBlock, name: str) -> bool:
     return _mode(block, name) != FIXED
 
 
-def check_calibration_design(interior, ccds):
+def check_calibration_design(interior: ParameterBlock, ccds: Sequence[ParameterBlock]) -> list[str]:
     """Apply the rules; raise SingularDesignError for a singular configuration, return the
     list of flags (strings) of weak ones."""
-    flags = []
+    flags: list[str] = []
     shape = ("a0", "b0", "py", "theta")
     if any(_used(b, n) for b in ccds for n in shape):
         if not any(all(not _used(b, n) for n in shape) for b in ccds):
@@ -86,7 +97,8 @@ def check_calibration_design(interior, ccds):
     return flags
 
 
-def check_band_design(camera, bands, images, gcp_ids):
+def check_band_design(camera: Camera, bands: Sequence[ParameterBlock] | None, images: Sequence[ImageMeasurements],
+                      gcp_ids: Sequence[str]) -> list[str]:
     """Rules 7-9 for a camera's band-alignment blocks `bands` (one per band) with the
     measurements (ground.ImageMeasurements) of its `images`; SingularDesignError for a
     singular configuration, else the list of remarks (strings)."""
@@ -99,12 +111,12 @@ def check_band_design(camera, bands, images, gcp_ids):
                                   f"it is the datum of the band alignment (a shift of every band is a boresight "
                                   f"change); fix it")
     gcps = set(gcp_ids)
-    images_of = {}                               # (band, point) -> images measuring it
+    images_of: dict[tuple[int, str], set[int]] = {}   # (band, point) -> images measuring it
     for k, m in enumerate(images):
         band = np.zeros(len(m.point_ids), dtype=int) if m.band is None else np.asarray(m.band, dtype=int)
         for b, p in zip(band.tolist(), m.point_ids):
             images_of.setdefault((b, p), set()).add(k)
-    flags = []
+    flags: list[str] = []
     for b in range(1, len(names)):
         if not _used(bands[b], "shift_x"):
             continue

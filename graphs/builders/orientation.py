@@ -18,7 +18,9 @@ work in it.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -27,7 +29,7 @@ from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.gravity import frame_acceleration, gravity
 from pbcal.factors.interior import CCD, ccd_blocks, interior_block
 from pbcal.factors.parameters import FIXED, ParameterBlock
-from pbcal.factors.platform_models import ECEF
+from pbcal.factors.platform_models import ECEF, PlatformModel
 from pbcal.factors.platforms import POSITION_ROTATION, family, platform as platform_of
 from pbcal.factors.rotation import angles_from_rotation
 from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageModel
@@ -37,6 +39,15 @@ from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemb
 from .calibration_design import check_band_design
 from ..adjustment.ground import (GroundPoints, ImageMeasurements, check_ground, ids_text,  # noqa: F401
                      rows_by_point, validate_measurements)
+
+if TYPE_CHECKING:
+    import gtsam
+
+    from pbcal.factors.platforms import Platform
+
+    from ..adjustment.checkpoints import Checkpoints
+    from ..adjustment.optimizer import Iteration, LMParams
+    from .product import RealImageJob
 
 
 @dataclass
@@ -79,41 +90,43 @@ class OrientationResult(AdjustmentResult):
     pixel_size: float = 0.0
 
     @property
-    def checkpoints(self):
-        return self.image_checkpoints.get(self.image)
+    def checkpoints(self) -> Checkpoints | None:
+        return self.image_checkpoints.get(cast(str, self.image))
 
     @property
-    def residuals(self):
+    def residuals(self) -> np.ndarray:
         """(n_obs, 2) [m] predicted - measured in the focal plane."""
-        return self.residuals_px[self.image] * self.pixel_size
+        return self.residuals_px[cast(str, self.image)] * self.pixel_size
 
     @property
-    def rmse_x(self):
+    def rmse_x(self) -> float:
         return float(np.sqrt(np.mean(self.residuals[:, 0] ** 2)))
 
     @property
-    def rmse_y(self):
+    def rmse_y(self) -> float:
         return float(np.sqrt(np.mean(self.residuals[:, 1] ** 2)))
 
     @property
-    def ccds(self):
+    def ccds(self) -> list[ParameterBlock]:
         return [self.blocks[label] for label, bid in self.block_ids.items() if bid.kind == CCD]
 
-    def state(self):
+    def state(self) -> dict[str, np.ndarray]:
         """The model state (full block vectors) at the solution."""
-        return self.states[self.image]
+        return self.states[cast(str, self.image)]
 
 
-def initial_blocks(platform, camera, frame, metadata, modes):
+def initial_blocks(platform: Platform, camera: Camera, frame: EcefFrame | TopocentricFrame, metadata: Metadata,
+                   modes: Mapping[str, str | Sequence[str | float | None]]) -> dict[str, ParameterBlock]:
     """Trajectory and attitude blocks with initial values from the metadata and the job's
     mode overrides (absolute constraints of the model itself: see constrain_attitude)."""
+    platform = cast(PlatformModel, platform)     # a position-rotation model: trajectory and attitude
     Rf = frame.rotation
     X = frame.from_ecef(metadata.position)
     V = Rf.T @ metadata.velocity
     A = Rf.T @ (gravity(metadata.position) + frame_acceleration(metadata.position, metadata.velocity))
     traj = ParameterBlock(platform.trajectory.names, platform.trajectory.initial(X, V, A),
                           units=platform.trajectory.units)
-    angles = angles_from_rotation(Rf.T @ metadata.rotation)
+    angles = [float(a) for a in angles_from_rotation(Rf.T @ metadata.rotation)]
     att = ParameterBlock(platform.attitude.names, platform.attitude.initial(*angles),
                          units=platform.attitude.units)
     blocks = {TRAJECTORY: traj, ATTITUDE: att}
@@ -123,17 +136,18 @@ def initial_blocks(platform, camera, frame, metadata, modes):
             raise ValueError(f"model {platform.name} has no parameter {name!r}; it has "
                              f"{', '.join(traj.names + att.names)}")
         spec = (spec,) if isinstance(spec, str) else tuple(spec)
-        mode, value, sigma = (spec + (None, None))[:3]
+        mode, value, sigma = cast("tuple[str, float | None, float | None]", (spec + (None, None))[:3])
         blocks[role] = blocks[role].with_mode(name, mode, value, sigma)
     return blocks
 
 
-def constrain_attitude(model, blocks, ccds, ground_z, values=None):
+def constrain_attitude(model: ImageModel, blocks: dict[str, ParameterBlock], ccds: Sequence[ParameterBlock],
+                       ground_z: float, values: Mapping[str, float] | None = None) -> dict[str, ParameterBlock]:
     """Apply the model's absolute constraints (ON: omega = 0, phi = view tilt, the PRISM
     paper's Table 2; `values` {name: rad} replace them, e.g. for a what-if study) and move the
     initial trajectory so that the image centre still sees the ground it saw with the
     metadata attitude (at local height `ground_z`), keeping the initial values consistent."""
-    platform, camera = model.platform, model.camera
+    platform, camera = cast(PlatformModel, model.platform), model.camera     # a position-rotation model
     if not platform.fixed_attitude:
         return blocks
     nominal = {"omega": 0.0, "phi": camera.view_tilt, **(values or {})}
@@ -157,14 +171,14 @@ def constrain_attitude(model, blocks, ccds, ground_z, values=None):
     return after_blocks
 
 
-def _state(blocks, ccds):
+def _state(blocks: Mapping[str, ParameterBlock], ccds: Sequence[ParameterBlock]) -> dict[str, np.ndarray]:
     """Model state: full vectors of the image blocks and the stacked per-CCD blocks."""
     return {**{role: block.values for role, block in blocks.items()}, CCD: np.stack([b.values for b in ccds])}
 
 
 
 
-def check_points(job):
+def check_points(job: OrientationJob | RealImageJob) -> tuple[np.ndarray, np.ndarray, dict[str, list[int]]]:
     """Index the job's points (check_ground); refuse unmeasured GCPs and stray points."""
     gcp_idx, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
     obs_of = rows_by_point(job.measurements)
@@ -179,7 +193,7 @@ def check_points(job):
     return gcp_idx, chk_idx, obs_of
 
 
-def orientation_adjustment(job, robust=None):
+def orientation_adjustment(job: OrientationJob, robust: gtsam.noiseModel.mEstimator.Base | None = None) -> Adjustment:
     """The Adjustment of a single-image orientation: one camera, one image (module docstring)."""
     if family(job.model) != POSITION_ROTATION:
         raise ValueError(f"unknown platform model {job.model!r} for a single-image orientation; known models: "
@@ -217,7 +231,8 @@ def orientation_adjustment(job, robust=None):
     return adj
 
 
-def orient_image(job, lm=None, progress=None, robust=None):
+def orient_image(job: OrientationJob, lm: LMParams | None = None, progress: Callable[[Iteration], object] | None = None,
+                 robust: gtsam.noiseModel.mEstimator.Base | None = None) -> OrientationResult:
     """Solve and judge a single-image orientation (see module docstring). `robust`: an
     optional gtsam.noiseModel.mEstimator on every observation (reliability.kernel); then
     v'Pv, sigma0^2 and the covariance are those of the converged reweighted system

@@ -27,10 +27,12 @@ product's); residuals are reported in pixels (focal-plane residual / angular pix
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, ATTITUDE_CORRECTION_NAMES, TIME_OFFSET, CorrectedPlatform
 from pbcal.factors.interior import CCD, CCD_NAMES, CCD_UNITS, INTERIOR, NAMES as INTERIOR_NAMES, UNITS as INTERIOR_UNITS
@@ -44,13 +46,20 @@ from ..adjustment.ground import GroundPoints, ImageMeasurements
 from .orientation import check_points
 
 if TYPE_CHECKING:
+    import gtsam
+
     from pbcal.scenarios.readers.metadata import MetadataImage
+
+    from ..adjustment.checkpoints import Checkpoints
+    from ..adjustment.optimizer import Iteration, LMParams
 
 ARCSEC = np.pi / 180.0 / 3600.0
 _DISPLAY = {"rad": (1 / ARCSEC, "arcsec"), "rad/s": (1 / ARCSEC, "arcsec/s"), "s": (1e6, "us"), "-": (1e6, "ppm")}
 
 
-def correction_blocks(sigma_bias=10 * ARCSEC, sigma_rate=1 * ARCSEC, sigma_dt=1e-4, values=None):
+def correction_blocks(sigma_bias: float | None = 10 * ARCSEC, sigma_rate: float | None = 1 * ARCSEC,
+                      sigma_dt: float | None = 1e-4,
+                      values: npt.ArrayLike | None = None) -> tuple[ParameterBlock, ParameterBlock]:
     """(attitude correction, time offset) ParameterBlocks, weighted with prior mean 0 (or
     `values`: 7 numbers, the six attitude corrections then dt) and the given sigmas
     [rad, rad/s, s]; a sigma of None makes those parameters free, 0 fixes them."""
@@ -59,18 +68,19 @@ def correction_blocks(sigma_bias=10 * ARCSEC, sigma_rate=1 * ARCSEC, sigma_dt=1e
         raise ValueError(f"correction values: need 7 numbers ({', '.join(ATTITUDE_CORRECTION_NAMES)}, dt), "
                          f"got {v.size}")
 
-    def mode(s):
+    def mode(s: float | None) -> str:
         return "free" if s is None else FIXED if s == 0 else WEIGHTED
 
     sig = [sigma_bias] * 3 + [sigma_rate] * 3 + [sigma_dt]
     modes = [mode(s) for s in sig]
-    sig = [np.nan if s is None else s for s in sig]
-    att = ParameterBlock(ATTITUDE_CORRECTION_NAMES, v[:6], modes[:6], sig[:6], ("rad",) * 3 + ("rad/s",) * 3)
-    dt = ParameterBlock(("dt",), v[6:], modes[6:], sig[6:], ("s",))
+    sigmas = [np.nan if s is None else s for s in sig]
+    att = ParameterBlock(ATTITUDE_CORRECTION_NAMES, v[:6], modes[:6], sigmas[:6], ("rad",) * 3 + ("rad/s",) * 3)
+    dt = ParameterBlock(("dt",), v[6:], modes[6:], sigmas[6:], ("s",))
     return att, dt
 
 
-def focal_plane_block(modes=FIXED, sigmas=None, values=(0.0, 0.0)):
+def focal_plane_block(modes: str | Sequence[str] = FIXED, sigmas: npt.ArrayLike | None = None,
+                      values: npt.ArrayLike = (0.0, 0.0)) -> ParameterBlock:
     """The focal-plane correction block (across_scale [-], across_offset [rad or m]);
     `modes`: one mode for both or a pair; `sigmas`: prior sigmas of weighted ones."""
     modes = (modes, modes) if isinstance(modes, str) else tuple(modes)
@@ -106,23 +116,23 @@ class RealGeometryResult(AdjustmentResult):
     n_gcp: int = 0
 
     @property
-    def checkpoints(self):
-        return self.image_checkpoints.get(self.image)
+    def checkpoints(self) -> Checkpoints | None:
+        return self.image_checkpoints.get(cast(str, self.image))
 
     @property
-    def checkpoints_before(self):
-        return self.image_checkpoints_initial.get(self.image)
+    def checkpoints_before(self) -> Checkpoints | None:
+        return self.image_checkpoints_initial.get(cast(str, self.image))
 
     @property
-    def rmse_px(self):
-        r = self.residuals_px[self.image]
+    def rmse_px(self) -> tuple[float, float]:
+        r = self.residuals_px[cast(str, self.image)]
         return float(np.sqrt(np.mean(r[:, 0] ** 2))), float(np.sqrt(np.mean(r[:, 1] ** 2)))
 
-    def summary(self):
+    def summary(self) -> str:
         """Text report: estimates with unscaled and sigma0-scaled sigmas (arcsec, arcsec/s,
         microseconds), sigma0^2 and the chi-square test, residual and checkpoint RMSE."""
         est = self.estimates()
-        lines = []
+        lines: list[str] = []
         for p, s, ss in zip(self.parameter_ids, self.sigmas().values(), self.sigmas(scaled=True).values()):
             name = p.label
             f, u = _DISPLAY[p.unit]
@@ -138,37 +148,41 @@ class RealGeometryResult(AdjustmentResult):
         return "\n".join(lines)
 
 
-def _check_blocks(att, dt):
+def _check_blocks(att: ParameterBlock, dt: ParameterBlock) -> None:
     for block, names in ((att, ATTITUDE_CORRECTION_NAMES), (dt, ("dt",))):
         if tuple(block.names) != names:
             raise ValueError(f"correction block {block.names} does not match the corrected platform's {names}")
 
 
-def corrected_model(image, tau_ref=None):
+def corrected_model(image: MetadataImage, tau_ref: float | None = None) -> ImageModel:
     """ImageModel of `image` (MetadataImage) whose platform is the vendor's with correction
     blocks; tau_ref default: the scene's centre line."""
-    camera = image.model.camera
+    own = cast(ImageModel, image.model)
+    camera = own.camera
     if tau_ref is None:
         tau_ref = 0.5 * (camera.n_lines - 1) * camera.line_period
-    platform = CorrectedPlatform(image.model.platform, tau_ref)
-    return ImageModel(camera, platform, frame=image.model.frame, interior=image.model.interior)
+    platform = CorrectedPlatform(own.platform, tau_ref)
+    return ImageModel(camera, platform, frame=own.frame, interior=own.interior)
 
 
-def _camera_of(image, name, focal_plane):
+def _camera_of(image: MetadataImage, name: str, focal_plane: ParameterBlock | None) -> CameraBlocks:
     """CameraBlocks of a product: its camera, its own interior model (with the focal-plane
     correction when asked for) and, for a focal-plane interior, its interior and per-CCD
     state as fixed blocks."""
-    st = image.state
-    interior = ccds = None
+    st, own = image.state, cast(ImageModel, image.model)
+    interior: ParameterBlock | None = None
+    ccds: list[ParameterBlock] | None = None
     if INTERIOR in st:
         interior = ParameterBlock(INTERIOR_NAMES, st[INTERIOR], [FIXED] * len(INTERIOR_NAMES), units=INTERIOR_UNITS)
     if CCD in st:
         ccds = [ParameterBlock(CCD_NAMES, r, [FIXED] * len(CCD_NAMES), units=CCD_UNITS) for r in np.atleast_2d(st[CCD])]
-    model = image.model.interior if focal_plane is None else CorrectedInterior(image.model.interior)
-    return CameraBlocks(name, image.model.camera, interior, ccds, interior_model=model)
+    model = own.interior if focal_plane is None else CorrectedInterior(own.interior)
+    return CameraBlocks(name, own.camera, interior, ccds, interior_model=model)
 
 
-def product_image(name, image, measurements, attitude=None, time_offset=None, focal_plane=None, tau_ref=None):
+def product_image(name: str, image: MetadataImage, measurements: ImageMeasurements, attitude: ParameterBlock | None = None,
+                  time_offset: ParameterBlock | None = None, focal_plane: ParameterBlock | None = None,
+                  tau_ref: float | None = None) -> tuple[CameraBlocks, ImageBlocks]:
     """(CameraBlocks, ImageBlocks) of a vendor product (MetadataImage) with its correction
     blocks (default ``correction_blocks()``; focal_plane: None for none)."""
     default_att, default_dt = correction_blocks()
@@ -187,7 +201,8 @@ def product_image(name, image, measurements, attitude=None, time_offset=None, fo
             ImageBlocks(name, name, model.platform, blocks, measurements, fixed=fixed))
 
 
-def product_adjustment(job, robust=None, blocks=None):
+def product_adjustment(job: RealImageJob, robust: gtsam.noiseModel.mEstimator.Base | None = None,
+                       blocks: tuple[CameraBlocks, ImageBlocks] | None = None) -> Adjustment:
     """The Adjustment of one product image (RealImageJob); see the module docstring.
     `blocks`: its (CameraBlocks, ImageBlocks) when already made (a job file's, with the
     product camera's own specs), else product_image of the job's."""
@@ -207,7 +222,8 @@ def product_adjustment(job, robust=None, blocks=None):
                       what=f"real-geometry adjustment of {job.image.path}")
 
 
-def adjust_real_image(job, lm=None, progress=None):
+def adjust_real_image(job: RealImageJob, lm: LMParams | None = None,
+                      progress: Callable[[Iteration], object] | None = None) -> RealGeometryResult:
     """Solve and judge the adjustment of `job` (RealImageJob); see the module docstring."""
     adj = product_adjustment(job)
     res = solve_adjustment(assemble(adj), lm, progress)

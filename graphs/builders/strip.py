@@ -26,7 +26,9 @@ solve step's.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -46,6 +48,21 @@ from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, OrbitA
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from ..adjustment.keys import ORBIT_KEY0
 
+if TYPE_CHECKING:
+    import numpy.typing as npt
+    from pyproj import CRS
+
+    from pbcal.factors.orbit_attitude import OrbitAttitudePlatform
+    from pbcal.factors.platform_models import PlatformModel
+    from pbcal.factors.platforms import Platform
+    from pbcal.scenarios.block import TripletBlock
+    from pbcal.scenarios.triplet import TripletStrip
+
+    from ..adjustment.assembler import Assembled
+    from ..adjustment.assembly import Solution
+    from ..adjustment.checkpoints import MultiImageCheckpoints
+    from ..adjustment.optimizer import Iteration, LMParams
+
 ARC_KEY0 = ORBIT_KEY0
 
 
@@ -59,7 +76,7 @@ class StripCamera:
     ccds: list[ParameterBlock] | None = None    # likewise
     mounting: ParameterBlock | None = None      # likewise
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self.interior = self.interior if self.interior is not None else interior_block()
         self.ccds = self.ccds if self.ccds is not None else ccd_blocks(self.camera.layout)
         self.mounting = self.mounting if self.mounting is not None else mounting_block()
@@ -101,7 +118,8 @@ class StripJob:
     arcs: list[StripArc] = field(default_factory=list)
 
 
-def ground_from_crs(ids, crs, xyz, sigma_enu):
+def ground_from_crs(ids: Sequence[str], crs: int | str | CRS, xyz: npt.ArrayLike,
+                    sigma_enu: npt.ArrayLike) -> GroundPoints:
     """GroundPoints from coordinates (N, 3) in `crs` (EPSG code, PROJ string or pyproj CRS;
     projected / geographic CRSs take z as ellipsoidal height) and sigmas (N, 3) or (3,) as E, N, U [m]."""
     xyz = np.asarray(xyz, dtype=float)
@@ -112,11 +130,11 @@ def ground_from_crs(ids, crs, xyz, sigma_enu):
     return GroundPoints(list(ids), np.asarray(X, dtype=float).reshape(-1, 3), sigma)
 
 
-def strip_adjustment(job):
+def strip_adjustment(job: StripJob) -> Adjustment:
     """The Adjustment of a StripJob."""
     cams = {c.name: c for c in job.cameras}
     arcs = {a.name: a for a in job.arcs}
-    images = []
+    images: list[ImageBlocks] = []
     for img in job.images:
         if (img.arc is None) == (img.platform is None):
             raise ValueError(f"image {img.name}: give exactly one of arc (shared orbit) or platform (own trajectory)")
@@ -127,13 +145,13 @@ def strip_adjustment(job):
                 raise ValueError(f"image {img.name}: unknown arc {img.arc!r}; arcs: {', '.join(arcs) or 'none'}")
             if img.t_first is None or not np.isfinite(img.t_first):
                 raise ValueError(f"image {img.name}: an image on an arc needs a finite t_first (arc time of line 0)")
-            platform = arc_platform(arcs[img.arc].propagator, float(img.t_first), cams[img.camera].camera,
+            platform: Platform = arc_platform(arcs[img.arc].propagator, float(img.t_first), cams[img.camera].camera,
                                     name=f"arc-{img.arc}")
             blocks = {ATTITUDE: img.attitude}
         else:
             if img.trajectory is None:
                 raise ValueError(f"image {img.name}: platform {img.platform} needs a trajectory block")
-            platform = platform_of(img.platform)
+            platform = platform_of(cast(str, img.platform))
             if platform.frame != ECEF:
                 raise ValueError(f"image {img.name}: model {img.platform} works in a local frame; a strip "
                                  f"works in ECEF (use K1, K2, J2-1, J2-2 or an OA model)")
@@ -144,7 +162,7 @@ def strip_adjustment(job):
                       arcs=[OrbitArc(a.name, a.state) for a in job.arcs], what="strip triangulation")
 
 
-def build_strip(job):
+def build_strip(job: StripJob) -> Assembled:
     """Validate the job and assemble its factor graph -> adjustment.Assembled."""
     if not job.images:
         raise ValueError("a strip needs at least one image")
@@ -156,24 +174,25 @@ class StripResult(AdjustmentResult):
     """The adjustment result of a strip; `checkpoints`: the multi-image checkpoints."""
 
     @property
-    def checkpoints(self):
+    def checkpoints(self) -> MultiImageCheckpoints | None:
         return self.multi_checkpoints
 
     @property
-    def rmse_px(self):
+    def rmse_px(self) -> tuple[float, float]:
         r = np.concatenate(list(self.residuals_px.values()))
         return float(np.sqrt(np.mean(r[:, 0] ** 2))), float(np.sqrt(np.mean(r[:, 1] ** 2)))
 
 
-def solve_strip(problem, lm=None, progress=None):
+def solve_strip(problem: Assembled, lm: LMParams | None = None,
+                progress: Callable[[Iteration], object] | None = None) -> StripResult:
     """Solve a built strip (build_strip) and judge it (graphs.adjustment.adjusted)."""
     return StripResult(**vars(solve_adjustment(problem, lm, progress)))
 
 
-def point_covariances(result, ids):
+def point_covariances(result: StripResult, ids: Sequence[str]) -> np.ndarray:
     """Marginal covariances (n, 3, 3) [m^2, ECEF, unscaled] of solved points `ids`
     (of the final linearization: schur.SchurSystem's, or covariance.point_covariances)."""
-    sol = result.solution
+    sol = cast("Solution", result.solution)      # a solved result has its solution
     return sol.system.point_covariances([sol.point_keys[p] for p in ids], sol.variables.keys)
 
 
@@ -181,8 +200,8 @@ def point_covariances(result, ids):
 INTERIOR_LAB_SIGMA = {"x0": 3 * 7.1e-6, "y0": 3 * 7.1e-6, "df": 50e-6, "K1": 0.03}   # laboratory calibration
 
 
-def triplet_job(strip, gcp_set="rich", trajectories="shared", platform="OA-J2", interior="weighted",
-                orbit_sigma_scale=1.0):
+def triplet_job(strip: TripletStrip, gcp_set: str = "rich", trajectories: str = "shared", platform: str = "OA-J2",
+                interior: str = "weighted", orbit_sigma_scale: float = 1.0) -> StripJob:
     """A StripJob from scenarios.triplet.simulate_triplet_strip: `gcp_set` rich / poor / none;
     `trajectories` 'shared' (one arc, one key, for all images) or 'per-image' (own `platform`
     model per image, initial values and priors from the same orbit data at each first line,
@@ -195,7 +214,7 @@ def triplet_job(strip, gcp_set="rich", trajectories="shared", platform="OA-J2", 
         raise ValueError(f"unknown GCP set {gcp_set!r}; known: {', '.join(strip.gcp_sets)}")
     if trajectories not in ("shared", "per-image"):
         raise ValueError(f"trajectories must be 'shared' or 'per-image', got {trajectories!r}")
-    views = []
+    views: list[str] = []
     for im in strip.images:
         if im.view not in views:
             views.append(im.view)
@@ -208,7 +227,7 @@ def triplet_job(strip, gcp_set="rich", trajectories="shared", platform="OA-J2", 
     att_sig = np.array([ATTITUDE_SIGMA[0], ATTITUDE_SIGMA[1], np.nan] * 3)
     att_modes = [WEIGHTED, WEIGHTED, FIXED] * 3
     prop = strip.propagator
-    images = []
+    images: list[StripImage] = []
     for im in strip.images:
         o = im.observations
         ids = [strip.point_ids[i] for i in o["point"]]
@@ -220,13 +239,14 @@ def triplet_job(strip, gcp_set="rich", trajectories="shared", platform="OA-J2", 
         else:
             s = prop.state(strip.orbit_data, [im.t_first])[0]
             model = platform_of(platform)
-            tr = model.trajectory
-            p0 = tr.initial(s[:3], s[3:], None) if platform != "OA-P" else None
+            tr = cast("PlatformModel | OrbitAttitudePlatform", model).trajectory      # a model with a trajectory
+            # A (None) is unused by the Kepler trajectories of the supported models
+            p0 = tr.initial(s[:3], s[3:], cast("npt.ArrayLike", None)) if platform != "OA-P" else None
             if p0 is None:
                 raise ValueError("triplet_job supports OA-K / OA-J2 / K1 / K2 / J2-1 / J2-2 per-image models")
             traj = ParameterBlock(tr.names, p0, [WEIGHTED] * 6, np.array(ORBIT_SIGMA) * orbit_sigma_scale, tr.units)
             images.append(StripImage(im.name, im.view, att, meas, platform=platform, trajectory=traj))
-    arcs = []
+    arcs: list[StripArc] = []
     if trajectories == "shared":
         arcs = [StripArc("pass", prop, ParameterBlock(OrbitArcPropagator.names, strip.orbit_data,
                                                       [WEIGHTED] * 6, np.array(ORBIT_SIGMA)))]
@@ -235,12 +255,13 @@ def triplet_job(strip, gcp_set="rich", trajectories="shared", platform="OA-J2", 
     return StripJob(cams, images, ground, list(strip.gcp_sets[gcp_set]), list(strip.check_ids), arcs)
 
 
-def block_job(block, gcp_set="rich", interior="free"):
+def block_job(block: TripletBlock, gcp_set: str = "rich", interior: str = "free") -> StripJob:
     """A StripJob of a scenarios.block block of parallel passes: triplet_job of each pass (its
     own shared arc), images and arcs named p<k>.<name>; the cameras and the pooled ground are
     the passes' common ones."""
     jobs = [triplet_job(s, gcp_set, "shared", interior=interior) for s in block.passes]
-    images, arcs = [], []
+    images: list[StripImage] = []
+    arcs: list[StripArc] = []
     for k, j in enumerate(jobs):
         arcs += [dataclasses.replace(a, name=f"p{k}.{a.name}") for a in j.arcs]
         images += [dataclasses.replace(im, name=f"p{k}.{im.name}", arc=f"p{k}.{im.arc}") for im in j.images]
