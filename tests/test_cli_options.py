@@ -7,6 +7,7 @@ with -q)."""
 import argparse
 import io
 import json
+import math
 import re
 import subprocess
 import sys
@@ -193,3 +194,27 @@ def test_locate_imports_the_product_model_only():
     modules = _imported("locate", str(PLEIADES[0]), "1000", "2000", "-1e2")
     assert "pbcal.graphs.products.locate" in modules
     assert _heavy(modules, allowed=("numpy", "pyproj")) == []
+
+
+def test_negative_numbers_are_values_and_strings_stay_as_given():
+    """Every negative number float() reads is a value (argparse alone takes -1e3 and -inf for
+    options), and a value that merely looks like one is passed on unchanged (a folder -5)."""
+    from pbcal.graphs.cli.parser import parse_args
+    for text, value in (("-1e3", -1000.0), ("-0.5", -0.5), ("-.5", -0.5), ("-1_000", -1000.0), ("-inf", -math.inf),
+                        ("-Infinity", -math.inf)):
+        assert parse_args(["locate", "P.XML", "1", "2", text]).values[2] == value
+    a = parse_args(["simulate", "prism", "-o", "-5", "--seed", "3"])
+    assert a.out == "-5" and a.seed == 3
+    a = parse_args(["export", "r", "--image", "-2", "--rpc", "-3", "--heights", "-100", "-1e2"])
+    assert (a.image, a.rpc, a.heights) == ("-2", "-3", [-100.0, -100.0])
+
+
+def test_a_usage_error_is_one_line_naming_the_command(capsys):
+    from pbcal.graphs.cli import main
+    for argv, line in ((["locate", "P.XML", "1000", "2000", "abc"],
+                        "pbcal: error: locate: argument VALUE: invalid float value: 'abc'\n"),
+                       (["experiments", "jitter", "--seeds", "x", "-o", "d"],
+                        "pbcal: error: experiments jitter: argument --seeds: invalid int value: 'x'\n")):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2 and capsys.readouterr().err == line

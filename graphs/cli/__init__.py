@@ -33,7 +33,7 @@ Output folders follow scenarios.outputs: written whole with a manifest, replaced
 The package: cli.parser holds every argument (building it imports nothing heavy), the
 handlers live in cli.commands (service and product commands) and cli.experiments; main
 imports a command's handler module only when that command runs. A negative number is a
-value wherever it stands (-1e3 as a HEIGHT), in every command (parser.numbers_as_values).
+value wherever it stands (-1e3 as a HEIGHT), in every command (parser.Parser).
 """
 
 import contextlib

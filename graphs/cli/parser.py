@@ -1,6 +1,7 @@
 """Every argument of the command line: ``build_parser`` (pbcal and its commands),
 ``experiments_parser`` (``pbcal experiments blunders|consistency|bands|jitter|targets``) and
-``parse_args``, the one entry that picks the parser and keeps negative numbers as values.
+``parse_args``, the one entry that picks the parser; every parser is a ``Parser`` (negative
+numbers are values, a usage error is one line).
 
 Building a parser imports nothing heavy (no gtsam, numpy, scipy, pyproj, matplotlib, no
 experiment): each command names its handler as ``"module.function"`` of this package
@@ -13,6 +14,7 @@ import argparse
 import re
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from pbcal import __version__
 
@@ -45,19 +47,24 @@ exit codes:
 
 'pbcal COMMAND --help' describes each command."""
 
-NEGATIVE_NUMBER = re.compile(r"-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|-(inf|nan)", re.IGNORECASE)
+# a negative number as float() reads it: -5, -0.5, -.5, -1e3, -1_000, -inf, -Infinity, -nan
+NEGATIVE_NUMBER = re.compile(r"^-(\d[\d_]*\.?[\d_]*|\.\d[\d_]*)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
-def numbers_as_values(argv: Sequence[str]) -> list[str]:
-    """`argv` with every negative number before a '--' (-5, -0.5, -1e3, -inf) marked as a
-    value, for every command: argparse takes '-1e3' for an option. The mark is a leading
-    space, which int() and float() ignore; after '--' everything is a value anyway."""
-    out: list[str] = []
-    for i, a in enumerate(argv):
-        if a == "--":
-            return out + list(argv[i:])
-        out.append(f" {a}" if NEGATIVE_NUMBER.fullmatch(a) else a)
-    return out
+class Parser(argparse.ArgumentParser):
+    """argparse with the two rules of every pbcal command: a negative number (NEGATIVE_NUMBER)
+    is a value wherever it stands (argparse's own rule knows -5 and -0.5 but takes -1e3 or
+    -inf for an option), and a usage error is one line on stderr (the command's usage is
+    under --help). Sub-command parsers are of this class too (add_subparsers uses the
+    parent's class)."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)            # type: ignore[arg-type]
+        self._negative_number_matcher = NEGATIVE_NUMBER
+
+    def error(self, message: str) -> NoReturn:
+        command = self.prog.removeprefix("pbcal").strip()           # "orient", "experiments jitter", ...
+        self.exit(EXIT_INPUT, f"pbcal: error: {command + ': ' if command else ''}{message}\n")
 
 
 def _command(sub, name: str, handler: str, **kw) -> argparse.ArgumentParser:
@@ -256,7 +263,7 @@ def add_product_commands(sub) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``pbcal`` and its commands."""
-    p = argparse.ArgumentParser(prog="pbcal", description="Pushbroom sensor orientation and calibration "
+    p = Parser(prog="pbcal", description="Pushbroom sensor orientation and calibration "
                                 "on GTSAM factor graphs.", epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"pbcal {__version__}")
@@ -269,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def experiments_parser() -> argparse.ArgumentParser:
     """The parser of ``pbcal experiments blunders|consistency|bands|jitter|targets``."""
-    p = argparse.ArgumentParser(prog="pbcal experiments", description="Uncertainty, band-alignment and jitter "
+    p = Parser(prog="pbcal experiments", description="Uncertainty, band-alignment and jitter "
                                 "experiments on the simulated scenes; target measurement on simulated chips.")
     sub = p.add_subparsers(dest="scenario", required=True)
 
@@ -330,9 +337,9 @@ def experiments_parser() -> argparse.ArgumentParser:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    """The parsed command line `argv` (default: sys.argv[1:]), negative numbers kept as values;
-    ``experiments blunders|consistency|bands|jitter|targets`` by experiments_parser."""
-    argv = numbers_as_values(sys.argv[1:] if argv is None else argv)
+    """The parsed command line `argv` (default: sys.argv[1:]), negative numbers kept as values
+    (Parser); ``experiments blunders|consistency|bands|jitter|targets`` by experiments_parser."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     if len(argv) >= 2 and argv[0] == "experiments" and argv[1] in REGISTERED_EXPERIMENTS:
         return experiments_parser().parse_args(argv[1:])
     return build_parser().parse_args(argv)
