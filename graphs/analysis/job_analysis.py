@@ -33,15 +33,18 @@ which a run on measurements of those sigmas reproduces to first order. Reported:
   coordinate, alpha0 = 0.001, power 0.8) and its redundancy numbers.
 """
 
+from __future__ import annotations
+
 import dataclasses
 import json
 import os
+from typing import Any
 
 import numpy as np
 
 from pbcal.factors.frames import EcefFrame, ecef_to_geodetic, enu_axes
 
-from ..adjustment.assembler import assemble, image_models, image_state
+from ..adjustment.assembler import Adjustment, Assembled, assemble, image_models, image_state
 from ..adjustment.assembly import Solution
 from ..adjustment.covariance import joint_covariance, point_covariances
 from ..adjustment.estimability import SingularDesignError, check_rank
@@ -53,7 +56,7 @@ from .reliability import factor_redundancies, observation_tests, reliability
 from .uncertainty import Propagator
 
 
-def predicted_adjustment(adj, sigma_px=None, planned=False):
+def predicted_adjustment(adj: Adjustment, sigma_px: float | None = None, planned: bool = False) -> Adjustment:
     """A copy of `adj` whose surveyed points' measurements are predicted from the metadata
     (module docstring); `planned`: the job had no observations: every surveyed point inside
     an image is observed there with `sigma_px` (else the measurements' own sigmas)."""
@@ -90,7 +93,7 @@ def predicted_adjustment(adj, sigma_px=None, planned=False):
     return dataclasses.replace(adj, images=images)
 
 
-def analyze(adj, correlation_threshold=None):
+def analyze(adj: Adjustment, correlation_threshold: float | None = None) -> dict[str, Any]:
     """The pre-analysis document (module docstring) of an Adjustment with predicted
     measurements (predicted_adjustment)."""
     asm = assemble(adj)
@@ -100,7 +103,7 @@ def analyze(adj, correlation_threshold=None):
     names_by_key = {k: var.names(k) for k in asm.nonpoint_keys}
     names_by_key.update({k: [f"{p}.{a}" for a in "XYZ"] for p, k in asm.point_keys.items()})
     n_obs = asm.n_rows // 2
-    doc = {"observations": n_obs, "prior_rows": asm.n_prior,
+    doc: dict[str, Any] = {"observations": n_obs, "prior_rows": asm.n_prior,
            "unknowns": int(sum(dims.values())), "redundancy": int(asm.n_rows + asm.n_prior - sum(dims.values())),
            "covariance": "unscaled (a-priori sigma0 = 1), linearised at the initial (metadata) state"}
     try:
@@ -149,33 +152,33 @@ def analyze(adj, correlation_threshold=None):
     return doc
 
 
-def _checkpoints(adj, asm, sol, Propagator):
+def _checkpoints(adj: Adjustment, asm: Assembled, sol: Solution,
+                 Propagator: type[Propagator]) -> dict[str, dict[str, list[float]]]:
     """{checkpoint: {image: sigma E, N, U}} of single-image intersections at own height."""
-    out = {}
+    out: dict[str, dict[str, list[float]]] = {}
     gpos = {p: i for i, p in enumerate(adj.ground.ids)}
     chk = set(adj.check_ids)
     names = {n for n, _, _ in asm.batches}
     for img in adj.images:
         m = img.measurements
-        rows = [r for r, p in enumerate(m.point_ids) if p in chk]
-        if not rows or img.name not in names:
+        rows = np.array([r for r, p in enumerate(m.point_ids) if p in chk], dtype=int)
+        if not rows.size or img.name not in names:
             continue
         pr = Propagator(sol, img.name)
-        rows = np.array(rows)
         X = adj.ground.X[[gpos[m.point_ids[r]] for r in rows]]
         C, Ls, sig = (np.asarray(a, dtype=float)[rows] for a in (m.C, m.L, m.sigma_px))
-        at = ({"height": ecef_to_geodetic(X)[2]} if asm.frame.name == "ECEF"
+        at: dict[str, np.ndarray] = ({"height": ecef_to_geodetic(X)[2]} if asm.frame.name == "ECEF"
               else {"plane_z": asm.frame.from_ecef(X)[:, 2]})
         for s0 in np.unique(sig):                  # ground_of_pixel takes one pixel sigma
             k = np.flatnonzero(sig == s0)
-            gu = pr.ground_of_pixel(C[k], Ls[k], sigma_px=float(s0), **{n: v[k] for n, v in at.items()})
+            gu = pr.ground_of_pixel(C[k], Ls[k], sigma_px=float(s0), **{n: v[k] for n, v in at.items()})  # type: ignore[arg-type]  # height or plane_z
             enu = np.sqrt(np.maximum(np.diagonal(gu.cov_enu, axis1=1, axis2=2), 0.0))
             for r, e in zip(rows[k], enu):
                 out.setdefault(m.point_ids[r], {})[img.name] = e.tolist()
     return out
 
 
-def analysis_markdown(doc, job_path):
+def analysis_markdown(doc: dict[str, Any], job_path: str) -> str:
     lines = [f"# pbcal pre-analysis: {job_path}\n",
              f"Observations {doc['observations']}, prior rows {doc['prior_rows']}, unknowns {doc['unknowns']}, "
              f"redundancy {doc['redundancy']}; {doc['covariance']}.\n"]
@@ -197,13 +200,13 @@ def analysis_markdown(doc, job_path):
     return "\n".join(lines) + "\n"
 
 
-def write_analysis(folder, doc, job_path):
+def write_analysis(folder: str, doc: dict[str, Any], job_path: str) -> None:
     """analysis.json and analysis.md into `folder` (a temporary folder of atomic_folder)."""
     atomic_write_text(os.path.join(folder, "analysis.json"), json.dumps(doc, indent=1, default=_json) + "\n")
     atomic_write_text(os.path.join(folder, "analysis.md"), analysis_markdown(doc, job_path))
 
 
-def _json(v):
+def _json(v: object) -> Any:
     if isinstance(v, (np.floating, np.integer)):
         return v.item()
     if isinstance(v, np.ndarray):

@@ -14,14 +14,23 @@ height, in E, N, U at the point.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from pbcal.factors.frames import ecef_to_geodetic
 
 from ..adjustment.adjusted import AdjustmentResult
+from ..adjustment.assembly import Solution
 from .uncertainty import Propagator, covariance_products
+
+from ..builders.calibration import CalibrationJob
+
+if TYPE_CHECKING:
+    from ..builders.orientation import OrientationJob
 
 RESIDUAL_TOL = 1e-8          # v'Pv of a noise-free plan
 
@@ -39,14 +48,16 @@ class PreAnalysis:
     ground_sigma_enu: dict[str, np.ndarray] | None = None
 
     @property
-    def sigmas(self):
+    def sigmas(self) -> dict[str, float]:
         return dict(zip(self.names, np.sqrt(np.diag(self.covariance))))
 
-    def correlations(self, threshold=0.9):
+    def correlations(self, threshold: float = 0.9) -> list[tuple[str, str, float]]:
         return covariance_products(self.result).joint().strong_correlations(threshold)
 
 
-def preanalysis(job, solve, points=None, sigma_px=None):
+def preanalysis(job: OrientationJob | CalibrationJob, solve: Callable[[OrientationJob | CalibrationJob], AdjustmentResult],
+                points: tuple[Sequence[str], npt.ArrayLike] | None = None,
+                sigma_px: float | None = None) -> PreAnalysis:
     """PreAnalysis of a noise-free planned job. solve: orient_image or calibrate.
     points: (ids, X ECEF (n, 3)) whose ground precision to predict (default: the job's
     checkpoints); sigma_px: pixel sigma of their measurement (default: the job's first)."""
@@ -62,13 +73,14 @@ def preanalysis(job, solve, points=None, sigma_px=None):
         ids, X = list(points[0]), np.asarray(points[1], float)
     if len(ids):
         if sigma_px is None:
-            m = job.images[0].measurements if hasattr(job, "images") else job.measurements
+            m = job.images[0].measurements if isinstance(job, CalibrationJob) else job.measurements
             sigma_px = float(np.asarray(m.sigma_px)[0])
         out.ground_ids, out.ground_sigma_enu = ids, {}
-        for name, batch, _ in res.solution.batches:
-            pr = Propagator(res.solution, name)
-            m = batch.model
-            _, C, L = m.ground_to_image(pr.state, m.frame.from_ecef(X))
+        solution = cast(Solution, res.solution)      # a solver's result carries its solution
+        for name, batch, _ in solution.batches:
+            pr = Propagator(solution, name)
+            model = batch.model
+            _, C, L = model.ground_to_image(pr.state, model.frame.from_ecef(X))
             gu = pr.ground_of_pixel(C, L, height=ecef_to_geodetic(X)[2], sigma_px=sigma_px)
             out.ground_sigma_enu[name] = np.sqrt(np.maximum(np.diagonal(gu.cov_enu, axis1=1, axis2=2), 0.0))
     return out

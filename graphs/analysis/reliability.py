@@ -42,7 +42,9 @@ rows (sqrt(w) A, sqrt(w) e), so the numbers are those of the converged reweighte
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, TypeVar, cast
 
 import gtsam
 import numpy as np
@@ -56,8 +58,15 @@ from ..adjustment.optimizer import key_dimensions
 from ..adjustment.robust import kernel
 from ..adjustment.assembler import robust_graph
 from ..adjustment.checkpoints import evaluate_checkpoints
-from ..adjustment.ground import check_ground, rows_by_point
+from ..adjustment.ground import ImageMeasurements, check_ground, rows_by_point
 from ..adjustment.optimizer import LMParams, OptimizationError, levenberg_marquardt
+
+from ..builders.calibration import CalibrationJob
+
+if TYPE_CHECKING:
+    from ..builders.orientation import OrientationJob
+
+Job = TypeVar("Job", "OrientationJob", "CalibrationJob")
 
 
 @dataclass
@@ -78,12 +87,12 @@ class FactorRedundancy:
     point_rows: np.ndarray | None = None   # Sigma[observed point, factor vars] (unscaled)
 
 
-def _point_of(keys, point_set):
+def _point_of(keys: list[int], point_set: set[int]) -> int | None:
     pts = [k for k in keys if k in point_set]
     return pts[0] if pts else None
 
 
-def factor_redundancies(solution):
+def factor_redundancies(solution: Solution) -> list[FactorRedundancy]:
     """FactorRedundancy for every factor of solution.graph (see module docstring)."""
     graph, values = solution.graph, solution.values
     bt = solution.linear.eliminateMultifrontal(solution.ordering, gtsam.EliminateQR)
@@ -91,7 +100,7 @@ def factor_redundancies(solution):
     point_set = set(int(k) for k in solution.point_keys.values())
     nonpoint = [int(k) for k in solution.variables.keys]
     n_np = sum(dims[k] for k in nonpoint)
-    groups = {}
+    groups: dict[int | None, list[int]] = {}
     for i in range(graph.size()):
         f = graph.at(i)
         if f is None:
@@ -122,13 +131,13 @@ def factor_redundancies(solution):
     return out
 
 
-def total_redundancy(solution):
+def total_redundancy(solution: Solution) -> int:
     """Rows of all factors minus the unknowns (the adjustment's redundancy)."""
     rows = sum(solution.graph.at(i).dim() for i in range(solution.graph.size()) if solution.graph.at(i) is not None)
     return rows - sum(key_dimensions(solution.values).values())
 
 
-def observation_factors(solution):
+def observation_factors(solution: Solution) -> list[tuple[str, int, int]]:
     """[(image name, measurement row, factor index)] of the image observations. The graph
     builders add each batch's factors consecutively, batches in order, before any prior;
     this is checked against the batches' point keys."""
@@ -170,20 +179,21 @@ class ObservationTests:
     critical_tau: float
     factors: list[FactorRedundancy] | None = None   # the FactorRedundancy of each observation
 
-    def flagged(self, test="w"):
+    def flagged(self, test: str = "w") -> np.ndarray:
         """Indices whose 2-D statistic exceeds its critical value (test "w": sigma0 known,
         "tau": sigma0 unknown)."""
         p = self.p_w if test == "w" else self.p_tau
         return np.flatnonzero(p < self.alpha)
 
 
-def tau_critical(redundancy, alpha):
+def tau_critical(redundancy: int, alpha: float) -> float:
     """Pope's critical value of the scalar tau statistic."""
     t = stats.t.ppf(1 - alpha / 2, redundancy - 1)
     return float(np.sqrt(redundancy) * t / np.sqrt(redundancy - 1 + t * t))
 
 
-def observation_tests(solution, alpha=0.001, factors=None):
+def observation_tests(solution: Solution, alpha: float = 0.001,
+                      factors: list[FactorRedundancy] | None = None) -> ObservationTests:
     """Baarda's w-test and Pope's tau-test of every image observation at level alpha
     (per observation; see module docstring)."""
     factors = factors if factors is not None else factor_redundancies(solution)
@@ -207,7 +217,7 @@ def observation_tests(solution, alpha=0.001, factors=None):
         float(stats.chi2.isf(alpha, 2)), float(stats.norm.isf(alpha / 2)), tau_critical(red, alpha), frs)
 
 
-def delta0(alpha0=0.001, power=0.8):
+def delta0(alpha0: float = 0.001, power: float = 0.8) -> float:
     """Baarda's non-centrality bound of the one-dimensional test: z(1 - alpha0/2) + z(power)."""
     return float(stats.norm.isf(alpha0 / 2) + stats.norm.ppf(power))
 
@@ -226,12 +236,13 @@ class Reliability:
     mdb_px: np.ndarray
     delta_bar: np.ndarray
     max_effect_sigma: np.ndarray
-    worst_parameter: list[str]
+    worst_parameter: list[tuple[str, ...]]   # per observation, of each coordinate
     point_shift_m: np.ndarray
     delta0: float
 
 
-def reliability(solution, alpha0=0.001, power=0.8, tests=None):
+def reliability(solution: Solution, alpha0: float = 0.001, power: float = 0.8,
+                tests: ObservationTests | None = None) -> Reliability:
     """Internal and external reliability of every image observation (module docstring)."""
     tests = tests or observation_tests(solution, alpha0)
     d0 = delta0(alpha0, power)
@@ -243,8 +254,9 @@ def reliability(solution, alpha0=0.001, power=0.8, tests=None):
     r_xy = np.maximum(tests.r_xy, 1e-12)
     mdb = d0 / np.sqrt(r_xy) * sig_obs[:, None]
     dbar = d0 * np.sqrt(np.maximum(1 - r_xy, 0) / r_xy)
-    eff, shift, worst = np.zeros((n, 2)), np.zeros((n, 2)), []
-    for i, f in enumerate(tests.factors):
+    eff, shift = np.zeros((n, 2)), np.zeros((n, 2))
+    worst: list[tuple[str, ...]] = []
+    for i, f in enumerate(cast(list[FactorRedundancy], tests.factors)):     # observation_tests gives them
         pair = []
         for j in range(2):
             nab = np.zeros(2)
@@ -263,13 +275,13 @@ def reliability(solution, alpha0=0.001, power=0.8, tests=None):
 
 # --- data snooping --------------------------------------------------------------------
 
-def without_measurements(job, removals):
+def without_measurements(job: Job, removals: Mapping[str, Collection[int]]) -> Job:
     """A copy of `job` (orientation.OrientationJob or calibration.CalibrationJob) without
     the measurement rows in removals = {image name: set of rows}. An orientation GCP left
     without any measurement is dropped from the GCPs (it can no longer be used)."""
-    def drop(m, rows):
+    def drop(m: ImageMeasurements, rows: Collection[int]) -> ImageMeasurements:
         return m.rows([k for k in range(len(m.point_ids)) if k not in rows])
-    if hasattr(job, "images"):
+    if isinstance(job, CalibrationJob):
         images = [dataclasses.replace(img, measurements=drop(img.measurements, removals.get(img.name, set())))
                   for img in job.images]
         return dataclasses.replace(job, images=images)
@@ -291,7 +303,8 @@ class Snooping:
     solves: int
 
 
-def data_snooping(job, solve, alpha=0.001, test="w", max_rejections=None):
+def data_snooping(job: Job, solve: Callable[[Job], AdjustmentResult], alpha: float = 0.001, test: str = "w",
+                  max_rejections: int | None = None) -> Snooping:
     """Iterative rejection of the worst observation with re-solve (module docstring).
 
     solve: orient_image or calibrate (any function job -> result with .solution).
@@ -299,15 +312,16 @@ def data_snooping(job, solve, alpha=0.001, test="w", max_rejections=None):
     removed one at a time, the largest 2-D statistic first, while its p-value < alpha."""
     if test not in ("w", "tau"):
         raise ValueError(f"test must be 'w' or 'tau', got {test!r}")
-    removed = {}
+    removed: dict[str, set[int]] = {}
     # map rows of the current job back to the original job's rows, per image
-    original = {}
+    original: dict[str, np.ndarray | None] = {}
     current = job
-    rejected, solves = [], 0
+    rejected: list[tuple[str, int, float, float]] = []
+    solves = 0
     while True:
         result = solve(current)
         solves += 1
-        t = observation_tests(result.solution, alpha)
+        t = observation_tests(cast(Solution, result.solution), alpha)    # a solver's result carries its solution
         p = t.p_w if test == "w" else t.p_tau
         k = int(np.argmin(p))
         if p[k] >= alpha or (max_rejections is not None and len(rejected) >= max_rejections):
@@ -324,8 +338,8 @@ def data_snooping(job, solve, alpha=0.001, test="w", max_rejections=None):
             original[img_name] = np.array([r for r in range(n_all) if r not in gone])
 
 
-def _n_rows(job, name):
-    if hasattr(job, "images"):
+def _n_rows(job: OrientationJob | CalibrationJob, name: str) -> int:
+    if isinstance(job, CalibrationJob):
         return len(next(img for img in job.images if img.name == name).measurements.point_ids)
     return len(job.measurements.point_ids)
 
@@ -354,11 +368,12 @@ class RobustResult:
     checkpoints: dict[str, Checkpoints] | None = None
     note: str = "covariance from the converged reweighted system (robust kernel weights held fixed)"
 
-    def sigmas(self):
+    def sigmas(self) -> dict[str, float]:
         return dict(zip(self.parameter_names, np.sqrt(np.diag(self.covariance))))
 
 
-def robust_resolve(solution, name="huber", c=None, lm=None, start=None):
+def robust_resolve(solution: Solution, name: str = "huber", c: float | None = None, lm: LMParams | None = None,
+                   start: gtsam.Values | None = None) -> RobustResult:
     """Re-solve a solved job's graph with a robust kernel around every image observation.
 
     The graph keeps its priors (GCP surveys, weighted parameters) and replaces each batch's
@@ -377,12 +392,12 @@ def robust_resolve(solution, name="huber", c=None, lm=None, start=None):
         raise OptimizationError(f"robust ({name}) solve did not converge: {res.reason}")
     keys = [int(k_) for k_ in solution.variables.keys]
     cov = joint_covariance(res.linear, solution.ordering, keys)
-    u = []
+    norms = []
     for _, batch, _ in solution.batches:
         r, _ = batch.evaluate(res.values)
-        u.append(np.linalg.norm(r / batch.sigma[:, None], axis=1))
-    u = np.concatenate(u)
-    w = np.array([k.weight(float(x)) for x in u])
+        norms.append(np.linalg.norm(r / batch.sigma[:, None], axis=1))
+    u = np.concatenate(norms)
+    w = np.array([k.weight(float(x)) for x in u])   # type: ignore[attr-defined]  # not in gtsam's stub of mEstimator.Base
     rsol = Solution(graph, res.values, res.system, solution.ordering, solution.variables, solution.point_keys,
                     solution.batches)
     red = total_redundancy(rsol)
@@ -392,17 +407,19 @@ def robust_resolve(solution, name="huber", c=None, lm=None, start=None):
     return RobustResult(name, names, cov, w, vtpv / red, res.values, rsol, res.converged, len(res.iterations))
 
 
-def checkpoints_at(job, solution, values):
+def checkpoints_at(job: OrientationJob | CalibrationJob, solution: Solution,
+                   values: gtsam.Values) -> dict[str, Checkpoints]:
     """{image name: orientation.Checkpoints} of the job's checkpoints intersected with the
     image states held in `values` (e.g. a robust solve), the same evaluation as the
     solvers' (checkpoints.evaluate_checkpoints: each point at its own height, errors in E, N,
     U at the point)."""
 
     _, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
-    meas = {img.name: img.measurements for img in job.images} if hasattr(job, "images") else None
+    meas = ({img.name: img.measurements for img in job.images} if isinstance(job, CalibrationJob)
+            else {name: job.measurements for name, _, _ in solution.batches})
     out = {}
     for name, batch, _ in solution.batches:
-        m = meas[name] if meas is not None else job.measurements
+        m = meas[name]
         obs_of = rows_by_point(m)
         if not any(p in obs_of for p in job.check_ids):
             continue
@@ -411,7 +428,7 @@ def checkpoints_at(job, solution, values):
     return out
 
 
-def planimetric_rmse(checkpoints):
+def planimetric_rmse(checkpoints: Mapping[str, Checkpoints]) -> float:
     """sqrt(mean(E^2 + N^2)) over all checkpoints of {image: Checkpoints} [m]."""
     e = np.concatenate([c.error_enu[:, :2] for c in checkpoints.values()])
     return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))

@@ -31,24 +31,29 @@ dr/d(C,L) = [-d(x_c,y_c)/dC, d(predicted)/dL] (the same derivatives as ground-to
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import gtsam
 import numpy as np
+import numpy.typing as npt
 from scipy import stats
 
-from pbcal.factors.frames import TopocentricFrame, ecef_to_geodetic, ellipsoid_normal
+from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic, ellipsoid_normal
 from pbcal.factors.interior import CCD
-from pbcal.factors.jitter import JITTER
+from pbcal.factors.jitter import JITTER, AttitudeSpline, JitteredPlatform
 from pbcal.factors.sensor_model import POINT
 
+from ..adjustment.adjusted import AdjustmentResult
+from ..adjustment.assembly import Solution
 from ..adjustment.keys import ParameterId
 
 
 UNSCALED = "unscaled (a-priori sigma0 = 1)"
 
 
-def scaled_label(sigma0_sq):
+def scaled_label(sigma0_sq: float) -> str:
     return f"scaled by the a-posteriori sigma0^2 = {sigma0_sq:.4g}"
 
 
@@ -61,23 +66,23 @@ class Covariance:
     label: str
 
     @property
-    def sigmas(self):
+    def sigmas(self) -> dict[str, float]:
         return dict(zip(self.names, np.sqrt(np.diag(self.matrix))))
 
     @property
-    def correlation(self):
+    def correlation(self) -> np.ndarray:
         s = np.sqrt(np.diag(self.matrix))
         with np.errstate(invalid="ignore", divide="ignore"):
             return self.matrix / np.outer(s, s)
 
-    def strong_correlations(self, threshold=0.9):
+    def strong_correlations(self, threshold: float = 0.9) -> list[tuple[str, str, float]]:
         """[(name_i, name_j, rho)] with |rho| > threshold, strongest first."""
         c = self.correlation
         out = [(self.names[i], self.names[j], float(c[i, j])) for i in range(len(c))
                for j in range(i + 1, len(c)) if abs(c[i, j]) > threshold]
         return sorted(out, key=lambda t: -abs(t[2]))
 
-    def select(self, names):
+    def select(self, names: Sequence[str]) -> Covariance:
         idx = [self.names.index(n) for n in names]
         return Covariance(list(names), self.matrix[np.ix_(idx, idx)], self.label)
 
@@ -91,31 +96,31 @@ class CovarianceProducts:
     sigma0_sq: float
 
     @property
-    def names(self):
+    def names(self) -> list[str]:
         return [p.label for p in self.ids]
 
-    def joint(self, scaled=False):
+    def joint(self, scaled: bool = False) -> Covariance:
         return Covariance(self.names, self.unscaled * (self.sigma0_sq if scaled else 1.0),
                           scaled_label(self.sigma0_sq) if scaled else UNSCALED)
 
     @property
-    def blocks(self):
+    def blocks(self) -> list[str]:
         """Labels of the blocks, in covariance order."""
         return list(dict.fromkeys(p.block.label for p in self.ids))
 
-    def block(self, label, scaled=False):
+    def block(self, label: str, scaled: bool = False) -> Covariance:
         names = [p.label for p in self.ids if p.block.label == label]
         if not names:
             raise ValueError(f"no block {label!r}; blocks: {', '.join(self.blocks)}")
         return self.joint(scaled).select(names)
 
 
-def covariance_products(result):
+def covariance_products(result: AdjustmentResult) -> CovarianceProducts:
     """CovarianceProducts of an OrientationResult or CalibrationResult."""
     return CovarianceProducts(list(result.parameter_ids), np.asarray(result.covariance), float(result.sigma0_sq))
 
 
-def enu_rotation(frame, at_ecef):
+def enu_rotation(frame: EcefFrame | TopocentricFrame, at_ecef: npt.ArrayLike) -> np.ndarray:
     """R (3, 3) taking model-frame vectors to E, N, U at `at_ecef`."""
     return TopocentricFrame(at_ecef).rotation.T @ frame.rotation
 
@@ -131,7 +136,7 @@ class Ellipse:
     k: float
 
 
-def error_ellipse(cov, confidence=None):
+def error_ellipse(cov: npt.ArrayLike, confidence: float | None = None) -> Ellipse:
     """Ellipse (2x2 E-N covariance) or ellipsoid (3x3 E-N-U); confidence None: k = 1."""
     cov = np.asarray(cov, dtype=float)
     dof = cov.shape[0]
@@ -145,10 +150,11 @@ def error_ellipse(cov, confidence=None):
                    float(stats.chi2.cdf(1.0, dof)) if confidence is None else confidence, k)
 
 
-def point_covariance(result, point_id, scaled=False):
+def point_covariance(result: AdjustmentResult, point_id: str,
+                     scaled: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
     """(ECEF position, Sigma_ENU (3, 3) at the point, label) of a ground point of the graph
     (GCP or tie point), from the joint marginal of its Point3 key."""
-    sol = result.solution
+    sol = cast(Solution, result.solution)      # a solver's result carries its solution
     if point_id not in sol.point_keys:
         raise ValueError(f"point {point_id!r} is not a variable of the graph (checkpoints are not)")
     key = sol.point_keys[point_id]
@@ -160,7 +166,7 @@ def point_covariance(result, point_id, scaled=False):
     return X, f * R @ S @ R.T, scaled_label(result.sigma0_sq) if scaled else UNSCALED
 
 
-def _frame(sol):
+def _frame(sol: Solution) -> EcefFrame | TopocentricFrame:
     return sol.batches[0][1].model.frame
 
 
@@ -192,7 +198,7 @@ class Propagator:
     orientation: the model name; default the first); sigma0_sq: scale factor of the
     parameter covariance (None: unscaled)."""
 
-    def __init__(self, solution, image=None, sigma0_sq=None):
+    def __init__(self, solution: Solution, image: str | None = None, sigma0_sq: float | None = None) -> None:
         names = [n for n, _, _ in solution.batches]
         if image is None:
             image = names[0]
@@ -213,14 +219,15 @@ class Propagator:
 
     # Jacobians ----------------------------------------------------------------------
 
-    def _theta_jacobian(self, J, ccd, L):
+    def _theta_jacobian(self, J: Mapping[str, np.ndarray], ccd: np.ndarray, L: np.ndarray) -> np.ndarray:
         """d r / d theta (N, 2, n) in parameter_names order from model.residuals' blocks:
         the image's blocks, its CCD's block and, on a jittered image, the 4 knots of each
         pixel's support (J[JITTER] columns 3 s + axis, factors.jitter.JitteredPlatform)."""
         N = len(ccd)
         out = np.zeros((N, 2, self.n))
         if JITTER in J and self.batch.knot_blocks:
-            first = self.model.platform.series.support(self.model.tau(L))[0]
+            series = cast(AttitudeSpline, cast(JitteredPlatform, self.model.platform).series)   # knots: a spline
+            first = series.support(self.model.tau(L))[0]
             axes = self.batch.knot_index
             start = np.array([self.offset[int(k)] for _, k in self.batch.knot_blocks])
             rows = np.arange(N)[:, None, None]
@@ -241,7 +248,7 @@ class Propagator:
                 out[sel, :, o:o + block.n_variables] += J[CCD][sel][:, :, block.variable_index]
         return out
 
-    def _pixel_jacobian(self, ccd, C, L, X):
+    def _pixel_jacobian(self, ccd: npt.ArrayLike, C: npt.ArrayLike, L: npt.ArrayLike, X: np.ndarray) -> np.ndarray:
         """d r / d(C, L) (N, 2, 2)."""
         dC = -self.model.interior.column_derivative(self.state, ccd, C)
         dL = self.model.predicted_line_rate(self.state, L, X)
@@ -249,7 +256,9 @@ class Propagator:
 
     # pixel -> ground ------------------------------------------------------------------
 
-    def ground_of_pixel(self, C, L, height=None, plane_z=None, ccd=None, sigma_px=None, method="analytic"):
+    def ground_of_pixel(self, C: npt.ArrayLike, L: npt.ArrayLike, height: npt.ArrayLike | None = None,
+                        plane_z: npt.ArrayLike | None = None, ccd: npt.ArrayLike | None = None,
+                        sigma_px: float | None = None, method: str = "analytic") -> GroundUncertainty:
         """GroundUncertainty of pixels (C, L) intersected at `height` (ellipsoidal) or
         `plane_z` (local-frame models). sigma_px: add the measurement's own noise."""
         C, L = np.atleast_1d(np.asarray(C, float)), np.atleast_1d(np.asarray(L, float))
@@ -286,7 +295,7 @@ class Propagator:
                                  "analytic (collinearity Jacobians)" if method == "analytic"
                                  else "central differences of image_to_ground")
 
-    def _numeric(self, fun):
+    def _numeric(self, fun: Callable[[dict[str, np.ndarray]], np.ndarray]) -> np.ndarray:
         """d fun(state) / d theta by central differences, step 1e-3 sigma per parameter."""
         sig = np.sqrt(np.maximum(np.diag(self.cov), 1e-30))
         cols = []
@@ -295,7 +304,7 @@ class Propagator:
             cols.append((fun(self._perturbed(j, h)) - fun(self._perturbed(j, -h))) / (2 * h))
         return np.stack(cols, -1)
 
-    def _perturbed(self, j, h):
+    def _perturbed(self, j: int, h: float) -> dict[str, np.ndarray]:
         key = next(k for k in reversed(self.keys) if self.offset[k] <= j)
         v = gtsam.Values(self.values)
         vec = v.atVector(key).copy()
@@ -305,7 +314,7 @@ class Propagator:
 
     # ground -> image ------------------------------------------------------------------
 
-    def image_of_ground(self, X_ecef, cov_enu=None):
+    def image_of_ground(self, X_ecef: npt.ArrayLike, cov_enu: npt.ArrayLike | None = None) -> ImageUncertainty:
         """ImageUncertainty of ground points X (N, 3) ECEF; cov_enu (N, 3, 3) or (3, 3):
         their own covariance in E, N, U at each point (None: error-free points)."""
         X_ecef = np.atleast_2d(np.asarray(X_ecef, float))
