@@ -8,20 +8,26 @@ span: those trade against the platform's own attitude bias and rate (a vendor pr
 corrections), so their split is fixed by the priors, not by the parallax.
 """
 
+from __future__ import annotations
+
+from collections.abc import Mapping
+
 import numpy as np
+import numpy.typing as npt
 
-from pbcal.factors.jitter import ANGLES, JITTER
+from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline, JitterSeries
 
+from ..adjustment.adjusted import AdjustmentResult
 from ..adjustment.jitter_graph import knot_index
 from .figures import plt, png_base64
 
 
-def _trend_basis(tau, degree):
+def _trend_basis(tau: npt.ArrayLike, degree: int) -> np.ndarray:
     t = np.asarray(tau, dtype=float)
     return np.stack([(t - t.mean()) ** k for k in range(degree + 1)], 1)
 
 
-def detrended(tau, y, degree=1):
+def detrended(tau: npt.ArrayLike, y: npt.ArrayLike, degree: int = 1) -> np.ndarray:
     """y (n, ...) less its least-squares polynomial in tau of `degree` along axis 0 (1: bias
     and drift), M y with M = I - A (A'A)^-1 A', A = [1, tau - mean, ...], without forming M."""
     A = _trend_basis(tau, degree)
@@ -30,14 +36,15 @@ def detrended(tau, y, degree=1):
     return (flat - A @ np.linalg.solve(A.T @ A, A.T @ flat)).reshape(y.shape)
 
 
-def knot_covariances(result, image, series):
+def knot_covariances(result: AdjustmentResult, image: str, series: JitterSeries) -> dict[int, np.ndarray]:
     """{axis index: (n_knots, n_knots) unscaled covariance of that axis's knots} of the
     estimated axes of `image`'s jitter, from an AdjustmentResult."""
     idx = knot_index(result.parameter_ids, image, series.spline.n_knots)
     return {int(a): result.covariance[np.ix_(idx[:, a], idx[:, a])] for a in series.index}
 
 
-def spline_curve(spline, knots, covariances, tau, detrend=True):
+def spline_curve(spline: AttitudeSpline, knots: np.ndarray, covariances: Mapping[int, np.ndarray], tau: np.ndarray,
+                 detrend: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Correction (n, 3) [rad] and its sigma (n, 3) [rad, NaN for axes without a covariance]
     at tau of a spline with `knots` (n_knots, 3) [rad] and per-axis knot `covariances`
     (knot_covariances). With `detrend` both are of the correction less its least-squares
@@ -67,13 +74,15 @@ def spline_curve(spline, knots, covariances, tau, detrend=True):
     return est, sigma
 
 
-def jitter_curve(result, image, series, tau, detrend=True):
+def jitter_curve(result: AdjustmentResult, image: str, series: JitterSeries, tau: np.ndarray,
+                 detrend: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """spline_curve of `image`'s jitter from an AdjustmentResult with its knots."""
     return spline_curve(series.spline, result.states[image][JITTER], knot_covariances(result, image, series), tau,
                         detrend)
 
 
-def jitter_figure(tau, injected, estimated, sigma, ifov, title="jitter"):
+def jitter_figure(tau: np.ndarray, injected: np.ndarray | None, estimated: np.ndarray, sigma: np.ndarray, ifov: float,
+                  title: str = "jitter") -> str:
     """Injected and estimated roll, pitch, yaw corrections [px = angle / ifov] over tau [s]
     with the estimate's 95 % band (as jitter_curve gives them; the injected curve detrended
     the same way by the caller); axes without a sigma (not estimated) are left out."""

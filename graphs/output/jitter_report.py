@@ -29,7 +29,11 @@ that of the stated PSD, an IFOV outside the sensor ranges, a knot covariance tha
 symmetric positive semi-definite.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Callable, Collection, Mapping
+from typing import TYPE_CHECKING, Any, NoReturn, TypeGuard
 
 import numpy as np
 
@@ -40,6 +44,10 @@ from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
 from .report import markdown_table
 from .units import ARCSEC_PER_RAD
 
+if TYPE_CHECKING:
+    from ..adjustment.adjusted import AdjustmentResult
+    from ..adjustment.assembler import Adjustment
+
 CURVE_SAMPLES = 16                # samples of the curve per knot interval
 _POSITIVE = ("knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "sigma_rad", "ifov_rad")
 TIME_BOUND_S = SENSOR_BOUNDS["lines"] * SENSOR_RANGES["line_period_s"][1]      # the longest image a job describes
@@ -47,16 +55,16 @@ IFOV_RANGE = (SENSOR_RANGES["pixel_size_m"][0] / SENSOR_RANGES["focal_length_m"]
               SENSOR_RANGES["pixel_size_m"][1] / SENSOR_RANGES["focal_length_m"][0])
 
 
-def jitter_entries(adjustment, result):
+def jitter_entries(adjustment: Adjustment, result: AdjustmentResult) -> dict[str, dict[str, Any]]:
     """{image id: results.json jitter entry (module docstring)} of the jittered images."""
-    out = {}
+    out: dict[str, dict[str, Any]] = {}
     for img in adjustment.images:
         if img.jitter is None:
             continue
         series, cam = img.jitter, result.models[img.name].camera
         sp, psd = series.spline, series.psd
         cov = knot_covariances(result, img.name, series)
-        entry = {"tau_first_s": sp.tau_a, "knot_spacing_s": sp.spacing, "n_knots": sp.n_knots,
+        entry: dict[str, Any] = {"tau_first_s": sp.tau_a, "knot_spacing_s": sp.spacing, "n_knots": sp.n_knots,
                  "psd_rad2_per_hz": psd.level, "corner_hz": psd.corner_hz, "sigma_rad": psd.sigma,
                  "axes": [ANGLES[a] for a in series.index], "ifov_rad": cam.pixel_size / cam.focal_length,
                  "knots_rad": np.asarray(result.states[img.name][JITTER], dtype=float).tolist(),
@@ -68,12 +76,12 @@ def jitter_entries(adjustment, result):
     return out
 
 
-def spline_of(entry):
+def spline_of(entry: Mapping[str, Any]) -> AttitudeSpline:
     """The AttitudeSpline of an entry."""
     return AttitudeSpline(float(entry["tau_first_s"]), float(entry["knot_spacing_s"]), int(entry["n_knots"]))
 
 
-def curve(entry):
+def curve(entry: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(tau (n,) [s], detrended correction (n, 3) [rad], its unscaled sigma (n, 3) [rad, NaN
     for a fixed axis]) of an entry, at CURVE_SAMPLES per knot interval."""
     sp = spline_of(entry)
@@ -83,10 +91,10 @@ def curve(entry):
     return tau, est, sigma
 
 
-def check_jitter(path, jitter, images):
+def check_jitter(path: str, jitter: object, images: Collection[str]) -> None:
     """ValueError naming the key of the first defect of a results.json "jitter" value
     (`images`: the run's image ids, which its entries must name)."""
-    def bad(key, what):
+    def bad(key: str, what: str) -> NoReturn:
         raise ValueError(f"{path}: damaged: 'jitter.{key}' {what}")
 
     if not isinstance(jitter, dict):
@@ -122,8 +130,9 @@ def check_jitter(path, jitter, images):
             bad(f"{name}.sigma_rad", f"is not the stationary sigma sqrt(pi psd_rad2_per_hz corner_hz / 2) of the "
                 f"entry's PSD ({e['sigma_rad']!r})")
         axes = e["axes"]
-        if axes_problem(axes):
-            bad(f"{name}.axes", axes_problem(axes))
+        problem = axes_problem(axes)
+        if problem:
+            bad(f"{name}.axes", problem)
         if np.any(np.abs(_matrix(bad, f"{name}.knots_rad", e["knots_rad"], (n, 3))) > np.pi):
             bad(f"{name}.knots_rad", "holds an angle beyond pi rad")
         for k in ("knot_covariance_unscaled", "detrended"):
@@ -143,11 +152,11 @@ def check_jitter(path, jitter, images):
                     bad(f"{name}.detrended.{a}.{k}", f"is outside [0, {hi:g}] rad ({v!r})")
 
 
-def _finite(v):
+def _finite(v: object) -> TypeGuard[float]:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
-def _matrix(bad, key, value, shape):
+def _matrix(bad: Callable[[str, str], NoReturn], key: str, value: object, shape: tuple[int, int]) -> np.ndarray:
     """`value` as a float array of `shape`: a list of lists of JSON numbers (no strings,
     booleans or nulls), all finite."""
     if not (isinstance(value, list) and len(value) == shape[0]
@@ -160,7 +169,7 @@ def _matrix(bad, key, value, shape):
     return m
 
 
-def _covariance(P):
+def _covariance(P: np.ndarray) -> bool:
     """Whether P is symmetric positive semi-definite (to rounding) with sigmas within the
     prior sanity bound."""
     d = np.diag(P)
@@ -173,12 +182,12 @@ def _covariance(P):
     return True
 
 
-def _angle(x, ifov):
+def _angle(x: float, ifov: float) -> str:
     """An angle [rad] as 'px (arcsec)' text."""
     return f"{x / ifov:.3f} px ({x * ARCSEC_PER_RAD:.3f} arcsec)"
 
 
-def jitter_section(doc):
+def jitter_section(doc: Mapping[str, Any]) -> str:
     """The Jitter section (markdown) of the jittered images of a results document."""
     parts = ["High-frequency attitude correction per jittered image: roll, pitch, yaw on the knots of a cubic "
              "B-spline composed onto the platform rotation, with the AR(1) knot priors of the stated PSD "
@@ -209,10 +218,10 @@ def jitter_section(doc):
     return "\n".join(parts)
 
 
-def jitter_figures(doc):
+def jitter_figures(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
     """[(title, base64 PNG)]: the estimated correction of each jittered image over time with
     its 95 % band (bias and drift removed)."""
-    out = []
+    out: list[tuple[str, str]] = []
     for name, e in doc.get("jitter", {}).items():
         tau, est, sigma = curve(e)
         title = f"Jitter of image {name}: estimated correction (bias and drift removed), 95 % band"

@@ -19,9 +19,13 @@
 - flags; in the HTML the plots (graphs.output.plots, graphs.output.jitter_report), embedded as PNG.
 """
 
+from __future__ import annotations
+
 import html
 import math
 import re
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from .jitter_report import jitter_section
 from .plots import figures
@@ -36,12 +40,12 @@ INFLATION_SHOWN = 10.0          # sigma inflation from which a parameter's corre
 EXPLAINED_MAX = 12
 
 
-def verdict(passed):
+def verdict(passed: bool | None) -> str:
     """The chi-square verdict; None (a robust solve: sigma0^2 is not chi-square distributed) is n/a."""
     return "n/a (robust kernel)" if passed is None else "pass" if passed else "FAIL"
 
 
-def _prior_fit(sigma0_sq, redundancy):
+def _prior_fit(sigma0_sq: object, redundancy: object) -> str:
     """The prior run's sigma0^2 beside its unscaled covariance, and whether it lies outside
     its two-sided 95 % chi-square band (then the a-priori sigmas the prior keeps did not fit
     that run: its sigmas are too small by about sqrt(sigma0^2), or too large by about
@@ -57,7 +61,7 @@ def _prior_fit(sigma0_sq, redundancy):
             f"{math.sqrt(max(sigma0_sq, 1 / sigma0_sq)):.3g} times too {'small' if sigma0_sq > 1 else 'large'})")
 
 
-def _history_clause(run):
+def _history_clause(run: Mapping[str, Any]) -> str:
     """The report's words on the calibration history: where the priors came from, where the
     run is recorded."""
     pri, hist = run.get("priors"), run.get("history") or {}
@@ -72,7 +76,7 @@ def _history_clause(run):
     return out
 
 
-def _chi2_words(st):
+def _chi2_words(st: Mapping[str, Any]) -> str:
     lo, hi = st["sigma0_band_95"]
     if st["chi2_pass"] is None:
         return "not tested: with a robust kernel sigma0^2 is not chi-square distributed"
@@ -86,7 +90,7 @@ def _chi2_words(st):
             "sigmas predict (sigmas too pessimistic)")
 
 
-def _statistics(doc):
+def _statistics(doc: Mapping[str, Any]) -> str:
     st = doc["statistics"]
     rows = [
         ("image points", st["n_image_points"], "measured (column, line) of a ground point in an image"),
@@ -108,14 +112,15 @@ def _statistics(doc):
     return markdown_table([dict(quantity=q, value=v, meaning=m) for q, v, m in rows], ("quantity", "value", "meaning"))
 
 
-def _parameters(doc):
+def _parameters(doc: Mapping[str, Any]) -> str:
     est = {k: e for k, e in doc["estimates"].items() if e["mode"] != "fixed"}
     rows = []
     for k, e in est.items():
         v, s, ss = shown(e)
         rows.append({"parameter": k, "mode": e["mode"], "estimate": v, "sigma": s, "sigma scaled by sigma0": ss})
     table = markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma scaled by sigma0"))
-    gloss, seen = [], set()
+    gloss: list[dict[str, str]] = []
+    seen: set[str] = set()
     for k, e in est.items():
         name = parameter_label(e["kind"], parse_label(k).name)
         if name not in seen:
@@ -148,7 +153,7 @@ REASONS = {
 }
 
 
-def _why(a, b, est):
+def _why(a: str, b: str, est: Mapping[str, Mapping[str, Any]]) -> str | None:
     """The REASONS key of why parameters a and b are hard to separate; None when no rule applies."""
     (ka, oa), (kb, ob) = (est[a]["kind"], est[a]["owner"]), (est[b]["kind"], est[b]["owner"])
     kinds, units = {ka, kb}, {est[a]["unit"], est[b]["unit"]}
@@ -165,7 +170,7 @@ def _why(a, b, est):
     return None
 
 
-def _explain(k, est):
+def _explain(k: str, est: Mapping[str, Mapping[str, Any]]) -> tuple[str, str]:
     """(bullet text, REASONS key) of a parameter with a large sigma inflation."""
     e, f = est[k], est[k]["sigma_inflation"]
     top = e["most_correlated_with"]
@@ -184,7 +189,7 @@ def _explain(k, est):
             f"correlation {mult}); most correlated with {pairs}. Why: {words} (below).", key)
 
 
-def _correlations(doc):
+def _correlations(doc: Mapping[str, Any]) -> str:
     est = doc["estimates"]
     infl = sorted(((e["sigma_inflation"], k) for k, e in est.items()
                    if e.get("sigma_inflation", 0) >= INFLATION_SHOWN and e.get("most_correlated_with")),
@@ -209,7 +214,7 @@ def _correlations(doc):
     return "\n".join(out) + "\n"
 
 
-def _residuals(doc):
+def _residuals(doc: Mapping[str, Any]) -> str:
     per_ccd = doc["residuals_per_ccd"]
     cam = tuple(k for k in ("camera", "band") if per_ccd and k in per_ccd[0])
     rows = [{**{c: r[c] for c in cam}, "CCD": r["ccd"], "image points": r["n"], "RMS x (px)": r["rmse_x_px"],
@@ -220,15 +225,16 @@ def _residuals(doc):
                                           "mean y (px)")))
 
 
-def _bias(v, axis):
+def _bias(v: Mapping[str, Any], axis: str) -> str:
     t, tc = v[f"t_{axis}"], v["t_critical"]
     return "n/a" if t is None or tc is None else "yes" if t > tc else "no"
 
 
-def _checkpoints(doc):
+def _checkpoints(doc: Mapping[str, Any]) -> str:
     cols = ("image", "orientation", "n", "mean E (m)", "s E (m)", "RMSE E (m)", "t E", "bias E",
             "mean N (m)", "s N (m)", "RMSE N (m)", "t N", "bias N", "t critical")
-    rows, words = [], []
+    rows: list[dict[str, Any]] = []
+    words: list[str] = []
     for label, table in (("adjusted", doc["checkpoints"]), ("initial", doc.get("checkpoints_initial") or {})):
         for k, v in table.items():
             rows.append({"image": k, "orientation": label, "n": v["n"], "t critical": v["t_critical"],
@@ -259,14 +265,14 @@ def _checkpoints(doc):
     return md
 
 
-def _bias_words(e, n):
+def _bias_words(e: str, n: str) -> str:
     if e == "no" and n == "no":
         return "no bias: neither mean differs significantly from zero."
     axes = " and ".join(a for a, b in (("E", e), ("N", n)) if b == "yes")
     return f"biased in {axes}: the mean error differs significantly from zero." if axes else "not testable."
 
 
-def _sections(doc):
+def _sections(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
     """(title, markdown) sections shared by report.md and report.html."""
     run = doc["run"]
     head = (f"Job `{run['job_name']}` ({run['kind']}), sensor {run['sensor']}, images {', '.join(run['images'])}; "
@@ -285,7 +291,7 @@ def _sections(doc):
     return out
 
 
-def report_markdown(doc):
+def report_markdown(doc: Mapping[str, Any]) -> str:
     parts = [f"# pbcal report: {doc['run']['job_name']}\n"]
     for title, md in _sections(doc):
         parts += [f"## {title}\n", md]
@@ -293,11 +299,13 @@ def report_markdown(doc):
     return "\n".join(parts)
 
 
-def _md_to_html(md):
+def _md_to_html(md: str) -> str:
     """Renderer for the markdown written here: tables, bullet lists, ### headings, paragraphs."""
-    out, table, items = [], [], []
+    out: list[str] = []
+    table: list[str] = []
+    items: list[str] = []
 
-    def flush():
+    def flush() -> None:
         if table:
             cells = [[html.escape(c.strip()) for c in r.strip().strip("|").split("|")] for r in table]
             head, body = cells[0], cells[2:]
@@ -333,7 +341,8 @@ _STYLE = ("body{font-family:sans-serif;max-width:1150px;margin:auto;padding:0 12
           "figcaption{font-weight:bold;margin:4px 0}")
 
 
-def report_html(doc, residuals, checkpoints):
+def report_html(doc: Mapping[str, Any], residuals: Sequence[Mapping[str, Any]],
+                checkpoints: Sequence[Mapping[str, Any]]) -> str:
     title = html.escape(f"pbcal report: {doc['run']['job_name']}")
     parts = ["<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>", f"<title>{title}</title>",
              f"<style>{_STYLE}</style></head><body>", f"<h1>{title}</h1>"]

@@ -12,9 +12,15 @@ colour per image (pass) throughout, with a legend:
 Every vector plot sets its limits to hold every arrow (no arrow is clipped at the axes).
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
+from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
@@ -24,13 +30,14 @@ from .jitter_report import jitter_figures
 MARKERS = {"gcp": ("^", "GCP"), "checkpoint": ("o", "checkpoint"), "tie": (".", "tie point")}
 
 
-def nice_length(x):
+def nice_length(x: float) -> float:
     """1, 2 or 5 times a power of ten, the largest not above `x` (> 0)."""
     p = 10.0 ** math.floor(math.log10(x))
     return max(m * p for m in (1, 2, 5) if m * p <= x * (1 + 1e-12))
 
 
-def _vectors(ax, x, y, v, groups, extent, unit, y_down=False):
+def _vectors(ax: Axes, x: np.ndarray, y: np.ndarray, v: np.ndarray, groups: Sequence[str], extent: float, unit: str,
+             y_down: bool = False) -> tuple[float, list[Line2D]]:
     """Draw vectors v (n, 2) at (x, y), one colour per group (legend), scaled so that the largest
     is ~8 % of `extent`; a reference arrow of a round length labelled in `unit` above the data;
     limits that hold every arrow (`y_down`: the y axis points down). Returns the scale and the
@@ -56,11 +63,11 @@ def _vectors(ax, x, y, v, groups, extent, unit, y_down=False):
     return k, handles
 
 
-def _kinds(doc):
+def _kinds(doc: Mapping[str, Any]) -> dict[str, str]:
     return {p["id"]: p["kind"] for p in doc.get("ground_points", [])}
 
 
-def residual_vectors(doc, residuals):
+def residual_vectors(doc: Mapping[str, Any], residuals: Sequence[Mapping[str, Any]]) -> str:
     fig, ax = plt.subplots(figsize=(10, 6.5))
     C = np.array([r["column"] for r in residuals])
     L = np.array([r["line"] for r in residuals])
@@ -91,7 +98,7 @@ def residual_vectors(doc, residuals):
     return png_base64(fig)
 
 
-def checkpoint_vectors(doc, checkpoints):
+def checkpoint_vectors(doc: Mapping[str, Any], checkpoints: Sequence[Mapping[str, Any]]) -> str:
     fig, ax = plt.subplots(figsize=(8, 7))
     E = np.array([r["e_m"] for r in checkpoints])
     N = np.array([r["n_m"] for r in checkpoints])
@@ -122,7 +129,7 @@ def checkpoint_vectors(doc, checkpoints):
     return png_base64(fig)
 
 
-def residual_distribution(residuals):
+def residual_distribution(residuals: Sequence[Mapping[str, Any]]) -> str:
     """Histograms of x and y per image, and the residuals along the line, one column per CCD."""
     ccds = sorted({r["ccd"] for r in residuals})
     images = list(dict.fromkeys(r["image_id"] for r in residuals))
@@ -153,7 +160,7 @@ def residual_distribution(residuals):
     return png_base64(fig)
 
 
-def correlation_heatmap(names, corr):
+def correlation_heatmap(names: Sequence[str], corr: npt.ArrayLike) -> str:
     corr = np.asarray(corr, dtype=float)
     n = len(names)
     fig, ax = plt.subplots(figsize=(min(3 + 0.25 * n, 14), min(2.5 + 0.25 * n, 13)))
@@ -166,7 +173,7 @@ def correlation_heatmap(names, corr):
     return png_base64(fig)
 
 
-def convergence(iterations):
+def convergence(iterations: Sequence[Mapping[str, Any]]) -> str:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     it = [i["iteration"] for i in iterations]
     ax.semilogy(it, [i["error"] for i in iterations], "o-", label="cost")
@@ -176,7 +183,8 @@ def convergence(iterations):
     return png_base64(fig)
 
 
-def figures(doc, residuals, checkpoints):
+def figures(doc: Mapping[str, Any], residuals: Sequence[Mapping[str, Any]],
+            checkpoints: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
     """[(title, base64 PNG)] of a result folder's report."""
     out = [("Residual vectors over the image per CCD", residual_vectors(doc, residuals))]
     if checkpoints:

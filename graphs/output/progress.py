@@ -8,7 +8,10 @@ iterations of a solve): on stderr only, never into an output file.
 - quiet (``-q``): nothing.
 """
 
+from __future__ import annotations
+
 import sys
+from typing import Literal, TextIO
 
 from tqdm import tqdm
 
@@ -17,14 +20,15 @@ class Progress:
     """Steps of a run of `total` steps (None: unknown, e.g. LM iterations) on `stream`
     (default sys.stderr). Use as a context manager; `step(text)` after each step."""
 
-    def __init__(self, total, desc, unit, quiet=False, stream=None):
+    def __init__(self, total: int | None, desc: str, unit: str, quiet: bool = False,
+                 stream: TextIO | None = None) -> None:
         self.stream = sys.stderr if stream is None else stream
         self.quiet = quiet
         tty = not quiet and bool(getattr(self.stream, "isatty", lambda: False)())
         self.bar = tqdm(total=total, desc=desc, unit=unit, file=self.stream, leave=True, dynamic_ncols=True,
                         ascii=False) if tty else None
 
-    def step(self, text, n=1):
+    def step(self, text: str, n: int = 1) -> None:
         """One step done; `text` is its one-line summary."""
         if self.quiet:
             return
@@ -34,15 +38,15 @@ class Progress:
             self.bar.set_postfix_str(text, refresh=False)
             self.bar.update(n)
 
-    def close(self):
+    def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
 
-    def __enter__(self):
+    def __enter__(self) -> Progress:
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> Literal[False]:
         self.close()
         return False
 

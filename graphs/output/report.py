@@ -1,24 +1,35 @@
 """Reports: CSV, markdown tables, orientation and calibration summaries (JSON-ready),
 written atomically (scenarios.atomic)."""
 
+from __future__ import annotations
+
 import json
 import os
+from collections.abc import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
+from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.scenarios.atomic import atomic_write_text
 
 from .units import display_estimates, shown, value_text
 
+if TYPE_CHECKING:
+    from ..adjustment.adjusted import AdjustmentResult
+    from ..builders.calibration import CalibrationResult
+    from ..builders.orientation import OrientationResult
 
-def markdown_table(rows, columns, formats=None):
+
+def markdown_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str],
+                   formats: Mapping[str, str] | None = None) -> str:
     formats = formats or {}
     head = "| " + " | ".join(columns) + " |\n|" + "|".join("---" for _ in columns) + "|\n"
     body = "".join("| " + " | ".join(_fmt(r[c], formats.get(c)) for c in columns) + " |\n" for r in rows)
     return head + body
 
 
-def _fmt(v, f=None):
+def _fmt(v: object, f: str | None = None) -> str:
     if f:
         return format(v, f)
     if isinstance(v, float):
@@ -27,12 +38,12 @@ def _fmt(v, f=None):
     return "n/a" if v is None else str(v)
 
 
-def orientation_dict(result):
+def orientation_dict(result: OrientationResult) -> dict[str, Any]:
     """JSON-ready summary of an OrientationResult (SI units; covariances labelled)."""
     cp = result.checkpoints
     d = {
         "model": result.model,
-        "object_frame": result.frame.name,
+        "object_frame": cast(EcefFrame | TopocentricFrame, result.frame).name,     # orientation sets it
         "estimates": {k: {"value": v, "mode": m} for k, (v, m) in result.estimates().items()},
         "parameters": result.parameter_names,
         "sigma_unscaled": dict(zip(result.parameter_names, np.sqrt(np.diag(result.covariance)).tolist())),
@@ -54,13 +65,13 @@ def orientation_dict(result):
     return d
 
 
-def _displayed(result):
+def _displayed(result: AdjustmentResult) -> dict[str, dict[str, Any]]:
     """display_estimates of an adjustment result with its (first) image's camera."""
     camera = next(iter(result.models.values())).camera
     return display_estimates(result, lambda kind, owner: camera)
 
 
-def orientation_markdown(result):
+def orientation_markdown(result: OrientationResult) -> str:
     d = orientation_dict(result)
     lines = [f"# Orientation, model {result.model}\n", f"Object frame: {d['object_frame']}\n",
              "Estimates in the units people quote (graphs.output.units; result.json keeps SI).\n",
@@ -83,12 +94,12 @@ def orientation_markdown(result):
     return "\n".join(lines) + "\n"
 
 
-def write_orientation(folder, result):
+def write_orientation(folder: str, result: OrientationResult) -> None:
     atomic_write_text(os.path.join(folder, "result.json"), json.dumps(orientation_dict(result), indent=2))
     atomic_write_text(os.path.join(folder, "report.md"), orientation_markdown(result))
 
 
-def calibration_dict(result, truth=None):
+def calibration_dict(result: CalibrationResult, truth: Mapping[str, float] | None = None) -> dict[str, Any]:
     """JSON-ready calibration report: estimates, sigmas (unscaled and scaled), correlations
     above the threshold, flags, statistics, residuals per CCD, checkpoints."""
     sig_u, sig_s = result.sigmas(), result.sigmas(scaled=True)
@@ -112,7 +123,7 @@ def calibration_dict(result, truth=None):
     }
 
 
-def calibration_markdown(result, truth=None):
+def calibration_markdown(result: CalibrationResult, truth: Mapping[str, float] | None = None) -> str:
     d = calibration_dict(result, truth)
     lines = ["# Calibration run\n",
              f"{d['n_obs']} image points = {2 * d['n_obs']} observations (x and y), redundancy {d['redundancy']}, "
@@ -145,6 +156,7 @@ def calibration_markdown(result, truth=None):
     return "\n".join(lines) + "\n"
 
 
-def write_calibration(folder, result, truth=None, prefix="calibration_report"):
+def write_calibration(folder: str, result: CalibrationResult, truth: Mapping[str, float] | None = None,
+                      prefix: str = "calibration_report") -> None:
     atomic_write_text(os.path.join(folder, f"{prefix}.json"), json.dumps(calibration_dict(result, truth), indent=2))
     atomic_write_text(os.path.join(folder, f"{prefix}.md"), calibration_markdown(result, truth))

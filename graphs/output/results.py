@@ -29,10 +29,14 @@ checkpoints.csv: image_id, point_id, e_m, n_m (surveyed position in the local ge
 at the GCP centroid) and de_m, dn_m, du_m (estimated - surveyed).
 """
 
+from __future__ import annotations
+
 import csv
 import datetime
 import json
 import os
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -45,22 +49,31 @@ from pbcal.scenarios.outputs import atomic_folder
 
 from .jitter_report import check_jitter, jitter_entries
 from .job_report import report_html, report_markdown
+from ..adjustment.assembler import Adjustment
+from ..adjustment.assembly import Solution
 from ..adjustment.keys import CAMERA_KINDS, block_label, parameter_label, parse_label
 from ..adjustment.statistics import correlation
 from .units import display_estimates
+
+if TYPE_CHECKING:
+    from pbcal.factors.focal_plane import Camera
+
+    from ..adjustment.adjusted import AdjustmentResult
+    from ..adjustment.checkpoints import Checkpoints
+    from ..jobs.load import LoadedJob
 
 RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
 CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m", "du_m")
 
 
-def _finite(x):
+def _finite(x: float | None) -> float | None:
     return None if x is None or not np.isfinite(x) else float(x)
 
 
-def residual_rows(result):
+def residual_rows(result: AdjustmentResult) -> list[dict[str, Any]]:
     """One row per observation in the adjustment (RESIDUAL_COLUMNS)."""
     out = []
-    for iid, _, rows in result.solution.batches:
+    for iid, _, rows in cast(Solution, result.solution).batches:      # a solver's result carries its solution
         r, m = result.residuals_px[iid], result.measurements[iid]
         for k, row in enumerate(rows):
             out.append(dict(image_id=iid, point_id=m.point_ids[row], ccd=int(m.ccd[row]), column=float(m.C[row]),
@@ -68,7 +81,7 @@ def residual_rows(result):
     return out
 
 
-def checkpoint_rows(loaded, result):
+def checkpoint_rows(loaded: LoadedJob, result: AdjustmentResult) -> list[dict[str, Any]]:
     """One row per checkpoint measurement (CHECKPOINT_COLUMNS), surveyed E, N in the
     result's local geodetic frame."""
     enu = dict(zip(loaded.ground_ids, result.local.from_ecef(loaded.ground_ecef)))
@@ -80,7 +93,7 @@ def checkpoint_rows(loaded, result):
     return out
 
 
-def _checkpoint_figures(c):
+def _checkpoint_figures(c: Checkpoints) -> dict[str, Any]:
     """RMSE, mean and standard deviation of the errors per axis (E, N) and the t-test of the
     mean against zero (statistics.bias_t_test)."""
     e = np.asarray(c.error_enu, dtype=float)
@@ -91,18 +104,19 @@ def _checkpoint_figures(c):
             "t_e": _finite(c.t_e), "t_n": _finite(c.t_n), "t_critical": _finite(c.t_critical)}
 
 
-def _camera_of(adj):
+def _camera_of(adj: Adjustment) -> Callable[[str, str], Camera | None]:
     """cameras(kind, owner) for units.display_estimates: a camera block's owner is a camera, an
     image block's an image (an orbit arc has no camera)."""
     cams = {c.name: c.camera for c in adj.cameras}
     of_image = {img.name: cams[img.camera] for img in adj.images}
 
-    def camera(kind, owner):
+    def camera(kind: str, owner: str) -> Camera | None:
         return (cams if kind in CAMERA_KINDS else of_image).get(owner)
     return camera
 
 
-def _correlation_figures(names, cov, partners=3):
+def _correlation_figures(names: Sequence[str], cov: np.ndarray,
+                         partners: int = 3) -> dict[str, tuple[float, list[tuple[str, float]]]]:
     """{name: (sigma inflation, [(most correlated parameter, rho)] x partners)}: the inflation
     sqrt((R^-1)_ii) is the parameter's sigma over its sigma with every other parameter known
     (R the correlation matrix; 1 / (1 - multiple correlation^2) = (R^-1)_ii)."""
@@ -117,14 +131,14 @@ def _correlation_figures(names, cov, partners=3):
     return {n: (float(infl[i]), [(names[j], float(corr[i, j])) for j in order[i]]) for i, n in enumerate(names)}
 
 
-def _ground_points(loaded, result):
+def _ground_points(loaded: LoadedJob, result: AdjustmentResult) -> list[dict[str, Any]]:
     """[{id, kind (gcp, checkpoint, tie), e_m, n_m}] in the local geodetic frame: GCPs and
     checkpoints at their surveyed position, tie points at their solved one."""
-    adj = loaded.adjustment
+    adj = cast(Adjustment, loaded.adjustment)      # load_job gives every job its adjustment
     kind = {**{p: "gcp" for p in adj.gcp_ids}, **{p: "checkpoint" for p in adj.check_ids}}
     rows = [i for i, p in enumerate(loaded.ground_ids) if p in kind]
     ids = [loaded.ground_ids[i] for i in rows]
-    enu = result.local.from_ecef(loaded.ground_ecef[rows]) if rows else []
+    enu = result.local.from_ecef(loaded.ground_ecef[rows]) if rows else np.zeros((0, 3))
     out = [dict(id=p, kind=kind[p], e_m=float(x[0]), n_m=float(x[1])) for p, x in zip(ids, enu)]
     tie = [p for p in result.points if p not in kind]
     if tie:
@@ -133,9 +147,10 @@ def _ground_points(loaded, result):
     return out
 
 
-def results_document(loaded, result, seconds=None):
+def results_document(loaded: LoadedJob, result: AdjustmentResult, seconds: float | None = None) -> dict[str, Any]:
     """The JSON-ready results of a run (see module docstring)."""
-    est = display_estimates(result, _camera_of(loaded.adjustment))
+    adj = cast(Adjustment, loaded.adjustment)      # load_job gives every job its adjustment
+    est = display_estimates(result, _camera_of(adj))
     for k, (infl, top) in _correlation_figures(result.parameter_names, result.covariance).items():
         est[k]["sigma_inflation"] = infl
         est[k]["most_correlated_with"] = [{"parameter": o, "rho": rho} for o, rho in top]
@@ -186,12 +201,12 @@ def results_document(loaded, result, seconds=None):
         "residuals_per_ccd": result.ccd_residuals,
         "flags": list(result.flags),
         "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
-        "jitter": jitter_entries(loaded.adjustment, result),
+        "jitter": jitter_entries(adj, result),
     }
     return doc
 
 
-def read_csv(path, columns=None, min_rows=0):
+def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0) -> list[dict[str, Any]]:
     """Rows of a result CSV (ccd as int, other non-id columns as float). Every defect -- a
     missing or unreadable file, a header without `columns`, a value that is not a number,
     fewer than `min_rows` rows -- is a ValueError naming the file (and line)."""
@@ -227,7 +242,8 @@ def read_csv(path, columns=None, min_rows=0):
     return out
 
 
-def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
+def write_result_folder(folder: str, loaded: LoadedJob, result: AdjustmentResult, seconds: float | None = None,
+                        overwrite: bool = False) -> dict[str, Any]:
     """Write the result folder atomically with its manifest (see module docstring and
     scenarios.outputs: an existing folder is replaced only with ``overwrite`` and only when
     pbcal wrote it; otherwise OutputRefused); returns the results document."""
@@ -247,7 +263,7 @@ def write_result_folder(folder, loaded, result, seconds=None, overwrite=False):
 
 # ---------------------------------------------------------------------------- reports
 
-def read_results(folder):
+def read_results(folder: str) -> dict[str, Any]:
     """The results document (results.json) of a result folder, checked; a damaged or
     incomplete one is a ValueError naming the file and what is wrong (a read error)."""
     path = os.path.join(folder, "results.json")
@@ -262,7 +278,7 @@ def read_results(folder):
     return doc
 
 
-def load_result_folder(folder):
+def load_result_folder(folder: str) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, Any]]]:
     """(results document, residual rows, checkpoint rows) of a result folder (read_results;
     the CSV files likewise checked)."""
     doc = read_results(folder)
@@ -286,7 +302,7 @@ _DISPLAY = {"unit": str, "factor": (int, float), "sigma_unit": str, "sigma_facto
 _IDENTITY = {"kind": str, "owner": str, "ccd": (int, type(None)), "band": (str, type(None))}   # keys.BlockId
 
 
-def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
+def _check_results(path: str, doc: object, schema: Mapping[str, Any] = _RESULTS_SCHEMA, where: str = "") -> None:
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: damaged: {where or 'the document'} is not a JSON object")
     for key, kind in schema.items():
@@ -309,7 +325,7 @@ def _check_results(path, doc, schema=_RESULTS_SCHEMA, where=""):
         check_jitter(path, doc["jitter"], doc["run"]["images"])
 
 
-def _check_identity(path, label, e):
+def _check_identity(path: str, label: str, e: Mapping[str, Any]) -> None:
     """An estimate's kind, owner, ccd and band (keys.BlockId.identity) are there, of their
     types, and give back its label (keys.block_label, the owner shown when the label shows one)."""
     _check_results(path, e, _IDENTITY, f"estimates.{label}")
@@ -323,11 +339,11 @@ def _check_identity(path, label, e):
                          f"ccd {e['ccd']!r} and band {e['band']!r}, which do not give its label")
 
 
-def _allows_bool(kind):
+def _allows_bool(kind: object) -> bool:
     return kind is bool or (isinstance(kind, tuple) and bool in kind)
 
 
-def render_reports(folder):
+def render_reports(folder: str) -> None:
     """(Re-)write report.md and report.html of a result folder from its files (and their
     entries in its manifest, when it has one)."""
     doc, res, cps = load_result_folder(folder)

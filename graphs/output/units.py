@@ -26,10 +26,19 @@ The unit people quote, per kind of parameter:
 equation numbers; docs/models.md gives the equations).
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any
 
 from pbcal.factors import interior as _interior
 from pbcal.factors import mounting as _mounting
+
+if TYPE_CHECKING:
+    from pbcal.factors.focal_plane import Camera
+
+    from ..adjustment.adjusted import AdjustmentResult
 
 ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 DEG_PER_RAD = 180.0 / math.pi
@@ -40,10 +49,10 @@ _DISTORTION = {"m-1": ("mm^-1", 1e-3), "m-2": ("mm^-2", 1e-6), "m-4": ("mm^-4", 
 _RATES = {"rad/s": ("arcsec/s", ARCSEC_PER_RAD), "rad/s2": ("arcsec/s^2", ARCSEC_PER_RAD)}
 
 
-def display_unit(kind, name, unit, camera=None):
+def display_unit(kind: str, name: str, unit: str, camera: Camera | None = None) -> dict[str, str | float]:
     """{unit, factor, sigma_unit, sigma_factor} of parameter `name` of a block of `kind` with SI
     `unit`; `camera` (focal_length, pixel_size [m]) for the focal-plane parameters."""
-    def same(u, f):
+    def same(u: str, f: float) -> dict[str, str | float]:
         return {"unit": u, "factor": f, "sigma_unit": u, "sigma_factor": f}
     look_angle = camera is not None and camera.focal_length == 1.0
     if kind in FOCAL_PLANE_KINDS and unit == "m":
@@ -126,12 +135,12 @@ GLOSSARY = {
 }
 
 
-def sigma_text(x):
+def sigma_text(x: float) -> str:
     """A sigma to three significant digits, whole units from 1000 on."""
     return f"{x:.0f}" if abs(x) >= 1000 else f"{x:.3g}"
 
 
-def value_text(x, sigma=None):
+def value_text(x: float, sigma: float | None = None) -> str:
     """`x` to the precision its sigma supports (two significant digits of the sigma), else 6 digits."""
     if sigma is None or not sigma > 0 or not math.isfinite(sigma):
         return f"{x:.6g}"
@@ -142,7 +151,7 @@ def value_text(x, sigma=None):
     return f"{x:.{d}f}"
 
 
-def shown(e):
+def shown(e: Mapping[str, Any]) -> tuple[str, str, str]:
     """(estimate, sigma, scaled sigma) of a results estimate as text with their display units."""
     d = e["display"]
     s = None if e["sigma"] is None else e["sigma"] * d["sigma_factor"]
@@ -153,7 +162,8 @@ def shown(e):
             "" if ss is None else f"{sigma_text(ss)} {d['sigma_unit']}")
 
 
-def display_estimates(result, cameras):
+def display_estimates(result: AdjustmentResult,
+                      cameras: Callable[[str, str], Camera | None]) -> dict[str, dict[str, Any]]:
     """{label: {value, mode, unit, sigma, sigma_scaled, display, meaning}} of every parameter of
     an adjustment result (graphs.adjustment.adjusted.AdjustmentResult): SI values and sigmas (None where not
     estimated or not finite) with their display units (for ``shown``) and glossary line.
@@ -161,7 +171,7 @@ def display_estimates(result, cameras):
     identity (keys.BlockId.identity: kind, owner, ccd, band)."""
     sig, sig_s, ids = result.sigmas(), result.sigmas(scaled=True), result.parameters()
 
-    def finite(x):
+    def finite(x: float | None) -> float | None:
         return None if x is None or not math.isfinite(x) else float(x)
     out = {}
     for k, (v, m) in result.estimates().items():
@@ -174,7 +184,7 @@ def display_estimates(result, cameras):
     return out
 
 
-def glossary(kind, name):
+def glossary(kind: str, name: str) -> str:
     """The glossary line of parameter `name` of a block of `kind`, or '' outside the glossary."""
     return GLOSSARY.get((kind, name), "")
 
@@ -184,7 +194,7 @@ _CAMERA_UNITS = {"interior": dict(zip(_interior.NAMES, _interior.UNITS)),
                  "mounting": dict(zip(_mounting.NAMES, _mounting.UNITS))}
 
 
-def camera_parameter_display(kind, name):
+def camera_parameter_display(kind: str, name: str) -> dict[str, str | float]:
     """display_unit of parameter `name` of a camera block of `kind` known from the calibration
     history alone (it stores identities, not units); without the camera, py is shown in µm."""
     unit = _CAMERA_UNITS.get(kind, {}).get(name, "")
