@@ -167,11 +167,11 @@ def _checkpoints(adj: Adjustment, asm: Assembled, sol: Solution,
         pr = Propagator(sol, img.name)
         X = adj.ground.X[[gpos[m.point_ids[r]] for r in rows]]
         C, Ls, sig = (np.asarray(a, dtype=float)[rows] for a in (m.C, m.L, m.sigma_px))
-        at: dict[str, np.ndarray] = ({"height": ecef_to_geodetic(X)[2]} if asm.frame.name == "ECEF"
+        at: dict[str, Any] = ({"height": ecef_to_geodetic(X)[2]} if asm.frame.name == "ECEF"
               else {"plane_z": asm.frame.from_ecef(X)[:, 2]})
         for s0 in np.unique(sig):                  # ground_of_pixel takes one pixel sigma
             k = np.flatnonzero(sig == s0)
-            gu = pr.ground_of_pixel(C[k], Ls[k], sigma_px=float(s0), **{n: v[k] for n, v in at.items()})  # type: ignore[arg-type]  # height or plane_z
+            gu = pr.ground_of_pixel(C[k], Ls[k], sigma_px=float(s0), **{n: v[k] for n, v in at.items()})
             enu = np.sqrt(np.maximum(np.diagonal(gu.cov_enu, axis1=1, axis2=2), 0.0))
             for r, e in zip(rows[k], enu):
                 out.setdefault(m.point_ids[r], {})[img.name] = e.tolist()

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, cast
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -25,12 +25,9 @@ from pbcal.factors.frames import ecef_to_geodetic
 
 from ..adjustment.adjusted import AdjustmentResult
 from ..adjustment.assembly import Solution
-from .uncertainty import Propagator, covariance_products
-
 from ..builders.calibration import CalibrationJob
-
-if TYPE_CHECKING:
-    from ..builders.orientation import OrientationJob
+from .reliability import Job
+from .uncertainty import Propagator, covariance_products
 
 RESIDUAL_TOL = 1e-8          # v'Pv of a noise-free plan
 
@@ -55,7 +52,7 @@ class PreAnalysis:
         return covariance_products(self.result).joint().strong_correlations(threshold)
 
 
-def preanalysis(job: OrientationJob | CalibrationJob, solve: Callable[[OrientationJob | CalibrationJob], AdjustmentResult],
+def preanalysis(job: Job, solve: Callable[[Job], AdjustmentResult],
                 points: tuple[Sequence[str], npt.ArrayLike] | None = None,
                 sigma_px: float | None = None) -> PreAnalysis:
     """PreAnalysis of a noise-free planned job. solve: orient_image or calibrate.

@@ -397,7 +397,7 @@ def robust_resolve(solution: Solution, name: str = "huber", c: float | None = No
         r, _ = batch.evaluate(res.values)
         norms.append(np.linalg.norm(r / batch.sigma[:, None], axis=1))
     u = np.concatenate(norms)
-    w = np.array([k.weight(float(x)) for x in u])   # type: ignore[attr-defined]  # not in gtsam's stub of mEstimator.Base
+    w = np.array([k.weight(float(x)) for x in u])   # type: ignore[attr-defined]  # gtsam's stub of Base lacks it
     rsol = Solution(graph, res.values, res.system, solution.ordering, solution.variables, solution.point_keys,
                     solution.batches)
     red = total_redundancy(rsol)

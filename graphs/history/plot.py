@@ -1,13 +1,18 @@
 """The plot of a calibration history (pbcal history SENSOR --plot FILE): the parameters over
 the runs, estimate with 2-sigma bars (unscaled) in their display units (graphs.output.units)."""
 
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
 from ..adjustment.keys import parse_label
 from ..output.figures import plt
 from ..output.results import read_results
 from ..output.units import camera_parameter_display
 
 
-def _history_displays(runs, names):
+def _history_displays(runs: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[str, dict[str, Any]]:
     """{name: display unit} of the camera parameters: those of the latest run's results.json
     (its camera's pixel size gives py in ppm) while its folder is readable, else by the kind the
     history keeps (graphs.output.units.camera_parameter_display)."""
@@ -20,7 +25,7 @@ def _history_displays(runs, names):
             for n in names}
 
 
-def history_figure(runs, names, path):
+def history_figure(runs: Sequence[dict[str, Any]], names: Sequence[str], path: str) -> None:
     """Parameters over the runs (estimate with 2-sigma bars, display units of graphs.output.units), one
     panel per parameter, to a PNG file."""
     displays = _history_displays(runs, names)

@@ -12,8 +12,11 @@ damaged file, or an SQLite database with other tables (a foreign `runs` table) i
 name (HistoryError).
 """
 
+from __future__ import annotations
+
 import os
 import sqlite3
+from collections.abc import Callable
 
 from ..adjustment.keys import parse_label
 
@@ -48,7 +51,7 @@ class HistoryError(ValueError):
     pass
 
 
-def _add_status(con):
+def _add_status(con: sqlite3.Connection) -> None:
     script(con, """
 CREATE TABLE pbcal_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 ALTER TABLE runs ADD COLUMN status TEXT NOT NULL DEFAULT 'complete';   -- pending | complete
@@ -57,7 +60,7 @@ ALTER TABLE runs ADD COLUMN host TEXT;
 """)
 
 
-def _add_identity(con):
+def _add_identity(con: sqlite3.Connection) -> None:
     """The identity columns of the estimates, filled from the labels of the runs before them."""
     script(con, """
 ALTER TABLE estimates ADD COLUMN kind TEXT;       -- keys.BlockId.kind: interior, ccd, mounting
@@ -74,21 +77,21 @@ ALTER TABLE estimates ADD COLUMN band TEXT;       -- band name of a band-alignme
                     (p.kind, p.owner, p.ccd, p.band, rid, name))
 
 
-MIGRATIONS = {1: _add_status, 2: _add_identity}      # version -> what turns it into version + 1
+MIGRATIONS: dict[int, Callable[[sqlite3.Connection], None]] = {1: _add_status, 2: _add_identity}      # version -> what turns it into version + 1
 
 
-def _columns(con, table):
+def _columns(con: sqlite3.Connection, table: str) -> tuple[str, ...]:
     return tuple(r[1] for r in con.execute(f"PRAGMA table_info({table})"))
 
 
-def script(con, sql):
+def script(con: sqlite3.Connection, sql: str) -> None:
     """Run the statements of `sql` inside the open transaction (executescript would commit it)."""
     for statement in sql.split(";"):
         if statement.strip():
             con.execute(statement)
 
 
-def layout(con, path):
+def layout(con: sqlite3.Connection, path: str) -> int:
     """The schema version of an open database: 0 for an empty one; HistoryError for a
     damaged file or a database that is not a pbcal history."""
     try:
@@ -132,7 +135,7 @@ def layout(con, path):
     return version
 
 
-def check_creatable(path):
+def check_creatable(path: str) -> None:
     """A missing database file can be created: its nearest existing ancestor is a
     writable folder."""
     parent = os.path.dirname(path)
@@ -147,7 +150,7 @@ def check_creatable(path):
         raise HistoryError(f"cannot create the history {path}: folder {parent} is not writable")
 
 
-def migrate(con, path):
+def migrate(con: sqlite3.Connection, path: str) -> int:
     """Create (empty database) or migrate the open database to SCHEMA_VERSION inside the
     open transaction of `con`."""
     version = layout(con, path)

@@ -29,6 +29,8 @@ significant when p < alpha / m with m the number of parameters compared (Bonferr
 family-wise error rate over the comparison is at most alpha).
 """
 
+from __future__ import annotations
+
 import contextlib
 import datetime
 import json
@@ -37,7 +39,8 @@ import pathlib
 import shutil
 import socket
 import sqlite3
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from scipy import stats
@@ -46,21 +49,24 @@ from ..adjustment.keys import CAMERA_KINDS, parse_label
 from .schema import (COMPLETE, ESTIMATE_COLUMNS, IDENTITY_COLUMNS, PENDING, SCHEMA_VERSION,  # noqa: F401
                      HistoryError, check_creatable, layout, migrate)                         # (re-exported)
 
+if TYPE_CHECKING:
+    from ..jobs.load import LoadedJob
+
 _ACTIVE: set[tuple[str, int]] = set()     # (database, run id) reserved by this process and not yet completed or discarded
 
 
-def default_database():
+def default_database() -> str:
     if os.environ.get("PBCAL_HISTORY"):
         return os.environ["PBCAL_HISTORY"]
     base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local", "share")
     return os.path.join(base, "pbcal", "history.sqlite")
 
 
-def _utc_now():
+def _utc_now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
-def _alive(pid):
+def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -77,16 +83,16 @@ class _Connection(sqlite3.Connection):
 class History:
     """The history database at `path` (default_database() when None)."""
 
-    def __init__(self, path=None):
+    def __init__(self, path: str | os.PathLike[str] | None = None) -> None:
         self.path = os.path.abspath(os.path.expanduser(os.fspath(path or default_database())))
-        self.notes = []          # messages about pending rows cleaned up by the last reservation
+        self.notes: list[str] = []          # messages about pending rows cleaned up by the last reservation
 
     # ------------------------------------------------------------------ opening and checking
 
-    def _fail(self, exc):
+    def _fail(self, exc: Exception) -> HistoryError:
         return HistoryError(f"history {self.path}: {exc}")
 
-    def check(self, write=False):
+    def check(self, write: bool = False) -> int:
         """Open and check the database without changing it: HistoryError if it is a folder,
         damaged, foreign, of a newer schema, or (write) cannot be created or written.
         Returns its schema version (0: empty or not yet created)."""
@@ -108,7 +114,7 @@ class History:
         finally:
             con.close()
 
-    def _open(self, readonly):
+    def _open(self, readonly: bool) -> _Connection:
         """A connection; read-only unless a hot journal (a transaction of a killed process)
         must be rolled back first, which SQLite does on the first read."""
         try:
@@ -118,7 +124,7 @@ class History:
         except sqlite3.Error as exc:
             raise self._fail(exc) from None
 
-    def _connect(self, create=False):
+    def _connect(self, create: bool = False) -> _Connection:
         """An open, checked connection; with `create` the database is created or migrated to
         SCHEMA_VERSION (connection in autocommit mode, transactions explicit)."""
         version = self.check(write=create)
@@ -157,7 +163,8 @@ class History:
         finally:
             con.close()
 
-    def reserve(self, sensor, job_name=None, job_hash=None, result_dir=None):
+    def reserve(self, sensor: str, job_name: str | None = None, job_hash: str | None = None,
+                result_dir: str | None = None) -> int:
         """A pending row for a run about to write its result folder (one transaction);
         returns its run id. Pending rows of killed runs are settled first (self.notes)."""
         with self._transaction() as con:
@@ -166,18 +173,18 @@ class History:
                 "INSERT INTO runs (sensor, utc, job_name, job_hash, result_dir, parameters, covariance, fixed, "
                 "status, pid, host) VALUES (?, ?, ?, ?, ?, '[]', '[]', '{}', ?, ?, ?)",
                 (sensor, _utc_now(), job_name, job_hash, result_dir, PENDING, os.getpid(), socket.gethostname()))
-            rid = cur.lastrowid
+            rid = cast(int, cur.lastrowid)        # the row just inserted
         _ACTIVE.add((self.path, rid))
         return rid
 
-    def complete(self, run_id, doc):
+    def complete(self, run_id: int, doc: Mapping[str, Any]) -> None:
         """Store the calibration run of a results document (results.results_document) in the
         pending row `run_id` (one transaction: all or nothing)."""
         with self._transaction() as con:
             self._complete(con, run_id, doc)
         _ACTIVE.discard((self.path, run_id))
 
-    def _complete(self, con, rid, doc):
+    def _complete(self, con: sqlite3.Connection, rid: int, doc: Mapping[str, Any]) -> None:
         est = {k: e for k, e in doc["estimates"].items() if e["kind"] in CAMERA_KINDS}
         names = [n for n in doc["parameters"] if n in est]
         idx = [doc["parameters"].index(n) for n in names]
@@ -197,7 +204,7 @@ class History:
                         [(rid, k, e["mode"], e["value"], e["sigma"], *(e[c] for c in IDENTITY_COLUMNS))
                          for k, e in est.items()])
 
-    def discard(self, run_id):
+    def discard(self, run_id: int) -> None:
         """Remove the pending row `run_id` (its run failed before completing)."""
         _ACTIVE.discard((self.path, run_id))
         con = self._open(readonly=False)
@@ -210,7 +217,7 @@ class History:
         finally:
             con.close()
 
-    def record(self, doc, result_dir=None):
+    def record(self, doc: Mapping[str, Any], result_dir: str | None = None) -> int:
         """Store a complete calibration run of a results document; returns its run id."""
         rid = self.reserve(doc["run"]["sensor"], doc["run"]["job_name"], doc["run"]["job_hash_sha256"], result_dir)
         try:
@@ -220,7 +227,7 @@ class History:
             raise
         return rid
 
-    def _settle(self, con):
+    def _settle(self, con: sqlite3.Connection) -> list[str]:
         """Pending rows of runs that no longer run (dead process on this host, or older than a
         day from another host): completed from their result folder when it was written and
         names this row, else removed. Returns one message per row settled."""
@@ -261,7 +268,7 @@ class History:
 
     # ------------------------------------------------------------------ reading
 
-    def _query(self, sql, args=()):
+    def _query(self, sql: str, args: Sequence[object] = ()) -> tuple[list[Any], _Connection]:
         con = self._connect()
         if con.pbcal_version == 0:                    # an empty database: no tables yet
             return [], con
@@ -272,7 +279,7 @@ class History:
             con.close()
             raise self._fail(exc) from None
 
-    def runs(self, sensor):
+    def runs(self, sensor: str) -> list[dict[str, Any]]:
         """Every complete run of `sensor`, oldest first, as dicts (see get_run)."""
         rows, con = self._query("SELECT id, utc, job_name, job_hash, result_dir, sigma0_sq, n_obs, redundancy, "
                                 "parameters, covariance, fixed FROM runs WHERE sensor = ? AND {complete} "
@@ -292,13 +299,13 @@ class History:
             con.close()
         return out
 
-    def sensors(self):
+    def sensors(self) -> dict[str, int]:
         """{sensor: number of complete runs}, by name."""
         rows, con = self._query("SELECT sensor, COUNT(*) FROM runs WHERE {complete} GROUP BY sensor ORDER BY sensor")
         con.close()
         return dict(rows)
 
-    def pending(self):
+    def pending(self) -> list[tuple[int, str, str | None]]:
         """(id, utc, result folder) of the pending rows (runs in progress or interrupted)."""
         con = self._connect()
         try:
@@ -311,7 +318,7 @@ class History:
         finally:
             con.close()
 
-    def get_run(self, sensor, run_id=None):
+    def get_run(self, sensor: str, run_id: int | None = None) -> dict[str, Any]:
         """One run of `sensor` (the latest when run_id is None)."""
         runs = self.runs(sensor)
         if not runs:
@@ -327,10 +334,11 @@ class History:
                            f"{', '.join(str(r['id']) for r in runs)})")
 
 
-def _result_doc(result_dir, database, run_id):
+def _result_doc(result_dir: str | None, database: str, run_id: int) -> dict[str, Any] | None:
     """The results document of a result folder when it names (database, run_id), else None."""
     try:
-        with open(os.path.join(result_dir, "results.json"), encoding="utf-8") as f:
+        path = os.path.join(result_dir, "results.json")   # type: ignore[arg-type]  # None: the TypeError below
+        with open(path, encoding="utf-8") as f:
             doc = json.load(f)
         h = doc["run"]["history"]
         if h["run_id"] == run_id and os.path.abspath(h["database"]) == database:
@@ -340,7 +348,7 @@ def _result_doc(result_dir, database, run_id):
     return None
 
 
-def run_history(loaded, no_history=False):
+def run_history(loaded: LoadedJob, no_history: bool = False) -> History | None:
     """The History a run of `loaded` (graphs.jobs.LoadedJob) records in, checked for writing
     before the solve (HistoryError), or None when the run is not recorded."""
     if loaded.kind != "calibration" or not loaded.history.get("record") or no_history:
@@ -351,13 +359,14 @@ def run_history(loaded, no_history=False):
     return db
 
 
-def priors_note(priors):
+def priors_note(priors: Mapping[str, Any]) -> str:
     """One line naming the history run the priors came from."""
     return (f"priors from history run {priors['run']} ({priors['utc']}) in {priors['database']}: "
             f"{len(priors.get('used') or [])} parameter(s) with their full covariance (one joint prior)")
 
 
-def write_and_record(history, sensor, write, result_dir, on_reserved=None):
+def write_and_record(history: History | None, sensor: str, write: Callable[[], dict[str, Any]], result_dir: str,
+                     on_reserved: Callable[[int], object] | None = None) -> tuple[dict[str, Any], int | None]:
     """Write a run's result folder and record it in `history` so that they cannot disagree
     (module docstring). `write()` writes the folder `result_dir` and returns its results
     document; `on_reserved(run_id)` is called before it (so that results.json can name the
@@ -397,7 +406,7 @@ def write_and_record(history, sensor, write, result_dir, on_reserved=None):
     return doc, rid
 
 
-def _identity(row):
+def _identity(row: Sequence[Any]) -> dict[str, Any]:
     """{kind, owner, ccd, band} of an estimate row; a row of a database before schema 3 (read
     without migrating it) has only its label, taken apart by keys.parse_label."""
     if len(row) > 4:
@@ -406,13 +415,13 @@ def _identity(row):
     return {"kind": p.kind, "owner": p.owner, "ccd": p.ccd, "band": p.band}
 
 
-def _run(sensor, r, est):
+def _run(sensor: str, r: Sequence[Any], est: Sequence[Sequence[Any]]) -> dict[str, Any]:
     names = json.loads(r[8])
     cov = np.array(json.loads(r[9]), dtype=float).reshape(len(names), len(names))
     values = {e[0]: e[2] for e in est}
     sig = dict(zip(names, np.sqrt(np.diag(cov))))
 
-    def estimate(name):
+    def estimate(name: str) -> tuple[float, float] | None:
         return (values[name], float(sig[name])) if name in sig else None
     return {"id": r[0], "sensor": sensor, "utc": r[1], "job_name": r[2], "job_hash": r[3], "result_dir": r[4],
             "sigma0_sq": r[5], "n_obs": r[6], "redundancy": r[7], "parameters": names,
@@ -421,7 +430,7 @@ def _run(sensor, r, est):
             "estimate": estimate}
 
 
-def compare(old, new, alpha=0.05):
+def compare(old: Mapping[str, Any], new: Mapping[str, Any], alpha: float = 0.05) -> list[dict[str, Any]]:
     """Parameter-by-parameter comparison of two runs (see module docstring): rows of dicts
     name, old, new, difference, sigma, z, p, significant."""
     names = [n for n in new["parameters"] if n in set(old["parameters"])]
@@ -439,7 +448,9 @@ def compare(old, new, alpha=0.05):
     return out
 
 
-def history_text(sensor, runs, rows, old, new, alpha, database=None, pending=()):
+def history_text(sensor: str, runs: Sequence[Mapping[str, Any]], rows: Sequence[Mapping[str, Any]] | None,
+                 old: Mapping[str, Any] | None, new: Mapping[str, Any], alpha: float, database: str | None = None,
+                 pending: Sequence[Sequence[Any]] = ()) -> str:
     """Terminal listing of the runs and the comparison (`database`: where they were read)."""
     lines = ([f"History database: {database}"] if database else []) + [
              f"Calibration history of {sensor}: {len(runs)} run(s)"]
@@ -453,7 +464,7 @@ def history_text(sensor, runs, rows, old, new, alpha, database=None, pending=())
                      f"{r['n_obs']:>6}  {len(r['parameters'])}")
     if rows is not None:
         lim = stats.norm.isf(alpha / len(rows) / 2)
-        lines += ["", f"Run {new['id']} against run {old['id']}: z = difference / sqrt(sigma_old^2 + sigma_new^2); "
+        lines += ["", f"Run {new['id']} against run {cast(Mapping[str, Any], old)['id']}: z = difference / sqrt(sigma_old^2 + sigma_new^2); "
                   f"significant: p < {alpha:g}/{len(rows)} (|z| > {lim:.2f})", "",
                   f"{'parameter':16s}  {'old':>13}  {'new':>13}  {'difference':>11}  {'sigma':>10}  {'z':>7}  "
                   f"{'p':>9}  significant"]
