@@ -43,6 +43,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +54,7 @@ from pbcal.scenarios.rpc import RPC, format_dimap_rfm, format_rpb
 from pbcal.scenarios.rpc_fit import RPCFitError, fit_rpc, rpc_fit_error
 
 from .locate import HEIGHT_RANGE
-from .solved import solved_image
+from .solved import SolvedImage, solved_image
 from ..output.results import read_results
 
 HEIGHT_MARGIN_M = 200.0             # least widening of the ground points' height range [m]
@@ -77,7 +78,7 @@ class Export:
     pixel_origin: float
 
 
-def output_paths(prefix, force=False):
+def output_paths(prefix: str | os.PathLike[str], force: bool = False) -> tuple[str, ...]:
     """(PREFIX.RPB, PREFIX.XML), checked: PREFIX names a file in an existing folder and
     neither output exists (with `force`: exists only as a regular file)."""
     prefix = os.fspath(prefix)
@@ -99,7 +100,7 @@ def output_paths(prefix, force=False):
     return paths
 
 
-def check_heights(heights):
+def check_heights(heights: Sequence[float]) -> tuple[float, float]:
     """(h_min, h_max) [m] of --heights, checked: finite, increasing by >= MIN_HEIGHT_SPAN_M,
     within locate.HEIGHT_RANGE."""
     h0, h1 = (float(v) for v in heights)
@@ -113,7 +114,7 @@ def check_heights(heights):
     return h0, h1
 
 
-def ground_height_range(solved):
+def ground_height_range(solved: SolvedImage) -> tuple[float, float, str]:
     """(h_min, h_max, description) from the ellipsoidal heights of the job's surveyed ground
     points observed in the image, widened by max(HEIGHT_MARGIN_M, HEIGHT_MARGIN_FRACTION *
     span) on both sides (see the module docstring)."""
@@ -133,12 +134,13 @@ def ground_height_range(solved):
                     f"widened by {margin:.0f} m")
 
 
-def _sat_id(text):
+def _sat_id(text: object) -> str:
     """An RPB satId: the sensor name without quotes, semicolons or spaces."""
     return re.sub(r"[^A-Za-z0-9_.+-]", "_", str(text or "XXX"))[:40] or "XXX"
 
 
-def export_rpc(result_dir, image_id, prefix, heights=None, force=False):
+def export_rpc(result_dir: str, image_id: str, prefix: str | os.PathLike[str], heights: Sequence[float] | None = None,
+               force: bool = False) -> Export:
     """Fit the RPC00B of image `image_id` of the result folder and write PREFIX.RPB and
     PREFIX.XML; returns an Export. `heights`: (h_min, h_max) [m] or None (from the ground
     points, see ground_height_range)."""
@@ -151,8 +153,8 @@ def export_rpc(result_dir, image_id, prefix, heights=None, force=False):
     if hr is not None:
         source = "--heights"
     else:
-        *hr, source = ground_height_range(solved)
-        hr = tuple(hr)
+        h0, h1, source = ground_height_range(solved)
+        hr = (h0, h1)
     name = f"{os.path.basename(os.path.abspath(result_dir))} image {image_id}"
     try:
         with np.errstate(all="ignore"):
@@ -184,10 +186,10 @@ def export_rpc(result_dir, image_id, prefix, heights=None, force=False):
         raise
     n_h = 6                                        # rpc_fit_error's default check grid heights
     checks = tuple(hr[0] + (np.arange(n_h) + 0.5) * (hr[1] - hr[0]) / n_h)
-    return Export(image_id, paths, rpc, tuple(hr), source, err, checks, float(solved.pixel_origin))
+    return Export(image_id, paths, rpc, hr, source, err, checks, float(solved.pixel_origin))
 
 
-def summary(ex):
+def summary(ex: Export) -> str:
     """The lines ``pbcal export`` prints."""
     e = ex.error
     conv = "1-based" if ex.pixel_origin == 1 else "0-based" if ex.pixel_origin == 0 else f"origin {ex.pixel_origin:g}"

@@ -24,13 +24,23 @@ simulated sensor's pbcal 0-based pixel centres. ``locate`` intersects the ray of
 with the ellipsoid of height h, ``--inverse`` is the rigorous ground-to-image (Newton).
 """
 
+from __future__ import annotations
+
 import os
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
+import numpy.typing as npt
 
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 from pbcal.scenarios.readers import read_product
 from pbcal.scenarios.rpc import read_dimap_global_rfm, read_rpb
+
+if TYPE_CHECKING:
+    from pbcal.scenarios.readers.metadata import MetadataImage
+
+    from .solved import SolvedImage
 
 HEIGHT_RANGE = (-12_000.0, 100_000.0)    # ellipsoidal height [m]: deepest geoid low/trench .. edge of space
 PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
@@ -43,27 +53,28 @@ class _RpcProduct:
     export writes it); the image extent taken as the RPC's normalisation domain
     col_off +- col_scale, row_off +- row_scale (neither states the image size)."""
 
-    def __init__(self, path, dimap=False):
+    def __init__(self, path: str | os.PathLike[str], dimap: bool = False) -> None:
         self.path = str(path)
         self.rpc = read_dimap_global_rfm(self.path) if dimap else read_rpb(path)
         self.pixel_origin = 1.0 if dimap else 0.0
 
-    def extent(self):
+    def extent(self) -> tuple[float, float, float, float]:
         """(C_min, C_max, L_min, L_max) in pbcal pixels: the RPC's normalisation domain."""
         r, o = self.rpc, self.rpc.pixel_origin
         return (r.col_off - r.col_scale - o, r.col_off + r.col_scale - o, r.row_off - r.row_scale - o,
                 r.row_off + r.row_scale - o)
 
-    def to_pbcal(self, col, row):
+    def to_pbcal(self, col: npt.ArrayLike, row: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(col, dtype=float) - self.pixel_origin, np.asarray(row, dtype=float) - self.pixel_origin
 
-    def to_vendor(self, C, L):
+    def to_vendor(self, C: npt.ArrayLike, L: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(C, dtype=float) + self.pixel_origin, np.asarray(L, dtype=float) + self.pixel_origin
 
-    def image_to_lonlat(self, C, L, h):
+    def image_to_lonlat(self, C: npt.ArrayLike, L: npt.ArrayLike, h: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         return self.rpc.image_to_ground(C, L, h, method="newton")
 
-    def lonlat_to_image(self, lon, lat, h):
+    def lonlat_to_image(self, lon: npt.ArrayLike, lat: npt.ArrayLike,
+                        h: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         return self.rpc.ground_to_image(lon, lat, h)
 
 
@@ -72,32 +83,36 @@ class SolvedProduct:
     uses. Vendor (col, row) = pbcal (C, L) + pixel_origin; ground is ECEF via the model's
     object frame (ECEF for products, a local frame for simulated scenes)."""
 
-    def __init__(self, solved):
+    def __init__(self, solved: SolvedImage) -> None:
         self.solved = solved
         self.path = f"{solved.result_dir} --image {solved.name}"
         self.pixel_origin = float(solved.pixel_origin)
         self.n_columns, self.n_lines = int(solved.n_columns), int(solved.n_lines)
 
-    def to_pbcal(self, col, row):
+    def to_pbcal(self, col: npt.ArrayLike, row: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(col, dtype=float) - self.pixel_origin, np.asarray(row, dtype=float) - self.pixel_origin
 
-    def to_vendor(self, C, L):
+    def to_vendor(self, C: npt.ArrayLike, L: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(C, dtype=float) + self.pixel_origin, np.asarray(L, dtype=float) + self.pixel_origin
 
-    def image_to_lonlat(self, C, L, h):
+    def image_to_lonlat(self, C: npt.ArrayLike, L: npt.ArrayLike, h: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         m = self.solved.model
         C, L, h = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (C, L, h)))
         X = m.frame.to_ecef(m.image_to_ground(self.solved.state, m.camera.layout.ccd_of_column(C), C, L, height=h))
         lon, lat, _ = ecef_to_geodetic(X)
         return lon, lat
 
-    def lonlat_to_image(self, lon, lat, h):
+    def lonlat_to_image(self, lon: npt.ArrayLike, lat: npt.ArrayLike,
+                        h: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         m = self.solved.model
         _, C, L = m.ground_to_image(self.solved.state, m.frame.from_ecef(geodetic_to_ecef(lon, lat, h)))
         return C, L
 
 
-def open_solved(result_dir, image_id):
+Product: TypeAlias = "MetadataImage | _RpcProduct | SolvedProduct"     # what ``locate`` works on
+
+
+def open_solved(result_dir: str, image_id: str) -> SolvedProduct:
     """SolvedProduct of image `image_id` of the result folder `result_dir`."""
     from .solved import solved_image       # here: locating on a product alone must not import the solver (gtsam)
     if not os.path.isdir(result_dir):
@@ -105,13 +120,13 @@ def open_solved(result_dir, image_id):
     return SolvedProduct(solved_image(result_dir, image_id))
 
 
-def _head(path, limit=4_000_000):
+def _head(path: str, limit: int = 4_000_000) -> bytes:
     """The first `limit` bytes of a file (enough to see what an XML document holds)."""
     with open(path, "rb") as fh:
         return fh.read(limit)
 
 
-def open_product(path, image=None):
+def open_product(path: str, image: str | None = None) -> Product:
     """The product of `path` by content: XML -> the reader's MetadataImage, else RPB text;
     a result folder with `image` -> that image's SolvedProduct."""
     if image is not None or os.path.isdir(path):
@@ -143,7 +158,7 @@ def open_product(path, image=None):
         raise ValueError(f"{path}: is not text ({e.reason}); expected DIMAP or ISD XML, or RPB text") from None
 
 
-def _floats(what, **values):
+def _floats(what: str, **values: float | np.ndarray) -> tuple[np.ndarray, ...]:
     out = []
     for name, v in values.items():
         a = np.atleast_1d(np.asarray(v, dtype=float))
@@ -157,7 +172,7 @@ def _floats(what, **values):
     return np.broadcast_arrays(*out)
 
 
-def _model_call(product, f, *args):
+def _model_call(product: Product, f: Callable[..., Any], *args: np.ndarray) -> Any:
     """A call into the sensor model; its numerical failures become a ValueError naming the product."""
     try:
         with np.errstate(all="ignore"):
@@ -166,13 +181,13 @@ def _model_call(product, f, *args):
         raise ValueError(f"{product.path}: {e}") from None
 
 
-def _distance_km(lon1, lat1, lon2, lat2):
+def _distance_km(lon1: npt.ArrayLike, lat1: npt.ArrayLike, lon2: npt.ArrayLike, lat2: npt.ArrayLike) -> np.ndarray:
     p1, p2, dl = np.radians(lat1), np.radians(lat2), np.radians(np.asarray(lon2) - lon1)
     c = np.sin(p1) * np.sin(p2) + np.cos(p1) * np.cos(p2) * np.cos(dl)
     return 6371.0 * np.arccos(np.clip(c, -1.0, 1.0))
 
 
-def _far_from_scene(product, lon, lat, h):
+def _far_from_scene(product: Product, lon: float, lat: float, h: float) -> str | None:
     """A message if ground point (lon, lat) lies far from the scene's footprint (None if near
     or unknown): the usual cause is longitude and latitude swapped."""
     c0, c1, l0, l1 = _extent(product)
@@ -196,13 +211,13 @@ def _far_from_scene(product, lon, lat, h):
     return msg
 
 
-def _scalar_or_array(like, *arrays):
+def _scalar_or_array(like: npt.ArrayLike, *arrays: np.ndarray) -> tuple[float, ...] | tuple[np.ndarray, ...]:
     if np.ndim(like) == 0:
         return tuple(float(a[0]) for a in arrays)
     return arrays
 
 
-def _extent(product):
+def _extent(product: Product) -> tuple[float, float, float, float]:
     """(C_min, C_max, L_min, L_max) of the image in pbcal pixels: its pixels' outer edges
     (an RPB: its normalisation domain)."""
     if isinstance(product, _RpcProduct):
@@ -210,7 +225,7 @@ def _extent(product):
     return -0.5, product.n_columns - 0.5, -0.5, product.n_lines - 0.5
 
 
-def _check_inside(product, C, L, what):
+def _check_inside(product: Product, C: np.ndarray, L: np.ndarray, what: str) -> None:
     """ValueError unless pbcal pixels (C, L) lie on the image."""
     c0, c1, l0, l1 = _extent(product)
     out = (C < c0) | (C > c1) | (L < l0) | (L > l1)
@@ -222,7 +237,8 @@ def _check_inside(product, C, L, what):
                          f"image (rows {rv0:g} .. {rv1:g}, columns {cv0:g} .. {cv1:g}, pixel edges)")
 
 
-def locate(metadata_path, row, col, height, image=None):
+def locate(metadata_path: str, row: float | np.ndarray, col: float | np.ndarray, height: float | np.ndarray,
+           image: str | None = None) -> tuple[float, ...] | tuple[np.ndarray, ...]:
     """(lon, lat) [deg] where the ray of pixel (row, col) (product convention) meets the
     ellipsoidal `height` [m]; `image`: an image of the result folder `metadata_path`.
     Scalars give floats, arrays give arrays."""
@@ -234,7 +250,8 @@ def locate(metadata_path, row, col, height, image=None):
     return _scalar_or_array(row, np.asarray(lon, dtype=float), np.asarray(lat, dtype=float))
 
 
-def locate_inverse(metadata_path, lon, lat, height, image=None):
+def locate_inverse(metadata_path: str, lon: float | np.ndarray, lat: float | np.ndarray, height: float | np.ndarray,
+                   image: str | None = None) -> tuple[float, ...] | tuple[np.ndarray, ...]:
     """(row, col) (product convention) of the ground point (lon, lat [deg], ellipsoidal
     height [m]); `image`: an image of the result folder `metadata_path`. Scalars give
     floats, arrays give arrays."""

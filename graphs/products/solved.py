@@ -19,13 +19,16 @@ vendor (col, row) = pbcal (C, L) + pixel_origin.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
+from pbcal.factors.parameters import ParameterBlock
 from pbcal.factors.sensor_model import ImageModel
 
-from ..adjustment.assembler import assemble
+from ..adjustment.assembler import Adjustment, assemble
 from ..adjustment.keys import parameter_label
 from ..output.results import read_results
 from ..jobs import load_job
@@ -44,7 +47,7 @@ class SolvedImage:
     inputs: list[str] | None = None         # the job file and every file it reads (never to be overwritten)
 
 
-def solved_images(result_dir):
+def solved_images(result_dir: str) -> dict[str, SolvedImage]:
     """{image id: SolvedImage} of every image of the run in `result_dir`."""
     doc = read_results(result_dir)
     job_file = _job_file(result_dir, doc["run"])
@@ -53,9 +56,10 @@ def solved_images(result_dir):
         raise ValueError(f"{result_dir}: the job {job_file} or one of its files changed since the run "
                          f"(hash {loaded.job_hash[:12]} vs {str(doc['run'].get('job_hash_sha256'))[:12]}); "
                          f"rerun the job")
-    asm = assemble(loaded.adjustment)
+    adj = cast(Adjustment, loaded.adjustment)      # load_job gives every job its adjustment
+    asm = assemble(adj)
     est = doc["estimates"]
-    solved = {}
+    solved: dict[int, ParameterBlock] = {}
     for bid, block in asm.block_ids:
         names = [parameter_label(bid.label, n) for n in block.names]
         missing = [n for n in names if n not in est]
@@ -67,8 +71,8 @@ def solved_images(result_dir):
             raise ValueError(f"{result_dir}/results.json: the estimates of {bid.label} are not finite "
                              f"numbers ({', '.join(names[:3])}, ...)") from None
     out = {}
-    ground = loaded.adjustment.ground
-    for img in loaded.adjustment.images:
+    ground = adj.ground
+    for img in adj.images:
         seen = set(img.measurements.point_ids)
         rows = [i for i, p in enumerate(ground.ids) if p in seen] or list(range(len(ground.ids)))
         model = asm.models[img.name]
@@ -80,7 +84,7 @@ def solved_images(result_dir):
     return out
 
 
-def _job_file(result_dir, run):
+def _job_file(result_dir: str, run: Mapping[str, Any]) -> str:
     """The run's job file: its absolute path when it is there, else the same path relative to
     the result folder (a job folder moved or copied with its result); the job hash then
     checks it is the run's job."""
@@ -91,7 +95,7 @@ def _job_file(result_dir, run):
                      f"{run.get('job_file_from_result')} from the result folder)")
 
 
-def solved_image(result_dir, image_id):
+def solved_image(result_dir: str, image_id: str) -> SolvedImage:
     """The SolvedImage `image_id` of the run in `result_dir`."""
     images = solved_images(result_dir)
     if image_id not in images:
