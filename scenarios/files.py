@@ -38,6 +38,7 @@ import math
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import SupportsIndex
 
 import numpy as np
 
@@ -69,7 +70,7 @@ class Origins:
     def __len__(self):
         return len(self.lines)
 
-    def __getitem__(self, k):
+    def __getitem__(self, k: SupportsIndex) -> tuple[str, int]:
         return self.path, int(self.lines[k])
 
     def __iter__(self):

@@ -22,17 +22,27 @@ CRS of a ground-control file (``crs``: an EPSG code or a PROJ string):
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 from pyproj import CRS
 from pyproj.exceptions import CRSError
 
-from pbcal.scenarios.files import FileError, Origins, paused_gc, read_ground, read_observations
+from pbcal.scenarios.files import FileError, GroundRows, ObservationRows, Origins, paused_gc, read_ground, read_observations
 from pbcal.scenarios.geodesy import to_ecef
 
 from .schema import TABLES
 from ..builders.orientation import ImageMeasurements
+
+if TYPE_CHECKING:
+    from pbcal.factors.focal_plane import Camera
+
+    from .schema import Doc
+
+T = TypeVar("T")
 
 AXIS_ORDERS = ("xy", "crs")
 EARTH_RADIUS_M = (6_344_000.0, 6_479_000.0)   # geocentric distance of a point with h in [-12 km, +100 km]
@@ -53,22 +63,24 @@ class GroundInput:
     geographic: bool              # some file is in a geographic CRS
     gcp: np.ndarray               # (n,) bool: the point is a GCP
 
-    def origin(self, p):
+    def origin(self, p: str) -> tuple[str, int]:
         """(path, line) of point `p`."""
         return origins_of(self.origins, self.row(p))
 
-    def row(self, p):
+    def row(self, p: str) -> int:
         if not self.index:
             self.index.update(zip(self.ids, range(len(self.ids))))
         return self.index[p]
 
 
-def file_list(doc, d, key, allowed, base):
+def file_list(doc: Doc, d: Mapping[str, Any], key: str, allowed: Collection[str],
+              base: str) -> list[tuple[str, str, dict[str, Any]]]:
     """(where, path, table) of the file tables under `key` (at least one)."""
     items = doc.get(d, key, "", list)
     if not items:
         raise doc.err(key, "needs at least one file")
-    out, seen = [], {}
+    out: list[tuple[str, str, dict[str, Any]]] = []
+    seen: dict[str, str] = {}
     for i, t in enumerate(items):
         w = f"{key}[{i}]"
         doc.table(t, w, allowed)
@@ -81,7 +93,7 @@ def file_list(doc, d, key, allowed, base):
     return out
 
 
-def read_file(doc, where, reader, path, *args):
+def read_file(doc: Doc, where: str, reader: Callable[..., T], path: str, *args: object) -> T:
     try:
         return reader(path, *args)
     except FileError as exc:
@@ -90,7 +102,7 @@ def read_file(doc, where, reader, path, *args):
         raise
 
 
-def crs_of(doc, where, text):
+def crs_of(doc: Doc, where: str, text: str) -> CRS:
     """The CRS of a ground-control file (see module docstring); vertical parts are refused."""
     try:
         crs = CRS.from_user_input(text)
@@ -107,9 +119,10 @@ def crs_of(doc, where, text):
     return crs
 
 
-def read_observation_files(doc, d, base):
+def read_observation_files(doc: Doc, d: Mapping[str, Any], base: str) -> tuple[list[ObservationRows], list[str]]:
     """([ObservationRows] per file, [paths])."""
-    obs, files = [], []
+    obs: list[ObservationRows] = []
+    files: list[str] = []
     for w, fpath, t in file_list(doc, d, "observations", TABLES["[[observations]]"], base):
         origin = doc.get(t, "pixel_origin", w, int, required=False, default=0)
         if origin not in (0, 1):
@@ -119,9 +132,16 @@ def read_observation_files(doc, d, base):
     return obs, files
 
 
-def read_ground_files(doc, d, base):
+def read_ground_files(doc: Doc, d: Mapping[str, Any], base: str) -> tuple[GroundInput, list[str]]:
     """(GroundInput, [paths]) of every ground-control file; ids unique over all files."""
-    ids, X, sig, gcp, roles, index, origins, files = [], [], [], [], {}, {}, [], []
+    ids: list[str] = []
+    X: list[np.ndarray] = []
+    sig: list[np.ndarray] = []
+    gcp: list[np.ndarray] = []
+    roles: dict[str, str] = {}
+    index: dict[str, int] = {}
+    origins: list[tuple[int, Origins]] = []
+    files: list[str] = []
     geographic = False
     for w, fpath, t in file_list(doc, d, "ground_control", TABLES["[[ground_control]]"], base):
         crs = crs_of(doc, f"{w}.crs", doc.get(t, "crs", w, str))
@@ -129,7 +149,7 @@ def read_ground_files(doc, d, base):
         if order not in AXIS_ORDERS:
             raise doc.err(f"{w}.axis_order", f"must be \"xy\" (x = easting/longitude) or \"crs\" (the CRS's own "
                           f"axis order), got {order!r}")
-        g = read_file(doc, w, read_ground, fpath)
+        g: GroundRows = read_file(doc, w, read_ground, fpath)
         files.append(fpath)
         first = len(ids)
         if first:                                   # ids are unique within a file (read_ground)
@@ -179,16 +199,18 @@ def read_ground_files(doc, d, base):
                        np.concatenate(gcp)), files
 
 
-def origins_of(origins, i):
+def origins_of(origins: Sequence[tuple[int, Origins]], i: int) -> tuple[str, int]:
     first, org = max((o for o in origins if o[0] <= i), key=lambda o: o[0])
     return org[i - first]
 
 
-def _first(mask):
+def _first(mask: np.ndarray) -> int:
     return int(np.flatnonzero(mask)[0])
 
 
-def measurements_per_image(doc, obs, ids, cameras, sensors, roles=None):
+def measurements_per_image(doc: Doc, obs: Sequence[ObservationRows], ids: Sequence[str], cameras: Mapping[str, Camera],
+                           sensors: Mapping[str, str],
+                           roles: Mapping[str, str] | None = None) -> dict[str, ImageMeasurements]:
     """{image id: ImageMeasurements} of the observation files, every row checked against the
     job's images and the camera of its image (`cameras`, `sensors`: image id -> Camera,
     sensor name); with `roles` (orientation) every measured point must have ground
@@ -197,9 +219,10 @@ def measurements_per_image(doc, obs, ids, cameras, sensors, roles=None):
         return _measurements(doc, obs, ids, cameras, sensors, roles)
 
 
-def _measurements(doc, obs, ids, cameras, sensors, roles):
+def _measurements(doc: Doc, obs: Sequence[ObservationRows], ids: Sequence[str], cameras: Mapping[str, Camera],
+                  sensors: Mapping[str, str], roles: Mapping[str, str] | None) -> dict[str, ImageMeasurements]:
     code = {iid: i for i, iid in enumerate(ids)}
-    groups = {}                                  # id(camera) -> (camera, sensor, image codes)
+    groups: dict[int, tuple[Camera, str, list[int]]] = {}                                  # id(camera) -> (camera, sensor, image codes)
     for iid in ids:
         cam = cameras[iid]
         groups.setdefault(id(cam), (cam, sensors[iid], []))[2].append(code[iid])
@@ -211,8 +234,8 @@ def _measurements(doc, obs, ids, cameras, sensors, roles):
         else:
             img = np.array(list(map(lambda i: code.get(i, -1), rows.image_ids)), dtype=np.int64)
         if np.any(img < 0):
-            k = _first(img < 0)
-            raise FileError(*rows.origin[k], f"unknown image id {rows.image_ids[k]!r}; the job's images: "
+            bad = _first(img < 0)
+            raise FileError(*rows.origin[bad], f"unknown image id {rows.image_ids[bad]!r}; the job's images: "
                             f"{', '.join(ids)}")
         band = np.zeros(len(rows.point_ids), dtype=int)
         for camera, sensor, codes in groups.values():
@@ -221,28 +244,29 @@ def _measurements(doc, obs, ids, cameras, sensors, roles):
             for b in np.unique(band[mask]):
                 _check_rows(rows, mask & (band == b), camera.band_camera(b), sensor)
         if roles is not None and not set(rows.point_ids) <= roles.keys():
-            k = next((k for k, p in enumerate(rows.point_ids) if p not in roles), None)
-            if k is not None:
-                raise FileError(*rows.origin[k], f"point {rows.point_ids[k]} is not in any ground control file "
+            missing = next((k for k, p in enumerate(rows.point_ids) if p not in roles), None)
+            if missing is not None:
+                raise FileError(*rows.origin[missing], f"point {rows.point_ids[missing]} is not in any ground control file "
                                 f"(a single image cannot determine a point without coordinates)")
         parts.append((rows, img, band))
-    measurements = {}
+    measurements: dict[str, ImageMeasurements] = {}
     for i, iid in enumerate(ids):
         sel = [(rows, np.flatnonzero(img == i), band) for rows, img, band in parts]
         if not any(len(k) for _, k, _ in sel):
             raise doc.err("observations", f"image {iid!r} has no observation")
-        pid = []
+        pid: list[str] = []
         for rows, k, _ in sel:
             pid.extend(rows.point_ids if len(k) == len(rows.point_ids) else map(rows.point_ids.__getitem__, k.tolist()))
-        band = None
+        image_band = None
         if any(rows.band is not None for rows, _, _ in sel):      # a band column in some file
-            band = np.concatenate([b[k] for _, k, b in sel])
-        measurements[iid] = ImageMeasurements(pid, *(np.concatenate([getattr(r, a)[k] for r, k, _ in sel])
-                                                     for a in ("ccd", "C", "L", "sigma_px")), band)
+            image_band = np.concatenate([b[k] for _, k, b in sel])
+        ccd, C, L, sigma_px = (np.concatenate([getattr(r, a)[k] for r, k, _ in sel])
+                               for a in ("ccd", "C", "L", "sigma_px"))
+        measurements[iid] = ImageMeasurements(pid, ccd, C, L, sigma_px, image_band)
     return measurements
 
 
-def _band_of_rows(rows, mask, camera, sensor):
+def _band_of_rows(rows: ObservationRows, mask: np.ndarray, camera: Camera, sensor: str) -> np.ndarray:
     """Band indices of the rows `mask` of an observation file (0 without a band column or
     for an empty value); FileError naming the row of an unknown band."""
     if rows.band is None or not np.any(mask):
@@ -257,7 +281,7 @@ def _band_of_rows(rows, mask, camera, sensor):
     return np.array([index[n] for n in names], dtype=int)
 
 
-def _check_rows(rows, mask, camera, sensor):
+def _check_rows(rows: ObservationRows, mask: np.ndarray, camera: Camera, sensor: str) -> None:
     """The rows `mask` of an observation file lie in `camera`'s image, on the CCD they name."""
     if not np.any(mask):
         return
@@ -279,7 +303,7 @@ def _check_rows(rows, mask, camera, sensor):
         raise FileError(*where, f"CCD {c[k]} given but column {C[k]:.2f} lies on CCD {on[k]}")
 
 
-def check_ground_near(doc, where, ground, position):
+def check_ground_near(doc: Doc, where: str, ground: GroundInput, position: npt.ArrayLike) -> None:
     """Orientation: every GCP must see the satellite (position_m, ECEF) above its horizon, or
     it cannot be in the image. A GCP beyond the horizon is nearly always swapped axes or a
     wrong CRS; say so, rather than later 'outside the scene'."""

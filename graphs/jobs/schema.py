@@ -3,19 +3,24 @@ sensors, parameter specs, camera blocks and solver options (graphs.jobs document
 whole schema). Every check raises a JobError naming the file, the key and the problem.
 """
 
+from __future__ import annotations
+
 import json
 import math
 import os
 import tomllib
+from collections.abc import Collection, Mapping
 from dataclasses import replace
+from typing import Any, NoReturn
 
+import gtsam
 import numpy as np
 
 from pbcal.factors.band_alignment import band_block
 from pbcal.factors.focal_plane import Band, Camera, CCDLayout
 from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.mounting import mounting_block
-from pbcal.factors.parameters import MODES, WEIGHTED
+from pbcal.factors.parameters import MODES, WEIGHTED, ParameterBlock
 from pbcal.scenarios.triplet import triplet_camera
 
 from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
@@ -69,7 +74,7 @@ TABLES = {
 class JobError(ValueError):
     """A defect in a job: the file, the key (or line) and what is wrong."""
 
-    def __init__(self, path, where, message):
+    def __init__(self, path: str | os.PathLike[str], where: str | None, message: str) -> None:
         self.path, self.where = str(path), where
         super().__init__(f"{self.path}: {where + ': ' if where else ''}{message}")
 
@@ -77,13 +82,13 @@ class JobError(ValueError):
 class Doc:
     """Typed access to the job document with key paths for the messages."""
 
-    def __init__(self, path):
+    def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = path
 
-    def err(self, where, message):
+    def err(self, where: str | None, message: str) -> JobError:
         return JobError(self.path, where, message)
 
-    def table(self, d, where, allowed=None):
+    def table(self, d: object, where: str, allowed: Collection[str] | None = None) -> dict[str, Any]:
         if not isinstance(d, dict):
             raise self.err(where, f"must be a table, got {_type(d)}")
         if allowed is not None:
@@ -92,7 +97,8 @@ class Doc:
                 raise self.err(where, f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
         return d
 
-    def get(self, d, key, where, kind, required=True, default=None):
+    def get(self, d: Mapping[str, Any], key: str, where: str | None, kind: type, required: bool = True,
+            default: Any = None) -> Any:
         w = f"{where}.{key}" if where else key
         if key not in d:
             if required:
@@ -125,7 +131,7 @@ class Doc:
             return self.table(v, w)
         raise TypeError(kind)
 
-    def vector(self, d, key, where, n):
+    def vector(self, d: Mapping[str, Any], key: str, where: str, n: int) -> np.ndarray:
         v = self.get(d, key, where, list)
         w = f"{where}.{key}"
         if len(v) != n:
@@ -133,27 +139,28 @@ class Doc:
         return np.array([self.get({"x": x}, "x", None, float) if _num(x) else _bad(self, f"{w}[{i}]", x)
                          for i, x in enumerate(v)])
 
-    def positive(self, d, key, where, kind=float, required=True, default=None):
+    def positive(self, d: Mapping[str, Any], key: str, where: str | None, kind: type = float, required: bool = True,
+                 default: Any = None) -> Any:
         v = self.get(d, key, where, kind, required, default)
         if v is not None and v <= 0:
             raise self.err(f"{where}.{key}" if where else key, f"must be positive, got {v}")
         return v
 
 
-def _num(x):
+def _num(x: object) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def _bad(doc, where, x):
+def _bad(doc: Doc, where: str, x: object) -> NoReturn:
     raise doc.err(where, f"must be a finite number, got {x!r}")
 
 
-def _type(v):
+def _type(v: object) -> str:
     return {dict: "a table", list: "an array", str: "a string", bool: "a boolean", int: "an integer",
             float: "a number"}.get(type(v), type(v).__name__) + (f" ({v!r})" if isinstance(v, (str, int, float)) else "")
 
 
-def _no_duplicate_keys(pairs):
+def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     keys = [k for k, _ in pairs]
     dup = sorted({k for k in keys if keys.count(k) > 1})
     if dup:
@@ -161,7 +168,7 @@ def _no_duplicate_keys(pairs):
     return dict(pairs)
 
 
-def parse_document(path):
+def parse_document(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]:
     """The job document (dict) of a TOML or JSON file; errors name the line."""
     if os.path.exists(path) and not os.path.isfile(path):
         raise JobError(path, None, "is not a regular file (a folder or a device?); a job is a TOML or JSON file")
@@ -198,7 +205,7 @@ def parse_document(path):
 
 # ---------------------------------------------------------------------------- sensor
 
-def sensor_of(doc, s, where="sensor"):
+def sensor_of(doc: Doc, s: object, where: str = "sensor") -> tuple[str, Camera]:
     """(sensor name, Camera) of a [sensor] table: a built-in sensor or a definition, with
     optional further spectral bands ([[sensor.bands]], _band_of; the definition itself is
     the reference band, named `reference_band`, default "PAN")."""
@@ -230,19 +237,20 @@ def sensor_of(doc, s, where="sensor"):
         raise doc.err(f"{where}.bands", str(exc)) from None
 
 
-def _in_range(doc, where, key, v):
+def _in_range(doc: Doc, where: str, key: str, v: float) -> None:
     lo, hi = SENSOR_RANGES[key]
     if not lo <= v <= hi:
         raise doc.err(where, f"{v:g} is outside the sanity range [{lo:g}, {hi:g}]")
 
 
-def _ranged(doc, t, key, where):
+def _ranged(doc: Doc, t: Mapping[str, Any], key: str, where: str) -> float:
     v = doc.positive(t, key, where)
     _in_range(doc, f"{where}.{key}", key, v)
     return v
 
 
-def _mosaic(doc, s, px, where, dx=None, dy=0.0):
+def _mosaic(doc: Doc, s: Mapping[str, Any], px: float, where: str, dx: float | None = None,
+            dy: float = 0.0) -> CCDLayout:
     """CCDLayout of the `mosaic` table of a sensor or band (CCDLayout.mosaic); `dx`, `dy`: the
     band's offsets of its CCD centres from the principal point [m]."""
     w = f"{where}.mosaic"
@@ -271,7 +279,7 @@ def _mosaic(doc, s, px, where, dx=None, dy=0.0):
     return layout
 
 
-def _band_name(doc, name, where):
+def _band_name(doc: Doc, name: str, where: str) -> str:
     """A band name is printable text without commas or surrounding blanks (it is a CSV value;
     an empty band value is the reference band) and without "[" (it is part of the parameter
     labels, which graphs.adjustment.keys.parse_label reads back: "band_NIR[camera].shift_x").
@@ -281,7 +289,7 @@ def _band_name(doc, name, where):
     return name
 
 
-def _band_of(doc, b, where):
+def _band_of(doc: Doc, b: object, where: str) -> Band:
     """A further spectral band (factors.focal_plane.Band) of a sensor definition: name,
     pixel_size_m, line_period_s, line_delay_s (time of its line 0 after the reference band's),
     along_track_offset_m (x of its CCD line in the focal plane), optional
@@ -301,7 +309,7 @@ def _band_of(doc, b, where):
 
 # ---------------------------------------------------------------------------- parameter specs
 
-def spec(doc, v, where):
+def spec(doc: Doc, v: Any, where: str) -> tuple[str, float | None, float | None]:
     """(mode, value or None, sigma or None) of a parameter spec."""
     if isinstance(v, str):
         v = {"mode": v}
@@ -321,7 +329,7 @@ def spec(doc, v, where):
     return mode, value, sigma
 
 
-def apply_specs(doc, block, specs, where):
+def apply_specs(doc: Doc, block: ParameterBlock, specs: Any, where: str) -> ParameterBlock:
     """A copy of `block` with the specs {name: spec} applied."""
     doc.table(specs, where)
     for name, v in specs.items():
@@ -332,18 +340,19 @@ def apply_specs(doc, block, specs, where):
     return block
 
 
-def camera_blocks(doc, c, camera, where="camera", mounting=True):
+def camera_blocks(doc: Doc, c: object, camera: Camera, where: str = "camera",
+                  mounting: bool = True) -> tuple[ParameterBlock, list[ParameterBlock], ParameterBlock | None]:
     """(interior, ccds, mounting) of a camera table: the nominal fixed blocks with its specs
     applied (apply_camera_specs); band specs are band_blocks_of's."""
     return apply_camera_specs(doc, c, interior_block(), ccd_blocks(camera.layout),
                               mounting_block() if mounting else None, where, _band_keys(camera))
 
 
-def _band_keys(camera):
+def _band_keys(camera: Camera) -> set[str]:
     return {"band", *(f"band_{n}" for n in camera.band_names)} if camera.bands else set()
 
 
-def band_blocks_of(doc, c, camera, where="camera"):
+def band_blocks_of(doc: Doc, c: object, camera: Camera, where: str = "camera") -> list[ParameterBlock] | None:
     """The band-alignment blocks (one per band, nominal zero, fixed) of a multi-band camera
     with the specs of its camera table: `band` (every band but the reference) then
     `band_<name>` (that band); None for a single-band camera."""
@@ -359,7 +368,9 @@ def band_blocks_of(doc, c, camera, where="camera"):
     return out
 
 
-def apply_camera_specs(doc, c, interior, ccds, mounting, where, band_keys=frozenset()):
+def apply_camera_specs(doc: Doc, c: object, interior: ParameterBlock, ccds: list[ParameterBlock],
+                       mounting: ParameterBlock | None, where: str, band_keys: Collection[str] = frozenset()
+                       ) -> tuple[ParameterBlock, list[ParameterBlock], ParameterBlock | None]:
     """Copies of the blocks with the specs of a camera table applied: `interior`, `ccd`
     (every CCD) then `ccd<i>` (CCD i), `mounting` (refused when `mounting` is None);
     `band_keys` are allowed too (band_blocks_of reads them)."""
@@ -383,7 +394,7 @@ def apply_camera_specs(doc, c, interior, ccds, mounting, where, band_keys=frozen
     return interior, out, mounting
 
 
-def state_bounds(doc, where, pos, vel):
+def state_bounds(doc: Doc, where: str, pos: np.ndarray, vel: np.ndarray) -> None:
     """An ECEF ephemeris state must be an orbit: radius and speed within their sanity bounds."""
     r, v = np.linalg.norm(pos), np.linalg.norm(vel)
     if not ORBIT_RADIUS_M[0] <= r <= ORBIT_RADIUS_M[1]:
@@ -394,15 +405,15 @@ def state_bounds(doc, where, pos, vel):
                       f"{SPEED_M_S[1]:g} m/s); ECEF m/s expected")
 
 
-def spec_value(v):
+def spec_value(v: object) -> Any:
     return v.get("value") if isinstance(v, dict) else None
 
 
-def rel_path(base, p):
+def rel_path(base: str, p: str | None) -> str | None:
     return None if p is None else os.path.join(base, os.path.expanduser(p))
 
 
-def solver_of(doc, d):
+def solver_of(doc: Doc, d: Mapping[str, Any]) -> tuple[LMParams, gtsam.noiseModel.mEstimator.Base | None]:
     """(LMParams, robust kernel or None) of the [solver] table; robust = "huber" or
     {kernel = "huber", c = 1.345} (tuning constant in sigmas; graphs.analysis.reliability.kernel)."""
     s = doc.table(d.get("solver", {}), "solver", TABLES["[solver]"])
