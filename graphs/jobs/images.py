@@ -25,14 +25,20 @@ An image's source is exactly one of:
   attitude biases, default the centre line). Angles in rad, rates in rad/s.
 """
 
+from __future__ import annotations
+
 import os
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from pbcal.factors.orbit_arc import OrbitArcPropagator
+from pbcal.factors.orbit_attitude import OrbitAttitudePlatform
 from pbcal.factors.parameters import FIXED, ParameterBlock
+from pbcal.factors.platform_models import PlatformModel
 from pbcal.factors.platforms import platform as platform_of, PLATFORMS
-from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
+from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 
 from ..adjustment.assembler import CameraBlocks, ImageBlocks, OrbitArc
 from .schema import (CAMERA_KEYS, TABLES, apply_camera_specs, apply_specs, band_blocks_of, camera_blocks,
@@ -42,17 +48,23 @@ from ..builders.product import correction_blocks, focal_plane_block, product_ima
 from pbcal.scenarios.readers import read_product
 from pbcal.scenarios.triplet import arc_platform
 
+if TYPE_CHECKING:
+    from pbcal.scenarios.readers.metadata import MetadataImage
+
+    from ..adjustment.ground import ImageMeasurements
+    from .schema import Doc
+
 SOURCES = ("metadata", "parameters", "arc", "product")
 MAX_PRODUCT_BYTES = 64_000_000
 
 
-def cameras_of(doc, d, mounting_allowed=True):
+def cameras_of(doc: Doc, d: Mapping[str, Any], mounting_allowed: bool = True) -> dict[str, tuple[str, CameraBlocks]]:
     """{camera name: (sensor name, CameraBlocks)} of the job (module docstring); {} when the
     job has neither (every image then must be a product)."""
     if "cameras" in d:
         if "sensor" in d or "camera" in d:
             raise doc.err("cameras", "give either [sensor] with [camera], or [[cameras]], not both")
-        out = {}
+        out: dict[str, tuple[str, CameraBlocks]] = {}
         for i, t in enumerate(doc.get(d, "cameras", "", list)):
             w = f"cameras[{i}]"
             t = doc.table(t, w)
@@ -77,9 +89,9 @@ def cameras_of(doc, d, mounting_allowed=True):
                                           bands=band_blocks_of(doc, d.get("camera", {}), cam)))}
 
 
-def arcs_of(doc, d):
+def arcs_of(doc: Doc, d: Mapping[str, Any]) -> dict[str, tuple[OrbitArcPropagator, OrbitArc]]:
     """{arc name: (OrbitArcPropagator, OrbitArc)} of the [[arcs]] tables."""
-    out = {}
+    out: dict[str, tuple[OrbitArcPropagator, OrbitArc]] = {}
     for i, t in enumerate(doc.get(d, "arcs", "", list, required=False, default=[])):
         w = f"arcs[{i}]"
         doc.table(t, w, TABLES["[[arcs]]"])
@@ -102,7 +114,7 @@ def arcs_of(doc, d):
     return out
 
 
-def source_of(doc, im, w):
+def source_of(doc: Doc, im: Mapping[str, Any], w: str) -> str:
     """Which source an image table gives (module docstring)."""
     if "product" in im:
         given = [k for k in ("platform", "metadata", "arc", "parameters") if k in im]
@@ -122,7 +134,9 @@ def source_of(doc, im, w):
     return "metadata" if "metadata" in im else "parameters"
 
 
-def _blocks_with_values(doc, im, w, names_units, model):
+def _blocks_with_values(doc: Doc, im: Mapping[str, Any], w: str,
+                        names_units: Sequence[tuple[tuple[str, ...], tuple[str, ...]]],
+                        model: str) -> list[ParameterBlock]:
     """Blocks of the given parameter layouts, every parameter's value given in `parameters`."""
     specs = doc.table(doc.get(im, "parameters", w, dict), f"{w}.parameters")
     blocks = []
@@ -140,12 +154,13 @@ def _blocks_with_values(doc, im, w, names_units, model):
     return blocks
 
 
-def parameter_image(doc, im, w, iid, camera, measurements):
+def parameter_image(doc: Doc, im: Mapping[str, Any], w: str, iid: str, camera: str,
+                    measurements: ImageMeasurements) -> ImageBlocks:
     """ImageBlocks of a `platform` + `parameters` image (any registered model)."""
     model = doc.get(im, "platform", w, str)
     if model not in PLATFORMS:
         raise doc.err(f"{w}.platform", f"unknown platform model {model!r}; models: {', '.join(PLATFORMS)}")
-    platform = platform_of(model)
+    platform = cast(PlatformModel | OrbitAttitudePlatform, platform_of(model))   # registered: these two kinds
     if platform.frame != "ecef":
         raise doc.err(f"{w}.platform", f"model {model} works in a local frame; with several images use an ECEF "
                       f"model (K1 K2 J2-1 J2-2 OA-P OA-K OA-J2)")
@@ -154,7 +169,8 @@ def parameter_image(doc, im, w, iid, camera, measurements):
     return ImageBlocks(iid, camera, platform, {TRAJECTORY: traj, ATTITUDE: att}, measurements)
 
 
-def arc_image(doc, im, w, iid, camera, cam_blocks, arcs, measurements):
+def arc_image(doc: Doc, im: Mapping[str, Any], w: str, iid: str, camera: str, cam_blocks: CameraBlocks,
+              arcs: Mapping[str, tuple[OrbitArcPropagator, OrbitArc]], measurements: ImageMeasurements) -> ImageBlocks:
     """ImageBlocks of an image on a shared orbit arc."""
     name = doc.get(im, "arc", w, str)
     if name not in arcs:
@@ -172,7 +188,8 @@ def arc_image(doc, im, w, iid, camera, cam_blocks, arcs, measurements):
     return ImageBlocks(iid, camera, platform, {ATTITUDE: att}, measurements, arc=name)
 
 
-def _correction_specs(doc, corr, w, image):
+def _correction_specs(doc: Doc, corr: Any, w: str, image: MetadataImage
+                      ) -> tuple[ParameterBlock, ParameterBlock, ParameterBlock | None, float | None]:
     corr = doc.table(corr, w, TABLES["[images.corrections]"])
     att, dt = correction_blocks()
     att = apply_specs(doc, att, corr.get("attitude", {}), f"{w}.attitude")
@@ -182,13 +199,14 @@ def _correction_specs(doc, corr, w, image):
         fp = apply_specs(doc, focal_plane_block(), corr["focal_plane"], f"{w}.focal_plane")
     tau_ref = doc.get(corr, "tau_ref_s", w, float, required=False)
     if tau_ref is not None:
-        span = abs(image.model.camera.n_lines * image.model.camera.line_period)
+        camera = cast(ImageModel, image.model).camera      # a reader's model is an ImageModel
+        span = abs(camera.n_lines * camera.line_period)
         if not -span <= tau_ref <= 2 * span:
             raise doc.err(f"{w}.tau_ref_s", f"{tau_ref} s lies far outside the image's {span:.3f} s")
     return att, dt, fp, tau_ref
 
 
-def read_product_of(doc, im, w, base):
+def read_product_of(doc: Doc, im: Mapping[str, Any], w: str, base: str) -> MetadataImage:
     """The MetadataImage of a product image (errors name the key)."""
     path = os.path.join(base, os.path.expanduser(doc.get(im, "product", w, str)))
     if not os.path.exists(path):
@@ -204,7 +222,8 @@ def read_product_of(doc, im, w, base):
         raise doc.err(f"{w}.product", f"cannot read the product: {exc}") from None
 
 
-def product_of(doc, im, w, iid, image, measurements):
+def product_of(doc: Doc, im: Mapping[str, Any], w: str, iid: str, image: MetadataImage,
+               measurements: ImageMeasurements) -> tuple[CameraBlocks, ImageBlocks]:
     """(CameraBlocks, ImageBlocks) of a product image with its corrections and camera specs."""
     att, dt, fp, tau_ref = _correction_specs(doc, im.get("corrections", {}), f"{w}.corrections", image)
     cam, img = product_image(iid, image, measurements, att, dt, fp, tau_ref)

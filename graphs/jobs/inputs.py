@@ -31,7 +31,8 @@ import numpy.typing as npt
 from pyproj import CRS
 from pyproj.exceptions import CRSError
 
-from pbcal.scenarios.files import FileError, GroundRows, ObservationRows, Origins, paused_gc, read_ground, read_observations
+from pbcal.scenarios.files import (FileError, GroundRows, ObservationRows, Origins, paused_gc, read_ground,
+                                   read_observations)
 from pbcal.scenarios.geodesy import to_ecef
 
 from .schema import TABLES

@@ -15,7 +15,11 @@ runs when the job is assembled and its refusal names the problem. The knot prior
 sigma (graphs.adjustment.sanity.SIGMA_BOUNDS): outside it a value is a typo, and its weights overflow.
 """
 
+from __future__ import annotations
+
+from collections.abc import Mapping
 from dataclasses import replace
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from pbcal.factors.jitter import AttitudeSpline, GaussMarkovPSD, JitterSeries, axes_problem, parallax_pairs
 
@@ -23,10 +27,19 @@ from ..adjustment.jitter_graph import observation_tau
 from ..adjustment.sanity import SIGMA_BOUNDS
 from .schema import TABLES
 
+if TYPE_CHECKING:
+    from pbcal.factors.focal_plane import Camera
+
+    from ..adjustment.assembler import ImageBlocks
+    from ..builders.calibration import OAImage
+    from .schema import Doc
+
+Image = TypeVar("Image", "ImageBlocks", "OAImage")
+
 DEFAULT_AXES = ("roll", "pitch")
 
 
-def jitter_of(doc, im, w, img, camera):
+def jitter_of(doc: Doc, im: Mapping[str, Any], w: str, img: Image, camera: Camera) -> Image:
     """`img` (graphs.adjustment.assembler.ImageBlocks or graphs.builders.calibration.OAImage: a dataclass with
     name, measurements and jitter) with the jitter series of its [images.jitter] table, if
     any."""

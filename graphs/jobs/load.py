@@ -17,20 +17,24 @@ from __future__ import annotations
 import hashlib
 import os
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, cast
 from itertools import compress
 
 import numpy as np
 
+from pbcal.factors.ephemeris import CorrectedPlatform
 from pbcal.factors.frames import EcefFrame
 from pbcal.factors.interior import CCD, INTERIOR
 from pbcal.factors.mounting import MOUNTING
-from pbcal.factors.parameters import FIXED, WEIGHTED
+from pbcal.factors.parameters import FIXED, WEIGHTED, ParameterBlock
+from pbcal.factors.platform_models import PlatformModel
 from pbcal.factors.platforms import ORBIT_ATTITUDE, POSITION_ROTATION, PLATFORMS, family, platform as platform_of
-from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
+from pbcal.factors.focal_plane import Camera
+from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 from pbcal.scenarios.files import FileError
 
-from ..adjustment.assembler import Adjustment, ImageBlocks
+from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks
 from ..builders.calibration import CalibrationJob, OAImage, calibration_adjustment
 from ..builders.calibration_design import check_band_design
 from ..adjustment.ground import GroundPoints, ImageMeasurements
@@ -38,7 +42,7 @@ from ..adjustment.keys import block_label, parameter_label
 from .jitter import jitter_of
 from .images import (arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
                          source_of)
-from .inputs import check_ground_near, measurements_per_image, read_ground_files, read_observation_files
+from .inputs import GroundInput, check_ground_near, measurements_per_image, read_ground_files, read_observation_files
 from .schema import KINDS, TABLES, Doc, JobError, parse_document, rel_path, solver_of, spec, state_bounds
 from ..adjustment.optimizer import LMParams
 from ..builders.orientation import Metadata, OrientationJob, initial_blocks, orientation_adjustment
@@ -68,14 +72,14 @@ class LoadedJob:
     ground_ecef: np.ndarray
     roles: dict[str, str]           # point id -> "gcp" | "checkpoint"
     job_hash: str                   # sha256 of the job file and every file it reads
+    adjustment: Adjustment
     files: list[str] = field(default_factory=list)
     history: dict[str, Any] = field(default_factory=dict)   # database, record (, run_id once reserved)
     priors: dict[str, Any] | None = None   # {run, database, utc, record, parameters, used, joint} from the history
-    adjustment: Adjustment | None = None
     products: dict[str, MetadataImage] = field(default_factory=dict)   # image id -> product image
     planned: bool = False           # no observations: placeholder measurements (load_job's plan)
 
-    def run_history(self):
+    def run_history(self) -> dict[str, Any] | None:
         """results.json run.history: the database of a calibration run (its priors and its
         record) and the run id it is recorded as (None: not recorded)."""
         if self.kind != "calibration":
@@ -83,7 +87,7 @@ class LoadedJob:
         used = self.history.get("record") or self.priors
         return {"database": self.history.get("database") if used else None, "run_id": self.history.get("run_id")}
 
-    def run_priors(self):
+    def run_priors(self) -> dict[str, Any] | None:
         """results.json run.priors: the history run the priors came from (with its sigma0^2
         and redundancy: the prior covariance is that run's unscaled one), or None."""
         if not self.priors:
@@ -93,7 +97,8 @@ class LoadedJob:
                 "sigma0_sq": rec.get("sigma0_sq"), "redundancy": rec.get("redundancy")}
 
 
-def load_job(path, output=None, history=None, plan=False):
+def load_job(path: str | os.PathLike[str], output: str | None = None, history: str | None = None,
+             plan: bool = False) -> LoadedJob:
     """Validate the job file at `path` and everything it references -> LoadedJob.
     `output`: the result folder (default: the job's); `history`: the history database of the
     run (command line --history; it wins over the job's, see graphs.jobs); `plan`: a
@@ -120,7 +125,10 @@ def load_job(path, output=None, history=None, plan=False):
         raise doc.err("images", "needs at least one image")
     if kind == "orientation" and len(images) != 1:
         raise doc.err("images", f"an orientation job has exactly one image, got {len(images)}")
-    ids, sources, products, camera_of = [], {}, {}, {}
+    ids: list[str] = []
+    sources: dict[str, str] = {}
+    products: dict[str, MetadataImage] = {}
+    camera_of: dict[str, tuple[str, Camera]] = {}
     for i, im in enumerate(images):
         w = f"images[{i}]"
         doc.table(im, w, TABLES["[[images]]"])
@@ -135,7 +143,7 @@ def load_job(path, output=None, history=None, plan=False):
                           'job (kind = "strip")')
         if sources[iid] == "product":
             products[iid] = read_product_of(doc, im, w, base)
-            camera_of[iid] = (products[iid].sensor, products[iid].model.camera)
+            camera_of[iid] = (products[iid].sensor, cast(ImageModel, products[iid].model).camera)   # a reader's model
         else:
             camera_of[iid] = _sensor_camera(doc, im, w, cameras)
     files = [p.path for p in products.values()]
@@ -186,17 +194,18 @@ def load_job(path, output=None, history=None, plan=False):
                  check_ids=check_ids, threshold=threshold, history=hist, sensor="+".join(sensors), robust=robust)
     job, adjustment, priors = BUILDERS[kind](doc, parts)
     return LoadedJob(kind, path, name, parts["sensor"], job, lm, folder, ids, list(gin.ids), gin.X, roles,
-                     hasher.hexdigest(), files, hist, priors, adjustment, products, planned)
+                     hasher.hexdigest(), adjustment, files, hist, priors, products, planned)
 
 
-def _centre_measurements(camera, ids):
+def _centre_measurements(camera: Camera, ids: Sequence[str]) -> ImageMeasurements:
     """Every point of `ids` at the image centre (a plan's placeholder measurements)."""
     C = np.full(len(ids), (camera.layout.n_image_columns - 1) / 2.0)
     L = np.full(len(ids), (camera.n_lines - 1) / 2.0)
     return ImageMeasurements(list(ids), camera.layout.ccd_of_column(C), C, L, np.ones(len(ids)))
 
 
-def _sensor_camera(doc, im, w, cameras):
+def _sensor_camera(doc: Doc, im: Mapping[str, Any], w: str,
+                   cameras: Mapping[str, tuple[str, CameraBlocks]]) -> tuple[str, Camera]:
     """(sensor name, Camera) of a non-product image: its `camera`, or the job's only camera."""
     if not cameras:
         raise doc.err(w, "the job has no [sensor] or [[cameras]]; only product images bring their own camera")
@@ -211,11 +220,11 @@ def _sensor_camera(doc, im, w, cameras):
     return cameras[cname][0], cameras[cname][1].camera
 
 
-def _camera_key(im, cameras):
+def _camera_key(im: Mapping[str, Any], cameras: Mapping[str, object]) -> str:
     return im["camera"] if "camera" in im else next(iter(cameras))
 
 
-def _building(doc, build):
+def _building(doc: Doc, build: Callable[[], Adjustment]) -> Adjustment:
     """Run `build`; a ValueError of a configuration becomes a JobError of the job file."""
     try:
         return build()
@@ -225,7 +234,7 @@ def _building(doc, build):
         raise doc.err(None, str(exc)) from None
 
 
-def _metadata(doc, im, w, gin):
+def _metadata(doc: Doc, im: Mapping[str, Any], w: str, gin: GroundInput) -> Metadata:
     """Metadata of a platform + metadata image (ECEF state and camera rotation at line 0)."""
     meta = doc.table(doc.get(im, "metadata", w, dict), f"{w}.metadata", TABLES["[images.metadata]"])
     pos = doc.vector(meta, "position_m", f"{w}.metadata", 3)
@@ -241,12 +250,12 @@ def _metadata(doc, im, w, gin):
     return Metadata(pos, vel, R)
 
 
-def _modes(doc, im, w, model):
+def _modes(doc: Doc, im: Mapping[str, Any], w: str, model: str) -> dict[str, tuple[str, float | None, float | None]]:
     """Mode overrides of a platform + metadata image."""
-    platform = platform_of(model)
+    platform = cast(PlatformModel, platform_of(model))      # a position-rotation model (_model)
     names = platform.trajectory.names + platform.attitude.names
     specs = doc.table(im.get("parameters", {}), f"{w}.parameters")
-    modes = {}
+    modes: dict[str, tuple[str, float | None, float | None]] = {}
     for pname, v in specs.items():
         if pname not in names:
             raise doc.err(f"{w}.parameters.{pname}", f"model {model} has no such parameter; it has "
@@ -257,7 +266,7 @@ def _modes(doc, im, w, model):
     return modes
 
 
-def _model(doc, im, w, fam, what):
+def _model(doc: Doc, im: Mapping[str, Any], w: str, fam: str, what: str) -> str:
     model = doc.get(im, "platform", w, str)
     if model not in PLATFORMS or family(model) != fam:
         known = [n for n in PLATFORMS if family(n) == fam]
@@ -265,16 +274,17 @@ def _model(doc, im, w, fam, what):
     return model
 
 
-def _orientation_job(doc, p):
+def _orientation_job(doc: Doc, p: dict[str, Any]) -> tuple[OrientationJob | RealImageJob, Adjustment, None]:
     """One image: platform + metadata (OrientationJob) or a product (RealImageJob)."""
     im, w, iid = p["images"][0], "images[0]", p["ids"][0]
     m, ground = p["measurements"][iid], p["ground"]
     if p["sources"][iid] == "product":
         cam, img = product_of(doc, im, w, iid, p["products"][iid], m)
         blocks = img.blocks
-        job = RealImageJob(p["products"][iid], m, ground, p["gcp_ids"], p["check_ids"], blocks["attitude_correction"],
-                           blocks["time_offset"], img.platform.tau_ref, blocks.get("focal_plane_correction"), name=iid)
-        return job, _building(doc, lambda: product_adjustment(job, p["robust"], (cam, img))), None
+        tau_ref = cast(CorrectedPlatform, img.platform).tau_ref      # product_image's platform
+        real = RealImageJob(p["products"][iid], m, ground, p["gcp_ids"], p["check_ids"], blocks["attitude_correction"],
+                            blocks["time_offset"], tau_ref, blocks.get("focal_plane_correction"), name=iid)
+        return real, _building(doc, lambda: product_adjustment(real, p["robust"], (cam, img))), None
     if p["sources"][iid] != "metadata":
         raise doc.err(w, "an orientation image gives platform + metadata, or a product")
     model = _model(doc, im, w, POSITION_ROTATION, "orientation")
@@ -285,7 +295,7 @@ def _orientation_job(doc, p):
     return job, _building(doc, lambda: orientation_adjustment(job, p["robust"])), None
 
 
-def _calibration_job(doc, p):
+def _calibration_job(doc: Doc, p: dict[str, Any]) -> tuple[CalibrationJob, Adjustment, dict[str, Any] | None]:
     """Orbit-attitude images of one camera (CalibrationJob), priors from the history."""
     if len(p["cameras"]) != 1:
         raise doc.err("sensor", "a calibration job calibrates one camera: give one [sensor]")
@@ -310,10 +320,11 @@ def _calibration_job(doc, p):
     return job, _building(doc, lambda: calibration_adjustment(job, p["robust"])), priors
 
 
-def _strip_job(doc, p):
+def _strip_job(doc: Doc, p: dict[str, Any]) -> tuple[Adjustment, Adjustment, None]:
     """Any cameras and images of any source, orbit arcs, tie points (job_images)."""
     arcs = arcs_of(doc, p["d"])
-    cameras, images = {}, []
+    cameras: dict[str, CameraBlocks] = {}
+    images: list[ImageBlocks] = []
     for i, im in enumerate(p["images"]):
         w, iid = f"images[{i}]", p["ids"][i]
         m, src = p["measurements"][iid], p["sources"][iid]
@@ -355,13 +366,15 @@ def _strip_job(doc, p):
 
 
 # kind -> builder(doc, parts) -> (the kind's job, Adjustment, priors)
-BUILDERS = {"orientation": _orientation_job, "calibration": _calibration_job, "strip": _strip_job}
+BUILDERS: dict[str, Callable[[Doc, dict[str, Any]], tuple[OrientationJob | RealImageJob | CalibrationJob | Adjustment,
+                                                           Adjustment, dict[str, Any] | None]]] = {
+    "orientation": _orientation_job, "calibration": _calibration_job, "strip": _strip_job}
 assert set(BUILDERS) == set(KINDS)
 
 
 # ---------------------------------------------------------------------------- priors from the history
 
-def _database(doc, d, base, job_db, given):
+def _database(doc: Doc, d: Mapping[str, Any], base: str, job_db: str | None, given: str | None) -> str:
     """The history database of a calibration run (module docstring), an absolute path."""
     pri = d.get("priors")
     pdb = (rel_path(base, doc.get(pri, "database", "priors", str, required=False)) if isinstance(pri, dict)
@@ -374,7 +387,8 @@ def _database(doc, d, base, job_db, given):
     return History(pdb or job_db).path
 
 
-def _priors(doc, d, base, hist, sensor):
+def _priors(doc: Doc, d: Mapping[str, Any], base: str, hist: Mapping[str, Any],
+            sensor: str) -> dict[str, Any] | None:
     if "priors" not in d:
         return None
     p = doc.table(d["priors"], "priors", TABLES["[priors]"])
@@ -396,7 +410,9 @@ def _priors(doc, d, base, hist, sensor):
     return {"run": rec["id"], "database": db, "utc": rec["utc"], "record": rec, "parameters": names}
 
 
-def apply_priors(doc, priors, interior, ccds, mounting):
+def apply_priors(doc: Doc, priors: dict[str, Any], interior: ParameterBlock, ccds: Sequence[ParameterBlock],
+                 mounting: ParameterBlock) -> tuple[ParameterBlock, list[ParameterBlock], ParameterBlock,
+                                                    dict[str, Any]]:
     """Priors from a previous run -> (interior, ccds, mounting, joint).
 
     The camera parameters listed (default: every camera parameter that is not fixed in the
@@ -418,7 +434,7 @@ def apply_priors(doc, priors, interior, ccds, mounting):
               block_label(MOUNTING, None, False)]
     blocks = dict(zip(labels, [interior, *ccds, mounting]))
     wanted = priors["parameters"]
-    used = []
+    used: list[str] = []
     for label, b in blocks.items():
         for n, m in zip(b.names, b.modes):
             key = parameter_label(label, n)

@@ -24,14 +24,17 @@ is written atomically and only if it does not exist yet (never replaced); when n
 be measured nothing is written and the command fails.
 """
 
+from __future__ import annotations
+
 import os
 import sys
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from pbcal.measure import MeasureFailure, check_method, measure_chip, min_chip_side
+from pbcal.measure import MeasureFailure, Measurement, check_method, measure_chip, min_chip_side
 from pbcal.scenarios.atomic import atomic_create_text
-from pbcal.scenarios.chip_files import ChipError, read_chip, read_chip_list
+from pbcal.scenarios.chip_files import ChipError, ChipRow, read_chip, read_chip_list
 from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS, csv_text
 from pbcal.scenarios.outputs import OutputRefused
 
@@ -39,7 +42,7 @@ EXTRA_COLUMNS = ("sigma_column_px", "sigma_line_px", "correlation", "method", "s
 LINE_GSD_RATIO_RANGE = (0.1, 10.0)
 
 
-def _check_output(out, protect):
+def _check_output(out: str, protect: Iterable[str]) -> str:
     path = os.path.abspath(out)
     if os.path.lexists(path):
         raise OutputRefused(path, "exists; pbcal measure never replaces a file: choose a new name")
@@ -51,9 +54,10 @@ def _check_output(out, protect):
     return path
 
 
-def load_chips(chip_list, rows, method, saturation):
+def load_chips(chip_list: str, rows: Sequence[ChipRow], method: str | None,
+               saturation: float | None) -> list[tuple[ChipRow, np.ndarray, float | None]]:
     """[(row, pixels, saturation level)], every chip of the list read and checked (ChipError)."""
-    out = []
+    out: list[tuple[ChipRow, np.ndarray, float | None]] = []
     for r in rows:
         try:
             check_method(r.target, method)
@@ -70,10 +74,12 @@ def load_chips(chip_list, rows, method, saturation):
     return out
 
 
-def measure_rows(chips, method):
+def measure_rows(chips: Iterable[tuple[ChipRow, np.ndarray, float | None]], method: str | None
+                 ) -> tuple[list[tuple[ChipRow, Measurement]], list[tuple[ChipRow, MeasureFailure]]]:
     """(measured rows, failures): rows are (ChipRow, Measurement in full-image pixels),
     failures (ChipRow, MeasureFailure)."""
-    done, failed = [], []
+    done: list[tuple[ChipRow, Measurement]] = []
+    failed: list[tuple[ChipRow, MeasureFailure]] = []
     for r, pixels, sat in chips:
         approx = (r.approx[0] - r.origin[0], r.approx[1] - r.origin[1])
         try:
@@ -87,7 +93,7 @@ def measure_rows(chips, method):
     return done, failed
 
 
-def observations_text(done, line_gsd_ratio):
+def observations_text(done: Iterable[tuple[ChipRow, Measurement]], line_gsd_ratio: float) -> str:
     """The observation CSV of the measured rows (module docstring)."""
     columns = OBSERVATION_COLUMNS + EXTRA_COLUMNS
     rows = [dict(zip(columns, (r.point_id, r.image_id, r.ccd, m.column, m.line, m.sigma_px(line_gsd_ratio),

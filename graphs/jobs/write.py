@@ -6,15 +6,20 @@ truth.json: a JSON object from the parameter names used in results.json ("label.
 their true values in the simulation, so that anyone can check the recovery.
 """
 
+from __future__ import annotations
+
 import json
 import math
 import os
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from pbcal.factors.band_alignment import band_block
+from pbcal.factors.focal_plane import Camera
 from pbcal.factors.interior import ccd_blocks, interior_block
-from pbcal.factors.parameters import WEIGHTED
+from pbcal.factors.parameters import WEIGHTED, ParameterBlock
 from pbcal.scenarios.atomic import atomic_write_text
 
 from ..adjustment.keys import block_label, labelled
@@ -24,11 +29,24 @@ from pbcal.factors.orbit_arc import OrbitArcPropagator
 from pbcal.factors.sensor_model import ATTITUDE
 from pbcal.scenarios.files import write_ground, write_observations
 from pbcal.scenarios.geodesy import from_ecef
+from pbcal.scenarios.readers.metadata import MetadataImage
+from pbcal.scenarios.truth import OrbitalTruthPlatform
 from ..builders.strip import triplet_job
+
+if TYPE_CHECKING:
+    from pbcal.scenarios.jitter import JitterScene
+    from pbcal.scenarios.product_control import ProductControl
+    from pbcal.scenarios.triplet import TripletStrip
+
+    from ..adjustment.ground import GroundPoints, ImageMeasurements
+    from ..builders.calibration import CalibrationJob
+    from ..builders.orientation import OrientationJob
+
+Folder = str | os.PathLike[str]
 
 # ---------------------------------------------------------------------------- writing jobs
 
-def _toml_value(v):
+def _toml_value(v: object) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, np.integer)):
@@ -45,11 +63,11 @@ def _toml_value(v):
     raise TypeError(type(v))
 
 
-def _toml_key(k):
+def _toml_key(k: str) -> str:
     return k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)
 
 
-def toml_text(d):
+def toml_text(d: Mapping[str, Any]) -> str:
     """TOML text of a job document (tables of scalars, arrays of tables one level deep)."""
     lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, (dict, list))
              or (isinstance(v, list) and not (v and isinstance(v[0], dict)))]
@@ -62,7 +80,7 @@ def toml_text(d):
     return "\n".join(lines) + "\n"
 
 
-def _table_lines(prefix, t):
+def _table_lines(prefix: str, t: Mapping[str, Any]) -> list[str]:
     simple = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in t.items() if not (isinstance(v, dict) and len(v) > 3)]
     for k, v in t.items():
         if isinstance(v, dict) and len(v) > 3:
@@ -70,13 +88,13 @@ def _table_lines(prefix, t):
     return simple
 
 
-def block_specs(block, only_changed_from=None):
+def block_specs(block: ParameterBlock, only_changed_from: ParameterBlock | None = None) -> dict[str, dict[str, Any]]:
     """{name: spec} of a ParameterBlock (every parameter, or those differing from a base)."""
     out = {}
     for i, (n, v, m, s) in enumerate(zip(block.names, block.values, block.modes, block.sigmas)):
         if only_changed_from is not None and m == only_changed_from.modes[i] and v == only_changed_from.values[i]:
             continue
-        spec = {"mode": m, "value": float(v)}
+        spec: dict[str, Any] = {"mode": m, "value": float(v)}
         if m == WEIGHTED:
             spec["sigma"] = float(s)
         out[n] = spec
@@ -89,7 +107,7 @@ SIMULATED_GROUND_CRS = {"orientation": "EPSG:31982",                     # SIRGA
                         "calibration": "+proj=geocent +ellps=GRS80 +units=m +no_defs"}
 
 
-def _write_ground(path, ground, gcp_ids, check_ids, crs):
+def _write_ground(path: str, ground: GroundPoints, gcp_ids: Sequence[str], check_ids: Sequence[str], crs: str) -> None:
     keep = set(gcp_ids) | set(check_ids)
     idx = [i for i, p in enumerate(ground.ids) if p in keep]
     x, y, z = from_ecef(crs, ground.X[idx])
@@ -97,10 +115,17 @@ def _write_ground(path, ground, gcp_ids, check_ids, crs):
     write_ground(path, [ground.ids[i] for i in idx], np.stack([x, y, z], -1), ground.sigma[idx], roles)
 
 
-def _write_observations(path, images, band_names=None):
+def _write_observations(path: str, images: Sequence[tuple[str, ImageMeasurements]],
+                        band_names: Sequence[str] | None = None) -> None:
     """The observations of [(image id, ImageMeasurements)]; `band_names` (a multi-band
     camera's, index order): the band column too."""
-    pid, iid, ccd, C, L, s, band = [], [], [], [], [], [], []
+    pid: list[str] = []
+    iid: list[str] = []
+    ccd: list[int] = []
+    C: list[float] = []
+    L: list[float] = []
+    s: list[float] = []
+    band: list[str] = []
     for name, m in images:
         pid += list(m.point_ids)
         iid += [name] * len(m.point_ids)
@@ -113,7 +138,7 @@ def _write_observations(path, images, band_names=None):
     write_observations(path, pid, iid, ccd, C, L, s, band if band_names is not None else None)
 
 
-def write_orientation_job(folder, job, view, name):
+def write_orientation_job(folder: Folder, job: OrientationJob, view: str, name: str) -> str:
     """Job file + CSV files of an OrientationJob of a built-in PRISM view (job.toml)."""
     os.makedirs(folder, exist_ok=True)
     _write_observations(os.path.join(folder, "observations.csv"), [(view, job.measurements)])
@@ -133,8 +158,8 @@ def write_orientation_job(folder, job, view, name):
     return path
 
 
-def write_calibration_job(folder, job, name, sensor="prism-nadir", comment="the simulated PRISM calibration field",
-                          measured=None):
+def write_calibration_job(folder: Folder, job: CalibrationJob, name: str, sensor: str | dict[str, Any] = "prism-nadir",
+                          comment: str = "the simulated PRISM calibration field", measured: str | None = None) -> str:
     """Job file + CSV files of a CalibrationJob (e.g. calibration_runs.field_job) (job.toml).
     Every image and camera parameter is written with its mode, value and sigma. `sensor`: a
     built-in sensor name or a [sensor] definition table (a multi-band camera's, with the band
@@ -153,7 +178,8 @@ def write_calibration_job(folder, job, name, sensor="prism-nadir", comment="the 
               **{f"ccd{i}": block_specs(b, base_ccd[i]) for i, b in enumerate(job.ccds)},
               "mounting": block_specs(job.mounting)}
     if bands:
-        camera.update({f"band_{n}": block_specs(b, band_block()) for n, b in zip(bands, job.bands)})
+        band_specs = cast(list[ParameterBlock], job.bands)       # a job of a camera with bands has their blocks
+        camera.update({f"band_{n}": block_specs(b, band_block()) for n, b in zip(bands, band_specs)})
     doc = {"kind": "calibration", "name": name, "sensor": {"builtin": sensor} if isinstance(sensor, str) else sensor,
            "images": [{"id": im.name, "platform": im.platform,
                        "parameters": {**block_specs(im.trajectory), **block_specs(im.attitude)}}
@@ -169,19 +195,19 @@ def write_calibration_job(folder, job, name, sensor="prism-nadir", comment="the 
     return path
 
 
-def write_truth(folder, truth):
+def write_truth(folder: Folder, truth: Mapping[str, float]) -> None:
     """truth.json: {results.json parameter name: true value} (module docstring)."""
     atomic_write_text(os.path.join(folder, "truth.json"),
                       json.dumps({k: float(v) for k, v in truth.items()}, indent=1) + "\n")
 
 
-def _write_job(folder, doc, comment):
+def _write_job(folder: Folder, doc: Mapping[str, Any], comment: str) -> str:
     path = os.path.join(folder, "job.toml")
     atomic_write_text(path, f"# pbcal job: {comment}\n" + toml_text(doc))
     return path
 
 
-def write_strip_job(folder, strip, name):
+def write_strip_job(folder: Folder, strip: TripletStrip, name: str) -> str:
     """Job of the simulated PRISM triplet strip (scenarios.triplet): one orbit arc shared by
     every image (orbit data as weighted priors), the star tracker attitudes as weighted priors,
     the interior x0, y0, df, K1 of each camera weighted with laboratory sigmas, the rich GCP
@@ -201,7 +227,7 @@ def write_strip_job(folder, strip, name):
            "observations": [{"file": "observations.csv"}],
            "ground_control": [{"file": "ground.csv", "crs": strip.survey_crs}],
            "solver": {"max_iterations": 100}, "output": {"folder": "result"}}
-    truth = {}
+    truth: dict[str, float] = {}
     for a in job.arcs:
         truth.update(labelled(block_label("orbit", a.name, True), OrbitArcPropagator.names, strip.p_true))
     for im in strip.images:
@@ -218,7 +244,7 @@ def write_strip_job(folder, strip, name):
                       f"{len(job.images)} images, {len(job.cameras)} cameras)")
 
 
-def write_product_job(folder, control, name, product_name="product.XML"):
+def write_product_job(folder: Folder, control: ProductControl, name: str, product_name: str = "product.XML") -> str:
     """Job on a real vendor product with simulated control (scenarios.product_control): the
     product file is copied into the folder; observations in the product's own pixel
     convention (pixel_origin = its first pixel centre); ground control in geographic 3D
@@ -227,7 +253,7 @@ def write_product_job(folder, control, name, product_name="product.XML"):
     (0 +- 100 us: along track it moves the image as the pitch bias does), the across-track
     offset fixed (it moves the image as the roll bias does)."""
     import shutil
-    im = control.image
+    im = cast(MetadataImage, control.image)
     os.makedirs(folder, exist_ok=True)
     shutil.copyfile(im.path, os.path.join(folder, product_name))
     col, row = im.to_vendor(control.C, control.L)
@@ -254,7 +280,8 @@ def write_product_job(folder, control, name, product_name="product.XML"):
                       "attitude bias, drift and focal-plane scale to recover")
 
 
-def write_jitter_job(folder, scene, jitter_table, name="jitter", kind="strip"):
+def write_jitter_job(folder: Folder, scene: JitterScene, jitter_table: Mapping[str, Any], name: str = "jitter",
+                     kind: str = "strip") -> str:
     """Job of a jitter scene (scenarios.jitter: the staggered PRISM-like focal plane, one image
     "nadir"): the sensor defined as the PRISM nadir mosaic with the CCD stagger, the K1
     platform initialised from the metadata (the smooth attitude without the jitter), the
@@ -269,7 +296,7 @@ def write_jitter_job(folder, scene, jitter_table, name="jitter", kind="strip"):
     gcps = set(scene.gcp_ids)
     write_ground(os.path.join(folder, "ground.csv"), scene.ids, scene.X_survey, scene.sigma,
                  ["GCP" if p in gcps else "checkpoint" for p in scene.ids])
-    ref, cam = scene.reference, scene.camera
+    ref, cam = cast(OrbitalTruthPlatform, scene.reference), cast(Camera, scene.camera)
     s = ref.arc.state(np.array([ref.t_first]))[0]
     stagger = [float(dx / cam.pixel_size) for dx in cam.layout.dx]
     doc = {"kind": kind, "name": name,

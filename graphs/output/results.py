@@ -49,7 +49,6 @@ from pbcal.scenarios.outputs import atomic_folder
 
 from .jitter_report import check_jitter, jitter_entries
 from .job_report import report_html, report_markdown
-from ..adjustment.assembler import Adjustment
 from ..adjustment.assembly import Solution
 from ..adjustment.keys import CAMERA_KINDS, block_label, parameter_label, parse_label
 from ..adjustment.statistics import correlation
@@ -59,6 +58,7 @@ if TYPE_CHECKING:
     from pbcal.factors.focal_plane import Camera
 
     from ..adjustment.adjusted import AdjustmentResult
+    from ..adjustment.assembler import Adjustment
     from ..adjustment.checkpoints import Checkpoints
     from ..jobs.load import LoadedJob
 
@@ -134,7 +134,7 @@ def _correlation_figures(names: Sequence[str], cov: np.ndarray,
 def _ground_points(loaded: LoadedJob, result: AdjustmentResult) -> list[dict[str, Any]]:
     """[{id, kind (gcp, checkpoint, tie), e_m, n_m}] in the local geodetic frame: GCPs and
     checkpoints at their surveyed position, tie points at their solved one."""
-    adj = cast(Adjustment, loaded.adjustment)      # load_job gives every job its adjustment
+    adj = loaded.adjustment
     kind = {**{p: "gcp" for p in adj.gcp_ids}, **{p: "checkpoint" for p in adj.check_ids}}
     rows = [i for i, p in enumerate(loaded.ground_ids) if p in kind]
     ids = [loaded.ground_ids[i] for i in rows]
@@ -149,7 +149,7 @@ def _ground_points(loaded: LoadedJob, result: AdjustmentResult) -> list[dict[str
 
 def results_document(loaded: LoadedJob, result: AdjustmentResult, seconds: float | None = None) -> dict[str, Any]:
     """The JSON-ready results of a run (see module docstring)."""
-    adj = cast(Adjustment, loaded.adjustment)      # load_job gives every job its adjustment
+    adj = loaded.adjustment
     est = display_estimates(result, _camera_of(adj))
     for k, (infl, top) in _correlation_figures(result.parameter_names, result.covariance).items():
         est[k]["sigma_inflation"] = infl

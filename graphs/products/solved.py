@@ -21,14 +21,14 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
 from pbcal.factors.parameters import ParameterBlock
 from pbcal.factors.sensor_model import ImageModel
 
-from ..adjustment.assembler import Adjustment, assemble
+from ..adjustment.assembler import assemble
 from ..adjustment.keys import parameter_label
 from ..output.results import read_results
 from ..jobs import load_job
@@ -56,7 +56,7 @@ def solved_images(result_dir: str) -> dict[str, SolvedImage]:
         raise ValueError(f"{result_dir}: the job {job_file} or one of its files changed since the run "
                          f"(hash {loaded.job_hash[:12]} vs {str(doc['run'].get('job_hash_sha256'))[:12]}); "
                          f"rerun the job")
-    adj = cast(Adjustment, loaded.adjustment)      # load_job gives every job its adjustment
+    adj = loaded.adjustment
     asm = assemble(adj)
     est = doc["estimates"]
     solved: dict[int, ParameterBlock] = {}
