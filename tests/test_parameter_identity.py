@@ -137,3 +137,24 @@ def test_awkward_camera_and_arc_ids_through_a_strip_run(simulated_job, tmp_path)
     joint = [asm.priors.at(i) for i in range(asm.priors.size()) if len(asm.priors.at(i).keys()) == 2]
     assert [sorted(f.keys()) for f in joint] == [sorted(interior_key(cams.index(n)) for n in ("cam.a [1]", "fw.d]"))]
     assert joint[0].dim() == 2
+
+
+def test_result_folders_of_earlier_versions_stay_readable(simulated_job, tmp_path, capsys):
+    """results.json written before it kept kind, owner, ccd and band: the identities come from
+    the labels (owner null where the label shows none), pbcal report re-renders; an estimate
+    with some of the four and not all is damaged."""
+    from pbcal.graphs.output.results import read_results
+    d = simulated_job.copy("strip", tmp_path / "strip", solved=True) / "result"
+    doc = json.loads((d / "results.json").read_text())
+    for e in doc["estimates"].values():
+        for k in ("kind", "owner", "ccd", "band"):
+            del e[k]
+    (d / "results.json").write_text(json.dumps(doc))
+    est = read_results(str(d))["estimates"]
+    assert {k: est["interior[nadir].df"][k] for k in ("kind", "owner", "ccd", "band")} == {
+        "kind": "interior", "owner": "nadir", "ccd": None, "band": None}
+    assert run("report", d, "-q") == 0
+    doc["estimates"]["interior[nadir].df"].update(owner="nadir", ccd=None, band=None)
+    (d / "results.json").write_text(json.dumps(doc))
+    assert run("report", d, "-q") == 2
+    assert "damaged: missing 'estimates.interior[nadir].df.kind'" in capsys.readouterr().err

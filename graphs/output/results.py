@@ -11,7 +11,8 @@ results.json: run metadata (pbcal version, job file, job hash, UTC date, kind, s
 every parameter's estimate in SI with its unit, mode and sigmas (unscaled: a-priori
 sigma0 = 1; scaled by sigma0^2), its identity beside its label (kind, owner: the image, camera
 or arc id, ccd: the CCD or jitter-knot index or null, band: the band name or null;
-graphs.adjustment.keys.BlockId), its display unit and factor (graphs.output.units: shown = SI x
+graphs.adjustment.keys.BlockId; read from the label in folders of earlier versions, which
+lack the four, the owner then null where the label does not show it), its display unit and factor (graphs.output.units: shown = SI x
 factor), its glossary line and, when estimated, its sigma inflation sqrt((R^-1)_ii) and the
 three parameters most correlated with it; the unscaled covariance and correlation of the
 non-point parameters; the statistics (image points n_obs = n_image_points, observations
@@ -274,8 +275,24 @@ def read_results(folder: str) -> dict[str, Any]:
             doc = json.load(f)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: cannot read the result file: damaged, not a results document ({exc})") from None
+    _identity_of_earlier_versions(path, doc)
     _check_results(path, doc)
     return doc
+
+
+def _identity_of_earlier_versions(path: str, doc: object) -> None:
+    """Estimates written before results.json kept their identity (no kind, owner, ccd or band:
+    none of the four) get it from their label (keys.parse_label), the owner only where the
+    label shows it (None otherwise), so that result folders of earlier versions stay readable.
+    An estimate with some of the four and not all is damaged (_check_identity says so)."""
+    est = doc.get("estimates") if isinstance(doc, dict) else None
+    for label, e in est.items() if isinstance(est, dict) else ():
+        if isinstance(e, dict) and not set(_IDENTITY) & set(e):
+            try:
+                p = parse_label(label)
+            except ValueError as exc:
+                raise ValueError(f"{path}: damaged: estimate {exc}") from None
+            e.update(kind=p.kind, owner=p.owner, ccd=p.ccd, band=p.band)
 
 
 def load_result_folder(folder: str) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, Any]]]:
@@ -299,7 +316,7 @@ _RESULTS_SCHEMA = {
     "checkpoints": dict, "ground_points": list,
 }
 _DISPLAY = {"unit": str, "factor": (int, float), "sigma_unit": str, "sigma_factor": (int, float)}
-_IDENTITY = {"kind": str, "owner": str, "ccd": (int, type(None)), "band": (str, type(None))}   # keys.BlockId
+_IDENTITY = {"kind": str, "owner": (str, type(None)), "ccd": (int, type(None)), "band": (str, type(None))}   # BlockId
 
 
 def _check_results(path: str, doc: object, schema: Mapping[str, Any] = _RESULTS_SCHEMA, where: str = "") -> None:
@@ -333,8 +350,8 @@ def _check_identity(path: str, label: str, e: Mapping[str, Any]) -> None:
         parts = parse_label(label)
     except ValueError as exc:
         raise ValueError(f"{path}: damaged: estimate {exc}") from None
-    block = block_label(e["kind"], e["owner"], parts.owner is not None, e["ccd"], e["band"])
-    if parameter_label(block, parts.name) != label:
+    block = block_label(e["kind"], e["owner"] or "", parts.owner is not None, e["ccd"], e["band"])
+    if (parts.owner is not None and e["owner"] is None) or parameter_label(block, parts.name) != label:
         raise ValueError(f"{path}: damaged: estimate {label!r} has kind {e['kind']!r}, owner {e['owner']!r}, "
                          f"ccd {e['ccd']!r} and band {e['band']!r}, which do not give its label")
 
