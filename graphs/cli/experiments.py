@@ -75,7 +75,7 @@ def cmd_experiments(args: argparse.Namespace) -> int:
 
 
 def cmd_preanalysis_studies(args: argparse.Namespace) -> int:
-    """Pre-analysis studies (graphs.analysis.preanalysis): expected precision against the number and
+    """Pre-analysis studies (graphs.experiments.preanalysis_studies): expected precision against the number and
     layout of GCPs (PRISM, ON1 and K1) and the estimability of interior sets with one and two
     view directions (calibration field); DIR/preanalysis_gcp.csv, preanalysis_interior.csv
     and preanalysis.md."""

@@ -97,8 +97,9 @@ def observations_text(done: Iterable[tuple[ChipRow, Measurement]], line_gsd_rati
     """The observation CSV of the measured rows (module docstring)."""
     columns = OBSERVATION_COLUMNS + EXTRA_COLUMNS
     rows = [dict(zip(columns, (r.point_id, r.image_id, r.ccd, m.column, m.line, m.sigma_px(line_gsd_ratio),
-                               m.sigma_column, m.sigma_line, m.cov[0, 1] / np.sqrt(m.cov[0, 0] * m.cov[1, 1]),
-                               m.method, m.sigma0, r.chip)))
+                               m.sigma_column, m.sigma_line,
+                               f"{m.cov[0, 1] / np.sqrt(m.cov[0, 0] * m.cov[1, 1]):.4f}",   # quoted to 4 decimals
+                               m.method, f"{m.sigma0:.4f}", r.chip)))
             for r, m in done]
     return csv_text(rows, columns)
 

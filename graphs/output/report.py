@@ -74,7 +74,7 @@ def _displayed(result: AdjustmentResult) -> dict[str, dict[str, Any]]:
 def orientation_markdown(result: OrientationResult) -> str:
     d = orientation_dict(result)
     lines = [f"# Orientation, model {result.model}\n", f"Object frame: {d['object_frame']}\n",
-             "Estimates in the units people quote (graphs.output.units; result.json keeps SI).\n",
+             "Estimates in the units people quote (results.json keeps SI).\n",
              "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled by sigma0) |",
              "|---|---|---|---|---|"]
     for k, e in _displayed(result).items():
@@ -132,7 +132,7 @@ def calibration_markdown(result: CalibrationResult, truth: Mapping[str, float] |
              f"{d['chi2_band_95'][1]:.1f}]: {'pass' if d['chi2_pass'] else 'FAIL'}; {d['iterations']} iterations; "
              f"condition number of the correlation matrix {d['condition_number_correlation_matrix']:.3g}.\n",
              "## Camera parameters\n",
-             "In the units people quote (graphs.output.units; calibration_report.json keeps SI).\n",
+             "In the units people quote (calibration_report.json keeps SI).\n",
              "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled) |" + (" truth |" if truth else ""),
              "|---|---|---|---|---|" + ("---|" if truth else "")]
     for k, e in _displayed(result).items():

@@ -9,7 +9,7 @@ error of the RPC against the solved rigorous model.
 
 Model: ``graphs.products.solved.solved_image`` reloads the job of the result folder (its hash
 checked), sets every block to the run's estimates and gives the image's ImageModel and
-state; ``scenarios.rpc.fit_rpc`` fits the RPC00B ratios of cubics
+state; ``scenarios.rpc_fit.fit_rpc`` fits the RPC00B ratios of cubics
 
     col_n = P_c(lon_n, lat_n, h_n) / Q_c(...),   row_n = P_r(...) / Q_r(...),
     v_n = (v - OFF) / SCALE,
@@ -25,7 +25,7 @@ they are the range [h_lo, h_hi] of the job's surveyed ground points observed in 
 
     margin = max(HEIGHT_MARGIN_M, HEIGHT_MARGIN_FRACTION * (h_hi - h_lo)).
 
-Fit error (``scenarios.rpc.rpc_fit_error``): on a check grid of cell centres (20 x 20 image
+Fit error (``scenarios.rpc_fit.rpc_fit_error``): on a check grid of cell centres (20 x 20 image
 points at 6 heights, none on the fit's levels) the RPC ground-to-image of the rigorous
 model's ground points minus their pixels, and the rigorous ground-to-image of the RPC's
 image-to-ground minus the pixels; max |dC|, |dL| and RMS over both components, in pixels.
@@ -66,7 +66,7 @@ SUFFIXES = (".RPB", ".XML")
 @dataclass
 class Export:
     """What ``export_rpc`` wrote: the files, the RPC, its height range and how it was
-    chosen, and its fit error (scenarios.rpc.RPCFitError, pixels)."""
+    chosen, and its fit error (scenarios.rpc_fit.RPCFitError, pixels)."""
 
     image: str
     paths: tuple[str, ...]

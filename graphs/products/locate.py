@@ -43,8 +43,6 @@ if TYPE_CHECKING:
     from .solved import SolvedImage
 
 HEIGHT_RANGE = (-12_000.0, 100_000.0)    # ellipsoidal height [m]: deepest geoid low/trench .. edge of space
-PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
-              "SPOT 6/7 (DIMAP) 1-based; DigitalGlobe ISD XML and RPB text 0-based")
 
 
 class _RpcProduct:
