@@ -16,7 +16,7 @@ import numpy as np
 
 import pbcal.graphs.adjustment.solve as solve_module
 from pbcal.factors.jitter import AttitudeSpline, GaussMarkovPSD, JitterSeries, parallax_pairs
-from pbcal.graphs.adjustment.adjusted import solve_adjustment
+from pbcal.graphs.adjustment.result import solve_adjustment
 from pbcal.graphs.adjustment.assembler import assemble
 from pbcal.graphs.experiments.jitter_runs import AXES, PRIOR_SIGMA_PX, jitter_adjustment, misregistration
 from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid

@@ -48,7 +48,7 @@ import pyproj
 
 import pbcal.factors.collinearity_factor as cf
 import pbcal.factors.sensor_model as sm
-import pbcal.graphs.adjustment.adjusted as adjusted
+import pbcal.graphs.adjustment.result as adjusted
 import pbcal.graphs.experiments.prism as ex
 import pbcal.graphs.adjustment.optimizer as opt
 import pbcal.graphs.builders.orientation as ori

@@ -23,8 +23,8 @@ _API = {
     "load_job": "jobs.load",
     "toml_text": "jobs.write",
     "assemble": "adjustment.assembler",
-    "solve_adjustment": "adjustment.adjusted",
-    "write_result_folder": "output.results",
+    "solve_adjustment": "adjustment.result",
+    "write_result_folder": "output.result_folder",
     "locate": "products.locate",
     "locate_inverse": "products.locate",
 }

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from pbcal.graphs.adjustment.adjusted import solve_adjustment
+from pbcal.graphs.adjustment.result import solve_adjustment
 from pbcal.graphs.adjustment.assembler import assemble
 from pbcal.graphs.cli import main
 from pbcal.graphs.jobs.load import load_job

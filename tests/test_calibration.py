@@ -11,7 +11,7 @@ from pbcal.graphs.builders.calibration import calibrate
 from pbcal.graphs.experiments.calibration_runs import (CalibrationConfig, field_job, run_calibration_seeds,
                                            transfer_test, truth_of)
 from pbcal.graphs.adjustment.estimability import SingularDesignError
-from pbcal.graphs.output.report import calibration_dict, write_calibration
+from pbcal.graphs.output.summaries import calibration_dict, write_calibration
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
 

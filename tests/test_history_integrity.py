@@ -19,8 +19,8 @@ import sys
 import numpy as np
 import pytest
 
-import pbcal.graphs.adjustment.adjusted as adjusted_module
-import pbcal.graphs.output.results as results_module
+import pbcal.graphs.adjustment.result as adjusted_module
+import pbcal.graphs.output.result_folder as results_module
 from pbcal.graphs.cli import main
 from pbcal.graphs.history.store import SCHEMA_VERSION, History, HistoryError
 from pbcal.graphs.jobs import JobError, load_job

@@ -10,7 +10,7 @@ from scipy.integrate import quad
 from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, JitterDesignError, JitteredPlatform,
                                   JitterSeries, bspline_weights, check_design, parallax_pairs)
 from pbcal.factors.sensor_model import POINT
-from pbcal.graphs.adjustment.adjusted import solve_adjustment
+from pbcal.graphs.adjustment.result import solve_adjustment
 from pbcal.graphs.adjustment.assembler import assemble
 from pbcal.graphs.builders.calibration import calibration_adjustment
 from pbcal.graphs.experiments.calibration_runs import field_job

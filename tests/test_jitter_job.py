@@ -152,7 +152,7 @@ def test_damaged_jitter_entry_is_refused_by_name(job, tmp_path, capsys, damage, 
 def test_report_replaces_neither_report_when_one_fails(job, tmp_path, monkeypatch):
     """report.md is rendered with report.html before either is written: an html that
     cannot be rendered leaves both as they were."""
-    import pbcal.graphs.output.results as results
+    import pbcal.graphs.output.result_folder as results
     base, _, _ = job
     shutil.copytree(base / "job" / "result", tmp_path / "r")
     (tmp_path / "r" / "report.md").write_text("old")

@@ -14,7 +14,7 @@ from pbcal.graphs import cli
 from pbcal.graphs.experiments.prism import scene_job
 from pbcal.graphs.adjustment.optimizer import LMParams, OptimizationError, levenberg_marquardt
 from pbcal.graphs.builders.orientation import orient_image
-import pbcal.graphs.adjustment.adjusted as adjusted
+import pbcal.graphs.adjustment.result as adjusted
 
 INTERNAL = "(please report this; rerun with PBCAL_DEBUG=1 for the traceback)"
 

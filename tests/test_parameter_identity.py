@@ -143,7 +143,7 @@ def test_result_folders_of_earlier_versions_stay_readable(simulated_job, tmp_pat
     """results.json written before it kept kind, owner, ccd and band: the identities come from
     the labels (owner null where the label shows none), pbcal report re-renders; an estimate
     with some of the four and not all is damaged."""
-    from pbcal.graphs.output.results import read_results
+    from pbcal.graphs.output.result_folder import read_results
     d = simulated_job.copy("strip", tmp_path / "strip", solved=True) / "result"
     doc = json.loads((d / "results.json").read_text())
     for e in doc["estimates"].values():

@@ -119,7 +119,7 @@ def test_propagation_through_jitter_knots():
     included). The knots' bias and drift trade against the product's attitude corrections
     (strong negative correlation), so leaving the knots out overstates a pixel's ground
     sigma several-fold."""
-    from pbcal.graphs.adjustment.adjusted import solve_adjustment
+    from pbcal.graphs.adjustment.result import solve_adjustment
     from pbcal.graphs.adjustment.assembler import assemble
     from pbcal.graphs.experiments.jitter_runs import CASES, PRIOR_SIGMA_PX, case_scene, jitter_adjustment, jitter_series
     from pbcal.scenarios.jitter import IFOV

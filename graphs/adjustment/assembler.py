@@ -24,7 +24,7 @@ Factors: one collinearity factor per observation of a GCP or tie point (ImageObs
 one vectorised evaluation per image and Values; a multi-band image's observations carry
 their band, so a feature measured in several bands and no ground coordinates is a tie point
 across bands, intersected from its rays of all bands and images), the GCP priors, the priors of weighted
-parameters (assembly.Variables) and optional joint Gaussian priors over several parameters
+parameters (variables.Variables) and optional joint Gaussian priors over several parameters
 (`joint_priors`: labels, mean, covariance; e.g. a previous calibration run's estimates with
 their full covariance). Keys and labels come from keys.BlockId (made here, once).
 Ordering: ground points first, then the image blocks, the orbit arcs and the camera blocks
@@ -54,7 +54,7 @@ from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.platforms import Platform
 from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
 
-from .assembly import Variables
+from .variables import Variables
 from .bulk_linear import BulkLinearization
 from .optimizer import key_dimensions
 from .schur import PointSchur
@@ -69,7 +69,7 @@ if TYPE_CHECKING:
     from pbcal.factors.collinearity_factor import BlockKey
     from pbcal.factors.interior import Interior
 
-    from .assembly import Solution
+    from .variables import Solution
     from .robust import MEstimator
 
 # {role: key, or None for a block without variables; JITTER: the knot keys in time order}
@@ -470,7 +470,7 @@ def _joint_priors(adj: Adjustment, var: Variables, graph: gtsam.NonlinearFactorG
 
 
 def robust_graph(solution: Solution, kernel: gtsam.noiseModel.mEstimator.Base, n_obs: int) -> gtsam.NonlinearFactorGraph:
-    """The graph of a solved job (assembly.Solution) with its `n_obs` observation factors
+    """The graph of a solved job (variables.Solution) with its `n_obs` observation factors
     (the first ones) replaced by robust ones (batch.factors(robust=kernel)) and its priors kept."""
     graph = gtsam.NonlinearFactorGraph()
     for _, batch, _ in solution.batches:

@@ -80,7 +80,7 @@ def joint_prior_entries(names: Sequence[str], labels: Mapping[int, str],
                         blocks: Mapping[int, ParameterBlock]) -> list[tuple[int, int]]:
     """(gtsam key, variable index) of each parameter name "label.parameter", given the keys'
     labels ({key: label}) and parameter blocks ({key: ParameterBlock}), e.g. those of
-    graphs.adjustment.assembly.Variables. A name whose parameter is no variable is an error.
+    graphs.adjustment.variables.Variables. A name whose parameter is no variable is an error.
     Names are matched whole (keys.parameter_label of each variable), never taken apart."""
     entry = {parameter_label(labels[k], n): (k, i) for k, b in blocks.items() for i, n in enumerate(b.variable_names)}
     missing = [n for n in names if n not in entry]

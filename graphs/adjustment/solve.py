@@ -23,7 +23,7 @@ from .keys import key_name
 from .optimizer import Iteration, LMParams, LMResult, OptimizationError, key_dimensions, levenberg_marquardt
 
 if TYPE_CHECKING:
-    from .assembly import Variables
+    from .variables import Variables
     from .schur import SchurSystem
 
 
@@ -54,7 +54,7 @@ def solve(graph: gtsam.NonlinearFactorGraph | None, values: gtsam.Values, var: V
           diagonal: Callable[[gtsam.GaussianFactorGraph], dict[int, np.ndarray] | None] | None = None,
           system: Callable[[gtsam.Values], SchurSystem] | None = None) -> Solved:
     """Solve `graph` from `values` (see module docstring; `graph` may be None when `error` and
-    `linearize` are given). `var`: assembly.Variables;
+    `linearize` are given). `var`: variables.Variables;
     `point_keys`: the ground-point keys, or {point id: key} (messages then name the points by
     their ids); `what`: the job named in error messages;
     `block_order`: the non-point keys in elimination order (default: var.keys); `error`, `linearize`:

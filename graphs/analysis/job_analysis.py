@@ -45,7 +45,7 @@ import numpy as np
 from pbcal.factors.frames import EcefFrame, ecef_to_geodetic, enu_axes
 
 from ..adjustment.assembler import Adjustment, Assembled, assemble, image_models, image_state
-from ..adjustment.assembly import Solution
+from ..adjustment.variables import Solution
 from ..adjustment.covariance import joint_covariance, point_covariances
 from ..adjustment.estimability import SingularDesignError, check_rank
 from ..adjustment.ground import ImageMeasurements, project_points

@@ -23,8 +23,8 @@ import numpy.typing as npt
 
 from pbcal.factors.frames import ecef_to_geodetic
 
-from ..adjustment.adjusted import AdjustmentResult
-from ..adjustment.assembly import Solution
+from ..adjustment.result import AdjustmentResult
+from ..adjustment.variables import Solution
 from ..builders.calibration import CalibrationJob
 from .reliability import Job
 from .uncertainty import Propagator, covariance_products

@@ -50,8 +50,8 @@ import gtsam
 import numpy as np
 from scipy import stats
 
-from ..adjustment.adjusted import AdjustmentResult
-from ..adjustment.assembly import Solution
+from ..adjustment.result import AdjustmentResult
+from ..adjustment.variables import Solution
 from ..adjustment.checkpoints import Checkpoints
 from ..adjustment.covariance import joint_covariance
 from ..adjustment.optimizer import key_dimensions

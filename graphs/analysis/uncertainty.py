@@ -45,8 +45,8 @@ from pbcal.factors.interior import CCD
 from pbcal.factors.jitter import JITTER, AttitudeSpline, JitteredPlatform
 from pbcal.factors.sensor_model import POINT
 
-from ..adjustment.adjusted import AdjustmentResult
-from ..adjustment.assembly import Solution
+from ..adjustment.result import AdjustmentResult
+from ..adjustment.variables import Solution
 from ..adjustment.keys import ParameterId
 
 
@@ -194,7 +194,7 @@ class ImageUncertainty:
 class Propagator:
     """First-order propagation through one image's model of a solved job.
 
-    solution: assembly.Solution; image: batch name (calibration: the image name;
+    solution: variables.Solution; image: batch name (calibration: the image name;
     orientation: the model name; default the first); sigma0_sq: scale factor of the
     parameter covariance (None: unscaled)."""
 

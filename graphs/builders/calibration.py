@@ -35,7 +35,7 @@ from pbcal.factors.parameters import ParameterBlock
 from pbcal.factors.platforms import ORBIT_ATTITUDE, family, platform as platform_of
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
-from ..adjustment.adjusted import AdjustmentResult, solve_adjustment
+from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from .calibration_design import check_band_design, check_calibration_design

@@ -8,7 +8,7 @@ camera attitude at the first line, used for the initial values). ``orient_image`
 the points (every measured point must be surveyed: a single image cannot determine a point
 without coordinates), builds the initial blocks (model-specific absolute constraints:
 ``constrain_attitude``), checks that the free parameters leave a positive redundancy, and
-hands one camera and one image to the assembler; the result (graphs.adjustment.adjusted) carries
+hands one camera and one image to the assembler; the result (graphs.adjustment.result) carries
 sigma0^2 and the chi-square test, the covariances (unscaled and sigma0^2-scaled) and the
 checkpoint errors in the local geodetic frame (E = X_L, N = Y_L, U) with RMSE and the
 Student t bias test. The local geodetic frame has its origin at the mean of the GCPs
@@ -34,7 +34,7 @@ from pbcal.factors.platforms import POSITION_ROTATION, family, platform as platf
 from pbcal.factors.rotation import angles_from_rotation
 from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageModel
 
-from ..adjustment.adjusted import AdjustmentResult, solve_adjustment
+from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
 from .calibration_design import check_band_design
 from ..adjustment.ground import (GroundPoints, ImageMeasurements, check_ground, ids_text,  # noqa: F401

@@ -40,7 +40,7 @@ from pbcal.factors.interior_correction import FOCAL_PLANE_CORRECTION, FOCAL_PLAN
 from pbcal.factors.parameters import FIXED, WEIGHTED, ParameterBlock
 from pbcal.factors.sensor_model import ImageModel
 
-from ..adjustment.adjusted import AdjustmentResult, solve_adjustment
+from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from .orientation import check_points

@@ -43,7 +43,7 @@ from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 from pbcal.scenarios.geodesy import to_ecef
 from pbcal.scenarios.triplet import ATTITUDE_SIGMA, FREE_INTERIOR, ORBIT_SIGMA, arc_platform
 
-from ..adjustment.adjusted import AdjustmentResult, solve_adjustment
+from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, OrbitArc, assemble
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from ..adjustment.keys import ORBIT_KEY0
@@ -59,7 +59,7 @@ if TYPE_CHECKING:
     from pbcal.scenarios.triplet import TripletStrip
 
     from ..adjustment.assembler import Assembled
-    from ..adjustment.assembly import Solution
+    from ..adjustment.variables import Solution
     from ..adjustment.checkpoints import MultiImageCheckpoints
     from ..adjustment.optimizer import Iteration, LMParams
 
@@ -185,7 +185,7 @@ class StripResult(AdjustmentResult):
 
 def solve_strip(problem: Assembled, lm: LMParams | None = None,
                 progress: Callable[[Iteration], object] | None = None) -> StripResult:
-    """Solve a built strip (build_strip) and judge it (graphs.adjustment.adjusted)."""
+    """Solve a built strip (build_strip) and judge it (graphs.adjustment.result)."""
     return StripResult(**vars(solve_adjustment(problem, lm, progress)))
 
 

@@ -24,14 +24,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Validate the job file, solve it by its kind, write the result folder, record a
     calibration run in the history."""
     from pbcal.scenarios.outputs import hold_output
-    from ..adjustment.adjusted import solve_adjustment
+    from ..adjustment.result import solve_adjustment
     from ..adjustment.assembler import assemble
     from ..adjustment.optimizer import OptimizationError
     from ..history.store import priors_note, run_history, write_and_record
     from ..jobs import JobError, load_job
     from ..output.progress import Progress
     from ..output.job_report import verdict
-    from ..output.results import write_result_folder
+    from ..output.result_folder import write_result_folder
 
     loaded = load_job(args.job, output=args.out, history=args.history)
     inputs = [loaded.path, *loaded.files, args.history, loaded.history.get("database"),
@@ -133,7 +133,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from ..output.results import render_reports
+    from ..output.result_folder import render_reports
     render_reports(args.result_dir)
     _say(args, f"wrote {args.result_dir}/report.md and report.html")
     return 0
@@ -230,8 +230,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_measure(args: argparse.Namespace) -> int:
-    """The targets of a chip list measured into an observation CSV (graphs.jobs.targets)."""
-    from ..jobs.targets import measure_chip_list
+    """The targets of a chip list measured into an observation CSV (graphs.jobs.chip_measurements)."""
+    from ..jobs.chip_measurements import measure_chip_list
     done, n, out = measure_chip_list(args.chips, args.out, args.method, args.line_gsd_ratio, args.saturation)
     if not args.quiet:
         print(f"measured {done} of {n} chip(s) ({n - done} left out); wrote {out}", file=sys.stderr)

@@ -32,7 +32,7 @@ from ..experiments.prism_findings import sensitivity_orientations, study_markdow
 from ..adjustment.keys import block_label
 from ..builders.orientation import orient_image
 from ..output.progress import Progress, seed_range
-from ..output.report import markdown_table, orientation_markdown, write_orientation
+from ..output.summaries import markdown_table, orientation_markdown, write_orientation
 from .parser import REGISTERED_EXPERIMENTS
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")

@@ -25,14 +25,14 @@ from pbcal.factors.frames import ecef_to_geodetic
 from pbcal.factors.parameters import FREE
 from pbcal.scenarios.multispectral import simulate_band_field
 
-from ..adjustment.adjusted import solve_adjustment
+from ..adjustment.result import solve_adjustment
 from ..adjustment.assembler import assemble
 from ..adjustment.ground import initial_tie_points
 from ..adjustment.keys import block_label, labelled, parameter_label, parse_label
 from ..builders.calibration import CalibrationResult, calibrate, calibration_adjustment
 from .calibration_runs import CalibrationConfig, add_seed, camera_blocks, field_job, seed_statistics
 from ..builders.orientation import ImageMeasurements
-from ..output.report import markdown_table
+from ..output.summaries import markdown_table
 
 STEP = {"shift_x": 1e-7, "shift_y": 1e-7, "rotation": 1e-6, "scale": 1e-6}   # numeric derivatives of G
 # surveyed targets of the field per configuration: the joint run estimates the PAN camera too,

@@ -20,7 +20,7 @@ from pbcal.scenarios.calibration_field import (ATTITUDE_SIGMA, MOUNTING_LAB_SIGM
 from ..adjustment.keys import block_label, labelled, parse_label
 from ..builders.calibration import CalibrationJob, OAImage, calibrate
 from ..builders.orientation import GroundPoints, ImageMeasurements
-from ..output.report import markdown_table, write_calibration
+from ..output.summaries import markdown_table, write_calibration
 
 SHAPE = ("a0", "b0", "py", "theta")
 

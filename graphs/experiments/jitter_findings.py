@@ -11,7 +11,7 @@ design check refuses passes when its frequency is at or above the Nyquist rate
 and fails otherwise (a recoverable jitter refused).
 """
 
-from ..output.report import markdown_table
+from ..output.summaries import markdown_table
 
 LIMITS = {"amplitude_error_pct": 10.0, "phase_error_deg": 10.0, "misreg_after_px": 0.1}
 TABLE = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error_pct", "amplitude_bias_pct",

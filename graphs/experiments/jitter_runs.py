@@ -55,7 +55,7 @@ from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, Harmon
                                   parallax_pairs)
 from pbcal.scenarios.jitter import IFOV, band_limited, simulate_band_jitter_scene, simulate_jitter_scene, sinusoid
 
-from ..adjustment.adjusted import solve_adjustment
+from ..adjustment.result import solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from ..adjustment.jitter_graph import knot_index

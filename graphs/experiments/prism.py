@@ -19,7 +19,7 @@ from pbcal.scenarios.files import csv_text
 from pbcal.scenarios.prism_conditions import IDEAL
 
 from ..builders.orientation import GroundPoints, ImageMeasurements, Metadata, OrientationJob, orient_image
-from ..output.report import markdown_table
+from ..output.summaries import markdown_table
 
 MODELS = models_of(POSITION_ROTATION)
 VIEW_ORDER = ("backward", "nadir")

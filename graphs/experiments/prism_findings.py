@@ -17,7 +17,7 @@ from pbcal.scenarios.prism import EXTRAPOLATING, TRUE_ATTITUDE, local_frame_at
 from pbcal.scenarios.prism_conditions import FACTORS, IDEAL, PAPER, PUBLISHED_CHI2, PUBLISHED_RMSE, with_factor
 
 from .prism import MODELS, VIEW_ORDER, experiment_number, run_experiments
-from ..output.report import markdown_table
+from ..output.summaries import markdown_table
 
 GSD = 2.5                   # m, PRISM nadir ground sample distance (the paper's Table 1)
 TOLERANCE_SAME = 0.2        # m: "K2 = K1" within this (the paper: "decimetres at most")

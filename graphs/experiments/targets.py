@@ -30,7 +30,7 @@ import numpy as np
 from pbcal.measure import MeasureFailure, measure_chip, min_chip_side
 from pbcal.scenarios.chips import LINE_GSD_RATIO, PSF_PX, random_target, render_chip
 
-from ..output.report import markdown_table
+from ..output.summaries import markdown_table
 
 SNRS = (10, 20, 50, 100)
 CASES = (("centroid", "circle", (10, 14, 20)), ("ellipse", "circle", (10, 14, 20)),

@@ -8,7 +8,7 @@ from typing import Any
 
 from ..adjustment.keys import parse_label
 from ..output.figures import plt
-from ..output.results import read_results
+from ..output.result_folder import read_results
 from ..output.units import camera_parameter_display
 
 

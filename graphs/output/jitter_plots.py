@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline, JitterSeries
 
-from ..adjustment.adjusted import AdjustmentResult
+from ..adjustment.result import AdjustmentResult
 from ..adjustment.jitter_graph import knot_index
 from .figures import plt, png_base64
 

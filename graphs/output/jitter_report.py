@@ -41,11 +41,11 @@ from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline, GaussMarkovPSD,
 
 from .jitter_plots import jitter_figure, knot_covariances, spline_curve
 from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
-from .report import markdown_table
+from .summaries import markdown_table
 from .units import ARCSEC_PER_RAD
 
 if TYPE_CHECKING:
-    from ..adjustment.adjusted import AdjustmentResult
+    from ..adjustment.result import AdjustmentResult
     from ..adjustment.assembler import Adjustment
 
 CURVE_SAMPLES = 16                # samples of the curve per knot interval

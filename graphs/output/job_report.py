@@ -1,5 +1,5 @@
 """report.md and report.html of a result folder, rendered from its results document alone
-(results.json; graphs.output.results) in the units people quote (graphs.output.units):
+(results.json; graphs.output.result_folder) in the units people quote (graphs.output.units):
 
 - summary: job, sensor, images and their platform models;
 - adjustment statistics: image points and observations (x and y), prior rows, unknowns,
@@ -29,7 +29,7 @@ from typing import Any
 
 from .jitter_report import jitter_section
 from .plots import figures
-from .report import markdown_table
+from .summaries import markdown_table
 from ..adjustment.keys import parameter_label, parse_label
 from ..adjustment.statistics import chi_square_test
 from .units import shown, sigma_text

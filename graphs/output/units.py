@@ -38,7 +38,7 @@ from pbcal.factors import mounting as _mounting
 if TYPE_CHECKING:
     from pbcal.factors.focal_plane import Camera
 
-    from ..adjustment.adjusted import AdjustmentResult
+    from ..adjustment.result import AdjustmentResult
 
 ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 DEG_PER_RAD = 180.0 / math.pi
@@ -165,7 +165,7 @@ def shown(e: Mapping[str, Any]) -> tuple[str, str, str]:
 def display_estimates(result: AdjustmentResult,
                       cameras: Callable[[str, str], Camera | None]) -> dict[str, dict[str, Any]]:
     """{label: {value, mode, unit, sigma, sigma_scaled, display, meaning}} of every parameter of
-    an adjustment result (graphs.adjustment.adjusted.AdjustmentResult): SI values and sigmas (None where not
+    an adjustment result (graphs.adjustment.result.AdjustmentResult): SI values and sigmas (None where not
     estimated or not finite) with their display units (for ``shown``) and glossary line.
     `cameras(kind, owner)`: the camera of a block; each entry also holds the parameter's
     identity (keys.BlockId.identity: kind, owner, ccd, band)."""

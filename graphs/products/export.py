@@ -55,7 +55,7 @@ from pbcal.scenarios.rpc_fit import RPCFitError, fit_rpc, rpc_fit_error
 
 from .locate import HEIGHT_RANGE
 from .solved import SolvedImage, solved_image
-from ..output.results import read_results
+from ..output.result_folder import read_results
 
 HEIGHT_MARGIN_M = 200.0             # least widening of the ground points' height range [m]
 HEIGHT_MARGIN_FRACTION = 0.25       # ... or this fraction of the range, if larger

@@ -30,7 +30,7 @@ from pbcal.factors.sensor_model import ImageModel
 
 from ..adjustment.assembler import assemble
 from ..adjustment.keys import parameter_label
-from ..output.results import read_results
+from ..output.result_folder import read_results
 from ..jobs import load_job
 
 

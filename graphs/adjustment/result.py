@@ -33,7 +33,7 @@ from pbcal.factors.parameters import WEIGHTED, ParameterBlock
 from pbcal.factors.sensor_model import ImageModel
 
 from .assembler import image_state
-from .assembly import Solution
+from .variables import Solution
 from .checkpoints import Checkpoints, MultiImageCheckpoints, evaluate_checkpoints, multi_image_checkpoints
 from .ground import ImageMeasurements, rows_by_point
 from .jitter_graph import prior_flags
@@ -44,7 +44,7 @@ from .statistics import AdjustmentSummary, ChiSquareTest, chi_square_test, corre
 
 if TYPE_CHECKING:
     from .assembler import Assembled
-    from .assembly import Variables
+    from .variables import Variables
     from .optimizer import LMParams, LMResult
     from .robust import MEstimator
 

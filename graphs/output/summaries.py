@@ -16,7 +16,7 @@ from pbcal.scenarios.atomic import atomic_write_text
 from .units import display_estimates, shown, value_text
 
 if TYPE_CHECKING:
-    from ..adjustment.adjusted import AdjustmentResult
+    from ..adjustment.result import AdjustmentResult
     from ..builders.calibration import CalibrationResult
     from ..builders.orientation import OrientationResult
 

@@ -50,7 +50,7 @@ from pbcal.scenarios.outputs import atomic_folder
 
 from .jitter_report import check_jitter, jitter_entries
 from .job_report import report_html, report_markdown
-from ..adjustment.assembly import Solution
+from ..adjustment.variables import Solution
 from ..adjustment.keys import CAMERA_KINDS, block_label, parameter_label, parse_label
 from ..adjustment.statistics import correlation
 from .units import display_estimates
@@ -58,7 +58,7 @@ from .units import display_estimates
 if TYPE_CHECKING:
     from pbcal.factors.focal_plane import Camera
 
-    from ..adjustment.adjusted import AdjustmentResult
+    from ..adjustment.result import AdjustmentResult
     from ..adjustment.assembler import Adjustment
     from ..adjustment.checkpoints import Checkpoints
     from ..jobs.load import LoadedJob
