@@ -31,12 +31,23 @@ from ..experiments.prism import MODELS, VIEW_ORDER, run_experiments, scene_job, 
 from ..experiments.prism_findings import sensitivity_orientations, study_markdown
 from ..adjustment.keys import block_label
 from ..builders.orientation import orient_image
-from ..output.progress import Progress, seed_range
+from ..output.progress import Progress
 from ..output.summaries import markdown_table, orientation_markdown, write_orientation
 from .parser import REGISTERED_EXPERIMENTS
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
 N_EXPERIMENTS = len(MODELS) * 2 * len(VIEW_ORDER)          # the PRISM matrix: models x GCP distributions x views
+
+
+def seed_range(seeds: int, first_seed: int, minimum: int = 1, why: str = "") -> range:
+    """The seeds of an experiment over seeds: range(first_seed, first_seed + seeds) (the
+    options --first-seed and --seeds), refused (ValueError, exit code 2) when `seeds` <
+    `minimum` (`why`: the reason, for the message) or `first_seed` is negative."""
+    if seeds < minimum:
+        raise ValueError(f"--seeds must be at least {minimum}{f' ({why})' if why else ''}, got {seeds}")
+    if first_seed < 0:
+        raise ValueError(f"--first-seed must be non-negative, got {first_seed}")
+    return range(first_seed, first_seed + seeds)
 
 
 def _scenario(name, known=("prism",)):
@@ -210,8 +221,8 @@ def cmd_jitter(args: argparse.Namespace) -> int:
     seeds = seed_range(args.seeds, args.first_seed)
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
-    cases = jitter_runs.CASES if args.cases is None else args.cases.split(",")
-    unknown = [c for c in cases if c not in jitter_runs.CASES]
+    cases = list(jitter_runs.CASES) if args.cases is None else [c.strip() for c in args.cases.split(",")]
+    unknown = [c or "(empty)" for c in cases if c not in jitter_runs.CASES]
     if unknown:
         raise ValueError(f"unknown jitter case(s) {', '.join(unknown)}; cases: {', '.join(jitter_runs.CASES)}")
     rows = []

@@ -67,6 +67,14 @@ class Parser(argparse.ArgumentParser):
         self.exit(EXIT_INPUT, f"pbcal: error: {command + ': ' if command else ''}{message}\n")
 
 
+def count(text: str) -> int:
+    """An argument that counts something: a whole number >= 1."""
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
 def _command(sub, name: str, handler: str, **kw) -> argparse.ArgumentParser:
     """A sub-command whose handler is ``handler`` ("module.function" of pbcal.graphs.cli)."""
     p = sub.add_parser(name, **kw)
@@ -299,7 +307,7 @@ def experiments_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (consistency.csv)")
     _force(c)
     _seeds(c, 100, "number of Monte-Carlo seeds, at least 2")
-    c.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    c.add_argument("--workers", type=count, default=None, help="local processes, at least 1 (default: all cores)")
     c.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
 

@@ -49,14 +49,3 @@ class Progress:
     def __exit__(self, *exc: object) -> Literal[False]:
         self.close()
         return False
-
-
-def seed_range(seeds: int, first_seed: int, minimum: int = 1, why: str = "") -> range:
-    """The seeds of an experiment over seeds: range(first_seed, first_seed + seeds) (the
-    options --first-seed and --seeds), refused (ValueError, exit code 2) when `seeds` <
-    `minimum` (`why`: the reason, for the message) or `first_seed` is negative."""
-    if seeds < minimum:
-        raise ValueError(f"--seeds must be at least {minimum}{f' ({why})' if why else ''}, got {seeds}")
-    if first_seed < 0:
-        raise ValueError(f"--first-seed must be non-negative, got {first_seed}")
-    return range(first_seed, first_seed + seeds)
