@@ -18,8 +18,12 @@ def _umask():
 
 def _temporary(folder: str, path: str, text: str) -> str:
     """The temporary file (.tmp-XXXXXXXX<name> in `folder`) holding `text` (UTF-8, no
-    newline translation) with the permissions of a new file; removed again if writing fails."""
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    newline translation) with the permissions of a new file; removed again if writing fails.
+    An OSError names `path`, the file the user asked for, not the temporary one."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, path) from None
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
             f.write(text)

@@ -389,3 +389,14 @@ def test_experiments_write_a_pbcal_folder_and_replace_it_with_force(tmp_path, mo
     refused(code, err, d, "exists (use --force to replace it)")
     assert pbcal(capsys, "experiments", "preanalysis", "--out", d, "--force", "-q") == (0, "")
     assert verify_manifest(d) == [] and sorted(os.listdir(tmp_path)) == ["pre"]
+
+
+def test_a_file_that_cannot_be_written_is_named_not_its_temporary(tmp_path):
+    """atomic_write_text writes a temporary sibling first: when even that cannot be made, the
+    error names the file asked for (it named .tmp-XXXXXXXX<name>, a file the user never gave)."""
+    from pbcal.scenarios.atomic import atomic_write_text
+    (tmp_path / "plain").write_text("a file, not a folder")
+    target = tmp_path / "plain" / "out.csv"
+    with pytest.raises(OSError) as e:
+        atomic_write_text(target, "x", create_folder=False)
+    assert e.value.filename == str(target)
