@@ -10,7 +10,8 @@ Parts:
   reference band's stays fixed, default all fixed at zero).
 - ``ImageBlocks``: an image with its platform (any model following factors.platforms'
   protocol: the position-rotation and orbit-attitude models, a view of a shared orbit arc,
-  a vendor ephemeris/attitude with correction blocks), its own blocks by role, the
+  a vendor ephemeris/attitude with correction blocks; or an RPC product, factors.rpc_image.RpcSensor,
+  whose model is an RpcImageModel with its rpc_bias block), its own blocks by role, the
   parameter-free part of its state (`fixed`: e.g. a product's own interior state) and its
   measurements (orientation.ImageMeasurements, pbcal pixel convention).
 - ``OrbitArc``: the epoch-state block of a propagated orbit shared by the images on it.
@@ -52,6 +53,7 @@ from pbcal.factors.jitter import JITTER, JitteredPlatform, JitterSeries
 from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.platforms import Platform
+from pbcal.factors.rpc_image import RPC_BIAS, RpcImageModel, RpcSensor
 from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
 
 from .variables import Variables
@@ -63,7 +65,7 @@ from .ground import (GroundPoints, ImageMeasurements, add_gcp_priors, check_grou
 from .jitter_graph import check_image, knot_priors, knot_variables
 from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, band_key, ccd_key, focal_plane_key, interior_key, mounting_key,
-                   orbit_key, point_key, time_offset_key, trajectory_key)
+                   orbit_key, point_key, rpc_bias_key, time_offset_key, trajectory_key)
 
 if TYPE_CHECKING:
     from pbcal.factors.collinearity_factor import BlockKey
@@ -79,7 +81,7 @@ CameraKeys = dict[str, Any]
 
 # image-level role -> (key function of the image index, label kind)
 IMAGE_KEYS = {TRAJECTORY: trajectory_key, "attitude": attitude_key, "attitude_correction": attitude_key,
-              "time_offset": time_offset_key, "focal_plane_correction": focal_plane_key}
+              "time_offset": time_offset_key, "focal_plane_correction": focal_plane_key, RPC_BIAS: rpc_bias_key}
 
 
 @dataclass
@@ -310,6 +312,11 @@ def _models(adj: Adjustment, frame: EcefFrame | TopocentricFrame, validate: bool
             if tuple(block.names) != tuple(names):
                 raise ValueError(f"image {img.name}: {role} block {block.names} does not match model "
                                  f"{img.platform.name} {tuple(names)}")
+        if isinstance(img.platform, RpcSensor):
+            if img.jitter is not None:
+                raise ValueError(f"image {img.name}: an RPC image has no attitude to add jitter to")
+            models[img.name] = RpcImageModel(cam.camera, img.platform, frame)
+            continue
         platform = img.platform if img.jitter is None else JitteredPlatform(img.platform, img.jitter.spline)
         models[img.name] = ImageModel(cam.camera, platform, frame, cam.interior_model or InteriorModel(cam.camera))
     used = {img.arc for img in adj.images if img.arc is not None}

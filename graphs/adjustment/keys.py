@@ -22,6 +22,7 @@ Keys:
     A(j)            attitude block of image j, or the attitude correction of product image j
     D(j)            line-time offset of product image j
     F(j)            focal-plane correction of product image j
+    R(j)            RPC bias-compensation block of RPC image j (factors.rpc_image)
     I(c), C(c*100+i), M(c)   interior, per-CCD and mounting blocks of camera c
     B(c*100+b)      band-alignment block of band b of camera c (b = 0: the reference band)
     J(j*KNOTS_PER_IMAGE + k)   jitter knot k of image j (roll, pitch, yaw; factors.jitter)
@@ -40,7 +41,7 @@ from pbcal.factors.interior import CCD, INTERIOR
 from pbcal.factors.mounting import MOUNTING
 
 TRAJECTORY_KEY, ATTITUDE_KEY, INTERIOR_KEY, CCD_KEY, MOUNTING_KEY, POINT_KEY = "T", "A", "I", "C", "M", "P"
-TIME_OFFSET_KEY, FOCAL_PLANE_KEY, BAND_KEY, JITTER_KEY = "D", "F", "B", "J"
+TIME_OFFSET_KEY, FOCAL_PLANE_KEY, BAND_KEY, JITTER_KEY, RPC_BIAS_KEY = "D", "F", "B", "J", "R"
 ORBIT_KEY0 = 1000
 CCDS_PER_CAMERA = 100
 BANDS_PER_CAMERA = 100
@@ -78,6 +79,10 @@ def time_offset_key(j: int) -> int:
 
 def focal_plane_key(j: int) -> int:
     return gtsam.symbol(FOCAL_PLANE_KEY, j)
+
+
+def rpc_bias_key(j: int) -> int:
+    return gtsam.symbol(RPC_BIAS_KEY, j)
 
 
 def knot_key(j: int, k: int) -> int:

@@ -57,6 +57,11 @@ class IndeterminateSystem(RuntimeError):
     GTSAM's, which optimizer.levenberg_marquardt explains)."""
 
 
+def _mat(A: np.ndarray) -> np.ndarray:
+    """A (..., q) as the matrix (rows, q), also when q = 0 (an image with no variable block)."""
+    return A.reshape(int(np.prod(A.shape[:-1])), A.shape[-1])
+
+
 def _cumsum0(a: npt.ArrayLike) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(a)[:-1]]).astype(np.int64)
 
@@ -218,7 +223,7 @@ class PointSchur:
                 bb = -r[rows] * w[rows, None]
                 base += 0.5 * float(np.sum(bb * bb))
                 cols = g["cols"]
-                A2 = Ac.reshape(-1, cols.size)
+                A2 = _mat(Ac)
                 V.reshape(-1)[g["block"]] += (A2.T @ A2).ravel()
                 gc[cols] += A2.T @ bb.ravel()
                 ApT = Ap.transpose(0, 2, 1)
@@ -294,7 +299,7 @@ class SchurSystem:
         for (g, h, i, j), (block, block_t) in zip(self.schur.pairs, self.schur.pair_blocks):
             qg, qh = groups[g]["cols"].size, groups[h]["cols"].size
             Wi, Yj = (self.W[g], Y[h]) if i is None else (self.W[g][i], Y[h][j])
-            B = Wi.reshape(-1, qg).T @ Yj.reshape(-1, qh)
+            B = _mat(Wi).T @ _mat(Yj)
             flat[block] -= B.ravel()
             if g != h:
                 flat[block_t] -= B.T.ravel()
@@ -323,18 +328,18 @@ class SchurSystem:
         v = (Uinv @ gp[:, :, None])[:, :, 0]
         rhs = gc.copy()
         for g, Wg in zip(groups, self.W):
-            rhs[g["cols"]] -= Wg.reshape(-1, g["cols"].size).T @ v[g["p"]].ravel()
+            rhs[g["cols"]] -= _mat(Wg).T @ v[g["p"]].ravel()
         dc = s * sla.cho_solve(chol, s * rhs, check_finite=False) if rhs.size else rhs
         dp = v.copy()
         for g, Yg in zip(groups, Y):
-            _add_rows(dp, g["p"], -(Yg.reshape(-1, g["cols"].size) @ dc[g["cols"]]).reshape(-1, 3))
+            _add_rows(dp, g["p"], -(_mat(Yg) @ dc[g["cols"]]).reshape(-1, 3))
         return dp, dc
 
     def _product(self, dp: np.ndarray, dc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(A'A) dx as its point (n, 3) and non-point (n_c,) parts."""
         hp, hc = (self.U @ dp[:, :, None])[:, :, 0], self.V @ dc
         for g, Wg in zip(self.schur.groups, self.W):
-            W2 = Wg.reshape(-1, g["cols"].size)
+            W2 = _mat(Wg)
             _add_rows(hp, g["p"], (W2 @ dc[g["cols"]]).reshape(-1, 3))
             hc[g["cols"]] += W2.T @ dp[g["p"]].ravel()
         return hp, hc
@@ -416,7 +421,7 @@ class SchurSystem:
             for g, h, i, j in self.schur.pairs:
                 cg, ch = groups[g]["cols"], groups[h]["cols"]
                 Yi, Yj, p = (Y[g], Y[h], groups[g]["p"]) if i is None else (Y[g][i], Y[h][j], groups[g]["p"][i])
-                T = (Yi.reshape(-1, cg.size) @ Sinv[np.ix_(cg, ch)]).reshape(-1, 3, ch.size) @ Yj.transpose(0, 2, 1)
+                T = (_mat(Yi) @ Sinv[np.ix_(cg, ch)]).reshape(Yi.shape[0], 3, ch.size) @ Yj.transpose(0, 2, 1)
                 if g != h:
                     T = T + T.transpose(0, 2, 1)
                 _add_rows(C, p, T)
