@@ -138,3 +138,80 @@ def test_simulated_rpc_strip_recovers_the_line_bias(strip):
     assert 0.01 < s_a0 < 0.5                         # a real, small sigma (4 GCPs of 0.5 m carry the datum)
     assert est["rpc_bias[nadir].a0"] == (0.0, FIXED)
     assert res.block_ids["rpc_bias[forward]"].kind == RPC_BIAS
+
+
+def _write_rpc_job(tmp_path, strip, bias_table=None, rpc_names=None):
+    """A strip job file with the two RPCs as RPB files (tmp_path/job.toml)."""
+    from pbcal.graphs.jobs.write import toml_text
+    from pbcal.scenarios.files import write_ground, write_observations
+    from pbcal.scenarios.rpc import write_rpb
+    rpcs, ids, X, meas, gcps = simulated_rpc_job(strip)
+    for v, rpc in rpcs.items():
+        write_rpb(rpc, tmp_path / f"{v}.RPB")
+    write_observations(str(tmp_path / "obs.csv"), [p for v in rpcs for p in meas[v].point_ids],
+                       [v for v in rpcs for _ in meas[v].point_ids], [0] * sum(len(m.point_ids) for m in meas.values()),
+                       [c for v in rpcs for c in meas[v].C], [l for v in rpcs for l in meas[v].L],
+                       [SIGMA_PX] * sum(len(m.point_ids) for m in meas.values()))
+    write_ground(str(tmp_path / "ground.csv"), gcps, X[:len(gcps)], np.full((len(gcps), 3), 0.5), ["GCP"] * len(gcps))
+    names = rpc_names or {v: f"{v}.RPB" for v in rpcs}
+    fixed = {"a0": "fixed", "b0": "fixed"}
+    images = [{"id": "nadir", "rpc": names["nadir"], "bias": {"model": "offset", **fixed}},
+              {"id": "forward", "rpc": names["forward"], "bias": bias_table or {"model": "offset"}}]
+    doc = {"kind": "strip", "name": "rpc-strip", "images": images, "observations": [{"file": "obs.csv"}],
+           "ground_control": [{"file": "ground.csv", "crs": "EPSG:4978"}], "output": {"folder": "result"}}
+    (tmp_path / "job.toml").write_text(toml_text(doc))
+    return tmp_path / "job.toml"
+
+
+def _run(args, capsys):
+    from pbcal.graphs.cli import main
+    code = main(args)
+    return code, capsys.readouterr().err
+
+
+def test_rpc_strip_job_through_pbcal_run(strip, tmp_path, capsys):
+    import json
+    job = _write_rpc_job(tmp_path, strip)
+    code, err = _run(["run", str(job), "-q"], capsys)
+    assert code in (0, None), err
+    est = json.loads((tmp_path / "result" / "results.json").read_text())["estimates"]
+    a0 = est["rpc_bias[forward].a0"]
+    assert a0["mode"] == "free" and a0["unit"] == "px"
+    assert abs(a0["value"] - BIAS_LINES) < 3 * a0["sigma"]
+    assert est["rpc_bias[nadir].a0"]["mode"] == "fixed"
+
+
+def _bad_xml(tmp_path):
+    """A DIMAP Global_RFM without its Inverse_Model (ground-to-image) coefficients."""
+    from pbcal.scenarios.rpc import format_dimap_rfm
+    import re
+    text = re.sub(r"<Inverse_Model>.*?</Inverse_Model>", "", format_dimap_rfm(_STRIP_RPC[0]))
+    (tmp_path / "no_inverse.XML").write_text(text)
+    return "no_inverse.XML"
+
+
+_STRIP_RPC = []
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("model", "images[1].bias.model: unknown bias model 'quadratic'; models: offset, drift, affine"),
+    ("missing", "missing.RPB: RPC file not found"),
+    ("no_inverse", "no_inverse.XML: missing element Inverse_Model"),
+    ("parameter", "images[1].bias: unknown key(s) c0"),
+])
+def test_bad_rpc_input_is_one_line_naming_the_file_and_key(strip, tmp_path, capsys, case, needle):
+    _STRIP_RPC[:] = [strip[1]["forward"]]
+    bias, names = None, None
+    if case == "model":
+        bias = {"model": "quadratic"}
+    elif case == "parameter":
+        bias = {"model": "offset", "c0": "free"}
+    elif case == "missing":
+        names = {"nadir": "nadir.RPB", "forward": "missing.RPB"}
+    else:
+        names = {"nadir": "nadir.RPB", "forward": _bad_xml(tmp_path)}
+    job = _write_rpc_job(tmp_path, strip, bias, names)
+    code, err = _run(["run", str(job), "-q"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("pbcal: error: "), err
+    assert str(job) in lines[0] and needle in lines[0], err

@@ -22,7 +22,12 @@ An image's source is exactly one of:
   pitch_rate, yaw_rate specs} (default weighted 0 +- 10 arcsec, 0 +- 1 arcsec/s),
   time_offset = {dt = spec} (default weighted 0 +- 1e-4 s), focal_plane = {across_scale,
   across_offset specs} (default: no focal-plane correction), tau_ref_s (epoch of the
-  attitude biases, default the centre line). Angles in rad, rates in rad/s.
+  attitude biases, default the centre line). Angles in rad, rates in rad/s;
+- ``rpc`` (an RPC file: DIMAP XML Global_RFM or RPB text, scenarios.rpc_source.read_rpc_file)
+  + optional ``[images.bias]``: model = "offset" | "drift" | "affine" (default "offset";
+  factors.rpc_image.BIAS_MODELS, Grodecki & Dial 2003) and a0 .. b2 = spec (the model's
+  parameters free by default, the others fixed at 0). An RPC image brings its own camera
+  (one CCD, the RPC's normalisation domain as the image size), named after the image.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from pbcal.factors.orbit_attitude import OrbitAttitudePlatform
 from pbcal.factors.parameters import FIXED, ParameterBlock
 from pbcal.factors.platform_models import PlatformModel
 from pbcal.factors.platforms import platform as platform_of, PLATFORMS
+from pbcal.factors.rpc_image import BIAS_MODELS, bias_block
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 
 from ..adjustment.assembler import CameraBlocks, ImageBlocks, OrbitArc
@@ -45,16 +51,19 @@ from .schema import (CAMERA_KEYS, TABLES, apply_camera_specs, apply_specs, band_
                          sensor_of, spec_value,
                          state_bounds)
 from ..builders.product import correction_blocks, focal_plane_block, product_image
+from ..builders.rpc_product import rpc_image
 from pbcal.scenarios.readers import read_product
+from pbcal.scenarios.rpc_source import read_rpc_file
 from pbcal.scenarios.triplet import arc_platform
 
 if TYPE_CHECKING:
     from pbcal.scenarios.readers.metadata import MetadataImage
+    from pbcal.scenarios.rpc import RPC
 
     from ..adjustment.ground import ImageMeasurements
     from .schema import Doc
 
-SOURCES = ("metadata", "parameters", "arc", "product")
+SOURCES = ("metadata", "parameters", "arc", "product", "rpc")
 MAX_PRODUCT_BYTES = 64_000_000
 
 
@@ -116,6 +125,15 @@ def arcs_of(doc: Doc, d: Mapping[str, Any]) -> dict[str, tuple[OrbitArcPropagato
 
 def source_of(doc: Doc, im: Mapping[str, Any], w: str) -> str:
     """Which source an image table gives (module docstring)."""
+    if "rpc" in im:
+        given = [k for k in ("product", "platform", "metadata", "arc", "parameters", "corrections", "camera", "jitter")
+                 if k in im]
+        if given:
+            raise doc.err(f"{w}.{given[0]}", "an RPC image takes its geometry from the RPC; give its bias "
+                          "compensation in [images.bias]")
+        return "rpc"
+    if "bias" in im:
+        raise doc.err(f"{w}.bias", "a bias compensation applies to RPC images (rpc = FILE) only")
     if "product" in im:
         given = [k for k in ("platform", "metadata", "arc", "parameters") if k in im]
         if given:
@@ -235,3 +253,23 @@ def product_of(doc: Doc, im: Mapping[str, Any], w: str, iid: str, image: Metadat
                                                f"{w}.camera")
         cam = CameraBlocks(cam.name, cam.camera, interior, ccds, interior_model=cam.interior_model)
     return cam, img
+
+
+def read_rpc_of(doc: Doc, im: Mapping[str, Any], w: str, base: str) -> RPC:
+    """The RPC of an RPC image (errors name the key and the file)."""
+    path = os.path.join(base, os.path.expanduser(doc.get(im, "rpc", w, str)))
+    try:
+        return read_rpc_file(path)
+    except ValueError as exc:
+        raise doc.err(f"{w}.rpc", str(exc)) from None
+
+
+def rpc_of(doc: Doc, im: Mapping[str, Any], w: str, iid: str, rpc: RPC,
+           measurements: ImageMeasurements) -> tuple[CameraBlocks, ImageBlocks]:
+    """(CameraBlocks, ImageBlocks) of an RPC image with its [images.bias] (module docstring)."""
+    specs = dict(doc.table(im.get("bias", {}), f"{w}.bias", TABLES["[images.bias]"]))
+    model = doc.get(specs, "model", f"{w}.bias", str, required=False, default="offset")
+    if model not in BIAS_MODELS:
+        raise doc.err(f"{w}.bias.model", f"unknown bias model {model!r}; models: {', '.join(BIAS_MODELS)}")
+    specs.pop("model", None)
+    return rpc_image(iid, rpc, measurements, apply_specs(doc, bias_block(model), specs, f"{w}.bias"))

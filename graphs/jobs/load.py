@@ -31,8 +31,10 @@ from pbcal.factors.parameters import FIXED, WEIGHTED, ParameterBlock
 from pbcal.factors.platform_models import PlatformModel
 from pbcal.factors.platforms import ORBIT_ATTITUDE, POSITION_ROTATION, PLATFORMS, family, platform as platform_of
 from pbcal.factors.focal_plane import Camera
+from pbcal.factors.rpc_image import rpc_camera
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 from pbcal.scenarios.files import FileError
+from pbcal.scenarios.rpc_source import RpcProjection
 
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks
 from ..builders.calibration import CalibrationJob, OAImage, calibration_adjustment
@@ -41,7 +43,7 @@ from ..adjustment.ground import GroundPoints, ImageMeasurements
 from ..adjustment.keys import block_label, parameter_label
 from .jitter import jitter_of
 from .images import (arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
-                         source_of)
+                         read_rpc_of, rpc_of, source_of)
 from .inputs import GroundInput, check_ground_near, measurements_per_image, read_ground_files, read_observation_files
 from .schema import KINDS, TABLES, Doc, JobError, parse_document, rel_path, solver_of, spec, state_bounds
 from ..adjustment.optimizer import LMParams
@@ -50,6 +52,7 @@ from ..builders.product import RealImageJob, product_adjustment
 
 if TYPE_CHECKING:
     from pbcal.scenarios.readers.metadata import MetadataImage
+    from pbcal.scenarios.rpc import RPC
 from ..history.store import History, HistoryError
 
 
@@ -128,6 +131,7 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
     ids: list[str] = []
     sources: dict[str, str] = {}
     products: dict[str, MetadataImage] = {}
+    rpcs: dict[str, RPC] = {}
     camera_of: dict[str, tuple[str, Camera]] = {}
     for i, im in enumerate(images):
         w = f"images[{i}]"
@@ -144,9 +148,12 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
         if sources[iid] == "product":
             products[iid] = read_product_of(doc, im, w, base)
             camera_of[iid] = (products[iid].sensor, cast(ImageModel, products[iid].model).camera)   # a reader's model
+        elif sources[iid] == "rpc":
+            rpcs[iid] = read_rpc_of(doc, im, w, base)
+            camera_of[iid] = ("RPC", rpc_camera(iid, *RpcProjection(rpcs[iid]).image_size()))
         else:
             camera_of[iid] = _sensor_camera(doc, im, w, cameras)
-    files = [p.path for p in products.values()]
+    files = [p.path for p in products.values()] + [r.source for r in rpcs.values()]
 
     planned = plan and "observations" not in d
     obs, ofiles = ([], []) if planned else read_observation_files(doc, d, base)
@@ -189,7 +196,7 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
     if kind == "calibration":
         hist["database"] = _database(doc, d, base, hist["database"], history)
     sensors = sorted({s for s, _ in camera_of.values()})
-    parts = dict(d=d, base=base, cameras=cameras, images=images, ids=ids, sources=sources, products=products,
+    parts = dict(d=d, base=base, cameras=cameras, images=images, ids=ids, sources=sources, products=products, rpcs=rpcs,
                  camera_of=camera_of, measurements=measurements, ground=ground, ground_input=gin, gcp_ids=gcp_ids,
                  check_ids=check_ids, threshold=threshold, history=hist, sensor="+".join(sensors), robust=robust)
     job, adjustment, priors = BUILDERS[kind](doc, parts)
@@ -274,10 +281,16 @@ def _model(doc: Doc, im: Mapping[str, Any], w: str, fam: str, what: str) -> str:
     return model
 
 
-def _orientation_job(doc: Doc, p: dict[str, Any]) -> tuple[OrientationJob | RealImageJob, Adjustment, None]:
-    """One image: platform + metadata (OrientationJob) or a product (RealImageJob)."""
+def _orientation_job(doc: Doc, p: dict[str, Any]) -> tuple[OrientationJob | RealImageJob | Adjustment, Adjustment, None]:
+    """One image: platform + metadata (OrientationJob), a product (RealImageJob) or an RPC
+    (its Adjustment)."""
     im, w, iid = p["images"][0], "images[0]", p["ids"][0]
     m, ground = p["measurements"][iid], p["ground"]
+    if p["sources"][iid] == "rpc":
+        cam, img = rpc_of(doc, im, w, iid, p["rpcs"][iid], m)
+        adj = _building(doc, lambda: Adjustment([cam], [img], ground, p["gcp_ids"], p["check_ids"], robust=p["robust"],
+                                                what="RPC image orientation", correlation_threshold=p["threshold"]))
+        return adj, adj, None
     if p["sources"][iid] == "product":
         cam, img = product_of(doc, im, w, iid, p["products"][iid], m)
         blocks = img.blocks
@@ -286,7 +299,7 @@ def _orientation_job(doc: Doc, p: dict[str, Any]) -> tuple[OrientationJob | Real
                             blocks["time_offset"], tau_ref, blocks.get("focal_plane_correction"), name=iid)
         return real, _building(doc, lambda: product_adjustment(real, p["robust"], (cam, img))), None
     if p["sources"][iid] != "metadata":
-        raise doc.err(w, "an orientation image gives platform + metadata, or a product")
+        raise doc.err(w, "an orientation image gives platform + metadata, a product or an rpc")
     model = _model(doc, im, w, POSITION_ROTATION, "orientation")
     cam = p["cameras"][_camera_key(im, p["cameras"])][1]
     job = OrientationJob(cam.camera, model, m, ground, p["gcp_ids"], p["check_ids"], _metadata(doc, im, w,
@@ -332,6 +345,11 @@ def _strip_job(doc: Doc, p: dict[str, Any]) -> tuple[Adjustment, Adjustment, Non
             cam, img = product_of(doc, im, w, iid, p["products"][iid], m)
             cameras[cam.name] = cam
             images.append(jitter_of(doc, im, w, img, cam.camera))
+            continue
+        if src == "rpc":
+            cam, img = rpc_of(doc, im, w, iid, p["rpcs"][iid], m)
+            cameras[cam.name] = cam
+            images.append(img)
             continue
         cname = _camera_key(im, p["cameras"])
         cam = p["cameras"][cname][1]
