@@ -1,5 +1,7 @@
-"""Rational polynomial coefficients (RPC00B): evaluation, inversion, reading and writing (RPB
-text, DIMAP Global_RFM XML); fitting to a rigorous ImageModel is scenarios.rpc_fit.
+"""Rational polynomial coefficients (RPC00B): evaluation, inversion, reading (``read_rpc``
+tells the forms apart: DigitalGlobe RPB text, DIMAP v1 Global_RFM, DIMAP v2 RPC_*.XML,
+DigitalGlobe ISD XML, OSSIM/OTB .geom keyword lists, GeoTIFF RPCCoefficientTag) and writing
+(RPB text, DIMAP Global_RFM XML); fitting to a rigorous ImageModel is scenarios.rpc_fit.
 
 An RPC maps ground (lon, lat [deg], h [m, ellipsoidal]) to image (col, row) as ratios of
 cubic polynomials of normalised coordinates, v_n = (v - offset) / scale. The 20 monomials of
@@ -13,7 +15,12 @@ lon, lat as ratios of the same monomials of (col_n, row_n, h_n) (x = col, y = ro
 Pixel convention: the vendor's (col, row) are turned into pbcal's (C, L) = (col, row) -
 ``pixel_origin`` (1 for DIMAP's 1-based pixel centres, 0 for DigitalGlobe RPB, whose first
 pixel centre is (0, 0)). ``ground_to_image`` and ``image_to_ground`` take and give pbcal
-pixels; ``evaluate_inverse`` / ``evaluate_direct`` work in the vendor's.
+pixels; ``evaluate_inverse`` / ``evaluate_direct`` work in the vendor's. Per form: DIMAP v1
+and v2 1-based pixel centres; RPB, ISD, GeoTIFF RPC tag and OSSIM .geom 0-based pixel centres
+(the .geom and the DIMAP v2 file of the same Pleiades scene differ by exactly 1 in samp_off and
+line_off, coefficients identical). GDAL's RPC transformer (gdaltransform -rpc) reads the same
+0-based-centre RPB / tag but gives pixel coordinates with (0, 0) at the *corner* of the first
+pixel: GDAL (x, y) = pbcal (C, L) + 0.5 (checked in tests/test_real_inputs.py).
 
 Inversion: ``image_to_ground(..., method="newton")`` solves the ground-to-image polynomials
 for (lon, lat) at a given height by Newton's method with their analytic derivatives (the
@@ -25,11 +32,14 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
+import tifffile
 
 from .atomic import atomic_write_text
+from .files import FileError
 from .xmldoc import XmlDoc
 
-__all__ = ["RPC", "monomials", "read_dimap_global_rfm", "read_rpb", "parse_rpb", "read_isd_rpb", "format_rpb",
+__all__ = ["RPC", "monomials", "read_rpc", "read_dimap_global_rfm", "read_dimap_rpc", "read_rpb", "parse_rpb",
+           "read_isd_rpb", "read_geom", "parse_geom", "read_geotiff_rpc", "RPC_COEFFICIENT_TAG", "format_rpb",
            "write_rpb", "format_dimap_rfm", "write_dimap_rfm"]
 
 
@@ -276,6 +286,155 @@ def read_isd_rpb(doc, pixel_origin=0.0):
     for k in _RPB_LISTS:
         fields[k] = doc.floats(f"{k.upper()}List/{k.upper()}", img, n=20)
     return _rpc_from_fields(fields, doc.path, pixel_origin)
+
+
+def read_dimap_rpc(doc, pixel_origin=1.0):
+    """RPC of a DIMAP v2 RPC file (Pleiades/SPOT 6-7 ``RPC_*.XML``: root Dimap_Document,
+    Rational_Function_Model/Global_RFM). Inverse_Model SAMP_/LINE_ NUM_/DEN_ COEFF_1..20 give
+    (col, row) of (lon_n, lat_n, h_n); Direct_Model, same names, gives lon (SAMP_) and lat
+    (LINE_) of (col_n, row_n, h_n); RFM_Validity holds LONG_/LAT_/HEIGHT_/SAMP_/LINE_ SCALE and
+    OFF. RPC00B monomial order; 1-based pixel centres."""
+    if not isinstance(doc, XmlDoc):
+        doc = XmlDoc(doc)
+    rfm = doc.find("Rational_Function_Model/Global_RFM")
+
+    def model(name):
+        node = doc.find(name, rfm)
+        return tuple(np.array([doc.float(f"{k}_COEFF_{i}", node) for i in range(1, 21)])
+                     for k in ("SAMP_NUM", "SAMP_DEN", "LINE_NUM", "LINE_DEN"))
+
+    def norm(name):
+        return doc.float(f"RFM_Validity/{name}_OFF", rfm), doc.float(f"RFM_Validity/{name}_SCALE", rfm)
+
+    scalars = [v for n in ("LONG", "LAT", "HEIGHT", "SAMP", "LINE") for v in norm(n)]
+    return RPC(*scalars, inverse=model("Inverse_Model"), direct=model("Direct_Model"),
+               pixel_origin=pixel_origin, source=doc.path)
+
+
+_GEOM_SCALARS = {"line_off": "row_off", "samp_off": "col_off", "lat_off": "lat_off", "long_off": "lon_off",
+                 "height_off": "h_off", "line_scale": "row_scale", "samp_scale": "col_scale",
+                 "lat_scale": "lat_scale", "long_scale": "lon_scale", "height_scale": "h_scale"}
+_GEOM_LISTS = ("samp_num_coeff", "samp_den_coeff", "line_num_coeff", "line_den_coeff")
+
+
+def parse_geom(text, source="geom", pixel_origin=0.0):
+    """RPC of an OSSIM / OTB keyword list (``.geom``: one ``key:  value`` a line; offsets and
+    scales as in _GEOM_SCALARS, coefficients ``line_num_coeff_00`` .. ``_19`` etc.). Only
+    ``polynomial_format: B`` (RPC00B order) is accepted; OSSIM's image space has integer
+    coordinates at pixel centres, (0, 0) the first one."""
+    fields = {}
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if sep:
+            fields[key.strip()] = value.strip()
+    if "polynomial_format" not in fields and "line_num_coeff_00" not in fields:
+        raise FileError(source, None, "not an OSSIM RPC keyword list (no polynomial_format, no line_num_coeff_00)")
+    if fields.get("polynomial_format", "B") != "B":
+        raise FileError(source, None, f"polynomial_format {fields['polynomial_format']!r}, only B (RPC00B) is supported")
+    wanted = [*_GEOM_SCALARS, *(f"{k}_{i:02d}" for k in _GEOM_LISTS for i in range(20))]
+    missing = [k for k in wanted if k not in fields]
+    if missing:
+        raise FileError(source, None, f"RPC keyword list is missing {', '.join(missing[:4])}"
+                        + (f" and {len(missing) - 4} more" if len(missing) > 4 else ""))
+    try:
+        values = {k: float(fields[k]) for k in wanted}
+    except ValueError:
+        bad = next(k for k in wanted if not _is_number(fields[k]))
+        raise FileError(source, None, f"{bad} is not a number: {fields[bad]!r}") from None
+    kw = {v: values[k] for k, v in _GEOM_SCALARS.items()}
+    inverse = tuple(np.array([values[f"{k}_{i:02d}"] for i in range(20)]) for k in _GEOM_LISTS)
+    return RPC(**kw, inverse=inverse, pixel_origin=pixel_origin, source=str(source))
+
+
+def _is_number(text):
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _read_text(path):
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            return fh.read()
+    except OSError as e:
+        raise FileError(path, None, f"cannot read ({e.strerror})") from None
+
+
+def read_geom(path, pixel_origin=0.0):
+    """``parse_geom`` of the file at `path`."""
+    return parse_geom(_read_text(path), str(path), pixel_origin)
+
+
+RPC_COEFFICIENT_TAG = 50844
+"""GeoTIFF RPCCoefficientTag: 92 doubles, errBias, errRand, lineOffset, sampOffset, latOffset,
+longOffset, heightOffset, lineScale, sampScale, latScale, longScale, heightScale, then 20 each
+of lineNum, lineDen, sampNum, sampDen (the RPB fields, 0-based pixel centres)."""
+
+
+def read_geotiff_rpc(path, pixel_origin=0.0):
+    """RPC of the RPCCoefficientTag (50844) of the first image of a TIFF file."""
+    try:
+        with tifffile.TiffFile(path) as tif:
+            tag = tif.pages[0].tags.get(RPC_COEFFICIENT_TAG)
+            values = None if tag is None else np.asarray(tag.value, dtype=float)
+    except OSError as e:
+        raise FileError(path, None, f"cannot read ({e.strerror})") from None
+    except (tifffile.TiffFileError, ValueError) as e:
+        raise FileError(path, None, f"not a readable TIFF ({e})") from None
+    if values is None:
+        raise FileError(path, None, f"TIFF without an RPC (no RPCCoefficientTag {RPC_COEFFICIENT_TAG})")
+    if values.shape != (92,):
+        raise FileError(path, None, f"RPCCoefficientTag has {values.size} values, expected 92")
+    order = ("lineOffset", "sampOffset", "latOffset", "longOffset", "heightOffset",
+             "lineScale", "sampScale", "latScale", "longScale", "heightScale")
+    fields = dict(zip(order, values[2:12]))
+    for k, i in zip(("lineNumCoef", "lineDenCoef", "sampNumCoef", "sampDenCoef"), range(12, 92, 20)):
+        fields[k] = values[i:i + 20]
+    return _rpc_from_fields(fields, str(path), pixel_origin)
+
+
+def read_rpc(path):
+    """The RPC of a file in any of the forms pbcal reads, told apart by content, not by name:
+    TIFF (RPCCoefficientTag), XML (DIMAP v2 RPC_*.XML, DIMAP v1 Global_RFM, DigitalGlobe ISD
+    with an RPB element), RPB text, OSSIM/OTB .geom keyword list. Each form's own pixel
+    convention (module docstring) is kept in ``RPC.pixel_origin``. Anything else: FileError
+    naming the file."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(_MAX_RPC_TEXT + 1)
+    except OSError as e:
+        raise FileError(path, None, f"cannot read ({e.strerror})") from None
+    if head[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
+        return read_geotiff_rpc(path)
+    if len(head) > _MAX_RPC_TEXT:
+        raise FileError(path, None, f"over {_MAX_RPC_TEXT // 1_000_000} MB and not a TIFF: not an RPC file")
+    text = head.decode("utf-8", errors="replace").lstrip("\ufeff \t\r\n")
+    if text.startswith("<"):
+        return _read_xml_rpc(path)
+    if re.search(r"\bsampOffset\s*=", text):
+        return parse_rpb(text, str(path))
+    if re.search(r"^\s*(polynomial_format|line_num_coeff_00)\s*:", text, re.M):
+        return parse_geom(text, str(path))
+    raise FileError(path, None, "not an RPC file pbcal reads (RPB, DIMAP RPC XML, ISD XML, GeoTIFF RPC tag, "
+                    "OSSIM .geom)")
+
+
+_MAX_RPC_TEXT = 10_000_000      # bytes: larger text files are not RPCs
+
+
+def _read_xml_rpc(path):
+    """read_rpc for XML files: the form from the elements present."""
+    doc = XmlDoc(path)
+    if doc.root.find("Rational_Function_Model/Global_RFM") is not None:
+        return read_dimap_rpc(doc)
+    if doc.root.find("Geoposition/Rational_Sensor_Model/Global_RFM") is not None:
+        return read_dimap_global_rfm(doc)
+    if doc.root.find("RPB/IMAGE") is not None:
+        return read_isd_rpb(doc)
+    raise FileError(path, None, f"XML <{doc.root.tag}> holds no RPC (no Rational_Function_Model/Global_RFM, "
+                    "Geoposition/Rational_Sensor_Model/Global_RFM or RPB/IMAGE)")
 
 
 # ---------------------------------------------------------------- writers
