@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 import tifffile
 
+from pbcal.scenarios.dem import geoid_undulation, read_dem, read_hgt
 from pbcal.scenarios.files import FileError
+from pbcal.scenarios.images import read_image
 from pbcal.scenarios.rpc import RPC_COEFFICIENT_TAG, read_rpc, write_rpb
 
 from realdata import VENTOUX  # noqa: E402
@@ -133,3 +135,148 @@ def test_read_rpc_refuses_a_tiff_without_rpc_and_a_bad_number(tmp_path):
     (tmp_path / "bad.geom").write_text(text)
     with pytest.raises(FileError, match="samp_off is not a number"):
         read_rpc(tmp_path / "bad.geom")
+
+
+# ---------------------------------------------------------------- images
+
+def test_read_the_ventoux_crops_with_their_origins():
+    """Pixels as tifffile and GDAL see them, origins from ModelTransformationTag."""
+    left = read_image(VENTOUX / "left_image.tif", crop=True)
+    right = read_image(VENTOUX / "right_image.tif", crop=True)
+    assert left.pixels.shape == (500, 500) and right.pixels.shape == (495, 498) and left.pixels.dtype == np.uint16
+    assert (left.origin, right.origin) == ((5000.0, 5000.0), (4915.0, 5162.0))
+    np.testing.assert_array_equal(np.r_[right.product_pixel(3, 7)], [4918.0, 5169.0])
+
+
+@needs_gdal
+def test_crop_pixels_and_origin_against_gdal():
+    """GDAL's value at crop pixel (c, l) and its geotransform: crop pixel centre (c + 0.5, l +
+    0.5) in GDAL's corner coordinates is product (X + c + 0.5, Y + l + 0.5), i.e. pbcal product
+    pixel (X + c, Y + l)."""
+    path = VENTOUX / "right_image.tif"
+    image = read_image(path, crop=True)
+    for c, l in ((0, 0), (497, 494), (123, 321)):
+        out = subprocess.run(["gdallocationinfo", "-valonly", str(path), str(c), str(l)], capture_output=True,
+                             text=True, check=True).stdout
+        assert int(out) == image.pixels[l, c]
+    g = _gdal("gdaltransform", [str(path)], [(c + 0.5, l + 0.5) for c, l in ((0, 0), (123, 321))])
+    np.testing.assert_array_equal(g[:, :2] - 0.5, np.c_[image.product_pixel([0, 123], [0, 321])])
+
+
+@needs_gdal
+def test_jpeg2000_written_by_gdal(tmp_path):
+    """A lossless JP2 written by GDAL's OpenJPEG driver decodes to the same pixels; it is a whole
+    product (origin (0, 0)) and refused as a crop."""
+    jp2 = tmp_path / "part.jp2"
+    subprocess.run(["gdal_translate", "-q", "-of", "JP2OpenJPEG", "-co", "REVERSIBLE=YES", "-co", "QUALITY=100",
+                    "-srcwin", "10", "20", "64", "48", str(VENTOUX / "left_image.tif"), str(jp2)], check=True)
+    image = read_image(jp2)
+    np.testing.assert_array_equal(image.pixels, read_image(VENTOUX / "left_image.tif").pixels[20:68, 10:74])
+    assert image.origin == (0.0, 0.0)
+    with pytest.raises(FileError, match="JPEG 2000 file records no crop origin"):
+        read_image(jp2, crop=True)
+
+
+def test_read_image_refuses(tmp_path):
+    with pytest.raises(FileError, match="not a TIFF or JPEG 2000 image") as e:
+        read_image(LEFT_GEOM)
+    assert str(e.value).startswith(str(LEFT_GEOM))
+    plain = tmp_path / "plain.tif"
+    tifffile.imwrite(plain, np.zeros((3, 4), np.uint16))
+    assert read_image(plain).origin == (0.0, 0.0)
+    with pytest.raises(FileError, match="crop without its origin"):
+        read_image(plain, crop=True)
+    broken = tmp_path / "broken.jp2"
+    broken.write_bytes(b"\x00\x00\x00\x0cjP  \r\n\x87\n" + b"\x00" * 40)
+    with pytest.raises(FileError, match="undecodable JPEG 2000"):
+        read_image(broken)
+    scaled = tmp_path / "map.tif"
+    tifffile.imwrite(scaled, np.zeros((3, 4), np.uint16), extratags=[(34264, "d", 16, (0.5, 0, 0, 100, 0, -0.5, 0, 200,
+                                                                                        0, 0, 0, 0, 0, 0, 0, 1), True)])
+    with pytest.raises(FileError, match="scales or rotates"):
+        read_image(scaled, crop=True)
+
+
+def test_origin_from_a_single_tiepoint(tmp_path):
+    path = tmp_path / "tie.tif"
+    tifffile.imwrite(path, np.zeros((3, 4), np.uint16), extratags=[(33922, "d", 6, (1, 2, 0, 4001, 3002, 0), True)])
+    assert read_image(path, crop=True).origin == (4000.0, 3000.0)
+
+
+# ---------------------------------------------------------------- DEM and geoid
+
+HGT, GTX = VENTOUX / "N44E005.hgt", VENTOUX / "egm96_15.gtx"
+
+
+def _gdal_value(path, lon, lat):
+    out = subprocess.run(["gdallocationinfo", "-valonly", "-wgs84", str(path), f"{lon:.12f}", f"{lat:.12f}"],
+                         capture_output=True, text=True, check=True).stdout
+    return float(out)
+
+
+@needs_gdal
+def test_hgt_nodes_and_bilinear_against_gdal():
+    """At SRTM nodes (lon 5 + j/1200, lat 45 - i/1200) pbcal's height is GDAL's sample; between
+    nodes it is the bilinear blend, by hand, of the four samples GDAL reads around the point."""
+    dem = read_hgt(HGT)
+    assert dem.heights.shape == (1201, 1201) and dem.extent() == (5.0, 6.0, 44.0, 45.0)
+    for i, j in ((1000, 327), (839, 350), (0, 0), (1200, 1200), (555, 777)):
+        lon, lat = 5 + j / 1200, 45 - i / 1200
+        assert dem.height(lon, lat)[0] == pytest.approx(_gdal_value(HGT, lon, lat), abs=1e-9)
+    for i, j, u, v in ((839, 350, 0.3, 0.8), (1000, 327, 0.75, 0.1)):
+        z00, z01, z10, z11 = (_gdal_value(HGT, 5 + (j + dj) / 1200, 45 - (i + di) / 1200)
+                              for di, dj in ((0, 0), (0, 1), (1, 0), (1, 1)))
+        expected = (1 - v) * ((1 - u) * z00 + u * z01) + v * ((1 - u) * z10 + u * z11)
+        got = dem.height(5 + (j + u) / 1200, 45 - (i + v) / 1200)[0]
+        assert got == pytest.approx(expected, abs=1e-9) and abs(z00 - z11) > 1     # not a flat cell
+
+
+@needs_gdal
+def test_geotiff_dem_written_by_gdal(tmp_path):
+    """gdal_translate of a window of the tile to GeoTIFF (tie point, pixel scale, PixelIsArea,
+    GDAL_NODATA): the same nodes at the same places, voids NaN."""
+    tif = tmp_path / "dem.tif"
+    subprocess.run(["gdal_translate", "-q", "-srcwin", "100", "200", "300", "250", str(HGT), str(tif)], check=True)
+    part, whole = read_dem(tif), read_dem(HGT)
+    np.testing.assert_array_equal(part.heights, whole.heights[200:450, 100:400])
+    np.testing.assert_allclose([part.lon0, part.lat0, part.dlon, part.dlat],
+                               [5 + 100 / 1200, 45 - 200 / 1200, 1 / 1200, 1 / 1200], rtol=0, atol=1e-12)
+    assert np.isnan(whole.heights).any()
+    lon, lat = 5.2, 44.7
+    assert part.height(lon, lat)[0] == pytest.approx(whole.height(lon, lat)[0], abs=1e-6)
+
+
+@needs_gdal
+def test_geoid_undulation_against_gdal_and_ellipsoidal_heights():
+    """N from pyproj's vgridshift against GDAL's own +geoidgrids handling of the same grid
+    (both bilinear in the float32 grid: asserted 1e-4 m); the sign h = H + N with N(0, 0) = 17.16
+    m, the known EGM96 value; a DEM turned to the ellipsoid gains N at the Ventoux (~51 m)."""
+    lon = np.array([5.27, 5.0, 0.0, 5.123, 5.9])
+    lat = np.array([44.17, 45.0, 0.0, 44.01, 44.9])
+    N = geoid_undulation(lon, lat, GTX)
+    srs = f"+proj=longlat +datum=WGS84 +geoidgrids={GTX} +vunits=m +no_defs"
+    g = _gdal("gdaltransform", ["-s_srs", srs, "-t_srs", "EPSG:4979"], np.c_[lon, lat, np.zeros(lon.size)])
+    np.testing.assert_allclose(N, g[:, 2], rtol=0, atol=1e-4)
+    assert N[2] == pytest.approx(17.16, abs=0.01)
+    dem = read_hgt(HGT)
+    h = dem.ellipsoidal(GTX).height(5.27, 44.174)[0]
+    assert h - dem.height(5.27, 44.174)[0] == pytest.approx(geoid_undulation(5.27, 44.174, GTX), abs=0.01)
+
+
+def test_dem_refusals(tmp_path):
+    dem = read_hgt(HGT)
+    with pytest.raises(FileError, match=r"DEM covers lon 5.000000..6.000000, lat 44.000000..45.000000 deg; asked lon 5.500000..6.500000") as e:
+        dem.height([5.5, 6.5], [44.5, 44.5])
+    assert str(e.value).startswith(str(HGT))
+    with pytest.raises(FileError, match="not an SRTM tile"):
+        (tmp_path / "N44E005.hgt").write_bytes(b"\x00" * 100)
+        read_dem(tmp_path / "N44E005.hgt")
+    with pytest.raises(FileError, match="named like N44E005.hgt"):
+        (tmp_path / "tile.hgt").write_bytes(b"\x00" * 100)
+        read_dem(tmp_path / "tile.hgt")
+    with pytest.raises(FileError, match="geoid grid not found"):
+        geoid_undulation(5.0, 44.0, tmp_path / "none.gtx")
+    with pytest.raises(FileError, match="not on a geographic lon/lat grid"):
+        read_dem(VENTOUX / "left_image.tif")
+    with pytest.raises(FileError, match="not a DEM pbcal reads"):
+        read_dem(LEFT_GEOM)
