@@ -276,7 +276,12 @@ def test_dem_refusals(tmp_path):
         read_dem(tmp_path / "tile.hgt")
     with pytest.raises(FileError, match="geoid grid not found"):
         geoid_undulation(5.0, 44.0, tmp_path / "none.gtx")
-    with pytest.raises(FileError, match="not on a geographic lon/lat grid"):
+    with pytest.raises(FileError, match="without ModelTiepointTag and ModelPixelScaleTag"):
         read_dem(VENTOUX / "left_image.tif")
+    ungeo = tmp_path / "ungeo.tif"
+    tifffile.imwrite(ungeo, np.zeros((3, 4), np.int16), extratags=[(33922, "d", 6, (0, 0, 0, 5, 45, 0), True),
+                                                                   (33550, "d", 3, (0.1, 0.1, 0), True)])
+    with pytest.raises(FileError, match="not on a geographic lon/lat grid"):
+        read_dem(ungeo)
     with pytest.raises(FileError, match="not a DEM pbcal reads"):
         read_dem(LEFT_GEOM)
