@@ -1,8 +1,8 @@
 """Real images, RPC files and DEMs in (scenarios.images, scenarios.rpc read_rpc, scenarios.dem)
 on the shareloc Ventoux Pleiades pair (tests/data/real/pleiades-ventoux/PROVENANCE.md), with
-GDAL (gdaltransform, gdallocationinfo, gdal_translate) as the independent reference."""
+GDAL (gdaltransform, gdallocationinfo, gdal_translate; apt-get install gdal-bin, like the RPC
+export tests: they fail without it) as the independent reference."""
 
-import shutil
 import subprocess
 
 import numpy as np
@@ -16,8 +16,6 @@ from pbcal.scenarios.rpc import RPC_COEFFICIENT_TAG, read_rpc, write_rpb
 
 from realdata import VENTOUX  # noqa: E402
 
-GDAL = all(shutil.which(t) for t in ("gdaltransform", "gdallocationinfo", "gdal_translate"))
-needs_gdal = pytest.mark.skipif(not GDAL, reason="GDAL command-line tools not installed")
 LEFT_GEOM, RIGHT_GEOM = VENTOUX / "left_image.geom", VENTOUX / "right_image.geom"
 LEFT_DIMAP = VENTOUX / "RPC_PHR1B_P_201308051042194_SEN_690908101-001.XML"
 
@@ -55,7 +53,6 @@ def test_bias_geom_is_the_right_rpc_moved_60_lines():
     np.testing.assert_allclose([C1 - C0, L1 - L0], [[0.0], [60.0]], atol=1e-9)
 
 
-@needs_gdal
 def test_rpc_against_gdal_both_ways(tmp_path):
     """GDAL's RPC transformer on the Ventoux RPCs (given to it as an RPB sidecar), at a grid
     over each scene and three heights. GDAL pixels have (0, 0) at the first pixel's corner:
@@ -88,7 +85,6 @@ def test_rpc_against_gdal_both_ways(tmp_path):
             assert np.max(np.abs(np.r_[Co - C, Lo - L])) < 1e-7
 
 
-@needs_gdal
 def test_geotiff_rpc_tag_written_by_gdal(tmp_path):
     """gdal_translate copies an RPB sidecar into the GeoTIFF RPCCoefficientTag; read_rpc reads
     the tag back to the same RPC."""
@@ -148,7 +144,6 @@ def test_read_the_ventoux_crops_with_their_origins():
     np.testing.assert_array_equal(np.r_[right.product_pixel(3, 7)], [4918.0, 5169.0])
 
 
-@needs_gdal
 def test_crop_pixels_and_origin_against_gdal():
     """GDAL's value at crop pixel (c, l) and its geotransform: crop pixel centre (c + 0.5, l +
     0.5) in GDAL's corner coordinates is product (X + c + 0.5, Y + l + 0.5), i.e. pbcal product
@@ -163,7 +158,6 @@ def test_crop_pixels_and_origin_against_gdal():
     np.testing.assert_array_equal(g[:, :2] - 0.5, np.c_[image.product_pixel([0, 123], [0, 321])])
 
 
-@needs_gdal
 def test_jpeg2000_written_by_gdal(tmp_path):
     """A lossless JP2 written by GDAL's OpenJPEG driver decodes to the same pixels; it is a whole
     product (origin (0, 0)) and refused as a crop."""
@@ -214,7 +208,6 @@ def _gdal_value(path, lon, lat):
     return float(out)
 
 
-@needs_gdal
 def test_hgt_nodes_and_bilinear_against_gdal():
     """At SRTM nodes (lon 5 + j/1200, lat 45 - i/1200) pbcal's height is GDAL's sample; between
     nodes it is the bilinear blend, by hand, of the four samples GDAL reads around the point."""
@@ -231,7 +224,6 @@ def test_hgt_nodes_and_bilinear_against_gdal():
         assert got == pytest.approx(expected, abs=1e-9) and abs(z00 - z11) > 1     # not a flat cell
 
 
-@needs_gdal
 def test_geotiff_dem_written_by_gdal(tmp_path):
     """gdal_translate of a window of the tile to GeoTIFF (tie point, pixel scale, PixelIsArea,
     GDAL_NODATA): the same nodes at the same places, voids NaN."""
@@ -246,7 +238,6 @@ def test_geotiff_dem_written_by_gdal(tmp_path):
     assert part.height(lon, lat)[0] == pytest.approx(whole.height(lon, lat)[0], abs=1e-6)
 
 
-@needs_gdal
 def test_geoid_undulation_against_gdal_and_ellipsoidal_heights():
     """N from pyproj's vgridshift against GDAL's own +geoidgrids handling of the same grid
     (both bilinear in the float32 grid: asserted 1e-4 m); the sign h = H + N with N(0, 0) = 17.16
