@@ -1,9 +1,9 @@
 """RPC products as an image source: reading an RPC file and its ground-to-image function in
 pbcal pixels for factors.rpc_image (the RPC image model with its bias block).
 
-``read_rpc_file(path)`` dispatches on the readers of scenarios.rpc by content: DIMAP XML
-(Pleiades / SPOT 6-7 Global_RFM, 1-based pixel centres) or RPB text (DigitalGlobe / GDAL,
-0-based pixel centres). ``RpcProjection`` evaluates the ground-to-image ratios with the full
+``read_rpc_file(path)`` reads any RPC form of scenarios.rpc.read_rpc (RPB, DIMAP RPC XML,
+ISD, GeoTIFF RPC tag, OSSIM .geom; each form's pixel convention in RPC.pixel_origin) and
+refuses one that cannot serve as an image source. ``RpcProjection`` evaluates the ground-to-image ratios with the full
 Jacobian d(C, L)/d(lon, lat, h) (scenarios.rpc's evaluate_inverse gives lon and lat only)
 and converts the product's pixel convention to pbcal's, (C, L) = (col, row) - pixel_origin.
 """
@@ -14,28 +14,21 @@ import os
 
 import numpy as np
 
-from .rpc import RPC, _ratio, monomials, read_dimap_global_rfm, read_rpb
-
-MAX_RPC_BYTES = 16_000_000      # an RPC file is a few kB (a DIMAP document with it at most a few MB)
-
+from .rpc import RPC, _ratio, monomials, read_rpc
 
 class RpcFileError(ValueError):
     """An RPC file that cannot be used: the message names the file and the problem."""
 
 
 def read_rpc_file(path: str) -> RPC:
-    """The RPC of a DIMAP XML (starts with '<') or RPB text file; RpcFileError naming the
-    file for a missing, oversized or unreadable one, or one without ground-to-image
-    coefficients."""
+    """The RPC of an RPC image source: scenarios.rpc.read_rpc (every form pbcal reads, told
+    apart by content), refused with one line naming the file when it is missing or has no
+    ground-to-image coefficients (an image source projects ground points)."""
     if not os.path.isfile(path):
         raise RpcFileError(f"{path}: RPC file not found" if not os.path.exists(path) else
                            f"{path}: not a regular file")
-    if os.path.getsize(path) > MAX_RPC_BYTES:
-        raise RpcFileError(f"{path}: {os.path.getsize(path) / 1e6:.0f} MB is far too large for an RPC file")
     try:
-        with open(path, "rb") as fh:
-            head = fh.read(256).lstrip()
-        rpc = read_dimap_global_rfm(path) if head.startswith(b"<") else read_rpb(path)
+        rpc = read_rpc(path)
     except (ValueError, OSError, UnicodeDecodeError) as exc:
         message = str(exc)
         raise RpcFileError(message if message.startswith(str(path)) else f"{path}: {message}") from None

@@ -297,7 +297,6 @@ class SchurSystem:
         Y = [Uinv[g["p"]] @ Wg for g, Wg in zip(groups, self.W)]
         flat = S.reshape(-1)                                  # a view (S is contiguous)
         for (g, h, i, j), (block, block_t) in zip(self.schur.pairs, self.schur.pair_blocks):
-            qg, qh = groups[g]["cols"].size, groups[h]["cols"].size
             Wi, Yj = (self.W[g], Y[h]) if i is None else (self.W[g][i], Y[h][j])
             B = _mat(Wi).T @ _mat(Yj)
             flat[block] -= B.ravel()

@@ -23,7 +23,7 @@ An image's source is exactly one of:
   time_offset = {dt = spec} (default weighted 0 +- 1e-4 s), focal_plane = {across_scale,
   across_offset specs} (default: no focal-plane correction), tau_ref_s (epoch of the
   attitude biases, default the centre line). Angles in rad, rates in rad/s;
-- ``rpc`` (an RPC file: DIMAP XML Global_RFM or RPB text, scenarios.rpc_source.read_rpc_file)
+- ``rpc`` (an RPC file in any form of scenarios.rpc.read_rpc, scenarios.rpc_source.read_rpc_file)
   + optional ``[images.bias]``: model = "offset" | "drift" | "affine" (default "offset";
   factors.rpc_image.BIAS_MODELS, Grodecki & Dial 2003) and a0 .. b2 = spec (the model's
   parameters free by default, the others fixed at 0). An RPC image brings its own camera
