@@ -16,10 +16,13 @@ origin at the mean of the GCPs (the PRISM paper section 5.1).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numpy as np
+
 from .attitude import KappaPolynomialAttitude
-from .exterior import position_rotation
+from .exterior import Exterior, position_rotation
 from .trajectory import KeplerTrajectory, PolynomialTrajectory
 
 ECEF, LOCAL = "ecef", "local"
@@ -35,20 +38,21 @@ class PlatformModel:
     fixed_attitude: tuple[str, ...] = ()   # attitude parameters held at their nominal values
 
     @property
-    def blocks(self):
+    def blocks(self) -> dict[str, tuple[str, ...]]:
         """Parameter layout of the platform: role -> parameter names."""
         return {TRAJECTORY: self.trajectory.names, ATTITUDE: self.attitude.names}
 
-    def exterior(self, state, tau):
+    def exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray) -> Exterior:
         return position_rotation(self.trajectory, self.attitude, state[TRAJECTORY], state[ATTITUDE], tau,
                                  TRAJECTORY, ATTITUDE)
 
 
-def _pr(name, trajectory, degree, frame, rate_names, fixed=()):
+def _pr(name: str, trajectory: KeplerTrajectory | PolynomialTrajectory, degree: int, frame: str,
+        rate_names: tuple[str, ...], fixed: tuple[str, ...] = ()) -> PlatformModel:
     return PlatformModel(name, trajectory, KappaPolynomialAttitude(degree, rate_names), frame, fixed)
 
 
-PLATFORM_MODELS = {
+PLATFORM_MODELS: dict[str, PlatformModel] = {
     "K1": _pr("K1", KeplerTrajectory(j2=False), 1, ECEF, ("d1",)),
     "K2": _pr("K2", KeplerTrajectory(j2=False), 2, ECEF, ("d1", "d2")),
     "J2-1": _pr("J2-1", KeplerTrajectory(j2=True), 1, ECEF, ("d1",)),
