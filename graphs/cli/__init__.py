@@ -36,11 +36,12 @@ imports a command's handler module only when that command runs. A negative numbe
 value wherever it stands (-1e3 as a HEIGHT), in every command (parser.Parser).
 """
 
+import argparse
 import contextlib
 import importlib
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from .parser import EXIT_INPUT, EXIT_INTERNAL, EXIT_SOLVE, build_parser, experiments_parser, parse_args
 
@@ -52,7 +53,7 @@ def _one_line(exc: BaseException) -> str:
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(exc))
 
 
-def _handler(name: str):
+def _handler(name: str) -> Callable[[argparse.Namespace], int]:
     """The handler "module.function" of this package (cli.parser's ``handler``), imported now."""
     module, function = name.split(".")
     return getattr(importlib.import_module(f"{__name__}.{module}"), function)

@@ -26,7 +26,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pbcal.scenarios.outputs import hold_output
     from ..adjustment.result import solve_adjustment
     from ..adjustment.assembler import assemble
-    from ..adjustment.optimizer import OptimizationError
+    from ..adjustment.optimizer import Iteration, OptimizationError
     from ..history.store import priors_note, run_history, write_and_record
     from ..jobs import JobError, load_job
     from ..output.progress import Progress
@@ -45,7 +45,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         _say(args, f"prior parameters: {', '.join(loaded.priors['used'])}", verbose_only=True)
     t0 = time.perf_counter()
     with Progress(None, "LM iterations", "it", quiet=args.quiet) as bar:
-        def progress(it):
+        def progress(it: Iteration) -> None:
             bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  {it.seconds:.2f} s")
 
         try:

@@ -14,7 +14,7 @@ import argparse
 import re
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from pbcal import __version__
 
@@ -75,7 +75,7 @@ def count(text: str) -> int:
     return n
 
 
-def _command(sub, name: str, handler: str, **kw) -> argparse.ArgumentParser:
+def _command(sub: "argparse._SubParsersAction[argparse.ArgumentParser]", name: str, handler: str, **kw: Any) -> argparse.ArgumentParser:
     """A sub-command whose handler is ``handler`` ("module.function" of pbcal.graphs.cli)."""
     p = sub.add_parser(name, **kw)
     p.set_defaults(handler=handler)
@@ -97,7 +97,7 @@ def _force(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
 
 
-def add_service_commands(sub) -> None:
+def add_service_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     """run, simulate, analyze, report, history."""
     r = _command(sub, "run", "commands.cmd_run", help="validate and run a job file (TOML or JSON) by its kind",
                  description="Validate the job file and every file it names, solve it (orientation or "
@@ -175,7 +175,7 @@ def add_service_commands(sub) -> None:
     h.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
-def add_experiment_commands(sub) -> None:
+def add_experiment_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     """experiments (prism, calibration, preanalysis) and orient."""
     e = _command(sub, "experiments", "experiments.cmd_experiments",
                  help="run a built-in simulated experiment: 'prism' (the PRISM paper's matrix: "
@@ -211,7 +211,7 @@ def add_experiment_commands(sub) -> None:
     g.add_argument("-v", "--verbose", action="store_true", help="print every LM iteration on stderr")
 
 
-def add_product_commands(sub) -> None:
+def add_product_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     """locate, export, measure."""
     p = _command(sub, "locate", "commands.cmd_locate",
                  help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "

@@ -11,6 +11,9 @@ design check refuses passes when its frequency is at or above the Nyquist rate
 and fails otherwise (a recoverable jitter refused).
 """
 
+from collections.abc import Mapping, Sequence
+from typing import Any
+
 from ..output.summaries import markdown_table
 
 LIMITS = {"amplitude_error_pct": 10.0, "phase_error_deg": 10.0, "misreg_after_px": 0.1}
@@ -20,7 +23,7 @@ TABLE = ("case", "frequency_hz", "amplitude_px", "recoverable", "amplitude_error
          "alignment_nees", "checkpoint_rmse_before_m", "checkpoint_rmse_after_m")
 
 
-def case_checks(row):
+def case_checks(row: Mapping[str, Any]) -> list[tuple[str, bool]]:
     """[(what, passed)] of one row of jitter.csv (module docstring)."""
     nyquist = 0.5 / row["time_separation_s"]
     if not row["recoverable"]:
@@ -38,7 +41,7 @@ def case_checks(row):
     return out
 
 
-def _spread(row, col):
+def _spread(row: Mapping[str, Any], col: str) -> str:
     """' (bias b, worst seed w)' of an amplitude or phase error column, '' without them."""
     if "_error_" not in col:
         return ""
@@ -47,7 +50,7 @@ def _spread(row, col):
     return "" if worst is None else f" (bias of the mean {bias:.3g}, worst seed {worst:.3g})"
 
 
-def jitter_markdown(rows, seconds):
+def jitter_markdown(rows: Sequence[Mapping[str, Any]], seconds: float) -> str:
     """The text of jitter.md (module docstring)."""
     seeds = rows[0]["seeds"] if rows else 0
     lines = ["# Jitter recovered from band and CCD parallax", "",

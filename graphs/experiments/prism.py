@@ -10,15 +10,20 @@ standard deviation of each figure per experiment.
 """
 
 import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any, cast
 
 import numpy as np
 
 from pbcal.factors.platforms import POSITION_ROTATION, models_of
 from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.files import csv_text
-from pbcal.scenarios.prism_conditions import IDEAL
+from pbcal.scenarios.prism import PrismScene
+from pbcal.scenarios.prism_conditions import IDEAL, Conditions
 
-from ..builders.orientation import GroundPoints, ImageMeasurements, Metadata, OrientationJob, orient_image
+from ..adjustment.checkpoints import Checkpoints
+from ..builders.orientation import (GroundPoints, ImageMeasurements, Metadata, OrientationJob, OrientationResult,
+                                    orient_image)
 from ..output.summaries import markdown_table
 
 MODELS = models_of(POSITION_ROTATION)
@@ -30,11 +35,12 @@ COLUMNS = ("experiment", "view", "distribution", "model", "seed", "n_gcp", "n_ch
 ARCSEC = np.radians(1.0 / 3600.0)
 
 
-def experiment_number(view, distribution, model):
+def experiment_number(view: str, distribution: int, model: str) -> int:
     return VIEW_ORDER.index(view) * 16 + (distribution - 1) * 8 + MODELS.index(model) + 1
 
 
-def scene_job(scene, view, model, distribution, constraints=None):
+def scene_job(scene: PrismScene, view: str, model: str, distribution: int,
+              constraints: dict[str, float] | None = None) -> OrientationJob:
     """OrientationJob for one experiment on a simulated PRISM scene (`constraints`: values of
     the model's absolute constraints, orientation.constrain_attitude)."""
     img = scene.images[view]
@@ -50,9 +56,9 @@ def scene_job(scene, view, model, distribution, constraints=None):
                           [scene.point_ids[i] for i in chk], meta, constraints=constraints)
 
 
-def experiment_row(result, view, distribution, model, seed):
+def experiment_row(result: OrientationResult, view: str, distribution: int, model: str, seed: int) -> dict[str, Any]:
     px = result.pixel_size
-    cp = result.checkpoints
+    cp = cast(Checkpoints, result.checkpoints)        # a scene job has checkpoints (its distribution's)
     return dict(
         experiment=experiment_number(view, distribution, model), view=view, distribution=distribution,
         model=model, seed=seed, n_gcp=result.n_gcp, n_check=len(cp.ids), redundancy=result.redundancy,
@@ -65,15 +71,17 @@ def experiment_row(result, view, distribution, model, seed):
         iterations=len(result.iterations), condition=result.condition)
 
 
-def _kappa_term(result, k):
+def _kappa_term(result: OrientationResult, k: int) -> float:
     """Estimated kappa rate (k = 3, d1 or a4) or quadratic term (k = 4, d2 or b4) ["/s, "/s^2]
     (the attitude block's units are rad/s and rad/s^2 for every model); NaN when absent."""
     att = result.blocks["attitude"].values
     return float(att[k] / ARCSEC) if len(att) > k else float("nan")
 
 
-def run_experiments(seeds=(0,), models=MODELS, views=VIEW_ORDER, distributions=(1, 2), progress=None,
-                    conditions=IDEAL, constraints=None):
+def run_experiments(seeds: Iterable[int] = (0,), models: Sequence[str] = MODELS, views: Sequence[str] = VIEW_ORDER,
+                    distributions: Sequence[int] = (1, 2), progress: Callable[[dict[str, Any]], object] | None = None,
+                    conditions: Conditions = IDEAL,
+                    constraints: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """Rows (dicts with COLUMNS) of the experiment matrix for every seed, on the scene of
     `conditions` (scenarios.prism_conditions.Conditions); `constraints`: scene_job's."""
     rows = []
@@ -90,7 +98,7 @@ def run_experiments(seeds=(0,), models=MODELS, views=VIEW_ORDER, distributions=(
     return rows
 
 
-def summarize(rows):
+def summarize(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Mean and standard deviation over seeds of every numeric figure, per experiment."""
     out = []
     for e in sorted({r["experiment"] for r in rows}):
@@ -114,13 +122,14 @@ ACCURACY = ("experiment", "view", "distribution", "model", "seed", "n_check", "r
             "t_XL", "t_YL", "t_critical")
 
 
-def _chi2_words(r):
+def _chi2_words(r: Mapping[str, Any]) -> str:
     if r["chi2"] > r["chi2_critical"]:
         return "rejected (too large)"
     return "rejected (too small)" if r["chi2"] < r["chi2_lower"] else "accepted"
 
 
-def experiments_markdown(rows, summary=None, preface=(), study=""):
+def experiments_markdown(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]] | None = None,
+                         preface: Sequence[str] = (), study: str = "") -> str:
     """The experiment matrix in the shape of the PRISM paper (Rodrigues, Mitishita & Ferreira,
     "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma") Tables 4/8
     (adjustment), 5/9 (checkpoint RMSE) and 6/10 (t tests), plus mean/spread over seeds when
@@ -154,7 +163,8 @@ def experiments_markdown(rows, summary=None, preface=(), study=""):
     return "\n".join(out)
 
 
-def write_experiments(folder, rows, summary, preface=(), study=""):
+def write_experiments(folder: str, rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]],
+                      preface: Sequence[str] = (), study: str = "") -> None:
     atomic_write_text(os.path.join(folder, "experiments.csv"), csv_text(rows, COLUMNS))
     if summary and summary[0]["n_seeds"] > 1:
         cols = list(summary[0].keys())

@@ -5,13 +5,13 @@ this room configure it (graphs.experiments.prism, calibration_runs, band_runs, j
 through the job writers of graphs.jobs.write.
 """
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from pbcal.factors.interior import CCD, CCD_NAMES, INTERIOR, NAMES as IOP_NAMES
 from pbcal.factors.jitter import ANGLES, JITTER
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 from pbcal.measure import min_chip_side
-from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.calibration_field import FieldPass, simulate_calibration_field
 from pbcal.scenarios.chip_field import write_field_chips
 from pbcal.scenarios.jitter import IFOV
 from pbcal.scenarios.multispectral import sensor_definition, simulate_band_field
@@ -25,18 +25,19 @@ from .jitter_runs import AXES, CASES, PRIOR_SIGMA_PX, case_scene, jitter_series
 from .montecarlo import prism_truth
 from .prism import scene_job
 from ..adjustment.keys import block_label, labelled
-from ..jobs.write import (write_calibration_job, write_jitter_job, write_orientation_job, write_product_job,
+from ..builders.calibration import OAImage
+from ..jobs.write import (Folder, write_calibration_job, write_jitter_job, write_orientation_job, write_product_job,
                           write_strip_job, write_truth)
 
 
-def _prism(folder, seed, view="nadir", model="K1", distribution=1):
+def _prism(folder: Folder, seed: int, view: str = "nadir", model: str = "K1", distribution: int = 1) -> str:
     job = scene_job(simulate_prism_scene(seed), view, model, distribution)
     path = write_orientation_job(folder, job, view, f"prism-{view}-{model}-seed{seed}")
     write_truth(folder, prism_truth(model, view, distribution)[1])
     return path
 
 
-def _calibration(folder, seed, chips=False, **_):
+def _calibration(folder: Folder, seed: int, chips: bool = False, **_: object) -> str:
     """The calibration field's job; with `chips`, its observations to be measured on image
     chips (chips/, chips.csv; `pbcal measure chips.csv -o measured.csv`) instead of given."""
     fld = simulate_calibration_field(seed)
@@ -51,7 +52,7 @@ def _calibration(folder, seed, chips=False, **_):
     return path
 
 
-def _image_truth(passes, images):
+def _image_truth(passes: Sequence[FieldPass], images: Sequence[OAImage]) -> dict[str, float]:
     """{label.name: truth} of the trajectory and attitude blocks of simulated calibration images."""
     truth = {}
     for p, im in zip(passes, images):
@@ -60,7 +61,7 @@ def _image_truth(passes, images):
     return truth
 
 
-def write_multispectral_job(folder, seed=0):
+def write_multispectral_job(folder: Folder, seed: int = 0) -> str:
     """The calibration job of the simulated PAN + 4-band field (scenarios.multispectral,
     graphs.experiments.band_runs.band_job: band alignment free, the PAN camera fixed at its calibration)
     with its truth.json; the band column in observations.csv, the bands in [sensor]."""
@@ -74,16 +75,16 @@ def write_multispectral_job(folder, seed=0):
     return path
 
 
-def _strip(folder, seed, **_):
+def _strip(folder: Folder, seed: int, **_: object) -> str:
     return write_strip_job(folder, simulate_triplet_strip(seed), f"prism-triplet-strip-seed{seed}")
 
 
-def _pleiades(folder, seed, **_):
+def _pleiades(folder: Folder, seed: int, **_: object) -> str:
     return write_product_job(folder, simulate_product_control(seed=seed), f"pleiades-2018-control-seed{seed}",
                              "PHRDIMAP_P1BP--2018122638935449CP.XML")
 
 
-def _jitter(folder, seed, **_):
+def _jitter(folder: Folder, seed: int, **_: object) -> str:
     """The staggered PRISM jitter scene (scenarios.jitter, 4000 lines) with the PRISM-like
     6.5 Hz jitter of `pbcal experiments jitter` (graphs.experiments.jitter_runs, case prism-6.5hz), its
     [images.jitter] that experiment's design (jitter_series: knots at the Nyquist spacing of

@@ -24,6 +24,8 @@ with the same per axis (column, line). The requirement: bias <= 0.05 px at SNR >
 and ratio in [0.8, 1.25] (column `meets`). Chips that fail to measure are counted (`failed`).
 """
 
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -43,11 +45,12 @@ COLUMNS = ("method", "target", "snr", "size_px", "width_px", "n", "failed", "bia
            "mean_sigma_column_px", "mean_sigma_line_px", "meets")
 
 
-def bar_width(size_px):
+def bar_width(size_px: float) -> float:
     return max(2.0, size_px / 8)
 
 
-def run_case(method, target, size_px, snr, n, rng):
+def run_case(method: str, target: str, size_px: float, snr: float, n: int,
+             rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
     """(errors (k, 2), covariances (k, 2, 2), failures) over n simulated chips."""
     width = bar_width(size_px) if target != "circle" else 0.0
     side = min_chip_side(target, size_px, width)
@@ -66,9 +69,10 @@ def run_case(method, target, size_px, snr, n, rng):
     return np.array(E).reshape(-1, 2), np.array(S).reshape(-1, 2, 2), failed
 
 
-def summary_row(method, target, size_px, snr, E, S, failed):
+def summary_row(method: str, target: str, size_px: float, snr: float, E: np.ndarray, S: np.ndarray,
+                failed: int) -> dict[str, Any]:
     """One row of targets.csv (module docstring)."""
-    row = {"method": method, "target": target, "snr": snr, "size_px": float(size_px),
+    row: dict[str, Any] = {"method": method, "target": target, "snr": snr, "size_px": float(size_px),
            "width_px": bar_width(size_px) if target != "circle" else 0.0, "n": len(E), "failed": failed}
     if not len(E):
         return {**row, **{c: float("nan") for c in COLUMNS[7:-1]}, "meets": "no"}
@@ -86,7 +90,8 @@ def summary_row(method, target, size_px, snr, E, S, failed):
     return row
 
 
-def target_experiments(n=200, seed=0, progress=None):
+def target_experiments(n: int = 200, seed: int = 0,
+                       progress: Callable[[dict[str, Any]], object] | None = None) -> list[dict[str, Any]]:
     rows = []
     for method, target, sizes in CASES:
         for size in sizes:
@@ -98,7 +103,7 @@ def target_experiments(n=200, seed=0, progress=None):
     return rows
 
 
-def targets_markdown(rows, n, seed):
+def targets_markdown(rows: Sequence[Mapping[str, Any]], n: int, seed: int) -> str:
     meets = sum(r["meets"] == "yes" for r in rows)
     return "\n".join([
         "# Target measurement on simulated chips\n",
