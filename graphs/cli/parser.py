@@ -75,7 +75,8 @@ def count(text: str) -> int:
     return n
 
 
-def _command(sub: "argparse._SubParsersAction[argparse.ArgumentParser]", name: str, handler: str, **kw: Any) -> argparse.ArgumentParser:
+def _command(sub: "argparse._SubParsersAction[argparse.ArgumentParser]", name: str, handler: str,
+             **kw: Any) -> argparse.ArgumentParser:
     """A sub-command whose handler is ``handler`` ("module.function" of pbcal.graphs.cli)."""
     p = sub.add_parser(name, **kw)
     p.set_defaults(handler=handler)

@@ -15,21 +15,27 @@ misalignment itself dominates).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any, cast
 
 import gtsam
 import numpy as np
 
 from pbcal.factors.band_alignment import BAND, BAND_NAMES, band_block
+from pbcal.factors.focal_plane import Camera
 from pbcal.factors.frames import ecef_to_geodetic
-from pbcal.factors.parameters import FREE
-from pbcal.scenarios.multispectral import simulate_band_field
+from pbcal.factors.parameters import FREE, ParameterBlock, ValueSpec
+from pbcal.factors.sensor_model import ImageModel
+from pbcal.scenarios.calibration_field import CalibrationField
+from pbcal.scenarios.multispectral import BandField, simulate_band_field
 
-from ..adjustment.result import solve_adjustment
+from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import assemble
 from ..adjustment.ground import initial_tie_points
 from ..adjustment.keys import block_label, labelled, parameter_label, parse_label
-from ..builders.calibration import CalibrationResult, calibrate, calibration_adjustment
+from ..adjustment.variables import Solution
+from ..builders.calibration import CalibrationJob, CalibrationResult, calibrate, calibration_adjustment
 from .calibration_runs import CalibrationConfig, add_seed, camera_blocks, field_job, seed_statistics
 from ..builders.orientation import ImageMeasurements
 from ..output.summaries import markdown_table
@@ -52,7 +58,7 @@ class BandConfig:
     camera: str = "fixed"
 
 
-def band_blocks(camera, config, values=None):
+def band_blocks(camera: Camera, config: BandConfig, values: Sequence[ValueSpec] | None = None) -> list[ParameterBlock]:
     """One band-alignment block per band; the reference band's fixed at zero."""
     out = [band_block()]
     for b in range(1, len(camera.band_names)):
@@ -60,31 +66,32 @@ def band_blocks(camera, config, values=None):
     return out
 
 
-def band_job(bf, config=None):
+def band_job(bf: BandField, config: BandConfig | None = None) -> CalibrationJob:
     """CalibrationJob of the band field: the PAN targets and the band-to-band features of
     every pass (the features are tie points: they have no ground coordinates)."""
     config = config or BandConfig()
-    fld = bf.field
+    fld = cast(CalibrationField, bf.field)          # scenarios types the PAN field and the camera as object
+    camera = cast(Camera, bf.camera)
     if config.camera == "fixed":
-        blocks = camera_blocks(bf.camera, CalibrationConfig(interior={}, ccd={}, mounting={}), fld.truth_interior,
+        blocks = camera_blocks(camera, CalibrationConfig(interior={}, ccd={}, mounting={}), fld.truth_interior,
                                fld.truth_ccds, fld.truth_mounting)
     elif config.camera == "joint":
-        blocks = camera_blocks(bf.camera, CalibrationConfig(), mounting_values=fld.lab_mounting)
+        blocks = camera_blocks(camera, CalibrationConfig(), mounting_values=fld.lab_mounting)
     else:
         raise ValueError(f"band run: camera must be 'fixed' or 'joint', not {config.camera!r}")
     job = field_job(fld, blocks=blocks)
-    job.camera = bf.camera
+    job.camera = camera
     for img in job.images:
         m, o = img.measurements, bf.features[img.name]
         img.measurements = ImageMeasurements(
             list(m.point_ids) + [bf.feature_ids[i] for i in o["point"]], np.concatenate([m.ccd, o["ccd"]]),
             np.concatenate([m.C, o["C"]]), np.concatenate([m.L, o["L"]]), np.concatenate([m.sigma_px, o["sigma_px"]]),
             np.concatenate([np.zeros(len(m.point_ids), dtype=int), o["band"]]))
-    job.bands = band_blocks(bf.camera, config)
+    job.bands = band_blocks(camera, config)
     return job
 
 
-def calibrate_bands(job, config):
+def calibrate_bands(job: CalibrationJob, config: BandConfig) -> CalibrationResult:
     """Solve a band job. Joint runs start from a preliminary solution: the laboratory mounting
     values are off by hundreds of arcsec (a kilometre on the ground), so the band-to-band tie
     points intersected with them lie hundreds of metres off, and from there the LM ended in a
@@ -101,7 +108,8 @@ def calibrate_bands(job, config):
     pre = calibrate(pre_job)
     asm = assemble(calibration_adjustment(job))
     ties = initial_tie_points(asm.adjustment, lambda img: pre.states[img.name], asm.models)
-    values, pre_values, pre_keys = gtsam.Values(), pre.solution.values, pre.solution.point_keys
+    pre_solution = cast(Solution, pre.solution)        # a solver's result carries its solution
+    values, pre_values, pre_keys = gtsam.Values(), pre_solution.values, pre_solution.point_keys
     points = {k: p for p, k in asm.point_keys.items()}
     for k in asm.values.keys():
         p = points.get(k)
@@ -113,15 +121,16 @@ def calibrate_bands(job, config):
     return CalibrationResult(**vars(solve_adjustment(asm)))
 
 
-def truth_of(bf):
+def truth_of(bf: BandField) -> dict[str, float]:
     """{label.name: truth} of the MS bands' alignment parameters."""
     out = {}
-    for b, name in enumerate(bf.camera.band_names[1:], 1):
+    for b, name in enumerate(cast(Camera, bf.camera).band_names[1:], 1):      # the PAN + MS camera
         out.update(labelled(block_label(BAND, None, False, band=name), BAND_NAMES, bf.truth_alignment[b]))
     return out
 
 
-def registration(bf, model, state, band, cov=None):
+def registration(bf: BandField, model: ImageModel, state: Mapping[str, np.ndarray], band: int,
+                 cov: np.ndarray | None = None) -> tuple[float, float]:
     """(misregistration RMS [band px], noise-limited expected value [band px]) of band `band`
     on the check features with `model` (the ImageModel of pass 0) at `state`; `cov`: the
     (4, 4) covariance of the band's alignment parameters (None: not estimated)."""
@@ -133,7 +142,7 @@ def registration(bf, model, state, band, cov=None):
     ip, ib = np.array([rp[p] for p in both]), np.array([rb[p] for p in both])
     _, _, h = ecef_to_geodetic(bf.X_check[both])
 
-    def band_position(st, C, L):
+    def band_position(st: Mapping[str, np.ndarray], C: np.ndarray, L: np.ndarray) -> np.ndarray:
         X = pan.image_to_ground(st, o["ccd"][ip], C, L, height=h)
         _, Cb, Lb = bm.ground_to_image(st, X)
         return np.stack([Cb, Lb], -1)
@@ -156,7 +165,7 @@ def registration(bf, model, state, band, cov=None):
     return misreg, float(np.sqrt(np.mean(e2)))
 
 
-def band_covariance(res, name):
+def band_covariance(res: AdjustmentResult, name: str) -> np.ndarray:
     """(4, 4) unscaled covariance of band `name`'s alignment parameters (zeros where fixed)."""
     index = {n: i for i, n in enumerate(res.parameter_names)}
     block = block_label(BAND, None, False, band=name)
@@ -169,11 +178,14 @@ def band_covariance(res, name):
     return cov
 
 
-def run_band_seeds(seeds, config=None, progress=None):
+def run_band_seeds(seeds: Iterable[int], config: BandConfig | None = None,
+                   progress: Callable[[int, CalibrationResult], object] | None = None
+                   ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """bands rows (band, parameter, truth, mean_estimate, mean_sigma, mean_norm_err,
     std_norm_err, seeds) and registration rows (band, misreg_before_px, misreg_after_px,
     misreg_expected_px), each a mean over the seeds."""
-    rows, reg = {}, {}
+    rows: dict[str, dict[str, Any]] = {}
+    reg: dict[str, list[tuple[float, float, float]]] = {}
     config = config or BandConfig()
     for seed in seeds:
         bf = simulate_band_field(seed, **FIELDS[config.camera])
@@ -185,7 +197,7 @@ def run_band_seeds(seeds, config=None, progress=None):
         image = job.images[0].name
         model, after = res.models[image], res.states[image]
         before = {**after, BAND: np.zeros_like(after[BAND])}
-        for b, name in enumerate(bf.camera.band_names[1:], start=1):
+        for b, name in enumerate(cast(Camera, bf.camera).band_names[1:], start=1):      # the PAN + MS camera
             m_before, _ = registration(bf, model, before, b)
             m_after, expected = registration(bf, model, after, b, band_covariance(res, name))
             reg.setdefault(name, []).append((m_before, m_after, expected))
@@ -212,7 +224,8 @@ REGISTRATION_COLUMNS = ("band", "misreg_before_px", "misreg_after_px", "misreg_e
 ZY3_MS_REGISTRATION_PX = 0.15     # ZY-3 multispectral band-to-band registration after calibration (published)
 
 
-def verdicts(rows, registration_rows):
+def verdicts(rows: Sequence[Mapping[str, Any]],
+             registration_rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, bool]]:
     """The acceptance checks, as (statement, passed) pairs: normalised errors consistent
     with N(0, 1) (|mean| <= 3 / sqrt(n); std inside the two-sided 99.7 % chi-square interval
     of a sample std of n values; at most the 0.27 % expected share of |z| > 3, with slack of
@@ -237,7 +250,8 @@ def verdicts(rows, registration_rows):
     return out
 
 
-def band_markdown(rows, registration_rows, config):
+def band_markdown(rows: Sequence[Mapping[str, Any]], registration_rows: Sequence[Mapping[str, Any]],
+                  config: BandConfig) -> str:
     checks = verdicts(rows, registration_rows)
     after = ", ".join(f"{r['band']} {r['misreg_after_px']:.3f}" for r in registration_rows)
     return "\n".join([
