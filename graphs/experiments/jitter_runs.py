@@ -41,7 +41,9 @@ nees_coefficients_low, _high): the two-sided 99 % band, chi2(0.005 / 0.995; S n)
 for S seeds.
 """
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 from scipy.signal import hilbert
@@ -49,13 +51,17 @@ from scipy.stats import chi2
 
 from pbcal.factors.band_alignment import BAND, BAND_NAMES, band_block, time_of
 from pbcal.factors.ephemeris import ATTITUDE_CORRECTION, TIME_OFFSET, CorrectedPlatform
+from pbcal.factors.focal_plane import Camera
 from pbcal.factors.interior import ccd_blocks, interior_block
 from pbcal.factors.parameters import FREE
 from pbcal.factors.jitter import (JITTER, AttitudeSpline, GaussMarkovPSD, HarmonicJitter, JitterDesignError, JitterSeries,
                                   parallax_pairs)
-from pbcal.scenarios.jitter import IFOV, band_limited, simulate_band_jitter_scene, simulate_jitter_scene, sinusoid
+from pbcal.factors.platforms import Platform
+from pbcal.factors.sensor_model import ImageModel
+from pbcal.scenarios.jitter import (IFOV, JitterScene, band_limited, simulate_band_jitter_scene, simulate_jitter_scene,
+                                    sinusoid)
 
-from ..adjustment.result import solve_adjustment
+from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from ..adjustment.jitter_graph import knot_index
@@ -104,34 +110,36 @@ CASES = {
 }
 
 
-def case_scene(case, seed, n_lines):
+def case_scene(case: Case, seed: int, n_lines: int) -> JitterScene:
     """The simulated scene of a case (scenarios.jitter), `seed` the noise."""
     if case.parallax == "ccds":
         return simulate_jitter_scene(case.jitter, seed, n_lines=n_lines)
     return simulate_band_jitter_scene(case.jitter, seed, n_lines=n_lines, misaligned=case.free_alignment)
 
 
-def jitter_series(scene, band_hz, sigma_rad, oversample=OVERSAMPLE, axes=AXES):
+def jitter_series(scene: JitterScene, band_hz: float, sigma_rad: float, oversample: float = OVERSAMPLE,
+                  axes: Sequence[str] = AXES) -> JitterSeries:
     """JitterSeries over the span of the scene's parallax pairs: stated PSD (stationary
     sigma, corner band_hz) and knots at the band's Nyquist spacing / oversample."""
     psd = GaussMarkovPSD.with_sigma(sigma_rad, band_hz)
-    tau = time_of(scene.camera, scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
+    tau = time_of(cast(Camera, scene.camera), scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
     rows, _ = parallax_pairs(scene.obs["ids"], tau)
     tau = tau[rows]
     spline = AttitudeSpline.covering(tau.min(), tau.max(), psd.nyquist_spacing() / oversample)
     return JitterSeries(spline, spline.blocks(axes), psd)
 
 
-def jitter_adjustment(scene, series=None, free_alignment=False):
+def jitter_adjustment(scene: JitterScene, series: JitterSeries | None = None,
+                      free_alignment: bool = False) -> Adjustment:
     """The Adjustment of the scene: corrected metadata platform, optionally with jitter
     knots; with `free_alignment` every non-reference band's alignment is estimated (free,
     from zero)."""
-    cam = scene.camera
+    cam = cast(Camera, scene.camera)            # scenarios types the camera and the reference platform as object
     bands = None
     if free_alignment:
         bands = [band_block()] + [band_block(modes={n: FREE for n in BAND_NAMES}) for _ in cam.band_names[1:]]
     att, dtb = correction_blocks()
-    platform = CorrectedPlatform(scene.reference, 0.5 * (cam.n_lines - 1) * cam.line_period)
+    platform = CorrectedPlatform(cast(Platform, scene.reference), 0.5 * (cam.n_lines - 1) * cam.line_period)
     o = scene.obs
     m = ImageMeasurements(o["ids"], o["ccd"], o["C"], o["L"], o["sigma"], o["band"])
     img = ImageBlocks(IMAGE, cam.name, platform, {ATTITUDE_CORRECTION: att, TIME_OFFSET: dtb}, m, jitter=series)
@@ -140,7 +148,7 @@ def jitter_adjustment(scene, series=None, free_alignment=False):
                       what="jitter adjustment")
 
 
-def misregistration(scene, model, state):
+def misregistration(scene: JitterScene, model: ImageModel, state: Mapping[str, np.ndarray]) -> float:
     """RMS over the check pairs of |(p_b - p_a) - (true_b - true_a)| in reference-band
     pixels (each band's displacement scaled by its pixel size over the reference's)."""
     cp = scene.check_pairs
@@ -155,13 +163,14 @@ def misregistration(scene, model, state):
     return float(np.sqrt(np.mean(np.sum((d[1] - d[0]) ** 2, 1))))
 
 
-def _fit_sinusoid(tau, y, f):
+def _fit_sinusoid(tau: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float]:
     A = np.stack([np.sin(2 * np.pi * f * tau), np.cos(2 * np.pi * f * tau), np.ones_like(tau), tau, tau ** 2], 1)
     a, b = np.linalg.lstsq(A, y, rcond=None)[0][:2]
     return np.hypot(a, b), np.arctan2(b, a)
 
 
-def axis_errors(jitter, spline, knots, tau):
+def axis_errors(jitter: HarmonicJitter, spline: AttitudeSpline, knots: np.ndarray,
+                tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Signed amplitude errors [%] and phase errors [deg] (n_axes,) of the injected axes
     (module docstring)."""
     est = spline.angles({JITTER: knots}, tau)[0]
@@ -181,7 +190,8 @@ def axis_errors(jitter, spline, knots, tau):
     return np.array(amp), np.array(phase)
 
 
-def knot_nees(res, series, jitter, gauge_free=True):
+def knot_nees(res: AdjustmentResult, series: JitterSeries, jitter: HarmonicJitter,
+              gauge_free: bool = True) -> tuple[float, int]:
     """e' P^+ e of the knots and its dimension (module docstring): with `gauge_free`, of
     the knots less each axis' bias and drift; otherwise of every coefficient."""
     truth = series.spline.fit(lambda t: jitter.value(t)[0])
@@ -201,10 +211,10 @@ def knot_nees(res, series, jitter, gauge_free=True):
     return float(z @ z), int(keep.size)
 
 
-def alignment_nees(res, scene):
+def alignment_nees(res: AdjustmentResult, scene: JitterScene) -> tuple[float, int]:
     """e' P^-1 e of the estimated band-alignment parameters, e = estimated - true
     (scene.state[BAND]), P their unscaled covariance, and its dimension."""
-    names = scene.camera.band_names
+    names = cast(Camera, scene.camera).band_names         # the scene's camera
     idx = [i for i, p in enumerate(res.parameter_ids) if p.block.kind == BAND]
     est = res.estimates()
     e = np.array([est[res.parameter_ids[i].label][0]
@@ -213,7 +223,7 @@ def alignment_nees(res, scene):
     return float(e @ np.linalg.solve(res.covariance[np.ix_(idx, idx)], e)), e.size
 
 
-def _checkpoint_rmse(res):
+def _checkpoint_rmse(res: AdjustmentResult) -> float:
     cp = res.image_checkpoints[IMAGE]
     return float(np.hypot(cp.rmse_e, cp.rmse_n))
 
@@ -224,20 +234,21 @@ NEES_COLUMNS = {"knots": ("knot_nees", "nees_low", "nees_high"),
                 "alignment": ("alignment_nees", "alignment_nees_low", "alignment_nees_high")}
 
 
-def run_case(name, seeds, n_lines=4000, progress=None, figure=True):
+def run_case(name: str, seeds: Sequence[int], n_lines: int = 4000, progress: Callable[[str], object] | None = None,
+             figure: bool = True) -> dict[str, Any]:
     """One row of jitter.csv (module docstring); with `figure`, row["png"]: the jitter plot
     of the first seed (graphs.output.jitter_plots, base64 PNG)."""
     case = CASES[name]
     jitter = case.jitter
     rms = np.sqrt(np.sum(np.asarray(jitter.amplitudes) ** 2, axis=0) / 2.0)      # per axis [rad]
     amp_px = float(np.sqrt(2.0) * rms.max() / IFOV)     # the amplitude of a single sinusoid
-    row = dict(case=name, frequency_hz=case.frequency_hz, amplitude_px=amp_px, band_hz=case.band_hz,
-               seeds=len(seeds), parallax=case.parallax, free_alignment=case.free_alignment)
-    acc = {k: [] for k in ("amp", "phase", "mb", "ma", "cb", "ca", *NEES_COLUMNS)}
+    row: dict[str, Any] = dict(case=name, frequency_hz=case.frequency_hz, amplitude_px=amp_px, band_hz=case.band_hz,
+                               seeds=len(seeds), parallax=case.parallax, free_alignment=case.free_alignment)
+    acc: dict[str, list[Any]] = {k: [] for k in ("amp", "phase", "mb", "ma", "cb", "ca", *NEES_COLUMNS)}
     for seed in seeds:
         scene = case_scene(case, seed, n_lines)
         series = jitter_series(scene, case.band_hz, PRIOR_SIGMA_PX * IFOV)
-        tau = time_of(scene.camera, scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
+        tau = time_of(cast(Camera, scene.camera), scene.obs["band"], np.asarray(scene.obs["L"], dtype=float))
         dt = np.abs(parallax_pairs(scene.obs["ids"], tau)[1])
         row.update(knot_spacing_s=series.spline.spacing, n_knots=series.spline.n_knots,
                    time_separation_s=float(np.min(dt[dt > 0])), time_separation_max_s=float(dt.max()))
