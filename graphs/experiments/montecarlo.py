@@ -30,8 +30,10 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from scipy import stats
@@ -41,18 +43,24 @@ from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 from ..adjustment.keys import block_label, labelled
 from ..output.progress import Progress
 from pbcal.factors.domain import ModelDomainError
+from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.factors.interior import CCD_NAMES, ccd_blocks
 from pbcal.factors.parameters import FREE, WEIGHTED
 from pbcal.factors.platforms import platform
 from pbcal.factors.sensor_model import ImageModel
-from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.calibration_field import CalibrationField, simulate_calibration_field
 from pbcal.scenarios.prism import simulate_prism_scene
 from .calibration_runs import CalibrationConfig, camera_blocks, field_job, truth_of
 from .prism import scene_job
 from ..adjustment.estimability import SingularDesignError
+from ..adjustment.keys import ParameterId
 from ..adjustment.optimizer import OptimizationError
+from ..adjustment.result import AdjustmentResult
 from ..builders.calibration import calibrate
-from ..builders.orientation import ImageMeasurements, orient_image
+from ..builders.orientation import ImageMeasurements, OrientationJob, orient_image
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 
 @dataclass
@@ -68,15 +76,15 @@ class Trial:
     sigma0_sq: float
 
 
-def _blocks(ids):
+def _blocks(ids: Sequence[ParameterId]) -> dict[str, list[int]]:
     """{block label: [indices]} of keys.ParameterId `ids`."""
-    out = {}
+    out: dict[str, list[int]] = {}
     for i, p in enumerate(ids):
         out.setdefault(p.block.label, []).append(i)
     return out
 
 
-def trial_from(seed, result, truth):
+def trial_from(seed: int, result: AdjustmentResult, truth: Mapping[str, float]) -> Trial:
     """Trial of a result (parameter_names, covariance, estimates()) against truth
     {label.name: value}."""
     names = [n for n in result.parameter_names if n in truth]
@@ -96,7 +104,7 @@ def trial_from(seed, result, truth):
 
 # --- scenarios ------------------------------------------------------------------------
 
-def field_truth(fld):
+def field_truth(fld: CalibrationField) -> dict[str, float]:
     t = dict(truth_of(fld))
     for p in fld.passes:
         for role in (TRAJECTORY, ATTITUDE):
@@ -105,7 +113,7 @@ def field_truth(fld):
     return t
 
 
-def weighted_bending_config():
+def weighted_bending_config() -> CalibrationConfig:
     """calibration_runs' default configuration with the CCD bendings weighted by a
     laboratory prior of 1e-3 rad (truth <= 5e-4 rad). With the bendings free, CCD 3 (38
     observations at the field edge) has sigma(delta) ~ 6e-3 rad, and on some seeds an LM
@@ -114,7 +122,7 @@ def weighted_bending_config():
                              ccd_sigma={"delta": 1e-3})
 
 
-def field_trial(seed, config="weighted-bending"):
+def field_trial(seed: int, config: CalibrationConfig | str | None = "weighted-bending") -> Trial | None:
     """Trial of the calibration field for `seed`; config: a CalibrationConfig, None (the
     default configuration) or "weighted-bending" (weighted_bending_config; the bending
     priors' values are drawn per seed as truth + N(0, 1e-3 rad)). A solve that fails
@@ -148,7 +156,8 @@ def field_trial(seed, config="weighted-bending"):
 
 
 @functools.lru_cache(maxsize=8)
-def prism_truth(model, view="nadir", distribution=1):
+def prism_truth(model: str, view: str = "nadir", distribution: int = 1
+                ) -> tuple[OrientationJob, dict[str, float], ImageModel, np.ndarray, np.ndarray, np.ndarray]:
     """(exact job, truth {label.name: value}, ImageModel, X_true, C, L) of a PRISM image whose
     truth is `model` fitted to the noise-free physical scene (tests/conftest.model_truth)."""
     import dataclasses
@@ -159,14 +168,16 @@ def prism_truth(model, view="nadir", distribution=1):
     job = scene_job(s, view, model, distribution)
     job = dataclasses.replace(job, local_origin=np.mean(s.X_true[s.distributions[distribution][0]], axis=0))
     fit = orient_image(job)
-    m = ImageModel(job.camera, platform(model), fit.frame)
-    ccd, C, L = m.ground_to_image(fit.state(), fit.frame.from_ecef(s.X_true))
+    frame = cast(EcefFrame | TopocentricFrame, fit.frame)      # orientation sets it
+    m = ImageModel(job.camera, platform(model), frame)
+    ccd, C, L = m.ground_to_image(fit.state(), frame.from_ecef(s.X_true))
     exact = dataclasses.replace(job, measurements=ImageMeasurements(job.measurements.point_ids, ccd, C, L,
                                                                     np.ones(C.shape)))
     return exact, {k: v for k, (v, _) in fit.estimates().items()}, m, s.X_true, C, L
 
 
-def prism_job(model, seed, sigma_px=1.0, sigma_ground=0.5, view="nadir", distribution=1):
+def prism_job(model: str, seed: int, sigma_px: float = 1.0, sigma_ground: float = 0.5, view: str = "nadir",
+              distribution: int = 1) -> tuple[OrientationJob, dict[str, float]]:
     """A noisy job of the model-truth PRISM scene for `seed` (noise as conftest.noisy_job)."""
     import dataclasses
 
@@ -181,12 +192,12 @@ def prism_job(model, seed, sigma_px=1.0, sigma_ground=0.5, view="nadir", distrib
     return dataclasses.replace(job, measurements=meas, ground=ground), truth
 
 
-def prism_trial(seed, model="ON1", sigma_px=1.0, sigma_ground=0.5):
+def prism_trial(seed: int, model: str = "ON1", sigma_px: float = 1.0, sigma_ground: float = 0.5) -> Trial:
     job, truth = prism_job(model, seed, sigma_px, sigma_ground)
     return trial_from(seed, orient_image(job), truth)
 
 
-def scenario_function(scenario, **kw):
+def scenario_function(scenario: str, **kw: Any) -> Callable[[int], Trial | None]:
     """Picklable seed -> Trial function of a scenario name ("field", "prism:<model>")."""
     if scenario == "field":
         return functools.partial(field_trial, **kw)
@@ -197,7 +208,8 @@ def scenario_function(scenario, **kw):
 
 # --- execution ------------------------------------------------------------------------
 
-def run_trials(fn, seeds, workers=None, scheduler=None, progress=False):
+def run_trials(fn: Callable[[int], Trial | None], seeds: Iterable[int], workers: int | None = None,
+               scheduler: str | Client | None = None, progress: bool = False) -> list[Trial | None]:
     """[fn(seed) for seed in seeds], ordered by seed: serial (workers=1), local processes
     (default: os.cpu_count()) or a Dask cluster (`scheduler`: address or Client). With
     `progress`, the seeds done go to stderr (graphs.output.progress)."""
@@ -208,8 +220,9 @@ def run_trials(fn, seeds, workers=None, scheduler=None, progress=False):
         return _run_trials(fn, seeds, workers, scheduler, lambda k: bar.step(f"Monte-Carlo: {k}/{len(seeds)} seeds"))
 
 
-def _run_trials(fn, seeds, workers, scheduler, done):
-    out = {}
+def _run_trials(fn: Callable[[int], Trial | None], seeds: Sequence[int], workers: int | None,
+                scheduler: str | Client | None, done: Callable[[int], object]) -> list[Trial | None]:
+    out: dict[int, Trial | None] = {}
     if scheduler is not None:
         from distributed import Client, as_completed as dask_completed
         client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
@@ -228,25 +241,26 @@ def _run_trials(fn, seeds, workers, scheduler, done):
             done(k)
     else:
         with ProcessPoolExecutor(workers or os.cpu_count()) as ex:
-            futures = {ex.submit(fn, s): s for s in seeds}
-            for k, f in enumerate(as_completed(futures), 1):
-                out[futures[f]] = f.result()
+            seed_of = {ex.submit(fn, s): s for s in seeds}
+            for k, f in enumerate(as_completed(seed_of), 1):
+                out[seed_of[f]] = f.result()
                 done(k)
     return [out[s] for s in seeds]
 
 
-def consistency(seeds, scenario="field", workers=None, scheduler=None, progress=False, **kw):
+def consistency(seeds: Iterable[int], scenario: str = "field", workers: int | None = None,
+                scheduler: str | Client | None = None, progress: bool = False, **kw: Any) -> list[Trial | None]:
     """Trials of `scenario` over `seeds` (see run_trials)."""
     return run_trials(scenario_function(scenario, **kw), seeds, workers, scheduler, progress)
 
 
-def nees_band(n_seeds, dof, level=0.99):
+def nees_band(n_seeds: int, dof: int, level: float = 0.99) -> tuple[float, float]:
     """Two-sided `level` band of the mean NEES over n_seeds: chi2(N d) quantiles / N."""
     lo, hi = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], n_seeds * dof)
     return float(lo / n_seeds), float(hi / n_seeds)
 
 
-def consistency_table(trials, level=0.99):
+def consistency_table(trials: Sequence[Trial | None], level: float = 0.99) -> list[dict[str, Any]]:
     """One row per block: block, dof, seeds, mean_nees, lower, upper, inside (failed
     solves, None trials, are left out: `seeds` counts the successful ones)."""
     trials = [t for t in trials if t is not None]
@@ -260,7 +274,8 @@ def consistency_table(trials, level=0.99):
     return rows
 
 
-def spread_table(trials, reference=None):
+def spread_table(trials: Sequence[Trial | None],
+                 reference: Mapping[str, float] | None = None) -> list[dict[str, Any]]:
     """Per parameter: standard deviation of the errors over seeds, mean reported sigma,
     their ratio, and (with reference {name: sigma}, e.g. a pre-analysis) reference / spread."""
     trials = [t for t in trials if t is not None]
