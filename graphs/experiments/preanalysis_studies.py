@@ -11,26 +11,29 @@ planned designs of the built-in simulated scenes).
 """
 
 import dataclasses
+from collections.abc import Sequence
+from typing import Any, cast
 
 import numpy as np
 
+from pbcal.factors.focal_plane import Camera
 from pbcal.factors.interior import INTERIOR
 from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.parameters import FREE
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
-from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.calibration_field import CalibrationField, simulate_calibration_field
 
 from ..adjustment.estimability import SingularDesignError
 from ..adjustment.optimizer import OptimizationError
 from ..analysis.preanalysis import preanalysis
 from ..analysis.uncertainty import covariance_products
 from ..builders.calibration import calibrate
-from ..builders.orientation import orient_image
+from ..builders.orientation import OrientationJob, orient_image
 from .calibration_runs import CalibrationConfig, camera_blocks, field_job
 from .montecarlo import prism_truth
 
 
-def planned_field(seed=0, passes=2):
+def planned_field(seed: int = 0, passes: int = 2) -> CalibrationField:
     """The calibration field as a plan: exact measurements, exact survey, metadata priors
     (orbit data, star tracker, laboratory mounting) at the truth; job sigmas 0.3 px, 0.1 m."""
     fld = simulate_calibration_field(seed, sigma_px=0.0, sigma_ground=0.0, passes=passes)
@@ -42,7 +45,8 @@ def planned_field(seed=0, passes=2):
     return fld
 
 
-def planned_prism(model="ON1", gcp_ids=None):
+def planned_prism(model: str = "ON1",
+                  gcp_ids: Sequence[str] | None = None) -> tuple[OrientationJob, list[str], np.ndarray]:
     """(plan job, all point ids, ECEF) of the model-truth PRISM image with exact survey;
     gcp_ids: the GCPs (default: distribution 1), every other point is a checkpoint."""
     job, _, _, X_true, _, _ = prism_truth(model)
@@ -52,7 +56,7 @@ def planned_prism(model="ON1", gcp_ids=None):
     return dataclasses.replace(job, ground=ground, gcp_ids=gcp, check_ids=[p for p in ids if p not in gcp]), ids, X_true
 
 
-def gcp_layout(ids, X, n, layout):
+def gcp_layout(ids: Sequence[str], X: np.ndarray, n: int, layout: str) -> list[str]:
     """n point ids of a layout: "spread" (farthest-point sampling from the point farthest
     from the centroid) or "central" (nearest to the centroid)."""
     if not 1 <= n <= len(ids):
@@ -69,7 +73,8 @@ def gcp_layout(ids, X, n, layout):
     return [ids[i] for i in chosen]
 
 
-def gcp_study(model="ON1", counts=(6, 9, 14, 23), layouts=("spread", "central")):
+def gcp_study(model: str = "ON1", counts: Sequence[int] = (6, 9, 14, 23),
+              layouts: Sequence[str] = ("spread", "central")) -> list[dict[str, Any]]:
     """Rows: model, layout, n_gcp, largest parameter sigma in units of the reported one
     at 23 GCPs is not meaningful across models, so the rows give the sigmas of every
     trajectory/attitude parameter and the mean / max expected horizontal ground sigma
@@ -77,7 +82,7 @@ def gcp_study(model="ON1", counts=(6, 9, 14, 23), layouts=("spread", "central"))
     A layout that cannot be analysed (ValueError: refused by validation, a singular design or
     the model's domain; OptimizationError: no convergence) gives a row with `error`."""
     _, ids, X = planned_prism(model)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for layout in layouts:
         for n in counts:
             gcp = gcp_layout(ids, X, n, layout)
@@ -89,7 +94,7 @@ def gcp_study(model="ON1", counts=(6, 9, 14, 23), layouts=("spread", "central"))
                 # domain: ValueError and its subclasses) or no convergence; a bug propagates
                 rows.append(dict(model=model, layout=layout, n_gcp=n, error=str(exc)))
                 continue
-            s = next(iter(pa.ground_sigma_enu.values()))
+            s = next(iter(cast(dict[str, np.ndarray], pa.ground_sigma_enu).values()))    # given points: computed
             h = np.hypot(s[:, 0], s[:, 1])
             rows.append(dict(model=model, layout=layout, n_gcp=n, mean_ground_sigma_m=float(h.mean()),
                              max_ground_sigma_m=float(h.max()), sigmas=pa.sigmas))
@@ -100,7 +105,8 @@ INTERIOR_SETS = (("df",), ("df", "K1"), ("x0", "y0"), ("x0", "y0", "df"), ("x0",
                  ("df", "K1", "K2"), ("df", "K1", "P1", "P2"))
 
 
-def interior_study(sets=INTERIOR_SETS, passes=(1, 2), max_correlation=0.99):
+def interior_study(sets: Sequence[Sequence[str]] = INTERIOR_SETS, passes: Sequence[int] = (1, 2),
+                   max_correlation: float = 0.99) -> list[dict[str, Any]]:
     """Rows: passes, interior set, estimable (rank/datum checks pass and no correlation
     above max_correlation among the interior parameters and with the rest), the largest
     |correlation| of an interior parameter and with what, the interior sigmas. The CCD
@@ -111,7 +117,8 @@ def interior_study(sets=INTERIOR_SETS, passes=(1, 2), max_correlation=0.99):
         fld = planned_field(passes=n_pass)
         for s in sets:
             cfg = CalibrationConfig(interior={n: FREE for n in s}, ccd={})
-            blocks = camera_blocks(fld.camera, cfg, fld.truth_interior, fld.truth_ccds, fld.lab_mounting)
+            blocks = camera_blocks(cast(Camera, fld.camera), cfg, fld.truth_interior, fld.truth_ccds,
+                                   fld.lab_mounting)                    # the field's camera
             row = dict(passes=n_pass, interior="+".join(s))
             try:
                 pa = preanalysis(field_job(fld, cfg, blocks=blocks), calibrate, points=([], np.zeros((0, 3))))

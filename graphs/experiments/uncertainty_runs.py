@@ -21,19 +21,25 @@ are plain functions; ``pbcal experiments blunders|consistency`` (graphs.cli) cal
 
 import dataclasses
 import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from pbcal.scenarios.atomic import atomic_write_text
-from pbcal.scenarios.calibration_field import simulate_calibration_field
+from pbcal.scenarios.calibration_field import CalibrationField, simulate_calibration_field
 from pbcal.factors.domain import ModelDomainError
 
-from ..builders.calibration import calibrate
-from .calibration_runs import field_job
+from ..builders.calibration import CalibrationJob, CalibrationResult, calibrate
+from .calibration_runs import CalibrationConfig, field_job
 from ..adjustment.optimizer import LMParams
+from ..adjustment.variables import Solution
 from ..analysis.reliability import checkpoints_at, data_snooping, planimetric_rmse, robust_resolve
 from pbcal.scenarios.files import csv_text
 from .montecarlo import consistency, consistency_table, weighted_bending_config
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 SIZES_PX = (5.0, 10.0, 20.0, 30.0, 50.0)
 FRACTION = 0.05
@@ -43,13 +49,14 @@ CONSISTENCY_COLUMNS = ("block", "dof", "seeds", "mean_nees", "lower", "upper", "
 EDGE_PX = 60.0
 
 
-def blunder_config():
+def blunder_config() -> CalibrationConfig:
     """The configuration of the blunder study: montecarlo.weighted_bending_config (the
     default with CCD bendings weighted by a 1e-3 rad laboratory prior)."""
     return weighted_bending_config()
 
 
-def inject_blunders(job, size_px, fraction=FRACTION, rng=None):
+def inject_blunders(job: CalibrationJob, size_px: float, fraction: float = FRACTION,
+                    rng: np.random.Generator | None = None) -> tuple[CalibrationJob, dict[str, set[int]]]:
     """(job with blunders, {image name: set of rows}): `fraction` of the image observations
     of GCPs (those in the adjustment; checkpoint measurements stay clean), chosen at random
     away from the image edges, get a blunder of size_px in a random direction; the CCD
@@ -68,7 +75,7 @@ def inject_blunders(job, size_px, fraction=FRACTION, rng=None):
     if n > len(pool):
         raise ValueError(f"{n} blunders asked for but only {len(pool)} observations are away from the edges")
     pick = [pool[i] for i in rng.choice(len(pool), n, replace=False)]
-    chosen = {}
+    chosen: dict[str, set[int]] = {}
     for name, r in pick:
         chosen.setdefault(name, set()).add(r)
     images = []
@@ -84,7 +91,7 @@ def inject_blunders(job, size_px, fraction=FRACTION, rng=None):
     return dataclasses.replace(job, images=images), chosen
 
 
-def solve(job):
+def solve(job: CalibrationJob) -> CalibrationResult:
     """calibrate(job); if a model refuses the values (ModelDomainError, e.g. a bending
     angle outside the interior model's range, reached outside an LM trial step, where the
     optimizer rejects it itself), retry once with a larger initial damping (lambda 1.0:
@@ -95,7 +102,8 @@ def solve(job):
         return calibrate(job, lm=LMParams(lambda_initial=1.0))
 
 
-def blunder_trial(fld, size_px, seed, alpha=0.001, kernels=()):
+def blunder_trial(fld: CalibrationField, size_px: float, seed: int, alpha: float = 0.001,
+                  kernels: Sequence[str] = ()) -> dict[str, Any]:
     """One field, one size class: dict with the BLUNDER_COLUMNS figures of this trial (and
     rmse_<kernel>_m / rmse_<kernel>_clean_m and the robust sigmas for every kernel)."""
     job = field_job(fld, blunder_config())
@@ -105,24 +113,28 @@ def blunder_trial(fld, size_px, seed, alpha=0.001, kernels=()):
     snoop = data_snooping(bad_job, solve, alpha=alpha)
     rejected = {(n, r) for n, r, _, _ in snoop.rejected}
     truth = {(n, r) for n, rows in chosen.items() for r in rows}
-    out = dict(size_px=size_px, seed=seed, injected=len(truth), detected=len(truth & rejected),
-               false_alarms=len(rejected - truth),
-               clean_observations=clean.n_obs - len(truth),
-               rmse_clean_m=planimetric_rmse(clean.checkpoints), rmse_blunders_m=planimetric_rmse(bad.checkpoints),
-               rmse_after_m=planimetric_rmse(snoop.result.checkpoints), solves=snoop.solves)
+    out: dict[str, Any] = dict(
+        size_px=size_px, seed=seed, injected=len(truth), detected=len(truth & rejected),
+        false_alarms=len(rejected - truth), clean_observations=clean.n_obs - len(truth),
+        rmse_clean_m=planimetric_rmse(clean.checkpoints), rmse_blunders_m=planimetric_rmse(bad.checkpoints),
+        rmse_after_m=planimetric_rmse(cast(CalibrationResult, snoop.result).checkpoints),    # solve's result
+        solves=snoop.solves)
     for k in kernels:
         for label, j, res in (("clean", job, clean), ("blunders", bad_job, bad)):
+            solution = cast(Solution, res.solution)         # a solver's result carries its solution
             try:
-                rob = robust_resolve(res.solution, k)
+                rob = robust_resolve(solution, k)
             except ModelDomainError:           # as solve: retry once with shorter first steps
-                rob = robust_resolve(res.solution, k, lm=LMParams(lambda_initial=1.0))
+                rob = robust_resolve(solution, k, lm=LMParams(lambda_initial=1.0))
             out[f"rmse_{k}_{label}_m"] = planimetric_rmse(checkpoints_at(j, rob.solution, rob.values))
             out[f"sigma_{k}_{label}"] = rob.sigmas()
         out["sigma_ls_clean"] = clean.sigmas()
     return out
 
 
-def run_blunders(seeds=(0,), sizes=SIZES_PX, alpha=0.001, kernels=(), progress=None):
+def run_blunders(seeds: Iterable[int] = (0,), sizes: Sequence[float] = SIZES_PX, alpha: float = 0.001,
+                 kernels: Sequence[str] = (),
+                 progress: Callable[[dict[str, Any]], object] | None = None) -> list[dict[str, Any]]:
     """Trials for every seed and size class (list of dicts, see blunder_trial)."""
     trials = []
     for seed in seeds:
@@ -137,7 +149,7 @@ def run_blunders(seeds=(0,), sizes=SIZES_PX, alpha=0.001, kernels=(), progress=N
     return trials
 
 
-def blunder_table(trials):
+def blunder_table(trials: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """One row per size class: sums of injected / detected / false alarms, mean RMSEs."""
     rows = []
     for s in sorted({t["size_px"] for t in trials}):
@@ -152,19 +164,20 @@ def blunder_table(trials):
     return rows
 
 
-def write_csv(path, rows, columns):
+def write_csv(path: str, rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> str:
     """Rows to a CSV file (atomically, floats to 6 significant digits)."""
     atomic_write_text(path, csv_text(rows, columns))
     return path
 
 
-def write_blunders(out, trials):
+def write_blunders(out: str, trials: Sequence[Mapping[str, Any]]) -> str:
     return write_csv(os.path.join(out, "blunders.csv"), blunder_table(trials), BLUNDER_COLUMNS)
 
 
-def run_consistency(seeds, workers=None, scheduler=None, progress=True, **kw):
+def run_consistency(seeds: Iterable[int], workers: int | None = None, scheduler: "str | Client | None" = None,
+                    progress: bool = True, **kw: Any) -> list[dict[str, Any]]:
     return consistency_table(consistency(seeds, workers=workers, scheduler=scheduler, progress=progress, **kw))
 
 
-def write_consistency(out, rows):
+def write_consistency(out: str, rows: Iterable[Mapping[str, Any]]) -> str:
     return write_csv(os.path.join(out, "consistency.csv"), rows, CONSISTENCY_COLUMNS)
