@@ -7,14 +7,17 @@ one-factor-at-a-time sensitivity of those effects to the factors of the simulati
 wording only states which side of a threshold a number fell.
 """
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy import stats
 
 from pbcal.factors.rotation import angles_from_rotation
-from pbcal.scenarios.prism import EXTRAPOLATING, TRUE_ATTITUDE, local_frame_at
-from pbcal.scenarios.prism_conditions import FACTORS, IDEAL, PAPER, PUBLISHED_CHI2, PUBLISHED_RMSE, with_factor
+from pbcal.scenarios.prism import EXTRAPOLATING, TRUE_ATTITUDE, PrismScene, local_frame_at
+from pbcal.scenarios.prism_conditions import FACTORS, Conditions, IDEAL, PAPER, PUBLISHED_CHI2, PUBLISHED_RMSE, with_factor
 
 from .prism import MODELS, VIEW_ORDER, experiment_number, run_experiments
 from ..output.summaries import markdown_table
@@ -23,37 +26,37 @@ GSD = 2.5                   # m, PRISM nadir ground sample distance (the paper's
 TOLERANCE_SAME = 0.2        # m: "K2 = K1" within this (the paper: "decimetres at most")
 
 
-def _exp(view, d, model):
+def _exp(view: str, d: int, model: str) -> int:
     return experiment_number(view, d, model)
 
 
-def _mean(rows, e, key):
+def _mean(rows: Sequence[Mapping[str, Any]], e: int, key: str) -> float:
     return float(np.mean([r[key] for r in rows if r["experiment"] == e]))
 
 
-def _standard_error(values):
+def _standard_error(values: npt.ArrayLike) -> float:
     """Standard error of the mean of per-seed values (0 for one seed)."""
     v = np.asarray(values, dtype=float)
     return float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0
 
 
-def _from_limit(value, se, limit):
+def _from_limit(value: float, se: float, limit: float) -> str:
     """'; k standard errors above the limit' for a value above `limit` ('' otherwise)."""
     return f"; {(value - limit) / se:.1f} standard errors above the limit" if value > limit and se > 0 else ""
 
 
-def _seed_values(rows, e, key):
+def _seed_values(rows: Sequence[Mapping[str, Any]], e: int, key: str) -> list[float]:
     """Per-seed values of `key` in experiment e, in seed order."""
     return [r[key] for r in sorted((r for r in rows if r["experiment"] == e), key=lambda r: r["seed"])]
 
 
-def _rejected(rows, e):
+def _rejected(rows: Sequence[Mapping[str, Any]], e: int) -> tuple[int, int]:
     """(seeds whose v'Pv exceeds the 97.5 % quantile, seeds) of experiment e (the paper's test)."""
     group = [r for r in rows if r["experiment"] == e]
     return sum(r["chi2"] > r["chi2_critical"] for r in group), len(group)
 
 
-def _verdict_words(rows, e):
+def _verdict_words(rows: Sequence[Mapping[str, Any]], e: int) -> str:
     group = [r for r in rows if r["experiment"] == e]
     above = sum(r["chi2"] > r["chi2_critical"] for r in group)
     below = sum(r["chi2"] < r["chi2_lower"] for r in group)
@@ -65,7 +68,7 @@ def _verdict_words(rows, e):
     return ", ".join(parts) + f" of {n}"
 
 
-def comparison(rows):
+def comparison(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """One row per experiment: the paper's published figures beside ours (mean ± std over seeds)."""
     out = []
     for e in sorted({r["experiment"] for r in rows}):
@@ -75,7 +78,7 @@ def comparison(rows):
         chi_p, dof_p = PUBLISHED_CHI2[e]
         verdict_p = "rejected" if chi_p > stats.chi2.ppf(0.975, dof_p) else "accepted"
 
-        def ms(key, f=".2f"):
+        def ms(key: str, f: str = ".2f") -> str:
             v = np.array([r[key] for r in group], dtype=float)
             return format(v.mean(), f) + (f" ± {v.std(ddof=1):{f}}" if len(v) > 1 else "")
 
@@ -92,7 +95,7 @@ COMPARISON_COLUMNS = ("exp (model)", "view", "dist", "paper X_L", "ours X_L", "p
                       "paper v'Pv / dof", "ours v'Pv / dof", "ours sigma0", "ours chi-square")
 
 
-def checks(rows):
+def checks(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str, bool]]:
     """The paper's effects as measurable criteria (the acceptance criteria of
     experiments.md): (criterion, our value, shown?)."""
     k_d1 = [_exp(v, 1, m) for v in VIEW_ORDER for m in ("K1", "K2", "J2-1", "J2-2")]
@@ -116,7 +119,7 @@ def checks(rows):
             out.append((f"{m} {v}: X_L distribution 2 (exp {e2}) >= 1.5x distribution 1 (exp {e1})",
                         f"{ratio:.2f}x", ratio >= 1.5))
     for other in ("K2", "J2-1"):
-        diff, se = max((abs(np.mean(d)), _standard_error(d)) for d in (
+        diff, se = max((float(abs(np.mean(d))), _standard_error(d)) for d in (
             np.subtract(_seed_values(rows, _exp(v, dist, other), k), _seed_values(rows, _exp(v, dist, "K1"), k))
             for v in VIEW_ORDER for dist in (1, 2) for k in ("rmse_XL_m", "rmse_YL_m")))
         out.append((f"{other} = K1 within {TOLERANCE_SAME} m (every view, distribution and axis)",
@@ -125,7 +128,7 @@ def checks(rows):
     return out
 
 
-def true_phi_local(scene, view):
+def true_phi_local(scene: PrismScene, view: str) -> float:
     """phi [deg] of the truth camera rotation at the middle line, in the local geodetic frame at
     the scene's points (the angle the ON models fix at the nominal view tilt)."""
     img = scene.images[view]
@@ -134,12 +137,13 @@ def true_phi_local(scene, view):
     return float(np.degrees(angles_from_rotation(frame.rotation.T @ R)[1]))
 
 
-def _copied_rows():
+def _copied_rows() -> float:
     """Largest |paper nadir - paper backward| over the distribution-2 rows other than ON (m)."""
     return max(abs(PUBLISHED_RMSE[e + 16][i] - PUBLISHED_RMSE[e][i]) for e in (9, 10, 11, 12, 15, 16) for i in (0, 1))
 
 
-def findings(rows, conditions, scene, sensitivity_rows=None):
+def findings(rows: Sequence[Mapping[str, Any]], conditions: Conditions, scene: PrismScene,
+             sensitivity_rows: Sequence[Mapping[str, Any]] | None = None) -> list[str]:
     """One paragraph per row group (markdown), each naming the effect reproduced or not and why."""
     m = lambda e, k: _mean(rows, e, k)   # noqa: E731
     floor = np.hypot(conditions.sigma_px * GSD, conditions.sigma_ground)
@@ -232,12 +236,13 @@ ON_PHI_ZERO = "paper, ON with phi fixed at 0 on the backward view (the paper fix
 EXTRAPOLATED = "paper, distribution 2's GCPs over the first 60 % of the scene along track"
 
 
-def sensitivity_orientations(n_seeds):
+def sensitivity_orientations(n_seeds: int) -> int:
     """How many orientations sensitivity() runs for `n_seeds` seeds (for a progress total)."""
     return (2 * len(FACTORS) + 5) * len(SENSITIVITY_MODELS) * 2 * 2 * n_seeds
 
 
-def sensitivity(seeds, progress=None):
+def sensitivity(seeds: Sequence[int],
+                progress: Callable[[dict[str, Any]], object] | None = None) -> list[dict[str, Any]]:
     """One factor at a time (scenarios.prism_conditions.FACTORS): the ideal conditions with one
     factor of the paper's, the paper's with one factor of the ideal ones, the paper's without
     measurement noise (model error alone), then the two what-ifs (ON_PHI_ZERO, EXTRAPOLATED).
@@ -253,7 +258,7 @@ def sensitivity(seeds, progress=None):
         rows = run_experiments(seeds, models=SENSITIVITY_MODELS, conditions=c, progress=progress,
                                constraints=constraints)
         m = lambda v, d, mm, k: _mean(rows, _exp(v, d, mm), k)   # noqa: E731
-        row = {"conditions": c.name, **{name: m(*spec) for name, spec in EFFECTS.items()}}
+        row: dict[str, Any] = {"conditions": c.name, **{name: m(*spec) for name, spec in EFFECTS.items()}}
         row["ON1 / K1 bwd d2 Y_L"] = row["ON1 bwd d2 Y_L"] / m("backward", 2, "K1", "rmse_YL_m")
         for d in (1, 2):
             row[f"ON1 bwd d{d} chi2 rejected"] = _rejected(rows, _exp("backward", d, "ON1"))
@@ -264,9 +269,9 @@ def sensitivity(seeds, progress=None):
     return out
 
 
-def sensitivity_table(sens):
+def sensitivity_table(sens: Sequence[Mapping[str, Any]]) -> list[dict[str, str]]:
     """The sensitivity rows formatted for markdown_table: metres, ratios as "1.23x", counts as k/n."""
-    def fmt(k, v):
+    def fmt(k: str, v: Any) -> str:
         if k == "conditions":
             return v
         if isinstance(v, tuple):
@@ -275,7 +280,7 @@ def sensitivity_table(sens):
     return [{k: fmt(k, v) for k, v in r.items()} for r in sens]
 
 
-def sensitivity_finding(sens):
+def sensitivity_finding(sens: Sequence[Mapping[str, Any]]) -> str:
     """Which single factor moves each figure most, switched into the ideal scene (first rows)."""
     ideal = sens[0]
     one = sens[1:1 + len(FACTORS)]
@@ -309,16 +314,16 @@ def sensitivity_finding(sens):
             "orbital ones), which a layout spanning the scene does not.")
 
 
-def _row(sens, name):
+def _row(sens: Sequence[Mapping[str, Any]], name: str) -> Mapping[str, Any]:
     """The sensitivity row of the variant `name`."""
     return next(r for r in sens if r["conditions"] == name)
 
 
-def _count(k_n):
+def _count(k_n: tuple[int, int]) -> str:
     return f"{k_n[0]} of {k_n[1]}"
 
 
-def iterations_note(rows):
+def iterations_note(rows: Sequence[Mapping[str, Any]]) -> str:
     """Why the ECEF Kepler/J2 fits take many LM iterations (30-39 at lambda ~1e-9 when first measured)."""
     it = {mm: np.mean([r["iterations"] for r in rows if r["model"] == mm]) for mm in MODELS}
     cond = np.mean([r["condition"] for r in rows if r["model"] == "K1"])
@@ -337,7 +342,8 @@ def iterations_note(rows):
 
 
 
-def study_markdown(rows, conditions, seeds, progress=None):
+def study_markdown(rows: Sequence[Mapping[str, Any]], conditions: Conditions, seeds: Sequence[int],
+                   progress: Callable[[dict[str, Any]], object] | None = None) -> str:
     """The comparison with the paper, the checks, the findings and (paper conditions) the
     sensitivity table, as markdown for experiments.md."""
     scene = conditions.scene(seeds[0])
