@@ -12,7 +12,10 @@ import base64
 import os
 import sys
 import time
+from collections.abc import Sequence
 from typing import Any
+
+import numpy as np
 
 from pbcal.factors.interior import CCD, INTERIOR
 from pbcal.factors.mounting import MOUNTING
@@ -30,6 +33,8 @@ from ..experiments.calibration_runs import run_calibration_seeds, transfer_test,
 from ..experiments.prism import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize, write_experiments
 from ..experiments.prism_findings import sensitivity_orientations, study_markdown
 from ..adjustment.keys import block_label
+from ..adjustment.optimizer import Iteration
+from ..builders.calibration import CalibrationResult
 from ..builders.orientation import orient_image
 from ..output.progress import Progress
 from ..output.summaries import markdown_table, orientation_markdown, write_orientation
@@ -50,7 +55,7 @@ def seed_range(seeds: int, first_seed: int, minimum: int = 1, why: str = "") -> 
     return range(first_seed, first_seed + seeds)
 
 
-def _scenario(name, known=("prism",)):
+def _scenario(name: str, known: Sequence[str] = ("prism",)) -> str:
     if name not in known:
         raise ValueError(f"unknown scenario {name!r}; built-in scenarios: {', '.join(known)}")
     return name
@@ -70,7 +75,7 @@ def cmd_experiments(args: argparse.Namespace) -> int:
     cond = conditions(args.conditions)
     total = len(seeds) * N_EXPERIMENTS + (sensitivity_orientations(len(seeds)) if cond is PAPER else 0)
     with Progress(total, "orientations", "orientation", quiet=args.quiet) as bar:
-        def progress(row):
+        def progress(row: dict[str, Any]) -> None:
             bar.step(f"seed {row['seed']} exp {row['experiment']:2d} {row['view']:8s} D{row['distribution']} "
                      f"{row['model']:5s} chi2 {row['chi2']:7.3f}/{row['chi2_critical']:.2f} "
                      f"RMSE X_L {row['rmse_XL_m']:.2f} m Y_L {row['rmse_YL_m']:.2f} m")
@@ -122,7 +127,7 @@ def cmd_calibration_experiments(args: argparse.Namespace) -> int:
     first: dict[str, Any] = {}
 
     with Progress(args.seeds, "calibrations", "seed", quiet=args.quiet) as bar:
-        def progress(seed, res):
+        def progress(seed: int, res: CalibrationResult) -> None:
             first.setdefault("result", (seed, res))
             bar.step(f"seed {seed}: sigma0^2 {res.sigma0_sq:.4f} chi2 {'pass' if res.chi2.passed else 'FAIL'} "
                      f"{len(res.iterations)} iterations")
@@ -130,7 +135,7 @@ def cmd_calibration_experiments(args: argparse.Namespace) -> int:
         rows = run_calibration_seeds(range(args.first_seed, args.first_seed + args.seeds), progress=progress)
     seed, res = first["result"]
     fld = simulate_calibration_field(seed)
-    def block(kind, ccd=None):                     # one camera: its labels show no owner
+    def block(kind: str, ccd: int | None = None) -> np.ndarray:     # one camera: its labels show no owner
         return res.blocks[block_label(kind, None, False, ccd)].values
     calibrated = (block(INTERIOR), [block(CCD, i) for i in range(fld.camera.layout.n_ccd)], block(MOUNTING))
     transfer = transfer_test(fld, calibrated, seed)
@@ -149,7 +154,7 @@ def cmd_orient(args: argparse.Namespace) -> int:
     scene = simulate_prism_scene(args.seed)
     job = scene_job(scene, args.view, args.model, args.distribution)
 
-    def progress(it):
+    def progress(it: Iteration) -> None:
         if args.verbose:
             print(f"iteration {it.iteration:3d} error {it.error:.6g} lambda {it.lambda_:.1e} "
                   f"t {it.seconds:.3f} s", file=sys.stderr)
@@ -165,7 +170,7 @@ def cmd_blunders(args: argparse.Namespace) -> int:
     seeds = seed_range(args.seeds, args.first_seed)
     hold_output(args, args.out, "experiments")
     with Progress(len(seeds) * len(uncertainty_runs.SIZES_PX), "blunder trials", "trial", quiet=args.quiet) as bar:
-        def progress(t):
+        def progress(t: dict[str, Any]) -> None:
             if "failed" in t:                   # a warning: shown even with -q
                 print(f"seed {t['seed']} {t['size_px']:4.0f} px: failed: {t['failed']}", file=sys.stderr, flush=True)
             bar.step(f"seed {t['seed']} {t['size_px']:4.0f} px: " + ("failed" if "failed" in t else
@@ -203,7 +208,7 @@ def cmd_bands(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
 
     with Progress(args.seeds, "band-alignment runs", "seed", quiet=args.quiet) as bar:
-        def progress(seed, res):
+        def progress(seed: int, res: CalibrationResult) -> None:
             bar.step(f"seed {seed}: sigma0^2 {res.sigma0_sq:.4f} chi2 {'pass' if res.chi2.passed else 'FAIL'} "
                      f"{len(res.iterations)} iterations")
         rows, reg = band_runs.run_band_seeds(seeds, config, progress)
@@ -250,7 +255,7 @@ def cmd_targets(args: argparse.Namespace) -> int:
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
-    def progress(r):
+    def progress(r: dict[str, Any]) -> None:
         if not args.quiet:
             print(f"{r['method']:8s} {r['target']:6s} size {r['size_px']:4g} SNR {r['snr']:3d}: bias {r['bias_px']:.4f} "
                   f"rms {r['rms_px']:.4f} sigma {r['mean_sigma_px']:.4f} ratio {r['ratio']:.3f} {r['meets']}",

@@ -75,8 +75,7 @@ def count(text: str) -> int:
     return n
 
 
-def _command(sub: "argparse._SubParsersAction[argparse.ArgumentParser]", name: str, handler: str,
-             **kw: Any) -> argparse.ArgumentParser:
+def _command(sub: "argparse._SubParsersAction[Parser]", name: str, handler: str, **kw: Any) -> argparse.ArgumentParser:
     """A sub-command whose handler is ``handler`` ("module.function" of pbcal.graphs.cli)."""
     p = sub.add_parser(name, **kw)
     p.set_defaults(handler=handler)
@@ -98,7 +97,7 @@ def _force(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
 
 
-def add_service_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     """run, simulate, analyze, report, history."""
     r = _command(sub, "run", "commands.cmd_run", help="validate and run a job file (TOML or JSON) by its kind",
                  description="Validate the job file and every file it names, solve it (orientation or "
@@ -176,7 +175,7 @@ def add_service_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParse
     h.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
-def add_experiment_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def add_experiment_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     """experiments (prism, calibration, preanalysis) and orient."""
     e = _command(sub, "experiments", "experiments.cmd_experiments",
                  help="run a built-in simulated experiment: 'prism' (the PRISM paper's matrix: "
@@ -212,7 +211,7 @@ def add_experiment_commands(sub: "argparse._SubParsersAction[argparse.ArgumentPa
     g.add_argument("-v", "--verbose", action="store_true", help="print every LM iteration on stderr")
 
 
-def add_product_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     """locate, export, measure."""
     p = _command(sub, "locate", "commands.cmd_locate",
                  help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
