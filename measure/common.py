@@ -27,9 +27,10 @@ MIN_CONTRAST_SNR = 5.0          # a target's peak must stand this many noise sig
 
 
 class MeasureFailure(ValueError):
-    """A chip whose target could not be measured; `reason` is one of REASONS."""
+    """A chip whose target could not be measured, or an image pair that could not be matched
+    (measure.matching); `reason` is one of REASONS."""
 
-    REASONS = ("no target", "saturated", "off the chip", "fit did not converge")
+    REASONS = ("no target", "saturated", "off the chip", "fit did not converge", "no texture", "too few matches")
 
     def __init__(self, reason: str, detail: str) -> None:
         assert reason in self.REASONS, reason
