@@ -13,7 +13,7 @@ Steps, one function each:
    detector that NASA Ames Stereo Pipeline's `ipfind` and MicMac's `Tapioca` use by default.
    SIFT works on 8 bits: an image is stretched linearly between its 0.5 and 99.5 percentiles
    (of the pixels in the mask), which maps a uint16 image of any dynamic range onto 0..255 and
-   clips the few saturated or dark pixels. OpenCV's keypoints lie 0.25 px right of and below
+   clips the few saturated or dark pixels (`to_8bit`). OpenCV's keypoints lie 0.25 px right of and below
    the feature (its first octave is the image upsampled twice with half-pixel centres,
    x_up = 2 x + 0.5, and its positions are x_up / 2); `detect` subtracts that, so that a
    keypoint is in pbcal's convention (checked on Gaussian blobs of known position).
@@ -125,15 +125,17 @@ class Tracks:
 
 
 def to_8bit(image: np.ndarray, valid: np.ndarray, name: str) -> np.ndarray:
-    """`image` stretched linearly from its STRETCH_PERCENTILES (over the `valid` pixels) onto
-    0..255, clipped, uint8; MeasureFailure ("no texture") when those percentiles coincide."""
+    """`image` stretched linearly from its STRETCH_PERCENTILES (over the `valid` pixels; its
+    minimum and maximum when these coincide, as on a dark image with a few bright features)
+    onto 0..255, clipped, uint8; MeasureFailure ("no texture") when the valid pixels are constant."""
     values = image[valid]
     if values.size == 0:
         raise MeasureFailure("no texture", f"{name}: no valid pixel (all masked or not finite)")
     lo, hi = np.percentile(values, STRETCH_PERCENTILES)
     if not hi > lo:
-        raise MeasureFailure("no texture", f"{name}: the image is constant ({lo:g}) over "
-                             f"{STRETCH_PERCENTILES[1] - STRETCH_PERCENTILES[0]:g} % of its pixels")
+        lo, hi = values.min(), values.max()
+    if not hi > lo:
+        raise MeasureFailure("no texture", f"{name}: the image is constant ({lo:g})")
     scaled = (np.where(valid, image, lo) - lo) * (255.0 / (hi - lo))
     return np.asarray(np.clip(np.rint(scaled), 0, 255), dtype=np.uint8)
 
@@ -309,7 +311,8 @@ def refine(image1: npt.ArrayLike, image2: npt.ArrayLike, xy1: npt.ArrayLike, xy2
         k = np.flatnonzero(active)
         A, e = _lsm_design(spline, template[k], p[k], u, v)
         N = np.einsum("npi,npj->nij", A, A)
-        good = np.isfinite(N).all(axis=(1, 2)) & (np.linalg.cond(N) < 1e12)
+        good = np.isfinite(N).all(axis=(1, 2))
+        good[good] = np.linalg.cond(N[good]) < 1e12
         dp = np.zeros((k.size, LSM_UNKNOWNS))
         dp[good] = np.linalg.solve(N[good], np.einsum("npi,np->ni", A[good], e[good])[..., None])[..., 0]
         p[k] += dp
