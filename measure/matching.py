@@ -13,10 +13,11 @@ Steps, one function each:
    detector that NASA Ames Stereo Pipeline's `ipfind` and MicMac's `Tapioca` use by default.
    SIFT works on 8 bits: an image is stretched linearly between its 0.5 and 99.5 percentiles
    (of the pixels in the mask), which maps a uint16 image of any dynamic range onto 0..255 and
-   clips the few saturated or dark pixels (`to_8bit`). OpenCV's keypoints lie 0.25 px right of and below
-   the feature (its first octave is the image upsampled twice with half-pixel centres,
-   x_up = 2 x + 0.5, and its positions are x_up / 2); `detect` subtracts that, so that a
-   keypoint is in pbcal's convention (checked on Gaussian blobs of known position).
+   clips the few saturated or dark pixels (`to_8bit`). OpenCV's SIFT upsamples the image twice
+   for its first octave; by default with half-pixel centres, which puts every keypoint 0.25 px
+   right of and below its feature; `enable_precise_upscale` (OpenCV 4.8 and later, opencv
+   pull request 23124) maps x to 2 x, and the keypoints are then in pbcal's convention
+   (checked on Gaussian blobs of known position in tests/test_matching.py).
 2. `match(f1, f2, predict, window_px)`: for each feature of image 1, the candidates are the
    features of image 2 inside the search window around `predict(xy1)` (the caller's
    prediction, e.g. from the sensor models over a DEM); Lowe's ratio test among these
@@ -70,7 +71,6 @@ from scipy.spatial import cKDTree
 from .common import MeasureFailure
 
 STRETCH_PERCENTILES = (0.5, 99.5)   # the 8-bit stretch of `detect`
-OPENCV_SIFT_OFFSET = 0.25           # OpenCV's SIFT keypoint minus the feature's position [px], both axes
 MIN_MATCHES = 8                     # fewest matches `match` returns and RANSAC works with
 LSM_UNKNOWNS = 8                    # unknowns of (M1)
 LSM_MAX_ITERATIONS = 30
@@ -156,14 +156,15 @@ def detect(image: npt.ArrayLike, mask: npt.ArrayLike | None = None, max_features
             raise ValueError(f"{name}: the mask's shape {m.shape} is not the image's {img.shape}")
         valid &= m
     u8 = to_8bit(img, valid, name)
-    sift = cv2.SIFT_create(nfeatures=max_features)
+    sift = cv2.SIFT.create(nfeatures=max_features, enable_precise_upscale=True)
     keypoints, descriptors = sift.detectAndCompute(u8, valid.astype(np.uint8))
     if not keypoints:
         raise MeasureFailure("no texture", f"{name}: SIFT found no feature in the {img.shape[1]} x "
                              f"{img.shape[0]} image")
-    xy = np.array([k.pt for k in keypoints], dtype=float) - OPENCV_SIFT_OFFSET
-    size = np.array([k.size for k in keypoints], dtype=float)
-    return Features(xy, np.asarray(descriptors, dtype=np.float32), size, name)
+    strongest = np.argsort([-k.response for k in keypoints], kind="stable")[:max_features]   # OpenCV keeps ties
+    xy = np.array([keypoints[k].pt for k in strongest], dtype=float)
+    size = np.array([keypoints[k].size for k in strongest], dtype=float)
+    return Features(xy, np.asarray(descriptors, dtype=np.float32)[strongest], size, name)
 
 
 def _windows(window_px: npt.ArrayLike, n: int) -> np.ndarray:

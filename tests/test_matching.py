@@ -46,7 +46,7 @@ def grid_points(shape, step, margin, rng):
 @pytest.mark.parametrize("blob_sigma", [1.5, 3.0, 8.0])
 def test_keypoints_are_in_pbcal_pixel_convention(blob_sigma):
     """A Gaussian blob centred at a known sub-pixel (x, y) is found there, at every octave
-    (OpenCV's own keypoints lie 0.25 px off)."""
+    (OpenCV's default upsampling puts them 0.25 px off)."""
     rng = np.random.default_rng(3)
     L, C = np.indices((240, 260), dtype=float)
     errors = []
