@@ -17,6 +17,11 @@ values at pixel centres; (0, 0) the centre of the chip's first pixel):
 returns a `Measurement` or raises `MeasureFailure` (no target, saturated, off the chip, fit
 did not converge). Only numpy and scipy are used here; chip files are read by
 scenarios.chip_files.
+
+`matching` (imported on its own, it loads OpenCV): tie points between two images, SIFT
+features matched inside predicted windows and refined by least-squares matching with their
+covariance, outlier rejection and multi-image tracks; its failures are `MeasureFailure`
+with the reasons no texture and too few matches.
 """
 
 from .common import Measurement, MeasureFailure
