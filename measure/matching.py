@@ -284,13 +284,15 @@ def refine(image1: npt.ArrayLike, image2: npt.ArrayLike, xy1: npt.ArrayLike, xy2
     iteration diverges (shift beyond `half` from the start, affine distortion beyond
     LSM_MAX_DISTORTION, gain not positive) or does not converge in LSM_MAX_ITERATIONS gets
     NaN in all three."""
-    g1 = np.asarray(image1, dtype=float)
+    g1, g2i = np.asarray(image1, dtype=float), np.asarray(image2, dtype=float)
+    if g1.ndim != 2 or g2i.ndim != 2:
+        raise ValueError(f"refine: expected two 2-D single-band images, got shapes {g1.shape} and {g2i.shape}")
     p1 = np.atleast_2d(np.asarray(xy1, dtype=float))
     start = np.atleast_2d(np.asarray(xy2, dtype=float))
     if p1.shape != start.shape or p1.shape[1:] != (2,):
         raise ValueError(f"refine: xy1 {p1.shape} and xy2 {start.shape} must both be (n, 2)")
     n = p1.shape[0]
-    spline = CubicSpline2D(np.asarray(image2, dtype=float))
+    spline = CubicSpline2D(g2i)
     v, u = (a.ravel().astype(float) for a in np.mgrid[-half:half + 1, -half:half + 1])
     centre = np.rint(p1).astype(int)
     off = p1 - centre                                    # (du, dv) of (M3)

@@ -251,6 +251,11 @@ def test_points_that_cannot_be_refined_are_nan():
     assert np.allclose(out[3], xy1[3], atol=1e-3)
 
 
+def test_refine_refuses_a_multiband_image():
+    with pytest.raises(ValueError, match=r"^refine: expected two 2-D single-band images, got shapes \(9, 9\) and \(9, 9, 3\)$"):
+        refine(np.zeros((9, 9)), np.zeros((9, 9, 3)), [[4.0, 4.0]], [[4.0, 4.0]])
+
+
 # ---- outliers and tracks ----
 
 def affine_pair(rng, n):
