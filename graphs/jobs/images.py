@@ -123,25 +123,28 @@ def arcs_of(doc: Doc, d: Mapping[str, Any]) -> dict[str, tuple[OrbitArcPropagato
     return out
 
 
+# sources that give an image's whole geometry: (keys they exclude, why, their own correction
+# table, why it needs the source), in the order they are tried
+_WHOLE_GEOMETRY = {
+    "rpc": (("product", "platform", "metadata", "arc", "parameters", "corrections", "camera", "jitter"),
+            "an RPC image takes its geometry from the RPC; give its bias compensation in [images.bias]",
+            "bias", "a bias compensation applies to RPC images (rpc = FILE) only"),
+    "product": (("platform", "metadata", "arc", "parameters"),
+                "a product image takes its geometry from the product; give corrections in [images.corrections]",
+                "corrections", "corrections apply to product images only"),
+}
+
+
 def source_of(doc: Doc, im: Mapping[str, Any], w: str) -> str:
     """Which source an image table gives (module docstring)."""
-    if "rpc" in im:
-        given = [k for k in ("product", "platform", "metadata", "arc", "parameters", "corrections", "camera", "jitter")
-                 if k in im]
-        if given:
-            raise doc.err(f"{w}.{given[0]}", "an RPC image takes its geometry from the RPC; give its bias "
-                          "compensation in [images.bias]")
-        return "rpc"
-    if "bias" in im:
-        raise doc.err(f"{w}.bias", "a bias compensation applies to RPC images (rpc = FILE) only")
-    if "product" in im:
-        given = [k for k in ("platform", "metadata", "arc", "parameters") if k in im]
-        if given:
-            raise doc.err(f"{w}.{given[0]}", "a product image takes its geometry from the product; give "
-                          "corrections in [images.corrections]")
-        return "product"
-    if "corrections" in im:
-        raise doc.err(f"{w}.corrections", "corrections apply to product images only")
+    for source, (excluded, why, own, why_own) in _WHOLE_GEOMETRY.items():
+        if source in im:
+            given = [k for k in excluded if k in im]
+            if given:
+                raise doc.err(f"{w}.{given[0]}", why)
+            return source
+        if own in im:
+            raise doc.err(f"{w}.{own}", why_own)
     if "arc" in im:
         for k in ("platform", "metadata"):
             if k in im:
