@@ -29,6 +29,9 @@ Steps, one function each:
    (e.g. y-parallax per match), rejected beyond a multiple of their MAD; without a model, an
    affine epipolar geometry found by RANSAC gives the residuals.
 5. `chain_tracks(pair_matches)`: union-find of pairwise matches into multi-image tracks.
+6. `measure_reference_chip(image, template, predicted_xy)`: a reference chip resampled into
+   the image's geometry (scenarios.ortho.chip_in_image) found in the image: normalised
+   cross-correlation over integer shifts, then least-squares matching of the whole template.
 
 Least-squares matching (Foerstner 1982, Gruen 1985 "Adaptive least squares correlation",
 S. Afr. J. Photogramm. 14(3)). The template g1 is image 1 on the (2h+1)^2 pixels (u, v) =
@@ -77,6 +80,7 @@ LSM_MAX_ITERATIONS = 30
 LSM_TOLERANCE_PX = 1e-4             # convergence: the shift's last step [px]
 LSM_MAX_DISTORTION = 0.5            # |a1 - 1|, |a2|, |b1|, |b2 - 1| beyond this: diverged
 MAD_TO_SIGMA = 1.4826               # sigma of a normal distribution per unit of its MAD
+CHIP_SEARCH_PX = 10                 # the NCC search of measure_reference_chip around its prediction [px]
 
 
 @dataclass(frozen=True)
@@ -446,3 +450,41 @@ def chain_tracks(pair_matches: Mapping[tuple[Hashable, Hashable], npt.ArrayLike]
         else:
             tracks.append(track)
     return Tracks(tracks, dropped)
+
+
+def measure_reference_chip(image: npt.ArrayLike, template: npt.ArrayLike, predicted_xy: npt.ArrayLike,
+                           search_px: int = CHIP_SEARCH_PX) -> tuple[np.ndarray, np.ndarray, float]:
+    """Position in `image` of a reference chip resampled into its geometry
+    (scenarios.ortho.chip_in_image): `template` (2h + 1, 2h + 1) sampled on the image pixels
+    round(predicted_xy) + (-h..h)^2, `predicted_xy` (2,) [px] where the chip centre is
+    predicted. The integer shift s in (-search_px..search_px)^2 of highest normalised
+    cross-correlation, then least-squares matching (M1)-(M3) of the whole template from
+    predicted_xy + s. Returns the chip centre's position in the image (2,) [px], its
+    covariance (2, 2) [px^2] (M3) and the NCC. MeasureFailure: no texture, off the image
+    (the search leaves it), or the refinement did not converge."""
+    g, t = np.asarray(image, dtype=float), np.asarray(template, dtype=float)
+    p = np.asarray(predicted_xy, dtype=float).reshape(2)
+    h = (t.shape[0] - 1) // 2
+    if g.ndim != 2 or t.ndim != 2 or t.shape != (2 * h + 1, 2 * h + 1):
+        raise ValueError(f"measure_reference_chip: a 2-D image and an odd square template, got {g.shape} and {t.shape}")
+    c = np.rint(p).astype(int)
+    r = h + search_px
+    if np.any(c - r < 0) or c[0] + r >= g.shape[1] or c[1] + r >= g.shape[0]:
+        raise MeasureFailure("off the chip", f"the search of +-{search_px} px around ({p[0]:.1f}, {p[1]:.1f}) leaves "
+                             f"the image ({g.shape[1]} x {g.shape[0]} px)")
+    t0 = t - t.mean()
+    if not np.std(t) > 0:
+        raise MeasureFailure("no texture", "the template is uniform")
+    windows = np.lib.stride_tricks.sliding_window_view(g[c[1] - r:c[1] + r + 1, c[0] - r:c[0] + r + 1], t.shape)
+    w0 = windows - windows.mean(axis=(2, 3), keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ncc = np.einsum("abij,ij->ab", w0, t0) / np.sqrt(np.einsum("abij,abij->ab", w0, w0) * np.sum(t0 * t0))
+    if not np.isfinite(ncc).any():
+        raise MeasureFailure("no texture", f"the image around ({p[0]:.1f}, {p[1]:.1f}) is uniform")
+    sy, sx = np.unravel_index(np.nanargmax(ncc), ncc.shape)
+    start = p + np.array([sx, sy]) - search_px
+    xy, cov, score = refine(t, g, (h + p - c)[None], start[None], half=h)
+    if not np.isfinite(xy[0, 0]):
+        raise MeasureFailure("fit did not converge", f"least-squares matching of the template from "
+                             f"({start[0]:.1f}, {start[1]:.1f}) did not converge")
+    return xy[0], cov[0], float(score[0])

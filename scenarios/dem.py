@@ -27,7 +27,7 @@ import tifffile
 from .files import FileError
 from .images import GEO_KEY_DIRECTORY, GT_MODEL_TYPE, MODEL_PIXEL_SCALE, MODEL_TIEPOINT, TIFF_MAGIC
 
-__all__ = ["DEM", "read_dem", "read_hgt", "read_geotiff_dem", "geoid_undulation"]
+__all__ = ["DEM", "read_dem", "read_hgt", "read_geotiff_dem", "read_geographic_tiff", "geoid_undulation"]
 
 HGT_VOID = -32768
 GDAL_NODATA = 42113
@@ -140,26 +140,39 @@ def read_hgt(path: str | Path) -> DEM:
 def read_geotiff_dem(path: str | Path, datum: str = "EGM96 geoid") -> DEM:
     """A GeoTIFF DEM on a geographic (lon/lat) grid (module docstring); its heights above
     `datum` (GeoTIFF DEMs seldom say it)."""
+    heights, lon0, lat0, dlon, dlat = read_geographic_tiff(path, "DEM")
+    return DEM(heights, lon0, lat0, dlon, dlat, datum, str(path))
+
+
+def read_geographic_tiff(path: str | Path, what: str) -> tuple[np.ndarray, float, float, float, float]:
+    """The one band of a GeoTIFF on a geographic (lon/lat) grid as floats (GDAL_NODATA values
+    NaN) with the lon0, lat0 [deg] of the node values[0, 0] (north-west) and the spacing dlon,
+    dlat [deg] > 0 (module docstring: PixelIsArea tie points are corners, nodes at pixel
+    centres); `what` names the file's role ("DEM", "reference chip") in the FileErrors."""
     try:
         with tifffile.TiffFile(path) as tif:
             page = tif.pages[0]
             tags = {code: page.tags[code].value for code in
                     (MODEL_TIEPOINT, MODEL_PIXEL_SCALE, GEO_KEY_DIRECTORY, GDAL_NODATA) if code in page.tags}
-            heights = page.asarray().astype(float)
+            values = page.asarray().astype(float)
     except (tifffile.TiffFileError, ValueError, KeyError, IndexError) as e:
         raise FileError(path, None, f"unreadable TIFF ({e})") from None
-    if heights.ndim != 2:
-        raise FileError(path, None, f"a DEM has one band; this TIFF has shape {heights.shape}")
+    except OSError as e:
+        raise FileError(path, None, f"cannot read ({e.strerror or e})") from None
+    if values.ndim != 2:
+        raise FileError(path, None, f"a {what} has one band; this TIFF has shape {values.shape}")
     if MODEL_TIEPOINT not in tags or MODEL_PIXEL_SCALE not in tags:
-        raise FileError(path, None, "DEM GeoTIFF without ModelTiepointTag and ModelPixelScaleTag")
+        raise FileError(path, None, f"{what} GeoTIFF without ModelTiepointTag and ModelPixelScaleTag (no georeferencing)")
     keys = np.asarray(tags.get(GEO_KEY_DIRECTORY, [1, 1, 0, 0]), dtype=int)[4:].reshape(-1, 4)
     geokeys = {int(k): int(v) for k, loc, _, v in keys if loc == 0}
     if geokeys.get(GT_MODEL_TYPE) != 2:
-        raise FileError(path, None, "DEM not on a geographic lon/lat grid; reproject it with "
+        raise FileError(path, None, f"{what} not on a geographic lon/lat grid; reproject it with "
                         "gdalwarp -t_srs EPSG:4326")
     I, J, _, X, Y, _ = np.asarray(tags[MODEL_TIEPOINT], dtype=float)[:6]
     sx, sy = np.asarray(tags[MODEL_PIXEL_SCALE], dtype=float)[:2]
+    if not (sx > 0 and sy > 0):
+        raise FileError(path, None, f"{what} GeoTIFF pixel scale ({sx:g}, {sy:g}) is not positive")
     half = 0.5 if geokeys.get(GT_RASTER_TYPE, 1) == 1 else 0.0
     if GDAL_NODATA in tags:
-        heights[heights == float(str(tags[GDAL_NODATA]).strip("\x00 "))] = np.nan
-    return DEM(heights, float(X + (half - I) * sx), float(Y - (half - J) * sy), float(sx), float(sy), datum, str(path))
+        values[values == float(str(tags[GDAL_NODATA]).strip("\x00 "))] = np.nan
+    return values, float(X + (half - I) * sx), float(Y - (half - J) * sy), float(sx), float(sy)
