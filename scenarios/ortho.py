@@ -13,8 +13,8 @@ and the image's cubic B-spline interpolant there (scipy.ndimage.map_coordinates,
 mirror boundary; Unser 1999, "Splines: a perfect fit", IEEE SPM 16(6)).
 
 Back into an image (`chip_in_image`): for each pixel q of a (2 half + 1)^2 template around the
-predicted position of the chip centre, its ground point on the DEM, found by iterating
-h_(k+1) = DEM(RPC^-1(q, h_k)) from the centre's height (RPC^-1 by Newton on the
+predicted position of the chip centre, its ground point on the DEM (`locate_on_dem`), found by
+iterating h_(k+1) = DEM(RPC^-1(q, h_k)) from the centre's height (RPC^-1 by Newton on the
 ground-to-image ratios, RPC.image_to_ground): the iteration contracts by the DEM slope times
 the tangent of the view angle per step (about 0.05 on the Ventoux pair: 5 to 6 iterations
 to DEM_TOLERANCE_M), then the chip's cubic B-spline interpolant at that ground point.
@@ -42,7 +42,7 @@ from .files import FileError
 from .images import GEO_KEY_DIRECTORY, GT_MODEL_TYPE, MODEL_PIXEL_SCALE, MODEL_TIEPOINT, Image
 from .rpc import RPC
 
-__all__ = ["OrthoChip", "orthorectify", "write_chip", "read_chip", "chip_in_image"]
+__all__ = ["OrthoChip", "orthorectify", "write_chip", "read_chip", "locate_on_dem", "chip_in_image"]
 
 GT_RASTER_TYPE, GEOGRAPHIC_TYPE = 1025, 2048        # GeoKeys: raster type, geographic CRS code
 DEM_TOLERANCE_M = 1e-3          # the DEM iteration of chip_in_image stops when no height changes more [m]
@@ -166,6 +166,25 @@ def read_chip(path: str | Path) -> OrthoChip:
     return OrthoChip(values, lon0, lat0, dlon, dlat, str(path))
 
 
+def locate_on_dem(rpc: RPC, dem: DEM, C: np.ndarray, L: np.ndarray, h0: float,
+                  what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ground points (lon, lat [deg], h [m]) of the product pixels (C, L) (pbcal convention)
+    on the ellipsoidal `dem`: h_(k+1) = DEM(RPC^-1(C, L, h_k)) from h0 until no height
+    changes by DEM_TOLERANCE_M (module docstring); `what` names the points in the FileErrors
+    (outside the DEM, voids, no convergence in DEM_MAX_ITERATIONS)."""
+    C, L = np.atleast_1d(np.asarray(C, dtype=float)), np.atleast_1d(np.asarray(L, dtype=float))
+    h = np.full(C.shape, float(h0))
+    for _ in range(DEM_MAX_ITERATIONS):
+        lon, lat = rpc.image_to_ground(C, L, h)
+        h_next = _dem_heights(dem, lon, lat, what)
+        step, h = float(np.max(np.abs(h_next - h))), h_next
+        if step < DEM_TOLERANCE_M:
+            lon, lat = rpc.image_to_ground(C, L, h)
+            return lon, lat, h
+    raise FileError(dem.path, None, f"the ground of {what} does not converge on the DEM in {DEM_MAX_ITERATIONS} "
+                    f"iterations (last change {step:.3g} m): terrain too steep for the view")
+
+
 def chip_in_image(chip: OrthoChip, image: Image, rpc: RPC, dem: DEM, half: int) -> tuple[np.ndarray, np.ndarray]:
     """The chip resampled into the geometry of `image` (module docstring) through the image's
     `rpc` over the ellipsoidal `dem`: the template (2 half + 1, 2 half + 1) on the image pixels
@@ -183,17 +202,7 @@ def chip_in_image(chip: OrthoChip, image: Image, rpc: RPC, dem: DEM, half: int) 
         raise FileError(image.path, None, f"{chip.label()} (centre lon {lon_c:.6f}, lat {lat_c:.6f}) projects to "
                         f"column {xy[0]:.1f}, line {xy[1]:.1f}: its {2 * half + 1} px template is not inside the "
                         f"image ({image.pixels.shape[1]} x {image.pixels.shape[0]} px)")
-    h = np.full(x.shape, h_c[0])
-    for _ in range(DEM_MAX_ITERATIONS):
-        lon, lat = rpc.image_to_ground(x + image.origin[0], y + image.origin[1], h)
-        h_next = _dem_heights(dem, lon, lat, f"the template of {chip.label()}")
-        step, h = np.max(np.abs(h_next - h)), h_next
-        if step < DEM_TOLERANCE_M:
-            break
-    else:
-        raise FileError(dem.path, None, f"the ground of the template of {chip.label()} does not converge on the DEM "
-                        f"in {DEM_MAX_ITERATIONS} iterations (last change {step:.3g} m): terrain too steep for the view")
-    lon, lat = rpc.image_to_ground(x + image.origin[0], y + image.origin[1], h)
+    lon, lat, _ = locate_on_dem(rpc, dem, x + image.origin[0], y + image.origin[1], h_c[0], f"the template of {chip.label()}")
     j, i = chip.cell(lon, lat)
     if not _inside(j, i, chip.pixels.shape):
         raise FileError(chip.path or "chip", None, f"the {2 * half + 1} px template in {image.path} leaves the chip "
