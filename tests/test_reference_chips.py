@@ -138,6 +138,7 @@ def test_chip_file_round_trip_read_by_gdal(pair, tmp_path):
     centre's lon/lat returns that cell's value (cell centres, not corners)."""
     left, _, rpc, _, dem = pair
     chip = write_chip(chip_at(left, rpc, dem, 250, 250, cells=21), tmp_path / "chip.tif")
+    assert [p.name for p in tmp_path.iterdir()] == ["chip.tif"]          # written atomically: no temporary left
     back = read_chip(chip.path)
     np.testing.assert_array_equal(back.pixels, chip.pixels)
     assert (back.lon0, back.lat0, back.dlon, back.dlat) == pytest.approx((chip.lon0, chip.lat0, chip.dlon, chip.dlat),
@@ -186,10 +187,16 @@ def test_ortho_chip_against_gdalwarp(pair, tmp_path):
     assert np.sqrt(np.mean(difference ** 2)) < 0.04 * chip.pixels.std()
 
 
-def test_a_chip_file_without_georeferencing(tmp_path):
-    path = tmp_path / "plain.tif"
-    tifffile.imwrite(path, np.ones((9, 9), np.float32))
-    with pytest.raises(FileError, match="no georeferencing") as e:
+@pytest.mark.parametrize("name, write, message", [
+    ("plain.tif", lambda p: tifffile.imwrite(p, np.ones((9, 9), np.float32)), "no georeferencing"),
+    ("flipped.tif", lambda p: write_chip(OrthoChip(np.ones((9, 9)), 5.2, 44.2, 1e-5, -1e-5), p), "pixel scale .* not positive"),
+    ("nodata.tif", lambda p: write_chip(OrthoChip(np.full((9, 9), np.nan), 5.2, 44.2, 1e-5, 1e-5), p), "NaN or nodata"),
+    ("text.tif", lambda p: p.write_text("not a tiff"), "unreadable TIFF"),
+])
+def test_a_chip_file_refused(tmp_path, name, write, message):
+    path = tmp_path / name
+    write(path)
+    with pytest.raises(FileError, match=message) as e:
         read_chip(path)
     assert str(e.value).startswith(str(path)) and "\n" not in str(e.value)
 
