@@ -16,7 +16,7 @@ Back into an image (`chip_in_image`): for each pixel q of a (2 half + 1)^2 templ
 predicted position of the chip centre, its ground point on the DEM (`locate_on_dem`), found by
 iterating h_(k+1) = DEM(RPC^-1(q, h_k)) from the centre's height (RPC^-1 by Newton on the
 ground-to-image ratios, RPC.image_to_ground): the iteration contracts by the DEM slope times
-the tangent of the view angle per step (about 0.05 on the Ventoux pair: 5 to 6 iterations
+the tangent of the view angle per step (0.06 to 0.07 over the right Ventoux crop: 5 to 6 iterations
 to DEM_TOLERANCE_M), then the chip's cubic B-spline interpolant at that ground point.
 
 File (`write_chip`, `read_chip`): a one-band float64 GeoTIFF, ModelPixelScaleTag (dlon, dlat,
