@@ -10,5 +10,5 @@ REAL = Path(__file__).resolve().parent / "data" / "real"
 PACKAGED = Path(__file__).resolve().parent.parent / "scenarios" / "data"
 PLEIADES = sorted([*(REAL / "pleiades").glob("PHRDIMAP_*.XML"), *PACKAGED.glob("PHRDIMAP_*.XML")],
                   key=lambda p: p.name)
-VENTOUX = REAL / "pleiades-ventoux"     # real images, RPCs, SRTM and EGM96 (its PROVENANCE.md)
+VENTOUX = PACKAGED / "ventoux"     # real images, RPCs, SRTM and EGM96, package data of pbcal simulate ventoux (its PROVENANCE.md)
 assert PLEIADES and (REAL / "spot" / "SPOT5.DIM").is_file() and (VENTOUX / "left_image.tif").is_file(), f"real metadata missing under {REAL}"

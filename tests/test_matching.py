@@ -19,7 +19,7 @@ from pbcal.measure import MeasureFailure
 from pbcal.measure.matching import (CubicSpline2D, Features, affine_epipolar, chain_tracks, detect, match, refine,
                                     reject_outliers)
 
-VENTOUX = Path(__file__).resolve().parent / "data" / "real" / "pleiades-ventoux"
+VENTOUX = Path(__file__).resolve().parent.parent / "scenarios" / "data" / "ventoux"   # package data (its PROVENANCE.md)
 
 
 def texture(shape, rng, smooth=1.5, mean=1000.0, sd=300.0):

@@ -1,5 +1,5 @@
 """Real images, RPC files and DEMs in (scenarios.images, scenarios.rpc read_rpc, scenarios.dem)
-on the shareloc Ventoux Pleiades pair (tests/data/real/pleiades-ventoux/PROVENANCE.md), with
+on the shareloc Ventoux Pleiades pair (scenarios/data/ventoux/PROVENANCE.md), with
 GDAL (gdaltransform, gdallocationinfo, gdal_translate; apt-get install gdal-bin, like the RPC
 export tests: they fail without it) as the independent reference."""
 

@@ -46,7 +46,8 @@ import numpy.typing as npt
 
 from pbcal.factors.band_alignment import BAND, band_block
 from pbcal.factors.collinearity_factor import ImageObservations, PointTable
-from pbcal.factors.frames import EcefFrame, TopocentricFrame
+from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic
+from pbcal.factors.height_prior import height_prior_factor
 from pbcal.factors.interior import CCD, INTERIOR, InteriorModel
 from pbcal.factors.focal_plane import Camera
 from pbcal.factors.jitter import JITTER, JitteredPlatform, JitterSeries
@@ -60,8 +61,8 @@ from .variables import Variables
 from .bulk_linear import BulkLinearization
 from .optimizer import key_dimensions
 from .schur import PointSchur
-from .ground import (GroundPoints, ImageMeasurements, add_gcp_priors, check_ground, check_in_scene, initial_tie_points, rows_by_point,
-                     validate_measurements)
+from .ground import (GroundPoints, ImageMeasurements, Surface, add_gcp_priors, check_ground, check_in_scene,
+                     initial_tie_points, rows_by_point, surface_tie_points, validate_measurements)
 from .jitter_graph import check_image, knot_priors, knot_variables
 from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, band_key, ccd_key, focal_plane_key, interior_key, mounting_key,
@@ -143,6 +144,7 @@ class Adjustment:
     what: str = "adjustment"             # named in error messages
     flags: list[str] = field(default_factory=list)     # design remarks made by the configuration
     correlation_threshold: float = 0.9
+    surface: Surface | None = None       # a DEM: initial tie-point heights, with sigma_m a height prior per tie point
 
 
 @dataclass
@@ -394,11 +396,17 @@ def assemble(adj: Adjustment) -> Assembled:
             check_in_scene(models[img.name], state0(img), X, [p for p, _ in seen], [w for _, w in seen],
                            adj.scene_margin_px)
     ties = initial_tie_points(adj, state0, models, obs)
+    if adj.surface is not None and ties:
+        ties = surface_tie_points(adj, state0, models, obs, ties, adj.surface)
     gcp_seen = [p for p in adj.gcp_ids if any(p in o for o in obs.values())]
     tie_ids = sorted(ties, key=str)
     pkey = {p: point_key(n) for n, p in enumerate(gcp_seen + tie_ids)}
-    if not gcp_seen and not any(b.weighted_index.size for b in var.blocks.values()) and not adj.joint_priors:
-        raise ValueError(f"{adj.what}: no GCP and no weighted parameter: the adjustment has no datum")
+    held = any(img.blocks and all(b.n_variables == 0 for b in img.blocks.values()) and img.arc is None
+               for img in adj.images)                # an image held fixed is the datum (e.g. an RPC image's bias)
+    if not gcp_seen and not any(b.weighted_index.size for b in var.blocks.values()) and not adj.joint_priors \
+            and not held:
+        raise ValueError(f"{adj.what}: no GCP and no weighted parameter, and no image held fixed: the "
+                         f"adjustment has no datum")
 
     if adj.local_origin is not None:
         origin = np.asarray(adj.local_origin, dtype=float)
@@ -446,6 +454,11 @@ def assemble(adj: Adjustment) -> Assembled:
     n_prior = add_gcp_priors(priors, values, adj.ground, gcp_seen, seen_idx, pkey, frame)
     for p in tie_ids:
         values.insert(pkey[p], ties[p])
+    if adj.surface is not None and adj.surface.sigma_m is not None and tie_ids:
+        _, _, h_ref = ecef_to_geodetic(frame.to_ecef(np.array([ties[p] for p in tie_ids])))
+        for p, h in zip(tie_ids, np.atleast_1d(h_ref).tolist()):
+            priors.add(height_prior_factor(pkey[p], h, adj.surface.sigma_m, frame))
+        n_prior += len(tie_ids)
     n_prior += var.insert(priors, values, joint={n for labels, _, _ in adj.joint_priors for n in labels})
     n_prior += _joint_priors(adj, var, priors)
     n_prior += sum(knot_priors(priors, img.jitter, image_keys[img.name][JITTER]) for img in adj.images

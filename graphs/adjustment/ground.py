@@ -25,7 +25,7 @@ import numpy.typing as npt
 from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.domain import ModelDomainError
 from pbcal.factors.focal_plane import in_image
-from pbcal.factors.frames import enu_axes
+from pbcal.factors.frames import ecef_to_geodetic, enu_axes
 from pbcal.scenarios.files import SIGMA_GROUND_RANGE, SIGMA_PX_RANGE, paused_gc
 
 if TYPE_CHECKING:
@@ -292,3 +292,71 @@ def initial_tie_points(adj: Adjustment, state_of: Callable[[ImageBlocks], Mappin
     if flat:
         raise ValueError(f"tie point(s) {ids_text(flat)}: rays are (nearly) parallel, cannot intersect")
     return dict(zip(ids, X))
+
+
+SURFACE_ITERATIONS = 30          # fixed-point steps of on_surface
+SURFACE_TOLERANCE_M = 0.01       # ... until the height changes by less than this
+
+
+@dataclass
+class Surface:
+    """The terrain under the images: `height(lon, lat)` [deg] -> ellipsoidal heights [m] (a
+    DEM with its geoid undulation added, scenarios.dem.DEM.height), `sigma_m` the sigma [m] of
+    a height prior on every tie point (None: the surface gives initial heights only) and the
+    `name` of its file for messages."""
+
+    height: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    sigma_m: float | None
+    name: str
+
+
+def on_surface(model: ImageModel, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike, C: npt.ArrayLike,
+               L: npt.ArrayLike, surface: Surface, h0: npt.ArrayLike) -> np.ndarray:
+    """Object-frame points (N, 3) where the rays of pixels (ccd, C, L) meet the surface: the
+    fixed point h = surface(lon, lat of the ray at height h) from heights h0 [m], which
+    converges where the terrain's slope times the ray's tangent of incidence is below 1 (every
+    spaceborne view of a DEM); ValueError naming the surface if it has not converged after
+    SURFACE_ITERATIONS steps or meets a void."""
+    h = np.array(np.broadcast_to(np.asarray(h0, dtype=float), np.shape(np.atleast_1d(C))))
+    X = model.image_to_ground(state, ccd, C, L, height=h)
+    for _ in range(SURFACE_ITERATIONS):
+        lon, lat, _ = ecef_to_geodetic(model.frame.to_ecef(X))
+        h_new = np.asarray(surface.height(lon, lat), dtype=float).reshape(h.shape)
+        if not np.all(np.isfinite(h_new)):
+            raise ValueError(f"{surface.name}: a void (no height) under {np.count_nonzero(~np.isfinite(h_new))} "
+                             f"image point(s)")
+        step, h = np.abs(h_new - h), h_new
+        X = model.image_to_ground(state, ccd, C, L, height=h)
+        if np.all(step < SURFACE_TOLERANCE_M):
+            return X
+    raise ValueError(f"{surface.name}: the rays did not settle on the surface in {SURFACE_ITERATIONS} steps "
+                     f"(terrain steeper than the view?)")
+
+
+def surface_tie_points(adj: Adjustment, state_of: Callable[[ImageBlocks], Mapping[str, np.ndarray]],
+                       models: Mapping[str, ImageModel], obs: Mapping[str, Mapping[str, list[int]]],
+                       ties: Mapping[str, np.ndarray], surface: Surface) -> dict[str, np.ndarray]:
+    """The tie points `ties` (id -> object-frame point, their least-squares intersection)
+    moved onto the surface along the ray of their first observation (first image of the job
+    that measures them, its first row, reference band), started at the intersection's height."""
+    out = dict(ties)
+    left = set(ties)
+    for img in adj.images:
+        mine = [p for p in obs[img.name] if p in left]
+        if not mine:
+            continue
+        rows = np.array([obs[img.name][p][0] for p in mine], dtype=int)
+        m = img.measurements
+        model = models[img.name]
+        _, _, h0 = ecef_to_geodetic(model.frame.to_ecef(np.array([ties[p] for p in mine])))
+        band = 0 if m.band is None else np.asarray(m.band, dtype=int)[rows]
+        if np.any(band != 0):
+            keep = np.flatnonzero(np.asarray(band) == 0)
+            mine, rows, h0 = [mine[k] for k in keep], rows[keep], np.atleast_1d(h0)[keep]
+        if not mine:
+            continue
+        X = on_surface(model, state_of(img), np.asarray(m.ccd)[rows], np.asarray(m.C)[rows], np.asarray(m.L)[rows],
+                       surface, h0)
+        out.update(zip(mine, X))
+        left -= set(mine)
+    return out

@@ -1,5 +1,5 @@
 """The handlers of the service and product commands (their arguments: cli.parser): run,
-simulate, analyze, report, history, locate, export and measure. Each imports what its
+simulate, analyze, report, history, locate, export, measure and match. Each imports what its
 command needs when it runs, so that ``pbcal locate`` loads the product model and nothing of
 the solver, the reports or the experiments.
 """
@@ -235,4 +235,24 @@ def cmd_measure(args: argparse.Namespace) -> int:
     done, n, out = measure_chip_list(args.chips, args.out, args.method, args.line_gsd_ratio, args.saturation)
     if not args.quiet:
         print(f"measured {done} of {n} chip(s) ({n - done} left out); wrote {out}", file=sys.stderr)
+    return 0
+
+
+def cmd_match(args: argparse.Namespace) -> int:
+    """Tie points matched between the job's images into its observation CSV (graphs.jobs.matching)."""
+    from ..jobs.load import load_job
+    from ..jobs.matching import check_output, images_of, match_job, protected_inputs, write_observations
+    from ..output.progress import Progress
+
+    loaded = load_job(args.job, observations=False)
+    path = check_output(args.out, protected_inputs(loaded))
+    n = len(loaded.image_ids)
+    with Progress(n + n * (n - 1) // 2, "matching", "step", quiet=args.quiet) as bar:
+        result = match_job(loaded, bar.step)
+    write_observations(path, result)
+    per_image = ", ".join(f"{k} {v}" for k, v in images_of(result).items())
+    _say(args, f"{result.n_tracks} tie points ({per_image} observations; {result.n_dropped} contradictory tracks "
+         f"dropped); wrote {path}")
+    for s in result.pairs:
+        _say(args, s.line())
     return 0

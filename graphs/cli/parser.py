@@ -212,7 +212,7 @@ def add_experiment_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
 
 
 def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
-    """locate, export, measure."""
+    """locate, export, measure, match."""
     p = _command(sub, "locate", "commands.cmd_locate",
                  help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
                  "ground point)",
@@ -267,6 +267,19 @@ def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     m.add_argument("--saturation", type=float, help="saturation level in DN (default: 255 for 8-bit, 65535 for "
                    "16-bit chips, none for float chips)")
     m.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr (left-out chips are still reported)")
+
+    mt = _command(sub, "match", "commands.cmd_match",
+                  help="match tie points between the images of a job and write its observation file",
+                  description="For every pair of the job's images that the models predict to overlap over its "
+                  "[dem], detect SIFT features, predict each feature of one image in the other through model -> "
+                  "DEM -> model, match it inside the search window ([matching] window_px), refine it by "
+                  "least-squares matching, reject outliers by their epipolar residual (MAD), chain the matches "
+                  "of all pairs into tracks and write the observation CSV the job reads (point_id, image_id, ccd, "
+                  "column, line, sigma_px in product pixels, 0-based; then sigma_column_px, sigma_line_px, "
+                  "correlation, ncc). Each image names its pixels with image = \"FILE\" in [[images]].")
+    mt.add_argument("job", help="job file (.toml or .json) with [dem], the images' pixels and optional [matching]")
+    mt.add_argument("-o", "--out", required=True, help="observation CSV to write (must not exist)")
+    mt.add_argument("-q", "--quiet", action="store_true", help="no progress or per-pair summary on stderr")
 
 
 def build_parser() -> argparse.ArgumentParser:

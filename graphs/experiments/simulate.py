@@ -27,7 +27,7 @@ from .prism import scene_job
 from ..adjustment.keys import block_label, labelled
 from ..builders.calibration import OAImage
 from ..jobs.write import (Folder, write_calibration_job, write_jitter_job, write_orientation_job, write_product_job,
-                          write_strip_job, write_truth)
+                          write_strip_job, write_truth, write_ventoux_job)
 
 
 def _prism(folder: Folder, seed: int, view: str = "nadir", model: str = "K1", distribution: int = 1) -> str:
@@ -110,6 +110,19 @@ def _jitter(folder: Folder, seed: int, **_: object) -> str:
     return path
 
 
+def _ventoux(folder: Folder, seed: int, **_: object) -> str:
+    """The real Ventoux pair (scenarios.ventoux; jobs.write.write_ventoux_job): the right image
+    with its 60-line bias, SRTM height priors. truth.json: the bias injected into the right
+    RPC, a0 = -60 lines (L = a0 + p_L(X): the biased RPC's lines are 60 too large); the
+    unbiased pair's own relative offset (a fraction of a pixel) is not known. `seed` is unused:
+    the data are real."""
+    from pbcal.factors.rpc_image import RPC_BIAS
+    from pbcal.scenarios.ventoux import BIAS_LINES
+    path = write_ventoux_job(folder)
+    write_truth(folder, {f"{block_label(RPC_BIAS, 'right', True)}.a0": -BIAS_LINES})
+    return path
+
+
 # scenario -> writer(folder, seed, **options) -> path of job.toml; each also writes truth.json
 SIMULATED_JOBS: dict[str, Callable[..., str]] = {"prism": _prism, "prism-calibration": _calibration, "strip": _strip, "pleiades": _pleiades,
-                  "jitter": _jitter}
+                  "jitter": _jitter, "ventoux": _ventoux}

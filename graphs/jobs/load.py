@@ -46,11 +46,13 @@ from .images import (arc_image, arcs_of, cameras_of, parameter_image, product_of
                          read_rpc_of, rpc_of, source_of)
 from .inputs import GroundInput, check_ground_near, measurements_per_image, read_ground_files, read_observation_files
 from .schema import KINDS, TABLES, Doc, JobError, parse_document, rel_path, solver_of, spec, state_bounds
+from .terrain import MatchingOptions, dem_of, matching_of
 from ..adjustment.optimizer import LMParams
 from ..builders.orientation import Metadata, OrientationJob, initial_blocks, orientation_adjustment
 from ..builders.product import RealImageJob, product_adjustment
 
 if TYPE_CHECKING:
+    from pbcal.scenarios.dem import DEM
     from pbcal.scenarios.readers.metadata import MetadataImage
     from pbcal.scenarios.rpc import RPC
 from ..history.store import History, HistoryError
@@ -81,6 +83,9 @@ class LoadedJob:
     priors: dict[str, Any] | None = None   # {run, database, utc, record, parameters, used, joint} from the history
     products: dict[str, MetadataImage] = field(default_factory=dict)   # image id -> product image
     planned: bool = False           # no observations: placeholder measurements (load_job's plan)
+    dem: DEM | None = None          # [dem], heights above the ellipsoid
+    matching: MatchingOptions = field(default_factory=MatchingOptions)    # [matching]
+    image_files: dict[str, str] = field(default_factory=dict)   # image id -> its pixels (`image`)
 
     def run_history(self) -> dict[str, Any] | None:
         """results.json run.history: the database of a calibration run (its priors and its
@@ -101,12 +106,14 @@ class LoadedJob:
 
 
 def load_job(path: str | os.PathLike[str], output: str | None = None, history: str | None = None,
-             plan: bool = False) -> LoadedJob:
+             plan: bool = False, observations: bool = True) -> LoadedJob:
     """Validate the job file at `path` and everything it references -> LoadedJob.
     `output`: the result folder (default: the job's); `history`: the history database of the
     run (command line --history; it wins over the job's, see graphs.jobs); `plan`: a
     pre-analysis (graphs.analysis.job_analysis) may have no [[observations]]: every surveyed point is then
-    listed in every image, at its centre, until the analysis predicts where it falls."""
+    listed in every image, at its centre, until the analysis predicts where it falls;
+    `observations` False (pbcal match, which writes them): the observation files are not
+    read and the images have no measurement."""
     path = str(path)
     d, raw = parse_document(path)
     doc = Doc(path)
@@ -132,6 +139,7 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
     sources: dict[str, str] = {}
     products: dict[str, MetadataImage] = {}
     rpcs: dict[str, RPC] = {}
+    image_files: dict[str, str] = {}
     camera_of: dict[str, tuple[str, Camera]] = {}
     for i, im in enumerate(images):
         w = f"images[{i}]"
@@ -153,19 +161,30 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
             camera_of[iid] = ("RPC", rpc_camera(iid, *RpcProjection(rpcs[iid]).image_size()))
         else:
             camera_of[iid] = _sensor_camera(doc, im, w, cameras)
+        if "image" in im:
+            image_files[iid] = os.path.join(base, os.path.expanduser(doc.get(im, "image", w, str)))
+            if not os.path.isfile(image_files[iid]):
+                raise doc.err(f"{w}.image", f"{image_files[iid]}: image file not found")
     files = [p.path for p in products.values()] + [r.source for r in rpcs.values()]
+    terrain = dem_of(doc, d, base)
+    matching = matching_of(doc, d)
+    files += terrain[2] if terrain is not None else []
 
     planned = plan and "observations" not in d
-    obs, ofiles = ([], []) if planned else read_observation_files(doc, d, base)
-    gin, gfiles = read_ground_files(doc, d, base)
+    unread = planned or not observations
+    obs, ofiles = ([], []) if unread else read_observation_files(doc, d, base)
+    if kind == "strip" and "ground_control" not in d:
+        gin, gfiles = GroundInput([], np.zeros((0, 3)), np.zeros((0, 3)), {}, {}, [], False, np.zeros(0, bool)), []
+    else:
+        gin, gfiles = read_ground_files(doc, d, base)
     files += ofiles + gfiles
     for f in files:
         with open(f, "rb") as fh:
             for block in iter(lambda: fh.read(1 << 20), b""):
                 hasher.update(block)
     roles = gin.roles
-    if planned:
-        measurements = {i: _centre_measurements(c, gin.ids) for i, (_, c) in camera_of.items()}
+    if unread:
+        measurements = {i: _centre_measurements(c, gin.ids if planned else []) for i, (_, c) in camera_of.items()}
     else:
         measurements = measurements_per_image(doc, obs, ids, {i: c for i, (_, c) in camera_of.items()},
                                               {i: s for i, (s, _) in camera_of.items()},
@@ -200,8 +219,11 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
                  camera_of=camera_of, measurements=measurements, ground=ground, ground_input=gin, gcp_ids=gcp_ids,
                  check_ids=check_ids, threshold=threshold, history=hist, sensor="+".join(sensors), robust=robust)
     job, adjustment, priors = BUILDERS[kind](doc, parts)
+    if terrain is not None:
+        adjustment.surface = terrain[1]
     return LoadedJob(kind, path, name, parts["sensor"], job, lm, folder, ids, list(gin.ids), gin.X, roles,
-                     hasher.hexdigest(), adjustment, files, hist, priors, products, planned)
+                     hasher.hexdigest(), adjustment, files, hist, priors, products, planned,
+                     None if terrain is None else terrain[0], matching, image_files)
 
 
 def _centre_measurements(camera: Camera, ids: Sequence[str]) -> ImageMeasurements:

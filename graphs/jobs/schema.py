@@ -45,7 +45,7 @@ BAND_DELAY_S, BAND_OFFSET_M = 60.0, 0.5     # sanity bounds of a band's line del
 CAMERA_KEYS = {"interior", "ccd", "ccd<i>", "mounting", "band", "band_<name>"}
 TABLES = {
     "top level": {"kind", "name", "sensor", "cameras", "arcs", "observations", "ground_control", "images", "camera",
-                  "solver", "output", "history", "priors"},
+                  "solver", "output", "history", "priors", "dem", "matching"},
     "[sensor]": {"builtin", "name", "focal_length_m", "pixel_size_m", "line_period_s", "lines", "view_tilt_deg",
                  "mosaic", "bands", "reference_band"},
     "[[sensor.bands]]": {"name", "pixel_size_m", "line_period_s", "line_delay_s", "along_track_offset_m",
@@ -55,7 +55,7 @@ TABLES = {
     "[[cameras]]": {"name", "sensor"} | CAMERA_KEYS,
     "[[arcs]]": {"name", "epoch_state", "span_s", "j2", "parameters"},
     "[[images]]": {"id", "camera", "platform", "metadata", "parameters", "product", "corrections", "arc",
-                   "t_first_s", "jitter", "rpc", "bias"},
+                   "t_first_s", "jitter", "rpc", "bias", "image"},
     "[images.metadata]": {"position_m", "velocity_m_s", "rotation"},
     "[images.corrections]": {"attitude", "time_offset", "focal_plane", "tau_ref_s"},
     "[images.bias]": {"model", "a0", "a1", "a2", "b0", "b1", "b2"},
@@ -67,6 +67,8 @@ TABLES = {
     "[solver.robust]": {"kernel", "c"},
     "[output]": {"folder", "correlation_threshold"},
     "[history]": {"database", "record"},
+    "[dem]": {"file", "geoid", "sigma_m"},
+    "[matching]": {"max_features", "ratio", "window_px", "refine_half_px", "min_matches", "outlier_threshold"},
     "[priors]": {"from_history", "database", "parameters"},
     "parameter spec": {"mode", "value", "sigma"},
 }

@@ -1,0 +1,332 @@
+"""``pbcal match``: tie points between the images of a job, matched on their pixels and
+written as the observation file the job reads.
+
+    pbcal match JOB -o OBSERVATIONS.csv
+
+The job names each image's pixels (``image = "FILE"``, a TIFF / GeoTIFF, its crop origin read
+by scenarios.images), its geometry (any source: RPC, product, rigorous) and a ``[dem]``;
+``[matching]`` holds the options (graphs.jobs.terrain.MatchingOptions). Steps:
+
+1. every image is read and placed in its product (crop origin; a file smaller than the
+   product's image must record its origin) and its footprint (a grid of its pixels) is put
+   on the DEM (graphs.adjustment.ground.on_surface): the DEM must cover it and, for an RPC
+   image, its heights must lie in the RPC's height range;
+2. pairs: image b is paired with image a when some of a's footprint projects into b's pixels
+   (model a -> DEM -> model b); no such pair is an error;
+3. SIFT features of every image (measure.matching.detect, `max_features`);
+4. per pair: each feature of a is predicted in b through model a -> DEM -> model b and matched
+   among b's features in the window of half-size `window_px` around the prediction (ratio
+   test `ratio`, mutual best; measure.matching.match), refined by least-squares matching
+   (template half-size `refine_half_px`, measure.matching.refine: the position in b and its
+   2 x 2 covariance), and rejected by its epipolar residual: the distance of the refined
+   position in b from the epipolar curve of the feature of a, the line through its
+   projections at the DEM height -+ EPIPOLAR_SPAN_M (the y-parallax of the two models), beyond
+   `outlier_threshold` robust sigmas of the median (measure.matching.reject_outliers; the
+   median absorbs a common bias of the models). A pair with fewer than `min_matches` inliers
+   is an error naming the pair and the counts of each stage;
+5. the inliers of all pairs are chained into tracks (measure.matching.chain_tracks), one
+   tie point T00001, T00002, ... per track.
+
+Output: the observation file (scenarios.files; pixel_origin 0): point_id, image_id, ccd,
+column, line in the product's pixels in pbcal's convention (0-based, integers at pixel
+centres: crop pixel + crop origin), sigma_px, then sigma_column_px, sigma_line_px,
+correlation (of the column and line errors) and ncc (the least-squares match's normalised
+cross-correlation), which the job ignores. Least-squares matching measures the position in
+b of the point that a's template defines, so its covariance Sigma is that of the pair's
+relative position; each of the two observations gets Sigma / 2 (their difference then has
+Sigma), sigma_px = sqrt((s_C^2 + s_L^2) / 2) of it. In a track over more images, an image's
+observation is its refined position from the first pair in which it is the matched image (b)
+and the feature's own position otherwise. Written atomically, never over an existing file.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from pbcal.factors.frames import ecef_to_geodetic
+from pbcal.measure import MeasureFailure
+from pbcal.measure.matching import Features, chain_tracks, detect, match, refine, reject_outliers
+from pbcal.scenarios.atomic import atomic_create_text
+from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS, csv_text
+from pbcal.scenarios.images import Image, read_image
+from pbcal.scenarios.outputs import OutputRefused
+
+from ..adjustment.assembler import image_models, image_state
+from ..adjustment.ground import Surface, on_surface
+
+if TYPE_CHECKING:
+    from pbcal.factors.sensor_model import ImageModel
+
+    from .load import LoadedJob
+
+EXTRA_COLUMNS = ("sigma_column_px", "sigma_line_px", "correlation", "ncc")
+FOOTPRINT_GRID = 11              # footprint and overlap: FOOTPRINT_GRID^2 pixels of each image
+EPIPOLAR_SPAN_M = 100.0          # the epipolar line of a feature: its projections at h_DEM -+ this
+
+
+@dataclass
+class PlacedImage:
+    """An image of the job with its pixels, model and state (initial values)."""
+
+    iid: str
+    image: Image
+    model: ImageModel
+    state: dict[str, np.ndarray]
+
+    def product(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Product pixels (C, L) of crop pixels xy (n, 2)."""
+        return self.image.product_pixel(xy[:, 0], xy[:, 1])
+
+    def to_ground(self, xy: np.ndarray, surface: Surface, offset_m: float = 0.0) -> np.ndarray:
+        """Object-frame points (n, 3) of crop pixels xy on the surface (raised by offset_m [m])."""
+        C, L = self.product(xy)
+        ccd = self.model.camera.layout.ccd_of_column(C)
+        X = on_surface(self.model, self.state, ccd, C, L, surface, self._mid_height())
+        if offset_m == 0.0:
+            return X
+        _, _, h = ecef_to_geodetic(self.model.frame.to_ecef(X))
+        return self.model.image_to_ground(self.state, ccd, C, L, height=np.asarray(h) + offset_m)
+
+    def to_pixels(self, X: np.ndarray) -> np.ndarray:
+        """Crop pixels (n, 2) of object-frame points X (n, 3)."""
+        _, C, L = self.model.ground_to_image(self.state, X)
+        return np.stack([np.asarray(C) - self.image.origin[0], np.asarray(L) - self.image.origin[1]], 1)
+
+    def inside(self, xy: np.ndarray) -> np.ndarray:
+        h, w = self.image.pixels.shape
+        return np.all(np.isfinite(xy), axis=1) & (xy[:, 0] >= 0) & (xy[:, 0] <= w - 1) & (xy[:, 1] >= 0) \
+            & (xy[:, 1] <= h - 1)
+
+    def _mid_height(self) -> float:
+        hr = getattr(getattr(self.model, "projection", None), "height_range", None)
+        return 0.5 * (hr[0] + hr[1]) if hr is not None else 0.0
+
+
+@dataclass
+class PairSummary:
+    """What one pair gave: features of each image, matches (ratio test and mutual best),
+    refined matches, inliers, the median of the inliers' sigma_px, the median of their epipolar
+    residuals (a bias of the models across the epipolar lines) and their RMS about it [px]."""
+
+    a: str
+    b: str
+    features: tuple[int, int]
+    matches: int
+    refined: int
+    inliers: int
+    median_sigma_px: float
+    epipolar_median_px: float
+    epipolar_rms_px: float
+
+    def line(self) -> str:
+        return (f"pair {self.a} - {self.b}: {self.features[0]} / {self.features[1]} features, {self.matches} matches, "
+                f"{self.refined} refined, {self.inliers} inliers, median sigma {self.median_sigma_px:.3f} px, "
+                f"epipolar residual median {self.epipolar_median_px:.2f} px, RMS about it {self.epipolar_rms_px:.3f} px")
+
+
+@dataclass
+class MatchResult:
+    """The observation rows (one dict per row, columns OBSERVATION_COLUMNS + EXTRA_COLUMNS),
+    the pairs' summaries, the number of tracks and of contradictory tracks dropped."""
+
+    rows: list[dict[str, object]]
+    pairs: list[PairSummary]
+    n_tracks: int
+    n_dropped: int
+
+
+def _grid(shape: tuple[int, ...], n: int = FOOTPRINT_GRID) -> np.ndarray:
+    h, w = shape[:2]
+    x, y = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    return np.stack([x.ravel(), y.ravel()], 1)
+
+
+def place_images(loaded: LoadedJob) -> list[PlacedImage]:
+    """Every image of the job read and placed in its product (module docstring, step 1)."""
+    adj = loaded.adjustment
+    if loaded.dem is None or adj.surface is None:
+        raise ValueError(f"{loaded.path}: pbcal match predicts the features through a DEM: give [dem]")
+    missing = [i for i in loaded.image_ids if i not in loaded.image_files]
+    if missing:
+        raise ValueError(f"{loaded.path}: image(s) {', '.join(missing)} name no pixels (image = \"FILE\" in "
+                         f"[[images]])")
+    if len(loaded.image_ids) < 2:
+        raise ValueError(f"{loaded.path}: matching needs two images or more, the job has one")
+    models = image_models(adj, validate=False)
+    placed = []
+    for img in adj.images:
+        path = loaded.image_files[img.name]
+        model = models[img.name]
+        image = read_image(path)
+        if image.pixels.ndim != 2:
+            raise FileError(path, None, f"has {image.pixels.shape[2]} bands; matching takes one band (crop the "
+                            f"panchromatic band)")
+        h, w = image.pixels.shape
+        size = (model.camera.layout.n_image_columns, model.camera.n_lines)
+        if image.origin == (0.0, 0.0) and (w, h) != size:
+            image = read_image(path, crop=True)         # a crop must say where it lies: FileError if it does not
+        if image.origin[0] < 0 or image.origin[1] < 0 or image.origin[0] + w > size[0] or image.origin[1] + h > size[1]:
+            raise FileError(path, None, f"the {w} x {h} crop at origin ({image.origin[0]:g}, {image.origin[1]:g}) "
+                            f"does not lie in image {img.name}'s {size[0]} x {size[1]} pixels")
+        placed.append(PlacedImage(img.name, image, model, image_state(adj, img, {}, {}, {})))
+    for p in placed:
+        _footprint(p, adj.surface)
+    return placed
+
+
+def _footprint(p: PlacedImage, surface: Surface) -> None:
+    """The DEM covers image p's footprint and, for an RPC image, lies in its height range."""
+    try:
+        X = p.to_ground(_grid(p.image.pixels.shape), surface)
+    except FileError as exc:
+        raise FileError(surface.name, None, f"does not cover image {p.iid} ({exc})") from None
+    _, _, h = ecef_to_geodetic(p.model.frame.to_ecef(X))
+    hr = getattr(getattr(p.model, "projection", None), "height_range", None)
+    if hr is not None and (np.min(h) < hr[0] or np.max(h) > hr[1]):
+        raise ValueError(f"{surface.name}: heights {np.min(h):.0f} .. {np.max(h):.0f} m under image {p.iid} lie "
+                         f"outside its RPC's height range {hr[0]:.0f} .. {hr[1]:.0f} m (ellipsoidal; a DEM above "
+                         f"the geoid needs its geoid grid)")
+
+
+def overlapping_pairs(placed: Sequence[PlacedImage], surface: Surface) -> list[tuple[int, int, float]]:
+    """(a, b, fraction of a's footprint grid seen in b) of every pair i < j that overlaps."""
+    out = []
+    for a in range(len(placed)):
+        X = placed[a].to_ground(_grid(placed[a].image.pixels.shape), surface)
+        for b in range(a + 1, len(placed)):
+            frac = float(np.mean(placed[b].inside(placed[b].to_pixels(X))))
+            if frac > 0:
+                out.append((a, b, frac))
+    if not out:
+        raise ValueError(f"images {', '.join(p.iid for p in placed)} do not overlap: no footprint projects into "
+                         f"another image through the models and the DEM")
+    return out
+
+
+def _epipolar(pa: PlacedImage, pb: PlacedImage, surface: Surface, xy1: np.ndarray,
+              xy2: np.ndarray) -> np.ndarray:
+    """Signed distances [px] of xy2 (n, 2) in b from the epipolar lines of xy1 (n, 2) of a."""
+    lo = pb.to_pixels(pa.to_ground(xy1, surface, -EPIPOLAR_SPAN_M))
+    hi = pb.to_pixels(pa.to_ground(xy1, surface, EPIPOLAR_SPAN_M))
+    e = hi - lo
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    d = xy2 - lo
+    return np.asarray(e[:, 0] * d[:, 1] - e[:, 1] * d[:, 0])
+
+
+def match_pair(pa: PlacedImage, pb: PlacedImage, fa: Features, fb: Features, surface: Surface,
+               loaded: LoadedJob) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, PairSummary]:
+    """(feature indices (m, 2) in a and b, refined positions in b (m, 2), covariances (m, 2, 2),
+    NCC (m,), summary) of the inliers of one pair (module docstring, step 4)."""
+    o = loaded.matching
+    name = f"pair {pa.iid} - {pb.iid}"
+
+    def predict(xy: np.ndarray) -> np.ndarray:
+        return pb.to_pixels(pa.to_ground(xy, surface))
+
+    try:
+        m = match(fa, fb, predict, o.window_px, o.ratio, min_matches=o.min_matches)
+    except MeasureFailure as exc:
+        raise ValueError(f"{loaded.path}: {name}: {exc} (widen [matching] window_px or loosen ratio)") from None
+    xy2, cov, ncc = refine(pa.image.pixels, pb.image.pixels, m.xy1, m.xy2, o.refine_half_px)
+    ok = np.flatnonzero(np.all(np.isfinite(xy2), axis=1) & pb.inside(xy2))
+    if ok.size < o.min_matches:
+        raise ValueError(f"{loaded.path}: {name}: {ok.size} of {len(m)} matches refined by least-squares matching "
+                         f"({len(fa)} / {len(fb)} features); need {o.min_matches}")
+    r = _epipolar(pa, pb, surface, m.xy1[ok], xy2[ok])
+    keep = reject_outliers(m.xy1[ok], xy2[ok], lambda _a, _b: r, o.outlier_threshold)
+    ok, r = ok[keep], r[keep]
+    sig = np.sqrt(0.25 * (cov[ok, 0, 0] + cov[ok, 1, 1]))          # sigma_px of each observation (Sigma / 2)
+    med = float(np.median(r)) if ok.size else float("nan")
+    summary = PairSummary(pa.iid, pb.iid, (len(fa), len(fb)), len(m), int(np.count_nonzero(np.isfinite(xy2[:, 0]))),
+                          int(ok.size), float(np.median(sig)) if ok.size else float("nan"), med,
+                          float(np.sqrt(np.mean((r - med) ** 2))) if ok.size else float("nan"))
+    if ok.size < o.min_matches:
+        raise ValueError(f"{loaded.path}: {name}: {ok.size} inliers of {len(m)} matches ({len(fa)} / {len(fb)} "
+                         f"features, {summary.refined} refined); need {o.min_matches} ([matching] min_matches)")
+    return np.stack([m.index1[ok], m.index2[ok]], 1), xy2[ok], cov[ok], ncc[ok], summary
+
+
+def match_job(loaded: LoadedJob, step: Callable[[str], None] | None = None) -> MatchResult:
+    """Tie points of the job's images (module docstring, steps 1-5); `step(text)` after each
+    image's detection and each pair (a progress bar)."""
+    surface = loaded.adjustment.surface
+    placed = place_images(loaded)
+    assert surface is not None                      # place_images: the job has a DEM
+    pairs = overlapping_pairs(placed, surface)
+    features = []
+    for p in placed:
+        try:
+            features.append(detect(p.image.pixels, max_features=loaded.matching.max_features, name=p.image.path))
+        except MeasureFailure as exc:
+            raise FileError(p.image.path, None, f"image {p.iid}: {exc}") from None
+        if step is not None:
+            step(f"image {p.iid}: {len(features[-1])} features")
+    refined: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}   # (image, feature) -> (xy, cov)
+    ncc_of: dict[tuple[int, int], float] = {}
+    pair_matches: dict[tuple[int, int], np.ndarray] = {}
+    summaries = []
+    for a, b, _ in pairs:
+        idx, xy2, cov, ncc, summary = match_pair(placed[a], placed[b], features[a], features[b], surface, loaded)
+        pair_matches[(a, b)] = idx
+        for (i, j), x, c, q in zip(idx.tolist(), xy2, cov, ncc.tolist()):
+            refined.setdefault((b, j), (x, c / 2.0))
+            refined.setdefault((a, i), (features[a].xy[i], c / 2.0))      # the template's point: half the covariance
+            ncc_of.setdefault((b, j), q)
+            ncc_of.setdefault((a, i), q)
+        summaries.append(summary)
+        if step is not None:
+            step(f"pair {summary.a} - {summary.b}: {summary.inliers} inliers")
+    tracks = chain_tracks(pair_matches)
+    rows: list[dict[str, object]] = []
+    for n, track in enumerate(tracks.tracks, 1):
+        for k in sorted(track, key=lambda k: int(k)):     # image order of the job
+            p = placed[int(k)]
+            xy, c = refined[(int(k), track[k])]
+            C, L = p.product(np.asarray(xy, dtype=float).reshape(1, 2))
+            sc, sl = float(np.sqrt(c[0, 0])), float(np.sqrt(c[1, 1]))
+            rows.append({"point_id": f"T{n:05d}", "image_id": p.iid,
+                         "ccd": int(p.model.camera.layout.ccd_of_column(C)[0]), "column": float(C[0]),
+                         "line": float(L[0]), "sigma_px": float(np.sqrt(0.5 * (sc ** 2 + sl ** 2))),
+                         "sigma_column_px": sc, "sigma_line_px": sl, "correlation": f"{c[0, 1] / (sc * sl):.4f}",
+                         "ncc": f"{ncc_of[(int(k), track[k])]:.4f}"})
+    return MatchResult(rows, summaries, len(tracks.tracks), tracks.n_dropped)
+
+
+def check_output(out: str, protect: Sequence[str]) -> str:
+    """The absolute path of the observation file to write: refused (OutputRefused) if it
+    exists, its folder does not, or it is an input of the job."""
+    path = os.path.abspath(out)
+    if os.path.lexists(path):
+        raise OutputRefused(path, "exists; pbcal match never replaces a file: choose a new name")
+    if not os.path.isdir(os.path.dirname(path)):
+        raise OutputRefused(path, f"its folder {os.path.dirname(path)} does not exist")
+    if any(os.path.abspath(p) == path for p in protect):
+        raise OutputRefused(path, "is an input of this command")
+    return path
+
+
+def write_observations(path: str, result: MatchResult) -> None:
+    """The observation CSV of `result` at `path`, atomically and only if it does not exist."""
+    try:
+        atomic_create_text(path, csv_text(result.rows, OBSERVATION_COLUMNS + EXTRA_COLUMNS))
+    except FileExistsError:
+        raise OutputRefused(path, "was created by another process meanwhile; not replaced") from None
+
+
+def protected_inputs(loaded: LoadedJob) -> list[str]:
+    """Every file the job reads (the output must be none of them)."""
+    return [loaded.path, *loaded.files, *loaded.image_files.values()]
+
+
+def images_of(result: MatchResult) -> Mapping[str, int]:
+    """{image id: observations} of a result."""
+    out: dict[str, int] = {}
+    for r in result.rows:
+        out[str(r["image_id"])] = out.get(str(r["image_id"]), 0) + 1
+    return out
