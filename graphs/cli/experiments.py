@@ -2,8 +2,8 @@
 prism|calibration|preanalysis`` (the studies of the two papers on the built-in simulated
 scenes), ``pbcal orient prism`` (one orientation of the simulated PRISM scene, printed),
 ``pbcal experiments blunders|consistency`` (graphs.experiments.uncertainty_runs), ``bands``
-(graphs.experiments.band_runs), ``jitter`` (graphs.experiments.jitter_runs) and ``targets``
-(graphs.experiments.targets). Imported only when one of them runs. Outputs follow
+(graphs.experiments.band_runs), ``jitter`` (graphs.experiments.jitter_runs), ``targets``
+(graphs.experiments.targets) and ``ventoux`` (graphs.experiments.ventoux, the real pair). Imported only when one of them runs. Outputs follow
 scenarios.outputs.
 """
 
@@ -268,4 +268,25 @@ def cmd_targets(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"{len(rows)} rows in {time.perf_counter() - t0:.1f} s; wrote {args.out}/targets.csv and targets.md",
               file=sys.stderr)
+    return 0
+
+
+def cmd_ventoux(args: argparse.Namespace) -> int:
+    """The real Ventoux pair (graphs.experiments.ventoux): DIR/ventoux.csv, ventoux.md, ventoux.png, job/."""
+    from ..experiments.ventoux import TARGETS, ventoux_study
+
+    hold_output(args, args.out, "experiments")
+    t0 = time.perf_counter()
+    with atomic_folder(args.out, "experiments", args.force, detail="ventoux") as tmp:
+        with Progress(6, "ventoux", "step", quiet=args.quiet) as bar:
+            study = ventoux_study(os.path.join(tmp, "job"), bar.step)
+        atomic_write_text(os.path.join(tmp, "ventoux.csv"), study.csv())
+        atomic_write_text(os.path.join(tmp, "ventoux.md"), study.markdown)
+        with open(os.path.join(tmp, "ventoux.png"), "wb") as f:
+            f.write(base64.b64decode(study.png))
+    if not args.quiet:
+        for k, v in study.quantities.items():
+            met = "" if k not in TARGETS else f"  (target {TARGETS[k][0]}: {'met' if TARGETS[k][1](study.quantities) else 'NOT met'})"
+            print(f"{k} = {v:.4g}{met}", file=sys.stderr)
+        print(f"{time.perf_counter() - t0:.1f} s; wrote {args.out}/ventoux.csv, ventoux.md, ventoux.png", file=sys.stderr)
     return 0

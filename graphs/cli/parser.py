@@ -1,5 +1,5 @@
 """Every argument of the command line: ``build_parser`` (pbcal and its commands),
-``experiments_parser`` (``pbcal experiments blunders|consistency|bands|jitter|targets``) and
+``experiments_parser`` (``pbcal experiments blunders|consistency|bands|jitter|targets|ventoux``) and
 ``parse_args``, the one entry that picks the parser; every parser is a ``Parser`` (negative
 numbers are values, a usage error is one line).
 
@@ -27,7 +27,7 @@ CONDITIONS = ("paper", "ideal")                                               # 
 JITTER_CASES = ("prism-6.5hz", "sine-3hz", "sine-10hz", "random-4-8hz", "bands-aster-1.5hz", "bands-prism-6.5hz",
                 "bands-prism-6.5hz-free-alignment", "sine-16hz-above-nyquist", "sine-27hz-blind")  # jitter_runs.CASES
 HEIGHT_MARGIN = (200.0, 0.25)        # products.export.HEIGHT_MARGIN_M, HEIGHT_MARGIN_FRACTION
-REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "jitter", "targets")   # experiments_parser's commands
+REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "jitter", "targets", "ventoux")   # experiments_parser's commands
 
 PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
               "SPOT 6/7 (DIMAP) 1-based; DigitalGlobe ISD XML and RPB text 0-based")
@@ -122,8 +122,11 @@ def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
                  "focal-plane scale injected); jitter: a strip job of the staggered PRISM-like focal plane with "
                  "a 6.5 Hz attitude jitter seen through the CCD overlaps, its [images.jitter] the design of "
                  "pbcal experiments jitter. truth.json holds the true value of every parameter (jitter: the "
-                 "knots and the camera; the K1 platform has no exact truth).")
-    s.add_argument("scenario", help="prism, prism-calibration, strip, pleiades or jitter")
+                 "knots and the camera; the K1 platform has no exact truth); ventoux: the real Pleiades pair over "
+                 "Mont Ventoux (CNES shareloc data shipped with pbcal: two crops, their RPCs, the right one with a "
+                 "60-line bias, SRTM and EGM96), a strip job with [dem] and [matching] whose observations pbcal "
+                 "match writes (truth.json: the injected bias).")
+    s.add_argument("scenario", help="prism, prism-calibration, strip, pleiades, jitter or ventoux")
     s.add_argument("--out", "-o", metavar="DIR", required=True, help="job folder to write")
     s.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     s.add_argument("--view", choices=VIEWS, help="prism: view (default nadir)")
@@ -184,8 +187,10 @@ def add_experiment_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
                  "'consistency' (see pbcal experiments blunders --help), 'bands' (band alignment, see pbcal "
                  "experiments bands --help), 'jitter' (attitude jitter from band and CCD parallax, see pbcal "
                  "experiments jitter --help), 'targets' (target measurement on simulated chips, see pbcal "
-                 "experiments targets --help)")
-    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency, bands, jitter or targets")
+                 "experiments targets --help), 'ventoux' (the real Pleiades pair, see pbcal experiments ventoux "
+                 "--help)")
+    e.add_argument("scenario", help="prism, calibration, preanalysis, blunders, consistency, bands, jitter, targets "
+                   "or ventoux")
     e.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (prism: experiments.md, experiments.csv; "
                    "calibration: calibration.csv, calibration.md, calibration_report.json/.md)")
     e.add_argument("--conditions", choices=CONDITIONS, default="paper",
@@ -296,9 +301,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def experiments_parser() -> argparse.ArgumentParser:
-    """The parser of ``pbcal experiments blunders|consistency|bands|jitter|targets``."""
+    """The parser of ``pbcal experiments blunders|consistency|bands|jitter|targets|ventoux``."""
     p = Parser(prog="pbcal experiments", description="Uncertainty, band-alignment and jitter "
-                                "experiments on the simulated scenes; target measurement on simulated chips.")
+                                "experiments on the simulated scenes; target measurement on simulated chips; the real "
+                                "Ventoux Pleiades pair.")
     sub = p.add_subparsers(dest="scenario", required=True)
 
     b = _command(sub, "blunders", "experiments.cmd_blunders",
@@ -354,12 +360,25 @@ def experiments_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     _force(t)
     t.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+
+    v = _command(sub, "ventoux", "experiments.cmd_ventoux",
+                 help="the real Pleiades pair over Mont Ventoux matched and adjusted (DIR/ventoux.csv, ventoux.md, "
+                 "ventoux.png)",
+                 description="Write the job of pbcal simulate ventoux (the real shareloc Pleiades crops, RPCs, "
+                 "SRTM, EGM96), match it (pbcal match), then: the free intersection of the unbiased pair against "
+                 "SRTM, the 60-line bias of right_image_bias.geom recovered with SRTM height priors and no GCP, "
+                 "the same adjustment of the unbiased pair, epipolar residuals before and after; DIR/ventoux.csv "
+                 "(quantity,value), ventoux.md (with the targets), ventoux.png (tie points and residuals) and the "
+                 "jobs with their files in DIR/job/.")
+    v.add_argument("-o", "--out", required=True, help="output folder")
+    _force(v)
+    v.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     return p
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The parsed command line `argv` (default: sys.argv[1:]), negative numbers kept as values
-    (Parser); ``experiments blunders|consistency|bands|jitter|targets`` by experiments_parser."""
+    (Parser); ``experiments blunders|consistency|bands|jitter|targets|ventoux`` by experiments_parser."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if len(argv) >= 2 and argv[0] == "experiments" and argv[1] in REGISTERED_EXPERIMENTS:
         return experiments_parser().parse_args(argv[1:])

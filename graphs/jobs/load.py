@@ -173,8 +173,9 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
     planned = plan and "observations" not in d
     unread = planned or not observations
     obs, ofiles = ([], []) if unread else read_observation_files(doc, d, base)
+    gfiles: list[str] = []
     if kind == "strip" and "ground_control" not in d:
-        gin, gfiles = GroundInput([], np.zeros((0, 3)), np.zeros((0, 3)), {}, {}, [], False, np.zeros(0, bool)), []
+        gin = GroundInput([], np.zeros((0, 3)), np.zeros((0, 3)), {}, {}, [], False, np.zeros(0, bool))
     else:
         gin, gfiles = read_ground_files(doc, d, base)
     files += ofiles + gfiles

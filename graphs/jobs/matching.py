@@ -42,9 +42,9 @@ and the feature's own position otherwise. Written atomically, never over an exis
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -208,7 +208,7 @@ def overlapping_pairs(placed: Sequence[PlacedImage], surface: Surface) -> list[t
     return out
 
 
-def _epipolar(pa: PlacedImage, pb: PlacedImage, surface: Surface, xy1: np.ndarray,
+def epipolar_residuals(pa: PlacedImage, pb: PlacedImage, surface: Surface, xy1: np.ndarray,
               xy2: np.ndarray) -> np.ndarray:
     """Signed distances [px] of xy2 (n, 2) in b from the epipolar lines of xy1 (n, 2) of a."""
     lo = pb.to_pixels(pa.to_ground(xy1, surface, -EPIPOLAR_SPAN_M))
@@ -238,7 +238,7 @@ def match_pair(pa: PlacedImage, pb: PlacedImage, fa: Features, fb: Features, sur
     if ok.size < o.min_matches:
         raise ValueError(f"{loaded.path}: {name}: {ok.size} of {len(m)} matches refined by least-squares matching "
                          f"({len(fa)} / {len(fb)} features); need {o.min_matches}")
-    r = _epipolar(pa, pb, surface, m.xy1[ok], xy2[ok])
+    r = epipolar_residuals(pa, pb, surface, m.xy1[ok], xy2[ok])
     keep = reject_outliers(m.xy1[ok], xy2[ok], lambda _a, _b: r, o.outlier_threshold)
     ok, r = ok[keep], r[keep]
     sig = np.sqrt(0.25 * (cov[ok, 0, 0] + cov[ok, 1, 1]))          # sigma_px of each observation (Sigma / 2)
@@ -269,7 +269,7 @@ def match_job(loaded: LoadedJob, step: Callable[[str], None] | None = None) -> M
             step(f"image {p.iid}: {len(features[-1])} features")
     refined: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}   # (image, feature) -> (xy, cov)
     ncc_of: dict[tuple[int, int], float] = {}
-    pair_matches: dict[tuple[int, int], np.ndarray] = {}
+    pair_matches: dict[tuple[Hashable, Hashable], np.ndarray] = {}
     summaries = []
     for a, b, _ in pairs:
         idx, xy2, cov, ncc, summary = match_pair(placed[a], placed[b], features[a], features[b], surface, loaded)
@@ -285,16 +285,17 @@ def match_job(loaded: LoadedJob, step: Callable[[str], None] | None = None) -> M
     tracks = chain_tracks(pair_matches)
     rows: list[dict[str, object]] = []
     for n, track in enumerate(tracks.tracks, 1):
-        for k in sorted(track, key=lambda k: int(k)):     # image order of the job
-            p = placed[int(k)]
-            xy, c = refined[(int(k), track[k])]
+        members = sorted((cast(int, k), f) for k, f in track.items())      # (image index, feature), job order
+        for k, f in members:
+            p = placed[k]
+            xy, c = refined[(k, f)]
             C, L = p.product(np.asarray(xy, dtype=float).reshape(1, 2))
             sc, sl = float(np.sqrt(c[0, 0])), float(np.sqrt(c[1, 1]))
             rows.append({"point_id": f"T{n:05d}", "image_id": p.iid,
                          "ccd": int(p.model.camera.layout.ccd_of_column(C)[0]), "column": float(C[0]),
                          "line": float(L[0]), "sigma_px": float(np.sqrt(0.5 * (sc ** 2 + sl ** 2))),
                          "sigma_column_px": sc, "sigma_line_px": sl, "correlation": f"{c[0, 1] / (sc * sl):.4f}",
-                         "ncc": f"{ncc_of[(int(k), track[k])]:.4f}"})
+                         "ncc": f"{ncc_of[(k, f)]:.4f}"})
     return MatchResult(rows, summaries, len(tracks.tracks), tracks.n_dropped)
 
 

@@ -201,8 +201,8 @@ def write_truth(folder: Folder, truth: Mapping[str, float]) -> None:
                       json.dumps({k: float(v) for k, v in truth.items()}, indent=1) + "\n")
 
 
-def _write_job(folder: Folder, doc: Mapping[str, Any], comment: str) -> str:
-    path = os.path.join(folder, "job.toml")
+def _write_job(folder: Folder, doc: Mapping[str, Any], comment: str, filename: str = "job.toml") -> str:
+    path = os.path.join(folder, filename)
     atomic_write_text(path, f"# pbcal job: {comment}\n" + toml_text(doc))
     return path
 
@@ -320,28 +320,32 @@ VENTOUX_SIGMA_M = 10.0       # SRTM's 16 m LE90 (absolute, 90 %) as a 1-sigma: 1
 
 
 def write_ventoux_job(folder: Folder, right_rpc: str = "right_image_bias.geom", sigma_m: float | None = VENTOUX_SIGMA_M,
-                      window_px: float = 100.0) -> str:
+                      window_px: float = 100.0, filename: str = "job.toml", right_free: bool = True) -> str:
     """The strip job of the real Ventoux pair (scenarios.ventoux), its files copied into
     `folder`: two RPC images with their pixels (`image`), the left image's bias fixed (the
-    datum), the right one's offsets (a0, b0) free; [dem] the SRTM tile above the EGM96 geoid
+    datum), the right one's offsets (a0, b0) free (`right_free` False: fixed too, a plain
+    intersection of the RPCs as given); [dem] the SRTM tile above the EGM96 geoid
     with height priors of `sigma_m` [m] on the tie points (None: no prior); [matching] with a
     search half-window of `window_px` [px] (the 60-line bias of right_image_bias.geom, about 90 m of
-    height, lies inside 100 px); observations.csv is what `pbcal match` writes."""
+    height, lies inside 100 px); observations.csv is what `pbcal match` writes; the job is
+    `filename` in `folder` (the files are copied once per folder)."""
     import shutil
     from pbcal.scenarios.ventoux import VENTOUX_FILES, ventoux_file
     os.makedirs(folder, exist_ok=True)
     for name in VENTOUX_FILES:
-        shutil.copyfile(ventoux_file(name), os.path.join(folder, name))
+        if not os.path.exists(os.path.join(folder, name)):
+            shutil.copyfile(ventoux_file(name), os.path.join(folder, name))
     fixed = {n: "fixed" for n in ("a0", "b0")}
     dem: dict[str, Any] = {"file": "N44E005.hgt", "geoid": "egm96_15.gtx"}
     if sigma_m is not None:
         dem["sigma_m"] = sigma_m
     doc = {"kind": "strip", "name": "ventoux",
            "images": [{"id": "left", "rpc": "left_image.geom", "image": "left_image.tif", "bias": fixed},
-                      {"id": "right", "rpc": right_rpc, "image": "right_image.tif", "bias": {"model": "offset"}}],
+                      {"id": "right", "rpc": right_rpc, "image": "right_image.tif",
+                       "bias": {"model": "offset"} if right_free else fixed}],
            "observations": [{"file": "observations.csv"}],
            "dem": dem,
            "matching": {"window_px": window_px},
            "output": {"folder": "result"}}
     return _write_job(folder, doc, f"the real Pleiades pair over Mont Ventoux, right RPC {right_rpc}; first "
-                      "pbcal match job.toml -o observations.csv")
+                      f"pbcal match {filename} -o observations.csv", filename)
