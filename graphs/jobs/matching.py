@@ -184,7 +184,7 @@ def _footprint(p: PlacedImage, surface: Surface) -> None:
     try:
         X = p.to_ground(_grid(p.image.pixels.shape), surface)
     except FileError as exc:
-        raise FileError(surface.name, None, f"does not cover image {p.iid} ({exc})") from None
+        raise FileError(surface.name, None, f"does not cover image {p.iid} ({str(exc).removeprefix(surface.name + ': ')})") from None
     _, _, h = ecef_to_geodetic(p.model.frame.to_ecef(X))
     hr = getattr(getattr(p.model, "projection", None), "height_range", None)
     if hr is not None and (np.min(h) < hr[0] or np.max(h) > hr[1]):
@@ -262,9 +262,9 @@ def match_job(loaded: LoadedJob, step: Callable[[str], None] | None = None) -> M
     features = []
     for p in placed:
         try:
-            features.append(detect(p.image.pixels, max_features=loaded.matching.max_features, name=p.image.path))
+            features.append(detect(p.image.pixels, max_features=loaded.matching.max_features, name=f"image {p.iid}"))
         except MeasureFailure as exc:
-            raise FileError(p.image.path, None, f"image {p.iid}: {exc}") from None
+            raise FileError(p.image.path, None, str(exc)) from None
         if step is not None:
             step(f"image {p.iid}: {len(features[-1])} features")
     refined: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}   # (image, feature) -> (xy, cov)

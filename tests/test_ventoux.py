@@ -1,0 +1,158 @@
+"""The real Ventoux Pleiades pair (scenarios/data/ventoux, its PROVENANCE.md) through what a
+user runs: `pbcal simulate ventoux`, `pbcal match`, `pbcal run`; the DEM height prior
+(factors.height_prior) against central differences and in the one assembler; the DEM
+intersection of the rays; bad inputs of `pbcal match`, each one line and exit code 2.
+
+The figures of the study (ventoux.md, ventoux.csv, ventoux.png) come from
+`pbcal experiments ventoux`, not from these tests.
+"""
+
+import csv
+import shutil
+
+import gtsam
+import numpy as np
+import pytest
+import tifffile
+
+from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic, geodetic_to_ecef
+from pbcal.factors.height_prior import height_prior_factor, height_residual
+from pbcal.graphs.adjustment.assembler import assemble
+from pbcal.graphs.adjustment.ground import on_surface
+from pbcal.graphs.cli import main
+from pbcal.graphs.jobs.load import load_job
+from pbcal.graphs.jobs.matching import place_images
+
+SITE = (5.25, 44.18, 1200.0)          # lon, lat [deg], h [m] near the crops
+
+
+@pytest.mark.parametrize("frame", [EcefFrame(), TopocentricFrame(geodetic_to_ecef(*SITE))], ids=["ecef", "local"])
+def test_height_prior_jacobian_against_central_differences(frame):
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        X = frame.from_ecef(geodetic_to_ecef(SITE[0] + rng.uniform(-0.1, 0.1), SITE[1] + rng.uniform(-0.1, 0.1),
+                                             SITE[2] + rng.uniform(-500, 500)))
+        r, J = height_residual(X, 1000.0, frame)
+        step = 0.5          # [m]: PROJ's heights are exact to ~1e-9 m, the curvature error is step^2 / R ~ 4e-8
+        num = np.array([(height_residual(X + step * e, 1000.0, frame)[0] - height_residual(X - step * e, 1000.0,
+                                                                                         frame)[0]) / (2 * step)
+                        for e in np.eye(3)])
+        np.testing.assert_allclose(J.ravel(), num, atol=1e-6)
+        assert r == pytest.approx(float(ecef_to_geodetic(frame.to_ecef(X))[2]) - 1000.0, abs=1e-6)
+
+
+def test_height_prior_factor_error_and_jacobian_through_gtsam():
+    X = geodetic_to_ecef(*SITE)
+    f = height_prior_factor(7, SITE[2] - 3.0, 2.0, EcefFrame())
+    v = gtsam.Values()
+    v.insert(7, X)
+    assert f.error(v) == pytest.approx(0.5 * (3.0 / 2.0) ** 2, rel=1e-6)
+    A = f.linearize(v).jacobian()[0]
+    np.testing.assert_allclose(A[0] * 2.0, _up(X), atol=1e-9)     # whitened: u^T / sigma
+
+
+def _up(X):
+    lon, lat, _ = ecef_to_geodetic(X)
+    lo, la = np.radians(lon), np.radians(lat)
+    return np.array([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)])
+
+
+def _run(args, capsys):
+    code = main([str(a) for a in args])
+    return code, capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def ventoux(tmp_path_factory):
+    """The job folder of `pbcal simulate ventoux` with the observations of `pbcal match`."""
+    folder = tmp_path_factory.mktemp("ventoux") / "job"
+    assert main(["simulate", "ventoux", "-o", str(folder), "-q"]) == 0
+    assert main(["match", str(folder / "job.toml"), "-o", str(folder / "observations.csv"), "-q"]) == 0
+    return folder
+
+
+def test_match_writes_the_observations_pbcal_run_reads(ventoux, capsys):
+    with open(ventoux / "observations.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["point_id", "image_id", "ccd", "column", "line", "sigma_px", "sigma_column_px",
+                             "sigma_line_px", "correlation", "ncc"]
+    ids = {r["point_id"] for r in rows}
+    assert len(ids) >= 200 and len(rows) == 2 * len(ids)
+    left = np.array([[float(r["column"]), float(r["line"])] for r in rows if r["image_id"] == "left"])
+    assert np.all((left >= 5000) & (left <= 5499))          # product pixels of the left crop at (5000, 5000)
+    sig = np.array([float(r["sigma_px"]) for r in rows])
+    assert 0.005 < np.median(sig) < 0.2
+    code, err = _run(["run", ventoux / "job.toml", "-o", ventoux / "result"], capsys)
+    assert code == 0, err
+    loaded = load_job(ventoux / "job.toml")
+    asm = assemble(loaded.adjustment)
+    assert asm.n_prior == len(ids) and asm.schur is not False     # one height row per tie point, Schur path
+
+
+def test_ventoux_job_recovers_the_60_line_bias(ventoux):
+    import json
+    est = json.loads((ventoux / "result" / "results.json").read_text())["estimates"]["rpc_bias[right].a0"]
+    assert abs(est["value"] + 60.0) < 8.0                      # a0 = -60: the biased RPC's lines are 60 too large
+    assert 0 < est["sigma_scaled"] < 2.0
+
+
+def test_tie_points_start_on_the_dem(ventoux):
+    loaded = load_job(ventoux / "job.toml")
+    asm = assemble(loaded.adjustment)
+    X = np.array([asm.values.atPoint3(asm.point_keys[p]) for p in asm.tie_ids[:50]])
+    lon, lat, h = ecef_to_geodetic(X)
+    np.testing.assert_allclose(h, loaded.dem.height(lon, lat), atol=SURFACE_TOL_M)
+    placed = place_images(load_job(ventoux / "job.toml", observations=False))
+    xy = np.array([[10.0, 20.0], [250.0, 250.0], [480.0, 470.0]])
+    C, L = placed[0].product(xy)
+    P = on_surface(placed[0].model, placed[0].state, np.zeros(3, int), C, L, loaded.adjustment.surface, 0.0)
+    lon, lat, h = ecef_to_geodetic(P)
+    np.testing.assert_allclose(h, loaded.dem.height(lon, lat), atol=SURFACE_TOL_M)
+    _, Cb, Lb = placed[0].model.ground_to_image(placed[0].state, P)     # the point is on the pixel's ray
+    np.testing.assert_allclose(np.stack([Cb, Lb], 1), np.stack([C, L], 1), atol=1e-6)
+
+
+SURFACE_TOL_M = 0.02     # on_surface stops when the height changes by less than 1 cm
+
+
+def _tiff(path, pixels, origin=None):
+    extratags = [] if origin is None else [(34264, "d", 16, [1, 0, 0, origin[0], 0, 1, 0, origin[1], 0, 0, 1, 0,
+                                                             0, 0, 0, 1], True)]
+    tifffile.imwrite(path, pixels, extratags=extratags)
+
+
+def _edit(folder, old, new):
+    p = folder / "job.toml"
+    p.write_text(p.read_text().replace(old, new))
+
+
+BAD = {
+    "not an image": (lambda f: _edit(f, 'image = "left_image.tif"', 'image = "left_image.geom"'),
+                     "left_image.geom: not a TIFF or JPEG 2000 image"),
+    "crop without origin": (lambda f: _tiff(f / "left_image.tif", tifffile.imread(f / "left_image.tif")),
+                            "left_image.tif: an image crop without its origin"),
+    "dem elsewhere": (lambda f: (shutil.copy(f / "N44E005.hgt", f / "N10E005.hgt"),
+                                 _edit(f, '"N44E005.hgt"', '"N10E005.hgt"')), "N10E005.hgt: does not cover image left"),
+    "no overlap": (lambda f: _tiff(f / "right_image.tif", tifffile.imread(f / "right_image.tif"), (20000, 5162)),
+                   "do not overlap"),
+    "no texture": (lambda f: _tiff(f / "right_image.tif", np.full((495, 498), 700, np.uint16), (4915, 5162)),
+                   "right_image.tif: no texture: image right: the image is constant"),
+    "too few matches": (lambda f: _edit(f, "window_px = 100.0", "window_px = 100.0\nmin_matches = 5000"),
+                        "pair left - right:"),
+    "height range": (lambda f: (f / "left_image.geom").write_text(      # RPC valid at -500 .. 500 m only
+        (f / "left_image.geom").read_text().replace("height_off:  1075", "height_off:  0").replace(
+            "height_scale:  885", "height_scale:  500")), "outside its RPC's height range"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_match_input_is_one_line_and_exit_2(ventoux, tmp_path, capsys, case):
+    folder = tmp_path / "job"
+    shutil.copytree(ventoux, folder, ignore=shutil.ignore_patterns("result", "observations.csv"))
+    spoil, needle = BAD[case]
+    spoil(folder)
+    code, err = _run(["match", folder / "job.toml", "-o", folder / "observations.csv", "-q"], capsys)
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("pbcal: error: ") and needle in lines[0], err
+    assert not (folder / "observations.csv").exists()
