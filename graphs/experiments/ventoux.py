@@ -137,9 +137,9 @@ def ventoux_study(work: str, step: Callable[[str], None] | None = None) -> Vento
     assert surface is not None                  # the Ventoux job has a DEM
     xy1, xy2 = (_pixels(matched.rows, p.iid, p) for p in placed)
     a, b = np.array([xy1[p] for p in ids]), np.array([xy2[p] for p in ids])
-    q["epipolar_rms_before_px"] = float(np.sqrt(np.mean(epipolar_residuals(*placed, surface, a, b) ** 2)))
+    q["epipolar_rms_before_px"] = float(np.sqrt(np.mean(epipolar_residuals(placed[0], placed[1], surface, a, b) ** 2)))
     solved = [PlacedImage(p.iid, p.image, p.model, rb.states[p.iid]) for p in placed]
-    q["epipolar_rms_after_px"] = float(np.sqrt(np.mean(epipolar_residuals(*solved, surface, a, b) ** 2)))
+    q["epipolar_rms_after_px"] = float(np.sqrt(np.mean(epipolar_residuals(solved[0], solved[1], surface, a, b) ** 2)))
     if step is not None:
         step("biased pair adjusted with SRTM priors")
 
