@@ -156,3 +156,34 @@ def test_bad_match_input_is_one_line_and_exit_2(ventoux, tmp_path, capsys, case)
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("pbcal: error: ") and needle in lines[0], err
     assert not (folder / "observations.csv").exists()
+
+
+def test_dem_intersection_against_gdal(ventoux, tmp_path):
+    """on_surface (the left RPC's rays onto SRTM + EGM96) against GDAL's RPC transformer with
+    RPC_DEM (its own inversion of the RPC and its own bilinear DEM intersection): the same DEM
+    as an ellipsoidal GeoTIFF (PixelIsPoint, the SRTM nodes, h = H + N from pbcal's geoid
+    undulation), GDAL's pixel error threshold at 1e-6 px (its default 0.1 px would be GDAL's
+    own error). Agreement to 1e-8 deg (1 mm) on pixels across the crop; without the DEM GDAL's
+    points lie ~80 m away (at h = 0), so the comparison sees the DEM."""
+    import subprocess
+    from pbcal.scenarios.rpc import read_rpc, write_rpb
+    loaded = load_job(ventoux / "job.toml", observations=False)
+    dem = loaded.dem
+    j0, j1 = int((5.1 - dem.lon0) / dem.dlon), int((5.35 - dem.lon0) / dem.dlon)
+    i0, i1 = int((dem.lat0 - 44.3) / dem.dlat), int((dem.lat0 - 44.1) / dem.dlat)
+    keys = [1, 1, 0, 3, 1024, 0, 1, 2, 1025, 0, 1, 2, 2048, 0, 1, 4326]     # geographic, PixelIsPoint, WGS84
+    tifffile.imwrite(tmp_path / "dem.tif", dem.heights[i0:i1 + 1, j0:j1 + 1],
+                     extratags=[(33922, "d", 6, [0, 0, 0, dem.lon0 + j0 * dem.dlon, dem.lat0 - i0 * dem.dlat, 0], True),
+                                (33550, "d", 3, [dem.dlon, dem.dlat, 0], True), (34735, "H", len(keys), keys, True)])
+    write_rpb(read_rpc(ventoux / "left_image.geom"), tmp_path / "left.RPB")
+    tifffile.imwrite(tmp_path / "left.tif", np.zeros((4, 4), np.uint8))
+    C, L = np.array([5010.0, 5250.0, 5480.0, 5100.0]), np.array([5020.0, 5250.0, 5470.0, 5400.0])
+    text = "".join(f"{c + 0.5} {l + 0.5}\n" for c, l in zip(C, L))               # GDAL: pbcal + 0.5
+    out = subprocess.run(["gdaltransform", "-rpc", "-to", f"RPC_DEM={tmp_path / 'dem.tif'}", "-to",
+                          "RPC_DEMINTERPOLATION=bilinear", "-to", "RPC_PIXEL_ERROR_THRESHOLD=0.000001",
+                          str(tmp_path / "left.tif")], input=text, capture_output=True, text=True, check=True).stdout
+    g = np.array([[float(v) for v in line.split()[:2]] for line in out.strip().splitlines()])
+    p = place_images(loaded)[0]
+    lon, lat, _ = ecef_to_geodetic(on_surface(p.model, p.state, np.zeros(4, int), C, L, loaded.adjustment.surface,
+                                              1000.0))
+    np.testing.assert_allclose(np.stack([lon, lat], 1), g, atol=1e-8)
