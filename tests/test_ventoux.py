@@ -142,6 +142,11 @@ BAD = {
     "height range": (lambda f: (f / "left_image.geom").write_text(      # RPC valid at -500 .. 500 m only
         (f / "left_image.geom").read_text().replace("height_off:  1075", "height_off:  0").replace(
             "height_scale:  885", "height_scale:  500")), "outside its RPC's height range"),
+    "negative height sigma": (lambda f: _edit(f, "sigma_m = 10.0", "sigma_m = -1.0"), "dem.sigma_m: must be positive"),
+    "ratio above 1": (lambda f: _edit(f, "window_px = 100.0", "window_px = 100.0\nratio = 1.5"),
+                      "matching.ratio: must lie in (0, 1), got 1.5"),
+    "hgt without geoid": (lambda f: _edit(f, 'geoid = "egm96_15.gtx"\n', ""), "dem.geoid: missing key"),
+    "image file missing": (lambda f: (f / "right_image.tif").unlink(), "images[1].image: "),
 }
 
 
