@@ -1,5 +1,5 @@
 """Reference chips (scenarios.ortho, measure.matching.measure_reference_chip) on the real
-Ventoux Pleiades pair (tests/data/real/pleiades-ventoux/PROVENANCE.md): chips orthorectified
+Ventoux Pleiades pair (scenarios/data/ventoux/PROVENANCE.md): chips orthorectified
 from the left crop through the left RPC over SRTM + EGM96, resampled into the right crop's
 geometry through the right RPC and measured there; the chip GeoTIFF read by GDAL; the ortho
 chip against gdalwarp's; bad input refused with one line naming the file."""
