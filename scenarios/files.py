@@ -16,11 +16,14 @@ the camera's reference band. A point is measured once per image and band.
 Ground control file (coordinates in the CRS the job gives for the file, see
 graphs.jobs.inputs for the CRSs accepted and the axis order; z is an ellipsoidal height):
 
-    point_id,x,y,z,sigma_e,sigma_n,sigma_u,role
+    point_id,x,y,z,sigma_e,sigma_n,sigma_u,role[,chip]
 
 Sigmas are metres in the local east, north, up directions; role is GCP or checkpoint
-(case-insensitive). A GCP needs finite positive sigmas; a checkpoint's may be empty.
-Sigmas must lie within physical sanity bounds (SIGMA_PX_RANGE, SIGMA_GROUND_RANGE): a
+(case-insensitive). The optional column chip names the point's reference chip: a
+georeferenced orthoimage GeoTIFF (scenarios.ortho) whose centre is the point, its path
+relative to the CSV file's folder (empty: no chip); ``pbcal match`` measures it in the images
+(graphs.jobs.matching). A chip file that does not exist is an error of the row.
+A GCP needs finite positive sigmas; a checkpoint's may be empty. Sigmas must lie within physical sanity bounds (SIGMA_PX_RANGE, SIGMA_GROUND_RANGE): a
 sigma of 1e-300 px or 1e308 m is a typo, not a measurement, and would break the numerics.
 
 Files are UTF-8 text; a UTF-8 byte-order mark (as spreadsheet programs write it) is
@@ -35,6 +38,7 @@ import gc
 import io
 import itertools
 import math
+import os
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -100,6 +104,7 @@ class GroundRows:
     sigma: np.ndarray          # (n, 3) E, N, U [m]; NaN where not given
     roles: list                # "gcp" or "checkpoint"
     origin: Origins
+    chips: dict = None         # point id -> path of its reference chip (the chip column; {} without one)
 
 
 def _open(path):
@@ -381,7 +386,10 @@ def read_ground(path):
     """Ground points of one file (see module docstring)."""
     kinds = {"point_id": "text", "role": "text", **{k: "float" for k in ("x", "y", "z")},
              **{k: "float?" for k in ("sigma_e", "sigma_n", "sigma_u")}}
-    t, lines = _table(path, GROUND_COLUMNS, kinds)
+    columns = GROUND_COLUMNS
+    if "chip" in _header(path):
+        columns, kinds = columns + ("chip",), {**kinds, "chip": "text"}
+    t, lines = _table(path, columns, kinds)
     ids = t["point_id"]
     with paused_gc():
         if "" in ids:
@@ -411,7 +419,23 @@ def read_ground(path):
                         f"got {', '.join(f'{v:g}' for v in sig[i])}")
     for j, k in enumerate(("sigma_e", "sigma_n", "sigma_u")):
         _bounds(path, lines, k, sig[:, j], *SIGMA_GROUND_RANGE, "m")
-    return GroundRows(ids, xyz, sig, roles, Origins(path, lines))
+    return GroundRows(ids, xyz, sig, roles, Origins(path, lines), _chips(path, lines, ids, t.get("chip")))
+
+
+def _chips(path, lines, ids, names):
+    """{point id: chip path} of the chip column (relative paths from the CSV's folder);
+    FileError naming the row of a chip file that does not exist."""
+    if names is None:
+        return {}
+    base = os.path.dirname(os.path.abspath(path))
+    out = {}
+    for k, name in enumerate(names):
+        if name:
+            chip = os.path.join(base, os.path.expanduser(name))
+            if not os.path.isfile(chip):
+                raise FileError(path, int(lines[k]), f"point {ids[k]}: chip file {chip} not found")
+            out[ids[k]] = chip
+    return out
 
 
 def csv_text(rows: Iterable[Mapping[str, object]], columns: Sequence[str]) -> str:
@@ -438,9 +462,10 @@ def write_observations(path, point_ids, image_ids, ccd, C, L, sigma_px, band=Non
     atomic_write_text(path, csv_text([dict(zip(columns, r)) for r in rows], columns))
 
 
-def write_ground(path, ids, xyz, sigma, roles):
+def write_ground(path, ids, xyz, sigma, roles, chips=None):
     """Write a ground control file (atomically; coordinates as given, in the CRS the job
-    states; a non-finite sigma is an empty field)."""
-    rows = [dict(zip(GROUND_COLUMNS, (p, *x, *(v if np.isfinite(v) else None for v in s), role)))
+    states; a non-finite sigma is an empty field); `chips`: {point id: chip path, relative to
+    the file's folder} gives the chip column."""
+    rows = [dict(zip(GROUND_COLUMNS, (p, *x, *(v if np.isfinite(v) else None for v in s), role)), chip=(chips or {}).get(p))
             for p, x, s, role in zip(ids, xyz, sigma, roles)]
-    atomic_write_text(path, csv_text(rows, GROUND_COLUMNS))
+    atomic_write_text(path, csv_text(rows, GROUND_COLUMNS + (("chip",) if chips else ())))

@@ -31,6 +31,7 @@ from __future__ import annotations
 import io
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import tifffile
@@ -42,12 +43,26 @@ from .files import FileError
 from .images import GEO_KEY_DIRECTORY, GT_MODEL_TYPE, MODEL_PIXEL_SCALE, MODEL_TIEPOINT, Image
 from .rpc import RPC
 
-__all__ = ["OrthoChip", "orthorectify", "write_chip", "read_chip", "locate_on_dem", "chip_in_image"]
+__all__ = ["Projection", "OrthoChip", "orthorectify", "chip_around", "write_chip", "read_chip", "locate_on_dem", "chip_in_image"]
 
 GT_RASTER_TYPE, GEOGRAPHIC_TYPE = 1025, 2048        # GeoKeys: raster type, geographic CRS code
 DEM_TOLERANCE_M = 1e-3          # the DEM iteration of chip_in_image stops when no height changes more [m]
 DEM_MAX_ITERATIONS = 30
+M_PER_DEG_LAT = 111132.0        # metres per degree of latitude (mean; chip cells are square to 1e-3)
 SPLINE_MARGIN_PX = 8            # image pixels kept around a chip's footprint for the B-spline prefilter
+
+
+class Projection(Protocol):
+    """An image's geometry in its product pixels (pbcal convention): an RPC
+    (scenarios.rpc.RPC) or a solved model (graphs.jobs.matching.ModelProjection)."""
+
+    def ground_to_image(self, lon: np.ndarray, lat: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(C, L) [px] of ground points (lon, lat [deg], ellipsoidal h [m])."""
+        ...
+
+    def image_to_ground(self, C: np.ndarray, L: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lon, lat) [deg] of pixels (C, L) at ellipsoidal heights h [m]."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -120,13 +135,14 @@ def orthorectify(image: Image, rpc: RPC, dem: DEM, lon_range: tuple[float, float
     its `rpc` over the ellipsoidal `dem` (module docstring): cell centres from lon_range[0]
     (west) to lon_range[1] (east) and from lat_range[1] (north) to lat_range[0] (south) [deg],
     spaced by gsd_deg [deg], one value or (dlon, dlat) (the last cell is the last one inside
-    the range). FileError naming the DEM (outside it, voids, orthometric heights) or the
+    the range, to 1e-6 of a cell: the rounding of lon/lat near 44 deg is 1e-9 of a 0.5 m
+    cell). FileError naming the DEM (outside it, voids, orthometric heights) or the
     image (the chip does not fall in it)."""
     dlon, dlat = (float(gsd_deg), float(gsd_deg)) if np.isscalar(gsd_deg) else map(float, gsd_deg)
     if not (dlon > 0 and dlat > 0 and lon_range[1] >= lon_range[0] and lat_range[1] >= lat_range[0]):
         raise ValueError(f"orthorectify: ranges {lon_range}, {lat_range} must be (min, max) and gsd_deg {gsd_deg} positive")
-    cols = int(np.floor((lon_range[1] - lon_range[0]) / dlon + 1e-9)) + 1
-    rows = int(np.floor((lat_range[1] - lat_range[0]) / dlat + 1e-9)) + 1
+    cols = int(np.floor((lon_range[1] - lon_range[0]) / dlon + 1e-6)) + 1
+    rows = int(np.floor((lat_range[1] - lat_range[0]) / dlat + 1e-6)) + 1
     grid = OrthoChip(np.zeros((rows, cols)), float(lon_range[0]), float(lat_range[1]), dlon, dlat)
     lon, lat = grid.lonlat(*np.meshgrid(np.arange(cols), np.arange(rows)))
     h = _dem_heights(dem, lon, lat, "the chip")
@@ -137,6 +153,23 @@ def orthorectify(image: Image, rpc: RPC, dem: DEM, lon_range: tuple[float, float
                         f"{lat.max():.6f} deg) projects to columns {x.min():.1f}..{x.max():.1f}, lines {y.min():.1f}.."
                         f"{y.max():.1f}, not inside the image ({image.pixels.shape[1]} x {image.pixels.shape[0]} px)")
     return OrthoChip(_spline_sample(image.pixels, x, y).reshape(rows, cols), grid.lon0, grid.lat0, dlon, dlat)
+
+
+def chip_around(image: Image, rpc: RPC, dem: DEM, xy: tuple[float, float], cells: int, gsd_m: float,
+                h0: float = 0.0) -> OrthoChip:
+    """The orthoimage chip (`orthorectify`) of cells x cells (odd) square cells of about
+    gsd_m [m] centred on the ground point of crop pixel xy = (column, line) of `image` on the
+    `dem` (locate_on_dem from height h0 [m]): its centre cell is that point. Cell size:
+    dlat = gsd_m / M_PER_DEG_LAT, dlon = dlat / cos(lat) (square to 1e-3)."""
+    if cells < 1 or cells % 2 == 0:
+        raise ValueError(f"chip_around: cells must be odd and positive, got {cells}")
+    C, L = image.product_pixel(np.array([float(xy[0])]), np.array([float(xy[1])]))
+    lon, lat, _ = locate_on_dem(rpc, dem, C, L, h0, f"crop pixel ({xy[0]:.1f}, {xy[1]:.1f}) of {image.path}")
+    dlat = gsd_m / M_PER_DEG_LAT
+    dlon = dlat / np.cos(np.radians(lat[0]))
+    k = (cells - 1) / 2
+    return orthorectify(image, rpc, dem, (lon[0] - k * dlon, lon[0] + k * dlon), (lat[0] - k * dlat, lat[0] + k * dlat),
+                        (dlon, dlat))
 
 
 def chip_tiff_bytes(chip: OrthoChip) -> bytes:
@@ -166,7 +199,7 @@ def read_chip(path: str | Path) -> OrthoChip:
     return OrthoChip(values, lon0, lat0, dlon, dlat, str(path))
 
 
-def locate_on_dem(rpc: RPC, dem: DEM, C: np.ndarray, L: np.ndarray, h0: float,
+def locate_on_dem(rpc: Projection, dem: DEM, C: np.ndarray, L: np.ndarray, h0: float,
                   what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ground points (lon, lat [deg], h [m]) of the product pixels (C, L) (pbcal convention)
     on the ellipsoidal `dem`: h_(k+1) = DEM(RPC^-1(C, L, h_k)) from h0 until no height
@@ -185,9 +218,9 @@ def locate_on_dem(rpc: RPC, dem: DEM, C: np.ndarray, L: np.ndarray, h0: float,
                     f"iterations (last change {step:.3g} m): terrain too steep for the view")
 
 
-def chip_in_image(chip: OrthoChip, image: Image, rpc: RPC, dem: DEM, half: int) -> tuple[np.ndarray, np.ndarray]:
+def chip_in_image(chip: OrthoChip, image: Image, rpc: Projection, dem: DEM, half: int) -> tuple[np.ndarray, np.ndarray]:
     """The chip resampled into the geometry of `image` (module docstring) through the image's
-    `rpc` over the ellipsoidal `dem`: the template (2 half + 1, 2 half + 1) on the image pixels
+    `rpc` (its RPC or any Projection) over the ellipsoidal `dem`: the template (2 half + 1, 2 half + 1) on the image pixels
     round(xy) + (-half..half)^2 (crop pixels, pbcal convention), xy (2,) the predicted crop
     pixel of the chip centre (its ground point at the DEM height through the RPC). FileError
     naming the image (the template does not fall in it), the chip (the template leaves the

@@ -23,15 +23,14 @@ from pbcal.measure.matching import measure_reference_chip, refine  # noqa: E402
 from pbcal.scenarios.dem import read_dem  # noqa: E402
 from pbcal.scenarios.files import FileError  # noqa: E402
 from pbcal.scenarios.images import read_image  # noqa: E402
-from pbcal.scenarios.ortho import (DEM_TOLERANCE_M, OrthoChip, chip_in_image, locate_on_dem, orthorectify,  # noqa: E402
-                                   read_chip, write_chip)
+from pbcal.scenarios.ortho import (DEM_TOLERANCE_M, M_PER_DEG_LAT, OrthoChip, chip_around,  # noqa: E402
+                                   chip_in_image, locate_on_dem, orthorectify, read_chip, write_chip)
 from pbcal.scenarios.rpc import read_rpc, write_rpb  # noqa: E402
 
 GSD_M = 0.5          # the crops' ground sampling (41 chip cells of 0.5 m span about 41 pixels of the left crop)
 CELLS = 41           # chip side [cells]
 HALF = 12            # template half-size in the right crop [px]
 SEARCH_PX = 15       # NCC search: the SRTM height errors move the chips by up to ~10 px along the parallax
-M_PER_DEG_LAT = 111132.0
 
 
 @pytest.fixture(scope="module")
@@ -49,12 +48,13 @@ def cell_deg(lat):
 
 
 def chip_at(left, rpc, dem, c, l, cells=CELLS):
-    """The ortho chip of `cells` x `cells` cells centred on the ground point of left crop pixel (c, l)."""
-    lon, lat, _ = locate_on_dem(rpc, dem, *left.product_pixel(c, l), 1000.0, "test point")
-    dlon, dlat = cell_deg(lat[0])
-    k = (cells - 1) / 2
-    return orthorectify(left, rpc, dem, (lon[0] - k * dlon, lon[0] + k * dlon), (lat[0] - k * dlat, lat[0] + k * dlat),
-                        (dlon, dlat))
+    """The ortho chip of `cells` x `cells` cells centred on the ground point of left crop pixel
+    (c, l); its centre cell lies on that point (through the RPC back to the pixel)."""
+    chip = chip_around(left, rpc, dem, (c, l), cells, GSD_M, h0=1000.0)
+    lon, lat = chip.centre()
+    C, L = rpc.ground_to_image(lon, lat, dem.height(lon, lat))
+    assert np.allclose(np.ravel([C, L]) - left.origin, [c, l], atol=0.01)       # DEM_TOLERANCE_M x 0.7 px/m
+    return chip
 
 
 def textured_points(image, n=10):

@@ -251,8 +251,15 @@ def cmd_match(args: argparse.Namespace) -> int:
         result = match_job(loaded, bar.step)
     write_observations(path, result)
     per_image = ", ".join(f"{k} {v}" for k, v in images_of(result).items())
-    _say(args, f"{result.n_tracks} tie points ({per_image} observations; {result.n_dropped} contradictory tracks "
-         f"dropped); wrote {path}")
+    measured = sum(1 for c in result.chips if c.measured)
+    chips = f", {measured} of {len(result.chips)} reference chips measured" if result.chips else ""
+    _say(args, f"{result.n_tracks} tie points{chips} ({per_image} observations; {result.n_dropped} contradictory "
+         f"tracks dropped); wrote {path}")
     for s in result.pairs:
         _say(args, s.line())
+    for c in result.chips:
+        if c.measured and not c.failed:
+            _say(args, c.line())
+        else:
+            print(f"pbcal: {c.line()}", file=sys.stderr, flush=True)          # left out somewhere: said even with --quiet
     return 0

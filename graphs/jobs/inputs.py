@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Collection, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
@@ -63,6 +63,7 @@ class GroundInput:
     origins: list[tuple[int, Origins]]   # (first row, Origins) per file
     geographic: bool              # some file is in a geographic CRS
     gcp: np.ndarray               # (n,) bool: the point is a GCP
+    chips: dict[str, str] = field(default_factory=dict)   # id -> its reference chip file (the chip column)
 
     def origin(self, p: str) -> tuple[str, int]:
         """(path, line) of point `p`."""
@@ -143,6 +144,7 @@ def read_ground_files(doc: Doc, d: Mapping[str, Any], base: str) -> tuple[Ground
     index: dict[str, int] = {}
     origins: list[tuple[int, Origins]] = []
     files: list[str] = []
+    chips: dict[str, str] = {}
     geographic = False
     for w, fpath, t in file_list(doc, d, "ground_control", TABLES["[[ground_control]]"], base):
         crs = crs_of(doc, f"{w}.crs", doc.get(t, "crs", w, str))
@@ -194,10 +196,11 @@ def read_ground_files(doc: Doc, d: Mapping[str, Any], base: str) -> tuple[Ground
         X.append(P)
         sig.append(g.sigma)
         gcp.append(np.asarray(g.roles) == "gcp")
+        chips.update(g.chips)
         with paused_gc():
             roles.update(zip(g.ids, g.roles))
     return GroundInput(ids, np.concatenate(X), np.concatenate(sig), roles, index, origins, geographic,
-                       np.concatenate(gcp)), files
+                       np.concatenate(gcp), chips), files
 
 
 def origins_of(origins: Sequence[tuple[int, Origins]], i: int) -> tuple[str, int]:

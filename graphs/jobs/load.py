@@ -86,6 +86,7 @@ class LoadedJob:
     dem: DEM | None = None          # [dem], heights above the ellipsoid
     matching: MatchingOptions = field(default_factory=MatchingOptions)    # [matching]
     image_files: dict[str, str] = field(default_factory=dict)   # image id -> its pixels (`image`)
+    chips: dict[str, tuple[str, tuple[str, int]]] = field(default_factory=dict)   # point id -> (chip file, its CSV row)
 
     def run_history(self) -> dict[str, Any] | None:
         """results.json run.history: the database of a calibration run (its priors and its
@@ -224,7 +225,8 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
         adjustment.surface = terrain[1]
     return LoadedJob(kind, path, name, parts["sensor"], job, lm, folder, ids, list(gin.ids), gin.X, roles,
                      hasher.hexdigest(), adjustment, files, hist, priors, products, planned,
-                     None if terrain is None else terrain[0], matching, image_files)
+                     None if terrain is None else terrain[0], matching, image_files,
+                     {p: (f, gin.origin(p)) for p, f in gin.chips.items()})
 
 
 def _centre_measurements(camera: Camera, ids: Sequence[str]) -> ImageMeasurements:

@@ -25,7 +25,12 @@ by scenarios.images), its geometry (any source: RPC, product, rigorous) and a ``
    median absorbs a common bias of the models). A pair with fewer than `min_matches` inliers
    is an error naming the pair and the counts of each stage;
 5. the inliers of all pairs are chained into tracks (measure.matching.chain_tracks), one
-   tie point T00001, T00002, ... per track.
+   tie point T00001, T00002, ... per track (a ground point of the job with such an id is an
+   error);
+6. reference chips: every ground point with a chip (the ground-control column ``chip``,
+   docs/job-file.md) is measured in each image its point projects into, at the position
+   the model predicts over the DEM (measure_chips); its rows carry the point's id. A chip
+   that falls in no image or fails to measure is named in its summary line and left out.
 
 Output: the observation file (scenarios.files; pixel_origin 0): point_id, image_id, ccd,
 column, line in the product's pixels in pbcal's convention (0-based, integers at pixel
@@ -43,17 +48,19 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Hashable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
-from pbcal.factors.frames import ecef_to_geodetic
+from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 from pbcal.measure import MeasureFailure
-from pbcal.measure.matching import Features, chain_tracks, detect, match, refine, reject_outliers
+from pbcal.measure.matching import (Features, chain_tracks, detect, match, measure_reference_chip, refine,
+                                    reject_outliers)
 from pbcal.scenarios.atomic import atomic_create_text
 from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS, csv_text
 from pbcal.scenarios.images import Image, read_image
+from pbcal.scenarios.ortho import chip_in_image, read_chip
 from pbcal.scenarios.outputs import OutputRefused
 
 from ..adjustment.assembler import image_models, image_state
@@ -61,8 +68,10 @@ from ..adjustment.ground import Surface, on_surface
 
 if TYPE_CHECKING:
     from pbcal.factors.sensor_model import ImageModel
+    from pbcal.scenarios.dem import DEM
 
     from .load import LoadedJob
+    from .terrain import MatchingOptions
 
 EXTRA_COLUMNS = ("sigma_column_px", "sigma_line_px", "correlation", "ncc")
 FOOTPRINT_GRID = 11              # footprint and overlap: FOOTPRINT_GRID^2 pixels of each image
@@ -132,12 +141,14 @@ class PairSummary:
 @dataclass
 class MatchResult:
     """The observation rows (one dict per row, columns OBSERVATION_COLUMNS + EXTRA_COLUMNS),
-    the pairs' summaries, the number of tracks and of contradictory tracks dropped."""
+    the pairs' summaries, the number of tracks and of contradictory tracks dropped, the
+    reference chips' summaries."""
 
     rows: list[dict[str, object]]
     pairs: list[PairSummary]
     n_tracks: int
     n_dropped: int
+    chips: list[ChipSummary] = field(default_factory=list)
 
 
 def _grid(shape: tuple[int, ...], n: int = FOOTPRINT_GRID) -> np.ndarray:
@@ -287,16 +298,131 @@ def match_job(loaded: LoadedJob, step: Callable[[str], None] | None = None) -> M
     for n, track in enumerate(tracks.tracks, 1):
         members = sorted((cast(int, k), f) for k, f in track.items())      # (image index, feature), job order
         for k, f in members:
-            p = placed[k]
-            xy, c = refined[(k, f)]
-            C, L = p.product(np.asarray(xy, dtype=float).reshape(1, 2))
-            sc, sl = float(np.sqrt(c[0, 0])), float(np.sqrt(c[1, 1]))
-            rows.append({"point_id": f"T{n:05d}", "image_id": p.iid,
-                         "ccd": int(p.model.camera.layout.ccd_of_column(C)[0]), "column": float(C[0]),
-                         "line": float(L[0]), "sigma_px": float(np.sqrt(0.5 * (sc ** 2 + sl ** 2))),
-                         "sigma_column_px": sc, "sigma_line_px": sl, "correlation": f"{c[0, 1] / (sc * sl):.4f}",
-                         "ncc": f"{ncc_of[(k, f)]:.4f}"})
-    return MatchResult(rows, summaries, len(tracks.tracks), tracks.n_dropped)
+            rows.append(observation_row(f"T{n:05d}", placed[k], *refined[(k, f)], ncc_of[(k, f)]))
+    taken = {r["point_id"] for r in rows} & set(loaded.ground_ids)
+    if taken:
+        first = min(cast(str, t) for t in taken)
+        raise ValueError(f"{loaded.path}: ground point {first} has the id of a tie point pbcal match writes (T00001, "
+                         f"T00002, ...): rename it in its ground-control file")
+    chip_rows, chips = measure_chips(placed, surface, loaded.dem, ground_chips(loaded), loaded.matching)
+    return MatchResult(rows + chip_rows, summaries, len(tracks.tracks), tracks.n_dropped, chips)
+
+
+def observation_row(point_id: str, p: PlacedImage, xy: np.ndarray, cov: np.ndarray, ncc: float) -> dict[str, object]:
+    """The observation row (OBSERVATION_COLUMNS + EXTRA_COLUMNS) of crop pixel xy (2,) of image
+    p with covariance cov (2, 2) [px^2]: sigma_px = sqrt((s_C^2 + s_L^2) / 2)."""
+    C, L = p.product(np.asarray(xy, dtype=float).reshape(1, 2))
+    sc, sl = float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
+    return {"point_id": point_id, "image_id": p.iid, "ccd": int(p.model.camera.layout.ccd_of_column(C)[0]),
+            "column": float(C[0]), "line": float(L[0]), "sigma_px": float(np.sqrt(0.5 * (sc ** 2 + sl ** 2))),
+            "sigma_column_px": sc, "sigma_line_px": sl, "correlation": f"{cov[0, 1] / (sc * sl):.4f}",
+            "ncc": f"{ncc:.4f}"}
+
+
+@dataclass
+class ModelProjection:
+    """Image p's model at its state as a scenarios.ortho.Projection: ground (lon, lat [deg],
+    ellipsoidal h [m]) to product pixels and back (the bias of an RPC image included)."""
+
+    p: PlacedImage
+
+    def ground_to_image(self, lon: np.ndarray, lat: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(C, L) [px] of the ground points."""
+        X = self.p.model.frame.from_ecef(geodetic_to_ecef(*np.broadcast_arrays(*map(np.atleast_1d, (lon, lat, h)))))
+        _, C, L = self.p.model.ground_to_image(self.p.state, X)
+        return np.asarray(C, dtype=float), np.asarray(L, dtype=float)
+
+    def image_to_ground(self, C: np.ndarray, L: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lon, lat) [deg] of product pixels (C, L) at ellipsoidal heights h [m]."""
+        C, L = np.atleast_1d(np.asarray(C, dtype=float)), np.atleast_1d(np.asarray(L, dtype=float))
+        X = self.p.model.image_to_ground(self.p.state, self.p.model.camera.layout.ccd_of_column(C), C, L,
+                                         height=np.broadcast_to(np.asarray(h, dtype=float), C.shape))
+        lon, lat, _ = ecef_to_geodetic(self.p.model.frame.to_ecef(X))
+        return np.asarray(lon), np.asarray(lat)
+
+
+@dataclass
+class GroundChip:
+    """A ground point with its reference chip: id, ECEF position (3,) [m], chip file, and the
+    (file, line) of its ground-control row."""
+
+    point_id: str
+    X: np.ndarray
+    path: str
+    origin: tuple[str, int]
+
+
+@dataclass
+class ChipSummary:
+    """What one reference chip gave: per image measured (image, NCC, sigma_px [px]), and the
+    images its point falls in where it failed to measure (image, reason)."""
+
+    point_id: str
+    path: str
+    measured: list[tuple[str, float, float]]
+    failed: list[tuple[str, str]]
+
+    def line(self) -> str:
+        head = f"chip {self.point_id} ({self.path})"
+        done = ", ".join(f"{i} (NCC {q:.3f}, sigma {s:.3f} px)" for i, q, s in self.measured)
+        fails = "; ".join(f"not measured in {i}: {why}" for i, why in self.failed)
+        if not self.measured:
+            return f"{head}: left out: {fails or 'its ground point falls in no image'}"
+        return f"{head}: measured in {done}" + (f"; {fails}" if fails else "")
+
+
+def ground_chips(loaded: LoadedJob) -> list[GroundChip]:
+    """The ground points of the job with a chip (the chip column), in the files' order."""
+    index = {p: k for k, p in enumerate(loaded.ground_ids)}
+    return [GroundChip(p, loaded.ground_ecef[index[p]], path, origin) for p, (path, origin) in loaded.chips.items()]
+
+
+def measure_chips(placed: Sequence[PlacedImage], surface: Surface, dem: DEM | None, chips: Sequence[GroundChip],
+                  options: MatchingOptions) -> tuple[list[dict[str, object]], list[ChipSummary]]:
+    """(observation rows, one ChipSummary per chip) of the reference chips: each chip read
+    (scenarios.ortho.read_chip) and measured in every image its ground point projects into
+    (through the image's model at its state): resampled into the image's geometry over the
+    DEM at the position the model predicts (scenarios.ortho.chip_in_image, template half-size
+    options.chip_half_px), then measure.matching.measure_reference_chip (NCC search
+    +-options.chip_search_px, least-squares matching). The row has the point's id, the
+    measured position and sigma_px from the full covariance (the chip's geometry is the ground
+    control's, not a second measurement's). A failure in an image (the template leaves the
+    image or the chip, no texture, no convergence) goes into the summary, and the chip is left
+    out there. FileError naming the ground-control row: an unreadable chip, or a chip whose
+    centre lies more than one cell from its point."""
+    rows: list[dict[str, object]] = []
+    summaries: list[ChipSummary] = []
+    if not chips:
+        return rows, summaries
+    if dem is None:
+        raise ValueError(f"{chips[0].origin[0]}: reference chips are measured over a DEM: give [dem]")
+    for g in chips:
+        try:
+            chip = read_chip(g.path)
+        except FileError as exc:
+            raise FileError(*g.origin, f"point {g.point_id}: chip {exc}") from None
+        lon, lat, _ = ecef_to_geodetic(np.asarray(g.X, dtype=float).reshape(1, 3))
+        j, i = chip.cell(lon[0], lat[0])
+        rows_, cols = chip.pixels.shape
+        off = max(abs(float(j) - (cols - 1) / 2), abs(float(i) - (rows_ - 1) / 2))
+        if off > 1.0:
+            raise FileError(*g.origin, f"point {g.point_id} (lon {lon[0]:.7f}, lat {lat[0]:.7f}) lies {off:.1f} cells "
+                            f"from the centre of its chip {g.path}: the chip's centre must be the point")
+        summary = ChipSummary(g.point_id, g.path, [], [])
+        for p in placed:
+            if not p.inside(p.to_pixels(p.model.frame.from_ecef(np.asarray(g.X, dtype=float).reshape(1, 3))))[0]:
+                continue
+            try:
+                template, predicted = chip_in_image(chip, p.image, ModelProjection(p), dem, options.chip_half_px)
+                xy, cov, ncc = measure_reference_chip(p.image.pixels, template, predicted, options.chip_search_px)
+            except (FileError, MeasureFailure) as exc:
+                summary.failed.append((p.iid, str(exc)))
+                continue
+            row = observation_row(g.point_id, p, xy, cov, ncc)
+            rows.append(row)
+            summary.measured.append((p.iid, ncc, cast(float, row["sigma_px"])))
+        summaries.append(summary)
+    return rows, summaries
 
 
 def check_output(out: str, protect: Sequence[str]) -> str:
@@ -322,7 +448,7 @@ def write_observations(path: str, result: MatchResult) -> None:
 
 def protected_inputs(loaded: LoadedJob) -> list[str]:
     """Every file the job reads (the output must be none of them)."""
-    return [loaded.path, *loaded.files, *loaded.image_files.values()]
+    return [loaded.path, *loaded.files, *loaded.image_files.values(), *(f for f, _ in loaded.chips.values())]
 
 
 def images_of(result: MatchResult) -> Mapping[str, int]:

@@ -68,7 +68,8 @@ TABLES = {
     "[output]": {"folder", "correlation_threshold"},
     "[history]": {"database", "record"},
     "[dem]": {"file", "geoid", "sigma_m"},
-    "[matching]": {"max_features", "ratio", "window_px", "refine_half_px", "min_matches", "outlier_threshold"},
+    "[matching]": {"max_features", "ratio", "window_px", "refine_half_px", "min_matches", "outlier_threshold",
+                   "chip_half_px", "chip_search_px"},
     "[priors]": {"from_history", "database", "parameters"},
     "parameter spec": {"mode", "value", "sigma"},
 }

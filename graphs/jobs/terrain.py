@@ -22,7 +22,8 @@ SIGMA_M = (0.01, 1000.0)          # sanity range of a height prior's sigma [m]
 @dataclass(frozen=True)
 class MatchingOptions:
     """[matching] (docs/job-file.md): features per image, ratio test, search half-window [px],
-    least-squares template half-size [px], fewest inliers per pair, outlier threshold [robust sigmas]."""
+    least-squares template half-size [px], fewest inliers per pair, outlier threshold [robust sigmas];
+    reference chips (graphs.jobs.matching.measure_chips): template half-size, NCC search half-size [px]."""
 
     max_features: int = 8000
     ratio: float = 0.8
@@ -30,13 +31,16 @@ class MatchingOptions:
     refine_half_px: int = 7
     min_matches: int = 20
     outlier_threshold: float = 3.0
+    chip_half_px: int = 12
+    chip_search_px: int = 15
 
 
 # key -> (type, lowest, highest, open interval)
 MATCHING_BOUNDS: dict[str, tuple[type, float, float, bool]] = {
     "max_features": (int, 100, 200_000, False), "ratio": (float, 0.0, 1.0, True),
     "window_px": (float, 1.0, 2000.0, False), "refine_half_px": (int, 3, 30, False),
-    "min_matches": (int, 8, 1_000_000, False), "outlier_threshold": (float, 1.0, 20.0, False)}
+    "min_matches": (int, 8, 1_000_000, False), "outlier_threshold": (float, 1.0, 20.0, False),
+    "chip_half_px": (int, 3, 50, False), "chip_search_px": (int, 1, 200, False)}
 
 
 def matching_of(doc: Doc, d: Mapping[str, Any]) -> MatchingOptions:

@@ -320,7 +320,8 @@ VENTOUX_SIGMA_M = 10.0       # SRTM's 16 m LE90 (absolute, 90 %) as a 1-sigma: 1
 
 
 def write_ventoux_job(folder: Folder, right_rpc: str = "right_image_bias.geom", sigma_m: float | None = VENTOUX_SIGMA_M,
-                      window_px: float = 100.0, filename: str = "job.toml", right_free: bool = True) -> str:
+                      window_px: float = 100.0, filename: str = "job.toml", right_free: bool = True,
+                      ground: str | None = None) -> str:
     """The strip job of the real Ventoux pair (scenarios.ventoux), its files copied into
     `folder`: two RPC images with their pixels (`image`), the left image's bias fixed (the
     datum), the right one's offsets (a0, b0) free (`right_free` False: fixed too, a plain
@@ -328,7 +329,8 @@ def write_ventoux_job(folder: Folder, right_rpc: str = "right_image_bias.geom", 
     with height priors of `sigma_m` [m] on the tie points (None: no prior); [matching] with a
     search half-window of `window_px` [px] (the 60-line bias of right_image_bias.geom, about 90 m of
     height, lies inside 100 px); observations.csv is what `pbcal match` writes; the job is
-    `filename` in `folder` (the files are copied once per folder)."""
+    `filename` in `folder` (the files are copied once per folder); `ground`: a ground-control
+    CSV in `folder` (EPSG:4979: lon, lat, ellipsoidal height), e.g. with reference chips."""
     import shutil
     from pbcal.scenarios.ventoux import VENTOUX_FILES, ventoux_file
     os.makedirs(folder, exist_ok=True)
@@ -347,5 +349,7 @@ def write_ventoux_job(folder: Folder, right_rpc: str = "right_image_bias.geom", 
            "dem": dem,
            "matching": {"window_px": window_px},
            "output": {"folder": "result"}}
+    if ground is not None:
+        doc["ground_control"] = [{"file": ground, "crs": "EPSG:4979"}]
     return _write_job(folder, doc, f"the real Pleiades pair over Mont Ventoux, right RPC {right_rpc}; first "
                       f"pbcal match {filename} -o observations.csv", filename)
