@@ -452,6 +452,17 @@ def chain_tracks(pair_matches: Mapping[tuple[Hashable, Hashable], npt.ArrayLike]
     return Tracks(tracks, dropped)
 
 
+def texture_strength(image: npt.ArrayLike, window_px: int) -> np.ndarray:
+    """The smaller eigenvalue of the structure tensor (Sobel gradients averaged over
+    window_px x window_px pixels) at every pixel [DN^2]: large where a template is textured in
+    both directions (Foerstner & Guelch 1987, the interest operator's roundness-weighted
+    strength; Shi & Tomasi 1994, "Good features to track")."""
+    g = np.asarray(image, dtype=float)
+    gx, gy = ndimage.sobel(g, 1), ndimage.sobel(g, 0)
+    sxx, syy, sxy = (ndimage.uniform_filter(a, window_px) for a in (gx * gx, gy * gy, gx * gy))
+    return np.asarray((sxx + syy) / 2 - np.sqrt(((sxx - syy) / 2) ** 2 + sxy ** 2))
+
+
 def measure_reference_chip(image: npt.ArrayLike, template: npt.ArrayLike, predicted_xy: npt.ArrayLike,
                            search_px: int = CHIP_SEARCH_PX) -> tuple[np.ndarray, np.ndarray, float]:
     """Position in `image` of a reference chip resampled into its geometry

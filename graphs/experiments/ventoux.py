@@ -20,6 +20,19 @@ matched, triangulated and adjusted, from the job ``pbcal simulate ventoux`` writ
    adjustments agree (the bias moves the right image, not the ground).
 4. Epipolar residuals (graphs.jobs.matching.epipolar_residuals) of the matches under the
    biased pair's models, before (the RPCs as given) and after the adjustment (their solved bias).
+5. Reference chips: N_CHIPS chips of the left crop (CHIP_CELLS^2 cells of CHIP_GSD_M,
+   scenarios.ortho.chip_around through the left RPC over SRTM + EGM96) centred on the left
+   pixels of the best-textured tie points (smaller structure-tensor eigenvalue,
+   measure.matching.texture_strength; at least CHIP_SPACING_PX apart), written to chips/ with
+   ground.csv (their centres' lon, lat, SRTM height; the chip column), measured through the
+   chip path of pbcal match (graphs.jobs.matching.measure_chips, the unbiased pair's job). The
+   truth of a chip in the right crop: its centre is a left-crop pixel; its true position is
+   the point of that pixel's ray (left RPC, bias fixed) at the height the adjustment of the
+   unbiased pair with SRTM priors gives its tie point, projected into the right image with
+   that adjustment's bias: the stereo model's, independent of SRTM's height errors
+   (chip_rms_px). Beside it the error against the right RPC as given over SRTM (the chip's
+   prediction), split into its component across the epipolar direction (the two RPCs'
+   constant offset) and along it, divided by the parallax per metre (SRTM's height error).
 
 ventoux.csv has one row per quantity (quantity, value); ventoux.md the same with the
 targets; ventoux.png the tie points on both crops with their residual arrows.
@@ -36,20 +49,29 @@ import numpy as np
 
 from pbcal.factors.frames import ecef_to_geodetic
 from pbcal.factors.rpc_image import RPC_BIAS
-from pbcal.scenarios.files import csv_text
+from pbcal.measure.matching import texture_strength
+from pbcal.scenarios.files import csv_text, write_ground
+from pbcal.scenarios.ortho import chip_around, write_chip
+from pbcal.scenarios.rpc import read_rpc
 from pbcal.scenarios.ventoux import BIAS_LINES
 
 from ..adjustment.assembler import assemble
 from ..adjustment.keys import block_label, parameter_label
 from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..jobs.load import LoadedJob, load_job
-from ..jobs.matching import MatchResult, PlacedImage, epipolar_residuals, match_job, place_images, write_observations
+from ..jobs.matching import (MatchResult, PlacedImage, epipolar_residuals, ground_chips, match_job, measure_chips,
+                             place_images, write_observations)
 from ..jobs.write import VENTOUX_SIGMA_M, write_ventoux_job
 from ..output.figures import plt, png_base64
 from ..output.result_folder import residual_rows
 
 NMAD = 1.4826
 SRTM_LE90_M = 16.0
+N_CHIPS = 15                      # reference chips cut from the left crop
+CHIP_CELLS, CHIP_GSD_M = 41, 0.5  # chip side [cells], cell size [m] (the crops' ground sampling)
+CHIP_SPACING_PX = 30              # chips' centres at least this far apart in the left crop [px]
+TEXTURE_WINDOW_PX = 25            # the structure tensor's window [px]
+CHIP_SIGMA_M = 0.5                # ground sigma of the chips' centres in ground.csv [m]
 ARROW_SCALE = 200.0               # residual arrows drawn this many times their length
 # quantity -> (target text, check) of ventoux.md
 TARGETS: dict[str, tuple[str, Callable[[dict[str, float]], bool]]] = {
@@ -59,7 +81,8 @@ TARGETS: dict[str, tuple[str, Callable[[dict[str, float]], bool]]] = {
     "bias_estimate_lines": (f"within 8 lines of {BIAS_LINES:g}", lambda q: abs(q["bias_estimate_lines"] - BIAS_LINES) <= 8),
     "bias_difference_lines": (f"within 0.5 lines of {BIAS_LINES:g}",
                               lambda q: abs(q["bias_difference_lines"] - BIAS_LINES) <= 0.5),
-    "height_rms_biased_vs_unbiased_m": ("<= 0.3 m", lambda q: q["height_rms_biased_vs_unbiased_m"] <= 0.3)}
+    "height_rms_biased_vs_unbiased_m": ("<= 0.3 m", lambda q: q["height_rms_biased_vs_unbiased_m"] <= 0.3),
+    "chip_rms_px": ("<= 0.3 px", lambda q: q["chip_rms_px"] <= 0.3)}
 MEANING = {
     "n_tie": "tie points matched (tracks over the pair)",
     "inlier_fraction": "inliers of the epipolar rejection / matches after ratio test and mutual best",
@@ -74,7 +97,15 @@ MEANING = {
     "bias_unbiased_lines": "the same adjustment of the unbiased pair: -a0 [lines]",
     "bias_difference_lines": "bias_estimate_lines - bias_unbiased_lines [lines]",
     "height_rms_biased_vs_unbiased_m": "RMS of the tie-point height differences, biased vs unbiased adjustment [m]",
-    "height_max_biased_vs_unbiased_m": "their largest absolute difference [m]"}
+    "height_max_biased_vs_unbiased_m": "their largest absolute difference [m]",
+    "n_chips": "reference chips cut from the left crop and measured in the right one",
+    "chip_rms_px": "RMS of the chips' right-crop positions against the adjusted stereo model's (left pixel's ray at its "
+                   "adjusted height, right bias adjusted) [px]",
+    "chip_left_rms_px": "RMS of the chips measured back in the left crop against their centre pixel [px]",
+    "chip_vs_rpc_srtm_rms_px": "RMS of the chips' right-crop positions against the right RPC as given over SRTM [px]",
+    "chip_across_offset_px": "its mean across the epipolar direction: the two RPCs' offset [px]",
+    "chip_across_scatter_px": "the standard deviation of that component [px]",
+    "chip_srtm_dh_rms_m": "its component along the epipolar direction / parallax per metre: SRTM's height error, RMS [m]"}
 
 
 @dataclass
@@ -163,7 +194,78 @@ def ventoux_study(work: str, step: Callable[[str], None] | None = None) -> Vento
     q["height_max_biased_vs_unbiased_m"] = float(np.max(np.abs(dh)))
     if step is not None:
         step("unbiased pair adjusted with SRTM priors")
+    q.update(chip_quantities(work, unbiased, ru, matched, ids))
+    if step is not None:
+        step("reference chips measured")
     return VentouxStudy(q, ventoux_markdown(q, rb.chi2.sigma0_sq), ventoux_figure(placed, rb))
+
+
+def chip_quantities(work: str, unbiased: str, ru: AdjustmentResult, matched: MatchResult,
+                    ids: list[str]) -> dict[str, float]:
+    """Step 5 of the module docstring: the chips cut, written (chips/, ground.csv) and
+    measured; their quantities (MEANING)."""
+    loaded = load_job(unbiased, observations=False)
+    left, right = place_images(loaded)
+    dem = loaded.dem
+    assert dem is not None                          # the Ventoux job has a DEM
+    texture = texture_strength(left.image.pixels, TEXTURE_WINDOW_PX)
+    xy1, xy2 = _pixels(matched.rows, left.iid, left), _pixels(matched.rows, right.iid, right)
+    margin = loaded.matching.chip_half_px + loaded.matching.chip_search_px + 2
+    (h, w), (hl, wl) = right.image.pixels.shape, left.image.pixels.shape
+    fits = [t for t in ids if margin <= xy2[t][0] <= w - 1 - margin and margin <= xy2[t][1] <= h - 1 - margin
+            and CHIP_CELLS <= min(xy1[t][0], xy1[t][1], wl - 1 - xy1[t][0], hl - 1 - xy1[t][1])]
+    chosen: list[str] = []
+    for t in sorted(fits, key=lambda t: -texture[int(round(xy1[t][1])), int(round(xy1[t][0]))]):
+        if all(np.max(np.abs(xy1[t] - xy1[u])) >= CHIP_SPACING_PX for u in chosen):
+            chosen.append(t)
+        if len(chosen) == N_CHIPS:
+            break
+    rpc = read_rpc(os.path.join(work, "left_image.geom"))
+    os.makedirs(os.path.join(work, "chips"), exist_ok=True)
+    names, xyz = {}, []
+    for k, t in enumerate(chosen, 1):
+        chip = chip_around(left.image, rpc, dem, (float(xy1[t][0]), float(xy1[t][1])), CHIP_CELLS, CHIP_GSD_M)
+        names[f"G{k:02d}"] = f"chips/G{k:02d}.tif"
+        write_chip(chip, os.path.join(work, names[f"G{k:02d}"]))
+        lon, lat = chip.centre()
+        xyz.append((lon, lat, float(np.ravel(dem.height(lon, lat))[0])))
+    gids = list(names)
+    write_ground(os.path.join(work, "ground.csv"), gids, xyz, np.full((len(gids), 3), CHIP_SIGMA_M), ["gcp"] * len(gids),
+                 names)
+    chips_job = load_job(write_ventoux_job(work, "right_image.geom", filename="job-chips.toml", ground="ground.csv"),
+                         observations=False)
+    placed = place_images(chips_job)
+    assert chips_job.adjustment.surface is not None
+    rows, _ = measure_chips(placed, chips_job.adjustment.surface, chips_job.dem, ground_chips(chips_job),
+                            chips_job.matching)
+    measured_l, measured_r = _pixels(rows, left.iid, left), _pixels(rows, right.iid, right)
+    done = [(g, t) for g, t in zip(gids, chosen) if g in measured_r]
+    solved_l = PlacedImage(left.iid, left.image, left.model, ru.states[left.iid])
+    solved_r = PlacedImage(right.iid, right.image, right.model, ru.states[right.iid])
+    a = np.array([xy1[t] for _, t in done])
+    heights = _heights(ru, [t for _, t in done])
+    C, L = solved_l.product(a)
+    ray = left.model.image_to_ground(solved_l.state, left.model.camera.layout.ccd_of_column(C), C, L, height=heights)
+    truth = solved_r.to_pixels(ray)
+    got = np.array([measured_r[g] for g, _ in done])
+    ground = np.array([xyz[gids.index(g)] for g, _ in done])
+    rpc_r = read_rpc(os.path.join(work, "right_image.geom"))
+    predicted = np.stack(rpc_r.ground_to_image(ground[:, 0], ground[:, 1], ground[:, 2]), 1) - np.asarray(right.image.origin)
+    def seen(dh: float) -> np.ndarray:              # the right RPC's pixels of the left pixels' rays at SRTM + dh
+        hh = ground[:, 2] + dh
+        return np.stack(rpc_r.ground_to_image(*rpc.image_to_ground(C, L, hh), hh), 1)
+
+    parallax = np.mean(seen(1.0) - seen(0.0), axis=0)                               # [px per m]
+    along = parallax / np.linalg.norm(parallax)
+    across = np.array([-along[1], along[0]])
+    e = got - predicted
+    rms = lambda d: float(np.sqrt(np.mean(np.sum(d ** 2, axis=1))))  # noqa: E731
+    left_back = np.array([measured_l[g] - xy1[t] for g, t in done if g in measured_l])
+    return {"n_chips": float(len(done)), "chip_rms_px": rms(got - truth),
+            "chip_left_rms_px": rms(left_back) if left_back.size else float("nan"),
+            "chip_vs_rpc_srtm_rms_px": rms(e), "chip_across_offset_px": float(np.mean(e @ across)),
+            "chip_across_scatter_px": float(np.std(e @ across, ddof=1)),
+            "chip_srtm_dh_rms_m": float(np.sqrt(np.mean((e @ along / np.linalg.norm(parallax)) ** 2)))}
 
 
 def ventoux_markdown(q: dict[str, float], sigma0_sq: float) -> str:
@@ -175,6 +277,14 @@ def ventoux_markdown(q: dict[str, float], sigma0_sq: float) -> str:
              f"SRTM's stated accuracy: {SRTM_LE90_M:g} m absolute LE90; the crops are forest, where SRTM's C-band "
              f"height lies inside the canopy and the matched features on its top. Matching sigmas assume "
              f"independent pixel noise: sigma0^2 of the biased-pair adjustment is {sigma0_sq:.2f}.", "",
+             f"Reference chips: {int(q['n_chips'])} orthoimage chips ({CHIP_CELLS} x {CHIP_CELLS} cells of "
+             f"{CHIP_GSD_M:g} m) of the left crop through the left RPC over SRTM, centred on left-crop pixels of "
+             "well-textured tie points (chips/, ground.csv), measured in the right crop by the chip path of "
+             "`pbcal match`. Their truth: the chip centre is a left-crop pixel; its true position in the right crop "
+             "is that pixel's ray at the height the adjustment of the unbiased pair gives its tie point, projected "
+             "into the right image with that adjustment's bias (`chip_rms_px`), independent of SRTM's height errors. "
+             "Against the right RPC as given over SRTM (`chip_vs_rpc_srtm_rms_px`) the error is the two RPCs' "
+             "constant offset across the epipolar direction plus SRTM's height error times the parallax along it.", "",
              "| quantity | value | target | met | meaning |", "|---|---|---|---|---|"]
     for k, v in q.items():
         target = TARGETS.get(k)
