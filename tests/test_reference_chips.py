@@ -233,3 +233,75 @@ def test_measure_reference_chip_refuses_off_the_image_and_uniform():
     xy, cov, ncc = measure_reference_chip(image, template, [32.0 + 3, 32.0 - 2], search_px=5)
     np.testing.assert_allclose(xy, [32.0, 32.0], atol=1e-6)
     assert ncc > 0.999
+
+
+@pytest.fixture(scope="module")
+def chip_job(tmp_path_factory, pair):
+    """The unbiased Ventoux job with ground.csv naming three chips of the left crop: two where
+    the right crop sees them (left lines 380, 430), one only the left crop shows (line 100)."""
+    from pbcal.graphs.jobs.write import write_ventoux_job
+    from pbcal.scenarios.files import write_ground
+    left, _, rpc_l, _, dem = pair
+    folder = tmp_path_factory.mktemp("chips")
+    (folder / "chips").mkdir()
+    xyz, names = [], {}
+    for k, (c, l) in enumerate(((120, 380), (300, 430), (250, 100)), 1):
+        chip = write_chip(chip_at(left, rpc_l, dem, c, l), folder / "chips" / f"G{k}.tif")
+        lon, lat = chip.centre()
+        xyz.append((lon, lat, float(np.ravel(dem.height(lon, lat))[0])))
+        names[f"G{k}"] = f"chips/G{k}.tif"
+    write_ground(folder / "ground.csv", list(names), xyz, np.full((3, 3), 0.5), ["gcp"] * 3, names)
+    return folder, write_ventoux_job(str(folder), "right_image.geom", filename="job.toml", ground="ground.csv")
+
+
+def test_match_measures_the_chips_of_the_ground_csv(chip_job, capsys):
+    """pbcal match writes the chips' rows (the GCP id, sigma from the covariance) beside the tie
+    points: G1 and G2 in both crops, G3 in the left one only, each with its summary line; G1,
+    G2 measured back in the left crop lie on their centre pixels (0.02 px)."""
+    import csv
+    from pbcal.graphs.cli import main
+    folder, job = chip_job
+    assert main(["match", job, "-o", str(folder / "obs.csv")]) == 0
+    err = capsys.readouterr().err
+    rows = list(csv.DictReader(open(folder / "obs.csv")))
+    chips = {(r["point_id"], r["image_id"]): r for r in rows if r["point_id"].startswith("G")}
+    assert set(chips) == {("G1", "left"), ("G1", "right"), ("G2", "left"), ("G2", "right"), ("G3", "left")}
+    assert any(r["point_id"].startswith("T") for r in rows)
+    for (c, l), p in (((120, 380), "G1"), ((300, 430), "G2")):
+        r = chips[(p, "left")]
+        assert abs(float(r["column"]) - 5000 - c) < 0.02 and abs(float(r["line"]) - 5000 - l) < 0.02
+        assert 0 < float(chips[(p, "right")]["sigma_px"]) < 0.1
+    assert "3 of 3 reference chips measured" in err
+    assert sum(line.startswith("chip G") for line in err.splitlines()) == 3
+
+
+def test_a_missing_chip_file_is_one_line_and_exit_2(chip_job, tmp_path, capsys):
+    from pbcal.graphs.cli import main
+    folder, job = chip_job
+    bad = folder / "ground-missing.csv"
+    bad.write_text((folder / "ground.csv").read_text().replace("chips/G2.tif", "chips/none.tif"))
+    text = open(job).read().replace('"ground.csv"', '"ground-missing.csv"')
+    (folder / "job-missing.toml").write_text(text)
+    assert main(["match", str(folder / "job-missing.toml"), "-o", str(tmp_path / "o.csv")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"pbcal: error: {bad}, line 3: point G2: chip file") and "none.tif not found" in err
+    assert "\n" not in err and not (tmp_path / "o.csv").exists()
+
+
+def test_a_chip_outside_every_image_is_named_and_left_out(chip_job, tmp_path, capsys):
+    """A chip whose point no image sees is reported on one line and left out; the rest are written."""
+    from pbcal.graphs.cli import main
+    folder, job = chip_job
+    lines = (folder / "ground.csv").read_text().splitlines()
+    fields = lines[3].split(",")
+    fields[1] = f"{float(fields[1]) + 0.05:.9f}"             # 4 km east: outside both crops
+    far = read_chip(folder / "chips" / "G3.tif")
+    write_chip(dataclasses.replace(far, lon0=far.lon0 + 0.05), folder / "chips" / "far.tif")
+    fields[-1] = "chips/far.tif"
+    (folder / "ground-far.csv").write_text("\n".join(lines[:3] + [",".join(fields)]) + "\n")
+    (folder / "job-far.toml").write_text(open(job).read().replace('"ground.csv"', '"ground-far.csv"'))
+    assert main(["match", str(folder / "job-far.toml"), "-o", str(tmp_path / "o.csv"), "-q"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"pbcal: chip G3 ({folder / 'chips' / 'far.tif'}): left out: its ground point falls in no image"]
+    ids = {line.split(",")[0] for line in (tmp_path / "o.csv").read_text().splitlines()}
+    assert {"G1", "G2"} <= ids and "G3" not in ids
