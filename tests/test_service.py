@@ -207,7 +207,7 @@ def test_solve_failure_exit_3(orientation, tmp_path, capsys):
 def test_bad_input_subprocess(env):
     base, _, p = env
     r = p["bad-scenario"].result(2)
-    assert r.stderr == "pbcal: error: unknown scenario 'spot'; scenarios: prism, prism-calibration, strip, pleiades, jitter\n"
+    assert r.stderr == "pbcal: error: unknown scenario 'spot'; scenarios: prism, prism-calibration, strip, pleiades, jitter, ventoux\n"
     assert not (base / "x").exists()
 
 
