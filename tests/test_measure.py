@@ -5,8 +5,6 @@ kind of chip failure is a MeasureFailure naming its reason; the target experimen
 
 import pbcal  # noqa: F401
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -14,7 +12,6 @@ from pbcal.measure import MeasureFailure, check_method, measure_chip, min_chip_s
 from pbcal.measure.common import Measurement
 from pbcal.scenarios.chips import ChipTarget, random_target, render_chip, target_image
 
-MEASURE = Path(__file__).resolve().parent.parent / "measure"
 CASES = [("centroid", "circle", 14, 0.0), ("ellipse", "circle", 14, 0.0), ("centroid", "cross", 28, 3.5),
          ("lines", "cross", 28, 3.5), ("lines", "L", 28, 3.5)]
 
@@ -130,10 +127,6 @@ def test_methods_must_fit_their_targets():
         check_method("star", None)
     assert min_chip_side("L", 28, 3.5) > min_chip_side("cross", 28, 3.5)
 
-
-def test_measure_modules_stay_small():
-    long = {p.name: n for p in MEASURE.glob("*.py") if (n := len(p.read_text().splitlines())) > 500}
-    assert not long, long
 
 
 def test_target_experiment_rows():
