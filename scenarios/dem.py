@@ -32,6 +32,8 @@ __all__ = ["DEM", "read_dem", "read_hgt", "read_geotiff_dem", "read_geographic_t
 HGT_VOID = -32768
 GDAL_NODATA = 42113
 GT_RASTER_TYPE = 1025                 # GeoKey: 1 PixelIsArea (default), 2 PixelIsPoint
+GEOGRAPHIC_TYPE, PROJECTED_CS_TYPE = 2048, 3072   # GeoKeys: GeographicTypeGeoKey, ProjectedCSTypeGeoKey
+WGS84, WGS84_3D = 4326, 4979        # EPSG codes of the WGS 84 lon/lat grids a DEM or a chip may be on
 
 
 @dataclass(frozen=True)
@@ -165,9 +167,11 @@ def read_geographic_tiff(path: str | Path, what: str) -> tuple[np.ndarray, float
         raise FileError(path, None, f"{what} GeoTIFF without ModelTiepointTag and ModelPixelScaleTag (no georeferencing)")
     keys = np.asarray(tags.get(GEO_KEY_DIRECTORY, [1, 1, 0, 0]), dtype=int)[4:].reshape(-1, 4)
     geokeys = {int(k): int(v) for k, loc, _, v in keys if loc == 0}
-    if geokeys.get(GT_MODEL_TYPE) != 2:
-        raise FileError(path, None, f"{what} not on a geographic lon/lat grid; reproject it with "
-                        "gdalwarp -t_srs EPSG:4326")
+    if geokeys.get(GT_MODEL_TYPE) != 2 or PROJECTED_CS_TYPE in geokeys \
+            or geokeys.get(GEOGRAPHIC_TYPE, WGS84) not in (WGS84, WGS84_3D):
+        raise FileError(path, None, f"{what} not on a WGS 84 lon/lat grid (GeoKeys: model type "
+                        f"{geokeys.get(GT_MODEL_TYPE)}, geographic type {geokeys.get(GEOGRAPHIC_TYPE)}, projected "
+                        f"type {geokeys.get(PROJECTED_CS_TYPE)}); reproject it with gdalwarp -t_srs EPSG:4326")
     I, J, _, X, Y, _ = np.asarray(tags[MODEL_TIEPOINT], dtype=float)[:6]
     sx, sy = np.asarray(tags[MODEL_PIXEL_SCALE], dtype=float)[:2]
     if not (sx > 0 and sy > 0):

@@ -29,6 +29,7 @@ is taken as a whole product: its GeoJP2/GMLJP2 boxes are not read as a crop orig
 flipped (gdalinfo then reports pixel size (1, -1)); ``crop=True`` refuses a JPEG 2000 file.
 """
 
+import logging
 from dataclasses import dataclass
 
 import imagecodecs
@@ -88,18 +89,34 @@ def read_image(path: str, crop: bool = False) -> Image:
     return Image(pixels, origin, str(path))
 
 
+MAX_IMAGE_BYTES = 8e9       # a full Pleiades panchromatic product is about 3.2 GB of uint16
+
+
 def _read_tiff(path: str) -> tuple[np.ndarray, tuple[float, float] | None]:
     """Pixels of the first image of a TIFF file and its crop origin (or None)."""
+    quiet = logging.getLogger("tifffile")          # its header warnings: the FileError below says it once
+    level, quiet.level = quiet.level, logging.ERROR + 10
     try:
         with tifffile.TiffFile(path) as tif:
             page = tif.pages[0]
             tags = {code: page.tags[code].value for code in
                     (MODEL_TRANSFORMATION, MODEL_TIEPOINT, MODEL_PIXEL_SCALE, GEO_KEY_DIRECTORY) if code in page.tags}
+            n = int(np.prod(page.shape)) * page.dtype.itemsize if page.dtype is not None else 0
+            if n > MAX_IMAGE_BYTES:
+                raise FileError(path, None, f"an image of {' x '.join(map(str, page.shape))} px "
+                                f"({n / 1e9:.3g} GB) is beyond {MAX_IMAGE_BYTES / 1e9:.0f} GB: not an image crop "
+                                f"pbcal reads (or a damaged header)")
             pixels = page.asarray()
     except (tifffile.TiffFileError, ValueError, KeyError, IndexError) as e:
+        if isinstance(e, FileError):
+            raise
         raise FileError(path, None, f"unreadable TIFF ({e})") from None
+    except MemoryError:
+        raise FileError(path, None, "unreadable TIFF: its pixels do not fit in memory (a damaged header?)") from None
     except OSError as e:
         raise FileError(path, None, f"cannot read ({e.strerror or e})") from None
+    finally:
+        quiet.level = level
     return pixels, crop_origin(tags, path)
 
 
@@ -121,15 +138,21 @@ def crop_origin(tags: dict[int, tuple[float, ...]], path: str) -> tuple[float, f
         if not np.array_equal(m[:2, :2], np.eye(2)):
             raise FileError(path, None, f"ModelTransformationTag scales or rotates ({m[0, 0]:g}, {m[0, 1]:g}; "
                             f"{m[1, 0]:g}, {m[1, 1]:g}): map georeferencing, not a crop origin")
-        return float(m[0, 3]), float(m[1, 3])
+        return _finite_origin(path, float(m[0, 3]), float(m[1, 3]))
     if MODEL_TIEPOINT in tags:
         if MODEL_PIXEL_SCALE in tags:
             raise FileError(path, None, "ModelTiepointTag with ModelPixelScaleTag: map georeferencing, not a crop origin")
         t = np.asarray(tags[MODEL_TIEPOINT], dtype=float)
         if t.size != 6:
             raise FileError(path, None, f"ModelTiepointTag has {t.size} values; a crop origin is one tie point (6)")
-        return float(t[3] - t[0]), float(t[4] - t[1])
+        return _finite_origin(path, float(t[3] - t[0]), float(t[4] - t[1]))
     return None
+
+
+def _finite_origin(path: str, column: float, line: float) -> tuple[float, float]:
+    if not (np.isfinite(column) and np.isfinite(line)):
+        raise FileError(path, None, f"the crop origin ({column:g}, {line:g}) is not finite")
+    return column, line
 
 
 def _read_jpeg2000(path: str) -> np.ndarray:

@@ -38,14 +38,13 @@ import tifffile
 from scipy import ndimage
 
 from .atomic import atomic_write_bytes
-from .dem import DEM, read_geographic_tiff
+from .dem import DEM, GEOGRAPHIC_TYPE, GT_RASTER_TYPE, WGS84, read_geographic_tiff
 from .files import FileError
 from .images import GEO_KEY_DIRECTORY, GT_MODEL_TYPE, MODEL_PIXEL_SCALE, MODEL_TIEPOINT, Image
 from .rpc import RPC
 
 __all__ = ["Projection", "OrthoChip", "orthorectify", "chip_around", "write_chip", "read_chip", "locate_on_dem", "chip_in_image"]
 
-GT_RASTER_TYPE, GEOGRAPHIC_TYPE = 1025, 2048        # GeoKeys: raster type, geographic CRS code
 DEM_TOLERANCE_M = 1e-3          # the DEM iteration of chip_in_image stops when no height changes more [m]
 DEM_MAX_ITERATIONS = 30
 M_PER_DEG_LAT = 111132.0        # metres per degree of latitude (mean; chip cells are square to 1e-3)
@@ -174,7 +173,7 @@ def chip_around(image: Image, rpc: RPC, dem: DEM, xy: tuple[float, float], cells
 
 def chip_tiff_bytes(chip: OrthoChip) -> bytes:
     """The GeoTIFF of `chip` (module docstring), as bytes."""
-    keys = [1, 1, 0, 3, GT_MODEL_TYPE, 0, 1, 2, GT_RASTER_TYPE, 0, 1, 1, GEOGRAPHIC_TYPE, 0, 1, 4326]
+    keys = [1, 1, 0, 3, GT_MODEL_TYPE, 0, 1, 2, GT_RASTER_TYPE, 0, 1, 1, GEOGRAPHIC_TYPE, 0, 1, WGS84]
     tags = [(MODEL_PIXEL_SCALE, "d", 3, (chip.dlon, chip.dlat, 0.0), True),
             (MODEL_TIEPOINT, "d", 6, (0.0, 0.0, 0.0, chip.lon0 - chip.dlon / 2, chip.lat0 + chip.dlat / 2, 0.0), True),
             (GEO_KEY_DIRECTORY, "H", len(keys), keys, True)]

@@ -98,9 +98,20 @@ class RPC:
             setattr(self, name, v)
         if self.inverse is None and self.direct is None:
             raise ValueError(f"{self.source}: RPC without coefficients")
+        for name in ("lon_off", "lat_off", "h_off", "col_off", "row_off"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"{self.source}: RPC {name} is not finite ({getattr(self, name)})")
         for name in ("lon_scale", "lat_scale", "h_scale", "col_scale", "row_scale"):
-            if getattr(self, name) == 0:
-                raise ValueError(f"{self.source}: RPC {name} is zero")
+            if not np.isfinite(getattr(self, name)) or getattr(self, name) == 0:
+                raise ValueError(f"{self.source}: RPC {name} is {getattr(self, name)}; a scale is finite and "
+                                 f"not zero")
+        for name in ("inverse", "direct"):
+            v = getattr(self, name)
+            if v is not None and not all(np.isfinite(c).all() for c in v):
+                part, k = next((i, int(np.flatnonzero(~np.isfinite(c))[0])) for i, c in enumerate(v)
+                               if not np.isfinite(c).all())
+                raise ValueError(f"{self.source}: RPC {name} model, set {part + 1} of 4, coefficient {k + 1} is "
+                                 f"not finite")
 
     # ---- normalisation
     def _ground_n(self, lon, lat, h):
@@ -322,10 +333,12 @@ def parse_geom(text, source="geom", pixel_origin=0.0):
     scales as in _GEOM_SCALARS, coefficients ``line_num_coeff_00`` .. ``_19`` etc.). Only
     ``polynomial_format: B`` (RPC00B order) is accepted; OSSIM's image space has integer
     coordinates at pixel centres, (0, 0) the first one."""
-    fields = {}
-    for line in text.splitlines():
+    fields: dict[str, str] = {}
+    for number, line in enumerate(text.splitlines(), 1):
         key, sep, value = line.partition(":")
         if sep:
+            if key.strip() in fields:
+                raise FileError(source, number, f"{key.strip()} is given twice")
             fields[key.strip()] = value.strip()
     if "polynomial_format" not in fields and "line_num_coeff_00" not in fields:
         raise FileError(source, None, "not an OSSIM RPC keyword list (no polynomial_format, no line_num_coeff_00)")

@@ -3,6 +3,7 @@ on the shareloc Ventoux Pleiades pair (scenarios/data/ventoux/PROVENANCE.md), wi
 GDAL (gdaltransform, gdallocationinfo, gdal_translate; apt-get install gdal-bin, like the RPC
 export tests: they fail without it) as the independent reference."""
 
+import re
 import subprocess
 
 import numpy as np
@@ -272,7 +273,51 @@ def test_dem_refusals(tmp_path):
     ungeo = tmp_path / "ungeo.tif"
     tifffile.imwrite(ungeo, np.zeros((3, 4), np.int16), extratags=[(33922, "d", 6, (0, 0, 0, 5, 45, 0), True),
                                                                    (33550, "d", 3, (0.1, 0.1, 0), True)])
-    with pytest.raises(FileError, match="not on a geographic lon/lat grid"):
+    with pytest.raises(FileError, match="not on a WGS 84 lon/lat grid"):
         read_dem(ungeo)
     with pytest.raises(FileError, match="not a DEM pbcal reads"):
         read_dem(LEFT_GEOM)
+
+
+def test_hostile_headers_and_values_are_refused_by_name(tmp_path):
+    """A TIFF header that claims 2e9 x 2e9 pixels (no allocation, no tifffile warning), a
+    non-finite crop origin, a non-finite RPC coefficient or scale, a keyword given twice in a
+    .geom, and a chip on a projected grid: each one FileError/ValueError naming the file."""
+    import struct
+    import warnings
+
+    from pbcal.scenarios.dem import read_geographic_tiff
+    tifffile.imwrite(tmp_path / "small.tif", np.zeros((10, 10), np.uint16),
+                     extratags=[(34264, "d", 16, (1, 0, 0, 5000, 0, 1, 0, 5000, 0, 0, 1, 0, 0, 0, 0, 1))])
+    b = bytearray((tmp_path / "small.tif").read_bytes())
+    ifd = struct.unpack("<I", b[4:8])[0]
+    for k in range(struct.unpack("<H", b[ifd:ifd + 2])[0]):
+        e = ifd + 2 + 12 * k
+        tag, typ = struct.unpack("<HH", b[e:e + 4])
+        if tag in (256, 257):
+            b[e + 8:e + 12] = struct.pack("<I", 2_000_000_000) if typ == 4 else struct.pack("<HH", 65535, 0)
+    (tmp_path / "huge.tif").write_bytes(b)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(FileError, match=r"huge.tif: an image of .* is beyond 8 GB"):
+            read_image(str(tmp_path / "huge.tif"), crop=True)
+    tifffile.imwrite(tmp_path / "nan.tif", np.zeros((10, 10), np.uint16),
+                     extratags=[(34264, "d", 16, (1, 0, 0, float("nan"), 0, 1, 0, 5000, 0, 0, 1, 0, 0, 0, 0, 1))])
+    with pytest.raises(FileError, match=r"nan.tif: the crop origin \(nan, 5000\) is not finite"):
+        read_image(str(tmp_path / "nan.tif"), crop=True)
+    geom = (VENTOUX / "right_image.geom").read_text()
+    (tmp_path / "nan.geom").write_text(re.sub(r"(?m)^line_num_coeff_05:.*$", "line_num_coeff_05:  nan", geom))
+    with pytest.raises(ValueError, match=r"nan.geom: RPC inverse model, set 3 of 4, coefficient 6 is not finite"):
+        read_rpc(str(tmp_path / "nan.geom"))
+    (tmp_path / "inf.geom").write_text(re.sub(r"(?m)^lat_scale:.*$", "lat_scale: inf", geom))
+    with pytest.raises(ValueError, match=r"inf.geom: RPC lat_scale is inf"):
+        read_rpc(str(tmp_path / "inf.geom"))
+    (tmp_path / "twice.geom").write_text(geom + "line_off: 99999\n")
+    with pytest.raises(FileError, match=r"twice.geom, line \d+: line_off is given twice"):
+        read_rpc(str(tmp_path / "twice.geom"))
+    keys = (1, 1, 0, 2, 1024, 0, 1, 2, 3072, 0, 1, 32631)           # geographic model type, a projected CRS
+    tifffile.imwrite(tmp_path / "utm.tif", np.ones((5, 5), np.float32),
+                     extratags=[(33922, "d", 6, (0, 0, 0, 5.0, 44.0, 0)), (33550, "d", 3, (1e-5, 1e-5, 0)),
+                                (34735, "H", len(keys), keys)])
+    with pytest.raises(FileError, match=r"utm.tif: reference chip not on a WGS 84 lon/lat grid"):
+        read_geographic_tiff(tmp_path / "utm.tif", "reference chip")
