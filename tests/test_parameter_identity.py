@@ -158,3 +158,14 @@ def test_result_folders_of_earlier_versions_stay_readable(simulated_job, tmp_pat
     (d / "results.json").write_text(json.dumps(doc))
     assert run("report", d, "-q") == 2
     assert "damaged: missing 'estimates.interior[nadir].df.kind'" in capsys.readouterr().err
+
+
+def test_an_image_id_with_outer_blanks_is_refused(simulated_job, tmp_path, capsys):
+    """Observation CSV values are read stripped, so ' right' could never be matched: refused
+    by name (it once let pbcal match write a CSV that pbcal run refused)."""
+    d = simulated_job.copy("strip", tmp_path / "strip")
+    job = (d / "job.toml").read_text()
+    (d / "job.toml").write_text(job.replace('id = "nadir0"', 'id = " nadir0"', 1))
+    assert run("run", d / "job.toml", "-q") == 2
+    err = capsys.readouterr().err
+    assert "id: ' nadir0' begins or ends with blanks" in err and err.count("\n") == 1

@@ -146,6 +146,9 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
         w = f"images[{i}]"
         doc.table(im, w, TABLES["[[images]]"])
         iid = doc.get(im, "id", w, str)
+        if iid != iid.strip():
+            raise doc.err(f"{w}.id", f"{iid!r} begins or ends with blanks, which the observation CSVs cannot "
+                          f"hold (their values are read stripped)")
         if iid in ids:
             raise doc.err(f"{w}.id", f"duplicate image id {iid!r}")
         ids.append(iid)
