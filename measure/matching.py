@@ -78,8 +78,11 @@ MIN_MATCHES = 8                     # fewest matches `match` returns and RANSAC 
 LSM_UNKNOWNS = 8                    # unknowns of (M1)
 LSM_MAX_ITERATIONS = 30
 LSM_TOLERANCE_PX = 1e-4             # convergence: the shift's last step [px]
+LSM_EXACT_RELATIVE = 1e-9          # s0 below this times the template's sd: an exact match (rounding only), no sigma
 LSM_MAX_DISTORTION = 0.5            # |a1 - 1|, |a2|, |b1|, |b2 - 1| beyond this: diverged
 MAD_TO_SIGMA = 1.4826               # sigma of a normal distribution per unit of its MAD
+MATCH_MAX_CANDIDATES = 4_000_000    # more candidate pairs in the windows: `match` computes them in blocks
+MATCH_BLOCK_PAIRS = 2_000_000       # descriptor distances per block of the blockwise `match` [pairs]
 CHIP_SEARCH_PX = 10                 # the NCC search of measure_reference_chip around its prediction [px]
 
 
@@ -210,7 +213,11 @@ def match(f1: Features, f2: Features, predict: Callable[[np.ndarray], np.ndarray
     half = _windows(window_px, n1)
     ok = np.flatnonzero(np.all(np.isfinite(pred), axis=1))
     tree = cKDTree(f2.xy)
-    near = tree.query_ball_point(pred[ok], half[ok].max(axis=1), p=np.inf)
+    radius = half[ok].max(axis=1)
+    if ok.size and int(np.sum(tree.query_ball_point(pred[ok], radius, p=np.inf, return_length=True))) > \
+            MATCH_MAX_CANDIDATES:
+        return _match_dense(f1, f2, pred, half, ok, ratio, min_matches)
+    near = tree.query_ball_point(pred[ok], radius, p=np.inf)
     counts = np.array([len(c) for c in near], dtype=int)
     i = np.repeat(ok, counts)
     j = np.fromiter((k for c in near for k in c), dtype=int, count=int(counts.sum()))
@@ -232,14 +239,56 @@ def match(f1: Features, f2: Features, predict: Callable[[np.ndarray], np.ndarray
     best_of_j[j[by_j[first_j]]] = i[by_j[first_j]]
     kept = passed[best_of_j[j[passed]] == i[passed]]
 
-    if kept.size < min_matches:
-        raise MeasureFailure("too few matches", f"{kept.size} matches between {f1.name} ({n1} features) and "
-                             f"{f2.name} ({len(f2)} features): {best.size} had a candidate in their window, "
-                             f"{passed.size} passed the ratio test, {kept.size} were mutual best; "
-                             f"need {min_matches}")
+    _enough(f1, f2, int(best.size), int(passed.size), int(kept.size), min_matches)
     order = kept[np.argsort(i[kept])]
     return Matches(i[order], j[order], f1.xy[i[order]], f2.xy[j[order]], d[order], int(best.size),
                    int(passed.size))
+
+
+def _enough(f1: Features, f2: Features, n_best: int, n_passed: int, n_kept: int, min_matches: int) -> None:
+    """MeasureFailure ("too few matches") with the counts of each stage of `match`."""
+    if n_kept < min_matches:
+        raise MeasureFailure("too few matches", f"{n_kept} matches between {f1.name} ({len(f1)} features) and "
+                             f"{f2.name} ({len(f2)} features): {n_best} had a candidate in their window, "
+                             f"{n_passed} passed the ratio test, {n_kept} were mutual best; need {min_matches}")
+
+
+def _match_dense(f1: Features, f2: Features, pred: np.ndarray, half: np.ndarray, ok: np.ndarray, ratio: float,
+                 min_matches: int) -> Matches:
+    """`match` when the windows hold more than MATCH_MAX_CANDIDATES candidate pairs (a window
+    as large as the image): the same ratio test and mutual best on the descriptor distances
+    computed in blocks of the features of image 1 against all of image 2, so that memory stays
+    bounded (MATCH_BLOCK_PAIRS distances at a time) instead of growing with the candidates."""
+    d2 = np.asarray(f2.descriptors, dtype=float)
+    nn2 = np.einsum("ij,ij->i", d2, d2)
+    best_d_of_j, best_i_of_j = np.full(len(f2), np.inf), np.full(len(f2), -1)
+    best_j, passed = np.full(len(f1), -1), np.zeros(len(f1), dtype=bool)
+    step = max(1, MATCH_BLOCK_PAIRS // max(len(f2), 1))
+    for s in range(0, ok.size, step):
+        k = ok[s:s + step]
+        a = np.asarray(f1.descriptors[k], dtype=float)
+        D = np.sqrt(np.maximum(np.einsum("ij,ij->i", a, a)[:, None] + nn2[None] - 2.0 * (a @ d2.T), 0.0))
+        inside = np.all(np.abs(f2.xy[None] - pred[k][:, None]) <= half[k][:, None], axis=2)
+        D[~inside] = np.inf
+        rows = np.arange(k.size)
+        jb = np.argmin(D, axis=1)
+        db = D[rows, jb]
+        has = np.isfinite(db)
+        D2 = D.copy()
+        D2[rows, jb] = np.inf
+        best_j[k[has]] = jb[has]
+        passed[k] = has & (db < ratio * D2.min(axis=1))
+        ib = np.argmin(D, axis=0)
+        dcol = D[ib, np.arange(len(f2))]
+        better = dcol < best_d_of_j                     # strict: the earlier (smaller) feature of image 1 on ties
+        best_d_of_j[better], best_i_of_j[better] = dcol[better], k[ib[better]]
+    n_best = int(np.count_nonzero(best_j >= 0))
+    i = np.flatnonzero(passed)
+    kept = i[best_i_of_j[best_j[i]] == i]
+    _enough(f1, f2, n_best, int(i.size), int(kept.size), min_matches)
+    j = best_j[kept]
+    return Matches(kept, j, f1.xy[kept], f2.xy[j], _pair_distances(f1.descriptors, f2.descriptors, kept, j), n_best,
+                   int(i.size))
 
 
 class CubicSpline2D:
@@ -286,8 +335,11 @@ def refine(image1: npt.ArrayLike, image2: npt.ArrayLike, xy1: npt.ArrayLike, xy2
     and the normalised cross-correlation of the template with the matched patch (n,). A
     point whose template or patch leaves its image, whose template has no texture, or whose
     iteration diverges (shift beyond `half` from the start, affine distortion beyond
-    LSM_MAX_DISTORTION, gain not positive) or does not converge in LSM_MAX_ITERATIONS gets
-    NaN in all three."""
+    LSM_MAX_DISTORTION, gain not positive) or does not converge in LSM_MAX_ITERATIONS, and one
+    without a sigma (s0 of (M3) below LSM_EXACT_RELATIVE times the template's standard
+    deviation, as for an exact match of identical pixels that leaves rounding only, or
+    no residual degree of freedom: a template of LSM_UNKNOWNS pixels or fewer) gets NaN in
+    all three."""
     g1, g2i = np.asarray(image1, dtype=float), np.asarray(image2, dtype=float)
     if g1.ndim != 2 or g2i.ndim != 2:
         raise ValueError(f"refine: expected two 2-D single-band images, got shapes {g1.shape} and {g2i.shape}")
@@ -333,17 +385,25 @@ def refine(image1: npt.ArrayLike, image2: npt.ArrayLike, xy1: npt.ArrayLike, xy2
     ok = np.flatnonzero(alive & converged)
 
     out, cov, ncc = np.full((n, 2), np.nan), np.full((n, 2, 2), np.nan), np.full(n, np.nan)
+    if u.size <= LSM_UNKNOWNS:                           # no residual degree of freedom: no s0^2, none refined
+        return out, cov, ncc
     A, e = _lsm_design(spline, template[ok], p[ok], u, v)
     s02 = np.einsum("np,np->n", e, e) / (u.size - LSM_UNKNOWNS)
+    floor = LSM_EXACT_RELATIVE ** 2 * template[ok].var(axis=1)
+    measured = np.isfinite(s02) & (s02 > floor)          # an exact match (e'e = 0 to rounding) has no sigma: not refined
+    ok, A, e, s02 = ok[measured], A[measured], e[measured], s02[measured]
     Q = np.linalg.inv(np.einsum("npi,npj->nij", A, A))
     J = np.zeros((ok.size, 2, LSM_UNKNOWNS))
     J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = 1.0, off[ok, 0], off[ok, 1]
     J[:, 1, 3], J[:, 1, 4], J[:, 1, 5] = 1.0, off[ok, 0], off[ok, 1]
     out[ok] = np.einsum("nij,nj->ni", J, p[ok])
     cov[ok] = s02[:, None, None] * np.einsum("nai,nij,nbj->nab", J, Q, J)
+    bad = ok[~(np.all(np.isfinite(cov[ok]), axis=(1, 2)) & (cov[ok, 0, 0] > 0) & (cov[ok, 1, 1] > 0))]
+    out[bad], cov[bad] = np.nan, np.nan                  # no finite positive sigma: not refined
     t0 = template[ok] - template[ok].mean(axis=1, keepdims=True)
     m0 = t0 - e + e.mean(axis=1, keepdims=True)         # the matched patch r0 + r1 g2 = template - e, centred
     ncc[ok] = np.einsum("np,np->n", t0, m0) / np.sqrt(np.einsum("np,np->n", t0, t0) * np.einsum("np,np->n", m0, m0))
+    ncc[bad] = np.nan
     return out, cov, ncc
 
 
@@ -463,6 +523,21 @@ def texture_strength(image: npt.ArrayLike, window_px: int) -> np.ndarray:
     return np.asarray((sxx + syy) / 2 - np.sqrt(((sxx - syy) / 2) ** 2 + sxy ** 2))
 
 
+TEXTURE_RELATIVE = 1e-6             # a template whose range is below this times its magnitude is uniform
+
+
+def _textured(template: np.ndarray) -> bool:
+    """Whether a template has texture: finite, its range above TEXTURE_RELATIVE times its
+    largest magnitude (a constant chip resampled into an image varies by rounding only) and
+    its texture_strength (the structure tensor over the whole template) positive."""
+    if not np.all(np.isfinite(template)):
+        return False
+    span = float(np.ptp(template))
+    if not span > TEXTURE_RELATIVE * max(float(np.max(np.abs(template))), 1.0):
+        return False
+    return bool(np.max(texture_strength(template, min(template.shape))) > (TEXTURE_RELATIVE * span) ** 2)
+
+
 def measure_reference_chip(image: npt.ArrayLike, template: npt.ArrayLike, predicted_xy: npt.ArrayLike,
                            search_px: int = CHIP_SEARCH_PX) -> tuple[np.ndarray, np.ndarray, float]:
     """Position in `image` of a reference chip resampled into its geometry
@@ -478,14 +553,14 @@ def measure_reference_chip(image: npt.ArrayLike, template: npt.ArrayLike, predic
     h = (t.shape[0] - 1) // 2
     if g.ndim != 2 or t.ndim != 2 or t.shape != (2 * h + 1, 2 * h + 1):
         raise ValueError(f"measure_reference_chip: a 2-D image and an odd square template, got {g.shape} and {t.shape}")
+    if not _textured(t):
+        raise MeasureFailure("no texture", "the template is uniform")
     c = np.rint(p).astype(int)
     r = h + search_px
     if np.any(c - r < 0) or c[0] + r >= g.shape[1] or c[1] + r >= g.shape[0]:
         raise MeasureFailure("off the chip", f"the search of +-{search_px} px around ({p[0]:.1f}, {p[1]:.1f}) leaves "
                              f"the image ({g.shape[1]} x {g.shape[0]} px)")
     t0 = t - t.mean()
-    if not np.std(t) > 0:
-        raise MeasureFailure("no texture", "the template is uniform")
     windows = np.lib.stride_tricks.sliding_window_view(g[c[1] - r:c[1] + r + 1, c[0] - r:c[0] + r + 1], t.shape)
     w0 = windows - windows.mean(axis=(2, 3), keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -497,5 +572,6 @@ def measure_reference_chip(image: npt.ArrayLike, template: npt.ArrayLike, predic
     xy, cov, score = refine(t, g, (h + p - c)[None], start[None], half=h)
     if not np.isfinite(xy[0, 0]):
         raise MeasureFailure("fit did not converge", f"least-squares matching of the template from "
-                             f"({start[0]:.1f}, {start[1]:.1f}) did not converge")
+                             f"({start[0]:.1f}, {start[1]:.1f}) did not converge (or left no residual to give "
+                             f"a sigma: an exact copy of the image)")
     return xy[0], cov[0], float(score[0])

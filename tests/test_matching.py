@@ -246,9 +246,9 @@ def test_points_that_cannot_be_refined_are_nan():
     img[60:80, 60:80] = 1000.0
     xy1 = np.array([[3.0, 50.0], [50.0, 50.0], [70.0, 70.0], [40.0, 40.0]])
     xy2 = xy1 + [[0.0, 0.0], [47.0, 0.0], [0.0, 0.0], [0.3, 0.2]]
-    out, cov, ncc = refine(img, img, xy1, xy2)
+    out, cov, ncc = refine(img, img + rng.normal(0, 1, img.shape), xy1, xy2)     # noise: an exact match has no sigma
     assert np.all(np.isnan(out[:3])) and np.all(np.isnan(cov[:3])) and np.all(np.isnan(ncc[:3]))
-    assert np.allclose(out[3], xy1[3], atol=1e-3)
+    assert np.allclose(out[3], xy1[3], atol=0.02)
 
 
 def test_refine_refuses_a_multiband_image():
@@ -345,3 +345,33 @@ def test_the_ventoux_stereo_pair_is_matched():
     assert inliers.sum() > 0.85 * ok.sum()
     r = affine_epipolar(m.xy1[ok], xy2[ok])(m.xy1[ok][inliers], xy2[ok][inliers])
     assert np.sqrt(np.mean(r ** 2)) < 0.15
+
+
+def test_a_nearly_constant_reference_chip_is_no_texture():
+    """A constant chip resampled into an image varies by rounding only: 'no texture', not a
+    refinement that 'did not converge'."""
+    from pbcal.measure.matching import measure_reference_chip
+    rng = np.random.default_rng(21)
+    image = texture((80, 80), rng)
+    template = 700.0 + 1e-12 * rng.standard_normal((25, 25))
+    with pytest.raises(MeasureFailure, match="no texture"):
+        measure_reference_chip(image, template, [40.0, 40.0], search_px=5)
+
+
+def test_a_window_over_the_whole_image_matches_blockwise_as_the_windows_do():
+    """More candidates than MATCH_MAX_CANDIDATES (every feature a candidate of every other):
+    the blockwise path gives the matches of the window search."""
+    import pbcal.measure.matching as mm
+    rng = np.random.default_rng(22)
+    f1, f2 = synthetic_features(rng, n=300)
+    f2 = with_decoys(f2, rng.uniform(0, 1000, (200, 2)), rng.uniform(0, 50, (200, 128)).astype(np.float32))
+    windowed = match(f1, f2, lambda xy: xy + [3.0, -2.0], window_px=2000.0)
+    limit = mm.MATCH_MAX_CANDIDATES
+    try:
+        mm.MATCH_MAX_CANDIDATES = 1000
+        blockwise = match(f1, f2, lambda xy: xy + [3.0, -2.0], window_px=2000.0)
+    finally:
+        mm.MATCH_MAX_CANDIDATES = limit
+    assert np.array_equal(blockwise.pairs, windowed.pairs) and len(blockwise) == 300
+    assert (blockwise.n_with_candidates, blockwise.n_ratio) == (windowed.n_with_candidates, windowed.n_ratio)
+    np.testing.assert_allclose(blockwise.distance, windowed.distance)

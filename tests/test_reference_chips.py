@@ -224,15 +224,16 @@ def test_a_chip_outside_the_dem_and_a_chip_not_in_the_image(pair, tmp_path):
 
 
 def test_measure_reference_chip_refuses_off_the_image_and_uniform():
-    image = np.random.default_rng(1).normal(100, 10, (60, 60))
-    template = image[20:45, 20:45]
+    rng = np.random.default_rng(1)
+    image = rng.normal(100, 10, (60, 60))
+    template = image[20:45, 20:45] + rng.normal(0, 0.1, (25, 25))     # noise: an exact match has no sigma
     with pytest.raises(MeasureFailure, match="off the chip"):
         measure_reference_chip(image, template, [10.0, 32.0], search_px=5)
     with pytest.raises(MeasureFailure, match="no texture"):
         measure_reference_chip(image, np.ones((25, 25)), [32.0, 32.0], search_px=5)
     xy, cov, ncc = measure_reference_chip(image, template, [32.0 + 3, 32.0 - 2], search_px=5)
-    np.testing.assert_allclose(xy, [32.0, 32.0], atol=1e-6)
-    assert ncc > 0.999
+    np.testing.assert_allclose(xy, [32.0, 32.0], atol=0.01)
+    assert ncc > 0.999 and np.all(np.isfinite(cov)) and cov[0, 0] > 0 and cov[1, 1] > 0
 
 
 @pytest.fixture(scope="module")
