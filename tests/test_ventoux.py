@@ -147,7 +147,25 @@ BAD = {
                       "matching.ratio: must lie in (0, 1), got 1.5"),
     "hgt without geoid": (lambda f: _edit(f, 'geoid = "egm96_15.gtx"\n', ""), "dem.geoid: missing key"),
     "image file missing": (lambda f: (f / "right_image.tif").unlink(), "images[1].image: "),
+    "one file for two images": (lambda f: _edit(f, 'image = "right_image.tif"', 'image = "left_image.tif"'),
+                                "images[1].image: "),
+    "an inf pixel": (lambda f: _spoil_pixels(f / "right_image.tif", lambda a: a.__setitem__((0, 0), np.inf)),
+                     "right_image.tif: has 1 non-finite pixels (NaN or inf)"),
+    "a NaN block": (lambda f: _spoil_pixels(f / "left_image.tif", lambda a: a.__setitem__(
+        (slice(100, 200), slice(100, 200)), np.nan)), "left_image.tif: has 10000 non-finite pixels (NaN or inf)"),
+    "height range excludes the DEM": (lambda f: (f / "left_image.geom").write_text(   # RPC valid at -2500 .. -1500 m
+        (f / "left_image.geom").read_text().replace("height_off:  1075", "height_off:  -2000").replace(
+            "height_scale:  885", "height_scale:  500")), "left_image.geom: heights "),
 }
+
+
+def _spoil_pixels(path, spoil):
+    """The crop at `path` rewritten as float32 with its origin, spoiled in place by `spoil(array)`."""
+    from pbcal.scenarios.images import read_image
+    image = read_image(path, crop=True)
+    pixels = image.pixels.astype(np.float32)
+    spoil(pixels)
+    _tiff(path, pixels, image.origin)
 
 
 @pytest.mark.parametrize("case", list(BAD))
@@ -161,6 +179,44 @@ def test_bad_match_input_is_one_line_and_exit_2(ventoux, tmp_path, capsys, case)
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("pbcal: error: ") and needle in lines[0], err
     assert not (folder / "observations.csv").exists()
+
+
+def test_an_exact_match_is_not_refined():
+    from pbcal.measure.matching import refine
+    rng = np.random.default_rng(3)
+    img = rng.normal(1000, 100, (60, 60))
+    xy = np.array([[30.0, 30.0], [20.0, 25.0]])
+    out, cov, ncc = refine(img, img, xy, xy)                 # identical pixels: e'e = 0, no sigma
+    assert np.all(np.isnan(out)) and np.all(np.isnan(cov)) and np.all(np.isnan(ncc))
+    out, cov, ncc = refine(img, img + rng.normal(0, 1, img.shape), xy, xy)
+    assert np.all(np.isfinite(out)) and np.all(cov[:, [0, 1], [0, 1]] > 0)
+
+
+def test_write_observations_refuses_a_sigma_that_is_not_positive(tmp_path):
+    from pbcal.graphs.jobs.matching import MatchResult, write_observations
+    from pbcal.scenarios.outputs import OutputRefused
+    row = {"point_id": "T00001", "image_id": "left", "ccd": 0, "column": 1.0, "line": 2.0, "sigma_px": 0.0,
+           "sigma_column_px": 0.0, "sigma_line_px": 0.0, "correlation": "nan", "ncc": "1.0000"}
+    with pytest.raises(OutputRefused, match="T00001 in image left has sigma 0.0 px"):
+        write_observations(str(tmp_path / "o.csv"), MatchResult([row], [], 1, 0))
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_a_window_larger_than_the_image_is_clamped(ventoux, tmp_path, capsys):
+    """window_px = 2000 on two 500 x 500 crops: the window is the whole image (the candidates
+    are searched blockwise in bounded memory), in seconds rather than a minute and gigabytes."""
+    import resource
+    import time
+    folder = tmp_path / "job"
+    shutil.copytree(ventoux, folder, ignore=shutil.ignore_patterns("result", "observations.csv"))
+    _edit(folder, "window_px = 100.0", "window_px = 2000.0")
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t0 = time.perf_counter()
+    code, err = _run(["match", folder / "job.toml", "-o", folder / "observations.csv", "-q"], capsys)
+    assert time.perf_counter() - t0 < 30 and code in (0, 2), err
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 1_500_000       # [kB]
+    if code == 2:
+        assert len(err.strip().splitlines()) == 1 and "pair left - right" in err, err
 
 
 def test_dem_intersection_against_gdal(ventoux, tmp_path):
@@ -192,3 +248,52 @@ def test_dem_intersection_against_gdal(ventoux, tmp_path):
     lon, lat, _ = ecef_to_geodetic(on_surface(p.model, p.state, np.zeros(4, int), C, L, loaded.adjustment.surface,
                                               1000.0))
     np.testing.assert_allclose(np.stack([lon, lat], 1), g, atol=1e-8)
+
+
+def _chip_job(folder, spoil):
+    """The unbiased Ventoux job with ground.csv naming one chip G1 (of the left crop at pixel
+    (300, 430), seen by both crops) written by `spoil(chip, path)`."""
+    from pbcal.graphs.jobs.write import write_ventoux_job
+    from pbcal.scenarios.dem import read_dem
+    from pbcal.scenarios.files import write_ground
+    from pbcal.scenarios.images import read_image
+    from pbcal.scenarios.ortho import chip_around
+    from pbcal.scenarios.rpc import read_rpc
+    data = ventoux_data()
+    left = read_image(str(data / "left_image.tif"), crop=True)
+    rpc = read_rpc(str(data / "left_image.geom"))
+    dem = read_dem(str(data / "N44E005.hgt")).ellipsoidal(str(data / "egm96_15.gtx"))
+    folder.mkdir()
+    chip = chip_around(left, rpc, dem, (300, 430), 41, 0.5, h0=1000.0)
+    spoil(chip, folder / "G1.tif")
+    lon, lat = chip.centre()
+    write_ground(folder / "ground.csv", ["G1"], [(lon, lat, float(np.ravel(dem.height(lon, lat))[0]))],
+                 np.full((1, 3), 0.5), ["gcp"], {"G1": "G1.tif"})
+    return write_ventoux_job(str(folder), "right_image.geom", filename="job.toml", ground="ground.csv")
+
+
+def ventoux_data():
+    from pathlib import Path
+    import pbcal.scenarios
+    return Path(pbcal.scenarios.__file__).parent / "data" / "ventoux"
+
+
+def test_a_bad_chip_is_the_only_line_before_any_detection(tmp_path, capsys):
+    """A chip without georeferencing is refused before the SIFT pass: without -q the error is
+    the only line on stderr (no 'image left: N features' progress before it)."""
+    job = _chip_job(tmp_path / "job", lambda chip, path: tifffile.imwrite(path, chip.pixels))
+    code, err = _run(["match", job, "-o", tmp_path / "o.csv"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("pbcal: error: ") and "G1" in lines[0], err
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_a_constant_chip_is_no_texture(tmp_path, capsys):
+    import dataclasses
+    from pbcal.scenarios.ortho import write_chip
+    job = _chip_job(tmp_path / "job", lambda chip, path: write_chip(
+        dataclasses.replace(chip, pixels=np.full(chip.pixels.shape, 700.0, chip.pixels.dtype)), path))
+    code, err = _run(["match", job, "-o", tmp_path / "o.csv", "-q"], capsys)
+    assert code == 0, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "chip G1" in lines[0] and "no texture" in lines[0] and "converge" not in lines[0], err

@@ -166,6 +166,10 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
             image_files[iid] = os.path.join(base, os.path.expanduser(doc.get(im, "image", w, str)))
             if not os.path.isfile(image_files[iid]):
                 raise doc.err(f"{w}.image", f"{image_files[iid]}: image file not found")
+            same = [k for k, f in image_files.items() if k != iid and os.path.samefile(f, image_files[iid])]
+            if same:
+                raise doc.err(f"{w}.image", f"{image_files[iid]}: already the pixels of image {same[0]}; each image "
+                              f"needs its own file")
     files = [p.path for p in products.values()] + [r.source for r in rpcs.values()]
     terrain = dem_of(doc, d, base)
     matching = matching_of(doc, d)

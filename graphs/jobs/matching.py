@@ -7,18 +7,21 @@ The job names each image's pixels (``image = "FILE"``, a TIFF / GeoTIFF, its cro
 by scenarios.images), its geometry (any source: RPC, product, rigorous) and a ``[dem]``;
 ``[matching]`` holds the options (graphs.jobs.terrain.MatchingOptions). Steps:
 
-1. every image is read and placed in its product (crop origin; a file smaller than the
-   product's image must record its origin) and its footprint (a grid of its pixels) is put
-   on the DEM (graphs.adjustment.ground.on_surface): the DEM must cover it and, for an RPC
-   image, its heights must lie in the RPC's height range;
+1. every image is read (its pixels must all be finite) and placed in its product (crop
+   origin; a file smaller than the product's image must record its origin) and its footprint
+   (a grid of its pixels) is put on the DEM (graphs.adjustment.ground.on_surface): for an RPC
+   image the DEM's heights under it must lie in the RPC's height range (checked first, the
+   error naming the RPC file), and the DEM must cover it; every reference chip is read and
+   checked (step 6) before any detection, so that a bad input is refused before the SIFT pass;
 2. pairs: image b is paired with image a when some of a's footprint projects into b's pixels
    (model a -> DEM -> model b); no such pair is an error;
 3. SIFT features of every image (measure.matching.detect, `max_features`);
 4. per pair: each feature of a is predicted in b through model a -> DEM -> model b and matched
-   among b's features in the window of half-size `window_px` around the prediction (ratio
-   test `ratio`, mutual best; measure.matching.match), refined by least-squares matching
-   (template half-size `refine_half_px`, measure.matching.refine: the position in b and its
-   2 x 2 covariance), and rejected by its epipolar residual: the distance of the refined
+   among b's features in the window of half-size `window_px` (clamped to b's larger side)
+   around the prediction (ratio test `ratio`, mutual best; measure.matching.match), refined
+   by least-squares matching (template half-size `refine_half_px`, measure.matching.refine:
+   the position in b and its 2 x 2 covariance; a match without a sigma, as an exact match of
+   identical pixels, is not refined and counted as such), and rejected by its epipolar residual: the distance of the refined
    position in b from the epipolar curve of the feature of a, the line through its
    projections at the DEM height -+ EPIPOLAR_SPAN_M (the y-parallax of the two models), beyond
    `outlier_threshold` robust sigmas of the median (measure.matching.reject_outliers; the
@@ -60,7 +63,7 @@ from pbcal.measure.matching import (Features, chain_tracks, detect, match, measu
 from pbcal.scenarios.atomic import atomic_create_text
 from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS, csv_text
 from pbcal.scenarios.images import Image, read_image
-from pbcal.scenarios.ortho import chip_in_image, read_chip
+from pbcal.scenarios.ortho import OrthoChip, chip_in_image, read_chip
 from pbcal.scenarios.outputs import OutputRefused
 
 from ..adjustment.assembler import image_models, image_state
@@ -177,6 +180,10 @@ def place_images(loaded: LoadedJob) -> list[PlacedImage]:
         if image.pixels.ndim != 2:
             raise FileError(path, None, f"has {image.pixels.shape[2]} bands; matching takes one band (crop the "
                             f"panchromatic band)")
+        bad = np.count_nonzero(~np.isfinite(image.pixels))
+        if bad:
+            raise FileError(path, None, f"has {bad} non-finite pixels (NaN or inf); matching takes finite pixels "
+                            f"only (fill or crop them out)")
         h, w = image.pixels.shape
         size = (model.camera.layout.n_image_columns, model.camera.n_lines)
         if image.origin == (0.0, 0.0) and (w, h) != size:
@@ -191,17 +198,38 @@ def place_images(loaded: LoadedJob) -> list[PlacedImage]:
 
 
 def _footprint(p: PlacedImage, surface: Surface) -> None:
-    """The DEM covers image p's footprint and, for an RPC image, lies in its height range."""
+    """The DEM covers image p's footprint and, for an RPC image, lies in its height range
+    (checked first, on the DEM's heights under the footprint's rays at the middle of the
+    range: outside it the rays need not settle on the DEM)."""
+    hr = getattr(getattr(p.model, "projection", None), "height_range", None)
+    if hr is not None:
+        grid = _grid(p.image.pixels.shape)
+        C, L = p.product(grid)
+        X0 = p.model.image_to_ground(p.state, p.model.camera.layout.ccd_of_column(C), C, L,
+                                     height=np.full(C.shape, p._mid_height()))
+        lon, lat, _ = ecef_to_geodetic(p.model.frame.to_ecef(X0))
+        try:
+            h0 = np.asarray(surface.height(lon, lat), dtype=float)
+        except (FileError, ValueError):
+            h0 = np.zeros(0)                            # the DEM does not cover it: said below
+        h0 = h0[np.isfinite(h0)]
+        if h0.size and (np.min(h0) < hr[0] or np.max(h0) > hr[1]):
+            _outside_range(p, surface, h0, hr)
     try:
         X = p.to_ground(_grid(p.image.pixels.shape), surface)
     except FileError as exc:
         raise FileError(surface.name, None, f"does not cover image {p.iid} ({str(exc).removeprefix(surface.name + ': ')})") from None
     _, _, h = ecef_to_geodetic(p.model.frame.to_ecef(X))
-    hr = getattr(getattr(p.model, "projection", None), "height_range", None)
     if hr is not None and (np.min(h) < hr[0] or np.max(h) > hr[1]):
-        raise ValueError(f"{surface.name}: heights {np.min(h):.0f} .. {np.max(h):.0f} m under image {p.iid} lie "
-                         f"outside its RPC's height range {hr[0]:.0f} .. {hr[1]:.0f} m (ellipsoidal; a DEM above "
-                         f"the geoid needs its geoid grid)")
+        _outside_range(p, surface, h, hr)
+
+
+def _outside_range(p: PlacedImage, surface: Surface, h: np.ndarray, hr: tuple[float, float]) -> None:
+    """ValueError naming image p's RPC file: the DEM's heights h [m] under it lie outside its height range."""
+    source = getattr(getattr(p.model, "projection", None), "source", "") or f"image {p.iid}"
+    raise ValueError(f"{source}: heights {np.min(h):.0f} .. {np.max(h):.0f} m of {surface.name} under image {p.iid} "
+                     f"lie outside its RPC's height range {hr[0]:.0f} .. {hr[1]:.0f} m (ellipsoidal; a DEM above "
+                     f"the geoid needs its geoid grid)")
 
 
 def overlapping_pairs(placed: Sequence[PlacedImage], surface: Surface) -> list[tuple[int, int, float]]:
@@ -240,8 +268,9 @@ def match_pair(pa: PlacedImage, pb: PlacedImage, fa: Features, fb: Features, sur
     def predict(xy: np.ndarray) -> np.ndarray:
         return pb.to_pixels(pa.to_ground(xy, surface))
 
+    window = min(o.window_px, float(max(pb.image.pixels.shape)))     # a larger window holds no more of b
     try:
-        m = match(fa, fb, predict, o.window_px, o.ratio, min_matches=o.min_matches)
+        m = match(fa, fb, predict, window, o.ratio, min_matches=o.min_matches)
     except MeasureFailure as exc:
         raise ValueError(f"{loaded.path}: {name}: {exc} (widen [matching] window_px or loosen ratio)") from None
     xy2, cov, ncc = refine(pa.image.pixels, pb.image.pixels, m.xy1, m.xy2, o.refine_half_px)
@@ -270,6 +299,7 @@ def match_job(loaded: LoadedJob, step: Callable[[str], None] | None = None) -> M
     placed = place_images(loaded)
     assert surface is not None                      # place_images: the job has a DEM
     pairs = overlapping_pairs(placed, surface)
+    chips = read_ground_chips(ground_chips(loaded), loaded.dem)      # cheap inputs before the SIFT pass
     features = []
     for p in placed:
         try:
@@ -304,8 +334,8 @@ def match_job(loaded: LoadedJob, step: Callable[[str], None] | None = None) -> M
         first = min(cast(str, t) for t in taken)
         raise ValueError(f"{loaded.path}: ground point {first} has the id of a tie point pbcal match writes (T00001, "
                          f"T00002, ...): rename it in its ground-control file")
-    chip_rows, chips = measure_chips(placed, surface, loaded.dem, ground_chips(loaded), loaded.matching)
-    return MatchResult(rows + chip_rows, summaries, len(tracks.tracks), tracks.n_dropped, chips)
+    chip_rows, chip_summaries = measure_chips(placed, surface, loaded.dem, chips, loaded.matching)
+    return MatchResult(rows + chip_rows, summaries, len(tracks.tracks), tracks.n_dropped, chip_summaries)
 
 
 def observation_row(point_id: str, p: PlacedImage, xy: np.ndarray, cov: np.ndarray, ncc: float) -> dict[str, object]:
@@ -377,10 +407,50 @@ def ground_chips(loaded: LoadedJob) -> list[GroundChip]:
     return [GroundChip(p, loaded.ground_ecef[index[p]], path, origin) for p, (path, origin) in loaded.chips.items()]
 
 
-def measure_chips(placed: Sequence[PlacedImage], surface: Surface, dem: DEM | None, chips: Sequence[GroundChip],
+@dataclass
+class ReadChip:
+    """A ground point's reference chip read and checked (read_ground_chips)."""
+
+    ground: GroundChip
+    chip: OrthoChip
+
+
+def _need_dem(chips: Sequence[GroundChip | ReadChip], dem: DEM | None) -> DEM:
+    if dem is None:
+        first = chips[0] if isinstance(chips[0], GroundChip) else chips[0].ground
+        raise ValueError(f"{first.origin[0]}: reference chips are measured over a DEM: give [dem]")
+    return dem
+
+
+def read_ground_chips(chips: Sequence[GroundChip], dem: DEM | None) -> list[ReadChip]:
+    """Every chip read (scenarios.ortho.read_chip) and checked before any measurement: FileError
+    naming the ground-control row for an unreadable chip or one whose centre lies more than
+    one cell from its point; ValueError without a DEM."""
+    if not chips:
+        return []
+    _need_dem(chips, dem)
+    out = []
+    for g in chips:
+        try:
+            chip = read_chip(g.path)
+        except FileError as exc:
+            raise FileError(*g.origin, f"point {g.point_id}: chip {exc}") from None
+        lon, lat, _ = ecef_to_geodetic(np.asarray(g.X, dtype=float).reshape(1, 3))
+        j, i = chip.cell(lon[0], lat[0])
+        rows_, cols = chip.pixels.shape
+        off = max(abs(float(j) - (cols - 1) / 2), abs(float(i) - (rows_ - 1) / 2))
+        if off > 1.0:
+            raise FileError(*g.origin, f"point {g.point_id} (lon {lon[0]:.7f}, lat {lat[0]:.7f}) lies {off:.1f} cells "
+                            f"from the centre of its chip {g.path}: the chip's centre must be the point")
+        out.append(ReadChip(g, chip))
+    return out
+
+
+def measure_chips(placed: Sequence[PlacedImage], surface: Surface, dem: DEM | None,
+                  chips: Sequence[GroundChip | ReadChip],
                   options: MatchingOptions) -> tuple[list[dict[str, object]], list[ChipSummary]]:
     """(observation rows, one ChipSummary per chip) of the reference chips: each chip read
-    (scenarios.ortho.read_chip) and measured in every image its ground point projects into
+    (read_ground_chips; a ReadChip is read already) and measured in every image its ground point projects into
     (through the image's model at its state): resampled into the image's geometry over the
     DEM at the position the model predicts (scenarios.ortho.chip_in_image, template half-size
     options.chip_half_px), then measure.matching.measure_reference_chip (NCC search
@@ -394,20 +464,10 @@ def measure_chips(placed: Sequence[PlacedImage], surface: Surface, dem: DEM | No
     summaries: list[ChipSummary] = []
     if not chips:
         return rows, summaries
-    if dem is None:
-        raise ValueError(f"{chips[0].origin[0]}: reference chips are measured over a DEM: give [dem]")
-    for g in chips:
-        try:
-            chip = read_chip(g.path)
-        except FileError as exc:
-            raise FileError(*g.origin, f"point {g.point_id}: chip {exc}") from None
-        lon, lat, _ = ecef_to_geodetic(np.asarray(g.X, dtype=float).reshape(1, 3))
-        j, i = chip.cell(lon[0], lat[0])
-        rows_, cols = chip.pixels.shape
-        off = max(abs(float(j) - (cols - 1) / 2), abs(float(i) - (rows_ - 1) / 2))
-        if off > 1.0:
-            raise FileError(*g.origin, f"point {g.point_id} (lon {lon[0]:.7f}, lat {lat[0]:.7f}) lies {off:.1f} cells "
-                            f"from the centre of its chip {g.path}: the chip's centre must be the point")
+    dem = _need_dem(chips, dem)
+    read = [c if isinstance(c, ReadChip) else read_ground_chips([c], dem)[0] for c in chips]
+    for rg in read:
+        g, chip = rg.ground, rg.chip
         summary = ChipSummary(g.point_id, g.path, [], [])
         for p in placed:
             if not p.inside(p.to_pixels(p.model.frame.from_ecef(np.asarray(g.X, dtype=float).reshape(1, 3))))[0]:
@@ -439,7 +499,14 @@ def check_output(out: str, protect: Sequence[str]) -> str:
 
 
 def write_observations(path: str, result: MatchResult) -> None:
-    """The observation CSV of `result` at `path`, atomically and only if it does not exist."""
+    """The observation CSV of `result` at `path`, atomically and only if it does not exist;
+    never with a sigma that is not finite and positive (refine and measure_chips drop such
+    measurements: one here is a bug, refused before anything is written)."""
+    for r in result.rows:
+        sig = [float(cast(float, r[k])) for k in ("sigma_px", "sigma_column_px", "sigma_line_px")]
+        if not all(np.isfinite(v) and v > 0 for v in sig) or not np.isfinite(float(cast(str, r["correlation"]))):
+            raise OutputRefused(path, f"not written: observation {r['point_id']} in image {r['image_id']} has sigma "
+                                f"{sig[0]!r} px (not finite and positive); no observation file is written with one")
     try:
         atomic_create_text(path, csv_text(result.rows, OBSERVATION_COLUMNS + EXTRA_COLUMNS))
     except FileExistsError:
