@@ -289,6 +289,7 @@ def test_a_missing_chip_file_is_one_line_and_exit_2(chip_job, tmp_path, capsys):
     assert "\n" not in err and not (tmp_path / "o.csv").exists()
 
 
+@pytest.mark.slow
 def test_a_chip_outside_every_image_is_named_and_left_out(chip_job, tmp_path, capsys):
     """A chip whose point no image sees is reported on one line and left out; the rest are written."""
     from pbcal.graphs.cli import main
