@@ -25,7 +25,10 @@ SMOKE = {
 }
 
 
-@pytest.mark.parametrize("bench", sorted(SMOKE))
+HEAVY = {"jobs.py", "single_image.py"}          # seconds each: the slow tier
+
+
+@pytest.mark.parametrize("bench", [pytest.param(b, marks=pytest.mark.slow) if b in HEAVY else b for b in sorted(SMOKE)])
 def test_bench_runs(bench, tmp_path):
     args, expect = SMOKE[bench]
     r = subprocess.run([sys.executable, os.path.join(ROOT, "bench", bench), *args], cwd=ROOT, capture_output=True,

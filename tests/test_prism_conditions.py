@@ -121,6 +121,7 @@ def test_comparison_and_checks(paper_rows):
     assert j2 == [True]                     # the J2 term moves the trajectory by centimetres
 
 
+@pytest.mark.slow
 def test_study_markdown_has_findings_and_sensitivity(paper_rows):
     md = study_markdown(paper_rows, PAPER, [0])
     assert "## The paper's published values beside ours" in md and "## Findings" in md
