@@ -7,8 +7,9 @@ below, the import cycles between modules (function-level imports included: an im
 inside a function hides a cycle, it does not break it), the function-level imports
 inside pbcal, and every import against the layer order. tests/test_layers.py asserts that
 there is no cycle and no import against the order. Imports under a module-level ``if
-TYPE_CHECKING:`` are not read: they name types for the type checker (tests/test_types.py)
-and never run, so they neither make a cycle nor break the order.
+TYPE_CHECKING:`` are read like any other: they never run, but a module that names another's
+types depends on it as much as one that calls it, so they make cycles and break the order
+too (the shared piece moves down a layer instead).
 
 The layers, lowest first; a module may import its own layer and any layer below it:
 
@@ -93,8 +94,6 @@ def read_graph(root: Path) -> Graph:
         top = {id(n) for n in tree.body}
         typing_only = {id(n) for b in tree.body if _is_type_checking(b) for n in ast.walk(b)}
         for node in ast.walk(tree):
-            if id(node) in typing_only:
-                continue
             targets: list[str] = []
             if isinstance(node, ast.ImportFrom):
                 if node.level:
@@ -114,7 +113,7 @@ def read_graph(root: Path) -> Graph:
                     continue
                 for r in _imported(g, mod, r):
                     g.edges[mod].add(r)
-                    if id(node) not in top:
+                    if id(node) not in top and id(node) not in typing_only:
                         g.lazy.add((mod, r, node.lineno))
     return g
 

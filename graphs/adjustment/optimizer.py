@@ -44,7 +44,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any, Protocol, cast
 
 import gtsam
 import numpy as np
@@ -53,8 +53,6 @@ from pbcal.factors.domain import ModelDomainError
 
 from .covariance import joint_covariance, point_covariances
 
-if TYPE_CHECKING:
-    from .schur import SchurSystem
 
 
 class OptimizationError(RuntimeError):
@@ -94,10 +92,32 @@ class Iteration:
     refused: int = 0                # tried steps whose error a model refused (ModelDomainError)
 
 
+class LinearSystem(Protocol):
+    """A linearization as levenberg_marquardt uses it: GraphSystem (GTSAM's elimination) or
+    schur.SchurSystem (points first). A step is whatever the system's own `step` returns."""
+
+    base: float                  # 0.5 |b|^2, the linear error at a zero step
+
+    @property
+    def graph(self) -> gtsam.GaussianFactorGraph: ...
+
+    def step(self, lam: float, params: LMParams) -> Any: ...
+
+    def error(self, step: Any) -> float: ...
+
+    def retract(self, values: gtsam.Values, step: Any) -> gtsam.Values: ...
+
+    def undamped_decrease(self) -> float | None: ...
+
+    def covariance(self, keys: Sequence[int]) -> np.ndarray: ...
+
+    def point_covariances(self, point_keys: Iterable[int], nonpoint_keys: Iterable[int]) -> np.ndarray: ...
+
+
 @dataclass
 class LMResult:
     values: gtsam.Values
-    system: GraphSystem | SchurSystem   # linear system at the solution, undamped
+    system: LinearSystem   # linear system at the solution, undamped
     error: float
     initial_error: float
     iterations: list[Iteration] = field(default_factory=list)
@@ -199,7 +219,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                         error: Callable[[gtsam.Values], float] | None = None,
                         linearize: Callable[[gtsam.Values], gtsam.GaussianFactorGraph] | None = None,
                         diagonal: Callable[[gtsam.GaussianFactorGraph], dict[int, np.ndarray] | None] | None = None,
-                        system: Callable[[gtsam.Values], GraphSystem | SchurSystem] | None = None) -> LMResult:
+                        system: Callable[[gtsam.Values], LinearSystem] | None = None) -> LMResult:
     """Minimise graph.error from `values`. `progress(Iteration)` is called after each step.
     `error(values)`: an optional cheaper evaluation of graph.error (e.g. vectorised over the
     observation batches without a callback per factor); it must equal graph.error.
@@ -219,14 +239,14 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     linearize = linearize or graph.linearize
     dims = key_dimensions(values)
     if system is None:
-        def system(v: gtsam.Values) -> GraphSystem | SchurSystem:
+        def system(v: gtsam.Values) -> LinearSystem:
             linear = linearize(v)
             diag = (diagonal and diagonal(linear)) or hessian_diagonal(linear, dims)
             return GraphSystem(linear, ordering, params.qr, diag, v.zeroVectors())
     err = error(values)
     if not np.isfinite(err):
         raise OptimizationError("the initial error is not finite (check the initial values)")
-    result = LMResult(values, cast("GraphSystem | SchurSystem", None), err, err)   # the system: set before return
+    result = LMResult(values, cast(LinearSystem, None), err, err)   # the system: set before return
     lam = params.lambda_initial
     factor = 2.0 if not params.fixed_lambda_factor else params.lambda_factor
     t0 = time.perf_counter()
@@ -294,7 +314,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     return result
 
 
-def _lambda_bound(result: LMResult, values: gtsam.Values, err: float, system: GraphSystem | SchurSystem,
+def _lambda_bound(result: LMResult, values: gtsam.Values, err: float, system: LinearSystem,
                   params: LMParams, inner: int, refused: int, refusal: str | None) -> None:
     """Fill `result` at the last accepted `values` when lambda exceeded its upper bound:
     converged iff the undamped predicted decrease is within max(absolute_tol, relative_tol *

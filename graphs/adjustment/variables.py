@@ -23,8 +23,7 @@ if TYPE_CHECKING:
     from pbcal.factors.parameters import ParameterBlock
 
     from .keys import BlockId
-    from .optimizer import GraphSystem
-    from .schur import SchurSystem
+    from .optimizer import LinearSystem
 
 
 class Variables:
@@ -84,7 +83,7 @@ class Solution:
 
     source: gtsam.NonlinearFactorGraph | Callable[[], gtsam.NonlinearFactorGraph]   # a function: made on first use
     values: gtsam.Values
-    system: GraphSystem | SchurSystem   # linear system at `values`
+    system: LinearSystem   # linear system at `values`
     ordering: gtsam.Ordering
     variables: Variables
     point_keys: dict[str, int]
