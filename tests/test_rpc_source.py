@@ -17,7 +17,8 @@ from pbcal.factors.parameters import FIXED, FREE, WEIGHTED
 from pbcal.factors.rpc_image import (BIAS_NAMES, POINT, RPC_BIAS, RpcImageModel, RpcSensor, bias_block,
                                      geodetic_jacobian_inverse, rpc_camera)
 from pbcal.factors.frames import geodetic_to_ecef
-from pbcal.graphs.adjustment.assembler import Adjustment, assemble
+from pbcal.graphs.adjustment.assembler import assemble
+from pbcal.graphs.adjustment.problem import Adjustment
 from pbcal.graphs.adjustment.ground import GroundPoints, ImageMeasurements
 from pbcal.graphs.adjustment.result import solve_adjustment
 from pbcal.graphs.builders.rpc_product import rpc_image

@@ -36,7 +36,7 @@ Ordering: ground points first, then the image blocks, the orbit arcs and the cam
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal, cast
 
@@ -44,16 +44,14 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from pbcal.factors.band_alignment import BAND, band_block
+from pbcal.factors.band_alignment import BAND
 from pbcal.factors.collinearity_factor import ImageObservations, PointTable
 from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic
 from pbcal.factors.height_prior import height_prior_factor
 from pbcal.factors.interior import CCD, INTERIOR, InteriorModel
-from pbcal.factors.focal_plane import Camera
-from pbcal.factors.jitter import JITTER, JitteredPlatform, JitterSeries
+from pbcal.factors.jitter import JITTER, JitteredPlatform
 from pbcal.factors.mounting import MOUNTING
 from pbcal.factors.parameters import FIXED, ParameterBlock
-from pbcal.factors.platforms import Platform
 from pbcal.factors.rpc_image import RPC_BIAS, RpcImageModel, RpcSensor
 from pbcal.factors.sensor_model import TRAJECTORY, ImageModel
 
@@ -61,16 +59,16 @@ from .variables import Variables
 from .bulk_linear import BulkLinearization
 from .optimizer import key_dimensions
 from .schur import PointSchur
-from .ground import (GroundPoints, ImageMeasurements, Surface, add_gcp_priors, check_ground, check_in_scene,
-                     initial_tie_points, rows_by_point, surface_tie_points, validate_measurements)
+from .ground import add_gcp_priors, check_ground, check_in_scene, rows_by_point, validate_measurements
 from .jitter_graph import check_image, knot_priors, knot_variables
+from .problem import Adjustment, ImageBlocks
+from .tie_points import initial_tie_points, surface_tie_points
 from .joint_prior import joint_prior_entries, joint_prior_factor
 from .keys import (BlockId, attitude_key, band_key, ccd_key, focal_plane_key, interior_key, mounting_key,
                    orbit_key, point_key, rpc_bias_key, time_offset_key, trajectory_key)
 
 if TYPE_CHECKING:
     from pbcal.factors.collinearity_factor import BlockKey
-    from pbcal.factors.interior import Interior
 
     from .variables import Solution
     from .robust import MEstimator
@@ -83,68 +81,6 @@ CameraKeys = dict[str, Any]
 # image-level role -> (key function of the image index, label kind)
 IMAGE_KEYS = {TRAJECTORY: trajectory_key, "attitude": attitude_key, "attitude_correction": attitude_key,
               "time_offset": time_offset_key, "focal_plane_correction": focal_plane_key, RPC_BIAS: rpc_bias_key}
-
-
-@dataclass
-class CameraBlocks:
-    name: str
-    camera: Camera
-    interior: ParameterBlock | None = None        # global interior block (None: the model has none)
-    ccds: list[ParameterBlock] | None = None      # per-CCD blocks
-    mounting: ParameterBlock | None = None        # boresight and lever arm (OA platforms)
-    interior_model: Interior | None = None        # default InteriorModel(camera)
-    bands: list[ParameterBlock] | None = None     # band-alignment blocks, one per band (default fixed at zero)
-
-    def band_blocks(self) -> list[ParameterBlock]:
-        """One band-alignment block per band of the camera ([] for a single-band camera)."""
-        if not self.camera.bands:
-            if self.bands:
-                raise ValueError(f"camera {self.name}: band-alignment blocks for a camera without bands")
-            return []
-        n = len(self.camera.band_names)
-        blocks = self.bands if self.bands is not None else [band_block() for _ in range(n)]
-        if len(blocks) != n:
-            raise ValueError(f"camera {self.name}: {len(blocks)} band-alignment blocks for {n} bands")
-        return blocks
-
-
-@dataclass
-class ImageBlocks:
-    name: str
-    camera: str
-    platform: Platform
-    blocks: dict[str, ParameterBlock]    # role -> own block of the image
-    measurements: ImageMeasurements
-    arc: str | None = None               # orbit arc whose epoch state is this image's trajectory
-    # role -> vector: parameter-free platform state (a product's)
-    fixed: dict[str, np.ndarray] = field(default_factory=dict)
-    jitter: JitterSeries | None = None   # composed onto the platform's rotation
-
-
-@dataclass
-class OrbitArc:
-    name: str
-    state: ParameterBlock
-
-
-@dataclass
-class Adjustment:
-    cameras: list[CameraBlocks]
-    images: list[ImageBlocks]
-    ground: GroundPoints                 # ECEF
-    gcp_ids: list[str]
-    check_ids: list[str]
-    arcs: list[OrbitArc] = field(default_factory=list)
-    frame: EcefFrame | TopocentricFrame | None = None   # object frame of the points (default ECEF)
-    local_origin: np.ndarray | None = None   # ECEF origin of the local geodetic frame (default: GCP centroid)
-    # (labels, mean (n,), covariance (n, n))
-    joint_priors: list[tuple[Sequence[str], np.ndarray, np.ndarray]] = field(default_factory=list)
-    robust: gtsam.noiseModel.mEstimator.Base | None = None   # robust kernel of every observation
-    scene_margin_px: float = 500.0       # how far outside an image its metadata may put a surveyed point
-    what: str = "adjustment"             # named in error messages
-    flags: list[str] = field(default_factory=list)     # design remarks made by the configuration
-    correlation_threshold: float = 0.9
-    surface: Surface | None = None       # a DEM: initial tie-point heights, with sigma_m a height prior per tie point
 
 
 @dataclass

@@ -22,7 +22,6 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from pbcal.factors.collinearity import RAY_CONDITION_LIMIT, intersect_ray_groups
 from pbcal.factors.domain import ModelDomainError
 from pbcal.factors.focal_plane import in_image
 from pbcal.factors.frames import ecef_to_geodetic, enu_axes
@@ -33,7 +32,6 @@ if TYPE_CHECKING:
     from pbcal.factors.frames import EcefFrame, TopocentricFrame
     from pbcal.factors.sensor_model import ImageModel
 
-    from .assembler import Adjustment, ImageBlocks
 
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
 
@@ -83,13 +81,11 @@ def ids_text(ids: Iterable[str]) -> str:
     return ", ".join(map(str, ids[:10])) + (f" (and {len(ids) - 10} more)" if len(ids) > 10 else "")
 
 
-
 def _first_bad(m: ImageMeasurements, bad: np.ndarray, what: str) -> str:
     rows = np.flatnonzero(bad)
     r = rows[0]
     return (f"measurements: {len(rows)} row(s) {what}, first row {r} (point {m.point_ids[r]}: "
             f"CCD {m.ccd[r]}, column {m.C[r]:.2f}, line {m.L[r]:.2f}, sigma {m.sigma_px[r]})")
-
 
 
 def validate_measurements(camera: Camera, m: ImageMeasurements) -> None:
@@ -139,7 +135,6 @@ def _validate_band(camera: Camera, m: ImageMeasurements) -> None:
         raise ValueError(_first_bad(m, implausible, f"with a sigma outside the physical sanity range [{lo:g}, {hi:g}] px"))
 
 
-
 def project_points(model: ImageModel, state: Mapping[str, np.ndarray],
                    X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ccd, C, L) of object-frame points X (n, 3) with `model` at `state`; NaN columns and
@@ -176,7 +171,6 @@ def check_in_scene(model: ImageModel, state: Mapping[str, np.ndarray], X: np.nda
         bad = [ids[i] for i in outside.tolist() if kinds[i] == first]
         raise ValueError(f"{first}(s) {ids_text(bad)} lie outside the scene (projected with the metadata "
                          f"geometry, margin {m:g} px); check their coordinates")
-
 
 
 def check_ground(g: GroundPoints, gcp_ids: Sequence[str],
@@ -218,7 +212,6 @@ def check_ground(g: GroundPoints, gcp_ids: Sequence[str],
     return gcp_idx, chk_idx
 
 
-
 def rows_by_point(m: ImageMeasurements) -> dict[str, list[int]]:
     """{point id: [rows of the measurements]} (linear; the garbage collector paused while the
     lists are built, see scenarios.files.paused_gc)."""
@@ -227,7 +220,6 @@ def rows_by_point(m: ImageMeasurements) -> dict[str, list[int]]:
         for row, pid in enumerate(m.point_ids):
             out.setdefault(pid, []).append(row)
     return out
-
 
 
 def add_gcp_priors(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ground: GroundPoints,
@@ -244,54 +236,6 @@ def add_gcp_priors(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, grou
         graph.add(gtsam.PriorFactorPoint3(gcp_key[p], X[i], gtsam.noiseModel.Gaussian.Covariance(cov)))
         values.insert(gcp_key[p], X[i])
     return 3 * len(gcp_ids)
-
-
-def initial_tie_points(adj: Adjustment, state_of: Callable[[ImageBlocks], Mapping[str, np.ndarray]],
-                       models: Mapping[str, ImageModel],
-                       obs: Mapping[str, Mapping[str, list[int]]] | None = None) -> dict[str, np.ndarray]:
-    """{id: initial object-frame point} of measured points without coordinates: the
-    least-squares intersection of their rays with the images' states `state_of(img)`
-    (assemble: the initial ones; a preliminary solution's to restart from it). `obs`: the
-    rows of each image's measurements by point (default computed)."""
-    obs = obs if obs is not None else {img.name: rows_by_point(img.measurements) for img in adj.images}
-    known = set(adj.gcp_ids) | set(adj.check_ids)
-    ids: list[str] = []
-    index: dict[str, int] = {}
-    group: list[int] = []
-    org: list[np.ndarray] = []
-    dirs: list[np.ndarray] = []
-    for img in adj.images:
-        m = img.measurements
-        rows = np.array([r for p, rr in obs[img.name].items() if p not in known for r in rr], dtype=int)
-        if rows.size == 0:
-            continue
-        band = np.zeros(len(m.point_ids), dtype=int) if m.band is None else np.asarray(m.band, dtype=int)
-        rows = rows[np.argsort(band[rows], kind="stable")]
-        for b in np.unique(band[rows]):
-            rb = rows[band[rows] == b]
-            o, d = models[img.name].band_model(b).rays(state_of(img), np.asarray(m.ccd)[rb],
-                                                       np.asarray(m.C)[rb], np.asarray(m.L)[rb])
-            org.append(o)
-            dirs.append(d)
-        for r in rows:
-            p = m.point_ids[r]
-            if p not in index:
-                index[p] = len(ids)
-                ids.append(p)
-            group.append(index[p])
-    if not ids:
-        return {}
-    X, cond = intersect_ray_groups(np.array(group), np.concatenate(org), np.concatenate(dirs), len(ids))
-    single = [p for p, c in zip(ids, cond) if not np.isfinite(c)]
-    if single:
-        surveyed = set(adj.ground.ids)
-        hint = " (surveyed points: list them as GCPs or checkpoints)" if any(p in surveyed for p in single) else ""
-        raise ValueError(f"point(s) {ids_text(single)} have no coordinates and are measured in only one image; "
-                         f"a tie point needs two or more{hint}")
-    flat = [p for p, c in zip(ids, cond) if c >= RAY_CONDITION_LIMIT]
-    if flat:
-        raise ValueError(f"tie point(s) {ids_text(flat)}: rays are (nearly) parallel, cannot intersect")
-    return dict(zip(ids, X))
 
 
 SURFACE_ITERATIONS = 30          # fixed-point steps of on_surface
@@ -333,30 +277,3 @@ def on_surface(model: ImageModel, state: Mapping[str, np.ndarray], ccd: npt.Arra
                      f"(terrain steeper than the view?)")
 
 
-def surface_tie_points(adj: Adjustment, state_of: Callable[[ImageBlocks], Mapping[str, np.ndarray]],
-                       models: Mapping[str, ImageModel], obs: Mapping[str, Mapping[str, list[int]]],
-                       ties: Mapping[str, np.ndarray], surface: Surface) -> dict[str, np.ndarray]:
-    """The tie points `ties` (id -> object-frame point, their least-squares intersection)
-    moved onto the surface along the ray of their first observation (first image of the job
-    that measures them, its first row, reference band), started at the intersection's height."""
-    out = dict(ties)
-    left = set(ties)
-    for img in adj.images:
-        mine = [p for p in obs[img.name] if p in left]
-        if not mine:
-            continue
-        rows = np.array([obs[img.name][p][0] for p in mine], dtype=int)
-        m = img.measurements
-        model = models[img.name]
-        _, _, h0 = ecef_to_geodetic(model.frame.to_ecef(np.array([ties[p] for p in mine])))
-        band = 0 if m.band is None else np.asarray(m.band, dtype=int)[rows]
-        if np.any(band != 0):
-            keep = np.flatnonzero(np.asarray(band) == 0)
-            mine, rows, h0 = [mine[k] for k in keep], rows[keep], np.atleast_1d(h0)[keep]
-        if not mine:
-            continue
-        X = on_surface(model, state_of(img), np.asarray(m.ccd)[rows], np.asarray(m.C)[rows], np.asarray(m.L)[rows],
-                       surface, h0)
-        out.update(zip(mine, X))
-        left -= set(mine)
-    return out

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from pbcal.factors.parameters import ParameterBlock
     from pbcal.factors.sensor_model import ImageModel
 
-    from .assembler import ImageBlocks
+    from .problem import ImageBlocks
     from .ground import ImageMeasurements
     from .keys import ParameterId
 

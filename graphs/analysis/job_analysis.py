@@ -44,7 +44,9 @@ import numpy as np
 
 from pbcal.factors.frames import EcefFrame, ecef_to_geodetic, enu_axes
 
-from ..adjustment.assembler import Adjustment, Assembled, assemble, image_models, image_state
+from ..adjustment.assembler import Assembled, assemble, image_models, image_state
+
+from ..adjustment.problem import Adjustment
 from ..adjustment.variables import Solution
 from ..adjustment.covariance import joint_covariance, point_covariances
 from ..adjustment.estimability import SingularDesignError, check_rank

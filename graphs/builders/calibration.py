@@ -36,7 +36,8 @@ from pbcal.factors.platforms import ORBIT_ATTITUDE, family, platform as platform
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY
 
 from ..adjustment.result import AdjustmentResult, solve_adjustment
-from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
+from ..adjustment.assembler import assemble
+from ..adjustment.problem import Adjustment, CameraBlocks, ImageBlocks
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from .calibration_design import check_band_design, check_calibration_design
 

@@ -35,7 +35,8 @@ from pbcal.factors.rotation import angles_from_rotation
 from pbcal.factors.sensor_model import ATTITUDE, INTERIOR, TRAJECTORY, ImageModel
 
 from ..adjustment.result import AdjustmentResult, solve_adjustment
-from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
+from ..adjustment.assembler import assemble
+from ..adjustment.problem import Adjustment, CameraBlocks, ImageBlocks
 from .calibration_design import check_band_design
 from ..adjustment.ground import (GroundPoints, ImageMeasurements, check_ground, ids_text,  # noqa: F401
                      rows_by_point, validate_measurements)

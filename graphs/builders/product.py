@@ -41,7 +41,8 @@ from pbcal.factors.parameters import FIXED, WEIGHTED, ParameterBlock
 from pbcal.factors.sensor_model import ImageModel
 
 from ..adjustment.result import AdjustmentResult, solve_adjustment
-from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
+from ..adjustment.assembler import assemble
+from ..adjustment.problem import Adjustment, CameraBlocks, ImageBlocks
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from .orientation import check_points
 

@@ -19,7 +19,7 @@ from pbcal.factors.parameters import ParameterBlock
 from pbcal.factors.rpc_image import RPC_BIAS, RpcSensor, bias_block, rpc_camera
 from pbcal.scenarios.rpc_source import RpcProjection
 
-from ..adjustment.assembler import CameraBlocks, ImageBlocks
+from ..adjustment.problem import CameraBlocks, ImageBlocks
 
 if TYPE_CHECKING:
     from pbcal.scenarios.rpc import RPC

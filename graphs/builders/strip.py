@@ -44,7 +44,8 @@ from pbcal.scenarios.geodesy import to_ecef
 from pbcal.scenarios.triplet import ATTITUDE_SIGMA, FREE_INTERIOR, ORBIT_SIGMA, arc_platform
 
 from ..adjustment.result import AdjustmentResult, solve_adjustment
-from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, OrbitArc, assemble
+from ..adjustment.assembler import assemble
+from ..adjustment.problem import Adjustment, CameraBlocks, ImageBlocks, OrbitArc
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from ..adjustment.keys import ORBIT_KEY0
 

@@ -32,7 +32,7 @@ from pbcal.scenarios.multispectral import BandField, simulate_band_field
 
 from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import assemble
-from ..adjustment.ground import initial_tie_points
+from ..adjustment.tie_points import initial_tie_points
 from ..adjustment.keys import block_label, labelled, parameter_label, parse_label
 from ..adjustment.variables import Solution
 from ..builders.calibration import CalibrationJob, CalibrationResult, calibrate, calibration_adjustment

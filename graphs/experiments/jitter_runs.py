@@ -62,7 +62,8 @@ from pbcal.scenarios.jitter import (IFOV, JitterScene, band_limited, simulate_ba
                                     sinusoid)
 
 from ..adjustment.result import AdjustmentResult, solve_adjustment
-from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks, assemble
+from ..adjustment.assembler import assemble
+from ..adjustment.problem import Adjustment, CameraBlocks, ImageBlocks
 from ..adjustment.ground import GroundPoints, ImageMeasurements
 from ..adjustment.jitter_graph import knot_index
 from ..output.jitter_plots import detrended, jitter_curve, jitter_figure

@@ -46,7 +46,7 @@ from pbcal.factors.platforms import platform as platform_of, PLATFORMS
 from pbcal.factors.rpc_image import BIAS_MODELS, bias_block
 from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 
-from ..adjustment.assembler import CameraBlocks, ImageBlocks, OrbitArc
+from ..adjustment.problem import CameraBlocks, ImageBlocks, OrbitArc
 from .schema import (CAMERA_KEYS, TABLES, apply_camera_specs, apply_specs, band_blocks_of, camera_blocks,
                          sensor_of, spec_value,
                          state_bounds)

@@ -30,7 +30,7 @@ from .schema import TABLES
 if TYPE_CHECKING:
     from pbcal.factors.focal_plane import Camera
 
-    from ..adjustment.assembler import ImageBlocks
+    from ..adjustment.problem import ImageBlocks
     from ..builders.calibration import OAImage
     from .schema import Doc
 
@@ -40,7 +40,7 @@ DEFAULT_AXES = ("roll", "pitch")
 
 
 def jitter_of(doc: Doc, im: Mapping[str, Any], w: str, img: Image, camera: Camera) -> Image:
-    """`img` (graphs.adjustment.assembler.ImageBlocks or graphs.builders.calibration.OAImage: a dataclass with
+    """`img` (graphs.adjustment.problem.ImageBlocks or graphs.builders.calibration.OAImage: a dataclass with
     name, measurements and jitter) with the jitter series of its [images.jitter] table, if
     any."""
     if "jitter" not in im:

@@ -36,7 +36,7 @@ from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 from pbcal.scenarios.files import FileError
 from pbcal.scenarios.rpc_source import RpcProjection
 
-from ..adjustment.assembler import Adjustment, CameraBlocks, ImageBlocks
+from ..adjustment.problem import Adjustment, CameraBlocks, ImageBlocks
 from ..builders.calibration import CalibrationJob, OAImage, calibration_adjustment
 from ..builders.calibration_design import check_band_design
 from ..adjustment.ground import GroundPoints, ImageMeasurements

@@ -46,7 +46,7 @@ from .units import ARCSEC_PER_RAD
 
 if TYPE_CHECKING:
     from ..adjustment.result import AdjustmentResult
-    from ..adjustment.assembler import Adjustment
+    from ..adjustment.problem import Adjustment
 
 CURVE_SAMPLES = 16                # samples of the curve per knot interval
 _POSITIVE = ("knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "sigma_rad", "ifov_rad")

@@ -59,7 +59,7 @@ if TYPE_CHECKING:
     from pbcal.factors.focal_plane import Camera
 
     from ..adjustment.result import AdjustmentResult
-    from ..adjustment.assembler import Adjustment
+    from ..adjustment.problem import Adjustment
     from ..adjustment.checkpoints import Checkpoints
     from ..jobs.load import LoadedJob
 
