@@ -12,7 +12,7 @@ from pbcal.factors.focal_plane import CCDLayout
 from pbcal.graphs.cli import main
 from pbcal.graphs.experiments.prism import scene_job
 from pbcal.graphs.jobs import load_job, write_orientation_job
-from pbcal.graphs.builders.orientation import check_ground, check_points, validate_measurements
+from pbcal.graphs.adjustment.ground import check_ground, check_points, validate_measurements
 from pbcal.scenarios.files import read_ground, read_observations
 from pbcal.scenarios.prism import simulate_prism_scene
 
@@ -74,7 +74,7 @@ def test_check_points_builds_the_known_set_once(template):
     job = _many_points_job(template)
     job = dataclasses.replace(job, gcp_ids=CountingList(job.gcp_ids), check_ids=CountingList(job.check_ids))
     validate_measurements(job.camera, job.measurements)
-    gcp_idx, chk_idx, obs_of = check_points(job)
+    gcp_idx, chk_idx, obs_of = check_points(job.ground, job.gcp_ids, job.check_ids, job.measurements)
     assert len(obs_of) == len(job.measurements.point_ids)
     assert job.gcp_ids.passes <= 10, job.gcp_ids.passes
     assert job.check_ids.passes <= 10, job.check_ids.passes
@@ -84,7 +84,7 @@ def test_check_points_still_names_stray_points(template):
     job = _many_points_job(template, 10)
     job = dataclasses.replace(job, check_ids=job.check_ids[:-1])
     with pytest.raises(ValueError, match="X000009"):
-        check_points(job)
+        check_points(job.ground, job.gcp_ids, job.check_ids, job.measurements)
 
 
 def test_mosaic_with_a_hundred_million_ccds_is_refused_at_once():

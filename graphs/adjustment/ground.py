@@ -277,3 +277,18 @@ def on_surface(model: ImageModel, state: Mapping[str, np.ndarray], ccd: npt.Arra
                      f"(terrain steeper than the view?)")
 
 
+def check_points(ground: GroundPoints, gcp_ids: Sequence[str], check_ids: Sequence[str],
+                 measurements: ImageMeasurements) -> tuple[np.ndarray, np.ndarray, dict[str, list[int]]]:
+    """Index the points of a single-image job (check_ground); refuse unmeasured GCPs and stray
+    points (orientation and product jobs)."""
+    gcp_idx, chk_idx = check_ground(ground, gcp_ids, check_ids)
+    obs_of = rows_by_point(measurements)
+    not_seen = [p for p in gcp_ids if p not in obs_of]
+    if not_seen:
+        raise ValueError(f"GCP(s) {ids_text(not_seen)} have no image measurement")
+    known = set(gcp_ids) | set(check_ids)
+    stray = [p for p in obs_of if p not in known]
+    if stray:
+        raise ValueError(f"measured point(s) {ids_text(stray)} are neither GCP nor checkpoint; "
+                         f"a single image cannot determine a point without coordinates")
+    return gcp_idx, chk_idx, obs_of

@@ -38,8 +38,8 @@ from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import assemble
 from ..adjustment.problem import Adjustment, CameraBlocks, ImageBlocks
 from .calibration_design import check_band_design
-from ..adjustment.ground import (GroundPoints, ImageMeasurements, check_ground, ids_text,  # noqa: F401
-                     rows_by_point, validate_measurements)
+from ..adjustment.ground import (GroundPoints, ImageMeasurements, check_points,  # noqa: F401
+                                 validate_measurements)
 
 if TYPE_CHECKING:
     import gtsam
@@ -48,7 +48,6 @@ if TYPE_CHECKING:
 
     from ..adjustment.checkpoints import Checkpoints
     from ..adjustment.optimizer import Iteration, LMParams
-    from .product import RealImageJob
 
 
 @dataclass
@@ -179,21 +178,6 @@ def _state(blocks: Mapping[str, ParameterBlock], ccds: Sequence[ParameterBlock])
 
 
 
-def check_points(job: OrientationJob | RealImageJob) -> tuple[np.ndarray, np.ndarray, dict[str, list[int]]]:
-    """Index the job's points (check_ground); refuse unmeasured GCPs and stray points."""
-    gcp_idx, chk_idx = check_ground(job.ground, job.gcp_ids, job.check_ids)
-    obs_of = rows_by_point(job.measurements)
-    not_seen = [p for p in job.gcp_ids if p not in obs_of]
-    if not_seen:
-        raise ValueError(f"GCP(s) {ids_text(not_seen)} have no image measurement")
-    known = set(job.gcp_ids) | set(job.check_ids)
-    stray = [p for p in obs_of if p not in known]
-    if stray:
-        raise ValueError(f"measured point(s) {ids_text(stray)} are neither GCP nor checkpoint; "
-                         f"a single image cannot determine a point without coordinates")
-    return gcp_idx, chk_idx, obs_of
-
-
 def orientation_adjustment(job: OrientationJob, robust: gtsam.noiseModel.mEstimator.Base | None = None) -> Adjustment:
     """The Adjustment of a single-image orientation: one camera, one image (module docstring)."""
     if family(job.model) != POSITION_ROTATION:
@@ -202,7 +186,7 @@ def orientation_adjustment(job: OrientationJob, robust: gtsam.noiseModel.mEstima
     platform = platform_of(job.model)
     camera, m = job.camera, job.measurements
     validate_measurements(camera, m)
-    gcp_idx, chk_idx, obs_of = check_points(job)
+    gcp_idx, chk_idx, obs_of = check_points(job.ground, job.gcp_ids, job.check_ids, job.measurements)
     local = TopocentricFrame(np.mean(job.ground.X[gcp_idx], axis=0) if job.local_origin is None
                              else np.asarray(job.local_origin, dtype=float))
     frame = EcefFrame() if platform.frame == ECEF else local

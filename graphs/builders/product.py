@@ -43,8 +43,7 @@ from pbcal.factors.sensor_model import ImageModel
 from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import assemble
 from ..adjustment.problem import Adjustment, CameraBlocks, ImageBlocks
-from ..adjustment.ground import GroundPoints, ImageMeasurements
-from .orientation import check_points
+from ..adjustment.ground import GroundPoints, ImageMeasurements, check_points
 
 if TYPE_CHECKING:
     import gtsam
@@ -207,7 +206,7 @@ def product_adjustment(job: RealImageJob, robust: gtsam.noiseModel.mEstimator.Ba
     """The Adjustment of one product image (RealImageJob); see the module docstring.
     `blocks`: its (CameraBlocks, ImageBlocks) when already made (a job file's, with the
     product camera's own specs), else product_image of the job's."""
-    gcp_idx, _, obs_of = check_points(job)
+    gcp_idx, _, obs_of = check_points(job.ground, job.gcp_ids, job.check_ids, job.measurements)
     camera, image = blocks or product_image(job.name or job.image.path, job.image, job.measurements, job.attitude,
                                             job.time_offset, job.focal_plane, job.tau_ref)
     every = [*image.blocks.values(), *(b for b in [camera.interior, *(camera.ccds or [])] if b is not None)]
