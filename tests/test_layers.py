@@ -38,8 +38,9 @@ def test_an_upward_import_is_caught(tmp_path):
     assert cycles(g) == [["graphs.adjustment.a", "graphs.builders.b"]]
 
 
-def test_type_checking_imports_are_not_read(tmp_path):
-    """An import under a module-level `if TYPE_CHECKING:` names a type only: no edge."""
+def test_type_checking_imports_are_read(tmp_path):
+    """An import under a module-level `if TYPE_CHECKING:` is an edge like any other: naming
+    another module's types depends on it (the shared type moves down a layer instead)."""
     for d in ("factors", "measure", "scenarios", "graphs/adjustment", "graphs/builders"):
         (tmp_path / d).mkdir(parents=True)
         (tmp_path / d / "__init__.py").write_text("")
@@ -47,7 +48,8 @@ def test_type_checking_imports_are_not_read(tmp_path):
         "from typing import TYPE_CHECKING\n\nif TYPE_CHECKING:\n    from ..builders import b\n")
     (tmp_path / "graphs/builders/b.py").write_text("from ..adjustment import a\n")
     g = read_graph(tmp_path)
-    assert against_layers(g) == [] and cycles(g) == []
+    assert against_layers(g) == [("graphs.adjustment.a", "graphs.builders"), ("graphs.adjustment.a", "graphs.builders.b")]
+    assert cycles(g) == [["graphs.adjustment.a", "graphs.builders.b"]]
 
 
 def test_a_package_init_is_part_of_the_import(tmp_path):

@@ -50,7 +50,7 @@ from .schema import (COMPLETE, ESTIMATE_COLUMNS, IDENTITY_COLUMNS, PENDING, SCHE
                      HistoryError, check_creatable, layout, migrate)                         # (re-exported)
 
 if TYPE_CHECKING:
-    from ..jobs.load import LoadedJob
+    from ..output.result_folder import SolvedJob
 
 _ACTIVE: set[tuple[str, int]] = set()     # (database, run id) reserved by this process and not yet completed or discarded
 
@@ -348,9 +348,9 @@ def _result_doc(result_dir: str | None, database: str, run_id: int) -> dict[str,
     return None
 
 
-def run_history(loaded: LoadedJob, no_history: bool = False) -> History | None:
-    """The History a run of `loaded` (graphs.jobs.LoadedJob) records in, checked for writing
-    before the solve (HistoryError), or None when the run is not recorded."""
+def run_history(loaded: SolvedJob, no_history: bool = False) -> History | None:
+    """The History a run of `loaded` (graphs.jobs.LoadedJob, read as output.result_folder.SolvedJob)
+    records in, checked for writing before the solve (HistoryError), or None when the run is not recorded."""
     if loaded.kind != "calibration" or not loaded.history.get("record") or no_history:
         loaded.history["record"] = False
         return None

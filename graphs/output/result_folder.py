@@ -37,7 +37,7 @@ import datetime
 import json
 import os
 from collections.abc import Callable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
 
@@ -61,7 +61,30 @@ if TYPE_CHECKING:
     from ..adjustment.result import AdjustmentResult
     from ..adjustment.problem import Adjustment
     from ..adjustment.checkpoints import Checkpoints
-    from ..jobs.load import LoadedJob
+
+
+
+class SolvedJob(Protocol):
+    """What a result folder (and the history's record of a run) reads of a loaded job: the
+    structure of graphs.jobs.load.LoadedJob that the layers below the job files may name."""
+
+    kind: str
+    path: str
+    name: str
+    sensor: str
+    output: str
+    image_ids: list[str]
+    ground_ids: list[str]
+    ground_ecef: np.ndarray
+    job_hash: str
+    adjustment: Adjustment
+    history: dict[str, Any]
+    priors: dict[str, Any] | None
+
+    def run_history(self) -> dict[str, Any] | None: ...
+
+    def run_priors(self) -> dict[str, Any] | None: ...
+
 
 RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
 CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m", "du_m")
@@ -82,7 +105,7 @@ def residual_rows(result: AdjustmentResult) -> list[dict[str, Any]]:
     return out
 
 
-def checkpoint_rows(loaded: LoadedJob, result: AdjustmentResult) -> list[dict[str, Any]]:
+def checkpoint_rows(loaded: SolvedJob, result: AdjustmentResult) -> list[dict[str, Any]]:
     """One row per checkpoint measurement (CHECKPOINT_COLUMNS), surveyed E, N in the
     result's local geodetic frame."""
     enu = dict(zip(loaded.ground_ids, result.local.from_ecef(loaded.ground_ecef)))
@@ -132,7 +155,7 @@ def _correlation_figures(names: Sequence[str], cov: np.ndarray,
     return {n: (float(infl[i]), [(names[j], float(corr[i, j])) for j in order[i]]) for i, n in enumerate(names)}
 
 
-def _ground_points(loaded: LoadedJob, result: AdjustmentResult) -> list[dict[str, Any]]:
+def _ground_points(loaded: SolvedJob, result: AdjustmentResult) -> list[dict[str, Any]]:
     """[{id, kind (gcp, checkpoint, tie), e_m, n_m}] in the local geodetic frame: GCPs and
     checkpoints at their surveyed position, tie points at their solved one."""
     adj = loaded.adjustment
@@ -148,7 +171,7 @@ def _ground_points(loaded: LoadedJob, result: AdjustmentResult) -> list[dict[str
     return out
 
 
-def results_document(loaded: LoadedJob, result: AdjustmentResult, seconds: float | None = None) -> dict[str, Any]:
+def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float | None = None) -> dict[str, Any]:
     """The JSON-ready results of a run (see module docstring)."""
     adj = loaded.adjustment
     est = display_estimates(result, _camera_of(adj))
@@ -243,7 +266,7 @@ def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0)
     return out
 
 
-def write_result_folder(folder: str, loaded: LoadedJob, result: AdjustmentResult, seconds: float | None = None,
+def write_result_folder(folder: str, loaded: SolvedJob, result: AdjustmentResult, seconds: float | None = None,
                         overwrite: bool = False) -> dict[str, Any]:
     """Write the result folder atomically with its manifest (see module docstring and
     scenarios.outputs: an existing folder is replaced only with ``overwrite`` and only when
