@@ -165,35 +165,41 @@ def test_experiments_several_seeds(experiments):
     assert "Mean ± standard deviation" in (out / "experiments.md").read_text(encoding="utf-8")
 
 
-def test_orient_writes_a_consistent_result(runs):
+def test_orient_is_a_job_run_with_the_result_folder_of_run(runs):
+    """orient --out DIR keeps the job of `pbcal simulate prism` in DIR/job and the result folder
+    of `pbcal run` in DIR/result (one result format), and prints that folder's report.md."""
     code, stdout, stderr, folder = runs.get("orient")
     assert code == 0, stderr
-    assert "# Orientation, model J2-1" in stdout and "redundancy 18" in stdout
     out = folder / "out"
-    assert sorted(p.name for p in out.iterdir()) == ["report.md", "result.json"]
-    d = json.loads((out / "result.json").read_text(encoding="utf-8"))
-    assert d["model"] == "J2-1"
-    assert d["n_gcp"] == 14 and d["redundancy"] == 18
-    assert d["sigma0_sq"] == pytest.approx(d["vtpv"] / d["redundancy"], rel=1e-12)
+    assert sorted(p.name for p in out.iterdir()) == ["job", "result"]
+    assert sorted(p.name for p in (out / "job").iterdir()) == [".pbcal-manifest.json", "ground.csv", "job.toml",
+                                                               "observations.csv", "truth.json"]
+    assert sorted(p.name for p in (out / "result").iterdir()) == [".pbcal-manifest.json", "checkpoints.csv",
+                                                                  "report.html", "report.md", "residuals.csv",
+                                                                  "results.json"]
+    assert stdout == (out / "result" / "report.md").read_text(encoding="utf-8")
+    d = json.loads((out / "result" / "results.json").read_text(encoding="utf-8"))
+    assert d["run"]["kind"] == "orientation" and d["run"]["job_file_from_result"] == "../job/job.toml"
+    assert d["images"]["backward"]["platform"] == "J2-1"
+    st = d["statistics"]
+    assert st["n_gcp"] == 14 and st["n_checkpoints"] == 9 and st["redundancy"] == 18
+    assert st["sigma0_sq"] == pytest.approx(st["vtpv"] / st["redundancy"], rel=1e-12)
     n = len(d["parameters"])
     assert n == 10                                                    # J2-1: 6 trajectory + 4 attitude
-    for key in ("covariance_unscaled", "covariance_scaled_by_sigma0_sq", "correlation"):
-        m = np.array(d[key])
-        assert m.shape == (n, n), key
-        assert np.allclose(m, m.T, rtol=1e-9, atol=0), key
-    cu, cs = np.array(d["covariance_unscaled"]), np.array(d["covariance_scaled_by_sigma0_sq"])
-    assert np.allclose(cs, cu * d["sigma0_sq"], rtol=1e-12, atol=0)
-    corr = np.array(d["correlation"])
+    cu, corr = np.array(d["covariance_unscaled"]), np.array(d["correlation"])
+    for m in (cu, corr):
+        assert m.shape == (n, n) and np.allclose(m, m.T, rtol=1e-9, atol=0)
     assert np.allclose(np.diag(corr), 1.0, rtol=0, atol=1e-12)
     assert np.all(np.abs(corr) <= 1.0 + 1e-12)
     assert np.all(np.diag(cu) > 0)
-    assert list(d["sigma_unscaled"]) == d["parameters"]
-    assert np.allclose(list(d["sigma_unscaled"].values()), np.sqrt(np.diag(cu)), rtol=1e-12)
-    lo, hi = d["chi2_band_95"]
+    for k, name in enumerate(d["parameters"]):
+        e = d["estimates"][name]
+        assert e["sigma"] == pytest.approx(np.sqrt(cu[k, k]), rel=1e-12)
+        assert e["sigma_scaled"] == pytest.approx(e["sigma"] * np.sqrt(st["sigma0_sq"]), rel=1e-9)
+    lo, hi = st["chi2_band_95"]
     assert hi == pytest.approx(stats.chi2.ppf(0.975, 18)) and lo == pytest.approx(stats.chi2.ppf(0.025, 18))
-    assert d["chi2_pass"] == (lo <= d["vtpv"] <= hi)
-    assert len(d["checkpoints"]["ids"]) == 9
-    assert d["converged"] is True
+    assert st["chi2_pass"] == (lo <= st["vtpv"] <= hi)
+    assert d["checkpoints"]["backward"]["n"] == 9
 
 
 @pytest.mark.parametrize("name", list(BAD_INPUT))

@@ -1,6 +1,6 @@
 """The handlers of the experiment commands (their arguments: cli.parser): ``pbcal experiments
 prism|calibration|preanalysis`` (the studies of the two papers on the built-in simulated
-scenes), ``pbcal orient prism`` (one orientation of the simulated PRISM scene, printed),
+scenes), ``pbcal orient prism`` (one orientation of the simulated PRISM scene as a job run, its report printed),
 ``pbcal experiments blunders|consistency`` (graphs.experiments.uncertainty_runs), ``bands``
 (graphs.experiments.band_runs), ``jitter`` (graphs.experiments.jitter_runs), ``targets``
 (graphs.experiments.targets) and ``ventoux`` (graphs.experiments.ventoux, the real pair). Imported only when one of them runs. Outputs follow
@@ -11,6 +11,7 @@ import argparse
 import base64
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -33,11 +34,9 @@ from ..experiments.calibration_runs import run_calibration_seeds, transfer_test,
 from ..experiments.prism import MODELS, VIEW_ORDER, run_experiments, scene_job, summarize, write_experiments
 from ..experiments.prism_findings import sensitivity_orientations, study_markdown
 from ..adjustment.keys import block_label
-from ..adjustment.optimizer import Iteration
 from ..builders.calibration import CalibrationResult
-from ..builders.orientation import orient_image
 from ..output.progress import Progress
-from ..output.summaries import markdown_table, orientation_markdown, write_orientation
+from ..output.summaries import markdown_table
 from .parser import REGISTERED_EXPERIMENTS
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
@@ -148,21 +147,28 @@ def cmd_calibration_experiments(args: argparse.Namespace) -> int:
 
 
 def cmd_orient(args: argparse.Namespace) -> int:
+    """Orient one image of the simulated PRISM scene as a job run: the job that ``pbcal simulate
+    prism`` writes, solved by ``pbcal run`` into its result folder; with --out DIR they are kept
+    as DIR/job and DIR/result (each replaced only with --force), otherwise written to a
+    temporary folder. Prints the result folder's report.md (-q silences chatter, not the report)."""
+    from .commands import cmd_run
+    from ..experiments.simulate import SIMULATED_JOBS
+
     _scenario(args.scenario)
     if args.seed < 0:
         raise ValueError(f"--seed must be non-negative, got {args.seed}")
-    scene = simulate_prism_scene(args.seed)
-    job = scene_job(scene, args.view, args.model, args.distribution)
-
-    def progress(it: Iteration) -> None:
-        if args.verbose:
-            print(f"iteration {it.iteration:3d} error {it.error:.6g} lambda {it.lambda_:.1e} "
-                  f"t {it.seconds:.3f} s", file=sys.stderr)
-
-    result = orient_image(job, progress=progress)
-    if args.out:
-        write_orientation(args.out, result)
-    print(orientation_markdown(result))             # the report itself: -q silences chatter only
+    with tempfile.TemporaryDirectory(prefix="pbcal-orient-") as scratch:
+        base = os.path.abspath(args.out) if args.out else scratch
+        folder, result = os.path.join(base, "job"), os.path.join(base, "result")
+        hold_output(args, folder, "simulate")
+        with atomic_folder(folder, "simulate", args.force, detail=args.scenario) as tmp:
+            job = SIMULATED_JOBS[args.scenario](tmp, args.seed, view=args.view, model=args.model,
+                                                distribution=args.distribution)
+        cmd_run(argparse.Namespace(job=os.path.join(folder, os.path.relpath(job, tmp)), out=result, force=args.force,
+                                   history=None, no_history=True, quiet=args.quiet, verbose=args.verbose,
+                                   hold=getattr(args, "hold", None)))
+        with open(os.path.join(result, "report.md"), encoding="utf-8") as f:
+            print(f.read(), end="")
     return 0
 
 

@@ -202,7 +202,11 @@ def add_experiment_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     e.add_argument("-q", "--quiet", action="store_true", help="no progress or summary on stderr/stdout")
 
     o = _command(sub, "orient", "experiments.cmd_orient",
-                 help="orient one image of a built-in scenario and print its report")
+                 help="orient one image of a built-in scenario and print its report",
+                 description="Write the job of pbcal simulate prism (job.toml, its files, truth.json) with these "
+                 "options, solve it as pbcal run does into its result folder (results.json, residuals.csv, "
+                 "checkpoints.csv, report.md, report.html) and print report.md. With --out DIR the job is kept in "
+                 "DIR/job and the result folder in DIR/result; without it both go to a temporary folder.")
     o.add_argument("scenario", help="built-in scenario: prism")
     o.add_argument("--view", choices=VIEWS, default="nadir", help="PRISM view (default nadir)")
     o.add_argument("--model", choices=PLATFORM_MODELS, default="K1",
@@ -210,10 +214,12 @@ def add_experiment_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     o.add_argument("--distribution", type=int, choices=(1, 2), default=1,
                    help="1: 14 GCP + 9 checkpoints (default); 2: 9 GCP + 14 checkpoints")
     o.add_argument("--seed", type=int, default=0, help="noise seed of the simulated scene (default 0)")
-    o.add_argument("--out", "-o", metavar="DIR", help="also write result.json and report.md to this folder")
+    o.add_argument("--out", "-o", metavar="DIR", help="keep the job in DIR and its result folder in DIR/result")
+    _force(o)
     g = o.add_mutually_exclusive_group()
-    g.add_argument("-q", "--quiet", action="store_true", help="no chatter on stderr (the report is still printed)")
-    g.add_argument("-v", "--verbose", action="store_true", help="print every LM iteration on stderr")
+    g.add_argument("-q", "--quiet", action="store_true", help="no progress or chatter on stderr (the report is "
+                   "still printed)")
+    g.add_argument("-v", "--verbose", action="store_true", help="more details on stderr")
 
 
 def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:

@@ -1,4 +1,4 @@
-"""Reports: CSV, markdown tables, orientation and calibration summaries (JSON-ready),
+"""Reports: CSV, markdown tables, calibration summaries (JSON-ready),
 written atomically (scenarios.atomic)."""
 
 from __future__ import annotations
@@ -6,11 +6,8 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.scenarios.atomic import atomic_write_text
 
 from .units import display_estimates, shown, value_text
@@ -18,7 +15,6 @@ from .units import display_estimates, shown, value_text
 if TYPE_CHECKING:
     from ..adjustment.result import AdjustmentResult
     from ..builders.calibration import CalibrationResult
-    from ..builders.orientation import OrientationResult
 
 
 def markdown_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str],
@@ -38,65 +34,10 @@ def _fmt(v: object, f: str | None = None) -> str:
     return "n/a" if v is None else str(v)
 
 
-def orientation_dict(result: OrientationResult) -> dict[str, Any]:
-    """JSON-ready summary of an OrientationResult (SI units; covariances labelled)."""
-    cp = result.checkpoints
-    d = {
-        "model": result.model,
-        "object_frame": cast(EcefFrame | TopocentricFrame, result.frame).name,     # orientation sets it
-        "estimates": {k: {"value": v, "mode": m} for k, (v, m) in result.estimates().items()},
-        "parameters": result.parameter_names,
-        "sigma_unscaled": dict(zip(result.parameter_names, np.sqrt(np.diag(result.covariance)).tolist())),
-        "sigma_scaled": dict(zip(result.parameter_names, np.sqrt(np.diag(result.covariance_scaled)).tolist())),
-        "covariance_unscaled": result.covariance.tolist(),
-        "covariance_scaled_by_sigma0_sq": result.covariance_scaled.tolist(),
-        "correlation": result.correlation.tolist(),
-        "n_obs": result.n_obs, "n_gcp": result.n_gcp, "redundancy": result.redundancy,
-        "vtpv": result.chi2.vtpv, "sigma0_sq": result.sigma0_sq,
-        "chi2_band_95": [result.chi2.lower, result.chi2.upper], "chi2_pass": result.chi2.passed,
-        "rmse_x_m": result.rmse_x, "rmse_y_m": result.rmse_y,
-        "rmse_x_px": result.rmse_x / result.pixel_size, "rmse_y_px": result.rmse_y / result.pixel_size,
-        "condition_number": result.condition, "iterations": len(result.iterations),
-        "converged": result.converged,
-    }
-    if cp is not None:
-        d["checkpoints"] = {"ids": cp.ids, "error_enu_m": cp.error_enu.tolist(), "rmse_XL_m": cp.rmse_e,
-                            "rmse_YL_m": cp.rmse_n, "t_XL": cp.t_e, "t_YL": cp.t_n, "t_critical": cp.t_critical}
-    return d
-
-
 def _displayed(result: AdjustmentResult) -> dict[str, dict[str, Any]]:
     """display_estimates of an adjustment result with its (first) image's camera."""
     camera = next(iter(result.models.values())).camera
     return display_estimates(result, lambda kind, owner: camera)
-
-
-def orientation_markdown(result: OrientationResult) -> str:
-    d = orientation_dict(result)
-    lines = [f"# Orientation, model {result.model}\n", f"Object frame: {d['object_frame']}\n",
-             "Estimates in the units people quote (results.json keeps SI).\n",
-             "| parameter | mode | estimate | sigma (unscaled) | sigma (scaled by sigma0) |",
-             "|---|---|---|---|---|"]
-    for k, e in _displayed(result).items():
-        lines.append(f"| {k} | {e['mode']} | " + " | ".join(shown(e)) + " |")
-    lines += ["", f"{d['n_obs']} image points = {2 * d['n_obs']} observations (x and y), GCPs {d['n_gcp']}, "
-              f"redundancy {d['redundancy']}.",
-              f"v'Pv = {d['vtpv']:.4f}, sigma0^2 = {d['sigma0_sq']:.4f}, chi-square 95 % band "
-              f"[{d['chi2_band_95'][0]:.3f}, {d['chi2_band_95'][1]:.3f}]: {'pass' if d['chi2_pass'] else 'FAIL'}.",
-              f"Residual RMSE x_s {d['rmse_x_m'] * 1e3:.4f} mm ({d['rmse_x_px']:.3f} px), "
-              f"y_s {d['rmse_y_m'] * 1e3:.4f} mm ({d['rmse_y_px']:.3f} px).",
-              f"Condition number (column-normalised Jacobian) {d['condition_number']:.3g}; "
-              f"{d['iterations']} iterations, converged: {d['converged']}."]
-    if "checkpoints" in d:
-        c = d["checkpoints"]
-        lines += ["", f"Checkpoints ({len(c['ids'])}): RMSE X_L {c['rmse_XL_m']:.3f} m, Y_L {c['rmse_YL_m']:.3f} m; "
-                  f"bias t X_L {c['t_XL']:.3f}, Y_L {c['t_YL']:.3f} (critical {c['t_critical']:.3f})."]
-    return "\n".join(lines) + "\n"
-
-
-def write_orientation(folder: str, result: OrientationResult) -> None:
-    atomic_write_text(os.path.join(folder, "result.json"), json.dumps(orientation_dict(result), indent=2))
-    atomic_write_text(os.path.join(folder, "report.md"), orientation_markdown(result))
 
 
 def calibration_dict(result: CalibrationResult, truth: Mapping[str, float] | None = None) -> dict[str, Any]:
