@@ -13,11 +13,12 @@ nav:
   - "Jitter experiments": experiments-jitter.md
   - Known issues: known-issues.md
 validation:
-  # The pages link to the source files they describe (../factors/*.py, ../README.md): those
-  # resolve in the repository, not in the built site. tests/test_docs.py checks every
-  # relative link and #anchor of README.md and docs/*.md against the repository instead.
-  not_found: info
-  unrecognized_links: info
+  # Every link must resolve in the built site: the pages name the repository's source files
+  # as code (`graphs/adjustment/schur.py`), not as links out of docs/, which the site does
+  # not hold. tests/test_docs.py builds it with --strict and also checks every relative link
+  # and #anchor of README.md and docs/*.md against the repository.
+  not_found: warn
+  unrecognized_links: warn
   anchors: warn
   omitted_files: warn
   absolute_links: warn
