@@ -220,3 +220,46 @@ def test_tutorial_python_blocks_run(tmp_path):
     r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, env=env,
                        timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
+
+
+# ---------------------------------------------------------------------------- the command line
+
+def _parser_commands():
+    """{"pbcal COMMAND [SUBCOMMAND]": its option strings (-h/--help aside)} of every command of
+    the parser (graphs.cli.parser), the scenarios of `pbcal experiments` with their own parser
+    or the options of `pbcal experiments` itself (graphs.cli.experiments.EXPERIMENTS)."""
+    import argparse
+    from pbcal.graphs.cli.experiments import EXPERIMENTS
+    from pbcal.graphs.cli.parser import build_parser, experiments_parser
+
+    def subcommands(parser):
+        return next(a.choices for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+
+    def options(parser):
+        return {o for a in parser._actions if not isinstance(a, argparse._HelpAction) for o in a.option_strings}
+
+    out = {}
+    for name, p in subcommands(build_parser()).items():
+        for full in ([f"pbcal experiments {s}" for s in EXPERIMENTS] if name == "experiments" else [f"pbcal {name}"]):
+            out[full] = options(p)
+    for name, p in subcommands(experiments_parser()).items():
+        out[f"pbcal experiments {name}"] = options(p)
+    return out
+
+
+def test_every_command_and_option_of_the_parser_is_in_cli_md():
+    """docs/cli.md has a section `pbcal COMMAND` per command and experiment, whose table's first
+    column names (in code spans) exactly the options the parser gives that command."""
+    doc = sections(DOCS / "cli.md")
+    problems = []
+    for command, expected in _parser_commands().items():
+        if command not in doc:
+            problems.append(f"{command}: no section")
+            continue
+        documented = {span.split()[0] for cells in doc[command] for span in CODE_SPAN.findall(cells[0])
+                      if span.startswith("-")}
+        if expected - documented:
+            problems.append(f"{command}: options not documented: {sorted(expected - documented)}")
+        if documented - expected:
+            problems.append(f"{command}: documented but not in the parser: {sorted(documented - expected)}")
+    assert not problems, "\n".join(problems)
