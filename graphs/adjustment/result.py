@@ -39,6 +39,7 @@ from .ground import ImageMeasurements, rows_by_point
 from .jitter_graph import prior_flags
 from .keys import BlockId, ParameterId, parameter_label
 from .optimizer import Iteration
+from .significance import PAIR_ADVICE
 from .solve import solve
 from .statistics import AdjustmentSummary, ChiSquareTest, chi_square_test, correlation, rmse
 
@@ -79,6 +80,8 @@ class AdjustmentResult(AdjustmentSummary):
     n_unknowns: int = 0              # estimated parameters and point coordinates
     timings: dict[str, float] = field(default_factory=dict)
     block_ids: dict[str, BlockId] = field(default_factory=dict)   # label -> the BlockId of every block of `blocks`
+    prior_blocks: dict[str, ParameterBlock] = field(default_factory=dict)   # label -> block as the job gave it
+    #   (a-priori values and sigmas of the weighted parameters; significance.parameter_tests)
 
     @property
     def parameter_names(self) -> list[str]:
@@ -122,8 +125,8 @@ def solve_adjustment(asm: Assembled, lm: LMParams | None = None,
     strong = sorted(((names[i], names[j], float(corr[i, j])) for i in range(len(corr)) for j in range(i + 1, len(corr))
                      if abs(corr[i, j]) > adj.correlation_threshold), key=lambda t: -abs(t[2]))
     if strong:
-        flags.append(f"{len(strong)} correlation(s) above {adj.correlation_threshold}; highest "
-                     f"{strong[0][0]} ~ {strong[0][1]}: {strong[0][2]:+.4f}")
+        flags.append(f"{len(strong)} pair(s) of parameters with |rho| > {adj.correlation_threshold:g}; highest "
+                     f"{strong[0][0]} ~ {strong[0][1]}: {strong[0][2]:+.4f}; {PAIR_ADVICE}")
     ev = np.linalg.eigvalsh(corr) if corr.size else np.ones(1)
     residuals = {name: batch.evaluate(res.values)[0] / batch.pixel_size[:, None] for name, batch, _ in asm.batches}
     states = {img.name: image_state(adj, img, solved, asm.image_keys[img.name], asm.camera_keys[img.camera])
@@ -136,7 +139,8 @@ def solve_adjustment(asm: Assembled, lm: LMParams | None = None,
         None, points, states, asm.models, {img.name: img.measurements for img in adj.images}, asm.local,
         Solution(lambda: asm.graph, res.values, res.system, sv.ordering, var, asm.point_keys, asm.batches),
         None if adj.robust is None else type(adj.robust).__name__, asm.n_prior, sv.n_unknowns,
-        block_ids={bid.label: bid for bid, _ in asm.block_ids})
+        block_ids={bid.label: bid for bid, _ in asm.block_ids},
+        prior_blocks={bid.label: block for bid, block in asm.block_ids})
     if adj.check_ids:
         _checkpoints(asm, result)
     return result

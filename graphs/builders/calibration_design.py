@@ -38,21 +38,56 @@ Band alignment (ABE, factors.band_alignment) of a multi-band camera, `check_band
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING
 
+import gtsam
 import numpy as np
 
-from pbcal.factors.band_alignment import BAND_NAMES
+from pbcal.factors.band_alignment import BAND, BAND_NAMES
+from pbcal.factors.interior import CCD
 from pbcal.factors.parameters import FIXED, FREE
 
 from ..adjustment.estimability import SingularDesignError
+from ..adjustment.keys import BANDS_PER_CAMERA, BlockId, parameter_label
 
 if TYPE_CHECKING:
     from pbcal.factors.focal_plane import Camera
     from pbcal.factors.parameters import ParameterBlock
 
     from ..adjustment.ground import ImageMeasurements
+
+
+DATUM_CCD = ("a0", "b0", "py", "theta")     # rule 1: the parameters the datum CCD keeps fixed
+
+
+def datum_parameters(blocks: Iterable[tuple[BlockId, ParameterBlock]]) -> dict[str, str]:
+    """{parameter label: why it is the datum} of the fixed parameters of `blocks` (every block of
+    an adjustment with its BlockId) that define the datum of the camera model: rule 1's datum
+    CCD (a0, b0, py, theta of a CCD that has the four fixed while another CCD of its camera
+    estimates one of them) and rule 7's reference band (the alignment of band 0 of a camera while
+    another band's is estimated). The other fixed parameters are fixed by the job (its file or
+    the sensor's defaults), not by a datum rule."""
+    groups: dict[tuple[str, str], list[tuple[BlockId, ParameterBlock]]] = {}
+    for bid, block in blocks:
+        if bid.kind in (CCD, BAND):
+            groups.setdefault((bid.kind, bid.owner), []).append((bid, block))
+    out: dict[str, str] = {}
+    for (kind, camera), group in groups.items():
+        names = DATUM_CCD if kind == CCD else BAND_NAMES
+        if not any(_used(b, n) for _, b in group for n in names):
+            continue
+        for bid, b in group:
+            if kind == CCD and not any(_used(b, n) for n in names):
+                why = (f"datum CCD {bid.ccd} of camera {camera}: it fixes the reference of the focal plane "
+                       f"(the calibration paper section 7)")
+            elif kind == BAND and gtsam.Symbol(bid.key).index() % BANDS_PER_CAMERA == 0:
+                why = (f"reference band {bid.band} of camera {camera}: the datum of the band alignment "
+                       f"(the other bands' alignment is relative to it)")
+            else:
+                continue
+            out.update({parameter_label(bid.label, n): why for n in names})
+    return out
 
 
 def _mode(block: ParameterBlock, name: str) -> str:
@@ -67,7 +102,7 @@ def check_calibration_design(interior: ParameterBlock, ccds: Sequence[ParameterB
     """Apply the rules; raise SingularDesignError for a singular configuration, return the
     list of flags (strings) of weak ones."""
     flags: list[str] = []
-    shape = ("a0", "b0", "py", "theta")
+    shape = DATUM_CCD
     if any(_used(b, n) for b in ccds for n in shape):
         if not any(all(not _used(b, n) for n in shape) for b in ccds):
             raise SingularDesignError("no datum CCD: fix a0, b0, py and theta of one CCD (the calibration paper section 7: "

@@ -28,9 +28,11 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .jitter_report import jitter_section
+from .significance_report import prior_cells, significance_section
 from .plots import figures
 from .summaries import markdown_table
 from ..adjustment.keys import parameter_label, parse_label
+from ..adjustment.significance import PAIR_ADVICE
 from ..adjustment.statistics import chi_square_test
 from .units import shown, sigma_text
 
@@ -38,6 +40,7 @@ from .units import shown, sigma_text
 _NUMBER = re.compile(r"[-+]?(\d[\d.]*|\.\d+)(e[-+]?\d+)?( [^\s]+)?|\[[-+\d., e]+\]")
 INFLATION_SHOWN = 10.0          # sigma inflation from which a parameter's correlation is explained
 EXPLAINED_MAX = 12
+CORRELATIONS_SHOWN = 20         # rows of the table of the pairs above the correlation threshold
 
 
 def verdict(passed: bool | None) -> str:
@@ -117,8 +120,10 @@ def _parameters(doc: Mapping[str, Any]) -> str:
     rows = []
     for k, e in est.items():
         v, s, ss = shown(e)
-        rows.append({"parameter": k, "mode": e["mode"], "estimate": v, "sigma": s, "sigma scaled by sigma0": ss})
-    table = markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma scaled by sigma0"))
+        rows.append({"parameter": k, "mode": e["mode"], "estimate": v, "sigma": s, "sigma scaled by sigma0": ss,
+                     **prior_cells(e)})
+    table = markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma scaled by sigma0", "prior",
+                                  "prior sigma", "t", "significant"))
     gloss: list[dict[str, str]] = []
     seen: set[str] = set()
     for k, e in est.items():
@@ -131,7 +136,9 @@ def _parameters(doc: Mapping[str, Any]) -> str:
                           "SI unit": e["unit"], "factor": f"{d['factor']:.6g}"})
     return ("Estimates and sigmas in the units people quote; results.json keeps every value in SI with its "
             "display unit and factor (shown = SI x factor). sigma: unscaled (a-priori sigma0 = 1); scaled: "
-            "times the a-posteriori sigma0. Fixed parameters are listed in results.json.\n\n" + table
+            "times the a-posteriori sigma0; prior: the job's a-priori value and sigma of a weighted parameter; t and "
+            "significant: the test of Parameter significance below. Fixed parameters are listed in results.json.\n\n"
+            + table
             + "\n### Glossary\n\n" + markdown_table(gloss, ("parameter", "meaning", "unit shown", "SI unit", "factor")))
 
 
@@ -145,6 +152,12 @@ REASONS = {
     "boresight and attitude": "the boresight misalignment and the platform attitude rotate the camera alike, so an "
     "image sees only their sum, and the attitudes of the passes move together with the shared boresight; passes with "
     "different attitudes and the attitude priors separate them",
+    "attitudes of two images": "the attitudes of two images rotate their rays alike, and what the images share (tie "
+    "points, the orbit arc, the camera's interior orientation) carries their common rotation from one to the other: "
+    "the data fix their difference better than each one; the control points and the attitude priors fix the rest",
+    "principal point and attitude": "a shift of the principal point (x0, y0) and a rotation of the attitude (pitch, "
+    "roll) move every image point of the camera almost alike (x0 / f is an angle): the data fix their sum; images "
+    "of different attitudes and the attitude priors separate them",
     "focal plane": "both displace the image points of the CCD almost alike along its short length; a datum choice or "
     "more varied image positions separate them",
     "time and pitch": "a line-time offset and a pitch rotation move the image almost alike along track",
@@ -161,8 +174,13 @@ def _why(a: str, b: str, est: Mapping[str, Mapping[str, Any]]) -> str | None:
         return "velocity and attitude rate"
     if kinds & POSITION and kinds & ANGLE and units == {"m", "rad"}:
         return "position and attitude"
-    if kinds == {"attitude", "mounting"} or (kinds == {"attitude"} and oa != ob):
+    if kinds == {"attitude", "mounting"}:
         return "boresight and attitude"
+    if kinds == {"attitude"} and oa != ob:         # a shared boresight only where the job estimates one
+        mounting = any(e["kind"] == "mounting" and e["mode"] != "fixed" for e in est.values())
+        return "boresight and attitude" if mounting else "attitudes of two images"
+    if kinds == {"attitude", "interior"}:
+        return "principal point and attitude"
     if kinds <= {"interior", "ccd", "focal_plane_correction"}:
         return "focal plane"
     if "time_offset" in kinds:
@@ -208,9 +226,12 @@ def _correlations(doc: Mapping[str, Any]) -> str:
         out += [f"- {key}: {REASONS[key]}." for key in dict.fromkeys(key for _, key in told)]
     strong = doc.get("correlations_above_threshold") or []
     if strong:
-        out += ["", f"Correlations above the threshold ({len(strong)}; the 20 largest):\n",
+        thr = doc.get("correlation_threshold")
+        limit = "|rho| above the job's correlation threshold" if thr is None else f"|rho| > {thr:g}"
+        listed = f"the {CORRELATIONS_SHOWN} largest shown" if len(strong) > CORRELATIONS_SHOWN else "all shown"
+        out += ["", f"{len(strong)} pair(s) of parameters with {limit}, {listed}; {PAIR_ADVICE}.\n",
                 markdown_table([{"parameter a": c["a"], "parameter b": c["b"], "rho": f"{c['rho']:+.4f}"}
-                                for c in strong[:20]], ("parameter a", "parameter b", "rho"))]
+                                for c in strong[:CORRELATIONS_SHOWN]], ("parameter a", "parameter b", "rho"))]
     return "\n".join(out) + "\n"
 
 
@@ -282,6 +303,7 @@ def _sections(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
         head += "\n" + "; ".join(f"image {k}: platform {v['platform']}, object frame {v['object_frame']}"
                                 for k, v in doc["images"].items()) + ".\n"
     out = [("Summary", head), ("Adjustment statistics", _statistics(doc)), ("Parameters", _parameters(doc)),
+           ("Parameter significance and datum", significance_section(doc)),
            ("Correlations", _correlations(doc)), ("Residuals per CCD (pixels)", _residuals(doc)),
            ("Checkpoints", _checkpoints(doc))]
     if doc.get("jitter"):

@@ -49,6 +49,7 @@ from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
 from .jitter_report import check_jitter, jitter_entries
+from .significance_report import significance_entries, significance_flags
 from .job_report import report_html, report_markdown
 from ..adjustment.variables import Solution
 from ..adjustment.keys import CAMERA_KINDS, block_label, parameter_label, parse_label
@@ -227,6 +228,8 @@ def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float
         "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
         "jitter": jitter_entries(adj, result),
     }
+    doc.update(significance_entries(result, adj, est))
+    doc["flags"] += significance_flags(doc)
     return doc
 
 
