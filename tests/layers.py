@@ -15,10 +15,10 @@ The layers, lowest first; a module may import its own layer and any layer below 
 
     factors, measure        what one measurement says (no files, no other pbcal package)
     scenarios               where data comes from (sensors, geodesy, simulation, readers)
-    graphs.adjustment       parameter identity, the assembler, the solve step, its result
+    graphs.adjustment       parameter identity, the assembler, the solve step, its result, units
     graphs.builders         orientation, calibration, strip, product: configurations of it
     graphs.analysis         reliability, uncertainty, pre-analysis
-    graphs.output           results.json, reports, plots, units, progress
+    graphs.output           results.json, reports, plots, progress
     graphs.history          the calibration history
     graphs.jobs             job files: schema, inputs, images, load, write
     graphs.products         solved models of a result folder: locate, export

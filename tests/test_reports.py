@@ -1,4 +1,4 @@
-"""Result-folder reports in the field's language (graphs.output.units, graphs.output.job_report, graphs.output.plots):
+"""Result-folder reports in the field's language (graphs.adjustment.units, graphs.output.job_report, graphs.output.plots):
 display units and glossary, counts and sigma0 interval, correlations explained, checkpoint
 t-tests, valid HTML, vector plots that hold every arrow; report.html of a calibration job
 loaded in headless Chromium (tests/browser.py; skipped only when no Chromium is installed)."""
@@ -24,7 +24,7 @@ from pbcal.graphs.history.store import History
 from pbcal.graphs.output.job_report import report_markdown
 from pbcal.graphs.history.plot import _history_displays
 from pbcal.graphs.output.plots import _vectors, nice_length
-from pbcal.graphs.output.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary
+from pbcal.graphs.adjustment.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary
 
 from browser import chromium, load_page
 

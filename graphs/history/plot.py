@@ -1,5 +1,5 @@
 """The plot of a calibration history (pbcal history SENSOR --plot FILE): the parameters over
-the runs, estimate with 2-sigma bars (unscaled) in their display units (graphs.output.units)."""
+the runs, estimate with 2-sigma bars (unscaled) in their display units (graphs.adjustment.units)."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ from typing import Any
 from ..adjustment.keys import parse_label
 from ..output.figures import plt
 from ..output.result_folder import read_results
-from ..output.units import camera_parameter_display
+from ..adjustment.units import camera_parameter_display
 
 
 def _history_displays(runs: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[str, dict[str, Any]]:
     """{name: display unit} of the camera parameters: those of the latest run's results.json
     (its camera's pixel size gives py in ppm) while its folder is readable, else by the kind the
-    history keeps (graphs.output.units.camera_parameter_display)."""
+    history keeps (graphs.adjustment.units.camera_parameter_display)."""
     try:
         est = read_results(runs[-1]["result_dir"])["estimates"] if runs and runs[-1]["result_dir"] else {}
     except ValueError:
@@ -26,7 +26,7 @@ def _history_displays(runs: Sequence[dict[str, Any]], names: Sequence[str]) -> d
 
 
 def history_figure(runs: Sequence[dict[str, Any]], names: Sequence[str], path: str) -> None:
-    """Parameters over the runs (estimate with 2-sigma bars, display units of graphs.output.units), one
+    """Parameters over the runs (estimate with 2-sigma bars, display units of graphs.adjustment.units), one
     panel per parameter, to a PNG file."""
     displays = _history_displays(runs, names)
     n = len(names)

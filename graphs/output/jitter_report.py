@@ -42,7 +42,7 @@ from pbcal.factors.jitter import ANGLES, JITTER, AttitudeSpline, GaussMarkovPSD,
 from .jitter_plots import jitter_figure, knot_covariances, spline_curve
 from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
 from .summaries import markdown_table
-from .units import ARCSEC_PER_RAD
+from ..adjustment.units import ARCSEC_PER_RAD
 
 if TYPE_CHECKING:
     from ..adjustment.result import AdjustmentResult

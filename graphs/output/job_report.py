@@ -1,5 +1,5 @@
 """report.md and report.html of a result folder, rendered from its results document alone
-(results.json; graphs.output.result_folder) in the units people quote (graphs.output.units):
+(results.json; graphs.output.result_folder) in the units people quote (graphs.adjustment.units):
 
 - summary: job, sensor, images and their platform models;
 - adjustment statistics: image points and observations (x and y), prior rows, unknowns,
@@ -34,7 +34,7 @@ from .summaries import markdown_table
 from ..adjustment.keys import parameter_label, parse_label
 from ..adjustment.significance import PAIR_ADVICE
 from ..adjustment.statistics import chi_square_test
-from .units import shown, sigma_text
+from ..adjustment.units import shown, sigma_text
 
 # table cells aligned right: a number with an optional unit, or an interval of numbers
 _NUMBER = re.compile(r"[-+]?(\d[\d.]*|\.\d+)(e[-+]?\d+)?( [^\s]+)?|\[[-+\d., e]+\]")

@@ -12,7 +12,7 @@ every parameter's estimate in SI with its unit, mode and sigmas (unscaled: a-pri
 sigma0 = 1; scaled by sigma0^2), its identity beside its label (kind, owner: the image, camera
 or arc id, ccd: the CCD or jitter-knot index or null, band: the band name or null;
 graphs.adjustment.keys.BlockId; read from the label in folders of earlier versions, which
-lack the four, the owner then null where the label does not show it), its display unit and factor (graphs.output.units: shown = SI x
+lack the four, the owner then null where the label does not show it), its display unit and factor (graphs.adjustment.units: shown = SI x
 factor), its glossary line and, when estimated, its sigma inflation sqrt((R^-1)_ii) and the
 three parameters most correlated with it; the unscaled covariance and correlation of the
 non-point parameters; the statistics (image points n_obs = n_image_points, observations
@@ -36,7 +36,7 @@ import csv
 import datetime
 import json
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
@@ -52,13 +52,11 @@ from .jitter_report import check_jitter, jitter_entries
 from .significance_report import significance_entries, significance_flags
 from .job_report import report_html, report_markdown
 from ..adjustment.variables import Solution
-from ..adjustment.keys import CAMERA_KINDS, block_label, parameter_label, parse_label
+from ..adjustment.keys import block_label, parameter_label, parse_label
 from ..adjustment.statistics import correlation
-from .units import display_estimates
+from ..adjustment.units import cameras_of, display_estimates
 
 if TYPE_CHECKING:
-    from pbcal.factors.focal_plane import Camera
-
     from ..adjustment.result import AdjustmentResult
     from ..adjustment.problem import Adjustment
     from ..adjustment.checkpoints import Checkpoints
@@ -129,17 +127,6 @@ def _checkpoint_figures(c: Checkpoints) -> dict[str, Any]:
             "t_e": _finite(c.t_e), "t_n": _finite(c.t_n), "t_critical": _finite(c.t_critical)}
 
 
-def _camera_of(adj: Adjustment) -> Callable[[str, str], Camera | None]:
-    """cameras(kind, owner) for units.display_estimates: a camera block's owner is a camera, an
-    image block's an image (an orbit arc has no camera)."""
-    cams = {c.name: c.camera for c in adj.cameras}
-    of_image = {img.name: cams[img.camera] for img in adj.images}
-
-    def camera(kind: str, owner: str) -> Camera | None:
-        return (cams if kind in CAMERA_KINDS else of_image).get(owner)
-    return camera
-
-
 def _correlation_figures(names: Sequence[str], cov: np.ndarray,
                          partners: int = 3) -> dict[str, tuple[float, list[tuple[str, float]]]]:
     """{name: (sigma inflation, [(most correlated parameter, rho)] x partners)}: the inflation
@@ -175,7 +162,7 @@ def _ground_points(loaded: SolvedJob, result: AdjustmentResult) -> list[dict[str
 def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float | None = None) -> dict[str, Any]:
     """The JSON-ready results of a run (see module docstring)."""
     adj = loaded.adjustment
-    est = display_estimates(result, _camera_of(adj))
+    est = display_estimates(result, cameras_of(adj))
     for k, (infl, top) in _correlation_figures(result.parameter_names, result.covariance).items():
         est[k]["sigma_inflation"] = infl
         est[k]["most_correlated_with"] = [{"parameter": o, "rho": rho} for o, rho in top]

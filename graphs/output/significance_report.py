@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..adjustment.significance import parameter_tests
 from ..builders.calibration_design import datum_parameters
-from .units import sigma_text, value_text
+from ..adjustment.units import sigma_text, value_text
 
 if TYPE_CHECKING:
     from ..adjustment.problem import Adjustment

@@ -13,7 +13,7 @@ import numpy as np
 from pbcal.factors.frames import EcefFrame, TopocentricFrame
 from pbcal.scenarios.atomic import atomic_write_text
 
-from .units import display_estimates, shown, value_text
+from ..adjustment.units import display_estimates, shown, value_text
 
 if TYPE_CHECKING:
     from ..adjustment.result import AdjustmentResult

@@ -1,5 +1,7 @@
 """Display units and the glossary of the parameters: the one place that says in which unit
-a report quotes each parameter and what each parameter means.
+a report quotes each parameter and what each parameter means. Every human-readable output
+uses it (report.md / html, analysis.md, the history table and plot, bands.md, the flags); it
+lies in the lowest room of graphs (docs/architecture.md) so that the writers of every layer can.
 
 Inside pbcal every parameter is SI (docs/conventions.md, Units); results.json keeps the SI
 value and adds the display unit and factor (``display``), so that
@@ -10,7 +12,7 @@ The unit people quote, per kind of parameter:
 
 | kind of parameter (SI unit)                                        | shown in        |
 |---|---|
-| focal-plane length: interior x0, y0, df; CCD a0, b0, dx, dy; across_offset (m) | µm   |
+| focal-plane length: interior x0, y0, df; CCD a0, b0, dx, dy; band shift_x, shift_y; across_offset (m) | µm |
 |   the same on a look-angle camera (f = 1: the "length" is an angle)   | µrad         |
 | CCD pixel-size change py (m)                                        | ppm of the pixel size |
 | dimensionless scale: sx, sy, across_scale (-)                       | ppm             |
@@ -20,7 +22,7 @@ The unit people quote, per kind of parameter:
 | any other angle: boresight, CCD rotation and bending, corrections (rad) | arcsec      |
 | angular rate (rad/s, rad/s2)                                        | arcsec/s, arcsec/s^2 |
 | object-space position, velocity, acceleration; lever arm (m, m/s, m/s2, m/s3) | as SI  |
-| time offset dt (s)                                                  | s (seconds of time) |
+| time offset dt (s)                                                  | µs              |
 
 ``GLOSSARY`` gives one line per parameter: what it is and the equation it enters (the papers'
 equation numbers; docs/models.md gives the equations).
@@ -35,15 +37,18 @@ from typing import TYPE_CHECKING, Any
 from pbcal.factors import interior as _interior
 from pbcal.factors import mounting as _mounting
 
+from .keys import CAMERA_KINDS
+
 if TYPE_CHECKING:
     from pbcal.factors.focal_plane import Camera
 
-    from ..adjustment.result import AdjustmentResult
+    from .problem import Adjustment
+    from .result import AdjustmentResult
 
 ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 DEG_PER_RAD = 180.0 / math.pi
 
-FOCAL_PLANE_KINDS = ("interior", "ccd", "focal_plane_correction")
+FOCAL_PLANE_KINDS = ("interior", "ccd", "band", "focal_plane_correction")
 ABSOLUTE_ANGLES = ("omega", "phi", "kappa", "roll0", "pitch0", "yaw0")
 _DISTORTION = {"m-1": ("mm^-1", 1e-3), "m-2": ("mm^-2", 1e-6), "m-4": ("mm^-4", 1e-12), "m-6": ("mm^-6", 1e-18)}
 _RATES = {"rad/s": ("arcsec/s", ARCSEC_PER_RAD), "rad/s2": ("arcsec/s^2", ARCSEC_PER_RAD)}
@@ -69,6 +74,8 @@ def display_unit(kind: str, name: str, unit: str, camera: Camera | None = None) 
         return same("arcsec", ARCSEC_PER_RAD)
     if unit in _RATES:
         return same(*_RATES[unit])
+    if unit == "s":                     # a line-time offset: fractions of a line time, microseconds
+        return same("µs", 1e6)
     return same(unit or "-", 1.0)
 
 
@@ -182,6 +189,17 @@ def display_estimates(result: AdjustmentResult,
                   "display": display_unit(kind, p.name, p.unit, cameras(kind, p.block.owner)),
                   "meaning": glossary(kind, p.name), **p.block.identity()}
     return out
+
+
+def cameras_of(adj: Adjustment) -> Callable[[str, str], Camera | None]:
+    """cameras(kind, owner) for display_unit and display_estimates: a camera block's owner is a
+    camera, an image block's an image (an orbit arc has no camera)."""
+    cams = {c.name: c.camera for c in adj.cameras}
+    of_image = {img.name: cams[img.camera] for img in adj.images}
+
+    def camera(kind: str, owner: str) -> Camera | None:
+        return (cams if kind in CAMERA_KINDS else of_image).get(owner)
+    return camera
 
 
 def glossary(kind: str, name: str) -> str:
