@@ -40,6 +40,7 @@ from .jitter_graph import prior_flags
 from .keys import BlockId, ParameterId, parameter_label
 from .optimizer import Iteration
 from .significance import PAIR_ADVICE
+from .units import cameras_of, display_unit, sigma_text
 from .solve import solve
 from .statistics import AdjustmentSummary, ChiSquareTest, chi_square_test, correlation, rmse
 
@@ -171,15 +172,19 @@ def _weak_parameters(var: Variables, keys: Sequence[int], asm: Assembled, cov: n
     out: list[str] = []
     start = 0
     sig_all = np.sqrt(np.diag(cov)) if cov.size else np.zeros(0)
+    cameras = cameras_of(asm.adjustment)
     for k in keys:
         b = var.blocks[k]
         n = b.n_variables
         if k in camera:
-            sig, labels = sig_all[start:start + n], var.names(k)
+            sig, ids = sig_all[start:start + n], var.parameter_ids(k)
             for j, i in enumerate(b.variable_index):
                 if b.modes[i] == WEIGHTED and sig[j] > 0.9 * b.sigmas[i]:
-                    out.append(f"{labels[j]} is not determined beyond its prior "
-                               f"(sigma {sig[j]:.3g} vs prior {b.sigmas[i]:.3g})")
+                    p = ids[j]
+                    d = display_unit(p.block.kind, p.name, p.unit, cameras(p.block.kind, p.block.owner))
+                    f, u = float(d["sigma_factor"]), d["sigma_unit"]
+                    out.append(f"{p.label} is not determined beyond its prior "
+                               f"(sigma {sigma_text(sig[j] * f)} {u} vs prior {sigma_text(b.sigmas[i] * f)} {u})")
         start += n
     return out
 

@@ -32,18 +32,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from pbcal.factors import interior as _interior
 from pbcal.factors import mounting as _mounting
 
-from .keys import CAMERA_KINDS
+from .keys import CAMERA_KINDS, ParameterId
 
 if TYPE_CHECKING:
     from pbcal.factors.focal_plane import Camera
 
     from .problem import Adjustment
-    from .result import AdjustmentResult
 
 ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 DEG_PER_RAD = 180.0 / math.pi
@@ -169,10 +168,20 @@ def shown(e: Mapping[str, Any]) -> tuple[str, str, str]:
             "" if ss is None else f"{sigma_text(ss)} {d['sigma_unit']}")
 
 
-def display_estimates(result: AdjustmentResult,
+class Estimates(Protocol):
+    """What display_estimates reads of a result (result.AdjustmentResult, which imports this module)."""
+
+    def sigmas(self, scaled: bool = False) -> dict[str, float]: ...
+
+    def parameters(self) -> dict[str, ParameterId]: ...
+
+    def estimates(self) -> dict[str, tuple[float, str]]: ...
+
+
+def display_estimates(result: Estimates,
                       cameras: Callable[[str, str], Camera | None]) -> dict[str, dict[str, Any]]:
     """{label: {value, mode, unit, sigma, sigma_scaled, display, meaning}} of every parameter of
-    an adjustment result (graphs.adjustment.result.AdjustmentResult): SI values and sigmas (None where not
+    an adjustment result (Estimates: graphs.adjustment.result.AdjustmentResult): SI values and sigmas (None where not
     estimated or not finite) with their display units (for ``shown``) and glossary line.
     `cameras(kind, owner)`: the camera of a block; each entry also holds the parameter's
     identity (keys.BlockId.identity: kind, owner, ccd, band)."""

@@ -53,6 +53,7 @@ from ..adjustment.estimability import SingularDesignError, check_rank
 from ..adjustment.ground import ImageMeasurements, project_points
 from ..adjustment.optimizer import GraphSystem, key_dimensions
 from ..adjustment.statistics import correlation
+from ..adjustment.units import cameras_of, display_unit, sigma_text
 from pbcal.scenarios.atomic import atomic_write_text
 from .reliability import factor_redundancies, observation_tests, reliability
 from .uncertainty import Propagator
@@ -119,9 +120,14 @@ def analyze(adj: Adjustment, correlation_threshold: float | None = None) -> dict
     cov = joint_covariance(linear, ordering, keys)
     ids = [p for k in keys for p in var.parameter_ids(k)]
     sig = np.sqrt(np.diag(cov))
-    doc["parameters"] = {p.label: {"sigma": float(s), "unit": p.unit} for p, s in zip(ids, sig)}
+    camera = cameras_of(adj)
+    doc["parameters"] = {p.label: {"sigma": float(s), "unit": p.unit,
+                                   "display": display_unit(p.block.kind, p.name, p.unit,
+                                                           camera(p.block.kind, p.block.owner))}
+                         for p, s in zip(ids, sig)}
     corr = correlation(cov) if cov.size else cov
     thr = adj.correlation_threshold if correlation_threshold is None else correlation_threshold
+    doc["correlation_threshold"] = thr
     doc["correlations_above_threshold"] = sorted(
         ({"a": ids[i].label, "b": ids[j].label, "rho": float(corr[i, j])} for i in range(len(ids))
          for j in range(i + 1, len(ids)) if abs(corr[i, j]) > thr), key=lambda c: -abs(c["rho"]))
@@ -188,10 +194,14 @@ def analysis_markdown(doc: dict[str, Any], job_path: str) -> str:
         lines.append(f"**Not estimable**: {doc['singular']}\n")
         return "\n".join(lines)
     lines.append(f"Estimable; condition number {doc['condition_number']:.3g}, of the correlation matrix "
-                 f"{doc['correlation_condition_number']:.3g}.\n\n| parameter | expected sigma | unit |\n|---|---|---|")
-    lines += [f"| {k} | {v['sigma']:.4g} | {v['unit']} |" for k, v in doc["parameters"].items()]
+                 f"{doc['correlation_condition_number']:.3g}.\n\nExpected sigmas in the units people quote "
+                 "(graphs.adjustment.units; analysis.json keeps SI with the unit and the display factor).\n\n"
+                 "| parameter | expected sigma | unit |\n|---|---|---|")
+    lines += [f"| {k} | {sigma_text(v['sigma'] * v['display']['sigma_factor'])} | {v['display']['sigma_unit']} |"
+              for k, v in doc["parameters"].items()]
     if doc["correlations_above_threshold"]:
-        lines.append("\nCorrelations above the threshold:\n")
+        lines.append(f"\n{len(doc['correlations_above_threshold'])} pair(s) of parameters with |rho| > "
+                     f"{doc['correlation_threshold']:g}:\n")
         lines += [f"- {c['a']} ~ {c['b']}: {c['rho']:+.4f}" for c in doc["correlations_above_threshold"]]
     mdb = doc.get("observations_reliability") or []
     if mdb:
