@@ -20,9 +20,8 @@ from pbcal.factors.interior_correction import FOCAL_PLANE_CORRECTION_NAMES
 from pbcal.factors.orbit_arc import OrbitArcPropagator
 from pbcal.factors.platforms import PLATFORMS, platform
 from pbcal.graphs.cli import main
-from pbcal.graphs.history.store import History
+from pbcal.graphs.history.store import History, history_displays
 from pbcal.graphs.output.job_report import report_markdown
-from pbcal.graphs.history.plot import _history_displays
 from pbcal.graphs.output.plots import _vectors, nice_length
 from pbcal.graphs.adjustment.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary
 
@@ -212,11 +211,11 @@ def test_history_plot_says_what_it_wrote(jobs, tmp_path, capsys):
     assert f"wrote {png}: {n} parameter panel(s) of prism-nadir" in capsys.readouterr().err and n > 0
     assert png.read_bytes()[:8] == PNG
     # the panels use the units of the run's report (py in ppm of its camera's pixel size) ...
-    assert _history_displays(runs, ["ccd2.py", "ccd2.b0"]) == {
+    assert history_displays(runs, ["ccd2.py", "ccd2.b0"]) == {
         k: doc_of(jobs["prism-calibration"])["estimates"][k]["display"] for k in ("ccd2.py", "ccd2.b0")}
     # ... and the label's own when the result folder is gone
     gone = [dict(runs[-1], result_dir=str(tmp_path / "gone"))]
-    assert _history_displays(gone, ["ccd2.py"])["ccd2.py"]["unit"] == "µm"
+    assert history_displays(gone, ["ccd2.py"])["ccd2.py"]["unit"] == "µm"
 
 
 needs_chromium = pytest.mark.skipif(chromium() is None, reason="Chromium is not installed (.ci/run installs it)")

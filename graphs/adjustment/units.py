@@ -147,14 +147,16 @@ def sigma_text(x: float) -> str:
 
 
 def value_text(x: float, sigma: float | None = None) -> str:
-    """`x` to the precision its sigma supports (two significant digits of the sigma), else 6 digits."""
+    """`x` to the precision its sigma supports (two significant digits of the sigma), else 6 digits;
+    a value that rounds to zero is "0", not "-0"."""
     if sigma is None or not sigma > 0 or not math.isfinite(sigma):
-        return f"{x:.6g}"
-    if max(abs(x), sigma) < 1e-3:                        # scientific, to the sigma's second digit
+        text = f"{x:.6g}"
+    elif max(abs(x), sigma) < 1e-3:                      # scientific, to the sigma's second digit
         top = math.floor(math.log10(max(abs(x), sigma)))
-        return f"{x:.{min(top - math.floor(math.log10(sigma)) + 1, 12)}e}"
-    d = min(max(1 - math.floor(math.log10(sigma)), 0), 12)
-    return f"{x:.{d}f}"
+        text = f"{x:.{min(top - math.floor(math.log10(sigma)) + 1, 12)}e}"
+    else:
+        text = f"{x:.{min(max(1 - math.floor(math.log10(sigma)), 0), 12)}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
 def shown(e: Mapping[str, Any]) -> tuple[str, str, str]:

@@ -22,7 +22,7 @@ from typing import Any, cast
 import gtsam
 import numpy as np
 
-from pbcal.factors.band_alignment import BAND, BAND_NAMES, band_block
+from pbcal.factors.band_alignment import BAND, BAND_NAMES, BAND_UNITS, band_block
 from pbcal.factors.focal_plane import Camera
 from pbcal.factors.frames import ecef_to_geodetic
 from pbcal.factors.parameters import FREE, ParameterBlock, ValueSpec
@@ -34,6 +34,7 @@ from ..adjustment.result import AdjustmentResult, solve_adjustment
 from ..adjustment.assembler import assemble
 from ..adjustment.tie_points import initial_tie_points
 from ..adjustment.keys import block_label, labelled, parameter_label, parse_label
+from ..adjustment.units import display_unit, sigma_text, value_text
 from ..adjustment.variables import Solution
 from ..builders.calibration import CalibrationJob, CalibrationResult, calibrate, calibration_adjustment
 from .calibration_runs import CalibrationConfig, add_seed, camera_blocks, field_job, seed_statistics
@@ -220,6 +221,7 @@ def run_band_seeds(seeds: Iterable[int], config: BandConfig | None = None,
 
 BANDS_COLUMNS = ("band", "parameter", "truth", "mean_estimate", "mean_sigma", "mean_norm_err", "std_norm_err",
                  "max_abs_norm_err", "beyond_3_sigma", "seeds")
+BANDS_SHOWN = BANDS_COLUMNS[:2] + ("unit",) + BANDS_COLUMNS[2:]
 REGISTRATION_COLUMNS = ("band", "misreg_before_px", "misreg_after_px", "misreg_expected_px", "seeds")
 ZY3_MS_REGISTRATION_PX = 0.15     # ZY-3 multispectral band-to-band registration after calibration (published)
 
@@ -250,6 +252,15 @@ def verdicts(rows: Sequence[Mapping[str, Any]],
     return out
 
 
+def _displayed(row: Mapping[str, Any]) -> dict[str, Any]:
+    """A bands row with truth, mean estimate and mean sigma in the display unit of its parameter
+    (the field's camera has a focal length: its shifts are focal-plane lengths, in µm)."""
+    d = display_unit(BAND, row["parameter"], dict(zip(BAND_NAMES, BAND_UNITS))[row["parameter"]])
+    f, sf, s = float(d["factor"]), float(d["sigma_factor"]), row["mean_sigma"]
+    return {**row, "unit": d["unit"], "truth": value_text(row["truth"] * f, s * f),
+            "mean_estimate": value_text(row["mean_estimate"] * f, s * f), "mean_sigma": sigma_text(s * sf)}
+
+
 def band_markdown(rows: Sequence[Mapping[str, Any]], registration_rows: Sequence[Mapping[str, Any]],
                   config: BandConfig) -> str:
     checks = verdicts(rows, registration_rows)
@@ -258,7 +269,9 @@ def band_markdown(rows: Sequence[Mapping[str, Any]], registration_rows: Sequence
         "# Band alignment (ABE) on the simulated multispectral field\n",
         f"PAN + B, G, R, NIR (scenarios.multispectral; Pleiades-1B band layout on PRISM-like optics), two passes, "
         f"band alignment free, PAN camera {config.camera}. z = (estimate - truth) / sigma (unscaled covariance).\n",
-        markdown_table(rows, BANDS_COLUMNS, {c: ".4g" for c in ("truth", "mean_estimate", "mean_sigma")}), "",
+        "Truth, mean estimate and mean sigma in the units people quote (graphs.adjustment.units; bands.csv keeps "
+        "SI).\n",
+        markdown_table([_displayed(r) for r in rows], BANDS_SHOWN), "",
         "## Band-to-band registration on independent check features (MS pixels, RMS length)\n",
         markdown_table(registration_rows, REGISTRATION_COLUMNS), "",
         "## Checks\n", *(f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in checks), "",

@@ -6,29 +6,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from ..adjustment.keys import parse_label
 from ..output.figures import plt
-from ..output.result_folder import read_results
-from ..adjustment.units import camera_parameter_display
-
-
-def _history_displays(runs: Sequence[dict[str, Any]], names: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """{name: display unit} of the camera parameters: those of the latest run's results.json
-    (its camera's pixel size gives py in ppm) while its folder is readable, else by the kind the
-    history keeps (graphs.adjustment.units.camera_parameter_display)."""
-    try:
-        est = read_results(runs[-1]["result_dir"])["estimates"] if runs and runs[-1]["result_dir"] else {}
-    except ValueError:
-        est = {}
-    kinds = runs[-1]["identity"] if runs else {}
-    return {n: est[n]["display"] if n in est else camera_parameter_display(kinds[n]["kind"], parse_label(n).name)
-            for n in names}
+from .store import history_displays
 
 
 def history_figure(runs: Sequence[dict[str, Any]], names: Sequence[str], path: str) -> None:
     """Parameters over the runs (estimate with 2-sigma bars, display units of graphs.adjustment.units), one
     panel per parameter, to a PNG file."""
-    displays = _history_displays(runs, names)
+    displays = history_displays(runs, names)
     n = len(names)
     cols = min(n, 3)
     rows = (n + cols - 1) // cols

@@ -26,7 +26,9 @@ Comparison of two runs, parameter by parameter, for the parameters estimated in 
 d = x_new - x_old, sigma_d = sqrt(sigma_new^2 + sigma_old^2) (independent campaigns),
 z = d / sigma_d, two-sided p-value from the normal distribution; a difference is
 significant when p < alpha / m with m the number of parameters compared (Bonferroni: the
-family-wise error rate over the comparison is at most alpha).
+family-wise error rate over the comparison is at most alpha). The terminal table quotes the
+values in the display units of the run's report (history_displays, graphs.adjustment.units);
+--json keeps SI.
 """
 
 from __future__ import annotations
@@ -46,6 +48,8 @@ import numpy as np
 from scipy import stats
 
 from ..adjustment.keys import CAMERA_KINDS, parse_label
+from ..adjustment.units import camera_parameter_display, sigma_text, value_text
+from ..output.result_folder import read_results
 from .schema import (COMPLETE, ESTIMATE_COLUMNS, IDENTITY_COLUMNS, PENDING, SCHEMA_VERSION,  # noqa: F401
                      HistoryError, check_creatable, layout, migrate)                         # (re-exported)
 
@@ -448,6 +452,19 @@ def compare(old: Mapping[str, Any], new: Mapping[str, Any], alpha: float = 0.05)
     return out
 
 
+def history_displays(runs: Sequence[Mapping[str, Any]], names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """{name: display unit} of the camera parameters: those of the latest run's results.json
+    (its camera's pixel size gives py in ppm) while its folder is readable, else by the kind the
+    history keeps (graphs.adjustment.units.camera_parameter_display)."""
+    try:
+        est = read_results(runs[-1]["result_dir"])["estimates"] if runs and runs[-1]["result_dir"] else {}
+    except ValueError:
+        est = {}
+    kinds = runs[-1]["identity"] if runs else {}
+    return {n: est[n]["display"] if n in est else camera_parameter_display(kinds[n]["kind"], parse_label(n).name)
+            for n in names}
+
+
 def history_text(sensor: str, runs: Sequence[Mapping[str, Any]], rows: Sequence[Mapping[str, Any]] | None,
                  old: Mapping[str, Any] | None, new: Mapping[str, Any], alpha: float, database: str | None = None,
                  pending: Sequence[Sequence[Any]] = ()) -> str:
@@ -464,13 +481,19 @@ def history_text(sensor: str, runs: Sequence[Mapping[str, Any]], rows: Sequence[
                      f"{r['n_obs']:>6}  {len(r['parameters'])}")
     if rows is not None:
         lim = stats.norm.isf(alpha / len(rows) / 2)
+        shown = history_displays([new], [r["name"] for r in rows])
         lines += ["", f"Run {new['id']} against run {cast(Mapping[str, Any], old)['id']}: z = difference / sqrt(sigma_old^2 + sigma_new^2); "
-                  f"significant: p < {alpha:g}/{len(rows)} (|z| > {lim:.2f})", "",
-                  f"{'parameter':16s}  {'old':>13}  {'new':>13}  {'difference':>11}  {'sigma':>10}  {'z':>7}  "
-                  f"{'p':>9}  significant"]
+                  f"significant: p < {alpha:g}/{len(rows)} (|z| > {lim:.2f}); in the units of the run's report "
+                  "(--json: SI)", "",
+                  f"{'parameter':16s}  {'unit':>7}  {'old':>13}  {'new':>13}  {'difference':>11}  {'sigma':>10}  "
+                  f"{'z':>7}  {'p':>9}  significant"]
         for r in rows:
-            lines.append(f"{r['name']:16s}  {r['old']:13.6g}  {r['new']:13.6g}  {r['difference']:11.3g}  "
-                         f"{r['sigma']:10.3g}  {r['z']:7.2f}  {r['p']:9.2e}  {'YES' if r['significant'] else 'no'}")
+            d = shown[r["name"]]
+            f, sf = d["factor"], d["sigma_factor"]
+            lines.append(f"{r['name']:16s}  {d['unit']:>7}  {value_text(r['old'] * f, r['sigma'] * f):>13}  "
+                         f"{value_text(r['new'] * f, r['sigma'] * f):>13}  {sigma_text(r['difference'] * sf):>11}  "
+                         f"{sigma_text(r['sigma'] * sf):>10}  {r['z']:7.2f}  {r['p']:9.2e}  "
+                         f"{'YES' if r['significant'] else 'no'}")
         sig = [r["name"] for r in rows if r["significant"]]
         lines += ["", f"Significant changes: {', '.join(sig) if sig else 'none'}"]
     return "\n".join(lines) + "\n"

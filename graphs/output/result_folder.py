@@ -14,7 +14,9 @@ or arc id, ccd: the CCD or jitter-knot index or null, band: the band name or nul
 graphs.adjustment.keys.BlockId; read from the label in folders of earlier versions, which
 lack the four, the owner then null where the label does not show it), its display unit and factor (graphs.adjustment.units: shown = SI x
 factor), its glossary line and, when estimated, its sigma inflation sqrt((R^-1)_ii) and the
-three parameters most correlated with it; the unscaled covariance and correlation of the
+three parameters most correlated with it, and its significance and datum entries (prior_value,
+prior_sigma, t, significant, fixed_by; top level: significance, datum, correlation_threshold;
+graphs.output.significance_report); the unscaled covariance and correlation of the
 non-point parameters; the statistics (image points n_obs = n_image_points, observations
 2 n_obs, prior rows, unknowns, redundancy, GCP / checkpoint / tie-point counts, v'Pv,
 sigma0^2, sigma0 and its 95 % interval, chi-square band and verdict); the ground points in the
