@@ -119,6 +119,17 @@ def test_calibration_flags_theta_and_delta_and_names_the_datum(calibration):
     assert f"| {bx['prior_sigma'] * 206264.80624709636:.3g} arcsec |" in bx_row and bx_row.endswith("| yes |")
 
 
+def test_folder_of_an_earlier_version_still_renders(calibration):
+    """A results.json written before the significance entries: the report says they are absent."""
+    _, doc = calibration
+    old = {k: v for k, v in doc.items() if k not in ("significance", "datum", "correlation_threshold")}
+    old["estimates"] = {k: {n: x for n, x in e.items() if n not in ("prior_value", "prior_sigma", "t", "significant",
+                                                                  "fixed_by")} for k, e in doc["estimates"].items()}
+    md = report_markdown(old)
+    assert "## Parameter significance and datum\n\nNot in this result folder (written by an earlier pbcal version)" in md
+    assert "pair(s) of parameters with |rho| above the job's correlation threshold, all shown;" in md
+
+
 def test_correlation_count_and_limit_apart(calibration):
     _, doc = calibration
     n = len(doc["correlations_above_threshold"])

@@ -92,8 +92,8 @@ def significance_section(doc: Mapping[str, Any]) -> str:
         return "Not in this result folder (written by an earlier pbcal version).\n"
     crit = "n/a (no redundancy)" if sig["t_critical"] is None else f"{sig['t_critical']:.3f}"
     out = [f"Test of each estimated parameter, {sig['statistic']}: significant when |t| > t({1 - sig['alpha'] / 2:g}; "
-           f"{sig['dof']}) = {crit} (Student). A parameter that is not significant is not determined beyond "
-           "its precision: the solution would not change by more than its sigma without it.\n"]
+           f"{sig['dof']}) = {crit} (Student). Fixing a parameter that is not significant at zero (free) or at "
+           "its a-priori value (weighted) moves it by less than the critical value times its sigma.\n"]
     names = sorted(sig["not_significant"], key=lambda k: est[k]["mode"] != "free")     # the free ones first
     out += [f"- {k} ({est[k]['mode']}): t {est[k]['t']:+.2f}; {NOT_SIGNIFICANT_ADVICE[est[k]['mode']]}."
             for k in names[:LISTED_MAX]]

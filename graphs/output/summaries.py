@@ -148,7 +148,8 @@ def calibration_markdown(result: CalibrationResult, truth: Mapping[str, float] |
     lines += ["", "## Residuals per CCD (pixels)\n", markdown_table(per_ccd, (("band",) if per_ccd and "band" in
               per_ccd[0] else ()) + ("ccd", "n", "rmse_x_px", "rmse_y_px", "mean_x_px", "mean_y_px")),
               "## Flags\n", *(f"- {f}" for f in d["flags"] or ["none"]),
-              "", f"## Correlations above the threshold ({len(d['correlations_above_threshold'])})\n"]
+              "", f"## Correlated pairs: {len(d['correlations_above_threshold'])} above the |rho| threshold"
+              + (", the 40 largest listed\n" if len(d["correlations_above_threshold"]) > 40 else "\n")]
     lines += [f"- {c['a']} ~ {c['b']}: {c['rho']:+.4f}" for c in d["correlations_above_threshold"][:40]]
     lines += ["", "## Checkpoints (local geodetic frame at the GCP centroid)\n"]
     lines += [f"- {k}: {len(c['ids'])} checkpoints, RMSE X_L {c['rmse_XL_m']:.3f} m, Y_L {c['rmse_YL_m']:.3f} m"
