@@ -5,11 +5,16 @@
 - adjustment statistics: image points and observations (x and y), prior rows, unknowns,
   redundancy r = observations + prior rows - unknowns, v'Pv, sigma0 with its 95 % acceptance
   interval sqrt(chi2(r; 2.5 %, 97.5 %) / r) and the chi-square verdict in words;
-- the estimated parameters (estimate and sigmas in the display unit) and a glossary row per
-  parameter (meaning, equation);
+- the estimated parameters (estimate and sigmas in the display unit, the a-priori value and
+  sigma of a weighted one, the t-value and its verdict) and a glossary row per parameter
+  (meaning, equation);
+- the parameters that are not significant and what to do, and the datum
+  (graphs.output.significance_report);
 - the parameters whose sigma is large because of a correlation, in words: the sigma
   inflation sqrt((R^-1)_ii) (sigma over the sigma with every other parameter known) and the
-  most correlated parameter, with the reason the two are hard to separate;
+  most correlated parameter, with the reason the two are hard to separate (by the blocks the
+  job estimates: a shared boresight only where it has a mounting block); the number of pairs
+  with |rho| above the job's threshold, apart from how many of them are listed;
 - residual RMS and mean per CCD (pixels);
 - checkpoints: mean, standard deviation and RMSE of the errors per axis and the Student
   t-test of the mean against zero (the PRISM paper, Rodrigues, Mitishita & Ferreira,
