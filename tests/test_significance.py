@@ -2,7 +2,7 @@
 graphs.builders.calibration_design.datum_parameters, graphs.output.significance_report) and the
 correlation wording of the report (graphs.output.job_report): the t-value of each parameter
 (Student, "The probable error of a mean"; Koch, "Parameter Estimation and Hypothesis Testing in
-Linear Models" 4.3) has the size it claims when sigma0 is far from 1; the simulated calibration
+Linear Models" chapter 4) has the size it claims when sigma0 is far from 1; the simulated calibration
 flags ccd0 theta and delta and names the datum CCD; the report explains a pair by the blocks the
 job has."""
 

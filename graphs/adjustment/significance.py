@@ -14,7 +14,7 @@ variance, a-priori sigma0 = 1; sigma0 a posteriori). With sigma0 estimated from 
 t follows Student's t distribution with r (the redundancy) degrees of freedom under H0
 (Student, "The probable error of a mean", 1908; the test of a single parameter of a
 Gauss-Markov model, Koch, "Parameter Estimation and Hypothesis Testing in Linear Models",
-section 4.3); the parameter is significant when |t| > t(1 - alpha / 2; r), two-sided at
+chapter 4, hypothesis testing); the parameter is significant when |t| > t(1 - alpha / 2; r), two-sided at
 alpha = 0.05 like the checkpoint bias test (statistics.bias_t_test). The scaled sigma is the
 honest one when sigma0 is far from 1: the unscaled sigma then misstates the precision by the
 factor sigma0.
