@@ -102,9 +102,8 @@ def check_calibration_design(interior: ParameterBlock, ccds: Sequence[ParameterB
     """Apply the rules; raise SingularDesignError for a singular configuration, return the
     list of flags (strings) of weak ones."""
     flags: list[str] = []
-    shape = DATUM_CCD
-    if any(_used(b, n) for b in ccds for n in shape):
-        if not any(all(not _used(b, n) for n in shape) for b in ccds):
+    if any(_used(b, n) for b in ccds for n in DATUM_CCD):
+        if not any(all(not _used(b, n) for n in DATUM_CCD) for b in ccds):
             raise SingularDesignError("no datum CCD: fix a0, b0, py and theta of one CCD (the calibration paper section 7: "
                                       "one CCD must stay fixed to define the focal-plane reference)")
     if _mode(interior, "df") == FREE:
