@@ -1,15 +1,20 @@
 """report.md and report.html of a result folder, rendered from its results document alone
-(results.json; graphs.output.result_folder) in the units people quote (graphs.output.units):
+(results.json; graphs.output.result_folder) in the units people quote (graphs.adjustment.units):
 
 - summary: job, sensor, images and their platform models;
 - adjustment statistics: image points and observations (x and y), prior rows, unknowns,
   redundancy r = observations + prior rows - unknowns, v'Pv, sigma0 with its 95 % acceptance
   interval sqrt(chi2(r; 2.5 %, 97.5 %) / r) and the chi-square verdict in words;
-- the estimated parameters (estimate and sigmas in the display unit) and a glossary row per
-  parameter (meaning, equation);
+- the estimated parameters (estimate and sigmas in the display unit, the a-priori value and
+  sigma of a weighted one, the t-value and its verdict) and a glossary row per parameter
+  (meaning, equation);
+- the parameters that are not significant and what to do, and the datum
+  (graphs.output.significance_report);
 - the parameters whose sigma is large because of a correlation, in words: the sigma
   inflation sqrt((R^-1)_ii) (sigma over the sigma with every other parameter known) and the
-  most correlated parameter, with the reason the two are hard to separate;
+  most correlated parameter, with the reason the two are hard to separate (by the blocks the
+  job estimates: a shared boresight only where it has a mounting block); the number of pairs
+  with |rho| above the job's threshold, apart from how many of them are listed;
 - residual RMS and mean per CCD (pixels);
 - checkpoints: mean, standard deviation and RMSE of the errors per axis and the Student
   t-test of the mean against zero (the PRISM paper, Rodrigues, Mitishita & Ferreira,
@@ -28,16 +33,19 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .jitter_report import jitter_section
+from .significance_report import prior_cells, significance_section
 from .plots import figures
 from .summaries import markdown_table
 from ..adjustment.keys import parameter_label, parse_label
+from ..adjustment.significance import PAIR_ADVICE
 from ..adjustment.statistics import chi_square_test
-from .units import shown, sigma_text
+from ..adjustment.units import shown, sigma_text
 
 # table cells aligned right: a number with an optional unit, or an interval of numbers
 _NUMBER = re.compile(r"[-+]?(\d[\d.]*|\.\d+)(e[-+]?\d+)?( [^\s]+)?|\[[-+\d., e]+\]")
 INFLATION_SHOWN = 10.0          # sigma inflation from which a parameter's correlation is explained
 EXPLAINED_MAX = 12
+CORRELATIONS_SHOWN = 20         # rows of the table of the pairs above the correlation threshold
 
 
 def verdict(passed: bool | None) -> str:
@@ -117,8 +125,10 @@ def _parameters(doc: Mapping[str, Any]) -> str:
     rows = []
     for k, e in est.items():
         v, s, ss = shown(e)
-        rows.append({"parameter": k, "mode": e["mode"], "estimate": v, "sigma": s, "sigma scaled by sigma0": ss})
-    table = markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma scaled by sigma0"))
+        rows.append({"parameter": k, "mode": e["mode"], "estimate": v, "sigma": s, "sigma scaled by sigma0": ss,
+                     **prior_cells(e)})
+    table = markdown_table(rows, ("parameter", "mode", "estimate", "sigma", "sigma scaled by sigma0", "prior",
+                                  "prior sigma", "t", "significant"))
     gloss: list[dict[str, str]] = []
     seen: set[str] = set()
     for k, e in est.items():
@@ -131,7 +141,9 @@ def _parameters(doc: Mapping[str, Any]) -> str:
                           "SI unit": e["unit"], "factor": f"{d['factor']:.6g}"})
     return ("Estimates and sigmas in the units people quote; results.json keeps every value in SI with its "
             "display unit and factor (shown = SI x factor). sigma: unscaled (a-priori sigma0 = 1); scaled: "
-            "times the a-posteriori sigma0. Fixed parameters are listed in results.json.\n\n" + table
+            "times the a-posteriori sigma0; prior: the job's a-priori value and sigma of a weighted parameter; t and "
+            "significant: the test of Parameter significance below. Fixed parameters are listed in results.json.\n\n"
+            + table
             + "\n### Glossary\n\n" + markdown_table(gloss, ("parameter", "meaning", "unit shown", "SI unit", "factor")))
 
 
@@ -145,6 +157,12 @@ REASONS = {
     "boresight and attitude": "the boresight misalignment and the platform attitude rotate the camera alike, so an "
     "image sees only their sum, and the attitudes of the passes move together with the shared boresight; passes with "
     "different attitudes and the attitude priors separate them",
+    "attitudes of two images": "the attitudes of two images rotate their rays alike, and what the images share (tie "
+    "points, the orbit arc, the camera's interior orientation) carries their common rotation from one to the other: "
+    "the data fix their difference better than each one; the control points and the attitude priors fix the rest",
+    "principal point and attitude": "a shift of the principal point (x0, y0) and a rotation of the attitude (pitch, "
+    "roll) move every image point of the camera almost alike (x0 / f is an angle): the data fix their sum; images "
+    "of different attitudes and the attitude priors separate them",
     "focal plane": "both displace the image points of the CCD almost alike along its short length; a datum choice or "
     "more varied image positions separate them",
     "time and pitch": "a line-time offset and a pitch rotation move the image almost alike along track",
@@ -161,8 +179,13 @@ def _why(a: str, b: str, est: Mapping[str, Mapping[str, Any]]) -> str | None:
         return "velocity and attitude rate"
     if kinds & POSITION and kinds & ANGLE and units == {"m", "rad"}:
         return "position and attitude"
-    if kinds == {"attitude", "mounting"} or (kinds == {"attitude"} and oa != ob):
+    if kinds == {"attitude", "mounting"}:
         return "boresight and attitude"
+    if kinds == {"attitude"} and oa != ob:         # a shared boresight only where the job estimates one
+        mounting = any(e["kind"] == "mounting" and e["mode"] != "fixed" for e in est.values())
+        return "boresight and attitude" if mounting else "attitudes of two images"
+    if kinds == {"attitude", "interior"}:
+        return "principal point and attitude"
     if kinds <= {"interior", "ccd", "focal_plane_correction"}:
         return "focal plane"
     if "time_offset" in kinds:
@@ -208,9 +231,12 @@ def _correlations(doc: Mapping[str, Any]) -> str:
         out += [f"- {key}: {REASONS[key]}." for key in dict.fromkeys(key for _, key in told)]
     strong = doc.get("correlations_above_threshold") or []
     if strong:
-        out += ["", f"Correlations above the threshold ({len(strong)}; the 20 largest):\n",
+        thr = doc.get("correlation_threshold")
+        limit = "|rho| above the job's correlation threshold" if thr is None else f"|rho| > {thr:g}"
+        listed = f"the {CORRELATIONS_SHOWN} largest shown" if len(strong) > CORRELATIONS_SHOWN else "all shown"
+        out += ["", f"{len(strong)} pair(s) of parameters with {limit}, {listed}; {PAIR_ADVICE}.\n",
                 markdown_table([{"parameter a": c["a"], "parameter b": c["b"], "rho": f"{c['rho']:+.4f}"}
-                                for c in strong[:20]], ("parameter a", "parameter b", "rho"))]
+                                for c in strong[:CORRELATIONS_SHOWN]], ("parameter a", "parameter b", "rho"))]
     return "\n".join(out) + "\n"
 
 
@@ -282,6 +308,7 @@ def _sections(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
         head += "\n" + "; ".join(f"image {k}: platform {v['platform']}, object frame {v['object_frame']}"
                                 for k, v in doc["images"].items()) + ".\n"
     out = [("Summary", head), ("Adjustment statistics", _statistics(doc)), ("Parameters", _parameters(doc)),
+           ("Parameter significance and datum", significance_section(doc)),
            ("Correlations", _correlations(doc)), ("Residuals per CCD (pixels)", _residuals(doc)),
            ("Checkpoints", _checkpoints(doc))]
     if doc.get("jitter"):
