@@ -36,7 +36,7 @@ never by inverting the whole system. The linear error at a step is
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, NotRequired, TypedDict, cast
 
 import gtsam
@@ -198,15 +198,12 @@ class PointSchur:
         """The observation groups (_build), made by the first linearize."""
         return cast(list[Group], self._groups)
 
-    def linearize(self, values: gtsam.Values) -> SchurSystem:
-        """The SchurSystem at `values`."""
+    def group_rows(self, values: gtsam.Values) -> Iterator[tuple[Group, np.ndarray, np.ndarray, np.ndarray]]:
+        """Per observation group, in `groups` order: (group, A_p (n, 2, 3), A_c (n, 2, q), b (n, 2)),
+        the whitened (and, under a robust kernel, reweighted) rows of its observations at
+        `values`: A = J / sigma, b = -r / sigma (module docstring)."""
         if self._groups is None:
             self._build()
-        n = len(self.point_keys)
-        U, gp = np.zeros((n, 3, 3)), np.zeros((n, 3))
-        V, gc = np.zeros((self.nc, self.nc)), np.zeros(self.nc)
-        base = 0.0
-        W: list[np.ndarray] = []
         for bi, b in enumerate(self.batches):
             r, (Ji, family, Jp, Jk) = b.evaluate(values)
             w = observation_weights(b, values, self.robust)
@@ -219,17 +216,27 @@ class PointSchur:
                 if Jk is not None:                   # the 4 support knots, in knot_keys order
                     parts += [Jk[rows][:, :, 3 * s + b.knot_index] for s in range(4)]
                 Ac = (np.concatenate(parts, axis=2) if parts else np.zeros((rows.size, 2, 0))) * wr
-                Ap = Jp[rows] * wr
-                bb = -r[rows] * w[rows, None]
-                base += 0.5 * float(np.sum(bb * bb))
-                cols = g["cols"]
-                A2 = _mat(Ac)
-                V.reshape(-1)[g["block"]] += (A2.T @ A2).ravel()
-                gc[cols] += A2.T @ bb.ravel()
-                ApT = Ap.transpose(0, 2, 1)
-                _add_rows(U, g["p"], ApT @ Ap)
-                _add_rows(gp, g["p"], (ApT @ bb[:, :, None])[:, :, 0])
-                W.append(ApT @ Ac)
+                yield g, Jp[rows] * wr, Ac, -r[rows] * w[rows, None]
+
+    def linearize(self, values: gtsam.Values) -> SchurSystem:
+        """The SchurSystem at `values`."""
+        if self._groups is None:
+            self._build()
+        n = len(self.point_keys)
+        U, gp = np.zeros((n, 3, 3)), np.zeros((n, 3))
+        V, gc = np.zeros((self.nc, self.nc)), np.zeros(self.nc)
+        base = 0.0
+        W: list[np.ndarray] = []
+        for g, Ap, Ac, bb in self.group_rows(values):
+            base += 0.5 * float(np.sum(bb * bb))
+            cols = g["cols"]
+            A2 = _mat(Ac)
+            V.reshape(-1)[g["block"]] += (A2.T @ A2).ravel()
+            gc[cols] += A2.T @ bb.ravel()
+            ApT = Ap.transpose(0, 2, 1)
+            _add_rows(U, g["p"], ApT @ Ap)
+            _add_rows(gp, g["p"], (ApT @ bb[:, :, None])[:, :, 0])
+            W.append(ApT @ Ac)
         linear = self.priors.linearize(values)
         for i in range(linear.size()):
             factor = linear.at(i)
@@ -426,3 +433,54 @@ class SchurSystem:
                 _add_rows(C, p, T)
         idx = np.array([self.schur.pindex[int(k)] for k in point_keys], dtype=np.int64)
         return C[idx]
+
+    def observation_cofactors(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Per batch, in batch row order: (H (n, 2, 2), e (n, 2)) of every observation, H_i =
+        A_i Sigma_i A_i' the whitened observation's part of the hat matrix A Sigma A' (unscaled,
+        undamped) and e_i = -b_i its whitened residual, so that the observation's block of the
+        redundancy matrix is I - H_i (analysis.reliability). Sigma_i is the joint covariance of
+        the observation's point p and its own non-point columns c (module docstring):
+
+            Sigma_pp = C_pp,  Sigma_pc = -U_p^-1 sum_j W_j S^-1[cols_j, c],  Sigma_cc = S^-1[c, c]
+
+        (j over the observations of p), batched like point_covariances over the pairs of
+        observations of a common point, never one query per point."""
+        Uinv, Y, _, _, _ = self.undamped()
+        groups, schur = self.schur.groups, self.schur
+        C = self.point_covariances(schur.point_keys)
+        Sinv = self._inverse() if schur.nc else np.zeros((0, 0))
+        X = [np.zeros((g["rows"].size, 3, g["cols"].size)) for g in groups]     # Sigma_pc[:, c] per row
+        if schur.nc:
+            for g, h, i, j in schur.pairs:
+                cg, ch = groups[g]["cols"], groups[h]["cols"]
+                if i is None:
+                    X[g] -= Y[g] @ Sinv[np.ix_(cg, cg)]
+                    continue
+                _add_rows(X[h], j, -(Y[g][i] @ Sinv[np.ix_(cg, ch)]))
+                if g != h:
+                    _add_rows(X[g], i, -(Y[h][j] @ Sinv[np.ix_(ch, cg)]))
+        H = [np.zeros((len(b.point_keys), 2, 2)) for b in schur.batches]
+        e = [np.zeros((len(b.point_keys), 2)) for b in schur.batches]
+        for n, (g, Ap, Ac, bb) in enumerate(schur.group_rows(self.values)):
+            cg = g["cols"]
+            T = Ap @ X[n] @ Ac.transpose(0, 2, 1)
+            Hg = Ap @ C[g["p"]] @ Ap.transpose(0, 2, 1) + T + T.transpose(0, 2, 1)
+            if cg.size:
+                Hg += Ac @ Sinv[np.ix_(cg, cg)] @ Ac.transpose(0, 2, 1)
+            H[g["batch"]][g["rows"]] = Hg
+            e[g["batch"]][g["rows"]] = -bb
+        return H, e
+
+    def prior_redundancy(self) -> float:
+        """Sum over the prior factors of their redundancy numbers, rows - trace(A Sigma A')
+        (Sigma the joint covariance of the factor's keys: C_pp of a GCP's survey prior, S^-1
+        of non-point keys), the share of the priors in the adjustment's redundancy."""
+        C = self.point_covariances(self.schur.point_keys)
+        linear = self.schur.priors.linearize(self.values)
+        r = 0.0
+        for i in range(linear.size()):
+            A, _ = linear.at(i).jacobian()
+            keys = [int(k) for k in linear.at(i).keys()]
+            S = C[self.schur.pindex[keys[0]]] if len(keys) == 1 and keys[0] in self.schur.pindex else self.covariance(keys)
+            r += A.shape[0] - float(np.trace(A @ S @ A.T))
+        return r

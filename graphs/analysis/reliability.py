@@ -14,7 +14,9 @@ those variables,
 and sum_i r_i = rows - unknowns = the redundancy of the adjustment. Only the joint
 marginals of each factor's variables are needed: they are read from the QR Bayes tree of
 the solution's linearization (one query per ground point, with all non-point blocks, which
-also serves the external reliability), never from a dense inverse.
+also serves the external reliability), never from a dense inverse. With the structured solver (adjustment.schur: every strip job)
+the same blocks come from its batched joint covariances of each observation's point and own
+non-point blocks (SchurSystem.observation_cofactors), with no query per point.
 
 Tests per image observation (2 rows; whitened residual e_i, so v_i = -e_i):
 - Baarda's w-test, sigma0 known (= 1): T_i = e_i' M_i^-1 e_i ~ chi2(2) under H0; per
@@ -23,8 +25,10 @@ Tests per image observation (2 rows; whitened residual e_i, so v_i = -e_i):
   (exact); per coordinate tau_ij = e_ij / (s0 sqrt(M_i,jj)) with critical value
   c = sqrt(r) t / sqrt(r - 1 + t^2), t = t(r - 1; 1 - alpha/2).
 - Data snooping: solve, test every observation, remove the one with the largest statistic
-  if it exceeds the critical value, re-solve (the job without that measurement, through the
-  caller's solver: orient_image or calibrate), repeat.
+  (the larger |w|, or |tau|, of its two coordinates) if it exceeds the critical value of the
+  one-dimensional test (|w| > 3.29 at alpha = 0.001), re-solve (the Adjustment without that
+  measurement, re-assembled by the one assembler), repeat; a tie point left in one image is
+  dropped with a note.
 
 Internal reliability: the minimal detectable blunder (MDB) of coordinate j of observation
 i at level alpha0 (one-dimensional test) and power beta0 is
@@ -44,13 +48,16 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, TypeVar, cast
+from typing import TYPE_CHECKING, cast
 
 import gtsam
 import numpy as np
 from scipy import stats
 
-from ..adjustment.result import AdjustmentResult
+from ..adjustment.result import AdjustmentResult, solve_adjustment
+from ..adjustment.assembler import assemble
+from ..adjustment.problem import Adjustment
+from ..adjustment.schur import SchurSystem
 from ..adjustment.variables import Solution
 from ..adjustment.checkpoints import Checkpoints
 from ..adjustment.covariance import joint_covariance
@@ -65,8 +72,6 @@ from ..builders.calibration import CalibrationJob
 
 if TYPE_CHECKING:
     from ..builders.orientation import OrientationJob
-
-Job = TypeVar("Job", "OrientationJob", "CalibrationJob")
 
 
 @dataclass
@@ -158,11 +163,13 @@ class ObservationTests:
     """Per image observation (arrays in observation_factors order): image name, measurement
     row, redundancy number r (of 2), per-coordinate redundancy (n, 2), whitened residual
     e (n, 2), w (n, 2) and tau (n, 2), the 2-D statistics T_w ~ chi2(2) and T_tau / v'Pv ~
-    Beta(1, (r-2)/2) with their p-values, and the critical values used."""
+    Beta(1, (r-2)/2) with their p-values, the critical values used, the priors' share of the
+    redundancy (sum of the prior factors' redundancy numbers) and the minimal detectable
+    blunder per coordinate at (alpha, power 0.8) [px]. Coordinates: column 0 is x (along
+    track, the image line), column 1 is y (across track, the image column)."""
 
     images: list[str]
     rows: np.ndarray
-    factor_index: np.ndarray
     r: np.ndarray
     r_xy: np.ndarray
     e: np.ndarray
@@ -177,13 +184,23 @@ class ObservationTests:
     critical_T: float
     critical_w: float
     critical_tau: float
-    factors: list[FactorRedundancy] | None = None   # the FactorRedundancy of each observation
+    prior_redundancy: float
+    mdb_px: np.ndarray
+    factors: list[FactorRedundancy] | None = None   # the FactorRedundancy of each observation (Bayes-tree path)
 
     def flagged(self, test: str = "w") -> np.ndarray:
         """Indices whose 2-D statistic exceeds its critical value (test "w": sigma0 known,
         "tau": sigma0 unknown)."""
         p = self.p_w if test == "w" else self.p_tau
         return np.flatnonzero(p < self.alpha)
+
+    def largest(self, test: str = "w") -> tuple[np.ndarray, float]:
+        """(max over the two coordinates of |w| (test "w") or |tau| ("tau") per observation,
+        the critical value of that one-dimensional test at level alpha)."""
+        if test not in ("w", "tau"):
+            raise ValueError(f"test must be 'w' or 'tau', got {test!r}")
+        z = self.w if test == "w" else self.tau
+        return np.max(np.abs(z), axis=1), self.critical_w if test == "w" else self.critical_tau
 
 
 def tau_critical(redundancy: int, alpha: float) -> float:
@@ -192,29 +209,57 @@ def tau_critical(redundancy: int, alpha: float) -> float:
     return float(np.sqrt(redundancy) * t / np.sqrt(redundancy - 1 + t * t))
 
 
+def observation_blocks(solution: Solution, factors: list[FactorRedundancy] | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, float, float, list[FactorRedundancy] | None]:
+    """(M (n, 2, 2), e (n, 2), v'Pv, the priors' redundancy share, the observations'
+    FactorRedundancy or None) of the image observations in batch order (module docstring).
+    With the structured system (schur.SchurSystem, every strip) M = I - H from its batched
+    joint covariances of each observation's point and own blocks
+    (SchurSystem.observation_cofactors); otherwise (or with `factors` given) from the Bayes tree
+    (factor_redundancies)."""
+    system = solution.system
+    if factors is None and isinstance(system, SchurSystem):
+        H, e = system.observation_cofactors()
+        M = np.eye(2) - (np.concatenate(H) if H else np.zeros((0, 2, 2)))
+        return M, (np.concatenate(e) if e else np.zeros((0, 2))), 2.0 * system.base, system.prior_redundancy(), None
+    factors = factors if factors is not None else factor_redundancies(solution)
+    by_index = {f.index: f for f in factors}
+    obs = {i for _, _, i in observation_factors(solution)}
+    frs = [by_index[i] for i in sorted(obs)]
+    prior = float(sum(f.r for f in factors if f.index not in obs))
+    return (np.array([f.M for f in frs]).reshape(-1, 2, 2), np.array([f.e for f in frs]).reshape(-1, 2),
+            float(sum(f.e @ f.e for f in factors)), prior, frs)
+
+
+def mdb_px(r_xy: np.ndarray, sigma_px: np.ndarray, alpha0: float = 0.001, power: float = 0.8) -> np.ndarray:
+    """Baarda's minimal detectable blunder [px] per coordinate, delta0 sigma / sqrt(r) (module
+    docstring), of redundancy numbers r_xy (n, 2) and a-priori sigmas sigma_px (n,)."""
+    return delta0(alpha0, power) / np.sqrt(np.maximum(r_xy, 1e-12)) * sigma_px[:, None]
+
+
 def observation_tests(solution: Solution, alpha: float = 0.001,
                       factors: list[FactorRedundancy] | None = None) -> ObservationTests:
     """Baarda's w-test and Pope's tau-test of every image observation at level alpha
-    (per observation; see module docstring)."""
-    factors = factors if factors is not None else factor_redundancies(solution)
-    by_index = {f.index: f for f in factors}
-    obs = observation_factors(solution)
-    red = int(round(sum(f.r for f in factors)))
-    vtpv = float(sum(f.e @ f.e for f in factors))
+    (per observation; see module docstring), and its MDB at level alpha, power 0.8."""
+    M, e, vtpv, prior, frs = observation_blocks(solution, factors)
+    red = int(round(float(np.trace(M, axis1=1, axis2=2).sum()) + prior))
     if red <= 2:
         raise ValueError(f"redundancy {red}: too small for observation tests")
-    frs = [by_index[i] for _, _, i in obs]
-    M = np.array([f.M for f in frs]).reshape(-1, 2, 2)
-    e = np.array([f.e for f in frs]).reshape(-1, 2)
-    T = np.array([ei @ np.linalg.solve(Mi, ei) if np.linalg.det(Mi) > 1e-12 else 0.0 for ei, Mi in zip(e, M)])
+    det = np.linalg.det(M)
+    ok = det > 1e-12
+    T = np.zeros(len(e))
+    T[ok] = np.einsum("ni,ni->n", e[ok], np.linalg.solve(M[ok], e[ok][:, :, None])[:, :, 0])
     dM = np.maximum(np.diagonal(M, axis1=1, axis2=2), 1e-300)
     s0 = np.sqrt(vtpv / red)
     w = e / np.sqrt(dM)
+    sig_obs = np.concatenate([batch.sigma / batch.pixel_size for _, batch, _ in solution.batches])
     return ObservationTests(
-        [n for n, _, _ in obs], np.array([r for _, r, _ in obs], int), np.array([i for _, _, i in obs], int),
+        [n for n, b, _ in solution.batches for _ in range(len(b.point_keys))],
+        np.concatenate([rows for _, _, rows in solution.batches]).astype(int),
         np.trace(M, axis1=1, axis2=2), dM, e, w, w / s0, T, stats.chi2.sf(T, 2),
         stats.beta.sf(np.minimum(T / vtpv, 1.0), 1.0, (red - 2) / 2.0), red, vtpv, alpha,
-        float(stats.chi2.isf(alpha, 2)), float(stats.norm.isf(alpha / 2)), tau_critical(red, alpha), frs)
+        float(stats.chi2.isf(alpha, 2)), float(stats.norm.isf(alpha / 2)), tau_critical(red, alpha), prior,
+        mdb_px(dM, sig_obs, alpha), frs)
 
 
 def delta0(alpha0: float = 0.001, power: float = 0.8) -> float:
@@ -243,7 +288,9 @@ class Reliability:
 
 def reliability(solution: Solution, alpha0: float = 0.001, power: float = 0.8,
                 tests: ObservationTests | None = None) -> Reliability:
-    """Internal and external reliability of every image observation (module docstring)."""
+    """Internal and external reliability of every image observation (module docstring); the
+    external part reads each observation's FactorRedundancy (the Bayes tree: factor_redundancies
+    when `tests` came from the structured system)."""
     tests = tests or observation_tests(solution, alpha0)
     d0 = delta0(alpha0, power)
     nonpoint = [int(k) for k in solution.variables.keys]
@@ -252,11 +299,12 @@ def reliability(solution: Solution, alpha0: float = 0.001, power: float = 0.8,
     sig_obs = np.concatenate([batch.sigma / batch.pixel_size for _, batch, _ in solution.batches])
     n = len(tests.rows)
     r_xy = np.maximum(tests.r_xy, 1e-12)
-    mdb = d0 / np.sqrt(r_xy) * sig_obs[:, None]
+    mdb = mdb_px(tests.r_xy, sig_obs, alpha0, power)
     dbar = d0 * np.sqrt(np.maximum(1 - r_xy, 0) / r_xy)
     eff, shift = np.zeros((n, 2)), np.zeros((n, 2))
     worst: list[tuple[str, ...]] = []
-    for i, f in enumerate(cast(list[FactorRedundancy], tests.factors)):     # observation_tests gives them
+    frs = tests.factors if tests.factors is not None else observation_blocks(solution, factor_redundancies(solution))[4]
+    for i, f in enumerate(cast(list[FactorRedundancy], frs)):     # the Bayes-tree path gives them
         pair = []
         for j in range(2):
             nab = np.zeros(2)
@@ -275,73 +323,97 @@ def reliability(solution: Solution, alpha0: float = 0.001, power: float = 0.8,
 
 # --- data snooping --------------------------------------------------------------------
 
-def without_measurements(job: Job, removals: Mapping[str, Collection[int]]) -> Job:
-    """A copy of `job` (orientation.OrientationJob or calibration.CalibrationJob) without
-    the measurement rows in removals = {image name: set of rows}. An orientation GCP left
-    without any measurement is dropped from the GCPs (it can no longer be used)."""
-    def drop(m: ImageMeasurements, rows: Collection[int]) -> ImageMeasurements:
-        return m.rows([k for k in range(len(m.point_ids)) if k not in rows])
-    if isinstance(job, CalibrationJob):
-        images = [dataclasses.replace(img, measurements=drop(img.measurements, removals.get(img.name, set())))
-                  for img in job.images]
-        return dataclasses.replace(job, images=images)
-    rows = set().union(*removals.values()) if removals else set()
-    m = drop(job.measurements, rows)
-    seen = set(m.point_ids)
-    return dataclasses.replace(job, measurements=m, gcp_ids=[p for p in job.gcp_ids if p in seen])
+def without_measurements(adj: Adjustment, removals: Mapping[str, Collection[int]]
+                         ) -> tuple[Adjustment, list[str], dict[str, list[int]]]:
+    """(a copy of `adj` without the measurement rows in removals = {image name: rows}, notes,
+    {image name: the original rows it keeps, in order}).
+    A tie point left in fewer than two images cannot be intersected: its remaining rows are
+    dropped too, with a note; a GCP left without a measurement drops out of the adjustment
+    (assembler: only measured GCPs enter), with a note."""
+    keep = {img.name: [r for r in range(len(img.measurements.point_ids)) if r not in removals.get(img.name, ())]
+            for img in adj.images}
+    known = set(adj.gcp_ids) | set(adj.check_ids)
+    images_of: dict[str, set[str]] = {}
+    for img in adj.images:
+        for r in keep[img.name]:
+            images_of.setdefault(img.measurements.point_ids[r], set()).add(img.name)
+    removed = {img.measurements.point_ids[r] for img in adj.images for r in removals.get(img.name, ())}
+    lonely = sorted(p for p in removed if p not in known and len(images_of.get(p, ())) == 1)
+    notes = [f"tie point {p} is left in one image ({next(iter(images_of[p]))}): its remaining observations are "
+             f"dropped, a tie point needs two or more images" for p in lonely]
+    notes += [f"GCP {p} has no observation left: it is no longer in the adjustment"
+              for p in sorted(removed) if p in adj.gcp_ids and p not in images_of]
+    gone = set(lonely)
+    kept = {img.name: [r for r in keep[img.name] if img.measurements.point_ids[r] not in gone] for img in adj.images}
+    images = [dataclasses.replace(img, measurements=img.measurements.rows(kept[img.name])) for img in adj.images]
+    return dataclasses.replace(adj, images=images), notes, kept
+
+
+@dataclass
+class Rejection:
+    """An observation removed by data snooping: image, point, measurement row of the job's
+    image (the ORIGINAL row), CCD, column, line [px], its largest |w| (or |tau|) and the
+    critical value it exceeded, at solve number `solve` (1: the first solve)."""
+
+    image_id: str
+    point_id: str
+    row: int
+    ccd: int
+    column: float
+    line: float
+    statistic: float
+    critical: float
+    solve: int
 
 
 @dataclass
 class Snooping:
-    """Outcome of iterative data snooping: the final result, the rejected observations
-    [(image name, measurement row of the ORIGINAL job, statistic, p-value)], the final
-    tests and the number of solves."""
+    """Outcome of iterative data snooping: the final result and tests, the rejected
+    observations in order, the notes on points dropped with them, the number of solves and
+    the chi-square verdict of each solve (chi2.passed, sigma0^2)."""
 
     result: AdjustmentResult
-    rejected: list[tuple[str, int, float, float]]
+    rejected: list[Rejection]
     tests: ObservationTests
     solves: int
+    notes: list[str]
+    chi2: list[tuple[bool, float]]
+    test: str
 
 
-def data_snooping(job: Job, solve: Callable[[Job], AdjustmentResult], alpha: float = 0.001, test: str = "w",
-                  max_rejections: int | None = None) -> Snooping:
-    """Iterative rejection of the worst observation with re-solve (module docstring).
+def _solve(adj: Adjustment) -> AdjustmentResult:
+    return solve_adjustment(assemble(adj))
 
-    solve: orient_image or calibrate (any function job -> result with .solution).
-    test: "w" (Baarda, sigma0 known) or "tau" (Pope, sigma0 unknown). Observations are
-    removed one at a time, the largest 2-D statistic first, while its p-value < alpha."""
-    if test not in ("w", "tau"):
-        raise ValueError(f"test must be 'w' or 'tau', got {test!r}")
+
+def data_snooping(adj: Adjustment, solve: Callable[[Adjustment], AdjustmentResult] = _solve, alpha: float = 0.001,
+                  test: str = "w", max_rejections: int | None = None) -> Snooping:
+    """Iterative data snooping (Baarda 1968) of an Adjustment: solve (`solve`: Adjustment ->
+    AdjustmentResult, default assemble + solve_adjustment), test every image observation,
+    remove the one with the largest statistic if it exceeds the critical value, re-solve
+    (the adjustment re-assembled from the original without every removed row,
+    without_measurements), repeat. test "w": Baarda's w, sigma0 known; "tau": Pope's tau,
+    sigma0 unknown; the statistic of an observation is the larger of its two coordinates',
+    the critical value that of the one-dimensional test at level alpha (|w| > 3.29 at 0.001)."""
     removed: dict[str, set[int]] = {}
-    # map rows of the current job back to the original job's rows, per image
-    original: dict[str, np.ndarray | None] = {}
-    current = job
-    rejected: list[tuple[str, int, float, float]] = []
-    solves = 0
+    meas = {img.name: img.measurements for img in adj.images}
+    current, notes, kept = adj, [], {name: list(range(len(m.point_ids))) for name, m in meas.items()}
+    rejected: list[Rejection] = []
+    chi2: list[tuple[bool, float]] = []
     while True:
         result = solve(current)
-        solves += 1
+        chi2.append((bool(result.chi2.passed), float(result.chi2.sigma0_sq)))
         t = observation_tests(cast(Solution, result.solution), alpha)    # a solver's result carries its solution
-        p = t.p_w if test == "w" else t.p_tau
-        k = int(np.argmin(p))
-        if p[k] >= alpha or (max_rejections is not None and len(rejected) >= max_rejections):
-            return Snooping(result, rejected, t, solves)
-        name, row = t.images[k], int(t.rows[k])
-        rows_map = original.setdefault(name, None)
-        orig_row = row if rows_map is None else rows_map[row]
-        rejected.append((name, orig_row, float(t.T[k]), float(p[k])))
-        removed.setdefault(name, set()).add(orig_row)
-        # rebuild from the original job so row maps stay simple
-        current = without_measurements(job, removed)
-        for img_name, gone in removed.items():
-            n_all = _n_rows(job, img_name)
-            original[img_name] = np.array([r for r in range(n_all) if r not in gone])
-
-
-def _n_rows(job: OrientationJob | CalibrationJob, name: str) -> int:
-    if isinstance(job, CalibrationJob):
-        return len(next(img for img in job.images if img.name == name).measurements.point_ids)
-    return len(job.measurements.point_ids)
+        z, crit = t.largest(test)
+        k = int(np.argmax(z))
+        if z[k] <= crit or (max_rejections is not None and len(rejected) >= max_rejections):
+            return Snooping(result, rejected, t, len(chi2), notes, chi2, test)
+        name = t.images[k]
+        orig = kept[name][int(t.rows[k])]
+        m = meas[name]
+        rejected.append(Rejection(name, m.point_ids[orig], orig, int(m.ccd[orig]), float(m.C[orig]), float(m.L[orig]),
+                                  float(z[k]), crit, len(chi2)))
+        removed.setdefault(name, set()).add(orig)
+        current, notes, kept = without_measurements(adj, removed)
 
 
 # --- robust estimation ----------------------------------------------------------------
