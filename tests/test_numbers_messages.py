@@ -215,7 +215,7 @@ def test_report_on_residuals_with_bad_numbers(damaged, capsys):
     lines[2] = lines[2].rsplit(",", 1)[0] + ",oops"
     (damaged / "residuals.csv").write_text("\n".join(lines))
     code, _, err = run(["report", str(damaged), "-q"], capsys)
-    assert code == 2 and "residuals.csv, line 3: column 'vy_px': 'oops' is not a number" in err
+    assert code == 2 and "residuals.csv, line 3: column 'weight': 'oops' is not a number" in err
 
 
 def test_report_on_header_only_residuals(damaged, capsys):

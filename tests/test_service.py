@@ -133,7 +133,7 @@ def test_run_orientation_results(orientation):
         assert e["sigma_scaled"] == pytest.approx(e["sigma"] * np.sqrt(st["sigma0_sq"]), rel=1e-9)
     res = rows(out / "residuals.csv")
     assert len(res) == 14 and {x["image_id"] for x in res} == {"nadir"}
-    v = np.array([[float(x["vx_px"]), float(x["vy_px"])] for x in res])
+    v = np.array([[float(x["v_line_px"]), float(x["v_column_px"])] for x in res])
     assert np.sqrt(np.mean(v[:, 0] ** 2)) == pytest.approx(ref.rmse_x / ref.pixel_size, rel=1e-4)
     cps = rows(out / "checkpoints.csv")
     assert len(cps) == 9

@@ -26,6 +26,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pbcal.scenarios.outputs import hold_output
     from ..adjustment.result import solve_adjustment
     from ..adjustment.assembler import assemble
+    from ..analysis.reliability import data_snooping
     from ..adjustment.optimizer import Iteration, OptimizationError
     from ..history.store import priors_note, run_history, write_and_record
     from ..jobs import JobError, load_job
@@ -49,7 +50,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  {it.seconds:.2f} s")
 
         try:
-            result = solve_adjustment(assemble(loaded.adjustment), loaded.lm, progress)
+            snooping = data_snooping(loaded.adjustment, lambda adj: solve_adjustment(
+                assemble(adj), loaded.lm, progress)) if loaded.snooping else None
+            result = snooping.result if snooping else solve_adjustment(assemble(loaded.adjustment), loaded.lm,
+                                                                        progress)
         except OptimizationError:
             raise
         except ValueError as exc:
@@ -58,11 +62,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise JobError(loaded.path, None, exc.args[0] if exc.args else str(exc)) from None
     seconds = time.perf_counter() - t0
     doc, rid = write_and_record(db, loaded.sensor, lambda: write_result_folder(
-        loaded.output, loaded, result, seconds, overwrite=args.force), loaded.output,
+        loaded.output, loaded, result, seconds, overwrite=args.force, snooping=snooping), loaded.output,
         on_reserved=lambda r: loaded.history.update(run_id=r))
     st = doc["statistics"]
+    if snooping:
+        _say(args, f"data snooping: {snooping.solves} solve(s), removed {len(snooping.rejected)} observation(s)"
+             + "".join(f"; {r.point_id} in {r.image_id} (w {r.statistic:.2f})" for r in snooping.rejected))
     _say(args, f"solved in {seconds:.2f} s, {len(result.iterations)} iterations: sigma0^2 {st['sigma0_sq']:.4f}, "
-         f"chi-square {verdict(st['chi2_pass'])}; wrote {loaded.output}")
+         f"chi-square {verdict(st['chi2_pass'], doc)}; wrote {loaded.output}")
     if db is not None:
         for note in db.notes:
             _say(args, f"history: {note}")

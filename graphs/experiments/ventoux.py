@@ -306,7 +306,7 @@ def ventoux_figure(placed: list[PlacedImage], res: AdjustmentResult) -> str:
         mine: list[dict[str, Any]] = [r for r in rows if r["image_id"] == p.iid]
         c = np.array([r["column"] for r in mine]) - p.image.origin[0]
         l_ = np.array([r["line"] for r in mine]) - p.image.origin[1]
-        v_line, v_col = np.array([r["vx_px"] for r in mine]), np.array([r["vy_px"] for r in mine])   # RPC: (line, column)
+        v_line, v_col = np.array([r["v_line_px"] for r in mine]), np.array([r["v_column_px"] for r in mine])   # RPC: (line, column)
         ax.imshow(_stretched(p.image.pixels.astype(float)), cmap="gray", interpolation="nearest")
         ax.plot(c, l_, "o", ms=3, mfc="none", mec="yellow", label=f"tie points ({len(mine)})")
         ax.quiver(c, l_, v_col, v_line, color="red", angles="xy", scale_units="xy", scale=1.0 / ARROW_SCALE,

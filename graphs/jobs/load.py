@@ -45,7 +45,8 @@ from .jitter import jitter_of
 from .images import (arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
                          read_rpc_of, rpc_of, source_of)
 from .inputs import GroundInput, check_ground_near, measurements_per_image, read_ground_files, read_observation_files
-from .schema import KINDS, TABLES, Doc, JobError, parse_document, rel_path, solver_of, spec, state_bounds
+from .schema import (KINDS, TABLES, Doc, JobError, parse_document, rel_path, snooping_of, solver_of, spec,
+                     state_bounds)
 from .terrain import MatchingOptions, dem_of, matching_of
 from ..adjustment.optimizer import LMParams
 from ..builders.orientation import Metadata, OrientationJob, initial_blocks, orientation_adjustment
@@ -87,6 +88,7 @@ class LoadedJob:
     matching: MatchingOptions = field(default_factory=MatchingOptions)    # [matching]
     image_files: dict[str, str] = field(default_factory=dict)   # image id -> its pixels (`image`)
     chips: dict[str, tuple[str, tuple[str, int]]] = field(default_factory=dict)   # point id -> (chip file, its CSV row)
+    snooping: bool = False          # [solver] snooping: iterative data snooping in `pbcal run`
 
     def run_history(self) -> dict[str, Any] | None:
         """results.json run.history: the database of a calibration run (its priors and its
@@ -208,6 +210,7 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
     ground = GroundPoints(list(gin.ids), gin.X, gin.sigma)
 
     lm, robust = solver_of(doc, d)
+    snooping = snooping_of(doc, d)
     out = doc.table(d.get("output", {}), "output", TABLES["[output]"])
     folder = output or os.path.join(base, os.path.expanduser(doc.get(out, "folder", "output", str, required=False,
                                                                       default=f"{name}-result")))
@@ -233,7 +236,7 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
     return LoadedJob(kind, path, name, parts["sensor"], job, lm, folder, ids, list(gin.ids), gin.X, roles,
                      hasher.hexdigest(), adjustment, files, hist, priors, products, planned,
                      None if terrain is None else terrain[0], matching, image_files,
-                     {p: (f, gin.origin(p)) for p, f in gin.chips.items()})
+                     {p: (f, gin.origin(p)) for p, f in gin.chips.items()}, snooping=snooping)
 
 
 def _centre_measurements(camera: Camera, ids: Sequence[str]) -> ImageMeasurements:

@@ -63,7 +63,7 @@ TABLES = {
     "[images.jitter]": {"knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "axes"},
     "[[observations]]": {"file", "pixel_origin"},
     "[[ground_control]]": {"file", "crs", "axis_order"},
-    "[solver]": set(SOLVER_KEYS) | {"robust"},
+    "[solver]": set(SOLVER_KEYS) | {"robust", "snooping"},
     "[solver.robust]": {"kernel", "c"},
     "[output]": {"folder", "correlation_threshold"},
     "[history]": {"database", "record"},
@@ -443,3 +443,14 @@ def solver_of(doc: Doc, d: Mapping[str, Any]) -> tuple[LMParams, gtsam.noiseMode
     return LMParams(**kw), robust
 
 
+
+
+def snooping_of(doc: Doc, d: Mapping[str, Any]) -> bool:
+    """[solver] snooping (default false): iterative data snooping in `pbcal run`
+    (graphs.analysis.reliability.data_snooping); a least-squares test, so not with a robust kernel."""
+    s = doc.table(d.get("solver", {}), "solver", TABLES["[solver]"])
+    snooping = bool(doc.get(s, "snooping", "solver", bool, required=False, default=False))
+    if snooping and "robust" in s:
+        raise doc.err("solver.snooping", "data snooping tests a least-squares solve; it does not go with "
+                      "[solver] robust (use one or the other)")
+    return snooping

@@ -11,6 +11,9 @@
   inflation sqrt((R^-1)_ii) (sigma over the sigma with every other parameter known) and the
   most correlated parameter, with the reason the two are hard to separate;
 - residual RMS and mean per CCD (pixels);
+- the suspect observations of Baarda's w-test (|w| > 3.29), what data snooping removed and
+  what a robust kernel down-weighted (graphs.output.blunders); the chi-square verdict names
+  the suspect observation with the largest |w|;
 - checkpoints: mean, standard deviation and RMSE of the errors per axis and the Student
   t-test of the mean against zero (the PRISM paper, Rodrigues, Mitishita & Ferreira,
   "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma", Eq. 24);
@@ -27,6 +30,7 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from .blunders import blunder_sections, suspect_words
 from .jitter_report import jitter_section
 from .plots import figures
 from .summaries import markdown_table
@@ -40,9 +44,11 @@ INFLATION_SHOWN = 10.0          # sigma inflation from which a parameter's corre
 EXPLAINED_MAX = 12
 
 
-def verdict(passed: bool | None) -> str:
-    """The chi-square verdict; None (a robust solve: sigma0^2 is not chi-square distributed) is n/a."""
-    return "n/a (robust kernel)" if passed is None else "pass" if passed else "FAIL"
+def verdict(passed: bool | None, doc: Mapping[str, Any] | None = None) -> str:
+    """The chi-square verdict; None (a robust solve: sigma0^2 is not chi-square distributed) is n/a;
+    with the results document `doc`, followed by the suspect observation (the largest |w| over
+    the critical value, graphs.output.blunders) when there is one."""
+    return ("n/a (robust kernel)" if passed is None else "pass" if passed else "FAIL") + suspect_words(doc or {})
 
 
 def _prior_fit(sigma0_sq: object, redundancy: object) -> str:
@@ -105,7 +111,7 @@ def _statistics(doc: Mapping[str, Any]) -> str:
          "a-priori sigma0 = 1"),
         ("95 % interval of sigma0", "[{:.4f}, {:.4f}]".format(*st["sigma0_band_95"]),
          "sqrt(chi2(r) 2.5 % and 97.5 % quantiles / r); v'Pv in [{:.3f}, {:.3f}]".format(*st["chi2_band_95"])),
-        ("chi-square test", verdict(st["chi2_pass"]), _chi2_words(st)),
+        ("chi-square test", verdict(st["chi2_pass"], doc), _chi2_words(st)),
         ("condition number", f"{st['condition_number']:.3g}", "of the column-normalised Jacobian"),
         ("iterations", len(doc["iterations"]), "Levenberg-Marquardt"),
     ]
@@ -284,6 +290,7 @@ def _sections(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
     out = [("Summary", head), ("Adjustment statistics", _statistics(doc)), ("Parameters", _parameters(doc)),
            ("Correlations", _correlations(doc)), ("Residuals per CCD (pixels)", _residuals(doc)),
            ("Checkpoints", _checkpoints(doc))]
+    out += blunder_sections(doc)
     if doc.get("jitter"):
         out.append(("Jitter", jitter_section(doc)))
     if doc.get("flags") is not None:

@@ -71,7 +71,7 @@ def residual_vectors(doc: Mapping[str, Any], residuals: Sequence[Mapping[str, An
     fig, ax = plt.subplots(figsize=(10, 6.5))
     C = np.array([r["column"] for r in residuals])
     L = np.array([r["line"] for r in residuals])
-    v = np.array([(r["vy_px"], r["vx_px"]) for r in residuals])      # across = along columns, along = lines
+    v = np.array([(r["v_column_px"], r["v_line_px"]) for r in residuals])      # across = along columns, along = lines
     images = [r["image_id"] for r in residuals]
     k, arrows = _vectors(ax, C, L, v, images, max(np.ptp(C), np.ptp(L), 1.0), "px", y_down=True)
     kinds = _kinds(doc)
@@ -137,14 +137,14 @@ def residual_distribution(residuals: Sequence[Mapping[str, Any]]) -> str:
     fig = plt.figure(figsize=(max(9, 2.6 * n), 8.5), layout="constrained")
     grid = fig.add_gridspec(3, max(n, 2), height_ratios=(1.1, 1, 1))
     top = [fig.add_subplot(grid[0, : max(n, 2) // 2]), fig.add_subplot(grid[0, max(n, 2) // 2:])]
-    for ax, key, label in zip(top, ("vx_px", "vy_px"), ("x (along track)", "y (across track)")):
+    for ax, key, label in zip(top, ("v_line_px", "v_column_px"), ("x (along track)", "y (across track)")):
         data = [[r[key] for r in residuals if r["image_id"] == i] for i in images]
         ax.hist(data, bins=30, stacked=True, color=[f"C{j % 10}" for j in range(len(images))], label=images)
         ax.set_xlabel(f"residual {label} (px)")
         ax.set_ylabel("image points")
     top[1].legend(fontsize=8, title="image", title_fontsize=8)
     for c, ccd in enumerate(ccds):
-        for row, (key, label) in enumerate((("vx_px", "x"), ("vy_px", "y")), start=1):
+        for row, (key, label) in enumerate((("v_line_px", "x"), ("v_column_px", "y")), start=1):
             ax = fig.add_subplot(grid[row, c])
             for j, i in enumerate(images):
                 sel = [r for r in residuals if r["ccd"] == ccd and r["image_id"] == i]

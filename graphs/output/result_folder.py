@@ -24,8 +24,12 @@ iterations (error, lambda, time); "jitter": the high-frequency attitude of every
 with [images.jitter] (spline, stated PSD, knots and their per-axis covariance, the
 detrended RMS per axis; graphs.output.jitter_report; absent in folders of earlier versions: no
 jitter). report.md and report.html: graphs.output.job_report.
-residuals.csv: image_id, point_id, ccd, column, line, vx_px, vy_px (focal-plane residual,
-predicted - measured, x along track, y across track, in pixels).
+residuals.csv: one row per image observation with its residual (v_line_px, v_column_px),
+redundancy numbers, Baarda w and MDB, and robust weight (graphs.output.blunders, which also
+gives results.json "blunder_test", "suspect_observations" (|w| > 3.29, largest first),
+"downweighted_observations" (robust kernel) and "snooping" ([solver] snooping = true; its
+removed observations also in rejected.csv)); residuals.csv of earlier versions (vx_px, vy_px)
+is read under the new names.
 checkpoints.csv: image_id, point_id, e_m, n_m (surveyed position in the local geodetic frame
 at the GCP centroid) and de_m, dn_m, du_m (estimated - surveyed).
 """
@@ -48,6 +52,8 @@ from pbcal.scenarios.files import csv_text
 from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
+from .blunders import (EARLIER_NAMES, REJECTED_COLUMNS, REQUIRED_COLUMNS, RESIDUAL_COLUMNS, TEXT_COLUMNS,
+                       blunder_entries, rejected_rows, residual_rows)
 from .jitter_report import check_jitter, jitter_entries
 from .job_report import report_html, report_markdown
 from ..adjustment.variables import Solution
@@ -57,6 +63,8 @@ from .units import display_estimates
 
 if TYPE_CHECKING:
     from pbcal.factors.focal_plane import Camera
+
+    from ..analysis.reliability import Snooping
 
     from ..adjustment.result import AdjustmentResult
     from ..adjustment.problem import Adjustment
@@ -86,23 +94,11 @@ class SolvedJob(Protocol):
     def run_priors(self) -> dict[str, Any] | None: ...
 
 
-RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
 CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m", "du_m")
 
 
 def _finite(x: float | None) -> float | None:
     return None if x is None or not np.isfinite(x) else float(x)
-
-
-def residual_rows(result: AdjustmentResult) -> list[dict[str, Any]]:
-    """One row per observation in the adjustment (RESIDUAL_COLUMNS)."""
-    out = []
-    for iid, _, rows in cast(Solution, result.solution).batches:      # a solver's result carries its solution
-        r, m = result.residuals_px[iid], result.measurements[iid]
-        for k, row in enumerate(rows):
-            out.append(dict(image_id=iid, point_id=m.point_ids[row], ccd=int(m.ccd[row]), column=float(m.C[row]),
-                            line=float(m.L[row]), vx_px=float(r[k, 0]), vy_px=float(r[k, 1])))
-    return out
 
 
 def checkpoint_rows(loaded: SolvedJob, result: AdjustmentResult) -> list[dict[str, Any]]:
@@ -171,8 +167,11 @@ def _ground_points(loaded: SolvedJob, result: AdjustmentResult) -> list[dict[str
     return out
 
 
-def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float | None = None) -> dict[str, Any]:
-    """The JSON-ready results of a run (see module docstring)."""
+def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float | None = None,
+                     residuals: Sequence[Mapping[str, Any]] | None = None,
+                     snooping: Snooping | None = None) -> dict[str, Any]:
+    """The JSON-ready results of a run (see module docstring); `residuals`: its residual_rows
+    (made when not given), `snooping`: the data snooping of the run ([solver] snooping)."""
     adj = loaded.adjustment
     est = display_estimates(result, _camera_of(adj))
     for k, (infl, top) in _correlation_figures(result.parameter_names, result.covariance).items():
@@ -227,7 +226,14 @@ def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float
         "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
         "jitter": jitter_entries(adj, result),
     }
+    doc.update(blunder_entries(residual_rows(result, _cameras(adj), adj.robust) if residuals is None else residuals,
+                               result.robust, snooping))
     return doc
+
+
+def _cameras(adj: Adjustment) -> dict[str, str]:
+    """{image id: the job's camera name} (residuals.csv)."""
+    return {img.name: img.camera for img in adj.images}
 
 
 def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0) -> list[dict[str, Any]]:
@@ -245,6 +251,8 @@ def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0)
                          f"results.json, residuals.csv and checkpoints.csv)") from None
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise ValueError(f"{path}: cannot read the result file ({exc})") from None
+    renamed = {old: new for old, new in EARLIER_NAMES.items() if old in header and new not in header}
+    header = [renamed.get(c, c) for c in header]
     missing = [c for c in (columns or ()) if c not in header]
     if missing:
         raise ValueError(f"{path}: not a pbcal {name}: the header lacks {', '.join(missing)}")
@@ -252,8 +260,11 @@ def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0)
     for line, r in rows:
         if None in r or any(v is None for v in r.values()):
             raise ValueError(f"{path}, line {line}: wrong number of fields")
+        r = {renamed.get(k, k): v for k, v in r.items()}
         for k, v in r.items():
-            if k not in ("image_id", "point_id"):
+            if k in RESIDUAL_COLUMNS and k not in REQUIRED_COLUMNS and v == "":
+                r[k] = None                    # no reliability figures (redundancy too small for the tests)
+            elif k not in TEXT_COLUMNS:
                 try:
                     r[k] = int(v) if k == "ccd" else float(v)
                 except ValueError:
@@ -267,20 +278,23 @@ def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0)
 
 
 def write_result_folder(folder: str, loaded: SolvedJob, result: AdjustmentResult, seconds: float | None = None,
-                        overwrite: bool = False) -> dict[str, Any]:
+                        overwrite: bool = False, snooping: Snooping | None = None) -> dict[str, Any]:
     """Write the result folder atomically with its manifest (see module docstring and
     scenarios.outputs: an existing folder is replaced only with ``overwrite`` and only when
     pbcal wrote it; otherwise OutputRefused); returns the results document."""
     folder = os.path.abspath(folder)
     with atomic_folder(folder, "run", overwrite) as tmp:
-        doc = results_document(loaded, result, seconds)
-        res = residual_rows(result)
+        res = residual_rows(result, _cameras(loaded.adjustment), loaded.adjustment.robust)
+        doc = results_document(loaded, result, seconds, res, snooping)
         with open(os.path.join(tmp, "results.json"), "w", encoding="utf-8") as f:
             json.dump(doc, f, indent=1)
         for name, rows, cols in (("residuals.csv", res, RESIDUAL_COLUMNS),
                                  ("checkpoints.csv", checkpoint_rows(loaded, result), CHECKPOINT_COLUMNS)):
             with open(os.path.join(tmp, name), "w", encoding="utf-8", newline="") as f:
                 f.write(csv_text(rows, cols))
+        if snooping is not None:
+            with open(os.path.join(tmp, "rejected.csv"), "w", encoding="utf-8", newline="") as f:
+                f.write(csv_text(rejected_rows(snooping), REJECTED_COLUMNS))
         render_reports(tmp)
     return doc
 
@@ -322,7 +336,7 @@ def load_result_folder(folder: str) -> tuple[dict[str, Any], list[dict[str, Any]
     """(results document, residual rows, checkpoint rows) of a result folder (read_results;
     the CSV files likewise checked)."""
     doc = read_results(folder)
-    return (doc, read_csv(os.path.join(folder, "residuals.csv"), RESIDUAL_COLUMNS, min_rows=1),
+    return (doc, read_csv(os.path.join(folder, "residuals.csv"), REQUIRED_COLUMNS, min_rows=1),
             read_csv(os.path.join(folder, "checkpoints.csv"), CHECKPOINT_COLUMNS))
 
 
