@@ -5,10 +5,10 @@ import pytest
 
 from pbcal.graphs.adjustment.robust import kernel
 from pbcal.graphs.analysis import reliability as R
-from pbcal.graphs.builders.calibration import calibrate
+from pbcal.graphs.builders.calibration import calibrate, calibration_adjustment
 from pbcal.graphs.experiments.calibration_runs import field_job
 from pbcal.graphs.experiments.prism import scene_job
-from pbcal.graphs.builders.orientation import orient_image
+from pbcal.graphs.builders.orientation import orient_image, orientation_adjustment
 from pbcal.graphs.experiments.uncertainty_runs import blunder_config, inject_blunders
 from pbcal.scenarios.calibration_field import simulate_calibration_field
 
@@ -65,14 +65,16 @@ def test_tests_and_reliability_are_consistent(field_solved):
 
 
 def test_snooping_finds_injected_blunders(field, field_solved):
+    """data_snooping on the job's Adjustment (the function of `pbcal run` [solver] snooping and of
+    `experiments blunders`) finds every injected blunder with at most one false alarm."""
     job, clean = field_solved
     bad_job, chosen = inject_blunders(job, 15.0, fraction=0.01, rng=np.random.default_rng(2))
     truth = {(n, r) for n, rows in chosen.items() for r in rows}
     for test in ("w", "tau"):
-        s = R.data_snooping(bad_job, calibrate, alpha=0.001, test=test)
-        found = {(n, r) for n, r, _, _ in s.rejected}
+        s = R.data_snooping(calibration_adjustment(bad_job), alpha=0.001, test=test)
+        found = {(r.image_id, r.row) for r in s.rejected}
         rm = (R.planimetric_rmse(clean.checkpoints), R.planimetric_rmse(calibrate(bad_job).checkpoints),
-              R.planimetric_rmse(s.result.checkpoints))
+              R.planimetric_rmse(s.result.image_checkpoints))
         print(f"{test}-test: injected {len(truth)}, rejected {len(found)}, found {len(truth & found)}; "
               f"checkpoint RMSE clean {rm[0]:.3f} with blunders {rm[1]:.3f} after {rm[2]:.3f} m")
         assert truth <= found and len(found - truth) <= 1
@@ -80,12 +82,14 @@ def test_snooping_finds_injected_blunders(field, field_solved):
 
 
 def test_without_measurements_drops_rows(scene):
-    job = scene_job(scene, "nadir", "K1", 1)
-    g = job.gcp_ids[0]
-    rows = {i for i, p in enumerate(job.measurements.point_ids) if p == g}
-    out = R.without_measurements(job, {"K1": rows})
-    assert g not in out.gcp_ids and g not in out.measurements.point_ids
-    assert len(out.measurements.point_ids) == len(job.measurements.point_ids) - len(rows)
+    adj = orientation_adjustment(scene_job(scene, "nadir", "K1", 1))
+    m = adj.images[0].measurements
+    g = adj.gcp_ids[0]
+    rows = {i for i, p in enumerate(m.point_ids) if p == g}
+    out, notes, kept = R.without_measurements(adj, {adj.images[0].name: rows})
+    assert g not in out.images[0].measurements.point_ids and notes == [f"GCP {g} has no observation left: it is no "
+                                                                        f"longer in the adjustment"]
+    assert kept[adj.images[0].name] == [i for i in range(len(m.point_ids)) if i not in rows]
 
 
 def test_robust_kernels_resist_blunders(field_solved):

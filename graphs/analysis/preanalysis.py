@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import cast
+from typing import TYPE_CHECKING, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -26,8 +26,12 @@ from pbcal.factors.frames import ecef_to_geodetic
 from ..adjustment.result import AdjustmentResult
 from ..adjustment.variables import Solution
 from ..builders.calibration import CalibrationJob
-from .reliability import Job
 from .uncertainty import Propagator, covariance_products
+
+if TYPE_CHECKING:
+    from ..builders.orientation import OrientationJob
+
+Job = TypeVar("Job", "OrientationJob", "CalibrationJob")
 
 RESIDUAL_TOL = 1e-8          # v'Pv of a noise-free plan
 

@@ -7,8 +7,9 @@ blunder size class s (px) and seed: 5 % of the image observations (20) get a blu
 |b| = s px in a random direction of the image (C, L); then
   rmse_clean_m    checkpoint RMSE of the least-squares solve without blunders,
   rmse_blunders_m the same with the blunders,
-  rmse_after_m    after iterative data snooping (reliability.data_snooping, Baarda's
-                  w-test, sigma0 known, alpha per observation),
+  rmse_after_m    after iterative data snooping (reliability.data_snooping on the job's
+                  Adjustment, the same as `pbcal run` with [solver] snooping: Baarda's
+                  w-test, sigma0 known, alpha per coordinate),
 (planimetric RMSE sqrt(mean(E^2 + N^2)) over the 40 checkpoints of both passes, metres),
 injected / detected (blunders rejected) / false_alarms (clean observations rejected).
 Optionally the same for robust kernels (reliability.robust_resolve).
@@ -30,7 +31,10 @@ from pbcal.scenarios.atomic import atomic_write_text
 from pbcal.scenarios.calibration_field import CalibrationField, simulate_calibration_field
 from pbcal.factors.domain import ModelDomainError
 
-from ..builders.calibration import CalibrationJob, CalibrationResult, calibrate
+from ..adjustment.assembler import assemble
+from ..adjustment.problem import Adjustment
+from ..adjustment.result import AdjustmentResult, solve_adjustment
+from ..builders.calibration import CalibrationJob, CalibrationResult, calibration_adjustment
 from .calibration_runs import CalibrationConfig, field_job
 from ..adjustment.optimizer import LMParams
 from ..adjustment.variables import Solution
@@ -91,15 +95,20 @@ def inject_blunders(job: CalibrationJob, size_px: float, fraction: float = FRACT
     return dataclasses.replace(job, images=images), chosen
 
 
-def solve(job: CalibrationJob) -> CalibrationResult:
-    """calibrate(job); if a model refuses the values (ModelDomainError, e.g. a bending
-    angle outside the interior model's range, reached outside an LM trial step, where the
-    optimizer rejects it itself), retry once with a larger initial damping (lambda 1.0:
-    shorter first steps). Every other exception propagates."""
+def solved(adj: Adjustment) -> AdjustmentResult:
+    """solve_adjustment(assemble(adj)); if a model refuses the values (ModelDomainError, e.g.
+    a bending angle outside the interior model's range, reached outside an LM trial step,
+    where the optimizer rejects it itself), retry once with a larger initial damping (lambda
+    1.0: shorter first steps). Every other exception propagates."""
     try:
-        return calibrate(job)
+        return solve_adjustment(assemble(adj))
     except ModelDomainError:
-        return calibrate(job, lm=LMParams(lambda_initial=1.0))
+        return solve_adjustment(assemble(adj), LMParams(lambda_initial=1.0))
+
+
+def solve(job: CalibrationJob) -> CalibrationResult:
+    """The calibration run of `job` (solved)."""
+    return CalibrationResult(**vars(solved(calibration_adjustment(job))))
 
 
 def blunder_trial(fld: CalibrationField, size_px: float, seed: int, alpha: float = 0.001,
@@ -110,14 +119,14 @@ def blunder_trial(fld: CalibrationField, size_px: float, seed: int, alpha: float
     clean = solve(job)
     bad_job, chosen = inject_blunders(job, size_px, rng=np.random.default_rng(1000 + seed))
     bad = solve(bad_job)
-    snoop = data_snooping(bad_job, solve, alpha=alpha)
-    rejected = {(n, r) for n, r, _, _ in snoop.rejected}
+    snoop = data_snooping(calibration_adjustment(bad_job), solved, alpha=alpha)
+    rejected = {(r.image_id, r.row) for r in snoop.rejected}
     truth = {(n, r) for n, rows in chosen.items() for r in rows}
     out: dict[str, Any] = dict(
         size_px=size_px, seed=seed, injected=len(truth), detected=len(truth & rejected),
         false_alarms=len(rejected - truth), clean_observations=clean.n_obs - len(truth),
         rmse_clean_m=planimetric_rmse(clean.checkpoints), rmse_blunders_m=planimetric_rmse(bad.checkpoints),
-        rmse_after_m=planimetric_rmse(cast(CalibrationResult, snoop.result).checkpoints),    # solve's result
+        rmse_after_m=planimetric_rmse(snoop.result.image_checkpoints),
         solves=snoop.solves)
     for k in kernels:
         for label, j, res in (("clean", job, clean), ("blunders", bad_job, bad)):

@@ -237,7 +237,9 @@ def _cameras(adj: Adjustment) -> dict[str, str]:
 
 
 def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0) -> list[dict[str, Any]]:
-    """Rows of a result CSV (ccd as int, other non-id columns as float). Every defect -- a
+    """Rows of a result CSV (ccd as int, image_id, camera, band and point_id as text, other
+    columns as float; an empty reliability cell of residuals.csv as None; residuals.csv of
+    earlier versions with vx_px, vy_px under their names v_line_px, v_column_px). Every defect -- a
     missing or unreadable file, a header without `columns`, a value that is not a number,
     fewer than `min_rows` rows -- is a ValueError naming the file (and line)."""
     name = os.path.basename(path)
@@ -262,9 +264,11 @@ def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0)
             raise ValueError(f"{path}, line {line}: wrong number of fields")
         r = {renamed.get(k, k): v for k, v in r.items()}
         for k, v in r.items():
+            if k in TEXT_COLUMNS:
+                continue
             if k in RESIDUAL_COLUMNS and k not in REQUIRED_COLUMNS and v == "":
                 r[k] = None                    # no reliability figures (redundancy too small for the tests)
-            elif k not in TEXT_COLUMNS:
+            else:
                 try:
                     r[k] = int(v) if k == "ccd" else float(v)
                 except ValueError:
