@@ -461,14 +461,14 @@ class SchurSystem:
                     _add_rows(X[g], i, -(Y[h][j] @ Sinv[np.ix_(ch, cg)]))
         H = [np.zeros((len(b.point_keys), 2, 2)) for b in schur.batches]
         e = [np.zeros((len(b.point_keys), 2)) for b in schur.batches]
-        for n, (g, Ap, Ac, bb) in enumerate(schur.group_rows(self.values)):
-            cg = g["cols"]
+        for n, (group, Ap, Ac, bb) in enumerate(schur.group_rows(self.values)):
+            cg = group["cols"]
             T = Ap @ X[n] @ Ac.transpose(0, 2, 1)
-            Hg = Ap @ C[g["p"]] @ Ap.transpose(0, 2, 1) + T + T.transpose(0, 2, 1)
+            Hg = Ap @ C[group["p"]] @ Ap.transpose(0, 2, 1) + T + T.transpose(0, 2, 1)
             if cg.size:
                 Hg += Ac @ Sinv[np.ix_(cg, cg)] @ Ac.transpose(0, 2, 1)
-            H[g["batch"]][g["rows"]] = Hg
-            e[g["batch"]][g["rows"]] = -bb
+            H[group["batch"]][group["rows"]] = Hg
+            e[group["batch"]][group["rows"]] = -bb
         return H, e
 
     def prior_redundancy(self) -> float:

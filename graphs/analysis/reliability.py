@@ -396,7 +396,8 @@ def data_snooping(adj: Adjustment, solve: Callable[[Adjustment], AdjustmentResul
     the critical value that of the one-dimensional test at level alpha (|w| > 3.29 at 0.001)."""
     removed: dict[str, set[int]] = {}
     meas = {img.name: img.measurements for img in adj.images}
-    current, notes, kept = adj, [], {name: list(range(len(m.point_ids))) for name, m in meas.items()}
+    notes: list[str] = []
+    current, kept = adj, {name: list(range(len(m.point_ids))) for name, m in meas.items()}
     rejected: list[Rejection] = []
     chi2: list[tuple[bool, float]] = []
     while True:
