@@ -25,10 +25,13 @@ from pbcal.graphs.analysis import reliability as R
 from pbcal.graphs.builders.calibration import calibration_adjustment
 from pbcal.graphs.builders.strip import strip_adjustment, triplet_job
 from pbcal.graphs.cli import main
+from pbcal.graphs.adjustment.ground import GroundPoints
 from pbcal.graphs.experiments.band_runs import BandConfig, band_job
+from pbcal.graphs.experiments.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustment, jitter_series
 from pbcal.graphs.experiments.simulate import SIMULATED_JOBS
 from pbcal.graphs.output.blunders import CRITICAL_W, blunder_entries, residual_rows
 from pbcal.graphs.output.result_folder import REQUIRED_COLUMNS, read_csv
+from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
 from pbcal.scenarios.multispectral import simulate_band_field
 from pbcal.scenarios.triplet import simulate_triplet_strip
 
@@ -40,7 +43,19 @@ def _strip(robust=None):
     return dataclasses.replace(adj, robust=robust)
 
 
+def _jitter():
+    """A staggered scene with jitter knots whose loose-survey parallax points are made tie
+    points (as tests/test_schur.py): observations read the 4 knots of their support."""
+    scene = simulate_jitter_scene(sinusoid(6.5, (0.6, 0.4, 0.0), (30.0, 75.0, 0.0)), 1, n_lines=1200, tie_every=10)
+    adj = jitter_adjustment(scene, jitter_series(scene, 8.0, PRIOR_SIGMA_PX * IFOV))
+    g = adj.ground
+    keep = [i for i, p in enumerate(g.ids) if np.max(g.sigma[i]) < 1.0 or p in adj.check_ids]
+    ground = GroundPoints([g.ids[i] for i in keep], np.asarray(g.X)[keep], np.asarray(g.sigma)[keep])
+    return dataclasses.replace(adj, ground=ground, gcp_ids=[p for p in adj.gcp_ids if p in ground.ids])
+
+
 CASES = {"strip": lambda: _strip(),
+         "jitter knots": _jitter,
          "robust strip": lambda: _strip(gtsam.noiseModel.mEstimator.Huber.Create(0.5)),
          "band-to-band": lambda: calibration_adjustment(band_job(simulate_band_field(0), BandConfig(camera="joint")))}
 
@@ -54,6 +69,9 @@ def test_structured_reliability_equals_bayes_tree(name):
     sol = res.solution
     assert type(sol.system).__name__ == "SchurSystem"
     t = R.observation_tests(sol)
+    if name == "jitter knots":
+        _dense_check(asm, sol, t)
+        return
     graph_sol = Solution(asm.graph, sol.values, GraphSystem(sol.system.graph, sol.ordering, True, {},
                                                             sol.values.zeroVectors()),
                          sol.ordering, sol.variables, asm.point_keys, asm.batches)
@@ -68,6 +86,23 @@ def test_structured_reliability_equals_bayes_tree(name):
     assert t.r.sum() + t.prior_redundancy == pytest.approx(res.redundancy, abs=1e-6)
     assert t.vtpv == pytest.approx(res.chi2.vtpv, rel=1e-9)
     assert np.all((t.r_xy > 0) & (t.r_xy < 1))
+
+
+def _dense_check(asm, sol, t):
+    """(The jitter job, where the QR Bayes tree of the bulk linearization reports an
+    indeterminate system.) The observations' 2x2 blocks of I - A (A'A)^-1 A' of the whole whitened system (GTSAM's
+    linearization of the factor graph, observation factors first in batch order) against
+    the structured ones, and sum r_i + the priors' share against rows - unknowns."""
+    A, _ = asm.graph.linearize(sol.values).jacobian()
+    U, _ = np.linalg.qr(A)                      # A (A'A)^-1 A' = U U', without squaring the condition
+    Q = np.eye(A.shape[0]) - U @ U.T
+    n = len(t.rows)
+    blocks = np.array([Q[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(n)])
+    # the structured path works on the normal equations (condition squared): r agrees to 2.3e-7
+    # absolute, where r is ~1e-7 (coordinates the knots absorb almost entirely)
+    np.testing.assert_allclose(t.r_xy, np.diagonal(blocks, axis1=1, axis2=2), atol=1e-6)
+    assert t.prior_redundancy == pytest.approx(np.trace(Q[2 * n:, 2 * n:]), abs=1e-5)
+    assert t.r.sum() + t.prior_redundancy == pytest.approx(A.shape[0] - A.shape[1], abs=1e-5)
 
 
 def test_robust_weights_column_and_list():

@@ -151,11 +151,16 @@ def suspect_words(doc: Mapping[str, Any]) -> str:
             + (f", and {len(sus) - 1} more over {CRITICAL_W:.2f}" if len(sus) > 1 else ""))
 
 
+def _number(v: Any, spec: str) -> str:
+    """v formatted by `spec`; '' (no reliability figures) stays ''."""
+    return "" if v == "" or v is None else format(v, spec)
+
+
 def _table(rows: Sequence[Mapping[str, Any]], extra: tuple[str, ...] = ()) -> str:
     shown = [{"image": r["image_id"], "point": r["point_id"], "CCD": r["ccd"], "column": f"{r['column']:.1f}",
               "line": f"{r['line']:.1f}", "v line (px)": f"{r['v_line_px']:+.2f}",
-              "v column (px)": f"{r['v_column_px']:+.2f}", "w": f"{r['w']:+.2f}",
-              "redundancy": f"{r['redundancy']:.3f}", "MDB (px)": f"{r['mdb_px']:.2f}",
+              "v column (px)": f"{r['v_column_px']:+.2f}", "w": _number(r["w"], "+.2f"),
+              "redundancy": _number(r["redundancy"], ".3f"), "MDB (px)": _number(r["mdb_px"], ".2f"),
               **{e: f"{r[e]:.3f}" for e in extra}} for r in rows[:TABLE_ROWS]]
     cols = ("image", "point", "CCD", "column", "line", "v line (px)", "v column (px)", "w", "redundancy",
             "MDB (px)") + extra
