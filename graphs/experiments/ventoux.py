@@ -63,7 +63,7 @@ from ..jobs.matching import (MatchResult, PlacedImage, epipolar_residuals, groun
                              place_images, write_observations)
 from ..jobs.write import VENTOUX_SIGMA_M, write_ventoux_job
 from ..output.figures import plt, png_base64
-from ..output.result_folder import residual_rows
+from ..output.blunders import residual_rows
 
 NMAD = 1.4826
 SRTM_LE90_M = 16.0
