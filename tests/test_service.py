@@ -103,8 +103,11 @@ def test_simulate_writes_a_complete_job(orientation):
 def test_run_orientation_results(orientation):
     job, _, run = orientation
     out = job / "result"
-    assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "checkpoints.csv", "report.html",
-                                                     "report.md", "residuals.csv", "results.json"]
+    assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "checkpoints.csv", "checkpoints.png",
+                                                     "convergence.png", "correlation.png", "report.html", "report.md",
+                                                     "residual_distribution.png", "residuals.csv", "residuals.png",
+                                                     "results.json"]
+    assert 0 <= run.stderr.find("initial cost") < run.stderr.find("iteration   1  cost")     # before iteration 1
     assert "iteration   1  cost" in run.stderr and "solved in" in run.stderr and run.stdout == ""
     d = json.loads((out / "results.json").read_text())
     r = d["run"]
@@ -147,7 +150,7 @@ def test_report_html_has_images_and_tables(orientation, calibration):
     for out in (orientation[0] / "result", calibration[1]):
         html = (out / "report.html").read_text()
         assert html.count("src='data:image/png;base64,") == 5
-        for title in ("Residual vectors over the image per CCD", "Checkpoint error vectors over the scene",
+        for title in ("Residual vectors over the image, one panel per image", "Checkpoint error vectors over the scene",
                       "Residual histograms", "Correlation matrix", "Convergence"):
             assert title in html
         assert html.count("<table>") >= 3 and "<th>parameter</th>" in html

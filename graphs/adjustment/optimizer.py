@@ -220,7 +220,8 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                         linearize: Callable[[gtsam.Values], gtsam.GaussianFactorGraph] | None = None,
                         diagonal: Callable[[gtsam.GaussianFactorGraph], dict[int, np.ndarray] | None] | None = None,
                         system: Callable[[gtsam.Values], LinearSystem] | None = None) -> LMResult:
-    """Minimise graph.error from `values`. `progress(Iteration)` is called after each step.
+    """Minimise graph.error from `values`. `progress(Iteration)` is called with iteration 0
+    (the initial error, before any step: inner 0, seconds 0) and after each step.
     `error(values)`: an optional cheaper evaluation of graph.error (e.g. vectorised over the
     observation batches without a callback per factor); it must equal graph.error.
     `linearize(values)`: an optional cheaper graph.linearize (e.g. adjustment.Assembled's bulk
@@ -248,6 +249,8 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         raise OptimizationError("the initial error is not finite (check the initial values)")
     result = LMResult(values, cast(LinearSystem, None), err, err)   # the system: set before return
     lam = params.lambda_initial
+    if progress:
+        progress(Iteration(0, err, lam, 0, 0.0))          # the initial state; not in result.iterations
     factor = 2.0 if not params.fixed_lambda_factor else params.lambda_factor
     t0 = time.perf_counter()
     for it in range(1, params.max_iterations + 1):

@@ -79,6 +79,7 @@ class AdjustmentResult(AdjustmentSummary):
     n_unknowns: int = 0              # estimated parameters and point coordinates
     timings: dict[str, float] = field(default_factory=dict)
     block_ids: dict[str, BlockId] = field(default_factory=dict)   # label -> the BlockId of every block of `blocks`
+    initial_error: float | None = None   # LM cost 0.5 v'Pv at the initial values, before iteration 1
 
     @property
     def parameter_names(self) -> list[str]:
@@ -136,7 +137,7 @@ def solve_adjustment(asm: Assembled, lm: LMParams | None = None,
         None, points, states, asm.models, {img.name: img.measurements for img in adj.images}, asm.local,
         Solution(lambda: asm.graph, res.values, res.system, sv.ordering, var, asm.point_keys, asm.batches),
         None if adj.robust is None else type(adj.robust).__name__, asm.n_prior, sv.n_unknowns,
-        block_ids={bid.label: bid for bid, _ in asm.block_ids})
+        block_ids={bid.label: bid for bid, _ in asm.block_ids}, initial_error=res.initial_error)
     if adj.check_ids:
         _checkpoints(asm, result)
     return result

@@ -46,7 +46,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with Progress(None, "LM iterations", "it", quiet=args.quiet) as bar:
         def progress(it: Iteration) -> None:
-            bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  {it.seconds:.2f} s")
+            if it.iteration == 0:                       # the initial cost, before any step
+                bar.step(f"initial cost {it.error:.6g}", n=0)
+            else:
+                bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  "
+                         f"{it.seconds:.2f} s")
 
         try:
             result = solve_adjustment(assemble(loaded.adjustment), loaded.lm, progress)
@@ -135,7 +139,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from ..output.result_folder import render_reports
     render_reports(args.result_dir)
-    _say(args, f"wrote {args.result_dir}/report.md and report.html")
+    _say(args, f"wrote {args.result_dir}/report.md, report.html and the plots' PNG files")
     return 0
 
 

@@ -32,6 +32,7 @@ symmetric positive semi-definite.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Collection, Mapping
 from typing import TYPE_CHECKING, Any, NoReturn, TypeGuard
 
@@ -218,12 +219,14 @@ def jitter_section(doc: Mapping[str, Any]) -> str:
     return "\n".join(parts)
 
 
-def jitter_figures(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
-    """[(title, base64 PNG)]: the estimated correction of each jittered image over time with
-    its 95 % band (bias and drift removed)."""
-    out: list[tuple[str, str]] = []
+def jitter_figures(doc: Mapping[str, Any]) -> list[tuple[str, str, str]]:
+    """[(title, PNG file name, base64 PNG)]: the estimated correction of each jittered image
+    over time with its 95 % band (bias and drift removed); the file jitter_<image id>.png (the
+    id's characters other than letters, digits, '.', '-' and '_' as '_')."""
+    out: list[tuple[str, str, str]] = []
     for name, e in doc.get("jitter", {}).items():
         tau, est, sigma = curve(e)
         title = f"Jitter of image {name}: estimated correction (bias and drift removed), 95 % band"
-        out.append((title, jitter_figure(tau, None, est, sigma, e["ifov_rad"], title)))
+        out.append((title, f"jitter_{re.sub(r'[^A-Za-z0-9._-]', '_', name)}.png",
+                    jitter_figure(tau, None, est, sigma, e["ifov_rad"], title)))
     return out

@@ -16,7 +16,8 @@
   "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma", Eq. 24);
 - the jitter of every jittered image (graphs.output.jitter_report): its design and the estimated
   correction's RMS per axis without bias and drift, with its mean sigma;
-- flags; in the HTML the plots (graphs.output.plots, graphs.output.jitter_report), embedded as PNG.
+- flags; in the HTML the plots (graphs.output.plots, graphs.output.jitter_report), embedded as PNG
+  (the result folder holds them as PNG files too: graphs.output.result_folder.render_reports).
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .jitter_report import jitter_section
-from .plots import figures
 from .summaries import markdown_table
 from ..adjustment.keys import parameter_label, parse_label
 from ..adjustment.statistics import chi_square_test
@@ -109,6 +109,9 @@ def _statistics(doc: Mapping[str, Any]) -> str:
         ("condition number", f"{st['condition_number']:.3g}", "of the column-normalised Jacobian"),
         ("iterations", len(doc["iterations"]), "Levenberg-Marquardt"),
     ]
+    if doc.get("initial_error") is not None and doc["iterations"]:        # absent in folders of earlier versions
+        rows.append(("cost 0.5 v'Pv", f"{doc['initial_error']:.6g} -> {doc['iterations'][-1]['error']:.6g}",
+                     "initial (metadata and a-priori values) -> final, as minimised by Levenberg-Marquardt"))
     return markdown_table([dict(quantity=q, value=v, meaning=m) for q, v, m in rows], ("quantity", "value", "meaning"))
 
 
@@ -295,7 +298,7 @@ def report_markdown(doc: Mapping[str, Any]) -> str:
     parts = [f"# pbcal report: {doc['run']['job_name']}\n"]
     for title, md in _sections(doc):
         parts += [f"## {title}\n", md]
-    parts.append("Plots: see report.html.\n")
+    parts.append("Plots: see report.html and the PNG files of this folder.\n")
     return "\n".join(parts)
 
 
@@ -341,15 +344,16 @@ _STYLE = ("body{font-family:sans-serif;max-width:1150px;margin:auto;padding:0 12
           "figcaption{font-weight:bold;margin:4px 0}")
 
 
-def report_html(doc: Mapping[str, Any], residuals: Sequence[Mapping[str, Any]],
-                checkpoints: Sequence[Mapping[str, Any]]) -> str:
+def report_html(doc: Mapping[str, Any], plots: Sequence[tuple[str, str, str]]) -> str:
+    """report.html: the sections of report.md and the `plots` (plots.figures: title, file, base64
+    PNG) embedded, so that the page stands alone."""
     title = html.escape(f"pbcal report: {doc['run']['job_name']}")
     parts = ["<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>", f"<title>{title}</title>",
              f"<style>{_STYLE}</style></head><body>", f"<h1>{title}</h1>"]
     for name, md in _sections(doc):
         parts += [f"<h2>{html.escape(name)}</h2>", _md_to_html(md)]
     parts.append("<h2>Plots</h2>")
-    for name, png in figures(doc, residuals, checkpoints):
+    for name, _, png in plots:
         parts += [f"<figure><figcaption>{html.escape(name)}</figcaption>",
                   f"<img alt='{html.escape(name)}' src='data:image/png;base64,{png}'></figure>"]
     parts.append("</body></html>\n")

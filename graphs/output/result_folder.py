@@ -20,7 +20,9 @@ non-point parameters; the statistics (image points n_obs = n_image_points, obser
 sigma0^2, sigma0 and its 95 % interval, chi-square band and verdict); the ground points in the
 local frame (GCPs and checkpoints surveyed, tie points solved); residual RMSE per CCD in
 pixels; the image columns of each CCD [first, count] per image; checkpoint figures per image (mean, standard deviation, RMSE, t-test per axis); the
-iterations (error, lambda, time); "jitter": the high-frequency attitude of every image
+initial_error (the LM cost at the initial values, before iteration 1; absent in folders of
+earlier versions, whose convergence plot then starts at iteration 1); the iterations (error,
+lambda, time); "jitter": the high-frequency attitude of every image
 with [images.jitter] (spline, stated PSD, knots and their per-axis covariance, the
 detrended RMS per axis; graphs.output.jitter_report; absent in folders of earlier versions: no
 jitter). report.md and report.html: graphs.output.job_report.
@@ -32,6 +34,7 @@ at the GCP centroid) and de_m, dn_m, du_m (estimated - surveyed).
 
 from __future__ import annotations
 
+import base64
 import csv
 import datetime
 import json
@@ -43,13 +46,14 @@ import numpy as np
 
 from pbcal import __version__
 
-from pbcal.scenarios.atomic import atomic_write_text
+from pbcal.scenarios.atomic import atomic_write_bytes, atomic_write_text
 from pbcal.scenarios.files import csv_text
 from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
 from .jitter_report import check_jitter, jitter_entries
 from .job_report import report_html, report_markdown
+from .plots import figures
 from ..adjustment.variables import Solution
 from ..adjustment.keys import CAMERA_KINDS, block_label, parameter_label, parse_label
 from ..adjustment.statistics import correlation
@@ -220,6 +224,7 @@ def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float
             "n": len(multi.ids), "rmse_e_m": float(multi.rmse_enu[0]), "rmse_n_m": float(multi.rmse_enu[1]),
             "rmse_u_m": float(multi.rmse_enu[2]), "rmse_3d_m": multi.rmse_3d,
             "median_convergence_deg": float(np.median(multi.convergence_deg))},
+        "initial_error": result.initial_error,
         "iterations": [{"iteration": it.iteration, "error": it.error, "lambda": it.lambda_, "seconds": it.seconds}
                        for it in result.iterations],
         "residuals_per_ccd": result.ccd_residuals,
@@ -384,10 +389,14 @@ def _allows_bool(kind: object) -> bool:
 
 
 def render_reports(folder: str) -> None:
-    """(Re-)write report.md and report.html of a result folder from its files (and their
-    entries in its manifest, when it has one)."""
+    """(Re-)write report.md, report.html and the plots' PNG files (graphs.output.plots.figures)
+    of a result folder from its files, each atomically, and their entries in its manifest
+    when it has one."""
     doc, res, cps = load_result_folder(folder)
-    md, html = report_markdown(doc), report_html(doc, res, cps)      # both rendered before either is replaced
+    plots = figures(doc, res, cps)
+    md, html = report_markdown(doc), report_html(doc, plots)      # all rendered before any file is replaced
     atomic_write_text(os.path.join(folder, "report.md"), md)
     atomic_write_text(os.path.join(folder, "report.html"), html)
-    refresh_manifest(folder, ["report.md", "report.html"])
+    for _, name, png in plots:
+        atomic_write_bytes(os.path.join(folder, name), base64.b64decode(png))
+    refresh_manifest(folder, ["report.md", "report.html", *(name for _, name, _ in plots)])
