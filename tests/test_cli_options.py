@@ -156,12 +156,14 @@ def test_the_parsers_names_are_the_registries():
     from pbcal.factors.platforms import POSITION_ROTATION, models_of
     from pbcal.graphs.cli import parser
     from pbcal.graphs.experiments.jitter_runs import CASES
+    from pbcal.graphs.jobs.schema import KINDS
     from pbcal.graphs.products.export import HEIGHT_MARGIN_FRACTION, HEIGHT_MARGIN_M
     from pbcal.scenarios.prism_conditions import CONDITIONS
     from pbcal.scenarios.sensors import VIEWS
     assert parser.VIEWS == VIEWS and parser.PLATFORM_MODELS == models_of(POSITION_ROTATION)
     assert parser.CONDITIONS == tuple(CONDITIONS) and parser.JITTER_CASES == tuple(CASES)
     assert parser.HEIGHT_MARGIN == (HEIGHT_MARGIN_M, HEIGHT_MARGIN_FRACTION)
+    assert tuple(parser.JOB_KINDS) == KINDS
     experiments = next(a for a in parser.experiments_parser()._actions if isinstance(a, argparse._SubParsersAction))
     assert tuple(experiments.choices) == parser.REGISTERED_EXPERIMENTS
 

@@ -1,7 +1,7 @@
 """`pbcal measure` and `pbcal experiments targets` from the command line: the round trip
 (chips of the simulated calibration field -> measure -> run recovers the truth within its
 covariance), chips that cannot be measured reported by name and left out, bad chips refused
-with nothing written, outputs never replaced."""
+with nothing written, outputs replaced only with --force and only when pbcal measure wrote them."""
 
 import pbcal  # noqa: F401
 
@@ -78,8 +78,31 @@ def test_failed_chips_are_named_and_left_out(tmp_path, capsys):
     obs = read_observations(str(out))
     assert obs.point_ids == ["P1", "P2"] and list(obs.ccd) == [1, 1]
     assert abs(obs.C[0] - (1000 + (min_chip_side("circle", 14) - 1) / 2 + 0.3)) < 0.1
-    assert run("measure", tmp_path / "chips.csv", "-o", out) == 2          # never replaced
-    assert "exists" in capsys.readouterr().err and len(read_observations(str(out)).point_ids) == 2
+    assert run("measure", tmp_path / "chips.csv", "-o", out) == 2          # not replaced without --force
+    assert "exists (use --force" in capsys.readouterr().err and len(read_observations(str(out)).point_ids) == 2
+
+
+def test_force_replaces_only_an_observation_file_measure_wrote(tmp_path, capsys):
+    """--force, as in the other commands, replaces what pbcal wrote: an observation file of
+    pbcal measure (its header); a CSV of the user's, the chip list itself or a symbolic link stay."""
+    rng = np.random.default_rng(5)
+    lst = _chip_list(tmp_path, [_good(tmp_path, "P1", rng)])
+    out = tmp_path / "obs.csv"
+    assert run("measure", lst, "-o", out, "-q") == 0
+    first = out.read_text()
+    _chip_list(tmp_path, [_good(tmp_path, "P1", rng), _good(tmp_path, "P2", rng)])
+    assert run("measure", lst, "-o", out, "-q", "--force") == 0
+    assert read_observations(str(out)).point_ids == ["P1", "P2"] and out.read_text() != first
+    mine = tmp_path / "mine.csv"
+    mine.write_text("point_id,image_id,ccd,column,line,sigma_px\nA,img,1,1.0,2.0,0.5\n")   # a job's own file
+    assert run("measure", lst, "-o", mine, "--force") == 2
+    err = capsys.readouterr().err
+    assert "is not an observation file pbcal measure wrote" in err and len(err.strip().splitlines()) == 1
+    assert mine.read_text().startswith("point_id,image_id,ccd,column,line,sigma_px\nA,")
+    (tmp_path / "link.csv").symlink_to(out)
+    assert run("measure", lst, "-o", tmp_path / "link.csv", "--force") == 2
+    assert run("measure", lst, "-o", lst, "--force") == 2 and "is an input of this command" in capsys.readouterr().err
+    assert not list(tmp_path.glob(".tmp-*"))
 
 
 def _bad_chip_message(tmp_path, capsys, name, write, size=14.0):

@@ -236,7 +236,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_measure(args: argparse.Namespace) -> int:
     """The targets of a chip list measured into an observation CSV (graphs.jobs.chip_measurements)."""
     from ..jobs.chip_measurements import measure_chip_list
-    done, n, out = measure_chip_list(args.chips, args.out, args.method, args.line_gsd_ratio, args.saturation)
+    done, n, out = measure_chip_list(args.chips, args.out, args.method, args.line_gsd_ratio, args.saturation,
+                                     args.force)
     if not args.quiet:
         print(f"measured {done} of {n} chip(s) ({n - done} left out); wrote {out}", file=sys.stderr)
     return 0

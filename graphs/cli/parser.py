@@ -27,6 +27,8 @@ CONDITIONS = ("paper", "ideal")                                               # 
 JITTER_CASES = ("prism-6.5hz", "sine-3hz", "sine-10hz", "random-4-8hz", "bands-aster-1.5hz", "bands-prism-6.5hz",
                 "bands-prism-6.5hz-free-alignment", "sine-16hz-above-nyquist", "sine-27hz-blind")  # jitter_runs.CASES
 HEIGHT_MARGIN = (200.0, 0.25)        # products.export.HEIGHT_MARGIN_M, HEIGHT_MARGIN_FRACTION
+JOB_KINDS = {"orientation": "one image", "calibration": "one camera, orbit-attitude images, recorded in the "
+             "calibration history", "strip": "any cameras, orbit arcs and images, tie points"}  # jobs.schema.KINDS
 REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "jitter", "targets", "ventoux")   # experiments_parser's commands
 
 PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
@@ -99,10 +101,12 @@ def _force(p: argparse.ArgumentParser) -> None:
 
 def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     """run, simulate, analyze, report, history."""
-    r = _command(sub, "run", "commands.cmd_run", help="validate and run a job file (TOML or JSON) by its kind",
-                 description="Validate the job file and every file it names, solve it (orientation or "
-                 "calibration), write the result folder atomically (results.json, residuals.csv, "
-                 "checkpoints.csv, report.md, report.html) and record a calibration run in the history.")
+    r = _command(sub, "run", "commands.cmd_run", help="validate and run a job file (TOML or JSON) by its kind: "
+                 + ", ".join(JOB_KINDS),
+                 description="Validate the job file and every file it names, solve it by its kind ("
+                 + "; ".join(f"{k}: {v}" for k, v in JOB_KINDS.items()) + "), write the result folder atomically "
+                 "(results.json, residuals.csv, checkpoints.csv, report.md, report.html and the plots as PNG "
+                 "files) and record a calibration run in the history.")
     r.add_argument("job", help="job file (.toml or .json)")
     r.add_argument("--out", "-o", metavar="DIR", help="result folder (default: the job's [output] folder)")
     r.add_argument("--force", action="store_true", help="replace an existing result folder that pbcal wrote")
@@ -263,7 +267,8 @@ def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
                  "out; a bad chip file stops the command and nothing is written.")
     m.add_argument("chips", help="chip list CSV: chip,point_id,image_id,ccd,column,line,chip_column,chip_line,"
                    "target,size_px,width_px (chip paths relative to the list)")
-    m.add_argument("-o", "--out", required=True, help="observation CSV to write (must not exist)")
+    m.add_argument("-o", "--out", required=True, help="observation CSV to write (must not exist, unless --force)")
+    m.add_argument("--force", action="store_true", help="replace an existing observation CSV that pbcal measure wrote")
     m.add_argument("--method", choices=("centroid", "ellipse", "lines"),
                    help="measurement method for every chip (default: ellipse for circles, lines for crosses and L)")
     m.add_argument("--line-gsd-ratio", type=float, default=1.0,

@@ -1,7 +1,7 @@
 """``pbcal measure``: image positions of signalised targets measured on image chips, written
 as the observation file a job reads.
 
-    pbcal measure CHIPS.csv -o OBSERVATIONS.csv [--method M] [--line-gsd-ratio K] [--saturation DN]
+    pbcal measure CHIPS.csv -o OBSERVATIONS.csv [--force] [--method M] [--line-gsd-ratio K] [--saturation DN]
 
 CHIPS.csv is a chip list (scenarios.chip_files): per chip its image file, the point and
 image it shows, the approximate full-image position of the target, the full-image position
@@ -20,8 +20,9 @@ empty, more than one band, wrong sample type, NaN pixels, smaller than its targe
 command with an error naming it (exit code 2) and nothing is written. Then every chip is
 measured; a chip whose target cannot be measured (no target, saturated, off the chip, fit did
 not converge) is left out and reported on stderr by name, point and reason. The output file
-is written atomically and only if it does not exist yet (never replaced); when no chip could
-be measured nothing is written and the command fails.
+is written atomically and only if it does not exist yet; with --force an existing output is
+replaced, and only when it is an observation file pbcal measure wrote (its header is this
+file's); when no chip could be measured nothing is written and the command fails.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 
 from pbcal.measure import MeasureFailure, Measurement, check_method, measure_chip, min_chip_side
-from pbcal.scenarios.atomic import atomic_create_text
+from pbcal.scenarios.atomic import atomic_create_text, atomic_write_text
 from pbcal.scenarios.chip_files import ChipError, ChipRow, read_chip, read_chip_list
 from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS, csv_text
 from pbcal.scenarios.outputs import OutputRefused
@@ -42,15 +43,35 @@ EXTRA_COLUMNS = ("sigma_column_px", "sigma_line_px", "correlation", "method", "s
 LINE_GSD_RATIO_RANGE = (0.1, 10.0)
 
 
-def _check_output(out: str, protect: Iterable[str]) -> str:
+def _written_by_measure(path: str) -> bool:
+    """Whether `path` is a regular file whose header is that of the observation file pbcal
+    measure writes (OBSERVATION_COLUMNS + EXTRA_COLUMNS): the file pbcal measure may replace."""
+    if os.path.islink(path) or not os.path.isfile(path):
+        return False
+    try:
+        with open(path, encoding="utf-8", newline="") as f:
+            header = f.readline()
+    except (OSError, UnicodeDecodeError):
+        return False
+    return header == ",".join(OBSERVATION_COLUMNS + EXTRA_COLUMNS) + "\n"
+
+
+def _check_output(out: str, protect: Iterable[str], force: bool = False) -> str:
+    """The absolute path of the observation file to write: refused (OutputRefused) when its
+    folder does not exist, it is an input of the command, or it exists and is not replaced:
+    without `force` never, with `force` only an observation file pbcal measure wrote
+    (_written_by_measure), the rule of scenarios.outputs (pbcal replaces only what it wrote)."""
     path = os.path.abspath(out)
-    if os.path.lexists(path):
-        raise OutputRefused(path, "exists; pbcal measure never replaces a file: choose a new name")
-    if not os.path.isdir(os.path.dirname(path)):
-        raise OutputRefused(path, f"its folder {os.path.dirname(path)} does not exist")
     for p in protect:
         if os.path.abspath(p) == path:
             raise OutputRefused(path, "is an input of this command")
+    if os.path.lexists(path) and not force:
+        raise OutputRefused(path, "exists (use --force to replace an observation file pbcal measure wrote)")
+    if os.path.lexists(path) and not _written_by_measure(path):
+        raise OutputRefused(path, "exists and is not an observation file pbcal measure wrote (its header differs, or "
+                            "it is not a regular file); pbcal will not replace it")
+    if not os.path.isdir(os.path.dirname(path)):
+        raise OutputRefused(path, f"its folder {os.path.dirname(path)} does not exist")
     return path
 
 
@@ -105,24 +126,31 @@ def observations_text(done: Iterable[tuple[ChipRow, Measurement]], line_gsd_rati
 
 
 def measure_chip_list(chips: str, out: str, method: str | None = None, line_gsd_ratio: float = 1.0,
-                      saturation: float | None = None) -> tuple[int, int, str]:
+                      saturation: float | None = None, force: bool = False) -> tuple[int, int, str]:
     """Measure every chip of the chip list `chips` and write the observation CSV `out` (module
-    docstring); a chip that cannot be measured is reported on stderr and left out. Returns
-    (chips measured, chips in the list, the path written)."""
+    docstring; an existing `out` is replaced only with `force` and only when pbcal measure
+    wrote it: _check_output); a chip that cannot be measured is reported on stderr and left
+    out. Returns (chips measured, chips in the list, the path written)."""
     if not LINE_GSD_RATIO_RANGE[0] <= line_gsd_ratio <= LINE_GSD_RATIO_RANGE[1]:
         raise ValueError(f"--line-gsd-ratio must lie in [{LINE_GSD_RATIO_RANGE[0]:g}, "
                          f"{LINE_GSD_RATIO_RANGE[1]:g}], got {line_gsd_ratio}")
     if saturation is not None and not saturation > 0:
         raise ValueError(f"--saturation must be positive, got {saturation}")
     rows = read_chip_list(chips)
-    path = _check_output(out, [chips, *(r.path for r in rows)])
+    inputs = [chips, *(r.path for r in rows)]
+    path = _check_output(out, inputs, force)
     done, failed = measure_rows(load_chips(chips, rows, method, saturation), method)
     for r, exc in failed:
         print(f"pbcal measure: left out {r.chip} (point {r.point_id}, image {r.image_id}): {exc}", file=sys.stderr)
     if not done:
         raise ValueError(f"{chips}: none of the {len(rows)} chip(s) could be measured; nothing written")
+    text = observations_text(done, line_gsd_ratio)
     try:
-        atomic_create_text(path, observations_text(done, line_gsd_ratio))
+        if force and os.path.lexists(path):
+            _check_output(out, inputs, force)              # still pbcal measure's after the measuring
+            atomic_write_text(path, text)
+        else:
+            atomic_create_text(path, text)
     except FileExistsError:
         raise OutputRefused(path, "was created by another process meanwhile; not replaced") from None
     return len(done), len(rows), path
