@@ -41,7 +41,7 @@ import sys
 import tempfile
 import time
 
-from .atomic import _umask
+from .atomic import _umask, atomic_create_text, atomic_write_text
 from .manifest import MANIFEST, read_manifest, write_manifest
 
 _RANDOM = r"[a-z0-9_]{8}"                       # tempfile's random part
@@ -386,3 +386,49 @@ def atomic_folder(folder, kind, overwrite=False, protect=(), detail=""):
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+
+
+# ---------------------------------------------------------------------------- single CSV files
+
+def _csv_header(path):
+    """The first line of a regular file (not a link), or None when it is not one or unreadable."""
+    if os.path.islink(path) or not os.path.isfile(path):
+        return None
+    try:
+        with open(path, encoding="utf-8", newline="") as f:
+            return f.readline()
+    except (OSError, UnicodeDecodeError):
+        return None
+
+
+def check_csv_output(out, columns, command, force=False, protect=()):
+    """The absolute path of the CSV file `out` that `command` (e.g. "pbcal measure") writes with
+    the header `columns`: refused (OutputRefused) when it is one of the `protect` paths (the
+    command's inputs), its folder does not exist, or it exists and is not replaced: without
+    `force` never, with `force` only a regular file whose header is `columns` (the file that
+    command wrote: pbcal replaces only what it wrote)."""
+    path = os.path.abspath(out)
+    if any(os.path.abspath(p) == path for p in protect):
+        raise OutputRefused(path, "is an input of this command")
+    if os.path.lexists(path) and not force:
+        raise OutputRefused(path, f"exists (use --force to replace a file {command} wrote)")
+    if os.path.lexists(path) and _csv_header(path) != ",".join(columns) + "\n":
+        raise OutputRefused(path, f"exists and is not a file {command} wrote (its header differs, or it is not a "
+                            "regular file); pbcal will not replace it")
+    if not os.path.isdir(os.path.dirname(path)):
+        raise OutputRefused(path, f"its folder {os.path.dirname(path)} does not exist")
+    return path
+
+
+def write_csv_output(out, text, columns, command, force=False, protect=()):
+    """Write `text` (a CSV with the header `columns`) to `out` atomically under check_csv_output's
+    rule, checked again just before the write (the file may have appeared meanwhile)."""
+    path = check_csv_output(out, columns, command, force, protect)
+    try:
+        if os.path.lexists(path):
+            atomic_write_text(path, text)
+        else:
+            atomic_create_text(path, text)
+    except FileExistsError:
+        raise OutputRefused(path, "was created by another process meanwhile; not replaced") from None
+    return path

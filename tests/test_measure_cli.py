@@ -97,7 +97,7 @@ def test_force_replaces_only_an_observation_file_measure_wrote(tmp_path, capsys)
     mine.write_text("point_id,image_id,ccd,column,line,sigma_px\nA,img,1,1.0,2.0,0.5\n")   # a job's own file
     assert run("measure", lst, "-o", mine, "--force") == 2
     err = capsys.readouterr().err
-    assert "is not an observation file pbcal measure wrote" in err and len(err.strip().splitlines()) == 1
+    assert "is not a file pbcal measure wrote" in err and len(err.strip().splitlines()) == 1
     assert mine.read_text().startswith("point_id,image_id,ccd,column,line,sigma_px\nA,")
     (tmp_path / "link.csv").symlink_to(out)
     assert run("measure", lst, "-o", tmp_path / "link.csv", "--force") == 2

@@ -34,45 +34,13 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 
 from pbcal.measure import MeasureFailure, Measurement, check_method, measure_chip, min_chip_side
-from pbcal.scenarios.atomic import atomic_create_text, atomic_write_text
 from pbcal.scenarios.chip_files import ChipError, ChipRow, read_chip, read_chip_list
 from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS, csv_text
-from pbcal.scenarios.outputs import OutputRefused
+from pbcal.scenarios.outputs import check_csv_output, write_csv_output
 
 EXTRA_COLUMNS = ("sigma_column_px", "sigma_line_px", "correlation", "method", "sigma0", "chip")
+COLUMNS = OBSERVATION_COLUMNS + EXTRA_COLUMNS          # the header of the file pbcal measure writes
 LINE_GSD_RATIO_RANGE = (0.1, 10.0)
-
-
-def _written_by_measure(path: str) -> bool:
-    """Whether `path` is a regular file whose header is that of the observation file pbcal
-    measure writes (OBSERVATION_COLUMNS + EXTRA_COLUMNS): the file pbcal measure may replace."""
-    if os.path.islink(path) or not os.path.isfile(path):
-        return False
-    try:
-        with open(path, encoding="utf-8", newline="") as f:
-            header = f.readline()
-    except (OSError, UnicodeDecodeError):
-        return False
-    return header == ",".join(OBSERVATION_COLUMNS + EXTRA_COLUMNS) + "\n"
-
-
-def _check_output(out: str, protect: Iterable[str], force: bool = False) -> str:
-    """The absolute path of the observation file to write: refused (OutputRefused) when its
-    folder does not exist, it is an input of the command, or it exists and is not replaced:
-    without `force` never, with `force` only an observation file pbcal measure wrote
-    (_written_by_measure), the rule of scenarios.outputs (pbcal replaces only what it wrote)."""
-    path = os.path.abspath(out)
-    for p in protect:
-        if os.path.abspath(p) == path:
-            raise OutputRefused(path, "is an input of this command")
-    if os.path.lexists(path) and not force:
-        raise OutputRefused(path, "exists (use --force to replace an observation file pbcal measure wrote)")
-    if os.path.lexists(path) and not _written_by_measure(path):
-        raise OutputRefused(path, "exists and is not an observation file pbcal measure wrote (its header differs, or "
-                            "it is not a regular file); pbcal will not replace it")
-    if not os.path.isdir(os.path.dirname(path)):
-        raise OutputRefused(path, f"its folder {os.path.dirname(path)} does not exist")
-    return path
 
 
 def load_chips(chip_list: str, rows: Sequence[ChipRow], method: str | None,
@@ -116,20 +84,19 @@ def measure_rows(chips: Iterable[tuple[ChipRow, np.ndarray, float | None]], meth
 
 def observations_text(done: Iterable[tuple[ChipRow, Measurement]], line_gsd_ratio: float) -> str:
     """The observation CSV of the measured rows (module docstring)."""
-    columns = OBSERVATION_COLUMNS + EXTRA_COLUMNS
-    rows = [dict(zip(columns, (r.point_id, r.image_id, r.ccd, m.column, m.line, m.sigma_px(line_gsd_ratio),
+    rows = [dict(zip(COLUMNS, (r.point_id, r.image_id, r.ccd, m.column, m.line, m.sigma_px(line_gsd_ratio),
                                m.sigma_column, m.sigma_line,
                                f"{m.cov[0, 1] / np.sqrt(m.cov[0, 0] * m.cov[1, 1]):.4f}",   # quoted to 4 decimals
                                m.method, f"{m.sigma0:.4f}", r.chip)))
             for r, m in done]
-    return csv_text(rows, columns)
+    return csv_text(rows, COLUMNS)
 
 
 def measure_chip_list(chips: str, out: str, method: str | None = None, line_gsd_ratio: float = 1.0,
                       saturation: float | None = None, force: bool = False) -> tuple[int, int, str]:
     """Measure every chip of the chip list `chips` and write the observation CSV `out` (module
     docstring; an existing `out` is replaced only with `force` and only when pbcal measure
-    wrote it: _check_output); a chip that cannot be measured is reported on stderr and left
+    wrote it: scenarios.outputs.check_csv_output); a chip that cannot be measured is reported on stderr and left
     out. Returns (chips measured, chips in the list, the path written)."""
     if not LINE_GSD_RATIO_RANGE[0] <= line_gsd_ratio <= LINE_GSD_RATIO_RANGE[1]:
         raise ValueError(f"--line-gsd-ratio must lie in [{LINE_GSD_RATIO_RANGE[0]:g}, "
@@ -138,19 +105,11 @@ def measure_chip_list(chips: str, out: str, method: str | None = None, line_gsd_
         raise ValueError(f"--saturation must be positive, got {saturation}")
     rows = read_chip_list(chips)
     inputs = [chips, *(r.path for r in rows)]
-    path = _check_output(out, inputs, force)
+    check_csv_output(out, COLUMNS, "pbcal measure", force, inputs)
     done, failed = measure_rows(load_chips(chips, rows, method, saturation), method)
     for r, exc in failed:
         print(f"pbcal measure: left out {r.chip} (point {r.point_id}, image {r.image_id}): {exc}", file=sys.stderr)
     if not done:
         raise ValueError(f"{chips}: none of the {len(rows)} chip(s) could be measured; nothing written")
-    text = observations_text(done, line_gsd_ratio)
-    try:
-        if force and os.path.lexists(path):
-            _check_output(out, inputs, force)              # still pbcal measure's after the measuring
-            atomic_write_text(path, text)
-        else:
-            atomic_create_text(path, text)
-    except FileExistsError:
-        raise OutputRefused(path, "was created by another process meanwhile; not replaced") from None
+    path = write_csv_output(out, observations_text(done, line_gsd_ratio), COLUMNS, "pbcal measure", force, inputs)
     return len(done), len(rows), path
