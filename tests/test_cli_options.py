@@ -214,7 +214,7 @@ def test_negative_numbers_are_values_and_strings_stay_as_given():
 def test_a_usage_error_is_one_line_naming_the_command(capsys):
     from pbcal.graphs.cli import main
     for argv, line in ((["locate", "P.XML", "1000", "2000", "abc"],
-                        "pbcal: error: locate: argument VALUE: invalid float value: 'abc'\n"),
+                        "pbcal: error: locate: argument ROW COL HEIGHT: invalid float value: 'abc'\n"),
                        (["experiments", "jitter", "--seeds", "x", "-o", "d"],
                         "pbcal: error: experiments jitter: argument --seeds: invalid int value: 'x'\n")):
         with pytest.raises(SystemExit) as e:

@@ -236,7 +236,7 @@ def test_locate_result_of_a_simulated_sensor_is_zero_based(prism, tmp_path, caps
 def test_locate_result_folder_refusals(pleiades, tmp_path, capsys):
     d, _ = pleiades
     result = str(d / "result")
-    cases = [(["locate", result, "1", "1", "0"], "needs --image ID"),
+    cases = [(["locate", result, "1", "1", "0"], "needs --image ID (the image to locate in; images: product)"),
              (["locate", result, "--image", "nope", "1", "1", "0"], "no image 'nope'; images: product"),
              (["locate", str(d / "job.toml"), "--image", "product", "1", "1", "0"], "--image needs a result folder"),
              (["locate", str(tmp_path / "none"), "--image", "product", "1", "1", "0"], "no such result folder"),

@@ -80,3 +80,118 @@ def test_help_states_pixel_conventions(capsys):
         build_parser().parse_args(["locate", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "1-based" in text and "0-based" in text and "--inverse" in text
+
+
+# ---------------------------------------------------------------------------- named arguments, a file of points
+
+def test_named_arguments_are_the_positional_form(capsys):
+    """--line/--column/--height (and --lon/--lat/--height) name what ROW COL HEIGHT (LON LAT
+    HEIGHT with --inverse) give: the same point, the same output."""
+    path = str(PLEIADES[0])
+    _, positional = _run(["locate", path, "100", "200", "180", "--json"], capsys)
+    code, named = _run(["locate", path, "--column", "200", "--line", "100", "--height", "180", "--json"], capsys)
+    assert code == 0 and named == positional
+    doc = json.loads(named)
+    code, inverse = _run(["locate", path, "--lon", repr(doc["lon_deg"]), "--lat", repr(doc["lat_deg"]), "--height",
+                          "180", "--json"], capsys)
+    back = json.loads(inverse)
+    assert code == 0 and back["direction"] == "ground-to-image"
+    assert (back["row"], back["col"]) == pytest.approx((100, 200), abs=1e-5)
+    _, old = _run(["locate", path, "--inverse", repr(doc["lon_deg"]), repr(doc["lat_deg"]), "180", "--json"], capsys)
+    assert old == inverse
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--column", "200", "--height", "180"], "missing --line"),
+    (["--column", "200", "--line", "100"], "missing --height"),
+    ([], "give the pixel (--column C --line L --height H), the ground point (--lon LON --lat LAT --height H)"),
+    (["100", "200"], "the positional form takes 3 values"),
+    (["100", "200", "180", "--height", "5"], "either as ROW COL HEIGHT or with the named options"),
+    (["--column", "1", "--lon", "57", "--lat", "22", "--height", "0"], "exclude each other"),
+    (["--inverse", "--column", "1", "--line", "1", "--height", "0"], "--inverse applies to the positional form"),
+    (["100", "200", "180", "-o", "x.csv"], "-o/--out and --force go with --points"),
+    (["--points", "p.csv"], "give -o OUT.csv"),
+    (["--points", "p.csv", "-o", "o.csv", "--json"], "drop --json")])
+def test_one_form_at_a_time(argv, message, capsys):
+    code, out = _run(["locate", str(PLEIADES[0]), *argv], capsys)
+    assert code == 2 and out.startswith("pbcal: error: locate") and message in out and "\n" not in out
+
+
+def _write(path, text):
+    path.write_text(text)
+    return str(path)
+
+
+def test_a_file_of_points_both_ways(tmp_path, capsys):
+    """--points: every row located as the one-point form locates it, the product read once;
+    the output (point_id, column, line, lon_deg, lat_deg, height_m) read back the other way
+    gives the pixels again."""
+    import csv
+    path = str(PLEIADES[0])
+    line, col, h = np.array([100.0, 24913.5, 3000.25]), np.array([200.0, 19976.0, 1.0]), np.array([180.0, -50.0, 0.0])
+    pts = _write(tmp_path / "pix.csv", "point_id,line,column,height_m\n" + "".join(
+        f"{p},{float(a)!r},{float(b)!r},{float(c)!r}\n" for p, a, b, c in zip(("A", "", "C"), line, col, h)))
+    out = tmp_path / "ground.csv"
+    code, text = _run(["locate", path, "--points", pts, "-o", str(out)], capsys)
+    assert code == 0 and "located 3 point(s)" in text
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0]) == ["point_id", "column", "line", "lon_deg", "lat_deg", "height_m"]
+    assert [r["point_id"] for r in rows] == ["A", "2", "C"]                # no id: the row's number
+    lon, lat = locate(path, line, col, h)
+    assert np.array([[float(r["lon_deg"]), float(r["lat_deg"])] for r in rows]) == pytest.approx(np.c_[lon, lat],
+                                                                                                  abs=1e-12)
+    ground = _write(tmp_path / "lonlat.csv", "lon_deg,lat_deg,height_m\n" + "".join(
+        f"{r['lon_deg']},{r['lat_deg']},{r['height_m']}\n" for r in rows))
+    code, _ = _run(["locate", path, "--points", ground, "-o", str(tmp_path / "pix_back.csv")], capsys)
+    back = list(csv.DictReader((tmp_path / "pix_back.csv").open()))
+    assert code == 0 and np.array([[float(r["line"]), float(r["column"])] for r in back]) == pytest.approx(
+        np.c_[line, col], abs=1e-5)
+
+
+def test_a_file_of_points_names_each_bad_row_and_writes_nothing(tmp_path, capsys):
+    path = str(PLEIADES[0])
+    pts = _write(tmp_path / "p.csv", "column,line,height_m\n200,100,180\n200,x,180\n1e9,5,0\n200,100,1e9\n200,100\n")
+    out = tmp_path / "o.csv"
+    code, text = _run(["locate", path, "--points", pts, "-o", str(out)], capsys)
+    lines = text.splitlines()
+    assert code == 2 and not out.exists() and not list(tmp_path.glob(".tmp-*"))
+    assert [m.split(": ")[1] for m in lines[:-1]] == [f"{pts}, line {n}" for n in (3, 4, 5, 6)]
+    assert "must be numbers" in lines[0] and "outside the image" in lines[1] and "physical range" in lines[2]
+    assert "wrong number of fields" in lines[3]
+    assert lines[-1] == f"pbcal: error: {pts}: 4 row(s) cannot be located (listed above); nothing written"
+    swapped = _write(tmp_path / "g.csv", "lon_deg,lat_deg,height_m\n22.03,57.35,100\n57.3,95,0\n")
+    code, text = _run(["locate", path, "--points", swapped, "-o", str(out)], capsys)
+    assert code == 2 and "line 2: ground point (lon 22.03, lat 57.35) lies" in text and "look swapped" in text
+    assert "line 3: latitude 95 deg is outside [-90, 90]" in text and not out.exists()
+    code, text = _run(["locate", path, "--points", _write(tmp_path / "h.csv", "x,y,z\n1,2,3\n"), "-o", str(out)],
+                      capsys)
+    assert code == 2 and "the header must hold column, line, height_m" in text and "\n" not in text
+
+
+def test_a_file_of_points_replaces_only_its_own_output(tmp_path, capsys):
+    path = str(PLEIADES[0])
+    pts = _write(tmp_path / "p.csv", "column,line,height_m\n200,100,180\n")
+    out = tmp_path / "o.csv"
+    assert _run(["locate", path, "--points", pts, "-o", str(out)], capsys)[0] == 0
+    first = out.read_text()
+    code, text = _run(["locate", path, "--points", pts, "-o", str(out)], capsys)
+    assert code == 2 and "exists (use --force" in text and out.read_text() == first
+    _write(tmp_path / "p.csv", "column,line,height_m\n300,100,180\n")
+    assert _run(["locate", path, "--points", pts, "-o", str(out), "--force"], capsys)[0] == 0
+    assert out.read_text() != first and out.read_text().startswith("point_id,column,line,lon_deg")
+    code, text = _run(["locate", path, "--points", pts, "-o", pts, "--force"], capsys)     # its own input
+    assert code == 2 and "is an input of this command" in text and (tmp_path / "p.csv").read_text().startswith("col")
+    mine = _write(tmp_path / "mine.csv", "id,lon,lat\n1,2,3\n")
+    code, text = _run(["locate", path, "--points", pts, "-o", mine, "--force"], capsys)
+    assert code == 2 and "is not a file pbcal locate wrote" in text and (tmp_path / "mine.csv").read_text() == "id,lon,lat\n1,2,3\n"
+
+
+def test_a_missing_image_lists_the_images_of_the_result(simulated_job, tmp_path, capsys):
+    result = simulated_job.copy("strip", tmp_path / "strip", solved=True) / "result"
+    ids = json.loads((result / "results.json").read_text())["run"]["images"]
+    code, text = _run(["locate", str(result), "--column", "10", "--line", "10", "--height", "0"], capsys)
+    assert len(ids) == 6 and code == 2 and text.endswith(f"needs --image ID (the image to locate in; images: "
+                                                         f"{', '.join(ids)})")
+    code, text = _run(["locate", str(result), "--image", ids[1], "--column", "10", "--line", "10", "--height", "0"],
+                      capsys)
+    assert code == 0 and text.startswith("lon_deg=")

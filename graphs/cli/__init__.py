@@ -8,9 +8,10 @@
     pbcal history [--list-sensors] [--history DB] [--json]
     pbcal experiments prism|calibration|preanalysis|blunders|consistency|bands --out DIR [--force] ...
     pbcal orient prism ...
-    pbcal locate METADATA | RESULT_DIR --image ID  ROW COL HEIGHT [--inverse] [--json]
+    pbcal locate METADATA | RESULT_DIR --image ID  (--column C --line L | --lon LON --lat LAT) --height H [--json]
+    pbcal locate METADATA | RESULT_DIR --image ID  --points FILE.csv -o OUT.csv [--force]
     pbcal export RESULT_DIR --image ID --rpc PREFIX [--heights MIN MAX] [--force]
-    pbcal measure CHIPS.csv -o OBSERVATIONS.csv [--method M] [--line-gsd-ratio K] [--saturation DN]
+    pbcal measure CHIPS.csv -o OBSERVATIONS.csv [--force] [--method M] [--line-gsd-ratio K] [--saturation DN]
     pbcal experiments targets -o DIR [--n N] [--seed S] [--force]
 
 Errors are told apart by their type (main): every ValueError (the validation errors

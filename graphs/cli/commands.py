@@ -202,23 +202,88 @@ def _list_sensors(args: argparse.Namespace, db: "History") -> int:
     return 0
 
 
+LOCATE_FORMS = ("give the pixel (--column C --line L --height H), the ground point (--lon LON --lat LAT --height H) "
+                "or a file of points (--points FILE -o OUT.csv)")
+
+
+def _locate_point(args: argparse.Namespace) -> tuple[bool, float, float, float]:
+    """(inverse, a, b, height) of one point from the named options or the positional form
+    ROW COL HEIGHT (--inverse: LON LAT HEIGHT), given one way only; (row, col) for a pixel,
+    (lon, lat) for a ground point."""
+    pixel, ground = [args.line, args.column], [args.lon, args.lat]
+    named = [v is not None for v in pixel + ground + [args.height]]
+    if args.values and any(named):
+        raise ValueError("locate: give the point either as ROW COL HEIGHT or with the named options (--column, "
+                         "--line, --lon, --lat, --height), not both")
+    if args.values:
+        if len(args.values) != 3:
+            raise ValueError(f"locate: the positional form takes 3 values (ROW COL HEIGHT, or with --inverse LON LAT "
+                             f"HEIGHT), got {len(args.values)}; or {LOCATE_FORMS}")
+        return args.inverse, *args.values
+    inverse = any(v is not None for v in ground)
+    if inverse and any(v is not None for v in pixel):
+        raise ValueError("locate: --column/--line (a pixel) and --lon/--lat (a ground point) exclude each other")
+    if args.inverse and not inverse:
+        raise ValueError("locate: --inverse applies to the positional form only; for a ground point give --lon "
+                         "LON --lat LAT --height H")
+    if not any(named):
+        raise ValueError(f"locate: {LOCATE_FORMS}")
+    given = ground if inverse else pixel
+    missing = [o for o, v in zip(("--lon", "--lat") if inverse else ("--line", "--column"), given) if v is None]
+    missing += ["--height"] if args.height is None else []
+    if missing:
+        raise ValueError(f"locate: missing {', '.join(missing)}; {LOCATE_FORMS}")
+    return inverse, given[0], given[1], args.height
+
+
 def cmd_locate(args: argparse.Namespace) -> int:
-    """Print the located point labelled with the names of the JSON fields
+    """One point: print the located point labelled with the names of the JSON fields
     (``lon_deg=... lat_deg=...`` or ``row=... col=...``), or with --json one object with the
-    pixel, the ground point and the direction (graphs.products.locate)."""
+    pixel, the ground point and the direction; --points: every point of a CSV file into the
+    CSV -o (graphs.products.locate.locate_table), nothing written when a row is bad (each
+    named on stderr)."""
+    if args.points is not None:
+        return _locate_points(args)
+    if args.out is not None or args.force:
+        raise ValueError("locate: -o/--out and --force go with --points FILE (one point is printed)")
     from ..products.locate import locate, locate_inverse
-    a, b, h = args.values
-    if args.inverse:
+    inverse, a, b, h = _locate_point(args)
+    if inverse:
         (row, col), (lon, lat) = locate_inverse(args.metadata, a, b, h, args.image), (a, b)
         text = f"row={row:.6f} col={col:.6f}"
     else:
         (lon, lat), (row, col) = locate(args.metadata, a, b, h, args.image), (a, b)
         text = f"lon_deg={lon:.10f} lat_deg={lat:.10f}"
     if args.json:
-        text = json.dumps({"direction": "ground-to-image" if args.inverse else "image-to-ground",
+        text = json.dumps({"direction": "ground-to-image" if inverse else "image-to-ground",
                            "row": float(row), "col": float(col), "lon_deg": float(lon), "lat_deg": float(lat),
                            "height_m": float(h)}, allow_nan=False)
     print(text)
+    return 0
+
+
+def _locate_points(args: argparse.Namespace) -> int:
+    from pbcal.scenarios.files import csv_text
+    from pbcal.scenarios.outputs import check_csv_output, write_csv_output
+    from ..products.locate import TABLE_COLUMNS, locate_table
+    given = [o for o, v in (("ROW COL HEIGHT", args.values), ("--column", args.column), ("--line", args.line),
+                            ("--lon", args.lon), ("--lat", args.lat), ("--height", args.height),
+                            ("--inverse", args.inverse), ("--json", args.json)) if v]
+    if given:
+        raise ValueError(f"locate --points: the file gives the points and their direction (its header); drop "
+                         f"{', '.join(given)}")
+    if args.out is None:
+        raise ValueError("locate --points: give -o OUT.csv, the file to write")
+    protect = [args.points, args.metadata]
+    check_csv_output(args.out, TABLE_COLUMNS, "pbcal locate", args.force, protect)
+    rows, bad = locate_table(args.metadata, args.points, args.image)
+    if bad:
+        for m in bad:
+            print(f"pbcal: {m}", file=sys.stderr, flush=True)
+        raise ValueError(f"{args.points}: {len(bad)} row(s) cannot be located (listed above); nothing written")
+    path = write_csv_output(args.out, csv_text(rows, TABLE_COLUMNS), TABLE_COLUMNS, "pbcal locate", args.force,
+                            protect)
+    print(f"located {len(rows)} point(s); wrote {path}", file=sys.stderr)
     return 0
 
 

@@ -1,6 +1,7 @@
 """Every argument of the command line: ``build_parser`` (pbcal and its commands),
 ``experiments_parser`` (``pbcal experiments blunders|consistency|bands|jitter|targets|ventoux``) and
-``parse_args``, the one entry that picks the parser; every parser is a ``Parser`` (negative
+``parse_args``, the one entry that picks the parser (``pbcal locate`` read intermixed, its
+positional values allowed after an option); every parser is a ``Parser`` (negative
 numbers are values, a usage error is one line).
 
 Building a parser imports nothing heavy (no gtsam, numpy, scipy, pyproj, matplotlib, no
@@ -97,6 +98,49 @@ def _seeds(p: argparse.ArgumentParser, default: int, what: str = "number of nois
 
 def _force(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
+
+
+LOCATE: dict[str, Any] = dict(
+    help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
+    "ground point), one point or a file of points",
+    usage="pbcal locate METADATA [--image ID] (--column C --line L --height H | --lon LON --lat LAT "
+    "--height H | --points FILE -o OUT.csv [--force] | ROW COL HEIGHT [--inverse]) [--json]",
+    description="Print 'lon_deg=LON lat_deg=LAT' (WGS84/ITRF degrees) of the pixel (--column, --line) "
+    "at ellipsoidal --height [m], or 'row=LINE col=COLUMN' (pixels) of the ground point (--lon, --lat, "
+    "--height) (--json: one JSON object); with --points, every point of a CSV file (header column, "
+    "line, height_m: to ground; or lon_deg, lat_deg, height_m: to pixels; optional point_id) into "
+    "OUT.csv (point_id, column, line, lon_deg, lat_deg, height_m), the product read once. Through the "
+    "rigorous model of the product's metadata (RPB text: its RPC), or with a result folder and --image "
+    "ID through the solved model of that image. The product is recognised by content. Pixel "
+    "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "
+    "0-based. The positional form ROW COL HEIGHT (ROW is the line, COL the column; with --inverse "
+    "LON LAT HEIGHT) is kept for scripts written before the named options.")
+
+
+def _locate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The arguments of pbcal locate (parse_args reads them intermixed: the positional values
+    may follow an option, as in ``locate P.XML --inverse LON LAT HEIGHT``)."""
+    p.add_argument("metadata", metavar="METADATA", help="product metadata: Pleiades/SPOT DIMAP XML, DigitalGlobe "
+                   "ISD XML, or RPB text; or a result folder of pbcal run (with --image)")
+    p.add_argument("values", metavar="ROW COL HEIGHT", nargs="*", type=float,
+                   help="the positional form: ROW (the line) COL (the column) HEIGHT, or with --inverse LON LAT "
+                   "HEIGHT; the same as --line ROW --column COL --height HEIGHT (or --lon, --lat, --height)")
+    p.add_argument("--column", type=float, metavar="C", help="pixel column (" + PIXEL_HELP + ")")
+    p.add_argument("--line", type=float, metavar="L", help="pixel line (row), in the same convention")
+    p.add_argument("--lon", type=float, metavar="LON", help="ground point longitude [deg]: ground to image")
+    p.add_argument("--lat", type=float, metavar="LAT", help="ground point latitude [deg]: ground to image")
+    p.add_argument("--height", type=float, metavar="H", help="ellipsoidal height [m] of the point")
+    p.add_argument("--points", metavar="FILE", help="CSV of points: header column,line,height_m (to ground) or "
+                   "lon_deg,lat_deg,height_m (to pixels), optional point_id; needs -o")
+    p.add_argument("-o", "--out", metavar="OUT.csv", help="with --points: the CSV to write (point_id, column, line, "
+                   "lon_deg, lat_deg, height_m; must not exist, unless --force)")
+    p.add_argument("--force", action="store_true", help="with --points: replace an OUT.csv that pbcal locate wrote")
+    p.add_argument("--inverse", action="store_true", help="the positional form only: the values are LON LAT HEIGHT "
+                   "(ground to image)")
+    p.add_argument("--image", metavar="ID", help="with a result folder: the image whose solved model to use")
+    p.add_argument("--json", action="store_true", help="one point: print one JSON object: direction (image-to-ground "
+                   "or ground-to-image), row, col (px), lon_deg, lat_deg (deg), height_m (m)")
+    return p
 
 
 def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
@@ -222,25 +266,7 @@ def add_experiment_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
 
 def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     """locate, export, measure, match."""
-    p = _command(sub, "locate", "commands.cmd_locate",
-                 help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
-                 "ground point)",
-                 description="Print 'lon_deg=LON lat_deg=LAT' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal "
-                 "HEIGHT [m], or with --inverse 'row=ROW col=COL' (pixels) of ground point LON LAT HEIGHT "
-                 "(--json: one JSON object), through the rigorous model of the "
-                 "product's metadata (RPB text: its RPC), or with a result folder and --image ID through the "
-                 "solved model of that image. The product is recognised by content. Pixel "
-                 "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "
-                 "0-based.")
-    p.add_argument("metadata", metavar="METADATA", help="product metadata: Pleiades/SPOT DIMAP XML, DigitalGlobe "
-                   "ISD XML, or RPB text; or a result folder of pbcal run (with --image)")
-    p.add_argument("values", metavar="VALUE", nargs=3, type=float,
-                   help="ROW COL HEIGHT, or with --inverse LON LAT HEIGHT (" + PIXEL_HELP + "; HEIGHT: "
-                   "ellipsoidal metres)")
-    p.add_argument("--inverse", action="store_true", help="ground to image: the values are LON LAT HEIGHT")
-    p.add_argument("--image", metavar="ID", help="with a result folder: the image whose solved model to use")
-    p.add_argument("--json", action="store_true", help="print one JSON object: direction (image-to-ground or "
-                   "ground-to-image), row, col (px), lon_deg, lat_deg (deg), height_m (m)")
+    _locate_arguments(_command(sub, "locate", "commands.cmd_locate", **LOCATE))
 
     x = _command(sub, "export", "commands.cmd_export",
                  help="write the solved model of an image as an RPC00B model (PREFIX.RPB and DIMAP PREFIX.XML)",
@@ -387,4 +413,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     argv = list(sys.argv[1:] if argv is None else argv)
     if len(argv) >= 2 and argv[0] == "experiments" and argv[1] in REGISTERED_EXPERIMENTS:
         return experiments_parser().parse_args(argv[1:])
+    if argv and argv[0] == "locate":            # its positional values may follow an option: read intermixed
+        p = _locate_arguments(Parser(prog="pbcal locate", **{k: v for k, v in LOCATE.items() if k != "help"}))
+        p.set_defaults(handler="commands.cmd_locate")
+        return p.parse_intermixed_args(argv[1:])
     return build_parser().parse_args(argv)

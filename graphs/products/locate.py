@@ -3,6 +3,9 @@
     locate(metadata, row, col, height)         -> (lon, lat)   ray of the pixel meets the
                                                                ellipsoidal height
     locate_inverse(metadata, lon, lat, height) -> (row, col)   the rigorous ground-to-image
+    locate_table(metadata, points_csv)         -> rows, bad    a file of points, either way
+                                                               (read_points), the product
+                                                               opened once
 
 Ground coordinates are WGS84 / ITRF geodetic longitude and latitude [deg] and ellipsoidal
 height [m] (pbcal's GRS80 ellipsoid; GRS80 and WGS84 differ by < 0.1 mm in height).
@@ -26,6 +29,8 @@ with the ellipsoid of height h, ``--inverse`` is the rigorous ground-to-image (N
 
 from __future__ import annotations
 
+import csv
+import json
 import os
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeAlias
@@ -118,6 +123,17 @@ def open_solved(result_dir: str, image_id: str) -> SolvedProduct:
     return SolvedProduct(solved_image(result_dir, image_id))
 
 
+def _result_images(folder: str) -> list[str]:
+    """The image ids of a result folder as its results.json lists them ([] when it has none or
+    cannot be read: the folder's own error is then the message)."""
+    try:
+        with open(os.path.join(folder, "results.json"), encoding="utf-8") as f:
+            images = json.load(f)["run"]["images"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    return [str(i) for i in images] if isinstance(images, list) else []
+
+
 def _head(path: str, limit: int = 4_000_000) -> bytes:
     """The first `limit` bytes of a file (enough to see what an XML document holds)."""
     with open(path, "rb") as fh:
@@ -129,7 +145,8 @@ def open_product(path: str, image: str | None = None) -> Product:
     a result folder with `image` -> that image's SolvedProduct."""
     if image is not None or os.path.isdir(path):
         if image is None:
-            raise ValueError(f"{path}: is a folder; a result folder needs --image ID (the image to locate in)")
+            raise ValueError(f"{path}: is a folder; a result folder needs --image ID (the image to locate in"
+                             + "".join(f"; images: {', '.join(ids)}" for ids in [_result_images(path)] if ids) + ")")
         if not os.path.exists(path):
             raise ValueError(f"{path}: no such result folder")
         if not os.path.isdir(path):
@@ -185,9 +202,11 @@ def _distance_km(lon1: npt.ArrayLike, lat1: npt.ArrayLike, lon2: npt.ArrayLike, 
     return 6371.0 * np.arccos(np.clip(c, -1.0, 1.0))
 
 
-def _far_from_scene(product: Product, lon: float, lat: float, h: float) -> str | None:
+def _far_from_scene(product: Product, lon: float, lat: float, h: float,
+                    order: str = "--inverse takes LON LAT HEIGHT (longitude first)") -> str | None:
     """A message if ground point (lon, lat) lies far from the scene's footprint (None if near
-    or unknown): the usual cause is longitude and latitude swapped."""
+    or unknown): the usual cause is longitude and latitude swapped (`order`: the words on the
+    order the values are given in)."""
     c0, c1, l0, l1 = _extent(product)
     C = np.array([(c0 + c1) / 2, c0, c1, c0, c1])
     L = np.array([(l0 + l1) / 2, l0, l0, l1, l1])
@@ -205,7 +224,7 @@ def _far_from_scene(product: Product, lon: float, lat: float, h: float) -> str |
     msg = (f"{product.path}: ground point (lon {lon:g}, lat {lat:g}) lies {d:.0f} km from the scene (centre lon "
            f"{flon[0]:.4f}, lat {flat[0]:.4f}, radius {radius:.0f} km), not in the image")
     if abs(lon) <= 90 and float(_distance_km(flon[0], flat[0], lat, lon)) <= 3 * radius + 20.0:
-        msg += "; the values look swapped: --inverse takes LON LAT HEIGHT (longitude first)"
+        msg += f"; the values look swapped: {order}"
     return msg
 
 
@@ -269,3 +288,120 @@ def locate_inverse(metadata_path: str, lon: float | np.ndarray, lat: float | np.
         raise
     col, row = product.to_vendor(C, L)
     return _scalar_or_array(lon, np.asarray(row, dtype=float), np.asarray(col, dtype=float))
+
+
+# ---------------------------------------------------------------------------- many points at once
+
+POINT_COLUMNS = {"image-to-ground": ("column", "line", "height_m"), "ground-to-image": ("lon_deg", "lat_deg", "height_m")}
+TABLE_COLUMNS = ("point_id", "column", "line", "lon_deg", "lat_deg", "height_m")   # what locate_table returns
+Point: TypeAlias = "tuple[int, str, float, float, float]"     # line number, point id, the three values
+
+
+def read_points(path: str) -> tuple[str, list[Point], list[tuple[int, str]]]:
+    """(direction, points, bad) of the points file `path`: a CSV whose header holds column,
+    line, height_m (pixels in the product's convention, to ground: image-to-ground) or
+    lon_deg, lat_deg, height_m (to pixels: ground-to-image), and optionally point_id. points:
+    (line number, point id -- the file's, else the row's number --, the three values); bad:
+    (line number, message naming the file and line) of every row that is not three finite
+    numbers, a height within HEIGHT_RANGE and a latitude within +-90 deg. A file without
+    either header is a ValueError."""
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            reader = csv.DictReader(f)
+            header = reader.fieldnames or []
+            raw = [(reader.line_num, r) for r in reader]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{path}: cannot read the points file ({exc})") from None
+    found = [d for d, cols in POINT_COLUMNS.items() if set(cols) <= set(header)]
+    if len(found) != 1:
+        raise ValueError(f"{path}: the header must hold {', '.join(POINT_COLUMNS['image-to-ground'])} (pixels to "
+                         f"ground) or {', '.join(POINT_COLUMNS['ground-to-image'])} (ground to pixels), not "
+                         f"{'both' if found else ', '.join(header) or 'nothing'}")
+    direction = found[0]
+    names = POINT_COLUMNS[direction]
+    points: list[Point] = []
+    bad: list[tuple[int, str]] = []
+    for n, (line, r) in enumerate(raw, start=1):
+        def refuse(message: str) -> None:
+            bad.append((line, f"{path}, line {line}: {message}"))
+        if None in r or any(v is None for v in r.values()):
+            refuse("wrong number of fields")
+            continue
+        try:
+            a, b, h = (float(r[c]) for c in names)
+        except ValueError:
+            refuse(f"{', '.join(names)} must be numbers, got {', '.join(repr(r[c]) for c in names)}")
+            continue
+        if not all(np.isfinite((a, b, h))):
+            refuse(f"the values must be finite, got {a:g}, {b:g}, {h:g}")
+        elif not HEIGHT_RANGE[0] <= h <= HEIGHT_RANGE[1]:
+            refuse(f"height {h:g} m is outside the physical range {HEIGHT_RANGE[0]:g} .. {HEIGHT_RANGE[1]:g} m")
+        elif direction == "ground-to-image" and abs(b) > 90.0:
+            refuse(f"latitude {b:g} deg is outside [-90, 90] (lon_deg is the longitude, lat_deg the latitude)")
+        else:
+            points.append((line, (r.get("point_id") or "").strip() or str(n), a, b, h))
+    return direction, points, bad
+
+
+def _project_each(product: Product, lon: np.ndarray, lat: np.ndarray,
+                  h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(C, L, refused): the ground points projected in one call, or, when the model refuses that
+    call (a ValueError: a point behind the camera, ...), one by one, `refused` marking those it
+    refuses (their C, L NaN)."""
+    try:
+        C, L = _model_call(product, product.lonlat_to_image, lon, lat, h)
+        return np.asarray(C, dtype=float), np.asarray(L, dtype=float), np.zeros(len(lon), dtype=bool)
+    except ValueError:
+        pass
+    C, L, refused = np.full(len(lon), np.nan), np.full(len(lon), np.nan), np.zeros(len(lon), dtype=bool)
+    for i in range(len(lon)):
+        try:
+            c, l = _model_call(product, product.lonlat_to_image, lon[i:i + 1], lat[i:i + 1], h[i:i + 1])
+            C[i], L[i] = float(np.asarray(c).ravel()[0]), float(np.asarray(l).ravel()[0])
+        except ValueError:
+            refused[i] = True
+    return C, L, refused
+
+
+def locate_table(metadata_path: str, points_path: str,
+                 image: str | None = None) -> tuple[list[dict[str, str | float]], list[str]]:
+    """Every point of the points file `points_path` (read_points) located through the product
+    (or the solved image `image` of a result folder), opened once: (rows of TABLE_COLUMNS, bad),
+    bad holding, in the file's order, one line per row that cannot be located (read_points'
+    defects, a pixel off the image, a ground point that projects off it), naming the file
+    and line."""
+    direction, points, bad = read_points(points_path)
+    product = open_product(metadata_path, image)
+    if not points:
+        return [], [m for _, m in bad] or [f"{points_path}: has no points"]
+    lines = [p[0] for p in points]
+    a, b, h = (np.array([p[k] for p in points], dtype=float) for k in (2, 3, 4))
+    c0, c1, l0, l1 = _extent(product)
+    (cv0, cv1), (rv0, rv1) = np.r_[product.to_vendor([c0, c1], [l0, l1])].reshape(2, 2)
+    extent = f"columns {cv0:g} .. {cv1:g}, lines {rv0:g} .. {rv1:g}, pixel edges"
+    refused = np.zeros(len(points), dtype=bool)      # ground points a model refuses (behind the camera, ...)
+    if direction == "image-to-ground":
+        C, L = product.to_pbcal(a, b)
+    else:
+        C, L, refused = _project_each(product, a, b, h)
+    ok = ~refused & np.isfinite(C) & np.isfinite(L) & (C >= c0) & (C <= c1) & (L >= l0) & (L <= l1)
+    for i in np.flatnonzero(~ok):
+        where = f"{points_path}, line {lines[i]}: "
+        if direction == "image-to-ground":
+            bad.append((lines[i], f"{where}pixel (column {a[i]:g}, line {b[i]:g}) is outside the image ({extent})"))
+        else:
+            far = _far_from_scene(product, a[i], b[i], h[i], "lon_deg is the longitude, lat_deg the latitude")
+            bad.append((lines[i], where + (far.split(": ", 1)[1] if far else f"ground point (lon {a[i]:g}, lat "
+                                           f"{b[i]:g}) projects outside the image ({extent})")))
+    keep = np.flatnonzero(ok)
+    if not keep.size:
+        return [], [m for _, m in sorted(bad)]
+    if direction == "image-to-ground":
+        lon, lat = (np.asarray(v, dtype=float) for v in
+                    _model_call(product, product.image_to_lonlat, C[keep], L[keep], h[keep]))
+        col, line = a[keep], b[keep]
+    else:
+        (col, line), lon, lat = product.to_vendor(C[keep], L[keep]), a[keep], b[keep]
+    rows = [dict(zip(TABLE_COLUMNS, (points[i][1], float(col[k]), float(line[k]), float(lon[k]), float(lat[k]),
+                                     float(h[i])))) for k, i in enumerate(keep)]
+    return rows, [m for _, m in sorted(bad)]
