@@ -61,6 +61,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 raise
             raise JobError(loaded.path, None, exc.args[0] if exc.args else str(exc)) from None
     seconds = time.perf_counter() - t0
+    superseded = db.runs_in(loaded.output) if db is not None else []      # run --force into a recorded folder
     doc, rid = write_and_record(db, loaded.sensor, lambda: write_result_folder(
         loaded.output, loaded, result, seconds, overwrite=args.force), loaded.output,
         on_reserved=lambda r: loaded.history.update(run_id=r))
@@ -71,6 +72,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         for note in db.notes:
             _say(args, f"history: {note}")
         _say(args, f"recorded as run {rid} of {loaded.sensor} in {db.path}")
+    if superseded:                                  # a warning: said even with -q
+        print(f"pbcal: warning: history run(s) {', '.join(map(str, superseded))} recorded {loaded.output} as their "
+              f"result folder, which now holds run {rid}'s files: their results are superseded (their estimates stay "
+              f"in the history)", file=sys.stderr, flush=True)
     return 0
 
 

@@ -299,6 +299,17 @@ class History:
             con.close()
         return out
 
+    def runs_in(self, result_dir: str) -> list[int]:
+        """The ids of the complete runs (of any sensor) whose result folder is `result_dir`:
+        the runs a new run writing there (run --force) supersedes, their record then naming a
+        folder that holds the new run's files."""
+        if not os.path.exists(self.path):
+            return []
+        rows, con = self._query("SELECT id FROM runs WHERE result_dir = ? AND {complete} ORDER BY id",
+                                (os.path.abspath(result_dir),))
+        con.close()
+        return [int(r[0]) for r in rows]
+
     def sensors(self) -> dict[str, int]:
         """{sensor: number of complete runs}, by name."""
         rows, con = self._query("SELECT sensor, COUNT(*) FROM runs WHERE {complete} GROUP BY sensor ORDER BY sensor")
