@@ -4,7 +4,9 @@ saying which earlier run it supersedes, `experiments targets` showing i/N progre
 graphs.output.progress like the other experiments, and `--seeds` refused below 2 only where a
 spread over seeds is computed, with one line saying why."""
 
+import io
 import json
+import sys
 
 import pytest
 
@@ -38,3 +40,29 @@ def test_run_force_into_a_recorded_folder_names_the_superseded_run(simulated_job
     assert "history run(s) 1, 2 recorded" in capsys.readouterr().err
     assert main(["run", str(job / "job.toml"), "--history", db, "-q", "--force", "-o", str(tmp_path / "other")]) == 0
     assert "warning" not in capsys.readouterr().err                        # a new folder supersedes nothing
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_experiments_targets_shows_i_of_n_on_a_terminal_and_lines_in_a_log(tmp_path, monkeypatch):
+    from pbcal.graphs.experiments import targets as te
+    monkeypatch.setattr(te, "CASES", (("lines", "cross", (28,)),))
+    monkeypatch.setattr(te, "SNRS", (50, 100))
+    assert te.n_rows() == 2
+    tty = _Terminal()
+    monkeypatch.setattr(sys, "stderr", tty)
+    assert main(["experiments", "targets", "-o", str(tmp_path / "t"), "--n", "10"]) == 0
+    drawn = tty.getvalue()
+    assert "target rows" in drawn and "1/2" in drawn and "2/2" in drawn and "\r" in drawn
+    log = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", log)
+    assert main(["experiments", "targets", "-o", str(tmp_path / "t"), "--n", "10", "--force"]) == 0
+    lines = log.getvalue().splitlines()
+    assert [ln.split(":")[0] for ln in lines[:2]] == ["lines    cross  size   28 SNR  50", "lines    cross  size   28 SNR 100"]
+    quiet = _Terminal()
+    monkeypatch.setattr(sys, "stderr", quiet)
+    assert main(["experiments", "targets", "-o", str(tmp_path / "t"), "--n", "10", "--force", "-q"]) == 0
+    assert quiet.getvalue() == ""

@@ -255,13 +255,13 @@ def cmd_targets(args: argparse.Namespace) -> int:
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
-    def progress(r: dict[str, Any]) -> None:
-        if not args.quiet:
-            print(f"{r['method']:8s} {r['target']:6s} size {r['size_px']:4g} SNR {r['snr']:3d}: bias {r['bias_px']:.4f} "
-                  f"rms {r['rms_px']:.4f} sigma {r['mean_sigma_px']:.4f} ratio {r['ratio']:.3f} {r['meets']}",
-                  file=sys.stderr)
+    with Progress(target_runs.n_rows(), "target rows", "row", quiet=args.quiet) as bar:
+        def progress(r: dict[str, Any]) -> None:
+            bar.step(f"{r['method']:8s} {r['target']:6s} size {r['size_px']:4g} SNR {r['snr']:3d}: bias "
+                     f"{r['bias_px']:.4f} rms {r['rms_px']:.4f} sigma {r['mean_sigma_px']:.4f} ratio {r['ratio']:.3f} "
+                     f"{r['meets']}")
 
-    rows = target_runs.target_experiments(args.n, args.seed, progress)
+        rows = target_runs.target_experiments(args.n, args.seed, progress)
     with atomic_folder(args.out, "experiments", args.force, detail="targets") as tmp:
         atomic_write_text(os.path.join(tmp, "targets.csv"), csv_text(rows, target_runs.COLUMNS))
         atomic_write_text(os.path.join(tmp, "targets.md"), target_runs.targets_markdown(rows, args.n, args.seed))

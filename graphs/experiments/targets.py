@@ -90,8 +90,14 @@ def summary_row(method: str, target: str, size_px: float, snr: float, E: np.ndar
     return row
 
 
+def n_rows() -> int:
+    """The rows target_experiments writes: methods x target sizes x SNRs."""
+    return sum(len(sizes) for _, _, sizes in CASES) * len(SNRS)
+
+
 def target_experiments(n: int = 200, seed: int = 0,
                        progress: Callable[[dict[str, Any]], object] | None = None) -> list[dict[str, Any]]:
+    """n_rows() rows (summary_row), `progress(row)` after each."""
     rows = []
     for method, target, sizes in CASES:
         for size in sizes:
