@@ -66,3 +66,21 @@ def test_experiments_targets_shows_i_of_n_on_a_terminal_and_lines_in_a_log(tmp_p
     monkeypatch.setattr(sys, "stderr", quiet)
     assert main(["experiments", "targets", "-o", str(tmp_path / "t"), "--n", "10", "--force", "-q"]) == 0
     assert quiet.getvalue() == ""
+
+
+def test_one_seed_where_it_means_something_and_one_line_why_not(tmp_path, capsys):
+    """consistency: one seed is a single trial's NEES against chi2(d)'s 99 % band (accepted);
+    bands: its standard deviation of the normalised errors needs two (refused, saying so)."""
+    from scipy import stats
+    assert main(["experiments", "consistency", "--seeds", "1", "--workers", "1", "-o", str(tmp_path / "c"), "-q"]) == 0
+    import csv
+    rows = list(csv.DictReader((tmp_path / "c" / "consistency.csv").open()))
+    assert rows and all(r["seeds"] == "1" for r in rows)
+    for r in rows:
+        assert (float(r["lower"]), float(r["upper"])) == pytest.approx(stats.chi2.ppf([0.005, 0.995], int(r["dof"])))
+    capsys.readouterr()
+    assert main(["experiments", "bands", "--seeds", "1", "-o", str(tmp_path / "b"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err == ("pbcal: error: --seeds must be at least 2 (bands.csv gives the standard deviation of the normalised "
+                   "errors over the seeds, which one seed does not have), got 1\n")
+    assert not (tmp_path / "b").exists()

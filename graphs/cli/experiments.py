@@ -186,7 +186,7 @@ def cmd_blunders(args: argparse.Namespace) -> int:
 
 
 def cmd_consistency(args: argparse.Namespace) -> int:
-    seeds = seed_range(args.seeds, args.first_seed, 2)
+    seeds = seed_range(args.seeds, args.first_seed)      # one seed: the band of a single trial's NEES, chi2(d)
     hold_output(args, args.out, "experiments")
     rows = uncertainty_runs.run_consistency(seeds, workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None),
                            progress=not args.quiet)
@@ -202,7 +202,8 @@ def cmd_consistency(args: argparse.Namespace) -> int:
 
 def cmd_bands(args: argparse.Namespace) -> int:
     """`pbcal experiments bands -o DIR`: bands.csv, registration.csv and bands.md."""
-    seeds = seed_range(args.seeds, args.first_seed, 2, why="normalised errors need a spread")
+    seeds = seed_range(args.seeds, args.first_seed, 2, why="bands.csv gives the standard deviation of the "
+                       "normalised errors over the seeds, which one seed does not have")
     hold_output(args, args.out, "experiments")
     config = band_runs.BandConfig(camera=args.camera)
     t0 = time.perf_counter()

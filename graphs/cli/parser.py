@@ -356,7 +356,8 @@ def experiments_parser() -> argparse.ArgumentParser:
                  "99 % band (DIR/consistency.csv).")
     c.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (consistency.csv)")
     _force(c)
-    _seeds(c, 100, "number of Monte-Carlo seeds, at least 2")
+    _seeds(c, 100, "number of Monte-Carlo seeds; the 99 %% band of the mean NEES narrows with them (1: the band of "
+           "one trial's NEES)")
     c.add_argument("--workers", type=count, default=None, help="local processes, at least 1 (default: all cores)")
     c.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
@@ -366,7 +367,7 @@ def experiments_parser() -> argparse.ArgumentParser:
                   "over seeds (DIR/bands.csv, registration.csv, bands.md)")
     bd.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
     _force(bd)
-    _seeds(bd, 50)
+    _seeds(bd, 50, "number of noise seeds, at least 2 (the standard deviation of the normalised errors over them)")
     bd.add_argument("--camera", choices=("fixed", "joint"), default="fixed",
                     help="PAN interior, CCDs and mounting fixed at their calibrated values (ABE alone, default) "
                     "or estimated jointly with the band alignment")
