@@ -4,11 +4,13 @@ saying which earlier run it supersedes, `experiments targets` showing i/N progre
 graphs.output.progress like the other experiments, and `--seeds` refused below 2 only where a
 spread over seeds is computed, with one line saying why."""
 
+import csv
 import io
 import json
 import sys
 
 import pytest
+from scipy import stats
 
 from pbcal.graphs.cli import main
 from pbcal.graphs.cli.parser import JOB_KINDS
@@ -71,9 +73,7 @@ def test_experiments_targets_shows_i_of_n_on_a_terminal_and_lines_in_a_log(tmp_p
 def test_one_seed_where_it_means_something_and_one_line_why_not(tmp_path, capsys):
     """consistency: one seed is a single trial's NEES against chi2(d)'s 99 % band (accepted);
     bands: its standard deviation of the normalised errors needs two (refused, saying so)."""
-    from scipy import stats
     assert main(["experiments", "consistency", "--seeds", "1", "--workers", "1", "-o", str(tmp_path / "c"), "-q"]) == 0
-    import csv
     rows = list(csv.DictReader((tmp_path / "c" / "consistency.csv").open()))
     assert rows and all(r["seeds"] == "1" for r in rows)
     for r in rows:
@@ -84,3 +84,17 @@ def test_one_seed_where_it_means_something_and_one_line_why_not(tmp_path, capsys
     assert err == ("pbcal: error: --seeds must be at least 2 (bands.csv gives the standard deviation of the normalised "
                    "errors over the seeds, which one seed does not have), got 1\n")
     assert not (tmp_path / "b").exists()
+
+
+def test_the_initial_cost_is_shown_before_the_first_iteration():
+    """Progress.step(text, n=0) (pbcal run's initial cost) is drawn at once on a terminal and
+    counts no step; in a log it is a line like the others."""
+    from pbcal.graphs.output.progress import Progress
+    tty, log = _Terminal(), io.StringIO()
+    for stream in (tty, log):
+        with Progress(None, "LM iterations", "it", stream=stream) as bar:
+            bar.step("initial cost 20546.2", n=0)
+            if stream is tty:
+                assert "initial cost 20546.2" in tty.getvalue() and " 0it" in tty.getvalue()
+            bar.step("iteration   1  cost 3503.79")
+    assert log.getvalue() == "initial cost 20546.2\niteration   1  cost 3503.79\n"

@@ -66,8 +66,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         loaded.output, loaded, result, seconds, overwrite=args.force), loaded.output,
         on_reserved=lambda r: loaded.history.update(run_id=r))
     st = doc["statistics"]
-    _say(args, f"solved in {seconds:.2f} s, {len(result.iterations)} iterations: sigma0^2 {st['sigma0_sq']:.4f}, "
-         f"chi-square {verdict(st['chi2_pass'])}; wrote {loaded.output}")
+    _say(args, f"solved in {seconds:.2f} s, {len(result.iterations)} iterations (cost {result.initial_error:.6g} -> "
+         f"{result.iterations[-1].error if result.iterations else result.initial_error:.6g}): sigma0^2 "
+         f"{st['sigma0_sq']:.4f}, chi-square {verdict(st['chi2_pass'])}; wrote {loaded.output}")
     if db is not None:
         for note in db.notes:
             _say(args, f"history: {note}")
@@ -254,10 +255,10 @@ def cmd_locate(args: argparse.Namespace) -> int:
     from ..products.locate import locate, locate_inverse
     inverse, a, b, h = _locate_point(args)
     if inverse:
-        (row, col), (lon, lat) = locate_inverse(args.metadata, a, b, h, args.image), (a, b)
+        (row, col), (lon, lat) = (float(v) for v in locate_inverse(args.metadata, a, b, h, args.image)), (a, b)
         text = f"row={row:.6f} col={col:.6f}"
     else:
-        (lon, lat), (row, col) = locate(args.metadata, a, b, h, args.image), (a, b)
+        (lon, lat), (row, col) = (float(v) for v in locate(args.metadata, a, b, h, args.image)), (a, b)
         text = f"lon_deg={lon:.10f} lat_deg={lat:.10f}"
     if args.json:
         text = json.dumps({"direction": "ground-to-image" if inverse else "image-to-ground",

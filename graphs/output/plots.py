@@ -248,7 +248,7 @@ def _cost_axis(ax: Axes, costs: Sequence[float]) -> None:
     def text(t: float, d: int) -> str:             # d significant digits, no exponent below 1e7
         return f"{t:.{d}g}" if t >= 1e7 or t < 1e-3 else np.format_float_positional(t, d, fractional=False, trim="-")
     digits = next((d for d in range(2, 16) if len({text(t, d) for t in ticks}) == len(ticks)), 16)
-    ax.yaxis.set_major_locator(FixedLocator(ticks))
+    ax.yaxis.set_major_locator(FixedLocator(ticks.tolist()))
     ax.yaxis.set_major_formatter(FuncFormatter(lambda t, _: text(t, digits)))
     ax.yaxis.set_minor_locator(NullLocator())
     ax.set_ylim(lo - 0.05 * (hi - lo) if hi > lo else lo * 0.99, hi + 0.05 * (hi - lo) if hi > lo else hi * 1.01)

@@ -29,13 +29,14 @@ class Progress:
                         ascii=False) if tty else None
 
     def step(self, text: str, n: int = 1) -> None:
-        """One step done; `text` is its one-line summary."""
+        """One step done (`n` = 0: a state before the first step, e.g. the initial cost, shown
+        at once); `text` is its one-line summary."""
         if self.quiet:
             return
         if self.bar is None:
             print(text, file=self.stream, flush=True)
         else:
-            self.bar.set_postfix_str(text, refresh=False)
+            self.bar.set_postfix_str(text, refresh=n == 0)
             self.bar.update(n)
 
     def close(self) -> None:

@@ -364,7 +364,7 @@ def _project_each(product: Product, lon: np.ndarray, lat: np.ndarray,
 
 
 def locate_table(metadata_path: str, points_path: str,
-                 image: str | None = None) -> tuple[list[dict[str, str | float]], list[str]]:
+                 image: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
     """Every point of the points file `points_path` (read_points) located through the product
     (or the solved image `image` of a result folder), opened once: (rows of TABLE_COLUMNS, bad),
     bad holding, in the file's order, one line per row that cannot be located (read_points'
