@@ -97,7 +97,9 @@ def residual_vectors(doc: Mapping[str, Any], residuals: Sequence[Mapping[str, An
     ref = nice_length(float(np.percentile(mag, 90)) or top) if top > 0 else None
     ncols = min(PANEL_COLUMNS, len(images))
     nrows = math.ceil(len(images) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.4 * ncols, 3.8 * nrows), squeeze=False, layout="constrained")
+    width = {1: 9.0, 2: 6.0}.get(ncols, 4.4)                     # a panel's width [in]: the figure ~13 in at most
+    fig, axes = plt.subplots(nrows, ncols, figsize=(width * ncols, 0.85 * width * nrows), squeeze=False,
+                             layout="constrained")
     kinds = _kinds(doc)
     layouts = doc.get("images") or {}
     for n, (ax, image) in enumerate(zip(axes.flat, images)):
@@ -235,10 +237,10 @@ def correlation_heatmap(names: Sequence[str], corr: npt.ArrayLike) -> Figure:
 
 
 def _cost_axis(ax: Axes, costs: Sequence[float]) -> None:
-    """A log cost axis whose labels are distinct: decades when the costs span one, else about
-    five ticks labelled with the fewest significant digits that tell them apart."""
+    """A log cost axis whose labels are distinct: decades when the costs span two or more, else
+    about five ticks labelled with the fewest significant digits that tell them apart."""
     lo, hi = min(costs), max(costs)
-    if hi >= 10 * lo:
+    if hi >= 100 * lo:                         # two decades or more: a label per decade
         ax.yaxis.set_major_locator(LogLocator(base=10))
         ax.yaxis.set_major_formatter(LogFormatterSciNotation(base=10))
         ax.yaxis.set_minor_formatter(NullFormatter())
