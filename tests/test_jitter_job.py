@@ -2,6 +2,7 @@
 `pbcal run` -> `pbcal report`; results.json's jitter entry against truth.json, the report's
 Jitter section and figure, re-rendering, a damaged jitter entry refused by name."""
 
+import base64
 import json
 import os
 import shutil
@@ -63,6 +64,8 @@ def test_report_has_the_jitter_section_and_figure(job):
     assert "| roll |" in section and "| pitch |" in section and "| yaw |" not in section
     html = (base / "job" / "result" / "report.html").read_text()
     assert html.count("src='data:image/png;base64,") == 6
+    png = (base / "job" / "result" / "jitter_nadir.png").read_bytes()         # the figure as a file too
+    assert base64.b64encode(png).decode() in html
     assert f"<figcaption>{FIGURE}</figcaption>\n<img alt='{FIGURE}' src='data:image/png;base64," in html
 
 
