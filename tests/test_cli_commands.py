@@ -58,7 +58,7 @@ def test_experiments_targets_shows_i_of_n_on_a_terminal_and_lines_in_a_log(tmp_p
     monkeypatch.setattr(sys, "stderr", tty)
     assert main(["experiments", "targets", "-o", str(tmp_path / "t"), "--n", "10"]) == 0
     drawn = tty.getvalue()
-    assert "target rows" in drawn and "1/2" in drawn and "2/2" in drawn and "\r" in drawn
+    assert "target rows" in drawn and "0/2" in drawn and "2/2" in drawn and "\r" in drawn      # i/N, redrawn
     log = io.StringIO()
     monkeypatch.setattr(sys, "stderr", log)
     assert main(["experiments", "targets", "-o", str(tmp_path / "t"), "--n", "10", "--force"]) == 0
