@@ -4,7 +4,9 @@
 - summary: job, sensor, images and their platform models;
 - adjustment statistics: image points and observations (x and y), prior rows, unknowns,
   redundancy r = observations + prior rows - unknowns, v'Pv, sigma0 with its 95 % acceptance
-  interval sqrt(chi2(r; 2.5 %, 97.5 %) / r) and the chi-square verdict in words;
+  interval sqrt(chi2(r; 2.5 %, 97.5 %) / r), the chi-square verdict in words and the
+  Levenberg-Marquardt cost from the initial values to the solution (results.json
+  initial_error; a folder of an earlier version, without it, shows the iterations only);
 - the estimated parameters (estimate and sigmas in the display unit) and a glossary row per
   parameter (meaning, equation);
 - the parameters whose sigma is large because of a correlation, in words: the sigma
