@@ -77,7 +77,7 @@ def test_correlation_heatmap_labels_every_cell_it_shows():
 
 @pytest.mark.parametrize("initial, costs", [(20546.2, [3503.79, 3503.7868, 3503.78681, 3503.786807]),
                                            (None, [3503.79, 3503.7868, 3503.78681, 3503.786807]),
-                                           (1.0e6, [812.0, 3.2, 2.9])])
+                                           (1.0e6, [812.0, 3.2, 2.9]), (None, [12.5])])
 def test_convergence_starts_at_the_initial_cost_with_readable_ticks(initial, costs):
     its = [{"iteration": i, "error": e} for i, e in enumerate(costs, start=1)]
     fig = convergence(its, initial)
@@ -87,11 +87,11 @@ def test_convergence_starts_at_the_initial_cost_with_readable_ticks(initial, cos
     assert list(x) == ([0] if initial else []) + [1, 2, 3, 4][:len(costs)]
     assert list(y) == ([initial] if initial else []) + costs
     xt = [t for t in ax.get_xticks() if ax.get_xlim()[0] <= t <= ax.get_xlim()[1]]
-    assert all(float(t).is_integer() for t in xt) and len(xt) >= 2
+    assert all(float(t).is_integer() for t in xt) and len(xt) >= min(len(x), 2)
     lo, hi = ax.get_ylim()
     labels = [t.get_text() for t in ax.yaxis.get_majorticklabels() if lo <= t.get_position()[1] <= hi]
     labels = [t for t in labels if t]
-    assert len(labels) >= 2 and len(set(labels)) == len(labels)
+    assert len(labels) >= min(len(set(y)), 2) and len(set(labels)) == len(labels)
     assert not any(t.get_text() for t in ax.yaxis.get_minorticklabels())
     plt.close(fig)
 

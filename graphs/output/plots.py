@@ -269,7 +269,7 @@ def convergence(iterations: Sequence[Mapping[str, Any]], initial_error: float | 
     ax.annotate(f"final {cost[-1]:.6g}", (it[-1], cost[-1]), textcoords="offset points", xytext=(-8, 6),
                 ha="right", fontsize=8)
     _cost_axis(ax, cost)
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
     ax.set_xlabel("iteration (0: the initial values)" if initial_error is not None else "iteration")
     ax.set_ylabel("cost 0.5 v'Pv (dimensionless)")
     ax.set_title("convergence (Levenberg-Marquardt)")
