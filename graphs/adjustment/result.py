@@ -83,6 +83,7 @@ class AdjustmentResult(AdjustmentSummary):
     block_ids: dict[str, BlockId] = field(default_factory=dict)   # label -> the BlockId of every block of `blocks`
     prior_blocks: dict[str, ParameterBlock] = field(default_factory=dict)   # label -> block as the job gave it
     #   (a-priori values and sigmas of the weighted parameters; significance.parameter_tests)
+    initial_error: float | None = None   # LM cost 0.5 v'Pv at the initial values, before iteration 1
 
     @property
     def parameter_names(self) -> list[str]:
@@ -141,7 +142,7 @@ def solve_adjustment(asm: Assembled, lm: LMParams | None = None,
         Solution(lambda: asm.graph, res.values, res.system, sv.ordering, var, asm.point_keys, asm.batches),
         None if adj.robust is None else type(adj.robust).__name__, asm.n_prior, sv.n_unknowns,
         block_ids={bid.label: bid for bid, _ in asm.block_ids},
-        prior_blocks={bid.label: block for bid, block in asm.block_ids})
+        prior_blocks={bid.label: block for bid, block in asm.block_ids}, initial_error=res.initial_error)
     if adj.check_ids:
         _checkpoints(asm, result)
     return result

@@ -47,7 +47,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with Progress(None, "LM iterations", "it", quiet=args.quiet) as bar:
         def progress(it: Iteration) -> None:
-            bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  {it.seconds:.2f} s")
+            if it.iteration == 0:                       # the initial cost, before any step
+                bar.step(f"initial cost {it.error:.6g}", n=0)
+            else:
+                bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  "
+                         f"{it.seconds:.2f} s")
 
         try:
             snooping = data_snooping(loaded.adjustment, lambda adj: solve_adjustment(
@@ -61,6 +65,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 raise
             raise JobError(loaded.path, None, exc.args[0] if exc.args else str(exc)) from None
     seconds = time.perf_counter() - t0
+    superseded = db.runs_in(loaded.output) if db is not None else []      # run --force into a recorded folder
     doc, rid = write_and_record(db, loaded.sensor, lambda: write_result_folder(
         loaded.output, loaded, result, seconds, overwrite=args.force, snooping=snooping), loaded.output,
         on_reserved=lambda r: loaded.history.update(run_id=r))
@@ -68,12 +73,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     if snooping:
         _say(args, f"data snooping: {snooping.solves} solve(s), removed {len(snooping.rejected)} observation(s)"
              + "".join(f"; {r.point_id} in {r.image_id} (w {r.statistic:.2f})" for r in snooping.rejected))
-    _say(args, f"solved in {seconds:.2f} s, {len(result.iterations)} iterations: sigma0^2 {st['sigma0_sq']:.4f}, "
-         f"chi-square {verdict(st['chi2_pass'], doc)}; wrote {loaded.output}")
+    _say(args, f"solved in {seconds:.2f} s, {len(result.iterations)} iterations (cost {result.initial_error:.6g} -> "
+         f"{result.iterations[-1].error if result.iterations else result.initial_error:.6g}): sigma0^2 "
+         f"{st['sigma0_sq']:.4f}, chi-square {verdict(st['chi2_pass'], doc)}; wrote {loaded.output}")
     if db is not None:
         for note in db.notes:
             _say(args, f"history: {note}")
         _say(args, f"recorded as run {rid} of {loaded.sensor} in {db.path}")
+    if superseded:                                  # a warning: said even with -q
+        print(f"pbcal: warning: history run(s) {', '.join(map(str, superseded))} recorded {loaded.output} as their "
+              f"result folder, which now holds run {rid}'s files: their results are superseded (their estimates stay "
+              f"in the history)", file=sys.stderr, flush=True)
     return 0
 
 
@@ -142,7 +152,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from ..output.result_folder import render_reports
     render_reports(args.result_dir)
-    _say(args, f"wrote {args.result_dir}/report.md and report.html")
+    _say(args, f"wrote {args.result_dir}/report.md, report.html and the plots' PNG files")
     return 0
 
 
@@ -205,23 +215,88 @@ def _list_sensors(args: argparse.Namespace, db: "History") -> int:
     return 0
 
 
+LOCATE_FORMS = ("give the pixel (--column C --line L --height H), the ground point (--lon LON --lat LAT --height H) "
+                "or a file of points (--points FILE -o OUT.csv)")
+
+
+def _locate_point(args: argparse.Namespace) -> tuple[bool, float, float, float]:
+    """(inverse, a, b, height) of one point from the named options or the positional form
+    ROW COL HEIGHT (--inverse: LON LAT HEIGHT), given one way only; (row, col) for a pixel,
+    (lon, lat) for a ground point."""
+    pixel, ground = [args.line, args.column], [args.lon, args.lat]
+    named = [v is not None for v in pixel + ground + [args.height]]
+    if args.values and any(named):
+        raise ValueError("locate: give the point either as ROW COL HEIGHT or with the named options (--column, "
+                         "--line, --lon, --lat, --height), not both")
+    if args.values:
+        if len(args.values) != 3:
+            raise ValueError(f"locate: the positional form takes 3 values (ROW COL HEIGHT, or with --inverse LON LAT "
+                             f"HEIGHT), got {len(args.values)}; or {LOCATE_FORMS}")
+        return args.inverse, *args.values
+    inverse = any(v is not None for v in ground)
+    if inverse and any(v is not None for v in pixel):
+        raise ValueError("locate: --column/--line (a pixel) and --lon/--lat (a ground point) exclude each other")
+    if args.inverse and not inverse:
+        raise ValueError("locate: --inverse applies to the positional form only; for a ground point give --lon "
+                         "LON --lat LAT --height H")
+    if not any(named):
+        raise ValueError(f"locate: {LOCATE_FORMS}")
+    given = ground if inverse else pixel
+    missing = [o for o, v in zip(("--lon", "--lat") if inverse else ("--line", "--column"), given) if v is None]
+    missing += ["--height"] if args.height is None else []
+    if missing:
+        raise ValueError(f"locate: missing {', '.join(missing)}; {LOCATE_FORMS}")
+    return inverse, given[0], given[1], args.height
+
+
 def cmd_locate(args: argparse.Namespace) -> int:
-    """Print the located point labelled with the names of the JSON fields
+    """One point: print the located point labelled with the names of the JSON fields
     (``lon_deg=... lat_deg=...`` or ``row=... col=...``), or with --json one object with the
-    pixel, the ground point and the direction (graphs.products.locate)."""
+    pixel, the ground point and the direction; --points: every point of a CSV file into the
+    CSV -o (graphs.products.locate.locate_table), nothing written when a row is bad (each
+    named on stderr)."""
+    if args.points is not None:
+        return _locate_points(args)
+    if args.out is not None or args.force:
+        raise ValueError("locate: -o/--out and --force go with --points FILE (one point is printed)")
     from ..products.locate import locate, locate_inverse
-    a, b, h = args.values
-    if args.inverse:
-        (row, col), (lon, lat) = locate_inverse(args.metadata, a, b, h, args.image), (a, b)
+    inverse, a, b, h = _locate_point(args)
+    if inverse:
+        (row, col), (lon, lat) = (float(v) for v in locate_inverse(args.metadata, a, b, h, args.image)), (a, b)
         text = f"row={row:.6f} col={col:.6f}"
     else:
-        (lon, lat), (row, col) = locate(args.metadata, a, b, h, args.image), (a, b)
+        (lon, lat), (row, col) = (float(v) for v in locate(args.metadata, a, b, h, args.image)), (a, b)
         text = f"lon_deg={lon:.10f} lat_deg={lat:.10f}"
     if args.json:
-        text = json.dumps({"direction": "ground-to-image" if args.inverse else "image-to-ground",
+        text = json.dumps({"direction": "ground-to-image" if inverse else "image-to-ground",
                            "row": float(row), "col": float(col), "lon_deg": float(lon), "lat_deg": float(lat),
                            "height_m": float(h)}, allow_nan=False)
     print(text)
+    return 0
+
+
+def _locate_points(args: argparse.Namespace) -> int:
+    from pbcal.scenarios.files import csv_text
+    from pbcal.scenarios.outputs import check_csv_output, write_csv_output
+    from ..products.locate import TABLE_COLUMNS, locate_table
+    given = [o for o, v in (("ROW COL HEIGHT", args.values), ("--column", args.column), ("--line", args.line),
+                            ("--lon", args.lon), ("--lat", args.lat), ("--height", args.height),
+                            ("--inverse", args.inverse), ("--json", args.json)) if v]
+    if given:
+        raise ValueError(f"locate --points: the file gives the points and their direction (its header); drop "
+                         f"{', '.join(given)}")
+    if args.out is None:
+        raise ValueError("locate --points: give -o OUT.csv, the file to write")
+    protect = [args.points, args.metadata]
+    check_csv_output(args.out, TABLE_COLUMNS, "pbcal locate", args.force, protect)
+    rows, bad = locate_table(args.metadata, args.points, args.image)
+    if bad:
+        for m in bad:
+            print(f"pbcal: {m}", file=sys.stderr, flush=True)
+        raise ValueError(f"{args.points}: {len(bad)} row(s) cannot be located (listed above); nothing written")
+    path = write_csv_output(args.out, csv_text(rows, TABLE_COLUMNS), TABLE_COLUMNS, "pbcal locate", args.force,
+                            protect)
+    print(f"located {len(rows)} point(s); wrote {path}", file=sys.stderr)
     return 0
 
 
@@ -239,7 +314,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_measure(args: argparse.Namespace) -> int:
     """The targets of a chip list measured into an observation CSV (graphs.jobs.chip_measurements)."""
     from ..jobs.chip_measurements import measure_chip_list
-    done, n, out = measure_chip_list(args.chips, args.out, args.method, args.line_gsd_ratio, args.saturation)
+    done, n, out = measure_chip_list(args.chips, args.out, args.method, args.line_gsd_ratio, args.saturation,
+                                     args.force)
     if not args.quiet:
         print(f"measured {done} of {n} chip(s) ({n - done} left out); wrote {out}", file=sys.stderr)
     return 0

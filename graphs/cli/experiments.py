@@ -192,7 +192,7 @@ def cmd_blunders(args: argparse.Namespace) -> int:
 
 
 def cmd_consistency(args: argparse.Namespace) -> int:
-    seeds = seed_range(args.seeds, args.first_seed, 2)
+    seeds = seed_range(args.seeds, args.first_seed)      # one seed: the band of a single trial's NEES, chi2(d)
     hold_output(args, args.out, "experiments")
     rows = uncertainty_runs.run_consistency(seeds, workers=getattr(args, "workers", None), scheduler=getattr(args, "scheduler", None),
                            progress=not args.quiet)
@@ -208,7 +208,8 @@ def cmd_consistency(args: argparse.Namespace) -> int:
 
 def cmd_bands(args: argparse.Namespace) -> int:
     """`pbcal experiments bands -o DIR`: bands.csv, registration.csv and bands.md."""
-    seeds = seed_range(args.seeds, args.first_seed, 2, why="normalised errors need a spread")
+    seeds = seed_range(args.seeds, args.first_seed, 2, why="bands.csv gives the standard deviation of the "
+                       "normalised errors over the seeds, which one seed does not have")
     hold_output(args, args.out, "experiments")
     config = band_runs.BandConfig(camera=args.camera)
     t0 = time.perf_counter()
@@ -261,13 +262,13 @@ def cmd_targets(args: argparse.Namespace) -> int:
     hold_output(args, args.out, "experiments")
     t0 = time.perf_counter()
 
-    def progress(r: dict[str, Any]) -> None:
-        if not args.quiet:
-            print(f"{r['method']:8s} {r['target']:6s} size {r['size_px']:4g} SNR {r['snr']:3d}: bias {r['bias_px']:.4f} "
-                  f"rms {r['rms_px']:.4f} sigma {r['mean_sigma_px']:.4f} ratio {r['ratio']:.3f} {r['meets']}",
-                  file=sys.stderr)
+    with Progress(target_runs.n_rows(), "target rows", "row", quiet=args.quiet) as bar:
+        def progress(r: dict[str, Any]) -> None:
+            bar.step(f"{r['method']:8s} {r['target']:6s} size {r['size_px']:4g} SNR {r['snr']:3d}: bias "
+                     f"{r['bias_px']:.4f} rms {r['rms_px']:.4f} sigma {r['mean_sigma_px']:.4f} ratio {r['ratio']:.3f} "
+                     f"{r['meets']}")
 
-    rows = target_runs.target_experiments(args.n, args.seed, progress)
+        rows = target_runs.target_experiments(args.n, args.seed, progress)
     with atomic_folder(args.out, "experiments", args.force, detail="targets") as tmp:
         atomic_write_text(os.path.join(tmp, "targets.csv"), csv_text(rows, target_runs.COLUMNS))
         atomic_write_text(os.path.join(tmp, "targets.md"), target_runs.targets_markdown(rows, args.n, args.seed))

@@ -1,6 +1,7 @@
 """Every argument of the command line: ``build_parser`` (pbcal and its commands),
 ``experiments_parser`` (``pbcal experiments blunders|consistency|bands|jitter|targets|ventoux``) and
-``parse_args``, the one entry that picks the parser; every parser is a ``Parser`` (negative
+``parse_args``, the one entry that picks the parser (``pbcal locate`` read intermixed, its
+positional values allowed after an option); every parser is a ``Parser`` (negative
 numbers are values, a usage error is one line).
 
 Building a parser imports nothing heavy (no gtsam, numpy, scipy, pyproj, matplotlib, no
@@ -27,6 +28,8 @@ CONDITIONS = ("paper", "ideal")                                               # 
 JITTER_CASES = ("prism-6.5hz", "sine-3hz", "sine-10hz", "random-4-8hz", "bands-aster-1.5hz", "bands-prism-6.5hz",
                 "bands-prism-6.5hz-free-alignment", "sine-16hz-above-nyquist", "sine-27hz-blind")  # jitter_runs.CASES
 HEIGHT_MARGIN = (200.0, 0.25)        # products.export.HEIGHT_MARGIN_M, HEIGHT_MARGIN_FRACTION
+JOB_KINDS = {"orientation": "one image", "calibration": "one camera, orbit-attitude images, recorded in the "
+             "calibration history", "strip": "any cameras, orbit arcs and images, tie points"}  # jobs.schema.KINDS
 REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "jitter", "targets", "ventoux")   # experiments_parser's commands
 
 PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
@@ -97,12 +100,57 @@ def _force(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
 
 
+LOCATE: dict[str, Any] = dict(
+    help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
+    "ground point), one point or a file of points",
+    usage="pbcal locate METADATA [--image ID] (--column C --line L --height H | --lon LON --lat LAT "
+    "--height H | --points FILE -o OUT.csv [--force] | ROW COL HEIGHT [--inverse]) [--json]",
+    description="Print 'lon_deg=LON lat_deg=LAT' (WGS84/ITRF degrees) of the pixel (--column, --line) "
+    "at ellipsoidal --height [m], or 'row=LINE col=COLUMN' (pixels) of the ground point (--lon, --lat, "
+    "--height) (--json: one JSON object); with --points, every point of a CSV file (header column, "
+    "line, height_m: to ground; or lon_deg, lat_deg, height_m: to pixels; optional point_id) into "
+    "OUT.csv (point_id, column, line, lon_deg, lat_deg, height_m), the product read once. Through the "
+    "rigorous model of the product's metadata (RPB text: its RPC), or with a result folder and --image "
+    "ID through the solved model of that image. The product is recognised by content. Pixel "
+    "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "
+    "0-based. The positional form ROW COL HEIGHT (ROW is the line, COL the column; with --inverse "
+    "LON LAT HEIGHT) is kept for scripts written before the named options.")
+
+
+def _locate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The arguments of pbcal locate (parse_args reads them intermixed: the positional values
+    may follow an option, as in ``locate P.XML --inverse LON LAT HEIGHT``)."""
+    p.add_argument("metadata", metavar="METADATA", help="product metadata: Pleiades/SPOT DIMAP XML, DigitalGlobe "
+                   "ISD XML, or RPB text; or a result folder of pbcal run (with --image)")
+    p.add_argument("values", metavar="ROW COL HEIGHT", nargs="*", type=float,
+                   help="the positional form: ROW (the line) COL (the column) HEIGHT, or with --inverse LON LAT "
+                   "HEIGHT; the same as --line ROW --column COL --height HEIGHT (or --lon, --lat, --height)")
+    p.add_argument("--column", type=float, metavar="C", help="pixel column (" + PIXEL_HELP + ")")
+    p.add_argument("--line", type=float, metavar="L", help="pixel line (row), in the same convention")
+    p.add_argument("--lon", type=float, metavar="LON", help="ground point longitude [deg]: ground to image")
+    p.add_argument("--lat", type=float, metavar="LAT", help="ground point latitude [deg]: ground to image")
+    p.add_argument("--height", type=float, metavar="H", help="ellipsoidal height [m] of the point")
+    p.add_argument("--points", metavar="FILE", help="CSV of points: header column,line,height_m (to ground) or "
+                   "lon_deg,lat_deg,height_m (to pixels), optional point_id; needs -o")
+    p.add_argument("-o", "--out", metavar="OUT.csv", help="with --points: the CSV to write (point_id, column, line, "
+                   "lon_deg, lat_deg, height_m; must not exist, unless --force)")
+    p.add_argument("--force", action="store_true", help="with --points: replace an OUT.csv that pbcal locate wrote")
+    p.add_argument("--inverse", action="store_true", help="the positional form only: the values are LON LAT HEIGHT "
+                   "(ground to image)")
+    p.add_argument("--image", metavar="ID", help="with a result folder: the image whose solved model to use")
+    p.add_argument("--json", action="store_true", help="one point: print one JSON object: direction (image-to-ground "
+                   "or ground-to-image), row, col (px), lon_deg, lat_deg (deg), height_m (m)")
+    return p
+
+
 def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     """run, simulate, analyze, report, history."""
-    r = _command(sub, "run", "commands.cmd_run", help="validate and run a job file (TOML or JSON) by its kind",
-                 description="Validate the job file and every file it names, solve it (orientation or "
-                 "calibration), write the result folder atomically (results.json, residuals.csv, "
-                 "checkpoints.csv, report.md, report.html) and record a calibration run in the history.")
+    r = _command(sub, "run", "commands.cmd_run", help="validate and run a job file (TOML or JSON) by its kind: "
+                 + ", ".join(JOB_KINDS),
+                 description="Validate the job file and every file it names, solve it by its kind ("
+                 + "; ".join(f"{k}: {v}" for k, v in JOB_KINDS.items()) + "), write the result folder atomically "
+                 "(results.json, residuals.csv, checkpoints.csv, report.md, report.html and the plots as PNG "
+                 "files) and record a calibration run in the history.")
     r.add_argument("job", help="job file (.toml or .json)")
     r.add_argument("--out", "-o", metavar="DIR", help="result folder (default: the job's [output] folder)")
     r.add_argument("--force", action="store_true", help="replace an existing result folder that pbcal wrote")
@@ -224,25 +272,7 @@ def add_experiment_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
 
 def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     """locate, export, measure, match."""
-    p = _command(sub, "locate", "commands.cmd_locate",
-                 help="geolocate a pixel of a real product or of a solved image (or find the pixel of a "
-                 "ground point)",
-                 description="Print 'lon_deg=LON lat_deg=LAT' (WGS84/ITRF degrees) of pixel ROW COL at ellipsoidal "
-                 "HEIGHT [m], or with --inverse 'row=ROW col=COL' (pixels) of ground point LON LAT HEIGHT "
-                 "(--json: one JSON object), through the rigorous model of the "
-                 "product's metadata (RPB text: its RPC), or with a result folder and --image ID through the "
-                 "solved model of that image. The product is recognised by content. Pixel "
-                 "conventions: " + PIXEL_HELP + "; a solved image: its product's, simulated sensors pbcal's "
-                 "0-based.")
-    p.add_argument("metadata", metavar="METADATA", help="product metadata: Pleiades/SPOT DIMAP XML, DigitalGlobe "
-                   "ISD XML, or RPB text; or a result folder of pbcal run (with --image)")
-    p.add_argument("values", metavar="VALUE", nargs=3, type=float,
-                   help="ROW COL HEIGHT, or with --inverse LON LAT HEIGHT (" + PIXEL_HELP + "; HEIGHT: "
-                   "ellipsoidal metres)")
-    p.add_argument("--inverse", action="store_true", help="ground to image: the values are LON LAT HEIGHT")
-    p.add_argument("--image", metavar="ID", help="with a result folder: the image whose solved model to use")
-    p.add_argument("--json", action="store_true", help="print one JSON object: direction (image-to-ground or "
-                   "ground-to-image), row, col (px), lon_deg, lat_deg (deg), height_m (m)")
+    _locate_arguments(_command(sub, "locate", "commands.cmd_locate", **LOCATE))
 
     x = _command(sub, "export", "commands.cmd_export",
                  help="write the solved model of an image as an RPC00B model (PREFIX.RPB and DIMAP PREFIX.XML)",
@@ -269,7 +299,8 @@ def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
                  "out; a bad chip file stops the command and nothing is written.")
     m.add_argument("chips", help="chip list CSV: chip,point_id,image_id,ccd,column,line,chip_column,chip_line,"
                    "target,size_px,width_px (chip paths relative to the list)")
-    m.add_argument("-o", "--out", required=True, help="observation CSV to write (must not exist)")
+    m.add_argument("-o", "--out", required=True, help="observation CSV to write (must not exist, unless --force)")
+    m.add_argument("--force", action="store_true", help="replace an existing observation CSV that pbcal measure wrote")
     m.add_argument("--method", choices=("centroid", "ellipse", "lines"),
                    help="measurement method for every chip (default: ellipse for circles, lines for crosses and L)")
     m.add_argument("--line-gsd-ratio", type=float, default=1.0,
@@ -331,7 +362,8 @@ def experiments_parser() -> argparse.ArgumentParser:
                  "99 % band (DIR/consistency.csv).")
     c.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (consistency.csv)")
     _force(c)
-    _seeds(c, 100, "number of Monte-Carlo seeds, at least 2")
+    _seeds(c, 100, "number of Monte-Carlo seeds; the 99 %% band of the mean NEES narrows with them (1: the band of "
+           "one trial's NEES)")
     c.add_argument("--workers", type=count, default=None, help="local processes, at least 1 (default: all cores)")
     c.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
@@ -341,7 +373,7 @@ def experiments_parser() -> argparse.ArgumentParser:
                   "over seeds (DIR/bands.csv, registration.csv, bands.md)")
     bd.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder")
     _force(bd)
-    _seeds(bd, 50)
+    _seeds(bd, 50, "number of noise seeds, at least 2 (the standard deviation of the normalised errors over them)")
     bd.add_argument("--camera", choices=("fixed", "joint"), default="fixed",
                     help="PAN interior, CCDs and mounting fixed at their calibrated values (ABE alone, default) "
                     "or estimated jointly with the band alignment")
@@ -388,4 +420,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     argv = list(sys.argv[1:] if argv is None else argv)
     if len(argv) >= 2 and argv[0] == "experiments" and argv[1] in REGISTERED_EXPERIMENTS:
         return experiments_parser().parse_args(argv[1:])
+    if argv and argv[0] == "locate":            # its positional values may follow an option: read intermixed
+        p = _locate_arguments(Parser(prog="pbcal locate", **{k: v for k, v in LOCATE.items() if k != "help"}))
+        p.set_defaults(handler="commands.cmd_locate")
+        return p.parse_intermixed_args(argv[1:])
     return build_parser().parse_args(argv)
