@@ -43,8 +43,8 @@ def test_one_residual_panel_per_image_at_one_scale(strip):
         (q,) = _quivers(ax)                      # one arrow set: this image's observations only
         rows = [r for r in res if r["image_id"] == image]
         assert len(q.U) == len(rows) and f"({len(rows)} points)" in ax.get_title()
-        big = int(np.argmax([abs(r["vy_px"]) for r in rows]))
-        scales.add(round(float(q.U[big]) / rows[big]["vy_px"], 9))     # arrow length per pixel of residual
+        big = int(np.argmax([abs(r["v_column_px"]) for r in rows]))
+        scales.add(round(float(q.U[big]) / rows[big]["v_column_px"], 9))     # arrow length per pixel of residual
         keys |= {c.text.get_text() for c in ax.get_children() if type(c).__name__ == "QuiverKey"}
     assert len(scales) == 1 and len(keys) == 1 and re.fullmatch(r"[\d.]+ px", keys.pop())
     plt.close(fig)
