@@ -42,9 +42,9 @@ from typing import Any
 
 import numpy as np
 
-from pbcal.factors.frames import EcefFrame, ecef_to_geodetic, enu_axes
+from pbcal.factors.frames import EcefFrame, enu_axes
 
-from ..adjustment.assembler import Assembled, assemble, image_models, image_state
+from ..adjustment.assembler import assemble, image_models, image_state
 
 from ..adjustment.problem import Adjustment
 from ..adjustment.variables import Solution
@@ -55,7 +55,7 @@ from ..adjustment.optimizer import GraphSystem, key_dimensions
 from ..adjustment.statistics import correlation
 from pbcal.scenarios.atomic import atomic_write_text
 from .reliability import factor_redundancies, observation_tests, reliability
-from .uncertainty import Propagator
+from .uncertainty import single_image_checkpoint_covariances
 
 
 def predicted_adjustment(adj: Adjustment, sigma_px: float | None = None, planned: bool = False) -> Adjustment:
@@ -137,7 +137,7 @@ def analyze(adj: Adjustment, correlation_threshold: float | None = None) -> dict
                          "sigma_enu_m": np.sqrt(np.maximum(np.diagonal(c), 0.0)).tolist()} for p, c in zip(point_ids, enu)}
     sol = Solution(asm.graph, asm.values, GraphSystem(linear, ordering, True, {}, asm.values.zeroVectors()), ordering, var,
                    asm.point_keys, asm.batches)
-    doc["checkpoints"] = _checkpoints(adj, asm, sol, Propagator)
+    doc["checkpoints"] = _checkpoints(adj, sol)
     with np.errstate(all="ignore"):
         frs = factor_redundancies(sol)
         try:
@@ -154,29 +154,13 @@ def analyze(adj: Adjustment, correlation_threshold: float | None = None) -> dict
     return doc
 
 
-def _checkpoints(adj: Adjustment, asm: Assembled, sol: Solution,
-                 Propagator: type[Propagator]) -> dict[str, dict[str, list[float]]]:
-    """{checkpoint: {image: sigma E, N, U}} of single-image intersections at own height."""
+def _checkpoints(adj: Adjustment, sol: Solution) -> dict[str, dict[str, list[float]]]:
+    """{checkpoint: {image: sigma E, N, U}} of single-image intersections at own height
+    (uncertainty.single_image_checkpoint_covariances)."""
     out: dict[str, dict[str, list[float]]] = {}
-    gpos = {p: i for i, p in enumerate(adj.ground.ids)}
-    chk = set(adj.check_ids)
-    names = {n for n, _, _ in asm.batches}
-    for img in adj.images:
-        m = img.measurements
-        rows = np.array([r for r, p in enumerate(m.point_ids) if p in chk], dtype=int)
-        if not rows.size or img.name not in names:
-            continue
-        pr = Propagator(sol, img.name)
-        X = adj.ground.X[[gpos[m.point_ids[r]] for r in rows]]
-        C, Ls, sig = (np.asarray(a, dtype=float)[rows] for a in (m.C, m.L, m.sigma_px))
-        at: dict[str, Any] = ({"height": ecef_to_geodetic(X)[2]} if asm.frame.name == "ECEF"
-              else {"plane_z": asm.frame.from_ecef(X)[:, 2]})
-        for s0 in np.unique(sig):                  # ground_of_pixel takes one pixel sigma
-            k = np.flatnonzero(sig == s0)
-            gu = pr.ground_of_pixel(C[k], Ls[k], sigma_px=float(s0), **{n: v[k] for n, v in at.items()})
-            enu = np.sqrt(np.maximum(np.diagonal(gu.cov_enu, axis1=1, axis2=2), 0.0))
-            for r, e in zip(rows[k], enu):
-                out.setdefault(m.point_ids[r], {})[img.name] = e.tolist()
+    for name, (ids, cov) in single_image_checkpoint_covariances(sol, adj).items():
+        for p, c in zip(ids, cov):
+            out.setdefault(p, {})[name] = np.sqrt(np.maximum(np.diagonal(c), 0.0)).tolist()
     return out
 
 

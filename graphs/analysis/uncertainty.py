@@ -40,11 +40,15 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
-from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic, ellipsoid_normal
+from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic, ellipsoid_normal, enu_axes
 from pbcal.factors.interior import CCD
 from pbcal.factors.jitter import JITTER, AttitudeSpline, JitteredPlatform
+from pbcal.factors.platform_models import ECEF
 from pbcal.factors.sensor_model import POINT
 
+from ..adjustment.checkpoints import MultiImageCheckpoints
+from ..adjustment.ground import ImageMeasurements, rows_by_point
+from ..adjustment.problem import Adjustment
 from ..adjustment.result import AdjustmentResult
 from ..adjustment.variables import Solution
 from ..adjustment.keys import ParameterId
@@ -154,16 +158,29 @@ def point_covariance(result: AdjustmentResult, point_id: str,
                      scaled: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
     """(ECEF position, Sigma_ENU (3, 3) at the point, label) of a ground point of the graph
     (GCP or tie point), from the joint marginal of its Point3 key."""
+    X, S, label = point_covariances_enu(result, [point_id], scaled)
+    return X[0], S[0], label
+
+
+def point_covariances_enu(result: AdjustmentResult, point_ids: Sequence[str],
+                          scaled: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
+    """(ECEF positions (N, 3), Sigma_ENU (N, 3, 3) each at its point, label) of ground points
+    of the graph (GCPs, tie points), from the structured solver's point marginals
+    (schur.SchurSystem or optimizer.GraphSystem point_covariances) rotated into the local
+    geodetic axes at each point (module docstring); unscaled unless `scaled`."""
     sol = cast(Solution, result.solution)      # a solver's result carries its solution
-    if point_id not in sol.point_keys:
-        raise ValueError(f"point {point_id!r} is not a variable of the graph (checkpoints are not)")
-    key = sol.point_keys[point_id]
-    S = sol.system.point_covariances([key], sol.variables.keys)[0]
+    missing = [p for p in point_ids if p not in sol.point_keys]
+    if missing:
+        raise ValueError(f"point {missing[0]!r} is not a variable of the graph (checkpoints are not)")
+    if not point_ids:
+        return np.zeros((0, 3)), np.zeros((0, 3, 3)), scaled_label(result.sigma0_sq) if scaled else UNSCALED
+    keys = [sol.point_keys[p] for p in point_ids]
+    S = sol.system.point_covariances(keys, sol.variables.keys)
     frame = _frame(sol)
-    X = frame.to_ecef(sol.values.atPoint3(key))
-    R = enu_rotation(frame, X)
+    X = frame.to_ecef(np.array([sol.values.atPoint3(k) for k in keys]).reshape(-1, 3))
+    R = np.swapaxes(enu_axes(X), 1, 2) @ frame.rotation          # model frame -> E, N, U at each point
     f = result.sigma0_sq if scaled else 1.0
-    return X, f * R @ S @ R.T, scaled_label(result.sigma0_sq) if scaled else UNSCALED
+    return X, f * R @ S @ np.swapaxes(R, 1, 2), scaled_label(result.sigma0_sq) if scaled else UNSCALED
 
 
 def _frame(sol: Solution) -> EcefFrame | TopocentricFrame:
@@ -254,6 +271,19 @@ class Propagator:
         dL = self.model.predicted_line_rate(self.state, L, X)
         return np.stack([dC, dL], -1)
 
+    def ray_jacobians(self, X_ecef: npt.ArrayLike, ccd: npt.ArrayLike, C: npt.ArrayLike,
+                      L: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(dr/dX (N, 2, 3) with X in E, N, U at each point [per m], dr/dtheta (N, 2, n),
+        dr/d(C, L) (N, 2, 2) [per px]) of the collinearity residuals r of pixels (ccd, C, L)
+        at the ground points X_ecef (N, 3)."""
+        X_ecef = np.atleast_2d(np.asarray(X_ecef, float))
+        ccd = np.atleast_1d(np.asarray(ccd))
+        C, L = np.atleast_1d(np.asarray(C, float)), np.atleast_1d(np.asarray(L, float))
+        Xm = self.model.frame.from_ecef(X_ecef)
+        _, J = self.model.residuals(self.state, ccd, C, L, Xm)
+        R = np.array([enu_rotation(self.model.frame, x) for x in X_ecef])       # model -> E, N, U
+        return J[POINT] @ np.swapaxes(R, 1, 2), self._theta_jacobian(J, ccd, L), self._pixel_jacobian(ccd, C, L, Xm)
+
     # pixel -> ground ------------------------------------------------------------------
 
     def ground_of_pixel(self, C: npt.ArrayLike, L: npt.ArrayLike, height: npt.ArrayLike | None = None,
@@ -332,3 +362,88 @@ class Propagator:
             KX = -Binv @ J[POINT]
             cov = cov + KX @ S_m @ np.swapaxes(KX, 1, 2)
         return ImageUncertainty(ccd, C, L, cov, self.label)
+
+
+# checkpoints at the solution -------------------------------------------------------------
+
+def reference_band_rows(m: ImageMeasurements) -> ImageMeasurements:
+    """The measurements of the reference band (all of them for a single-band camera): the
+    rows checkpoints are intersected from (adjustment.result)."""
+    return m if m.band is None else m.rows(np.flatnonzero(np.asarray(m.band) == 0))
+
+
+def single_image_checkpoint_covariances(solution: Solution, adj: Adjustment,
+                                        sigma0_sq: float | None = None) -> dict[str, tuple[list[str], np.ndarray]]:
+    """{image: (checkpoint ids, Sigma_ENU (k, 3, 3) [m^2])} of every checkpoint measurement
+    of the image's reference band intersected at the point's surveyed height (ECEF models:
+    ellipsoidal; local-frame models: local Z), in the order of
+    adjustment.checkpoints.evaluate_checkpoints: Propagator.ground_of_pixel with the
+    parameters' covariance of `solution` (unscaled unless sigma0_sq) and the measurement's
+    own pixel sigma. U is fixed by the height (its sigma ~ 0): E and N carry the information."""
+    out: dict[str, tuple[list[str], np.ndarray]] = {}
+    gpos = {p: i for i, p in enumerate(adj.ground.ids)}
+    names = {n for n, _, _ in solution.batches}
+    for img in adj.images:
+        m = reference_band_rows(img.measurements)
+        obs = rows_by_point(m)
+        pairs = [(p, r) for p in adj.check_ids for r in obs.get(p, [])]
+        if not pairs or img.name not in names:
+            continue
+        pr = Propagator(solution, img.name, sigma0_sq)
+        rows = np.array([r for _, r in pairs], dtype=int)
+        X = adj.ground.X[[gpos[p] for p, _ in pairs]]
+        ccd, C, Ls, sig = (np.asarray(a)[rows] for a in (m.ccd, m.C, m.L, m.sigma_px))
+        at: dict[str, np.ndarray] = ({"height": ecef_to_geodetic(X)[2]} if pr.model.platform.frame == ECEF
+                                     else {"plane_z": pr.model.frame.from_ecef(X)[:, 2]})
+        cov = np.zeros((len(pairs), 3, 3))
+        for s0 in np.unique(sig):                  # ground_of_pixel takes one pixel sigma
+            k = np.flatnonzero(sig == s0)
+            cov[k] = pr.ground_of_pixel(C[k], Ls[k], ccd=ccd[k], sigma_px=float(s0),
+                                        **{n: v[k] for n, v in at.items()}).cov_enu
+        out[img.name] = ([p for p, _ in pairs], cov)
+    return out
+
+
+def intersection_covariance(A_X: np.ndarray, A_theta: np.ndarray, cov_theta: np.ndarray) -> np.ndarray:
+    """(3, 3) first-order covariance of the least-squares intersection of one point's rays
+    from their whitened collinearity Jacobians A_X (k, 2, 3) (point, E, N, U) and A_theta
+    (k, 2, n) (parameters of covariance cov_theta): with U = sum A_X'A_X and W = sum
+    A_X'A_theta, C = U^-1 + U^-1 W cov_theta W' U^-1, the pixel noise giving U^-1 and the
+    parameters the second term: the formula of the ground-point covariance of the Schur
+    complement (graphs.adjustment.schur, C_pp), with cov_theta for S^-1."""
+    U = np.einsum("kij,kil->jl", A_X, A_X)
+    W = np.einsum("kij,kil->jl", A_X, A_theta)
+    Uinv = np.linalg.inv(U)
+    return Uinv + Uinv @ W @ cov_theta @ W.T @ Uinv
+
+
+def multi_image_checkpoint_covariances(solution: Solution, adj: Adjustment,
+                                       multi: MultiImageCheckpoints) -> np.ndarray:
+    """(n, 3, 3) Sigma_ENU [m^2] (unscaled, a-priori sigma0 = 1) of the multi-image checkpoints
+    `multi` at their intersected position: intersection_covariance of the rays of their
+    reference-band measurements, each ray's residual whitened by its pixel noise
+    (sigma_px^2 dr/d(C, L) dr/d(C, L)'), with the parameters' covariance of `solution`."""
+    gpos = {p: i for i, p in enumerate(adj.ground.ids)}
+    ref = adj.ground.X[[gpos[p] for p in multi.ids]]
+    X = ref + np.einsum("nij,nj->ni", enu_axes(ref), multi.error_enu)     # the intersected points, ECEF
+    at = {p: i for i, p in enumerate(multi.ids)}
+    names = {n for n, _, _ in solution.batches}
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {p: [] for p in multi.ids}
+    cov_theta = np.zeros((0, 0))
+    for img in adj.images:
+        m = reference_band_rows(img.measurements)
+        rows = np.array([r for r, p in enumerate(m.point_ids) if p in at], dtype=int)
+        if not rows.size or img.name not in names:
+            continue
+        pr = Propagator(solution, img.name)
+        cov_theta = pr.cov
+        idx = [at[m.point_ids[r]] for r in rows]
+        ccd, C, L, sig = (np.asarray(a)[rows] for a in (m.ccd, m.C, m.L, m.sigma_px))
+        A_X, A_t, A_px = pr.ray_jacobians(X[idx], ccd, C, L)
+        noise = (sig.astype(float) ** 2)[:, None, None] * A_px @ np.swapaxes(A_px, 1, 2)   # (k, 2, 2)
+        Wh = np.linalg.cholesky(np.linalg.inv(noise))                     # Wh Wh' = noise^-1
+        WhT = np.swapaxes(Wh, 1, 2)
+        for k, i in enumerate(idx):
+            parts[multi.ids[i]].append((WhT[k] @ A_X[k], WhT[k] @ A_t[k]))
+    return np.array([intersection_covariance(np.array([a for a, _ in parts[p]]), np.array([t for _, t in parts[p]]),
+                                             cov_theta) for p in multi.ids]).reshape(-1, 3, 3)

@@ -64,6 +64,7 @@ class GroundInput:
     geographic: bool              # some file is in a geographic CRS
     gcp: np.ndarray               # (n,) bool: the point is a GCP
     chips: dict[str, str] = field(default_factory=dict)   # id -> its reference chip file (the chip column)
+    crs: str = "EPSG:4978"        # the CRS of the first ground-control file (ECEF when there is none)
 
     def origin(self, p: str) -> tuple[str, int]:
         """(path, line) of point `p`."""
@@ -146,8 +147,10 @@ def read_ground_files(doc: Doc, d: Mapping[str, Any], base: str) -> tuple[Ground
     files: list[str] = []
     chips: dict[str, str] = {}
     geographic = False
+    crs_texts: list[str] = []
     for w, fpath, t in file_list(doc, d, "ground_control", TABLES["[[ground_control]]"], base):
         crs = crs_of(doc, f"{w}.crs", doc.get(t, "crs", w, str))
+        crs_texts.append(t["crs"])
         order = doc.get(t, "axis_order", w, str, required=False, default="xy")
         if order not in AXIS_ORDERS:
             raise doc.err(f"{w}.axis_order", f"must be \"xy\" (x = easting/longitude) or \"crs\" (the CRS's own "
@@ -200,7 +203,7 @@ def read_ground_files(doc: Doc, d: Mapping[str, Any], base: str) -> tuple[Ground
         with paused_gc():
             roles.update(zip(g.ids, g.roles))
     return GroundInput(ids, np.concatenate(X), np.concatenate(sig), roles, index, origins, geographic,
-                       np.concatenate(gcp), chips), files
+                       np.concatenate(gcp), chips, crs_texts[0]), files
 
 
 def origins_of(origins: Sequence[tuple[int, Origins]], i: int) -> tuple[str, int]:

@@ -87,6 +87,7 @@ class LoadedJob:
     matching: MatchingOptions = field(default_factory=MatchingOptions)    # [matching]
     image_files: dict[str, str] = field(default_factory=dict)   # image id -> its pixels (`image`)
     chips: dict[str, tuple[str, tuple[str, int]]] = field(default_factory=dict)   # point id -> (chip file, its CSV row)
+    ground_crs: str = "EPSG:4978"   # the CRS the job's ground points are given in (its first ground-control file)
 
     def run_history(self) -> dict[str, Any] | None:
         """results.json run.history: the database of a calibration run (its priors and its
@@ -233,7 +234,7 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
     return LoadedJob(kind, path, name, parts["sensor"], job, lm, folder, ids, list(gin.ids), gin.X, roles,
                      hasher.hexdigest(), adjustment, files, hist, priors, products, planned,
                      None if terrain is None else terrain[0], matching, image_files,
-                     {p: (f, gin.origin(p)) for p, f in gin.chips.items()})
+                     {p: (f, gin.origin(p)) for p, f in gin.chips.items()}, gin.crs)
 
 
 def _centre_measurements(camera: Camera, ids: Sequence[str]) -> ImageMeasurements:

@@ -53,6 +53,8 @@ from .job_report import report_html, report_markdown
 from ..adjustment.variables import Solution
 from ..adjustment.keys import CAMERA_KINDS, block_label, parameter_label, parse_label
 from ..adjustment.statistics import correlation
+from .points import (CHECKPOINT_SIGMA_COLUMNS, MULTI_CHECKPOINT_COLUMNS, POINT_COLUMNS, SIGMAS, checkpoint_sigmas,
+                     multi_checkpoint_figures, multi_checkpoint_rows, point_rows, points_description, points_geojson)
 from .units import display_estimates
 
 if TYPE_CHECKING:
@@ -80,6 +82,7 @@ class SolvedJob(Protocol):
     adjustment: Adjustment
     history: dict[str, Any]
     priors: dict[str, Any] | None
+    ground_crs: str
 
     def run_history(self) -> dict[str, Any] | None: ...
 
@@ -87,7 +90,7 @@ class SolvedJob(Protocol):
 
 
 RESIDUAL_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "vx_px", "vy_px")
-CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m", "du_m")
+CHECKPOINT_COLUMNS = ("image_id", "point_id", "e_m", "n_m", "de_m", "dn_m")   # of every version (earlier: and du_m)
 
 
 def _finite(x: float | None) -> float | None:
@@ -105,16 +108,14 @@ def residual_rows(result: AdjustmentResult) -> list[dict[str, Any]]:
     return out
 
 
-def checkpoint_rows(loaded: SolvedJob, result: AdjustmentResult) -> list[dict[str, Any]]:
-    """One row per checkpoint measurement (CHECKPOINT_COLUMNS), surveyed E, N in the
-    result's local geodetic frame."""
+def checkpoint_rows(loaded: SolvedJob, result: AdjustmentResult) -> dict[str, list[dict[str, Any]]]:
+    """{image: one row per checkpoint measurement (CHECKPOINT_COLUMNS without image_id, then
+    points.CHECKPOINT_SIGMA_COLUMNS)}, surveyed E, N in the result's local geodetic frame; the
+    single-image intersection is at the surveyed height, so it has no U error."""
     enu = dict(zip(loaded.ground_ids, result.local.from_ecef(loaded.ground_ecef)))
-    out = []
-    for iid, cp in result.image_checkpoints.items():
-        for p, e in zip(cp.ids, cp.error_enu):
-            out.append(dict(image_id=iid, point_id=p, e_m=float(enu[p][0]), n_m=float(enu[p][1]),
-                            de_m=float(e[0]), dn_m=float(e[1]), du_m=float(e[2])))
-    return out
+    sig = checkpoint_sigmas(result, loaded.adjustment) if result.image_checkpoints else {}
+    return {iid: [dict(point_id=p, e_m=float(enu[p][0]), n_m=float(enu[p][1]), de_m=float(e[0]), dn_m=float(e[1]), **s)
+                  for p, e, s in zip(cp.ids, cp.error_enu, sig[iid])] for iid, cp in result.image_checkpoints.items()}
 
 
 def _checkpoint_figures(c: Checkpoints) -> dict[str, Any]:
@@ -137,6 +138,14 @@ def _camera_of(adj: Adjustment) -> Callable[[str, str], Camera | None]:
     def camera(kind: str, owner: str) -> Camera | None:
         return (cams if kind in CAMERA_KINDS else of_image).get(owner)
     return camera
+
+
+def _sigma_figures(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """results.json checkpoints[image] additions: the median propagated sigma and the RMS of
+    the normalised errors per axis (1 expected) and the checkpoint rows themselves."""
+    return {**{f"median_sigma_{a}_m": float(np.median([r[f"sigma_{a}_m"] for r in rows])) for a in "en"},
+            **{f"rms_z_{a}": float(np.sqrt(np.mean([r[f"z_{a}"] ** 2 for r in rows]))) for a in "en"},
+            "sigmas": SIGMAS, "points": [dict(r) for r in rows]}
 
 
 def _correlation_figures(names: Sequence[str], cov: np.ndarray,
@@ -182,6 +191,12 @@ def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float
     multi = result.multi_checkpoints
     r = max(result.redundancy, 1)
     points = _ground_points(loaded, result)
+    triangulated = {row["point_id"]: row for row in point_rows(result, adj, loaded.ground_crs)}
+    for g in points:
+        g.update({k: v for k, v in triangulated.get(g["id"], {}).items() if k not in ("point_id", "kind")})
+    single = checkpoint_rows(loaded, result)
+    enu = dict(zip(loaded.ground_ids, result.local.from_ecef(loaded.ground_ecef)))
+    multi_rows = multi_checkpoint_rows(result, adj, enu)
     doc = {
         "run": {"pbcal_version": __version__, "job_file": os.path.abspath(loaded.path),
                 "job_file_from_result": os.path.relpath(os.path.abspath(loaded.path), os.path.abspath(loaded.output)),
@@ -214,12 +229,14 @@ def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float
                        "covariance": "unscaled (a-priori sigma0 = 1); sigma_scaled = sigma * sqrt(sigma0_sq)",
                        "robust_kernel": result.robust},
         "ground_points": points,
-        "checkpoints": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints.items()},
+        "point_coordinates": points_description(loaded.ground_crs, float(np.sqrt(chi2.sigma0_sq))),
+        "checkpoints": {iid: {**_checkpoint_figures(c), **_sigma_figures(single[iid])}
+                        for iid, c in result.image_checkpoints.items()},
         "checkpoints_initial": {iid: _checkpoint_figures(c) for iid, c in result.image_checkpoints_initial.items()},
         "checkpoints_multi_image": None if multi is None else {
             "n": len(multi.ids), "rmse_e_m": float(multi.rmse_enu[0]), "rmse_n_m": float(multi.rmse_enu[1]),
             "rmse_u_m": float(multi.rmse_enu[2]), "rmse_3d_m": multi.rmse_3d,
-            "median_convergence_deg": float(np.median(multi.convergence_deg))},
+            "median_convergence_deg": float(np.median(multi.convergence_deg)), **multi_checkpoint_figures(multi_rows)},
         "iterations": [{"iteration": it.iteration, "error": it.error, "lambda": it.lambda_, "seconds": it.seconds}
                        for it in result.iterations],
         "residuals_per_ccd": result.ccd_residuals,
@@ -277,10 +294,17 @@ def write_result_folder(folder: str, loaded: SolvedJob, result: AdjustmentResult
         res = residual_rows(result)
         with open(os.path.join(tmp, "results.json"), "w", encoding="utf-8") as f:
             json.dump(doc, f, indent=1)
+        cps = [{"image_id": iid, **row} for iid, c in doc["checkpoints"].items() for row in c["points"]]
+        multi = (doc["checkpoints_multi_image"] or {}).get("points", [])
+        pts = [{"point_id": g["id"], **{k: g[k] for k in POINT_COLUMNS[1:]}} for g in doc["ground_points"] if "x" in g]
         for name, rows, cols in (("residuals.csv", res, RESIDUAL_COLUMNS),
-                                 ("checkpoints.csv", checkpoint_rows(loaded, result), CHECKPOINT_COLUMNS)):
+                                 ("checkpoints.csv", cps, CHECKPOINT_COLUMNS + CHECKPOINT_SIGMA_COLUMNS),
+                                 ("checkpoints_multi_image.csv", multi, MULTI_CHECKPOINT_COLUMNS),
+                                 ("points.csv", pts, POINT_COLUMNS)):
             with open(os.path.join(tmp, name), "w", encoding="utf-8", newline="") as f:
                 f.write(csv_text(rows, cols))
+        with open(os.path.join(tmp, "points.geojson"), "w", encoding="utf-8") as f:
+            f.write(points_geojson(pts))
         render_reports(tmp)
     return doc
 
