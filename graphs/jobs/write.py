@@ -3,7 +3,8 @@ truth.json) of simulated orientation, calibration, strip, product and jitter sce
 built-in scenarios of ``pbcal simulate`` are graphs.experiments.simulate).
 
 truth.json: a JSON object from the parameter names used in results.json ("label.name") to
-their true values in the simulation, so that anyone can check the recovery.
+their true values in the simulation, so that anyone can check the recovery; a strip's also
+holds the true ECEF position of every point (point_truth: "point[ID].ecef_x_m", ...).
 """
 
 from __future__ import annotations
@@ -201,6 +202,15 @@ def write_truth(folder: Folder, truth: Mapping[str, float]) -> None:
                       json.dumps({k: float(v) for k, v in truth.items()}, indent=1) + "\n")
 
 
+POINT_TRUTH = ("ecef_x_m", "ecef_y_m", "ecef_z_m")
+
+
+def point_truth(ids: Sequence[str], X: np.ndarray) -> dict[str, float]:
+    """truth.json entries of ground points: "point[ID].ecef_x_m", ".ecef_y_m", ".ecef_z_m",
+    the true ECEF position [m] of every simulated point (tie points, GCPs, checkpoints)."""
+    return {f"point[{p}].{a}": float(v) for p, x in zip(ids, np.asarray(X, dtype=float)) for a, v in zip(POINT_TRUTH, x)}
+
+
 def _write_job(folder: Folder, doc: Mapping[str, Any], comment: str, filename: str = "job.toml") -> str:
     path = os.path.join(folder, filename)
     atomic_write_text(path, f"# pbcal job: {comment}\n" + toml_text(doc))
@@ -211,7 +221,8 @@ def write_strip_job(folder: Folder, strip: TripletStrip, name: str) -> str:
     """Job of the simulated PRISM triplet strip (scenarios.triplet): one orbit arc shared by
     every image (orbit data as weighted priors), the star tracker attitudes as weighted priors,
     the interior x0, y0, df, K1 of each camera weighted with laboratory sigmas, the rich GCP
-    set in the survey CRS. truth.json: the simulation's orbit, attitudes and interiors."""
+    set in the survey CRS. truth.json: the simulation's orbit, attitudes and interiors, and the
+    true position of every point (point_truth)."""
     job = triplet_job(strip, "rich", "shared")
     os.makedirs(folder, exist_ok=True)
     _write_observations(os.path.join(folder, "observations.csv"), [(im.name, im.measurements) for im in job.images])
@@ -240,6 +251,7 @@ def write_strip_job(folder: Folder, strip: TripletStrip, name: str) -> str:
         for i, b in enumerate(cast(list[ParameterBlock], c.ccds)):
             truth.update(labelled(block_label(CCD, c.name, many, i), CCD_NAMES, b.values))
         truth.update(labelled(block_label(MOUNTING, c.name, many), MOUNTING_NAMES, [0.0] * len(MOUNTING_NAMES)))
+    truth.update(point_truth(strip.point_ids, strip.X_true))
     write_truth(folder, truth)
     return _write_job(folder, doc, "strip triangulation of the simulated PRISM triplet (one orbit arc, "
                       f"{len(job.images)} images, {len(job.cameras)} cameras)")

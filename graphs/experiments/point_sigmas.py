@@ -1,0 +1,139 @@
+"""Are the point sigmas of points.csv right? Over seeds of the simulated strip (``pbcal
+simulate strip --seed S``; graphs.experiments.simulate), each job is run as ``pbcal run`` runs
+it (its result folder written), and every point of its points.csv (GCPs and tie points) is
+compared with its true position (truth.json "point[ID].ecef_*_m", jobs.write.point_truth):
+
+    e = adjusted - true in E, N, U at the point,   C = the point's 3x3 covariance of
+    points.csv (sigmas and correlations, unscaled),   z^2 = e' C^-1 e ~ chi2(3),
+
+and per axis z_a^2 = e_a^2 / sigma_a^2 ~ chi2(1). The mean over n values of independent
+chi2(k) variables lies in [chi2(k n; 0.5 %), chi2(k n; 99.5 %)] / n with 99 % probability.
+
+The points of one seed are NOT independent: they share that seed's parameter errors (orbit,
+attitudes, interiors), so their z^2 are positively correlated and the mean over the points
+of a seed scatters from seed to seed far more than chi2(3n)/n says; its expectation stays 3
+(E[e' C^-1 e] = 3 whatever the correlation between points, when C is right). The study
+therefore also gives the spread of the per-seed means and the 99 % interval of the overall
+mean from it (Student t with seeds - 1 degrees of freedom), the honest band for this design.
+
+``python -m pbcal.graphs.experiments.point_sigmas --seeds 20`` prints the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from pbcal.factors.frames import enu_axes
+from pbcal.scenarios.geodesy import to_ecef
+
+from .simulate import SIMULATED_JOBS
+from ..adjustment.assembler import assemble
+from ..adjustment.result import solve_adjustment
+from ..jobs import load_job
+from ..jobs.write import POINT_TRUTH
+from ..output.result_folder import write_result_folder
+
+
+def point_z(folder: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(z^2 (N,), z_a^2 per axis E, N, U (N, 3), kind (N,)) of the points of `folder`/result/points.csv
+    against `folder`/truth.json (module docstring)."""
+    with open(os.path.join(folder, "truth.json"), encoding="utf-8") as f:
+        truth = json.load(f)
+    with open(os.path.join(folder, "result", "points.csv"), newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    with open(os.path.join(folder, "result", "results.json"), encoding="utf-8") as f:
+        crs = json.load(f)["point_coordinates"]["crs"]
+    ref = np.array([[truth[f"point[{r['point_id']}].{a}"] for a in POINT_TRUTH] for r in rows])
+    X = to_ecef(crs, *(np.array([float(r[c]) for r in rows]) for c in "xyz"))
+    e = np.einsum("nij,ni->nj", enu_axes(ref), X - ref)
+    s = np.array([[float(r[f"sigma_{a}_m"]) for a in "enu"] for r in rows])
+    rho = np.array([[float(r[f"corr_{c}"]) for c in ("en", "eu", "nu")] for r in rows])
+    R = np.tile(np.eye(3), (len(rows), 1, 1))
+    R[:, 0, 1] = R[:, 1, 0] = rho[:, 0]
+    R[:, 0, 2] = R[:, 2, 0] = rho[:, 1]
+    R[:, 1, 2] = R[:, 2, 1] = rho[:, 2]
+    C = s[:, :, None] * R * s[:, None, :]
+    z2 = np.einsum("ni,ni->n", e, np.linalg.solve(C, e[:, :, None])[:, :, 0])
+    return z2, (e / s) ** 2, [r["kind"] for r in rows]
+
+
+def run_seed(seed: int, base: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Simulate the strip of `seed` into `base`/seedS, run it (its result folder written) and
+    return point_z of it."""
+    folder = os.path.join(base, f"seed{seed}")
+    loaded = load_job(SIMULATED_JOBS["strip"](folder, seed))
+    write_result_folder(loaded.output, loaded, solve_adjustment(assemble(loaded.adjustment), loaded.lm))
+    return point_z(folder)
+
+
+def band_99(k: int, n: int) -> tuple[float, float]:
+    """The 99 % band of the mean of n independent chi2(k) values: chi2(k n; 0.5 %, 99.5 %) / n."""
+    return float(stats.chi2.ppf(0.005, k * n) / n), float(stats.chi2.ppf(0.995, k * n) / n)
+
+
+def point_sigma_study(seeds: Sequence[int], base: str | None = None) -> dict[str, Any]:
+    """The figures of the study (module docstring) over `seeds`; `base`: where the jobs go
+    (default: a temporary folder, removed)."""
+    if base is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            return point_sigma_study(seeds, tmp)
+    per_seed = [run_seed(s, base) for s in seeds]
+    z2 = np.concatenate([z for z, _, _ in per_seed])
+    za = np.concatenate([a for _, a, _ in per_seed])
+    kinds = np.concatenate([k for _, _, k in per_seed])
+    means = np.array([z.mean() for z, _, _ in per_seed])
+    n, m = len(z2), len(seeds)
+    t = float(stats.t.ppf(0.995, m - 1)) * float(means.std(ddof=1)) / np.sqrt(m) if m > 1 else float("nan")
+    out: dict[str, Any] = {"seeds": list(seeds), "n_points": n, "mean_z2": float(z2.mean()), "band_99_z2": band_99(3, n),
+                           "mean_z2_per_axis": dict(zip("ENU", za.mean(axis=0).tolist())),
+                           "band_99_axis": band_99(1, n),
+                           "per_seed_mean_z2": means.tolist(),
+                           "seed_spread_band_99_z2": (3.0 - t, 3.0 + t)}
+    for kind in ("gcp", "tie"):
+        k = kinds == kind
+        out[f"mean_z2_{kind}"] = (float(z2[k].mean()), int(k.sum()), band_99(3, int(k.sum())))
+    return out
+
+
+def study_text(f: dict[str, Any]) -> str:
+    lo, hi = f["band_99_z2"]
+    alo, ahi = f["band_99_axis"]
+    slo, shi = f["seed_spread_band_99_z2"]
+    lines = [f"points.csv against truth.json over {len(f['seeds'])} seeds of the simulated strip "
+             f"(seeds {f['seeds'][0]}..{f['seeds'][-1]}), {f['n_points']} points (GCPs and tie points):",
+             f"mean z2 = e' C^-1 e: {f['mean_z2']:.4f} (3 expected); 99 % band for independent points "
+             f"chi2(3n)/n: [{lo:.4f}, {hi:.4f}] -> {'inside' if lo <= f['mean_z2'] <= hi else 'OUTSIDE'}",
+             "per axis mean z_a^2 (1 expected; band chi2(n)/n [" + f"{alo:.4f}, {ahi:.4f}]): "
+             + ", ".join(f"{a} {v:.4f}" for a, v in f["mean_z2_per_axis"].items())]
+    for kind in ("gcp", "tie"):
+        v, k, (blo, bhi) = f[f"mean_z2_{kind}"]
+        lines.append(f"  {kind}: mean z2 {v:.4f} over {k} points, band [{blo:.4f}, {bhi:.4f}]")
+    lines += ["per-seed mean z2: " + " ".join(f"{v:.2f}" for v in f["per_seed_mean_z2"]),
+              f"the points of a seed share its parameter errors: 99 % interval of the mean from the spread of the "
+              f"per-seed means (t, {len(f['seeds']) - 1} dof) around 3: [{slo:.4f}, {shi:.4f}] -> "
+              f"{'inside' if slo <= f['mean_z2'] <= shi else 'OUTSIDE'}"]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pbcal.graphs.experiments.point_sigmas", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=20, help="number of seeds (default 20)")
+    ap.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    a = ap.parse_args(argv)
+    if a.seeds < 2 or a.first_seed < 0:
+        ap.error("--seeds must be at least 2 and --first-seed non-negative")
+    print(study_text(point_sigma_study(range(a.first_seed, a.first_seed + a.seeds))), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
