@@ -28,6 +28,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .jitter_report import jitter_section
+from .points import WEAK_CONVERGENCE_DEG
 from .plots import figures
 from .summaries import markdown_table
 from ..adjustment.keys import parameter_label, parse_label
@@ -232,7 +233,7 @@ def _bias(v: Mapping[str, Any], axis: str) -> str:
 
 def _checkpoints(doc: Mapping[str, Any]) -> str:
     cols = ("image", "orientation", "n", "mean E (m)", "s E (m)", "RMSE E (m)", "t E", "bias E",
-            "mean N (m)", "s N (m)", "RMSE N (m)", "t N", "bias N", "t critical")
+            "mean N (m)", "s N (m)", "RMSE N (m)", "t N", "bias N", "t critical", "sigma E (m)", "sigma N (m)")
     rows: list[dict[str, Any]] = []
     words: list[str] = []
     for label, table in (("adjusted", doc["checkpoints"]), ("initial", doc.get("checkpoints_initial") or {})):
@@ -240,7 +241,8 @@ def _checkpoints(doc: Mapping[str, Any]) -> str:
             rows.append({"image": k, "orientation": label, "n": v["n"], "t critical": v["t_critical"],
                          **{f"{x} {a.upper()} (m)": v[f"{key}_{a}_m"] for x, key in (("mean", "mean"), ("s", "std"),
                             ("RMSE", "rmse")) for a in "en"},
-                         "t E": v["t_e"], "t N": v["t_n"], "bias E": _bias(v, "e"), "bias N": _bias(v, "n")})
+                         "t E": v["t_e"], "t N": v["t_n"], "bias E": _bias(v, "e"), "bias N": _bias(v, "n"),
+                         **{f"sigma {a.upper()} (m)": v.get(f"median_sigma_{a}_m", "") for a in "en"}})
             if label == "adjusted" and v["t_critical"] is not None:
                 words.append(f"- {k}: mean error E {v['mean_e_m']:+.3f} m (t {v['t_e']:.3f}), N {v['mean_n_m']:+.3f} m "
                              f"(t {v['t_n']:.3f}) against t critical {v['t_critical']:.3f}: "
@@ -249,20 +251,41 @@ def _checkpoints(doc: Mapping[str, Any]) -> str:
         return "No checkpoints.\n"
     md = ("Errors estimated - surveyed (m) in E, N at each checkpoint, each measurement intersected at the point's "
           "own height with the adjusted and with the initial orientation; s: standard deviation (n - 1). Bias test "
-          "per axis: H0 mean error = 0, t = |mean| / s x sqrt(n) against t(n - 1; 97.5 %) (the PRISM paper Eq. 24)."
+          "per axis: H0 mean error = 0, t = |mean| / s x sqrt(n) against t(n - 1; 97.5 %) (the PRISM paper Eq. 24). "
+          "sigma: the median propagated sigma of a checkpoint (parameters' covariance and pixel noise, unscaled; "
+          "each one's and its error / sigma in checkpoints.csv)."
           "\n\n"
           + markdown_table(rows, cols) + "\n" + "\n".join(words) + "\n")
     multi = doc.get("checkpoints_multi_image")
     if multi:
-        conv = multi.get("median_convergence_deg")
-        md += ("\nMulti-image intersection of all rays of a checkpoint (adjusted orientation); convergence: the "
-               "median largest angle between a point's rays. The height error grows as the planimetric one "
-               "divided by about tan(convergence): rays a few degrees apart leave U weak.\n\n"
-               + markdown_table([{"n": multi["n"], "RMSE E (m)": multi["rmse_e_m"], "RMSE N (m)": multi["rmse_n_m"],
-                                  "RMSE U (m)": multi["rmse_u_m"], "RMSE 3D (m)": multi["rmse_3d_m"],
-                                  "convergence (deg)": "" if conv is None else f"{conv:.2f}"}],
-                                ("n", "RMSE E (m)", "RMSE N (m)", "RMSE U (m)", "RMSE 3D (m)", "convergence (deg)")))
+        md += _multi_checkpoints(multi)
     return md
+
+
+def _multi_checkpoints(multi: Mapping[str, Any]) -> str:
+    """The multi-image checkpoint table: RMSE per axis beside the median propagated sigma
+    (results of earlier versions: no sigmas), the convergence, and a flag for weak
+    intersection geometry (output.points.WEAK_CONVERGENCE_DEG)."""
+    conv = multi.get("median_convergence_deg")
+    limit = multi.get("weak_convergence_deg", WEAK_CONVERGENCE_DEG)
+    weak = multi.get("weak_geometry")
+    if weak is None:                    # earlier versions: judged on the median convergence
+        flag = "" if conv is None else f"weak: convergence below {limit:g} deg" if conv < limit else "ok"
+    else:
+        flag = f"weak: {len(weak)} of {multi['n']} below {limit:g} deg convergence" if weak else "ok"
+    row = {"n": multi["n"], **{f"RMSE {a} (m)": multi[f"rmse_{a.lower()}_m"] for a in "ENU"},
+           **{f"sigma {a} (m)": multi.get(f"median_sigma_{a.lower()}_m", "") for a in "ENU"},
+           "RMSE 3D (m)": multi["rmse_3d_m"], "mean z2": multi.get("mean_z2", ""),
+           "convergence (deg)": "" if conv is None else f"{conv:.2f}", "geometry": flag}
+    return ("\nMulti-image intersection of all rays of a checkpoint (adjusted orientation); sigma: the median "
+            "propagated sigma (parameters' covariance and pixel noise, unscaled); z2 = e' C^-1 e per point (3 "
+            "expected; the survey error of the checkpoint adds to e); convergence: the median largest angle between "
+            "a point's rays. For two rays of intersection angle gamma, each known to sigma_r across the ray, the error "
+            "along their bisector (the height, for rays fore and aft) is sigma_r / (sqrt 2 sin(gamma/2)) and along the "
+            "base sigma_r / (sqrt 2 cos(gamma/2)): U over the along-base error is cot(gamma/2), 2.0 at 53 deg, 11 at "
+            f"10 deg, 104 at 1.1 deg; errors of the orientation common to the rays add to both. Below {limit:g} deg "
+            "the geometry is flagged weak: compare the RMSE with the propagated sigma, not across axes.\n\n"
+            + markdown_table([row], tuple(row)))
 
 
 def _bias_words(e: str, n: str) -> str:
