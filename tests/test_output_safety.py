@@ -99,7 +99,8 @@ def test_force_replaces_a_pbcal_result_folder(job, capsys):
     assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
     first = json.loads((job / "result" / MANIFEST).read_text())
     assert first["kind"] == "run" and first["written_by"].startswith("pbcal ") and first["written_by"].endswith(" run")
-    assert set(first["files"]) == {"results.json", "residuals.csv", "checkpoints.csv", "report.md", "report.html"}
+    assert set(first["files"]) == {"results.json", "residuals.csv", "checkpoints.csv", "checkpoints_multi_image.csv",
+                                   "points.csv", "points.geojson", "report.md", "report.html"}
     code, err = pbcal(capsys, "run", "job.toml", "-q")
     refused(code, err, job / "result", "exists (use --force to replace it)")
     (job / "result" / "report.md").write_text("edited")             # a listed file: pbcal's

@@ -103,8 +103,9 @@ def test_simulate_writes_a_complete_job(orientation):
 def test_run_orientation_results(orientation):
     job, _, run = orientation
     out = job / "result"
-    assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "checkpoints.csv", "report.html",
-                                                     "report.md", "residuals.csv", "results.json"]
+    assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "checkpoints.csv",
+                                                     "checkpoints_multi_image.csv", "points.csv", "points.geojson",
+                                                     "report.html", "report.md", "residuals.csv", "results.json"]
     assert "iteration   1  cost" in run.stderr and "solved in" in run.stderr and run.stdout == ""
     d = json.loads((out / "results.json").read_text())
     r = d["run"]

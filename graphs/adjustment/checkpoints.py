@@ -107,8 +107,13 @@ def multi_image_checkpoints(rays: Sequence[tuple[np.ndarray, np.ndarray, np.ndar
 
 def convergence_angles(group: np.ndarray, directions: np.ndarray, n_groups: int) -> np.ndarray:
     """(n_groups,) the largest angle [deg] between a group's first ray and its others (for two
-    rays: their intersection angle). Height errors of an intersection grow as the planimetric
-    ones divided by about tan(angle): nearly parallel rays fix E, N and leave U weak."""
+    rays: their intersection angle gamma; 0 for a group of one ray). For two rays each known
+    to sigma_r across the ray, the intersection's error along their bisector (the height, for
+    rays fore and aft) is sigma_r / (sqrt 2 sin(gamma/2)) and along the base sigma_r /
+    (sqrt 2 cos(gamma/2)): the height error over the along-base one is cot(gamma/2) (2.0 at
+    53 deg, 104 at 1.1 deg; B/H = 2 tan(gamma/2)), so nearly parallel rays leave U weak.
+    Orientation errors common to the rays add to both: graphs.analysis.uncertainty
+    propagates them."""
     u = directions / np.linalg.norm(directions, axis=1, keepdims=True)
     first = np.full(n_groups, -1)
     order = np.arange(len(group))[::-1]

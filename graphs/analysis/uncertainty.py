@@ -27,6 +27,15 @@ Ground -> image (``Propagator.image_of_ground``): (C, L) of X solves r(theta, X;
 so d(C,L) = -[dr/d(C,L)]^-1 (dr/dtheta dtheta + dr/dX dX) and
     Sigma_CL = K_theta Sigma_theta K_theta' + K_X Sigma_X K_X'   [px^2].
 dr/d(C,L) = [-d(x_c,y_c)/dC, d(predicted)/dL] (the same derivatives as ground-to-image).
+
+Checkpoints at a solution (``single_image_checkpoint_covariances``, used by the result folder
+at the solution and by ``pbcal analyze`` at the initial state): ground_of_pixel at each
+checkpoint's surveyed height with its pixel sigma. Multi-image checkpoints
+(``multi_image_checkpoint_covariances``): the first-order covariance of the least-squares
+intersection of a point's rays, each ray's collinearity residual whitened by its pixel
+noise (A = N^-1/2 dr), U = sum A_X'A_X, W = sum A_X'A_theta,
+    C = U^-1 + U^-1 W Sigma_theta W' U^-1
+(``intersection_covariance``; the Schur point covariance of graphs.adjustment.schur).
 """
 
 from __future__ import annotations

@@ -13,7 +13,9 @@
 - residual RMS and mean per CCD (pixels);
 - checkpoints: mean, standard deviation and RMSE of the errors per axis and the Student
   t-test of the mean against zero (the PRISM paper, Rodrigues, Mitishita & Ferreira,
-  "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma", Eq. 24);
+  "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma", Eq. 24),
+  with the median propagated sigma; the multi-image intersection's RMSE beside its
+  propagated sigmas and mean z2, flagged weak below output.points.WEAK_CONVERGENCE_DEG;
 - the jitter of every jittered image (graphs.output.jitter_report): its design and the estimated
   correction's RMS per axis without bias and drift, with its mean sigma;
 - flags; in the HTML the plots (graphs.output.plots, graphs.output.jitter_report), embedded as PNG.

@@ -27,7 +27,13 @@ jitter). report.md and report.html: graphs.output.job_report.
 residuals.csv: image_id, point_id, ccd, column, line, vx_px, vy_px (focal-plane residual,
 predicted - measured, x along track, y across track, in pixels).
 checkpoints.csv: image_id, point_id, e_m, n_m (surveyed position in the local geodetic frame
-at the GCP centroid) and de_m, dn_m, du_m (estimated - surveyed).
+at the GCP centroid), de_m, dn_m (estimated - surveyed; the single-image intersection is at
+the surveyed height: folders of earlier versions give its du_m ~ 1e-6 m, which carries no
+information) and the propagated sigmas and normalised errors sigma_e_m, sigma_n_m, z_e, z_n;
+checkpoints_multi_image.csv, points.csv and points.geojson: graphs.output.points, whose
+figures results.json also holds ("ground_points" gains the points.csv columns for the
+points of the graph, "point_coordinates" says their CRS and labelling; "checkpoints" and
+"checkpoints_multi_image" gain the sigmas, normalised errors and the points).
 """
 
 from __future__ import annotations
