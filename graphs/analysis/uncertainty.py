@@ -402,13 +402,13 @@ def single_image_checkpoint_covariances(solution: Solution, adj: Adjustment,
         rows = np.array([r for _, r in pairs], dtype=int)
         X = adj.ground.X[[gpos[p] for p, _ in pairs]]
         ccd, C, Ls, sig = (np.asarray(a)[rows] for a in (m.ccd, m.C, m.L, m.sigma_px))
-        at: dict[str, np.ndarray] = ({"height": ecef_to_geodetic(X)[2]} if pr.model.platform.frame == ECEF
-                                     else {"plane_z": pr.model.frame.from_ecef(X)[:, 2]})
+        ecef = pr.model.platform.frame == ECEF
+        at = ecef_to_geodetic(X)[2] if ecef else pr.model.frame.from_ecef(X)[:, 2]   # height or local Z
         cov = np.zeros((len(pairs), 3, 3))
         for s0 in np.unique(sig):                  # ground_of_pixel takes one pixel sigma
             k = np.flatnonzero(sig == s0)
-            cov[k] = pr.ground_of_pixel(C[k], Ls[k], ccd=ccd[k], sigma_px=float(s0),
-                                        **{n: v[k] for n, v in at.items()}).cov_enu
+            cov[k] = pr.ground_of_pixel(C[k], Ls[k], height=at[k] if ecef else None, plane_z=None if ecef else at[k],
+                                        ccd=ccd[k], sigma_px=float(s0)).cov_enu
         out[img.name] = ([p for p, _ in pairs], cov)
     return out
 

@@ -9,8 +9,12 @@ in the adjustment), POINT_COLUMNS:
   (EPSG:4978 ECEF when the job has none), x = easting or longitude, y = northing or
   latitude whatever the CRS's own axis order (the job file's default axis_order = "xy"),
   z = ellipsoidal height (geocentric CRS: X, Y, Z); metres, or degrees for a geographic CRS;
-- lon_deg, lat_deg, h_m: geodetic longitude, latitude and ellipsoidal height (GRS80; the
-  ECEF frame of the models, ITRF ~ SIRGAS 2000 ~ WGS84);
+  transformed from ECEF by pyproj as the job's ground file was read into ECEF
+  (scenarios.geodesy), so that x, y, z of a GCP compare with its ground.csv row;
+- lon_deg, lat_deg, h_m: geodetic longitude, latitude and ellipsoidal height of the model
+  ECEF on GRS80 (factors.frames.ecef_to_geodetic; ITRF ~ SIRGAS 2000 ~ WGS84: for a job CRS
+  on another realisation, e.g. EPSG:4979, x, y, z differ from them by the pyproj datum
+  shift, centimetres);
 - sigma_e_m, sigma_n_m, sigma_u_m, corr_en, corr_eu, corr_nu: the point's 3x3 covariance in
   the local geodetic E, N, U axes AT THE POINT (analysis.uncertainty.point_covariances_enu,
   the structured solver's point marginals), UNSCALED (a-priori sigma0 = 1, as the estimates'
