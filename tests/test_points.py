@@ -133,13 +133,15 @@ def test_multi_image_checkpoint_covariance_matches_finite_differences(strip_run)
     chk = {p: i for i, p in enumerate(multi.ids)}
     for img in adj.images:
         m = reference_band_rows(img.measurements)
+        pi = Propagator(sol, img.name)
         for r, p in enumerate(m.point_ids):
             if p in chk:
-                for dC, dL in ((0.1, 0.0), (0.0, 0.1)):
-                    dX = (_intersections(loaded, result, sol.values, (img.name, r, dC, dL))
-                          - _intersections(loaded, result, sol.values, (img.name, r, -dC, -dL)))[chk[p]]
-                    k = A[chk[p]].T @ dX / 0.2
-                    C_fd[chk[p]] += float(m.sigma_px[r]) ** 2 * np.outer(k, k)
+                K_px = np.stack([A[chk[p]].T @ (_intersections(loaded, result, sol.values, (img.name, r, dC, dL))
+                                                - _intersections(loaded, result, sol.values, (img.name, r, -dC, -dL))
+                                                )[chk[p]] / 0.2 for dC, dL in ((0.1, 0.0), (0.0, 0.1))], -1)
+                N_px = pi.pixel_covariance(m.ccd[r:r + 1], m.C[r:r + 1], m.L[r:r + 1],
+                                           pi.model.frame.from_ecef(X0[chk[p]][None]), float(m.sigma_px[r]))[0]
+                C_fd[chk[p]] += K_px @ N_px @ K_px.T       # the factor's pixel noise (focal plane, isotropic)
     s, s_fd = np.sqrt(np.diagonal(cov, axis1=1, axis2=2)), np.sqrt(np.diagonal(C_fd, axis1=1, axis2=2))
     assert np.allclose(s, s_fd, rtol=0.03), np.max(np.abs(s / s_fd - 1))
     assert np.max(np.abs(cov - C_fd)) < 0.03 * np.max(np.abs(C_fd))

@@ -19,7 +19,8 @@ collinearity residual (sensor_model.residuals). Hence
     dG = -[dr/dG; dh/dG]^-1 [dr/dtheta dtheta + dr/d(C,L) d(C,L)]
 with dh/dG = n' R_f (ellipsoid normal n; for a local plane Z = z0: e_z'), and
     Sigma_G = K_theta Sigma_theta K_theta' + K_px Sigma_px K_px'
-(the pixel term only when a pixel sigma is given). ``method="numeric"`` uses central
+(the pixel term only when a pixel sigma is given; Sigma_px: ``Propagator.pixel_covariance``,
+the collinearity factor's noise, isotropic in the focal plane). ``method="numeric"`` uses central
 differences of the model's image_to_ground instead (step 1e-3 sigma per parameter), as a
 cross-check.
 
@@ -280,18 +281,27 @@ class Propagator:
         dL = self.model.predicted_line_rate(self.state, L, X)
         return np.stack([dC, dL], -1)
 
+    def pixel_covariance(self, ccd: npt.ArrayLike, C: npt.ArrayLike, L: npt.ArrayLike, X: np.ndarray,
+                         sigma_px: float) -> np.ndarray:
+        """(N, 2, 2) covariance [px^2] of (C, L) of a measurement of pixel sigma `sigma_px`: the
+        collinearity factor's noise, isotropic in the focal plane with sigma = sigma_px x pixel
+        size (factors.collinearity_factor.ImageObservations), through d(C, L) = Jp^-1 dr:
+        (sigma_px pixel size)^2 (Jp' Jp)^-1, Jp = dr/d(C, L) at the model-frame points X.
+        Columns get sigma_px; lines sigma_px x pixel size / |focal-plane motion per line|."""
+        Jp = self._pixel_jacobian(ccd, C, L, X)
+        return (sigma_px * self.model.camera.pixel_size) ** 2 * np.linalg.inv(np.swapaxes(Jp, 1, 2) @ Jp)
+
     def ray_jacobians(self, X_ecef: npt.ArrayLike, ccd: npt.ArrayLike, C: npt.ArrayLike,
-                      L: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(dr/dX (N, 2, 3) with X in E, N, U at each point [per m], dr/dtheta (N, 2, n),
-        dr/d(C, L) (N, 2, 2) [per px]) of the collinearity residuals r of pixels (ccd, C, L)
-        at the ground points X_ecef (N, 3)."""
+                      L: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """(dr/dX (N, 2, 3) with X in E, N, U at each point [per m], dr/dtheta (N, 2, n)) of
+        the collinearity residuals r of pixels (ccd, C, L) at the ground points X_ecef (N, 3)."""
         X_ecef = np.atleast_2d(np.asarray(X_ecef, float))
         ccd = np.atleast_1d(np.asarray(ccd))
         C, L = np.atleast_1d(np.asarray(C, float)), np.atleast_1d(np.asarray(L, float))
         Xm = self.model.frame.from_ecef(X_ecef)
         _, J = self.model.residuals(self.state, ccd, C, L, Xm)
         R = np.array([enu_rotation(self.model.frame, x) for x in X_ecef])       # model -> E, N, U
-        return J[POINT] @ np.swapaxes(R, 1, 2), self._theta_jacobian(J, ccd, L), self._pixel_jacobian(ccd, C, L, Xm)
+        return J[POINT] @ np.swapaxes(R, 1, 2), self._theta_jacobian(J, ccd, L)
 
     # pixel -> ground ------------------------------------------------------------------
 
@@ -299,7 +309,8 @@ class Propagator:
                         plane_z: npt.ArrayLike | None = None, ccd: npt.ArrayLike | None = None,
                         sigma_px: float | None = None, method: str = "analytic") -> GroundUncertainty:
         """GroundUncertainty of pixels (C, L) intersected at `height` (ellipsoidal) or
-        `plane_z` (local-frame models). sigma_px: add the measurement's own noise."""
+        `plane_z` (local-frame models). sigma_px: add the measurement's own noise
+        (pixel_covariance: the collinearity factor's noise model)."""
         C, L = np.atleast_1d(np.asarray(C, float)), np.atleast_1d(np.asarray(L, float))
         ccd = self.model.camera.layout.ccd_of_column(C) if ccd is None else np.atleast_1d(ccd)
         m, st = self.model, self.state
@@ -325,7 +336,7 @@ class Propagator:
             raise ValueError(f"method must be 'analytic' or 'numeric', got {method!r}")
         cov = K @ (self.scale * self.cov) @ np.swapaxes(K, 1, 2)
         if sigma_px is not None:
-            cov = cov + (float(sigma_px) ** 2) * Kp @ np.swapaxes(Kp, 1, 2)
+            cov = cov + Kp @ self.pixel_covariance(ccd, C, L, G, float(sigma_px)) @ np.swapaxes(Kp, 1, 2)
         Xe = m.frame.to_ecef(G)
         R = np.array([enu_rotation(m.frame, x) for x in Xe])
         cov_enu = R @ cov @ np.swapaxes(R, 1, 2)
@@ -430,8 +441,9 @@ def multi_image_checkpoint_covariances(solution: Solution, adj: Adjustment,
                                        multi: MultiImageCheckpoints) -> np.ndarray:
     """(n, 3, 3) Sigma_ENU [m^2] (unscaled, a-priori sigma0 = 1) of the multi-image checkpoints
     `multi` at their intersected position: intersection_covariance of the rays of their
-    reference-band measurements, each ray's residual whitened by its pixel noise
-    (sigma_px^2 dr/d(C, L) dr/d(C, L)'), with the parameters' covariance of `solution`."""
+    reference-band measurements, each ray's residual whitened as the collinearity factor
+    whitens it (divided by sigma_px x pixel size: isotropic in the focal plane), with the
+    parameters' covariance of `solution`."""
     gpos = {p: i for i, p in enumerate(adj.ground.ids)}
     ref = adj.ground.X[[gpos[p] for p in multi.ids]]
     X = ref + np.einsum("nij,nj->ni", enu_axes(ref), multi.error_enu)     # the intersected points, ECEF
@@ -448,11 +460,9 @@ def multi_image_checkpoint_covariances(solution: Solution, adj: Adjustment,
         cov_theta = pr.cov
         idx = [at[m.point_ids[r]] for r in rows]
         ccd, C, L, sig = (np.asarray(a)[rows] for a in (m.ccd, m.C, m.L, m.sigma_px))
-        A_X, A_t, A_px = pr.ray_jacobians(X[idx], ccd, C, L)
-        noise = (sig.astype(float) ** 2)[:, None, None] * A_px @ np.swapaxes(A_px, 1, 2)   # (k, 2, 2)
-        Wh = np.linalg.cholesky(np.linalg.inv(noise))                     # Wh Wh' = noise^-1
-        WhT = np.swapaxes(Wh, 1, 2)
+        A_X, A_t = pr.ray_jacobians(X[idx], ccd, C, L)
+        w = 1.0 / (np.asarray(sig, dtype=float) * pr.model.camera.pixel_size)      # focal-plane sigma^-1
         for k, i in enumerate(idx):
-            parts[multi.ids[i]].append((WhT[k] @ A_X[k], WhT[k] @ A_t[k]))
+            parts[multi.ids[i]].append((w[k] * A_X[k], w[k] * A_t[k]))
     return np.array([intersection_covariance(np.array([a for a, _ in parts[p]]), np.array([t for _, t in parts[p]]),
                                              cov_theta) for p in multi.ids]).reshape(-1, 3, 3)
