@@ -15,6 +15,7 @@ import pytest
 from scipy import stats
 
 from pbcal.factors.collinearity import intersect_ray_groups
+from pbcal.factors.frames import enu_axes
 from pbcal.graphs.adjustment.assembler import assemble
 from pbcal.graphs.adjustment.result import solve_adjustment
 from pbcal.graphs.analysis.uncertainty import (Propagator, multi_image_checkpoint_covariances, point_covariance,
@@ -23,7 +24,7 @@ from pbcal.graphs.cli import main
 from pbcal.graphs.experiments.point_sigmas import band_99, point_sigma_study
 from pbcal.graphs.experiments.simulate import SIMULATED_JOBS
 from pbcal.graphs.jobs import load_job
-from pbcal.graphs.output.points import MULTI_CHECKPOINT_COLUMNS, POINT_COLUMNS
+from pbcal.graphs.output.points import MULTI_CHECKPOINT_COLUMNS, POINT_COLUMNS, point_rows
 from pbcal.scenarios.geodesy import to_ecef
 
 
@@ -64,9 +65,8 @@ def test_points_csv_of_a_strip_run(simulated_job, tmp_path):
     assert all(float(r["sigma_e_m"]) < prior for r in gcp)          # the images add to the survey
 
 
-def test_point_sigmas_are_the_solver_point_marginals(strip_run, tmp_path):
+def test_point_sigmas_are_the_solver_point_marginals(strip_run):
     loaded, result = strip_run
-    from pbcal.graphs.output.points import point_rows
     out = point_rows(result, loaded.adjustment, loaded.ground_crs)
     for r in (out[0], out[len(out) // 2], out[-1]):
         _, S, _ = point_covariance(result, r["point_id"])
@@ -112,7 +112,6 @@ def test_multi_image_checkpoint_covariance_matches_finite_differences(strip_run)
     pr = Propagator(sol, adj.images[0].name)
     X0 = _intersections(loaded, result, sol.values)
     ref = np.array([adj.ground.X[adj.ground.ids.index(p)] for p in multi.ids])
-    from pbcal.factors.frames import enu_axes
     A = enu_axes(ref)
     assert np.allclose(np.einsum("nij,ni->nj", A, X0 - ref), multi.error_enu, atol=1e-6)
     sig = np.sqrt(np.maximum(np.diag(pr.cov), 1e-30))
