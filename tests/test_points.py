@@ -228,3 +228,14 @@ def test_point_sigmas_against_the_truth_over_seeds():
     lo, hi = f["seed_spread_band_99_z2"]
     assert lo <= f["mean_z2"] <= hi and 2.4 < f["mean_z2"] < 3.6, f
     assert all(0.7 < v < 1.4 for v in f["mean_z2_per_axis"].values()), f
+
+
+def test_two_passes_a_degree_apart_are_flagged_weak(simulated_job, tmp_path):
+    """The calibration field's two passes meet at about 1.1 deg: the multi-image table and the
+    flags say that the geometry is weak, and the propagated sigma U explains the RMSE U."""
+    res = simulated_job.copy("prism-calibration", tmp_path / "cal", solved=True) / "result"
+    mi = json.loads((res / "results.json").read_text())["checkpoints_multi_image"]
+    assert mi["median_convergence_deg"] < 2.0 and len(mi["weak_geometry"]) == mi["n"]
+    assert 0.5 < mi["rmse_u_m"] / mi["median_sigma_u_m"] < 2.0
+    md = (res / "report.md").read_text()
+    assert f"weak: {mi['n']} of {mi['n']} below 10 deg convergence" in md and "- weak intersection geometry" in md

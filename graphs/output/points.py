@@ -188,3 +188,14 @@ def multi_checkpoint_figures(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any
     return {**{f"median_sigma_{a}_m": float(np.median([r[f"sigma_{a}_m"] for r in rows])) for a in "enu"},
             "mean_z2": float(np.mean([r["z2"] for r in rows])), "sigmas": SIGMAS,
             "weak_convergence_deg": WEAK_CONVERGENCE_DEG, "weak_geometry": weak, "points": [dict(r) for r in rows]}
+
+
+def weak_geometry_flags(multi: Mapping[str, Any] | None) -> list[str]:
+    """results.json flags: the multi-image checkpoints intersected below WEAK_CONVERGENCE_DEG."""
+    if not multi or not multi.get("weak_geometry"):
+        return []
+    ratio = 1.0 / np.tan(np.radians(WEAK_CONVERGENCE_DEG / 2))
+    return [f"weak intersection geometry: {len(multi['weak_geometry'])} of {multi['n']} multi-image checkpoints meet "
+            f"at a convergence below {WEAK_CONVERGENCE_DEG:g} deg (median {multi['median_convergence_deg']:.2f} deg): "
+            f"their height error is over cot({WEAK_CONVERGENCE_DEG / 2:g} deg) = {ratio:.1f} times the along-base one; "
+            f"judge RMSE U against sigma U"]

@@ -60,7 +60,8 @@ from ..adjustment.variables import Solution
 from ..adjustment.keys import CAMERA_KINDS, block_label, parameter_label, parse_label
 from ..adjustment.statistics import correlation
 from .points import (CHECKPOINT_SIGMA_COLUMNS, MULTI_CHECKPOINT_COLUMNS, POINT_COLUMNS, SIGMAS, checkpoint_sigmas,
-                     multi_checkpoint_figures, multi_checkpoint_rows, point_rows, points_description, points_geojson)
+                     multi_checkpoint_figures, multi_checkpoint_rows, point_rows, points_description, points_geojson,
+                     weak_geometry_flags)
 from .units import display_estimates
 
 if TYPE_CHECKING:
@@ -250,6 +251,7 @@ def results_document(loaded: SolvedJob, result: AdjustmentResult, seconds: float
         "correlations_above_threshold": [{"a": a, "b": b, "rho": r} for a, b, r in result.correlations],
         "jitter": jitter_entries(adj, result),
     }
+    doc["flags"] += weak_geometry_flags(doc["checkpoints_multi_image"])
     return doc
 
 
