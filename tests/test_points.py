@@ -63,6 +63,8 @@ def test_points_csv_of_a_strip_run(simulated_job, tmp_path):
     gcp = [r for r in pts if r["kind"] == "gcp"]
     prior = 0.5                                        # the strip's GCP survey sigma (scenarios.triplet)
     assert all(float(r["sigma_e_m"]) < prior for r in gcp)          # the images add to the survey
+    md = (res / "report.md").read_text()
+    assert "## Triangulated points" in md and "| tie | " in md
 
 
 def test_point_sigmas_are_the_solver_point_marginals(strip_run):
@@ -211,7 +213,8 @@ def test_result_folder_of_an_earlier_version_still_renders(simulated_job, tmp_pa
     (res / "checkpoints.csv").write_text("\n".join(old) + "\n")
     (res / ".pbcal-manifest.json").unlink()
     assert main(["report", str(res), "-q"]) == 0
-    assert "RMSE 3D" in (res / "report.md").read_text()
+    md = (res / "report.md").read_text()
+    assert "RMSE 3D" in md and "## Triangulated points" not in md
 
 
 def test_band_of_the_mean_of_chi_square_values():

@@ -16,6 +16,8 @@
   "Orientação de imagens PRISM-ALOS utilizando diferentes modelos de plataforma", Eq. 24),
   with the median propagated sigma; the multi-image intersection's RMSE beside its
   propagated sigmas and mean z2, flagged weak below output.points.WEAK_CONVERGENCE_DEG;
+- the triangulated points (output.points.points_section): per kind the median and largest
+  sigmas E, N, U, rays, convergence and residual RMS;
 - the jitter of every jittered image (graphs.output.jitter_report): its design and the estimated
   correction's RMS per axis without bias and drift, with its mean sigma;
 - flags; in the HTML the plots (graphs.output.plots, graphs.output.jitter_report), embedded as PNG.
@@ -30,7 +32,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .jitter_report import jitter_section
-from .points import WEAK_CONVERGENCE_DEG
+from .points import WEAK_CONVERGENCE_DEG, points_section
 from .plots import figures
 from .summaries import markdown_table
 from ..adjustment.keys import parameter_label, parse_label
@@ -309,6 +311,9 @@ def _sections(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
     out = [("Summary", head), ("Adjustment statistics", _statistics(doc)), ("Parameters", _parameters(doc)),
            ("Correlations", _correlations(doc)), ("Residuals per CCD (pixels)", _residuals(doc)),
            ("Checkpoints", _checkpoints(doc))]
+    points = points_section(doc)
+    if points:
+        out.append(("Triangulated points", points))
     if doc.get("jitter"):
         out.append(("Jitter", jitter_section(doc)))
     if doc.get("flags") is not None:

@@ -37,6 +37,8 @@ the intersection error E, N, U, its propagated sigmas and correlations
 (analysis.uncertainty.multi_image_checkpoint_covariances), z per axis, z2 = e' C^-1 e
 (chi-square with 3 degrees of freedom under the model), n_rays and convergence_deg. All
 sigmas unscaled (a-priori sigma0 = 1).
+
+The report (output.job_report) gains points_section: per kind the median and largest sigmas.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from pbcal.scenarios.geodesy import from_ecef
 
 from ..adjustment.checkpoints import convergence_angles
 from ..adjustment.variables import Solution
+from .summaries import markdown_table
 from ..analysis.uncertainty import (UNSCALED, multi_image_checkpoint_covariances, point_covariances_enu,
                                     reference_band_rows, single_image_checkpoint_covariances)
 
@@ -199,3 +202,27 @@ def weak_geometry_flags(multi: Mapping[str, Any] | None) -> list[str]:
             f"at a convergence below {WEAK_CONVERGENCE_DEG:g} deg (median {multi['median_convergence_deg']:.2f} deg): "
             f"their height error is over cot({WEAK_CONVERGENCE_DEG / 2:g} deg) = {ratio:.1f} times the along-base one; "
             f"judge RMSE U against sigma U"]
+
+
+def points_section(doc: Mapping[str, Any]) -> str:
+    """The report's triangulated-points section: per kind the count, the median and largest
+    sigma E, N, U, the median rays and convergence and the largest residual RMS; "" for a
+    results document without the points (earlier versions)."""
+    pts = [g for g in doc.get("ground_points", []) if "sigma_u_m" in g]
+    if not pts:
+        return ""
+    rows = []
+    for kind in ("gcp", "tie"):
+        k = [g for g in pts if g["kind"] == kind]
+        if k:
+            s = np.array([[g[f"sigma_{a}_m"] for a in "enu"] for g in k])
+            rows.append({"kind": kind, "n": len(k),
+                         **{f"median sigma {a} (m)": float(v) for a, v in zip("ENU", np.median(s, axis=0))},
+                         **{f"max sigma {a} (m)": float(v) for a, v in zip("ENU", s.max(axis=0))},
+                         "median rays": float(np.median([g["n_rays"] for g in k])),
+                         "median convergence (deg)": float(np.median([g["convergence_deg"] for g in k])),
+                         "max RMS (px)": max(g["rms_px"] for g in k)})
+    pc = doc.get("point_coordinates", {})
+    return (f"Every GCP and tie point of the adjustment in points.csv and points.geojson: coordinates in "
+            f"{pc.get('crs', 'the job CRS')} and geodetic, sigmas {pc.get('covariance', 'in E, N, U at each point')}, "
+            f"rays, convergence and residual RMS.\n\n" + markdown_table(rows, tuple(rows[0])))
