@@ -109,8 +109,7 @@ def _rays_of_points(result: AdjustmentResult, adj: Adjustment,
             direction.append(d)
     g = np.concatenate(group) if group else np.zeros(0, dtype=int)
     d = np.concatenate(direction) if direction else np.zeros((0, 3))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.where(n_res > 0, np.sqrt(sq / np.maximum(n_res, 1)), 0.0)
+    rms = np.sqrt(sq / np.maximum(n_res, 1))                # 0 for a point without image residuals
     return np.bincount(g, minlength=len(point_ids)), convergence_angles(g, d, len(point_ids)), rms
 
 
@@ -120,9 +119,9 @@ def point_rows(result: AdjustmentResult, adj: Adjustment, crs: str) -> list[dict
     sol = cast(Solution, result.solution)
     gcps = set(adj.gcp_ids)
     ids = [p for p in sol.point_keys if p in gcps] + [p for p in sol.point_keys if p not in gcps]
-    X, cov, _ = point_covariances_enu(result, ids)
     if not ids:
         return []
+    X, cov, _ = point_covariances_enu(result, ids)
     x, y, z = (np.atleast_1d(a) for a in from_ecef(crs, X))
     lon, lat, h = ecef_to_geodetic(X)
     n_rays, conv, rms = _rays_of_points(result, adj, ids)
