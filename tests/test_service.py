@@ -103,10 +103,10 @@ def test_simulate_writes_a_complete_job(orientation):
 def test_run_orientation_results(orientation):
     job, _, run = orientation
     out = job / "result"
-    assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "checkpoints.csv", "checkpoints.png",
-                                                     "convergence.png", "correlation.png", "report.html", "report.md",
-                                                     "residual_distribution.png", "residuals.csv", "residuals.png",
-                                                     "results.json"]
+    assert sorted(p.name for p in out.iterdir()) == sorted([
+        ".pbcal-manifest.json", "checkpoints.csv", "checkpoints_multi_image.csv", "points.csv", "points.geojson",
+        "report.html", "report.md", "residuals.csv", "results.json", "checkpoints.png", "convergence.png",
+        "correlation.png", "residual_distribution.png", "residuals.png"])
     assert 0 <= run.stderr.find("initial cost") < run.stderr.find("iteration   1  cost")     # before iteration 1
     assert "iteration   1  cost" in run.stderr and "solved in" in run.stderr and run.stdout == ""
     d = json.loads((out / "results.json").read_text())

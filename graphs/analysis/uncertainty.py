@@ -19,7 +19,8 @@ collinearity residual (sensor_model.residuals). Hence
     dG = -[dr/dG; dh/dG]^-1 [dr/dtheta dtheta + dr/d(C,L) d(C,L)]
 with dh/dG = n' R_f (ellipsoid normal n; for a local plane Z = z0: e_z'), and
     Sigma_G = K_theta Sigma_theta K_theta' + K_px Sigma_px K_px'
-(the pixel term only when a pixel sigma is given). ``method="numeric"`` uses central
+(the pixel term only when a pixel sigma is given; Sigma_px: ``Propagator.pixel_covariance``,
+the collinearity factor's noise, isotropic in the focal plane). ``method="numeric"`` uses central
 differences of the model's image_to_ground instead (step 1e-3 sigma per parameter), as a
 cross-check.
 
@@ -27,6 +28,15 @@ Ground -> image (``Propagator.image_of_ground``): (C, L) of X solves r(theta, X;
 so d(C,L) = -[dr/d(C,L)]^-1 (dr/dtheta dtheta + dr/dX dX) and
     Sigma_CL = K_theta Sigma_theta K_theta' + K_X Sigma_X K_X'   [px^2].
 dr/d(C,L) = [-d(x_c,y_c)/dC, d(predicted)/dL] (the same derivatives as ground-to-image).
+
+Checkpoints at a solution (``single_image_checkpoint_covariances``, used by the result folder
+at the solution and by ``pbcal analyze`` at the initial state): ground_of_pixel at each
+checkpoint's surveyed height with its pixel sigma. Multi-image checkpoints
+(``multi_image_checkpoint_covariances``): the first-order covariance of the least-squares
+intersection of a point's rays, each ray's collinearity residual whitened by its pixel
+noise (A = N^-1/2 dr), U = sum A_X'A_X, W = sum A_X'A_theta,
+    C = U^-1 + U^-1 W Sigma_theta W' U^-1
+(``intersection_covariance``; the Schur point covariance of graphs.adjustment.schur).
 """
 
 from __future__ import annotations
@@ -40,11 +50,15 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
-from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic, ellipsoid_normal
+from pbcal.factors.frames import EcefFrame, TopocentricFrame, ecef_to_geodetic, ellipsoid_normal, enu_axes
 from pbcal.factors.interior import CCD
 from pbcal.factors.jitter import JITTER, AttitudeSpline, JitteredPlatform
+from pbcal.factors.platform_models import ECEF
 from pbcal.factors.sensor_model import POINT
 
+from ..adjustment.checkpoints import MultiImageCheckpoints
+from ..adjustment.ground import ImageMeasurements, rows_by_point
+from ..adjustment.problem import Adjustment
 from ..adjustment.result import AdjustmentResult
 from ..adjustment.variables import Solution
 from ..adjustment.keys import ParameterId
@@ -154,16 +168,29 @@ def point_covariance(result: AdjustmentResult, point_id: str,
                      scaled: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
     """(ECEF position, Sigma_ENU (3, 3) at the point, label) of a ground point of the graph
     (GCP or tie point), from the joint marginal of its Point3 key."""
+    X, S, label = point_covariances_enu(result, [point_id], scaled)
+    return X[0], S[0], label
+
+
+def point_covariances_enu(result: AdjustmentResult, point_ids: Sequence[str],
+                          scaled: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
+    """(ECEF positions (N, 3), Sigma_ENU (N, 3, 3) each at its point, label) of ground points
+    of the graph (GCPs, tie points), from the structured solver's point marginals
+    (schur.SchurSystem or optimizer.GraphSystem point_covariances) rotated into the local
+    geodetic axes at each point (module docstring); unscaled unless `scaled`."""
     sol = cast(Solution, result.solution)      # a solver's result carries its solution
-    if point_id not in sol.point_keys:
-        raise ValueError(f"point {point_id!r} is not a variable of the graph (checkpoints are not)")
-    key = sol.point_keys[point_id]
-    S = sol.system.point_covariances([key], sol.variables.keys)[0]
+    missing = [p for p in point_ids if p not in sol.point_keys]
+    if missing:
+        raise ValueError(f"point {missing[0]!r} is not a variable of the graph (checkpoints are not)")
+    if not point_ids:
+        return np.zeros((0, 3)), np.zeros((0, 3, 3)), scaled_label(result.sigma0_sq) if scaled else UNSCALED
+    keys = [sol.point_keys[p] for p in point_ids]
+    S = sol.system.point_covariances(keys, sol.variables.keys)
     frame = _frame(sol)
-    X = frame.to_ecef(sol.values.atPoint3(key))
-    R = enu_rotation(frame, X)
+    X = frame.to_ecef(np.array([sol.values.atPoint3(k) for k in keys]).reshape(-1, 3))
+    R = np.swapaxes(enu_axes(X), 1, 2) @ frame.rotation          # model frame -> E, N, U at each point
     f = result.sigma0_sq if scaled else 1.0
-    return X, f * R @ S @ R.T, scaled_label(result.sigma0_sq) if scaled else UNSCALED
+    return X, f * R @ S @ np.swapaxes(R, 1, 2), scaled_label(result.sigma0_sq) if scaled else UNSCALED
 
 
 def _frame(sol: Solution) -> EcefFrame | TopocentricFrame:
@@ -254,13 +281,36 @@ class Propagator:
         dL = self.model.predicted_line_rate(self.state, L, X)
         return np.stack([dC, dL], -1)
 
+    def pixel_covariance(self, ccd: npt.ArrayLike, C: npt.ArrayLike, L: npt.ArrayLike, X: np.ndarray,
+                         sigma_px: float) -> np.ndarray:
+        """(N, 2, 2) covariance [px^2] of (C, L) of a measurement of pixel sigma `sigma_px`: the
+        collinearity factor's noise, isotropic in the focal plane with sigma = sigma_px x pixel
+        size (factors.collinearity_factor.ImageObservations), through d(C, L) = Jp^-1 dr:
+        (sigma_px pixel size)^2 (Jp' Jp)^-1, Jp = dr/d(C, L) at the model-frame points X.
+        Columns get sigma_px; lines sigma_px x pixel size / |focal-plane motion per line|."""
+        Jp = self._pixel_jacobian(ccd, C, L, X)
+        return (sigma_px * self.model.camera.pixel_size) ** 2 * np.linalg.inv(np.swapaxes(Jp, 1, 2) @ Jp)
+
+    def ray_jacobians(self, X_ecef: npt.ArrayLike, ccd: npt.ArrayLike, C: npt.ArrayLike,
+                      L: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """(dr/dX (N, 2, 3) with X in E, N, U at each point [per m], dr/dtheta (N, 2, n)) of
+        the collinearity residuals r of pixels (ccd, C, L) at the ground points X_ecef (N, 3)."""
+        X_ecef = np.atleast_2d(np.asarray(X_ecef, float))
+        ccd = np.atleast_1d(np.asarray(ccd))
+        C, L = np.atleast_1d(np.asarray(C, float)), np.atleast_1d(np.asarray(L, float))
+        Xm = self.model.frame.from_ecef(X_ecef)
+        _, J = self.model.residuals(self.state, ccd, C, L, Xm)
+        R = np.array([enu_rotation(self.model.frame, x) for x in X_ecef])       # model -> E, N, U
+        return J[POINT] @ np.swapaxes(R, 1, 2), self._theta_jacobian(J, ccd, L)
+
     # pixel -> ground ------------------------------------------------------------------
 
     def ground_of_pixel(self, C: npt.ArrayLike, L: npt.ArrayLike, height: npt.ArrayLike | None = None,
                         plane_z: npt.ArrayLike | None = None, ccd: npt.ArrayLike | None = None,
                         sigma_px: float | None = None, method: str = "analytic") -> GroundUncertainty:
         """GroundUncertainty of pixels (C, L) intersected at `height` (ellipsoidal) or
-        `plane_z` (local-frame models). sigma_px: add the measurement's own noise."""
+        `plane_z` (local-frame models). sigma_px: add the measurement's own noise
+        (pixel_covariance: the collinearity factor's noise model)."""
         C, L = np.atleast_1d(np.asarray(C, float)), np.atleast_1d(np.asarray(L, float))
         ccd = self.model.camera.layout.ccd_of_column(C) if ccd is None else np.atleast_1d(ccd)
         m, st = self.model, self.state
@@ -286,7 +336,7 @@ class Propagator:
             raise ValueError(f"method must be 'analytic' or 'numeric', got {method!r}")
         cov = K @ (self.scale * self.cov) @ np.swapaxes(K, 1, 2)
         if sigma_px is not None:
-            cov = cov + (float(sigma_px) ** 2) * Kp @ np.swapaxes(Kp, 1, 2)
+            cov = cov + Kp @ self.pixel_covariance(ccd, C, L, G, float(sigma_px)) @ np.swapaxes(Kp, 1, 2)
         Xe = m.frame.to_ecef(G)
         R = np.array([enu_rotation(m.frame, x) for x in Xe])
         cov_enu = R @ cov @ np.swapaxes(R, 1, 2)
@@ -332,3 +382,87 @@ class Propagator:
             KX = -Binv @ J[POINT]
             cov = cov + KX @ S_m @ np.swapaxes(KX, 1, 2)
         return ImageUncertainty(ccd, C, L, cov, self.label)
+
+
+# checkpoints at the solution -------------------------------------------------------------
+
+def reference_band_rows(m: ImageMeasurements) -> ImageMeasurements:
+    """The measurements of the reference band (all of them for a single-band camera): the
+    rows checkpoints are intersected from (adjustment.result)."""
+    return m if m.band is None else m.rows(np.flatnonzero(np.asarray(m.band) == 0))
+
+
+def single_image_checkpoint_covariances(solution: Solution, adj: Adjustment,
+                                        sigma0_sq: float | None = None) -> dict[str, tuple[list[str], np.ndarray]]:
+    """{image: (checkpoint ids, Sigma_ENU (k, 3, 3) [m^2])} of every checkpoint measurement
+    of the image's reference band intersected at the point's surveyed height (ECEF models:
+    ellipsoidal; local-frame models: local Z), in the order of
+    adjustment.checkpoints.evaluate_checkpoints: Propagator.ground_of_pixel with the
+    parameters' covariance of `solution` (unscaled unless sigma0_sq) and the measurement's
+    own pixel sigma. U is fixed by the height (its sigma ~ 0): E and N carry the information."""
+    out: dict[str, tuple[list[str], np.ndarray]] = {}
+    gpos = {p: i for i, p in enumerate(adj.ground.ids)}
+    names = {n for n, _, _ in solution.batches}
+    for img in adj.images:
+        m = reference_band_rows(img.measurements)
+        obs = rows_by_point(m)
+        pairs = [(p, r) for p in adj.check_ids for r in obs.get(p, [])]
+        if not pairs or img.name not in names:
+            continue
+        pr = Propagator(solution, img.name, sigma0_sq)
+        rows = np.array([r for _, r in pairs], dtype=int)
+        X = adj.ground.X[[gpos[p] for p, _ in pairs]]
+        ccd, C, Ls, sig = (np.asarray(a)[rows] for a in (m.ccd, m.C, m.L, m.sigma_px))
+        ecef = pr.model.platform.frame == ECEF
+        at = ecef_to_geodetic(X)[2] if ecef else pr.model.frame.from_ecef(X)[:, 2]   # height or local Z
+        cov = np.zeros((len(pairs), 3, 3))
+        for s0 in np.unique(sig):                  # ground_of_pixel takes one pixel sigma
+            k = np.flatnonzero(sig == s0)
+            cov[k] = pr.ground_of_pixel(C[k], Ls[k], height=at[k] if ecef else None, plane_z=None if ecef else at[k],
+                                        ccd=ccd[k], sigma_px=float(s0)).cov_enu
+        out[img.name] = ([p for p, _ in pairs], cov)
+    return out
+
+
+def intersection_covariance(A_X: np.ndarray, A_theta: np.ndarray, cov_theta: np.ndarray) -> np.ndarray:
+    """(3, 3) first-order covariance of the least-squares intersection of one point's rays
+    from their whitened collinearity Jacobians A_X (k, 2, 3) (point, E, N, U) and A_theta
+    (k, 2, n) (parameters of covariance cov_theta): with U = sum A_X'A_X and W = sum
+    A_X'A_theta, C = U^-1 + U^-1 W cov_theta W' U^-1, the pixel noise giving U^-1 and the
+    parameters the second term: the formula of the ground-point covariance of the Schur
+    complement (graphs.adjustment.schur, C_pp), with cov_theta for S^-1."""
+    U = np.einsum("kij,kil->jl", A_X, A_X)
+    W = np.einsum("kij,kil->jl", A_X, A_theta)
+    Uinv = np.linalg.inv(U)
+    return Uinv + Uinv @ W @ cov_theta @ W.T @ Uinv
+
+
+def multi_image_checkpoint_covariances(solution: Solution, adj: Adjustment,
+                                       multi: MultiImageCheckpoints) -> np.ndarray:
+    """(n, 3, 3) Sigma_ENU [m^2] (unscaled, a-priori sigma0 = 1) of the multi-image checkpoints
+    `multi` at their intersected position: intersection_covariance of the rays of their
+    reference-band measurements, each ray's residual whitened as the collinearity factor
+    whitens it (divided by sigma_px x pixel size: isotropic in the focal plane), with the
+    parameters' covariance of `solution`."""
+    gpos = {p: i for i, p in enumerate(adj.ground.ids)}
+    ref = adj.ground.X[[gpos[p] for p in multi.ids]]
+    X = ref + np.einsum("nij,nj->ni", enu_axes(ref), multi.error_enu)     # the intersected points, ECEF
+    at = {p: i for i, p in enumerate(multi.ids)}
+    names = {n for n, _, _ in solution.batches}
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {p: [] for p in multi.ids}
+    cov_theta = np.zeros((0, 0))
+    for img in adj.images:
+        m = reference_band_rows(img.measurements)
+        rows = np.array([r for r, p in enumerate(m.point_ids) if p in at], dtype=int)
+        if not rows.size or img.name not in names:
+            continue
+        pr = Propagator(solution, img.name)
+        cov_theta = pr.cov
+        idx = [at[m.point_ids[r]] for r in rows]
+        ccd, C, L, sig = (np.asarray(a)[rows] for a in (m.ccd, m.C, m.L, m.sigma_px))
+        A_X, A_t = pr.ray_jacobians(X[idx], ccd, C, L)
+        w = 1.0 / (np.asarray(sig, dtype=float) * pr.model.camera.pixel_size)      # focal-plane sigma^-1
+        for k, i in enumerate(idx):
+            parts[multi.ids[i]].append((w[k] * A_X[k], w[k] * A_t[k]))
+    return np.array([intersection_covariance(np.array([a for a, _ in parts[p]]), np.array([t for _, t in parts[p]]),
+                                             cov_theta) for p in multi.ids]).reshape(-1, 3, 3)
