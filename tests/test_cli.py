@@ -174,9 +174,10 @@ def test_orient_is_a_job_run_with_the_result_folder_of_run(runs):
     assert sorted(p.name for p in out.iterdir()) == ["job", "result"]
     assert sorted(p.name for p in (out / "job").iterdir()) == [".pbcal-manifest.json", "ground.csv", "job.toml",
                                                                "observations.csv", "truth.json"]
-    assert sorted(p.name for p in (out / "result").iterdir()) == [".pbcal-manifest.json", "checkpoints.csv",
-                                                                  "report.html", "report.md", "residuals.csv",
-                                                                  "results.json"]
+    assert sorted(p.name for p in (out / "result").iterdir()) == [
+        ".pbcal-manifest.json", "checkpoints.csv", "checkpoints.png", "checkpoints_multi_image.csv", "convergence.png",
+        "correlation.png", "points.csv", "points.geojson", "report.html", "report.md", "residual_distribution.png",
+        "residuals.csv", "residuals.png", "results.json"]
     assert stdout == (out / "result" / "report.md").read_text(encoding="utf-8")
     d = json.loads((out / "result" / "results.json").read_text(encoding="utf-8"))
     assert d["run"]["kind"] == "orientation" and d["run"]["job_file_from_result"] == "../job/job.toml"

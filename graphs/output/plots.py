@@ -253,7 +253,8 @@ def _cost_axis(ax: Axes, costs: Sequence[float]) -> None:
     ax.yaxis.set_major_locator(FixedLocator(ticks.tolist()))
     ax.yaxis.set_major_formatter(FuncFormatter(lambda t, _: text(t, digits)))
     ax.yaxis.set_minor_locator(NullLocator())
-    ax.set_ylim(lo - 0.05 * (hi - lo) if hi > lo else lo * 0.99, hi + 0.05 * (hi - lo) if hi > lo else hi * 1.01)
+    pad = (hi / lo) ** 0.05 if hi > lo else 1.01          # 5 % of the axis on each side, in log space
+    ax.set_ylim(lo / pad, hi * pad)
 
 
 def convergence(iterations: Sequence[Mapping[str, Any]], initial_error: float | None = None) -> Figure:
