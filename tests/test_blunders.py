@@ -16,6 +16,7 @@ import json
 import gtsam
 import numpy as np
 import pytest
+from scipy import stats
 
 from pbcal.graphs.adjustment.assembler import assemble
 from pbcal.graphs.adjustment.optimizer import GraphSystem
@@ -199,10 +200,17 @@ def test_snooping_removes_the_blunder_and_chi_square_passes(blunder_runs):
     res = read_csv(str(out["snooping"] / "residuals.csv"))
     assert not any((r["image_id"], r["point_id"], r["column"]) == (bad["image_id"], bad["point_id"],
                                                                    float(bad["column"])) for r in res)
-    assert all(abs(r["w"]) <= CRITICAL_W for r in res)
+    assert len(s["removed"]) == 1 and s["familywise_alpha"] == 0.05       # the blunder, and no good observation
+    n = doc["blunder_test"]["n_observations"]
+    assert s["critical"] == pytest.approx(stats.norm.isf(-np.expm1(np.log1p(-0.05) / (2 * n)) / 2))
+    assert 4.5 < s["critical"] < 4.7 and all(abs(r["w"]) <= s["critical"] for r in res)
+    over = [r for r in res if abs(r["w"]) > CRITICAL_W]      # good observations over 3.29 by chance, not suspects
+    report = (out["snooping"] / "report.md").read_text()
+    assert over and "pass; no suspect observation: the largest |w|" in report
+    assert f"{len(over)} over {CRITICAL_W:.2f}, about {doc['blunder_test']['expected_over_critical']:.0f} expected" \
+        in report
     rejected = read_csv(str(out["snooping"] / "rejected.csv"))
     assert [r["point_id"] for r in rejected] == [r["point_id"] for r in s["removed"]]
-    report = (out["snooping"] / "report.md").read_text()
     assert "## Data snooping" in report and f"| 1 | {bad['image_id']} | {bad['point_id']} |" in report
 
 

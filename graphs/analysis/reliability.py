@@ -203,6 +203,27 @@ class ObservationTests:
         return np.max(np.abs(z), axis=1), self.critical_w if test == "w" else self.critical_tau
 
 
+FAMILYWISE = 0.05      # family-wise level of the largest normalised residual in `pbcal run`
+
+
+def per_test_level(familywise: float, n_tests: int) -> float:
+    """The level of each of n_tests tests whose largest statistic is tested at the family-wise
+    level `familywise` (Sidak: 1 - (1 - familywise)^(1/n), exact for independent tests and
+    conservative for correlated ones). With 13,000 residual coordinates and alpha0 = 0.001 per
+    test about 13 good coordinates exceed 3.29; the critical value of the largest normalised
+    residual of a Gauss-Markov model grows with the number of observations (Lehmann, "Improved
+    critical values for extreme normalized and studentized residuals in Gauss-Markov models",
+    J Geod 86, 2012), 4.62 for 13,000 at 0.05."""
+    return float(-np.expm1(np.log1p(-familywise) / max(n_tests, 1)))
+
+
+def largest_critical(tests: ObservationTests, test: str, familywise: float) -> float:
+    """The critical value of the largest |w| (test "w") or |tau| ("tau") of all coordinates of
+    `tests` at the family-wise level `familywise` (per_test_level)."""
+    a = per_test_level(familywise, 2 * len(tests.rows))
+    return float(stats.norm.isf(a / 2)) if test == "w" else tau_critical(tests.redundancy, a)
+
+
 def tau_critical(redundancy: int, alpha: float) -> float:
     """Pope's critical value of the scalar tau statistic."""
     t = stats.t.ppf(1 - alpha / 2, redundancy - 1)
@@ -379,6 +400,8 @@ class Snooping:
     notes: list[str]
     chi2: list[tuple[bool, float]]
     test: str
+    critical: float                     # the critical value the removals were tested against
+    familywise: float | None = None     # its family-wise level, when it is that of the largest statistic
 
 
 def _solve(adj: Adjustment) -> AdjustmentResult:
@@ -386,14 +409,17 @@ def _solve(adj: Adjustment) -> AdjustmentResult:
 
 
 def data_snooping(adj: Adjustment, solve: Callable[[Adjustment], AdjustmentResult] = _solve, alpha: float = 0.001,
-                  test: str = "w", max_rejections: int | None = None) -> Snooping:
+                  test: str = "w", max_rejections: int | None = None, familywise: float | None = None) -> Snooping:
     """Iterative data snooping (Baarda 1968) of an Adjustment: solve (`solve`: Adjustment ->
     AdjustmentResult, default assemble + solve_adjustment), test every image observation,
     remove the one with the largest statistic if it exceeds the critical value, re-solve
     (the adjustment re-assembled from the original without every removed row,
     without_measurements), repeat. test "w": Baarda's w, sigma0 known; "tau": Pope's tau,
     sigma0 unknown; the statistic of an observation is the larger of its two coordinates',
-    the critical value that of the one-dimensional test at level alpha (|w| > 3.29 at 0.001)."""
+    the critical value that of the one-dimensional test at level alpha (|w| > 3.29 at 0.001),
+    or, with `familywise`, that of the largest statistic of all coordinates at that level
+    (largest_critical: 4.62 for 13,000 coordinates at 0.05), which does not remove good
+    observations for having the largest of many normal residuals."""
     removed: dict[str, set[int]] = {}
     meas = {img.name: img.measurements for img in adj.images}
     notes: list[str] = []
@@ -405,9 +431,11 @@ def data_snooping(adj: Adjustment, solve: Callable[[Adjustment], AdjustmentResul
         chi2.append((bool(result.chi2.passed), float(result.chi2.sigma0_sq)))
         t = observation_tests(cast(Solution, result.solution), alpha)    # a solver's result carries its solution
         z, crit = t.largest(test)
+        if familywise is not None:
+            crit = largest_critical(t, test, familywise)
         k = int(np.argmax(z))
         if z[k] <= crit or (max_rejections is not None and len(rejected) >= max_rejections):
-            return Snooping(result, rejected, t, len(chi2), notes, chi2, test)
+            return Snooping(result, rejected, t, len(chi2), notes, chi2, test, crit, familywise)
         name = t.images[k]
         orig = kept[name][int(t.rows[k])]
         m = meas[name]

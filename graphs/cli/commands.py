@@ -26,7 +26,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pbcal.scenarios.outputs import hold_output
     from ..adjustment.result import solve_adjustment
     from ..adjustment.assembler import assemble
-    from ..analysis.reliability import data_snooping
+    from ..analysis.reliability import FAMILYWISE, data_snooping
     from ..adjustment.optimizer import Iteration, OptimizationError
     from ..history.store import priors_note, run_history, write_and_record
     from ..jobs import JobError, load_job
@@ -55,7 +55,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         try:
             snooping = data_snooping(loaded.adjustment, lambda adj: solve_adjustment(
-                assemble(adj), loaded.lm, progress)) if loaded.snooping else None
+                assemble(adj), loaded.lm, progress), familywise=FAMILYWISE) if loaded.snooping else None
             result = snooping.result if snooping else solve_adjustment(assemble(loaded.adjustment), loaded.lm,
                                                                         progress)
         except OptimizationError:

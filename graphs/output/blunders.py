@@ -18,7 +18,11 @@ converged reweighted system). Baarda, "A testing procedure for use in geodetic n
 (1968); the numbers: graphs.analysis.reliability.
 
 Suspect observations: |w| > 3.29, the two-sided critical value of the w-test at alpha0 =
-0.001 (one coordinate, sigma0 known), sorted by |w|; the largest is named in the verdict.
+0.001 (one coordinate, sigma0 known), sorted by |w|. Among n observations of good data about
+n (1 - (1 - alpha0)^2) exceed it by chance (13 of a strip's 6,500), so the verdict names the
+largest only when it also exceeds the critical value of the largest |w| of all 2n coordinates
+at the family-wise level reliability.FAMILYWISE (reliability.per_test_level; 4.62 for 13,000
+coordinates at 0.05), the value [solver] snooping removes observations above.
 Result folders of earlier versions have residuals.csv with vx_px (= v_line_px) and vy_px (=
 v_column_px) and no reliability columns: result_folder.read_csv reads them under the new names.
 """
@@ -32,7 +36,7 @@ import numpy as np
 from scipy import stats
 
 from ..adjustment.variables import Solution
-from ..analysis.reliability import Snooping, observation_tests
+from ..analysis.reliability import FAMILYWISE, Snooping, observation_tests, per_test_level
 from .summaries import markdown_table
 
 if TYPE_CHECKING:
@@ -109,7 +113,7 @@ def snooping_entry(s: Snooping) -> dict[str, Any]:
     verdict and sigma0^2 of each, the removed observations in order and the notes."""
     return {"statistic": s.test, "test": "Baarda w (a-priori sigma0 = 1)" if s.test == "w" else "Pope tau (sigma0 "
             "estimated)",
-            "alpha0": s.tests.alpha, "critical": s.tests.largest(s.test)[1], "solves": s.solves,
+            "alpha0": s.tests.alpha, "familywise_alpha": s.familywise, "critical": s.critical, "solves": s.solves,
             "chi2_pass_per_solve": [p for p, _ in s.chi2], "sigma0_sq_per_solve": [v for _, v in s.chi2],
             "removed": [{"image_id": r.image_id, "point_id": r.point_id, "ccd": r.ccd, "column": r.column,
                          "line": r.line, "w": r.statistic, "critical_w": r.critical, "solve": r.solve}
@@ -128,9 +132,13 @@ def blunder_entries(rows: Sequence[Mapping[str, Any]], robust: str | None,
     """The results.json keys of this module: "blunder_test" (level, critical value),
     "suspect_observations", "downweighted_observations" (with a robust kernel, else absent)
     and "snooping" (with [solver] snooping, else absent)."""
+    n = sum(r["w"] != "" for r in rows)
     doc: dict[str, Any] = {
         "blunder_test": {"test": "Baarda w per coordinate, a-priori sigma0 = 1", "alpha0": ALPHA0,
-                         "critical_w": CRITICAL_W},
+                         "critical_w": CRITICAL_W, "n_observations": n,
+                         "expected_over_critical": n * -np.expm1(2 * np.log1p(-ALPHA0)),
+                         "familywise_alpha": FAMILYWISE,
+                         "critical_largest_w": float(stats.norm.isf(per_test_level(FAMILYWISE, 2 * n) / 2))},
         "suspect_observations": suspect_observations(rows)}
     if robust is not None:
         doc["downweighted_observations"] = downweighted_observations(rows)
@@ -145,10 +153,15 @@ def suspect_words(doc: Mapping[str, Any]) -> str:
     sus = doc.get("suspect_observations") or []
     if not sus:
         return ""
-    s = sus[0]
-    return (f"; suspect observation: point {s['point_id']} in image {s['image_id']} (CCD {s['ccd']}, column "
-            f"{s['column']:.1f}, line {s['line']:.1f}), w {s['w']:+.2f}"
-            + (f", and {len(sus) - 1} more over {CRITICAL_W:.2f}" if len(sus) > 1 else ""))
+    s, test = sus[0], doc["blunder_test"]
+    where = f"point {s['point_id']} in image {s['image_id']}"
+    big = test.get("critical_largest_w")            # absent in folders written before it
+    if big is not None and abs(s["w"]) <= big:
+        return (f"; no suspect observation: the largest |w|, {abs(s['w']):.2f} ({where}), is below {big:.2f}, the "
+                f"critical value of the largest of {2 * test['n_observations']} coordinates; {len(sus)} over "
+                f"{CRITICAL_W:.2f}, about {test['expected_over_critical']:.0f} expected by chance")
+    return (f"; suspect observation: {where} (CCD {s['ccd']}, column {s['column']:.1f}, line {s['line']:.1f}), "
+            f"w {s['w']:+.2f}" + (f", and {len(sus) - 1} more over {CRITICAL_W:.2f}" if len(sus) > 1 else ""))
 
 
 def _number(v: Any, spec: str) -> str:
@@ -182,6 +195,12 @@ def blunder_sections(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
              f"redundancy: r of the observation (of 2: line and column); MDB: the minimal detectable blunder "
              f"(power 0.8) of its weaker coordinate; w: that of the coordinate with the larger |w|. "
              "Per-observation figures of every observation: residuals.csv.\n\n")
+    if "critical_largest_w" in test:
+        words += (f"Of {test['n_observations']} good observations about {test['expected_over_critical']:.1f} exceed "
+                  f"{test['critical_w']:.2f} by chance; an observation is a likely blunder when its |w| also exceeds "
+                  f"{test['critical_largest_w']:.2f}, the critical value of the largest |w| of all "
+                  f"{2 * test['n_observations']} coordinates at the family-wise level {test['familywise_alpha']:g} "
+                  "(Sidak), the value [solver] snooping removes above.\n\n")
     if doc.get("statistics", {}).get("robust_kernel"):
         words += "With a robust kernel these are the figures of the converged reweighted system.\n\n"
     body = (f"{len(sus)} observation(s) over the critical value {test['critical_w']:.2f}, largest |w| first:\n\n"
@@ -191,7 +210,9 @@ def blunder_sections(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
     if snoop is not None:
         verdicts = ", ".join("pass" if p else "FAIL" for p in snoop["chi2_pass_per_solve"])
         md = (f"[solver] snooping = true: solve, test, remove the observation with the largest |{snoop['statistic']}| "
-              f"over {snoop['critical']:.2f} ({snoop['test']}, alpha0 = {snoop['alpha0']:g}), re-solve; "
+              f"over {snoop['critical']:.2f} ({snoop['test']}, "
+              + (f"the largest of all coordinates at the family-wise level {snoop['familywise_alpha']:g}"
+                 if snoop.get("familywise_alpha") else f"alpha0 = {snoop['alpha0']:g}") + "), re-solve; "
               f"{snoop['solves']} solve(s), {len(snoop['removed'])} observation(s) removed; chi-square per solve: "
               f"{verdicts}. The removed observations (also in rejected.csv) are not in residuals.csv.\n\n")
         if snoop["removed"]:
