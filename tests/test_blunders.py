@@ -206,8 +206,8 @@ def test_snooping_removes_the_blunder_and_chi_square_passes(blunder_runs):
     assert 4.5 < s["critical"] < 4.7 and all(abs(r["w"]) <= s["critical"] for r in res)
     over = [r for r in res if abs(r["w"]) > CRITICAL_W]      # good observations over 3.29 by chance, not suspects
     report = (out["snooping"] / "report.md").read_text()
-    assert over and "pass; no suspect observation: the largest |w|" in report
-    assert f"{len(over)} over {CRITICAL_W:.2f}, about {doc['blunder_test']['expected_over_critical']:.0f} expected" \
+    assert over and "pass; no suspect observation: the largest w, " in report
+    assert f"{len(over)} beyond ±{CRITICAL_W:.2f}, about {doc['blunder_test']['expected_over_critical']:.0f} expected" \
         in report
     rejected = read_csv(str(out["snooping"] / "rejected.csv"))
     assert [r["point_id"] for r in rejected] == [r["point_id"] for r in s["removed"]]

@@ -21,7 +21,8 @@ from pbcal.factors.orbit_arc import OrbitArcPropagator
 from pbcal.factors.platforms import PLATFORMS, platform
 from pbcal.graphs.cli import main
 from pbcal.graphs.history.store import History, history_displays
-from pbcal.graphs.output.job_report import report_markdown
+from pbcal.graphs.output.job_report import _md_to_html, report_markdown
+from pbcal.graphs.output.summaries import markdown_table
 from pbcal.graphs.output.plots import _vectors, nice_length
 from pbcal.graphs.adjustment.units import ARCSEC_PER_RAD, GLOSSARY, display_unit, glossary
 
@@ -233,6 +234,18 @@ def test_report_in_chromium(jobs, tmp_path):
 
 
 @needs_chromium
+def test_strip_report_in_chromium(simulated_job, tmp_path):
+    """The strip's report (a panel per image, the triangulated points, the suspect observations)
+    loads in Chromium with every plot and no error."""
+    folder = simulated_job.copy("strip", tmp_path / "strip", solved=True) / "result"
+    page = load_page(folder / "report.html")
+    assert page["errors"] == [] and page["orphan_li"] == 0
+    assert len(page["images"]) == 5 and all(i["complete"] and i["width"] > 0 for i in page["images"])
+    md = (folder / "report.md").read_text(encoding="utf-8")
+    assert "## Triangulated points" in md and "## Suspect observations (w-test)" in md
+
+
+@needs_chromium
 def test_browser_check_sees_broken_pages(tmp_path):
     """The check fails on a real error: a missing image, a console error, a <li> outside a list."""
     (tmp_path / "bad.html").write_text("<!DOCTYPE html><html><head><title>bad</title></head><body>"
@@ -242,3 +255,11 @@ def test_browser_check_sees_broken_pages(tmp_path):
     assert page["orphan_li"] == 1
     assert page["images"] == [{"alt": "gone", "complete": True, "width": 0}]
     assert any("boom" in e for e in page["errors"]) and any("missing.png" in e for e in page["errors"])
+
+
+def test_a_pipe_in_a_table_cell_stays_in_its_cell():
+    """|w| or |rho| in a cell is escaped in report.md and one cell in report.html."""
+    md = markdown_table([{"test": "pass; largest |w| 4.2", "n": 3}], ("test", "n"))
+    assert md.splitlines()[2] == "| pass; largest \\|w\\| 4.2 | 3 |"
+    html = _md_to_html(md)
+    assert html.count("<td") == 2 and "largest |w| 4.2</td>" in html

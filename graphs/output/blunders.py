@@ -157,11 +157,11 @@ def suspect_words(doc: Mapping[str, Any]) -> str:
     where = f"point {s['point_id']} in image {s['image_id']}"
     big = test.get("critical_largest_w")            # absent in folders written before it
     if big is not None and abs(s["w"]) <= big:
-        return (f"; no suspect observation: the largest |w|, {abs(s['w']):.2f} ({where}), is below {big:.2f}, the "
-                f"critical value of the largest of {2 * test['n_observations']} coordinates; {len(sus)} over "
-                f"{CRITICAL_W:.2f}, about {test['expected_over_critical']:.0f} expected by chance")
+        return (f"; no suspect observation: the largest w, {s['w']:+.2f} ({where}), is within ±{big:.2f}, the "
+                f"critical value of the largest of {2 * test['n_observations']} coordinates; {len(sus)} beyond "
+                f"±{CRITICAL_W:.2f}, about {test['expected_over_critical']:.0f} expected by chance")
     return (f"; suspect observation: {where} (CCD {s['ccd']}, column {s['column']:.1f}, line {s['line']:.1f}), "
-            f"w {s['w']:+.2f}" + (f", and {len(sus) - 1} more over {CRITICAL_W:.2f}" if len(sus) > 1 else ""))
+            f"w {s['w']:+.2f}" + (f", and {len(sus) - 1} more beyond ±{CRITICAL_W:.2f}" if len(sus) > 1 else ""))
 
 
 def _number(v: Any, spec: str) -> str:

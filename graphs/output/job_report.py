@@ -376,7 +376,8 @@ def _md_to_html(md: str) -> str:
 
     def flush() -> None:
         if table:
-            cells = [[html.escape(c.strip()) for c in r.strip().strip("|").split("|")] for r in table]
+            cells = [[html.escape(c.strip().replace("\\|", "|")) for c in re.split(r"(?<!\\)\|", r.strip()[1:-1])]
+                     for r in table]                        # cells split at the unescaped "|" (markdown_table)
             head, body = cells[0], cells[2:]
             out.append("<table><thead><tr>" + "".join(f"<th>{c}</th>" for c in head) + "</tr></thead><tbody>"
                        + "".join("<tr>" + "".join(f"<td class='num'>{c}</td>" if _NUMBER.fullmatch(c)

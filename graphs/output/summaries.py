@@ -21,7 +21,8 @@ def markdown_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str],
                    formats: Mapping[str, str] | None = None) -> str:
     formats = formats or {}
     head = "| " + " | ".join(columns) + " |\n|" + "|".join("---" for _ in columns) + "|\n"
-    body = "".join("| " + " | ".join(_fmt(r[c], formats.get(c)) for c in columns) + " |\n" for r in rows)
+    body = "".join("| " + " | ".join(_fmt(r[c], formats.get(c)).replace("|", "\\|") for c in columns) + " |\n"
+                   for r in rows)         # a "|" in a cell (|w|, |rho|) escaped, as GitHub markdown does
     return head + body
 
 
