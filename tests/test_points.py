@@ -21,7 +21,7 @@ from pbcal.graphs.adjustment.result import solve_adjustment
 from pbcal.graphs.analysis.uncertainty import (Propagator, multi_image_checkpoint_covariances, point_covariance,
                                                reference_band_rows)
 from pbcal.graphs.cli import main
-from pbcal.graphs.experiments.point_sigmas import band_99, point_sigma_study
+from pbcal.graphs.experiments.point_sigmas import band_99
 from pbcal.graphs.experiments.simulate import SIMULATED_JOBS
 from pbcal.graphs.jobs import load_job
 from pbcal.graphs.output.points import MULTI_CHECKPOINT_COLUMNS, POINT_COLUMNS, point_rows
@@ -223,14 +223,26 @@ def test_band_of_the_mean_of_chi_square_values():
 
 
 @pytest.mark.slow
-def test_point_sigmas_against_the_truth_over_seeds():
-    """Over 4 seeds of the simulated strip the mean z^2 = e' C^-1 e of points.csv against the
-    truth lies within the 99 % band from the spread of the per-seed means (the points of a
-    seed share its parameter errors), and every per-axis mean within 0.7 .. 1.4."""
-    f = point_sigma_study(range(100, 104))
-    lo, hi = f["seed_spread_band_99_z2"]
-    assert lo <= f["mean_z2"] <= hi and 2.4 < f["mean_z2"] < 3.6, f
-    assert all(0.7 < v < 1.4 for v in f["mean_z2_per_axis"].values()), f
+def test_point_sigmas_against_the_truth_over_seeds(tmp_path, capsys):
+    """`pbcal experiments points` over 4 seeds of the simulated strip: the mean z^2 = e' C^-1 e
+    of points.csv against the truth lies within the 99 % band from the spread of the per-seed
+    means (the points of a seed share its parameter errors), recomputed here from
+    point_seeds.csv, and every per-axis mean within 0.7 .. 1.4."""
+    out = tmp_path / "points"
+    assert main(["experiments", "points", "--seeds", "4", "--first-seed", "100", "-o", str(out)]) == 0
+    assert "mean z2 = e' C^-1 e" in capsys.readouterr().out and (out / "points.md").is_file()
+    with open(out / "point_seeds.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["seed"]) for r in rows] == [100, 101, 102, 103]
+    n = np.array([float(r["n_points"]) for r in rows])
+    means = np.array([float(r["mean_z2"]) for r in rows])
+    mean = float(np.sum(n * means) / n.sum())
+    half = stats.t.ppf(0.995, 3) * means.std(ddof=1) / 2
+    assert 3 - half <= mean <= 3 + half and 2.4 < mean < 3.6, rows
+    for a in "enu":
+        assert 0.7 < np.sum(n * np.array([float(r[f"mean_z2_{a}"]) for r in rows])) / n.sum() < 1.4, rows
+    assert main(["experiments", "points", "--seeds", "1", "-o", str(tmp_path / "one")]) == 2
+    assert "--seeds must be at least 2" in capsys.readouterr().err
 
 
 def test_two_passes_a_degree_apart_are_flagged_weak(simulated_job, tmp_path):

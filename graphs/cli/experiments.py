@@ -27,7 +27,7 @@ from pbcal.scenarios.outputs import atomic_folder, hold_output
 from pbcal.scenarios.prism import simulate_prism_scene
 from pbcal.scenarios.prism_conditions import PAPER, conditions
 
-from ..experiments import band_runs, jitter_runs, preanalysis_studies, uncertainty_runs
+from ..experiments import band_runs, jitter_runs, point_sigmas, preanalysis_studies, uncertainty_runs
 from ..experiments import targets as target_runs
 from ..experiments.jitter_findings import jitter_markdown
 from ..experiments.calibration_runs import run_calibration_seeds, transfer_test, truth_of, write_calibration_experiments
@@ -203,6 +203,24 @@ def cmd_consistency(args: argparse.Namespace) -> int:
             print(f"{r['block']:12s} dof {r['dof']:3d} mean NEES {r['mean_nees']:8.3f} "
                   f"band [{r['lower']:.3f}, {r['upper']:.3f}] {'inside' if r['inside'] else 'OUTSIDE'}")
         print(f"wrote {path}")
+    return 0
+
+
+def cmd_points(args: argparse.Namespace) -> int:
+    """`pbcal experiments points -o DIR`: points.md and point_seeds.csv (experiments.point_sigmas)."""
+    seeds = seed_range(args.seeds, args.first_seed, 2, why="the band of the mean comes from the spread of the "
+                       "per-seed means")
+    hold_output(args, args.out, "experiments")
+    with Progress(len(seeds), "strip runs", "seed", quiet=args.quiet) as bar:
+        study = point_sigmas.point_sigma_study(seeds, progress=lambda r: bar.step(
+            f"seed {r['seed']}: mean z2 {r['mean_z2']:.3f} over {r['n_points']} points"))
+    text = point_sigmas.study_text(study)
+    with atomic_folder(args.out, "experiments", args.force, detail="points") as tmp:
+        atomic_write_text(os.path.join(tmp, "points.md"), text)
+        atomic_write_text(os.path.join(tmp, "point_seeds.csv"), csv_text(study["per_seed"], point_sigmas.SEED_COLUMNS))
+    if not args.quiet:
+        print(text, end="")
+        print(f"wrote {os.path.join(args.out, 'points.md')} and point_seeds.csv")
     return 0
 
 

@@ -1,5 +1,5 @@
 """Every argument of the command line: ``build_parser`` (pbcal and its commands),
-``experiments_parser`` (``pbcal experiments blunders|consistency|bands|jitter|targets|ventoux``) and
+``experiments_parser`` (``pbcal experiments blunders|consistency|points|bands|jitter|targets|ventoux``) and
 ``parse_args``, the one entry that picks the parser (``pbcal locate`` read intermixed, its
 positional values allowed after an option); every parser is a ``Parser`` (negative
 numbers are values, a usage error is one line).
@@ -30,7 +30,7 @@ JITTER_CASES = ("prism-6.5hz", "sine-3hz", "sine-10hz", "random-4-8hz", "bands-a
 HEIGHT_MARGIN = (200.0, 0.25)        # products.export.HEIGHT_MARGIN_M, HEIGHT_MARGIN_FRACTION
 JOB_KINDS = {"orientation": "one image", "calibration": "one camera, orbit-attitude images, recorded in the "
              "calibration history", "strip": "any cameras, orbit arcs and images, tie points"}  # jobs.schema.KINDS
-REGISTERED_EXPERIMENTS = ("blunders", "consistency", "bands", "jitter", "targets", "ventoux")   # experiments_parser's commands
+REGISTERED_EXPERIMENTS = ("blunders", "consistency", "points", "bands", "jitter", "targets", "ventoux")   # experiments_parser's commands
 
 PIXEL_HELP = ("pixels in the product's own convention, integers at pixel centres: Pleiades, SPOT 5, "
               "SPOT 6/7 (DIMAP) 1-based; DigitalGlobe ISD XML and RPB text 0-based")
@@ -338,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def experiments_parser() -> argparse.ArgumentParser:
-    """The parser of ``pbcal experiments blunders|consistency|bands|jitter|targets|ventoux``."""
+    """The parser of ``pbcal experiments blunders|consistency|points|bands|jitter|targets|ventoux``."""
     p = Parser(prog="pbcal experiments", description="Uncertainty, band-alignment and jitter "
                                 "experiments on the simulated scenes; target measurement on simulated chips; the real "
                                 "Ventoux Pleiades pair.")
@@ -367,6 +367,18 @@ def experiments_parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=count, default=None, help="local processes, at least 1 (default: all cores)")
     c.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+
+    pt = _command(sub, "points", "experiments.cmd_points",
+                  help="the point sigmas of points.csv against the truth over seeds of the simulated strip "
+                  "(DIR/points.md, point_seeds.csv)",
+                  description="Over seeds of the simulated strip: every point of points.csv (GCPs and tie "
+                  "points) against its true position, z^2 = e' C^-1 e (3 expected) and per axis, with the 99 %% "
+                  "band of independent points and the band from the seed-to-seed spread (DIR/points.md, "
+                  "point_seeds.csv).")
+    pt.add_argument("--out", "-o", metavar="DIR", required=True, help="output folder (points.md, point_seeds.csv)")
+    _force(pt)
+    _seeds(pt, 20, "number of seeds, at least 2 (the spread of the per-seed means)")
+    pt.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
 
     bd = _command(sub, "bands", "experiments.cmd_bands",
                   help="band-alignment calibration of the simulated PAN + 4-band camera "

@@ -16,17 +16,17 @@ of a seed scatters from seed to seed far more than chi2(3n)/n says; its expectat
 therefore also gives the spread of the per-seed means and the 99 % interval of the overall
 mean from it (Student t with seeds - 1 degrees of freedom), the honest band for this design.
 
-``python -m pbcal.graphs.experiments.point_sigmas --seeds 20`` prints the figures.
+``pbcal experiments points --seeds 20 --out DIR`` writes the figures (points.md, and the
+per-seed means in point_seeds.csv).
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -80,13 +80,25 @@ def band_99(k: int, n: int) -> tuple[float, float]:
     return float(stats.chi2.ppf(0.005, k * n) / n), float(stats.chi2.ppf(0.995, k * n) / n)
 
 
-def point_sigma_study(seeds: Sequence[int], base: str | None = None) -> dict[str, Any]:
+SEED_COLUMNS = ("seed", "n_points", "mean_z2", "mean_z2_e", "mean_z2_n", "mean_z2_u")
+
+
+def point_sigma_study(seeds: Sequence[int], base: str | None = None,
+                      progress: Callable[[dict[str, Any]], object] | None = None) -> dict[str, Any]:
     """The figures of the study (module docstring) over `seeds`; `base`: where the jobs go
-    (default: a temporary folder, removed)."""
+    (default: a temporary folder, removed); `progress`: called with each seed's row
+    (SEED_COLUMNS) when it is done."""
     if base is None:
         with tempfile.TemporaryDirectory() as tmp:
-            return point_sigma_study(seeds, tmp)
-    per_seed = [run_seed(s, base) for s in seeds]
+            return point_sigma_study(seeds, tmp, progress)
+    per_seed = []
+    for s in seeds:
+        per_seed.append(run_seed(s, base))
+        z, a, _ = per_seed[-1]
+        row = dict(seed=s, n_points=len(z), mean_z2=float(z.mean()), **{f"mean_z2_{c}": float(v) for c, v in
+                                                                         zip("enu", a.mean(axis=0))})
+        if progress is not None:
+            progress(row)
     z2 = np.concatenate([z for z, _, _ in per_seed])
     za = np.concatenate([a for _, a, _ in per_seed])
     kinds = np.concatenate([k for _, _, k in per_seed])
@@ -97,6 +109,9 @@ def point_sigma_study(seeds: Sequence[int], base: str | None = None) -> dict[str
                            "mean_z2_per_axis": dict(zip("ENU", za.mean(axis=0).tolist())),
                            "band_99_axis": band_99(1, n),
                            "per_seed_mean_z2": means.tolist(),
+                           "per_seed": [dict(seed=s, n_points=len(z), mean_z2=float(z.mean()),
+                                             **{f"mean_z2_{c}": float(v) for c, v in zip("enu", a.mean(axis=0))})
+                                        for s, (z, a, _) in zip(seeds, per_seed)],
                            "seed_spread_band_99_z2": (3.0 - t, 3.0 + t)}
     for kind in ("gcp", "tie"):
         k = kinds == kind
@@ -122,18 +137,3 @@ def study_text(f: dict[str, Any]) -> str:
               f"per-seed means (t, {len(f['seeds']) - 1} dof) around 3: [{slo:.4f}, {shi:.4f}] -> "
               f"{'inside' if slo <= f['mean_z2'] <= shi else 'OUTSIDE'}"]
     return "\n".join(lines) + "\n"
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pbcal.graphs.experiments.point_sigmas", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", type=int, default=20, help="number of seeds (default 20)")
-    ap.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
-    a = ap.parse_args(argv)
-    if a.seeds < 2 or a.first_seed < 0:
-        ap.error("--seeds must be at least 2 and --first-seed non-negative")
-    print(study_text(point_sigma_study(range(a.first_seed, a.first_seed + a.seeds))), end="")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
