@@ -254,3 +254,37 @@ def test_two_passes_a_degree_apart_are_flagged_weak(simulated_job, tmp_path):
     assert 0.5 < mi["rmse_u_m"] / mi["median_sigma_u_m"] < 2.0
     md = (res / "report.md").read_text()
     assert f"weak: {mi['n']} of {mi['n']} below 10 deg convergence" in md and "- weak intersection geometry" in md
+
+
+def test_z2_variance_of_correlated_points_against_monte_carlo(simulated_job, tmp_path):
+    """z2_variance (2 tr(BCBC) from the factored joint covariance) is the variance of
+    sum_p e_p' C_pp^-1 e_p for e drawn from the joint covariance C = D + F S^-1 F' formed
+    densely, on a solved strip cut to 200 points; and 6 n for independent points."""
+    from pbcal.graphs.experiments.point_sigmas import correlated_band_99, z2_variance
+
+    loaded = load_job(simulated_job.copy("strip", tmp_path / "strip") / "job.toml")
+    system = solve_adjustment(assemble(loaded.adjustment), loaded.lm).solution.system
+    D, F, Sinv = system.point_gains()
+    keep = np.arange(0, len(D), max(len(D) // 200, 1))[:200]
+
+    class Cut:                                           # the same system, 200 of its points
+        def point_gains(self):
+            return D[keep], F[keep], Sinv
+    D2, F2 = D[keep], F[keep]
+    n = len(keep)
+    C = F2.reshape(3 * n, -1) @ Sinv @ F2.reshape(3 * n, -1).T
+    for p in range(n):
+        C[3 * p:3 * p + 3, 3 * p:3 * p + 3] += D2[p]
+    B = np.linalg.inv(np.array([C[3 * p:3 * p + 3, 3 * p:3 * p + 3] for p in range(n)]))
+    rng = np.random.default_rng(1)
+    e = (np.linalg.cholesky(C) @ rng.standard_normal((3 * n, 4000))).T.reshape(4000, n, 3)
+    q = np.einsum("tpi,pij,tpj->t", e, B, e)
+    v = z2_variance(Cut())
+    assert q.mean() == pytest.approx(3 * n, rel=0.02) and q.var() == pytest.approx(v, rel=0.1)
+    assert v > 1.2 * 6 * n                               # the points of a strip are not independent
+
+    class Independent:
+        def point_gains(self):
+            return D2, np.zeros_like(F2), Sinv
+    assert z2_variance(Independent()) == pytest.approx(6 * n)
+    assert correlated_band_99(n, 6.0 * n) == pytest.approx(band_99(3, n), rel=1e-3)

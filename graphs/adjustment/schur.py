@@ -434,6 +434,17 @@ class SchurSystem:
         idx = np.array([self.schur.pindex[int(k)] for k in point_keys], dtype=np.int64)
         return C[idx]
 
+    def point_gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(U^-1 (n, 3, 3), F (n, 3, n_c), S^-1 (n_c, n_c)) of every ground point (point_keys
+        order), F_p = U_p^-1 W_p summed over the point's observations, so that the joint
+        covariance of all points is C = blockdiag(U^-1) + F S^-1 F' (and that of a point with
+        the non-point columns -F_p S^-1), held in these factors and never formed."""
+        Uinv, Y, _, _, _ = self.undamped()
+        F = np.zeros((len(self.schur.point_keys), 3, self.schur.nc))
+        for g, Yg in zip(self.schur.groups, Y):
+            np.add.at(F, (g["p"][:, None, None], np.arange(3)[None, :, None], g["cols"][None, None, :]), Yg)
+        return Uinv, F, self._inverse() if self.schur.nc else np.zeros((0, 0))
+
     def observation_cofactors(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Per batch, in batch row order: (H (n, 2, 2), e (n, 2)) of every observation, H_i =
         A_i Sigma_i A_i' the whitened observation's part of the hat matrix A Sigma A' (unscaled,
