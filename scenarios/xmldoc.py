@@ -44,9 +44,11 @@ class XmlDoc:
     def float(self, path, node=None):
         s = self.text(path, node)
         try:
-            return float(s)
+            v = float(s)
         except ValueError:
             raise ValueError(f"{self.path}: element {path} is not a number: {s!r}") from None
+        self._finite(path, np.array([v]))
+        return v
 
     def floats(self, path, node=None, n=None):
         s = self.text(path, node)
@@ -56,7 +58,15 @@ class XmlDoc:
             raise ValueError(f"{self.path}: element {path} is not a list of numbers: {s[:60]!r}") from None
         if n is not None and v.size != n:
             raise ValueError(f"{self.path}: element {path} has {v.size} numbers, expected {n}")
+        self._finite(path, v)
         return v
+
+    def _finite(self, path, v):
+        """ValueError naming the element unless every number of `v` is finite (a NaN of the
+        metadata would otherwise surface as a projection that fails far from its cause)."""
+        if not np.all(np.isfinite(v)):
+            bad = v[~np.isfinite(v)][0]
+            raise ValueError(f"{self.path}: element {path} holds {'NaN' if np.isnan(bad) else bad} (every number of the metadata must be finite)")
 
     def int(self, path, node=None):
         v = self.float(path, node)

@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
+import sys
 import tomllib
 from collections.abc import Collection, Mapping
 from dataclasses import replace
@@ -172,6 +174,18 @@ def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return dict(pairs)
 
 
+def _long_integer(text: str) -> tuple[str | None, str]:
+    """(line, message) of the first integer of a TOML text longer than Python converts
+    (sys.get_int_max_str_digits(), 4300 digits by default)."""
+    limit = sys.get_int_max_str_digits()
+    m = re.search(r"[0-9][0-9_]{%d,}" % limit, text)
+    if m is None:
+        return None, f"not valid TOML: an integer longer than {limit} digits"
+    digits = m.group().replace("_", "")
+    return (f"line {text.count(chr(10), 0, m.start()) + 1}",
+            f"an integer of {len(digits)} digits; pbcal reads integers of at most {limit} digits")
+
+
 def parse_document(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]:
     """The job document (dict) of a TOML or JSON file; errors name the line."""
     if os.path.exists(path) and not os.path.isfile(path):
@@ -202,6 +216,8 @@ def parse_document(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]
             raise JobError(path, None, f"not UTF-8 text ({exc})") from None
         except tomllib.TOMLDecodeError as exc:
             raise JobError(path, None, f"not valid TOML: {exc}") from None
+        except ValueError:                              # an integer longer than Python converts
+            raise JobError(path, *_long_integer(raw.decode("utf-8-sig"))) from None
     if not isinstance(doc, dict):
         raise JobError(path, None, "the job must be a table (a JSON object)")
     return doc, raw

@@ -18,6 +18,7 @@ from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 __all__ = ["TimeScale", "MetadataImage", "sampled_ephemeris", "single_array_camera", "check_coverage"]
 
 
+QUATERNION_NORM_TOLERANCE = 0.01     # |norm - 1| of an attitude quaternion read from metadata
 _TIME = re.compile(r"^\s*(\d{4})-(\d{2})-(\d{2})[T ](\d{2}):(\d{2}):(\d{2}(?:\.\d*)?)\s*Z?\s*$")
 
 
@@ -73,6 +74,18 @@ def check_coverage(path, what, times, t_first, line_period, n_lines):
     if times[0] > t_a or times[-1] < t_b:
         raise ValueError(f"{path}: {what} samples cover {times[0]:.3f} .. {times[-1]:.3f} s but the image "
                          f"spans {t_a:.3f} .. {t_b:.3f} s (from its first line)")
+
+
+def check_unit_quaternions(path, what, q, where):
+    """ValueError naming the file unless every quaternion (rows of `q`) has a norm within
+    QUATERNION_NORM_TOLERANCE of 1: a rotation is a unit quaternion (Shuster, "A survey of
+    attitude representations"); readers normalise one that is slightly off, never a zero or
+    far-off one, which is damaged metadata. `where[i]` tells the sample or time of row i."""
+    norms = np.linalg.norm(np.asarray(q, dtype=float), axis=1)
+    bad = np.flatnonzero(~(np.abs(norms - 1.0) <= QUATERNION_NORM_TOLERANCE))
+    if bad.size:
+        raise ValueError(f"{path}: {what} gives a quaternion of norm {norms[bad[0]]:.3g} {where[bad[0]]} "
+                         f"({bad.size} of {norms.size} checked); an attitude needs unit quaternions")
 
 
 def single_array_camera(name, interior, n_columns, n_lines, line_period):

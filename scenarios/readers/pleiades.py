@@ -23,7 +23,8 @@ from pbcal.factors.sensor_model import ImageModel
 
 from pbcal.scenarios.rpc import read_dimap_global_rfm
 from ..xmldoc import XmlDoc
-from .metadata import MetadataImage, TimeScale, check_coverage, sampled_ephemeris, single_array_camera
+from .metadata import (MetadataImage, TimeScale, check_coverage, check_unit_quaternions, sampled_ephemeris,
+                       single_array_camera)
 
 SENSOR_TO_CAMERA = np.diag([1.0, -1.0, -1.0])     # camera -> sensor (its own inverse)
 SMC = "Geometric_Data/Sensor_Model_Characteristics"
@@ -66,6 +67,9 @@ def read_pleiades(path, n_points=8):
         raise ValueError(f"{doc.path}: attitude OFFSET is {offset:.1f} s from the first line "
                          "(expected UTC seconds of the acquisition day)")
     attitude = QuaternionPolynomialAttitude(C, offset, scale, scalar_first=True)
+    lines = np.linspace(0.0, n_lines - 1.0, 101)
+    check_unit_quaternions(doc.path, "Sensor_Attitudes/Polynomial_Models", attitude.quaternion(
+        t_first + lines * line_period)[0], [f"at line {L:.0f}" for L in lines])
 
     svm = doc.find("Sensor_Viewing_Model", smc)
     first_col = doc.float("Position_In_Retina/FIRST_COL", svm)

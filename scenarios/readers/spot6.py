@@ -26,7 +26,8 @@ from pbcal.factors.look_angles import LookAngleInterior, PolynomialOfColumn
 from pbcal.factors.sensor_model import ImageModel
 
 from ..xmldoc import XmlDoc
-from .metadata import MetadataImage, TimeScale, check_coverage, sampled_ephemeris, single_array_camera
+from .metadata import (MetadataImage, TimeScale, check_coverage, check_unit_quaternions, sampled_ephemeris,
+                       single_array_camera)
 
 SENSOR_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
 RM = "Geometric_Data/Refined_Model"
@@ -61,6 +62,7 @@ def read_spot6(path, n_points=8, attitude_points=4, band="P"):
     qs = doc.findall("Attitudes/Quaternion_List/Quaternion", rm, at_least=2)
     qt = np.array([ts.seconds(doc.text("TIME", q)) for q in qs])
     qv = np.array([[doc.float(f"Q{i}", q) for i in range(4)] for q in qs])
+    check_unit_quaternions(doc.path, "Attitudes/Quaternion_List", qv, [f"at sample {i + 1}" for i in range(len(qv))])
     order = np.argsort(qt)
     attitude = QuaternionSampleAttitude(qt[order], qv[order], scalar_first=True, n_points=attitude_points)
 

@@ -39,7 +39,7 @@ from pbcal.factors.sensor_model import ImageModel
 
 from pbcal.scenarios.rpc import read_isd_rpb
 from ..xmldoc import XmlDoc
-from .metadata import MetadataImage, TimeScale, check_coverage
+from .metadata import MetadataImage, TimeScale, check_coverage, check_unit_quaternions
 
 DG_TO_PBCAL = np.diag([1.0, -1.0, -1.0])     # pbcal camera -> DG camera (its own inverse)
 
@@ -96,6 +96,7 @@ def read_worldview(path, n_points=8, attitude_points=4, aberration=True, refract
     te = ts.seconds(e_start) + (eph[:, 0] - 1.0) * e_dt
     ta = ts.seconds(a_start) + (att[:, 0] - 1.0) * a_dt
     ephemeris = LagrangeEphemeris(te, eph[:, 1:4], eph[:, 4:7], n_points=n_points)
+    check_unit_quaternions(doc.path, "ATTLIST", att[:, 1:5], [f"at sample {i:.0f}" for i in att[:, 0]])
     attitude = QuaternionSampleAttitude(ta, att[:, 1:5], scalar_first=False, n_points=attitude_points)
 
     geo = doc.find("GEO")
