@@ -149,7 +149,10 @@ def test_a_deleted_working_folder_is_named(simulated_job, tmp_path, capsys, monk
     monkeypatch.chdir(gone)
     gone.rmdir()
     err = one_line_error(*run(["run", job, "--no-history", "-o", "r", "-q"], capsys)[::2])
-    assert "the current folder no longer exists" in err, err
+    assert "the current folder no longer exists" in err, err       # $PWD is not this folder: not named
+    monkeypatch.setenv("PWD", str(gone))                            # as the shell that was in it
+    err = one_line_error(*run(["run", job, "--no-history", "-o", "r", "-q"], capsys)[::2])
+    assert f"the current folder {gone} no longer exists" in err, err
 
 
 def test_an_ascii_standard_output_prints_other_characters_escaped(recorded, tmp_path, capsys, monkeypatch):
@@ -205,7 +208,7 @@ def test_a_locked_history_is_reported_as_locked(recorded, tmp_path, capsys, shor
     assert run(["history", SENSOR, "--history", db], capsys)[0] == 0      # free again: read
 
 
-def test_a_locked_history_names_the_run_in_progress(recorded, tmp_path, capsys, short_wait, monkeypatch):
+def test_a_locked_history_names_the_run_in_progress(recorded, tmp_path, capsys, short_wait):
     """A run in progress (its pending row: pid, host) holds the database for writing: a run
     that must record waits, then names it."""
     job, src = recorded
@@ -218,14 +221,12 @@ def test_a_locked_history_names_the_run_in_progress(recorded, tmp_path, capsys, 
                    (SENSOR, os.getppid(), socket.gethostname()))
     holder.execute("BEGIN IMMEDIATE")
     holder.execute("UPDATE runs SET utc = utc WHERE id = 2")
-    real = adjusted_module.solve_adjustment
-    monkeypatch.setattr(adjusted_module, "solve_adjustment", real)
     try:
         err = one_line_error(*run(["run", job, "--history", db, "-o", tmp_path / "r", "-q"], capsys)[::2])
     finally:
         holder.close()
     assert f"history {db} is locked by another process" in err, err
-    assert f"run 2 in progress (pid {os.getppid()} on {socket.gethostname()}" in err, err
+    assert f"(pbcal runs in progress in it: run 2 (pid {os.getppid()} on {socket.gethostname()}, since" in err, err
     assert not (tmp_path / "r").exists()
 
 

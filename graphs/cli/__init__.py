@@ -44,6 +44,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
+from .environment import check_environment
 from .parser import EXIT_INPUT, EXIT_INTERNAL, EXIT_SOLVE, build_parser, experiments_parser, parse_args
 
 __all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_SOLVE", "build_parser", "experiments_parser", "main", "parse_args"]
@@ -65,6 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     raised (module docstring: 2 bad input, 3 solve failed, 4 internal error)."""
     args = parse_args(argv)
     try:
+        check_environment()
         with contextlib.ExitStack() as held:            # outputs reserved by the command (hold_output)
             args.hold = held.enter_context
             return _handler(args.handler)(args)

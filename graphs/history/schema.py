@@ -8,7 +8,8 @@ label (kind, owner, ccd, band: graphs.adjustment.keys.BlockId; the estimates of 
 theirs from their label, keys.parse_label, with owner NULL where the label shows none). A
 database is created at version 1 and migrated step by step (MIGRATIONS) inside the caller's
 transaction; a newer version, a
-damaged file, or an SQLite database with other tables (a foreign `runs` table) is refused by
+damaged file, or an SQLite database with other tables (a foreign `runs` table, or one without its
+primary key) is refused by
 name (HistoryError).
 """
 
@@ -28,6 +29,7 @@ RUN_COLUMNS = RUN_COLUMNS_V1 + ("status", "pid", "host")
 ESTIMATE_COLUMNS_V1 = ("run_id", "name", "mode", "value", "sigma")
 IDENTITY_COLUMNS = ("kind", "owner", "ccd", "band")             # keys.BlockId.identity
 ESTIMATE_COLUMNS = ESTIMATE_COLUMNS_V1 + IDENTITY_COLUMNS
+PRIMARY_KEYS = {"runs": ("id",), "estimates": ("run_id", "name")}      # of every version
 SCHEMA_V1 = """
 CREATE TABLE runs (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -84,6 +86,20 @@ def _columns(con: sqlite3.Connection, table: str) -> tuple[str, ...]:
     return tuple(r[1] for r in con.execute(f"PRAGMA table_info({table})"))
 
 
+def locked(exc: BaseException) -> bool:
+    """Whether an SQLite error says that another connection holds the database (SQLITE_BUSY,
+    SQLITE_LOCKED), as opposed to a damaged or foreign file."""
+    code = getattr(exc, "sqlite_errorcode", None)
+    return (isinstance(exc, sqlite3.OperationalError) and code is not None
+            and code & 0xFF in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED))
+
+
+def _primary_key(con: sqlite3.Connection, table: str) -> tuple[str, ...]:
+    """The columns of the primary key of `table`, in key order."""
+    return tuple(r[1] for r in sorted((r for r in con.execute(f"PRAGMA table_info({table})") if r[5]),
+                                      key=lambda r: r[5]))
+
+
 def script(con: sqlite3.Connection, sql: str) -> None:
     """Run the statements of `sql` inside the open transaction (executescript would commit it)."""
     for statement in sql.split(";"):
@@ -98,6 +114,8 @@ def layout(con: sqlite3.Connection, path: str) -> int:
         tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         check = con.execute("PRAGMA quick_check").fetchall()
     except sqlite3.DatabaseError as exc:
+        if locked(exc):
+            raise                              # held by another process: the caller says so (History._fail)
         raise HistoryError(f"{path} is not a pbcal history: not a readable SQLite database "
                            f"(damaged, or another kind of file: {exc})") from None
     if check != [("ok",)]:
@@ -129,6 +147,10 @@ def layout(con: sqlite3.Connection, path: str) -> int:
             raise HistoryError(f"{path} is not a pbcal history (table {table} has columns "
                                f"{', '.join(have) if have else 'none: it is missing'}; a pbcal history "
                                f"version {version} has {', '.join(cols)})")
+        key = _primary_key(con, table)
+        if key != PRIMARY_KEYS[table]:           # runs without it: reserve() gets no run id, after the solve
+            raise HistoryError(f"{path} is not a pbcal history (table {table} has no primary key "
+                               f"{', '.join(PRIMARY_KEYS[table])}; its primary key: {', '.join(key) or 'none'})")
     extra = tables - {"runs", "estimates", "pbcal_meta"}
     if extra:
         raise HistoryError(f"{path} is not a pbcal history (foreign tables: {', '.join(sorted(extra))})")

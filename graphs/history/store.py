@@ -51,11 +51,12 @@ from ..adjustment.keys import CAMERA_KINDS, parse_label
 from ..adjustment.units import camera_parameter_display, sigma_text, value_text
 from ..output.result_folder import read_results
 from .schema import (COMPLETE, ESTIMATE_COLUMNS, IDENTITY_COLUMNS, PENDING, SCHEMA_VERSION,  # noqa: F401
-                     HistoryError, check_creatable, layout, migrate)                         # (re-exported)
+                     HistoryError, check_creatable, layout, locked, migrate)                 # (re-exported)
 
 if TYPE_CHECKING:
     from ..output.result_folder import SolvedJob
 
+LOCK_TIMEOUT_S = 30.0     # how long a reader or writer waits for another process's lock on the history
 _ACTIVE: set[tuple[str, int]] = set()     # (database, run id) reserved by this process and not yet completed or discarded
 
 
@@ -94,7 +95,28 @@ class History:
     # ------------------------------------------------------------------ opening and checking
 
     def _fail(self, exc: Exception) -> HistoryError:
+        if locked(exc):
+            return HistoryError(f"history {self.path} is locked by another process{self._holders()}; waited "
+                                f"{LOCK_TIMEOUT_S:g} s for it: try again when it has finished")
         return HistoryError(f"history {self.path}: {exc}")
+
+    def _holders(self) -> str:
+        """Who holds the database, as far as its pending rows tell (pid, host of the pbcal runs
+        in progress: schema version 2 on); "" when they cannot be read (held exclusively)."""
+        try:
+            con = sqlite3.connect(pathlib.Path(self.path).as_uri() + "?mode=ro", uri=True, timeout=0)
+            try:
+                rows = con.execute("SELECT id, utc, pid, host FROM runs WHERE status = ? ORDER BY id",
+                                   (PENDING,)).fetchall()
+            finally:
+                con.close()
+        except sqlite3.Error:
+            return " (it holds the database exclusively: who it is cannot be read)"
+        host = socket.gethostname()
+        running = [f"run {rid} (pid {pid} on {rhost}, since {utc})" for rid, utc, pid, rhost in rows
+                   if rhost != host or (pid is not None and pid != os.getpid() and _alive(pid))]
+        return (f" (pbcal runs in progress in it: {', '.join(running)})" if running
+                else " (no pbcal run is in progress in it: another program holds it)")
 
     def check(self, write: bool = False) -> int:
         """Open and check the database without changing it: HistoryError if it is a folder,
@@ -115,6 +137,8 @@ class History:
         con = self._open(readonly=True)
         try:
             return layout(con, self.path)
+        except sqlite3.Error as exc:          # locked by another process (schema.layout)
+            raise self._fail(exc) from None
         finally:
             con.close()
 
@@ -123,8 +147,9 @@ class History:
         must be rolled back first, which SQLite does on the first read."""
         try:
             if readonly and not os.path.exists(self.path + "-journal"):
-                return sqlite3.connect(pathlib.Path(self.path).as_uri() + "?mode=ro", uri=True, factory=_Connection)
-            return sqlite3.connect(self.path, isolation_level=None, factory=_Connection)
+                return sqlite3.connect(pathlib.Path(self.path).as_uri() + "?mode=ro", uri=True, factory=_Connection,
+                                       timeout=LOCK_TIMEOUT_S)
+            return sqlite3.connect(self.path, isolation_level=None, factory=_Connection, timeout=LOCK_TIMEOUT_S)
         except sqlite3.Error as exc:
             raise self._fail(exc) from None
 
@@ -434,7 +459,8 @@ def _run(sensor: str, r: Sequence[Any], est: Sequence[Sequence[Any]]) -> dict[st
     names = json.loads(r[8])
     cov = np.array(json.loads(r[9]), dtype=float).reshape(len(names), len(names))
     values = {e[0]: e[2] for e in est}
-    sig = dict(zip(names, np.sqrt(np.diag(cov))))
+    var = np.diag(cov)
+    sig = dict(zip(names, np.sqrt(np.where(var >= 0, var, np.nan))))     # NaN: a damaged variance, no warning
 
     def estimate(name: str) -> tuple[float, float] | None:
         return (values[name], float(sig[name])) if name in sig else None

@@ -483,7 +483,7 @@ def apply_priors(doc: Doc, priors: dict[str, Any], interior: ParameterBlock, ccd
     prior rows, len(names)). Also stored as priors["joint"]; priors["used"] lists the names.
     The labels are the assembler's (keys.block_label; one camera: they show no owner)."""
     rec = priors["record"]
-    est = dict(zip(rec["parameters"], zip(rec["values"], np.sqrt(np.diag(rec["covariance"])))))
+    est = dict(zip(rec["parameters"], zip(rec["values"], np.diag(np.asarray(rec["covariance"], dtype=float)))))
     labels = [block_label(INTERIOR, None, False), *(block_label(CCD, None, False, i) for i in range(len(ccds))),
               block_label(MOUNTING, None, False)]
     blocks = dict(zip(labels, [interior, *ccds, mounting]))
@@ -493,7 +493,12 @@ def apply_priors(doc: Doc, priors: dict[str, Any], interior: ParameterBlock, ccd
         for n, m in zip(b.names, b.modes):
             key = parameter_label(label, n)
             if key in est and (key in wanted if wanted is not None else m != FIXED):
-                b = b.with_mode(n, WEIGHTED, est[key][0], est[key][1])
+                value, var = est[key]
+                if not (np.isfinite(value) and np.isfinite(var) and var > 0):      # a damaged record
+                    raise doc.err("priors.from_history", f"history {priors['database']} run {rec['id']}: {key} has "
+                                  f"{f'the value {value:g}' if not np.isfinite(value) else f'the variance {var:g}'}"
+                                  f"; a prior needs a finite value and a positive variance")
+                b = b.with_mode(n, WEIGHTED, value, float(np.sqrt(var)))
                 used.append(key)
         blocks[label] = b
     if not used:
