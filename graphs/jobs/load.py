@@ -227,6 +227,9 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
             "record": doc.get(htab, "record", "history", bool, required=False, default=True)}
     if kind == "calibration":
         hist["database"] = _database(doc, d, base, hist["database"], history)
+    check_utf8_paths([("job file", os.path.abspath(path)), ("result folder", os.path.abspath(folder)),
+                      ("history database", hist["database"] or ""), *(("input file", f) for f in files),
+                      *(("image file", f) for f in image_files.values())])
     sensors = sorted({s for s, _ in camera_of.values()})
     parts = dict(d=d, base=base, cameras=cameras, images=images, ids=ids, sources=sources, products=products, rpcs=rpcs,
                  camera_of=camera_of, measurements=measurements, ground=ground, ground_input=gin, gcp_ids=gcp_ids,
@@ -238,6 +241,22 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
                      hasher.hexdigest(), adjustment, files, hist, priors, products, planned,
                      None if terrain is None else terrain[0], matching, image_files,
                      {p: (f, gin.origin(p)) for p, f in gin.chips.items()}, ground_crs=gin.crs, snooping=snooping)
+
+
+def check_utf8_paths(paths: Sequence[tuple[str, str]]) -> None:
+    """JobError naming the first path of `paths` ((what, path)) whose name is not valid UTF-8
+    (a byte the file system encoding could not decode, held as a surrogate): a run writes the
+    paths of its job, inputs and result folder into results.json, its reports and the history
+    as UTF-8 text, which cannot hold it. Checked before the solve."""
+    for what, p in paths:
+        raw = os.fsencode(p)
+        try:
+            raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            shown = raw.decode("utf-8", "backslashreplace")
+            raise JobError(shown, None, f"the path of the {what} is not valid UTF-8 (byte {raw[exc.start]:#04x}); "
+                           f"pbcal writes the paths of a run as UTF-8 text (results.json, report, history): "
+                           f"rename the file or folder") from None
 
 
 def _centre_measurements(camera: Camera, ids: Sequence[str]) -> ImageMeasurements:
