@@ -7,7 +7,8 @@ unsigned 8- or 16-bit integers (saturated at 255 or 65535) and 32- or 64-bit flo
 saturation level unless one is given). Refused, each by a `ChipError` naming the file: a file
 that cannot be read as an image (corrupt, truncated, another format), an empty image, more than
 one band, any other sample type (1-bit, signed or 32-bit integers, complex), NaN or infinite
-pixels.
+pixels, and a chip over MAX_CHIP_SIDE (4096) pixels on a side, told from the file's header
+before its pixels are read (chip_shape).
 
 Chip list (CSV, one row per chip, a header line; extra columns are ignored):
 
@@ -23,6 +24,7 @@ a cross or L (empty for a circle).
 
 import logging
 import os
+import struct
 import warnings
 from dataclasses import dataclass
 
@@ -35,6 +37,7 @@ CHIP_COLUMNS = ("chip", "point_id", "image_id", "ccd", "column", "line", "chip_c
 FORMATS = {".tif": "tiff", ".tiff": "tiff", ".png": "png"}
 SATURATION = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
 FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
+MAX_CHIP_SIDE = 4096            # px (128 MiB as float64); the largest target of a chip list (size_px 1000) needs less
 
 
 class ChipError(FileError):
@@ -53,27 +56,26 @@ def _format(path):
     return FORMATS[ext]
 
 
-def read_chip(path):
-    """(pixels as float64 (lines, columns), saturation level or None) of a chip file."""
+def chip_shape(path):
+    """(lines, columns) of a chip from its file's header, before any pixel is read: ChipError
+    for a missing or unreadable file, more than one band, an empty chip, or a side over
+    MAX_CHIP_SIDE (a window around one target; a 30000 x 30000 chip would take 6.7 GiB as
+    float64)."""
     kind = _format(path)
     if not os.path.isfile(path):
         raise ChipError(path, "chip image not found" if not os.path.exists(path) else "is not a regular file")
-    try:
-        a = _read_tiff(path) if kind == "tiff" else _read_png(path)
-    except ChipError:
-        raise
-    except Exception as exc:                       # the readers raise many types for a damaged file
-        raise ChipError(path, f"cannot read the image (corrupt, truncated or not a {kind.upper()} file): "
-                        f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
-    a = np.asarray(a)
-    if a.ndim == 3 and a.shape[-1] == 1:
+    return _check_shape(path, _reading(path, kind, _tiff_shape if kind == "tiff" else _png_shape))
+
+
+def read_chip(path):
+    """(pixels as float64 (lines, columns), saturation level or None) of a chip file; its size
+    is checked from the header first (chip_shape)."""
+    chip_shape(path)
+    kind = _format(path)
+    a = np.asarray(_reading(path, kind, _read_tiff if kind == "tiff" else _read_png))
+    _check_shape(path, a.shape)
+    if a.ndim == 3:
         a = a[..., 0]
-    if a.ndim == 3 and a.shape[-1] in (2, 3, 4):
-        raise ChipError(path, f"has {a.shape[-1]} bands (colour or alpha); a chip must be a single band")
-    if a.ndim != 2:
-        raise ChipError(path, f"is not a single-band 2-D image (array shape {a.shape})")
-    if a.size == 0:
-        raise ChipError(path, f"is an empty chip ({a.shape[1]} x {a.shape[0]} pixels)")
     if a.dtype == np.bool_:
         raise ChipError(path, "has 1-bit samples; chips need 8- or 16-bit unsigned integers or 32/64-bit floats")
     if a.dtype not in SATURATION and a.dtype not in FLOATS:
@@ -85,8 +87,36 @@ def read_chip(path):
     return a.astype(np.float64), SATURATION.get(a.dtype)
 
 
-def _read_tiff(path):
-    """The first image of a TIFF; tifffile's warnings about a damaged file (it logs them and
+def _reading(path, kind, reader):
+    """reader(path); any error of a reader on a damaged file (they raise many types) a ChipError."""
+    try:
+        return reader(path)
+    except ChipError:
+        raise
+    except Exception as exc:
+        raise ChipError(path, f"cannot read the image (corrupt, truncated or not a {kind.upper()} file): "
+                        f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+
+
+def _check_shape(path, shape):
+    """(lines, columns) of an image of array shape `shape` (a header's or the pixels'); ChipError
+    unless it is one band, not empty, at most MAX_CHIP_SIDE on a side."""
+    shape = tuple(shape)
+    if len(shape) == 3 and shape[-1] in (2, 3, 4):
+        raise ChipError(path, f"has {shape[-1]} bands (colour or alpha); a chip must be a single band")
+    if not (len(shape) == 2 or len(shape) == 3 and shape[-1] == 1):
+        raise ChipError(path, f"is not a single-band 2-D image (array shape {shape})")
+    h, w = shape[:2]
+    if h * w == 0:
+        raise ChipError(path, f"is an empty chip ({w} x {h} pixels)")
+    if max(h, w) > MAX_CHIP_SIDE:
+        raise ChipError(path, f"is {w} x {h} pixels; a chip is at most {MAX_CHIP_SIDE} pixels on a side (a window "
+                        f"around one target)")
+    return h, w
+
+
+def _tiff(path, read):
+    """read(TiffFile) of a TIFF; tifffile's warnings about a damaged file (it logs them and
     reads what it can) become a ChipError."""
     import tifffile
     log, caught = logging.getLogger("tifffile"), _Caught()
@@ -96,13 +126,35 @@ def _read_tiff(path):
         with tifffile.TiffFile(path) as tif:
             if not tif.pages:
                 raise ChipError(path, "cannot read the image (corrupt or truncated TIFF: it holds no image)")
-            a = tif.asarray()
+            out = read(tif)
     finally:
         log.removeHandler(caught)
         log.propagate = True
     if caught.messages:
         raise ChipError(path, f"cannot read the image (corrupt or truncated TIFF): {caught.messages[0]}")
-    return a
+    return out
+
+
+def _tiff_shape(path):
+    """The array shape of the first image of a TIFF, from its tags."""
+    return _tiff(path, lambda tif: tif.series[0].shape)
+
+
+def _read_tiff(path):
+    """The pixels of the first image of a TIFF."""
+    return _tiff(path, lambda tif: tif.asarray())
+
+
+def _png_shape(path):
+    """The array shape of a PNG from its IHDR chunk (W3C, "Portable Network Graphics (PNG)
+    Specification", 11.2.2: width, height, bit depth, colour type)."""
+    with open(path, "rb") as f:
+        head = f.read(26)
+    if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise ChipError(path, "cannot read the image (corrupt, truncated or not a PNG file: no PNG header)")
+    width, height = struct.unpack(">II", head[16:24])
+    bands = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}.get(head[25], 1)      # grey, RGB, palette, grey + alpha, RGBA
+    return (height, width) if bands == 1 else (height, width, bands)
 
 
 def _read_png(path):

@@ -244,20 +244,43 @@ def test_a_job_folder_whose_name_is_not_utf8_is_refused_before_the_solve(simulat
 
 # ------------------------------------------------------------------ 11: chips bounded and streamed
 
-def test_a_huge_chip_is_refused_before_its_pixels_are_read(tmp_path, capsys, monkeypatch):
+def _huge_tiff(path, side):
     import tifffile
+    tifffile.imwrite(path, np.zeros((side, 8), np.uint8))
+
+
+def _huge_png_header(path, side):
+    """A PNG whose header (IHDR: width, height, 8-bit grey) promises side x side pixels and
+    which holds none: only a reader of the header refuses it by its size."""
+    import struct
+    import zlib
+    ihdr = struct.pack(">II5B", side, side, 8, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+                     + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)))
+
+
+@pytest.mark.parametrize("name, write, shown", [("huge.tif", _huge_tiff, "8 x {side}"),
+                                                ("huge.png", _huge_png_header, "{side} x {side}")])
+def test_a_huge_chip_is_refused_before_its_pixels_are_read(tmp_path, capsys, monkeypatch, name, write, shown):
     side = chip_files.MAX_CHIP_SIDE + 1
-    tifffile.imwrite(tmp_path / "huge.tif", np.zeros((side, 8), np.uint8))
+    write(tmp_path / name, side)
     with open(tmp_path / "chips.csv", "w", newline="") as f:
-        csv.writer(f).writerows([chip_files.CHIP_COLUMNS,
-                                 ["huge.tif", "P1", "img", 1, 4.0, 4.0, 0, 0, "circle", 14.0, ""]])
+        csv.writer(f).writerows([chip_files.CHIP_COLUMNS, [name, "P1", "img", 1, 4.0, 4.0, 0, 0, "circle", 14.0, ""]])
 
     def no_pixels(path):
         raise AssertionError("the pixels of a chip over the bound were read")
     monkeypatch.setattr(chip_files, "_read_tiff", no_pixels)
+    monkeypatch.setattr(chip_files, "_read_png", no_pixels)
     err = one_line_error(*run(["measure", tmp_path / "chips.csv", "-o", tmp_path / "obs.csv"], capsys)[::2])
-    assert f"huge.tif: is 8 x {side} pixels; a chip is at most {chip_files.MAX_CHIP_SIDE} pixels" in err, err
+    assert (f"{name}: is {shown.format(side=side)} pixels; a chip is at most {chip_files.MAX_CHIP_SIDE} pixels"
+            in err), err
     assert not (tmp_path / "obs.csv").exists()
+
+
+def test_the_chip_bound_holds_the_largest_target_a_chip_list_takes():
+    """size_px is at most 1000 (chip_files.read_chip_list); its chip must be allowed."""
+    from pbcal.measure import min_chip_side
+    assert max(min_chip_side(t, 1000.0, 499.0) for t in ("circle", "cross", "L")) <= chip_files.MAX_CHIP_SIDE
 
 
 def test_measure_reads_and_measures_one_chip_at_a_time(simulated_job, tmp_path, capsys, monkeypatch):

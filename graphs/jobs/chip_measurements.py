@@ -15,11 +15,13 @@ job's observation, from the measured covariance (a line covering K times the gro
 column, --line-gsd-ratio), followed by sigma_column_px, sigma_line_px, correlation, method,
 sigma0 and chip (the job ignores these).
 
-Order of work: the list and every chip are read and checked first; a bad chip (unreadable,
-empty, more than one band, wrong sample type, NaN pixels, smaller than its target) stops the
-command with an error naming it (exit code 2) and nothing is written. Then every chip is
-measured; a chip whose target cannot be measured (no target, saturated, off the chip, fit did
-not converge) is left out and reported on stderr by name, point and reason. The output file
+Order of work: the list and the header of every chip are read and checked first (a chip
+unreadable, empty, of more than one band, smaller than its target or larger than
+chip_files.MAX_CHIP_SIDE); then the chips are read and measured one at a time, so that one
+chip's pixels are in memory at a time. A bad chip (any of those, a wrong sample type or NaN
+pixels) stops the command with an error naming it (exit code 2) and nothing is written. A
+chip whose target cannot be measured (no target, saturated, off the chip, fit did not
+converge) is left out and reported on stderr by name, point and reason. The output file
 is written atomically and only if it does not exist yet; with --force an existing output is
 replaced, and only when it is an observation file pbcal measure wrote (its header is this
 file's); when no chip could be measured nothing is written and the command fails.
@@ -29,12 +31,12 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 
 from pbcal.measure import MeasureFailure, Measurement, check_method, measure_chip, min_chip_side
-from pbcal.scenarios.chip_files import ChipError, ChipRow, read_chip, read_chip_list
+from pbcal.scenarios.chip_files import ChipError, ChipRow, chip_shape, read_chip, read_chip_list
 from pbcal.scenarios.files import FileError, OBSERVATION_COLUMNS, csv_text
 from pbcal.scenarios.outputs import check_csv_output, write_csv_output
 
@@ -43,24 +45,31 @@ COLUMNS = OBSERVATION_COLUMNS + EXTRA_COLUMNS          # the header of the file 
 LINE_GSD_RATIO_RANGE = (0.1, 10.0)
 
 
-def load_chips(chip_list: str, rows: Sequence[ChipRow], method: str | None,
-               saturation: float | None) -> list[tuple[ChipRow, np.ndarray, float | None]]:
-    """[(row, pixels, saturation level)], every chip of the list read and checked (ChipError)."""
-    out: list[tuple[ChipRow, np.ndarray, float | None]] = []
+def check_chips(chip_list: str, rows: Sequence[ChipRow], method: str | None) -> None:
+    """Every chip of the list checked from its file's header before any is measured (ChipError,
+    FileError): its method applies to its target, it can be read, and its size lies between
+    what its target needs and chip_files.MAX_CHIP_SIDE."""
     for r in rows:
         try:
             check_method(r.target, method)
         except ValueError as exc:
             raise FileError(chip_list, r.line, str(exc)) from None
-        pixels, sat = read_chip(r.path)
+        h, w = chip_shape(r.path)
         need = min_chip_side(r.target, r.size_px, r.width_px)
-        h, w = pixels.shape
         if min(h, w) < need:
             raise ChipError(r.path, f"is {w} x {h} pixels, smaller than its {r.target} target of {r.size_px:g} px "
                             f"(point {r.point_id}) needs: at least {need} x {need} (the target, its blur, a "
                             f"background ring and 2 px for the approximate position)")
-        out.append((r, pixels, saturation if saturation is not None else sat))
-    return out
+
+
+def read_chips(rows: Iterable[ChipRow], saturation: float | None
+               ) -> Iterator[tuple[ChipRow, np.ndarray, float | None]]:
+    """(row, pixels, saturation level) of each chip, read one at a time as they are asked for
+    (one chip's pixels in memory at a time); a chip whose pixels are bad (NaN, wrong sample
+    type, damaged) raises ChipError when it is reached."""
+    for r in rows:
+        pixels, sat = read_chip(r.path)
+        yield r, pixels, saturation if saturation is not None else sat
 
 
 def measure_rows(chips: Iterable[tuple[ChipRow, np.ndarray, float | None]], method: str | None
@@ -106,7 +115,8 @@ def measure_chip_list(chips: str, out: str, method: str | None = None, line_gsd_
     rows = read_chip_list(chips)
     inputs = [chips, *(r.path for r in rows)]
     check_csv_output(out, COLUMNS, "pbcal measure", force, inputs)
-    done, failed = measure_rows(load_chips(chips, rows, method, saturation), method)
+    check_chips(chips, rows, method)
+    done, failed = measure_rows(read_chips(rows, saturation), method)
     for r, exc in failed:
         print(f"pbcal measure: left out {r.chip} (point {r.point_id}, image {r.image_id}): {exc}", file=sys.stderr)
     if not done:
