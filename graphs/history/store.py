@@ -22,6 +22,10 @@ rows of a killed run are found by the next run that records in the database: a r
 result folder exists and names it is completed from that folder's results.json, any other
 is removed; both are reported.
 
+Locks: SQLite lets one writer at a time hold the file; a connection waits LOCK_TIMEOUT_S for
+another process's lock, then the history is refused as locked (not as damaged), naming the
+pbcal runs in progress in it (their pending rows: run id, pid, host) when they can be read.
+
 Comparison of two runs, parameter by parameter, for the parameters estimated in both:
 d = x_new - x_old, sigma_d = sqrt(sigma_new^2 + sigma_old^2) (independent campaigns),
 z = d / sigma_d, two-sided p-value from the normal distribution; a difference is
