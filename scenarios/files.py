@@ -165,7 +165,7 @@ def _plain_table(path, columns, kinds):
             header = [h.strip().lower() for h in next(csv.reader([f.readline()]))]
         except (StopIteration, UnicodeDecodeError, csv.Error):
             return None
-    if any(c not in header for c in columns) or len(header) < 2:
+    if any(c not in header for c in columns) or len(header) < 2 or len(set(header)) != len(header):
         return None
     nh, newlines, commas, last = len(header), 0, 0, b"\n"
     with open(path, "rb") as f:
@@ -209,7 +209,7 @@ def _read_table(path, columns, kinds, fast):
         reader = csv.reader(f)
         try:
             try:
-                header = [h.strip().lower() for h in next(reader)]
+                header = checked_header(path, [h.strip().lower() for h in next(reader)])
             except StopIteration:
                 raise FileError(path, None, f"empty file; expected a header {','.join(columns)}") from None
             missing = [c for c in columns if c not in header]
@@ -247,6 +247,19 @@ def _read_table(path, columns, kinds, fast):
     out = {n: ([v for part in parts[n] for v in part] if k == "text" else np.concatenate(parts[n]))
            for n, k in kinds.items()}
     return out, np.concatenate(lines)
+
+
+def checked_header(path: "str | os.PathLike[str]", header: list[str]) -> list[str]:
+    """The column names of the header of the CSV file `path`, refused (FileError naming the
+    file and the column) when a name is given twice: which column holds the values would be
+    a guess. Every reader of pbcal's CSV input checks its header here."""
+    seen: dict[str, int] = {}
+    for k, name in enumerate(header, start=1):
+        first = seen.setdefault(name, k)
+        if first != k and name.strip():
+            raise FileError(path, 1, f"the header names column {name!r} twice (fields {first} and {k}); "
+                            f"rename or remove one")
+    return header
 
 
 def _checked_rows(path, rows, ln, nh):

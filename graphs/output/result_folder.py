@@ -59,7 +59,7 @@ import numpy as np
 from pbcal import __version__
 
 from pbcal.scenarios.atomic import atomic_write_bytes, atomic_write_text
-from pbcal.scenarios.files import csv_text
+from pbcal.scenarios.files import checked_header, csv_text
 from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
@@ -267,7 +267,7 @@ def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0)
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
-            header = reader.fieldnames or []
+            header = checked_header(path, reader.fieldnames or [])
             rows = [(reader.line_num, r) for r in reader]
     except FileNotFoundError:
         raise ValueError(f"{path}: cannot read the result file: it is missing (a result folder holds "

@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
+from pbcal.scenarios.files import checked_header
 from pbcal.scenarios.readers import read_product
 from pbcal.scenarios.rpc import read_dimap_global_rfm, read_rpb
 
@@ -308,7 +309,7 @@ def read_points(path: str) -> tuple[str, list[Point], list[tuple[int, str]]]:
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
-            header = reader.fieldnames or []
+            header = checked_header(path, reader.fieldnames or [])
             raw = [(reader.line_num, r) for r in reader]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise ValueError(f"{path}: cannot read the points file ({exc})") from None

@@ -1,0 +1,81 @@
+"""Issue 24, items 17-19: names and CSV headers refused as ids are, and every error on one
+short line.
+
+- A CSV header that names a column twice is refused by every reader of CSV input
+  (observations, ground control, chip lists, locate --points, a result folder's CSVs),
+  naming the file and the column: which of the two columns holds the values would be a guess.
+- A name of the job (the job's name, a sensor's, a camera's, an arc's) becomes a history key,
+  a folder name or report text: a line break, another control character, a path separator,
+  a blank or surrounding blanks are refused, naming the key.
+- An error message is one line, without numpy's RuntimeWarnings before it, and a huge value
+  in it (a 300 KB point id) is cut, saying so.
+"""
+
+import shutil
+
+import pytest
+
+from pbcal.graphs.cli import main
+from pbcal.graphs.output.result_folder import read_csv
+from pbcal.graphs.products.locate import read_points
+from pbcal.scenarios.chip_files import CHIP_COLUMNS, read_chip_list
+from pbcal.scenarios.files import FileError, read_ground, read_observations
+
+
+def _run(argv, capsys):
+    code = main(argv)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+# ------------------------------------------------------------------ item 19: duplicated columns
+
+def _duplicated(path, column):
+    """The CSV `path` with its column `column` repeated as the last column (other values)."""
+    lines = path.read_text().splitlines()
+    k = lines[0].split(",").index(column)
+    out = [lines[0] + f",{column}"] + [row + "," + ("x" if row.split(",")[k] else "") for row in lines[1:]]
+    path.write_text("\n".join(out) + "\n")
+    return str(path)
+
+
+@pytest.mark.parametrize("name, column, reader", [("observations.csv", "column", read_observations),
+                                                   ("observations.csv", "point_id", read_observations),
+                                                   ("ground.csv", "x", read_ground),
+                                                   ("ground.csv", "role", read_ground)])
+def test_a_job_csv_naming_a_column_twice_is_refused(simulated_job, tmp_path, name, column, reader):
+    path = _duplicated(simulated_job.copy("prism", tmp_path / "job") / name, column)
+    with pytest.raises(FileError) as exc:
+        reader(path)
+    assert str(exc.value).startswith(f"{path}, line 1: the header names column {column!r} twice")
+
+
+def test_a_chip_list_naming_a_column_twice_is_refused(tmp_path):
+    path = tmp_path / "chips.csv"
+    path.write_text(",".join(CHIP_COLUMNS + ("size_px",)) + "\nc.tif,P1,img,0,10,20,5,5,disc,8,,9\n")
+    with pytest.raises(FileError, match=r"chips.csv, line 1: the header names column 'size_px' twice \(fields 10 "
+                                        r"and 12\)"):
+        read_chip_list(str(path))
+
+
+def test_a_points_file_naming_a_column_twice_is_refused(tmp_path):
+    path = tmp_path / "p.csv"
+    path.write_text("column,line,height_m,line\n200,100,180,5\n")
+    with pytest.raises(FileError, match="p.csv, line 1: the header names column 'line' twice"):
+        read_points(str(path))
+
+
+def test_a_result_csv_naming_a_column_twice_is_refused(simulated_job, tmp_path):
+    result = simulated_job.copy("prism", tmp_path / "job", solved=True) / "result"
+    path = _duplicated(result / "residuals.csv", "v_column_px")
+    with pytest.raises(FileError, match="residuals.csv, line 1: the header names column 'v_column_px' twice"):
+        read_csv(path)
+
+
+def test_run_refuses_a_duplicated_column_on_one_line(simulated_job, tmp_path, capsys):
+    job = simulated_job.copy("prism", tmp_path / "job")
+    path = _duplicated(job / "observations.csv", "line")
+    code, _, err = _run(["run", str(job / "job.toml"), "-q", "--no-history"], capsys)
+    assert code == 2 and not (job / "result").exists()
+    assert err == f"pbcal: error: {path}, line 1: the header names column 'line' twice (fields 5 and 7); " \
+                  f"rename or remove one\n"
