@@ -30,6 +30,8 @@ Files are UTF-8 text; a UTF-8 byte-order mark (as spreadsheet programs write it)
 accepted. Reading is linear in the number of rows and keeps only the columns (numpy
 arrays, shared ids), so millions of rows read in seconds (bench/read_observations.py).
 Every error is a FileError naming the file and the line (1-based, the header is line 1).
+A header that names a column twice is refused (checked_header, used by every reader of CSV
+input): which of the two holds the values would be a guess.
 """
 
 import contextlib

@@ -11,11 +11,13 @@ short line.
   in it (a 300 KB point id) is cut, saying so.
 """
 
-import shutil
+import json
 
 import pytest
 
 from pbcal.graphs.cli import main
+from pbcal.graphs.jobs import load_job
+from pbcal.graphs.jobs.schema import JobError
 from pbcal.graphs.output.result_folder import read_csv
 from pbcal.graphs.products.locate import read_points
 from pbcal.scenarios.chip_files import CHIP_COLUMNS, read_chip_list
@@ -79,3 +81,51 @@ def test_run_refuses_a_duplicated_column_on_one_line(simulated_job, tmp_path, ca
     assert code == 2 and not (job / "result").exists()
     assert err == f"pbcal: error: {path}, line 1: the header names column 'line' twice (fields 5 and 7); " \
                   f"rename or remove one\n"
+
+
+# ------------------------------------------------------------------ item 18: names
+
+def _renamed(job, old, new):
+    """job.toml of `job` with its first line `old` (a `name = ...` or `id = ...` line) giving
+    the value `new` (a TOML basic string: JSON's escapes are TOML's)."""
+    path = job / "job.toml"
+    text = path.read_text()
+    assert old in text
+    key = old.split(" = ")[0]
+    path.write_text(text.replace(old, f"{key} = {json.dumps(new)}", 1))
+    return path
+
+
+BAD_NAMES = [("a\nb", "holds a line break or another control character"),
+             ("prism\abell", "holds a line break or another control character"),
+             ("   ", "is blank"), (" nadir", "begins or ends with blanks"),
+             ("../../x", "holds a path separator"), ("a\\b", "holds a path separator")]
+
+
+@pytest.mark.parametrize("scenario, line, key", [
+    ("prism", 'name = "prism-nadir-K1-seed0"', "name"),
+    ("prism", 'id = "nadir"', "images[0].id"),
+    ("jitter", 'name = "STAGGERED"', "sensor.name"),
+    ("strip", 'name = "nadir"', "cameras[1].name"),
+    ("strip", 'name = "pass"', "arcs[0].name")])
+@pytest.mark.parametrize("bad, why", BAD_NAMES)
+def test_a_name_that_cannot_be_a_key_file_name_or_report_text_is_refused(simulated_job, tmp_path, scenario, line,
+                                                                         key, bad, why):
+    path = _renamed(simulated_job.copy(scenario, tmp_path / "job"), line, bad)
+    with pytest.raises(JobError) as exc:
+        load_job(path, observations=False)
+    assert str(exc.value).startswith(f"{path}: {key}: {bad!r} {why}; a name is printable text")
+
+
+def test_a_good_name_with_blanks_and_unicode_is_kept(simulated_job, tmp_path):
+    path = _renamed(simulated_job.copy("prism", tmp_path / "job"), 'name = "prism-nadir-K1-seed0"', "Ré 2 nadir")
+    assert load_job(path).name == "Ré 2 nadir"
+
+
+def test_a_name_never_puts_the_result_folder_outside_the_job_folder(simulated_job, tmp_path, capsys):
+    job = simulated_job.copy("prism", tmp_path / "a" / "b" / "job")
+    path = _renamed(job, 'name = "prism-nadir-K1-seed0"', "../../x")
+    path.write_text(path.read_text().replace('[output]\nfolder = "result"\n', ""))
+    code, _, err = _run(["run", str(path), "-q", "--no-history"], capsys)
+    assert code == 2 and err.count("\n") == 1 and "name: '../../x' holds a path separator" in err
+    assert sorted(p.name for p in tmp_path.rglob("*") if p.is_dir()) == ["a", "b", "job"]

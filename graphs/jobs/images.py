@@ -48,7 +48,7 @@ from pbcal.factors.sensor_model import ATTITUDE, TRAJECTORY, ImageModel
 
 from ..adjustment.problem import CameraBlocks, ImageBlocks, OrbitArc
 from .schema import (CAMERA_KEYS, TABLES, apply_camera_specs, apply_specs, band_blocks_of, camera_blocks,
-                         sensor_of, spec_value,
+                         name_of, sensor_of, spec_value,
                          state_bounds)
 from ..builders.product import correction_blocks, focal_plane_block, product_image
 from ..builders.rpc_product import rpc_image
@@ -77,7 +77,7 @@ def cameras_of(doc: Doc, d: Mapping[str, Any], mounting_allowed: bool = True) ->
         for i, t in enumerate(doc.get(d, "cameras", "", list)):
             w = f"cameras[{i}]"
             t = doc.table(t, w)
-            name = doc.get(t, "name", w, str)
+            name = name_of(doc, doc.get(t, "name", w, str), f"{w}.name")
             if name in out:
                 raise doc.err(f"{w}.name", f"duplicate camera name {name!r}")
             sensor, cam = sensor_of(doc, doc.get(t, "sensor", w, dict), f"{w}.sensor")
@@ -104,7 +104,7 @@ def arcs_of(doc: Doc, d: Mapping[str, Any]) -> dict[str, tuple[OrbitArcPropagato
     for i, t in enumerate(doc.get(d, "arcs", "", list, required=False, default=[])):
         w = f"arcs[{i}]"
         doc.table(t, w, TABLES["[[arcs]]"])
-        name = doc.get(t, "name", w, str)
+        name = name_of(doc, doc.get(t, "name", w, str), f"{w}.name")
         if name in out:
             raise doc.err(f"{w}.name", f"duplicate arc name {name!r}")
         state = doc.vector(t, "epoch_state", w, 6)

@@ -45,7 +45,7 @@ from .jitter import jitter_of
 from .images import (arc_image, arcs_of, cameras_of, parameter_image, product_of, read_product_of,
                          read_rpc_of, rpc_of, source_of)
 from .inputs import GroundInput, check_ground_near, measurements_per_image, read_ground_files, read_observation_files
-from .schema import (KINDS, TABLES, Doc, JobError, parse_document, rel_path, snooping_of, solver_of, spec,
+from .schema import (KINDS, TABLES, Doc, JobError, name_of, parse_document, rel_path, snooping_of, solver_of, spec,
                      state_bounds)
 from .terrain import MatchingOptions, dem_of, matching_of
 from ..adjustment.optimizer import LMParams
@@ -128,6 +128,8 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
     if kind not in KINDS:
         raise doc.err("kind", f"unknown kind {kind!r}; known kinds: {', '.join(KINDS)}")
     name = doc.get(d, "name", "", str, required=False, default=os.path.splitext(os.path.basename(path))[0])
+    if "name" in d:
+        name_of(doc, name, "name")
     if kind != "strip":
         for key in ("cameras", "arcs"):
             if key in d:
@@ -148,10 +150,7 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
     for i, im in enumerate(images):
         w = f"images[{i}]"
         doc.table(im, w, TABLES["[[images]]"])
-        iid = doc.get(im, "id", w, str)
-        if iid != iid.strip():
-            raise doc.err(f"{w}.id", f"{iid!r} begins or ends with blanks, which the observation CSVs cannot "
-                          f"hold (their values are read stripped)")
+        iid = name_of(doc, doc.get(im, "id", w, str), f"{w}.id")
         if iid in ids:
             raise doc.err(f"{w}.id", f"duplicate image id {iid!r}")
         ids.append(iid)

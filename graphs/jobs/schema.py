@@ -221,7 +221,7 @@ def sensor_of(doc: Doc, s: object, where: str = "sensor") -> tuple[str, Camera]:
             raise doc.err(f"{where}.builtin", f"unknown sensor {name!r}; built-in sensors: {', '.join(BUILTIN_SENSORS)}")
         return name, triplet_camera(name.split("-", 1)[1])
     doc.table(s, where, TABLES["[sensor]"] - {"builtin"})
-    name = doc.get(s, "name", where, str)
+    name = name_of(doc, doc.get(s, "name", where, str), f"{where}.name")
     f = doc.positive(s, "focal_length_m", where)
     px, dt = _ranged(doc, s, "pixel_size_m", where), _ranged(doc, s, "line_period_s", where)
     lines = doc.positive(s, "lines", where, int)
@@ -281,6 +281,20 @@ def _mosaic(doc: Doc, s: Mapping[str, Any], px: float, where: str, dx: float | N
     if dy:
         layout = replace(layout, dy=tuple(v + dy for v in layout.dy))
     return layout
+
+
+def name_of(doc: Doc, name: str, where: str) -> str:
+    """A name the job gives (its name, a sensor's, a camera's, an arc's, an image id) becomes a
+    history key, part of a folder or file name and report text: it must not be blank, begin or
+    end with blanks (CSV values are read stripped), hold a line break or another control
+    character, or a path separator. JobError naming the key otherwise."""
+    why = ("is blank" if not name.strip() else "begins or ends with blanks" if name != name.strip()
+           else "holds a line break or another control character" if not name.isprintable()
+           else "holds a path separator" if "/" in name or "\\" in name else None)
+    if why:
+        raise doc.err(where, f"{name!r} {why}; a name is printable text without path separators (it becomes a "
+                      f"history key, part of file names and report text)")
+    return name
 
 
 def _band_name(doc: Doc, name: str, where: str) -> str:
