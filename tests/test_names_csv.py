@@ -12,6 +12,7 @@ short line.
 """
 
 import json
+import warnings
 
 import pytest
 
@@ -129,3 +130,55 @@ def test_a_name_never_puts_the_result_folder_outside_the_job_folder(simulated_jo
     code, _, err = _run(["run", str(path), "-q", "--no-history"], capsys)
     assert code == 2 and err.count("\n") == 1 and "name: '../../x' holds a path separator" in err
     assert sorted(p.name for p in tmp_path.rglob("*") if p.is_dir()) == ["a", "b", "job"]
+
+
+# ------------------------------------------------------------------ item 17: one short line
+
+def _edited(job, old, new):
+    path = job / "job.toml"
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize("scenario, old, new, message", [
+    ("prism", "position_m = [4099242.9784568762", "position_m = [1e300",
+     "images[0].metadata.position_m: lies inf km from the Earth's centre, not on an orbit"),
+    ("prism", "velocity_m_s = [-2990.1101781764005", "velocity_m_s = [-1e300",
+     "images[0].metadata.velocity_m_s: speed inf m/s is not an orbital speed"),
+    ("prism-calibration", 'X0 = {mode = "weighted", value = 4095537.2895545634',
+     'X0 = {mode = "weighted", value = 1e300', "lie outside the scene (projected with the metadata geometry"),
+    ("prism-calibration", 'VX0 = {mode = "fixed", value = -3000.8037346107685}', 'VX0 = {mode = "fixed", value = 1e200}',
+     "lie outside the scene (projected with the metadata geometry"),
+    ("prism-calibration", 'df = {mode = "free", value = 0.0}', 'df = {mode = "fixed", value = 1e300}',
+     "the derivatives of the observations overflow with respect to: ccd0.a0")])
+def test_a_wild_value_is_refused_without_numpy_warnings(simulated_job, tmp_path, capsys, scenario, old, new,
+                                                        message):
+    """numpy's RuntimeWarnings (overflow, divide by zero, invalid value) turned into errors:
+    a warning anywhere would end the run with exit 4 (internal error) instead of this line."""
+    path = _edited(simulated_job.copy(scenario, tmp_path / "job"), old, new)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        code, _, err = _run(["run", str(path), "-q", "--no-history"], capsys)
+    assert code == 2 and err.startswith(f"pbcal: error: {path}: ") and err.count("\n") == 1
+    assert message in err
+
+
+def test_a_huge_point_id_is_cut_in_the_message_saying_so(simulated_job, tmp_path, capsys):
+    job = simulated_job.copy("prism", tmp_path / "job")
+    with open(job / "observations.csv", "a") as f:
+        f.write("Q" * 300_000 + ",nadir,0,100.0,200.0,1.0\n")
+    code, _, err = _run(["run", str(job / "job.toml"), "-q", "--no-history"], capsys)
+    assert code == 2 and err.count("\n") == 1 and len(err) < 1000
+    assert f"point {'Q' * 100}...[299800 characters cut]...{'Q' * 100} is not in any ground control file" in err
+
+
+def test_a_huge_pixel_value_is_written_as_a_number(simulated_job, tmp_path, capsys):
+    job = simulated_job.copy("prism", tmp_path / "job")
+    lines = (job / "observations.csv").read_text().splitlines()
+    row = lines[1].split(",")
+    lines[1] = ",".join(row[:3] + ["1e300"] + row[4:])
+    (job / "observations.csv").write_text("\n".join(lines) + "\n")
+    code, _, err = _run(["run", str(job / "job.toml"), "-q", "--no-history"], capsys)
+    assert code == 2 and "line 2: column 1e+300, line 2820.761 lie outside the image" in err

@@ -41,6 +41,7 @@ import argparse
 import contextlib
 import importlib
 import os
+import re
 import sys
 from collections.abc import Callable, Sequence
 
@@ -49,9 +50,16 @@ from .parser import EXIT_INPUT, EXIT_INTERNAL, EXIT_SOLVE, build_parser, experim
 __all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_SOLVE", "build_parser", "experiments_parser", "main", "parse_args"]
 
 
+LONGEST_WORD = 240       # characters of a word (a run without blanks) of a message shown whole
+
+
 def _one_line(exc: BaseException) -> str:
-    """The message of an error on one line (a key or file name from the input may hold line breaks)."""
-    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(exc))
+    """The message of an error on one line (a key or file name from the input may hold line
+    breaks), a word longer than LONGEST_WORD (a 300 KB point id) cut to its first and last
+    100 characters, saying how many were cut."""
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(exc))
+    return re.sub(rf"\S{{{LONGEST_WORD + 1},}}",
+                  lambda m: f"{m[0][:100]}...[{len(m[0]) - 200} characters cut]...{m[0][-100:]}", text)
 
 
 def _handler(name: str) -> Callable[[argparse.Namespace], int]:

@@ -305,7 +305,7 @@ def _check_rows(rows: ObservationRows, mask: np.ndarray, camera: Camera, sensor:
         if bad_ccd[k]:
             raise FileError(*where, f"unknown CCD {c[k]}; sensor {sensor} has CCDs 0..{layout.n_ccd - 1}")
         if out[k]:
-            raise FileError(*where, f"column {C[k]:.2f}, line {L[k]:.2f} lie outside the image "
+            raise FileError(*where, f"column {C[k]:.7g}, line {L[k]:.7g} lie outside the image "
                             f"({ncol} columns x {nlin} lines, 0-based pixel centres)")
         raise FileError(*where, f"CCD {c[k]} given but column {C[k]:.2f} lies on CCD {on[k]}")
 

@@ -413,8 +413,10 @@ def apply_camera_specs(doc: Doc, c: object, interior: ParameterBlock, ccds: list
 
 
 def state_bounds(doc: Doc, where: str, pos: np.ndarray, vel: np.ndarray) -> None:
-    """An ECEF ephemeris state must be an orbit: radius and speed within their sanity bounds."""
-    r, v = np.linalg.norm(pos), np.linalg.norm(vel)
+    """An ECEF ephemeris state must be an orbit: radius and speed within their sanity bounds
+    (a coordinate of 1e300 is an infinite radius, refused without numpy's overflow warning)."""
+    with np.errstate(over="ignore"):
+        r, v = np.linalg.norm(pos), np.linalg.norm(vel)
     if not ORBIT_RADIUS_M[0] <= r <= ORBIT_RADIUS_M[1]:
         raise doc.err(f"{where}.position_m", f"lies {r / 1e3:.0f} km from the Earth's centre, not on an orbit "
                       f"({ORBIT_RADIUS_M[0] / 1e3:.0f} .. {ORBIT_RADIUS_M[1] / 1e3:.0f} km); ECEF metres expected")

@@ -251,7 +251,7 @@ def _check_inside(product: Product, C: np.ndarray, L: np.ndarray, what: str) -> 
         i = int(np.flatnonzero(out)[0])
         col, row = product.to_vendor(C[i], L[i])
         (cv0, cv1), (rv0, rv1) = (np.r_[product.to_vendor([c0, c1], [l0, l1])].reshape(2, 2))
-        raise ValueError(f"{product.path}: {what} (row {float(row):.3f}, col {float(col):.3f}) is outside the "
+        raise ValueError(f"{product.path}: {what} (row {float(row):.10g}, col {float(col):.10g}) is outside the "
                          f"image (rows {rv0:g} .. {rv1:g}, columns {cv0:g} .. {cv1:g}, pixel edges)")
 
 
