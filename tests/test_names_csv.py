@@ -148,21 +148,27 @@ def _edited(job, old, new):
     ("prism", "velocity_m_s = [-2990.1101781764005", "velocity_m_s = [-1e300",
      "images[0].metadata.velocity_m_s: speed inf m/s is not an orbital speed"),
     ("prism-calibration", 'X0 = {mode = "weighted", value = 4095537.2895545634',
-     'X0 = {mode = "weighted", value = 1e300', "lie outside the scene (projected with the metadata geometry"),
-    ("prism-calibration", 'VX0 = {mode = "fixed", value = -3000.8037346107685}', 'VX0 = {mode = "fixed", value = 1e200}',
-     "lie outside the scene (projected with the metadata geometry"),
+     'X0 = {mode = "weighted", value = 1e300',
+     "images[0].parameters.X0.value: 1e+300 is beyond the sanity bound +-1e+15 of a parameter value"),
+    ("prism-calibration", 'VX0 = {mode = "fixed", value = -3000.8037346107685}', 'VX0 = {mode = "fixed", value = -1e200}',
+     "images[0].parameters.VX0.value: -1e+200 is beyond the sanity bound"),
     ("prism-calibration", 'df = {mode = "free", value = 0.0}', 'df = {mode = "fixed", value = 1e300}',
-     "the derivatives of the observations overflow with respect to: ccd0.a0")])
+     "camera.interior.df.value: 1e+300 is beyond the sanity bound"),
+    ("prism-calibration", 'py = {mode = "free", value = 0.0}', 'py = {mode = "fixed", value = 1e300}',
+     "camera.ccd0.py.value: 1e+300 is beyond the sanity bound"),
+    ("prism-calibration", 'py = {mode = "free", value = 0.0}', 'py = {mode = "fixed", value = 1e15}',
+     "calibration run did not converge")])
 def test_a_wild_value_is_refused_without_numpy_warnings(simulated_job, tmp_path, capsys, scenario, old, new,
                                                         message):
     """numpy's RuntimeWarnings (overflow, divide by zero, invalid value) turned into errors:
-    a warning anywhere would end the run with exit 4 (internal error) instead of this line."""
+    a warning anywhere would end the run with exit 4 (internal error) instead of this line.
+    A parameter value within the sanity bound (py = 1e15 m) is solved and fails without one."""
     path = _edited(simulated_job.copy(scenario, tmp_path / "job"), old, new)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         code, _, err = _run(["run", str(path), "-q", "--no-history"], capsys)
-    assert code == 2 and err.startswith(f"pbcal: error: {path}: ") and err.count("\n") == 1
-    assert message in err
+    assert err.count("\n") == 1 and message in err
+    assert (code, err.split(": ")[1]) == ((3, "solve failed") if "converge" in message else (2, "error"))
 
 
 def test_a_huge_point_id_is_cut_in_the_message_saying_so(simulated_job, tmp_path, capsys):

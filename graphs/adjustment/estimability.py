@@ -39,13 +39,11 @@ def column_names(keys: Iterable[int], names_by_key: Mapping[int, Sequence[str]],
 
 def _column_norms(linear: gtsam.GaussianFactorGraph, n: int) -> np.ndarray:
     """Column norms of the whitened Jacobian of `linear` (columns in sorted key order),
-    from its sparse form; a column beyond 1e154 (a wild fixed value) has an infinite norm,
-    without numpy's overflow warning."""
+    from its sparse form."""
     _, j, v = linear.sparseJacobian_()
     j = j.astype(int) - 1
     keep = j < n                                 # the last column is the right-hand side
-    with np.errstate(over="ignore"):
-        return np.sqrt(np.bincount(j[keep], weights=v[keep] ** 2, minlength=n))
+    return np.sqrt(np.bincount(j[keep], weights=v[keep] ** 2, minlength=n))
 
 
 def _undetermined_points(linear: gtsam.GaussianFactorGraph, point_keys: Sequence[int], dims: Mapping[int, int],
@@ -101,11 +99,7 @@ def check_rank(linear: gtsam.GaussianFactorGraph, names_by_key: Mapping[int, Seq
     keys = sorted(linear.keyVector())
     n = sum(dims[k] for k in keys)
     names = np.array(column_names(keys, names_by_key, dims))
-    norms = _column_norms(linear, n)
-    if not np.all(np.isfinite(norms)):
-        raise SingularDesignError("the derivatives of the observations overflow with respect to: " + ", ".join(
-            names[~np.isfinite(norms)][:12]) + " (a value far outside the model's range?)")
-    zero = norms == 0
+    zero = _column_norms(linear, n) == 0
     if np.any(zero):
         raise SingularDesignError("no observation constrains: " + ", ".join(names[zero][:12]))
     point_keys = [k for k in point_keys if k in set(keys)]

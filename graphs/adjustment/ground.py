@@ -139,19 +139,17 @@ def project_points(model: ImageModel, state: Mapping[str, np.ndarray],
                    X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ccd, C, L) of object-frame points X (n, 3) with `model` at `state`; NaN columns and
     lines (CCD 0) for points the model refuses (ModelDomainError: behind the camera, no
-    convergence); any other exception of the model propagates. A wild state (the metadata of a
-    damaged job) gives non-finite pixels, which the callers report, without numpy warnings."""
-    with np.errstate(all="ignore"):
-        try:
-            return model.ground_to_image(state, X)
-        except ModelDomainError:
-            ccd, C, L = np.zeros(len(X), dtype=int), np.full(len(X), np.nan), np.full(len(X), np.nan)
-            for i in range(len(X)):
-                try:
-                    ccd[i:i + 1], C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
-                except ModelDomainError:
-                    pass
-            return ccd, C, L
+    convergence); any other exception of the model propagates."""
+    try:
+        return model.ground_to_image(state, X)
+    except ModelDomainError:
+        ccd, C, L = np.zeros(len(X), dtype=int), np.full(len(X), np.nan), np.full(len(X), np.nan)
+        for i in range(len(X)):
+            try:
+                ccd[i:i + 1], C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
+            except ModelDomainError:
+                pass
+        return ccd, C, L
 
 
 def check_in_scene(model: ImageModel, state: Mapping[str, np.ndarray], X: np.ndarray, ids: Sequence[str],

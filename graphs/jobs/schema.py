@@ -23,7 +23,7 @@ from pbcal.factors.mounting import mounting_block
 from pbcal.factors.parameters import MODES, WEIGHTED, ParameterBlock
 from pbcal.scenarios.triplet import triplet_camera
 
-from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
+from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS, VALUE_BOUND
 from ..adjustment.optimizer import LMParams
 from ..adjustment.robust import KERNELS, kernel
 
@@ -344,6 +344,8 @@ def spec(doc: Doc, v: Any, where: str) -> tuple[str, float | None, float | None]
     if sigma is not None and not SIGMA_BOUNDS[0] <= sigma <= SIGMA_BOUNDS[1]:
         raise doc.err(f"{where}.sigma", f"{sigma:g} is outside the sanity range [{SIGMA_BOUNDS[0]:g}, "
                       f"{SIGMA_BOUNDS[1]:g}]")
+    if value is not None and not abs(value) <= VALUE_BOUND:
+        raise doc.err(f"{where}.value", f"{value:g} is beyond the sanity bound +-{VALUE_BOUND:g} of a parameter value")
     return mode, value, sigma
 
 
