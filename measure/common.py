@@ -139,5 +139,5 @@ def inside_chip(chip: np.ndarray, c: float, l: float, margin: float) -> None:
     """MeasureFailure unless (c, l) lies at least `margin` pixels inside the chip."""
     h, w = chip.shape
     if not (margin - 0.5 <= c <= w - 0.5 - margin and margin - 0.5 <= l <= h - 0.5 - margin):
-        raise MeasureFailure("off the chip", f"target at column {c:.2f}, line {l:.2f} is not at least {margin:.1f} px "
+        raise MeasureFailure("off the chip", f"target at column {c:.7g}, line {l:.7g} is not at least {margin:.1f} px "
                              f"inside the {w} x {h} chip")

@@ -251,7 +251,7 @@ def _read_table(path, columns, kinds, fast):
     return out, np.concatenate(lines)
 
 
-def checked_header(path: "str | os.PathLike[str]", header: list[str]) -> list[str]:
+def checked_header(path: "str | os.PathLike[str]", header: Sequence[str]) -> list[str]:
     """The column names of the header of the CSV file `path`, refused (FileError naming the
     file and the column) when a name is given twice: which column holds the values would be
     a guess. Every reader of pbcal's CSV input checks its header here."""
@@ -261,7 +261,7 @@ def checked_header(path: "str | os.PathLike[str]", header: list[str]) -> list[st
         if first != k and name.strip():
             raise FileError(path, 1, f"the header names column {name!r} twice (fields {first} and {k}); "
                             f"rename or remove one")
-    return header
+    return list(header)
 
 
 def _checked_rows(path, rows, ln, nh):
