@@ -25,7 +25,7 @@ from pbcal.factors.mounting import mounting_block
 from pbcal.factors.parameters import MODES, WEIGHTED, ParameterBlock
 from pbcal.scenarios.triplet import triplet_camera
 
-from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS
+from ..adjustment.sanity import SENSOR_BOUNDS, SENSOR_RANGES, SIGMA_BOUNDS, VALUE_BOUND
 from ..adjustment.optimizer import LMParams
 from ..adjustment.robust import KERNELS, kernel
 
@@ -237,7 +237,7 @@ def sensor_of(doc: Doc, s: object, where: str = "sensor") -> tuple[str, Camera]:
             raise doc.err(f"{where}.builtin", f"unknown sensor {name!r}; built-in sensors: {', '.join(BUILTIN_SENSORS)}")
         return name, triplet_camera(name.split("-", 1)[1])
     doc.table(s, where, TABLES["[sensor]"] - {"builtin"})
-    name = doc.get(s, "name", where, str)
+    name = name_of(doc, doc.get(s, "name", where, str), f"{where}.name")
     f = doc.positive(s, "focal_length_m", where)
     px, dt = _ranged(doc, s, "pixel_size_m", where), _ranged(doc, s, "line_period_s", where)
     lines = doc.positive(s, "lines", where, int)
@@ -299,6 +299,20 @@ def _mosaic(doc: Doc, s: Mapping[str, Any], px: float, where: str, dx: float | N
     return layout
 
 
+def name_of(doc: Doc, name: str, where: str) -> str:
+    """A name the job gives (its name, a sensor's, a camera's, an arc's, an image id) becomes a
+    history key, part of a folder or file name and report text: it must not be blank, begin or
+    end with blanks (CSV values are read stripped), hold a line break or another control
+    character, or a path separator. JobError naming the key otherwise."""
+    why = ("is blank" if not name.strip() else "begins or ends with blanks" if name != name.strip()
+           else "holds a line break or another control character" if not name.isprintable()
+           else "holds a path separator" if "/" in name or "\\" in name else None)
+    if why:
+        raise doc.err(where, f"{name!r} {why}; a name is printable text without path separators (it becomes a "
+                      f"history key, part of file names and report text)")
+    return name
+
+
 def _band_name(doc: Doc, name: str, where: str) -> str:
     """A band name is printable text without commas or surrounding blanks (it is a CSV value;
     an empty band value is the reference band) and without "[" (it is part of the parameter
@@ -346,6 +360,8 @@ def spec(doc: Doc, v: Any, where: str) -> tuple[str, float | None, float | None]
     if sigma is not None and not SIGMA_BOUNDS[0] <= sigma <= SIGMA_BOUNDS[1]:
         raise doc.err(f"{where}.sigma", f"{sigma:g} is outside the sanity range [{SIGMA_BOUNDS[0]:g}, "
                       f"{SIGMA_BOUNDS[1]:g}]")
+    if value is not None and not abs(value) <= VALUE_BOUND:
+        raise doc.err(f"{where}.value", f"{value:g} is beyond the sanity bound +-{VALUE_BOUND:g} of a parameter value")
     return mode, value, sigma
 
 
@@ -415,8 +431,10 @@ def apply_camera_specs(doc: Doc, c: object, interior: ParameterBlock, ccds: list
 
 
 def state_bounds(doc: Doc, where: str, pos: np.ndarray, vel: np.ndarray) -> None:
-    """An ECEF ephemeris state must be an orbit: radius and speed within their sanity bounds."""
-    r, v = np.linalg.norm(pos), np.linalg.norm(vel)
+    """An ECEF ephemeris state must be an orbit: radius and speed within their sanity bounds
+    (a coordinate of 1e300 is an infinite radius, refused without numpy's overflow warning)."""
+    with np.errstate(over="ignore"):
+        r, v = np.linalg.norm(pos), np.linalg.norm(vel)
     if not ORBIT_RADIUS_M[0] <= r <= ORBIT_RADIUS_M[1]:
         raise doc.err(f"{where}.position_m", f"lies {r / 1e3:.0f} km from the Earth's centre, not on an orbit "
                       f"({ORBIT_RADIUS_M[0] / 1e3:.0f} .. {ORBIT_RADIUS_M[1] / 1e3:.0f} km); ECEF metres expected")

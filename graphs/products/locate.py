@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
+from pbcal.scenarios.files import checked_header
 from pbcal.scenarios.readers import read_product
 from pbcal.scenarios.rpc import read_dimap_global_rfm, read_rpb
 
@@ -250,7 +251,7 @@ def _check_inside(product: Product, C: np.ndarray, L: np.ndarray, what: str) -> 
         i = int(np.flatnonzero(out)[0])
         col, row = product.to_vendor(C[i], L[i])
         (cv0, cv1), (rv0, rv1) = (np.r_[product.to_vendor([c0, c1], [l0, l1])].reshape(2, 2))
-        raise ValueError(f"{product.path}: {what} (row {float(row):.3f}, col {float(col):.3f}) is outside the "
+        raise ValueError(f"{product.path}: {what} (row {float(row):.10g}, col {float(col):.10g}) is outside the "
                          f"image (rows {rv0:g} .. {rv1:g}, columns {cv0:g} .. {cv1:g}, pixel edges)")
 
 
@@ -308,7 +309,7 @@ def read_points(path: str) -> tuple[str, list[Point], list[tuple[int, str]]]:
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
-            header = reader.fieldnames or []
+            header = checked_header(path, reader.fieldnames or [])
             raw = [(reader.line_num, r) for r in reader]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise ValueError(f"{path}: cannot read the points file ({exc})") from None
