@@ -428,14 +428,27 @@ assert set(BUILDERS) == set(KINDS)
 
 # ---------------------------------------------------------------------------- priors from the history
 
+def _same_file(a: str, b: str) -> bool:
+    """`a` and `b` (absolute paths) name the same file: one path, or one existing file by two paths."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
 def _database(doc: Doc, d: Mapping[str, Any], base: str, job_db: str | None, given: str | None) -> str:
     """The history database of a calibration run (module docstring), an absolute path."""
     pri = d.get("priors")
     pdb = (rel_path(base, doc.get(pri, "database", "priors", str, required=False)) if isinstance(pri, dict)
            else None)
+    if given and pdb and not _same_file(History(given).path, History(pdb).path):
+        raise doc.err("priors.database", f"{History(pdb).path} is not the run's history database "
+                      f"{History(given).path} (--history): priors come from the database the run is recorded in")
     if given:
         return History(given).path
-    if pdb and job_db and os.path.abspath(pdb) != os.path.abspath(job_db):
+    if pdb and job_db and not _same_file(os.path.abspath(pdb), os.path.abspath(job_db)):
         raise doc.err("priors.database", f"{pdb} is not the run's history database {job_db} ([history] "
                       f"database): priors come from the database the run is recorded in")
     return History(pdb or job_db).path
