@@ -56,7 +56,7 @@ def read_manifest(folder):
     try:
         with open(os.path.join(folder, MANIFEST), encoding="utf-8") as f:
             doc = json.load(f)
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):       # RecursionError: nested too deeply to be a manifest
         return None
     if not isinstance(doc, dict) or doc.get("pbcal_manifest") != MANIFEST_FORMAT:
         return None

@@ -21,7 +21,15 @@ OptimizationError is a failed solve, 3; any other exception (KeyError, TypeError
 IndexError, AttributeError, a plain RuntimeError, ...) is a bug, not the input's fault:
 exit code 4 with one line `pbcal: internal error: <type>: <message> (please report this;
 rerun with PBCAL_DEBUG=1 for the traceback)`; with PBCAL_DEBUG set (not "" or "0") the
-traceback is printed before it. KeyboardInterrupt and SystemExit pass through.
+traceback is printed before it. Memory exhaustion is not a bug: a MemoryError, or an
+ImportError of a shared library the system could not map (ENOMEM under ``ulimit -v``), is
+one line `pbcal: error: out of memory ...`, exit code 2. SystemExit passes through.
+
+Signals: Ctrl-C (SIGINT, KeyboardInterrupt) and SIGTERM (a handler installed for the command
+raises Terminated) unwind the command the same way: its output lock, temporary folder and
+pending history row are removed (the context managers of scenarios.outputs and
+history.store.write_and_record), then one line `pbcal: interrupted (SIGINT|SIGTERM) ...`,
+exit code 130 (128 + 2) or 143 (128 + 15). A second signal during that clean-up is ignored.
 
 Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
 output pbcal will not replace; the message names the file, the key or line and the problem;
@@ -41,10 +49,13 @@ import argparse
 import contextlib
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 
 from .parser import EXIT_INPUT, EXIT_INTERNAL, EXIT_SOLVE, build_parser, experiments_parser, parse_args
+
+_CLEAN_UP = "an output not completed was discarded (its lock, temporary folder and pending history row removed)"
 
 __all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_SOLVE", "build_parser", "experiments_parser", "main", "parse_args"]
 
@@ -60,14 +71,53 @@ def _handler(name: str) -> Callable[[argparse.Namespace], int]:
     return getattr(importlib.import_module(f"{__name__}.{module}"), function)
 
 
+class Terminated(BaseException):
+    """SIGTERM arrived: raised where the command is, so that it unwinds as on Ctrl-C."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    """The SIGTERM handler of a command: ignore further SIGINT and SIGTERM (the clean-up
+    must finish), raise Terminated."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise Terminated()
+
+
+def _out_of_memory(exc: BaseException) -> bool:
+    """`exc` says that memory ran out: a MemoryError, or an ImportError of a shared library
+    that could not be mapped (the dynamic loader's ENOMEM)."""
+    text = str(exc)
+    return isinstance(exc, MemoryError) or (isinstance(exc, ImportError) and (
+        "failed to map segment" in text or "cannot allocate memory" in text.lower()))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command of `argv`; its return code, or the exit code of the exception it
-    raised (module docstring: 2 bad input, 3 solve failed, 4 internal error)."""
+    raised (module docstring: 2 bad input, 3 solve failed, 4 internal error, 130 SIGINT,
+    143 SIGTERM)."""
     args = parse_args(argv)
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:                                  # not the main thread: signals stay as they are
+        previous = {}
+    try:
+        return _run(args)
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The command's handler called, its exception turned into an exit code (main)."""
     try:
         with contextlib.ExitStack() as held:            # outputs reserved by the command (hold_output)
             args.hold = held.enter_context
             return _handler(args.handler)(args)
+    except (KeyboardInterrupt, Terminated) as exc:
+        name, code = ("SIGINT", 130) if isinstance(exc, KeyboardInterrupt) else ("SIGTERM", 143)
+        print(f"pbcal: interrupted ({name}): {_CLEAN_UP}", file=sys.stderr)
+        return code
     except ValueError as exc:
         print(f"pbcal: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
@@ -75,6 +125,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"pbcal: error: cannot write the output: {_one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
     except Exception as exc:
+        if _out_of_memory(exc):
+            print(f"pbcal: error: out of memory ({type(exc).__name__}: {_one_line(exc) or 'no detail'}); "
+                  f"free memory or raise the limit (ulimit -v) and run it again; nothing was written",
+                  file=sys.stderr)
+            return EXIT_INPUT
         from ..adjustment.optimizer import OptimizationError     # imported only when a command failed
         if isinstance(exc, OptimizationError):
             print(f"pbcal: solve failed: {_one_line(exc)}", file=sys.stderr)

@@ -242,9 +242,13 @@ def _run_trials(fn: Callable[[int], Trial | None], seeds: Sequence[int], workers
     else:
         with ProcessPoolExecutor(workers or os.cpu_count()) as ex:
             seed_of = {ex.submit(fn, s): s for s in seeds}
-            for k, f in enumerate(as_completed(seed_of), 1):
-                out[seed_of[f]] = f.result()
-                done(k)
+            try:
+                for k, f in enumerate(as_completed(seed_of), 1):
+                    out[seed_of[f]] = f.result()
+                    done(k)
+            except BaseException:               # an error, Ctrl-C or SIGTERM: the seeds not started are dropped
+                ex.shutdown(wait=True, cancel_futures=True)
+                raise
     return [out[s] for s in seeds]
 
 

@@ -358,7 +358,7 @@ def _result_doc(result_dir: str | None, database: str, run_id: int) -> dict[str,
         h = doc["run"]["history"]
         if h["run_id"] == run_id and os.path.abspath(h["database"]) == database:
             return doc
-    except (OSError, TypeError, ValueError, KeyError):
+    except (OSError, TypeError, ValueError, KeyError, RecursionError):
         pass
     return None
 
@@ -408,7 +408,7 @@ def write_and_record(history: History | None, sensor: str, write: Callable[[], d
         raise
     try:
         history.complete(rid, doc)
-    except (HistoryError, sqlite3.Error, OSError) as exc:
+    except BaseException as exc:              # also Ctrl-C or SIGTERM (cli.Terminated): folder and record agree
         removed = _result_doc(result_dir, history.path, rid) is not None
         if removed:
             shutil.rmtree(result_dir, ignore_errors=True)
@@ -416,6 +416,8 @@ def write_and_record(history: History | None, sensor: str, write: Callable[[], d
             history.discard(rid)
         except (sqlite3.Error, OSError):
             pass
+        if not isinstance(exc, (HistoryError, sqlite3.Error, OSError)):
+            raise
         raise HistoryError(f"the result folder {result_dir} was written but recording it in the history failed "
                            f"({exc}); " + ("the result folder was removed" if removed else "")) from None
     return doc, rid

@@ -172,6 +172,9 @@ def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return dict(pairs)
 
 
+TOO_DEEP = "arrays or tables nested too deeply to be read (hundreds of levels)"
+
+
 def parse_document(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]:
     """The job document (dict) of a TOML or JSON file; errors name the line."""
     if os.path.exists(path) and not os.path.isfile(path):
@@ -195,6 +198,8 @@ def parse_document(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]
             raise JobError(path, f"line {exc.lineno}", f"not valid JSON: {exc.msg}") from None
         except ValueError as exc:                       # _no_duplicate_keys
             raise JobError(path, None, f"not valid JSON: {exc}") from None
+        except RecursionError:
+            raise JobError(path, None, f"not a job: {TOO_DEEP}") from None
     else:
         try:
             doc = tomllib.loads(raw.decode("utf-8-sig"))
@@ -202,6 +207,8 @@ def parse_document(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]
             raise JobError(path, None, f"not UTF-8 text ({exc})") from None
         except tomllib.TOMLDecodeError as exc:
             raise JobError(path, None, f"not valid TOML: {exc}") from None
+        except RecursionError:
+            raise JobError(path, None, f"not a job: {TOO_DEEP}") from None
     if not isinstance(doc, dict):
         raise JobError(path, None, "the job must be a table (a JSON object)")
     return doc, raw

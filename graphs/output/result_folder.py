@@ -344,6 +344,9 @@ def read_results(folder: str) -> dict[str, Any]:
             doc = json.load(f)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: cannot read the result file: damaged, not a results document ({exc})") from None
+    except RecursionError:
+        raise ValueError(f"{path}: cannot read the result file: damaged, not a results document (arrays or "
+                         f"objects nested too deeply to be read)") from None
     _identity_of_earlier_versions(path, doc)
     _check_results(path, doc)
     return doc

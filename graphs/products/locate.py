@@ -129,7 +129,7 @@ def _result_images(folder: str) -> list[str]:
     try:
         with open(os.path.join(folder, "results.json"), encoding="utf-8") as f:
             images = json.load(f)["run"]["images"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
         return []
     return [str(i) for i in images] if isinstance(images, list) else []
 
