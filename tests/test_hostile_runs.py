@@ -49,3 +49,97 @@ def test_history_option_and_priors_database_must_agree(calibration, tmp_path):
         load_job(job, history=str(h2))
     assert "priors.database" in str(e.value) and str(h1) in str(e.value) and str(h2) in str(e.value)
     assert load_job(job, history=str(h1)).priors["database"] == str(h1)       # the same file: accepted
+
+
+# ---------------------------------------------------------------------------- item 8
+
+@pytest.mark.parametrize("name, text", [
+    ("deep.toml", 'kind = "calibration"\nx = ' + "[" * 50_000 + "]" * 50_000 + "\n"),
+    ("deep.json", "[" * 100_000 + "]" * 100_000),
+])
+def test_deeply_nested_job_is_bad_input(tmp_path, capsys, name, text):
+    """A 50k-level TOML array or a 100k-level JSON job: exit 2 naming the file (before:
+    exit 4, RecursionError)."""
+    job = tmp_path / name
+    job.write_text(text)
+    code, _, err = run(["run", job, "--no-history"], capsys)
+    assert code == 2 and err.count("\n") == 1 and f"{job}: not a job: arrays or tables nested too deeply" in err
+
+
+def test_deeply_nested_results_are_refused(simulated_job, tmp_path, capsys):
+    """A results.json of 100k levels: pbcal report exits 2 naming it (before: exit 4)."""
+    folder = simulated_job.copy("prism", tmp_path / "prism", solved=True) / "result"
+    (folder / "results.json").write_text('{"run": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    code, _, err = run(["report", folder], capsys)
+    assert code == 2 and err.count("\n") == 1 and f"{folder / 'results.json'}: cannot read the result file" in err
+
+
+# ---------------------------------------------------------------------------- item 11 (main's part)
+
+@pytest.mark.parametrize("exc", [MemoryError(), ImportError(
+    "libscipy_openblas.so: failed to map segment from shared object")])
+def test_out_of_memory_is_one_line(monkeypatch, tmp_path, capsys, exc):
+    """Memory exhausted in a command, or while it imports a shared library (ulimit -v): one
+    line `pbcal: error: out of memory`, exit 2 (before: exit 4, an internal error)."""
+    import pbcal.graphs.cli as cli
+
+    def exhausted(args):
+        raise exc
+    monkeypatch.setattr(cli, "_handler", lambda name: exhausted)
+    code, _, err = run(["report", tmp_path], capsys)
+    assert code == 2 and err.count("\n") == 1 and err.startswith("pbcal: error: out of memory (")
+
+
+def test_other_import_errors_stay_internal(monkeypatch, tmp_path, capsys):
+    import pbcal.graphs.cli as cli
+
+    def broken(args):
+        raise ImportError("cannot import name 'x' from 'y'")
+    monkeypatch.setattr(cli, "_handler", lambda name: broken)
+    code, _, err = run(["report", tmp_path], capsys)
+    assert code == 4 and "internal error: ImportError" in err
+
+
+# ---------------------------------------------------------------------------- item 12 and SIGTERM
+
+def pending_rows(history):
+    con = sqlite3.connect(history)
+    try:
+        return con.execute("SELECT id FROM runs WHERE status = 'pending'").fetchall()
+    finally:
+        con.close()
+
+
+@pytest.mark.parametrize("signum, code, name", [(signal.SIGTERM, 143, "SIGTERM"), (signal.SIGINT, 130, "SIGINT")])
+def test_signal_mid_write_cleans_up(calibration, tmp_path, signum, code, name):
+    """`pbcal run` of a calibration job signalled while it writes its result folder (its
+    temporary folder exists, its history row is pending): one line, exit 128 + signal, and
+    afterwards no lock, no temporary folder, no result folder and no pending history row
+    (before: SIGTERM killed it and left all three until the next run; SIGINT printed a
+    20-line traceback)."""
+    folder = tmp_path / "job"
+    shutil.copytree(calibration / "cal", folder, ignore=shutil.ignore_patterns("result", "priors_*"))
+    history = tmp_path / "h.sqlite"
+    shutil.copyfile(calibration / "h1.sqlite", history)
+    out = folder / "interrupted"
+    p = subprocess.Popen([sys.executable, "-m", "pbcal", "run", str(folder / "job.toml"), "-o", str(out),
+                          "--history", str(history), "-q"], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while p.poll() is None and time.monotonic() < deadline:
+        if any(e.startswith(".interrupted.tmp-") for e in os.listdir(folder)):
+            assert pending_rows(history)                    # the row is reserved before the folder is written
+            p.send_signal(signum)
+            break
+        time.sleep(0.002)
+    err = p.communicate(timeout=120)[1]
+    assert p.returncode == code, err
+    assert err == f"pbcal: interrupted ({name}): an output not completed was discarded (its lock, temporary " \
+                  f"folder and pending history row removed)\n"
+    assert sorted(e for e in os.listdir(folder) if "interrupted" in e) == []
+    assert pending_rows(history) == []
+
+
+def test_main_restores_the_signal_handlers(tmp_path, capsys):
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    assert run(["report", tmp_path], capsys)[0] == 2
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before

@@ -47,6 +47,7 @@ exit codes:
      not replace (one line names the file, the key or line and the problem; nothing written)
   {EXIT_SOLVE}  the solve failed (nothing written, nothing recorded in the history)
   {EXIT_INTERNAL}  internal error: a bug in pbcal, not in the input (PBCAL_DEBUG=1 adds the traceback)
+  130, 143  interrupted by Ctrl-C (SIGINT), by SIGTERM: an output not completed is discarded
 
 'pbcal COMMAND --help' describes each command."""
 
