@@ -143,3 +143,17 @@ def test_main_restores_the_signal_handlers(tmp_path, capsys):
     before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     assert run(["report", tmp_path], capsys)[0] == 2
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+
+
+# ---------------------------------------------------------------------------- item 10
+
+@pytest.mark.parametrize("experiment", ["prism", "calibration", "blunders", "consistency", "jitter", "points", "bands"])
+def test_seeds_are_bounded(tmp_path, capsys, experiment):
+    """--seeds 1000000000: refused at once, saying the bound, nothing written (before: accepted,
+    a run of years)."""
+    from pbcal.graphs.cli.parser import MAX_SEEDS
+    code, _, err = run(["experiments", experiment, "--out", tmp_path / "x", "--seeds", 1_000_000_000, "-q"], capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert f", {MAX_SEEDS}], got 1000000000" in err and "--seeds must lie in [" in err
+    assert list(tmp_path.iterdir()) == []
+    assert run(["experiments", experiment, "--out", tmp_path / "x", "--seeds", MAX_SEEDS + 1, "-q"], capsys)[0] == 2

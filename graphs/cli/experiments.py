@@ -37,7 +37,7 @@ from ..adjustment.keys import block_label
 from ..builders.calibration import CalibrationResult
 from ..output.progress import Progress
 from ..output.summaries import markdown_table
-from .parser import REGISTERED_EXPERIMENTS
+from .parser import MAX_SEEDS, REGISTERED_EXPERIMENTS
 
 EXPERIMENTS = ("prism", "calibration", "preanalysis")
 N_EXPERIMENTS = len(MODELS) * 2 * len(VIEW_ORDER)          # the PRISM matrix: models x GCP distributions x views
@@ -46,9 +46,12 @@ N_EXPERIMENTS = len(MODELS) * 2 * len(VIEW_ORDER)          # the PRISM matrix: m
 def seed_range(seeds: int, first_seed: int, minimum: int = 1, why: str = "") -> range:
     """The seeds of an experiment over seeds: range(first_seed, first_seed + seeds) (the
     options --first-seed and --seeds), refused (ValueError, exit code 2) when `seeds` <
-    `minimum` (`why`: the reason, for the message) or `first_seed` is negative."""
+    `minimum` (`why`: the reason, for the message) or > MAX_SEEDS, or `first_seed` is
+    negative."""
     if seeds < minimum:
         raise ValueError(f"--seeds must be at least {minimum}{f' ({why})' if why else ''}, got {seeds}")
+    if seeds > MAX_SEEDS:
+        raise ValueError(f"--seeds must lie in [{minimum}, {MAX_SEEDS}], got {seeds}")
     if first_seed < 0:
         raise ValueError(f"--first-seed must be non-negative, got {first_seed}")
     return range(first_seed, first_seed + seeds)

@@ -92,8 +92,11 @@ def _verbosity(p: argparse.ArgumentParser) -> None:
     g.add_argument("-v", "--verbose", action="store_true", help="more details on stderr")
 
 
+MAX_SEEDS = 10_000        # seeds of one experiment: each is at least one adjustment (seconds), 10000 take hours
+
+
 def _seeds(p: argparse.ArgumentParser, default: int, what: str = "number of noise seeds") -> None:
-    p.add_argument("--seeds", type=int, default=default, help=f"{what} (default {default})")
+    p.add_argument("--seeds", type=int, default=default, help=f"{what}, at most {MAX_SEEDS} (default {default})")
     p.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
 
 
