@@ -25,6 +25,7 @@ import pyproj
 import tifffile
 
 from .files import FileError
+from .inputs import open_input
 from .images import GEO_KEY_DIRECTORY, GT_MODEL_TYPE, MODEL_PIXEL_SCALE, MODEL_TIEPOINT, TIFF_MAGIC
 
 __all__ = ["DEM", "read_dem", "read_hgt", "read_geotiff_dem", "read_geographic_tiff", "geoid_undulation"]
@@ -105,7 +106,7 @@ def geoid_undulation(lon: np.ndarray, lat: np.ndarray, geoid_grid: str | Path) -
 def read_dem(path: str | Path) -> DEM:
     """An SRTM .hgt tile (by name and size) or a GeoTIFF DEM (by content)."""
     try:
-        with open(path, "rb") as fh:
+        with open_input(path, "rb") as fh:
             head = fh.read(4)
     except OSError as e:
         raise FileError(path, None, f"cannot read ({e.strerror})") from None

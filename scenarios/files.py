@@ -47,6 +47,7 @@ from typing import SupportsIndex
 import numpy as np
 
 from .atomic import atomic_write_text
+from .inputs import open_input
 
 OBSERVATION_COLUMNS = ("point_id", "image_id", "ccd", "column", "line", "sigma_px")
 GROUND_COLUMNS = ("point_id", "x", "y", "z", "sigma_e", "sigma_n", "sigma_u", "role")
@@ -110,11 +111,11 @@ class GroundRows:
 def _open(path):
     """The file opened as UTF-8 text (BOM accepted); a binary file is refused by name."""
     try:
-        with open(path, "rb") as f:
+        with open_input(path, "rb") as f:
             head = f.read(8192)
         if b"\0" in head:
             raise FileError(path, None, "is a binary file, not CSV text")
-        return open(path, newline="", encoding="utf-8-sig")
+        return open_input(path, "r", newline="", encoding="utf-8-sig")
     except FileNotFoundError:
         raise FileError(path, None, "file not found") from None
     except IsADirectoryError:
@@ -168,7 +169,7 @@ def _plain_table(path, columns, kinds):
     if any(c not in header for c in columns) or len(header) < 2:
         return None
     nh, newlines, commas, last = len(header), 0, 0, b"\n"
-    with open(path, "rb") as f:
+    with open_input(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 24), b""):
             if b'"' in block or not block.isascii():    # (numpy 2.4 crashes on some non-ASCII integers)
                 return None

@@ -37,6 +37,7 @@ import numpy as np
 import tifffile
 
 from .files import FileError
+from .inputs import open_input
 
 __all__ = ["Image", "read_image", "crop_origin"]
 
@@ -67,7 +68,7 @@ def read_image(path: str, crop: bool = False) -> Image:
     file must record its origin in the full product (else FileError); without, a file with no
     origin is taken as the whole product, origin (0, 0)."""
     try:
-        with open(path, "rb") as fh:
+        with open_input(path, "rb") as fh:
             head = fh.read(12)
     except OSError as e:
         raise FileError(path, None, f"cannot read ({e.strerror})") from None
@@ -158,7 +159,7 @@ def _finite_origin(path: str, column: float, line: float) -> tuple[float, float]
 def _read_jpeg2000(path: str) -> np.ndarray:
     """Pixels of a JPEG 2000 file (JP2 or raw codestream) decoded by imagecodecs (OpenJPEG)."""
     try:
-        with open(path, "rb") as fh:
+        with open_input(path, "rb") as fh:
             data = fh.read()
         return np.asarray(imagecodecs.jpeg2k_decode(data))
     except imagecodecs.Jpeg2kError as e:

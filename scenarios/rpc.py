@@ -36,6 +36,7 @@ import tifffile
 
 from .atomic import atomic_write_text
 from .files import FileError
+from .inputs import open_input
 from .xmldoc import XmlDoc
 
 __all__ = ["RPC", "monomials", "read_rpc", "read_dimap_global_rfm", "read_dimap_rpc", "read_rpb", "parse_rpb",
@@ -278,7 +279,7 @@ def parse_rpb(text, source="RPB", pixel_origin=0.0):
 
 def read_rpb(path, pixel_origin=0.0):
     try:
-        with open(path) as fh:
+        with open_input(path, "r") as fh:
             text = fh.read()
     except OSError as e:
         raise ValueError(f"{path}: cannot read ({e})") from None
@@ -369,7 +370,7 @@ def _is_number(text):
 
 def _read_text(path):
     try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
+        with open_input(path, "r", encoding="utf-8", errors="replace") as fh:
             return fh.read()
     except OSError as e:
         raise FileError(path, None, f"cannot read ({e.strerror})") from None
@@ -415,7 +416,7 @@ def read_rpc(path):
     convention (module docstring) is kept in ``RPC.pixel_origin``. Anything else: FileError
     naming the file."""
     try:
-        with open(path, "rb") as fh:
+        with open_input(path, "rb") as fh:
             head = fh.read(_MAX_RPC_TEXT + 1)
     except OSError as e:
         raise FileError(path, None, f"cannot read ({e.strerror})") from None

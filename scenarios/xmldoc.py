@@ -6,6 +6,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from .inputs import open_input
+
 
 class XmlDoc:
     """An XML file; element paths are ElementTree paths relative to the root."""
@@ -13,7 +15,8 @@ class XmlDoc:
     def __init__(self, path, root_tag=None):
         self.path = str(path)
         try:
-            self.root = ET.parse(self.path).getroot()
+            with open_input(self.path, "rb") as f:
+                self.root = ET.parse(f).getroot()
         except ET.ParseError as e:
             raise ValueError(f"{self.path}: malformed XML ({e})") from None
         except OSError as e:

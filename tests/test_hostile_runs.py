@@ -157,3 +157,54 @@ def test_seeds_are_bounded(tmp_path, capsys, experiment):
     assert f", {MAX_SEEDS}], got 1000000000" in err and "--seeds must lie in [" in err
     assert list(tmp_path.iterdir()) == []
     assert run(["experiments", experiment, "--out", tmp_path / "x", "--seeds", MAX_SEEDS + 1, "-q"], capsys)[0] == 2
+
+
+# ---------------------------------------------------------------------------- item 9
+
+def pbcal(argv, cwd, timeout=60):
+    """pbcal in a subprocess (a hang in open() must fail the test, not block it)."""
+    return subprocess.run([sys.executable, "-m", "pbcal", *map(str, argv)], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("case", ["observations", "ground", "locate", "locate-points", "measure", "report"])
+def test_fifo_input_is_refused(simulated_job, tmp_path, case):
+    """A FIFO given as an observation or ground file, locate's product or points file, measure's
+    chip list, or planted in a result folder: refused by name before open() can block, exit 2
+    (before: pbcal blocked for ever in open())."""
+    folder = simulated_job.copy("prism", tmp_path / "prism", solved=True)
+    fifo = folder / "fifo.csv"
+    os.mkfifo(fifo)
+    job = folder / "job.toml"
+    if case in ("observations", "ground"):
+        text = job.read_text()
+        name = next(n for n in ('"observations.csv"', '"ground.csv"') if case in n)
+        assert name in text
+        job.write_text(text.replace(name, '"fifo.csv"'))
+        argv = ["run", job, "--no-history", "-q"]
+    elif case == "report":
+        (folder / "result" / "residuals.csv").unlink()
+        os.mkfifo(folder / "result" / "residuals.csv")
+        fifo = folder / "result" / "residuals.csv"
+        argv = ["report", folder / "result"]
+    else:
+        argv = {"locate": ["locate", fifo, "--column", 1, "--line", 1, "--height", 0],
+                "locate-points": ["locate", folder / "result", "--image", "nadir", "--points", fifo, "-o",
+                                  tmp_path / "out.csv"],
+                "measure": ["measure", fifo, "-o", tmp_path / "obs.csv"]}[case]
+    r = pbcal(argv, tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.endswith(f"{fifo}: is a FIFO (named pipe), not a regular file; pbcal reads its inputs from "
+                             f"regular files only\n") and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_open_input_refuses_devices_and_reads_files(tmp_path):
+    from pbcal.scenarios.inputs import NotRegularFile, open_input
+    with pytest.raises(NotRegularFile, match="/dev/null: is a character device"):
+        open_input("/dev/null")
+    with pytest.raises(IsADirectoryError):
+        open_input(tmp_path)
+    (tmp_path / "a.txt").write_text("x")
+    os.symlink(tmp_path / "a.txt", tmp_path / "link")
+    with open_input(tmp_path / "link", "r", encoding="utf-8") as f:
+        assert f.read() == "x"

@@ -60,6 +60,7 @@ from pbcal import __version__
 
 from pbcal.scenarios.atomic import atomic_write_bytes, atomic_write_text
 from pbcal.scenarios.files import csv_text
+from pbcal.scenarios.inputs import open_input
 from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
@@ -265,7 +266,7 @@ def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0)
     fewer than `min_rows` rows -- is a ValueError naming the file (and line)."""
     name = os.path.basename(path)
     try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
+        with open_input(path, "r", newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
             header = reader.fieldnames or []
             rows = [(reader.line_num, r) for r in reader]

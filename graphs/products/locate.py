@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
+from pbcal.scenarios.inputs import open_input
 from pbcal.scenarios.readers import read_product
 from pbcal.scenarios.rpc import read_dimap_global_rfm, read_rpb
 
@@ -136,7 +137,7 @@ def _result_images(folder: str) -> list[str]:
 
 def _head(path: str, limit: int = 4_000_000) -> bytes:
     """The first `limit` bytes of a file (enough to see what an XML document holds)."""
-    with open(path, "rb") as fh:
+    with open_input(path, "rb") as fh:
         return fh.read(limit)
 
 
@@ -153,7 +154,7 @@ def open_product(path: str, image: str | None = None) -> Product:
             raise ValueError(f"{path}: --image needs a result folder of pbcal run, not a file")
         return open_solved(path, image)
     try:
-        with open(path, "rb") as fh:
+        with open_input(path, "rb") as fh:
             head = fh.read(512).lstrip()
     except OSError as e:
         raise ValueError(f"{path}: cannot read ({e.strerror})") from None
@@ -306,7 +307,7 @@ def read_points(path: str) -> tuple[str, list[Point], list[tuple[int, str]]]:
     numbers, a height within HEIGHT_RANGE and a latitude within +-90 deg. A file without
     either header is a ValueError."""
     try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
+        with open_input(path, "r", newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
             header = reader.fieldnames or []
             raw = [(reader.line_num, r) for r in reader]
