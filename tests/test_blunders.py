@@ -32,6 +32,7 @@ from pbcal.graphs.experiments.jitter_runs import PRIOR_SIGMA_PX, jitter_adjustme
 from pbcal.graphs.experiments.simulate import SIMULATED_JOBS
 from pbcal.graphs.output.blunders import CRITICAL_W, blunder_entries, residual_rows
 from pbcal.graphs.output.result_folder import REQUIRED_COLUMNS, read_csv
+from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.jitter import IFOV, simulate_jitter_scene, sinusoid
 from pbcal.scenarios.multispectral import simulate_band_field
 from pbcal.scenarios.triplet import simulate_triplet_strip
@@ -231,6 +232,7 @@ def test_residuals_of_earlier_versions_are_read_under_the_new_names(blunder_runs
     for k in ("blunder_test", "suspect_observations"):
         del doc[k]
     (folder / "results.json").write_text(json.dumps(doc))
+    refresh_manifest(str(folder), ["results.json", "residuals.csv"])     # as the earlier version wrote them
     old = read_csv(str(folder / "residuals.csv"), REQUIRED_COLUMNS)
     assert [(r["v_line_px"], r["v_column_px"]) for r in old] == [(r["v_line_px"], r["v_column_px"]) for r in new]
     assert main(["report", str(folder), "-q"]) == 0

@@ -10,6 +10,7 @@ import pytest
 
 from pbcal.graphs.adjustment.keys import Label, block_label, interior_key, parameter_label, parse_label
 from pbcal.graphs.cli import main
+from pbcal.scenarios.manifest import refresh_manifest
 
 AWKWARD = ["img.1", "cam.a [1]", "a]b", "[x]", "a.b]c[d", " spaced  id ", "", "pass0"]
 
@@ -150,6 +151,7 @@ def test_result_folders_of_earlier_versions_stay_readable(simulated_job, tmp_pat
         for k in ("kind", "owner", "ccd", "band"):
             del e[k]
     (d / "results.json").write_text(json.dumps(doc))
+    refresh_manifest(str(d), ["results.json"])               # as the earlier version wrote it
     est = read_results(str(d))["estimates"]
     assert {k: est["interior[nadir].df"][k] for k in ("kind", "owner", "ccd", "band")} == {
         "kind": "interior", "owner": "nadir", "ccd": None, "band": None}

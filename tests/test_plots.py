@@ -17,7 +17,7 @@ from pbcal.graphs.cli import main
 from pbcal.graphs.output.figures import plt
 from pbcal.graphs.output.plots import HEATMAP_MAX, convergence, correlation_heatmap, residual_vectors
 from pbcal.graphs.output.result_folder import load_result_folder
-from pbcal.scenarios.manifest import read_manifest, verify_manifest
+from pbcal.scenarios.manifest import read_manifest, refresh_manifest, verify_manifest
 
 PLOT_FILES = ["checkpoints.png", "convergence.png", "correlation.png", "residual_distribution.png", "residuals.png"]
 
@@ -128,5 +128,6 @@ def test_initial_cost_in_results_and_report_and_old_folders_render(strip, tmp_pa
     shutil.copytree(strip, old)
     del doc["initial_error"]                                   # a folder of an earlier version
     (old / "results.json").write_text(json.dumps(doc))
+    refresh_manifest(str(old), ["results.json"])               # as the earlier version wrote it
     assert main(["report", str(old), "-q"]) == 0
     assert "cost 0.5 v'Pv" not in (old / "report.md").read_text() and (old / "convergence.png").exists()

@@ -67,6 +67,7 @@ from pbcal.scenarios.outputs import atomic_folder
 from .blunders import (EARLIER_NAMES, REJECTED_COLUMNS, REQUIRED_COLUMNS, RESIDUAL_COLUMNS, TEXT_COLUMNS,
                        blunder_entries, rejected_rows, residual_rows)
 from .jitter_report import check_jitter, jitter_entries
+from .result_checks import check_statistics, check_unedited
 from .significance_report import significance_entries, significance_flags
 from .job_report import report_html, report_markdown
 from .plots import figures
@@ -436,8 +437,11 @@ def _allows_bool(kind: object) -> bool:
 def render_reports(folder: str) -> None:
     """(Re-)write report.md, report.html and the plots' PNG files (graphs.output.plots.figures)
     of a result folder from its files, each atomically, and their entries in its manifest
-    when it has one."""
+    when it has one. Edited results or inconsistent statistics are refused first, nothing
+    written (graphs.output.result_checks)."""
     doc, res, cps = load_result_folder(folder)
+    check_unedited(folder)
+    check_statistics(os.path.join(folder, "results.json"), doc)
     plots = figures(doc, res, cps)
     md, html = report_markdown(doc), report_html(doc, plots)      # all rendered before any file is replaced
     atomic_write_text(os.path.join(folder, "report.md"), md)
