@@ -208,3 +208,60 @@ def test_open_input_refuses_devices_and_reads_files(tmp_path):
     os.symlink(tmp_path / "a.txt", tmp_path / "link")
     with open_input(tmp_path / "link", "r", encoding="utf-8") as f:
         assert f.read() == "x"
+
+
+# ---------------------------------------------------------------------------- item 7
+
+@pytest.fixture
+def prism_result(simulated_job, tmp_path):
+    return simulated_job.copy("prism", tmp_path / "prism", solved=True) / "result"
+
+
+def edit_results(folder, change):
+    doc = json.loads((folder / "results.json").read_text())
+    change(doc, doc["statistics"])
+    (folder / "results.json").write_text(json.dumps(doc))
+
+
+def test_report_refuses_results_edited_since_pbcal_wrote_them(prism_result, capsys):
+    """results.json with sigma0_sq = NaN in a folder whose manifest holds the sha256 pbcal
+    wrote: refused, nothing rendered, the manifest left as it was (before: rendered beside
+    "chi-square test | pass", and the manifest refreshed over the edited file)."""
+    manifest, report = (prism_result / ".pbcal-manifest.json").read_bytes(), (prism_result / "report.md").read_bytes()
+    edit_results(prism_result, lambda d, st: st.update(sigma0_sq=float("nan")))
+    code, _, err = run(["report", prism_result, "-q"], capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert f"{prism_result / 'results.json'}: edited or damaged since pbcal wrote it" in err
+    assert (prism_result / ".pbcal-manifest.json").read_bytes() == manifest
+    assert (prism_result / "report.md").read_bytes() == report
+
+
+def scale_vtpv(d, st):
+    """v'Pv, sigma0^2 and sigma0 scaled together (consistent), the verdict left at pass."""
+    st.update(vtpv=st["vtpv"] * 100, sigma0_sq=st["sigma0_sq"] * 100, sigma0=st["sigma0"] * 10)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda d, st: st.update(sigma0_sq=float("nan")), "statistics.sigma0_sq is nan, not a finite number"),
+    (lambda d, st: st.update(sigma0_sq=float("inf")), "statistics.sigma0_sq is inf, not a finite number"),
+    (lambda d, st: st.update(sigma0_sq=123.0), "inconsistent: statistics.sigma0_sq is 123.0 but vtpv / redundancy"),
+    (lambda d, st: st.update(chi2_band_95=[1.0, 2.0]), "inconsistent: statistics.chi2_band_95[0] is 1.0"),
+    (scale_vtpv, "inconsistent: statistics.chi2_pass is true but vtpv"),
+    (lambda d, st: d.update(covariance_unscaled=d["covariance_unscaled"][:-1]),
+     "inconsistent: covariance_unscaled has shape"),
+])
+def test_report_refuses_inconsistent_statistics(prism_result, capsys, change, message):
+    """Without a manifest to compare with, the statistics are checked against each other:
+    each damage is refused naming results.json and the key (before: all rendered)."""
+    (prism_result / ".pbcal-manifest.json").unlink()
+    report = (prism_result / "report.md").read_bytes()
+    edit_results(prism_result, change)
+    code, _, err = run(["report", prism_result, "-q"], capsys)
+    assert code == 2 and err.count("\n") == 1 and f"{prism_result / 'results.json'}: " in err and message in err, err
+    assert (prism_result / "report.md").read_bytes() == report
+
+
+def test_report_renders_untouched_results(prism_result, capsys):
+    edit_results(prism_result, lambda d, st: None)            # the same content, rewritten: no longer pbcal's bytes
+    (prism_result / ".pbcal-manifest.json").unlink()
+    assert run(["report", prism_result, "-q"], capsys)[0] == 0
