@@ -146,12 +146,14 @@ def test_priors_come_from_the_history_given_on_the_command_line(first, tmp_path,
 
 def test_database_precedence(first, tmp_path, monkeypatch):
     """--history, then the job's [priors] / [history] database, then $PBCAL_HISTORY, then the
-    default; priors and record use the same one."""
+    default; priors and record use the same one. --history and a [priors] database that are
+    not the same file are refused, naming both (issue 24, item 6; before: --history won)."""
     job = with_priors(first, tmp_path, 'database = "b.sqlite"\n')         # relative to the job's folder
     a = copy_db(first, job.parent, "a.sqlite")
     b = copy_db(first, job.parent, "b.sqlite")
-    assert load_job(job, history=str(a)).priors["database"] == str(a)
-    assert load_job(job, history=str(a)).history["database"] == str(a)
+    with pytest.raises(JobError, match=f"priors.database: {b} is not the run's history database {a} \\(--history\\)"):
+        load_job(job, history=str(a))
+    assert load_job(job, history=str(b)).priors["database"] == load_job(job, history=str(b)).history["database"] == str(b)
     loaded = load_job(job)
     assert loaded.priors["database"] == loaded.history["database"] == str(b)
     text = job.read_text().replace('database = "b.sqlite"\n', "")

@@ -151,7 +151,7 @@ CASES = {
                                   ["images[0].platform: unknown platform model 'K1'; calibration (orbit-attitude) "
                                    "models: OA-P, OA-K, OA-J2"]),
     "calibration-priors-empty-history": ("calibration", "job.toml",
-                                         append('\n[priors]\nfrom_history = "latest"\ndatabase = "none.sqlite"\n'),
+                                         append('\n[priors]\nfrom_history = "latest"\ndatabase = "../h.sqlite"\n'),   # = --history
                                          ["priors.from_history: no calibration history at"]),
     "calibration-bad-priors": ("calibration", "job.toml", append('\n[priors]\nfrom_history = "first"\n'),
                                ["priors.from_history: must be \"latest\" or a run id, got 'first'"]),
