@@ -29,7 +29,8 @@ Signals: Ctrl-C (SIGINT, KeyboardInterrupt) and SIGTERM (a handler installed for
 raises Terminated) unwind the command the same way: its output lock, temporary folder and
 pending history row are removed (the context managers of scenarios.outputs and
 history.store.write_and_record), then one line `pbcal: interrupted (SIGINT|SIGTERM) ...`,
-exit code 130 (128 + 2) or 143 (128 + 15). A second signal during that clean-up is ignored.
+exit code 130 (128 + 2) or 143 (128 + 15). After a SIGTERM, further SIGINT and SIGTERM are
+ignored until the clean-up is done.
 
 Exit codes: 0 success, 2 bad input (a job, a file, an argument, an unwritable output, an
 output pbcal will not replace; the message names the file, the key or line and the problem;
@@ -96,7 +97,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     raised (module docstring: 2 bad input, 3 solve failed, 4 internal error, 130 SIGINT,
     143 SIGTERM)."""
     args = parse_args(argv)
-    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    previous = {s: h for s in (signal.SIGTERM, signal.SIGINT) if (h := signal.getsignal(s)) is not None}
     try:
         signal.signal(signal.SIGTERM, _terminate)
     except ValueError:                                  # not the main thread: signals stay as they are
@@ -126,7 +127,8 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_INPUT
     except Exception as exc:
         if _out_of_memory(exc):
-            print(f"pbcal: error: out of memory ({type(exc).__name__}: {_one_line(exc) or 'no detail'}); "
+            detail = f": {_one_line(exc)}" if str(exc) else ""
+            print(f"pbcal: error: out of memory ({type(exc).__name__}{detail}); "
                   f"free memory or raise the limit (ulimit -v) and run it again; nothing was written",
                   file=sys.stderr)
             return EXIT_INPUT
