@@ -184,6 +184,7 @@ def _long_integer(text: str) -> tuple[str | None, str]:
     digits = m.group().replace("_", "")
     return (f"line {text.count(chr(10), 0, m.start()) + 1}",
             f"an integer of {len(digits)} digits; pbcal reads integers of at most {limit} digits")
+TOO_DEEP = "arrays or tables nested too deeply to be read (hundreds of levels)"
 
 
 def parse_document(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]:
@@ -209,6 +210,8 @@ def parse_document(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]
             raise JobError(path, f"line {exc.lineno}", f"not valid JSON: {exc.msg}") from None
         except ValueError as exc:                       # _no_duplicate_keys
             raise JobError(path, None, f"not valid JSON: {exc}") from None
+        except RecursionError:
+            raise JobError(path, None, f"not a job: {TOO_DEEP}") from None
     else:
         try:
             doc = tomllib.loads(raw.decode("utf-8-sig"))
@@ -218,6 +221,8 @@ def parse_document(path: str | os.PathLike[str]) -> tuple[dict[str, Any], bytes]
             raise JobError(path, None, f"not valid TOML: {exc}") from None
         except ValueError:                              # an integer longer than Python converts
             raise JobError(path, *_long_integer(raw.decode("utf-8-sig"))) from None
+        except RecursionError:
+            raise JobError(path, None, f"not a job: {TOO_DEEP}") from None
     if not isinstance(doc, dict):
         raise JobError(path, None, "the job must be a table (a JSON object)")
     return doc, raw

@@ -60,12 +60,14 @@ from pbcal import __version__
 
 from pbcal.scenarios.atomic import atomic_write_bytes, atomic_write_text
 from pbcal.scenarios.files import checked_header, csv_text
+from pbcal.scenarios.inputs import open_input
 from pbcal.scenarios.manifest import refresh_manifest
 from pbcal.scenarios.outputs import atomic_folder
 
 from .blunders import (EARLIER_NAMES, REJECTED_COLUMNS, REQUIRED_COLUMNS, RESIDUAL_COLUMNS, TEXT_COLUMNS,
                        blunder_entries, rejected_rows, residual_rows)
 from .jitter_report import check_jitter, jitter_entries
+from .result_checks import check_statistics, check_unedited
 from .significance_report import significance_entries, significance_flags
 from .job_report import report_html, report_markdown
 from .plots import figures
@@ -265,7 +267,7 @@ def read_csv(path: str, columns: Sequence[str] | None = None, min_rows: int = 0)
     fewer than `min_rows` rows -- is a ValueError naming the file (and line)."""
     name = os.path.basename(path)
     try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
+        with open_input(path, "r", newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
             header = checked_header(path, reader.fieldnames or [])
             rows = [(reader.line_num, r) for r in reader]
@@ -344,6 +346,9 @@ def read_results(folder: str) -> dict[str, Any]:
             doc = json.load(f)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: cannot read the result file: damaged, not a results document ({exc})") from None
+    except RecursionError:
+        raise ValueError(f"{path}: cannot read the result file: damaged, not a results document (arrays or "
+                         f"objects nested too deeply to be read)") from None
     _identity_of_earlier_versions(path, doc)
     _check_results(path, doc)
     return doc
@@ -432,8 +437,11 @@ def _allows_bool(kind: object) -> bool:
 def render_reports(folder: str) -> None:
     """(Re-)write report.md, report.html and the plots' PNG files (graphs.output.plots.figures)
     of a result folder from its files, each atomically, and their entries in its manifest
-    when it has one."""
+    when it has one. Edited results or inconsistent statistics are refused first, nothing
+    written (graphs.output.result_checks)."""
     doc, res, cps = load_result_folder(folder)
+    check_unedited(folder)
+    check_statistics(os.path.join(folder, "results.json"), doc)
     plots = figures(doc, res, cps)
     md, html = report_markdown(doc), report_html(doc, plots)      # all rendered before any file is replaced
     atomic_write_text(os.path.join(folder, "report.md"), md)

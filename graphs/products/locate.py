@@ -40,6 +40,7 @@ import numpy.typing as npt
 
 from pbcal.factors.frames import ecef_to_geodetic, geodetic_to_ecef
 from pbcal.scenarios.files import checked_header
+from pbcal.scenarios.inputs import open_input
 from pbcal.scenarios.readers import read_product
 from pbcal.scenarios.rpc import read_dimap_global_rfm, read_rpb
 
@@ -130,14 +131,14 @@ def _result_images(folder: str) -> list[str]:
     try:
         with open(os.path.join(folder, "results.json"), encoding="utf-8") as f:
             images = json.load(f)["run"]["images"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
         return []
     return [str(i) for i in images] if isinstance(images, list) else []
 
 
 def _head(path: str, limit: int = 4_000_000) -> bytes:
     """The first `limit` bytes of a file (enough to see what an XML document holds)."""
-    with open(path, "rb") as fh:
+    with open_input(path, "rb") as fh:
         return fh.read(limit)
 
 
@@ -154,7 +155,7 @@ def open_product(path: str, image: str | None = None) -> Product:
             raise ValueError(f"{path}: --image needs a result folder of pbcal run, not a file")
         return open_solved(path, image)
     try:
-        with open(path, "rb") as fh:
+        with open_input(path, "rb") as fh:
             head = fh.read(512).lstrip()
     except OSError as e:
         raise ValueError(f"{path}: cannot read ({e.strerror})") from None
@@ -307,7 +308,7 @@ def read_points(path: str) -> tuple[str, list[Point], list[tuple[int, str]]]:
     numbers, a height within HEIGHT_RANGE and a latitude within +-90 deg. A file without
     either header is a ValueError."""
     try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
+        with open_input(path, "r", newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
             header = checked_header(path, reader.fieldnames or [])
             raw = [(reader.line_num, r) for r in reader]
