@@ -14,6 +14,7 @@ from pbcal import __version__
 from .atomic import atomic_write_text
 
 MANIFEST = ".pbcal-manifest.json"
+PARTIAL = ".pbcal-partial"          # marks a temporary folder of scenarios.outputs; never in a manifest
 MANIFEST_FORMAT = 1
 
 
@@ -31,7 +32,7 @@ def manifest_entries(folder, names=None):
     if names is None:
         names = [os.path.relpath(os.path.join(root, f), folder).replace(os.sep, "/")
                  for root, _, files in os.walk(folder) for f in files]
-        names = sorted(n for n in names if n != MANIFEST)
+        names = sorted(n for n in names if n not in (MANIFEST, PARTIAL))
     return {n: {"size": os.path.getsize(os.path.join(folder, n)), "sha256": _sha256(os.path.join(folder, n))}
             for n in names}
 
@@ -71,14 +72,21 @@ def verify_manifest(folder):
     doc = read_manifest(folder)
     if doc is None:
         return [f"no valid {MANIFEST}"]
-    problems = []
-    for name, e in doc["files"].items():
+    missing = [name for name in doc["files"] if not os.path.isfile(os.path.join(folder, name))]
+    return [f"{name} missing" for name in missing] + [f"{name} differs from the manifest"
+                                                      for name in edited_files(folder, doc)]
+
+
+def edited_files(folder, doc=None):
+    """The files of `folder`'s manifest (`doc`, read if not given) that are there with another
+    size or sha256 than pbcal wrote: edited since (none without a valid manifest)."""
+    doc = read_manifest(folder) if doc is None else doc
+    out = []
+    for name, e in (doc or {"files": {}})["files"].items():
         path = os.path.join(folder, name)
-        if not os.path.isfile(path):
-            problems.append(f"{name} missing")
-        elif os.path.getsize(path) != e.get("size") or _sha256(path) != e.get("sha256"):
-            problems.append(f"{name} differs from the manifest")
-    return problems
+        if os.path.isfile(path) and (os.path.getsize(path) != e.get("size") or _sha256(path) != e.get("sha256")):
+            out.append(name)
+    return out
 
 
 def refresh_manifest(folder, names):

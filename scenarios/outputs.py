@@ -7,15 +7,18 @@ i.e. the command that wrote it, run, simulate or experiments; the pbcal version,
 date and every file with its size and sha256) and then swapped into place in one atomic
 step (Linux ``renameat2(RENAME_EXCHANGE)``; elsewhere the old folder is first moved into
 ``.NAME.old-XXXXXXXX``). A folder therefore either holds pbcal's complete output with its
-manifest or holds what it held before.
+manifest or holds what it held before. Both temporary folders carry pbcal's marker file
+(``.pbcal-partial``, removed from the new folder after its manifest is written): a folder of
+that name without the marker, or without a manifest, is not pbcal's and is never touched.
 
 What may be replaced (`check_replaceable`), checked before any work and again just before
 the swap; every refusal is an `OutputRefused` (a ValueError) naming the path and the reason,
 and nothing is touched:
 - a missing path or an empty folder: always;
 - a folder of the same kind whose manifest accounts for every file in it (pbcal's own
-  leftovers of interrupted runs count as listed): only with ``force``; the content of the
-  listed files does not matter;
+  leftovers of interrupted runs count as listed): only with ``force``, and a listed file whose
+  size or sha256 differs from the manifest (the user edited it since pbcal wrote it) only
+  with ``force`` of 2 or more (``--force --force``);
 - never: a file, a symbolic link, a folder without a manifest, of another kind, or holding
   any other file (a pbcal folder of its own nested inside included: `simulate --force` does
   not delete the results of the job), the root folder, the home folder or the current
@@ -24,9 +27,12 @@ and nothing is touched:
 
 One writer at a time (`reserve_output`): an exclusive ``flock`` on ``.NAME.lock`` next to
 the target is taken before the work starts and held until the new folder is in place; a
-second process asking for the same target gets `OutputBusy` at once. Holding the lock, the
-leftovers of killed runs (``.NAME.tmp-*``, ``.NAME.old-*``) are removed and reported; a
-previous folder that a killed run had moved aside but not yet replaced is put back first.
+second process asking for the same target gets `OutputBusy` at once. A lock file is born
+holding ``pbcal PID`` (created by a hard link, never empty); any other file of that name is not
+pbcal's and the target is refused. Holding the lock, the leftovers of killed runs of this
+target only (``.NAME.tmp-*``, ``.NAME.old-*`` carrying pbcal's marker) are removed and
+reported; a previous folder that a killed run had moved aside but not yet replaced is put
+back first. Nothing of another name in the parent folder is touched.
 Files are not fsync'ed: the guarantees hold for killed processes, not for power loss.
 """
 
@@ -42,7 +48,7 @@ import tempfile
 import time
 
 from .atomic import _umask, atomic_create_text, atomic_write_text
-from .manifest import MANIFEST, read_manifest, write_manifest
+from .manifest import MANIFEST, PARTIAL, edited_files, read_manifest, write_manifest
 
 _RANDOM = r"[a-z0-9_]{8}"                       # tempfile's random part
 _LEFTOVER = re.compile(rf"^\.(?P<name>.+)\.(?P<kind>tmp|old)-{_RANDOM}$")   # a folder's temporary / old copy
@@ -67,12 +73,31 @@ class OutputBusy(OutputRefused):
 # ---------------------------------------------------------------------------- what may be replaced
 
 def _is_pbcal_lock(path):
-    """`path` is a lock file as pbcal writes it (empty if its writer was killed at once)."""
+    """`path` is a regular file holding ``pbcal PID``, a lock file as pbcal writes it."""
+    if os.path.islink(path):
+        return False
     try:
         with open(path, "rb") as f:
-            return f.read(len(_LOCK_TEXT)) in (b"", _LOCK_TEXT)
+            return f.read(len(_LOCK_TEXT)) == _LOCK_TEXT
     except OSError:
         return False
+
+
+def _is_leftover(path):
+    """`path` (named ``.NAME.tmp-*`` or ``.NAME.old-*``) is a temporary folder pbcal made: a
+    real folder holding pbcal's marker, or (a new folder killed just before its rename) a
+    valid manifest."""
+    if os.path.islink(path) or not os.path.isdir(path):
+        return False
+    return os.path.isfile(os.path.join(path, PARTIAL)) or read_manifest(path) is not None
+
+
+def _temporary_folder(parent, name, kind):
+    """A new ``.NAME.KIND-XXXXXXXX`` folder in `parent` (KIND tmp or old) holding pbcal's marker."""
+    path = tempfile.mkdtemp(dir=parent, prefix=f".{name}.{kind}-")
+    with open(os.path.join(path, PARTIAL), "w", encoding="utf-8") as f:
+        f.write("a temporary folder of pbcal; removed by its next run\n")
+    return path
 
 
 def _is_locked(path):
@@ -108,9 +133,10 @@ def _foreign(folder, listed, prefix=""):
                 f, b = _foreign(e.path, listed, rel + "/")
             elif (nested := read_manifest(e.path)) is not None:       # pbcal's, but not this folder's
                 f, b = [f"{rel}/, a pbcal {nested.get('kind')} folder"], []
-            elif (m := _LEFTOVER.match(e.name)) and m["kind"] == "old" and os.path.isdir(f"{e.path}/previous"):
+            elif (m := _LEFTOVER.match(e.name)) and _is_leftover(e.path) and m["kind"] == "old" and \
+                    os.path.isdir(f"{e.path}/previous"):
                 f, b = [f"{rel}/, a folder an interrupted run moved aside"], []     # put back by a run of it
-            elif m:                                        # a killed run's partial copy: pbcal's own
+            elif m and _is_leftover(e.path):               # a killed run's partial copy: pbcal's own
                 f, b = [], []
             else:
                 f, b = [rel + "/"], []
@@ -176,6 +202,11 @@ def check_replaceable(folder, kind, force=False, protect=()):
                             f"({', '.join(foreign[:3])}{more}); not replaced: move them out or choose another folder")
     if not force:
         raise OutputRefused(path, "exists (use --force to replace it)")
+    edited = edited_files(path)
+    if edited and force < 2:
+        more = f" and {len(edited) - 3} more" if len(edited) > 3 else ""
+        raise OutputRefused(path, f"{', '.join(edited[:3])}{more} changed since pbcal wrote it (its sha256 differs from "
+                            f"{MANIFEST}); not replaced: give --force twice to replace it anyway")
 
 
 # ---------------------------------------------------------------------------- one writer at a time
@@ -189,7 +220,14 @@ def _take_lock(lock_path, path, patience=10):
     keeps it for `patience` tries 50 ms apart (brief probes by other pbcal processes, see
     _is_locked, do not count as a writer)."""
     for attempt in range(max(patience, 1) + 20):
-        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+        with contextlib.suppress(FileExistsError):      # born holding pbcal PID: never an empty lock file
+            atomic_create_text(lock_path, f"{_LOCK_TEXT.decode()}{os.getpid()}\n")
+        try:
+            fd = os.open(lock_path, os.O_RDWR | os.O_NOFOLLOW)
+        except FileNotFoundError:                       # its last holder unlinked it meanwhile
+            continue
+        except OSError:
+            raise OutputRefused(path, f"{lock_path} exists and is not a pbcal lock file; not touched") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -220,14 +258,16 @@ def _drop_lock(lock_path, fd):
     os.close(fd)
 
 
-def _clean_target(parent, name, notice):
-    """With the lock of target `name` held: put back a folder a killed run had moved aside
-    (True then), remove the other leftovers, reporting each."""
+def clean_leftovers(parent, name, notice=_notice):
+    """With the lock of target `name` in `parent` held: put back a folder a killed run had
+    moved aside (True then), remove the other leftovers of that target (``.NAME.tmp-*``,
+    ``.NAME.old-*`` carrying pbcal's marker, see _is_leftover), reporting each. Nothing else
+    in `parent` is touched: another target's leftovers are cleaned by a run writing it."""
     target = os.path.join(parent, name)
     found = []
     for e in os.scandir(parent):
         m = _LEFTOVER.match(e.name)
-        if m and m["name"] == name and e.is_dir(follow_symlinks=False):
+        if m and m["name"] == name and _is_leftover(e.path):
             found.append((e.stat(follow_symlinks=False).st_mtime, e.path, m["kind"]))
     restored = False
     for _, path, kind in sorted(found, reverse=True):
@@ -239,32 +279,6 @@ def _clean_target(parent, name, notice):
     for _, path, _ in sorted(found):
         shutil.rmtree(path, ignore_errors=True)
         notice(f"note: removed {path}, left by an interrupted run")
-    return restored
-
-
-def clean_leftovers(parent, own=None, notice=_notice):
-    """Clean up after killed runs in `parent`: for the target `own` (whose lock the caller
-    holds) and for every other target whose lock no live process holds, see _clean_target;
-    stale lock files of other targets are removed too. Returns whether `own` was restored."""
-    names = set()
-    for e in os.scandir(parent):
-        m = _LEFTOVER.match(e.name) if e.is_dir(follow_symlinks=False) else _LOCK.match(e.name)
-        if m and (m.re is _LEFTOVER or _is_pbcal_lock(e.path)):
-            names.add(m["name"])
-    restored = False
-    for name in sorted(names):
-        if name == own:
-            restored = _clean_target(parent, name, notice)
-            continue
-        lock_path = os.path.join(parent, f".{name}.lock")
-        try:
-            fd = _take_lock(lock_path, os.path.join(parent, name), patience=1)
-        except OutputBusy:
-            continue                # a live writer: its temporary folder is not a leftover
-        try:
-            _clean_target(parent, name, notice)
-        finally:
-            _drop_lock(lock_path, fd)
     return restored
 
 
@@ -363,7 +377,7 @@ def _replace(tmp, folder):
     elif _exchange(tmp, folder):                # tmp now holds the previous folder
         shutil.rmtree(tmp, ignore_errors=True)
     else:
-        old = tempfile.mkdtemp(dir=os.path.dirname(folder), prefix=f".{os.path.basename(folder)}.old-")
+        old = _temporary_folder(os.path.dirname(folder), os.path.basename(folder), "old")
         os.rename(folder, os.path.join(old, "previous"))
         os.rename(tmp, folder)
         shutil.rmtree(old, ignore_errors=True)
@@ -376,11 +390,12 @@ def atomic_folder(folder, kind, overwrite=False, protect=(), detail=""):
     reserved for the block (see reserve_output; `overwrite` is its force); on an error the
     temporary folder is removed and `folder` is left as it was."""
     with reserve_output(folder, kind, overwrite, protect) as res:
-        tmp = tempfile.mkdtemp(dir=res.parent, prefix=f".{res.name}.tmp-")
+        tmp = _temporary_folder(res.parent, res.name, "tmp")
         try:
             yield tmp
             os.chmod(tmp, 0o777 & ~_umask())
             write_manifest(tmp, res.kind, detail)
+            os.unlink(os.path.join(tmp, PARTIAL))   # the manifest marks it pbcal's from here on
             res.check()             # the user may have put a file into it during the work
             _replace(tmp, res.path)
         except BaseException:
@@ -401,34 +416,50 @@ def _csv_header(path):
         return None
 
 
-def check_csv_output(out, columns, command, force=False, protect=()):
-    """The absolute path of the CSV file `out` that `command` (e.g. "pbcal measure") writes with
-    the header `columns`: refused (OutputRefused) when it is one of the `protect` paths (the
-    command's inputs), its folder does not exist, or it exists and is not replaced: without
-    `force` never, with `force` only a regular file whose header is `columns` (the file that
-    command wrote: pbcal replaces only what it wrote)."""
+def check_file_output(out, command, is_ours, force=False, protect=(), what="it"):
+    """The absolute path of the single file `out` that `command` (e.g. "pbcal measure") writes:
+    refused (OutputRefused) when it is one of the `protect` paths (the command's inputs, compared
+    as real paths) or its folder does not exist; an existing `out` is replaced only with `force`
+    and only when it is a regular file (not a link) that `is_ours(path)` recognises as what
+    `command` writes (`what` says how, for the message): pbcal replaces only what it wrote."""
     path = os.path.abspath(out)
-    if any(os.path.abspath(p) == path for p in protect):
+    if any(p and os.path.realpath(p) == os.path.realpath(path) for p in protect):
         raise OutputRefused(path, "is an input of this command")
     if os.path.lexists(path) and not force:
         raise OutputRefused(path, f"exists (use --force to replace a file {command} wrote)")
-    if os.path.lexists(path) and _csv_header(path) != ",".join(columns) + "\n":
-        raise OutputRefused(path, f"exists and is not a file {command} wrote (its header differs, or it is not a "
+    if os.path.lexists(path) and (os.path.islink(path) or not os.path.isfile(path) or not is_ours(path)):
+        raise OutputRefused(path, f"exists and is not a file {command} wrote ({what} differs, or it is not a "
                             "regular file); pbcal will not replace it")
     if not os.path.isdir(os.path.dirname(path)):
         raise OutputRefused(path, f"its folder {os.path.dirname(path)} does not exist")
     return path
 
 
-def write_csv_output(out, text, columns, command, force=False, protect=()):
-    """Write `text` (a CSV with the header `columns`) to `out` atomically under check_csv_output's
-    rule, checked again just before the write (the file may have appeared meanwhile)."""
-    path = check_csv_output(out, columns, command, force, protect)
+def write_file_output(out, data, command, is_ours, force=False, protect=(), what="it"):
+    """Write `data` (text or bytes) to `out` atomically under check_file_output's rule, checked
+    again just before the write (the file may have appeared meanwhile)."""
+    path = check_file_output(out, command, is_ours, force, protect, what)
     try:
         if os.path.lexists(path):
-            atomic_write_text(path, text)
+            atomic_write_text(path, data)
         else:
-            atomic_create_text(path, text)
+            atomic_create_text(path, data)
     except FileExistsError:
         raise OutputRefused(path, "was created by another process meanwhile; not replaced") from None
     return path
+
+
+def _has_header(columns):
+    line = ",".join(columns) + "\n"
+    return lambda path: _csv_header(path) == line
+
+
+def check_csv_output(out, columns, command, force=False, protect=()):
+    """The absolute path of the CSV file `out` that `command` writes with the header `columns`
+    (check_file_output: with `force` only a file whose header is `columns` is replaced)."""
+    return check_file_output(out, command, _has_header(columns), force, protect, "its header")
+
+
+def write_csv_output(out, text, columns, command, force=False, protect=()):
+    """Write `text` (a CSV with the header `columns`) to `out` (write_file_output)."""
+    return write_file_output(out, text, command, _has_header(columns), force, protect, "its header")

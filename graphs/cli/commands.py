@@ -161,6 +161,13 @@ def cmd_history(args: argparse.Namespace) -> int:
     if not 0 < args.alpha < 1:
         raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
     db = History(args.history)
+    if args.plot:                                   # refused before any work; never the database
+        from pbcal.scenarios.outputs import check_file_output, write_file_output
+        from ..history.plot import history_figure, is_plot_file, plot_format
+        fmt = plot_format(args.plot)
+        rule = ("pbcal history --plot", lambda p: is_plot_file(p, fmt), args.force, [db.path],
+                f"its {fmt.upper()} signature")
+        check_file_output(args.plot, *rule)
     if args.sensor is None or args.list_sensors:
         if args.against is not None or args.plot:
             raise ValueError("--against and --plot need a SENSOR")
@@ -180,9 +187,8 @@ def cmd_history(args: argparse.Namespace) -> int:
     if old is not None:
         rows = compare(old, new, args.alpha)
     if args.plot:
-        from ..history.plot import history_figure
         names = [n for n in new["parameters"]]
-        history_figure(runs, names, args.plot)
+        write_file_output(args.plot, history_figure(runs, names, fmt), *rule)
         _say(args, f"wrote {args.plot}: {len(names)} parameter panel(s) of {args.sensor}, estimate ± 2 sigma "
                    f"(unscaled) over {len(runs)} run(s), in the report's display units")
     if args.json:

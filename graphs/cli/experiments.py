@@ -149,8 +149,12 @@ def cmd_calibration_experiments(args: argparse.Namespace) -> int:
 def cmd_orient(args: argparse.Namespace) -> int:
     """Orient one image of the simulated PRISM scene as a job run: the job that ``pbcal simulate
     prism`` writes, solved by ``pbcal run`` into its result folder; with --out DIR they are kept
-    as DIR/job and DIR/result (each replaced only with --force), otherwise written to a
-    temporary folder. Prints the result folder's report.md (-q silences chatter, not the report)."""
+    as DIR/job and DIR/result, otherwise written to a temporary folder. DIR is a pbcal folder of
+    kind orient under the rules of every output (scenarios.outputs: new or empty, or an orient
+    folder with nothing but what pbcal wrote, replaced with --force; never the current or home
+    folder; locked while written), given its manifest once both are written. Prints the result
+    folder's report.md (-q silences chatter, not the report)."""
+    from pbcal.scenarios.manifest import write_manifest
     from .commands import cmd_run
     from ..experiments.simulate import SIMULATED_JOBS
 
@@ -159,6 +163,8 @@ def cmd_orient(args: argparse.Namespace) -> int:
         raise ValueError(f"--seed must be non-negative, got {args.seed}")
     with tempfile.TemporaryDirectory(prefix="pbcal-orient-") as scratch:
         base = os.path.abspath(args.out) if args.out else scratch
+        if args.out:
+            hold_output(args, base, "orient")       # refused, or locked until the command returns
         folder, result = os.path.join(base, "job"), os.path.join(base, "result")
         hold_output(args, folder, "simulate")
         with atomic_folder(folder, "simulate", args.force, detail=args.scenario) as tmp:
@@ -167,6 +173,8 @@ def cmd_orient(args: argparse.Namespace) -> int:
         cmd_run(argparse.Namespace(job=os.path.join(folder, os.path.relpath(job, tmp)), out=result, force=args.force,
                                    history=None, no_history=True, quiet=args.quiet, verbose=args.verbose,
                                    hold=getattr(args, "hold", None)))
+        if args.out:
+            write_manifest(base, "orient", args.scenario)
         with open(os.path.join(result, "report.md"), encoding="utf-8") as f:
             print(f.read(), end="")
     return 0

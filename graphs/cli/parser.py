@@ -96,8 +96,11 @@ def _seeds(p: argparse.ArgumentParser, default: int, what: str = "number of nois
     p.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
 
 
-def _force(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--force", action="store_true", help="replace an existing output folder that pbcal wrote")
+FORCE_TWICE = " (given twice: even when a file in it changed since pbcal wrote it)"
+
+
+def _force(p: argparse.ArgumentParser, what: str = "an existing output folder that pbcal wrote") -> None:
+    p.add_argument("--force", action="count", default=0, help=f"replace {what}{FORCE_TWICE}")
 
 
 LOCATE: dict[str, Any] = dict(
@@ -153,7 +156,7 @@ def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
                  "files) and record a calibration run in the history.")
     r.add_argument("job", help="job file (.toml or .json)")
     r.add_argument("--out", "-o", metavar="DIR", help="result folder (default: the job's [output] folder)")
-    r.add_argument("--force", action="store_true", help="replace an existing result folder that pbcal wrote")
+    _force(r, "an existing result folder that pbcal wrote")
     r.add_argument("--history", help="history database (default: the job's, $PBCAL_HISTORY or "
                    "$XDG_DATA_HOME/pbcal/history.sqlite)")
     r.add_argument("--no-history", action="store_true", help="do not record this calibration run")
@@ -183,7 +186,7 @@ def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
                    help="prism: 1: 14 GCP + 9 checkpoints (default); 2: 9 GCP + 14 checkpoints")
     s.add_argument("--chips", action="store_true", help="prism-calibration: image chips of the targets (chips/, "
                    "chips.csv) instead of observations; the job reads measured.csv, written by pbcal measure")
-    s.add_argument("--force", action="store_true", help="replace an existing job folder that pbcal wrote")
+    _force(s, "an existing job folder that pbcal wrote")
     _verbosity(s)
 
     a = _command(sub, "analyze", "commands.cmd_analyze",
@@ -201,7 +204,7 @@ def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
                    "without observation files)")
     a.add_argument("--predict", action="store_true", help="with observation files: predict the surveyed points' "
                    "image positions from the metadata instead of using the measured ones")
-    a.add_argument("--force", action="store_true", help="replace an existing analysis folder written by pbcal")
+    _force(a, "an existing analysis folder written by pbcal")
     a.add_argument("--json", action="store_true", help="also print the analysis document (the content of "
                    "analysis.json) to stdout")
     _verbosity(a)
@@ -222,7 +225,9 @@ def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     h.add_argument("--history", help="history database (default $PBCAL_HISTORY or $XDG_DATA_HOME/pbcal/history.sqlite)")
     h.add_argument("--against", type=int, help="run id to compare the latest run with (default: the previous run)")
     h.add_argument("--alpha", type=float, default=0.05, help="family-wise significance level (default 0.05)")
-    h.add_argument("--plot", help="write the parameters over the runs to this PNG file")
+    h.add_argument("--plot", metavar="FILE", help="write the parameters over the runs to FILE, in the format its "
+                   "suffix names (.png, .pdf or .svg; must not exist, unless --force)")
+    h.add_argument("--force", action="store_true", help="with --plot: replace a plot file of that format")
     h.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
