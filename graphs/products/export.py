@@ -35,6 +35,9 @@ atomically (``scenarios.atomic.atomic_write_text``: a temporary file in the same
 renamed over the target); if the second write fails, a first file this export created is
 removed again (one it replaced under --force stays replaced). An existing PREFIX.RPB or PREFIX.XML is refused unless
 ``--force`` (and never replaced if it is not a regular file); PREFIX's folder must exist.
+Never, even with ``--force``: a file the solved model was read from (the job file and every
+file it reads, found from the result folder given: see graphs.products.solved), checked
+first so that no hint to use --force points at an input.
 Every refusal is a ValueError naming the path (exit code 2) and nothing is written.
 """
 
@@ -78,9 +81,11 @@ class Export:
     pixel_origin: float
 
 
-def output_paths(prefix: str | os.PathLike[str], force: bool = False) -> tuple[str, ...]:
-    """(PREFIX.RPB, PREFIX.XML), checked: PREFIX names a file in an existing folder and
-    neither output exists (with `force`: exists only as a regular file)."""
+def output_paths(prefix: str | os.PathLike[str], force: bool = False, inputs: Sequence[str] = ()) -> tuple[str, ...]:
+    """(PREFIX.RPB, PREFIX.XML), checked: PREFIX names a file in an existing folder, neither
+    output is one of the `inputs` (the files the solved model was read from, compared as real
+    paths; refused even with `force`) and neither exists (with `force`: exists only as a
+    regular file)."""
     prefix = os.fspath(prefix)
     if not prefix or prefix.endswith(os.sep) or os.path.basename(prefix) in ("", ".", ".."):
         raise ValueError(f"--rpc {prefix!r}: must be a path prefix ending in a file name (writes PREFIX.RPB, "
@@ -92,7 +97,11 @@ def output_paths(prefix: str | os.PathLike[str], force: bool = False) -> tuple[s
     if not os.path.isdir(folder):
         raise ValueError(f"--rpc {prefix}: the folder {folder} does not exist")
     paths = tuple(prefix + s for s in SUFFIXES)
+    read = {os.path.realpath(f) for f in inputs}
     for p in paths:
+        if os.path.realpath(p) in read:
+            raise ValueError(f"{p}: the solved model was read from this file (an input of the run's job); pbcal never "
+                             f"replaces it: choose another --rpc PREFIX")
         if os.path.islink(p) or (os.path.exists(p) and not os.path.isfile(p)):
             raise ValueError(f"{p}: exists and is not a regular file; pbcal will not replace it")
         if os.path.exists(p) and not force:
@@ -144,12 +153,12 @@ def export_rpc(result_dir: str, image_id: str, prefix: str | os.PathLike[str], h
     """Fit the RPC00B of image `image_id` of the result folder and write PREFIX.RPB and
     PREFIX.XML; returns an Export. `heights`: (h_min, h_max) [m] or None (from the ground
     points, see ground_height_range)."""
-    paths = output_paths(prefix, force)           # refusals before any work
     hr = check_heights(heights) if heights is not None else None
     if not os.path.isdir(result_dir):
         raise ValueError(f"{result_dir}: no such result folder")
     doc = read_results(result_dir)
     solved = solved_image(result_dir, image_id)
+    output_paths(prefix, force, solved.inputs or ())     # refusals before the fit
     if hr is not None:
         source = "--heights"
     else:
@@ -167,11 +176,7 @@ def export_rpc(result_dir: str, image_id: str, prefix: str | os.PathLike[str], h
         raise ValueError(f"{result_dir}: image {image_id}: the RPC fit has non-finite errors over heights "
                          f"{hr[0]:g} .. {hr[1]:g} m (rays that miss the ellipsoid?); give other --heights")
     texts = (format_rpb(rpc, sat_id=_sat_id(doc["run"].get("sensor")), band_id="P"), format_dimap_rfm(rpc))
-    paths = output_paths(prefix, force)           # again, just before writing
-    inputs = {os.path.realpath(f) for f in solved.inputs or ()}
-    clash = [p for p in paths if os.path.realpath(p) in inputs]
-    if clash:
-        raise ValueError(f"{clash[0]}: is an input of the run's job; pbcal never replaces a job's inputs")
+    paths = output_paths(prefix, force, solved.inputs or ())     # again, just before writing
     new = [not os.path.exists(p) for p in paths]
     written = []
     try:

@@ -85,11 +85,13 @@ def solved_images(result_dir: str) -> dict[str, SolvedImage]:
 
 
 def _job_file(result_dir: str, run: Mapping[str, Any]) -> str:
-    """The run's job file: its absolute path when it is there, else the same path relative to
-    the result folder (a job folder moved or copied with its result); the job hash then
-    checks it is the run's job."""
-    for path in (run.get("job_file"), os.path.join(result_dir, str(run.get("job_file_from_result", "")))):
-        if path and os.path.isfile(path):
+    """The run's job file as seen from the result folder given (its path relative to the
+    result folder, so that a job folder copied or moved with its result is read from the copy,
+    never from the original), else its absolute path when the result folder was moved alone;
+    the job hash then checks it is the run's job."""
+    rel = run.get("job_file_from_result")
+    for path in (os.path.join(result_dir, rel) if isinstance(rel, str) and rel else None, run.get("job_file")):
+        if isinstance(path, str) and path and os.path.isfile(path):
             return path
     raise ValueError(f"{result_dir}: the run's job file {run.get('job_file')} is not there any more (nor at "
                      f"{run.get('job_file_from_result')} from the result folder)")
