@@ -15,7 +15,7 @@ import pytest
 
 from pbcal.graphs.cli import main
 from pbcal.scenarios import outputs
-from pbcal.scenarios.manifest import MANIFEST, verify_manifest
+from pbcal.scenarios.manifest import MANIFEST, PARTIAL, verify_manifest
 from pbcal.scenarios.outputs import OutputRefused, atomic_folder
 
 
@@ -105,8 +105,10 @@ def test_force_replaces_a_pbcal_result_folder(job, capsys):
                                    "convergence.png"}
     code, err = pbcal(capsys, "run", "job.toml", "-q")
     refused(code, err, job / "result", "exists (use --force to replace it)")
-    (job / "result" / "report.md").write_text("edited")             # a listed file: pbcal's
-    assert pbcal(capsys, "run", "job.toml", "--force", "-q") == (0, "")
+    (job / "result" / "report.md").write_text("edited")             # a listed file: pbcal's, but edited
+    code, err = pbcal(capsys, "run", "job.toml", "--force", "-q")
+    refused(code, err, job / "result", "report.md changed since pbcal wrote it")
+    assert pbcal(capsys, "run", "job.toml", "--force", "--force", "-q") == (0, "")
     assert verify_manifest(job / "result") == []
     assert sorted(p.name for p in job.iterdir()) == [MANIFEST, "ground.csv", "job.toml", "observations.csv", "result",
                                                      "truth.json"]
@@ -121,8 +123,8 @@ def test_simulate_force_replaces_its_job_folder_but_not_the_results_in_it(job, c
         refused(code, err, job, "holds 1 item(s) pbcal did not write as part of it (result/, a pbcal run folder)")
     assert snapshot(job) == before
     shutil.rmtree(job / "result")
-    (job / "job.toml").write_text("# edited by the user\n")      # a listed file: replaced with --force
-    assert pbcal(capsys, "simulate", "prism", "-o", job, "--force", "--seed", "3", "-q") == (0, "")
+    (job / "job.toml").write_text("# edited by the user\n")      # a listed file: replaced with --force twice
+    assert pbcal(capsys, "simulate", "prism", "-o", job, "--force", "--force", "--seed", "3", "-q") == (0, "")
     assert verify_manifest(job) == [] and "edited" not in (job / "job.toml").read_text()
 
 
@@ -252,7 +254,9 @@ def test_report_keeps_the_manifest_valid(job, capsys):
 # ---------------------------------------------------------------------------- one writer at a time
 
 def hold_lock(path):
-    fd = os.open(path, os.O_RDWR | os.O_CREAT)
+    """Hold `path` as another pbcal process would (a lock file holding pbcal PID)."""
+    path.write_text("pbcal 99999\n")
+    fd = os.open(path, os.O_RDWR)
     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     return fd
 
@@ -289,30 +293,32 @@ def test_concurrent_runs_do_not_both_succeed(job):
 
 # ---------------------------------------------------------------------------- leftovers of killed runs
 
+def leftover(path, *files):
+    """A temporary folder as pbcal makes it (with its marker), holding `files`."""
+    path.mkdir()
+    (path / PARTIAL).write_text("")
+    for f in files:
+        (path / f).parent.mkdir(parents=True, exist_ok=True)
+        (path / f).write_text("partial")
+    return path
+
+
 def test_leftovers_are_removed_and_reported(job, capsys):
-    tmp = job / ".result.tmp-ab12cd34"
-    old = job / ".result.old-zz99yy88"
-    (tmp / "sub").mkdir(parents=True)
-    (tmp / "sub" / "residuals.csv").write_text("partial")
-    old.mkdir()
-    (old / "half-removed.csv").write_text("x")
-    sibling = job / ".r2.tmp-ab12cd34"                        # another target's, its lock is free
-    sibling.mkdir()
+    """The marked leftovers of the target written go; another target's stay for a run of it."""
+    tmp = leftover(job / ".result.tmp-ab12cd34", "sub/residuals.csv")
+    old = leftover(job / ".result.old-zz99yy88", "half-removed.csv")
+    sibling = leftover(job / ".r2.tmp-ab12cd34")              # another target's, its lock is free
     (job / ".r2.lock").write_text("pbcal 12345\n")            # a killed writer's stale lock
-    live = job / ".r3.tmp-ab12cd34"                           # another target's, its writer alive
-    live.mkdir()
     (job / ".tool.lock").write_text("another program's lock")
-    fd = hold_lock(job / ".r3.lock")
-    try:
-        code, err = pbcal(capsys, "run", "job.toml", "-q")
-    finally:
-        os.close(fd)
+    code, err = pbcal(capsys, "run", "job.toml", "-q")
     assert code == 0, err
-    for p in (tmp, old, sibling):
+    for p in (tmp, old):
         assert f"pbcal: note: removed {p}, left by an interrupted run" in err and not p.exists()
-    assert not (job / ".r2.lock").exists()
-    assert live.exists() and (job / ".r3.lock").exists() and str(live) not in err
+    assert sibling.exists() and (job / ".r2.lock").exists() and str(sibling) not in err
     assert (job / ".tool.lock").read_text() == "another program's lock"
+    code, err = pbcal(capsys, "run", "job.toml", "-q", "--out", "r2")
+    assert code == 0 and f"pbcal: note: removed {sibling}" in err and not sibling.exists()
+    assert not (job / ".r2.lock").exists()
 
 
 def test_foreign_lock_file_is_not_touched(job, capsys):
@@ -326,8 +332,7 @@ def test_folder_moved_aside_by_a_killed_run_is_restored(job, capsys):
     """Killed between moving the old folder aside and renaming the new one in place."""
     assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
     before = snapshot(job / "result")
-    old = job / ".result.old-ab12cd34"
-    old.mkdir()
+    old = leftover(job / ".result.old-ab12cd34")
     (job / "result").rename(old / "previous")
     code, err = pbcal(capsys, "run", "job.toml", "-q")
     refused(code, err.splitlines()[-1] + "\n", job / "result", "exists (use --force to replace it)")
@@ -337,7 +342,7 @@ def test_folder_moved_aside_by_a_killed_run_is_restored(job, capsys):
 
 def test_folder_moved_aside_blocks_replacing_its_parent(job, tmp_path, capsys):
     """simulate --force on the job folder does not delete a result a killed run moved aside."""
-    (job / ".result.old-ab12cd34" / "previous").mkdir(parents=True)
+    (leftover(job / ".result.old-ab12cd34") / "previous").mkdir()
     os.chdir(tmp_path)
     code, err = pbcal(capsys, "simulate", "prism", "-o", job, "--force", "-q")
     refused(code, err, job, ".result.old-ab12cd34/, a folder an interrupted run moved aside")
@@ -345,8 +350,7 @@ def test_folder_moved_aside_blocks_replacing_its_parent(job, tmp_path, capsys):
 
 
 def test_leftovers_of_a_live_writer_are_left_alone(job, capsys):
-    tmp = job / ".result.tmp-ab12cd34"
-    tmp.mkdir()
+    tmp = leftover(job / ".result.tmp-ab12cd34")
     fd = hold_lock(job / ".result.lock")
     try:
         code, err = pbcal(capsys, "run", "job.toml", "-q")
