@@ -12,6 +12,7 @@ import pytest
 from scipy import stats
 
 from pbcal.graphs.cli import main
+from pbcal.scenarios.manifest import verify_manifest
 
 REQUIRED = ("view", "distribution", "model", "seed", "n_gcp", "n_check", "chi2", "chi2_critical",
             "rmse_xs_px", "rmse_ys_px", "rmse_XL_m", "rmse_YL_m", "t_XL", "t_YL", "t_critical")
@@ -167,11 +168,13 @@ def test_experiments_several_seeds(experiments):
 
 def test_orient_is_a_job_run_with_the_result_folder_of_run(runs):
     """orient --out DIR keeps the job of `pbcal simulate prism` in DIR/job and the result folder
-    of `pbcal run` in DIR/result (one result format), and prints that folder's report.md."""
+    of `pbcal run` in DIR/result (one result format), DIR a pbcal orient folder (its manifest
+    lists both), and prints that folder's report.md."""
     code, stdout, stderr, folder = runs.get("orient")
     assert code == 0, stderr
     out = folder / "out"
-    assert sorted(p.name for p in out.iterdir()) == ["job", "result"]
+    assert sorted(p.name for p in out.iterdir()) == [".pbcal-manifest.json", "job", "result"]
+    assert verify_manifest(out) == [] and json.loads((out / ".pbcal-manifest.json").read_text())["kind"] == "orient"
     assert sorted(p.name for p in (out / "job").iterdir()) == [".pbcal-manifest.json", "ground.csv", "job.toml",
                                                                "observations.csv", "truth.json"]
     assert sorted(p.name for p in (out / "result").iterdir()) == [

@@ -168,5 +168,5 @@ def test_export_never_replaces_a_job_input(jobs, capsys):
     capsys.readouterr()
     code = main(["export", str(folder / "result"), "--image", "product", "--rpc", str(product.with_suffix("")),
                  "--force", "-q"])
-    assert code == 2 and "never replaces a job's inputs" in capsys.readouterr().err
+    assert code == 2 and "the solved model was read from this file" in capsys.readouterr().err
     assert product.read_bytes() == before

@@ -166,13 +166,11 @@ def cmd_orient(args: argparse.Namespace) -> int:
         if args.out:
             hold_output(args, base, "orient")       # refused, or locked until the command returns
         folder, result = os.path.join(base, "job"), os.path.join(base, "result")
-        hold_output(args, folder, "simulate")
-        with atomic_folder(folder, "simulate", args.force, detail=args.scenario) as tmp:
+        with atomic_folder(folder, "simulate", args.force, detail=args.scenario) as tmp:   # locked while written
             job = SIMULATED_JOBS[args.scenario](tmp, args.seed, view=args.view, model=args.model,
                                                 distribution=args.distribution)
         cmd_run(argparse.Namespace(job=os.path.join(folder, os.path.relpath(job, tmp)), out=result, force=args.force,
-                                   history=None, no_history=True, quiet=args.quiet, verbose=args.verbose,
-                                   hold=getattr(args, "hold", None)))
+                                   history=None, no_history=True, quiet=args.quiet, verbose=args.verbose))
         if args.out:
             write_manifest(base, "orient", args.scenario)
         with open(os.path.join(result, "report.md"), encoding="utf-8") as f:
