@@ -53,7 +53,7 @@ from .manifest import MANIFEST, PARTIAL, edited_files, read_manifest, write_mani
 _RANDOM = r"[a-z0-9_]{8}"                       # tempfile's random part
 _LEFTOVER = re.compile(rf"^\.(?P<name>.+)\.(?P<kind>tmp|old)-{_RANDOM}$")   # a folder's temporary / old copy
 _LOCK = re.compile(r"^\.(?P<name>.+)\.lock$")                                # a folder's lock file
-_TEMP_FILE = re.compile(rf"^\.tmp-{_RANDOM}.+$")                            # atomic_write_text's temporary
+_TEMP_FILE = re.compile(rf"^\.tmp-{_RANDOM}(?P<name>.+)$")                   # atomic_write_text's temporary of NAME
 _LOCK_TEXT = b"pbcal "                                                     # a lock file's content: pbcal PID
 _HELD = {}                                      # real target path -> its _Reservation (this process)
 
@@ -145,8 +145,8 @@ def _foreign(folder, listed, prefix=""):
         elif _LOCK.match(e.name) and e.is_file() and _is_pbcal_lock(e.path):
             if _is_locked(e.path):
                 busy.append(rel)
-        elif not (_TEMP_FILE.match(e.name) and e.is_file()):
-            foreign.append(rel)
+        elif not ((t := _TEMP_FILE.match(e.name)) and e.is_file() and prefix + t["name"] in listed):
+            foreign.append(rel)     # a temporary of a listed file (a killed pbcal report) is pbcal's
     return foreign, busy
 
 
