@@ -483,6 +483,9 @@ def write_rpb(rpc, path, sat_id="XXX", band_id="NA"):
     atomic_write_text(path, format_rpb(rpc, sat_id, band_id), create_folder=False)
 
 
+DIMAP_PROFILE = "PBCAL_RPC00B"      # the METADATA_PROFILE of the DIMAP files pbcal export writes
+
+
 def format_dimap_rfm(rpc):
     """XML with a DIMAP v1 (Pleiades) Geoposition/Rational_Sensor_Model/Global_RFM block:
     Direct_Model F_LON, F_LAT (20 numerator then 20 denominator coefficients of
@@ -506,7 +509,7 @@ def format_dimap_rfm(rpc):
         '<?xml version="1.0" encoding="UTF-8"?>',
         "<PHR_Dimap_Document>",
         "  <Metadata_Identification><METADATA_FORMAT>DIMAP_PHR</METADATA_FORMAT>"
-        "<METADATA_PROFILE>PBCAL_RPC00B</METADATA_PROFILE></Metadata_Identification>",
+        f"<METADATA_PROFILE>{DIMAP_PROFILE}</METADATA_PROFILE></Metadata_Identification>",
         "  <Geoposition><Rational_Sensor_Model><Global_RFM>",
         f"    <Direct_Model><F_LON>{coeffs((ln, ld))}</F_LON><F_LAT>{coeffs((an, ad))}</F_LAT></Direct_Model>",
         f"    <Inverse_Model><F_COL>{coeffs((cn, cd))}</F_COL><F_ROW>{coeffs((rn, rd))}</F_ROW></Inverse_Model>",

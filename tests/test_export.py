@@ -279,11 +279,20 @@ def test_export_refusals(pleiades, tmp_path, capsys):
         assert rc == 2 and message in err, (args, err)
         assert sorted(os.listdir(tmp_path)) == before          # nothing written
     assert (tmp_path / "E.XML").read_text() == "mine"
-    # --force replaces pbcal's (or anyone's) regular files, atomically
+    # --force replaces only an earlier export of pbcal (its DIMAP profile), atomically; never another file
     rc, out, err = _run(["export", result, "--image", "product", "--rpc", tmp_path / "E", "--force", "-q"], capsys)
-    assert rc == 0 and out == "", err
+    assert rc == 2 and "E.XML: exists and is not part of an RPC that pbcal export wrote" in err, err
+    assert (tmp_path / "E.XML").read_text() == "mine" and sorted(os.listdir(tmp_path)) == before
+    os.remove(tmp_path / "E.XML")
+    (tmp_path / "E.RPB").write_text("a vendor's RPB")
+    rc, out, err = _run(["export", result, "--image", "product", "--rpc", tmp_path / "E", "--force", "-q"], capsys)
+    assert rc == 2 and "E.RPB: exists and is not part of an RPC that pbcal export wrote" in err, err
+    os.remove(tmp_path / "E.RPB")
+    for force in ((), ("--force",)):
+        rc, out, err = _run(["export", result, "--image", "product", "--rpc", tmp_path / "E", *force, "-q"], capsys)
+        assert rc == 0 and out == "", err
     assert ET.parse(tmp_path / "E.XML").getroot().tag == "PHR_Dimap_Document"
-    assert sorted(os.listdir(tmp_path)) == sorted(before + ["E.RPB"])
+    assert sorted(os.listdir(tmp_path)) == sorted(set(before) | {"E.RPB", "E.XML"})
 
 
 def test_export_help_and_console_script(pleiades, tmp_path):

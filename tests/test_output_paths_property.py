@@ -257,7 +257,7 @@ PROPERTY = settings(deadline=None, suppress_health_check=[HealthCheck.function_s
 
 @pytest.mark.parametrize("name", QUICK)
 @given(s=st.data())
-@settings(PROPERTY, max_examples=6)
+@settings(PROPERTY, max_examples=10)
 def test_nothing_pbcal_did_not_write_is_touched_quick(name, made, s):
     command = COMMANDS[name]
     check(command, made, s.draw(surroundings(command.folder)))

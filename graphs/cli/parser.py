@@ -292,7 +292,8 @@ def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
                    help="ellipsoidal height range [m] of the RPC (default: the heights of the ground points "
                    f"observed in the image widened by max({HEIGHT_MARGIN[0]:g} m, "
                    f"{HEIGHT_MARGIN[1]:g} x their range))")
-    x.add_argument("--force", action="store_true", help="replace existing PREFIX.RPB / PREFIX.XML")
+    x.add_argument("--force", action="store_true", help="replace the PREFIX.RPB / PREFIX.XML of an earlier pbcal export "
+                   "(never a vendor's, never an input)")
     x.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
 
     m = _command(sub, "measure", "commands.cmd_measure",

@@ -34,7 +34,9 @@ Outputs: both texts are formed before anything is written; each file is written
 atomically (``scenarios.atomic.atomic_write_text``: a temporary file in the same folder
 renamed over the target); if the second write fails, a first file this export created is
 removed again (one it replaced under --force stays replaced). An existing PREFIX.RPB or PREFIX.XML is refused unless
-``--force`` (and never replaced if it is not a regular file); PREFIX's folder must exist.
+``--force``, and replaced then only as the pair of an earlier pbcal export: a regular file, with a
+PREFIX.XML of pbcal's DIMAP profile (scenarios.rpc.DIMAP_PROFILE; a vendor's RPB or XML is never
+replaced); PREFIX's folder must exist.
 Never, even with ``--force``: a file the solved model was read from (the job file and every
 file it reads, found from the result folder given: see graphs.products.solved), checked
 first so that no hint to use --force points at an input.
@@ -53,7 +55,7 @@ import numpy as np
 
 from pbcal.factors.frames import ecef_to_geodetic
 from pbcal.scenarios.atomic import atomic_write_text
-from pbcal.scenarios.rpc import RPC, format_dimap_rfm, format_rpb
+from pbcal.scenarios.rpc import DIMAP_PROFILE, RPC, format_dimap_rfm, format_rpb
 from pbcal.scenarios.rpc_fit import RPCFitError, fit_rpc, rpc_fit_error
 
 from .locate import HEIGHT_RANGE
@@ -102,11 +104,27 @@ def output_paths(prefix: str | os.PathLike[str], force: bool = False, inputs: Se
         if os.path.realpath(p) in read:
             raise ValueError(f"{p}: the solved model was read from this file (an input of the run's job); pbcal never "
                              f"replaces it: choose another --rpc PREFIX")
-        if os.path.islink(p) or (os.path.exists(p) and not os.path.isfile(p)):
+        if os.path.islink(p) or (os.path.lexists(p) and not os.path.isfile(p)):
             raise ValueError(f"{p}: exists and is not a regular file; pbcal will not replace it")
         if os.path.exists(p) and not force:
             raise ValueError(f"{p}: exists; pass --force to replace it")
+    ours = _is_export(paths[1])
+    for p in paths:
+        if os.path.exists(p) and not ours:
+            raise ValueError(f"{p}: exists and is not part of an RPC that pbcal export wrote ({paths[1]} is not a DIMAP "
+                             f"file of profile {DIMAP_PROFILE}); pbcal will not replace it")
     return paths
+
+
+def _is_export(xml: str) -> bool:
+    """`xml` is the DIMAP file of an earlier pbcal export (its METADATA_PROFILE is pbcal's): the
+    pair PREFIX.RPB / PREFIX.XML is then pbcal's to replace (an RPB alone cannot tell)."""
+    try:
+        with open(xml, "rb") as f:
+            head = f.read(512)
+    except OSError:
+        return False
+    return f"<METADATA_PROFILE>{DIMAP_PROFILE}</METADATA_PROFILE>".encode() in head
 
 
 def check_heights(heights: Sequence[float]) -> tuple[float, float]:
