@@ -1,7 +1,8 @@
 """Manifests of the folders pbcal writes as a whole (``.pbcal-manifest.json``): the kind of
-folder (the command that wrote it: run, simulate, analyze, experiments), the pbcal version,
-the UTC date and every file with its size and sha256. scenarios.outputs replaces only a
-folder whose manifest accounts for every file in it.
+folder (the command that wrote it: run, simulate, analyze, experiments, orient), the pbcal
+version, the UTC date and every file with its size and sha256. scenarios.outputs replaces
+only a folder whose manifest accounts for every file in it, and one holding a file edited
+since (`edited_files`: another size or sha256) only when asked twice (--force --force).
 """
 
 import datetime
