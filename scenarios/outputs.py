@@ -8,8 +8,8 @@ date and every file with its size and sha256) and then swapped into place in one
 step (Linux ``renameat2(RENAME_EXCHANGE)``; elsewhere the old folder is first moved into
 ``.NAME.old-XXXXXXXX``). A folder therefore either holds pbcal's complete output with its
 manifest or holds what it held before. Both temporary folders carry pbcal's marker file
-(``.pbcal-partial``, removed from the new folder after its manifest is written): a folder of
-that name without the marker, or without a manifest, is not pbcal's and is never touched.
+(``.pbcal-partial``, removed from the new folder after its manifest is written): a non-empty
+folder of that name without the marker or a manifest is not pbcal's and is never touched.
 
 What may be replaced (`check_replaceable`), checked before any work and again just before
 the swap; every refusal is an `OutputRefused` (a ValueError) naming the path and the reason,
@@ -85,11 +85,28 @@ def _is_pbcal_lock(path):
 
 def _is_leftover(path):
     """`path` (named ``.NAME.tmp-*`` or ``.NAME.old-*``) is a temporary folder pbcal made: a
-    real folder holding pbcal's marker, or (a new folder killed just before its rename) a
-    valid manifest."""
+    real folder holding pbcal's marker, a valid manifest (a new folder killed just before its
+    rename) or nothing (killed before the marker was written: removing it loses nothing)."""
     if os.path.islink(path) or not os.path.isdir(path):
         return False
-    return os.path.isfile(os.path.join(path, PARTIAL)) or read_manifest(path) is not None
+    try:
+        empty = not os.listdir(path)
+    except OSError:
+        return False
+    return empty or os.path.isfile(os.path.join(path, PARTIAL)) or read_manifest(path) is not None
+
+
+def _is_lock_temporary(path, name):
+    """`path` is the temporary of target `name`'s lock file that a killed _take_lock left
+    (``.tmp-XXXXXXXX.NAME.lock``, a regular file empty or holding ``pbcal PID``)."""
+    base = os.path.basename(path)
+    if not ((t := _TEMP_FILE.match(base)) and t["name"] == f".{name}.lock") or os.path.islink(path):
+        return False
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(_LOCK_TEXT)) in (b"", _LOCK_TEXT)
+    except OSError:
+        return False
 
 
 def _temporary_folder(parent, name, kind):
@@ -261,7 +278,8 @@ def _drop_lock(lock_path, fd):
 def clean_leftovers(parent, name, notice=_notice):
     """With the lock of target `name` in `parent` held: put back a folder a killed run had
     moved aside (True then), remove the other leftovers of that target (``.NAME.tmp-*``,
-    ``.NAME.old-*`` carrying pbcal's marker, see _is_leftover), reporting each. Nothing else
+    ``.NAME.old-*`` carrying pbcal's marker, see _is_leftover; the temporary of its lock file,
+see _is_lock_temporary), reporting each. Nothing else
     in `parent` is touched: another target's leftovers are cleaned by a run writing it."""
     target = os.path.join(parent, name)
     found = []
@@ -269,6 +287,9 @@ def clean_leftovers(parent, name, notice=_notice):
         m = _LEFTOVER.match(e.name)
         if m and m["name"] == name and _is_leftover(e.path):
             found.append((e.stat(follow_symlinks=False).st_mtime, e.path, m["kind"]))
+        elif e.is_file(follow_symlinks=False) and _is_lock_temporary(e.path, name):
+            os.unlink(e.path)
+            notice(f"note: removed {e.path}, left by an interrupted run")
     restored = False
     for _, path, kind in sorted(found, reverse=True):
         previous = os.path.join(path, "previous")

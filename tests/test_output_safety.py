@@ -321,6 +321,23 @@ def test_leftovers_are_removed_and_reported(job, capsys):
     assert not (job / ".r2.lock").exists()
 
 
+def test_leftovers_of_a_run_killed_at_its_very_start_are_removed(job, capsys):
+    """Killed before the marker was written (an empty folder) or while its lock file was being
+    made (the lock's temporary, holding pbcal PID or nothing); a file of yours of that shape stays."""
+    empty = job / ".result.tmp-ab12cd34"
+    empty.mkdir()
+    temporaries = [job / ".tmp-ab12cd34.result.lock", job / ".tmp-zz99yy88.result.lock"]
+    temporaries[0].write_text("pbcal 12345\n")
+    temporaries[1].write_text("")
+    mine = job / ".tmp-qq11ww22.result.lock"
+    mine.write_text("my own")
+    code, err = pbcal(capsys, "run", "job.toml", "-q")
+    assert code == 0, err
+    for p in (empty, *temporaries):
+        assert f"pbcal: note: removed {p}, left by an interrupted run" in err and not p.exists()
+    assert mine.read_text() == "my own"
+
+
 def test_foreign_lock_file_is_not_touched(job, capsys):
     (job / ".result.lock").write_text("my notes, oddly named")
     code, err = pbcal(capsys, "run", "job.toml", "-q")
