@@ -82,6 +82,8 @@ def test_plot_replaces_only_a_plot_of_its_format_and_only_with_force(history, ca
     target.write_bytes(first[:100])                  # still a PNG: pbcal's to replace
     assert plot(capsys, history, target, "--force")[0] == 0 and target.read_bytes() == first
     assert not [p for p in os.listdir(history) if p.startswith(".tmp-")]
+    refused(*pbcal(capsys, "history", "prism-nadir", "--history", history / "h.sqlite", "--force"),
+            "--force goes with --plot FILE")
 
 
 # ---------------------------------------------------------------------------- 2. orient --out

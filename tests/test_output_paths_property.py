@@ -8,7 +8,9 @@ dangling, empty and pbcal-looking lock files, names shaped like pbcal's leftover
 ``.NAME.tmp-*`` / ``.NAME.old-*`` / ``.NAME.lock`` / ``.tmp-*``), possibly an edit of a file
 pbcal wrote, and --force given 0, 1 or 2 times. Then the command runs and every entry that
 pbcal did not write is compared, byte for byte and link for link, with what it was; an
-edited file counts as the user's unless --force was given twice (scenarios.outputs). The
+edited file counts as the user's unless --force was given twice (scenarios.outputs), and
+an entry of exactly pbcal's own shape (a lock of the target holding ``pbcal PID``, the
+temporary of a listed file inside a pbcal folder) as pbcal's. The
 command must end with exit 0 or 2 (a refusal), never an internal error, and leave nothing
 new outside its outputs.
 
@@ -190,12 +192,10 @@ def surroundings(draw, folder_target):
 def check(command, made, s):
     """Set the scene `s` up for `command` in a new folder, run it, compare."""
     inputs, earlier_output = made
-    root = tempfile.mkdtemp(dir=inputs.parent, prefix="case-")
-    work = os.path.join(root, "work")                # the target's folder
-    os.makedirs(os.path.join(root, "elsewhere"))
-    with open(os.path.join(root, "elsewhere", "keep.txt"), "w") as f:
-        f.write("elsewhere")
-    work = Path(work)
+    root = Path(tempfile.mkdtemp(dir=inputs.parent, prefix="case-"))
+    (root / "elsewhere").mkdir()                     # what links point to, outside the target's folder
+    (root / "elsewhere" / "keep.txt").write_text("elsewhere")
+    work = root / "work"                             # the target's folder
     work.mkdir()
     target = work / s["target"]
     ours = set()                                     # relative paths pbcal wrote
@@ -251,8 +251,7 @@ def check(command, made, s):
     shutil.rmtree(root)
 
 
-PROPERTY = settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                          HealthCheck.too_slow], derandomize=False)
+PROPERTY = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 @pytest.mark.parametrize("name", QUICK)

@@ -161,6 +161,8 @@ def cmd_history(args: argparse.Namespace) -> int:
     if not 0 < args.alpha < 1:
         raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
     db = History(args.history)
+    if args.force and not args.plot:
+        raise ValueError("history: --force goes with --plot FILE (the only file it writes)")
     if args.plot:                                   # refused before any work; never the database
         from pbcal.scenarios.outputs import check_file_output, write_file_output
         from ..history.plot import history_figure, is_plot_file, plot_format

@@ -96,11 +96,9 @@ def _seeds(p: argparse.ArgumentParser, default: int, what: str = "number of nois
     p.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
 
 
-FORCE_TWICE = " (given twice: even when a file in it changed since pbcal wrote it)"
-
-
 def _force(p: argparse.ArgumentParser, what: str = "an existing output folder that pbcal wrote") -> None:
-    p.add_argument("--force", action="count", default=0, help=f"replace {what}{FORCE_TWICE}")
+    p.add_argument("--force", action="count", default=0,
+                   help=f"replace {what} (given twice: even when a file in it changed since pbcal wrote it)")
 
 
 LOCATE: dict[str, Any] = dict(
