@@ -190,8 +190,10 @@ def test_existing_result_folder_needs_force(env, orientation, tmp_path, capsys):
     shutil.copytree(orientation[0], job)
     assert main(["run", str(job / "job.toml"), "-q"]) == 2
     assert "exists (use --force to replace it)" in capsys.readouterr().err
-    (job / "result" / "results.json").write_text("{}")
-    assert main(["run", str(job / "job.toml"), "-q", "--force", "--no-history"]) == 0
+    (job / "result" / "results.json").write_text("{}")                 # edited since pbcal wrote it
+    assert main(["run", str(job / "job.toml"), "-q", "--force", "--no-history"]) == 2
+    assert "results.json changed since pbcal wrote it" in capsys.readouterr().err
+    assert main(["run", str(job / "job.toml"), "-q", "--force", "--force", "--no-history"]) == 0
     assert json.loads((job / "result" / "results.json").read_text())["statistics"]["redundancy"] == 18
     assert [q.name for q in job.iterdir() if q.name.startswith(".")] == [".pbcal-manifest.json"]
 
