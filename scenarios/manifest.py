@@ -80,14 +80,27 @@ def verify_manifest(folder):
 
 def edited_files(folder, doc=None):
     """The files of `folder`'s manifest (`doc`, read if not given) that are there with another
-    size or sha256 than pbcal wrote: edited since (none without a valid manifest)."""
+    size or sha256 than pbcal wrote: edited since (none without a valid manifest). A file in a
+    pbcal folder nested inside (one with its own manifest, e.g. the result folder of an orient
+    folder) is judged by that folder's manifest, which pbcal report refreshes."""
     doc = read_manifest(folder) if doc is None else doc
-    out = []
-    for name, e in (doc or {"files": {}})["files"].items():
+    files = (doc or {"files": {}})["files"]
+    nested = {d for n in files for d in _parents(n) if read_manifest(os.path.join(folder, d)) is not None}
+    nested = sorted(d for d in nested if not any(d.startswith(o + "/") for o in nested))     # the outermost
+    out = [f"{d}/{n}" for d in nested for n in edited_files(os.path.join(folder, d))]
+    for name, e in files.items():
         path = os.path.join(folder, name)
+        if any(name.startswith(d + "/") for d in nested):
+            continue
         if os.path.isfile(path) and (os.path.getsize(path) != e.get("size") or _sha256(path) != e.get("sha256")):
             out.append(name)
     return out
+
+
+def _parents(name):
+    """The folders of a manifest name ('a/b/c' -> 'a', 'a/b')."""
+    parts = name.split("/")[:-1]
+    return ["/".join(parts[:i + 1]) for i in range(len(parts))]
 
 
 def refresh_manifest(folder, names):

@@ -12,7 +12,7 @@ import shutil
 import pytest
 
 from pbcal.graphs.cli import main
-from pbcal.scenarios.manifest import PARTIAL
+from pbcal.scenarios.manifest import PARTIAL, refresh_manifest
 
 
 def pbcal(capsys, *argv):
@@ -121,6 +121,9 @@ def test_orient_folder_is_a_pbcal_folder_replaced_with_force(tmp_path, capsys):
     assert (out / "job" / "job.toml").read_text().endswith("# my edit\n")
     assert pbcal(capsys, "orient", "prism", "--out", out, "-q", "--force", "--force")[0] == 0
     assert "# my edit" not in (out / "job" / "job.toml").read_text()
+    (out / "result" / "report.md").write_text("re-rendered")    # as pbcal report rewrites a file of result/ ...
+    refresh_manifest(out / "result", ["report.md"])              # ... and refreshes result/'s manifest
+    assert pbcal(capsys, "orient", "prism", "--out", out, "-q", "--force")[0] == 0     # not an edit of the user's
 
 
 # ---------------------------------------------------------------------------- 3. leftovers
