@@ -1,7 +1,8 @@
 """Manifests of the folders pbcal writes as a whole (``.pbcal-manifest.json``): the kind of
-folder (the command that wrote it: run, simulate, analyze, experiments), the pbcal version,
-the UTC date and every file with its size and sha256. scenarios.outputs replaces only a
-folder whose manifest accounts for every file in it.
+folder (the command that wrote it: run, simulate, analyze, experiments, orient), the pbcal
+version, the UTC date and every file with its size and sha256. scenarios.outputs replaces
+only a folder whose manifest accounts for every file in it, and one holding a file edited
+since (`edited_files`: another size or sha256) only when asked twice (--force --force).
 """
 
 import datetime
@@ -14,6 +15,7 @@ from pbcal import __version__
 from .atomic import atomic_write_text
 
 MANIFEST = ".pbcal-manifest.json"
+PARTIAL = ".pbcal-partial"          # marks a temporary folder of scenarios.outputs; never in a manifest
 MANIFEST_FORMAT = 1
 
 
@@ -31,7 +33,7 @@ def manifest_entries(folder, names=None):
     if names is None:
         names = [os.path.relpath(os.path.join(root, f), folder).replace(os.sep, "/")
                  for root, _, files in os.walk(folder) for f in files]
-        names = sorted(n for n in names if n != MANIFEST)
+        names = sorted(n for n in names if n not in (MANIFEST, PARTIAL))
     return {n: {"size": os.path.getsize(os.path.join(folder, n)), "sha256": _sha256(os.path.join(folder, n))}
             for n in names}
 
@@ -71,14 +73,34 @@ def verify_manifest(folder):
     doc = read_manifest(folder)
     if doc is None:
         return [f"no valid {MANIFEST}"]
-    problems = []
-    for name, e in doc["files"].items():
+    missing = [name for name in doc["files"] if not os.path.isfile(os.path.join(folder, name))]
+    return [f"{name} missing" for name in missing] + [f"{name} differs from the manifest"
+                                                      for name in edited_files(folder, doc)]
+
+
+def edited_files(folder, doc=None):
+    """The files of `folder`'s manifest (`doc`, read if not given) that are there with another
+    size or sha256 than pbcal wrote: edited since (none without a valid manifest). A file in a
+    pbcal folder nested inside (one with its own manifest, e.g. the result folder of an orient
+    folder) is judged by that folder's manifest, which pbcal report refreshes."""
+    doc = read_manifest(folder) if doc is None else doc
+    files = (doc or {"files": {}})["files"]
+    nested = {d for n in files for d in _parents(n) if read_manifest(os.path.join(folder, d)) is not None}
+    nested = sorted(d for d in nested if not any(d.startswith(o + "/") for o in nested))     # the outermost
+    out = [f"{d}/{n}" for d in nested for n in edited_files(os.path.join(folder, d))]
+    for name, e in files.items():
         path = os.path.join(folder, name)
-        if not os.path.isfile(path):
-            problems.append(f"{name} missing")
-        elif os.path.getsize(path) != e.get("size") or _sha256(path) != e.get("sha256"):
-            problems.append(f"{name} differs from the manifest")
-    return problems
+        if any(name.startswith(d + "/") for d in nested):
+            continue
+        if os.path.isfile(path) and (os.path.getsize(path) != e.get("size") or _sha256(path) != e.get("sha256")):
+            out.append(name)
+    return out
+
+
+def _parents(name):
+    """The folders of a manifest name ('a/b/c' -> 'a', 'a/b')."""
+    parts = name.split("/")[:-1]
+    return ["/".join(parts[:i + 1]) for i in range(len(parts))]
 
 
 def refresh_manifest(folder, names):
