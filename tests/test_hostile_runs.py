@@ -90,6 +90,18 @@ def test_out_of_memory_is_one_line(monkeypatch, tmp_path, capsys, exc):
     assert code == 2 and err.count("\n") == 1 and err.startswith("pbcal: error: out of memory (")
 
 
+def test_ctrl_c_while_parsing_is_one_line(monkeypatch, capsys):
+    """Ctrl-C before the command started (while the arguments are parsed): one line, exit 130."""
+    import pbcal.graphs.cli as cli
+
+    def interrupted(argv):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cli, "parse_args", interrupted)
+    assert cli.main(["--help"]) == 130
+    err = capsys.readouterr().err
+    assert err == "pbcal: interrupted (SIGINT) before the command started\n"
+
+
 def test_other_import_errors_stay_internal(monkeypatch, tmp_path, capsys):
     import pbcal.graphs.cli as cli
 

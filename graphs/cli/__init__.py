@@ -105,7 +105,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command of `argv`; its return code, or the exit code of the exception it
     raised (module docstring: 2 bad input, 3 solve failed, 4 internal error, 130 SIGINT,
     143 SIGTERM)."""
-    args = parse_args(argv)
+    try:
+        args = parse_args(argv)
+    except KeyboardInterrupt:                           # Ctrl-C before the command started: nothing to clean
+        print("pbcal: interrupted (SIGINT) before the command started", file=sys.stderr)
+        return 130
     previous = {s: h for s in (signal.SIGTERM, signal.SIGINT) if (h := signal.getsignal(s)) is not None}
     try:
         signal.signal(signal.SIGTERM, _terminate)
