@@ -2,7 +2,9 @@
 times. After every kill no result folder is partial (each is absent or complete with a valid
 manifest), the history passes PRAGMA integrity_check and every run it records has its
 complete result folder; the next run (an uninterrupted one right after any kill that left
-something behind, and one at the end) cleans up the leftovers and says so.
+something behind, and one at the end) cleans up the leftovers and says so. A run touches only its own target's leftovers, so
+the lock a killed run left on another target stays (a pbcal lock of a dead process) until
+that target's next run takes it over; the runs at the end leave no lock at all.
 
 Runs alternate between a new result folder per run and replacing one folder with --force,
 so both the first write and the replacement are interrupted. The kill moments are drawn
@@ -57,7 +59,11 @@ def run_cleans_up(job, out, history):
     assert r.returncode == 0, r.stderr
     for p in leftovers:
         assert not p.exists() and f"pbcal: note: removed {p}, left by an interrupted run" in r.stderr
-    assert [p.name for p in job.iterdir() if p.name.startswith(".")] == [".pbcal-manifest.json"]   # no locks
+    hidden = [p for p in job.iterdir() if p.name.startswith(".") and p.name != ".pbcal-manifest.json"]
+    assert f".{out.name}.lock" not in [p.name for p in hidden]          # its own lock released and removed
+    for p in hidden:      # a killed run's lock of another target, left for that target's next run to take over
+        assert re.fullmatch(r"\.(result|r\d\d)\.lock", p.name) and p.read_text().startswith("pbcal "), p
+        assert not os.path.exists(f"/proc/{int(p.read_text().split()[1])}"), p      # its process is gone
     check_after_kill(job, history)
     return leftovers
 
@@ -85,5 +91,8 @@ def test_sigkill_during_calibration_runs(simulated_job, tmp_path):
         if any(LEFTOVER.match(q.name) for q in job.iterdir()):       # killed while writing
             run_cleans_up(job, out, history)
     assert set(outcomes) <= {0, -signal.SIGKILL} and -signal.SIGKILL in outcomes
+    for lock in [p for p in job.iterdir() if re.fullmatch(r"\.r\d\d\.lock", p.name)]:
+        run_cleans_up(job, job / lock.name[1:-5], history)       # each target's next run takes its lock over
     run_cleans_up(job, job / "result", history)
+    assert [p.name for p in job.iterdir() if p.name.startswith(".")] == [".pbcal-manifest.json"]   # no locks
     assert len(recorded_result_dirs(history)) >= 2
