@@ -63,8 +63,11 @@ def _kernel():
     return point_rows
 
 
-def run_pyceres(fp, max_iter=50, compiled=True):
-    """Solve the flat problem with pyceres (module docstring) -> (solve s, final cost, steps, setup s)."""
+def run_pyceres(fp, tolerance, max_iter=200, compiled=True):
+    """Solve the flat problem with pyceres (module docstring), stopped by Ceres's
+    function_tolerance alone (|cost change| <= tolerance * cost after a successful step: the
+    common rule; parameter and gradient tolerances 0) -> dict(seconds, cost, steps, setup_s,
+    converged (termination CONVERGENCE), termination (Ceres's message), x)."""
     import pyceres
     kernel = _kernel() if compiled else None
     blocks = {k: fp.x0[fp.offset[k]:fp.offset[k] + fp.dims[k]].copy() for k in fp.keys}
@@ -254,9 +257,9 @@ def run_pyceres(fp, max_iter=50, compiled=True):
     opts.linear_solver_type = pyceres.LinearSolverType.SPARSE_SCHUR
     opts.trust_region_strategy_type = pyceres.TrustRegionStrategyType.LEVENBERG_MARQUARDT
     opts.max_num_iterations = max_iter
-    opts.function_tolerance = 1e-10
-    opts.parameter_tolerance = 1e-12
-    opts.gradient_tolerance = 1e-12
+    opts.function_tolerance = tolerance
+    opts.parameter_tolerance = 0.0
+    opts.gradient_tolerance = 0.0
     opts.num_threads = 1
     opts.minimizer_progress_to_stdout = False
     summary = pyceres.SolverSummary()
@@ -264,4 +267,10 @@ def run_pyceres(fp, max_iter=50, compiled=True):
     t = time.perf_counter()
     pyceres.solve(opts, problem, summary)
     t_solve = time.perf_counter() - t
-    return t_solve, float(summary.final_cost), int(summary.num_successful_steps + summary.num_unsuccessful_steps), t_build
+    x = np.empty(fp.n)
+    for k in fp.keys:
+        x[fp.offset[k]:fp.offset[k] + fp.dims[k]] = blocks[k]
+    return dict(seconds=t_solve, cost=float(summary.final_cost), setup_s=t_build,
+                steps=int(summary.num_successful_steps + summary.num_unsuccessful_steps),
+                converged=summary.termination_type == pyceres.TerminationType.CONVERGENCE,
+                termination=summary.message, x=x)

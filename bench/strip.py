@@ -1,27 +1,38 @@
-"""Strip triangulation benchmark: pbcal's LM loop vs scipy, pyceres and a numpy Schur "floor".
+"""Strip triangulation benchmark: pbcal's LM loop vs a numpy and a compiled Schur "floor",
+scipy and pyceres, all to the same stopping rule.
 
 Problem: the simulated PRISM triplet (scenarios.triplet) with 3 views and 10 images along one
 pass (nadir scenes 0-3, forward 0-2, backward 1-3, scenes 50 % apart), 10,000 tie points,
 ~45,000 observations, the rich GCP set, one shared orbit arc, attitude weighted, interior
-x0, y0, df, K1 free per camera. Every solver uses the same vectorised residual code
-(ImageModel.residuals over the observations of an image, the batches that pbcal's factors
-read; pbcal, the floor and scipy differentiate only the variable columns, `need`) and
-starts from the same initial values:
+x0, y0, df, K1 free per camera. Every solver uses the same vectorised model code
+(ImageModel over the observations of an image, the batches that pbcal's factors read,
+differentiated only in the variable columns, `need`) and starts from the same initial values.
+Every solver stops by the same rule, `--tolerance` (the JSON's `tolerance`, default the solve
+step's relative_tol): after an accepted step that decreased the cost 0.5 |r|^2 by at most
+tolerance times the cost before it (pbcal's relative_tol with absolute_tol 1e-14, scipy's ftol
+with xtol and gtol disabled, Ceres's function_tolerance with the parameter and gradient
+tolerances 0). Each reports whether it converged, and its solution is compared with pbcal's.
 - pbcal: build_strip + the project's LM loop (graphs.adjustment.optimizer, vectorised error, the
   structured system of graphs.adjustment.schur: normal equations from the vectorised Jacobians, points
   eliminated first as 3x3 blocks, Cholesky of the reduced system), then the covariance of all
   non-point blocks (the inverse of the reduced system); `--per-factor` also runs it with
   GTSAM's linearisation of one CustomFactor per observation (the phase table of both);
-- scipy: optimize.least_squares, method 'trf', sparse Jacobian (tr_solver 'lsmr'), x_scale 'jac';
+- floor (`floor_s`) and compiled floor (`compiled_floor_s`), bench/floors.py: Schur-complement
+  Gauss-Newton with dense 3x3 point blocks and dense per-observation W blocks, no sparse
+  matrix; the numpy floor evaluates ImageModel.residuals per image, the compiled floor the
+  image-level half in numpy and the point-level half with the normal equations in one
+  numba-compiled loop; evaluation included, no covariance;
+- scipy: optimize.least_squares, method 'trf', sparse Jacobian (tr_solver 'lsmr'), x_scale 'jac'
+  (`scipy_converged`: stopped by ftol, not by max_nfev);
 - pyceres (bench/ceres_peer.py): one cost function per ground point, SPARSE_SCHUR, LM, 1
-  thread; the point-level half of the model (collinearity + chain rule) compiled with numba
-  (`pyceres_s`, the fair peer) and, as a second row, in numpy per call (`pyceres_python_s`);
-- floor: Gauss-Newton with an explicit Schur complement in numpy (3x3 point blocks
-  inverted in one batch, reduced camera system dense), evaluation included.
-Prints time per phase, ratios and peak RSS; `--json FILE` writes the figures;
-`--table` prints the shared-orbit vs per-image checkpoint table (6 images, 3000 tie points).
+  thread: it measures Ceres driving Python cost callbacks, one per point and evaluation; the
+  point-level half of the model (collinearity + chain rule) compiled with numba
+  (`pyceres_s`) and, as a second row, in numpy per call (`pyceres_python_s`).
+Prints time per phase, ratios, the agreement of the solutions and peak RSS; `--json FILE`
+writes the figures; `--table` prints the shared-orbit vs per-image checkpoint table (6
+images, 3000 tie points).
 
-    python bench/strip.py [--json FILE] [--table] [--skip-pyceres] [--per-factor]
+    python bench/strip.py [--json FILE] [--tolerance T] [--table] [--skip-pyceres] [--per-factor]
 """
 
 import pbcal  # noqa: F401  (before numpy: one BLAS thread, pbcal/__init__.py)
@@ -42,6 +53,7 @@ from pbcal.graphs.builders.strip import build_strip, solve_strip, triplet_job
 from pbcal.scenarios.triplet import simulate_triplet_strip
 
 from ceres_peer import run_pyceres
+from floors import compiled_linearisation, gauss_newton, numpy_linearisation
 
 BENCH_SCENES = {"nadir": 4, "forward": [0, 1, 2], "backward": [1, 2, 3]}
 
@@ -67,11 +79,7 @@ class FlatProblem:
             o += self.dims[k]
         self.n = o
         self.n_point = 3 * len(pb.point_keys)
-        x = np.empty(o)
-        for k in self.keys:
-            x[self.offset[k]:self.offset[k] + self.dims[k]] = (v.atPoint3(k) if self.dims[k] == 3 and k in pb.point_keys.values()
-                                                               else v.atVector(k))
-        self.x0 = x
+        self.x0 = self.vector(v)
         self.batches = []
         for _, b, _ in pb.batches:
             if any(k is not None for _, k in b.family_blocks.get(CCD, [])):
@@ -79,8 +87,36 @@ class FlatProblem:
             if np.any(b.band > 0) or b.knot_blocks:
                 raise NotImplementedError("further bands or jitter knots in the flat benchmark problem")
             pcols = np.array([self.offset[int(k)] for k in b.unique_keys])[b.point_index]
+            if np.unique(pcols).size != pcols.size:
+                raise NotImplementedError("a point observed twice in one image in the flat benchmark problem")
             self.batches.append((b, pcols))
+        self._structure()
         self._priors()
+
+    def vector(self, values):
+        """The parameter vector x (n,) of gtsam.Values `values` (the graph's variables)."""
+        point = set(self.pb.point_keys.values())
+        x = np.empty(self.n)
+        for k in self.keys:
+            x[self.offset[k]:self.offset[k] + self.dims[k]] = values.atPoint3(k) if k in point else values.atVector(k)
+        return x
+
+    def _structure(self):
+        """For the floors (bench/floors.py): per image, the point index of each observation and the
+        non-point columns (counted from the first non-point column) of its variable blocks, in
+        the order of b.variable_roles; every pair of images (a <= b) that sees common points,
+        with the rows of those points in each."""
+        self.image_columns = []
+        for b, pcols in self.batches:
+            cols = [self.offset[b.blocks[role][1]] - self.n_point + np.arange(self.dims[b.blocks[role][1]])
+                    for role in b.variable_roles]
+            self.image_columns.append((pcols // 3, np.concatenate(cols).astype(np.int64)))
+        self.image_pairs = []
+        for a, (pa, _) in enumerate(self.image_columns):
+            for b in range(a, len(self.image_columns)):
+                _, ia, ib = np.intersect1d(pa, self.image_columns[b][0], assume_unique=True, return_indices=True)
+                if ia.size:
+                    self.image_pairs.append((a, b, ia, ib))
         self.m = sum(2 * b.C.size for b, _ in self.batches) + self.prior_rows
 
     def _priors(self):
@@ -163,7 +199,10 @@ class FlatProblem:
 
 
 # --------------------------------------------------------------------------- peers
-def run_scipy(fp, cost_target):
+def run_scipy(fp, tolerance, max_nfev=1000):
+    """scipy's least_squares (trf, lsmr, sparse Jacobian, x_scale 'jac') stopped by its ftol
+    alone (dF < ftol F: the common rule; xtol and gtol disabled) -> dict(seconds, cost,
+    evaluations, converged (status 2: ftol; 0 is max_nfev), status, x)."""
     from scipy.optimize import least_squares
     cache = {}
 
@@ -179,45 +218,9 @@ def run_scipy(fp, cost_target):
 
     t = time.perf_counter()
     sol = least_squares(fun, fp.x0.copy(), jac=jac, method="trf", tr_solver="lsmr", x_scale="jac",
-                        ftol=1e-10, xtol=1e-12, gtol=1e-10, max_nfev=60)
-    return time.perf_counter() - t, float(sol.cost), int(sol.nfev)
-
-
-def run_floor(fp, cost_target, max_iter=20):
-    """Gauss-Newton, explicit Schur complement on the point blocks, evaluation included."""
-    t = time.perf_counter()
-    x = fp.x0.copy()
-    n_p = fp.n_point
-    np3 = n_p // 3
-    cost_old = np.inf
-    it = 0
-    for it in range(1, max_iter + 1):
-        r, J = fp.evaluate(x)
-        cost = 0.5 * float(r @ r)
-        if cost_old - cost <= 1e-10 * cost:
-            break
-        cost_old = cost
-        Jp, Jc = J[:, :n_p].tocsc(), J[:, n_p:].tocsc()
-        JpT = Jp.T.tocsr()
-        Vb = JpT @ Jp                                # block diagonal (3x3 per point)
-        Vd = Vb.tocoo()
-        blocks = np.zeros((np3, 3, 3))
-        blocks[Vd.row // 3, Vd.row % 3, Vd.col % 3] = Vd.data
-        Vinv = np.linalg.inv(blocks)
-        W = (JpT @ Jc).toarray()                     # (n_p, n_c)
-        U = (Jc.T @ Jc).toarray()
-        gp = JpT @ r
-        gc = Jc.T @ r
-        Wb = W.reshape(np3, 3, -1)
-        VinvW = np.einsum("nij,njk->nik", Vinv, Wb)  # (np3, 3, n_c)
-        S = U - np.einsum("nij,nik->jk", Wb, VinvW)
-        Vg = np.einsum("nij,nj->ni", Vinv, gp.reshape(np3, 3))
-        rhs = gc - np.einsum("nij,ni->j", Wb, Vg)
-        dc = np.linalg.solve(S, -rhs)
-        dp = -(Vg + np.einsum("nij,j->ni", VinvW, dc))
-        x = x + np.concatenate([dp.ravel(), dc])
-    cost = fp.cost(x)
-    return time.perf_counter() - t, cost, it
+                        ftol=tolerance, xtol=None, gtol=None, max_nfev=max_nfev)
+    return dict(seconds=time.perf_counter() - t, cost=float(sol.cost), evaluations=int(sol.nfev),
+                converged=bool(sol.status == 2), status=int(sol.status), x=sol.x)
 
 
 # --------------------------------------------------------------------------- pbcal
@@ -235,6 +238,22 @@ def run_pbcal(pb, lm, per_factor=False):
     cov = res.system.covariance(pb.nonpoint_keys)
     t_cov = time.perf_counter() - t
     return res, cov, t_solve, t_cov
+
+
+def agreement(fp, solutions, cov):
+    """Per solver, its solution against pbcal's: the largest point difference [m] and the
+    largest non-point difference in pbcal's standard deviations (cov: the non-point
+    covariance, in the order of fp.x0's non-point part)."""
+    x_ref = solutions["pbcal"][0]
+    sd = np.sqrt(np.diag(cov))
+    out = {}
+    for field, (x, converged) in solutions.items():
+        if field == "pbcal":
+            continue
+        d = x - x_ref
+        out[field] = dict(points_m=float(np.max(np.abs(d[:fp.n_point]))),
+                          nonpoint_sd=float(np.max(np.abs(d[fp.n_point:]) / sd)), converged=bool(converged))
+    return out
 
 
 def iteration_phases(iterations):
@@ -279,6 +298,9 @@ def main(argv=None):
     ap.add_argument("--table", action="store_true", help="also print the shared-orbit vs per-image table")
     ap.add_argument("--skip-pyceres", action="store_true")
     ap.add_argument("--n-points", type=int, default=10000)
+    ap.add_argument("--tolerance", type=float, default=LMParams.relative_tol,
+                    help="the common stopping rule: stop after a step that decreases the cost by at most this "
+                         "fraction of it (default: the solve step's relative_tol)")
     ap.add_argument("--per-factor", action="store_true",
                     help="also run pbcal's LM with the per-observation CustomFactor linearisation")
     a = ap.parse_args(argv)
@@ -295,7 +317,8 @@ def main(argv=None):
     print(f"problem: {out['n_obs']} observations, {dims} unknowns ({out['n_points']} points, "
           f"{out['n_nonpoint_unknowns']} non-point)")
     print(f"pbcal build: {t_build:.3f} s")
-    lm = LMParams(relative_tol=1e-6, qr=False)
+    lm = LMParams(relative_tol=a.tolerance, qr=False)
+    out["tolerance"] = a.tolerance
     res, cov, t_solve, t_cov = run_pbcal(pb, lm)
     phases = iteration_phases(res.iterations)
     print("  iteration  linearise  eliminate  evaluate    rest   (s; eliminate includes the retraction)")
@@ -306,6 +329,7 @@ def main(argv=None):
           f"covariance of {cov.shape[0]} non-point parameters: {t_cov:.3f} s")
     out.update(pbcal_build_s=t_build, pbcal_solve_s=t_solve, pbcal_marginals_s=t_cov,
                pbcal_total_s=t_solve + t_cov, pbcal_cost=res.error, pbcal_iterations=len(res.iterations),
+               pbcal_converged=res.converged,
                pbcal_phases=phases)
     if a.per_factor:
         res0, cov0, t0_solve, t0_cov = run_pbcal(pb, lm, per_factor=True)
@@ -320,23 +344,42 @@ def main(argv=None):
     fp = FlatProblem(pb)
     c0 = fp.cost(fp.x0)
     print(f"flat problem: cost at start {c0:.6f} (pbcal graph {pb.error(pb.values):.6f})")
-    t_floor, c_floor, it_floor = run_floor(fp, res.error)
-    print(f"floor (numpy Schur Gauss-Newton): {t_floor:.3f} s, {it_floor} evaluations, final cost {c_floor:.6f}")
-    out.update(floor_s=t_floor, floor_cost=c_floor)
-    t_scipy, c_scipy, nfev = run_scipy(fp, res.error)
-    print(f"scipy least_squares (trf, lsmr, sparse): {t_scipy:.3f} s, {nfev} evaluations, final cost {c_scipy:.6f}")
-    out.update(scipy_s=t_scipy, scipy_cost=c_scipy)
+    solutions = {"pbcal": (fp.vector(res.values), res.converged)}
+    for field, label, linearisation in (("floor", "numpy floor (Schur Gauss-Newton)", numpy_linearisation),
+                                        ("compiled_floor", "compiled floor (numba point rows, Schur Gauss-Newton)",
+                                         compiled_linearisation)):
+        f = gauss_newton(fp, linearisation(fp), a.tolerance)
+        print(f"{label}: {f['seconds']:.3f} s, {f['iterations']} linearisations, final cost {f['cost']:.6f}, "
+              f"converged {f['converged']}")
+        out.update({f"{field}_s": f["seconds"], f"{field}_cost": f["cost"], f"{field}_iterations": f["iterations"],
+                    f"{field}_converged": f["converged"]})
+        solutions[field] = (f["x"], f["converged"])
+    sc = run_scipy(fp, a.tolerance)
+    print(f"scipy least_squares (trf, lsmr, sparse): {sc['seconds']:.3f} s, {sc['evaluations']} evaluations, "
+          f"final cost {sc['cost']:.6f}, status {sc['status']}, converged {sc['converged']}")
+    out.update(scipy_s=sc["seconds"], scipy_cost=sc["cost"], scipy_evaluations=sc["evaluations"],
+               scipy_status=sc["status"], scipy_converged=sc["converged"])
+    solutions["scipy"] = (sc["x"], sc["converged"])
     if not a.skip_pyceres:
         for label, compiled, field in (("numba-compiled point costs", True, "pyceres"),
                                        ("Python point costs", False, "pyceres_python")):
-            t_ceres, c_ceres, n_ceres, t_cb = run_pyceres(fp, compiled=compiled)
-            print(f"pyceres (SPARSE_SCHUR, LM, {label}): {t_ceres:.3f} s (+ {t_cb:.3f} s problem setup), "
-                  f"{n_ceres} steps, final cost {c_ceres:.6f}")
-            out.update({f"{field}_s": t_ceres, f"{field}_cost": c_ceres, f"{field}_setup_s": t_cb})
+            pc = run_pyceres(fp, a.tolerance, compiled=compiled)
+            print(f"pyceres (SPARSE_SCHUR, LM, {label}): {pc['seconds']:.3f} s (+ {pc['setup_s']:.3f} s problem setup), "
+                  f"{pc['steps']} steps, final cost {pc['cost']:.6f}, converged {pc['converged']} ({pc['termination']})")
+            out.update({f"{field}_s": pc["seconds"], f"{field}_cost": pc["cost"], f"{field}_setup_s": pc["setup_s"],
+                        f"{field}_converged": pc["converged"]})
+            solutions[field] = (pc["x"], pc["converged"])
+    out["agreement"] = agreement(fp, solutions, cov)
+    print("agreement with pbcal's solution (max over points [m]; max over non-point parameters in pbcal's "
+          "standard deviations):")
+    for field, d in out["agreement"].items():
+        print(f"  {field:15s} points {d['points_m']:.2e} m, non-point {d['nonpoint_sd']:.2e} sd, "
+              f"converged {d['converged']}")
     total = out["pbcal_total_s"]
-    print(f"ratios: scipy / pbcal total = {t_scipy / total:.2f}, "
+    print(f"ratios at tolerance {a.tolerance:g}: pbcal total / compiled floor = {total / out['compiled_floor_s']:.2f}, "
+          f"numpy floor / pbcal total = {out['floor_s'] / total:.2f}, scipy / pbcal total = {sc['seconds'] / total:.2f}, "
           + (f"pyceres (numba) / pbcal total = {out['pyceres_s'] / total:.2f}, " if "pyceres_s" in out else "")
-          + f"pbcal total / floor = {total / t_floor:.2f}, pbcal total (solve + covariance) = {total:.3f} s")
+          + f"pbcal total (solve + covariance) = {total:.3f} s")
     out["peak_rss_mb"] = peak_rss_mb()
     print(f"peak RSS: {out['peak_rss_mb']:.0f} MB")
     if a.table:

@@ -39,5 +39,6 @@ def test_bench_runs(bench, tmp_path):
 
 def test_every_bench_has_a_smoke_run():
     benches = {f for f in os.listdir(os.path.join(ROOT, "bench")) if f.endswith(".py")}
-    # scale.py runs each size in a subprocess of minutes, ceres_peer.py needs the [bench] extra (pyceres)
-    assert benches - set(SMOKE) == {"scale.py", "ceres_peer.py"}
+    # scale.py runs each size in a subprocess of minutes, ceres_peer.py needs the [bench] extra (pyceres),
+    # floors.py is run by strip.py
+    assert benches - set(SMOKE) == {"scale.py", "ceres_peer.py", "floors.py"}
