@@ -226,6 +226,14 @@ def compiled_linearisation(fp):
     return linearise
 
 
+def linearisation_difference(fp, first, second, x):
+    """The largest difference between two linearisations at x, relative to the largest entry of
+    each block (cost, V, g_p, W, U, g_c): the compiled floor against the numpy floor."""
+    a, b = first(x), second(x)
+    pairs = [(a.cost, b.cost), (a.V, b.V), (a.gp, b.gp), (a.U, b.U), (a.gc, b.gc)] + list(zip(a.W, b.W))
+    return max(float(np.max(np.abs(np.subtract(p, q))) / max(np.max(np.abs(p)), 1e-300)) for p, q in pairs)
+
+
 def gauss_newton(fp, linearise, tolerance, max_iter=50):
     """Schur Gauss-Newton from fp.x0 with the stopping rule of the module docstring
     -> dict(seconds, cost, iterations (linearisations), converged, x). A step that increases

@@ -53,7 +53,7 @@ from pbcal.graphs.builders.strip import build_strip, solve_strip, triplet_job
 from pbcal.scenarios.triplet import simulate_triplet_strip
 
 from ceres_peer import run_pyceres
-from floors import compiled_linearisation, gauss_newton, numpy_linearisation
+from floors import compiled_linearisation, gauss_newton, linearisation_difference, numpy_linearisation
 
 BENCH_SCENES = {"nadir": 4, "forward": [0, 1, 2], "backward": [1, 2, 3]}
 
@@ -345,11 +345,15 @@ def main(argv=None):
     c0 = fp.cost(fp.x0)
     print(f"flat problem: cost at start {c0:.6f} (pbcal graph {pb.error(pb.values):.6f})")
     solutions = {"pbcal": (fp.vector(res.values), res.converged)}
-    for field, label, linearisation in (("floor", "numpy floor (Schur Gauss-Newton)", numpy_linearisation),
-                                        ("compiled_floor", "compiled floor (numba point rows, Schur Gauss-Newton)",
-                                         compiled_linearisation)):
-        f = gauss_newton(fp, linearisation(fp), a.tolerance)
-        print(f"{label}: {f['seconds']:.3f} s, {f['iterations']} linearisations, final cost {f['cost']:.6f}, "
+    floors = dict(floor=numpy_linearisation(fp), compiled_floor=compiled_linearisation(fp))
+    out["floor_linearisation_difference"] = linearisation_difference(fp, floors["floor"], floors["compiled_floor"],
+                                                                     fp.x0)
+    print(f"compiled vs numpy floor linearisation at the start: largest relative difference "
+          f"{out['floor_linearisation_difference']:.1e}")
+    for field, label in (("floor", "numpy floor (Schur Gauss-Newton)"),
+                         ("compiled_floor", "compiled floor (numba point rows, Schur Gauss-Newton)")):
+        f = gauss_newton(fp, floors[field], a.tolerance)
+        print(f"{label}: {f['seconds']:.3f} s, {f['iterations']} iterations, final cost {f['cost']:.6f}, "
               f"converged {f['converged']}")
         out.update({f"{field}_s": f["seconds"], f"{field}_cost": f["cost"], f"{field}_iterations": f["iterations"],
                     f"{field}_converged": f["converged"]})
