@@ -12,7 +12,8 @@ points first as in graphs/adjustment/schur.py (Triggs, McLauchlan, Hartley, Fitz
     S = U - W' V^-1 W  (summed as one matrix product per pair of images that see common
     points), S dx_c = -(g_c - W' V^-1 g_p) by Cholesky, dx_p = -V^-1 (g_p + W dx_c).
 
-No sparse matrix is built. They differ only in how the whitened residuals and the blocks
+No sparse matrix is built. Both time the solve and the covariance of the non-point
+parameters, S^-1 at the solution (what pbcal_total_s times). They differ only in how the whitened residuals and the blocks
 are formed from the same model at the same values:
 - numpy floor (`numpy_linearisation`): ImageModel.residuals per image (the vectorised code
   pbcal's factors call, Jacobians in the variable columns only), blocks by numpy products;
@@ -43,8 +44,8 @@ class FloorSystem:
     def __init__(self, fp, cost, V, gp, W, U, gc):
         self.fp, self.cost, self.V, self.gp, self.W, self.U, self.gc = fp, cost, V, gp, W, U, gc
 
-    def step(self):
-        """The Gauss-Newton step dx (n,) in the order of fp.x0 (points first)."""
+    def reduced(self):
+        """The reduced system: S (n_c, n_c), its right-hand side g_c - W' V^-1 g_p, and V^-1."""
         fp = self.fp
         Vinv = np.linalg.inv(self.V)
         Vg = np.einsum("nij,nj->ni", Vinv, self.gp)
@@ -60,6 +61,16 @@ class FloorSystem:
             S[np.ix_(ca, cb)] -= M
             if a != b:
                 S[np.ix_(cb, ca)] -= M.T
+        return S, rhs, Vinv
+
+    def covariance(self):
+        """The unscaled covariance (a-priori sigma0 = 1) of the non-point parameters, S^-1."""
+        S = self.reduced()[0]
+        return sla.cho_solve(sla.cho_factor(S), np.eye(S.shape[0]))
+
+    def step(self):
+        """The Gauss-Newton step dx (n,) in the order of fp.x0 (points first)."""
+        S, rhs, Vinv = self.reduced()
         dc = -sla.cho_solve(sla.cho_factor(S), rhs)
         acc = self.gp.copy()
         for (pidx, cols), Wb in zip(fp.image_columns, self.W):
@@ -235,9 +246,10 @@ def linearisation_difference(fp, first, second, x):
 
 
 def gauss_newton(fp, linearise, tolerance, max_iter=50):
-    """Schur Gauss-Newton from fp.x0 with the stopping rule of the module docstring
-    -> dict(seconds, cost, iterations (linearisations), converged, x). A step that increases
-    the cost stops it, not converged."""
+    """Schur Gauss-Newton from fp.x0 with the stopping rule of the module docstring, then the
+    covariance of the non-point parameters from the linearisation at the solution (as pbcal's
+    total: solve + that covariance) -> dict(seconds, cost, iterations, converged, x,
+    covariance). A step that increases the cost stops it, not converged."""
     t = time.perf_counter()
     x = fp.x0.copy()
     system = linearise(x)
@@ -254,4 +266,6 @@ def gauss_newton(fp, linearise, tolerance, max_iter=50):
         if decrease <= tol:
             converged = True
             break
-    return dict(seconds=time.perf_counter() - t, cost=system.cost, iterations=it, converged=converged, x=x)
+    cov = system.covariance()
+    return dict(seconds=time.perf_counter() - t, cost=system.cost, iterations=it, converged=converged, x=x,
+                covariance=cov)

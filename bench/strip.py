@@ -21,7 +21,7 @@ tolerances 0). Each reports whether it converged, and its solution is compared w
   Gauss-Newton with dense 3x3 point blocks and dense per-observation W blocks, no sparse
   matrix; the numpy floor evaluates ImageModel.residuals per image, the compiled floor the
   image-level half in numpy and the point-level half with the normal equations in one
-  numba-compiled loop; evaluation included, no covariance;
+  numba-compiled loop; evaluation and the covariance of the non-point parameters included;
 - scipy: optimize.least_squares, method 'trf', sparse Jacobian (tr_solver 'lsmr'), x_scale 'jac'
   (`scipy_converged`: stopped by ftol, not by max_nfev);
 - pyceres (bench/ceres_peer.py): one cost function per ground point, SPARSE_SCHUR, LM, 1
@@ -240,10 +240,12 @@ def run_pbcal(pb, lm, per_factor=False):
     return res, cov, t_solve, t_cov
 
 
-def agreement(fp, solutions, cov):
+def agreement(fp, solutions, cov, covariances):
     """Per solver, its solution against pbcal's: the largest point difference [m] and the
-    largest non-point difference in pbcal's standard deviations (cov: the non-point
-    covariance, in the order of fp.x0's non-point part)."""
+    largest non-point difference in pbcal's standard deviations (cov: pbcal's non-point
+    covariance, in the order of fp.x0's non-point part) and, for the solvers in
+    `covariances`, the largest difference of their non-point covariance from pbcal's relative
+    to its largest entry."""
     x_ref = solutions["pbcal"][0]
     sd = np.sqrt(np.diag(cov))
     out = {}
@@ -253,6 +255,8 @@ def agreement(fp, solutions, cov):
         d = x - x_ref
         out[field] = dict(points_m=float(np.max(np.abs(d[:fp.n_point]))),
                           nonpoint_sd=float(np.max(np.abs(d[fp.n_point:]) / sd)), converged=bool(converged))
+        if field in covariances:
+            out[field]["covariance"] = float(np.max(np.abs(covariances[field] - cov)) / np.max(np.abs(cov)))
     return out
 
 
@@ -345,6 +349,7 @@ def main(argv=None):
     c0 = fp.cost(fp.x0)
     print(f"flat problem: cost at start {c0:.6f} (pbcal graph {pb.error(pb.values):.6f})")
     solutions = {"pbcal": (fp.vector(res.values), res.converged)}
+    covariances = {}
     floors = dict(floor=numpy_linearisation(fp), compiled_floor=compiled_linearisation(fp))
     out["floor_linearisation_difference"] = linearisation_difference(fp, floors["floor"], floors["compiled_floor"],
                                                                      fp.x0)
@@ -358,6 +363,7 @@ def main(argv=None):
         out.update({f"{field}_s": f["seconds"], f"{field}_cost": f["cost"], f"{field}_iterations": f["iterations"],
                     f"{field}_converged": f["converged"]})
         solutions[field] = (f["x"], f["converged"])
+        covariances[field] = f["covariance"]
     sc = run_scipy(fp, a.tolerance)
     print(f"scipy least_squares (trf, lsmr, sparse): {sc['seconds']:.3f} s, {sc['evaluations']} evaluations, "
           f"final cost {sc['cost']:.6f}, status {sc['status']}, converged {sc['converged']}")
@@ -373,12 +379,12 @@ def main(argv=None):
             out.update({f"{field}_s": pc["seconds"], f"{field}_cost": pc["cost"], f"{field}_setup_s": pc["setup_s"],
                         f"{field}_converged": pc["converged"]})
             solutions[field] = (pc["x"], pc["converged"])
-    out["agreement"] = agreement(fp, solutions, cov)
+    out["agreement"] = agreement(fp, solutions, cov, covariances)
     print("agreement with pbcal's solution (max over points [m]; max over non-point parameters in pbcal's "
-          "standard deviations):")
+          "standard deviations; non-point covariance, largest difference relative to the largest entry):")
     for field, d in out["agreement"].items():
         print(f"  {field:15s} points {d['points_m']:.2e} m, non-point {d['nonpoint_sd']:.2e} sd, "
-              f"converged {d['converged']}")
+              + (f"covariance {d['covariance']:.1e}, " if "covariance" in d else "") + f"converged {d['converged']}")
     total = out["pbcal_total_s"]
     print(f"ratios at tolerance {a.tolerance:g}: pbcal total / compiled floor = {total / out['compiled_floor_s']:.2f}, "
           f"numpy floor / pbcal total = {out['floor_s'] / total:.2f}, scipy / pbcal total = {sc['seconds'] / total:.2f}, "
