@@ -244,8 +244,8 @@ def agreement(fp, solutions, cov, covariances):
     """Per solver, its solution against pbcal's: the largest point difference [m] and the
     largest non-point difference in pbcal's standard deviations (cov: pbcal's non-point
     covariance, in the order of fp.x0's non-point part) and, for the solvers in
-    `covariances`, the largest difference of their non-point covariance from pbcal's relative
-    to its largest entry."""
+    `covariances`, the largest difference of their non-point covariance from pbcal's,
+    |dC_ij| / (sd_i sd_j) (unit-free: a correlation-scale difference)."""
     x_ref = solutions["pbcal"][0]
     sd = np.sqrt(np.diag(cov))
     out = {}
@@ -256,7 +256,7 @@ def agreement(fp, solutions, cov, covariances):
         out[field] = dict(points_m=float(np.max(np.abs(d[:fp.n_point]))),
                           nonpoint_sd=float(np.max(np.abs(d[fp.n_point:]) / sd)), converged=bool(converged))
         if field in covariances:
-            out[field]["covariance"] = float(np.max(np.abs(covariances[field] - cov)) / np.max(np.abs(cov)))
+            out[field]["covariance"] = float(np.max(np.abs(covariances[field] - cov) / np.outer(sd, sd)))
     return out
 
 
@@ -381,7 +381,7 @@ def main(argv=None):
             solutions[field] = (pc["x"], pc["converged"])
     out["agreement"] = agreement(fp, solutions, cov, covariances)
     print("agreement with pbcal's solution (max over points [m]; max over non-point parameters in pbcal's "
-          "standard deviations; non-point covariance, largest difference relative to the largest entry):")
+          "standard deviations; non-point covariance, largest |dC_ij| / (sd_i sd_j)):")
     for field, d in out["agreement"].items():
         print(f"  {field:15s} points {d['points_m']:.2e} m, non-point {d['nonpoint_sd']:.2e} sd, "
               + (f"covariance {d['covariance']:.1e}, " if "covariance" in d else "") + f"converged {d['converged']}")
