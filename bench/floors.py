@@ -73,7 +73,7 @@ class FloorSystem:
         S, rhs, Vinv = self.reduced()
         dc = -sla.cho_solve(sla.cho_factor(S), rhs)
         acc = self.gp.copy()
-        for (pidx, cols), Wb in zip(fp.image_columns, self.W):
+        for (pidx, cols), Wb in zip(self.fp.image_columns, self.W):
             acc[pidx] += Wb @ dc[cols]                                  # a point at most once per image
         dp = -np.einsum("nij,nj->ni", Vinv, acc)
         return np.concatenate([dp.ravel(), dc])

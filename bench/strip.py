@@ -92,6 +92,7 @@ class FlatProblem:
             self.batches.append((b, pcols))
         self._structure()
         self._priors()
+        self.m = sum(2 * b.C.size for b, _ in self.batches) + self.prior_rows
 
     def vector(self, values):
         """The parameter vector x (n,) of gtsam.Values `values` (the graph's variables)."""
@@ -117,7 +118,6 @@ class FlatProblem:
                 _, ia, ib = np.intersect1d(pa, self.image_columns[b][0], assume_unique=True, return_indices=True)
                 if ia.size:
                     self.image_pairs.append((a, b, ia, ib))
-        self.m = sum(2 * b.C.size for b, _ in self.batches) + self.prior_rows
 
     def _priors(self):
         """Prior rows: W (x_k - prior) for GCPs (W'W = cov^-1) and (x_w - prior_w) / sigma."""
