@@ -22,8 +22,8 @@ tolerances 0). Each reports whether it converged, and its solution is compared w
   matrix; the numpy floor evaluates ImageModel.residuals per image, the compiled floor the
   image-level half in numpy and the point-level half with the normal equations in one
   numba-compiled loop; evaluation and the covariance of the non-point parameters included;
-- scipy: optimize.least_squares, method 'trf', sparse Jacobian (tr_solver 'lsmr'), x_scale 'jac'
-  (`scipy_converged`: stopped by ftol, not by max_nfev);
+- scipy: optimize.least_squares, method 'trf', sparse Jacobian (tr_solver 'lsmr' to 1e-12),
+  x_scale 'jac' (`scipy_converged`: stopped by ftol, not by max_nfev);
 - pyceres (bench/ceres_peer.py): one cost function per ground point, SPARSE_SCHUR, LM, 1
   thread: it measures Ceres driving Python cost callbacks, one per point and evaluation; the
   point-level half of the model (collinearity + chain rule) compiled with numba
@@ -201,8 +201,10 @@ class FlatProblem:
 # --------------------------------------------------------------------------- peers
 def run_scipy(fp, tolerance, max_nfev=1000):
     """scipy's least_squares (trf, lsmr, sparse Jacobian, x_scale 'jac') stopped by its ftol
-    alone (dF < ftol F: the common rule; xtol and gtol disabled) -> dict(seconds, cost,
-    evaluations, converged (status 2: ftol; 0 is max_nfev), status, x)."""
+    alone (dF < ftol F: the common rule; xtol and gtol disabled), lsmr to atol = btol = 1e-12
+    (with lsmr's default 1e-6 the inexact steps decrease the cost so little that the rule
+    stops it early: 49 evaluations, 1.5 mm from the solution at 300 points) -> dict(seconds,
+    cost, evaluations, converged (status 2: ftol; 0 is max_nfev), status, x)."""
     from scipy.optimize import least_squares
     cache = {}
 
@@ -218,7 +220,8 @@ def run_scipy(fp, tolerance, max_nfev=1000):
 
     t = time.perf_counter()
     sol = least_squares(fun, fp.x0.copy(), jac=jac, method="trf", tr_solver="lsmr", x_scale="jac",
-                        ftol=tolerance, xtol=None, gtol=None, max_nfev=max_nfev)
+                        ftol=tolerance, xtol=None, gtol=None, max_nfev=max_nfev,
+                        tr_options=dict(atol=1e-12, btol=1e-12))
     return dict(seconds=time.perf_counter() - t, cost=float(sol.cost), evaluations=int(sol.nfev),
                 converged=bool(sol.status == 2), status=int(sol.status), x=sol.x)
 
