@@ -249,7 +249,9 @@ def gauss_newton(fp, linearise, tolerance, max_iter=50):
     """Schur Gauss-Newton from fp.x0 with the stopping rule of the module docstring, then the
     covariance of the non-point parameters from the linearisation at the solution (as pbcal's
     total: solve + that covariance) -> dict(seconds, cost, iterations, converged, x,
-    covariance). A step that increases the cost stops it, not converged."""
+    covariance). A step that increases the cost by more than `tolerance` times it stops it,
+    not converged; a smaller increase (rounding at the minimum) meets the rule at the
+    values before the step."""
     t = time.perf_counter()
     x = fp.x0.copy()
     system = linearise(x)
@@ -259,10 +261,11 @@ def gauss_newton(fp, linearise, tolerance, max_iter=50):
         x_new = x + system.step()
         new = linearise(x_new)
         decrease = system.cost - new.cost
-        if decrease < 0:
-            break
         tol = tolerance * system.cost
-        x, system = x_new, new
+        if decrease < -tol:                  # the step increased the cost beyond the rule: not converged
+            break
+        if decrease >= 0:                    # an increase within the rule (rounding at the minimum) keeps x
+            x, system = x_new, new
         if decrease <= tol:
             converged = True
             break
