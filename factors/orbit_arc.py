@@ -130,12 +130,14 @@ class _ArcSolution:
         k = np.arange(6.0)[:, None]
         self.dcoef = np.ascontiguousarray(self.coef[:, 1:] * k[1:])               # d/ds
         self.ddcoef_X = np.ascontiguousarray((self.coef[:, 2:] * (k[2:] * k[1:5]))[:, :, self._X_COLUMNS])
+        self.coef_X = np.ascontiguousarray(self.coef[:, :, self._X_COLUMNS])
         self.node_states = Y                     # (K, 6, 7) [state | Phi] at the nodes
 
-    def interpolate(self, t: np.ndarray, n_deriv: int, stm_rates: bool = True) -> list[np.ndarray]:
+    def interpolate(self, t: np.ndarray, n_deriv: int, stm_rates: bool = True,
+                    stm: bool = True) -> list[np.ndarray]:
         """[X | Phi_X] (N, 3, 7) and its first n_deriv (0-2) time derivatives at times t (N,):
         the first (N, 3, 7), or (N, 3) (velocity only) with stm_rates=False; the second (N, 3)
-        (acceleration only).
+        (acceleration only). stm=False: no STM at all, X (N, 3) and its derivatives (N, 3).
 
         Per node interval j, [powers of s] (n_j, 6) @ coef[j] (6, 21): one matrix product per
         interval on contiguous rows (times grouped by interval, unless they come sorted)."""
@@ -151,8 +153,8 @@ class _ArcSolution:
         S[:, 1] = s
         for m in range(2, 6):
             S[:, m] = S[:, m - 1] * s
-        cols = slice(None) if stm_rates else self._X_COLUMNS
-        polys = [(self.coef, S), (self.dcoef[:, :, cols], S[:, :5]), (self.ddcoef_X, S[:, :4])]
+        cols = slice(None) if stm_rates and stm else self._X_COLUMNS
+        polys = [(self.coef if stm else self.coef_X, S), (self.dcoef[:, :, cols], S[:, :5]), (self.ddcoef_X, S[:, :4])]
         polys = polys[:n_deriv + 1]
         out = [np.empty((s.size, c.shape[2])) for c, _ in polys]
         ends = np.cumsum(np.bincount(i, minlength=len(h)))
@@ -348,6 +350,13 @@ class OrbitArcPropagator:
         stm = np.concatenate([P[:, :, 1:], dP[:, :, 1:]], axis=1)
         return s, stm, np.concatenate([dP[:, :, 0], ddP], axis=1)
 
+    def motion(self, p: npt.ArrayLike, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """X, V = d X / d t, a = d V / d t (N, 3 each) at arc times t, without the STM (the
+        time derivatives of state_with_stm alone)."""
+        t = self.check_times(t)
+        X, V, a = self.solution(p).interpolate(t, 2, stm=False)
+        return X, V, a
+
     def epoch_state(self, state: npt.ArrayLike, t: float) -> np.ndarray:
         """The epoch state p whose orbit passes through ECEF `state` (6,) at arc time t
         (state only, fixed RK8 steps <= max_step from t back to 0): initial values from
@@ -460,3 +469,9 @@ class ArcOATrajectory:
         t = v.propagator.check_times(tau, v.t_start, v.t_end, v.offset, "tau")
         s, stm, ds = v.propagator.state_with_stm(p, t)
         return s[:, :3], s[:, 3:], stm[:, :3], stm[:, 3:], ds[:, :3], ds[:, 3:]
+
+    def motion(self, p: npt.ArrayLike, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """X, V, dX/dtau = V, dV/dtau = a (N, 3 each): state() without the Jacobians."""
+        v = self.view
+        X, V, a = v.propagator.motion(p, v.propagator.check_times(tau, v.t_start, v.t_end, v.offset, "tau"))
+        return X, V, V, a

@@ -107,6 +107,31 @@ class OrbitAttitudePlatform:
             jac[MOUNTING] = Rates(dXS[:, :, im], w[:, :, im], None)
         return Exterior(X + A @ d, A @ RCP, None, None, jac)
 
+    def motion(self, state: Mapping[str, np.ndarray], tau: np.ndarray) -> Exterior:
+        """X_S, R and their time derivatives at times tau, no parameter Jacobian (jac empty):
+        what the line rate of ground-to-image needs (sensor_model.ImageModel.motion). With
+        the orbital-frame rates theta (orbital_frame_rates) and the body rates eta of
+        R_P^O (_body_rates),
+            dR_O/dtau = R_O [w_O]x,  w_O = theta (dX/dtau; dV/dtau),
+            dR_P^O/dtau = R_P^O [w_P]x,  w_P = eta d(roll, pitch, yaw)/dtau,
+            dA/dtau = R_O ([w_O]x R_P^O + R_P^O [w_P]x)  (A = R_O R_P^O),
+            dR/dtau = dA/dtau R_C^P,  dX_S/dtau = dX/dtau + dA/dtau d
+        (the time derivatives of _exterior, the calibration paper Eq. 23-28, without the
+        (N, 3, 3, n) parameter derivatives)."""
+        tau = np.asarray(tau, dtype=float)
+        X, V, dX, dV = self.trajectory.motion(state[TRAJECTORY], tau)
+        RO, theta = orbital_frame_rates(X, V)
+        ang, _, dang = self.attitude.evaluate(state[ATTITUDE], tau)
+        RPO = _rotation_zyx(ang)
+        w_O = (theta @ np.concatenate([dX, dV], axis=1)[:, :, None])[:, :, 0]
+        w_P = (_body_rates(ang) @ dang[:, :, None])[:, :, 0]
+        pM = np.asarray(state[MOUNTING], dtype=float)
+        RCP, _ = boresight(pM)
+        d = pM[3:]
+        A = RO @ RPO
+        dA = RO @ (skew(w_O) @ RPO + RPO @ skew(w_P))
+        return Exterior(X + A @ d, A @ RCP, dX + dA @ d, dA @ RCP)
+
     def _exterior(self, state: Mapping[str, np.ndarray], tau: np.ndarray) -> Exterior:
         """Every Jacobian in full, per parameter (exterior with need=None)."""
         tau = np.asarray(tau, dtype=float)

@@ -41,8 +41,10 @@ class Platform(Protocol):
     """The platform protocol (module docstring): what the sensor model, the assembler and the
     readers use of a platform. Read-only attributes, so a frozen dataclass, a class attribute
     and a property all follow it. Not part of it, read with getattr where a platform may have
-    them: ``trajectory`` (models with a trajectory) and ``takes_need`` (True when ``exterior``
-    takes ``need=``, {role: column indices}, and restricts its Jacobians to those columns)."""
+    them: ``trajectory`` (models with a trajectory), ``takes_need`` (True when ``exterior``
+    takes ``need=``, {role: column indices}, and restricts its Jacobians to those columns) and
+    ``motion(state, tau)`` (the exterior with its time derivatives and no parameter Jacobian:
+    sensor_model.ImageModel.motion)."""
 
     @property
     def name(self) -> str: ...

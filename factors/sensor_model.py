@@ -160,9 +160,16 @@ class ImageModel:
             J[role] = J.get(role, 0.0) - Ji
         return xy - np.stack([x_c, y_c], -1), J
 
+    def motion(self, state: Mapping[str, np.ndarray], L: npt.ArrayLike) -> Exterior:
+        """X_S, R and their time derivatives at lines L, the parameter Jacobians only where the
+        platform cannot skip them (a platform's optional ``motion(state, tau)``: the exterior
+        without parameter Jacobians, e.g. factors.orbit_attitude)."""
+        motion = getattr(self.platform, "motion", None)
+        return cast(Exterior, motion(state, self.tau(L))) if motion is not None else self.exterior(state, L)
+
     def predicted_line_rate(self, state: Mapping[str, np.ndarray], L: npt.ArrayLike, X: np.ndarray) -> np.ndarray:
-        """d predicted (x, y) / d L (N, 2), via the platform's time derivatives."""
-        ext = self.exterior(state, L)
+        """d predicted (x, y) / d L (N, 2), via the platform's time derivatives (motion)."""
+        ext = self.motion(state, L)
         _, J_X, P, D, _ = project(X, ext.XS, ext.R, self.interior.focal_length)
         rate = -np.einsum("nij,nj->ni", J_X, cast(np.ndarray, ext.dXS_dtau)) + through_rotation(P, D, cast(np.ndarray, ext.dR_dtau)[..., None])[..., 0]
         return rate * self.camera.line_period

@@ -69,6 +69,11 @@ class KeplerTrajectory:
         JV[:, :, 3:] = np.eye(3) + tau[:, None, None] * FRAME_ACC_DV
         return X, V, JX, JV, dX, np.broadcast_to(a, X.shape).copy()
 
+    def motion(self, p: np.ndarray, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """X, V, dX/dtau, dV/dtau (N, 3 each): state() without the Jacobians."""
+        X, V, _, _, dX, dV = self.state(p, tau)
+        return X, V, dX, dV
+
     def evaluate(self, p: np.ndarray, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tau = np.asarray(tau, dtype=float)
         X0, u = p[:3], p[3:6]
@@ -138,3 +143,9 @@ class OAPolynomialTrajectory:
         JX = np.concatenate([JXp, np.zeros((n, 3, 9))], axis=2)
         JV = np.concatenate([np.zeros((n, 3, 9)), JVp], axis=2)
         return X, V, JX, JV, dX, dV
+
+    def motion(self, p: np.ndarray, tau: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """X, V, dX/dtau, dV/dtau (N, 3 each): state() without the Jacobians."""
+        X, _, dX = self._poly.evaluate(p[:9], tau)
+        V, _, dV = self._poly.evaluate(p[9:], tau)
+        return X, V, dX, dV

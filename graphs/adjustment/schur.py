@@ -404,9 +404,14 @@ class SchurSystem:
         return self._undamped
 
     def _inverse(self) -> np.ndarray:
+        """S^-1 of the undamped system from its scaled Cholesky factor L (LAPACK dpotri: the
+        inverse of L'L in one triangle, about a third of the flops of solving against the
+        identity), symmetrised and unscaled."""
         _, _, chol, s, _ = self.undamped()
         if not hasattr(self, "_Sinv"):
-            self._Sinv = s[:, None] * sla.cho_solve(chol, np.eye(s.size), check_finite=False) * s[None, :]
+            inv = np.tril(sla.lapack.dpotri(chol[0], lower=True)[0]) if s.size else np.zeros((0, 0))
+            inv += np.tril(inv, -1).T
+            self._Sinv = s[:, None] * inv * s[None, :]
         return self._Sinv
 
     def covariance(self, keys: Sequence[int]) -> np.ndarray:
