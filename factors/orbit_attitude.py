@@ -71,7 +71,16 @@ class OrbitAttitudePlatform:
         if need is None:
             return self._exterior(state, tau)
         tau = np.asarray(tau, dtype=float)
-        X, V, JX, JV, _, _ = self.trajectory.state(state[TRAJECTORY], tau)
+
+        def cols(role: str, size: int) -> np.ndarray:
+            idx = need.get(role)
+            return np.arange(size) if idx is None else np.asarray(idx, dtype=int)
+
+        it = cols(TRAJECTORY, len(self.trajectory.names))
+        if it.size:
+            X, V, JX, JV, _, _ = self.trajectory.state(state[TRAJECTORY], tau)
+        else:                                       # no trajectory column: no dX/dp, dV/dp
+            X, V, _, _ = self.trajectory.motion(state[TRAJECTORY], tau)
         RO, theta = orbital_frame_rates(X, V)
         ang = self.attitude.evaluate(state[ATTITUDE], tau)
         RPO = _rotation_zyx(ang[0])
@@ -83,12 +92,6 @@ class OrbitAttitudePlatform:
         B = RPO @ RCP
         lever = bool(np.any(d))
         jac: dict[str, tuple[np.ndarray | None, np.ndarray | None] | Rates] = {}
-
-        def cols(role: str, size: int) -> np.ndarray:
-            idx = need.get(role)
-            return np.arange(size) if idx is None else np.asarray(idx, dtype=int)
-
-        it = cols(TRAJECTORY, JX.shape[2])
         if it.size:
             dXS = np.zeros((n, 3, 6))
             dXS[:, [0, 1, 2], [0, 1, 2]] = 1.0

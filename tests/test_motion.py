@@ -85,3 +85,18 @@ def test_line_rate_against_central_differences(which, nadir):
 
     h = 0.5
     assert _rel(model.predicted_line_rate(st, L, X), (xy(L + h) - xy(L - h)) / (2 * h)) < 1e-6
+
+
+@pytest.mark.parametrize("which", list(OA_MODELS) + ["arc"])
+def test_residuals_without_trajectory_columns(which, nadir):
+    """A restricted exterior with no trajectory column evaluates the trajectory by `motion`
+    (no dX/dp, dV/dp): the same residuals and the same Jacobians of the other blocks."""
+    model, st = dict(zip(list(OA_MODELS) + ["arc"], _models(nadir)))[which]
+    C, L = SCENE_POINTS
+    ccd = nadir.camera.layout.ccd_of_column(C)
+    X = model.image_to_ground(st, ccd, C, L, height=400.0) + np.array([20.0, -35.0, 12.0])
+    r, J = model.residuals(st, ccd, C, L, X)
+    rn, Jn = model.residuals(st, ccd, C, L, X, need={TRAJECTORY: ()})
+    assert TRAJECTORY not in Jn and _rel(rn, r) < 1e-12
+    for role, Jr in Jn.items():
+        assert _rel(Jr, J[role]) < 1e-9
