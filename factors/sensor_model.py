@@ -103,8 +103,10 @@ class ImageModel:
         return r, J
 
     def _residuals(self, state: Mapping[str, np.ndarray], ccd: npt.ArrayLike, C: npt.ArrayLike, L: npt.ArrayLike,
-                   X: npt.ArrayLike, need: Need | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """residuals() of observations of this model's own band (its docstring).
+                   X: npt.ArrayLike, need: Need | None = None,
+                   ext: Exterior | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """residuals() of observations of this model's own band (its docstring); `ext`: the
+        exterior at lines L when the caller has it (ground-to-image: motion).
 
         `need`: optional {role: column indices of the role's parameters}: J[role] then holds
         only those columns (in that order) and a role given no column is not differentiated
@@ -118,8 +120,9 @@ class ImageModel:
         Raises ModelDomainError (factors.domain) when a point lies behind the camera or the
         state is outside a piece's range (CCD bending angle, orbit arc span)."""
         restricted = need is not None and getattr(self.platform, "takes_need", False)
-        ext = (cast(TakesNeed, self.platform).exterior(state, self.tau(L), need=need) if restricted
-               else self.exterior(state, L))
+        if ext is None:
+            ext = (cast(TakesNeed, self.platform).exterior(state, self.tau(L), need=need) if restricted
+                   else self.exterior(state, L))
         xy, J_X, P, D, u = project(np.asarray(X, dtype=float), ext.XS, ext.R, self.interior.focal_length)
         if np.any(u[:, 2] >= 0):
             raise ModelDomainError("ground point behind the camera (check the initial orientation)")
@@ -169,7 +172,10 @@ class ImageModel:
 
     def predicted_line_rate(self, state: Mapping[str, np.ndarray], L: npt.ArrayLike, X: np.ndarray) -> np.ndarray:
         """d predicted (x, y) / d L (N, 2), via the platform's time derivatives (motion)."""
-        ext = self.motion(state, L)
+        return self._line_rate(self.motion(state, L), X)
+
+    def _line_rate(self, ext: Exterior, X: np.ndarray) -> np.ndarray:
+        """predicted_line_rate of points X seen from the exterior `ext` (with time derivatives)."""
         _, J_X, P, D, _ = project(X, ext.XS, ext.R, self.interior.focal_length)
         rate = -np.einsum("nij,nj->ni", J_X, cast(np.ndarray, ext.dXS_dtau)) + through_rotation(P, D, cast(np.ndarray, ext.dR_dtau)[..., None])[..., 0]
         return rate * self.camera.line_period
@@ -234,8 +240,9 @@ class ImageModel:
                           L: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, np.ndarray]:
         none = {role: () for role in self.platform.blocks}          # residuals only
         for _ in range(max_iter):
-            r, _ = self.residuals(state, ccd, C, L, X, need=none)
-            dL = self.predicted_line_rate(state, L, X)
+            ext = self.motion(state, L)                              # one exterior per step
+            r, _ = self._residuals(state, ccd, C, L, X, need=none, ext=ext)
+            dL = self._line_rate(ext, X)
             dC = -self.interior.column_derivative(state, ccd, C)
             det = dC[:, 0] * dL[:, 1] - dC[:, 1] * dL[:, 0]
             stepC = -(r[:, 0] * dL[:, 1] - r[:, 1] * dL[:, 0]) / det
