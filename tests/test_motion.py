@@ -97,6 +97,6 @@ def test_residuals_without_trajectory_columns(which, nadir):
     X = model.image_to_ground(st, ccd, C, L, height=400.0) + np.array([20.0, -35.0, 12.0])
     r, J = model.residuals(st, ccd, C, L, X)
     rn, Jn = model.residuals(st, ccd, C, L, X, need={TRAJECTORY: ()})
-    assert TRAJECTORY not in Jn and _rel(rn, r) < 1e-12
+    assert TRAJECTORY not in Jn and np.max(np.abs(rn - r)) < 1e-14      # [m] in the focal plane: 1e-9 px
     for role, Jr in Jn.items():
         assert _rel(Jr, J[role]) < 1e-9
