@@ -405,13 +405,20 @@ class SchurSystem:
 
     def _inverse(self) -> np.ndarray:
         """S^-1 of the undamped system from its scaled Cholesky factor L (LAPACK dpotri: the
-        inverse of L'L in one triangle, about a third of the flops of solving against the
-        identity), symmetrised and unscaled."""
+        inverse of L L' in the lower triangle, about a third of the flops of solving against
+        the identity), mirrored and unscaled in place, in row blocks (no full temporary)."""
         _, _, chol, s, _ = self.undamped()
         if not hasattr(self, "_Sinv"):
-            inv = np.tril(sla.lapack.dpotri(chol[0], lower=True)[0]) if s.size else np.zeros((0, 0))
-            inv += np.tril(inv, -1).T
-            self._Sinv = s[:, None] * inv * s[None, :]
+            n = s.size
+            inv = sla.lapack.dpotri(chol[0], lower=True)[0] if n else np.zeros((0, 0))
+            inv *= s[:, None]
+            inv *= s[None, :]
+            for a in range(0, n, 256):
+                b = min(a + 256, n)
+                d = inv[a:b, a:b]
+                d[...] = np.tril(d) + np.tril(d, -1).T
+                inv[a:b, b:] = inv[b:, a:b].T
+            self._Sinv = inv
         return self._Sinv
 
     def covariance(self, keys: Sequence[int]) -> np.ndarray:
