@@ -155,7 +155,7 @@ class Recorder:
         M = sm.ImageModel
         s(M, "residuals", self._inner("model_residuals", M.__dict__["residuals"]))
         s(M, "ground_to_image", self._inner("ground_to_image", M.__dict__["ground_to_image"]))
-        s(M, "predicted_line_rate", self._inner("g2i_newton_step", M.__dict__["predicted_line_rate"], True))
+        s(M, "_line_rate", self._inner("g2i_newton_step", M.__dict__["_line_rate"], True))     # once per Newton step
         s(M, "image_to_ground", self._inner("image_to_ground", M.__dict__["image_to_ground"]))
         s(cf.ImageObservations, "evaluate",
           self._inner("callback", cf.ImageObservations.__dict__["evaluate"], True))
@@ -311,8 +311,10 @@ def profile_matrix():
         "simulation_s": _cum(st, "prism.py", "simulate_prism_scene"),
         "lm_s": _cum(st, "optimizer.py", "levenberg_marquardt"),
         "lm_self_s": _tot(st, "optimizer.py", "levenberg_marquardt"),
-        # vectorised model (numpy): the three entry points never call one another
+        # vectorised model (numpy): these entry points never call one another (the Newton
+        # steps of ground-to-image evaluate the exterior, residual and line rate themselves)
         "model_numpy_s": (_cum(st, "sensor_model.py", "residuals") + _cum(st, "sensor_model.py", "predicted_line_rate")
+                          + _cum(st, "sensor_model.py", "_newton_fixed_ccd")
                           + _cum(st, "sensor_model.py", "image_to_ground")),
         "model_residuals_calls": _calls(st, "sensor_model.py", "residuals"),
         "rotation_s": _cum(st, "rotation.py", "rotation_zyx_with_derivatives"),
