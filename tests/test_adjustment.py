@@ -143,6 +143,19 @@ def test_priors_from_history_enter_with_their_full_covariance(simulated_job, tmp
     assert run("run", d / "again.toml", "-q", "--history", db) == 0
     doc = json.loads((d / "again" / "results.json").read_text())
     assert doc["run"]["priors"]["run"] == rec["id"] and "full covariance" in (d / "again" / "report.md").read_text()
+    # a record whose selected covariance is not positive definite (a correlation of 1.5) is refused
+    import sqlite3
+    from pbcal.graphs.jobs import JobError
+    latest = History(str(db)).get_run(loaded.sensor)          # the run of again.toml, which "latest" now reads
+    bad = np.asarray(latest["covariance"], dtype=float)
+    i, j = (latest["parameters"].index(n) for n in names[:2])
+    bad[i, j] = bad[j, i] = 1.5 * np.sqrt(bad[i, i] * bad[j, j])
+    con = sqlite3.connect(db)
+    with con:
+        con.execute("UPDATE runs SET covariance = ? WHERE id = ?", (json.dumps(bad.tolist()), latest["id"]))
+    con.close()
+    with pytest.raises(JobError, match="covariance of the selected parameters is not positive definite"):
+        load_job(d / "again.toml", history=str(db))
 
 
 def test_convergence_angle_of_ray_groups():

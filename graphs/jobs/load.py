@@ -537,7 +537,11 @@ def apply_priors(doc: Doc, priors: dict[str, Any], interior: ParameterBlock, ccd
     idx = [rec["parameters"].index(n) for n in used]
     cov = np.asarray(rec["covariance"], dtype=float)[np.ix_(idx, idx)]
     cov = 0.5 * (cov + cov.T)
-    if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov).min() <= 0:
+    scale = 1.0 / np.sqrt(np.diag(cov))                 # positive: each variance was checked above
+    # judged on the correlation matrix: the raw covariance mixes rad^2, m^2 and ppm^2 (its
+    # eigenvalues span 1e-20 .. 1e-6), where a positive definite matrix can show a negative
+    # eigenvalue of rounding size
+    if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov * scale[:, None] * scale[None, :]).min() <= 0:
         raise doc.err("priors", f"run {rec['id']}'s covariance of the selected parameters is not positive "
                       f"definite; select fewer parameters (priors.parameters)")
     joint = {"names": used, "mean": [float(est[n][0]) for n in used], "covariance": cov.tolist()}
