@@ -72,13 +72,17 @@ class OutputBusy(OutputRefused):
 
 # ---------------------------------------------------------------------------- what may be replaced
 
+_LOCK_CONTENT = re.compile(rb"pbcal [0-9]{1,10}\n")          # the whole of a lock file as pbcal writes it
+
+
 def _is_pbcal_lock(path):
-    """`path` is a regular file holding ``pbcal PID``, a lock file as pbcal writes it."""
+    """`path` is a regular file holding exactly ``pbcal PID`` and a line break, a lock file as
+    pbcal writes it (anything more, e.g. a line a user added, makes it not pbcal's)."""
     if os.path.islink(path):
         return False
     try:
         with open(path, "rb") as f:
-            return f.read(len(_LOCK_TEXT)) == _LOCK_TEXT
+            return _LOCK_CONTENT.fullmatch(f.read(32)) is not None
     except OSError:
         return False
 

@@ -189,6 +189,19 @@ def test_an_empty_lock_file_of_the_target_is_not_pbcals(job, capsys):
     assert (job / ".myapp.lock").read_text() == "" and not (job / "myapp").exists()
 
 
+def test_a_lock_file_with_more_than_pbcal_pid_is_not_pbcals(job, capsys):
+    """Only a file holding exactly `pbcal PID` is a pbcal lock (found by the Hypothesis test:
+    a stale lock with a line added was taken over and removed); a stale one is taken over."""
+    (job / ".myapp.lock").write_text("pbcal 1\n# the user's edit\n")
+    code, err = pbcal(capsys, "run", "job.toml", "--out", "myapp", "-q")
+    refused(code, err, ".myapp.lock exists and is not a pbcal lock file")
+    assert (job / ".myapp.lock").read_text() == "pbcal 1\n# the user's edit\n"
+    (job / ".myapp.lock").write_text("pbcal 999999999\n")           # a killed run's lock: taken over, removed
+    code, err = pbcal(capsys, "run", "job.toml", "--out", "myapp", "-q")
+    assert code == 0, err
+    assert not (job / ".myapp.lock").exists() and (job / "myapp" / "results.json").is_file()
+
+
 # ---------------------------------------------------------------------------- 4. export in a copied project
 
 def test_export_in_a_copied_project_protects_the_copy(simulated_job, tmp_path, monkeypatch, capsys):
