@@ -68,7 +68,7 @@ def test_ground_to_image_inverts_pixel_to_ground(solved):
     Ainv = np.linalg.inv(np.concatenate([J["point"], dh[:, None, :]], axis=1))
     Kp = -Ainv[:, :, :2] @ pr._pixel_jacobian(im.ccd, im.C, im.L, G)
     back = Kp @ im.cov_px @ np.swapaxes(Kp, 1, 2)
-    R = np.array([U.enu_rotation(m.frame, x) for x in g.points])
+    R = U.enu_rotations(m.frame, g.points)
     np.testing.assert_allclose((R @ back @ np.swapaxes(R, 1, 2))[:, :2, :2], g.cov_enu[:, :2, :2], rtol=1e-5, atol=1e-6)
     with_pts = pr.image_of_ground(g.points, cov_enu=np.diag([0.25, 0.25, 0.25]))
     assert np.all(with_pts.cov_px[:, 0, 0] > im.cov_px[:, 0, 0])

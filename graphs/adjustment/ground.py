@@ -292,3 +292,9 @@ def check_points(ground: GroundPoints, gcp_ids: Sequence[str], check_ids: Sequen
         raise ValueError(f"measured point(s) {ids_text(stray)} are neither GCP nor checkpoint; "
                          f"a single image cannot determine a point without coordinates")
     return gcp_idx, chk_idx, obs_of
+
+
+def reference_band_rows(m: ImageMeasurements) -> ImageMeasurements:
+    """The measurements of the reference band (all of them for a single-band camera): the
+    rows checkpoints are intersected from (result._checkpoints, analysis.uncertainty)."""
+    return m if m.band is None else m.rows(np.flatnonzero(np.asarray(m.band) == 0))

@@ -35,7 +35,7 @@ from pbcal.factors.sensor_model import ImageModel
 from .assembler import image_state
 from .variables import Solution
 from .checkpoints import Checkpoints, MultiImageCheckpoints, evaluate_checkpoints, multi_image_checkpoints
-from .ground import ImageMeasurements, rows_by_point
+from .ground import ImageMeasurements, reference_band_rows, rows_by_point
 from .jitter_graph import prior_flags
 from .keys import BlockId, ParameterId, parameter_label
 from .optimizer import Iteration
@@ -221,9 +221,7 @@ def _checkpoints(asm: Assembled, result: AdjustmentResult) -> None:
     chk_idx = np.array([gidx[p] for p in adj.check_ids], dtype=int)
     rays: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for img in adj.images:
-        m = img.measurements
-        if m.band is not None:               # checkpoints are intersected from their reference-band rows
-            m = m.rows(np.flatnonzero(np.asarray(m.band) == 0))
+        m = reference_band_rows(img.measurements)      # checkpoints are intersected from the reference band
         obs = rows_by_point(m)
         if not any(p in obs for p in adj.check_ids):
             continue

@@ -57,7 +57,7 @@ from pbcal.factors.platform_models import ECEF
 from pbcal.factors.sensor_model import POINT
 
 from ..adjustment.checkpoints import MultiImageCheckpoints
-from ..adjustment.ground import ImageMeasurements, rows_by_point
+from ..adjustment.ground import reference_band_rows, rows_by_point
 from ..adjustment.problem import Adjustment
 from ..adjustment.result import AdjustmentResult
 from ..adjustment.variables import Solution
@@ -134,9 +134,10 @@ def covariance_products(result: AdjustmentResult) -> CovarianceProducts:
     return CovarianceProducts(list(result.parameter_ids), np.asarray(result.covariance), float(result.sigma0_sq))
 
 
-def enu_rotation(frame: EcefFrame | TopocentricFrame, at_ecef: npt.ArrayLike) -> np.ndarray:
-    """R (3, 3) taking model-frame vectors to E, N, U at `at_ecef`."""
-    return TopocentricFrame(at_ecef).rotation.T @ frame.rotation
+def enu_rotations(frame: EcefFrame | TopocentricFrame, at_ecef: npt.ArrayLike) -> np.ndarray:
+    """R (N, 3, 3) taking model-frame vectors to the geodetic E, N, U at each point of
+    `at_ecef` (N, 3) (factors.frames.enu_axes), in one batch."""
+    return np.swapaxes(enu_axes(np.atleast_2d(np.asarray(at_ecef, float))), 1, 2) @ frame.rotation
 
 
 @dataclass
@@ -188,7 +189,7 @@ def point_covariances_enu(result: AdjustmentResult, point_ids: Sequence[str],
     S = sol.system.point_covariances(keys, sol.variables.keys)
     frame = _frame(sol)
     X = frame.to_ecef(np.array([sol.values.atPoint3(k) for k in keys]).reshape(-1, 3))
-    R = np.swapaxes(enu_axes(X), 1, 2) @ frame.rotation          # model frame -> E, N, U at each point
+    R = enu_rotations(frame, X)                                  # model frame -> E, N, U at each point
     f = result.sigma0_sq if scaled else 1.0
     return X, f * R @ S @ np.swapaxes(R, 1, 2), scaled_label(result.sigma0_sq) if scaled else UNSCALED
 
@@ -300,7 +301,7 @@ class Propagator:
         C, L = np.atleast_1d(np.asarray(C, float)), np.atleast_1d(np.asarray(L, float))
         Xm = self.model.frame.from_ecef(X_ecef)
         _, J = self.model.residuals(self.state, ccd, C, L, Xm)
-        R = np.array([enu_rotation(self.model.frame, x) for x in X_ecef])       # model -> E, N, U
+        R = enu_rotations(self.model.frame, X_ecef)                              # model -> E, N, U
         return J[POINT] @ np.swapaxes(R, 1, 2), self._theta_jacobian(J, ccd, L)
 
     # pixel -> ground ------------------------------------------------------------------
@@ -338,7 +339,7 @@ class Propagator:
         if sigma_px is not None:
             cov = cov + Kp @ self.pixel_covariance(ccd, C, L, G, float(sigma_px)) @ np.swapaxes(Kp, 1, 2)
         Xe = m.frame.to_ecef(G)
-        R = np.array([enu_rotation(m.frame, x) for x in Xe])
+        R = enu_rotations(m.frame, Xe)
         cov_enu = R @ cov @ np.swapaxes(R, 1, 2)
         return GroundUncertainty(Xe, cov_enu, [error_ellipse(c[:2, :2]) for c in cov_enu],
                                  self.label + ("" if sigma_px is None else f", with {sigma_px} px pixel noise"),
@@ -376,7 +377,7 @@ class Propagator:
         K = -Binv @ self._theta_jacobian(J, ccd, L)
         cov = K @ (self.scale * self.cov) @ np.swapaxes(K, 1, 2)
         if cov_enu is not None:
-            R = np.array([enu_rotation(m.frame, x) for x in X_ecef])      # model -> ENU
+            R = enu_rotations(m.frame, X_ecef)                           # model -> ENU
             S = np.broadcast_to(np.asarray(cov_enu, float), (len(C), 3, 3))
             S_m = np.swapaxes(R, 1, 2) @ S @ R
             KX = -Binv @ J[POINT]
@@ -385,12 +386,6 @@ class Propagator:
 
 
 # checkpoints at the solution -------------------------------------------------------------
-
-def reference_band_rows(m: ImageMeasurements) -> ImageMeasurements:
-    """The measurements of the reference band (all of them for a single-band camera): the
-    rows checkpoints are intersected from (adjustment.result)."""
-    return m if m.band is None else m.rows(np.flatnonzero(np.asarray(m.band) == 0))
-
 
 def single_image_checkpoint_covariances(solution: Solution, adj: Adjustment,
                                         sigma0_sq: float | None = None) -> dict[str, tuple[list[str], np.ndarray]]:

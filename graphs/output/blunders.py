@@ -36,7 +36,7 @@ import numpy as np
 from scipy import stats
 
 from ..adjustment.variables import Solution
-from ..analysis.reliability import FAMILYWISE, Snooping, observation_tests, per_test_level
+from ..analysis.reliability import FAMILYWISE, ObservationTests, Snooping, observation_tests, per_test_level
 from .summaries import markdown_table
 
 if TYPE_CHECKING:
@@ -58,16 +58,21 @@ REJECTED_COLUMNS = ("image_id", "point_id", "ccd", "column", "line", "w", "criti
 
 
 def residual_rows(result: AdjustmentResult, cameras: Mapping[str, str] | None = None,
-                  kernel: gtsam.noiseModel.mEstimator.Base | None = None) -> list[dict[str, Any]]:
+                  kernel: gtsam.noiseModel.mEstimator.Base | None = None,
+                  tests: ObservationTests | None = None) -> list[dict[str, Any]]:
     """One row per observation in the adjustment (RESIDUAL_COLUMNS, module docstring);
     `cameras`: {image id: the job's camera name} (default: the camera of the image's model);
-    `kernel`: the robust kernel of the solve, None for least squares. The reliability
-    columns are empty when the adjustment's redundancy is too small for the tests."""
+    `kernel`: the robust kernel of the solve, None for least squares; `tests`: the
+    observation tests of `result` at ALPHA0 when already made (data snooping's last), else
+    made here. The reliability columns are empty when the adjustment's redundancy is too
+    small for the tests."""
     sol = cast(Solution, result.solution)      # a solver's result carries its solution
-    try:
-        t = observation_tests(sol, ALPHA0)
-    except ValueError:                         # redundancy of 2 or less: no tests
-        t = None
+    t = tests
+    if t is None:
+        try:
+            t = observation_tests(sol, ALPHA0)
+        except ValueError:                     # redundancy of 2 or less: no tests
+            t = None
     out, n = [], 0
     for iid, batch, rows in sol.batches:
         r, m = result.residuals_px[iid], result.measurements[iid]

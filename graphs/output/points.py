@@ -55,8 +55,9 @@ from pbcal.scenarios.geodesy import from_ecef
 from ..adjustment.checkpoints import convergence_angles
 from ..adjustment.variables import Solution
 from .summaries import markdown_table
+from ..adjustment.ground import reference_band_rows
 from ..analysis.uncertainty import (UNSCALED, multi_image_checkpoint_covariances, point_covariances_enu,
-                                    reference_band_rows, single_image_checkpoint_covariances)
+                                    single_image_checkpoint_covariances)
 
 if TYPE_CHECKING:
     from ..adjustment.problem import Adjustment

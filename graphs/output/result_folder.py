@@ -311,7 +311,8 @@ def write_result_folder(folder: str, loaded: SolvedJob, result: AdjustmentResult
     pbcal wrote it; otherwise OutputRefused); returns the results document."""
     folder = os.path.abspath(folder)
     with atomic_folder(folder, "run", overwrite) as tmp:
-        res = residual_rows(result, _cameras(loaded.adjustment), loaded.adjustment.robust)
+        res = residual_rows(result, _cameras(loaded.adjustment), loaded.adjustment.robust,
+                            None if snooping is None else snooping.tests)     # snooping's last tests are the run's
         doc = results_document(loaded, result, seconds, res, snooping)
         with open(os.path.join(tmp, "results.json"), "w", encoding="utf-8") as f:
             json.dump(doc, f, indent=1)
