@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
+from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -49,6 +50,7 @@ class IndeterminateSystem(RuntimeError):
 
 
 SINGULAR = "Indeterminate linear system: the reduced system of the non-point blocks is singular"
+NOT_FINITE = "Indeterminate linear system: the reduced system of the non-point blocks has non-finite entries"
 NOT_PD = "Indeterminate linear system: the reduced system of the non-point blocks is not positive definite"
 
 DENSE_MAX_N = 1500          # below this many unknowns the dense LAPACK path is used (bench/reduced.py)
@@ -58,22 +60,27 @@ DENSE_MIN_FILL = 0.25       # nor when S has this share of non-zero entries
 def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: np.ndarray | None = None) -> ReducedFactor:
     """The factor of S (n x n, symmetric) scaled to unit diagonal: dense (LAPACK) when
     n < DENSE_MAX_N or when S has at least DENSE_MIN_FILL n^2 non-zero entries, else sparse
-    (CHOLMOD) with the `border` columns (indices into S) ordered last. IndeterminateSystem when a diagonal entry is not
-    > 0 (singular) or when S is not positive definite."""
+    (CHOLMOD) with the `border` columns (indices into S) ordered last. IndeterminateSystem
+    when an entry is not finite, a diagonal entry is not > 0 (singular) or S is not positive
+    definite."""
+    if sp.issparse(S):
+        S = sp.csc_matrix(S, dtype=float)
     n = S.shape[0]
     if S.ndim != 2 or S.shape[1] != n:
         raise ValueError(f"the reduced system must be square, not {S.shape}")
+    if not np.all(np.isfinite(S.data if sp.issparse(S) else S)):
+        raise IndeterminateSystem(NOT_FINITE)
     d = np.asarray(S.diagonal(), dtype=float)
     if np.any(~(d > 0)):
         raise IndeterminateSystem(SINGULAR)
     s = 1.0 / np.sqrt(d)
-    Sc = sp.csc_matrix(S)
-    if n < DENSE_MAX_N or Sc.nnz >= DENSE_MIN_FILL * n * n:
+    nnz = S.nnz if sp.issparse(S) else np.count_nonzero(S)
+    if n < DENSE_MAX_N or nnz >= DENSE_MIN_FILL * n * n:
         return _DenseFactor(_dense(S), s)
+    Sc = sp.csc_matrix(S, dtype=float, copy=True)
     Sc.data *= s[Sc.indices] * np.repeat(s, np.diff(Sc.indptr))
     perm = _ordering(Sc, np.zeros(0, np.int64) if border is None else np.asarray(border, np.int64))
     P = sp.csc_matrix(Sc[perm][:, perm])
-    from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
     try:
         chol = analyze(P, mode="supernodal", ordering_method="natural").cholesky(P)
     except CholmodNotPositiveDefiniteError:
@@ -93,7 +100,6 @@ def _ordering(Ss: sp.csc_matrix, border: np.ndarray) -> np.ndarray:
     inner = np.setdiff1d(np.arange(n), border)
     if inner.size == 0:
         return border.copy()
-    from sksparse.cholmod import analyze
     A = sp.csc_matrix(Ss[inner][:, inner])
     return np.concatenate([inner[analyze(A, mode="simplicial").P()], border])
 
@@ -258,23 +264,18 @@ class _SparseFactor(ReducedFactor):
             L = sp.csc_matrix(self.chol.L())
             L.sort_indices()
             sn = _supernodes(L)
-            Lf = _blocks(L, sn)
-            Z = np.zeros_like(Lf)
-            for K in range(sn.first.size - 2, -1, -1):
-                w = sn.first[K + 1] - sn.first[K]
-                rows = sn.rows[sn.rowptr[K]:sn.rowptr[K + 1]]
-                blk = Lf[sn.offset[K]:sn.offset[K + 1]].reshape(rows.size, w)
+            Z = np.empty(int(sn.offset[-1]))
+            height, width = np.diff(sn.rowptr), np.diff(sn.first)
+            Zb = [Z[sn.offset[K]:sn.offset[K + 1]].reshape(height[K], width[K]) for K in range(width.size)]
+            for K in range(width.size - 1, -1, -1):
+                w, blk = width[K], _block(L, sn.first[K], width[K], height[K])
                 Linv = sla.solve_triangular(blk[:w], np.eye(w), lower=True, check_finite=False)
-                R = rows[w:]
-                if R.size:
-                    M = blk[w:] @ Linv                                     # L_RJ L_JJ^-1
-                    ZRJ = -_gather(sn, Z, R, R, self.n) @ M
-                    ZJJ = Linv.T @ Linv - ZRJ.T @ M
-                else:
-                    ZRJ, ZJJ = np.zeros((0, w)), Linv.T @ Linv
-                zb = Z[sn.offset[K]:sn.offset[K + 1]].reshape(rows.size, w)
-                zb[:w] = 0.5 * (ZJJ + ZJJ.T)
-                zb[w:] = ZRJ
+                R = sn.rows[sn.rowptr[K] + w:sn.rowptr[K + 1]]
+                M = blk[w:] @ Linv                                         # L_RJ L_JJ^-1
+                ZRJ = -_clique(sn, Zb, R) @ M
+                ZJJ = Linv.T @ Linv - ZRJ.T @ M
+                Zb[K][:w] = 0.5 * (ZJJ + ZJJ.T)
+                Zb[K][w:] = ZRJ
             self._Z = (sn, Z)
         return self._Z
 
@@ -286,18 +287,12 @@ class _SparseFactor(ReducedFactor):
         return _gather(sn, Z, pr, pc, self.n) * self.s[rows][:, None] * self.s[cols][None, :]
 
 
-def _blocks(L: sp.csc_matrix, sn: _Supernodes) -> np.ndarray:
-    """L's entries in the flat supernode layout of `sn` (dense row-major blocks, zeros above
-    each diagonal block)."""
-    n = L.shape[0]
-    col = np.repeat(np.arange(n), np.diff(L.indptr))
-    K = sn.of_column[col]
-    t = col - sn.first[K]
-    k = np.arange(L.nnz) - L.indptr[col]
-    width = np.diff(sn.first)[K]
-    out = np.zeros(int(sn.offset[-1]))
-    out[sn.offset[K] + (t + k) * width + t] = L.data
-    return out
+def _block(L: sp.csc_matrix, first: int, w: int, h: int) -> np.ndarray:
+    """The dense block (h rows x w columns) of L's supernode of columns first:first + w (column
+    first + t holds rows t: of the supernode's h rows)."""
+    B = np.zeros((w, h))
+    B[np.triu(np.ones((w, h), dtype=bool))] = L.data[L.indptr[first]:L.indptr[first + w]]
+    return B.T
 
 
 def _entries(sn: _Supernodes, pr: np.ndarray, pc: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -312,6 +307,25 @@ def _entries(sn: _Supernodes, pr: np.ndarray, pc: np.ndarray, n: int) -> tuple[n
     width = sn.first[K + 1] - sn.first[K]
     pos = sn.offset[K] + (g - sn.rowptr[K]) * width + (lo - sn.first[K])
     return pos, found
+
+
+def _clique(sn: _Supernodes, Zb: list[np.ndarray], R: np.ndarray) -> np.ndarray:
+    """Z[R][:, R] (dense, symmetric) for the rows R below a supernode (sorted): by the
+    supernodes that hold R's columns, each a slice of its block (R's rows from that column on
+    are among its rows: the pattern is closed)."""
+    G = np.empty((R.size, R.size))
+    K = sn.of_column[R]
+    starts = np.flatnonzero(np.concatenate([[True], K[1:] != K[:-1]])) if R.size else np.zeros(0, np.int64)
+    for u, v in zip(starts, np.append(starts[1:], R.size)):
+        k = K[u]
+        own = sn.rows[sn.rowptr[k]:sn.rowptr[k + 1]]
+        pos = np.searchsorted(own, R[u:])
+        if not np.array_equal(own[np.minimum(pos, own.size - 1)], R[u:]):
+            raise AssertionError("the factor's pattern is not closed (an entry of the recurrence is missing)")
+        B = Zb[k][pos][:, R[u:v] - sn.first[k]]
+        G[u:, u:v] = B
+        G[u:v, v:] = B[v - u:].T
+    return G
 
 
 def _on_pattern(sn: _Supernodes, pr: np.ndarray, pc: np.ndarray, n: int) -> bool:
