@@ -131,7 +131,7 @@ class ReducedFactor:
         for r, c in blocks:
             if (r.size and (r.min() < 0 or r.max() >= self.n)) or (c.size and (c.min() < 0 or c.max() >= self.n)):
                 raise IndexError(f"indices outside the {self.n} unknowns of the reduced system")
-        out: list[np.ndarray | None] = [self._selected(r, c) for r, c in blocks]
+        out: list[np.ndarray | None] = [self._selected(r, c) if self.on_pattern(r, c) else None for r, c in blocks]
         missing = [k for k, b in enumerate(out) if b is None]
         if missing:
             cols = np.unique(np.concatenate([blocks[k][1] for k in missing]))
@@ -147,11 +147,16 @@ class ReducedFactor:
         """The whole S^-1 (n x n, dense; exactly symmetric)."""
         raise NotImplementedError
 
+    def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
+        """Every entry of S^-1[rows][:, cols] lies on the pattern of the factor (is in the
+        selected inverse)."""
+        raise NotImplementedError
+
     def _solve_scaled(self, rhs: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
-        """S^-1[rows][:, cols] from the selected inverse, or None when the block leaves its pattern."""
+    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """S^-1[rows][:, cols] from the selected inverse (the block lies on its pattern)."""
         raise NotImplementedError
 
 
@@ -189,7 +194,10 @@ class _DenseFactor(ReducedFactor):
             self._inv = inv
         return self._inv
 
-    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
+    def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
+        return True
+
+    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         return self.full_inverse()[np.ix_(rows, cols)]
 
 
@@ -279,12 +287,15 @@ class _SparseFactor(ReducedFactor):
             self._Z = (sn, Z)
         return self._Z
 
-    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
+    def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
+        sn = self.selected_inverse()[0]
+        pr, pc = self.iperm[np.asarray(rows, np.int64)], self.iperm[np.asarray(cols, np.int64)]
+        return bool(np.all(_entries(sn, pr, pc, self.n)[1])) if pr.size and pc.size else True
+
+    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         sn, Z = self.selected_inverse()
-        pr, pc = self.iperm[rows], self.iperm[cols]
-        if not _on_pattern(sn, pr, pc, self.n):
-            return None
-        return _gather(sn, Z, pr, pc, self.n) * self.s[rows][:, None] * self.s[cols][None, :]
+        pos = _entries(sn, self.iperm[rows], self.iperm[cols], self.n)[0]
+        return Z[pos].reshape(rows.size, cols.size) * self.s[rows][:, None] * self.s[cols][None, :]
 
 
 def _block(L: sp.csc_matrix, first: int, w: int, h: int) -> np.ndarray:
@@ -326,15 +337,3 @@ def _clique(sn: _Supernodes, Zb: list[np.ndarray], R: np.ndarray) -> np.ndarray:
         G[u:, u:v] = B
         G[u:v, v:] = B[v - u:].T
     return G
-
-
-def _on_pattern(sn: _Supernodes, pr: np.ndarray, pc: np.ndarray, n: int) -> bool:
-    return bool(np.all(_entries(sn, pr, pc, n)[1])) if pr.size and pc.size else True
-
-
-def _gather(sn: _Supernodes, Z: np.ndarray, pr: np.ndarray, pc: np.ndarray, n: int) -> np.ndarray:
-    """Z[pr][:, pc] of a supernodal symmetric array whose entries all lie on its pattern."""
-    pos, found = _entries(sn, pr, pc, n)
-    if not np.all(found):
-        raise AssertionError("the factor's pattern is not closed (an entry of the recurrence is missing)")
-    return Z[pos].reshape(pr.size, pc.size)
