@@ -63,21 +63,20 @@ def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: np.ndarray 
     (CHOLMOD) with the `border` columns (indices into S) ordered last. IndeterminateSystem
     when an entry is not finite, a diagonal entry is not > 0 (singular) or S is not positive
     definite."""
-    if sp.issparse(S):
-        S = sp.csc_matrix(S, dtype=float)
-    n = S.shape[0]
-    if S.ndim != 2 or S.shape[1] != n:
-        raise ValueError(f"the reduced system must be square, not {S.shape}")
-    if not np.all(np.isfinite(S.data if sp.issparse(S) else S)):
+    A: np.ndarray | sp.csc_matrix = sp.csc_matrix(S, dtype=float) if sp.issparse(S) else np.asarray(S, dtype=float)
+    n = A.shape[0]
+    if A.ndim != 2 or A.shape[1] != n:
+        raise ValueError(f"the reduced system must be square, not {A.shape}")
+    if not np.all(np.isfinite(A if isinstance(A, np.ndarray) else A.data)):
         raise IndeterminateSystem(NOT_FINITE)
-    d = np.asarray(S.diagonal(), dtype=float)
+    d = np.asarray(A.diagonal(), dtype=float)
     if np.any(~(d > 0)):
         raise IndeterminateSystem(SINGULAR)
     s = 1.0 / np.sqrt(d)
-    nnz = S.nnz if sp.issparse(S) else np.count_nonzero(S)
+    nnz = np.count_nonzero(A) if isinstance(A, np.ndarray) else A.nnz
     if n < DENSE_MAX_N or nnz >= DENSE_MIN_FILL * n * n:
-        return _DenseFactor(_dense(S), s)
-    Sc = sp.csc_matrix(S, dtype=float, copy=True)
+        return _DenseFactor(A if isinstance(A, np.ndarray) else A.toarray(), s)
+    Sc = sp.csc_matrix(A, copy=True)
     Sc.data *= s[Sc.indices] * np.repeat(s, np.diff(Sc.indptr))
     perm = _ordering(Sc, np.zeros(0, np.int64) if border is None else np.asarray(border, np.int64))
     P = sp.csc_matrix(Sc[perm][:, perm])
@@ -86,11 +85,6 @@ def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: np.ndarray 
     except CholmodNotPositiveDefiniteError:
         raise IndeterminateSystem(NOT_PD) from None
     return _SparseFactor(chol, perm, s)
-
-
-def _dense(S: np.ndarray | sp.spmatrix | sp.sparray) -> np.ndarray:
-    A = S.toarray() if sp.issparse(S) else np.array(S, dtype=float)
-    return np.asarray(A, dtype=float)
 
 
 def _ordering(Ss: sp.csc_matrix, border: np.ndarray) -> np.ndarray:
