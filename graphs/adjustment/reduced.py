@@ -31,6 +31,7 @@ HessianFactor per block pair, scipy's splu (no sparse Cholesky in scipy), dense 
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -58,7 +59,7 @@ DENSE_MIN_FILL = 0.25       # nor when S has this share of non-zero entries
 
 
 def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: np.ndarray | None = None) -> ReducedFactor:
-    """The factor of S (n x n, symmetric) scaled to unit diagonal: dense (LAPACK) when
+    """The factor of S (n x n, symmetric, both triangles given) scaled to unit diagonal: dense (LAPACK) when
     n < DENSE_MAX_N or when S has at least DENSE_MIN_FILL n^2 non-zero entries, else sparse
     (CHOLMOD) with the `border` columns (indices into S) ordered last. IndeterminateSystem
     when an entry is not finite, a diagonal entry is not > 0 (singular) or S is not positive
@@ -98,7 +99,7 @@ def _ordering(Ss: sp.csc_matrix, border: np.ndarray) -> np.ndarray:
     return np.concatenate([inner[analyze(A, mode="simplicial").P()], border])
 
 
-class ReducedFactor:
+class ReducedFactor(ABC):
     """The factor of S (n x n) made by factor_reduced: solves, selected inverse, full inverse."""
 
     n: int
@@ -137,21 +138,26 @@ class ReducedFactor:
                 out[k] = X[np.ix_(r, np.searchsorted(cols, c))]
         return [b for b in out if b is not None]
 
+    @abstractmethod
     def full_inverse(self) -> np.ndarray:
         """The whole S^-1 (n x n, dense; exactly symmetric)."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
         """Every entry of S^-1[rows][:, cols] lies on the pattern of the factor (is in the
         selected inverse)."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _solve_scaled(self, rhs: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """Ss^-1 rhs of the scaled system."""
+        ...
 
+    @abstractmethod
     def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """S^-1[rows][:, cols] from the selected inverse (the block lies on its pattern)."""
-        raise NotImplementedError
+        ...
 
 
 class _DenseFactor(ReducedFactor):
