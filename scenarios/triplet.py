@@ -128,13 +128,23 @@ def _centre(cam):
     return cam.layout.ccd_of_column(C), C, np.array([(cam.n_lines - 1) / 2.0])
 
 
-def _footprint_mask(model, state, X, margin_m=1500.0):
-    """Points (ECEF) inside the image footprint at 390 m (quadrilateral, grown by margin)."""
+FOOTPRINT_HEIGHT_M = 390.0      # height of the footprint quadrilateral (the terrain's mean)
+FOOTPRINT_MARGIN_M = 1500.0     # ... grown by this on every side
+
+
+def _footprint_corners(model, state):
+    """ECEF corners (4, 3) of the image footprint at FOOTPRINT_HEIGHT_M (first line: columns 0
+    and n-1, then the last line: columns n-1 and 0)."""
     cam = model.camera
     nc, nl = cam.layout.n_image_columns - 1, cam.n_lines - 1
     C = np.array([0.0, nc, nc, 0.0])
     L = np.array([0.0, 0.0, nl, nl])
-    corners = model.image_to_ground(state, cam.layout.ccd_of_column(C), C, L, height=390.0)
+    return model.image_to_ground(state, cam.layout.ccd_of_column(C), C, L, height=FOOTPRINT_HEIGHT_M)
+
+
+def _in_footprint(corners, X, margin_m=FOOTPRINT_MARGIN_M):
+    """Points (ECEF) inside the footprint quadrilateral `corners` (4, 3), grown by margin_m:
+    inside all four edge half-planes in the corners' topocentric plane."""
     frame = TopocentricFrame(corners.mean(axis=0))
     q = frame.from_ecef(corners)[:, :2]
     p = frame.from_ecef(X)[:, :2]
@@ -148,12 +158,42 @@ def _footprint_mask(model, state, X, margin_m=1500.0):
     return inside
 
 
+class _LatitudeIndex:
+    """The points (ECEF) sorted by geodetic latitude, for the candidates of a footprint: the
+    points in the latitude / longitude box of its corners grown by PAD_M (more than the
+    footprint margin, its mitred corners and the box's metres-to-degrees rounding), in
+    ascending point order. One sort for the block, then a binary search and one comparison
+    per candidate per image instead of a footprint test of every point in every image."""
+
+    PAD_M = 4.0 * FOOTPRINT_MARGIN_M
+    METRES_PER_DEG = 111.0e3        # of latitude (a lower bound)
+
+    def __init__(self, X):
+        self.lon, lat, _ = ecef_to_geodetic(X)
+        self.order = np.argsort(lat, kind="stable")
+        self.lat_sorted = lat[self.order]
+
+    def candidates(self, corners):
+        lon, lat, _ = ecef_to_geodetic(corners)
+        pad = self.PAD_M / self.METRES_PER_DEG
+        a, b = np.searchsorted(self.lat_sorted, [lat.min() - pad, lat.max() + pad])
+        idx = self.order[a:b]
+        pad_lon = pad / np.cos(np.radians(np.max(np.abs(lat)) + pad))
+        idx = idx[(self.lon[idx] >= lon.min() - pad_lon) & (self.lon[idx] <= lon.max() + pad_lon)]
+        return np.sort(idx)
+
+
 def observe(images, X_true, rng, sigma_px):
     """Measure the points X_true (ECEF) in every image whose footprint holds them (sets each
     image's `observations`): truth projection, noise of sigma_px pixels in the focal plane,
-    only measurements inside the image."""
+    only measurements inside the image. The footprint test runs on the candidates of a
+    latitude index (_LatitudeIndex), so a block of millions of points costs per image only its
+    own neighbourhood."""
+    index = _LatitudeIndex(X_true)
     for im in images:
-        inside = np.flatnonzero(_footprint_mask(im.truth_model, im.truth_state, X_true))
+        corners = _footprint_corners(im.truth_model, im.truth_state)
+        cand = index.candidates(corners)
+        inside = cand[_in_footprint(corners, X_true[cand])]
         k, Ct, Lt = im.truth_model.ground_to_image(im.truth_state, X_true[inside])
         ok = ((Ct >= 0.5) & (Ct <= im.camera.layout.n_image_columns - 1.5)
               & (Lt >= 0.5) & (Lt <= im.camera.n_lines - 1.5))
@@ -173,11 +213,13 @@ def observe(images, X_true, rng, sigma_px):
 
 def simulate_triplet_strip(seed=0, n_scenes=2, views=TRIPLET_VIEWS, n_points=2000, scenes_of_view=None,
                            spacing=0.9, gcp_grid=(4, 3), n_check=30, sigma_px=1.0, sigma_ground=0.5,
-                           centre=(CENTRE_LAT, CENTRE_LON)):
+                           centre=(CENTRE_LAT, CENTRE_LON), observed=True):
     """The simulated strip (module docstring). `scenes_of_view` {view: number of scenes or list of
     scene indices} overrides n_scenes per view; the nadir view must have scenes 0..n-1 (bench:
     nadir 4, forward [0, 1, 2], backward [1, 2, 3] = 10 images); `centre` (lat, lon) [deg]: the
-    sub-satellite point of the orbit at arc time 0 (scenarios.block: parallel passes)."""
+    sub-satellite point of the orbit at arc time 0 (scenarios.block: parallel passes);
+    `observed` False: no image observations (scenarios.block measures the pooled points of all
+    passes once; the metadata noise then comes first in the seed's stream)."""
     for v in views:
         if v not in TRIPLET_VIEWS:
             raise ValueError(f"unknown triplet view {v!r}; known views: {', '.join(TRIPLET_VIEWS)}")
@@ -273,7 +315,8 @@ def simulate_triplet_strip(seed=0, n_scenes=2, views=TRIPLET_VIEWS, n_points=200
     surveyed = np.arange(n_tie, len(ids))
 
     rng = np.random.default_rng(seed)
-    observe(images, X_true, rng, sigma_px)
+    if observed:
+        observe(images, X_true, rng, sigma_px)
     for im in images:
         noise = rng.normal(0.0, 1.0, 9) * np.array([ATTITUDE_SIGMA[0], ATTITUDE_SIGMA[1], 0.0] * 3)
         im.star_tracker = im.truth_state[ATTITUDE] + noise
