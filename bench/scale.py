@@ -220,7 +220,7 @@ def _table(r):
 
 def _stopped(name, out, rc, a):
     """The figures of a run that did not finish: as far as its JSON went, the phase it was in."""
-    r = dict(name=name, status="stopped")
+    r = dict(name=name, status="running")
     if os.path.exists(out):
         with open(out) as f:
             r = json.load(f)

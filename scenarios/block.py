@@ -62,13 +62,14 @@ def simulate_block(seed=0, n_passes=5, n_scenes=25, points_per_pass=5200, lon_st
 
 # block-10m (bench/scale.py): the isis-block's passes and unknowns per image (an attitude block
 # per image, an orbit arc per pass, the interior per camera: 6 non-point unknowns per image) at
-# the tie-point density of the strip runs (~2,450 tie points per nadir scene, where isis-block
+# the tie-point density of the strip runs (~2,250 tie points per nadir scene, where isis-block
 # has ~210, the density of the ISIS Kaguya network): 14 passes of 56 triplet scenes (2,352
-# images, a 500 km x 2,300 km block) with 5.2 observations per point give ~10.0 M observations
-# of ~1.9 M ground points and ~14,200 non-point unknowns.
+# images, a block of ~450 km x 2,300 km) with ~5.6 observations per point (10 % along-track,
+# 20 % side overlap) give ~10.0 M observations of ~1.77 M ground points and 14,208 non-point
+# unknowns (2,352 x 6 + 14 x 6 + 3 x 4).
 LARGE_BLOCK_PASSES = 14
 LARGE_BLOCK_SCENES = 56
-LARGE_BLOCK_POINTS_PER_PASS = 137_000
+LARGE_BLOCK_POINTS_PER_PASS = 126_000
 
 
 def large_block(scale=1.0, seed=0):

@@ -39,8 +39,8 @@ def test_bench_runs(bench, tmp_path):
 
 def test_every_bench_has_a_smoke_run():
     benches = {f for f in os.listdir(os.path.join(ROOT, "bench")) if f.endswith(".py")}
-    # scale.py runs each size in a subprocess of minutes, ceres_peer.py needs the [bench] extra (pyceres),
-    # strip.py (with floors.py) has its own run below
+    # scale.py runs each size in a subprocess of minutes (its smallest run below), ceres_peer.py needs
+    # the [bench] extra (pyceres), strip.py (with floors.py) has its own run below
     assert benches - set(SMOKE) == {"scale.py", "ceres_peer.py", "floors.py", "strip.py"}
 
 
@@ -61,3 +61,33 @@ def test_strip_solvers_reach_one_solution(tmp_path):
     for solver, a in d["agreement"].items():
         assert a["converged"], solver
         assert a["points_m"] < 1e-3 and a["nonpoint_sd"] < 1e-3, (solver, a)
+
+
+def test_scale_run_writes_every_field(tmp_path):
+    """bench/scale.py at its smallest run (strip-10): every JSON field, the phase table's rows
+    adding up to the totals; a run stopped by the CPU cap says so, with the phase it was in."""
+    sys.path.insert(0, os.path.join(ROOT, "bench"))
+    import scale
+    out = tmp_path / "scale.json"
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "bench", "scale.py"), "--only", "strip-10", "--json", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    run = json.loads(out.read_text())["runs"][0]
+    fields = {"name", "scale", "status", "n_images", "n_points", "n_obs", "n_unknowns", "n_nonpoint_unknowns",
+              "simulate_s", "build_s", "solve_s", "covariance_s", "total_s", "iterations", "final_cost", "structured",
+              "point_covariances", "phases", "breakdown", "peak_rss_mb"}
+    assert fields <= set(run), fields - set(run)
+    assert run["status"] == "ok" and run["point_covariances"] and run["n_obs"] > 40000
+    b = run["breakdown"]
+    assert {k: set(v) for k, v in b.items()} == {k: set(v) for k, v in scale.TABLE.items()}
+    assert abs(sum(b["build"].values()) - b["build"]["simulation"] - run["build_s"]) < 0.05 * run["build_s"]
+    assert abs(sum(b["solve"].values()) - run["solve_s"]) < 0.05 * run["solve_s"]
+    assert abs(sum(b["covariance"].values()) - run["covariance_s"]) < 0.05 * run["covariance_s"] + 0.01
+    assert len(run["phases"]) == run["iterations"] and all(p["error_s"] > 0 for p in run["phases"])
+    assert "rank_check" in r.stdout and "iteration 1: evaluate" in r.stdout
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "bench", "scale.py"), "--only", "strip-10", "--json", str(out),
+                        "--cpu-cap-min", "0.04"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    run = json.loads(out.read_text())["runs"][0]
+    assert run["status"] == "stopped" and run["stopped_in"] in {"start", "simulation", "validation", "tie_points", "graph"}
+    assert f"stopped in phase {run['stopped_in']}" in r.stdout

@@ -186,3 +186,38 @@ def test_block_of_parallel_passes():
     res = solve_strip(asm)
     assert res.converged
     assert stats.chi2.ppf(0.001, res.redundancy) < res.sigma0_sq * res.redundancy < stats.chi2.ppf(0.999, res.redundancy)
+
+
+def test_block_structure_and_footprint_candidates():
+    """scenarios.block at a tiny size: 3 passes of 2 triplet scenes (18 images, an arc per
+    pass), the middle pass shares tie points with both neighbours and the outer passes none
+    with each other (20 % side overlap); the latitude index of triplet.observe gives exactly
+    the points of a footprint test of every point in every image; large_block keeps the
+    images and scales the tie points."""
+    from collections import defaultdict
+    from pbcal.graphs.builders.strip import block_job
+    from pbcal.scenarios.block import LARGE_BLOCK_PASSES, LARGE_BLOCK_POINTS_PER_PASS, large_block, simulate_block
+    from pbcal.scenarios.triplet import _footprint_corners, _in_footprint, _LatitudeIndex
+    block = simulate_block(0, n_passes=3, n_scenes=2, points_per_pass=400)
+    job = block_job(block)
+    assert [a.name for a in job.arcs] == ["p0.pass", "p1.pass", "p2.pass"]
+    assert len(job.images) == 18 and {im.arc for im in job.images} == {"p0.pass", "p1.pass", "p2.pass"}
+    passes = defaultdict(set)
+    for im in job.images:
+        for p in im.measurements.point_ids:
+            passes[p].add(im.arc)
+    shared = defaultdict(int)
+    for arcs in passes.values():
+        shared[tuple(sorted(arcs))] += 1
+    assert shared[("p0.pass", "p1.pass")] > 20 and shared[("p1.pass", "p2.pass")] > 20
+    assert shared[("p0.pass", "p2.pass")] == 0 and shared[("p0.pass", "p1.pass", "p2.pass")] == 0
+    X = block.passes[0].X_true
+    index = _LatitudeIndex(X)
+    for s in block.passes:
+        for im in s.images:
+            corners = _footprint_corners(im.truth_model, im.truth_state)
+            cand = index.candidates(corners)
+            assert np.array_equal(cand[_in_footprint(corners, X[cand])], np.flatnonzero(_in_footprint(corners, X)))
+    with pytest.raises(ValueError, match="scale must be in"):
+        large_block(0.0)
+    assert LARGE_BLOCK_PASSES * LARGE_BLOCK_POINTS_PER_PASS > 1_500_000         # ~10 M observations at scale 1

@@ -329,8 +329,11 @@ def assemble(adj: Adjustment) -> Assembled:
                 for p in ids if p in obs[img.name]]
         if seen:
             X = frame.from_ecef(adj.ground.X[[gpos[p] for p, _ in seen]])
+            m, first = img.measurements, [obs[img.name][p][0] for p, _ in seen]
+            measured = ((np.asarray(m.ccd)[first], np.asarray(m.C)[first], np.asarray(m.L)[first])
+                        if m.band is None or not np.any(m.band) else None)     # a band's own lines: from the centre
             check_in_scene(models[img.name], state0(img), X, [p for p, _ in seen], [w for _, w in seen],
-                           adj.scene_margin_px)
+                           adj.scene_margin_px, measured)
     ties = initial_tie_points(adj, state0, models, obs)
     if adj.surface is not None and ties:
         ties = surface_tie_points(adj, state0, models, obs, ties, adj.surface)

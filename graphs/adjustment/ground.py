@@ -135,44 +135,46 @@ def _validate_band(camera: Camera, m: ImageMeasurements) -> None:
         raise ValueError(_first_bad(m, implausible, f"with a sigma outside the physical sanity range [{lo:g}, {hi:g}] px"))
 
 
-def project_points(model: ImageModel, state: Mapping[str, np.ndarray],
-                   X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def project_points(model: ImageModel, state: Mapping[str, np.ndarray], X: np.ndarray,
+                   start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ccd, C, L) of object-frame points X (n, 3) with `model` at `state`; NaN columns and
     lines (CCD 0) for points the model refuses (ModelDomainError: behind the camera, no
-    convergence); any other exception of the model propagates."""
+    convergence); any other exception of the model propagates. `start` (ccd, C, L) (n,):
+    Newton from there on those CCDs (ImageModel.ground_to_ccd: from measured positions a
+    few steps, where ground_to_image starts at the scene centre and then re-chooses the CCD);
+    default ground_to_image."""
+    def project(rows: slice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if start is None:
+            return model.ground_to_image(state, X[rows])
+        ccd = np.asarray(start[0], dtype=int)[rows]
+        return (ccd, *model.ground_to_ccd(state, X[rows], ccd, np.asarray(start[1], dtype=float)[rows],
+                                          np.asarray(start[2], dtype=float)[rows]))
     try:
-        return model.ground_to_image(state, X)
+        return project(slice(None))
     except ModelDomainError:
         ccd, C, L = np.zeros(len(X), dtype=int), np.full(len(X), np.nan), np.full(len(X), np.nan)
         for i in range(len(X)):
             try:
-                ccd[i:i + 1], C[i:i + 1], L[i:i + 1] = model.ground_to_image(state, X[i:i + 1])
+                ccd[i:i + 1], C[i:i + 1], L[i:i + 1] = project(slice(i, i + 1))
             except ModelDomainError:
                 pass
         return ccd, C, L
 
 
 def check_in_scene(model: ImageModel, state: Mapping[str, np.ndarray], X: np.ndarray, ids: Sequence[str],
-                   what: str | Sequence[str] = "GCP", margin: float = OUTSIDE_MARGIN_PX) -> None:
+                   what: str | Sequence[str] = "GCP", margin: float = OUTSIDE_MARGIN_PX,
+                   measured: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
     """Points projected with the metadata geometry must fall in (or near) the image; a point
     that cannot be projected at all (the model refuses it with ModelDomainError: behind the
     camera, no convergence) is outside too. `what`: the kind of every point ("GCP") or one
-    kind per point (one projection for several kinds). ValueError naming the points outside,
+    kind per point (one projection for several kinds); `measured` (ccd, C, L): the points'
+    measurements in the image, where the projection starts (project_points' `start`; the
+    same projection to 1e-9 px, in fewer Newton steps). ValueError naming the points outside,
     of the kind of the first point outside (in the order of `ids`); any other exception of the model
     propagates."""
     camera = model.camera
-    _, C, L = project_points(model, state, X)
-    m = margin
-    inside = (C >= -m) & (C <= camera.layout.n_image_columns + m) & (L >= -m) & (L <= camera.n_lines + m)
-    if not np.all(inside):
-        kinds = [what] * len(ids) if isinstance(what, str) else list(what)
-        outside = np.flatnonzero(~inside)
-        first = kinds[int(outside[0])]
-        bad = [ids[i] for i in outside.tolist() if kinds[i] == first]
-        raise ValueError(f"{first}(s) {ids_text(bad)} lie outside the scene (projected with the metadata "
-                         f"geometry, margin {m:g} px); check their coordinates")
-
-
+    _, C, L = project_points(model, state, X, measured)
 def check_ground(g: GroundPoints, gcp_ids: Sequence[str],
                  check_ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Index the ground points of a job: refuse bad shapes, repeated or unknown ids, points
