@@ -321,12 +321,18 @@ def assemble(adj: Adjustment) -> Assembled:
         return image_state(adj, img, {}, image_keys[img.name], camera_keys[img.camera])
 
     obs = {img.name: rows_by_point(img.measurements) for img in adj.images}
-    if adj.gcp_ids and not any(p in o for o in obs.values() for p in adj.gcp_ids):
+    # the surveyed points of each image, GCPs first, then checkpoints, each in the job's order
+    # (one projection per image); a set intersection per image, not a look-up of every
+    # surveyed point of the job in every image
+    rank = {p: (0, i) for i, p in enumerate(adj.gcp_ids)} | {p: (1, i) for i, p in enumerate(adj.check_ids)}
+    surveyed = {name: sorted(o.keys() & rank.keys(), key=rank.__getitem__) for name, o in obs.items()}
+    measured = set().union(*surveyed.values())
+    gcp_seen = [p for p in adj.gcp_ids if p in measured]
+    if adj.gcp_ids and not gcp_seen:
         raise ValueError("no GCP is measured in any image")
     gpos = {p: i for i, p in enumerate(adj.ground.ids)}
-    for img in adj.images:                                   # GCPs first, then checkpoints: one projection
-        seen = [(p, what) for what, ids in (("GCP", adj.gcp_ids), ("checkpoint", adj.check_ids))
-                for p in ids if p in obs[img.name]]
+    for img in adj.images:
+        seen = [(p, "GCP" if rank[p][0] == 0 else "checkpoint") for p in surveyed[img.name]]
         if seen:
             X = frame.from_ecef(adj.ground.X[[gpos[p] for p, _ in seen]])
             m, first = img.measurements, [obs[img.name][p][0] for p, _ in seen]
@@ -337,7 +343,6 @@ def assemble(adj: Adjustment) -> Assembled:
     ties = initial_tie_points(adj, state0, models, obs)
     if adj.surface is not None and ties:
         ties = surface_tie_points(adj, state0, models, obs, ties, adj.surface)
-    gcp_seen = [p for p in adj.gcp_ids if any(p in o for o in obs.values())]
     tie_ids = sorted(ties, key=str)
     pkey = {p: point_key(n) for n, p in enumerate(gcp_seen + tie_ids)}
     held = any(img.blocks and all(b.n_variables == 0 for b in img.blocks.values()) and img.arc is None

@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 
 
 OUTSIDE_MARGIN_PX = 500.0   # how far outside the image the initial geometry may put a GCP
+SCENE_CHECK_TOL_PX = 1e-3    # Newton's last step in the scene check (quadratic: the projection then holds to ~1e-9 px)
 
 
 @dataclass
@@ -136,20 +137,20 @@ def _validate_band(camera: Camera, m: ImageMeasurements) -> None:
 
 
 def project_points(model: ImageModel, state: Mapping[str, np.ndarray], X: np.ndarray,
-                   start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                   start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, tol: float = 1e-8
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ccd, C, L) of object-frame points X (n, 3) with `model` at `state`; NaN columns and
     lines (CCD 0) for points the model refuses (ModelDomainError: behind the camera, no
     convergence); any other exception of the model propagates. `start` (ccd, C, L) (n,):
     Newton from there on those CCDs (ImageModel.ground_to_ccd: from measured positions a
     few steps, where ground_to_image starts at the scene centre and then re-chooses the CCD);
-    default ground_to_image."""
+    default ground_to_image; `tol` [px]: the Newton steps stop below it."""
     def project(rows: slice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if start is None:
-            return model.ground_to_image(state, X[rows])
+            return model.ground_to_image(state, X[rows], tol)
         ccd = np.asarray(start[0], dtype=int)[rows]
         return (ccd, *model.ground_to_ccd(state, X[rows], ccd, np.asarray(start[1], dtype=float)[rows],
-                                          np.asarray(start[2], dtype=float)[rows]))
+                                          np.asarray(start[2], dtype=float)[rows], tol))
     try:
         return project(slice(None))
     except ModelDomainError:
@@ -170,11 +171,12 @@ def check_in_scene(model: ImageModel, state: Mapping[str, np.ndarray], X: np.nda
     camera, no convergence) is outside too. `what`: the kind of every point ("GCP") or one
     kind per point (one projection for several kinds); `measured` (ccd, C, L): the points'
     measurements in the image, where the projection starts (project_points' `start`; the
-    same projection to 1e-9 px, in fewer Newton steps). ValueError naming the points outside,
+    same projection to 1e-9 px, in fewer Newton steps); the Newton steps stop below
+    SCENE_CHECK_TOL_PX. ValueError naming the points outside,
     of the kind of the first point outside (in the order of `ids`); any other exception of the model
     propagates."""
     camera = model.camera
-    _, C, L = project_points(model, state, X, measured)
+    _, C, L = project_points(model, state, X, measured, SCENE_CHECK_TOL_PX)
 def check_ground(g: GroundPoints, gcp_ids: Sequence[str],
                  check_ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Index the ground points of a job: refuse bad shapes, repeated or unknown ids, points
