@@ -326,8 +326,8 @@ def assemble(adj: Adjustment) -> Assembled:
     # surveyed point of the job in every image
     rank = {p: (0, i) for i, p in enumerate(adj.gcp_ids)} | {p: (1, i) for i, p in enumerate(adj.check_ids)}
     surveyed = {name: sorted(o.keys() & rank.keys(), key=rank.__getitem__) for name, o in obs.items()}
-    measured = set().union(*surveyed.values())
-    gcp_seen = [p for p in adj.gcp_ids if p in measured]
+    in_images: set[str] = set().union(*surveyed.values())
+    gcp_seen = [p for p in adj.gcp_ids if p in in_images]
     if adj.gcp_ids and not gcp_seen:
         raise ValueError("no GCP is measured in any image")
     gpos = {p: i for i, p in enumerate(adj.ground.ids)}
