@@ -389,7 +389,7 @@ def assemble(adj: Adjustment) -> Assembled:
             check_image(img, models[img.name], sel)
             blocks[JITTER] = list(zip(img.jitter.knots, keys[JITTER]))
         batch = ImageObservations(models[img.name], blocks, np.asarray(m.ccd)[sel], np.asarray(m.C)[sel],
-                                  np.asarray(m.L)[sel], [pkey[m.point_ids[r]] for r in sel],
+                                  np.asarray(m.L)[sel], [pkey[m.point_ids[r]] for r in sel.tolist()],
                                   np.asarray(m.sigma_px, dtype=float)[sel] * pixel[band], table,
                                   band if cam.camera.bands else None)
         batches.append((img.name, batch, sel))

@@ -25,7 +25,6 @@ def initial_tie_points(adj: Adjustment, state_of: Callable[[ImageBlocks], Mappin
     rows of each image's measurements by point (default computed)."""
     obs = obs if obs is not None else {img.name: rows_by_point(img.measurements) for img in adj.images}
     known = set(adj.gcp_ids) | set(adj.check_ids)
-    ids: list[str] = []
     index: dict[str, int] = {}
     group: list[int] = []
     org: list[np.ndarray] = []
@@ -43,12 +42,9 @@ def initial_tie_points(adj: Adjustment, state_of: Callable[[ImageBlocks], Mappin
                                                        np.asarray(m.C)[rb], np.asarray(m.L)[rb])
             org.append(o)
             dirs.append(d)
-        for r in rows:
-            p = m.point_ids[r]
-            if p not in index:
-                index[p] = len(ids)
-                ids.append(p)
-            group.append(index[p])
+        ids_of = m.point_ids
+        group += [index.setdefault(ids_of[r], len(index)) for r in rows.tolist()]     # new points numbered in order
+    ids = list(index)
     if not ids:
         return {}
     X, cond = intersect_ray_groups(np.array(group), np.concatenate(org), np.concatenate(dirs), len(ids))
