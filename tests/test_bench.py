@@ -40,8 +40,28 @@ def test_bench_runs(bench, tmp_path):
 def test_every_bench_has_a_smoke_run():
     benches = {f for f in os.listdir(os.path.join(ROOT, "bench")) if f.endswith(".py")}
     # scale.py runs each size in a subprocess of minutes (its smallest run below), ceres_peer.py needs
-    # the [bench] extra (pyceres), strip.py (with floors.py) has its own run below
-    assert benches - set(SMOKE) == {"scale.py", "ceres_peer.py", "floors.py", "strip.py"}
+    # the [bench] extra (pyceres), strip.py (with floors.py) and results_unchanged.py have their own runs below
+    assert benches - set(SMOKE) == {"scale.py", "ceres_peer.py", "floors.py", "strip.py", "results_unchanged.py"}
+
+
+def test_results_unchanged_finds_the_same_numbers(tmp_path):
+    """bench/results_unchanged.py: the numbers it keeps of one job are found again by a second
+    run of the same version (exit 0, nothing moved), and an edited kept number is reported."""
+    bench = os.path.join(ROOT, "bench", "results_unchanged.py")
+    kept = tmp_path / "kept"
+    r = subprocess.run([sys.executable, bench, "--save", str(kept), "--only", "prism-K1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = subprocess.run([sys.executable, bench, "--against", str(kept), "--only", "prism-K1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and "moved 0" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
+    numbers = json.loads((kept / "prism-K1.json").read_text())
+    key = next(k for k in numbers if k.startswith("/estimates/") and k.endswith("/value") and numbers[k])
+    numbers[key] *= 1 + 1e-6
+    (kept / "prism-K1.json").write_text(json.dumps(numbers))
+    r = subprocess.run([sys.executable, bench, "--against", str(kept), "--only", "prism-K1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1 and key in r.stdout, r.stdout[-2000:]
 
 
 def test_strip_solvers_reach_one_solution(tmp_path):

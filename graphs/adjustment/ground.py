@@ -177,6 +177,17 @@ def check_in_scene(model: ImageModel, state: Mapping[str, np.ndarray], X: np.nda
     propagates."""
     camera = model.camera
     _, C, L = project_points(model, state, X, measured, SCENE_CHECK_TOL_PX)
+    m = margin
+    inside = (C >= -m) & (C <= camera.layout.n_image_columns + m) & (L >= -m) & (L <= camera.n_lines + m)
+    if not np.all(inside):
+        kinds = [what] * len(ids) if isinstance(what, str) else list(what)
+        outside = np.flatnonzero(~inside)
+        first = kinds[int(outside[0])]
+        bad = [ids[i] for i in outside.tolist() if kinds[i] == first]
+        raise ValueError(f"{first}(s) {ids_text(bad)} lie outside the scene (projected with the metadata "
+                         f"geometry, margin {m:g} px); check their coordinates")
+
+
 def check_ground(g: GroundPoints, gcp_ids: Sequence[str],
                  check_ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Index the ground points of a job: refuse bad shapes, repeated or unknown ids, points
