@@ -2,7 +2,7 @@
 its sparse (CHOLMOD) and dense (LAPACK) paths.
 
     .venv/bin/python bench/reduced.py [--images 3000] [--unknowns 15] [--passes 15] [--dense-max 8000]
-                                      [--isis S.npy] [--json out.json]
+                                      [--repeat 3] [--isis S.npy] [--json out.json]
 
 Systems:
 - synthetic (`block_system`): the reduced camera system of a block of overlapping passes
@@ -18,8 +18,8 @@ Systems:
 Timed: factor_reduced (scaling, ordering, factorisation), one solve, and the covariance
 blocks that the report needs: every image's own block and the border block
 (`inverse_blocks`, on the pattern: the selected inverse), on both paths (the dense path only
-up to --dense-max unknowns: 8 n^2 bytes). Peak memory: the process's peak RSS after each
-step (ru_maxrss; the dense path runs last).
+up to --dense-max unknowns: 8 n^2 bytes), each step the least of --repeat runs. Peak memory:
+the process's peak RSS after each path (ru_maxrss; the dense path runs second).
 """
 
 from __future__ import annotations
@@ -86,28 +86,42 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def time_path(S: sp.csc_matrix | np.ndarray, border: np.ndarray, images: list[np.ndarray], dense: bool) -> dict:
-    """Timings (s) and peak RSS (MB) of one path of graphs.adjustment.reduced on S."""
+def time_path(S: sp.csc_matrix, border: np.ndarray, images: list[np.ndarray], dense: bool, repeat: int) -> dict:
+    """Timings (s, the least of `repeat` runs of each step) and peak RSS (MB) of one path of
+    graphs.adjustment.reduced on S."""
     from pbcal.graphs.adjustment import reduced
     keep = reduced.DENSE_MAX_N, reduced.DENSE_MIN_FILL
     reduced.DENSE_MAX_N, reduced.DENSE_MIN_FILL = (10 ** 9, 2.0) if dense else (0, 2.0)
+    A = S.toarray() if dense else S
+    rhs = np.random.default_rng(1).standard_normal(S.shape[0])
+    times = []
     try:
-        A = S.toarray() if dense and sp.issparse(S) else S
-        rhs = np.random.default_rng(1).standard_normal(S.shape[0])
-        t0 = time.perf_counter()
-        F = reduced.factor_reduced(A, border)
-        t1 = time.perf_counter()
-        x = F.solve(rhs)
-        t2 = time.perf_counter()
-        blocks = F.inverse_blocks([(c, c) for c in images] + [(border, border)])
-        t3 = time.perf_counter()
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            F = reduced.factor_reduced(A, border)
+            t1 = time.perf_counter()
+            x = F.solve(rhs)
+            t2 = time.perf_counter()
+            blocks = F.inverse_blocks([(c, c) for c in images] + [(border, border)])
+            times.append((t1 - t0, t2 - t1, time.perf_counter() - t2))
     finally:
         reduced.DENSE_MAX_N, reduced.DENSE_MIN_FILL = keep
+    if isinstance(F, reduced._SparseFactor):             # the factor's and the (selected) inverse's arrays
+        held = F.chol.L().nnz * 12 + F.selected_inverse()[1].nbytes
+    else:
+        held = F.chol[0].nbytes + F.full_inverse().nbytes
+    del A, F
+    factor_s, solve_s, blocks_s = np.min(times, axis=0)
     res = float(np.linalg.norm(S @ x - rhs) / np.linalg.norm(rhs))
-    return dict(path="dense" if dense else "sparse", n=int(S.shape[0]), factor_s=t1 - t0, solve_s=t2 - t1,
-                inverse_blocks_s=t3 - t2, total_s=t3 - t0, relative_residual=res,
-                peak_rss_mb=_rss_mb(), n_blocks=len(blocks), sample=blocks[0].ravel()[:4].tolist(),
-                **({"factor_nnz": int(F.chol.L().nnz)} if not dense else {}))
+    return dict(path="dense" if dense else "sparse", n=int(S.shape[0]), factor_s=factor_s, solve_s=solve_s,
+                inverse_blocks_s=blocks_s, total_s=factor_s + solve_s + blocks_s, relative_residual=res,
+                factor_mb=held / 2 ** 20, peak_rss_mb=_rss_mb(), n_blocks=len(blocks))
+
+
+def _line(r: dict) -> str:
+    return (f"{r['system']:>10} {r['path']:>6} n={r['n']:6d}  factor {r['factor_s']:7.3f} s  solve {r['solve_s']:6.3f} s  "
+            f"blocks {r['inverse_blocks_s']:7.3f} s  total {r['total_s']:7.3f} s  arrays {r['factor_mb']:8.1f} MB  "
+            f"peak RSS {r['peak_rss_mb']:7.0f} MB  residual {r['relative_residual']:.1e}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -117,6 +131,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--passes", type=int, default=15)
     ap.add_argument("--dense-max", type=int, default=8000)
     ap.add_argument("--isis", type=Path, default=None, help="S of isis-block (.npy) and its keys (keys_*.npy)")
+    ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     out = []
@@ -127,8 +142,8 @@ def main(argv: list[str] | None = None) -> None:
         images = [np.arange(o, o + d) for ch, _, o, d in keys if ch == "A"]
         Sc = sp.csc_matrix(S)
         for dense in (False, True):
-            out.append(dict(system="isis-block", nnz=int(Sc.nnz), **time_path(Sc, border, images, dense)))
-            print(out[-1])
+            out.append(dict(system="isis-block", nnz=int(Sc.nnz), **time_path(Sc, border, images, dense, a.repeat)))
+            print(_line(out[-1]))
     t = time.perf_counter()
     S, border, images = block_system(a.images, a.unknowns, a.passes)
     print(f"synthetic block: {len(images)} images x {a.unknowns}, {a.passes} passes, border {border.size}, "
@@ -136,8 +151,8 @@ def main(argv: list[str] | None = None) -> None:
     for dense in (False, True):
         if dense and S.shape[0] > a.dense_max:
             break
-        out.append(dict(system="synthetic", images=len(images), nnz=int(S.nnz), **time_path(S, border, images, dense)))
-        print(out[-1])
+        out.append(dict(system="synthetic", images=len(images), nnz=int(S.nnz), **time_path(S, border, images, dense, a.repeat)))
+        print(_line(out[-1]))
     if a.json is not None:
         a.json.write_text(json.dumps(out, indent=1))
 
