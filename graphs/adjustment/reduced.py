@@ -126,7 +126,7 @@ class ReducedFactor(ABC):
         for r, c in blocks:
             if (r.size and (r.min() < 0 or r.max() >= self.n)) or (c.size and (c.min() < 0 or c.max() >= self.n)):
                 raise IndexError(f"indices outside the {self.n} unknowns of the reduced system")
-        out: list[np.ndarray | None] = [self._selected(r, c) if self.on_pattern(r, c) else None for r, c in blocks]
+        out = [self._selected(r, c) for r, c in blocks]
         missing = [k for k, b in enumerate(out) if b is None]
         if missing:
             cols = np.unique(np.concatenate([blocks[k][1] for k in missing]))
@@ -143,11 +143,10 @@ class ReducedFactor(ABC):
         """The whole S^-1 (n x n, dense; exactly symmetric)."""
         ...
 
-    @abstractmethod
-    def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
+    def on_pattern(self, rows: npt.ArrayLike, cols: npt.ArrayLike) -> bool:
         """Every entry of S^-1[rows][:, cols] lies on the pattern of the factor (is in the
         selected inverse)."""
-        ...
+        return self._selected(np.asarray(rows, dtype=np.int64).ravel(), np.asarray(cols, dtype=np.int64).ravel()) is not None
 
     @abstractmethod
     def _solve_scaled(self, rhs: np.ndarray) -> np.ndarray:
@@ -155,8 +154,8 @@ class ReducedFactor(ABC):
         ...
 
     @abstractmethod
-    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """S^-1[rows][:, cols] from the selected inverse (the block lies on its pattern)."""
+    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
+        """S^-1[rows][:, cols] from the selected inverse, None when the block leaves its pattern."""
         ...
 
 
@@ -194,10 +193,7 @@ class _DenseFactor(ReducedFactor):
             self._inv = inv
         return self._inv
 
-    def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
-        return True
-
-    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
         return self.full_inverse()[np.ix_(rows, cols)]
 
 
@@ -287,14 +283,13 @@ class _SparseFactor(ReducedFactor):
             self._Z = (sn, Z)
         return self._Z
 
-    def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
-        sn = self.selected_inverse()[0]
-        pr, pc = self.iperm[np.asarray(rows, np.int64)], self.iperm[np.asarray(cols, np.int64)]
-        return bool(np.all(_entries(sn, pr, pc, self.n)[1])) if pr.size and pc.size else True
-
-    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
         sn, Z = self.selected_inverse()
-        pos = _entries(sn, self.iperm[rows], self.iperm[cols], self.n)[0]
+        if not (rows.size and cols.size):
+            return np.zeros((rows.size, cols.size))
+        pos, found = _entries(sn, self.iperm[rows], self.iperm[cols], self.n)
+        if not np.all(found):
+            return None
         return Z[pos].reshape(rows.size, cols.size) * self.s[rows][:, None] * self.s[cols][None, :]
 
 
