@@ -54,7 +54,7 @@ SINGULAR = "Indeterminate linear system: the reduced system of the non-point blo
 NOT_FINITE = "Indeterminate linear system: the reduced system of the non-point blocks has non-finite entries"
 NOT_PD = "Indeterminate linear system: the reduced system of the non-point blocks is not positive definite"
 
-DENSE_MAX_N = 1500          # below this many unknowns the dense LAPACK path is used (bench/reduced.py)
+DENSE_MAX_N = 1000          # below this many unknowns the dense LAPACK path is used (bench/reduced.py)
 DENSE_MIN_FILL = 0.25       # nor when S has this share of non-zero entries
 
 
@@ -273,11 +273,12 @@ class _SparseFactor(ReducedFactor):
             Zb = [Z[sn.offset[K]:sn.offset[K + 1]].reshape(height[K], width[K]) for K in range(width.size)]
             for K in range(width.size - 1, -1, -1):
                 w, blk = width[K], _block(L, sn.first[K], width[K], height[K])
-                Linv = sla.solve_triangular(blk[:w], np.eye(w), lower=True, check_finite=False)
+                Ljj = np.asfortranarray(blk[:w])
                 R = sn.rows[sn.rowptr[K] + w:sn.rowptr[K + 1]]
-                M = blk[w:] @ Linv                                         # L_RJ L_JJ^-1
+                M = sla.solve_triangular(Ljj, blk[w:].T, lower=True, trans="T", check_finite=False).T  # L_RJ L_JJ^-1
                 ZRJ = -_clique(sn, Zb, R) @ M
-                ZJJ = Linv.T @ Linv - ZRJ.T @ M
+                ZJJ = sla.lapack.dpotri(Ljj, lower=True)[0]                # (L_JJ L_JJ')^-1, lower triangle
+                ZJJ = np.tril(ZJJ) + np.tril(ZJJ, -1).T - ZRJ.T @ M
                 Zb[K][:w] = 0.5 * (ZJJ + ZJJ.T)
                 Zb[K][w:] = ZRJ
             self._Z = (sn, Z)
