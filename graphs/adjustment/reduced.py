@@ -12,21 +12,35 @@ factorised Ss = L L' (Cholesky), so that S^-1 = D Ss^-1 D. Two paths, one rule
   couple with every image, so they are eliminated last and make the dense last block of L).
 
 The covariance blocks come from the selected inverse: the entries of Z = Ss^-1 on the
-pattern of L, by the recurrence of Takahashi, Fukuda & Hiroshi (1973) / Erisman & Tinney
+pattern of L, by the recurrence of Takahashi, Fagan & Chen (PICA 1973) and Erisman & Tinney
 ("On computing certain elements of the inverse of a sparse matrix", CACM 18(3), 1975), here
-per supernode (a run of columns J with one row structure R below them): from Z L = L^-T
+per supernode (a run of columns J with one row structure R below them, as in the
+supernodal selected inversion of Lin et al., SelInv, ACM TOMS 37(4), 2011): from Z L = L^-T
 (upper triangular),
 
-    Z_RJ = -Z_RR L_RJ L_JJ^-1,      Z_JJ = L_JJ^-T L_JJ^-1 - Z_RJ' L_RJ L_JJ^-1,
+    Z_RJ = -Z_RR L_RJ L_JJ^-1,      Z_JJ = (L_JJ L_JJ')^-1 - Z_RJ' L_RJ L_JJ^-1,
 
 from the last supernode to the first; Z_RR lies in the pattern (R is a clique of the filled
-graph), so the recurrence never leaves it. It costs about as much as the factorisation, in
-dense BLAS products of supernode size. Entries of S^-1 outside the pattern of L are solves
-against unit vectors; the whole S^-1 is made only by `ReducedFactor.full_inverse`.
+graph), so the recurrence never leaves it. L_RJ L_JJ^-1 is one triangular solve, (L_JJ
+L_JJ')^-1 LAPACK dpotri; the rest are dense products of supernode size, about 1.5 times the
+factorisation's time. Entries of S^-1 outside the pattern of L are solves against unit
+vectors; the whole S^-1 is made only by `ReducedFactor.full_inverse`.
 
-What was tried (bench/reduced.py; timings there and in the module's last paragraph):
-CHOLMOD (supernodal, via scikit-sparse), GTSAM's multifrontal elimination of one
-HessianFactor per block pair, scipy's splu (no sparse Cholesky in scipy), dense LAPACK.
+What was tried (bench/reduced.py, one thread of BLAS; the figures in bench/README.md):
+- CHOLMOD, supernodal, through scikit-sparse (kept). The ordering: AMD on the image
+  columns with the border appended gave a factor of 31.2 M entries in 3.0 s on the synthetic
+  block of 3,000 images x 15 unknowns (45,282); METIS 34.9 M, 4.7 s; nested dissection
+  33.4 M, 5.0 s; CHOLMOD's own AMD over all columns (border anywhere) 31.8 M, 4.1 s.
+  CHOLMOD calls the system BLAS: Debian's reference BLAS made its factorisation 2.7 times
+  slower than OpenBLAS (libopenblas0-serial, .ci/run) at 6,192 unknowns.
+- GTSAM's multifrontal elimination of HessianFactors (one per block, one per coupled block
+  pair, COLAMD with the border constrained last), on isis-block's S: elimination 0.07 s
+  (CHOLMOD: 0.08 s), but building the 11,448 factors from S takes 1.8 s in Python and the
+  marginal of each of the 383 blocks from the Bayes tree 1.8 s (the selected inverse here:
+  0.09 s for all of them).
+- scipy: no sparse Cholesky; splu (MMD on A'+A) of isis-block's S 0.13 s, and no selected
+  inverse.
+- dense LAPACK (kept below DENSE_MAX_N and for dense S): faster below ~1,000 unknowns.
 """
 
 from __future__ import annotations
