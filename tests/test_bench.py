@@ -18,6 +18,7 @@ SMOKE = {
     "jitter_worldview.py": ([], "misregistration RMS"),
     "orbit_arc.py": (["--n-obs", "1000", "--repeat", "1"], "state_with_stm"),
     "read_observations.py": (["--rows", "2000"], "load_job"),
+    "reduced.py": (["--images", "40", "--passes", "4", "--repeat", "1"], "synthetic sparse n="),
     "calibration.py": (["--repeat", "1"], "check_rank"),
     "cli_startup.py": (["--repeat", "1"], "pbcal locate"),
     "jobs.py": (["--repeat", "1", "--scenarios", "prism"], "prism"),
