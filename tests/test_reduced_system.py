@@ -179,6 +179,10 @@ def test_bad_input_one_line():
         F.solve(np.ones(2))
     with pytest.raises(IndexError, match="outside the 3 unknowns"):
         F.inverse(np.array([0, 3]))
+    S, border, _ = _synthetic()
+    for bad in (np.array([S.shape[0]]), np.array([1, 1]), np.array([0.5])):
+        with pytest.raises(ValueError, match="^the border must be distinct column indices of the 606 unknowns$"):
+            factor_reduced(S, bad)
 
 
 def test_no_unknowns():

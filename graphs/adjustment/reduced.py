@@ -72,16 +72,18 @@ DENSE_MAX_N = 1000          # below this many unknowns the dense LAPACK path is 
 DENSE_MIN_FILL = 0.25       # nor when S has this share of non-zero entries
 
 
-def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: np.ndarray | None = None) -> ReducedFactor:
-    """The factor of S (n x n, symmetric, both triangles given) scaled to unit diagonal: dense (LAPACK) when
-    n < DENSE_MAX_N or when S has at least DENSE_MIN_FILL n^2 non-zero entries, else sparse
-    (CHOLMOD) with the `border` columns (indices into S) ordered last. IndeterminateSystem
+def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: npt.ArrayLike | None = None) -> ReducedFactor:
+    """The factor of S (n x n, symmetric, both triangles given; dense or any scipy sparse
+    format) scaled to unit diagonal: dense (LAPACK) when n < DENSE_MAX_N or when S has at
+    least DENSE_MIN_FILL n^2 non-zero entries, else sparse (CHOLMOD) with the `border`
+    columns (distinct indices into S: orbit arcs, interiors) ordered last. IndeterminateSystem
     when an entry is not finite, a diagonal entry is not > 0 (singular) or S is not positive
-    definite."""
+    definite; ValueError when S is not square or `border` is not a set of column indices."""
     A: np.ndarray | sp.csc_matrix = sp.csc_matrix(S, dtype=float) if sp.issparse(S) else np.asarray(S, dtype=float)
     n = A.shape[0]
     if A.ndim != 2 or A.shape[1] != n:
         raise ValueError(f"the reduced system must be square, not {A.shape}")
+    last = _border(border, n)
     if not np.all(np.isfinite(A if isinstance(A, np.ndarray) else A.data)):
         raise IndeterminateSystem(NOT_FINITE)
     d = np.asarray(A.diagonal(), dtype=float)
@@ -93,13 +95,21 @@ def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: np.ndarray 
         return _DenseFactor(A if isinstance(A, np.ndarray) else A.toarray(), s)
     Sc = sp.csc_matrix(A, copy=True)
     Sc.data *= s[Sc.indices] * np.repeat(s, np.diff(Sc.indptr))
-    perm = _ordering(Sc, np.zeros(0, np.int64) if border is None else np.asarray(border, np.int64))
+    perm = _ordering(Sc, last)
     P = sp.csc_matrix(Sc[perm][:, perm])
     try:
         chol = analyze(P, mode="supernodal", ordering_method="natural").cholesky(P)
     except CholmodNotPositiveDefiniteError:
         raise IndeterminateSystem(NOT_PD) from None
     return _SparseFactor(chol, perm, s)
+
+
+def _border(border: npt.ArrayLike | None, n: int) -> np.ndarray:
+    """The border column indices, checked: distinct integers in [0, n)."""
+    b = np.zeros(0, np.int64) if border is None else np.asarray(border).ravel()
+    if b.size and (b.dtype.kind not in "iu" or b.min() < 0 or b.max() >= n or np.unique(b).size != b.size):
+        raise ValueError(f"the border must be distinct column indices of the {n} unknowns")
+    return b.astype(np.int64)
 
 
 def _ordering(Ss: sp.csc_matrix, border: np.ndarray) -> np.ndarray:
