@@ -2,7 +2,7 @@
 its sparse (CHOLMOD) and dense (LAPACK) paths.
 
     .venv/bin/python bench/reduced.py [--images 3000] [--unknowns 15] [--passes 15] [--dense-max 8000]
-                                      [--repeat 3] [--isis S.npy] [--json out.json]
+                                      [--repeat 3] [--isis S.npy] [--blas-threads N] [--json out.json]
 
 Systems:
 - synthetic (`block_system`): the reduced camera system of a block of overlapping passes
@@ -20,14 +20,23 @@ blocks that the report needs: every image's own block and the border block
 (`inverse_blocks`, on the pattern: the selected inverse), on both paths (the dense path only
 up to --dense-max unknowns: 8 n^2 bytes), each step the least of --repeat runs. Peak memory:
 the process's peak RSS after each path (ru_maxrss; the dense path runs second).
+--blas-threads N sets OPENBLAS_NUM_THREADS/OMP_NUM_THREADS before numpy is imported (the
+figures of bench/README.md: 1, on the shared 2-core machine).
 """
 
 from __future__ import annotations
 
+import os
+import sys
+
+if __name__ == "__main__" and "--blas-threads" in sys.argv:   # must precede the numpy import
+    _n = sys.argv[sys.argv.index("--blas-threads") + 1]
+    for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[_v] = _n
+
 import argparse
 import json
 import resource
-import sys
 import time
 from pathlib import Path
 
@@ -132,6 +141,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--dense-max", type=int, default=8000)
     ap.add_argument("--isis", type=Path, default=None, help="S of isis-block (.npy) and its keys (keys_*.npy)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--blas-threads", metavar="N", help="BLAS threads (set before numpy is imported)")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     out = []
