@@ -12,8 +12,11 @@ Systems:
   shared set of points giving `unknowns` rows of the Jacobian J over the two images' columns,
   the 6 columns of their orbit arc (3 arcs a pass) and the 4 interior columns of the camera
   (3 cameras): the border (18 passes x 3 + 12 = ~300 columns), last. S = J'J + 1e-6 I.
-- isis-block (`--isis`): the real S of bench/scale.py's isis-block (2,292 unknowns, saved
-  from SchurSystem.reduced()), its border the orbit-arc (T) and interior (I) columns.
+- isis-block (`--isis S_isis.npy`): the real S of bench/scale.py's isis-block (2,292
+  unknowns), saved by a throwaway script as `asm.schur.linearize(asm.values).reduced()[2]`
+  of `assemble(strip_adjustment(block_job(simulate_block(seed=0))))`, beside it
+  keys_isis.npy: one row (key letter, key index, first column, dimension) per non-point key
+  (schur.offset, schur.dims); its border the orbit-arc (T) and interior (I) columns.
 
 Timed: factor_reduced (scaling, ordering, factorisation), one solve, and the covariance
 blocks that the report needs: every image's own block and the border block
