@@ -119,7 +119,7 @@ def time_path(S: sp.csc_matrix, border: np.ndarray, images: list[np.ndarray], de
     finally:
         reduced.DENSE_MAX_N, reduced.DENSE_MIN_FILL = keep
     if isinstance(F, reduced._SparseFactor):             # the factor's and the (selected) inverse's arrays
-        held = F.chol.L().nnz * 12 + F.selected_inverse()[1].nbytes
+        held = F.L.nbytes + F.selected_inverse()[1].nbytes
     else:
         held = F.chol[0].nbytes + F.full_inverse().nbytes
     del A, F

@@ -6,10 +6,13 @@ factorised Ss = L L' (Cholesky), so that S^-1 = D Ss^-1 D. Two paths, one rule
 (`factor_reduced`):
 
 - dense: LAPACK (scipy cho_factor / cho_solve; the inverse by dpotri), for small or dense S;
-- sparse: CHOLMOD's supernodal Cholesky (scikit-sparse, SuiteSparse) of P Ss P' with a
-  fill-reducing ordering P of the image columns (CHOLMOD's AMD/METIS choice, run on the
-  matrix without the `border`) followed by the `border` columns (orbit arcs, interiors: they
-  couple with every image, so they are eliminated last and make the dense last block of L).
+- sparse: CHOLMOD's supernodal Cholesky (SuiteSparse, through cvxopt.cholmod: cvxopt's
+  wheels bundle SuiteSparse and OpenBLAS) of P Ss P' with a fill-reducing ordering P of the
+  image columns (AMD, cvxopt.amd, run on the matrix without the `border`) followed by the
+  `border` columns (orbit arcs, interiors: they couple with every image, so they are
+  eliminated last and make the dense last block of L). CHOLMOD takes P as given (no other
+  ordering tried, no postordering); L is read out of it into dense supernode blocks, and the
+  solves L y = P b, L' z = y run over those blocks (dense triangular solves and products).
 
 The covariance blocks come from the selected inverse: the entries of Z = Ss^-1 on the
 pattern of L, by the recurrence of Takahashi, Fagan & Chen (PICA 1973) and Erisman & Tinney
@@ -27,12 +30,14 @@ factorisation's time. Entries of S^-1 outside the pattern of L are solves agains
 vectors; the whole S^-1 is made only by `ReducedFactor.full_inverse`.
 
 What was tried (bench/reduced.py, one thread of BLAS; the figures in bench/README.md):
-- CHOLMOD, supernodal, through scikit-sparse (kept). The ordering: AMD on the image
-  columns with the border appended gave a factor of 31.2 M entries in 3.0 s on the synthetic
-  block of 3,000 images x 15 unknowns (45,282); METIS 34.9 M, 4.7 s; nested dissection
-  33.4 M, 5.0 s; CHOLMOD's own AMD over all columns (border anywhere) 31.8 M, 4.1 s.
-  CHOLMOD calls the system BLAS: Debian's reference BLAS made its factorisation 2.7 times
-  slower than OpenBLAS (libopenblas0-serial, .ci/run) at 6,192 unknowns.
+- CHOLMOD, supernodal, through cvxopt (kept: a manylinux wheel, nothing to build).
+- CHOLMOD through scikit-sparse (measured, dropped: it has no wheels, only an sdist that needs
+  libsuitesparse-dev and a compiler, so `pip install` fails on a machine with only Python).
+  With it, on the synthetic block of 3,000 images x 15 unknowns (45,282): AMD on the image
+  columns with the border appended gave a factor of 31.2 M entries in 3.0 s; METIS 34.9 M,
+  4.7 s; nested dissection 33.4 M, 5.0 s; CHOLMOD's own AMD over all columns (border
+  anywhere) 31.8 M, 4.1 s. Debian's reference BLAS made its factorisation 2.7 times slower
+  than OpenBLAS at 6,192 unknowns (cvxopt's wheel brings its own OpenBLAS).
 - GTSAM's multifrontal elimination of HessianFactors (one per block, one per coupled block
   pair, COLAMD with the border constrained last), on isis-block's S: elimination 0.07 s
   (CHOLMOD: 0.08 s), but building the 11,448 factors from S takes 1.8 s in Python and the
@@ -50,10 +55,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import cvxopt
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
+from cvxopt import amd, cholmod
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -96,12 +102,7 @@ def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: npt.ArrayLi
     Sc = sp.csc_matrix(A, copy=True)
     Sc.data *= s[Sc.indices] * np.repeat(s, np.diff(Sc.indptr))
     perm = _ordering(Sc, last)
-    P = sp.csc_matrix(Sc[perm][:, perm])
-    try:
-        chol = analyze(P, mode="supernodal", ordering_method="natural").cholesky(P)
-    except CholmodNotPositiveDefiniteError:
-        raise IndeterminateSystem(NOT_PD) from None
-    return _SparseFactor(chol, perm, s)
+    return _SparseFactor(_cholesky(Sc, perm), perm, s)
 
 
 def _border(border: npt.ArrayLike | None, n: int) -> np.ndarray:
@@ -112,15 +113,47 @@ def _border(border: npt.ArrayLike | None, n: int) -> np.ndarray:
     return b.astype(np.int64)
 
 
+def _lower(A: sp.csc_matrix) -> Any:
+    """The lower triangle of A (square) as a cvxopt sparse matrix (what AMD and CHOLMOD read
+    with uplo='L'), made from numpy arrays."""
+    T = sp.tril(A, format="coo")
+    return cvxopt.spmatrix(cvxopt.matrix(np.ascontiguousarray(T.data, dtype=float)),
+                           cvxopt.matrix(T.row.astype(np.int64)), cvxopt.matrix(T.col.astype(np.int64)), A.shape)
+
+
 def _ordering(Ss: sp.csc_matrix, border: np.ndarray) -> np.ndarray:
-    """The fill-reducing permutation (new -> old) of CHOLMOD's default choice (AMD, METIS
-    when it does better) on the unknowns outside `border`, then `border` in its order."""
-    n = Ss.shape[0]
-    inner = np.setdiff1d(np.arange(n), border)
+    """The fill-reducing permutation (new -> old): AMD (approximate minimum degree, Amestoy,
+    Davis & Duff, SIAM J. Matrix Anal. Appl. 17(4), 1996) on the unknowns outside `border`,
+    then `border` in its order."""
+    inner = np.setdiff1d(np.arange(Ss.shape[0]), border)
     if inner.size == 0:
         return border.copy()
-    A = sp.csc_matrix(Ss[inner][:, inner])
-    return np.concatenate([inner[analyze(A, mode="simplicial").P()], border])
+    p = np.asarray(amd.order(_lower(sp.csc_matrix(Ss[inner][:, inner]))), dtype=np.int64).ravel()
+    return np.concatenate([inner[p], border])
+
+
+def _cholesky(Ss: sp.csc_matrix, perm: np.ndarray) -> sp.csc_matrix:
+    """L (CSC, sorted row indices) of P Ss P' = L L' (P: perm, new -> old) by CHOLMOD's
+    supernodal Cholesky with perm as given (cholmod.options nmethods 1, postorder False, set
+    for these calls only); IndeterminateSystem when Ss is not positive definite."""
+    A = _lower(Ss)
+    saved = dict(cholmod.options)
+    cholmod.options.clear()
+    cholmod.options.update(supernodal=2, nmethods=1, postorder=False)
+    try:
+        F = cholmod.symbolic(A, p=cvxopt.matrix(perm), uplo="L")
+        cholmod.numeric(A, F)
+        colptr, rowind, values = cholmod.getfactor(F).CCS
+    except ArithmeticError:
+        raise IndeterminateSystem(NOT_PD) from None
+    finally:
+        cholmod.options.clear()
+        cholmod.options.update(saved)
+    n = perm.size
+    L = sp.csc_matrix((np.asarray(values).ravel(), np.asarray(rowind, dtype=np.int64).ravel(),
+                       np.asarray(colptr, dtype=np.int64).ravel()), shape=(n, n))
+    L.sort_indices()
+    return L
 
 
 class ReducedFactor(ABC):
@@ -258,19 +291,40 @@ def _supernodes(L: sp.csc_matrix) -> _Supernodes:
 
 
 class _SparseFactor(ReducedFactor):
-    """CHOLMOD's factor of P Ss P' (perm: new -> old) and its selected inverse (module docstring)."""
+    """The supernodal factor L of P Ss P' (perm: new -> old) as dense supernode blocks, its
+    solves and its selected inverse (module docstring)."""
 
-    def __init__(self, chol: Any, perm: np.ndarray, s: np.ndarray) -> None:
-        self.n, self.s, self.chol, self.perm = perm.size, s, chol, perm
+    def __init__(self, L: sp.csc_matrix, perm: np.ndarray, s: np.ndarray) -> None:
+        self.n, self.s, self.perm = perm.size, s, perm
         self.iperm = np.empty_like(perm)
         self.iperm[perm] = np.arange(perm.size)
-        self._Z: tuple[_Supernodes, np.ndarray] | None = None
+        self.sn = _supernodes(L)
+        height, width = np.diff(self.sn.rowptr), np.diff(self.sn.first)
+        self.L = np.empty(int(self.sn.offset[-1]))       # the blocks, flat (as _Supernodes.offset)
+        self._blocks = [self.L[self.sn.offset[K]:self.sn.offset[K + 1]].reshape(height[K], width[K])
+                        for K in range(width.size)]
+        for K, B in enumerate(self._blocks):
+            B[...] = _block(L, self.sn.first[K], width[K], height[K])
+        self._below = [self.sn.rows[self.sn.rowptr[K] + width[K]:self.sn.rowptr[K + 1]] for K in range(width.size)]
+        self._Z: np.ndarray | None = None
 
     def _solve_scaled(self, rhs: np.ndarray) -> np.ndarray:
-        x = self.chol.solve_A(rhs[self.perm])
-        out = np.empty_like(rhs)
+        """L y = P rhs supernode by supernode (y_J = L_JJ^-1 y_J, y_R -= L_RJ y_J), then L' z = y
+        from the last supernode back (z_J = L_JJ^-T (y_J - L_RJ' z_R)); x = P' z."""
+        x = rhs[self.perm].reshape(self.n, -1)
+        first = self.sn.first
+        for K, (B, R) in enumerate(zip(self._blocks, self._below)):
+            f, w = first[K], first[K + 1] - first[K]
+            x[f:f + w] = sla.solve_triangular(B[:w], x[f:f + w], lower=True, check_finite=False)
+            x[R] -= B[w:] @ x[f:f + w]
+        for K in range(len(self._blocks) - 1, -1, -1):
+            B, R = self._blocks[K], self._below[K]
+            f, w = first[K], first[K + 1] - first[K]
+            x[f:f + w] = sla.solve_triangular(B[:w], x[f:f + w] - B[w:].T @ x[R], lower=True, trans="T",
+                                              check_finite=False)
+        out = np.empty_like(x)
         out[self.perm] = x
-        return out
+        return out.reshape(rhs.shape)
 
     def full_inverse(self) -> np.ndarray:
         """S^-1 by solves against the identity in column blocks, exactly symmetric."""
@@ -289,24 +343,21 @@ class _SparseFactor(ReducedFactor):
         """Z = Ss^-1 (scaled, permuted) on the supernodal pattern of L, as the flat array of
         its supernode blocks (module docstring's recurrence); computed once."""
         if self._Z is None:
-            L = sp.csc_matrix(self.chol.L())
-            L.sort_indices()
-            sn = _supernodes(L)
-            Z = np.empty(int(sn.offset[-1]))
+            sn = self.sn
+            Z = np.empty_like(self.L)
             height, width = np.diff(sn.rowptr), np.diff(sn.first)
             Zb = [Z[sn.offset[K]:sn.offset[K + 1]].reshape(height[K], width[K]) for K in range(width.size)]
             for K in range(width.size - 1, -1, -1):
-                w, blk = width[K], _block(L, sn.first[K], width[K], height[K])
+                w, blk, R = width[K], self._blocks[K], self._below[K]
                 Ljj = np.asfortranarray(blk[:w])
-                R = sn.rows[sn.rowptr[K] + w:sn.rowptr[K + 1]]
                 M = sla.solve_triangular(Ljj, blk[w:].T, lower=True, trans="T", check_finite=False).T  # L_RJ L_JJ^-1
                 ZRJ = -_clique(sn, Zb, R) @ M
                 ZJJ = sla.lapack.dpotri(Ljj, lower=True)[0]                # (L_JJ L_JJ')^-1, lower triangle
                 ZJJ = np.tril(ZJJ) + np.tril(ZJJ, -1).T - ZRJ.T @ M
                 Zb[K][:w] = 0.5 * (ZJJ + ZJJ.T)
                 Zb[K][w:] = ZRJ
-            self._Z = (sn, Z)
-        return self._Z
+            self._Z = Z
+        return self.sn, self._Z
 
     def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
         sn, Z = self.selected_inverse()
