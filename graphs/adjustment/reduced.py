@@ -101,10 +101,8 @@ def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: npt.ArrayLi
         return _DenseFactor(A if isinstance(A, np.ndarray) else A.toarray(), s)
     Sc = sp.csc_matrix(A, copy=True)
     Sc.data *= s[Sc.indices] * np.repeat(s, np.diff(Sc.indptr))
-    order = np.concatenate([np.setdiff1d(np.arange(n), last), last])     # the border last
-    Q = _lower(sp.csc_matrix(Sc[order][:, order]))
-    p = _ordering(Q, n - last.size)
-    return _SparseFactor(_cholesky(Q, p), order[p], s)
+    perm = _ordering(Sc, last)
+    return _SparseFactor(_cholesky(Sc, perm), perm, s)
 
 
 def _border(border: npt.ArrayLike | None, n: int) -> np.ndarray:
@@ -123,20 +121,22 @@ def _lower(A: sp.csc_matrix) -> Any:
                            cvxopt.matrix(T.row.astype(np.int64)), cvxopt.matrix(T.col.astype(np.int64)), A.shape)
 
 
-def _ordering(Q: Any, k: int) -> np.ndarray:
-    """The fill-reducing permutation (new -> old) of Q (cvxopt, lower triangle, the border in
-    its last columns k:): AMD (approximate minimum degree, Amestoy, Davis & Duff, SIAM J.
-    Matrix Anal. Appl. 17(4), 1996) on the columns :k, then the border k: in its order."""
-    n = Q.size[0]
-    inner = np.asarray(amd.order(Q[:k, :k]), dtype=np.int64).ravel() if k else np.zeros(0, np.int64)
-    return np.concatenate([inner, np.arange(k, n)])
+def _ordering(Ss: sp.csc_matrix, border: np.ndarray) -> np.ndarray:
+    """The fill-reducing permutation (new -> old): AMD (approximate minimum degree, Amestoy,
+    Davis & Duff, SIAM J. Matrix Anal. Appl. 17(4), 1996) on the unknowns outside `border`,
+    then `border` in its order."""
+    inner = np.setdiff1d(np.arange(Ss.shape[0]), border)
+    if inner.size == 0:
+        return border.copy()
+    p = np.asarray(amd.order(_lower(sp.csc_matrix(Ss[inner][:, inner]))), dtype=np.int64).ravel()
+    return np.concatenate([inner[p], border])
 
 
-def _cholesky(A: Any, perm: np.ndarray) -> sp.csc_matrix:
-    """L (CSC, sorted row indices) of P A P' = L L' (A: cvxopt, lower triangle; P: perm,
-    new -> old) by CHOLMOD's supernodal Cholesky with perm as given (cholmod.options nmethods
-    1, postorder False, set for these calls only); IndeterminateSystem when A is not
-    positive definite."""
+def _cholesky(Ss: sp.csc_matrix, perm: np.ndarray) -> sp.csc_matrix:
+    """L (CSC, sorted row indices) of P Ss P' = L L' (P: perm, new -> old) by CHOLMOD's
+    supernodal Cholesky with perm as given (cholmod.options nmethods 1, postorder False, set
+    for these calls only); IndeterminateSystem when Ss is not positive definite."""
+    A = _lower(Ss)
     saved = dict(cholmod.options)
     cholmod.options.clear()
     cholmod.options.update(supernodal=2, nmethods=1, postorder=False)
