@@ -6,27 +6,46 @@ factorised Ss = L L' (Cholesky), so that S^-1 = D Ss^-1 D. Two paths, one rule
 (`factor_reduced`):
 
 - dense: LAPACK (scipy cho_factor / cho_solve; the inverse by dpotri), for small or dense S;
-- sparse: CHOLMOD's supernodal Cholesky (scikit-sparse, SuiteSparse) of P Ss P' with a
-  fill-reducing ordering P of the image columns (CHOLMOD's AMD/METIS choice, run on the
-  matrix without the `border`) followed by the `border` columns (orbit arcs, interiors: they
-  couple with every image, so they are eliminated last and make the dense last block of L).
+- sparse: CHOLMOD's supernodal Cholesky (SuiteSparse, through cvxopt.cholmod: cvxopt's
+  wheels bundle SuiteSparse and OpenBLAS) of P Ss P' with a fill-reducing ordering P of the
+  image columns (AMD, cvxopt.amd, run on the matrix without the `border`) followed by the
+  `border` columns (orbit arcs, interiors: they couple with every image, so they are
+  eliminated last and make the dense last block of L). CHOLMOD takes P as given (no other
+  ordering tried, no postordering); L is read out of it into dense supernode blocks, and the
+  solves L y = P b, L' z = y run over those blocks (dense triangular solves and products).
 
 The covariance blocks come from the selected inverse: the entries of Z = Ss^-1 on the
-pattern of L, by the recurrence of Takahashi, Fukuda & Hiroshi (1973) / Erisman & Tinney
+pattern of L, by the recurrence of Takahashi, Fagan & Chen (PICA 1973) and Erisman & Tinney
 ("On computing certain elements of the inverse of a sparse matrix", CACM 18(3), 1975), here
-per supernode (a run of columns J with one row structure R below them): from Z L = L^-T
+per supernode (a run of columns J with one row structure R below them, as in the
+supernodal selected inversion of Lin et al., SelInv, ACM TOMS 37(4), 2011): from Z L = L^-T
 (upper triangular),
 
-    Z_RJ = -Z_RR L_RJ L_JJ^-1,      Z_JJ = L_JJ^-T L_JJ^-1 - Z_RJ' L_RJ L_JJ^-1,
+    Z_RJ = -Z_RR L_RJ L_JJ^-1,      Z_JJ = (L_JJ L_JJ')^-1 - Z_RJ' L_RJ L_JJ^-1,
 
 from the last supernode to the first; Z_RR lies in the pattern (R is a clique of the filled
-graph), so the recurrence never leaves it. It costs about as much as the factorisation, in
-dense BLAS products of supernode size. Entries of S^-1 outside the pattern of L are solves
-against unit vectors; the whole S^-1 is made only by `ReducedFactor.full_inverse`.
+graph), so the recurrence never leaves it. L_RJ L_JJ^-1 is one triangular solve, (L_JJ
+L_JJ')^-1 LAPACK dpotri; the rest are dense products of supernode size, about 1.5 times the
+factorisation's time. Entries of S^-1 outside the pattern of L are solves against unit
+vectors; the whole S^-1 is made only by `ReducedFactor.full_inverse`.
 
-What was tried (bench/reduced.py; timings there and in the module's last paragraph):
-CHOLMOD (supernodal, via scikit-sparse), GTSAM's multifrontal elimination of one
-HessianFactor per block pair, scipy's splu (no sparse Cholesky in scipy), dense LAPACK.
+What was tried (bench/reduced.py, one thread of BLAS; the figures in bench/README.md):
+- CHOLMOD, supernodal, through cvxopt (kept: a manylinux wheel, nothing to build).
+- CHOLMOD through scikit-sparse (measured, dropped: it has no wheels, only an sdist that needs
+  libsuitesparse-dev and a compiler, so `pip install` fails on a machine with only Python).
+  With it, on the synthetic block of 3,000 images x 15 unknowns (45,282): AMD on the image
+  columns with the border appended gave a factor of 31.2 M entries in 3.0 s; METIS 34.9 M,
+  4.7 s; nested dissection 33.4 M, 5.0 s; CHOLMOD's own AMD over all columns (border
+  anywhere) 31.8 M, 4.1 s. Debian's reference BLAS made its factorisation 2.7 times slower
+  than OpenBLAS at 6,192 unknowns (cvxopt's wheel brings its own OpenBLAS).
+- GTSAM's multifrontal elimination of HessianFactors (one per block, one per coupled block
+  pair, COLAMD with the border constrained last), on isis-block's S: elimination 0.07 s
+  (CHOLMOD: 0.08 s), but building the 11,448 factors from S takes 1.8 s in Python and the
+  marginal of each of the 383 blocks from the Bayes tree 1.8 s (the selected inverse here:
+  0.09 s for all of them).
+- scipy: no sparse Cholesky; splu (MMD on A'+A) of isis-block's S 0.13 s, and no selected
+  inverse.
+- dense LAPACK (kept below DENSE_MAX_N and for dense S): faster below ~1,000 unknowns.
 """
 
 from __future__ import annotations
@@ -36,10 +55,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import cvxopt
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
+from cvxopt import amd, cholmod
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -54,20 +74,22 @@ SINGULAR = "Indeterminate linear system: the reduced system of the non-point blo
 NOT_FINITE = "Indeterminate linear system: the reduced system of the non-point blocks has non-finite entries"
 NOT_PD = "Indeterminate linear system: the reduced system of the non-point blocks is not positive definite"
 
-DENSE_MAX_N = 1500          # below this many unknowns the dense LAPACK path is used (bench/reduced.py)
+DENSE_MAX_N = 1000          # below this many unknowns the dense LAPACK path is used (bench/reduced.py)
 DENSE_MIN_FILL = 0.25       # nor when S has this share of non-zero entries
 
 
-def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: np.ndarray | None = None) -> ReducedFactor:
-    """The factor of S (n x n, symmetric, both triangles given) scaled to unit diagonal: dense (LAPACK) when
-    n < DENSE_MAX_N or when S has at least DENSE_MIN_FILL n^2 non-zero entries, else sparse
-    (CHOLMOD) with the `border` columns (indices into S) ordered last. IndeterminateSystem
+def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: npt.ArrayLike | None = None) -> ReducedFactor:
+    """The factor of S (n x n, symmetric, both triangles given; dense or any scipy sparse
+    format) scaled to unit diagonal: dense (LAPACK) when n < DENSE_MAX_N or when S has at
+    least DENSE_MIN_FILL n^2 non-zero entries, else sparse (CHOLMOD) with the `border`
+    columns (distinct indices into S: orbit arcs, interiors) ordered last. IndeterminateSystem
     when an entry is not finite, a diagonal entry is not > 0 (singular) or S is not positive
-    definite."""
+    definite; ValueError when S is not square or `border` is not a set of column indices."""
     A: np.ndarray | sp.csc_matrix = sp.csc_matrix(S, dtype=float) if sp.issparse(S) else np.asarray(S, dtype=float)
     n = A.shape[0]
     if A.ndim != 2 or A.shape[1] != n:
         raise ValueError(f"the reduced system must be square, not {A.shape}")
+    last = _border(border, n)
     if not np.all(np.isfinite(A if isinstance(A, np.ndarray) else A.data)):
         raise IndeterminateSystem(NOT_FINITE)
     d = np.asarray(A.diagonal(), dtype=float)
@@ -79,24 +101,59 @@ def factor_reduced(S: np.ndarray | sp.spmatrix | sp.sparray, border: np.ndarray 
         return _DenseFactor(A if isinstance(A, np.ndarray) else A.toarray(), s)
     Sc = sp.csc_matrix(A, copy=True)
     Sc.data *= s[Sc.indices] * np.repeat(s, np.diff(Sc.indptr))
-    perm = _ordering(Sc, np.zeros(0, np.int64) if border is None else np.asarray(border, np.int64))
-    P = sp.csc_matrix(Sc[perm][:, perm])
-    try:
-        chol = analyze(P, mode="supernodal", ordering_method="natural").cholesky(P)
-    except CholmodNotPositiveDefiniteError:
-        raise IndeterminateSystem(NOT_PD) from None
-    return _SparseFactor(chol, perm, s)
+    perm = _ordering(Sc, last)
+    return _SparseFactor(_cholesky(Sc, perm), perm, s)
+
+
+def _border(border: npt.ArrayLike | None, n: int) -> np.ndarray:
+    """The border column indices, checked: distinct integers in [0, n)."""
+    b = np.zeros(0, np.int64) if border is None else np.asarray(border).ravel()
+    if b.size and (b.dtype.kind not in "iu" or b.min() < 0 or b.max() >= n or np.unique(b).size != b.size):
+        raise ValueError(f"the border must be distinct column indices of the {n} unknowns")
+    return b.astype(np.int64)
+
+
+def _lower(A: sp.csc_matrix) -> Any:
+    """The lower triangle of A (square) as a cvxopt sparse matrix (what AMD and CHOLMOD read
+    with uplo='L'), made from numpy arrays."""
+    T = sp.tril(A, format="coo")
+    return cvxopt.spmatrix(cvxopt.matrix(np.ascontiguousarray(T.data, dtype=float)),
+                           cvxopt.matrix(T.row.astype(np.int64)), cvxopt.matrix(T.col.astype(np.int64)), A.shape)
 
 
 def _ordering(Ss: sp.csc_matrix, border: np.ndarray) -> np.ndarray:
-    """The fill-reducing permutation (new -> old) of CHOLMOD's default choice (AMD, METIS
-    when it does better) on the unknowns outside `border`, then `border` in its order."""
-    n = Ss.shape[0]
-    inner = np.setdiff1d(np.arange(n), border)
+    """The fill-reducing permutation (new -> old): AMD (approximate minimum degree, Amestoy,
+    Davis & Duff, SIAM J. Matrix Anal. Appl. 17(4), 1996) on the unknowns outside `border`,
+    then `border` in its order."""
+    inner = np.setdiff1d(np.arange(Ss.shape[0]), border)
     if inner.size == 0:
         return border.copy()
-    A = sp.csc_matrix(Ss[inner][:, inner])
-    return np.concatenate([inner[analyze(A, mode="simplicial").P()], border])
+    p = np.asarray(amd.order(_lower(sp.csc_matrix(Ss[inner][:, inner]))), dtype=np.int64).ravel()
+    return np.concatenate([inner[p], border])
+
+
+def _cholesky(Ss: sp.csc_matrix, perm: np.ndarray) -> sp.csc_matrix:
+    """L (CSC, sorted row indices) of P Ss P' = L L' (P: perm, new -> old) by CHOLMOD's
+    supernodal Cholesky with perm as given (cholmod.options nmethods 1, postorder False, set
+    for these calls only); IndeterminateSystem when Ss is not positive definite."""
+    A = _lower(Ss)
+    saved = dict(cholmod.options)
+    cholmod.options.clear()
+    cholmod.options.update(supernodal=2, nmethods=1, postorder=False)
+    try:
+        F = cholmod.symbolic(A, p=cvxopt.matrix(perm), uplo="L")
+        cholmod.numeric(A, F)
+        colptr, rowind, values = cholmod.getfactor(F).CCS
+    except ArithmeticError:
+        raise IndeterminateSystem(NOT_PD) from None
+    finally:
+        cholmod.options.clear()
+        cholmod.options.update(saved)
+    n = perm.size
+    L = sp.csc_matrix((np.asarray(values).ravel(), np.asarray(rowind, dtype=np.int64).ravel(),
+                       np.asarray(colptr, dtype=np.int64).ravel()), shape=(n, n))
+    L.sort_indices()
+    return L
 
 
 class ReducedFactor(ABC):
@@ -126,7 +183,7 @@ class ReducedFactor(ABC):
         for r, c in blocks:
             if (r.size and (r.min() < 0 or r.max() >= self.n)) or (c.size and (c.min() < 0 or c.max() >= self.n)):
                 raise IndexError(f"indices outside the {self.n} unknowns of the reduced system")
-        out: list[np.ndarray | None] = [self._selected(r, c) if self.on_pattern(r, c) else None for r, c in blocks]
+        out = [self._selected(r, c) for r, c in blocks]
         missing = [k for k, b in enumerate(out) if b is None]
         if missing:
             cols = np.unique(np.concatenate([blocks[k][1] for k in missing]))
@@ -143,11 +200,10 @@ class ReducedFactor(ABC):
         """The whole S^-1 (n x n, dense; exactly symmetric)."""
         ...
 
-    @abstractmethod
-    def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
+    def on_pattern(self, rows: npt.ArrayLike, cols: npt.ArrayLike) -> bool:
         """Every entry of S^-1[rows][:, cols] lies on the pattern of the factor (is in the
         selected inverse)."""
-        ...
+        return self._selected(np.asarray(rows, dtype=np.int64).ravel(), np.asarray(cols, dtype=np.int64).ravel()) is not None
 
     @abstractmethod
     def _solve_scaled(self, rhs: np.ndarray) -> np.ndarray:
@@ -155,8 +211,8 @@ class ReducedFactor(ABC):
         ...
 
     @abstractmethod
-    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """S^-1[rows][:, cols] from the selected inverse (the block lies on its pattern)."""
+    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
+        """S^-1[rows][:, cols] from the selected inverse, None when the block leaves its pattern."""
         ...
 
 
@@ -194,10 +250,7 @@ class _DenseFactor(ReducedFactor):
             self._inv = inv
         return self._inv
 
-    def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
-        return True
-
-    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
         return self.full_inverse()[np.ix_(rows, cols)]
 
 
@@ -238,19 +291,40 @@ def _supernodes(L: sp.csc_matrix) -> _Supernodes:
 
 
 class _SparseFactor(ReducedFactor):
-    """CHOLMOD's factor of P Ss P' (perm: new -> old) and its selected inverse (module docstring)."""
+    """The supernodal factor L of P Ss P' (perm: new -> old) as dense supernode blocks, its
+    solves and its selected inverse (module docstring)."""
 
-    def __init__(self, chol: Any, perm: np.ndarray, s: np.ndarray) -> None:
-        self.n, self.s, self.chol, self.perm = perm.size, s, chol, perm
+    def __init__(self, L: sp.csc_matrix, perm: np.ndarray, s: np.ndarray) -> None:
+        self.n, self.s, self.perm = perm.size, s, perm
         self.iperm = np.empty_like(perm)
         self.iperm[perm] = np.arange(perm.size)
-        self._Z: tuple[_Supernodes, np.ndarray] | None = None
+        self.sn = _supernodes(L)
+        height, width = np.diff(self.sn.rowptr), np.diff(self.sn.first)
+        self.L = np.empty(int(self.sn.offset[-1]))       # the blocks, flat (as _Supernodes.offset)
+        self._blocks = [self.L[self.sn.offset[K]:self.sn.offset[K + 1]].reshape(height[K], width[K])
+                        for K in range(width.size)]
+        for K, B in enumerate(self._blocks):
+            B[...] = _block(L, self.sn.first[K], width[K], height[K])
+        self._below = [self.sn.rows[self.sn.rowptr[K] + width[K]:self.sn.rowptr[K + 1]] for K in range(width.size)]
+        self._Z: np.ndarray | None = None
 
     def _solve_scaled(self, rhs: np.ndarray) -> np.ndarray:
-        x = self.chol.solve_A(rhs[self.perm])
-        out = np.empty_like(rhs)
+        """L y = P rhs supernode by supernode (y_J = L_JJ^-1 y_J, y_R -= L_RJ y_J), then L' z = y
+        from the last supernode back (z_J = L_JJ^-T (y_J - L_RJ' z_R)); x = P' z."""
+        x = rhs[self.perm].reshape(self.n, -1)
+        first = self.sn.first
+        for K, (B, R) in enumerate(zip(self._blocks, self._below)):
+            f, w = first[K], first[K + 1] - first[K]
+            x[f:f + w] = sla.solve_triangular(B[:w], x[f:f + w], lower=True, check_finite=False)
+            x[R] -= B[w:] @ x[f:f + w]
+        for K in range(len(self._blocks) - 1, -1, -1):
+            B, R = self._blocks[K], self._below[K]
+            f, w = first[K], first[K + 1] - first[K]
+            x[f:f + w] = sla.solve_triangular(B[:w], x[f:f + w] - B[w:].T @ x[R], lower=True, trans="T",
+                                              check_finite=False)
+        out = np.empty_like(x)
         out[self.perm] = x
-        return out
+        return out.reshape(rhs.shape)
 
     def full_inverse(self) -> np.ndarray:
         """S^-1 by solves against the identity in column blocks, exactly symmetric."""
@@ -269,32 +343,29 @@ class _SparseFactor(ReducedFactor):
         """Z = Ss^-1 (scaled, permuted) on the supernodal pattern of L, as the flat array of
         its supernode blocks (module docstring's recurrence); computed once."""
         if self._Z is None:
-            L = sp.csc_matrix(self.chol.L())
-            L.sort_indices()
-            sn = _supernodes(L)
-            Z = np.empty(int(sn.offset[-1]))
+            sn = self.sn
+            Z = np.empty_like(self.L)
             height, width = np.diff(sn.rowptr), np.diff(sn.first)
             Zb = [Z[sn.offset[K]:sn.offset[K + 1]].reshape(height[K], width[K]) for K in range(width.size)]
             for K in range(width.size - 1, -1, -1):
-                w, blk = width[K], _block(L, sn.first[K], width[K], height[K])
-                Linv = sla.solve_triangular(blk[:w], np.eye(w), lower=True, check_finite=False)
-                R = sn.rows[sn.rowptr[K] + w:sn.rowptr[K + 1]]
-                M = blk[w:] @ Linv                                         # L_RJ L_JJ^-1
+                w, blk, R = width[K], self._blocks[K], self._below[K]
+                Ljj = np.asfortranarray(blk[:w])
+                M = sla.solve_triangular(Ljj, blk[w:].T, lower=True, trans="T", check_finite=False).T  # L_RJ L_JJ^-1
                 ZRJ = -_clique(sn, Zb, R) @ M
-                ZJJ = Linv.T @ Linv - ZRJ.T @ M
+                ZJJ = sla.lapack.dpotri(Ljj, lower=True)[0]                # (L_JJ L_JJ')^-1, lower triangle
+                ZJJ = np.tril(ZJJ) + np.tril(ZJJ, -1).T - ZRJ.T @ M
                 Zb[K][:w] = 0.5 * (ZJJ + ZJJ.T)
                 Zb[K][w:] = ZRJ
-            self._Z = (sn, Z)
-        return self._Z
+            self._Z = Z
+        return self.sn, self._Z
 
-    def on_pattern(self, rows: np.ndarray, cols: np.ndarray) -> bool:
-        sn = self.selected_inverse()[0]
-        pr, pc = self.iperm[np.asarray(rows, np.int64)], self.iperm[np.asarray(cols, np.int64)]
-        return bool(np.all(_entries(sn, pr, pc, self.n)[1])) if pr.size and pc.size else True
-
-    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    def _selected(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
         sn, Z = self.selected_inverse()
-        pos = _entries(sn, self.iperm[rows], self.iperm[cols], self.n)[0]
+        if not (rows.size and cols.size):
+            return np.zeros((rows.size, cols.size))
+        pos, found = _entries(sn, self.iperm[rows], self.iperm[cols], self.n)
+        if not np.all(found):
+            return None
         return Z[pos].reshape(rows.size, cols.size) * self.s[rows][:, None] * self.s[cols][None, :]
 
 
