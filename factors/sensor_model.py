@@ -25,6 +25,7 @@ from typing import cast
 import numpy as np
 import numpy.typing as npt
 
+from . import compiled_model
 from .band_alignment import BandInterior
 from .collinearity import project, ray_direction, through_rotation
 from .domain import ModelDomainError
@@ -117,8 +118,14 @@ class ImageModel:
         dX_S/ds, ds/dp); with u = R^T (X - X_S) and P = d xy / du:
             d r / d p = P ([u]x omega - R^T dX_S/ds) ds/dp.
 
+        A model that factors.compiled_model covers is evaluated there (numba kernels, the same
+        result) unless `ext` is given.
+
         Raises ModelDomainError (factors.domain) when a point lies behind the camera or the
         state is outside a piece's range (CCD bending angle, orbit arc span)."""
+        if ext is None and compiled_model.covers(self):
+            r, J_X, J_c = compiled_model.residuals(self, state, self.tau(L), ccd, C, X, need)
+            return r, {POINT: J_X, **J_c}
         restricted = need is not None and getattr(self.platform, "takes_need", False)
         if ext is None:
             ext = (cast(TakesNeed, self.platform).exterior(state, self.tau(L), need=need) if restricted

@@ -1,0 +1,124 @@
+"""The compiled model evaluation: ImageModel residuals and Jacobians in numba kernels.
+
+sensor_model.ImageModel._residuals hands an evaluation here when `covers(model)`: the
+orbit-attitude platform (factors.orbit_attitude.OrbitAttitudePlatform with the roll, pitch,
+yaw polynomials of factors.attitude.RPYPolynomialAttitude and any of its trajectories: a
+shared orbit arc (factors.orbit_arc.ArcOATrajectory, its interpolation of state and
+state-transition matrix compiled too), the Kepler / J2 or polynomial trajectories (state and
+Jacobian from their numpy code)) with the focal-plane interior orientation
+(factors.interior.InteriorModel, any CCD layout, staggered included). The result is that of
+the numpy path (the same equations, tests/test_compiled_model.py compares every block to
+1e-12); other platforms and interiors (position-rotation models, jitter, a further band's
+interior, vendor products) take the numpy path unchanged.
+
+The switch: `ENABLED` (module-level; False when the environment variable PBCAL_NUMPY is 1
+at import) selects the numpy path for everything (docs/architecture.md).
+
+numba is imported on the first compiled evaluation, never at the import of pbcal (the
+kernels, factors.model_kernels, are compiled then and cached on disk). Before that import,
+NUMBA_CACHE_DIR is set, when unset, to $XDG_CACHE_HOME/pbcal/numba (~/.cache/pbcal/numba),
+so that numba never tries to write into a read-only package folder.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from types import ModuleType
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from .attitude import RPYPolynomialAttitude
+from .domain import ModelDomainError
+from .exterior import Need
+from .interior import CCD, INTERIOR, MAX_DELTA, InteriorModel
+from .mounting import MOUNTING
+from .orbit_arc import ArcOATrajectory
+from .orbit_attitude import OrbitAttitudePlatform
+from .platform_models import ATTITUDE, TRAJECTORY
+
+ENABLED = os.environ.get("PBCAL_NUMPY", "") != "1"
+
+_kernels: ModuleType | None = None
+
+
+def kernels() -> ModuleType:
+    """factors.model_kernels, imported (numba with it) on first use, the disk cache of numba
+    in a user folder unless NUMBA_CACHE_DIR is set."""
+    global _kernels
+    if _kernels is None:
+        if not os.environ.get("NUMBA_CACHE_DIR"):
+            base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+            os.environ["NUMBA_CACHE_DIR"] = str(Path(base) / "pbcal" / "numba")
+        from . import model_kernels
+        _kernels = model_kernels
+    return _kernels
+
+
+class _Model(Protocol):
+    """What this module reads of a sensor_model.ImageModel (which imports this module)."""
+
+    @property
+    def platform(self) -> object: ...
+
+    @property
+    def interior(self) -> object: ...
+
+
+def covers(model: _Model) -> bool:
+    """True when the compiled path evaluates this model (module docstring) and ENABLED."""
+    platform = model.platform
+    return (ENABLED and type(platform) is OrbitAttitudePlatform and type(platform.attitude) is RPYPolynomialAttitude
+            and type(model.interior) is InteriorModel)
+
+
+def _columns(need: Need | None, role: str, size: int) -> np.ndarray:
+    """The columns of `role` to differentiate (sensor_model.ImageModel._residuals `need`)."""
+    idx = None if need is None else need.get(role)
+    return np.arange(size) if idx is None else np.asarray(idx, dtype=np.int64)
+
+
+def residuals(model: _Model, state: Mapping[str, np.ndarray], tau: np.ndarray, ccd: npt.ArrayLike,
+              C: npt.ArrayLike, X: npt.ArrayLike,
+              need: Need | None) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """ImageModel._residuals of a covered model (covers) at line times tau: residuals (N, 2),
+    the point Jacobian (N, 2, 3) and the Jacobians {TRAJECTORY, ATTITUDE, MOUNTING, INTERIOR,
+    CCD: (N, 2, n)}, each in its `need` columns (a role given no column is absent). ModelDomainError as the numpy
+    path: a point behind the camera, a CCD bending angle outside the model's range, a time
+    outside an orbit arc's span."""
+    platform = model.platform
+    interior = model.interior
+    assert isinstance(platform, OrbitAttitudePlatform) and isinstance(interior, InteriorModel)
+    k = kernels()
+    traj = platform.trajectory
+    p_traj = np.asarray(state[TRAJECTORY], dtype=float)
+    n = tau.shape[0]
+    if isinstance(traj, ArcOATrajectory):
+        view = traj.view
+        t = view.propagator.check_times(tau, view.t_start, view.t_end, view.offset, "tau")
+        sol = view.propagator.solution(p_traj)
+        S, STM = np.empty((n, 6)), np.empty((n, 6, 6))
+        k.arc_states(sol.coef, sol.nodes, t, S, STM)
+    else:
+        Xo, Vo, JX, JV, _, _ = traj.state(p_traj, tau)
+        S, STM = np.concatenate([Xo, Vo], axis=1), np.ascontiguousarray(np.concatenate([JX, JV], axis=1))
+    layout = interior.camera.layout
+    cols = {role: _columns(need, role, size) for role, size in
+            ((TRAJECTORY, STM.shape[2]), (ATTITUDE, 9), (MOUNTING, 6), (INTERIOR, 10), (CCD, 7))}
+    r, J_X = np.empty((n, 2)), np.empty((n, 2, 3))
+    J = {role: np.empty((n, 2, c.size)) for role, c in cols.items()}
+    status = k.oa_rows(S, STM, tau, np.asarray(state[ATTITUDE], dtype=float), np.asarray(state[MOUNTING], dtype=float),
+                       np.asarray(X, dtype=float), interior.focal_length, np.asarray(ccd, dtype=np.int64),
+                       np.asarray(C, dtype=float), np.asarray(layout.first_column, dtype=float),
+                       np.asarray(layout.first_detector, dtype=float), layout.n_detectors, layout.pixel_size,
+                       np.asarray(state[INTERIOR], dtype=float), np.asarray(state[CCD], dtype=float), MAX_DELTA,
+                       cols[TRAJECTORY], cols[ATTITUDE], cols[MOUNTING], cols[INTERIOR], cols[CCD],
+                       r, J_X, J[TRAJECTORY], J[ATTITUDE], J[MOUNTING], J[INTERIOR], J[CCD])
+    if status & k.BEHIND_CAMERA:
+        raise ModelDomainError("ground point behind the camera (check the initial orientation)")
+    if status & k.BENDING_RANGE:
+        raise ModelDomainError(f"CCD bending angle above {MAX_DELTA} rad: outside the model's range")
+    return r, J_X, {role: Jr for role, Jr in J.items() if Jr.shape[2]}
