@@ -25,7 +25,7 @@ are formed from the same model at the same values:
 
 `gauss_newton` stops at the stopping rule of graphs.adjustment.optimizer: after a step whose
 decrease of the cost 0.5 |r|^2 is at most `tolerance` times the cost before it.
-numba is a benchmark-only dependency (`pip install -e '.[bench]'`).
+numba is a run-time dependency of pbcal (the compiled model evaluation, factors/compiled_model.py).
 """
 
 import time

@@ -52,23 +52,16 @@ def arc_states(coef: np.ndarray, nodes: np.ndarray, t: np.ndarray, S: np.ndarray
 
 
 @numba.njit(cache=True)
-def _rotation_zyx(a0: float, a1: float, a2: float, R: np.ndarray) -> None:
-    """R = R_Z(a2) R_Y(a1) R_X(a0) into R (3, 3) (factors.orbit_attitude._rotation_zyx)."""
+def _rotation_and_rates(a0: float, a1: float, a2: float, R: np.ndarray, eta: np.ndarray) -> None:
+    """R = R_Z(a2) R_Y(a1) R_X(a0) into R (3, 3) (factors.orbit_attitude._rotation_zyx) and into
+    eta (3, 3) its body rates, the columns vee(R^T dR/d angle) (factors.orbit_attitude._body_rates)."""
     cw, sw, cp, sp, ck, sk = np.cos(a0), np.sin(a0), np.cos(a1), np.sin(a1), np.cos(a2), np.sin(a2)
     R[0, 0], R[0, 1], R[0, 2] = ck * cp, ck * sp * sw - sk * cw, ck * sp * cw + sk * sw
     R[1, 0], R[1, 1], R[1, 2] = sk * cp, sk * sp * sw + ck * cw, sk * sp * cw - ck * sw
     R[2, 0], R[2, 1], R[2, 2] = -sp, cp * sw, cp * cw
-
-
-@numba.njit(cache=True)
-def _body_rates(a0: float, a1: float, eta: np.ndarray) -> None:
-    """eta (3, 3), columns vee(R^T dR/d angle) of R = R_Z R_Y(a1) R_X(a0)
-    (factors.orbit_attitude._body_rates)."""
-    c0, s0, c1, s1 = np.cos(a0), np.sin(a0), np.cos(a1), np.sin(a1)
-    eta[:, :] = 0.0
-    eta[0, 0] = 1.0
-    eta[1, 1], eta[2, 1] = c0, -s0
-    eta[0, 2], eta[1, 2], eta[2, 2] = -s1, s0 * c1, c0 * c1
+    eta[0, 0], eta[1, 0], eta[2, 0] = 1.0, 0.0, 0.0
+    eta[0, 1], eta[1, 1], eta[2, 1] = 0.0, cw, -sw
+    eta[0, 2], eta[1, 2], eta[2, 2] = -sp, sw * cp, cw * cp
 
 
 @numba.njit(cache=True)
@@ -170,13 +163,14 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
     JA = np.empty((2, 9))
     Jg = np.zeros((2, 10))
     Jc = np.zeros((2, 7))
-    _rotation_zyx(p_mount[0], p_mount[1], p_mount[2], RCP)
-    _body_rates(p_mount[0], p_mount[1], wM)          # vee(R_C^P^T dR_C^P / d b)
+    _rotation_and_rates(p_mount[0], p_mount[1], p_mount[2], RCP, wM)   # wM = vee(R_C^P^T dR_C^P / d b)
     d = p_mount[3:6]
     x0, y0, df, K1, K2, K3, P1, P2, sx, sy = (p_int[0], p_int[1], p_int[2], p_int[3], p_int[4], p_int[5],
                                               p_int[6], p_int[7], p_int[8], p_int[9])
     length = n_detectors * pixel_size
     half = (n_detectors - 1) / 2.0
+    sin_th, cos_th = np.sin(p_ccd[:, 3]), np.cos(p_ccd[:, 3])          # per CCD
+    sin_de, cos_de = np.sin(p_ccd[:, 4] / 2.0), np.cos(p_ccd[:, 4] / 2.0)
     for i in range(tau.size):
         Xs = S[i, 0:3]
         Vs = S[i, 3:6]
@@ -207,8 +201,7 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
         a_r = p_att[0] + p_att[1] * t + p_att[2] * t2
         a_p = p_att[3] + p_att[4] * t + p_att[5] * t2
         a_y = p_att[6] + p_att[7] * t + p_att[8] * t2
-        _rotation_zyx(a_r, a_p, a_y, RPO)
-        _body_rates(a_r, a_p, eta)
+        _rotation_and_rates(a_r, a_p, a_y, RPO, eta)
         _matmul(RO, RPO, A)
         _matmul(RPO, RCP, B)
         _matmul_t(RCP, A.T, Rt)                      # R^T = R_C^P^T A^T
@@ -268,23 +261,24 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
                 J_M[i, 0, j] = PdM[0, cols_M[j]]
                 J_M[i, 1, j] = PdM[1, cols_M[j]]
         # interior (factors.interior.InteriorModel.correct, x_s = 0)
-        q = p_ccd[ccd[i]]
-        a0, b0, py, th, de, dxi, dyi = q[0], q[1], q[2], q[3], q[4], q[5], q[6]
-        if abs(de) > max_delta:
+        ic = ccd[i]
+        if abs(p_ccd[ic, 4]) > max_delta:
             status |= BENDING_RANGE
-        y_s = (C[i] - first_column[ccd[i]] + first_detector[ccd[i]] - half) * pixel_size
+        a0, b0, py, dxi, dyi = p_ccd[ic, 0], p_ccd[ic, 1], p_ccd[ic, 2], p_ccd[ic, 5], p_ccd[ic, 6]
+        y_s = (C[i] - first_column[ic] + first_detector[ic] - half) * pixel_size
         xb = dxi + a0 - x0
         yb = y_s + dyi + b0 - y0
         r2 = xb * xb + yb * yb
-        F = K1 * r2 + K2 * r2**2 + K3 * r2**3
-        dF = K1 + 2 * K2 * r2 + 3 * K3 * r2**2
-        sb = np.sin(de / 2.0)
+        r4 = r2 * r2
+        F = K1 * r2 + K2 * r4 + K3 * (r4 * r2)
+        dF = K1 + 2 * K2 * r2 + 3 * K3 * r4
+        sb = sin_de[ic]
         ab = y_s * y_s / length - length / 4.0
-        bb = y_s**4 / (3.0 * length**3) + length / 16.0
-        g = sb * ab - sb**3 * bb
-        dg_dde = 0.5 * np.cos(de / 2.0) * (ab - 3.0 * sb * sb * bb)
-        x_c = xb * (1 - df / f + F + sx) + P1 * (r2 + 2 * xb * xb) + 2 * P2 * xb * yb + y_s * np.sin(th) + g
-        y_c = (yb * (1 - df / f + F + sy) + 2 * P1 * xb * yb + P2 * (r2 + 2 * yb * yb) - y_s * (1 - np.cos(th))
+        bb = (y_s * y_s) * (y_s * y_s) / (3.0 * (length * length * length)) + length / 16.0
+        g = sb * ab - (sb * sb * sb) * bb
+        dg_dde = 0.5 * cos_de[ic] * (ab - 3.0 * sb * sb * bb)
+        x_c = xb * (1 - df / f + F + sx) + P1 * (r2 + 2 * xb * xb) + 2 * P2 * xb * yb + y_s * sin_th[ic] + g
+        y_c = (yb * (1 - df / f + F + sy) + 2 * P1 * xb * yb + P2 * (r2 + 2 * yb * yb) - y_s * (1 - cos_th[ic])
                - y_s * py / pixel_size)
         r[i, 0] = -f * u[0] * inv - x_c
         r[i, 1] = -f * u[1] * inv - y_c
@@ -297,8 +291,8 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
             Jg[0, 1], Jg[1, 1] = -dxy, -dyy
             Jg[0, 2], Jg[1, 2] = -xb / f, -yb / f
             Jg[0, 3], Jg[1, 3] = xb * r2, yb * r2
-            Jg[0, 4], Jg[1, 4] = xb * r2**2, yb * r2**2
-            Jg[0, 5], Jg[1, 5] = xb * r2**3, yb * r2**3
+            Jg[0, 4], Jg[1, 4] = xb * r4, yb * r4
+            Jg[0, 5], Jg[1, 5] = xb * (r4 * r2), yb * (r4 * r2)
             Jg[0, 6], Jg[1, 6] = r2 + 2 * xb * xb, 2 * xb * yb
             Jg[0, 7], Jg[1, 7] = 2 * xb * yb, r2 + 2 * yb * yb
             Jg[0, 8] = xb
@@ -310,7 +304,7 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
             Jc[0, 0], Jc[1, 0] = dxx, dxy
             Jc[0, 1], Jc[1, 1] = dxy, dyy
             Jc[1, 2] = -y_s / pixel_size
-            Jc[0, 3], Jc[1, 3] = y_s * np.cos(th), -y_s * np.sin(th)
+            Jc[0, 3], Jc[1, 3] = y_s * cos_th[ic], -y_s * sin_th[ic]
             Jc[0, 4] = dg_dde
             Jc[0, 5], Jc[1, 5] = dxx, dxy
             Jc[0, 6], Jc[1, 6] = dxy, dyy
