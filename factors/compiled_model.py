@@ -81,6 +81,11 @@ def _columns(need: Need | None, role: str, size: int) -> np.ndarray:
     return np.arange(size) if idx is None else np.asarray(idx, dtype=np.int64)
 
 
+def _table(states: list[Mapping[str, np.ndarray]], role: str) -> np.ndarray:
+    """The full vectors of `role` of several images stacked (n_img, ...), float64, contiguous."""
+    return np.ascontiguousarray(np.stack([np.asarray(st[role], dtype=float) for st in states]))
+
+
 def residuals(model: _Model, state: Mapping[str, np.ndarray], tau: np.ndarray, ccd: npt.ArrayLike,
               C: npt.ArrayLike, X: npt.ArrayLike,
               need: Need | None) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
@@ -110,11 +115,11 @@ def residuals(model: _Model, state: Mapping[str, np.ndarray], tau: np.ndarray, c
             ((TRAJECTORY, STM.shape[2]), (ATTITUDE, 9), (MOUNTING, 6), (INTERIOR, 10), (CCD, 7))}
     r, J_X = np.empty((n, 2)), np.empty((n, 2, 3))
     J = {role: np.empty((n, 2, c.size)) for role, c in cols.items()}
-    status = k.oa_rows(S, STM, tau, np.asarray(state[ATTITUDE], dtype=float), np.asarray(state[MOUNTING], dtype=float),
+    status = k.oa_rows(S, STM, tau, np.zeros(n, dtype=np.int64), _table([state], ATTITUDE), _table([state], MOUNTING),
                        np.asarray(X, dtype=float), interior.focal_length, np.asarray(ccd, dtype=np.int64),
                        np.asarray(C, dtype=float), np.asarray(layout.first_column, dtype=float),
                        np.asarray(layout.first_detector, dtype=float), layout.n_detectors, layout.pixel_size,
-                       np.asarray(state[INTERIOR], dtype=float), np.asarray(state[CCD], dtype=float), MAX_DELTA,
+                       _table([state], INTERIOR), _table([state], CCD), MAX_DELTA,
                        cols[TRAJECTORY], cols[ATTITUDE], cols[MOUNTING], cols[INTERIOR], cols[CCD],
                        r, J_X, J[TRAJECTORY], J[ATTITUDE], J[MOUNTING], J[INTERIOR], J[CCD])
     if status & k.BEHIND_CAMERA:

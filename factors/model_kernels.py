@@ -110,19 +110,21 @@ def _project_rates(u: np.ndarray, P: np.ndarray, Rt: np.ndarray, omega: np.ndarr
 
 
 @numba.njit(cache=True)
-def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, p_mount: np.ndarray,
-            X: np.ndarray, f: float, ccd: np.ndarray, C: np.ndarray, first_column: np.ndarray,
+def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, img: np.ndarray, p_att: np.ndarray,
+            p_mount: np.ndarray, X: np.ndarray, f: float, ccd: np.ndarray, C: np.ndarray, first_column: np.ndarray,
             first_detector: np.ndarray, n_detectors: int, pixel_size: float, p_int: np.ndarray,
             p_ccd: np.ndarray, max_delta: float, cols_T: np.ndarray, cols_A: np.ndarray, cols_M: np.ndarray,
             cols_I: np.ndarray, cols_C: np.ndarray, r: np.ndarray, J_X: np.ndarray, J_T: np.ndarray,
             J_A: np.ndarray, J_M: np.ndarray, J_I: np.ndarray, J_C: np.ndarray) -> int:
     """Residuals r (N, 2) and Jacobians of the orbit-attitude platform (factors.orbit_attitude,
     exterior with `need`) with the focal-plane interior (factors.interior.InteriorModel), per
-    observation i (the calibration paper Eq. 1-37):
+    observation i of image img[i] of one camera (the calibration paper Eq. 1-37; the
+    parameters per image: p_att (n_img, 9), p_mount (n_img, 6), p_int (n_img, 10), p_ccd
+    (n_img, n_ccd, 7); img sorted):
         state s = S[i] (X, V), d s / d p = STM[i]; orbital frame R_O and its rates theta
         (factors.orbital_frame.orbital_frame_rates); roll, pitch, yaw = polynomials in tau
         (factors.attitude.RPYPolynomialAttitude), R_P^O = R_Z R_Y R_X, body rates eta;
-        R_C^P and its rates from the boresight p_mount[:3], lever arm d = p_mount[3:];
+        R_C^P and its rates from the boresight p_mount[im, :3], lever arm d = p_mount[im, 3:];
         A = R_O R_P^O, R = A R_C^P, X_S = X + A d; u = R^T (X_point - X_S), xy = -f u_xy/u_z;
         x_c, y_c the corrected measured coordinates (InteriorModel.correct); r = xy - (x_c, y_c);
         J_X = P R^T; a block's d r/d p = P ([u]x omega - R^T dX_S/ds) ds/dp (sensor_model,
@@ -163,15 +165,23 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
     JA = np.empty((2, 9))
     Jg = np.zeros((2, 10))
     Jc = np.zeros((2, 7))
-    _rotation_and_rates(p_mount[0], p_mount[1], p_mount[2], RCP, wM)   # wM = vee(R_C^P^T dR_C^P / d b)
-    d = p_mount[3:6]
-    x0, y0, df, K1, K2, K3, P1, P2, sx, sy = (p_int[0], p_int[1], p_int[2], p_int[3], p_int[4], p_int[5],
-                                              p_int[6], p_int[7], p_int[8], p_int[9])
     length = n_detectors * pixel_size
     half = (n_detectors - 1) / 2.0
-    sin_th, cos_th = np.sin(p_ccd[:, 3]), np.cos(p_ccd[:, 3])          # per CCD
-    sin_de, cos_de = np.sin(p_ccd[:, 4] / 2.0), np.cos(p_ccd[:, 4] / 2.0)
+    sin_th, cos_th = np.sin(p_ccd[:, :, 3]), np.cos(p_ccd[:, :, 3])          # per image and CCD
+    sin_de, cos_de = np.sin(p_ccd[:, :, 4] / 2.0), np.cos(p_ccd[:, :, 4] / 2.0)
+    pa, d = p_att[0], p_mount[0, 3:6]
+    x0 = y0 = df = K1 = K2 = K3 = P1 = P2 = sx = sy = 0.0
+    im_prev = -1
     for i in range(tau.size):
+        im = img[i]
+        if im != im_prev:                                 # the parameters of image im
+            im_prev = im
+            pa = p_att[im]
+            _rotation_and_rates(p_mount[im, 0], p_mount[im, 1], p_mount[im, 2], RCP, wM)   # wM = vee(R_C^P^T dR_C^P/db)
+            d = p_mount[im, 3:6]
+            x0, y0, df, K1, K2, K3, P1, P2, sx, sy = (p_int[im, 0], p_int[im, 1], p_int[im, 2], p_int[im, 3],
+                                                      p_int[im, 4], p_int[im, 5], p_int[im, 6], p_int[im, 7],
+                                                      p_int[im, 8], p_int[im, 9])
         Xs = S[i, 0:3]
         Vs = S[i, 3:6]
         # orbital frame and its rates theta w.r.t. (X, V)
@@ -198,9 +208,9 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
         # attitude: roll, pitch, yaw polynomials
         t = tau[i]
         t2 = t * t
-        a_r = p_att[0] + p_att[1] * t + p_att[2] * t2
-        a_p = p_att[3] + p_att[4] * t + p_att[5] * t2
-        a_y = p_att[6] + p_att[7] * t + p_att[8] * t2
+        a_r = pa[0] + pa[1] * t + pa[2] * t2
+        a_p = pa[3] + pa[4] * t + pa[5] * t2
+        a_y = pa[6] + pa[7] * t + pa[8] * t2
         _rotation_and_rates(a_r, a_p, a_y, RPO, eta)
         _matmul(RO, RPO, A)
         _matmul(RPO, RCP, B)
@@ -262,9 +272,9 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
                 J_M[i, 1, j] = PdM[1, cols_M[j]]
         # interior (factors.interior.InteriorModel.correct, x_s = 0)
         ic = ccd[i]
-        if abs(p_ccd[ic, 4]) > max_delta:
+        if abs(p_ccd[im, ic, 4]) > max_delta:
             status |= BENDING_RANGE
-        a0, b0, py, dxi, dyi = p_ccd[ic, 0], p_ccd[ic, 1], p_ccd[ic, 2], p_ccd[ic, 5], p_ccd[ic, 6]
+        a0, b0, py, dxi, dyi = p_ccd[im, ic, 0], p_ccd[im, ic, 1], p_ccd[im, ic, 2], p_ccd[im, ic, 5], p_ccd[im, ic, 6]
         y_s = (C[i] - first_column[ic] + first_detector[ic] - half) * pixel_size
         xb = dxi + a0 - x0
         yb = y_s + dyi + b0 - y0
@@ -272,13 +282,13 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
         r4 = r2 * r2
         F = K1 * r2 + K2 * r4 + K3 * (r4 * r2)
         dF = K1 + 2 * K2 * r2 + 3 * K3 * r4
-        sb = sin_de[ic]
+        sb = sin_de[im, ic]
         ab = y_s * y_s / length - length / 4.0
         bb = (y_s * y_s) * (y_s * y_s) / (3.0 * (length * length * length)) + length / 16.0
         g = sb * ab - (sb * sb * sb) * bb
-        dg_dde = 0.5 * cos_de[ic] * (ab - 3.0 * sb * sb * bb)
-        x_c = xb * (1 - df / f + F + sx) + P1 * (r2 + 2 * xb * xb) + 2 * P2 * xb * yb + y_s * sin_th[ic] + g
-        y_c = (yb * (1 - df / f + F + sy) + 2 * P1 * xb * yb + P2 * (r2 + 2 * yb * yb) - y_s * (1 - cos_th[ic])
+        dg_dde = 0.5 * cos_de[im, ic] * (ab - 3.0 * sb * sb * bb)
+        x_c = xb * (1 - df / f + F + sx) + P1 * (r2 + 2 * xb * xb) + 2 * P2 * xb * yb + y_s * sin_th[im, ic] + g
+        y_c = (yb * (1 - df / f + F + sy) + 2 * P1 * xb * yb + P2 * (r2 + 2 * yb * yb) - y_s * (1 - cos_th[im, ic])
                - y_s * py / pixel_size)
         r[i, 0] = -f * u[0] * inv - x_c
         r[i, 1] = -f * u[1] * inv - y_c
@@ -304,7 +314,7 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, p_att: np.ndarray, 
             Jc[0, 0], Jc[1, 0] = dxx, dxy
             Jc[0, 1], Jc[1, 1] = dxy, dyy
             Jc[1, 2] = -y_s / pixel_size
-            Jc[0, 3], Jc[1, 3] = y_s * cos_th[ic], -y_s * sin_th[ic]
+            Jc[0, 3], Jc[1, 3] = y_s * cos_th[im, ic], -y_s * sin_th[im, ic]
             Jc[0, 4] = dg_dde
             Jc[0, 5], Jc[1, 5] = dxx, dxy
             Jc[0, 6], Jc[1, 6] = dxy, dyy
