@@ -26,9 +26,12 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from . import compiled_model
 from .band_alignment import BAND, time_of
 from .interior import CCD
 from .jitter import JITTER
+from .orbit_arc import ArcOATrajectory
+from .platform_models import TRAJECTORY
 from .sensor_model import POINT
 
 if TYPE_CHECKING:
@@ -51,6 +54,7 @@ class PointTable:
         self.row = {k: i for i, k in enumerate(self.keys)}
         self._values: gtsam.Values | None = None
         self._P = np.zeros((0, 3))
+        self.arc_images: dict[tuple[Any, ...], ArcImages] = {}     # the batches evaluated together
 
     def rows(self, keys: Iterable[int]) -> np.ndarray:
         """Rows of `keys` in the table."""
@@ -62,6 +66,71 @@ class PointTable:
             self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
             self._values = values
         return self._P
+
+
+class ArcImages:
+    """The batches of one camera on one orbit arc (one propagator, one trajectory block)
+    with the same differentiated columns, evaluated together in one compiled pass per Values
+    (factors.compiled_model.arc_residuals): the batches read from the same PointTable, each
+    block vector is read from the Values once, and each batch keeps its rows of the result
+    (views, no copy). What a batch gets is what its own evaluation would give."""
+
+    def __init__(self, table: PointTable) -> None:
+        self.table = table
+        self.members: list[ImageObservations] = []
+        self._values: gtsam.Values | None = None
+        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @staticmethod
+    def key(batch: ImageObservations) -> tuple[Any, ...] | None:
+        """The group of a batch, or None when it is evaluated on its own (not covered by the
+        kernels, a multi-band camera, jitter knots, no shared orbit arc)."""
+        model, platform = batch.model, batch.model.platform
+        trajectory = getattr(platform, "trajectory", None)
+        if (not compiled_model.covers(model) or model.camera.bands or batch.knot_blocks
+                or not isinstance(trajectory, ArcOATrajectory) or TRAJECTORY not in batch.blocks):
+            return None
+        block, key = batch.blocks[TRAJECTORY]
+        need = tuple((role, tuple(np.asarray(idx).tolist())) for role, idx in batch.need.items())
+        families = tuple((f, tuple(k is None for _, k in fam)) for f, fam in batch.family_blocks.items())
+        return (id(model.camera), id(trajectory.view.propagator), id(block), key, need, families)
+
+    def add(self, batch: ImageObservations) -> None:
+        self.members.append(batch)
+        self._values, self._rows = None, None
+
+    def _prepare(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The members' observations concatenated: arc times t (each checked against its
+        image's span: ModelDomainError as the image's own evaluation), line times tau, image
+        starts, CCD, column and point-table rows."""
+        if self._rows is None:
+            t, tau = [], []
+            for b in self.members:
+                view = cast(ArcOATrajectory, b.model.platform.trajectory).view
+                tau.append(b.model.tau(b.L))
+                t.append(view.propagator.check_times(tau[-1], view.t_start, view.t_end, view.offset, "tau"))
+            starts = np.cumsum([0] + [b.C.size for b in self.members])
+            self._rows = (np.concatenate(t), np.concatenate(tau), starts, np.concatenate([b.ccd for b in self.members]),
+                          np.concatenate([b.C for b in self.members]),
+                          np.concatenate([b.table_rows for b in self.members]))
+        return self._rows
+
+    def evaluate(self, values: gtsam.Values) -> None:
+        """Evaluate every member at `values` (once per Values object) and store its rows."""
+        if values is self._values:
+            return
+        t, tau, starts, ccd, C, rows = self._prepare()
+        read: dict[int, np.ndarray] = {}
+        states = [b.state(values, read) for b in self.members]
+        first = self.members[0]
+        r, J_X, J = compiled_model.arc_residuals(first.model, states, t, tau, starts, ccd, C,
+                                                 self.table.at(values)[rows], first.need)
+        end = 0
+        for b in self.members:
+            rows_b = slice(end, end + b.C.size)
+            end = rows_b.stop
+            b.store(values, r[rows_b], {POINT: J_X[rows_b], **{role: Jr[rows_b] for role, Jr in J.items()}})
+        self._values = values
 
 
 class ImageObservations:
@@ -133,14 +202,28 @@ class ImageObservations:
         self._values: gtsam.Values | None = None
         self._r: np.ndarray | None = None
         self._J: Any = None
+        group_key = ArcImages.key(self)
+        self.group: ArcImages | None = None
+        if group_key is not None:
+            self.group = self.table.arc_images.setdefault(group_key, ArcImages(self.table))
+            self.group.add(self)
 
-    def state(self, values: gtsam.Values) -> dict[str, np.ndarray]:
+    def state(self, values: gtsam.Values, read: dict[int, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """Full block vectors {role: vector; CCD: (n_ccd, 7); BAND: (n_bands, 4)} from
-        `values` (fixed folded in)."""
-        s = {role: block.values if key is None else block.full(values.atVector(key))
-             for role, (block, key) in self.blocks.items()}
+        `values` (fixed folded in). `read`: optional {key: full vector} of the blocks already
+        read from these values (shared by the batches of an ArcImages group), added to."""
+        def full(block: ParameterBlock, key: int | None) -> np.ndarray:
+            if key is None:
+                return block.values
+            if read is None:
+                return block.full(values.atVector(key))
+            if key not in read:
+                read[key] = block.full(values.atVector(key))
+            return read[key]
+
+        s = {role: full(block, key) for role, (block, key) in self.blocks.items()}
         for f, fam in self.family_blocks.items():
-            s[f] = np.stack([b.values if k is None else b.full(values.atVector(k)) for b, k in fam])
+            s[f] = np.stack([full(b, k) for b, k in fam])
         if self.knot_blocks:
             s[JITTER] = np.stack([b.full(values.atVector(k)) for b, k in self.knot_blocks])
         return s
@@ -170,15 +253,23 @@ class ImageObservations:
         variable columns of the image-level blocks are differentiated (ImageModel.residuals
         `need`); the family Jacobians come whole."""
         if values is not self._values:
-            r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
-                                        self.need, self.band if self.model.camera.bands else None)
-            image = [np.ascontiguousarray(J[role]) for role in self.variable_roles]
-            family = {f: (J.get(f, np.zeros((r.shape[0], 2, len(fam[0][0].names))))
-                          if any(k is not None for _, k in fam) else None)
-                      for f, fam in self.family_blocks.items()}
-            knots = np.ascontiguousarray(J[JITTER]) if self.knot_blocks else None
-            self._r, self._J, self._values = r, (image, family, J[POINT], knots), values
+            if self.group is not None and compiled_model.ENABLED:
+                self.group.evaluate(values)
+            else:
+                r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
+                                            self.need, self.band if self.model.camera.bands else None)
+                self.store(values, r, J)
         return cast(np.ndarray, self._r), self._J
+
+    def store(self, values: gtsam.Values, r: np.ndarray, J: Mapping[str, np.ndarray]) -> None:
+        """Keep the residuals r (N, 2) and Jacobians {role: (N, 2, n)} (ImageModel.residuals)
+        of these observations at `values` in evaluate's form."""
+        image = [np.ascontiguousarray(J[role]) for role in self.variable_roles]
+        family = {f: (J.get(f, np.zeros((r.shape[0], 2, len(fam[0][0].names))))
+                      if any(k is not None for _, k in fam) else None)
+                  for f, fam in self.family_blocks.items()}
+        knots = np.ascontiguousarray(J[JITTER]) if self.knot_blocks else None
+        self._r, self._J, self._values = r, (image, family, J[POINT], knots), values
 
     def factors(self, robust: gtsam.noiseModel.mEstimator.Base | None = None) -> list[gtsam.CustomFactor]:
         """One gtsam.CustomFactor per observation. `robust`: an optional

@@ -1,6 +1,6 @@
 """The compiled model evaluation: ImageModel residuals and Jacobians in numba kernels.
 
-sensor_model.ImageModel._residuals hands an evaluation here when `covers(model)`: the
+sensor_model.ImageModel._residuals hands an evaluation here when `applies(model)`: the
 orbit-attitude platform (factors.orbit_attitude.OrbitAttitudePlatform with the roll, pitch,
 yaw polynomials of factors.attitude.RPYPolynomialAttitude and any of its trajectories: a
 shared orbit arc (factors.orbit_arc.ArcOATrajectory, its interpolation of state and
@@ -9,7 +9,10 @@ Jacobian from their numpy code)) with the focal-plane interior orientation
 (factors.interior.InteriorModel, any CCD layout, staggered included). The result is that of
 the numpy path (the same equations, tests/test_compiled_model.py compares every block to
 1e-12); other platforms and interiors (position-rotation models, jitter, a further band's
-interior, vendor products) take the numpy path unchanged.
+interior, vendor products) take the numpy path unchanged. The images of one camera on one
+orbit arc are evaluated together, in one kernel call per Values (`arc_residuals`,
+factors.collinearity_factor.ArcImages): the fixed cost of a call is paid once per arc and
+camera, not per image.
 
 The switch: `ENABLED` (module-level; False when the environment variable PBCAL_NUMPY is 1
 at import) selects the numpy path for everything (docs/architecture.md).
@@ -69,10 +72,15 @@ class _Model(Protocol):
 
 
 def covers(model: _Model) -> bool:
-    """True when the compiled path evaluates this model (module docstring) and ENABLED."""
+    """True when the kernels can evaluate this model (module docstring)."""
     platform = model.platform
-    return (ENABLED and type(platform) is OrbitAttitudePlatform and type(platform.attitude) is RPYPolynomialAttitude
+    return (type(platform) is OrbitAttitudePlatform and type(platform.attitude) is RPYPolynomialAttitude
             and type(model.interior) is InteriorModel)
+
+
+def applies(model: _Model) -> bool:
+    """True when an evaluation of this model takes the compiled path: ENABLED and covers."""
+    return ENABLED and covers(model)
 
 
 def _columns(need: Need | None, role: str, size: int) -> np.ndarray:
@@ -86,40 +94,63 @@ def _table(states: list[Mapping[str, np.ndarray]], role: str) -> np.ndarray:
     return np.ascontiguousarray(np.stack([np.asarray(st[role], dtype=float) for st in states]))
 
 
+Evaluation = tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]
+
+
 def residuals(model: _Model, state: Mapping[str, np.ndarray], tau: np.ndarray, ccd: npt.ArrayLike,
-              C: npt.ArrayLike, X: npt.ArrayLike,
-              need: Need | None) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+              C: npt.ArrayLike, X: npt.ArrayLike, need: Need | None) -> Evaluation:
     """ImageModel._residuals of a covered model (covers) at line times tau: residuals (N, 2),
     the point Jacobian (N, 2, 3) and the Jacobians {TRAJECTORY, ATTITUDE, MOUNTING, INTERIOR,
-    CCD: (N, 2, n)}, each in its `need` columns (a role given no column is absent). ModelDomainError as the numpy
-    path: a point behind the camera, a CCD bending angle outside the model's range, a time
-    outside an orbit arc's span."""
+    CCD: (N, 2, n)}, each in its `need` columns (a role given no column is absent).
+    ModelDomainError as the numpy path: a point behind the camera, a CCD bending angle
+    outside the model's range, a time outside an orbit arc's span."""
     platform = model.platform
-    interior = model.interior
-    assert isinstance(platform, OrbitAttitudePlatform) and isinstance(interior, InteriorModel)
-    k = kernels()
+    assert isinstance(platform, OrbitAttitudePlatform)
     traj = platform.trajectory
-    p_traj = np.asarray(state[TRAJECTORY], dtype=float)
     n = tau.shape[0]
     if isinstance(traj, ArcOATrajectory):
         view = traj.view
         t = view.propagator.check_times(tau, view.t_start, view.t_end, view.offset, "tau")
-        sol = view.propagator.solution(p_traj)
-        S, STM = np.empty((n, 6)), np.empty((n, 6, 6))
-        k.arc_states(sol.coef, sol.nodes, t, S, STM)
-    else:
-        Xo, Vo, JX, JV, _, _ = traj.state(p_traj, tau)
-        S, STM = np.concatenate([Xo, Vo], axis=1), np.ascontiguousarray(np.concatenate([JX, JV], axis=1))
+        return arc_residuals(model, [state], t, tau, np.array([0, n]), ccd, C, X, need)
+    Xo, Vo, JX, JV, _, _ = traj.state(np.asarray(state[TRAJECTORY], dtype=float), tau)
+    S, STM = np.concatenate([Xo, Vo], axis=1), np.ascontiguousarray(np.concatenate([JX, JV], axis=1))
+    return _rows(model, S, STM, [state], tau, np.array([0, n]), ccd, C, X, need)
+
+
+def arc_residuals(model: _Model, states: list[Mapping[str, np.ndarray]], t: np.ndarray, tau: np.ndarray,
+                  starts: np.ndarray, ccd: npt.ArrayLike, C: npt.ArrayLike, X: npt.ArrayLike,
+                  need: Need | None) -> Evaluation:
+    """`residuals` of the observations of several images of one camera on one orbit arc
+    (the platform of `model`, ArcOATrajectory, whose propagator they share), with one
+    trajectory state (states[0][TRAJECTORY]): image k has the observations
+    starts[k]:starts[k + 1]; observation i is at line time tau[i] and arc time t[i] (within its image's span, checked by the caller),
+    the parameters of image k in states[k]."""
+    platform = model.platform
+    assert isinstance(platform, OrbitAttitudePlatform) and isinstance(platform.trajectory, ArcOATrajectory)
+    sol = platform.trajectory.view.propagator.solution(states[0][TRAJECTORY])
+    n = t.shape[0]
+    S, STM = np.empty((n, 6)), np.empty((n, 6, 6))
+    kernels().arc_states(sol.coef, sol.nodes, t, S, STM)
+    return _rows(model, S, STM, states, tau, starts, ccd, C, X, need)
+
+
+def _rows(model: _Model, S: np.ndarray, STM: np.ndarray, states: list[Mapping[str, np.ndarray]], tau: np.ndarray,
+          starts: np.ndarray, ccd: npt.ArrayLike, C: npt.ArrayLike, X: npt.ArrayLike, need: Need | None) -> Evaluation:
+    """The kernel model_kernels.oa_rows at states S, STM (N, 6), (N, 6, 6 or n_T) -> residuals."""
+    interior = model.interior
+    assert isinstance(interior, InteriorModel)
+    k = kernels()
+    n = tau.shape[0]
     layout = interior.camera.layout
     cols = {role: _columns(need, role, size) for role, size in
             ((TRAJECTORY, STM.shape[2]), (ATTITUDE, 9), (MOUNTING, 6), (INTERIOR, 10), (CCD, 7))}
     r, J_X = np.empty((n, 2)), np.empty((n, 2, 3))
     J = {role: np.empty((n, 2, c.size)) for role, c in cols.items()}
-    status = k.oa_rows(S, STM, tau, np.zeros(n, dtype=np.int64), _table([state], ATTITUDE), _table([state], MOUNTING),
+    status = k.oa_rows(S, STM, tau, starts, _table(states, ATTITUDE), _table(states, MOUNTING),
                        np.asarray(X, dtype=float), interior.focal_length, np.asarray(ccd, dtype=np.int64),
                        np.asarray(C, dtype=float), np.asarray(layout.first_column, dtype=float),
                        np.asarray(layout.first_detector, dtype=float), layout.n_detectors, layout.pixel_size,
-                       _table([state], INTERIOR), _table([state], CCD), MAX_DELTA,
+                       _table(states, INTERIOR), _table(states, CCD), MAX_DELTA,
                        cols[TRAJECTORY], cols[ATTITUDE], cols[MOUNTING], cols[INTERIOR], cols[CCD],
                        r, J_X, J[TRAJECTORY], J[ATTITUDE], J[MOUNTING], J[INTERIOR], J[CCD])
     if status & k.BEHIND_CAMERA:

@@ -110,7 +110,7 @@ def _project_rates(u: np.ndarray, P: np.ndarray, Rt: np.ndarray, omega: np.ndarr
 
 
 @numba.njit(cache=True)
-def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, img: np.ndarray, p_att: np.ndarray,
+def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, starts: np.ndarray, p_att: np.ndarray,
             p_mount: np.ndarray, X: np.ndarray, f: float, ccd: np.ndarray, C: np.ndarray, first_column: np.ndarray,
             first_detector: np.ndarray, n_detectors: int, pixel_size: float, p_int: np.ndarray,
             p_ccd: np.ndarray, max_delta: float, cols_T: np.ndarray, cols_A: np.ndarray, cols_M: np.ndarray,
@@ -118,9 +118,9 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, img: np.ndarray, p_
             J_A: np.ndarray, J_M: np.ndarray, J_I: np.ndarray, J_C: np.ndarray) -> int:
     """Residuals r (N, 2) and Jacobians of the orbit-attitude platform (factors.orbit_attitude,
     exterior with `need`) with the focal-plane interior (factors.interior.InteriorModel), per
-    observation i of image img[i] of one camera (the calibration paper Eq. 1-37; the
-    parameters per image: p_att (n_img, 9), p_mount (n_img, 6), p_int (n_img, 10), p_ccd
-    (n_img, n_ccd, 7); img sorted):
+    observation i of image k of one camera, rows starts[k]:starts[k + 1] (the calibration
+    paper Eq. 1-37; the parameters per image: p_att (n_img, 9), p_mount (n_img, 6), p_int
+    (n_img, 10), p_ccd (n_img, n_ccd, 7)):
         state s = S[i] (X, V), d s / d p = STM[i]; orbital frame R_O and its rates theta
         (factors.orbital_frame.orbital_frame_rates); roll, pitch, yaw = polynomials in tau
         (factors.attitude.RPYPolynomialAttitude), R_P^O = R_Z R_Y R_X, body rates eta;
@@ -169,156 +169,159 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, img: np.ndarray, p_
     half = (n_detectors - 1) / 2.0
     sin_th, cos_th = np.sin(p_ccd[:, :, 3]), np.cos(p_ccd[:, :, 3])          # per image and CCD
     sin_de, cos_de = np.sin(p_ccd[:, :, 4] / 2.0), np.cos(p_ccd[:, :, 4] / 2.0)
-    pa, d = p_att[0], p_mount[0, 3:6]
-    x0 = y0 = df = K1 = K2 = K3 = P1 = P2 = sx = sy = 0.0
-    im_prev = -1
-    for i in range(tau.size):
-        im = img[i]
-        if im != im_prev:                                 # the parameters of image im
-            im_prev = im
-            pa = p_att[im]
-            _rotation_and_rates(p_mount[im, 0], p_mount[im, 1], p_mount[im, 2], RCP, wM)   # wM = vee(R_C^P^T dR_C^P/db)
-            d = p_mount[im, 3:6]
-            x0, y0, df, K1, K2, K3, P1, P2, sx, sy = (p_int[im, 0], p_int[im, 1], p_int[im, 2], p_int[im, 3],
-                                                      p_int[im, 4], p_int[im, 5], p_int[im, 6], p_int[im, 7],
-                                                      p_int[im, 8], p_int[im, 9])
-        Xs = S[i, 0:3]
-        Vs = S[i, 3:6]
-        # orbital frame and its rates theta w.r.t. (X, V)
-        rX = np.sqrt(Xs[0] * Xs[0] + Xs[1] * Xs[1] + Xs[2] * Xs[2])
-        for a in range(3):
-            zo[a] = Xs[a] / rX
-        _cross(Xs, Vs, nv)
-        rn = np.sqrt(nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2])
-        for a in range(3):
-            yo[a] = nv[a] / rn
-        _cross(yo, zo, xo)
-        for a in range(3):
-            RO[a, 0], RO[a, 1], RO[a, 2] = xo[a], yo[a], zo[a]
-        _cross(zo, Vs, tmp)
-        for a in range(3):
-            theta[0, a] = -tmp[a] / rn
-            theta[1, a] = xo[a] / rX
-        _cross(xo, Vs, tmp)
-        for a in range(3):
-            theta[2, a] = tmp[a] / rn
-        _cross(xo, Xs, tmp)
-        for a in range(3):
-            theta[2, 3 + a] = -tmp[a] / rn
-        # attitude: roll, pitch, yaw polynomials
-        t = tau[i]
-        t2 = t * t
-        a_r = pa[0] + pa[1] * t + pa[2] * t2
-        a_p = pa[3] + pa[4] * t + pa[5] * t2
-        a_y = pa[6] + pa[7] * t + pa[8] * t2
-        _rotation_and_rates(a_r, a_p, a_y, RPO, eta)
-        _matmul(RO, RPO, A)
-        _matmul(RPO, RCP, B)
-        _matmul_t(RCP, A.T, Rt)                      # R^T = R_C^P^T A^T
-        for a in range(3):
-            Ad[a] = A[a, 0] * d[0] + A[a, 1] * d[1] + A[a, 2] * d[2]
-            Pd[a] = RPO[a, 0] * d[0] + RPO[a, 1] * d[1] + RPO[a, 2] * d[2]
-        # projection
-        for a in range(3):
-            tmp[a] = X[i, a] - (Xs[a] + Ad[a])
-        for a in range(3):
-            u[a] = Rt[a, 0] * tmp[0] + Rt[a, 1] * tmp[1] + Rt[a, 2] * tmp[2]
-        if u[2] >= 0:
-            status |= BEHIND_CAMERA
-        inv = 1.0 / u[2]
-        P[0, 0] = -f * inv
-        P[1, 1] = -f * inv
-        P[0, 2] = f * u[0] * (inv * inv)
-        P[1, 2] = f * u[1] * (inv * inv)
-        for c in range(3):
-            J_X[i, 0, c] = P[0, 0] * Rt[0, c] + P[0, 2] * Rt[2, c]
-            J_X[i, 1, c] = P[1, 1] * Rt[1, c] + P[1, 2] * Rt[2, c]
-        # trajectory: s = (X, V), omega = B^T theta, dX_S/ds = [I 0] - R_O [R_P^O d]x theta
-        if cols_T.size:
-            _matmul_t(B, theta, om6)
-            for k in range(6):
-                _cross(Pd, theta[:, k], tmp)
-                for a in range(3):
-                    dX6[a, k] = (1.0 if a == k else 0.0) - (RO[a, 0] * tmp[0] + RO[a, 1] * tmp[1] + RO[a, 2] * tmp[2])
-            _project_rates(u, P, Rt, om6, dX6, Pd6)
-            _matmul(Pd6, STM[i], JT)
-            for j in range(cols_T.size):
-                J_T[i, 0, j] = JT[0, cols_T[j]]
-                J_T[i, 1, j] = JT[1, cols_T[j]]
-        # attitude: s = (roll, pitch, yaw), omega = R_C^P^T eta, dX_S/ds = -A [d]x eta
-        if cols_A.size:
-            _matmul_t(RCP, eta, om3)
-            for k in range(3):
-                _cross(d, eta[:, k], tmp)
-                for a in range(3):
-                    dX3[a, k] = -(A[a, 0] * tmp[0] + A[a, 1] * tmp[1] + A[a, 2] * tmp[2])
-            _project_rates(u, P, Rt, om3, dX3, Pd3)
-            for k in range(3):
-                JA[0, 3 * k], JA[1, 3 * k] = Pd3[0, k], Pd3[1, k]
-                JA[0, 3 * k + 1], JA[1, 3 * k + 1] = Pd3[0, k] * t, Pd3[1, k] * t
-                JA[0, 3 * k + 2], JA[1, 3 * k + 2] = Pd3[0, k] * t2, Pd3[1, k] * t2
-            for j in range(cols_A.size):
-                J_A[i, 0, j] = JA[0, cols_A[j]]
-                J_A[i, 1, j] = JA[1, cols_A[j]]
-        # mounting: boresight rates, lever arm dX_S/dd = A
-        if cols_M.size:
+    for im in range(starts.size - 1):                       # the parameters of image im
+        pa = p_att[im]
+        _rotation_and_rates(p_mount[im, 0], p_mount[im, 1], p_mount[im, 2], RCP, wM)   # wM = vee(R_C^P^T dR_C^P/db)
+        d = p_mount[im, 3:6]
+        lever = d[0] != 0.0 or d[1] != 0.0 or d[2] != 0.0
+        if not lever:                                     # dX_S/ds without a lever arm: [I 0], 0
+            dX6[:, :] = 0.0
+            dX3[:, :] = 0.0
             for a in range(3):
+                dX6[a, a] = 1.0
+        x0, y0, df, K1, K2, K3, P1, P2, sx, sy = (p_int[im, 0], p_int[im, 1], p_int[im, 2], p_int[im, 3],
+                                                  p_int[im, 4], p_int[im, 5], p_int[im, 6], p_int[im, 7],
+                                                  p_int[im, 8], p_int[im, 9])
+        for i in range(starts[im], starts[im + 1]):
+            Xs = S[i, 0:3]
+            Vs = S[i, 3:6]
+            # orbital frame and its rates theta w.r.t. (X, V)
+            rX = np.sqrt(Xs[0] * Xs[0] + Xs[1] * Xs[1] + Xs[2] * Xs[2])
+            irX = 1.0 / rX
+            for a in range(3):
+                zo[a] = Xs[a] * irX
+            _cross(Xs, Vs, nv)
+            rn = np.sqrt(nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2])
+            irn = 1.0 / rn
+            for a in range(3):
+                yo[a] = nv[a] * irn
+            _cross(yo, zo, xo)
+            for a in range(3):
+                RO[a, 0], RO[a, 1], RO[a, 2] = xo[a], yo[a], zo[a]
+            _cross(zo, Vs, tmp)
+            for a in range(3):
+                theta[0, a] = -tmp[a] * irn
+                theta[1, a] = xo[a] * irX
+            _cross(xo, Vs, tmp)
+            for a in range(3):
+                theta[2, a] = tmp[a] * irn
+            _cross(xo, Xs, tmp)
+            for a in range(3):
+                theta[2, 3 + a] = -tmp[a] * irn
+            # attitude: roll, pitch, yaw polynomials
+            t = tau[i]
+            t2 = t * t
+            a_r = pa[0] + pa[1] * t + pa[2] * t2
+            a_p = pa[3] + pa[4] * t + pa[5] * t2
+            a_y = pa[6] + pa[7] * t + pa[8] * t2
+            _rotation_and_rates(a_r, a_p, a_y, RPO, eta)
+            _matmul(RO, RPO, A)
+            _matmul(RPO, RCP, B)
+            _matmul_t(RCP, A.T, Rt)                      # R^T = R_C^P^T A^T
+            for a in range(3):
+                Ad[a] = A[a, 0] * d[0] + A[a, 1] * d[1] + A[a, 2] * d[2]
+                Pd[a] = RPO[a, 0] * d[0] + RPO[a, 1] * d[1] + RPO[a, 2] * d[2]
+            # projection
+            for a in range(3):
+                tmp[a] = X[i, a] - (Xs[a] + Ad[a])
+            for a in range(3):
+                u[a] = Rt[a, 0] * tmp[0] + Rt[a, 1] * tmp[1] + Rt[a, 2] * tmp[2]
+            if u[2] >= 0:
+                status |= BEHIND_CAMERA
+            inv = 1.0 / u[2]
+            P[0, 0] = -f * inv
+            P[1, 1] = -f * inv
+            P[0, 2] = f * u[0] * (inv * inv)
+            P[1, 2] = f * u[1] * (inv * inv)
+            for c in range(3):
+                J_X[i, 0, c] = P[0, 0] * Rt[0, c] + P[0, 2] * Rt[2, c]
+                J_X[i, 1, c] = P[1, 1] * Rt[1, c] + P[1, 2] * Rt[2, c]
+            # trajectory: s = (X, V), omega = B^T theta, dX_S/ds = [I 0] - R_O [R_P^O d]x theta
+            if cols_T.size:
+                _matmul_t(B, theta, om6)
+                for k in range(6 if lever else 0):
+                    _cross(Pd, theta[:, k], tmp)
+                    for a in range(3):
+                        dX6[a, k] = (1.0 if a == k else 0.0) - (RO[a, 0] * tmp[0] + RO[a, 1] * tmp[1] + RO[a, 2] * tmp[2])
+                _project_rates(u, P, Rt, om6, dX6, Pd6)
+                _matmul(Pd6, STM[i], JT)
+                for j in range(cols_T.size):
+                    J_T[i, 0, j] = JT[0, cols_T[j]]
+                    J_T[i, 1, j] = JT[1, cols_T[j]]
+            # attitude: s = (roll, pitch, yaw), omega = R_C^P^T eta, dX_S/ds = -A [d]x eta
+            if cols_A.size:
+                _matmul_t(RCP, eta, om3)
+                for k in range(3 if lever else 0):
+                    _cross(d, eta[:, k], tmp)
+                    for a in range(3):
+                        dX3[a, k] = -(A[a, 0] * tmp[0] + A[a, 1] * tmp[1] + A[a, 2] * tmp[2])
+                _project_rates(u, P, Rt, om3, dX3, Pd3)
                 for k in range(3):
-                    omM[a, k] = wM[a, k]
-                    dXM[a, 3 + k] = A[a, k]
-            _project_rates(u, P, Rt, omM, dXM, PdM)
-            for j in range(cols_M.size):
-                J_M[i, 0, j] = PdM[0, cols_M[j]]
-                J_M[i, 1, j] = PdM[1, cols_M[j]]
-        # interior (factors.interior.InteriorModel.correct, x_s = 0)
-        ic = ccd[i]
-        if abs(p_ccd[im, ic, 4]) > max_delta:
-            status |= BENDING_RANGE
-        a0, b0, py, dxi, dyi = p_ccd[im, ic, 0], p_ccd[im, ic, 1], p_ccd[im, ic, 2], p_ccd[im, ic, 5], p_ccd[im, ic, 6]
-        y_s = (C[i] - first_column[ic] + first_detector[ic] - half) * pixel_size
-        xb = dxi + a0 - x0
-        yb = y_s + dyi + b0 - y0
-        r2 = xb * xb + yb * yb
-        r4 = r2 * r2
-        F = K1 * r2 + K2 * r4 + K3 * (r4 * r2)
-        dF = K1 + 2 * K2 * r2 + 3 * K3 * r4
-        sb = sin_de[im, ic]
-        ab = y_s * y_s / length - length / 4.0
-        bb = (y_s * y_s) * (y_s * y_s) / (3.0 * (length * length * length)) + length / 16.0
-        g = sb * ab - (sb * sb * sb) * bb
-        dg_dde = 0.5 * cos_de[im, ic] * (ab - 3.0 * sb * sb * bb)
-        x_c = xb * (1 - df / f + F + sx) + P1 * (r2 + 2 * xb * xb) + 2 * P2 * xb * yb + y_s * sin_th[im, ic] + g
-        y_c = (yb * (1 - df / f + F + sy) + 2 * P1 * xb * yb + P2 * (r2 + 2 * yb * yb) - y_s * (1 - cos_th[im, ic])
-               - y_s * py / pixel_size)
-        r[i, 0] = -f * u[0] * inv - x_c
-        r[i, 1] = -f * u[1] * inv - y_c
-        base = 1 - df / f + F
-        dxx = base + sx + 2 * xb * xb * dF + 6 * P1 * xb + 2 * P2 * yb
-        dxy = 2 * xb * yb * dF + 2 * P1 * yb + 2 * P2 * xb
-        dyy = base + sy + 2 * yb * yb * dF + 2 * P1 * xb + 6 * P2 * yb
-        if cols_I.size:
-            Jg[0, 0], Jg[1, 0] = -dxx, -dxy
-            Jg[0, 1], Jg[1, 1] = -dxy, -dyy
-            Jg[0, 2], Jg[1, 2] = -xb / f, -yb / f
-            Jg[0, 3], Jg[1, 3] = xb * r2, yb * r2
-            Jg[0, 4], Jg[1, 4] = xb * r4, yb * r4
-            Jg[0, 5], Jg[1, 5] = xb * (r4 * r2), yb * (r4 * r2)
-            Jg[0, 6], Jg[1, 6] = r2 + 2 * xb * xb, 2 * xb * yb
-            Jg[0, 7], Jg[1, 7] = 2 * xb * yb, r2 + 2 * yb * yb
-            Jg[0, 8] = xb
-            Jg[1, 9] = yb
-            for j in range(cols_I.size):
-                J_I[i, 0, j] = -Jg[0, cols_I[j]]
-                J_I[i, 1, j] = -Jg[1, cols_I[j]]
-        if cols_C.size:
-            Jc[0, 0], Jc[1, 0] = dxx, dxy
-            Jc[0, 1], Jc[1, 1] = dxy, dyy
-            Jc[1, 2] = -y_s / pixel_size
-            Jc[0, 3], Jc[1, 3] = y_s * cos_th[im, ic], -y_s * sin_th[im, ic]
-            Jc[0, 4] = dg_dde
-            Jc[0, 5], Jc[1, 5] = dxx, dxy
-            Jc[0, 6], Jc[1, 6] = dxy, dyy
-            for j in range(cols_C.size):
-                J_C[i, 0, j] = -Jc[0, cols_C[j]]
-                J_C[i, 1, j] = -Jc[1, cols_C[j]]
+                    JA[0, 3 * k], JA[1, 3 * k] = Pd3[0, k], Pd3[1, k]
+                    JA[0, 3 * k + 1], JA[1, 3 * k + 1] = Pd3[0, k] * t, Pd3[1, k] * t
+                    JA[0, 3 * k + 2], JA[1, 3 * k + 2] = Pd3[0, k] * t2, Pd3[1, k] * t2
+                for j in range(cols_A.size):
+                    J_A[i, 0, j] = JA[0, cols_A[j]]
+                    J_A[i, 1, j] = JA[1, cols_A[j]]
+            # mounting: boresight rates, lever arm dX_S/dd = A
+            if cols_M.size:
+                for a in range(3):
+                    for k in range(3):
+                        omM[a, k] = wM[a, k]
+                        dXM[a, 3 + k] = A[a, k]
+                _project_rates(u, P, Rt, omM, dXM, PdM)
+                for j in range(cols_M.size):
+                    J_M[i, 0, j] = PdM[0, cols_M[j]]
+                    J_M[i, 1, j] = PdM[1, cols_M[j]]
+            # interior (factors.interior.InteriorModel.correct, x_s = 0)
+            ic = ccd[i]
+            if abs(p_ccd[im, ic, 4]) > max_delta:
+                status |= BENDING_RANGE
+            a0, b0, py, dxi, dyi = p_ccd[im, ic, 0], p_ccd[im, ic, 1], p_ccd[im, ic, 2], p_ccd[im, ic, 5], p_ccd[im, ic, 6]
+            y_s = (C[i] - first_column[ic] + first_detector[ic] - half) * pixel_size
+            xb = dxi + a0 - x0
+            yb = y_s + dyi + b0 - y0
+            r2 = xb * xb + yb * yb
+            r4 = r2 * r2
+            F = K1 * r2 + K2 * r4 + K3 * (r4 * r2)
+            dF = K1 + 2 * K2 * r2 + 3 * K3 * r4
+            sb = sin_de[im, ic]
+            ab = y_s * y_s / length - length / 4.0
+            bb = (y_s * y_s) * (y_s * y_s) / (3.0 * (length * length * length)) + length / 16.0
+            g = sb * ab - (sb * sb * sb) * bb
+            dg_dde = 0.5 * cos_de[im, ic] * (ab - 3.0 * sb * sb * bb)
+            x_c = xb * (1 - df / f + F + sx) + P1 * (r2 + 2 * xb * xb) + 2 * P2 * xb * yb + y_s * sin_th[im, ic] + g
+            y_c = (yb * (1 - df / f + F + sy) + 2 * P1 * xb * yb + P2 * (r2 + 2 * yb * yb) - y_s * (1 - cos_th[im, ic])
+                   - y_s * py / pixel_size)
+            r[i, 0] = -f * u[0] * inv - x_c
+            r[i, 1] = -f * u[1] * inv - y_c
+            base = 1 - df / f + F
+            dxx = base + sx + 2 * xb * xb * dF + 6 * P1 * xb + 2 * P2 * yb
+            dxy = 2 * xb * yb * dF + 2 * P1 * yb + 2 * P2 * xb
+            dyy = base + sy + 2 * yb * yb * dF + 2 * P1 * xb + 6 * P2 * yb
+            if cols_I.size:
+                Jg[0, 0], Jg[1, 0] = -dxx, -dxy
+                Jg[0, 1], Jg[1, 1] = -dxy, -dyy
+                Jg[0, 2], Jg[1, 2] = -xb / f, -yb / f
+                Jg[0, 3], Jg[1, 3] = xb * r2, yb * r2
+                Jg[0, 4], Jg[1, 4] = xb * r4, yb * r4
+                Jg[0, 5], Jg[1, 5] = xb * (r4 * r2), yb * (r4 * r2)
+                Jg[0, 6], Jg[1, 6] = r2 + 2 * xb * xb, 2 * xb * yb
+                Jg[0, 7], Jg[1, 7] = 2 * xb * yb, r2 + 2 * yb * yb
+                Jg[0, 8] = xb
+                Jg[1, 9] = yb
+                for j in range(cols_I.size):
+                    J_I[i, 0, j] = -Jg[0, cols_I[j]]
+                    J_I[i, 1, j] = -Jg[1, cols_I[j]]
+            if cols_C.size:
+                Jc[0, 0], Jc[1, 0] = dxx, dxy
+                Jc[0, 1], Jc[1, 1] = dxy, dyy
+                Jc[1, 2] = -y_s / pixel_size
+                Jc[0, 3], Jc[1, 3] = y_s * cos_th[im, ic], -y_s * sin_th[im, ic]
+                Jc[0, 4] = dg_dde
+                Jc[0, 5], Jc[1, 5] = dxx, dxy
+                Jc[0, 6], Jc[1, 6] = dxy, dyy
+                for j in range(cols_C.size):
+                    J_C[i, 0, j] = -Jc[0, cols_C[j]]
+                    J_C[i, 1, j] = -Jc[1, cols_C[j]]
     return status

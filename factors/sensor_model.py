@@ -123,7 +123,7 @@ class ImageModel:
 
         Raises ModelDomainError (factors.domain) when a point lies behind the camera or the
         state is outside a piece's range (CCD bending angle, orbit arc span)."""
-        if ext is None and compiled_model.covers(self):
+        if ext is None and compiled_model.applies(self):
             r, J_X, J_c = compiled_model.residuals(self, state, self.tau(L), ccd, C, X, need)
             return r, {POINT: J_X, **J_c}
         restricted = need is not None and getattr(self.platform, "takes_need", False)

@@ -189,3 +189,48 @@ def test_switch_and_lazy_import(tmp_path):
             "print('numba' in sys.modules); c.kernels(); print('numba' in sys.modules, os.environ['NUMBA_CACHE_DIR'])")
     out = _python(code, XDG_CACHE_HOME=str(tmp_path)).split()
     assert out == ["False", "True", str(tmp_path / "pbcal" / "numba")]
+
+
+@pytest.fixture(scope="module")
+def strip_assembly():
+    from pbcal.graphs.adjustment.assembler import assemble
+    from pbcal.graphs.builders.strip import strip_adjustment, triplet_job
+    from pbcal.scenarios.triplet import simulate_triplet_strip
+    strip = simulate_triplet_strip(seed=0, n_points=300, spacing=0.5,
+                                   scenes_of_view={"nadir": 2, "forward": [0], "backward": [1]})
+    return assemble(strip_adjustment(triplet_job(strip, "rich", "shared", interior="free")))
+
+
+def test_images_of_one_arc_evaluated_together(strip_assembly):
+    """The batches of one camera on one orbit arc form one ArcImages group (one kernel call
+    per Values); each batch's evaluate() equals its own numpy evaluation, block by block."""
+    import gtsam
+    batches = [b for _, b, _ in strip_assembly.batches]
+    groups = {id(b.group): b.group for b in batches}
+    assert None not in groups.values() and len(groups) < len(batches)
+    assert sum(len(g.members) for g in groups.values()) == len(batches)
+    values = gtsam.Values(strip_assembly.values)
+    rng = np.random.default_rng(1)
+    for key in strip_assembly.nonpoint_keys:            # away from the start values
+        v = values.atVector(key)
+        values.update(key, v + 1e-6 * rng.normal(size=v.size) * np.maximum(np.abs(v), 1e-3))
+    old = compiled_model.ENABLED
+    try:
+        compiled_model.ENABLED = False
+        ref = [b.evaluate(values) for b in batches]
+        compiled_model.ENABLED = True
+        fresh = gtsam.Values(values)                    # a new Values object: evaluated again
+        out = [b.evaluate(fresh) for b in batches]
+    finally:
+        compiled_model.ENABLED = old
+    for b, (r0, (img0, fam0, Jp0, k0)), (r1, (img1, fam1, Jp1, k1)) in zip(batches, ref, out):
+        x, y, _ = b.model.interior.correct(b.state(values), b.ccd, b.C)
+        assert np.max(np.abs(r1 - r0)) <= RTOL * np.max(np.abs(np.stack([x, y])))
+        for J0, J1 in zip(img0 + [Jp0], img1 + [Jp1]):
+            assert J1.shape == J0.shape and J1.flags.c_contiguous
+            assert np.max(np.abs(J1 - J0)) <= RTOL * np.max(np.abs(J0))
+        assert fam0.keys() == fam1.keys() and k0 is None and k1 is None
+        for f in fam0:
+            assert (fam0[f] is None) == (fam1[f] is None)
+            if fam0[f] is not None:
+                assert np.max(np.abs(fam1[f] - fam0[f])) <= RTOL * np.max(np.abs(fam0[f]))
