@@ -106,7 +106,9 @@ class ArcImages:
         if self._rows is None:
             t, tau = [], []
             for b in self.members:
-                view = cast(ArcOATrajectory, b.model.platform.trajectory).view
+                trajectory = getattr(b.model.platform, "trajectory")
+                assert isinstance(trajectory, ArcOATrajectory)          # ArcImages.key
+                view = trajectory.view
                 tau.append(b.model.tau(b.L))
                 t.append(view.propagator.check_times(tau[-1], view.t_start, view.t_end, view.offset, "tau"))
             starts = np.cumsum([0] + [b.C.size for b in self.members])

@@ -26,7 +26,7 @@ so that numba never tries to write into a read-only package folder.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Protocol
@@ -89,7 +89,7 @@ def _columns(need: Need | None, role: str, size: int) -> np.ndarray:
     return np.arange(size) if idx is None else np.asarray(idx, dtype=np.int64)
 
 
-def _table(states: list[Mapping[str, np.ndarray]], role: str) -> np.ndarray:
+def _table(states: Sequence[Mapping[str, np.ndarray]], role: str) -> np.ndarray:
     """The full vectors of `role` of several images stacked (n_img, ...), float64, contiguous."""
     return np.ascontiguousarray(np.stack([np.asarray(st[role], dtype=float) for st in states]))
 
@@ -117,7 +117,7 @@ def residuals(model: _Model, state: Mapping[str, np.ndarray], tau: np.ndarray, c
     return _rows(model, S, STM, [state], tau, np.array([0, n]), ccd, C, X, need)
 
 
-def arc_residuals(model: _Model, states: list[Mapping[str, np.ndarray]], t: np.ndarray, tau: np.ndarray,
+def arc_residuals(model: _Model, states: Sequence[Mapping[str, np.ndarray]], t: np.ndarray, tau: np.ndarray,
                   starts: np.ndarray, ccd: npt.ArrayLike, C: npt.ArrayLike, X: npt.ArrayLike,
                   need: Need | None) -> Evaluation:
     """`residuals` of the observations of several images of one camera on one orbit arc
@@ -134,7 +134,7 @@ def arc_residuals(model: _Model, states: list[Mapping[str, np.ndarray]], t: np.n
     return _rows(model, S, STM, states, tau, starts, ccd, C, X, need)
 
 
-def _rows(model: _Model, S: np.ndarray, STM: np.ndarray, states: list[Mapping[str, np.ndarray]], tau: np.ndarray,
+def _rows(model: _Model, S: np.ndarray, STM: np.ndarray, states: Sequence[Mapping[str, np.ndarray]], tau: np.ndarray,
           starts: np.ndarray, ccd: npt.ArrayLike, C: npt.ArrayLike, X: npt.ArrayLike, need: Need | None) -> Evaluation:
     """The kernel model_kernels.oa_rows at states S, STM (N, 6), (N, 6, 6 or n_T) -> residuals."""
     interior = model.interior
