@@ -15,6 +15,9 @@ object: it keeps a reference to the object it evaluated (so its identity cannot 
 reused), and re-evaluates on the first callback that brings another one. Values must
 therefore not be mutated in place between evaluations (pbcal's optimizer never does).
 The ground points are read the same way, once per Values for all batches (PointTable).
+The batches of one camera on one orbit arc that share a PointTable form one ArcImages group
+when the compiled model covers them (factors.compiled_model): the first callback at a new
+Values evaluates the whole group in one kernel call and every member keeps its rows.
 """
 
 from __future__ import annotations
