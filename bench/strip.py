@@ -46,6 +46,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from pbcal.factors import compiled_model
 from pbcal.factors.interior import CCD
 from pbcal.factors.sensor_model import POINT
 from pbcal.graphs.adjustment.optimizer import LMParams, levenberg_marquardt
@@ -231,9 +232,11 @@ def run_pbcal(pb, lm, per_factor=False):
     """pbcal's LM loop as the solve step runs it (the structured system, schur.PointSchur:
     points eliminated first), or with GTSAM's linearisation of the CustomFactor per
     observation and GTSAM's elimination (`per_factor`), then the covariance of the non-point
-    blocks."""
+    blocks. The compiled model's kernels are loaded before the timing (compiled_model.prepare:
+    the numba import and cache load, once per process), as the compiled floor's are."""
     fast = {} if per_factor else dict(linearize=pb.linearize, diagonal=pb.hessian_diagonal,
                                       system=pb.schur.linearize if pb.schur else None)
+    compiled_model.prepare()
     t = time.perf_counter()
     res = levenberg_marquardt(pb.graph if per_factor else None, pb.values, pb.ordering, lm, error=pb.error, **fast)
     t_solve = time.perf_counter() - t

@@ -61,6 +61,19 @@ def kernels() -> ModuleType:
     return _kernels
 
 
+def prepare() -> None:
+    """Import numba and load (from its disk cache) or compile every kernel now, by a call on
+    empty inputs: the fixed cost of the first compiled evaluation of a process (import, LLVM
+    set-up, cache load), for a caller that times the evaluations after it (bench/strip.py)."""
+    k = kernels()
+    e1, e2, e3 = np.empty(0), np.empty((0, 2)), np.empty((0, 2, 0))
+    e6, none = np.empty((0, 6)), np.zeros(0, dtype=np.int64)
+    k.arc_states(np.empty((0, 6, 21)), np.zeros(2), e1, e6, np.empty((0, 6, 6)))
+    k.oa_rows(e6, np.empty((0, 6, 6)), e1, np.zeros(1, dtype=np.int64), np.empty((0, 9)), e6, np.empty((0, 3)), 1.0,
+              none, e1, e1, e1, 1, 1.0, np.empty((0, 10)), np.empty((0, 1, 7)), MAX_DELTA,
+              none, none, none, none, none, e2, np.empty((0, 2, 3)), e3, e3, e3, e3, e3)
+
+
 class _Model(Protocol):
     """What this module reads of a sensor_model.ImageModel (which imports this module)."""
 
