@@ -58,15 +58,33 @@ class PointTable:
         self._values: gtsam.Values | None = None
         self._P = np.zeros((0, 3))
         self.arc_images: dict[tuple[Any, ...], ArcImages] = {}     # the batches evaluated together
+        # rows of the keys among the Point3 of a Values in key order (sorted keys); the keys of
+        # the Values for which that was checked and whether it held (at)
+        self._rank = np.argsort(np.argsort(np.array(self.keys, dtype=np.uint64)))
+        self._bulk: tuple[np.ndarray, bool] | None = None
 
     def rows(self, keys: Iterable[int]) -> np.ndarray:
         """Rows of `keys` in the table."""
         return np.array([self.row[int(k)] for k in keys], dtype=int)
 
     def at(self, values: gtsam.Values) -> np.ndarray:
-        """(n, 3) points of `keys` at `values` (cached per Values object)."""
+        """(n, 3) points of `keys` at `values` (cached per Values object).
+
+        gtsam.utilities.extractPoint3 gives every Point3 of a Values first, in key order: when
+        the table holds every Point3 of the Values, the table's rows are the ranks of its
+        keys among them. That is checked point by point (values.atPoint3) on the first Values
+        of a set of keys, and the set of keys compared on every later one (the optimizer's
+        Values all have the same keys); a Values where the check fails is read key by key."""
         if values is not self._values:
-            self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
+            keys = np.asarray(values.keys(), dtype=np.uint64)
+            if self._bulk is not None and self._bulk[1] and np.array_equal(keys, self._bulk[0]):
+                self._P = gtsam.utilities.extractPoint3(values)[self._rank]
+            else:
+                self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
+                if self._bulk is None or not np.array_equal(keys, self._bulk[0]):
+                    bulk = gtsam.utilities.extractPoint3(values)
+                    self._bulk = keys, bool(bulk.shape[0] >= len(self.keys)
+                                            and np.array_equal(bulk[self._rank], self._P))
             self._values = values
         return self._P
 
@@ -125,11 +143,14 @@ class ArcImages:
         if values is self._values:
             return
         t, tau, starts, ccd, C, rows = self._prepare()
-        read: dict[int, np.ndarray] = {}
+        read: dict[Any, np.ndarray] = {}
         states = [b.state(values, read) for b in self.members]
         first = self.members[0]
+        need = dict(first.need)
+        if all(k is None for _, k in first.family_blocks.get(CCD, [])):     # no CCD block is a variable:
+            need[CCD] = np.zeros(0, dtype=int)                               # its Jacobian is not kept
         r, J_X, J = compiled_model.arc_residuals(first.model, states, t, tau, starts, ccd, C,
-                                                 self.table.at(values)[rows], first.need)
+                                                 self.table.at(values)[rows], need)
         end = 0
         for b in self.members:
             rows_b = slice(end, end + b.C.size)
@@ -213,10 +234,11 @@ class ImageObservations:
             self.group = self.table.arc_images.setdefault(group_key, ArcImages(self.table))
             self.group.add(self)
 
-    def state(self, values: gtsam.Values, read: dict[int, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    def state(self, values: gtsam.Values, read: dict[Any, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """Full block vectors {role: vector; CCD: (n_ccd, 7); BAND: (n_bands, 4)} from
-        `values` (fixed folded in). `read`: optional {key: full vector} of the blocks already
-        read from these values (shared by the batches of an ArcImages group), added to."""
+        `values` (fixed folded in). `read`: optional {key: full vector, family blocks: their
+        stack} of what was already read from these values (shared by the batches of an
+        ArcImages group), added to."""
         def full(block: ParameterBlock, key: int | None) -> np.ndarray:
             if key is None:
                 return block.values
@@ -228,7 +250,13 @@ class ImageObservations:
 
         s = {role: full(block, key) for role, (block, key) in self.blocks.items()}
         for f, fam in self.family_blocks.items():
-            s[f] = np.stack([full(b, k) for b, k in fam])
+            if read is None:
+                s[f] = np.stack([full(b, k) for b, k in fam])
+                continue
+            stacked = (f,) + tuple((id(b), k) for b, k in fam)     # the same blocks: stacked once
+            if stacked not in read:
+                read[stacked] = np.stack([full(b, k) for b, k in fam])
+            s[f] = read[stacked]
         if self.knot_blocks:
             s[JITTER] = np.stack([b.full(values.atVector(k)) for b, k in self.knot_blocks])
         return s

@@ -234,3 +234,28 @@ def test_images_of_one_arc_evaluated_together(strip_assembly):
             assert (fam0[f] is None) == (fam1[f] is None)
             if fam0[f] is not None:
                 assert np.max(np.abs(fam1[f] - fam0[f])) <= RTOL * np.max(np.abs(fam0[f]))
+
+
+def test_point_table_bulk_read():
+    """PointTable.at reads the points in bulk (gtsam.utilities.extractPoint3) once the first
+    Values of a key set proved it gives the table's points; a Values with a Point3 outside
+    the table (or other keys) is read key by key: always the points of the table's keys."""
+    import gtsam
+    from pbcal.factors.collinearity_factor import PointTable
+    rng = np.random.default_rng(2)
+    keys = [gtsam.symbol("p", i) for i in (5, 1, 9, 3)]
+    table = PointTable(keys)
+
+    def values_with(P, extra=()):
+        v = gtsam.Values()
+        v.insert(gtsam.symbol("x", 0), np.arange(6.0))
+        for k, p in zip(keys, P):
+            v.insert(k, gtsam.Point3(*p))
+        for k, p in extra:
+            v.insert(k, gtsam.Point3(*p))
+        return v
+
+    for extra in ((), ((gtsam.symbol("p", 2), (7.0, 8.0, 9.0)),)):
+        for _ in range(3):                              # the first Values checks, the later ones read in bulk
+            P = rng.normal(size=(4, 3))
+            assert np.array_equal(table.at(values_with(P, extra)), P)
