@@ -70,11 +70,12 @@ class PointTable:
     def at(self, values: gtsam.Values) -> np.ndarray:
         """(n, 3) points of `keys` at `values` (cached per Values object).
 
-        gtsam.utilities.extractPoint3 gives every Point3 of a Values first, in key order: when
-        the table holds every Point3 of the Values, the table's rows are the ranks of its
-        keys among them. That is checked point by point (values.atPoint3) on the first Values
-        of a set of keys, and the set of keys compared on every later one (the optimizer's
-        Values all have the same keys); a Values where the check fails is read key by key."""
+        gtsam.utilities.extractPoint3 gives every value of 3 rows of a Values first (Point3 and
+        3-vectors), in key order: when no other key holds one, the table's rows are the ranks
+        of its keys. That is checked on the first Values of a set of keys (every other key,
+        and the points against values.atPoint3), and the set of keys compared on every later
+        one (the optimizer's Values all have the same keys); a Values where the check fails
+        is read key by key."""
         if values is not self._values:
             keys = np.asarray(values.keys(), dtype=np.uint64)
             if self._bulk is not None and self._bulk[1] and np.array_equal(keys, self._bulk[0]):
@@ -83,10 +84,20 @@ class PointTable:
                 self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
                 if self._bulk is None or not np.array_equal(keys, self._bulk[0]):
                     bulk = gtsam.utilities.extractPoint3(values)
-                    self._bulk = keys, bool(bulk.shape[0] >= len(self.keys)
+                    self._bulk = keys, bool(not any(_holds_3_vector(values, int(k)) for k in keys
+                                                    if int(k) not in self.row)
                                             and np.array_equal(bulk[self._rank], self._P))
             self._values = values
         return self._P
+
+
+def _holds_3_vector(values: gtsam.Values, key: int) -> bool:
+    """True when the value of `key` has 3 rows (a Point3 or a 3-vector: what extractPoint3 reads)."""
+    try:
+        values.atPoint3(key)
+    except RuntimeError:
+        return False
+    return True
 
 
 class ArcImages:

@@ -238,8 +238,8 @@ def test_images_of_one_arc_evaluated_together(strip_assembly):
 
 def test_point_table_bulk_read():
     """PointTable.at reads the points in bulk (gtsam.utilities.extractPoint3) once the first
-    Values of a key set proved it gives the table's points; a Values with a Point3 outside
-    the table (or other keys) is read key by key: always the points of the table's keys."""
+    Values of a key set proved it gives the table's points; a Values with a Point3 or a
+    3-vector outside the table is read key by key: always the points of the table's keys."""
     import gtsam
     from pbcal.factors.collinearity_factor import PointTable
     rng = np.random.default_rng(2)
@@ -255,7 +255,7 @@ def test_point_table_bulk_read():
             v.insert(k, gtsam.Point3(*p))
         return v
 
-    for extra in ((), ((gtsam.symbol("p", 2), (7.0, 8.0, 9.0)),)):
+    for extra in ((), ((gtsam.symbol("p", 2), (7.0, 8.0, 9.0)),), ((gtsam.symbol("a", 0), np.ones(3)),)):
         for _ in range(3):                              # the first Values checks, the later ones read in bulk
             P = rng.normal(size=(4, 3))
             assert np.array_equal(table.at(values_with(P, extra)), P)
