@@ -259,3 +259,20 @@ def test_point_table_bulk_read():
         for _ in range(3):                              # the first Values checks, the later ones read in bulk
             P = rng.normal(size=(4, 3))
             assert np.array_equal(table.at(values_with(P, extra)), P)
+
+
+def test_prepare_loads_what_an_evaluation_uses():
+    """compiled_model.prepare() loads the kernels with the argument types of a real
+    evaluation: the evaluation after it adds no compiled signature."""
+    code = ("import sys; sys.path.insert(0, 'tests'); import numpy as np\n"
+            "from pbcal.factors import compiled_model, model_kernels as mk\n"
+            "from test_compiled_model import arc_model, observations\n"
+            "from test_orbit_attitude import oa_state\n"
+            "from pbcal.scenarios.prism import place_view\n"
+            "nadir = place_view('nadir'); model, st = arc_model(nadir.camera, oa_state('OA-J2', nadir)[1])\n"
+            "compiled_model.ENABLED = False; ccd, C, L, X = observations(model, st, n=20); compiled_model.ENABLED = True\n"
+            "compiled_model.prepare(); n = [len(mk.arc_states.signatures), len(mk.oa_rows.signatures)]\n"
+            "model.residuals(st, ccd, C, L, X, {'mounting': ()})\n"
+            "print(n, [len(mk.arc_states.signatures), len(mk.oa_rows.signatures)])\n")
+    out = _python(code).strip()
+    assert out == "[1, 1] [1, 1]"
