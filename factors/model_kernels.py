@@ -95,17 +95,13 @@ def _matmul_t(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, inline="always")
-def _project_rates(u: np.ndarray, P: np.ndarray, Rt: np.ndarray, omega: np.ndarray, dXS: np.ndarray,
-                   out: np.ndarray) -> None:
-    """out (2, k) = P ([u]x omega - R^T dXS): d xy / d s of k intermediate variables s with
-    camera-frame rates omega (3, k) and dX_S/ds (3, k) (factors.sensor_model, Rates)."""
+def _project_rates(u: np.ndarray, P: np.ndarray, omega: np.ndarray, G: np.ndarray, out: np.ndarray) -> None:
+    """out (2, k) = P ([u]x omega - G): d xy / d s of k intermediate variables s with
+    camera-frame rates omega (3, k) and G = R^T dX_S/ds (3, k) (factors.sensor_model, Rates)."""
     for k in range(omega.shape[1]):
-        g0 = Rt[0, 0] * dXS[0, k] + Rt[0, 1] * dXS[1, k] + Rt[0, 2] * dXS[2, k]
-        g1 = Rt[1, 0] * dXS[0, k] + Rt[1, 1] * dXS[1, k] + Rt[1, 2] * dXS[2, k]
-        g2 = Rt[2, 0] * dXS[0, k] + Rt[2, 1] * dXS[1, k] + Rt[2, 2] * dXS[2, k]
-        d0 = u[1] * omega[2, k] - u[2] * omega[1, k] - g0
-        d1 = u[2] * omega[0, k] - u[0] * omega[2, k] - g1
-        d2 = u[0] * omega[1, k] - u[1] * omega[0, k] - g2
+        d0 = u[1] * omega[2, k] - u[2] * omega[1, k] - G[0, k]
+        d1 = u[2] * omega[0, k] - u[0] * omega[2, k] - G[1, k]
+        d2 = u[0] * omega[1, k] - u[1] * omega[0, k] - G[2, k]
         out[0, k] = P[0, 0] * d0 + P[0, 2] * d2
         out[1, k] = P[1, 1] * d1 + P[1, 2] * d2
 
@@ -157,6 +153,9 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, starts: np.ndarray,
     Pd6 = np.empty((2, 6))
     om3 = np.empty((3, 3))
     dX3 = np.empty((3, 3))
+    G6 = np.empty((3, 6))
+    G3 = np.empty((3, 3))
+    GM = np.empty((3, 6))
     Pd3 = np.empty((2, 3))
     omM = np.zeros((3, 6))
     dXM = np.zeros((3, 6))
@@ -175,11 +174,9 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, starts: np.ndarray,
         _rotation_and_rates(p_mount[im, 0], p_mount[im, 1], p_mount[im, 2], RCP, wM)   # wM = vee(R_C^P^T dR_C^P/db)
         d = p_mount[im, 3:6]
         lever = d[0] != 0.0 or d[1] != 0.0 or d[2] != 0.0
-        if not lever:                                     # dX_S/ds without a lever arm: [I 0], 0
-            dX6[:, :] = 0.0
-            dX3[:, :] = 0.0
-            for a in range(3):
-                dX6[a, a] = 1.0
+        if not lever:                                     # R^T dX_S/ds without a lever arm: [R^T 0], 0
+            G6[:, 3:] = 0.0
+            G3[:, :] = 0.0
         x0, y0, df, K1, K2, K3, P1, P2, sx, sy = (p_int[im, 0], p_int[im, 1], p_int[im, 2], p_int[im, 3],
                                                   p_int[im, 4], p_int[im, 5], p_int[im, 6], p_int[im, 7],
                                                   p_int[im, 8], p_int[im, 9])
@@ -240,11 +237,16 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, starts: np.ndarray,
             # trajectory: s = (X, V), omega = B^T theta, dX_S/ds = [I 0] - R_O [R_P^O d]x theta
             if cols_T.size:
                 _matmul_t(B, theta, om6)
-                for k in range(6 if lever else 0):
-                    _cross(Pd, theta[:, k], tmp)
-                    for a in range(3):
-                        dX6[a, k] = (1.0 if a == k else 0.0) - (RO[a, 0] * tmp[0] + RO[a, 1] * tmp[1] + RO[a, 2] * tmp[2])
-                _project_rates(u, P, Rt, om6, dX6, Pd6)
+                if lever:
+                    for k in range(6):
+                        _cross(Pd, theta[:, k], tmp)
+                        for a in range(3):
+                            dX6[a, k] = (1.0 if a == k else 0.0) - (RO[a, 0] * tmp[0] + RO[a, 1] * tmp[1]
+                                                                    + RO[a, 2] * tmp[2])
+                    _matmul(Rt, dX6, G6)
+                else:
+                    G6[:, :3] = Rt
+                _project_rates(u, P, om6, G6, Pd6)
                 _matmul(Pd6, STM[i], JT)
                 for j in range(cols_T.size):
                     J_T[i, 0, j] = JT[0, cols_T[j]]
@@ -252,11 +254,13 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, starts: np.ndarray,
             # attitude: s = (roll, pitch, yaw), omega = R_C^P^T eta, dX_S/ds = -A [d]x eta
             if cols_A.size:
                 _matmul_t(RCP, eta, om3)
-                for k in range(3 if lever else 0):
-                    _cross(d, eta[:, k], tmp)
-                    for a in range(3):
-                        dX3[a, k] = -(A[a, 0] * tmp[0] + A[a, 1] * tmp[1] + A[a, 2] * tmp[2])
-                _project_rates(u, P, Rt, om3, dX3, Pd3)
+                if lever:
+                    for k in range(3):
+                        _cross(d, eta[:, k], tmp)
+                        for a in range(3):
+                            dX3[a, k] = -(A[a, 0] * tmp[0] + A[a, 1] * tmp[1] + A[a, 2] * tmp[2])
+                    _matmul(Rt, dX3, G3)
+                _project_rates(u, P, om3, G3, Pd3)
                 for k in range(3):
                     JA[0, 3 * k], JA[1, 3 * k] = Pd3[0, k], Pd3[1, k]
                     JA[0, 3 * k + 1], JA[1, 3 * k + 1] = Pd3[0, k] * t, Pd3[1, k] * t
@@ -270,7 +274,8 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, starts: np.ndarray,
                     for k in range(3):
                         omM[a, k] = wM[a, k]
                         dXM[a, 3 + k] = A[a, k]
-                _project_rates(u, P, Rt, omM, dXM, PdM)
+                _matmul(Rt, dXM, GM)
+                _project_rates(u, P, omM, GM, PdM)
                 for j in range(cols_M.size):
                     J_M[i, 0, j] = PdM[0, cols_M[j]]
                     J_M[i, 1, j] = PdM[1, cols_M[j]]
