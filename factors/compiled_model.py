@@ -26,7 +26,7 @@ so that numba never tries to write into a read-only package folder.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Protocol
@@ -127,7 +127,8 @@ def residuals(model: _Model, state: Mapping[str, np.ndarray], tau: np.ndarray, c
         return arc_residuals(model, [state], t, tau, np.array([0, n]), ccd, C, X, need)
     Xo, Vo, JX, JV, _, _ = traj.state(np.asarray(state[TRAJECTORY], dtype=float), tau)
     S, STM = np.concatenate([Xo, Vo], axis=1), np.ascontiguousarray(np.concatenate([JX, JV], axis=1))
-    return _rows(model, S, STM, [state], tau, np.array([0, n]), ccd, C, X, need)
+    return _rows(model, lambda i0, i1: (S[i0:i1], STM[i0:i1]), STM.shape[2], [state], tau, np.array([0, n]),
+                 ccd, C, X, need)
 
 
 def arc_residuals(model: _Model, states: Sequence[Mapping[str, np.ndarray]], t: np.ndarray, tau: np.ndarray,
@@ -136,36 +137,50 @@ def arc_residuals(model: _Model, states: Sequence[Mapping[str, np.ndarray]], t: 
     """`residuals` of the observations of several images of one camera on one orbit arc
     (the platform of `model`, ArcOATrajectory, whose propagator they share), with one
     trajectory state (states[0][TRAJECTORY]): image k has the observations
-    starts[k]:starts[k + 1]; observation i is at line time tau[i] and arc time t[i] (within its image's span, checked by the caller),
-    the parameters of image k in states[k]."""
+    starts[k]:starts[k + 1], its parameters in states[k]; observation i is at line time
+    tau[i] and arc time t[i] (within its image's span, checked by the caller)."""
     platform = model.platform
     assert isinstance(platform, OrbitAttitudePlatform) and isinstance(platform.trajectory, ArcOATrajectory)
     sol = platform.trajectory.view.propagator.solution(states[0][TRAJECTORY])
-    n = t.shape[0]
-    S, STM = np.empty((n, 6)), np.empty((n, 6, 6))
-    kernels().arc_states(sol.coef, sol.nodes, t, S, STM)
-    return _rows(model, S, STM, states, tau, starts, ccd, C, X, need)
+    m = min(CHUNK, t.shape[0])
+    S, STM = np.empty((m, 6)), np.empty((m, 6, 6))
+
+    def states_at(i0: int, i1: int) -> tuple[np.ndarray, np.ndarray]:
+        kernels().arc_states(sol.coef, sol.nodes, t[i0:i1], S[:i1 - i0], STM[:i1 - i0])
+        return S[:i1 - i0], STM[:i1 - i0]
+    return _rows(model, states_at, 6, states, tau, starts, ccd, C, X, need)
 
 
-def _rows(model: _Model, S: np.ndarray, STM: np.ndarray, states: Sequence[Mapping[str, np.ndarray]], tau: np.ndarray,
-          starts: np.ndarray, ccd: npt.ArrayLike, C: npt.ArrayLike, X: npt.ArrayLike, need: Need | None) -> Evaluation:
-    """The kernel model_kernels.oa_rows at states S, STM (N, 6), (N, 6, 6 or n_T) -> residuals."""
+CHUNK = 4096      # observations per kernel call: the states and STMs of a chunk stay in the cache
+
+
+def _rows(model: _Model, states_at: Callable[[int, int], tuple[np.ndarray, np.ndarray]], n_T: int,
+          states: Sequence[Mapping[str, np.ndarray]], tau: np.ndarray, starts: np.ndarray, ccd: npt.ArrayLike,
+          C: npt.ArrayLike, X: npt.ArrayLike, need: Need | None) -> Evaluation:
+    """The kernel model_kernels.oa_rows on chunks of CHUNK observations, at the states S (n, 6)
+    and STMs (n, 6, n_T) of rows i0:i1 given by states_at(i0, i1) -> residuals."""
     interior = model.interior
     assert isinstance(interior, InteriorModel)
     k = kernels()
     n = tau.shape[0]
     layout = interior.camera.layout
     cols = {role: _columns(need, role, size) for role, size in
-            ((TRAJECTORY, STM.shape[2]), (ATTITUDE, 9), (MOUNTING, 6), (INTERIOR, 10), (CCD, 7))}
+            ((TRAJECTORY, n_T), (ATTITUDE, 9), (MOUNTING, 6), (INTERIOR, 10), (CCD, 7))}
     r, J_X = np.empty((n, 2)), np.empty((n, 2, 3))
     J = {role: np.empty((n, 2, c.size)) for role, c in cols.items()}
-    status = k.oa_rows(S, STM, tau, starts, _table(states, ATTITUDE), _table(states, MOUNTING),
-                       np.asarray(X, dtype=float), interior.focal_length, np.asarray(ccd, dtype=np.int64),
-                       np.asarray(C, dtype=float), np.asarray(layout.first_column, dtype=float),
-                       np.asarray(layout.first_detector, dtype=float), layout.n_detectors, layout.pixel_size,
-                       _table(states, INTERIOR), _table(states, CCD), MAX_DELTA,
-                       cols[TRAJECTORY], cols[ATTITUDE], cols[MOUNTING], cols[INTERIOR], cols[CCD],
-                       r, J_X, J[TRAJECTORY], J[ATTITUDE], J[MOUNTING], J[INTERIOR], J[CCD])
+    tables = (_table(states, ATTITUDE), _table(states, MOUNTING), _table(states, INTERIOR), _table(states, CCD))
+    X, ccd, C = np.asarray(X, dtype=float), np.asarray(ccd, dtype=np.int64), np.asarray(C, dtype=float)
+    first_column = np.asarray(layout.first_column, dtype=float)
+    first_detector = np.asarray(layout.first_detector, dtype=float)
+    status = 0
+    for i0 in range(0, n, CHUNK):
+        i1 = min(n, i0 + CHUNK)
+        S, STM = states_at(i0, i1)
+        status |= k.oa_rows(S, STM, tau[i0:i1], np.clip(starts - i0, 0, i1 - i0), tables[0], tables[1], X[i0:i1],
+                            interior.focal_length, ccd[i0:i1], C[i0:i1], first_column, first_detector,
+                            layout.n_detectors, layout.pixel_size, tables[2], tables[3], MAX_DELTA,
+                            cols[TRAJECTORY], cols[ATTITUDE], cols[MOUNTING], cols[INTERIOR], cols[CCD],
+                            r[i0:i1], J_X[i0:i1], *(Jr[i0:i1] for Jr in J.values()))
     if status & k.BEHIND_CAMERA:
         raise ModelDomainError("ground point behind the camera (check the initial orientation)")
     if status & k.BENDING_RANGE:
