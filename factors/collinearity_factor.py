@@ -239,6 +239,7 @@ class ImageObservations:
         self._values: gtsam.Values | None = None
         self._r: np.ndarray | None = None
         self._J: Any = None
+        self._family_ids = {f: (f,) + tuple((id(b), k) for b, k in fam) for f, fam in self.family_blocks.items()}
         group_key = ArcImages.key(self)
         self.group: ArcImages | None = None
         if group_key is not None:
@@ -264,7 +265,7 @@ class ImageObservations:
             if read is None:
                 s[f] = np.stack([full(b, k) for b, k in fam])
                 continue
-            stacked = (f,) + tuple((id(b), k) for b, k in fam)     # the same blocks: stacked once
+            stacked = self._family_ids[f]                         # the same blocks: stacked once
             if stacked not in read:
                 read[stacked] = np.stack([full(b, k) for b, k in fam])
             s[f] = read[stacked]
