@@ -239,7 +239,8 @@ class ImageObservations:
         self._values: gtsam.Values | None = None
         self._r: np.ndarray | None = None
         self._J: Any = None
-        self._family_ids = {f: (f,) + tuple((id(b), k) for b, k in fam) for f, fam in self.family_blocks.items()}
+        self._family_ids: dict[str, tuple[Any, ...]] = {f: (f,) + tuple((id(b), k) for b, k in fam)
+                                                        for f, fam in self.family_blocks.items()}
         group_key = ArcImages.key(self)
         self.group: ArcImages | None = None
         if group_key is not None:
