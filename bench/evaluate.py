@@ -9,7 +9,7 @@ less disturbed by other processes on a shared machine) and in wall time, per obs
 the median wall time too, and the load average. The kernels are loaded before the timing
 (compiled_model.prepare, its own time printed); `point read` is PointTable.at alone.
 
-    python bench/evaluate.py [--only strip-10 isis-block] [--repeat 8]
+    python bench/evaluate.py [--only strip-10 isis-block] [--repeat 8] [--n-points 10000]
 Timings are printed, never asserted.
 """
 
@@ -35,9 +35,9 @@ from strip import BENCH_SCENES  # noqa: E402
 PROBLEMS = ("strip-10", "isis-block")
 
 
-def problem(name):
+def problem(name, n_points):
     if name == "strip-10":
-        strip = simulate_triplet_strip(seed=0, n_points=10000, spacing=0.5, scenes_of_view=BENCH_SCENES)
+        strip = simulate_triplet_strip(seed=0, n_points=n_points, spacing=0.5, scenes_of_view=BENCH_SCENES)
         return assemble(strip_adjustment(triplet_job(strip, "rich", "shared", interior="free")))
     return assemble(strip_adjustment(block_job(simulate_block(seed=0))))
 
@@ -57,12 +57,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="+", choices=PROBLEMS)
     ap.add_argument("--repeat", type=int, default=8)
+    ap.add_argument("--n-points", type=int, default=10000, help="tie points of strip-10 (bench/strip.py's)")
     a = ap.parse_args(argv)
     t = time.perf_counter()
     compiled_model.prepare()
     print(f"compiled_model.prepare (numba import + kernel load or compile): {time.perf_counter() - t:.2f} s")
     for name in a.only or PROBLEMS:
-        asm = problem(name)
+        asm = problem(name, a.n_points)
         batches = [b for _, b, _ in asm.batches]
         n = sum(b.C.size for b in batches)
         groups = len({id(b.group) for b in batches if b.group is not None})

@@ -15,8 +15,9 @@ points first as in graphs/adjustment/schur.py (Triggs, McLauchlan, Hartley, Fitz
 No sparse matrix is built. Both time the solve and the covariance of the non-point
 parameters, S^-1 at the solution (what pbcal_total_s times). They differ only in how the whitened residuals and the blocks
 are formed from the same model at the same values:
-- numpy floor (`numpy_linearisation`): ImageModel.residuals per image (the vectorised code
-  pbcal's factors call, Jacobians in the variable columns only), blocks by numpy products;
+- numpy floor (`numpy_linearisation`): ImageModel.residuals per image in its numpy path (the
+  vectorised code pbcal's factors call when factors.compiled_model is off, Jacobians in the
+  variable columns only), blocks by numpy products;
 - compiled floor (`compiled_linearisation`): the image-level half of the model in numpy, per
   image (the platform's exterior at every line with its rates in the variable columns, the
   interior correction), and the point-level half (collinearity, chain rule) together with
@@ -33,6 +34,7 @@ import time
 import numpy as np
 import scipy.linalg as sla
 
+from pbcal.factors import compiled_model
 from pbcal.factors.exterior import Rates
 from pbcal.factors.sensor_model import POINT
 
@@ -104,10 +106,18 @@ def _priors(fp, x, V, gp, U, gc):
 
 
 def numpy_linearisation(fp):
-    """x -> FloorSystem, the blocks formed by numpy from ImageModel.residuals per image."""
+    """x -> FloorSystem, the blocks formed by numpy from ImageModel.residuals per image, in its
+    numpy path (factors.compiled_model.ENABLED off while it runs)."""
     n3, nc = fp.n_point // 3, fp.n - fp.n_point
 
     def linearise(x):
+        enabled, compiled_model.ENABLED = compiled_model.ENABLED, False
+        try:
+            return _numpy_system(x)
+        finally:
+            compiled_model.ENABLED = enabled
+
+    def _numpy_system(x):
         V, gp, U, gc = np.zeros((n3, 3, 3)), np.zeros((n3, 3)), np.zeros((nc, nc)), np.zeros(nc)
         W = []
         cost = _priors(fp, x, V, gp, U, gc)

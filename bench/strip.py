@@ -19,7 +19,7 @@ tolerances 0). Each reports whether it converged, and its solution is compared w
   GTSAM's linearisation of one CustomFactor per observation (the phase table of both);
 - floor (`floor_s`) and compiled floor (`compiled_floor_s`), bench/floors.py: Schur-complement
   Gauss-Newton with dense 3x3 point blocks and dense per-observation W blocks, no sparse
-  matrix; the numpy floor evaluates ImageModel.residuals per image, the compiled floor the
+  matrix; the numpy floor evaluates ImageModel.residuals per image (its numpy path), the compiled floor the
   image-level half in numpy and the point-level half with the normal equations in one
   numba-compiled loop; evaluation and the covariance of the non-point parameters included;
 - scipy: optimize.least_squares, method 'trf', sparse Jacobian (tr_solver 'lsmr' to 1e-12),

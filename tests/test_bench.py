@@ -20,6 +20,7 @@ SMOKE = {
     "read_observations.py": (["--rows", "2000"], "load_job"),
     "calibration.py": (["--repeat", "1"], "check_rank"),
     "cli_startup.py": (["--repeat", "1"], "pbcal locate"),
+    "evaluate.py": (["--only", "strip-10", "--n-points", "300", "--repeat", "1"], "point read"),
     "jobs.py": (["--repeat", "1", "--scenarios", "prism"], "prism"),
     "single_image.py": (["--quick"], "run_experiments(seeds=[0])"),
 }
