@@ -15,6 +15,9 @@ object: it keeps a reference to the object it evaluated (so its identity cannot 
 reused), and re-evaluates on the first callback that brings another one. Values must
 therefore not be mutated in place between evaluations (pbcal's optimizer never does).
 The ground points are read the same way, once per Values for all batches (PointTable).
+The batches of one camera on one orbit arc that share a PointTable form one ArcImages group
+when the compiled model covers them (factors.compiled_model): the first callback at a new
+Values evaluates the whole group in one kernel call and every member keeps its rows.
 """
 
 from __future__ import annotations
@@ -26,9 +29,12 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from . import compiled_model
 from .band_alignment import BAND, time_of
 from .interior import CCD
 from .jitter import JITTER
+from .orbit_arc import ArcOATrajectory
+from .platform_models import TRAJECTORY
 from .sensor_model import POINT
 
 if TYPE_CHECKING:
@@ -51,17 +57,117 @@ class PointTable:
         self.row = {k: i for i, k in enumerate(self.keys)}
         self._values: gtsam.Values | None = None
         self._P = np.zeros((0, 3))
+        self.arc_images: dict[tuple[Any, ...], ArcImages] = {}     # the batches evaluated together
+        # rows of the keys among the Point3 of a Values in key order (sorted keys); the keys of
+        # the Values for which that was checked and whether it held (at)
+        self._rank = np.argsort(np.argsort(np.array(self.keys, dtype=np.uint64)))
+        self._bulk: tuple[np.ndarray, bool] | None = None
 
     def rows(self, keys: Iterable[int]) -> np.ndarray:
         """Rows of `keys` in the table."""
         return np.array([self.row[int(k)] for k in keys], dtype=int)
 
     def at(self, values: gtsam.Values) -> np.ndarray:
-        """(n, 3) points of `keys` at `values` (cached per Values object)."""
+        """(n, 3) points of `keys` at `values` (cached per Values object).
+
+        gtsam.utilities.extractPoint3 gives every value of 3 rows of a Values first (Point3 and
+        3-vectors), in key order: when no other key holds one, the table's rows are the ranks
+        of its keys. That is checked on the first Values of a set of keys (every other key,
+        and the points against values.atPoint3), and the set of keys compared on every later
+        one (the optimizer's Values all have the same keys); a Values where the check fails
+        is read key by key."""
         if values is not self._values:
-            self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
+            keys = np.asarray(values.keys(), dtype=np.uint64)
+            if self._bulk is not None and self._bulk[1] and np.array_equal(keys, self._bulk[0]):
+                self._P = gtsam.utilities.extractPoint3(values)[self._rank]
+            else:
+                self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
+                if self._bulk is None or not np.array_equal(keys, self._bulk[0]):
+                    bulk = gtsam.utilities.extractPoint3(values)
+                    self._bulk = keys, bool(not any(_holds_3_vector(values, int(k)) for k in keys
+                                                    if int(k) not in self.row)
+                                            and np.array_equal(bulk[self._rank], self._P))
             self._values = values
         return self._P
+
+
+def _holds_3_vector(values: gtsam.Values, key: int) -> bool:
+    """True when the value of `key` has 3 rows (a Point3 or a 3-vector: what extractPoint3 reads)."""
+    try:
+        values.atPoint3(key)
+    except RuntimeError:
+        return False
+    return True
+
+
+class ArcImages:
+    """The batches of one camera on one orbit arc (one propagator, one trajectory block)
+    with the same differentiated columns, evaluated together in one compiled pass per Values
+    (factors.compiled_model.arc_residuals): the batches read from the same PointTable, each
+    block vector is read from the Values once, and each batch keeps its rows of the result
+    (views, no copy). What a batch gets is what its own evaluation would give."""
+
+    def __init__(self, table: PointTable) -> None:
+        self.table = table
+        self.members: list[ImageObservations] = []
+        self._values: gtsam.Values | None = None
+        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @staticmethod
+    def key(batch: ImageObservations) -> tuple[Any, ...] | None:
+        """The group of a batch, or None when it is evaluated on its own (not covered by the
+        kernels, a multi-band camera, jitter knots, no shared orbit arc)."""
+        model, platform = batch.model, batch.model.platform
+        trajectory = getattr(platform, "trajectory", None)
+        if (not compiled_model.covers(model) or model.camera.bands or batch.knot_blocks
+                or not isinstance(trajectory, ArcOATrajectory) or TRAJECTORY not in batch.blocks):
+            return None
+        block, key = batch.blocks[TRAJECTORY]
+        need = tuple((role, tuple(np.asarray(idx).tolist())) for role, idx in batch.need.items())
+        families = tuple((f, tuple(k is None for _, k in fam)) for f, fam in batch.family_blocks.items())
+        return (id(model.camera), id(trajectory.view.propagator), id(block), key, need, families)
+
+    def add(self, batch: ImageObservations) -> None:
+        self.members.append(batch)
+        self._values, self._rows = None, None
+
+    def _prepare(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The members' observations concatenated: arc times t (each checked against its
+        image's span: ModelDomainError as the image's own evaluation), line times tau, image
+        starts, CCD, column and point-table rows."""
+        if self._rows is None:
+            t, tau = [], []
+            for b in self.members:
+                trajectory = getattr(b.model.platform, "trajectory")
+                assert isinstance(trajectory, ArcOATrajectory)          # ArcImages.key
+                view = trajectory.view
+                tau.append(b.model.tau(b.L))
+                t.append(view.propagator.check_times(tau[-1], view.t_start, view.t_end, view.offset, "tau"))
+            starts = np.cumsum([0] + [b.C.size for b in self.members])
+            self._rows = (np.concatenate(t), np.concatenate(tau), starts, np.concatenate([b.ccd for b in self.members]),
+                          np.concatenate([b.C for b in self.members]),
+                          np.concatenate([b.table_rows for b in self.members]))
+        return self._rows
+
+    def evaluate(self, values: gtsam.Values) -> None:
+        """Evaluate every member at `values` (once per Values object) and store its rows."""
+        if values is self._values:
+            return
+        t, tau, starts, ccd, C, rows = self._prepare()
+        read: dict[Any, np.ndarray] = {}
+        states = [b.state(values, read) for b in self.members]
+        first = self.members[0]
+        need = dict(first.need)
+        if all(k is None for _, k in first.family_blocks.get(CCD, [])):     # no CCD block is a variable:
+            need[CCD] = np.zeros(0, dtype=int)                               # its Jacobian is not kept
+        r, J_X, J = compiled_model.arc_residuals(first.model, states, t, tau, starts, ccd, C,
+                                                 self.table.at(values)[rows], need)
+        end = 0
+        for b in self.members:
+            rows_b = slice(end, end + b.C.size)
+            end = rows_b.stop
+            b.store(values, r[rows_b], {POINT: J_X[rows_b], **{role: Jr[rows_b] for role, Jr in J.items()}})
+        self._values = values
 
 
 class ImageObservations:
@@ -133,14 +239,37 @@ class ImageObservations:
         self._values: gtsam.Values | None = None
         self._r: np.ndarray | None = None
         self._J: Any = None
+        self._family_ids: dict[str, tuple[Any, ...]] = {f: (f,) + tuple((id(b), k) for b, k in fam)
+                                                        for f, fam in self.family_blocks.items()}
+        group_key = ArcImages.key(self)
+        self.group: ArcImages | None = None
+        if group_key is not None:
+            self.group = self.table.arc_images.setdefault(group_key, ArcImages(self.table))
+            self.group.add(self)
 
-    def state(self, values: gtsam.Values) -> dict[str, np.ndarray]:
+    def state(self, values: gtsam.Values, read: dict[Any, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """Full block vectors {role: vector; CCD: (n_ccd, 7); BAND: (n_bands, 4)} from
-        `values` (fixed folded in)."""
-        s = {role: block.values if key is None else block.full(values.atVector(key))
-             for role, (block, key) in self.blocks.items()}
+        `values` (fixed folded in). `read`: optional {key: full vector, family blocks: their
+        stack} of what was already read from these values (shared by the batches of an
+        ArcImages group), added to."""
+        def full(block: ParameterBlock, key: int | None) -> np.ndarray:
+            if key is None:
+                return block.values
+            if read is None:
+                return block.full(values.atVector(key))
+            if key not in read:
+                read[key] = block.full(values.atVector(key))
+            return read[key]
+
+        s = {role: full(block, key) for role, (block, key) in self.blocks.items()}
         for f, fam in self.family_blocks.items():
-            s[f] = np.stack([b.values if k is None else b.full(values.atVector(k)) for b, k in fam])
+            if read is None:
+                s[f] = np.stack([full(b, k) for b, k in fam])
+                continue
+            stacked = self._family_ids[f]                         # the same blocks: stacked once
+            if stacked not in read:
+                read[stacked] = np.stack([full(b, k) for b, k in fam])
+            s[f] = read[stacked]
         if self.knot_blocks:
             s[JITTER] = np.stack([b.full(values.atVector(k)) for b, k in self.knot_blocks])
         return s
@@ -170,15 +299,23 @@ class ImageObservations:
         variable columns of the image-level blocks are differentiated (ImageModel.residuals
         `need`); the family Jacobians come whole."""
         if values is not self._values:
-            r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
-                                        self.need, self.band if self.model.camera.bands else None)
-            image = [np.ascontiguousarray(J[role]) for role in self.variable_roles]
-            family = {f: (J.get(f, np.zeros((r.shape[0], 2, len(fam[0][0].names))))
-                          if any(k is not None for _, k in fam) else None)
-                      for f, fam in self.family_blocks.items()}
-            knots = np.ascontiguousarray(J[JITTER]) if self.knot_blocks else None
-            self._r, self._J, self._values = r, (image, family, J[POINT], knots), values
+            if self.group is not None and compiled_model.ENABLED:
+                self.group.evaluate(values)
+            else:
+                r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
+                                            self.need, self.band if self.model.camera.bands else None)
+                self.store(values, r, J)
         return cast(np.ndarray, self._r), self._J
+
+    def store(self, values: gtsam.Values, r: np.ndarray, J: Mapping[str, np.ndarray]) -> None:
+        """Keep the residuals r (N, 2) and Jacobians {role: (N, 2, n)} (ImageModel.residuals)
+        of these observations at `values` in evaluate's form."""
+        image = [np.ascontiguousarray(J[role]) for role in self.variable_roles]
+        family = {f: (J.get(f, np.zeros((r.shape[0], 2, len(fam[0][0].names))))
+                      if any(k is not None for _, k in fam) else None)
+                  for f, fam in self.family_blocks.items()}
+        knots = np.ascontiguousarray(J[JITTER]) if self.knot_blocks else None
+        self._r, self._J, self._values = r, (image, family, J[POINT], knots), values
 
     def factors(self, robust: gtsam.noiseModel.mEstimator.Base | None = None) -> list[gtsam.CustomFactor]:
         """One gtsam.CustomFactor per observation. `robust`: an optional

@@ -21,6 +21,7 @@ SMOKE = {
     "reduced.py": (["--images", "40", "--passes", "4", "--repeat", "1"], "synthetic sparse n="),
     "calibration.py": (["--repeat", "1"], "check_rank"),
     "cli_startup.py": (["--repeat", "1"], "pbcal locate"),
+    "evaluate.py": (["--only", "strip-10", "--n-points", "300", "--repeat", "1"], "point read"),
     "jobs.py": (["--repeat", "1", "--scenarios", "prism"], "prism"),
     "single_image.py": (["--quick"], "run_experiments(seeds=[0])"),
 }
