@@ -10,13 +10,16 @@ and `pleiades` (seed 0). Kept per job: every number of results.json (by its path
 and the numeric columns of points.csv and residuals.csv. The comparison prints per job the
 largest difference of the estimates in their standard deviations, the largest relative
 difference of the standard deviations and of the point sigmas (points.csv), and the largest
-relative difference of any number (|a - b| / max(|a|, |b|), over numbers with |a| > 1e-12).
+relative difference of any number (|a - b| over the largest |a| of the same quantity: the same
+path in results.json without its list indices, the same column of a CSV file, so that a
+residual of 1e-7 px that moves by 1e-15 px is not a relative change of 1e-8).
 A number that moves by more than the tolerance (default 1e-9) is listed by its path.
 """
 
 import argparse
 import csv
 import json
+import re
 import subprocess
 import sys
 import tempfile
@@ -60,6 +63,14 @@ def _csv_numbers(path, key_columns):
     return out
 
 
+def _quantity(key):
+    """The quantity a kept number belongs to: its path without the list indices (results.json),
+    or its file and column without the row (CSV files)."""
+    if key.startswith("/"):
+        return re.sub(r"\[\d+\]", "[]", key)
+    return f"{key.split(':', 1)[0]}:{key.rsplit(':', 1)[1]}"
+
+
 def run_job(name, args, work):
     """Simulate and run one job in `work` -> its numbers."""
     folder = work / name
@@ -78,9 +89,13 @@ def compare(name, old, new, tol):
     common = sorted(set(old) & set(new))
     missing = sorted(set(old) ^ set(new))
 
+    scale: dict[str, float] = {}
+    for k in common:                          # the magnitude of each quantity over its rows
+        scale[_quantity(k)] = max(scale.get(_quantity(k), 0.0), abs(old[k]))
+
     def rel(k):
-        a, b = old[k], new[k]
-        return abs(a - b) / max(abs(a), abs(b)) if max(abs(a), abs(b)) > 1e-12 else 0.0
+        s = scale[_quantity(k)]
+        return abs(old[k] - new[k]) / s if s > 0 else 0.0
 
     # timing figures are not results
     common = [k for k in common if not (k.startswith("/run/") or k.endswith("seconds") or k.endswith("_s"))]

@@ -111,5 +111,7 @@ def test_scale_run_writes_every_field(tmp_path):
                         "--cpu-cap-min", "0.04"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     run = json.loads(out.read_text())["runs"][0]
-    assert run["status"] == "stopped" and run["stopped_in"] in {"start", "simulation", "validation", "tie_points", "graph"}
+    # where 2.4 s of CPU end depends on the machine: any phase of the table (or the start)
+    phases = {"start"} | {name for part in scale.TABLE.values() for name in part}
+    assert run["status"] == "stopped" and run["stopped_in"] in phases, run["stopped_in"]
     assert f"stopped in phase {run['stopped_in']}" in r.stdout
