@@ -162,7 +162,7 @@ def check_rank_structured(system: SchurSystem, names_by_key: Mapping[int, Sequen
         raise SingularDesignError(f"point(s) {', '.join(bad[:10])} are not determined by their observations")
     if not sc.nc or sc.nc > DENSE_LIMIT:
         return float("nan")
-    S = system.reduced()[2]
+    S = system.reduced()[1].toarray()
     norms = np.sqrt(np.clip(np.diag(S), 0.0, None))
     if np.any(norms <= 1e-8 * np.sqrt(system.diag_c)):
         raise SingularDesignError("no observation constrains: " + ", ".join(names_c[norms <= 1e-8 * np.sqrt(

@@ -1,5 +1,6 @@
 """Structured elimination: the ground points first, as batched 3x3 blocks (Schur complement),
-then a dense Cholesky factorisation of the reduced system of the non-point blocks.
+then the reduced system of the non-point blocks, assembled sparse by blocks and factorised by
+reduced.factor_reduced.
 
 The linear least-squares problem of an assembled adjustment, 0.5 |A dx - b|^2 (A, b whitened:
 A_i = J_i / sigma_i, b_i = -r_i / sigma_i per observation, reweighted under a robust kernel as
@@ -15,23 +16,29 @@ LM damping adds lambda * clamp(diag(A'A)) to the diagonal (the same terms as the
 rows sqrt(lambda clamp(d)) of optimizer.GraphSystem). Elimination of the points gives the
 reduced (Schur complement) system
 
-    S dx_c = g_c - W' U^-1 g_p,   S = V - W' U^-1 W,   then   dx_p = U^-1 (g_p - W dx_c),
+    S dx_c = g_c - W' U^-1 g_p,   S = V - W' U^-1 W,   then   dx_p = U^-1 (g_p - W dx_c).
 
-with U^-1 in one batch and S factorised by Cholesky after scaling it to unit diagonal
-(a dense factorisation: S is dense with the shared orbit arc, and small: the strips have
-78-978 non-point unknowns; only the dense Cholesky was timed, 0.12 s for 2292 unknowns, a
-sparse one was not measured). W is kept per observation (3 x q, q the non-point columns of
-its image, CCD, band and jitter knot blocks); W' U^-1 W is summed as one matrix product per
-pair of observation groups (image, CCD, band, knot interval) that see common points. The
-jitter knots are non-point blocks: they are in the reduced system.
+What is stored (memory: the design target is a few hundred bytes per observation). Per
+observation only its whitened rows [A_p | A_c] (2 x (3 + q), q its own non-point columns:
+those of its image, CCD, band and jitter knot blocks; 304 B on a strip, q = 16), in one
+buffer, by observation group (image, CCD, band, knot interval). W and U^-1 W are never
+stored: every product with W is formed from the rows, W x_c = A_p'(A_c x_c) and W' x_p =
+A_c'(A_p x_p), and the per-point loops (schur_kernels, compiled) form each point's
+W_o = A_p,o' A_c,o and U_p^-1 W_o in scratch. Per point: U, g_p. The non-point part V and
+the reduced system S are held by blocks: one dense (q_g x q_h) block per pair of groups
+(g <= h) that see a common point (the pattern of S), plus the priors' V terms; S is handed
+to factor_reduced as a scipy CSR matrix whose structure is computed once. S depends on the
+damping through U^-1, so it is formed again for every damped solve (schur_kernels.schur_blocks).
 
 Covariance (unscaled, a-priori sigma0 = 1) from the undamped system at the solution: of the
-non-point blocks S^-1; of ground point p
+non-point blocks S^-1 (ReducedFactor.inverse); of ground point p
 
-    C_pp = U_p^-1 + U_p^-1 W_p S^-1 W_p' U_p^-1      (batched over the points),
+    C_pp = U_p^-1 + U_p^-1 W_p S^-1 W_p' U_p^-1,
 
-never by inverting the whole system. The linear error at a step is
-0.5 |b|^2 - dx'g + 0.5 dx'(A'A)dx (the same quadratic as GTSAM's linear graph).
+from the blocks of S^-1 on S's own pattern (ReducedFactor.inverse_blocks, a selected
+inverse) in one per-point pass (schur_kernels.point_cofactors), never by inverting the
+whole system. The linear error at a step is 0.5 |b|^2 - dx'g + 0.5 dx'(A'A)dx (the same
+quadratic as GTSAM's linear graph).
 """
 
 from __future__ import annotations
@@ -42,19 +49,17 @@ from typing import TYPE_CHECKING, NotRequired, TypedDict, cast
 import gtsam
 import numpy as np
 import numpy.typing as npt
-import scipy.linalg as sla
+import scipy.sparse as sp
 
 from .bulk_linear import _sources, observation_weights
+from .reduced import IndeterminateSystem, ReducedFactor, factor_reduced
 
 if TYPE_CHECKING:
     from pbcal.factors.collinearity_factor import ImageObservations
 
     from .optimizer import LMParams
 
-
-class IndeterminateSystem(RuntimeError):
-    """A point block or the reduced system is not positive definite (the message starts like
-    GTSAM's, which optimizer.levenberg_marquardt explains)."""
+__all__ = ["IndeterminateSystem", "MIN_SURVEYED_POINTS", "PointSchur", "SchurSystem"]
 
 
 def _mat(A: np.ndarray) -> np.ndarray:
@@ -87,11 +92,12 @@ class Group(TypedDict):
     rows: np.ndarray                # their rows in the batch
     p: np.ndarray                   # point index of each row
     cols: np.ndarray                # global non-point columns
-    block: NotRequired[np.ndarray]  # flat indices of the (cols x cols) block of V
+    start: NotRequired[int]         # their first observation in the rows buffer's order
+    offset: NotRequired[int]        # where their rows start in the rows buffer
 
 
-# (U^-1, Y = U^-1 W per group, scaled Cholesky of S, its scale, the damping terms) (SchurSystem._factor)
-Factored = tuple[np.ndarray, list[np.ndarray], tuple[np.ndarray, bool], np.ndarray, tuple[np.ndarray, np.ndarray]]
+# (U^-1 of the damped point blocks, the factor of the damped S, the damping terms) (SchurSystem._factor)
+Factored = tuple[np.ndarray, ReducedFactor, tuple[np.ndarray, np.ndarray]]
 
 
 class PointSchur:
@@ -140,9 +146,11 @@ class PointSchur:
         columns; an observation's own blocks are the variable blocks of the per-observation
         families it reads (bulk_linear._sources: its CCD's in the reference band, its band's
         alignment in a further band) and, on a jittered image, the 4 knots of its support (the
-        first knot's index), so a group is (image, CCD, band, knot interval). `pairs` (g, h,
-        rows of g, rows of h) of observations of a common point: each row with itself (rows
-        None), then the pairs of different rows, one of (g, h) and (h, g) for g != h."""
+        first knot's index), so a group is (image, CCD, band, knot interval). Then the layout
+        of schur_kernels (its module docstring): the rows buffer, the observations per point,
+        the pairs of groups that see a common point with their blocks, and the CSR structure
+        of S assembled from those blocks; `border`: the columns read by more than one image
+        (orbit arcs, camera blocks), ordered last by factor_reduced."""
         self.pindex = {k: n for n, k in enumerate(self.point_keys)}
         self.offset = dict(zip(self.nonpoint_keys, _cumsum0([self.dims[k] for k in self.nonpoint_keys]).tolist()))
         self.nc = sum(self.dims[k] for k in self.nonpoint_keys)
@@ -168,35 +176,70 @@ class PointSchur:
                 cols = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
                 groups.append(Group(batch=bi, family=[slot for _, slot, _, _, _ in read], rows=rows, p=p[rows],
                                    cols=cols))
-        gid = np.concatenate([np.full(g["rows"].size, n) for n, g in enumerate(groups)])
-        lid = np.concatenate([np.arange(g["rows"].size) for g in groups])
-        pt = np.concatenate([g["p"] for g in groups])
-        order = np.argsort(pt, kind="stable")
-        m = np.bincount(pt, minlength=len(self.point_keys))
-        start = _cumsum0(m)
-        cnt = m[pt[order]]
-        I = np.repeat(order, cnt)
-        J = order[start[pt[I]] + np.arange(cnt.sum()) - np.repeat(_cumsum0(cnt), cnt)]
-        keep = (gid[I] < gid[J]) | ((gid[I] == gid[J]) & (I != J))   # g < h once (and its transpose)
-        I, J = I[keep], J[keep]
-        code = gid[I] * len(groups) + gid[J]
-        srt = np.argsort(code, kind="stable")
-        I, J, code = I[srt], J[srt], code[srt]
-        cut = np.flatnonzero(np.diff(code)) + 1
-        self.pairs = [(g, g, None, None) for g in range(len(groups))]      # each row with itself
-        self.pairs += [(int(gid[i[0]]), int(gid[j[0]]), lid[i], lid[j])
-                       for i, j in zip(np.split(I, cut), np.split(J, cut)) if i.size]
-        for g in groups:                             # flat indices of the (cols x cols) block of V
-            g["block"] = (g["cols"][:, None] * self.nc + g["cols"][None, :]).ravel()
-        self.pair_blocks = [((groups[g]["cols"][:, None] * self.nc + groups[h]["cols"][None, :]).ravel(),
-                             (groups[h]["cols"][:, None] * self.nc + groups[g]["cols"][None, :]).ravel())
-                            for g, h, _, _ in self.pairs]          # flat indices of S's (g, h) and (h, g) blocks
+        G = len(groups)
+        n = np.array([g["rows"].size for g in groups], dtype=np.int64)
+        self.q = np.array([g["cols"].size for g in groups], dtype=np.int64)
+        starts, offsets = _cumsum0(n), _cumsum0(n * 2 * (3 + self.q))
+        for g, s, o in zip(groups, starts.tolist(), offsets.tolist()):
+            g["start"], g["offset"] = s, o
+        self.n_rows_buffer = int((n * 2 * (3 + self.q)).sum())
+        self.grp = np.repeat(np.arange(G, dtype=np.int64), n)                  # per observation (buffer order)
+        self.row0 = np.repeat(offsets, n) + (np.arange(n.sum()) - np.repeat(starts, n)) * np.repeat(2 * (3 + self.q), n)
+        self.obs_point = np.concatenate([g["p"] for g in groups]) if groups else np.zeros(0, dtype=np.int64)
+        self.obs = np.argsort(self.obs_point, kind="stable").astype(np.int64)  # observations by point
+        self.ptr = np.concatenate([[0], np.cumsum(np.bincount(self.obs_point, minlength=len(self.point_keys)))])
+        # pairs (g <= h) of groups with a common point: each point's groups, all pairs
+        pg = np.unique(self.obs_point * G + self.grp)                          # distinct (point, group)
+        pp, gg = pg // G, pg % G
+        m = np.bincount(pp, minlength=len(self.point_keys))
+        first = _cumsum0(m)
+        cnt = m[pp]
+        I = np.repeat(np.arange(pg.size), cnt)
+        J = first[pp[I]] + np.arange(cnt.sum()) - np.repeat(_cumsum0(cnt), cnt)
+        code = np.unique(gg[I] * G + gg[J])
+        code = np.unique(np.concatenate([code[code // G <= code % G], np.arange(G) * (G + 1)]))
+        pg_, ph = code // G, code % G
+        self.nbr = ph.astype(np.int64)
+        self.nbr_ptr = np.searchsorted(pg_, np.arange(G + 1)).astype(np.int64)
+        size = self.q[pg_] * self.q[ph]
+        self.blk = _cumsum0(size)
+        self.n_block_values = int(size.sum())
+        self.pairs = list(zip(pg_.tolist(), ph.tolist()))
+        rows_, cols_, src = [], [], []
+        for (g, h), b0 in zip(self.pairs, self.blk.tolist()):
+            cg, ch = groups[g]["cols"], groups[h]["cols"]
+            k = b0 + np.arange(cg.size * ch.size).reshape(cg.size, ch.size)
+            rows_.append(np.repeat(cg, ch.size))
+            cols_.append(np.tile(ch, cg.size))
+            src.append(k.ravel())
+            if g != h:                                                         # the mirrored block (h, g)
+                rows_.append(np.repeat(ch, cg.size))
+                cols_.append(np.tile(cg, ch.size))
+                src.append(k.T.ravel())
+        r = np.concatenate(rows_) if rows_ else np.zeros(0, dtype=np.int64)
+        c = np.concatenate(cols_) if cols_ else np.zeros(0, dtype=np.int64)
+        self._src = np.concatenate(src) if src else np.zeros(0, dtype=np.int64)
+        entries, self._entry = np.unique(r * self.nc + c, return_inverse=True)
+        er, ec = np.divmod(entries, max(self.nc, 1))
+        self._indptr = np.searchsorted(er, np.arange(self.nc + 1)).astype(np.int64)
+        self._indices = ec.astype(np.int64)
+        read_by = np.zeros(self.nc, dtype=np.int64)
+        for bi in range(len(self.batches)):
+            used = [g["cols"] for g in groups if g["batch"] == bi]
+            if used:
+                read_by[np.unique(np.concatenate(used))] += 1
+        self.border = np.flatnonzero(read_by > 1)
         self._groups = groups
 
     @property
     def groups(self) -> list[Group]:
         """The observation groups (_build), made by the first linearize."""
         return cast(list[Group], self._groups)
+
+    def blocks_matrix(self, values: np.ndarray) -> sp.csr_matrix:
+        """The symmetric (n_c, n_c) CSR matrix of block values in the pair layout (_build)."""
+        data = np.bincount(self._entry, weights=values[self._src], minlength=self._indices.size)
+        return sp.csr_matrix((data, self._indices, self._indptr), shape=(self.nc, self.nc))
 
     def group_rows(self, values: gtsam.Values) -> Iterator[tuple[Group, np.ndarray, np.ndarray, np.ndarray]]:
         """Per observation group, in `groups` order: (group, A_p (n, 2, 3), A_c (n, 2, q), b (n, 2)),
@@ -219,25 +262,29 @@ class PointSchur:
                 yield g, Jp[rows] * wr, Ac, -r[rows] * w[rows, None]
 
     def linearize(self, values: gtsam.Values) -> SchurSystem:
-        """The SchurSystem at `values`."""
+        """The SchurSystem at `values`: one pass over the observation groups stores the whitened
+        rows and sums U, g_p, the (g, g) blocks of V and g_c; the priors follow."""
         if self._groups is None:
             self._build()
         n = len(self.point_keys)
         U, gp = np.zeros((n, 3, 3)), np.zeros((n, 3))
-        V, gc = np.zeros((self.nc, self.nc)), np.zeros(self.nc)
+        Vblocks, gc = np.zeros(self.n_block_values), np.zeros(self.nc)
+        R = np.empty(self.n_rows_buffer)
         base = 0.0
-        W: list[np.ndarray] = []
-        for g, Ap, Ac, bb in self.group_rows(values):
+        diag_block = {g: int(b0) for (g, h), b0 in zip(self.pairs, self.blk.tolist()) if g == h}
+        for gi, (g, Ap, Ac, bb) in enumerate(self.group_rows(values)):
             base += 0.5 * float(np.sum(bb * bb))
-            cols = g["cols"]
+            cols, q = g["cols"], g["cols"].size
+            slab = R[g["offset"]:g["offset"] + Ap.shape[0] * 2 * (3 + q)].reshape(Ap.shape[0], 2, 3 + q)
+            slab[:, :, :3], slab[:, :, 3:] = Ap, Ac
             A2 = _mat(Ac)
-            V.reshape(-1)[g["block"]] += (A2.T @ A2).ravel()
+            Vblocks[diag_block[gi]:diag_block[gi] + q * q] += (A2.T @ A2).ravel()
             gc[cols] += A2.T @ bb.ravel()
             ApT = Ap.transpose(0, 2, 1)
             _add_rows(U, g["p"], ApT @ Ap)
             _add_rows(gp, g["p"], (ApT @ bb[:, :, None])[:, :, 0])
-            W.append(ApT @ Ac)
         linear = self.priors.linearize(values)
+        prior_rows, prior_cols, prior_vals = [], [], []
         for i in range(linear.size()):
             factor = linear.at(i)
             A, bb = factor.jacobian()
@@ -249,24 +296,33 @@ class PointSchur:
                 gp[p] += A.T @ bb
             else:
                 cols = np.concatenate([self.offset[k] + np.arange(self.dims[k]) for k in keys])
-                V[np.ix_(cols, cols)] += A.T @ A
+                prior_rows.append(np.repeat(cols, cols.size))
+                prior_cols.append(np.tile(cols, cols.size))
+                prior_vals.append((A.T @ A).ravel())
                 gc[cols] += A.T @ bb
-        return SchurSystem(self, values, U, gp, V, gc, W, base)
+        Vprior = sp.csr_matrix((np.concatenate(prior_vals), (np.concatenate(prior_rows), np.concatenate(prior_cols))),
+                               shape=(self.nc, self.nc)) if prior_vals else sp.csr_matrix((self.nc, self.nc))
+        return SchurSystem(self, values, U, gp, Vblocks, Vprior, gc, R, base)
 
 
 class SchurSystem:
     """The normal equations at `values` with their structured solve (module docstring); the
-    linear-system interface of optimizer.levenberg_marquardt (like optimizer.GraphSystem)."""
+    linear-system interface of optimizer.levenberg_marquardt (like optimizer.GraphSystem).
+    `Vblocks`: the observations' V in the pair-block layout, `Vprior` the priors' (CSR),
+    `R` the whitened observation rows (PointSchur._build)."""
 
-    def __init__(self, schur: PointSchur, values: gtsam.Values, U: np.ndarray, gp: np.ndarray, V: np.ndarray,
-                 gc: np.ndarray, W: list[np.ndarray], base: float) -> None:
+    def __init__(self, schur: PointSchur, values: gtsam.Values, U: np.ndarray, gp: np.ndarray, Vblocks: np.ndarray,
+                 Vprior: sp.csr_matrix, gc: np.ndarray, R: np.ndarray, base: float) -> None:
         self.schur, self.values = schur, values
-        self.U, self.gp, self.V, self.gc, self.W = U, gp, V, gc, W
+        self.U, self.gp, self.gc, self.R = U, gp, gc, R
+        self.Vblocks, self.Vprior = Vblocks, Vprior
+        self.Vmat = schur.blocks_matrix(Vblocks) + Vprior
         self.base = base
         self.diag_p = np.einsum("nii->ni", U).copy()
-        self.diag_c = np.diag(V).copy()
+        self.diag_c = self.Vmat.diagonal().copy()
         self._graph: gtsam.GaussianFactorGraph | None = None
         self._undamped: Factored | None = None
+        self._sinv_blocks: np.ndarray | None = None
 
     @property
     def graph(self) -> gtsam.GaussianFactorGraph:
@@ -277,6 +333,48 @@ class SchurSystem:
             self._graph = graph_at(self.values)
         return self._graph
 
+    @property
+    def V(self) -> np.ndarray:
+        """V = A_c' A_c as a dense (n_c, n_c) matrix (made on request; the solve uses Vmat)."""
+        return cast(np.ndarray, self.Vmat.toarray())
+
+    @property
+    def W(self) -> list[np.ndarray]:
+        """W = A_p' A_c per observation, (n, 3, q) per group (made on request from the rows;
+        the solve never forms it)."""
+        out = []
+        for g in self.schur.groups:
+            slab = self._slab(g)
+            out.append(np.einsum("nak,naq->nkq", slab[:, :, :3], slab[:, :, 3:]))
+        return out
+
+    def _slab(self, g: Group) -> np.ndarray:
+        """The whitened rows [A_p | A_c] (n, 2, 3 + q) of group g (a view of R)."""
+        n, q = g["rows"].size, g["cols"].size
+        return self.R[g["offset"]:g["offset"] + n * 2 * (3 + q)].reshape(n, 2, 3 + q)
+
+    def _W(self, dc: np.ndarray) -> np.ndarray:
+        """W dx_c = sum over a point's observations of A_p'(A_c dx_c), (n_points, 3)."""
+        sc = self.schur
+        t = np.empty((sc.obs_point.size, 3))
+        for g in sc.groups:
+            slab = self._slab(g)
+            s = np.einsum("naq,q->na", slab[:, :, 3:], dc[g["cols"]])
+            t[g["start"]:g["start"] + slab.shape[0]] = np.einsum("nak,na->nk", slab[:, :, :3], s)
+        out = np.empty((len(sc.point_keys), 3))
+        for k in range(3):
+            out[:, k] = np.bincount(sc.obs_point, weights=t[:, k], minlength=out.shape[0])
+        return out
+
+    def _Wt(self, dp: np.ndarray) -> np.ndarray:
+        """W' dx_p = sum over the observations of A_c'(A_p dx_p), (n_c,)."""
+        out = np.zeros(self.schur.nc)
+        for g in self.schur.groups:
+            slab = self._slab(g)
+            t = np.einsum("nak,nk->na", slab[:, :, :3], dp[g["p"]])
+            out[g["cols"]] += _mat(slab[:, :, 3:]).T @ t.ravel()
+        return out
+
     def _damping(self, lam: float, params: LMParams | None) -> tuple[np.ndarray, np.ndarray]:
         """The LM damping terms lambda * clamp(diag(A'A)) of the points (n, 3) and of the
         non-point columns (n_c,) (zero when `lam` is 0)."""
@@ -286,68 +384,47 @@ class SchurSystem:
         return (lam * np.clip(self.diag_p, p.min_diagonal, p.max_diagonal),
                 lam * np.clip(self.diag_c, p.min_diagonal, p.max_diagonal))
 
-    def reduced(self, lam: float = 0.0,
-                params: LMParams | None = None) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
-        """(U^-1, Y = U^-1 W per group, S) of the system damped by `lam` (0: undamped)."""
-        Ud, S = self.U.copy(), self.V.copy()
+    def reduced(self, lam: float = 0.0, params: LMParams | None = None) -> tuple[np.ndarray, sp.csr_matrix]:
+        """(U^-1, S) of the system damped by `lam` (0: undamped): S = V - W' U^-1 W by blocks
+        (schur_kernels.schur_blocks), as a CSR matrix."""
+        from . import schur_kernels
+        sc = self.schur
+        Ud = self.U.copy()
         damp_p, damp_c = self._damping(lam, params)
         idx = np.arange(3)
         Ud[:, idx, idx] += damp_p
-        S[np.diag_indices_from(S)] += damp_c
         try:
             np.linalg.cholesky(Ud)
         except np.linalg.LinAlgError:
             raise IndeterminateSystem("Indeterminate linear system: a ground point block is not positive "
                                       "definite") from None
         Uinv = np.linalg.inv(Ud)
-        groups = self.schur.groups
-        Y = [Uinv[g["p"]] @ Wg for g, Wg in zip(groups, self.W)]
-        flat = S.reshape(-1)                                  # a view (S is contiguous)
-        for (g, h, i, j), (block, block_t) in zip(self.schur.pairs, self.schur.pair_blocks):
-            Wi, Yj = (self.W[g], Y[h]) if i is None else (self.W[g][i], Y[h][j])
-            B = _mat(Wi).T @ _mat(Yj)
-            flat[block] -= B.ravel()
-            if g != h:
-                flat[block_t] -= B.T.ravel()
-        return Uinv, Y, S
+        blocks = self.Vblocks.copy()
+        schur_kernels.schur_blocks(self.R, sc.row0, sc.grp, sc.q, sc.ptr, sc.obs, Uinv, sc.nbr_ptr, sc.nbr, sc.blk,
+                                   blocks)
+        S = sc.blocks_matrix(blocks) + self.Vprior
+        if lam:
+            S = S + sp.diags(damp_c, format="csr")
+        return Uinv, S
 
     def _factor(self, lam: float, params: LMParams | None) -> Factored:
-        """(U^-1, Y = U^-1 W per group, scaled Cholesky of S, its scale, the damping terms) of
-        the damped system."""
-        Uinv, Y, S = self.reduced(lam, params)
-        d = np.diag(S)
-        if np.any(~(d > 0)):
-            raise IndeterminateSystem("Indeterminate linear system: the reduced system of the non-point blocks "
-                                      "is singular")
-        s = 1.0 / np.sqrt(d)
-        try:
-            chol = sla.cho_factor(S * s[:, None] * s[None, :], lower=True, check_finite=False)
-        except np.linalg.LinAlgError:
-            raise IndeterminateSystem("Indeterminate linear system: the reduced system of the non-point blocks "
-                                      "is not positive definite") from None
-        return Uinv, Y, chol, s, self._damping(lam, params)
+        """(U^-1, the factor of S, the damping terms) of the damped system."""
+        Uinv, S = self.reduced(lam, params)
+        return Uinv, factor_reduced(S, self.schur.border), self._damping(lam, params)
 
     def _eliminate(self, factors: Factored, gp: np.ndarray, gc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(dx_p, dx_c) of the factorised system for the right-hand side (gp, gc)."""
-        Uinv, Y, chol, s, _ = factors
-        groups = self.schur.groups
+        Uinv, factor, _ = factors
         v = (Uinv @ gp[:, :, None])[:, :, 0]
-        rhs = gc.copy()
-        for g, Wg in zip(groups, self.W):
-            rhs[g["cols"]] -= _mat(Wg).T @ v[g["p"]].ravel()
-        dc = s * sla.cho_solve(chol, s * rhs, check_finite=False) if rhs.size else rhs
-        dp = v.copy()
-        for g, Yg in zip(groups, Y):
-            _add_rows(dp, g["p"], -(_mat(Yg) @ dc[g["cols"]]).reshape(-1, 3))
+        rhs = gc - self._Wt(v)
+        dc = factor.solve(rhs) if rhs.size else rhs
+        dp = v - (Uinv @ self._W(dc)[:, :, None])[:, :, 0]
         return dp, dc
 
     def _product(self, dp: np.ndarray, dc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(A'A) dx as its point (n, 3) and non-point (n_c,) parts."""
-        hp, hc = (self.U @ dp[:, :, None])[:, :, 0], self.V @ dc
-        for g, Wg in zip(self.schur.groups, self.W):
-            W2 = _mat(Wg)
-            _add_rows(hp, g["p"], (W2 @ dc[g["cols"]]).reshape(-1, 3))
-            hc[g["cols"]] += W2.T @ dp[g["p"]].ravel()
+        hp = (self.U @ dp[:, :, None])[:, :, 0] + self._W(dc)
+        hc = self.Vmat @ dc + self._Wt(dp)
         return hp, hc
 
     def _solve(self, factors: Factored) -> tuple[np.ndarray, np.ndarray]:
@@ -358,7 +435,7 @@ class SchurSystem:
         calibration field's translation datum: 1e-4 relative error in the undamped step of
         the band-to-band job without it, 1e-11 with it; a second round gains nothing)."""
         dp, dc = self._eliminate(factors, self.gp, self.gc)
-        damp_p, damp_c = factors[4]
+        damp_p, damp_c = factors[2]
         hp, hc = self._product(dp, dc)
         ep, ec = self._eliminate(factors, self.gp - hp - damp_p * dp, self.gc - hc - damp_c * dc)
         return dp + ep, dc + ec
@@ -403,46 +480,43 @@ class SchurSystem:
             self._undamped = self._factor(0.0, None)
         return self._undamped
 
-    def _inverse(self) -> np.ndarray:
-        """S^-1 of the undamped system from its scaled Cholesky factor L (LAPACK dpotri: the
-        inverse of L L' in the lower triangle, about a third of the flops of solving against
-        the identity), mirrored and unscaled in place, in row blocks (no full temporary)."""
-        _, _, chol, s, _ = self.undamped()
-        if not hasattr(self, "_Sinv"):
-            n = s.size
-            inv = sla.lapack.dpotri(chol[0], lower=True)[0] if n else np.zeros((0, 0))
-            inv *= s[:, None]
-            inv *= s[None, :]
-            for a in range(0, n, 256):
-                b = min(a + 256, n)
-                d = inv[a:b, a:b]
-                d[...] = np.tril(d) + np.tril(d, -1).T
-                inv[a:b, b:] = inv[b:, a:b].T
-            self._Sinv = inv
-        return self._Sinv
+    def _inverse_blocks(self) -> np.ndarray:
+        """S^-1 of the undamped system on the blocks of S's pattern, in the pair-block layout
+        (ReducedFactor.inverse_blocks: a selected inverse, no full S^-1)."""
+        if self._sinv_blocks is None:
+            sc, groups = self.schur, self.schur.groups
+            factor = self.undamped()[1]
+            if sc.nc:
+                blocks = factor.inverse_blocks([(groups[g]["cols"], groups[h]["cols"]) for g, h in sc.pairs])
+                self._sinv_blocks = np.concatenate([b.ravel() for b in blocks])
+            else:
+                self._sinv_blocks = np.zeros(0)
+        return self._sinv_blocks
+
+    def _point_cofactors(self, with_h: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(C (n_points, 3, 3), H (n_obs, 2, 2) in the rows buffer's order, or (0, 2, 2))
+        (schur_kernels.point_cofactors)."""
+        from . import schur_kernels
+        sc = self.schur
+        Uinv = self.undamped()[0]
+        C = np.empty_like(Uinv)
+        H = np.empty((sc.obs_point.size if with_h else 0, 2, 2))
+        schur_kernels.point_cofactors(self.R, sc.row0, sc.grp, sc.q, sc.ptr, sc.obs, Uinv, sc.nbr_ptr, sc.nbr,
+                                      sc.blk, self._inverse_blocks(), C, H, with_h)
+        return C, H
 
     def covariance(self, keys: Sequence[int]) -> np.ndarray:
         """Joint covariance of the non-point `keys` (in that order): rows and columns of S^-1."""
         if not keys:
             return np.zeros((0, 0))
         idx = np.concatenate([self.schur.offset[int(k)] + np.arange(self.schur.dims[int(k)]) for k in keys])
-        return self._inverse()[np.ix_(idx, idx)]
+        return self.undamped()[1].inverse(idx)
 
     def point_covariances(self, point_keys: Iterable[int], nonpoint_keys: Iterable[int] | None = None) -> np.ndarray:
         """(n, 3, 3) covariances of the ground points `point_keys`: U^-1 + U^-1 W S^-1 W' U^-1
         (S^-1 over all non-point blocks; `nonpoint_keys`, which optimizer.GraphSystem reads
         each point jointly with, changes nothing here)."""
-        Uinv, Y, _, _, _ = self.undamped()
-        C = Uinv.copy()
-        if self.schur.nc:
-            Sinv, groups = self._inverse(), self.schur.groups
-            for g, h, i, j in self.schur.pairs:
-                cg, ch = groups[g]["cols"], groups[h]["cols"]
-                Yi, Yj, p = (Y[g], Y[h], groups[g]["p"]) if i is None else (Y[g][i], Y[h][j], groups[g]["p"][i])
-                T = (_mat(Yi) @ Sinv[np.ix_(cg, ch)]).reshape(Yi.shape[0], 3, ch.size) @ Yj.transpose(0, 2, 1)
-                if g != h:
-                    T = T + T.transpose(0, 2, 1)
-                _add_rows(C, p, T)
+        C = self._point_cofactors(False)[0]
         idx = np.array([self.schur.pindex[int(k)] for k in point_keys], dtype=np.int64)
         return C[idx]
 
@@ -451,11 +525,12 @@ class SchurSystem:
         order), F_p = U_p^-1 W_p summed over the point's observations, so that the joint
         covariance of all points is C = blockdiag(U^-1) + F S^-1 F' (and that of a point with
         the non-point columns -F_p S^-1), held in these factors and never formed."""
-        Uinv, Y, _, _, _ = self.undamped()
+        Uinv, factor, _ = self.undamped()
         F = np.zeros((len(self.schur.point_keys), 3, self.schur.nc))
-        for g, Yg in zip(self.schur.groups, Y):
-            np.add.at(F, (g["p"][:, None, None], np.arange(3)[None, :, None], g["cols"][None, None, :]), Yg)
-        return Uinv, F, self._inverse() if self.schur.nc else np.zeros((0, 0))
+        for g, Wg in zip(self.schur.groups, self.W):
+            np.add.at(F, (g["p"][:, None, None], np.arange(3)[None, :, None], g["cols"][None, None, :]),
+                      Uinv[g["p"]] @ Wg)
+        return Uinv, F, factor.full_inverse() if self.schur.nc else np.zeros((0, 0))
 
     def observation_cofactors(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Per batch, in batch row order: (H (n, 2, 2), e (n, 2)) of every observation, H_i =
@@ -466,32 +541,14 @@ class SchurSystem:
 
             Sigma_pp = C_pp,  Sigma_pc = -U_p^-1 sum_j W_j S^-1[cols_j, c],  Sigma_cc = S^-1[c, c]
 
-        (j over the observations of p), batched like point_covariances over the pairs of
-        observations of a common point, never one query per point."""
-        Uinv, Y, _, _, _ = self.undamped()
-        groups, schur = self.schur.groups, self.schur
-        C = self.point_covariances(schur.point_keys)
-        Sinv = self._inverse() if schur.nc else np.zeros((0, 0))
-        X = [np.zeros((g["rows"].size, 3, g["cols"].size)) for g in groups]     # Sigma_pc[:, c] per row
-        if schur.nc:
-            for g, h, i, j in schur.pairs:
-                cg, ch = groups[g]["cols"], groups[h]["cols"]
-                if i is None:
-                    X[g] -= Y[g] @ Sinv[np.ix_(cg, cg)]
-                    continue
-                _add_rows(X[h], j, -(Y[g][i] @ Sinv[np.ix_(cg, ch)]))
-                if g != h:
-                    _add_rows(X[g], i, -(Y[h][j] @ Sinv[np.ix_(ch, cg)]))
+        (j over the observations of p), in the one per-point pass of point_covariances."""
+        schur = self.schur
+        Hobs = self._point_cofactors(True)[1]
         H = [np.zeros((len(b.point_keys), 2, 2)) for b in schur.batches]
-        e = [np.zeros((len(b.point_keys), 2)) for b in schur.batches]
-        for n, (group, Ap, Ac, bb) in enumerate(schur.group_rows(self.values)):
-            cg = group["cols"]
-            T = Ap @ X[n] @ Ac.transpose(0, 2, 1)
-            Hg = Ap @ C[group["p"]] @ Ap.transpose(0, 2, 1) + T + T.transpose(0, 2, 1)
-            if cg.size:
-                Hg += Ac @ Sinv[np.ix_(cg, cg)] @ Ac.transpose(0, 2, 1)
-            H[group["batch"]][group["rows"]] = Hg
-            e[group["batch"]][group["rows"]] = -bb
+        for g in schur.groups:
+            H[g["batch"]][g["rows"]] = Hobs[g["start"]:g["start"] + g["rows"].size]
+        e = [b.evaluate(self.values)[0] * observation_weights(b, self.values, schur.robust)[:, None]
+             for b in schur.batches]
         return H, e
 
     def prior_redundancy(self) -> float:
