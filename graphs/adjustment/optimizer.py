@@ -299,6 +299,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                 result.refused += refused
                 _lambda_bound(result, values, err, linear, params, inner, refused, refusal)
                 return result
+        del linear                          # not alive while the next linearization is built (memory)
         decrease = err - new_err
         values, err_old, err = new_values, err, new_err
         result.refused += refused
