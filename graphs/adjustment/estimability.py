@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, cast
 
 import gtsam
 import numpy as np
+import scipy.sparse as sp
 
 if TYPE_CHECKING:
     from .schur import SchurSystem
@@ -162,16 +163,15 @@ def check_rank_structured(system: SchurSystem, names_by_key: Mapping[int, Sequen
         raise SingularDesignError(f"point(s) {', '.join(bad[:10])} are not determined by their observations")
     if not sc.nc or sc.nc > DENSE_LIMIT:
         return float("nan")
-    S = system.reduced()[1].toarray()
-    norms = np.sqrt(np.clip(np.diag(S), 0.0, None))
+    S = system.reduced()[1]
+    norms = np.sqrt(np.clip(S.diagonal(), 0.0, None))
     if np.any(norms <= 1e-8 * np.sqrt(system.diag_c)):
         raise SingularDesignError("no observation constrains: " + ", ".join(names_c[norms <= 1e-8 * np.sqrt(
             system.diag_c)][:12]))
-    Sn = S / np.outer(norms, norms)
-    extremes = _extreme_eigenvalues(Sn)
+    extremes = _extreme_eigenvalues(system, S, norms)
     if extremes is not None and np.sqrt(max(extremes[0], 0.0)) >= tol * np.sqrt(extremes[1]):
         return float(np.sqrt(extremes[1] / extremes[0]))
-    ev, vec = np.linalg.eigh(Sn)                 # singular (or nearly): the whole spectrum, null vectors
+    ev, vec = np.linalg.eigh(S.toarray() / np.outer(norms, norms))   # singular (or nearly): the whole spectrum
     s = np.sqrt(np.clip(ev, 0.0, None))[::-1]
     rank = int(np.sum(s >= tol * s[0]))
     if rank < s.size:
@@ -179,23 +179,28 @@ def check_rank_structured(system: SchurSystem, names_by_key: Mapping[int, Sequen
     return float(s[0] / s[-1])
 
 
-def _extreme_eigenvalues(Sn: np.ndarray) -> tuple[float, float] | None:
-    """(smallest, largest) eigenvalue of the symmetric positive (semi)definite Sn by Lanczos:
-    the largest directly, the smallest as 1 / the largest of Sn^-1 through its Cholesky factor
-    (far cheaper than the whole spectrum for the thousands of unknowns of a block); None when
-    Sn is not positive definite to the Cholesky factorisation."""
-    from scipy.linalg import cho_factor, cho_solve
+def _extreme_eigenvalues(system: SchurSystem, S: sp.csr_matrix, norms: np.ndarray) -> tuple[float, float] | None:
+    """(smallest, largest) eigenvalue of Sn = S / (norms norms'), S the undamped reduced system
+    (symmetric positive semidefinite, sparse) and norms the square roots of its diagonal, by
+    Lanczos: the largest directly, the smallest as 1 / the largest of Sn^-1 through the
+    system's own factor of Sn (SchurSystem.undamped: reduced.factor_reduced scales S to this
+    unit diagonal; the solve's factor, not a second one); far cheaper than the whole spectrum
+    for the thousands of unknowns of a block. None when Sn is not positive definite to the
+    Cholesky factorisation."""
     from scipy.sparse.linalg import LinearOperator, eigsh
-    n = Sn.shape[0]
+
+    from .reduced import IndeterminateSystem
+    n = S.shape[0]
     if n < 3:                                    # Lanczos needs k < n
-        ev = np.linalg.eigvalsh(Sn)
+        ev = np.linalg.eigvalsh(S.toarray() / np.outer(norms, norms))
         return float(ev[0]), float(ev[-1])
     try:
-        chol = cho_factor(Sn, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
+        factor = system.undamped()[1]
+    except IndeterminateSystem:
         return None
     v0 = np.ones(n)
+    Sn = LinearOperator((n, n), matvec=lambda x: (S @ (x.ravel() / norms)) / norms, dtype=float)
     top = eigsh(Sn, k=1, which="LA", return_eigenvectors=False, tol=1e-13, v0=v0)[0]
-    inv = LinearOperator((n, n), matvec=lambda x: cho_solve(chol, x, check_finite=False), dtype=float)
+    inv = LinearOperator((n, n), matvec=lambda x: norms * factor.solve(norms * x.ravel()), dtype=float)
     mu = eigsh(inv, k=1, which="LA", return_eigenvectors=False, tol=1e-13, v0=v0)[0]
     return float(1.0 / mu), float(top)

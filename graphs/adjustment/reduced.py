@@ -12,6 +12,7 @@ sparse factorisation) changes nothing in a dense one.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 import scipy.linalg as sla
@@ -66,14 +67,16 @@ class ReducedFactor:
 def factor_reduced(S: np.ndarray | sp.spmatrix, border: np.ndarray | None = None) -> ReducedFactor:
     """The ReducedFactor of the symmetric S (dense or sparse); IndeterminateSystem when S has a
     non-positive diagonal or is not positive definite. `border`: see the module docstring."""
-    A = S.toarray() if sp.issparse(S) else np.asarray(S, dtype=float)
-    d = np.diag(A)
+    A = cast(np.ndarray, cast(sp.spmatrix, S).toarray()) if sp.issparse(S) else np.array(S, dtype=float)
+    d = np.diag(A).copy()
     if np.any(~(d > 0)):
         raise IndeterminateSystem("Indeterminate linear system: the reduced system of the non-point blocks "
                                   "is singular")
     s = 1.0 / np.sqrt(d)
+    A *= s[:, None]
+    A *= s[None, :]
     try:
-        chol = sla.cho_factor(A * s[:, None] * s[None, :], lower=True, check_finite=False)[0] if d.size else A
+        chol = sla.cho_factor(A, lower=True, overwrite_a=True, check_finite=False)[0] if d.size else A
     except np.linalg.LinAlgError:
         raise IndeterminateSystem("Indeterminate linear system: the reduced system of the non-point blocks "
                                   "is not positive definite") from None

@@ -177,14 +177,16 @@ class PointSchur:
                 groups.append(Group(batch=bi, family=[slot for _, slot, _, _, _ in read], rows=rows, p=p[rows],
                                    cols=cols))
         G = len(groups)
-        n = np.array([g["rows"].size for g in groups], dtype=np.int64)
+        n_obs = np.array([g["rows"].size for g in groups], dtype=np.int64)
         self.q = np.array([g["cols"].size for g in groups], dtype=np.int64)
-        starts, offsets = _cumsum0(n), _cumsum0(n * 2 * (3 + self.q))
+        width = 2 * (3 + self.q)                                               # values per observation
+        starts, offsets = _cumsum0(n_obs), _cumsum0(n_obs * width)
         for g, s, o in zip(groups, starts.tolist(), offsets.tolist()):
             g["start"], g["offset"] = s, o
-        self.n_rows_buffer = int((n * 2 * (3 + self.q)).sum())
-        self.grp = np.repeat(np.arange(G, dtype=np.int64), n)                  # per observation (buffer order)
-        self.row0 = np.repeat(offsets, n) + (np.arange(n.sum()) - np.repeat(starts, n)) * np.repeat(2 * (3 + self.q), n)
+        self.n_rows_buffer = int((n_obs * width).sum())
+        self.grp = np.repeat(np.arange(G, dtype=np.int64), n_obs)              # per observation (buffer order)
+        self.row0 = np.repeat(offsets, n_obs) + (np.arange(n_obs.sum()) - np.repeat(starts, n_obs)) * \
+            np.repeat(width, n_obs)
         self.obs_point = np.concatenate([g["p"] for g in groups]) if groups else np.zeros(0, dtype=np.int64)
         self.obs = np.argsort(self.obs_point, kind="stable").astype(np.int64)  # observations by point
         self.ptr = np.concatenate([[0], np.cumsum(np.bincount(self.obs_point, minlength=len(self.point_keys)))])
@@ -322,6 +324,7 @@ class SchurSystem:
         self.diag_c = self.Vmat.diagonal().copy()
         self._graph: gtsam.GaussianFactorGraph | None = None
         self._undamped: Factored | None = None
+        self._reduced: tuple[np.ndarray, sp.csr_matrix] | None = None
         self._sinv_blocks: np.ndarray | None = None
 
     @property
@@ -385,8 +388,11 @@ class SchurSystem:
                 lam * np.clip(self.diag_c, p.min_diagonal, p.max_diagonal))
 
     def reduced(self, lam: float = 0.0, params: LMParams | None = None) -> tuple[np.ndarray, sp.csr_matrix]:
-        """(U^-1, S) of the system damped by `lam` (0: undamped): S = V - W' U^-1 W by blocks
-        (schur_kernels.schur_blocks), as a CSR matrix."""
+        """(U^-1, S) of the system damped by `lam` (0: undamped, kept: the rank check and the
+        covariances read the same one): S = V - W' U^-1 W by blocks (schur_kernels.schur_blocks),
+        as a CSR matrix."""
+        if not lam and self._reduced is not None:
+            return self._reduced
         from . import schur_kernels
         sc = self.schur
         Ud = self.U.copy()
@@ -404,8 +410,9 @@ class SchurSystem:
                                    blocks)
         S = sc.blocks_matrix(blocks) + self.Vprior
         if lam:
-            S = S + sp.diags(damp_c, format="csr")
-        return Uinv, S
+            return Uinv, S + sp.diags(damp_c, format="csr")
+        self._reduced = Uinv, S
+        return self._reduced
 
     def _factor(self, lam: float, params: LMParams | None) -> Factored:
         """(U^-1, the factor of S, the damping terms) of the damped system."""
@@ -476,6 +483,7 @@ class SchurSystem:
         return self.base - self.error(step)
 
     def undamped(self) -> Factored:
+        """(U^-1, the factor of S, zero damping) of the undamped system, made once."""
         if self._undamped is None:
             self._undamped = self._factor(0.0, None)
         return self._undamped

@@ -71,9 +71,10 @@ def schur_blocks(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndarray
                 qj = q[gj]
                 base = _block(nbr_ptr, nbr, blk, gi, gj)
                 for r in range(qi):
+                    w0, w1, w2 = W[i, 0, r], W[i, 1, r], W[i, 2, r]
+                    o = base + r * qj
                     for c in range(qj):
-                        out[base + r * qj + c] -= W[i, 0, r] * Y[j, 0, c] + W[i, 1, r] * Y[j, 1, c] + \
-                            W[i, 2, r] * Y[j, 2, c]
+                        out[o + c] -= w0 * Y[j, 0, c] + w1 * Y[j, 1, c] + w2 * Y[j, 2, c]
 
 
 @numba.njit(cache=True)

@@ -79,11 +79,12 @@ def solve(graph: gtsam.NonlinearFactorGraph | None, values: gtsam.Values, var: V
     graph = cast(gtsam.NonlinearFactorGraph, graph)    # None only with `error` and `linearize`, its only uses
     linearize = linearize or graph.linearize
     if system is not None:
-        first, linear_system = system(values), system
-        condition = check_rank_structured(first, names_by_key)
+        linear_system = system
+        first = [system(values)]
+        condition = check_rank_structured(first[0], names_by_key)
 
-        def system(v: gtsam.Values) -> SchurSystem:               # LM's first linearization is the rank check's
-            return first if v is values else linear_system(v)
+        def system(v: gtsam.Values) -> SchurSystem:   # LM's first linearization is the rank check's (then dropped)
+            return first.pop() if first and v is values else linear_system(v)
     else:
         condition = check_rank(linearize(values), names_by_key, dims, point_keys=point_keys)
     try:                             # a model's own exception (a bug) propagates unchanged
