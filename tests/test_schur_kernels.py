@@ -65,3 +65,17 @@ def test_reduced_system_and_cofactors_against_dense_reference(case):
     H, _ = system.observation_cofactors()
     for a, b in zip(H, H0):
         _close(a, b, rel_c)
+
+
+@pytest.mark.parametrize("G, n, chunk", [(7, 50, 4), (30, 2000, 100), (5, 10, 1 << 20)])
+def test_group_pairs_against_brute_force(G, n, chunk):
+    """The pairs of groups seeing a common point (the pattern of S), counted in chunks of
+    points, equal the pairs listed point by point."""
+    from pbcal.graphs.adjustment.schur import _group_pairs
+    rng = np.random.default_rng(G)
+    point, group = rng.integers(0, n // 3, n), rng.integers(0, G, n)
+    ref = {g * (G + 1) for g in range(G)}
+    for p in np.unique(point):
+        gs = np.unique(group[point == p])
+        ref |= {a * G + b for a in gs for b in gs if a <= b}
+    assert _group_pairs(point, group, G, chunk).tolist() == sorted(ref)

@@ -71,14 +71,25 @@ def _cumsum0(a: npt.ArrayLike) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(a)[:-1]]).astype(np.int64)
 
 
-def _add_rows(out: np.ndarray, index: np.ndarray, values: np.ndarray) -> None:
-    """out[index[n]] += values[n] for (n, ...) values: summed per distinct index by np.bincount
-    (faster than np.add.at), work proportional to len(index), not to len(out)."""
-    rows, inv = np.unique(index, return_inverse=True)
-    flat = values.reshape(values.shape[0], -1)
-    w = flat.shape[1]
-    idx = (inv[:, None] * w + np.arange(w)).ravel()
-    out[rows] += np.bincount(idx, weights=flat.ravel(), minlength=rows.size * w).reshape((rows.size,) + out.shape[1:])
+def _group_pairs(point: np.ndarray, group: np.ndarray, G: int, chunk: int = 1 << 20) -> np.ndarray:
+    """Sorted codes g G + h (g <= h) of the pairs of groups that see a common point, and
+    every (g, g), from the point and group of each observation; in chunks of about `chunk`
+    distinct (point, group) entries (the pairs of a point are counted within its chunk)."""
+    pg = np.unique(point * G + group)                                          # distinct (point, group)
+    pp, gg = pg // G, pg % G
+    cut = np.searchsorted(pp, pp[np.arange(chunk, pp.size, chunk)])            # chunk bounds at point starts
+    codes = [np.arange(G, dtype=np.int64) * (G + 1)]
+    for a, b in zip(np.r_[0, cut].tolist(), np.r_[cut, pp.size].tolist()):
+        if a == b:
+            continue
+        p, g = pp[a:b], gg[a:b]
+        first = np.searchsorted(p, p)                                          # the point's first entry
+        cnt = np.searchsorted(p, p, side="right") - first
+        I = np.repeat(np.arange(p.size), cnt)
+        J = np.repeat(first, cnt) + np.arange(cnt.sum()) - np.repeat(_cumsum0(cnt), cnt)
+        keep = g[I] <= g[J]
+        codes.append(np.unique(g[I][keep] * G + g[J][keep]))
+    return np.unique(np.concatenate(codes))
 
 
 MIN_SURVEYED_POINTS = 2000      # a graph of surveyed points only is "large" from here (PointSchur.applies)
@@ -191,15 +202,7 @@ class PointSchur:
         self.obs = np.argsort(self.obs_point, kind="stable").astype(np.int64)  # observations by point
         self.ptr = np.concatenate([[0], np.cumsum(np.bincount(self.obs_point, minlength=len(self.point_keys)))])
         # pairs (g <= h) of groups with a common point: each point's groups, all pairs
-        pg = np.unique(self.obs_point * G + self.grp)                          # distinct (point, group)
-        pp, gg = pg // G, pg % G
-        m = np.bincount(pp, minlength=len(self.point_keys))
-        first = _cumsum0(m)
-        cnt = m[pp]
-        I = np.repeat(np.arange(pg.size), cnt)
-        J = first[pp[I]] + np.arange(cnt.sum()) - np.repeat(_cumsum0(cnt), cnt)
-        code = np.unique(gg[I] * G + gg[J])
-        code = np.unique(np.concatenate([code[code // G <= code % G], np.arange(G) * (G + 1)]))
+        code = _group_pairs(self.obs_point, self.grp, G)
         pg_, ph = code // G, code % G
         self.nbr = ph.astype(np.int64)
         self.nbr_ptr = np.searchsorted(pg_, np.arange(G + 1)).astype(np.int64)
@@ -266,6 +269,7 @@ class PointSchur:
     def linearize(self, values: gtsam.Values) -> SchurSystem:
         """The SchurSystem at `values`: one pass over the observation groups stores the whitened
         rows and sums U, g_p, the (g, g) blocks of V and g_c; the priors follow."""
+        from . import schur_kernels
         if self._groups is None:
             self._build()
         n = len(self.point_keys)
@@ -274,6 +278,7 @@ class PointSchur:
         R = np.empty(self.n_rows_buffer)
         base = 0.0
         diag_block = {g: int(b0) for (g, h), b0 in zip(self.pairs, self.blk.tolist()) if g == h}
+        gp_obs = np.empty((self.obs_point.size, 3))                           # A_p' b per observation
         for gi, (g, Ap, Ac, bb) in enumerate(self.group_rows(values)):
             base += 0.5 * float(np.sum(bb * bb))
             cols, q = g["cols"], g["cols"].size
@@ -282,9 +287,11 @@ class PointSchur:
             A2 = _mat(Ac)
             Vblocks[diag_block[gi]:diag_block[gi] + q * q] += (A2.T @ A2).ravel()
             gc[cols] += A2.T @ bb.ravel()
-            ApT = Ap.transpose(0, 2, 1)
-            _add_rows(U, g["p"], ApT @ Ap)
-            _add_rows(gp, g["p"], (ApT @ bb[:, :, None])[:, :, 0])
+            gp_obs[g["start"]:g["start"] + Ap.shape[0]] = np.einsum("nak,na->nk", Ap, bb)
+        for k in range(3):
+            gp[:, k] = np.bincount(self.obs_point, weights=gp_obs[:, k], minlength=n)
+        del gp_obs
+        schur_kernels.point_blocks(R, self.row0, self.grp, self.q, self.ptr, self.obs, U)
         linear = self.priors.linearize(values)
         prior_rows, prior_cols, prior_vals = [], [], []
         for i in range(linear.size()):

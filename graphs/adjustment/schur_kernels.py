@@ -146,3 +146,17 @@ def point_cofactors(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndar
                         for d in range(n):
                             t += R[r0 + e * w + 3 + c] * Sinv[base + c * n + d] * R[r0 + f * w + 3 + d]
                     H[o, e, f] = t
+
+
+@numba.njit(cache=True)
+def point_blocks(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndarray, ptr: np.ndarray, obs: np.ndarray,
+                 U: np.ndarray) -> None:
+    """U[p] += sum over the observations o of point p of A_p,o' A_p,o (3 x 3)."""
+    for p in range(ptr.size - 1):
+        for k in range(ptr[p], ptr[p + 1]):
+            o = obs[k]
+            r = row0[o]
+            w = 3 + q[grp[o]]
+            for i in range(3):
+                for j in range(3):
+                    U[p, i, j] += R[r + i] * R[r + j] + R[r + w + i] * R[r + w + j]
