@@ -176,7 +176,11 @@ class PointSchur:
             if b.knot_keys is not None:
                 knot = {int(k): n for n, (_, k) in enumerate(b.knot_blocks)}
                 own[:, -1] = [knot[k] for k in b.knot_keys[:, 0].tolist()]
-            combos, inverse = np.unique(own, axis=0, return_inverse=True)
+            code = np.zeros(own.shape[0], dtype=np.int64)       # the rows as mixed-radix numbers (lexicographic)
+            for c in range(own.shape[1]):
+                code = code * (int(own[:, c].max(initial=0)) + 1) + own[:, c]
+            _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
+            combos = own[first]
             p = np.array([self.pindex[k] for k in b.point_keys], dtype=np.int64)
             for n, combo in enumerate(combos):
                 rows = np.flatnonzero(inverse.ravel() == n)
@@ -228,11 +232,9 @@ class PointSchur:
         er, ec = np.divmod(entries, max(self.nc, 1))
         self._indptr = np.searchsorted(er, np.arange(self.nc + 1)).astype(np.int64)
         self._indices = ec.astype(np.int64)
-        read_by = np.zeros(self.nc, dtype=np.int64)
-        for bi in range(len(self.batches)):
-            used = [g["cols"] for g in groups if g["batch"] == bi]
-            if used:
-                read_by[np.unique(np.concatenate(used))] += 1
+        batch_col = np.unique(np.concatenate([g["batch"] * self.nc + g["cols"] for g in groups])) if groups else \
+            np.zeros(0, dtype=np.int64)                                        # distinct (batch, column)
+        read_by = np.bincount(batch_col % max(self.nc, 1), minlength=self.nc)
         self.border = np.flatnonzero(read_by > 1)
         self._groups = groups
 
