@@ -177,8 +177,8 @@ class PointSchur:
                 knot = {int(k): n for n, (_, k) in enumerate(b.knot_blocks)}
                 own[:, -1] = [knot[k] for k in b.knot_keys[:, 0].tolist()]
             code = np.zeros(own.shape[0], dtype=np.int64)       # the rows as mixed-radix numbers (lexicographic)
-            for c in range(own.shape[1]):
-                code = code * (int(own[:, c].max(initial=0)) + 1) + own[:, c]
+            for col in range(own.shape[1]):
+                code = code * (int(own[:, col].max(initial=0)) + 1) + own[:, col]
             _, first, inverse = np.unique(code, return_index=True, return_inverse=True)
             combos = own[first]
             p = np.array([self.pindex[k] for k in b.point_keys], dtype=np.int64)
@@ -215,13 +215,13 @@ class PointSchur:
         self.n_block_values = int(size.sum())
         self.pairs = list(zip(pg_.tolist(), ph.tolist()))
         rows_, cols_, src = [], [], []
-        for (g, h), b0 in zip(self.pairs, self.blk.tolist()):
-            cg, ch = groups[g]["cols"], groups[h]["cols"]
+        for (gi, hi), b0 in zip(self.pairs, self.blk.tolist()):
+            cg, ch = groups[gi]["cols"], groups[hi]["cols"]
             k = b0 + np.arange(cg.size * ch.size).reshape(cg.size, ch.size)
             rows_.append(np.repeat(cg, ch.size))
             cols_.append(np.tile(ch, cg.size))
             src.append(k.ravel())
-            if g != h:                                                         # the mirrored block (h, g)
+            if gi != hi:                                                       # the mirrored block (h, g)
                 rows_.append(np.repeat(ch, cg.size))
                 cols_.append(np.tile(cg, ch.size))
                 src.append(k.T.ravel())
