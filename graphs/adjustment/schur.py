@@ -20,9 +20,12 @@ reduced (Schur complement) system
 
 What is stored (memory: the design target is a few hundred bytes per observation). Per
 observation only its whitened rows [A_p | A_c] (2 x (3 + q), q its own non-point columns:
-those of its image, CCD, band and jitter knot blocks; 304 B on a strip, q = 16), in one
-buffer, by observation group (image, CCD, band, knot interval). W and U^-1 W are never
-stored: every product with W is formed from the rows, W x_c = A_p'(A_c x_c) and W' x_p =
+those of its image, CCD, band and jitter knot blocks; 304 B on a strip and on a block,
+q = 16), in one buffer, by observation group (image, CCD, band, knot interval): the LM step
+needs them for every damping (S depends on lambda through U^-1), for the back-substitution,
+the iterative refinement and the linear error, and the covariances and cofactors read them
+again; re-evaluating the model instead would cost an evaluation per use. W and U^-1 W
+(384 B each) are never stored: every product with W is formed from the rows, W x_c = A_p'(A_c x_c) and W' x_p =
 A_c'(A_p x_p), and the per-point loops (schur_kernels, compiled) form each point's
 W_o = A_p,o' A_c,o and U_p^-1 W_o in scratch. Per point: U, g_p. The non-point part V and
 the reduced system S are held by blocks: one dense (q_g x q_h) block per pair of groups
@@ -523,11 +526,14 @@ class SchurSystem:
         return C, H
 
     def covariance(self, keys: Sequence[int]) -> np.ndarray:
-        """Joint covariance of the non-point `keys` (in that order): rows and columns of S^-1."""
+        """Joint covariance of the non-point `keys` (in that order): rows and columns of S^-1;
+        of all of them (the solve step's joint covariance) from the full inverse, the one
+        caller that asks for it, else a selection (ReducedFactor.inverse)."""
         if not keys:
             return np.zeros((0, 0))
         idx = np.concatenate([self.schur.offset[int(k)] + np.arange(self.schur.dims[int(k)]) for k in keys])
-        return self.undamped()[1].inverse(idx)
+        factor = self.undamped()[1]
+        return factor.full_inverse()[np.ix_(idx, idx)] if idx.size == self.schur.nc else factor.inverse(idx)
 
     def point_covariances(self, point_keys: Iterable[int], nonpoint_keys: Iterable[int] | None = None) -> np.ndarray:
         """(n, 3, 3) covariances of the ground points `point_keys`: U^-1 + U^-1 W S^-1 W' U^-1
