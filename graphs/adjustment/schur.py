@@ -338,6 +338,7 @@ class SchurSystem:
         self._undamped: Factored | None = None
         self._reduced: tuple[np.ndarray, sp.csr_matrix] | None = None
         self._sinv_blocks: np.ndarray | None = None
+        self._sinv: np.ndarray | None = None
 
     @property
     def graph(self) -> gtsam.GaussianFactorGraph:
@@ -532,8 +533,14 @@ class SchurSystem:
         if not keys:
             return np.zeros((0, 0))
         idx = np.concatenate([self.schur.offset[int(k)] + np.arange(self.schur.dims[int(k)]) for k in keys])
-        factor = self.undamped()[1]
-        return factor.full_inverse()[np.ix_(idx, idx)] if idx.size == self.schur.nc else factor.inverse(idx)
+        return self._full_inverse()[np.ix_(idx, idx)] if idx.size == self.schur.nc else self.undamped()[1].inverse(idx)
+
+    def _full_inverse(self) -> np.ndarray:
+        """The whole S^-1 of the undamped system (ReducedFactor.full_inverse), kept once made
+        (the solve step and its callers ask for the joint covariance more than once)."""
+        if self._sinv is None:
+            self._sinv = self.undamped()[1].full_inverse()
+        return self._sinv
 
     def point_covariances(self, point_keys: Iterable[int], nonpoint_keys: Iterable[int] | None = None) -> np.ndarray:
         """(n, 3, 3) covariances of the ground points `point_keys`: U^-1 + U^-1 W S^-1 W' U^-1
@@ -548,12 +555,12 @@ class SchurSystem:
         order), F_p = U_p^-1 W_p summed over the point's observations, so that the joint
         covariance of all points is C = blockdiag(U^-1) + F S^-1 F' (and that of a point with
         the non-point columns -F_p S^-1), held in these factors and never formed."""
-        Uinv, factor, _ = self.undamped()
+        Uinv = self.undamped()[0]
         F = np.zeros((len(self.schur.point_keys), 3, self.schur.nc))
         for g, Wg in zip(self.schur.groups, self.W):
             np.add.at(F, (g["p"][:, None, None], np.arange(3)[None, :, None], g["cols"][None, None, :]),
                       Uinv[g["p"]] @ Wg)
-        return Uinv, F, factor.full_inverse() if self.schur.nc else np.zeros((0, 0))
+        return Uinv, F, self._full_inverse() if self.schur.nc else np.zeros((0, 0))
 
     def observation_cofactors(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Per batch, in batch row order: (H (n, 2, 2), e (n, 2)) of every observation, H_i =
