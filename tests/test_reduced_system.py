@@ -43,7 +43,7 @@ def _real(asm):
     """(S, border columns (orbit arcs, interiors), columns of each image's attitude block) of
     the assembled job's reduced system at its initial values."""
     system = asm.schur.linearize(asm.values)
-    S = system.reduced()[2]
+    S = system.reduced()[1]
     schur = system.schur
     cols = {k: np.arange(schur.offset[k], schur.offset[k] + schur.dims[k]) for k in schur.nonpoint_keys}
     kind = {k: chr(gtsam.Symbol(k).chr()) for k in schur.nonpoint_keys}
