@@ -1,6 +1,6 @@
 """Scale benchmark: strips of 10, 40 and 160 images, an ISIS-class block and a block of about
-10 million observations, each solved with the covariance of all non-point blocks and of every
-ground point.
+10 million observations, each solved with the non-point covariances a report reads and the
+covariance of every ground point.
 
 Runs (each in its own subprocess, so that its peak RSS is its own, under a memory cap):
 - strip-10, strip-40, strip-160: the simulated PRISM triplet (scenarios.triplet) along one
@@ -13,13 +13,15 @@ Runs (each in its own subprocess, so that its peak RSS is its own, under a memor
   (375 images), each pass on its own orbit arc, tie points shared by neighbouring passes;
 - block-10m (only on request: --only block-10m): scenarios.block.large_block, 14 passes of 56
   triplet scenes (2,352 images, ~14,200 non-point unknowns) at the strip runs' tie-point
-  density, ~10 M observations of ~1.9 M points; `--scale F` scales its tie points (the same
+  density, ~10 M observations of ~1.8 M points; `--scale F` scales its tie points (the same
   images and non-point unknowns, observations ~ F).
 Totals: build (strip_adjustment + assemble: validation, tie-point intersection, graph), solve
 (rank check + the LM loop + the final linearisation: graphs.adjustment.solve.solve, as every
-job runs it, without the non-point covariance it computes), covariance (non-point blocks, the
-S^-1 that solve computes, and every point, unscaled: the structured system of
-graphs.adjustment.schur), total = build + solve + covariance; the simulation is not in the total.
+job runs it; its joint covariance of all non-point keys is made only when asked for),
+covariance (non-point: SchurSystem.covariance_blocks, every key's block and the blocks of the
+pairs of keys S couples, from the selected inverse of graphs.adjustment.reduced, the full S^-1
+not made; and every point's 3x3 covariance, unscaled, from the same selected inverse), total =
+build + solve + covariance; the simulation is not in the total.
 Phase table (`breakdown` in the JSON): the package functions of each phase are wrapped in the
 run's process only (Timer) and timed exclusive of the phases they call; the LM iterations
 give their own evaluate / linearise / eliminate times (optimizer.Iteration).
@@ -123,12 +125,13 @@ def _instrument(timer):
     for attr in ("check_rank", "check_rank_structured"):
         timer.wrap(solve, attr, "rank_check")
     timer.wrap(solve, "levenberg_marquardt", "lm")
-    timer.wrap(schur.SchurSystem, "covariance", "nonpoint")
+    timer.wrap(schur.SchurSystem, "covariance_blocks", "nonpoint")
 
 
 def run(name, scale, timer, r, out):
     """One run in this process: its figures into `r`, written to `out` after each total (so
     that a run stopped by a cap keeps what it finished)."""
+    from pbcal.graphs.adjustment import schur
     from pbcal.graphs.adjustment.assembler import assemble
     from pbcal.graphs.adjustment.solve import solve
     from pbcal.graphs.builders.strip import strip_adjustment
@@ -158,15 +161,21 @@ def run(name, scale, timer, r, out):
         else:
             sv = solve(None, asm.values, asm.variables, asm.point_keys, asm.adjustment.what, asm.nonpoint_keys,
                        error=asm.error, linearize=linearisation, diagonal=asm.hessian_diagonal)
-    t_solve = time.perf_counter() - t - timer.seconds["nonpoint"]          # its non-point covariance: below
+    t_solve = time.perf_counter() - t
     its = sv.result.iterations
-    save(n_unknowns=int(sv.n_unknowns), n_nonpoint_unknowns=int(sv.covariance.shape[0]), solve_s=t_solve,
+    save(n_unknowns=int(sv.n_unknowns), n_nonpoint_unknowns=int(sum(sv.dims[k] for k in sv.keys)), solve_s=t_solve,
          iterations=len(its), final_cost=float(sv.result.error),
          phases=[dict(linearize_s=i.linearize_s, solve_s=i.solve_s, error_s=i.error_s, inner=i.inner) for i in its])
     t = time.perf_counter()
+    system = sv.result.system
+    if isinstance(system, schur.SchurSystem):     # the blocks and their couplings (selected inverse)
+        system.covariance_blocks()
+    else:
+        with timer.phase("nonpoint"):
+            system.covariance(sv.keys)
     with timer.phase("points"):
-        P = sv.result.system.point_covariances(list(asm.point_keys.values()), asm.nonpoint_keys)
-    t_cov = time.perf_counter() - t + timer.seconds["nonpoint"]
+        P = system.point_covariances(list(asm.point_keys.values()), asm.nonpoint_keys)
+    t_cov = time.perf_counter() - t
     save(status="ok", covariance_s=t_cov, total_s=t_build + t_solve + t_cov,
          point_covariances=bool(P.shape == (len(asm.point_keys), 3, 3)))
 

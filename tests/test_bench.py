@@ -112,6 +112,6 @@ def test_scale_run_writes_every_field(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     run = json.loads(out.read_text())["runs"][0]
     # where 2.4 s of CPU end depends on the machine: any phase of the table (or the start)
-    phases = {"start"} | {name for part in scale.TABLE.values() for name in part}
+    phases = {"start", "linearisation", "lm", "solve"} | {name for part in scale.TABLE.values() for name in part}
     assert run["status"] == "stopped" and run["stopped_in"] in phases, run["stopped_in"]
     assert f"stopped in phase {run['stopped_in']}" in r.stdout

@@ -277,3 +277,19 @@ def test_structured_rank_check_finds_the_defect():
         check_rank_structured(asm.schur.linearize(values), names)
     assert str(fast.value).split(";")[0].split(":")[0] == str(ref.value).split(";")[0].split(":")[0]
     assert "the design is singular (4 undetermined" in str(fast.value)
+
+
+def test_covariance_blocks_are_the_joint_covariance_on_the_coupled_pairs():
+    """SchurSystem.covariance_blocks (the selected inverse a report reads) holds, for every pair
+    of non-point keys that S couples and for every key with itself, the block of the joint
+    covariance of all non-point keys."""
+    asm = _strip()
+    system = asm.schur.linearize(asm.values)
+    blocks = system.covariance_blocks()
+    full = system.covariance(asm.nonpoint_keys)
+    sc = asm.schur
+    assert {(k, k) for k in sc.nonpoint_keys} <= set(blocks)
+    for (a, b), B in blocks.items():
+        ia, ib = (sc.offset[k] + np.arange(sc.dims[k]) for k in (a, b))
+        sd = np.sqrt(np.outer(np.diag(full)[ia], np.diag(full)[ib]))
+        assert np.max(np.abs(B - full[np.ix_(ia, ib)]) / sd) < REL

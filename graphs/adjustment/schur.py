@@ -514,6 +514,31 @@ class SchurSystem:
                 self._sinv_blocks = np.zeros(0)
         return self._sinv_blocks
 
+    def covariance_blocks(self) -> dict[tuple[int, int], np.ndarray]:
+        """The non-point covariance a report reads, without the full S^-1: {(key a, key b):
+        S^-1[a, b]} for every pair of non-point keys that S couples (both read by one
+        observation group, or by two groups that see a common point; (a, a) for every key),
+        from the selected inverse (ReducedFactor.inverse_blocks), a before b in
+        nonpoint_keys order."""
+        sc, groups = self.schur, self.schur.groups
+        flat = self._inverse_blocks()
+        order = {k: n for n, k in enumerate(sc.nonpoint_keys)}
+        key_of = np.empty(sc.nc, dtype=np.int64)
+        for k in sc.nonpoint_keys:
+            key_of[sc.offset[k]:sc.offset[k] + sc.dims[k]] = k
+        out: dict[tuple[int, int], np.ndarray] = {}
+        for (g, h), b0 in zip(sc.pairs, sc.blk.tolist()):
+            cg, ch = groups[g]["cols"], groups[h]["cols"]
+            block = flat[b0:b0 + cg.size * ch.size].reshape(cg.size, ch.size)
+            for ka in dict.fromkeys(key_of[cg].tolist()):
+                for kb in dict.fromkeys(key_of[ch].tolist()):
+                    a, b = (ka, kb) if order[ka] <= order[kb] else (kb, ka)
+                    if (a, b) not in out:
+                        rows = np.flatnonzero(key_of[cg] == a) if a == ka else np.flatnonzero(key_of[ch] == a)
+                        cols = np.flatnonzero(key_of[ch] == b) if a == ka else np.flatnonzero(key_of[cg] == b)
+                        out[(a, b)] = block[np.ix_(rows, cols)] if a == ka else block.T[np.ix_(rows, cols)]
+        return out
+
     def _point_cofactors(self, with_h: bool) -> tuple[np.ndarray, np.ndarray]:
         """(C (n_points, 3, 3), H (n_obs, 2, 2) in the rows buffer's order, or (0, 2, 2))
         (schur_kernels.point_cofactors)."""

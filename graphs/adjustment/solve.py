@@ -4,15 +4,16 @@ Ordering (docs/architecture.md): the ground points first, then the non-point blo
 builder gives (images before the camera blocks), so that the non-point blocks sit in the
 root of the Bayes tree. Before solving, the rank check (estimability.check_rank, points
 eliminated per point) refuses a singular design with the names of the parameters it cannot
-separate. Then the project's LM loop, and the joint covariance of all non-point blocks from
-the final linearization (unscaled, a-priori sigma0 = 1): from the QR Bayes tree, or from the
-reduced system of schur.PointSchur when the assembler's structure applies.
+separate. Then the project's LM loop; the joint covariance of all non-point blocks from the
+final linearization (unscaled, a-priori sigma0 = 1: from the QR Bayes tree, or from the reduced
+system of schur.PointSchur when the assembler's structure applies) is made when it is first
+asked for (Solved.covariance).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, cast
 
 import gtsam
@@ -30,12 +31,26 @@ if TYPE_CHECKING:
 @dataclass
 class Solved:
     result: LMResult
-    covariance: np.ndarray           # (n, n) joint covariance of `keys`, unscaled
     keys: list[int]                  # the non-point keys, in covariance order
     names_by_key: dict[int, list[str]]   # key -> parameter names (points: P<n>.X/Y/Z)
     dims: dict[int, int]             # key -> dimension
     ordering: gtsam.Ordering         # the ordering used
     condition: float                 # of the column-normalised reduced Jacobian
+    what: str                        # the job, named in error messages
+    _covariance: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(n, n) joint covariance of `keys`, unscaled, from the final linearisation; made on
+        first use (the whole matrix of a large block is what a caller asks for, not what the
+        solve needs: the structured system gives blocks of it from its selected inverse).
+        OptimizationError when it cannot be made."""
+        if self._covariance is None:
+            try:
+                self._covariance = self.result.system.covariance(self.keys)
+            except (RuntimeError, OptimizationError) as exc:
+                raise OptimizationError(f"{self.what} failed: {exc}") from None
+        return self._covariance
 
     @property
     def parameter_names(self) -> list[str]:
@@ -92,10 +107,6 @@ def solve(graph: gtsam.NonlinearFactorGraph | None, values: gtsam.Values, var: V
                                   linearize=linearize, diagonal=diagonal, system=system)
     except OptimizationError as exc:
         raise OptimizationError(f"{what} failed: {exc}") from None
-    try:
-        cov = res.system.covariance(keys)
-    except (RuntimeError, OptimizationError) as exc:
-        raise OptimizationError(f"{what} failed: {exc}") from None
     if not res.converged:
         params = lm or LMParams()
         if len(res.iterations) >= params.max_iterations:
@@ -105,4 +116,4 @@ def solve(graph: gtsam.NonlinearFactorGraph | None, values: gtsam.Values, var: V
                                     f"parameters")
         raise OptimizationError(f"{what} did not converge: {res.reason} (error {res.error:.6g}); "
                                 f"the design may be too weak for its free parameters")
-    return Solved(res, cov, keys, names_by_key, dims, ordering, condition)
+    return Solved(res, keys, names_by_key, dims, ordering, condition, what)
