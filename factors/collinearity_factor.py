@@ -127,6 +127,10 @@ class ArcImages:
         families = tuple((f, tuple(k is None for _, k in fam)) for f, fam in batch.family_blocks.items())
         return (id(model.camera), id(trajectory.view.propagator), id(block), key, need, families)
 
+    def forget(self) -> None:
+        """The members' evaluation is no longer held (a member released its Jacobians)."""
+        self._values = None
+
     def add(self, batch: ImageObservations) -> None:
         self.members.append(batch)
         self._values, self._rows = None, None
@@ -149,15 +153,16 @@ class ArcImages:
                           np.concatenate([b.table_rows for b in self.members]))
         return self._rows
 
-    def evaluate(self, values: gtsam.Values) -> None:
-        """Evaluate every member at `values` (once per Values object) and store its rows."""
-        if values is self._values:
+    def evaluate(self, values: gtsam.Values, jacobians: bool = True) -> None:
+        """Evaluate every member at `values` (once per Values object) and store its rows; with
+        `jacobians` False only the residuals (ImageObservations.residuals)."""
+        if jacobians and values is self._values:
             return
         t, tau, starts, ccd, C, rows = self._prepare()
         read: dict[Any, np.ndarray] = {}
         states = [b.state(values, read) for b in self.members]
         first = self.members[0]
-        need = dict(first.need)
+        need = dict(first.need if jacobians else first.no_columns)
         if all(k is None for _, k in first.family_blocks.get(CCD, [])):     # no CCD block is a variable:
             need[CCD] = np.zeros(0, dtype=int)                               # its Jacobian is not kept
         r, J_X, J = compiled_model.arc_residuals(first.model, states, t, tau, starts, ccd, C,
@@ -166,8 +171,12 @@ class ArcImages:
         for b in self.members:
             rows_b = slice(end, end + b.C.size)
             end = rows_b.stop
-            b.store(values, r[rows_b], {POINT: J_X[rows_b], **{role: Jr[rows_b] for role, Jr in J.items()}})
-        self._values = values
+            if jacobians:
+                b.store(values, r[rows_b], {POINT: J_X[rows_b], **{role: Jr[rows_b] for role, Jr in J.items()}})
+            else:
+                b.store_residuals(values, r[rows_b].copy())
+        if jacobians:
+            self._values = values
 
 
 class ImageObservations:
@@ -239,6 +248,11 @@ class ImageObservations:
         self._values: gtsam.Values | None = None
         self._r: np.ndarray | None = None
         self._J: Any = None
+        self._r_values: gtsam.Values | None = None        # the residuals alone (residuals())
+        self._r_only: np.ndarray | None = None
+        # `need` with no column of any block: the residuals alone (ImageModel._residuals)
+        self.no_columns: dict[str, np.ndarray] = {role: np.zeros(0, dtype=int) for role in
+                                                   [*self.blocks, *self.family_blocks, *([JITTER] if self.knot_blocks else [])]}
         self._family_ids: dict[str, tuple[Any, ...]] = {f: (f,) + tuple((id(b), k) for b, k in fam)
                                                         for f, fam in self.family_blocks.items()}
         group_key = ArcImages.key(self)
@@ -284,7 +298,7 @@ class ImageObservations:
     def whitened_norms(self, values: gtsam.Values) -> np.ndarray:
         """u (N,): the norm of each observation's whitened residual |r / sigma| (evaluate's,
         cached): what a robust kernel weighs."""
-        return np.sqrt(np.sum((self.evaluate(values)[0] / self.sigma[:, None]) ** 2, axis=1))
+        return np.sqrt(np.sum((self.residuals(values) / self.sigma[:, None]) ** 2, axis=1))
 
     def points(self, values: gtsam.Values) -> np.ndarray:
         """(N, 3) observed points at `values`."""
@@ -306,6 +320,36 @@ class ImageObservations:
                                             self.need, self.band if self.model.camera.bands else None)
                 self.store(values, r, J)
         return cast(np.ndarray, self._r), self._J
+
+    def residuals(self, values: gtsam.Values) -> np.ndarray:
+        """Residuals (N, 2) at `values`: evaluate's when it holds these values, else the
+        residuals alone (no Jacobian computed or kept; cached per Values like evaluate): what
+        an error evaluation needs, without a second copy of the Jacobians beside the rows the
+        structured solve keeps (graphs.adjustment.schur)."""
+        if values is self._values:
+            return cast(np.ndarray, self._r)
+        if values is not self._r_values:
+            if self.group is not None and compiled_model.ENABLED:
+                self.group.evaluate(values, jacobians=False)
+            else:
+                r, _ = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
+                                            self.no_columns, self.band if self.model.camera.bands else None)
+                self.store_residuals(values, r)
+        return cast(np.ndarray, self._r_only)
+
+    def store_residuals(self, values: gtsam.Values, r: np.ndarray) -> None:
+        """Keep the residuals r (N, 2) alone at `values` (residuals())."""
+        self._r_values, self._r_only = values, r
+
+    def release_jacobians(self) -> None:
+        """Drop the Jacobians of the last evaluation and keep its residuals (residuals()); the
+        next evaluate computes them again. The structured solve calls it once it holds the
+        whitened rows (graphs.adjustment.schur.PointSchur.linearize)."""
+        if self._values is not None:
+            self.store_residuals(self._values, cast(np.ndarray, self._r))
+        self._values, self._r, self._J = None, None, None
+        if self.group is not None:
+            self.group.forget()
 
     def store(self, values: gtsam.Values, r: np.ndarray, J: Mapping[str, np.ndarray]) -> None:
         """Keep the residuals r (N, 2) and Jacobians {role: (N, 2, n)} (ImageModel.residuals)

@@ -293,3 +293,22 @@ def test_covariance_blocks_are_the_joint_covariance_on_the_coupled_pairs():
         ia, ib = (sc.offset[k] + np.arange(sc.dims[k]) for k in (a, b))
         sd = np.sqrt(np.outer(np.diag(full)[ia], np.diag(full)[ib]))
         assert np.max(np.abs(B - full[np.ix_(ia, ib)]) / sd) < REL
+
+
+def test_structured_linearisation_keeps_no_second_copy_of_the_jacobians():
+    """After PointSchur.linearize each batch holds its residuals only (the rows of the system are
+    the one copy of the Jacobians); residuals() (no Jacobian computed) equals evaluate's, and an
+    evaluate after the release computes the same Jacobians again."""
+    asm = _strip()
+    first = [b.evaluate(asm.values) for _, b, _ in asm.batches]
+    first = [(r.copy(), [J.copy() for J in Js[0]], Js[2].copy()) for r, Js in first]
+    asm.schur.linearize(asm.values)
+    assert all(b._J is None for _, b, _ in asm.batches)
+    for (_, b, _), (r, Ji, Jp) in zip(asm.batches, first):
+        assert np.array_equal(b.residuals(asm.values), r)
+        r2, (Ji2, _, Jp2, _) = b.evaluate(asm.values)
+        assert np.array_equal(r2, r) and np.array_equal(Jp2, Jp)
+        assert all(np.array_equal(a, c) for a, c in zip(Ji, Ji2))
+    fresh = asm.values.retract(asm.values.zeroVectors())        # a new Values object: residuals alone
+    for _, b, _ in asm.batches:
+        assert np.allclose(b.residuals(fresh), b.evaluate(fresh)[0], rtol=0, atol=1e-15)

@@ -134,14 +134,16 @@ class Assembled:
 
     def error(self, values: gtsam.Values) -> float:
         """graph.error(values) without a callback per observation: 0.5 sum |r / sigma|^2 from
-        the batches' vectorised evaluation (cached per Values, so the linearization at an
-        accepted step reuses it) plus the prior factors' error; with a robust kernel rho,
+        the batches' vectorised evaluation plus the prior factors' error: with the structured
+        solve (schur), which holds its own whitened rows, the residuals alone
+        (ImageObservations.residuals), else the evaluation with its Jacobians, cached per
+        Values so that the bulk linearization at an accepted step reuses it; with a robust kernel rho,
         sum rho(|r / sigma|) (GTSAM's robust loss of the whitened residual's norm)."""
         kernel = cast("MEstimator | None", self.adjustment.robust)
         e = self.priors.error(values)
         for _, batch, _ in self.batches:
             if kernel is None:
-                r = batch.evaluate(values)[0] / batch.sigma[:, None]
+                r = (batch.residuals(values) if self.schur else batch.evaluate(values)[0]) / batch.sigma[:, None]
                 e += 0.5 * float(np.sum(r * r))
             else:
                 e += sum(kernel.loss(x) for x in batch.whitened_norms(values).tolist())

@@ -130,7 +130,7 @@ def solve_adjustment(asm: Assembled, lm: LMParams | None = None,
         flags.append(f"{len(strong)} pair(s) of parameters with |rho| > {adj.correlation_threshold:g}; highest "
                      f"{strong[0][0]} ~ {strong[0][1]}: {strong[0][2]:+.4f}; {PAIR_ADVICE}")
     ev = np.linalg.eigvalsh(corr) if corr.size else np.ones(1)
-    residuals = {name: batch.evaluate(res.values)[0] / batch.pixel_size[:, None] for name, batch, _ in asm.batches}
+    residuals = {name: batch.residuals(res.values) / batch.pixel_size[:, None] for name, batch, _ in asm.batches}
     states = {img.name: image_state(adj, img, solved, asm.image_keys[img.name], asm.camera_keys[img.camera])
               for img in adj.images}
     points = {p: asm.frame.to_ecef(np.asarray(res.values.atPoint3(k))[None])[0] for p, k in asm.point_keys.items()}

@@ -254,7 +254,8 @@ class PointSchur:
     def group_rows(self, values: gtsam.Values) -> Iterator[tuple[Group, np.ndarray, np.ndarray, np.ndarray]]:
         """Per observation group, in `groups` order: (group, A_p (n, 2, 3), A_c (n, 2, q), b (n, 2)),
         the whitened (and, under a robust kernel, reweighted) rows of its observations at
-        `values`: A = J / sigma, b = -r / sigma (module docstring)."""
+        `values`: A = J / sigma, b = -r / sigma (module docstring). Each batch's evaluation
+        drops its Jacobians once its groups are given (ImageObservations.release_jacobians)."""
         if self._groups is None:
             self._build()
         for bi, b in enumerate(self.batches):
@@ -270,6 +271,7 @@ class PointSchur:
                     parts += [Jk[rows][:, :, 3 * s + b.knot_index] for s in range(4)]
                 Ac = (np.concatenate(parts, axis=2) if parts else np.zeros((rows.size, 2, 0))) * wr
                 yield g, Jp[rows] * wr, Ac, -r[rows] * w[rows, None]
+            b.release_jacobians()            # its rows are held: no second copy of its Jacobians
 
     def linearize(self, values: gtsam.Values) -> SchurSystem:
         """The SchurSystem at `values`: one pass over the observation groups stores the whitened
@@ -602,7 +604,7 @@ class SchurSystem:
         H = [np.zeros((len(b.point_keys), 2, 2)) for b in schur.batches]
         for g in schur.groups:
             H[g["batch"]][g["rows"]] = Hobs[g["start"]:g["start"] + g["rows"].size]
-        e = [b.evaluate(self.values)[0] * observation_weights(b, self.values, schur.robust)[:, None]
+        e = [b.residuals(self.values) * observation_weights(b, self.values, schur.robust)[:, None]
              for b in schur.batches]
         return H, e
 

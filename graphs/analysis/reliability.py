@@ -495,7 +495,7 @@ def robust_resolve(solution: Solution, name: str = "huber", c: float | None = No
     cov = joint_covariance(res.linear, solution.ordering, keys)
     norms = []
     for _, batch, _ in solution.batches:
-        r, _ = batch.evaluate(res.values)
+        r = batch.residuals(res.values)
         norms.append(np.linalg.norm(r / batch.sigma[:, None], axis=1))
     u = np.concatenate(norms)
     w = np.array([k.weight(float(x)) for x in u])   # type: ignore[attr-defined]  # gtsam's stub of Base lacks it
