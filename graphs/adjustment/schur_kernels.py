@@ -48,16 +48,22 @@ def _gains(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndarray, obs:
 
 
 @numba.njit(cache=True)
-def schur_blocks(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndarray, ptr: np.ndarray, obs: np.ndarray,
-                 Uinv: np.ndarray, nbr_ptr: np.ndarray, nbr: np.ndarray, blk: np.ndarray, out: np.ndarray) -> None:
-    """out[block (g, h)] -= sum over the points p and their observation pairs (i of group g,
-    j of group h, g <= h) of W_i' U_p^-1 W_j: the point terms of S = V - W' U^-1 W."""
+def _workspace(q: np.ndarray, ptr: np.ndarray) -> np.ndarray:
+    """An array (m, 3, q_max) for the 3 x q blocks of the m observations of one point: m the
+    most observations of a point (ptr), q_max the most columns of a group (q)."""
     qmax = q.max() if q.size else 0
     mmax = 0
     for p in range(ptr.size - 1):
         mmax = max(mmax, ptr[p + 1] - ptr[p])
-    W = np.empty((mmax, 3, qmax))
-    Y = np.empty((mmax, 3, qmax))
+    return np.empty((mmax, 3, qmax))
+
+
+@numba.njit(cache=True)
+def schur_blocks(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndarray, ptr: np.ndarray, obs: np.ndarray,
+                 Uinv: np.ndarray, nbr_ptr: np.ndarray, nbr: np.ndarray, blk: np.ndarray, out: np.ndarray) -> None:
+    """out[block (g, h)] -= sum over the points p and their observation pairs (i of group g,
+    j of group h, g <= h) of W_i' U_p^-1 W_j: the point terms of S = V - W' U^-1 W."""
+    W, Y = _workspace(q, ptr), _workspace(q, ptr)
     for p in range(ptr.size - 1):
         a, b = ptr[p], ptr[p + 1]
         _gains(R, row0, grp, q, obs, a, b, Uinv[p], W, Y)
@@ -85,13 +91,8 @@ def point_cofactors(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndar
     block layout); with `with_h` also, per observation o of p (H[o], 2 x 2), the hat-matrix
     block A_o Sigma_o A_o' of its joint covariance Sigma_o of (point, own columns c_o):
     Sigma_pp = C_p, Sigma_pc = X_o = -sum_j Y_j S^-1[c_j, c_o], Sigma_cc = S^-1[c_o, c_o]."""
-    qmax = q.max() if q.size else 0
-    mmax = 0
-    for p in range(ptr.size - 1):
-        mmax = max(mmax, ptr[p + 1] - ptr[p])
-    W = np.empty((mmax, 3, qmax))
-    Y = np.empty((mmax, 3, qmax))
-    X = np.empty((mmax, 3, qmax))           # X[i] = -sum_j Y_j S^-1[c_j, c_i]
+    W, Y = _workspace(q, ptr), _workspace(q, ptr)
+    X = _workspace(q, ptr)                  # X[i] = -sum_j Y_j S^-1[c_j, c_i]
     for p in range(ptr.size - 1):
         a, b = ptr[p], ptr[p + 1]
         _gains(R, row0, grp, q, obs, a, b, Uinv[p], W, Y)
