@@ -21,7 +21,9 @@ job runs it; its joint covariance of all non-point keys is made only when asked 
 covariance (non-point: SchurSystem.covariance_blocks, every key's block and the blocks of the
 pairs of keys S couples, from the selected inverse of graphs.adjustment.reduced, the full S^-1
 not made; and every point's 3x3 covariance, unscaled, from the same selected inverse), total =
-build + solve + covariance; the simulation is not in the total.
+build + solve + covariance; the simulation is not in the total, nor the load of the compiled
+model's kernels before it (`kernel_load_s`: numba's import and its disk cache, once per
+process; 15 s more when the cache is cold).
 Phase table (`breakdown` in the JSON): the package functions of each phase are wrapped in the
 run's process only (Timer) and timed exclusive of the phases they call; the LM iterations
 give their own evaluate / linearise / eliminate times (optimizer.Iteration).
@@ -142,9 +144,13 @@ def run(name, scale, timer, r, out):
         with open(out, "w") as f:
             json.dump(r, f)
 
+    from pbcal.factors import compiled_model
+    t = time.perf_counter()
+    compiled_model.prepare()          # numba's import and the model kernels' cache load: once per process
+    kernel_load_s = time.perf_counter() - t
     with timer.phase("simulation"):
         job = _job(name, scale)
-    save(n_images=len(job.images), simulate_s=timer.seconds["simulation"])
+    save(n_images=len(job.images), simulate_s=timer.seconds["simulation"], kernel_load_s=kernel_load_s)
     t = time.perf_counter()
     with timer.phase("validation"):
         adj = strip_adjustment(job)

@@ -96,7 +96,7 @@ def test_scale_run_writes_every_field(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     run = json.loads(out.read_text())["runs"][0]
     fields = {"name", "scale", "status", "n_images", "n_points", "n_obs", "n_unknowns", "n_nonpoint_unknowns",
-              "simulate_s", "build_s", "solve_s", "covariance_s", "total_s", "iterations", "final_cost", "structured",
+              "simulate_s", "kernel_load_s", "build_s", "solve_s", "covariance_s", "total_s", "iterations", "final_cost", "structured",
               "point_covariances", "phases", "breakdown", "peak_rss_mb"}
     assert fields <= set(run), fields - set(run)
     assert run["status"] == "ok" and run["point_covariances"] and run["n_obs"] > 40000

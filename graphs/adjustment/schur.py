@@ -24,7 +24,10 @@ those of its image, CCD, band and jitter knot blocks; 304 B on a strip and on a 
 q = 16), in one buffer, by observation group (image, CCD, band, knot interval): the LM step
 needs them for every damping (S depends on lambda through U^-1), for the back-substitution,
 the iterative refinement and the linear error, and the covariances and cofactors read them
-again; re-evaluating the model instead would cost an evaluation per use. W and U^-1 W
+again; re-evaluating the model instead would cost an evaluation per use. They are the one
+copy of the Jacobians: each batch drops its evaluation's Jacobians once its rows are taken
+(ImageObservations.release_jacobians), and the error of a trial step evaluates the residuals
+alone (ImageObservations.residuals, Assembled.error). W and U^-1 W
 (384 B each) are never stored: every product with W is formed from the rows, W x_c = A_p'(A_c x_c) and W' x_p =
 A_c'(A_p x_p), and the per-point loops (schur_kernels, compiled) form each point's
 W_o = A_p,o' A_c,o and U_p^-1 W_o in scratch. Per point: U, g_p. The non-point part V and
@@ -34,7 +37,9 @@ to factor_reduced as a scipy CSR matrix whose structure is computed once. S depe
 damping through U^-1, so it is formed again for every damped solve (schur_kernels.schur_blocks).
 
 Covariance (unscaled, a-priori sigma0 = 1) from the undamped system at the solution: of the
-non-point blocks S^-1 (ReducedFactor.inverse); of ground point p
+non-point blocks S^-1 (ReducedFactor.inverse; what a report reads, every key's block and the
+blocks of the key pairs S couples, by covariance_blocks from the selected inverse; the whole
+S^-1 only for the joint covariance of all non-point keys); of ground point p
 
     C_pp = U_p^-1 + U_p^-1 W_p S^-1 W_p' U_p^-1,
 
