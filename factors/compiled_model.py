@@ -48,14 +48,21 @@ ENABLED = os.environ.get("PBCAL_NUMPY", "") != "1"
 _kernels: ModuleType | None = None
 
 
+def user_cache() -> None:
+    """numba's disk cache in $XDG_CACHE_HOME/pbcal/numba (~/.cache/pbcal/numba) unless
+    NUMBA_CACHE_DIR is set: called before numba is imported by any of pbcal's kernels (these
+    and graphs.adjustment.schur_kernels), so that numba never tries a read-only package folder."""
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        os.environ["NUMBA_CACHE_DIR"] = str(Path(base) / "pbcal" / "numba")
+
+
 def kernels() -> ModuleType:
     """factors.model_kernels, imported (numba with it) on first use, the disk cache of numba
     in a user folder unless NUMBA_CACHE_DIR is set."""
     global _kernels
     if _kernels is None:
-        if not os.environ.get("NUMBA_CACHE_DIR"):
-            base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-            os.environ["NUMBA_CACHE_DIR"] = str(Path(base) / "pbcal" / "numba")
+        user_cache()
         from . import model_kernels
         _kernels = model_kernels
     return _kernels

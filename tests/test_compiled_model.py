@@ -189,6 +189,9 @@ def test_switch_and_lazy_import(tmp_path):
             "print('numba' in sys.modules); c.kernels(); print('numba' in sys.modules, os.environ['NUMBA_CACHE_DIR'])")
     out = _python(code, XDG_CACHE_HOME=str(tmp_path)).split()
     assert out == ["False", "True", str(tmp_path / "pbcal" / "numba")]
+    # the structured solve's kernels, imported first (a job with no compiled model), use the same folder
+    code = "import os; import pbcal.graphs.adjustment.schur_kernels; print(os.environ['NUMBA_CACHE_DIR'])"
+    assert _python(code, XDG_CACHE_HOME=str(tmp_path)).strip() == str(tmp_path / "pbcal" / "numba")
 
 
 @pytest.fixture(scope="module")

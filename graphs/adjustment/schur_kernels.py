@@ -13,8 +13,12 @@ and dropped after the point. numba.njit(cache=True): compiled on first call, cac
 
 from __future__ import annotations
 
-import numba
-import numpy as np
+from pbcal.factors.compiled_model import user_cache
+
+user_cache()                  # before numba's import: its disk cache in a user folder
+
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
 
 
 @numba.njit(cache=True)
