@@ -129,26 +129,33 @@ def test_signal_mid_write_cleans_up(calibration, tmp_path, signum, code, name):
     afterwards no lock, no temporary folder, no result folder and no pending history row
     (before: SIGTERM killed it and left all three until the next run; SIGINT printed a
     20-line traceback)."""
-    folder = tmp_path / "job"
-    shutil.copytree(calibration / "cal", folder, ignore=shutil.ignore_patterns("result", "priors_*"))
-    history = tmp_path / "h.sqlite"
-    shutil.copyfile(calibration / "h1.sqlite", history)
-    out = folder / "interrupted"
-    p = subprocess.Popen([sys.executable, "-m", "pbcal", "run", str(folder / "job.toml"), "-o", str(out),
-                          "--history", str(history), "-q"], stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while p.poll() is None and time.monotonic() < deadline:
-        if any(e.startswith(".interrupted.tmp-") for e in os.listdir(folder)):
-            assert pending_rows(history)                    # the row is reserved before the folder is written
-            p.send_signal(signum)
-            break
-        time.sleep(0.002)
-    err = p.communicate(timeout=120)[1]
-    assert p.returncode == code, err
-    assert err == f"pbcal: interrupted ({name}): an output not completed was discarded (its lock, temporary " \
-                  f"folder and pending history row removed)\n"
-    assert sorted(e for e in os.listdir(folder) if "interrupted" in e) == []
-    assert pending_rows(history) == []
+    for attempt in range(5):        # the signal may land after the folder is complete (a fast run): again
+        folder = tmp_path / f"job{attempt}"
+        shutil.copytree(calibration / "cal", folder, ignore=shutil.ignore_patterns("result", "priors_*"))
+        history = tmp_path / f"h{attempt}.sqlite"
+        shutil.copyfile(calibration / "h1.sqlite", history)
+        out = folder / "interrupted"
+        p = subprocess.Popen([sys.executable, "-m", "pbcal", "run", str(folder / "job.toml"), "-o", str(out),
+                              "--history", str(history), "-q"], stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 120
+        while p.poll() is None and time.monotonic() < deadline:
+            if any(e.startswith(".interrupted.tmp-") for e in os.listdir(folder)):
+                assert pending_rows(history)                    # the row is reserved before the folder is written
+                p.send_signal(signum)
+                break
+            time.sleep(0.002)
+        err = p.communicate(timeout=120)[1]
+        assert pending_rows(history) == [], (p.returncode, err)
+        if p.returncode == 0:       # the run finished before the signal was handled: a complete result, no temporary
+            assert (out / "results.json").is_file() and err == "", err
+            assert [e for e in os.listdir(folder) if e.startswith(".interrupted")] == []
+            continue
+        assert p.returncode == code, (p.returncode, err)
+        assert err == f"pbcal: interrupted ({name}): an output not completed was discarded (its lock, temporary " \
+                      f"folder and pending history row removed)\n"
+        assert sorted(e for e in os.listdir(folder) if "interrupted" in e) == []
+        return
+    pytest.fail(f"{name} never landed while the result folder was written (5 runs)")
 
 
 def test_main_restores_the_signal_handlers(tmp_path, capsys):
