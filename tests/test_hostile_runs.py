@@ -135,8 +135,11 @@ def test_signal_mid_write_cleans_up(calibration, tmp_path, signum, code, name):
         history = tmp_path / f"h{attempt}.sqlite"
         shutil.copyfile(calibration / "h1.sqlite", history)
         out = folder / "interrupted"
+        # SIGINT at its default in the child: a shell's background job (`.ci/run &`) inherits it
+        # ignored, and Python then installs no KeyboardInterrupt handler
         p = subprocess.Popen([sys.executable, "-m", "pbcal", "run", str(folder / "job.toml"), "-o", str(out),
-                              "--history", str(history), "-q"], stderr=subprocess.PIPE, text=True)
+                              "--history", str(history), "-q"], stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         deadline = time.monotonic() + 120
         while p.poll() is None and time.monotonic() < deadline:
             if any(e.startswith(".interrupted.tmp-") for e in os.listdir(folder)):
