@@ -46,6 +46,7 @@ def test_every_bench_has_a_smoke_run():
     assert benches - set(SMOKE) == {"scale.py", "ceres_peer.py", "floors.py", "strip.py", "results_unchanged.py"}
 
 
+@pytest.mark.slow
 def test_results_unchanged_finds_the_same_numbers(tmp_path):
     """bench/results_unchanged.py: the numbers it keeps of one job are found again by a second
     run of the same version (exit 0, nothing moved), and an edited kept number is reported."""
@@ -85,6 +86,7 @@ def test_strip_solvers_reach_one_solution(tmp_path):
         assert a["points_m"] < 1e-3 and a["nonpoint_sd"] < 1e-3, (solver, a)
 
 
+@pytest.mark.slow
 def test_scale_run_writes_every_field(tmp_path):
     """bench/scale.py at its smallest run (strip-10): every JSON field, the phase table's rows
     adding up to the totals; a run stopped by the CPU cap says so, with the phase it was in."""
