@@ -316,8 +316,7 @@ class ImageObservations:
             if self.group is not None and compiled_model.ENABLED:
                 self.group.evaluate(values)
             else:
-                r, J = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
-                                            self.need, self.band if self.model.camera.bands else None)
+                r, J = self._model_residuals(values, self.need)
                 self.store(values, r, J)
         return cast(np.ndarray, self._r), self._J
 
@@ -332,10 +331,15 @@ class ImageObservations:
             if self.group is not None and compiled_model.ENABLED:
                 self.group.evaluate(values, jacobians=False)
             else:
-                r, _ = self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values),
-                                            self.no_columns, self.band if self.model.camera.bands else None)
+                r, _ = self._model_residuals(values, self.no_columns)
                 self.store_residuals(values, r)
         return cast(np.ndarray, self._r_only)
+
+    def _model_residuals(self, values: gtsam.Values, need: Mapping[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """ImageModel.residuals of these observations at `values`, differentiated in `need`'s
+        columns (the evaluation of an image on its own, outside an ArcImages group)."""
+        return self.model.residuals(self.state(values), self.ccd, self.C, self.L, self.points(values), need,
+                                    self.band if self.model.camera.bands else None)
 
     def store_residuals(self, values: gtsam.Values, r: np.ndarray) -> None:
         """Keep the residuals r (N, 2) alone at `values` (residuals())."""

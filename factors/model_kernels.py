@@ -74,23 +74,12 @@ def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 
 @numba.njit(cache=True, inline="always")
 def _matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
-    """out (n, m) = A (n, k) B (k, m), small matrices (no BLAS call)."""
+    """out (n, m) = A (n, k) B (k, m), small matrices (no BLAS call); A may be a transposed view."""
     for a in range(A.shape[0]):
         for c in range(B.shape[1]):
             v = 0.0
             for k in range(A.shape[1]):
                 v += A[a, k] * B[k, c]
-            out[a, c] = v
-
-
-@numba.njit(cache=True, inline="always")
-def _matmul_t(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
-    """out (n, m) = A^T B of A (k, n), B (k, m), small matrices."""
-    for a in range(A.shape[1]):
-        for c in range(B.shape[1]):
-            v = 0.0
-            for k in range(A.shape[0]):
-                v += A[k, a] * B[k, c]
             out[a, c] = v
 
 
@@ -215,7 +204,7 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, starts: np.ndarray,
             _rotation_and_rates(a_r, a_p, a_y, RPO, eta)
             _matmul(RO, RPO, A)
             _matmul(RPO, RCP, B)
-            _matmul_t(RCP, A.T, Rt)                      # R^T = R_C^P^T A^T
+            _matmul(RCP.T, A.T, Rt)                      # R^T = R_C^P^T A^T
             for a in range(3):
                 Ad[a] = A[a, 0] * d[0] + A[a, 1] * d[1] + A[a, 2] * d[2]
                 Pd[a] = RPO[a, 0] * d[0] + RPO[a, 1] * d[1] + RPO[a, 2] * d[2]
@@ -236,7 +225,7 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, starts: np.ndarray,
                 J_X[i, 1, c] = P[1, 1] * Rt[1, c] + P[1, 2] * Rt[2, c]
             # trajectory: s = (X, V), omega = B^T theta, dX_S/ds = [I 0] - R_O [R_P^O d]x theta
             if cols_T.size:
-                _matmul_t(B, theta, om6)
+                _matmul(B.T, theta, om6)
                 if lever:
                     for k in range(6):
                         _cross(Pd, theta[:, k], tmp)
@@ -253,7 +242,7 @@ def oa_rows(S: np.ndarray, STM: np.ndarray, tau: np.ndarray, starts: np.ndarray,
                     J_T[i, 1, j] = JT[1, cols_T[j]]
             # attitude: s = (roll, pitch, yaw), omega = R_C^P^T eta, dX_S/ds = -A [d]x eta
             if cols_A.size:
-                _matmul_t(RCP, eta, om3)
+                _matmul(RCP.T, eta, om3)
                 if lever:
                     for k in range(3):
                         _cross(d, eta[:, k], tmp)

@@ -107,20 +107,16 @@ def point_cofactors(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndar
             for j in range(b - a):
                 gj = grp[obs[a + j]]
                 qj = q[gj]
-                if gj <= gi:                 # S^-1[c_j, c_i]: block (gj, gi)
-                    base = _block(nbr_ptr, nbr, blk, gj, gi)
-                    for r in range(qj):
-                        for c in range(qi):
-                            s = Sinv[base + r * qi + c]
-                            for k in range(3):
-                                X[i, k, c] -= Y[j, k, r] * s
-                else:                        # the transpose of block (gi, gj)
-                    base = _block(nbr_ptr, nbr, blk, gi, gj)
-                    for r in range(qj):
-                        for c in range(qi):
-                            s = Sinv[base + c * qj + r]
-                            for k in range(3):
-                                X[i, k, c] -= Y[j, k, r] * s
+                # S^-1[c_j, c_i]: block (gj, gi), or the transpose of block (gi, gj), row-major
+                if gj <= gi:
+                    base, step_r, step_c = _block(nbr_ptr, nbr, blk, gj, gi), qi, 1
+                else:
+                    base, step_r, step_c = _block(nbr_ptr, nbr, blk, gi, gj), 1, qj
+                for r in range(qj):
+                    for c in range(qi):
+                        s = Sinv[base + r * step_r + c * step_c]
+                        for k in range(3):
+                            X[i, k, c] -= Y[j, k, r] * s
         for u in range(3):
             for v in range(3):
                 t = Uinv[p, u, v]
