@@ -28,12 +28,14 @@ again; re-evaluating the model instead would cost an evaluation per use. They ar
 copy of the Jacobians: each batch drops its evaluation's Jacobians once its rows are taken
 (ImageObservations.release_jacobians), and the error of a trial step evaluates the residuals
 alone (ImageObservations.residuals, Assembled.error). W and U^-1 W
-(384 B each) are never stored: every product with W is formed from the rows, W x_c = A_p'(A_c x_c) and W' x_p =
-A_c'(A_p x_p), and the per-point loops (schur_kernels, compiled) form each point's
-W_o = A_p,o' A_c,o and U_p^-1 W_o in scratch. Per point: U, g_p. The non-point part V and
-the reduced system S are held by blocks: one dense (q_g x q_h) block per pair of groups
-(g <= h) that see a common point (the pattern of S), plus the priors' V terms; S is handed
-to factor_reduced as a scipy CSR matrix whose structure is computed once. S depends on the
+(384 B each) are never stored: every product with W is formed from the rows, W x_c =
+A_p'(A_c x_c) and W' x_p = A_c'(A_p x_p), and the per-point loops (schur_kernels, compiled)
+form each point's W_p = sum_o A_p,o' A_c,o over the union of the variable blocks its
+observations read, and U_p^-1 W_p, in scratch. Per point: U, g_p. The non-point part V and
+the reduced system S are held by key blocks: one dense (d_a x d_b) block per pair of
+variable blocks (keys a <= b) that the observations of one point read (the pattern of S),
+plus the priors' V terms; S is handed to factor_reduced as a scipy CSR matrix whose
+structure is computed once. S depends on the
 damping through U^-1, so it is formed again for every damped solve (schur_kernels.schur_blocks).
 
 Covariance (unscaled, a-priori sigma0 = 1) from the undamped system at the solution: of the
@@ -80,9 +82,10 @@ def _cumsum0(a: npt.ArrayLike) -> np.ndarray:
 
 
 def _group_pairs(point: np.ndarray, group: np.ndarray, G: int, chunk: int = 1 << 20) -> np.ndarray:
-    """Sorted codes g G + h (g <= h) of the pairs of groups that see a common point, and
-    every (g, g), from the point and group of each observation; in chunks of about `chunk`
-    distinct (point, group) entries (the pairs of a point are counted within its chunk)."""
+    """Sorted codes g G + h (g <= h) of the pairs of groups (of G) that one point is in, and
+    every (g, g), from the point and group of each entry (an observation's group, or a key
+    that it reads); in chunks of about `chunk` distinct (point, group) entries (the pairs of
+    a point are counted within its chunk)."""
     pg = np.unique(point * G + group)                                          # distinct (point, group)
     pp, gg = pg // G, pg % G
     cut = np.searchsorted(pp, pp[np.arange(chunk, pp.size, chunk)])            # chunk bounds at point starts
@@ -111,6 +114,7 @@ class Group(TypedDict):
     rows: np.ndarray                # their rows in the batch
     p: np.ndarray                   # point index of each row
     cols: np.ndarray                # global non-point columns
+    vidx: NotRequired[np.ndarray]   # where its V = A_c' A_c entries go in the key blocks (-1: lower triangle)
     start: NotRequired[int]         # their first observation in the rows buffer's order
     offset: NotRequired[int]        # where their rows start in the rows buffer
 
@@ -167,8 +171,7 @@ class PointSchur:
         alignment in a further band) and, on a jittered image, the 4 knots of its support (the
         first knot's index), so a group is (image, CCD, band, knot interval). Then the layout
         of schur_kernels (its module docstring): the rows buffer, the observations per point,
-        the pairs of groups that see a common point with their blocks, and the CSR structure
-        of S assembled from those blocks; `border`: the columns read by more than one image
+        and the key blocks with the CSR structure of S (_key_layout); `border`: the columns read by more than one image
         (orbit arcs, camera blocks), ordered last by factor_reduced."""
         self.pindex = {k: n for n, k in enumerate(self.point_keys)}
         self.offset = dict(zip(self.nonpoint_keys, _cumsum0([self.dims[k] for k in self.nonpoint_keys]).tolist()))
@@ -213,38 +216,82 @@ class PointSchur:
         self.obs_point = np.concatenate([g["p"] for g in groups]) if groups else np.zeros(0, dtype=np.int64)
         self.obs = np.argsort(self.obs_point, kind="stable").astype(np.int64)  # observations by point
         self.ptr = np.concatenate([[0], np.cumsum(np.bincount(self.obs_point, minlength=len(self.point_keys)))])
-        # pairs (g <= h) of groups with a common point: each point's groups, all pairs
-        code = _group_pairs(self.obs_point, self.grp, G)
-        pg_, ph = code // G, code % G
-        self.nbr = ph.astype(np.int64)
-        self.nbr_ptr = np.searchsorted(pg_, np.arange(G + 1)).astype(np.int64)
-        size = self.q[pg_] * self.q[ph]
-        self.blk = _cumsum0(size)
-        self.n_block_values = int(size.sum())
-        self.pairs = list(zip(pg_.tolist(), ph.tolist()))
-        rows_, cols_, src = [], [], []
-        for (gi, hi), b0 in zip(self.pairs, self.blk.tolist()):
-            cg, ch = groups[gi]["cols"], groups[hi]["cols"]
-            k = b0 + np.arange(cg.size * ch.size).reshape(cg.size, ch.size)
-            rows_.append(np.repeat(cg, ch.size))
-            cols_.append(np.tile(ch, cg.size))
-            src.append(k.ravel())
-            if gi != hi:                                                       # the mirrored block (h, g)
-                rows_.append(np.repeat(ch, cg.size))
-                cols_.append(np.tile(cg, ch.size))
-                src.append(k.T.ravel())
-        r = np.concatenate(rows_) if rows_ else np.zeros(0, dtype=np.int64)
-        c = np.concatenate(cols_) if cols_ else np.zeros(0, dtype=np.int64)
-        self._src = np.concatenate(src) if src else np.zeros(0, dtype=np.int64)
-        entries, self._entry = np.unique(r * self.nc + c, return_inverse=True)
-        er, ec = np.divmod(entries, max(self.nc, 1))
-        self._indptr = np.searchsorted(er, np.arange(self.nc + 1)).astype(np.int64)
-        self._indices = ec.astype(np.int64)
+        self._key_layout(groups)
         batch_col = np.unique(np.concatenate([g["batch"] * self.nc + g["cols"] for g in groups])) if groups else \
             np.zeros(0, dtype=np.int64)                                        # distinct (batch, column)
         read_by = np.bincount(batch_col % max(self.nc, 1), minlength=self.nc)
         self.border = np.flatnonzero(read_by > 1)
         self._groups = groups
+
+    def _key_layout(self, groups: list[Group]) -> None:
+        """The key-block layout of schur_kernels (its module docstring): each group's columns
+        as segments of variable blocks (keys, in nonpoint_keys order), the pairs of keys a <= b
+        that one point's observations read with their flat block offsets, the CSR structure of
+        S from those blocks (`_src`: each CSR entry's place in the flat blocks, the lower
+        triangle read from the transposed upper block) and each group's V = A_c' A_c entries
+        in the blocks (`vidx`, -1 for the lower triangle of two keys)."""
+        K, G = len(self.nonpoint_keys), len(groups)
+        self.kdim = np.array([self.dims[k] for k in self.nonpoint_keys], dtype=np.int64)
+        self.koff = _cumsum0(self.kdim) if K else np.zeros(0, dtype=np.int64)
+        key_of_col = np.repeat(np.arange(K, dtype=np.int64), self.kdim)
+        seg_key, seg_kcol, seg_len, seg_gcol, nseg = [], [], [], [], []
+        for g in groups:
+            c = g["cols"]
+            k = key_of_col[c]
+            cut = np.flatnonzero((np.diff(k) != 0) | (np.diff(c) != 1)) + 1 if c.size else np.zeros(0, dtype=np.int64)
+            first = np.r_[0, cut].astype(np.int64) if c.size else np.zeros(0, dtype=np.int64)
+            seg_key.append(k[first])
+            seg_kcol.append(c[first] - self.koff[k[first]])
+            seg_len.append(np.diff(np.r_[first, c.size]))
+            seg_gcol.append(first)
+            nseg.append(first.size)
+        cat = lambda parts: np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)  # noqa: E731
+        self.seg_key, self.seg_kcol, self.seg_len, self.seg_gcol = cat(seg_key), cat(seg_kcol), cat(seg_len), cat(seg_gcol)
+        self.seg_ptr = np.r_[0, np.cumsum(nseg)].astype(np.int64)
+        self.gcol = cat([g["cols"] for g in groups])                           # the groups' columns, flat
+        self.gcol_ptr = np.r_[0, np.cumsum(self.q)].astype(np.int64)
+        # pairs (a <= b) of keys read by one point's observations: the keys of each (point, group)
+        pg = np.unique(self.obs_point * G + self.grp)
+        pp, gg = pg // max(G, 1), pg % max(G, 1)
+        nk = np.diff(self.seg_ptr)[gg]
+        at = np.repeat(self.seg_ptr[gg], nk) + np.arange(nk.sum()) - np.repeat(_cumsum0(nk), nk)
+        code = _group_pairs(np.repeat(pp, nk), self.seg_key[at], K)
+        pa, pb = code // max(K, 1), code % max(K, 1)
+        self.nbr = pb.astype(np.int64)
+        self.nbr_ptr = np.searchsorted(pa, np.arange(K + 1)).astype(np.int64)
+        size = self.kdim[pa] * self.kdim[pb]
+        self.blk = _cumsum0(size)
+        self.n_block_values = int(size.sum())
+        self.pairs = list(zip(pa.tolist(), pb.tolist()))
+        # the CSR structure of S: every block value, and the lower triangle again from the upper
+        pair = np.repeat(np.arange(pa.size), size)
+        local = np.arange(self.n_block_values) - self.blk[pair]
+        r = self.koff[pa][pair] + local // self.kdim[pb][pair]
+        c = self.koff[pb][pair] + local % self.kdim[pb][pair]
+        off = pa[pair] != pb[pair]
+        src = np.r_[np.arange(self.n_block_values), np.flatnonzero(off)]
+        entry = np.r_[r * self.nc + c, c[off] * self.nc + r[off]]
+        del pair, local, r, c, off
+        order = np.argsort(entry, kind="stable")
+        entry, self._src = entry[order], src[order]
+        er = entry // max(self.nc, 1)
+        self._indptr = np.searchsorted(er, np.arange(self.nc + 1)).astype(np.int64)
+        self._indices = (entry % max(self.nc, 1)).astype(np.int64)
+        for g in groups:                                                       # V of the group in the blocks
+            c = g["cols"]
+            k, lc = key_of_col[c], c - self.koff[key_of_col[c]]
+            a, b = np.repeat(k, c.size), np.tile(k, c.size)
+            upper = a <= b
+            at = np.searchsorted(code, a[upper] * K + b[upper])
+            v = np.full(c.size * c.size, -1, dtype=np.int64)
+            v[upper] = self.blk[at] + np.repeat(lc, c.size)[upper] * self.kdim[b[upper]] + np.tile(lc, c.size)[upper]
+            g["vidx"] = v
+
+    @property
+    def segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(seg_ptr, seg_key, seg_kcol, seg_len, seg_gcol, kdim): the groups' columns as key
+        segments, the arguments of schur_kernels' per-point loops (_key_layout)."""
+        return self.seg_ptr, self.seg_key, self.seg_kcol, self.seg_len, self.seg_gcol, self.kdim
 
     @property
     def groups(self) -> list[Group]:
@@ -252,9 +299,8 @@ class PointSchur:
         return cast(list[Group], self._groups)
 
     def blocks_matrix(self, values: np.ndarray) -> sp.csr_matrix:
-        """The symmetric (n_c, n_c) CSR matrix of block values in the pair layout (_build)."""
-        data = np.bincount(self._entry, weights=values[self._src], minlength=self._indices.size)
-        return sp.csr_matrix((data, self._indices, self._indptr), shape=(self.nc, self.nc))
+        """The symmetric (n_c, n_c) CSR matrix of block values in the key-block layout (_key_layout)."""
+        return sp.csr_matrix((values[self._src], self._indices, self._indptr), shape=(self.nc, self.nc))
 
     def group_rows(self, values: gtsam.Values) -> Iterator[tuple[Group, np.ndarray, np.ndarray, np.ndarray]]:
         """Per observation group, in `groups` order: (group, A_p (n, 2, 3), A_c (n, 2, q), b (n, 2)),
@@ -289,15 +335,16 @@ class PointSchur:
         Vblocks, gc = np.zeros(self.n_block_values), np.zeros(self.nc)
         R = np.empty(self.n_rows_buffer)
         base = 0.0
-        diag_block = {g: int(b0) for (g, h), b0 in zip(self.pairs, self.blk.tolist()) if g == h}
         gp_obs = np.empty((self.obs_point.size, 3))                           # A_p' b per observation
-        for gi, (g, Ap, Ac, bb) in enumerate(self.group_rows(values)):
+        for g, Ap, Ac, bb in self.group_rows(values):
             base += 0.5 * float(np.sum(bb * bb))
             cols, q = g["cols"], g["cols"].size
             slab = R[g["offset"]:g["offset"] + Ap.shape[0] * 2 * (3 + q)].reshape(Ap.shape[0], 2, 3 + q)
             slab[:, :, :3], slab[:, :, 3:] = Ap, Ac
             A2 = _mat(Ac)
-            Vblocks[diag_block[gi]:diag_block[gi] + q * q] += (A2.T @ A2).ravel()
+            v = g["vidx"]
+            upper = v >= 0
+            Vblocks[v[upper]] += (A2.T @ A2).ravel()[upper]
             gc[cols] += A2.T @ bb.ravel()
             gp_obs[g["start"]:g["start"] + Ap.shape[0]] = np.einsum("nak,na->nk", Ap, bb)
         for k in range(3):
@@ -329,7 +376,7 @@ class PointSchur:
 class SchurSystem:
     """The normal equations at `values` with their structured solve (module docstring); the
     linear-system interface of optimizer.levenberg_marquardt (like optimizer.GraphSystem).
-    `Vblocks`: the observations' V in the pair-block layout, `Vprior` the priors' (CSR),
+    `Vblocks`: the observations' V in the key-block layout, `Vprior` the priors' (CSR),
     `R` the whitened observation rows (PointSchur._build)."""
 
     def __init__(self, schur: PointSchur, values: gtsam.Values, U: np.ndarray, gp: np.ndarray, Vblocks: np.ndarray,
@@ -377,25 +424,22 @@ class SchurSystem:
         return self.R[g["offset"]:g["offset"] + n * 2 * (3 + q)].reshape(n, 2, 3 + q)
 
     def _W(self, dc: np.ndarray) -> np.ndarray:
-        """W dx_c = sum over a point's observations of A_p'(A_c dx_c), (n_points, 3)."""
+        """W dx_c = sum over a point's observations of A_p'(A_c dx_c), (n_points, 3)
+        (schur_kernels.times_nonpoint)."""
+        from . import schur_kernels
         sc = self.schur
-        t = np.empty((sc.obs_point.size, 3))
-        for g in sc.groups:
-            slab = self._slab(g)
-            s = np.einsum("naq,q->na", slab[:, :, 3:], dc[g["cols"]])
-            t[g["start"]:g["start"] + slab.shape[0]] = np.einsum("nak,na->nk", slab[:, :, :3], s)
-        out = np.empty((len(sc.point_keys), 3))
-        for k in range(3):
-            out[:, k] = np.bincount(sc.obs_point, weights=t[:, k], minlength=out.shape[0])
+        out = np.zeros((len(sc.point_keys), 3))
+        schur_kernels.times_nonpoint(self.R, sc.row0, sc.grp, sc.q, sc.obs_point, sc.gcol_ptr, sc.gcol,
+                                     np.ascontiguousarray(dc, dtype=float), out)
         return out
 
     def _Wt(self, dp: np.ndarray) -> np.ndarray:
-        """W' dx_p = sum over the observations of A_c'(A_p dx_p), (n_c,)."""
-        out = np.zeros(self.schur.nc)
-        for g in self.schur.groups:
-            slab = self._slab(g)
-            t = np.einsum("nak,nk->na", slab[:, :, :3], dp[g["p"]])
-            out[g["cols"]] += _mat(slab[:, :, 3:]).T @ t.ravel()
+        """W' dx_p = sum over the observations of A_c'(A_p dx_p), (n_c,) (schur_kernels.times_point)."""
+        from . import schur_kernels
+        sc = self.schur
+        out = np.zeros(sc.nc)
+        schur_kernels.times_point(self.R, sc.row0, sc.grp, sc.q, sc.obs_point, sc.gcol_ptr, sc.gcol,
+                                  np.ascontiguousarray(dp, dtype=float), out)
         return out
 
     def _damping(self, lam: float, params: LMParams | None) -> tuple[np.ndarray, np.ndarray]:
@@ -420,14 +464,14 @@ class SchurSystem:
         idx = np.arange(3)
         Ud[:, idx, idx] += damp_p
         try:
-            np.linalg.cholesky(Ud)
+            Linv = np.linalg.inv(np.linalg.cholesky(Ud))
         except np.linalg.LinAlgError:
             raise IndeterminateSystem("Indeterminate linear system: a ground point block is not positive "
                                       "definite") from None
-        Uinv = np.linalg.inv(Ud)
+        Uinv = Linv.transpose(0, 2, 1) @ Linv
         blocks = self.Vblocks.copy()
-        schur_kernels.schur_blocks(self.R, sc.row0, sc.grp, sc.q, sc.ptr, sc.obs, Uinv, sc.nbr_ptr, sc.nbr, sc.blk,
-                                   blocks)
+        schur_kernels.schur_blocks(self.R, sc.row0, sc.grp, sc.q, sc.ptr, sc.obs, *sc.segments, Linv, sc.nbr_ptr,
+                                   sc.nbr, sc.blk, blocks)
         S = sc.blocks_matrix(blocks) + self.Vprior
         if lam:
             return Uinv, S + sp.diags(damp_c, format="csr")
@@ -509,13 +553,14 @@ class SchurSystem:
         return self._undamped
 
     def _inverse_blocks(self) -> np.ndarray:
-        """S^-1 of the undamped system on the blocks of S's pattern, in the pair-block layout
-        (ReducedFactor.inverse_blocks: a selected inverse, no full S^-1)."""
+        """S^-1 of the undamped system on the key blocks of S's pattern, in the flat layout of
+        schur_kernels (ReducedFactor.inverse_blocks: a selected inverse, no full S^-1)."""
         if self._sinv_blocks is None:
-            sc, groups = self.schur, self.schur.groups
+            sc = self.schur
             factor = self.undamped()[1]
             if sc.nc:
-                blocks = factor.inverse_blocks([(groups[g]["cols"], groups[h]["cols"]) for g, h in sc.pairs])
+                span = [np.arange(o, o + d) for o, d in zip(sc.koff.tolist(), sc.kdim.tolist())]
+                blocks = factor.inverse_blocks([(span[a], span[b]) for a, b in sc.pairs])
                 self._sinv_blocks = np.concatenate([b.ravel() for b in blocks])
             else:
                 self._sinv_blocks = np.zeros(0)
@@ -523,28 +568,14 @@ class SchurSystem:
 
     def covariance_blocks(self) -> dict[tuple[int, int], np.ndarray]:
         """The non-point covariance a report reads, without the full S^-1: {(key a, key b):
-        S^-1[a, b]} for every pair of non-point keys that S couples (both read by one
-        observation group, or by two groups that see a common point; (a, a) for every key),
-        from the selected inverse (ReducedFactor.inverse_blocks), a before b in
-        nonpoint_keys order."""
-        sc, groups = self.schur, self.schur.groups
+        S^-1[a, b]} for every pair of non-point keys that S couples (read by the observations
+        of one point; (a, a) for every key), from the selected inverse
+        (ReducedFactor.inverse_blocks), a before b in nonpoint_keys order."""
+        sc = self.schur
         flat = self._inverse_blocks()
-        order = {k: n for n, k in enumerate(sc.nonpoint_keys)}
-        key_of = np.empty(sc.nc, dtype=np.int64)
-        for k in sc.nonpoint_keys:
-            key_of[sc.offset[k]:sc.offset[k] + sc.dims[k]] = k
-        out: dict[tuple[int, int], np.ndarray] = {}
-        for (g, h), b0 in zip(sc.pairs, sc.blk.tolist()):
-            cg, ch = groups[g]["cols"], groups[h]["cols"]
-            block = flat[b0:b0 + cg.size * ch.size].reshape(cg.size, ch.size)
-            for ka in dict.fromkeys(key_of[cg].tolist()):
-                for kb in dict.fromkeys(key_of[ch].tolist()):
-                    a, b = (ka, kb) if order[ka] <= order[kb] else (kb, ka)
-                    if (a, b) not in out:
-                        rows = np.flatnonzero(key_of[cg] == a) if a == ka else np.flatnonzero(key_of[ch] == a)
-                        cols = np.flatnonzero(key_of[ch] == b) if a == ka else np.flatnonzero(key_of[cg] == b)
-                        out[(a, b)] = block[np.ix_(rows, cols)] if a == ka else block.T[np.ix_(rows, cols)]
-        return out
+        keys, d = sc.nonpoint_keys, sc.kdim.tolist()
+        return {(keys[a], keys[b]): flat[b0:b0 + d[a] * d[b]].reshape(d[a], d[b])
+                for (a, b), b0 in zip(sc.pairs, sc.blk.tolist())}
 
     def _point_cofactors(self, with_h: bool) -> tuple[np.ndarray, np.ndarray]:
         """(C (n_points, 3, 3), H (n_obs, 2, 2) in the rows buffer's order, or (0, 2, 2))
@@ -554,8 +585,8 @@ class SchurSystem:
         Uinv = self.undamped()[0]
         C = np.empty_like(Uinv)
         H = np.empty((sc.obs_point.size if with_h else 0, 2, 2))
-        schur_kernels.point_cofactors(self.R, sc.row0, sc.grp, sc.q, sc.ptr, sc.obs, Uinv, sc.nbr_ptr, sc.nbr,
-                                      sc.blk, self._inverse_blocks(), C, H, with_h)
+        schur_kernels.point_cofactors(self.R, sc.row0, sc.grp, sc.q, sc.ptr, sc.obs, *sc.segments, Uinv, sc.nbr_ptr,
+                                      sc.nbr, sc.blk, self._inverse_blocks(), C, H, with_h)
         return C, H
 
     def covariance(self, keys: Sequence[int]) -> np.ndarray:
