@@ -103,9 +103,39 @@ def test_lambda_bound_at_a_stationary_point_is_converged():
             raise ModelDomainError("refused")
         return g.error(values)
 
-    res = levenberg_marquardt(g, _values(4.0), _ordering(), error=error)
+    res = levenberg_marquardt(g, _values(4.0), _ordering(), LMParams(gauss_newton_first=False), error=error)
     assert res.converged and "stationary" in res.reason and "lambda exceeded its upper bound" in res.reason
     assert res.predicted_decrease <= 1e-14
+
+
+def test_rejected_gauss_newton_step_at_a_stationary_point_is_converged_at_once():
+    """Gauss-Newton first (the default): the undamped step of the minimum is refused, its
+    predicted decrease is within the tolerance, so the loop stops converged after that one
+    trial, at the start, without raising lambda to its bound (before: 11 damped trials)."""
+    g = _graph()
+    calls = []
+
+    def error(values):
+        calls.append(1)
+        if len(calls) > 1:
+            raise ModelDomainError("refused")
+        return g.error(values)
+
+    res = levenberg_marquardt(g, _values(4.0), _ordering(), error=error)
+    assert res.converged and res.reason.startswith("stationary: the Gauss-Newton step predicts a decrease of")
+    assert len(calls) == 2 and res.refused == 1 and res.iterations == []
+    assert res.values.atVector(0)[0] == 4.0 and res.predicted_decrease <= 1e-14
+
+
+def test_gauss_newton_first_takes_the_undamped_step():
+    """On a graph the linear model fits exactly (residuals linear in x), the undamped step
+    lands on the minimum in one iteration and leaves lambda as it was; pure LM damps that
+    step (lambda 1e-5 of diag(J'J)) and needs a second iteration."""
+    gn = levenberg_marquardt(_graph(), _values(0.0), _ordering())
+    lm = levenberg_marquardt(_graph(), _values(0.0), _ordering(), LMParams(gauss_newton_first=False))
+    assert gn.values.atVector(0)[0] == pytest.approx(4.0, abs=1e-12) and gn.iterations[0].lambda_ == 1e-5
+    assert gn.iterations[0].error == pytest.approx(1.0, abs=1e-12)
+    assert gn.converged and lm.converged and len(gn.iterations) < len(lm.iterations)
 
 
 # --- a real single-image orientation

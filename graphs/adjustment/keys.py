@@ -32,7 +32,7 @@ Keys:
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 
 import gtsam
@@ -100,6 +100,27 @@ def point_key(n: int) -> int:
 def key_name(key: int) -> str:
     s = gtsam.Symbol(key)
     return f"{chr(s.chr())}{s.index()}"
+
+
+class ParameterNames(Mapping[int, list[str]]):
+    """{key: the names of its parameters}: the non-point blocks' names as given (`blocks`), a
+    ground point's "<point id>.X/Y/Z" (`points`: {key: point id}) made when it is read, not
+    held for every point of a large block (3 strings per point)."""
+
+    def __init__(self, blocks: Mapping[int, list[str]], points: Mapping[int, str]) -> None:
+        self._blocks, self._points = blocks, points
+
+    def __getitem__(self, key: int) -> list[str]:
+        if key in self._blocks:
+            return self._blocks[key]
+        return [f"{self._points[key]}.{a}" for a in "XYZ"]
+
+    def __iter__(self) -> Iterator[int]:
+        yield from self._blocks
+        yield from (k for k in self._points if k not in self._blocks)
+
+    def __len__(self) -> int:
+        return len(self._blocks) + sum(1 for k in self._points if k not in self._blocks)
 
 
 @dataclass(frozen=True)

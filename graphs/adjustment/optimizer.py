@@ -16,6 +16,19 @@ GTSAM's `useFixedLambdaFactor = false` rule (Nielsen): on success lambda *= max(
 factor doubles. The adaptive rule matters for the nearly collinear ECEF position-rotation
 designs, whose weak direction needs a very small lambda.
 
+Gauss-Newton first (`gauss_newton_first`, the default): each iteration first tries the
+undamped step (lambda = 0) and accepts it by the same fidelity test; only when it fails (or
+the undamped system cannot be eliminated) do the damped steps follow, from the current
+lambda, which the undamped steps leave unchanged. A rejected undamped step whose predicted
+decrease is within max(absolute_tol, relative_tol * error) ends the loop, converged, at the
+last accepted values (the stationarity criterion below, without first raising lambda to its
+bound: rounding alone rejected it), with that linearisation as the final one. Near the solution of a well-determined
+adjustment the undamped step is the Gauss-Newton step of the photogrammetric bundle
+adjustment and converges quadratically, where a damped step converges linearly at the rate
+lambda / (lambda + e) in a weak direction of normalised eigenvalue e: on the bench strip
+(condition 1.4e3, e ~ 4e-6 against lambda 1e-5 .. 4e-8) LM took 5 and 6 iterations to the
+relative tolerance 1e-10, Gauss-Newton 3 (bench/strip.py's floors).
+
 Failure modes (what each outcome guarantees):
 
 - A trial step whose error a model refuses with factors.domain.ModelDomainError (the
@@ -74,6 +87,9 @@ class LMParams:
     error_tol: float = 0.0
     min_model_fidelity: float = 1e-3
     fixed_lambda_factor: bool = False
+    # each iteration first tries the undamped (Gauss-Newton) step, accepted by the same test as
+    # a damped one; the damped steps only when it fails (module docstring)
+    gauss_newton_first: bool = True
     # GraphSystem: QR elimination (robust); False: GTSAM's Cholesky (schur.SchurSystem always
     # factorises its reduced normal equations by Cholesky)
     qr: bool = True
@@ -261,12 +277,17 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         t_solve = t_err = 0.0
         inner = refused = 0
         refusal = None
+        gauss_newton = params.gauss_newton_first
         while True:
             inner += 1
             t1 = time.perf_counter()
             try:
-                delta: Any = linear.step(lam, params)       # the step of `linear`, read only by `linear`
+                delta: Any = linear.step(0.0 if gauss_newton else lam, params)   # read only by `linear`
             except RuntimeError as exc:
+                if gauss_newton:              # the undamped system cannot be eliminated: the damped step
+                    gauss_newton = False
+                    t_solve += time.perf_counter() - t1
+                    continue
                 text = " ".join(str(exc).split())
                 if "Indeterminate linear system" in text:
                     text = ("the damped linear system is indeterminate (a parameter or point is not determined by "
@@ -284,7 +305,22 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             t_err += time.perf_counter() - t2
             predicted = base - linear.error(delta)
             rho = (err - new_err) / predicted if predicted > 0 else -1.0
-            if np.isfinite(new_err) and new_err <= err and (rho > params.min_model_fidelity or err - new_err <= params.absolute_tol):
+            accepted = np.isfinite(new_err) and new_err <= err and (
+                rho > params.min_model_fidelity or err - new_err <= params.absolute_tol)
+            if gauss_newton:                  # tried first; lambda is the damped steps' alone
+                gauss_newton = False
+                if accepted:
+                    break
+                tol = max(params.absolute_tol, params.relative_tol * err)
+                if predicted <= tol:          # rejected on rounding at a stationary point: converged here
+                    result.refused += refused
+                    result.values, result.error, result.system = values, err, linear
+                    result.predicted_decrease, result.converged = predicted, True
+                    result.reason = (f"stationary: the Gauss-Newton step predicts a decrease of {predicted:.3g}, "
+                                     f"within the tolerance {tol:.3g}")
+                    return result
+                continue
+            if accepted:
                 if params.fixed_lambda_factor:
                     lam /= params.lambda_factor
                 else:

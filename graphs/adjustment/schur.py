@@ -250,12 +250,16 @@ class PointSchur:
         self.seg_ptr = np.r_[0, np.cumsum(nseg)].astype(np.int64)
         self.gcol = cat([g["cols"] for g in groups])                           # the groups' columns, flat
         self.gcol_ptr = np.r_[0, np.cumsum(self.q)].astype(np.int64)
-        # pairs (a <= b) of keys read by one point's observations: the keys of each (point, group)
-        pg = np.unique(self.obs_point * G + self.grp)
-        pp, gg = pg // max(G, 1), pg % max(G, 1)
-        nk = np.diff(self.seg_ptr)[gg]
-        at = np.repeat(self.seg_ptr[gg], nk) + np.arange(nk.sum()) - np.repeat(_cumsum0(nk), nk)
-        code = _group_pairs(np.repeat(pp, nk), self.seg_key[at], K)
+        # pairs (a <= b) of keys read by one point's observations: the keys of the pairs of
+        # groups that see a common point (far fewer than the points), and every key's (a, a)
+        gcode = _group_pairs(self.obs_point, self.grp, G)
+        gg, hh = gcode // max(G, 1), gcode % max(G, 1)
+        ng, nh = np.diff(self.seg_ptr)[gg], np.diff(self.seg_ptr)[hh]
+        pair = np.repeat(np.arange(gcode.size), ng * nh)
+        local = np.arange(pair.size) - np.repeat(_cumsum0(ng * nh), ng * nh)
+        ka = self.seg_key[self.seg_ptr[gg][pair] + local // nh[pair]]
+        kb = self.seg_key[self.seg_ptr[hh][pair] + local % nh[pair]]
+        code = np.unique(np.r_[np.minimum(ka, kb) * K + np.maximum(ka, kb), np.arange(K, dtype=np.int64) * (K + 1)])
         pa, pb = code // max(K, 1), code % max(K, 1)
         self.nbr = pb.astype(np.int64)
         self.nbr_ptr = np.searchsorted(pa, np.arange(K + 1)).astype(np.int64)
@@ -512,8 +516,9 @@ class SchurSystem:
         return dp + ep, dc + ec
 
     def step(self, lam: float, params: LMParams) -> tuple[np.ndarray, np.ndarray]:
-        """The damped step (dx_p (n, 3), dx_c (n_c,)); IndeterminateSystem when it cannot be made."""
-        return self._solve(self._factor(lam, params))
+        """The damped step (dx_p (n, 3), dx_c (n_c,)); IndeterminateSystem when it cannot be made.
+        lam 0: the undamped system's factor, made once (undamped)."""
+        return self._solve(self.undamped() if not lam else self._factor(lam, params))
 
     def error(self, step: tuple[np.ndarray, np.ndarray] | None) -> float:
         """0.5 |A dx - b|^2 at `step` (None: dx = 0)."""

@@ -205,11 +205,15 @@ def point_cofactors(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndar
         for x in range(u):
             for y in range(u):
                 base, sr, sc = _entry(nbr_ptr, nbr, blk, kdim, keys[x], keys[y])
+                c0 = col0[y]
                 for r in range(kdim[keys[x]]):
+                    y0, y1, y2 = Y[0, col0[x] + r], Y[1, col0[x] + r], Y[2, col0[x] + r]
+                    rb = base + r * sr
                     for c in range(kdim[keys[y]]):
-                        s = Sinv[base + r * sr + c * sc]
-                        for k in range(3):
-                            X[k, col0[y] + c] -= Y[k, col0[x] + r] * s
+                        s = Sinv[rb + c * sc]
+                        X[0, c0 + c] -= y0 * s
+                        X[1, c0 + c] -= y1 * s
+                        X[2, c0 + c] -= y2 * s
         for i in range(3):
             for j in range(3):
                 t = Uinv[p, i, j]

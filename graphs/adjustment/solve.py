@@ -12,7 +12,7 @@ asked for (Solved.covariance).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, cast
 
@@ -20,7 +20,7 @@ import gtsam
 import numpy as np
 
 from .estimability import check_rank, check_rank_structured
-from .keys import key_name
+from .keys import ParameterNames, key_name
 from .optimizer import Iteration, LMParams, LMResult, OptimizationError, key_dimensions, levenberg_marquardt
 
 if TYPE_CHECKING:
@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 class Solved:
     result: LMResult
     keys: list[int]                  # the non-point keys, in covariance order
-    names_by_key: dict[int, list[str]]   # key -> parameter names (points: P<n>.X/Y/Z)
+    names_by_key: Mapping[int, list[str]]   # key -> parameter names (points: P<n>.X/Y/Z; keys.ParameterNames)
     dims: dict[int, int]             # key -> dimension
     ordering: gtsam.Ordering         # the ordering used
     condition: float                 # of the column-normalised reduced Jacobian
@@ -89,8 +89,8 @@ def solve(graph: gtsam.NonlinearFactorGraph | None, values: gtsam.Values, var: V
     for k in point_keys + keys:
         ordering.push_back(k)
     dims = key_dimensions(values)
-    names_by_key = {k: var.names(k) for k in keys}
-    names_by_key.update({k: [f"{point_names.get(k, key_name(k))}.{a}" for a in "XYZ"] for k in point_keys})
+    names_by_key = ParameterNames({k: var.names(k) for k in keys},
+                                  point_names if point_names else {k: key_name(k) for k in point_keys})
     graph = cast(gtsam.NonlinearFactorGraph, graph)    # None only with `error` and `linearize`, its only uses
     linearize = linearize or graph.linearize
     if system is not None:

@@ -50,6 +50,7 @@ from ..adjustment.problem import Adjustment
 from ..adjustment.variables import Solution
 from ..adjustment.covariance import joint_covariance, point_covariances
 from ..adjustment.estimability import SingularDesignError, check_rank
+from ..adjustment.keys import ParameterNames
 from ..adjustment.ground import ImageMeasurements, project_points
 from ..adjustment.optimizer import GraphSystem, key_dimensions
 from ..adjustment.statistics import correlation
@@ -103,8 +104,8 @@ def analyze(adj: Adjustment, correlation_threshold: float | None = None) -> dict
     var = asm.variables
     linear = asm.graph.linearize(asm.values)
     dims = key_dimensions(asm.values)
-    names_by_key = {k: var.names(k) for k in asm.nonpoint_keys}
-    names_by_key.update({k: [f"{p}.{a}" for a in "XYZ"] for p, k in asm.point_keys.items()})
+    names_by_key = ParameterNames({k: var.names(k) for k in asm.nonpoint_keys},
+                                  {k: p for p, k in asm.point_keys.items()})
     n_obs = asm.n_rows // 2
     doc: dict[str, Any] = {"observations": n_obs, "prior_rows": asm.n_prior,
            "unknowns": int(sum(dims.values())), "redundancy": int(asm.n_rows + asm.n_prior - sum(dims.values())),
