@@ -94,6 +94,9 @@ CASES = {
                         ["images[0].metadata.position_m: must have 3 numbers, got 4"]),
     "not-a-rotation": ("orientation", "job.toml", sub("rotation = [[", "rotation = [[2.0, 0.0, 0.0], ["),
                        ["images[0].metadata.rotation"]),
+    "gauss-newton-not-boolean": ("orientation", "job.toml",
+                                 sub("max_iterations = 100", 'max_iterations = 100\ngauss_newton_first = "yes"'),
+                                 ["job.toml: solver.gauss_newton_first: must be"]),
     "nan-in-job": ("orientation", "job.toml", sub("max_iterations = 100", "max_iterations = 100\nrelative_tol = nan"),
                    ["solver.relative_tol: must be finite, got nan"]),
     "mounting-in-orientation": ("orientation", "job.toml", append('\n[camera.mounting]\nbX = "free"\n'),
@@ -236,3 +239,15 @@ def test_sensor_definition(templates, tmp_path):
     assert b.job.camera.layout == a.job.camera.layout
     assert (b.job.camera.focal_length, b.job.camera.n_lines, b.job.camera.line_period) == \
         (a.job.camera.focal_length, a.job.camera.n_lines, a.job.camera.line_period)
+
+
+@pytest.mark.parametrize("text, expected", [("", True), ("\ngauss_newton_first = false", False),
+                                            ("\ngauss_newton_first = true", True)])
+def test_gauss_newton_first_key(templates, tmp_path, text, expected):
+    """[solver] gauss_newton_first: default true (optimizer.LMParams), false gives every step
+    damped as GTSAM's LM."""
+    folder = tmp_path / "job"
+    shutil.copytree(templates / "orientation", folder)
+    job = folder / "job.toml"
+    job.write_text(job.read_text().replace("max_iterations = 100", "max_iterations = 100" + text))
+    assert load_job(job).lm.gauss_newton_first is expected

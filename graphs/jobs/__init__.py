@@ -76,6 +76,7 @@ is a JobError naming the file, the key (or the file and line) and what is wrong.
                                   # reference band's stays fixed: the datum; factors.band_alignment)
 
     [solver]                      # max_iterations, relative_tol, absolute_tol, lambda_initial,
+                                  # gauss_newton_first (default true), snooping,
                                   # robust = "huber" | {kernel = "cauchy", c = 2.385} (huber cauchy tukey)
     [output]                      # folder (default <job name>-result), correlation_threshold
     [history]                     # calibration: database (path), record (default true)

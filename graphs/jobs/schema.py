@@ -65,7 +65,7 @@ TABLES = {
     "[images.jitter]": {"knot_spacing_s", "psd_rad2_per_hz", "corner_hz", "axes"},
     "[[observations]]": {"file", "pixel_origin"},
     "[[ground_control]]": {"file", "crs", "axis_order"},
-    "[solver]": set(SOLVER_KEYS) | {"robust", "snooping"},
+    "[solver]": set(SOLVER_KEYS) | {"robust", "snooping", "gauss_newton_first"},
     "[solver.robust]": {"kernel", "c"},
     "[output]": {"folder", "correlation_threshold"},
     "[history]": {"database", "record"},
@@ -458,7 +458,8 @@ def rel_path(base: str, p: str | None) -> str | None:
 
 def solver_of(doc: Doc, d: Mapping[str, Any]) -> tuple[LMParams, gtsam.noiseModel.mEstimator.Base | None]:
     """(LMParams, robust kernel or None) of the [solver] table; robust = "huber" or
-    {kernel = "huber", c = 1.345} (tuning constant in sigmas; graphs.analysis.reliability.kernel)."""
+    {kernel = "huber", c = 1.345} (tuning constant in sigmas; graphs.analysis.reliability.kernel);
+    gauss_newton_first (default true: optimizer's module docstring)."""
     s = doc.table(d.get("solver", {}), "solver", TABLES["[solver]"])
     kw = {}
     for k, t in SOLVER_KEYS.items():
@@ -466,6 +467,7 @@ def solver_of(doc: Doc, d: Mapping[str, Any]) -> tuple[LMParams, gtsam.noiseMode
             kw[k] = doc.positive(s, k, "solver", t)
             if kw[k] > SOLVER_BOUNDS[k]:
                 raise doc.err(f"solver.{k}", f"{kw[k]} is beyond the sanity bound {SOLVER_BOUNDS[k]:g}")
+    kw["gauss_newton_first"] = bool(doc.get(s, "gauss_newton_first", "solver", bool, required=False, default=True))
     robust = None
     if "robust" in s:
         r = s["robust"]
