@@ -77,6 +77,11 @@ def _mat(A: np.ndarray) -> np.ndarray:
     return A.reshape(int(np.prod(A.shape[:-1])), A.shape[-1])
 
 
+def _ints(parts: Sequence[np.ndarray]) -> np.ndarray:
+    """The arrays `parts` concatenated as int64 (empty when there are none)."""
+    return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
+
+
 def _cumsum0(a: npt.ArrayLike) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(a)[:-1]]).astype(np.int64)
 
@@ -245,10 +250,10 @@ class PointSchur:
             seg_len.append(np.diff(np.r_[first, c.size]))
             seg_gcol.append(first)
             nseg.append(first.size)
-        cat = lambda parts: np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)  # noqa: E731
-        self.seg_key, self.seg_kcol, self.seg_len, self.seg_gcol = cat(seg_key), cat(seg_kcol), cat(seg_len), cat(seg_gcol)
+        self.seg_key, self.seg_kcol, self.seg_len, self.seg_gcol = (_ints(seg_key), _ints(seg_kcol), _ints(seg_len),
+                                                                    _ints(seg_gcol))
         self.seg_ptr = np.r_[0, np.cumsum(nseg)].astype(np.int64)
-        self.gcol = cat([g["cols"] for g in groups])                           # the groups' columns, flat
+        self.gcol = _ints([g["cols"] for g in groups])                           # the groups' columns, flat
         self.gcol_ptr = np.r_[0, np.cumsum(self.q)].astype(np.int64)
         # pairs (a <= b) of keys read by one point's observations: the keys of the pairs of
         # groups that see a common point (far fewer than the points), and every key's (a, a)
