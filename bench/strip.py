@@ -87,7 +87,7 @@ class FlatProblem:
                 raise NotImplementedError("free CCD blocks in the flat benchmark problem")
             if np.any(b.band > 0) or b.knot_blocks:
                 raise NotImplementedError("further bands or jitter knots in the flat benchmark problem")
-            pcols = np.array([self.offset[int(k)] for k in b.unique_keys])[b.point_index]
+            pcols = np.array([self.offset[int(k)] for k in b.point_keys])
             if np.unique(pcols).size != pcols.size:
                 raise NotImplementedError("a point observed twice in one image in the flat benchmark problem")
             self.batches.append((b, pcols))

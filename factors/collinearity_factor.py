@@ -105,13 +105,18 @@ class ArcImages:
     with the same differentiated columns, evaluated together in one compiled pass per Values
     (factors.compiled_model.arc_residuals): the batches read from the same PointTable, each
     block vector is read from the Values once, and each batch keeps its rows of the result
-    (views, no copy). What a batch gets is what its own evaluation would give."""
+    (views, no copy). What a batch gets is what its own evaluation would give.
+
+    Memory: the members' observations (CCD, column, line, point-table rows) are held once,
+    concatenated for the kernel, each member's arrays its views of them
+    (ImageObservations.share_rows); the arc and line times are derived from the lines at
+    every evaluation rather than kept (16 B per observation for an O(N) numpy pass)."""
 
     def __init__(self, table: PointTable) -> None:
         self.table = table
         self.members: list[ImageObservations] = []
         self._values: gtsam.Values | None = None
-        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @staticmethod
     def key(batch: ImageObservations) -> tuple[Any, ...] | None:
@@ -138,20 +143,24 @@ class ArcImages:
     def _prepare(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The members' observations concatenated: arc times t (each checked against its
         image's span: ModelDomainError as the image's own evaluation), line times tau, image
-        starts, CCD, column and point-table rows."""
+        starts, CCD, column and point-table rows. The concatenation is made once (and the
+        members' arrays become its views); t and tau are derived from it at each call."""
         if self._rows is None:
-            t, tau = [], []
-            for b in self.members:
-                trajectory = getattr(b.model.platform, "trajectory")
-                assert isinstance(trajectory, ArcOATrajectory)          # ArcImages.key
-                view = trajectory.view
-                tau.append(b.model.tau(b.L))
-                t.append(view.propagator.check_times(tau[-1], view.t_start, view.t_end, view.offset, "tau"))
             starts = np.cumsum([0] + [b.C.size for b in self.members])
-            self._rows = (np.concatenate(t), np.concatenate(tau), starts, np.concatenate([b.ccd for b in self.members]),
-                          np.concatenate([b.C for b in self.members]),
-                          np.concatenate([b.table_rows for b in self.members]))
-        return self._rows
+            ccd, C, L, rows = (np.concatenate([getattr(b, name) for b in self.members])
+                               for name in ("ccd", "C", "L", "table_rows"))
+            for b, a, e in zip(self.members, starts[:-1].tolist(), starts[1:].tolist()):
+                b.share_rows(ccd[a:e], C[a:e], L[a:e], rows[a:e])
+            self._rows = (starts, ccd, C, L, rows)
+        starts, ccd, C, L, rows = self._rows
+        t, tau = [], []
+        for b in self.members:
+            trajectory = getattr(b.model.platform, "trajectory")
+            assert isinstance(trajectory, ArcOATrajectory)          # ArcImages.key
+            view = trajectory.view
+            tau.append(b.model.tau(b.L))
+            t.append(view.propagator.check_times(tau[-1], view.t_start, view.t_end, view.offset, "tau"))
+        return np.concatenate(t), np.concatenate(tau), starts, ccd, C, rows
 
     def evaluate(self, values: gtsam.Values, jacobians: bool = True) -> None:
         """Evaluate every member at `values` (once per Values object) and store its rows; with
@@ -239,8 +248,7 @@ class ImageObservations:
             first = spline.support(time_of(model.camera, self.band, self.L))[0]
             self.knot_index: np.ndarray = self.knot_blocks[0][0].variable_index       # the estimated axes
             self.knot_keys = np.array([int(k) for _, k in self.knot_blocks], dtype=np.uint64)[first[:, None] + np.arange(4)]
-        self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
-        self.table: PointTable = points if points is not None else PointTable(self.unique_keys)
+        self.table: PointTable = points if points is not None else PointTable(np.unique(self.point_keys))
         self.table_rows: np.ndarray = self.table.rows(self.point_keys)
         self.variable_roles: list[str] = [role for role, (_, key) in self.blocks.items() if key is not None]
         self.need: dict[str, np.ndarray] = {role: (block.variable_index if key is not None else np.zeros(0, dtype=int))
@@ -260,6 +268,13 @@ class ImageObservations:
         if group_key is not None:
             self.group = self.table.arc_images.setdefault(group_key, ArcImages(self.table))
             self.group.add(self)
+
+    def share_rows(self, ccd: np.ndarray, C: np.ndarray, L: np.ndarray, table_rows: np.ndarray) -> None:
+        """Hold the observations' CCD, column, line and point-table rows as the given arrays,
+        equal to its own (ArcImages._prepare: views of the group's concatenation, which then
+        holds them once)."""
+        self.ccd, self.C, self.L, self.table_rows = ccd, C, L, table_rows
+        self.selector[CCD] = ccd
 
     def state(self, values: gtsam.Values, read: dict[Any, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """Full block vectors {role: vector; CCD: (n_ccd, 7); BAND: (n_bands, 4)} from

@@ -152,8 +152,7 @@ def check_rank_structured(system: SchurSystem, names_by_key: Mapping[int, Sequen
     error ~ 1e-16 |S|, so singular values below ~1e-8 of the largest are rounding (TOL 1e-7
     stays above it: an exact defect is found; a direction 1e-7 weak is at the limit)."""
     sc = system.schur
-    names_p = {k: names_by_key[k] for k in sc.point_keys}
-    zero_p = [names_p[sc.point_keys[i // 3]][i % 3] for i in np.flatnonzero(system.diag_p.ravel() == 0).tolist()]
+    zero_p = [names_by_key[sc.point_keys[i // 3]][i % 3] for i in np.flatnonzero(system.diag_p.ravel() == 0).tolist()]
     names_c = np.array([n for k in sc.nonpoint_keys for n in names_by_key[k]])
     zero = zero_p + list(names_c[system.diag_c == 0])
     if zero:

@@ -12,7 +12,7 @@ asked for (Solved.covariance).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, cast
 
@@ -28,11 +28,48 @@ if TYPE_CHECKING:
     from .schur import SchurSystem
 
 
+class ParameterNames(Mapping[int, list[str]]):
+    """key -> parameter names: the non-point blocks' (`nonpoint`) and the ground points'
+    (<point id>.X/Y/Z, or <key name>.X/Y/Z for a point without an id), in that order. A
+    point's names are made when looked up: a list of three names per point is ~300 B (~50 B
+    per observation of a block) held for the whole run, where only the messages of a
+    singular design read them. `points`: {point id: key} (referenced, not copied; its
+    inverse is made on the first look-up of a point) or the point keys."""
+
+    def __init__(self, nonpoint: Mapping[int, list[str]], points: Mapping[str, int] | Iterable[int]) -> None:
+        self.nonpoint = nonpoint
+        self._by_id: Mapping[str, int] | None = points if isinstance(points, Mapping) else None
+        self._ids: dict[int, str | None] | None = None if self._by_id is not None else dict.fromkeys(
+            int(k) for k in cast("Iterable[int]", points))
+
+    def _point_ids(self) -> dict[int, str | None]:
+        """{point key: its id (None: named by its key)}, made once."""
+        if self._ids is None:
+            self._ids = {int(k): p for p, k in cast("Mapping[str, int]", self._by_id).items()}
+        return self._ids
+
+    def __getitem__(self, key: int) -> list[str]:
+        if key in self.nonpoint:
+            return self.nonpoint[key]
+        ids = self._point_ids()
+        if key not in ids:
+            raise KeyError(key)
+        name = ids[key]
+        return [f"{key_name(key) if name is None else name}.{a}" for a in "XYZ"]
+
+    def __iter__(self) -> Iterator[int]:
+        yield from self.nonpoint
+        yield from (self._point_ids() if self._by_id is None else (int(k) for k in self._by_id.values()))
+
+    def __len__(self) -> int:
+        return len(self.nonpoint) + len(self._by_id if self._by_id is not None else self._point_ids())
+
+
 @dataclass
 class Solved:
     result: LMResult
     keys: list[int]                  # the non-point keys, in covariance order
-    names_by_key: dict[int, list[str]]   # key -> parameter names (points: P<n>.X/Y/Z)
+    names_by_key: Mapping[int, list[str]]   # key -> parameter names (points: <id>.X/Y/Z, ParameterNames)
     dims: dict[int, int]             # key -> dimension
     ordering: gtsam.Ordering         # the ordering used
     condition: float                 # of the column-normalised reduced Jacobian
@@ -83,14 +120,12 @@ def solve(graph: gtsam.NonlinearFactorGraph | None, values: gtsam.Values, var: V
     LM does not converge (optimizer: lambda's bound is convergence only at a stationary
     point); any other exception of a model propagates unchanged."""
     keys = list(block_order) if block_order is not None else var.keys
-    point_names = {k: p for p, k in point_keys.items()} if isinstance(point_keys, dict) else {}
-    point_keys = list(point_names) if isinstance(point_keys, dict) else list(point_keys)
+    names_by_key = ParameterNames({k: var.names(k) for k in keys}, point_keys)
+    point_keys = list(point_keys.values()) if isinstance(point_keys, dict) else list(point_keys)
     ordering = gtsam.Ordering()
     for k in point_keys + keys:
         ordering.push_back(k)
     dims = key_dimensions(values)
-    names_by_key = {k: var.names(k) for k in keys}
-    names_by_key.update({k: [f"{point_names.get(k, key_name(k))}.{a}" for a in "XYZ"] for k in point_keys})
     graph = cast(gtsam.NonlinearFactorGraph, graph)    # None only with `error` and `linearize`, its only uses
     linearize = linearize or graph.linearize
     if system is not None:
