@@ -54,18 +54,31 @@ class PointTable:
 
     def __init__(self, keys: Iterable[int]) -> None:
         self.keys = [int(k) for k in keys]
-        self.row = {k: i for i, k in enumerate(self.keys)}
+        # the keys sorted and the row of each (rows() and at() look keys up by binary search:
+        # three arrays, 24 B per point, where a dict of rows was ~65 B, ~12 B per observation)
+        key_array = np.array(self.keys, dtype=np.uint64)
+        self._order = np.argsort(key_array, kind="stable")
+        self._sorted = key_array[self._order]
         self._values: gtsam.Values | None = None
         self._P = np.zeros((0, 3))
         self.arc_images: dict[tuple[Any, ...], ArcImages] = {}     # the batches evaluated together
         # rows of the keys among the Point3 of a Values in key order (sorted keys); the keys of
         # the Values for which that was checked and whether it held (at)
-        self._rank = np.argsort(np.argsort(np.array(self.keys, dtype=np.uint64)))
+        self._rank = np.argsort(self._order)
         self._bulk: tuple[np.ndarray, bool] | None = None
 
+    def _held(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(position in the sorted keys, held by the table) of each of `keys` (uint64)."""
+        i = np.minimum(np.searchsorted(self._sorted, keys), max(self._sorted.size - 1, 0))
+        return i, (self._sorted[i] == keys) if self._sorted.size else np.zeros(keys.shape, dtype=bool)
+
     def rows(self, keys: Iterable[int]) -> np.ndarray:
-        """Rows of `keys` in the table."""
-        return np.array([self.row[int(k)] for k in keys], dtype=int)
+        """Rows of `keys` in the table; KeyError for a key it does not hold."""
+        k = np.array([int(x) for x in keys], dtype=np.uint64)
+        i, held = self._held(k)
+        if not np.all(held):
+            raise KeyError(int(k[np.flatnonzero(~held)[0]]))
+        return self._order[i].astype(int)
 
     def at(self, values: gtsam.Values) -> np.ndarray:
         """(n, 3) points of `keys` at `values` (cached per Values object).
@@ -84,8 +97,8 @@ class PointTable:
                 self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
                 if self._bulk is None or not np.array_equal(keys, self._bulk[0]):
                     bulk = gtsam.utilities.extractPoint3(values)
-                    self._bulk = keys, bool(not any(_holds_3_vector(values, int(k)) for k in keys
-                                                    if int(k) not in self.row)
+                    others = keys[~self._held(keys)[1]]
+                    self._bulk = keys, bool(not any(_holds_3_vector(values, k) for k in others.tolist())
                                             and np.array_equal(bulk[self._rank], self._P))
             self._values = values
         return self._P

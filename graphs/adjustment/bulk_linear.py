@@ -93,7 +93,7 @@ class BulkLinearization:
         self.batches = [b for _, b, _ in batches]
         self.priors = priors
         self.robust = robust
-        self.dims: dict[int, int] | None = None
+        self.dims: Mapping[int, int] | None = None
         self._built = False
         self._last: tuple[gtsam.GaussianFactorGraph, dict[int, np.ndarray]] | None = None
 

@@ -42,7 +42,7 @@ Failure modes (what each outcome guarantees):
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence, ValuesView
 from dataclasses import dataclass, field
 from typing import Any, Protocol, cast
 
@@ -151,9 +151,53 @@ def hessian_diagonal(linear: gtsam.GaussianFactorGraph, dims: Mapping[int, int])
     return out
 
 
-def key_dimensions(values: gtsam.Values) -> dict[int, int]:
-    z = values.zeroVectors()
-    return {k: z.at(k).size for k in values.keys()}
+class KeyDimensions(Mapping[int, int]):
+    """{key: dimension} of the variables of a Values, in the Values' key order, held as
+    arrays (the keys sorted, their dimensions; a look-up is a binary search) instead of a
+    dict: a dict costs ~65 B per ground point, ~12 B per observation of a block, and the
+    solve step, LM and the structured system each hold one through the solve."""
+
+    def __init__(self, values: gtsam.Values) -> None:
+        z = values.zeroVectors()
+        keys = [int(k) for k in values.keys()]
+        self._keys = np.array(keys, dtype=np.uint64)            # gtsam.Key: 64-bit unsigned
+        self._dims = np.array([z.at(k).size for k in keys], dtype=np.int64)
+        order = np.argsort(self._keys, kind="stable")
+        self._order = None if np.all(order == np.arange(order.size)) else order   # None: already sorted
+        self._sorted = self._keys if self._order is None else self._keys[order]
+
+    def __getitem__(self, key: int) -> int:
+        k = int(key)
+        i = int(np.searchsorted(self._sorted, np.uint64(k))) if 0 <= k < 2 ** 64 else self._sorted.size
+        if i == self._sorted.size or int(self._sorted[i]) != k:
+            raise KeyError(key)
+        return int(self._dims[i if self._order is None else self._order[i]])
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._keys.tolist())
+
+    def __len__(self) -> int:
+        return int(self._keys.size)
+
+    def values(self) -> ValuesView[int]:
+        """The dimensions in key order (read from the array, not by a look-up per key)."""
+        return _ArrayValues(self, self._dims)
+
+
+class _ArrayValues(ValuesView[int]):
+    """The values of a Mapping held as an array in the mapping's iteration order."""
+
+    def __init__(self, mapping: Mapping[int, int], values: np.ndarray) -> None:
+        super().__init__(mapping)
+        self._values = values
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._values.tolist())
+
+
+def key_dimensions(values: gtsam.Values) -> KeyDimensions:
+    """{key: dimension} of every variable of `values` (KeyDimensions)."""
+    return KeyDimensions(values)
 
 
 def _solve(linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering, qr: bool) -> gtsam.VectorValues:

@@ -70,7 +70,7 @@ class Solved:
     result: LMResult
     keys: list[int]                  # the non-point keys, in covariance order
     names_by_key: Mapping[int, list[str]]   # key -> parameter names (points: <id>.X/Y/Z, ParameterNames)
-    dims: dict[int, int]             # key -> dimension
+    dims: Mapping[int, int]          # key -> dimension (optimizer.KeyDimensions)
     ordering: gtsam.Ordering         # the ordering used
     condition: float                 # of the column-normalised reduced Jacobian
     what: str                        # the job, named in error messages
