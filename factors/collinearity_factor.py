@@ -201,6 +201,13 @@ class ArcImages:
             self._values = values
 
 
+def _uniform(a: np.ndarray) -> np.ndarray:
+    """`a` (N,), or when all its entries are equal a read-only broadcast of the first (the
+    same values without a per-observation copy: the band, its pixel size and the sigma of
+    a single-band image measured at one sigma, 26 B per observation)."""
+    return np.broadcast_to(a[0], a.shape) if a.size and np.all(a == a[0]) else a
+
+
 class ImageObservations:
     """All observations of one image, evaluated together.
 
@@ -234,9 +241,9 @@ class ImageObservations:
         self.C = np.asarray(C, dtype=float)
         self.L = np.asarray(L, dtype=float)
         self.point_keys = [int(k) for k in point_keys]
-        self.sigma = np.broadcast_to(np.asarray(sigma, dtype=float), self.C.shape).copy()
+        self.sigma = _uniform(np.broadcast_to(np.asarray(sigma, dtype=float), self.C.shape).copy())
         sizes = np.array([model.band_model(b).camera.pixel_size for b in range(len(model.camera.bands) + 1)])
-        self.pixel_size = sizes[self.band]          # (N,) pixel size of each observation's band [m]
+        self.pixel_size = _uniform(sizes[self.band])     # (N,) pixel size of each observation's band [m]
         n = self.C.shape[0]
         if not (self.ccd.shape == self.L.shape == (n,) and len(self.point_keys) == n):
             raise ValueError("observation arrays (ccd, C, L, point keys) must have equal lengths")
@@ -252,7 +259,8 @@ class ImageObservations:
             raise ValueError("observations in further bands need the camera's band-alignment blocks")
         # a CCD block belongs to the reference band: observations of other bands do not read it
         # and the reference band's own alignment is the identity (its datum)
-        self.reads: dict[str, np.ndarray] = {CCD: self.band == 0, BAND: self.band > 0}
+        self.reads: dict[str, np.ndarray] = {CCD: _uniform(self.band == 0), BAND: _uniform(self.band > 0)}
+        self.band = self.selector[BAND] = _uniform(self.band)
         self.knot_keys: np.ndarray | None = None     # (N, 4) keys of the support knots of each observation
         if self.knot_blocks:
             spline = model.platform.series
