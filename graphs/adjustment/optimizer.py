@@ -152,26 +152,24 @@ def hessian_diagonal(linear: gtsam.GaussianFactorGraph, dims: Mapping[int, int])
 
 
 class KeyDimensions(Mapping[int, int]):
-    """{key: dimension} of the variables of a Values, in the Values' key order, held as
-    arrays (the keys sorted, their dimensions; a look-up is a binary search) instead of a
-    dict: a dict costs ~65 B per ground point, ~12 B per observation of a block, and the
-    solve step, LM and the structured system each hold one through the solve."""
+    """{key: dimension} of the variables of a Values, in key order (a Values' own order: it
+    is sorted by key), held as two arrays, the sorted keys and their dimensions (a look-up
+    is a binary search), instead of a dict: a dict costs ~65 B per ground point, ~12 B per
+    observation of a block, and the solve step, LM and the structured system each hold one
+    through the solve."""
 
     def __init__(self, values: gtsam.Values) -> None:
         z = values.zeroVectors()
-        keys = [int(k) for k in values.keys()]
+        keys = sorted(int(k) for k in values.keys())
         self._keys = np.array(keys, dtype=np.uint64)            # gtsam.Key: 64-bit unsigned
         self._dims = np.array([z.at(k).size for k in keys], dtype=np.int64)
-        order = np.argsort(self._keys, kind="stable")
-        self._order = None if np.all(order == np.arange(order.size)) else order   # None: already sorted
-        self._sorted = self._keys if self._order is None else self._keys[order]
 
     def __getitem__(self, key: int) -> int:
         k = int(key)
-        i = int(np.searchsorted(self._sorted, np.uint64(k))) if 0 <= k < 2 ** 64 else self._sorted.size
-        if i == self._sorted.size or int(self._sorted[i]) != k:
+        i = int(np.searchsorted(self._keys, np.uint64(k))) if 0 <= k < 2 ** 64 else self._keys.size
+        if i == self._keys.size or int(self._keys[i]) != k:
             raise KeyError(key)
-        return int(self._dims[i if self._order is None else self._order[i]])
+        return int(self._dims[i])
 
     def __iter__(self) -> Iterator[int]:
         return iter(self._keys.tolist())
