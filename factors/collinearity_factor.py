@@ -16,8 +16,9 @@ reused), and re-evaluates on the first callback that brings another one. Values 
 therefore not be mutated in place between evaluations (pbcal's optimizer never does).
 The ground points are read the same way, once per Values for all batches (PointTable).
 The batches of one camera on one orbit arc that share a PointTable form one ArcImages group
-when the compiled model covers them (factors.compiled_model): the first callback at a new
-Values evaluates the whole group in one kernel call and every member keeps its rows.
+when the compiled model covers them (factors.compiled_model): the first callback of a batch
+at a new Values evaluates it and the members after it, up to ArcImages.WINDOW_ROWS
+observations, in one kernel call, and every member of that window keeps its rows.
 """
 
 from __future__ import annotations
@@ -115,20 +116,29 @@ def _holds_3_vector(values: gtsam.Values, key: int) -> bool:
 
 class ArcImages:
     """The batches of one camera on one orbit arc (one propagator, one trajectory block)
-    with the same differentiated columns, evaluated together in one compiled pass per Values
+    with the same differentiated columns, evaluated together in compiled passes
     (factors.compiled_model.arc_residuals): the batches read from the same PointTable, each
-    block vector is read from the Values once, and each batch keeps its rows of the result
-    (views, no copy). What a batch gets is what its own evaluation would give.
+    block vector is read from the Values once per pass, and each batch keeps its rows of the
+    result (views, no copy). What a batch gets is what its own evaluation would give (every
+    observation is computed on its own).
+
+    A pass covers the batch asked for and the members after it, up to WINDOW_ROWS
+    observations (at least that batch): the fixed cost of a kernel call is paid per window
+    (a few per arc and camera), and the evaluation held at once is bounded (~330 B per
+    observation of residuals and Jacobians until each batch's rows are taken: a whole arc's
+    was ~80 MB per camera on a long strip).
 
     Memory: the members' observations (CCD, column, line, point-table rows) are held once,
     concatenated for the kernel, each member's arrays its views of them
     (ImageObservations.share_rows); the arc and line times are derived from the lines at
-    every evaluation rather than kept (16 B per observation for an O(N) numpy pass)."""
+    every pass rather than kept (16 B per observation for an O(N) numpy pass)."""
+
+    WINDOW_ROWS = 1 << 16
 
     def __init__(self, table: PointTable) -> None:
         self.table = table
         self.members: list[ImageObservations] = []
-        self._values: gtsam.Values | None = None
+        self._position: dict[int, int] = {}       # id(member) -> its index in members
         self._rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @staticmethod
@@ -145,19 +155,14 @@ class ArcImages:
         families = tuple((f, tuple(k is None for _, k in fam)) for f, fam in batch.family_blocks.items())
         return (id(model.camera), id(trajectory.view.propagator), id(block), key, need, families)
 
-    def forget(self) -> None:
-        """The members' evaluation is no longer held (a member released its Jacobians)."""
-        self._values = None
-
     def add(self, batch: ImageObservations) -> None:
+        self._position[id(batch)] = len(self.members)
         self.members.append(batch)
-        self._values, self._rows = None, None
+        self._rows = None
 
-    def _prepare(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The members' observations concatenated: arc times t (each checked against its
-        image's span: ModelDomainError as the image's own evaluation), line times tau, image
-        starts, CCD, column and point-table rows. The concatenation is made once (and the
-        members' arrays become its views); t and tau are derived from it at each call."""
+    def _prepare(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The members' observations concatenated: image starts, CCD, column, line and
+        point-table rows, made once (the members' arrays then become its views)."""
         if self._rows is None:
             starts = np.cumsum([0] + [b.C.size for b in self.members])
             ccd, C, L, rows = (np.concatenate([getattr(b, name) for b in self.members])
@@ -165,40 +170,49 @@ class ArcImages:
             for b, a, e in zip(self.members, starts[:-1].tolist(), starts[1:].tolist()):
                 b.share_rows(ccd[a:e], C[a:e], L[a:e], rows[a:e])
             self._rows = (starts, ccd, C, L, rows)
-        starts, ccd, C, L, rows = self._rows
+        return self._rows
+
+    def window(self, batch: ImageObservations) -> tuple[int, int]:
+        """(a, e): the members a..e-1 of the pass that evaluates `batch`: it and the members
+        after it while their observations fit in WINDOW_ROWS (at least `batch`)."""
+        starts = self._prepare()[0]
+        a = self._position[id(batch)]
+        e = a + 1
+        while e < len(self.members) and starts[e + 1] - starts[a] <= self.WINDOW_ROWS:
+            e += 1
+        return a, e
+
+    def evaluate(self, values: gtsam.Values, batch: ImageObservations, jacobians: bool = True) -> None:
+        """Evaluate at `values` the window of `batch` (window) and store each member's rows;
+        with `jacobians` False only the residuals (ImageObservations.residuals)."""
+        starts, ccd, C, _, rows = self._prepare()
+        a, e = self.window(batch)
+        members = self.members[a:e]
+        o0, o1 = int(starts[a]), int(starts[e])
         t, tau = [], []
-        for b in self.members:
+        for b in members:
             trajectory = getattr(b.model.platform, "trajectory")
             assert isinstance(trajectory, ArcOATrajectory)          # ArcImages.key
             view = trajectory.view
-            tau.append(b.model.tau(b.L))
-            t.append(view.propagator.check_times(tau[-1], view.t_start, view.t_end, view.offset, "tau"))
-        return np.concatenate(t), np.concatenate(tau), starts, ccd, C, rows
-
-    def evaluate(self, values: gtsam.Values, jacobians: bool = True) -> None:
-        """Evaluate every member at `values` (once per Values object) and store its rows; with
-        `jacobians` False only the residuals (ImageObservations.residuals)."""
-        if jacobians and values is self._values:
-            return
-        t, tau, starts, ccd, C, rows = self._prepare()
+            tau.append(b.model.tau(b.L))                            # checked against the image's span: the
+            t.append(view.propagator.check_times(tau[-1], view.t_start, view.t_end, view.offset, "tau"))  # own evaluation's error
         read: dict[Any, np.ndarray] = {}
-        states = [b.state(values, read) for b in self.members]
+        states = [b.state(values, read) for b in members]
         first = self.members[0]
         need = dict(first.need if jacobians else first.no_columns)
         if all(k is None for _, k in first.family_blocks.get(CCD, [])):     # no CCD block is a variable:
             need[CCD] = np.zeros(0, dtype=int)                               # its Jacobian is not kept
-        r, J_X, J = compiled_model.arc_residuals(first.model, states, t, tau, starts, ccd, C,
-                                                 self.table.at(values)[rows], need)
+        r, J_X, J = compiled_model.arc_residuals(first.model, states, np.concatenate(t), np.concatenate(tau),
+                                                 starts[a:e + 1] - o0, ccd[o0:o1], C[o0:o1],
+                                                 self.table.at(values)[rows[o0:o1]], need)
         end = 0
-        for b in self.members:
+        for b in members:
             rows_b = slice(end, end + b.C.size)
             end = rows_b.stop
             if jacobians:
                 b.store(values, r[rows_b], {POINT: J_X[rows_b], **{role: Jr[rows_b] for role, Jr in J.items()}})
             else:
                 b.store_residuals(values, r[rows_b].copy())
-        if jacobians:
-            self._values = values
 
 
 def _uniform(a: np.ndarray) -> np.ndarray:
@@ -350,7 +364,7 @@ class ImageObservations:
         `need`); the family Jacobians come whole."""
         if values is not self._values:
             if self.group is not None and compiled_model.ENABLED:
-                self.group.evaluate(values)
+                self.group.evaluate(values, self)
             else:
                 r, J = self._model_residuals(values, self.need)
                 self.store(values, r, J)
@@ -365,7 +379,7 @@ class ImageObservations:
             return cast(np.ndarray, self._r)
         if values is not self._r_values:
             if self.group is not None and compiled_model.ENABLED:
-                self.group.evaluate(values, jacobians=False)
+                self.group.evaluate(values, self, jacobians=False)
             else:
                 r, _ = self._model_residuals(values, self.no_columns)
                 self.store_residuals(values, r)
@@ -388,8 +402,6 @@ class ImageObservations:
         if self._values is not None:
             self.store_residuals(self._values, cast(np.ndarray, self._r))
         self._values, self._r, self._J = None, None, None
-        if self.group is not None:
-            self.group.forget()
 
     def store(self, values: gtsam.Values, r: np.ndarray, J: Mapping[str, np.ndarray]) -> None:
         """Keep the residuals r (N, 2) and Jacobians {role: (N, 2, n)} (ImageModel.residuals)

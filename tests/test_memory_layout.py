@@ -123,3 +123,33 @@ def test_parameter_names_are_the_dict_they_replaced(by_id):
     assert dict(names) == ref and list(names) == list(ref) and len(names) == 4
     with pytest.raises(KeyError):
         names[gtsam.symbol("P", 5)]
+
+
+def test_group_windows_give_the_whole_group_evaluation(strip_assembly, monkeypatch):
+    """ArcImages evaluates a batch with the members after it up to WINDOW_ROWS observations
+    (at least the batch): windows of any size give each batch the residuals and Jacobians of
+    one pass over the whole group, and a window never exceeds its bound unless it is one batch."""
+    batches = [b for _, b, _ in strip_assembly.batches]
+    old = compiled_model.ENABLED
+    try:
+        compiled_model.ENABLED = True
+        whole = []
+        for b in batches:
+            r, (img, _, Jp, _) = b.evaluate(gtsam.Values(strip_assembly.values))
+            whole.append((r.copy(), [J.copy() for J in img + [Jp]]))
+            b.release_jacobians()
+        sizes = [b.C.size for b in batches]
+        for rows in (1, min(sizes) + 1, max(sizes) * 2):
+            monkeypatch.setattr(type(batches[0].group), "WINDOW_ROWS", rows)
+            values = gtsam.Values(strip_assembly.values)
+            for b, (r0, J0) in zip(batches, whole):
+                a, e = b.group.window(b)
+                n = sum(m.C.size for m in b.group.members[a:e])
+                assert b.group.members[a] is b and (n <= rows or e == a + 1)
+                r, (img, _, Jp, _) = b.evaluate(values)
+                np.testing.assert_array_equal(r, r0)
+                for x, y in zip(img + [Jp], J0):
+                    np.testing.assert_array_equal(x, y)
+                np.testing.assert_array_equal(b.residuals(gtsam.Values(values)), r0)
+    finally:
+        compiled_model.ENABLED = old
