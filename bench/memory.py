@@ -11,10 +11,13 @@ graph (the rest of assemble), the solve step as scale.py calls it (its first lin
 the rank check, the LM iterations with their linearisations, the final one), the non-point
 covariance blocks and the point covariances. A thread samples the resident set
 (/proc/self/statm) every --interval seconds and keeps the largest per phase (the phase then
-running, innermost); the peak over the process is getrusage's ru_maxrss.
+running, innermost); the peak over the process is getrusage's ru_maxrss. At the end, what
+the run still holds (the job, the batches, the point table, the assembled problem, the
+structured system, the solve step's maps) by holder and attribute, each object counted once
+(deep_size), in bytes per observation.
 
---trace runs the whole run under tracemalloc (several times slower; numpy reports its
-arrays to it): at the end of each phase the traced heap's total and its biggest allocation
+--trace runs the whole run under tracemalloc (tens of times slower: strip sizes; numpy
+reports its arrays to it): at the end of each phase the traced heap's total and its biggest allocation
 sites (file:line of the allocation still held, summed) are printed, so that what a phase
 leaves behind is named. Heap and resident set differ by the allocator's free lists and the
 non-Python memory (GTSAM's Values, the compiled kernels).
@@ -124,7 +127,7 @@ def deep_size(obj, seen, depth=6):
             base = base.base
         if base is not obj:
             return deep_size(base, seen, depth)
-        return obj.nbytes + (sys.getsizeof(obj) - obj.nbytes if obj.flags.owndata else sys.getsizeof(obj))
+        return sys.getsizeof(obj) if obj.flags.owndata else obj.nbytes + sys.getsizeof(obj)
     size = sys.getsizeof(obj)
     if isinstance(obj, dict):
         return size + sum(deep_size(k, seen, depth - 1) + deep_size(v, seen, depth - 1) for k, v in obj.items())
@@ -211,7 +214,8 @@ def run(name, scale, prof):
     system.covariance_blocks()
     with prof.phase("point_covariance"):
         system.point_covariances(list(asm.point_keys.values()), asm.nonpoint_keys)
-    return n_obs, holders(job, asm, sv)
+    peak = peak_bytes()                   # the run's, before the count of what it holds (which allocates)
+    return n_obs, peak, holders(job, asm, sv)
 
 
 def report(rows, n_obs, top, held):
@@ -248,15 +252,15 @@ def main(argv=None):
         ap.error(f"--scale must be in (0, 1], got {a.scale:g}")
     prof = Profile(a.interval, a.trace, a.top)
     t = time.perf_counter()
-    n_obs, held = run(a.run, a.scale, prof)
+    n_obs, peak, held = run(a.run, a.scale, prof)
     prof.stop()
     rows = list(prof.rows.values())
     report(rows, n_obs, a.top, held)
-    print(f"\npeak RSS {peak_bytes() / 2**20:.0f} MB ({peak_bytes() / n_obs:.0f} B/obs), "
+    print(f"\npeak RSS {peak / 2**20:.0f} MB ({peak / n_obs:.0f} B/obs) before the count of what the run holds, "
           f"{time.perf_counter() - t:.0f} s wall")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump(dict(run=a.run, scale=a.scale, n_obs=n_obs, peak=peak_bytes(), rows=rows, held=held), f, indent=1)
+            json.dump(dict(run=a.run, scale=a.scale, n_obs=n_obs, peak=peak, rows=rows, held=held), f, indent=1)
     return 0
 
 

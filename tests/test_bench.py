@@ -23,11 +23,12 @@ SMOKE = {
     "cli_startup.py": (["--repeat", "1"], "pbcal locate"),
     "evaluate.py": (["--only", "strip-10", "--n-points", "300", "--repeat", "1"], "point read"),
     "jobs.py": (["--repeat", "1", "--scenarios", "prism"], "prism"),
+    "memory.py": (["--run", "strip-10"], "ImageObservations.point_keys"),
     "single_image.py": (["--quick"], "run_experiments(seeds=[0])"),
 }
 
 
-HEAVY = {"jobs.py", "single_image.py"}          # seconds each: the slow tier
+HEAVY = {"jobs.py", "memory.py", "single_image.py"}          # seconds each: the slow tier
 
 
 @pytest.mark.parametrize("bench", [pytest.param(b, marks=pytest.mark.slow) if b in HEAVY else b for b in sorted(SMOKE)])
