@@ -16,8 +16,9 @@ reused), and re-evaluates on the first callback that brings another one. Values 
 therefore not be mutated in place between evaluations (pbcal's optimizer never does).
 The ground points are read the same way, once per Values for all batches (PointTable).
 The batches of one camera on one orbit arc that share a PointTable form one ArcImages group
-when the compiled model covers them (factors.compiled_model): the first callback at a new
-Values evaluates the whole group in one kernel call and every member keeps its rows.
+when the compiled model covers them (factors.compiled_model): the first callback of a batch
+at a new Values evaluates it and the members after it, up to ArcImages.WINDOW_ROWS
+observations, in one kernel call, and every member of that window keeps its rows.
 """
 
 from __future__ import annotations
@@ -54,18 +55,31 @@ class PointTable:
 
     def __init__(self, keys: Iterable[int]) -> None:
         self.keys = [int(k) for k in keys]
-        self.row = {k: i for i, k in enumerate(self.keys)}
+        # the keys sorted and the row of each (rows() and at() look keys up by binary search:
+        # three arrays, 24 B per point, where a dict of rows was ~65 B, ~12 B per observation)
+        key_array = np.array(self.keys, dtype=np.uint64)
+        self._order = np.argsort(key_array, kind="stable")
+        self._sorted = key_array[self._order]
         self._values: gtsam.Values | None = None
         self._P = np.zeros((0, 3))
         self.arc_images: dict[tuple[Any, ...], ArcImages] = {}     # the batches evaluated together
         # rows of the keys among the Point3 of a Values in key order (sorted keys); the keys of
         # the Values for which that was checked and whether it held (at)
-        self._rank = np.argsort(np.argsort(np.array(self.keys, dtype=np.uint64)))
+        self._rank = np.argsort(self._order)
         self._bulk: tuple[np.ndarray, bool] | None = None
 
+    def _held(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(position in the sorted keys, held by the table) of each of `keys` (uint64)."""
+        i = np.minimum(np.searchsorted(self._sorted, keys), max(self._sorted.size - 1, 0))
+        return i, (self._sorted[i] == keys) if self._sorted.size else np.zeros(keys.shape, dtype=bool)
+
     def rows(self, keys: Iterable[int]) -> np.ndarray:
-        """Rows of `keys` in the table."""
-        return np.array([self.row[int(k)] for k in keys], dtype=int)
+        """Rows of `keys` in the table; KeyError for a key it does not hold."""
+        k = np.array([int(x) for x in keys], dtype=np.uint64)
+        i, held = self._held(k)
+        if not np.all(held):
+            raise KeyError(int(k[np.flatnonzero(~held)[0]]))
+        return self._order[i].astype(int)
 
     def at(self, values: gtsam.Values) -> np.ndarray:
         """(n, 3) points of `keys` at `values` (cached per Values object).
@@ -84,8 +98,8 @@ class PointTable:
                 self._P = np.array([values.atPoint3(k) for k in self.keys]).reshape(-1, 3)
                 if self._bulk is None or not np.array_equal(keys, self._bulk[0]):
                     bulk = gtsam.utilities.extractPoint3(values)
-                    self._bulk = keys, bool(not any(_holds_3_vector(values, int(k)) for k in keys
-                                                    if int(k) not in self.row)
+                    others = keys[~self._held(keys)[1]]
+                    self._bulk = keys, bool(not any(_holds_3_vector(values, k) for k in others.tolist())
                                             and np.array_equal(bulk[self._rank], self._P))
             self._values = values
         return self._P
@@ -102,16 +116,30 @@ def _holds_3_vector(values: gtsam.Values, key: int) -> bool:
 
 class ArcImages:
     """The batches of one camera on one orbit arc (one propagator, one trajectory block)
-    with the same differentiated columns, evaluated together in one compiled pass per Values
+    with the same differentiated columns, evaluated together in compiled passes
     (factors.compiled_model.arc_residuals): the batches read from the same PointTable, each
-    block vector is read from the Values once, and each batch keeps its rows of the result
-    (views, no copy). What a batch gets is what its own evaluation would give."""
+    block vector is read from the Values once per pass, and each batch keeps its rows of the
+    result (views, no copy). What a batch gets is what its own evaluation would give (every
+    observation is computed on its own).
+
+    A pass covers the batch asked for and the members after it, up to WINDOW_ROWS
+    observations (at least that batch): the fixed cost of a kernel call is paid per window
+    (a few per arc and camera), and the evaluation held at once is bounded (~330 B per
+    observation of residuals and Jacobians until each batch's rows are taken: a whole arc's
+    was ~80 MB per camera on a long strip).
+
+    Memory: the members' observations (CCD, column, line, point-table rows) are held once,
+    concatenated for the kernel, each member's arrays its views of them
+    (ImageObservations.share_rows); the arc and line times are derived from the lines at
+    every pass rather than kept (16 B per observation for an O(N) numpy pass)."""
+
+    WINDOW_ROWS = 1 << 16
 
     def __init__(self, table: PointTable) -> None:
         self.table = table
         self.members: list[ImageObservations] = []
-        self._values: gtsam.Values | None = None
-        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._position: dict[int, int] = {}       # id(member) -> its index in members
+        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @staticmethod
     def key(batch: ImageObservations) -> tuple[Any, ...] | None:
@@ -127,56 +155,71 @@ class ArcImages:
         families = tuple((f, tuple(k is None for _, k in fam)) for f, fam in batch.family_blocks.items())
         return (id(model.camera), id(trajectory.view.propagator), id(block), key, need, families)
 
-    def forget(self) -> None:
-        """The members' evaluation is no longer held (a member released its Jacobians)."""
-        self._values = None
-
     def add(self, batch: ImageObservations) -> None:
+        self._position[id(batch)] = len(self.members)
         self.members.append(batch)
-        self._values, self._rows = None, None
+        self._rows = None
 
-    def _prepare(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The members' observations concatenated: arc times t (each checked against its
-        image's span: ModelDomainError as the image's own evaluation), line times tau, image
-        starts, CCD, column and point-table rows."""
+    def _prepare(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The members' observations concatenated: image starts, CCD, column, line and
+        point-table rows, made once (the members' arrays then become its views)."""
         if self._rows is None:
-            t, tau = [], []
-            for b in self.members:
-                trajectory = getattr(b.model.platform, "trajectory")
-                assert isinstance(trajectory, ArcOATrajectory)          # ArcImages.key
-                view = trajectory.view
-                tau.append(b.model.tau(b.L))
-                t.append(view.propagator.check_times(tau[-1], view.t_start, view.t_end, view.offset, "tau"))
             starts = np.cumsum([0] + [b.C.size for b in self.members])
-            self._rows = (np.concatenate(t), np.concatenate(tau), starts, np.concatenate([b.ccd for b in self.members]),
-                          np.concatenate([b.C for b in self.members]),
-                          np.concatenate([b.table_rows for b in self.members]))
+            ccd, C, L, rows = (np.concatenate([getattr(b, name) for b in self.members])
+                               for name in ("ccd", "C", "L", "table_rows"))
+            for b, a, e in zip(self.members, starts[:-1].tolist(), starts[1:].tolist()):
+                b.share_rows(ccd[a:e], C[a:e], L[a:e], rows[a:e])
+            self._rows = (starts, ccd, C, L, rows)
         return self._rows
 
-    def evaluate(self, values: gtsam.Values, jacobians: bool = True) -> None:
-        """Evaluate every member at `values` (once per Values object) and store its rows; with
-        `jacobians` False only the residuals (ImageObservations.residuals)."""
-        if jacobians and values is self._values:
-            return
-        t, tau, starts, ccd, C, rows = self._prepare()
+    def window(self, batch: ImageObservations) -> tuple[int, int]:
+        """(a, e): the members a..e-1 of the pass that evaluates `batch`: it and the members
+        after it while their observations fit in WINDOW_ROWS (at least `batch`)."""
+        starts = self._prepare()[0]
+        a = self._position[id(batch)]
+        e = a + 1
+        while e < len(self.members) and starts[e + 1] - starts[a] <= self.WINDOW_ROWS:
+            e += 1
+        return a, e
+
+    def evaluate(self, values: gtsam.Values, batch: ImageObservations, jacobians: bool = True) -> None:
+        """Evaluate at `values` the window of `batch` (window) and store each member's rows;
+        with `jacobians` False only the residuals (ImageObservations.residuals)."""
+        starts, ccd, C, _, rows = self._prepare()
+        a, e = self.window(batch)
+        members = self.members[a:e]
+        o0, o1 = int(starts[a]), int(starts[e])
+        t, tau = [], []
+        for b in members:
+            trajectory = getattr(b.model.platform, "trajectory")
+            assert isinstance(trajectory, ArcOATrajectory)          # ArcImages.key
+            view = trajectory.view
+            tau.append(b.model.tau(b.L))                            # checked against the image's span: the
+            t.append(view.propagator.check_times(tau[-1], view.t_start, view.t_end, view.offset, "tau"))  # own evaluation's error
         read: dict[Any, np.ndarray] = {}
-        states = [b.state(values, read) for b in self.members]
+        states = [b.state(values, read) for b in members]
         first = self.members[0]
         need = dict(first.need if jacobians else first.no_columns)
         if all(k is None for _, k in first.family_blocks.get(CCD, [])):     # no CCD block is a variable:
             need[CCD] = np.zeros(0, dtype=int)                               # its Jacobian is not kept
-        r, J_X, J = compiled_model.arc_residuals(first.model, states, t, tau, starts, ccd, C,
-                                                 self.table.at(values)[rows], need)
+        r, J_X, J = compiled_model.arc_residuals(first.model, states, np.concatenate(t), np.concatenate(tau),
+                                                 starts[a:e + 1] - o0, ccd[o0:o1], C[o0:o1],
+                                                 self.table.at(values)[rows[o0:o1]], need)
         end = 0
-        for b in self.members:
+        for b in members:
             rows_b = slice(end, end + b.C.size)
             end = rows_b.stop
             if jacobians:
                 b.store(values, r[rows_b], {POINT: J_X[rows_b], **{role: Jr[rows_b] for role, Jr in J.items()}})
             else:
                 b.store_residuals(values, r[rows_b].copy())
-        if jacobians:
-            self._values = values
+
+
+def _uniform(a: np.ndarray) -> np.ndarray:
+    """`a` (N,), or when all its entries are equal a read-only broadcast of the first (the
+    same values without a per-observation copy: the band, its pixel size and the sigma of
+    a single-band image measured at one sigma, 26 B per observation)."""
+    return np.broadcast_to(a[0], a.shape) if a.size and np.all(a == a[0]) else a
 
 
 class ImageObservations:
@@ -212,9 +255,9 @@ class ImageObservations:
         self.C = np.asarray(C, dtype=float)
         self.L = np.asarray(L, dtype=float)
         self.point_keys = [int(k) for k in point_keys]
-        self.sigma = np.broadcast_to(np.asarray(sigma, dtype=float), self.C.shape).copy()
+        self.sigma = _uniform(np.broadcast_to(np.asarray(sigma, dtype=float), self.C.shape).copy())
         sizes = np.array([model.band_model(b).camera.pixel_size for b in range(len(model.camera.bands) + 1)])
-        self.pixel_size = sizes[self.band]          # (N,) pixel size of each observation's band [m]
+        self.pixel_size = _uniform(sizes[self.band])     # (N,) pixel size of each observation's band [m]
         n = self.C.shape[0]
         if not (self.ccd.shape == self.L.shape == (n,) and len(self.point_keys) == n):
             raise ValueError("observation arrays (ccd, C, L, point keys) must have equal lengths")
@@ -230,7 +273,8 @@ class ImageObservations:
             raise ValueError("observations in further bands need the camera's band-alignment blocks")
         # a CCD block belongs to the reference band: observations of other bands do not read it
         # and the reference band's own alignment is the identity (its datum)
-        self.reads: dict[str, np.ndarray] = {CCD: self.band == 0, BAND: self.band > 0}
+        self.reads: dict[str, np.ndarray] = {CCD: _uniform(self.band == 0), BAND: _uniform(self.band > 0)}
+        self.band = self.selector[BAND] = _uniform(self.band)
         self.knot_keys: np.ndarray | None = None     # (N, 4) keys of the support knots of each observation
         if self.knot_blocks:
             spline = model.platform.series
@@ -239,8 +283,7 @@ class ImageObservations:
             first = spline.support(time_of(model.camera, self.band, self.L))[0]
             self.knot_index: np.ndarray = self.knot_blocks[0][0].variable_index       # the estimated axes
             self.knot_keys = np.array([int(k) for _, k in self.knot_blocks], dtype=np.uint64)[first[:, None] + np.arange(4)]
-        self.unique_keys, self.point_index = np.unique(self.point_keys, return_inverse=True)
-        self.table: PointTable = points if points is not None else PointTable(self.unique_keys)
+        self.table: PointTable = points if points is not None else PointTable(np.unique(self.point_keys))
         self.table_rows: np.ndarray = self.table.rows(self.point_keys)
         self.variable_roles: list[str] = [role for role, (_, key) in self.blocks.items() if key is not None]
         self.need: dict[str, np.ndarray] = {role: (block.variable_index if key is not None else np.zeros(0, dtype=int))
@@ -260,6 +303,13 @@ class ImageObservations:
         if group_key is not None:
             self.group = self.table.arc_images.setdefault(group_key, ArcImages(self.table))
             self.group.add(self)
+
+    def share_rows(self, ccd: np.ndarray, C: np.ndarray, L: np.ndarray, table_rows: np.ndarray) -> None:
+        """Hold the observations' CCD, column, line and point-table rows as the given arrays,
+        equal to its own (ArcImages._prepare: views of the group's concatenation, which then
+        holds them once)."""
+        self.ccd, self.C, self.L, self.table_rows = ccd, C, L, table_rows
+        self.selector[CCD] = ccd
 
     def state(self, values: gtsam.Values, read: dict[Any, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """Full block vectors {role: vector; CCD: (n_ccd, 7); BAND: (n_bands, 4)} from
@@ -314,7 +364,7 @@ class ImageObservations:
         `need`); the family Jacobians come whole."""
         if values is not self._values:
             if self.group is not None and compiled_model.ENABLED:
-                self.group.evaluate(values)
+                self.group.evaluate(values, self)
             else:
                 r, J = self._model_residuals(values, self.need)
                 self.store(values, r, J)
@@ -329,7 +379,7 @@ class ImageObservations:
             return cast(np.ndarray, self._r)
         if values is not self._r_values:
             if self.group is not None and compiled_model.ENABLED:
-                self.group.evaluate(values, jacobians=False)
+                self.group.evaluate(values, self, jacobians=False)
             else:
                 r, _ = self._model_residuals(values, self.no_columns)
                 self.store_residuals(values, r)
@@ -352,8 +402,6 @@ class ImageObservations:
         if self._values is not None:
             self.store_residuals(self._values, cast(np.ndarray, self._r))
         self._values, self._r, self._J = None, None, None
-        if self.group is not None:
-            self.group.forget()
 
     def store(self, values: gtsam.Values, r: np.ndarray, J: Mapping[str, np.ndarray]) -> None:
         """Keep the residuals r (N, 2) and Jacobians {role: (N, 2, n)} (ImageModel.residuals)

@@ -50,9 +50,9 @@ from ..adjustment.problem import Adjustment
 from ..adjustment.variables import Solution
 from ..adjustment.covariance import joint_covariance, point_covariances
 from ..adjustment.estimability import SingularDesignError, check_rank
-from ..adjustment.keys import ParameterNames
 from ..adjustment.ground import ImageMeasurements, project_points
 from ..adjustment.optimizer import GraphSystem, key_dimensions
+from ..adjustment.solve import ParameterNames
 from ..adjustment.statistics import correlation
 from ..adjustment.units import cameras_of, display_unit, sigma_text
 from pbcal.scenarios.atomic import atomic_write_text
@@ -104,8 +104,7 @@ def analyze(adj: Adjustment, correlation_threshold: float | None = None) -> dict
     var = asm.variables
     linear = asm.graph.linearize(asm.values)
     dims = key_dimensions(asm.values)
-    names_by_key = ParameterNames({k: var.names(k) for k in asm.nonpoint_keys},
-                                  {k: p for p, k in asm.point_keys.items()})
+    names_by_key = ParameterNames({k: var.names(k) for k in asm.nonpoint_keys}, asm.point_keys)
     n_obs = asm.n_rows // 2
     doc: dict[str, Any] = {"observations": n_obs, "prior_rows": asm.n_prior,
            "unknowns": int(sum(dims.values())), "redundancy": int(asm.n_rows + asm.n_prior - sum(dims.values())),
