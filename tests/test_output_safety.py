@@ -42,6 +42,16 @@ def job(simulated_job, tmp_path, monkeypatch):
     return x
 
 
+@pytest.fixture
+def solved(simulated_job, tmp_path, monkeypatch):
+    """X as `job` after `pbcal run job.toml -q`: X/result, copied from the session's solved
+    prism job (the same folder; a PRISM orientation records no history), so that the tests
+    whose subject is what follows a first run do not each solve and render it again."""
+    x = simulated_job.copy("prism", tmp_path / "X", solved=True)
+    monkeypatch.chdir(x)
+    return x
+
+
 def refused(code, err, path, reason):
     assert code == 2, err
     assert err.startswith(f"pbcal: error: {path}: ") and reason in err and err.count("\n") == 1, err
@@ -73,9 +83,9 @@ def test_run_output_input_csv_with_force_is_refused(job, capsys):
     assert (job / "ground.csv").is_file() and snapshot(job) == before
 
 
-def test_user_file_inside_result_folder_survives_force(job, capsys):
+def test_user_file_inside_result_folder_survives_force(solved, capsys):
     """An extra user file inside an existing result/ was deleted."""
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    job = solved
     (job / "result" / "my_notes.txt").write_text("keep me")
     before = snapshot(job)
     code, err = pbcal(capsys, "run", "job.toml", "--force", "-q")
@@ -95,8 +105,8 @@ def test_simulate_force_keeps_unrelated_file(tmp_path, capsys):
 
 # ---------------------------------------------------------------------------- what --force may replace
 
-def test_force_replaces_a_pbcal_result_folder(job, capsys):
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+def test_force_replaces_a_pbcal_result_folder(solved, capsys):
+    job = solved
     first = json.loads((job / "result" / MANIFEST).read_text())
     assert first["kind"] == "run" and first["written_by"].startswith("pbcal ") and first["written_by"].endswith(" run")
     assert set(first["files"]) == {"results.json", "residuals.csv", "checkpoints.csv", "checkpoints_multi_image.csv",
@@ -114,8 +124,8 @@ def test_force_replaces_a_pbcal_result_folder(job, capsys):
                                                      "truth.json"]
 
 
-def test_simulate_force_replaces_its_job_folder_but_not_the_results_in_it(job, capsys):
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+def test_simulate_force_replaces_its_job_folder_but_not_the_results_in_it(solved, capsys):
+    job = solved
     os.chdir(job.parent)
     before = snapshot(job)
     for force in ([], ["--force"]):
@@ -140,9 +150,9 @@ def test_force_replaces_only_a_folder_of_the_same_kind(job, tmp_path, capsys):
     assert snapshot(job) == before and (tmp_path / "Y" / "job.toml").exists()
 
 
-def test_folder_without_manifest_is_refused(job, capsys):
+def test_folder_without_manifest_is_refused(solved, capsys):
     """A result folder written by hand (or by an older pbcal) has no manifest."""
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    job = solved
     (job / "result" / MANIFEST).unlink()
     before = snapshot(job)
     code, err = pbcal(capsys, "run", "job.toml", "--force", "-q")
@@ -150,8 +160,8 @@ def test_folder_without_manifest_is_refused(job, capsys):
     assert snapshot(job) == before
 
 
-def test_damaged_manifest_is_refused(job, capsys):
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+def test_damaged_manifest_is_refused(solved, capsys):
+    job = solved
     (job / "result" / MANIFEST).write_text("{not json")
     code, err = pbcal(capsys, "run", "job.toml", "--force", "-q")
     refused(code, err, job / "result", f"no valid {MANIFEST}")
@@ -205,17 +215,17 @@ def test_root_folder_is_refused(job, capsys):
     refused(code, err, "/", "is the root folder")
 
 
-def test_symlink_output_is_refused(job, tmp_path, capsys):
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+def test_symlink_output_is_refused(solved, tmp_path, capsys):
+    job = solved
     (job / "link").symlink_to(job / "result")
     code, err = pbcal(capsys, "run", "job.toml", "-o", "link", "--force", "-q")
     refused(code, err, job / "link", "is a symbolic link")
     assert (job / "link").is_symlink() and verify_manifest(job / "result") == []
 
 
-def test_file_put_in_during_the_work_stops_the_replacement(job, capsys):
+def test_file_put_in_during_the_work_stops_the_replacement(solved, capsys):
     """The rules are checked again just before the swap."""
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    job = solved
     before = snapshot(job / "result")
     with pytest.raises(OutputRefused, match="did not write"):
         with atomic_folder(job / "result", "run", overwrite=True) as tmp:
@@ -225,10 +235,10 @@ def test_file_put_in_during_the_work_stops_the_replacement(job, capsys):
     assert [p.name for p in job.iterdir() if ".tmp-" in p.name or p.name.endswith(".lock")] == []
 
 
-def test_replacement_without_atomic_exchange(job, monkeypatch, capsys):
+def test_replacement_without_atomic_exchange(solved, monkeypatch, capsys):
     """Systems without renameat2 move the old folder aside first; nothing is left over."""
+    job = solved
     monkeypatch.setattr(outputs, "_exchange", lambda a, b: False)
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
     assert pbcal(capsys, "run", "job.toml", "--force", "-q") == (0, "")
     assert verify_manifest(job / "result") == []
     assert sorted(p.name for p in job.iterdir() if p.name.startswith(".")) == [MANIFEST]
@@ -244,8 +254,8 @@ def test_failed_solve_leaves_nothing(job, capsys):
                                                      "truth.json", "weak.toml"]
 
 
-def test_report_keeps_the_manifest_valid(job, capsys):
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+def test_report_keeps_the_manifest_valid(solved, capsys):
+    job = solved
     (job / "result" / "report.md").unlink()
     assert pbcal(capsys, "report", "result", "-q") == (0, "")
     assert verify_manifest(job / "result") == []
@@ -345,9 +355,9 @@ def test_foreign_lock_file_is_not_touched(job, capsys):
     assert (job / ".result.lock").read_text() == "my notes, oddly named" and not (job / "result").exists()
 
 
-def test_folder_moved_aside_by_a_killed_run_is_restored(job, capsys):
+def test_folder_moved_aside_by_a_killed_run_is_restored(solved, capsys):
     """Killed between moving the old folder aside and renaming the new one in place."""
-    assert pbcal(capsys, "run", "job.toml", "-q")[0] == 0
+    job = solved
     before = snapshot(job / "result")
     old = leftover(job / ".result.old-ab12cd34")
     (job / "result").rename(old / "previous")
