@@ -326,18 +326,17 @@ def test_export_writes_both_files_or_neither(pleiades, tmp_path, capsys, monkeyp
     assert rc == 0 and sorted(os.listdir(tmp_path)) == ["P.RPB", "P.XML"], err
 
 
-def test_locate_reads_its_own_exported_dimap_rpc(simulated_job, tmp_path):
+def test_locate_reads_its_own_exported_dimap_rpc(simulated_job, tmp_path, capsys):
     """pbcal locate on the DIMAP XML that pbcal export wrote (an RPC without a sensor model):
     1-based pixels, the same ground as the RPB and the solved model to a centimetre."""
     d = simulated_job.copy("pleiades", tmp_path / "pl", solved=True)
-    exe = [sys.executable, "-m", "pbcal"]
-    export = ["export", str(d / "result"), "--image", "product", "--rpc", str(tmp_path / "P"), "-q"]
-    assert subprocess.run(exe + export, capture_output=True).returncode == 0
+    rc, _, err = _run(["export", d / "result", "--image", "product", "--rpc", tmp_path / "P", "-q"], capsys)
+    assert rc == 0, err
 
     def lonlat(*argv):
-        r = subprocess.run(exe + ["locate", "--json", *map(str, argv)], capture_output=True, text=True)
-        assert r.returncode == 0, r.stderr
-        doc = json.loads(r.stdout)
+        rc, out, err = _run(["locate", "--json", *argv], capsys)
+        assert rc == 0, err
+        doc = json.loads(out)
         return np.array([doc["lon_deg"], doc["lat_deg"]])
     xml, solved = lonlat(tmp_path / "P.XML", 1000, 2000, 500), lonlat(d / "result", "--image", "product", 1000, 2000, 500)
     rpb = lonlat(tmp_path / "P.RPB", 999, 1999, 500)                  # RPB: 0-based
