@@ -27,10 +27,11 @@ def refused(code, err, text):
 # ---------------------------------------------------------------------------- 1. history --plot
 
 @pytest.fixture(scope="module")
-def history(tmp_path_factory):
-    """A calibration job `cal/` with two runs of prism-nadir in `h.sqlite`."""
+def history(simulated_job, tmp_path_factory):
+    """A calibration job `cal/` (the session's `pbcal simulate prism-calibration`) with two
+    runs of prism-nadir in `h.sqlite`."""
     base = tmp_path_factory.mktemp("history")
-    assert main(["simulate", "prism-calibration", "-o", str(base / "cal"), "-q"]) == 0
+    simulated_job.copy("prism-calibration", base / "cal")
     for out in ("r1", "r2"):
         assert main(["run", str(base / "cal" / "job.toml"), "--history", str(base / "h.sqlite"), "-o",
                      str(base / out), "-q"]) == 0

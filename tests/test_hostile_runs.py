@@ -27,10 +27,11 @@ def run(argv, capsys):
 
 
 @pytest.fixture(scope="module")
-def calibration(tmp_path_factory):
-    """A simulated calibration job, run once and recorded in history h1.sqlite."""
+def calibration(simulated_job, tmp_path_factory):
+    """A simulated calibration job (the session's `pbcal simulate prism-calibration`), run
+    once and recorded in history h1.sqlite."""
     base = tmp_path_factory.mktemp("hostile")
-    assert main(["simulate", "prism-calibration", "-o", str(base / "cal"), "-q"]) == 0
+    simulated_job.copy("prism-calibration", base / "cal")
     assert main(["run", str(base / "cal" / "job.toml"), "--history", str(base / "h1.sqlite"), "-q"]) == 0
     return base
 
