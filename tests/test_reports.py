@@ -41,15 +41,16 @@ class Camera:
 
 @pytest.fixture(scope="module")
 def jobs(simulated_job, tmp_path_factory):
-    """{kind: result folder} of a simulated calibration job and a K1 orientation job."""
+    """{kind: result folder} of a simulated calibration job run into history.sqlite and a K1
+    orientation job (the session's solved copy: an orientation records no history, so a run
+    of its own here would write the same folder but for its timings)."""
     base = tmp_path_factory.mktemp("reports")
-    out = {}
-    for kind in ("prism-calibration", "prism"):
-        simulated_job.copy(kind, base / kind)
-        assert main(["run", str(base / kind / "job.toml"), "-q", "--history", str(base / "history.sqlite")]) == 0
-        out[kind] = base / kind / "result"
-    out["history"] = base / "history.sqlite"
-    return out
+    simulated_job.copy("prism-calibration", base / "prism-calibration")
+    assert main(["run", str(base / "prism-calibration" / "job.toml"), "-q", "--history",
+                 str(base / "history.sqlite")]) == 0
+    simulated_job.copy("prism", base / "prism", solved=True)
+    return {"prism-calibration": base / "prism-calibration" / "result", "prism": base / "prism" / "result",
+            "history": base / "history.sqlite"}
 
 
 def doc_of(folder):
