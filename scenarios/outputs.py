@@ -32,7 +32,10 @@ holding ``pbcal PID`` (created by a hard link, never empty); any other file of t
 pbcal's and the target is refused. Holding the lock, the leftovers of killed runs of this
 target only (``.NAME.tmp-*``, ``.NAME.old-*`` carrying pbcal's marker) are removed and
 reported; a previous folder that a killed run had moved aside but not yet replaced is put
-back first. Nothing of another name in the parent folder is touched.
+back first. A run that fails or is interrupted (SIGINT, SIGTERM) does the same, silently,
+before it drops the lock: its own temporaries go even when the signal landed between the
+creation of a temporary folder and the code that guards it (the window a test signalling at
+the folder's first appearance hit). Nothing of another name in the parent folder is touched.
 Files are not fsync'ed: the guarantees hold for killed processes, not for power loss.
 """
 
@@ -331,6 +334,9 @@ class _Reservation:
 
     def release(self, failed):
         if self.fd is not None:
+            if failed:              # with the lock still held: this run's own temporaries, wherever the
+                # failure (or a signal) landed, even between creating a temporary and guarding it
+                clean_leftovers(self.parent, self.name, notice=lambda text: None)
             _drop_lock(self.lock_path, self.fd)
             self.fd = None
         if failed:

@@ -434,3 +434,22 @@ def test_a_file_that_cannot_be_written_is_named_not_its_temporary(tmp_path):
     with pytest.raises(OSError) as e:
         atomic_write_text(target, "x", create_folder=False)
     assert e.value.filename == str(target)
+
+
+@pytest.mark.parametrize("signal_exc", [KeyboardInterrupt, SystemExit])
+def test_interrupt_between_temporary_and_its_guard_leaves_nothing(tmp_path, monkeypatch, signal_exc):
+    """A signal that lands right after the temporary folder is made (before atomic_folder's
+    clean-up guards it: the window test_hostile_runs' signal at the folder's first appearance
+    hit, leaving a `.NAME.tmp-*`): the reservation's release removes it with the lock held;
+    an existing folder of the user is untouched."""
+    made = outputs._temporary_folder
+
+    def interrupted(parent, name, kind):
+        made(parent, name, kind)
+        raise signal_exc()
+    monkeypatch.setattr(outputs, "_temporary_folder", interrupted)
+    (tmp_path / "other.txt").write_text("user")
+    with pytest.raises(signal_exc):
+        with atomic_folder(tmp_path / "result", "run"):
+            pass
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other.txt"]
