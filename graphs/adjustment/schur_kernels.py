@@ -190,12 +190,13 @@ def point_cofactors(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndar
                     nbr_ptr: np.ndarray, nbr: np.ndarray, blk: np.ndarray, Sinv: np.ndarray, C: np.ndarray,
                     H: np.ndarray, with_h: bool) -> None:
     """C[p] = U_p^-1 + Y_p S^-1[c_p, c_p] Y_p' (every point p, c_p its union's columns; Sinv
-    holds S^-1 in the key-block layout); with `with_h` also, per observation o of p (H[o],
+    holds S^-1 in the key-block layout; C alone reads each key pair of the union once, by the
+    symmetry of S^-1); with `with_h` also, per observation o of p (H[o],
     2 x 2), the hat-matrix block A_o Sigma_o A_o' of its joint covariance Sigma_o of (point,
     own columns c_o): Sigma_pp = C_p, Sigma_pc = X_p[:, c_o] with X_p = -Y_p S^-1[c_p, c_p],
     Sigma_cc = S^-1[c_o, c_o]."""
     W, Y, keys, col0, slot = _workspace(ptr, seg_ptr, seg_key, kdim)
-    X = W.copy()
+    X, T = W.copy(), np.empty((3, 3))
     for p in range(ptr.size - 1):
         a, b = ptr[p], ptr[p + 1]
         u = _union(R, row0, grp, q, obs, a, b, seg_ptr, seg_key, seg_kcol, seg_len, seg_gcol, kdim, Uinv[p], W, Y,
@@ -203,11 +204,14 @@ def point_cofactors(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndar
         n = col0[u]
         X[:, :n] = 0.0
         for x in range(u):
-            for y in range(u):
+            for y in range(x if not with_h else 0, u):
                 base, sr, sc = _entry(nbr_ptr, nbr, blk, kdim, keys[x], keys[y])
+                # C alone: the pairs x <= y, X_y = -(sum_{x<y} Y_x S^-1_xy + Y_y S^-1_yy / 2), so
+                # that C = U^-1 - (Y X' + X Y') (half the products); with H the whole X = -Y S^-1
+                h = 0.5 if x == y and not with_h else 1.0
                 c0 = col0[y]
                 for r in range(kdim[keys[x]]):
-                    y0, y1, y2 = Y[0, col0[x] + r], Y[1, col0[x] + r], Y[2, col0[x] + r]
+                    y0, y1, y2 = h * Y[0, col0[x] + r], h * Y[1, col0[x] + r], h * Y[2, col0[x] + r]
                     rb = base + r * sr
                     for c in range(kdim[keys[y]]):
                         s = Sinv[rb + c * sc]
@@ -216,10 +220,13 @@ def point_cofactors(R: np.ndarray, row0: np.ndarray, grp: np.ndarray, q: np.ndar
                         X[2, c0 + c] -= y2 * s
         for i in range(3):
             for j in range(3):
-                t = Uinv[p, i, j]
+                t = 0.0
                 for c in range(n):
-                    t -= Y[i, c] * X[j, c]
-                C[p, i, j] = t
+                    t += Y[i, c] * X[j, c]
+                T[i, j] = t
+        for i in range(3):
+            for j in range(3):
+                C[p, i, j] = Uinv[p, i, j] - (T[i, j] if with_h else T[i, j] + T[j, i])
         if with_h:
             for k in range(a, b):
                 _hat(R, row0[obs[k]], grp[obs[k]], q, seg_ptr, seg_key, seg_kcol, seg_len, seg_gcol, kdim, nbr_ptr,
