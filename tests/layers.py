@@ -23,6 +23,7 @@ The layers, lowest first; a module may import its own layer and any layer below 
     graphs.jobs             job files: schema, inputs, images, load, write
     graphs.products         solved models of a result folder: locate, export
     graphs.experiments      the studies of the two papers and the simulated jobs
+    graphs.service          the service around `pbcal run`: submitted job archives
     graphs.cli              the command line
 """
 
@@ -38,7 +39,7 @@ PACKAGES = {"factors": "factors", "measure": "measure", "scenarios": "scenarios"
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("factors", "measure"), ("scenarios",), ("graphs.adjustment",), ("graphs.builders",), ("graphs.analysis",),
     ("graphs.output",), ("graphs.history",), ("graphs.jobs",), ("graphs.products",), ("graphs.experiments",),
-    ("graphs.cli", "graphs"))
+    ("graphs.service",), ("graphs.cli", "graphs"))
 # factors and measure share the lowest layer but must not import each other
 ISOLATED = {("factors", "measure"), ("measure", "factors")}
 

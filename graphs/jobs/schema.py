@@ -76,6 +76,14 @@ TABLES = {
     "parameter spec": {"mode", "value", "sigma"},
 }
 
+# The keys whose values name a file or folder (relative to the job file's folder, `~`
+# expanded): every file a job reads or writes besides the job file itself, in one place, so
+# that graphs.service.archive.check_job_paths can hold a submitted job to its own folder.
+# Table names as in TABLES.
+PATH_KEYS: dict[str, tuple[str, ...]] = {
+    "[[observations]]": ("file",), "[[ground_control]]": ("file",), "[[images]]": ("product", "rpc", "image"),
+    "[dem]": ("file", "geoid"), "[output]": ("folder",), "[history]": ("database",), "[priors]": ("database",)}
+
 
 class JobError(ValueError):
     """A defect in a job: the file, the key (or line) and what is wrong."""
