@@ -14,6 +14,7 @@ import pytest
 from pbcal.graphs.cli import main
 from pbcal.graphs.jobs.schema import PATH_KEYS, TABLES
 from pbcal.graphs.service import ArchiveRefused, Limits, check_job_paths, unpack_job
+from pbcal.graphs.service import archive as archive_module
 
 JOB = b'kind = "orientation"\n'
 
@@ -210,6 +211,14 @@ def test_a_declared_size_beyond_the_limit_is_refused_before_reading(into):
         tf.addfile(ti, io.BytesIO(data))
         b.write(t.tobuf(tarfile.GNU_FORMAT))
     assert "declares 5368709120 bytes" in refused(b.getvalue(), into, "huge.bin")
+
+
+def test_the_bytes_written_are_counted_whatever_the_header_declared(tmp_path):
+    """zipfile and tarfile stop a member at its declared size; the writer does not rely on
+    it: a stream that gives more than the limit is refused on the bytes it gives."""
+    folder = archive_module._Folder(tmp_path, Limits(member_bytes=1000), 0)
+    with pytest.raises(ArchiveRefused, match="^x.bin: unpacks to more than 1000 bytes, the limit per member$"):
+        folder.file("x.bin", ("x.bin",), 10, io.BytesIO(bytes(1001)))
 
 
 def test_an_existing_folder_is_not_replaced(into):

@@ -180,6 +180,8 @@ class _Folder:
                 out.write(chunk)
 
     def _check(self, name: str, written: int) -> None:
+        """The limits on the bytes written so far: the member's own count does not rely on the
+        readers stopping at its declared size (zipfile and tarfile do)."""
         lim = self.limits
         if written > lim.member_bytes:
             raise ArchiveRefused(name, f"unpacks to more than {lim.member_bytes} bytes, the limit per member")
