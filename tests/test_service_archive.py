@@ -59,6 +59,15 @@ def patched(data, old, new):
     return data.replace(old, new)
 
 
+def encrypted(data):
+    """`data`, a zip, with its last member flagged encrypted (general purpose bit 0, local and central header)."""
+    local, central = data.rindex(b"PK\x03\x04"), data.rindex(b"PK\x01\x02")
+    out = bytearray(data)
+    out[local + 6] |= 1
+    out[central + 8] |= 1
+    return bytes(out)
+
+
 def zeros_zip(n_mib, level=9):
     """job.toml and n_mib MiB of zeros, streamed into the zip a MiB at a time."""
     b = io.BytesIO()
@@ -107,6 +116,7 @@ HOSTILE = {
     "tar block device": (tar_of(entry("job.toml", data=JOB), entry("sda", tarfile.BLKTYPE)), "sda", "block device"),
     "tar FIFO": (tar_of(entry("job.toml", data=JOB), entry("pipe", tarfile.FIFOTYPE)), "pipe", "FIFO"),
     "zip FIFO": (zip_of(("job.toml", JOB), (info("pipe", stat.S_IFIFO | 0o644), b"")), "pipe", "FIFO"),
+    "zip encrypted": (encrypted(zip_of(("job.toml", JOB), ("secret.csv", b"x"))), "secret.csv", "encrypted"),
     "zip duplicate": (zip_of(("job.toml", JOB), ("obs.csv", b"a"), ("obs.csv", b"b")), "obs.csv", "duplicate"),
     "tar duplicate ./": (tar_of(entry("job.toml", data=JOB), entry("./job.toml", data=JOB)), "./job.toml",
                          "duplicate"),
