@@ -334,11 +334,15 @@ class _Reservation:
 
     def release(self, failed):
         if self.fd is not None:
-            if failed:              # with the lock still held: this run's own temporaries, wherever the
-                # failure (or a signal) landed, even between creating a temporary and guarding it
-                clean_leftovers(self.parent, self.name, notice=lambda text: None)
-            _drop_lock(self.lock_path, self.fd)
-            self.fd = None
+            try:
+                if failed:          # with the lock still held: this run's own temporaries, wherever the
+                    # failure (or a signal) landed, even between creating a temporary and guarding it;
+                    # best effort (the next run's acquire cleans what this cannot), the lock dropped anyway
+                    with contextlib.suppress(OSError):
+                        clean_leftovers(self.parent, self.name, notice=lambda text: None)
+            finally:
+                _drop_lock(self.lock_path, self.fd)
+                self.fd = None
         if failed:
             for p in self.created:             # parents made for this output, innermost first
                 with contextlib.suppress(OSError):
