@@ -108,3 +108,12 @@ class SimulatedJobs:
 @pytest.fixture(scope="session")
 def simulated_job(tmp_path_factory) -> SimulatedJobs:
     return SimulatedJobs(tmp_path_factory.mktemp("simulated"))
+
+
+@pytest.fixture(scope="session")
+def postgres_url():
+    """The URL of a database on a temporary PostgreSQL server of this test session (one per
+    xdist worker; tests/postgres.py), stopped when the session ends."""
+    from postgres import temporary_server
+    with temporary_server() as url:
+        yield url
