@@ -79,7 +79,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if db is not None:
         for note in db.notes:
             _say(args, f"history: {note}")
-        _say(args, f"recorded as run {rid} of {loaded.sensor} in {db.path}")
+        _say(args, f"recorded as run {rid} of {loaded.sensor} in {db.name}")
     if superseded:                                  # a warning: said even with -q
         print(f"pbcal: warning: history run(s) {', '.join(map(str, superseded))} recorded {loaded.output} as their "
               f"result folder, which now holds run {rid}'s files: their results are superseded (their estimates stay "
@@ -194,26 +194,26 @@ def cmd_history(args: argparse.Namespace) -> int:
         _say(args, f"wrote {args.plot}: {len(names)} parameter panel(s) of {args.sensor}, estimate ± 2 sigma "
                    f"(unscaled) over {len(runs)} run(s), in the report's display units")
     if args.json:
-        print(json.dumps({"sensor": args.sensor, "database": db.path, "pending": len(db.pending()),
+        print(json.dumps({"sensor": args.sensor, "database": db.name, "pending": len(db.pending()),
                           "runs": [{k: r[k] for k in ("id", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq",
                                                       "n_obs", "redundancy", "parameters", "values")} for r in runs],
                           "latest": new["id"], "against": old["id"] if old else None, "alpha": args.alpha,
                           "comparison": rows}, indent=1))
     else:
-        print(history_text(args.sensor, runs, rows, old, new, args.alpha, database=db.path,
+        print(history_text(args.sensor, runs, rows, old, new, args.alpha, database=db.name,
                            pending=db.pending()), end="")
     return 0
 
 
 def _list_sensors(args: argparse.Namespace, db: "History") -> int:
     """`pbcal history` without a sensor, or with --list-sensors: the database and its sensors."""
-    exists = os.path.lexists(db.path)
+    exists = db.exists()
     sensors, pending = (db.sensors(), db.pending()) if exists else ({}, [])
     if args.json:
-        print(json.dumps({"database": db.path, "exists": exists, "sensors": sensors, "pending": len(pending)},
+        print(json.dumps({"database": db.name, "exists": exists, "sensors": sensors, "pending": len(pending)},
                          indent=1))
         return 0
-    lines = [f"History database: {db.path}" + ("" if exists else " (does not exist yet: no run recorded there)"),
+    lines = [f"History database: {db.name}" + ("" if exists else " (does not exist yet: no run recorded there)"),
              f"{len(sensors)} sensor(s)" + (":" if sensors else "")]
     lines += [f"  {name}: {n} run(s)" for name, n in sensors.items()]
     if pending:

@@ -1,8 +1,11 @@
-"""Calibration history: every calibration run of a sensor in an SQLite database.
+"""Calibration history: every calibration run of a sensor in a database, an SQLite file (the
+embedded default) or a PostgreSQL server (graphs.history.schema: both through SQLAlchemy Core).
 
-The database path is, in order: the one given (--history / the job's [history] or [priors]
-database), $PBCAL_HISTORY, $XDG_DATA_HOME/pbcal/history.sqlite,
-~/.local/share/pbcal/history.sqlite. A run stores its camera parameters (interior, per-CCD,
+The database is, in order: the one given (--history / the job's [history] or [priors]
+database), $PBCAL_HISTORY_URL, $PBCAL_HISTORY, $XDG_DATA_HOME/pbcal/history.sqlite,
+~/.local/share/pbcal/history.sqlite. A URL postgresql://USER:PASSWORD@HOST:PORT/DB names a
+server history (History.name, with the password masked, is how messages and results.json name
+it); anything else is an SQLite file path. A run stores its camera parameters (interior, per-CCD,
 mounting: the blocks shared across campaigns, chosen by the kind results.json keeps beside
 each label; image blocks are not kept) with their identity (kind, owner, ccd, band), their
 estimates and the unscaled covariance of those that were estimated, sigma0^2, the job hash
@@ -22,7 +25,11 @@ rows of a killed run are found by the next run that records in the database: a r
 result folder exists and names it is completed from that folder's results.json, any other
 is removed; both are reported.
 
-Locks: SQLite lets one writer at a time hold the file; a connection waits LOCK_TIMEOUT_S for
+Concurrent runs: on PostgreSQL a reservation's id comes from the runs table's identity sequence
+(distinct for concurrent writers), each step is one database transaction, and the reservations
+(which may migrate the schema and settle pending rows) hold a transaction-scoped advisory lock,
+so that two writers never migrate or settle the same rows at once; no update is lost (a
+completion updates only its own pending row). Locks on SQLite: SQLite lets one writer at a time hold the file; a connection waits LOCK_TIMEOUT_S for
 another process's lock, then the history is refused as locked (not as damaged), naming the
 pbcal runs in progress in it (their pending rows: run id, pid, host) when they can be read.
 
@@ -39,6 +46,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import functools
 import json
 import os
 import pathlib
@@ -49,26 +57,38 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+import sqlalchemy as sa
 from scipy import stats
+from sqlalchemy.engine import Connection, Engine
+from sqlalchemy.pool import NullPool
 
 from ..adjustment.keys import CAMERA_KINDS, parse_label
 from ..adjustment.units import camera_parameter_display, sigma_text, value_text
 from ..output.result_folder import read_results
 from .schema import (COMPLETE, ESTIMATE_COLUMNS, IDENTITY_COLUMNS, PENDING, SCHEMA_VERSION,  # noqa: F401
-                     HistoryError, check_creatable, layout, locked, migrate)                 # (re-exported)
+                     HistoryError, check_creatable, dbapi_error, engine_url, is_url, layout, locked,  # (re-exported)
+                     masked, migrate)
 
 if TYPE_CHECKING:
     from ..output.result_folder import SolvedJob
 
 LOCK_TIMEOUT_S = 30.0     # how long a reader or writer waits for another process's lock on the history
+ADVISORY_LOCK = 0x7062636C    # PostgreSQL advisory lock key of the reservations ("pbcl")
 _ACTIVE: set[tuple[str, int]] = set()     # (database, run id) reserved by this process and not yet completed or discarded
 
 
 def default_database() -> str:
-    if os.environ.get("PBCAL_HISTORY"):
-        return os.environ["PBCAL_HISTORY"]
+    for var in ("PBCAL_HISTORY_URL", "PBCAL_HISTORY"):
+        if os.environ.get(var):
+            return os.environ[var]
     base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local", "share")
     return os.path.join(base, "pbcal", "history.sqlite")
+
+
+def database_name(locator: str) -> str:
+    """How a history locator (a path or a URL) is named in messages and files: a URL with its
+    password masked."""
+    return masked(locator) if is_url(locator) else locator
 
 
 def _utc_now() -> str:
@@ -85,28 +105,48 @@ def _alive(pid: int) -> bool:
     return True
 
 
-class _Connection(sqlite3.Connection):
-    pbcal_version = SCHEMA_VERSION        # schema version found when it was opened
+@functools.cache
+def _sqlite_engine(path: str, readonly: bool) -> Engine:
+    """The engine of an SQLite history: each connection new (no pool: the file's locks are the
+    processes'), read-only unless a hot journal (a transaction of a killed process) must be
+    rolled back first, which SQLite does on the first read; a writer's connection is in
+    autocommit mode, its transactions explicit (History._begin: BEGIN IMMEDIATE)."""
+    def connect() -> sqlite3.Connection:
+        if readonly and not os.path.exists(path + "-journal"):
+            return sqlite3.connect(pathlib.Path(path).as_uri() + "?mode=ro", uri=True, timeout=LOCK_TIMEOUT_S)
+        return sqlite3.connect(path, isolation_level=None, timeout=LOCK_TIMEOUT_S)
+    return sa.create_engine("sqlite://", creator=connect, poolclass=NullPool)
+
+
+@functools.cache
+def _server_engine(url: str) -> Engine:
+    """The engine of a PostgreSQL history (psycopg 3); no pool, so that forked processes share
+    no connection."""
+    return sa.create_engine(url, poolclass=NullPool, connect_args={"connect_timeout": 10})
 
 
 class History:
-    """The history database at `path` (default_database() when None)."""
+    """The history database at `path` (default_database() when None): an SQLite file, or a
+    PostgreSQL URL."""
 
     def __init__(self, path: str | os.PathLike[str] | None = None) -> None:
-        self.path = os.path.abspath(os.path.expanduser(os.fspath(path or default_database())))
+        locator = os.fspath(path or default_database())
+        self.url = engine_url(locator) if is_url(locator) else None      # a server history
+        self.path = self.url or os.path.abspath(os.path.expanduser(locator))   # the locator (URL with its password)
+        self.name = database_name(self.path)     # how messages and results.json name it
         self.notes: list[str] = []          # messages about pending rows cleaned up by the last reservation
 
     # ------------------------------------------------------------------ opening and checking
 
-    def _fail(self, exc: Exception) -> HistoryError:
+    def _fail(self, exc: BaseException) -> HistoryError:
         if locked(exc):
             return HistoryError(f"history {self.path} is locked by another process{self._holders()}; waited "
                                 f"{LOCK_TIMEOUT_S:g} s for it: try again when it has finished")
-        return HistoryError(f"history {self.path}: {exc}")
+        return HistoryError(f"history {self.name}: {' '.join(str(dbapi_error(exc)).split())}")
 
     def _holders(self) -> str:
-        """Who holds the database, as far as its pending rows tell (pid, host of the pbcal runs
-        in progress: schema version 2 on); "" when they cannot be read (held exclusively)."""
+        """Who holds the SQLite database, as far as its pending rows tell (pid, host of the pbcal
+        runs in progress: schema version 2 on); "" when they cannot be read (held exclusively)."""
         try:
             con = sqlite3.connect(pathlib.Path(self.path).as_uri() + "?mode=ro", uri=True, timeout=0)
             try:
@@ -124,74 +164,91 @@ class History:
 
     def check(self, write: bool = False) -> int:
         """Open and check the database without changing it: HistoryError if it is a folder,
-        damaged, foreign, of a newer schema, or (write) cannot be created or written.
-        Returns its schema version (0: empty or not yet created)."""
-        if os.path.isdir(self.path):
-            raise HistoryError(f"history {self.path} is a folder, not a history database file")
-        if not os.path.exists(self.path):
-            if not write:
-                raise HistoryError(f"no calibration history at {self.path}")
-            check_creatable(self.path)
-            return 0
-        if not os.path.isfile(self.path):
-            raise HistoryError(f"history {self.path} is not a regular file")
-        if write and not (os.access(self.path, os.R_OK | os.W_OK)
-                          and os.access(os.path.dirname(self.path), os.W_OK | os.X_OK)):
-            raise HistoryError(f"history {self.path} is not writable (it and its folder must be)")
+        damaged, foreign, of a newer schema, unreachable, or (write) cannot be created or
+        written. Returns its schema version (0: empty or not yet created; a server database
+        without the history's tables is, for reading, no history)."""
+        if self.url is None:
+            if os.path.isdir(self.path):
+                raise HistoryError(f"history {self.path} is a folder, not a history database file")
+            if not os.path.exists(self.path):
+                if not write:
+                    raise HistoryError(f"no calibration history at {self.path}")
+                check_creatable(self.path)
+                return 0
+            if not os.path.isfile(self.path):
+                raise HistoryError(f"history {self.path} is not a regular file")
+            if write and not (os.access(self.path, os.R_OK | os.W_OK)
+                              and os.access(os.path.dirname(self.path), os.W_OK | os.X_OK)):
+                raise HistoryError(f"history {self.path} is not writable (it and its folder must be)")
         con = self._open(readonly=True)
         try:
-            return layout(con, self.path)
-        except sqlite3.Error as exc:          # locked by another process (schema.layout)
+            version = layout(con, self.name)
+        except sa.exc.DBAPIError as exc:          # locked by another process, or the server's error (schema.layout)
             raise self._fail(exc) from None
         finally:
             con.close()
+        if self.url is not None and version == 0 and not write:
+            raise HistoryError(f"no calibration history at {self.name} (the database has no pbcal tables)")
+        return version
 
-    def _open(self, readonly: bool) -> _Connection:
-        """A connection; read-only unless a hot journal (a transaction of a killed process)
-        must be rolled back first, which SQLite does on the first read."""
+    def exists(self) -> bool:
+        """Whether the history holds a database: its file exists, or the server database has its tables."""
+        if self.url is None:
+            return os.path.lexists(self.path)
+        return self.check(write=True) > 0
+
+    def _open(self, readonly: bool) -> Connection:
+        """A connection (SQLite: read-only when `readonly`, see _sqlite_engine); HistoryError when
+        it cannot be opened (an unreachable server, a wrong password: one line, the URL masked)."""
         try:
-            if readonly and not os.path.exists(self.path + "-journal"):
-                return sqlite3.connect(pathlib.Path(self.path).as_uri() + "?mode=ro", uri=True, factory=_Connection,
-                                       timeout=LOCK_TIMEOUT_S)
-            return sqlite3.connect(self.path, isolation_level=None, factory=_Connection, timeout=LOCK_TIMEOUT_S)
-        except sqlite3.Error as exc:
+            return (_server_engine(self.url) if self.url else _sqlite_engine(self.path, readonly)).connect()
+        except sa.exc.DBAPIError as exc:
             raise self._fail(exc) from None
 
-    def _connect(self, create: bool = False) -> _Connection:
-        """An open, checked connection; with `create` the database is created or migrated to
-        SCHEMA_VERSION (connection in autocommit mode, transactions explicit)."""
+    @staticmethod
+    def _begin(con: Connection, exclusive: bool = False) -> None:
+        """Open a write transaction: SQLite's BEGIN IMMEDIATE (one writer at a time); on
+        PostgreSQL the driver's own transaction, with `exclusive` also the advisory lock of
+        the reservations (module docstring)."""
+        if con.dialect.name == "sqlite":
+            con.exec_driver_sql("BEGIN IMMEDIATE")
+        elif exclusive:
+            con.execute(sa.text("SELECT pg_advisory_xact_lock(:key)"), dict(key=ADVISORY_LOCK))
+
+    def _connect(self, create: bool = False) -> tuple[Connection, int]:
+        """An open, checked connection and the schema version found; with `create` the
+        database is created or migrated to SCHEMA_VERSION first (one transaction)."""
         version = self.check(write=create)
         if not create:
-            con = self._open(readonly=True)
-            con.pbcal_version = version
-            return con
-        os.makedirs(os.path.dirname(self.path), exist_ok=True)
+            return self._open(readonly=True), version
+        if self.url is None:
+            os.makedirs(os.path.dirname(self.path), exist_ok=True)
         con = self._open(readonly=False)
         try:
-            con.execute("BEGIN IMMEDIATE")
-            migrate(con, self.path)
-            con.execute("COMMIT")
+            self._begin(con, exclusive=True)
+            version = migrate(con, self.name)
+            con.commit()
         except HistoryError:
             con.close()
             raise
-        except sqlite3.Error as exc:
+        except sa.exc.DBAPIError as exc:
             con.close()
             raise self._fail(exc) from None
-        return con
+        return con, version
 
     # ------------------------------------------------------------------ writing
 
     @contextlib.contextmanager
-    def _transaction(self) -> Iterator[sqlite3.Connection]:
+    def _transaction(self, exclusive: bool = False) -> Iterator[Connection]:
         """A write transaction on the created / migrated database: committed when the block
-        ends, left uncommitted (rolled back as the connection closes) when it raises; an
-        SQLite error is a HistoryError."""
-        con = self._connect(create=True)
+        ends, left uncommitted (rolled back as the connection closes) when it raises; a
+        database error is a HistoryError."""
+        con, _ = self._connect(create=True)
         try:
-            con.execute("BEGIN IMMEDIATE")
+            self._begin(con, exclusive)
             yield con
-            con.execute("COMMIT")
-        except sqlite3.Error as exc:
+            con.commit()
+        except sa.exc.DBAPIError as exc:
             raise self._fail(exc) from None
         finally:
             con.close()
@@ -200,13 +257,14 @@ class History:
                 result_dir: str | None = None) -> int:
         """A pending row for a run about to write its result folder (one transaction);
         returns its run id. Pending rows of killed runs are settled first (self.notes)."""
-        with self._transaction() as con:
+        with self._transaction(exclusive=True) as con:
             self.notes = self._settle(con)
-            cur = con.execute(
+            rid = int(con.execute(sa.text(
                 "INSERT INTO runs (sensor, utc, job_name, job_hash, result_dir, parameters, covariance, fixed, "
-                "status, pid, host) VALUES (?, ?, ?, ?, ?, '[]', '[]', '{}', ?, ?, ?)",
-                (sensor, _utc_now(), job_name, job_hash, result_dir, PENDING, os.getpid(), socket.gethostname()))
-            rid = cast(int, cur.lastrowid)        # the row just inserted
+                "status, pid, host) VALUES (:sensor, :utc, :job_name, :job_hash, :result_dir, '[]', '[]', '{}', "
+                ":status, :pid, :host) RETURNING id"),
+                dict(sensor=sensor, utc=_utc_now(), job_name=job_name, job_hash=job_hash, result_dir=result_dir,
+                     status=PENDING, pid=os.getpid(), host=socket.gethostname())).scalar_one())
         _ACTIVE.add((self.path, rid))
         return rid
 
@@ -217,7 +275,7 @@ class History:
             self._complete(con, run_id, doc)
         _ACTIVE.discard((self.path, run_id))
 
-    def _complete(self, con: sqlite3.Connection, rid: int, doc: Mapping[str, Any]) -> None:
+    def _complete(self, con: Connection, rid: int, doc: Mapping[str, Any]) -> None:
         est = {k: e for k, e in doc["estimates"].items() if e["kind"] in CAMERA_KINDS}
         names = [n for n in doc["parameters"] if n in est]
         idx = [doc["parameters"].index(n) for n in names]
@@ -225,28 +283,33 @@ class History:
         cov = full[np.ix_(idx, idx)] if idx else np.zeros((0, 0))
         fixed = {k: e["value"] for k, e in est.items() if e["mode"] == "fixed"}
         run, st = doc["run"], doc["statistics"]
-        cur = con.execute(
-            "UPDATE runs SET sensor = ?, utc = ?, job_name = ?, job_hash = ?, sigma0_sq = ?, n_obs = ?, "
-            "redundancy = ?, parameters = ?, covariance = ?, fixed = ?, status = ? WHERE id = ? AND status = ?",
-            (run["sensor"], run["utc"], run["job_name"], run["job_hash_sha256"], st["sigma0_sq"], st["n_obs"],
-             st["redundancy"], json.dumps(names), json.dumps(cov.tolist()), json.dumps(fixed), COMPLETE, rid, PENDING))
+        cur = con.execute(sa.text(
+            "UPDATE runs SET sensor = :sensor, utc = :utc, job_name = :job_name, job_hash = :job_hash, "
+            "sigma0_sq = :sigma0_sq, n_obs = :n_obs, redundancy = :redundancy, parameters = :parameters, "
+            "covariance = :covariance, fixed = :fixed, status = :complete WHERE id = :rid AND status = :pending"),
+            dict(sensor=run["sensor"], utc=run["utc"], job_name=run["job_name"], job_hash=run["job_hash_sha256"],
+                 sigma0_sq=st["sigma0_sq"], n_obs=st["n_obs"], redundancy=st["redundancy"],
+                 parameters=json.dumps(names), covariance=json.dumps(cov.tolist()), fixed=json.dumps(fixed),
+                 complete=COMPLETE, rid=rid, pending=PENDING))
         if cur.rowcount != 1:
-            raise HistoryError(f"history {self.path}: run {rid} is no longer pending (removed by another process?)")
-        con.executemany(f"INSERT INTO estimates ({', '.join(ESTIMATE_COLUMNS)}) VALUES "
-                        f"({', '.join('?' * len(ESTIMATE_COLUMNS))})",
-                        [(rid, k, e["mode"], e["value"], e["sigma"], *(e[c] for c in IDENTITY_COLUMNS))
-                         for k, e in est.items()])
+            raise HistoryError(f"history {self.name}: run {rid} is no longer pending (removed by another process?)")
+        rows = [dict(zip(ESTIMATE_COLUMNS, (rid, k, e["mode"], e["value"], e["sigma"],
+                                            *(e[c] for c in IDENTITY_COLUMNS)))) for k, e in est.items()]
+        if rows:
+            con.execute(sa.text(f"INSERT INTO estimates ({', '.join(ESTIMATE_COLUMNS)}) VALUES "
+                                f"({', '.join(':' + c for c in ESTIMATE_COLUMNS)})"), rows)
 
     def discard(self, run_id: int) -> None:
         """Remove the pending row `run_id` (its run failed before completing)."""
         _ACTIVE.discard((self.path, run_id))
         con = self._open(readonly=False)
         try:
-            con.execute("BEGIN IMMEDIATE")
-            con.execute("DELETE FROM estimates WHERE run_id = ? AND run_id IN "
-                        "(SELECT id FROM runs WHERE status = ?)", (run_id, PENDING))
-            con.execute("DELETE FROM runs WHERE id = ? AND status = ?", (run_id, PENDING))
-            con.execute("COMMIT")
+            self._begin(con)
+            con.execute(sa.text("DELETE FROM estimates WHERE run_id = :rid AND run_id IN "
+                                "(SELECT id FROM runs WHERE status = :pending)"), dict(rid=run_id, pending=PENDING))
+            con.execute(sa.text("DELETE FROM runs WHERE id = :rid AND status = :pending"),
+                        dict(rid=run_id, pending=PENDING))
+            con.commit()
         finally:
             con.close()
 
@@ -260,14 +323,15 @@ class History:
             raise
         return rid
 
-    def _settle(self, con: sqlite3.Connection) -> list[str]:
+    def _settle(self, con: Connection) -> list[str]:
         """Pending rows of runs that no longer run (dead process on this host, or older than a
         day from another host): completed from their result folder when it was written and
         names this row, else removed. Returns one message per row settled."""
         host, now = socket.gethostname(), datetime.datetime.now(datetime.timezone.utc)
         notes = []
-        for rid, utc, rdir, pid, rhost in con.execute(
-                "SELECT id, utc, result_dir, pid, host FROM runs WHERE status = ? ORDER BY id", (PENDING,)).fetchall():
+        for rid, utc, rdir, pid, rhost in con.execute(sa.text(
+                "SELECT id, utc, result_dir, pid, host FROM runs WHERE status = :pending ORDER BY id"),
+                dict(pending=PENDING)).fetchall():
             if rhost == host:
                 if pid == os.getpid() and (self.path, rid) in _ACTIVE:
                     continue
@@ -280,20 +344,20 @@ class History:
                     age = datetime.timedelta(days=2)
                 if age < datetime.timedelta(days=1):
                     continue
-            doc = _result_doc(rdir, self.path, rid)
+            doc = _result_doc(rdir, self.name, rid)
             if doc is not None:
-                con.execute("SAVEPOINT settle")
+                con.exec_driver_sql("SAVEPOINT settle")
                 try:
                     self._complete(con, rid, doc)
-                    con.execute("RELEASE settle")
+                    con.exec_driver_sql("RELEASE SAVEPOINT settle")
                     notes.append(f"run {rid} had been interrupted after writing {rdir}; recorded it from that "
                                  f"folder's results.json")
                     continue
-                except (sqlite3.Error, HistoryError, KeyError, TypeError, ValueError, IndexError):
-                    con.execute("ROLLBACK TO settle")
-                    con.execute("RELEASE settle")
-            con.execute("DELETE FROM estimates WHERE run_id = ?", (rid,))
-            con.execute("DELETE FROM runs WHERE id = ?", (rid,))
+                except (sa.exc.DBAPIError, HistoryError, KeyError, TypeError, ValueError, IndexError):
+                    con.exec_driver_sql("ROLLBACK TO SAVEPOINT settle")
+                    con.exec_driver_sql("RELEASE SAVEPOINT settle")
+            con.execute(sa.text("DELETE FROM estimates WHERE run_id = :rid"), dict(rid=rid))
+            con.execute(sa.text("DELETE FROM runs WHERE id = :rid"), dict(rid=rid))
             state = "exists but does not name it" if rdir and os.path.exists(rdir) else "not written"
             notes.append(f"removed the pending record {rid} of an interrupted run ({utc}, result folder "
                          f"{rdir or '?'} {state})")
@@ -301,33 +365,35 @@ class History:
 
     # ------------------------------------------------------------------ reading
 
-    def _query(self, sql: str, args: Sequence[object] = ()) -> tuple[list[Any], _Connection]:
-        con = self._connect()
-        if con.pbcal_version == 0:                    # an empty database: no tables yet
-            return [], con
+    def _query(self, sql: str, args: Mapping[str, object] | None = None) -> tuple[list[Any], Connection, int]:
+        """The rows of `sql` (its {complete}: the condition of complete runs), the open
+        connection and the schema version."""
+        con, version = self._connect()
+        if version == 0:                    # an empty database: no tables yet
+            return [], con, version
         try:
-            cond = "status = 'complete'" if con.pbcal_version >= 2 else "1"
-            return con.execute(sql.replace("{complete}", cond), args).fetchall(), con
-        except sqlite3.Error as exc:
+            cond = "status = 'complete'" if version >= 2 else "1 = 1"
+            return list(con.execute(sa.text(sql.replace("{complete}", cond)), args or {}).fetchall()), con, version
+        except sa.exc.DBAPIError as exc:
             con.close()
             raise self._fail(exc) from None
 
     def runs(self, sensor: str) -> list[dict[str, Any]]:
         """Every complete run of `sensor`, oldest first, as dicts (see get_run)."""
-        rows, con = self._query("SELECT id, utc, job_name, job_hash, result_dir, sigma0_sq, n_obs, redundancy, "
-                                "parameters, covariance, fixed FROM runs WHERE sensor = ? AND {complete} "
-                                "ORDER BY id", (sensor,))
+        rows, con, version = self._query("SELECT id, utc, job_name, job_hash, result_dir, sigma0_sq, n_obs, "
+                                         "redundancy, parameters, covariance, fixed FROM runs WHERE sensor = :sensor "
+                                         "AND {complete} ORDER BY id", dict(sensor=sensor))
         try:
             out = []
-            identity = ", ".join(IDENTITY_COLUMNS) if con.pbcal_version >= 3 else None
+            identity = ", ".join(IDENTITY_COLUMNS) if version >= 3 else None
             for r in rows:
-                est = con.execute(f"SELECT name, mode, value, sigma{', ' + identity if identity else ''} FROM "
-                                  f"estimates WHERE run_id = ?", (r[0],)).fetchall()
+                est = con.execute(sa.text(f"SELECT name, mode, value, sigma{', ' + identity if identity else ''} "
+                                          f"FROM estimates WHERE run_id = :rid"), dict(rid=r[0])).fetchall()
                 out.append(_run(sensor, r, est))
-        except sqlite3.Error as exc:
+        except sa.exc.DBAPIError as exc:
             raise self._fail(exc) from None
         except (ValueError, TypeError, KeyError) as exc:
-            raise HistoryError(f"history {self.path}: damaged run record ({exc})") from None
+            raise HistoryError(f"history {self.name}: damaged run record ({exc})") from None
         finally:
             con.close()
         return out
@@ -336,28 +402,29 @@ class History:
         """The ids of the complete runs (of any sensor) whose result folder is `result_dir`:
         the runs a new run writing there (run --force) supersedes, their record then naming a
         folder that holds the new run's files."""
-        if not os.path.exists(self.path):
+        if not self.exists():
             return []
-        rows, con = self._query("SELECT id FROM runs WHERE result_dir = ? AND {complete} ORDER BY id",
-                                (os.path.abspath(result_dir),))
+        rows, con, _ = self._query("SELECT id FROM runs WHERE result_dir = :rdir AND {complete} ORDER BY id",
+                                   dict(rdir=os.path.abspath(result_dir)))
         con.close()
         return [int(r[0]) for r in rows]
 
     def sensors(self) -> dict[str, int]:
         """{sensor: number of complete runs}, by name."""
-        rows, con = self._query("SELECT sensor, COUNT(*) FROM runs WHERE {complete} GROUP BY sensor ORDER BY sensor")
+        rows, con, _ = self._query("SELECT sensor, COUNT(*) FROM runs WHERE {complete} GROUP BY sensor "
+                                   "ORDER BY sensor")
         con.close()
-        return dict(rows)
+        return {r[0]: int(r[1]) for r in rows}
 
     def pending(self) -> list[tuple[int, str, str | None]]:
         """(id, utc, result folder) of the pending rows (runs in progress or interrupted)."""
-        con = self._connect()
+        con, version = self._connect()
         try:
-            if con.pbcal_version < 2:
+            if version < 2:
                 return []
-            return con.execute("SELECT id, utc, result_dir FROM runs WHERE status = ? ORDER BY id",
-                               (PENDING,)).fetchall()
-        except sqlite3.Error as exc:
+            return [(int(r[0]), r[1], r[2]) for r in con.execute(sa.text(
+                "SELECT id, utc, result_dir FROM runs WHERE status = :pending ORDER BY id"), dict(pending=PENDING))]
+        except sa.exc.DBAPIError as exc:
             raise self._fail(exc) from None
         finally:
             con.close()
@@ -367,25 +434,26 @@ class History:
         runs = self.runs(sensor)
         if not runs:
             known = self.sensors()
-            raise HistoryError(f"no calibration run of sensor {sensor!r} in {self.path}"
+            raise HistoryError(f"no calibration run of sensor {sensor!r} in {self.name}"
                                + (f" (sensors there: {', '.join(known)})" if known else ""))
         if run_id is None:
             return runs[-1]
         for r in runs:
             if r["id"] == run_id:
                 return r
-        raise HistoryError(f"sensor {sensor!r} has no run {run_id} in {self.path} (runs: "
+        raise HistoryError(f"sensor {sensor!r} has no run {run_id} in {self.name} (runs: "
                            f"{', '.join(str(r['id']) for r in runs)})")
 
 
 def _result_doc(result_dir: str | None, database: str, run_id: int) -> dict[str, Any] | None:
-    """The results document of a result folder when it names (database, run_id), else None."""
+    """The results document of a result folder when it names (database, run_id), else None
+    (`database`: History.name, as results.json names it)."""
     try:
         path = os.path.join(result_dir, "results.json")   # type: ignore[arg-type]  # None: the TypeError below
         with open(path, encoding="utf-8") as f:
             doc = json.load(f)
         h = doc["run"]["history"]
-        if h["run_id"] == run_id and os.path.abspath(h["database"]) == database:
+        if h["run_id"] == run_id and (h["database"] if is_url(database) else os.path.abspath(h["database"])) == database:
             return doc
     except (OSError, TypeError, ValueError, KeyError, RecursionError):
         pass
@@ -405,7 +473,7 @@ def run_history(loaded: SolvedJob, no_history: bool = False) -> History | None:
 
 def priors_note(priors: Mapping[str, Any]) -> str:
     """One line naming the history run the priors came from."""
-    return (f"priors from history run {priors['run']} ({priors['utc']}) in {priors['database']}: "
+    return (f"priors from history run {priors['run']} ({priors['utc']}) in {database_name(priors['database'])}: "
             f"{len(priors.get('used') or [])} parameter(s) with their full covariance (one joint prior)")
 
 
@@ -432,23 +500,23 @@ def write_and_record(history: History | None, sensor: str, write: Callable[[], d
     except BaseException:
         try:
             history.discard(rid)
-        except (sqlite3.Error, OSError):
+        except (sa.exc.DBAPIError, OSError):
             pass                              # left pending: the next run settles it
         raise
     try:
         history.complete(rid, doc)
     except BaseException as exc:              # also Ctrl-C or SIGTERM (cli.Terminated): folder and record agree
-        removed = _result_doc(result_dir, history.path, rid) is not None
+        removed = _result_doc(result_dir, history.name, rid) is not None
         if removed:
             shutil.rmtree(result_dir, ignore_errors=True)
         try:
             history.discard(rid)
-        except (sqlite3.Error, OSError):
+        except (sa.exc.DBAPIError, OSError):
             pass
-        if not isinstance(exc, (HistoryError, sqlite3.Error, OSError)):
+        if not isinstance(exc, (HistoryError, sa.exc.DBAPIError, OSError)):
             raise
         raise HistoryError(f"the result folder {result_dir} was written but recording it in the history failed "
-                           f"({exc}); " + ("the result folder was removed" if removed else "")) from None
+                           f"({dbapi_error(exc)}); " + ("the result folder was removed" if removed else "")) from None
     return doc, rid
 
 

@@ -56,7 +56,7 @@ if TYPE_CHECKING:
     from pbcal.scenarios.dem import DEM
     from pbcal.scenarios.readers.metadata import MetadataImage
     from pbcal.scenarios.rpc import RPC
-from ..history.store import History, HistoryError
+from ..history.store import History, HistoryError, database_name
 
 
 
@@ -97,7 +97,8 @@ class LoadedJob:
         if self.kind != "calibration":
             return None
         used = self.history.get("record") or self.priors
-        return {"database": self.history.get("database") if used else None, "run_id": self.history.get("run_id")}
+        db = self.history.get("database")
+        return {"database": database_name(db) if used and db else None, "run_id": self.history.get("run_id")}
 
     def run_priors(self) -> dict[str, Any] | None:
         """results.json run.priors: the history run the priors came from (with its sigma0^2
@@ -105,7 +106,7 @@ class LoadedJob:
         if not self.priors:
             return None
         rec = self.priors["record"]
-        return {**{k: self.priors.get(k) for k in ("database", "run", "utc", "used")},
+        return {**{k: self.priors.get(k) for k in ("run", "utc", "used")}, "database": database_name(self.priors["database"]),
                 "sigma0_sq": rec.get("sigma0_sq"), "redundancy": rec.get("redundancy")}
 
 
@@ -462,8 +463,8 @@ def _database(doc: Doc, d: Mapping[str, Any], base: str, job_db: str | None, giv
     pdb = (rel_path(base, doc.get(pri, "database", "priors", str, required=False)) if isinstance(pri, dict)
            else None)
     if given and pdb and not _same_file(History(given).path, History(pdb).path):
-        raise doc.err("priors.database", f"{History(pdb).path} is not the run's history database "
-                      f"{History(given).path} (--history): priors come from the database the run is recorded in")
+        raise doc.err("priors.database", f"{History(pdb).name} is not the run's history database "
+                      f"{History(given).name} (--history): priors come from the database the run is recorded in")
     if given:
         return History(given).path
     if pdb and job_db and not _same_file(os.path.abspath(pdb), os.path.abspath(job_db)):
