@@ -70,3 +70,17 @@ def temporary_server() -> Iterator[str]:
         subprocess.run(_as_owner([_bin("pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"]),
                        capture_output=True, text=True)
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def fresh_database(url: str) -> str:
+    """A new, empty database on the server of `url` (one per test: they do not see each
+    other's histories); its URL."""
+    import uuid
+
+    import sqlalchemy as sa
+    name = f"t{uuid.uuid4().hex[:16]}"
+    engine = sa.create_engine(url, isolation_level="AUTOCOMMIT", poolclass=sa.pool.NullPool)
+    with engine.connect() as con:
+        con.exec_driver_sql(f"CREATE DATABASE {name}")
+    engine.dispose()
+    return url.rsplit("/", 1)[0] + "/" + name

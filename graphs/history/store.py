@@ -201,7 +201,11 @@ class History:
         """A connection (SQLite: read-only when `readonly`, see _sqlite_engine); HistoryError when
         it cannot be opened (an unreachable server, a wrong password: one line, the URL masked)."""
         try:
-            return (_server_engine(self.url) if self.url else _sqlite_engine(self.path, readonly)).connect()
+            engine = _server_engine(self.url) if self.url else _sqlite_engine(self.path, readonly)
+        except (sa.exc.ArgumentError, ValueError) as exc:           # create_engine's parse of the URL
+            raise HistoryError(f"history {self.name}: not a valid database URL ({exc})") from None
+        try:
+            return engine.connect()
         except sa.exc.DBAPIError as exc:
             raise self._fail(exc) from None
 
