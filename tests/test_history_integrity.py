@@ -555,3 +555,48 @@ def test_joint_prior_description_builds_the_factor_on_the_variables(first, tmp_p
     Cp = C[np.ix_(perm, perm)]
     s = np.sqrt(np.diag(Cp))
     assert np.allclose(np.linalg.inv(info) / np.outer(s, s), Cp / np.outer(s, s), rtol=0, atol=1e-6)
+
+
+# ------------------------------------------------------------------ a server history (PostgreSQL, tests/postgres.py)
+
+def test_server_history_unreachable_refused_before_solve(first, tmp_path, capsys, no_solve):
+    from postgres import PASSWORD
+    url = f"postgresql://pbcal:{PASSWORD}@127.0.0.1:1/pbcal"
+    err = refused_before_solve(["run", first[1], "-o", tmp_path / "r", "--history", url], tmp_path / "r", capsys,
+                               "history postgresql+psycopg://pbcal:***@127.0.0.1:1/pbcal: ", "Connection refused")
+    assert PASSWORD not in err
+
+
+def test_run_recorded_in_a_server_history_then_recovered(solved, postgres_url, tmp_path, capsys):
+    """`pbcal run --history URL`: the run is recorded, results.json names the database with its
+    password masked, and a run killed between its folder and its record is completed from that
+    folder by the next run (the pending -> folder -> complete of the SQLite history)."""
+    from postgres import PASSWORD, fresh_database
+    import sqlalchemy as sa
+    url = fresh_database(postgres_url)
+    name = History(url).name
+    code, _, err = run(["run", solved[1], "-o", tmp_path / "r1", "--history", url], capsys)
+    assert code == 0, err
+    assert f"recorded as run 1 of {SENSOR} in {name}" in err and PASSWORD not in err
+    res = (tmp_path / "r1" / "results.json").read_text()
+    assert json.loads(res)["run"]["history"] == {"database": name, "run_id": 1} and PASSWORD not in res
+    assert PASSWORD not in (tmp_path / "r1" / "report.html").read_text()
+    code, _, err = run(["run", solved[1], "-o", tmp_path / "r2", "--history", url, "-q"], capsys)
+    assert code == 0, err
+    engine = sa.create_engine(url, poolclass=sa.pool.NullPool)
+    with engine.begin() as con:                      # as if killed between the folder and the record
+        con.exec_driver_sql("DELETE FROM estimates WHERE run_id = 2")
+        con.execute(sa.text("UPDATE runs SET status = 'pending', pid = :pid, parameters = '[]' WHERE id = 2"),
+                    dict(pid=dead_pid()))
+    engine.dispose()
+    assert [r["id"] for r in History(url).runs(SENSOR)] == [1]
+    code, _, err = run(["run", solved[1], "-o", tmp_path / "r3", "--history", url], capsys)
+    assert code == 0, err
+    assert f"history: run 2 had been interrupted after writing {tmp_path / 'r2'}; recorded it" in err
+    runs = History(url).runs(SENSOR)
+    assert [r["id"] for r in runs] == [1, 2, 3] and len(runs[1]["parameters"]) == 24
+    code, out, err = run(["history", SENSOR, "--history", url, "--against", 1, "--json"], capsys)
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["latest"] == 3 and d["against"] == 1 and d["database"] == name
+    assert not any(r["significant"] for r in d["comparison"])     # the same solve three times
