@@ -159,8 +159,8 @@ def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     r.add_argument("job", help="job file (.toml or .json)")
     r.add_argument("--out", "-o", metavar="DIR", help="result folder (default: the job's [output] folder)")
     _force(r, "an existing result folder that pbcal wrote")
-    r.add_argument("--history", help="history database (default: the job's, $PBCAL_HISTORY or "
-                   "$XDG_DATA_HOME/pbcal/history.sqlite)")
+    r.add_argument("--history", help="history database: an SQLite file, or a postgresql://USER:PASSWORD@HOST:PORT/DB "
+                   "URL (default: the job's, $PBCAL_HISTORY_URL, $PBCAL_HISTORY or $XDG_DATA_HOME/pbcal/history.sqlite)")
     r.add_argument("--no-history", action="store_true", help="do not record this calibration run")
     _verbosity(r)
 
@@ -224,7 +224,8 @@ def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     h.add_argument("sensor", nargs="?", help="sensor name, e.g. prism-nadir (without it: the database and "
                    "its sensors)")
     h.add_argument("--list-sensors", action="store_true", help="list the database path and its sensors")
-    h.add_argument("--history", help="history database (default $PBCAL_HISTORY or $XDG_DATA_HOME/pbcal/history.sqlite)")
+    h.add_argument("--history", help="history database: an SQLite file, or a postgresql:// URL (default "
+                   "$PBCAL_HISTORY_URL, $PBCAL_HISTORY or $XDG_DATA_HOME/pbcal/history.sqlite)")
     h.add_argument("--against", type=int, help="run id to compare the latest run with (default: the previous run)")
     h.add_argument("--alpha", type=float, default=0.05, help="family-wise significance level (default 0.05)")
     h.add_argument("--plot", metavar="FILE", help="write the parameters over the runs to FILE, in the format its "
