@@ -210,7 +210,6 @@ def test_concurrent_writers_on_both_back_ends(postgres_url, tmp_path):
 
 @pytest.mark.parametrize("case", ["unreachable", "wrong password", "no such database", "bad url"])
 def test_unusable_server_history_is_one_line(postgres_url, case, capsys):
-    user_host, _, port_db = postgres_url.rpartition(":")
     url = {"unreachable": f"postgresql://pbcal:{PASSWORD}@127.0.0.1:1/pbcal",
            "wrong password": postgres_url.replace(PASSWORD, "not-the-password"),
            "no such database": postgres_url.rsplit("/", 1)[0] + "/nosuchdb",
@@ -219,5 +218,5 @@ def test_unusable_server_history_is_one_line(postgres_url, case, capsys):
         code, out, err = cli(argv, capsys)
         assert code == 2 and out == ""
         assert err.count("\n") == 1 and err.startswith("pbcal: error: history ")
-        assert masked(url) in err or "***@" in err
+        assert f"history {History(url).name}: " in err and "***@127.0.0.1:" in err
         assert PASSWORD not in err and "not-the-password" not in err and "Traceback" not in err
