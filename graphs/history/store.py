@@ -13,7 +13,7 @@ and the result folder.
 
 The schema is versioned (graphs.history.schema: version 3; the unversioned layout before it
 is version 1). An older database is read as it is and migrated in place on the first
-write; a newer version, a damaged file, a folder, or an SQLite database with other tables (a
+write; a newer version, a damaged file, a folder, or a database with other tables (a
 foreign `runs` table) is refused by name (HistoryError), before any solve (History.check).
 
 Result folder and record cannot disagree (write_and_record): the run reserves a *pending*
@@ -29,9 +29,10 @@ Concurrent runs: on PostgreSQL a reservation's id comes from the runs table's id
 (distinct for concurrent writers), each step is one database transaction, and the reservations
 (which may migrate the schema and settle pending rows) hold a transaction-scoped advisory lock,
 so that two writers never migrate or settle the same rows at once; no update is lost (a
-completion updates only its own pending row). Locks on SQLite: SQLite lets one writer at a time hold the file; a connection waits LOCK_TIMEOUT_S for
-another process's lock, then the history is refused as locked (not as damaged), naming the
-pbcal runs in progress in it (their pending rows: run id, pid, host) when they can be read.
+completion updates only its own pending row). On SQLite, the locks of the file: one writer at
+a time holds it; a connection waits LOCK_TIMEOUT_S for another process's lock, then the
+history is refused as locked (not as damaged), naming the pbcal runs in progress in it (their
+pending rows: run id, pid, host) when they can be read.
 
 Comparison of two runs, parameter by parameter, for the parameters estimated in both:
 d = x_new - x_old, sigma_d = sqrt(sigma_new^2 + sigma_old^2) (independent campaigns),
