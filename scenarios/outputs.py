@@ -166,9 +166,11 @@ def _foreign(folder, listed, prefix=""):
                 f, b = [rel + "/"], []
             foreign += f
             busy += b
-        elif _LOCK.match(e.name) and e.is_file() and _is_pbcal_lock(e.path):
+        elif (lk := _LOCK.match(e.name)) and e.is_file() and _is_pbcal_lock(e.path):
             if _is_locked(e.path):
                 busy.append(rel)
+            elif prefix + lk["name"] not in listed:
+                foreign.append(rel)         # a stale lock is pbcal's only as the lock of a listed entry
         elif not ((t := _TEMP_FILE.match(e.name)) and e.is_file() and prefix + t["name"] in listed):
             foreign.append(rel)     # a temporary of a listed file (a killed pbcal report) is pbcal's
     return foreign, busy
