@@ -117,3 +117,15 @@ def postgres_url():
     from postgres import temporary_server
     with temporary_server() as url:
         yield url
+
+
+@pytest.fixture(scope="module")
+def strip_assembly():
+    """A small assembled strip (2 nadir scenes, one forward and one backward, 300 tie
+    points, interior free), one per test module (it is evaluated in place)."""
+    from pbcal.graphs.adjustment.assembler import assemble
+    from pbcal.graphs.builders.strip import strip_adjustment, triplet_job
+    from pbcal.scenarios.triplet import simulate_triplet_strip
+    strip = simulate_triplet_strip(seed=0, n_points=300, spacing=0.5,
+                                   scenes_of_view={"nadir": 2, "forward": [0], "backward": [1]})
+    return assemble(strip_adjustment(triplet_job(strip, "rich", "shared", interior="free")))

@@ -194,16 +194,6 @@ def test_switch_and_lazy_import(tmp_path):
     assert _python(code, XDG_CACHE_HOME=str(tmp_path)).strip() == str(tmp_path / "pbcal" / "numba")
 
 
-@pytest.fixture(scope="module")
-def strip_assembly():
-    from pbcal.graphs.adjustment.assembler import assemble
-    from pbcal.graphs.builders.strip import strip_adjustment, triplet_job
-    from pbcal.scenarios.triplet import simulate_triplet_strip
-    strip = simulate_triplet_strip(seed=0, n_points=300, spacing=0.5,
-                                   scenes_of_view={"nadir": 2, "forward": [0], "backward": [1]})
-    return assemble(strip_adjustment(triplet_job(strip, "rich", "shared", interior="free")))
-
-
 def test_images_of_one_arc_evaluated_together(strip_assembly):
     """The batches of one camera on one orbit arc form one ArcImages group (one kernel call
     per Values); each batch's evaluate() equals its own numpy evaluation, block by block."""

@@ -13,16 +13,6 @@ from pbcal.graphs.adjustment.optimizer import KeyDimensions, key_dimensions
 from pbcal.graphs.adjustment.solve import ParameterNames
 
 
-@pytest.fixture(scope="module")
-def strip_assembly():
-    from pbcal.graphs.adjustment.assembler import assemble
-    from pbcal.graphs.builders.strip import strip_adjustment, triplet_job
-    from pbcal.scenarios.triplet import simulate_triplet_strip
-    strip = simulate_triplet_strip(seed=0, n_points=300, spacing=0.5,
-                                   scenes_of_view={"nadir": 2, "forward": [0], "backward": [1]})
-    return assemble(strip_adjustment(triplet_job(strip, "rich", "shared", interior="free")))
-
-
 def test_group_holds_its_members_observations_once(strip_assembly):
     """After an ArcImages evaluation every member's CCD, column, line and point-table rows
     are views of the group's one concatenation, with the values the member had; evaluating
