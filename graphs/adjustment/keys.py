@@ -102,7 +102,6 @@ def key_name(key: int) -> str:
     return f"{chr(s.chr())}{s.index()}"
 
 
-
 @dataclass(frozen=True)
 class BlockId:
     kind: str                 # trajectory, attitude, interior, ccd, mounting, orbit, band, jitter ...

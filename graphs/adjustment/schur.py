@@ -87,10 +87,9 @@ def _cumsum0(a: npt.ArrayLike) -> np.ndarray:
 
 
 def _group_pairs(point: np.ndarray, group: np.ndarray, G: int, chunk: int = 1 << 20) -> np.ndarray:
-    """Sorted codes g G + h (g <= h) of the pairs of groups (of G) that one point is in, and
-    every (g, g), from the point and group of each entry (an observation's group, or a key
-    that it reads); in chunks of about `chunk` distinct (point, group) entries (the pairs of
-    a point are counted within its chunk)."""
+    """Sorted codes g G + h (g <= h) of the pairs of groups that see a common point, and
+    every (g, g), from the point and group of each observation; in chunks of about `chunk`
+    distinct (point, group) entries (the pairs of a point are counted within its chunk)."""
     pg = np.unique(point * G + group)                                          # distinct (point, group)
     pp, gg = pg // G, pg % G
     cut = np.searchsorted(pp, pp[np.arange(chunk, pp.size, chunk)])            # chunk bounds at point starts
