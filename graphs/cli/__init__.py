@@ -50,29 +50,17 @@ import argparse
 import contextlib
 import importlib
 import os
-import re
 import signal
 import sys
 from collections.abc import Callable, Sequence
 
+from ..output.messages import one_line
 from .environment import check_environment
 from .parser import EXIT_INPUT, EXIT_INTERNAL, EXIT_SOLVE, build_parser, experiments_parser, parse_args
 
 _CLEAN_UP = "an output not completed was discarded (its lock, temporary folder and pending history row removed)"
 
 __all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_SOLVE", "build_parser", "experiments_parser", "main", "parse_args"]
-
-
-LONGEST_WORD = 240       # characters of a word (a run without blanks) of a message shown whole
-
-
-def _one_line(exc: BaseException) -> str:
-    """The message of an error on one line (a key or file name from the input may hold line
-    breaks), a word longer than LONGEST_WORD (a 300 KB point id) cut to its first and last
-    100 characters, saying how many were cut."""
-    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(exc))
-    return re.sub(rf"\S{{{LONGEST_WORD + 1},}}",
-                  lambda m: f"{m[0][:100]}...[{len(m[0]) - 200} characters cut]...{m[0][-100:]}", text)
 
 
 def _handler(name: str) -> Callable[[argparse.Namespace], int]:
@@ -134,25 +122,25 @@ def _run(args: argparse.Namespace) -> int:
         print(f"pbcal: interrupted ({name}): {_CLEAN_UP}", file=sys.stderr)
         return code
     except ValueError as exc:
-        print(f"pbcal: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"pbcal: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
     except OSError as exc:
-        print(f"pbcal: error: cannot write the output: {_one_line(exc)}", file=sys.stderr)
+        print(f"pbcal: error: cannot write the output: {one_line(exc)}", file=sys.stderr)
         return EXIT_INPUT
     except Exception as exc:
         if _out_of_memory(exc):
-            detail = f": {_one_line(exc)}" if str(exc) else ""
+            detail = f": {one_line(exc)}" if str(exc) else ""
             print(f"pbcal: error: out of memory ({type(exc).__name__}{detail}); "
                   f"free memory or raise the limit (ulimit -v) and run it again; nothing was written",
                   file=sys.stderr)
             return EXIT_INPUT
         from ..adjustment.optimizer import OptimizationError     # imported only when a command failed
         if isinstance(exc, OptimizationError):
-            print(f"pbcal: solve failed: {_one_line(exc)}", file=sys.stderr)
+            print(f"pbcal: solve failed: {one_line(exc)}", file=sys.stderr)
             return EXIT_SOLVE
         if os.environ.get("PBCAL_DEBUG", "") not in ("", "0"):     # a bug: not the user's fault
             import traceback
             traceback.print_exc()
-        print(f"pbcal: internal error: {type(exc).__name__}: {_one_line(exc)} (please report this; rerun with "
+        print(f"pbcal: internal error: {type(exc).__name__}: {one_line(exc)} (please report this; rerun with "
               f"PBCAL_DEBUG=1 for the traceback)", file=sys.stderr)
         return EXIT_INTERNAL

@@ -45,9 +45,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         _say(args, priors_note(loaded.priors))
         _say(args, f"prior parameters: {', '.join(loaded.priors['used'])}", verbose_only=True)
     t0 = time.perf_counter()
-    with Progress(None, "LM iterations", "it", quiet=args.quiet) as bar:
+    as_json = getattr(args, "progress", "text") == "json"
+    with Progress(None, "LM iterations", "it", quiet=args.quiet or as_json) as bar:
         def progress(it: Iteration) -> None:
-            if it.iteration == 0:                       # the initial cost, before any step
+            if as_json:                                 # one JSON object per line, for a program (pbcal serve)
+                print(json.dumps({"iteration": it.iteration, "cost": it.error, "lambda": it.lambda_,
+                                  "seconds": it.seconds}, allow_nan=False), file=sys.stderr, flush=True)
+            elif it.iteration == 0:                     # the initial cost, before any step
                 bar.step(f"initial cost {it.error:.6g}", n=0)
             else:
                 bar.step(f"iteration {it.iteration:3d}  cost {it.error:.6g}  lambda {it.lambda_:.1e}  "
@@ -157,7 +161,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_history(args: argparse.Namespace) -> int:
-    from ..history.store import History, compare, history_text
+    from ..history.store import History, history_json, history_text, sensor_history
     if not 0 < args.alpha < 1:
         raise ValueError(f"--alpha must lie in (0, 1), got {args.alpha}")
     db = History(args.history)
@@ -174,34 +178,18 @@ def cmd_history(args: argparse.Namespace) -> int:
         if args.against is not None or args.plot:
             raise ValueError("--against and --plot need a SENSOR")
         return _list_sensors(args, db)
-    runs = db.runs(args.sensor)
-    if not runs:
-        db.get_run(args.sensor)                     # raises with the sensors that exist
-    new = runs[-1]
-    old = rows = None
-    if args.against is not None:
-        old = db.get_run(args.sensor, args.against)     # raises with the runs that exist
-        if old["id"] == new["id"]:
-            raise ValueError(f"--against {args.against} is the latest run of {args.sensor} itself"
-                             + ("" if len(runs) > 1 else " (its only run): there is nothing to compare it with"))
-    elif len(runs) > 1:
-        old = runs[-2]
-    if old is not None:
-        rows = compare(old, new, args.alpha)
+    doc = sensor_history(db, args.sensor, args.against, args.alpha)
+    runs, new, old = doc["runs"], doc["latest_run"], doc["against_run"]
     if args.plot:
         names = [n for n in new["parameters"]]
         write_file_output(args.plot, history_figure(runs, names, fmt), *rule)
         _say(args, f"wrote {args.plot}: {len(names)} parameter panel(s) of {args.sensor}, estimate ± 2 sigma "
                    f"(unscaled) over {len(runs)} run(s), in the report's display units")
     if args.json:
-        print(json.dumps({"sensor": args.sensor, "database": db.name, "pending": len(db.pending()),
-                          "runs": [{k: r[k] for k in ("id", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq",
-                                                      "n_obs", "redundancy", "parameters", "values")} for r in runs],
-                          "latest": new["id"], "against": old["id"] if old else None, "alpha": args.alpha,
-                          "comparison": rows}, indent=1))
+        print(json.dumps(history_json(doc), indent=1))
     else:
-        print(history_text(args.sensor, runs, rows, old, new, args.alpha, database=db.name,
-                           pending=db.pending()), end="")
+        print(history_text(args.sensor, runs, doc["comparison"], old, new, args.alpha, database=db.name,
+                           pending=doc["pending"]), end="")
     return 0
 
 

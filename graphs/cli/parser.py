@@ -162,6 +162,10 @@ def add_service_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     r.add_argument("--history", help="history database: an SQLite file, or a postgresql://USER:PASSWORD@HOST:PORT/DB "
                    "URL (default: the job's, $PBCAL_HISTORY_URL, $PBCAL_HISTORY or $XDG_DATA_HOME/pbcal/history.sqlite)")
     r.add_argument("--no-history", action="store_true", help="do not record this calibration run")
+    r.add_argument("--progress", choices=("text", "json"), default="text",
+                   help="how the LM iterations are shown on stderr: text (default; a bar on a terminal, else one line "
+                   "each), or json: one JSON object per line, {iteration, cost, lambda, seconds} (iteration 0: the "
+                   "initial cost), for a program that follows the run (pbcal serve); -q silences text only")
     _verbosity(r)
 
     s = _command(sub, "simulate", "commands.cmd_simulate",
@@ -278,6 +282,65 @@ def add_experiment_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     g.add_argument("-v", "--verbose", action="store_true", help="more details on stderr")
 
 
+def add_team_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
+    """serve (and its tokens), submit, status, fetch: the calibration service (cli.service)."""
+    data_help = "the service's folder: tokens.json, jobs.sqlite, jobs/ (default $PBCAL_SERVICE_DATA or ./pbcal-service)"
+    v = _command(sub, "serve", "service.cmd_serve", help="serve the calibration service: an HTTP API under /api/ and a "
+                 "dashboard under /, jobs run on Dask",
+                 usage="pbcal serve [--host 127.0.0.1] [--port N] [--history URL] [--scheduler ADDR | --workers N] "
+                 "[--data DIR]\n       pbcal serve token add NAME --role viewer|submitter|admin [--data DIR]",
+                 description="Serve submitted jobs: each is validated as pbcal run validates it (HTTP 422 with the "
+                 "same message), queued, run by pbcal run on a Dask worker (a LocalCluster of --workers processes, or "
+                 "the scheduler --scheduler), its calibration recorded in the history --history. Every request "
+                 "needs a token (pbcal serve token add). Stops on SIGINT or SIGTERM; a restarted server takes up "
+                 "the jobs it left.")
+    v.add_argument("--host", default="127.0.0.1", help="interface to listen on (default 127.0.0.1: this machine only)")
+    v.add_argument("--port", type=int, default=8470, help="TCP port (default 8470)")
+    v.add_argument("--history", help="the history every calibration is recorded in: an SQLite file or a "
+                   "postgresql:// URL (default $PBCAL_HISTORY_URL, else DATA/history.sqlite)")
+    g = v.add_mutually_exclusive_group()
+    g.add_argument("--scheduler", metavar="ADDR", help="an existing Dask scheduler (tcp://HOST:PORT) whose workers "
+                   "see --data at the same path")
+    g.add_argument("--workers", type=count, help="processes of the local Dask cluster (default 2)")
+    v.add_argument("--data", metavar="DIR", help=data_help)
+    v.add_argument("--max-upload-mb", type=count, default=512, help="largest job archive accepted, MiB (default 512)")
+    vs = v.add_subparsers(dest="serve_action", metavar="token")
+    t = vs.add_parser("token", help="manage the API tokens of the service")
+    ts = t.add_subparsers(dest="token_action", required=True)
+    ta = _command(ts, "add", "service.cmd_token", help="make a token for a user: printed once, on stdout, stored hashed")
+    ta.add_argument("name", metavar="NAME", help="the user (letters, digits, _ . @ -)")
+    ta.add_argument("--role", required=True, choices=("viewer", "submitter", "admin"),   # service.tokens.ROLES
+                    help="viewer: read; submitter: also submit jobs; admin: also manage tokens")
+    tr = _command(ts, "remove", "service.cmd_token", help="remove a user's token")
+    tr.add_argument("name", metavar="NAME")
+    tl = _command(ts, "list", "service.cmd_token", help="list the users and their roles (never the tokens)")
+    for p in (ta, tr, tl):
+        p.add_argument("--data", metavar="DIR", help=data_help)
+
+    def client(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--server", metavar="URL", help="the service, http://HOST:PORT (default $PBCAL_SERVER)")
+        p.add_argument("--token", help="the API token (default $PBCAL_TOKEN)")
+
+    s = _command(sub, "submit", "service.cmd_submit", help="send a job to a pbcal service; prints the job id",
+                 description="Send the job file's folder as an archive to the service, which validates it as pbcal "
+                 "run does (its error, if any, is printed as pbcal run would print it) and queues it. Prints the "
+                 "job id on stdout.")
+    s.add_argument("job", help="job file (.toml or .json); its folder is sent")
+    client(s)
+    st = _command(sub, "status", "service.cmd_status", help="the state of a job on a pbcal service")
+    st.add_argument("id", type=int, help="job id (pbcal submit)")
+    client(st)
+    st.add_argument("--json", action="store_true", help="print the status document: state (queued, running, done or "
+                    "failed), attempt, progress {iteration, cost, lambda, seconds}, message, run_id, files")
+    st.add_argument("--wait", type=float, metavar="SECONDS", help="poll until the job is done or failed, at most "
+                    "this long")
+    f = _command(sub, "fetch", "service.cmd_fetch", help="fetch the result folder of a done job")
+    f.add_argument("id", type=int, help="job id")
+    client(f)
+    f.add_argument("-o", "--out", metavar="DIR", required=True, help="folder to write the result into")
+    _force(f, "an existing folder that pbcal fetch wrote")
+
+
 def add_product_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     """locate, export, measure, match."""
     _locate_arguments(_command(sub, "locate", "commands.cmd_locate", **LOCATE))
@@ -343,6 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_experiment_commands(sub)
     add_service_commands(sub)
     add_product_commands(sub)
+    add_team_commands(sub)
     return p
 
 

@@ -93,6 +93,14 @@ def masked(url: str) -> str:
         return url.split("://", 1)[0] + "://***@" + url.rsplit("@", 1)[-1]
 
 
+def split_password(url: str) -> tuple[str, str | None]:
+    """(`url` without its password, the password or None): how a server history URL is handed
+    to a child process, the password in its environment (PGPASSWORD, which libpq reads) rather
+    than on its command line, which every user of the machine can read."""
+    u = make_url(url)
+    return u.set(password=None).render_as_string(hide_password=False), u.password
+
+
 class HistoryError(ValueError):
     pass
 

@@ -568,6 +568,43 @@ def compare(old: Mapping[str, Any], new: Mapping[str, Any], alpha: float = 0.05)
     return out
 
 
+def sensor_history(db: History, sensor: str, against: int | None = None, alpha: float = 0.05) -> dict[str, Any]:
+    """The runs of `sensor` in `db` and the comparison of its latest run with run `against`
+    (default: the run before it; none when the sensor has one run): {sensor, database, pending,
+    runs, latest_run, against_run, alpha, comparison} (`compare`'s rows or None). HistoryError
+    naming the sensors, or the runs, that exist when `sensor` or `against` is not among them,
+    and when `against` is the latest run itself. What ``pbcal history SENSOR`` prints and
+    ``pbcal serve`` answers (history_json)."""
+    runs = db.runs(sensor)
+    if not runs:
+        db.get_run(sensor)                          # raises with the sensors that exist
+    new = runs[-1]
+    old = None
+    if against is not None:
+        old = db.get_run(sensor, against)           # raises with the runs that exist
+        if old["id"] == new["id"]:
+            raise HistoryError(f"--against {against} is the latest run of {sensor} itself"
+                               + ("" if len(runs) > 1 else " (its only run): there is nothing to compare it with"))
+    elif len(runs) > 1:
+        old = runs[-2]
+    return {"sensor": sensor, "database": db.name, "pending": db.pending(), "runs": runs, "latest_run": new,
+            "against_run": old, "alpha": alpha, "comparison": compare(old, new, alpha) if old is not None else None}
+
+
+HISTORY_RUN_FIELDS = ("id", "utc", "job_name", "job_hash", "result_dir", "sigma0_sq", "n_obs", "redundancy",
+                      "parameters", "values")
+
+
+def history_json(doc: Mapping[str, Any]) -> dict[str, Any]:
+    """The JSON form of a `sensor_history` document (``pbcal history --json``, the service's
+    /api/sensors/SENSOR/runs): the runs' fields HISTORY_RUN_FIELDS, the ids of the two runs
+    compared, SI values."""
+    return {"sensor": doc["sensor"], "database": doc["database"], "pending": len(doc["pending"]),
+            "runs": [{k: r[k] for k in HISTORY_RUN_FIELDS} for r in doc["runs"]], "latest": doc["latest_run"]["id"],
+            "against": doc["against_run"]["id"] if doc["against_run"] else None, "alpha": doc["alpha"],
+            "comparison": doc["comparison"]}
+
+
 def history_displays(runs: Sequence[Mapping[str, Any]], names: Sequence[str]) -> dict[str, dict[str, Any]]:
     """{name: display unit} of the camera parameters: those of the latest run's results.json
     (its camera's pixel size gives py in ppm) while its folder is readable, else by the kind the

@@ -270,6 +270,30 @@ def _format(head: bytes) -> str:
     raise ArchiveRefused("archive", "neither a zip nor a tar archive (zip, tar, tar.gz; told by the content)")
 
 
+def _unpack(archive: bytes | str | os.PathLike[str], root: Path, limits: Limits) -> _Folder:
+    """Every member of `archive` checked and written into the empty folder `root` (module docstring)."""
+    with BytesIO(archive) if isinstance(archive, bytes) else open(archive, "rb") as source:
+        folder = _Folder(root, limits, source.seek(0, os.SEEK_END))
+        source.seek(0)
+        kind = _format(source.read(512))
+        source.seek(0)
+        if kind == "zip":
+            _unzip(source, folder)
+        else:
+            _untar(source, kind == "tar.gz", folder)
+    return folder
+
+
+def unpack_folder(archive: bytes | str | os.PathLike[str], into: str | os.PathLike[str],
+                  limits: Limits = Limits()) -> None:
+    """Unpack `archive` into the empty folder `into` by the rules of the module docstring,
+    without looking for a job file: how ``pbcal fetch`` unpacks the result archive a server
+    sent (the server is not trusted more than a client). ArchiveRefused as unpack_job; the
+    caller removes `into` on an error (``pbcal fetch`` unpacks into scenarios.outputs'
+    temporary folder)."""
+    _unpack(archive, Path(into), limits)
+
+
 def unpack_job(archive: bytes | str | os.PathLike[str], into: str | os.PathLike[str], limits: Limits = Limits(),
                name: str = "job") -> Path:
     """Unpack the job archive `archive` (its bytes, or the path of the file) into the new
@@ -281,16 +305,7 @@ def unpack_job(archive: bytes | str | os.PathLike[str], into: str | os.PathLike[
         raise FileExistsError(f"{final}: already exists")
     tmp = Path(tempfile.mkdtemp(prefix=".unpack-", dir=into))
     try:
-        with BytesIO(archive) if isinstance(archive, bytes) else open(archive, "rb") as source:
-            folder = _Folder(tmp, limits, source.seek(0, os.SEEK_END))
-            source.seek(0)
-            kind = _format(source.read(512))
-            source.seek(0)
-            if kind == "zip":
-                _unzip(source, folder)
-            else:
-                _untar(source, kind == "tar.gz", folder)
-        job = folder.job_file()
+        job = _unpack(archive, tmp, limits).job_file()
         try:
             check_job_paths(tmp.joinpath(*job), tmp.joinpath(*job[:-1]))
         except JobError as exc:                          # not a job file at all: its message, named in the archive

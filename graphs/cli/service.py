@@ -1,0 +1,107 @@
+"""The handlers of the calibration service's commands (their arguments: cli.parser): ``pbcal
+serve`` and its tokens, and the client commands ``pbcal submit``, ``pbcal status`` and
+``pbcal fetch`` (graphs.service)."""
+
+import argparse
+import ipaddress
+import json
+import os
+import sys
+from pathlib import Path
+
+DEFAULT_DATA = "pbcal-service"          # --data: the service's folder, in the current folder
+
+
+def _data(args: argparse.Namespace) -> Path:
+    return Path(args.data or os.environ.get("PBCAL_SERVICE_DATA") or DEFAULT_DATA).absolute()
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """Serve the API and the dashboard until SIGINT or SIGTERM (graphs.service.app)."""
+    if args.scheduler and args.workers is not None:
+        raise ValueError("serve: --scheduler (an existing Dask cluster) and --workers (a local one) exclude each other")
+    if not 0 <= args.port <= 65535:
+        raise ValueError(f"serve: --port must lie in [0, 65535], got {args.port}")
+    import logging
+
+    import uvicorn
+
+    from ..history.store import database_name
+    from ..service.app import create_app
+    from ..service.server import Config, Service
+    data = _data(args)
+    history = args.history or os.environ.get("PBCAL_HISTORY_URL") or str(data / "history.sqlite")
+    service = Service(Config(data=data, history=history, scheduler=args.scheduler, workers=args.workers or 2,
+                             max_upload_bytes=args.max_upload_mb << 20))
+    logging.basicConfig(level=logging.WARNING, format="pbcal serve: %(name)s: %(message)s", stream=sys.stderr)
+    logging.getLogger("pbcal.serve").setLevel(logging.INFO)
+    try:
+        loopback = ipaddress.ip_address(args.host).is_loopback
+    except ValueError:
+        loopback = args.host == "localhost"
+    if not loopback:
+        print(f"pbcal: warning: serving on {args.host}, not on the loopback interface: tokens travel unencrypted "
+              f"unless a TLS proxy stands in front", file=sys.stderr, flush=True)
+    print(f"pbcal serve: http://{args.host}:{args.port}/ (data {data}, history {database_name(history)}, "
+          + (f"scheduler {args.scheduler})" if args.scheduler else f"{args.workers or 2} local Dask worker(s))"),
+          file=sys.stderr, flush=True)
+    uvicorn.run(create_app(service), host=args.host, port=args.port, log_level="warning", access_log=False,
+                server_header=False, h11_max_incomplete_event_size=16 * 1024)
+    return 0
+
+
+def cmd_token(args: argparse.Namespace) -> int:
+    """pbcal serve token add|remove|list (graphs.service.tokens)."""
+    from ..service.tokens import add_token, list_tokens, remove_token
+    data = _data(args)
+    if args.token_action == "add":
+        data.mkdir(mode=0o700, parents=True, exist_ok=True)
+        print(add_token(data, args.name, args.role))           # the token, and only it, on stdout
+    elif args.token_action == "remove":
+        remove_token(data, args.name)
+        print(f"removed the token of {args.name}", file=sys.stderr)
+    else:
+        for t in list_tokens(data):
+            print(f"{t['name']}\t{t['role']}\t{t['created']}")
+    return 0
+
+
+def _client(args: argparse.Namespace) -> tuple[str, str | None]:
+    server = args.server or os.environ.get("PBCAL_SERVER")
+    if not server:
+        raise ValueError(f"{args.command}: give --server URL (or set PBCAL_SERVER)")
+    return server, args.token or os.environ.get("PBCAL_TOKEN")
+
+
+def cmd_submit(args: argparse.Namespace) -> int:
+    from ..service.client import submit
+    doc = submit(*_client(args), args.job)
+    print(doc["id"])
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from ..service.client import status
+    doc = status(*_client(args), args.id, args.wait)
+    if args.json:
+        print(json.dumps(doc, indent=1))
+        return 0
+    p = doc["progress"]
+    print(f"job {doc['id']}: {doc['state']} ({doc['kind']} {doc['job_name']} of {doc['sensor']}, by {doc['owner']}, "
+          f"attempt {doc['attempt']})"
+          + (f"; iteration {p['iteration']}, cost {p['cost']:.6g}" if p and p["cost"] is not None else "")
+          + (f"; history run {doc['run_id']}" if doc["run_id"] is not None else "")
+          + (f"; {doc['message']}" if doc["message"] else ""))
+    return 0
+
+
+def cmd_fetch(args: argparse.Namespace) -> int:
+    from pbcal.scenarios.outputs import atomic_folder, hold_output
+    from ..service.client import fetch
+    server, token = _client(args)
+    out = os.path.abspath(args.out)
+    hold_output(args, out, "fetch")
+    with atomic_folder(out, "fetch", args.force, detail=f"job {args.id} of {server}") as tmp:
+        fetch(server, token, args.id, tmp)
+    print(f"fetched the result of job {args.id} into {out}", file=sys.stderr)
+    return 0

@@ -1,0 +1,112 @@
+"""The client of ``pbcal serve`` (``pbcal submit``, ``pbcal status``, ``pbcal fetch``), on the
+standard library's urllib: the token sent as ``Authorization: Bearer TOKEN``, an error answer
+turned into one line naming the server and the HTTP status (ServiceError, a ValueError: exit
+code 2), the result archive unpacked by the same rules as a submitted one
+(graphs.service.archive.unpack_folder).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import stat
+import tarfile
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+from .archive import unpack_folder
+from .jobs import FINAL
+
+TIMEOUT_S = 300.0
+
+
+class ServiceError(ValueError):
+    """The server refused a request, or could not be reached: one line."""
+
+
+def _url(server: str, path: str) -> str:
+    u = urllib.parse.urlsplit(server)
+    if u.scheme not in ("http", "https") or not u.netloc:
+        raise ServiceError(f"--server {server!r}: give the server's URL, http://HOST:PORT")
+    return server.rstrip("/") + path
+
+
+def request(server: str, path: str, token: str | None, body: bytes | None = None,
+            content_type: str = "application/octet-stream") -> bytes:
+    """The body of the server's answer to GET (`body` None) or POST `path`; ServiceError for
+    an error answer (its "error" line) or an unreachable server."""
+    if not token:
+        raise ServiceError("no token: give --token TOKEN or set PBCAL_TOKEN (pbcal serve token add NAME on the server)")
+    headers = {"Authorization": f"Bearer {token}", "Accept": "application/json"}
+    if body is not None:
+        headers["Content-Type"] = content_type
+    req = urllib.request.Request(_url(server, path), data=body, headers=headers, method="POST" if body else "GET")
+    try:
+        with urllib.request.urlopen(req, timeout=TIMEOUT_S) as answer:
+            data: bytes = answer.read()
+            return data
+    except urllib.error.HTTPError as exc:
+        raw = exc.read()
+        try:
+            said = json.loads(raw)["error"]
+        except (ValueError, KeyError, TypeError):
+            said = raw[:200].decode("utf-8", "replace").strip() or exc.reason
+        raise ServiceError(f"{server}: HTTP {exc.code}: {said}") from None
+    except (urllib.error.URLError, OSError) as exc:
+        reason = exc.reason if isinstance(exc, urllib.error.URLError) else exc
+        raise ServiceError(f"cannot reach the server {server}: {reason}") from None
+
+
+def pack_job(job_file: str | os.PathLike[str]) -> bytes:
+    """The job's folder (the job file's) as a tar.gz: its regular files and folders. A
+    symbolic link or a special file is refused here, naming it, as the server would refuse it."""
+    job = Path(job_file)
+    if not job.is_file():
+        raise ServiceError(f"{job}: no such job file")
+    top = job.resolve().parent
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as t:
+        for here, dirs, files in os.walk(top):
+            dirs.sort()
+            for name in sorted(dirs) + sorted(files):
+                p = Path(here) / name
+                mode = p.lstat().st_mode
+                if stat.S_ISLNK(mode) or not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                    raise ServiceError(f"{p}: a {'symbolic link' if stat.S_ISLNK(mode) else 'special file'} in the "
+                                       f"job's folder; the server takes only regular files (copy it in)")
+                if stat.S_ISREG(mode):
+                    t.add(p, arcname=str(p.relative_to(top)), recursive=False)
+    return buf.getvalue()
+
+
+def submit(server: str, token: str | None, job_file: str | os.PathLike[str]) -> dict[str, Any]:
+    """Send the job's folder -> the new job's status."""
+    doc: dict[str, Any] = json.loads(request(server, "/api/jobs", token, pack_job(job_file), "application/gzip"))
+    return doc
+
+
+def status(server: str, token: str | None, job_id: int, wait_s: float | None = None) -> dict[str, Any]:
+    """The job's status; with `wait_s`, polled until the job is done or failed, or `wait_s` has passed."""
+    deadline = None if wait_s is None else time.monotonic() + wait_s
+    while True:
+        doc: dict[str, Any] = json.loads(request(server, f"/api/jobs/{job_id}", token))
+        if deadline is None or doc["state"] in FINAL or time.monotonic() >= deadline:
+            return doc
+        time.sleep(1.0)
+
+
+def fetch(server: str, token: str | None, job_id: int, into: str | os.PathLike[str]) -> None:
+    """The result folder of job `job_id` unpacked into the empty folder `into` (its top folder
+    job-ID taken away)."""
+    data = request(server, f"/api/jobs/{job_id}/result", token)
+    unpack_folder(data, into)
+    top = Path(into) / f"job-{job_id}"
+    if top.is_dir():
+        for p in top.iterdir():
+            os.rename(p, Path(into) / p.name)
+        top.rmdir()

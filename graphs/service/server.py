@@ -1,0 +1,333 @@
+"""The calibration service's core (issue 26): jobs in, runs on Dask, states in the jobs
+database; graphs.service.app puts HTTP in front of it.
+
+Submit (`Service.submit`): the archive is unpacked by graphs.service.archive (its own files
+only, size and bomb limits) into a temporary folder, then validated exactly as ``pbcal run``
+validates (graphs.jobs.load_job with the server's history, and the history checked for
+writing: graphs.history.store.run_history); a job ``pbcal run`` would refuse raises
+JobRefused with ``pbcal run``'s one line, its paths as they are inside the archive. A valid job
+gets its row (queued) and its folder ``jobs/ID/job`` in the data folder, and its first
+attempt goes to the Dask scheduler (graphs.service.runner.run_attempt).
+
+Execution (`Service.start`): a LocalCluster of `workers` worker processes of one thread each
+on 127.0.0.1 (the scheduler's allowed-failures 0: a worker that dies under a task fails that
+task at once, KilledWorker, and the service decides), its connections over TLS with
+certificates made for it (distributed.security.Security.temporary: a Dask scheduler runs any
+task it is sent, so another user of the machine must not be able to reach it) and no HTTP
+routes (no Dask dashboard), or the scheduler at `scheduler`, whose
+workers must see the data folder at the same path (a shared file system). A monitor thread
+follows every unfinished job: ``running`` once its attempt's progress.json exists, ``done``
+or ``failed`` when its task ends.
+
+A worker killed during a run (KilledWorker, or a lost connection): its child ``pbcal run``
+received SIGTERM with it (runner), unwinds and leaves neither a result folder nor a complete
+history record; the monitor waits until that child has exited, then looks: a run that had
+completed just before is ``done``, else the job is **retried once**, in a new attempt folder;
+a second worker death fails it, saying so.
+
+A restarted server (`Service.recover`, called by start): every job still queued or running
+in the database has its latest attempt fenced (runner's ``fence``: a task still running on a
+surviving worker stops its child); once that attempt's child is gone, a run that completed is
+``done`` and any other gets a new attempt (not counted as a worker failure). No job is lost,
+none is left ``running`` with nothing behind it, and no run is recorded twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import signal
+import socket
+import tarfile
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from ..history.store import History, run_history
+from ..output.messages import one_line
+from .archive import Limits, unpack_job
+from .jobs import FINAL, JobStore, utc_now
+from .runner import ENDED, FENCE, PROGRESS, RESULT, read_json, run_attempt
+
+MiB = 1 << 20
+MONITOR_S = 0.25             # the monitor's period
+GONE_WAIT_S = 60.0           # how long a killed or fenced attempt's child may take to unwind
+REMOTE_GRACE_S = 30.0        # ... when it runs on another host (its pid cannot be watched)
+RESULT_FILES = ("report.html", "results.json", "points.csv")     # what the API names; any file of the folder is served
+log = logging.getLogger("pbcal.serve")
+
+
+class JobRefused(ValueError):
+    """A submitted job ``pbcal run`` would refuse (or an archive the service refuses): HTTP
+    422 with this one line."""
+
+
+class JobNotFound(LookupError):
+    pass
+
+
+@dataclass(frozen=True)
+class Config:
+    """What ``pbcal serve`` was started with (graphs.cli)."""
+
+    data: Path                                  # tokens.json, jobs.sqlite, jobs/ID/
+    history: str                                # the history every calibration is recorded in
+    scheduler: str | None = None                # tcp://HOST:PORT of a Dask scheduler, else a LocalCluster ...
+    workers: int = 2                            # ... of this many workers
+    max_upload_bytes: int = 512 * MiB           # a request body beyond this: 413
+    limits: Limits = field(default_factory=Limits)
+
+
+def _alive(pid: int, marker: str) -> bool:
+    """Process `pid` exists and its command line holds `marker` (its attempt folder: a
+    recycled pid is not taken for it)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return marker.encode() in f.read()
+    except OSError:
+        return False
+
+
+class Service:
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        config.data.mkdir(mode=0o700, parents=True, exist_ok=True)
+        self.store = JobStore(config.data)
+        self.history = History(config.history)
+        self.history.check(write=True)                  # HistoryError now, not at the first job
+        self.futures: dict[int, Any] = {}               # job id -> the Dask future of its latest attempt
+        self.lock = threading.Lock()                    # futures and the decisions on a job
+        self.stopping = threading.Event()
+        self.client: Any = None
+        self.cluster: Any = None
+        self.monitor: threading.Thread | None = None
+        self.incoming = config.data / "incoming"
+        shutil.rmtree(self.incoming, ignore_errors=True)   # the unpacking of requests a killed server was reading
+        self.incoming.mkdir(mode=0o700)
+
+    # ------------------------------------------------------------------ folders
+
+    def job_dir(self, job_id: int) -> Path:
+        return self.config.data / "jobs" / str(job_id)
+
+    def attempt_dir(self, job_id: int, attempt: int) -> Path:
+        return self.job_dir(job_id) / f"attempt-{attempt}"
+
+    def result_dir(self, job: dict[str, Any]) -> Path | None:
+        """The result folder of a done job."""
+        return self.attempt_dir(job["id"], job["attempt"]) / RESULT if job["state"] == "done" else None
+
+    # ------------------------------------------------------------------ execution
+
+    def start(self) -> None:
+        """Connect to (or start) the Dask cluster, recover the jobs a previous server left,
+        start the monitor."""
+        import dask
+        from distributed import Client, LocalCluster
+        logging.getLogger("distributed").setLevel(logging.WARNING)     # its start-up chatter, not the service's log
+        if self.config.scheduler:
+            self.client = Client(self.config.scheduler, timeout="10s", set_as_default=False)
+        else:
+            from distributed.security import Security
+            dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.http.routes": [],
+                             "distributed.worker.http.routes": []})
+            self.cluster = LocalCluster(n_workers=self.config.workers, threads_per_worker=1, processes=True,
+                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.WARNING,
+                                        security=Security.temporary())
+            self.client = Client(self.cluster, set_as_default=False)
+        self.recover()
+        self.monitor = threading.Thread(target=self._monitor, name="pbcal-monitor", daemon=True)
+        self.monitor.start()
+
+    def close(self) -> None:
+        self.stopping.set()
+        if self.monitor is not None:
+            self.monitor.join(10)
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def _dispatch(self, job: dict[str, Any], attempt: int) -> None:
+        folder = self.attempt_dir(job["id"], attempt)
+        job_file = str(self.job_dir(job["id"]) / "job" / job["job_file"])
+        self.futures[job["id"]] = self.client.submit(run_attempt, job_file, str(folder), self.config.history,
+                                                     key=f"pbcal-job-{job['id']}-{attempt}", pure=False)
+
+    def recover(self) -> None:
+        """The jobs a previous server left queued or running (module docstring)."""
+        for job in reversed(self.store.list(("queued", "running"))):
+            if not (self.job_dir(job["id"]) / "job" / job["job_file"]).is_file():
+                self._fail(job, "its job folder is missing from the data folder (removed while the server was down?)")
+                continue
+            folder = self.attempt_dir(job["id"], job["attempt"])
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / FENCE).touch()
+            self._wait_gone(folder)
+            if not self._settle_finished(job):
+                self._retry(job, f"attempt {job['attempt']} was interrupted by a restart of the server")
+
+    def _wait_gone(self, folder: Path) -> None:
+        """Return when the child of the attempt `folder` has exited (or never started)."""
+        started = read_json(folder / PROGRESS)
+        if started is None or (folder / ENDED).exists():
+            return
+        deadline = time.monotonic() + (GONE_WAIT_S if started.get("host") == socket.gethostname() else REMOTE_GRACE_S)
+        while time.monotonic() < deadline and not (folder / ENDED).exists():
+            if started.get("host") == socket.gethostname() and not _alive(int(started["pid"]), str(folder)):
+                return
+            time.sleep(0.1)
+        if started.get("host") == socket.gethostname() and _alive(int(started["pid"]), str(folder)):
+            os.kill(int(started["pid"]), signal.SIGKILL)       # did not unwind in a minute: its pending row is settled later
+
+    def _settle_finished(self, job: dict[str, Any]) -> bool:
+        """Mark `job` done when its latest attempt wrote a complete result (and, for a
+        calibration, its history record is complete); whether it did."""
+        result = self.attempt_dir(job["id"], job["attempt"]) / RESULT
+        doc = read_json(result / "results.json")
+        if doc is None:
+            return False
+        run = doc.get("run", {})
+        run_id = (run.get("history") or {}).get("run_id")
+        if run_id is not None and not any(r["id"] == run_id and r["result_dir"] == str(result)
+                                          for r in self.history.runs(run.get("sensor", job["sensor"]))):
+            return False
+        self.store.update(job["id"], state="done", finished=utc_now(), run_id=run_id,
+                          started=job["started"] or (read_json(result.parent / PROGRESS) or {}).get("started"))
+        log.info("job %d done (attempt %d%s)", job["id"], job["attempt"], f", history run {run_id}" if run_id else "")
+        return True
+
+    def _retry(self, job: dict[str, Any], why: str, worker_died: bool = False) -> None:
+        failures = job["worker_failures"] + worker_died
+        note = f"{why}; retried in attempt {job['attempt'] + 1}"
+        self.store.update(job["id"], state="queued", attempt=job["attempt"] + 1, worker_failures=failures,
+                          started=None, message=f"{job['message']}; {note}" if job["message"] else note)
+        log.info("job %d: %s", job["id"], note)
+        self._dispatch(self.store.get(job["id"]) or job, job["attempt"] + 1)
+
+    def _fail(self, job: dict[str, Any], message: str) -> None:
+        self.store.update(job["id"], state="failed", finished=utc_now(), message=message)
+        self.futures.pop(job["id"], None)
+        log.info("job %d failed: %s", job["id"], message)
+
+    def _monitor(self) -> None:
+        while not self.stopping.wait(MONITOR_S):
+            try:
+                self._follow()
+            except Exception:                              # the monitor never dies: the next pass tries again
+                log.exception("monitor pass failed")
+
+    def _follow(self) -> None:
+        for job in self.store.list(("queued", "running")):
+            with self.lock:
+                folder = self.attempt_dir(job["id"], job["attempt"])
+                if job["state"] == "queued" and (started := read_json(folder / PROGRESS)) is not None:
+                    self.store.update(job["id"], state="running", started=started.get("started"))
+                future = self.futures.get(job["id"])
+                if future is None or not future.done():
+                    continue
+                self.futures.pop(job["id"])
+                self._ended(self.store.get(job["id"]) or job, future, folder)
+
+    def _ended(self, job: dict[str, Any], future: Any, folder: Path) -> None:
+        """The task of `job`'s latest attempt ended: done, failed or retried (module docstring)."""
+        from distributed import KilledWorker
+        if future.status == "finished":
+            ended = future.result()
+            if ended["code"] == 0 and self._settle_finished(job):
+                return
+            self._fail(job, ended["message"] or f"pbcal run ended with exit code {ended['code']} and no message")
+            return
+        exc = future.exception() if future.status == "error" else None
+        if exc is not None and not isinstance(exc, (KilledWorker, OSError)):
+            self._fail(job, f"internal error of the service: {type(exc).__name__}: {one_line(exc)}")
+            return
+        self._wait_gone(folder)
+        if self._settle_finished(job):
+            return
+        if job["worker_failures"] >= 1:
+            self._fail(job, f"the Dask worker running it died in attempts {job['attempt'] - 1} and {job['attempt']}; "
+                       "not retried again")
+        else:
+            self._retry(job, f"the Dask worker running attempt {job['attempt']} died", worker_died=True)
+
+    # ------------------------------------------------------------------ submit and read
+
+    def submit(self, owner: str, archive: bytes) -> dict[str, Any]:
+        """Unpack, validate and queue a job archive (module docstring) -> its status."""
+        tmp = Path(tempfile.mkdtemp(prefix="job-", dir=self.incoming))
+        try:
+            try:
+                job_file = unpack_job(archive, tmp, self.config.limits)
+                loaded = self._validate(job_file)
+            except (ValueError, OSError) as exc:
+                raise JobRefused("pbcal: error: " + one_line(exc).replace(f"{tmp / 'job'}/", "")) from None
+            job_id = self.store.add(owner, job_file.name, loaded.name, loaded.kind, loaded.sensor,
+                                    hashlib.sha256(archive).hexdigest(), len(archive))
+            self.job_dir(job_id).mkdir(parents=True)
+            os.rename(job_file.parent, self.job_dir(job_id) / "job")
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        with self.lock:
+            job = self.store.get(job_id)
+            assert job is not None
+            self._dispatch(job, 1)
+        log.info("job %d submitted by %s: %s %s of %s, %d bytes", job_id, owner, loaded.kind, loaded.name,
+                 loaded.sensor, len(archive))
+        return self.status(job_id)
+
+    def _validate(self, job_file: Path) -> Any:
+        """graphs.jobs.load_job and the history check, as ``pbcal run`` does before solving."""
+        from ..jobs import load_job
+        loaded = load_job(str(job_file), output=str(job_file.parent.parent / "result"), history=self.config.history)
+        run_history(loaded)
+        return loaded
+
+    def job(self, job_id: int) -> dict[str, Any]:
+        job = self.store.get(job_id)
+        if job is None:
+            raise JobNotFound(f"no job {job_id}")
+        return job
+
+    def status(self, job_id: int) -> dict[str, Any]:
+        """A job's state, its latest attempt's progress (iteration, cost, lambda, seconds), and
+        the files of its result once done."""
+        job = self.job(job_id)
+        progress = read_json(self.attempt_dir(job_id, job["attempt"]) / PROGRESS) or {}
+        result = self.result_dir(job)
+        doc = {k: job[k] for k in ("id", "state", "owner", "job_name", "kind", "sensor", "submitted", "started",
+                                   "finished", "attempt", "worker_failures", "message", "run_id")}
+        doc["progress"] = ({k: progress.get(k) for k in ("iteration", "cost", "lambda", "seconds")}
+                           if "iteration" in progress else None)
+        doc["files"] = sorted(p.name for p in result.iterdir() if p.is_file() and not p.name.startswith(".")) \
+            if result is not None else []
+        return doc
+
+    def result_file(self, job_id: int, name: str) -> Path:
+        """The file `name` of a done job's result folder (JobNotFound otherwise)."""
+        job = self.job(job_id)
+        result = self.result_dir(job)
+        if result is None:
+            raise JobNotFound(f"job {job_id} is {job['state']}: it has no result" if job["state"] not in FINAL
+                              else f"job {job_id} failed: it has no result")
+        path = result / name
+        if "/" in name or name.startswith(".") or not path.is_file():
+            raise JobNotFound(f"job {job_id}'s result has no file {name!r}")
+        return path
+
+    def result_archive(self, job_id: int, into: IO[bytes]) -> None:
+        """The result folder of a done job as a tar.gz written to `into` (its top folder
+        ``job-ID``; pbcal's manifest and lock files left out)."""
+        job = self.job(job_id)
+        result = self.result_dir(job)
+        if result is None:
+            raise JobNotFound(f"job {job_id} is {job['state']}: it has no result")
+        with tarfile.open(fileobj=into, mode="w:gz") as t:
+            for p in sorted(result.rglob("*")):
+                if p.is_file() and not p.is_symlink() and not any(s.startswith(".") for s in p.relative_to(result).parts):
+                    t.add(p, arcname=f"job-{job_id}/{p.relative_to(result)}", recursive=False)
