@@ -2,7 +2,8 @@
 the browser reads commands on fd 3 and writes replies and events on fd 4, each a JSON message
 ended by a NUL byte), with no dependency beyond the standard library.
 
-``load_page(path)`` opens a local HTML file, waits for its load event and returns what a test
+``Page`` is one tab: ``navigate(url)``, ``evaluate(js)`` (a form sent: ``loads=True`` waits
+for the page it loads), ``screenshot()``, ``errors()``. ``load_page(path)`` opens a local HTML file, waits for its load event and returns what a test
 needs to judge the page: every <img> (alt, complete, naturalWidth), every <li> outside a list,
 the console errors, uncaught exceptions and browser log errors (failed loads, CSP) and a
 screenshot of the whole page (PNG bytes).
@@ -69,63 +70,114 @@ class _Pipe:
             self.buf += chunk
 
 
+class Page:
+    """One headless Chromium tab (use as a context manager): navigate, evaluate, screenshot."""
+
+    def __init__(self, width=1200, timeout=60.0):
+        exe = chromium()
+        if exe is None:
+            raise FileNotFoundError("no Chromium installed")
+        self.width = width
+        # the browser's ends on fds >= 10, then moved to 3 and 4 in the child (no fd to clobber)
+        to_browser, from_browser = list(os.pipe()), list(os.pipe())
+        for pair, end in ((to_browser, 0), (from_browser, 1)):
+            high = fcntl.fcntl(pair[end], fcntl.F_DUPFD, 10)
+            os.close(pair[end])
+            pair[end] = high
+        self.profile = tempfile.mkdtemp(prefix="pbcal-chromium-")
+        args = ["--headless", "--remote-debugging-pipe", "--disable-gpu", "--no-first-run", "--no-default-browser-check",
+                "--disable-extensions", "--disable-background-networking", "--disable-sync",
+                f"--user-data-dir={self.profile}", f"--window-size={width},900"] + (
+                    ["--no-sandbox"] if os.geteuid() == 0 else [])
+
+        def pipe_fds():
+            os.dup2(to_browser[0], 3)
+            os.dup2(from_browser[1], 4)
+        self.proc = subprocess.Popen([exe, *args, "about:blank"], preexec_fn=pipe_fds, close_fds=False,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        os.close(to_browser[0])
+        os.close(from_browser[1])
+        self.fds = (to_browser[1], from_browser[0])
+        self.pipe = _Pipe(to_browser[1], from_browser[0], time.monotonic() + timeout)
+        try:
+            target = self.pipe.send("Target.createTarget", {"url": "about:blank"})["targetId"]
+            self.s = self.pipe.send("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
+            for domain in ("Page", "Runtime", "Log"):
+                self.pipe.send(f"{domain}.enable", session=self.s)
+        except BaseException:
+            self.close()
+            raise
+
+    def _loaded(self, n):
+        """Wait for the page's load event number `n` (counted from the tab's start)."""
+        self.pipe.wait(lambda m: m.get("method") == "Page.loadEventFired" and m.get("sessionId") == self.s
+                       and sum(1 for e in self.pipe.events if e.get("method") == "Page.loadEventFired"
+                               and e.get("sessionId") == self.s) >= n)
+
+    def _loads(self):
+        return sum(1 for e in self.pipe.events if e.get("method") == "Page.loadEventFired" and e.get("sessionId") == self.s)
+
+    def navigate(self, url):
+        """Open `url` and wait for its load event."""
+        n = self._loads()
+        self.pipe.send("Page.navigate", {"url": url}, session=self.s)
+        self._loaded(n + 1)
+
+    def evaluate(self, expression, loads=False):
+        """The value of a JavaScript expression; `loads`: it loads a new page (a form sent, a
+        reload), whose load event is waited for."""
+        n = self._loads()
+        value = self.pipe.send("Runtime.evaluate", {"expression": expression, "returnByValue": True,
+                                                    "awaitPromise": True}, session=self.s)["result"].get("value")
+        if loads:
+            self._loaded(n + 1)
+        return value
+
+    def screenshot(self):
+        """The whole page as PNG bytes."""
+        size = self.pipe.send("Page.getLayoutMetrics", session=self.s)["cssContentSize"]
+        height = int(size["height"]) + 1
+        self.pipe.send("Emulation.setDeviceMetricsOverride", {"width": self.width, "height": height,
+                                                              "deviceScaleFactor": 1, "mobile": False}, session=self.s)
+        shot = self.pipe.send("Page.captureScreenshot", {"format": "png", "captureBeyondViewport": True,
+                                                         "clip": {"x": 0, "y": 0, "width": self.width,
+                                                                  "height": height, "scale": 1}}, session=self.s)
+        return base64.b64decode(shot["data"])
+
+    def errors(self):
+        return _errors(self.pipe.events, self.s)
+
+    def close(self):
+        try:
+            self.pipe.send("Browser.close")
+        except (RuntimeError, TimeoutError, OSError):
+            pass
+        for fd in self.fds if hasattr(self, "fds") else ():
+            os.close(fd)
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        shutil.rmtree(self.profile, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
 def load_page(path, width=1200, timeout=60.0):
     """Open `path` in headless Chromium (see module docstring); returns a dict with images,
     orphan_li, title, errors (list of str) and screenshot (PNG bytes)."""
-    exe = chromium()
-    if exe is None:
-        raise FileNotFoundError("no Chromium installed")
-    # the browser's ends on fds >= 10, then moved to 3 and 4 in the child (no fd to clobber)
-    to_browser, from_browser = list(os.pipe()), list(os.pipe())
-    for pair, end in ((to_browser, 0), (from_browser, 1)):
-        high = fcntl.fcntl(pair[end], fcntl.F_DUPFD, 10)
-        os.close(pair[end])
-        pair[end] = high
-    profile = tempfile.mkdtemp(prefix="pbcal-chromium-")
-    args = ["--headless", "--remote-debugging-pipe", "--disable-gpu", "--no-first-run", "--no-default-browser-check",
-            "--disable-extensions", "--disable-background-networking", "--disable-sync", f"--user-data-dir={profile}",
-            f"--window-size={width},900"] + (["--no-sandbox"] if os.geteuid() == 0 else [])
-
-    def pipe_fds():
-        os.dup2(to_browser[0], 3)
-        os.dup2(from_browser[1], 4)
-    proc = subprocess.Popen([exe, *args, "about:blank"], preexec_fn=pipe_fds, close_fds=False,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    os.close(to_browser[0])
-    os.close(from_browser[1])
-    pipe = _Pipe(to_browser[1], from_browser[0], time.monotonic() + timeout)
-    try:
-        target = pipe.send("Target.createTarget", {"url": "about:blank"})["targetId"]
-        s = pipe.send("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
-        for domain in ("Page", "Runtime", "Log"):
-            pipe.send(f"{domain}.enable", session=s)
-        pipe.send("Page.navigate", {"url": "file://" + os.path.abspath(path)}, session=s)
-        pipe.wait(lambda m: m.get("method") == "Page.loadEventFired" and m.get("sessionId") == s)
-        checks = json.loads(pipe.send("Runtime.evaluate", {"expression": PAGE_CHECKS, "returnByValue": True},
-                                      session=s)["result"]["value"])
-        size = pipe.send("Page.getLayoutMetrics", session=s)["cssContentSize"]
-        height = int(size["height"]) + 1
-        pipe.send("Emulation.setDeviceMetricsOverride", {"width": width, "height": height, "deviceScaleFactor": 1,
-                                                         "mobile": False}, session=s)
-        shot = pipe.send("Page.captureScreenshot", {"format": "png", "captureBeyondViewport": True,
-                                                    "clip": {"x": 0, "y": 0, "width": width, "height": height,
-                                                             "scale": 1}}, session=s)["data"]
-        checks["errors"] = _errors(pipe.events, s)
-        checks["screenshot"] = base64.b64decode(shot)
-        try:
-            pipe.send("Browser.close")
-        except (RuntimeError, TimeoutError):
-            pass
+    with Page(width, timeout) as page:
+        page.navigate("file://" + os.path.abspath(path))
+        checks = json.loads(page.evaluate(PAGE_CHECKS))
+        checks["screenshot"] = page.screenshot()
+        checks["errors"] = page.errors()
         return checks
-    finally:
-        for fd in (to_browser[1], from_browser[0]):
-            os.close(fd)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        shutil.rmtree(profile, ignore_errors=True)
 
 
 def _errors(events, session):

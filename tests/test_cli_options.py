@@ -181,9 +181,13 @@ def _imported(*argv):
     return set(r.stderr.split())
 
 
+LIGHT = ("pbcal.graphs.output", "pbcal.graphs.output.messages")     # its (empty) package and the one-line messages
+
+
 def _heavy(modules, allowed=()):
-    """The modules of HEAVY (but not of `allowed`) among `modules`."""
-    return sorted(m for m in modules for h in HEAVY if h not in allowed and (m == h or m.startswith(h + ".")))
+    """The modules of HEAVY (but not of `allowed`, nor LIGHT) among `modules`."""
+    return sorted(m for m in modules for h in HEAVY if h not in allowed and m not in LIGHT
+                  and (m == h or m.startswith(h + ".")))
 
 
 def test_help_imports_nothing_heavy():

@@ -15,7 +15,7 @@ import argparse
 import re
 import sys
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import Any, NoReturn, cast
 
 from pbcal import __version__
 
@@ -304,15 +304,15 @@ def add_team_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     g.add_argument("--workers", type=count, help="processes of the local Dask cluster (default 2)")
     v.add_argument("--data", metavar="DIR", help=data_help)
     v.add_argument("--max-upload-mb", type=count, default=512, help="largest job archive accepted, MiB (default 512)")
-    vs = v.add_subparsers(dest="serve_action", metavar="token")
+    vs = cast("argparse._SubParsersAction[Parser]", v.add_subparsers(dest="serve_action", metavar="token"))
     t = vs.add_parser("token", help="manage the API tokens of the service")
-    ts = t.add_subparsers(dest="token_action", required=True)
+    ts: "argparse._SubParsersAction[Parser]" = t.add_subparsers(dest="token_action", required=True)
     ta = _command(ts, "add", "service.cmd_token", help="make a token for a user: printed once, on stdout, stored hashed")
     ta.add_argument("name", metavar="NAME", help="the user (letters, digits, _ . @ -)")
     ta.add_argument("--role", required=True, choices=("viewer", "submitter", "admin"),   # service.tokens.ROLES
                     help="viewer: read; submitter: also submit jobs; admin: also manage tokens")
     tr = _command(ts, "remove", "service.cmd_token", help="remove a user's token")
-    tr.add_argument("name", metavar="NAME")
+    tr.add_argument("name", metavar="NAME", help="the user whose token to remove")
     tl = _command(ts, "list", "service.cmd_token", help="list the users and their roles (never the tokens)")
     for p in (ta, tr, tl):
         p.add_argument("--data", metavar="DIR", help=data_help)

@@ -34,7 +34,7 @@ img{max-width:100%;border:1px solid #ddd}"""
 def _page(title: str, body: str, refresh: bool) -> str:
     meta = f'<meta http-equiv="refresh" content="{REFRESH_S}">' if refresh else ""
     return (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">{meta}<title>{html.escape(title)}</title>'
-            f"<style>{STYLE}</style></head><body>{body}</body></html>")
+            f'<link rel="icon" href="data:,"><style>{STYLE}</style></head><body>{body}</body></html>')
 
 
 def login_page(error: str | None) -> str:

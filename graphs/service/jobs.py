@@ -96,7 +96,9 @@ class JobStore:
                 owner=owner, job_file=job_file, job_name=job_name, kind=kind, sensor=sensor, state="queued",
                 submitted=utc_now(), attempt=1, worker_failures=0, archive_sha256=archive_sha256,
                 archive_bytes=archive_bytes))
-            return int(r.inserted_primary_key[0])
+            key = r.inserted_primary_key
+            assert key is not None
+            return int(key[0])
 
     def update(self, job_id: int, **values: Any) -> None:
         """Set columns of job `job_id` (a final state is never left: ValueError)."""

@@ -100,7 +100,7 @@ def run_attempt(job_file: str, attempt_dir: str, history: str) -> dict[str, Any]
     folder = Path(attempt_dir)
     folder.mkdir(parents=True, exist_ok=True)
     if (folder / FENCE).exists():                      # stopped before it started
-        ended = {"code": None, "message": "stopped before it started (a restarted server took the job over)",
+        ended: dict[str, Any] = {"code": None, "message": "stopped before it started (a restarted server took the job over)",
                  "fenced": True}
         _json(folder / ENDED, ended)
         return ended
