@@ -7,6 +7,7 @@ nav:
   - Job-file reference: job-file.md
   - Python API tutorial: tutorial.md
   - Command line: cli.md
+  - Calibration service: service.md
   - Measurement model: models.md
   - Statistics: statistics.md
   - "PRISM experiments": experiments-prism.md

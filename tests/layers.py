@@ -23,7 +23,7 @@ The layers, lowest first; a module may import its own layer and any layer below 
     graphs.jobs             job files: schema, inputs, images, load, write
     graphs.products         solved models of a result folder: locate, export
     graphs.experiments      the studies of the two papers and the simulated jobs
-    graphs.service          the service around `pbcal run`: submitted job archives
+    graphs.service          the service around `pbcal run`: archives, tokens, jobs on Dask, HTTP
     graphs.cli              the command line
 """
 

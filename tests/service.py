@@ -1,4 +1,4 @@
-"""A real ``pbcal serve`` for the tests and the benches (tests/test_serve.py, bench/service.py):
+"""A real ``pbcal serve`` for the tests and the benches (tests/test_serve.py, bench/serve.py):
 a server process on 127.0.0.1 and a free port, its data folder, tokens, and plain HTTP calls
 with the standard library.
 

@@ -45,8 +45,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     print(f"pbcal serve: http://{args.host}:{args.port}/ (data {data}, history {database_name(history)}, "
           + (f"scheduler {args.scheduler})" if args.scheduler else f"{args.workers or 2} local Dask worker(s))"),
           file=sys.stderr, flush=True)
-    uvicorn.run(create_app(service), host=args.host, port=args.port, log_level="warning", access_log=False,
-                server_header=False, h11_max_incomplete_event_size=16 * 1024)
+    from . import Terminated
+    try:                 # h11: a request line or headers beyond 16 KiB are refused (400) before they are parsed
+        uvicorn.run(create_app(service), host=args.host, port=args.port, log_level="warning", access_log=False,
+                    server_header=False, http="h11", h11_max_incomplete_event_size=16 * 1024)
+    except (KeyboardInterrupt, Terminated) as exc:        # uvicorn stopped the server, then raised the signal again
+        print(f"pbcal serve: stopped ({'SIGINT' if isinstance(exc, KeyboardInterrupt) else 'SIGTERM'})",
+              file=sys.stderr)
     return 0
 
 

@@ -1,8 +1,16 @@
-"""The calibration service around `pbcal run` (issue 26): what a job submitted over the network
-goes through before it is run. graphs.service.archive turns the zip or tar archive of a job's
-folder into a job folder that reads only its own files (unpack_job, check_job_paths);
-graphs.service.tokens holds the users' API tokens, hashed, with their roles."""
+"""The calibration service around `pbcal run` (issue 26; docs/service.md): what a job submitted
+over the network goes through and where it runs.
 
-from .archive import ArchiveRefused, Limits, check_job_paths, unpack_job
+- archive: the zip or tar archive of a job's folder unpacked into a folder that reads only its
+  own files (unpack_job, check_job_paths, unpack_folder);
+- tokens: the users' API tokens, hashed, with their roles;
+- jobs: the jobs database of the service (states, attempts);
+- runner: one attempt of a job, ``pbcal run`` in a child process, as a Dask task;
+- server: submit, validate, dispatch to Dask, follow, retry, recover (Service);
+- app and dashboard: the HTTP interface on FastAPI and the dashboard page;
+- client: ``pbcal submit``, ``pbcal status``, ``pbcal fetch`` over HTTP.
+"""
 
-__all__ = ["ArchiveRefused", "Limits", "check_job_paths", "unpack_job"]
+from .archive import ArchiveRefused, Limits, check_job_paths, unpack_folder, unpack_job
+
+__all__ = ["ArchiveRefused", "Limits", "check_job_paths", "unpack_folder", "unpack_job"]

@@ -233,6 +233,8 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
     def history_of(sensor: str, against: int | None, alpha: float) -> dict[str, Any]:
         if not 0 < alpha < 1:
             raise Refused(400, f"alpha must lie in (0, 1), got {alpha}")
+        if against is not None and not 0 < against < 2 ** 63:
+            raise Refused(404, f"no run {against} of {sensor[:100]}")
         try:
             return sensor_history(service.history, sensor, against, alpha)
         except HistoryError as exc:

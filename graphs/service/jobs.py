@@ -111,6 +111,8 @@ class JobStore:
             con.execute(JOBS.update().where(JOBS.c.id == job_id).values(**values))
 
     def get(self, job_id: int) -> dict[str, Any] | None:
+        if not 0 < job_id < 2 ** 63:                    # no such id (SQLite's integers are 64-bit)
+            return None
         with self.engine.connect() as con:
             row = con.execute(sa.select(JOBS).where(JOBS.c.id == job_id)).mappings().first()
         return dict(row) if row else None
