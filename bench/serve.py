@@ -411,8 +411,8 @@ def security(args: argparse.Namespace, work: Path) -> None:
                                                                            headers={"Content-Type": "text/plain"})),
             ("a login form of 100 KB", "413", lambda: call(u + "/login", body=b"token=" + b"a" * 100_000)),
             ("login with a wrong token", "401", lambda: call(u + "/login", body=b"token=pbcal_nope")),
-            ("a URL of 100 KB", "4xx", lambda: call(u + "/api/jobs/" + "a" * 100_000, token=view)),
-            ("a header of 100 KB", "4xx", lambda: call(u + "/api/jobs", token=view, headers={"X-Junk": "a" * 100_000})),
+            ("a URL of 100 KB", "414", lambda: call(u + "/api/jobs/" + "a" * 100_000, token=view)),
+            ("a header of 100 KB", "431", lambda: call(u + "/api/jobs", token=view, headers={"X-Junk": "a" * 100_000})),
             ("GET /api/jobs/1/files/..%2F..%2Fjob%2Fjob.toml", "404",
              lambda: call(u + f"/api/jobs/{first['id']}/files/..%2F..%2Fjob%2Fjob.toml", token=view)),
             ("GET /api/jobs/1/files/%2Fetc%2Fpasswd", "404",
@@ -429,6 +429,7 @@ def security(args: argparse.Namespace, work: Path) -> None:
             ("GET /api/sensors/prism-nadir/runs?alpha=nan", "400",
              lambda: call(u + "/api/sensors/prism-nadir/runs?alpha=nan", token=view)),
             ("DELETE /api/jobs", "405", lambda: call(u + "/api/jobs", method="DELETE", token=sub)),
+            ("GET /api/users as a submitter (admins only)", "403", lambda: call(u + "/api/users", token=sub)),
             ("garbage instead of HTTP", "400", lambda: _raw(srv.port, b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\r\n\r\n")),
             ("the Dask scheduler reached without its TLS certificate", "refused", lambda: _dask_plain(srv)),
         ]

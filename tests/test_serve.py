@@ -19,6 +19,7 @@ import pytest
 from service import Server, call, call_json, wait_state, worker_of
 
 PBCAL = [sys.executable, "-m", "pbcal.graphs.cli"]
+pytestmark = pytest.mark.xdist_group("serve")        # one worker: the module's server is started once
 
 
 def simulate(folder, scenario="prism-calibration", seed=0):
@@ -40,11 +41,12 @@ def pbcal(*args, env=None, cwd=None):
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
-    """A server of two workers, its tokens (alice and bob submit, vic views) and two job folders."""
+    """A server of two workers, its tokens (alice and bob submit, vic views, root administers) and three job
+    folders."""
     root = tmp_path_factory.mktemp("service")
     srv = Server(root / "svc", workers=2, max_upload_mb=1)
     tokens = {name: srv.token(name, role) for name, role in
-              (("alice", "submitter"), ("bob", "submitter"), ("vic", "viewer"))}
+              (("alice", "submitter"), ("bob", "submitter"), ("vic", "viewer"), ("root", "admin"))}
     jobs = {"calibration": simulate(root / "cal"), "orientation": simulate(root / "ori", "prism"),
             "calibration-2": simulate(root / "cal2", seed=1)}
     with srv:
@@ -61,15 +63,27 @@ def test_who_may_do_what(served):
     status, doc = call_json(srv.url + "/api/jobs", token=tok["vic"], body=archive(jobs["calibration"].parent))
     assert status == 403 and "vic is a viewer" in doc["error"]
     assert call_json(srv.url + "/api/whoami", token=tok["bob"]) == (200, {"name": "bob", "role": "submitter"})
+    assert call(srv.url + "/api/users", token=tok["bob"])[0] == 403
+    status, doc = call_json(srv.url + "/api/users", token=tok["root"])
+    assert status == 200 and {u["name"]: u["role"] for u in doc["users"]}["vic"] == "viewer"
+    assert not any(t in json.dumps(doc) for t in tok.values())
+    assert call(srv.url + "/api/jobs/" + "9" * 9000, token=tok["vic"])[0] == 414
+    assert call(srv.url + "/api/jobs", token=tok["vic"], headers={"X-Junk": "a" * 20000})[0] == 431
     assert tok["vic"] not in srv.log() and tok["alice"] not in srv.log()        # tokens never logged
+
+
+def naming(job, folder, ground):
+    """A copy of `job`'s folder in `folder` whose job file names `ground` as its ground control file."""
+    shutil.copytree(job.parent, folder)
+    text = (folder / "job.toml").read_text()
+    (folder / "job.toml").write_text(text.replace('file = "ground.csv"', f'file = "{ground}"', 1))
+    return text
 
 
 def test_a_bad_job_gets_422_with_pbcal_runs_message(served, tmp_path):
     srv, tok, jobs, _ = served
     bad = tmp_path / "bad"
-    shutil.copytree(jobs["calibration"].parent, bad)
-    text = (bad / "job.toml").read_text()
-    (bad / "job.toml").write_text(text.replace('file = "ground.csv"', 'file = "missing.csv"', 1))
+    naming(jobs["calibration"], bad, "missing.csv")
     run = pbcal("run", "job.toml", "--no-history", "--out", tmp_path / "out", cwd=bad)
     assert run.returncode == 2
     status, doc = call_json(srv.url + "/api/jobs", token=tok["alice"], body=archive(bad))
@@ -82,9 +96,7 @@ def test_a_bad_job_gets_422_with_pbcal_runs_message(served, tmp_path):
 def test_a_job_may_read_only_its_own_files(served, tmp_path):
     srv, tok, jobs, _ = served
     bad = tmp_path / "passwd"
-    shutil.copytree(jobs["calibration"].parent, bad)
-    text = (bad / "job.toml").read_text()
-    (bad / "job.toml").write_text(text.replace('file = "ground.csv"', 'file = "/etc/passwd"', 1))
+    text = naming(jobs["calibration"], bad, "/etc/passwd")
     status, doc = call_json(srv.url + "/api/jobs", token=tok["alice"], body=archive(bad))
     assert status == 422 and "'/etc/passwd' is an absolute path" in doc["error"], doc
     buf = io.BytesIO()

@@ -18,11 +18,12 @@ submitter: also submit). A token is never logged, never put in a URL and never e
                                           and "submitted_by": {run id: user} of the runs the service ran
     GET  /api/sensors/SENSOR/plot.png     the parameters over the runs (graphs.history.plot)
     GET  /api/whoami                      {"name", "role"}
+    GET  /api/users                       admin: {"users": [{name, role, created}]} (never a token or its digest)
     GET  /          POST /login  POST /logout        the dashboard (graphs.service.dashboard)
 
 Errors are JSON {"error": one line}: 400 a malformed request, 401, 403, 404 an unknown job,
 file or sensor, 413 a body over the upload limit (said before it is read when the request
-declares its length), 422 a job ``pbcal run`` would refuse (its message) or an archive the
+declares its length), 414 a URL over 8 KiB, 431 headers over 16 KiB, 422 a job ``pbcal run`` would refuse (its message) or an archive the
 service refuses (graphs.service.archive), 500 a bug (logged, not shown).
 """
 
@@ -50,10 +51,13 @@ from ..output.messages import one_line
 from .dashboard import dashboard_page, login_page
 from .jobs import STATES
 from .server import JobNotFound, JobRefused, Service
-from .tokens import Principal, authenticate
+from .tokens import Principal, authenticate, list_tokens
 
 SESSION_COOKIE = "pbcal_session"
 SESSION_S = 12 * 3600
+PLOTS_KEPT = 64
+MAX_TARGET_BYTES = 8192            # a request's path and query
+MAX_HEADER_BYTES = 16384           # all its header names and values
 log = logging.getLogger("pbcal.serve")
 
 
@@ -94,6 +98,7 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
     """The application serving `service` (started and closed with the application when `start`)."""
     sessions = Sessions()
     plot_lock = threading.Lock()                        # matplotlib's pyplot is not thread-safe
+    plots: dict[tuple[str, tuple[int, ...]], bytes] = {}  # the drift plots drawn, by sensor and its runs
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -143,7 +148,13 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
 
     @app.middleware("http")
     async def headers(request: Request, call_next: Callable[[Request], Any]) -> Response:
-        response: Response = await call_next(request)
+        target = len(request.scope.get("raw_path") or b"") + len(request.scope.get("query_string") or b"")
+        if target > MAX_TARGET_BYTES:
+            response: Response = JSONResponse({"error": f"the URL is longer than {MAX_TARGET_BYTES} bytes"}, 414)
+        elif sum(len(k) + len(v) for k, v in request.scope["headers"]) > MAX_HEADER_BYTES:
+            response = JSONResponse({"error": f"the headers hold more than {MAX_HEADER_BYTES} bytes"}, 431)
+        else:
+            response = await call_next(request)
         response.headers.setdefault("X-Content-Type-Options", "nosniff")
         response.headers.setdefault("Referrer-Policy", "no-referrer")
         response.headers.setdefault("Content-Security-Policy",
@@ -258,9 +269,20 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
         user(request, "viewer")
         from ..history.plot import history_figure
         doc = history_of(sensor, None, 0.05)
+        key = (sensor, tuple(r["id"] for r in doc["runs"]))        # a new run of the sensor makes a new plot
         with plot_lock:
-            png = history_figure(doc["runs"], list(doc["latest_run"]["parameters"]), "png")
+            png = plots.get(key)
+            if png is None:
+                png = history_figure(doc["runs"], list(doc["latest_run"]["parameters"]), "png")
+                if len(plots) >= PLOTS_KEPT:
+                    plots.clear()
+                plots[key] = png
         return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
+
+    @app.get("/api/users")
+    def users(request: Request) -> dict[str, Any]:
+        user(request, "admin")
+        return {"users": list_tokens(service.config.data)}
 
     @app.get("/api/whoami")
     def whoami(request: Request) -> dict[str, str]:
