@@ -80,6 +80,14 @@ def naming(job, folder, ground):
     return text
 
 
+def test_one_server_per_data_folder(served):
+    srv, *_ = served
+    second = pbcal("serve", "--data", srv.data, "--port", "0")
+    assert second.returncode == 2
+    assert second.stderr.strip() == (f"pbcal: error: {srv.data}: another pbcal serve (pid {srv.proc.pid}) serves this "
+                                     f"data folder; stop it or give another --data")
+
+
 def test_a_bad_job_gets_422_with_pbcal_runs_message(served, tmp_path):
     srv, tok, jobs, _ = served
     bad = tmp_path / "bad"
@@ -205,22 +213,26 @@ def _history_runs(path):
 
 @pytest.mark.slow
 def test_a_worker_killed_under_a_run_is_retried_once(tmp_path):
-    cal = simulate(tmp_path / "cal")
+    cal, other = simulate(tmp_path / "cal"), simulate(tmp_path / "cal1", seed=1)
     with Server(tmp_path / "svc", workers=1) as srv:
         tok = srv.token("alice", "submitter")
         status, doc = call_json(srv.url + "/api/jobs", token=tok, body=archive(cal.parent))
         assert status == 201
         job_id = doc["id"]
+        waiting = call_json(srv.url + "/api/jobs", token=tok, body=archive(other.parent))[1]["id"]
         wait_state(srv, tok, job_id, ("running",))
         os.kill(worker_of(srv, job_id, 1), signal.SIGKILL)
         doc = wait_state(srv, tok, job_id, timeout=240)
-        assert doc["state"] == "done" and doc["attempt"] == 2 and doc["worker_failures"] == 1, doc
+        assert doc["state"] == "done" and doc["worker_failures"] == 1, doc
         assert "the Dask worker running attempt 1 died; retried in attempt 2" in doc["message"]
+        queued = wait_state(srv, tok, waiting, timeout=240)     # it waited at the scheduler: not the worker's
+        assert queued["state"] == "done" and queued["worker_failures"] == 0 and queued["message"] is None, queued
         first = srv.data / "jobs" / str(job_id) / "attempt-1"
         assert not (first / "result").exists() and not [p for p in first.iterdir() if p.name.startswith(".")]
         runs = _history_runs(srv.data / "history.sqlite")
-        assert [(r[1], r[2]) for r in runs if r[1] == "complete"] == [
-            ("complete", str(srv.data / "jobs" / str(job_id) / "attempt-2" / "result"))]
+        assert sorted(r[2] for r in runs if r[1] == "complete") == sorted(
+            str(srv.data / "jobs" / str(i) / f"attempt-{d['attempt']}" / "result") for i, d in ((job_id, doc),
+                                                                                             (waiting, queued)))
 
 
 @pytest.mark.slow

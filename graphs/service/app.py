@@ -37,6 +37,7 @@ import time
 import urllib.parse
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -178,15 +179,23 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             raise Refused(413 if declared.isdigit() else 400, f"the archive may hold at most {limit} bytes"
                           if declared.isdigit() else "Content-Length is not a number")
-        body = bytearray()
-        async for chunk in request.stream():
-            body += chunk
-            if len(body) > limit:
-                raise Refused(413, f"the archive may hold at most {limit} bytes")
-        if not body:
-            raise Refused(422, "the request has no body: send the job's folder as a zip or tar archive")
+        upload = service.upload()                       # the body goes to disk, not to memory
+        path = Path(upload.name)
         try:
-            status = await run_in_threadpool(service.submit, who.name, bytes(body))
+            with upload:
+                size = 0
+                async for chunk in request.stream():
+                    size += len(chunk)
+                    if size > limit:
+                        raise Refused(413, f"the archive may hold at most {limit} bytes")
+                    upload.write(chunk)
+            if size == 0:
+                raise Refused(422, "the request has no body: send the job's folder as a zip or tar archive")
+        except BaseException:
+            path.unlink(missing_ok=True)
+            raise
+        try:
+            status = await run_in_threadpool(service.submit, who.name, path)
         except JobRefused as exc:
             raise Refused(422, str(exc)) from None
         except ValueError as exc:                     # the archive refused (ArchiveRefused), named

@@ -11,7 +11,8 @@ attempt goes to the Dask scheduler (graphs.service.runner.run_attempt).
 
 Execution (`Service.start`): a LocalCluster of `workers` worker processes of one thread each
 on 127.0.0.1 (the scheduler's allowed-failures 0: a worker that dies under a task fails that
-task at once, KilledWorker, and the service decides), its connections over TLS with
+task at once, KilledWorker, and the service decides; worker-saturation 1.0: a worker holds
+only the task it runs, the others wait at the scheduler), its connections over TLS with
 certificates made for it (distributed.security.Security.temporary: a Dask scheduler runs any
 task it is sent, so another user of the machine must not be able to reach it) and no HTTP
 routes (no Dask dashboard), or the scheduler at `scheduler`, whose
@@ -34,6 +35,7 @@ none is left ``running`` with nothing behind it, and no run is recorded twice.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import logging
 import os
@@ -83,6 +85,16 @@ class Config:
     limits: Limits = field(default_factory=Limits)
 
 
+def _sha256(path: Path) -> tuple[str, int]:
+    """(SHA-256 hex digest, size) of a file."""
+    h, n = hashlib.sha256(), 0
+    with open(path, "rb") as f:
+        while block := f.read(MiB):
+            h.update(block)
+            n += len(block)
+    return h.hexdigest(), n
+
+
 def _alive(pid: int, marker: str) -> bool:
     """Process `pid` exists and its command line holds `marker` (its attempt folder: a
     recycled pid is not taken for it)."""
@@ -93,10 +105,30 @@ def _alive(pid: int, marker: str) -> bool:
         return False
 
 
+def _hold_data(data: Path) -> IO[str]:
+    """The exclusive lock of the data folder (``.serve.lock``, its holder's pid inside), held
+    until the process ends (the kernel drops it even after SIGKILL); ValueError naming the
+    holder when another server has it."""
+    f = open(data / ".serve.lock", "a+", encoding="utf-8")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "?"
+        f.close()
+        raise ValueError(f"{data}: another pbcal serve (pid {holder}) serves this data folder; stop it or give "
+                         f"another --data") from None
+    f.truncate(0)
+    f.write(str(os.getpid()))
+    f.flush()
+    return f
+
+
 class Service:
     def __init__(self, config: Config) -> None:
         self.config = config
         config.data.mkdir(mode=0o700, parents=True, exist_ok=True)
+        self.held = _hold_data(config.data)             # one server per data folder, for its lifetime
         self.store = JobStore(config.data)
         self.history = History(config.history)
         self.history.check(write=True)                  # HistoryError now, not at the first job
@@ -134,8 +166,8 @@ class Service:
             self.client = Client(self.config.scheduler, timeout="10s", set_as_default=False)
         else:
             from distributed.security import Security
-            dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.http.routes": [],
-                             "distributed.worker.http.routes": []})
+            dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0,
+                             "distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []})
             self.cluster = LocalCluster(n_workers=self.config.workers, threads_per_worker=1, processes=True,
                                         host="127.0.0.1", dashboard_address=None, silence_logs=logging.WARNING,
                                         security=Security.temporary())
@@ -170,7 +202,9 @@ class Service:
             (folder / FENCE).touch()
             self._wait_gone(folder)
             if not self._settle_finished(job):
-                self._retry(job, f"attempt {job['attempt']} was interrupted by a restart of the server")
+                started = (folder / PROGRESS).exists()
+                self._retry(job, f"attempt {job['attempt']} was interrupted by a restart of the server" if started
+                            else None)
 
     def _wait_gone(self, folder: Path) -> None:
         """Return when the child of the attempt `folder` has exited (or never started)."""
@@ -202,12 +236,17 @@ class Service:
         log.info("job %d done (attempt %d%s)", job["id"], job["attempt"], f", history run {run_id}" if run_id else "")
         return True
 
-    def _retry(self, job: dict[str, Any], why: str, worker_died: bool = False) -> None:
+    def _retry(self, job: dict[str, Any], why: str | None, worker_died: bool = False) -> None:
+        """Queue `job` again in a new attempt; `why` (None: the attempt had not started, it is
+        not told) is added to its message."""
         failures = job["worker_failures"] + worker_died
-        note = f"{why}; retried in attempt {job['attempt'] + 1}"
+        message = job["message"]
+        if why is not None:
+            note = f"{why}; retried in attempt {job['attempt'] + 1}"
+            message = f"{message}; {note}" if message else note
+            log.info("job %d: %s", job["id"], note)
         self.store.update(job["id"], state="queued", attempt=job["attempt"] + 1, worker_failures=failures,
-                          started=None, message=f"{job['message']}; {note}" if job["message"] else note)
-        log.info("job %d: %s", job["id"], note)
+                          started=None, message=message)
         self._dispatch(self.store.get(job["id"]) or job, job["attempt"] + 1)
 
     def _fail(self, job: dict[str, Any], message: str) -> None:
@@ -250,35 +289,43 @@ class Service:
         self._wait_gone(folder)
         if self._settle_finished(job):
             return
-        if job["worker_failures"] >= 1:
-            self._fail(job, f"the Dask worker running it died in attempts {job['attempt'] - 1} and {job['attempt']}; "
-                       "not retried again")
+        if not (folder / PROGRESS).exists():            # lost with a worker before it started: not its failure
+            self._retry(job, None)
+        elif job["worker_failures"] >= 1:
+            self._fail(job, f"its Dask worker died under it a second time (attempt {job['attempt']}); not retried again")
         else:
             self._retry(job, f"the Dask worker running attempt {job['attempt']} died", worker_died=True)
 
     # ------------------------------------------------------------------ submit and read
 
-    def submit(self, owner: str, archive: bytes) -> dict[str, Any]:
-        """Unpack, validate and queue a job archive (module docstring) -> its status."""
+    def upload(self) -> IO[bytes]:
+        """A new file in incoming/ for the body of a submission (removed by `submit`, or by the
+        next start of the server)."""
+        return tempfile.NamedTemporaryFile(prefix="upload-", dir=self.incoming, delete=False)
+
+    def submit(self, owner: str, upload: Path) -> dict[str, Any]:
+        """Unpack, validate and queue the job archive in the file `upload` (module docstring,
+        removed here) -> its status."""
         tmp = Path(tempfile.mkdtemp(prefix="job-", dir=self.incoming))
         try:
             try:
-                job_file = unpack_job(archive, tmp, self.config.limits)
+                job_file = unpack_job(upload, tmp, self.config.limits)
                 loaded = self._validate(job_file)
             except (ValueError, OSError) as exc:
                 raise JobRefused("pbcal: error: " + one_line(exc).replace(f"{tmp / 'job'}/", "")) from None
-            job_id = self.store.add(owner, job_file.name, loaded.name, loaded.kind, loaded.sensor,
-                                    hashlib.sha256(archive).hexdigest(), len(archive))
+            digest, size = _sha256(upload)
+            job_id = self.store.add(owner, job_file.name, loaded.name, loaded.kind, loaded.sensor, digest, size)
             self.job_dir(job_id).mkdir(parents=True)
             os.rename(job_file.parent, self.job_dir(job_id) / "job")
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+            upload.unlink(missing_ok=True)
         with self.lock:
             job = self.store.get(job_id)
             assert job is not None
             self._dispatch(job, 1)
         log.info("job %d submitted by %s: %s %s of %s, %d bytes", job_id, owner, loaded.kind, loaded.name,
-                 loaded.sensor, len(archive))
+                 loaded.sensor, size)
         return self.status(job_id)
 
     def _validate(self, job_file: Path) -> Any:
