@@ -228,6 +228,8 @@ def faults(args: argparse.Namespace, work: Path) -> None:
         tok = srv.token("alice", "submitter")
         ids = [call_json(srv.url + "/api/jobs", token=tok, body=archive(j))[1]["id"] for j in jobs]
         killed_jobs: set[int] = set()
+        kills: list[tuple[int, int]] = []                 # (job, attempt) under which a worker was killed
+        restarts: list[list[tuple[int, int]]] = []        # the (job, attempt)s running when the server was killed
         worker_kills = server_kills = 0
         t0 = time.perf_counter()
         while worker_kills < args.worker_kills:
@@ -242,6 +244,7 @@ def faults(args: argparse.Namespace, work: Path) -> None:
             except (ProcessLookupError, FileNotFoundError, OSError):
                 continue                                # it ended first
             killed_jobs.add(target["id"])
+            kills.append((target["id"], target["attempt"]))
             worker_kills += 1
         while server_kills < args.server_kills:
             _, doc = call_json(srv.url + "/api/jobs?state=running", token=tok)
@@ -249,6 +252,8 @@ def faults(args: argparse.Namespace, work: Path) -> None:
                 time.sleep(0.1)
                 continue
             time.sleep(0.3 + server_kills)
+            running = call_json(srv.url + "/api/jobs?state=running", token=tok)[1]["jobs"]
+            restarts.append([(j["id"], j["attempt"]) for j in running])
             srv.kill()
             server_kills += 1
             srv.start()
@@ -277,6 +282,16 @@ def faults(args: argparse.Namespace, work: Path) -> None:
         print(f"  lost {len([d for d in final if d['state'] not in ('done', 'failed')])}, partial results "
               f"{len(partial)}, stuck {len(stuck)}, duplicate history records {len(runs) - len(set(r[1] for r in runs))}, "
               f"history records {len(runs)} for {len(done)} done jobs, pending rows left {pending}")
+        by_id = {d["id"]: d for d in final}
+        retried = sum(by_id[j]["worker_failures"] == 1 for j, _ in kills)
+        finished_first = [(j, a) for j, a in kills if by_id[j]["worker_failures"] == 0]
+        print(f"  worker kills: {retried} of {len(kills)} killed jobs retried once"
+              + (f"; {len(finished_first)} had completed their run before the kill reached it (done in the killed "
+                 f"attempt: {all(by_id[j]['attempt'] == a for j, a in finished_first)})" if finished_first else ""))
+        for k, running in enumerate(restarts, 1):
+            print(f"  server kill {k}: running " + (", ".join(
+                f"job {j} attempt {a} -> {by_id[j]['state']} in attempt {by_id[j]['attempt']}" for j, a in running)
+                or "nothing (between two jobs)"))
         for p in partial[:5]:
             print("   partial:", p)
         for d in final:
