@@ -219,8 +219,37 @@ def concurrency(args: argparse.Namespace, work: Path) -> None:
 
 # ---------------------------------------------------------------------------- faults
 
+def _running(srv: Server, tok: str, spared: set[int], phase: str) -> dict | None:
+    """A running job not in `spared` once its run is in `phase`: start-up (0.5 s after it
+    started), solve (its first LM iteration reported) or writing (its last iteration reported,
+    the result folder being written); None when none gets there (poll again)."""
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        _, doc = call_json(srv.url + "/api/jobs?state=running", token=tok)
+        for j in doc["jobs"]:
+            if j["id"] in spared:
+                continue
+            p = j["progress"] or {}
+            if (phase == "start-up" and not p) or (phase == "solve" and p.get("iteration") == 1) or (
+                    phase == "writing" and (p.get("iteration") or 0) >= 3):
+                if phase == "start-up":
+                    time.sleep(0.5)
+                return j
+        time.sleep(0.05)
+    return None
+
+
+def _idle(srv: Server, tok: str) -> bool:
+    """No job is left queued or running (a kill loop has run out of jobs: it says so)."""
+    counts = call_json(srv.url + "/api/jobs?limit=1", token=tok)[1]["counts"]
+    if counts["queued"] + counts["running"] == 0:
+        print("  (ran out of jobs before every kill was made)")
+        return True
+    return False
+
+
 def faults(args: argparse.Namespace, work: Path) -> None:
-    n = args.worker_kills + args.server_kills + 4
+    n = args.worker_kills + 2 * args.server_kills + 10    # each kill spares the jobs it hit: enough for all of them
     jobs = [simulate(work / f"cal{i}", "prism-calibration", i) for i in range(n)]
     srv = Server(work / "svc", workers=args.workers)
     try:
@@ -232,28 +261,34 @@ def faults(args: argparse.Namespace, work: Path) -> None:
         restarts: list[list[tuple[int, int]]] = []        # the (job, attempt)s running when the server was killed
         worker_kills = server_kills = 0
         t0 = time.perf_counter()
+        phases = ("start-up", "solve", "writing")      # where in the run each kill lands, in turn
+        phase_of: dict[tuple[int, int], str] = {}
         while worker_kills < args.worker_kills:
-            _, doc = call_json(srv.url + "/api/jobs?state=running", token=tok)
-            target = next((j for j in doc["jobs"] if j["id"] not in killed_jobs and j["attempt"] == 1), None)
+            phase = phases[worker_kills % 3]
+            target = _running(srv, tok, killed_jobs, phase)
             if target is None:
-                time.sleep(0.1)
+                if _idle(srv, tok):
+                    break
                 continue
-            time.sleep(0.5 + (worker_kills % 4))        # at different points of the run: start-up, solve, writing
             try:
                 os.kill(worker_of(srv, target["id"], target["attempt"]), signal.SIGKILL)
             except (ProcessLookupError, FileNotFoundError, OSError):
                 continue                                # it ended first
             killed_jobs.add(target["id"])
             kills.append((target["id"], target["attempt"]))
+            phase_of[kills[-1]] = phase
             worker_kills += 1
         while server_kills < args.server_kills:
-            _, doc = call_json(srv.url + "/api/jobs?state=running", token=tok)
-            if not doc["jobs"]:
-                time.sleep(0.1)
+            phase = phases[server_kills % 3]
+            target = _running(srv, tok, killed_jobs, phase)
+            if target is None:
+                if _idle(srv, tok):
+                    break
                 continue
-            time.sleep(0.3 + server_kills)
             running = call_json(srv.url + "/api/jobs?state=running", token=tok)[1]["jobs"]
             restarts.append([(j["id"], j["attempt"]) for j in running])
+            killed_jobs.update(j["id"] for j in running)
+            phase_of[(target["id"], target["attempt"])] = phase
             srv.kill()
             server_kills += 1
             srv.start()
@@ -285,6 +320,8 @@ def faults(args: argparse.Namespace, work: Path) -> None:
         by_id = {d["id"]: d for d in final}
         retried = sum(by_id[j]["worker_failures"] == 1 for j, _ in kills)
         finished_first = [(j, a) for j, a in kills if by_id[j]["worker_failures"] == 0]
+        print(f"  worker kills in the {', '.join(f'{p} {sum(v == p for k, v in phase_of.items() if k in kills)}' for p in phases)}"
+              f" of their runs; server kills in the {', '.join(f'{p} {sum(v == p for k, v in phase_of.items() if k not in kills)}' for p in phases)}")
         print(f"  worker kills: {retried} of {len(kills)} killed jobs retried once"
               + (f"; {len(finished_first)} had completed their run before the kill reached it (done in the killed "
                  f"attempt: {all(by_id[j]['attempt'] == a for j, a in finished_first)})" if finished_first else ""))

@@ -220,3 +220,14 @@ def test_unusable_server_history_is_one_line(postgres_url, case, capsys):
         assert err.count("\n") == 1 and err.startswith("pbcal: error: history ")
         assert f"history {History(url).name}: " in err and "***@127.0.0.1:" in err
         assert PASSWORD not in err and "not-the-password" not in err and "Traceback" not in err
+
+
+def test_a_job_files_history_url_is_a_server_history(postgres_url, tmp_path):
+    """[history] database = "postgresql://..." names the server database, not a file beside the job."""
+    from pbcal.graphs.experiments.simulate import SIMULATED_JOBS
+    from pbcal.graphs.jobs import load_job
+    url = fresh_database(postgres_url)
+    SIMULATED_JOBS["prism-calibration"](str(tmp_path), 0)
+    job = tmp_path / "job.toml"
+    job.write_text(job.read_text() + f'\n[history]\ndatabase = "{url}"\n')
+    assert load_job(str(job)).history["database"] == History(url).path

@@ -56,6 +56,7 @@ if TYPE_CHECKING:
     from pbcal.scenarios.dem import DEM
     from pbcal.scenarios.readers.metadata import MetadataImage
     from pbcal.scenarios.rpc import RPC
+from ..history.schema import is_url
 from ..history.store import History, HistoryError, database_name
 
 
@@ -223,7 +224,7 @@ def load_job(path: str | os.PathLike[str], output: str | None = None, history: s
         raise doc.err("history", "only calibration runs are recorded in the history")
     if kind != "calibration" and "priors" in d:
         raise doc.err("priors", "priors from the history apply to calibration jobs only")
-    hist = {"database": rel_path(base, doc.get(htab, "database", "history", str, required=False)),
+    hist = {"database": _locator(base, doc.get(htab, "database", "history", str, required=False)),
             "record": doc.get(htab, "record", "history", bool, required=False, default=True)}
     if kind == "calibration":
         hist["database"] = _database(doc, d, base, hist["database"], history)
@@ -447,6 +448,12 @@ assert set(BUILDERS) == set(KINDS)
 
 # ---------------------------------------------------------------------------- priors from the history
 
+def _locator(base: str, value: str | None) -> str | None:
+    """A history database named by the job file: a postgresql:// URL as it is, a path relative
+    to the job file's folder."""
+    return value if value is not None and is_url(value) else rel_path(base, value)
+
+
 def _same_file(a: str, b: str) -> bool:
     """`a` and `b` (absolute paths) name the same file: one path, or one existing file by two paths."""
     if os.path.realpath(a) == os.path.realpath(b):
@@ -460,7 +467,7 @@ def _same_file(a: str, b: str) -> bool:
 def _database(doc: Doc, d: Mapping[str, Any], base: str, job_db: str | None, given: str | None) -> str:
     """The history database of a calibration run (module docstring), an absolute path."""
     pri = d.get("priors")
-    pdb = (rel_path(base, doc.get(pri, "database", "priors", str, required=False)) if isinstance(pri, dict)
+    pdb = (_locator(base, doc.get(pri, "database", "priors", str, required=False)) if isinstance(pri, dict)
            else None)
     if given and pdb and not _same_file(History(given).path, History(pdb).path):
         raise doc.err("priors.database", f"{History(pdb).name} is not the run's history database "
