@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -16,7 +17,7 @@ import zipfile
 
 import pytest
 
-from service import Server, call, call_json, wait_state, worker_of
+from service import Server, call, call_json, free_port, wait_state, worker_of
 
 PBCAL = [sys.executable, "-m", "pbcal.graphs.cli"]
 pytestmark = pytest.mark.xdist_group("serve")        # one worker: the module's server is started once
@@ -82,7 +83,7 @@ def naming(job, folder, ground):
 
 def test_one_server_per_data_folder(served):
     srv, *_ = served
-    second = pbcal("serve", "--data", srv.data, "--port", "0")
+    second = pbcal("serve", "--data", srv.data, "--port", free_port())
     assert second.returncode == 2
     assert second.stderr.strip() == (f"pbcal: error: {srv.data}: another pbcal serve (pid {srv.proc.pid}) serves this "
                                      f"data folder; stop it or give another --data")
@@ -115,8 +116,13 @@ def test_a_job_may_read_only_its_own_files(served, tmp_path):
     assert status == 422 and "'..'" in doc["error"]
     status, doc = call_json(srv.url + "/api/jobs", token=tok["alice"], body=b"{not json, not an archive")
     assert status == 422 and "neither a zip nor a tar archive" in doc["error"]
-    status, doc = call_json(srv.url + "/api/jobs", token=tok["alice"], body=os.urandom(1100 * 1024))
-    assert status == 413 and "1048576 bytes" in doc["error"]
+    with socket.create_connection(("127.0.0.1", srv.port), timeout=30) as s:     # refused before it is sent
+        s.sendall(f"POST /api/jobs HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {tok['alice']}\r\n"
+                  f"Content-Length: {1100 * 1024}\r\n\r\n".encode())
+        answer = ""
+        while "}" not in answer and (chunk := s.recv(65536)):             # the headers, then the JSON body
+            answer += chunk.decode()
+    assert answer.startswith("HTTP/1.1 413") and "1048576 bytes" in answer
     assert not list((srv.data / "incoming").iterdir())                       # nothing left of the refused ones
 
 

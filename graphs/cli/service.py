@@ -17,20 +17,33 @@ def _data(args: argparse.Namespace) -> Path:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    """Serve the API and the dashboard until SIGINT or SIGTERM (graphs.service.app)."""
-    if args.scheduler and args.workers is not None:
-        raise ValueError("serve: --scheduler (an existing Dask cluster) and --workers (a local one) exclude each other")
-    if not 0 <= args.port <= 65535:
-        raise ValueError(f"serve: --port must lie in [0, 65535], got {args.port}")
+    """Serve the API and the dashboard until SIGINT or SIGTERM (graphs.service.app): the port
+    checked and the Dask cluster started (and the jobs a previous server left taken up)
+    before the first request is taken."""
+    if not 1 <= args.port <= 65535:
+        raise ValueError(f"serve: --port must lie in [1, 65535], got {args.port}")
     import logging
+    import socket
 
     import uvicorn
 
+    from ..history.schema import is_url, split_password
     from ..history.store import database_name
     from ..service.app import create_app
     from ..service.server import Config, Service
+    from . import Terminated
     data = _data(args)
     history = args.history or os.environ.get("PBCAL_HISTORY_URL") or str(data / "history.sqlite")
+    if args.history and is_url(args.history) and split_password(args.history)[1] is not None:
+        print("pbcal: warning: --history holds a password, which every user of this machine can read on the command "
+              "line; give the URL in $PBCAL_HISTORY_URL, or the password in $PGPASSWORD or ~/.pgpass",
+              file=sys.stderr, flush=True)
+    with socket.socket(socket.AF_INET6 if ":" in args.host else socket.AF_INET) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((args.host, args.port))
+        except OSError as exc:
+            raise ValueError(f"serve: cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
     service = Service(Config(data=data, history=history, scheduler=args.scheduler, workers=args.workers or 2,
                              max_upload_bytes=args.max_upload_mb << 20))
     logging.basicConfig(level=logging.WARNING, format="pbcal serve: %(name)s: %(message)s", stream=sys.stderr)
@@ -42,16 +55,22 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if not loopback:
         print(f"pbcal: warning: serving on {args.host}, not on the loopback interface: tokens travel unencrypted "
               f"unless a TLS proxy stands in front", file=sys.stderr, flush=True)
-    print(f"pbcal serve: http://{args.host}:{args.port}/ (data {data}, history {database_name(history)}, "
-          + (f"scheduler {args.scheduler})" if args.scheduler else f"{args.workers or 2} local Dask worker(s))"),
-          file=sys.stderr, flush=True)
-    from . import Terminated
-    try:                 # h11: a request line or headers beyond 16 KiB are refused (400) before they are parsed
+    try:
+        try:
+            service.start()
+        except OSError as exc:                           # the scheduler unreachable, the cluster not started
+            raise ValueError(f"serve: the Dask cluster could not be started or reached: {exc}") from None
+        print(f"pbcal serve: http://{args.host}:{args.port}/ (data {data}, history {database_name(history)}, "
+              + (f"scheduler {args.scheduler})" if args.scheduler else f"{args.workers or 2} local Dask worker(s))"),
+              file=sys.stderr, flush=True)
+        # h11: a request line or headers beyond 16 KiB are refused (400) before they are parsed
         uvicorn.run(create_app(service), host=args.host, port=args.port, log_level="warning", access_log=False,
                     server_header=False, http="h11", h11_max_incomplete_event_size=16 * 1024)
     except (KeyboardInterrupt, Terminated) as exc:        # uvicorn stopped the server, then raised the signal again
         print(f"pbcal serve: stopped ({'SIGINT' if isinstance(exc, KeyboardInterrupt) else 'SIGTERM'})",
               file=sys.stderr)
+    finally:
+        service.close()
     return 0
 
 

@@ -7,7 +7,7 @@ login form sets. No user: 401; a user whose role does not allow it: 403 (viewer:
 submitter: also submit). A token is never logged, never put in a URL and never echoed.
 
     POST /api/jobs                        body: the job's folder as a zip or tar(.gz) archive -> 201 {status}
-    GET  /api/jobs[?state=S]              {"jobs": [status, ...]}, newest first
+    GET  /api/jobs[?state=S&limit=N]      {"jobs": [status, ...], "counts": {state: n}}, newest first (N <= 1000)
     GET  /api/jobs/ID                     status: state, attempt, progress {iteration, cost, lambda, seconds},
                                           message, run_id, files
     GET  /api/jobs/ID/result              the result folder, tar.gz
@@ -22,7 +22,7 @@ submitter: also submit). A token is never logged, never put in a URL and never e
     GET  /          POST /login  POST /logout        the dashboard (graphs.service.dashboard)
 
 Errors are JSON {"error": one line}: 400 a malformed request, 401, 403, 404 an unknown job,
-file or sensor, 413 a body over the upload limit (said before it is read when the request
+file or sensor, 503 the history or the token file unreadable now, 413 a body over the upload limit (said before it is read when the request
 declares its length), 414 a URL over 8 KiB, 431 headers over 16 KiB, 422 a job ``pbcal run`` would refuse (its message) or an archive the
 service refuses (graphs.service.archive), 500 a bug (logged, not shown).
 """
@@ -35,8 +35,7 @@ import tempfile
 import threading
 import time
 import urllib.parse
-from collections.abc import AsyncIterator, Callable
-from contextlib import asynccontextmanager
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +44,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 from ..history.schema import HistoryError
 from ..history.store import history_json, sensor_history
@@ -52,13 +52,15 @@ from ..output.messages import one_line
 from .dashboard import dashboard_page, login_page
 from .jobs import STATES
 from .server import JobNotFound, JobRefused, Service
-from .tokens import Principal, authenticate, list_tokens
+from .tokens import Principal, TokenStoreError, authenticate, list_tokens
 
 SESSION_COOKIE = "pbcal_session"
 SESSION_S = 12 * 3600
 PLOTS_KEPT = 64
 MAX_TARGET_BYTES = 8192            # a request's path and query
 MAX_HEADER_BYTES = 16384           # all its header names and values
+MAX_LISTED = 1000                  # jobs in one answer of GET /api/jobs
+VALIDATIONS = 2                    # submissions unpacked and validated at once (the others wait their turn)
 log = logging.getLogger("pbcal.serve")
 
 
@@ -70,46 +72,42 @@ class Refused(Exception):
 
 
 class Sessions:
-    """The dashboard's login sessions: random ids -> (user, expiry), in memory (a restarted
-    server asks for the token again)."""
+    """The dashboard's login sessions: random ids -> (token, expiry), in memory (a restarted
+    server asks for the token again). A session is its token: each request checks the token
+    again (graphs.service.tokens.authenticate), so that a token removed, or a role changed, is
+    so for its sessions at once."""
 
-    def __init__(self) -> None:
-        self.held: dict[str, tuple[Principal, float]] = {}
+    def __init__(self, data: Path) -> None:
+        self.data = data
+        self.held: dict[str, tuple[str, float]] = {}
         self.lock = threading.Lock()
 
-    def open(self, who: Principal) -> str:
+    def open(self, token: str) -> str:
         sid = secrets.token_urlsafe(32)
         with self.lock:
             now = time.monotonic()
             self.held = {k: v for k, v in self.held.items() if v[1] > now}
-            self.held[sid] = (who, now + SESSION_S)
+            self.held[sid] = (token, now + SESSION_S)
         return sid
 
     def user(self, sid: str | None) -> Principal | None:
         with self.lock:
             got = self.held.get(sid or "")
-        return got[0] if got and got[1] > time.monotonic() else None
+        return authenticate(self.data, got[0]) if got and got[1] > time.monotonic() else None
 
     def close(self, sid: str | None) -> None:
         with self.lock:
             self.held.pop(sid or "", None)
 
 
-def create_app(service: Service, start: bool = True) -> FastAPI:
-    """The application serving `service` (started and closed with the application when `start`)."""
-    sessions = Sessions()
+def create_app(service: Service) -> FastAPI:
+    """The application serving `service`, which its caller starts and closes (graphs.cli.service)."""
+    sessions = Sessions(service.config.data)
+    validating = threading.BoundedSemaphore(VALIDATIONS)   # submissions unpacked and validated at once
     plot_lock = threading.Lock()                        # matplotlib's pyplot is not thread-safe
     plots: dict[tuple[str, tuple[int, ...]], bytes] = {}  # the drift plots drawn, by sensor and its runs
 
-    @asynccontextmanager
-    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        if start:
-            await run_in_threadpool(service.start)
-        yield
-        if start:
-            await run_in_threadpool(service.close)
-
-    app = FastAPI(title="pbcal", lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
+    app = FastAPI(title="pbcal", docs_url=None, redoc_url=None, openapi_url=None)
 
     def user(request: Request, role: str, cookie: bool = True) -> Principal:
         header = request.headers.get("authorization")
@@ -142,6 +140,15 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
         where = ".".join(str(x) for x in first.get("loc", ()))
         return JSONResponse({"error": f"{where}: {first.get('msg', 'invalid request')}"}, 400)
 
+    @app.exception_handler(HistoryError)
+    async def history_down(request: Request, exc: HistoryError) -> JSONResponse:
+        return JSONResponse({"error": f"the history cannot be read now: {one_line(exc)}"}, 503)
+
+    @app.exception_handler(TokenStoreError)
+    async def tokens_down(request: Request, exc: TokenStoreError) -> JSONResponse:
+        log.error("the token file cannot be read: %s", one_line(exc))
+        return JSONResponse({"error": "the service's token file cannot be read (see the server's log)"}, 503)
+
     @app.exception_handler(Exception)
     async def internal(request: Request, exc: Exception) -> JSONResponse:
         log.exception("internal error answering %s %s", request.method, request.url.path)
@@ -157,13 +164,13 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
         else:
             response = await call_next(request)
         response.headers.setdefault("X-Content-Type-Options", "nosniff")
-        response.headers.setdefault("Referrer-Policy", "no-referrer")
+        response.headers.setdefault("Referrer-Policy", "same-origin")     # no-referrer: a form sends Origin: null
         response.headers.setdefault("Content-Security-Policy",
                                     "default-src 'none'; img-src 'self' data:; style-src 'unsafe-inline'; "
                                     "form-action 'self'; frame-ancestors 'none'")
         return response
 
-    def job_of(job_id: int) -> None:
+    def known(job_id: int) -> None:
         try:
             service.job(job_id)
         except JobNotFound as exc:
@@ -184,18 +191,24 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
         try:
             with upload:
                 size = 0
-                async for chunk in request.stream():
-                    size += len(chunk)
-                    if size > limit:
-                        raise Refused(413, f"the archive may hold at most {limit} bytes")
-                    upload.write(chunk)
+                try:
+                    async for chunk in request.stream():
+                        size += len(chunk)
+                        if size > limit:
+                            raise Refused(413, f"the archive may hold at most {limit} bytes")
+                        upload.write(chunk)
+                except ClientDisconnect:
+                    raise Refused(400, "the client went away before the archive had arrived") from None
             if size == 0:
                 raise Refused(422, "the request has no body: send the job's folder as a zip or tar archive")
         except BaseException:
             path.unlink(missing_ok=True)
             raise
+        def validated() -> dict[str, Any]:
+            with validating:
+                return service.submit(who.name, path)
         try:
-            status = await run_in_threadpool(service.submit, who.name, path)
+            status = await run_in_threadpool(validated)
         except JobRefused as exc:
             raise Refused(422, str(exc)) from None
         except ValueError as exc:                     # the archive refused (ArchiveRefused), named
@@ -203,25 +216,25 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
         return JSONResponse(status, 201, headers={"Location": f"/api/jobs/{status['id']}"})
 
     @app.get("/api/jobs")
-    def jobs(request: Request, state: str | None = None, limit: int = 500) -> dict[str, Any]:
+    def jobs(request: Request, state: str | None = None, limit: int = MAX_LISTED) -> dict[str, Any]:
         user(request, "viewer")
         if state is not None and state not in STATES:
             raise Refused(400, f"state: one of {', '.join(STATES)}, not {state[:40]!r}")
-        if not 1 <= limit <= 10_000:
-            raise Refused(400, "limit: from 1 to 10000")
+        if not 1 <= limit <= MAX_LISTED:
+            raise Refused(400, f"limit: from 1 to {MAX_LISTED}")
         rows = service.store.list((state,) if state else STATES, limit)
         return {"jobs": [service.status(r["id"]) for r in rows], "counts": service.store.counts()}
 
     @app.get("/api/jobs/{job_id}")
     def job(request: Request, job_id: int) -> dict[str, Any]:
         user(request, "viewer")
-        job_of(job_id)
+        known(job_id)
         return service.status(job_id)
 
     @app.get("/api/jobs/{job_id}/result")
     def result(request: Request, job_id: int) -> Response:
         user(request, "viewer")
-        job_of(job_id)
+        known(job_id)
         spool = tempfile.SpooledTemporaryFile(max_size=64 << 20)
         try:
             service.result_archive(job_id, spool)
@@ -230,7 +243,7 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
             raise Refused(404, str(exc)) from None
         spool.seek(0)
 
-        def chunks() -> Any:
+        def chunks() -> Iterator[bytes]:
             with spool:
                 while block := spool.read(1 << 20):
                     yield block
@@ -255,9 +268,11 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
             raise Refused(400, f"alpha must lie in (0, 1), got {alpha}")
         if against is not None and not 0 < against < 2 ** 63:
             raise Refused(404, f"no run {against} of {sensor[:100]}")
+        if sensor not in service.history.sensors():         # HistoryError here: the history unreachable, 503
+            raise Refused(404, f"no calibration run of sensor {sensor[:100]!r} in the history")
         try:
             return sensor_history(service.history, sensor, against, alpha)
-        except HistoryError as exc:
+        except HistoryError as exc:                           # a run not of this sensor, or the latest itself
             raise Refused(404, one_line(exc)) from None
 
     @app.get("/api/sensors")
@@ -316,11 +331,15 @@ def create_app(service: Service, start: bool = True) -> FastAPI:
             form = urllib.parse.parse_qs(body.decode("ascii"), strict_parsing=True, max_num_fields=4)
         except (UnicodeDecodeError, ValueError):
             return HTMLResponse(login_page("the form could not be read"), 400)
-        who = authenticate(service.config.data, (form.get("token") or [""])[0].strip())
+        origin = request.headers.get("origin")
+        if origin is not None and urllib.parse.urlsplit(origin).netloc != request.headers.get("host"):
+            raise Refused(403, "a login from another site's page is refused")
+        token = (form.get("token") or [""])[0].strip()
+        who = authenticate(service.config.data, token)
         if who is None:
             return HTMLResponse(login_page("that token is not valid"), 401)
         response = RedirectResponse("/", 303)
-        response.set_cookie(SESSION_COOKIE, sessions.open(who), max_age=SESSION_S, httponly=True, samesite="strict",
+        response.set_cookie(SESSION_COOKIE, sessions.open(token), max_age=SESSION_S, httponly=True, samesite="strict",
                             path="/")
         log.info("dashboard login of %s (%s)", who.name, who.role)
         return response

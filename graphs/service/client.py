@@ -19,14 +19,25 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
-from .archive import unpack_folder
+from .archive import JOB_FILES, unpack_folder
 from .jobs import FINAL
 
 TIMEOUT_S = 300.0
+MAX_PACKED_BYTES = 2 << 30          # a job folder beyond this is refused before it is packed (the archive limits)
 
 
 class ServiceError(ValueError):
     """The server refused a request, or could not be reached: one line."""
+
+
+class _NoRedirect(urllib.request.HTTPRedirectHandler):
+    """A redirect is an error answer: urllib would send the token along to wherever it points."""
+
+    def redirect_request(self, *args: Any, **kwargs: Any) -> None:
+        return None
+
+
+_OPENER = urllib.request.build_opener(_NoRedirect())
 
 
 def _url(server: str, path: str) -> str:
@@ -47,7 +58,7 @@ def request(server: str, path: str, token: str | None, body: bytes | None = None
         headers["Content-Type"] = content_type
     req = urllib.request.Request(_url(server, path), data=body, headers=headers, method="POST" if body else "GET")
     try:
-        with urllib.request.urlopen(req, timeout=TIMEOUT_S) as answer:
+        with _OPENER.open(req, timeout=TIMEOUT_S) as answer:
             data: bytes = answer.read()
             return data
     except urllib.error.HTTPError as exc:
@@ -59,6 +70,9 @@ def request(server: str, path: str, token: str | None, body: bytes | None = None
         raise ServiceError(f"{server}: HTTP {exc.code}: {said}") from None
     except (urllib.error.URLError, OSError) as exc:
         reason = exc.reason if isinstance(exc, urllib.error.URLError) else exc
+        if body is not None and isinstance(reason, (BrokenPipeError, ConnectionResetError)):
+            raise ServiceError(f"{server}: the server closed the connection while the archive was being sent "
+                               f"({len(body)} bytes): is it over the server's upload limit (--max-upload-mb)?") from None
         raise ServiceError(f"cannot reach the server {server}: {reason}") from None
 
 
@@ -68,19 +82,29 @@ def pack_job(job_file: str | os.PathLike[str]) -> bytes:
     job = Path(job_file)
     if not job.is_file():
         raise ServiceError(f"{job}: no such job file")
+    if job.name not in JOB_FILES:
+        raise ServiceError(f"{job}: the service runs the job file of the folder named {' or '.join(JOB_FILES)}; "
+                           f"rename it (or copy its folder)")
     top = job.resolve().parent
+    members, total = [], 0
+    for here, dirs, files in os.walk(top):
+        dirs.sort()
+        for name in dirs + sorted(files):
+            p = Path(here) / name
+            st = p.lstat()
+            if stat.S_ISLNK(st.st_mode) or not (stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode)):
+                raise ServiceError(f"{p}: a {'symbolic link' if stat.S_ISLNK(st.st_mode) else 'special file'} in the "
+                                   f"job's folder; the server takes only regular files (copy it in)")
+            if stat.S_ISREG(st.st_mode):
+                members.append(p)
+                total += st.st_size
+                if total > MAX_PACKED_BYTES:
+                    raise ServiceError(f"{top}: the job's folder holds more than {MAX_PACKED_BYTES >> 20} MiB (is it "
+                                       f"the job's own folder?); the service takes at most that")
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w:gz") as t:
-        for here, dirs, files in os.walk(top):
-            dirs.sort()
-            for name in sorted(dirs) + sorted(files):
-                p = Path(here) / name
-                mode = p.lstat().st_mode
-                if stat.S_ISLNK(mode) or not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
-                    raise ServiceError(f"{p}: a {'symbolic link' if stat.S_ISLNK(mode) else 'special file'} in the "
-                                       f"job's folder; the server takes only regular files (copy it in)")
-                if stat.S_ISREG(mode):
-                    t.add(p, arcname=str(p.relative_to(top)), recursive=False)
+        for p in members:
+            t.add(p, arcname=str(p.relative_to(top)), recursive=False)
     return buf.getvalue()
 
 

@@ -108,13 +108,18 @@ def dashboard_page(service: Service, who: Principal) -> str:
     """The whole page for the signed-in user `who`."""
     owners = dict(service.store.owners_of_runs())
     sections = []
-    for sensor in service.history.sensors() if service.history.exists() else {}:
-        try:
-            sections.append(_sensor(service, sensor, owners))
-        except HistoryError as exc:                 # e.g. the only run's parameters in nothing common
-            sections.append(f"<section><h2>Sensor {html.escape(sensor)}</h2><p>{html.escape(str(exc))}</p></section>")
-    history = (f"<p>History {html.escape(service.history.name)}: "
-               + (f"{len(sections)} sensor(s).</p>" if sections else "no calibration run recorded yet.</p>"))
+    try:
+        for sensor in service.history.sensors() if service.history.exists() else {}:
+            try:
+                sections.append(_sensor(service, sensor, owners))
+            except HistoryError as exc:             # e.g. two runs with no parameter in common
+                sections.append(f"<section><h2>Sensor {html.escape(sensor)}</h2><p>{html.escape(str(exc))}</p>"
+                                "</section>")
+        history = (f"<p>History {html.escape(service.history.name)}: "
+                   + (f"{len(sections)} sensor(s).</p>" if sections else "no calibration run recorded yet.</p>"))
+    except HistoryError as exc:                     # the history unreachable: the jobs are still shown
+        history = f'<p class="failed">The history cannot be read now: {html.escape(str(exc))}</p>'
+        sections = []
     body = (f'<header><h1>pbcal calibration service</h1><form method="post" action="/logout">signed in as '
             f'<b id="user">{html.escape(who.name)}</b> ({html.escape(who.role)}) <button type="submit">Sign out'
             f"</button></form></header>{_jobs(service)}{history}{''.join(sections)}")

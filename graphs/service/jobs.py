@@ -71,6 +71,9 @@ class JobStore:
             con.execute("PRAGMA journal_mode=WAL")
             return con
         self.engine: Engine = sa.create_engine("sqlite://", creator=connect, poolclass=NullPool)
+        # the driver in autocommit (isolation_level None) and SQLAlchemy's begin() made a real
+        # transaction, taking the write lock at once: a read-then-write is one step
+        sa.event.listen(self.engine, "begin", lambda con: con.exec_driver_sql("BEGIN IMMEDIATE"))
         try:
             with self.engine.begin() as con:
                 tables = set(sa.inspect(con).get_table_names())
@@ -101,13 +104,14 @@ class JobStore:
             return int(key[0])
 
     def update(self, job_id: int, **values: Any) -> None:
-        """Set columns of job `job_id` (a final state is never left: ValueError)."""
+        """Set columns of job `job_id`, which is not final (ValueError: a done or failed job is
+        never changed)."""
         if "state" in values and values["state"] not in STATES:
             raise ValueError(f"unknown job state {values['state']!r}")
         with self.engine.begin() as con:
             state = con.execute(sa.select(JOBS.c.state).where(JOBS.c.id == job_id)).scalar()
-            if state in FINAL and values.get("state", state) != state:
-                raise ValueError(f"job {job_id} is {state}: a final state is not left")
+            if state in FINAL:
+                raise ValueError(f"job {job_id} is {state}: a final job is not changed")
             con.execute(JOBS.update().where(JOBS.c.id == job_id).values(**values))
 
     def get(self, job_id: int) -> dict[str, Any] | None:

@@ -22,8 +22,9 @@ with its parent: it is started with the parent-death signal SIGTERM (Linux prctl
 PR_SET_PDEATHSIG), so that a worker killed with SIGKILL takes its run with it, cleanly: no
 result folder and no complete history record of a run nobody waits for.
 
-The history's password (a PostgreSQL URL) goes to the child in its environment (PGPASSWORD),
-never on its command line (graphs.history.schema.split_password).
+The history comes without its password (a PostgreSQL URL: graphs.history.schema.split_password):
+the server puts it in the environment of its local workers (PGPASSWORD), which the child
+inherits; it is never in a task's arguments nor on a command line.
 """
 
 from __future__ import annotations
@@ -42,7 +43,6 @@ from typing import IO, Any
 
 from pbcal.scenarios.atomic import atomic_write_text
 
-from ..history.schema import is_url, split_password
 from .jobs import utc_now
 
 POLL_S = 0.25
@@ -104,14 +104,9 @@ def run_attempt(job_file: str, attempt_dir: str, history: str) -> dict[str, Any]
                  "fenced": True}
         _json(folder / ENDED, ended)
         return ended
-    env = dict(os.environ)
-    if is_url(history):
-        history, password = split_password(history)
-        if password is not None:
-            env["PGPASSWORD"] = password
     command = [sys.executable, "-m", "pbcal.graphs.cli", "run", job_file, "--out", str(folder / RESULT),
                "--history", history, "--progress", "json"]
-    child = subprocess.Popen(command, cwd=folder, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+    child = subprocess.Popen(command, cwd=folder, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True, errors="replace",
                              preexec_fn=_die_with_parent(os.getpid()))
     progress: dict[str, Any] = {"pid": child.pid, "host": socket.gethostname(), "started": utc_now()}

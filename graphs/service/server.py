@@ -24,7 +24,11 @@ A worker killed during a run (KilledWorker, or a lost connection): its child ``p
 received SIGTERM with it (runner), unwinds and leaves neither a result folder nor a complete
 history record; the monitor waits until that child has exited, then looks: a run that had
 completed just before is ``done``, else the job is **retried once**, in a new attempt folder;
-a second worker death fails it, saying so.
+a second worker death fails it, saying so. A task lost before its child started (it waited
+on the dead worker, or the scheduler lost it) is not the job's failure: it is dispatched again,
+at most UNSTARTED_RETRIES times. A dispatch that fails (the scheduler unreachable) is tried
+again by the monitor; a job the monitor cannot decide on one pass (the history unreachable)
+keeps its future and is decided on a later one.
 
 A restarted server (`Service.recover`, called by start): every job still queued or running
 in the database has its latest attempt fenced (runner's ``fence``: a task still running on a
@@ -50,6 +54,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from ..history.schema import is_url, split_password
 from ..history.store import History, run_history
 from ..output.messages import one_line
 from .archive import Limits, unpack_job
@@ -60,7 +65,7 @@ MiB = 1 << 20
 MONITOR_S = 0.25             # the monitor's period
 GONE_WAIT_S = 60.0           # how long a killed or fenced attempt's child may take to unwind
 REMOTE_GRACE_S = 30.0        # ... when it runs on another host (its pid cannot be watched)
-RESULT_FILES = ("report.html", "results.json", "points.csv")     # what the API names; any file of the folder is served
+UNSTARTED_RETRIES = 3        # a job whose task is lost this many times before it starts fails
 log = logging.getLogger("pbcal.serve")
 
 
@@ -70,7 +75,7 @@ class JobRefused(ValueError):
 
 
 class JobNotFound(LookupError):
-    pass
+    """No such job, or no such file of its result: HTTP 404 with this line."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,12 @@ class Config:
     workers: int = 2                            # ... of this many workers
     max_upload_bytes: int = 512 * MiB           # a request body beyond this: 413
     limits: Limits = field(default_factory=Limits)
+
+
+def _allowed_failures() -> Any:
+    """The scheduler's distributed.scheduler.allowed-failures (run on the scheduler)."""
+    import dask
+    return dask.config.get("distributed.scheduler.allowed-failures")
 
 
 def _sha256(path: Path) -> tuple[str, int]:
@@ -125,15 +136,21 @@ def _hold_data(data: Path) -> IO[str]:
 
 
 class Service:
+    """The service of the data folder `config.data` (module docstring): `start`, `submit`,
+    `status`, `result_file`, `result_archive`, `close`."""
+
     def __init__(self, config: Config) -> None:
         self.config = config
         config.data.mkdir(mode=0o700, parents=True, exist_ok=True)
+        os.chmod(config.data, 0o700)                    # tokens, jobs and results: the server's user only
         self.held = _hold_data(config.data)             # one server per data folder, for its lifetime
         self.store = JobStore(config.data)
         self.history = History(config.history)
         self.history.check(write=True)                  # HistoryError now, not at the first job
         self.futures: dict[int, Any] = {}               # job id -> the Dask future of its latest attempt
-        self.lock = threading.Lock()                    # futures and the decisions on a job
+        self.unstarted: dict[int, int] = {}             # job id -> its tasks lost before they started
+        self.undispatched: set[int] = set()             # jobs whose dispatch failed, dispatched again by the monitor
+        self.task_history = config.history              # the history as the tasks get it (no password: start)
         self.stopping = threading.Event()
         self.client: Any = None
         self.cluster: Any = None
@@ -162,8 +179,20 @@ class Service:
         import dask
         from distributed import Client, LocalCluster
         logging.getLogger("distributed").setLevel(logging.WARNING)     # its start-up chatter, not the service's log
+        if is_url(self.config.history):                 # the password never travels in a task's arguments
+            self.task_history, password = split_password(self.config.history)
+            if password is not None and not self.config.scheduler:
+                os.environ["PGPASSWORD"] = password         # the local workers inherit it, their pbcal run too
+            elif password is not None:
+                log.warning("the history's password is not sent to the workers of %s: give them PGPASSWORD or "
+                            "~/.pgpass", self.config.scheduler)
         if self.config.scheduler:
             self.client = Client(self.config.scheduler, timeout="10s", set_as_default=False)
+            failures = self.client.run_on_scheduler(_allowed_failures)
+            if failures != 0:
+                log.warning("the scheduler %s retries a task whose worker died %s times itself (distributed.scheduler."
+                            "allowed-failures): a killed worker's job is then rerun in the same attempt, not counted",
+                            self.config.scheduler, failures)
         else:
             from distributed.security import Security
             dask.config.set({"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0,
@@ -188,11 +217,18 @@ class Service:
     def _dispatch(self, job: dict[str, Any], attempt: int) -> None:
         folder = self.attempt_dir(job["id"], attempt)
         job_file = str(self.job_dir(job["id"]) / "job" / job["job_file"])
-        self.futures[job["id"]] = self.client.submit(run_attempt, job_file, str(folder), self.config.history,
-                                                     key=f"pbcal-job-{job['id']}-{attempt}", pure=False)
+        try:
+            self.futures[job["id"]] = self.client.submit(run_attempt, job_file, str(folder), self.task_history,
+                                                         key=f"pbcal-job-{job['id']}-{attempt}", pure=False)
+        except Exception:                                  # the scheduler unreachable: the monitor tries again
+            log.exception("job %d: its dispatch to the scheduler failed; trying again", job["id"])
+            self.futures.pop(job["id"], None)
+            self.undispatched.add(job["id"])
 
     def recover(self) -> None:
-        """The jobs a previous server left queued or running (module docstring)."""
+        """The jobs a previous server left queued or running (module docstring): every latest
+        attempt fenced first, then each one waited for and decided."""
+        left = []
         for job in reversed(self.store.list(("queued", "running"))):
             if not (self.job_dir(job["id"]) / "job" / job["job_file"]).is_file():
                 self._fail(job, "its job folder is missing from the data folder (removed while the server was down?)")
@@ -200,6 +236,9 @@ class Service:
             folder = self.attempt_dir(job["id"], job["attempt"])
             folder.mkdir(parents=True, exist_ok=True)
             (folder / FENCE).touch()
+            left.append(job)
+        for job in left:
+            folder = self.attempt_dir(job["id"], job["attempt"])
             self._wait_gone(folder)
             if not self._settle_finished(job):
                 started = (folder / PROGRESS).exists()
@@ -228,8 +267,7 @@ class Service:
             return False
         run = doc.get("run", {})
         run_id = (run.get("history") or {}).get("run_id")
-        if run_id is not None and not any(r["id"] == run_id and r["result_dir"] == str(result)
-                                          for r in self.history.runs(run.get("sensor", job["sensor"]))):
+        if run_id is not None and run_id not in self.history.runs_in(str(result)):
             return False
         self.store.update(job["id"], state="done", finished=utc_now(), run_id=run_id,
                           started=job["started"] or (read_json(result.parent / PROGRESS) or {}).get("started"))
@@ -262,35 +300,56 @@ class Service:
                 log.exception("monitor pass failed")
 
     def _follow(self) -> None:
+        """One pass over the unfinished jobs; a job that cannot be decided now (the history
+        unreachable, the scheduler gone) keeps its future, or gets one, and is looked at again
+        on the next pass."""
         for job in self.store.list(("queued", "running")):
-            with self.lock:
-                folder = self.attempt_dir(job["id"], job["attempt"])
-                if job["state"] == "queued" and (started := read_json(folder / PROGRESS)) is not None:
-                    self.store.update(job["id"], state="running", started=started.get("started"))
-                future = self.futures.get(job["id"])
-                if future is None or not future.done():
-                    continue
-                self.futures.pop(job["id"])
-                self._ended(self.store.get(job["id"]) or job, future, folder)
+            try:
+                self._follow_job(job)
+            except Exception:                              # this job's turn again next pass, the others go on
+                log.exception("job %d: following it failed; trying again", job["id"])
+
+    def _follow_job(self, job: dict[str, Any]) -> None:
+        folder = self.attempt_dir(job["id"], job["attempt"])
+        if job["state"] == "queued" and (started := read_json(folder / PROGRESS)) is not None:
+            self.store.update(job["id"], state="running", started=started.get("started"))
+        future = self.futures.get(job["id"])
+        if future is None:
+            if job["id"] in self.undispatched:             # its dispatch failed: again
+                self.undispatched.discard(job["id"])
+                self._dispatch(job, job["attempt"])
+            return
+        if not future.done() and future.status != "lost":
+            return
+        self._ended(self.store.get(job["id"]) or job, future, folder)
+        if self.futures.get(job["id"]) is future:          # decided (a retry has put a new future)
+            self.futures.pop(job["id"])
 
     def _ended(self, job: dict[str, Any], future: Any, folder: Path) -> None:
         """The task of `job`'s latest attempt ended: done, failed or retried (module docstring)."""
         from distributed import KilledWorker
+        from distributed.comm import CommClosedError
         if future.status == "finished":
             ended = future.result()
             if ended["code"] == 0 and self._settle_finished(job):
                 return
-            self._fail(job, ended["message"] or f"pbcal run ended with exit code {ended['code']} and no message")
+            said = ended["message"].replace(f"{self.job_dir(job['id'])}/job/", "")   # the archive's names
+            self._fail(job, said or f"pbcal run ended with exit code {ended['code']} and no message")
             return
         exc = future.exception() if future.status == "error" else None
-        if exc is not None and not isinstance(exc, (KilledWorker, OSError)):
-            self._fail(job, f"internal error of the service: {type(exc).__name__}: {one_line(exc)}")
+        if exc is not None and not isinstance(exc, (KilledWorker, CommClosedError)):
+            self._fail(job, f"the service could not run it: {type(exc).__name__}: {one_line(exc)}")
             return
-        self._wait_gone(folder)
+        self._wait_gone(folder)                            # a worker lost (or the task lost with the scheduler)
         if self._settle_finished(job):
             return
-        if not (folder / PROGRESS).exists():            # lost with a worker before it started: not its failure
-            self._retry(job, None)
+        if not (folder / PROGRESS).exists():               # lost with a worker before it started: not its failure
+            self.unstarted[job["id"]] = lost = self.unstarted.get(job["id"], 0) + 1
+            if lost > UNSTARTED_RETRIES:
+                self._fail(job, f"its task was lost {lost} times before it started (workers dying or the scheduler "
+                           f"restarting); not retried again")
+            else:
+                self._retry(job, None)
         elif job["worker_failures"] >= 1:
             self._fail(job, f"its Dask worker died under it a second time (attempt {job['attempt']}); not retried again")
         else:
@@ -312,18 +371,20 @@ class Service:
                 job_file = unpack_job(upload, tmp, self.config.limits)
                 loaded = self._validate(job_file)
             except (ValueError, OSError) as exc:
-                raise JobRefused("pbcal: error: " + one_line(exc).replace(f"{tmp / 'job'}/", "")) from None
+                said = one_line(exc).replace(f"{tmp / 'job'}/", "").replace(f"{tmp}/", "")
+                raise JobRefused(f"pbcal: error: {said}") from None
             digest, size = _sha256(upload)
             job_id = self.store.add(owner, job_file.name, loaded.name, loaded.kind, loaded.sensor, digest, size)
-            self.job_dir(job_id).mkdir(parents=True)
-            os.rename(job_file.parent, self.job_dir(job_id) / "job")
+            try:
+                self.job_dir(job_id).mkdir(parents=True)
+                os.rename(job_file.parent, self.job_dir(job_id) / "job")
+            except OSError as exc:                          # the data folder: a server's problem, the job not run
+                self._fail(self.job(job_id), f"the service could not store the job: {one_line(exc)}")
+                raise
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
             upload.unlink(missing_ok=True)
-        with self.lock:
-            job = self.store.get(job_id)
-            assert job is not None
-            self._dispatch(job, 1)
+        self._dispatch(self.job(job_id), 1)
         log.info("job %d submitted by %s: %s %s of %s, %d bytes", job_id, owner, loaded.kind, loaded.name,
                  loaded.sensor, size)
         return self.status(job_id)
@@ -351,8 +412,8 @@ class Service:
                                    "finished", "attempt", "worker_failures", "message", "run_id")}
         doc["progress"] = ({k: progress.get(k) for k in ("iteration", "cost", "lambda", "seconds")}
                            if "iteration" in progress else None)
-        doc["files"] = sorted(p.name for p in result.iterdir() if p.is_file() and not p.name.startswith(".")) \
-            if result is not None else []
+        doc["files"] = sorted(p.name for p in result.iterdir() if p.is_file() and not p.is_symlink()
+                              and not p.name.startswith(".")) if result is not None and result.is_dir() else []
         return doc
 
     def result_file(self, job_id: int, name: str) -> Path:
@@ -363,7 +424,7 @@ class Service:
             raise JobNotFound(f"job {job_id} is {job['state']}: it has no result" if job["state"] not in FINAL
                               else f"job {job_id} failed: it has no result")
         path = result / name
-        if "/" in name or name.startswith(".") or not path.is_file():
+        if "/" in name or name.startswith(".") or path.is_symlink() or not path.is_file():
             raise JobNotFound(f"job {job_id}'s result has no file {name!r}")
         return path
 
