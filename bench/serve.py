@@ -239,13 +239,15 @@ def _running(srv: Server, tok: str, spared: set[int], phase: str) -> dict | None
     return None
 
 
-def _idle(srv: Server, tok: str) -> bool:
-    """No job is left queued or running (a kill loop has run out of jobs: it says so)."""
-    counts = call_json(srv.url + "/api/jobs?limit=1", token=tok)[1]["counts"]
-    if counts["queued"] + counts["running"] == 0:
-        print("  (ran out of jobs before every kill was made)")
-        return True
-    return False
+def _next_target(srv: Server, tok: str, spared: set[int], phase: str) -> dict | None:
+    """The next running job to kill in `phase` (_running); None when no job is left queued or
+    running (the kills have run out of jobs: said)."""
+    while (target := _running(srv, tok, spared, phase)) is None:
+        counts = call_json(srv.url + "/api/jobs?limit=1", token=tok)[1]["counts"]
+        if counts["queued"] + counts["running"] == 0:
+            print("  (ran out of jobs before every kill was made)")
+            return None
+    return target
 
 
 def faults(args: argparse.Namespace, work: Path) -> None:
@@ -265,11 +267,9 @@ def faults(args: argparse.Namespace, work: Path) -> None:
         phase_of: dict[tuple[int, int], str] = {}
         while worker_kills < args.worker_kills:
             phase = phases[worker_kills % 3]
-            target = _running(srv, tok, killed_jobs, phase)
+            target = _next_target(srv, tok, killed_jobs, phase)
             if target is None:
-                if _idle(srv, tok):
-                    break
-                continue
+                break
             try:
                 os.kill(worker_of(srv, target["id"], target["attempt"]), signal.SIGKILL)
             except (ProcessLookupError, FileNotFoundError, OSError):
@@ -280,11 +280,9 @@ def faults(args: argparse.Namespace, work: Path) -> None:
             worker_kills += 1
         while server_kills < args.server_kills:
             phase = phases[server_kills % 3]
-            target = _running(srv, tok, killed_jobs, phase)
+            target = _next_target(srv, tok, killed_jobs, phase)
             if target is None:
-                if _idle(srv, tok):
-                    break
-                continue
+                break
             running = call_json(srv.url + "/api/jobs?state=running", token=tok)[1]["jobs"]
             restarts.append([(j["id"], j["attempt"]) for j in running])
             killed_jobs.update(j["id"] for j in running)

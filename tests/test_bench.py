@@ -25,6 +25,7 @@ SMOKE = {
     "jobs.py": (["--repeat", "1", "--scenarios", "prism"], "prism"),
     "memory.py": (["--run", "strip-10"], "ImageObservations.point_keys"),
     "single_image.py": (["--quick"], "run_experiments(seeds=[0])"),
+    "serve.py": (["concurrency", "--processes", "2", "--runs", "3"], "drift test over 5 of 5 consecutive pairs"),
 }
 
 

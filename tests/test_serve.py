@@ -20,7 +20,8 @@ import pytest
 from service import Server, call, call_json, free_port, wait_state, worker_of
 
 PBCAL = [sys.executable, "-m", "pbcal.graphs.cli"]
-pytestmark = pytest.mark.xdist_group("serve")        # one worker: the module's server is started once
+pytestmark = pytest.mark.xdist_group("serve")        # one worker: the module's server is started once (the slow
+                                                     # tests with servers of their own: group serve-faults)
 
 
 def simulate(folder, scenario="prism-calibration", seed=0):
@@ -218,6 +219,7 @@ def _history_runs(path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("serve-faults")
 def test_a_worker_killed_under_a_run_is_retried_once(tmp_path):
     cal, other = simulate(tmp_path / "cal"), simulate(tmp_path / "cal1", seed=1)
     with Server(tmp_path / "svc", workers=1) as srv:
@@ -242,6 +244,7 @@ def test_a_worker_killed_under_a_run_is_retried_once(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("serve-faults")
 def test_a_server_killed_and_restarted_takes_its_jobs_up(tmp_path):
     jobs = [simulate(tmp_path / f"cal{i}", seed=i) for i in range(2)]
     srv = Server(tmp_path / "svc", workers=1)
@@ -264,6 +267,7 @@ def test_a_server_killed_and_restarted_takes_its_jobs_up(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("serve-faults")
 def test_the_service_records_into_a_postgresql_history(tmp_path, postgres_url):
     cal = simulate(tmp_path / "cal")
     with Server(tmp_path / "svc", workers=1, history=postgres_url) as srv:

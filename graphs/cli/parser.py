@@ -288,7 +288,7 @@ def add_team_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     v = _command(sub, "serve", "service.cmd_serve", help="serve the calibration service: an HTTP API under /api/ and a "
                  "dashboard under /, jobs run on Dask",
                  usage="pbcal serve [--host 127.0.0.1] [--port N] [--history URL] [--scheduler ADDR | --workers N] "
-                 "[--data DIR]\n       pbcal serve token add NAME --role viewer|submitter|admin [--data DIR]",
+                 "[--data DIR]\n       pbcal serve token add NAME --role viewer|submitter|admin [--data DIR]\n       pbcal serve stop [--data DIR]",
                  description="Serve submitted jobs: each is validated as pbcal run validates it (HTTP 422 with the "
                  "same message), queued, run by pbcal run on a Dask worker (a LocalCluster of --workers processes, or "
                  "the scheduler --scheduler), its calibration recorded in the history --history. Every request "
@@ -304,7 +304,7 @@ def add_team_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     g.add_argument("--workers", type=count, help="processes of the local Dask cluster (default 2)")
     v.add_argument("--data", metavar="DIR", help=data_help)
     v.add_argument("--max-upload-mb", type=count, default=512, help="largest job archive accepted, MiB (default 512)")
-    vs = cast("argparse._SubParsersAction[Parser]", v.add_subparsers(dest="serve_action", metavar="token"))
+    vs = cast("argparse._SubParsersAction[Parser]", v.add_subparsers(dest="serve_action", metavar="token|stop"))
     t = vs.add_parser("token", help="manage the API tokens of the service")
     ts: "argparse._SubParsersAction[Parser]" = t.add_subparsers(dest="token_action", required=True)
     ta = _command(ts, "add", "service.cmd_token", help="make a token for a user: printed once, on stdout, stored hashed")
@@ -314,7 +314,9 @@ def add_team_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
     tr = _command(ts, "remove", "service.cmd_token", help="remove a user's token")
     tr.add_argument("name", metavar="NAME", help="the user whose token to remove")
     tl = _command(ts, "list", "service.cmd_token", help="list the users and their roles (never the tokens)")
-    for p in (ta, tr, tl):
+    sp = _command(vs, "stop", "service.cmd_stop", help="stop the server of a data folder (SIGTERM) and wait until it "
+                  "has stopped")
+    for p in (ta, tr, tl, sp):
         p.add_argument("--data", metavar="DIR", help=data_help)
 
     def client(p: argparse.ArgumentParser) -> None:
@@ -325,8 +327,10 @@ def add_team_commands(sub: "argparse._SubParsersAction[Parser]") -> None:
                  description="Send the job file's folder as an archive to the service, which validates it as pbcal "
                  "run does (its error, if any, is printed as pbcal run would print it) and queues it. Prints the "
                  "job id on stdout.")
-    s.add_argument("job", help="job file (.toml or .json); its folder is sent")
+    s.add_argument("job", help="job file (job.toml or job.json); its folder is sent")
     client(s)
+    s.add_argument("--wait-server", type=float, default=0.0, metavar="SECONDS", help="wait up to this long for the "
+                   "server to accept connections (a server just started; default 0: refused at once)")
     st = _command(sub, "status", "service.cmd_status", help="the state of a job on a pbcal service")
     st.add_argument("id", type=int, help="job id (pbcal submit)")
     client(st)

@@ -90,6 +90,15 @@ def cmd_token(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stop(args: argparse.Namespace) -> int:
+    """pbcal serve stop: SIGTERM to the server holding the data folder's lock, then wait for
+    it to let the lock go (graphs.service.server.stop_server)."""
+    from ..service.server import stop_server
+    pid = stop_server(_data(args))
+    print(f"pbcal serve: stopped the server of {_data(args)} (pid {pid})", file=sys.stderr)
+    return 0
+
+
 def _client(args: argparse.Namespace) -> tuple[str, str | None]:
     server = args.server or os.environ.get("PBCAL_SERVER")
     if not server:
@@ -99,7 +108,7 @@ def _client(args: argparse.Namespace) -> tuple[str, str | None]:
 
 def cmd_submit(args: argparse.Namespace) -> int:
     from ..service.client import submit
-    doc = submit(*_client(args), args.job)
+    doc = submit(*_client(args), args.job, args.wait_server)
     print(doc["id"])
     return 0
 

@@ -30,6 +30,10 @@ class ServiceError(ValueError):
     """The server refused a request, or could not be reached: one line."""
 
 
+class ConnectionRefused(ServiceError):
+    """Nothing listens at the server's address (yet)."""
+
+
 class _NoRedirect(urllib.request.HTTPRedirectHandler):
     """A redirect is an error answer: urllib would send the token along to wherever it points."""
 
@@ -73,7 +77,8 @@ def request(server: str, path: str, token: str | None, body: bytes | None = None
         if body is not None and isinstance(reason, (BrokenPipeError, ConnectionResetError)):
             raise ServiceError(f"{server}: the server closed the connection while the archive was being sent "
                                f"({len(body)} bytes): is it over the server's upload limit (--max-upload-mb)?") from None
-        raise ServiceError(f"cannot reach the server {server}: {reason}") from None
+        raise (ConnectionRefused if isinstance(reason, ConnectionRefusedError) else ServiceError)(
+            f"cannot reach the server {server}: {reason}") from None
 
 
 def pack_job(job_file: str | os.PathLike[str]) -> bytes:
@@ -108,10 +113,20 @@ def pack_job(job_file: str | os.PathLike[str]) -> bytes:
     return buf.getvalue()
 
 
-def submit(server: str, token: str | None, job_file: str | os.PathLike[str]) -> dict[str, Any]:
-    """Send the job's folder -> the new job's status."""
-    doc: dict[str, Any] = json.loads(request(server, "/api/jobs", token, pack_job(job_file), "application/gzip"))
-    return doc
+def submit(server: str, token: str | None, job_file: str | os.PathLike[str], wait_server_s: float = 0.0
+           ) -> dict[str, Any]:
+    """Send the job's folder -> the new job's status; a server that refuses connections is
+    tried again for up to `wait_server_s` (one just started)."""
+    archive = pack_job(job_file)
+    deadline = time.monotonic() + wait_server_s
+    while True:
+        try:
+            doc: dict[str, Any] = json.loads(request(server, "/api/jobs", token, archive, "application/gzip"))
+            return doc
+        except ConnectionRefused:
+            if time.monotonic() >= deadline:
+                raise
+        time.sleep(0.5)
 
 
 def status(server: str, token: str | None, job_id: int, wait_s: float | None = None) -> dict[str, Any]:

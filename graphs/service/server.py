@@ -135,6 +135,34 @@ def _hold_data(data: Path) -> IO[str]:
     return f
 
 
+def stop_server(data: Path, wait_s: float = 120.0) -> int:
+    """SIGTERM to the server holding the lock of the data folder `data`, then wait until the
+    lock is let go -> its pid; ValueError when no server holds it, or it does not stop in time."""
+    path = data / ".serve.lock"
+    try:
+        f = open(path, encoding="utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"{data}: no pbcal serve has served this data folder") from None
+    with f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            raise ValueError(f"{data}: no pbcal serve is serving this data folder now")
+        except BlockingIOError:
+            pass
+        pid = int(f.read().strip() or 0)
+        if pid <= 0:
+            raise ValueError(f"{path}: holds no pid")
+        os.kill(pid, signal.SIGTERM)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return pid
+            except BlockingIOError:
+                time.sleep(0.2)
+    raise ValueError(f"{data}: the server (pid {pid}) has not stopped after {wait_s:g} s")
+
+
 class Service:
     """The service of the data folder `config.data` (module docstring): `start`, `submit`,
     `status`, `result_file`, `result_archive`, `close`."""
