@@ -128,7 +128,7 @@ def load(args: argparse.Namespace, work: Path) -> None:
         for t in threads:
             t.join()
         wall = time.perf_counter() - t0
-        _, listed = call_json(srv.url + "/api/jobs?limit=10000", token=tokens[0])
+        _, listed = call_json(srv.url + "/api/jobs?limit=1000", token=tokens[0])
         states = {j["id"]: j["state"] for j in listed["jobs"]}
         ids = [v[0] for v in submitted.values()]
         runs = complete_runs(srv.data / "history.sqlite")
@@ -251,7 +251,7 @@ def _next_target(srv: Server, tok: str, spared: set[int], phase: str) -> dict | 
 
 
 def faults(args: argparse.Namespace, work: Path) -> None:
-    n = args.worker_kills + 2 * args.server_kills + 10    # each kill spares the jobs it hit: enough for all of them
+    n = 2 * args.worker_kills + 4 * args.server_kills + 10   # each kill spares the jobs it hit, and waits for a phase
     jobs = [simulate(work / f"cal{i}", "prism-calibration", i) for i in range(n)]
     srv = Server(work / "svc", workers=args.workers)
     try:

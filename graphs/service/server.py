@@ -274,7 +274,13 @@ class Service:
                             else None)
 
     def _wait_gone(self, folder: Path) -> None:
-        """Return when the child of the attempt `folder` has exited (or never started)."""
+        """Return when the child of the attempt `folder` has exited (or never started), the
+        temporary files of the task's writes that a killed worker left removed."""
+        self._await_child(folder)
+        for p in folder.glob(".tmp-*"):                 # scenarios.atomic's, of progress.json or ended.json
+            p.unlink(missing_ok=True)
+
+    def _await_child(self, folder: Path) -> None:
         started = read_json(folder / PROGRESS)
         if started is None or (folder / ENDED).exists():
             return
