@@ -127,6 +127,7 @@ def test_a_job_may_read_only_its_own_files(served, tmp_path):
     assert not list((srv.data / "incoming").iterdir())                       # nothing left of the refused ones
 
 
+@pytest.mark.slow                                    # jobs run: the quick tier keeps the refusals only
 def test_jobs_run_and_their_results_are_served(served, tmp_path):
     srv, tok, jobs, root = served
     env = {"PBCAL_SERVER": srv.url, "PBCAL_TOKEN": tok["alice"]}
@@ -168,6 +169,7 @@ def test_jobs_run_and_their_results_are_served(served, tmp_path):
     assert gone.returncode == 2 and "HTTP 404: no job 99999" in gone.stderr
 
 
+@pytest.mark.slow                                    # jobs run: the quick tier keeps the refusals only
 def test_the_history_comparison_of_two_runs(served):
     srv, tok, jobs, _ = served
     ids = [int(pbcal("submit", jobs[k], "--server", srv.url, "--token", tok["alice"]).stdout)
@@ -182,6 +184,7 @@ def test_the_history_comparison_of_two_runs(served):
     assert call(f"{srv.url}/api/sensors/prism-nadir/runs?against=99999", token=tok["vic"])[0] == 404
 
 
+@pytest.mark.slow                                    # jobs run: the quick tier keeps the refusals only
 def test_the_dashboard_in_chromium(served):
     from browser import Page, chromium
     if chromium() is None:
