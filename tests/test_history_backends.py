@@ -180,6 +180,7 @@ def _record_many(locator, worker, queue):
     queue.put((worker, [h.record(tiny_doc(worker * RUNS_EACH + k)) for k in range(RUNS_EACH)]))
 
 
+@pytest.mark.slow                         # 400 records from 20 processes; the records themselves: the tests above
 def test_concurrent_writers_on_both_back_ends(postgres_url, tmp_path):
     """10 processes per back end, all 20 at once, each recording 20 runs: every run lands, complete,
     with an id of its own, and the drift comparison reads them all."""
