@@ -618,6 +618,20 @@ def history_displays(runs: Sequence[Mapping[str, Any]], names: Sequence[str]) ->
             for n in names}
 
 
+def comparison_shown(rows: Sequence[Mapping[str, Any]], new: Mapping[str, Any]) -> list[tuple[str, ...]]:
+    """(name, unit, old, new, difference, sigma) of each `compare` row as text in the display
+    units of run `new`'s report (history_displays): how ``pbcal history`` and the service's
+    dashboard show the comparison."""
+    shown = history_displays([new], [r["name"] for r in rows])
+    out: list[tuple[str, ...]] = []
+    for r in rows:
+        d = shown[r["name"]]
+        f, sf = d["factor"], d["sigma_factor"]
+        out.append((str(r["name"]), str(d["unit"]), value_text(r["old"] * f, r["sigma"] * f), value_text(r["new"] * f, r["sigma"] * f),
+                    sigma_text(r["difference"] * sf), sigma_text(r["sigma"] * sf)))
+    return out
+
+
 def history_text(sensor: str, runs: Sequence[Mapping[str, Any]], rows: Sequence[Mapping[str, Any]] | None,
                  old: Mapping[str, Any] | None, new: Mapping[str, Any], alpha: float, database: str | None = None,
                  pending: Sequence[Sequence[Any]] = ()) -> str:
@@ -634,19 +648,14 @@ def history_text(sensor: str, runs: Sequence[Mapping[str, Any]], rows: Sequence[
                      f"{r['n_obs']:>6}  {len(r['parameters'])}")
     if rows is not None:
         lim = stats.norm.isf(alpha / len(rows) / 2)
-        shown = history_displays([new], [r["name"] for r in rows])
         lines += ["", f"Run {new['id']} against run {cast(Mapping[str, Any], old)['id']}: z = difference / sqrt(sigma_old^2 + sigma_new^2); "
                   f"significant: p < {alpha:g}/{len(rows)} (|z| > {lim:.2f}); in the units of the run's report "
                   "(--json: SI)", "",
                   f"{'parameter':16s}  {'unit':>7}  {'old':>13}  {'new':>13}  {'difference':>11}  {'sigma':>10}  "
                   f"{'z':>7}  {'p':>9}  significant"]
-        for r in rows:
-            d = shown[r["name"]]
-            f, sf = d["factor"], d["sigma_factor"]
-            lines.append(f"{r['name']:16s}  {d['unit']:>7}  {value_text(r['old'] * f, r['sigma'] * f):>13}  "
-                         f"{value_text(r['new'] * f, r['sigma'] * f):>13}  {sigma_text(r['difference'] * sf):>11}  "
-                         f"{sigma_text(r['sigma'] * sf):>10}  {r['z']:7.2f}  {r['p']:9.2e}  "
-                         f"{'YES' if r['significant'] else 'no'}")
+        for r, (name, unit, x0, x1, diff, sigma) in zip(rows, comparison_shown(rows, new)):
+            lines.append(f"{name:16s}  {unit:>7}  {x0:>13}  {x1:>13}  {diff:>11}  {sigma:>10}  {r['z']:7.2f}  "
+                         f"{r['p']:9.2e}  {'YES' if r['significant'] else 'no'}")
         sig = [r["name"] for r in rows if r["significant"]]
         lines += ["", f"Significant changes: {', '.join(sig) if sig else 'none'}"]
     return "\n".join(lines) + "\n"

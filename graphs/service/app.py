@@ -140,6 +140,10 @@ def create_app(service: Service) -> FastAPI:
         where = ".".join(str(x) for x in first.get("loc", ()))
         return JSONResponse({"error": f"{where}: {first.get('msg', 'invalid request')}"}, 400)
 
+    @app.exception_handler(JobNotFound)
+    async def not_found(request: Request, exc: JobNotFound) -> JSONResponse:
+        return JSONResponse({"error": str(exc)}, 404)
+
     @app.exception_handler(HistoryError)
     async def history_down(request: Request, exc: HistoryError) -> JSONResponse:
         return JSONResponse({"error": f"the history cannot be read now: {one_line(exc)}"}, 503)
@@ -169,12 +173,6 @@ def create_app(service: Service) -> FastAPI:
                                     "default-src 'none'; img-src 'self' data:; style-src 'unsafe-inline'; "
                                     "form-action 'self'; frame-ancestors 'none'")
         return response
-
-    def known(job_id: int) -> None:
-        try:
-            service.job(job_id)
-        except JobNotFound as exc:
-            raise Refused(404, str(exc)) from None
 
     # ------------------------------------------------------------------ jobs
 
@@ -223,24 +221,22 @@ def create_app(service: Service) -> FastAPI:
         if not 1 <= limit <= MAX_LISTED:
             raise Refused(400, f"limit: from 1 to {MAX_LISTED}")
         rows = service.store.list((state,) if state else STATES, limit)
-        return {"jobs": [service.status(r["id"]) for r in rows], "counts": service.store.counts()}
+        return {"jobs": [service.status_of(r) for r in rows], "counts": service.store.counts()}
 
     @app.get("/api/jobs/{job_id}")
     def job(request: Request, job_id: int) -> dict[str, Any]:
         user(request, "viewer")
-        known(job_id)
         return service.status(job_id)
 
     @app.get("/api/jobs/{job_id}/result")
     def result(request: Request, job_id: int) -> Response:
         user(request, "viewer")
-        known(job_id)
         spool = tempfile.SpooledTemporaryFile(max_size=64 << 20)
         try:
             service.result_archive(job_id, spool)
-        except JobNotFound as exc:
+        except BaseException:
             spool.close()
-            raise Refused(404, str(exc)) from None
+            raise
         spool.seek(0)
 
         def chunks() -> Iterator[bytes]:
@@ -253,10 +249,7 @@ def create_app(service: Service) -> FastAPI:
     @app.get("/api/jobs/{job_id}/files/{name}")
     def result_file(request: Request, job_id: int, name: str) -> FileResponse:
         user(request, "viewer")
-        try:
-            path = service.result_file(job_id, name)
-        except JobNotFound as exc:
-            raise Refused(404, str(exc)) from None
+        path = service.result_file(job_id, name)
         # a report opened from the service shows its own plots, and runs nothing
         return FileResponse(path, headers={"Content-Security-Policy": "sandbox; default-src 'none'; img-src 'self'; "
                                            "style-src 'unsafe-inline'"})

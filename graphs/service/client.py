@@ -19,11 +19,11 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
-from .archive import JOB_FILES, unpack_folder
+from .archive import JOB_FILES, Limits, unpack_folder
 from .jobs import FINAL
 
 TIMEOUT_S = 300.0
-MAX_PACKED_BYTES = 2 << 30          # a job folder beyond this is refused before it is packed (the archive limits)
+MAX_PACKED_BYTES = Limits().total_bytes     # a job folder beyond what the server unpacks is refused before packing
 
 
 class ServiceError(ValueError):

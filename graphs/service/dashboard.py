@@ -14,9 +14,8 @@ import html
 import urllib.parse
 from typing import TYPE_CHECKING, Any
 
-from ..adjustment.units import sigma_text, value_text
 from ..history.schema import HistoryError
-from ..history.store import history_displays, sensor_history
+from ..history.store import comparison_shown, sensor_history
 from .tokens import Principal
 
 if TYPE_CHECKING:
@@ -54,7 +53,7 @@ def _jobs(service: Service) -> str:
     counts = service.store.counts()
     rows = []
     for job in service.store.list(limit=JOBS_SHOWN):
-        st = service.status(job["id"])
+        st = service.status_of(job)
         p = st["progress"]
         progress = f"iteration {p['iteration']}, cost {p['cost']:.6g}" if p and p["cost"] is not None else ""
         report = (f'<a href="/api/jobs/{st["id"]}/files/report.html">report</a>'
@@ -81,14 +80,10 @@ def _sensor(service: Service, sensor: str, owners: dict[int, str]) -> str:
             f"<th>sigma0²</th><th>observations</th><th>parameters</th></tr>{rows}</table>"]
     if doc["comparison"] is not None:
         new, old, cmp = doc["latest_run"], doc["against_run"], doc["comparison"]
-        shown = history_displays([new], [r["name"] for r in cmp])
         sig = [r["name"] for r in cmp if r["significant"]]
         body = []
-        for r in cmp:
-            d = shown[r["name"]]
-            f, sf = d["factor"], d["sigma_factor"]
-            cells = (r["name"], d["unit"], value_text(r["old"] * f, r["sigma"] * f), value_text(r["new"] * f, r["sigma"] * f),
-                     sigma_text(r["difference"] * sf), sigma_text(r["sigma"] * sf), f"{r['z']:.2f}", f"{r['p']:.2e}")
+        for r, text in zip(cmp, comparison_shown(cmp, new)):
+            cells = (*text, f"{r['z']:.2f}", f"{r['p']:.2e}")
             verdict = '<td class="sig">YES</td>' if r["significant"] else "<td>no</td>"
             body.append("<tr>" + "".join(map(_cell, cells)) + verdict + "</tr>")
         part.append(f"<h3>Drift test: run {new['id']} against run {old['id']}</h3><p class=\"verdict\">"

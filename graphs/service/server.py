@@ -438,9 +438,12 @@ class Service:
 
     def status(self, job_id: int) -> dict[str, Any]:
         """A job's state, its latest attempt's progress (iteration, cost, lambda, seconds), and
-        the files of its result once done."""
-        job = self.job(job_id)
-        progress = read_json(self.attempt_dir(job_id, job["attempt"]) / PROGRESS) or {}
+        the files of its result once done (JobNotFound when there is no such job)."""
+        return self.status_of(self.job(job_id))
+
+    def status_of(self, job: dict[str, Any]) -> dict[str, Any]:
+        """`status` of a job row already read (a listing: JobStore.list)."""
+        progress = read_json(self.attempt_dir(job["id"], job["attempt"]) / PROGRESS) or {}
         result = self.result_dir(job)
         doc = {k: job[k] for k in ("id", "state", "owner", "job_name", "kind", "sensor", "submitted", "started",
                                    "finished", "attempt", "worker_failures", "message", "run_id")}
@@ -450,14 +453,18 @@ class Service:
                               and not p.name.startswith(".")) if result is not None and result.is_dir() else []
         return doc
 
-    def result_file(self, job_id: int, name: str) -> Path:
-        """The file `name` of a done job's result folder (JobNotFound otherwise)."""
+    def _result(self, job_id: int) -> Path:
+        """The result folder of done job `job_id` (JobNotFound: no such job, or not done)."""
         job = self.job(job_id)
         result = self.result_dir(job)
         if result is None:
             raise JobNotFound(f"job {job_id} is {job['state']}: it has no result" if job["state"] not in FINAL
                               else f"job {job_id} failed: it has no result")
-        path = result / name
+        return result
+
+    def result_file(self, job_id: int, name: str) -> Path:
+        """The file `name` of a done job's result folder (JobNotFound otherwise)."""
+        path = self._result(job_id) / name
         if "/" in name or name.startswith(".") or path.is_symlink() or not path.is_file():
             raise JobNotFound(f"job {job_id}'s result has no file {name!r}")
         return path
@@ -465,10 +472,7 @@ class Service:
     def result_archive(self, job_id: int, into: IO[bytes]) -> None:
         """The result folder of a done job as a tar.gz written to `into` (its top folder
         ``job-ID``; pbcal's manifest and lock files left out)."""
-        job = self.job(job_id)
-        result = self.result_dir(job)
-        if result is None:
-            raise JobNotFound(f"job {job_id} is {job['state']}: it has no result")
+        result = self._result(job_id)
         with tarfile.open(fileobj=into, mode="w:gz") as t:
             for p in sorted(result.rglob("*")):
                 if p.is_file() and not p.is_symlink() and not any(s.startswith(".") for s in p.relative_to(result).parts):
